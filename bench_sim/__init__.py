@@ -1,0 +1,1 @@
+"""bench_sim: EPS plant models, parameter sets, and the simulated EPS ECU on CAN."""

@@ -1,0 +1,5 @@
+import sys
+
+from controllers.cli import main
+
+sys.exit(main())

@@ -1,0 +1,54 @@
+"""Command line of the service: ``eps-rt SUBCOMMAND``.
+
+One module per subcommand, each with ``add_subparser(subparsers)`` binding its handler with
+``set_defaults(func=...)`` (the cantools layout). Heavy imports happen inside the handlers so
+``--help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from eps_rt import __version__
+from eps_rt.errors import EpsRtError
+
+SUBCOMMANDS = ("demo", "run", "hil", "replay", "report", "convert", "bench")
+
+
+def build_parser(prog: str, description: str, package: str,
+                 subcommands: tuple[str, ...]) -> argparse.ArgumentParser:
+    """Top-level parser with ``--debug``/``--version`` and one subparser per module."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in subcommands:
+        importlib.import_module(f"{package}.{name}").add_subparser(sub)
+    return parser
+
+
+def run_main(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
+    """Parse, dispatch, and turn the project's own errors into ``error: ...`` and exit 1."""
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except EpsRtError as error:
+        if args.debug:
+            raise
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser("eps-rt", "Real-time EPS steering-torque controller service.",
+                          "eps_rt.cli", SUBCOMMANDS)
+    return run_main(parser, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,37 @@
+"""Error hierarchy of eps-rt, by lifecycle phase (as python-can's can/exceptions.py).
+
+Every error a user can cause (bad config, bad artifact, bad log, bad frame stream) is one of
+these; the CLI prints ``error: <message>`` and exits non-zero, ``--debug`` shows the traceback.
+"""
+
+
+class EpsRtError(Exception):
+    """Root of every error raised on purpose by eps_rt, bench_sim and controllers."""
+
+
+class ConfigError(EpsRtError, ValueError):
+    """A configuration file, flag or environment value is invalid."""
+
+
+class ArtifactError(EpsRtError, ValueError):
+    """A controller artifact is malformed or numerically unusable."""
+
+
+class CodecError(EpsRtError, ValueError):
+    """A CAN frame or signal cannot be encoded or decoded against the DBC."""
+
+
+class LogError(EpsRtError):
+    """An MCAP (or foreign) log cannot be read, is truncated or is not an eps-rt log."""
+
+
+class BusError(EpsRtError):
+    """The CAN bus could not be opened or failed while running."""
+
+
+class DesignError(EpsRtError):
+    """Controller synthesis, reduction or discretisation failed or missed a requirement."""
+
+
+class ModelError(EpsRtError, ValueError):
+    """A plant parameter set or model configuration is invalid."""
