@@ -1,0 +1,162 @@
+"""MCAP log contract: schemas, writer, chunks closed by time, killed writers, clean close."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import can
+import pytest
+from mcap.exceptions import EndOfFile
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+
+from eps_rt import mcaplog
+from eps_rt.errors import LogError
+from eps_rt.mcaplog import LogWriter
+
+
+def _records(path: Path) -> list[tuple[str, int, dict]]:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        return [(ch.topic, msg.log_time, json.loads(msg.data))
+                for _, ch, msg in reader.iter_messages(log_time_order=False)]
+
+
+def _stream_messages(path: Path) -> list[Message]:
+    """Messages of a possibly truncated file, read with mcap's StreamReader to its end."""
+    out = []
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Message):
+                    out.append(record)
+        except EndOfFile:
+            pass
+    return out
+
+
+def _cycle(i: int) -> dict:
+    return {"cycle": i, "t": i * 1e-3, "lateness_us": 3.5, "compute_us": 20.0,
+            "torque_ref_nm": 1.0, "torque_nm": float("nan"), "rotor_velocity_radps": 0.5,
+            "motor_torque_cmd_nm": 0.25, "state": "ACTIVE", "faults": 0}
+
+
+def test_every_topic_round_trips_with_schema_metadata_and_attachments(tmp_path: Path) -> None:
+    path = tmp_path / "a.mcap"
+    msg = can.Message(timestamp=12.5, arbitration_id=0x101, data=b"\x01\xab\xff",
+                      is_extended_id=False)
+    with LogWriter(path) as log:
+        log.add_metadata(mcaplog.METADATA_NAME, mcaplog.build_metadata(
+            {"rate_hz": 1000, "torque_limit_nm": 4.0}, controller_name="pid",
+            controller_sha256="ab" * 32, dbc_sha256="cd" * 32))
+        log.add_attachment(mcaplog.ATTACHMENT_CONTROLLER, "application/json", b'{"a": 1}')
+        log.add_attachment(mcaplog.ATTACHMENT_DBC, "text/plain", b"VERSION \"\"")
+        log.write(mcaplog.TOPIC_CAN_RX, 100, mcaplog.message_to_record(msg))
+        log.write(mcaplog.TOPIC_CAN_TX, 101, mcaplog.frame_record(12.6, 0x200, b"\x00" * 8))
+        log.write(mcaplog.TOPIC_CYCLE, 102, _cycle(0))
+        log.write(mcaplog.TOPIC_EVENT, 103, {"t": 0.0, "kind": "state", "detail": "INIT"})
+        log.write(mcaplog.TOPIC_SIM_STATE, 104, {"t": 0.0, "torque_nm": 0.1})
+    records = _records(path)
+    assert [r[0] for r in records] == list(mcaplog.TOPICS)
+    assert [r[1] for r in records] == [100, 101, 102, 103, 104]
+    rx = records[0][2]
+    assert rx == {"timestamp": 12.5, "id": 0x101, "extended": False, "fd": False,
+                  "brs": False, "error_frame": False, "remote_frame": False, "dlc": 3,
+                  "data": "01abff"}
+    assert records[2][2]["torque_nm"] is None          # NaN is not JSON: written as null
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        schemas = {ch.topic: json.loads(summary.schemas[ch.schema_id].data)
+                   for ch in summary.channels.values()}
+        assert all(summary.schemas[ch.schema_id].encoding == "jsonschema"
+                   for ch in summary.channels.values())
+        assert all(ch.message_encoding == "json" for ch in summary.channels.values())
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        attachments = {a.name: a.data for a in reader.iter_attachments()}
+    assert schemas == mcaplog.TOPICS
+    assert json.loads(meta["eps_rt"]["config"]) == {"rate_hz": 1000, "torque_limit_nm": 4.0}
+    assert meta["eps_rt"]["controller.sha256"] == "ab" * 32
+    assert "version.python-can" in meta["eps_rt"]
+    assert attachments == {"controller.json": b'{"a": 1}', "eps.dbc": b"VERSION \"\""}
+
+
+def test_required_fields_of_the_contract_are_in_the_schemas() -> None:
+    assert set(mcaplog.CYCLE_SCHEMA["required"]) >= {
+        "cycle", "t", "lateness_us", "compute_us", "torque_ref_nm", "torque_nm",
+        "rotor_velocity_radps", "motor_torque_cmd_nm", "state", "faults"}
+    assert set(mcaplog.FRAME_SCHEMA["required"]) == {
+        "timestamp", "id", "extended", "fd", "dlc", "data"}
+    assert set(mcaplog.EVENT_SCHEMA["required"]) == {"t", "kind", "detail"}
+
+
+def test_chunk_closes_by_time_not_only_by_size(tmp_path: Path) -> None:
+    now = [0]
+    path = tmp_path / "t.mcap"
+    log = LogWriter(path, chunk_size=1 << 30, flush_interval_s=1.0, clock=lambda: now[0])
+    for i in range(10):                       # 10 records, 0.3 s apart: flushes at 1.2, 2.4
+        now[0] = int(i * 0.3e9)
+        log.write(mcaplog.TOPIC_CYCLE, now[0], _cycle(i))
+    assert log.chunks_closed == 2
+    size_before_close = path.stat().st_size
+    seen = [json.loads(m.data)["cycle"] for m in _stream_messages(path)]  # readable while open
+    assert seen == list(range(9))            # 9th record (t=2.4 s) closed the 2nd chunk
+    log.close()
+    assert path.stat().st_size > size_before_close
+    assert [r[2]["cycle"] for r in _records(path)] == list(range(10))
+
+
+def test_unknown_topic_and_compression_are_rejected(tmp_path: Path) -> None:
+    with pytest.raises(LogError, match="compression 'gzip'"):
+        LogWriter(tmp_path / "x.mcap", compression="gzip")
+    with LogWriter(tmp_path / "y.mcap") as log, pytest.raises(LogError, match="/nope"):
+        log.write("/nope", 0, {})
+    with pytest.raises(LogError, match="cannot create log file"):
+        LogWriter(tmp_path / "no" / "dir" / "z.mcap")
+
+
+def test_sigkill_loses_at_most_the_open_chunk(tmp_path: Path) -> None:
+    """A writer killed with SIGKILL leaves a footer-less file readable to its last chunk."""
+    path = tmp_path / "killed.mcap"
+    script = textwrap.dedent(f"""
+        import sys, time
+        from eps_rt import mcaplog
+        log = mcaplog.LogWriter({str(path)!r}, flush_interval_s=0.2)
+        t0 = time.monotonic_ns(); i = 0
+        while True:
+            now = time.monotonic_ns()
+            log.write("/eps/cycle", now, {{"cycle": i, "t": (now - t0) / 1e9,
+                "lateness_us": 0.0, "compute_us": 0.0, "torque_ref_nm": 0.0, "torque_nm": 0.0,
+                "rotor_velocity_radps": 0.0, "motor_torque_cmd_nm": 0.0, "state": "ACTIVE",
+                "faults": 0}})
+            if i == 0:
+                print("started", flush=True)
+            i += 1
+            time.sleep(0.001)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "started"
+    time.sleep(1.5)
+    t_kill_ns = time.monotonic_ns()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+    with open(path, "rb") as f:
+        with pytest.raises(Exception):       # noqa: B017 (mcap raises several kinds here)
+            make_reader(f).get_summary().statistics  # noqa: B018
+    times = [m.log_time for m in _stream_messages(path)]
+    with open(path, "rb") as f:
+        n_nonseeking = 0
+        with pytest.raises(EndOfFile):          # the truncated end is reported, after the data
+            for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
+                n_nonseeking += 1
+    assert len(times) == n_nonseeking > 100
+    assert times == sorted(times)
+    assert (t_kill_ns - times[-1]) / 1e9 <= 1.0
