@@ -1,0 +1,194 @@
+"""Requirement figures on hand-made signals whose answers are known in closed form."""
+
+import math
+
+import numpy as np
+import pytest
+
+from eps_rt.evaluation import (
+    GOALS,
+    TABLE2,
+    EvaluationError,
+    all_passed,
+    amplitude_ratios,
+    band_edge_hz,
+    disturbance_figures,
+    evaluate,
+    format_table,
+    sine_max_deviation,
+    step_figures,
+)
+from eps_rt.manoeuvres import get_manoeuvre
+
+DT = 1e-4
+
+
+def first_order_step(tau_s: float, t_step_s: float = 0.1, duration_s: float = 0.6):
+    t = np.arange(0.0, duration_s, DT)
+    ref = (t >= t_step_s).astype(float)
+    y = np.where(t >= t_step_s, 1.0 - np.exp(-(t - t_step_s) / tau_s), 0.0)
+    return t, ref, y
+
+
+def test_first_order_step_rise_is_tau_ln10_and_settling_tau_ln20() -> None:
+    tau = 0.02
+    fig = step_figures(*first_order_step(tau), t_step_s=0.1)
+    assert fig["rise_time_s"] == pytest.approx(tau * math.log(10), abs=2e-6)
+    assert fig["settling_time_s"] == pytest.approx(tau * math.log(20), abs=2e-6)
+    assert fig["overshoot_nm"] == 0.0
+
+
+def test_second_order_overshoot_matches_the_damping_formula() -> None:
+    zeta, wn = 0.3, 2 * math.pi * 10
+    t = np.arange(0.0, 0.6, DT)
+    s = np.clip(t - 0.1, 0.0, None)
+    wd = wn * math.sqrt(1 - zeta**2)
+    y = 1 - np.exp(-zeta * wn * s) * (np.cos(wd * s) + zeta / math.sqrt(1 - zeta**2)
+                                      * np.sin(wd * s))
+    fig = step_figures(t, (t >= 0.1).astype(float), y, 0.1)
+    expected = math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2))
+    assert fig["overshoot_nm"] == pytest.approx(expected, rel=1e-3)
+    # settling: the last time the envelope-bounded error leaves 0.05 lies below the envelope's
+    assert fig["settling_time_s"] <= -math.log(0.05 * math.sqrt(1 - zeta**2)) / (zeta * wn)
+
+
+def test_negative_step_gives_the_same_figures_as_the_positive_one() -> None:
+    t, ref, y = first_order_step(0.01)
+    pos = step_figures(t, ref, y, 0.1)
+    neg = step_figures(t, -ref, -y, 0.1)
+    assert neg == pytest.approx(pos)
+
+
+def test_a_step_that_never_settles_has_infinite_settling_time_and_fails() -> None:
+    t, ref, _ = first_order_step(0.01)
+    y = 0.9 * ref  # stays 0.1 Nm below the reference
+    figs = evaluate("step_1nm", t, ref, y)
+    by = {f.name: f for f in figs}
+    assert math.isinf(by["settling_time_s"].value) and by["settling_time_s"].passed is False
+    assert not all_passed(figs)
+    assert "never" in format_table(figs)
+
+
+def test_sine_deviation_of_a_pure_delay_is_2_sin_of_half_the_phase() -> None:
+    f, d = 3.0, 0.005
+    t = np.arange(0.0, 2.0, DT)
+    ref = np.sin(2 * math.pi * f * t)
+    y = np.sin(2 * math.pi * f * np.clip(t - d, 0.0, None))
+    dev = sine_max_deviation(t, ref, y, f)
+    assert dev == pytest.approx(2 * math.sin(math.pi * f * d), rel=1e-4)
+
+
+def test_sine_deviation_ignores_the_first_period() -> None:
+    t = np.arange(0.0, 3.0, DT)
+    ref = np.sin(2 * math.pi * t)
+    y = ref.copy()
+    y[t < 0.99] += 0.7  # a start-up transient inside the first period
+    assert sine_max_deviation(t, ref, y, 1.0) == 0.0
+
+
+def lowpass_response(freqs, tau_s):
+    """Steady-state response of 1/(1 + s tau) to 1 Nm sines, stitched segment by segment."""
+    t = np.arange(0.0, 1.0, DT)
+    segs, rs, ys, t0 = [], [], [], 0.0
+    for f in freqs:
+        n = 5
+        tt = np.arange(0.0, n / f, DT)
+        w = 2 * math.pi * f
+        g = 1 / math.sqrt(1 + (w * tau_s) ** 2)
+        ph = -math.atan(w * tau_s)
+        rs.append(np.sin(w * tt))
+        ys.append(g * np.sin(w * tt + ph))
+        segs.append((f, t0 + 2 / f, t0 + n / f))
+        t0 += len(tt) * DT
+    t = np.arange(sum(len(r) for r in rs)) * DT
+    return t, np.concatenate(rs), np.concatenate(ys), segs
+
+
+def test_amplitude_ratio_and_phase_of_a_first_order_lag() -> None:
+    tau = 0.01
+    freqs = [1.0, 4.0, 10.0, 20.0]
+    t, r, y, segs = lowpass_response(freqs, tau)
+    _, ratio, phase = amplitude_ratios(t, r, y, segs)
+    w = 2 * math.pi * np.array(freqs)
+    assert np.allclose(ratio, 1 / np.sqrt(1 + (w * tau) ** 2), rtol=2e-3)
+    assert np.allclose(phase, -np.degrees(np.arctan(w * tau)), atol=0.3)
+
+
+def test_band_edge_interpolates_in_log_frequency() -> None:
+    f = np.array([10.0, 20.0, 40.0])
+    ratio = np.array([1.0, 0.9, 0.7])  # deviation 0.1 at 20 Hz, 0.3 at 40 Hz: edge halfway
+    edge, reached = band_edge_hz(f, ratio)
+    assert reached and edge == pytest.approx(math.sqrt(20.0 * 40.0))
+    edge, reached = band_edge_hz(f, np.array([1.1, 1.15, 0.95]))
+    assert not reached and edge == 40.0
+    # a resonance peak above 1.2 counts as leaving the band too
+    edge, reached = band_edge_hz(f, np.array([1.0, 1.3, 1.0]))
+    assert reached and edge < 20.0
+
+
+def test_disturbance_peak_and_recovery_of_an_exponential_decay() -> None:
+    tau = 0.05
+    t = np.arange(0.0, 1.0, DT)
+    y = np.where(t >= 0.1, 0.5 * np.exp(-(t - 0.1) / tau), 0.0)
+    fig = disturbance_figures(t, np.zeros_like(t), y, 0.1)
+    assert fig["peak_deviation_nm"] == pytest.approx(0.5)
+    assert fig["recovery_time_s"] == pytest.approx(tau * math.log(10), abs=2e-6)
+
+
+def test_evaluate_runs_the_manoeuvre_grid_and_applies_table2_and_goals() -> None:
+    m = get_manoeuvre("step_1nm")
+    t = m.time_grid(DT)
+    ref = m.reference_nm(t)
+    tau = 0.02  # rise 46 ms, settle 60 ms: meets Table 2, misses the goals
+    y = np.where(t >= 0.1, 1 - np.exp(-(t - 0.1) / tau), 0.0)
+    table2 = evaluate("step_1nm", t, ref, y)
+    assert [f.name for f in table2] == ["overshoot_nm", "rise_time_s", "settling_time_s"]
+    assert all(f.passed for f in table2)
+    goals = evaluate("step_1nm", t, ref, y, GOALS)
+    assert [f.passed for f in goals] == [True, False, False]
+    assert {q.figure for q in TABLE2} >= {"rise_time_s", "bandwidth_hz"}
+
+
+def test_evaluate_frequency_response_on_the_manoeuvre_signal() -> None:
+    m = get_manoeuvre("frequency_response")
+    t = m.time_grid(2e-4)
+    r = m.reference_nm(t)
+    # an ideal tracker: ratio 1 everywhere, the edge lies beyond the highest frequency
+    figs = {f.name: f for f in evaluate("frequency_response", t, r, r)}
+    assert figs["bandwidth_hz"].value == 40.0 and figs["bandwidth_hz"].passed
+    assert figs["bandwidth_hz"].note
+    assert figs["amplitude_ratio_min"].value == pytest.approx(1.0)
+    # a 0.7 gain fails from the first frequency
+    figs = {f.name: f for f in evaluate("frequency_response", t, r, 0.7 * r)}
+    assert figs["bandwidth_hz"].value == 0.0 and figs["bandwidth_hz"].passed is False
+
+
+def test_disturbance_manoeuvres_report_without_targets() -> None:
+    m = get_manoeuvre("rack_force_500n")
+    t = m.time_grid(1e-3)
+    y = np.where(t >= 0.1, 0.3 * np.exp(-(t - 0.1) / 0.02), 0.0)
+    figs = evaluate("rack_force_500n", t, m.reference_nm(t), y)
+    assert [f.passed for f in figs] == [None, None]
+    assert figs[0].value == pytest.approx(0.3)
+
+
+def test_tables_name_the_target_and_the_verdict() -> None:
+    t, ref, y = first_order_step(0.02)
+    figs = evaluate("step_1nm", t, ref, y, GOALS)
+    md = format_table(figs)
+    assert md.splitlines()[0].startswith("| manoeuvre")
+    assert "| rise_time_s | 0.046 | s | <= 0.033 | FAIL |" in md
+    plain = format_table(figs, style="plain")
+    assert "FAIL" in plain and "|" not in plain
+    with pytest.raises(EvaluationError):
+        format_table(figs, style="html")
+
+
+def test_bad_arrays_are_refused_with_a_clear_message() -> None:
+    t = np.arange(0.0, 1.0, 0.01)
+    with pytest.raises(EvaluationError, match="shape"):
+        evaluate("step_1nm", t, t[:-1], t)
+    with pytest.raises(EvaluationError, match="NaN"):
+        evaluate("step_1nm", t, t, np.full_like(t, np.nan))
+    with pytest.raises(EvaluationError, match="increasing"):
+        evaluate("step_1nm", t[::-1], t, t)

@@ -1,0 +1,91 @@
+"""The named manoeuvres: names, durations and signal shapes as DESIGN.md defines them."""
+
+import math
+
+import numpy as np
+import pytest
+
+from eps_rt.errors import ConfigError
+from eps_rt.manoeuvres import MANOEUVRES, TABLE2_MANOEUVRES, get_manoeuvre
+
+NAMES = ("step_1nm", "sine_0.2hz", "sine_1hz", "sine_3hz", "frequency_response",
+         "steer_step_20deg", "rack_force_500n", "sine_steering_0.5hz_80kph")
+
+
+def test_the_fixed_names_exist_and_nothing_else() -> None:
+    assert tuple(MANOEUVRES) == NAMES
+    assert set(TABLE2_MANOEUVRES) <= set(NAMES)
+
+
+def test_unknown_name_is_a_config_error_listing_the_known_ones() -> None:
+    with pytest.raises(ConfigError, match="step_1nm"):
+        get_manoeuvre("step_2nm")
+
+
+def test_step_is_zero_then_one_newton_metre() -> None:
+    m = get_manoeuvre("step_1nm")
+    t = m.time_grid(1e-3)
+    r = m.reference_nm(t)
+    assert r[t < 0.1].max() == 0.0
+    assert r[t >= 0.1].min() == 1.0
+    assert np.all(m.driver_angle_rad(t) == 0.0) and np.all(m.rack_force_n(t) == 0.0)
+
+
+@pytest.mark.parametrize(("name", "f_hz"), [("sine_0.2hz", 0.2), ("sine_1hz", 1.0),
+                                             ("sine_3hz", 3.0)])
+def test_sines_are_one_nm_at_their_frequency_and_last_beyond_one_period(name, f_hz) -> None:
+    m = get_manoeuvre(name)
+    assert m.duration_s >= 2.0 / f_hz
+    t = m.time_grid(1e-4)
+    r = m.reference_nm(t)
+    assert r.max() == pytest.approx(1.0, abs=1e-6)
+    assert r[0] == 0.0
+    # one period later the signal repeats
+    assert np.allclose(m.reference_nm(t + 1.0 / f_hz), r, atol=1e-9)
+
+
+def test_stepped_sine_reaches_40hz_is_continuous_and_short() -> None:
+    m = get_manoeuvre("frequency_response")
+    seg = m.segments()
+    assert seg[0][1] == 0.0
+    assert max(s[0] for s in seg) >= 40.0
+    assert any(s[0] == 16.0 for s in seg) and any(s[0] == 20.0 for s in seg)
+    assert m.duration_s == pytest.approx(seg[-1][3]) and m.duration_s < 20.0
+    for f, t0, tm, t1 in seg:
+        # whole periods, at least 3 measured, at least 2 to settle
+        assert (t1 - t0) * f == pytest.approx(round((t1 - t0) * f))
+        assert (t1 - tm) * f == pytest.approx(3.0) and (tm - t0) * f >= 2.0 - 1e-9
+    t = m.time_grid(1e-4)
+    r = m.reference_nm(t)
+    assert np.max(np.abs(np.diff(r))) < 2 * math.pi * 40.0 * 1e-4 * 1.01
+
+
+def test_driver_step_rises_to_20_degrees_in_10_ms() -> None:
+    m = get_manoeuvre("steer_step_20deg")
+    assert m.driver_angle_rad(0.0999) == 0.0
+    assert m.driver_angle_rad(0.105) == pytest.approx(math.radians(10.0))
+    assert m.driver_angle_rad(0.2) == pytest.approx(math.radians(20.0))
+    assert m.reference_nm(0.5) == 0.0
+
+
+def test_rack_force_step_is_500_n() -> None:
+    m = get_manoeuvre("rack_force_500n")
+    assert m.rack_force_n(np.array([0.05, 0.1, 0.9])).tolist() == [0.0, 500.0, 500.0]
+
+
+def test_sine_steering_starts_at_rest_and_follows_the_vehicle_model() -> None:
+    m = get_manoeuvre("sine_steering_0.5hz_80kph")
+    t = m.time_grid(1e-3)
+    assert m.reference_nm(0.0) == pytest.approx(0.0, abs=1e-12)
+    assert m.rack_force_n(0.0) == pytest.approx(0.0, abs=1e-9)
+    # steady state: a_y = v^2/(L + K v^2) * delta/i, lagged by a first-order 0.1 s lag
+    v = 80 / 3.6
+    a0 = v**2 / (2.8 + 0.0025 * v**2) * math.radians(30.0) / 16.0
+    wt = 2 * math.pi * 0.5 * 0.1
+    late = t > 2.0
+    ay = m.lateral_acceleration_mps2(t)
+    assert np.max(np.abs(ay[late])) == pytest.approx(a0 / math.sqrt(1 + wt**2), rel=1e-3)
+    assert np.allclose(m.reference_nm(t), 0.2 * ay)
+    # the rack force opposes steering (self-aligning): negative while a_y is positive
+    assert np.all(m.rack_force_n(t)[ay > 0.1] < 0.0)
+    assert np.max(np.abs(m.driver_angle_rad(t))) == pytest.approx(math.radians(30.0), rel=1e-4)
