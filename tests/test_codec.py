@@ -1,0 +1,340 @@
+"""The CAN contract (dbc/eps.dbc) and the E2E codec: packer, parser, health counters."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+from crccheck.crc import Crc8SaeJ1850
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from eps_rt.codec import (
+    CAN_ERR_BUSOFF,
+    CodecError,
+    Packer,
+    Parser,
+    load_dbc,
+)
+from eps_rt.resources import dbc_path
+
+REPO_DBC = Path(__file__).resolve().parent.parent / "dbc" / "eps.dbc"
+CONTRACT = {
+    "EPS_TorqueSensor": {"TorsionBarTorque", "TorqueSensorStatus"},
+    "EPS_RotorVelocity": {"RotorVelocity", "RotorVelocityStatus"},
+    "EPS_MotorTorqueCmd": {"MotorTorqueRequest", "ControlActive"},
+    "EPS_TorqueReference": {"SteeringTorqueReference", "ReferenceValid"},
+    "EPS_ControllerStatus": {"State", "FaultCode", "LoopOverruns"},
+}
+SENSOR = "EPS_TorqueSensor"
+CMD = "EPS_MotorTorqueCmd"
+
+
+def _sealed(frame_id: int, payload: bytes) -> bytes:
+    """Payload with byte 0 set to the CRC per DESIGN.md, computed with crccheck."""
+    body = bytes(payload[1:])
+    crc = Crc8SaeJ1850.calc(bytes([frame_id & 0xFF, frame_id >> 8]) + body)
+    return bytes([crc]) + body
+
+
+def _sensor_payload(counter: int, torque_raw: int, status: int = 0) -> bytes:
+    """EPS_TorqueSensor laid out by hand: byte1 = counter | status << 4, bytes 2-3 int16 LE."""
+    return _sealed(
+        0x0A0, bytes([0, counter | status << 4]) + torque_raw.to_bytes(2, "little", signed=True)
+    )
+
+
+def _frame(payload: bytes, frame_id: int = 0x0A0, **kwargs: object) -> can.Message:
+    return can.Message(arbitration_id=frame_id, is_extended_id=False, data=payload, **kwargs)
+
+
+# --- the DBC ----------------------------------------------------------------------------------
+
+
+def test_dbc_is_shipped_and_is_the_repository_file() -> None:
+    assert dbc_path().resolve() == REPO_DBC.resolve()
+    assert load_dbc() is load_dbc(REPO_DBC)  # cached per resolved path
+
+
+def test_dbc_loads_with_strict_checks_and_has_the_contract() -> None:
+    db = cantools.database.load_file(REPO_DBC, strict=True)
+    for name, signals in CONTRACT.items():
+        message = db.get_message_by_name(name)
+        assert not message.is_extended_frame
+        assert {s.name for s in message.signals} == signals | {"AliveCounter", "CRC"}
+    for message in db.messages:
+        crc = message.get_signal_by_name("CRC")
+        counter = message.get_signal_by_name("AliveCounter")
+        assert (crc.start, crc.length) == (0, 8)
+        assert (counter.start, counter.length) == (8, 4)
+        assert message.comment
+        for signal in message.signals:
+            assert signal.comment, f"{message.name}.{signal.name} has no comment"
+            assert signal.minimum is not None and signal.maximum is not None
+    # the simulator's own messages
+    assert {"EPS_RackForce", "EPS_SteeringAngle", "EPS_VehicleSpeed"} <= {
+        m.name for m in db.messages
+    }
+    assert db.get_message_by_name("EPS_RackForce").get_signal_by_name("RackForce").unit == "N"
+
+
+def test_priorities_sensor_and_command_frames_win_arbitration() -> None:
+    db = load_dbc()
+    fast = [db.get_message_by_name(n).frame_id for n in ("EPS_TorqueSensor",
+                                                         "EPS_RotorVelocity",
+                                                         "EPS_MotorTorqueCmd")]
+    others = [m.frame_id for m in db.messages if m.frame_id not in fast]
+    assert max(fast) < min(others)
+
+
+def test_scalings_an_eps_engineer_expects() -> None:
+    db = load_dbc()
+    torque = db.get_message_by_name(SENSOR).get_signal_by_name("TorsionBarTorque")
+    assert torque.unit == "Nm" and torque.scale <= 0.01 and torque.maximum >= 20
+    velocity = db.get_message_by_name("EPS_RotorVelocity").get_signal_by_name("RotorVelocity")
+    assert velocity.unit == "rad/s" and velocity.maximum >= 300
+    request = db.get_message_by_name(CMD).get_signal_by_name("MotorTorqueRequest")
+    assert request.unit == "Nm" and request.minimum == -10 and request.maximum == 10
+    state = db.get_message_by_name("EPS_ControllerStatus").get_signal_by_name("State")
+    assert dict(state.choices) == {0: "INIT", 1: "ACTIVE", 2: "DEGRADED", 3: "SAFE_STOP",
+                                   4: "FAULT"}
+
+
+def test_load_dbc_rejects_a_message_without_e2e_signals(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.dbc"
+    bad.write_text(
+        'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: A\n\n'
+        'BO_ 256 NoE2E: 2 A\n SG_ Value : 0|16@1+ (1,0) [0|100] "" A\n'
+    )
+    with pytest.raises(CodecError, match="NoE2E: missing E2E signal"):
+        load_dbc(bad)
+    with pytest.raises(CodecError, match="cannot read DBC"):
+        load_dbc(tmp_path / "missing.dbc")
+
+
+# --- packer -----------------------------------------------------------------------------------
+
+
+def test_pack_lays_out_bytes_as_the_dbc_says() -> None:
+    msg = Packer().pack(CMD, {"MotorTorqueRequest": 1.5, "ControlActive": 1})
+    assert (msg.arbitration_id, msg.is_extended_id, msg.dlc) == (0x0A4, False, 4)
+    # byte1: counter 0 | ControlActive << 4; bytes 2-3: 1500 mNm = 0x05DC little-endian
+    body = bytes([0x10, 0xDC, 0x05])
+    assert bytes(msg.data) == bytes([Crc8SaeJ1850.calc(bytes([0xA4, 0x00]) + body)]) + body
+
+
+def test_pack_counter_rolls_per_message_and_wraps() -> None:
+    packer = Packer()
+    counters = [packer.pack(CMD, {"MotorTorqueRequest": 0.0, "ControlActive": 0}).data[1] & 0xF
+                for _ in range(20)]
+    assert counters == [*range(16), 0, 1, 2, 3]
+    other = packer.pack(SENSOR, {"TorsionBarTorque": 0.0, "TorqueSensorStatus": 0})
+    assert other.data[1] & 0xF == 0  # each message has its own counter
+    assert packer.next_counter(CMD) == 4
+    fixed = packer.pack(CMD, {"MotorTorqueRequest": 0.0, "ControlActive": 0}, counter=9)
+    assert fixed.data[1] & 0xF == 9 and packer.next_counter(CMD) == 4
+
+
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ({"MotorTorqueRequest": 10.5, "ControlActive": 1},
+         r"EPS_MotorTorqueCmd.MotorTorqueRequest = 10.5 outside its DBC range \[-10, 10\]"),
+        ({"MotorTorqueRequest": math.nan, "ControlActive": 1}, "MotorTorqueRequest = nan"),
+        ({"MotorTorqueRequest": -math.inf, "ControlActive": 1}, "MotorTorqueRequest = -inf"),
+        ({"MotorTorqueRequest": 1.0, "ControlActive": 2}, "ControlActive = 2 outside"),
+        ({"MotorTorqueRequest": 1.0}, "missing signal value.*ControlActive"),
+        ({"MotorTorqueRequest": 1.0, "ControlActive": 1, "AliveCounter": 3},
+         "AliveCounter is filled by the packer"),
+        ({"MotorTorqueRequest": 1.0, "ControlActive": 1, "Torque": 3}, "unknown signal.*Torque"),
+    ],
+)
+def test_pack_refuses_bad_values_naming_them(values: dict, message: str) -> None:
+    packer = Packer()
+    with pytest.raises(CodecError, match=message):
+        packer.pack(CMD, values)
+    assert packer.next_counter(CMD) == 0  # a refused frame does not use up a counter
+
+
+def test_pack_unknown_message() -> None:
+    with pytest.raises(CodecError, match="unknown CAN message 'EPS_Nope'"):
+        Packer().pack("EPS_Nope", {})
+
+
+# --- round trip over a real python-can virtual bus --------------------------------------------
+
+
+def test_round_trip_over_virtual_bus() -> None:
+    packer = Packer()
+    parser = Parser(messages=[SENSOR, CMD, "EPS_ControllerStatus"])
+    sent = [
+        (SENSOR, {"TorsionBarTorque": -19.999, "TorqueSensorStatus": 2}),
+        (CMD, {"MotorTorqueRequest": 3.14159, "ControlActive": 1}),
+        ("EPS_ControllerStatus", {"State": 3, "FaultCode": 1, "LoopOverruns": 65535}),
+    ] * 20
+    with can.Bus(interface="virtual", channel="codec-rt", receive_own_messages=False) as tx, \
+         can.Bus(interface="virtual", channel="codec-rt") as rx:
+        for name, values in sent:
+            tx.send(packer.pack(name, values))
+        received = []
+        for t_ns in range(len(sent)):
+            msg = rx.recv(timeout=1.0)
+            assert msg is not None
+            received.append(parser.feed(msg, t_ns))
+    assert all(frame is not None for frame in received)
+    for (name, values), frame in zip(sent, received, strict=True):
+        assert frame.name == name
+        for signal, value in values.items():
+            assert frame.values[signal] == pytest.approx(value, abs=0.0005)  # half an LSB
+    assert parser.health[CMD].valid == 20 and parser.health[CMD].rejected == 0
+    assert [f.counter for f in received if f.name == CMD] == [*range(16), 0, 1, 2, 3]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    torque_nm=st.floats(-20, 20),
+    velocity_radps=st.floats(-300, 300),
+)
+def test_any_in_range_value_round_trips_within_half_an_lsb(
+    torque_nm: float, velocity_radps: float
+) -> None:
+    packer, parser = Packer(), Parser()
+    a = parser.feed(packer.pack(SENSOR, {"TorsionBarTorque": torque_nm,
+                                         "TorqueSensorStatus": 0}), 1)
+    b = parser.feed(packer.pack("EPS_RotorVelocity", {"RotorVelocity": velocity_radps,
+                                                      "RotorVelocityStatus": 0}), 1)
+    assert abs(a.values["TorsionBarTorque"] - torque_nm) <= 0.0005 + 1e-12
+    assert abs(b.values["RotorVelocity"] - velocity_radps) <= 0.005 + 1e-12
+
+
+# --- parser: every bad frame kind is rejected and counted --------------------------------------
+
+
+def _primed_parser(**kwargs: object) -> Parser:
+    parser = Parser(messages=[SENSOR], **kwargs)
+    assert parser.feed(_frame(_sensor_payload(0, 1000)), 10) is not None
+    return parser
+
+
+def test_valid_hand_built_frame_decodes_to_physical_values() -> None:
+    parser = Parser(messages=[SENSOR])
+    frame = parser.feed(_frame(_sensor_payload(7, -1234, status=2)), 42)
+    assert frame.values == {"TorsionBarTorque": pytest.approx(-1.234), "TorqueSensorStatus": 2}
+    assert (frame.counter, frame.t_ns, frame.lost_frames) == (7, 42, 0)
+
+
+@pytest.mark.parametrize(
+    ("kind", "msg"),
+    [
+        ("crc_errors", _frame(bytes([_sensor_payload(1, 1000)[0] ^ 0x01])
+                              + _sensor_payload(1, 1000)[1:])),
+        ("crc_errors", _frame(_sensor_payload(1, 1000)[:3] + bytes([0x04]))),  # payload bit flip
+        ("dlc_errors", _frame(_sensor_payload(1, 1000) + b"\x00")),
+        ("dlc_errors", _frame(_sensor_payload(1, 1000)[:3])),
+        ("counter_repeats", _frame(_sensor_payload(0, 2000))),
+        ("counter_jumps", _frame(_sensor_payload(3, 2000))),
+        ("range_errors", _frame(_sensor_payload(1, 20001))),  # 20.001 Nm > 20 Nm
+        ("range_errors", _frame(_sensor_payload(1, 1000, status=4))),  # status code not in table
+        ("remote_frames", _frame(b"", is_remote_frame=True, dlc=4)),
+    ],
+)
+def test_bad_frame_is_rejected_counted_and_never_surfaces(kind: str, msg: can.Message) -> None:
+    parser = _primed_parser()
+    assert parser.feed(msg, 20) is None
+    health = parser.health[SENSOR]
+    assert getattr(health, kind) == 1
+    assert (health.rejected, health.consecutive_rejects, health.valid) == (1, 1, 1)
+    latest = parser.latest(SENSOR)
+    assert (latest.t_ns, latest.values["TorsionBarTorque"]) == (10, pytest.approx(1.0))
+
+
+def test_counter_jump_resyncs_and_counts_lost_frames() -> None:
+    parser = _primed_parser()
+    assert parser.feed(_frame(_sensor_payload(4, 10)), 20) is None  # 3 frames lost: rejected
+    frame = parser.feed(_frame(_sensor_payload(5, 10)), 21)  # in sequence again: accepted
+    assert frame is not None and frame.lost_frames == 0
+    health = parser.health[SENSOR]
+    assert (health.counter_jumps, health.lost_frames, health.consecutive_rejects) == (1, 3, 0)
+
+
+def test_tolerated_counter_jump_is_accepted_and_counted() -> None:
+    parser = _primed_parser(max_counter_jump=3)
+    frame = parser.feed(_frame(_sensor_payload(3, 10)), 20)  # wraps fine too: 0 -> 3
+    assert frame is not None and frame.lost_frames == 2
+    assert parser.feed(_frame(_sensor_payload(8, 10)), 21) is None  # 4 lost > tolerance
+    health = parser.health[SENSOR]
+    assert (health.counter_jumps, health.lost_frames, health.valid) == (1, 6, 2)
+
+
+def test_counter_wraps_from_15_to_0() -> None:
+    parser = Parser(messages=[SENSOR])
+    assert parser.feed(_frame(_sensor_payload(15, 0)), 1) is not None
+    assert parser.feed(_frame(_sensor_payload(0, 0)), 2) is not None
+    assert parser.health[SENSOR].rejected == 0
+
+
+def test_error_unknown_extended_and_ignored_frames_are_counted_on_the_bus() -> None:
+    parser = Parser(messages=[SENSOR])
+    assert parser.feed(can.Message(is_error_frame=True, arbitration_id=0x004), 5) is None
+    assert parser.feed(can.Message(is_error_frame=True, arbitration_id=CAN_ERR_BUSOFF), 6) is None
+    assert parser.feed(_frame(_sensor_payload(0, 0), frame_id=0x123), 7) is None
+    assert parser.feed(can.Message(arbitration_id=0x0A0, is_extended_id=True,
+                                   data=_sensor_payload(0, 0)), 8) is None
+    cmd = Packer().pack(CMD, {"MotorTorqueRequest": 0.0, "ControlActive": 0})
+    assert parser.feed(cmd, 9) is None
+    bus = parser.bus_health
+    assert (bus.error_frames, bus.bus_off_frames, bus.last_error_t_ns) == (2, 1, 6)
+    assert bus.unknown_ids == {0x123: 1, 0x0A0 | 1 << 31: 1} and bus.unknown_frames == 2
+    assert bus.ignored == 1
+    assert parser.health[SENSOR].frames == 0 and parser.latest(SENSOR) is None
+
+
+def test_age_freshness_and_can_valid() -> None:
+    packer = Packer()
+    parser = Parser(messages=[SENSOR, "EPS_TorqueReference"],
+                    timeouts_ns={"EPS_TorqueReference": 50_000_000})
+    assert parser.timeouts_ns[SENSOR] == 10_000_000  # 10 x the DBC's 1 ms cycle time
+    assert not parser.can_valid(0) and parser.age_ns(SENSOR, 0) is None
+    parser.feed(packer.pack(SENSOR, {"TorsionBarTorque": 0.5, "TorqueSensorStatus": 0}), 1_000)
+    parser.feed(packer.pack("EPS_TorqueReference",
+                            {"SteeringTorqueReference": 1.0, "ReferenceValid": 1}), 2_000)
+    assert parser.age_ns(SENSOR, 3_001_000) == 3_000_000
+    assert parser.can_valid(10_001_000)
+    assert not parser.can_valid(10_001_001)  # sensor older than 10 ms
+    assert parser.is_fresh("EPS_TorqueReference", 50_002_000)
+    parser.reset()  # forgets samples and counters, keeps statistics
+    assert parser.latest(SENSOR) is None and parser.health[SENSOR].valid == 1
+
+
+def test_parser_refuses_unknown_subscriptions() -> None:
+    with pytest.raises(CodecError, match="EPS_Nope"):
+        Parser(messages=["EPS_Nope"])
+    with pytest.raises(CodecError, match="max_counter_jump"):
+        Parser(max_counter_jump=16)
+    with pytest.raises(CodecError, match="not subscribed"):
+        Parser(messages=[SENSOR]).latest(CMD)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([0x0A0, 0x0A1, 0x0A4, 0x0B0, 0x7FF]),
+                          st.binary(min_size=0, max_size=8), st.booleans()), max_size=40))
+def test_random_frame_streams_never_yield_invalid_values(frames: list) -> None:
+    db = load_dbc()
+    parser = Parser()
+    for t_ns, (frame_id, raw, seal) in enumerate(frames):
+        # half the frames carry a correct CRC, so counters, DLC and ranges get exercised
+        data = _sealed(frame_id, raw) if seal and raw else raw
+        decoded = parser.feed(_frame(data, frame_id=frame_id), t_ns)
+        if decoded is None:
+            continue
+        message = db.get_message_by_frame_id(frame_id)
+        assert len(data) == message.length
+        assert data[0] == Crc8SaeJ1850.calc(bytes([frame_id & 0xFF, frame_id >> 8]) + data[1:])
+        for signal in message.signals:
+            if signal.name in decoded.values:
+                assert signal.minimum <= decoded.values[signal.name] <= signal.maximum
+    total = sum(h.valid + h.rejected for h in parser.health.values())
+    assert total + parser.bus_health.unknown_frames == len(frames)
