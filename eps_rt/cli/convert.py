@@ -1,14 +1,36 @@
-"""`eps-rt convert` (placeholder until implemented)."""
+"""`eps-rt convert`: logs of other CAN tools (.asc, .blf, .csv, candump .log) into MCAP."""
+
+from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
-from eps_rt.errors import EpsRtError
 
+def _convert(args: argparse.Namespace) -> int:
+    from eps_rt.convert import convert_log, print_progress
 
-def _not_yet(args: argparse.Namespace) -> int:
-    raise EpsRtError("'eps-rt convert' is not implemented yet")
+    source = Path(args.log)
+    output = Path(args.output) if args.output else source.with_suffix(".mcap")
+    if output.resolve() == source.resolve():
+        output = source.with_name(source.name + ".mcap")
+    topic = "/can/tx" if args.tx else "/can/rx"
+    result = convert_log(source, output, topic=topic, progress=print_progress)
+    print(f"{result.output}: {result.frames} frames on {topic} "
+          f"({result.error_frames} error frames), {result.duration_s:.3f} s", file=sys.stdout)
+    return 0
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("convert", help="(not implemented yet)")
-    parser.set_defaults(func=_not_yet)
+    parser = subparsers.add_parser(
+        "convert", help="convert a foreign CAN log (.asc .blf .csv .log .trc) into MCAP",
+        description="Convert a CAN log of another tool into an eps-rt MCAP log: every frame "
+                    "goes onto /can/rx with its original timestamp [s]. Reads python-can's "
+                    "formats by suffix: Vector .asc and .blf, python-can .csv, candump -l "
+                    ".log, PEAK .trc (also .gz compressed).")
+    parser.add_argument("log", help="input log file")
+    parser.add_argument("-o", "--output", metavar="FILE.mcap",
+                        help="output MCAP file (default: the input name with .mcap)")
+    parser.add_argument("--tx", action="store_true",
+                        help="write the frames to /can/tx instead of /can/rx")
+    parser.set_defaults(func=_convert)

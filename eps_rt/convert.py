@@ -1,0 +1,162 @@
+"""Logs of other CAN tools (python-can's .asc, .blf, .csv, candump .log, .trc) into MCAP.
+
+The frames go onto ``/can/rx`` of an eps-rt MCAP log (the same topic and schema the service
+writes), with the source's own timestamps as ``timestamp`` and as MCAP log time, so sessions
+recorded with Vector tools, candump or python-can's ``can.logger`` open in Foxglove and in
+``eps-rt report``/``eps-rt replay --to-bus`` like the service's own logs. Reading is python-can's
+``can.LogReader`` (the suffix picks the format; ``.gz`` compressed files too).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from eps_rt.errors import LogError
+
+#: Input suffixes ``can.LogReader`` reads without optional packages.
+SUFFIXES = (".asc", ".blf", ".csv", ".log", ".trc")
+
+
+@dataclass(frozen=True)
+class ConvertResult:
+    """What a conversion wrote.
+
+    Attributes
+    ----------
+    source, output : Path
+    frames : int
+        Frames written to ``/can/rx``.
+    error_frames : int
+        Of those, error frames.
+    first_timestamp_s, last_timestamp_s : float
+        Timestamp span of the source [s] (NaN when empty).
+    """
+
+    source: Path
+    output: Path
+    frames: int
+    error_frames: int
+    first_timestamp_s: float
+    last_timestamp_s: float
+
+    @property
+    def duration_s(self) -> float:
+        """Timestamp span of the frames [s] (0 when fewer than two)."""
+        if self.frames < 2:
+            return 0.0
+        return self.last_timestamp_s - self.first_timestamp_s
+
+
+def _suffix(path: Path) -> str:
+    suffixes = [s.lower() for s in path.suffixes]
+    if suffixes and suffixes[-1] == ".gz":
+        suffixes = suffixes[:-1]
+    return suffixes[-1] if suffixes else ""
+
+
+def read_foreign_frames(source: str | Path) -> Iterator[Any]:
+    """``can.Message`` objects of a python-can readable log, in file order.
+
+    Raises
+    ------
+    LogError
+        Missing file, unknown suffix, or a file the reader cannot parse (one line naming it).
+    """
+    import can
+
+    path = Path(source)
+    if not path.is_file():
+        raise LogError(f"no such log file: {path}")
+    suffix = _suffix(path)
+    if suffix not in SUFFIXES:
+        raise LogError(f"{path}: unknown log format {suffix or '(no suffix)'!r} "
+                       f"(eps-rt convert reads {', '.join(SUFFIXES)})")
+    try:
+        reader = can.LogReader(str(path))
+    except Exception as error:  # python-can raises ValueError, OSError, struct.error, ...
+        raise LogError(f"{path}: cannot open as {suffix} log ({error})") from error
+    count = 0
+    try:
+        with reader:
+            for msg in reader:
+                count += 1
+                yield msg
+    except LogError:
+        raise
+    except Exception as error:  # a malformed line or block: name the file and where
+        raise LogError(f"{path}: not a readable {suffix} log after {count} frames "
+                       f"({type(error).__name__}: {error})") from error
+
+
+def convert_log(source: str | Path, output: str | Path, *, topic: str = "/can/rx",
+                progress: Callable[[int], None] | None = None) -> ConvertResult:
+    """Convert a foreign CAN log into an eps-rt MCAP log.
+
+    Parameters
+    ----------
+    source : str or Path
+        ``.asc``, ``.blf``, ``.csv`` (python-can's format), ``.log`` (candump -l), ``.trc``.
+    output : str or Path
+        The ``.mcap`` file to write (overwritten).
+    topic : str
+        ``/can/rx`` (default) or ``/can/tx``.
+    progress : callable(frames), optional
+        Called every 100 000 frames.
+
+    Returns
+    -------
+    ConvertResult
+
+    Raises
+    ------
+    LogError
+        Unreadable source (nothing is left at ``output`` then), or an unwritable output.
+    """
+    from eps_rt.mcaplog import (
+        FRAME_SCHEMA,
+        METADATA_NAME,
+        TOPIC_CAN_RX,
+        TOPIC_CAN_TX,
+        LogWriter,
+        build_metadata,
+        message_to_record,
+    )
+
+    if topic not in (TOPIC_CAN_RX, TOPIC_CAN_TX):
+        raise LogError(f"convert writes {TOPIC_CAN_RX} or {TOPIC_CAN_TX}, not {topic!r}")
+    source, output = Path(source), Path(output)
+    frames = iter(read_foreign_frames(source))
+    first = next(frames, None)  # read the first frame before creating the output
+    n = errors = 0
+    t_first = t_last = math.nan
+    try:
+        with LogWriter(output, topics={topic: FRAME_SCHEMA}) as writer:
+            writer.add_metadata(METADATA_NAME, build_metadata(
+                {}, controller_name="", controller_sha256="",
+                extra={"source": str(source), "source_format": _suffix(source),
+                       "converted_by": "eps-rt convert"}))
+            msg = first
+            while msg is not None:
+                record = message_to_record(msg)
+                writer.write(topic, max(0, round(msg.timestamp * 1e9)), record)
+                n += 1
+                errors += bool(msg.is_error_frame)
+                t_first = msg.timestamp if n == 1 else t_first
+                t_last = msg.timestamp
+                if progress is not None and n % 100_000 == 0:
+                    progress(n)
+                msg = next(frames, None)
+    except LogError:
+        output.unlink(missing_ok=True)
+        raise
+    return ConvertResult(source, output, n, errors, t_first, t_last)
+
+
+def print_progress(frames: int) -> None:
+    """Progress line on stderr."""
+    print(f"  {frames} frames", file=sys.stderr, flush=True)

@@ -1,0 +1,573 @@
+"""Reading eps-rt MCAP logs: complete files by index, truncated ones up to the last chunk.
+
+A complete log (it has a footer and a summary) is read through mcap's ``SeekingReader``: its
+summary gives the channels, the chunk index and the metadata and attachment indexes, and only
+the chunks holding the wanted topics are read. A log whose writer was killed has no footer;
+``make_reader`` refuses it, so it is walked record by record from the start and read up to
+the last *complete* record (in practice the last closed chunk), and :class:`Recovery` says how
+much that was. Anything else (not MCAP at all, a chunk whose CRC does not match, an MCAP
+without the ``eps_rt`` metadata record) is a :class:`~eps_rt.errors.LogError` with a one-line
+message naming the file.
+
+Chunks are decompressed and split into messages here rather than by mcap's ``breakup_chunk``
+(which builds a record object per message): messages of unwanted channels are skipped without
+being parsed, which keeps a 10-minute 1 kHz log (about 2 million messages) within seconds.
+
+Messages of a topic are returned column-wise (:class:`Table`): one numpy array per JSON field,
+float64 for numbers (``null`` becomes NaN), int64 for integers, bool, and object arrays
+otherwise. JSON floats round-trip exactly, so replay compares logged commands bit for bit.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import struct
+import zlib
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eps_rt.errors import LogError
+from eps_rt.mcaplog import METADATA_NAME
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
+_OP_FOOTER, _OP_ATTACHMENT, _OP_METADATA = 0x02, 0x09, 0x0C
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+_BLOCK_ROWS = 8192
+
+_KNOWN_MAGIC = {b"\x89PNG": "a PNG image", b"%PDF": "a PDF document", b"PK\x03\x04": "a zip file",
+                b"\x1f\x8b": "a gzip file", b"\x28\xb5\x2f\xfd": "a zstd file",
+                b"date ": "a Vector ASC log (use eps-rt convert)",
+                b"LOGG": "a Vector BLF log (use eps-rt convert)"}
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """How much of a log could be read.
+
+    Attributes
+    ----------
+    complete : bool
+        The file has its footer (the writer closed it).
+    file_bytes, recovered_bytes : int
+        Size of the file and offset of the end of the last complete record read [bytes].
+    chunks, messages : int
+        Chunks read and messages in them (all topics).
+    first_log_time_ns, last_log_time_ns : int or None
+        Log-time span of the recovered messages [ns, monotonic].
+    """
+
+    complete: bool
+    file_bytes: int
+    recovered_bytes: int
+    chunks: int
+    messages: int
+    first_log_time_ns: int | None = None
+    last_log_time_ns: int | None = None
+
+    @property
+    def duration_s(self) -> float:
+        """Log-time span of the recovered messages [s] (0 when empty)."""
+        if self.first_log_time_ns is None or self.last_log_time_ns is None:
+            return 0.0
+        return (self.last_log_time_ns - self.first_log_time_ns) * 1e-9
+
+    def describe(self) -> str:
+        """One line for humans: complete, or how much of a truncated file was recovered."""
+        if self.complete:
+            return (f"complete: {self.messages} messages in {self.chunks} chunks, "
+                    f"{self.duration_s:.3f} s")
+        share = 100.0 * self.recovered_bytes / self.file_bytes if self.file_bytes else 0.0
+        return (f"truncated (no footer): recovered {self.messages} messages in {self.chunks} "
+                f"complete chunks, {self.duration_s:.3f} s, {self.recovered_bytes} of "
+                f"{self.file_bytes} bytes ({share:.1f} %); the rest was lost")
+
+
+@dataclass
+class Table:
+    """The messages of one topic, column-wise.
+
+    Attributes
+    ----------
+    topic : str
+    log_time_ns : ndarray of int64, shape (n,)
+        MCAP log time of each message [ns].
+    columns : dict of str -> ndarray, shape (n,)
+        One array per JSON field.
+    """
+
+    topic: str
+    log_time_ns: np.ndarray
+    columns: dict[str, np.ndarray]
+
+    def __len__(self) -> int:
+        return int(self.log_time_ns.shape[0])
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.columns
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.columns[name]
+        except KeyError:
+            raise LogError(f"topic {self.topic} has no field {name!r} "
+                           f"(fields: {', '.join(self.columns) or 'none'})") from None
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """Field names in the order first seen."""
+        return tuple(self.columns)
+
+
+@dataclass
+class EpsLog:
+    """An eps-rt log as read: metadata, attachments, topics column-wise, and what was lost.
+
+    Attributes
+    ----------
+    path : Path
+    metadata : dict of str -> dict of str -> str
+        Every metadata record by name (``eps_rt`` among them).
+    attachments : dict of str -> bytes
+        Attachment data by name (``controller.json``, ``eps.dbc``).
+    tables : dict of str -> Table
+        The topics that were asked for and are present.
+    message_counts : dict of str -> int
+        Messages per topic in the part of the file that was read.
+    recovery : Recovery
+    library : str
+        The MCAP header's ``library`` (who wrote the file).
+    """
+
+    path: Path
+    metadata: dict[str, dict[str, str]]
+    attachments: dict[str, bytes]
+    tables: dict[str, Table]
+    message_counts: dict[str, int]
+    recovery: Recovery
+    library: str = ""
+    schemas: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def info(self) -> dict[str, str]:
+        """The ``eps_rt`` metadata record (empty if the log has none)."""
+        return self.metadata.get(METADATA_NAME, {})
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The service config stored in the metadata (``{}`` if absent)."""
+        text = self.info.get("config")
+        if not text:
+            return {}
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError as error:
+            raise LogError(f"{self.path}: metadata 'config' is not JSON ({error})") from error
+        return value if isinstance(value, dict) else {}
+
+    def has(self, topic: str) -> bool:
+        """True if ``topic`` was read and holds at least one message."""
+        return topic in self.tables and len(self.tables[topic]) > 0
+
+    def table(self, topic: str) -> Table:
+        """The messages of ``topic``; LogError naming the file if it has none."""
+        table = self.tables.get(topic)
+        if table is None or len(table) == 0:
+            present = ", ".join(t for t, n in self.message_counts.items() if n) or "none"
+            raise LogError(f"{self.path}: no {topic} messages in the log (topics: {present})")
+        return table
+
+
+# ---------------------------------------------------------------------------- decoding
+
+
+def _column(values: list[Any]) -> np.ndarray:
+    """One JSON field of many messages as an array (numbers: float/int, null: NaN)."""
+    try:
+        array = np.asarray(values)
+    except (ValueError, TypeError):
+        array = None
+    if array is not None and array.ndim == 1 and array.dtype.kind in "biufU":
+        return array
+    if all(v is None or (isinstance(v, int | float) and not isinstance(v, bool)) for v in values):
+        return np.array([np.nan if v is None else v for v in values], dtype=float)
+    out = np.empty(len(values), dtype=object)
+    for i, v in enumerate(values):
+        out[i] = v
+    return out
+
+
+class _TableBuilder:
+    """Collects decoded rows of one topic and turns them into columns block by block."""
+
+    def __init__(self, topic: str) -> None:
+        self.topic = topic
+        self.rows: list[dict[str, Any]] = []
+        self.times: list[int] = []
+        self.blocks: list[tuple[int, dict[str, np.ndarray]]] = []
+        self.time_blocks: list[np.ndarray] = []
+        self.order: dict[str, None] = {}
+
+    def add(self, times_ns: list[int], rows: list[dict[str, Any]]) -> None:
+        self.rows.extend(rows)
+        self.times.extend(times_ns)
+        if len(self.rows) >= _BLOCK_ROWS:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self.rows:
+            return
+        rows = self.rows
+        keys = dict.fromkeys(rows[0])
+        if any(len(r) != len(keys) for r in rows):
+            for r in rows:
+                keys.update(dict.fromkeys(r))
+        self.order.update(keys)
+        self.blocks.append((len(rows), {k: _column([r.get(k) for r in rows]) for k in keys}))
+        self.time_blocks.append(np.asarray(self.times, dtype=np.int64))
+        self.rows, self.times = [], []
+
+    def build(self) -> Table:
+        self._flush()
+        columns: dict[str, np.ndarray] = {}
+        for key in self.order:
+            parts = [b.get(key) for _, b in self.blocks]
+            kinds = {p.dtype.kind for p in parts if p is not None}
+            numeric = kinds <= set("biuf")
+            filled = [p if p is not None else
+                      (np.full(n, np.nan) if numeric else np.full(n, None, dtype=object))
+                      for (n, _), p in zip(self.blocks, parts, strict=True)]
+            columns[key] = np.concatenate(filled) if len(filled) > 1 else filled[0]
+        times = (np.concatenate(self.time_blocks) if self.time_blocks
+                 else np.zeros(0, dtype=np.int64))
+        return Table(self.topic, times, columns)
+
+
+def _decompress(path: Path, offset: int, chunk: Any) -> bytes:
+    """Uncompressed records of a chunk, CRC-checked; LogError naming the offset if corrupt."""
+    try:
+        if chunk.compression == "zstd":
+            import zstandard
+            data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+        elif chunk.compression == "lz4":
+            import lz4.frame
+            data = lz4.frame.decompress(chunk.data)
+        elif chunk.compression == "":
+            data = chunk.data
+        else:
+            raise LogError(f"{path}: chunk at byte {offset} uses unsupported compression "
+                           f"{chunk.compression!r}")
+    except LogError:
+        raise
+    except Exception as error:  # zstd/lz4 raise their own error types on corrupt data
+        raise LogError(f"{path}: corrupt chunk at byte {offset} ({error})") from error
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise LogError(f"{path}: corrupt chunk at byte {offset} (CRC mismatch)")
+    return data
+
+
+def _read_body(opcode: int, body: bytes) -> Any:
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Attachment, Channel, Chunk, Metadata, Schema
+
+    kind = {_OP_SCHEMA: Schema, _OP_CHANNEL: Channel, _OP_CHUNK: Chunk,
+            _OP_ATTACHMENT: Attachment, _OP_METADATA: Metadata}[opcode]
+    return kind.read(ReadDataStream(io.BytesIO(body)))
+
+
+class _Reader:
+    """Shared state of one read: channels, wanted channel ids, per-message callback."""
+
+    def __init__(self, path: Path, topics: set[str] | None,
+                 on_batch: Callable[[str, list[int], list[bytes]], None]) -> None:
+        self.path = path
+        self.topics = topics
+        self.on_batch = on_batch
+        self.channel_topic: dict[int, str] = {}
+        self.channel_schema: dict[int, int] = {}
+        self.schema_names: dict[int, str] = {}
+        self.wanted: dict[int, str] = {}
+        self.foreign: dict[str, str] = {}
+        self.counts: dict[str, int] = {}
+        self.chunks = 0
+        self.messages = 0
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+
+    def channel(self, channel: Any) -> None:
+        self.channel_topic[channel.id] = channel.topic
+        self.channel_schema[channel.id] = channel.schema_id
+        self.counts.setdefault(channel.topic, 0)
+        if channel.message_encoding != "json":
+            self.foreign[channel.topic] = channel.message_encoding
+        elif self.topics is None or channel.topic in self.topics:
+            self.wanted[channel.id] = channel.topic
+
+    def message(self, data: bytes, start: int, end: int) -> None:
+        """A message outside any chunk (unchunked files)."""
+        channel_id, _seq, log_time, _pub = _MESSAGE_HEAD.unpack_from(data, start)
+        topic = self.channel_topic.get(channel_id)
+        if topic is None:
+            raise LogError(f"{self.path}: message on unknown channel {channel_id}")
+        self.counts[topic] += 1
+        self.messages += 1
+        self._span(log_time, log_time)
+        if channel_id in self.wanted:
+            self.on_batch(topic, [log_time], [bytes(data[start + _MESSAGE_HEAD.size:end])])
+
+    def _span(self, first_ns: int, last_ns: int) -> None:
+        if self.first_ns is None or first_ns < self.first_ns:
+            self.first_ns = first_ns
+        if self.last_ns is None or last_ns > self.last_ns:
+            self.last_ns = last_ns
+
+    def chunk(self, offset: int, chunk: Any) -> None:
+        """Split a chunk; hand the wanted messages to ``on_batch`` topic by topic."""
+        data = _decompress(self.path, offset, chunk)
+        pos, size = 0, len(data)
+        head, message_head = _RECORD_HEAD.unpack_from, _MESSAGE_HEAD.unpack_from
+        wanted, counts = self.wanted, self.counts
+        batches: dict[int, tuple[list[int], list[bytes]]] = {}
+        n = 0
+        while pos < size:
+            if pos + 9 > size:
+                raise LogError(f"{self.path}: corrupt chunk at byte {offset} (record header)")
+            opcode, length = head(data, pos)
+            start = pos + 9
+            pos = start + length
+            if pos > size:
+                raise LogError(f"{self.path}: corrupt chunk at byte {offset} (record length)")
+            if opcode == _OP_MESSAGE:
+                channel_id, _seq, log_time, _pub = message_head(data, start)
+                n += 1
+                if channel_id in wanted:
+                    batch = batches.get(channel_id)
+                    if batch is None:
+                        batch = batches[channel_id] = ([], [])
+                    batch[0].append(log_time)
+                    batch[1].append(data[start + 22:pos])
+                elif channel_id not in self.channel_topic:
+                    raise LogError(f"{self.path}: message on unknown channel {channel_id}")
+                else:
+                    counts[self.channel_topic[channel_id]] += 1
+            elif opcode == _OP_CHANNEL:
+                self.channel(_read_body(opcode, data[start:pos]))
+                wanted = self.wanted
+            elif opcode == _OP_SCHEMA:
+                schema = _read_body(opcode, data[start:pos])
+                self.schema_names[schema.id] = schema.name
+        for channel_id, (times, payloads) in batches.items():
+            topic = wanted[channel_id]
+            counts[topic] += len(times)
+            self.on_batch(topic, times, payloads)
+        self.messages += n
+        if n:
+            self._span(chunk.message_start_time, chunk.message_end_time)
+        self.chunks += 1
+
+
+def _scan(path: Path, topics: set[str] | None,
+          on_batch: Callable[[str, list[int], list[bytes]], None]
+          ) -> tuple[_Reader, Recovery, dict[str, dict[str, str]], dict[str, bytes], str]:
+    """Read ``path``; return reader state, recovery, metadata, attachments, header library."""
+    from mcap.exceptions import McapError
+    from mcap.reader import SeekingReader
+
+    try:
+        stream = open(path, "rb")
+    except OSError as error:
+        raise LogError(f"cannot open log {path}: {error.strerror}") from error
+    with stream:
+        file_bytes = stream.seek(0, io.SEEK_END)
+        stream.seek(0)
+        head = stream.read(16)
+        if not head.startswith(MCAP_MAGIC):
+            what = next((name for magic, name in _KNOWN_MAGIC.items() if head.startswith(magic)),
+                        None)
+            if what is None:
+                what = "empty" if not head else f"it starts with {head[:8].hex(' ')}"
+            raise LogError(f"{path} is not an MCAP file ({what})")
+        reader = _Reader(path, topics, on_batch)
+        metadata: dict[str, dict[str, str]] = {}
+        attachments: dict[str, bytes] = {}
+        library = ""
+        summary = None
+        try:
+            seeking = SeekingReader(stream)
+            summary = seeking.get_summary()
+            library = seeking.get_header().library
+        except (McapError, struct.error, ValueError, OSError):
+            summary = None
+        if summary is not None and summary.chunk_indexes:
+            try:
+                metadata = {m.name: dict(m.metadata) for m in seeking.iter_metadata()}
+                attachments = {a.name: bytes(a.data) for a in seeking.iter_attachments()}
+            except (McapError, struct.error, ValueError) as error:
+                raise LogError(f"{path}: corrupt metadata or attachment ({error})") from error
+            for schema in summary.schemas.values():
+                reader.schema_names[schema.id] = schema.name
+            for channel in summary.channels.values():
+                reader.channel(channel)
+            indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+            for index in indexes:
+                if topics is not None and not (set(index.message_index_offsets)
+                                               & set(reader.wanted)):
+                    # Skipped chunk: still count its messages, from the index.
+                    continue
+                stream.seek(index.chunk_start_offset)
+                raw = stream.read(index.chunk_length)
+                if len(raw) != index.chunk_length or raw[0] != _OP_CHUNK:
+                    raise LogError(f"{path}: chunk index points at byte "
+                                   f"{index.chunk_start_offset}, which is no chunk")
+                reader.chunk(index.chunk_start_offset, _read_body(_OP_CHUNK, raw[9:]))
+            stats = summary.statistics
+            if stats is not None:
+                for cid, n in stats.channel_message_counts.items():
+                    if cid in reader.channel_topic:
+                        reader.counts[reader.channel_topic[cid]] = n
+            recovery = Recovery(True, file_bytes, file_bytes, reader.chunks,
+                                stats.message_count if stats else reader.messages,
+                                stats.message_start_time if stats else reader.first_ns,
+                                stats.message_end_time if stats else reader.last_ns)
+            return reader, recovery, metadata, attachments, library
+        recovered, complete, library = _walk(path, stream, file_bytes, reader, metadata,
+                                             attachments)
+    recovery = Recovery(complete, file_bytes, recovered, reader.chunks, reader.messages,
+                        reader.first_ns, reader.last_ns)
+    return reader, recovery, metadata, attachments, library
+
+
+def _walk(path: Path, stream: Any, file_bytes: int, reader: _Reader,
+          metadata: dict[str, dict[str, str]], attachments: dict[str, bytes]
+          ) -> tuple[int, bool, str]:
+    """Sequential read from the start up to the last complete record (no footer needed)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Header
+
+    pos = len(MCAP_MAGIC)
+    library = ""
+    while True:
+        stream.seek(pos)
+        head = stream.read(9)
+        if len(head) < 9:
+            return pos, False, library
+        opcode, length = _RECORD_HEAD.unpack(head)
+        end = pos + 9 + length
+        if end > file_bytes:
+            return pos, False, library
+        if opcode == _OP_FOOTER:
+            return file_bytes, True, library
+        if opcode in (_OP_CHUNK, _OP_CHANNEL, _OP_SCHEMA, _OP_ATTACHMENT, _OP_METADATA, 0x01):
+            body = stream.read(length)
+            try:
+                if opcode == 0x01:
+                    library = Header.read(ReadDataStream(io.BytesIO(body))).library
+                    record = None
+                else:
+                    record = _read_body(opcode, body)
+            except Exception as error:  # malformed record body
+                raise LogError(f"{path}: corrupt record (opcode 0x{opcode:02x}) at byte {pos} "
+                               f"({error})") from error
+            if opcode == _OP_CHUNK:
+                reader.chunk(pos, record)
+            elif opcode == _OP_CHANNEL:
+                reader.channel(record)
+            elif opcode == _OP_SCHEMA:
+                reader.schema_names[record.id] = record.name
+            elif opcode == _OP_METADATA:
+                metadata[record.name] = dict(record.metadata)
+            elif opcode == _OP_ATTACHMENT:
+                attachments[record.name] = bytes(record.data)
+        elif opcode == _OP_MESSAGE:
+            reader.message(stream.read(length), 0, length)
+        pos = end
+
+
+def read_log(path: str | Path, topics: Iterable[str] | None = None, *,
+             require_eps_rt: bool = True) -> EpsLog:
+    """Read an eps-rt MCAP log, complete or truncated.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.mcap`` file.
+    topics : iterable of str, optional
+        Topics to decode into tables (default: all). Others are counted, not decoded.
+    require_eps_rt : bool
+        Refuse a log without the ``eps_rt`` metadata record (a foreign MCAP).
+
+    Returns
+    -------
+    EpsLog
+
+    Raises
+    ------
+    LogError
+        Not MCAP, corrupt, not an eps-rt log, or a message that is not a JSON object.
+    """
+    path = Path(path)
+    wanted = None if topics is None else set(topics)
+    builders: dict[str, _TableBuilder] = {}
+
+    def on_batch(topic: str, times: list[int], payloads: list[bytes]) -> None:
+        builder = builders.get(topic)
+        if builder is None:
+            builder = builders[topic] = _TableBuilder(topic)
+        builder.add(times, _decode_batch(path, topic, payloads))
+
+    reader, recovery, metadata, attachments, library = _scan(path, wanted, on_batch)
+    if require_eps_rt and METADATA_NAME not in metadata:
+        who = f" (written by {library!r})" if library else ""
+        raise LogError(f"{path} is an MCAP file but not an eps-rt log: no {METADATA_NAME!r} "
+                       f"metadata record{who}")
+    if reader.foreign:
+        topic, encoding = next(iter(reader.foreign.items()))
+        raise LogError(f"{path}: topic {topic} is encoded as {encoding!r}; eps-rt logs use json")
+    schemas = {t: reader.schema_names.get(reader.channel_schema.get(cid, 0), "")
+               for cid, t in reader.channel_topic.items()}
+    return EpsLog(path, metadata, attachments, {t: b.build() for t, b in builders.items()},
+                  dict(reader.counts), recovery, library, schemas)
+
+
+def _decode_batch(path: Path, topic: str, payloads: list[bytes]) -> list[dict[str, Any]]:
+    """JSON objects of many messages, parsed as one JSON array (one C call, not n)."""
+    try:
+        rows = json.loads(b"[" + b",".join(payloads) + b"]")
+    except ValueError:
+        rows = None
+    if rows is None or len(rows) != len(payloads):
+        for i, data in enumerate(payloads):
+            try:
+                json.loads(data)
+            except ValueError as error:
+                raise LogError(f"{path}: {topic} message {i} of a chunk is not JSON "
+                               f"({error})") from error
+        raise LogError(f"{path}: {topic} messages of a chunk are not one JSON object each")
+    for row in rows:
+        if not isinstance(row, dict):
+            raise LogError(f"{path}: a {topic} message is not a JSON object")
+    return rows
+
+
+def iter_messages(path: str | Path, topics: Iterable[str] | None = None
+                  ) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    """``(topic, log_time_ns, record)`` in file order, for streaming use (to-bus, CSV).
+
+    Decoded chunk by chunk while the file is read; use :func:`read_log` for column-wise
+    access and the metadata.
+    """
+    path = Path(path)
+    out: list[tuple[str, int, dict[str, Any]]] = []
+
+    def on_batch(topic: str, times: list[int], payloads: list[bytes]) -> None:
+        out.extend(zip([topic] * len(times), times, _decode_batch(path, topic, payloads),
+                       strict=True))
+
+    _scan(path, None if topics is None else set(topics), on_batch)
+    yield from out
