@@ -1,0 +1,239 @@
+#!/usr/bin/env python3
+"""Run the tests marked ``socketcan`` on a real vcan0 inside a qemu VM.
+
+The host kernel of the development machine has no CAN. This runner boots the installed Debian
+kernel under qemu (TCG), with the host's root file system mounted read-only over virtio-9p, so
+the guest sees this very checkout and its virtual environment. The guest's init
+(``guest_init.sh``) loads ``vcan``, brings ``vcan0`` up, runs ``python -m pytest -m socketcan``
+against the checkout and prints the output between ``=== EPS-VM-BEGIN ===`` and
+``=== EPS-VM-END rc=N ===`` on the serial console, then powers off.
+
+Usage::
+
+    python deploy/vm/run_socketcan_tests.py                 # all socketcan tests
+    python deploy/vm/run_socketcan_tests.py -- -k candump   # extra pytest arguments
+
+Exit status: the in-VM pytest's exit status; 3 when the VM could not run (missing qemu or
+kernel, boot failure, timeout); the reason is printed on stderr. Needs, on Debian:
+``apt-get install qemu-system-x86 linux-image-amd64 initramfs-tools can-utils``.
+
+On a bench PC with a real vcan0 none of this is needed: ``pytest -m socketcan``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import os
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent.parent
+GUEST_INIT = HERE / "guest_init.sh"
+INITRD_MODULES = ("9p", "9pnet", "9pnet_virtio", "virtio_pci", "netfs")
+BEGIN_MARKER = "=== EPS-VM-BEGIN ==="
+END_PATTERN = re.compile(r"=== EPS-VM-END rc=(\d+)")
+EXIT_VM_FAILED = 3
+
+
+class VmError(RuntimeError):
+    """The VM could not be prepared or booted; the message names the missing piece."""
+
+
+def cache_dir() -> Path:
+    """Where initrds and job files live (``$EPS_RT_VM_CACHE``, else ``~/.cache/eps-rt/vm``).
+
+    It must not be under /tmp: the guest mounts a tmpfs over /tmp and would not see it.
+    """
+    env = os.environ.get("EPS_RT_VM_CACHE")
+    base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    path = base if env else base / "eps-rt" / "vm"
+    if str(path.resolve()).startswith("/tmp"):
+        raise VmError(f"VM cache {path} is under /tmp, which the guest cannot see")
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def find_kernel() -> tuple[Path, str]:
+    """Newest ``/boot/vmlinuz-*`` with its modules installed; returns (path, version)."""
+    candidates = sorted(Path("/boot").glob("vmlinuz-*"), key=lambda p: p.stat().st_mtime)
+    for kernel in reversed(candidates):
+        version = kernel.name.removeprefix("vmlinuz-")
+        if (Path("/lib/modules") / version / "modules.dep").exists():
+            return kernel, version
+    raise VmError("no /boot/vmlinuz-* with modules in /lib/modules: "
+                  "apt-get install linux-image-amd64")
+
+
+def build_initrd(version: str) -> Path:
+    """An initrd that mounts the host root over virtio-9p (cached per kernel version).
+
+    Built with ``mkinitramfs -d CONFDIR`` from a copy of /etc/initramfs-tools with
+    ``MODULES=list`` and the 9p modules listed, so it stays small and fast to unpack.
+    """
+    digest = hashlib.sha256(" ".join(INITRD_MODULES).encode()).hexdigest()[:8]
+    initrd = cache_dir() / f"initrd-{version}-9p-{digest}.img"
+    if initrd.exists() and initrd.stat().st_size > 0:
+        return initrd
+    if shutil.which("mkinitramfs") is None:
+        raise VmError("mkinitramfs not found: apt-get install initramfs-tools")
+    with tempfile.TemporaryDirectory() as tmp:
+        conf = Path(tmp) / "initramfs-tools"
+        shutil.copytree("/etc/initramfs-tools", conf, symlinks=True)
+        text = (conf / "initramfs.conf").read_text()
+        text = re.sub(r"(?m)^MODULES=.*$", "MODULES=list", text)
+        (conf / "initramfs.conf").write_text(text)
+        with open(conf / "modules", "a") as modules:
+            modules.write("\n" + "\n".join(INITRD_MODULES) + "\n")
+        partial = initrd.with_suffix(".partial")
+        out = subprocess.run(["mkinitramfs", "-d", str(conf), "-o", str(partial), version],
+                             capture_output=True, text=True)
+        if out.returncode != 0:
+            raise VmError(f"mkinitramfs failed: {out.stderr.strip()[-500:]}")
+        partial.rename(initrd)
+    return initrd
+
+
+def socketcan_test_files(repo: Path) -> list[str]:
+    """Test files that mark tests ``socketcan`` (collecting only these keeps the slow,
+    emulated guest from importing the whole suite, and from failing on an unrelated file)."""
+    return sorted(str(path.relative_to(repo)) for path in (repo / "tests").glob("test_*.py")
+                  if "mark.socketcan" in path.read_text(errors="replace"))
+
+
+def guest_python(repo: Path) -> str:
+    """The interpreter the guest runs: this one if it is a virtual environment's, else the
+    checkout's ``.venv`` (the README's set-up), else this one."""
+    if sys.prefix != sys.base_prefix:
+        return sys.executable
+    venv_python = repo / ".venv" / "bin" / "python"
+    return str(venv_python) if venv_python.exists() else sys.executable
+
+
+def write_job(pytest_args: list[str], repo: Path) -> Path:
+    """The shell script the guest runs (the guest reads it from the host over 9p)."""
+    files = [] if any(not a.startswith("-") for a in pytest_args) else socketcan_test_files(repo)
+    command = [guest_python(repo), "-m", "pytest", "-p", "no:cacheprovider", "-m", "socketcan",
+               "-o", "addopts=--strict-markers", "-rA", "-q", "--color=no", *files,
+               *pytest_args]
+    lines = ["#!/bin/sh", f"cd {shlex.quote(str(repo))} || exit 96",
+             shlex.join(command)]
+    fd, name = tempfile.mkstemp(prefix="job-", suffix=".sh", dir=cache_dir())
+    with os.fdopen(fd, "w") as job:
+        job.write("\n".join(lines) + "\n")
+    os.chmod(name, 0o644)
+    return Path(name)
+
+
+def qemu_command(kernel: Path, initrd: Path, job: Path, guest_timeout_s: float,
+                 memory_mb: int = 2048, cpus: int = 2) -> list[str]:
+    """The qemu invocation of DESIGN.md's recipe (TCG: KVM hangs on this host)."""
+    qemu = shutil.which("qemu-system-x86_64")
+    if qemu is None:
+        raise VmError("qemu-system-x86_64 not found: apt-get install qemu-system-x86")
+    append = " ".join([
+        "root=hostroot", "rootfstype=9p",
+        "rootflags=trans=virtio,version=9p2000.L,msize=262144,cache=loose", "ro",
+        f"init={GUEST_INIT}", "console=ttyS0", "quiet", "loglevel=3", "panic=-1",
+        f"eps_job={job}", f"eps_timeout_s={int(guest_timeout_s)}",
+    ])
+    return [qemu, "-accel", "tcg,thread=multi", "-cpu", "max", "-smp", str(cpus),
+            "-m", str(memory_mb), "-nographic", "-no-reboot", "-net", "none",
+            "-fsdev", "local,id=r,path=/,security_model=none,readonly=on,multidevs=remap",
+            "-device", "virtio-9p-pci,fsdev=r,mount_tag=hostroot",
+            "-kernel", str(kernel), "-initrd", str(initrd), "-append", append]
+
+
+def run_vm(pytest_args: list[str], timeout_s: float, console_log: Path | None = None,
+           repo: Path = REPO) -> tuple[int, str]:
+    """Boot the VM, run the socketcan tests, return (in-VM pytest status, output between markers).
+
+    Raises
+    ------
+    VmError
+        When qemu, the kernel or the initrd is missing, the VM dies before the end marker, or
+        the host-side timeout (``timeout_s``, seconds) expires.
+    """
+    kernel, version = find_kernel()
+    initrd = build_initrd(version)
+    job = write_job(pytest_args, repo)
+    command = qemu_command(kernel, initrd, job, guest_timeout_s=max(timeout_s - 20, 30))
+    lines: list[str] = []
+    try:
+        proc = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + timeout_s
+        assert proc.stdout is not None
+        os.set_blocking(proc.stdout.fileno(), False)
+        buffer = b""
+        log = open(console_log, "wb") if console_log else None
+        try:
+            while True:
+                chunk = proc.stdout.read()
+                if chunk:
+                    buffer += chunk
+                    if log:
+                        log.write(chunk)
+                        log.flush()
+                elif proc.poll() is not None:
+                    break
+                else:
+                    time.sleep(0.05)
+                if time.monotonic() > deadline:
+                    proc.kill()
+                    proc.wait()
+                    raise VmError(f"VM did not finish within {timeout_s:.0f} s "
+                                  f"(last console: {_tail(buffer)!r})")
+        finally:
+            if log:
+                log.close()
+        text = buffer.decode("utf-8", "replace").replace("\r\n", "\n")
+    finally:
+        job.unlink(missing_ok=True)
+    inside = False
+    for line in text.splitlines():
+        if BEGIN_MARKER in line:
+            inside = True
+            continue
+        match = END_PATTERN.search(line)
+        if match and inside:
+            return int(match.group(1)), "\n".join(lines)
+        if inside:
+            lines.append(line)
+    raise VmError(f"VM exited (qemu status {proc.returncode}) without the end marker "
+                  f"(last console: {_tail(buffer)!r})")
+
+
+def _tail(buffer: bytes, n_chars: int = 600) -> str:
+    return buffer[-n_chars:].decode("utf-8", "replace")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--timeout", type=float, default=300.0,
+                        help="host-side limit for the whole VM run, seconds (default 300)")
+    parser.add_argument("--console-log", type=Path, default=None,
+                        help="also write the raw serial console to this file")
+    parser.add_argument("pytest_args", nargs="*", help="extra pytest arguments (after --)")
+    args = parser.parse_args(argv)
+    started = time.monotonic()
+    try:
+        status, output = run_vm(args.pytest_args, args.timeout, args.console_log)
+    except VmError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return EXIT_VM_FAILED
+    print(output)
+    print(f"eps-vm: in-VM pytest exit status {status}, VM run {time.monotonic() - started:.0f} s",
+          file=sys.stderr)
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

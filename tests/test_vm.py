@@ -1,0 +1,58 @@
+"""Boot the qemu VM of deploy/vm/ and run the ``socketcan`` tests on its real vcan0.
+
+Skipped when qemu or a Debian kernel is missing, unless ``EPS_RT_REQUIRE_VM=1`` (set by
+.ci/run), which turns a VM that cannot run into a failure.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.vm, pytest.mark.slow]
+
+REPO = Path(__file__).resolve().parent.parent
+RUNNER = REPO / "deploy" / "vm" / "run_socketcan_tests.py"
+EXIT_VM_FAILED = 3
+
+
+def _vm_missing() -> str | None:
+    if os.environ.get("EPS_RT_IN_VM"):
+        return "already inside the VM"
+    if shutil.which("qemu-system-x86_64") is None:
+        return "qemu-system-x86_64 not installed"
+    if not list(Path("/boot").glob("vmlinuz-*")):
+        return "no Debian kernel in /boot (linux-image-amd64)"
+    if shutil.which("mkinitramfs") is None:
+        return "mkinitramfs not installed (initramfs-tools)"
+    return None
+
+
+def test_socketcan_suite_passes_inside_the_vm(tmp_path: Path) -> None:
+    reason = _vm_missing()
+    if reason and os.environ.get("EPS_RT_IN_VM"):
+        pytest.skip(reason)
+    if reason:
+        if os.environ.get("EPS_RT_REQUIRE_VM") == "1":
+            pytest.fail(f"EPS_RT_REQUIRE_VM=1 but the VM cannot run: {reason}")
+        pytest.skip(reason)
+    console = tmp_path / "console.log"
+    out = subprocess.run([sys.executable, str(RUNNER), "--timeout", "280",
+                          "--console-log", str(console)],
+                         capture_output=True, text=True, timeout=300)
+    report = f"stdout:\n{out.stdout}\nstderr:\n{out.stderr}"
+    if out.returncode == EXIT_VM_FAILED and os.environ.get("EPS_RT_REQUIRE_VM") != "1":
+        pytest.skip(f"the VM could not run here: {out.stderr.strip()[-300:]}")
+    assert out.returncode == 0, report
+    summary = re.search(r"(\d+) passed", out.stdout)
+    assert summary is not None and int(summary.group(1)) >= 1, report
+    assert not re.search(r"\d+ (failed|error)", out.stdout), report
+    # every socketcan test ran for real on vcan0, none skipped for a missing interface
+    assert "SKIPPED" not in out.stdout, report
+    assert "PASSED tests/test_socketcan.py::test_python_can_frames_reach_candump" in out.stdout
