@@ -1,14 +1,41 @@
-"""`eps-rt report` (placeholder until implemented)."""
+"""`eps-rt report`: requirement figures, timing statistics, timeline and plots of a log."""
+
+from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
-from eps_rt.errors import EpsRtError
 
+def _report(args: argparse.Namespace) -> int:
+    from eps_rt.report import print_progress, write_report
 
-def _not_yet(args: argparse.Namespace) -> int:
-    raise EpsRtError("'eps-rt report' is not implemented yet")
+    log = Path(args.log)
+    out = Path(args.out) if args.out else log.with_name(log.stem + "_report")
+    path = write_report(log, out, scenario=args.scenario, t_start_s=args.t_start,
+                        csv_dir=args.csv, progress=print_progress)
+    print(path, file=sys.stdout)
+    return 0
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("report", help="(not implemented yet)")
-    parser.set_defaults(func=_not_yet)
+    parser = subparsers.add_parser(
+        "report", help="requirement metrics, timing statistics and plots of a log",
+        description="Write a markdown report with PNG plots of an eps-rt MCAP log: the "
+                    "paper's Table 2 and the disturbance figures of every manoeuvre found in "
+                    "the log (from its manoeuvre events or metadata, or --scenario), lateness "
+                    "and compute time p50/p99/p99.9/max [us], E2E error counts, the state and "
+                    "fault timeline. A truncated log is read up to its last complete chunk "
+                    "and the report says how much was recovered.")
+    parser.add_argument("log", help="eps-rt MCAP log (.mcap)")
+    parser.add_argument("--out", metavar="DIR",
+                        help="folder for report.md and the plots (default: LOG_report/)")
+    parser.add_argument("--scenario", metavar="NAME",
+                        help="evaluate the log as this manoeuvre (e.g. step_1nm, sine_1hz, "
+                             "frequency_response) instead of detecting them")
+    parser.add_argument("--t-start", type=float, metavar="S",
+                        help="with --scenario: manoeuvre start [s since service start] "
+                             "(default: the first ACTIVE cycle)")
+    parser.add_argument("--csv", metavar="DIR",
+                        help="also export every topic as CSV into DIR")
+    parser.set_defaults(func=_report)

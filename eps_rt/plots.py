@@ -1,0 +1,131 @@
+"""PNG plots of reports and replays (matplotlib with the Agg backend, imported lazily).
+
+Each function draws one figure from plain arrays into ``path`` and returns ``path``, so the
+report and the replay comparison share one look and no caller needs a display. matplotlib is
+imported inside the functions: importing this module costs nothing, and ``eps-rt --help``
+stays fast.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+_DPI = 110
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=_DPI)
+    _pyplot().close(fig)
+    return path
+
+
+def _decimate(*arrays: np.ndarray, limit: int = 20000) -> tuple[np.ndarray, ...]:
+    """Every k-th sample so a line has at most about ``limit`` points (keeps plots small)."""
+    n = arrays[0].shape[0]
+    step = max(1, n // limit)
+    return tuple(a[::step] for a in arrays)
+
+
+def plot_lines(path: str | Path, t_s: np.ndarray, series: Sequence[tuple[str, np.ndarray]], *,
+               title: str, ylabel: str, xlabel: str = "time [s]",
+               spans: Sequence[tuple[float, float, str]] = ()) -> Path:
+    """Several series over one time axis.
+
+    Parameters
+    ----------
+    path : str or Path
+        PNG to write.
+    t_s : ndarray, shape (n,)
+        Time [s].
+    series : sequence of (label, ndarray shape (n,))
+        The lines, in drawing order.
+    title, ylabel, xlabel : str
+        Labels (with units).
+    spans : sequence of (t_from_s, t_to_s, label)
+        Shaded intervals (e.g. the manoeuvres), labelled at the top.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for k, (t0, t1, label) in enumerate(spans):
+        ax.axvspan(t0, t1, color=f"C{k % 10}", alpha=0.08)
+        ax.text(t0, 1.0, label, transform=ax.get_xaxis_transform(), fontsize=7,
+                va="bottom", rotation=20)
+    for label, values in series:
+        t, v = _decimate(np.asarray(t_s), np.asarray(values, dtype=float))
+        ax.plot(t, v, label=label, linewidth=0.9)
+    ax.set_title(title, pad=18 if spans else 6)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    if len(series) > 1:
+        ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    return _save(fig, Path(path))
+
+
+def plot_histogram(path: str | Path, values: np.ndarray, *, title: str, xlabel: str,
+                   marks: Sequence[tuple[str, float]] = ()) -> Path:
+    """Histogram with a logarithmic count axis (tails stay visible) and vertical marks.
+
+    ``marks`` are (label, value) pairs, e.g. the percentiles, drawn as dashed lines.
+    """
+    plt = _pyplot()
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if values.size:
+        ax.hist(values, bins=min(200, max(10, values.size // 20)), color="C0")
+        ax.set_yscale("log")
+    for k, (label, x) in enumerate(marks):
+        ax.axvline(x, color=f"C{k + 1}", linestyle="--", linewidth=0.9, label=label)
+    ax.set_title(title)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("cycles")
+    ax.grid(True, alpha=0.3)
+    if marks:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, Path(path))
+
+
+def plot_bode_magnitude(path: str | Path, frequency_hz: np.ndarray, ratio: np.ndarray, *,
+                        title: str, tolerance: float, target_hz: float) -> Path:
+    """Amplitude ratio measured/reference over frequency, with the ``1 +- tolerance`` band.
+
+    Parameters
+    ----------
+    frequency_hz, ratio : ndarray, shape (m,)
+        Stepped-sine frequencies [Hz] and amplitude ratios [1].
+    tolerance : float
+        Half width of the band around 1 (0.2 in Table 2).
+    target_hz : float
+        Frequency up to which the ratio must stay in the band (16 Hz), drawn as a line.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.axhspan(1.0 - tolerance, 1.0 + tolerance, color="C2", alpha=0.15,
+               label=f"1 ± {tolerance:g}")
+    ax.axvline(target_hz, color="C3", linestyle="--", linewidth=0.9,
+               label=f"required up to {target_hz:g} Hz")
+    ax.semilogx(frequency_hz, ratio, "o-", color="C0", label="measured / reference")
+    ax.set_title(title)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("amplitude ratio [1]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, Path(path))

@@ -1,0 +1,348 @@
+"""Turning an eps-rt log into requirement figures, timing statistics, a timeline and plots.
+
+:func:`analyse` computes everything from a log that :func:`eps_rt.logread.read_log` read;
+:func:`write_report` renders it as a markdown report with PNG plots (and optionally every topic
+as CSV). The requirement figures come from :func:`eps_rt.evaluation.evaluate`, the same code
+the design simulations and the HIL runner use, on the logged reference (as the service used it)
+and the logged measured torque of each manoeuvre, with time measured from the manoeuvre start.
+
+Where the manoeuvres are (in this order of precedence):
+
+1. ``scenario`` given by the caller (``eps-rt report --scenario NAME``): one manoeuvre starting
+   at ``t_start_s``, default the first ACTIVE cycle;
+2. ``/eps/event`` records whose ``kind`` starts with ``manoeuvre`` and whose ``detail`` names a
+   manoeuvre of :mod:`eps_rt.manoeuvres` (``{"kind": "manoeuvre_start", "detail": "step_1nm"}``,
+   ``{"kind": "manoeuvre_end", ...}``; ``end`` or ``stop`` in kind or detail ends it; without an
+   end it lasts the manoeuvre's ``duration_s``);
+3. the ``eps_rt`` metadata key ``manoeuvres``: a JSON list of ``{"name", "t_start_s"}``, or
+   key ``scenario`` with one name (starting at the first ACTIVE cycle).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eps_rt.errors import ConfigError, EpsRtError, LogError
+from eps_rt.logread import EpsLog, Table, read_log
+from eps_rt.mcaplog import TOPIC_CAN_RX, TOPIC_CAN_TX, TOPIC_CYCLE, TOPIC_EVENT
+
+#: Percentiles of the timing statistics.
+PERCENTILES = (50.0, 99.0, 99.9)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One manoeuvre in the log: ``name`` from ``t_start_s`` to ``t_end_s`` (cycle ``t``, s)."""
+
+    name: str
+    t_start_s: float
+    t_end_s: float
+    source: str
+
+
+@dataclass(frozen=True)
+class TimingStats:
+    """Distribution of a per-cycle time [us]: p50, p99, p99.9, max over ``n`` cycles."""
+
+    name: str
+    n: int
+    p50_us: float
+    p99_us: float
+    p999_us: float
+    max_us: float
+    mean_us: float
+
+
+@dataclass
+class ReportData:
+    """Everything the report shows, as numbers (see :func:`analyse`)."""
+
+    log: EpsLog
+    segments: list[Segment]
+    figures: list[Any] = field(default_factory=list)
+    not_evaluated: list[tuple[str, str]] = field(default_factory=list)
+    series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    frequency_response: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    timing: list[TimingStats] = field(default_factory=list)
+    e2e: dict[str, dict[str, int | None]] = field(default_factory=dict)
+    bus: dict[str, int] = field(default_factory=dict)
+    states: list[tuple[float, float, str, int]] = field(default_factory=list)
+    events: list[tuple[float, str, str]] = field(default_factory=list)
+    counters: dict[str, int] = field(default_factory=dict)
+
+
+def _first_active_t(cycles: Table) -> float:
+    t = cycles["t"]
+    if "state" in cycles:
+        active = np.flatnonzero(cycles["state"].astype(str) == "ACTIVE")
+        if active.size:
+            return float(t[active[0]])
+    return float(t[0])
+
+
+def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
+                      t_start_s: float | None = None) -> list[Segment]:
+    """The manoeuvres in the log (see the module docstring for where they come from).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown ``scenario`` name.
+    """
+    from eps_rt.manoeuvres import MANOEUVRES, get_manoeuvre
+
+    cycles = log.table(TOPIC_CYCLE)
+    t_end_log = float(cycles["t"][-1])
+    if scenario is not None:
+        m = get_manoeuvre(scenario)
+        t0 = _first_active_t(cycles) if t_start_s is None else float(t_start_s)
+        return [Segment(m.name, t0, min(t0 + m.duration_s, t_end_log), "--scenario")]
+    names = sorted(MANOEUVRES, key=len, reverse=True)
+    pattern = re.compile("|".join(re.escape(n) for n in names))
+    segments: list[Segment] = []
+    open_: dict[str, float] = {}
+    if log.has(TOPIC_EVENT):
+        events = log.table(TOPIC_EVENT)
+        for t, kind, detail in zip(events["t"].tolist(), events["kind"].tolist(),
+                                   events["detail"].tolist(), strict=True):
+            kind, detail = str(kind), str(detail)
+            if not kind.startswith("manoeuvre"):
+                continue
+            found = pattern.search(detail)
+            if found is None:
+                continue
+            name = found.group(0)
+            words = set(re.split(r"[\s_:]+", (kind + " " + detail.replace(name, "")).lower()))
+            if words & {"end", "stop", "done", "finished"}:
+                if name in open_:
+                    segments.append(Segment(name, open_.pop(name), float(t), "event"))
+            else:
+                open_[name] = float(t)
+    for name, t0 in open_.items():
+        end = min(t0 + MANOEUVRES[name].duration_s, t_end_log)
+        segments.append(Segment(name, t0, end, "event"))
+    if not segments:
+        text = log.info.get("manoeuvres")
+        if text:
+            try:
+                items = json.loads(text)
+                for item in items:
+                    m = get_manoeuvre(str(item["name"]))
+                    t0 = float(item["t_start_s"])
+                    segments.append(Segment(m.name, t0, min(t0 + m.duration_s, t_end_log),
+                                            "metadata"))
+            except (ValueError, TypeError, KeyError) as error:
+                raise LogError(f"{log.path}: metadata 'manoeuvres' is not a list of "
+                               f"{{name, t_start_s}} ({error})") from error
+        elif log.info.get("scenario") in MANOEUVRES:
+            return detect_manoeuvres(log, log.info["scenario"], t_start_s)
+    return sorted(segments, key=lambda s: s.t_start_s)
+
+
+def segment_series(cycles: Table, segment: Segment
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t_s, ref_nm, torque_nm)`` of a segment: time from its start, finite samples only.
+
+    The time since the start is rounded to whole nanoseconds (the resolution of the log's
+    clock), so that a sample logged at ``t0 + 0.1`` s is at 0.1 s of the manoeuvre and not
+    one rounding error before it (where a step would seem to happen a sample early).
+    """
+    t = cycles["t"]
+    r = np.asarray(cycles["torque_ref_nm"], dtype=float)
+    y = np.asarray(cycles["torque_nm"], dtype=float)
+    keep = (t >= segment.t_start_s) & (t <= segment.t_end_s) & np.isfinite(r) & np.isfinite(y)
+    return np.round((t[keep] - segment.t_start_s) * 1e9) / 1e9, r[keep], y[keep]
+
+
+def timing_stats(name: str, values_us: np.ndarray) -> TimingStats:
+    """p50/p99/p99.9/max/mean of the finite values [us]."""
+    v = np.asarray(values_us, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return TimingStats(name, 0, *(math.nan,) * 5)
+    p = np.percentile(v, PERCENTILES)
+    return TimingStats(name, int(v.size), float(p[0]), float(p[1]), float(p[2]),
+                       float(v.max()), float(v.mean()))
+
+
+def _e2e(log: EpsLog) -> tuple[dict[str, dict[str, int | None]], dict[str, int]]:
+    """Re-check every received frame with the codec's Parser (CRC, counter, DLC, range)."""
+    import tempfile
+
+    from eps_rt.codec import Parser, load_dbc
+
+    if not log.has(TOPIC_CAN_RX):
+        return {}, {}
+    db = None
+    if "eps.dbc" in log.attachments:
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "eps.dbc"
+            path.write_bytes(log.attachments["eps.dbc"])
+            try:
+                db = load_dbc(path)
+            except EpsRtError:
+                db = None
+    parser = Parser(db if db is not None else load_dbc())
+    rx = log.table(TOPIC_CAN_RX)
+    n = len(rx)
+    err = rx["error_frame"].tolist() if "error_frame" in rx else [False] * n
+    rtr = rx["remote_frame"].tolist() if "remote_frame" in rx else [False] * n
+    feed = parser.feed_data
+    error_frames = 0
+    for fid, ext, dlc, data, is_err, is_rtr, t_ns in zip(
+            rx["id"].tolist(), rx["extended"].tolist(), rx["dlc"].tolist(),
+            rx["data"].tolist(), err, rtr, rx.log_time_ns.tolist(), strict=True):
+        if is_err:
+            error_frames += 1
+            continue
+        feed(fid, bytes.fromhex(data), t_ns, is_extended_id=ext, is_remote_frame=is_rtr, dlc=dlc)
+    health = {name: h.as_dict() for name, h in parser.health.items() if h.frames}
+    bus = {"rx_frames": n, "error_frames": error_frames,
+           "unknown_id_frames": parser.bus_health.unknown_frames,
+           "tx_frames": log.message_counts.get(TOPIC_CAN_TX, 0)}
+    return health, bus
+
+
+def _state_timeline(cycles: Table) -> list[tuple[float, float, str, int]]:
+    """Runs of equal (state, faults): ``(t_from_s, t_to_s, state, faults)``."""
+    if "state" not in cycles:
+        return []
+    t = cycles["t"]
+    states = cycles["state"].astype(str)
+    faults = (np.asarray(cycles["faults"], dtype=float) if "faults" in cycles
+              else np.zeros(len(t)))
+    change = np.flatnonzero((states[1:] != states[:-1]) | (faults[1:] != faults[:-1])) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(t)]])
+    return [(float(t[a]), float(t[b - 1]), str(states[a]),
+             int(faults[a]) if np.isfinite(faults[a]) else 0)
+            for a, b in zip(starts, ends, strict=True)]
+
+
+def analyse(log: EpsLog, *, scenario: str | None = None,
+            t_start_s: float | None = None) -> ReportData:
+    """Compute every number of the report from a read log.
+
+    Parameters
+    ----------
+    log : EpsLog
+        From :func:`eps_rt.logread.read_log` (needs ``/eps/cycle``; ``/eps/event`` and
+        ``/can/rx`` are used when present).
+    scenario : str, optional
+        Evaluate the log as this one manoeuvre instead of detecting them.
+    t_start_s : float, optional
+        Start of ``scenario`` [s, cycle time]; default the first ACTIVE cycle.
+    """
+    from eps_rt.evaluation import EvaluationError, amplitude_ratios, evaluate
+    from eps_rt.manoeuvres import SteppedSine, get_manoeuvre
+
+    cycles = log.table(TOPIC_CYCLE)
+    data = ReportData(log, detect_manoeuvres(log, scenario, t_start_s))
+    for seg in data.segments:
+        t, r, y = segment_series(cycles, seg)
+        data.series[seg.name] = (t, r, y)
+        try:
+            data.figures.extend(evaluate(seg.name, t, r, y))
+            m = get_manoeuvre(seg.name)
+            if isinstance(m, SteppedSine) and data.frequency_response is None:
+                windows = [(f, t1, t2) for f, _, t1, t2 in m.segments() if t2 <= t[-1] + 1e-9]
+                data.frequency_response = amplitude_ratios(t, r, y, windows)
+        except EvaluationError as error:
+            data.not_evaluated.append((seg.name, str(error)))
+    for name in ("lateness_us", "compute_us"):
+        if name in cycles:
+            data.timing.append(timing_stats(name, cycles[name]))
+    data.e2e, data.bus = _e2e(log)
+    data.states = _state_timeline(cycles)
+    if log.has(TOPIC_EVENT):
+        ev = log.table(TOPIC_EVENT)
+        data.events = [(float(t), str(k), str(d)) for t, k, d in zip(
+            ev["t"].tolist(), ev["kind"].tolist(), ev["detail"].tolist(), strict=True)]
+    for name, how in (("rx_rejected", "sum"), ("overruns", "last"), ("log_drops", "last")):
+        if name in cycles and len(cycles):
+            v = np.nan_to_num(np.asarray(cycles[name], dtype=float))
+            data.counters[name] = int(v.sum() if how == "sum" else v[-1])
+    data.counters["cycles"] = len(cycles)
+    return data
+
+
+def export_csv(log: EpsLog, directory: str | Path) -> list[Path]:
+    """Every topic that was read as ``DIR/<topic with / as _>.csv`` with a ``log_time_ns``
+    column first; returns the files written."""
+    import csv
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    out = []
+    for topic, table in log.tables.items():
+        path = directory / (topic.strip("/").replace("/", "_") + ".csv")
+        columns = [table.log_time_ns.tolist()] + [
+            [repr(v) if isinstance(v, float) else v for v in table[f].tolist()]
+            for f in table.fields]
+        with open(path, "w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(["log_time_ns", *table.fields])
+            writer.writerows(zip(*columns, strict=True))
+        out.append(path)
+    return out
+
+
+def write_report(log_path: str | Path, out_dir: str | Path, *, scenario: str | None = None,
+                 t_start_s: float | None = None, csv_dir: str | Path | None = None,
+                 progress: Callable[[str], None] | None = None) -> Path:
+    """Read a log and write ``OUT/report.md`` with its PNG plots; returns the markdown path.
+
+    Parameters
+    ----------
+    log_path : str or Path
+        An eps-rt MCAP log (complete or truncated).
+    out_dir : str or Path
+        Folder for ``report.md`` and the ``*.png`` plots (created).
+    scenario, t_start_s
+        See :func:`analyse`.
+    csv_dir : str or Path, optional
+        Also export every topic as CSV there.
+    progress : callable(str), optional
+        Told about each phase (reading, analysing, plotting).
+
+    Raises
+    ------
+    LogError
+        Unreadable, foreign or corrupt log, or one without ``/eps/cycle`` messages.
+    ConfigError
+        Unknown scenario.
+    """
+    from eps_rt.reportmd import render
+
+    say = progress or (lambda _text: None)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"cannot create report folder {out}: {error.strerror}") from error
+    say(f"reading {log_path}")
+    log = read_log(log_path)
+    say(log.recovery.describe())
+    say("analysing")
+    data = analyse(log, scenario=scenario, t_start_s=t_start_s)
+    if csv_dir is not None:
+        say(f"writing CSV to {csv_dir}")
+        export_csv(log, csv_dir)
+    say("plotting")
+    path = out / "report.md"
+    path.write_text(render(data, out))
+    return path
+
+
+def print_progress(text: str) -> None:
+    """Progress line on stderr."""
+    print(f"  {text}", file=sys.stderr, flush=True)
