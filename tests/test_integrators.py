@@ -1,0 +1,126 @@
+"""Tests of the fixed-step integrators (bench_sim.integrators) and the plants' documented step."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from bench_sim import integrators
+from bench_sim.linear import four_mass_model
+from bench_sim.nonlinear import FourMassPlant, mechanical_energy_j
+from bench_sim.params import load_params, scale_friction
+from eps_rt.errors import ModelError
+
+
+@pytest.fixture(scope="module")
+def p():
+    return load_params()
+
+
+def _empty_friction(n: int):
+    return (np.zeros((n, 0)), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+
+
+def _oscillator_error(method, h: float) -> float:
+    # undamped oscillator at 50 Hz, integrated over 0.1 s
+    w = 2 * math.pi * 50.0
+    A = np.array([[0.0, 1.0], [-w * w, 0.0]])
+    G, idx, amp, k = _empty_friction(2)
+    x = np.array([1.0, 0.0])
+    n = round(0.1 / h)
+    method(x, A, np.zeros(2), G, idx, amp, k, h, n)
+    exact = scipy.linalg.expm(A * 0.1) @ np.array([1.0, 0.0])
+    return float(np.abs(x - exact).max())
+
+
+def test_rk4_is_fourth_order_and_sdirk2_second_order() -> None:
+    e1 = _oscillator_error(integrators.rk4_lin_tanh, 2e-4)
+    e2 = _oscillator_error(integrators.rk4_lin_tanh, 1e-4)
+    assert math.log2(e1 / e2) == pytest.approx(4.0, abs=0.3)
+    s1 = _oscillator_error(integrators.sdirk2_lin_tanh, 2e-4)
+    s2 = _oscillator_error(integrators.sdirk2_lin_tanh, 1e-4)
+    assert math.log2(s1 / s2) == pytest.approx(2.0, abs=0.2)
+
+
+def test_sdirk2_step_has_the_l_stable_amplification_factor() -> None:
+    # one step of x' = lam x must give R(z) = (1 + (1 - 2 g) z) / (1 - g z)^2, z = h lam
+    g = integrators.SDIRK2_GAMMA
+    G, idx, amp, k = _empty_friction(1)
+    for z in (-0.1, -2.0, -50.0, -1e6):
+        x = np.array([1.0])
+        integrators.sdirk2_lin_tanh(x, np.array([[z / 1e-4]]), np.zeros(1), G, idx, amp, k,
+                                    1e-4, 1)
+        assert x[0] == pytest.approx((1 + (1 - 2 * g) * z) / (1 - g * z) ** 2, rel=1e-9)
+    # L-stability: the factor goes to 0 for z -> -inf (stiff modes are damped, not kept)
+    assert abs((1 + (1 - 2 * g) * -1e6) / (1 + g * 1e6) ** 2) < 1e-5
+
+
+def test_rk4_conserves_energy_without_damping_to_its_theoretical_bound(p) -> None:
+    # all damping and friction off: RK4's amplification |R(i w h)|^2 = 1 - (w h)^6 / 72 + ...
+    # loses at most N (w_max h)^6 / 72 of the energy in N steps, w_max the 81 Hz mode.
+    zero_b = {f.name: 0.0 for f in dataclasses.fields(p) if f.name.startswith("b_")}
+    q = dataclasses.replace(scale_friction(p, 0.0), **zero_b)
+    plant = FourMassPlant(q, friction=False)
+    plant.x[:8] = [0.05, 2e-4, 0.1, 0.4, 1.0, 0.01, 5.0, 20.0]
+    e0 = mechanical_energy_j(q, plant.x)
+    for _ in range(2000):
+        plant.advance(1e-3, 0.0, 0.0, 0.0)
+    e1 = mechanical_energy_j(q, plant.x)
+    w_max_h = 2 * math.pi * 81.5 * plant.dt_s
+    bound = 20000 * w_max_h**6 / 72
+    assert e1 <= e0
+    assert (e0 - e1) / e0 <= bound
+    assert bound < 1e-5  # the stated tolerance: 1e-5 of the energy over 2 s at 0.1 ms
+
+
+def _run(plant, seconds: float = 0.5) -> np.ndarray:
+    out = []
+    for k in range(round(seconds * 1000)):
+        plant.advance(1e-3, 2.0 * math.sin(2 * math.pi * 3.0 * k * 1e-3), 0.0,
+                      300.0 if k > 250 else 0.0)
+        out.append(plant.torque_nm)
+    return np.array(out)
+
+
+def test_default_step_is_accurate_against_a_fine_reference(p) -> None:
+    # RK4 at the documented 0.1 ms against RK4 at 5 us, friction on, v96 = 1 mm/s
+    coarse = _run(FourMassPlant(p))
+    fine = _run(FourMassPlant(p, dt_s=5e-6))
+    assert np.abs(coarse - fine).max() < 1e-3  # Nm, a fiftieth of the 0.05 Nm settling band
+
+
+def _v96_scaled(p, factor: float):
+    return dataclasses.replace(p, v96_rac_mps=p.v96_rac_mps * factor,
+                               v96_swh_radps=p.v96_swh_radps * factor,
+                               v96_bnu_radps=p.v96_bnu_radps * factor,
+                               v96_rot_radps=p.v96_rot_radps * factor)
+
+
+def test_small_v96_needs_sdirk2_which_stays_accurate_at_0_1_ms(p) -> None:
+    q = _v96_scaled(p, 0.1)  # v96 = 0.1 mm/s
+    with pytest.raises(ModelError, match="unstable"):
+        FourMassPlant(q, integrator="rk4", dt_s=1e-4)
+    coarse = _run(FourMassPlant(q, integrator="sdirk2", dt_s=1e-4))
+    fine = _run(FourMassPlant(q, integrator="rk4", dt_s=5e-6))
+    assert np.abs(coarse - fine).max() < 5e-3  # Nm, a tenth of the 0.05 Nm settling band
+
+
+def test_stiffness_ratio_matches_the_friction_damper_estimate(p) -> None:
+    m = four_mass_model(p, driver=False, tyre=False)
+    G = m.B[:, [m.input_index("d_rac_n")]]
+    idx = np.array([m.state_names.index("rack_velocity_mps")], dtype=np.int64)
+    amp, k = np.array([p.fric_rac_n]), np.array([2.0 / p.v96_rac_mps])
+    ratio = integrators.rk4_stiffness_ratio(np.zeros_like(m.A), G, idx, amp, k, 1e-4)
+    assert ratio == pytest.approx(1e-4 * 2 * p.fric_rac_n / p.v96_rac_mps / p.m_rac_kg,
+                                  rel=1e-9)
+
+
+def test_bad_step_and_integrator_are_refused(p) -> None:
+    with pytest.raises(ModelError, match="dt_s"):
+        FourMassPlant(p, dt_s=0.0)
+    with pytest.raises(ModelError, match="integrator"):
+        FourMassPlant(p, integrator="euler")

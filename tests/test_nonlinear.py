@@ -1,0 +1,170 @@
+"""Tests of the nonlinear four-mass plant with tanh friction (bench_sim.nonlinear)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from bench_sim.nonlinear import (
+    FourMassBatch,
+    FourMassPlant,
+    ThreeMassPlant,
+    friction_force,
+    mechanical_energy_j,
+)
+from bench_sim.params import load_params, scale_friction
+
+
+@pytest.fixture(scope="module")
+def p():
+    return load_params()
+
+
+def _exact_linear_steps(model, u: np.ndarray, period_s: float, n: int) -> np.ndarray:
+    nx = model.A.shape[0]
+    aug = np.zeros((nx + 1, nx + 1))
+    aug[:nx, :nx] = model.A
+    aug[:nx, nx] = model.B @ u
+    phi = scipy.linalg.expm(aug * period_s)
+    z = np.zeros(nx + 1)
+    z[-1] = 1.0
+    for _ in range(n):
+        z = phi @ z
+    return z[:nx]
+
+
+def test_friction_off_matches_the_linear_model(p) -> None:
+    plant = FourMassPlant(p, friction=False)
+    u = np.array([0.5, 0.02, 100.0, 0.0, 0.0, 0.0, 0.0])
+    for _ in range(300):
+        plant.advance(1e-3, 0.5, 0.02, 100.0)
+    exact = _exact_linear_steps(plant.model, u, 1e-3, 300)
+    assert np.abs(plant.x - exact).max() <= 1e-7 * np.abs(exact).max()
+    torque_exact = plant.model.C[0] @ exact
+    assert plant.torque_nm == pytest.approx(torque_exact, rel=1e-7)
+
+
+def test_small_friction_changes_the_torque_by_at_most_its_l1_gain_bound(p) -> None:
+    # Friction at the motor only, tiny: the difference to the linear plant is the response to
+    # a disturbance |d_rot| <= F, so it is bounded by F times the L1 norm of the impulse
+    # response from d_rot to the torque (the exact peak-to-peak gain of the linear model).
+    q = dataclasses.replace(scale_friction(p, 0.0), fric_rot_nm=1e-4)
+    lin, nl = FourMassPlant(q, friction=False), FourMassPlant(q, friction=True)
+    worst = 0.0
+    for k in range(500):
+        u = 0.2 * math.sin(2 * math.pi * 2.0 * k * 1e-3)
+        lin.advance(1e-3, u, 0.0, 0.0)
+        nl.advance(1e-3, u, 0.0, 0.0)
+        worst = max(worst, abs(lin.torque_nm - nl.torque_nm))
+    m = lin.model
+    dt = 1e-4
+    phi = scipy.linalg.expm(m.A * dt)
+    x = m.B[:, m.input_index("d_rot_nm")].copy()
+    l1 = 0.0
+    for _ in range(50000):  # 5 s: the slowest mode has decayed by e^-12
+        l1 += abs(m.C[0] @ x) * dt
+        x = phi @ x
+    assert 0.0 < worst <= 1e-4 * l1 * 1.01  # 1 % for the rectangle rule
+
+
+def test_friction_law_is_bounded_and_smooth_through_zero() -> None:
+    amp, v96 = 200.0, 1e-3
+    v = np.linspace(-1.0, 1.0, 200001)
+    f = np.array([friction_force(amp, x, v96) for x in v[::100]])
+    assert np.abs(f).max() <= amp
+    assert friction_force(amp, 10.0, v96) == pytest.approx(-amp, rel=1e-12)
+    # 96 % of the amplitude at v96 (definition of v96)
+    assert abs(friction_force(amp, v96, v96)) / amp == pytest.approx(0.964, abs=5e-4)
+    # continuous and odd through zero, slope 2 F / v96 there
+    assert friction_force(amp, 0.0, v96) == 0.0
+    h = 1e-9
+    slope = (friction_force(amp, h, v96) - friction_force(amp, -h, v96)) / (2 * h)
+    assert slope == pytest.approx(-2 * amp / v96, rel=1e-6)
+
+
+def test_below_breakaway_the_free_system_sticks_and_above_it_accelerates(p) -> None:
+    ib, ie, ip = p.i_bsd_rad_per_m, p.i_bel, p.i_pin_rad_per_m
+    ratio = ib * ie  # rotor angle per rack metre
+    fric_at_rotor = (p.fric_rot_nm + p.fric_bnu_nm / ie + p.fric_rac_n / ratio
+                     + p.fric_swh_nm * ip / ratio)
+    mass_at_rack = (p.j_swh_kgm2 * ip**2 + p.m_rac_kg + p.j_bnu_kgm2 * ib**2
+                    + p.j_rot_kgm2 * ratio**2)
+    # below: half the breakaway torque -> creeps at well under v96
+    plant = FourMassPlant(p, driver=False, tyre=False)
+    for _ in range(500):
+        plant.advance(1e-3, 0.5 * fric_at_rotor, 0.0, 0.0)
+    assert abs(plant.x[5]) < p.v96_rac_mps
+    # above: 3x breakaway -> the rigid body accelerates against the saturated friction and
+    # the viscous dampers: v(t) = F / b (1 - exp(-t b / m)), all reflected to the rack
+    damping_at_rack = (p.b_swh_nms_per_rad * ip**2 + p.b_rac_ns_per_m
+                       + p.b_bnu_nms_per_rad * ib**2 + p.b_rot_nms_per_rad * ratio**2)
+    plant.reset()
+    torque = 3.0 * fric_at_rotor
+    v = []
+    for _ in range(1000):
+        plant.advance(1e-3, torque, 0.0, 0.0)
+        v.append(plant.x[5])
+    force = (torque - fric_at_rotor) * ratio
+    t = np.array([0.5, 1.0])
+    expected = force / damping_at_rack * (1 - np.exp(-t * damping_at_rack / mass_at_rack))
+    assert np.array(v)[[499, 999]] == pytest.approx(expected, rel=0.03)
+
+
+def test_energy_never_rises_without_input(p) -> None:
+    for friction in (False, True):
+        plant = FourMassPlant(p, friction=friction)
+        plant.x[:8] = [0.05, 2e-4, 0.1, 0.4, 1.0, 0.01, 5.0, 20.0]
+        energies = [mechanical_energy_j(p, plant.x)]
+        for _ in range(500):
+            plant.advance(1e-3, 0.0, 0.0, 0.0)
+            energies.append(mechanical_energy_j(p, plant.x))
+        e = np.array(energies)
+        assert np.all(np.diff(e) <= 1e-12 * e[0])
+        assert e[-1] < 0.5 * e[0]
+
+
+def test_true_state_and_measurements_are_consistent(p) -> None:
+    plant = FourMassPlant(p)
+    for _ in range(50):
+        plant.advance(1e-3, 1.0, 0.01, 500.0)
+    s = plant.true_state()
+    assert s["torque_nm"] == pytest.approx(
+        p.c_tse_nm_per_rad * (s["steering_angle_rad"] - p.i_pin_rad_per_m
+                              * s["rack_position_m"]), rel=1e-12)
+    assert s["rack_load_force_n"] == pytest.approx(
+        p.c_tyre_n_per_m * s["rack_position_m"] + p.b_tyre_ns_per_m * s["rack_velocity_mps"]
+        + 500.0, rel=1e-12)
+    assert s["t_s"] == pytest.approx(0.05)
+    assert plant.motor_torque_nm == pytest.approx(1.0 - math.exp(-0.05 / p.tau_motor_s),
+                                                  rel=1e-6)
+    assert abs(s["rack_friction_n"]) <= p.fric_rac_n
+    plant.reset()
+    assert plant.torque_nm == 0.0 and plant.t_s == 0.0
+
+
+def test_batch_rows_equal_single_plants(p) -> None:
+    sets = [p, scale_friction(p, 0.5), dataclasses.replace(p, c_tse_nm_per_rad=90.0)]
+    batch = FourMassBatch(sets)
+    singles = [FourMassPlant(q) for q in sets]
+    torque = np.array([1.0, 0.5, -0.3])
+    for _ in range(100):
+        batch.advance(1e-3, torque, 0.0, 0.0)
+        for plant, tq in zip(singles, torque, strict=True):
+            plant.advance(1e-3, tq, 0.0, 0.0)
+    for r, plant in enumerate(singles):
+        assert np.abs(batch.x[r] - plant.x).max() <= 1e-12 * np.abs(plant.x).max()
+        assert batch.torque_nm[r] == pytest.approx(plant.torque_nm, rel=1e-12)
+    assert batch.rotor_velocity_radps.shape == (3,)
+
+
+def test_three_mass_plant_runs_the_reduced_model(p) -> None:
+    plant = ThreeMassPlant(p, friction=False)
+    assert plant.model.A.shape == (7, 7)
+    for _ in range(200):
+        plant.advance(1e-3, 1.0, 0.0, 0.0)
+    exact = _exact_linear_steps(plant.model, np.array([1.0, 0, 0, 0, 0, 0]), 1e-3, 200)
+    assert np.abs(plant.x - exact).max() <= 1e-7 * np.abs(exact).max()
