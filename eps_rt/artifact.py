@@ -1,0 +1,412 @@
+"""Controller artifact: one discrete state-space file per controller, validated on load.
+
+Format ``eps-rt-controller/1`` (DESIGN.md)::
+
+    {"format": "eps-rt-controller/1", "name": str, "dt": float (s),
+     "inputs": ["torque_ref_nm", "torque_nm", "rotor_velocity_radps"],
+     "outputs": ["motor_torque_nm"],
+     "A": n x n, "B": n x 3, "C": 1 x n, "D": 1 x 3   (lists of rows),
+     "design": {...provenance...},
+     "friction_compensation": {"kind": ..., ...}   (optional)}
+
+``x[k+1] = A x[k] + B y[k]``, ``u[k] = C x[k] + D y[k]`` with ``y`` the inputs in the order
+above and ``u`` the motor torque in Nm. Order 0 (a static gain) is written ``A = []``,
+``B = []``, ``C = [[]]``.
+
+Validation refuses, with a one-line `ArtifactError` naming the file and the problem: invalid
+JSON, a wrong format tag, missing or unknown keys, input/output names other than the above,
+``dt`` not positive or not the loop period when one is given (relative tolerance 1e-9),
+matrices that are not numeric, not rectangular or whose shapes disagree, NaN/inf anywhere, and
+an ``A`` that is unstable beyond integrators. The eigenvalue rule, with ``z`` each eigenvalue:
+
+- ``|z| > 1 + 1e-9`` is unstable: refused (the 1e-9 absorbs the rounding of an exact integrator);
+- ``|z| >= 1 - 1e-6`` (on the unit circle, to that tolerance) is allowed only as an integrator,
+  ``|z - 1| <= 1e-6``; any other pole on the unit circle, e.g. ``z = -1`` from the Tustin map of
+  a continuous pole far beyond Nyquist, is refused as a marginal pole.
+
+A double integrator (a Jordan block at z = 1) splits numerically by about sqrt(eps) and is
+refused; the toolchain does not produce one.
+
+Floats are written with ``repr`` (shortest round-trip form), so loading a written artifact gives
+the same float64 numbers bit for bit; ``sha256`` is the hash of the file's bytes (logged with
+every session).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eps_rt.errors import ArtifactError
+from eps_rt.friction import make_compensator
+from eps_rt.resources import artifacts_dir
+
+FORMAT = "eps-rt-controller/1"
+INPUTS = ("torque_ref_nm", "torque_nm", "rotor_velocity_radps")
+OUTPUTS = ("motor_torque_nm",)
+UNSTABLE_TOLERANCE = 1e-9
+"""An eigenvalue with ``|z| > 1 + UNSTABLE_TOLERANCE`` is unstable."""
+INTEGRATOR_TOLERANCE = 1e-6
+"""Eigenvalues with ``|z| >= 1 - INTEGRATOR_TOLERANCE`` must lie within this of z = 1."""
+DT_RELATIVE_TOLERANCE = 1e-9
+_REQUIRED = ("format", "name", "dt", "inputs", "outputs", "A", "B", "C", "D", "design")
+_OPTIONAL = ("friction_compensation",)
+
+
+@dataclass(frozen=True, eq=False)
+class Artifact:
+    """A validated controller artifact.
+
+    Attributes
+    ----------
+    name : str
+        Controller name (the file's ``name``).
+    dt_s : float
+        Sample time, s.
+    A, B, C, D : ndarray of float64, shapes (n, n), (n, 3), (1, n), (1, 3)
+        Discrete state space, read-only.
+    inputs, outputs : tuple of str
+        `INPUTS` and `OUTPUTS`.
+    design : dict
+        Provenance (method, weights, gamma, orders, plant parameter hash, tool versions).
+    friction_compensation : dict or None
+        Compensator description for `eps_rt.friction.make_compensator`.
+    sha256 : str
+        Hex SHA-256 of ``raw``.
+    raw : bytes
+        The file's bytes as loaded (attached to every log).
+    source : str
+        Where it came from (path, or ``<bytes>``).
+    """
+
+    name: str
+    dt_s: float
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    design: dict[str, Any]
+    friction_compensation: dict[str, Any] | None
+    sha256: str
+    raw: bytes = field(repr=False)
+    source: str = "<bytes>"
+
+    @property
+    def order(self) -> int:
+        """Number of states n."""
+        return int(self.A.shape[0])
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON document of this artifact (see `artifact_to_dict`)."""
+        return artifact_to_dict(
+            name=self.name, dt_s=self.dt_s, A=self.A, B=self.B, C=self.C, D=self.D,
+            design=self.design, friction_compensation=self.friction_compensation,
+        )
+
+
+def resolve_artifact_path(name_or_path: str | Path) -> Path:
+    """File of a bare controller NAME (in `artifacts_dir`), or the given path.
+
+    Anything with a suffix or a path separator is a path; a bare name ``NAME`` is
+    ``controllers/artifacts/NAME.json``.
+    """
+    text = str(name_or_path)
+    if isinstance(name_or_path, Path) or "/" in text or os.sep in text or Path(text).suffix:
+        return Path(name_or_path)
+    return artifacts_dir() / f"{text}.json"
+
+
+def load_artifact(name_or_path: str | Path, *, expected_dt_s: float | None = None) -> Artifact:
+    """Load and validate a controller artifact.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A bare controller name (looked up in ``controllers/artifacts/``) or a file path.
+    expected_dt_s : float, optional
+        The loop period, s; the artifact's ``dt`` must equal it (relative tolerance 1e-9).
+
+    Returns
+    -------
+    Artifact
+
+    Raises
+    ------
+    ArtifactError
+        Missing file, or any validation failure (module docstring), in one line.
+    """
+    path = resolve_artifact_path(name_or_path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        if path.parent == artifacts_dir() and path.suffix == ".json":
+            known = sorted(p.stem for p in path.parent.glob("*.json"))
+            raise ArtifactError(
+                f"no controller artifact {path.stem!r} in {path.parent}"
+                f" (available: {', '.join(known) or 'none'})"
+            ) from None
+        raise ArtifactError(f"controller artifact {path} does not exist") from None
+    except OSError as error:
+        raise ArtifactError(f"cannot read controller artifact {path}: {error}") from error
+    return parse_artifact(raw, source=str(path), expected_dt_s=expected_dt_s)
+
+
+def parse_artifact(
+    raw: bytes, *, source: str = "<bytes>", expected_dt_s: float | None = None
+) -> Artifact:
+    """Validate artifact bytes (a file, or the attachment of a log) and return the Artifact.
+
+    Parameters
+    ----------
+    raw : bytes
+        UTF-8 JSON document.
+    source : str
+        Named in error messages.
+    expected_dt_s : float, optional
+        See `load_artifact`.
+    """
+    try:
+        doc = json.loads(raw)
+    except UnicodeDecodeError as error:
+        raise ArtifactError(f"{source}: not UTF-8 text ({error.reason})") from None
+    except json.JSONDecodeError as error:
+        raise ArtifactError(
+            f"{source}: not JSON ({error.msg} at line {error.lineno} column {error.colno})"
+        ) from None
+    if not isinstance(doc, dict):
+        raise ArtifactError(f"{source}: top level must be a JSON object")
+    if doc.get("format") != FORMAT:
+        raise ArtifactError(f"{source}: format is {doc.get('format')!r}, expected {FORMAT!r}")
+    missing = [key for key in _REQUIRED if key not in doc]
+    if missing:
+        raise ArtifactError(f"{source}: missing key(s) {', '.join(missing)}")
+    unknown = sorted(set(doc) - set(_REQUIRED) - set(_OPTIONAL))
+    if unknown:
+        raise ArtifactError(f"{source}: unknown key(s) {', '.join(unknown)}")
+    name = doc["name"]
+    if not isinstance(name, str) or not name.strip():
+        raise ArtifactError(f"{source}: name must be a non-empty string")
+    dt_s = _dt(doc["dt"], source, expected_dt_s)
+    for key, expected in (("inputs", INPUTS), ("outputs", OUTPUTS)):
+        if not isinstance(doc[key], list) or tuple(doc[key]) != expected:
+            raise ArtifactError(f"{source}: {key} are {doc[key]!r}, expected {list(expected)!r}")
+    A, B, C, D = (_matrix(doc[key], key, source) for key in ("A", "B", "C", "D"))
+    A, B, C, D = _check_shapes(A, B, C, D, source)
+    _check_stable(A, source)
+    if not isinstance(doc["design"], dict):
+        raise ArtifactError(f"{source}: design must be an object")
+    friction = doc.get("friction_compensation")
+    if friction is not None and not isinstance(friction, dict):
+        raise ArtifactError(f"{source}: friction_compensation must be an object or null")
+    try:
+        make_compensator(friction, dt_s)
+    except ArtifactError as error:
+        raise ArtifactError(f"{source}: {error}") from None
+    for matrix in (A, B, C, D):
+        matrix.flags.writeable = False
+    return Artifact(
+        name=name, dt_s=dt_s, A=A, B=B, C=C, D=D, inputs=INPUTS, outputs=OUTPUTS,
+        design=doc["design"], friction_compensation=friction,
+        sha256=hashlib.sha256(raw).hexdigest(), raw=bytes(raw), source=source,
+    )
+
+
+def _dt(value: Any, source: str, expected_dt_s: float | None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ArtifactError(f"{source}: dt must be a number in s, got {value!r}")
+    dt_s = float(value)
+    if not math.isfinite(dt_s) or dt_s <= 0.0:
+        raise ArtifactError(f"{source}: dt = {dt_s!r} s must be positive and finite")
+    if expected_dt_s is not None and not (
+        abs(dt_s - expected_dt_s) <= DT_RELATIVE_TOLERANCE * expected_dt_s
+    ):
+        raise ArtifactError(
+            f"{source}: dt = {dt_s:g} s does not match the loop period {expected_dt_s:g} s"
+            f" ({1.0 / expected_dt_s:g} Hz)"
+        )
+    return dt_s
+
+
+def _matrix(value: Any, key: str, source: str) -> np.ndarray:
+    if not isinstance(value, list):
+        raise ArtifactError(f"{source}: {key} must be a list of rows")
+    if not value:
+        return np.zeros((0, 0))
+    if not all(isinstance(row, list) for row in value):
+        raise ArtifactError(f"{source}: {key} must be a list of rows (lists of numbers)")
+    width = len(value[0])
+    for i, row in enumerate(value):
+        if len(row) != width:
+            raise ArtifactError(f"{source}: {key} row {i} has {len(row)} entries, row 0 {width}")
+        for j, number in enumerate(row):
+            if isinstance(number, bool) or not isinstance(number, (int, float)):
+                raise ArtifactError(f"{source}: {key}[{i}][{j}] = {number!r} is not a number")
+            if not math.isfinite(number):
+                raise ArtifactError(f"{source}: {key}[{i}][{j}] = {number!r} is not finite")
+    return np.array(value, dtype=np.float64).reshape(len(value), width)
+
+
+def _check_shapes(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, source: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    n = A.shape[0]
+    n_in, n_out = len(INPUTS), len(OUTPUTS)
+    if n == 0:  # static gain: B = [] and C = [[]] are the natural spellings
+        B = B.reshape(0, n_in) if B.size == 0 else B
+        C = C.reshape(n_out, 0) if C.size == 0 and C.shape[0] in (0, n_out) else C
+    expected = {"A": (n, n), "B": (n, n_in), "C": (n_out, n), "D": (n_out, n_in)}
+    for key, matrix in zip("ABCD", (A, B, C, D), strict=True):
+        if matrix.shape != expected[key]:
+            raise ArtifactError(
+                f"{source}: {key} is {matrix.shape[0]}x{matrix.shape[1]}, expected"
+                f" {expected[key][0]}x{expected[key][1]} (n = {n} states, 3 inputs, 1 output)"
+            )
+    return A, B, C, D
+
+
+def _check_stable(A: np.ndarray, source: str) -> None:
+    if A.shape[0] == 0:
+        return
+    for z in np.linalg.eigvals(A):
+        magnitude = abs(z)
+        if magnitude > 1.0 + UNSTABLE_TOLERANCE:
+            raise ArtifactError(
+                f"{source}: A has an unstable eigenvalue z = {z:.6g} (|z| = {magnitude:.9g} > 1)"
+            )
+        if magnitude >= 1.0 - INTEGRATOR_TOLERANCE and abs(z - 1.0) > INTEGRATOR_TOLERANCE:
+            raise ArtifactError(
+                f"{source}: A has a marginal eigenvalue z = {z:.6g} on the unit circle that is"
+                " not an integrator (z = 1)"
+            )
+
+
+def artifact_to_dict(
+    *,
+    name: str,
+    dt_s: float,
+    A: Any,
+    B: Any,
+    C: Any,
+    D: Any,
+    design: dict[str, Any],
+    friction_compensation: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The JSON document (plain lists and floats) of an artifact; not yet validated.
+
+    Parameters
+    ----------
+    name : str
+        Controller name.
+    dt_s : float
+        Sample time, s.
+    A, B, C, D : array_like, shapes (n, n), (n, 3), (1, n), (1, 3)
+        Discrete state space (inputs `INPUTS`, output `OUTPUTS`).
+    design : dict
+        Provenance; numpy scalars and arrays in it are converted to JSON numbers and lists.
+    friction_compensation : dict, optional
+        Compensator description; left out of the document when None.
+    """
+    doc: dict[str, Any] = {
+        "format": FORMAT,
+        "name": name,
+        "dt": float(dt_s),
+        "inputs": list(INPUTS),
+        "outputs": list(OUTPUTS),
+    }
+    for key, matrix in zip("ABCD", (A, B, C, D), strict=True):
+        array = np.asarray(matrix, dtype=np.float64)
+        doc[key] = [[float(v) for v in row] for row in np.atleast_2d(array)] if array.size else (
+            [[]] if key == "C" else []
+        )
+    doc["design"] = _plain(design)
+    if friction_compensation is not None:
+        doc["friction_compensation"] = _plain(friction_compensation)
+    return doc
+
+
+def _plain(value: Any) -> Any:
+    """numpy scalars/arrays -> Python numbers/lists, recursively (JSON-ready)."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def dumps_artifact(doc: dict[str, Any]) -> bytes:
+    """Serialise an artifact document: one matrix row per line, floats in ``repr`` form."""
+
+    def dump(value: Any, allow_nan: bool = False) -> str:
+        try:
+            return json.dumps(value, allow_nan=allow_nan, ensure_ascii=False)
+        except (TypeError, ValueError) as error:
+            name = doc.get("name")
+            raise ArtifactError(f"artifact {name!r}: cannot write JSON: {error}") from None
+
+    lines = ["{"]
+    items = list(doc.items())
+    for index, (key, value) in enumerate(items):
+        comma = "," if index < len(items) - 1 else ""
+        if key in ("A", "B", "C", "D") and value and value != [[]]:
+            # NaN/inf written as tokens here, so validation can name the entry
+            rows = ",\n".join(f"    {dump(row, allow_nan=True)}" for row in value)
+            lines.append(f'  "{key}": [\n{rows}\n  ]{comma}')
+        elif isinstance(value, dict) and value:
+            body = json.dumps(value, indent=2, allow_nan=False, ensure_ascii=False)
+            lines.append(f"  {dump(key)}: {body.replace(chr(10), chr(10) + '  ')}{comma}")
+        else:
+            lines.append(f"  {dump(key)}: {dump(value)}{comma}")
+    lines.append("}")
+    return ("\n".join(lines) + "\n").encode("utf-8")
+
+
+def write_artifact(
+    path: str | Path,
+    *,
+    name: str,
+    dt_s: float,
+    A: Any,
+    B: Any,
+    C: Any,
+    D: Any,
+    design: dict[str, Any],
+    friction_compensation: dict[str, Any] | None = None,
+) -> Path:
+    """Validate and write an artifact (atomically: temporary file, then rename).
+
+    Parameters are those of `artifact_to_dict`; ``path`` is the target file (parents are
+    created). Returns the path written.
+
+    Raises
+    ------
+    ArtifactError
+        The artifact would not load (same checks as `load_artifact`); nothing is written.
+    """
+    path = Path(path)
+    doc = artifact_to_dict(
+        name=name, dt_s=dt_s, A=A, B=B, C=C, D=D, design=design,
+        friction_compensation=friction_compensation,
+    )
+    try:
+        raw = dumps_artifact(doc)
+    except ValueError as error:  # NaN/inf in a matrix: say which
+        raise ArtifactError(f"{path}: {error}") from None
+    parse_artifact(raw, source=str(path))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp")
+    temporary.write_bytes(raw)
+    os.replace(temporary, path)
+    return path

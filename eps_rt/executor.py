@@ -1,0 +1,348 @@
+"""Controller executor: steps a discrete state-space artifact with limits and anti-windup.
+
+Per sample, with inputs ``y = (torque_ref_nm, torque_nm, rotor_velocity_radps)``:
+
+1. ``u_lti = C x + D y``; ``u = u_lti + f`` with ``f`` the friction compensator's torque, if
+   the artifact has one (`eps_rt.friction`);
+2. the command ``u_cmd`` is ``u`` clamped to ``+-torque_limit_nm`` and to
+   ``u_prev +- rate_limit_nm_per_s * dt`` (the previous command +- one step of the rate limit);
+3. ``x <- A x + B y + L (u_cmd - u)``.
+
+Anti-windup (step 3) is the observer form of a general state-space controller (Åström and
+Wittenmark, "Computer-Controlled Systems", section on integrator windup; equivalent to
+back-calculation for a PI): written as ``x <- (A - L C) x + (B - L D) y + L (u_cmd - f)``, the
+controller becomes an observer driven by the command that was really applied, so under
+saturation its state follows what the actuator does instead of integrating the unachievable
+error. While the command is not limited, ``u_cmd - u = 0`` and the controller is exactly the
+artifact's. ``L`` is the steady-state Kalman predictor gain of the pair (A, C) with process
+covariance ``I`` (in the artifact's state coordinates) and measurement covariance ``C C^T``
+(which makes L independent of the output's scaling): ``L = A P C^T (C P C^T + C C^T)^{-1}``,
+``P`` the stabilising solution of the filter Riccati equation, solved here with numpy by the
+structure-preserving doubling algorithm. It makes ``A - L C`` stable whenever every mode on
+the unit circle (the integrators) is visible in the output; otherwise the constructor refuses
+``anti_windup=True``. For a PI controller this gives L = 0.618 (A - L C = 0.382).
+
+Bumpless start (`ControllerExecutor.reset`): the state is the least-squares steady state for the
+given inputs, ``min |(I - A) x - B y|``, subject to ``C x + D y = motor_torque_nm`` exactly
+(solved in the null space of C), so the first command equals the given torque when the first
+step sees the same inputs. With ``C = 0`` (a static gain) no state can do that; then the rate
+limit bounds the step.
+
+Non-finite values: a NaN or inf input, or a non-finite compensator output or state, makes the
+step a *safe hold*: the state is not updated (it stays finite), the command moves from the
+previous one towards 0 by at most the rate limit, ``last_unlimited_nm`` is NaN and
+``nonfinite_steps`` counts it. The safety layer treats the NaN as a fault; the executor only
+guarantees that the command stays finite and within both limits, whatever the inputs.
+
+Implementation: for orders up to `PYTHON_MAX_ORDER` the products are compiled once into
+straight-line Python float code (coefficients as literals, written with ``repr`` so they are the
+artifact's float64 numbers exactly; exact zeros skipped), which at these orders is faster than
+numpy's per-call overhead (``scripts/bench_executor.py``). Python float arithmetic is IEEE 754
+double without fused multiply-add and evaluates left to right, so a replay reproduces every
+command bit for bit on any machine; above that order numpy matmul is used (deterministic on one
+machine and BLAS build).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Literal
+
+import numpy as np
+
+from eps_rt.artifact import Artifact
+from eps_rt.errors import ArtifactError, ConfigError
+from eps_rt.friction import FrictionCompensator, make_compensator
+
+PYTHON_MAX_ORDER = 16
+"""Largest order stepped with compiled Python floats under ``implementation="auto"``."""
+
+Implementation = Literal["auto", "python", "numpy"]
+
+
+def observer_gain(A: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Anti-windup gain L, shape (n,): the Kalman predictor gain of (A, C), Q = I, R = C C^T.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+    C : ndarray, shape (1, n)
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        ``L`` with ``A - L C`` Schur stable; zeros when ``C = 0`` (the state cannot wind up
+        the command then).
+
+    Raises
+    ------
+    ArtifactError
+        No stabilising L: a mode on the unit circle is not visible in the output.
+    """
+    n = A.shape[0]
+    c = np.asarray(C, dtype=np.float64).reshape(n)
+    r = float(c @ c)
+    if n == 0 or r == 0.0:
+        return np.zeros(n)
+    eye = np.eye(n)
+    # SDA for P = A P A' - A P c (c'P c + r)^-1 c'P A' + I (dual of the control DARE)
+    a_k, g_k, h_k = A.T.copy(), np.outer(c, c) / r, eye.copy()
+    for _ in range(100):
+        w = eye + g_k @ h_k
+        v1 = np.linalg.solve(w, a_k)
+        v2 = np.linalg.solve(w, g_k)
+        h_next = h_k + a_k.T @ h_k @ v1
+        g_k = g_k + a_k @ v2 @ a_k.T
+        a_k = a_k @ v1
+        done = np.linalg.norm(h_next - h_k) <= 1e-13 * np.linalg.norm(h_next)
+        h_k = h_next
+        if done or not np.all(np.isfinite(h_k)):
+            break
+    gain = A @ h_k @ c / (c @ h_k @ c + r)
+    if not np.all(np.isfinite(gain)):
+        radius = math.inf
+    else:
+        radius = float(np.max(np.abs(np.linalg.eigvals(A - np.outer(gain, c)))))
+    if not radius < 1.0:
+        raise ArtifactError(
+            "anti-windup: no stabilising observer gain (a mode on the unit circle is not"
+            " visible in the controller output); use anti_windup=False"
+        )
+    return gain
+
+
+def bumpless_state(
+    A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, y: np.ndarray, u: float
+) -> np.ndarray:
+    """State x, shape (n,), with ``C x + D y = u`` nearest to the steady state for ``y``.
+
+    Minimises ``|(I - A) x - B y|`` over the affine set ``C x = u - D y`` (exact; least
+    squares in the null space of C); with ``C = 0`` it is the least-squares steady state.
+    """
+    n = A.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    c = C.reshape(n)
+    target = u - float(D.reshape(-1) @ y)
+    m = np.eye(n) - A
+    b = B @ y
+    norm_c2 = float(c @ c)
+    if norm_c2 == 0.0:
+        return np.linalg.lstsq(m, b, rcond=None)[0]
+    particular = c * (target / norm_c2)
+    _, _, vt = np.linalg.svd(c.reshape(1, n))
+    null = vt[1:].T  # shape (n, n-1), orthonormal basis of {x : c x = 0}
+    if null.shape[1] == 0:
+        return particular
+    z = np.linalg.lstsq(m @ null, b - m @ particular, rcond=None)[0]
+    return particular + null @ z
+
+
+def _affine(coefficients: np.ndarray, names: list[str]) -> str:
+    terms = [f"{float(k)!r}*{v}" for k, v in zip(coefficients, names, strict=True) if k != 0.0]
+    return " + ".join(terms) if terms else "0.0"
+
+
+def _compile(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
+             L: np.ndarray | None) -> tuple[Callable[..., float], Callable[..., tuple]]:
+    """Straight-line float code: ``out(*x, r, t, w) -> u`` and ``update(*x, r, t, w, e) -> x``."""
+    n = A.shape[0]
+    xs = [f"x{i}" for i in range(n)]
+    names = [*xs, "r", "t", "w"]
+    args = ", ".join(names)
+    out_src = f"def out({args}):\n    return {_affine(np.concatenate([C[0], D[0]]), names)}\n"
+    rows = []
+    for i in range(n):
+        row = _affine(np.concatenate([A[i], B[i]]), names)
+        if L is not None and L[i] != 0.0:
+            row = f"{row} + {float(L[i])!r}*e"
+        rows.append(f"({row})")
+    update_src = f"def update({args}, e):\n    return ({', '.join(rows)}{',' if n else ''})\n"
+    namespace: dict[str, object] = {}
+    exec(compile(out_src + update_src, "<eps_rt.executor>", "exec"), namespace)
+    return namespace["out"], namespace["update"]  # type: ignore[return-value]
+
+
+class ControllerExecutor:
+    """Run one controller artifact sample by sample, with limits and anti-windup.
+
+    Parameters
+    ----------
+    artifact : Artifact
+        The validated controller (`eps_rt.artifact.load_artifact`).
+    torque_limit_nm : float
+        Command saturation, Nm (> 0); the command stays in ``[-limit, +limit]``.
+    rate_limit_nm_per_s : float
+        Torque-rate limit, Nm/s (> 0, ``inf`` for none); per sample ``rate * artifact.dt_s``.
+    anti_windup : bool, default True
+        Observer-form correction with the limited command (module docstring).
+    implementation : {"auto", "python", "numpy"}, default "auto"
+        Stepping code; "auto" is compiled Python floats up to `PYTHON_MAX_ORDER`, numpy above.
+
+    Raises
+    ------
+    ConfigError
+        A limit is not positive or NaN, or ``implementation`` is unknown.
+    ArtifactError
+        The friction compensation is unsupported, or anti-windup has no stabilising gain.
+    """
+
+    def __init__(
+        self,
+        artifact: Artifact,
+        *,
+        torque_limit_nm: float,
+        rate_limit_nm_per_s: float,
+        anti_windup: bool = True,
+        implementation: Implementation = "auto",
+    ) -> None:
+        if not (math.isfinite(torque_limit_nm) and torque_limit_nm > 0.0):
+            raise ConfigError(f"torque_limit_nm = {torque_limit_nm!r} must be positive, finite")
+        if not rate_limit_nm_per_s > 0.0:
+            raise ConfigError(f"rate_limit_nm_per_s = {rate_limit_nm_per_s!r} must be positive")
+        if implementation not in ("auto", "python", "numpy"):
+            raise ConfigError(f"implementation = {implementation!r}: use auto, python or numpy")
+        self.artifact = artifact
+        self.torque_limit_nm = float(torque_limit_nm)
+        self.rate_limit_nm_per_s = float(rate_limit_nm_per_s)
+        self.anti_windup = anti_windup
+        self._du_max = self.rate_limit_nm_per_s * artifact.dt_s
+        A, B, C, D = artifact.A, artifact.B, artifact.C, artifact.D
+        self.observer_gain: np.ndarray | None = observer_gain(A, C) if anti_windup else None
+        if implementation == "auto":
+            implementation = "python" if artifact.order <= PYTHON_MAX_ORDER else "numpy"
+        self.implementation: str = implementation
+        if implementation == "python":
+            self._out, self._update = _compile(A, B, C, D, self.observer_gain)
+        else:
+            self._out, self._update = self._numpy_functions()
+        self._friction: FrictionCompensator | None = make_compensator(
+            artifact.friction_compensation, artifact.dt_s
+        )
+        self._x: tuple[float, ...] = (0.0,) * artifact.order
+        self._u_prev = 0.0
+        self.last_unlimited_nm = 0.0
+        """``u`` of the last step (LTI + friction) before limits, Nm; NaN after a safe hold."""
+        self.last_lti_nm = 0.0
+        self.last_friction_nm = 0.0
+        self.nonfinite_steps = 0
+        """Steps that were safe holds because of a non-finite input, output or state."""
+
+    def _numpy_functions(self) -> tuple[Callable[..., float], Callable[..., tuple]]:
+        a = self.artifact
+        n = a.order
+        cd = np.concatenate([a.C[0], a.D[0]])
+        ab = np.hstack([a.A, a.B])
+        gain = self.observer_gain if self.observer_gain is not None else np.zeros(n)
+
+        def out(*z: float) -> float:
+            return float(cd @ np.array(z))
+
+        def update(*z: float) -> tuple[float, ...]:
+            return tuple((ab @ np.array(z[:-1]) + gain * z[-1]).tolist())
+
+        return out, update
+
+    @property
+    def dt_s(self) -> float:
+        """Sample time of the artifact, s."""
+        return self.artifact.dt_s
+
+    @property
+    def state(self) -> np.ndarray:
+        """Controller state x, shape (n,) (a copy)."""
+        return np.array(self._x, dtype=np.float64)
+
+    @property
+    def last_command_nm(self) -> float:
+        """The last command returned (within both limits), Nm."""
+        return self._u_prev
+
+    def reset(
+        self,
+        torque_ref_nm: float,
+        torque_nm: float,
+        rotor_velocity_radps: float,
+        motor_torque_nm: float = 0.0,
+    ) -> None:
+        """Bumpless (re)start: the first step with these inputs commands ``motor_torque_nm``.
+
+        Parameters
+        ----------
+        torque_ref_nm, torque_nm, rotor_velocity_radps : float
+            The inputs the first step is expected to see (Nm, Nm, rad/s).
+        motor_torque_nm : float, default 0.0
+            Torque already applied to the motor, Nm; clamped to the torque limit. A
+            non-finite value counts as 0; with a non-finite input the state is set to 0.
+        """
+        limit = self.torque_limit_nm
+        u0 = float(motor_torque_nm) if math.isfinite(motor_torque_nm) else 0.0
+        u0 = min(max(u0, -limit), limit)
+        y = np.array([torque_ref_nm, torque_nm, rotor_velocity_radps], dtype=np.float64)
+        a = self.artifact
+        x = None
+        if np.all(np.isfinite(y)):
+            try:
+                with np.errstate(all="ignore"):  # huge inputs: an overflow is caught below
+                    x = bumpless_state(a.A, a.B, a.C, a.D, y, u0)
+            except np.linalg.LinAlgError:
+                x = None
+        if x is None or not np.all(np.isfinite(x)):
+            x = np.zeros(a.order)
+        self._x = tuple(float(v) for v in x)
+        self._u_prev = u0
+        self.last_unlimited_nm = u0
+        self.last_lti_nm = u0
+        self.last_friction_nm = 0.0
+        if self._friction is not None:
+            self._friction.reset()
+
+    def step(self, torque_ref_nm: float, torque_nm: float, rotor_velocity_radps: float) -> float:
+        """One sample: the motor-torque command, Nm, within both limits.
+
+        Parameters
+        ----------
+        torque_ref_nm : float
+            Steering-torque reference, Nm.
+        torque_nm : float
+            Measured torsion-bar torque, Nm.
+        rotor_velocity_radps : float
+            Measured rotor velocity, rad/s.
+        """
+        r, t, w = torque_ref_nm, torque_nm, rotor_velocity_radps
+        prev = self._u_prev
+        du = self._du_max
+        # v - v == 0.0 is False exactly for NaN and +-inf
+        if r - r == 0.0 and t - t == 0.0 and w - w == 0.0:
+            x = self._x
+            u_lti = self._out(*x, r, t, w)
+            friction = self._friction
+            f = friction.step(r, t, w, u_lti) if friction is not None else 0.0
+            u = u_lti + f
+            if u - u == 0.0:
+                limit = self.torque_limit_nm
+                low = prev - du
+                high = prev + du
+                if low < -limit:
+                    low = -limit
+                if high > limit:
+                    high = limit
+                command = low if u < low else high if u > high else u
+                x_next = self._update(*x, r, t, w, command - u)
+                total = sum(x_next)
+                if total - total == 0.0:
+                    self._x = x_next
+                    self._u_prev = command
+                    self.last_unlimited_nm = u
+                    self.last_lti_nm = u_lti
+                    self.last_friction_nm = f
+                    return command
+        # safe hold: keep the state, ramp the command towards 0 within the rate limit
+        self.nonfinite_steps += 1
+        command = prev - du if prev > du else prev + du if prev < -du else 0.0
+        self._u_prev = command
+        self.last_unlimited_nm = math.nan
+        self.last_lti_nm = math.nan
+        self.last_friction_nm = math.nan
+        return command

@@ -1,0 +1,189 @@
+"""Controller artifact: validation messages, bit-exact round trip, name lookup."""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eps_rt.artifact import (
+    FORMAT,
+    INPUTS,
+    OUTPUTS,
+    artifact_to_dict,
+    dumps_artifact,
+    load_artifact,
+    parse_artifact,
+    resolve_artifact_path,
+    write_artifact,
+)
+from eps_rt.errors import ArtifactError
+from eps_rt.resources import artifacts_dir
+
+DT_S = 0.001
+
+
+def _pi_doc() -> dict:
+    """A discrete PI on e = r - T (Kp 2, Ki 50 /s, 1 ms) plus rotor-velocity damping 0.01."""
+    return {
+        "format": FORMAT,
+        "name": "pi",
+        "dt": DT_S,
+        "inputs": list(INPUTS),
+        "outputs": list(OUTPUTS),
+        "A": [[1.0]],
+        "B": [[0.05, -0.05, 0.0]],
+        "C": [[1.0]],
+        "D": [[2.0, -2.0, -0.01]],
+        "design": {"method": "hand-written PI for tests"},
+    }
+
+
+def _raw(doc: dict) -> bytes:
+    return json.dumps(doc).encode()
+
+
+def test_valid_document_loads_with_shapes_and_hash() -> None:
+    raw = _raw(_pi_doc())
+    artifact = parse_artifact(raw, expected_dt_s=0.001)
+    assert (artifact.name, artifact.dt_s, artifact.order) == ("pi", 0.001, 1)
+    assert artifact.A.shape == (1, 1) and artifact.B.shape == (1, 3)
+    assert artifact.C.shape == (1, 1) and artifact.D.shape == (1, 3)
+    assert artifact.D.dtype == np.float64 and artifact.D[0, 2] == -0.01
+    assert artifact.inputs == ("torque_ref_nm", "torque_nm", "rotor_velocity_radps")
+    assert artifact.outputs == ("motor_torque_nm",)
+    assert artifact.sha256 == hashlib.sha256(raw).hexdigest()
+    assert artifact.friction_compensation is None
+    with pytest.raises(ValueError, match="read-only"):
+        artifact.A[0, 0] = 2.0
+
+
+def _mutated(**changes: object) -> dict:
+    doc = copy.deepcopy(_pi_doc())
+    for key, value in changes.items():
+        if value is KeyError:
+            del doc[key]
+        else:
+            doc[key] = value
+    return doc
+
+
+@pytest.mark.parametrize(
+    ("doc", "message"),
+    [
+        (_mutated(format="eps-rt-controller/2"), "format is 'eps-rt-controller/2', expected"),
+        (_mutated(B=KeyError, design=KeyError), "missing key.*B, design"),
+        (_mutated(gain=3), "unknown key.*gain"),
+        (_mutated(name=""), "name must be a non-empty string"),
+        (_mutated(dt=0.0), "dt = 0.0 s must be positive"),
+        (_mutated(dt=-0.001), "dt = -0.001 s must be positive"),
+        (_mutated(dt="1 ms"), "dt must be a number in s"),
+        (_mutated(inputs=["torque_nm", "torque_ref_nm", "rotor_velocity_radps"]),
+         "inputs are .*expected"),
+        (_mutated(outputs=["motor_current_a"]), "outputs are .*expected"),
+        (_mutated(A=[[1.0, 0.0]]), r"A is 1x2, expected"),
+        (_mutated(B=[[0.05, -0.05]]), r"B is 1x2, expected 1x3"),
+        (_mutated(C=[[1.0, 0.0]]), r"C is 1x2, expected 1x1"),
+        (_mutated(D=[[2.0, -2.0, 0.0], [0.0, 0.0, 0.0]]), r"D is 2x3, expected 1x3"),
+        (_mutated(B=[[0.05, -0.05, 0.0], [1.0]]), "B row 1 has 1 entries, row 0 3"),
+        (_mutated(D=[[2.0, "-2", 0.0]]), r"D\[0\]\[1\] = '-2' is not a number"),
+        (_mutated(D=[[2.0, True, 0.0]]), r"D\[0\]\[1\] = True is not a number"),
+        (_mutated(D=[[2.0, math.nan, 0.0]]), r"D\[0\]\[1\] = nan is not finite"),
+        (_mutated(C=[[math.inf]]), r"C\[0\]\[0\] = inf is not finite"),
+        (_mutated(A=[[1.01]]), r"unstable eigenvalue z = 1.01"),
+        (_mutated(A=[[1.0 + 2e-9]]), "unstable eigenvalue"),
+        (_mutated(A=[[-1.0]]), "marginal eigenvalue z = -1"),
+        (_mutated(A=[[0.0, -1.0], [1.0, 0.0]], B=[[0, 0, 0], [1, 0, 0]], C=[[1.0, 0.0]]),
+         "marginal eigenvalue"),  # +-j: an undamped oscillator, not an integrator
+        (_mutated(design=["x"]), "design must be an object"),
+        (_mutated(friction_compensation="coulomb"), "friction_compensation must be an object"),
+        (_mutated(friction_compensation={"kind": "no-such-kind"}),
+         "unsupported friction_compensation kind 'no-such-kind'"),
+        ([1, 2], "top level must be a JSON object"),
+    ],
+)
+def test_invalid_documents_are_refused_in_one_line(doc: object, message: str) -> None:
+    with pytest.raises(ArtifactError, match=message) as info:
+        parse_artifact(_raw(doc), source="ctl.json")
+    text = str(info.value)
+    assert text.startswith("ctl.json: ") and "\n" not in text
+
+
+@pytest.mark.parametrize("a", [1.0, 1.0 + 5e-10, 1.0 - 5e-7, 0.999, -0.99, 0.0])
+def test_integrators_and_stable_poles_are_accepted(a: float) -> None:
+    assert parse_artifact(_raw(_mutated(A=[[a]]))).A[0, 0] == a
+
+
+def test_not_json_and_loop_period_mismatch() -> None:
+    with pytest.raises(ArtifactError, match=r"x.json: not JSON \(Expecting"):
+        parse_artifact(b"{", source="x.json")
+    with pytest.raises(ArtifactError, match=r"dt = 0.001 s does not match .* 0.0005 s \(2000 Hz\)"):
+        parse_artifact(_raw(_pi_doc()), expected_dt_s=0.0005)
+
+
+def test_write_then_load_is_bit_exact(tmp_path: Path) -> None:
+    rng = np.random.default_rng(7)
+    n = 9
+    A = rng.normal(size=(n, n))
+    A *= 0.97 / max(abs(np.linalg.eigvals(A)))
+    B = rng.normal(size=(n, 3)) * np.array([1.0 / 3.0, 1e-300, 5e-324])  # subnormals too
+    C = rng.normal(size=(1, n)) * 1e12
+    D = np.array([[-0.0, np.pi, -1.0 / 7.0]])
+    path = write_artifact(tmp_path / "sub" / "hinf.json", name="hinf", dt_s=DT_S, A=A, B=B,
+                          C=C, D=D, design={"gamma": np.float64(1.15), "order": np.int64(9),
+                                            "hsv": np.array([3.0, 0.5])})
+    artifact = load_artifact(path)
+    for written, loaded in ((A, artifact.A), (B, artifact.B), (C, artifact.C), (D, artifact.D)):
+        assert np.array_equal(written.view(np.uint64), loaded.view(np.uint64))  # bit for bit
+    assert artifact.design == {"gamma": 1.15, "order": 9, "hsv": [3.0, 0.5]}
+    assert artifact.sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert artifact.raw == path.read_bytes()
+    # written again from the loaded artifact: the same bytes
+    assert dumps_artifact(artifact.to_dict()) == path.read_bytes()
+    assert not list(path.parent.glob(".*.tmp"))
+
+
+def test_write_refuses_invalid_and_writes_nothing(tmp_path: Path) -> None:
+    target = tmp_path / "bad.json"
+    with pytest.raises(ArtifactError, match=r"bad.json: A\[0\]\[0\] = nan is not finite"):
+        write_artifact(target, name="bad", dt_s=DT_S, A=[[math.nan]], B=[[0, 0, 0]], C=[[1]],
+                       D=[[0, 0, 0]], design={})
+    with pytest.raises(ArtifactError, match="unstable eigenvalue"):
+        write_artifact(target, name="bad", dt_s=DT_S, A=[[1.5]], B=[[0, 0, 0]], C=[[1]],
+                       D=[[0, 0, 0]], design={})
+    assert not target.exists()
+
+
+def test_static_gain_of_order_zero(tmp_path: Path) -> None:
+    path = write_artifact(tmp_path / "p.json", name="p", dt_s=DT_S, A=np.zeros((0, 0)),
+                          B=np.zeros((0, 3)), C=np.zeros((1, 0)), D=[[1.5, -1.5, 0.0]],
+                          design={"method": "P"})
+    artifact = load_artifact(path)
+    assert artifact.order == 0 and artifact.C.shape == (1, 0) and artifact.B.shape == (0, 3)
+
+
+def test_bare_names_are_looked_up_in_the_artifacts_dir(tmp_path: Path) -> None:
+    assert resolve_artifact_path("modified_hinf") == artifacts_dir() / "modified_hinf.json"
+    assert resolve_artifact_path("x.json") == Path("x.json")
+    assert resolve_artifact_path("dir/x") == Path("dir/x")
+    with pytest.raises(ArtifactError, match=r"no controller artifact 'no_such_ctl' in .*available"):
+        load_artifact("no_such_ctl")
+    with pytest.raises(ArtifactError, match="does not exist"):
+        load_artifact(tmp_path / "none.json")
+
+
+def test_artifact_to_dict_is_the_documented_format() -> None:
+    doc = artifact_to_dict(name="pi", dt_s=DT_S, A=[[1.0]], B=[[0.05, -0.05, 0.0]], C=[[1.0]],
+                           D=[[2.0, -2.0, -0.01]], design={"method": "hand-written PI for tests"})
+    assert doc == _pi_doc()
+
+
+@pytest.mark.parametrize("path", sorted(artifacts_dir().glob("*.json")), ids=lambda p: p.stem)
+def test_every_committed_artifact_loads(path: Path) -> None:
+    artifact = load_artifact(path.stem)
+    assert artifact.order >= 0 and artifact.dt_s > 0

@@ -1,0 +1,302 @@
+"""Controller executor: state-space stepping, limits, anti-windup, bumpless start, NaN hold."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from eps_rt import friction
+from eps_rt.artifact import Artifact, artifact_to_dict, dumps_artifact, parse_artifact
+from eps_rt.errors import ArtifactError, ConfigError
+from eps_rt.executor import ControllerExecutor, observer_gain
+
+DT_S = 0.001
+KP, KI_PER_S, KW = 2.0, 50.0, 0.01  # PI on e = r - T, plus rotor-velocity damping
+
+
+def _artifact(A, B, C, D, friction_compensation=None) -> Artifact:
+    doc = artifact_to_dict(name="test", dt_s=DT_S, A=A, B=B, C=C, D=D, design={},
+                           friction_compensation=friction_compensation)
+    return parse_artifact(dumps_artifact(doc))
+
+
+def _pi(**kwargs) -> Artifact:
+    return _artifact([[1.0]], [[DT_S * KI_PER_S, -DT_S * KI_PER_S, 0.0]], [[1.0]],
+                     [[KP, -KP, -KW]], **kwargs)
+
+
+def _random_matrices(seed: int, n: int, integrator: bool, radius: float = 0.95):
+    rng = np.random.default_rng(seed)
+    m = n - 1 if integrator and n > 1 else n
+    A = rng.normal(size=(m, m))
+    A *= radius / max(abs(np.linalg.eigvals(A)))
+    if integrator:
+        A = np.block([[np.ones((1, 1)), np.zeros((1, m))], [rng.normal(size=(m, 1)), A]])[:n, :n]
+        T = np.eye(n) + 0.3 * rng.normal(size=(n, n))  # hide it in general coordinates
+        A = T @ A @ np.linalg.inv(T)
+    B = rng.normal(size=(n, 3))
+    C = rng.normal(size=(1, n))
+    D = rng.normal(size=(1, 3))
+    return A, B, C, D
+
+
+def _reference_commands(A, B, C, D, inputs) -> list[float]:
+    """The state-space equations of DESIGN.md, in numpy, without limits."""
+    x = np.zeros(A.shape[0])
+    commands = []
+    for y in inputs:
+        commands.append(float(C[0] @ x + D[0] @ y))
+        x = A @ x + B @ y
+    return commands
+
+
+@pytest.mark.parametrize("implementation", ["python", "numpy"])
+@pytest.mark.parametrize(("n", "integrator"), [(1, False), (4, True), (10, True), (13, False)])
+def test_unlimited_commands_follow_the_state_space_equations(
+    implementation: str, n: int, integrator: bool
+) -> None:
+    A, B, C, D = _random_matrices(n, n, integrator)
+    inputs = np.random.default_rng(99).normal(size=(300, 3))
+    executor = ControllerExecutor(_artifact(A, B, C, D), torque_limit_nm=1e12,
+                                  rate_limit_nm_per_s=math.inf, implementation=implementation)
+    got = [executor.step(*y) for y in inputs]
+    expected = _reference_commands(A, B, C, D, inputs)
+    scale = max(abs(v) for v in expected)
+    assert np.max(np.abs(np.array(got) - expected)) <= 1e-12 * scale
+
+
+def test_python_stepping_is_bit_reproducible() -> None:
+    A, B, C, D = _random_matrices(3, 8, True)
+    artifact = _artifact(A, B, C, D)
+    inputs = np.random.default_rng(5).normal(scale=3.0, size=(500, 3)).tolist()
+    runs = []
+    for _ in range(2):
+        executor = ControllerExecutor(artifact, torque_limit_nm=2.0, rate_limit_nm_per_s=500.0)
+        runs.append(([executor.step(*y) for y in inputs], executor.state.tobytes()))
+    assert runs[0] == runs[1]
+
+
+@pytest.mark.parametrize("anti_windup", [False, True])
+def test_saturation_and_rate_limit_exact_steps(anti_windup: bool) -> None:
+    executor = ControllerExecutor(_pi(), torque_limit_nm=3.0, rate_limit_nm_per_s=1000.0,
+                                  anti_windup=anti_windup)
+    up = [executor.step(5.0, 0.0, 0.0) for _ in range(5)]  # 1 Nm per 1 ms sample, then 3 Nm
+    assert up == [1.0, 2.0, 3.0, 3.0, 3.0]
+    assert executor.last_unlimited_nm > 3.0
+    down = [executor.step(-5.0, 0.0, 0.0) for _ in range(20)]
+    steps = np.diff([3.0, *down])
+    assert np.all(steps >= -1.0 - 1e-15) and down[-1] == -3.0
+    if not anti_windup:  # the limiter alone: full rate down to the limit
+        assert down[:7] == [2.0, 1.0, 0.0, -1.0, -2.0, -3.0, -3.0]
+
+
+def test_bumpless_start_holds_the_torque_it_takes_over() -> None:
+    executor = ControllerExecutor(_pi(), torque_limit_nm=5.0, rate_limit_nm_per_s=100.0)
+    executor.reset(1.2, 1.2, 0.0, motor_torque_nm=2.5)  # zero error: a steady state exists
+    commands = [executor.step(1.2, 1.2, 0.0) for _ in range(100)]
+    assert commands == pytest.approx([2.5] * 100, abs=1e-12)
+
+
+@pytest.mark.parametrize(("seed", "n", "integrator"), [(1, 2, False), (2, 6, True), (3, 10, True)])
+def test_bumpless_first_command_equals_the_applied_torque(
+    seed: int, n: int, integrator: bool
+) -> None:
+    A, B, C, D = _random_matrices(seed, n, integrator)
+    executor = ControllerExecutor(_artifact(A, B, C, D), torque_limit_nm=10.0,
+                                  rate_limit_nm_per_s=1e6)
+    executor.reset(0.8, 0.3, -12.0, motor_torque_nm=-1.7)
+    x0 = executor.state
+    assert float(C[0] @ x0 + D[0] @ [0.8, 0.3, -12.0]) == pytest.approx(-1.7, abs=1e-9)
+    assert executor.step(0.8, 0.3, -12.0) == pytest.approx(-1.7, abs=1e-9)
+
+
+def test_nonfinite_input_holds_state_and_ramps_to_zero() -> None:
+    executor = ControllerExecutor(_pi(), torque_limit_nm=3.0, rate_limit_nm_per_s=1000.0)
+    executor.reset(1.0, 0.0, 0.0, motor_torque_nm=2.5)
+    state = executor.state
+    held = [executor.step(1.0, bad, 0.0) for bad in (math.nan, math.inf, -math.inf, math.nan)]
+    assert held == [1.5, 0.5, 0.0, 0.0]
+    assert np.array_equal(executor.state, state) and executor.nonfinite_steps == 4
+    assert math.isnan(executor.last_unlimited_nm)
+    # finite again: continues from the held state, from 0 Nm within the rate limit
+    assert executor.step(1.0, 0.0, 0.0) == 1.0
+
+
+@st.composite
+def _stable_artifacts(draw):
+    n = draw(st.integers(1, 8))
+    matrices = _random_matrices(draw(st.integers(0, 2**31)), n, draw(st.booleans()),
+                                radius=draw(st.floats(0.0, 0.999)))
+    scale = draw(st.sampled_from([1e-3, 1.0, 1e3]))
+    A, B, C, D = matrices
+    return _artifact(A, B * scale, C, D * scale)
+
+
+_inputs = st.one_of(
+    st.floats(-30.0, 30.0),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308]),
+)
+
+
+@settings(max_examples=120, deadline=None)
+@given(
+    artifact=_stable_artifacts(),
+    torque_limit_nm=st.floats(0.1, 10.0),
+    rate_limit_nm_per_s=st.one_of(st.floats(1.0, 1e5), st.just(math.inf)),
+    anti_windup=st.booleans(),
+    start_nm=st.one_of(st.none(), st.floats(-20.0, 20.0), st.just(math.nan)),
+    inputs=st.lists(st.tuples(_inputs, _inputs, _inputs), min_size=1, max_size=150),
+)
+def test_command_never_leaves_the_limits(
+    artifact, torque_limit_nm, rate_limit_nm_per_s, anti_windup, start_nm, inputs
+) -> None:
+    executor = ControllerExecutor(artifact, torque_limit_nm=torque_limit_nm,
+                                  rate_limit_nm_per_s=rate_limit_nm_per_s,
+                                  anti_windup=anti_windup)
+    previous = 0.0
+    if start_nm is not None:
+        executor.reset(*inputs[0], motor_torque_nm=start_nm)
+        previous = executor.last_command_nm
+    du_max = rate_limit_nm_per_s * DT_S
+    for y in inputs:
+        command = executor.step(*y)
+        assert math.isfinite(command)
+        assert abs(command) <= torque_limit_nm
+        # the rate limit, up to the rounding of prev +- du (a few ulps of 10 Nm)
+        assert abs(command - previous) <= du_max + 1e-14
+        previous = command
+        assert np.all(np.isfinite(executor.state))
+
+
+def _open_loop_saturated_state(anti_windup: bool, steps: int) -> tuple[float, float]:
+    """PI with limit 1 Nm and a constant 1 Nm error it cannot remove: final and max |x|."""
+    executor = ControllerExecutor(_pi(), torque_limit_nm=1.0, rate_limit_nm_per_s=math.inf,
+                                  anti_windup=anti_windup)
+    peak = 0.0
+    for _ in range(steps):
+        executor.step(1.0, 0.0, 0.0)
+        peak = max(peak, abs(float(executor.state[0])))
+    return float(executor.state[0]), peak
+
+
+def test_anti_windup_keeps_the_state_bounded_under_sustained_saturation() -> None:
+    # Riccati for A = C = 1, Q = R = 1: P^2 - P - 1 = 0, L = P / (P + 1) = (sqrt 5 - 1) / 2
+    gain = (math.sqrt(5.0) - 1.0) / 2.0
+    assert observer_gain(np.array([[1.0]]), np.array([[1.0]]))[0] == pytest.approx(gain)
+    # fixed point of x = x + dt ki e + L (u_sat - x - kp e) with e = 1, u_sat = 1
+    x_fixed = 1.0 - KP + DT_S * KI_PER_S / gain
+    final, peak = _open_loop_saturated_state(True, 5000)
+    assert final == pytest.approx(x_fixed, abs=1e-9) and peak <= 1.0
+    # without anti-windup the integrator ramps by dt ki e per sample: 250 after 5 s
+    final, peak = _open_loop_saturated_state(False, 5000)
+    assert final == pytest.approx(5000 * DT_S * KI_PER_S, rel=1e-9)
+
+
+def _recovery_time_s(artifact: Artifact, anti_windup: bool) -> float:
+    """Closed loop on a first-order torque plant (gain 1, 20 ms lag), limit 2 Nm: a 5 Nm
+    reference for 1 s (unreachable), then 0.5 Nm; time until |T - 0.5| <= 0.05 Nm for good."""
+    executor = ControllerExecutor(artifact, torque_limit_nm=2.0, rate_limit_nm_per_s=1000.0,
+                                  anti_windup=anti_windup)
+    lag = math.exp(-DT_S / 0.02)
+    torque_nm, last_outside = 0.0, 0.0
+    for k in range(4000):
+        t_s = k * DT_S
+        reference = 5.0 if t_s < 1.0 else 0.5
+        command = executor.step(reference, torque_nm, 0.0)
+        torque_nm = lag * torque_nm + (1.0 - lag) * command
+        if t_s >= 1.0 and abs(torque_nm - 0.5) > 0.05:
+            last_outside = t_s
+    return last_outside + DT_S - 1.0
+
+
+def _pi_with_lead_in_general_coordinates() -> Artifact:
+    """PI plus a filtered derivative (3 states with a lag), under a random similarity."""
+    a_f = math.exp(-DT_S / 0.005)
+    A = np.diag([1.0, a_f, 0.5])
+    B = np.array([[DT_S * KI_PER_S, -DT_S * KI_PER_S, 0.0],
+                  [1 - a_f, -(1 - a_f), 0.0],
+                  [0.0, 0.0, 0.1]])
+    C = np.array([[1.0, -0.2, -0.05]])
+    D = np.array([[KP + 0.2, -(KP + 0.2), 0.0]])
+    T = np.eye(3) + 0.4 * np.random.default_rng(11).normal(size=(3, 3))
+    Ti = np.linalg.inv(T)
+    return _artifact(T @ A @ Ti, T @ B, C @ Ti, D)
+
+
+@pytest.mark.parametrize("make", [_pi, _pi_with_lead_in_general_coordinates])
+def test_anti_windup_recovers_faster_after_saturation(make) -> None:
+    artifact = make()
+    with_aw = _recovery_time_s(artifact, True)
+    without = _recovery_time_s(artifact, False)
+    assert with_aw < without
+    assert with_aw <= 0.2  # DESIGN's settling-time target, met after a saturation episode
+    assert without > 1.0  # the wound-up integrator needs seconds to unwind
+
+
+def test_observer_gain_is_the_riccati_predictor_gain() -> None:
+    A, _, C, _ = _random_matrices(21, 7, True)
+    gain = observer_gain(A, C)
+    P = scipy.linalg.solve_discrete_are(A.T, C.T, np.eye(7), C @ C.T)
+    expected = (A @ P @ C.T / (C @ P @ C.T + C @ C.T)).ravel()
+    assert np.allclose(gain, expected, rtol=1e-8, atol=1e-12)
+    assert max(abs(np.linalg.eigvals(A - np.outer(gain, C)))) < 1.0
+
+
+def test_anti_windup_refused_when_an_integrator_is_invisible() -> None:
+    artifact = _artifact(np.diag([1.0, 0.5]), np.ones((2, 3)), [[0.0, 1.0]], np.zeros((1, 3)))
+    with pytest.raises(ArtifactError, match="anti-windup: no stabilising observer gain"):
+        ControllerExecutor(artifact, torque_limit_nm=1.0, rate_limit_nm_per_s=1.0)
+    ControllerExecutor(artifact, torque_limit_nm=1.0, rate_limit_nm_per_s=1.0, anti_windup=False)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"torque_limit_nm": 0.0, "rate_limit_nm_per_s": 1.0}, "torque_limit_nm = 0.0"),
+        ({"torque_limit_nm": math.nan, "rate_limit_nm_per_s": 1.0}, "torque_limit_nm = nan"),
+        ({"torque_limit_nm": 1.0, "rate_limit_nm_per_s": -1.0}, "rate_limit_nm_per_s = -1.0"),
+        ({"torque_limit_nm": 1.0, "rate_limit_nm_per_s": 1.0, "implementation": "c"},
+         "implementation = 'c'"),
+    ],
+)
+def test_bad_limits_are_config_errors(kwargs: dict, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        ControllerExecutor(_pi(), **kwargs)
+
+
+class _Offset:
+    """A real (trivial) compensator kind: a constant torque, with a NaN switch."""
+
+    def __init__(self, spec, dt_s: float) -> None:
+        self.offset_nm = float(spec["offset_nm"])
+        self.resets = 0
+
+    def reset(self) -> None:
+        self.resets += 1
+
+    def step(self, torque_ref_nm, torque_nm, rotor_velocity_radps, u_lti_nm) -> float:
+        return math.nan if torque_ref_nm == 99.0 else self.offset_nm
+
+
+def test_friction_compensation_is_added_before_the_limits(monkeypatch) -> None:
+    monkeypatch.setitem(friction.KINDS, "test_offset", _Offset)
+    assert friction.make_compensator(None, DT_S) is None
+    executor = ControllerExecutor(_pi(friction_compensation={"kind": "test_offset",
+                                                             "offset_nm": 0.25}),
+                                  torque_limit_nm=1.0, rate_limit_nm_per_s=math.inf)
+    assert isinstance(executor._friction, friction.FrictionCompensator)
+    executor.reset(0.0, 0.0, 0.0)
+    assert executor._friction.resets == 1
+    assert executor.step(0.1, 0.0, 0.0) == pytest.approx(KP * 0.1 + 0.25)
+    assert executor.last_friction_nm == 0.25
+    assert executor.step(99.0, 0.0, 0.0) == 0.0  # a NaN compensation is a safe hold
+    big = ControllerExecutor(_pi(friction_compensation={"kind": "test_offset",
+                                                        "offset_nm": 100.0}),
+                             torque_limit_nm=1.0, rate_limit_nm_per_s=math.inf)
+    assert big.step(0.0, 0.0, 0.0) == 1.0
