@@ -1,14 +1,99 @@
-"""`eps-rt replay` (placeholder until implemented)."""
+"""`eps-rt replay`: offline re-execution of a log, open-loop comparison, or frames to a bus."""
+
+from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
-from eps_rt.errors import EpsRtError
+
+def _progress_cycles(done: int, total: int) -> None:
+    print(f"  {done} of {total} cycles", file=sys.stderr, flush=True)
 
 
-def _not_yet(args: argparse.Namespace) -> int:
-    raise EpsRtError("'eps-rt replay' is not implemented yet")
+def _progress_play(played_s: float, total_s: float, sent: int) -> None:
+    print(f"  {played_s:.0f} of {total_s:.0f} s, {sent} frames", file=sys.stderr, flush=True)
+
+
+def _to_bus(args: argparse.Namespace) -> int:
+    import can
+    import can.cli
+
+    from eps_rt.errors import BusError
+    from eps_rt.playback import load_frames, parse_id_filter, play
+
+    filters = [parse_id_filter(text) for text in args.filter or []]
+    frames = load_frames(args.log, args.frames)
+    print(f"{len(frames)} frames from {args.log}", file=sys.stderr, flush=True)
+    try:
+        bus = can.cli.create_bus_from_namespace(args)
+    except (can.CanError, ValueError, OSError, ImportError) as error:
+        raise BusError(f"cannot open the CAN bus: {error}") from error
+    with bus:
+        result = play(bus, frames, speed=args.speed, filters=filters, restamp=args.restamp,
+                      progress=_progress_play)
+    print(result.describe())
+    return 0
+
+
+def _reexecute(args: argparse.Namespace) -> int:
+    from eps_rt.artifact import load_artifact
+    from eps_rt.logread import read_log
+    from eps_rt.replay import reexecute, write_comparison
+
+    log = read_log(args.log, ["/eps/cycle", "/eps/event"])
+    if not log.recovery.complete:
+        print(f"warning: {log.recovery.describe()}", file=sys.stderr)
+    other = load_artifact(args.controller) if args.controller else None
+    result = reexecute(log, other, progress=_progress_cycles)
+    if other is None:
+        print(result.describe())
+        return 0 if result.exact else 3
+    log_path = Path(args.log)
+    out = Path(args.out) if args.out else log_path.with_name(
+        f"{log_path.stem}_vs_{other.name}")
+    path = write_comparison(log, result, out)
+    print(f"open-loop comparison of {other.name} on the logged inputs "
+          f"({result.cycles} cycles): {path}")
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    if args.to_bus:
+        return _to_bus(args)
+    return _reexecute(args)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("replay", help="(not implemented yet)")
-    parser.set_defaults(func=_not_yet)
+    import can.cli
+
+    parser = subparsers.add_parser(
+        "replay", help="re-execute a logged session offline, or put its frames on a bus",
+        description="Re-execute a log offline: the logged inputs of every cycle go through the "
+                    "service's own control core with the controller attached to the log; the "
+                    "commands must reproduce the logged ones bit for bit (exit 0), otherwise "
+                    "the first differing cycle is shown (exit 3). --controller OTHER computes "
+                    "what another controller would have commanded on the same inputs (open "
+                    "loop) and writes a comparison. --to-bus sends the logged frames on a CAN "
+                    "bus with their original timing instead (also .asc/.blf/.csv/.log files).")
+    parser.add_argument("log", help="eps-rt MCAP log (or, with --to-bus, a python-can log)")
+    parser.add_argument("--controller", metavar="NAME|PATH",
+                        help="open-loop comparison with this artifact instead of re-execution")
+    parser.add_argument("--out", metavar="DIR",
+                        help="with --controller: folder of the comparison "
+                             "(default: LOG_vs_NAME/)")
+    bus = parser.add_argument_group("to a bus")
+    bus.add_argument("--to-bus", action="store_true",
+                     help="send the logged frames on a CAN bus with their original timing")
+    bus.add_argument("--frames", choices=("rx", "tx", "both"), default="rx",
+                     help="which logged frames: /can/rx (default), /can/tx or both merged")
+    bus.add_argument("--speed", type=float, default=1.0, metavar="FACTOR",
+                     help="time scale: 2 plays twice as fast; 0 sends back to back "
+                          "(default 1)")
+    bus.add_argument("--filter", action="append", metavar="ID[:MASK]",
+                     help="send only frames with (id & MASK) == (ID & MASK), hex; repeatable")
+    bus.add_argument("--restamp", action="store_true",
+                     help="re-encode DBC frames with fresh AliveCounters and CRCs "
+                          "(default: exactly as logged)")
+    can.cli.add_bus_arguments(parser, group_title="bus (python-can)")
+    parser.set_defaults(func=_replay)

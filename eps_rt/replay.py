@@ -1,0 +1,321 @@
+"""Offline re-execution of a logged session: the service's own per-cycle code on logged inputs.
+
+As openpilot's process replay: the live loop (:mod:`eps_rt.service`) computes each command with
+:class:`eps_rt.core.ControlCore` from one cycle's decoded inputs, and every cycle's inputs are
+logged in ``/eps/cycle`` as exact doubles. Feeding them, in logged order, into a fresh core
+built from the log's own config (metadata ``config``) and controller (attachment
+``controller.json``) must give the logged ``motor_torque_cmd_nm`` bit for bit; where it does not,
+:class:`ReplayResult` names the first differing cycle and by how much (a changed artifact, a
+different executor version, a non-deterministic code path, a corrupted log).
+
+With another controller (``--controller OTHER``) the same inputs give what that controller
+*would have commanded*: an open-loop comparison. The plant did not react to those commands, so
+the measured torque is still the one the logged controller caused; it says how two controllers
+differ on the same data, never how the other one would have performed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eps_rt.errors import LogError
+from eps_rt.logread import EpsLog, Table
+from eps_rt.mcaplog import ATTACHMENT_CONTROLLER, TOPIC_CYCLE
+
+#: Fields of /eps/cycle the core reads (beyond these the logged values are outputs).
+INPUT_FIELDS = ("torque_ref_nm", "torque_nm", "rotor_velocity_radps", "torque_age_ticks",
+                "velocity_age_ticks", "reference_age_ticks")
+
+
+@dataclass(frozen=True)
+class Mismatch:
+    """The first cycle whose replayed value differs from the logged one."""
+
+    index: int
+    cycle: int
+    t_s: float
+    field: str
+    logged: Any
+    replayed: Any
+
+    def describe(self) -> str:
+        if isinstance(self.logged, float) and isinstance(self.replayed, float):
+            diff = self.replayed - self.logged
+            return (f"{self.field} first differs at cycle {self.cycle} (t = {self.t_s:.4f} s): "
+                    f"logged {self.logged!r}, replayed {self.replayed!r}, "
+                    f"difference {diff:+.3e}")
+        return (f"{self.field} first differs at cycle {self.cycle} (t = {self.t_s:.4f} s): "
+                f"logged {self.logged!r}, replayed {self.replayed!r}")
+
+
+@dataclass
+class ReplayResult:
+    """Outcome of a re-execution.
+
+    Attributes
+    ----------
+    controller : str
+        Name of the controller that was re-executed.
+    cycles : int
+        Cycles re-executed (up to a gap in the cycle numbers, if any).
+    command_nm : ndarray, shape (cycles,)
+        Replayed commands [Nm].
+    logged_command_nm : ndarray, shape (cycles,)
+        Logged commands [Nm].
+    state : list of str
+        Replayed states.
+    command_mismatch, state_mismatch : Mismatch or None
+        First difference of the command (bitwise) and of the state.
+    gap_at_cycle : int or None
+        Where the logged cycle numbers jump (dropped records): re-execution stops there.
+    elapsed_s : float
+        Wall time of the re-execution [s].
+    """
+
+    controller: str
+    cycles: int
+    command_nm: np.ndarray
+    logged_command_nm: np.ndarray
+    state: list[str]
+    command_mismatch: Mismatch | None = None
+    state_mismatch: Mismatch | None = None
+    gap_at_cycle: int | None = None
+    elapsed_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def exact(self) -> bool:
+        """Every command and state reproduced exactly."""
+        return self.command_mismatch is None and self.state_mismatch is None
+
+    def describe(self) -> str:
+        """One line (or a few) for the terminal."""
+        if self.exact:
+            text = (f"reproduced exactly: {self.cycles} cycles of {self.controller}, commands "
+                    f"bit for bit ({self.elapsed_s:.2f} s)")
+        else:
+            text = "\n".join(m.describe() for m in (self.command_mismatch, self.state_mismatch)
+                             if m is not None)
+            text = f"NOT reproduced ({self.cycles} cycles of {self.controller}):\n{text}"
+        if self.gap_at_cycle is not None:
+            text += (f"\nlogged cycles jump after cycle {self.gap_at_cycle} (dropped records): "
+                     f"replayed up to there only")
+        return "\n".join([text, *self.notes])
+
+
+def attached_artifact(log: EpsLog) -> Any:
+    """The controller artifact attached to the log (``controller.json``), validated."""
+    from eps_rt.artifact import parse_artifact
+
+    raw = log.attachments.get(ATTACHMENT_CONTROLLER)
+    if raw is None:
+        raise LogError(f"{log.path}: no {ATTACHMENT_CONTROLLER} attachment, so the logged "
+                       f"controller is unknown (compare with --controller NAME instead)")
+    return parse_artifact(raw, source=f"{log.path}:{ATTACHMENT_CONTROLLER}")
+
+
+def log_config(log: EpsLog) -> Any:
+    """The service config of the log (metadata ``config``) as an ``eps_rt.config.Config``.
+
+    Keys the log does not give (older logs) take their defaults; keys this version does not
+    know are ignored.
+    """
+    from eps_rt.config import KEYS, load_config
+
+    nested = log.config
+    flat: dict[str, Any] = {}
+    for section, values in nested.items():
+        if isinstance(values, dict):
+            flat.update({f"{section}.{k}": v for k, v in values.items()})
+        else:
+            flat[section] = values
+    return load_config({k: v for k, v in flat.items() if k in KEYS}, env={})
+
+
+def build_core(config: Any, artifact: Any) -> Any:
+    """A fresh ControlCore as the service builds it: same limits, safety config and dt.
+
+    Uses ``eps_rt.service.build_core(config, artifact)`` when the service provides it, so the
+    construction is the service's own; otherwise the same construction written out here.
+    """
+    try:
+        from eps_rt.service import build_core as service_build_core
+    except ImportError:
+        service_build_core = None
+    if service_build_core is not None:
+        return service_build_core(config, artifact)
+    from eps_rt.core import ControlCore
+    from eps_rt.executor import ControllerExecutor
+
+    torque_limit = float(config["limits.torque_limit_nm"])
+    rate_limit = float(config["limits.rate_limit_nm_per_s"])
+    executor = ControllerExecutor(artifact, torque_limit_nm=torque_limit,
+                                  rate_limit_nm_per_s=rate_limit)
+    return ControlCore(executor, dt_s=config.dt_s, torque_limit_nm=torque_limit,
+                       rate_limit_nm_per_s=rate_limit, safety=config.safety())
+
+
+def _ages(table: Table, name: str) -> list[int]:
+    values = np.asarray(table[name], dtype=float)
+    return np.where(np.isfinite(values), values, -1).astype(np.int64).tolist()
+
+
+def _first_gap(cycles: np.ndarray) -> int | None:
+    jumps = np.flatnonzero(np.diff(cycles) != 1)
+    return int(jumps[0]) + 1 if jumps.size else None
+
+
+def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
+              progress: Callable[[int, int], None] | None = None) -> ReplayResult:
+    """Feed the logged inputs through a fresh core and compare with the logged outputs.
+
+    Parameters
+    ----------
+    log : EpsLog
+        Read with at least ``/eps/cycle``.
+    artifact : Artifact, optional
+        Controller to run; default the attached one (then the commands must match exactly).
+    config : eps_rt.config.Config, optional
+        Default :func:`log_config`.
+    progress : callable(done, total), optional
+        Called every 100 000 cycles.
+
+    Returns
+    -------
+    ReplayResult
+    """
+    from eps_rt.core import CoreInputs
+
+    cycles = log.table(TOPIC_CYCLE)
+    missing = [n for n in (*INPUT_FIELDS, "motor_torque_cmd_nm", "cycle", "t")
+               if n not in cycles]
+    if missing:
+        raise LogError(f"{log.path}: /eps/cycle lacks {', '.join(missing)}, which replay needs")
+    artifact = attached_artifact(log) if artifact is None else artifact
+    config = log_config(log) if config is None else config
+    core = build_core(config, artifact)
+    numbers = np.asarray(cycles["cycle"], dtype=np.int64)
+    gap = _first_gap(numbers)
+    n = len(cycles) if gap is None else gap
+    notes = []
+    if n and numbers[0] != 0:
+        notes.append(f"the log starts at cycle {numbers[0]}, not 0: the core starts fresh there")
+    col = {name: np.asarray(cycles[name], dtype=float)[:n].tolist()
+           for name in ("torque_ref_nm", "torque_nm", "rotor_velocity_radps")}
+    ages = {name: _ages(cycles, name)[:n] for name in INPUT_FIELDS[3:]}
+    n_rows = len(cycles)
+    valid = (cycles["reference_valid"].tolist() if "reference_valid" in cycles
+             else [True] * n_rows)[:n]
+    in_faults = (np.nan_to_num(np.asarray(cycles["input_faults"], dtype=float)).astype(
+        np.int64).tolist() if "input_faults" in cycles else [0] * n_rows)[:n]
+    rejected = (np.nan_to_num(np.asarray(cycles["rx_rejected"], dtype=float)).astype(
+        np.int64).tolist() if "rx_rejected" in cycles else [0] * n_rows)[:n]
+    if "reference_valid" not in cycles:
+        notes.append("the log has no reference_valid field: taken as valid")
+    out = np.empty(n)
+    states: list[str] = []
+    step = core.step
+    t_start = time.perf_counter()
+    for k, (cycle, r, y, w, a_t, a_v, a_r, ok, f_in, rej) in enumerate(zip(
+            numbers[:n].tolist(), col["torque_ref_nm"], col["torque_nm"],
+            col["rotor_velocity_radps"], ages["torque_age_ticks"], ages["velocity_age_ticks"],
+            ages["reference_age_ticks"], valid, in_faults, rejected, strict=True)):
+        result = step(cycle, CoreInputs(r, y, w, a_t, a_v, a_r, bool(ok), f_in, rej))
+        out[k] = result.motor_torque_cmd_nm
+        states.append(result.state.name)
+        if progress is not None and (k + 1) % 100_000 == 0:
+            progress(k + 1, n)
+    elapsed = time.perf_counter() - t_start
+    logged = np.asarray(cycles["motor_torque_cmd_nm"], dtype=float)[:n]
+    result = ReplayResult(artifact.name, n, out, logged, states, gap_at_cycle=(
+        None if gap is None else int(numbers[gap - 1])), elapsed_s=elapsed, notes=notes)
+    t = np.asarray(cycles["t"], dtype=float)
+    differ = np.flatnonzero(out.view(np.int64) != logged.view(np.int64))
+    if differ.size:
+        k = int(differ[0])
+        result.command_mismatch = Mismatch(k, int(numbers[k]), float(t[k]),
+                                           "motor_torque_cmd_nm", float(logged[k]),
+                                           float(out[k]))
+    if "state" in cycles:
+        logged_states = cycles["state"].astype(str)[:n]
+        differ = np.flatnonzero(logged_states != np.asarray(states, dtype=str))
+        if differ.size:
+            k = int(differ[0])
+            result.state_mismatch = Mismatch(k, int(numbers[k]), float(t[k]), "state",
+                                             str(logged_states[k]), states[k])
+    return result
+
+
+@dataclass(frozen=True)
+class ComparisonRow:
+    """Differences of the other controller's commands from the logged ones in one span."""
+
+    span: str
+    cycles: int
+    max_abs_diff_nm: float
+    t_max_s: float
+    rms_diff_nm: float
+    rms_logged_nm: float
+    rms_other_nm: float
+
+
+def compare_rows(t_s: np.ndarray, logged_nm: np.ndarray, other_nm: np.ndarray,
+                 spans: list[tuple[str, float, float]]) -> list[ComparisonRow]:
+    """One row for the whole log and one per ``(name, t_from_s, t_to_s)`` span."""
+    rows = []
+    for name, t0, t1 in [("whole log", -math.inf, math.inf), *spans]:
+        keep = (t_s >= t0) & (t_s <= t1)
+        if not keep.any():
+            continue
+        a, b, t = logged_nm[keep], other_nm[keep], t_s[keep]
+        d = b - a
+        k = int(np.argmax(np.abs(d)))
+        rows.append(ComparisonRow(name, int(keep.sum()), float(abs(d[k])), float(t[k]),
+                                  float(np.sqrt(np.mean(d**2))), float(np.sqrt(np.mean(a**2))),
+                                  float(np.sqrt(np.mean(b**2)))))
+    return rows
+
+
+def write_comparison(log: EpsLog, result: ReplayResult, out_dir: str | Path) -> Path:
+    """``OUT/comparison.md`` and ``OUT/commands.png``: logged vs other controller, open loop."""
+    from eps_rt import plots
+    from eps_rt.report import detect_manoeuvres
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cycles = log.table(TOPIC_CYCLE)
+    t = np.asarray(cycles["t"], dtype=float)[:result.cycles]
+    logged_name = log.info.get("controller.name", "logged controller")
+    spans = [(s.name, s.t_start_s, s.t_end_s) for s in detect_manoeuvres(log)]
+    rows = compare_rows(t, result.logged_command_nm, result.command_nm, spans)
+    title = f"Open loop: {result.controller} on the inputs logged with {logged_name}"
+    plots.plot_lines(out / "commands.png", t,
+                     [(f"{logged_name} (logged)", result.logged_command_nm),
+                      (f"{result.controller} (open loop)", result.command_nm)],
+                     title=title, ylabel="motor torque command [Nm]",
+                     spans=[(a, b, name) for name, a, b in spans])
+    head = ("span", "cycles", "max abs diff [Nm]", "at t [s]", "RMS diff [Nm]",
+            f"RMS {logged_name} [Nm]", f"RMS {result.controller} [Nm]")
+    lines = [f"# {title}", "",
+             "**Open-loop comparison.** The other controller's commands were computed from the "
+             "inputs measured while the logged controller was in the loop; the plant never "
+             "saw them. The table shows how the two controllers differ on the same data, not "
+             "how the other one would have performed in closed loop.", "",
+             f"Log: `{log.path}`; {log.recovery.describe()}.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += [f"| {r.span} | {r.cycles} | {r.max_abs_diff_nm:.4f} | {r.t_max_s:.3f} | "
+              f"{r.rms_diff_nm:.4f} | {r.rms_logged_nm:.4f} | {r.rms_other_nm:.4f} |"
+              for r in rows]
+    lines += ["", "![commands](commands.png)", ""]
+    path = out / "comparison.md"
+    path.write_text("\n".join(lines))
+    (out / "comparison.json").write_text(json.dumps([r.__dict__ for r in rows], indent=1))
+    return path

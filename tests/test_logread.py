@@ -1,0 +1,204 @@
+"""Reading eps-rt logs: complete, truncated (cut or killed writer), foreign and corrupt files."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.data_stream import ReadDataStream
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import breakup_chunk
+from mcap.writer import Writer
+
+from eps_rt.errors import LogError
+from eps_rt.logread import iter_messages, read_log
+from eps_rt.mcaplog import LogWriter, build_metadata, frame_record
+
+N_CYCLES = 3000
+
+
+def _cycle(k: int) -> dict:
+    return {"cycle": k, "t": k * 1e-3, "lateness_us": (k % 17) * 0.37,
+            "compute_us": 20.0 + k % 5, "torque_ref_nm": None if k == 0 else 0.1 * k / 7,
+            "torque_nm": np.sin(k * 0.01).item(), "rotor_velocity_radps": -k / 3.0,
+            "motor_torque_cmd_nm": 1.0 / (k + 3), "state": "ACTIVE" if k else "INIT",
+            "faults": k % 3}
+
+
+def _write(path: Path, n: int = N_CYCLES, chunk_size: int = 20_000) -> list[dict]:
+    rows = [_cycle(k) for k in range(n)]
+    with LogWriter(path, chunk_size=chunk_size, flush_interval_s=3600.0) as log:
+        log.add_metadata("eps_rt", build_metadata({"service": {"rate_hz": 1000.0}},
+                                                  controller_name="pid",
+                                                  controller_sha256="00" * 32))
+        log.add_attachment("controller.json", "application/json", b'{"name": "pid"}')
+        for k, row in enumerate(rows):
+            t_ns = 10**9 + k * 10**6
+            log.write("/can/rx", t_ns, frame_record(t_ns * 1e-9, 0xA0, bytes([k % 256, 1])))
+            log.write("/eps/cycle", t_ns, row)
+    return rows
+
+
+@pytest.fixture(scope="module")
+def complete_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict]]:
+    path = tmp_path_factory.mktemp("logread") / "complete.mcap"
+    return path, _write(path)
+
+
+def test_complete_log_reads_every_field_exactly(complete_log: tuple[Path, list[dict]]) -> None:
+    path, rows = complete_log
+    log = read_log(path)
+    assert log.recovery.complete
+    assert log.recovery.messages == 2 * N_CYCLES
+    cycles = log.table("/eps/cycle")
+    assert len(cycles) == N_CYCLES
+    assert cycles["cycle"].dtype == np.int64
+    assert np.array_equal(cycles["cycle"], np.arange(N_CYCLES))
+    # JSON doubles round-trip bit for bit; null becomes NaN
+    expected = np.array([r["motor_torque_cmd_nm"] for r in rows])
+    assert np.array_equal(cycles["motor_torque_cmd_nm"].view(np.int64), expected.view(np.int64))
+    assert np.isnan(cycles["torque_ref_nm"][0]) and cycles["torque_ref_nm"][7] == 0.1 * 7 / 7
+    assert list(cycles["state"][:2]) == ["INIT", "ACTIVE"]
+    assert np.array_equal(cycles.log_time_ns, 10**9 + np.arange(N_CYCLES) * 10**6)
+    assert log.info["controller.name"] == "pid"
+    assert log.config == {"service": {"rate_hz": 1000.0}}
+    assert log.attachments["controller.json"] == b'{"name": "pid"}'
+    assert log.message_counts["/can/rx"] == N_CYCLES
+    rx = log.table("/can/rx")
+    assert rx["data"][5] == "0501" and rx["id"][0] == 0xA0
+
+
+def test_topic_selection_decodes_only_those_but_counts_all(
+        complete_log: tuple[Path, list[dict]]) -> None:
+    path, _ = complete_log
+    log = read_log(path, ["/eps/cycle"])
+    assert set(log.tables) == {"/eps/cycle"}
+    assert log.message_counts["/can/rx"] == N_CYCLES
+    with pytest.raises(LogError, match="no /can/rx messages"):
+        log.table("/can/rx")
+    streamed = list(iter_messages(path, ["/can/rx"]))
+    assert len(streamed) == N_CYCLES and streamed[3][2]["data"] == "0301"
+
+
+def _messages_in_chunks_before(path: Path, cut: int) -> int:
+    """Oracle from mcap's own reader: messages of the chunks that end before ``cut``."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        total = 0
+        for index in summary.chunk_indexes:
+            if index.chunk_start_offset + index.chunk_length <= cut:
+                f.seek(index.chunk_start_offset + 9)
+                chunk = Chunk.read(ReadDataStream(f))
+                total += sum(1 for r in breakup_chunk(chunk) if type(r).__name__ == "Message")
+    return total
+
+
+@pytest.mark.parametrize("fraction", [0.25, 0.5, 0.9])
+def test_truncated_file_is_read_to_its_last_complete_chunk(
+        complete_log: tuple[Path, list[dict]], tmp_path: Path, fraction: float) -> None:
+    path, rows = complete_log
+    data = path.read_bytes()
+    cut = int(len(data) * fraction)
+    truncated = tmp_path / "cut.mcap"
+    truncated.write_bytes(data[:cut])
+    log = read_log(truncated)
+    expected = _messages_in_chunks_before(path, cut)
+    assert expected > 0
+    assert not log.recovery.complete
+    assert log.recovery.messages == expected
+    assert log.recovery.file_bytes == cut and log.recovery.recovered_bytes <= cut
+    cycles = log.table("/eps/cycle")
+    # what is recovered is an exact prefix of what was written
+    n = len(cycles)
+    assert np.array_equal(cycles["cycle"], np.arange(n))
+    assert np.array_equal(cycles["motor_torque_cmd_nm"],
+                          [r["motor_torque_cmd_nm"] for r in rows[:n]])
+    assert log.info["controller.name"] == "pid"     # metadata precedes the chunks
+    text = log.recovery.describe()
+    assert text.startswith("truncated") and f"recovered {expected} messages" in text
+
+
+def test_log_of_a_killed_writer_is_recovered(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    script = textwrap.dedent(f"""
+        import sys, time
+        from eps_rt.mcaplog import LogWriter, build_metadata
+        log = LogWriter({str(path)!r}, flush_interval_s=0.05)
+        log.add_metadata("eps_rt", build_metadata({{}}, controller_name="x",
+                                                  controller_sha256="0"))
+        k = 0
+        while True:
+            log.write("/eps/cycle", k * 10**6, {{"cycle": k, "t": k * 1e-3}})
+            k += 1
+            if k == 200:
+                print("going", flush=True)
+            time.sleep(0.0002)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "going"
+        time.sleep(0.4)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    log = read_log(path)
+    assert not log.recovery.complete
+    cycles = log.table("/eps/cycle")
+    assert len(cycles) >= 200
+    assert np.array_equal(cycles["cycle"], np.arange(len(cycles)))
+
+
+def test_foreign_and_corrupt_files_are_one_line_errors(tmp_path: Path,
+                                                       complete_log: tuple[Path, list]) -> None:
+    png = tmp_path / "picture.mcap"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(100))
+    with pytest.raises(LogError, match=r"not an MCAP file \(a PNG image\)"):
+        read_log(png)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(LogError, match="not an MCAP file"):
+        read_log(empty)
+    with pytest.raises(LogError, match="cannot open log"):
+        read_log(tmp_path / "missing.mcap")
+    # a valid MCAP from another program: no eps_rt metadata
+    other = tmp_path / "other.mcap"
+    with open(other, "wb") as f:
+        writer = Writer(f)
+        writer.start(profile="", library="someone-else 1.0")
+        schema = writer.register_schema("x", "jsonschema", b"{}")
+        channel = writer.register_channel("/x", "json", schema)
+        writer.add_message(channel, 1, json.dumps({"a": 1}).encode(), 1)
+        writer.finish()
+    with pytest.raises(LogError, match=r"not an eps-rt log.*someone-else 1\.0"):
+        read_log(other)
+    # a complete eps-rt log with damaged bytes inside a chunk
+    data = bytearray(complete_log[0].read_bytes())
+    middle = len(data) // 3
+    data[middle:middle + 64] = bytes(64)
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(LogError, match="corrupt") as info:
+        read_log(damaged)
+    assert "\n" not in str(info.value)
+
+
+def test_console_script_prints_one_line_for_bad_logs(tmp_path: Path) -> None:
+    png = tmp_path / "photo.mcap"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(100))
+    for command in (["report", str(png)], ["replay", str(png)]):
+        out = subprocess.run([sys.executable, "-m", "eps_rt.cli", *command],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 1
+        assert "Traceback" not in out.stderr
+        lines = out.stderr.strip().splitlines()      # progress lines may come first
+        assert lines[-1] == f"error: {png} is not an MCAP file (a PNG image)"
+        assert sum(line.startswith("error:") for line in lines) == 1
