@@ -1,0 +1,197 @@
+"""The pure per-cycle computation of the service: safety state, controller, limits.
+
+:class:`ControlCore` turns one cycle's decoded inputs (:class:`CoreInputs`: the newest valid
+samples with their ages in cycles, the reference, the faults the I/O layer saw) into the
+command (:class:`CoreOutput`). It holds no clock and does no I/O, so the same object runs in
+the live loop (:mod:`eps_rt.service`), in a lockstep simulation and on a replayed log, where
+feeding the ``/eps/cycle`` records' inputs back in reproduces ``motor_torque_cmd_nm`` bit for
+bit (``eps-rt replay``).
+
+Order within a cycle:
+
+1. NaN check of the inputs that exist (a NaN value is the fault NAN_VALUE).
+2. :meth:`eps_rt.safety.SafetyMonitor.update`: the state transition of this cycle.
+3. On entering ACTIVE (from INIT), a bumpless ``executor.reset`` at the current command.
+4. ACTIVE or DEGRADED: ``executor.step`` (its own saturation, anti-windup and rate limit);
+   a non-finite output forces the stop (NAN_VALUE, latched by default).
+   INIT, SAFE_STOP, FAULT: the stop ramp :class:`eps_rt.safety.TorqueRamp` from the last
+   command to 0 Nm; ``control_active`` is 0.
+5. A final clamp to ``+-torque_limit_nm`` and ``+-rate_limit_nm_per_s * dt_s`` around the last
+   command, whatever the executor did: the bound the property tests check.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+from eps_rt.errors import ConfigError
+from eps_rt.safety import Fault, SafetyConfig, SafetyInputs, SafetyMonitor, State, TorqueRamp
+
+_RUNNING = (State.ACTIVE, State.DEGRADED)
+
+
+class Executor(Protocol):
+    """What the core needs of ``eps_rt.executor.ControllerExecutor``."""
+
+    def reset(self, torque_ref_nm: float, torque_nm: float, rotor_velocity_radps: float,
+              motor_torque_nm: float = 0.0) -> None: ...
+
+    def step(self, torque_ref_nm: float, torque_nm: float,
+             rotor_velocity_radps: float) -> float: ...
+
+
+@dataclass(slots=True)
+class CoreInputs:
+    """One cycle's inputs, as logged in ``/eps/cycle`` (NaN where a value does not exist).
+
+    Attributes
+    ----------
+    torque_ref_nm : float
+        Reference steering torque [Nm].
+    torque_nm : float
+        Newest valid torsion-bar torque [Nm].
+    rotor_velocity_radps : float
+        Newest valid rotor velocity [rad/s].
+    torque_age_ticks, velocity_age_ticks, reference_age_ticks : int
+        Cycles since each sample arrived (0: this cycle); -1: none yet.
+    reference_valid : bool
+        ReferenceValid of the newest CAN reference (True for built-in profiles).
+    input_faults : int
+        :class:`eps_rt.safety.Fault` bits seen by the I/O layer this cycle.
+    rx_rejected : int
+        Frames the codec rejected this cycle.
+    """
+
+    torque_ref_nm: float
+    torque_nm: float
+    rotor_velocity_radps: float
+    torque_age_ticks: int
+    velocity_age_ticks: int
+    reference_age_ticks: int
+    reference_valid: bool = True
+    input_faults: int = 0
+    rx_rejected: int = 0
+
+
+@dataclass(slots=True)
+class CoreOutput:
+    """One cycle's result.
+
+    Attributes
+    ----------
+    motor_torque_cmd_nm : float
+        Command to send [Nm], within the torque and rate limits.
+    control_active : bool
+        ControlActive to send.
+    controller_torque_nm : float
+        Executor output [Nm] (NaN when the controller did not run).
+    state, previous_state : State
+        State after and before this cycle.
+    faults : int
+        Latched or current fault bits.
+    stop : int
+        Fault bits that caused a stop this cycle (0 if none).
+    """
+
+    motor_torque_cmd_nm: float
+    control_active: bool
+    controller_torque_nm: float
+    state: State
+    previous_state: State
+    faults: int
+    stop: int
+
+
+class ControlCore:
+    """Safety state machine + controller executor + limits: the command of one cycle.
+
+    Parameters
+    ----------
+    executor : ControllerExecutor
+        The controller, constructed with the same ``torque_limit_nm`` and
+        ``rate_limit_nm_per_s``.
+    dt_s : float
+        Loop period [s].
+    torque_limit_nm : float
+        Largest commanded |motor torque| [Nm].
+    rate_limit_nm_per_s : float
+        Largest |d command / dt| [Nm/s].
+    safety : SafetyConfig
+        State machine thresholds and the stop ramp time.
+
+    Raises
+    ------
+    ConfigError
+        If the stop ramp (``torque_limit_nm / ramp_time_s``) would be steeper than the rate
+        limit, or a limit is not positive.
+    """
+
+    def __init__(self, executor: Executor, *, dt_s: float, torque_limit_nm: float,
+                 rate_limit_nm_per_s: float, safety: SafetyConfig) -> None:
+        if not (torque_limit_nm > 0 and math.isfinite(torque_limit_nm)):
+            raise ConfigError(f"limits.torque_limit_nm = {torque_limit_nm!r}: must be > 0")
+        if not (rate_limit_nm_per_s > 0 and math.isfinite(rate_limit_nm_per_s)):
+            raise ConfigError(f"limits.rate_limit_nm_per_s = {rate_limit_nm_per_s!r}: "
+                              f"must be > 0")
+        slope = torque_limit_nm / safety.ramp_time_s
+        if slope > rate_limit_nm_per_s:
+            raise ConfigError(
+                f"safety.ramp_time_s = {safety.ramp_time_s} s needs a slope of {slope:g} Nm/s, "
+                f"above limits.rate_limit_nm_per_s = {rate_limit_nm_per_s:g}")
+        self.executor = executor
+        self.dt_s = dt_s
+        self.torque_limit_nm = float(torque_limit_nm)
+        self.rate_limit_nm_per_s = float(rate_limit_nm_per_s)
+        self.max_step_nm = self.rate_limit_nm_per_s * dt_s
+        self.monitor = SafetyMonitor(safety)
+        self.ramp = TorqueRamp(self.torque_limit_nm, safety.ramp_time_s, dt_s)
+        self.command_nm = 0.0
+        """Last command [Nm]."""
+
+    @property
+    def state(self) -> State:
+        """Current safety state."""
+        return self.monitor.state
+
+    def request_stop(self) -> None:
+        """Shutdown: ramp to 0 and stay stopped (SIGINT/SIGTERM)."""
+        self.monitor.request_stop()
+
+    def step(self, cycle: int, inputs: CoreInputs) -> CoreOutput:
+        """Compute the command of cycle ``cycle`` (grid index of the deadline)."""
+        r, y, w = inputs.torque_ref_nm, inputs.torque_nm, inputs.rotor_velocity_radps
+        faults = inputs.input_faults
+        if ((inputs.torque_age_ticks >= 0 and not math.isfinite(y))
+                or (inputs.velocity_age_ticks >= 0 and not math.isfinite(w))
+                or (inputs.reference_age_ticks >= 0 and not math.isfinite(r))):
+            faults |= Fault.NAN_VALUE
+        previous, state, stop = self.monitor.update(
+            cycle,
+            SafetyInputs(inputs.torque_age_ticks, inputs.velocity_age_ticks,
+                         inputs.reference_age_ticks, inputs.reference_valid, faults,
+                         inputs.rx_rejected),
+            ramp_done=self.command_nm == 0.0)
+        last = self.command_nm
+        u_controller = math.nan
+        if state in _RUNNING:
+            if previous not in _RUNNING:
+                self.executor.reset(r, y, w, motor_torque_nm=last)
+            u_controller = self.executor.step(r, y, w)
+            if math.isfinite(u_controller):
+                u = u_controller
+            else:
+                stop |= Fault.NAN_VALUE
+                state = self.monitor.force(Fault.NAN_VALUE)
+                u = self.ramp.next(last)
+        else:
+            u = self.ramp.next(last)
+        # Final clamp, whatever the executor returned: the guarantee of the service.
+        limit = self.torque_limit_nm
+        u = limit if u > limit else -limit if u < -limit else u
+        hi, lo = last + self.max_step_nm, last - self.max_step_nm
+        u = hi if u > hi else lo if u < lo else u
+        self.command_nm = u
+        return CoreOutput(u, state in _RUNNING, u_controller, state, previous,
+                          int(self.monitor.faults), int(stop))

@@ -1,0 +1,477 @@
+"""Non-blocking MCAP logging: shared-memory rings on the loop's side, a writer process.
+
+The loop's thread only packs fixed-size binary records into rings in shared memory
+(``struct.pack_into``, about a microsecond each); a separate process (``python -m
+eps_rt.logger``, its own interpreter, so it never holds the loop's GIL) drains the rings,
+builds the JSON records of :mod:`eps_rt.mcaplog` and writes the MCAP file with
+:class:`~eps_rt.mcaplog.LogWriter` (chunks closed at least every ``flush_interval_s``).
+
+Rings (single producer, single consumer, one file in /dev/shm each, unlinked by the writer
+as soon as it has mapped it, so nothing leaks whatever is killed): a 128-byte header with the
+producer's ``head`` and the consumer's ``tail`` (8-byte counters on separate cache lines; x86
+stores are seen in program order, so a record is complete before its ``head`` is), then
+``capacity`` records. When a ring is full the producer drops the record and counts it; it
+never waits. Record layouts: :data:`CYCLE_FIELDS`, :data:`FRAME_FIELDS`, :data:`EVENT_FIELDS`,
+:data:`FLOATS_FIELDS` (extra topics such as ``/sim/state``, up to 32 floats each).
+
+The writer process lowers its own priority (SCHED_OTHER, nice 10) and leaves the loop's CPU.
+It stops when the producer sets the stop flag (drain, summary and index: a complete file) or
+when its parent dies (drain, complete file): a killed loop loses nothing that reached a ring.
+If the writer itself is killed, the loop carries on: its records are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import mmap
+import os
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eps_rt.errors import LogError
+
+HEADER_BYTES = 128
+_HEAD, _STOP, _TAIL, _WRITTEN = 0, 1, 8, 9   # u64 slots; producer line 0-7, consumer 8-15
+
+CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
+    ("log_time_ns", "q"), ("cycle", "q"), ("t", "d"), ("lateness_us", "d"),
+    ("compute_us", "d"), ("torque_ref_nm", "d"), ("torque_nm", "d"),
+    ("rotor_velocity_radps", "d"), ("torque_age_ticks", "i"), ("velocity_age_ticks", "i"),
+    ("reference_age_ticks", "i"), ("input_faults", "i"), ("rx_rejected", "i"),
+    ("reference_valid", "B"), ("control_active", "B"), ("state", "B"), ("_pad", "B"),
+    ("controller_torque_nm", "d"), ("motor_torque_cmd_nm", "d"), ("faults", "i"),
+    ("overruns", "q"), ("log_drops", "q"))
+"""``/eps/cycle`` record: (name, struct code); doubles keep the values bit-exact."""
+
+FRAME_FIELDS: tuple[tuple[str, str], ...] = (
+    ("log_time_ns", "q"), ("timestamp", "d"), ("id", "I"), ("flags", "B"), ("dlc", "B"),
+    ("length", "B"), ("_pad", "B"), ("data", "64s"))
+"""``/can/rx`` and ``/can/tx`` record; ``flags`` bits: :data:`FLAG_TX` ... :data:`FLAG_RTR`."""
+
+EVENT_FIELDS: tuple[tuple[str, str], ...] = (
+    ("log_time_ns", "q"), ("t", "d"), ("cycle", "q"), ("kind", "16s"), ("state", "16s"),
+    ("detail", "200s"))
+"""``/eps/event`` record (texts UTF-8, cut to their field)."""
+
+MAX_FLOATS = 32
+FLOATS_FIELDS: tuple[tuple[str, str], ...] = (
+    ("log_time_ns", "q"), ("topic", "H"), ("count", "H"), ("_pad", "I"),
+    ("values", f"{MAX_FLOATS}d"))
+"""Record of an extra topic: up to :data:`MAX_FLOATS` named floats (``/sim/state``)."""
+
+FLAG_TX, FLAG_EXT, FLAG_FD, FLAG_BRS, FLAG_ERR, FLAG_RTR = 1, 2, 4, 8, 16, 32
+STATE_NAMES = ("INIT", "ACTIVE", "DEGRADED", "SAFE_STOP", "FAULT")
+
+
+def _struct(fields: Sequence[tuple[str, str]]) -> struct.Struct:
+    return struct.Struct("<" + "".join(code for _, code in fields))
+
+
+def _dtype(fields: Sequence[tuple[str, str]]) -> np.dtype:
+    conv = {"q": "<i8", "d": "<f8", "i": "<i4", "I": "<u4", "B": "u1", "H": "<u2"}
+    out = []
+    for name, code in fields:
+        if code.endswith("s"):
+            out.append((name, f"S{code[:-1]}"))
+        elif code.endswith("d") and len(code) > 1:
+            out.append((name, "<f8", (int(code[:-1]),)))
+        else:
+            out.append((name, conv[code]))
+    return np.dtype(out)
+
+
+class Ring:
+    """One single-producer single-consumer ring of fixed-size records in a mmap'd file.
+
+    Parameters
+    ----------
+    path : str
+        File (in /dev/shm) holding the ring.
+    fields : sequence of (name, struct code)
+        Record layout.
+    capacity : int
+        Records; created when ``create``.
+    create : bool
+        Producer side: create and size the file.
+    """
+
+    def __init__(self, path: str, fields: Sequence[tuple[str, str]], capacity: int,
+                 create: bool) -> None:
+        self.path = path
+        self.codec = _struct(fields)
+        self.dtype = _dtype(fields)
+        if self.codec.size != self.dtype.itemsize:
+            raise LogError(f"ring layout mismatch: struct {self.codec.size} B, "
+                           f"numpy {self.dtype.itemsize} B")
+        self.capacity = capacity
+        size = HEADER_BYTES + capacity * self.codec.size
+        flags = os.O_RDWR | (os.O_CREAT | os.O_EXCL if create else 0)
+        fd = os.open(path, flags, 0o600)
+        try:
+            if create:
+                os.ftruncate(fd, size)
+            self.buf = mmap.mmap(fd, size)
+        finally:
+            os.close(fd)
+        self._index = memoryview(self.buf)[:HEADER_BYTES].cast("Q")
+        self._head = self._index[_HEAD]
+        self.drops = 0
+        self._pack_into = self.codec.pack_into
+        self._size = self.codec.size
+
+    # producer side ----------------------------------------------------------------------
+    def push(self, *values: Any) -> bool:
+        """Append one record; False (and one more drop) if the ring is full."""
+        head = self._head
+        if head - self._index[_TAIL] >= self.capacity:
+            self.drops += 1
+            return False
+        self._pack_into(self.buf, HEADER_BYTES + (head % self.capacity) * self._size, *values)
+        self._head = head + 1
+        self._index[_HEAD] = head + 1
+        return True
+
+    def request_stop(self) -> None:
+        self._index[_STOP] = 1
+
+    @property
+    def written(self) -> int:
+        """Records the consumer has written to the log."""
+        return self._index[_WRITTEN]
+
+    # consumer side ----------------------------------------------------------------------
+    def stop_requested(self) -> bool:
+        return self._index[_STOP] != 0
+
+    def pop_all(self) -> np.ndarray:
+        """Every record pushed since the last call, oldest first (a copy)."""
+        head = self._index[_HEAD]
+        tail = self._index[_TAIL]
+        n = head - tail
+        if n <= 0:
+            return np.empty(0, dtype=self.dtype)
+        start = tail % self.capacity
+        first = min(n, self.capacity - start)
+        arr = np.frombuffer(self.buf, dtype=self.dtype, count=self.capacity,
+                            offset=HEADER_BYTES)
+        out = arr[start:start + first].copy()
+        if first < n:
+            out = np.concatenate([out, arr[:n - first]])
+        self._index[_TAIL] = head
+        self._index[_WRITTEN] = self._index[_WRITTEN] + n
+        return out
+
+    def close(self) -> None:
+        with contextlib.suppress(BufferError, ValueError):
+            self._index.release()
+            self.buf.close()
+
+
+RINGS = ("cycles", "frames", "events", "floats")
+_RING_FIELDS = {"cycles": CYCLE_FIELDS, "frames": FRAME_FIELDS, "events": EVENT_FIELDS,
+                "floats": FLOATS_FIELDS}
+
+
+class LogClient:
+    """The loop's side: start the writer process, push records, stop.
+
+    Parameters
+    ----------
+    path : str or Path
+        MCAP file to write.
+    metadata : mapping str -> str
+        The ``eps_rt`` metadata record (:func:`eps_rt.mcaplog.build_metadata`).
+    attachments : sequence of (name, media type, file path)
+        Files the writer attaches (read by the writer process, not the loop).
+    extra_topics : mapping topic -> field names
+        Float topics written with :meth:`floats` (e.g. ``{"/sim/state": ["t", "torque_nm"]}``).
+    ring_cycles, ring_frames : int
+        Ring capacities [records]; events and floats rings get ``ring_cycles``.
+    compression, flush_interval_s :
+        Passed to :class:`~eps_rt.mcaplog.LogWriter`.
+    avoid_cpu : int, optional
+        The loop's CPU, which the writer leaves.
+    start_timeout_s : float
+        How long to wait for the writer to create the file.
+
+    Raises
+    ------
+    LogError
+        The writer could not start or create the file (reported before the loop starts).
+    """
+
+    def __init__(self, path: str | Path, metadata: Mapping[str, str] | None = None, *,
+                 attachments: Sequence[tuple[str, str, str]] = (),
+                 extra_topics: Mapping[str, Sequence[str]] | None = None,
+                 ring_cycles: int = 8192, ring_frames: int = 32768,
+                 compression: str = "zstd", flush_interval_s: float = 0.5,
+                 avoid_cpu: int | None = None, start_timeout_s: float = 30.0) -> None:
+        self.path = str(path)
+        self.extra_topics = {t: list(f) for t, f in (extra_topics or {}).items()}
+        for topic, names in self.extra_topics.items():
+            if len(names) > MAX_FLOATS:
+                raise LogError(f"extra topic {topic}: {len(names)} fields, at most {MAX_FLOATS}")
+        self._topic_index = {t: i for i, t in enumerate(self.extra_topics)}
+        shm_dir = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+        stem = f"eps-rt-log-{os.getpid()}-{time.monotonic_ns()}"
+        caps = {"cycles": ring_cycles, "frames": ring_frames, "events": 1024,
+                "floats": ring_cycles}
+        self.rings: dict[str, Ring] = {}
+        try:
+            for name in RINGS:
+                self.rings[name] = Ring(os.path.join(shm_dir, f"{stem}-{name}"),
+                                        _RING_FIELDS[name], caps[name], create=True)
+        except OSError as error:
+            self._unlink()
+            raise LogError(f"cannot create the log ring in {shm_dir}: {error.strerror}") from error
+        rings = {n: [r.path, r.capacity] for n, r in self.rings.items()}
+        spec = {"path": self.path, "rings": rings,
+                "metadata": dict(metadata or {}), "attachments": [list(a) for a in attachments],
+                "extra_topics": self.extra_topics, "compression": compression,
+                "flush_interval_s": flush_interval_s, "avoid_cpu": avoid_cpu,
+                "parent_pid": os.getpid()}
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "eps_rt.logger"], stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, close_fds=True)
+        self.process.stdin.write(json.dumps(spec))
+        self.process.stdin.close()
+        line = self._readline(start_timeout_s)
+        if line.strip() != "ready":
+            self.process.kill()
+            err = self.process.stderr.read().strip().splitlines()
+            self.process.wait()
+            self._unlink()
+            reason = err[-1] if err else line.strip() or "no answer"
+            raise LogError(f"log writer for {self.path} did not start: {reason}")
+        self._cycles = self.rings["cycles"]
+        self._frames = self.rings["frames"]
+        self._events = self.rings["events"]
+        self._floats = self.rings["floats"]
+        self._closed = False
+
+    def _readline(self, timeout_s: float) -> str:
+        import selectors
+
+        sel = selectors.DefaultSelector()
+        sel.register(self.process.stdout, selectors.EVENT_READ)
+        try:
+            if not sel.select(timeout_s):
+                return ""
+            return self.process.stdout.readline()
+        finally:
+            sel.close()
+
+    def _unlink(self) -> None:
+        for ring in self.rings.values():
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(ring.path)
+
+    # hot path -----------------------------------------------------------------------------
+    def cycle(self, *values: Any) -> bool:
+        """Push one ``/eps/cycle`` record, values in :data:`CYCLE_FIELDS` order."""
+        return self._cycles.push(*values)
+
+    def frame(self, log_time_ns: int, msg: Any, tx: bool) -> bool:
+        """Push one received (``tx=False``) or sent frame (a ``can.Message``)."""
+        flags = ((FLAG_TX if tx else 0) | (FLAG_EXT if msg.is_extended_id else 0)
+                 | (FLAG_FD if msg.is_fd else 0) | (FLAG_BRS if msg.bitrate_switch else 0)
+                 | (FLAG_ERR if msg.is_error_frame else 0)
+                 | (FLAG_RTR if msg.is_remote_frame else 0))
+        data = bytes(msg.data)
+        return self._frames.push(log_time_ns, msg.timestamp or 0.0, msg.arbitration_id, flags,
+                                 msg.dlc & 0xFF, len(data), 0, data)
+
+    def event(self, log_time_ns: int, t_s: float, cycle: int, kind: str, detail: str,
+              state: str = "") -> bool:
+        """Push one ``/eps/event`` record."""
+        return self._events.push(log_time_ns, t_s, cycle, kind.encode()[:16],
+                                 state.encode()[:16], detail.encode()[:200])
+
+    def floats(self, topic: str, log_time_ns: int, values: Sequence[float]) -> bool:
+        """Push one record of an extra topic, values in the order of its field names."""
+        n = len(values)
+        padded = list(values) + [0.0] * (MAX_FLOATS - n)
+        return self._floats.push(log_time_ns, self._topic_index[topic], n, 0, *padded)
+
+    @property
+    def drops(self) -> int:
+        """Records dropped because a ring was full (the writer is behind or dead)."""
+        return sum(r.drops for r in self.rings.values())
+
+    @property
+    def written(self) -> int:
+        """Records the writer has taken out of the rings."""
+        return sum(r.written for r in self.rings.values())
+
+    def alive(self) -> bool:
+        """The writer process is running (one waitpid(WNOHANG))."""
+        return self.process.poll() is None
+
+    def close(self, timeout_s: float = 30.0) -> int:
+        """Stop the writer: it drains the rings and writes summary and index.
+
+        Returns
+        -------
+        int
+            The writer's exit code (0: complete file; negative: killed by that signal).
+        """
+        if self._closed:
+            return self.process.returncode
+        self._closed = True
+        for ring in self.rings.values():
+            ring.request_stop()
+        try:
+            self.process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+        self._unlink()
+        for ring in self.rings.values():
+            ring.close()
+        return self.process.returncode
+
+    def error_output(self) -> str:
+        """The writer's stderr (after :meth:`close`)."""
+        try:
+            return self.process.stderr.read()
+        except (ValueError, OSError):
+            return ""
+
+
+# writer process -------------------------------------------------------------------------
+
+def _frame_records(rows: np.ndarray) -> list[tuple[int, str, bytes]]:
+    out = []
+    for r in rows:
+        flags = int(r["flags"])
+        n = int(r["length"])
+        rec = {"timestamp": float(r["timestamp"]), "id": int(r["id"]),
+               "extended": bool(flags & FLAG_EXT), "fd": bool(flags & FLAG_FD),
+               "brs": bool(flags & FLAG_BRS), "error_frame": bool(flags & FLAG_ERR),
+               "remote_frame": bool(flags & FLAG_RTR), "dlc": int(r["dlc"]),
+               "data": bytes(r["data"])[:n].hex()}
+        topic = "/can/tx" if flags & FLAG_TX else "/can/rx"
+        out.append((int(r["log_time_ns"]), topic, rec))
+    return out
+
+
+def _nullable(x: float) -> float | None:
+    return x if x == x and abs(x) != float("inf") else None
+
+
+def _age(a: int) -> int | None:
+    return None if a < 0 else a
+
+
+def _cycle_records(rows: np.ndarray) -> list[tuple[int, str, dict]]:
+    out = []
+    for r in rows.tolist():   # tuples in CYCLE_FIELDS order, Python floats (exact doubles)
+        (t_ns, cycle, t, late, comp, ref, torque, vel, a_t, a_v, a_r, in_f, rej, ref_ok,
+         active, state, _, u_c, u, faults, overruns, drops) = r
+        out.append((t_ns, "/eps/cycle", {
+            "cycle": cycle, "t": t, "lateness_us": late, "compute_us": comp,
+            "torque_ref_nm": _nullable(ref), "torque_nm": _nullable(torque),
+            "rotor_velocity_radps": _nullable(vel), "torque_age_ticks": _age(a_t),
+            "velocity_age_ticks": _age(a_v), "reference_age_ticks": _age(a_r),
+            "reference_valid": bool(ref_ok), "input_faults": in_f, "rx_rejected": rej,
+            "controller_torque_nm": _nullable(u_c), "motor_torque_cmd_nm": u,
+            "control_active": bool(active),
+            "state": STATE_NAMES[state] if state < len(STATE_NAMES) else str(state),
+            "faults": faults, "overruns": overruns, "log_drops": drops}))
+    return out
+
+
+def _event_records(rows: np.ndarray) -> list[tuple[int, str, dict]]:
+    def text(b: bytes) -> str:
+        return bytes(b).rstrip(b"\0").decode("utf-8", "replace")
+
+    return [(int(r["log_time_ns"]), "/eps/event",
+             {"t": float(r["t"]), "cycle": int(r["cycle"]), "kind": text(r["kind"]),
+              "detail": text(r["detail"]), "state": text(r["state"])}) for r in rows]
+
+
+def _float_records(rows: np.ndarray, topics: list[tuple[str, list[str]]]
+                   ) -> list[tuple[int, str, dict]]:
+    out = []
+    for r in rows:
+        topic, names = topics[int(r["topic"])]
+        values = r["values"][: int(r["count"])].tolist()
+        out.append((int(r["log_time_ns"]), topic, dict(zip(names, values, strict=False))))
+    return out
+
+
+def _lower_priority(avoid_cpu: int | None) -> None:
+    with contextlib.suppress(OSError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    with contextlib.suppress(OSError):
+        os.nice(10)
+    if avoid_cpu is not None:
+        allowed = os.sched_getaffinity(0) - {avoid_cpu}
+        if allowed:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, allowed)
+
+
+def writer_main(spec: Mapping[str, Any]) -> int:
+    """The writer process: rings -> JSON -> MCAP until stopped or orphaned."""
+    from eps_rt import mcaplog
+
+    _lower_priority(spec.get("avoid_cpu"))
+    rings = {name: Ring(path, _RING_FIELDS[name], capacity, create=False)
+             for name, (path, capacity) in spec["rings"].items()}
+    for ring in rings.values():                  # mapped: the names are no longer needed
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(ring.path)
+    extra = list(spec["extra_topics"].items())
+    topics = dict(mcaplog.TOPICS)
+    for topic, _ in extra:
+        topics.setdefault(topic, mcaplog.SIM_STATE_SCHEMA)
+    writer = mcaplog.LogWriter(spec["path"], topics, compression=spec["compression"],
+                               flush_interval_s=spec["flush_interval_s"])
+    if spec["metadata"]:
+        writer.add_metadata(mcaplog.METADATA_NAME, spec["metadata"])
+    for name, media_type, path in spec["attachments"]:
+        writer.attach_file(name, path, media_type)
+    writer.flush()
+    print("ready", flush=True)
+    parent = spec["parent_pid"]
+    encode = mcaplog.encode_record
+    while True:
+        stop = rings["cycles"].stop_requested() or os.getppid() != parent
+        batch = (_frame_records(rings["frames"].pop_all())
+                 + _cycle_records(rings["cycles"].pop_all())
+                 + _event_records(rings["events"].pop_all())
+                 + _float_records(rings["floats"].pop_all(), extra))
+        batch.sort(key=lambda item: item[0])
+        for t_ns, topic, record in batch:
+            writer.write_encoded(topic, t_ns, encode(record))
+        writer.poll()
+        if stop:
+            break
+        if not batch:
+            time.sleep(0.005)
+    writer.close()
+    return 0
+
+
+def main() -> int:
+    """Entry of ``python -m eps_rt.logger`` (spec as JSON on stdin)."""
+    try:
+        spec = json.loads(sys.stdin.read())
+        return writer_main(spec)
+    except LogError as error:
+        print(f"error: {error}", file=sys.stderr, flush=True)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,133 @@
+"""The real-time loop around :meth:`eps_rt.service.Service.cycle`.
+
+Clock mode (default): absolute deadlines ``start + k * period`` with sleep-then-spin
+(:class:`eps_rt.timing.Ticker`); a cycle that wakes after the next deadline skips the missed
+ones and counts them as overruns, so there is no drift.
+
+``--sync`` mode: the loop blocks in ``bus.recv(timeout)`` until an EPS_TorqueSensor frame
+arrives and runs the cycle at once (lower latency when the ECU sends in step); when none has
+come by the clock deadline plus ``service.sync_timeout_us``, the cycle runs on the clock (a
+*sync fallback*, counted). Frames received while waiting are processed by that cycle.
+
+Shutdown (:meth:`Service.stop`, from SIGINT/SIGTERM or at the end of ``duration_s``): the
+core ramps the command to 0 Nm with ControlActive = 0 (at most ``safety.ramp_time_s``), the
+loop then sends a last zero command and a status frame and returns the summary. A second
+stop request ends the loop at once (still sending the zero command).
+
+Real-time settings (:mod:`eps_rt.rt`) are applied when the loop starts and restored when it
+returns; gc is frozen and disabled only while the loop runs.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import can
+
+from eps_rt.rt import RealTime
+from eps_rt.timing import Tick, Ticker
+
+
+def _sync_wait(service: Any, ticker: Ticker, timeout_ns: int, sensor_id: int,
+               counters: dict[str, int]) -> Tick:
+    """Wait for EPS_TorqueSensor (or the clock deadline + timeout); the tick to run."""
+    clock = time.monotonic_ns
+    index = ticker.next_index
+    deadline = ticker.deadline_ns(index)
+    limit = deadline + timeout_ns
+    bus = service.bus
+    while True:
+        now = clock()
+        if now >= limit:
+            break
+        try:
+            msg = bus.recv(timeout=(limit - now) * 1e-9)
+        except can.CanError:
+            break                               # the cycle's own drain reports the error
+        if msg is None:
+            continue
+        service._pending_rx.append(msg)
+        if msg.arbitration_id == sensor_id and not msg.is_error_frame:
+            now = clock()
+            k = max(index, (now - ticker.start_ns + ticker.period_ns // 2) // ticker.period_ns)
+            ticker.skip_to(k + 1)
+            return Tick(k, now, now, k - index)
+    counters["sync_fallbacks"] += 1
+    now = clock()
+    missed = max(0, (now - deadline) // ticker.period_ns)
+    ticker.skip_to(index + missed + 1)
+    return Tick(index + missed, deadline + missed * ticker.period_ns, now, missed)
+
+
+def run_loop(service: Any, *, duration_s: float | None = None,
+             realtime: RealTime | None = None) -> dict[str, Any]:
+    """Run ``service`` in real time until stopped; returns :meth:`Service.summary`.
+
+    Parameters
+    ----------
+    service : Service
+        The service (its ``start_ns`` is set here).
+    duration_s : float, optional
+        Stop (with the ramp) after this long; default ``service.duration_s`` (0: until
+        stopped).
+    realtime : RealTime, optional
+        Real-time set-up; default from the config's ``[rt]`` section.
+
+    Raises
+    ------
+    RtError
+        A setting listed in ``rt.required`` was refused (before any frame is sent).
+    """
+    cfg = service.config
+    if duration_s is None:
+        duration_s = cfg["service.duration_s"]
+    rt_config = cfg.rt()
+    rt = realtime or RealTime(
+        rt_config, report=lambda setting, reason: service.event(
+            "rt", f"{setting} refused: {reason}"))
+    rt.apply_process()
+    if rt.applied:
+        service.event("rt", "applied: " + ", ".join(rt.applied), say=False)
+    period_ns = service.period_ns
+    ticker = Ticker(period_ns, rt_config.spin_us * 1000,
+                    start_ns=time.monotonic_ns() + 2 * period_ns)
+    service.start_ns = ticker.start_ns
+    end_index = round(duration_s * cfg.rate_hz) if duration_s else None
+    sync = bool(cfg["service.sync"])
+    sync_timeout_ns = int(cfg["service.sync_timeout_us"] * 1000)
+    sensor_id = service.packer.frame_id("EPS_TorqueSensor")
+    counters = {"sync_fallbacks": 0}
+    service._stop_requested = getattr(service, "_stop_requested", False)
+    service._abort = getattr(service, "_abort", False)
+    stopping = False
+    service.event("start", f"{cfg.rate_hz:g} Hz, controller {service.artifact.name}, "
+                  f"reference {service.reference.name}" + (", sync" if sync else ""), say=False)
+    rt.enter_loop()
+    try:
+        while not service._abort:
+            if not stopping and (service._stop_requested
+                                 or (end_index is not None and ticker.next_index >= end_index)):
+                stopping = True
+                service._stop_requested = True
+                service.request_stop()
+            if stopping and service.stopped:
+                break
+            if sync:
+                tick = _sync_wait(service, ticker, sync_timeout_ns, sensor_id, counters)
+            else:
+                tick = ticker.wait()
+            service.cycle(tick.wake_ns, tick.index, tick.deadline_ns, tick.missed)
+    finally:
+        applied = list(rt.applied)
+        rt.restore()
+        service.send_zero()
+    summary = service.summary()
+    summary["rt_applied"] = applied
+    summary["rt_refused"] = dict(rt.refused)
+    if sync:
+        summary["sync_fallbacks"] = counters["sync_fallbacks"]
+    service.event("stop", f"{summary['cycles']} cycles, {summary['overruns']} overruns, "
+                  f"state {summary['state']}", say=False)
+    return summary
+

@@ -1,0 +1,208 @@
+"""Real-time set-up of the loop's thread: SCHED_FIFO, CPU affinity, mlockall, timer slack, gc.
+
+Each setting is on by default and switchable (config ``[rt]``, flags of ``eps-rt run``). One
+the OS refuses (no CAP_SYS_NICE, RLIMIT_MEMLOCK, a container's cgroup) is reported once and
+the service carries on, unless it is listed in ``required``: then :class:`RtError` stops the
+start, before any frame is sent. :class:`RealTime` is a context manager that restores the
+previous policy, affinity, memory locking, timer slack and gc on exit, so the in-process
+demo and the tests leave the interpreter as they found it.
+
+Measured on this 2-core VM (DESIGN.md): sleep-then-spin with SCHED_FIFO, mlockall and a 1 ns
+timer slack gave a wake-up lateness p99 of 8 µs against 236 µs for a plain ``time.sleep``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+from dataclasses import dataclass, field
+from types import TracebackType
+
+from eps_rt.errors import ConfigError, EpsRtError
+
+MCL_CURRENT = 1
+MCL_FUTURE = 2
+PR_SET_TIMERSLACK = 29
+PR_GET_TIMERSLACK = 30
+SETTINGS = ("sched_fifo", "affinity", "mlockall", "timer_slack", "gc")
+
+
+class RtError(EpsRtError):
+    """A real-time setting listed as required was refused by the OS."""
+
+
+@dataclass(frozen=True)
+class RtConfig:
+    """Real-time settings (config section ``[rt]``).
+
+    Attributes
+    ----------
+    sched_fifo : bool
+        Run the loop's thread under SCHED_FIFO at ``priority``.
+    priority : int
+        SCHED_FIFO priority, 1..99 (below the kernel's threaded IRQs at 50 is usual for
+        user loops that must not starve the CAN driver's IRQ thread: default 49).
+    cpu : int
+        CPU to pin the loop's thread to; -1 picks the last allowed CPU, -2 leaves it alone.
+    mlockall : bool
+        Lock current and future pages (no page faults in the loop).
+    timer_slack_ns : int
+        prctl(PR_SET_TIMERSLACK) [ns]; 0 leaves it alone (the default slack is 50 µs).
+    gc_freeze : bool
+        gc.freeze() and gc.disable() while the loop runs (no collector pauses).
+    spin_us : int
+        Busy-wait before each deadline [µs] (see :mod:`eps_rt.timing`).
+    required : tuple of str
+        Settings (from :data:`SETTINGS`) whose refusal is fatal.
+    """
+
+    sched_fifo: bool = True
+    priority: int = 49
+    cpu: int = -1
+    mlockall: bool = True
+    timer_slack_ns: int = 1
+    gc_freeze: bool = True
+    spin_us: int = 200
+    required: tuple[str, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.priority <= 99:
+            raise ConfigError(f"rt.priority = {self.priority}: must be within 1..99")
+        if self.cpu < -2:
+            raise ConfigError(f"rt.cpu = {self.cpu}: a CPU number, -1 (auto) or -2 (leave)")
+        if self.timer_slack_ns < 0:
+            raise ConfigError(f"rt.timer_slack_ns = {self.timer_slack_ns}: must be >= 0")
+        if self.spin_us < 0:
+            raise ConfigError(f"rt.spin_us = {self.spin_us}: must be >= 0")
+        bad = [r for r in self.required if r not in SETTINGS]
+        if bad:
+            raise ConfigError(f"rt.required: unknown setting {bad[0]!r} "
+                              f"(known: {', '.join(SETTINGS)})")
+
+    @classmethod
+    def off(cls) -> RtConfig:
+        """Every setting off (tests, lockstep simulation)."""
+        return cls(sched_fifo=False, cpu=-2, mlockall=False, timer_slack_ns=0,
+                   gc_freeze=False)
+
+
+def _libc() -> ctypes.CDLL:
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
+def loop_cpu(cpu: int) -> int | None:
+    """The CPU the loop is pinned to for a config value (None: not pinned)."""
+    if cpu == -2:
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    return allowed[-1] if cpu == -1 else cpu
+
+
+class RealTime:
+    """Apply :class:`RtConfig` to the calling thread; restore on :meth:`restore`.
+
+    Attributes
+    ----------
+    applied : list of str
+        Settings in effect.
+    refused : dict of str to str
+        Setting -> one-line reason, each reported once through ``report``.
+    """
+
+    def __init__(self, config: RtConfig, report=None) -> None:
+        self.config = config
+        self.applied: list[str] = []
+        self.refused: dict[str, str] = {}
+        self._report = report or (lambda setting, reason: None)
+        self._saved: dict[str, object] = {}
+
+    def _refuse(self, setting: str, reason: str) -> None:
+        self.refused[setting] = reason
+        self._report(setting, reason)
+        if setting in self.config.required:
+            self.restore()
+            raise RtError(f"required real-time setting {setting} refused: {reason}")
+
+    def apply_process(self) -> None:
+        """Settings of the process and its thread: policy, affinity, memory, slack."""
+        cfg = self.config
+        if cfg.sched_fifo:
+            try:
+                self._saved["sched"] = (os.sched_getscheduler(0), os.sched_getparam(0))
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.priority))
+                self.applied.append("sched_fifo")
+            except OSError as error:
+                self._refuse("sched_fifo", f"sched_setscheduler(SCHED_FIFO, {cfg.priority}): "
+                                           f"{error.strerror}")
+        cpu = loop_cpu(cfg.cpu)
+        if cpu is not None:
+            try:
+                self._saved["affinity"] = os.sched_getaffinity(0)
+                os.sched_setaffinity(0, {cpu})
+                self.applied.append("affinity")
+            except OSError as error:
+                self._refuse("affinity", f"sched_setaffinity({{{cpu}}}): {error.strerror}")
+        libc = _libc()
+        if cfg.mlockall:
+            if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+                self._saved["mlockall"] = True
+                self.applied.append("mlockall")
+            else:
+                self._refuse("mlockall", f"mlockall: {os.strerror(ctypes.get_errno())}")
+        if cfg.timer_slack_ns:
+            old = libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
+            if libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(cfg.timer_slack_ns), 0, 0, 0) == 0:
+                self._saved["timer_slack"] = old
+                self.applied.append("timer_slack")
+            else:
+                self._refuse("timer_slack", f"prctl(PR_SET_TIMERSLACK): "
+                                            f"{os.strerror(ctypes.get_errno())}")
+
+    def enter_loop(self) -> None:
+        """Just before the loop: freeze and disable the garbage collector."""
+        if self.config.gc_freeze:
+            self._saved["gc"] = gc.isenabled()
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            self.applied.append("gc")
+
+    def restore(self) -> None:
+        """Undo what was applied (idempotent)."""
+        saved, self._saved = self._saved, {}
+        if "gc" in saved:
+            gc.unfreeze()
+            if saved["gc"]:
+                gc.enable()
+        libc = None
+        if "timer_slack" in saved:
+            libc = libc or _libc()
+            libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(int(saved["timer_slack"])), 0, 0, 0)
+        if "mlockall" in saved:
+            libc = libc or _libc()
+            libc.munlockall()
+        if "affinity" in saved:
+            os.sched_setaffinity(0, saved["affinity"])  # type: ignore[arg-type]
+        if "sched" in saved:
+            policy, param = saved["sched"]  # type: ignore[misc]
+            os.sched_setscheduler(0, policy, param)
+        self.applied.clear()
+
+    def __enter__(self) -> RealTime:
+        self.apply_process()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.restore()
+
+
+def current_settings() -> dict[str, object]:
+    """What is in effect for the calling thread (for tests and ``eps-rt bench``)."""
+    libc = _libc()
+    return {"policy": os.sched_getscheduler(0), "priority": os.sched_getparam(0).sched_priority,
+            "affinity": sorted(os.sched_getaffinity(0)),
+            "timer_slack_ns": libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0),
+            "gc_enabled": gc.isenabled()}

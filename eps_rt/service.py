@@ -1,0 +1,409 @@
+"""The service: one fixed-rate cycle of CAN I/O around the pure :class:`~eps_rt.core.ControlCore`.
+
+Each :meth:`Service.cycle`:
+
+1. drains the receive queue without blocking (``bus.recv(timeout=0)``), hands every frame to
+   the logger, checks it with the codec's :class:`~eps_rt.codec.Parser` and keeps the newest
+   valid, status-OK sample of torque, rotor velocity and CAN reference with the cycle it came
+   in (its age in cycles); error frames (bus-off), ``CanOperationError`` and the previous
+   cycle's failed sends become fault bits;
+2. takes the reference (CAN, or a built-in profile started at the first ACTIVE cycle);
+3. runs the core (safety state, controller, limits, stop ramp);
+4. sends EPS_MotorTorqueCmd with ``send(timeout=0)`` (a full transmit queue is a fault, never
+   a wait) and EPS_ControllerStatus every ``rate / status_rate_hz`` cycles;
+5. pushes the cycle record and any events into the logger's shared-memory rings.
+
+:meth:`Service.cycle` takes the time from its caller, so the simulator can drive the service
+in lockstep on python-can's virtual bus (``eps-rt demo``); :meth:`Service.run` is the
+real-time loop (:mod:`eps_rt.loop`). Console messages (state changes, refused real-time
+settings) go through a reporter thread, never written from the loop itself.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import can
+
+from eps_rt.codec import CAN_ERR_BUSOFF, Packer, Parser, load_dbc
+from eps_rt.config import Config
+from eps_rt.core import ControlCore, CoreInputs
+from eps_rt.executor import ControllerExecutor
+from eps_rt.references import CanReference, Profile, parse_reference
+from eps_rt.safety import Fault, State, fault_code, fault_names
+from eps_rt.timing import LatencyStats
+
+SENSOR, VELOCITY, REFERENCE = "EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_TorqueReference"
+COMMAND, STATUS = "EPS_MotorTorqueCmd", "EPS_ControllerStatus"
+_NAN = math.nan
+ENOBUFS = 105
+
+
+@dataclass(slots=True)
+class CycleRecord:
+    """What one cycle did (returned by :meth:`Service.cycle`; the log has the full record).
+
+    Attributes
+    ----------
+    cycle : int
+        Grid index of the cycle.
+    t_s : float
+        Scheduled time since start [s].
+    torque_ref_nm, torque_nm, rotor_velocity_radps : float
+        Inputs as used (NaN: none).
+    motor_torque_cmd_nm : float
+        Command sent [Nm].
+    control_active : bool
+        ControlActive sent.
+    state : State
+        Safety state after the cycle.
+    faults : int
+        Fault bits.
+    compute_us : float
+        Time spent in the cycle [µs].
+    """
+
+    cycle: int
+    t_s: float
+    torque_ref_nm: float
+    torque_nm: float
+    rotor_velocity_radps: float
+    motor_torque_cmd_nm: float
+    control_active: bool
+    state: State
+    faults: int
+    compute_us: float
+
+
+def build_core(config: Config, artifact: Any) -> ControlCore:
+    """The core exactly as the service builds it (replay re-creates it from a log's config).
+
+    Parameters
+    ----------
+    config : Config
+        Limits, loop rate and safety thresholds.
+    artifact : Artifact
+        The controller.
+    """
+    executor = ControllerExecutor(artifact, torque_limit_nm=config["limits.torque_limit_nm"],
+                                  rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"])
+    return ControlCore(executor, dt_s=config.dt_s,
+                       torque_limit_nm=config["limits.torque_limit_nm"],
+                       rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"],
+                       safety=config.safety())
+
+
+class Reporter:
+    """Prints one-line console messages from a thread, so the loop never writes to stderr."""
+
+    def __init__(self, stream: Any = None, quiet: bool = False) -> None:
+        self._queue: queue.SimpleQueue[str | None] = queue.SimpleQueue()
+        self._stream = stream
+        self._quiet = quiet
+        self._thread = threading.Thread(target=self._run, name="eps-rt-reporter", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while (line := self._queue.get()) is not None:
+            if not self._quiet:
+                print(line, file=self._stream or sys.stderr, flush=True)
+
+    def say(self, line: str) -> None:
+        self._queue.put(line)
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout=5)
+
+
+class Service:
+    """The EPS torque-control service on one CAN bus.
+
+    Parameters
+    ----------
+    config : Config
+        Effective configuration (:func:`eps_rt.config.load_config`).
+    bus : can.BusABC
+        An open python-can bus (the caller owns and shuts it down).
+    artifact : Artifact
+        Validated controller (``eps_rt.artifact.load_artifact``).
+    reference : Profile or CanReference, optional
+        Default: parsed from ``service.reference``.
+    log : LogClient, optional
+        Logger rings (:class:`eps_rt.logger.LogClient`); None logs nothing.
+    reporter : Reporter, optional
+        Console messages; default a quiet one (library use).
+    start_ns : int, optional
+        Monotonic time of cycle 0 [ns]; default the first :meth:`cycle`'s ``now_ns``.
+
+    Raises
+    ------
+    ConfigError, ArtifactError
+        Inconsistent limits or an artifact whose dt is not the loop period.
+    """
+
+    def __init__(self, config: Config, bus: can.BusABC, artifact: Any,
+                 reference: Profile | CanReference | None = None, *, log: Any = None,
+                 reporter: Reporter | None = None, start_ns: int | None = None) -> None:
+        from eps_rt.errors import ArtifactError
+
+        self.config = config
+        self.bus = bus
+        self.artifact = artifact
+        if abs(artifact.dt_s - config.dt_s) > 1e-9 * config.dt_s:
+            raise ArtifactError(f"controller {artifact.name}: dt = {artifact.dt_s:g} s but the "
+                                f"loop runs at {config.rate_hz:g} Hz (dt = {config.dt_s:g} s)")
+        db = load_dbc(config["service.dbc"] or None)
+        self.packer = Packer(db)
+        self.parser = Parser(db, messages=[SENSOR, VELOCITY, REFERENCE])
+        self.core = build_core(config, artifact)
+        self.executor = self.core.executor
+        self.reference = (reference if reference is not None
+                          else parse_reference(config["service.reference"], config.dt_s))
+        self.log = log
+        self.reporter = reporter or Reporter(quiet=True)
+        self.period_ns = config.period_ns
+        self.start_ns = start_ns
+        self.status_every = max(1, round(config.rate_hz / config["service.status_rate_hz"]))
+        self.log_frames = bool(config["log.frames"]) and log is not None
+        self.lateness = LatencyStats()
+        self.compute = LatencyStats()
+        self.cycles = 0
+        self.overruns = 0
+        self.tx_errors = 0
+        self.rx_errors = 0
+        self.error_frames = 0
+        self._torque = self._velocity = self._ref = _NAN
+        self._torque_k = self._velocity_k = self._ref_k = -1
+        self._ref_valid = False
+        self._pending_faults = 0          # from last cycle's sends, for this cycle's core
+        self._active_k = -1
+        self._rejected_total = 0
+        self._reported_drops = 0
+        self._log_dead = False
+        self._pending_rx: list[can.Message] = []
+        self.last: CycleRecord | None = None
+
+    # -- helpers --------------------------------------------------------------------------
+    def event(self, kind: str, detail: str, cycle: int = -1, now_ns: int | None = None,
+              say: bool = True) -> None:
+        """Log (and print) an event; cheap enough for the loop (rare)."""
+        now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        t_s = (now_ns - self.start_ns) * 1e-9 if self.start_ns is not None else 0.0
+        state = self.core.state.name
+        if self.log is not None:
+            self.log.event(now_ns, t_s, cycle, kind, detail, state)
+        if say:
+            self.reporter.say(f"eps-rt: {kind}: {detail}")
+
+    def _send(self, msg: can.Message, now_ns: int) -> int:
+        """Send without waiting; the fault bits of a failure (for the next cycle)."""
+        msg.timestamp = time.time()
+        try:
+            self.bus.send(msg, timeout=0)
+        except can.CanOperationError as error:
+            self.tx_errors += 1
+            text = str(error).lower()
+            full = "buffer full" in text or getattr(error, "error_code", None) == ENOBUFS
+            return int(Fault.TX_BUFFER_FULL if full else Fault.BUS_ERROR)
+        except can.CanError:
+            self.tx_errors += 1
+            return int(Fault.BUS_ERROR)
+        if self.log_frames:
+            self.log.frame(now_ns, msg, True)
+        return 0
+
+    def _drain(self, k: int, now_ns: int) -> int:
+        """Receive everything queued; update samples; the fault bits seen."""
+        faults = 0
+        recv = self.bus.recv
+        parser = self.parser
+        pending, self._pending_rx = self._pending_rx, []
+        while True:
+            if pending:
+                msg = pending.pop(0)
+            else:
+                try:
+                    msg = recv(timeout=0)
+                except can.CanError:
+                    self.rx_errors += 1
+                    faults |= Fault.BUS_ERROR
+                    break
+                if msg is None:
+                    break
+            if self.log_frames:
+                self.log.frame(now_ns, msg, False)
+            if msg.is_error_frame:
+                self.error_frames += 1
+                if msg.arbitration_id & CAN_ERR_BUSOFF:
+                    faults |= Fault.BUS_OFF
+                parser.feed(msg, now_ns)
+                continue
+            frame = parser.feed(msg, now_ns)
+            if frame is None:
+                continue
+            name, values = frame.name, frame.values
+            if name == SENSOR:
+                if values["TorqueSensorStatus"] == 0:
+                    self._torque, self._torque_k = values["TorsionBarTorque"], k
+                else:
+                    faults |= Fault.SENSOR_STATUS
+            elif name == VELOCITY:
+                if values["RotorVelocityStatus"] == 0:
+                    self._velocity, self._velocity_k = values["RotorVelocity"], k
+                else:
+                    faults |= Fault.SENSOR_STATUS
+            elif name == REFERENCE:
+                self._ref, self._ref_k = values["SteeringTorqueReference"], k
+                self._ref_valid = values["ReferenceValid"] == 1
+        return faults
+
+    # -- one cycle --------------------------------------------------------------------------
+    def cycle(self, now_ns: int, index: int | None = None, deadline_ns: int | None = None,
+              missed: int = 0) -> CycleRecord:
+        """Run one cycle at time ``now_ns`` (monotonic ns, or the simulator's clock).
+
+        Parameters
+        ----------
+        now_ns : int
+            Wake-up time [ns].
+        index : int, optional
+            Grid index of the deadline; default from ``now_ns`` and the start.
+        deadline_ns : int, optional
+            The deadline [ns] (lateness = ``now_ns - deadline_ns``); default ``now_ns``.
+        missed : int
+            Deadlines skipped before this one (overruns).
+        """
+        t0 = time.perf_counter_ns()
+        if self.start_ns is None:
+            self.start_ns = now_ns
+        if index is None:
+            index = max(self.last.cycle + 1 if self.last else 0,
+                        round((now_ns - self.start_ns) / self.period_ns))
+        if deadline_ns is None:
+            deadline_ns = now_ns
+        k = index
+        self.overruns += missed
+        faults = self._pending_faults | (Fault.LOOP_OVERRUN if missed else 0)
+        faults |= self._drain(k, now_ns)
+        rejected = sum(h.rejected for h in self.parser.health.values())
+        rx_rejected, self._rejected_total = rejected - self._rejected_total, rejected
+        ref = self.reference
+        if ref.is_can:
+            r, ref_age, ref_valid = self._ref, (k - self._ref_k if self._ref_k >= 0 else -1), \
+                self._ref_valid
+        else:
+            r = ref.at_tick(k - self._active_k if self._active_k >= 0 else 0)
+            ref_age, ref_valid = 0, True
+        inputs = CoreInputs(
+            r, self._torque, self._velocity,
+            k - self._torque_k if self._torque_k >= 0 else -1,
+            k - self._velocity_k if self._velocity_k >= 0 else -1,
+            ref_age, ref_valid, int(faults), rx_rejected)
+        out = self.core.step(k, inputs)
+        if out.state is not out.previous_state:
+            if out.state is State.ACTIVE and self._active_k < 0:
+                self._active_k = k
+            why = fault_names(out.stop or out.faults)
+            self.event("state", f"{out.previous_state.name} -> {out.state.name}"
+                       + (f" ({why})" if why else ""), k, now_ns)
+        u = out.motor_torque_cmd_nm
+        cmd = self.packer.pack(COMMAND, {"MotorTorqueRequest": u,
+                                         "ControlActive": 1 if out.control_active else 0})
+        sent_faults = self._send(cmd, now_ns)
+        if k % self.status_every == 0:
+            sent_faults |= self._send_status(now_ns)
+            self._housekeeping(k, now_ns)
+        self._pending_faults = sent_faults
+        compute_ns = time.perf_counter_ns() - t0
+        t_s = (deadline_ns - self.start_ns) * 1e-9
+        lateness_ns = now_ns - deadline_ns
+        if self.log is not None:
+            self.log.cycle(now_ns, k, t_s, lateness_ns * 1e-3, compute_ns * 1e-3, r,
+                           inputs.torque_nm, inputs.rotor_velocity_radps,
+                           inputs.torque_age_ticks, inputs.velocity_age_ticks, ref_age,
+                           inputs.input_faults, rx_rejected, ref_valid, out.control_active,
+                           int(out.state), 0, out.controller_torque_nm, u, out.faults,
+                           self.overruns, self.log.drops)
+        self.lateness.add(lateness_ns)
+        self.compute.add(compute_ns)
+        self.cycles += 1
+        record = CycleRecord(k, t_s, r, inputs.torque_nm, inputs.rotor_velocity_radps, u,
+                             out.control_active, out.state, out.faults, compute_ns * 1e-3)
+        self.last = record
+        return record
+
+    def _send_status(self, now_ns: int) -> int:
+        monitor = self.core.monitor
+        msg = self.packer.pack(STATUS, {"State": int(monitor.state),
+                                        "FaultCode": fault_code(monitor.first_fault),
+                                        "LoopOverruns": min(self.overruns, 65535)})
+        return self._send(msg, now_ns)
+
+    def _housekeeping(self, k: int, now_ns: int) -> None:
+        """Every status period: report log drops and a dead writer (once)."""
+        log = self.log
+        if log is None:
+            return
+        drops = log.drops
+        if drops > self._reported_drops:
+            self.event("log_drop", f"{drops - self._reported_drops} log records dropped "
+                       f"(ring full), {drops} in all", k, now_ns, say=self._reported_drops == 0)
+            self._reported_drops = drops
+        if not self._log_dead and k % (self.status_every * 100) == 0 and not log.alive():
+            self._log_dead = True
+            self.event("log", f"log writer exited ({log.process.returncode}); the loop goes "
+                       f"on, records are dropped and counted", k, now_ns)
+
+    # -- stopping ---------------------------------------------------------------------------
+    def request_stop(self) -> None:
+        """Begin the shutdown: ramp to 0 Nm with ControlActive = 0, then stop."""
+        self.core.request_stop()
+
+    @property
+    def stopped(self) -> bool:
+        """The shutdown ramp has finished: stopped, 0 Nm commanded."""
+        core = self.core
+        return (core.monitor.shutdown_requested and core.command_nm == 0.0
+                and core.state in (State.SAFE_STOP, State.FAULT))
+
+    def send_zero(self) -> None:
+        """A last zero-torque command with ControlActive = 0 (and a status frame)."""
+        now_ns = time.monotonic_ns()
+        self._send(self.packer.pack(COMMAND, {"MotorTorqueRequest": 0.0, "ControlActive": 0}),
+                   now_ns)
+        self._send_status(now_ns)
+
+    def summary(self) -> dict[str, Any]:
+        """Counters of the run (printed by ``eps-rt run`` and written to the log's end)."""
+        out: dict[str, Any] = {
+            "cycles": self.cycles, "overruns": self.overruns,
+            "lateness": self.lateness.summary(), "compute": self.compute.summary(),
+            "state": self.core.state.name, "faults": fault_names(self.core.monitor.faults),
+            "first_fault": fault_names(self.core.monitor.first_fault),
+            "tx_errors": self.tx_errors, "rx_errors": self.rx_errors,
+            "error_frames": self.error_frames,
+            "rx": {name: h.as_dict() for name, h in self.parser.health.items()},
+            "unknown_ids": dict(self.parser.bus_health.unknown_ids),
+        }
+        if self.log is not None:
+            out["log_drops"] = self.log.drops
+        return out
+
+    def run(self, *, duration_s: float | None = None, realtime: Any = None) -> dict[str, Any]:
+        """The real-time loop until :meth:`stop` (or ``duration_s``); see :mod:`eps_rt.loop`."""
+        from eps_rt.loop import run_loop
+
+        return run_loop(self, duration_s=duration_s, realtime=realtime)
+
+    def stop(self) -> None:
+        """Ask :meth:`run` to stop (signal handlers call this; a second call aborts)."""
+        if getattr(self, "_stop_requested", False):
+            self._abort = True
+        self._stop_requested = True

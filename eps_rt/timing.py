@@ -1,0 +1,156 @@
+"""Fixed-rate timing on absolute deadlines of the monotonic clock: sleep, then spin.
+
+Deadline ``k`` is ``start_ns + k * period_ns``, fixed at start: a late cycle never shifts the
+later ones (no drift). :meth:`Ticker.wait` sleeps until ``spin_ns`` before the deadline
+(``time.sleep``, whose wake-up is late by the timer slack and the scheduler's latency) and
+busy-waits the last stretch on ``time.monotonic_ns``, so the wake-up lands within a
+microsecond of the deadline when the sleep was on time. When the loop wakes after the *next*
+deadline as well, the deadlines it missed are skipped and counted as overruns; the tick
+index keeps counting grid deadlines, so ages in ticks stay ages in time.
+
+:class:`LatencyStats` keeps lateness and compute-time histograms with fixed 1 µs bins (no
+allocation per cycle) for the summary and ``eps-rt bench``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(slots=True)
+class Tick:
+    """One wake-up.
+
+    Attributes
+    ----------
+    index : int
+        Grid index ``k`` of the deadline (skips over missed deadlines).
+    deadline_ns : int
+        ``start_ns + k * period_ns`` [ns, monotonic].
+    wake_ns : int
+        When the wait returned [ns, monotonic].
+    missed : int
+        Deadlines skipped before this one (0 when on time).
+    """
+
+    index: int
+    deadline_ns: int
+    wake_ns: int
+    missed: int
+
+    @property
+    def lateness_ns(self) -> int:
+        """Wake-up time minus deadline [ns]."""
+        return self.wake_ns - self.deadline_ns
+
+
+class Ticker:
+    """Absolute-deadline ticker.
+
+    Parameters
+    ----------
+    period_ns : int
+        Loop period [ns] (1_000_000 for 1 kHz).
+    spin_ns : int
+        Busy-wait stretch before each deadline [ns]; 0 sleeps all the way.
+    start_ns : int, optional
+        Deadline 0 [ns, monotonic]; default one period after construction.
+    clock : callable returning int ns
+        Monotonic clock.
+    sleep : callable taking seconds
+        Sleep function.
+    """
+
+    def __init__(self, period_ns: int, spin_ns: int = 200_000, start_ns: int | None = None,
+                 clock: Callable[[], int] = time.monotonic_ns,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if period_ns <= 0:
+            raise ValueError(f"period_ns = {period_ns}: must be > 0")
+        self.period_ns = int(period_ns)
+        self.spin_ns = max(0, min(int(spin_ns), self.period_ns))
+        self._clock = clock
+        self._sleep = sleep
+        self.start_ns = clock() + self.period_ns if start_ns is None else int(start_ns)
+        self.next_index = 0
+        self.overruns = 0
+        """Deadlines missed so far."""
+
+    def deadline_ns(self, index: int) -> int:
+        """Deadline of grid index ``index`` [ns]."""
+        return self.start_ns + index * self.period_ns
+
+    def wait(self) -> Tick:
+        """Wait for the next deadline; skip (and count) deadlines already passed."""
+        clock = self._clock
+        index = self.next_index
+        deadline = self.start_ns + index * self.period_ns
+        now = clock()
+        missed = 0
+        if now >= deadline + self.period_ns:        # woke after the next deadline too
+            missed = (now - deadline) // self.period_ns
+            index += missed
+            deadline += missed * self.period_ns
+            self.overruns += missed
+        else:
+            sleep_ns = deadline - self.spin_ns - now
+            if sleep_ns > 0:
+                self._sleep(sleep_ns * 1e-9)
+            now = clock()
+            while now < deadline:
+                now = clock()
+        self.next_index = index + 1
+        return Tick(index, deadline, now, missed)
+
+    def skip_to(self, index: int) -> None:
+        """Continue at grid index ``index`` (external triggers, ``--sync``)."""
+        self.next_index = max(self.next_index, index)
+
+
+class LatencyStats:
+    """Histogram of a latency in 1 µs bins up to ``max_us`` (the rest in one overflow bin).
+
+    Parameters
+    ----------
+    max_us : int
+        Range of the fine bins [µs].
+    """
+
+    def __init__(self, max_us: int = 20_000) -> None:
+        self.counts = np.zeros(max_us + 1, dtype=np.int64)
+        self.max_us = max_us
+        self.n = 0
+        self.max_seen_us = 0.0
+        self.sum_us = 0.0
+
+    def add(self, value_ns: int) -> None:
+        """Count one value [ns] (negative values count as 0)."""
+        us = value_ns / 1000.0
+        b = int(us)
+        if b < 0:
+            b = 0
+        elif b > self.max_us:
+            b = self.max_us
+        self.counts[b] += 1
+        self.n += 1
+        self.sum_us += us
+        if us > self.max_seen_us:
+            self.max_seen_us = us
+
+    def percentile_us(self, q: float) -> float:
+        """Upper edge of the bin holding quantile ``q`` (0..100) [µs]; NaN when empty."""
+        if self.n == 0:
+            return float("nan")
+        rank = q / 100.0 * self.n
+        cum = np.cumsum(self.counts)
+        b = int(np.searchsorted(cum, max(rank, 1), side="left"))
+        return float(b + 1) if b < self.max_us else self.max_seen_us
+
+    def summary(self) -> dict[str, float]:
+        """n, mean, p50, p99, p99.9, max [µs]."""
+        return {"n": self.n, "mean_us": self.sum_us / self.n if self.n else float("nan"),
+                "p50_us": self.percentile_us(50), "p99_us": self.percentile_us(99),
+                "p999_us": self.percentile_us(99.9), "max_us": self.max_seen_us}
