@@ -32,6 +32,7 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import can
 import cantools
@@ -253,9 +254,8 @@ class Packer:
         raise CodecError(f"{spec.name}: unknown signal(s) {', '.join(extra)}")
 
 
-@dataclass(frozen=True, slots=True)
-class DecodedFrame:
-    """One received frame that passed every check.
+class DecodedFrame(NamedTuple):
+    """One received frame that passed every check (a named tuple: cheap to create).
 
     Attributes
     ----------
@@ -377,6 +377,7 @@ class Parser:
             n: int(timeouts.get(n, 10 * all_specs[n].cycle_time_ns or 100_000_000)) for n in names
         }
         self.health: dict[str, MessageHealth] = {n: MessageHealth() for n in names}
+        self._health_by_id = {all_specs[n].frame_id: self.health[n] for n in names}
         self.bus_health = BusHealth()
         self._latest: dict[str, DecodedFrame | None] = dict.fromkeys(names)
         self._last_counter: dict[int, int | None] = dict.fromkeys(self._by_id)
@@ -446,7 +447,7 @@ class Parser:
                 key = frame_id | (1 << 31) if is_extended_id else frame_id
                 self.bus_health.unknown_ids[key] = self.bus_health.unknown_ids.get(key, 0) + 1
             return None
-        health = self.health[spec.name]
+        health = self._health_by_id[frame_id]
         health.frames += 1
         if is_remote_frame:
             health.remote_frames += 1
@@ -472,7 +473,7 @@ class Parser:
             if delta > self.max_counter_jump:
                 health.counter_jumps += 1
                 return self._reject(health)
-        decoded = spec.message.decode(bytes(data), decode_choices=False, scaling=True)
+        decoded = spec.message.decode(data, decode_choices=False, scaling=True)
         values = {}
         for signal, minimum, maximum in spec.value_signals:
             value = decoded[signal]

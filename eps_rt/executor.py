@@ -55,7 +55,7 @@ from eps_rt.artifact import Artifact
 from eps_rt.errors import ArtifactError, ConfigError
 from eps_rt.friction import FrictionCompensator, make_compensator
 
-PYTHON_MAX_ORDER = 16
+PYTHON_MAX_ORDER = 14
 """Largest order stepped with compiled Python floats under ``implementation="auto"``."""
 
 Implementation = Literal["auto", "python", "numpy"]
