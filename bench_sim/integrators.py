@@ -29,9 +29,17 @@ environment compiles (a few seconds, cached afterwards in ``__pycache__``).
 from __future__ import annotations
 
 import math
+import os
+import tempfile
+from pathlib import Path
 
 import numpy as np
-from numba import njit
+
+if "NUMBA_CACHE_DIR" not in os.environ and not os.access(Path(__file__).parent, os.W_OK):
+    # installed read-only (a VM's 9p root, a system package): cache compiled kernels in /tmp
+    os.environ["NUMBA_CACHE_DIR"] = str(Path(tempfile.gettempdir()) / "eps-rt-numba-cache")
+
+from numba import njit  # (after NUMBA_CACHE_DIR: numba reads it at import)
 
 SDIRK2_GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
 RK4_STABILITY_LIMIT = 2.785  # |h lambda| on the negative real axis
