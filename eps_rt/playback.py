@@ -113,6 +113,8 @@ class PlaybackResult:
 
     Attributes
     ----------
+    rt_refused : dict of str to str
+        Real-time settings the OS refused (``realtime=True``).
     sent, filtered_out : int
         Frames sent; frames the ID filter dropped.
     restamped, kept_as_logged : int
@@ -130,6 +132,7 @@ class PlaybackResult:
     kept_as_logged: int = 0
     send_error_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     duration_s: float = 0.0
+    rt_refused: dict[str, str] = field(default_factory=dict)
 
     def describe(self) -> str:
         """One line: counts and the schedule error."""
@@ -177,6 +180,7 @@ class _Restamper:
 def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
          filters: Sequence[IdFilter] = (), restamp: bool = False,
          progress: Callable[[float, float, int], None] | None = None,
+         realtime: bool = False,
          clock: Callable[[], float] = time.perf_counter) -> PlaybackResult:
     """Send ``frames`` on ``bus`` with their original spacing.
 
@@ -194,6 +198,11 @@ def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
         Re-encode DBC frames with fresh AliveCounters and CRCs (see the module docstring).
     progress : callable(played_s, total_s, sent), optional
         Called about every 5 s of playback.
+    realtime : bool
+        Send from a real-time thread (:class:`eps_rt.rt.RealTime` defaults: SCHED_FIFO,
+        pinned CPU, mlockall, 1 ns timer slack, gc frozen); settings the OS refuses are
+        skipped and listed in ``PlaybackResult.rt_refused``. On a loaded PC this is what
+        keeps frames within a millisecond of their instants.
     clock : callable returning s
         Monotonic clock of the schedule.
 
@@ -228,8 +237,17 @@ def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
     errors = np.zeros(len(chosen))
     total_s = offsets[-1]
     sleep, send = time.sleep, bus.send
+    rt = None
+    if realtime:
+        from eps_rt.rt import RealTime, RtConfig
+
+        rt = RealTime(RtConfig())
+        rt.apply_process()
+        rt.enter_loop()
+        result.rt_refused = dict(rt.refused)
     t0 = clock() + 0.01
     next_report = 5.0
+    k, msg = 0, chosen[0]
     try:
         for k, (msg, offset) in enumerate(zip(chosen, offsets, strict=True)):
             deadline = t0 + offset
@@ -246,6 +264,9 @@ def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
                 next_report += 5.0
     except can.CanError as error:
         raise BusError(f"bus refused frame {k} (id 0x{msg.arbitration_id:x}): {error}") from error
+    finally:
+        if rt is not None:
+            rt.restore()
     result.sent = len(chosen)
     result.send_error_s = errors
     result.duration_s = clock() - t0

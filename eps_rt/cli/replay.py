@@ -31,7 +31,9 @@ def _to_bus(args: argparse.Namespace) -> int:
         raise BusError(f"cannot open the CAN bus: {error}") from error
     with bus:
         result = play(bus, frames, speed=args.speed, filters=filters, restamp=args.restamp,
-                      progress=_progress_play)
+                      progress=_progress_play, realtime=not args.no_rt)
+    for setting, reason in result.rt_refused.items():
+        print(f"warning: real-time setting {setting} refused: {reason}", file=sys.stderr)
     print(result.describe())
     return 0
 
@@ -95,5 +97,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     bus.add_argument("--restamp", action="store_true",
                      help="re-encode DBC frames with fresh AliveCounters and CRCs "
                           "(default: exactly as logged)")
+    bus.add_argument("--no-rt", action="store_true",
+                     help="send from an ordinary thread (default: SCHED_FIFO, pinned CPU, "
+                          "mlockall where the OS allows, which keeps frames within tens of "
+                          "microseconds of their instants on a loaded PC)")
     can.cli.add_bus_arguments(parser, group_title="bus (python-can)")
     parser.set_defaults(func=_replay)

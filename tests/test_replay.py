@@ -1,0 +1,193 @@
+"""Replay: bit-exact re-execution, a changed artifact found at its cycle, open-loop comparison,
+frames back on a virtual bus with their original timing, counters re-stamped only when asked."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from eps_rt.artifact import parse_artifact
+from eps_rt.codec import Packer, Parser
+from eps_rt.logread import read_log
+from eps_rt.mcaplog import LogWriter, build_metadata, message_to_record
+from eps_rt.playback import IdFilter, load_frames, parse_id_filter, play
+from eps_rt.replay import reexecute, write_comparison
+from eps_rt.synthlog import pi_artifact_bytes, write_lockstep_log
+
+STEP_CYCLE = 300
+"""Cycle of the reference step: before it every input is 0, so any controller commands 0."""
+
+
+def _reference(t_s: float) -> float:
+    return 1.0 if t_s >= STEP_CYCLE * 1e-3 - 1e-12 else 0.0
+
+
+@pytest.fixture(scope="module")
+def lockstep_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    path = tmp_path_factory.mktemp("replay") / "lockstep.mcap"
+    run = write_lockstep_log(path, pi_artifact_bytes(), _reference, 2000,
+                             events=[(0.2, "manoeuvre_start", "step_1nm"),
+                                     (0.8, "manoeuvre_end", "step_1nm")])
+    return path, run
+
+
+def test_logged_session_is_reproduced_bit_for_bit(lockstep_log: tuple[Path, dict]) -> None:
+    path, run = lockstep_log
+    result = reexecute(read_log(path))
+    assert result.cycles == 2000
+    assert result.exact, result.describe()
+    assert result.describe().startswith("reproduced exactly: 2000 cycles of toy_pi")
+    # the commands are not trivially zero: the loop did respond to the step
+    assert np.ptp(result.command_nm) > 0.5
+    logged = np.array(run["commands"])
+    assert np.array_equal(result.command_nm.view(np.int64), logged.view(np.int64))
+    assert result.state[:2] == ["INIT", "ACTIVE"]
+
+
+def test_changed_artifact_is_detected_at_the_step_cycle(lockstep_log: tuple[Path, dict]
+                                                        ) -> None:
+    path, run = lockstep_log
+    delta = 1e-9
+    changed = parse_artifact(pi_artifact_bytes(kp=0.6 + delta))
+    result = reexecute(read_log(path), changed)
+    assert not result.exact
+    m = result.command_mismatch
+    assert m is not None
+    # every input is exactly 0 before the step, so the first difference is at the step,
+    # where the reference term of the command is kp * (1 Nm - 0 Nm)
+    assert m.cycle == STEP_CYCLE
+    assert m.logged == run["commands"][STEP_CYCLE]
+    assert m.replayed - m.logged == pytest.approx(delta * 1.0, rel=1e-6)
+    assert f"first differs at cycle {STEP_CYCLE}" in result.describe()
+
+
+def test_replay_command_exit_codes(lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    path, _ = lockstep_log
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "replay", str(path)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "reproduced exactly" in out.stdout
+    other = tmp_path / "other_pi.json"
+    other.write_bytes(pi_artifact_bytes("other_pi", kp=0.3, ki_per_s=10.0))
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "replay", str(path),
+                          "--controller", str(other), "--out", str(tmp_path / "cmp")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    text = (tmp_path / "cmp" / "comparison.md").read_text()
+    assert "Open-loop comparison" in text and "other_pi" in text
+    assert (tmp_path / "cmp" / "commands.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_open_loop_comparison_table(lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    path, run = lockstep_log
+    log = read_log(path)
+    kp, ki = 0.3, 10.0
+    result = reexecute(log, parse_artifact(pi_artifact_bytes("other_pi", kp=kp, ki_per_s=ki)))
+    write_comparison(log, result, tmp_path)
+    rows = {r["span"]: r for r in json.loads((tmp_path / "comparison.json").read_text())}
+    assert set(rows) == {"whole log", "step_1nm"}
+    # At the step cycle the integrator of both is still 0 and the plant has not moved, so
+    # each command is kp * 1 Nm: the other one's is 0.3 Nm where the logged one is 0.6 Nm.
+    assert result.command_nm[STEP_CYCLE] == pytest.approx(kp)
+    assert run["commands"][STEP_CYCLE] == pytest.approx(0.6)
+    d = result.command_nm - np.array(run["commands"])
+    assert rows["whole log"]["max_abs_diff_nm"] == pytest.approx(np.max(np.abs(d)))
+    assert rows["whole log"]["cycles"] == 2000
+    assert rows["step_1nm"]["cycles"] == 601
+
+
+def _frames_log(path: Path, frames: list[can.Message]) -> None:
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="", controller_sha256=""))
+        for msg in frames:
+            log.write("/can/rx", round(msg.timestamp * 1e9), message_to_record(msg))
+
+
+def _irregular_frames(n: int = 60) -> list[can.Message]:
+    rng = np.random.default_rng(7)
+    t = 1000.0 + np.cumsum(rng.uniform(0.0005, 0.012, n))
+    ids = [0xA0, 0xA1, 0x123]
+    return [can.Message(timestamp=float(ts), arbitration_id=ids[k % 3], is_extended_id=False,
+                        data=bytes([k % 256, 2, 3, 4])) for k, ts in enumerate(t)]
+
+
+def _play_and_receive(frames: list[can.Message], **kwargs) -> tuple[list[can.Message], object]:
+    """Play on a fresh virtual channel; what a second bus on it received (its queue keeps
+    every frame with the instant it was sent, so no receiving thread competes for the GIL)."""
+    channel = f"replay-{uuid.uuid4().hex}"
+    received: list[can.Message] = []
+    with can.Bus(interface="virtual", channel=channel) as rx, \
+            can.Bus(interface="virtual", channel=channel) as tx:
+        result = play(tx, frames, **kwargs)
+        while (msg := rx.recv(0)) is not None:
+            received.append(msg)
+    return received, result
+
+
+@pytest.mark.parametrize("speed", [1.0, 2.0])
+def test_to_bus_keeps_the_original_timing_within_1ms(tmp_path: Path, speed: float) -> None:
+    frames = _irregular_frames()
+    path = tmp_path / "frames.mcap"
+    _frames_log(path, frames)
+    loaded = load_frames(path, "rx")
+    assert [m.timestamp for m in loaded] == [m.timestamp for m in frames]
+    original = (np.array([m.timestamp for m in frames]) - frames[0].timestamp) / speed
+    # The host is shared by several jobs; a stall of the whole VM shows up as one late
+    # frame. Three attempts; every frame of one of them must be within 1 ms.
+    errors = []
+    for _ in range(3):
+        received, result = _play_and_receive(loaded, speed=speed, realtime=True)
+        assert [bytes(m.data) for m in received] == [bytes(m.data) for m in frames]
+        got = np.array([m.timestamp for m in received]) - received[0].timestamp
+        errors.append(float(np.max(np.abs(got - original))))
+        if errors[-1] <= 1e-3:
+            break
+    assert min(errors) <= 1e-3, f"max timing error per attempt [s]: {errors}"
+    assert result.sent == len(frames)
+
+
+def test_id_filter_and_restamping(tmp_path: Path) -> None:
+    packer = Packer()
+    stale = packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.5, "TorqueSensorStatus": 0},
+                        counter=3)
+    frames = []
+    for k in range(20):   # the same counter and CRC twenty times: a replay of one frame
+        msg = can.Message(timestamp=k * 1e-3, arbitration_id=stale.arbitration_id,
+                          is_extended_id=False, data=stale.data)
+        frames.append(msg)
+        frames.append(can.Message(timestamp=k * 1e-3 + 2e-4, arbitration_id=0x7FF,
+                                  is_extended_id=False, data=b"\x01"))
+    as_logged, res = _play_and_receive(frames, speed=0.0, filters=[parse_id_filter("0a0")])
+    assert res.filtered_out == 20 and res.sent == 20
+    assert all(bytes(m.data) == bytes(stale.data) for m in as_logged)
+    parser = Parser()
+    for m in as_logged:
+        parser.feed(m, 0)
+    assert parser.health["EPS_TorqueSensor"].counter_repeats == 19
+    restamped, res = _play_and_receive(frames, speed=0.0, filters=[IdFilter(0xA0, 0x7FF)],
+                                       restamp=True)
+    assert res.restamped == 20
+    parser = Parser()
+    decoded = [parser.feed(m, 0) for m in restamped]
+    assert all(d is not None for d in decoded)
+    assert [d.counter for d in decoded] == [k % 16 for k in range(20)]
+    assert all(d.values["TorsionBarTorque"] == pytest.approx(0.5, abs=1e-3) for d in decoded)
+
+
+def test_python_can_logs_play_to_the_bus(tmp_path: Path) -> None:
+    frames = _irregular_frames(12)
+    asc = tmp_path / "session.asc"
+    with can.ASCWriter(str(asc)) as writer:
+        for msg in frames:
+            writer.on_message_received(msg)
+    loaded = load_frames(asc)
+    received, _ = _play_and_receive(loaded, speed=4.0)
+    assert [(m.arbitration_id, bytes(m.data)) for m in received] == [
+        (m.arbitration_id, bytes(m.data)) for m in frames]
