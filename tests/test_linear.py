@@ -125,3 +125,25 @@ def test_three_mass_has_the_four_mass_static_gain(p) -> None:
     h4 = frequency_response(m4, "motor_torque_req_nm", "torque_nm", f)
     h3 = frequency_response(m3, "motor_torque_req_nm", "torque_nm", f)
     assert abs(h3[0] / h4[0] - 1.0) < 0.01
+
+
+def test_modes_cli_prints_both_models_and_refuses_a_bad_file(p, tmp_path, capsys) -> None:
+    from bench_sim.cli import main
+
+    assert main(["modes"]) == 0
+    text = capsys.readouterr().out
+    assert "four-mass model" in text and "three-mass model" in text
+    M, _, K = four_mass_matrices(p)
+    for f in natural_frequencies_hz(M, K)[0][1:]:
+        assert f"{f:8.2f}" in text
+    assert main(["modes", "--json"]) == 0
+    import json
+
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["undamped_free"]["four-mass"]["freqs_hz"][1:] == pytest.approx(
+        [8.0, 54.0, 81.0], rel=0.05)
+    assert len(doc["undamped_free"]["three-mass"]["freqs_hz"]) == 3
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[inertia]\nj_swh_kgm2 = 0.04\n")
+    assert main(["modes", "--params", str(bad)]) == 1
+    assert "missing parameter" in capsys.readouterr().err

@@ -33,7 +33,10 @@ def _run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out '{out}' exists and is not a directory")
     exc = Excitation(args.amplitude_nm, args.frequency_hz, args.duration_s)
-    write_discontinuity_report(p, out, exc, stderr_progress)
+    try:
+        write_discontinuity_report(p, out, exc, stderr_progress)
+    except OSError as error:
+        raise ConfigError(f"cannot write the report into '{out}': {error.strerror}") from error
     print((out / "summary.md").read_text())
     print(f"wrote {out}/summary.md, effects_time.png, effects_hysteresis.png, "
           f"backlash_sweep.png", file=sys.stderr)

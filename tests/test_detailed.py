@@ -1,0 +1,178 @@
+"""Tests of the detailed six-coordinate model (bench_sim.detailed) and its analysis CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from bench_sim.analysis import Excitation, discontinuity_study
+from bench_sim.detailed import DetailedPlant, bearing_force_n, belt_torque_nm
+from bench_sim.nonlinear import FourMassPlant, mechanical_energy_j
+from bench_sim.params import load_params
+
+OFF = {"friction": False, "backlash": False, "rack_torsion": False, "bearing": False,
+       "belt": False}
+
+
+@pytest.fixture(scope="module")
+def p():
+    return load_params()
+
+
+def _sine_run(plant, seconds: float, amplitude_nm: float = 2.0, f_hz: float = 2.0):
+    out = []
+    for k in range(round(seconds * 1000)):
+        plant.advance(1e-3, amplitude_nm * math.sin(2 * math.pi * f_hz * k * 1e-3), 0.0,
+                      200.0 if k > 300 else 0.0)
+        out.append(plant.torque_nm)
+    return np.array(out)
+
+
+def test_every_effect_off_matches_the_four_mass_torque_response(p) -> None:
+    four = _sine_run(FourMassPlant(p, friction=False), 0.6)
+    detailed = _sine_run(DetailedPlant(p, **OFF), 0.6)
+    assert np.abs(detailed - four).max() <= 1e-6 * np.abs(four).max()
+
+
+def test_per_mass_friction_matches_the_four_mass_plant_without_contact_friction(p) -> None:
+    q = dataclasses.replace(p, mu_bsd=0.0)
+    four = _sine_run(FourMassPlant(q, friction=True), 0.6, amplitude_nm=0.3)
+    detailed = _sine_run(DetailedPlant(q, **{**OFF, "friction": True}), 0.6, amplitude_nm=0.3)
+    assert np.abs(detailed - four).max() <= 1e-4 * np.abs(four).max()
+
+
+def _undamped(p):
+    zero_b = {f.name: 0.0 for f in dataclasses.fields(p) if f.name.startswith("b_")}
+    return dataclasses.replace(p, fric_swh_nm=0.0, fric_rac_n=0.0, fric_bnu_nm=0.0,
+                               fric_rot_nm=0.0, **zero_b)
+
+
+def test_ball_contact_friction_only_dissipates_and_its_absence_conserves_energy(p) -> None:
+    # rack held in rotation and nut held axially: the potential is the four-mass one
+    energies = {}
+    for mu in (0.0, p.mu_bsd):
+        q = dataclasses.replace(_undamped(p), mu_bsd=mu)
+        plant = DetailedPlant(q, **{**OFF, "friction": True})
+        plant.x[[0, 1, 4, 5, 7, 10]] = [0.02, 1e-4, 0.1, 0.3, 0.05, 20.0]
+        four_state = lambda x: x[[0, 1, 4, 5, 6, 7, 10, 11]]  # noqa: E731
+        e = [mechanical_energy_j(q, four_state(plant.x))]
+        for _ in range(400):
+            plant.advance(1e-3, 0.0, 0.0, 0.0)
+            e.append(mechanical_energy_j(q, four_state(plant.x)))
+        energies[mu] = np.array(e)
+    lossless = energies[0.0]
+    assert np.abs(lossless / lossless[0] - 1.0).max() < 1e-5
+    lossy = energies[p.mu_bsd]
+    assert np.all(np.diff(lossy) <= 1e-12 * lossy[0])
+    assert lossy[-1] < 0.9 * lossy[0]
+
+
+def _p_of(p, u: float) -> float:
+    return float(sum(a * u ** (k + 1) for k, a in enumerate(p.bearing_poly_n)))
+
+
+def test_bearing_force_follows_eq_15_with_pretension(p) -> None:
+    x_pre, a = p.bearing_pretension_m, np.array(p.bearing_poly_n)
+    assert bearing_force_n(0.0, x_pre, a) == 0.0
+    for x in (0.3 * x_pre, 0.9 * x_pre, 2.0 * x_pre, 5.0 * x_pre):
+        f = bearing_force_n(x, x_pre, a)
+        assert bearing_force_n(-x, x_pre, a) == pytest.approx(-f, rel=1e-12)
+        if x <= x_pre:
+            expected = _p_of(p, (x_pre - x) / x_pre) - _p_of(p, (x_pre + x) / x_pre)
+        else:
+            expected = -_p_of(p, (x_pre + x) / x_pre)
+        assert f == pytest.approx(expected, rel=1e-9)
+        assert f < 0.0  # restoring
+    # continuous where one row unloads, stiffness 2 P'(1) / x_pre at the centre
+    assert bearing_force_n(x_pre * (1 - 1e-9), x_pre, a) == pytest.approx(
+        bearing_force_n(x_pre * (1 + 1e-9), x_pre, a), rel=1e-6)
+    dp1 = sum((k + 1) * c for k, c in enumerate(p.bearing_poly_n))
+    h = 1e-3 * x_pre
+    k0 = -(bearing_force_n(h, x_pre, a) - bearing_force_n(-h, x_pre, a)) / (2 * h)
+    assert k0 == pytest.approx(2 * dp1 / x_pre, rel=1e-5)
+
+
+def test_belt_torque_integrates_the_stiffness_table(p) -> None:
+    tw, ks = np.array(p.belt_twist_rad), np.array(p.belt_stiffness_nm_per_rad)
+    for twist in (0.001, 0.05, 0.2, 0.5):
+        grid = np.linspace(0.0, twist, 20001)
+        expected = np.trapezoid(np.interp(grid, tw, ks), grid)
+        assert belt_torque_nm(twist, tw, ks) == pytest.approx(expected, rel=1e-6)
+        assert belt_torque_nm(-twist, tw, ks) == pytest.approx(-expected, rel=1e-6)
+    assert belt_torque_nm(1e-4, tw, ks) == pytest.approx(ks[0] * 1e-4, rel=1e-9)
+
+
+def test_backlash_band_carries_no_force_and_contact_never_pulls(p) -> None:
+    plant = DetailedPlant(p, **{**OFF, "backlash": True})
+    cg = math.cos(p.helix_angle_rad)
+    half = 0.5 * p.backlash_bsd_m
+    c_det = p.c_bsd_n_per_m / cg**2
+    for gn in (-0.9 * half, 0.0, 0.5 * half):
+        plant.x[:] = 0.0
+        plant.x[1] = gn / cg  # g_n = cos(gamma) x_rac with everything else at rest
+        assert plant.ball_screw_force_n() == 0.0
+    plant.x[1] = 3 * half / cg
+    assert plant.ball_screw_force_n() == pytest.approx(c_det * 2 * half, rel=1e-9)
+    plant.x[7] = -1.0  # separating fast: the damper would pull, the contact does not
+    assert plant.ball_screw_force_n() == 0.0
+
+
+def test_default_step_is_accurate_against_a_fine_reference(p) -> None:
+    coarse = _sine_run(DetailedPlant(p), 0.4)
+    fine = _sine_run(DetailedPlant(p, dt_s=2.5e-6), 0.4)
+    assert np.abs(coarse - fine).max() < 1e-3  # Nm, a fiftieth of the 0.05 Nm settling band
+
+
+@pytest.mark.slow
+def test_discontinuity_study_reproduces_the_papers_ranking(p) -> None:
+    study = discontinuity_study(p, Excitation(amplitude_nm=0.5, frequency_hz=1.0,
+                                              duration_s=2.0))
+    m = study["metrics"]
+    # paper 3.2: friction is the main cause, then backlash; belt and bearing change little
+    assert m["friction"]["max_dev_nm"] > 5 * m["backlash"]["max_dev_nm"]
+    assert m["backlash"]["max_dev_nm"] > m["bearing"]["max_dev_nm"]
+    assert m["backlash"]["max_dev_nm"] > m["belt"]["max_dev_nm"]
+    # backlash effect grows with its size from 50 % to 250 %
+    dev = [m[f"backlash_{pct}pct"]["max_dev_nm"] for pct in (50, 100, 150, 200, 250)]
+    assert all(b > a for a, b in itertools.pairwise(dev))
+
+
+def test_true_state_names_every_coordinate(p) -> None:
+    plant = DetailedPlant(p)
+    plant.advance(0.01, 1.0, 0.0, 100.0)
+    s = plant.true_state()
+    for name in ("steering_angle_rad", "rack_angle_rad", "ball_nut_position_m",
+                 "ball_screw_force_n", "rack_load_force_n", "motor_torque_nm", "t_s"):
+        assert name in s
+    assert s["torque_nm"] == pytest.approx(plant.torque_nm)
+    assert plant.motor_torque_nm == pytest.approx(1 - math.exp(-0.01 / p.tau_motor_s), rel=1e-5)
+
+
+def test_discontinuities_cli_writes_plots_and_summary(tmp_path, capsys) -> None:
+    from bench_sim.cli import main
+
+    out = tmp_path / "disc"
+    assert main(["discontinuities", "--out", str(out), "--frequency-hz", "1",
+                 "--duration-s", "2"]) == 0
+    for name in ("effects_time.png", "effects_hysteresis.png", "backlash_sweep.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    summary = (out / "summary.md").read_text()
+    assert "Largest effect: **friction**" in summary
+    assert "| backlash_250pct |" in summary
+    captured = capsys.readouterr()
+    assert "[discontinuities] backlash 250 % of nominal" in captured.err
+
+
+def test_discontinuities_cli_refuses_bad_input_with_one_line(tmp_path, capsys) -> None:
+    from bench_sim.cli import main
+
+    assert main(["discontinuities", "--out", str(tmp_path), "--params",
+                 str(tmp_path / "missing.toml")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("error: parameter file") and "missing.toml" in err[-1]
+    assert main(["discontinuities", "--out", str(tmp_path), "--duration-s", "1"]) == 1
+    assert "under two periods" in capsys.readouterr().err
