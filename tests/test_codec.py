@@ -210,6 +210,18 @@ def test_any_in_range_value_round_trips_within_half_an_lsb(
     assert abs(b.values["RotorVelocity"] - velocity_radps) <= 0.005 + 1e-12
 
 
+def test_every_signal_round_trips_at_both_ends_of_its_range() -> None:
+    db = load_dbc()
+    packer, parser = Packer(db), Parser(db)
+    for message in db.messages:
+        signals = [s for s in message.signals if s.name not in ("CRC", "AliveCounter")]
+        for end in ("minimum", "maximum"):
+            values = {s.name: float(getattr(s, end)) for s in signals}
+            frame = parser.feed(packer.pack(message.name, values), 0)
+            assert frame is not None, f"{message.name} at its {end}"
+            assert frame.values == pytest.approx(values, abs=1e-9)
+
+
 # --- parser: every bad frame kind is rejected and counted --------------------------------------
 
 

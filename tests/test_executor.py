@@ -198,21 +198,30 @@ def test_anti_windup_keeps_the_state_bounded_under_sustained_saturation() -> Non
     assert final == pytest.approx(5000 * DT_S * KI_PER_S, rel=1e-9)
 
 
-def _recovery_time_s(artifact: Artifact, anti_windup: bool) -> float:
+def _saturation_episode(
+    artifact: Artifact, anti_windup: bool, saturated_s: float = 1.0
+) -> tuple[float, float]:
     """Closed loop on a first-order torque plant (gain 1, 20 ms lag), limit 2 Nm: a 5 Nm
-    reference for 1 s (unreachable), then 0.5 Nm; time until |T - 0.5| <= 0.05 Nm for good."""
+    reference for ``saturated_s`` (unreachable), then 0.5 Nm. Returns the recovery time (until
+    |T - 0.5| <= 0.05 Nm for good), s, and the peak state norm during the saturation."""
     executor = ControllerExecutor(artifact, torque_limit_nm=2.0, rate_limit_nm_per_s=1000.0,
                                   anti_windup=anti_windup)
     lag = math.exp(-DT_S / 0.02)
-    torque_nm, last_outside = 0.0, 0.0
-    for k in range(4000):
+    torque_nm, last_outside, peak = 0.0, saturated_s, 0.0
+    for k in range(round((saturated_s + 3.0) / DT_S)):
         t_s = k * DT_S
-        reference = 5.0 if t_s < 1.0 else 0.5
+        reference = 5.0 if t_s < saturated_s else 0.5
         command = executor.step(reference, torque_nm, 0.0)
         torque_nm = lag * torque_nm + (1.0 - lag) * command
-        if t_s >= 1.0 and abs(torque_nm - 0.5) > 0.05:
+        if t_s < saturated_s:
+            peak = max(peak, float(np.linalg.norm(executor.state)))
+        elif abs(torque_nm - 0.5) > 0.05:
             last_outside = t_s
-    return last_outside + DT_S - 1.0
+    return last_outside + DT_S - saturated_s, peak
+
+
+def _recovery_time_s(artifact: Artifact, anti_windup: bool) -> float:
+    return _saturation_episode(artifact, anti_windup)[0]
 
 
 def _pi_with_lead_in_general_coordinates() -> Artifact:
@@ -237,6 +246,17 @@ def test_anti_windup_recovers_faster_after_saturation(make) -> None:
     assert with_aw < without
     assert with_aw <= 0.2  # DESIGN's settling-time target, met after a saturation episode
     assert without > 1.0  # the wound-up integrator needs seconds to unwind
+
+
+@pytest.mark.parametrize("make", [_pi, _pi_with_lead_in_general_coordinates])
+def test_state_stays_bounded_however_long_the_saturation(make) -> None:
+    artifact = make()
+    _, peak_1s = _saturation_episode(artifact, True, saturated_s=1.0)
+    _, peak_3s = _saturation_episode(artifact, True, saturated_s=3.0)
+    assert peak_3s == pytest.approx(peak_1s, rel=1e-6)  # settles: no growth with duration
+    _, wound_1s = _saturation_episode(artifact, False, saturated_s=1.0)
+    _, wound_3s = _saturation_episode(artifact, False, saturated_s=3.0)
+    assert wound_3s > 2.5 * wound_1s and wound_1s > 10 * peak_1s  # grows with duration
 
 
 def test_observer_gain_is_the_riccati_predictor_gain() -> None:
