@@ -217,8 +217,12 @@ class Packer:
         data = dict(values)
         for signal, minimum, maximum in spec.value_signals:
             value = data[signal]
-            # written so that NaN fails too (every comparison with NaN is false)
-            if not minimum <= value <= maximum:
+            try:
+                # written so that NaN fails too (every comparison with NaN is false)
+                inside = minimum <= value <= maximum
+            except TypeError:
+                raise CodecError(f"{name}.{signal} = {value!r} is not a number") from None
+            if not inside:
                 raise CodecError(
                     f"{name}.{signal} = {value!r} outside its DBC range [{minimum:g}, {maximum:g}]"
                 )

@@ -146,6 +146,7 @@ def test_pack_counter_rolls_per_message_and_wraps() -> None:
         ({"MotorTorqueRequest": math.nan, "ControlActive": 1}, "MotorTorqueRequest = nan"),
         ({"MotorTorqueRequest": -math.inf, "ControlActive": 1}, "MotorTorqueRequest = -inf"),
         ({"MotorTorqueRequest": 1.0, "ControlActive": 2}, "ControlActive = 2 outside"),
+        ({"MotorTorqueRequest": "1.0", "ControlActive": 1}, "MotorTorqueRequest = '1.0' is not a"),
         ({"MotorTorqueRequest": 1.0}, "missing signal value.*ControlActive"),
         ({"MotorTorqueRequest": 1.0, "ControlActive": 1, "AliveCounter": 3},
          "AliveCounter is filled by the packer"),
