@@ -20,7 +20,9 @@ covariance ``I`` (in the artifact's state coordinates) and measurement covarianc
 ``P`` the stabilising solution of the filter Riccati equation, solved here with numpy by the
 structure-preserving doubling algorithm. It makes ``A - L C`` stable whenever every mode on
 the unit circle (the integrators) is visible in the output; otherwise the constructor refuses
-``anti_windup=True``. For a PI controller this gives L = 0.618 (A - L C = 0.382).
+``anti_windup=True``. For a PI controller this gives L = 0.618 (A - L C = 0.382). The applied
+command includes the rate limit, so while the rate limit bites the controller accepts the slower
+command too (it ramps more slowly than the bare limiter, and does not wind up on long ramps).
 
 Bumpless start (`ControllerExecutor.reset`): the state is the least-squares steady state for the
 given inputs, ``min |(I - A) x - B y|``, subject to ``C x + D y = motor_torque_nm`` exactly
@@ -275,6 +277,11 @@ class ControllerExecutor:
         motor_torque_nm : float, default 0.0
             Torque already applied to the motor, Nm; clamped to the torque limit. A
             non-finite value counts as 0; with a non-finite input the state is set to 0.
+
+        Notes
+        -----
+        A friction compensator is reset too; its first output adds to the LTI part's
+        ``motor_torque_nm``, and the rate limit (counted from ``motor_torque_nm``) bounds it.
         """
         limit = self.torque_limit_nm
         u0 = float(motor_torque_nm) if math.isfinite(motor_torque_nm) else 0.0
