@@ -145,8 +145,12 @@ class Ring:
 
     @property
     def written(self) -> int:
-        """Records the consumer has written to the log."""
+        """Records the consumer has taken out (final count after :meth:`close`)."""
+        if self._written_final is not None:
+            return self._written_final
         return self._index[_WRITTEN]
+
+    _written_final: int | None = None
 
     # consumer side ----------------------------------------------------------------------
     def stop_requested(self) -> bool:
@@ -172,6 +176,7 @@ class Ring:
 
     def close(self) -> None:
         with contextlib.suppress(BufferError, ValueError):
+            self._written_final = self._index[_WRITTEN]
             self._index.release()
             self.buf.close()
 

@@ -1,0 +1,107 @@
+"""Config: every key has a default; flag > environment > file > default, pinned; errors name it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from eps_rt.config import KEYS, env_name, load_config, read_toml
+from eps_rt.errors import ConfigError
+from eps_rt.safety import Fault
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "eps-rt.toml"
+    path.write_text(text)
+    return path
+
+
+def test_defaults_cover_every_key_and_validate() -> None:
+    config = load_config(env={})
+    assert set(config.values) == set(KEYS)
+    assert all(src == "default" for src in config.sources.values())
+    assert config.rate_hz == 1000.0 and config.period_ns == 1_000_000
+    safety = config.safety()
+    assert safety.reference_timeout_ticks == 50          # 0.05 s at 1 kHz
+    assert safety.latch == Fault.NAN_VALUE | Fault.BUS_OFF | Fault.INTERNAL
+
+
+def test_order_is_flag_then_env_then_file_then_default(tmp_path: Path) -> None:
+    path = write(tmp_path, "[service]\nrate_hz = 800\nreference = 'sine:1'\n"
+                           "[limits]\ntorque_limit_nm = 3.0\n")
+    env = {"EPS_RT_SERVICE_RATE_HZ": "600", "EPS_RT_LIMITS_TORQUE_LIMIT_NM": "2.5"}
+    config = load_config({"service.rate_hz": 500}, file=path, env=env)
+    assert config["service.rate_hz"] == 500.0 and config.sources["service.rate_hz"] == "flag"
+    assert config["limits.torque_limit_nm"] == 2.5
+    assert config.sources["limits.torque_limit_nm"] == "env EPS_RT_LIMITS_TORQUE_LIMIT_NM"
+    assert config["service.reference"] == "sine:1"
+    assert config.sources["service.reference"] == f"file {path}"
+    assert config["safety.ramp_time_s"] == 0.1 and config.sources["safety.ramp_time_s"] == \
+        "default"
+    without_flag = load_config({"service.rate_hz": None}, file=path, env=env)
+    assert without_flag["service.rate_hz"] == 600.0           # None: flag not given
+
+
+def test_config_file_from_environment(tmp_path: Path) -> None:
+    path = write(tmp_path, "[service]\nreference = 'step'\n")
+    assert load_config(env={"EPS_RT_CONFIG": str(path)})["service.reference"] == "step"
+
+
+def test_env_strings_are_parsed_by_the_key_type() -> None:
+    env = {env_name("rt.sched_fifo"): "off", env_name("safety.latch"): "bus_off, internal",
+           env_name("safety.stale_ticks"): "4"}
+    config = load_config(env=env)
+    assert config["rt.sched_fifo"] is False
+    assert config["safety.latch"] == ["bus_off", "internal"]
+    assert config["safety.stale_ticks"] == 4
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("[service]\nrat_hz = 1\n", "unknown key 'service.rat_hz'"),
+    ("[service]\nrate_hz = 'fast'\n", r"service.rate_hz = 'fast' \(from file .*\): not a number"),
+    ("[service]\nrate_hz = 5000\n", r"service.rate_hz = 5000.0 \(from file .*\): must be within"),
+    ("[rt]\nmlockall = 1\n", "rt.mlockall = 1 .*not a boolean"),
+    ("[safety]\nlatch = ['gremlins']\n", "unknown fault 'gremlins'"),
+    ("[safety]\nrecovery = 'maybe'\n", "safety.recovery = 'maybe'"),
+    ("[rt]\nrequired = ['turbo']\n", "rt.required: unknown setting 'turbo'"),
+    ("[limits]\ntorque_limit_nm = 12\n", "beyond the \\+-10 Nm"),
+    ("[bus]\nspeed = 1\n", "unknown key 'bus.speed'"),
+    ("rate_hz = 1\n", "must be a \\[section\\] table"),
+    ("[service\n", "invalid TOML"),
+])
+def test_bad_files_are_one_line_errors(tmp_path: Path, text: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as info:
+        load_config(file=write(tmp_path, text), env={})
+    assert "\n" not in str(info.value)
+
+
+def test_ramp_steeper_than_rate_limit_is_rejected() -> None:
+    with pytest.raises(ConfigError, match=r"needs 40 Nm/s, above limits.rate_limit_nm_per_s = 10"):
+        load_config({"limits.rate_limit_nm_per_s": 10.0}, env={})
+
+
+def test_bus_table_fills_only_what_flags_and_environment_left(tmp_path: Path) -> None:
+    path = write(tmp_path, "[bus]\ninterface = 'socketcan'\nchannel = 'can0'\nbitrate = 500000\n")
+    assert load_config(file=path, env={}).bus == {"interface": "socketcan", "channel": "can0",
+                                                  "bitrate": 500000}
+    config = load_config(file=path, env={"CAN_CHANNEL": "vcan0"},
+                         bus_given={"interface": "virtual"})
+    assert config.bus == {"bitrate": 500000}
+
+
+def test_missing_file_and_unknown_flag_key(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"config file .*nope.toml"):
+        load_config(file=tmp_path / "nope.toml", env={})
+    with pytest.raises(ConfigError, match=r"unknown config key 'service.speed'"):
+        load_config({"service.speed": 1}, env={})
+
+
+def test_example_config_lists_every_key_with_its_default() -> None:
+    path = Path(__file__).resolve().parent.parent / "deploy" / "eps-rt.example.toml"
+    flat = read_toml(path)
+    assert {k for k in flat if not k.startswith("bus.")} == set(KEYS)
+    for key, value in flat.items():
+        if key in KEYS:
+            default = KEYS[key][0]
+            assert value == default, key

@@ -1,0 +1,119 @@
+"""ControlCore: limits and rate limit whatever the inputs, stop ramp, bumpless start, replay."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from eps_rt.artifact import load_artifact, write_artifact
+from eps_rt.core import ControlCore, CoreInputs
+from eps_rt.errors import ConfigError
+from eps_rt.executor import ControllerExecutor
+from eps_rt.safety import Fault, SafetyConfig, State
+
+DT = 1e-3
+LIMIT, RATE = 4.0, 1000.0
+
+
+@pytest.fixture(scope="module")
+def pi_artifact(tmp_path_factory: pytest.TempPathFactory):
+    """A PI controller on e = r - y (gains large enough to saturate): u = 2 e + 200 sum(e dt)."""
+    path = tmp_path_factory.mktemp("art") / "pi.json"
+    write_artifact(path, name="pi_test", dt_s=DT, A=[[1.0]], B=[[DT, -DT, 0.0]], C=[[200.0]],
+                   D=[[2.0, -2.0, 0.0]], design={"method": "test PI"})
+    return load_artifact(path)
+
+
+def make_core(artifact, **safety) -> ControlCore:
+    executor = ControllerExecutor(artifact, torque_limit_nm=LIMIT, rate_limit_nm_per_s=RATE)
+    return ControlCore(executor, dt_s=DT, torque_limit_nm=LIMIT, rate_limit_nm_per_s=RATE,
+                       safety=SafetyConfig(**safety))
+
+
+def ok(r: float = 1.0, y: float = 0.0, w: float = 0.0, **kw) -> CoreInputs:
+    return CoreInputs(r, y, w, kw.pop("a_t", 0), kw.pop("a_v", 0), kw.pop("a_r", 0), **kw)
+
+
+values = st.one_of(st.floats(-1e6, 1e6), st.just(math.nan), st.just(math.inf),
+                   st.just(-math.inf), st.floats(-2, 2))
+ages = st.one_of(st.just(0), st.just(-1), st.integers(0, 20))
+cycle_inputs = st.builds(
+    CoreInputs, values, values, values, ages, ages, ages, st.booleans(),
+    st.sampled_from([0, int(Fault.BUS_ERROR), int(Fault.TX_BUFFER_FULL),
+                     int(Fault.SENSOR_STATUS), int(Fault.LOOP_OVERRUN), int(Fault.BUS_OFF)]),
+    st.integers(0, 3))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.one_of(cycle_inputs, st.just(None)), min_size=1, max_size=300),
+       st.sampled_from(["never", "auto"]))
+def test_command_never_exceeds_limit_or_rate_whatever_the_inputs(pi_artifact, stream,
+                                                                 recovery) -> None:
+    core = make_core(pi_artifact, recovery=recovery, recovery_ticks=5)
+    previous = 0.0
+    for k, inputs in enumerate(stream):
+        out = core.step(k, inputs if inputs is not None else ok())
+        u = out.motor_torque_cmd_nm
+        assert math.isfinite(u)
+        assert abs(u) <= LIMIT
+        assert abs(u - previous) <= RATE * DT * (1 + 1e-12)
+        if out.state not in (State.ACTIVE, State.DEGRADED):
+            assert not out.control_active
+        previous = u
+
+
+def test_timeout_ramps_to_zero_within_ramp_time_with_control_inactive(pi_artifact) -> None:
+    core = make_core(pi_artifact, ramp_time_s=0.1)
+    k = 0
+    while core.command_nm < LIMIT:                       # saturate: large error, integrator
+        core.step(k, ok(r=2.0))
+        k += 1
+    stop_k = k
+    outs = []
+    for k in range(stop_k, stop_k + 200):                # sensors go silent
+        outs.append(core.step(k, ok(r=2.0, a_t=k - stop_k + 11, a_v=k - stop_k + 11)))
+    assert outs[0].state is State.SAFE_STOP and outs[0].stop == Fault.SENSOR_TIMEOUT
+    assert not any(o.control_active for o in outs)
+    cmds = [o.motor_torque_cmd_nm for o in outs]
+    assert cmds[99] == 0.0 and cmds[98] > 0.0             # 0.1 s at 1 kHz from 4 Nm
+    assert all(c == 0.0 for c in cmds[99:])
+    assert all(b <= a for a, b in itertools.pairwise(cmds))
+
+
+def test_bumpless_start_first_command_is_the_current_one(pi_artifact) -> None:
+    core = make_core(pi_artifact)
+    out = core.step(0, ok(r=0.5, y=0.2))                 # INIT -> ACTIVE with an error of 0.3
+    assert out.previous_state is State.INIT and out.state is State.ACTIVE
+    assert abs(out.motor_torque_cmd_nm) < 1e-12
+    assert core.step(1, ok(r=0.5, y=0.2)).motor_torque_cmd_nm == pytest.approx(0.3 * 200 * DT)
+
+
+def test_nan_controller_output_latches_fault(pi_artifact) -> None:
+    core = make_core(pi_artifact)
+    core.step(0, ok())
+    out = core.step(1, ok(y=math.nan))
+    assert out.state is State.FAULT and out.faults & Fault.NAN_VALUE
+    assert all(core.step(k, ok()).state is State.FAULT for k in range(2, 2000))
+
+
+def test_same_inputs_give_bitwise_identical_commands(pi_artifact) -> None:
+    """Replay's premise: the core is deterministic given the logged inputs."""
+    stream = [ok(r=math.sin(k * 0.01), y=0.3 * math.sin(k * 0.013 + 1), w=0.1 * k % 3,
+                 a_t=k % 5, rx_rejected=int(k % 97 == 0)) for k in range(3000)]
+    a, b = make_core(pi_artifact), make_core(pi_artifact)
+    ua = [a.step(k, x).motor_torque_cmd_nm for k, x in enumerate(stream)]
+    ub = [b.step(k, x).motor_torque_cmd_nm for k, x in enumerate(stream)]
+    assert [u.hex() for u in ua] == [u.hex() for u in ub]
+    assert max(map(abs, ua)) > 0.1
+
+
+def test_ramp_steeper_than_the_rate_limit_is_refused(pi_artifact, tmp_path: Path) -> None:
+    executor = ControllerExecutor(pi_artifact, torque_limit_nm=4.0, rate_limit_nm_per_s=10.0)
+    with pytest.raises(ConfigError, match=r"safety.ramp_time_s = 0.1 s needs a slope of 40"):
+        ControlCore(executor, dt_s=DT, torque_limit_nm=4.0, rate_limit_nm_per_s=10.0,
+                    safety=SafetyConfig(ramp_time_s=0.1))

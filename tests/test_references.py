@@ -1,0 +1,104 @@
+"""--reference specs: profile shapes on the loop grid, CSV files, and one-line errors."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eps_rt import manoeuvres
+from eps_rt.errors import ConfigError
+from eps_rt.references import CanReference, Profile, parse_reference
+
+DT = 1e-3
+
+
+def samples(profile: Profile, n: int, start: int = 0) -> np.ndarray:
+    return np.array([profile.at_tick(k) for k in range(start, start + n)])
+
+
+def test_can_is_the_bus_reference() -> None:
+    assert isinstance(parse_reference("can", DT), CanReference)
+
+
+def test_step_is_the_step_manoeuvre_shape() -> None:
+    ref = parse_reference("step", DT)
+    r = samples(ref, 3000)
+    t_step = manoeuvres.get_manoeuvre("step_1nm").t_step_s
+    k_step = round(t_step / DT)
+    assert np.all(r[:k_step] == 0.0) and np.all(r[k_step:] == 1.0)
+    assert samples(parse_reference("step:-0.5", DT), 3000)[-1] == -0.5
+
+
+def test_sine_frequency_and_amplitude() -> None:
+    r = samples(parse_reference("sine:3:0.8", DT), 2500)
+    t = np.arange(2500) * DT
+    np.testing.assert_allclose(r, 0.8 * np.sin(2 * math.pi * 3.0 * t), atol=1e-12)
+
+
+def test_values_are_the_same_across_block_boundaries() -> None:
+    ref = parse_reference("sine:7", DT)
+    forward = samples(ref, 5000)
+    jumpy = np.array([ref.at_tick(k) for k in (4999, 0, 1023, 1024, 2047, 2048)])
+    np.testing.assert_array_equal(jumpy, forward[[4999, 0, 1023, 1024, 2047, 2048]])
+
+
+def test_chirp_sweeps_then_ends_at_zero() -> None:
+    ref = parse_reference("chirp:1:10:2", DT)
+    r = samples(ref, 3000)
+    assert np.all(r[2000:] == 0.0)
+    early, late = r[:500], r[1500:2000]               # zero crossings: 2 f per second
+    crossings = [np.count_nonzero(np.diff(np.sign(x)) != 0) for x in (early, late)]
+    # instantaneous frequency 1 + 4.5 t Hz: about 2.1 Hz mean in the first 0.5 s and
+    # 8.9 Hz in 1.5..2 s
+    assert 1 <= crossings[0] <= 4
+    assert 7 <= crossings[1] <= 11
+    assert np.max(np.abs(r)) <= 1.0
+
+
+def test_manoeuvre_name_uses_the_manoeuvre() -> None:
+    ref = parse_reference("sine_3hz", DT)
+    t = np.arange(1000) * DT
+    np.testing.assert_array_equal(samples(ref, 1000),
+                                  manoeuvres.get_manoeuvre("sine_3hz").reference_nm(t))
+
+
+def test_csv_interpolates_and_holds(tmp_path: Path) -> None:
+    path = tmp_path / "ref.csv"
+    path.write_text("t_s,torque_nm\n0,0\n0.1,1.0\n0.2,-1.0\n")
+    ref = parse_reference(str(path), DT)
+    assert ref.at_tick(50) == pytest.approx(0.5)
+    assert ref.at_tick(150) == pytest.approx(0.0, abs=1e-12)
+    assert ref.at_tick(10_000) == -1.0
+
+
+@pytest.mark.parametrize(("spec", "message"), [
+    ("sine", "give the frequency"),
+    ("sine:abc", "frequency 'abc' is not a number"),
+    ("sine:600", "frequency 600 Hz outside"),
+    ("step:20", "beyond the"),
+    ("step:1:2", "too many fields"),
+    ("chirp:1:2", "needs F0, F1 and T"),
+    ("wobble", "unknown reference 'wobble'"),
+    ("missing.csv", "reference file missing.csv"),
+])
+def test_bad_specs_are_one_line_errors(spec: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as info:
+        parse_reference(spec, DT)
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("t,r\n0,0\n0,1\n", "must increase strictly"),
+    ("0,0\n0.1\n", "row 2 needs two columns"),
+    ("0,0\n0.1,x\n", "row 2 is not numeric"),
+    ("0,0\n0.1,nan\n", "NaN or inf"),
+    ("t,r\n", "no data rows"),
+])
+def test_bad_csv_files(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        parse_reference(str(path), DT)

@@ -1,0 +1,184 @@
+"""Safety state machine: every transition of the table in eps_rt.safety, codes as in the DBC."""
+
+from __future__ import annotations
+
+import pytest
+
+from eps_rt.codec import load_dbc
+from eps_rt.errors import ConfigError
+from eps_rt.safety import (
+    Fault,
+    SafetyConfig,
+    SafetyInputs,
+    SafetyMonitor,
+    State,
+    TorqueRamp,
+    fault_code,
+    parse_faults,
+)
+
+CFG = SafetyConfig(stale_ticks=3, timeout_ticks=10, reference_timeout_ticks=50,
+                   window_ticks=100, e2e_max_rejects=5, bus_max_errors=3,
+                   degraded_recover_ticks=10, recovery="never", recovery_ticks=20)
+
+
+def fresh(**kw) -> SafetyInputs:
+    base = {"torque_age_ticks": 0, "velocity_age_ticks": 0, "reference_age_ticks": 0,
+            "reference_valid": True, "input_faults": 0, "rx_rejected": 0}
+    base.update(kw)
+    return SafetyInputs(**base)
+
+
+def run(monitor: SafetyMonitor, start: int, n: int, inputs: SafetyInputs,
+        ramp_done: bool = True) -> State:
+    for k in range(start, start + n):
+        monitor.update(k, inputs, ramp_done)
+    return monitor.state
+
+
+def active(config: SafetyConfig = CFG) -> SafetyMonitor:
+    m = SafetyMonitor(config)
+    assert run(m, 0, 1, fresh()) is State.ACTIVE
+    return m
+
+
+def test_state_and_fault_codes_are_the_dbc_value_tables() -> None:
+    db = load_dbc()
+    status = db.get_message_by_name("EPS_ControllerStatus")
+    states = {int(k): str(v) for k, v in status.get_signal_by_name("State").choices.items()}
+    codes = {int(k): str(v) for k, v in status.get_signal_by_name("FaultCode").choices.items()}
+    assert states == {s.value: s.name for s in State}
+    for fault in Fault:
+        if fault:
+            assert codes[fault_code(fault)] == fault.name
+    assert fault_code(Fault.NONE) == 0
+    assert fault_code(Fault.E2E_ERRORS | Fault.BUS_OFF) == 3        # the lowest bit wins
+
+
+def test_init_waits_for_every_input_then_activates() -> None:
+    m = SafetyMonitor(CFG)
+    assert run(m, 0, 50, fresh(velocity_age_ticks=-1)) is State.INIT   # no velocity yet
+    assert run(m, 50, 50, fresh(reference_valid=False)) is State.INIT
+    assert run(m, 100, 5, fresh(torque_age_ticks=4)) is State.INIT     # stale torque
+    assert m.faults == Fault.NONE
+    assert run(m, 105, 1, fresh(torque_age_ticks=3)) is State.ACTIVE
+
+
+def test_stale_sample_degrades_and_recovers_after_clean_cycles() -> None:
+    m = active()
+    assert run(m, 1, 1, fresh(torque_age_ticks=4)) is State.DEGRADED
+    assert m.faults == Fault.SENSOR_TIMEOUT
+    assert run(m, 2, 9, fresh()) is State.DEGRADED                     # 9 < 10 clean cycles
+    assert run(m, 11, 1, fresh()) is State.ACTIVE
+    assert m.faults == Fault.NONE
+
+
+@pytest.mark.parametrize(("inputs", "fault"), [
+    ({"torque_age_ticks": 11}, Fault.SENSOR_TIMEOUT),
+    ({"velocity_age_ticks": 11}, Fault.SENSOR_TIMEOUT),
+    ({"reference_age_ticks": 51}, Fault.REFERENCE_TIMEOUT),
+    ({"reference_valid": False}, Fault.REFERENCE_TIMEOUT),
+    ({"input_faults": int(Fault.SHUTDOWN)}, Fault.SHUTDOWN),
+])
+def test_stop_conditions_go_to_safe_stop(inputs: dict, fault: Fault) -> None:
+    m = active()
+    previous, state, stop = m.update(1, fresh(**inputs), True)
+    assert (previous, state) == (State.ACTIVE, State.SAFE_STOP)
+    assert stop == fault and m.first_fault == fault
+
+
+def test_age_at_the_timeout_is_still_degraded() -> None:
+    m = active()
+    assert run(m, 1, 1, fresh(torque_age_ticks=10)) is State.DEGRADED
+
+
+def test_repeated_e2e_rejects_stop_isolated_ones_degrade() -> None:
+    m = active()
+    for k in range(1, 5):                                   # 4 rejects in the window
+        m.update(k, fresh(rx_rejected=1), True)
+        assert m.state is State.DEGRADED
+    m.update(5, fresh(rx_rejected=1), True)
+    assert m.state is State.SAFE_STOP and m.faults & Fault.E2E_ERRORS
+    spaced = active()
+    for k in range(1, 1000, 101):                            # one per window: never 5
+        spaced.update(k, fresh(rx_rejected=1), True)
+        run(spaced, k + 1, 15, fresh())
+    assert spaced.state is State.ACTIVE
+
+
+def test_bus_errors_and_full_tx_buffer_stop_after_three() -> None:
+    m = active()
+    m.update(1, fresh(input_faults=int(Fault.TX_BUFFER_FULL)), True)
+    m.update(2, fresh(input_faults=int(Fault.BUS_ERROR)), True)
+    assert m.state is State.DEGRADED
+    m.update(3, fresh(input_faults=int(Fault.TX_BUFFER_FULL)), True)
+    assert m.state is State.SAFE_STOP
+    assert m.first_fault == Fault.TX_BUFFER_FULL
+
+
+def test_bus_off_latches_fault_forever() -> None:
+    auto = SafetyConfig(recovery="auto", recovery_ticks=5)
+    m = active(auto)
+    m.update(1, fresh(input_faults=int(Fault.BUS_OFF)), True)
+    assert m.state is State.FAULT
+    assert run(m, 2, 5000, fresh()) is State.FAULT
+    assert m.first_fault == Fault.BUS_OFF
+
+
+def test_recovery_never_stays_stopped_auto_rearms_after_clean_period() -> None:
+    never = active()
+    never.update(1, fresh(torque_age_ticks=11), True)
+    assert run(never, 2, 5000, fresh()) is State.SAFE_STOP
+    auto = active(SafetyConfig(recovery="auto", recovery_ticks=20))
+    auto.update(1, fresh(torque_age_ticks=11), True)
+    assert run(auto, 2, 19, fresh()) is State.SAFE_STOP                 # 19 clean cycles
+    assert run(auto, 21, 1, fresh()) is State.INIT                      # the 20th re-arms
+    assert auto.faults == Fault.NONE and auto.first_fault == Fault.NONE
+    assert run(auto, 22, 1, fresh()) is State.ACTIVE
+    ramping = active(SafetyConfig(recovery="auto", recovery_ticks=20))
+    ramping.update(1, fresh(torque_age_ticks=11), True)
+    assert run(ramping, 2, 100, fresh(), ramp_done=False) is State.SAFE_STOP  # not at 0 Nm
+    assert run(ramping, 102, 1, fresh()) is State.INIT
+
+
+def test_shutdown_is_never_recovered() -> None:
+    m = active(SafetyConfig(recovery="auto", recovery_ticks=2))
+    m.request_stop()
+    assert run(m, 1, 100, fresh()) is State.SAFE_STOP
+    assert m.faults & Fault.SHUTDOWN and m.shutdown_requested
+
+
+def test_overruns_stop_only_when_configured() -> None:
+    off = active()
+    assert run(off, 1, 100, fresh(input_faults=int(Fault.LOOP_OVERRUN))) is State.ACTIVE
+    on = active(SafetyConfig(max_consecutive_overruns=3))
+    run(on, 1, 2, fresh(input_faults=int(Fault.LOOP_OVERRUN)))
+    run(on, 3, 1, fresh())                                    # the run of overruns restarts
+    assert run(on, 4, 2, fresh(input_faults=int(Fault.LOOP_OVERRUN))) is State.ACTIVE
+    assert run(on, 6, 1, fresh(input_faults=int(Fault.LOOP_OVERRUN))) is State.SAFE_STOP
+
+
+def test_ramp_reaches_zero_within_the_ramp_time() -> None:
+    ramp = TorqueRamp(torque_limit_nm=4.0, ramp_time_s=0.1, dt_s=1e-3)
+    u, steps = 4.0, 0
+    while u != 0.0:
+        u = ramp.next(u)
+        steps += 1
+    assert steps == 100                                         # 0.1 s at 1 kHz
+    u, steps = -1.0, 0
+    while u != 0.0:
+        u = ramp.next(u)
+        steps += 1
+    assert steps == 25
+
+
+def test_config_validation_names_the_key() -> None:
+    with pytest.raises(ConfigError, match=r"safety.stale_ticks = 0"):
+        SafetyConfig(stale_ticks=0)
+    with pytest.raises(ConfigError, match=r"exceeds safety.timeout_ticks"):
+        SafetyConfig(stale_ticks=20, timeout_ticks=10)
+    with pytest.raises(ConfigError, match=r"safety.recovery = 'sometimes'"):
+        SafetyConfig(recovery="sometimes")
+    with pytest.raises(ConfigError, match=r"unknown fault 'gremlins'"):
+        parse_faults(["bus_off", "gremlins"], "safety.latch")
+    assert parse_faults(["bus_off", "E2E_ERRORS"], "k") == Fault.BUS_OFF | Fault.E2E_ERRORS

@@ -1,0 +1,84 @@
+"""Ticker on absolute deadlines (fake clock: no timing assertions) and the latency histogram."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eps_rt.timing import LatencyStats, Ticker
+
+PERIOD = 1_000_000
+
+
+class FakeClock:
+    """Monotonic ns clock that advances by ``step_ns`` per read and jumps on sleep."""
+
+    def __init__(self, start_ns: int = 0, step_ns: int = 1_000) -> None:
+        self.now = start_ns
+        self.step_ns = step_ns
+        self.sleeps: list[float] = []
+        self.oversleep_ns = 0
+
+    def __call__(self) -> int:
+        self.now += self.step_ns
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.sleeps.append(seconds)
+        self.now += int(seconds * 1e9) + self.oversleep_ns
+
+
+def test_sleeps_until_spin_window_then_spins_to_the_deadline() -> None:
+    clock = FakeClock()
+    ticker = Ticker(PERIOD, spin_ns=200_000, start_ns=PERIOD, clock=clock, sleep=clock.sleep)
+    tick = ticker.wait()
+    assert (tick.index, tick.deadline_ns, tick.missed) == (0, PERIOD, 0)
+    assert 0 <= tick.lateness_ns <= clock.step_ns          # spun to within one clock read
+    assert clock.sleeps[0] == pytest.approx((PERIOD - 200_000 - 1_000) * 1e-9)
+
+
+def test_deadlines_stay_on_the_grid_after_a_late_cycle() -> None:
+    clock = FakeClock()
+    ticker = Ticker(PERIOD, spin_ns=100_000, start_ns=PERIOD, clock=clock, sleep=clock.sleep)
+    ticker.wait()
+    clock.now += 700_000                                    # a slow cycle, inside the period
+    tick = ticker.wait()
+    assert tick.deadline_ns == 2 * PERIOD and tick.missed == 0
+    clock.now += 3_500_000                                  # a stall of 3.5 periods
+    tick = ticker.wait()
+    assert tick.missed == 2 and ticker.overruns == 2
+    assert tick.index == 4 and tick.deadline_ns == 5 * PERIOD  # skipped 3 and 4, runs late
+    tick = ticker.wait()
+    assert (tick.index, tick.deadline_ns) == (5, 6 * PERIOD)   # back on the grid: no drift
+
+
+def test_a_late_sleep_is_lateness_not_drift() -> None:
+    clock = FakeClock()
+    clock.oversleep_ns = 300_000                            # the OS wakes us 300 us late
+    ticker = Ticker(PERIOD, spin_ns=100_000, start_ns=PERIOD, clock=clock, sleep=clock.sleep)
+    ticks = [ticker.wait() for _ in range(50)]
+    assert [t.deadline_ns for t in ticks] == [PERIOD * (k + 1) for k in range(50)]
+    assert all(199_000 <= t.lateness_ns <= 201_000 for t in ticks)
+    assert ticker.overruns == 0
+
+
+def test_histogram_percentiles_match_numpy_to_the_bin() -> None:
+    rng = np.random.default_rng(1)
+    values_ns = rng.exponential(20_000.0, 20_000).astype(np.int64)   # mean 20 us
+    stats = LatencyStats(max_us=1000)
+    for v in values_ns:
+        stats.add(int(v))
+    s = stats.summary()
+    for key, q in (("p50_us", 50), ("p99_us", 99), ("p999_us", 99.9)):
+        exact = np.percentile(values_ns / 1000.0, q, method="inverted_cdf")
+        assert exact <= s[key] <= exact + 1.0 + 1e-9          # upper edge of a 1 us bin
+    assert s["max_us"] == pytest.approx(values_ns.max() / 1000.0)
+    assert s["n"] == 20_000
+
+
+def test_histogram_overflow_reports_the_true_maximum() -> None:
+    stats = LatencyStats(max_us=100)
+    for v in (5_000, 7_000, 2_500_000):                     # 5 us, 7 us, 2.5 ms
+        stats.add(v)
+    assert stats.percentile_us(100) == pytest.approx(2500.0)
+    assert stats.percentile_us(50) == 8.0
