@@ -1,4 +1,6 @@
-"""CAN codec of the eps-rt contract: DBC loading, a packer and a parser with E2E protection.
+"""CAN codec of the eps-rt contract: a packer and a parser with E2E protection.
+
+`load_dbc` (from `eps_rt.dbc`, the contract as a model) is re-exported here.
 
 Split by direction as opendbc does: `Packer` turns physical values into frames and fills the
 ``AliveCounter`` and ``CRC`` of every message in one place; `Parser` checks every received frame
@@ -27,121 +29,38 @@ these flat messages at about a third of the cost (see ``scripts/bench_codec.py``
 
 from __future__ import annotations
 
-import functools
-import math
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import NamedTuple
 
 import can
 import cantools
 
 from eps_rt.crc import e2e_crc
+from eps_rt.dbc import (
+    CAN_ERR_BUSOFF,
+    COUNTER_MODULO,
+    COUNTER_SIGNAL,
+    CRC_SIGNAL,
+    MessageSpec,
+    load_dbc,
+    message_specs,
+)
 from eps_rt.errors import CodecError
-from eps_rt.resources import dbc_path
 
-COUNTER_SIGNAL = "AliveCounter"
-CRC_SIGNAL = "CRC"
-COUNTER_MODULO = 16
-CAN_ERR_BUSOFF = 0x00000040
-"""Bit of an error frame's ID that SocketCAN sets on bus-off (linux/can/error.h)."""
-
-
-@functools.lru_cache(maxsize=8)
-def _load_cached(path: str) -> cantools.database.Database:
-    try:
-        db = cantools.database.load_file(path, database_format="dbc", strict=True)
-    except OSError as error:
-        raise CodecError(f"cannot read DBC {path}: {error.strerror or error}") from error
-    except Exception as error:  # cantools raises several unrelated types on bad files
-        raise CodecError(f"invalid DBC {path}: {error}") from error
-    for message in db.messages:
-        _MessageSpec(message)  # raises CodecError when the E2E layout is broken
-    return db
-
-
-def load_dbc(path: str | Path | None = None) -> cantools.database.Database:
-    """Load the CAN contract with cantools' strict checks (cached per path).
-
-    Parameters
-    ----------
-    path : str or Path, optional
-        DBC file; default the shipped ``eps.dbc`` (`eps_rt.resources.dbc_path`).
-
-    Returns
-    -------
-    cantools.database.Database
-        The database; shared between callers, treat it as read-only.
-
-    Raises
-    ------
-    CodecError
-        The file is unreadable, not a valid DBC, or a message lacks the E2E signals
-        (an 8-bit byte-aligned ``CRC`` and a 4-bit ``AliveCounter`` inside one byte).
-    """
-    resolved = Path(path) if path is not None else dbc_path()
-    return _load_cached(str(resolved.resolve()))
-
-
-class _MessageSpec:
-    """Per-message constants of the hot path, derived once from the cantools message."""
-
-    __slots__ = (
-        "counter_byte",
-        "counter_mask",
-        "counter_shift",
-        "crc_index",
-        "cycle_time_ns",
-        "frame_id",
-        "length",
-        "message",
-        "name",
-        "signal_names",
-        "value_signals",
-    )
-
-    def __init__(self, message: cantools.database.can.Message) -> None:
-        self.message = message
-        self.name: str = message.name
-        self.frame_id: int = message.frame_id
-        self.length: int = message.length
-        if message.is_extended_frame or message.is_container or message.is_multiplexed():
-            raise CodecError(f"DBC message {message.name}: must be a plain standard-ID frame")
-        try:
-            crc = message.get_signal_by_name(CRC_SIGNAL)
-            counter = message.get_signal_by_name(COUNTER_SIGNAL)
-        except KeyError as error:
-            raise CodecError(f"DBC message {message.name}: missing E2E signal {error}") from None
-        if crc.length != 8 or crc.start % 8 or crc.byte_order != "little_endian":
-            raise CodecError(f"DBC message {message.name}: CRC must be one whole byte")
-        if (
-            counter.length != 4
-            or counter.byte_order != "little_endian"
-            or counter.start // 8 != (counter.start + 3) // 8
-        ):
-            raise CodecError(f"DBC message {message.name}: AliveCounter must be 4 bits in a byte")
-        self.crc_index: int = crc.start // 8
-        self.counter_byte: int = counter.start // 8
-        self.counter_shift: int = counter.start % 8
-        self.counter_mask: int = COUNTER_MODULO - 1
-        self.value_signals: tuple[tuple[str, float, float], ...] = tuple(
-            (
-                s.name,
-                -math.inf if s.minimum is None else float(s.minimum),
-                math.inf if s.maximum is None else float(s.maximum),
-            )
-            for s in message.signals
-            if s.name not in (CRC_SIGNAL, COUNTER_SIGNAL)
-        )
-        self.signal_names = frozenset(name for name, _, _ in self.value_signals)
-        cycle_time_ms = message.cycle_time or 0
-        self.cycle_time_ns: int = int(cycle_time_ms) * 1_000_000
-
-
-def _specs(db: cantools.database.Database) -> dict[str, _MessageSpec]:
-    return {message.name: _MessageSpec(message) for message in db.messages}
-
+__all__ = [
+    "CAN_ERR_BUSOFF",
+    "COUNTER_MODULO",
+    "COUNTER_SIGNAL",
+    "CRC_SIGNAL",
+    "BusHealth",
+    "CodecError",
+    "DecodedFrame",
+    "MessageHealth",
+    "Packer",
+    "Parser",
+    "load_dbc",
+]
 
 class Packer:
     """Encode physical values into E2E-protected frames (one rolling counter per message).
@@ -160,7 +79,7 @@ class Packer:
     """
 
     def __init__(self, db: cantools.database.Database | None = None) -> None:
-        self._specs = _specs(db if db is not None else load_dbc())
+        self._specs = message_specs(db if db is not None else load_dbc())
         self._counters: dict[str, int] = dict.fromkeys(self._specs, 0)
 
     def frame_id(self, name: str) -> int:
@@ -177,7 +96,7 @@ class Packer:
         for name in self._counters:
             self._counters[name] = 0
 
-    def _spec(self, name: str) -> _MessageSpec:
+    def _spec(self, name: str) -> MessageSpec:
         try:
             return self._specs[name]
         except KeyError:
@@ -247,7 +166,7 @@ class Packer:
         )
 
     @staticmethod
-    def _raise_signal_set(spec: _MessageSpec, values: Mapping[str, float]) -> None:
+    def _raise_signal_set(spec: MessageSpec, values: Mapping[str, float]) -> None:
         missing = sorted(spec.signal_names - set(values))
         if missing:
             raise CodecError(f"{spec.name}: missing signal value(s) {', '.join(missing)}")
@@ -363,7 +282,7 @@ class Parser:
         timeouts_ns: Mapping[str, int] | None = None,
         max_counter_jump: int = 1,
     ) -> None:
-        all_specs = _specs(db if db is not None else load_dbc())
+        all_specs = message_specs(db if db is not None else load_dbc())
         names = list(all_specs) if messages is None else list(messages)
         unknown = [n for n in names if n not in all_specs]
         if unknown:
@@ -371,7 +290,7 @@ class Parser:
         if not 1 <= max_counter_jump < COUNTER_MODULO:
             raise CodecError(f"max_counter_jump = {max_counter_jump!r} outside [1, 15]")
         self.max_counter_jump = max_counter_jump
-        self._by_id: dict[int, _MessageSpec] = {all_specs[n].frame_id: all_specs[n] for n in names}
+        self._by_id: dict[int, MessageSpec] = {all_specs[n].frame_id: all_specs[n] for n in names}
         self._known_ids = frozenset(s.frame_id for s in all_specs.values())
         timeouts = dict(timeouts_ns or {})
         bad = [n for n in timeouts if n not in names]

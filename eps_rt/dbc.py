@@ -1,0 +1,122 @@
+"""The CAN contract as a model: loading ``dbc/eps.dbc`` and the E2E layout of each message.
+
+`load_dbc` loads the DBC with cantools' strict checks and refuses a message without the E2E
+signals of the contract (an 8-bit byte-aligned ``CRC``, a 4-bit ``AliveCounter`` inside one
+byte). `MessageSpec` holds the per-message constants the packer and the parser use on the hot
+path (opendbc's ``dbc.py``; `eps_rt.codec` has the packer and the parser).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from pathlib import Path
+
+import cantools
+
+from eps_rt.errors import CodecError
+from eps_rt.resources import dbc_path
+
+COUNTER_SIGNAL = "AliveCounter"
+CRC_SIGNAL = "CRC"
+COUNTER_MODULO = 16
+CAN_ERR_BUSOFF = 0x00000040
+"""Bit of an error frame's ID that SocketCAN sets on bus-off (linux/can/error.h)."""
+
+
+@functools.lru_cache(maxsize=8)
+def _load_cached(path: str) -> cantools.database.Database:
+    try:
+        db = cantools.database.load_file(path, database_format="dbc", strict=True)
+    except OSError as error:
+        raise CodecError(f"cannot read DBC {path}: {error.strerror or error}") from error
+    except Exception as error:  # cantools raises several unrelated types on bad files
+        raise CodecError(f"invalid DBC {path}: {error}") from error
+    for message in db.messages:
+        MessageSpec(message)  # raises CodecError when the E2E layout is broken
+    return db
+
+
+def load_dbc(path: str | Path | None = None) -> cantools.database.Database:
+    """Load the CAN contract with cantools' strict checks (cached per path).
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        DBC file; default the shipped ``eps.dbc`` (`eps_rt.resources.dbc_path`).
+
+    Returns
+    -------
+    cantools.database.Database
+        The database; shared between callers, treat it as read-only.
+
+    Raises
+    ------
+    CodecError
+        The file is unreadable, not a valid DBC, or a message lacks the E2E signals
+        (an 8-bit byte-aligned ``CRC`` and a 4-bit ``AliveCounter`` inside one byte).
+    """
+    resolved = Path(path) if path is not None else dbc_path()
+    return _load_cached(str(resolved.resolve()))
+
+
+class MessageSpec:
+    """Per-message constants of the hot path, derived once from the cantools message.
+
+    Raises CodecError when the message does not follow the E2E layout of the contract.
+    """
+
+    __slots__ = (
+        "counter_byte",
+        "counter_mask",
+        "counter_shift",
+        "crc_index",
+        "cycle_time_ns",
+        "frame_id",
+        "length",
+        "message",
+        "name",
+        "signal_names",
+        "value_signals",
+    )
+
+    def __init__(self, message: cantools.database.can.Message) -> None:
+        self.message = message
+        self.name: str = message.name
+        self.frame_id: int = message.frame_id
+        self.length: int = message.length
+        if message.is_extended_frame or message.is_container or message.is_multiplexed():
+            raise CodecError(f"DBC message {message.name}: must be a plain standard-ID frame")
+        try:
+            crc = message.get_signal_by_name(CRC_SIGNAL)
+            counter = message.get_signal_by_name(COUNTER_SIGNAL)
+        except KeyError as error:
+            raise CodecError(f"DBC message {message.name}: missing E2E signal {error}") from None
+        if crc.length != 8 or crc.start % 8 or crc.byte_order != "little_endian":
+            raise CodecError(f"DBC message {message.name}: CRC must be one whole byte")
+        if (
+            counter.length != 4
+            or counter.byte_order != "little_endian"
+            or counter.start // 8 != (counter.start + 3) // 8
+        ):
+            raise CodecError(f"DBC message {message.name}: AliveCounter must be 4 bits in a byte")
+        self.crc_index: int = crc.start // 8
+        self.counter_byte: int = counter.start // 8
+        self.counter_shift: int = counter.start % 8
+        self.counter_mask: int = COUNTER_MODULO - 1
+        self.value_signals: tuple[tuple[str, float, float], ...] = tuple(
+            (
+                s.name,
+                -math.inf if s.minimum is None else float(s.minimum),
+                math.inf if s.maximum is None else float(s.maximum),
+            )
+            for s in message.signals
+            if s.name not in (CRC_SIGNAL, COUNTER_SIGNAL)
+        )
+        self.signal_names = frozenset(name for name, _, _ in self.value_signals)
+        cycle_time_ms = message.cycle_time or 0
+        self.cycle_time_ns: int = int(cycle_time_ms) * 1_000_000
+
+
+def message_specs(db: cantools.database.Database) -> dict[str, MessageSpec]:
+    return {message.name: MessageSpec(message) for message in db.messages}
