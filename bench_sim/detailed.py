@@ -47,7 +47,7 @@ import math
 
 import numpy as np
 
-from bench_sim.integrators import njit  # numba, with the cache directory set up there
+from bench_sim.integrators import _flush_tiny, njit  # numba, cache directory set up there
 from bench_sim.params import EpsParams
 from eps_rt.errors import ModelError
 
@@ -212,6 +212,7 @@ def _rk4_detailed(x, pv, fl, poly, tw, ks, u0, u1, u2, h, n_steps):
         _rhs(tmp, pv, fl, poly, tw, ks, u0, u1, u2, k4)
         for i in range(n):
             x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        _flush_tiny(x)
 
 
 def _pack(p: EpsParams) -> np.ndarray:

@@ -59,6 +59,21 @@ def _rhs(x, A, c, G, vel_idx, amp, kslope, out):
             out[i] += G[i, k] * d
 
 
+TINY = 1e-200
+
+
+@njit(cache=True)
+def _flush_tiny(x):
+    """Set states below 1e-200 (in any SI unit: nothing physical) to 0.
+
+    A state decaying to rest (the PT1 motor torque, a stuck mass) otherwise reaches subnormal
+    floats, which the CPU computes with about ten times slower.
+    """
+    for i in range(x.shape[0]):
+        if abs(x[i]) < TINY:
+            x[i] = 0.0
+
+
 @njit(cache=True)
 def rk4_lin_tanh(x, A, c, G, vel_idx, amp, kslope, h, n_steps):
     """Advance ``x`` in place by ``n_steps`` RK4 steps of ``h`` seconds.
@@ -99,6 +114,7 @@ def rk4_lin_tanh(x, A, c, G, vel_idx, amp, kslope, h, n_steps):
         _rhs(tmp, A, c, G, vel_idx, amp, kslope, k4)
         for i in range(n):
             x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+        _flush_tiny(x)
 
 
 @njit(cache=True)
@@ -211,6 +227,7 @@ def sdirk2_lin_tanh(x, A, c, G, vel_idx, amp, kslope, h, n_steps):
         _stage(base, X, A, c, G, vel_idx, amp, kslope, hg, f2, W, piv, res)
         for i in range(n):
             x[i] = X[i]
+        _flush_tiny(x)
 
 
 @njit(cache=True)
