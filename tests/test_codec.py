@@ -366,3 +366,67 @@ def test_status_value_tables_match_the_safety_layer() -> None:
         if fault:
             assert codes[fault_code(fault)] == fault.name
     assert len(codes) == 1 + sum(1 for f in Fault if f)
+
+
+_COPY_KINDS = {"crc": "crc_errors", "dlc": "dlc_errors", "remote": "remote_frames"}
+_SENDER_EVENTS = st.lists(
+    st.tuples(
+        st.sampled_from(["good", "good", "good", "out_of_range"]),
+        st.integers(0, 3),  # frames lost on the wire before this one (0 mostly)
+        st.lists(st.sampled_from(["crc", "dlc", "remote"]), max_size=2),  # corrupted copies
+    ),
+    min_size=1,
+    max_size=60,
+)
+
+
+@settings(max_examples=100, deadline=None)
+@given(events=_SENDER_EVENTS, first_counter=st.integers(0, 15))
+def test_health_counts_match_an_independent_model_of_the_stream(
+    events: list, first_counter: int
+) -> None:
+    """A sender with a rolling counter; frames lost, corrupted copies injected, bad values.
+
+    Expected counts follow from the documented policy alone: corrupted copies are rejected
+    before the counter check; after lost frames the next frame is a counter jump (rejected,
+    re-synchronising); otherwise an out-of-range value is a range error and the rest valid.
+    """
+    parser = Parser(messages=[SENSOR])
+    counter = first_counter
+    expected = dict.fromkeys(["valid", "crc_errors", "dlc_errors", "remote_frames",
+                              "counter_jumps", "lost_frames", "range_errors"], 0)
+    seen_any = False
+    t_ns = 0
+    for kind, lost, copies in events:
+        counter = (counter + lost) % 16  # the sender ran on while frames were lost
+        raw = 25_000 if kind == "out_of_range" else 1_234  # 25 Nm > 20 Nm
+        payload = _sensor_payload(counter, raw)
+        for copy in copies:
+            t_ns += 1
+            if copy == "crc":
+                bad = bytearray(payload)
+                bad[2] ^= 0x10
+                assert parser.feed(_frame(bytes(bad)), t_ns) is None
+            elif copy == "dlc":
+                assert parser.feed(_frame(payload[:3]), t_ns) is None
+            else:
+                assert parser.feed(_frame(b"", is_remote_frame=True, dlc=4), t_ns) is None
+            expected[_COPY_KINDS[copy]] += 1
+        t_ns += 1
+        frame = parser.feed(_frame(payload), t_ns)
+        if seen_any and lost:
+            expected["counter_jumps"] += 1
+            expected["lost_frames"] += lost
+            assert frame is None
+        elif kind == "out_of_range":
+            expected["range_errors"] += 1
+            assert frame is None
+        else:
+            expected["valid"] += 1
+            assert frame is not None and frame.counter == counter
+        seen_any = True
+        counter = (counter + 1) % 16
+    health = parser.health[SENSOR]
+    assert {key: getattr(health, key) for key in expected} == expected
+    assert health.rejected == health.frames - health.valid
+    assert health.counter_repeats == 0
