@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import io
 import json
+import operator
 import struct
 import zlib
 from collections.abc import Callable, Iterable, Iterator
@@ -40,6 +41,11 @@ _OP_FOOTER, _OP_ATTACHMENT, _OP_METADATA = 0x02, 0x09, 0x0C
 _RECORD_HEAD = struct.Struct("<BQ")
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
 _BLOCK_ROWS = 8192
+
+try:  # about 3x faster than the standard library on the batches below; same doubles
+    from orjson import loads as _loads
+except ImportError:  # pragma: no cover - orjson is a dependency, json the fallback
+    _loads = json.loads
 
 _KNOWN_MAGIC = {b"\x89PNG": "a PNG image", b"%PDF": "a PDF document", b"PK\x03\x04": "a zip file",
                 b"\x1f\x8b": "a gzip file", b"\x28\xb5\x2f\xfd": "a zstd file",
@@ -225,11 +231,19 @@ class _TableBuilder:
             return
         rows = self.rows
         keys = dict.fromkeys(rows[0])
-        if any(len(r) != len(keys) for r in rows):
+        if set(map(len, rows)) != {len(keys)}:
             for r in rows:
                 keys.update(dict.fromkeys(r))
         self.order.update(keys)
-        self.blocks.append((len(rows), {k: _column([r.get(k) for r in rows]) for k in keys}))
+        try:
+            if len(keys) == 1:
+                values = [[r[k] for r in rows] for k in keys]
+            else:   # C-level transpose: one tuple per row, then one tuple per field
+                values = list(zip(*map(operator.itemgetter(*keys), rows), strict=True))
+        except KeyError:
+            values = [[r.get(k) for r in rows] for k in keys]
+        self.blocks.append((len(rows), {k: _column(list(v))
+                                        for k, v in zip(keys, values, strict=True)}))
         self.time_blocks.append(np.asarray(self.times, dtype=np.int64))
         self.rows, self.times = [], []
 
@@ -372,6 +386,46 @@ class _Reader:
         self.chunks += 1
 
 
+    def chunk_indexed(self, offset: int, chunk: Any, index_block: bytes, block_start: int,
+                      index_offsets: dict[int, int]) -> bool:
+        """Pick the wanted messages of a chunk by its message indexes, without walking the
+        other messages. Returns False (nothing handed on) if the indexes do not fit the chunk,
+        so the caller falls back to :meth:`chunk`."""
+        data = _decompress(self.path, offset, chunk)
+        buf = np.frombuffer(data, dtype=np.uint8)
+        size = len(data)
+        lanes = np.arange(8)
+        picked = []
+        for channel_id, topic in self.wanted.items():
+            at = index_offsets.get(channel_id)
+            if at is None:
+                continue
+            pos = at - block_start
+            if pos < 0 or pos + 15 > len(index_block) or index_block[pos] != 0x07:
+                return False
+            (channel, n_bytes) = struct.unpack_from("<HI", index_block, pos + 9)
+            if channel != channel_id or pos + 15 + n_bytes > len(index_block):
+                return False
+            entries = np.frombuffer(index_block, dtype="<u8", count=n_bytes // 8,
+                                    offset=pos + 15).reshape(-1, 2)
+            offs = np.sort(entries[:, 1]).astype(np.int64)
+            if offs.size == 0:
+                continue
+            if offs[-1] + 31 > size or not np.all(buf[offs] == _OP_MESSAGE):
+                return False
+            lengths = buf[offs[:, None] + 1 + lanes].copy().view("<u8")[:, 0].astype(np.int64)
+            times = buf[offs[:, None] + 15 + lanes].copy().view("<u8")[:, 0]
+            ends = offs + 9 + lengths
+            if ends[-1] > size or np.any(ends > np.append(offs[1:], size)):
+                return False
+            picked.append((topic, times.tolist(), (offs + 31).tolist(), ends.tolist()))
+        for topic, times, starts, ends in picked:
+            self.counts[topic] += len(times)
+            self.on_batch(topic, times, [data[a:b] for a, b in zip(starts, ends, strict=True)])
+        self.chunks += 1
+        return True
+
+
 def _scan(path: Path, topics: set[str] | None,
           on_batch: Callable[[str, list[int], list[bytes]], None]
           ) -> tuple[_Reader, Recovery, dict[str, dict[str, str]], dict[str, bytes], str]:
@@ -399,6 +453,7 @@ def _scan(path: Path, topics: set[str] | None,
         library = ""
         summary = None
         try:
+            stream.seek(0)
             seeking = SeekingReader(stream)
             summary = seeking.get_summary()
             library = seeking.get_header().library
@@ -421,11 +476,16 @@ def _scan(path: Path, topics: set[str] | None,
                     # Skipped chunk: still count its messages, from the index.
                     continue
                 stream.seek(index.chunk_start_offset)
-                raw = stream.read(index.chunk_length)
-                if len(raw) != index.chunk_length or raw[0] != _OP_CHUNK:
+                raw = stream.read(index.chunk_length + index.message_index_length)
+                if len(raw) < index.chunk_length or raw[0] != _OP_CHUNK:
                     raise LogError(f"{path}: chunk index points at byte "
                                    f"{index.chunk_start_offset}, which is no chunk")
-                reader.chunk(index.chunk_start_offset, _read_body(_OP_CHUNK, raw[9:]))
+                chunk = _read_body(_OP_CHUNK, raw[9:index.chunk_length])
+                block_start = index.chunk_start_offset + index.chunk_length
+                if not (index.message_index_offsets and reader.chunk_indexed(
+                        index.chunk_start_offset, chunk, raw[index.chunk_length:], block_start,
+                        index.message_index_offsets)):
+                    reader.chunk(index.chunk_start_offset, chunk)
             stats = summary.statistics
             if stats is not None:
                 for cid, n in stats.channel_message_counts.items():
@@ -538,8 +598,8 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *,
 def _decode_batch(path: Path, topic: str, payloads: list[bytes]) -> list[dict[str, Any]]:
     """JSON objects of many messages, parsed as one JSON array (one C call, not n)."""
     try:
-        rows = json.loads(b"[" + b",".join(payloads) + b"]")
-    except ValueError:
+        rows = _loads(b"[" + b",".join(payloads) + b"]")
+    except ValueError:   # orjson.JSONDecodeError is a ValueError too
         rows = None
     if rows is None or len(rows) != len(payloads):
         for i, data in enumerate(payloads):
