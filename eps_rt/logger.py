@@ -22,6 +22,7 @@ If the writer itself is killed, the loop carries on: its records are dropped and
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import json
 import mmap
@@ -181,6 +182,13 @@ class Ring:
             self.buf.close()
 
 
+def _attachment(name: str, media_type: str, content: str | bytes) -> dict[str, str]:
+    if isinstance(content, bytes | bytearray):
+        return {"name": name, "media_type": media_type,
+                "b64": base64.b64encode(bytes(content)).decode()}
+    return {"name": name, "media_type": media_type, "path": str(content)}
+
+
 RINGS = ("cycles", "frames", "events", "floats")
 _RING_FIELDS = {"cycles": CYCLE_FIELDS, "frames": FRAME_FIELDS, "events": EVENT_FIELDS,
                 "floats": FLOATS_FIELDS}
@@ -195,8 +203,8 @@ class LogClient:
         MCAP file to write.
     metadata : mapping str -> str
         The ``eps_rt`` metadata record (:func:`eps_rt.mcaplog.build_metadata`).
-    attachments : sequence of (name, media type, file path)
-        Files the writer attaches (read by the writer process, not the loop).
+    attachments : sequence of (name, media type, file path or bytes)
+        Files the writer attaches (paths are read by the writer process, not the loop).
     extra_topics : mapping topic -> field names
         Float topics written with :meth:`floats` (e.g. ``{"/sim/state": ["t", "torque_nm"]}``).
     ring_cycles, ring_frames : int
@@ -215,7 +223,7 @@ class LogClient:
     """
 
     def __init__(self, path: str | Path, metadata: Mapping[str, str] | None = None, *,
-                 attachments: Sequence[tuple[str, str, str]] = (),
+                 attachments: Sequence[tuple[str, str, str | bytes]] = (),
                  extra_topics: Mapping[str, Sequence[str]] | None = None,
                  ring_cycles: int = 8192, ring_frames: int = 32768,
                  compression: str = "zstd", flush_interval_s: float = 0.5,
@@ -240,7 +248,8 @@ class LogClient:
             raise LogError(f"cannot create the log ring in {shm_dir}: {error.strerror}") from error
         rings = {n: [r.path, r.capacity] for n, r in self.rings.items()}
         spec = {"path": self.path, "rings": rings,
-                "metadata": dict(metadata or {}), "attachments": [list(a) for a in attachments],
+                "metadata": dict(metadata or {}),
+                "attachments": [_attachment(*a) for a in attachments],
                 "extra_topics": self.extra_topics, "compression": compression,
                 "flush_interval_s": flush_interval_s, "avoid_cpu": avoid_cpu,
                 "parent_pid": os.getpid()}
@@ -444,8 +453,11 @@ def writer_main(spec: Mapping[str, Any]) -> int:
                                flush_interval_s=spec["flush_interval_s"])
     if spec["metadata"]:
         writer.add_metadata(mcaplog.METADATA_NAME, spec["metadata"])
-    for name, media_type, path in spec["attachments"]:
-        writer.attach_file(name, path, media_type)
+    for item in spec["attachments"]:
+        if "b64" in item:
+            writer.add_attachment(item["name"], item["media_type"], base64.b64decode(item["b64"]))
+        else:
+            writer.attach_file(item["name"], item["path"], item["media_type"])
     writer.flush()
     print("ready", flush=True)
     parent = spec["parent_pid"]

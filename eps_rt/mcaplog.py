@@ -100,8 +100,8 @@ CYCLE_SCHEMA: dict[str, Any] = {
         "cycle": {**_INT, "description": "cycle number, 0 at start"},
         "t": {**_NUM, "description": "scheduled deadline [s] since start"},
         "lateness_us": {**_NUM, "description": "wake-up time minus deadline [us]"},
-        "compute_us": {**_NUM, "description": "rx, decode, control, encode, tx, log hand-off "
-                                              "time of the previous cycle [us]"},
+        "compute_us": {**_NUM, "description": "time of this cycle's rx, decode, control, "
+                                              "encode, tx and frame-log hand-off [us]"},
         "torque_ref_nm": {**_NUM_OR_NULL,
                           "description": "steering-torque reference as used [Nm] (null: none)"},
         "torque_nm": {**_NUM_OR_NULL,

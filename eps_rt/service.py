@@ -99,6 +99,37 @@ def build_core(config: Config, artifact: Any) -> ControlCore:
                        safety=config.safety())
 
 
+def open_log(config: Config, artifact: Any, path: str, *,
+             extra_topics: dict[str, list[str]] | None = None, avoid_cpu: int | None = None,
+             extra_metadata: dict[str, str] | None = None) -> Any:
+    """Start the logger process for a service run: metadata ``eps_rt`` and attachments.
+
+    The metadata holds the whole config (limits, rate, ramp time, ...), the controller's name
+    and sha256 and the DBC's sha256; the artifact's bytes and the DBC are attached, so a log
+    is re-executable on its own (``eps-rt replay``).
+
+    Raises
+    ------
+    LogError
+        The writer process could not start or create ``path``.
+    """
+    from eps_rt import mcaplog
+    from eps_rt.logger import LogClient
+    from eps_rt.resources import dbc_path
+
+    dbc = config["service.dbc"] or str(dbc_path())
+    metadata = mcaplog.build_metadata(
+        config.as_dict(), controller_name=artifact.name, controller_sha256=artifact.sha256,
+        dbc_sha256=mcaplog.sha256_file(dbc),
+        extra={"controller.source": artifact.source, **(extra_metadata or {})})
+    return LogClient(path, metadata, attachments=[
+        (mcaplog.ATTACHMENT_CONTROLLER, "application/json", artifact.raw),
+        (mcaplog.ATTACHMENT_DBC, "text/plain", dbc)],
+        extra_topics=extra_topics, ring_cycles=config["log.ring_cycles"],
+        ring_frames=config["log.ring_frames"], compression=config["log.compression"],
+        flush_interval_s=config["log.flush_interval_s"], avoid_cpu=avoid_cpu)
+
+
 class Reporter:
     """Prints one-line console messages from a thread, so the loop never writes to stderr."""
 

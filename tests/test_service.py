@@ -1,0 +1,319 @@
+"""Service in lockstep with a scripted ECU on python-can's virtual bus (the real codec)."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import signal
+import threading
+import time
+from pathlib import Path
+
+import can
+import pytest
+from can.interfaces.virtual import VirtualBus
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+
+from eps_rt.artifact import load_artifact, write_artifact
+from eps_rt.codec import CAN_ERR_BUSOFF, Packer
+from eps_rt.config import load_config
+from eps_rt.core import CoreInputs
+from eps_rt.peer import ScriptedEcu
+from eps_rt.safety import Fault, State
+from eps_rt.service import Service, build_core, open_log
+
+DT = 1e-3
+NS = 1_000_000
+LIMIT, RATE = 4.0, 1000.0
+_channel = iter(range(1_000_000))
+
+
+@pytest.fixture(scope="module")
+def artifact(tmp_path_factory: pytest.TempPathFactory):
+    path = tmp_path_factory.mktemp("art") / "pi.json"
+    write_artifact(path, name="pi_test", dt_s=DT, A=[[1.0]], B=[[DT, -DT, 0.0]], C=[[20.0]],
+                   D=[[2.0, -2.0, 0.0]], design={"method": "test PI"})
+    return load_artifact(path)
+
+
+def config(**given):
+    base = {"service.reference": "step", "limits.torque_limit_nm": LIMIT,
+            "limits.rate_limit_nm_per_s": RATE}
+    base.update(given)
+    return load_config(base, env={})
+
+
+class Rig:
+    """Service and scripted ECU on one virtual channel, stepped together."""
+
+    def __init__(self, artifact, cfg=None, log=None, service_bus=None) -> None:
+        channel = f"svc-{next(_channel)}"
+        self.bus = service_bus(channel) if service_bus else can.Bus(interface="virtual",
+                                                                    channel=channel)
+        self.peer_bus = can.Bus(interface="virtual", channel=channel)
+        self.ecu = ScriptedEcu(self.peer_bus)
+        self.service = Service(cfg or config(), self.bus, artifact, log=log)
+        self.k = 0
+
+    def step(self, n: int = 1):
+        record = None
+        for _ in range(n):
+            self.ecu.send()
+            record = self.service.cycle(self.k * NS)
+            self.ecu.receive()
+            self.ecu.advance()
+            self.k += 1
+        return record
+
+    def close(self) -> None:
+        self.bus.shutdown()
+        self.peer_bus.shutdown()
+
+
+@pytest.fixture
+def rig(artifact):
+    r = Rig(artifact)
+    yield r
+    r.close()
+
+
+def test_tracks_the_step_with_status_at_100_hz(rig: Rig) -> None:
+    record = rig.step(1500)
+    assert record.state is State.ACTIVE and record.control_active
+    assert record.torque_ref_nm == 1.0
+    assert abs(rig.ecu.torque_nm - 1.0) < 0.02            # the PI's integrator removes the error
+    assert len(rig.ecu.status) == 150                     # every 10th of 1500 cycles
+    assert rig.ecu.status[-1] == {"State": 1, "FaultCode": 0, "LoopOverruns": 0}
+    assert all(active == 1 for _, active in rig.ecu.commands)
+
+
+def test_sensor_timeout_ramps_to_zero_with_control_inactive(rig: Rig) -> None:
+    rig.step(1000)
+    u0 = rig.ecu.command_nm
+    assert u0 > 1.0
+    rig.ecu.silent = True
+    rig.ecu.commands.clear()
+    rig.step(300)
+    cmds = rig.ecu.commands
+    stop = next(i for i, (_, active) in enumerate(cmds) if not active)
+    assert stop == 10                                     # age 11 > timeout_ticks 10
+    ramp = [u for u, _ in cmds[stop:]]
+    assert all(b <= a for a, b in itertools.pairwise(ramp))
+    reach = next(i for i, u in enumerate(ramp) if u == 0.0)
+    assert reach <= 100                                    # 4 Nm / 0.1 s slope, u0 < 4 Nm
+    assert all(u == 0.0 and a == 0 for u, a in cmds[stop + reach:])
+    assert rig.service.core.state is State.SAFE_STOP
+    assert rig.ecu.status[-1]["State"] == 3 and rig.ecu.status[-1]["FaultCode"] == 1
+
+
+def test_corrupted_frames_are_counted_and_never_used(rig: Rig) -> None:
+    rig.step(200)
+    packer = Packer()
+    for _ in range(3):                                   # 3 < 5 rejects: DEGRADED, not stopped
+        bad = packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 15.0,
+                                               "TorqueSensorStatus": 0})
+        bad.data[0] ^= 0xFF                              # CRC broken
+        rig.peer_bus.send(bad)
+        record = rig.step(1)
+        assert record.torque_nm != 15.0
+    assert record.state is State.DEGRADED
+    health = rig.service.parser.health["EPS_TorqueSensor"]
+    assert health.crc_errors == 3
+    assert rig.step(20).state is State.ACTIVE
+
+
+def test_bus_off_error_frame_latches_fault(rig: Rig) -> None:
+    rig.step(200)
+    rig.peer_bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, dlc=8,
+                                  data=bytes(8)))
+    assert rig.step(1).state is State.FAULT
+    rig.step(500)
+    assert rig.service.core.state is State.FAULT and rig.ecu.command_nm == 0.0
+    assert rig.ecu.status[-1] == {"State": 4, "FaultCode": 7, "LoopOverruns": 0}
+
+
+def test_interface_gone_stops_without_raising(rig: Rig) -> None:
+    rig.step(200)
+    rig.bus.shutdown()                           # recv and send raise CanOperationError now
+    for k in range(200, 205):
+        rig.service.cycle(k * NS)
+    assert rig.service.core.state is State.SAFE_STOP
+    assert rig.service.core.monitor.first_fault == Fault.BUS_ERROR
+    assert rig.service.tx_errors >= 5 and rig.service.rx_errors >= 3
+
+
+class FullTxBus(VirtualBus):
+    """A virtual bus whose transmit queue is full after ``fill`` sends (SocketCAN's error)."""
+
+    fill = 300
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.fill -= 1
+        if self.fill < 0:
+            raise can.CanOperationError("Transmit buffer full")
+        super().send(msg, timeout)
+
+
+def test_full_transmit_buffer_stops(artifact) -> None:
+    rig = Rig(artifact, service_bus=lambda ch: FullTxBus(channel=ch))
+    try:
+        rig.step(400)
+        assert rig.service.core.state is State.SAFE_STOP
+        assert rig.service.core.monitor.first_fault == Fault.TX_BUFFER_FULL
+    finally:
+        rig.close()
+
+
+frames = st.one_of(
+    st.builds(lambda u, s: ("EPS_TorqueSensor", {"TorsionBarTorque": u,
+                                                 "TorqueSensorStatus": s}),
+              st.floats(-20, 20), st.sampled_from([0, 0, 0, 1, 3])),
+    st.builds(lambda w: ("EPS_RotorVelocity", {"RotorVelocity": w, "RotorVelocityStatus": 0}),
+              st.floats(-300, 300)),
+    st.builds(lambda r, v: ("EPS_TorqueReference", {"SteeringTorqueReference": r,
+                                                    "ReferenceValid": v}),
+              st.floats(-10, 10), st.sampled_from([0, 1, 1])),
+    st.builds(lambda i, d: ("raw", (i, d)), st.integers(0, 0x7FF), st.binary(max_size=8)),
+    st.just(("error", None)), st.just(("silence", None)))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                               HealthCheck.function_scoped_fixture])
+@given(st.lists(st.lists(frames, max_size=4), min_size=20, max_size=250),
+       st.sampled_from(["can", "sine:5"]))
+def test_command_on_the_bus_never_exceeds_limits_whatever_arrives(artifact, stream,
+                                                                  reference) -> None:
+    """Random frame streams through the real codec: the commands sent stay within limits."""
+    channel = f"prop-{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    peer = can.Bus(interface="virtual", channel=channel)
+    packer = Packer()
+    ecu = ScriptedEcu(peer)
+    service = Service(config(**{"service.reference": reference}), bus, artifact)
+    try:
+        for k, cycle_frames in enumerate(stream):
+            for kind, payload in cycle_frames:
+                if kind == "raw":
+                    peer.send(can.Message(arbitration_id=payload[0], data=payload[1],
+                                          is_extended_id=False))
+                elif kind == "error":
+                    peer.send(can.Message(arbitration_id=0x4, is_error_frame=True))
+                elif kind != "silence":
+                    peer.send(packer.pack(kind, {n: round(v, 3) if isinstance(v, float) else v
+                                                 for n, v in payload.items()}))
+            service.cycle(k * NS)
+            ecu.receive()
+        previous = 0.0
+        for u, _ in ecu.commands:
+            assert abs(u) <= LIMIT
+            assert abs(u - previous) <= RATE * DT + 1.5e-3     # + the DBC's 1 mNm resolution
+            previous = u
+        assert len(ecu.commands) == len(stream)
+    finally:
+        bus.shutdown()
+        peer.shutdown()
+
+
+def test_log_has_every_topic_and_replays_bit_exact(artifact, tmp_path: Path) -> None:
+    cfg = config()
+    path = tmp_path / "svc.mcap"
+    log = open_log(cfg, artifact, str(path))
+    rig = Rig(artifact, cfg, log=log)
+    try:
+        rig.step(600)
+        rig.ecu.silent = True
+        rig.step(150)
+    finally:
+        rig.close()
+    assert log.close() == 0
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        counts = {c.topic: summary.statistics.channel_message_counts.get(i, 0)
+                  for i, c in summary.channels.items()}
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}["eps_rt"]
+        attachments = {a.name: a.data for a in reader.iter_attachments()}
+        cycles = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/eps/cycle"])]
+        events = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/eps/event"])]
+    assert counts["/eps/cycle"] == 750 and counts["/can/rx"] == 1200
+    assert counts["/can/tx"] == 750 + 75
+    assert [e["detail"] for e in events] == ["INIT -> ACTIVE",
+                                             "ACTIVE -> DEGRADED (SENSOR_TIMEOUT)",
+                                             "DEGRADED -> SAFE_STOP (SENSOR_TIMEOUT)"]
+    assert [e["cycle"] for e in events] == [0, 600 + 3, 600 + 10]   # stale > 3, timeout > 10
+    assert meta["controller.sha256"] == artifact.sha256
+    assert json.loads(meta["config"])["limits"]["torque_limit_nm"] == LIMIT
+    assert attachments["controller.json"] == artifact.raw
+    core = build_core(cfg, artifact)                     # replay: same inputs, same commands
+    for c in cycles:
+        def val(x):
+            return math.nan if x is None else x
+
+        def age(a):
+            return -1 if a is None else a
+
+        out = core.step(c["cycle"], CoreInputs(
+            val(c["torque_ref_nm"]), val(c["torque_nm"]), val(c["rotor_velocity_radps"]),
+            age(c["torque_age_ticks"]), age(c["velocity_age_ticks"]),
+            age(c["reference_age_ticks"]), c["reference_valid"], c["input_faults"],
+            c["rx_rejected"]))
+        assert out.motor_torque_cmd_nm.hex() == float(c["motor_torque_cmd_nm"]).hex()
+        assert out.state.name == c["state"]
+
+
+def test_killed_log_writer_does_not_stop_the_loop(artifact, tmp_path: Path) -> None:
+    cfg = config(**{"log.ring_cycles": 256, "log.ring_frames": 256})
+    log = open_log(cfg, artifact, str(tmp_path / "k.mcap"))
+    rig = Rig(artifact, cfg, log=log)
+    try:
+        rig.step(100)
+        log.process.send_signal(signal.SIGKILL)
+        log.process.wait(timeout=10)
+        record = rig.step(2000)
+        assert record.state is State.ACTIVE and rig.service.cycles == 2100
+        assert log.drops > 1000 and rig.service._log_dead
+        assert rig.service.summary()["log_drops"] == log.drops
+    finally:
+        rig.close()
+        log.close()
+
+
+def test_run_loop_ticks_on_sensor_frames_in_sync_mode_and_stops_with_the_ramp(artifact) -> None:
+    """The real-time loop (rt settings off): --sync, then a stop request ends it at 0 Nm."""
+    cfg = config(**{"service.sync": True, "service.sync_timeout_us": 5000.0,
+                    "rt.sched_fifo": False, "rt.cpu": -2, "rt.mlockall": False,
+                    "rt.timer_slack_ns": 0, "rt.gc_freeze": False})
+    channel = f"sync-{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    peer = can.Bus(interface="virtual", channel=channel)
+    ecu = ScriptedEcu(peer)
+    service = Service(cfg, bus, artifact)
+    done = threading.Event()
+
+    def peer_loop() -> None:
+        while not done.is_set():
+            ecu.receive()
+            ecu.advance()
+            ecu.send()
+            time.sleep(0.002)
+
+    thread = threading.Thread(target=peer_loop)
+    thread.start()
+    timer = threading.Timer(0.6, service.stop)
+    timer.start()
+    try:
+        summary = service.run()
+    finally:
+        done.set()
+        thread.join()
+        timer.cancel()
+        ecu.receive()
+        bus.shutdown()
+        peer.shutdown()
+    assert summary["state"] == "SAFE_STOP" and "SHUTDOWN" in summary["faults"]
+    assert summary["cycles"] > 50 and summary["sync_fallbacks"] < summary["cycles"]
+    assert ecu.commands[-1] == (0.0, 0)
+    assert any(active for _, active in ecu.commands)
