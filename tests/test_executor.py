@@ -320,3 +320,42 @@ def test_friction_compensation_is_added_before_the_limits(monkeypatch) -> None:
                                                         "offset_nm": 100.0}),
                              torque_limit_nm=1.0, rate_limit_nm_per_s=math.inf)
     assert big.step(0.0, 0.0, 0.0) == 1.0
+
+
+class _Scripted:
+    """A compensator kind replaying drawn outputs (NaN, inf and huge values included)."""
+
+    outputs: tuple[float, ...] = ()
+
+    def __init__(self, spec, dt_s: float) -> None:
+        self._index = 0
+
+    def reset(self) -> None:
+        self._index = 0
+
+    def step(self, torque_ref_nm, torque_nm, rotor_velocity_radps, u_lti_nm) -> float:
+        value = self.outputs[self._index % len(self.outputs)]
+        self._index += 1
+        return value
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    outputs=st.lists(_inputs, min_size=1, max_size=20),
+    inputs=st.lists(st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-100, 100)),
+                    min_size=1, max_size=80),
+)
+def test_no_compensator_output_can_break_the_limits(outputs: list, inputs: list) -> None:
+    _Scripted.outputs = tuple(outputs)
+    friction.KINDS["test_scripted"] = _Scripted
+    try:
+        executor = ControllerExecutor(_pi(friction_compensation={"kind": "test_scripted"}),
+                                      torque_limit_nm=2.0, rate_limit_nm_per_s=300.0)
+    finally:
+        del friction.KINDS["test_scripted"]
+    previous = 0.0
+    for y in inputs:
+        command = executor.step(*y)
+        assert math.isfinite(command) and abs(command) <= 2.0
+        assert abs(command - previous) <= 0.3 + 1e-14
+        previous = command
