@@ -1,14 +1,171 @@
-"""`eps-sim run` (placeholder until implemented)."""
+"""`eps-sim run`: the simulated EPS ECU on a CAN bus (real time, or ``--lockstep``)."""
+
+from __future__ import annotations
 
 import argparse
+import json
+import signal
+import sys
 
-from eps_rt.errors import EpsRtError
+DESCRIPTION = """\
+Behave like the EPS hardware on a python-can bus: receive EPS_MotorTorqueCmd, run the plant
+model through its PT1 motor, send EPS_TorqueSensor and EPS_RotorVelocity every period (with
+AliveCounter, CRC, sensor noise and quantisation) and EPS_RackForce, EPS_SteeringAngle and
+EPS_VehicleSpeed every 10 ms. Without a valid command for --command-timeout-ms, or with
+ControlActive = 0, the motor torque request is 0 Nm. The bus is chosen as in python-can's
+tools (-i/-c/-b, CAN_INTERFACE/CAN_CHANNEL, python-can's config file)."""
 
-
-def _not_yet(args: argparse.Namespace) -> int:
-    raise EpsRtError("'eps-sim run' is not implemented yet")
+EPILOG = """\
+scenarios: a .toml file, a shipped name (hold, steer_step_20deg, rack_force_500n,
+sine_steering_0.5hz_80kph, road_profile, step_1nm_reference, sensor_faults) or a manoeuvre
+name of eps_rt.manoeuvres (step_1nm, sine_1hz, ...).
+faults: KIND[:key=value,...] with KIND one of drop, delay, duplicate, reorder, corrupt_crc,
+freeze_counter, stuck_sensor, out_of_range, wrong_dlc, bus_silence; keys rate (0..1),
+window=START-END or start/end (s of scenario time), messages=A+B, delay_ms, value, dlc.
+example: eps-sim run -i socketcan -c vcan0 --scenario steer_step_20deg --fault drop:rate=0.01
+"""
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("run", help="(not implemented yet)")
-    parser.set_defaults(func=_not_yet)
+    from can.cli import add_bus_arguments
+
+    parser = subparsers.add_parser(
+        "run", help="the simulated EPS ECU on a CAN bus (real time or --lockstep)",
+        description=DESCRIPTION, epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(parser)
+    sim = parser.add_argument_group("simulation")
+    sim.add_argument("--scenario", default="hold", metavar="NAME|FILE",
+                     help="driver, road and reference scenario (default: hold)")
+    sim.add_argument("--publish-reference", action="store_true",
+                     help="for a manoeuvre scenario: also publish its reference as "
+                          "EPS_TorqueReference")
+    sim.add_argument("--model", choices=("nonlinear", "detailed", "linear"), default="nonlinear",
+                     help="plant: nonlinear four-mass with friction (default), detailed "
+                          "six-coordinate, or linear four-mass")
+    sim.add_argument("--params", default=None, metavar="FILE.toml",
+                     help="plant parameter set (default: the shipped eps_default.toml)")
+    sim.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
+                     help="ECU rate: sensor frames and plant steps per second [Hz] (1000)")
+    sim.add_argument("--duration", type=float, default=None, metavar="S",
+                     help="stop after this much simulation time [s] (default: until SIGINT, "
+                          "or the scenario's end with --until-scenario-end)")
+    sim.add_argument("--until-scenario-end", action="store_true",
+                     help="stop when the scenario has run through its duration_s")
+    sim.add_argument("--lockstep", action="store_true",
+                     help="advance one period per received EPS_MotorTorqueCmd instead of the "
+                          "wall clock (deterministic closed loops, faster than real time)")
+    sim.add_argument("--lockstep-timeout-ms", type=float, default=1000.0, metavar="MS",
+                     help="--lockstep: advance without a command after this wall time [ms]")
+    ecu = parser.add_argument_group("ECU behaviour and sensors")
+    ecu.add_argument("--command-timeout-ms", type=float, default=20.0, metavar="MS",
+                     help="no valid command for this long: motor torque 0 [ms] (20)")
+    ecu.add_argument("--torque-noise", type=float, default=0.005, metavar="NM",
+                     help="torque sensor noise, 1 sigma [Nm] (0.005)")
+    ecu.add_argument("--torque-resolution", type=float, default=0.005, metavar="NM",
+                     help="torque sensor quantisation step [Nm] (0.005)")
+    ecu.add_argument("--velocity-noise", type=float, default=0.05, metavar="RADPS",
+                     help="rotor velocity noise, 1 sigma [rad/s] (0.05)")
+    ecu.add_argument("--velocity-resolution", type=float, default=0.01, metavar="RADPS",
+                     help="rotor velocity quantisation step [rad/s] (0.01)")
+    ecu.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (0)")
+    ecu.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                     help="inject a fault (repeatable), see below")
+    ecu.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws (0)")
+    out = parser.add_argument_group("output and real time")
+    out.add_argument("--log", default=None, metavar="FILE.mcap",
+                     help="log the plant's true state to /sim/state")
+    out.add_argument("--log-every", type=int, default=1, metavar="N",
+                     help="log every N-th period (1)")
+    out.add_argument("--summary-json", default=None, metavar="FILE",
+                     help="write the run's summary (timing, counters) as JSON")
+    out.add_argument("--rt", action="store_true",
+                     help="SCHED_FIFO, mlockall, timer slack 1 ns, gc frozen (needs privileges;"
+                          " refusals are reported, not fatal)")
+    out.add_argument("--spin-us", type=int, default=200, metavar="US",
+                     help="busy-wait before each deadline [us] (200)")
+    parser.set_defaults(func=_run)
+
+
+def _progress(text: str) -> None:
+    print(f"eps-sim: {text}", file=sys.stderr, flush=True)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import can
+    from can.cli import create_bus_from_namespace
+
+    from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
+    from bench_sim.faults import parse_fault
+    from bench_sim.runner import SimStateLog, percentile_text, run_lockstep, run_realtime
+    from bench_sim.scenarios import load_scenario
+    from eps_rt.errors import BusError, ConfigError
+
+    if args.rate <= 0 or args.command_timeout_ms <= 0 or args.lockstep_timeout_ms <= 0:
+        raise ConfigError("--rate, --command-timeout-ms and --lockstep-timeout-ms must be > 0")
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError(f"--duration {args.duration}: must be > 0 s")
+    scenario = load_scenario(args.scenario, publish_reference=args.publish_reference)
+    faults = tuple(parse_fault(text) for text in args.fault)
+    config = EcuConfig(rate_hz=args.rate, command_timeout_s=args.command_timeout_ms / 1000.0,
+                       torque_noise_nm=args.torque_noise,
+                       torque_resolution_nm=args.torque_resolution,
+                       velocity_noise_radps=args.velocity_noise,
+                       velocity_resolution_radps=args.velocity_resolution, seed=args.seed)
+    ecu = SimulatedEcu(make_plant(args.model, params_path=args.params), scenario, config,
+                       faults=faults, fault_seed=args.fault_seed)
+    stopping = {"flag": False}
+
+    def on_signal(signum: int, frame: object) -> None:
+        stopping["flag"] = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    log = SimStateLog(args.log, every=args.log_every,
+                      background=not args.lockstep) if args.log else None
+    try:
+        bus = create_bus_from_namespace(args)
+    except (can.CanError, ValueError, OSError) as error:
+        if log is not None:
+            log.close()
+        raise BusError(f"cannot open the CAN bus: {error}") from None
+    rt = None
+    try:
+        if args.rt and not args.lockstep:
+            from eps_rt.rt import RealTime, RtConfig
+
+            rt = RealTime(RtConfig(spin_us=args.spin_us),
+                          report=lambda s, why: _progress(f"real-time setting {s} refused: "
+                                                          f"{why}"))
+            rt.apply_process()
+            rt.enter_loop()
+        _progress(f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz on "
+                  f"{bus.channel_info}, scenario {scenario.name}, model {args.model}"
+                  + (f", {len(faults) + len(scenario.faults)} fault(s)"
+                     if faults or scenario.faults else ""))
+        common = {"duration_s": args.duration, "until_scenario_end": args.until_scenario_end,
+                  "stop": lambda: stopping["flag"], "log": log, "progress": _progress}
+        if args.lockstep:
+            result = run_lockstep(ecu, bus, wait_timeout_s=args.lockstep_timeout_ms / 1000.0,
+                                  **common)
+        else:
+            result = run_realtime(ecu, bus, spin_us=args.spin_us, **common)
+    finally:
+        if rt is not None:
+            rt.restore()
+        bus.shutdown()
+        if log is not None:
+            log.close()
+    summary = result.summary()
+    _progress(f"stopped after {result.periods} periods ({result.sim_time_s:.3f} s simulated, "
+              f"{result.wall_time_s:.1f} s wall), {summary['commands_valid']} valid commands, "
+              f"{summary['command_timeout_periods']} periods without one")
+    if result.mode == "realtime":
+        _progress(f"send lateness {percentile_text(result.send_lateness)}; "
+                  f"overruns {result.overruns}")
+    if summary["faults_injected"]:
+        _progress(f"faults injected: {summary['faults_injected']}")
+    if args.summary_json:
+        with open(args.summary_json, "w") as handle:
+            json.dump(summary, handle, indent=2, default=float)
+    return 0

@@ -1,0 +1,403 @@
+"""Fault injection on the simulated ECU's transmit path.
+
+Each :class:`FaultSpec` names one kind of fault, the messages it hits, and when: a time window
+``[t_start_s, t_end_s)`` of simulation time (default the whole run) and, inside it, a
+probability ``rate`` per frame (default 1: every frame). :class:`FaultInjector` applies them
+where a real fault would happen:
+
+============== ============================================================ ==================
+kind           what happens to a hit frame                                  receiver sees
+============== ============================================================ ==================
+drop           not sent                                                     lost frames (counter)
+delay          sent ``delay_s`` later (after newer frames)                  counter jumps/repeats
+duplicate      sent twice                                                   counter repeat
+reorder        held back and sent after the next frame of its message      counter jump, repeat
+corrupt_crc    CRC byte inverted                                            CRC error
+freeze_counter AliveCounter stays at its value when the fault began         counter repeats
+stuck_sensor   value signal frozen at its value when the fault began (or    nothing: valid frames
+               ``value``), with valid counter and CRC                       (plausibility only)
+out_of_range   value signal set to ``value`` (default 1.5 x the DBC         range error
+               maximum), encoded raw, valid counter and CRC
+wrong_dlc      payload cut (or padded) to ``dlc`` bytes                     DLC error
+bus_silence    nothing at all is sent by the ECU                            timeouts
+============== ============================================================ ==================
+
+Random choices come from one seeded generator, so a run is reproducible. The injector counts
+every frame it hit, per kind (``counts``), for the simulator's log and the tests.
+
+Specs come from scenario files (``[[faults]]`` tables) or from the command line
+(``--fault KIND[:key=value,...]``, see :func:`parse_fault`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, replace
+
+import can
+import cantools
+import numpy as np
+
+from eps_rt.codec import COUNTER_SIGNAL, CRC_SIGNAL, Packer, load_dbc
+from eps_rt.crc import e2e_crc
+from eps_rt.errors import ConfigError
+
+FAULT_KINDS = ("drop", "delay", "duplicate", "reorder", "corrupt_crc", "freeze_counter",
+               "stuck_sensor", "out_of_range", "wrong_dlc", "bus_silence")
+SENSOR_MESSAGES = ("EPS_TorqueSensor", "EPS_RotorVelocity")
+VALUE_SIGNALS = {"EPS_TorqueSensor": "TorsionBarTorque", "EPS_RotorVelocity": "RotorVelocity",
+                 "EPS_RackForce": "RackForce", "EPS_SteeringAngle": "SteeringWheelAngle",
+                 "EPS_VehicleSpeed": "VehicleSpeed",
+                 "EPS_TorqueReference": "SteeringTorqueReference"}
+"""The value signal that stuck_sensor and out_of_range act on, per message."""
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """One fault: kind, messages, time window and rate.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`FAULT_KINDS`.
+    messages : tuple of str
+        DBC messages hit; default the two sensor messages. ``bus_silence`` silences every
+        message whatever this says.
+    rate : float
+        Probability per frame inside the window, 0..1 (default 1: every frame).
+    t_start_s, t_end_s : float
+        Window of simulation time [s] (seconds since the scenario started); default the whole
+        run. ``t_end_s`` is exclusive.
+    delay_s : float
+        ``delay``: how long a hit frame is held [s] (default 5 ms).
+    value : float or None
+        ``stuck_sensor``: the stuck value (default: the value when the fault began);
+        ``out_of_range``: the value sent (default 1.5 x the signal's DBC maximum).
+    dlc : int or None
+        ``wrong_dlc``: the payload length sent (default the message length minus 1).
+    """
+
+    kind: str
+    messages: tuple[str, ...] = SENSOR_MESSAGES
+    rate: float = 1.0
+    t_start_s: float = 0.0
+    t_end_s: float = math.inf
+    delay_s: float = 0.005
+    value: float | None = None
+    dlc: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ConfigError(f"unknown fault kind {self.kind!r} (known: {', '.join(FAULT_KINDS)})")
+        if not 0.0 <= self.rate <= 1.0:
+            raise ConfigError(f"fault {self.kind}: rate = {self.rate!r} outside [0, 1]")
+        if not self.t_start_s < self.t_end_s:
+            raise ConfigError(f"fault {self.kind}: window [{self.t_start_s}, {self.t_end_s}) "
+                              "is empty")
+        if self.delay_s < 0.0 or not math.isfinite(self.delay_s):
+            raise ConfigError(f"fault {self.kind}: delay_s = {self.delay_s!r} must be >= 0")
+        if self.dlc is not None and not 0 <= self.dlc <= 8:
+            raise ConfigError(f"fault {self.kind}: dlc = {self.dlc!r} outside 0..8")
+        if not self.messages:
+            raise ConfigError(f"fault {self.kind}: no message named")
+
+    def active(self, t_s: float) -> bool:
+        """True inside the window."""
+        return self.t_start_s <= t_s < self.t_end_s
+
+    def hits(self, name: str, t_s: float) -> bool:
+        """True if message ``name`` at ``t_s`` falls under this fault (before the rate draw)."""
+        return self.active(t_s) and (self.kind == "bus_silence" or name in self.messages)
+
+
+_FLOAT_KEYS = ("rate", "t_start_s", "t_end_s", "delay_s", "value")
+
+
+def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> FaultSpec:
+    """A :class:`FaultSpec` from a scenario file's ``[[faults]]`` table.
+
+    Keys: ``kind`` (required), ``messages`` (list of names), ``rate``, ``t_start_s``,
+    ``t_end_s``, ``delay_s``, ``value``, ``dlc``.
+
+    Raises
+    ------
+    ConfigError
+        Unknown key, wrong type or value (the message names ``source`` and the key).
+    """
+    data = dict(values)
+    kind = data.pop("kind", None)
+    if not isinstance(kind, str):
+        raise ConfigError(f"{source}: 'kind' must be one of {', '.join(FAULT_KINDS)}")
+    kwargs: dict[str, object] = {}
+    for key, raw in data.items():
+        if key == "messages":
+            names = [raw] if isinstance(raw, str) else raw
+            if not isinstance(names, list | tuple) or not all(isinstance(n, str) for n in names):
+                raise ConfigError(f"{source}: 'messages' must be a list of DBC message names")
+            kwargs["messages"] = tuple(names)
+        elif key in _FLOAT_KEYS:
+            if isinstance(raw, bool) or not isinstance(raw, int | float):
+                raise ConfigError(f"{source}: '{key}' must be a number, got {raw!r}")
+            kwargs[key] = float(raw)
+        elif key == "dlc":
+            if isinstance(raw, bool) or not isinstance(raw, int):
+                raise ConfigError(f"{source}: 'dlc' must be an integer, got {raw!r}")
+            kwargs["dlc"] = raw
+        else:
+            raise ConfigError(f"{source}: unknown key '{key}' (known: kind, messages, "
+                              f"{', '.join(_FLOAT_KEYS)}, dlc)")
+    try:
+        spec = FaultSpec(kind, **kwargs)  # type: ignore[arg-type]
+    except ConfigError as error:
+        raise ConfigError(f"{source}: {error}") from None
+    db = load_dbc()
+    unknown = [n for n in spec.messages if n not in {m.name for m in db.messages}]
+    if unknown:
+        raise ConfigError(f"{source}: unknown CAN message {unknown[0]!r} (not in the DBC)")
+    return spec
+
+
+def parse_fault(text: str) -> FaultSpec:
+    """A :class:`FaultSpec` from the command-line form ``KIND[:key=value,...]``.
+
+    Keys as in :func:`fault_from_mapping`, plus the short forms ``window=START-END`` [s],
+    ``start``/``end`` [s], ``delay_ms`` and ``messages=A+B``. Examples:
+    ``drop:rate=0.05``, ``bus_silence:window=2.0-2.5``,
+    ``stuck_sensor:messages=EPS_TorqueSensor,start=1.0``.
+    """
+    kind, _, rest = text.partition(":")
+    values: dict[str, object] = {"kind": kind.strip()}
+    for item in filter(None, (part.strip() for part in rest.split(","))):
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--fault {text!r}: expected key=value, got {item!r}")
+        key = key.strip()
+        raw = raw.strip()
+        try:
+            if key == "window":
+                start, _, end = raw.partition("-")
+                values["t_start_s"], values["t_end_s"] = float(start), float(end)
+            elif key in ("start", "end"):
+                values["t_start_s" if key == "start" else "t_end_s"] = float(raw)
+            elif key == "delay_ms":
+                values["delay_s"] = float(raw) / 1000.0
+            elif key == "messages":
+                values["messages"] = [n for n in raw.split("+") if n]
+            elif key == "dlc":
+                values["dlc"] = int(raw)
+            else:
+                values[key] = float(raw)
+        except ValueError:
+            raise ConfigError(f"--fault {text!r}: {key} = {raw!r} is not a number") from None
+    return fault_from_mapping(values, f"--fault {text!r}")
+
+
+@dataclass
+class _Held:
+    release_t_s: float
+    order: int
+    msg: can.Message
+
+
+@dataclass
+class FaultInjector:
+    """Applies :class:`FaultSpec` s to the frames the simulated ECU sends.
+
+    Parameters
+    ----------
+    specs : iterable of FaultSpec
+    seed : int
+        Seed of the random draws (``rate`` < 1).
+    db : cantools Database, optional
+        The contract (default the shipped DBC).
+
+    Attributes
+    ----------
+    counts : dict of str to int
+        Frames hit so far, per fault kind.
+    """
+
+    specs: tuple[FaultSpec, ...] = ()
+    seed: int = 0
+    db: cantools.database.Database | None = None
+    counts: dict[str, int] = field(default_factory=lambda: dict.fromkeys(FAULT_KINDS, 0))
+
+    def __post_init__(self) -> None:
+        self.specs = tuple(self.specs)
+        self.db = self.db if self.db is not None else load_dbc()
+        self._rng = np.random.default_rng(self.seed)
+        self._held: list[_Held] = []
+        self._reorder: dict[str, can.Message] = {}
+        self._frozen_counter: dict[tuple[int, str], int] = {}
+        self._stuck_value: dict[tuple[int, str], float] = {}
+        self._order = 0
+
+    @property
+    def enabled(self) -> bool:
+        """True if any fault is configured."""
+        return bool(self.specs)
+
+    def _draw(self, spec: FaultSpec) -> bool:
+        return spec.rate >= 1.0 or (spec.rate > 0.0 and self._rng.random() < spec.rate)
+
+    def transmit(self, name: str, values: Mapping[str, float], t_s: float,
+                 packer: Packer) -> list[can.Message]:
+        """Encode message ``name`` through the faults active at ``t_s``.
+
+        Parameters
+        ----------
+        name : str
+            DBC message name.
+        values : mapping
+            Its value signals, physical units, inside the DBC range.
+        t_s : float
+            Scenario time [s].
+        packer : eps_rt.codec.Packer
+            The ECU's packer (its rolling counters).
+
+        Returns
+        -------
+        list of can.Message
+            Frames to send now for this message (0, 1 or 2), plus none of the held ones
+            (those come from :meth:`due`).
+        """
+        hits = [(k, s) for k, s in enumerate(self.specs) if s.hits(name, t_s) and self._draw(s)]
+        if not hits:
+            self._forget_onsets(name, t_s)
+            out = [packer.pack(name, values)]
+            held = self._reorder.pop(name, None)
+            if held is not None:
+                out.append(held)      # the held frame goes out after the newer one
+            return out
+        kinds = {s.kind for _, s in hits}
+        if "bus_silence" in kinds:
+            self.counts["bus_silence"] += 1
+            packer.pack(name, values)  # the sender's counter runs on while it is unheard
+            return []
+        values = dict(values)
+        counter = None
+        raw_override = None
+        for index, spec in hits:
+            signal = VALUE_SIGNALS.get(name)
+            if spec.kind == "stuck_sensor" and signal in values:
+                key = (index, name)
+                stuck = self._stuck_value.setdefault(
+                    key, values[signal] if spec.value is None else spec.value)
+                values[signal] = stuck
+                self.counts["stuck_sensor"] += 1
+            elif spec.kind == "out_of_range" and signal in values:
+                maximum = self.db.get_message_by_name(name).get_signal_by_name(signal).maximum
+                raw_override = (signal, 1.5 * float(maximum) if spec.value is None
+                                else spec.value)
+                self.counts["out_of_range"] += 1
+            elif spec.kind == "freeze_counter":
+                key = (index, name)
+                counter = self._frozen_counter.setdefault(key, packer.next_counter(name))
+                self.counts["freeze_counter"] += 1
+        if raw_override is not None:
+            msg = self._pack_raw(name, values, raw_override, packer, counter)
+        else:
+            msg = packer.pack(name, values, counter=counter)
+        return self._frame_faults(name, msg, t_s, [s for _, s in hits])
+
+    def _forget_onsets(self, name: str, t_s: float) -> None:
+        """Outside a window, stuck values and frozen counters start afresh next time."""
+        for index, spec in enumerate(self.specs):
+            if not spec.active(t_s):
+                self._stuck_value.pop((index, name), None)
+                self._frozen_counter.pop((index, name), None)
+
+    def _pack_raw(self, name: str, values: dict[str, float], override: tuple[str, float],
+                  packer: Packer, counter: int | None) -> can.Message:
+        """Encode with one signal outside its DBC range (cantools non-strict), valid E2E."""
+        message = self.db.get_message_by_name(name)
+        signal, value = override
+        in_range = dict(values)
+        in_range[signal] = 0.0
+        good = packer.pack(name, in_range, counter=counter)  # advances the rolling counter
+        crc_index = message.get_signal_by_name(CRC_SIGNAL).start // 8
+        decoded = message.decode(bytes(good.data), decode_choices=False, scaling=False)
+        raw = dict(decoded)
+        scale = message.get_signal_by_name(signal)
+        raw[signal] = round((value - scale.offset) / scale.scale)
+        bits = scale.length
+        limit = (1 << (bits - 1)) - 1 if scale.is_signed else (1 << bits) - 1
+        raw[signal] = max(-limit - 1 if scale.is_signed else 0, min(limit, raw[signal]))
+        raw[COUNTER_SIGNAL] = decoded[COUNTER_SIGNAL]
+        data = bytearray(message.encode(raw, scaling=False, strict=False))
+        data[crc_index] = e2e_crc(message.frame_id, data, crc_index)
+        return can.Message(arbitration_id=message.frame_id, is_extended_id=False,
+                           data=bytes(data), check=False)
+
+    def _frame_faults(self, name: str, msg: can.Message, t_s: float,
+                      hits: list[FaultSpec]) -> list[can.Message]:
+        out = [msg]
+        for spec in hits:
+            kind = spec.kind
+            if kind == "corrupt_crc":
+                crc_index = (self.db.get_message_by_name(name)
+                             .get_signal_by_name(CRC_SIGNAL).start // 8)
+                data = bytearray(msg.data)
+                data[crc_index] ^= 0xFF
+                msg.data = data
+                self.counts[kind] += 1
+            elif kind == "wrong_dlc":
+                length = len(msg.data) - 1 if spec.dlc is None else spec.dlc
+                data = bytes(msg.data[:length]).ljust(length, b"\x00")
+                msg.data = bytearray(data)
+                msg.dlc = length
+                self.counts[kind] += 1
+        for spec in hits:
+            kind = spec.kind
+            if kind == "drop":
+                self.counts[kind] += 1
+                return []
+            if kind == "delay":
+                self.counts[kind] += 1
+                self._hold(t_s + spec.delay_s, msg)
+                return []
+            if kind == "reorder":
+                self.counts[kind] += 1
+                previous = self._reorder.pop(name, None)
+                if previous is not None:    # two in a row: the newer first, then the older
+                    return [msg, previous]
+                self._reorder[name] = msg
+                return []
+            if kind == "duplicate":
+                self.counts[kind] += 1
+                out = [msg, self._copy(msg)]
+        held = self._reorder.pop(name, None)
+        if held is not None:
+            out.append(held)      # the held frame goes out after the newer one
+        return out
+
+    @staticmethod
+    def _copy(msg: can.Message) -> can.Message:
+        return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                           data=bytes(msg.data), dlc=msg.dlc, check=False)
+
+    def _hold(self, release_t_s: float, msg: can.Message) -> None:
+        self._order += 1
+        self._held.append(_Held(release_t_s, self._order, msg))
+
+    def due(self, t_s: float) -> list[can.Message]:
+        """Delayed frames whose release time has come by ``t_s``, oldest first."""
+        if not self._held:
+            return []
+        ready = sorted((h for h in self._held if h.release_t_s <= t_s + 1e-12),
+                       key=lambda h: (h.release_t_s, h.order))
+        if ready:
+            self._held = [h for h in self._held if h.release_t_s > t_s + 1e-12]
+        return [h.msg for h in ready]
+
+
+def with_window(spec: FaultSpec, t_start_s: float, t_end_s: float) -> FaultSpec:
+    """A copy of ``spec`` restricted to ``[t_start_s, t_end_s)``."""
+    return replace(spec, t_start_s=t_start_s, t_end_s=t_end_s)
+
+
+def specs_from_list(items: Iterable[Mapping[str, object]], source: str) -> tuple[FaultSpec, ...]:
+    """Every ``[[faults]]`` table of a scenario file."""
+    return tuple(fault_from_mapping(item, f"{source} faults[{k}]")
+                 for k, item in enumerate(items))

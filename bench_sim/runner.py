@@ -1,0 +1,314 @@
+"""Running the simulated ECU on a python-can bus: real time, or lockstep with the service.
+
+- :func:`run_realtime`: absolute deadlines of the monotonic clock (``eps_rt.timing.Ticker``,
+  sleep then spin). At each deadline the frames sampled at the end of the previous period go
+  out first (so the send instant is the deadline plus the send cost only), then the commands
+  received meanwhile are fed in and the plant advances one period. Missed deadlines advance
+  the plant by as many periods (the physics does not wait) and are counted.
+- :func:`run_lockstep`: the simulator advances one period each time it has received the
+  command for that period (an ``EPS_MotorTorqueCmd`` frame, valid or not: a rejected command is
+  also the service's answer), so a closed loop is paced by the service and deterministic. If
+  no command arrives within ``wait_timeout_s`` of wall time, it advances anyway (counted) so a
+  silent service shows up as the ECU's command timeout rather than a hang.
+
+Both stop after ``duration_s`` of simulation time, when the scenario has run through its
+duration (``until_scenario_end``), or when ``stop()`` returns True (SIGINT/SIGTERM). The plant's
+true state goes to ``/sim/state`` through :class:`SimStateLog` when asked.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from bench_sim.ecu import SimulatedEcu
+from eps_rt.errors import BusError, LogError
+from eps_rt.timing import LatencyStats, Ticker
+
+COMMAND_ID = 0x0A4
+"""Frame ID of EPS_MotorTorqueCmd (dbc/eps.dbc); checked against the DBC at import of the CLI."""
+
+
+def _writer_process(path: str, queue: Any) -> None:
+    from eps_rt.mcaplog import TOPIC_EVENT, TOPIC_SIM_STATE, LogWriter
+
+    with LogWriter(path) as log:
+        while True:
+            batch = queue.get()
+            if batch is None:
+                break
+            for topic, t_ns, data in batch:
+                log.write_encoded(TOPIC_SIM_STATE if topic == "s" else TOPIC_EVENT, t_ns, data)
+
+
+class SimStateLog:
+    """``/sim/state`` (and ``/eps/event``) records of the simulator into an MCAP file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The MCAP file to create.
+    every : int
+        Log every ``every``-th period (1: each).
+    background : bool
+        Write in a child process (real time: chunk compression blocks for milliseconds and
+        must not stall the ECU loop), fed in batches; else write in this process.
+    """
+
+    def __init__(self, path: str | Path, every: int = 1, background: bool = False) -> None:
+        from eps_rt.mcaplog import LogWriter, encode_record
+
+        self._encode = encode_record
+        self.every = max(1, int(every))
+        self.path = Path(path)
+        self.records = 0
+        self._batch: list[tuple[str, int, bytes]] = []
+        if background:
+            ctx = multiprocessing.get_context("spawn")
+            self._queue = ctx.Queue()
+            self._proc = ctx.Process(target=_writer_process, args=(str(path), self._queue),
+                                     daemon=True)
+            self._proc.start()
+            self._writer = None
+        else:
+            self._queue = None
+            self._proc = None
+            self._writer = LogWriter(path)
+
+    def state(self, t_ns: int, record: dict[str, Any]) -> None:
+        """Queue one ``/sim/state`` record."""
+        self._add("s", t_ns, record)
+
+    def event(self, t_ns: int, kind: str, detail: str, t_s: float) -> None:
+        """Queue one ``/eps/event`` record of the simulator (faults injected, start, stop)."""
+        self._add("e", t_ns, {"t": t_s, "kind": kind, "detail": detail, "cycle": -1})
+
+    def _add(self, topic: str, t_ns: int, record: dict[str, Any]) -> None:
+        self.records += 1
+        data = self._encode(record)
+        if self._writer is not None:
+            from eps_rt.mcaplog import TOPIC_EVENT, TOPIC_SIM_STATE
+
+            self._writer.write_encoded(TOPIC_SIM_STATE if topic == "s" else TOPIC_EVENT,
+                                       t_ns, data)
+            return
+        self._batch.append((topic, t_ns, data))
+        if len(self._batch) >= 50:
+            self.flush()
+
+    def flush(self) -> None:
+        """Hand the queued batch to the writer process."""
+        if self._queue is not None and self._batch:
+            self._queue.put(self._batch)
+            self._batch = []
+
+    def close(self) -> None:
+        """Write everything, finish the file (summary and index)."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        if self._proc is not None:
+            self.flush()
+            self._queue.put(None)
+            self._proc.join(timeout=30)
+            if self._proc.exitcode != 0:
+                raise LogError(f"simulator log writer for {self.path} failed "
+                               f"(exit code {self._proc.exitcode})")
+            self._proc = None
+
+
+@dataclass
+class RunResult:
+    """What one run did: periods, timing (real time) and the ECU's counters."""
+
+    mode: str
+    periods: int = 0
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    overruns: int = 0
+    lockstep_wait_timeouts: int = 0
+    send_errors: int = 0
+    wake_lateness: LatencyStats = field(default_factory=LatencyStats)
+    """Wake-up minus deadline [us bins]."""
+    send_lateness: LatencyStats = field(default_factory=LatencyStats)
+    """Return of the EPS_TorqueSensor send minus its deadline [us bins]: the send period's
+    jitter as the bus sees it."""
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    def summary(self) -> dict[str, Any]:
+        """Plain numbers for printing and JSON."""
+        out: dict[str, Any] = {"mode": self.mode, "periods": self.periods,
+                               "sim_time_s": round(self.sim_time_s, 6),
+                               "wall_time_s": round(self.wall_time_s, 3),
+                               "overruns": self.overruns, "send_errors": self.send_errors}
+        if self.mode == "lockstep":
+            out["lockstep_wait_timeouts"] = self.lockstep_wait_timeouts
+        if self.wake_lateness.n:
+            out["wake_lateness_us"] = self.wake_lateness.summary()
+            out["send_lateness_us"] = self.send_lateness.summary()
+        out.update(self.stats)
+        return out
+
+
+def _send_all(bus: can.BusABC, frames: list[can.Message], result: RunResult) -> None:
+    for frame in frames:
+        try:
+            bus.send(frame)
+        except can.CanOperationError as error:
+            result.send_errors += 1
+            if result.send_errors == 1 or result.send_errors % 1000 == 0:
+                import sys
+
+                print(f"eps-sim: send failed ({result.send_errors} so far): {error}",
+                      file=sys.stderr)
+
+
+def _should_stop(ecu: SimulatedEcu, duration_s: float | None, until_scenario_end: bool,
+                 stop: Callable[[], bool] | None) -> bool:
+    if duration_s is not None and ecu.t_s >= duration_s - 1e-12:
+        return True
+    if until_scenario_end and ecu.finished:
+        return True
+    return stop is not None and stop()
+
+
+def _log_period(ecu: SimulatedEcu, log: SimStateLog | None, t_ns: int) -> None:
+    if log is not None and ecu.period_index % log.every == 0:
+        log.state(t_ns, ecu.state_record())
+
+
+def _finish(ecu: SimulatedEcu, result: RunResult, started: float) -> RunResult:
+    result.periods = ecu.period_index
+    result.sim_time_s = ecu.t_s
+    result.wall_time_s = time.monotonic() - started
+    s = ecu.stats
+    result.stats = {"commands_valid": s.commands_valid,
+                    "commands_inactive": s.commands_inactive,
+                    "command_timeout_periods": s.timeout_periods,
+                    "frames_sent": s.frames_sent,
+                    "max_abs_motor_torque_req_nm": s.max_abs_motor_torque_req_nm,
+                    "command_rx_health": ecu.parser.health["EPS_MotorTorqueCmd"].as_dict(),
+                    "faults_injected": dict(s.fault_counts)}
+    return result
+
+
+def run_realtime(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None = None,
+                 until_scenario_end: bool = False, spin_us: int = 200,
+                 stop: Callable[[], bool] | None = None, log: SimStateLog | None = None,
+                 progress: Callable[[str], None] | None = None) -> RunResult:
+    """Run the ECU on ``bus`` against the wall clock (see the module docstring).
+
+    Parameters
+    ----------
+    ecu : SimulatedEcu
+    bus : can.BusABC
+        Any python-can bus; the caller owns it (and its real-time settings).
+    duration_s : float, optional
+        Simulation time to run [s]; None: until ``stop`` or the scenario end.
+    spin_us : int
+        Busy-wait before each deadline [us].
+    progress : callable, optional
+        Receives a one-line status about every 5 s.
+    """
+    result = RunResult("realtime")
+    period_ns = round(ecu.period_s * 1e9)
+    ticker = Ticker(period_ns, spin_ns=spin_us * 1000)
+    pending = ecu.frames()
+    started = time.monotonic()
+    next_progress = started + 5.0
+    monotonic_ns = time.monotonic_ns
+    try:
+        while not _should_stop(ecu, duration_s, until_scenario_end, stop):
+            tick = ticker.wait()
+            result.wake_lateness.add(tick.lateness_ns)
+            if pending:
+                _send_all(bus, pending[:1], result)
+                result.send_lateness.add(monotonic_ns() - tick.deadline_ns)
+                _send_all(bus, pending[1:], result)
+            while True:
+                msg = bus.recv(timeout=0.0)
+                if msg is None:
+                    break
+                ecu.receive(msg)
+            ecu.latch()
+            _log_period(ecu, log, tick.wake_ns)
+            periods = 1 + tick.missed
+            if duration_s is not None:      # never run past the requested duration
+                left = round((duration_s - ecu.t_s) / ecu.period_s)
+                periods = max(1, min(periods, left))
+            ecu.advance(periods)
+            result.overruns += tick.missed
+            pending = ecu.frames()
+            if log is not None and ecu.period_index % 50 == 0:
+                log.flush()
+            if progress is not None and tick.wake_ns * 1e-9 >= next_progress:
+                next_progress += 5.0
+                progress(f"t = {ecu.t_s:.1f} s, overruns {result.overruns}, "
+                         f"commands {ecu.stats.commands_valid}")
+    except can.CanOperationError as error:
+        raise BusError(f"CAN bus failed: {error}") from error
+    return _finish(ecu, result, started)
+
+
+def run_lockstep(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None = None,
+                 until_scenario_end: bool = False, wait_timeout_s: float = 1.0,
+                 stop: Callable[[], bool] | None = None, log: SimStateLog | None = None,
+                 progress: Callable[[str], None] | None = None) -> RunResult:
+    """Run the ECU on ``bus`` one period per received command (see the module docstring).
+
+    Parameters
+    ----------
+    wait_timeout_s : float
+        Wall time to wait for a period's command before advancing without it [s].
+    """
+    result = RunResult("lockstep")
+    started = time.monotonic()
+    next_progress = started + 5.0
+    try:
+        while not _should_stop(ecu, duration_s, until_scenario_end, stop):
+            _send_all(bus, ecu.frames(), result)
+            deadline = time.monotonic() + wait_timeout_s
+            got_command = False
+            while not got_command:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    result.lockstep_wait_timeouts += 1
+                    break
+                msg = bus.recv(timeout=min(remaining, 0.1))
+                if msg is None:
+                    if stop is not None and stop():
+                        break
+                    continue
+                ecu.receive(msg)
+                got_command = (msg.arbitration_id == COMMAND_ID and not msg.is_extended_id
+                               and not msg.is_error_frame)
+            while True:              # frames that came with it (reference, duplicates)
+                msg = bus.recv(timeout=0.0)
+                if msg is None:
+                    break
+                ecu.receive(msg)
+            _log_period(ecu, log, time.monotonic_ns())
+            ecu.advance()
+            ecu.latch()
+            if progress is not None and time.monotonic() >= next_progress:
+                next_progress += 5.0
+                progress(f"t = {ecu.t_s:.1f} s (lockstep), commands {ecu.stats.commands_valid}")
+    except can.CanOperationError as error:
+        raise BusError(f"CAN bus failed: {error}") from error
+    return _finish(ecu, result, started)
+
+
+def percentile_text(stats: LatencyStats) -> str:
+    """``p50 / p99 / p99.9 / max`` in microseconds, one line."""
+    s = stats.summary()
+    if not s["n"]:
+        return "no samples"
+    return (f"p50 {s['p50_us']:.0f} / p99 {s['p99_us']:.0f} / p99.9 {s['p999_us']:.0f} / "
+            f"max {s['max_us']:.0f} us over {s['n']} periods")
+

@@ -1,0 +1,329 @@
+"""The simulated ECU on a real python-can virtual bus, decoded with the real DBC."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
+from bench_sim.runner import SimStateLog, run_lockstep, run_realtime
+from bench_sim.scenarios import load_scenario
+from eps_rt.codec import Packer, Parser
+from eps_rt.crc import e2e_crc
+
+QUIET = EcuConfig(torque_noise_nm=0.0, torque_resolution_nm=0.0, velocity_noise_radps=0.0,
+                  velocity_resolution_radps=0.0)
+
+
+class Bench:
+    """An ECU and a peer (the service's side) on one virtual bus channel."""
+
+    def __init__(self, ecu: SimulatedEcu, channel: str) -> None:
+        self.ecu = ecu
+        self.ecu_bus = can.Bus(interface="virtual", channel=channel)
+        self.peer_bus = can.Bus(interface="virtual", channel=channel)
+        self.packer = Packer()
+        self.parser = Parser(messages=["EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_RackForce",
+                                       "EPS_SteeringAngle", "EPS_VehicleSpeed",
+                                       "EPS_TorqueReference"])
+        self.received: list[can.Message] = []
+
+    def period(self, command: Callable[[int], can.Message | None]) -> None:
+        """One ECU period: frames out, the peer reads them and answers, the ECU advances."""
+        for frame in self.ecu.frames():
+            self.ecu_bus.send(frame)
+        k = self.ecu.period_index
+        while (msg := self.peer_bus.recv(timeout=0.0)) is not None:
+            self.received.append(msg)
+            self.parser.feed(msg, k)
+        reply = command(k)
+        if reply is not None:
+            self.peer_bus.send(reply)
+        while (msg := self.ecu_bus.recv(timeout=0.0)) is not None:
+            self.ecu.receive(msg)
+        self.ecu.advance()
+        self.ecu.latch()
+
+    def cmd(self, torque_nm: float, active: int = 1) -> can.Message:
+        return self.packer.pack("EPS_MotorTorqueCmd",
+                                {"MotorTorqueRequest": torque_nm, "ControlActive": active})
+
+    def close(self) -> None:
+        self.ecu_bus.shutdown()
+        self.peer_bus.shutdown()
+
+
+@pytest.fixture
+def bench(request: pytest.FixtureRequest):
+    made: list[Bench] = []
+
+    def make(ecu: SimulatedEcu | None = None) -> Bench:
+        b = Bench(ecu or SimulatedEcu(make_plant(), config=QUIET), f"ecu-{request.node.name}")
+        made.append(b)
+        return b
+    yield make
+    for b in made:
+        b.close()
+
+
+def test_sensor_frames_every_period_with_valid_e2e_and_aux_every_10ms(bench) -> None:
+    b = bench()
+    for _ in range(100):
+        b.period(lambda k: None)
+    ids = [m.arbitration_id for m in b.received]
+    assert ids.count(0x0A0) == 100 and ids.count(0x0A1) == 100
+    assert ids.count(0x3A0) == 10 and ids.count(0x3A1) == 10 and ids.count(0x3A2) == 10
+    assert 0x0B0 not in ids      # the hold scenario publishes no reference
+    for msg in b.received:
+        assert msg.data[0] == e2e_crc(msg.arbitration_id, msg.data, 0)
+    health = b.parser.health
+    assert health["EPS_TorqueSensor"].valid == 100 and health["EPS_TorqueSensor"].rejected == 0
+    assert health["EPS_RotorVelocity"].lost_frames == 0
+
+
+def test_no_command_means_no_motor_torque(bench) -> None:
+    b = bench()
+    for _ in range(200):
+        b.period(lambda k: None)
+    state = b.ecu.plant.true_state()
+    assert state["motor_torque_nm"] == 0.0
+    assert b.ecu.stats.timeout_periods == 200
+    assert abs(b.parser.latest("EPS_TorqueSensor").values["TorsionBarTorque"]) == 0.0
+
+
+def test_command_acts_one_period_later_through_the_pt1(bench) -> None:
+    b = bench()
+    b.period(lambda k: b.cmd(1.0))   # command received in period 0
+    assert b.ecu.plant.true_state()["motor_torque_req_nm"] == 0.0   # period 0 ran with none
+    b.period(lambda k: b.cmd(1.0))
+    assert b.ecu.plant.true_state()["motor_torque_req_nm"] == 1.0
+    for _ in range(20):
+        b.period(lambda k: b.cmd(1.0))
+    tau_s = b.ecu.plant.params.tau_motor_s
+    # 21 periods of 1 Nm through a PT1 with time constant tau
+    expected = 1.0 - math.exp(-0.021 / tau_s)
+    assert b.ecu.plant.motor_torque_nm == pytest.approx(expected, rel=1e-3)
+
+
+def test_timeout_drops_the_request_to_zero_after_the_configured_time(bench) -> None:
+    config = EcuConfig(command_timeout_s=0.005, torque_noise_nm=0.0, velocity_noise_radps=0.0)
+    b = bench(SimulatedEcu(make_plant(), config=config))
+    applied = []
+    for k in range(30):
+        b.period(lambda k: b.cmd(0.5) if k < 10 else None)
+        applied.append(b.ecu.plant.true_state()["motor_torque_req_nm"])
+    # last command received in period 9; its age in period 9 + n is n ms: applied while <= 5 ms
+    assert applied[1:15] == [0.5] * 14
+    assert applied[15:] == [0.0] * 15
+
+
+def test_control_active_zero_means_zero_torque(bench) -> None:
+    b = bench()
+    for _ in range(50):
+        b.period(lambda k: b.cmd(2.0, active=0))
+    assert b.ecu.plant.motor_torque_nm == 0.0
+    assert b.ecu.stats.commands_inactive == 50
+
+
+def test_corrupt_commands_are_not_applied(bench) -> None:
+    b = bench()
+
+    def corrupt(k: int) -> can.Message:
+        msg = b.cmd(3.0)
+        data = bytearray(msg.data)
+        data[0] ^= 0x55
+        msg.data = data
+        return msg
+    for _ in range(5):
+        b.period(lambda k: b.cmd(1.0))
+    for _ in range(5):
+        b.period(corrupt)
+    assert b.ecu.plant.true_state()["motor_torque_req_nm"] == 1.0
+    assert b.ecu.parser.health["EPS_MotorTorqueCmd"].crc_errors == 5
+    assert b.ecu.stats.max_abs_motor_torque_req_nm == 1.0
+
+
+def test_sensor_noise_and_quantisation() -> None:
+    config = EcuConfig(torque_noise_nm=0.01, torque_resolution_nm=0.005,
+                       velocity_noise_radps=0.2, velocity_resolution_radps=0.05, seed=7)
+    ecu = SimulatedEcu(make_plant(), config=config)
+    samples = np.array([ecu.sensor_values() for _ in range(4000)])   # plant at rest: truth 0
+    torque, velocity = samples[:, 0], samples[:, 1]
+    assert np.allclose(torque / 0.005, np.round(torque / 0.005))
+    assert np.allclose(velocity / 0.05, np.round(velocity / 0.05))
+    # quantisation adds step^2/12 to the variance
+    assert np.std(torque) == pytest.approx(math.sqrt(0.01**2 + 0.005**2 / 12), rel=0.06)
+    assert np.std(velocity) == pytest.approx(math.sqrt(0.2**2 + 0.05**2 / 12), rel=0.06)
+    assert abs(np.mean(torque)) < 4 * 0.01 / math.sqrt(4000)
+
+
+def test_saturated_sensor_is_clipped_to_the_dbc_range(bench) -> None:
+    b = bench()
+    for _ in range(300):     # 10 Nm of motor torque against a driver holding the wheel
+        b.period(lambda k: b.cmd(10.0))
+    assert b.ecu.plant.torque_nm < -20.0
+    assert b.parser.latest("EPS_TorqueSensor").values["TorsionBarTorque"] == -20.0
+    assert b.parser.health["EPS_TorqueSensor"].rejected == 0
+
+
+def test_on_reference_scenario_waits_for_the_supervisor(bench) -> None:
+    b = bench(SimulatedEcu(make_plant(), load_scenario("steer_step_20deg"), QUIET))
+    for _ in range(50):
+        b.period(lambda k: None)
+    assert b.ecu.scenario_t_s is None
+    assert b.ecu.plant.true_state()["driver_angle_rad"] == 0.0
+    ref = b.packer.pack("EPS_TorqueReference",
+                        {"SteeringTorqueReference": 0.0, "ReferenceValid": 1})
+    b.period(lambda k: ref)        # the reference arrives in period 50: scenario t = 0 there
+    for _ in range(110):
+        b.period(lambda k: None)
+    assert b.ecu.scenario_t_s == pytest.approx(0.111)   # period 50 itself plus 110
+    assert b.ecu.plant.true_state()["driver_angle_rad"] == pytest.approx(math.radians(20.0))
+
+
+def test_scenario_reference_is_published(bench) -> None:
+    b = bench(SimulatedEcu(make_plant(), load_scenario("step_1nm_reference"), QUIET))
+    for _ in range(200):
+        b.period(lambda k: None)
+    health = b.parser.health["EPS_TorqueReference"]
+    assert health.valid == 200 and health.rejected == 0
+    values = [int.from_bytes(m.data[2:4], "little", signed=True) * 0.001
+              for m in b.received if m.arbitration_id == 0x0B0]
+    # the step_1nm reference: 0 before 0.1 s, 1 Nm from 0.1 s on
+    assert values[:100] == [0.0] * 100 and values[100:] == [1.0] * 100
+
+
+def _peer_thread(channel: str, stop: threading.Event, gain: float) -> threading.Thread:
+    """A scripted service: answers each torque frame with ``-gain * torque`` (a damper)."""
+    ready = threading.Event()
+
+    def run() -> None:
+        packer = Packer()
+        parser = Parser(messages=["EPS_TorqueSensor"])
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            ready.set()
+            while not stop.is_set():
+                msg = bus.recv(timeout=0.05)
+                if msg is None:
+                    continue
+                frame = parser.feed(msg, 0)
+                if frame is not None:
+                    torque = frame.values["TorsionBarTorque"]
+                    bus.send(packer.pack("EPS_MotorTorqueCmd", {
+                        "MotorTorqueRequest": max(-4.0, min(4.0, -gain * torque)),
+                        "ControlActive": 1}))
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    ready.wait(timeout=10)
+    return thread
+
+
+def _lockstep_run(channel: str, log_path: Path | None = None) -> tuple[list, dict]:
+    stop = threading.Event()
+    peer = _peer_thread(channel, stop, gain=0.5)
+    ecu = SimulatedEcu(make_plant(), load_scenario("rack_force_500n"),
+                       EcuConfig(seed=1))
+    ecu.start_scenario()
+    sniffer = can.Bus(interface="virtual", channel=channel)
+    log = SimStateLog(log_path) if log_path else None
+    try:
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            result = run_lockstep(ecu, bus, duration_s=0.3, log=log)
+    finally:
+        stop.set()
+        peer.join(timeout=5)
+        if log:
+            log.close()
+    frames = []
+    while (msg := sniffer.recv(timeout=0.0)) is not None:
+        frames.append((msg.arbitration_id, bytes(msg.data)))
+    sniffer.shutdown()
+    return frames, result.summary()
+
+
+def test_lockstep_advances_once_per_command_and_is_deterministic(tmp_path: Path) -> None:
+    frames_a, summary = _lockstep_run("lockstep-a", tmp_path / "sim.mcap")
+    frames_b, _ = _lockstep_run("lockstep-b")
+    assert summary["periods"] == 300
+    assert summary["commands_valid"] == 300
+    assert summary["lockstep_wait_timeouts"] == 0
+    # the ECU's frames, and the peer's commands, are the same in both runs (how the two
+    # streams interleave on the bus depends on thread scheduling)
+    for select in (lambda i: i != 0x0A4, lambda i: i == 0x0A4):
+        assert [f for f in frames_a if select(f[0])] == [f for f in frames_b if select(f[0])]
+    # the rack force step of the scenario shows in EPS_RackForce
+    forces = [int.from_bytes(d[2:4], "little", signed=True) for i, d in frames_a if i == 0x3A0]
+    assert max(forces) > 300
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "sim.mcap", "rb") as handle:
+        records = [json.loads(m.data) for _, _, m in make_reader(handle).iter_messages(
+            topics=["/sim/state"])]
+    assert len(records) == 300
+    assert [r["t"] for r in records[:3]] == pytest.approx([0.0, 0.001, 0.002])
+    assert {"torque_nm", "rack_force_n", "motor_torque_req_nm",
+            "rotor_velocity_radps"} <= set(records[0])
+    assert records[-1]["rack_force_n"] == pytest.approx(500.0)
+
+
+def test_realtime_run_counts_periods_in_simulation_time(tmp_path: Path) -> None:
+    stop = threading.Event()
+    peer = _peer_thread("rt", stop, gain=0.5)
+    ecu = SimulatedEcu(make_plant(), config=QUIET)
+    log = SimStateLog(tmp_path / "rt.mcap", every=10, background=True)
+    try:
+        with can.Bus(interface="virtual", channel="rt") as bus:
+            result = run_realtime(ecu, bus, duration_s=0.2, log=log)
+    finally:
+        stop.set()
+        peer.join(timeout=5)
+        log.close()
+    assert result.periods == 200
+    assert result.send_lateness.n + result.overruns >= 199
+    assert ecu.stats.commands_valid > 100
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "rt.mcap", "rb") as handle:
+        n = sum(1 for _ in make_reader(handle).iter_messages(topics=["/sim/state"]))
+    assert 0 < n <= 20
+
+
+def test_cli_lockstep_without_peer_times_out_each_period(tmp_path: Path) -> None:
+    summary_path = tmp_path / "summary.json"
+    out = subprocess.run(
+        [sys.executable, "-m", "bench_sim.cli", "run", "-i", "virtual", "-c", "cli",
+         "--lockstep", "--lockstep-timeout-ms", "1", "--duration", "0.03",
+         "--summary-json", str(summary_path)],
+        capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    summary = json.loads(summary_path.read_text())
+    assert summary["periods"] == 30
+    assert summary["lockstep_wait_timeouts"] == 30
+    assert summary["command_timeout_periods"] == 30
+    assert summary["max_abs_motor_torque_req_nm"] == 0.0
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["--scenario", "nowhere"], ["unknown scenario", "nowhere"]),
+    (["--fault", "explode"], ["unknown fault kind"]),
+    (["--duration", "-1"], ["--duration"]),
+    (["--model", "detailed", "--params", "/nonexistent.toml"], ["nonexistent"]),
+])
+def test_cli_bad_input_is_one_line(args: list[str], words: list[str]) -> None:
+    out = subprocess.run([sys.executable, "-m", "bench_sim.cli", "run", "-i", "virtual",
+                          *args], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1
+    assert "Traceback" not in out.stderr
+    lines = [line for line in out.stderr.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1
+    for word in words:
+        assert word in lines[0]

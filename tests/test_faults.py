@@ -1,0 +1,204 @@
+"""Fault injection: each fault kind, seen by the real codec parser on a real virtual bus."""
+
+from __future__ import annotations
+
+import math
+
+import can
+import pytest
+
+from bench_sim.faults import FAULT_KINDS, FaultInjector, FaultSpec, parse_fault
+from eps_rt.codec import Packer, Parser
+from eps_rt.errors import ConfigError
+
+PERIOD_S = 0.001
+
+
+def _stream(specs: list[FaultSpec], n: int = 200, seed: int = 0,
+            value=lambda k: 0.001 * k) -> tuple[list[can.Message], FaultInjector]:
+    """Send ``n`` EPS_TorqueSensor frames (one per ms) through the faults over a virtual bus;
+    return the frames as received, in order."""
+    injector = FaultInjector(tuple(specs), seed=seed)
+    packer = Packer()
+    with can.Bus(interface="virtual", channel="faults", receive_own_messages=False) as tx, \
+            can.Bus(interface="virtual", channel="faults") as rx:
+        for k in range(n):
+            t_s = k * PERIOD_S
+            frames = injector.transmit(
+                "EPS_TorqueSensor", {"TorsionBarTorque": value(k), "TorqueSensorStatus": 0},
+                t_s, packer)
+            for frame in frames + injector.due(t_s):
+                tx.send(frame)
+        got = []
+        while (msg := rx.recv(timeout=0.0)) is not None:
+            got.append(msg)
+    return got, injector
+
+
+def _parse(frames: list[can.Message]) -> tuple[Parser, list]:
+    parser = Parser(messages=["EPS_TorqueSensor"])
+    decoded = [parser.feed(m, k) for k, m in enumerate(frames)]
+    return parser, decoded
+
+
+def _counter(msg: can.Message) -> int:
+    return (msg.data[1] >> 0) & 0x0F
+
+
+def test_no_fault_every_frame_is_valid_and_in_sequence() -> None:
+    frames, injector = _stream([])
+    parser, decoded = _parse(frames)
+    assert len(frames) == 200
+    assert all(d is not None for d in decoded)
+    assert [_counter(m) for m in frames[:18]] == [*range(16), 0, 1]
+    assert not injector.enabled and parser.health["EPS_TorqueSensor"].rejected == 0
+
+
+def test_drop_in_a_window_removes_exactly_those_frames() -> None:
+    frames, injector = _stream([FaultSpec("drop", t_start_s=0.050, t_end_s=0.060)])
+    assert len(frames) == 190
+    assert injector.counts["drop"] == 10
+    parser, _ = _parse(frames)
+    health = parser.health["EPS_TorqueSensor"]
+    assert health.lost_frames == 10
+    assert health.counter_jumps == 1
+
+
+def test_drop_at_a_rate_hits_about_that_share() -> None:
+    n = 4000
+    frames, injector = _stream([FaultSpec("drop", rate=0.1)], n=n, seed=3)
+    hits = injector.counts["drop"]
+    sigma = math.sqrt(n * 0.1 * 0.9)
+    assert abs(hits - 0.1 * n) < 4 * sigma
+    assert len(frames) == n - hits
+    # same seed, same frames
+    again, _ = _stream([FaultSpec("drop", rate=0.1)], n=n, seed=3)
+    assert [bytes(m.data) for m in again] == [bytes(m.data) for m in frames]
+
+
+def test_corrupt_crc_is_rejected_as_crc_error() -> None:
+    frames, injector = _stream([FaultSpec("corrupt_crc", t_start_s=0.1, t_end_s=0.105)])
+    parser, decoded = _parse(frames)
+    health = parser.health["EPS_TorqueSensor"]
+    assert injector.counts["corrupt_crc"] == 5
+    assert health.crc_errors == 5
+    assert [k for k, d in enumerate(decoded) if d is None][:5] == [100, 101, 102, 103, 104]
+
+
+def test_duplicate_sends_twice_and_the_copy_is_a_counter_repeat() -> None:
+    frames, _ = _stream([FaultSpec("duplicate", t_start_s=0.02, t_end_s=0.023)])
+    assert len(frames) == 203
+    parser, _ = _parse(frames)
+    assert parser.health["EPS_TorqueSensor"].counter_repeats == 3
+    assert bytes(frames[20].data) == bytes(frames[21].data)
+
+
+def test_freeze_counter_repeats_the_counter_of_the_onset() -> None:
+    frames, _ = _stream([FaultSpec("freeze_counter", t_start_s=0.030, t_end_s=0.040)])
+    counters = [_counter(m) for m in frames[30:40]]
+    assert counters == [30 % 16] * 10
+    parser, _ = _parse(frames)
+    assert parser.health["EPS_TorqueSensor"].counter_repeats >= 9
+
+
+def test_stuck_sensor_sends_valid_frames_with_the_onset_value() -> None:
+    frames, _ = _stream([FaultSpec("stuck_sensor", t_start_s=0.050, t_end_s=0.100)])
+    parser, decoded = _parse(frames)
+    assert parser.health["EPS_TorqueSensor"].rejected == 0
+    values = [d.values["TorsionBarTorque"] for d in decoded]
+    assert values[50:100] == [pytest.approx(0.050)] * 50
+    assert values[100] == pytest.approx(0.100)
+    assert values[49] == pytest.approx(0.049)
+
+
+def test_stuck_sensor_at_a_given_value() -> None:
+    frames, _ = _stream([FaultSpec("stuck_sensor", value=2.5, t_start_s=0.01, t_end_s=0.02)])
+    _, decoded = _parse(frames)
+    assert {d.values["TorsionBarTorque"] for d in decoded[10:20]} == {2.5}
+
+
+def test_out_of_range_value_is_rejected_as_range_error_with_valid_e2e() -> None:
+    frames, _ = _stream([FaultSpec("out_of_range", t_start_s=0.01, t_end_s=0.013)])
+    parser, _ = _parse(frames)
+    health = parser.health["EPS_TorqueSensor"]
+    assert health.range_errors == 3
+    assert health.crc_errors == 0 and health.counter_repeats == 0
+    raw = int.from_bytes(frames[10].data[2:4], "little", signed=True)
+    assert raw * 0.001 == pytest.approx(30.0)  # 1.5 x the DBC maximum of 20 Nm
+
+
+def test_wrong_dlc_is_rejected_as_dlc_error() -> None:
+    frames, _ = _stream([FaultSpec("wrong_dlc", t_start_s=0.01, t_end_s=0.012)])
+    assert [m.dlc for m in frames[9:13]] == [4, 3, 3, 4]
+    parser, _ = _parse(frames)
+    assert parser.health["EPS_TorqueSensor"].dlc_errors == 2
+
+
+def test_bus_silence_sends_nothing_in_the_window_and_the_counter_runs_on() -> None:
+    frames, injector = _stream([FaultSpec("bus_silence", t_start_s=0.1, t_end_s=0.15)])
+    assert len(frames) == 150
+    assert injector.counts["bus_silence"] == 50
+    # the first frame after the silence carries counter 150 mod 16
+    assert _counter(frames[100]) == 150 % 16
+
+
+def test_delay_holds_frames_and_releases_them_behind_newer_ones() -> None:
+    frames, _ = _stream([FaultSpec("delay", delay_s=0.003, t_start_s=0.020, t_end_s=0.021)])
+    counters = [_counter(m) for m in frames[18:26]]
+    # frame 20 (counter 4) leaves 3 ms late, after frame 23 (counter 7)
+    assert counters == [2, 3, 5, 6, 7, 4, 8, 9]
+
+
+def test_reorder_swaps_consecutive_frames() -> None:
+    frames, _ = _stream([FaultSpec("reorder", t_start_s=0.016, t_end_s=0.018)])
+    assert [_counter(m) for m in frames[14:20]] == [14, 15, 1, 0, 2, 3]
+
+
+def test_reorder_single_frame_goes_out_after_the_next() -> None:
+    frames, _ = _stream([FaultSpec("reorder", t_start_s=0.016, t_end_s=0.017)])
+    assert [_counter(m) for m in frames[14:20]] == [14, 15, 1, 0, 2, 3]
+
+
+def test_faults_hit_only_the_named_messages() -> None:
+    injector = FaultInjector((FaultSpec("drop", messages=("EPS_RotorVelocity",)),))
+    packer = Packer()
+    kept = injector.transmit("EPS_TorqueSensor",
+                             {"TorsionBarTorque": 0.0, "TorqueSensorStatus": 0}, 0.0, packer)
+    dropped = injector.transmit("EPS_RotorVelocity",
+                                {"RotorVelocity": 0.0, "RotorVelocityStatus": 0}, 0.0, packer)
+    assert len(kept) == 1 and dropped == []
+
+
+@pytest.mark.parametrize(("text", "expected"), [
+    ("drop:rate=0.05", FaultSpec("drop", rate=0.05)),
+    ("bus_silence:window=2.0-2.5", FaultSpec("bus_silence", t_start_s=2.0, t_end_s=2.5)),
+    ("delay:delay_ms=4,start=1", FaultSpec("delay", delay_s=0.004, t_start_s=1.0)),
+    ("stuck_sensor:messages=EPS_TorqueSensor,value=1.5",
+     FaultSpec("stuck_sensor", messages=("EPS_TorqueSensor",), value=1.5)),
+    ("wrong_dlc:dlc=2,end=3", FaultSpec("wrong_dlc", dlc=2, t_end_s=3.0)),
+])
+def test_parse_fault_command_line_forms(text: str, expected: FaultSpec) -> None:
+    assert parse_fault(text) == expected
+
+
+@pytest.mark.parametrize(("text", "words"), [
+    ("explode", ["unknown fault kind", "explode"]),
+    ("drop:rate=2", ["rate", "outside"]),
+    ("drop:rate=abc", ["rate", "abc"]),
+    ("drop:often", ["key=value"]),
+    ("drop:colour=1", ["unknown key", "colour"]),
+    ("drop:messages=EPS_Nothing", ["unknown CAN message", "EPS_Nothing"]),
+    ("drop:window=3-1", ["window", "empty"]),
+])
+def test_bad_fault_specs_are_one_line_config_errors(text: str, words: list[str]) -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_fault(text)
+    message = str(info.value)
+    assert "\n" not in message
+    for word in words:
+        assert word in message
+
+
+def test_every_kind_is_documented_and_constructible() -> None:
+    for kind in FAULT_KINDS:
+        assert FaultSpec(kind).kind == kind

@@ -1,0 +1,147 @@
+"""Scenario files: signals, shipped scenarios, manoeuvre scenarios, errors."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench_sim.scenarios import builtin_scenarios, load_scenario, scenario_from_mapping
+from eps_rt.errors import ConfigError
+from eps_rt.manoeuvres import MANOEUVRES
+
+SHIPPED = ("hold", "steer_step_20deg", "rack_force_500n", "sine_steering_0.5hz_80kph",
+           "road_profile", "step_1nm_reference", "sensor_faults")
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "s.toml"
+    path.write_text(text)
+    return path
+
+
+def test_every_shipped_scenario_loads() -> None:
+    assert set(SHIPPED) <= set(builtin_scenarios())
+    for name in SHIPPED:
+        scenario = load_scenario(name)
+        assert scenario.name == name
+        assert math.isfinite(scenario.driver_angle_rad(0.5))
+        assert math.isfinite(scenario.rack_force_n(0.5))
+
+
+def test_step_in_degrees_with_raised_cosine_rise(tmp_path: Path) -> None:
+    scenario = load_scenario(_write(tmp_path, """
+        [driver_angle]
+        kind = "step"
+        amplitude = 20.0
+        unit = "deg"
+        t_step_s = 0.1
+        rise_s = 0.02
+    """))
+    assert scenario.driver_angle_rad(0.0999) == 0.0
+    assert scenario.driver_angle_rad(0.11) == pytest.approx(math.radians(10.0))
+    assert scenario.driver_angle_rad(0.5) == pytest.approx(math.radians(20.0))
+    assert scenario.rack_force_n(0.5) == 0.0
+    assert scenario.reference is None and scenario.reference_nm(0.5) is None
+
+
+def test_table_road_profile_interpolates_and_holds(tmp_path: Path) -> None:
+    scenario = load_scenario(_write(tmp_path, """
+        [rack_force]
+        kind = "table"
+        t_s = [0.0, 1.0, 2.0]
+        values = [0.0, 400.0, -200.0]
+    """))
+    assert scenario.rack_force_n(0.25) == pytest.approx(100.0)
+    assert scenario.rack_force_n(1.5) == pytest.approx(100.0)
+    assert scenario.rack_force_n(5.0) == pytest.approx(-200.0)
+
+
+def test_random_road_has_the_configured_rms_and_is_reproducible() -> None:
+    scenario = load_scenario("road_profile")
+    t = np.arange(0.0, 60.0, 0.002)
+    force = np.array([scenario.rack_force_n(x) for x in t])
+    assert np.sqrt(np.mean(force**2)) == pytest.approx(150.0, rel=0.15)
+    assert abs(np.mean(force)) < 30.0
+    again = load_scenario("road_profile")
+    assert again.rack_force_n(1.234) == scenario.rack_force_n(1.234)
+
+
+def test_manoeuvre_scenarios_drive_exactly_the_manoeuvre_signals() -> None:
+    for name, m in MANOEUVRES.items():
+        scenario = load_scenario(name, publish_reference=True) if name not in builtin_scenarios() \
+            else None
+        if scenario is None:
+            continue
+        t = np.linspace(0.0, m.duration_s, 37)
+        assert [scenario.driver_angle_rad(x) for x in t] == pytest.approx(
+            list(m.driver_angle_rad(t)))
+        assert [scenario.rack_force_n(x) for x in t] == pytest.approx(list(m.rack_force_n(t)))
+        assert [scenario.reference_nm(x) for x in t] == pytest.approx(list(m.reference_nm(t)))
+        assert scenario.duration_s == m.duration_s
+
+
+def test_shipped_disturbance_files_match_their_manoeuvres() -> None:
+    for name in ("steer_step_20deg", "rack_force_500n", "sine_steering_0.5hz_80kph"):
+        scenario, m = load_scenario(name), MANOEUVRES[name]
+        t = np.linspace(0.0, m.duration_s, 41)
+        assert [scenario.driver_angle_rad(x) for x in t] == pytest.approx(
+            list(m.driver_angle_rad(t)))
+        assert [scenario.rack_force_n(x) for x in t] == pytest.approx(list(m.rack_force_n(t)))
+        assert scenario.start == "on_reference"
+    assert load_scenario("steer_step_20deg").driver_angle_rad(0.5) == pytest.approx(
+        math.radians(20.0))
+    assert load_scenario("rack_force_500n").rack_force_n(0.5) == pytest.approx(500.0)
+
+
+def test_signals_hold_their_value_after_the_duration() -> None:
+    scenario = load_scenario("sine_steering_0.5hz_80kph")
+    assert scenario.driver_angle_rad(100.0) == scenario.driver_angle_rad(4.0)
+
+
+def test_faults_in_a_scenario_file() -> None:
+    faults = load_scenario("sensor_faults").faults
+    assert [f.kind for f in faults] == ["drop", "corrupt_crc", "bus_silence"]
+    assert faults[2].t_start_s == 3.0 and faults[2].t_end_s == 3.2
+
+
+@pytest.mark.parametrize(("text", "words"), [
+    ('[driver_angle]\nkind = "jump"\n', ["kind", "jump"]),
+    ('[driver_angle]\nkind = "step"\namplitude = 1\nheight = 2\n', ["unknown key", "height"]),
+    ('[driver_angle]\nkind = "step"\n', ["missing key", "amplitude"]),
+    ('[driver_angle]\nkind = "constant"\nvalue = "x"\n', ["value", "number"]),
+    ('[rack_force]\nkind = "constant"\nvalue = 1\nunit = "deg"\n', ["unit"]),
+    ('[reference]\nkind = "constant"\nvalue = 1\nperiod_s = 0.05\n', ["period_s", "100 Hz"]),
+    ('start = "later"\n', ["start", "later"]),
+    ('colour = 1\n', ["unknown key", "colour"]),
+    ('[[faults]]\nkind = "drop"\nrate = 7\n', ["rate", "outside"]),
+    ('[rack_force]\nkind = "table"\nt_s = [1, 0]\nvalues = [0, 1]\n', ["increasing"]),
+    ('[driver_angle\n', ["invalid TOML"]),
+])
+def test_bad_scenario_files_name_file_and_key(tmp_path: Path, text: str,
+                                              words: list[str]) -> None:
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    message = str(info.value)
+    assert str(path) in message
+    for word in words:
+        assert word in message
+
+
+def test_unknown_scenario_name_lists_the_known_ones() -> None:
+    with pytest.raises(ConfigError, match=r"unknown scenario 'nowhere'.*hold.*step_1nm"):
+        load_scenario("nowhere")
+
+
+def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read scenario"):
+        load_scenario(tmp_path / "absent.toml")
+
+
+def test_defaults_when_a_signal_table_is_absent() -> None:
+    scenario = scenario_from_mapping({"name": "x"}, "inline")
+    assert scenario.driver_angle_rad(1.0) == 0.0 and scenario.rack_force_n(1.0) == 0.0
+    assert scenario.start == "immediate" and scenario.duration_s is None
