@@ -298,6 +298,21 @@ class FourMassBatch:
         """Rotor velocity of every row [rad/s], shape (b,)."""
         return self.x[:, self._iw].copy()
 
+    @property
+    def steering_angle_rad(self) -> np.ndarray:
+        """Steering-wheel angle of every row [rad], shape (b,)."""
+        return self.x[:, 0].copy()
+
+    @property
+    def rack_position_m(self) -> np.ndarray:
+        """Rack position of every row [m], shape (b,)."""
+        return self.x[:, 1].copy()
+
+    @property
+    def motor_torque_nm(self) -> np.ndarray:
+        """Actual motor torque of every row [Nm] after the PT1, shape (b,)."""
+        return self.x[:, self.state_names.index("motor_torque_nm")].copy()
+
 
 def mechanical_energy_j(p: EpsParams, x: np.ndarray, *, driver_angle_rad: float = 0.0,
                         driver: bool = True, tyre: bool = True) -> float:

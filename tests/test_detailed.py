@@ -10,7 +10,14 @@ import numpy as np
 import pytest
 
 from bench_sim.analysis import Excitation, discontinuity_study
-from bench_sim.detailed import DetailedPlant, bearing_force_n, belt_torque_nm
+from bench_sim.detailed import (
+    DetailedPlant,
+    bearing_energy_j,
+    bearing_force_n,
+    belt_energy_j,
+    belt_torque_nm,
+    detailed_energy_j,
+)
 from bench_sim.nonlinear import FourMassPlant, mechanical_energy_j
 from bench_sim.params import load_params
 
@@ -176,3 +183,32 @@ def test_discontinuities_cli_refuses_bad_input_with_one_line(tmp_path, capsys) -
     assert err[-1].startswith("error: parameter file") and "missing.toml" in err[-1]
     assert main(["discontinuities", "--out", str(tmp_path), "--duration-s", "1"]) == 1
     assert "under two periods" in capsys.readouterr().err
+
+
+def test_energy_never_rises_without_input_with_every_effect_on(p) -> None:
+    # checks the signs of every force element (ball screw, contact friction, backlash,
+    # bearing, rack torsion, belt): without input, none of them may create energy
+    plant = DetailedPlant(p)
+    plant.x[[0, 1, 2, 3, 4, 5]] = [0.05, 3e-4, 0.01, 2e-5, 0.27, 0.8]
+    plant.x[[6, 7, 10, 11]] = [1.0, 0.02, 15.0, 40.0]
+    e = [detailed_energy_j(plant)]
+    for _ in range(300):
+        plant.advance(1e-3, 0.0, 0.0, 0.0)
+        e.append(detailed_energy_j(plant))
+    e = np.array(e)
+    assert np.all(np.diff(e) <= 1e-12 * e[0])
+    assert e[-1] < 0.2 * e[0]
+
+
+def test_bearing_and_belt_potentials_are_the_integrals_of_their_forces(p) -> None:
+    x_pre, a = p.bearing_pretension_m, np.array(p.bearing_poly_n)
+    tw, ks = np.array(p.belt_twist_rad), np.array(p.belt_stiffness_nm_per_rad)
+    for x in (0.4 * x_pre, -1.7 * x_pre, 12.0 * x_pre):  # inside, beyond x_pre, beyond the fit
+        grid = np.linspace(0.0, x, 20001)
+        work = np.trapezoid([bearing_force_n(v, x_pre, a) for v in grid], grid)
+        assert bearing_energy_j(x, x_pre, p.bearing_poly_n) == pytest.approx(-work, rel=1e-6)
+    for twist in (0.01, -0.1, 0.5):
+        grid = np.linspace(0.0, twist, 20001)
+        work = np.trapezoid([belt_torque_nm(v, tw, ks) for v in grid], grid)
+        assert belt_energy_j(twist, p.belt_twist_rad, p.belt_stiffness_nm_per_rad) == (
+            pytest.approx(work, rel=1e-6))

@@ -159,6 +159,9 @@ def test_batch_rows_equal_single_plants(p) -> None:
         assert np.abs(batch.x[r] - plant.x).max() <= 1e-12 * np.abs(plant.x).max()
         assert batch.torque_nm[r] == pytest.approx(plant.torque_nm, rel=1e-12)
     assert batch.rotor_velocity_radps.shape == (3,)
+    assert batch.rack_position_m[1] == singles[1].rack_position_m
+    assert batch.motor_torque_nm[2] == singles[2].motor_torque_nm
+    assert batch.steering_angle_rad[0] == singles[0].steering_angle_rad
 
 
 def test_three_mass_plant_runs_the_reduced_model(p) -> None:
