@@ -1,0 +1,339 @@
+"""``eps-design build``: synthesise, reduce, discretise, check and write every controller.
+
+Per controller (settings in ``controllers/data/design.toml``):
+
+1. the continuous controller: H-infinity (S/KS/T or modified), PID, cascade or LQG/LTR;
+2. its full-order Tustin discretisation, prewarped at the loop's crossover, as the reference;
+3. order selection (H-infinity and LQG): for orders ``min_order ... max_order`` ascending,
+   balanced truncation (:mod:`controllers.reduction`) then Tustin; the first order whose
+   controller is stable (integrators allowed), whose sampled loop is stable with the linear
+   plant *and* with every friction linearisation, and which on the linear plant meets every
+   Table 2 target the full-order controller meets, is verified on the nonlinear four-mass
+   model with friction and the driver arm; it is taken if it meets there every Table 2
+   target the full-order controller meets there too, else the next order is tried;
+4. the artifact: written through ``eps_rt.artifact.write_artifact`` and loaded back into the
+   runtime's executor, whose commands must equal the design's state space on a test signal.
+
+A Table 2 target that even the full-order controller misses on the nonlinear model (the dry
+friction: DESIGN.md facts) is a miss of the design, not of the reduction: it is printed and
+recorded in the artifact's ``design.requirements``; ``--strict`` refuses to write it.
+Infeasible weights, a solver failure or no order that passes give a one-line ``DesignError``
+and no artifact for that controller.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import control as ct
+import numpy as np
+
+from bench_sim.params import EpsParams, load_params, params_sha256
+from controllers import classic, hinf, lqg, plants, reduction
+from controllers.checks import discrete_stability, requirement_figures
+from controllers.simulate import DiscreteController, LinearPlant
+from eps_rt.errors import DesignError, EpsRtError
+from eps_rt.evaluation import Figure
+
+DEFAULT_DESIGN = Path(__file__).with_name("data") / "design.toml"
+CONTROLLERS = ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg")
+_METHODS = ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg")
+
+Progress = Callable[[str], None]
+
+
+def load_design(path: str | Path | None = None) -> dict:
+    """The design settings (TOML) as a dict.
+
+    Raises
+    ------
+    DesignError
+        If the file is missing, not TOML, or lacks ``[loop]`` or a controller's ``method``.
+    """
+    file = Path(path) if path is not None else DEFAULT_DESIGN
+    try:
+        with file.open("rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        raise DesignError(f"design file '{file}' not found") from None
+    except tomllib.TOMLDecodeError as error:
+        raise DesignError(f"design file '{file}': not valid TOML ({error})") from None
+    for key in ("loop", "reduction"):
+        if key not in doc:
+            raise DesignError(f"design file '{file}': missing table [{key}]")
+    for name in CONTROLLERS:
+        if name in doc and doc[name].get("method") not in _METHODS:
+            raise DesignError(f"design file '{file}': [{name}] method must be one of "
+                              f"{', '.join(_METHODS)}, got {doc[name].get('method')!r}")
+    doc["_source"] = str(file)
+    return doc
+
+
+@dataclass
+class BuildResult:
+    """One built controller and the evidence for it."""
+
+    controller: DiscreteController
+    figures: list[Figure]
+    linear_figures: list[Figure]
+    info: dict = field(default_factory=dict)
+
+    @property
+    def misses(self) -> list[Figure]:
+        """Table 2 targets missed on the nonlinear model."""
+        return [f for f in self.figures if f.passed is False]
+
+
+def continuous_controller(name: str, section: Mapping, p: EpsParams, where: str
+                          ) -> tuple[ct.StateSpace, dict]:
+    """The continuous controller of one TOML section and what to record about it."""
+    method = section["method"]
+    if method == "hinf_modified":
+        P = plants.modified_plant(p, section, where)
+        res = hinf.synthesize(P, 3, 1, gamma_factor=section.get("gamma_factor", 1.2),
+                              name=name)
+        return res.K, {"gamma": res.gamma, "gamma_min": res.gamma_min,
+                       "closed_loop_hinf_norm": res.closed_loop_norm}
+    if method == "hinf_sksT":
+        P = plants.sks_t_plant(p, section, where)
+        res = hinf.synthesize(P, 1, 1, gamma_factor=section.get("gamma_factor", 1.2),
+                              name=name)
+        k = res.K  # input e = r - y  ->  (r, y, w) = (k, -k, 0)
+        K = ct.ss(k.A, np.hstack([k.B, -k.B, np.zeros_like(k.B)]), k.C,
+                  np.hstack([k.D, -k.D, np.zeros_like(k.D)]))
+        return K, {"gamma": res.gamma, "gamma_min": res.gamma_min,
+                   "closed_loop_hinf_norm": res.closed_loop_norm}
+    if method == "pid":
+        return classic.pid(section, where), {}
+    if method == "cascade":
+        return classic.cascade(section, where), {}
+    return lqg.lqg_ltr(p, section, where), {}
+
+
+def _loop_gain(p: EpsParams, K: ct.StateSpace, delay_s: float) -> ct.StateSpace:
+    """Loop gain broken at the plant input, ``L = -(K_y G1 + K_w G2) e^{-s delay}``."""
+    G = plants.design_plant(p, "four_mass", delay_s)
+    Gu = ct.ss(G.A, np.asarray(G.B)[:, :1], G.C, np.asarray(G.D)[:, :1])
+    Kyw = ct.ss(K.A, np.asarray(K.B)[:, 1:3], K.C, np.asarray(K.D)[:, 1:3])
+    return -ct.series(Gu, Kyw)
+
+
+def _passes(figures: Sequence[Figure]) -> set[tuple[str, str]]:
+    return {(f.manoeuvre, f.name) for f in figures if f.passed}
+
+
+def _discrete(name: str, Kc: ct.StateSpace, dt_s: float, prewarp_hz: float,
+              design: dict) -> DiscreteController:
+    Kd = reduction.discretise(Kc, dt_s, prewarp_hz)
+    A = np.asarray(Kd.A, dtype=float).reshape(Kd.nstates, Kd.nstates)
+    return DiscreteController(name, dt_s, A, np.asarray(Kd.B, dtype=float).reshape(-1, 3),
+                              np.asarray(Kd.C, dtype=float).reshape(1, -1),
+                              np.asarray(Kd.D, dtype=float).reshape(1, 3), design)
+
+
+def _controller_stable(c: DiscreteController) -> bool:
+    if c.A.size == 0:
+        return True
+    z = np.linalg.eigvals(c.A)
+    ok = np.abs(z) <= 1.0 + 1e-9
+    marginal = np.abs(z) >= 1.0 - 1e-6
+    return bool(np.all(ok) and np.all(~marginal | (np.abs(z - 1.0) <= 1e-6)))
+
+
+def _as_ss(c: DiscreteController) -> ct.StateSpace:
+    return ct.ss(c.A, c.B, c.C, c.D, c.dt_s)
+
+
+def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
+              progress: Progress = lambda s: None) -> BuildResult:
+    """Design, reduce, discretise and check one controller (nothing written).
+
+    Raises
+    ------
+    DesignError
+        On infeasible weights, a solver failure, an unstable full-order loop, or no order up
+        to ``max_order`` that passes the checks of the module docstring.
+    """
+    if name not in doc:
+        raise DesignError(f"{doc.get('_source', 'design')}: no table [{name}]")
+    section, loop, red = doc[name], doc["loop"], doc["reduction"]
+    where = f"{doc.get('_source', 'design')} [{name}]"
+    dt = float(loop["dt_s"])
+    robust = bool(doc.get("acceptance", {}).get("robust_stability", True))
+    t0 = time.perf_counter()
+    Kc, info = continuous_controller(name, section, p, where)
+    n_full = Kc.nstates
+    delay_s = float(section.get("delay_s", 1.5 * dt))
+    fc = reduction.crossover_hz(_loop_gain(p, Kc, delay_s))
+    prewarp = float(red.get("prewarp_hz", 0.0)) or min(fc, 0.4 / dt)
+    gamma_text = f", gamma {info['gamma']:.3g}" if "gamma" in info else ""
+    progress(f"{name}: continuous controller of order {n_full}{gamma_text}, crossover "
+             f"{fc:.1f} Hz ({time.perf_counter() - t0:.1f} s)")
+    lin = LinearPlant(p, dt)
+    design_base = {"method": section["method"], "settings": _plain(section),
+                   "order_full": n_full, "crossover_hz": fc, "prewarp_hz": prewarp,
+                   "dt_s": dt, **info}
+
+    def candidate(Kr: ct.StateSpace) -> DiscreteController:
+        return _discrete(name, Kr, dt, prewarp, dict(design_base))
+
+    full = candidate(Kc)
+    rho_n, rho_w, case = discrete_stability(p, _as_ss(full), dt, robust)
+    if rho_n >= 1.0 or not _controller_stable(full):
+        raise DesignError(f"{name}: the full-order discrete controller does not give a stable "
+                          f"controller and loop (loop |z|max = {rho_n:.4f}); retune {where}")
+    full_lin, _ = requirement_figures(full, lin, dt)
+    orders = [n_full]
+    if section["method"] in ("hinf_modified", "hinf_sksT", "lqg"):
+        lo = int(section.get("min_order", 1))
+        hi = min(int(section.get("max_order", n_full)), n_full)
+        orders = [*range(lo, hi + 1)]
+        if hi < n_full and not orders:
+            raise DesignError(f"{name}: min_order {lo} > max_order {hi}")
+    full_nl: list[Figure] | None = None
+    last_reason = "no order tried"
+    scale = np.array([1.0, 1.0, float(red.get("velocity_scale_radps", 50.0))])
+    slow = 2.0 * math.pi * float(red.get("slow_hz", 0.5))
+    for order in orders:
+        try:
+            Kr = reduction.reduce(Kc, order, scale, slow)
+        except DesignError as error:
+            last_reason = str(error)
+            continue
+        c = candidate(Kr)
+        if not _controller_stable(c):
+            last_reason = f"order {order}: the discrete controller has a pole outside |z| <= 1"
+            continue
+        rho_n, rho_w, case = discrete_stability(p, _as_ss(c), dt, robust)
+        if rho_n >= 1.0 or rho_w >= 1.0:
+            last_reason = (f"order {order}: sampled loop unstable (nominal |z| {rho_n:.4f}, "
+                           f"{case} |z| {rho_w:.4f})")
+            continue
+        lin_figs, _ = requirement_figures(c, lin, dt)
+        if not _passes(full_lin) <= _passes(lin_figs):
+            lost = sorted(_passes(full_lin) - _passes(lin_figs))
+            last_reason = f"order {order}: misses on the linear plant {lost}"
+            continue
+        progress(f"{name}: order {order}: stable (worst {case}, |z| {rho_w:.4f}); "
+                 f"nonlinear check ...")
+        if full_nl is None:
+            full_nl = (requirement_figures(full, nonlinear_plant, dt)[0]
+                       if order < n_full else None)
+        nl_figs, _ = requirement_figures(c, nonlinear_plant, dt)
+        if full_nl is not None and not _passes(full_nl) <= _passes(nl_figs):
+            lost = sorted(_passes(full_nl) - _passes(nl_figs))
+            last_reason = f"order {order}: misses on the nonlinear model {lost}"
+            continue
+        c.design.update(order=order, discrete_loop_rho=rho_n, worst_linearisation=case,
+                        worst_linearisation_rho=rho_w,
+                        requirements=_figures_record(nl_figs),
+                        requirements_linear=_figures_record(lin_figs))
+        progress(f"{name}: order {order} accepted ({time.perf_counter() - t0:.1f} s)")
+        return BuildResult(c, nl_figs, lin_figs, {"full_nonlinear": full_nl})
+    raise DesignError(f"{name}: no order in {orders[0]}..{orders[-1]} passes the checks "
+                      f"(last: {last_reason})")
+
+
+def _figures_record(figures: Sequence[Figure]) -> dict:
+    return {f"{f.manoeuvre}.{f.name}": {"value": None if not math.isfinite(f.value)
+                                         else f.value, "unit": f.unit,
+                                         "target": f.target.text if f.target else None,
+                                         "passed": f.passed} for f in figures}
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def provenance(p: EpsParams) -> dict:
+    """Plant parameter set and tool versions for the artifact's ``design``."""
+    import platform
+
+    import scipy
+    import slycot
+
+    return {"plant_params": p.name, "plant_params_sha256": params_sha256(p),
+            "tools": {"python": platform.python_version(), "control": ct.__version__,
+                      "slycot": slycot.__version__, "numpy": np.__version__,
+                      "scipy": scipy.__version__}}
+
+
+def write_checked(result: BuildResult, out_dir: Path, p: EpsParams, doc: Mapping) -> Path:
+    """Write the artifact and check the round trip through the runtime's executor.
+
+    Raises
+    ------
+    DesignError
+        If the executor loaded from the file does not reproduce the design's commands.
+    """
+    from eps_rt.artifact import load_artifact, write_artifact
+    from eps_rt.executor import ControllerExecutor
+
+    c = result.controller
+    c.design.update(provenance(p))
+    path = out_dir / f"{c.name}.json"
+    tmp = out_dir / f".{c.name}.check.json"
+    write_artifact(tmp, name=c.name, dt_s=c.dt_s, A=c.A, B=c.B, C=c.C, D=c.D, design=c.design)
+    try:
+        art = load_artifact(tmp, expected_dt_s=c.dt_s)
+        ex = ControllerExecutor(art, torque_limit_nm=1e6, rate_limit_nm_per_s=1e9)
+        ex.reset(0.0, 0.0, 0.0, 0.0)
+        rng = np.random.default_rng(0)
+        x = np.zeros(c.A.shape[0])
+        for _ in range(200):
+            y = rng.normal(size=3) * np.array([0.01, 0.01, 0.5])
+            want = float((c.C @ x + c.D @ y)[0])
+            got = ex.step(*y)
+            x = c.A @ x + c.B @ y
+            if not math.isclose(got, want, rel_tol=1e-9, abs_tol=1e-12):
+                raise DesignError(f"{c.name}: the executor loaded from the artifact commands "
+                                  f"{got!r} Nm where the design gives {want!r} Nm")
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | Path,
+          progress: Progress = lambda s: None, strict: bool = False,
+          params_path: str | Path | None = None) -> tuple[list[BuildResult], list[str]]:
+    """Build the named controllers into ``out_dir``.
+
+    Returns
+    -------
+    results : list of BuildResult
+        The controllers written.
+    errors : list of str
+        One line per controller that was not written (the others are still built).
+    """
+    from bench_sim.nonlinear import FourMassPlant
+
+    doc = load_design(design_path)
+    p = load_params(params_path or doc.get("plant", {}).get("params") or None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    plant = FourMassPlant(p, friction=True)
+    results, errors = [], []
+    for name in names:
+        try:
+            res = build_one(name, doc, p, plant, progress)
+            if strict and res.misses:
+                miss = ", ".join(f"{f.manoeuvre} {f.name} {f.value:.3g}" for f in res.misses)
+                raise DesignError(f"{name}: misses Table 2 on the nonlinear model ({miss}); "
+                                  f"not written (--strict)")
+            write_checked(res, out, p, doc)
+            results.append(res)
+        except EpsRtError as error:
+            errors.append(str(error))
+            progress(f"error: {error}")
+    return results, errors

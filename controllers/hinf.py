@@ -1,0 +1,138 @@
+"""H-infinity synthesis: gamma bisection on SLICOT SB10FD with a closed-loop stability check.
+
+``control.hinfsyn`` (SB10AD) returns the gamma-optimal controller, whose poles are absurdly
+fast (about -8e9 seen), and refused gamma below about 201 on these plants (DESIGN.md facts).
+So: bisect gamma with ``slycot.sb10fd`` (the central controller at a given gamma), accept a
+gamma only if SB10FD succeeds *and* the closed loop is stable, then compute the controller at
+``gamma_factor`` times the smallest accepted gamma, which is better conditioned.
+
+Convention as hinfsyn's: the controller closes the loop as ``u = +K y``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+import slycot
+
+from eps_rt.errors import DesignError
+
+
+@dataclass
+class HinfResult:
+    """A synthesised controller and how it was found.
+
+    Attributes
+    ----------
+    K : control.StateSpace
+        Controller, ``nmeas`` inputs, ``ncon`` outputs, ``u = +K y``.
+    gamma_min : float
+        Smallest gamma accepted by the bisection (within ``rel_tol``).
+    gamma : float
+        The gamma of the returned controller (``gamma_factor * gamma_min``).
+    closed_loop_norm : float
+        H-infinity norm of the closed loop from w to z, estimated on a frequency grid.
+    """
+
+    K: ct.StateSpace
+    gamma_min: float
+    gamma: float
+    closed_loop_norm: float
+
+
+def lower_lft(P: ct.StateSpace, K: ct.StateSpace, nmeas: int, ncon: int
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Closed loop ``F_l(P, K)`` with ``u = +K y``: matrices (A, B, C, D) from w to z."""
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (P.A, P.B, P.C, P.D))
+    nw, nz = B.shape[1] - ncon, C.shape[0] - nmeas
+    B1, B2 = B[:, :nw], B[:, nw:]
+    C1, C2 = C[:nz], C[nz:]
+    D11, D12, D21, D22 = D[:nz, :nw], D[:nz, nw:], D[nz:, :nw], D[nz:, nw:]
+    Ak, Bk, Ck, Dk = (np.asarray(M, dtype=float).reshape(s) for M, s in
+                      ((K.A, (K.nstates, K.nstates)), (K.B, (K.nstates, nmeas)),
+                       (K.C, (ncon, K.nstates)), (K.D, (ncon, nmeas))))
+    # y = C2 x + D21 w + D22 u, u = Ck xk + Dk y  ->  u = R (Ck xk + Dk C2 x + Dk D21 w)
+    R = np.linalg.inv(np.eye(ncon) - Dk @ D22)
+    Ux, Uk, Uw = R @ Dk @ C2, R @ Ck, R @ Dk @ D21
+    Yx, Yk, Yw = C2 + D22 @ Ux, D22 @ Uk, D21 + D22 @ Uw
+    Acl = np.block([[A + B2 @ Ux, B2 @ Uk], [Bk @ Yx, Ak + Bk @ Yk]])
+    Bcl = np.vstack([B1 + B2 @ Uw, Bk @ Yw])
+    Ccl = np.hstack([C1 + D12 @ Ux, D12 @ Uk])
+    Dcl = D11 + D12 @ Uw
+    return Acl, Bcl, Ccl, Dcl
+
+
+def _try(P: ct.StateSpace, nmeas: int, ncon: int, gamma: float
+         ) -> ct.StateSpace | None:
+    n, m, p = P.nstates, P.ninputs, P.noutputs
+    try:
+        Ak, Bk, Ck, Dk, _ = slycot.sb10fd(n, m, p, ncon, nmeas, gamma, P.A, P.B, P.C, P.D)
+    except (slycot.exceptions.SlycotError, ValueError, ArithmeticError):
+        return None
+    K = ct.ss(Ak, Bk, Ck, Dk)
+    Acl = lower_lft(P, K, nmeas, ncon)[0]
+    if not np.all(np.isfinite(Acl)) or np.max(np.linalg.eigvals(Acl).real) >= 0.0:
+        return None
+    return K
+
+
+def hinf_norm_grid(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
+                   f_hz: np.ndarray) -> float:
+    """Largest singular value of ``C (jwI - A)^-1 B + D`` over the grid ``f_hz``."""
+    eye = np.eye(A.shape[0])
+    return max(float(np.linalg.norm(C @ np.linalg.solve(2j * math.pi * f * eye - A, B) + D, 2))
+               for f in f_hz)
+
+
+def synthesize(P: ct.StateSpace, nmeas: int, ncon: int, *, gamma_factor: float = 1.15,
+               gamma_max: float = 1e6, rel_tol: float = 0.01, name: str = "controller"
+               ) -> HinfResult:
+    """Suboptimal H-infinity controller of the generalized plant ``P``.
+
+    Parameters
+    ----------
+    P : control.StateSpace
+        Inputs ``(w, u)`` with ``u`` the last ``ncon``; outputs ``(z, y)`` with ``y`` the last
+        ``nmeas``.
+    gamma_factor : float
+        The returned controller is computed at ``gamma_factor * gamma_min`` (>= 1).
+    gamma_max : float
+        Give up (infeasible weights) if no gamma up to this is accepted.
+    rel_tol : float
+        Relative width at which the bisection stops.
+
+    Raises
+    ------
+    DesignError
+        If no stabilising controller exists up to ``gamma_max`` (the weights ask for the
+        impossible, or the plant is not stabilisable/detectable through them).
+    """
+    if gamma_factor < 1.0:
+        raise DesignError(f"{name}: gamma_factor must be >= 1, got {gamma_factor}")
+    hi = 1.0
+    while _try(P, nmeas, ncon, hi) is None:
+        hi *= 10.0
+        if hi > gamma_max:
+            raise DesignError(f"{name}: no stabilising H-infinity controller for gamma up to "
+                              f"{gamma_max:g}: the weights are infeasible (check w_s/w_t/w_ks)")
+    lo = hi / 10.0 if hi > 1.0 else 0.0
+    if lo > 0.0 and _try(P, nmeas, ncon, lo) is not None:  # pragma: no cover - monotone
+        hi = lo
+        lo = 0.0
+    while hi - lo > rel_tol * hi:
+        mid = math.sqrt(lo * hi) if lo > 0.0 else hi / 2.0
+        if _try(P, nmeas, ncon, mid) is None:
+            lo = mid
+        else:
+            hi = mid
+    gamma = gamma_factor * hi
+    K = _try(P, nmeas, ncon, gamma)
+    if K is None:
+        raise DesignError(f"{name}: SB10FD failed at gamma={gamma:.4g} although it succeeded "
+                          f"at {hi:.4g}; try another gamma_factor")
+    Acl, Bcl, Ccl, Dcl = lower_lft(P, K, nmeas, ncon)
+    norm = hinf_norm_grid(Acl, Bcl, Ccl, Dcl, np.logspace(-2, 3.5, 300))
+    return HinfResult(K, hi, gamma, norm)

@@ -1,0 +1,209 @@
+"""Closed loops of a discrete controller (the runtime's executor) with the plant models.
+
+:func:`simulate` runs one manoeuvre: at every sample ``t_k = k dt`` it reads the plant's
+torque and rotor velocity, lets the executor compute the command from them and the reference,
+and applies that command from ``t_{k+1}`` on (one sample of computation delay, as the real loop
+has it: the frame with the command leaves after the sensor frames of the same cycle arrived,
+and the ECU applies it at its next cycle). Driver angle and rack force are held over each
+period. The executor is the runtime's own ``eps_rt.executor.ControllerExecutor``, so the
+design sees exactly the code that runs live.
+
+Plants need ``reset()``, ``advance(period_s, motor_torque_req_nm, driver_angle_rad,
+rack_force_n)`` and the properties ``torque_nm`` and ``rotor_velocity_radps`` (optionally
+``steering_angle_rad``): :class:`LinearPlant` here, ``bench_sim.nonlinear.FourMassPlant`` and
+``bench_sim.detailed.DetailedPlant``.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+import scipy.linalg
+
+from bench_sim.linear import four_mass_model, three_mass_model
+from bench_sim.params import EpsParams
+from eps_rt.manoeuvres import Manoeuvre, get_manoeuvre
+
+#: Executor limits used in design simulations; the service's defaults (eps_rt config) match.
+TORQUE_LIMIT_NM = 4.0
+RATE_LIMIT_NM_PER_S = 1000.0
+
+
+class Plant(Protocol):
+    """What :func:`simulate` needs of a plant model."""
+
+    torque_nm: float
+    rotor_velocity_radps: float
+
+    def reset(self) -> None: ...
+
+    def advance(self, period_s: float, motor_torque_req_nm: float, driver_angle_rad: float,
+                rack_force_n: float) -> None: ...
+
+
+@dataclass
+class DiscreteController:
+    """A candidate controller before it is an artifact (same fields as the artifact)."""
+
+    name: str
+    dt_s: float
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    design: dict = field(default_factory=dict)
+
+
+class LinearPlant:
+    """The linear model, discretised exactly (ZOH) at the simulation period.
+
+    Parameters
+    ----------
+    p : EpsParams
+    period_s : float
+        The only period ``advance`` accepts [s] (the matrices are computed once for it).
+    model : str
+        ``"four_mass"`` or ``"three_mass"``.
+    """
+
+    def __init__(self, p: EpsParams, period_s: float = 1e-3, model: str = "four_mass"):
+        lin = (four_mass_model if model == "four_mass" else three_mass_model)(p)
+        sub = lin.select(["motor_torque_req_nm", "driver_angle_rad", "rack_force_n"],
+                         ["torque_nm", "rotor_velocity_radps", "steering_angle_rad"])
+        n, m = sub.B.shape
+        big = np.zeros((n + m, n + m))
+        big[:n, :n], big[:n, n:] = sub.A * period_s, sub.B * period_s
+        e = scipy.linalg.expm(big)
+        self._Ad, self._Bd, self._C = e[:n, :n], e[:n, n:], sub.C
+        self.period_s = period_s
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to rest (all states 0)."""
+        self._x = np.zeros(self._Ad.shape[0])
+        self._y = np.zeros(3)
+
+    def advance(self, period_s: float, motor_torque_req_nm: float, driver_angle_rad: float,
+                rack_force_n: float) -> None:
+        """Advance one period with the inputs held."""
+        if abs(period_s - self.period_s) > 1e-12:
+            raise ValueError(f"LinearPlant was discretised for {self.period_s} s, "
+                             f"got {period_s} s")
+        u = np.array([motor_torque_req_nm, driver_angle_rad, rack_force_n])
+        self._x = self._Ad @ self._x + self._Bd @ u
+        self._y = self._C @ self._x
+
+    @property
+    def torque_nm(self) -> float:
+        return float(self._y[0])
+
+    @property
+    def rotor_velocity_radps(self) -> float:
+        return float(self._y[1])
+
+    @property
+    def steering_angle_rad(self) -> float:
+        return float(self._y[2])
+
+
+def executor_for(controller: Any, *, torque_limit_nm: float = TORQUE_LIMIT_NM,
+                 rate_limit_nm_per_s: float = RATE_LIMIT_NM_PER_S) -> Any:
+    """The runtime executor for a :class:`DiscreteController`, an artifact, a name or path of
+    an artifact, or an executor (returned as it is).
+
+    A :class:`DiscreteController` goes through ``write_artifact``/``load_artifact`` in a
+    temporary directory, so a design candidate runs exactly as its artifact will.
+    """
+    if hasattr(controller, "step") and hasattr(controller, "reset"):
+        return controller
+    try:
+        from eps_rt.artifact import load_artifact, write_artifact
+        from eps_rt.executor import ControllerExecutor
+    except ImportError:  # shim until the runtime's executor lands
+        return _ShimExecutor(controller, torque_limit_nm)
+    if isinstance(controller, DiscreteController):
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / f"{controller.name}.json"
+            write_artifact(path, name=controller.name, dt_s=controller.dt_s, A=controller.A,
+                           B=controller.B, C=controller.C, D=controller.D,
+                           design=controller.design)
+            controller = load_artifact(path)
+    elif isinstance(controller, str | Path):
+        controller = load_artifact(controller)
+    return ControllerExecutor(controller, torque_limit_nm=torque_limit_nm,
+                              rate_limit_nm_per_s=rate_limit_nm_per_s)
+
+
+def simulate(artifact_or_executor: Any, plant: Plant, manoeuvre: Manoeuvre | str,
+             dt_s: float = 1e-3, *, torque_limit_nm: float = TORQUE_LIMIT_NM,
+             rate_limit_nm_per_s: float = RATE_LIMIT_NM_PER_S) -> dict[str, np.ndarray]:
+    """Run one manoeuvre in closed loop.
+
+    Parameters
+    ----------
+    artifact_or_executor
+        See :func:`executor_for`.
+    plant : Plant
+        Reset before the run.
+    manoeuvre : Manoeuvre or str
+    dt_s : float
+        Loop period [s] (the controller's ``dt``).
+
+    Returns
+    -------
+    dict of str to ndarray, each shape (n,)
+        ``t_s``, ``torque_ref_nm``, ``torque_nm``, ``rotor_velocity_radps``,
+        ``motor_torque_cmd_nm`` (computed at t_k, applied from t_{k+1}),
+        ``driver_angle_rad``, ``rack_force_n``, and ``steering_angle_rad`` if the plant has it.
+        A run whose torque leaves +-1e3 Nm or turns non-finite (unstable loop) stops early;
+        the series then end there.
+    """
+    m = get_manoeuvre(manoeuvre) if isinstance(manoeuvre, str) else manoeuvre
+    ex = executor_for(artifact_or_executor, torque_limit_nm=torque_limit_nm,
+                      rate_limit_nm_per_s=rate_limit_nm_per_s)
+    plant.reset()
+    t = m.time_grid(dt_s)
+    ref, drv, rack = m.reference_nm(t), m.driver_angle_rad(t), m.rack_force_n(t)
+    ex.reset(float(ref[0]), plant.torque_nm, plant.rotor_velocity_radps, 0.0)
+    n = t.size
+    y1, y2, u, ang = (np.zeros(n) for _ in range(4))
+    has_angle = hasattr(plant, "steering_angle_rad")
+    applied = 0.0
+    k_end = n
+    for k in range(n):
+        y1[k], y2[k] = plant.torque_nm, plant.rotor_velocity_radps
+        if has_angle:
+            ang[k] = plant.steering_angle_rad
+        if not (abs(y1[k]) < 1e3 and np.isfinite(y2[k])):
+            k_end = k
+            break
+        u[k] = ex.step(float(ref[k]), float(y1[k]), float(y2[k]))
+        plant.advance(dt_s, applied, float(drv[k]), float(rack[k]))
+        applied = u[k]
+    out = {"t_s": t, "torque_ref_nm": ref, "torque_nm": y1, "rotor_velocity_radps": y2,
+           "motor_torque_cmd_nm": u, "driver_angle_rad": drv, "rack_force_n": rack}
+    if has_angle:
+        out["steering_angle_rad"] = ang
+    return {key: v[:k_end] for key, v in out.items()}
+
+
+class _ShimExecutor:
+    """Temporary stand-in for ``eps_rt.executor.ControllerExecutor`` (plain state space with
+    output saturation); removed when the runtime's executor exists."""
+
+    def __init__(self, c: DiscreteController, torque_limit_nm: float):
+        self.c, self.limit = c, torque_limit_nm
+        self.reset()
+
+    def reset(self, *args: float) -> None:
+        self.x = np.zeros(self.c.A.shape[0])
+
+    def step(self, torque_ref_nm: float, torque_nm: float, rotor_velocity_radps: float) -> float:
+        y = np.array([torque_ref_nm, torque_nm, rotor_velocity_radps])
+        u = float((self.c.C @ self.x + self.c.D @ y)[0])
+        self.x = self.c.A @ self.x + self.c.B @ y
+        return max(-self.limit, min(self.limit, u))
