@@ -312,21 +312,3 @@ class FourMassBatch:
     def motor_torque_nm(self) -> np.ndarray:
         """Actual motor torque of every row [Nm] after the PT1, shape (b,)."""
         return self.x[:, self.state_names.index("motor_torque_nm")].copy()
-
-
-def mechanical_energy_j(p: EpsParams, x: np.ndarray, *, driver_angle_rad: float = 0.0,
-                        driver: bool = True, tyre: bool = True) -> float:
-    """Kinetic plus spring energy [J] of a four-mass state (first 8 entries of ``x``).
-
-    Includes the driver-arm spring to ``driver_angle_rad`` and the tyre spring when on.
-    """
-    from bench_sim.linear import four_mass_matrices
-
-    M, _, K = four_mass_matrices(p)
-    q, v = np.asarray(x[:4]), np.asarray(x[4:8])
-    energy = 0.5 * v @ M @ v + 0.5 * q @ K @ q
-    if driver:
-        energy += 0.5 * p.c_arm_nm_per_rad * (driver_angle_rad - q[0]) ** 2
-    if tyre:
-        energy += 0.5 * p.c_tyre_n_per_m * q[1] ** 2
-    return float(energy)

@@ -10,15 +10,9 @@ import numpy as np
 import pytest
 
 from bench_sim.analysis import Excitation, discontinuity_study
-from bench_sim.detailed import (
-    DetailedPlant,
-    bearing_energy_j,
-    bearing_force_n,
-    belt_energy_j,
-    belt_torque_nm,
-    detailed_energy_j,
-)
-from bench_sim.nonlinear import FourMassPlant, mechanical_energy_j
+from bench_sim.detailed import DetailedPlant, bearing_force_n, belt_torque_nm
+from bench_sim.energy import bearing_energy_j, belt_energy_j, detailed_energy_j, mechanical_energy_j
+from bench_sim.nonlinear import FourMassPlant
 from bench_sim.params import load_params
 
 OFF = {"friction": False, "backlash": False, "rack_torsion": False, "bearing": False,

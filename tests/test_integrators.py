@@ -10,8 +10,9 @@ import pytest
 import scipy.linalg
 
 from bench_sim import integrators
+from bench_sim.energy import mechanical_energy_j
 from bench_sim.linear import four_mass_model
-from bench_sim.nonlinear import FourMassPlant, mechanical_energy_j
+from bench_sim.nonlinear import FourMassPlant
 from bench_sim.params import load_params, scale_friction
 from eps_rt.errors import ModelError
 

@@ -9,13 +9,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from bench_sim.nonlinear import (
-    FourMassBatch,
-    FourMassPlant,
-    ThreeMassPlant,
-    friction_force,
-    mechanical_energy_j,
-)
+from bench_sim.energy import mechanical_energy_j
+from bench_sim.nonlinear import FourMassBatch, FourMassPlant, ThreeMassPlant, friction_force
 from bench_sim.params import load_params, scale_friction
 
 
