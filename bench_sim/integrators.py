@@ -182,7 +182,9 @@ def _stage(base, X, A, c, G, vel_idx, amp, kslope, hg, f, W, piv, res):
             scale += X[i] * X[i]
         if norm <= 1e-18 * scale or norm == 0.0:
             break
-    _rhs(X, A, c, G, vel_idx, amp, kslope, f)
+    # f(X) from the stage equation itself (exact at convergence; saves an evaluation)
+    for i in range(n):
+        f[i] = (X[i] - base[i]) / hg
 
 
 @njit(cache=True)
