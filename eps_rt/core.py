@@ -29,7 +29,9 @@ from typing import Protocol
 from eps_rt.errors import ConfigError
 from eps_rt.safety import Fault, SafetyConfig, SafetyInputs, SafetyMonitor, State, TorqueRamp
 
-_RUNNING = (State.ACTIVE, State.DEGRADED)
+_ACTIVE, _DEGRADED = State.ACTIVE, State.DEGRADED   # member lookups are slow in 3.11
+_RUNNING = (_ACTIVE, _DEGRADED)
+_NAN_VALUE = int(Fault.NAN_VALUE)
 
 
 class Executor(Protocol):
@@ -166,7 +168,7 @@ class ControlCore:
         if ((inputs.torque_age_ticks >= 0 and not math.isfinite(y))
                 or (inputs.velocity_age_ticks >= 0 and not math.isfinite(w))
                 or (inputs.reference_age_ticks >= 0 and not math.isfinite(r))):
-            faults |= Fault.NAN_VALUE
+            faults |= _NAN_VALUE
         previous, state, stop = self.monitor.update(
             cycle,
             SafetyInputs(inputs.torque_age_ticks, inputs.velocity_age_ticks,
@@ -182,8 +184,8 @@ class ControlCore:
             if math.isfinite(u_controller):
                 u = u_controller
             else:
-                stop |= Fault.NAN_VALUE
-                state = self.monitor.force(Fault.NAN_VALUE)
+                stop |= _NAN_VALUE
+                state = self.monitor.force(_NAN_VALUE)
                 u = self.ramp.next(last)
         else:
             u = self.ramp.next(last)
@@ -194,4 +196,4 @@ class ControlCore:
         u = hi if u > hi else lo if u < lo else u
         self.command_nm = u
         return CoreOutput(u, state in _RUNNING, u_controller, state, previous,
-                          int(self.monitor.faults), int(stop))
+                          self.monitor.faults, stop)

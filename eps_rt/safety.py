@@ -61,6 +61,10 @@ class State(IntEnum):
     FAULT = 4
 
 
+_INIT, _ACTIVE, _DEGRADED, _SAFE_STOP, _FAULT = (State.INIT, State.ACTIVE, State.DEGRADED,
+                                               State.SAFE_STOP, State.FAULT)
+"""Module constants: enum member lookup through the class costs ~0.4 us in Python 3.11."""
+
 class Fault(IntFlag):
     """Fault bits; bit ``k`` is FaultCode ``k + 1`` of the DBC (INTERNAL is code 255)."""
 
@@ -226,10 +230,13 @@ class SafetyMonitor:
 
     def __init__(self, config: SafetyConfig) -> None:
         self.config = config
-        self.state = State.INIT
-        self.faults = Fault.NONE
-        """Faults that caused the current stop (latched until re-arm) or current anomalies."""
-        self.first_fault = Fault.NONE
+        self.state = _INIT
+        self.faults = 0
+        """Fault bits (int): what caused the current stop (latched until re-arm), or the
+        current anomalies in DEGRADED."""
+        self.first_fault = 0
+        """The first stop fault since start or the last re-arm (one bit, int)."""
+        self._latch = int(config.latch)
         self._e2e = _WindowCount(config.window_ticks)
         self._bus = _WindowCount(config.window_ticks)
         self._clean_ticks = 0
@@ -237,7 +244,7 @@ class SafetyMonitor:
         self._shutdown = False
 
     def update(self, cycle: int, inputs: SafetyInputs,
-               ramp_done: bool) -> tuple[State, State, Fault]:
+               ramp_done: bool) -> tuple[State, State, int]:
         """Advance one cycle.
 
         Parameters
@@ -253,52 +260,52 @@ class SafetyMonitor:
         -------
         previous, state : State
             State before and after this cycle's transition.
-        stop : Fault
-            The stop (or latch) faults found this cycle (NONE if none).
+        stop : int
+            The stop (or latch) fault bits found this cycle (0 if none).
         """
         cfg = self.config
         previous = self.state
         soft, stop = self._classify(cycle, inputs)
-        if self.state is State.FAULT:
+        if self.state is _FAULT:
             self.faults |= stop
             return previous, self.state, stop
-        if stop & cfg.latch:
-            self._enter(State.FAULT, stop)
-        elif stop and self.state is not State.SAFE_STOP:
-            self._enter(State.SAFE_STOP, stop)
-        elif self.state is State.SAFE_STOP:
+        if stop & self._latch:
+            self._enter(_FAULT, stop)
+        elif stop and self.state is not _SAFE_STOP:
+            self._enter(_SAFE_STOP, stop)
+        elif self.state is _SAFE_STOP:
             self.faults |= stop
             clean = not stop and not soft
             self._clean_ticks = self._clean_ticks + 1 if clean else 0
-            if (cfg.recovery == "auto" and ramp_done and not self.faults & Fault.SHUTDOWN
+            if (cfg.recovery == "auto" and ramp_done and not self.faults & _SHUTDOWN
                     and self._clean_ticks >= cfg.recovery_ticks):
-                self.state = State.INIT
-                self.faults = Fault.NONE
-                self.first_fault = Fault.NONE
+                self.state = _INIT
+                self.faults = 0
+                self.first_fault = 0
                 self._e2e.clear()
                 self._bus.clear()
-        elif self.state is State.INIT:
+        elif self.state is _INIT:
             if not soft and self._fresh(inputs):
-                self.state = State.ACTIVE
+                self.state = _ACTIVE
                 self._clean_ticks = 0
         elif soft:
-            self.state = State.DEGRADED
+            self.state = _DEGRADED
             self.faults = soft
             self._clean_ticks = 0
-        elif self.state is State.DEGRADED:
+        elif self.state is _DEGRADED:
             self._clean_ticks += 1
             if self._clean_ticks >= cfg.degraded_recover_ticks:
-                self.state = State.ACTIVE
-                self.faults = Fault.NONE
+                self.state = _ACTIVE
+                self.faults = 0
         return previous, self.state, stop
 
-    def _enter(self, state: State, stop: Fault) -> None:
-        if self.state not in (State.SAFE_STOP, State.FAULT):
-            self.faults = Fault.NONE
+    def _enter(self, state: State, stop: int) -> None:
+        if self.state not in (_SAFE_STOP, _FAULT):
+            self.faults = 0
         self.state = state
         self.faults |= stop
         if not self.first_fault:
-            self.first_fault = Fault(stop & -stop)
+            self.first_fault = stop & -stop
         self._clean_ticks = 0
 
     def request_stop(self) -> None:
@@ -310,14 +317,15 @@ class SafetyMonitor:
         """:meth:`request_stop` was called."""
         return self._shutdown
 
-    def force(self, stop: Fault) -> State:
+    def force(self, stop: int) -> State:
         """Stop now for a fault found after :meth:`update` (NaN controller output)."""
-        if self.state is State.FAULT:
+        stop = int(stop)
+        if self.state is _FAULT:
             self.faults |= stop
-        elif stop & self.config.latch:
-            self._enter(State.FAULT, stop)
+        elif stop & self._latch:
+            self._enter(_FAULT, stop)
         else:
-            self._enter(State.SAFE_STOP, stop)
+            self._enter(_SAFE_STOP, stop)
         return self.state
 
     def _fresh(self, inputs: SafetyInputs) -> bool:
@@ -325,7 +333,7 @@ class SafetyMonitor:
         return (0 <= inputs.torque_age_ticks <= stale and 0 <= inputs.velocity_age_ticks <= stale
                 and 0 <= inputs.reference_age_ticks <= stale and inputs.reference_valid)
 
-    def _classify(self, cycle: int, inputs: SafetyInputs) -> tuple[Fault, Fault]:
+    def _classify(self, cycle: int, inputs: SafetyInputs) -> tuple[int, int]:
         """(soft anomalies, stop faults) of this cycle (plain ints on the hot path)."""
         cfg = self.config
         io = inputs.input_faults
@@ -355,7 +363,7 @@ class SafetyMonitor:
                 stop |= _OVERRUN
         else:
             self._overruns_in_row = 0
-        if self.state is not State.INIT:     # INIT waits for inputs: missing ones are no fault
+        if self.state is not _INIT:     # INIT waits for inputs: missing ones are no fault
             a_t, a_v = inputs.torque_age_ticks, inputs.velocity_age_ticks
             if a_t < 0 or a_v < 0 or a_t > cfg.timeout_ticks or a_v > cfg.timeout_ticks:
                 stop |= _TIMEOUT
@@ -365,7 +373,7 @@ class SafetyMonitor:
             if (not inputs.reference_valid or ref_age < 0
                     or ref_age > cfg.reference_timeout_ticks):
                 stop |= _REF_TIMEOUT
-        return (Fault(soft) if soft else Fault.NONE), (Fault(stop) if stop else Fault.NONE)
+        return soft, stop
 
 
 _NON_SOFT_INT = int(_NON_SOFT)

@@ -42,6 +42,7 @@ from eps_rt.timing import LatencyStats
 SENSOR, VELOCITY, REFERENCE = "EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_TorqueReference"
 COMMAND, STATUS = "EPS_MotorTorqueCmd", "EPS_ControllerStatus"
 _NAN = math.nan
+_ACTIVE, _SAFE_STOP, _FAULT = State.ACTIVE, State.SAFE_STOP, State.FAULT
 ENOBUFS = 105
 
 
@@ -172,6 +173,8 @@ class Service:
         Console messages; default a quiet one (library use).
     start_ns : int, optional
         Monotonic time of cycle 0 [ns]; default the first :meth:`cycle`'s ``now_ns``.
+    progress_s : float
+        Print a status line through ``reporter`` this often [s]; 0 never.
 
     Raises
     ------
@@ -181,7 +184,8 @@ class Service:
 
     def __init__(self, config: Config, bus: can.BusABC, artifact: Any,
                  reference: Profile | CanReference | None = None, *, log: Any = None,
-                 reporter: Reporter | None = None, start_ns: int | None = None) -> None:
+                 reporter: Reporter | None = None, start_ns: int | None = None,
+                 progress_s: float = 0.0) -> None:
         from eps_rt.errors import ArtifactError
 
         self.config = config
@@ -202,6 +206,8 @@ class Service:
         self.period_ns = config.period_ns
         self.start_ns = start_ns
         self.status_every = max(1, round(config.rate_hz / config["service.status_rate_hz"]))
+        self.progress_every = self.status_every * max(0, round(
+            progress_s * config.rate_hz / self.status_every))
         self.log_frames = bool(config["log.frames"]) and log is not None
         self.lateness = LatencyStats()
         self.compute = LatencyStats()
@@ -339,7 +345,7 @@ class Service:
             ref_age, ref_valid, int(faults), rx_rejected)
         out = self.core.step(k, inputs)
         if out.state is not out.previous_state:
-            if out.state is State.ACTIVE and self._active_k < 0:
+            if out.state is _ACTIVE and self._active_k < 0:
                 self._active_k = k
             why = fault_names(out.stop or out.faults)
             self.event("state", f"{out.previous_state.name} -> {out.state.name}"
@@ -378,7 +384,13 @@ class Service:
         return self._send(msg, now_ns)
 
     def _housekeeping(self, k: int, now_ns: int) -> None:
-        """Every status period: report log drops and a dead writer (once)."""
+        """Every status period: progress line, log drops and a dead writer (once)."""
+        if self.progress_every and k and k % self.progress_every == 0:
+            late = self.lateness
+            self.reporter.say(
+                f"eps-rt: t {k * self.config.dt_s:.0f} s, {self.core.state.name}, "
+                f"{self.overruns} overruns, lateness max {late.max_seen_us:.0f} us"
+                + (f", {self.log.drops} log drops" if self.log is not None else ""))
         log = self.log
         if log is None:
             return
@@ -402,7 +414,7 @@ class Service:
         """The shutdown ramp has finished: stopped, 0 Nm commanded."""
         core = self.core
         return (core.monitor.shutdown_requested and core.command_nm == 0.0
-                and core.state in (State.SAFE_STOP, State.FAULT))
+                and core.state in (_SAFE_STOP, _FAULT))
 
     def send_zero(self) -> None:
         """A last zero-torque command with ControlActive = 0 (and a status frame)."""

@@ -1,14 +1,165 @@
-"""`eps-rt run` (placeholder until implemented)."""
+"""`eps-rt run`: the torque-control service on a CAN bus until SIGINT/SIGTERM."""
+
+from __future__ import annotations
 
 import argparse
+import json
+import sys
+from typing import Any
 
-from eps_rt.errors import EpsRtError
+FLAGS: dict[str, str] = {
+    "controller": "service.controller", "rate": "service.rate_hz",
+    "reference": "service.reference", "log": "service.log", "duration": "service.duration_s",
+    "sync": "service.sync", "torque_limit": "limits.torque_limit_nm",
+    "rate_limit": "limits.rate_limit_nm_per_s", "ramp_time": "safety.ramp_time_s",
+    "recovery": "safety.recovery", "priority": "rt.priority", "cpu": "rt.cpu",
+    "spin_us": "rt.spin_us",
+}
+"""Flag dest -> config key (every other key: ``--set SECTION.KEY=VALUE``)."""
 
 
-def _not_yet(args: argparse.Namespace) -> int:
-    raise EpsRtError("'eps-rt run' is not implemented yet")
+def _given(args: argparse.Namespace) -> dict[str, Any]:
+    from eps_rt.config import KEYS
+    from eps_rt.errors import ConfigError
+
+    given: dict[str, Any] = {key: getattr(args, dest) for dest, key in FLAGS.items()}
+    if not args.sync:
+        given["service.sync"] = None
+    if args.no_rt:
+        given.update({"rt.sched_fifo": False, "rt.cpu": -2, "rt.mlockall": False,
+                      "rt.timer_slack_ns": 0, "rt.gc_freeze": False})
+    if args.rt_required:
+        given["rt.required"] = ["all"]
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--set {item!r}: write SECTION.KEY=VALUE")
+        if key.strip() not in KEYS:
+            raise ConfigError(f"--set: unknown config key {key.strip()!r}")
+        given[key.strip()] = value
+    return given
+
+
+def _run(args: argparse.Namespace) -> int:
+    import signal
+
+    import can
+    import can.cli
+
+    from eps_rt.artifact import load_artifact
+    from eps_rt.config import load_config
+    from eps_rt.errors import BusError
+    from eps_rt.references import parse_reference
+    from eps_rt.rt import loop_cpu
+    from eps_rt.service import Reporter, Service, open_log
+
+    bus_given = {k: getattr(args, k) for k in ("interface", "channel", "bitrate", "fd")
+                 if hasattr(args, k)}
+    config = load_config(_given(args), file=args.config, bus_given=bus_given)
+    if args.print_config:
+        print(json.dumps(config.as_dict(), indent=2, sort_keys=True))
+        return 0
+    artifact = load_artifact(config["service.controller"], expected_dt_s=config.dt_s)
+    reference = parse_reference(config["service.reference"], config.dt_s)
+    reporter = Reporter(quiet=args.quiet)
+    log = None
+    if config["service.log"]:
+        log = open_log(config, artifact, config["service.log"],
+                       avoid_cpu=loop_cpu(config["rt.cpu"]) if config["rt.sched_fifo"] or
+                       config["rt.cpu"] != -2 else None)
+    try:
+        try:
+            bus = can.cli.create_bus_from_namespace(args, **config.bus)
+        except (argparse.ArgumentError, can.CanError, ValueError, OSError) as error:
+            cause = error.__cause__ or error
+            raise BusError(f"cannot open the CAN bus: {cause}") from error
+        with bus:
+            service = Service(config, bus, artifact, reference, log=log, reporter=reporter,
+                              progress_s=args.progress)
+
+            def on_signal(signum: int, frame: Any) -> None:
+                service.stop()
+
+            signal.signal(signal.SIGINT, on_signal)
+            signal.signal(signal.SIGTERM, on_signal)
+            reporter.say(f"eps-rt: running {artifact.name} at {config.rate_hz:g} Hz on "
+                         f"{bus.channel_info}, reference {reference.name}"
+                         + (f", log {config['service.log']}" if log else ""))
+            summary = service.run()
+    finally:
+        reporter.close()
+        if log is not None:
+            code = log.close()
+            if code != 0:
+                print(f"warning: log writer exited with {code}: {log.error_output().strip()}",
+                      file=sys.stderr)
+    _print_summary(summary, log)
+    return 0
+
+
+def _print_summary(summary: dict[str, Any], log: Any) -> None:
+    late, comp = summary["lateness"], summary["compute"]
+    lines = [
+        f"cycles {summary['cycles']}, overruns {summary['overruns']}, final state "
+        f"{summary['state']}" + (f" ({summary['faults']})" if summary["faults"] else ""),
+        f"lateness p50 {late['p50_us']:.0f} us, p99 {late['p99_us']:.0f} us, max "
+        f"{late['max_us']:.0f} us; compute p99 {comp['p99_us']:.0f} us",
+        "real-time: " + (", ".join(summary["rt_applied"]) or "none")
+        + "".join(f"; {k} refused" for k in summary["rt_refused"]),
+    ]
+    for name, health in summary["rx"].items():
+        lines.append(f"rx {name}: {health['valid']} valid, {health['rejected']} rejected")
+    if log is not None:
+        lines.append(f"log: {log.path}, {summary.get('log_drops', 0)} records dropped")
+    print("\n".join(lines), file=sys.stderr)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("run", help="(not implemented yet)")
-    parser.set_defaults(func=_not_yet)
+    import can.cli
+
+    parser = subparsers.add_parser(
+        "run", help="run the torque-control service on a CAN bus",
+        description="Run the EPS steering-torque control service: a fixed-rate loop on the "
+                    "bus given by -i/-c (python-can; CAN_INTERFACE/CAN_CHANNEL and "
+                    "python-can's config file work too) until SIGINT/SIGTERM, which ramp the "
+                    "command to 0 Nm with ControlActive=0. Config keys: flags, then "
+                    "EPS_RT_<SECTION>_<KEY>, then --config FILE.toml, then defaults "
+                    "(deploy/eps-rt.example.toml lists them all).")
+    parser.add_argument("--config", metavar="FILE.toml", help="TOML config file")
+    parser.add_argument("--controller", metavar="NAME|PATH",
+                        help="controller artifact (default hinf_modified)")
+    parser.add_argument("--rate", type=float, metavar="HZ", help="loop rate [Hz] (1000)")
+    parser.add_argument("--reference", metavar="SPEC",
+                        help="can | step[:A] | sine:F[:A] | chirp[:F0:F1:T[:A]] | manoeuvre | "
+                             "FILE.csv (default can)")
+    parser.add_argument("--log", metavar="FILE.mcap", help="write an MCAP log")
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="stop after S seconds (default: run until stopped)")
+    parser.add_argument("--sync", action="store_true",
+                        help="tick on EPS_TorqueSensor arrival (clock as fallback)")
+    parser.add_argument("--torque-limit", type=float, metavar="NM",
+                        help="largest |motor torque command| [Nm] (4)")
+    parser.add_argument("--rate-limit", type=float, metavar="NM_PER_S",
+                        help="largest |d command/dt| [Nm/s] (1000)")
+    parser.add_argument("--ramp-time", type=float, metavar="S",
+                        help="stop ramp from the torque limit to 0 [s] (0.1)")
+    parser.add_argument("--recovery", choices=("never", "auto"),
+                        help="re-arm after a SAFE_STOP once faults cleared (never)")
+    parser.add_argument("--no-rt", action="store_true",
+                        help="no real-time settings (SCHED_FIFO, affinity, mlockall, ...)")
+    parser.add_argument("--rt-required", action="store_true",
+                        help="refuse to start if any real-time setting is refused")
+    parser.add_argument("--priority", type=int, metavar="1-99", help="SCHED_FIFO priority (49)")
+    parser.add_argument("--cpu", type=int, metavar="N",
+                        help="pin the loop to CPU N (-1: last CPU, -2: no pinning)")
+    parser.add_argument("--spin-us", type=int, metavar="US",
+                        help="busy-wait before each deadline [us] (200)")
+    parser.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                        help="set any config key (repeatable)")
+    parser.add_argument("--progress", type=float, default=10.0, metavar="S",
+                        help="print a status line every S seconds (0: never)")
+    parser.add_argument("--quiet", action="store_true", help="no console messages")
+    parser.add_argument("--print-config", action="store_true",
+                        help="print the effective config as JSON and exit")
+    can.cli.add_bus_arguments(parser)
+    parser.set_defaults(func=_run)
