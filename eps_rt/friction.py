@@ -7,12 +7,24 @@ and only then applies saturation, rate limit and anti-windup, so no compensator 
 command past the limits. The kinds live in `KINDS` (kind name -> factory); an unknown kind is
 refused when the artifact is loaded, before any frame is sent.
 
-This module fixes the interface; the compensator kinds themselves are added here by the
-friction-compensation work (README "Friction compensation").
+Kind ``coulomb_feedforward`` (`CoulombFeedforward`, README "Friction compensation"):
+a model-based Coulomb/Stribeck torque in the direction the rotor moves, or is about to move::
+
+    w_hat = g_w LP(w_meas) + k_ref LP(dr/dt)                     [rad/s]
+    f     = (T_c + T_s / (1 + (w_hat / w_st)^2)) * sgn_s(w_hat / w_s)     [Nm]
+
+``LP`` a first-order low-pass, ``dr/dt`` the backward difference of the reference, ``k_ref``
+the rotor velocity per reference rate when the driver holds the wheel (negative for this
+plant), so that ``w_hat`` knows the direction before the rack breaks away; ``sgn_s(x) =
+x / sqrt(1 + x^2)`` the smooth sign. ``f`` is clamped to ``+-limit_nm`` and moves by at most
+``rate_limit_nm_per_s * dt`` per sample. Only ``+ - * /`` and ``sqrt`` are used (all correctly
+rounded in IEEE 754), no libm transcendental, so a replay reproduces every output bit for bit
+on any machine.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
@@ -96,3 +108,274 @@ def make_compensator(spec: Mapping[str, Any] | None, dt_s: float) -> FrictionCom
         known = ", ".join(sorted(KINDS)) or "none yet"
         raise ArtifactError(f"unsupported friction_compensation kind {kind!r} (supported: {known})")
     return factory(spec, dt_s)
+
+
+# --- kind "coulomb_feedforward" ---------------------------------------------------------------
+
+COULOMB_FEEDFORWARD = "coulomb_feedforward"
+
+#: Parameters of ``coulomb_feedforward``: name -> (lower bound, lower bound inclusive, meaning).
+COULOMB_PARAMETERS: dict[str, tuple[float, bool, str]] = {
+    "coulomb_torque_nm": (0.0, True, "Coulomb friction torque referred to the rotor, Nm"),
+    "stribeck_torque_nm": (0.0, True, "extra breakaway torque at standstill, Nm"),
+    "stribeck_velocity_radps": (0.0, False, "rotor speed where the Stribeck part halves, rad/s"),
+    "velocity_scale_radps": (0.0, False, "width of the smooth sign, rad/s"),
+    "velocity_filter_hz": (0.0, True, "low-pass of the measured rotor velocity, Hz (0: none)"),
+    "measured_velocity_gain": (0.0, True, "weight of the measured rotor velocity in w_hat, 1"),
+    "reference_rate_gain_rad_per_nm": (-math.inf, False,
+                                       "rotor velocity per reference rate, rad/s per Nm/s"),
+    "reference_rate_filter_hz": (0.0, False, "low-pass of the reference rate, Hz"),
+    "limit_nm": (0.0, False, "bound of the compensator output, Nm"),
+    "rate_limit_nm_per_s": (0.0, False, "bound of the output's rate, Nm/s"),
+}
+
+
+def smooth_sign(x: float) -> float:
+    """``x / sqrt(1 + x^2)``: odd, in (-1, 1), slope 1 at 0, 0.95 at ``|x| = 3``.
+
+    Algebraic instead of ``tanh`` so that only correctly rounded IEEE operations are used.
+    Large ``|x|`` is evaluated as ``sign(x) / sqrt(1 + 1/x^2)`` to avoid overflow.
+    """
+    if -1.0 <= x <= 1.0:
+        return x / math.sqrt(1.0 + x * x)
+    inv = 1.0 / x
+    return math.copysign(1.0, x) / math.sqrt(1.0 + inv * inv)
+
+
+def lowpass_gain(f_hz: float, dt_s: float) -> float:
+    """Gain ``a`` of ``y <- y + a (x - y)``: the backward-Euler first-order low-pass at f_hz.
+
+    ``a = w dt / (1 + w dt)`` with ``w = 2 pi f``; 1 (no filter) for ``f_hz = 0``.
+    """
+    if f_hz == 0.0:
+        return 1.0
+    wdt = 2.0 * math.pi * f_hz * dt_s
+    return wdt / (1.0 + wdt)
+
+
+def _parameter(spec: Mapping[str, Any], key: str,
+               table: Mapping[str, tuple[float, bool, str]] | None = None,
+               kind: str = "coulomb_feedforward") -> float:
+    """One validated number of a kind's spec (ArtifactError naming the kind and key)."""
+    low, inclusive, meaning = (COULOMB_PARAMETERS if table is None else table)[key]
+    if key not in spec:
+        raise ArtifactError(f"friction_compensation ({kind}): missing '{key}' ({meaning})")
+    value = spec[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be a finite number,"
+                            f" got {value!r}")
+    if value < low or (value == low and not inclusive):
+        relation = ">=" if inclusive else ">"
+        raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be {relation}"
+                            f" {low:g}, got {value!r}")
+    return float(value)
+
+
+class CoulombFeedforward:
+    """Coulomb/Stribeck feed-forward from a smooth sign of the estimated rotor velocity.
+
+    Parameters
+    ----------
+    spec : mapping
+        ``{"kind": "coulomb_feedforward", ...}`` with every key of `COULOMB_PARAMETERS` (units
+        in the names) and optional ``"note"`` and ``"design"`` (provenance, not used here).
+    dt_s : float
+        Controller sample time, s (> 0).
+
+    Raises
+    ------
+    ArtifactError
+        A key is missing, unknown, not a finite number or out of range; a filter frequency is
+        not below the Nyquist frequency; ``coulomb_torque_nm + stribeck_torque_nm`` exceeds
+        ``limit_nm``.
+
+    Notes
+    -----
+    The output is always within ``+-limit_nm`` and changes by at most
+    ``rate_limit_nm_per_s * dt_s`` per step, whatever the inputs; a non-finite input gives a
+    non-finite output (the executor's safe hold) and leaves the state untouched.
+    """
+
+    def __init__(self, spec: Mapping[str, Any], dt_s: float) -> None:
+        allowed = {"kind", "note", "design", *COULOMB_PARAMETERS}
+        unknown = sorted(set(spec) - allowed)
+        if unknown:
+            raise ArtifactError(f"friction_compensation ({COULOMB_FEEDFORWARD}): unknown key"
+                                f" '{unknown[0]}'")
+        if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
+            raise ArtifactError(f"friction_compensation: dt {dt_s!r} must be positive")
+        v = {key: _parameter(spec, key) for key in COULOMB_PARAMETERS}
+        nyquist_hz = 0.5 / dt_s
+        for key in ("velocity_filter_hz", "reference_rate_filter_hz"):
+            if v[key] >= nyquist_hz:
+                raise ArtifactError(f"friction_compensation ({COULOMB_FEEDFORWARD}): '{key}' ="
+                                    f" {v[key]:g} Hz must be below Nyquist, {nyquist_hz:g} Hz")
+        peak_nm = v["coulomb_torque_nm"] + v["stribeck_torque_nm"]
+        if peak_nm > v["limit_nm"]:
+            raise ArtifactError(f"friction_compensation ({COULOMB_FEEDFORWARD}): coulomb_torque"
+                                f"_nm + stribeck_torque_nm = {peak_nm:g} exceeds limit_nm ="
+                                f" {v['limit_nm']:g}")
+        self.dt_s = float(dt_s)
+        self.parameters = v
+        self._tc = v["coulomb_torque_nm"]
+        self._ts = v["stribeck_torque_nm"]
+        self._inv_wst = 1.0 / v["stribeck_velocity_radps"]
+        self._inv_ws = 1.0 / v["velocity_scale_radps"]
+        self._a_w = lowpass_gain(v["velocity_filter_hz"], dt_s)
+        self._a_r = lowpass_gain(v["reference_rate_filter_hz"], dt_s)
+        self._k_ref = v["reference_rate_gain_rad_per_nm"]
+        self._g_w = v["measured_velocity_gain"]
+        self._inv_dt = 1.0 / dt_s
+        self._limit = v["limit_nm"]
+        self._df = v["rate_limit_nm_per_s"] * dt_s
+        self.reset()
+
+    def reset(self) -> None:
+        """Filters to rest; the next step takes its reference as the previous one."""
+        self._w_f = 0.0
+        self._rate_f = 0.0
+        self._r_prev = math.nan
+        self._out = 0.0
+        self.velocity_estimate_radps = 0.0
+        """``w_hat`` of the last step, rad/s (for logs and tests)."""
+
+    def step(self, torque_ref_nm: float, torque_nm: float, rotor_velocity_radps: float,
+             u_lti_nm: float) -> float:
+        """Compensation torque for this sample, Nm (see the class notes for its bounds)."""
+        r, w = torque_ref_nm, rotor_velocity_radps
+        if not (r - r == 0.0 and w - w == 0.0):
+            return math.nan
+        r_prev = self._r_prev if self._r_prev == self._r_prev else r
+        rate = (r - r_prev) * self._inv_dt
+        rate_f = self._rate_f + self._a_r * (rate - self._rate_f)
+        w_f = self._w_f + self._a_w * (w - self._w_f)
+        w_hat = self._g_w * w_f + self._k_ref * rate_f
+        if w_hat - w_hat != 0.0:  # overflow of huge but finite inputs
+            return math.nan
+        self._r_prev, self._rate_f, self._w_f = r, rate_f, w_f
+        self.velocity_estimate_radps = w_hat
+        amplitude = self._tc
+        if self._ts > 0.0:
+            x = w_hat * self._inv_wst
+            amplitude += self._ts / (1.0 + x * x) if -1e150 < x < 1e150 else 0.0
+        f = amplitude * smooth_sign(w_hat * self._inv_ws)
+        limit = self._limit
+        low, high = self._out - self._df, self._out + self._df
+        if low < -limit:
+            low = -limit
+        if high > limit:
+            high = limit
+        f = low if f < low else high if f > high else f
+        self._out = f
+        return f
+
+
+KINDS[COULOMB_FEEDFORWARD] = CoulombFeedforward
+
+
+# --- kind "disturbance_observer" --------------------------------------------------------------
+
+DISTURBANCE_OBSERVER = "disturbance_observer"
+
+#: Parameters of ``disturbance_observer``: name -> (lower bound, inclusive, meaning).
+OBSERVER_PARAMETERS: dict[str, tuple[float, bool, str]] = {
+    "inertia_kgm2": (0.0, False, "rigid rack + nut + rotor inertia referred to the rotor, kgm2"),
+    "torque_gain": (-math.inf, False, "rotor torque per torsion-bar torque, i_pin/(i_bsd i_bel)"),
+    "stiffness_nm_per_rad": (0.0, True, "load stiffness referred to the rotor, Nm/rad"),
+    "damping_nms_per_rad": (0.0, True, "viscous damping referred to the rotor, Nms/rad"),
+    "angle_leak_hz": (0.0, False, "corner of the leaky rotor-angle integrator, Hz"),
+    "filter_hz": (0.0, False, "bandwidth of the observer's low-pass Q, Hz"),
+    "delay_samples": (0.0, True, "samples from a command to its torque on the rotor, integer"),
+    "limit_nm": (0.0, False, "bound of the compensator output, Nm"),
+    "rate_limit_nm_per_s": (0.0, False, "bound of the output's rate, Nm/s"),
+}
+
+
+class DisturbanceObserver:
+    """Disturbance observer on the motor side: estimates and cancels the unknown rotor torque.
+
+    Model (the rigid-screw, three-mass reduction referred to the rotor, driver side replaced by
+    the measured torsion-bar torque ``T``)::
+
+        J w' = u(k - delay) + k_T T - c theta - b w + d
+
+    The estimate ``d_hat = Q [J w' - u(k - delay) - k_T T + c theta + b w]`` with ``w'`` the
+    backward difference of the measured rotor velocity, ``theta`` a leaky integral of it and
+    ``Q`` a first-order low-pass at ``filter_hz``; the output is ``-d_hat``, clamped to
+    ``+-limit_nm`` and rate-limited. ``u`` is this compensator's record of ``u_lti + f`` (the
+    executor's limits are not seen here; they bind only when the command saturates).
+
+    Parameters, errors and the bounds of the output as `CoulombFeedforward`.
+    """
+
+    def __init__(self, spec: Mapping[str, Any], dt_s: float) -> None:
+        allowed = {"kind", "note", "design", *OBSERVER_PARAMETERS}
+        unknown = sorted(set(spec) - allowed)
+        if unknown:
+            raise ArtifactError(f"friction_compensation ({DISTURBANCE_OBSERVER}): unknown key"
+                                f" '{unknown[0]}'")
+        if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
+            raise ArtifactError(f"friction_compensation: dt {dt_s!r} must be positive")
+        v = {key: _parameter(spec, key, OBSERVER_PARAMETERS, DISTURBANCE_OBSERVER)
+             for key in OBSERVER_PARAMETERS}
+        nyquist_hz = 0.5 / dt_s
+        for key in ("filter_hz", "angle_leak_hz"):
+            if v[key] >= nyquist_hz:
+                raise ArtifactError(f"friction_compensation ({DISTURBANCE_OBSERVER}): '{key}' ="
+                                    f" {v[key]:g} Hz must be below Nyquist, {nyquist_hz:g} Hz")
+        delay = v["delay_samples"]
+        if delay != int(delay) or delay > 8:
+            raise ArtifactError(f"friction_compensation ({DISTURBANCE_OBSERVER}): "
+                                f"'delay_samples' must be an integer 0-8, got {delay!r}")
+        self.dt_s = float(dt_s)
+        self.parameters = v
+        self._j_dt = v["inertia_kgm2"] / dt_s
+        self._k_t = v["torque_gain"]
+        self._c = v["stiffness_nm_per_rad"]
+        self._b = v["damping_nms_per_rad"]
+        self._leak = 1.0 - lowpass_gain(v["angle_leak_hz"], dt_s)
+        self._a = lowpass_gain(v["filter_hz"], dt_s)
+        self._delay = int(delay)
+        self._limit = v["limit_nm"]
+        self._df = v["rate_limit_nm_per_s"] * dt_s
+        self.reset()
+
+    def reset(self) -> None:
+        """Estimate, angle and command history to zero; the next step starts the difference."""
+        self._w_prev = math.nan
+        self._theta = 0.0
+        self._d_hat = 0.0
+        self._out = 0.0
+        self._u_hist = [0.0] * (self._delay + 1)
+
+    def step(self, torque_ref_nm: float, torque_nm: float, rotor_velocity_radps: float,
+             u_lti_nm: float) -> float:
+        """Compensation torque for this sample, Nm, within ``+-limit_nm`` and the rate bound."""
+        t, w, u = torque_nm, rotor_velocity_radps, u_lti_nm
+        if not (t - t == 0.0 and w - w == 0.0 and u - u == 0.0):
+            return math.nan
+        w_prev = self._w_prev if self._w_prev == self._w_prev else w
+        w_mid = 0.5 * (w + w_prev)
+        theta = self._leak * self._theta + w_mid * self.dt_s
+        u_applied = self._u_hist[0]
+        raw = (self._j_dt * (w - w_prev) - u_applied - self._k_t * t + self._c * theta
+               + self._b * w_mid)
+        d_hat = self._d_hat + self._a * (raw - self._d_hat)
+        if d_hat - d_hat != 0.0 or theta - theta != 0.0:
+            return math.nan
+        limit = self._limit
+        low, high = self._out - self._df, self._out + self._df
+        if low < -limit:
+            low = -limit
+        if high > limit:
+            high = limit
+        f = -d_hat
+        f = low if f < low else high if f > high else f
+        self._w_prev, self._theta, self._d_hat, self._out = w, theta, d_hat, f
+        hist = self._u_hist
+        del hist[0]
+        hist.append(u + f)
+        return f
+
+
+KINDS[DISTURBANCE_OBSERVER] = DisturbanceObserver

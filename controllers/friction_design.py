@@ -1,0 +1,210 @@
+"""Design of the ``friction_compensation`` object that joins an LTI controller artifact.
+
+The compensator's physical numbers come from the plant parameter set, never from tuning:
+
+- Coulomb torque referred to the rotor: ``T_c = fric_rot + fric_bnu / i_bel
+  + fric_rac / (i_bsd i_bel)`` [Nm] (the column friction acts on the hand wheel, which the
+  motor cannot reach without passing through the torsion bar, so it is left to the LTI loop);
+- reference-rate gain: while the driver's arm holds the wheel, a torsion-bar torque ``T`` needs
+  the wheel at ``-T / c_arm`` and the rack at ``-T (1/c_arm + 1/c_tse) / i_pin``, so the rotor
+  moves at ``k_ref dr/dt`` with ``k_ref = -i_bsd i_bel (1/c_arm + 1/c_tse) / i_pin`` [rad per Nm];
+- for the observer: the rigid-screw model referred to the rotor (inertia, torque gain
+  ``i_pin / (i_bsd i_bel)``, tyre stiffness, damping).
+
+The compensator's own choices (share of ``T_c``, smooth-sign width, filters, limits) are the
+settings of ``controllers/data/friction.toml``, each with its reason there.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from bench_sim.params import EpsParams
+from eps_rt.artifact import Artifact, load_artifact, write_artifact
+from eps_rt.errors import DesignError, EpsRtError
+from eps_rt.friction import COULOMB_FEEDFORWARD, DISTURBANCE_OBSERVER, make_compensator
+
+DEFAULT_SETTINGS_PATH = Path(__file__).with_name("data") / "friction.toml"
+
+
+def load_settings(path: str | Path | None = None) -> dict:
+    """The friction-compensation settings (TOML), as a dict.
+
+    Raises
+    ------
+    DesignError
+        The file is missing or not TOML, or has no ``[compensation]`` table.
+    """
+    file = Path(path) if path is not None else DEFAULT_SETTINGS_PATH
+    try:
+        with file.open("rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        raise DesignError(f"friction settings '{file}' not found") from None
+    except tomllib.TOMLDecodeError as error:
+        raise DesignError(f"friction settings '{file}': not valid TOML ({error})") from None
+    if not isinstance(doc.get("compensation"), dict):
+        raise DesignError(f"friction settings '{file}': missing table [compensation]")
+    return doc
+
+
+def coulomb_torque_at_rotor_nm(p: EpsParams) -> float:
+    """Coulomb friction of rotor, ball nut and rack referred to the rotor [Nm]."""
+    return (p.fric_rot_nm + p.fric_bnu_nm / p.i_bel
+            + p.fric_rac_n / (p.i_bsd_rad_per_m * p.i_bel))
+
+
+def reference_rate_gain_rad_per_nm(p: EpsParams) -> float:
+    """Rotor velocity per reference-torque rate with the wheel held by the driver's arm.
+
+    ``-i_bsd i_bel (1/c_arm + 1/c_tse) / i_pin`` [rad/s per Nm/s], negative: a rising
+    torsion-bar torque needs the rack (and rotor) to move towards -x.
+    """
+    compliance = 1.0 / p.c_arm_nm_per_rad + 1.0 / p.c_tse_nm_per_rad
+    return -p.i_bsd_rad_per_m * p.i_bel * compliance / p.i_pin_rad_per_m
+
+
+def rigid_screw_model_at_rotor(p: EpsParams) -> dict[str, float]:
+    """Inertia, torque gain, stiffness and damping of the rigid-screw model at the rotor."""
+    ratio = p.i_bsd_rad_per_m * p.i_bel
+    return {
+        "inertia_kgm2": p.j_rot_kgm2 + p.j_bnu_kgm2 / p.i_bel**2 + p.m_rac_kg / ratio**2,
+        "torque_gain": p.i_pin_rad_per_m / ratio,
+        "stiffness_nm_per_rad": p.c_tyre_n_per_m / ratio**2,
+        "damping_nms_per_rad": (p.b_rot_nms_per_rad + p.b_bnu_nms_per_rad / p.i_bel**2
+                                + (p.b_rac_ns_per_m + p.b_tyre_ns_per_m
+                                   + p.b_tse_nms_per_rad * p.i_pin_rad_per_m**2) / ratio**2),
+    }
+
+
+def _setting(table: Mapping[str, Any], key: str, where: str) -> float:
+    value = table.get(key)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise DesignError(f"friction settings [{where}]: '{key}' must be a number, got {value!r}")
+    return float(value)
+
+
+def params_hash(p: EpsParams) -> str:
+    """SHA-256 of the parameter set's fields (JSON, sorted keys), for provenance."""
+    fields = {k: v for k, v in vars(p).items()}
+    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()
+
+
+def design_friction_compensation(params: EpsParams, artifact: Artifact,
+                                 settings: Mapping[str, Any]) -> dict:
+    """The ``friction_compensation`` object for ``artifact`` on the plant ``params``.
+
+    Parameters
+    ----------
+    params : EpsParams
+        Plant parameter set: the source of every physical number.
+    artifact : Artifact
+        The LTI controller the compensator joins (its ``dt_s`` sets the filters).
+    settings : mapping
+        The document of ``controllers/data/friction.toml`` (`load_settings`).
+
+    Returns
+    -------
+    dict
+        ``{"kind": ..., parameters..., "design": {...provenance...}}``, validated by
+        `eps_rt.friction.make_compensator` for ``artifact.dt_s``.
+
+    Raises
+    ------
+    DesignError
+        Unknown kind, a missing or non-numeric setting, or a spec the runtime would refuse.
+    """
+    kind = settings.get("compensation", {}).get("kind")
+    table = settings.get(kind) if isinstance(kind, str) else None
+    if not isinstance(table, Mapping):
+        raise DesignError(f"friction settings: kind {kind!r} has no settings table")
+    tc = coulomb_torque_at_rotor_nm(params)
+    provenance = {"params": params.name, "params_sha256": params_hash(params),
+                  "coulomb_torque_at_rotor_nm": tc, "base_artifact": artifact.name,
+                  "base_sha256": artifact.sha256}
+    if kind == COULOMB_FEEDFORWARD:
+        s = {k: _setting(table, k, kind) for k in (
+            "coulomb_fraction", "stribeck_torque_nm", "stribeck_velocity_radps",
+            "velocity_scale_radps", "measured_velocity_gain", "velocity_filter_hz",
+            "reference_rate_weight", "reference_rate_filter_hz", "limit_factor",
+            "rate_limit_nm_per_s")}
+        k_ref = reference_rate_gain_rad_per_nm(params)
+        spec: dict[str, Any] = {
+            "kind": kind,
+            "coulomb_torque_nm": s["coulomb_fraction"] * tc,
+            "stribeck_torque_nm": s["stribeck_torque_nm"],
+            "stribeck_velocity_radps": s["stribeck_velocity_radps"],
+            "velocity_scale_radps": s["velocity_scale_radps"],
+            "measured_velocity_gain": s["measured_velocity_gain"],
+            "velocity_filter_hz": s["velocity_filter_hz"],
+            "reference_rate_gain_rad_per_nm": s["reference_rate_weight"] * k_ref,
+            "reference_rate_filter_hz": s["reference_rate_filter_hz"],
+            "limit_nm": max(s["limit_factor"] * tc, s["coulomb_fraction"] * tc
+                            + s["stribeck_torque_nm"]),
+            "rate_limit_nm_per_s": s["rate_limit_nm_per_s"],
+        }
+        provenance.update(settings=s, reference_rate_gain_model_rad_per_nm=k_ref)
+    elif kind == DISTURBANCE_OBSERVER:
+        s = {k: _setting(table, k, kind) for k in (
+            "filter_hz", "delay_samples", "angle_leak_hz", "limit_factor", "rate_limit_nm_per_s")}
+        spec = {"kind": kind, **rigid_screw_model_at_rotor(params),
+                "angle_leak_hz": s["angle_leak_hz"], "filter_hz": s["filter_hz"],
+                "delay_samples": s["delay_samples"], "limit_nm": s["limit_factor"] * tc,
+                "rate_limit_nm_per_s": s["rate_limit_nm_per_s"]}
+        provenance.update(settings=s)
+    else:
+        raise DesignError(f"friction settings: unknown kind {kind!r} (use {COULOMB_FEEDFORWARD}"
+                          f" or {DISTURBANCE_OBSERVER})")
+    spec["design"] = provenance
+    try:
+        make_compensator(spec, artifact.dt_s)
+    except EpsRtError as error:
+        raise DesignError(f"designed friction compensation is invalid: {error}") from None
+    return spec
+
+
+def build_compensated(params: EpsParams, artifacts_dir: str | Path,
+                      settings: Mapping[str, Any] | None = None,
+                      base_name: str | None = None, name: str | None = None) -> Path:
+    """Write ``NAME.json``: the LTI ``base_name`` artifact plus its friction compensation.
+
+    Parameters
+    ----------
+    params : EpsParams
+    artifacts_dir : str or Path
+        Directory holding ``base_name.json``; the result is written beside it.
+    settings : mapping, optional
+        `load_settings` document; default ``controllers/data/friction.toml``.
+    base_name, name : str, optional
+        Default ``[compensation] base_artifact`` and ``name`` of the settings.
+
+    Returns
+    -------
+    Path
+        The written artifact (same A, B, C, D, dt and design as the base, plus
+        ``friction_compensation``; ``design.friction_compensation_of`` names the base).
+
+    Raises
+    ------
+    DesignError, ArtifactError
+        Bad settings, or a missing or invalid base artifact.
+    """
+    doc = load_settings() if settings is None else settings
+    comp = doc["compensation"]
+    base_name = base_name or comp.get("base_artifact", "hinf_modified")
+    name = name or comp.get("name", f"{base_name}_fc")
+    folder = Path(artifacts_dir)
+    base = load_artifact(folder / f"{base_name}.json")
+    if base.friction_compensation is not None:
+        raise DesignError(f"{base_name}: already has a friction_compensation; use the LTI one")
+    spec = design_friction_compensation(params, base, doc)
+    design = dict(base.design)
+    design["friction_compensation_of"] = {"artifact": base_name, "sha256": base.sha256}
+    return write_artifact(folder / f"{name}.json", name=name, dt_s=base.dt_s, A=base.A,
+                          B=base.B, C=base.C, D=base.D, design=design,
+                          friction_compensation=spec)
