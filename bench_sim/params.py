@@ -206,7 +206,8 @@ def params_to_dict(p: EpsParams) -> dict:
 def params_sha256(p: EpsParams) -> str:
     """SHA-256 (hex) of the canonical JSON of the parameter values, for artifact provenance.
 
-    Equal values give equal hashes whatever file or key order they came from.
+    Covers every field, name and description included; equal fields give equal hashes
+    whatever file or key order they came from.
     """
     text = json.dumps(params_to_dict(p), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
