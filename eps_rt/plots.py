@@ -27,13 +27,15 @@ def _pyplot() -> Any:
 
 
 def _save(fig: Any, path: Path) -> Path:
+    # fixed margins instead of tight_layout, which costs a full extra draw per figure
+    fig.subplots_adjust(left=0.11, right=0.98, bottom=0.13, top=0.9)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=_DPI)
     _pyplot().close(fig)
     return path
 
 
-def _decimate(*arrays: np.ndarray, limit: int = 20000) -> tuple[np.ndarray, ...]:
+def _decimate(*arrays: np.ndarray, limit: int = 6000) -> tuple[np.ndarray, ...]:
     """Every k-th sample so a line has at most about ``limit`` points (keeps plots small)."""
     n = arrays[0].shape[0]
     step = max(1, n // limit)
@@ -62,18 +64,17 @@ def plot_lines(path: str | Path, t_s: np.ndarray, series: Sequence[tuple[str, np
     fig, ax = plt.subplots(figsize=(9, 4))
     for k, (t0, t1, label) in enumerate(spans):
         ax.axvspan(t0, t1, color=f"C{k % 10}", alpha=0.08)
-        ax.text(t0, 1.0, label, transform=ax.get_xaxis_transform(), fontsize=7,
-                va="bottom", rotation=20)
+        ax.text(t0, 0.99 - 0.05 * (k % 3), f" {label}", transform=ax.get_xaxis_transform(),
+                fontsize=7, va="top", color=f"C{k % 10}")
     for label, values in series:
         t, v = _decimate(np.asarray(t_s), np.asarray(values, dtype=float))
         ax.plot(t, v, label=label, linewidth=0.9)
-    ax.set_title(title, pad=18 if spans else 6)
+    ax.set_title(title)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     if len(series) > 1:
         ax.legend(loc="best", fontsize=8)
-    fig.tight_layout()
     return _save(fig, Path(path))
 
 
@@ -98,7 +99,6 @@ def plot_histogram(path: str | Path, values: np.ndarray, *, title: str, xlabel: 
     ax.grid(True, alpha=0.3)
     if marks:
         ax.legend(fontsize=8)
-    fig.tight_layout()
     return _save(fig, Path(path))
 
 
@@ -127,5 +127,4 @@ def plot_bode_magnitude(path: str | Path, frequency_hz: np.ndarray, ratio: np.nd
     ax.set_ylabel("amplitude ratio [1]")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
     return _save(fig, Path(path))

@@ -221,7 +221,8 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
     if "reference_valid" not in cycles:
         notes.append("the log has no reference_valid field: taken as valid")
     out = np.empty(n)
-    states: list[str] = []
+    raw_states: list[Any] = []
+    keep_state = raw_states.append
     step = core.step
     t_start = time.perf_counter()
     for k, (cycle, r, y, w, a_t, a_v, a_r, ok, f_in, rej) in enumerate(zip(
@@ -230,10 +231,12 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
             ages["reference_age_ticks"], valid, in_faults, rejected, strict=True)):
         result = step(cycle, CoreInputs(r, y, w, a_t, a_v, a_r, bool(ok), f_in, rej))
         out[k] = result.motor_torque_cmd_nm
-        states.append(result.state.name)
+        keep_state(result.state)
         if progress is not None and (k + 1) % 100_000 == 0:
             progress(k + 1, n)
     elapsed = time.perf_counter() - t_start
+    names = {state: state.name for state in set(raw_states)}
+    states = [names[state] for state in raw_states]
     logged = np.asarray(cycles["motor_torque_cmd_nm"], dtype=float)[:n]
     result = ReplayResult(artifact.name, n, out, logged, states, gap_at_cycle=(
         None if gap is None else int(numbers[gap - 1])), elapsed_s=elapsed, notes=notes)

@@ -102,10 +102,17 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
 
     cycles = log.table(TOPIC_CYCLE)
     t_end_log = float(cycles["t"][-1])
+    # A manoeuvre's time grid (``Manoeuvre.time_grid``) ends at the sample nearest to its
+    # duration, which may lie up to half a sample beyond it.
+    half_sample_s = 0.5 * float(np.median(np.diff(cycles["t"]))) if len(cycles) > 1 else 0.0
+
+    def end(t0: float, name: str) -> float:
+        return min(t0 + MANOEUVRES[name].duration_s + half_sample_s, t_end_log)
+
     if scenario is not None:
         m = get_manoeuvre(scenario)
         t0 = _first_active_t(cycles) if t_start_s is None else float(t_start_s)
-        return [Segment(m.name, t0, min(t0 + m.duration_s, t_end_log), "--scenario")]
+        return [Segment(m.name, t0, end(t0, m.name), "--scenario")]
     names = sorted(MANOEUVRES, key=len, reverse=True)
     pattern = re.compile("|".join(re.escape(n) for n in names))
     segments: list[Segment] = []
@@ -128,8 +135,7 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
             else:
                 open_[name] = float(t)
     for name, t0 in open_.items():
-        end = min(t0 + MANOEUVRES[name].duration_s, t_end_log)
-        segments.append(Segment(name, t0, end, "event"))
+        segments.append(Segment(name, t0, end(t0, name), "event"))
     if not segments:
         text = log.info.get("manoeuvres")
         if text:
@@ -138,8 +144,7 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
                 for item in items:
                     m = get_manoeuvre(str(item["name"]))
                     t0 = float(item["t_start_s"])
-                    segments.append(Segment(m.name, t0, min(t0 + m.duration_s, t_end_log),
-                                            "metadata"))
+                    segments.append(Segment(m.name, t0, end(t0, m.name), "metadata"))
             except (ValueError, TypeError, KeyError) as error:
                 raise LogError(f"{log.path}: metadata 'manoeuvres' is not a list of "
                                f"{{name, t_start_s}} ({error})") from error

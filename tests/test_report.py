@@ -1,0 +1,192 @@
+"""Report: figures equal the shared evaluation on the same series, timing statistics, E2E
+counts of injected errors, truncated logs, CSV export, manoeuvre detection."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eps_rt.codec import Packer
+from eps_rt.evaluation import amplitude_ratios, evaluate
+from eps_rt.logread import read_log
+from eps_rt.manoeuvres import get_manoeuvre
+from eps_rt.mcaplog import LogWriter, build_metadata, frame_record
+from eps_rt.report import analyse, write_report
+
+DT_S = 1e-3
+PLAN = [("step_1nm", 0.5), ("sine_3hz", 1.5), ("frequency_response", 4.0),
+        ("rack_force_500n", 18.0)]
+"""(manoeuvre, start [s since service start]) of the synthetic session."""
+
+
+def _lowpass(r: np.ndarray, cutoff_hz: float, delay: int = 2) -> np.ndarray:
+    """Measured torque stand-in: a delayed discrete first-order low-pass of the reference."""
+    a = math.exp(-2 * math.pi * cutoff_hz * DT_S)
+    y = np.zeros_like(r)
+    for k in range(1, r.size):
+        y[k] = a * y[k - 1] + (1 - a) * r[max(k - delay, 0)]
+    return y
+
+
+def _segment_series(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_s since manoeuvre start, reference, 'measured') of one manoeuvre."""
+    m = get_manoeuvre(name)
+    n = round(m.duration_s / DT_S)
+    t = np.arange(n + 1) / 1000.0
+    r = m.reference_nm(t)
+    if name == "rack_force_500n":     # reference 0: a disturbance bump that decays
+        tau = 0.05
+        y = np.where(t >= 0.1, 0.4 * np.exp(-(t - 0.1) / tau) * np.sin(40 * (t - 0.1)), 0.0)
+    else:
+        y = _lowpass(r, 25.0)
+    return t, r, y
+
+
+def _write_session(path: Path, *, events: bool = True, frames: list | None = None,
+                   metadata_extra: dict | None = None) -> dict[str, tuple]:
+    series = {name: _segment_series(name) for name, _ in PLAN}
+    rows = []      # (t since service start, ref, y)
+    k0 = 0
+    for name, t_start in PLAN:
+        t, r, y = series[name]
+        k_start = round(t_start / DT_S)
+        rows += [((k0 + i) / 1000.0, 0.0, 0.0) for i in range(k_start - k0)]
+        rows += [((k_start + i) / 1000.0, float(r[i]), float(y[i])) for i in range(t.size)]
+        k0 = k_start + t.size
+    with LogWriter(path, chunk_size=64_000) as log:
+        log.add_metadata("eps_rt", build_metadata(
+            {}, controller_name="test", controller_sha256="0" * 64, extra=metadata_extra))
+        for k, (t, r, y) in enumerate(rows):
+            t_ns = 10**9 + k * 10**6
+            for name, t_start in PLAN:
+                if events and abs(t - t_start) < 1e-9:
+                    log.write("/eps/event", t_ns, {"t": t, "cycle": k,
+                                                   "kind": "manoeuvre_start", "detail": name})
+            log.write("/eps/cycle", t_ns, {
+                "cycle": k, "t": t, "lateness_us": float((k * 37) % 101) / 3,
+                "compute_us": 40.0 + (k % 13), "torque_ref_nm": r, "torque_nm": y,
+                "rotor_velocity_radps": 10 * y, "motor_torque_cmd_nm": y / 2,
+                "state": "INIT" if k < 10 else "ACTIVE", "faults": 0, "rx_rejected": 0})
+        for t_ns, record in frames or []:
+            log.write("/can/rx", t_ns, record)
+    return series
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    path = tmp_path_factory.mktemp("report") / "session.mcap"
+    return path, _write_session(path)
+
+
+def test_figures_equal_the_evaluation_of_the_same_series(session: tuple[Path, dict]) -> None:
+    path, series = session
+    data = analyse(read_log(path))
+    assert [(s.name, s.source) for s in data.segments] == [(n, "event") for n, _ in PLAN]
+    assert not data.not_evaluated
+    got = {(f.manoeuvre, f.name): f for f in data.figures}
+    expected = [f for name, _ in PLAN for f in evaluate(name, *series[name])]
+    assert len(got) == len(expected) == 3 + 1 + 3 + 2
+    for f in expected:
+        g = got[(f.manoeuvre, f.name)]
+        assert g.value == pytest.approx(f.value, rel=1e-12, abs=1e-12), (f.manoeuvre, f.name)
+        assert g.passed == f.passed
+    # the Bode data is that of the shared amplitude-ratio fit over the measure windows
+    m = get_manoeuvre("frequency_response")
+    t, r, y = series["frequency_response"]
+    windows = [(f, t1, t2) for f, _, t1, t2 in m.segments()]
+    f_direct, ratio_direct, _ = amplitude_ratios(t, r, y, windows)
+    f_rep, ratio_rep, _ = data.frequency_response
+    assert np.array_equal(f_rep, f_direct)
+    assert np.allclose(ratio_rep, ratio_direct, rtol=1e-12)
+    # and the 25 Hz low-pass with 2 ms delay leaves the band somewhere below 40 Hz
+    assert ratio_rep.min() < 0.8
+
+
+def test_timing_statistics_and_timeline(session: tuple[Path, dict]) -> None:
+    path, _ = session
+    log = read_log(path)
+    data = analyse(log)
+    lateness = log.table("/eps/cycle")["lateness_us"]
+    stats = {s.name: s for s in data.timing}["lateness_us"]
+    assert stats.n == lateness.size
+    assert stats.p50_us == np.percentile(lateness, 50)
+    assert stats.p999_us == np.percentile(lateness, 99.9)
+    assert stats.max_us == pytest.approx(100 / 3)
+    assert [(s, a) for a, _, s, _ in data.states] == [("INIT", 0.0), ("ACTIVE", 0.01)]
+
+
+def test_e2e_counts_of_injected_errors(tmp_path: Path) -> None:
+    packer = Packer()
+    frames = []
+    for k in range(40):
+        fid, payload = packer.pack_data("EPS_TorqueSensor",
+                                        {"TorsionBarTorque": 0.1, "TorqueSensorStatus": 0})
+        data = bytearray(payload)
+        if k in (5, 20):
+            data[-1] ^= 0xFF                      # CRC byte of the DBC layout is the last
+        frames.append((10**9 + k * 10**6, frame_record(k * 1e-3, fid, bytes(data))))
+        if k == 30:                               # the same frame again: a repeated counter
+            frames.append((10**9 + k * 10**6 + 1, frame_record(k * 1e-3, fid, bytes(data))))
+    frames.append((10**9, frame_record(0.0, 0x7F0, b"\x00")))    # not in the DBC
+    path = tmp_path / "e2e.mcap"
+    _write_session(path, frames=frames)
+    data = analyse(read_log(path))
+    health = data.e2e["EPS_TorqueSensor"]
+    assert health["frames"] == 41
+    assert health["crc_errors"] == 2
+    assert health["counter_repeats"] == 1
+    # a rejected CRC does not advance the counter history: the frame after it is 2 ahead
+    assert health["counter_jumps"] == 2
+    assert data.bus["unknown_id_frames"] == 1 and data.bus["rx_frames"] == 42
+
+
+def test_report_files_and_truncated_log(session: tuple[Path, dict], tmp_path: Path) -> None:
+    path, _ = session
+    md = write_report(path, tmp_path / "full", csv_dir=tmp_path / "csv")
+    text = md.read_text()
+    for name in ("torque.png", "motor_command.png", "rotor_velocity.png",
+                 "lateness_histogram.png", "bode_magnitude.png"):
+        assert f"]({name})" in text
+        assert (tmp_path / "full" / name).read_bytes()[:4] == b"\x89PNG"
+    assert "| step_1nm | overshoot_nm |" in text and "Truncated" not in text
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    text = write_report(cut, tmp_path / "cut").read_text()
+    log = read_log(cut)
+    assert "**Truncated log.**" in text
+    assert f"recovered {log.recovery.messages} messages" in text
+    # CSV: every topic, values as logged
+    with open(tmp_path / "csv" / "eps_cycle.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    cycles = read_log(path).table("/eps/cycle")
+    assert len(rows) == len(cycles)
+    assert [float(r["torque_nm"]) for r in rows[:2000]] == cycles["torque_nm"][:2000].tolist()
+    assert int(rows[7]["log_time_ns"]) == cycles.log_time_ns[7]
+    assert (tmp_path / "csv" / "eps_event.csv").exists()
+
+
+def test_scenario_option_and_metadata_detection(tmp_path: Path) -> None:
+    path = tmp_path / "plain.mcap"
+    series = _write_session(path, events=False, metadata_extra={"manoeuvres": json.dumps(
+        [{"name": "sine_3hz", "t_start_s": 1.5}])})
+    data = analyse(read_log(path))
+    assert [(s.name, s.t_start_s, s.source) for s in data.segments] == [
+        ("sine_3hz", 1.5, "metadata")]
+    data = analyse(read_log(path), scenario="step_1nm", t_start_s=0.5)
+    assert [s.name for s in data.segments] == ["step_1nm"]
+    direct = evaluate("step_1nm", *series["step_1nm"])
+    assert [f.value for f in data.figures] == pytest.approx([f.value for f in direct],
+                                                            rel=1e-12)
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "report", str(path),
+                          "--scenario", "no_such", "--out", str(tmp_path / "r")],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert "unknown manoeuvre 'no_such'" in out.stderr.strip().splitlines()[-1]
