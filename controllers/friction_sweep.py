@@ -1,0 +1,231 @@
+"""Friction sweep: every controller at 0, 50, 100 and 150 % of nominal friction (issue 7).
+
+For each artifact, plant model (``nonlinear``: `bench_sim.nonlinear.FourMassPlant`;
+``detailed``: `bench_sim.detailed.DetailedPlant`) and friction level (a factor on every friction
+amplitude of the parameter set, `bench_sim.params.scale_friction`), every manoeuvre of
+`MANOEUVRES` is run in closed loop with the runtime's executor (`controllers.simulate.simulate`,
+one sample of computation delay) and measured with `eps_rt.evaluation.evaluate`, the code
+that measures Table 2 everywhere else. A row holds the figures as ``"manoeuvre:figure"`` keys.
+
+One figure is added that is not in Table 2: ``discontinuity_nm``, the friction's torque bump
+in the sine-steering manoeuvre (paper section 3.2, Figure 12): the largest difference, after
+the first period, between the torque on the friction plant and the torque of the same
+controller on the friction-free plant of the same model. The Table 2 ``max_deviation_nm`` of
+that manoeuvre also contains the tracking lag of the linear loop; the difference isolates
+what friction adds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench_sim.params import EpsParams, load_params, scale_friction
+from eps_rt.errors import DesignError
+from eps_rt.evaluation import TABLE2, evaluate
+from eps_rt.manoeuvres import get_manoeuvre
+
+LEVELS = (0.0, 0.5, 1.0, 1.5)
+MODELS = ("nonlinear", "detailed")
+STEERING = "sine_steering_0.5hz_80kph"
+#: Manoeuvres of the sweep: Table 2, the two disturbances, and the sine steering of Figure 12.
+MANOEUVRES = ("step_1nm", "sine_0.2hz", "sine_1hz", "sine_3hz", "frequency_response",
+              "steer_step_20deg", "rack_force_500n", STEERING)
+#: Columns of the markdown table and the plot (figure key, short label).
+COLUMNS = (("step_1nm:overshoot_nm", "Omax Nm"), ("step_1nm:rise_time_s", "tris s"),
+           ("step_1nm:settling_time_s", "tset s"),
+           ("sine_0.2hz:sine_max_deviation_nm", "0.2 Hz Nm"),
+           ("sine_1hz:sine_max_deviation_nm", "1 Hz Nm"),
+           ("sine_3hz:sine_max_deviation_nm", "3 Hz Nm"),
+           ("frequency_response:bandwidth_hz", "band Hz"),
+           ("steer_step_20deg:peak_deviation_nm", "20deg peak Nm"),
+           ("rack_force_500n:peak_deviation_nm", "500N peak Nm"),
+           (f"{STEERING}:max_deviation_nm", "steer max Nm"),
+           ("discontinuity_nm", "bump Nm"))
+
+Progress = Callable[[str], None]
+
+
+def make_plant(model: str, p: EpsParams, friction: bool = True) -> Any:
+    """The plant of ``model`` (``nonlinear`` or ``detailed``) for parameter set ``p``."""
+    if model == "nonlinear":
+        from bench_sim.nonlinear import FourMassPlant
+        return FourMassPlant(p, friction=friction)
+    if model == "detailed":
+        from bench_sim.detailed import DetailedPlant
+        return DetailedPlant(p, friction=friction)
+    raise DesignError(f"friction sweep: unknown model {model!r} (use {', '.join(MODELS)})")
+
+
+def _executor(artifact: Any) -> Any:
+    from controllers.simulate import executor_for
+    return executor_for(artifact)
+
+
+def evaluate_point(artifact: Any, model: str, p: EpsParams,
+                   manoeuvres: Sequence[str] = MANOEUVRES) -> dict[str, Any]:
+    """Every figure of ``manoeuvres`` for one controller on one plant.
+
+    Parameters
+    ----------
+    artifact
+        Artifact, name or path (`controllers.simulate.executor_for`); a fresh executor per run.
+    model : str
+        ``nonlinear`` or ``detailed``.
+    p : EpsParams
+        The parameter set (friction already scaled).
+
+    Returns
+    -------
+    dict
+        ``"manoeuvre:figure" -> value`` (NaN when a run went unstable and stopped early),
+        ``"passed"``: Table 2 all met, ``"misses"``: list of the missed ``manoeuvre:figure``.
+    """
+    from controllers.simulate import simulate
+
+    row: dict[str, Any] = {}
+    misses: list[str] = []
+    targets = {(q.manoeuvre, q.figure) for q in TABLE2}
+    for name in manoeuvres:
+        data = simulate(_executor(artifact), make_plant(model, p), name)
+        complete = data["t_s"].size == get_manoeuvre(name).time_grid(1e-3).size
+        figures = evaluate(name, data["t_s"], data["torque_ref_nm"], data["torque_nm"]) \
+            if complete else []
+        for f in figures:
+            row[f"{name}:{f.name}"] = f.value
+            if f.passed is False:
+                misses.append(f"{name}:{f.name}")
+        if not complete:
+            for key in get_manoeuvre(name).figures:
+                row[f"{name}:{key}"] = math.nan
+                if (name, key) in targets:
+                    misses.append(f"{name}:{key}")
+        if name == STEERING:
+            row["discontinuity_nm"] = _bump(artifact, model, p, data) if complete else math.nan
+    row["passed"] = not misses
+    row["misses"] = misses
+    return row
+
+
+def _bump(artifact: Any, model: str, p: EpsParams, data: dict[str, np.ndarray]) -> float:
+    from controllers.simulate import simulate
+
+    free = simulate(_executor(artifact), make_plant(model, p, friction=False), STEERING)
+    if free["t_s"].size != data["t_s"].size:
+        return math.nan
+    keep = data["t_s"] >= 1.0 / get_manoeuvre(STEERING).frequency_hz
+    return float(np.max(np.abs(data["torque_nm"][keep] - free["torque_nm"][keep])))
+
+
+def friction_sweep(artifact_names: Sequence[str], levels: Sequence[float] = LEVELS,
+                   models: Sequence[str] = MODELS, *, params: EpsParams | None = None,
+                   manoeuvres: Sequence[str] = MANOEUVRES,
+                   progress: Progress = lambda s: None) -> list[dict[str, Any]]:
+    """Figures of every controller on every model at every friction level.
+
+    Parameters
+    ----------
+    artifact_names : sequence of str
+        Artifact names (``controllers/artifacts/NAME.json``) or paths.
+    levels : sequence of float
+        Friction factors (1.0 = nominal).
+    models : sequence of str
+        ``nonlinear`` and/or ``detailed``.
+    params : EpsParams, optional
+        Nominal parameter set; default ``bench_sim/data/eps_default.toml``.
+
+    Returns
+    -------
+    list of dict
+        One row per (artifact, model, level): ``artifact``, ``model``, ``level`` and the keys
+        of `evaluate_point`.
+    """
+    from controllers.simulate import executor_for
+
+    p0 = params if params is not None else load_params()
+    rows = []
+    for name in artifact_names:
+        artifact = executor_for(name).artifact  # load once; fails early on a bad artifact
+        for model in models:
+            for level in levels:
+                progress(f"friction sweep: {name} on {model} at {100 * level:.0f} %")
+                row = {"artifact": name, "model": model, "level": float(level)}
+                row.update(evaluate_point(artifact, model, scale_friction(p0, level), manoeuvres))
+                rows.append(row)
+    return rows
+
+
+def _fmt(value: Any) -> str:
+    if not isinstance(value, float):
+        return str(value)
+    if math.isnan(value):
+        return "unstable"
+    if math.isinf(value):
+        return "never"
+    return f"{value:.3f}" if abs(value) < 10 else f"{value:.1f}"
+
+
+def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
+    """The sweep as a markdown table: one line per row, the `COLUMNS` and Table 2 pass/miss."""
+    head = ["controller", "model", "friction %", *(label for _, label in COLUMNS), "Table 2"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        verdict = "met" if r["passed"] else "miss: " + ", ".join(
+            m.split(":")[0] + " " + m.split(":")[1] for m in r["misses"])
+        cells = [r["artifact"], r["model"], f"{100 * r['level']:.0f}",
+                 *(_fmt(r.get(key, math.nan)) for key, _ in COLUMNS), verdict]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
+    """Each figure of `COLUMNS` against the friction level, a line per controller and model."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = [(k, label) for k, label in COLUMNS]
+    ncol = 4
+    nrow = math.ceil(len(keys) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4 * ncol, 3 * nrow), squeeze=False)
+    series: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in rows:
+        series.setdefault((r["artifact"], r["model"]), []).append(r)
+    bounds = {f"{q.manoeuvre}:{q.figure}": q.bound for q in TABLE2}
+    for ax, (key, label) in zip(axes.flat, keys, strict=False):
+        for (name, model), rs in series.items():
+            rs = sorted(rs, key=lambda r: r["level"])
+            values = [r.get(key, math.nan) for r in rs]
+            values = [v if math.isfinite(v) else math.nan for v in values]
+            ax.plot([100 * r["level"] for r in rs], values, "o-" if model == "nonlinear" else
+                    "s--", label=f"{name} ({model})")
+        if key in bounds:
+            ax.axhline(bounds[key], color="k", lw=0.8, ls=":", label="Table 2")
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("friction [% of nominal]", fontsize=8)
+        ax.grid(True, alpha=0.3)
+    for ax in list(axes.flat)[len(keys):]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower right", fontsize=8)
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+def add_to_report(out_dir: str | Path, rows: Sequence[dict[str, Any]]) -> str:
+    """Write ``friction_sweep.png`` into ``out_dir`` and return the report's markdown section."""
+    png = plot(rows, Path(out_dir) / "friction_sweep.png")
+    return ("## Friction sweep\n\n"
+            "Every friction amplitude of the parameter set scaled to 0, 50, 100 and 150 % of "
+            "nominal; figures from `eps_rt.evaluation` (Table 2 and the disturbances). "
+            "`bump` is the torque the friction adds in the sine steering of the paper's "
+            "Figure 12 (difference to the same loop without friction, after the first period)."
+            f"\n\n{markdown_table(rows)}\n\n![friction sweep]({png.name})\n")
