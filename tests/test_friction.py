@@ -1,0 +1,167 @@
+"""Friction compensators (eps_rt.friction) and their design from the parameter set."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from bench_sim.params import load_params
+from controllers.friction_design import (
+    coulomb_torque_at_rotor_nm,
+    design_friction_compensation,
+    load_settings,
+    reference_rate_gain_rad_per_nm,
+)
+from eps_rt.artifact import parse_artifact
+from eps_rt.errors import ArtifactError
+from eps_rt.friction import CoulombFeedforward, DisturbanceObserver, make_compensator, smooth_sign
+
+DT_S = 1e-3
+
+COULOMB = {"kind": "coulomb_feedforward", "coulomb_torque_nm": 0.05,
+           "stribeck_torque_nm": 0.02, "stribeck_velocity_radps": 2.0,
+           "velocity_scale_radps": 30.0, "measured_velocity_gain": 1.0,
+           "velocity_filter_hz": 0.0, "reference_rate_gain_rad_per_nm": -1.24,
+           "reference_rate_filter_hz": 20.0, "limit_nm": 0.2, "rate_limit_nm_per_s": 500.0}
+OBSERVER = {"kind": "disturbance_observer", "inertia_kgm2": 2.4e-4, "torque_gain": 0.051,
+            "stiffness_nm_per_rad": 0.013, "damping_nms_per_rad": 9.5e-4,
+            "angle_leak_hz": 0.2, "filter_hz": 30.0, "delay_samples": 2, "limit_nm": 0.2,
+            "rate_limit_nm_per_s": 500.0}
+
+anything = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
+                     st.floats(-1e6, 1e6), st.sampled_from([0.0, -0.0, 1e308, -1e308]))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.sampled_from([COULOMB, OBSERVER]),
+       st.lists(st.tuples(anything, anything, anything, anything), min_size=1, max_size=40))
+def test_output_within_own_limits_for_any_input(spec, inputs):
+    comp = make_compensator(spec, DT_S)
+    limit, step = spec["limit_nm"], spec["rate_limit_nm_per_s"] * DT_S
+    previous = 0.0
+    for r, t, w, u in inputs:
+        f = comp.step(r, t, w, u)
+        if math.isnan(f):  # a non-finite input: the executor's safe hold, state untouched
+            continue
+        assert -limit <= f <= limit
+        assert abs(f - previous) <= step * (1 + 1e-12)
+        previous = f
+
+
+def test_coulomb_direction_and_amplitude():
+    comp = make_compensator(COULOMB, DT_S)
+    # steady rotor motion far above the smooth-sign width, constant reference
+    for _ in range(100):
+        f = comp.step(0.0, 0.0, 300.0, 0.0)
+    expected = (0.05 + 0.02 / (1 + (300 / 2.0) ** 2)) * smooth_sign(300 / 30.0)
+    assert f == pytest.approx(expected, rel=1e-12)
+    comp.reset()
+    for _ in range(100):
+        f = comp.step(0.0, 0.0, -300.0, 0.0)
+    assert f == pytest.approx(-expected, rel=1e-12)
+
+
+def test_reference_rate_predicts_direction_while_stuck():
+    """Rotor at rest, reference rising: k_ref < 0, so the push is towards -x."""
+    comp = make_compensator(COULOMB, DT_S)
+    for k in range(200):
+        f = comp.step(0.01 * k, 0.0, 0.0, 0.0)  # 10 Nm/s
+    # w_hat -> -1.24 * 10 rad/s once the 20 Hz filter has settled
+    assert comp.velocity_estimate_radps == pytest.approx(-12.4, rel=1e-6)
+    amplitude = 0.05 + 0.02 / (1 + (12.4 / 2.0) ** 2)
+    assert f == pytest.approx(amplitude * smooth_sign(-12.4 / 30.0), rel=1e-6)
+
+
+def test_smooth_sign():
+    assert smooth_sign(0.0) == 0.0
+    assert smooth_sign(3.0) == pytest.approx(3 / math.sqrt(10))
+    assert smooth_sign(1e300) == 1.0 and smooth_sign(-1e300) == -1.0
+    xs = np.linspace(-50, 50, 1001)
+    ys = [smooth_sign(x) for x in xs]
+    assert all(b >= a for a, b in itertools.pairwise(ys))
+
+
+def test_replay_is_bit_exact():
+    rng = np.random.default_rng(3)
+    data = rng.normal(size=(500, 4))
+    for spec in (COULOMB, OBSERVER):
+        a, b = make_compensator(spec, DT_S), make_compensator(spec, DT_S)
+        out_a = [a.step(*row) for row in data.tolist()]
+        b.step(1.0, 2.0, 3.0, 4.0)
+        b.reset()
+        out_b = [b.step(*row) for row in data.tolist()]
+        assert out_a == out_b
+
+
+def test_observer_estimates_a_constant_rotor_torque():
+    """The model's own motion with an unknown constant torque d: the estimate converges to -d."""
+    spec = dict(OBSERVER, stiffness_nm_per_rad=0.0, damping_nms_per_rad=0.0, delay_samples=0,
+                limit_nm=0.5)
+    comp = DisturbanceObserver(spec, DT_S)
+    j, d, w, f = spec["inertia_kgm2"], 0.03, 0.0, 0.0
+    for _ in range(400):
+        f = comp.step(0.0, 0.0, w, 0.0)
+        w += DT_S * (f + d) / j  # J w' = u + d, u = the compensation (u_lti = 0)
+    assert f == pytest.approx(-d, rel=1e-3)
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"limit_nm": 0.0}, "'limit_nm' must be > 0"),
+    ({"velocity_scale_radps": -1.0}, "'velocity_scale_radps' must be > 0"),
+    ({"coulomb_torque_nm": math.nan}, "'coulomb_torque_nm' must be a finite number"),
+    ({"coulomb_torque_nm": "0.1"}, "'coulomb_torque_nm' must be a finite number"),
+    ({"coulomb_torque_nm": True}, "'coulomb_torque_nm' must be a finite number"),
+    ({"coulomb_torque_nm": 0.3}, "exceeds limit_nm"),
+    ({"reference_rate_filter_hz": 600.0}, "below Nyquist"),
+    ({"gain": 1.0}, "unknown key 'gain'"),
+])
+def test_coulomb_spec_errors(change, message):
+    with pytest.raises(ArtifactError, match=message) as info:
+        make_compensator({**COULOMB, **change}, DT_S)
+    assert "\n" not in str(info.value)
+
+
+def test_missing_key_and_unknown_kind():
+    spec = dict(COULOMB)
+    del spec["rate_limit_nm_per_s"]
+    with pytest.raises(ArtifactError, match="missing 'rate_limit_nm_per_s'"):
+        make_compensator(spec, DT_S)
+    with pytest.raises(ArtifactError, match="unsupported friction_compensation kind 'lugre'"):
+        make_compensator({"kind": "lugre"}, DT_S)
+    with pytest.raises(ArtifactError, match="'delay_samples' must be an integer"):
+        make_compensator({**OBSERVER, "delay_samples": 1.5}, DT_S)
+
+
+def test_artifact_with_bad_compensation_is_refused():
+    doc = ('{"format": "eps-rt-controller/1", "name": "k", "dt": 0.001,'
+           ' "inputs": ["torque_ref_nm", "torque_nm", "rotor_velocity_radps"],'
+           ' "outputs": ["motor_torque_nm"], "A": [], "B": [], "C": [[]],'
+           ' "D": [[0.0, 0.0, 0.0]], "design": {},'
+           ' "friction_compensation": {"kind": "coulomb_feedforward", "limit_nm": 1.0}}')
+    with pytest.raises(ArtifactError, match="missing 'coulomb_torque_nm'"):
+        parse_artifact(doc.encode())
+
+
+def test_design_takes_physics_from_the_parameter_set():
+    p = load_params()
+    # hand calculation from eps_default.toml: 0.02 + 0.01/2.75 + 200/(897.60*2.75)
+    assert coulomb_torque_at_rotor_nm(p) == pytest.approx(0.02 + 0.01 / 2.75
+                                                          + 200 / (897.60 * 2.75), rel=1e-9)
+    # -897.60*2.75*(1/20 + 1/76)/125.66
+    assert reference_rate_gain_rad_per_nm(p) == pytest.approx(-1.2406, rel=1e-4)
+    doc = ('{"format": "eps-rt-controller/1", "name": "k", "dt": 0.001,'
+           ' "inputs": ["torque_ref_nm", "torque_nm", "rotor_velocity_radps"],'
+           ' "outputs": ["motor_torque_nm"], "A": [], "B": [], "C": [[]],'
+           ' "D": [[0.0, 0.0, 0.0]], "design": {}}')
+    artifact = parse_artifact(doc.encode())
+    settings_doc = load_settings()
+    spec = design_friction_compensation(p, artifact, settings_doc)
+    table = settings_doc["coulomb_feedforward"]
+    assert spec["coulomb_torque_nm"] == pytest.approx(
+        table["coulomb_fraction"] * coulomb_torque_at_rotor_nm(p))
+    assert isinstance(make_compensator(spec, 1e-3), CoulombFeedforward)
