@@ -15,7 +15,8 @@ never waits. Record layouts: :data:`CYCLE_FIELDS`, :data:`FRAME_FIELDS`, :data:`
 :data:`FLOATS_FIELDS` (extra topics such as ``/sim/state``, up to 32 floats each).
 
 The writer process lowers its own priority (SCHED_OTHER, nice 10) and leaves the loop's CPU.
-It stops when the producer sets the stop flag (drain, summary and index: a complete file) or
+It ignores SIGINT and SIGTERM (which reach the whole process group on Ctrl-C or a systemd
+stop) and stops when the producer sets the stop flag (drain, summary and index: a complete file) or
 when its parent dies (drain, complete file): a killed loop loses nothing that reached a ring.
 If the writer itself is killed, the loop carries on: its records are dropped and counted.
 """
@@ -27,6 +28,7 @@ import contextlib
 import json
 import mmap
 import os
+import signal
 import struct
 import subprocess
 import sys
@@ -439,6 +441,10 @@ def writer_main(spec: Mapping[str, Any]) -> int:
     """The writer process: rings -> JSON -> MCAP until stopped or orphaned."""
     from eps_rt import mcaplog
 
+    # SIGINT/SIGTERM reach the whole process group (Ctrl-C, systemd stop, kill -TERM -PGID):
+    # the writer outlives them and finishes the file when the loop says so or dies.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _lower_priority(spec.get("avoid_cpu"))
     rings = {name: Ring(path, _RING_FIELDS[name], capacity, create=False)
              for name, (path, capacity) in spec["rings"].items()}

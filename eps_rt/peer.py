@@ -8,7 +8,7 @@ own tests and benchmark have a peer that needs nothing outside ``eps_rt``.
 As a process (``python -m eps_rt.peer -i udp_multicast -c GROUP``) it answers every
 EPS_MotorTorqueCmd it receives with one EPS_TorqueSensor and one EPS_RotorVelocity frame
 (``--answer``, the benchmark's closed loop) or sends them on its own clock (``--rate HZ``),
-and can record every command it receives as JSON lines (``--record FILE``) for tests.
+and can record every frame it receives as JSON lines (``--record FILE``) for tests.
 """
 
 from __future__ import annotations
@@ -55,6 +55,8 @@ class ScriptedEcu:
         self.control_active = False
         self.commands: list[tuple[float, int]] = []
         self.status: list[dict[str, float]] = []
+        self.frames: list[can.Message] | None = None
+        """Every frame received, when set to a list (``--record``)."""
         self.silent = False
         """Send nothing (a sensor timeout)."""
 
@@ -66,6 +68,8 @@ class ScriptedEcu:
         return n
 
     def feed(self, msg: can.Message, now_ns: int = 0) -> int:
+        if self.frames is not None:
+            self.frames.append(msg)
         frame = self.parser.feed(msg, now_ns)
         if frame is None:
             return 0
@@ -102,9 +106,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m eps_rt.peer", description=__doc__)
     parser.add_argument("--answer", action="store_true",
                         help="answer each EPS_MotorTorqueCmd (default: own clock)")
+    parser.add_argument("--silent", action="store_true",
+                        help="send nothing, only receive (and record)")
     parser.add_argument("--rate", type=float, default=1000.0, help="own clock rate [Hz]")
     parser.add_argument("--duration", type=float, default=0.0, help="stop after [s] (0: never)")
-    parser.add_argument("--record", help="write received commands as JSON lines here")
+    parser.add_argument("--record", help="write every received frame as a JSON line here")
     can.cli.add_bus_arguments(parser)
     args = parser.parse_args(argv)
     stop = {"flag": False}
@@ -117,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     record = open(args.record, "w") if args.record else None  # closed below
     bus = can.cli.create_bus_from_namespace(args)
     ecu = ScriptedEcu(bus, dt_s=1.0 / args.rate)
+    ecu.silent = args.silent
+    if record is not None:
+        ecu.frames = []
     print("peer ready", flush=True)
     end = time.monotonic() + args.duration if args.duration else math.inf
     period = 1.0 / args.rate
@@ -131,11 +140,13 @@ def main(argv: list[str] | None = None) -> int:
                 next_t += period
                 time.sleep(max(0.0, next_t - time.monotonic()))
                 ecu.receive()
-            if record is not None and ecu.commands:
-                for u, active in ecu.commands:
-                    record.write(json.dumps({"u": u, "active": active}) + "\n")
-                ecu.commands.clear()
+            if record is not None and ecu.frames:
+                for msg in ecu.frames:
+                    record.write(json.dumps({"id": msg.arbitration_id,
+                                             "data": bytes(msg.data).hex()}) + "\n")
+                ecu.frames.clear()
                 record.flush()
+            ecu.commands.clear()
             ecu.advance()
             ecu.send()
     finally:

@@ -1,0 +1,158 @@
+"""`eps-rt run` through the real console script, across processes on udp_multicast in a netns.
+
+A scripted ECU (``python -m eps_rt.peer``) and the service run as separate processes inside a
+network namespace of their own (the ``netns`` fixture); the peer records every frame it sees.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+
+from eps_rt.artifact import write_artifact
+from eps_rt.codec import Parser
+
+pytestmark = pytest.mark.netns
+DT = 1e-3
+EPS_RT = [sys.executable, "-m", "eps_rt.cli", "run"]
+
+
+@pytest.fixture(scope="module")
+def pi_path(tmp_path_factory: pytest.TempPathFactory) -> str:
+    path = tmp_path_factory.mktemp("art") / "pi.json"
+    write_artifact(path, name="pi_test", dt_s=DT, A=[[1.0]], B=[[DT, -DT, 0.0]], C=[[20.0]],
+                   D=[[2.0, -2.0, 0.0]], design={"method": "test PI"})
+    return str(path)
+
+
+def start_peer(netns, record: Path, *extra: str) -> subprocess.Popen:
+    proc = netns.popen([sys.executable, "-m", "eps_rt.peer", "-i", "udp_multicast", "-c",
+                        netns.udp_channel, "--record", str(record), *extra],
+                       stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "peer ready"
+    return proc
+
+
+def recorded(record: Path) -> list[dict]:
+    text = record.read_text() if record.exists() else ""
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+def commands(record: Path) -> list[tuple[float, int]]:
+    parser = Parser(messages=["EPS_MotorTorqueCmd"])
+    out = []
+    for frame in recorded(record):
+        decoded = parser.feed_data(frame["id"], bytes.fromhex(frame["data"]), 0)
+        if decoded is not None:
+            out.append((decoded.values["MotorTorqueRequest"], decoded.values["ControlActive"]))
+    return out
+
+
+def bus_args(netns) -> list[str]:
+    return ["-i", "udp_multicast", "-c", netns.udp_channel]
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--set", "service.rat_hz=5"], "error: --set: unknown config key 'service.rat_hz'"),
+    (["--rate", "50"], "error: service.rate_hz = 50.0 (from flag): must be within 500..2000 Hz"),
+    (["--controller", "/nonexistent/c.json"],
+     "error: controller artifact /nonexistent/c.json does not exist"),
+    (["--reference", "sine:x"], "error: reference 'sine:x': frequency 'x' is not a number"),
+    (["--config", "/nonexistent.toml"], "error: config file /nonexistent.toml: No such file"),
+])
+def test_bad_input_is_one_line_before_any_frame(netns, tmp_path: Path, pi_path: str,
+                                                args: list[str], message: str) -> None:
+    record = tmp_path / "frames.jsonl"
+    start_peer(netns, record, "--silent")
+    run = netns.run([*EPS_RT, "--controller", pi_path, *bus_args(netns), "--no-rt", *args],
+                    capture_output=True, text=True, timeout=60, check=False)
+    assert run.returncode == 1
+    assert run.stderr.strip().splitlines() == [run.stderr.strip()]
+    assert run.stderr.strip().startswith(message)
+    time.sleep(0.3)
+    assert recorded(record) == []
+
+
+def test_invalid_artifact_is_refused_before_any_frame(netns, tmp_path: Path) -> None:
+    bad = tmp_path / "unstable.json"
+    bad.write_text(json.dumps({"format": "eps-rt-controller/1", "name": "unstable", "dt": DT,
+                               "inputs": ["torque_ref_nm", "torque_nm", "rotor_velocity_radps"],
+                               "outputs": ["motor_torque_nm"], "A": [[1.5]],
+                               "B": [[1.0, 0.0, 0.0]], "C": [[1.0]], "D": [[0.0, 0.0, 0.0]],
+                               "design": {}}))
+    record = tmp_path / "frames.jsonl"
+    start_peer(netns, record, "--silent")
+    run = netns.run([*EPS_RT, "--controller", str(bad), *bus_args(netns), "--no-rt"],
+                    capture_output=True, text=True, timeout=60, check=False)
+    assert run.returncode == 1 and "Traceback" not in run.stderr
+    assert run.stderr.startswith("error: ") and len(run.stderr.strip().splitlines()) == 1
+    assert "unstable" in run.stderr
+    time.sleep(0.3)
+    assert recorded(record) == []
+
+
+def test_sigterm_ramps_to_zero_inactive_and_finalises_the_log(netns, tmp_path: Path,
+                                                              pi_path: str) -> None:
+    record = tmp_path / "frames.jsonl"
+    log = tmp_path / "run.mcap"
+    start_peer(netns, record)
+    service = netns.popen([*EPS_RT, "--controller", pi_path, "--reference", "step",
+                           "--log", str(log), *bus_args(netns), "--no-rt", "--progress", "0"],
+                          stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not any(a for _, a in commands(record)[-50:]):
+        time.sleep(0.1)
+    time.sleep(0.5)
+    os.killpg(service.pid, signal.SIGTERM)
+    _, stderr = service.communicate(timeout=30)
+    assert service.returncode == 0, stderr
+    cmds = commands(record)
+    assert any(active for _, active in cmds), "the service never became ACTIVE"
+    assert cmds[-1] == (0.0, 0)
+    with open(log, "rb") as f:                       # summary and index written
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {c.topic for c in summary.channels.values()}
+        counts = summary.statistics.channel_message_counts
+        events = [json.loads(m.data)["detail"] for _, _, m in
+                  reader.iter_messages(topics=["/eps/event"])]
+    assert {"/can/rx", "/can/tx", "/eps/cycle", "/eps/event"} <= topics
+    assert all(counts.get(c.id, 0) > 0 for c in summary.channels.values()
+               if c.topic != "/sim/state")
+    assert "ACTIVE -> SAFE_STOP (SHUTDOWN)" in events
+    assert "SAFE_STOP" in stderr
+
+
+def test_sigkill_loses_at_most_the_last_second(netns, tmp_path: Path, pi_path: str) -> None:
+    record = tmp_path / "frames.jsonl"
+    log = tmp_path / "killed.mcap"
+    start_peer(netns, record)
+    service = netns.popen([*EPS_RT, "--controller", pi_path, "--reference", "sine:1",
+                           "--log", str(log), *bus_args(netns), "--no-rt", "--quiet"])
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and len(commands(record)) < 2500:
+        time.sleep(0.1)
+    kill_ns = time.monotonic_ns()
+    os.killpg(service.pid, signal.SIGKILL)           # the service and its log writer
+    service.wait(timeout=10)
+    times = []
+    with open(log, "rb") as f:
+        try:
+            for rec in StreamReader(f, skip_magic=False).records:
+                if isinstance(rec, Message):
+                    times.append(rec.log_time)
+        except EndOfFile:
+            pass
+    assert len(times) > 1000
+    assert (kill_ns - max(times)) / 1e9 <= 1.0
