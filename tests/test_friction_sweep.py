@@ -1,0 +1,61 @@
+"""The friction sweep measures with the same code as Table 2 (eps_rt.evaluation)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bench_sim.nonlinear import FourMassPlant
+from bench_sim.params import load_params, scale_friction
+from controllers.friction_sweep import add_to_report, friction_sweep, markdown_table
+from controllers.simulate import simulate
+from eps_rt.artifact import write_artifact
+from eps_rt.evaluation import evaluate
+
+MANOEUVRES = ("step_1nm", "sine_3hz", "sine_steering_0.5hz_80kph")
+
+
+@pytest.fixture(scope="module")
+def pi_artifact(tmp_path_factory) -> Path:
+    """A slow discrete PI on the torque error (stable on this plant, integrator at z = 1)."""
+    dt, kp, ki = 1e-3, 0.01, 1.0
+    return write_artifact(tmp_path_factory.mktemp("art") / "pi_slow.json", name="pi_slow",
+                          dt_s=dt, A=[[1.0]], B=[[dt, -dt, 0.0]], C=[[-ki]],
+                          D=[[-kp, kp, 0.0]], design={"method": "test PI"})
+
+
+@pytest.fixture(scope="module")
+def rows(pi_artifact):
+    return friction_sweep([str(pi_artifact)], levels=(0.0, 1.0), models=("nonlinear",),
+                          manoeuvres=MANOEUVRES)
+
+
+def test_row_at_nominal_equals_direct_evaluation(pi_artifact, rows):
+    row = next(r for r in rows if r["level"] == 1.0)
+    plant = FourMassPlant(scale_friction(load_params(), 1.0))
+    for name in MANOEUVRES:
+        data = simulate(str(pi_artifact), plant, name)
+        for f in evaluate(name, data["t_s"], data["torque_ref_nm"], data["torque_nm"]):
+            assert row[f"{name}:{f.name}"] == f.value  # bit for bit: one code path
+    assert row["passed"] is (not row["misses"])
+
+
+def test_zero_friction_has_no_bump_and_levels_differ(rows):
+    free = next(r for r in rows if r["level"] == 0.0)
+    nominal = next(r for r in rows if r["level"] == 1.0)
+    assert free["discontinuity_nm"] == 0.0  # the plant without friction is the reference run
+    assert nominal["discontinuity_nm"] > 0.0
+    assert free["sine_3hz:sine_max_deviation_nm"] != nominal["sine_3hz:sine_max_deviation_nm"]
+
+
+def test_report_table_and_plot(tmp_path, rows):
+    text = add_to_report(tmp_path, rows)
+    assert text.startswith("## Friction sweep")
+    assert (tmp_path / "friction_sweep.png").stat().st_size > 10_000
+    table = markdown_table(rows)
+    assert table.count("\n") == 1 + len(rows)
+    lines = table.splitlines()
+    nominal = next(r for r in rows if r["level"] == 1.0)
+    cell = f"{nominal['step_1nm:rise_time_s']:.3f}"
+    assert cell in lines[3]
