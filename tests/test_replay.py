@@ -15,6 +15,7 @@ import pytest
 
 from eps_rt.artifact import parse_artifact
 from eps_rt.codec import Packer, Parser
+from eps_rt.config import load_config
 from eps_rt.logread import read_log
 from eps_rt.mcaplog import LogWriter, build_metadata, message_to_record
 from eps_rt.playback import IdFilter, load_frames, parse_id_filter, play
@@ -36,6 +37,68 @@ def lockstep_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
                              events=[(0.2, "manoeuvre_start", "step_1nm"),
                                      (0.8, "manoeuvre_end", "step_1nm")])
     return path, run
+
+
+@pytest.fixture(scope="module")
+def service_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A log of the real service in lockstep with a scripted ECU on a virtual bus: 600
+    cycles tracking a step, then the ECU falls silent (DEGRADED, SAFE_STOP, stop ramp)."""
+    from eps_rt.peer import ScriptedEcu
+    from eps_rt.service import Service, open_log
+
+    tmp = tmp_path_factory.mktemp("service")
+    artifact_path = tmp / "pi_service.json"
+    artifact_path.write_bytes(pi_artifact_bytes("pi_service", kp=0.6, ki_per_s=20.0, kd_w=0.0))
+    from eps_rt.artifact import load_artifact
+
+    artifact = load_artifact(artifact_path)
+    cfg = load_config({"service.reference": "step", "limits.torque_limit_nm": 4.0,
+                       "limits.rate_limit_nm_per_s": 1000.0}, env={})
+    path = tmp / "service.mcap"
+    log = open_log(cfg, artifact, str(path))
+    channel = f"svc-replay-{uuid.uuid4().hex}"
+    with can.Bus(interface="virtual", channel=channel) as bus, \
+            can.Bus(interface="virtual", channel=channel) as peer_bus:
+        ecu = ScriptedEcu(peer_bus)
+        service = Service(cfg, bus, artifact, log=log)
+        for k in range(900):
+            ecu.silent = k >= 600
+            ecu.send()
+            service.cycle(k * 1_000_000)
+            ecu.receive()
+            ecu.advance()
+    assert log.close() == 0
+    return path
+
+
+def test_service_log_is_reproduced_bit_for_bit(service_log: Path) -> None:
+    log = read_log(service_log)
+    result = reexecute(log)
+    assert result.cycles == 900
+    assert result.exact, result.describe()
+    states = log.table("/eps/cycle")["state"].tolist()
+    assert states[1] == "ACTIVE" and states[-1] == "SAFE_STOP"     # both paths were replayed
+    assert np.max(np.abs(result.command_nm)) > 0.1 and result.command_nm[-1] == 0.0
+
+
+def test_changed_artifact_on_a_service_log_is_found_at_the_reference_step(
+        service_log: Path) -> None:
+    log = read_log(service_log)
+    cycles = log.table("/eps/cycle")
+    delta = 1e-7
+    changed = parse_artifact(pi_artifact_bytes("pi_service", kp=0.6 + delta, ki_per_s=20.0,
+                                               kd_w=0.0))
+    result = reexecute(log, changed)
+    # Until the reference steps every input the controller sees is 0 (no command was sent,
+    # so the ECU's torque and velocity are 0) and both controllers command 0. At the step
+    # the proportional term is kp * (r - y) (0.6 Nm, below the 1 Nm per cycle rate limit).
+    ref = np.nan_to_num(cycles["torque_ref_nm"])
+    step = int(np.flatnonzero(ref != 0.0)[0])
+    assert 0 < step < 600
+    m = result.command_mismatch
+    assert m is not None and m.index == step
+    error = ref[step] - cycles["torque_nm"][step]
+    assert m.replayed - m.logged == pytest.approx(delta * error, rel=1e-6)
 
 
 def test_logged_session_is_reproduced_bit_for_bit(lockstep_log: tuple[Path, dict]) -> None:
