@@ -208,3 +208,38 @@ def build_compensated(params: EpsParams, artifacts_dir: str | Path,
     return write_artifact(folder / f"{name}.json", name=name, dt_s=base.dt_s, A=base.A,
                           B=base.B, C=base.C, D=base.D, design=design,
                           friction_compensation=spec)
+
+
+def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",
+                   compensated_name: str = "hinf_modified_fc",
+                   params: EpsParams | None = None) -> tuple[str, dict]:
+    """Measure both artifacts at nominal friction on the nonlinear model; write ``DEFAULT``.
+
+    The compensated artifact becomes the default only when it is better on the measured
+    figures: it meets every Table 2 target the LTI one meets, at least one more or all of
+    them, and its sine-steering bump (`controllers.friction_sweep`) is not larger.
+
+    Returns
+    -------
+    name : str
+        The name written to ``artifacts_dir/DEFAULT`` (one line).
+    rows : dict
+        ``{name: sweep row}`` of both, for the report.
+    """
+    from bench_sim.params import load_params
+    from controllers.friction_sweep import evaluate_point
+
+    p = params if params is not None else load_params()
+    folder = Path(artifacts_dir)
+    rows = {n: evaluate_point(load_artifact(folder / f"{n}.json"), "nonlinear", p)
+            for n in (base_name, compensated_name) if (folder / f"{n}.json").exists()}
+    choice = base_name
+    if compensated_name in rows and base_name in rows:
+        base, comp = rows[base_name], rows[compensated_name]
+        keeps = set(comp["misses"]) <= set(base["misses"])
+        gains = len(comp["misses"]) < len(base["misses"]) or not comp["misses"]
+        bump_ok = comp["discontinuity_nm"] <= base["discontinuity_nm"]
+        if keeps and gains and bump_ok:
+            choice = compensated_name
+    (folder / "DEFAULT").write_text(choice + "\n")
+    return choice, rows
