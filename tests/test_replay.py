@@ -101,6 +101,20 @@ def test_changed_artifact_on_a_service_log_is_found_at_the_reference_step(
     assert m.replayed - m.logged == pytest.approx(delta * error, rel=1e-6)
 
 
+@pytest.mark.xfail(reason="eps_rt/logger.py _frame_records: bytes(r['data']) of a numpy "
+                          "'64s' field drops trailing 0x00 bytes, so logged payloads are "
+                          "shorter than their dlc (reported to the runtime area)", strict=False)
+def test_service_frames_come_back_on_the_bus_as_the_ecu_sent_them(service_log: Path) -> None:
+    frames = load_frames(service_log, "rx")
+    assert len(frames) == 1200
+    received, result = _play_and_receive(frames, speed=0.0)
+    assert result.sent == 1200
+    parser = Parser()
+    decoded = [parser.feed(m, 0) for m in received]
+    # the ECU's frames were all valid when they were sent: so must the replayed ones be
+    assert all(d is not None for d in decoded), parser.health
+
+
 def test_logged_session_is_reproduced_bit_for_bit(lockstep_log: tuple[Path, dict]) -> None:
     path, run = lockstep_log
     result = reexecute(read_log(path))
