@@ -1,14 +1,54 @@
-"""`eps-rt demo` (placeholder until implemented)."""
+"""`eps-rt demo`: simulator and service on an in-process virtual bus, every manoeuvre."""
+
+from __future__ import annotations
 
 import argparse
+import sys
 
-from eps_rt.errors import EpsRtError
+DESCRIPTION = """\
+Run the simulated EPS (nonlinear four-mass plant with friction, sensor noise) and the
+torque-control service on an in-process python-can virtual bus, in lockstep, through every
+requirement manoeuvre (step_1nm, sine_0.2hz, sine_1hz, sine_3hz, frequency_response,
+steer_step_20deg, rack_force_500n, sine_steering_0.5hz_80kph). Writes one MCAP log
+(demo.mcap, Foxglove opens it) and a report (report.md with PNG plots, the same as
+'eps-rt report demo.mcap') into a new folder, and prints the requirement table."""
 
 
-def _not_yet(args: argparse.Namespace) -> int:
-    raise EpsRtError("'eps-rt demo' is not implemented yet")
+def _say(text: str) -> None:
+    print(f"eps-rt demo: {text}", file=sys.stderr, flush=True)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from eps_rt.demo import run_demo
+    from eps_rt.evaluation import all_passed, format_table
+
+    result = run_demo(Path(args.out) if args.out else None, controller=args.controller,
+                      manoeuvres=args.manoeuvre or None, model=args.model, seed=args.seed,
+                      frames=args.frames, progress=_say)
+    print(format_table(result.figures, style="plain"))
+    verdict = "every target met" if all_passed(result.figures) else "TARGETS MISSED (see FAIL)"
+    print(f"\n{verdict}; {result.session.cycles} cycles in {result.wall_time_s:.1f} s")
+    print(f"log:    {result.log_path}")
+    print(f"report: {result.report_path}")
+    print(f"folder: {result.folder}")
+    return 0
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("demo", help="(not implemented yet)")
-    parser.set_defaults(func=_not_yet)
+    parser = subparsers.add_parser(
+        "demo", help="simulator + service in one process through every manoeuvre",
+        description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", metavar="DIR",
+                        help="output folder (default: a new eps-rt-demo-DATE-TIME here)")
+    parser.add_argument("--controller", metavar="NAME|PATH",
+                        help="controller artifact (default: the service's configured one)")
+    parser.add_argument("--manoeuvre", action="append", metavar="NAME",
+                        help="run only this manoeuvre (repeatable; default: all)")
+    parser.add_argument("--model", choices=("nonlinear", "detailed", "linear"),
+                        default="nonlinear", help="simulator plant model (nonlinear)")
+    parser.add_argument("--seed", type=int, default=0, help="sensor-noise seed (0)")
+    parser.add_argument("--frames", action="store_true",
+                        help="also log every CAN frame (/can/rx, /can/tx; slower)")
+    parser.set_defaults(func=_run)
