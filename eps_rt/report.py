@@ -119,11 +119,19 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
     open_: dict[str, float] = {}
     if log.has(TOPIC_EVENT):
         events = log.table(TOPIC_EVENT)
-        for t, kind, detail in zip(events["t"].tolist(), events["kind"].tolist(),
-                                   events["detail"].tolist(), strict=True):
+        event_cycles = (np.nan_to_num(np.asarray(events["cycle"], dtype=float), nan=-1.0)
+                        .astype(np.int64).tolist() if "cycle" in events else [-1] * len(events))
+        numbers = np.asarray(cycles["cycle"], dtype=np.int64) if "cycle" in cycles else None
+        for t, kind, detail, cycle in zip(events["t"].tolist(), events["kind"].tolist(),
+                                          events["detail"].tolist(), event_cycles, strict=True):
             kind, detail = str(kind), str(detail)
             if not kind.startswith("manoeuvre"):
                 continue
+            if cycle >= 0 and numbers is not None:
+                # the cycle's own scheduled time, so the segment starts exactly at that sample
+                at = int(np.searchsorted(numbers, cycle))
+                if at < numbers.size and numbers[at] == cycle:
+                    t = float(cycles["t"][at])
             found = pattern.search(detail)
             if found is None:
                 continue
