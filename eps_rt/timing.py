@@ -154,3 +154,20 @@ class LatencyStats:
         return {"n": self.n, "mean_us": self.sum_us / self.n if self.n else float("nan"),
                 "p50_us": self.percentile_us(50), "p99_us": self.percentile_us(99),
                 "p999_us": self.percentile_us(99.9), "max_us": self.max_seen_us}
+
+    def histogram(self) -> dict[str, int]:
+        """Sparse histogram ``{"bin_us": count}`` (the last bin holds everything beyond)."""
+        nonzero = np.flatnonzero(self.counts)
+        return {str(int(b)): int(self.counts[b]) for b in nonzero}
+
+    @classmethod
+    def from_histogram(cls, histogram: dict[str, int], max_seen_us: float,
+                       max_us: int = 20_000) -> LatencyStats:
+        """Rebuild from :meth:`histogram` (``eps-rt bench`` collecting other processes)."""
+        stats = cls(max_us)
+        for b, count in histogram.items():
+            stats.counts[min(int(b), max_us)] += int(count)
+            stats.sum_us += (int(b) + 0.5) * int(count)
+        stats.n = int(stats.counts.sum())
+        stats.max_seen_us = float(max_seen_us)
+        return stats

@@ -1,14 +1,94 @@
-"""`eps-rt bench` (placeholder until implemented)."""
+"""`eps-rt bench`: can this PC hold the loop rate? Timing and per-cycle cost, with baselines."""
+
+from __future__ import annotations
 
 import argparse
+import json
+import sys
 
-from eps_rt.errors import EpsRtError
+
+def _controller(name: str, workdir_note: list[str]) -> str:
+    """The artifact to bench; a PI written for the bench if the named one does not exist."""
+    import tempfile
+
+    from eps_rt.artifact import resolve_artifact_path, write_artifact
+
+    if resolve_artifact_path(name).exists():
+        return name
+    dt = 1e-3
+    path = tempfile.NamedTemporaryFile(prefix="eps-rt-bench-pi-", suffix=".json",
+                                       delete=False).name
+    write_artifact(path, name="bench_pi", dt_s=dt, A=[[1.0]], B=[[dt, -dt, 0.0]],
+                   C=[[20.0]], D=[[2.0, -2.0, 0.0]], design={"method": "eps-rt bench PI"})
+    workdir_note.append(f"controller {name!r} not found: a PI artifact ({path}) was used")
+    return path
 
 
-def _not_yet(args: argparse.Namespace) -> int:
-    raise EpsRtError("'eps-rt bench' is not implemented yet")
+def _run(args: argparse.Namespace) -> int:
+    from eps_rt.bench import PHASES, format_table, run_bench
+    from eps_rt.errors import ConfigError
+
+    phases = tuple(p.strip() for p in args.phases.split(",") if p.strip())
+    bad = [p for p in phases if p not in PHASES]
+    if bad:
+        raise ConfigError(f"--phases: unknown phase {bad[0]!r} (choose from {', '.join(PHASES)})")
+    if not args.duration > 0:
+        raise ConfigError(f"--duration {args.duration}: must be > 0 s")
+    if not 500 <= args.rate <= 2000:
+        raise ConfigError(f"--rate {args.rate}: must be within 500..2000 Hz")
+    notes: list[str] = []
+    controller = _controller(args.controller, notes)
+    if args.rate != 1000 and controller != args.controller:
+        raise ConfigError("the bench PI is for 1000 Hz; give --controller for another rate")
+
+    def say(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    for note in notes:
+        say(f"bench: {note}")
+    results = run_bench(duration_s=args.duration, rate_hz=args.rate, phases=phases,
+                        controller=controller, peer=args.peer, plot=args.plot, say=say)
+    results["notes"] = notes
+    if args.json:
+        print(json.dumps(results, indent=1))
+        return 0
+    load0, load1 = results["load_average_start"][0], results["load_average_end"][0]
+    print(f"eps-rt bench: {args.rate:g} Hz, {args.duration:g} s per phase, "
+          f"{results['cpus']} CPUs, load average {load0:.2f} -> {load1:.2f}")
+    print(format_table(results["rows"]))
+    for row in results["rows"]:
+        for note in row["notes"]:
+            print(f"  {row['phase']}: {note}")
+    for name, value in results["ratios"].items():
+        print(f"ratio {name}: {value:.2f}")
+    for key, (value, target, met) in results["targets"].items():
+        print(f"target {key}: {value:.4g} <= {target:g}: {'met' if met else 'MISSED'}")
+    if "plot" in results:
+        print(f"histogram: {results['plot']}")
+    return 0
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("bench", help="(not implemented yet)")
-    parser.set_defaults(func=_not_yet)
+    parser = subparsers.add_parser(
+        "bench", help="can this PC hold the loop rate? timing and per-cycle cost",
+        description="Measure wake-up lateness, missed deadlines, per-cycle compute and log "
+                    "drops of `eps-rt run` in a closed loop with the simulator in another "
+                    "process (udp_multicast in a private network namespace; needs root), "
+                    "with logging on and off, against a plain Python time.sleep loop and a C "
+                    "clock_nanosleep loop compiled here with cc. Each phase runs for "
+                    "--duration seconds, one after the other.")
+    parser.add_argument("--duration", type=float, default=60.0, metavar="S",
+                        help="seconds per phase (60)")
+    parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
+                        help="loop rate [Hz] (1000)")
+    parser.add_argument("--phases", default="service,service_nolog,sleep,c,c_rt",
+                        help="comma-separated subset of service, service_nolog, sleep, c, c_rt")
+    parser.add_argument("--controller", default="hinf_modified", metavar="NAME|PATH",
+                        help="controller artifact (a PI is used if it does not exist)")
+    parser.add_argument("--peer", choices=("auto", "sim", "scripted"), default="auto",
+                        help="closed-loop peer: eps-sim run (auto when bench_sim is "
+                             "installed) or the scripted eps_rt.peer")
+    parser.add_argument("--plot", default="eps-rt-bench.png", metavar="FILE.png",
+                        help="lateness histogram PNG ('' for none)")
+    parser.add_argument("--json", action="store_true", help="print the results as JSON")
+    parser.set_defaults(func=_run)

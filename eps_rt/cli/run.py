@@ -94,6 +94,11 @@ def _run(args: argparse.Namespace) -> int:
                 print(f"warning: log writer exited with {code}: {log.error_output().strip()}",
                       file=sys.stderr)
     _print_summary(summary, log)
+    if args.summary_json:
+        summary["lateness_histogram_us"] = service.lateness.histogram()
+        summary["compute_histogram_us"] = service.compute.histogram()
+        with open(args.summary_json, "w") as f:
+            json.dump(summary, f, indent=1)
     return 0
 
 
@@ -159,6 +164,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--progress", type=float, default=10.0, metavar="S",
                         help="print a status line every S seconds (0: never)")
     parser.add_argument("--quiet", action="store_true", help="no console messages")
+    parser.add_argument("--summary-json", metavar="FILE",
+                        help="write the run's counters and timing histograms as JSON")
     parser.add_argument("--print-config", action="store_true",
                         help="print the effective config as JSON and exit")
     can.cli.add_bus_arguments(parser)

@@ -1,0 +1,348 @@
+"""``eps-rt bench``: can this PC hold the loop rate? Lateness and per-cycle cost, with baselines.
+
+Phases, each for ``duration_s`` at the loop rate, one after the other in the same run, so
+they see the same machine (a hypervisor's rare multi-ms stalls hit all of them alike):
+
+``service``
+    ``eps-rt run`` (the real console script, default real-time settings, logging on) in a
+    closed loop with the simulator in another process (``eps-sim run``; or the scripted peer
+    ``python -m eps_rt.peer`` when ``bench_sim`` is not installed or ``--peer scripted``),
+    over python-can's ``udp_multicast`` inside a network namespace the benchmark creates
+    (loopback only: never the host's network).
+``service_nolog``
+    The same without ``--log``: the logger's cost on jitter as a ratio.
+``sleep``
+    A plain Python loop of ``time.sleep`` to absolute deadlines (no real-time settings).
+``c``, ``c_rt``
+    A C loop on absolute ``clock_nanosleep`` compiled here with ``cc``: plain, and with
+    SCHED_FIFO, mlockall and a 1 ns timer slack (what cyclictest would show).
+
+Lateness is wake-up time minus deadline; a deadline missed entirely counts as missed.
+Targets (issue 4, 1 kHz): lateness p99 <= 50 us and p99.9 <= 500 us, missed <= 1e-4,
+compute p99 <= 100 us, no log record dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from eps_rt.errors import EpsRtError
+from eps_rt.timing import LatencyStats
+
+PHASES = ("service", "service_nolog", "sleep", "c", "c_rt")
+LABELS = {"service": "eps-rt run, logging on", "service_nolog": "eps-rt run, logging off",
+          "sleep": "Python time.sleep loop", "c": "C clock_nanosleep loop",
+          "c_rt": "C loop + FIFO/mlock/slack"}
+TARGETS = {"p99_us": 50.0, "p999_us": 500.0, "missed_ratio": 1e-4, "compute_p99_us": 100.0,
+           "log_drops": 0}
+MULTICAST_GROUP = "239.74.163.9"
+
+
+class BenchError(EpsRtError):
+    """The benchmark could not run a phase (no cc, no netns, a process failed)."""
+
+
+@dataclass
+class PhaseResult:
+    """Timing of one phase."""
+
+    name: str
+    lateness: LatencyStats
+    missed: int
+    compute: LatencyStats | None = None
+    log_drops: int | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def cycles(self) -> int:
+        return self.lateness.n
+
+    def row(self) -> dict[str, Any]:
+        late = self.lateness.summary()
+        out = {"phase": self.name, "label": LABELS.get(self.name, self.name),
+               "cycles": self.cycles, "p50_us": late["p50_us"], "p99_us": late["p99_us"],
+               "p999_us": late["p999_us"], "max_us": late["max_us"], "missed": self.missed,
+               "missed_ratio": self.missed / max(1, self.cycles + self.missed),
+               "compute_p99_us": self.compute.percentile_us(99) if self.compute else None,
+               "log_drops": self.log_drops, "notes": self.notes}
+        return out
+
+
+def load_average() -> tuple[float, float, float]:
+    """The 1, 5 and 15 minute load averages."""
+    return os.getloadavg()
+
+
+def sleep_loop(period_ns: int, duration_s: float,
+               progress: Callable[[float], None] | None = None) -> PhaseResult:
+    """A plain Python loop sleeping to absolute deadlines (no real-time settings)."""
+    stats = LatencyStats()
+    n = int(duration_s * 1e9 / period_ns)
+    deadline = time.monotonic_ns() + 10 * period_ns
+    missed = 0
+    k = 0
+    next_report = time.monotonic() + 5
+    while k < n:
+        delay = deadline - time.monotonic_ns()
+        if delay > 0:
+            time.sleep(delay * 1e-9)
+        late = time.monotonic_ns() - deadline
+        stats.add(late)
+        skip = max(0, late) // period_ns
+        missed += skip
+        k += 1 + skip
+        deadline += (1 + skip) * period_ns
+        if progress is not None and time.monotonic() > next_report:
+            progress(k / n)
+            next_report += 5
+    return PhaseResult("sleep", stats, missed)
+
+
+def build_c_loop(workdir: Path) -> Path:
+    """Compile ``eps_rt/data/cloop.c`` with the machine's ``cc``."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise BenchError("no C compiler (cc) found: install gcc or skip the c phases")
+    source = Path(__file__).resolve().parent / "data" / "cloop.c"
+    binary = workdir / "cloop"
+    run = subprocess.run([cc, "-O2", "-o", str(binary), str(source)], capture_output=True,
+                         text=True)
+    if run.returncode:
+        raise BenchError(f"cc failed on {source}: {run.stderr.strip().splitlines()[-1]}")
+    return binary
+
+
+def c_loop(binary: Path, period_ns: int, duration_s: float, rt: bool, cpu: int) -> PhaseResult:
+    """Run the C loop; parse its JSON."""
+    run = subprocess.run([str(binary), str(period_ns), str(duration_s), "1" if rt else "0",
+                          str(cpu)], capture_output=True, text=True,
+                         timeout=duration_s * 3 + 30)
+    if run.returncode:
+        raise BenchError(f"C loop failed: {run.stderr.strip()}")
+    data = json.loads(run.stdout)
+    stats = LatencyStats.from_histogram(data["hist"], data["max_ns"] / 1000.0)
+    result = PhaseResult("c_rt" if rt else "c", stats, int(data["missed"]))
+    if data["refused"].strip():
+        result.notes.append(f"refused: {data['refused'].strip()}")
+    return result
+
+
+class NetNamespace:
+    """A private network namespace with a multicast loopback (DESIGN.md's recipe)."""
+
+    def __init__(self) -> None:
+        if shutil.which("ip") is None:
+            raise BenchError("iproute2 ('ip') is needed for the closed-loop phases")
+        self.name = f"epsrt-bench-{uuid.uuid4().hex[:6]}"
+        self._run(["ip", "netns", "add", self.name])
+        try:
+            for cmd in (["ip", "link", "set", "lo", "up"],
+                        ["ip", "link", "set", "lo", "multicast", "on"],
+                        ["ip", "route", "add", "224.0.0.0/4", "dev", "lo"]):
+                self._run(self.command(cmd))
+        except BenchError:
+            self.close()
+            raise
+
+    @staticmethod
+    def _run(cmd: list[str]) -> None:
+        run = subprocess.run(cmd, capture_output=True, text=True)
+        if run.returncode:
+            raise BenchError(f"{' '.join(cmd)}: {run.stderr.strip()} (needs root)")
+
+    def command(self, argv: list[str]) -> list[str]:
+        return ["ip", "netns", "exec", self.name, *argv]
+
+    def close(self) -> None:
+        subprocess.run(["ip", "netns", "delete", self.name], capture_output=True)
+
+
+def _peer_command(peer: str, duration_s: float) -> tuple[list[str], str]:
+    bus = ["-i", "udp_multicast", "-c", MULTICAST_GROUP]
+    if peer in ("auto", "sim"):
+        import importlib.util
+
+        if importlib.util.find_spec("bench_sim.cli.run") is not None:
+            return ([sys.executable, "-m", "bench_sim.cli", "run", *bus, "--scenario", "hold",
+                     "--duration", str(duration_s + 30)], "eps-sim run (nonlinear plant)")
+        if peer == "sim":
+            raise BenchError("--peer sim: bench_sim is not installed")
+    return ([sys.executable, "-m", "eps_rt.peer", *bus, "--duration", str(duration_s + 30)],
+            "scripted peer (eps_rt.peer)")
+
+
+def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_hz: float,
+                  log: bool, peer: str, workdir: Path,
+                  progress: Callable[[float], None] | None = None) -> PhaseResult:
+    """``eps-rt run`` against the peer in the namespace; its ``--summary-json``."""
+    name = "service" if log else "service_nolog"
+    summary_path = workdir / f"{name}.json"
+    peer_cmd, peer_label = _peer_command(peer, duration_s)
+    peer_proc = subprocess.Popen(ns.command(peer_cmd), stdout=subprocess.DEVNULL,
+                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
+    cmd = [sys.executable, "-m", "eps_rt.cli", "run", "-i", "udp_multicast", "-c",
+           MULTICAST_GROUP, "--controller", controller, "--rate", str(rate_hz),
+           "--reference", "sine:1:0.5", "--duration", str(duration_s), "--quiet",
+           "--progress", "0", "--summary-json", str(summary_path)]
+    if log:
+        cmd += ["--log", str(workdir / "bench.mcap")]
+    try:
+        time.sleep(1.0)                                      # the peer's imports
+        service = subprocess.Popen(ns.command(cmd), stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.PIPE, text=True, start_new_session=True)
+        start = time.monotonic()
+        while service.poll() is None:
+            time.sleep(0.5)
+            if progress is not None:
+                progress(min(1.0, (time.monotonic() - start) / (duration_s + 2)))
+        stderr = service.stderr.read()
+        if service.returncode:
+            raise BenchError(f"eps-rt run failed ({service.returncode}): "
+                             f"{stderr.strip().splitlines()[-1] if stderr.strip() else ''}")
+    finally:
+        if peer_proc.poll() is None:
+            os.killpg(peer_proc.pid, signal.SIGINT)
+            try:
+                peer_proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(peer_proc.pid, signal.SIGKILL)
+                peer_proc.wait()
+    data = json.loads(summary_path.read_text())
+    result = PhaseResult(
+        name, LatencyStats.from_histogram(data["lateness_histogram_us"],
+                                          data["lateness"]["max_us"]),
+        int(data["overruns"]),
+        compute=LatencyStats.from_histogram(data["compute_histogram_us"],
+                                            data["compute"]["max_us"]),
+        log_drops=data.get("log_drops") if log else None)
+    result.notes.append(f"peer: {peer_label}; final state {data['state']}"
+                        + (f" ({data['faults']})" if data["faults"] else ""))
+    rx = data["rx"].get("EPS_TorqueSensor", {})
+    result.notes.append(f"sensor frames valid {rx.get('valid', 0)}, rejected "
+                        f"{rx.get('rejected', 0)}")
+    if data["rt_refused"]:
+        result.notes.append("rt refused: " + ", ".join(data["rt_refused"]))
+    else:
+        result.notes.append("rt: " + ", ".join(data["rt_applied"]))
+    return result
+
+
+def targets_check(row: dict[str, Any]) -> dict[str, tuple[float, float, bool]]:
+    """Each target of the service row: (value, target, met)."""
+    out = {}
+    for key, target in TARGETS.items():
+        value = row.get(key)
+        if value is None:
+            continue
+        out[key] = (value, target, value <= target)
+    return out
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    """The results as a fixed-width text table."""
+    head = (f"{'configuration':28s} {'cycles':>7s} {'p50':>7s} {'p99':>7s} {'p99.9':>8s} "
+            f"{'max':>8s} {'missed':>7s} {'compute p99':>11s} {'log drops':>9s}")
+    lines = [head + "   (lateness in us)", "-" * len(head)]
+    for r in rows:
+        comp = "" if r["compute_p99_us"] is None else f"{r['compute_p99_us']:.0f}"
+        drops = "" if r["log_drops"] is None else str(r["log_drops"])
+        lines.append(f"{r['label']:28s} {r['cycles']:7d} {r['p50_us']:7.0f} {r['p99_us']:7.0f} "
+                     f"{r['p999_us']:8.0f} {r['max_us']:8.0f} {r['missed']:7d} {comp:>11s} "
+                     f"{drops:>9s}")
+    return "\n".join(lines)
+
+
+def plot_histograms(results: list[PhaseResult], path: str, title: str) -> None:
+    """Lateness histograms of every phase, log-log, one PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(9, 5))
+    for result in results:
+        counts = result.lateness.counts
+        nz = np.flatnonzero(counts)
+        if nz.size == 0:
+            continue
+        ax.step(nz + 1, counts[nz], where="post", label=LABELS.get(result.name, result.name))
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("wake-up lateness [us] (1 us bins)")
+    ax.set_ylabel("cycles")
+    ax.axvline(TARGETS["p99_us"], color="grey", linestyle=":", label="p99 target 50 us")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], controller: str,
+              peer: str, plot: str | None, say: Callable[[str], None]) -> dict[str, Any]:
+    """Run the phases; the results dict (rows, ratios, targets, load)."""
+    period_ns = round(1e9 / rate_hz)
+    load_start = load_average()
+    results: list[PhaseResult] = []
+    from eps_rt.rt import loop_cpu
+
+    cpu = loop_cpu(-1) or 0
+    with tempfile.TemporaryDirectory(prefix="eps-rt-bench-") as tmp:
+        workdir = Path(tmp)
+        ns = None
+        try:
+            for phase in phases:
+                say(f"bench: {LABELS[phase]} for {duration_s:g} s ...")
+
+                def progress(fraction: float, phase: str = phase) -> None:
+                    say(f"bench:   {phase} {100 * fraction:.0f} %")
+
+                if phase in ("service", "service_nolog"):
+                    ns = ns or NetNamespace()
+                    results.append(service_phase(ns, controller=controller,
+                                                 duration_s=duration_s, rate_hz=rate_hz,
+                                                 log=phase == "service", peer=peer,
+                                                 workdir=workdir, progress=progress))
+                elif phase == "sleep":
+                    results.append(sleep_loop(period_ns, duration_s, progress))
+                else:
+                    binary = build_c_loop(workdir)
+                    results.append(c_loop(binary, period_ns, duration_s, phase == "c_rt", cpu))
+        finally:
+            if ns is not None:
+                ns.close()
+    load_end = load_average()
+    rows = [r.row() for r in results]
+    by = {r["phase"]: r for r in rows}
+    ratios = {}
+    if "service" in by and "c" in by and by["c"]["p99_us"]:
+        ratios["service_p99_over_c_p99"] = by["service"]["p99_us"] / by["c"]["p99_us"]
+    if "service" in by and "service_nolog" in by and by["service_nolog"]["p99_us"]:
+        ratios["logging_on_over_off_p99"] = (by["service"]["p99_us"]
+                                             / by["service_nolog"]["p99_us"])
+    if "service" in by and "sleep" in by and by["sleep"]["p99_us"]:
+        ratios["service_p99_over_sleep_p99"] = by["service"]["p99_us"] / by["sleep"]["p99_us"]
+    out = {"rate_hz": rate_hz, "duration_s": duration_s, "controller": controller,
+           "load_average_start": load_start, "load_average_end": load_end,
+           "cpus": os.cpu_count(), "rows": rows, "ratios": ratios,
+           "targets": {k: list(v) for k, v in targets_check(by["service"]).items()}
+           if "service" in by else {}}
+    if plot:
+        plot_histograms(results, plot, f"eps-rt bench, {rate_hz:g} Hz, {duration_s:g} s per "
+                                       f"phase, load {load_start[0]:.1f}")
+        out["plot"] = plot
+    return out
