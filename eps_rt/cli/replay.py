@@ -43,6 +43,7 @@ def _reexecute(args: argparse.Namespace) -> int:
     from eps_rt.logread import read_log
     from eps_rt.replay import reexecute, write_comparison
 
+    print(f"  reading {args.log}", file=sys.stderr, flush=True)
     log = read_log(args.log, ["/eps/cycle", "/eps/event"])
     if not log.recovery.complete:
         print(f"warning: {log.recovery.describe()}", file=sys.stderr)
