@@ -145,6 +145,25 @@ def test_changed_artifact_is_detected_at_the_step_cycle(lockstep_log: tuple[Path
     assert f"first differs at cycle {STEP_CYCLE}" in result.describe()
 
 
+def test_truncated_log_replays_exactly_as_far_as_it_goes(lockstep_log: tuple[Path, dict],
+                                                         tmp_path: Path) -> None:
+    path, run = lockstep_log
+    data = path.read_bytes()
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    log = read_log(cut)
+    result = reexecute(log)
+    n = len(log.table("/eps/cycle"))
+    assert 0 < n < 2000 and result.cycles == n
+    assert result.exact
+    assert np.array_equal(result.command_nm, run["commands"][:n])
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "replay", str(cut)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0
+    assert "warning: truncated (no footer): recovered" in out.stderr
+    assert f"reproduced exactly: {n} cycles" in out.stdout
+
+
 def test_replay_command_exit_codes(lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
     path, _ = lockstep_log
     out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "replay", str(path)],
