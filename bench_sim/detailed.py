@@ -191,7 +191,7 @@ def _rhs(x, pv, fl, poly, tw, ks, u0, u1, u2, out):
     return fb
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rk4_detailed(x, pv, fl, poly, tw, ks, u0, u1, u2, h, n_steps):
     n = x.shape[0]
     k1 = np.empty(n)

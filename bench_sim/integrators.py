@@ -23,7 +23,9 @@ Steps and their limits (documented here, tested in tests/test_integrators.py):
   the stick phase, where it damps the unresolved fast dynamics as the tanh law demands.
 
 All kernels are compiled with ``numba.njit(cache=True)``: the first call in a fresh
-environment compiles (a few seconds, cached afterwards in ``__pycache__``).
+environment compiles (a few seconds, cached afterwards in ``__pycache__``). The entry points
+run with ``nogil=True``, so a plant stepping in one thread does not hold up a control loop in
+another thread of the same process.
 """
 
 from __future__ import annotations
@@ -232,7 +234,7 @@ def sdirk2_lin_tanh(x, A, c, G, vel_idx, amp, kslope, h, n_steps):
         _flush_tiny(x)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def advance_lin_tanh(method, x, A, Bu, u0, u1, u2, G, vel_idx, amp, kslope, h, n_steps):
     """One plant ``advance``: ``c = Bu (u0, u1, u2)`` then ``n_steps`` of RK4 (0) or SDIRK2 (1).
 
@@ -248,7 +250,7 @@ def advance_lin_tanh(method, x, A, Bu, u0, u1, u2, G, vel_idx, amp, kslope, h, n
         sdirk2_lin_tanh(x, A, c, G, vel_idx, amp, kslope, h, n_steps)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def batch_lin_tanh(method, X, A, C, G, vel_idx, amp, kslope, h, n_steps):
     """Advance every row of ``X`` (shape (b, n)) with its own ``A[r], C[r], G[r], amp[r]``.
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -29,6 +29,7 @@ DEFAULT_DT_S = 1.0e-4
 _METHODS = {"rk4": 0, "sdirk2": 1}
 
 
+@runtime_checkable
 class Plant(Protocol):
     """What the simulated ECU and the design loops need from a plant."""
 

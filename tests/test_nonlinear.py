@@ -166,3 +166,16 @@ def test_three_mass_plant_runs_the_reduced_model(p) -> None:
         plant.advance(1e-3, 1.0, 0.0, 0.0)
     exact = _exact_linear_steps(plant.model, np.array([1.0, 0, 0, 0, 0, 0]), 1e-3, 200)
     assert np.abs(plant.x - exact).max() <= 1e-7 * np.abs(exact).max()
+
+
+def test_every_plant_follows_the_plant_protocol(p) -> None:
+    from bench_sim.detailed import DetailedPlant
+    from bench_sim.nonlinear import Plant
+
+    for plant in (FourMassPlant(p), ThreeMassPlant(p), DetailedPlant(p)):
+        assert isinstance(plant, Plant)
+        plant.advance(2e-3, 0.5, 0.01, 100.0)
+        state = plant.true_state()
+        assert state["t_s"] == pytest.approx(2e-3)
+        assert state["motor_torque_req_nm"] == 0.5 and state["rack_force_n"] == 100.0
+        assert 0.0 < plant.motor_torque_nm < 0.5
