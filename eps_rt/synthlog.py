@@ -47,7 +47,8 @@ def pi_artifact_bytes(name: str = "toy_pi", *, kp: float = 0.6, ki_per_s: float 
 def write_lockstep_log(path: str | Path, artifact_raw: bytes, reference: Callable[[float], float],
                        n_cycles: int, *, events: Sequence[tuple[float, str, str]] = (),
                        config_given: dict[str, Any] | None = None, frames: bool = False,
-                       tau_s: float = 0.02, plant_gain: float = 0.8) -> dict[str, Any]:
+                       tau_s: float = 0.02, plant_gain: float = 0.8,
+                       chunk_size: int = 4 * 1024 * 1024) -> dict[str, Any]:
     """Run the core against the toy plant for ``n_cycles`` and log every cycle.
 
     Parameters
@@ -68,6 +69,9 @@ def write_lockstep_log(path: str | Path, artifact_raw: bytes, reference: Callabl
         Also log two ``/can/rx`` frames and one ``/can/tx`` frame per cycle (dummy payloads).
     tau_s, plant_gain : float
         Toy plant: ``tau dy/dt = plant_gain * u - y``.
+    chunk_size : int
+        MCAP chunk size [bytes]; small values make many chunks (truncation tests), since a
+        lockstep run is much faster than the writer's 0.5 s time trigger.
 
     Returns
     -------
@@ -88,7 +92,7 @@ def write_lockstep_log(path: str | Path, artifact_raw: bytes, reference: Callabl
     y = w = 0.0
     commands: list[float] = []
     states: list[str] = []
-    with LogWriter(path) as log:
+    with LogWriter(path, chunk_size=chunk_size) as log:
         log.add_metadata(METADATA_NAME, build_metadata(
             config.as_dict(), controller_name=artifact.name, controller_sha256=artifact.sha256,
             extra={"source": "eps_rt.synthlog (toy plant, lockstep)"}))

@@ -35,7 +35,7 @@ def lockstep_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     path = tmp_path_factory.mktemp("replay") / "lockstep.mcap"
     run = write_lockstep_log(path, pi_artifact_bytes(), _reference, 2000,
                              events=[(0.2, "manoeuvre_start", "step_1nm"),
-                                     (0.8, "manoeuvre_end", "step_1nm")])
+                                     (0.8, "manoeuvre_end", "step_1nm")], chunk_size=64_000)
     return path, run
 
 
