@@ -278,10 +278,13 @@ def plot_histograms(results: list[PhaseResult], path: str, title: str) -> None:
         nz = np.flatnonzero(counts)
         if nz.size == 0:
             continue
-        ax.step(nz + 1, counts[nz], where="post", label=LABELS.get(result.name, result.name))
+        top = int(nz[-1]) + 1
+        shown = np.where(counts[:top] > 0, counts[:top], np.nan)   # gaps stay gaps
+        ax.step(np.arange(1, top + 1), shown, where="pre", marker=".", markersize=2,
+                label=LABELS.get(result.name, result.name))
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel("wake-up lateness [us] (1 us bins)")
+    ax.set_xlabel("wake-up lateness [us] (1 us bins, upper edge; last bin: >= 20 ms)")
     ax.set_ylabel("cycles")
     ax.axvline(TARGETS["p99_us"], color="grey", linestyle=":", label="p99 target 50 us")
     ax.set_title(title)

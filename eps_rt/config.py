@@ -37,7 +37,7 @@ KEYS: dict[str, tuple[Any, str]] = {
     "service.rate_hz": (1000.0, "loop rate [Hz], 500..2000"),
     "service.reference": ("can", "can | step[:A] | sine:F[:A] | chirp[:F0:F1:T[:A]] | "
                                  "manoeuvre | FILE.csv"),
-    "service.log": ("", "MCAP log file ('' for none)"),
+    "service.log": ("", "MCAP log file ('' for none; {time} becomes the UTC start time)"),
     "service.duration_s": (0.0, "stop after this time [s]; 0 runs until SIGINT/SIGTERM"),
     "service.sync": (False, "tick on EPS_TorqueSensor arrival, clock as fallback"),
     "service.sync_timeout_us": (200.0, "--sync: wait this long past the clock deadline [us]"),

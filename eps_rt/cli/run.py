@@ -42,6 +42,7 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
 
 def _run(args: argparse.Namespace) -> int:
     import signal
+    import time
 
     import can
     import can.cli
@@ -63,8 +64,10 @@ def _run(args: argparse.Namespace) -> int:
     reference = parse_reference(config["service.reference"], config.dt_s)
     reporter = Reporter(quiet=args.quiet)
     log = None
-    if config["service.log"]:
-        log = open_log(config, artifact, config["service.log"],
+    log_path = config["service.log"].replace(
+        "{time}", time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()))
+    if log_path:
+        log = open_log(config, artifact, log_path,
                        avoid_cpu=loop_cpu(config["rt.cpu"]) if config["rt.sched_fifo"] or
                        config["rt.cpu"] != -2 else None)
     try:
@@ -84,7 +87,7 @@ def _run(args: argparse.Namespace) -> int:
             signal.signal(signal.SIGTERM, on_signal)
             reporter.say(f"eps-rt: running {artifact.name} at {config.rate_hz:g} Hz on "
                          f"{bus.channel_info}, reference {reference.name}"
-                         + (f", log {config['service.log']}" if log else ""))
+                         + (f", log {log_path}" if log else ""))
             summary = service.run()
     finally:
         reporter.close()
@@ -137,7 +140,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--reference", metavar="SPEC",
                         help="can | step[:A] | sine:F[:A] | chirp[:F0:F1:T[:A]] | manoeuvre | "
                              "FILE.csv (default can)")
-    parser.add_argument("--log", metavar="FILE.mcap", help="write an MCAP log")
+    parser.add_argument("--log", metavar="FILE.mcap",
+                        help="write an MCAP log ({time} in the name: UTC start time)")
     parser.add_argument("--duration", type=float, metavar="S",
                         help="stop after S seconds (default: run until stopped)")
     parser.add_argument("--sync", action="store_true",
