@@ -1,14 +1,98 @@
-"""`eps-rt hil` (placeholder until implemented)."""
+"""`eps-rt hil SCENARIO`: run a manoeuvre against the bus, log it, evaluate the requirements."""
+
+from __future__ import annotations
 
 import argparse
+import sys
 
-from eps_rt.errors import EpsRtError
+EXIT_MISSED = 3
+"""Exit status when the run was valid but a target was missed (1: an error, 2: usage)."""
+
+DESCRIPTION = """\
+Act as the bench supervisor: send the manoeuvre's steering-torque reference as
+EPS_TorqueReference (1 kHz by default) to a service running with '--reference can', record
+every frame on the bus to an MCAP log, and evaluate the requirements (the paper's Table 2, or
+--goals) from that log with the same code as the design toolchain and 'eps-rt report'. The
+ECU is whatever is on the bus: hardware, or the simulator (eps-sim run; for the disturbance
+manoeuvres start it with the matching scenario, e.g. --scenario steer_step_20deg, whose clock
+starts on the first reference frame). Exit status 0: every target met; 3: a target missed;
+1: the run could not be made or is invalid (nothing on the bus, service not active)."""
 
 
-def _not_yet(args: argparse.Namespace) -> int:
-    raise EpsRtError("'eps-rt hil' is not implemented yet")
+def _say(text: str) -> None:
+    print(f"eps-rt hil: {text}", file=sys.stderr, flush=True)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import time
+    from pathlib import Path
+
+    import can
+    import can.cli
+
+    from eps_rt.errors import BusError, ConfigError, EpsRtError
+    from eps_rt.evaluation import GOALS, TABLE2, all_passed, format_table
+    from eps_rt.hil import HilRunner, evaluate_log, open_hil_log
+    from eps_rt.manoeuvres import get_manoeuvre
+
+    m = get_manoeuvre(args.scenario)
+    if args.probe <= 0:
+        raise ConfigError(f"--probe {args.probe}: must be > 0 s")
+    log_path = Path(args.log or f"hil-{m.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
+    settings = {"manoeuvre": m.name, "reference_rate_hz": args.reference_rate,
+                "requirements": "goals" if args.goals else "table2"}
+    try:
+        bus = can.cli.create_bus_from_namespace(args)
+    except (can.CanError, ValueError, OSError) as error:
+        raise BusError(f"cannot open the CAN bus: {error}") from None
+    log = open_hil_log(log_path, m.name, settings)
+    try:
+        runner = HilRunner(bus, m.name, log=log, reference_period_s=1.0 / args.reference_rate,
+                           spin_us=args.spin_us)
+        counts = runner.probe(args.probe)
+        if 0x1A0 not in counts:
+            _say("warning: no EPS_ControllerStatus heard: is the service running?")
+        _say(f"{m.name}: {m.description} ({m.duration_s:g} s) on {bus.channel_info}")
+        result = runner.run(progress=_say)
+    finally:
+        bus.shutdown()
+        code = log.close()
+    if code != 0:
+        raise EpsRtError(f"log writer exited with {code}: {log.error_output().strip()}")
+    _say(f"sent {result.reference_frames} reference frames, received "
+         f"{result.frames_received} frames, {result.overruns} missed periods; log {log_path}")
+    figures, series = evaluate_log(log_path, m.name, requirements=GOALS if args.goals
+                                   else TABLE2)
+    print(format_table(figures, style="plain"))
+    for note in series.notes:
+        print(f"invalid run: {note}")
+    if series.rejected_torque_frames:
+        print(f"{series.rejected_torque_frames} EPS_TorqueSensor frames rejected by the codec")
+    print(f"log: {log_path}")
+    if series.notes:
+        return 1
+    return 0 if all_passed(figures) else EXIT_MISSED
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("hil", help="(not implemented yet)")
-    parser.set_defaults(func=_not_yet)
+    import can.cli
+
+    from eps_rt.manoeuvres import MANOEUVRES
+
+    parser = subparsers.add_parser(
+        "hil", help="run a manoeuvre against whatever is on the bus and evaluate it",
+        description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("scenario", metavar="SCENARIO", choices=list(MANOEUVRES),
+                        help="manoeuvre: " + ", ".join(MANOEUVRES))
+    parser.add_argument("--log", metavar="FILE.mcap",
+                        help="MCAP log (default hil-SCENARIO-DATE-TIME.mcap here)")
+    parser.add_argument("--reference-rate", type=float, default=1000.0, metavar="HZ",
+                        help="EPS_TorqueReference rate [Hz], 100..10000 (1000)")
+    parser.add_argument("--goals", action="store_true",
+                        help="evaluate against the tighter goals instead of Table 2")
+    parser.add_argument("--probe", type=float, default=0.5, metavar="S",
+                        help="listen this long for the ECU before starting [s] (0.5)")
+    parser.add_argument("--spin-us", type=int, default=200, metavar="US",
+                        help="busy-wait before each reference deadline [us] (200)")
+    can.cli.add_bus_arguments(parser)
+    parser.set_defaults(func=_run)

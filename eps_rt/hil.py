@@ -1,0 +1,367 @@
+"""``eps-rt hil``: run a manoeuvre against whatever is on the bus, log it, evaluate it.
+
+The HIL runner is the bench's supervisor (the ``SUPERVISOR`` node of ``dbc/eps.dbc``): it
+sends ``EPS_TorqueReference`` from the manoeuvre's r(t) every ``reference_period_s`` on
+absolute deadlines (:class:`eps_rt.timing.Ticker`), and records every frame on the bus to an
+MCAP log through the logger process (:class:`eps_rt.logger.LogClient`: ``/can/rx``,
+``/can/tx``, ``/eps/event``), while a service (``eps-rt run --reference can``) closes the loop
+with an ECU, the simulator (``eps-sim run``) or hardware. It needs nothing but the bus: the
+service and the ECU may run anywhere.
+
+Sequence: listen ``probe_s`` for the ECU's EPS_TorqueSensor (none: a one-line error naming
+what to start) and the service's EPS_ControllerStatus; then t = 0 is the first reference
+frame (``ReferenceValid = 1``): the service arms on it within a few cycles, and a simulator
+whose scenario starts ``on_reference`` (``eps-sim run --scenario steer_step_20deg``) starts
+its disturbance clock on it; after ``duration_s`` the runner withdraws the reference
+(``ReferenceValid = 0`` for ``tail_s``), so the service ramps down.
+
+Evaluation (:func:`evaluate_log`) works on the log alone, with
+:func:`eps_rt.evaluation.evaluate`, the code of the design toolchain and ``eps-rt report``:
+the torque is every valid EPS_TorqueSensor frame received (decoded and checked with the
+codec's parser), the reference is the last one sent before each torque frame arrived, time is
+measured from the first reference frame (log time, monotonic ns). The service's state over the
+manoeuvre comes from its EPS_ControllerStatus frames: a service that was not ACTIVE (or
+DEGRADED) for the whole manoeuvre after ``arm_s`` makes the run invalid, whatever the figures.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from eps_rt.errors import BusError, LogError
+
+SENSOR_ID, STATUS_ID, REFERENCE_ID, ANGLE_ID = 0x0A0, 0x1A0, 0x0B0, 0x3A1
+RUNNING_STATES = (1, 2)
+"""EPS_ControllerStatus.State values of a closed loop: ACTIVE, DEGRADED."""
+
+
+@dataclass
+class HilRun:
+    """What the real-time part did."""
+
+    manoeuvre: str
+    reference_frames: int = 0
+    frames_received: int = 0
+    overruns: int = 0
+    send_errors: int = 0
+    wall_time_s: float = 0.0
+
+
+def _now() -> int:
+    return time.monotonic_ns()
+
+
+class HilRunner:
+    """Supervisor of one manoeuvre on a bus (module docstring).
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        The bench bus (the caller owns it).
+    manoeuvre : str
+        A name of :data:`eps_rt.manoeuvres.MANOEUVRES`.
+    log : eps_rt.logger.LogClient, optional
+        Where frames and events go.
+    reference_period_s : float
+        Reference frame period [s] (default 1 ms: a 10 ms hold would alone cost 0.19 Nm of
+        the 3 Hz sine's 0.2 Nm budget).
+    spin_us : int
+        Busy-wait before each deadline [us].
+    tail_s : float
+        How long ReferenceValid = 0 is sent after the manoeuvre [s].
+    """
+
+    def __init__(self, bus: can.BusABC, manoeuvre: str, *, log: Any = None,
+                 reference_period_s: float = 0.001, spin_us: int = 200,
+                 tail_s: float = 0.1) -> None:
+        from eps_rt.codec import Packer
+        from eps_rt.manoeuvres import get_manoeuvre
+
+        if not 0.0 < reference_period_s <= 0.01:
+            from eps_rt.errors import ConfigError
+
+            raise ConfigError(f"reference period {reference_period_s * 1e3:g} ms outside "
+                              "(0, 10] ms (the contract asks for >= 100 Hz)")
+        self.bus = bus
+        self.manoeuvre = get_manoeuvre(manoeuvre)
+        self.log = log
+        self.period_ns = round(reference_period_s * 1e9)
+        self.spin_us = spin_us
+        self.tail_s = tail_s
+        self.packer = Packer()
+        self.start_ns: int | None = None
+        self.result = HilRun(manoeuvre)
+
+    def _event(self, now_ns: int, kind: str, detail: str) -> None:
+        if self.log is not None:
+            t_s = 0.0 if self.start_ns is None else (now_ns - self.start_ns) * 1e-9
+            self.log.event(now_ns, t_s, -1, kind, detail, "")
+
+    def _drain(self) -> list[can.Message]:
+        got = []
+        recv = self.bus.recv
+        while True:
+            try:
+                msg = recv(timeout=0.0)
+            except can.CanOperationError as error:
+                raise BusError(f"CAN bus failed while running the manoeuvre: {error}") from error
+            if msg is None:
+                return got
+            now = _now()
+            if self.log is not None:
+                self.log.frame(now, msg, False)
+            got.append(msg)
+
+    def probe(self, listen_s: float = 0.5) -> dict[str, int]:
+        """Listen without sending; count frames per ID; raise if no ECU is on the bus.
+
+        Raises
+        ------
+        BusError
+            No EPS_TorqueSensor frame within ``listen_s``.
+        """
+        counts: dict[int, int] = {}
+        end = time.monotonic() + listen_s
+        while time.monotonic() < end:
+            for msg in self._drain():
+                counts[msg.arbitration_id] = counts.get(msg.arbitration_id, 0) + 1
+            time.sleep(0.001)
+        self.result.frames_received += sum(counts.values())
+        if SENSOR_ID not in counts:
+            raise BusError(f"no EPS_TorqueSensor on the bus within {listen_s:g} s: start the "
+                           "ECU or the simulator (eps-sim run) and the service "
+                           "(eps-rt run --reference can)")
+        return counts
+
+    def _send(self, value_nm: float, valid: int) -> None:
+        msg = self.packer.pack("EPS_TorqueReference",
+                               {"SteeringTorqueReference": value_nm, "ReferenceValid": valid})
+        try:
+            self.bus.send(msg, timeout=0)
+        except can.CanOperationError:
+            self.result.send_errors += 1
+            return
+        if self.log is not None:
+            msg.timestamp = time.time()
+            self.log.frame(_now(), msg, True)
+        self.result.reference_frames += 1
+
+    def run(self, progress: Callable[[str], None] | None = None) -> HilRun:
+        """Send the manoeuvre in real time; drain and log everything received."""
+        from eps_rt.timing import Ticker
+
+        m = self.manoeuvre
+        dt_s = self.period_ns * 1e-9
+        n_ref = math.floor(m.duration_s / dt_s + 1e-9) + 1
+        n_tail = max(1, round(self.tail_s / dt_s))
+        reference = np.clip(m.reference_nm(np.arange(n_ref) * dt_s), -10.0, 10.0)
+        ticker = Ticker(self.period_ns, spin_ns=self.spin_us * 1000)
+        wall0 = time.monotonic()
+        next_progress = wall0 + 5.0
+        for k in range(n_ref + n_tail):
+            tick = ticker.wait()
+            self.result.overruns += tick.missed
+            if k == 0:
+                self.start_ns = tick.wake_ns
+                self._event(tick.wake_ns, "manoeuvre_start", m.name)
+            if k < n_ref:
+                self._send(float(reference[k]), 1)
+            else:
+                if k == n_ref:
+                    self._event(tick.wake_ns, "manoeuvre_end", m.name)
+                self._send(0.0, 0)
+            self.result.frames_received += len(self._drain())
+            if progress is not None and time.monotonic() >= next_progress:
+                next_progress += 5.0
+                progress(f"{m.name}: {k * dt_s:.1f} of {m.duration_s:g} s")
+        end = time.monotonic() + 0.05
+        while time.monotonic() < end:          # the last answers
+            self.result.frames_received += len(self._drain())
+            time.sleep(0.001)
+        self.result.wall_time_s = time.monotonic() - wall0
+        return self.result
+
+
+# ------------------------------------------------------------------ evaluation from the log
+@dataclass
+class HilSeries:
+    """The manoeuvre's time series as recovered from a HIL log.
+
+    Attributes
+    ----------
+    manoeuvre : str
+    t_s, ref_nm, torque_nm : ndarray, shape (n,)
+        Time since the first reference frame [s], reference in effect [Nm], torque [Nm].
+    state_t_s, state : ndarray, shape (m,)
+        EPS_ControllerStatus frames: time [s] and State.
+    steering_angle_rad : ndarray, shape (p,)
+        EPS_SteeringAngle values during the manoeuvre (the bench's driver), may be empty.
+    rejected_torque_frames : int
+        EPS_TorqueSensor frames the parser refused (CRC, counter, DLC, range).
+    notes : list of str
+        Why the run may be invalid (service not active, no disturbance seen).
+    """
+
+    manoeuvre: str
+    t_s: np.ndarray
+    ref_nm: np.ndarray
+    torque_nm: np.ndarray
+    state_t_s: np.ndarray
+    state: np.ndarray
+    steering_angle_rad: np.ndarray
+    rejected_torque_frames: int
+    notes: list[str] = field(default_factory=list)
+
+
+def _events(log: Any, kind: str) -> list[tuple[int, str]]:
+    if not log.has("/eps/event"):
+        return []
+    ev = log.table("/eps/event")
+    return [(int(t), str(d)) for t, k, d in zip(ev.log_time_ns.tolist(), ev["kind"].tolist(),
+                                                ev["detail"].tolist(), strict=True)
+            if str(k) == kind]
+
+
+def _payload(data_hex: str, dlc: int) -> bytes:
+    """A logged frame's payload, padded with zero bytes to its DLC (classic CAN).
+
+    The logger of this version drops trailing zero bytes of a payload (numpy's fixed-size
+    bytes strip them); the DLC field is intact, so padding restores the frame exactly.
+    """
+    data = bytes.fromhex(data_hex)
+    return data.ljust(dlc, b"\0") if 0 <= dlc <= 8 else data
+
+
+def series_from_log(path: str | Path, manoeuvre: str | None = None,
+                    arm_s: float = 0.05) -> HilSeries:
+    """Recover the manoeuvre's series from a HIL log (module docstring).
+
+    Parameters
+    ----------
+    path : str or Path
+        The log ``eps-rt hil`` wrote.
+    manoeuvre : str, optional
+        Which manoeuvre (default: the log's ``manoeuvre_start`` event).
+    arm_s : float
+        Time the service may take to become ACTIVE after t = 0 [s].
+
+    Raises
+    ------
+    LogError
+        Not a HIL log (no manoeuvre_start event, no reference or torque frames).
+    """
+    from eps_rt.codec import Parser
+    from eps_rt.logread import read_log
+    from eps_rt.manoeuvres import get_manoeuvre
+
+    log = read_log(path, topics=["/can/rx", "/can/tx", "/eps/event"])
+    starts = _events(log, "manoeuvre_start")
+    if manoeuvre is None:
+        if not starts:
+            raise LogError(f"{path}: no manoeuvre_start event: not an eps-rt hil log")
+        manoeuvre = starts[0][1]
+    m = get_manoeuvre(manoeuvre)
+    tx = log.table("/can/tx")
+    ref_t, ref_v = [], []
+    parser = Parser(messages=["EPS_TorqueReference"])
+    for t_ns, fid, data, dlc in zip(tx.log_time_ns.tolist(), tx["id"].tolist(),
+                                    tx["data"].tolist(), tx["dlc"].tolist(), strict=True):
+        if fid != REFERENCE_ID:
+            continue
+        frame = parser.feed_data(fid, _payload(data, dlc), t_ns)
+        if frame is not None and frame.values["ReferenceValid"] == 1:
+            ref_t.append(t_ns)
+            ref_v.append(frame.values["SteeringTorqueReference"])
+    if not ref_t:
+        raise LogError(f"{path}: no valid EPS_TorqueReference sent: not an eps-rt hil log")
+    t0 = ref_t[0]
+    ref_t_arr = np.asarray(ref_t, dtype=np.int64)
+    ref_v_arr = np.asarray(ref_v, dtype=float)
+    rx = log.table("/can/rx")
+    rx_parser = Parser(messages=["EPS_TorqueSensor", "EPS_ControllerStatus",
+                                 "EPS_SteeringAngle"])
+    torque_t, torque_v, state_t, state_v, angle_v = [], [], [], [], []
+    end_ns = t0 + round(m.duration_s * 1e9)
+    for t_ns, fid, data, dlc in zip(rx.log_time_ns.tolist(), rx["id"].tolist(),
+                                    rx["data"].tolist(), rx["dlc"].tolist(), strict=True):
+        if fid not in (SENSOR_ID, STATUS_ID, ANGLE_ID):
+            continue
+        frame = rx_parser.feed_data(fid, _payload(data, dlc), t_ns)
+        if frame is None or not t0 <= t_ns <= end_ns:
+            continue
+        if fid == SENSOR_ID:
+            torque_t.append(t_ns)
+            torque_v.append(frame.values["TorsionBarTorque"])
+        elif fid == STATUS_ID:
+            state_t.append(t_ns)
+            state_v.append(int(frame.values["State"]))
+        else:
+            angle_v.append(frame.values["SteeringWheelAngle"])
+    if len(torque_t) < 2:
+        raise LogError(f"{path}: fewer than 2 valid EPS_TorqueSensor frames during the "
+                       "manoeuvre")
+    tt = np.asarray(torque_t, dtype=np.int64)
+    index = np.searchsorted(ref_t_arr, tt, side="right") - 1
+    ref_at = ref_v_arr[np.clip(index, 0, None)]
+    series = HilSeries(m.name, (tt - t0) * 1e-9, ref_at, np.asarray(torque_v, dtype=float),
+                       (np.asarray(state_t, dtype=np.int64) - t0) * 1e-9,
+                       np.asarray(state_v, dtype=np.int64), np.asarray(angle_v, dtype=float),
+                       rx_parser.health["EPS_TorqueSensor"].rejected)
+    _check_run(series, m, arm_s)
+    return series
+
+
+def _check_run(series: HilSeries, m: Any, arm_s: float) -> None:
+    from eps_rt.manoeuvres import DriverAngleStep
+
+    names = ("INIT", "ACTIVE", "DEGRADED", "SAFE_STOP", "FAULT")
+    if series.state.size == 0:
+        series.notes.append("no EPS_ControllerStatus frame during the manoeuvre: is the "
+                            "service (eps-rt run --reference can) on the bus?")
+    else:
+        late = series.state_t_s >= arm_s
+        bad = late & ~np.isin(series.state, RUNNING_STATES)
+        if np.any(bad):
+            first = int(np.flatnonzero(bad)[0])
+            series.notes.append(f"service not running at t = {series.state_t_s[first]:.3f} s "
+                                f"(State {names[series.state[first]]})")
+    if isinstance(m, DriverAngleStep) and series.steering_angle_rad.size:
+        seen = float(np.max(np.abs(series.steering_angle_rad)))
+        if seen < 0.5 * abs(m.amplitude_rad):
+            series.notes.append(
+                f"the steering angle reached only {math.degrees(seen):.1f} deg of the "
+                f"{math.degrees(m.amplitude_rad):.0f} deg step: did the bench perform it? "
+                f"(eps-sim run --scenario {m.name})")
+
+
+def evaluate_log(path: str | Path, manoeuvre: str | None = None, *,
+                 requirements: Sequence[Any] | None = None) -> tuple[list[Any], HilSeries]:
+    """Figures of the HIL log (``eps_rt.evaluation.evaluate``) and the series they came from."""
+    from eps_rt.evaluation import TABLE2, evaluate
+
+    series = series_from_log(path, manoeuvre)
+    figures = evaluate(series.manoeuvre, series.t_s, series.ref_nm, series.torque_nm,
+                       TABLE2 if requirements is None else requirements)
+    return figures, series
+
+
+def open_hil_log(path: str | Path, manoeuvre: str, settings: dict[str, Any]) -> Any:
+    """The logger process for a HIL run: frames and events, ``eps_rt`` metadata."""
+    from eps_rt import mcaplog
+    from eps_rt.logger import LogClient
+    from eps_rt.resources import dbc_path
+
+    metadata = mcaplog.build_metadata(
+        {"hil": settings}, controller_name="", controller_sha256="",
+        dbc_sha256=mcaplog.sha256_file(dbc_path()),
+        extra={"source": "eps-rt hil", "hil.manoeuvre": manoeuvre})
+    return LogClient(path, metadata, attachments=[
+        (mcaplog.ATTACHMENT_DBC, "text/plain", str(dbc_path()))])
