@@ -272,6 +272,8 @@ class DetailedPlant:
         self.t_s = 0.0
         self._u = (0.0, 0.0, 0.0)
         self._scratch = np.empty(len(STATE_NAMES))
+        self._last_period = -1.0
+        self._n_steps = 1
         self.reset()
 
     def reset(self) -> None:
@@ -285,7 +287,10 @@ class DetailedPlant:
         """Integrate ``period_s`` seconds, inputs held, in ``ceil(period_s / dt_s)`` RK4 steps."""
         if period_s <= 0.0:
             return
-        n = max(1, math.ceil(period_s / self.dt_s - 1e-9))
+        if period_s != self._last_period:
+            self._last_period = period_s
+            self._n_steps = max(1, math.ceil(period_s / self.dt_s - 1e-9))
+        n = self._n_steps
         u = (float(motor_torque_req_nm), float(driver_angle_rad), float(rack_force_n))
         self._u = u
         _rk4_detailed(self.x, self._pv, self._fl, self._poly, self._tw, self._ks, u[0], u[1],

@@ -113,6 +113,12 @@ class _LinearTanhPlant:
         self._method = _METHODS[integrator]
         self._i = {n: k for k, n in enumerate(model.state_names)}
         self._y_torque = model.C[model.output_index("torque_nm")].copy()
+        self._c_tse = p.c_tse_nm_per_rad
+        self._ci_pin = p.c_tse_nm_per_rad * p.i_pin_rad_per_m
+        self._iw = self._i["rotor_velocity_radps"]
+        self._last_period = -1.0
+        self._n_steps = 1
+        self._h = dt
         self.x = np.zeros(model.A.shape[0])
         self.t_s = 0.0
         self._u = (0.0, 0.0, 0.0)
@@ -131,24 +137,28 @@ class _LinearTanhPlant:
         """
         if period_s <= 0.0:
             return
-        n = max(1, math.ceil(period_s / self.dt_s - 1e-9))
+        if period_s != self._last_period:
+            self._last_period = period_s
+            self._n_steps = max(1, math.ceil(period_s / self.dt_s - 1e-9))
+            self._h = period_s / self._n_steps
         u = (float(motor_torque_req_nm), float(driver_angle_rad), float(rack_force_n))
         self._u = u
         integrators.advance_lin_tanh(self._method, self.x, self._A, self._Bu, u[0], u[1], u[2],
                                      self._G, self._vel_idx, self._amp, self._kslope,
-                                     period_s / n, n)
+                                     self._h, self._n_steps)
         self.t_s += period_s
 
     # read-only measurements -------------------------------------------------------------
     @property
     def torque_nm(self) -> float:
         """Torsion-bar torque [Nm], ``c_tse (phi_swh - i_pin x_rac)``."""
-        return float(self._y_torque @ self.x)
+        x = self.x
+        return self._c_tse * float(x[0]) - self._ci_pin * float(x[1])
 
     @property
     def rotor_velocity_radps(self) -> float:
         """Motor rotor velocity [rad/s]."""
-        return float(self.x[self._i["rotor_velocity_radps"]])
+        return float(self.x[self._iw])
 
     @property
     def steering_angle_rad(self) -> float:
