@@ -5,7 +5,7 @@ frame per cycle, metadata and attachments) with ``eps_rt.synthlog`` in lockstep,
 ``eps-rt replay``'s two phases, reading (``eps_rt.logread.read_log``) and re-execution
 (``eps_rt.replay.reexecute``), and checks that the commands are reproduced bit for bit.
 
-    python scripts/bench_replay.py [--minutes 10] [--keep FILE.mcap]
+    python scripts/bench_replay.py [--minutes 10] [--keep FILE.mcap] [--controller NAME]
 
 The machine is shared: run it when it is quiet, or read the figures as upper bounds.
 """
@@ -25,6 +25,9 @@ def main() -> int:
     parser.add_argument("--minutes", type=float, default=10.0, help="log length [min]")
     parser.add_argument("--keep", metavar="FILE.mcap",
                         help="write the log here and reuse it if it exists")
+    parser.add_argument("--controller", metavar="NAME|PATH",
+                        help="controller artifact to run (default: a one-state toy PI; a "
+                             "real H-infinity artifact costs more per cycle)")
     args = parser.parse_args()
 
     from eps_rt.logread import read_log
@@ -40,7 +43,13 @@ def main() -> int:
             t_make = time.perf_counter()
             print(f"making a {args.minutes:g}-minute 1 kHz log ({n} cycles) ...",
                   file=sys.stderr, flush=True)
-            write_lockstep_log(path, pi_artifact_bytes(),
+            if args.controller:
+                from eps_rt.artifact import load_artifact
+
+                raw = load_artifact(args.controller).raw
+            else:
+                raw = pi_artifact_bytes()
+            write_lockstep_log(path, raw,
                                lambda t: float(sine.reference_nm(t % 3.0)), n, frames=True)
             print(f"  made in {time.perf_counter() - t_make:.1f} s, "
                   f"{path.stat().st_size / 1e6:.1f} MB", file=sys.stderr)

@@ -56,8 +56,13 @@ def _reexecute(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else log_path.with_name(
         f"{log_path.stem}_vs_{other.name}")
     path = write_comparison(log, result, out)
-    print(f"open-loop comparison of {other.name} on the logged inputs "
-          f"({result.cycles} cycles): {path}")
+    d = result.command_nm - result.logged_command_nm
+    k = int(abs(d).argmax()) if d.size else 0
+    print(f"open loop (the plant never saw these commands): {other.name} on the inputs logged "
+          f"with {log.info.get('controller.name', '?')}, {result.cycles} cycles; "
+          f"max |difference| {abs(d[k]) if d.size else 0.0:.4f} Nm at cycle {k}, "
+          f"RMS {float((d**2).mean() ** 0.5) if d.size else 0.0:.4f} Nm")
+    print(path)
     return 0
 
 
