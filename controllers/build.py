@@ -165,7 +165,8 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     section, loop, red = doc[name], doc["loop"], doc["reduction"]
     where = f"{doc.get('_source', 'design')} [{name}]"
     dt = float(loop["dt_s"])
-    robust = bool(doc.get("acceptance", {}).get("robust_stability", True))
+    robust = bool(section.get("robust_stability",
+                              doc.get("acceptance", {}).get("robust_stability", True)))
     t0 = time.perf_counter()
     Kc, info = continuous_controller(name, section, p, where)
     n_full = Kc.nstates

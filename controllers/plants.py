@@ -12,6 +12,7 @@ which warns and cannot express eq. 26).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 
 import control as ct
@@ -80,8 +81,8 @@ def sks_t_plant(p: EpsParams, settings: Mapping, where: str) -> ct.StateSpace:
               _siso(weight(settings["w_s"], f"{where}.w_s"), "e", "z1", "WS"),
               _siso(weight(settings["w_t"], f"{where}.w_t"), "torque_nm", "z2", "WT"),
               _siso(weight(settings["w_ks"], f"{where}.w_ks"), "u", "z3", "WKS")]
-    return ct.interconnect(blocks, inplist=["r", "u"], outlist=["z1", "z2", "z3", "e"],
-                           name="P_sksT")
+    return _interconnect(blocks, inplist=["r", "u"], outlist=["z1", "z2", "z3", "e"],
+                         name="P_sksT")
 
 
 def modified_plant(p: EpsParams, settings: Mapping, where: str) -> ct.StateSpace:
@@ -118,9 +119,17 @@ def modified_plant(p: EpsParams, settings: Mapping, where: str) -> ct.StateSpace
     wr = weight(settings["w_r"], f"{where}.w_r") if "w_r" in settings else ct.tf([1.0], [1.0])
     blocks += [_siso(wr, "r", "r_meas", "Wr"),
                ct.summing_junction(["r_meas", "-ym1"], "e", name="err")]
-    return ct.interconnect(blocks, inplist=["r", "d1", "d2", "d3", "n1", "n2", "u"],
-                           outlist=["z1", "z2", "z3", "r_meas", "ym1", "ym2"],
-                           name="P_modified")
+    return _interconnect(blocks, inplist=["r", "d1", "d2", "d3", "n1", "n2", "u"],
+                         outlist=["z1", "z2", "z3", "r_meas", "ym1", "ym2"],
+                         name="P_modified")
+
+
+def _interconnect(blocks: list, **kwargs) -> ct.StateSpace:
+    # outputs of the plant block that a problem does not use (e.g. the rotor velocity in
+    # S/KS/T) are expected; python-control warns about each
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Unused", category=UserWarning)
+        return ct.interconnect(blocks, **kwargs)
 
 
 def discrete_loop_plant(p: EpsParams, dt_s: float, model: str = "four_mass"

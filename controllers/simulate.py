@@ -118,13 +118,11 @@ def executor_for(controller: Any, *, torque_limit_nm: float = TORQUE_LIMIT_NM,
     A :class:`DiscreteController` goes through ``write_artifact``/``load_artifact`` in a
     temporary directory, so a design candidate runs exactly as its artifact will.
     """
+    from eps_rt.artifact import load_artifact, write_artifact
+    from eps_rt.executor import ControllerExecutor
+
     if hasattr(controller, "step") and hasattr(controller, "reset"):
         return controller
-    try:
-        from eps_rt.artifact import load_artifact, write_artifact
-        from eps_rt.executor import ControllerExecutor
-    except ImportError:  # shim until the runtime's executor lands
-        return _ShimExecutor(controller, torque_limit_nm)
     if isinstance(controller, DiscreteController):
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / f"{controller.name}.json"
@@ -190,20 +188,3 @@ def simulate(artifact_or_executor: Any, plant: Plant, manoeuvre: Manoeuvre | str
         out["steering_angle_rad"] = ang
     return {key: v[:k_end] for key, v in out.items()}
 
-
-class _ShimExecutor:
-    """Temporary stand-in for ``eps_rt.executor.ControllerExecutor`` (plain state space with
-    output saturation); removed when the runtime's executor exists."""
-
-    def __init__(self, c: DiscreteController, torque_limit_nm: float):
-        self.c, self.limit = c, torque_limit_nm
-        self.reset()
-
-    def reset(self, *args: float) -> None:
-        self.x = np.zeros(self.c.A.shape[0])
-
-    def step(self, torque_ref_nm: float, torque_nm: float, rotor_velocity_radps: float) -> float:
-        y = np.array([torque_ref_nm, torque_nm, rotor_velocity_radps])
-        u = float((self.c.C @ self.x + self.c.D @ y)[0])
-        self.x = self.c.A @ self.x + self.c.B @ y
-        return max(-self.limit, min(self.limit, u))

@@ -1,14 +1,66 @@
-"""`eps-design build` (placeholder until implemented)."""
+"""``eps-design build``: synthesise, reduce, discretise and check every controller."""
+
+from __future__ import annotations
 
 import argparse
+import sys
+import time
 
-from eps_rt.errors import EpsRtError
+NAMES = ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg")
 
 
-def _not_yet(args: argparse.Namespace) -> int:
-    raise EpsRtError("'eps-design build' is not implemented yet")
+def _run(args: argparse.Namespace) -> int:
+    from controllers.build import build
+    from eps_rt.errors import DesignError
+    from eps_rt.resources import artifacts_dir
+
+    names = args.controllers or list(NAMES)
+    unknown = [n for n in names if n not in NAMES]
+    if unknown:
+        raise DesignError(f"unknown controller {unknown[0]!r} (known: {', '.join(NAMES)})")
+    out = args.out or artifacts_dir()
+    t0 = time.perf_counter()
+
+    def progress(line: str) -> None:
+        print(f"[{time.perf_counter() - t0:5.1f} s] {line}", file=sys.stderr, flush=True)
+
+    results, errors = build(names, args.design, out, progress, strict=args.strict,
+                            params_path=args.params)
+    print(f"{'controller':<14} {'order':>9} {'gamma':>7}  Table 2 on the nonlinear model")
+    for r in results:
+        d = r.controller.design
+        gamma = f"{d['gamma']:.3g}" if "gamma" in d else "-"
+        passed = sum(1 for f in r.figures if f.passed)
+        total = sum(1 for f in r.figures if f.passed is not None)
+        misses = "; ".join(f"{f.manoeuvre} {f.name} {f.value:.3g} ({f.target.text})"
+                           for f in r.misses)
+        print(f"{r.controller.name:<14} {d['order_full']:>4} -> {d['order']:<2} {gamma:>7}  "
+              f"{passed}/{total} met" + (f"; MISS {misses}" if misses else ""))
+    print(f"wrote {len(results)} artifact(s) to {out} in {time.perf_counter() - t0:.1f} s",
+          file=sys.stderr)
+    for line in errors:
+        print(f"error: {line}", file=sys.stderr)
+    return 1 if errors else 0
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("build", help="(not implemented yet)")
-    parser.set_defaults(func=_not_yet)
+    parser = subparsers.add_parser(
+        "build", help="synthesise, reduce and discretise the controllers into artifacts",
+        description="Design every controller from controllers/data/design.toml, reduce it to "
+                    "the smallest order that keeps the checks, discretise it (Tustin, "
+                    "prewarped at the crossover) and write controllers/artifacts/NAME.json. "
+                    "Targets of Table 2 missed on the nonlinear model with friction are "
+                    "reported as MISS.")
+    parser.add_argument("controllers", nargs="*", metavar="NAME",
+                        help=f"controllers to build (default: all of {', '.join(NAMES)})")
+    parser.add_argument("--design", metavar="FILE.toml",
+                        help="design settings (default: controllers/data/design.toml)")
+    parser.add_argument("--params", metavar="FILE.toml",
+                        help="plant parameter set (default: the design file's, else "
+                             "bench_sim/data/eps_default.toml)")
+    parser.add_argument("--out", metavar="DIR",
+                        help="where to write the artifacts (default: controllers/artifacts)")
+    parser.add_argument("--strict", action="store_true",
+                        help="refuse to write a controller that misses a Table 2 target on "
+                             "the nonlinear model")
+    parser.set_defaults(func=_run)
