@@ -83,7 +83,9 @@ def _dtype(fields: Sequence[tuple[str, str]]) -> np.dtype:
     conv = {"q": "<i8", "d": "<f8", "i": "<i4", "I": "<u4", "B": "u1", "H": "<u2"}
     out = []
     for name, code in fields:
-        if code.endswith("s"):
+        if code.endswith("s") and name == "data":
+            out.append((name, "u1", (int(code[:-1]),)))   # raw bytes: S would strip NULs
+        elif code.endswith("s"):
             out.append((name, f"S{code[:-1]}"))
         elif code.endswith("d") and len(code) > 1:
             out.append((name, "<f8", (int(code[:-1]),)))
@@ -374,7 +376,7 @@ def _frame_records(rows: np.ndarray) -> list[tuple[int, str, bytes]]:
                "extended": bool(flags & FLAG_EXT), "fd": bool(flags & FLAG_FD),
                "brs": bool(flags & FLAG_BRS), "error_frame": bool(flags & FLAG_ERR),
                "remote_frame": bool(flags & FLAG_RTR), "dlc": int(r["dlc"]),
-               "data": bytes(r["data"])[:n].hex()}
+               "data": r["data"][:n].tobytes().hex()}
         topic = "/can/tx" if flags & FLAG_TX else "/can/rx"
         out.append((int(r["log_time_ns"]), topic, rec))
     return out

@@ -59,8 +59,8 @@ def test_writer_process_logs_every_topic_exactly(tmp_path: Path) -> None:
     log = LogClient(path, {"config": "{}"}, attachments=[("controller.json", "application/json",
                                                           str(artifact))],
                     extra_topics={"/sim/state": ["t", "torque_nm"]})
-    msg = can.Message(arbitration_id=0xA0, data=b"\x12\x34\x56\x78", is_extended_id=False,
-                      timestamp=5.25)
+    msg = can.Message(arbitration_id=0xA0, data=b"\x12\x34\x00\x00", is_extended_id=False,
+                      timestamp=5.25)                      # trailing zero bytes are data too
     err = can.Message(arbitration_id=0x40, is_error_frame=True, dlc=8, data=bytes(8))
     for k in range(300):
         log.frame(1_000_000 * k, msg, tx=False)
@@ -77,11 +77,11 @@ def test_writer_process_logs_every_topic_exactly(tmp_path: Path) -> None:
     assert c["torque_ref_nm"] == math.sin(7) / 3 and c["motor_torque_cmd_nm"] == 1 / 3
     assert c["rotor_velocity_radps"] is None and c["reference_age_ticks"] is None
     assert c["state"] == "ACTIVE" and c["control_active"] is True
-    assert topics["/can/rx"][0]["data"] == "12345678"
+    assert topics["/can/rx"][0]["data"] == "12340000"
     assert topics["/can/rx"][-1]["error_frame"] is True and topics["/can/rx"][-1]["id"] == 0x40
     assert topics["/can/tx"] == [{"timestamp": 5.25, "id": 0xA0, "extended": False, "fd": False,
                                   "brs": False, "error_frame": False, "remote_frame": False,
-                                  "dlc": 4, "data": "12345678"}]
+                                  "dlc": 4, "data": "12340000"}]
     assert topics["/eps/event"][0]["detail"] == "ACTIVE -> SAFE_STOP (SENSOR_TIMEOUT)"
     assert topics["/sim/state"] == [{"t": 0.6, "torque_nm": -0.25}]
     with open(path, "rb") as f:

@@ -1,0 +1,36 @@
+"""eps-rt bench building blocks: the C loop compiles and accounts for every deadline."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from eps_rt.bench import PhaseResult, build_c_loop, c_loop, format_table, sleep_loop, targets_check
+from eps_rt.timing import LatencyStats
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+def test_c_loop_counts_every_deadline(tmp_path: Path) -> None:
+    binary = build_c_loop(tmp_path)
+    result = c_loop(binary, period_ns=1_000_000, duration_s=0.3, rt=False, cpu=-1)
+    assert result.cycles + result.missed == 300            # run or missed, never lost
+    assert result.lateness.summary()["p50_us"] >= 1.0      # upper bin edge
+
+
+def test_sleep_loop_counts_every_deadline() -> None:
+    result = sleep_loop(period_ns=2_000_000, duration_s=0.2)
+    assert result.cycles + result.missed == 100
+
+
+def test_table_and_targets() -> None:
+    stats = LatencyStats()
+    for v in [1_000] * 990 + [80_000] * 10:                 # 1 us, and 1 % at 80 us
+        stats.add(v)
+    row = PhaseResult("service", stats, missed=1, compute=stats, log_drops=0).row()
+    assert row["p99_us"] == 2.0 and row["p999_us"] == 81.0 and row["missed_ratio"] == 1 / 1001
+    checks = targets_check(row)
+    assert checks["p99_us"] == (2.0, 50.0, True)
+    assert checks["missed_ratio"][2] is False              # 1e-3 > 1e-4
+    assert "eps-rt run, logging on" in format_table([row])

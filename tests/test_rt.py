@@ -1,0 +1,56 @@
+"""Real-time set-up: applied and restored on the calling thread; refusals reported once."""
+
+from __future__ import annotations
+
+import gc
+import os
+
+import pytest
+
+from eps_rt.rt import RealTime, RtConfig, RtError, current_settings
+
+pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO and mlockall need root")
+
+
+def test_settings_apply_and_restore() -> None:
+    before = current_settings()
+    reports: list[tuple[str, str]] = []
+    rt = RealTime(RtConfig(priority=10, cpu=-1, timer_slack_ns=1),
+                  report=lambda s, r: reports.append((s, r)))
+    with rt:
+        rt.enter_loop()
+        inside = current_settings()
+        assert rt.applied == ["sched_fifo", "affinity", "mlockall", "timer_slack", "gc"]
+    after = current_settings()
+    assert inside["policy"] == os.SCHED_FIFO and inside["priority"] == 10
+    assert inside["affinity"] == [max(before["affinity"])]
+    assert inside["timer_slack_ns"] in (0, 1)      # recent kernels give RT tasks no slack
+    assert inside["gc_enabled"] is False
+    assert after == before and reports == []
+    assert gc.get_freeze_count() == 0
+
+
+def test_timer_slack_of_a_normal_thread() -> None:
+    before = current_settings()["timer_slack_ns"]
+    with RealTime(RtConfig(sched_fifo=False, cpu=-2, mlockall=False, timer_slack_ns=1,
+                           gc_freeze=False)) as rt:
+        assert rt.applied == ["timer_slack"]
+        assert current_settings()["timer_slack_ns"] == 1
+    assert current_settings()["timer_slack_ns"] == before
+
+
+def test_refused_setting_is_reported_once_and_fatal_only_when_required() -> None:
+    reports: list[tuple[str, str]] = []
+    cpu = os.cpu_count() + 7                                   # no such CPU: EINVAL
+    with RealTime(RtConfig(sched_fifo=False, cpu=cpu, mlockall=False,
+                                           timer_slack_ns=0, gc_freeze=False),
+                  report=lambda s, r: reports.append((s, r))) as rt:
+        assert rt.applied == [] and list(rt.refused) == ["affinity"]
+    assert len(reports) == 1 and reports[0][0] == "affinity"
+    assert f"sched_setaffinity({{{cpu}}})" in reports[0][1]
+    before = current_settings()
+    strict = RealTime(RtConfig(sched_fifo=True, priority=5, cpu=cpu, mlockall=False,
+                               timer_slack_ns=0, gc_freeze=False, required=("affinity",)))
+    with pytest.raises(RtError, match=r"required real-time setting affinity refused"):
+        strict.apply_process()
+    assert current_settings() == before                     # what was applied is undone
