@@ -220,6 +220,19 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
         np.int64).tolist() if "rx_rejected" in cycles else [0] * n_rows)[:n]
     if "reference_valid" not in cycles:
         notes.append("the log has no reference_valid field: taken as valid")
+    # A shutdown (SIGINT/SIGTERM: core.request_stop()) is an input of the core that is not in
+    # input_faults; it shows as the SHUTDOWN bit of the latched faults from the cycle whose
+    # update saw it on, so the request is replayed just before that cycle.
+    shutdown_at = -1
+    if "faults" in cycles:
+        from eps_rt.safety import Fault
+
+        latched = np.nan_to_num(np.asarray(cycles["faults"], dtype=float)).astype(np.int64)[:n]
+        hits = np.flatnonzero(latched & int(Fault.SHUTDOWN))
+        if hits.size:
+            shutdown_at = int(hits[0])
+            notes.append(f"shutdown requested before cycle {int(numbers[shutdown_at])} "
+                         f"(SHUTDOWN in the logged faults): replayed there")
     out = np.empty(n)
     raw_states: list[Any] = []
     keep_state = raw_states.append
@@ -229,6 +242,8 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
             numbers[:n].tolist(), col["torque_ref_nm"], col["torque_nm"],
             col["rotor_velocity_radps"], ages["torque_age_ticks"], ages["velocity_age_ticks"],
             ages["reference_age_ticks"], valid, in_faults, rejected, strict=True)):
+        if k == shutdown_at:
+            core.request_stop()
         result = step(cycle, CoreInputs(r, y, w, a_t, a_v, a_r, bool(ok), f_in, rej))
         out[k] = result.motor_torque_cmd_nm
         keep_state(result.state)

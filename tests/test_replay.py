@@ -43,10 +43,19 @@ def lockstep_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
 def service_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A log of the real service in lockstep with a scripted ECU on a virtual bus: 600
     cycles tracking a step, then the ECU falls silent (DEGRADED, SAFE_STOP, stop ramp)."""
+    return _service_session(tmp_path_factory.mktemp("service"), silent_from=600)
+
+
+@pytest.fixture(scope="module")
+def stopped_service_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The same session, stopped at cycle 450 the way SIGINT does (Service.request_stop)."""
+    return _service_session(tmp_path_factory.mktemp("stopped"), stop_at=450)
+
+
+def _service_session(tmp: Path, *, silent_from: int = 10**9, stop_at: int = 10**9) -> Path:
     from eps_rt.peer import ScriptedEcu
     from eps_rt.service import Service, open_log
 
-    tmp = tmp_path_factory.mktemp("service")
     artifact_path = tmp / "pi_service.json"
     artifact_path.write_bytes(pi_artifact_bytes("pi_service", kp=0.6, ki_per_s=20.0, kd_w=0.0))
     from eps_rt.artifact import load_artifact
@@ -62,7 +71,9 @@ def service_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ecu = ScriptedEcu(peer_bus)
         service = Service(cfg, bus, artifact, log=log)
         for k in range(900):
-            ecu.silent = k >= 600
+            ecu.silent = k >= silent_from
+            if k == stop_at:
+                service.request_stop()
             ecu.send()
             service.cycle(k * 1_000_000)
             ecu.receive()
@@ -79,6 +90,15 @@ def test_service_log_is_reproduced_bit_for_bit(service_log: Path) -> None:
     states = log.table("/eps/cycle")["state"].tolist()
     assert states[1] == "ACTIVE" and states[-1] == "SAFE_STOP"     # both paths were replayed
     assert np.max(np.abs(result.command_nm)) > 0.1 and result.command_nm[-1] == 0.0
+
+
+def test_service_log_with_a_shutdown_is_reproduced(stopped_service_log: Path) -> None:
+    log = read_log(stopped_service_log)
+    result = reexecute(log)
+    assert result.exact, result.describe()
+    states = log.table("/eps/cycle")["state"].tolist()
+    assert states[449] == "ACTIVE" and states[450] == "SAFE_STOP"
+    assert "shutdown requested before cycle 450" in result.describe()
 
 
 def test_changed_artifact_on_a_service_log_is_found_at_the_reference_step(
@@ -101,9 +121,6 @@ def test_changed_artifact_on_a_service_log_is_found_at_the_reference_step(
     assert m.replayed - m.logged == pytest.approx(delta * error, rel=1e-6)
 
 
-@pytest.mark.xfail(reason="eps_rt/logger.py _frame_records: bytes(r['data']) of a numpy "
-                          "'64s' field drops trailing 0x00 bytes, so logged payloads are "
-                          "shorter than their dlc (reported to the runtime area)", strict=False)
 def test_service_frames_come_back_on_the_bus_as_the_ecu_sent_them(service_log: Path) -> None:
     frames = load_frames(service_log, "rx")
     assert len(frames) == 1200
