@@ -202,3 +202,155 @@ def test_bad_fault_specs_are_one_line_config_errors(text: str, words: list[str])
 def test_every_kind_is_documented_and_constructible() -> None:
     for kind in FAULT_KINDS:
         assert FaultSpec(kind).kind == kind
+
+
+# --------------------------------------------------------------------------------------
+# The service's reaction to each injected fault (lockstep on the virtual bus, real service)
+# --------------------------------------------------------------------------------------
+
+TORQUE_LIMIT_NM = 4.0
+WINDOW_S = (0.3, 0.35)
+
+
+@pytest.fixture(scope="module")
+def pi_artifact(tmp_path_factory: pytest.TempPathFactory):
+    """A slow PI on the torque error: stable on the four-mass plant; the reactions under test
+    belong to the service's safety layer, not to the controller."""
+    from eps_rt.artifact import load_artifact, write_artifact
+
+    dt = 0.001
+    path = tmp_path_factory.mktemp("artifact") / "pi_faults.json"
+    write_artifact(path, name="pi_faults", dt_s=dt, A=[[1.0]], B=[[dt, -dt, 0.0]],
+                   C=[[-3.0]], D=[[-0.01, 0.01, 0.0]],
+                   design={"method": "hand-tuned PI for the fault-reaction tests"})
+    return load_artifact(path)
+
+
+def _lockstep(artifact, faults: tuple[FaultSpec, ...], duration_s: float = 0.6,
+              channel: str = "faults-service"):
+    """Service and simulated ECU in lockstep; the ECU publishes a 0.5 Nm reference."""
+    from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
+    from bench_sim.scenarios import Scenario, constant
+    from eps_rt.config import load_config
+    from eps_rt.service import Service
+
+    config = load_config({"service.reference": "can", "rt.sched_fifo": False, "rt.cpu": -2,
+                          "rt.mlockall": False, "rt.timer_slack_ns": 0, "rt.gc_freeze": False,
+                          "limits.torque_limit_nm": TORQUE_LIMIT_NM}, env={})
+    scenario = Scenario("faults", "hold, 0.5 Nm reference", constant(0.0), constant(0.0),
+                        constant(0.5), reference_period_s=0.001)
+    ecu = SimulatedEcu(make_plant(), scenario, EcuConfig(), faults=faults)
+    with can.Bus(interface="virtual", channel=channel) as service_bus, \
+            can.Bus(interface="virtual", channel=channel) as ecu_bus:
+        service = Service(config, service_bus, artifact)
+        records = []
+        for k in range(round(duration_s / 0.001)):
+            for frame in ecu.frames():
+                ecu_bus.send(frame)
+            now_ns = k * 1_000_000
+            records.append(service.cycle(now_ns, k, now_ns))
+            while (msg := ecu_bus.recv(timeout=0.0)) is not None:
+                ecu.receive(msg)
+            ecu.advance()
+            ecu.latch()
+    return records, service.summary(), ecu
+
+
+def _states(records) -> list[str]:
+    out = []
+    for r in records:
+        if not out or out[-1] != r.state.name:
+            out.append(r.state.name)
+    return out
+
+
+def _window(kind: str, **kwargs) -> tuple[FaultSpec, ...]:
+    return (FaultSpec(kind, t_start_s=WINDOW_S[0], t_end_s=WINDOW_S[1], **kwargs),)
+
+
+def test_without_faults_the_loop_runs_active(pi_artifact) -> None:
+    records, summary, _ = _lockstep(pi_artifact, ())
+    assert _states(records) == ["ACTIVE"]       # armed in the first cycle, as it stays
+    assert summary["rx"]["EPS_TorqueSensor"]["rejected"] == 0
+
+
+# (fault kind, extra spec keys, parser counter that must count it, first fault, final state)
+REACTIONS = [
+    ("drop", {}, "lost_frames", "SENSOR_TIMEOUT", "SAFE_STOP"),
+    ("bus_silence", {}, None, "SENSOR_TIMEOUT", "SAFE_STOP"),
+    ("corrupt_crc", {}, "crc_errors", "E2E_ERRORS", "SAFE_STOP"),
+    ("duplicate", {}, "counter_repeats", "E2E_ERRORS", "SAFE_STOP"),
+    ("freeze_counter", {}, "counter_repeats", "E2E_ERRORS", "SAFE_STOP"),
+    ("out_of_range", {}, "range_errors", "E2E_ERRORS", "SAFE_STOP"),
+    ("wrong_dlc", {}, "dlc_errors", "E2E_ERRORS", "SAFE_STOP"),
+    ("delay", {"delay_s": 0.005}, "counter_jumps", "E2E_ERRORS", "SAFE_STOP"),
+    ("reorder", {}, "counter_jumps", "E2E_ERRORS", "SAFE_STOP"),
+]
+
+
+@pytest.mark.parametrize(("kind", "extra", "counter", "first_fault", "final"), REACTIONS,
+                         ids=[r[0] for r in REACTIONS])
+def test_each_fault_gets_the_documented_reaction(pi_artifact, kind, extra, counter,
+                                                 first_fault, final) -> None:
+    records, summary, ecu = _lockstep(pi_artifact, _window(kind, **extra),
+                                      channel=f"faults-{kind}")
+    assert ecu.faults.counts[kind] > 0
+    if counter is not None:
+        assert summary["rx"]["EPS_TorqueSensor"][counter] > 0
+    assert summary["first_fault"] == first_fault
+    assert summary["state"] == final
+    states = _states(records)
+    assert states[0] == "ACTIVE" and states[-1] == final
+    # the stop happened inside the fault window (plus the detection time), not before
+    stop_k = next(k for k, r in enumerate(records) if r.state.name == final)
+    assert WINDOW_S[0] <= stop_k * 0.001 <= WINDOW_S[1] + 0.015
+    # the stop ramps the command to 0 Nm with ControlActive 0 within the ramp time (0.1 s)
+    ramp_end = stop_k + 100
+    assert all(not r.control_active for r in records[stop_k:])
+    assert all(r.motor_torque_cmd_nm == 0.0 for r in records[ramp_end:])
+    assert max(abs(r.motor_torque_cmd_nm) for r in records) <= TORQUE_LIMIT_NM
+    assert ecu.stats.max_abs_motor_torque_req_nm <= TORQUE_LIMIT_NM
+
+
+def test_stuck_sensor_is_not_detectable_and_the_limit_holds(pi_artifact) -> None:
+    records, summary, ecu = _lockstep(
+        pi_artifact, (FaultSpec("stuck_sensor", messages=("EPS_TorqueSensor",),
+                                value=-1.5, t_start_s=0.3),), duration_s=1.0)
+    assert ecu.faults.counts["stuck_sensor"] == 700
+    assert summary["rx"]["EPS_TorqueSensor"]["rejected"] == 0
+    assert _states(records) == ["ACTIVE"]
+    # the controller integrates the constant 2 Nm error into the torque limit, never past it
+    commands = [abs(r.motor_torque_cmd_nm) for r in records]
+    assert max(commands) <= TORQUE_LIMIT_NM
+
+
+def _periodic_drops(every_s: float, until_s: float) -> tuple[FaultSpec, ...]:
+    """One EPS_TorqueSensor frame dropped every ``every_s`` from 0.1 s on."""
+    n = math.floor((until_s - 0.1) / every_s + 1e-9)
+    return tuple(FaultSpec("drop", messages=("EPS_TorqueSensor",),
+                           t_start_s=0.0995 + j * every_s, t_end_s=0.1005 + j * every_s)
+                 for j in range(n))
+
+
+def test_drops_below_the_e2e_threshold_degrade_but_do_not_stop(pi_artifact) -> None:
+    # a lost frame costs one rejected frame (the counter jump); 4 per 100 cycles stay below
+    # safety.e2e_max_rejects = 5 within safety.window_ticks = 100
+    records, summary, ecu = _lockstep(pi_artifact, _periodic_drops(0.025, 1.5),
+                                      duration_s=1.5, channel="faults-drops-4")
+    dropped = ecu.faults.counts["drop"]
+    assert dropped == 56
+    assert summary["rx"]["EPS_TorqueSensor"]["lost_frames"] == dropped
+    assert summary["rx"]["EPS_TorqueSensor"]["counter_jumps"] == dropped
+    states = _states(records)
+    assert "SAFE_STOP" not in states and "DEGRADED" in states
+    assert summary["state"] in ("ACTIVE", "DEGRADED")
+
+
+def test_drops_above_the_e2e_threshold_stop(pi_artifact) -> None:
+    # 100 / 15 = 6.7 rejects per 100 cycles: at least 5 in the window
+    records, summary, _ = _lockstep(pi_artifact, _periodic_drops(0.015, 1.0),
+                                    duration_s=1.0, channel="faults-drops-7")
+    assert summary["first_fault"] == "E2E_ERRORS"
+    stop_k = next(k for k, r in enumerate(records) if r.state.name == "SAFE_STOP")
+    # the fifth reject within 100 cycles comes with the fifth drop: 0.1 + 4 x 0.015 s
+    assert stop_k * 0.001 == pytest.approx(0.16, abs=0.003)
