@@ -24,6 +24,9 @@ from eps_rt.errors import BusError, ConfigError, LogError
 
 #: How early the sleep wakes before a frame's instant; the rest is spun [s].
 SPIN_S = 0.001
+#: A gap between two clock reads of the spin loop longer than this is a stall [s]: the
+#: thread was not running (another real-time task, or the hypervisor took the vCPU).
+STALL_S = 0.0002
 
 
 @dataclass(frozen=True)
@@ -115,6 +118,9 @@ class PlaybackResult:
     ----------
     rt_refused : dict of str to str
         Real-time settings the OS refused (``realtime=True``).
+    stalls, longest_stall_s : int, float
+        Times the spinning sender did not run for more than :data:`STALL_S`, and the longest
+        [s]; on a VM these are the hypervisor's, and no setting inside the guest avoids them.
     sent, filtered_out : int
         Frames sent; frames the ID filter dropped.
     restamped, kept_as_logged : int
@@ -133,6 +139,8 @@ class PlaybackResult:
     send_error_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     duration_s: float = 0.0
     rt_refused: dict[str, str] = field(default_factory=dict)
+    stalls: int = 0
+    longest_stall_s: float = 0.0
 
     def describe(self) -> str:
         """One line: counts and the schedule error."""
@@ -142,8 +150,10 @@ class PlaybackResult:
                   if err.size else "")
         stamp = (f", {self.restamped} re-stamped ({self.kept_as_logged} as logged)"
                  if self.restamped or self.kept_as_logged else "")
+        stalls = (f"; {self.stalls} stalls of the sender (longest "
+                  f"{self.longest_stall_s * 1e3:.1f} ms)" if self.stalls else "")
         return (f"sent {self.sent} frames in {self.duration_s:.3f} s "
-                f"({self.filtered_out} filtered out){stamp}{timing}")
+                f"({self.filtered_out} filtered out){stamp}{timing}{stalls}")
 
 
 class _Restamper:
@@ -256,7 +266,10 @@ def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
                 sleep(remaining - SPIN_S)
             now = clock()
             while now < deadline:
-                now = clock()
+                before, now = now, clock()
+                if now - before > STALL_S:   # the thread did not run: a host (vCPU) stall
+                    result.stalls += 1
+                    result.longest_stall_s = max(result.longest_stall_s, now - before)
             send(msg)
             errors[k] = now - deadline
             if progress is not None and offset >= next_report:
