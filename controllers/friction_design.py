@@ -69,6 +69,17 @@ def reference_rate_gain_rad_per_nm(p: EpsParams) -> float:
     return -p.i_bsd_rad_per_m * p.i_bel * compliance / p.i_pin_rad_per_m
 
 
+def error_rate_gain_rad_per_nm(p: EpsParams) -> float:
+    """Rotor velocity per rate of the torque error ``T - r`` [rad/s per Nm/s].
+
+    Kinematics of the torsion bar, ``T = c_tse (phi_swh - i_pin x_rac)``: whatever the wheel
+    does (held by the arm or steered by the driver), the rack velocity that makes ``T`` follow
+    ``r`` is ``x' + (T' - r') / (c_tse i_pin)``, so the rotor's is ``w + k_e (T' - r')`` with
+    ``k_e = i_bsd i_bel / (c_tse i_pin)``. It knows the new direction while the rack sticks.
+    """
+    return p.i_bsd_rad_per_m * p.i_bel / (p.c_tse_nm_per_rad * p.i_pin_rad_per_m)
+
+
 def rigid_screw_model_at_rotor(p: EpsParams) -> dict[str, float]:
     """Inertia, torque gain, stiffness and damping of the rigid-screw model at the rotor."""
     ratio = p.i_bsd_rad_per_m * p.i_bel
@@ -130,25 +141,31 @@ def design_friction_compensation(params: EpsParams, artifact: Artifact,
     if kind == COULOMB_FEEDFORWARD:
         s = {k: _setting(table, k, kind) for k in (
             "coulomb_fraction", "stribeck_torque_nm", "stribeck_velocity_radps",
-            "velocity_scale_radps", "measured_velocity_gain", "velocity_filter_hz",
-            "reference_rate_weight", "reference_rate_filter_hz", "limit_factor",
+            "velocity_scale_radps", "velocity_deadband_radps", "measured_velocity_gain",
+            "velocity_filter_hz", "reference_rate_weight", "reference_rate_filter_hz",
+            "error_rate_weight", "error_rate_filter_hz", "limit_factor",
             "rate_limit_nm_per_s")}
         k_ref = reference_rate_gain_rad_per_nm(params)
+        k_e = error_rate_gain_rad_per_nm(params)
         spec: dict[str, Any] = {
             "kind": kind,
             "coulomb_torque_nm": s["coulomb_fraction"] * tc,
             "stribeck_torque_nm": s["stribeck_torque_nm"],
             "stribeck_velocity_radps": s["stribeck_velocity_radps"],
             "velocity_scale_radps": s["velocity_scale_radps"],
+            "velocity_deadband_radps": s["velocity_deadband_radps"],
             "measured_velocity_gain": s["measured_velocity_gain"],
             "velocity_filter_hz": s["velocity_filter_hz"],
             "reference_rate_gain_rad_per_nm": s["reference_rate_weight"] * k_ref,
             "reference_rate_filter_hz": s["reference_rate_filter_hz"],
+            "error_rate_gain_rad_per_nm": s["error_rate_weight"] * k_e,
+            "error_rate_filter_hz": s["error_rate_filter_hz"],
             "limit_nm": max(s["limit_factor"] * tc, s["coulomb_fraction"] * tc
                             + s["stribeck_torque_nm"]),
             "rate_limit_nm_per_s": s["rate_limit_nm_per_s"],
         }
-        provenance.update(settings=s, reference_rate_gain_model_rad_per_nm=k_ref)
+        provenance.update(settings=s, reference_rate_gain_model_rad_per_nm=k_ref,
+                          error_rate_gain_model_rad_per_nm=k_e)
     elif kind == DISTURBANCE_OBSERVER:
         s = {k: _setting(table, k, kind) for k in (
             "filter_hz", "delay_samples", "angle_leak_hz", "limit_factor", "rate_limit_nm_per_s")}

@@ -9,10 +9,11 @@ that measures Table 2 everywhere else. A row holds the figures as ``"manoeuvre:f
 
 One figure is added that is not in Table 2: ``discontinuity_nm``, the friction's torque bump
 in the sine-steering manoeuvre (paper section 3.2, Figure 12): the largest difference, after
-the first period, between the torque on the friction plant and the torque of the same
-controller on the friction-free plant of the same model. The Table 2 ``max_deviation_nm`` of
-that manoeuvre also contains the tracking lag of the linear loop; the difference isolates
-what friction adds.
+the first period, between the torque on the friction plant and the torque of the LTI part of
+the same controller (its friction compensation removed) on the friction-free plant of the
+same model: how far friction, compensated or not, pushes the loop from the linear design.
+The ``max_deviation_nm`` of that manoeuvre also contains the tracking lag of the linear loop;
+the difference isolates what friction adds.
 """
 
 from __future__ import annotations
@@ -111,10 +112,24 @@ def evaluate_point(artifact: Any, model: str, p: EpsParams,
     return row
 
 
+def _lti_part(artifact: Any) -> Any:
+    """The artifact without its friction compensation (the loop friction compensation aims at)."""
+    from controllers.simulate import executor_for
+    from eps_rt.artifact import dumps_artifact, parse_artifact
+
+    a = executor_for(artifact).artifact
+    if a.friction_compensation is None:
+        return a
+    doc = a.to_dict()
+    del doc["friction_compensation"]
+    return parse_artifact(dumps_artifact(doc), source=f"{a.source} (LTI part)")
+
+
 def _bump(artifact: Any, model: str, p: EpsParams, data: dict[str, np.ndarray]) -> float:
     from controllers.simulate import simulate
 
-    free = simulate(_executor(artifact), make_plant(model, p, friction=False), STEERING)
+    free = simulate(_executor(_lti_part(artifact)), make_plant(model, p, friction=False),
+                    STEERING)
     if free["t_s"].size != data["t_s"].size:
         return math.nan
     keep = data["t_s"] >= 1.0 / get_manoeuvre(STEERING).frequency_hz

@@ -10,13 +10,15 @@ refused when the artifact is loaded, before any frame is sent.
 Kind ``coulomb_feedforward`` (`CoulombFeedforward`, README "Friction compensation"):
 a model-based Coulomb/Stribeck torque in the direction the rotor moves, or is about to move::
 
-    w_hat = g_w LP(w_meas) + k_ref LP(dr/dt)                     [rad/s]
-    f     = (T_c + T_s / (1 + (w_hat / w_st)^2)) * sgn_s(w_hat / w_s)     [Nm]
+    w_hat = g_w LP(w_meas) + k_ref LP(dr/dt) + k_e LP(d(T - r)/dt)   [rad/s]
+    f     = (T_c + T_s / (1 + (w_hat / w_st)^2)) * sgn_s(dz(w_hat) / w_s)  [Nm]
 
 ``LP`` a first-order low-pass, ``dr/dt`` the backward difference of the reference, ``k_ref``
 the rotor velocity per reference rate when the driver holds the wheel (negative for this
 plant), so that ``w_hat`` knows the direction before the rack breaks away; ``sgn_s(x) =
-x / sqrt(1 + x^2)`` the smooth sign. ``f`` is clamped to ``+-limit_nm`` and moves by at most
+x / sqrt(1 + x^2)`` the smooth sign and ``dz`` a dead band of
+``velocity_deadband_radps`` (no compensation, so no negative damping, near standstill).
+``f`` is clamped to ``+-limit_nm`` and moves by at most
 ``rate_limit_nm_per_s * dt`` per sample. Only ``+ - * /`` and ``sqrt`` are used (all correctly
 rounded in IEEE 754), no libm transcendental, so a replay reproduces every output bit for bit
 on any machine.
@@ -120,11 +122,15 @@ COULOMB_PARAMETERS: dict[str, tuple[float, bool, str]] = {
     "stribeck_torque_nm": (0.0, True, "extra breakaway torque at standstill, Nm"),
     "stribeck_velocity_radps": (0.0, False, "rotor speed where the Stribeck part halves, rad/s"),
     "velocity_scale_radps": (0.0, False, "width of the smooth sign, rad/s"),
+    "velocity_deadband_radps": (0.0, True, "no compensation while |w_hat| is below this, rad/s"),
     "velocity_filter_hz": (0.0, True, "low-pass of the measured rotor velocity, Hz (0: none)"),
     "measured_velocity_gain": (0.0, True, "weight of the measured rotor velocity in w_hat, 1"),
     "reference_rate_gain_rad_per_nm": (-math.inf, False,
                                        "rotor velocity per reference rate, rad/s per Nm/s"),
     "reference_rate_filter_hz": (0.0, False, "low-pass of the reference rate, Hz"),
+    "error_rate_gain_rad_per_nm": (-math.inf, False,
+                                   "rotor velocity per rate of (T - r), rad/s per Nm/s"),
+    "error_rate_filter_hz": (0.0, False, "low-pass of the rate of (torque - reference), Hz"),
     "limit_nm": (0.0, False, "bound of the compensator output, Nm"),
     "rate_limit_nm_per_s": (0.0, False, "bound of the output's rate, Nm/s"),
 }
@@ -206,7 +212,7 @@ class CoulombFeedforward:
             raise ArtifactError(f"friction_compensation: dt {dt_s!r} must be positive")
         v = {key: _parameter(spec, key) for key in COULOMB_PARAMETERS}
         nyquist_hz = 0.5 / dt_s
-        for key in ("velocity_filter_hz", "reference_rate_filter_hz"):
+        for key in ("velocity_filter_hz", "reference_rate_filter_hz", "error_rate_filter_hz"):
             if v[key] >= nyquist_hz:
                 raise ArtifactError(f"friction_compensation ({COULOMB_FEEDFORWARD}): '{key}' ="
                                     f" {v[key]:g} Hz must be below Nyquist, {nyquist_hz:g} Hz")
@@ -221,10 +227,13 @@ class CoulombFeedforward:
         self._ts = v["stribeck_torque_nm"]
         self._inv_wst = 1.0 / v["stribeck_velocity_radps"]
         self._inv_ws = 1.0 / v["velocity_scale_radps"]
+        self._w0 = v["velocity_deadband_radps"]
         self._a_w = lowpass_gain(v["velocity_filter_hz"], dt_s)
         self._a_r = lowpass_gain(v["reference_rate_filter_hz"], dt_s)
         self._k_ref = v["reference_rate_gain_rad_per_nm"]
         self._g_w = v["measured_velocity_gain"]
+        self._k_e = v["error_rate_gain_rad_per_nm"]
+        self._a_e = lowpass_gain(v["error_rate_filter_hz"], dt_s)
         self._inv_dt = 1.0 / dt_s
         self._limit = v["limit_nm"]
         self._df = v["rate_limit_nm_per_s"] * dt_s
@@ -235,6 +244,8 @@ class CoulombFeedforward:
         self._w_f = 0.0
         self._rate_f = 0.0
         self._r_prev = math.nan
+        self._t_prev = math.nan
+        self._e_rate_f = 0.0
         self._out = 0.0
         self.velocity_estimate_radps = 0.0
         """``w_hat`` of the last step, rad/s (for logs and tests)."""
@@ -242,23 +253,29 @@ class CoulombFeedforward:
     def step(self, torque_ref_nm: float, torque_nm: float, rotor_velocity_radps: float,
              u_lti_nm: float) -> float:
         """Compensation torque for this sample, Nm (see the class notes for its bounds)."""
-        r, w = torque_ref_nm, rotor_velocity_radps
-        if not (r - r == 0.0 and w - w == 0.0):
+        r, t, w = torque_ref_nm, torque_nm, rotor_velocity_radps
+        if not (r - r == 0.0 and t - t == 0.0 and w - w == 0.0):
             return math.nan
         r_prev = self._r_prev if self._r_prev == self._r_prev else r
+        t_prev = self._t_prev if self._t_prev == self._t_prev else t
         rate = (r - r_prev) * self._inv_dt
         rate_f = self._rate_f + self._a_r * (rate - self._rate_f)
+        e_rate = ((t - t_prev) - (r - r_prev)) * self._inv_dt
+        e_rate_f = self._e_rate_f + self._a_e * (e_rate - self._e_rate_f)
         w_f = self._w_f + self._a_w * (w - self._w_f)
-        w_hat = self._g_w * w_f + self._k_ref * rate_f
+        w_hat = self._g_w * w_f + self._k_ref * rate_f + self._k_e * e_rate_f
         if w_hat - w_hat != 0.0:  # overflow of huge but finite inputs
             return math.nan
-        self._r_prev, self._rate_f, self._w_f = r, rate_f, w_f
+        self._r_prev, self._t_prev, self._rate_f, self._w_f = r, t, rate_f, w_f
+        self._e_rate_f = e_rate_f
         self.velocity_estimate_radps = w_hat
         amplitude = self._tc
         if self._ts > 0.0:
             x = w_hat * self._inv_wst
             amplitude += self._ts / (1.0 + x * x) if -1e150 < x < 1e150 else 0.0
-        f = amplitude * smooth_sign(w_hat * self._inv_ws)
+        excess = w_hat - self._w0 if w_hat > self._w0 else (
+            w_hat + self._w0 if w_hat < -self._w0 else 0.0)
+        f = amplitude * smooth_sign(excess * self._inv_ws)
         limit = self._limit
         low, high = self._out - self._df, self._out + self._df
         if low < -limit:

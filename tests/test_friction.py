@@ -25,7 +25,9 @@ DT_S = 1e-3
 
 COULOMB = {"kind": "coulomb_feedforward", "coulomb_torque_nm": 0.05,
            "stribeck_torque_nm": 0.02, "stribeck_velocity_radps": 2.0,
-           "velocity_scale_radps": 30.0, "measured_velocity_gain": 1.0,
+           "velocity_scale_radps": 30.0, "velocity_deadband_radps": 1.0,
+           "measured_velocity_gain": 1.0, "error_rate_gain_rad_per_nm": 0.13,
+           "error_rate_filter_hz": 50.0,
            "velocity_filter_hz": 0.0, "reference_rate_gain_rad_per_nm": -1.24,
            "reference_rate_filter_hz": 20.0, "limit_nm": 0.2, "rate_limit_nm_per_s": 500.0}
 OBSERVER = {"kind": "disturbance_observer", "inertia_kgm2": 2.4e-4, "torque_gain": 0.051,
@@ -58,7 +60,7 @@ def test_coulomb_direction_and_amplitude():
     # steady rotor motion far above the smooth-sign width, constant reference
     for _ in range(100):
         f = comp.step(0.0, 0.0, 300.0, 0.0)
-    expected = (0.05 + 0.02 / (1 + (300 / 2.0) ** 2)) * smooth_sign(300 / 30.0)
+    expected = (0.05 + 0.02 / (1 + (300 / 2.0) ** 2)) * smooth_sign((300 - 1.0) / 30.0)
     assert f == pytest.approx(expected, rel=1e-12)
     comp.reset()
     for _ in range(100):
@@ -66,15 +68,16 @@ def test_coulomb_direction_and_amplitude():
     assert f == pytest.approx(-expected, rel=1e-12)
 
 
-def test_reference_rate_predicts_direction_while_stuck():
-    """Rotor at rest, reference rising: k_ref < 0, so the push is towards -x."""
+def test_reference_and_error_rate_predict_direction_while_stuck():
+    """Rotor at rest, reference rising, torque not following: both terms push towards -x."""
     comp = make_compensator(COULOMB, DT_S)
     for k in range(200):
         f = comp.step(0.01 * k, 0.0, 0.0, 0.0)  # 10 Nm/s
-    # w_hat -> -1.24 * 10 rad/s once the 20 Hz filter has settled
-    assert comp.velocity_estimate_radps == pytest.approx(-12.4, rel=1e-6)
-    amplitude = 0.05 + 0.02 / (1 + (12.4 / 2.0) ** 2)
-    assert f == pytest.approx(amplitude * smooth_sign(-12.4 / 30.0), rel=1e-6)
+    # w_hat -> -1.24 * 10 (reference rate) + 0.13 * (0 - 10) (error rate) rad/s once the
+    # 20 Hz and 50 Hz filters have settled
+    assert comp.velocity_estimate_radps == pytest.approx(-13.7, rel=1e-6)
+    amplitude = 0.05 + 0.02 / (1 + (13.7 / 2.0) ** 2)
+    assert f == pytest.approx(amplitude * smooth_sign((-13.7 + 1.0) / 30.0), rel=1e-6)
 
 
 def test_smooth_sign():
