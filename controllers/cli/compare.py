@@ -1,14 +1,101 @@
-"""`eps-design compare` (placeholder until implemented)."""
+"""``eps-design compare``: Table 3 per controller and model, figures, Monte Carlo."""
+
+from __future__ import annotations
 
 import argparse
+import sys
+import time
+from pathlib import Path
 
-from eps_rt.errors import EpsRtError
+NAMES = ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg")
 
 
-def _not_yet(args: argparse.Namespace) -> int:
-    raise EpsRtError("'eps-design compare' is not implemented yet")
+def _run(args: argparse.Namespace) -> int:
+    from bench_sim.params import load_params
+    from controllers.compare import (
+        MODELS,
+        montecarlo_table,
+        run_comparison,
+        table3,
+        write_report,
+    )
+    from controllers.figures import plot_bode, plot_manoeuvre
+    from controllers.montecarlo import run_montecarlo
+    from eps_rt.artifact import load_artifact
+    from eps_rt.errors import ConfigError
+
+    names = args.controllers or list(NAMES)
+    samples = args.samples if args.samples is not None else (20 if args.quick else 100)
+    if samples < 0:
+        raise ConfigError(f"--samples must be >= 0, got {samples}")
+    models = args.models or list(MODELS)
+    bad = [m for m in models if m not in MODELS]
+    if bad:
+        raise ConfigError(f"unknown model {bad[0]!r} (known: {', '.join(MODELS)})")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+
+    def progress(line: str) -> None:
+        print(f"[{time.perf_counter() - t0:6.1f} s] {line}", file=sys.stderr, flush=True)
+
+    p = load_params(args.params)
+    arts = {n: load_artifact(n) for n in names}
+    dt = next(iter(arts.values())).dt_s
+    comp = run_comparison(arts, p, dt, models, progress=progress)
+    figures = {}
+    if "nonlinear" in models:
+        figures["Step responses, nonlinear model (paper Fig. 10)"] = plot_manoeuvre(
+            comp, "nonlinear", "step_1nm", out / "fig10_step_nonlinear.png", (0.05, 0.45),
+            "1 Nm reference step, nonlinear four-mass model with friction").name
+        figures["Sine steering 0.5 Hz at 80 km/h, nonlinear model (paper Fig. 12)"] = \
+            plot_manoeuvre(comp, "nonlinear", "sine_steering_0.5hz_80kph",
+                           out / "fig12_sine_steering_nonlinear.png",
+                           title="driver steers 30 deg at 0.5 Hz, 80 km/h").name
+    for model in models:
+        if model != "nonlinear":
+            figures[f"Step responses, {model} model"] = plot_manoeuvre(
+                comp, model, "step_1nm", out / f"fig10_step_{model}.png", (0.05, 0.45)).name
+    figures["Bode plots of S, T and KS"] = plot_bode(p, arts, out / "bode_s_t_ks.png", dt).name
+    mc = []
+    if samples > 0:
+        progress(f"monte carlo: {samples} samples, seed {args.seed}")
+        mc = run_montecarlo(arts, p, samples, seed=args.seed, dt_s=dt, progress=progress)
+    command = "eps-design compare " + " ".join(sys.argv[2:]) if len(sys.argv) > 1 else ""
+    report = write_report(comp, mc, out, figures, f"{p.name}", command.strip())
+    for model in models:
+        print(f"\nTable 3, {model} model (Table 2 targets; ok/FAIL per figure)")
+        print(table3(comp, model, style="plain"))
+        print(f"\nDisturbances, {model} model")
+        print(table3(comp, model, style="plain", disturbances=True))
+    if mc:
+        print(f"\nMonte Carlo ({samples} samples, +-20 %, seed {args.seed})")
+        print(montecarlo_table(mc, style="plain"))
+    print(f"\nreport: {report}", file=sys.stderr)
+    return 0
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("compare", help="(not implemented yet)")
-    parser.set_defaults(func=_not_yet)
+    parser = subparsers.add_parser(
+        "compare", help="Table 3 of every controller on three models, figures, Monte Carlo",
+        description="Run every Table 2 manoeuvre, the disturbance steps (20 deg driver angle, "
+                    "500 N rack force) and the 0.5 Hz / 80 km/h sine steering manoeuvre with "
+                    "each committed artifact on the linear, nonlinear four-mass and detailed "
+                    "models; print Table 3 with pass/fail per target; write a markdown report "
+                    "with step responses (paper Fig. 10), the sine steering run (Fig. 12), "
+                    "Bode plots of S, T, KS and a seeded Monte Carlo over +-20 %% production "
+                    "tolerances.")
+    parser.add_argument("controllers", nargs="*", metavar="NAME",
+                        help="artifact names or paths (default: the five controllers)")
+    parser.add_argument("--out", metavar="DIR", default="compare_out",
+                        help="folder for compare.md and the PNG figures (default: compare_out)")
+    parser.add_argument("--models", nargs="+", metavar="MODEL",
+                        help="subset of: linear nonlinear detailed (default: all)")
+    parser.add_argument("--samples", type=int, metavar="N",
+                        help="Monte Carlo samples (default 100, 20 with --quick, 0: none)")
+    parser.add_argument("--seed", type=int, default=1, help="Monte Carlo seed (default 1)")
+    parser.add_argument("--quick", action="store_true",
+                        help="fewer Monte Carlo samples (20)")
+    parser.add_argument("--params", metavar="FILE.toml",
+                        help="plant parameter set (default: bench_sim/data/eps_default.toml)")
+    parser.set_defaults(func=_run)

@@ -1,0 +1,171 @@
+"""``eps-design compare``: the paper's Table 3 for every controller on three plant models.
+
+Models: the linear four-mass model (exact ZOH), the nonlinear four-mass model with tanh
+friction and the driver arm (``bench_sim.nonlinear.FourMassPlant``) and the detailed model
+with friction and backlash on (``bench_sim.detailed.DetailedPlant``). Every controller runs
+every manoeuvre through the runtime's executor (:func:`controllers.simulate.simulate`); the
+figures come from ``eps_rt.evaluation``, so they are the ones a HIL log would give.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench_sim.params import EpsParams
+from controllers.checks import requirement_figures
+from eps_rt.evaluation import GOALS, TABLE2, Figure, _format_value
+from eps_rt.manoeuvres import TABLE2_MANOEUVRES
+
+MODELS = ("linear", "nonlinear", "detailed")
+MANOEUVRES = (*TABLE2_MANOEUVRES, "steer_step_20deg", "rack_force_500n",
+              "sine_steering_0.5hz_80kph")
+#: Columns of Table 3: (manoeuvre, figure, header).
+COLUMNS = (("step_1nm", "overshoot_nm", "Omax [Nm]"), ("step_1nm", "rise_time_s", "tris [s]"),
+           ("step_1nm", "settling_time_s", "tset [s]"),
+           ("sine_0.2hz", "sine_max_deviation_nm", "sine 0.2 Hz [Nm]"),
+           ("sine_1hz", "sine_max_deviation_nm", "sine 1 Hz [Nm]"),
+           ("sine_3hz", "sine_max_deviation_nm", "sine 3 Hz [Nm]"),
+           ("frequency_response", "bandwidth_hz", "band [Hz]"))
+DISTURBANCE_COLUMNS = (("steer_step_20deg", "peak_deviation_nm", "20 deg: peak [Nm]"),
+                       ("steer_step_20deg", "recovery_time_s", "20 deg: recovery [s]"),
+                       ("rack_force_500n", "peak_deviation_nm", "500 N: peak [Nm]"),
+                       ("rack_force_500n", "recovery_time_s", "500 N: recovery [s]"),
+                       ("sine_steering_0.5hz_80kph", "max_deviation_nm", "Fig. 12: max [Nm]"))
+
+
+def make_plant(model: str, p: EpsParams, dt_s: float) -> Any:
+    """A fresh plant of one of :data:`MODELS`."""
+    if model == "linear":
+        from controllers.simulate import LinearPlant
+
+        return LinearPlant(p, dt_s)
+    if model == "nonlinear":
+        from bench_sim.nonlinear import FourMassPlant
+
+        return FourMassPlant(p, friction=True)
+    from bench_sim.detailed import DetailedPlant
+
+    return DetailedPlant(p, friction=True, backlash=True)
+
+
+@dataclass
+class Comparison:
+    """Figures and series of every controller on every model."""
+
+    figures: dict[tuple[str, str], list[Figure]] = field(default_factory=dict)
+    series: dict[tuple[str, str], dict[str, dict[str, np.ndarray]]] = field(
+        default_factory=dict)
+    orders: dict[str, int] = field(default_factory=dict)
+
+
+def run_comparison(artifacts: dict[str, Any], p: EpsParams, dt_s: float = 1e-3,
+                   models: Sequence[str] = MODELS, manoeuvres: Sequence[str] = MANOEUVRES,
+                   progress: Callable[[str], None] = lambda s: None) -> Comparison:
+    """Simulate every artifact on every model through every manoeuvre."""
+    out = Comparison()
+    for name, art in artifacts.items():
+        out.orders[name] = int(art.A.shape[0])
+        for model in models:
+            plant = make_plant(model, p, dt_s)
+            figs, series = requirement_figures(art, plant, dt_s, manoeuvres, TABLE2,
+                                               keep_series=True)
+            out.figures[(name, model)] = figs
+            out.series[(name, model)] = series
+            passed = sum(1 for f in figs if f.passed)
+            total = sum(1 for f in figs if f.passed is not None)
+            progress(f"{name} on {model}: {passed}/{total} Table 2 targets met")
+    return out
+
+
+def _cell(figs: Sequence[Figure], manoeuvre: str, figure: str, mark: bool = True) -> str:
+    for f in figs:
+        if f.manoeuvre == manoeuvre and f.name == figure:
+            text = _format_value(f.name, f.value, f.note)
+            if not mark or f.passed is None:
+                return text
+            return f"{text} {'ok' if f.passed else 'FAIL'}"
+    return "-"
+
+
+def _targets_row(requirements: Sequence = TABLE2) -> list[str]:
+    by = {(q.manoeuvre, q.figure): q.text for q in requirements}
+    return [by.get((m, f), "-") for m, f, _ in COLUMNS]
+
+
+def table3(comp: Comparison, model: str, style: str = "markdown",
+           disturbances: bool = False) -> str:
+    """Table 3 on one model: a row per controller, pass/fail per target."""
+    cols = DISTURBANCE_COLUMNS if disturbances else COLUMNS
+    head = ["controller", "order", *[c[2] for c in cols]]
+    rows = []
+    if not disturbances:
+        rows.append(["Table 2 target", "-", *_targets_row()])
+        rows.append(["goal (issue)", "<= 10", *_targets_row(GOALS)])
+    for (name, m), figs in comp.figures.items():
+        if m != model:
+            continue
+        rows.append([name, str(comp.orders[name]),
+                     *[_cell(figs, man, fig, not disturbances) for man, fig, _ in cols]])
+    return _table(head, rows, style)
+
+
+def _table(head: list[str], rows: list[list[str]], style: str) -> str:
+    if style == "markdown":
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+    widths = [max(len(x) for x in col) for col in zip(head, *rows, strict=True)]
+    return "\n".join("  ".join(x.ljust(w) for x, w in zip(r, widths, strict=True)).rstrip()
+                     for r in (head, *rows))
+
+
+def montecarlo_table(results: Sequence, style: str = "markdown") -> str:
+    """Stability and requirement pass rates per controller, and the pass rate per target."""
+    if not results:
+        return ""
+    keys = list(results[0].target_pass)
+    head = ["controller", "samples", "stable", "all Table 2", *[k.replace("frequency_response",
+                                                                          "freq") for k in keys]]
+    rows = [[r.controller, str(r.n_samples), f"{100 * r.stability_rate:.0f} %",
+             f"{100 * r.pass_rate:.0f} %", *[f"{100 * r.target_pass[k]:.0f} %" for k in keys]]
+            for r in results]
+    return _table(head, rows, style)
+
+
+def write_report(comp: Comparison, mc: Sequence, out_dir: Path, figures: dict[str, str],
+                 params_text: str, commands: str) -> Path:
+    """The markdown report ``compare.md`` beside the PNG figures."""
+    lines = ["# Controller comparison (eps-design compare)", "",
+             f"Plant: {params_text}. Loop: 1 kHz, one sample of computation delay, motor "
+             "torque limit 4 Nm, rate limit 1000 Nm/s (the service defaults). Every run uses "
+             "the runtime's executor on the committed artifacts.", "",
+             f"Command: `{commands}`", ""]
+    titles = {"linear": "Linear four-mass model",
+              "nonlinear": "Nonlinear four-mass model (tanh friction, driver arm)",
+              "detailed": "Detailed model (friction and backlash on)"}
+    for model in MODELS:
+        if not any(m == model for _, m in comp.figures):
+            continue
+        lines += [f"## Table 3: {titles[model]}", "", table3(comp, model), "",
+                  "Disturbances and the sine steering manoeuvre (reported, no targets):", "",
+                  table3(comp, model, disturbances=True), ""]
+    if mc:
+        lines += ["## Monte Carlo over production tolerances", "",
+                  f"{mc[0].n_samples} samples, every mass, stiffness, damping and friction "
+                  "parameter of the steering system uniform within +-20 % (seeded); stability "
+                  "of the sampled linear loop, Table 2 on the nonlinear model with friction.",
+                  "", montecarlo_table(mc), ""]
+    for title, fn in figures.items():
+        lines += [f"## {title}", "", f"![{title}]({fn})", ""]
+    path = out_dir / "compare.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def nan_safe(value: float) -> float | None:
+    return value if math.isfinite(value) else None

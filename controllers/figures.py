@@ -1,0 +1,122 @@
+"""Figures of ``eps-design compare``: step responses (paper Fig. 10), the sine steering
+manoeuvre (Fig. 12) and Bode plots of S, T and KS of the sampled loops."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench_sim.params import EpsParams
+from controllers.compare import Comparison
+from controllers.plants import linear_model
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_manoeuvre(comp: Comparison, model: str, manoeuvre: str, path: Path,
+                   t_window: tuple[float, float] | None = None, title: str = "") -> Path:
+    """Torque of every controller and the reference over one manoeuvre on one model."""
+    plt = _plt()
+    fig, (ax, au) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True,
+                                 gridspec_kw={"height_ratios": [3, 1.4]})
+    ref_done = False
+    for (name, m), series in comp.series.items():
+        if m != model or manoeuvre not in series:
+            continue
+        s = series[manoeuvre]
+        if not ref_done:
+            ax.plot(s["t_s"], s["torque_ref_nm"], "k--", lw=1.2, label="reference")
+            ref_done = True
+        ax.plot(s["t_s"], s["torque_nm"], lw=1.1, label=name)
+        au.plot(s["t_s"], s["motor_torque_cmd_nm"], lw=0.9, label=name)
+    ax.set_ylabel("steering torque [Nm]")
+    au.set_ylabel("motor torque cmd [Nm]")
+    au.set_xlabel("time [s]")
+    if t_window:
+        ax.set_xlim(*t_window)
+    ax.grid(alpha=0.3)
+    au.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=2)
+    ax.set_title(title or f"{manoeuvre} on the {model} model")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def loop_responses(p: EpsParams, art: Any, f_hz: np.ndarray, dt_s: float
+                   ) -> dict[str, np.ndarray]:
+    """S, T and KS of the sampled loop at ``f_hz`` (ZOH plant, one sample of delay).
+
+    ``S = 1 / (1 - L)`` with ``L = K_y G1 + K_w G2`` the loop broken at the motor input
+    (``u = +K y``); ``T`` the reference-to-torque response; ``KS`` the reference-to-command
+    response. Complex arrays, shape (k,).
+    """
+    import control as ct
+
+    lin = linear_model(p, "four_mass").select(["motor_torque_req_nm"],
+                                              ["torque_nm", "rotor_velocity_radps"])
+    Gd = ct.c2d(ct.ss(lin.A, lin.B, lin.C, lin.D), dt_s, method="zoh")
+    z = np.exp(2j * math.pi * f_hz * dt_s)
+    out = {"S": [], "T": [], "KS": []}
+    nk = art.A.shape[0]
+    for zi in z:
+        G = (Gd.C @ np.linalg.solve(zi * np.eye(Gd.nstates) - Gd.A, Gd.B) + Gd.D) / zi
+        K = (art.C @ np.linalg.solve(zi * np.eye(nk) - art.A, art.B) + art.D
+             if nk else art.D)
+        K = np.asarray(K).reshape(3)
+        L = K[1] * G[0, 0] + K[2] * G[1, 0]
+        s = 1.0 / (1.0 - L)
+        out["S"].append(s)
+        out["KS"].append(K[0] * s)
+        out["T"].append(G[0, 0] * K[0] * s)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def plot_bode(p: EpsParams, artifacts: dict[str, Any], path: Path, dt_s: float) -> Path:
+    """|S|, |T| and |KS| of every controller over 0.1-500 Hz."""
+    plt = _plt()
+    f = np.logspace(-1, math.log10(0.5 / dt_s * 0.999), 400)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
+    for name, art in artifacts.items():
+        r = loop_responses(p, art, f, dt_s)
+        for ax, key in zip(axes, ("S", "T", "KS"), strict=True):
+            ax.semilogx(f, 20 * np.log10(np.abs(r[key]) + 1e-300), label=name, lw=1.1)
+    labels = ("S = 1/(1 - L) [dB]", "T: reference -> torque [dB]",
+              "KS: reference -> motor torque [dB]")
+    for ax, lab in zip(axes, labels, strict=True):
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3, which="both")
+    axes[1].axhline(20 * math.log10(1.2), color="k", lw=0.6, ls=":")
+    axes[1].axhline(20 * math.log10(0.8), color="k", lw=0.6, ls=":")
+    axes[1].set_ylim(-40, 15)
+    axes[0].legend(fontsize=8, ncol=2)
+    axes[-1].set_xlabel("frequency [Hz]")
+    fig.suptitle("Sampled loops with the linear four-mass model (1 kHz, one sample delay)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_montecarlo_bench(times: dict[str, float], path: Path) -> Path:  # pragma: no cover
+    """Bar chart of build times per controller (scripts/bench_design.py)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.bar(list(times), list(times.values()))
+    ax.set_ylabel("build time [s]")
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

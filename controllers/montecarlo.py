@@ -1,0 +1,149 @@
+"""Robustness over production tolerances: a seeded Monte Carlo of the plant parameters.
+
+Every mass/inertia, stiffness, damping and friction parameter of the steering system itself
+(not the driver arm or the tyre, which are the environment) is drawn independently and
+uniformly within ``+-spread`` of its nominal value. For every sample and controller:
+
+- stability: the sampled loop with the sample's linear plant (one sample of computation
+  delay) has all poles inside the unit circle;
+- requirements: every Table 2 manoeuvre on the sample's nonlinear four-mass model with
+  friction (``bench_sim.nonlinear.FourMassBatch``, all samples side by side), each sample
+  with its own runtime executor; a sample passes if it meets every Table 2 target.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bench_sim.params import EpsParams
+from controllers.plants import discrete_loop_plant
+from controllers.reduction import discrete_closed_loop_poles
+from controllers.simulate import RATE_LIMIT_NM_PER_S, TORQUE_LIMIT_NM, executor_for
+from eps_rt.evaluation import TABLE2, Figure, evaluate
+from eps_rt.manoeuvres import TABLE2_MANOEUVRES, get_manoeuvre
+
+#: The parameters varied: the steering system's masses, stiffnesses, dampings and frictions.
+TOLERANCED = ("j_swh_kgm2", "m_rac_kg", "j_bnu_kgm2", "j_rot_kgm2",
+              "c_tse_nm_per_rad", "c_bsd_n_per_m", "c_bel_nm_per_rad",
+              "b_swh_nms_per_rad", "b_tse_nms_per_rad", "b_rac_ns_per_m", "b_bsd_ns_per_m",
+              "b_bnu_nms_per_rad", "b_bel_nms_per_rad", "b_rot_nms_per_rad",
+              "fric_swh_nm", "fric_rac_n", "fric_bnu_nm", "fric_rot_nm")
+
+
+def sample_params(p: EpsParams, n: int, spread: float = 0.2, seed: int = 1
+                  ) -> list[EpsParams]:
+    """``n`` parameter sets, each :data:`TOLERANCED` field times ``U(1 - spread, 1 + spread)``."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        factors = rng.uniform(1.0 - spread, 1.0 + spread, size=len(TOLERANCED))
+        changes = {k: getattr(p, k) * float(f) for k, f in zip(TOLERANCED, factors, strict=True)}
+        out.append(dataclasses.replace(p, name=f"{p.name}#mc{i}", **changes))
+    return out
+
+
+@dataclass
+class MonteCarloResult:
+    """Per-controller outcome over the samples."""
+
+    controller: str
+    n_samples: int
+    stable: np.ndarray            # shape (n,), bool
+    passed: np.ndarray            # shape (n,), bool: every Table 2 target met
+    target_pass: dict[str, float] = field(default_factory=dict)  # per target: pass fraction
+
+    @property
+    def stability_rate(self) -> float:
+        return float(np.mean(self.stable))
+
+    @property
+    def pass_rate(self) -> float:
+        return float(np.mean(self.passed))
+
+
+def batch_simulate(controller: Any, samples: Sequence[EpsParams], manoeuvre: str,
+                   dt_s: float = 1e-3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One manoeuvre on every sample at once (as :func:`controllers.simulate.simulate`).
+
+    Returns
+    -------
+    t_s : ndarray, shape (k,)
+    ref_nm : ndarray, shape (k,)
+    torque_nm : ndarray, shape (n_samples, k)
+        Rows that diverge (|torque| > 1e3 Nm or non-finite) are NaN from then on.
+    """
+    from bench_sim.nonlinear import FourMassBatch
+
+    m = get_manoeuvre(manoeuvre)
+    plant = FourMassBatch(list(samples), friction=True)
+    plant.reset()
+    exs = [executor_for(controller, torque_limit_nm=TORQUE_LIMIT_NM,
+                        rate_limit_nm_per_s=RATE_LIMIT_NM_PER_S) for _ in samples]
+    t = m.time_grid(dt_s)
+    ref, drv, rack = m.reference_nm(t), m.driver_angle_rad(t), m.rack_force_n(t)
+    b = len(samples)
+    for ex in exs:
+        ex.reset(float(ref[0]), 0.0, 0.0, 0.0)
+    y = np.zeros((b, t.size))
+    applied = np.zeros(b)
+    command = np.zeros(b)
+    alive = np.ones(b, dtype=bool)
+    steps = [ex.step for ex in exs]
+    for k in range(t.size):
+        y1, y2 = plant.torque_nm, plant.rotor_velocity_radps
+        bad = ~(np.abs(y1) < 1e3) | ~np.isfinite(y2)
+        if bad.any():
+            alive &= ~bad
+            plant.x[bad] = 0.0
+            y1, y2 = np.where(bad, 0.0, y1), np.where(bad, 0.0, y2)
+        y[:, k] = np.where(alive, y1, np.nan)
+        r = float(ref[k])
+        for i in range(b):
+            command[i] = steps[i](r, float(y1[i]), float(y2[i]))
+        plant.advance(dt_s, applied, float(drv[k]), float(rack[k]))
+        applied = command.copy()
+    return t, ref, y
+
+
+def run_montecarlo(controllers: dict[str, Any], p: EpsParams, n: int, seed: int = 1,
+                   spread: float = 0.2, dt_s: float = 1e-3,
+                   progress: Callable[[str], None] = lambda s: None
+                   ) -> list[MonteCarloResult]:
+    """Stability and Table 2 pass rates of each controller over ``n`` seeded samples.
+
+    Parameters
+    ----------
+    controllers : dict
+        ``{name: artifact}`` (anything :func:`controllers.simulate.executor_for` accepts).
+    """
+    import control as ct
+
+    samples = sample_params(p, n, spread, seed)
+    loops = [discrete_loop_plant(s, dt_s) for s in samples]
+    results = []
+    for name, art in controllers.items():
+        Kd = ct.ss(art.A, art.B, art.C, art.D, dt_s)
+        stable = np.array([np.max(np.abs(discrete_closed_loop_poles(*lp, Kd))) < 1.0
+                           for lp in loops])
+        figs: list[list[Figure]] = [[] for _ in samples]
+        for man in TABLE2_MANOEUVRES:
+            t, ref, y = batch_simulate(art, samples, man, dt_s)
+            for i in range(n):
+                if np.all(np.isfinite(y[i])):
+                    figs[i] += evaluate(man, t, ref, y[i], TABLE2)
+                else:
+                    figs[i] += [Figure(man, q.figure, float("nan"), "", q, False)
+                                for q in TABLE2 if q.manoeuvre == man]
+            progress(f"monte carlo {name}: {man} done ({n} samples)")
+        passed = np.array([all(f.passed is not False for f in fs) for fs in figs])
+        keys = [(q.manoeuvre, q.figure) for q in TABLE2]
+        target_pass = {f"{m}.{f}": float(np.mean([any(g.passed for g in fs
+                                                      if (g.manoeuvre, g.name) == (m, f))
+                                                  for fs in figs])) for m, f in keys}
+        results.append(MonteCarloResult(name, n, stable, passed, target_pass))
+    return results
