@@ -78,6 +78,9 @@ class ReportData:
     states: list[tuple[float, float, str, int]] = field(default_factory=list)
     events: list[tuple[float, str, str]] = field(default_factory=list)
     counters: dict[str, int] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    kind: str = "service"
+    """``service`` (a log with /eps/cycle) or ``hil`` (frames and events of ``eps-rt hil``)."""
 
 
 def _first_active_t(cycles: Table) -> float:
@@ -255,22 +258,12 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
     t_start_s : float, optional
         Start of ``scenario`` [s, cycle time]; default the first ACTIVE cycle.
     """
-    from eps_rt.evaluation import EvaluationError, amplitude_ratios, evaluate
-    from eps_rt.manoeuvres import SteppedSine, get_manoeuvre
-
+    if not log.has(TOPIC_CYCLE) and _hil_manoeuvres(log, scenario):
+        return _analyse_hil(log, scenario)
     cycles = log.table(TOPIC_CYCLE)
     data = ReportData(log, detect_manoeuvres(log, scenario, t_start_s))
     for seg in data.segments:
-        t, r, y = segment_series(cycles, seg)
-        data.series[seg.name] = (t, r, y)
-        try:
-            data.figures.extend(evaluate(seg.name, t, r, y))
-            m = get_manoeuvre(seg.name)
-            if isinstance(m, SteppedSine) and data.frequency_response is None:
-                windows = [(f, t1, t2) for f, _, t1, t2 in m.segments() if t2 <= t[-1] + 1e-9]
-                data.frequency_response = amplitude_ratios(t, r, y, windows)
-        except EvaluationError as error:
-            data.not_evaluated.append((seg.name, str(error)))
+        _evaluate_into(data, seg.name, *segment_series(cycles, seg))
     for name in ("lateness_us", "compute_us"):
         if name in cycles:
             data.timing.append(timing_stats(name, cycles[name]))
@@ -285,6 +278,69 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
             v = np.nan_to_num(np.asarray(cycles[name], dtype=float))
             data.counters[name] = int(v.sum() if how == "sum" else v[-1])
     data.counters["cycles"] = len(cycles)
+    return data
+
+
+def _evaluate_into(data: ReportData, name: str, t: np.ndarray, r: np.ndarray,
+                   y: np.ndarray) -> None:
+    """Figures (and the stepped sine's amplitude ratios) of one manoeuvre into ``data``."""
+    from eps_rt.evaluation import EvaluationError, amplitude_ratios, evaluate
+    from eps_rt.manoeuvres import SteppedSine, get_manoeuvre
+
+    data.series[name] = (t, r, y)
+    try:
+        data.figures.extend(evaluate(name, t, r, y))
+        m = get_manoeuvre(name)
+        if isinstance(m, SteppedSine) and data.frequency_response is None:
+            windows = [(f, t1, t2) for f, _, t1, t2 in m.segments() if t2 <= t[-1] + 1e-9]
+            data.frequency_response = amplitude_ratios(t, r, y, windows)
+    except EvaluationError as error:
+        data.not_evaluated.append((name, str(error)))
+
+
+def _hil_manoeuvres(log: EpsLog, scenario: str | None) -> list[str]:
+    """Manoeuvres of an ``eps-rt hil`` log (its manoeuvre_start events), or ``scenario``."""
+    from eps_rt.manoeuvres import MANOEUVRES
+
+    if not (log.has(TOPIC_CAN_RX) and log.has(TOPIC_CAN_TX)):
+        return []
+    if scenario is not None:
+        return [scenario]
+    if not log.has(TOPIC_EVENT):
+        return []
+    ev = log.table(TOPIC_EVENT)
+    return [str(d) for k, d in zip(ev["kind"].tolist(), ev["detail"].tolist(), strict=True)
+            if str(k) == "manoeuvre_start" and str(d) in MANOEUVRES]
+
+
+def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
+    """A log of ``eps-rt hil`` (frames and events, no /eps/cycle): the series of each
+    manoeuvre as :func:`eps_rt.hil.series_from_log` recovers it from the frames."""
+    from eps_rt.hil import series_from_log
+    from eps_rt.manoeuvres import get_manoeuvre
+
+    names = _hil_manoeuvres(log, scenario)
+    data = ReportData(log, [Segment(n, 0.0, get_manoeuvre(n).duration_s, "hil log")
+                            for n in names], kind="hil")
+    states = ("INIT", "ACTIVE", "DEGRADED", "SAFE_STOP", "FAULT")
+    for name in names:
+        series = series_from_log(log.path, name)
+        _evaluate_into(data, name, series.t_s, series.ref_nm, series.torque_nm)
+        data.notes += [f"{name}: {note}" for note in series.notes]
+        if series.state.size and not data.states:
+            change = np.flatnonzero(np.diff(series.state) != 0) + 1
+            starts, ends = np.r_[0, change], np.r_[change, series.state.size]
+            data.states = [(float(series.state_t_s[a]), float(series.state_t_s[b - 1]),
+                            states[series.state[a]] if 0 <= series.state[a] < 5
+                            else str(series.state[a]), 0) for a, b in zip(starts, ends,
+                                                                           strict=True)]
+    data.notes.append("a HIL log holds the bus frames only: the service's lateness and "
+                      "compute times are in its own log (eps-rt run --log)")
+    data.e2e, data.bus = _e2e(log)
+    if log.has(TOPIC_EVENT):
+        ev = log.table(TOPIC_EVENT)
+        data.events = [(float(t), str(k), str(d)) for t, k, d in zip(
+            ev["t"].tolist(), ev["kind"].tolist(), ev["detail"].tolist(), strict=True)]
     return data
 
 

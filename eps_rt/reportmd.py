@@ -34,10 +34,25 @@ def _plots(data: ReportData, out: Path) -> dict[str, str]:
     from eps_rt import plots
     from eps_rt.evaluation import RATIO_TOLERANCE
 
+    files: dict[str, str] = {}
+    for seg_name, (ts, r, y) in data.series.items():
+        if ts.size:
+            plots.plot_lines(out / f"manoeuvre_{seg_name}.png", ts,
+                             [("reference", r), ("measured", y)],
+                             title=f"{seg_name}: reference vs measured torque",
+                             ylabel="torque [Nm]", xlabel="time since manoeuvre start [s]")
+            files[f"manoeuvre_{seg_name}"] = f"manoeuvre_{seg_name}.png"
+    if data.frequency_response is not None:
+        f, ratio, _ = data.frequency_response
+        plots.plot_bode_magnitude(out / "bode_magnitude.png", f, ratio,
+                                  title="Frequency response (stepped sine): amplitude ratio",
+                                  tolerance=RATIO_TOLERANCE, target_hz=16.0)
+        files["bode"] = "bode_magnitude.png"
+    if not data.log.has(TOPIC_CYCLE):
+        return files
     cycles = data.log.table(TOPIC_CYCLE)
     t = cycles["t"]
     spans = [(s.t_start_s, s.t_end_s, s.name) for s in data.segments]
-    files: dict[str, str] = {}
 
     def col(name: str) -> np.ndarray:
         return (np.asarray(cycles[name], dtype=float) if name in cycles
@@ -67,19 +82,6 @@ def _plots(data: ReportData, out: Path) -> dict[str, str]:
                              title=f"{name.capitalize()} per cycle ({stats.n} cycles)",
                              xlabel=f"{name} [us]", marks=marks)
         files[f"{name}_histogram"] = f"{name}_histogram.png"
-    for seg_name, (ts, r, y) in data.series.items():
-        if ts.size:
-            plots.plot_lines(out / f"manoeuvre_{seg_name}.png", ts,
-                             [("reference", r), ("measured", y)],
-                             title=f"{seg_name}: reference vs measured torque",
-                             ylabel="torque [Nm]", xlabel="time since manoeuvre start [s]")
-            files[f"manoeuvre_{seg_name}"] = f"manoeuvre_{seg_name}.png"
-    if data.frequency_response is not None:
-        f, ratio, _ = data.frequency_response
-        plots.plot_bode_magnitude(out / "bode_magnitude.png", f, ratio,
-                                  title="Frequency response (stepped sine): amplitude ratio",
-                                  tolerance=RATIO_TOLERANCE, target_hz=16.0)
-        files["bode"] = "bode_magnitude.png"
     return files
 
 
@@ -102,13 +104,17 @@ def render(data: ReportData, out: Path) -> str:
                        f"(sha256 {info.get('controller.sha256', '-')[:16]})"],
         ["eps-rt", info.get("version.eps-rt", "-")],
         ["started", info.get("start_wall_time", "-")],
-        ["cycles", str(data.counters.get("cycles", 0))],
+        ["cycles", str(data.counters.get("cycles", "-")) if data.kind == "service"
+         else "- (a HIL log: bus frames and events)"],
     ]), ""]
     lines += ["## Requirements", ""]
     if data.figures:
         lines += [format_table(data.figures, "markdown"), ""]
     if data.not_evaluated:
         lines += [f"- **{name}** not evaluated: {why}" for name, why in data.not_evaluated]
+        lines.append("")
+    if data.notes:
+        lines += [f"- {note}" for note in data.notes]
         lines.append("")
     if not data.segments:
         lines += ["No manoeuvres found in the log (no `manoeuvre` events, no `manoeuvres` "
@@ -127,14 +133,17 @@ def render(data: ReportData, out: Path) -> str:
         key = f"manoeuvre_{seg_name}"
         if key in files:
             lines += [f"![{seg_name}]({files[key]})", ""]
-    lines += ["## Timing", "",
-              _table(["per cycle", "cycles", "p50 [us]", "p99 [us]", "p99.9 [us]", "max [us]",
-                      "mean [us]"],
-                     [[s.name, str(s.n), _fmt(s.p50_us), _fmt(s.p99_us), _fmt(s.p999_us),
-                       _fmt(s.max_us), _fmt(s.mean_us)] for s in data.timing]), ""]
-    lines += [f"![{k}]({v})" for k, v in files.items() if k.endswith("_histogram")]
-    lines += ["", f"Overruns: {data.counters.get('overruns', '-')}; log records dropped: "
-                  f"{data.counters.get('log_drops', '-')}.", ""]
+    lines += ["## Timing", ""]
+    if data.timing:
+        lines += [_table(["per cycle", "cycles", "p50 [us]", "p99 [us]", "p99.9 [us]",
+                          "max [us]", "mean [us]"],
+                         [[s.name, str(s.n), _fmt(s.p50_us), _fmt(s.p99_us), _fmt(s.p999_us),
+                           _fmt(s.max_us), _fmt(s.mean_us)] for s in data.timing]), ""]
+        lines += [f"![{k}]({v})" for k, v in files.items() if k.endswith("_histogram")]
+        lines += ["", f"Overruns: {data.counters.get('overruns', '-')}; log records dropped: "
+                      f"{data.counters.get('log_drops', '-')}.", ""]
+    else:
+        lines += ["No per-cycle timing in this log.", ""]
     lines += ["## E2E and bus", ""]
     if data.e2e:
         keys = ["frames", "valid", "rejected", "crc_errors", "counter_repeats", "counter_jumps",
@@ -157,7 +166,8 @@ def render(data: ReportData, out: Path) -> str:
                                             for t, k, d in shown]), ""]
         if len(data.events) > MAX_EVENTS:
             lines += [f"... and {len(data.events) - MAX_EVENTS} more events.", ""]
-    lines += ["## Signals", "", f"![torque]({files['torque']})", "",
-              f"![motor command]({files['motor_command']})", "",
-              f"![rotor velocity]({files['rotor_velocity']})", ""]
+    if "torque" in files:
+        lines += ["## Signals", "", f"![torque]({files['torque']})", "",
+                  f"![motor command]({files['motor_command']})", "",
+                  f"![rotor velocity]({files['rotor_velocity']})", ""]
     return "\n".join(lines)

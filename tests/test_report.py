@@ -190,3 +190,43 @@ def test_scenario_option_and_metadata_detection(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 1 and "Traceback" not in out.stderr
     assert "unknown manoeuvre 'no_such'" in out.stderr.strip().splitlines()[-1]
+
+
+def _hil_log(path: Path) -> None:
+    """Frames and events as ``eps-rt hil`` logs them: the reference it sent (/can/tx), the
+    ECU's torque and the service's status (/can/rx), and the manoeuvre_start event."""
+    packer = Packer()
+    t, r, y = _segment_series("step_1nm")
+    t0_ns = 5 * 10**9
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="", controller_sha256="",
+                                                  extra={"source": "eps-rt hil"}))
+        log.write("/eps/event", t0_ns, {"t": 0.0, "cycle": -1, "kind": "manoeuvre_start",
+                                        "detail": "step_1nm"})
+        for k in range(t.size):
+            t_ns = t0_ns + k * 10**6
+            fid, data = packer.pack_data("EPS_TorqueReference", {
+                "SteeringTorqueReference": float(r[k]), "ReferenceValid": 1})
+            log.write("/can/tx", t_ns, frame_record(t_ns * 1e-9, fid, data))
+            fid, data = packer.pack_data("EPS_TorqueSensor", {
+                "TorsionBarTorque": round(float(y[k]), 3), "TorqueSensorStatus": 0})
+            log.write("/can/rx", t_ns + 400_000, frame_record(t_ns * 1e-9, fid, data))
+            if k % 10 == 0:
+                fid, data = packer.pack_data("EPS_ControllerStatus", {
+                    "State": 1, "FaultCode": 0, "LoopOverruns": 0})
+                log.write("/can/rx", t_ns + 500_000, frame_record(t_ns * 1e-9, fid, data))
+
+
+def test_hil_log_figures_equal_the_hil_evaluation(tmp_path: Path) -> None:
+    from eps_rt.hil import evaluate_log
+
+    path = tmp_path / "hil.mcap"
+    _hil_log(path)
+    data = analyse(read_log(path))
+    assert data.kind == "hil" and [s.name for s in data.segments] == ["step_1nm"]
+    direct, _ = evaluate_log(path)
+    assert [(f.name, f.value) for f in data.figures] == [(f.name, f.value) for f in direct]
+    assert data.e2e["EPS_TorqueSensor"]["rejected"] == 0
+    assert data.states[0][2] == "ACTIVE"
+    text = write_report(path, tmp_path / "out").read_text()
+    assert "| step_1nm | rise_time_s |" in text and "No per-cycle timing" in text
