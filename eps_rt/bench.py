@@ -100,7 +100,7 @@ def sleep_loop(period_ns: int, duration_s: float,
             time.sleep(delay * 1e-9)
         late = time.monotonic_ns() - deadline
         stats.add(late)
-        skip = max(0, late) // period_ns
+        skip = min(max(0, late) // period_ns, n - 1 - k)
         missed += skip
         k += 1 + skip
         deadline += (1 + skip) * period_ns

@@ -14,7 +14,8 @@ stores are seen in program order, so a record is complete before its ``head`` is
 never waits. Record layouts: :data:`CYCLE_FIELDS`, :data:`FRAME_FIELDS`, :data:`EVENT_FIELDS`,
 :data:`FLOATS_FIELDS` (extra topics such as ``/sim/state``, up to 32 floats each).
 
-The writer process lowers its own priority (SCHED_OTHER, nice 10) and leaves the loop's CPU.
+The writer process drops the real-time policy it may inherit (SCHED_OTHER, nice 0: a niced
+writer starved on a loaded machine and fell seconds behind) and leaves the loop's CPU.
 It ignores SIGINT and SIGTERM (which reach the whole process group on Ctrl-C or a systemd
 stop) and stops when the producer sets the stop flag (drain, summary and index: a complete file) or
 when its parent dies (drain, complete file): a killed loop loses nothing that reached a ring.
@@ -430,8 +431,6 @@ def _float_records(rows: np.ndarray, topics: list[tuple[str, list[str]]]
 def _lower_priority(avoid_cpu: int | None) -> None:
     with contextlib.suppress(OSError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    with contextlib.suppress(OSError):
-        os.nice(10)
     if avoid_cpu is not None:
         allowed = os.sched_getaffinity(0) - {avoid_cpu}
         if allowed:

@@ -101,6 +101,7 @@ def run_loop(service: Any, *, duration_s: float | None = None,
     service._stop_requested = getattr(service, "_stop_requested", False)
     service._abort = getattr(service, "_abort", False)
     stopping = False
+    stop_index = -1          # the loop ends only after a cycle has seen the stop request
     service.event("start", f"{cfg.rate_hz:g} Hz, controller {service.artifact.name}, "
                   f"reference {service.reference.name}" + (", sync" if sync else ""), say=False)
     rt.enter_loop()
@@ -111,7 +112,9 @@ def run_loop(service: Any, *, duration_s: float | None = None,
                 stopping = True
                 service._stop_requested = True
                 service.request_stop()
-            if stopping and service.stopped:
+                stop_index = service.last.cycle if service.last is not None else -1
+            if stopping and service.stopped and (service.last is None
+                                                 or service.last.cycle > stop_index):
                 break
             if sync:
                 tick = _sync_wait(service, ticker, sync_timeout_ns, sensor_id, counters)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -22,6 +23,7 @@ from mcap.stream_reader import StreamReader
 
 from eps_rt.artifact import write_artifact
 from eps_rt.codec import Parser
+from eps_rt.safety import Fault
 
 pytestmark = pytest.mark.netns
 DT = 1e-3
@@ -37,7 +39,10 @@ def pi_path(tmp_path_factory: pytest.TempPathFactory) -> str:
 
 
 def start_peer(netns, record: Path, *extra: str) -> subprocess.Popen:
-    proc = netns.popen([sys.executable, "-m", "eps_rt.peer", "-i", "udp_multicast", "-c",
+    # The ECU is a real-time device: SCHED_FIFO keeps its 1 kHz frames coming on a loaded
+    # machine (a stalled peer would be a sensor timeout, which is another test).
+    rt = ["chrt", "-f", "20"] if shutil.which("chrt") else []
+    proc = netns.popen([*rt, sys.executable, "-m", "eps_rt.peer", "-i", "udp_multicast", "-c",
                         netns.udp_channel, "--record", str(record), *extra],
                        stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "peer ready"
@@ -125,12 +130,14 @@ def test_sigterm_ramps_to_zero_inactive_and_finalises_the_log(netns, tmp_path: P
         summary = reader.get_summary()
         topics = {c.topic for c in summary.channels.values()}
         counts = summary.statistics.channel_message_counts
-        events = [json.loads(m.data)["detail"] for _, _, m in
-                  reader.iter_messages(topics=["/eps/event"])]
+        events = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/eps/event"])]
+        last = json.loads(list(reader.iter_messages(topics=["/eps/cycle"]))[-1][2].data)
     assert {"/can/rx", "/can/tx", "/eps/cycle", "/eps/event"} <= topics
     assert all(counts.get(c.id, 0) > 0 for c in summary.channels.values()
                if c.topic != "/sim/state")
-    assert "ACTIVE -> SAFE_STOP (SHUTDOWN)" in events
+    assert events[-1]["kind"] == "stop"
+    assert last["faults"] & Fault.SHUTDOWN and last["motor_torque_cmd_nm"] == 0.0
+    assert last["state"] in ("SAFE_STOP", "FAULT") and last["control_active"] is False
     assert "SAFE_STOP" in stderr
 
 

@@ -70,6 +70,7 @@ int main(int argc, char **argv) {
         if (late > max_ns) max_ns = late;
         ++cycles;
         long long skip = late / period;
+        if (skip > n - 1 - k) skip = n - 1 - k;     /* only deadlines of this run count */
         missed += skip;
         k += skip;
         add_ns(&deadline, (skip + 1) * period);
