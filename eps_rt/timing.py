@@ -120,7 +120,7 @@ class LatencyStats:
     """
 
     def __init__(self, max_us: int = 20_000) -> None:
-        self.counts = np.zeros(max_us + 1, dtype=np.int64)
+        self._counts = [0] * (max_us + 1)      # a list: ~5x cheaper per add than numpy
         self.max_us = max_us
         self.n = 0
         self.max_seen_us = 0.0
@@ -134,18 +134,23 @@ class LatencyStats:
             b = 0
         elif b > self.max_us:
             b = self.max_us
-        self.counts[b] += 1
+        self._counts[b] += 1
         self.n += 1
         self.sum_us += us
         if us > self.max_seen_us:
             self.max_seen_us = us
+
+    @property
+    def counts(self) -> np.ndarray:
+        """Counts per 1 µs bin, shape (max_us + 1,) (a copy)."""
+        return np.array(self._counts, dtype=np.int64)
 
     def percentile_us(self, q: float) -> float:
         """Upper edge of the bin holding quantile ``q`` (0..100) [µs]; NaN when empty."""
         if self.n == 0:
             return float("nan")
         rank = q / 100.0 * self.n
-        cum = np.cumsum(self.counts)
+        cum = np.cumsum(self._counts)
         b = int(np.searchsorted(cum, max(rank, 1), side="left"))
         return float(b + 1) if b < self.max_us else self.max_seen_us
 
@@ -157,8 +162,7 @@ class LatencyStats:
 
     def histogram(self) -> dict[str, int]:
         """Sparse histogram ``{"bin_us": count}`` (the last bin holds everything beyond)."""
-        nonzero = np.flatnonzero(self.counts)
-        return {str(int(b)): int(self.counts[b]) for b in nonzero}
+        return {str(b): c for b, c in enumerate(self._counts) if c}
 
     @classmethod
     def from_histogram(cls, histogram: dict[str, int], max_seen_us: float,
@@ -166,8 +170,8 @@ class LatencyStats:
         """Rebuild from :meth:`histogram` (``eps-rt bench`` collecting other processes)."""
         stats = cls(max_us)
         for b, count in histogram.items():
-            stats.counts[min(int(b), max_us)] += int(count)
+            stats._counts[min(int(b), max_us)] += int(count)
             stats.sum_us += (int(b) + 0.5) * int(count)
-        stats.n = int(stats.counts.sum())
+        stats.n = sum(stats._counts)
         stats.max_seen_us = float(max_seen_us)
         return stats

@@ -107,8 +107,9 @@ def test_invalid_artifact_is_refused_before_any_frame(netns, tmp_path: Path) -> 
     assert recorded(record) == []
 
 
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_sigterm_ramps_to_zero_inactive_and_finalises_the_log(netns, tmp_path: Path,
-                                                              pi_path: str) -> None:
+                                                              pi_path: str, sig: int) -> None:
     record = tmp_path / "frames.jsonl"
     log = tmp_path / "run.mcap"
     start_peer(netns, record)
@@ -119,7 +120,7 @@ def test_sigterm_ramps_to_zero_inactive_and_finalises_the_log(netns, tmp_path: P
     while time.monotonic() < deadline and not any(a for _, a in commands(record)[-50:]):
         time.sleep(0.1)
     time.sleep(0.5)
-    os.killpg(service.pid, signal.SIGTERM)
+    os.killpg(service.pid, sig)                      # the group: the log writer sees it too
     _, stderr = service.communicate(timeout=30)
     assert service.returncode == 0, stderr
     cmds = commands(record)
