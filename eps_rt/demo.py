@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 
 from eps_rt.errors import ConfigError
 
@@ -135,16 +136,46 @@ class Timeline:
         """External rack force at ``t_s`` [N]."""
         return self._world(t_s, "rack_force_n")
 
+    def sampled(self, signal: str, dt_s: float) -> np.ndarray:
+        """``signal`` (reference_nm, driver_angle_rad, rack_force_n) at ``k dt_s`` for every
+        period of the session, shape (n + 1,): the scalar functions above, vectorised (one
+        numpy call per manoeuvre instead of three Python calls per period)."""
+        n = math.ceil(self.duration_s / dt_s - 1e-9)
+        k = np.arange(n + 1)
+        t = k * dt_s
+        out = np.zeros(n + 1)
+        eps = 1e-9
+        for index, slot in enumerate(self.slots):
+            m = self._m[slot.name]
+            inside = (t >= slot.t_start_s - eps) & (t <= slot.t_end_s + eps)
+            rel = np.clip(np.round((t[inside] - slot.t_start_s) * 1e9) / 1e9, 0.0,
+                          slot.duration_s)
+            out[inside] = getattr(m, signal)(rel)
+            if signal == "reference_nm":
+                continue
+            end = float(getattr(m, signal)(slot.duration_s))
+            t_next = (self.slots[index + 1].t_start_s if index + 1 < len(self.slots)
+                      else math.inf)
+            gap = (t > slot.t_end_s + eps) & (t < t_next - eps)
+            out[gap] = end * np.maximum(0.0, 1.0 - (t[gap] - slot.t_end_s) / self.ramp_s)
+        return out
+
     def scenario(self, dt_s: float) -> Any:
         """The ECU's scenario for this timeline: driver, road, and the reference published
         every ``dt_s`` (the simulator plays the supervisor too, on the same bus handle)."""
         from bench_sim.scenarios import Scenario, Signal
 
+        def lookup(values: np.ndarray) -> Callable[[float], float]:
+            last = len(values) - 1
+            return lambda t_s: float(values[min(max(round(t_s / dt_s), 0), last)])
+
         return Scenario("demo", "every manoeuvre back to back",
                         Signal("timeline", "driver angle of the session [rad]",
-                               self.driver_angle_rad),
-                        Signal("timeline", "rack force of the session [N]", self.rack_force_n),
-                        Signal("timeline", "reference of the session [Nm]", self.reference_nm),
+                               lookup(self.sampled("driver_angle_rad", dt_s))),
+                        Signal("timeline", "rack force of the session [N]",
+                               lookup(self.sampled("rack_force_n", dt_s))),
+                        Signal("timeline", "reference of the session [Nm]",
+                               lookup(self.sampled("reference_nm", dt_s))),
                         reference_period_s=dt_s, duration_s=self.duration_s)
 
 
