@@ -89,8 +89,12 @@ def plot_histogram(path: str | Path, values: np.ndarray, *, title: str, xlabel: 
     values = values[np.isfinite(values)]
     fig, ax = plt.subplots(figsize=(7, 4))
     if values.size:
-        ax.hist(values, bins=min(200, max(10, values.size // 20)), color="C0")
+        counts, edges = np.histogram(values, bins=min(200, max(10, values.size // 20)))
+        # one filled outline instead of a rectangle per bin: the same picture, far cheaper
+        ax.stairs(np.where(counts > 0, counts, 0.5), edges, fill=True, color="C0",
+                  baseline=0.5)
         ax.set_yscale("log")
+        ax.set_ylim(bottom=0.5)
     for k, (label, x) in enumerate(marks):
         ax.axvline(x, color=f"C{k + 1}", linestyle="--", linewidth=0.9, label=label)
     ax.set_title(title)

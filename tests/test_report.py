@@ -50,11 +50,12 @@ def _segment_series(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _write_session(path: Path, *, events: bool = True, frames: list | None = None,
-                   metadata_extra: dict | None = None) -> dict[str, tuple]:
-    series = {name: _segment_series(name) for name, _ in PLAN}
+                   metadata_extra: dict | None = None,
+                   plan: list[tuple[str, float]] = PLAN) -> dict[str, tuple]:
+    series = {name: _segment_series(name) for name, _ in plan}
     rows = []      # (t since service start, ref, y)
     k0 = 0
-    for name, t_start in PLAN:
+    for name, t_start in plan:
         t, r, y = series[name]
         k_start = round(t_start / DT_S)
         rows += [((k0 + i) / 1000.0, 0.0, 0.0) for i in range(k_start - k0)]
@@ -65,7 +66,7 @@ def _write_session(path: Path, *, events: bool = True, frames: list | None = Non
             {}, controller_name="test", controller_sha256="0" * 64, extra=metadata_extra))
         for k, (t, r, y) in enumerate(rows):
             t_ns = 10**9 + k * 10**6
-            for name, t_start in PLAN:
+            for name, t_start in plan:
                 if events and abs(t - t_start) < 1e-9:
                     log.write("/eps/event", t_ns, {"t": t, "cycle": k,
                                                    "kind": "manoeuvre_start", "detail": name})
@@ -156,7 +157,9 @@ def test_report_files_and_truncated_log(session: tuple[Path, dict], tmp_path: Pa
         assert f"]({name})" in text
         assert (tmp_path / "full" / name).read_bytes()[:4] == b"\x89PNG"
     assert "| step_1nm | overshoot_nm |" in text and "Truncated" not in text
-    data = path.read_bytes()
+    small = tmp_path / "small.mcap"          # one manoeuvre: fewer plots to draw
+    _write_session(small, plan=[("step_1nm", 0.5)])
+    data = small.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
     text = write_report(cut, tmp_path / "cut").read_text()
