@@ -97,13 +97,13 @@ def continuous_controller(name: str, section: Mapping, p: EpsParams, where: str
     if method == "hinf_modified":
         P = plants.modified_plant(p, section, where)
         res = hinf.synthesize(P, 3, 1, gamma_factor=section.get("gamma_factor", 1.2),
-                              name=name)
+                              gamma_max=section.get("gamma_max", 100.0), name=name)
         return res.K, {"gamma": res.gamma, "gamma_min": res.gamma_min,
                        "closed_loop_hinf_norm": res.closed_loop_norm}
     if method == "hinf_sksT":
         P = plants.sks_t_plant(p, section, where)
         res = hinf.synthesize(P, 1, 1, gamma_factor=section.get("gamma_factor", 1.2),
-                              name=name)
+                              gamma_max=section.get("gamma_max", 100.0), name=name)
         k = res.K  # input e = r - y  ->  (r, y, w) = (k, -k, 0)
         K = ct.ss(k.A, np.hstack([k.B, -k.B, np.zeros_like(k.B)]), k.C,
                   np.hstack([k.D, -k.D, np.zeros_like(k.D)]))

@@ -116,8 +116,8 @@ def synthesize(P: ct.StateSpace, nmeas: int, ncon: int, *, gamma_factor: float =
     while _try(P, nmeas, ncon, hi) is None:
         hi *= 10.0
         if hi > gamma_max:
-            raise DesignError(f"{name}: no stabilising H-infinity controller for gamma up to "
-                              f"{gamma_max:g}: the weights are infeasible (check w_s/w_t/w_ks)")
+            raise DesignError(f"{name}: infeasible weights: no stabilising H-infinity "
+                              f"controller for gamma up to {gamma_max:g} (check w_s/w_t/w_ks)")
     lo = hi / 10.0 if hi > 1.0 else 0.0
     if lo > 0.0 and _try(P, nmeas, ncon, lo) is not None:  # pragma: no cover - monotone
         hi = lo

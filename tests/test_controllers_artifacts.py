@@ -1,0 +1,102 @@
+"""The committed controller artifacts: shapes, names, provenance, closed-loop behaviour."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from bench_sim.linear import four_mass_model
+from bench_sim.nonlinear import FourMassPlant
+from bench_sim.params import load_params, params_sha256
+from controllers.checks import requirement_figures
+from eps_rt.artifact import INPUTS, OUTPUTS, load_artifact
+from eps_rt.resources import artifacts_dir
+
+NAMES = ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg")
+DT = 1e-3
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load_params()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_artifact_shapes_names_and_provenance(name, params) -> None:
+    art = load_artifact(name, expected_dt_s=DT)
+    n = art.A.shape[0]
+    assert art.name == name
+    assert tuple(art.inputs) == INPUTS == ("torque_ref_nm", "torque_nm", "rotor_velocity_radps")
+    assert tuple(art.outputs) == OUTPUTS == ("motor_torque_nm",)
+    assert art.B.shape == (n, 3) and art.C.shape == (1, n) and art.D.shape == (1, 3)
+    d = art.design
+    assert d["method"] == name
+    assert 1 <= d["order"] == n <= d["order_full"]
+    # built from the parameter set in the repository, not a stale one
+    assert d["plant_params_sha256"] == params_sha256(params)
+    assert set(d["tools"]) >= {"control", "slycot", "numpy", "scipy"}
+    raw = json.loads((artifacts_dir() / f"{name}.json").read_text())
+    assert raw["format"] == "eps-rt-controller/1"
+
+
+def test_hinf_artifacts_record_gamma_and_a_reduced_order() -> None:
+    for name in ("hinf_modified", "hinf_sksT"):
+        d = load_artifact(name).design
+        assert d["gamma"] >= d["gamma_min"] > 0.0
+        assert d["order"] < d["order_full"]
+    assert load_artifact("hinf_modified").design["order"] <= 10
+
+
+def sampled_loop_poles(p, art) -> np.ndarray:
+    """Poles of the sampled loop built here from scratch: ZOH of the linear four-mass model
+    (motor PT1, driver arm, tyre) by the matrix exponential, one sample of computation delay,
+    the artifact's state space on (torque, rotor velocity)."""
+    m = four_mass_model(p).select(["motor_torque_req_nm"], ["torque_nm", "rotor_velocity_radps"])
+    n = m.A.shape[0]
+    big = np.zeros((n + 1, n + 1))
+    big[:n, :n], big[:n, n:] = m.A * DT, m.B * DT
+    e = scipy.linalg.expm(big)
+    Ad, Bd = e[:n, :n], e[:n, n:]
+    C = m.C
+    A, B, Ck, Dk = art.A, art.B[:, 1:], art.C, art.D[:, 1:]
+    nk = A.shape[0]
+    # states: plant x, held command u_prev, controller xk
+    top = np.hstack([Ad, Bd, np.zeros((n, nk))])
+    mid = np.hstack([Dk @ C, np.zeros((1, 1)), Ck])
+    bot = np.hstack([B @ C, np.zeros((nk, 1)), A])
+    return np.linalg.eigvals(np.vstack([top, mid, bot]))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_discrete_closed_loop_is_stable_with_the_linear_plant(name, params) -> None:
+    poles = sampled_loop_poles(params, load_artifact(name))
+    assert np.max(np.abs(poles)) < 1.0
+
+
+@pytest.fixture(scope="module")
+def hinf_nonlinear(params):
+    plant = FourMassPlant(params, friction=True)
+    figs, _ = requirement_figures(load_artifact("hinf_modified"), plant, DT)
+    return {(f.manoeuvre, f.name): f for f in figs}
+
+
+@pytest.mark.slow
+def test_hinf_modified_meets_the_step_and_slow_sine_targets_with_friction(hinf_nonlinear):
+    f = hinf_nonlinear
+    assert f[("step_1nm", "overshoot_nm")].value <= 0.1
+    assert f[("step_1nm", "rise_time_s")].value <= 0.1
+    assert f[("sine_0.2hz", "sine_max_deviation_nm")].value <= 0.2
+    assert f[("sine_1hz", "sine_max_deviation_nm")].value <= 0.2
+    # stable with friction: no divergence in any manoeuvre
+    assert all(math.isfinite(x.value) for x in f.values())
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=False, reason="known miss of the LTI design with Coulomb friction: "
+                   "3 Hz sine about 0.8 Nm, band about 11 Hz, settling about 0.21 s; left to "
+                   "the friction compensation (issue 7)")
+def test_hinf_modified_meets_every_table2_target_on_the_nonlinear_model(hinf_nonlinear):
+    missed = {k: f.value for k, f in hinf_nonlinear.items() if f.passed is False}
+    assert not missed

@@ -1,0 +1,141 @@
+"""Design toolchain: weights, H-infinity bisection, reduction, discretisation, build errors."""
+
+import math
+import subprocess
+import sys
+import tomllib
+
+import control as ct
+import numpy as np
+import pytest
+
+from bench_sim.params import load_params
+from controllers.build import DEFAULT_DESIGN, build_one, load_design
+from controllers.hinf import _try, lower_lft, synthesize
+from controllers.plants import stuck_combinations, stuck_params
+from controllers.reduction import discretise, reduce
+from controllers.weights import weight
+from eps_rt.errors import DesignError
+
+
+def gain(tf, f_hz: float) -> float:
+    return float(abs(tf(2j * math.pi * f_hz)))
+
+
+def test_lowpass_weight_has_its_dc_and_high_frequency_bounds_at_every_order() -> None:
+    for order in (1, 2, 3):
+        w = weight({"kind": "lowpass", "m": 2.0, "a": 1e-3, "f_hz": 10.0, "order": order}, "t")
+        assert gain(w, 1e-5) == pytest.approx(1e3, rel=1e-3)
+        assert gain(w, 1e6) == pytest.approx(0.5, rel=1e-3)
+    # steeper in between: at 1 Hz the order-2 weight is larger than the order-1 one
+    w1 = weight({"kind": "lowpass", "m": 2.0, "a": 1e-3, "f_hz": 10.0}, "t")
+    w2 = weight({"kind": "lowpass", "m": 2.0, "a": 1e-3, "f_hz": 10.0, "order": 2}, "t")
+    assert gain(w2, 1.0) > gain(w1, 1.0)
+
+
+def test_highpass_pt1_constant_and_bad_tables() -> None:
+    w = weight({"kind": "highpass", "m": 2.0, "a": 0.1, "f_hz": 50.0}, "t")
+    assert gain(w, 1e-4) == pytest.approx(0.5, rel=1e-3)
+    assert gain(w, 1e7) == pytest.approx(10.0, rel=1e-3)
+    p = weight({"kind": "pt1", "gain": 200.0, "f_hz": 10.0}, "t")
+    assert gain(p, 10.0) == pytest.approx(200.0 / math.sqrt(2.0), rel=1e-6)
+    with pytest.raises(DesignError, match=r"w_s.*'kind'"):
+        weight({"kind": "bandpass"}, "design.toml [x.w_s]")
+    with pytest.raises(DesignError, match="'f_hz' must be > 0"):
+        weight({"kind": "pt1", "gain": 1.0, "f_hz": -1.0}, "t")
+    with pytest.raises(DesignError, match="a < 1/m"):
+        weight({"kind": "lowpass", "m": 2.0, "a": 0.9, "f_hz": 1.0}, "t")
+
+
+def mixed_sensitivity_plant() -> ct.StateSpace:
+    """S/KS on G = 1/(s + 1): z1 = W_S (r - G u), z2 = 0.1 u, y = r - G u."""
+    s = ct.tf("s")
+    g = ct.ss(1 / (s + 1), inputs="u", outputs="y")
+    ws = ct.ss((s / 2 + 10) / (s + 0.01), inputs="e", outputs="z1")
+    err = ct.summing_junction(["r", "-y"], "e")
+    wk = ct.ss([], [], [], [[0.1]], inputs="u", outputs="z2")
+    return ct.interconnect([g, ws, err, wk], inplist=["r", "u"], outlist=["z1", "z2", "e"])
+
+
+def test_gamma_bisection_finds_the_boundary_and_a_stabilising_controller() -> None:
+    P = mixed_sensitivity_plant()
+    res = synthesize(P, 1, 1, gamma_factor=1.2, rel_tol=1e-3)
+    assert res.gamma == pytest.approx(1.2 * res.gamma_min)
+    # just below the accepted gamma no admissible controller exists
+    assert _try(P, 1, 1, 0.99 * res.gamma_min) is None
+    Acl = lower_lft(P, res.K, 1, 1)[0]
+    assert np.max(np.linalg.eigvals(Acl).real) < 0.0
+    # the closed loop meets the gamma it was designed for
+    assert res.closed_loop_norm <= res.gamma * 1.001
+
+
+def test_balanced_truncation_keeps_slow_poles_and_drops_weak_fast_states() -> None:
+    # slow pole at -0.1, strong mode at -100, a barely visible mode at -2000
+    A = np.diag([-0.1, -100.0, -2000.0])
+    B = np.array([[1.0, 0.0, 0.0], [100.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    C = np.array([[1.0, 1.0, 1e-3]])
+    K = ct.ss(A, B, C, np.zeros((1, 3)))
+    Kr = reduce(K, 2, np.ones(3), slow_radps=1.0)
+    poles = np.sort(np.linalg.eigvals(Kr.A).real)
+    assert Kr.nstates == 2
+    assert poles[-1] == pytest.approx(-0.1, rel=1e-6)
+    assert gain(ct.ss(Kr.A, Kr.B[:, :1], Kr.C, Kr.D[:, :1]), 1.0) == pytest.approx(
+        gain(ct.ss(A, B[:, :1], C, np.zeros((1, 1))), 1.0), rel=1e-3)
+    with pytest.raises(DesignError, match="slow"):
+        reduce(ct.ss(np.diag([-0.1, -0.2, -50.0]), np.ones((3, 3)), np.ones((1, 3)),
+                     np.zeros((1, 3))), 1, np.ones(3), slow_radps=1.0)
+
+
+def test_tustin_prewarp_matches_the_continuous_response_at_the_prewarp_frequency() -> None:
+    s = ct.tf("s")
+    k = ct.ss(ct.tf(2 * math.pi * 80 / (s + 2 * math.pi * 80)))
+    kd = discretise(k, 1e-3, 80.0)
+    w = 2 * math.pi * 80.0
+    assert complex(kd(np.exp(1j * w * 1e-3))) == pytest.approx(complex(k(1j * w)), abs=1e-9)
+    with pytest.raises(DesignError, match="prewarp"):
+        discretise(k, 1e-3, 600.0)
+
+
+def test_stuck_linearisation_adds_the_tanh_slope_as_damping() -> None:
+    p = load_params()
+    q = stuck_params(p, ("rac",))
+    assert q.b_rac_ns_per_m == pytest.approx(p.b_rac_ns_per_m + 2 * p.fric_rac_n / p.v96_rac_mps)
+    assert q.b_swh_nms_per_rad == p.b_swh_nms_per_rad
+    assert len(stuck_combinations()) == 16 and stuck_combinations()[0] == ()
+
+
+def test_design_file_has_a_table_per_controller() -> None:
+    doc = load_design()
+    for name in ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg"):
+        assert doc[name]["method"] == name
+    with open(DEFAULT_DESIGN, "rb") as fh:
+        assert tomllib.load(fh)["loop"]["dt_s"] == 0.001
+
+
+def test_infeasible_weights_give_one_line_and_no_artifact(tmp_path) -> None:
+    text = DEFAULT_DESIGN.read_text().replace(
+        'w_s = { kind = "lowpass", m = 2.0, a = 1.0e-3, f_hz = 10.0 }',
+        'w_s = { kind = "lowpass", m = 1.0e-3, a = 1.0e-4, f_hz = 10.0 }', 1)
+    assert text != DEFAULT_DESIGN.read_text()
+    design = tmp_path / "design.toml"
+    design.write_text(text)
+    out = subprocess.run([sys.executable, "-m", "controllers.cli", "build", "hinf_modified",
+                          "--design", str(design), "--out", str(tmp_path / "art")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1
+    assert "error: hinf_modified: infeasible weights" in out.stderr
+    assert "Traceback" not in out.stderr
+    assert not list((tmp_path / "art").glob("*.json"))
+
+
+def test_a_reduction_limit_that_nothing_passes_is_a_design_error() -> None:
+    doc = load_design()
+    doc["hinf_modified"] = dict(doc["hinf_modified"], min_order=1, max_order=2)
+    with pytest.raises(DesignError, match=r"hinf_modified: no order in 1\.\.2 passes"):
+        build_one("hinf_modified", doc, load_params(), nonlinear_plant=None)
+
+
+def test_unknown_controller_name_is_refused() -> None:
+    out = subprocess.run([sys.executable, "-m", "controllers.cli", "build", "fuzzy"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1 and "unknown controller 'fuzzy'" in out.stderr

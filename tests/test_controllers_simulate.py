@@ -1,0 +1,86 @@
+"""Closed-loop simulation through the runtime executor, Monte Carlo sampling, comparison."""
+
+import numpy as np
+import pytest
+
+from bench_sim.linear import four_mass_model
+from bench_sim.params import load_params
+from controllers.compare import run_comparison, table3
+from controllers.montecarlo import TOLERANCED, sample_params
+from controllers.simulate import DiscreteController, LinearPlant, simulate
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load_params()
+
+
+def static_gain(k_ref: float) -> DiscreteController:
+    """u = k_ref * r, no state: an open-loop feedforward."""
+    return DiscreteController("ff", 1e-3, np.zeros((0, 0)), np.zeros((0, 3)),
+                              np.zeros((1, 0)), np.array([[k_ref, 0.0, 0.0]]))
+
+
+def test_the_command_acts_one_sample_after_it_is_computed(params) -> None:
+    run = simulate(static_gain(-0.05), LinearPlant(params), "step_1nm")
+    k = int(np.flatnonzero(run["torque_ref_nm"] > 0.5)[0])
+    assert run["motor_torque_cmd_nm"][k] == pytest.approx(-0.05)
+    # the torque at k+1 has seen no command yet; at k+2 the motor has started
+    assert run["torque_nm"][k + 1] == 0.0
+    assert run["torque_nm"][k + 2] != 0.0
+
+
+def test_linear_plant_settles_at_the_model_static_gain(params) -> None:
+    m = four_mass_model(params).select(["motor_torque_req_nm"], ["torque_nm"])
+    dc = float((-m.C @ np.linalg.solve(m.A, m.B))[0, 0])
+    plant = LinearPlant(params)
+    for _ in range(20000):
+        plant.advance(1e-3, 0.05, 0.0, 0.0)
+    assert plant.torque_nm == pytest.approx(0.05 * dc, rel=1e-6)
+    with pytest.raises(ValueError, match="discretised"):
+        plant.advance(2e-3, 0.0, 0.0, 0.0)
+
+
+def test_monte_carlo_samples_are_seeded_and_within_20_percent(params) -> None:
+    a = sample_params(params, 50, 0.2, seed=7)
+    b = sample_params(params, 50, 0.2, seed=7)
+    assert a == b and a != sample_params(params, 50, 0.2, seed=8)
+    for q in a:
+        for name in TOLERANCED:
+            ratio = getattr(q, name) / getattr(params, name)
+            assert 0.8 <= ratio <= 1.2
+        # the environment (driver arm, tyre) and the geometry are not toleranced
+        assert q.c_arm_nm_per_rad == params.c_arm_nm_per_rad
+        assert q.i_pin_rad_per_m == params.i_pin_rad_per_m
+    spread = np.array([[getattr(q, n) / getattr(params, n) for n in TOLERANCED] for q in a])
+    assert spread.min() < 0.85 and spread.max() > 1.15
+
+
+def test_comparison_table_marks_each_target(params) -> None:
+    from eps_rt.artifact import load_artifact
+
+    comp = run_comparison({"pid": load_artifact("pid")}, params, models=("linear",),
+                          manoeuvres=("step_1nm",))
+    text = table3(comp, "linear", style="plain")
+    lines = text.splitlines()
+    assert lines[0].startswith("controller") and "Omax [Nm]" in lines[0]
+    row = next(line for line in lines if line.startswith("pid"))
+    figs = {f.name: f for f in comp.figures[("pid", "linear")]}
+    rise = figs["rise_time_s"]
+    assert f"{rise.value:.3f} {'ok' if rise.passed else 'FAIL'}" in row
+    assert "<= 0.100" in text
+
+
+def test_unstable_runs_stop_and_are_reported_as_failures(params) -> None:
+    from controllers.checks import _evaluate_run
+    from eps_rt.evaluation import TABLE2
+
+    # the plant's static gain is negative, so u = -5 y is positive feedback: it runs away
+    bad = DiscreteController("bad", 1e-3, np.zeros((0, 0)), np.zeros((0, 3)),
+                             np.zeros((1, 0)), np.array([[-0.05, -5.0, 0.0]]))
+    run = simulate(bad, LinearPlant(params), "step_1nm", torque_limit_nm=1e9,
+                   rate_limit_nm_per_s=1e12)
+    assert run["t_s"].size < 601 and abs(run["torque_nm"][-1]) > 100.0
+    figs = _evaluate_run("step_1nm", run, TABLE2, 1e-3)
+    assert [f.passed for f in figs] == [False, False, False]
+    assert all(np.isnan(f.value) and f.note == "diverged" for f in figs)
