@@ -64,6 +64,10 @@ class PhaseResult:
     compute: LatencyStats | None = None
     log_drops: int | None = None
     notes: list[str] = field(default_factory=list)
+    steal: float | None = None
+    """Share of CPU time stolen by the hypervisor during the phase."""
+    load: float | None = None
+    """1-minute load average at the end of the phase."""
 
     @property
     def cycles(self) -> int:
@@ -76,13 +80,32 @@ class PhaseResult:
                "p999_us": late["p999_us"], "max_us": late["max_us"], "missed": self.missed,
                "missed_ratio": self.missed / max(1, self.cycles + self.missed),
                "compute_p99_us": self.compute.percentile_us(99) if self.compute else None,
-               "log_drops": self.log_drops, "notes": self.notes}
+               "log_drops": self.log_drops, "steal": self.steal,
+               "load_average": self.load, "notes": self.notes}
         return out
 
 
 def load_average() -> tuple[float, float, float]:
     """The 1, 5 and 15 minute load averages."""
     return os.getloadavg()
+
+
+def cpu_times() -> list[int]:
+    """The first line of /proc/stat: user nice system idle iowait irq softirq steal (jiffies)."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(v) for v in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return []
+
+
+def steal_fraction(before: list[int], after: list[int]) -> float | None:
+    """Share of CPU time the hypervisor took (steal) between two :func:`cpu_times`."""
+    if len(before) < 8 or len(after) < 8:
+        return None
+    delta = [b - a for a, b in zip(before, after, strict=True)]
+    total = sum(delta)
+    return delta[7] / total if total > 0 else None
 
 
 def sleep_loop(period_ns: int, duration_s: float,
@@ -169,8 +192,14 @@ class NetNamespace:
         subprocess.run(["ip", "netns", "delete", self.name], capture_output=True)
 
 
-def _peer_command(peer: str, duration_s: float) -> tuple[list[str], str]:
+def _peer_command(peer: str, duration_s: float, priority: int) -> tuple[list[str], str]:
     bus = ["-i", "udp_multicast", "-c", MULTICAST_GROUP]
+    chrt = ["chrt", "-f", str(priority)] if priority > 0 and shutil.which("chrt") else []
+    cmd, label = _peer_argv(peer, duration_s, bus)
+    return [*chrt, *cmd], label + (f", SCHED_FIFO {priority}" if chrt else "")
+
+
+def _peer_argv(peer: str, duration_s: float, bus: list[str]) -> tuple[list[str], str]:
     if peer in ("auto", "sim"):
         import importlib.util
 
@@ -184,12 +213,12 @@ def _peer_command(peer: str, duration_s: float) -> tuple[list[str], str]:
 
 
 def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_hz: float,
-                  log: bool, peer: str, workdir: Path,
+                  log: bool, peer: str, workdir: Path, peer_priority: int = 40,
                   progress: Callable[[float], None] | None = None) -> PhaseResult:
     """``eps-rt run`` against the peer in the namespace; its ``--summary-json``."""
     name = "service" if log else "service_nolog"
     summary_path = workdir / f"{name}.json"
-    peer_cmd, peer_label = _peer_command(peer, duration_s)
+    peer_cmd, peer_label = _peer_command(peer, duration_s, peer_priority)
     peer_proc = subprocess.Popen(ns.command(peer_cmd), stdout=subprocess.DEVNULL,
                                  stderr=subprocess.PIPE, text=True, start_new_session=True)
     cmd = [sys.executable, "-m", "eps_rt.cli", "run", "-i", "udp_multicast", "-c",
@@ -229,6 +258,8 @@ def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_
         log_drops=data.get("log_drops") if log else None)
     result.notes.append(f"peer: {peer_label}; final state {data['state']}"
                         + (f" ({data['faults']})" if data["faults"] else ""))
+    states = ", ".join(f"{k} {v}" for k, v in data.get("state_cycles", {}).items() if v)
+    result.notes.append(f"cycles per state: {states}")
     rx = data["rx"].get("EPS_TorqueSensor", {})
     result.notes.append(f"sensor frames valid {rx.get('valid', 0)}, rejected "
                         f"{rx.get('rejected', 0)}")
@@ -253,14 +284,17 @@ def targets_check(row: dict[str, Any]) -> dict[str, tuple[float, float, bool]]:
 def format_table(rows: list[dict[str, Any]]) -> str:
     """The results as a fixed-width text table."""
     head = (f"{'configuration':28s} {'cycles':>7s} {'p50':>7s} {'p99':>7s} {'p99.9':>8s} "
-            f"{'max':>8s} {'missed':>7s} {'compute p99':>11s} {'log drops':>9s}")
-    lines = [head + "   (lateness in us)", "-" * len(head)]
+            f"{'max':>8s} {'missed':>7s} {'compute p99':>11s} {'log drops':>9s} "
+            f"{'steal':>6s} {'load':>5s}")
+    lines = [head, "-" * len(head)]
     for r in rows:
         comp = "" if r["compute_p99_us"] is None else f"{r['compute_p99_us']:.0f}"
         drops = "" if r["log_drops"] is None else str(r["log_drops"])
+        steal = "" if r.get("steal") is None else f"{100 * r['steal']:.0f} %"
+        load = "" if r.get("load_average") is None else f"{r['load_average']:.1f}"
         lines.append(f"{r['label']:28s} {r['cycles']:7d} {r['p50_us']:7.0f} {r['p99_us']:7.0f} "
                      f"{r['p999_us']:8.0f} {r['max_us']:8.0f} {r['missed']:7d} {comp:>11s} "
-                     f"{drops:>9s}")
+                     f"{drops:>9s} {steal:>6s} {load:>5s}")
     return "\n".join(lines)
 
 
@@ -296,7 +330,8 @@ def plot_histograms(results: list[PhaseResult], path: str, title: str) -> None:
 
 
 def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], controller: str,
-              peer: str, plot: str | None, say: Callable[[str], None]) -> dict[str, Any]:
+              peer: str, plot: str | None, say: Callable[[str], None],
+              peer_priority: int = 40) -> dict[str, Any]:
     """Run the phases; the results dict (rows, ratios, targets, load)."""
     period_ns = round(1e9 / rate_hz)
     load_start = load_average()
@@ -314,17 +349,21 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
                 def progress(fraction: float, phase: str = phase) -> None:
                     say(f"bench:   {phase} {100 * fraction:.0f} %")
 
+                before = cpu_times()
                 if phase in ("service", "service_nolog"):
                     ns = ns or NetNamespace()
-                    results.append(service_phase(ns, controller=controller,
-                                                 duration_s=duration_s, rate_hz=rate_hz,
-                                                 log=phase == "service", peer=peer,
-                                                 workdir=workdir, progress=progress))
+                    result = service_phase(ns, controller=controller, duration_s=duration_s,
+                                           rate_hz=rate_hz, log=phase == "service", peer=peer,
+                                           workdir=workdir, peer_priority=peer_priority,
+                                           progress=progress)
                 elif phase == "sleep":
-                    results.append(sleep_loop(period_ns, duration_s, progress))
+                    result = sleep_loop(period_ns, duration_s, progress)
                 else:
                     binary = build_c_loop(workdir)
-                    results.append(c_loop(binary, period_ns, duration_s, phase == "c_rt", cpu))
+                    result = c_loop(binary, period_ns, duration_s, phase == "c_rt", cpu)
+                result.steal = steal_fraction(before, cpu_times())
+                result.load = load_average()[0]
+                results.append(result)
         finally:
             if ns is not None:
                 ns.close()

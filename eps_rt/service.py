@@ -212,6 +212,8 @@ class Service:
         self.lateness = LatencyStats()
         self.compute = LatencyStats()
         self.cycles = 0
+        self.state_cycles = [0] * len(State)
+        """Cycles that ended in each state (index: State value)."""
         self.overruns = 0
         self.tx_errors = 0
         self.rx_errors = 0
@@ -371,6 +373,7 @@ class Service:
         self.lateness.add(lateness_ns)
         self.compute.add(compute_ns)
         self.cycles += 1
+        self.state_cycles[out.state] += 1
         record = CycleRecord(k, t_s, r, inputs.torque_nm, inputs.rotor_velocity_radps, u,
                              out.control_active, out.state, out.faults, compute_ns * 1e-3)
         self.last = record
@@ -429,6 +432,7 @@ class Service:
             "cycles": self.cycles, "overruns": self.overruns,
             "lateness": self.lateness.summary(), "compute": self.compute.summary(),
             "state": self.core.state.name, "faults": fault_names(self.core.monitor.faults),
+            "state_cycles": {s.name: self.state_cycles[s] for s in State},
             "first_fault": fault_names(self.core.monitor.first_fault),
             "tx_errors": self.tx_errors, "rx_errors": self.rx_errors,
             "error_frames": self.error_frames,

@@ -47,7 +47,8 @@ def _run(args: argparse.Namespace) -> int:
     for note in notes:
         say(f"bench: {note}")
     results = run_bench(duration_s=args.duration, rate_hz=args.rate, phases=phases,
-                        controller=controller, peer=args.peer, plot=args.plot, say=say)
+                        controller=controller, peer=args.peer, plot=args.plot or None,
+                        say=say, peer_priority=args.peer_priority)
     results["notes"] = notes
     if args.json:
         print(json.dumps(results, indent=1))
@@ -56,6 +57,7 @@ def _run(args: argparse.Namespace) -> int:
     print(f"eps-rt bench: {args.rate:g} Hz, {args.duration:g} s per phase, "
           f"{results['cpus']} CPUs, load average {load0:.2f} -> {load1:.2f}")
     print(format_table(results["rows"]))
+    print("(lateness, compute in us; steal: CPU time taken by the hypervisor in the phase)")
     for row in results["rows"]:
         for note in row["notes"]:
             print(f"  {row['phase']}: {note}")
@@ -88,6 +90,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--peer", choices=("auto", "sim", "scripted"), default="auto",
                         help="closed-loop peer: eps-sim run (auto when bench_sim is "
                              "installed) or the scripted eps_rt.peer")
+    parser.add_argument("--peer-priority", type=int, default=40, metavar="0-99",
+                        help="SCHED_FIFO priority of the peer, which stands in for the ECU "
+                             "hardware (0: normal scheduling) (40)")
     parser.add_argument("--plot", default="eps-rt-bench.png", metavar="FILE.png",
                         help="lateness histogram PNG ('' for none)")
     parser.add_argument("--json", action="store_true", help="print the results as JSON")
