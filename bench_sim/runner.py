@@ -134,6 +134,7 @@ class RunResult:
     overruns: int = 0
     lockstep_wait_timeouts: int = 0
     send_errors: int = 0
+    recv_errors: int = 0
     wake_lateness: LatencyStats = field(default_factory=LatencyStats)
     """Wake-up minus deadline [us bins]."""
     send_lateness: LatencyStats = field(default_factory=LatencyStats)
@@ -146,7 +147,8 @@ class RunResult:
         out: dict[str, Any] = {"mode": self.mode, "periods": self.periods,
                                "sim_time_s": round(self.sim_time_s, 6),
                                "wall_time_s": round(self.wall_time_s, 3),
-                               "overruns": self.overruns, "send_errors": self.send_errors}
+                               "overruns": self.overruns, "send_errors": self.send_errors,
+                               "recv_errors": self.recv_errors}
         if self.mode == "lockstep":
             out["lockstep_wait_timeouts"] = self.lockstep_wait_timeouts
         if self.wake_lateness.n:
@@ -167,6 +169,22 @@ def _send_all(bus: can.BusABC, frames: list[can.Message], result: RunResult) -> 
 
                 print(f"eps-sim: send failed ({result.send_errors} so far): {error}",
                       file=sys.stderr)
+
+
+def _recv(bus: can.BusABC, timeout_s: float, result: RunResult) -> can.Message | None:
+    """``bus.recv``; an interface that fails (SocketCAN: ENETDOWN when it goes down) is
+    counted and waited out, as an ECU rides out a bus problem, instead of ending the run."""
+    try:
+        return bus.recv(timeout=timeout_s)
+    except can.CanOperationError as error:
+        result.recv_errors += 1
+        if result.recv_errors == 1 or result.recv_errors % 1000 == 0:
+            import sys
+
+            print(f"eps-sim: receive failed ({result.recv_errors} so far): {error}",
+                  file=sys.stderr)
+        time.sleep(0.001 if timeout_s <= 0.0 else min(timeout_s, 0.01))
+        return None
 
 
 def _should_stop(ecu: SimulatedEcu, duration_s: float | None, until_scenario_end: bool,
@@ -231,10 +249,7 @@ def run_realtime(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
                 _send_all(bus, pending[:1], result)
                 result.send_lateness.add(monotonic_ns() - tick.deadline_ns)
                 _send_all(bus, pending[1:], result)
-            while True:
-                msg = bus.recv(timeout=0.0)
-                if msg is None:
-                    break
+            while (msg := _recv(bus, 0.0, result)) is not None:
                 ecu.receive(msg)
             ecu.latch()
             _log_period(ecu, log, tick.wake_ns)
@@ -251,7 +266,7 @@ def run_realtime(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
                 next_progress += 5.0
                 progress(f"t = {ecu.t_s:.1f} s, overruns {result.overruns}, "
                          f"commands {ecu.stats.commands_valid}")
-    except can.CanOperationError as error:
+    except can.CanError as error:
         raise BusError(f"CAN bus failed: {error}") from error
     return _finish(ecu, result, started)
 
@@ -280,7 +295,7 @@ def run_lockstep(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
                 if remaining <= 0.0:
                     result.lockstep_wait_timeouts += 1
                     break
-                msg = bus.recv(timeout=min(remaining, 0.1))
+                msg = _recv(bus, min(remaining, 0.1), result)
                 if msg is None:
                     if stop is not None and stop():
                         break
@@ -288,10 +303,7 @@ def run_lockstep(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
                 ecu.receive(msg)
                 got_command = (msg.arbitration_id == COMMAND_ID and not msg.is_extended_id
                                and not msg.is_error_frame)
-            while True:              # frames that came with it (reference, duplicates)
-                msg = bus.recv(timeout=0.0)
-                if msg is None:
-                    break
+            while (msg := _recv(bus, 0.0, result)) is not None:   # came with it
                 ecu.receive(msg)
             _log_period(ecu, log, time.monotonic_ns())
             ecu.advance()
