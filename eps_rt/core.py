@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 from eps_rt.errors import ConfigError
 from eps_rt.safety import Fault, SafetyConfig, SafetyInputs, SafetyMonitor, State, TorqueRamp
@@ -197,3 +197,23 @@ class ControlCore:
         self.command_nm = u
         return CoreOutput(u, state in _RUNNING, u_controller, state, previous,
                           self.monitor.faults, stop)
+
+
+def build_core(config: Any, artifact: Any) -> ControlCore:
+    """The core exactly as the service builds it (replay re-creates it from a log's config).
+
+    Parameters
+    ----------
+    config : Config
+        Limits, loop rate and safety thresholds.
+    artifact : Artifact
+        The controller.
+    """
+    from eps_rt.executor import ControllerExecutor
+
+    executor = ControllerExecutor(artifact, torque_limit_nm=config["limits.torque_limit_nm"],
+                                  rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"])
+    return ControlCore(executor, dt_s=config.dt_s,
+                       torque_limit_nm=config["limits.torque_limit_nm"],
+                       rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"],
+                       safety=config.safety())

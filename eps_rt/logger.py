@@ -6,20 +6,18 @@ eps_rt.logger``, its own interpreter, so it never holds the loop's GIL) drains t
 builds the JSON records of :mod:`eps_rt.mcaplog` and writes the MCAP file with
 :class:`~eps_rt.mcaplog.LogWriter` (chunks closed at least every ``flush_interval_s``).
 
-Rings (single producer, single consumer, one file in /dev/shm each, unlinked by the writer
-as soon as it has mapped it, so nothing leaks whatever is killed): a 128-byte header with the
-producer's ``head`` and the consumer's ``tail`` (8-byte counters on separate cache lines; x86
-stores are seen in program order, so a record is complete before its ``head`` is), then
-``capacity`` records. When a ring is full the producer drops the record and counts it; it
-never waits. Record layouts: :data:`CYCLE_FIELDS`, :data:`FRAME_FIELDS`, :data:`EVENT_FIELDS`,
-:data:`FLOATS_FIELDS` (extra topics such as ``/sim/state``, up to 32 floats each).
+Rings (:mod:`eps_rt.ring`: single producer, single consumer, one file in /dev/shm each,
+unlinked by the writer as soon as it has mapped it, so nothing leaks whatever is killed):
+when a ring is full the producer drops the record and counts it; it never waits. Extra
+topics such as ``/sim/state`` carry up to 32 named floats per record.
 
 The writer process drops the real-time policy it may inherit (SCHED_OTHER, nice 0: a niced
 writer starved on a loaded machine and fell seconds behind) and leaves the loop's CPU.
 It ignores SIGINT and SIGTERM (which reach the whole process group on Ctrl-C or a systemd
-stop) and stops when the producer sets the stop flag (drain, summary and index: a complete file) or
-when its parent dies (drain, complete file): a killed loop loses nothing that reached a ring.
-If the writer itself is killed, the loop carries on: its records are dropped and counted.
+stop) and stops when the producer sets the stop flag (drain, summary and index: a complete
+file) or when its parent dies (drain, complete file): a killed loop loses nothing that
+reached a ring. If the writer itself is killed, the loop carries on: its records are dropped
+and counted.
 """
 
 from __future__ import annotations
@@ -27,10 +25,8 @@ from __future__ import annotations
 import base64
 import contextlib
 import json
-import mmap
 import os
 import signal
-import struct
 import subprocess
 import sys
 import tempfile
@@ -42,149 +38,21 @@ from typing import Any
 import numpy as np
 
 from eps_rt.errors import LogError
-
-HEADER_BYTES = 128
-_HEAD, _STOP, _TAIL, _WRITTEN = 0, 1, 8, 9   # u64 slots; producer line 0-7, consumer 8-15
-
-CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
-    ("log_time_ns", "q"), ("cycle", "q"), ("t", "d"), ("lateness_us", "d"),
-    ("compute_us", "d"), ("torque_ref_nm", "d"), ("torque_nm", "d"),
-    ("rotor_velocity_radps", "d"), ("torque_age_ticks", "i"), ("velocity_age_ticks", "i"),
-    ("reference_age_ticks", "i"), ("input_faults", "i"), ("rx_rejected", "i"),
-    ("reference_valid", "B"), ("control_active", "B"), ("state", "B"), ("_pad", "B"),
-    ("controller_torque_nm", "d"), ("motor_torque_cmd_nm", "d"), ("faults", "i"),
-    ("overruns", "q"), ("log_drops", "q"))
-"""``/eps/cycle`` record: (name, struct code); doubles keep the values bit-exact."""
-
-FRAME_FIELDS: tuple[tuple[str, str], ...] = (
-    ("log_time_ns", "q"), ("timestamp", "d"), ("id", "I"), ("flags", "B"), ("dlc", "B"),
-    ("length", "B"), ("_pad", "B"), ("data", "64s"))
-"""``/can/rx`` and ``/can/tx`` record; ``flags`` bits: :data:`FLAG_TX` ... :data:`FLAG_RTR`."""
-
-EVENT_FIELDS: tuple[tuple[str, str], ...] = (
-    ("log_time_ns", "q"), ("t", "d"), ("cycle", "q"), ("kind", "16s"), ("state", "16s"),
-    ("detail", "200s"))
-"""``/eps/event`` record (texts UTF-8, cut to their field)."""
-
-MAX_FLOATS = 32
-FLOATS_FIELDS: tuple[tuple[str, str], ...] = (
-    ("log_time_ns", "q"), ("topic", "H"), ("count", "H"), ("_pad", "I"),
-    ("values", f"{MAX_FLOATS}d"))
-"""Record of an extra topic: up to :data:`MAX_FLOATS` named floats (``/sim/state``)."""
-
-FLAG_TX, FLAG_EXT, FLAG_FD, FLAG_BRS, FLAG_ERR, FLAG_RTR = 1, 2, 4, 8, 16, 32
-STATE_NAMES = ("INIT", "ACTIVE", "DEGRADED", "SAFE_STOP", "FAULT")
-
-
-def _struct(fields: Sequence[tuple[str, str]]) -> struct.Struct:
-    return struct.Struct("<" + "".join(code for _, code in fields))
-
-
-def _dtype(fields: Sequence[tuple[str, str]]) -> np.dtype:
-    conv = {"q": "<i8", "d": "<f8", "i": "<i4", "I": "<u4", "B": "u1", "H": "<u2"}
-    out = []
-    for name, code in fields:
-        if code.endswith("s") and name == "data":
-            out.append((name, "u1", (int(code[:-1]),)))   # raw bytes: S would strip NULs
-        elif code.endswith("s"):
-            out.append((name, f"S{code[:-1]}"))
-        elif code.endswith("d") and len(code) > 1:
-            out.append((name, "<f8", (int(code[:-1]),)))
-        else:
-            out.append((name, conv[code]))
-    return np.dtype(out)
-
-
-class Ring:
-    """One single-producer single-consumer ring of fixed-size records in a mmap'd file.
-
-    Parameters
-    ----------
-    path : str
-        File (in /dev/shm) holding the ring.
-    fields : sequence of (name, struct code)
-        Record layout.
-    capacity : int
-        Records; created when ``create``.
-    create : bool
-        Producer side: create and size the file.
-    """
-
-    def __init__(self, path: str, fields: Sequence[tuple[str, str]], capacity: int,
-                 create: bool) -> None:
-        self.path = path
-        self.codec = _struct(fields)
-        self.dtype = _dtype(fields)
-        if self.codec.size != self.dtype.itemsize:
-            raise LogError(f"ring layout mismatch: struct {self.codec.size} B, "
-                           f"numpy {self.dtype.itemsize} B")
-        self.capacity = capacity
-        size = HEADER_BYTES + capacity * self.codec.size
-        flags = os.O_RDWR | (os.O_CREAT | os.O_EXCL if create else 0)
-        fd = os.open(path, flags, 0o600)
-        try:
-            if create:
-                os.ftruncate(fd, size)
-            self.buf = mmap.mmap(fd, size)
-        finally:
-            os.close(fd)
-        self._index = memoryview(self.buf)[:HEADER_BYTES].cast("Q")
-        self._head = self._index[_HEAD]
-        self.drops = 0
-        self._pack_into = self.codec.pack_into
-        self._size = self.codec.size
-
-    # producer side ----------------------------------------------------------------------
-    def push(self, *values: Any) -> bool:
-        """Append one record; False (and one more drop) if the ring is full."""
-        head = self._head
-        if head - self._index[_TAIL] >= self.capacity:
-            self.drops += 1
-            return False
-        self._pack_into(self.buf, HEADER_BYTES + (head % self.capacity) * self._size, *values)
-        self._head = head + 1
-        self._index[_HEAD] = head + 1
-        return True
-
-    def request_stop(self) -> None:
-        self._index[_STOP] = 1
-
-    @property
-    def written(self) -> int:
-        """Records the consumer has taken out (final count after :meth:`close`)."""
-        if self._written_final is not None:
-            return self._written_final
-        return self._index[_WRITTEN]
-
-    _written_final: int | None = None
-
-    # consumer side ----------------------------------------------------------------------
-    def stop_requested(self) -> bool:
-        return self._index[_STOP] != 0
-
-    def pop_all(self) -> np.ndarray:
-        """Every record pushed since the last call, oldest first (a copy)."""
-        head = self._index[_HEAD]
-        tail = self._index[_TAIL]
-        n = head - tail
-        if n <= 0:
-            return np.empty(0, dtype=self.dtype)
-        start = tail % self.capacity
-        first = min(n, self.capacity - start)
-        arr = np.frombuffer(self.buf, dtype=self.dtype, count=self.capacity,
-                            offset=HEADER_BYTES)
-        out = arr[start:start + first].copy()
-        if first < n:
-            out = np.concatenate([out, arr[:n - first]])
-        self._index[_TAIL] = head
-        self._index[_WRITTEN] = self._index[_WRITTEN] + n
-        return out
-
-    def close(self) -> None:
-        with contextlib.suppress(BufferError, ValueError):
-            self._written_final = self._index[_WRITTEN]
-            self._index.release()
-            self.buf.close()
+from eps_rt.ring import (
+    CYCLE_FIELDS,
+    EVENT_FIELDS,
+    FLAG_BRS,
+    FLAG_ERR,
+    FLAG_EXT,
+    FLAG_FD,
+    FLAG_RTR,
+    FLAG_TX,
+    FLOATS_FIELDS,
+    FRAME_FIELDS,
+    MAX_FLOATS,
+    STATE_NAMES,
+    Ring,
+)
 
 
 def _attachment(name: str, media_type: str, content: str | bytes) -> dict[str, str]:
@@ -364,6 +232,36 @@ class LogClient:
             return self.process.stderr.read()
         except (ValueError, OSError):
             return ""
+
+
+def open_log(config: Any, artifact: Any, path: str, *,
+             extra_topics: dict[str, list[str]] | None = None, avoid_cpu: int | None = None,
+             extra_metadata: dict[str, str] | None = None) -> Any:
+    """Start the logger process for a service run: metadata ``eps_rt`` and attachments.
+
+    The metadata holds the whole config (limits, rate, ramp time, ...), the controller's name
+    and sha256 and the DBC's sha256; the artifact's bytes and the DBC are attached, so a log
+    is re-executable on its own (``eps-rt replay``).
+
+    Raises
+    ------
+    LogError
+        The writer process could not start or create ``path``.
+    """
+    from eps_rt import mcaplog
+    from eps_rt.resources import dbc_path
+
+    dbc = config["service.dbc"] or str(dbc_path())
+    metadata = mcaplog.build_metadata(
+        config.as_dict(), controller_name=artifact.name, controller_sha256=artifact.sha256,
+        dbc_sha256=mcaplog.sha256_file(dbc),
+        extra={"controller.source": artifact.source, **(extra_metadata or {})})
+    return LogClient(path, metadata, attachments=[
+        (mcaplog.ATTACHMENT_CONTROLLER, "application/json", artifact.raw),
+        (mcaplog.ATTACHMENT_DBC, "text/plain", dbc)],
+        extra_topics=extra_topics, ring_cycles=config["log.ring_cycles"],
+        ring_frames=config["log.ring_frames"], compression=config["log.compression"],
+        flush_interval_s=config["log.flush_interval_s"], avoid_cpu=avoid_cpu)
 
 
 # writer process -------------------------------------------------------------------------

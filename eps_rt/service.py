@@ -33,8 +33,8 @@ import can
 
 from eps_rt.codec import CAN_ERR_BUSOFF, Packer, Parser, load_dbc
 from eps_rt.config import Config
-from eps_rt.core import ControlCore, CoreInputs
-from eps_rt.executor import ControllerExecutor
+from eps_rt.core import ControlCore, CoreInputs, build_core  # noqa: F401 (build_core: API)
+from eps_rt.logger import open_log  # noqa: F401 (re-exported: the service's API)
 from eps_rt.references import CanReference, Profile, parse_reference
 from eps_rt.safety import Fault, State, fault_code, fault_names
 from eps_rt.timing import LatencyStats
@@ -80,55 +80,6 @@ class CycleRecord:
     state: State
     faults: int
     compute_us: float
-
-
-def build_core(config: Config, artifact: Any) -> ControlCore:
-    """The core exactly as the service builds it (replay re-creates it from a log's config).
-
-    Parameters
-    ----------
-    config : Config
-        Limits, loop rate and safety thresholds.
-    artifact : Artifact
-        The controller.
-    """
-    executor = ControllerExecutor(artifact, torque_limit_nm=config["limits.torque_limit_nm"],
-                                  rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"])
-    return ControlCore(executor, dt_s=config.dt_s,
-                       torque_limit_nm=config["limits.torque_limit_nm"],
-                       rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"],
-                       safety=config.safety())
-
-
-def open_log(config: Config, artifact: Any, path: str, *,
-             extra_topics: dict[str, list[str]] | None = None, avoid_cpu: int | None = None,
-             extra_metadata: dict[str, str] | None = None) -> Any:
-    """Start the logger process for a service run: metadata ``eps_rt`` and attachments.
-
-    The metadata holds the whole config (limits, rate, ramp time, ...), the controller's name
-    and sha256 and the DBC's sha256; the artifact's bytes and the DBC are attached, so a log
-    is re-executable on its own (``eps-rt replay``).
-
-    Raises
-    ------
-    LogError
-        The writer process could not start or create ``path``.
-    """
-    from eps_rt import mcaplog
-    from eps_rt.logger import LogClient
-    from eps_rt.resources import dbc_path
-
-    dbc = config["service.dbc"] or str(dbc_path())
-    metadata = mcaplog.build_metadata(
-        config.as_dict(), controller_name=artifact.name, controller_sha256=artifact.sha256,
-        dbc_sha256=mcaplog.sha256_file(dbc),
-        extra={"controller.source": artifact.source, **(extra_metadata or {})})
-    return LogClient(path, metadata, attachments=[
-        (mcaplog.ATTACHMENT_CONTROLLER, "application/json", artifact.raw),
-        (mcaplog.ATTACHMENT_DBC, "text/plain", dbc)],
-        extra_topics=extra_topics, ring_cycles=config["log.ring_cycles"],
-        ring_frames=config["log.ring_frames"], compression=config["log.compression"],
-        flush_interval_s=config["log.flush_interval_s"], avoid_cpu=avoid_cpu)
 
 
 class Reporter:
