@@ -227,6 +227,7 @@ def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_
            "--progress", "0", "--summary-json", str(summary_path)]
     if log:
         cmd += ["--log", str(workdir / "bench.mcap")]
+    service = None
     try:
         time.sleep(1.0)                                      # the peer's imports
         service = subprocess.Popen(ns.command(cmd), stdout=subprocess.DEVNULL,
@@ -241,13 +242,14 @@ def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_
             raise BenchError(f"eps-rt run failed ({service.returncode}): "
                              f"{stderr.strip().splitlines()[-1] if stderr.strip() else ''}")
     finally:
-        if peer_proc.poll() is None:
-            os.killpg(peer_proc.pid, signal.SIGINT)
-            try:
-                peer_proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(peer_proc.pid, signal.SIGKILL)
-                peer_proc.wait()
+        for proc in (service, peer_proc):                  # also on Ctrl-C: no orphans
+            if proc is not None and proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
     data = json.loads(summary_path.read_text())
     result = PhaseResult(
         name, LatencyStats.from_histogram(data["lateness_histogram_us"],
