@@ -229,34 +229,41 @@ def build_compensated(params: EpsParams, artifacts_dir: str | Path,
 
 def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",
                    compensated_name: str = "hinf_modified_fc",
-                   params: EpsParams | None = None) -> tuple[str, dict]:
-    """Measure both artifacts at nominal friction on the nonlinear model; write ``DEFAULT``.
+                   params: EpsParams | None = None,
+                   other_levels: tuple[float, ...] = (0.5, 1.5)) -> tuple[str, dict]:
+    """Measure both artifacts on the nonlinear model; write ``DEFAULT``.
 
     The compensated artifact becomes the default only when it is better on the measured
-    figures: it meets every Table 2 target the LTI one meets, at least one more or all of
-    them, and its sine-steering bump (`controllers.friction_sweep`) is not larger.
+    figures: at nominal friction it meets every Table 2 target the LTI one meets, at least one
+    more (or all of them), and its sine-steering bump (`controllers.friction_sweep`) is not
+    larger; and at each of ``other_levels`` (friction factors) it misses no more Table 2
+    targets than the LTI one.
 
     Returns
     -------
     name : str
         The name written to ``artifacts_dir/DEFAULT`` (one line).
     rows : dict
-        ``{name: sweep row}`` of both, for the report.
+        ``{(name, level): sweep row}`` of both, for the report.
     """
-    from bench_sim.params import load_params
+    from bench_sim.params import load_params, scale_friction
     from controllers.friction_sweep import evaluate_point
 
     p = params if params is not None else load_params()
     folder = Path(artifacts_dir)
-    rows = {n: evaluate_point(load_artifact(folder / f"{n}.json"), "nonlinear", p)
-            for n in (base_name, compensated_name) if (folder / f"{n}.json").exists()}
+    names = [n for n in (base_name, compensated_name) if (folder / f"{n}.json").exists()]
+    rows = {(n, level): evaluate_point(load_artifact(folder / f"{n}.json"), "nonlinear",
+                                       scale_friction(p, level))
+            for n in names for level in (1.0, *other_levels)}
     choice = base_name
-    if compensated_name in rows and base_name in rows:
-        base, comp = rows[base_name], rows[compensated_name]
+    if names == [base_name, compensated_name]:
+        base, comp = rows[(base_name, 1.0)], rows[(compensated_name, 1.0)]
         keeps = set(comp["misses"]) <= set(base["misses"])
         gains = len(comp["misses"]) < len(base["misses"]) or not comp["misses"]
         bump_ok = comp["discontinuity_nm"] <= base["discontinuity_nm"]
-        if keeps and gains and bump_ok:
+        robust = all(len(rows[(compensated_name, lv)]["misses"])
+                     <= len(rows[(base_name, lv)]["misses"]) for lv in other_levels)
+        if keeps and gains and bump_ok and robust:
             choice = compensated_name
     (folder / "DEFAULT").write_text(choice + "\n")
     return choice, rows

@@ -76,21 +76,28 @@ def main() -> int:
     settings = load_settings()
     print(_head())
     print(_line("no compensation", evaluate_point(base, "nonlinear", p, QUICK)), flush=True)
+    # one setting at a time around the chosen one (friction.toml), plus earlier candidates
     variants = {
-        "share 1.0, width 1": {"coulomb_fraction": 1.0, "velocity_scale_radps": 1.0},
-        "share 1.0, width 30": {"coulomb_fraction": 1.0, "velocity_scale_radps": 30.0},
-        "share 0.5, width 10": {"coulomb_fraction": 0.5, "velocity_scale_radps": 10.0},
-        "share 0.5, width 30": {"coulomb_fraction": 0.5, "velocity_scale_radps": 30.0},
-        "share 0.3, width 10": {"coulomb_fraction": 0.3, "velocity_scale_radps": 10.0},
-        "share 0.5, width 10, no reference rate": {"coulomb_fraction": 0.5,
-                                                   "velocity_scale_radps": 10.0,
-                                                   "reference_rate_weight": 0.0},
-        "share 1.0, reference rate only": {"coulomb_fraction": 1.0,
-                                           "velocity_scale_radps": 3.0,
-                                           "measured_velocity_gain": 0.0},
-        "share 0.5, width 10, velocity LP 30 Hz": {"coulomb_fraction": 0.5,
-                                                   "velocity_scale_radps": 10.0,
-                                                   "velocity_filter_hz": 30.0},
+        "chosen (friction.toml)": {},
+        "coulomb_fraction 1.0": {"coulomb_fraction": 1.0},
+        "coulomb_fraction 0.5": {"coulomb_fraction": 0.5},
+        "velocity_scale 2 rad/s": {"velocity_scale_radps": 2.0},
+        "velocity_scale 10 rad/s": {"velocity_scale_radps": 10.0},
+        "velocity_scale 30 rad/s": {"velocity_scale_radps": 30.0},
+        "velocity_filter 0 (none)": {"velocity_filter_hz": 0.0},
+        "velocity_filter 5 Hz": {"velocity_filter_hz": 5.0},
+        "velocity_filter 20 Hz": {"velocity_filter_hz": 20.0},
+        "velocity_deadband 1 rad/s": {"velocity_deadband_radps": 1.0},
+        "velocity_deadband 3 rad/s": {"velocity_deadband_radps": 3.0},
+        "error_rate_weight 0": {"error_rate_weight": 0.0},
+        "error_rate_weight 0.6": {"error_rate_weight": 0.6},
+        "error_rate_weight 1.0": {"error_rate_weight": 1.0},
+        "reference_rate_weight 1.0": {"reference_rate_weight": 1.0},
+        "measured velocity off, reference rate 1.0": {"measured_velocity_gain": 0.0,
+                                                      "reference_rate_weight": 1.0},
+        "full model: share 1, width 1.2, no filter, no rates": {
+            "coulomb_fraction": 1.0, "velocity_scale_radps": 1.2, "velocity_filter_hz": 0.0,
+            "error_rate_weight": 0.0},
     }
     from controllers.friction_design import design_friction_compensation
     for name, change in variants.items():
