@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 import operator
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -161,8 +161,9 @@ def _column(values: list[Any]) -> np.ndarray:
 class _TableBuilder:
     """Collects decoded rows of one topic and turns them into columns block by block."""
 
-    def __init__(self, topic: str) -> None:
+    def __init__(self, topic: str, fields: frozenset[str] | None = None) -> None:
         self.topic = topic
+        self.fields = fields
         self.rows: list[dict[str, Any]] = []
         self.times: list[int] = []
         self.blocks: list[tuple[int, dict[str, np.ndarray]]] = []
@@ -183,6 +184,8 @@ class _TableBuilder:
         if set(map(len, rows)) != {len(keys)}:
             for r in rows:
                 keys.update(dict.fromkeys(r))
+        if self.fields is not None:
+            keys = {k: None for k in keys if k in self.fields}
         self.order.update(keys)
         try:
             if len(keys) == 1:
@@ -213,6 +216,7 @@ class _TableBuilder:
 
 
 def read_log(path: str | Path, topics: Iterable[str] | None = None, *,
+             fields: Mapping[str, Iterable[str]] | None = None,
              require_eps_rt: bool = True) -> EpsLog:
     """Read an eps-rt MCAP log, complete or truncated.
 
@@ -222,6 +226,9 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *,
         The ``.mcap`` file.
     topics : iterable of str, optional
         Topics to decode into tables (default: all). Others are counted, not decoded.
+    fields : mapping of topic -> iterable of str, optional
+        Keep only these fields of a topic (the others are parsed, not stored): saves a third
+        of the time on a long log when replay needs 14 of the 21 cycle fields.
     require_eps_rt : bool
         Refuse a log without the ``eps_rt`` metadata record (a foreign MCAP).
 
@@ -237,11 +244,12 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *,
     path = Path(path)
     wanted = None if topics is None else set(topics)
     builders: dict[str, _TableBuilder] = {}
+    keep = {t: frozenset(f) for t, f in (fields or {}).items()}
 
     def on_batch(topic: str, times: list[int], payloads: list[bytes]) -> None:
         builder = builders.get(topic)
         if builder is None:
-            builder = builders[topic] = _TableBuilder(topic)
+            builder = builders[topic] = _TableBuilder(topic, keep.get(topic))
         builder.add(times, _decode_batch(path, topic, payloads))
 
     reader, recovery, metadata, attachments, library = scan(path, wanted, on_batch)

@@ -33,6 +33,9 @@ from eps_rt.mcaplog import ATTACHMENT_CONTROLLER, TOPIC_CYCLE
 #: Fields of /eps/cycle the core reads (beyond these the logged values are outputs).
 INPUT_FIELDS = ("torque_ref_nm", "torque_nm", "rotor_velocity_radps", "torque_age_ticks",
                 "velocity_age_ticks", "reference_age_ticks")
+#: Every /eps/cycle field re-execution uses: inputs, the outputs it compares, the clock.
+REPLAY_FIELDS = (*INPUT_FIELDS, "reference_valid", "input_faults", "rx_rejected", "cycle",
+                 "t", "motor_torque_cmd_nm", "state", "faults")
 
 
 @dataclass(frozen=True)

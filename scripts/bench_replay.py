@@ -32,7 +32,7 @@ def main() -> int:
 
     from eps_rt.logread import read_log
     from eps_rt.manoeuvres import get_manoeuvre
-    from eps_rt.replay import reexecute
+    from eps_rt.replay import REPLAY_FIELDS, reexecute
     from eps_rt.synthlog import pi_artifact_bytes, write_lockstep_log
 
     n = round(args.minutes * 60 * 1000)
@@ -53,16 +53,18 @@ def main() -> int:
                                lambda t: float(sine.reference_nm(t % 3.0)), n, frames=True)
             print(f"  made in {time.perf_counter() - t_make:.1f} s, "
                   f"{path.stat().st_size / 1e6:.1f} MB", file=sys.stderr)
-        t0 = time.perf_counter()
-        log = read_log(path, ["/eps/cycle", "/eps/event"])
+        c0, t0 = time.process_time(), time.perf_counter()
+        log = read_log(path, ["/eps/cycle", "/eps/event"], fields={"/eps/cycle": REPLAY_FIELDS})
         t1 = time.perf_counter()
         result = reexecute(log)
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
     total = t2 - t0
     print(f"log: {log.recovery.describe()}")
     print(f"read {t1 - t0:.2f} s, re-execute {t2 - t1:.2f} s "
           f"({(t2 - t1) / max(result.cycles, 1) * 1e6:.1f} us/cycle), total {total:.2f} s "
-          f"for {result.cycles} cycles (target < 30 s: {'met' if total < 30 else 'MISSED'})")
+          f"for {result.cycles} cycles (target < 30 s: {'met' if total < 30 else 'MISSED'}); "
+          f"CPU time of this process {c2 - c0:.2f} s (wall minus what the shared machine "
+          f"took elsewhere)")
     print(result.describe())
     return 0 if result.exact and math.isfinite(total) else 1
 

@@ -41,10 +41,10 @@ def _to_bus(args: argparse.Namespace) -> int:
 def _reexecute(args: argparse.Namespace) -> int:
     from eps_rt.artifact import load_artifact
     from eps_rt.logread import read_log
-    from eps_rt.replay import reexecute, write_comparison
+    from eps_rt.replay import REPLAY_FIELDS, reexecute, write_comparison
 
     print(f"  reading {args.log}", file=sys.stderr, flush=True)
-    log = read_log(args.log, ["/eps/cycle", "/eps/event"])
+    log = read_log(args.log, ["/eps/cycle", "/eps/event"], fields={"/eps/cycle": REPLAY_FIELDS})
     if not log.recovery.complete:
         print(f"warning: {log.recovery.describe()}", file=sys.stderr)
     other = load_artifact(args.controller) if args.controller else None
