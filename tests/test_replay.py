@@ -198,6 +198,17 @@ def test_replay_command_exit_codes(lockstep_log: tuple[Path, dict], tmp_path: Pa
     assert (tmp_path / "cmp" / "commands.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_bus_that_cannot_open_is_a_one_line_error(service_log: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "replay", str(service_log),
+                          "--to-bus",
+                          "--frames", "both", "-i", "serial", "-c", "/nonexistent/ttyEPS"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: cannot open the CAN bus (interface serial, channel "
+                           "/nonexistent/ttyEPS): ")
+
+
 def test_open_loop_comparison_table(lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
     path, run = lockstep_log
     log = read_log(path)

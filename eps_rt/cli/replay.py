@@ -19,16 +19,22 @@ def _to_bus(args: argparse.Namespace) -> int:
     import can
     import can.cli
 
-    from eps_rt.errors import BusError
+    from eps_rt.errors import BusError, ConfigError
     from eps_rt.playback import load_frames, parse_id_filter, play
 
     filters = [parse_id_filter(text) for text in args.filter or []]
+    if not args.speed >= 0.0:
+        raise ConfigError(f"--speed must be >= 0, got {args.speed!r}")
     frames = load_frames(args.log, args.frames)
     print(f"{len(frames)} frames from {args.log}", file=sys.stderr, flush=True)
     try:
         bus = can.cli.create_bus_from_namespace(args)
-    except (can.CanError, ValueError, OSError, ImportError) as error:
-        raise BusError(f"cannot open the CAN bus: {error}") from error
+    except (can.CanError, ValueError, OSError, ImportError, argparse.ArgumentError) as error:
+        # python-can wraps the real reason (and dumps the whole namespace) in ArgumentError
+        reason = error.__cause__ if isinstance(error, argparse.ArgumentError) else error
+        where = ", ".join(f"{k} {getattr(args, k)}" for k in ("interface", "channel")
+                          if getattr(args, k, None) is not None) or "python-can's defaults"
+        raise BusError(f"cannot open the CAN bus ({where}): {reason}") from error
     with bus:
         result = play(bus, frames, speed=args.speed, filters=filters, restamp=args.restamp,
                       progress=_progress_play, realtime=not args.no_rt)
