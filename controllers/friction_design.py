@@ -53,10 +53,22 @@ def load_settings(path: str | Path | None = None) -> dict:
     return doc
 
 
-def coulomb_torque_at_rotor_nm(p: EpsParams) -> float:
-    """Coulomb friction of rotor, ball nut and rack referred to the rotor [Nm]."""
-    return (p.fric_rot_nm + p.fric_bnu_nm / p.i_bel
-            + p.fric_rac_n / (p.i_bsd_rad_per_m * p.i_bel))
+ELEMENTS = ("rotor", "ball_nut", "rack")
+
+
+def coulomb_torque_at_rotor_nm(p: EpsParams, elements: tuple[str, ...] = ELEMENTS) -> float:
+    """Coulomb friction of the motor-side ``elements`` referred to the rotor [Nm].
+
+    ``rotor``: ``fric_rot``; ``ball_nut``: ``fric_bnu / i_bel``; ``rack``:
+    ``fric_rac / (i_bsd i_bel)``.
+    """
+    parts = {"rotor": p.fric_rot_nm, "ball_nut": p.fric_bnu_nm / p.i_bel,
+             "rack": p.fric_rac_n / (p.i_bsd_rad_per_m * p.i_bel)}
+    unknown = [e for e in elements if e not in parts]
+    if unknown:
+        raise DesignError(f"friction settings: unknown element {unknown[0]!r} (use "
+                          f"{', '.join(ELEMENTS)})")
+    return sum(parts[e] for e in elements)
 
 
 def reference_rate_gain_rad_per_nm(p: EpsParams) -> float:
@@ -145,11 +157,16 @@ def design_friction_compensation(params: EpsParams, artifact: Artifact,
             "velocity_filter_hz", "reference_rate_weight", "reference_rate_filter_hz",
             "error_rate_weight", "error_rate_filter_hz", "limit_factor",
             "rate_limit_nm_per_s")}
+        elements = table.get("elements", list(ELEMENTS))
+        if not isinstance(elements, list) or not all(isinstance(e, str) for e in elements):
+            raise DesignError(f"friction settings [{kind}]: 'elements' must be a list of "
+                              f"names, got {elements!r}")
+        tc_ff = coulomb_torque_at_rotor_nm(params, tuple(elements))
         k_ref = reference_rate_gain_rad_per_nm(params)
         k_e = error_rate_gain_rad_per_nm(params)
         spec: dict[str, Any] = {
             "kind": kind,
-            "coulomb_torque_nm": s["coulomb_fraction"] * tc,
+            "coulomb_torque_nm": s["coulomb_fraction"] * tc_ff,
             "stribeck_torque_nm": s["stribeck_torque_nm"],
             "stribeck_velocity_radps": s["stribeck_velocity_radps"],
             "velocity_scale_radps": s["velocity_scale_radps"],
@@ -160,11 +177,12 @@ def design_friction_compensation(params: EpsParams, artifact: Artifact,
             "reference_rate_filter_hz": s["reference_rate_filter_hz"],
             "error_rate_gain_rad_per_nm": s["error_rate_weight"] * k_e,
             "error_rate_filter_hz": s["error_rate_filter_hz"],
-            "limit_nm": max(s["limit_factor"] * tc, s["coulomb_fraction"] * tc
+            "limit_nm": max(s["limit_factor"] * tc, s["coulomb_fraction"] * tc_ff
                             + s["stribeck_torque_nm"]),
             "rate_limit_nm_per_s": s["rate_limit_nm_per_s"],
         }
-        provenance.update(settings=s, reference_rate_gain_model_rad_per_nm=k_ref,
+        provenance.update(settings=s, elements=list(elements), coulomb_torque_fed_nm=tc_ff,
+                          reference_rate_gain_model_rad_per_nm=k_ref,
                           error_rate_gain_model_rad_per_nm=k_e)
     elif kind == DISTURBANCE_OBSERVER:
         s = {k: _setting(table, k, kind) for k in (
@@ -231,20 +249,28 @@ def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",
                    compensated_name: str = "hinf_modified_fc",
                    params: EpsParams | None = None,
                    other_levels: tuple[float, ...] = (0.5, 1.5)) -> tuple[str, dict]:
-    """Measure both artifacts on the nonlinear model; write ``DEFAULT``.
+    """Measure both artifacts; write ``DEFAULT`` (one line: the product's default artifact).
 
     The compensated artifact becomes the default only when it is better on the measured
-    figures: at nominal friction it meets every Table 2 target the LTI one meets, at least one
-    more (or all of them), and its sine-steering bump (`controllers.friction_sweep`) is not
-    larger; and at each of ``other_levels`` (friction factors) it misses no more Table 2
-    targets than the LTI one.
+    figures: on the nonlinear four-mass model at nominal friction it meets every Table 2
+    target the LTI one meets, at least one more (or all of them), and its sine-steering bump
+    (`controllers.friction_sweep`) is not larger; at each of ``other_levels`` (friction
+    factors) it misses no more Table 2 targets than the LTI one; and on the detailed model at
+    nominal friction it misses no target the LTI one meets (a compensator that limit-cycles
+    on the more detailed plant is not a product default).
 
     Returns
     -------
     name : str
-        The name written to ``artifacts_dir/DEFAULT`` (one line).
+        The name written to ``artifacts_dir/DEFAULT``.
     rows : dict
-        ``{(name, level): sweep row}`` of both, for the report.
+        ``{(name, model, level): sweep row}`` of both, for the report.
+
+    Raises
+    ------
+    DesignError
+        The compensated artifact was built from another version of the base (rebuild it with
+        `build_compensated` first).
     """
     from bench_sim.params import load_params, scale_friction
     from controllers.friction_sweep import evaluate_point
@@ -252,18 +278,44 @@ def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",
     p = params if params is not None else load_params()
     folder = Path(artifacts_dir)
     names = [n for n in (base_name, compensated_name) if (folder / f"{n}.json").exists()]
-    rows = {(n, level): evaluate_point(load_artifact(folder / f"{n}.json"), "nonlinear",
-                                       scale_friction(p, level))
-            for n in names for level in (1.0, *other_levels)}
+    artifacts = {n: load_artifact(folder / f"{n}.json") for n in names}
+    if len(names) == 2:
+        of = artifacts[compensated_name].design.get("friction_compensation_of", {})
+        if of.get("sha256") != artifacts[base_name].sha256:
+            raise DesignError(f"{compensated_name} was built from another {base_name} "
+                              f"(sha256 {str(of.get('sha256'))[:12]}...); run "
+                              f"build_compensated first")
+    points = [("nonlinear", 1.0), *(("nonlinear", lv) for lv in other_levels),
+              ("detailed", 1.0)]
+    rows = {(n, model, lv): evaluate_point(artifacts[n], model, scale_friction(p, lv))
+            for n in names for model, lv in points}
     choice = base_name
-    if names == [base_name, compensated_name]:
-        base, comp = rows[(base_name, 1.0)], rows[(compensated_name, 1.0)]
-        keeps = set(comp["misses"]) <= set(base["misses"])
+    if len(names) == 2:
+        def misses(n: str, model: str, lv: float) -> set[str]:
+            return set(rows[(n, model, lv)]["misses"])
+
+        base, comp = rows[(base_name, "nonlinear", 1.0)], rows[(compensated_name, "nonlinear",
+                                                                 1.0)]
+        keeps = misses(compensated_name, "nonlinear", 1.0) <= set(base["misses"])
         gains = len(comp["misses"]) < len(base["misses"]) or not comp["misses"]
         bump_ok = comp["discontinuity_nm"] <= base["discontinuity_nm"]
-        robust = all(len(rows[(compensated_name, lv)]["misses"])
-                     <= len(rows[(base_name, lv)]["misses"]) for lv in other_levels)
-        if keeps and gains and bump_ok and robust:
+        robust = all(len(misses(compensated_name, "nonlinear", lv))
+                     <= len(misses(base_name, "nonlinear", lv)) for lv in other_levels)
+        detailed_ok = (misses(compensated_name, "detailed", 1.0)
+                       <= misses(base_name, "detailed", 1.0))
+        if keeps and gains and bump_ok and robust and detailed_ok:
             choice = compensated_name
     (folder / "DEFAULT").write_text(choice + "\n")
     return choice, rows
+
+
+def update_compensated(params: EpsParams, artifacts_dir: str | Path,
+                       settings: Mapping[str, Any] | None = None) -> tuple[Path, str]:
+    """`build_compensated` then `choose_default`: what ``eps-design build`` runs after it has
+    written the LTI artifacts. Returns the compensated artifact's path and the default's name."""
+    path = build_compensated(params, artifacts_dir, settings)
+    doc = load_settings() if settings is None else settings
+    comp = doc["compensation"]
+    base = comp.get("base_artifact", "hinf_modified")
+    choice, _ = choose_default(artifacts_dir, base, comp.get("name", f"{base}_fc"), params)
+    return path, choice
