@@ -9,6 +9,7 @@ recorded with Vector tools, candump or python-can's ``can.logger`` open in Foxgl
 
 from __future__ import annotations
 
+import contextlib
 import math
 import sys
 from collections.abc import Callable, Iterator
@@ -152,7 +153,8 @@ def convert_log(source: str | Path, output: str | Path, *, topic: str = "/can/rx
                     progress(n)
                 msg = next(frames, None)
     except LogError:
-        output.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):   # a half-written log is worse than none
+            output.unlink(missing_ok=True)
         raise
     return ConvertResult(source, output, n, errors, t_first, t_last)
 

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from eps_rt.errors import LogError
+from eps_rt.errors import ConfigError, LogError
 from eps_rt.logread import EpsLog, Table
 from eps_rt.mcaplog import ATTACHMENT_CONTROLLER, TOPIC_CYCLE
 
@@ -311,7 +311,10 @@ def write_comparison(log: EpsLog, result: ReplayResult, out_dir: str | Path) -> 
     from eps_rt.report import detect_manoeuvres
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"cannot create comparison folder {out}: {error.strerror}") from error
     cycles = log.table(TOPIC_CYCLE)
     t = np.asarray(cycles["t"], dtype=float)[:result.cycles]
     logged_name = log.info.get("controller.name", "logged controller")

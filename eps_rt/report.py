@@ -350,7 +350,10 @@ def export_csv(log: EpsLog, directory: str | Path) -> list[Path]:
     import csv
 
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"cannot create CSV folder {directory}: {error.strerror}") from error
     out = []
     for topic, table in log.tables.items():
         path = directory / (topic.strip("/").replace("/", "_") + ".csv")
