@@ -317,6 +317,21 @@ def test_id_filter_and_restamping(tmp_path: Path) -> None:
     assert all(d.values["TorsionBarTorque"] == pytest.approx(0.5, abs=1e-3) for d in decoded)
 
 
+def test_rx_tx_or_both_merged_by_timestamp(tmp_path: Path) -> None:
+    path = tmp_path / "both.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="", controller_sha256=""))
+        for k in range(10):
+            topic = "/can/rx" if k % 3 else "/can/tx"
+            msg = can.Message(timestamp=100.0 + k * 1e-3, arbitration_id=0x100 + k,
+                              is_extended_id=False, data=bytes([k]))
+            log.write(topic, 10**9 + k, message_to_record(msg))
+    rx, tx, both = (load_frames(path, which) for which in ("rx", "tx", "both"))
+    assert [m.arbitration_id for m in tx] == [0x100, 0x103, 0x106, 0x109]
+    assert len(rx) == 6
+    assert [m.arbitration_id for m in both] == [0x100 + k for k in range(10)]
+
+
 def test_python_can_logs_play_to_the_bus(tmp_path: Path) -> None:
     frames = _irregular_frames(12)
     asc = tmp_path / "session.asc"
