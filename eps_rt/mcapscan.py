@@ -284,9 +284,10 @@ def scan(path: Path, topics: set[str] | None,
                 reader.channel(channel)
             indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
             for index in indexes:
-                if topics is not None and not (set(index.message_index_offsets)
-                                               & set(reader.wanted)):
-                    # Skipped chunk: still count its messages, from the index.
+                if (topics is not None and index.message_index_offsets
+                        and not set(index.message_index_offsets) & set(reader.wanted)):
+                    # none of the wanted channels in this chunk (its message indexes say so;
+                    # a chunk without them is read); the counts come from the statistics
                     continue
                 stream.seek(index.chunk_start_offset)
                 raw = stream.read(index.chunk_length + index.message_index_length)
