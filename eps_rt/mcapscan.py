@@ -272,7 +272,9 @@ def scan(path: Path, topics: set[str] | None,
             library = seeking.get_header().library
         except (McapError, struct.error, ValueError, OSError):
             summary = None
-        if summary is not None and summary.chunk_indexes:
+        # Seek only with a full index: without a metadata index (an MCAP written with
+        # fewer index types) the metadata records are found by walking the file.
+        if summary is not None and summary.chunk_indexes and summary.metadata_indexes:
             try:
                 metadata = {m.name: dict(m.metadata) for m in seeking.iter_metadata()}
                 attachments = {a.name: bytes(a.data) for a in seeking.iter_attachments()}
