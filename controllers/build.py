@@ -6,11 +6,11 @@ Per controller (settings in ``controllers/data/design.toml``):
 2. its full-order Tustin discretisation, prewarped at the loop's crossover, as the reference;
 3. order selection (H-infinity and LQG): for orders ``min_order ... max_order`` ascending,
    balanced truncation (:mod:`controllers.reduction`) then Tustin; the first order whose
-   controller is stable (integrators allowed), whose sampled loop is stable with the linear
-   plant *and* with every friction linearisation, and which on the linear plant meets every
-   Table 2 target the full-order controller meets, is verified on the nonlinear four-mass
-   model with friction and the driver arm; it is taken if it meets there every Table 2
-   target the full-order controller meets there too, else the next order is tried;
+   controller is stable (integrators allowed) and whose sampled loop is stable with the linear
+   plant *and* with every friction linearisation is run on the nonlinear four-mass model with
+   friction and the driver arm (the acceptance model); it is taken if it meets there every
+   Table 2 target the full-order controller meets there too, else the next order is tried
+   (the linear figures are recorded, not required);
 4. the artifact: written through ``eps_rt.artifact.write_artifact`` and loaded back into the
    runtime's executor, whose commands must equal the design's state space on a test signal.
 
@@ -189,7 +189,6 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     if rho_n >= 1.0 or not _controller_stable(full):
         raise DesignError(f"{name}: the full-order discrete controller does not give a stable "
                           f"controller and loop (loop |z|max = {rho_n:.4f}); retune {where}")
-    full_lin, _ = requirement_figures(full, lin, dt)
     orders = [n_full]
     if section["method"] in ("hinf_modified", "hinf_sksT", "lqg"):
         lo = int(section.get("min_order", 1))
@@ -202,10 +201,14 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     scale = np.array([1.0, 1.0, float(red.get("velocity_scale_radps", 50.0))])
     slow = 2.0 * math.pi * float(red.get("slow_hz", 0.5))
     for order in orders:
+        if last_reason != "no order tried" and not last_reason.startswith("order "):
+            pass
+        elif last_reason.startswith("order "):
+            progress(f"{name}: {last_reason}")
         try:
             Kr = reduction.reduce(Kc, order, scale, slow)
         except DesignError as error:
-            last_reason = str(error)
+            last_reason = f"order {order}: {error}"
             continue
         c = candidate(Kr)
         if not _controller_stable(c):
@@ -217,10 +220,6 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
                            f"{case} |z| {rho_w:.4f})")
             continue
         lin_figs, _ = requirement_figures(c, lin, dt)
-        if not _passes(full_lin) <= _passes(lin_figs):
-            lost = sorted(_passes(full_lin) - _passes(lin_figs))
-            last_reason = f"order {order}: misses on the linear plant {lost}"
-            continue
         progress(f"{name}: order {order}: stable (worst {case}, |z| {rho_w:.4f}); "
                  f"nonlinear check ...")
         if full_nl is None:

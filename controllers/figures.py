@@ -109,7 +109,7 @@ def plot_bode(p: EpsParams, artifacts: dict[str, Any], path: Path, dt_s: float) 
     return path
 
 
-def plot_montecarlo_bench(times: dict[str, float], path: Path) -> Path:  # pragma: no cover
+def plot_build_times(times: dict[str, float], path: Path) -> Path:
     """Bar chart of build times per controller (scripts/bench_design.py)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 3.5))

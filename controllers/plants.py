@@ -74,8 +74,8 @@ def sks_t_plant(p: EpsParams, settings: Mapping, where: str) -> ct.StateSpace:
     ``z3 = W_KS u`` and the measurement ``e = r - y`` (y the steering torque).
     """
     g = design_plant(p, settings["model"], settings["delay_s"], settings.get("pade_order", 1))
-    g = ct.interconnect([g], inplist=["u"], outlist=["torque_nm"], inputs=["u"],
-                        outputs=["torque_nm"], name="G1")
+    g = _interconnect([g], inplist=["u"], outlist=["torque_nm"], inputs=["u"],
+                      outputs=["torque_nm"], name="G1")
     err = ct.summing_junction(["r", "-torque_nm"], "e", name="err")
     blocks = [g, err,
               _siso(weight(settings["w_s"], f"{where}.w_s"), "e", "z1", "WS"),

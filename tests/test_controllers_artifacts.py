@@ -87,6 +87,7 @@ def test_hinf_modified_meets_the_step_and_slow_sine_targets_with_friction(hinf_n
     f = hinf_nonlinear
     assert f[("step_1nm", "overshoot_nm")].value <= 0.1
     assert f[("step_1nm", "rise_time_s")].value <= 0.1
+    assert f[("step_1nm", "settling_time_s")].value <= 0.2
     assert f[("sine_0.2hz", "sine_max_deviation_nm")].value <= 0.2
     assert f[("sine_1hz", "sine_max_deviation_nm")].value <= 0.2
     # stable with friction: no divergence in any manoeuvre
@@ -95,8 +96,8 @@ def test_hinf_modified_meets_the_step_and_slow_sine_targets_with_friction(hinf_n
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason="known miss of the LTI design with Coulomb friction: "
-                   "3 Hz sine about 0.8 Nm, band about 11 Hz, settling about 0.21 s; left to "
-                   "the friction compensation (issue 7)")
+                   "3 Hz sine about 0.66 Nm, band about 12 Hz; left to the friction "
+                   "compensation (issue 7)")
 def test_hinf_modified_meets_every_table2_target_on_the_nonlinear_model(hinf_nonlinear):
     missed = {k: f.value for k, f in hinf_nonlinear.items() if f.passed is False}
     assert not missed
