@@ -157,6 +157,28 @@ def test_log_of_a_killed_writer_is_recovered(tmp_path: Path) -> None:
     assert np.array_equal(cycles["cycle"], np.arange(len(cycles)))
 
 
+@pytest.mark.parametrize("index", ["ALL", "CHUNK", "NONE"])
+def test_logs_from_writers_with_fewer_indexes(tmp_path: Path, index: str) -> None:
+    from mcap.writer import IndexType
+
+    path = tmp_path / "fewer.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f, index_types=getattr(IndexType, index), chunk_size=300)
+        writer.start()
+        writer.add_metadata("eps_rt", {"config": "{}"})
+        schema = writer.register_schema("c", "jsonschema", b"{}")
+        cycle = writer.register_channel("/eps/cycle", "json", schema)
+        rx = writer.register_channel("/can/rx", "json", schema)
+        for k in range(100):
+            writer.add_message(rx, k, json.dumps({"id": k}).encode(), k)
+            writer.add_message(cycle, k, json.dumps({"cycle": k}).encode(), k)
+        writer.finish()
+    log = read_log(path, ["/eps/cycle"])
+    assert log.recovery.complete
+    assert log.table("/eps/cycle")["cycle"].tolist() == list(range(100))
+    assert log.message_counts == {"/eps/cycle": 100, "/can/rx": 100}
+
+
 def test_foreign_and_corrupt_files_are_one_line_errors(tmp_path: Path,
                                                        complete_log: tuple[Path, list]) -> None:
     png = tmp_path / "picture.mcap"
