@@ -113,12 +113,14 @@ def test_design_file_has_a_table_per_controller() -> None:
 
 
 def test_infeasible_weights_give_one_line_and_no_artifact(tmp_path) -> None:
-    text = DEFAULT_DESIGN.read_text().replace(
-        'w_s = { kind = "lowpass", m = 2.0, a = 1.0e-3, f_hz = 10.0 }',
-        'w_s = { kind = "lowpass", m = 1.0e-3, a = 1.0e-4, f_hz = 10.0 }', 1)
-    assert text != DEFAULT_DESIGN.read_text()
+    # |S| <= 1e-3 up to high frequency: impossible with a strictly proper plant
+    lines = DEFAULT_DESIGN.read_text().splitlines()
+    start = lines.index("[hinf_modified]")
+    k = next(i for i in range(start, len(lines)) if lines[i].startswith("w_s = "))
+    lines[k] = 'w_s = { kind = "lowpass", m = 1.0e-3, a = 1.0e-4, f_hz = 10.0 }'
     design = tmp_path / "design.toml"
-    design.write_text(text)
+    design.write_text("\n".join(lines))
+    assert tomllib.loads(design.read_text())["hinf_modified"]["w_s"]["m"] == 1e-3
     out = subprocess.run([sys.executable, "-m", "controllers.cli", "build", "hinf_modified",
                           "--design", str(design), "--out", str(tmp_path / "art")],
                          capture_output=True, text=True, timeout=120)
