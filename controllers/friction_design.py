@@ -155,13 +155,14 @@ def design_friction_compensation(params: EpsParams, artifact: Artifact,
             "coulomb_fraction", "stribeck_torque_nm", "stribeck_velocity_radps",
             "velocity_scale_radps", "velocity_deadband_radps", "measured_velocity_gain",
             "velocity_filter_hz", "reference_rate_weight", "reference_rate_filter_hz",
-            "error_rate_weight", "error_rate_filter_hz", "limit_factor",
-            "rate_limit_nm_per_s")}
-        elements = table.get("elements", list(ELEMENTS))
+            "error_rate_weight", "error_rate_filter_hz", "rotor_fraction",
+            "rotor_velocity_scale_radps", "limit_factor", "rate_limit_nm_per_s")}
+        elements = table.get("elements", ["rack"])
         if not isinstance(elements, list) or not all(isinstance(e, str) for e in elements):
             raise DesignError(f"friction settings [{kind}]: 'elements' must be a list of "
                               f"names, got {elements!r}")
         tc_ff = coulomb_torque_at_rotor_nm(params, tuple(elements))
+        tc_rot = coulomb_torque_at_rotor_nm(params, ("rotor", "ball_nut"))
         k_ref = reference_rate_gain_rad_per_nm(params)
         k_e = error_rate_gain_rad_per_nm(params)
         spec: dict[str, Any] = {
@@ -177,8 +178,10 @@ def design_friction_compensation(params: EpsParams, artifact: Artifact,
             "reference_rate_filter_hz": s["reference_rate_filter_hz"],
             "error_rate_gain_rad_per_nm": s["error_rate_weight"] * k_e,
             "error_rate_filter_hz": s["error_rate_filter_hz"],
+            "rotor_torque_nm": s["rotor_fraction"] * tc_rot,
+            "rotor_velocity_scale_radps": s["rotor_velocity_scale_radps"],
             "limit_nm": max(s["limit_factor"] * tc, s["coulomb_fraction"] * tc_ff
-                            + s["stribeck_torque_nm"]),
+                            + s["stribeck_torque_nm"] + s["rotor_fraction"] * tc_rot),
             "rate_limit_nm_per_s": s["rate_limit_nm_per_s"],
         }
         provenance.update(settings=s, elements=list(elements), coulomb_torque_fed_nm=tc_ff,

@@ -11,11 +11,17 @@ Kind ``coulomb_feedforward`` (`CoulombFeedforward`, README "Friction compensatio
 a model-based Coulomb/Stribeck torque in the direction the rotor moves, or is about to move::
 
     w_hat = g_w LP(w_meas) + k_ref LP(dr/dt) + k_e LP(d(T - r)/dt)   [rad/s]
-    f     = (T_c + T_s / (1 + (w_hat / w_st)^2)) * sgn_s(dz(w_hat) / w_s)  [Nm]
+    f     = (T_c + T_s / (1 + (w_hat / w_st)^2)) * sgn_s(dz(w_hat) / w_s)
+            + T_rot * sgn_s(w_meas / w_rot)                           [Nm]
 
 ``LP`` a first-order low-pass, ``dr/dt`` the backward difference of the reference, ``k_ref``
 the rotor velocity per reference rate when the driver holds the wheel (negative for this
-plant), so that ``w_hat`` knows the direction before the rack breaks away; ``sgn_s(x) =
+plant), ``k_e`` the rotor velocity per rate of the torque error (torsion-bar kinematics), so
+that ``w_hat`` knows the direction before the rack breaks away. ``T_c`` is meant for the rack
+(slow, through the filtered estimate), ``T_rot`` for what turns with the rotor (rotor and ball
+nut: it may follow the raw rotor velocity, since it never exceeds the friction of the masses
+that move with the rotor while the rack sticks; more would drive them round in a limit
+cycle against the belt and screw compliance). ``sgn_s(x) =
 x / sqrt(1 + x^2)`` the smooth sign and ``dz`` a dead band of
 ``velocity_deadband_radps`` (no compensation, so no negative damping, near standstill).
 ``f`` is clamped to ``+-limit_nm`` and moves by at most
@@ -131,6 +137,8 @@ COULOMB_PARAMETERS: dict[str, tuple[float, bool, str]] = {
     "error_rate_gain_rad_per_nm": (-math.inf, False,
                                    "rotor velocity per rate of (T - r), rad/s per Nm/s"),
     "error_rate_filter_hz": (0.0, False, "low-pass of the rate of (torque - reference), Hz"),
+    "rotor_torque_nm": (0.0, True, "Coulomb torque on the raw rotor velocity's sign, Nm"),
+    "rotor_velocity_scale_radps": (0.0, False, "width of that smooth sign, rad/s"),
     "limit_nm": (0.0, False, "bound of the compensator output, Nm"),
     "rate_limit_nm_per_s": (0.0, False, "bound of the output's rate, Nm/s"),
 }
@@ -216,11 +224,11 @@ class CoulombFeedforward:
             if v[key] >= nyquist_hz:
                 raise ArtifactError(f"friction_compensation ({COULOMB_FEEDFORWARD}): '{key}' ="
                                     f" {v[key]:g} Hz must be below Nyquist, {nyquist_hz:g} Hz")
-        peak_nm = v["coulomb_torque_nm"] + v["stribeck_torque_nm"]
+        peak_nm = v["coulomb_torque_nm"] + v["stribeck_torque_nm"] + v["rotor_torque_nm"]
         if peak_nm > v["limit_nm"]:
             raise ArtifactError(f"friction_compensation ({COULOMB_FEEDFORWARD}): coulomb_torque"
-                                f"_nm + stribeck_torque_nm = {peak_nm:g} exceeds limit_nm ="
-                                f" {v['limit_nm']:g}")
+                                f"_nm + stribeck_torque_nm + rotor_torque_nm = {peak_nm:g}"
+                                f" exceeds limit_nm = {v['limit_nm']:g}")
         self.dt_s = float(dt_s)
         self.parameters = v
         self._tc = v["coulomb_torque_nm"]
@@ -228,6 +236,8 @@ class CoulombFeedforward:
         self._inv_wst = 1.0 / v["stribeck_velocity_radps"]
         self._inv_ws = 1.0 / v["velocity_scale_radps"]
         self._w0 = v["velocity_deadband_radps"]
+        self._t_rot = v["rotor_torque_nm"]
+        self._inv_ws_rot = 1.0 / v["rotor_velocity_scale_radps"]
         self._a_w = lowpass_gain(v["velocity_filter_hz"], dt_s)
         self._a_r = lowpass_gain(v["reference_rate_filter_hz"], dt_s)
         self._k_ref = v["reference_rate_gain_rad_per_nm"]
@@ -276,6 +286,8 @@ class CoulombFeedforward:
         excess = w_hat - self._w0 if w_hat > self._w0 else (
             w_hat + self._w0 if w_hat < -self._w0 else 0.0)
         f = amplitude * smooth_sign(excess * self._inv_ws)
+        if self._t_rot > 0.0:
+            f += self._t_rot * smooth_sign(w * self._inv_ws_rot)
         limit = self._limit
         low, high = self._out - self._df, self._out + self._df
         if low < -limit:

@@ -26,7 +26,11 @@ import tempfile
 from pathlib import Path
 
 from bench_sim.params import load_params
-from controllers.friction_design import build_compensated, load_settings
+from controllers.friction_design import (
+    build_compensated,
+    design_friction_compensation,
+    load_settings,
+)
 from controllers.friction_sweep import STEERING, evaluate_point, friction_sweep, markdown_table
 from eps_rt.artifact import dumps_artifact, load_artifact, parse_artifact
 
@@ -72,10 +76,8 @@ def main() -> int:
         print(_line(name, evaluate_point(base, "nonlinear", dataclasses.replace(p, **change),
                                          QUICK)), flush=True)
 
-    print("\n## 2. Compensator variants at nominal friction (nonlinear)\n")
+    print("\n## 2. One setting at a time, nominal friction (nonlinear; detailed below)\n")
     settings = load_settings()
-    print(_head())
-    print(_line("no compensation", evaluate_point(base, "nonlinear", p, QUICK)), flush=True)
     # one setting at a time around the chosen one (friction.toml), plus earlier candidates
     variants = {
         "chosen (friction.toml)": {},
@@ -86,7 +88,8 @@ def main() -> int:
         "velocity_scale 30 rad/s": {"velocity_scale_radps": 30.0},
         "velocity_filter 0 (none)": {"velocity_filter_hz": 0.0},
         "velocity_filter 5 Hz": {"velocity_filter_hz": 5.0},
-        "velocity_filter 20 Hz": {"velocity_filter_hz": 20.0},
+        "velocity_filter 10 Hz": {"velocity_filter_hz": 10.0},
+        "velocity_filter 40 Hz": {"velocity_filter_hz": 40.0},
         "velocity_deadband 1 rad/s": {"velocity_deadband_radps": 1.0},
         "velocity_deadband 3 rad/s": {"velocity_deadband_radps": 3.0},
         "error_rate_weight 0": {"error_rate_weight": 0.0},
@@ -95,25 +98,28 @@ def main() -> int:
         "reference_rate_weight 1.0": {"reference_rate_weight": 1.0},
         "measured velocity off, reference rate 1.0": {"measured_velocity_gain": 0.0,
                                                       "reference_rate_weight": 1.0},
+        "rotor_fraction 1.0": {"rotor_fraction": 1.0},
+        "elements rack + ball nut + rotor": {"elements": ["rack", "ball_nut", "rotor"]},
         "full model: share 1, width 1.2, no filter, no rates": {
-            "coulomb_fraction": 1.0, "velocity_scale_radps": 1.2, "velocity_filter_hz": 0.0,
-            "error_rate_weight": 0.0},
+            "elements": ["rack", "ball_nut", "rotor"], "coulomb_fraction": 1.0,
+            "velocity_scale_radps": 1.2, "velocity_filter_hz": 0.0, "error_rate_weight": 0.0},
     }
-    from controllers.friction_design import design_friction_compensation
+    specs: dict[str, dict | None] = {"no compensation": None}
     for name, change in variants.items():
         doc = copy.deepcopy(settings)
         doc["compensation"]["kind"] = "coulomb_feedforward"
         doc["coulomb_feedforward"].update(change)
-        spec = design_friction_compensation(p, base, doc)
-        print(_line(name, evaluate_point(with_spec(base, spec), "nonlinear", p, QUICK)),
-              flush=True)
+        specs[name] = design_friction_compensation(p, base, doc)
     for fq in (10.0, 30.0):
         doc = copy.deepcopy(settings)
         doc["compensation"]["kind"] = "disturbance_observer"
         doc["disturbance_observer"]["filter_hz"] = fq
-        spec = design_friction_compensation(p, base, doc)
-        print(_line(f"disturbance observer {fq:g} Hz",
-                    evaluate_point(with_spec(base, spec), "nonlinear", p, QUICK)), flush=True)
+        specs[f"disturbance observer {fq:g} Hz"] = design_friction_compensation(p, base, doc)
+    for model in ("nonlinear", "detailed"):
+        print(f"\n{model} model:\n\n{_head()}")
+        for name, spec in specs.items():
+            print(_line(name, evaluate_point(with_spec(base, spec), model, p, QUICK)),
+                  flush=True)
 
     print("\n## 3. Friction sweep, base and compensated (friction.toml)\n")
     with tempfile.TemporaryDirectory() as tmp:

@@ -18,13 +18,14 @@ from controllers.friction_design import (
     reference_rate_gain_rad_per_nm,
 )
 from eps_rt.artifact import parse_artifact
-from eps_rt.errors import ArtifactError
+from eps_rt.errors import ArtifactError, DesignError
 from eps_rt.friction import CoulombFeedforward, DisturbanceObserver, make_compensator, smooth_sign
 
 DT_S = 1e-3
 
 COULOMB = {"kind": "coulomb_feedforward", "coulomb_torque_nm": 0.05,
            "stribeck_torque_nm": 0.02, "stribeck_velocity_radps": 2.0,
+           "rotor_torque_nm": 0.01, "rotor_velocity_scale_radps": 2.0,
            "velocity_scale_radps": 30.0, "velocity_deadband_radps": 1.0,
            "measured_velocity_gain": 1.0, "error_rate_gain_rad_per_nm": 0.13,
            "error_rate_filter_hz": 50.0,
@@ -60,7 +61,8 @@ def test_coulomb_direction_and_amplitude():
     # steady rotor motion far above the smooth-sign width, constant reference
     for _ in range(100):
         f = comp.step(0.0, 0.0, 300.0, 0.0)
-    expected = (0.05 + 0.02 / (1 + (300 / 2.0) ** 2)) * smooth_sign((300 - 1.0) / 30.0)
+    expected = ((0.05 + 0.02 / (1 + (300 / 2.0) ** 2)) * smooth_sign((300 - 1.0) / 30.0)
+                + 0.01 * smooth_sign(300 / 2.0))
     assert f == pytest.approx(expected, rel=1e-12)
     comp.reset()
     for _ in range(100):
@@ -77,7 +79,7 @@ def test_reference_and_error_rate_predict_direction_while_stuck():
     # 20 Hz and 50 Hz filters have settled
     assert comp.velocity_estimate_radps == pytest.approx(-13.7, rel=1e-6)
     amplitude = 0.05 + 0.02 / (1 + (13.7 / 2.0) ** 2)
-    assert f == pytest.approx(amplitude * smooth_sign((-13.7 + 1.0) / 30.0), rel=1e-6)
+    assert f == pytest.approx(amplitude * smooth_sign((-13.7 + 1.0) / 30.0), rel=1e-6)  # w = 0
 
 
 def test_smooth_sign():
@@ -120,6 +122,7 @@ def test_observer_estimates_a_constant_rotor_torque():
     ({"coulomb_torque_nm": "0.1"}, "'coulomb_torque_nm' must be a finite number"),
     ({"coulomb_torque_nm": True}, "'coulomb_torque_nm' must be a finite number"),
     ({"coulomb_torque_nm": 0.3}, "exceeds limit_nm"),
+    ({"rotor_torque_nm": 0.15}, "exceeds limit_nm"),
     ({"reference_rate_filter_hz": 600.0}, "below Nyquist"),
     ({"gain": 1.0}, "unknown key 'gain'"),
 ])
@@ -165,6 +168,25 @@ def test_design_takes_physics_from_the_parameter_set():
     settings_doc = load_settings()
     spec = design_friction_compensation(p, artifact, settings_doc)
     table = settings_doc["coulomb_feedforward"]
+    # the filtered path carries the listed elements; rack alone: 200 / (897.60 * 2.75) Nm
+    assert coulomb_torque_at_rotor_nm(p, ("rack",)) == pytest.approx(200 / (897.60 * 2.75))
     assert spec["coulomb_torque_nm"] == pytest.approx(
-        table["coulomb_fraction"] * coulomb_torque_at_rotor_nm(p))
+        table["coulomb_fraction"] * coulomb_torque_at_rotor_nm(p, tuple(table["elements"])))
+    assert spec["rotor_torque_nm"] == pytest.approx(
+        table["rotor_fraction"] * (0.02 + 0.01 / 2.75))
+    assert spec["error_rate_gain_rad_per_nm"] == pytest.approx(
+        table["error_rate_weight"] * 897.60 * 2.75 / (76.0 * 125.66))
     assert isinstance(make_compensator(spec, 1e-3), CoulombFeedforward)
+    with pytest.raises(DesignError, match="unknown element 'column'"):
+        coulomb_torque_at_rotor_nm(p, ("column",))
+
+
+def test_rotor_path_follows_the_raw_velocity():
+    """The rotor part uses the unfiltered velocity: it flips in the sample the rotor does."""
+    spec = dict(COULOMB, coulomb_torque_nm=0.0, stribeck_torque_nm=0.0, rotor_torque_nm=0.02,
+                rotor_velocity_scale_radps=0.01, velocity_filter_hz=10.0)
+    comp = make_compensator(spec, DT_S)
+    for _ in range(50):
+        f = comp.step(0.0, 0.0, 5.0, 0.0)
+    assert f == pytest.approx(0.02 * smooth_sign(500.0))
+    assert comp.step(0.0, 0.0, -5.0, 0.0) == pytest.approx(-0.02 * smooth_sign(500.0))
