@@ -24,6 +24,8 @@ from eps_rt.errors import BusError, ConfigError, LogError
 
 #: How early the sleep wakes before a frame's instant; the rest is spun [s].
 SPIN_S = 0.001
+#: SCHED_FIFO priority of the sender (``realtime=True``): below ``eps-rt run``'s default 49.
+PLAYBACK_PRIORITY = 40
 #: A gap between two clock reads of the spin loop longer than this is a stall [s]: the
 #: thread was not running (another real-time task, or the hypervisor took the vCPU).
 STALL_S = 0.0002
@@ -209,10 +211,10 @@ def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
     progress : callable(played_s, total_s, sent), optional
         Called about every 5 s of playback.
     realtime : bool
-        Send from a real-time thread (:class:`eps_rt.rt.RealTime` defaults: SCHED_FIFO,
-        pinned CPU, mlockall, 1 ns timer slack, gc frozen); settings the OS refuses are
-        skipped and listed in ``PlaybackResult.rt_refused``. On a loaded PC this is what
-        keeps frames within a millisecond of their instants.
+        Send from a real-time thread (:class:`eps_rt.rt.RealTime`: SCHED_FIFO at
+        :data:`PLAYBACK_PRIORITY`, not pinned, mlockall, 1 ns timer slack, gc frozen);
+        settings the OS refuses are skipped and listed in ``PlaybackResult.rt_refused``. On a
+        loaded PC this is what keeps frames within a millisecond of their instants.
     clock : callable returning s
         Monotonic clock of the schedule.
 
@@ -251,7 +253,9 @@ def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
     if realtime:
         from eps_rt.rt import RealTime, RtConfig
 
-        rt = RealTime(RtConfig())
+        # Below the service's loop (49) and the IRQ threads (50), so a playback on the bench
+        # PC never delays either; not pinned, so the RT scheduler finds it a free CPU.
+        rt = RealTime(RtConfig(priority=PLAYBACK_PRIORITY, cpu=-2))
         rt.apply_process()
         rt.enter_loop()
         result.rt_refused = dict(rt.refused)

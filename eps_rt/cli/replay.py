@@ -110,8 +110,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                      help="re-encode DBC frames with fresh AliveCounters and CRCs "
                           "(default: exactly as logged)")
     bus.add_argument("--no-rt", action="store_true",
-                     help="send from an ordinary thread (default: SCHED_FIFO, pinned CPU, "
-                          "mlockall where the OS allows, which keeps frames within tens of "
-                          "microseconds of their instants on a loaded PC)")
+                     help="send from an ordinary thread (default: SCHED_FIFO priority 40, "
+                          "below eps-rt run's loop, and mlockall where the OS allows, which "
+                          "keeps frames within tens of microseconds of their instants on a "
+                          "loaded PC)")
     can.cli.add_bus_arguments(parser, group_title="bus (python-can)")
     parser.set_defaults(func=_replay)
