@@ -29,8 +29,8 @@ _RECORD_HEAD = struct.Struct("<BQ")
 _MESSAGE_HEAD = struct.Struct("<HIQQ")
 _KNOWN_MAGIC = {b"\x89PNG": "a PNG image", b"%PDF": "a PDF document", b"PK\x03\x04": "a zip file",
                 b"\x1f\x8b": "a gzip file", b"\x28\xb5\x2f\xfd": "a zstd file",
-                b"date ": "a Vector ASC log (use eps-rt convert)",
-                b"LOGG": "a Vector BLF log (use eps-rt convert)"}
+                b"date ": "a Vector ASC log: use eps-rt convert",
+                b"LOGG": "a Vector BLF log: use eps-rt convert"}
 
 
 @dataclass(frozen=True)
