@@ -258,9 +258,10 @@ def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",
     figures: on the nonlinear four-mass model at nominal friction it meets every Table 2
     target the LTI one meets, at least one more (or all of them), and its sine-steering bump
     (`controllers.friction_sweep`) is not larger; at each of ``other_levels`` (friction
-    factors) it misses no more Table 2 targets than the LTI one; and on the detailed model at
-    nominal friction it misses no target the LTI one meets (a compensator that limit-cycles
-    on the more detailed plant is not a product default).
+    factors) it misses no more Table 2 targets than the LTI one; and on the detailed model,
+    at nominal friction and at each of ``other_levels``, it misses no target the LTI one
+    meets (a compensator that limit-cycles on the more detailed plant, or when the friction
+    is not what it was designed for, is not a product default).
 
     Returns
     -------
@@ -288,8 +289,7 @@ def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",
             raise DesignError(f"{compensated_name} was built from another {base_name} "
                               f"(sha256 {str(of.get('sha256'))[:12]}...); run "
                               f"build_compensated first")
-    points = [("nonlinear", 1.0), *(("nonlinear", lv) for lv in other_levels),
-              ("detailed", 1.0)]
+    points = [(model, lv) for model in ("nonlinear", "detailed") for lv in (1.0, *other_levels)]
     rows = {(n, model, lv): evaluate_point(artifacts[n], model, scale_friction(p, lv))
             for n in names for model, lv in points}
     choice = base_name
@@ -304,8 +304,8 @@ def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",
         bump_ok = comp["discontinuity_nm"] <= base["discontinuity_nm"]
         robust = all(len(misses(compensated_name, "nonlinear", lv))
                      <= len(misses(base_name, "nonlinear", lv)) for lv in other_levels)
-        detailed_ok = (misses(compensated_name, "detailed", 1.0)
-                       <= misses(base_name, "detailed", 1.0))
+        detailed_ok = all(misses(compensated_name, "detailed", lv)
+                          <= misses(base_name, "detailed", lv) for lv in (1.0, *other_levels))
         if keeps and gains and bump_ok and robust and detailed_ok:
             choice = compensated_name
     (folder / "DEFAULT").write_text(choice + "\n")
