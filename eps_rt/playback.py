@@ -23,11 +23,12 @@ import numpy as np
 from eps_rt.errors import BusError, ConfigError, LogError
 
 #: How early the sleep wakes before a frame's instant; the rest is spun [s].
-SPIN_S = 0.001
+SPIN_S = 0.002
 #: SCHED_FIFO priority of the sender (``realtime=True``): below ``eps-rt run``'s default 49.
 PLAYBACK_PRIORITY = 40
-#: A gap between two clock reads of the spin loop longer than this is a stall [s]: the
-#: thread was not running (another real-time task, or the hypervisor took the vCPU).
+#: A gap between two clock reads of the spin loop longer than this, or a wake-up this long
+#: after the frame's instant, is a stall [s]: the thread was not running (another real-time
+#: task, or the hypervisor took the vCPU).
 STALL_S = 0.0002
 
 
@@ -121,8 +122,9 @@ class PlaybackResult:
     rt_refused : dict of str to str
         Real-time settings the OS refused (``realtime=True``).
     stalls, longest_stall_s : int, float
-        Times the spinning sender did not run for more than :data:`STALL_S`, and the longest
-        [s]; on a VM these are the hypervisor's, and no setting inside the guest avoids them.
+        Times the sender did not run for more than :data:`STALL_S` (while spinning, or
+        waking up after the instant), and the longest [s]; on a VM these are the
+        hypervisor's, and no setting inside the guest avoids them.
     sent, filtered_out : int
         Frames sent; frames the ID filter dropped.
     restamped, kept_as_logged : int
@@ -268,6 +270,11 @@ def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
             remaining = deadline - clock()
             if remaining > SPIN_S:
                 sleep(remaining - SPIN_S)
+                now = clock()
+                if now - deadline > STALL_S:   # woke up after the instant: not scheduled
+                    result.stalls += 1
+                    result.longest_stall_s = max(result.longest_stall_s,
+                                                 now - (deadline - SPIN_S))
             now = clock()
             while now < deadline:
                 before, now = now, clock()
