@@ -3,7 +3,7 @@
 Frames come from an eps-rt MCAP log (``/can/rx``, ``/can/tx`` or both, merged by timestamp)
 or from any log python-can reads (.asc, .blf, .csv, candump .log, .trc). Frame ``k`` is sent
 at ``t0 + (timestamp_k - timestamp_0) / speed`` on the monotonic clock, by a sleep that wakes
-about a millisecond early and a spin to the instant, so a frame leaves within tens of
+two milliseconds early and a spin to the instant, so a frame leaves within tens of
 microseconds of its schedule on an idle PC. Counters and CRCs are sent as logged (a replay
 shows exactly what was on the bus, E2E errors included); ``restamp=True`` re-encodes every frame
 of a DBC message through :class:`eps_rt.codec.Packer`, which fills fresh rolling counters and
