@@ -190,3 +190,34 @@ def test_rotor_path_follows_the_raw_velocity():
         f = comp.step(0.0, 0.0, 5.0, 0.0)
     assert f == pytest.approx(0.02 * smooth_sign(500.0))
     assert comp.step(0.0, 0.0, -5.0, 0.0) == pytest.approx(-0.02 * smooth_sign(500.0))
+
+
+def test_default_and_compensated_artifacts_load():
+    """DEFAULT names a loadable artifact; the compensated one is its base plus the spec."""
+    from eps_rt.artifact import load_artifact
+    from eps_rt.resources import artifacts_dir
+
+    folder = artifacts_dir()
+    default = (folder / "DEFAULT").read_text().strip()
+    assert default in ("hinf_modified", "hinf_modified_fc")
+    load_artifact(default)
+    comp = load_artifact("hinf_modified_fc")
+    spec = comp.friction_compensation
+    assert spec["kind"] == "coulomb_feedforward"
+    assert isinstance(make_compensator(spec, comp.dt_s), CoulombFeedforward)
+    assert comp.design["friction_compensation_of"]["artifact"] == "hinf_modified"
+
+
+def test_choose_default_refuses_a_stale_compensated_artifact(tmp_path):
+    from controllers.friction_design import choose_default
+    from eps_rt.artifact import write_artifact
+
+    def lti(name, gain, **extra):
+        write_artifact(tmp_path / f"{name}.json", name=name, dt_s=1e-3, A=[], B=[], C=[[]],
+                       D=[[-gain, gain, 0.0]], design={"method": "test"}, **extra)
+
+    lti("hinf_modified", 0.01)
+    lti("hinf_modified_fc", 0.01, friction_compensation=COULOMB)  # no provenance: stale
+    with pytest.raises(DesignError, match="built from another hinf_modified"):
+        choose_default(tmp_path)
+    assert not (tmp_path / "DEFAULT").exists()
