@@ -35,7 +35,8 @@ from controllers.friction_sweep import STEERING, evaluate_point, friction_sweep,
 from eps_rt.artifact import dumps_artifact, load_artifact, parse_artifact
 
 QUICK = ("step_1nm", "sine_0.2hz", "sine_1hz", "sine_3hz", "frequency_response", STEERING)
-KEYS = ("step_1nm:overshoot_nm", "step_1nm:settling_time_s", "sine_1hz:sine_max_deviation_nm",
+KEYS = ("step_1nm:overshoot_nm", "step_1nm:settling_time_s", "sine_0.2hz:sine_max_deviation_nm",
+        "sine_1hz:sine_max_deviation_nm",
         "sine_3hz:sine_max_deviation_nm", "frequency_response:bandwidth_hz",
         f"{STEERING}:max_deviation_nm", "discontinuity_nm")
 
