@@ -17,17 +17,19 @@ a model-based Coulomb/Stribeck torque in the direction the rotor moves, or is ab
 ``LP`` a first-order low-pass, ``dr/dt`` the backward difference of the reference, ``k_ref``
 the rotor velocity per reference rate when the driver holds the wheel (negative for this
 plant), ``k_e`` the rotor velocity per rate of the torque error (torsion-bar kinematics), so
-that ``w_hat`` knows the direction before the rack breaks away. ``T_c`` is meant for the rack
-(slow, through the filtered estimate), ``T_rot`` for what turns with the rotor (rotor and ball
-nut: it may follow the raw rotor velocity, since it never exceeds the friction of the masses
-that move with the rotor while the rack sticks; more would drive them round in a limit
-cycle against the belt and screw compliance). ``sgn_s(x) =
-x / sqrt(1 + x^2)`` the smooth sign and ``dz`` a dead band of
-``velocity_deadband_radps`` (no compensation, so no negative damping, near standstill).
-``f`` is clamped to ``+-limit_nm`` and moves by at most
-``rate_limit_nm_per_s * dt`` per sample. Only ``+ - * /`` and ``sqrt`` are used (all correctly
-rounded in IEEE 754), no libm transcendental, so a replay reproduces every output bit for bit
-on any machine.
+that ``w_hat`` knows the direction before the rack breaks away; ``sgn_s(x) = x / sqrt(1 +
+x^2)`` the smooth sign, ``dz`` a dead band of ``velocity_deadband_radps``. ``T_c`` is meant for
+the rack (through the filtered estimate), ``T_rot`` for what turns with the rotor (rotor and
+ball nut, on the raw rotor velocity); docs/FRICTION.md has the measurements behind the
+design's choice (rack only: more made the detailed model limit-cycle). ``f`` is clamped to
+``+-limit_nm`` and moves by at most ``rate_limit_nm_per_s * dt`` per sample.
+
+Kind ``disturbance_observer`` (`DisturbanceObserver`): a motor-side observer on the
+rigid-screw model referred to the rotor, output ``-d_hat`` within its own bounds (studied; not
+used by the design, see docs/FRICTION.md).
+
+Only ``+ - * /`` and ``sqrt`` are used (all correctly rounded in IEEE 754), no libm
+transcendental, so a replay reproduces every output bit for bit on any machine.
 """
 
 from __future__ import annotations
