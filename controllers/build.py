@@ -201,9 +201,7 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     scale = np.array([1.0, 1.0, float(red.get("velocity_scale_radps", 50.0))])
     slow = 2.0 * math.pi * float(red.get("slow_hz", 0.5))
     for order in orders:
-        if last_reason != "no order tried" and not last_reason.startswith("order "):
-            pass
-        elif last_reason.startswith("order "):
+        if last_reason.startswith("order "):
             progress(f"{name}: {last_reason}")
         try:
             Kr = reduction.reduce(Kc, order, scale, slow)

@@ -9,7 +9,6 @@ figures come from ``eps_rt.evaluation``, so they are the ones a HIL log would gi
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -166,6 +165,3 @@ def write_report(comp: Comparison, mc: Sequence, out_dir: Path, figures: dict[st
     path.write_text("\n".join(lines))
     return path
 
-
-def nan_safe(value: float) -> float | None:
-    return value if math.isfinite(value) else None
