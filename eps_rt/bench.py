@@ -79,6 +79,7 @@ class PhaseResult:
                "cycles": self.cycles, "p50_us": late["p50_us"], "p99_us": late["p99_us"],
                "p999_us": late["p999_us"], "max_us": late["max_us"], "missed": self.missed,
                "missed_ratio": self.missed / max(1, self.cycles + self.missed),
+               "compute_p50_us": self.compute.percentile_us(50) if self.compute else None,
                "compute_p99_us": self.compute.percentile_us(99) if self.compute else None,
                "log_drops": self.log_drops, "steal": self.steal,
                "load_average": self.load, "notes": self.notes}
@@ -224,6 +225,7 @@ def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_
     cmd = [sys.executable, "-m", "eps_rt.cli", "run", "-i", "udp_multicast", "-c",
            MULTICAST_GROUP, "--controller", controller, "--rate", str(rate_hz),
            "--reference", "sine:1:0.5", "--duration", str(duration_s), "--quiet",
+           "--recovery", "auto",                # a stalled peer must not end the closed loop
            "--progress", "0", "--summary-json", str(summary_path)]
     if log:
         cmd += ["--log", str(workdir / "bench.mcap")]
@@ -286,16 +288,17 @@ def targets_check(row: dict[str, Any]) -> dict[str, tuple[float, float, bool]]:
 def format_table(rows: list[dict[str, Any]]) -> str:
     """The results as a fixed-width text table."""
     head = (f"{'configuration':28s} {'cycles':>7s} {'p50':>7s} {'p99':>7s} {'p99.9':>8s} "
-            f"{'max':>8s} {'missed':>7s} {'compute p99':>11s} {'log drops':>9s} "
+            f"{'max':>8s} {'missed':>7s} {'compute p50/p99':>15s} {'log drops':>9s} "
             f"{'steal':>6s} {'load':>5s}")
     lines = [head, "-" * len(head)]
     for r in rows:
-        comp = "" if r["compute_p99_us"] is None else f"{r['compute_p99_us']:.0f}"
+        comp = ("" if r["compute_p99_us"] is None
+                else f"{r['compute_p50_us']:.0f}/{r['compute_p99_us']:.0f}")
         drops = "" if r["log_drops"] is None else str(r["log_drops"])
         steal = "" if r.get("steal") is None else f"{100 * r['steal']:.0f} %"
         load = "" if r.get("load_average") is None else f"{r['load_average']:.1f}"
         lines.append(f"{r['label']:28s} {r['cycles']:7d} {r['p50_us']:7.0f} {r['p99_us']:7.0f} "
-                     f"{r['p999_us']:8.0f} {r['max_us']:8.0f} {r['missed']:7d} {comp:>11s} "
+                     f"{r['p999_us']:8.0f} {r['max_us']:8.0f} {r['missed']:7d} {comp:>15s} "
                      f"{drops:>9s} {steal:>6s} {load:>5s}")
     return "\n".join(lines)
 

@@ -12,7 +12,8 @@ when a ring is full the producer drops the record and counts it; it never waits.
 topics such as ``/sim/state`` carry up to 32 named floats per record.
 
 The writer process drops the real-time policy it may inherit (SCHED_OTHER, nice 0: a niced
-writer starved on a loaded machine and fell seconds behind) and leaves the loop's CPU.
+writer starved on a loaded machine and fell seconds behind) and leaves the loop's CPU where
+the machine has CPUs to spare (3 or more).
 It ignores SIGINT and SIGTERM (which reach the whole process group on Ctrl-C or a systemd
 stop) and stops when the producer sets the stop flag (drain, summary and index: a complete
 file) or when its parent dies (drain, complete file): a killed loop loses nothing that
@@ -266,18 +267,22 @@ def open_log(config: Any, artifact: Any, path: str, *,
 
 # writer process -------------------------------------------------------------------------
 
-def _frame_records(rows: np.ndarray) -> list[tuple[int, str, bytes]]:
+def _frame_records(rows: np.ndarray) -> list[tuple[int, str, dict]]:
+    if rows.size == 0:
+        return []
+    payload = np.ascontiguousarray(rows["data"]).tobytes()     # one copy, sliced per row
+    width = rows["data"].shape[1]
     out = []
-    for r in rows:
-        flags = int(r["flags"])
-        n = int(r["length"])
-        rec = {"timestamp": float(r["timestamp"]), "id": int(r["id"]),
-               "extended": bool(flags & FLAG_EXT), "fd": bool(flags & FLAG_FD),
-               "brs": bool(flags & FLAG_BRS), "error_frame": bool(flags & FLAG_ERR),
-               "remote_frame": bool(flags & FLAG_RTR), "dlc": int(r["dlc"]),
-               "data": r["data"][:n].tobytes().hex()}
-        topic = "/can/tx" if flags & FLAG_TX else "/can/rx"
-        out.append((int(r["log_time_ns"]), topic, rec))
+    for i, (t_ns, stamp, frame_id, flags, dlc, n) in enumerate(zip(
+            rows["log_time_ns"].tolist(), rows["timestamp"].tolist(), rows["id"].tolist(),
+            rows["flags"].tolist(), rows["dlc"].tolist(), rows["length"].tolist(),
+            strict=True)):
+        start = i * width
+        out.append((t_ns, "/can/tx" if flags & FLAG_TX else "/can/rx", {
+            "timestamp": stamp, "id": frame_id, "extended": bool(flags & FLAG_EXT),
+            "fd": bool(flags & FLAG_FD), "brs": bool(flags & FLAG_BRS),
+            "error_frame": bool(flags & FLAG_ERR), "remote_frame": bool(flags & FLAG_RTR),
+            "dlc": dlc, "data": payload[start:start + n].hex()}))
     return out
 
 
@@ -327,11 +332,18 @@ def _float_records(rows: np.ndarray, topics: list[tuple[str, list[str]]]
 
 
 def _lower_priority(avoid_cpu: int | None) -> None:
+    """SCHED_OTHER; off the loop's CPU when at least two others remain.
+
+    On a 2-CPU machine the one other CPU also carries the ECU simulator (or the CAN IRQ
+    thread); there the writer may use the loop's CPU too, where the loop (SCHED_FIFO)
+    preempts it at once whenever it wakes: measured, a writer confined to the other CPU fell
+    behind and dropped records under load.
+    """
     with contextlib.suppress(OSError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     if avoid_cpu is not None:
         allowed = os.sched_getaffinity(0) - {avoid_cpu}
-        if allowed:
+        if len(allowed) >= 2:
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, allowed)
 

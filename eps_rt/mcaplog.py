@@ -205,11 +205,27 @@ def _clean(value: Any) -> Any:
 
 
 def encode_record(record: Mapping[str, Any]) -> bytes:
-    """JSON bytes of one record (compact; non-finite floats written as null)."""
+    """JSON bytes of one record (compact; non-finite floats written as null).
+
+    orjson when installed (several times faster than json, and it writes NaN and inf as
+    null by itself); floats are written in their shortest exact form either way, so the
+    doubles read back are the ones logged.
+    """
+    if _orjson is not None:
+        try:
+            return _orjson.dumps(record)
+        except TypeError:
+            pass                             # e.g. a non-str key: json below says why
     try:
         return json.dumps(record, separators=(",", ":"), allow_nan=False).encode()
     except ValueError:
         return json.dumps(_clean(dict(record)), separators=(",", ":")).encode()
+
+
+try:
+    import orjson as _orjson
+except ImportError:                          # optional: the json module does the same, slower
+    _orjson = None
 
 
 def sha256_file(path: str | Path) -> str:
