@@ -46,7 +46,7 @@ import numpy as np
 
 from eps_rt.errors import ArtifactError
 from eps_rt.friction import make_compensator
-from eps_rt.resources import artifacts_dir
+from eps_rt.resources import DEFAULT_CONTROLLER, artifacts_dir, default_controller_name
 
 FORMAT = "eps-rt-controller/1"
 INPUTS = ("torque_ref_nm", "torque_nm", "rotor_velocity_radps")
@@ -117,11 +117,14 @@ def resolve_artifact_path(name_or_path: str | Path) -> Path:
     """File of a bare controller NAME (in `artifacts_dir`), or the given path.
 
     Anything with a suffix or a path separator is a path; a bare name ``NAME`` is
-    ``controllers/artifacts/NAME.json``.
+    ``controllers/artifacts/NAME.json``; the name ``default`` is the one
+    ``controllers/artifacts/DEFAULT`` names.
     """
     text = str(name_or_path)
     if isinstance(name_or_path, Path) or "/" in text or os.sep in text or Path(text).suffix:
         return Path(name_or_path)
+    if text == DEFAULT_CONTROLLER:
+        text = default_controller_name()
     return artifacts_dir() / f"{text}.json"
 
 

@@ -24,3 +24,26 @@ def artifacts_dir() -> Path:
     if spec is not None and spec.submodule_search_locations:
         return Path(next(iter(spec.submodule_search_locations))) / "artifacts"
     return Path(__file__).resolve().parent.parent / "controllers" / "artifacts"
+
+
+DEFAULT_CONTROLLER = "default"
+"""The controller name that stands for the one ``controllers/artifacts/DEFAULT`` names."""
+
+
+def default_controller_name() -> str:
+    """Name of the product's default controller artifact, from ``controllers/artifacts/DEFAULT``.
+
+    The design toolchain writes that file (``eps-design build``): the friction-compensated
+    controller only where it measured better than the pure LTI one.
+    """
+    from eps_rt.errors import ArtifactError
+
+    path = artifacts_dir() / "DEFAULT"
+    try:
+        name = path.read_text(encoding="utf-8").strip()
+    except OSError as error:
+        raise ArtifactError(f"cannot read the default controller's name from {path}: "
+                            f"{error.strerror or error}") from None
+    if not name or "/" in name or name == DEFAULT_CONTROLLER:
+        raise ArtifactError(f"{path} must hold one artifact name, not {name!r}")
+    return name

@@ -187,3 +187,12 @@ def test_artifact_to_dict_is_the_documented_format() -> None:
 def test_every_committed_artifact_loads(path: Path) -> None:
     artifact = load_artifact(path.stem)
     assert artifact.order >= 0 and artifact.dt_s > 0
+
+
+def test_default_names_the_artifact_in_the_default_file() -> None:
+    from eps_rt.resources import artifacts_dir
+
+    named = (artifacts_dir() / "DEFAULT").read_text(encoding="utf-8").strip()
+    default = load_artifact("default")
+    assert default.name == named
+    assert default.sha256 == load_artifact(named).sha256
