@@ -12,7 +12,10 @@ Per controller (settings in ``controllers/data/design.toml``):
    Table 2 target the full-order controller meets there too, else the next order is tried
    (the linear figures are recorded, not required);
 4. the artifact: written through ``eps_rt.artifact.write_artifact`` and loaded back into the
-   runtime's executor, whose commands must equal the design's state space on a test signal.
+   runtime's executor, whose commands must equal the design's state space on a test signal;
+5. after a new ``hinf_modified``: its friction-compensated twin ``hinf_modified_fc`` and the
+   ``DEFAULT`` choice (`controllers.friction_design.update_compensated`), so they always
+   derive from the committed base.
 
 A Table 2 target that even the full-order controller misses on the nonlinear model (the dry
 friction: DESIGN.md facts) is a miss of the design, not of the reduction: it is printed and
@@ -334,4 +337,17 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
         except EpsRtError as error:
             errors.append(str(error))
             progress(f"error: {error}")
+    if any(r.controller.name == "hinf_modified" for r in results):
+        # the compensated artifact and DEFAULT are derived from hinf_modified: rebuild them
+        # with it, or choose_default refuses the stale pair (sha of another base)
+        from controllers.friction_design import update_compensated
+
+        progress("hinf_modified_fc: friction compensation on the new base; choosing DEFAULT "
+                 "(nonlinear and detailed model, 50/100/150 % friction) ...")
+        try:
+            path, choice = update_compensated(p, out)
+            progress(f"wrote {path.name}; DEFAULT = {choice}")
+        except EpsRtError as error:
+            errors.append(f"hinf_modified_fc: {error}")
+            progress(f"error: hinf_modified_fc: {error}")
     return results, errors

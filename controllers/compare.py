@@ -137,8 +137,9 @@ def montecarlo_table(results: Sequence, style: str = "markdown") -> str:
 
 
 def write_report(comp: Comparison, mc: Sequence, out_dir: Path, figures: dict[str, str],
-                 params_text: str, commands: str) -> Path:
-    """The markdown report ``compare.md`` beside the PNG figures."""
+                 params_text: str, commands: str, sections: Sequence[str] = ()) -> Path:
+    """The markdown report ``compare.md`` beside the PNG figures; ``sections`` are markdown
+    blocks (e.g. the friction sweep's) appended after the Monte Carlo table."""
     lines = ["# Controller comparison (eps-design compare)", "",
              f"Plant: {params_text}. Loop: 1 kHz, one sample of computation delay, motor "
              "torque limit 4 Nm, rate limit 1000 Nm/s (the service defaults). Every run uses "
@@ -159,6 +160,8 @@ def write_report(comp: Comparison, mc: Sequence, out_dir: Path, figures: dict[st
                   "parameter of the steering system uniform within +-20 % (seeded); stability "
                   "of the sampled linear loop, Table 2 on the nonlinear model with friction.",
                   "", montecarlo_table(mc), ""]
+    for block in sections:
+        lines += [block.rstrip("\n"), ""]
     for title, fn in figures.items():
         lines += [f"## {title}", "", f"![{title}]({fn})", ""]
     path = out_dir / "compare.md"

@@ -61,8 +61,20 @@ def _run(args: argparse.Namespace) -> int:
     if samples > 0:
         progress(f"monte carlo: {samples} samples, seed {args.seed}")
         mc = run_montecarlo(arts, p, samples, seed=args.seed, dt_s=dt, progress=progress)
+    sections = []
+    sweep_models = [m for m in models if m in ("nonlinear", "detailed")]
+    if sweep_models and not args.no_friction_sweep:
+        from controllers.friction_sweep import LEVELS, add_to_report, friction_sweep
+
+        levels = (0.0, 1.0) if args.quick else LEVELS
+        if args.quick:
+            sweep_models = sweep_models[:1]
+        progress(f"friction sweep: {len(names)} controller(s) x {', '.join(sweep_models)} x "
+                 f"{', '.join(f'{100 * lv:.0f} %' for lv in levels)}")
+        rows = friction_sweep(names, levels, sweep_models, params=p, progress=progress)
+        sections.append(add_to_report(out, rows))
     command = "eps-design compare " + " ".join(sys.argv[2:]) if len(sys.argv) > 1 else ""
-    report = write_report(comp, mc, out, figures, f"{p.name}", command.strip())
+    report = write_report(comp, mc, out, figures, f"{p.name}", command.strip(), sections)
     for model in models:
         print(f"\nTable 3, {model} model (Table 2 targets; ok/FAIL per figure)")
         print(table3(comp, model, style="plain"))
@@ -84,7 +96,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "models; print Table 3 with pass/fail per target; write a markdown report "
                     "with step responses (paper Fig. 10), the sine steering run (Fig. 12), "
                     "Bode plots of S, T, KS and a seeded Monte Carlo over +-20 %% production "
-                    "tolerances.")
+                    "tolerances, and a friction sweep (0-150 %% of nominal friction) with "
+                    "friction_sweep.png.")
     parser.add_argument("controllers", nargs="*", metavar="NAME",
                         help="artifact names or paths (default: the five controllers)")
     parser.add_argument("--out", metavar="DIR", default="compare_out",
@@ -95,7 +108,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="Monte Carlo samples (default 100, 20 with --quick, 0: none)")
     parser.add_argument("--seed", type=int, default=1, help="Monte Carlo seed (default 1)")
     parser.add_argument("--quick", action="store_true",
-                        help="fewer Monte Carlo samples (20)")
+                        help="fewer Monte Carlo samples (20); friction sweep at 0 and 100 %% "
+                             "on the first sweep model only")
+    parser.add_argument("--no-friction-sweep", action="store_true",
+                        help="skip the friction sweep (0, 50, 100, 150 %% of nominal friction "
+                             "on the nonlinear and detailed models, issue 7)")
     parser.add_argument("--params", metavar="FILE.toml",
                         help="plant parameter set (default: bench_sim/data/eps_default.toml)")
     parser.set_defaults(func=_run)
