@@ -235,10 +235,12 @@ def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_
         service = subprocess.Popen(ns.command(cmd), stdout=subprocess.DEVNULL,
                                    stderr=subprocess.PIPE, text=True, start_new_session=True)
         start = time.monotonic()
+        next_report = start + 5.0
         while service.poll() is None:
-            time.sleep(0.5)
-            if progress is not None:
+            time.sleep(0.2)
+            if progress is not None and time.monotonic() >= next_report:
                 progress(min(1.0, (time.monotonic() - start) / (duration_s + 2)))
+                next_report += 5.0
         stderr = service.stderr.read()
         if service.returncode:
             raise BenchError(f"eps-rt run failed ({service.returncode}): "
