@@ -92,10 +92,11 @@ def modified_plant(p: EpsParams, settings: Mapping, where: str) -> ct.StateSpace
     ``d_i`` the normalised unknown forces at the three masses (scaled by ``W_d,i``), ``n1, n2``
     the normalised noises of the torque and rotor-velocity sensors (``W_n1, W_n2``),
     ``ym1 = y1 + W_n1 n1``, ``ym2 = y2 + W_n2 n2``, ``z1 = W_S (r - ym1)``, ``z2 = W_T y1``,
-    ``z3 = W_KS u``. An optional ``w_r`` (the expected reference spectrum) filters the
-    exogenous reference before it reaches the error and the controller's ``r`` input. The
-    controller sees ``(r, ym1, ym2)``: a two-degree-of-freedom law on the reference, the
-    measured torque and the rotor velocity.
+    ``z3 = W_KS u``. With a ``t_ideal`` table the error is ``T_ideal r - ym1`` (model
+    matching, :func:`reference_model`) instead of ``r - ym1``. An optional ``w_r`` (the
+    expected reference spectrum) filters the exogenous reference before it reaches the error
+    and the controller's ``r`` input. The controller sees ``(r, ym1, ym2)``: a
+    two-degree-of-freedom law on the reference, the measured torque and the rotor velocity.
     """
     g = design_plant(p, settings["model"], settings["delay_s"], settings.get("pade_order", 1))
     wd = settings["w_d"]
@@ -117,11 +118,36 @@ def modified_plant(p: EpsParams, settings: Mapping, where: str) -> ct.StateSpace
     # the reference reaches the error and the controller through W_r (the expected reference
     # spectrum; absent: a unit gain, as in eq. 26)
     wr = weight(settings["w_r"], f"{where}.w_r") if "w_r" in settings else ct.tf([1.0], [1.0])
-    blocks += [_siso(wr, "r", "r_meas", "Wr"),
-               ct.summing_junction(["r_meas", "-ym1"], "e", name="err")]
+    blocks += [_siso(wr, "r", "r_meas", "Wr")]
+    if "t_ideal" in settings:
+        # model matching (two-degree-of-freedom): the error is measured against the ideal
+        # response T_ideal r, not r itself, so the reference path may invert the plant up to
+        # T_ideal (its delay included) without asking the feedback for the impossible
+        blocks += [reference_model(settings["t_ideal"], f"{where}.t_ideal", "r_meas",
+                                   "r_ideal"),
+                   ct.summing_junction(["r_ideal", "-ym1"], "e", name="err")]
+    else:
+        blocks.append(ct.summing_junction(["r_meas", "-ym1"], "e", name="err"))
     return _interconnect(blocks, inplist=["r", "d1", "d2", "d3", "n1", "n2", "u"],
                          outlist=["z1", "z2", "z3", "r_meas", "ym1", "ym2"],
                          name="P_modified")
+
+
+def reference_model(table: Mapping, where: str, inp: str, out: str) -> ct.StateSpace:
+    """The ideal reference response ``T_ideal`` of a model-matching design, ``inp -> out``.
+
+    ``table``: a weight table (``controllers.weights``, e.g. ``kind = "pt2"``: a well damped
+    second order at ``f_hz``) and optionally ``delay_s`` with ``pade_order`` (default 1), the
+    latency the real loop cannot avoid (one sample of computation delay and the hold).
+    """
+    shape = ct.ss(weight({k: v for k, v in table.items() if k not in ("delay_s", "pade_order")},
+                         where))
+    delay_s = float(table.get("delay_s", 0.0))
+    if delay_s > 0.0:
+        num, den = ct.pade(delay_s, int(table.get("pade_order", 1)))
+        shape = ct.series(ct.ss(ct.tf(num, den)), shape)
+    return ct.ss(shape.A, shape.B, shape.C, shape.D, inputs=[inp], outputs=[out],
+                 name="Tideal")
 
 
 def _interconnect(blocks: list, **kwargs) -> ct.StateSpace:

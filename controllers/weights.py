@@ -16,7 +16,9 @@ Kinds (``kind = ...`` in a TOML table):
 - ``highpass``: ``(s + w_b/M) / (A s + w_b)``: ``1/M`` at DC, about 1 at ``w_b``, ``1/A`` at high
   frequency (W_T, W_KS roll-off);
 - ``constant``: ``gain``;
-- ``pt1``: ``gain * w_b / (s + w_b)`` (the expected spectrum of a disturbance or a noise).
+- ``pt1``: ``gain * w_b / (s + w_b)`` (the expected spectrum of a disturbance or a noise);
+- ``pt2``: ``gain * w_b^2 / (s^2 + 2 zeta w_b s + w_b^2)`` (``zeta`` default 0.7; an ideal
+  reference response of a model-matching design).
 
 Corner frequencies are given in Hz (``f_hz``) and converted with 2 pi.
 """
@@ -30,7 +32,7 @@ import control as ct
 
 from eps_rt.errors import DesignError
 
-_KINDS = ("lowpass", "highpass", "constant", "pt1")
+_KINDS = ("lowpass", "highpass", "constant", "pt1", "pt2")
 
 
 def _number(table: Mapping, key: str, where: str, positive: bool = True) -> float:
@@ -68,6 +70,10 @@ def weight(table: Mapping, where: str) -> ct.TransferFunction:
     wb = 2.0 * math.pi * _number(table, "f_hz", where)
     if kind == "pt1":
         return _number(table, "gain", where) * wb / (s + wb)
+    if kind == "pt2":
+        zeta = _number(table, "zeta", where) if "zeta" in table else 0.7
+        gain = _number(table, "gain", where) if "gain" in table else 1.0
+        return gain * wb**2 / (s**2 + 2.0 * zeta * wb * s + wb**2)
     M = _number(table, "m", where)
     A = _number(table, "a", where)
     if kind == "lowpass":

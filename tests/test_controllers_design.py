@@ -12,7 +12,7 @@ import pytest
 from bench_sim.params import load_params
 from controllers.build import DEFAULT_DESIGN, build_one, load_design
 from controllers.hinf import _try, lower_lft, synthesize
-from controllers.plants import stuck_combinations, stuck_params
+from controllers.plants import modified_plant, reference_model, stuck_combinations, stuck_params
 from controllers.reduction import discretise, reduce
 from controllers.weights import weight
 from eps_rt.errors import DesignError
@@ -45,6 +45,35 @@ def test_highpass_pt1_constant_and_bad_tables() -> None:
         weight({"kind": "pt1", "gain": 1.0, "f_hz": -1.0}, "t")
     with pytest.raises(DesignError, match="a < 1/m"):
         weight({"kind": "lowpass", "m": 2.0, "a": 0.9, "f_hz": 1.0}, "t")
+
+
+def test_pt2_weight_and_the_reference_model_with_its_delay() -> None:
+    t = weight({"kind": "pt2", "f_hz": 40.0, "zeta": 0.5}, "t")
+    assert gain(t, 1e-3) == pytest.approx(1.0, rel=1e-6)
+    assert gain(t, 40.0) == pytest.approx(1.0 / (2 * 0.5), rel=1e-6)  # 1/(2 zeta) at f0
+    m = reference_model({"kind": "pt2", "f_hz": 40.0, "zeta": 0.5, "delay_s": 0.0015},
+                        "t", "r", "ri")
+    w = 2 * math.pi * 1.0
+    resp = complex(np.squeeze(m(1j * w)))
+    # at 1 Hz: the Pade delay's phase (about -w tau) plus the pt2's (about -2 zeta w / w0)
+    assert abs(resp) == pytest.approx(1.0, abs=1e-3)
+    assert -np.angle(resp) == pytest.approx(w * 0.0015 + 2 * 0.5 * w / (2 * math.pi * 40.0),
+                                            rel=0.02)
+
+
+def test_model_matching_plant_weights_the_error_against_the_ideal_response() -> None:
+    doc = load_design()
+    section = dict(doc["hinf_modified"])
+    section["t_ideal"] = {"kind": "pt2", "f_hz": 50.0, "zeta": 0.7}
+    P = modified_plant(load_params(), section, "t")
+    # inputs (r, d1, d2, d3, n1, n2, u), outputs (z1, z2, z3, r, ym1, ym2); with u = 0 the
+    # torque does not depend on r, so r -> z1 is W_S T_ideal and r -> r is 1
+    f = 5.0
+    H = np.asarray(P(2j * math.pi * f))
+    ws = gain(weight(section["w_s"], "w_s"), f)
+    ti = gain(weight(section["t_ideal"], "t"), f)
+    assert abs(H[0, 0]) == pytest.approx(ws * ti, rel=1e-6)
+    assert abs(H[3, 0]) == pytest.approx(1.0, rel=1e-9)
 
 
 def mixed_sensitivity_plant() -> ct.StateSpace:
