@@ -33,7 +33,8 @@ from eps_rt.rt import RtConfig
 from eps_rt.safety import SafetyConfig, parse_faults
 
 KEYS: dict[str, tuple[Any, str]] = {
-    "service.controller": ("hinf_modified", "artifact name (controllers/artifacts) or path"),
+    "service.controller": ("default", "artifact name (controllers/artifacts; 'default' is the "
+                                      "one controllers/artifacts/DEFAULT names) or path"),
     "service.rate_hz": (1000.0, "loop rate [Hz], 500..2000"),
     "service.reference": ("can", "can | step[:A] | sine:F[:A] | chirp[:F0:F1:T[:A]] | "
                                  "manoeuvre | FILE.csv"),

@@ -85,7 +85,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="loop rate [Hz] (1000)")
     parser.add_argument("--phases", default="service,service_nolog,sleep,c,c_rt",
                         help="comma-separated subset of service, service_nolog, sleep, c, c_rt")
-    parser.add_argument("--controller", default="hinf_modified", metavar="NAME|PATH",
+    parser.add_argument("--controller", default="default", metavar="NAME|PATH",
                         help="controller artifact (a PI is used if it does not exist)")
     parser.add_argument("--peer", choices=("auto", "sim", "scripted"), default="auto",
                         help="closed-loop peer: eps-sim run (auto when bench_sim is "

@@ -135,7 +135,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "(deploy/eps-rt.example.toml lists them all).")
     parser.add_argument("--config", metavar="FILE.toml", help="TOML config file")
     parser.add_argument("--controller", metavar="NAME|PATH",
-                        help="controller artifact (default hinf_modified)")
+                        help="controller artifact (default: the one controllers/artifacts/DEFAULT "
+                             "names)")
     parser.add_argument("--rate", type=float, metavar="HZ", help="loop rate [Hz] (1000)")
     parser.add_argument("--reference", metavar="SPEC",
                         help="can | step[:A] | sine:F[:A] | chirp[:F0:F1:T[:A]] | manoeuvre | "
