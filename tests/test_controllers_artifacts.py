@@ -95,9 +95,43 @@ def test_hinf_modified_meets_the_step_and_slow_sine_targets_with_friction(hinf_n
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="known miss of the LTI design with Coulomb friction: "
-                   "3 Hz sine about 0.66 Nm, band about 12 Hz; left to the friction "
-                   "compensation (issue 7)")
+@pytest.mark.xfail(strict=True, reason="measured miss of the LTI design with Coulomb friction "
+                   "(design record of the committed artifact): 3 Hz sine 0.664 Nm (target <= "
+                   "0.2), band 12.0 Hz (target >= 16); friction adds about 0.33 Nm at 3 Hz "
+                   "through the feedback, which no reference path removes (README, Controller "
+                   "design)")
 def test_hinf_modified_meets_every_table2_target_on_the_nonlinear_model(hinf_nonlinear):
     missed = {k: f.value for k, f in hinf_nonlinear.items() if f.passed is False}
+    assert not missed
+
+
+@pytest.fixture(scope="module")
+def default_lockstep(tmp_path_factory):
+    """Table 2 of the product's default artifact (controllers/artifacts/DEFAULT) in a lockstep
+    session of the service with the simulated ECU (CAN frames, sensor noise) on the nonlinear
+    four-mass model at nominal friction."""
+    from eps_rt.demo import run_demo
+    from eps_rt.manoeuvres import TABLE2_MANOEUVRES
+
+    demo = run_demo(tmp_path_factory.mktemp("default") / "out", controller="default",
+                    manoeuvres=TABLE2_MANOEUVRES, model="nonlinear")
+    return {(f.manoeuvre, f.name): f for f in demo.figures if f.target is not None}
+
+
+@pytest.mark.slow
+def test_default_artifact_meets_the_step_and_slow_sine_targets_in_lockstep(default_lockstep):
+    f = default_lockstep
+    assert f[("step_1nm", "overshoot_nm")].value <= 0.1
+    assert f[("step_1nm", "rise_time_s")].value <= 0.1
+    assert f[("sine_0.2hz", "sine_max_deviation_nm")].value <= 0.2
+    assert f[("sine_1hz", "sine_max_deviation_nm")].value <= 0.2
+    assert len(f) == 7 and all(math.isfinite(x.value) for x in f.values())
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 7 goal not reached; measured in lockstep with "
+                   "DEFAULT = hinf_modified: 3 Hz sine 0.670 Nm (<= 0.2), band 12.0 Hz "
+                   "(>= 16), settling 0.201 s (<= 0.2; 0.065 s in the noise-free design run)")
+def test_default_artifact_meets_table2_at_nominal_friction_in_lockstep(default_lockstep):
+    missed = {k: f.value for k, f in default_lockstep.items() if f.passed is False}
     assert not missed
