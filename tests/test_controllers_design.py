@@ -170,3 +170,21 @@ def test_unknown_controller_name_is_refused() -> None:
     out = subprocess.run([sys.executable, "-m", "controllers.cli", "build", "fuzzy"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 1 and "unknown controller 'fuzzy'" in out.stderr
+
+
+@pytest.mark.slow
+def test_build_rebuilds_the_compensated_twin_and_default_from_the_new_base(tmp_path) -> None:
+    from controllers.build import build
+    from eps_rt.artifact import load_artifact
+
+    lines: list[str] = []
+    results, errors = build(["hinf_modified"], None, tmp_path, lines.append)
+    assert not errors and [r.controller.name for r in results] == ["hinf_modified"]
+    base = load_artifact(tmp_path / "hinf_modified.json")
+    twin = load_artifact(tmp_path / "hinf_modified_fc.json")
+    assert twin.design["friction_compensation_of"]["sha256"] == base.sha256
+    assert twin.friction_compensation["kind"] == "coulomb_feedforward"
+    assert np.array_equal(twin.A, base.A) and np.array_equal(twin.D, base.D)
+    default = (tmp_path / "DEFAULT").read_text().strip()
+    assert default in ("hinf_modified", "hinf_modified_fc")
+    assert any(f"DEFAULT = {default}" in line for line in lines)

@@ -59,3 +59,20 @@ def test_report_table_and_plot(tmp_path, rows):
     nominal = next(r for r in rows if r["level"] == 1.0)
     cell = f"{nominal['step_1nm:rise_time_s']:.3f}"
     assert cell in lines[3]
+
+
+@pytest.mark.slow
+def test_compare_adds_the_friction_sweep_to_its_report(tmp_path, pi_artifact, capsys):
+    from controllers.cli import main
+
+    out = tmp_path / "cmp"
+    assert main(["compare", str(pi_artifact), "--quick", "--models", "nonlinear",
+                 "--samples", "0", "--out", str(out)]) == 0
+    text = (out / "compare.md").read_text()
+    section = text[text.index("## Friction sweep"):]
+    rows = [line for line in section.splitlines() if line.startswith("| ")
+            and "| nonlinear |" in line]
+    # --quick: 0 and 100 % of nominal friction on the first sweep model only
+    assert [line.split("|")[3].strip() for line in rows] == ["0", "100"]
+    assert (out / "friction_sweep.png").stat().st_size > 10_000
+    assert "friction sweep:" in capsys.readouterr().err
