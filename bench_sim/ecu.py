@@ -103,7 +103,8 @@ class EcuConfig:
 def make_plant(model: str = "nonlinear", *, params_path: str | None = None,
                friction: bool = True) -> Any:
     """The plant of ``eps-sim run --model``: ``nonlinear`` four-mass (default), ``detailed``
-    six-coordinate, or ``linear`` (the four-mass model without friction).
+    six-coordinate, or ``linear`` (the four-mass model without friction, stepped exactly by
+    :class:`bench_sim.zohplant.ZohLinearPlant`: no numba, no integration error).
 
     Raises
     ------
@@ -121,9 +122,13 @@ def make_plant(model: str = "nonlinear", *, params_path: str | None = None,
         except ImportError as error:
             raise ModelError(f"the detailed model is not available: {error}") from None
         return DetailedPlant(params)
+    if model == "linear" or not friction:
+        from bench_sim.zohplant import ZohLinearPlant
+
+        return ZohLinearPlant(params)
     from bench_sim.nonlinear import FourMassPlant
 
-    return FourMassPlant(params, friction=friction and model == "nonlinear")
+    return FourMassPlant(params, friction=True)
 
 
 @dataclass

@@ -49,3 +49,89 @@ def test_frames_cross_processes_over_udp_multicast(netns) -> None:
     out, _ = receiver.communicate(timeout=30)
     assert receiver.returncode == 0
     assert out.split() == [f"{0x1A0 + i:x}:{i:02x}ff" for i in range(5)]
+
+
+def _wait_for(proc: subprocess.Popen, needle: str, timeout_s: float) -> str:
+    """stderr of ``proc`` up to the first line containing ``needle``."""
+    import selectors
+    import time
+
+    assert proc.stderr is not None
+    seen = []
+    end = time.monotonic() + timeout_s
+    with selectors.DefaultSelector() as selector:
+        selector.register(proc.stderr, selectors.EVENT_READ)
+        while time.monotonic() < end:
+            if not selector.select(timeout=0.5):
+                if proc.poll() is not None:
+                    break
+                continue
+            line = proc.stderr.readline()
+            if not line and proc.poll() is not None:
+                break
+            seen.append(line)
+            if needle in line:
+                return "".join(seen)
+    raise AssertionError(f"no {needle!r} within {timeout_s} s: {''.join(seen)[-1500:]}")
+
+
+@pytest.mark.slow
+def test_simulator_service_and_hil_as_processes_in_real_time(netns, tmp_path) -> None:
+    """eps-sim run, eps-rt run --reference can and eps-rt hil step_1nm: three processes on
+    udp_multicast, in real time. The HIL run must be valid (the service ran the whole
+    manoeuvre) and the service's own log must tell the same story as the HIL log."""
+    import signal
+
+    import numpy as np
+
+    from eps_rt.evaluation import evaluate
+    from eps_rt.hil import series_from_log
+    from eps_rt.logread import read_log
+
+    bus = ["-i", "udp_multicast", "-c", netns.udp_channel]
+    service_log, hil_log = tmp_path / "service.mcap", tmp_path / "hil.mcap"
+    sim = netns.popen([sys.executable, "-m", "bench_sim.cli", "run", *bus, "--duration", "120"],
+                      stderr=subprocess.PIPE, text=True)
+    _wait_for(sim, "real time at", 60)
+    service = netns.popen([sys.executable, "-m", "eps_rt.cli", "run", *bus, "--reference",
+                           "can", "--no-rt", "--log", str(service_log), "--progress", "0"],
+                          stderr=subprocess.PIPE, text=True)
+    _wait_for(service, "running", 60)
+    hil = netns.run([sys.executable, "-m", "eps_rt.cli", "hil", "step_1nm", *bus, "--log",
+                     str(hil_log)], capture_output=True, text=True, timeout=120, check=False)
+    for proc in (service, sim):
+        proc.send_signal(signal.SIGINT)
+    service_err = service.communicate(timeout=60)[1]
+    sim.communicate(timeout=60)
+    assert hil.returncode in (0, 3), hil.stdout + hil.stderr     # valid run, evaluated
+    for figure in ("overshoot_nm", "rise_time_s", "settling_time_s"):
+        assert figure in hil.stdout
+    assert "invalid run" not in hil.stdout
+    assert "final state" in service_err
+
+    series = series_from_log(hil_log)
+    assert not series.notes
+    # the loop closed: the torque measured on the bus ends near the 1 Nm reference
+    tail = series.torque_nm[series.t_s > 0.5]
+    assert abs(float(np.mean(tail)) - 1.0) < 0.15
+    # the service's own log over the same interval (same monotonic clock in both logs)
+    log = read_log(service_log)
+    cycles = log.table("/eps/cycle")
+    t0_ns = int(read_log(hil_log).table("/eps/event").log_time_ns[0])
+    t_s = (cycles.log_time_ns - t0_ns) * 1e-9
+    inside = (t_s >= 0.0) & (t_s <= 0.6)
+    assert set(np.asarray(cycles["state"])[inside][50:].tolist()) <= {"ACTIVE", "DEGRADED"}
+    r = np.asarray(cycles["torque_ref_nm"], dtype=float)[inside]
+    y = np.asarray(cycles["torque_nm"], dtype=float)[inside]
+    keep = np.isfinite(r) & np.isfinite(y)
+    service_figures = {f.name: f.value for f in evaluate("step_1nm", t_s[inside][keep],
+                                                         r[keep], y[keep])}
+    hil_figures = {f.name: f.value for f in evaluate("step_1nm", series.t_s, series.ref_nm,
+                                                     series.torque_nm)}
+    # both ends see the same step response, the service a frame latency earlier
+    assert service_figures["rise_time_s"] == pytest.approx(hil_figures["rise_time_s"],
+                                                           abs=0.03)
+    # and the same settled torque (the sensor samples the service used are the frames the
+    # HIL runner heard)
+    service_tail = y[keep][t_s[inside][keep] > 0.5]
+    assert float(np.mean(service_tail)) == pytest.approx(float(np.mean(tail)), abs=0.05)

@@ -1,18 +1,41 @@
-"""Tests on a real SocketCAN vcan0 (inside the VM of deploy/vm/, or on a bench PC)."""
+"""Tests on a real SocketCAN vcan0: inside the VM of deploy/vm/, or on a bench PC.
+
+The service (``eps-rt run``) and the simulator (``eps-sim run --lockstep --model linear``:
+it answers every command, so the emulated guest's slowness shows as fewer cycles, not as stale
+samples; the exactly discretised linear plant needs no numba, whose import and kernels would
+take minutes in the emulated guest) run as separate processes on vcan0, with candump from
+can-utils capturing the traffic. The capture is decoded with the DBC and checked; cansend
+injects bad frames; vcan0 is taken down while the service runs. Skipped where there is no
+vcan0 (the host of the VM).
+"""
 
 from __future__ import annotations
 
+import itertools
+import os
+import re
 import shutil
+import signal
 import subprocess
+import sys
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
 import pytest
 
+from eps_rt.codec import Packer, load_dbc
+from eps_rt.crc import e2e_crc
+
 pytestmark = pytest.mark.socketcan
 
 CHANNEL = "vcan0"
+TORQUE_LIMIT_NM = 4.0
+STARTUP_S = 300.0
+"""How long a process may take to start (Python imports over 9p in an emulated guest)."""
+CANDUMP_LINE = re.compile(r"^\((\d+\.\d+)\)\s+(\S+)\s+([0-9A-Fa-f]+)#([0-9A-Fa-f]*)\s*$")
 
 
 def _have_vcan0() -> bool:
@@ -23,16 +46,34 @@ def _have_vcan0() -> bool:
 def _need_vcan0() -> None:
     if not _have_vcan0():
         pytest.skip(f"no {CHANNEL} here (run deploy/vm/run_socketcan_tests.py)")
+    if shutil.which("candump") is None or shutil.which("cansend") is None:
+        pytest.skip("can-utils not installed (apt-get install can-utils)")
+
+
+@dataclass
+class Frame:
+    t_s: float
+    frame_id: int
+    data: bytes
+
+
+def read_candump(path: Path) -> list[Frame]:
+    """Frames of a ``candump -L`` log."""
+    frames = []
+    for line in path.read_text().splitlines():
+        match = CANDUMP_LINE.match(line)
+        if match:
+            frames.append(Frame(float(match.group(1)), int(match.group(3), 16),
+                                bytes.fromhex(match.group(4))))
+    return frames
 
 
 def test_python_can_frames_reach_candump(tmp_path: Path) -> None:
-    if shutil.which("candump") is None:
-        pytest.skip("candump not installed (apt-get install can-utils)")
     log = tmp_path / "dump.log"
     with open(log, "w") as out:
         dump = subprocess.Popen(["candump", "-L", CHANNEL], stdout=out)
     try:
-        with can.Bus(interface="socketcan", channel=CHANNEL, receive_own_messages=False) as tx, \
+        with can.Bus(interface="socketcan", channel=CHANNEL) as tx, \
                 can.Bus(interface="socketcan", channel=CHANNEL) as rx:
             time.sleep(0.5)
             sent = [can.Message(arbitration_id=0x123, data=bytes([i, 0xAA, 0x55]),
@@ -45,7 +86,194 @@ def test_python_can_frames_reach_candump(tmp_path: Path) -> None:
         dump.terminate()
         dump.wait(timeout=5)
     assert [m.data for m in got if m is not None] == [m.data for m in sent]
-    assert all(m.arbitration_id == 0x123 for m in got)
-    lines = log.read_text().split()
-    frames = [w for w in lines if w.startswith("123#")]
-    assert frames == [f"123#{i:02X}AA55" for i in range(5)]
+    assert [f.data for f in read_candump(log) if f.frame_id == 0x123] == [m.data for m in sent]
+
+
+def _wait_for_line(proc: subprocess.Popen, needle: str, timeout_s: float,
+                   seen: list[str]) -> None:
+    """Read ``proc``'s stderr until a line contains ``needle`` (never blocks past the
+    timeout: the emulated guest can be very slow to start Python)."""
+    import selectors
+
+    assert proc.stderr is not None
+    end = time.monotonic() + timeout_s
+    with selectors.DefaultSelector() as selector:
+        selector.register(proc.stderr, selectors.EVENT_READ)
+        while time.monotonic() < end:
+            if not selector.select(timeout=max(0.0, min(1.0, end - time.monotonic()))):
+                if proc.poll() is not None:
+                    break
+                continue
+            line = proc.stderr.readline()
+            if not line:
+                if proc.poll() is not None:
+                    break
+                continue
+            seen.append(line)
+            print(f"[{proc.args[2]}] {line.rstrip()}", file=sys.stderr, flush=True)
+            if needle in line:
+                return
+    raise AssertionError(f"no {needle!r} within {timeout_s} s: {''.join(seen)[-2000:]}")
+
+
+def _wait_for_sim_time(proc: subprocess.Popen, t_s: float, timeout_s: float,
+                       seen: list[str]) -> None:
+    """Wait until the simulator's progress line reports simulation time >= ``t_s``."""
+    end = time.monotonic() + timeout_s
+    pattern = re.compile(r"t = ([0-9.]+) s")
+    while time.monotonic() < end:
+        _wait_for_line(proc, "t = ", end - time.monotonic(), seen)
+        match = pattern.search(seen[-1])
+        if match and float(match.group(1)) >= t_s:
+            return
+    raise AssertionError(f"simulation time {t_s} s not reached within {timeout_s} s")
+
+
+def _service_settings() -> list[str]:
+    """In the emulated guest a 1 kHz loop gets tens of cycles per second: the safety layer's
+    sample timeouts (in cycles of the wall clock) are stretched there, so that the tests check
+    frames, codec and reactions rather than the guest's speed. On a bench PC the defaults
+    apply."""
+    if not os.environ.get("EPS_RT_IN_VM"):
+        return []
+    return ["--set", "safety.stale_ticks=100000", "--set", "safety.timeout_ticks=200000"]
+
+
+def _bad_frames() -> list[str]:
+    """cansend specs: a torque frame with a wrong CRC, one of 2 bytes, one of an unknown ID."""
+    good = Packer().pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.5, "TorqueSensorStatus": 0})
+    data = bytearray(good.data)
+    data[0] ^= 0x5A
+    return [f"0A0#{bytes(data).hex().upper()}", "0A0#0102", "123#DEADBEEF"]
+
+
+@dataclass
+class Session:
+    dump: list[Frame]
+    injected_at: float
+    down_at: float
+    service_out: str
+    sim_out: str
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
+    """Simulator, service and candump on vcan0; bad frames once the step response has
+    settled; vcan0 down a second later, up again once the service reports SAFE_STOP.
+
+    The service runs without an MCAP log: its logger process takes longer to start in the
+    emulated guest than the service waits for it; its console summary has the counters.
+    """
+    if not _have_vcan0():
+        pytest.skip(f"no {CHANNEL} here")
+    tmp = tmp_path_factory.mktemp("socketcan")
+    dump_path = tmp / "candump.log"
+    bus = ["-i", "socketcan", "-c", CHANNEL]
+    procs: list[subprocess.Popen] = []
+    seen_sim: list[str] = []
+    seen_svc: list[str] = []
+    try:
+        with open(dump_path, "w") as out:
+            procs.append(subprocess.Popen(["candump", "-L", CHANNEL], stdout=out))
+        sim = subprocess.Popen([sys.executable, "-m", "bench_sim.cli", "run", *bus,
+                                "--lockstep", "--lockstep-timeout-ms", "200",
+                                "--model", "linear"],
+                               stderr=subprocess.PIPE, text=True)
+        procs.append(sim)
+        _wait_for_line(sim, "lockstep at", STARTUP_S, seen_sim)
+        service = subprocess.Popen([sys.executable, "-m", "eps_rt.cli", "run", *bus,
+                                    "--reference", "step", "--no-rt",
+                                    "--torque-limit", str(TORQUE_LIMIT_NM), "--progress", "0",
+                                    *_service_settings()],
+                                   stderr=subprocess.PIPE, text=True)
+        procs.append(service)
+        _wait_for_line(service, "INIT -> ACTIVE", STARTUP_S, seen_svc)
+        _wait_for_sim_time(sim, 0.4, STARTUP_S, seen_sim)     # the step has settled
+        injected_at = time.time()
+        for spec in _bad_frames():
+            subprocess.run(["cansend", CHANNEL, spec], check=True, timeout=60)
+            time.sleep(0.05)
+        time.sleep(1.0)
+        down_at = time.time()
+        subprocess.run(["ip", "link", "set", CHANNEL, "down"], check=True, timeout=30)
+        _wait_for_line(service, "SAFE_STOP", STARTUP_S, seen_svc)
+        subprocess.run(["ip", "link", "set", CHANNEL, "up"], check=True, timeout=30)
+        service.send_signal(signal.SIGTERM)
+        _, service_err = service.communicate(timeout=STARTUP_S)
+        sim.send_signal(signal.SIGTERM)
+        _, sim_err = sim.communicate(timeout=STARTUP_S)
+        yield Session(read_candump(dump_path), injected_at, down_at,
+                      "".join(seen_svc) + service_err, "".join(seen_sim) + sim_err)
+    finally:
+        subprocess.run(["ip", "link", "set", CHANNEL, "up"], check=False, timeout=30)
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=30)
+
+
+def _before(frames: list[Frame], t_s: float) -> list[Frame]:
+    return [f for f in frames if f.t_s < t_s]
+
+
+def test_capture_has_valid_e2e_and_advancing_counters(session: Session) -> None:
+    db = load_dbc()
+    by_id = {m.frame_id: m for m in db.messages}
+    frames = _before(session.dump, session.down_at)
+    injected = {bytes.fromhex(spec.split("#")[1]) for spec in _bad_frames()}
+    counts: dict[str, int] = {}
+    for name in ("EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_MotorTorqueCmd",
+                 "EPS_ControllerStatus"):
+        message = db.get_message_by_name(name)
+        stream = [f for f in frames if f.frame_id == message.frame_id
+                  and f.data not in injected]
+        assert len(stream) > 50, name
+        for f in stream:
+            assert len(f.data) == message.length
+            assert f.data[0] == e2e_crc(f.frame_id, f.data, 0), (name, f.data.hex())
+        counters = [(f.data[1] & 0x0F) for f in stream]
+        steps = {(b - a) % 16 for a, b in itertools.pairwise(counters)}
+        assert steps == {1}, (name, steps)
+        counts[name] = len(stream)
+    assert set(by_id) >= {f.frame_id for f in frames if f.frame_id != 0x123}
+
+
+def test_commands_stay_within_the_torque_limit_and_the_loop_closes(session: Session) -> None:
+    db = load_dbc()
+    cmd = db.get_message_by_name("EPS_MotorTorqueCmd")
+    sensor = db.get_message_by_name("EPS_TorqueSensor")
+    frames = _before(session.dump, session.injected_at)
+    commands = [cmd.decode(f.data) for f in frames if f.frame_id == cmd.frame_id]
+    assert max(abs(c["MotorTorqueRequest"]) for c in commands) <= TORQUE_LIMIT_NM
+    assert any(c["ControlActive"] == 1 for c in commands)
+    torque = [sensor.decode(f.data)["TorsionBarTorque"] for f in frames
+              if f.frame_id == sensor.frame_id]
+    # the reference is the 1 Nm step (--reference step); the last 200 samples before the
+    # injection track it
+    tail = torque[-200:]
+    assert abs(sum(tail) / len(tail) - 1.0) < 0.1
+
+
+def test_injected_bad_frames_are_rejected_and_counted_without_stopping(session) -> None:
+    # the bad frames were on the bus (candump saw them) ...
+    injected = [bytes.fromhex(spec.split("#")[1]) for spec in _bad_frames()]
+    on_bus = [f.data for f in session.dump if f.t_s >= session.injected_at - 1.0]
+    assert all(data in on_bus for data in injected)
+    # ... the service's codec rejected the bad CRC and the short frame (its summary) ...
+    match = re.search(r"rx EPS_TorqueSensor: (\d+) valid, (\d+) rejected", session.service_out)
+    assert match is not None, session.service_out
+    assert int(match.group(2)) >= 2
+    # ... and did not stop for them: its only stop is the interface going down
+    stops = [line for line in session.service_out.splitlines() if "-> SAFE_STOP" in line]
+    assert len(stops) == 1 and "BUS_ERROR" in stops[0], stops
+    assert "E2E_ERRORS" not in session.service_out
+
+
+def test_interface_down_brings_the_service_to_safe_stop(session: Session) -> None:
+    assert "SAFE_STOP" in session.service_out
+    assert "BUS_ERROR" in session.service_out
+    assert "final state SAFE_STOP" in session.service_out
+    assert "Traceback" not in session.service_out
+    assert "Traceback" not in session.sim_out
+    # the simulator rode the interface out and stopped on SIGTERM
+    assert "stopped after" in session.sim_out

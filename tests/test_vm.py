@@ -20,6 +20,8 @@ pytestmark = [pytest.mark.vm, pytest.mark.slow]
 REPO = Path(__file__).resolve().parent.parent
 RUNNER = REPO / "deploy" / "vm" / "run_socketcan_tests.py"
 EXIT_VM_FAILED = 3
+VM_TIMEOUT_S = 900
+"""The emulated guest is slow, and slower still on a loaded host: about 2-4 min here."""
 
 
 def _vm_missing() -> str | None:
@@ -43,9 +45,9 @@ def test_socketcan_suite_passes_inside_the_vm(tmp_path: Path) -> None:
             pytest.fail(f"EPS_RT_REQUIRE_VM=1 but the VM cannot run: {reason}")
         pytest.skip(reason)
     console = tmp_path / "console.log"
-    out = subprocess.run([sys.executable, str(RUNNER), "--timeout", "280",
+    out = subprocess.run([sys.executable, str(RUNNER), "--timeout", str(VM_TIMEOUT_S),
                           "--console-log", str(console)],
-                         capture_output=True, text=True, timeout=300)
+                         capture_output=True, text=True, timeout=VM_TIMEOUT_S + 60)
     report = f"stdout:\n{out.stdout}\nstderr:\n{out.stderr}"
     if out.returncode == EXIT_VM_FAILED and os.environ.get("EPS_RT_REQUIRE_VM") != "1":
         pytest.skip(f"the VM could not run here: {out.stderr.strip()[-300:]}")

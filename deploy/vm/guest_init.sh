@@ -13,6 +13,7 @@ mount -t sysfs sysfs /sys 2>/dev/null
 mount -t devtmpfs devtmpfs /dev 2>/dev/null
 mkdir -p /dev/pts 2>/dev/null
 mount -t devpts devpts /dev/pts 2>/dev/null
+mkdir -p /dev/shm
 for dir in /tmp /run /mnt /dev/shm; do
     mount -t tmpfs -o mode=1777 tmpfs "$dir" || echo "eps-vm: cannot mount tmpfs on $dir"
 done
@@ -22,7 +23,8 @@ echo 1 > /proc/sys/kernel/sysrq
 poweroff_now() {
     sync
     echo o > /proc/sysrq-trigger
-    sleep 10
+    # PID 1 must not exit before the power-off completes (the kernel would panic)
+    while true; do sleep 1; done
 }
 
 # The job file's path arrives as the kernel argument eps_job=PATH (in init's environment).

@@ -117,14 +117,40 @@ def guest_python(repo: Path) -> str:
     return str(venv_python) if venv_python.exists() else sys.executable
 
 
-def write_job(pytest_args: list[str], repo: Path) -> Path:
-    """The shell script the guest runs (the guest reads it from the host over 9p)."""
+NUMBA_ENV = {"NUMBA_CPU_NAME": "generic"}
+"""The guest's CPU (TCG ``-cpu max``) is not the host's: kernels compiled for a generic x86-64
+CPU load on both, and compiling them inside the emulated guest would take minutes."""
+
+WARM_UP = "from bench_sim.ecu import SimulatedEcu, make_plant; SimulatedEcu(make_plant())"
+
+
+def prepare_numba_cache(repo: Path) -> Path:
+    """Compile the simulator's numba kernels on the host for a generic CPU, into the VM cache
+    (the guest copies them to its tmpfs: numba wants a writable cache directory)."""
+    path = cache_dir() / "numba"
+    env = {**os.environ, **NUMBA_ENV, "NUMBA_CACHE_DIR": str(path)}
+    out = subprocess.run([guest_python(repo), "-c", WARM_UP], cwd=repo, env=env,
+                         capture_output=True, text=True)
+    if out.returncode != 0:
+        raise VmError(f"compiling the simulator's kernels failed: {out.stderr.strip()[-300:]}")
+    return path
+
+
+def write_job(pytest_args: list[str], repo: Path, numba_cache: Path | None = None,
+              shell: str | None = None) -> Path:
+    """The shell script the guest runs (the guest reads it from the host over 9p); ``shell``
+    replaces the pytest run by a command of one's own (diagnostics)."""
     files = [] if any(not a.startswith("-") for a in pytest_args) else socketcan_test_files(repo)
     command = [guest_python(repo), "-m", "pytest", "-p", "no:cacheprovider", "-m", "socketcan",
                "-o", "addopts=--strict-markers", "-rA", "-q", "--color=no", *files,
                *pytest_args]
-    lines = ["#!/bin/sh", f"cd {shlex.quote(str(repo))} || exit 96",
-             shlex.join(command)]
+    lines = ["#!/bin/sh", f"cd {shlex.quote(str(repo))} || exit 96"]
+    if numba_cache is not None:
+        lines += ["mkdir -p /tmp/numba",
+                  f"cp -a {shlex.quote(str(numba_cache))}/. /tmp/numba/ 2>/dev/null",
+                  "export NUMBA_CACHE_DIR=/tmp/numba",
+                  *(f"export {k}={v}" for k, v in NUMBA_ENV.items())]
+    lines.append(shell if shell is not None else shlex.join(command))
     fd, name = tempfile.mkstemp(prefix="job-", suffix=".sh", dir=cache_dir())
     with os.fdopen(fd, "w") as job:
         job.write("\n".join(lines) + "\n")
@@ -152,7 +178,7 @@ def qemu_command(kernel: Path, initrd: Path, job: Path, guest_timeout_s: float,
 
 
 def run_vm(pytest_args: list[str], timeout_s: float, console_log: Path | None = None,
-           repo: Path = REPO) -> tuple[int, str]:
+           repo: Path = REPO, shell: str | None = None) -> tuple[int, str]:
     """Boot the VM, run the socketcan tests, return (in-VM pytest status, output between markers).
 
     Raises
@@ -163,7 +189,7 @@ def run_vm(pytest_args: list[str], timeout_s: float, console_log: Path | None = 
     """
     kernel, version = find_kernel()
     initrd = build_initrd(version)
-    job = write_job(pytest_args, repo)
+    job = write_job(pytest_args, repo, prepare_numba_cache(repo), shell)
     command = qemu_command(kernel, initrd, job, guest_timeout_s=max(timeout_s - 20, 30))
     lines: list[str] = []
     try:
@@ -221,11 +247,14 @@ def main(argv: list[str] | None = None) -> int:
                         help="host-side limit for the whole VM run, seconds (default 300)")
     parser.add_argument("--console-log", type=Path, default=None,
                         help="also write the raw serial console to this file")
+    parser.add_argument("--shell", metavar="COMMAND", default=None,
+                        help="run this shell command in the guest instead of pytest")
     parser.add_argument("pytest_args", nargs="*", help="extra pytest arguments (after --)")
     args = parser.parse_args(argv)
     started = time.monotonic()
     try:
-        status, output = run_vm(args.pytest_args, args.timeout, args.console_log)
+        status, output = run_vm(args.pytest_args, args.timeout, args.console_log,
+                                shell=args.shell)
     except VmError as error:
         print(f"error: {error}", file=sys.stderr)
         return EXIT_VM_FAILED
