@@ -307,8 +307,12 @@ def write_checked(result: BuildResult, out_dir: Path, p: EpsParams, doc: Mapping
 
 def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | Path,
           progress: Progress = lambda s: None, strict: bool = False,
-          params_path: str | Path | None = None) -> tuple[list[BuildResult], list[str]]:
+          params_path: str | Path | None = None, compensate: bool = True
+          ) -> tuple[list[BuildResult], list[str]]:
     """Build the named controllers into ``out_dir``.
+
+    With ``compensate`` (default) a newly written ``hinf_modified`` is followed by its
+    friction-compensated twin and the ``DEFAULT`` choice (step 5 of the module docstring).
 
     Returns
     -------
@@ -337,7 +341,7 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
         except EpsRtError as error:
             errors.append(str(error))
             progress(f"error: {error}")
-    if any(r.controller.name == "hinf_modified" for r in results):
+    if compensate and any(r.controller.name == "hinf_modified" for r in results):
         # the compensated artifact and DEFAULT are derived from hinf_modified: rebuild them
         # with it, or choose_default refuses the stale pair (sha of another base)
         from controllers.friction_design import update_compensated
