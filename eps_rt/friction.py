@@ -169,11 +169,10 @@ def lowpass_gain(f_hz: float, dt_s: float) -> float:
     return wdt / (1.0 + wdt)
 
 
-def _parameter(spec: Mapping[str, Any], key: str,
-               table: Mapping[str, tuple[float, bool, str]] | None = None,
-               kind: str = "coulomb_feedforward") -> float:
+def _parameter(spec: Mapping[str, Any], key: str, table: Mapping[str, tuple[float, bool, str]],
+               kind: str) -> float:
     """One validated number of a kind's spec (ArtifactError naming the kind and key)."""
-    low, inclusive, meaning = (COULOMB_PARAMETERS if table is None else table)[key]
+    low, inclusive, meaning = table[key]
     if key not in spec:
         raise ArtifactError(f"friction_compensation ({kind}): missing '{key}' ({meaning})")
     value = spec[key]
@@ -185,6 +184,31 @@ def _parameter(spec: Mapping[str, Any], key: str,
         raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be {relation}"
                             f" {low:g}, got {value!r}")
     return float(value)
+
+
+def _parameters(spec: Mapping[str, Any], dt_s: float, kind: str,
+                table: Mapping[str, tuple[float, bool, str]],
+                filter_keys: tuple[str, ...]) -> dict[str, float]:
+    """Every number of a kind's spec, validated, after the checks all kinds share.
+
+    Refuses (ArtifactError) a key outside ``table`` (besides ``kind``, ``note``, ``design``),
+    a ``dt_s`` that is not a positive finite number, any parameter `_parameter` refuses, and a
+    filter frequency among ``filter_keys`` [Hz] at or above the Nyquist frequency ``0.5 /
+    dt_s``. Returns ``{key: value}`` in the order of ``table``.
+    """
+    allowed = {"kind", "note", "design", *table}
+    unknown = sorted(set(spec) - allowed)
+    if unknown:
+        raise ArtifactError(f"friction_compensation ({kind}): unknown key '{unknown[0]}'")
+    if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
+        raise ArtifactError(f"friction_compensation: dt {dt_s!r} must be positive")
+    v = {key: _parameter(spec, key, table, kind) for key in table}
+    nyquist_hz = 0.5 / dt_s
+    for key in filter_keys:
+        if v[key] >= nyquist_hz:
+            raise ArtifactError(f"friction_compensation ({kind}): '{key}' ="
+                                f" {v[key]:g} Hz must be below Nyquist, {nyquist_hz:g} Hz")
+    return v
 
 
 class CoulombFeedforward:
@@ -213,19 +237,8 @@ class CoulombFeedforward:
     """
 
     def __init__(self, spec: Mapping[str, Any], dt_s: float) -> None:
-        allowed = {"kind", "note", "design", *COULOMB_PARAMETERS}
-        unknown = sorted(set(spec) - allowed)
-        if unknown:
-            raise ArtifactError(f"friction_compensation ({COULOMB_FEEDFORWARD}): unknown key"
-                                f" '{unknown[0]}'")
-        if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
-            raise ArtifactError(f"friction_compensation: dt {dt_s!r} must be positive")
-        v = {key: _parameter(spec, key) for key in COULOMB_PARAMETERS}
-        nyquist_hz = 0.5 / dt_s
-        for key in ("velocity_filter_hz", "reference_rate_filter_hz", "error_rate_filter_hz"):
-            if v[key] >= nyquist_hz:
-                raise ArtifactError(f"friction_compensation ({COULOMB_FEEDFORWARD}): '{key}' ="
-                                    f" {v[key]:g} Hz must be below Nyquist, {nyquist_hz:g} Hz")
+        v = _parameters(spec, dt_s, COULOMB_FEEDFORWARD, COULOMB_PARAMETERS,
+                        ("velocity_filter_hz", "reference_rate_filter_hz", "error_rate_filter_hz"))
         peak_nm = v["coulomb_torque_nm"] + v["stribeck_torque_nm"] + v["rotor_torque_nm"]
         if peak_nm > v["limit_nm"]:
             raise ArtifactError(f"friction_compensation ({COULOMB_FEEDFORWARD}): coulomb_torque"
@@ -340,20 +353,8 @@ class DisturbanceObserver:
     """
 
     def __init__(self, spec: Mapping[str, Any], dt_s: float) -> None:
-        allowed = {"kind", "note", "design", *OBSERVER_PARAMETERS}
-        unknown = sorted(set(spec) - allowed)
-        if unknown:
-            raise ArtifactError(f"friction_compensation ({DISTURBANCE_OBSERVER}): unknown key"
-                                f" '{unknown[0]}'")
-        if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
-            raise ArtifactError(f"friction_compensation: dt {dt_s!r} must be positive")
-        v = {key: _parameter(spec, key, OBSERVER_PARAMETERS, DISTURBANCE_OBSERVER)
-             for key in OBSERVER_PARAMETERS}
-        nyquist_hz = 0.5 / dt_s
-        for key in ("filter_hz", "angle_leak_hz"):
-            if v[key] >= nyquist_hz:
-                raise ArtifactError(f"friction_compensation ({DISTURBANCE_OBSERVER}): '{key}' ="
-                                    f" {v[key]:g} Hz must be below Nyquist, {nyquist_hz:g} Hz")
+        v = _parameters(spec, dt_s, DISTURBANCE_OBSERVER, OBSERVER_PARAMETERS,
+                        ("filter_hz", "angle_leak_hz"))
         delay = v["delay_samples"]
         if delay != int(delay) or delay > 8:
             raise ArtifactError(f"friction_compensation ({DISTURBANCE_OBSERVER}): "
