@@ -283,9 +283,10 @@ class CoulombFeedforward:
             return math.nan
         r_prev = self._r_prev if self._r_prev == self._r_prev else r
         t_prev = self._t_prev if self._t_prev == self._t_prev else t
-        rate = (r - r_prev) * self._inv_dt
+        dr = r - r_prev
+        rate = dr * self._inv_dt
         rate_f = self._rate_f + self._a_r * (rate - self._rate_f)
-        e_rate = ((t - t_prev) - (r - r_prev)) * self._inv_dt
+        e_rate = ((t - t_prev) - dr) * self._inv_dt
         e_rate_f = self._e_rate_f + self._a_e * (e_rate - self._e_rate_f)
         w_f = self._w_f + self._a_w * (w - self._w_f)
         w_hat = self._g_w * w_f + self._k_ref * rate_f + self._k_e * e_rate_f
