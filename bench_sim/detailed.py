@@ -47,9 +47,13 @@ import math
 
 import numpy as np
 
-from bench_sim.integrators import _flush_tiny, njit  # numba, cache directory set up there
+from bench_sim.integrators import (  # numba, cache directory set up there
+    _flush_tiny,
+    njit,
+    plant_step_s,
+    substeps,
+)
 from bench_sim.params import EpsParams
-from eps_rt.errors import ModelError
 
 DEFAULT_DT_S = 5.0e-5
 STATE_NAMES = ("steering_angle_rad", "rack_position_m", "rack_angle_rad", "ball_nut_position_m",
@@ -254,9 +258,7 @@ class DetailedPlant:
     def __init__(self, p: EpsParams, *, friction: bool = True, backlash: bool = True,
                  rack_torsion: bool = True, bearing: bool = True, belt: bool = True,
                  dt_s: float | None = None, driver: bool = True, tyre: bool = True) -> None:
-        dt = DEFAULT_DT_S if dt_s is None else float(dt_s)
-        if not (dt > 0.0 and math.isfinite(dt)):
-            raise ModelError(f"plant step dt_s must be positive, got {dt_s}")
+        dt = plant_step_s(dt_s, DEFAULT_DT_S)
         self.params = p
         self.dt_s = dt
         self.effects = {"friction": friction, "backlash": backlash,
@@ -289,7 +291,7 @@ class DetailedPlant:
             return
         if period_s != self._last_period:
             self._last_period = period_s
-            self._n_steps = max(1, math.ceil(period_s / self.dt_s - 1e-9))
+            self._n_steps = substeps(period_s, self.dt_s)
         n = self._n_steps
         u = (float(motor_torque_req_nm), float(driver_angle_rad), float(rack_force_n))
         self._u = u

@@ -43,8 +43,33 @@ if "NUMBA_CACHE_DIR" not in os.environ and not os.access(Path(__file__).parent, 
 
 from numba import njit  # (after NUMBA_CACHE_DIR: numba reads it at import)
 
+from eps_rt.errors import ModelError
+
 SDIRK2_GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
 RK4_STABILITY_LIMIT = 2.785  # |h lambda| on the negative real axis
+
+
+def plant_step_s(dt_s: float | None, default_s: float) -> float:
+    """A plant's integration step [s]: ``dt_s``, or ``default_s`` when None.
+
+    Raises
+    ------
+    ModelError
+        The step is not a positive finite number.
+    """
+    dt = default_s if dt_s is None else float(dt_s)
+    if not (dt > 0.0 and math.isfinite(dt)):
+        raise ModelError(f"plant step dt_s must be positive, got {dt_s}")
+    return dt
+
+
+def substeps(period_s: float, dt_s: float) -> int:
+    """Equal steps of at most ``dt_s`` that cover ``period_s``: ``ceil(period_s / dt_s)``, >= 1.
+
+    A relative 1e-9 is taken off before rounding up, so a period that is a whole number of
+    steps but for rounding (1 ms in steps of 0.1 ms) is not given one step more.
+    """
+    return max(1, math.ceil(period_s / dt_s - 1e-9))
 
 
 @njit(cache=True)

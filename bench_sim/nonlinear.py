@@ -89,9 +89,7 @@ class _LinearTanhPlant:
                  dt_s: float | None, integrator: str) -> None:
         if integrator not in _METHODS:
             raise ModelError(f"unknown integrator '{integrator}' (use one of {list(_METHODS)})")
-        dt = DEFAULT_DT_S if dt_s is None else float(dt_s)
-        if not (dt > 0.0 and math.isfinite(dt)):
-            raise ModelError(f"plant step dt_s must be positive, got {dt_s}")
+        dt = integrators.plant_step_s(dt_s, DEFAULT_DT_S)
         self.params = p
         self.model = model
         self.friction = friction
@@ -139,7 +137,7 @@ class _LinearTanhPlant:
             return
         if period_s != self._last_period:
             self._last_period = period_s
-            self._n_steps = max(1, math.ceil(period_s / self.dt_s - 1e-9))
+            self._n_steps = integrators.substeps(period_s, self.dt_s)
             self._h = period_s / self._n_steps
         u = (float(motor_torque_req_nm), float(driver_angle_rad), float(rack_force_n))
         self._u = u
@@ -294,7 +292,7 @@ class FourMassBatch:
         u[:, 1] = driver_angle_rad
         u[:, 2] = rack_force_n
         c = np.einsum("rij,rj->ri", self._Bu, u)
-        n = max(1, math.ceil(period_s / self.dt_s - 1e-9))
+        n = integrators.substeps(period_s, self.dt_s)
         integrators.batch_lin_tanh(self._method, self.x, self._A, c, self._G, self._vel_idx,
                                    self._amp, self._kslope, period_s / n, n)
         self.t_s += period_s
