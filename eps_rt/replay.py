@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from eps_rt.errors import ConfigError, LogError
+from eps_rt.errors import LogError
 from eps_rt.logread import EpsLog, Table
 from eps_rt.mcaplog import ATTACHMENT_CONTROLLER, TOPIC_CYCLE
 
@@ -312,13 +312,9 @@ def compare_rows(t_s: np.ndarray, logged_nm: np.ndarray, other_nm: np.ndarray,
 def write_comparison(log: EpsLog, result: ReplayResult, out_dir: str | Path) -> Path:
     """``OUT/comparison.md`` and ``OUT/commands.png``: logged vs other controller, open loop."""
     from eps_rt import plots
-    from eps_rt.report import detect_manoeuvres
+    from eps_rt.report import detect_manoeuvres, output_folder
 
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise ConfigError(f"cannot create comparison folder {out}: {error.strerror}") from error
+    out = output_folder(out_dir, "comparison folder")
     cycles = log.table(TOPIC_CYCLE)
     t = np.asarray(cycles["t"], dtype=float)[:result.cycles]
     logged_name = log.info.get("controller.name", "logged controller")

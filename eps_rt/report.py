@@ -344,16 +344,28 @@ def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
     return data
 
 
+def output_folder(path: str | Path, what: str) -> Path:
+    """Create the folder ``path`` (and its parents) for written results; returns it.
+
+    Raises
+    ------
+    ConfigError
+        The folder cannot be created; the message names ``what`` (e.g. "report folder").
+    """
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"cannot create {what} {folder}: {error.strerror}") from error
+    return folder
+
+
 def export_csv(log: EpsLog, directory: str | Path) -> list[Path]:
     """Every topic that was read as ``DIR/<topic with / as _>.csv`` with a ``log_time_ns``
     column first; returns the files written."""
     import csv
 
-    directory = Path(directory)
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise ConfigError(f"cannot create CSV folder {directory}: {error.strerror}") from error
+    directory = output_folder(directory, "CSV folder")
     out = []
     for topic, table in log.tables.items():
         path = directory / (topic.strip("/").replace("/", "_") + ".csv")
@@ -396,11 +408,7 @@ def write_report(log_path: str | Path, out_dir: str | Path, *, scenario: str | N
     from eps_rt.reportmd import render
 
     say = progress or (lambda _text: None)
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise ConfigError(f"cannot create report folder {out}: {error.strerror}") from error
+    out = output_folder(out_dir, "report folder")
     say(f"reading {log_path}")
     log = read_log(log_path)
     say(log.recovery.describe())
