@@ -228,6 +228,15 @@ def _e2e(log: EpsLog) -> tuple[dict[str, dict[str, int | None]], dict[str, int]]
     return health, bus
 
 
+def _events(log: EpsLog) -> list[tuple[float, str, str]]:
+    """``(t_s, kind, detail)`` of every ``/eps/event`` record; empty when the log has none."""
+    if not log.has(TOPIC_EVENT):
+        return []
+    ev = log.table(TOPIC_EVENT)
+    return [(float(t), str(k), str(d)) for t, k, d in zip(
+        ev["t"].tolist(), ev["kind"].tolist(), ev["detail"].tolist(), strict=True)]
+
+
 def _state_timeline(cycles: Table) -> list[tuple[float, float, str, int]]:
     """Runs of equal (state, faults): ``(t_from_s, t_to_s, state, faults)``."""
     if "state" not in cycles:
@@ -269,10 +278,7 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
             data.timing.append(timing_stats(name, cycles[name]))
     data.e2e, data.bus = _e2e(log)
     data.states = _state_timeline(cycles)
-    if log.has(TOPIC_EVENT):
-        ev = log.table(TOPIC_EVENT)
-        data.events = [(float(t), str(k), str(d)) for t, k, d in zip(
-            ev["t"].tolist(), ev["kind"].tolist(), ev["detail"].tolist(), strict=True)]
+    data.events = _events(log)
     for name, how in (("rx_rejected", "sum"), ("overruns", "last"), ("log_drops", "last")):
         if name in cycles and len(cycles):
             v = np.nan_to_num(np.asarray(cycles[name], dtype=float))
@@ -337,10 +343,7 @@ def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
     data.notes.append("a HIL log holds the bus frames only: the service's lateness and "
                       "compute times are in its own log (eps-rt run --log)")
     data.e2e, data.bus = _e2e(log)
-    if log.has(TOPIC_EVENT):
-        ev = log.table(TOPIC_EVENT)
-        data.events = [(float(t), str(k), str(d)) for t, k, d in zip(
-            ev["t"].tolist(), ev["kind"].tolist(), ev["detail"].tolist(), strict=True)]
+    data.events = _events(log)
     return data
 
 
