@@ -224,8 +224,6 @@ class ControllerExecutor:
         )
         self._x: tuple[float, ...] = (0.0,) * artifact.order
         self._u_prev = 0.0
-        self.last_unlimited_nm = 0.0
-        """``u`` of the last step (LTI + friction) before limits, Nm; NaN after a safe hold."""
         self.last_lti_nm = 0.0
         self.last_friction_nm = 0.0
         self.nonfinite_steps = 0
@@ -255,6 +253,11 @@ class ControllerExecutor:
     def state(self) -> np.ndarray:
         """Controller state x, shape (n,) (a copy)."""
         return np.array(self._x, dtype=np.float64)
+
+    @property
+    def last_unlimited_nm(self) -> float:
+        """``u`` of the last step (LTI + friction) before limits, Nm; NaN after a safe hold."""
+        return self.last_lti_nm + self.last_friction_nm
 
     @property
     def last_command_nm(self) -> float:
@@ -299,7 +302,6 @@ class ControllerExecutor:
             x = np.zeros(a.order)
         self._x = tuple(float(v) for v in x)
         self._u_prev = u0
-        self.last_unlimited_nm = u0
         self.last_lti_nm = u0
         self.last_friction_nm = 0.0
         if self._friction is not None:
@@ -341,7 +343,6 @@ class ControllerExecutor:
                 if total - total == 0.0:
                     self._x = x_next
                     self._u_prev = command
-                    self.last_unlimited_nm = u
                     self.last_lti_nm = u_lti
                     self.last_friction_nm = f
                     return command
@@ -349,7 +350,6 @@ class ControllerExecutor:
         self.nonfinite_steps += 1
         command = prev - du if prev > du else prev + du if prev < -du else 0.0
         self._u_prev = command
-        self.last_unlimited_nm = math.nan
         self.last_lti_nm = math.nan
         self.last_friction_nm = math.nan
         return command
