@@ -331,3 +331,25 @@ def test_cli_bad_input_is_one_line(args: list[str], words: list[str]) -> None:
     assert len(lines) == 1
     for word in words:
         assert word in lines[0]
+
+
+def test_linear_model_is_the_exact_zero_order_hold_of_the_four_mass_plant() -> None:
+    """--model linear (ZohLinearPlant, one matrix step per period) equals the frictionless
+    four-mass plant integrated with RK4 at 10 us with the inputs held over each period."""
+    from bench_sim.nonlinear import FourMassPlant
+    from bench_sim.params import load_params
+    from bench_sim.zohplant import ZohLinearPlant
+
+    params = load_params()
+    exact, rk4 = make_plant("linear"), FourMassPlant(params, friction=False, dt_s=1e-5)
+    assert isinstance(exact, ZohLinearPlant)
+    for k in range(300):
+        u = (math.sin(0.01 * k), 0.01 * math.cos(0.003 * k), 100.0 * math.sin(0.002 * k))
+        exact.advance(1e-3, *u)
+        rk4.advance(1e-3, *u)
+    a, b = exact.true_state(), rk4.true_state()
+    for name in ("torque_nm", "rotor_velocity_radps", "steering_angle_rad", "rack_position_m",
+                 "motor_torque_nm", "rack_load_force_n"):
+        assert a[name] == pytest.approx(b[name], rel=1e-7, abs=1e-9), name
+    exact.reset()
+    assert exact.torque_nm == 0.0 and exact.t_s == 0.0

@@ -131,12 +131,14 @@ def _wait_for_sim_time(proc: subprocess.Popen, t_s: float, timeout_s: float,
 
 def _service_settings() -> list[str]:
     """In the emulated guest a 1 kHz loop gets tens of cycles per second: the safety layer's
-    sample timeouts (in cycles of the wall clock) are stretched there, so that the tests check
-    frames, codec and reactions rather than the guest's speed. On a bench PC the defaults
-    apply."""
+    sample timeouts and its error-counting window (in ticks of the wall clock, so a window of
+    100 ticks holds only a couple of the guest's cycles) are stretched there, so that the
+    tests check frames, codec and reactions rather than the guest's speed. On a bench PC the
+    defaults apply."""
     if not os.environ.get("EPS_RT_IN_VM"):
         return []
-    return ["--set", "safety.stale_ticks=100000", "--set", "safety.timeout_ticks=200000"]
+    return ["--set", "safety.stale_ticks=100000", "--set", "safety.timeout_ticks=200000",
+            "--set", "safety.window_ticks=100000"]
 
 
 def _bad_frames() -> list[str]:
