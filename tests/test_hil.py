@@ -1,0 +1,139 @@
+"""``eps-rt hil``: evaluation from the log it writes, and its command line."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from eps_rt.codec import Packer
+from eps_rt.hil import evaluate_log, series_from_log
+from eps_rt.manoeuvres import get_manoeuvre
+from eps_rt.mcaplog import LogWriter, build_metadata, frame_record
+
+TAU_S = 0.02
+T0_NS = 5_000_000_000
+
+
+def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
+                   angle=lambda t: 0.0) -> None:
+    """A log as ``eps-rt hil`` writes it: the reference sent every ms, the ECU's torque
+    frames (``torque(t)``) 0.3 ms after each reference, service status every 10 ms."""
+    m = get_manoeuvre(manoeuvre)
+    packer = Packer()
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="",
+                                                  controller_sha256=""))
+        log.write("/eps/event", T0_NS, {"t": 0.0, "kind": "manoeuvre_start",
+                                        "detail": manoeuvre})
+        n = round(m.duration_s * 1000) + 1
+        for k in range(n):
+            t = k * 0.001
+            t_ns = T0_NS + k * 1_000_000
+            ref = packer.pack("EPS_TorqueReference", {
+                "SteeringTorqueReference": float(m.reference_nm(t)), "ReferenceValid": 1})
+            log.write("/can/tx", t_ns, frame_record(t, ref.arbitration_id, bytes(ref.data)))
+            frames = [packer.pack("EPS_TorqueSensor", {
+                "TorsionBarTorque": round(torque(t), 3), "TorqueSensorStatus": 0})]
+            if k % 10 == 0:
+                frames.append(packer.pack("EPS_ControllerStatus", {
+                    "State": state(t), "FaultCode": 0, "LoopOverruns": 0}))
+                frames.append(packer.pack("EPS_SteeringAngle", {
+                    "SteeringWheelAngle": angle(t), "SteeringWheelVelocity": 0.0}))
+            for frame in frames:
+                log.write("/can/rx", t_ns + 300_000,
+                          frame_record(t, frame.arbitration_id, bytes(frame.data)))
+
+
+def _first_order(t: float) -> float:
+    return 0.0 if t < 0.1 else 1.0 - math.exp(-(t - 0.1) / TAU_S)
+
+
+def test_step_figures_from_the_log_match_the_response(tmp_path: Path) -> None:
+    path = tmp_path / "hil.mcap"
+    _write_hil_log(path, "step_1nm", _first_order)
+    figures, series = evaluate_log(path)
+    values = {f.name: f.value for f in figures}
+    assert series.manoeuvre == "step_1nm" and not series.notes
+    # a first-order lag: no overshoot, 90 % after tau ln 10, within 5 % after tau ln 20;
+    # each torque frame arrives 0.3 ms after the reference of its instant, and the DBC
+    # quantises to 1 mNm
+    assert values["overshoot_nm"] == pytest.approx(0.0, abs=0.001)
+    assert values["rise_time_s"] == pytest.approx(TAU_S * math.log(10) + 0.0003, abs=0.0012)
+    assert values["settling_time_s"] == pytest.approx(TAU_S * math.log(20) + 0.0003,
+                                                      abs=0.0012)
+    assert all(f.passed for f in figures)
+    assert series.t_s[0] == pytest.approx(0.0003)
+    assert len(series.t_s) == 600       # the frame at 0.6003 s is after the manoeuvre
+
+
+def test_sine_deviation_from_the_log(tmp_path: Path) -> None:
+    path = tmp_path / "hil.mcap"
+    m = get_manoeuvre("sine_3hz")
+    # a response lagging the reference by 10 ms: |r(t) - r(t - d)| <= 2 sin(pi f d)
+    _write_hil_log(path, "sine_3hz", lambda t: float(m.reference_nm(max(t - 0.01, 0.0))))
+    figures, _ = evaluate_log(path)
+    (deviation,) = figures
+    bound = 2 * math.sin(math.pi * 3.0 * 0.01)
+    assert deviation.value == pytest.approx(bound, abs=0.003)
+    assert deviation.passed is True     # 10 ms of lag alone costs 0.19 of the 0.2 Nm
+
+
+def test_a_service_that_stops_makes_the_run_invalid(tmp_path: Path) -> None:
+    path = tmp_path / "hil.mcap"
+    _write_hil_log(path, "step_1nm", _first_order, state=lambda t: 1 if t < 0.3 else 3)
+    series = series_from_log(path)
+    assert len(series.notes) == 1
+    assert "service not running at t = 0.300 s (State SAFE_STOP)" in series.notes[0]
+
+
+def test_a_steering_step_the_bench_did_not_perform_is_reported(tmp_path: Path) -> None:
+    path = tmp_path / "hil.mcap"
+    _write_hil_log(path, "steer_step_20deg", lambda t: 0.0)
+    series = series_from_log(path)
+    assert any("did the bench perform it" in note for note in series.notes)
+    done = tmp_path / "done.mcap"
+    _write_hil_log(done, "steer_step_20deg", lambda t: 0.0,
+                   angle=lambda t: math.radians(20.0) if t >= 0.11 else 0.0)
+    assert not series_from_log(done).notes
+
+
+def test_a_log_without_a_manoeuvre_is_refused(tmp_path: Path) -> None:
+    from eps_rt.errors import LogError
+
+    path = tmp_path / "other.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="",
+                                                  controller_sha256=""))
+        log.write("/eps/event", T0_NS, {"t": 0.0, "kind": "start", "detail": "x"})
+    with pytest.raises(LogError, match="not an eps-rt hil log"):
+        series_from_log(path)
+
+
+def test_cli_with_nothing_on_the_bus_says_what_to_start(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "hil", "step_1nm", "-i",
+                          "virtual", "-c", "hil-empty", "--probe", "0.2", "--log",
+                          str(tmp_path / "h.mcap")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1
+    assert "Traceback" not in out.stderr
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: no EPS_TorqueSensor on the bus")
+    assert "eps-sim run" in last
+
+
+@pytest.mark.parametrize(("args", "words"), [
+    (["no_such_manoeuvre"], ["invalid choice"]),
+    (["step_1nm", "--reference-rate", "50"], ["reference period", "100 Hz"]),
+])
+def test_cli_bad_input(tmp_path: Path, args: list[str], words: list[str]) -> None:
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "hil", *args, "-i", "virtual",
+                          "-c", "hil-bad", "--probe", "0.1", "--log", str(tmp_path / "h.mcap")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode in (1, 2)
+    assert "Traceback" not in out.stderr
+    for word in words:
+        assert word in out.stderr
