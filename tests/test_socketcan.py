@@ -91,29 +91,53 @@ def test_python_can_frames_reach_candump(tmp_path: Path) -> None:
 
 def _wait_for_line(proc: subprocess.Popen, needle: str, timeout_s: float,
                    seen: list[str]) -> None:
-    """Read ``proc``'s stderr until a line contains ``needle`` (never blocks past the
-    timeout: the emulated guest can be very slow to start Python)."""
+    """Read ``proc``'s stderr until a line contains ``needle``, never blocking past the
+    timeout (the emulated guest can be very slow to start Python). Reads the raw pipe with
+    os.read and splits lines here: a buffered readline() after select() can leave lines in
+    Python's buffer that select() no longer reports."""
     import selectors
 
     assert proc.stderr is not None
+    fd = proc.stderr.fileno()
+    pending = _PENDING.setdefault(fd, [b""])
     end = time.monotonic() + timeout_s
     with selectors.DefaultSelector() as selector:
-        selector.register(proc.stderr, selectors.EVENT_READ)
-        while time.monotonic() < end:
-            if not selector.select(timeout=max(0.0, min(1.0, end - time.monotonic()))):
+        selector.register(fd, selectors.EVENT_READ)
+        while True:
+            while b"\n" in pending[0]:
+                raw, pending[0] = pending[0].split(b"\n", 1)
+                line = raw.decode("utf-8", "replace") + "\n"
+                seen.append(line)
+                print(f"[{proc.args[2]}] {line.rstrip()}", file=sys.stderr, flush=True)
+                if needle in line:
+                    return
+            remaining = end - time.monotonic()
+            if remaining <= 0:
+                break
+            if not selector.select(timeout=min(1.0, remaining)):
                 if proc.poll() is not None:
                     break
                 continue
-            line = proc.stderr.readline()
-            if not line:
-                if proc.poll() is not None:
-                    break
-                continue
-            seen.append(line)
-            print(f"[{proc.args[2]}] {line.rstrip()}", file=sys.stderr, flush=True)
-            if needle in line:
-                return
+            chunk = os.read(fd, 65536)
+            if not chunk:
+                break
+            pending[0] += chunk
     raise AssertionError(f"no {needle!r} within {timeout_s} s: {''.join(seen)[-2000:]}")
+
+
+_PENDING: dict[int, list[bytes]] = {}
+"""Bytes read from a process's stderr after its last complete line, per file descriptor."""
+
+
+def _rest(proc: subprocess.Popen, timeout_s: float) -> str:
+    """Everything ``proc`` still writes to stderr until it exits (after the lines read)."""
+    proc.wait(timeout=timeout_s)
+    assert proc.stderr is not None
+    fd = proc.stderr.fileno()
+    data = _PENDING.pop(fd, [b""])[0]
+    while chunk := os.read(fd, 65536):
+        data += chunk
+    return data.decode("utf-8", "replace")
 
 
 def _wait_for_sim_time(proc: subprocess.Popen, t_s: float, timeout_s: float,
@@ -135,9 +159,11 @@ def _service_settings() -> list[str]:
     100 ticks holds only a couple of the guest's cycles) are stretched there, so that the
     tests check frames, codec and reactions rather than the guest's speed. On a bench PC the
     defaults apply."""
-    if not os.environ.get("EPS_RT_IN_VM"):
-        return []
-    return ["--set", "safety.stale_ticks=100000", "--set", "safety.timeout_ticks=200000",
+    sync = ["--sync"]        # tick on the ECU's torque frame: service and lockstep ECU pace
+    if not os.environ.get("EPS_RT_IN_VM"):           # each other over the bus
+        return sync
+    return [*sync, "--set", "service.sync_timeout_us=1000000",
+            "--set", "safety.stale_ticks=100000", "--set", "safety.timeout_ticks=200000",
             "--set", "safety.window_ticks=100000"]
 
 
@@ -201,9 +227,9 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
         _wait_for_line(service, "SAFE_STOP", STARTUP_S, seen_svc)
         subprocess.run(["ip", "link", "set", CHANNEL, "up"], check=True, timeout=30)
         service.send_signal(signal.SIGTERM)
-        _, service_err = service.communicate(timeout=STARTUP_S)
+        service_err = _rest(service, STARTUP_S)
         sim.send_signal(signal.SIGTERM)
-        _, sim_err = sim.communicate(timeout=STARTUP_S)
+        sim_err = _rest(sim, STARTUP_S)
         yield Session(read_candump(dump_path), injected_at, down_at,
                       "".join(seen_svc) + service_err, "".join(seen_sim) + sim_err)
     finally:
@@ -245,10 +271,11 @@ def test_commands_stay_within_the_torque_limit_and_the_loop_closes(session: Sess
     cmd = db.get_message_by_name("EPS_MotorTorqueCmd")
     sensor = db.get_message_by_name("EPS_TorqueSensor")
     frames = _before(session.dump, session.injected_at)
-    commands = [cmd.decode(f.data) for f in frames if f.frame_id == cmd.frame_id]
+    commands = [cmd.decode(f.data, decode_choices=False) for f in frames
+                if f.frame_id == cmd.frame_id]
     assert max(abs(c["MotorTorqueRequest"]) for c in commands) <= TORQUE_LIMIT_NM
     assert any(c["ControlActive"] == 1 for c in commands)
-    torque = [sensor.decode(f.data)["TorsionBarTorque"] for f in frames
+    torque = [sensor.decode(f.data, decode_choices=False)["TorsionBarTorque"] for f in frames
               if f.frame_id == sensor.frame_id]
     # the reference is the 1 Nm step (--reference step); the last 200 samples before the
     # injection track it
@@ -266,9 +293,13 @@ def test_injected_bad_frames_are_rejected_and_counted_without_stopping(session) 
     assert match is not None, session.service_out
     assert int(match.group(2)) >= 2
     # ... and did not stop for them: its only stop is the interface going down
-    stops = [line for line in session.service_out.splitlines() if "-> SAFE_STOP" in line]
+    lines = session.service_out.splitlines()
+    stops = [line for line in lines if "-> SAFE_STOP" in line]
     assert len(stops) == 1 and "BUS_ERROR" in stops[0], stops
-    assert "E2E_ERRORS" not in session.service_out
+    # a reject is a soft anomaly: DEGRADED, and back to ACTIVE once the frames are clean
+    states = [line.split("state: ")[1] for line in lines if "state: " in line]
+    first_e2e = states.index("ACTIVE -> DEGRADED (E2E_ERRORS)")
+    assert states[first_e2e + 1] == "DEGRADED -> ACTIVE"
 
 
 def test_interface_down_brings_the_service_to_safe_stop(session: Session) -> None:
