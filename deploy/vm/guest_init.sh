@@ -14,9 +14,20 @@ mount -t devtmpfs devtmpfs /dev 2>/dev/null
 mkdir -p /dev/pts 2>/dev/null
 mount -t devpts devpts /dev/pts 2>/dev/null
 mkdir -p /dev/shm
-for dir in /tmp /run /mnt /dev/shm; do
+# A checkout under /tmp (eps_repo=PATH, e.g. a CI clone) would vanish under the tmpfs: keep
+# the host's /tmp reachable under /run first, then bind the checkout back to its own path.
+repo="${eps_repo:-}"
+mount -t tmpfs -o mode=1777 tmpfs /run || echo "eps-vm: cannot mount tmpfs on /run"
+case "$repo" in
+    /tmp/*) mkdir -p /run/host-tmp && mount --bind /tmp /run/host-tmp ;;
+esac
+for dir in /tmp /mnt /dev/shm; do
     mount -t tmpfs -o mode=1777 tmpfs "$dir" || echo "eps-vm: cannot mount tmpfs on $dir"
 done
+case "$repo" in
+    /tmp/*) mkdir -p "$repo" && mount --bind "/run/host-tmp/${repo#/tmp/}" "$repo" \
+                || echo "eps-vm: cannot make $repo visible in the guest" ;;
+esac
 # Without this a hung guest would keep qemu alive until the host-side timeout.
 echo 1 > /proc/sys/kernel/sysrq
 

@@ -159,8 +159,12 @@ def write_job(pytest_args: list[str], repo: Path, numba_cache: Path | None = Non
 
 
 def qemu_command(kernel: Path, initrd: Path, job: Path, guest_timeout_s: float,
-                 memory_mb: int = 2048, cpus: int = 2) -> list[str]:
-    """The qemu invocation of DESIGN.md's recipe (TCG: KVM hangs on this host)."""
+                 memory_mb: int = 2048, cpus: int = 2, repo: Path = REPO) -> list[str]:
+    """The qemu invocation of DESIGN.md's recipe (TCG: KVM hangs on this host).
+
+    ``eps_repo`` tells the guest's init where the checkout is, so that one under /tmp (a CI
+    clone) stays visible when the guest mounts its tmpfs over /tmp.
+    """
     qemu = shutil.which("qemu-system-x86_64")
     if qemu is None:
         raise VmError("qemu-system-x86_64 not found: apt-get install qemu-system-x86")
@@ -169,6 +173,7 @@ def qemu_command(kernel: Path, initrd: Path, job: Path, guest_timeout_s: float,
         "rootflags=trans=virtio,version=9p2000.L,msize=262144,cache=loose", "ro",
         f"init={GUEST_INIT}", "console=ttyS0", "quiet", "loglevel=3", "panic=-1",
         f"eps_job={job}", f"eps_timeout_s={int(guest_timeout_s)}",
+        f"eps_repo={repo.resolve()}",
     ])
     return [qemu, "-accel", "tcg,thread=multi", "-cpu", "max", "-smp", str(cpus),
             "-m", str(memory_mb), "-nographic", "-no-reboot", "-net", "none",
@@ -190,7 +195,8 @@ def run_vm(pytest_args: list[str], timeout_s: float, console_log: Path | None = 
     kernel, version = find_kernel()
     initrd = build_initrd(version)
     job = write_job(pytest_args, repo, prepare_numba_cache(repo), shell)
-    command = qemu_command(kernel, initrd, job, guest_timeout_s=max(timeout_s - 20, 30))
+    command = qemu_command(kernel, initrd, job, guest_timeout_s=max(timeout_s - 20, 30),
+                           repo=repo)
     lines: list[str] = []
     try:
         proc = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
