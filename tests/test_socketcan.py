@@ -255,7 +255,8 @@ def test_capture_has_valid_e2e_and_advancing_counters(session: Session) -> None:
         message = db.get_message_by_name(name)
         stream = [f for f in frames if f.frame_id == message.frame_id
                   and f.data not in injected]
-        assert len(stream) > 50, name
+        # 1 kHz frames come by the hundred even in the guest; the 100 Hz status by the ten
+        assert len(stream) > (5 if name == "EPS_ControllerStatus" else 50), name
         for f in stream:
             assert len(f.data) == message.length
             assert f.data[0] == e2e_crc(f.frame_id, f.data, 0), (name, f.data.hex())
