@@ -309,9 +309,14 @@ def default_folder(base: Path | None = None) -> Path:
     return folder
 
 
+IDEAL_SENSORS = {"torque_noise_nm": 0.0, "velocity_noise_radps": 0.0,
+                 "torque_resolution_nm": 0.001}
+"""Simulator sensor settings of ``run_demo(ideal_sensors=True)``: no noise, DBC resolution."""
+
+
 def run_demo(folder: Path | None = None, *, controller: str | None = None,
              manoeuvres: Sequence[str] | None = None, model: str = "nonlinear",
-             seed: int = 0, frames: bool = False,
+             seed: int = 0, frames: bool = False, ideal_sensors: bool = False,
              progress: Callable[[str], None] | None = None) -> DemoResult:
     """Run the demo session and write ``demo.mcap`` and the report into ``folder``.
 
@@ -328,6 +333,10 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
         Plant model of the simulator (``nonlinear``, ``detailed``, ``linear``).
     seed : int
         Seed of the sensor noise.
+    ideal_sensors : bool
+        No sensor noise and the torque ADC at the DBC's resolution (1 mNm) instead of the
+        simulator's defaults (5 mNm noise, 5 mNm steps): the session is then comparable with
+        the design toolchain's own noise-free simulations.
     frames : bool
         Also log every CAN frame (``/can/rx``, ``/can/tx``): about 3 times the records,
         which the logger process needs time for.
@@ -372,7 +381,8 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
     say(f"controller {artifact.name}, plant {model}, {len(names)} manoeuvres, "
         f"{timeline.duration_s:.1f} s simulated in lockstep")
     ecu = SimulatedEcu(make_plant(model), timeline.scenario(config.dt_s),
-                       EcuConfig(rate_hz=config.rate_hz, seed=seed))
+                       EcuConfig(rate_hz=config.rate_hz, seed=seed,
+                                 **(IDEAL_SENSORS if ideal_sensors else {})))
     client = open_log(config, artifact, str(log_path),
                    extra_topics={"/sim/state": list(SIM_STATE_FIELDS)},
                    extra_metadata={"demo.model": model, "demo.seed": str(seed),

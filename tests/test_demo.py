@@ -30,6 +30,13 @@ def demo(tmp_path_factory: pytest.TempPathFactory):
 
 
 @pytest.fixture(scope="module")
+def ideal_demo(tmp_path_factory: pytest.TempPathFactory):
+    """The same session with ideal sensors (no noise, 1 mNm steps), as the design sims."""
+    return run_demo(tmp_path_factory.mktemp("ideal") / "out", controller=CONTROLLER,
+                    ideal_sensors=True)
+
+
+@pytest.fixture(scope="module")
 def log(demo):
     return read_log(demo.log_path)
 
@@ -75,16 +82,17 @@ def test_measured_torque_is_the_true_torque_plus_sensor_noise(log) -> None:
     assert shifted > np.std(error)
 
 
-def test_simulator_on_can_reproduces_the_design_toolchain(demo) -> None:
-    """The artifact records its own figures on the nonlinear plant (controllers.simulate);
-    through codec, bus, service and ECU in lockstep they must come out the same, up to the
-    sensor noise: 5 mNm 1 sigma raises a max deviation by at most about 5 sigma + half a
-    quantisation step (0.03 Nm) and moves a band crossing by a few cycles (0.02 s)."""
+def test_simulator_on_can_reproduces_the_design_toolchain(ideal_demo) -> None:
+    """The artifact records its own figures on the nonlinear plant (controllers.simulate,
+    noise-free); through codec, bus, service and ECU in lockstep, with ideal sensors, they
+    must come out the same up to the DBC's 1 mNm quantisation. (With the simulator's 5 mNm
+    noise and ADC steps the step's settling time moves from 0.065 to about 0.2 s: friction
+    hunting sits just inside the 0.05 Nm band, so that figure is not comparable then.)"""
     recorded = json.loads((artifacts_dir() / f"{CONTROLLER}.json").read_text())
     design = recorded["design"]["requirements"]
     tolerance = {"Nm": 0.03, "s": 0.02, "Hz": 1.0, "1": 0.05}
     compared = 0
-    for figure in demo.figures:
+    for figure in ideal_demo.figures:
         key = f"{figure.manoeuvre}.{figure.name}"
         if key not in design or design[key]["value"] is None:
             continue
