@@ -242,6 +242,31 @@ def three_mass_model(p: EpsParams, *, motor_pt1: bool = True, driver: bool = Tru
                         tyre=tyre)
 
 
+def zoh_discretise(A: np.ndarray, B: np.ndarray, period_s: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation (Van Loan): ``[Ad Bd; 0 I] = expm([A B; 0 0] T)``.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+    B : ndarray, shape (n, m)
+    period_s : float
+        Hold period T [s].
+
+    Returns
+    -------
+    Ad : ndarray, shape (n, n)
+    Bd : ndarray, shape (n, m)
+        ``x[k+1] = Ad x[k] + Bd u[k]`` for inputs held over each period.
+    """
+    n, m = B.shape
+    block = np.zeros((n + m, n + m))
+    block[:n, :n] = A * period_s
+    block[:n, n:] = B * period_s
+    phi = scipy.linalg.expm(block)
+    return phi[:n, :n].copy(), phi[:n, n:].copy()
+
+
 def frequency_response(model: LinearModel, input_name: str, output_name: str,
                        freqs_hz: np.ndarray) -> np.ndarray:
     """Complex frequency response from one input to one output.

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench_sim.linear import four_mass_model
+from bench_sim.linear import four_mass_model, zoh_discretise
 from bench_sim.params import EpsParams
 from eps_rt.errors import ModelError
 
@@ -45,14 +45,7 @@ class ZohLinearPlant:
     def _discrete(self, period_s: float) -> tuple[np.ndarray, np.ndarray]:
         step = self._steps.get(period_s)
         if step is None:
-            import scipy.linalg
-
-            n, m = self._B.shape
-            block = np.zeros((n + m, n + m))
-            block[:n, :n] = self.model.A * period_s
-            block[:n, n:] = self._B * period_s
-            phi = scipy.linalg.expm(block)
-            step = (phi[:n, :n].copy(), phi[:n, n:].copy())
+            step = zoh_discretise(self.model.A, self._B, period_s)
             self._steps[period_s] = step
         return step
 

@@ -22,9 +22,8 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
-import scipy.linalg
 
-from bench_sim.linear import four_mass_model, three_mass_model
+from bench_sim.linear import four_mass_model, three_mass_model, zoh_discretise
 from bench_sim.params import EpsParams
 from eps_rt.manoeuvres import Manoeuvre, get_manoeuvre
 
@@ -74,11 +73,8 @@ class LinearPlant:
         lin = (four_mass_model if model == "four_mass" else three_mass_model)(p)
         sub = lin.select(["motor_torque_req_nm", "driver_angle_rad", "rack_force_n"],
                          ["torque_nm", "rotor_velocity_radps", "steering_angle_rad"])
-        n, m = sub.B.shape
-        big = np.zeros((n + m, n + m))
-        big[:n, :n], big[:n, n:] = sub.A * period_s, sub.B * period_s
-        e = scipy.linalg.expm(big)
-        self._Ad, self._Bd, self._C = e[:n, :n], e[:n, n:], sub.C
+        self._Ad, self._Bd = zoh_discretise(sub.A, sub.B, period_s)
+        self._C = sub.C
         self.period_s = period_s
         self.reset()
 
