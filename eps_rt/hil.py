@@ -19,9 +19,12 @@ Evaluation (:func:`evaluate_log`) works on the log alone, with
 :func:`eps_rt.evaluation.evaluate`, the code of the design toolchain and ``eps-rt report``:
 the torque is every valid EPS_TorqueSensor frame received (decoded and checked with the
 codec's parser), the reference is the last one sent before each torque frame arrived, time is
-measured from the first reference frame (log time, monotonic ns). The service's state over the
-manoeuvre comes from its EPS_ControllerStatus frames: a service that was not ACTIVE (or
-DEGRADED) for the whole manoeuvre after ``arm_s`` makes the run invalid, whatever the figures.
+measured from the manoeuvre_start event: the deadline of the first reference frame (log time,
+monotonic ns). Frame k carries r(k T) and leaves at deadline k; a deadline the runner missed
+is skipped, never sent late with a stale sample, so the manoeuvre keeps its time base. The
+service's state over the manoeuvre comes from its EPS_ControllerStatus frames: a service that
+was not ACTIVE (or DEGRADED) for the whole manoeuvre after ``arm_s`` makes the run invalid,
+whatever the figures.
 """
 
 from __future__ import annotations
@@ -166,17 +169,25 @@ class HilRunner:
         ticker = Ticker(self.period_ns, spin_ns=self.spin_us * 1000)
         wall0 = time.monotonic()
         next_progress = wall0 + 5.0
-        for k in range(n_ref + n_tail):
+        first, ended = None, False
+        while True:
             tick = ticker.wait()
-            self.result.overruns += tick.missed
-            if k == 0:
-                self.start_ns = tick.wake_ns
-                self._event(tick.wake_ns, "manoeuvre_start", m.name)
+            if first is None:          # t = 0 is this deadline, however late the wake-up
+                first = tick.index
+                self.start_ns = tick.deadline_ns
+                self._event(tick.deadline_ns, "manoeuvre_start", m.name)
+            else:
+                self.result.overruns += tick.missed
+            k = tick.index - first     # grid index: a missed deadline skips its sample
+            if k >= n_ref + n_tail:
+                break
             if k < n_ref:
                 self._send(float(reference[k]), 1)
             else:
-                if k == n_ref:
-                    self._event(tick.wake_ns, "manoeuvre_end", m.name)
+                if not ended:
+                    ended = True
+                    self._event(self.start_ns + n_ref * self.period_ns, "manoeuvre_end",
+                                m.name)
                 self._send(0.0, 0)
             self.result.frames_received += len(self._drain())
             if progress is not None and time.monotonic() >= next_progress:
@@ -282,7 +293,7 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
             ref_v.append(frame.values["SteeringTorqueReference"])
     if not ref_t:
         raise LogError(f"{path}: no valid EPS_TorqueReference sent: not an eps-rt hil log")
-    t0 = ref_t[0]
+    t0 = starts[0][0] if starts else ref_t[0]     # the first frame's deadline
     ref_t_arr = np.asarray(ref_t, dtype=np.int64)
     ref_v_arr = np.asarray(ref_v, dtype=float)
     rx = log.table("/can/rx")

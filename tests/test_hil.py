@@ -19,9 +19,10 @@ T0_NS = 5_000_000_000
 
 
 def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
-                   angle=lambda t: 0.0) -> None:
+                   angle=lambda t: 0.0, first_late_ns: int = 0) -> None:
     """A log as ``eps-rt hil`` writes it: the reference sent every ms, the ECU's torque
-    frames (``torque(t)``) 0.3 ms after each reference, service status every 10 ms."""
+    frames (``torque(t)``) 0.3 ms after each reference, service status every 10 ms; the
+    runner's first wake-up ``first_late_ns`` after its deadline (the manoeuvre_start event)."""
     m = get_manoeuvre(manoeuvre)
     packer = Packer()
     with LogWriter(path) as log:
@@ -33,9 +34,10 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
         for k in range(n):
             t = k * 0.001
             t_ns = T0_NS + k * 1_000_000
+            ref_ns = t_ns + (first_late_ns if k == 0 else 0)
             ref = packer.pack("EPS_TorqueReference", {
                 "SteeringTorqueReference": float(m.reference_nm(t)), "ReferenceValid": 1})
-            log.write("/can/tx", t_ns, frame_record(t, ref.arbitration_id, bytes(ref.data)))
+            log.write("/can/tx", ref_ns, frame_record(t, ref.arbitration_id, bytes(ref.data)))
             frames = [packer.pack("EPS_TorqueSensor", {
                 "TorsionBarTorque": round(torque(t), 3), "TorqueSensorStatus": 0})]
             if k % 10 == 0:
@@ -68,6 +70,20 @@ def test_step_figures_from_the_log_match_the_response(tmp_path: Path) -> None:
     assert all(f.passed for f in figures)
     assert series.t_s[0] == pytest.approx(0.0003)
     assert len(series.t_s) == 600       # the frame at 0.6003 s is after the manoeuvre
+
+
+def test_a_late_first_wake_up_keeps_the_manoeuvre_time_base(tmp_path: Path) -> None:
+    """The runner woke 2.5 ms late for its first frame (a stalled host): time still counts
+    from that frame's deadline, so the step stays at 0.1 s and the figures are those of the
+    on-time run (counted from the first frame, the step would appear 2.5 ms early and the
+    reference would seem not to step at all)."""
+    on_time, late = tmp_path / "on_time.mcap", tmp_path / "late.mcap"
+    _write_hil_log(on_time, "step_1nm", _first_order)
+    _write_hil_log(late, "step_1nm", _first_order, first_late_ns=2_500_000)
+    expected = {f.name: f.value for f in evaluate_log(on_time)[0]}
+    figures, series = evaluate_log(late)
+    assert {f.name: f.value for f in figures} == expected
+    assert series.t_s[0] == pytest.approx(0.0003)
 
 
 def test_sine_deviation_from_the_log(tmp_path: Path) -> None:

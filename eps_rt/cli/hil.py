@@ -46,6 +46,7 @@ def _run(args: argparse.Namespace) -> int:
     except (can.CanError, ValueError, OSError) as error:
         raise BusError(f"cannot open the CAN bus: {error}") from None
     log = open_hil_log(log_path, m.name, settings)
+    rt = None
     try:
         runner = HilRunner(bus, m.name, log=log, reference_period_s=1.0 / args.reference_rate,
                            spin_us=args.spin_us)
@@ -53,9 +54,19 @@ def _run(args: argparse.Namespace) -> int:
         if 0x1A0 not in counts:
             _say("warning: no EPS_ControllerStatus heard: is the service running?")
         _say(f"{m.name}: {m.description} ({m.duration_s:g} s) on {bus.channel_info}")
+        if args.rt:
+            from eps_rt.rt import RealTime, RtConfig
+
+            rt = RealTime(RtConfig(spin_us=args.spin_us, cpu=args.cpu),
+                          report=lambda s, why: _say(f"real-time setting {s} refused: {why}"))
+            rt.apply_process()
+            rt.enter_loop()
         result = runner.run(progress=_say)
     finally:
+        if rt is not None:
+            rt.restore()
         bus.shutdown()
+        drops = log.drops
         code = log.close()
     if code != 0:
         raise EpsRtError(f"log writer exited with {code}: {log.error_output().strip()}")
@@ -64,6 +75,9 @@ def _run(args: argparse.Namespace) -> int:
     figures, series = evaluate_log(log_path, m.name, requirements=GOALS if args.goals
                                    else TABLE2)
     print(format_table(figures, style="plain"))
+    if drops:
+        series.notes.append(f"{drops} log records dropped (the log writer fell behind): the "
+                            "figures come from an incomplete log")
     for note in series.notes:
         print(f"invalid run: {note}")
     if series.rejected_torque_frames:
@@ -94,5 +108,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="listen this long for the ECU before starting [s] (0.5)")
     parser.add_argument("--spin-us", type=int, default=200, metavar="US",
                         help="busy-wait before each reference deadline [us] (200)")
+    parser.add_argument("--rt", action="store_true",
+                        help="SCHED_FIFO, mlockall, timer slack 1 ns, gc frozen while the "
+                             "manoeuvre runs (needs privileges; refusals are reported, not fatal)")
+    parser.add_argument("--cpu", type=int, default=-1, metavar="N",
+                        help="with --rt: CPU to pin to; -1 the last allowed, -2 leave (-1)")
     can.cli.add_bus_arguments(parser)
     parser.set_defaults(func=_run)
