@@ -75,35 +75,78 @@ def _wait_for(proc: subprocess.Popen, needle: str, timeout_s: float) -> str:
     raise AssertionError(f"no {needle!r} within {timeout_s} s: {''.join(seen)[-1500:]}")
 
 
+def _sensor_gap_s(service_log) -> float:
+    """Longest silence between EPS_TorqueSensor frames the service received [s, bus clock]."""
+    import numpy as np
+
+    from eps_rt.logread import read_log
+
+    rx = read_log(service_log, topics=["/can/rx"]).table("/can/rx")
+    stamps = np.asarray(rx["timestamp"], dtype=float)[np.asarray(rx["id"]) == 0x0A0]
+    return float(np.max(np.diff(stamps))) if stamps.size > 1 else float("inf")
+
+
+def _closed_loop_run(netns, folder):
+    """One attempt: simulator, service and HIL runner as processes; the HIL result, the
+    service's stderr and the two log paths."""
+    import signal
+
+    folder.mkdir()
+    bus = ["-i", "udp_multicast", "-c", netns.udp_channel]
+    service_log, hil_log = folder / "service.mcap", folder / "hil.mcap"
+    sim = netns.popen([sys.executable, "-m", "bench_sim.cli", "run", *bus, "--duration", "120",
+                       "--rt", "--cpu", "0", "--spin-us", "0"], stderr=subprocess.PIPE,
+                      text=True)
+    _wait_for(sim, "real time at", 60)
+    service = netns.popen([sys.executable, "-m", "eps_rt.cli", "run", *bus, "--reference",
+                           "can", "--spin-us", "0", "--log", str(service_log), "--progress",
+                           "0"], stderr=subprocess.PIPE, text=True)
+    _wait_for(service, "running", 60)
+    hil = netns.run([sys.executable, "-m", "eps_rt.cli", "hil", "step_1nm", *bus, "--rt",
+                     "--spin-us", "0", "--cpu", "0", "--log", str(hil_log)],
+                    capture_output=True, text=True, timeout=120, check=False)
+    for proc in (service, sim):
+        proc.send_signal(signal.SIGINT)
+    service_err = service.communicate(timeout=60)[1]
+    sim.communicate(timeout=60)
+    return hil, service_err, service_log, hil_log
+
+
 @pytest.mark.slow
 def test_simulator_service_and_hil_as_processes_in_real_time(netns, tmp_path) -> None:
     """eps-sim run, eps-rt run --reference can and eps-rt hil step_1nm: three processes on
     udp_multicast, in real time. The HIL run must be valid (the service ran the whole
-    manoeuvre) and the service's own log must tell the same story as the HIL log."""
-    import signal
+    manoeuvre) and the service's own log must tell the same story as the HIL log.
 
+    Real time needs real-time scheduling, as on a bench PC (deploy/REALTIME.md): each process
+    runs under SCHED_FIFO and sleeps rather than spins, the service on the last CPU, the ECU
+    and the supervisor on the first. Even so this VM's hypervisor freezes all of them now and
+    then for 10-60 ms, longer than the service's 10 ms sensor timeout (measured: a C loop at
+    SCHED_FIFO priority 80 saw stalls of 5-18 ms while this test ran, 50-60 ms gaps beside
+    two CPU hogs). When the sensor frames really stopped that
+    long (their bus timestamps in the service's own log say so), the service must have
+    stopped safely for SENSOR_TIMEOUT, and the run is made again, up to three times; any
+    other failure fails at once."""
     import numpy as np
 
     from eps_rt.evaluation import evaluate
     from eps_rt.hil import series_from_log
     from eps_rt.logread import read_log
 
-    bus = ["-i", "udp_multicast", "-c", netns.udp_channel]
-    service_log, hil_log = tmp_path / "service.mcap", tmp_path / "hil.mcap"
-    sim = netns.popen([sys.executable, "-m", "bench_sim.cli", "run", *bus, "--duration", "120"],
-                      stderr=subprocess.PIPE, text=True)
-    _wait_for(sim, "real time at", 60)
-    service = netns.popen([sys.executable, "-m", "eps_rt.cli", "run", *bus, "--reference",
-                           "can", "--no-rt", "--log", str(service_log), "--progress", "0"],
-                          stderr=subprocess.PIPE, text=True)
-    _wait_for(service, "running", 60)
-    hil = netns.run([sys.executable, "-m", "eps_rt.cli", "hil", "step_1nm", *bus, "--log",
-                     str(hil_log)], capture_output=True, text=True, timeout=120, check=False)
-    for proc in (service, sim):
-        proc.send_signal(signal.SIGINT)
-    service_err = service.communicate(timeout=60)[1]
-    sim.communicate(timeout=60)
-    assert hil.returncode in (0, 3), hil.stdout + hil.stderr     # valid run, evaluated
+    stalls = []
+    for attempt in range(3):
+        hil, service_err, service_log, hil_log = _closed_loop_run(netns, tmp_path / str(attempt))
+        report = hil.stdout + hil.stderr + service_err[-2000:]
+        if hil.returncode == 1 and "SAFE_STOP" in hil.stdout:
+            gap_s = _sensor_gap_s(service_log)
+            assert gap_s > 0.010, f"stopped without a sensor silence ({gap_s:.4f} s): {report}"
+            assert "SENSOR_TIMEOUT" in service_err, report
+            stalls.append(gap_s)
+            continue
+        break
+    else:
+        pytest.fail(f"the host stalled the sensor frames in every attempt: gaps {stalls} s")
+    assert hil.returncode in (0, 3), report     # valid run, evaluated
     for figure in ("overshoot_nm", "rise_time_s", "settling_time_s"):
         assert figure in hil.stdout
     assert "invalid run" not in hil.stdout

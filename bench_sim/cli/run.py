@@ -82,6 +82,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     out.add_argument("--rt", action="store_true",
                      help="SCHED_FIFO, mlockall, timer slack 1 ns, gc frozen (needs privileges;"
                           " refusals are reported, not fatal)")
+    out.add_argument("--cpu", type=int, default=-1, metavar="N",
+                     help="with --rt: CPU to pin to; -1 the last allowed, -2 leave (-1)")
     out.add_argument("--spin-us", type=int, default=200, metavar="US",
                      help="busy-wait before each deadline [us] (200)")
     parser.set_defaults(func=_run)
@@ -134,7 +136,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.rt and not args.lockstep:
             from eps_rt.rt import RealTime, RtConfig
 
-            rt = RealTime(RtConfig(spin_us=args.spin_us),
+            rt = RealTime(RtConfig(spin_us=args.spin_us, cpu=args.cpu),
                           report=lambda s, why: _progress(f"real-time setting {s} refused: "
                                                           f"{why}"))
             rt.apply_process()
