@@ -39,6 +39,7 @@ from typing import Any
 import can
 import numpy as np
 
+from eps_rt.echo import EchoFilter, echoes_own_frames
 from eps_rt.errors import BusError, LogError
 
 SENSOR_ID, STATUS_ID, REFERENCE_ID, ANGLE_ID = 0x0A0, 0x1A0, 0x0B0, 0x3A1
@@ -94,6 +95,7 @@ class HilRunner:
             raise ConfigError(f"reference period {reference_period_s * 1e3:g} ms outside "
                               "(0, 10] ms (the contract asks for >= 100 Hz)")
         self.bus = bus
+        self.echo = EchoFilter() if echoes_own_frames(bus) else None
         self.manoeuvre = get_manoeuvre(manoeuvre)
         self.log = log
         self.period_ns = round(reference_period_s * 1e9)
@@ -118,6 +120,8 @@ class HilRunner:
                 raise BusError(f"CAN bus failed while running the manoeuvre: {error}") from error
             if msg is None:
                 return got
+            if self.echo is not None and self.echo.is_echo(msg):
+                continue
             now = _now()
             if self.log is not None:
                 self.log.frame(now, msg, False)
@@ -152,6 +156,8 @@ class HilRunner:
         except can.CanOperationError:
             self.result.send_errors += 1
             return
+        if self.echo is not None:
+            self.echo.sent(msg)
         if self.log is not None:
             msg.timestamp = time.time()
             self.log.frame(_now(), msg, True)

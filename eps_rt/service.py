@@ -2,8 +2,9 @@
 
 Each :meth:`Service.cycle`:
 
-1. drains the receive queue without blocking (``bus.recv(timeout=0)``), hands every frame to
-   the logger, checks it with the codec's :class:`~eps_rt.codec.Parser` and keeps the newest
+1. drains the receive queue without blocking (``bus.recv(timeout=0)``), drops the bus's
+   echoes of the service's own frames (udp_multicast, :mod:`eps_rt.echo`), hands every frame
+   to the logger, checks it with the codec's :class:`~eps_rt.codec.Parser` and keeps the newest
    valid, status-OK sample of torque, rotor velocity and CAN reference with the cycle it came
    in (its age in cycles); error frames (bus-off), ``CanOperationError`` and the previous
    cycle's failed sends become fault bits;
@@ -34,6 +35,7 @@ import can
 from eps_rt.codec import CAN_ERR_BUSOFF, Packer, Parser, load_dbc
 from eps_rt.config import Config
 from eps_rt.core import ControlCore, CoreInputs, build_core  # noqa: F401 (build_core: API)
+from eps_rt.echo import EchoFilter, echoes_own_frames
 from eps_rt.logger import open_log  # noqa: F401 (re-exported: the service's API)
 from eps_rt.references import CanReference, Profile, parse_reference
 from eps_rt.safety import Fault, State, fault_code, fault_names
@@ -169,6 +171,8 @@ class Service:
         self.tx_errors = 0
         self.rx_errors = 0
         self.error_frames = 0
+        self.echo = EchoFilter() if echoes_own_frames(bus) else None
+        """Consumes this node's own frames handed back by the bus (udp_multicast)."""
         self._torque = self._velocity = self._ref = _NAN
         self._torque_k = self._velocity_k = self._ref_k = -1
         self._ref_valid = False
@@ -205,6 +209,8 @@ class Service:
         except can.CanError:
             self.tx_errors += 1
             return int(Fault.BUS_ERROR)
+        if self.echo is not None:
+            self.echo.sent(msg)
         if self.log_frames:
             self.log.frame(now_ns, msg, True)
         return 0
@@ -214,6 +220,7 @@ class Service:
         faults = 0
         recv = self.bus.recv
         parser = self.parser
+        echo = self.echo
         pending, self._pending_rx = self._pending_rx, []
         while True:
             if pending:
@@ -227,6 +234,8 @@ class Service:
                     break
                 if msg is None:
                     break
+            if echo is not None and echo.is_echo(msg):
+                continue
             if self.log_frames:
                 self.log.frame(now_ns, msg, False)
             if msg.is_error_frame:
@@ -387,6 +396,7 @@ class Service:
             "first_fault": fault_names(self.core.monitor.first_fault),
             "tx_errors": self.tx_errors, "rx_errors": self.rx_errors,
             "error_frames": self.error_frames,
+            "own_echoes": self.echo.echoes if self.echo is not None else 0,
             "rx": {name: h.as_dict() for name, h in self.parser.health.items()},
             "unknown_ids": dict(self.parser.bus_health.unknown_ids),
         }

@@ -75,6 +75,39 @@ def _wait_for(proc: subprocess.Popen, needle: str, timeout_s: float) -> str:
     raise AssertionError(f"no {needle!r} within {timeout_s} s: {''.join(seen)[-1500:]}")
 
 
+def test_the_service_does_not_log_its_own_echoes_as_received(netns, tmp_path) -> None:
+    """udp_multicast hands every frame back to its sender: the service's /can/rx must hold
+    what other nodes sent (here a stranger using the command's ID with its own payload), not
+    the service's own commands and status frames, which are counted as echoes instead."""
+    import json
+
+    import numpy as np
+
+    from eps_rt.logread import read_log
+
+    log_path, summary_path = tmp_path / "service.mcap", tmp_path / "summary.json"
+    service = netns.popen([sys.executable, "-m", "eps_rt.cli", "run", "-i", "udp_multicast",
+                           "-c", netns.udp_channel, "--reference", "step", "--no-rt",
+                           "--duration", "3", "--log", str(log_path), "--progress", "0",
+                           "--summary-json", str(summary_path)],
+                          stderr=subprocess.PIPE, text=True)
+    _wait_for(service, "running", 60)
+    stranger = SENDER.replace("0x1A0 + i", "0x0A4").replace("bytes([i, 0xFF])",
+                                                          "bytes([0xEE, i, 0, 0])")
+    netns.run([sys.executable, "-c", stranger, netns.udp_channel], timeout=30)
+    err = service.communicate(timeout=60)[1]
+    assert service.returncode == 0, err
+    log = read_log(log_path, topics=["/can/rx", "/can/tx"])
+    rx_ids = np.asarray(log.table("/can/rx")["id"])
+    tx_ids = np.asarray(log.table("/can/tx")["id"])
+    assert np.count_nonzero(tx_ids == 0x0A4) > 1000         # the service did send commands
+    assert np.count_nonzero(rx_ids == 0x1A0) == 0            # none of its status came back
+    assert sorted(log.table("/can/rx")["data"][rx_ids == 0x0A4].tolist()) == [
+        f"ee{i:02x}0000" for i in range(5)]                      # the stranger's five frames
+    summary = json.loads(summary_path.read_text())
+    assert summary["own_echoes"] >= len(tx_ids) - 5          # the last few may be in flight
+
+
 def _sensor_gap_s(service_log) -> float:
     """Longest silence between EPS_TorqueSensor frames the service received [s, bus clock]."""
     import numpy as np

@@ -117,6 +117,9 @@ def _print_summary(summary: dict[str, Any], log: Any) -> None:
     ]
     for name, health in summary["rx"].items():
         lines.append(f"rx {name}: {health['valid']} valid, {health['rejected']} rejected")
+    if summary.get("own_echoes"):
+        lines.append(f"own frames the bus handed back (not logged as rx): "
+                     f"{summary['own_echoes']}")
     if log is not None:
         lines.append(f"log: {log.path}, {summary.get('log_drops', 0)} records dropped")
     print("\n".join(lines), file=sys.stderr)
