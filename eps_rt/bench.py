@@ -262,6 +262,11 @@ def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_
         compute=LatencyStats.from_histogram(data["compute_histogram_us"],
                                             data["compute"]["max_us"]),
         log_drops=data.get("log_drops") if log else None)
+    cpu = data.get("compute_cpu")
+    if cpu:
+        result.notes.append(f"compute as CPU time (the thread's clock: no preemption, no "
+                            f"hypervisor steal) p50/p99/p99.9 {cpu['p50_us']:.0f}/"
+                            f"{cpu['p99_us']:.0f}/{cpu['p999_us']:.0f} us")
     result.notes.append(f"peer: {peer_label}; final state {data['state']}"
                         + (f" ({data['faults']})" if data["faults"] else ""))
     states = ", ".join(f"{k} {v}" for k, v in data.get("state_cycles", {}).items() if v)

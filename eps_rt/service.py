@@ -41,6 +41,8 @@ from eps_rt.references import CanReference, Profile, parse_reference
 from eps_rt.safety import Fault, State, fault_code, fault_names
 from eps_rt.timing import LatencyStats
 
+_thread_time_ns = time.thread_time_ns
+
 SENSOR, VELOCITY, REFERENCE = "EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_TorqueReference"
 COMMAND, STATUS = "EPS_MotorTorqueCmd", "EPS_ControllerStatus"
 _NAN = math.nan
@@ -164,6 +166,9 @@ class Service:
         self.log_frames = bool(config["log.frames"]) and log is not None
         self.lateness = LatencyStats()
         self.compute = LatencyStats()
+        self.compute_cpu = LatencyStats()
+        """The cycle's CPU time (thread clock): ``compute`` without the time the thread did
+        not run (preempted, or stolen by a hypervisor), so the two tell code from machine."""
         self.cycles = 0
         self.state_cycles = [0] * len(State)
         """Cycles that ended in each state (index: State value)."""
@@ -279,7 +284,7 @@ class Service:
         missed : int
             Deadlines skipped before this one (overruns).
         """
-        t0 = time.perf_counter_ns()
+        t0, c0 = time.perf_counter_ns(), _thread_time_ns()
         if self.start_ns is None:
             self.start_ns = now_ns
         if index is None:
@@ -321,6 +326,7 @@ class Service:
             self._housekeeping(k, now_ns)
         self._pending_faults = sent_faults
         compute_ns = time.perf_counter_ns() - t0
+        self.compute_cpu.add(_thread_time_ns() - c0)
         t_s = (deadline_ns - self.start_ns) * 1e-9
         lateness_ns = now_ns - deadline_ns
         if self.log is not None:
@@ -391,6 +397,7 @@ class Service:
         out: dict[str, Any] = {
             "cycles": self.cycles, "overruns": self.overruns,
             "lateness": self.lateness.summary(), "compute": self.compute.summary(),
+            "compute_cpu": self.compute_cpu.summary(),
             "state": self.core.state.name, "faults": fault_names(self.core.monitor.faults),
             "state_cycles": {s.name: self.state_cycles[s] for s in State},
             "first_fault": fault_names(self.core.monitor.first_fault),

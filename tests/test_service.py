@@ -88,6 +88,11 @@ def test_tracks_the_step_with_status_at_100_hz(rig: Rig) -> None:
     assert len(rig.ecu.status) == 150                     # every 10th of 1500 cycles
     assert rig.ecu.status[-1] == {"State": 1, "FaultCode": 0, "LoopOverruns": 0}
     assert all(active == 1 for _, active in rig.ecu.commands)
+    # every cycle's cost is counted twice: on the wall clock and as the thread's CPU time,
+    # which never runs ahead of the wall clock
+    summary = rig.service.summary()
+    assert summary["compute"]["n"] == summary["compute_cpu"]["n"] == 1500
+    assert 0 < summary["compute_cpu"]["p50_us"] <= summary["compute"]["p50_us"] + 1
 
 
 def test_sensor_timeout_ramps_to_zero_with_control_inactive(rig: Rig) -> None:

@@ -100,6 +100,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.summary_json:
         summary["lateness_histogram_us"] = service.lateness.histogram()
         summary["compute_histogram_us"] = service.compute.histogram()
+        summary["compute_cpu_histogram_us"] = service.compute_cpu.histogram()
         with open(args.summary_json, "w") as f:
             json.dump(summary, f, indent=1)
     return 0
@@ -111,7 +112,8 @@ def _print_summary(summary: dict[str, Any], log: Any) -> None:
         f"cycles {summary['cycles']}, overruns {summary['overruns']}, final state "
         f"{summary['state']}" + (f" ({summary['faults']})" if summary["faults"] else ""),
         f"lateness p50 {late['p50_us']:.0f} us, p99 {late['p99_us']:.0f} us, max "
-        f"{late['max_us']:.0f} us; compute p99 {comp['p99_us']:.0f} us",
+        f"{late['max_us']:.0f} us; compute p99 {comp['p99_us']:.0f} us (CPU time "
+        f"{summary['compute_cpu']['p99_us']:.0f} us)",
         "real-time: " + (", ".join(summary["rt_applied"]) or "none")
         + "".join(f"; {k} refused" for k in summary["rt_refused"]),
     ]
