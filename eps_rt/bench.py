@@ -264,8 +264,8 @@ def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_
         log_drops=data.get("log_drops") if log else None)
     cpu = data.get("compute_cpu")
     if cpu:
-        result.notes.append(f"compute as CPU time (the thread's clock: no preemption, no "
-                            f"hypervisor steal) p50/p99/p99.9 {cpu['p50_us']:.0f}/"
+        result.notes.append(f"compute as CPU time (the thread's clock: time preempted left "
+                            f"out) p50/p99/p99.9 {cpu['p50_us']:.0f}/"
                             f"{cpu['p99_us']:.0f}/{cpu['p999_us']:.0f} us")
     result.notes.append(f"peer: {peer_label}; final state {data['state']}"
                         + (f" ({data['faults']})" if data["faults"] else ""))

@@ -167,8 +167,10 @@ class Service:
         self.lateness = LatencyStats()
         self.compute = LatencyStats()
         self.compute_cpu = LatencyStats()
-        """The cycle's CPU time (thread clock): ``compute`` without the time the thread did
-        not run (preempted, or stolen by a hypervisor), so the two tell code from machine."""
+        """The cycle's CPU time (thread clock): ``compute`` without the time the thread was
+        not scheduled (preempted by another task). A hypervisor's stolen time is left out only
+        where the guest kernel accounts it; on this VM both clocks read alike at 43 % steal
+        (p50 231/232 us), i.e. its vCPU was slow rather than descheduled."""
         self.cycles = 0
         self.state_cycles = [0] * len(State)
         """Cycles that ended in each state (index: State value)."""
