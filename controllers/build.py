@@ -38,7 +38,7 @@ import control as ct
 import numpy as np
 
 from bench_sim.params import EpsParams, load_params, params_sha256
-from controllers import classic, hinf, lqg, plants, reduction
+from controllers import classic, hinf, lqg, model_following, plants, reduction
 from controllers.checks import discrete_stability, requirement_figures
 from controllers.simulate import DiscreteController, LinearPlant
 from eps_rt.errors import DesignError, EpsRtError
@@ -184,8 +184,12 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
                    "order_full": n_full, "crossover_hz": fc, "prewarp_hz": prewarp,
                    "dt_s": dt, **info}
 
+    mf = section.get("model_following")
+
     def candidate(Kr: ct.StateSpace) -> DiscreteController:
-        return _discrete(name, Kr, dt, prewarp, dict(design_base))
+        c = _discrete(name, Kr, dt, prewarp, dict(design_base))
+        # two-degree-of-freedom reference path (controllers.model_following), if configured
+        return model_following.fold(c, p, mf, f"{where}.model_following") if mf else c
 
     full = candidate(Kc)
     rho_n, rho_w, case = discrete_stability(p, _as_ss(full), dt, robust)
@@ -231,7 +235,7 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
             lost = sorted(_passes(full_nl) - _passes(nl_figs))
             last_reason = f"order {order}: misses on the nonlinear model {lost}"
             continue
-        c.design.update(order=order, discrete_loop_rho=rho_n, worst_linearisation=case,
+        c.design.update(order=c.A.shape[0], discrete_loop_rho=rho_n, worst_linearisation=case,
                         worst_linearisation_rho=rho_w,
                         requirements=_figures_record(nl_figs),
                         requirements_linear=_figures_record(lin_figs))
