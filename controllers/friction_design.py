@@ -19,10 +19,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from bench_sim.params import EpsParams
 from eps_rt.artifact import Artifact, load_artifact, write_artifact
@@ -243,9 +246,51 @@ def build_compensated(params: EpsParams, artifacts_dir: str | Path,
     spec = design_friction_compensation(params, base, doc)
     design = dict(base.design)
     design["friction_compensation_of"] = {"artifact": base_name, "sha256": base.sha256}
-    return write_artifact(folder / f"{name}.json", name=name, dt_s=base.dt_s, A=base.A,
-                          B=base.B, C=base.C, D=base.D, design=design,
-                          friction_compensation=spec)
+    A, B, C, D = base.A, base.B, base.C, base.D
+    prefilter = comp.get("reference_prefilter")
+    if prefilter is not None:
+        A, B, C, D = fold_reference_prefilter(A, B, C, D, prefilter, base.dt_s,
+                                              "friction settings [compensation]"
+                                              ".reference_prefilter")
+        design["reference_prefilter"] = dict(prefilter)
+    return write_artifact(folder / f"{name}.json", name=name, dt_s=base.dt_s, A=A, B=B, C=C,
+                          D=D, design=design, friction_compensation=spec)
+
+
+def fold_reference_prefilter(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
+                             table: Mapping[str, Any], dt_s: float, where: str
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The controller ``(A, B, C, D)`` with a low-pass ``Q`` in front of its reference input.
+
+    ``Q`` is the weight ``table`` (`controllers.weights`, e.g. ``kind = "pt2"``), discretised
+    by Tustin at ``dt_s``; it acts on the first input (``torque_ref_nm``) only, so the feedback
+    from torque and rotor velocity, and with it every closed-loop pole of the feedback loop,
+    is unchanged (the loop gains Q's own stable poles). Returned shapes: (n + nq, n + nq),
+    (n + nq, 3), (1, n + nq), (1, 3).
+
+    Raises
+    ------
+    DesignError
+        A bad weight table, or a ``Q`` without unit DC gain (it would move the set point).
+    """
+    import control as ct
+
+    from controllers.weights import weight
+
+    qd = ct.c2d(ct.ss(weight(table, where)), dt_s, "tustin")
+    if not math.isclose(float(np.real(qd.dcgain())), 1.0, rel_tol=1e-9):
+        raise DesignError(f"{where}: the reference prefilter must have unit DC gain")
+    aq = np.atleast_2d(np.asarray(qd.A, dtype=float))
+    bq = np.asarray(qd.B, dtype=float).reshape(-1, 1)
+    cq = np.asarray(qd.C, dtype=float).reshape(1, -1)
+    dq = float(np.asarray(qd.D, dtype=float).reshape(()))
+    n, nq = A.shape[0], aq.shape[0]
+    b_r, d_r = B[:, :1], D[:, :1]
+    A2 = np.block([[A, b_r @ cq], [np.zeros((nq, n)), aq]])
+    B2 = np.block([[b_r * dq, B[:, 1:]], [bq, np.zeros((nq, 2))]])
+    C2 = np.hstack([C, d_r @ cq])
+    D2 = np.hstack([d_r * dq, D[:, 1:]])
+    return A2, B2, C2, D2
 
 
 def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",

@@ -184,7 +184,13 @@ def test_build_rebuilds_the_compensated_twin_and_default_from_the_new_base(tmp_p
     twin = load_artifact(tmp_path / "hinf_modified_fc.json")
     assert twin.design["friction_compensation_of"]["sha256"] == base.sha256
     assert twin.friction_compensation["kind"] == "coulomb_feedforward"
-    assert np.array_equal(twin.A, base.A) and np.array_equal(twin.D, base.D)
+    # the twin is the base's feedback unchanged, with the reference prefilter of friction.toml
+    # (if any) in front of its torque_ref_nm input
+    n = base.order
+    assert np.array_equal(twin.A[:n, :n], base.A) and np.array_equal(twin.C[:, :n], base.C)
+    assert np.array_equal(twin.B[:n, 1:], base.B[:, 1:])
+    assert np.array_equal(twin.D[:, 1:], base.D[:, 1:])
+    assert not np.any(twin.A[n:, :n]) and not np.any(twin.B[n:, 1:])
     default = (tmp_path / "DEFAULT").read_text().strip()
     assert default in ("hinf_modified", "hinf_modified_fc")
     assert any(f"DEFAULT = {default}" in line for line in lines)

@@ -221,3 +221,36 @@ def test_choose_default_refuses_a_stale_compensated_artifact(tmp_path):
     with pytest.raises(DesignError, match="built from another hinf_modified"):
         choose_default(tmp_path)
     assert not (tmp_path / "DEFAULT").exists()
+
+
+def test_reference_prefilter_leaves_the_feedback_and_its_poles_alone():
+    """The prefilter of build_compensated acts on torque_ref_nm only: the folded controller's
+    response to (torque, rotor velocity) is the base's, its steady state to a constant
+    reference is the base's (unit DC gain), and its new poles are the prefilter's."""
+    import control as ct
+
+    from controllers.friction_design import fold_reference_prefilter
+    from eps_rt.artifact import load_artifact
+
+    base = load_artifact("hinf_modified")
+    table = {"kind": "pt2", "f_hz": 40.0, "zeta": 0.8}
+    A, B, C, D = fold_reference_prefilter(base.A, base.B, base.C, base.D, table, base.dt_s, "t")
+    n = base.order
+    folded = ct.ss(A, B, C, D, base.dt_s)
+    plain = ct.ss(base.A, base.B, base.C, base.D, base.dt_s)
+    for f_hz in (0.5, 5.0, 50.0):
+        z = np.exp(2j * math.pi * f_hz * base.dt_s)
+        # feedback columns identical at every frequency
+        assert np.allclose(folded(z)[0, 1:], plain(z)[0, 1:], rtol=1e-9)
+    # the reference column at 40 Hz is the base's times a second order at its corner:
+    # |Q| = 1 / (2 zeta) = 0.625 (Tustin prewarping aside, within 2 %)
+    z40 = np.exp(2j * math.pi * 40.0 * base.dt_s)
+    assert abs(folded(z40)[0, 0] / plain(z40)[0, 0]) == pytest.approx(0.625, rel=0.02)
+    # near DC the reference path is the base's
+    z0 = np.exp(2j * math.pi * 0.01 * base.dt_s)
+    assert folded(z0)[0, 0] / plain(z0)[0, 0] == pytest.approx(1.0, abs=1e-3)
+    new = np.linalg.eigvals(A[n:, n:])
+    assert new.size == 2 and np.all(np.abs(new) < 1.0)
+    with pytest.raises(DesignError, match="unit DC gain"):
+        fold_reference_prefilter(base.A, base.B, base.C, base.D,
+                                 {"kind": "pt2", "f_hz": 40.0, "gain": 2.0}, base.dt_s, "t")
