@@ -292,6 +292,26 @@ def targets_check(row: dict[str, Any]) -> dict[str, tuple[float, float, bool]]:
     return out
 
 
+def host_floor(by_phase: dict[str, dict[str, Any]]) -> str | None:
+    """A line saying the machine misses the lateness targets on its own, or None.
+
+    The C loop with the service's real-time settings (phase ``c_rt``) is the best any loop
+    can do here: when it misses a lateness target (p99, p99.9, missed ratio), so must the
+    service, and its figures measure the host, not the code (a busy hypervisor, as on this
+    project's 2-core VM).
+    """
+    c = by_phase.get("c_rt")
+    if c is None:
+        return None
+    missed = [f"{key} {c[key]:.4g} > {TARGETS[key]:g}"
+              for key in ("p99_us", "p999_us", "missed_ratio") if c[key] > TARGETS[key]]
+    if not missed:
+        return None
+    steal = "" if c.get("steal") is None else f", {100 * c['steal']:.0f} % steal"
+    return ("host: the C loop with the same real-time settings misses too (" + ", ".join(missed)
+            + f"{steal}): this machine sets the floor; judge the service on a quieter one")
+
+
 def format_table(rows: list[dict[str, Any]]) -> str:
     """The results as a fixed-width text table."""
     head = (f"{'configuration':28s} {'cycles':>7s} {'p50':>7s} {'p99':>7s} {'p99.9':>8s} "
@@ -394,7 +414,7 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
            "load_average_start": load_start, "load_average_end": load_end,
            "cpus": os.cpu_count(), "rows": rows, "ratios": ratios,
            "targets": {k: list(v) for k, v in targets_check(by["service"]).items()}
-           if "service" in by else {}}
+           if "service" in by else {}, "host_floor": host_floor(by)}
     if plot:
         plot_histograms(results, plot, f"eps-rt bench, {rate_hz:g} Hz, {duration_s:g} s per "
                                        f"phase, load {load_start[0]:.1f}")

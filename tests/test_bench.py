@@ -7,7 +7,15 @@ from pathlib import Path
 
 import pytest
 
-from eps_rt.bench import PhaseResult, build_c_loop, c_loop, format_table, sleep_loop, targets_check
+from eps_rt.bench import (
+    PhaseResult,
+    build_c_loop,
+    c_loop,
+    format_table,
+    host_floor,
+    sleep_loop,
+    targets_check,
+)
 from eps_rt.timing import LatencyStats
 
 
@@ -34,3 +42,21 @@ def test_table_and_targets() -> None:
     assert checks["p99_us"] == (2.0, 50.0, True)
     assert checks["missed_ratio"][2] is False              # 1e-3 > 1e-4
     assert "eps-rt run, logging on" in format_table([row])
+
+
+def test_host_floor_names_what_the_c_loop_itself_misses() -> None:
+    def phase(name: str, late_us: list[float], missed: int) -> dict:
+        stats = LatencyStats()
+        for v in late_us:
+            stats.add(round(v * 1000))
+        result = PhaseResult(name, stats, missed=missed)
+        result.steal = 0.24
+        return result.row()
+
+    quiet = phase("c_rt", [2.0] * 1000, 0)
+    assert host_floor({"c_rt": quiet}) is None
+    assert host_floor({}) is None                          # no C phase run: nothing to say
+    busy = phase("c_rt", [2.0] * 980 + [1200.0] * 20, 3)   # p99 1.2 ms, 3 of 1003 missed
+    line = host_floor({"c_rt": busy})
+    assert line is not None and "p99_us 1201 > 50" in line and "24 % steal" in line
+    assert "missed_ratio" in line and "p999_us" in line
