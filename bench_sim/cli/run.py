@@ -83,7 +83,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                      help="SCHED_FIFO, mlockall, timer slack 1 ns, gc frozen (needs privileges;"
                           " refusals are reported, not fatal)")
     out.add_argument("--cpu", type=int, default=-1, metavar="N",
-                     help="with --rt: CPU to pin to; -1 the last allowed, -2 leave (-1)")
+                     help="with --rt: CPU to pin to; -1 the last allowed (where eps-rt run "
+                          "pins by default: give another when both run here), -2 leave (-1)")
     out.add_argument("--spin-us", type=int, default=200, metavar="US",
                      help="busy-wait before each deadline [us] (200)")
     parser.set_defaults(func=_run)

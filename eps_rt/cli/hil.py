@@ -112,6 +112,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="SCHED_FIFO, mlockall, timer slack 1 ns, gc frozen while the "
                              "manoeuvre runs (needs privileges; refusals are reported, not fatal)")
     parser.add_argument("--cpu", type=int, default=-1, metavar="N",
-                        help="with --rt: CPU to pin to; -1 the last allowed, -2 leave (-1)")
+                        help="with --rt: CPU to pin to; -1 the last allowed (where eps-rt run "
+                             "pins by default: give another when both run here), -2 leave (-1)")
     can.cli.add_bus_arguments(parser)
     parser.set_defaults(func=_run)
