@@ -17,8 +17,10 @@ import ctypes
 import ctypes.util
 import gc
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import TracebackType
+from typing import Any
 
 from eps_rt.errors import ConfigError, EpsRtError
 
@@ -197,6 +199,32 @@ class RealTime:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.restore()
+
+
+def add_rt_arguments(parser: Any, while_: str = "") -> None:
+    """``--rt`` and ``--cpu`` of the helper processes (``eps-sim run``, ``eps-rt hil``).
+
+    ``parser``: an ``argparse`` parser or argument group; ``while_``: when the settings apply
+    (help text), e.g. ``"while the manoeuvre runs"``. The service has its own, fuller set
+    (``eps-rt run --no-rt --priority --cpu ...``).
+    """
+    parser.add_argument("--rt", action="store_true",
+                        help="SCHED_FIFO, mlockall, timer slack 1 ns, gc frozen"
+                             + (f" {while_}" if while_ else "")
+                             + " (needs privileges; refusals are reported, not fatal)")
+    parser.add_argument("--cpu", type=int, default=-1, metavar="N",
+                        help="with --rt: CPU to pin to; -1 the last allowed (where eps-rt run "
+                             "pins by default: give another when both run here), -2 leave (-1)")
+
+
+def enter_realtime(spin_us: int, cpu: int, say: Callable[[str], None]) -> RealTime:
+    """Apply the default real-time settings (pinned to ``cpu``) for a loop about to start;
+    each refusal is said once through ``say``. Undo with :meth:`RealTime.restore`."""
+    rt = RealTime(RtConfig(spin_us=spin_us, cpu=cpu),
+                  report=lambda setting, why: say(f"real-time setting {setting} refused: {why}"))
+    rt.apply_process()
+    rt.enter_loop()
+    return rt
 
 
 def current_settings() -> dict[str, object]:

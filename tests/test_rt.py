@@ -7,7 +7,7 @@ import os
 
 import pytest
 
-from eps_rt.rt import RealTime, RtConfig, RtError, current_settings
+from eps_rt.rt import RealTime, RtConfig, RtError, current_settings, enter_realtime
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO and mlockall need root")
 
@@ -28,6 +28,21 @@ def test_settings_apply_and_restore() -> None:
     assert inside["gc_enabled"] is False
     assert after == before and reports == []
     assert gc.get_freeze_count() == 0
+
+
+def test_enter_realtime_pins_to_the_cpu_asked_and_restores() -> None:
+    """What ``eps-sim run --rt --cpu N`` and ``eps-rt hil --rt --cpu N`` apply."""
+    before = current_settings()
+    said: list[str] = []
+    cpu = min(before["affinity"])
+    rt = enter_realtime(0, cpu, said.append)
+    try:
+        inside = current_settings()
+        assert inside["policy"] == os.SCHED_FIFO and inside["affinity"] == [cpu]
+        assert inside["gc_enabled"] is False and rt.config.spin_us == 0
+    finally:
+        rt.restore()
+    assert current_settings() == before and said == []
 
 
 def test_timer_slack_of_a_normal_thread() -> None:

@@ -29,6 +29,8 @@ example: eps-sim run -i socketcan -c vcan0 --scenario steer_step_20deg --fault d
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     from can.cli import add_bus_arguments
 
+    from eps_rt.rt import add_rt_arguments
+
     parser = subparsers.add_parser(
         "run", help="the simulated EPS ECU on a CAN bus (real time or --lockstep)",
         description=DESCRIPTION, epilog=EPILOG,
@@ -79,12 +81,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                      help="log every N-th period (1)")
     out.add_argument("--summary-json", default=None, metavar="FILE",
                      help="write the run's summary (timing, counters) as JSON")
-    out.add_argument("--rt", action="store_true",
-                     help="SCHED_FIFO, mlockall, timer slack 1 ns, gc frozen (needs privileges;"
-                          " refusals are reported, not fatal)")
-    out.add_argument("--cpu", type=int, default=-1, metavar="N",
-                     help="with --rt: CPU to pin to; -1 the last allowed (where eps-rt run "
-                          "pins by default: give another when both run here), -2 leave (-1)")
+    add_rt_arguments(out)
     out.add_argument("--spin-us", type=int, default=200, metavar="US",
                      help="busy-wait before each deadline [us] (200)")
     parser.set_defaults(func=_run)
@@ -135,13 +132,9 @@ def _run(args: argparse.Namespace) -> int:
     rt = None
     try:
         if args.rt and not args.lockstep:
-            from eps_rt.rt import RealTime, RtConfig
+            from eps_rt.rt import enter_realtime
 
-            rt = RealTime(RtConfig(spin_us=args.spin_us, cpu=args.cpu),
-                          report=lambda s, why: _progress(f"real-time setting {s} refused: "
-                                                          f"{why}"))
-            rt.apply_process()
-            rt.enter_loop()
+            rt = enter_realtime(args.spin_us, args.cpu, _progress)
         _progress(f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz on "
                   f"{bus.channel_info}, scenario {scenario.name}, model {args.model}"
                   + (f", {len(faults) + len(scenario.faults)} fault(s)"

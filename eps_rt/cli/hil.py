@@ -55,12 +55,9 @@ def _run(args: argparse.Namespace) -> int:
             _say("warning: no EPS_ControllerStatus heard: is the service running?")
         _say(f"{m.name}: {m.description} ({m.duration_s:g} s) on {bus.channel_info}")
         if args.rt:
-            from eps_rt.rt import RealTime, RtConfig
+            from eps_rt.rt import enter_realtime
 
-            rt = RealTime(RtConfig(spin_us=args.spin_us, cpu=args.cpu),
-                          report=lambda s, why: _say(f"real-time setting {s} refused: {why}"))
-            rt.apply_process()
-            rt.enter_loop()
+            rt = enter_realtime(args.spin_us, args.cpu, _say)
         result = runner.run(progress=_say)
     finally:
         if rt is not None:
@@ -92,6 +89,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     import can.cli
 
     from eps_rt.manoeuvres import MANOEUVRES
+    from eps_rt.rt import add_rt_arguments
 
     parser = subparsers.add_parser(
         "hil", help="run a manoeuvre against whatever is on the bus and evaluate it",
@@ -108,11 +106,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="listen this long for the ECU before starting [s] (0.5)")
     parser.add_argument("--spin-us", type=int, default=200, metavar="US",
                         help="busy-wait before each reference deadline [us] (200)")
-    parser.add_argument("--rt", action="store_true",
-                        help="SCHED_FIFO, mlockall, timer slack 1 ns, gc frozen while the "
-                             "manoeuvre runs (needs privileges; refusals are reported, not fatal)")
-    parser.add_argument("--cpu", type=int, default=-1, metavar="N",
-                        help="with --rt: CPU to pin to; -1 the last allowed (where eps-rt run "
-                             "pins by default: give another when both run here), -2 leave (-1)")
+    add_rt_arguments(parser, "while the manoeuvre runs")
     can.cli.add_bus_arguments(parser)
     parser.set_defaults(func=_run)
