@@ -120,6 +120,23 @@ def make_compensator(spec: Mapping[str, Any] | None, dt_s: float) -> FrictionCom
     return factory(spec, dt_s)
 
 
+#: The output bounds every kind has: name -> (lower bound, inclusive, meaning).
+OUTPUT_BOUNDS: dict[str, tuple[float, bool, str]] = {
+    "limit_nm": (0.0, False, "bound of the compensator output, Nm"),
+    "rate_limit_nm_per_s": (0.0, False, "bound of the output's rate, Nm/s"),
+}
+
+
+def _bounded(f: float, previous: float, step: float, limit: float) -> float:
+    """``f`` clamped to ``+-limit`` and to ``previous +- step`` (the output's rate bound)."""
+    low, high = previous - step, previous + step
+    if low < -limit:
+        low = -limit
+    if high > limit:
+        high = limit
+    return low if f < low else high if f > high else f
+
+
 # --- kind "coulomb_feedforward" ---------------------------------------------------------------
 
 COULOMB_FEEDFORWARD = "coulomb_feedforward"
@@ -141,8 +158,7 @@ COULOMB_PARAMETERS: dict[str, tuple[float, bool, str]] = {
     "error_rate_filter_hz": (0.0, False, "low-pass of the rate of (torque - reference), Hz"),
     "rotor_torque_nm": (0.0, True, "Coulomb torque on the raw rotor velocity's sign, Nm"),
     "rotor_velocity_scale_radps": (0.0, False, "width of that smooth sign, rad/s"),
-    "limit_nm": (0.0, False, "bound of the compensator output, Nm"),
-    "rate_limit_nm_per_s": (0.0, False, "bound of the output's rate, Nm/s"),
+    **OUTPUT_BOUNDS,
 }
 
 
@@ -304,13 +320,7 @@ class CoulombFeedforward:
         f = amplitude * smooth_sign(excess * self._inv_ws)
         if self._t_rot > 0.0:
             f += self._t_rot * smooth_sign(w * self._inv_ws_rot)
-        limit = self._limit
-        low, high = self._out - self._df, self._out + self._df
-        if low < -limit:
-            low = -limit
-        if high > limit:
-            high = limit
-        f = low if f < low else high if f > high else f
+        f = _bounded(f, self._out, self._df, self._limit)
         self._out = f
         return f
 
@@ -331,8 +341,7 @@ OBSERVER_PARAMETERS: dict[str, tuple[float, bool, str]] = {
     "angle_leak_hz": (0.0, False, "corner of the leaky rotor-angle integrator, Hz"),
     "filter_hz": (0.0, False, "bandwidth of the observer's low-pass Q, Hz"),
     "delay_samples": (0.0, True, "samples from a command to its torque on the rotor, integer"),
-    "limit_nm": (0.0, False, "bound of the compensator output, Nm"),
-    "rate_limit_nm_per_s": (0.0, False, "bound of the output's rate, Nm/s"),
+    **OUTPUT_BOUNDS,
 }
 
 
@@ -396,14 +405,7 @@ class DisturbanceObserver:
         d_hat = self._d_hat + self._a * (raw - self._d_hat)
         if d_hat - d_hat != 0.0 or theta - theta != 0.0:
             return math.nan
-        limit = self._limit
-        low, high = self._out - self._df, self._out + self._df
-        if low < -limit:
-            low = -limit
-        if high > limit:
-            high = limit
-        f = -d_hat
-        f = low if f < low else high if f > high else f
+        f = _bounded(-d_hat, self._out, self._df, self._limit)
         self._w_prev, self._theta, self._d_hat, self._out = w, theta, d_hat, f
         hist = self._u_hist
         del hist[0]
