@@ -154,6 +154,7 @@ class RunResult:
         if self.wake_lateness.n:
             out["wake_lateness_us"] = self.wake_lateness.summary()
             out["send_lateness_us"] = self.send_lateness.summary()
+            out["send_lateness_histogram_us"] = self.send_lateness.histogram()
         out.update(self.stats)
         return out
 

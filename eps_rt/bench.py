@@ -19,7 +19,9 @@ they see the same machine (a hypervisor's rare multi-ms stalls hit all of them a
 
 Lateness is wake-up time minus deadline; a deadline missed entirely counts as missed.
 Targets (issue 4, 1 kHz): lateness p99 <= 50 us and p99.9 <= 500 us, missed <= 1e-4,
-compute p99 <= 100 us, no log record dropped.
+compute p99 <= 100 us, no log record dropped. The simulator of the ``service`` phase reports
+its own send lateness (return of its EPS_TorqueSensor send minus the deadline) as the row
+``sim``: target (issue 5) p99 <= 200 us.
 """
 
 from __future__ import annotations
@@ -43,10 +45,12 @@ from eps_rt.timing import LatencyStats
 
 PHASES = ("service", "service_nolog", "sleep", "c", "c_rt")
 LABELS = {"service": "eps-rt run, logging on", "service_nolog": "eps-rt run, logging off",
+          "sim": "eps-sim run, send (peer)",
           "sleep": "Python time.sleep loop", "c": "C clock_nanosleep loop",
           "c_rt": "C loop + FIFO/mlock/slack"}
 TARGETS = {"p99_us": 50.0, "p999_us": 500.0, "missed_ratio": 1e-4, "compute_p99_us": 100.0,
            "log_drops": 0}
+SIM_TARGETS = {"p99_us": 200.0}
 MULTICAST_GROUP = "239.74.163.9"
 
 
@@ -68,6 +72,8 @@ class PhaseResult:
     """Share of CPU time stolen by the hypervisor during the phase."""
     load: float | None = None
     """1-minute load average at the end of the phase."""
+    peer: PhaseResult | None = None
+    """The simulator's own send timing in a service phase (row ``sim``)."""
 
     @property
     def cycles(self) -> int:
@@ -193,20 +199,23 @@ class NetNamespace:
         subprocess.run(["ip", "netns", "delete", self.name], capture_output=True)
 
 
-def _peer_command(peer: str, duration_s: float, priority: int) -> tuple[list[str], str]:
+def _peer_command(peer: str, duration_s: float, priority: int,
+                  summary_path: Path) -> tuple[list[str], str]:
     bus = ["-i", "udp_multicast", "-c", MULTICAST_GROUP]
     chrt = ["chrt", "-f", str(priority)] if priority > 0 and shutil.which("chrt") else []
-    cmd, label = _peer_argv(peer, duration_s, bus)
+    cmd, label = _peer_argv(peer, duration_s, bus, summary_path)
     return [*chrt, *cmd], label + (f", SCHED_FIFO {priority}" if chrt else "")
 
 
-def _peer_argv(peer: str, duration_s: float, bus: list[str]) -> tuple[list[str], str]:
+def _peer_argv(peer: str, duration_s: float, bus: list[str],
+               summary_path: Path) -> tuple[list[str], str]:
     if peer in ("auto", "sim"):
         import importlib.util
 
         if importlib.util.find_spec("bench_sim.cli.run") is not None:
             return ([sys.executable, "-m", "bench_sim.cli", "run", *bus, "--scenario", "hold",
-                     "--duration", str(duration_s + 30)], "eps-sim run (nonlinear plant)")
+                     "--duration", str(duration_s + 30), "--summary-json", str(summary_path)],
+                    "eps-sim run (nonlinear plant)")
         if peer == "sim":
             raise BenchError("--peer sim: bench_sim is not installed")
     return ([sys.executable, "-m", "eps_rt.peer", *bus, "--duration", str(duration_s + 30)],
@@ -219,7 +228,8 @@ def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_
     """``eps-rt run`` against the peer in the namespace; its ``--summary-json``."""
     name = "service" if log else "service_nolog"
     summary_path = workdir / f"{name}.json"
-    peer_cmd, peer_label = _peer_command(peer, duration_s, peer_priority)
+    peer_summary_path = workdir / f"{name}_peer.json"
+    peer_cmd, peer_label = _peer_command(peer, duration_s, peer_priority, peer_summary_path)
     peer_proc = subprocess.Popen(ns.command(peer_cmd), stdout=subprocess.DEVNULL,
                                  stderr=subprocess.PIPE, text=True, start_new_session=True)
     cmd = [sys.executable, "-m", "eps_rt.cli", "run", "-i", "udp_multicast", "-c",
@@ -278,13 +288,33 @@ def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_
         result.notes.append("rt refused: " + ", ".join(data["rt_refused"]))
     else:
         result.notes.append("rt: " + ", ".join(data["rt_applied"]))
+    if peer_summary_path.exists():
+        result.peer = peer_result(json.loads(peer_summary_path.read_text()))
     return result
 
 
-def targets_check(row: dict[str, Any]) -> dict[str, tuple[float, float, bool]]:
-    """Each target of the service row: (value, target, met)."""
+def peer_result(summary: dict[str, Any]) -> PhaseResult | None:
+    """The simulator's send lateness from its ``--summary-json`` (row ``sim``), or None.
+
+    Its lateness is the return of each EPS_TorqueSensor send minus that period's deadline
+    [us bins]: the send period's jitter as the bus sees it; ``missed`` its overruns.
+    """
+    send = summary.get("send_lateness_us")
+    histogram = summary.get("send_lateness_histogram_us")
+    if not send or not histogram:
+        return None
+    result = PhaseResult("sim", LatencyStats.from_histogram(histogram, send["max_us"]),
+                         int(summary.get("overruns", 0)))
+    result.notes.append(f"wake lateness p99 {summary['wake_lateness_us']['p99_us']:.0f} us; "
+                        f"{summary.get('commands_valid', 0)} valid commands")
+    return result
+
+
+def targets_check(row: dict[str, Any],
+                  targets: dict[str, float] | None = None) -> dict[str, tuple[float, float, bool]]:
+    """Each target (default: the service's, ``TARGETS``) of ``row``: (value, target, met)."""
     out = {}
-    for key, target in TARGETS.items():
+    for key, target in (TARGETS if targets is None else targets).items():
         value = row.get(key)
         if value is None:
             continue
@@ -396,6 +426,9 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
                 result.steal = steal_fraction(before, cpu_times())
                 result.load = load_average()[0]
                 results.append(result)
+                if phase == "service" and result.peer is not None:
+                    result.peer.steal, result.peer.load = result.steal, result.load
+                    results.append(result.peer)
         finally:
             if ns is not None:
                 ns.close()
@@ -414,7 +447,9 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
            "load_average_start": load_start, "load_average_end": load_end,
            "cpus": os.cpu_count(), "rows": rows, "ratios": ratios,
            "targets": {k: list(v) for k, v in targets_check(by["service"]).items()}
-           if "service" in by else {}, "host_floor": host_floor(by)}
+           if "service" in by else {},
+           "sim_targets": {k: list(v) for k, v in targets_check(by["sim"], SIM_TARGETS).items()}
+           if "sim" in by else {}, "host_floor": host_floor(by)}
     if plot:
         plot_histograms(results, plot, f"eps-rt bench, {rate_hz:g} Hz, {duration_s:g} s per "
                                        f"phase, load {load_start[0]:.1f}")

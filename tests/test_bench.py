@@ -8,11 +8,13 @@ from pathlib import Path
 import pytest
 
 from eps_rt.bench import (
+    SIM_TARGETS,
     PhaseResult,
     build_c_loop,
     c_loop,
     format_table,
     host_floor,
+    peer_result,
     sleep_loop,
     targets_check,
 )
@@ -60,3 +62,19 @@ def test_host_floor_names_what_the_c_loop_itself_misses() -> None:
     line = host_floor({"c_rt": busy})
     assert line is not None and "p99_us 1201 > 50" in line and "24 % steal" in line
     assert "missed_ratio" in line and "p999_us" in line
+
+
+def test_the_simulators_send_lateness_is_a_row_with_its_own_target() -> None:
+    # a hand-made eps-sim --summary-json: 990 sends returned within 56 us, 10 at 300 us
+    summary = {"mode": "realtime", "overruns": 2, "commands_valid": 1000,
+               "wake_lateness_us": {"p99_us": 3.0},
+               "send_lateness_us": {"p99_us": 57.0, "max_us": 300.4},
+               "send_lateness_histogram_us": {"56": 990, "300": 10}}
+    result = peer_result(summary)
+    assert result is not None and result.name == "sim"
+    row = result.row()
+    assert (row["cycles"], row["missed"]) == (1000, 2)
+    assert (row["p99_us"], row["p999_us"], row["max_us"]) == (57.0, 301.0, 300.4)
+    assert targets_check(row, SIM_TARGETS) == {"p99_us": (57.0, 200.0, True)}
+    assert "eps-sim run, send (peer)" in format_table([row])
+    assert peer_result({"mode": "lockstep", "overruns": 0}) is None   # no wall clock: no row

@@ -65,6 +65,8 @@ def _run(args: argparse.Namespace) -> int:
         print(f"ratio {name}: {value:.2f}")
     for key, (value, target, met) in results["targets"].items():
         print(f"target {key}: {value:.4g} <= {target:g}: {'met' if met else 'MISSED'}")
+    for key, (value, target, met) in results.get("sim_targets", {}).items():
+        print(f"target sim send {key}: {value:.4g} <= {target:g}: {'met' if met else 'MISSED'}")
     if results.get("host_floor"):
         print(results["host_floor"])
     if "plot" in results:
