@@ -31,6 +31,7 @@ from bench_sim.params import EpsParams
 from eps_rt.artifact import Artifact, load_artifact, write_artifact
 from eps_rt.errors import DesignError, EpsRtError
 from eps_rt.friction import COULOMB_FEEDFORWARD, DISTURBANCE_OBSERVER, make_compensator
+from eps_rt.friction_adaptation import GUARD_PARAMETERS
 
 DEFAULT_SETTINGS_PATH = Path(__file__).with_name("data") / "friction.toml"
 
@@ -187,6 +188,10 @@ def design_friction_compensation(params: EpsParams, artifact: Artifact,
                             + s["stribeck_torque_nm"] + s["rotor_fraction"] * tc_rot),
             "rate_limit_nm_per_s": s["rate_limit_nm_per_s"],
         }
+        # the level adaptation (eps_rt.friction_adaptation): design choices, copied as they are
+        guard = {k: _setting(table, k, kind) for k in GUARD_PARAMETERS if k in table}
+        spec.update(guard)
+        s.update(guard)
         provenance.update(settings=s, elements=list(elements), coulomb_torque_fed_nm=tc_ff,
                           reference_rate_gain_model_rad_per_nm=k_ref,
                           error_rate_gain_model_rad_per_nm=k_e)

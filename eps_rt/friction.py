@@ -22,7 +22,10 @@ x^2)`` the smooth sign, ``dz`` a dead band of ``velocity_deadband_radps``. ``T_c
 the rack (through the filtered estimate), ``T_rot`` for what turns with the rotor (rotor and
 ball nut, on the raw rotor velocity); docs/FRICTION.md has the measurements behind the
 design's choice (rack only: more made the detailed model limit-cycle). ``f`` is clamped to
-``+-limit_nm`` and moves by at most ``rate_limit_nm_per_s * dt`` per sample.
+``+-limit_nm`` and moves by at most ``rate_limit_nm_per_s * dt`` per sample. With the optional
+``adaptation_*`` keys (`eps_rt.friction_adaptation.GUARD_PARAMETERS`, off unless
+``adaptation_cut > 0``), ``f`` is first multiplied by the level of a `ReversalGuard` in
+``[floor, 1]``, cut when the velocity estimate reverses without the reference (hunting).
 
 Kind ``disturbance_observer`` (`DisturbanceObserver`): a motor-side observer on the
 rigid-screw model referred to the rotor, output ``-d_hat`` within its own bounds (studied; not
@@ -39,6 +42,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
 from eps_rt.errors import ArtifactError
+from eps_rt.friction_adaptation import GUARD_PARAMETERS, ReversalGuard
 
 
 @runtime_checkable
@@ -202,17 +206,37 @@ def _parameter(spec: Mapping[str, Any], key: str, table: Mapping[str, tuple[floa
     return float(value)
 
 
+def _optional_parameters(spec: Mapping[str, Any], kind: str) -> dict[str, float]:
+    """The guard's optional numbers (`GUARD_PARAMETERS`), their defaults where absent."""
+    v = {}
+    for key, (default, low, inclusive, high, meaning) in GUARD_PARAMETERS.items():
+        if key not in spec:
+            v[key] = default
+            continue
+        v[key] = _parameter(spec, key, {key: (low, inclusive, meaning)}, kind)
+        if high is not None and v[key] > high:
+            raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be <= {high:g},"
+                                f" got {spec[key]!r}")
+    credit = v["adaptation_credit_max"]
+    if credit != int(credit):
+        raise ArtifactError(f"friction_compensation ({kind}): 'adaptation_credit_max' must be"
+                            f" an integer, got {credit!r}")
+    return v
+
+
 def _parameters(spec: Mapping[str, Any], dt_s: float, kind: str,
                 table: Mapping[str, tuple[float, bool, str]],
-                filter_keys: tuple[str, ...]) -> dict[str, float]:
+                filter_keys: tuple[str, ...],
+                optional: tuple[str, ...] = ()) -> dict[str, float]:
     """Every number of a kind's spec, validated, after the checks all kinds share.
 
-    Refuses (ArtifactError) a key outside ``table`` (besides ``kind``, ``note``, ``design``),
+    Refuses (ArtifactError) a key outside ``table`` and ``optional`` (besides ``kind``,
+    ``note``, ``design``),
     a ``dt_s`` that is not a positive finite number, any parameter `_parameter` refuses, and a
     filter frequency among ``filter_keys`` [Hz] at or above the Nyquist frequency ``0.5 /
     dt_s``. Returns ``{key: value}`` in the order of ``table``.
     """
-    allowed = {"kind", "note", "design", *table}
+    allowed = {"kind", "note", "design", *table, *optional}
     unknown = sorted(set(spec) - allowed)
     if unknown:
         raise ArtifactError(f"friction_compensation ({kind}): unknown key '{unknown[0]}'")
@@ -254,7 +278,9 @@ class CoulombFeedforward:
 
     def __init__(self, spec: Mapping[str, Any], dt_s: float) -> None:
         v = _parameters(spec, dt_s, COULOMB_FEEDFORWARD, COULOMB_PARAMETERS,
-                        ("velocity_filter_hz", "reference_rate_filter_hz", "error_rate_filter_hz"))
+                        ("velocity_filter_hz", "reference_rate_filter_hz", "error_rate_filter_hz"),
+                        tuple(GUARD_PARAMETERS))
+        v.update(_optional_parameters(spec, COULOMB_FEEDFORWARD))
         peak_nm = v["coulomb_torque_nm"] + v["stribeck_torque_nm"] + v["rotor_torque_nm"]
         if peak_nm > v["limit_nm"]:
             raise ArtifactError(f"friction_compensation ({COULOMB_FEEDFORWARD}): coulomb_torque"
@@ -278,10 +304,13 @@ class CoulombFeedforward:
         self._inv_dt = 1.0 / dt_s
         self._limit = v["limit_nm"]
         self._df = v["rate_limit_nm_per_s"] * dt_s
+        self.guard = ReversalGuard(v, dt_s)
+        """The level adaptation (`eps_rt.friction_adaptation`); off when adaptation_cut = 0."""
         self.reset()
 
     def reset(self) -> None:
-        """Filters to rest; the next step takes its reference as the previous one."""
+        """Filters to rest, level 1; the next step takes its reference as the previous one."""
+        self.guard.reset()
         self._w_f = 0.0
         self._rate_f = 0.0
         self._r_prev = math.nan
@@ -320,6 +349,8 @@ class CoulombFeedforward:
         f = amplitude * smooth_sign(excess * self._inv_ws)
         if self._t_rot > 0.0:
             f += self._t_rot * smooth_sign(w * self._inv_ws_rot)
+        if self.guard.enabled:
+            f *= self.guard.update(w_hat, rate_f)
         f = _bounded(f, self._out, self._df, self._limit)
         self._out = f
         return f

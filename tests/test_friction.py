@@ -36,12 +36,23 @@ OBSERVER = {"kind": "disturbance_observer", "inertia_kgm2": 2.4e-4, "torque_gain
             "angle_leak_hz": 0.2, "filter_hz": 30.0, "delay_samples": 2, "limit_nm": 0.2,
             "rate_limit_nm_per_s": 500.0}
 
+GUARDED = {**COULOMB, "adaptation_cut": 0.7, "adaptation_recovery_s": 30.0,
+           "adaptation_floor": 0.1, "adaptation_velocity_radps": 1.0,
+           "adaptation_reference_rate_nm_per_s": 0.05, "adaptation_credit_max": 2,
+           "adaptation_window_s": 0.1}
+#: Coulomb torque on the velocity estimate only: f = T_c level sgn_s(w / w_s) for a constant
+#: reference, so the guard's level can be read from the output.
+PLAIN = {**COULOMB, "stribeck_torque_nm": 0.0, "rotor_torque_nm": 0.0,
+         "velocity_deadband_radps": 0.0, "error_rate_gain_rad_per_nm": 0.0,
+         "reference_rate_gain_rad_per_nm": 0.0, "velocity_scale_radps": 2.0,
+         "adaptation_cut": 0.7, "adaptation_recovery_s": 30.0, "adaptation_window_s": 0.1}
+
 anything = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
                      st.floats(-1e6, 1e6), st.sampled_from([0.0, -0.0, 1e308, -1e308]))
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.sampled_from([COULOMB, OBSERVER]),
+@given(st.sampled_from([COULOMB, GUARDED, OBSERVER]),
        st.lists(st.tuples(anything, anything, anything, anything), min_size=1, max_size=40))
 def test_output_within_own_limits_for_any_input(spec, inputs):
     comp = make_compensator(spec, DT_S)
@@ -54,6 +65,8 @@ def test_output_within_own_limits_for_any_input(spec, inputs):
         assert -limit <= f <= limit
         assert abs(f - previous) <= step * (1 + 1e-12)
         previous = f
+        if spec is GUARDED:  # the level stays within [floor, 1]
+            assert spec["adaptation_floor"] <= comp.guard.level <= 1.0
 
 
 def test_coulomb_direction_and_amplitude():
@@ -94,7 +107,8 @@ def test_smooth_sign():
 def test_replay_is_bit_exact():
     rng = np.random.default_rng(3)
     data = rng.normal(size=(500, 4))
-    for spec in (COULOMB, OBSERVER):
+    data[:, 2] *= 5.0  # rotor velocity of +-5 rad/s: the guard reverses and cuts
+    for spec in (COULOMB, GUARDED, OBSERVER):
         a, b = make_compensator(spec, DT_S), make_compensator(spec, DT_S)
         out_a = [a.step(*row) for row in data.tolist()]
         b.step(1.0, 2.0, 3.0, 4.0)
@@ -254,3 +268,75 @@ def test_reference_prefilter_leaves_the_feedback_and_its_poles_alone():
     with pytest.raises(DesignError, match="unit DC gain"):
         fold_reference_prefilter(base.A, base.B, base.C, base.D,
                                  {"kind": "pt2", "f_hz": 40.0, "gain": 2.0}, base.dt_s, "t")
+
+
+def _run(comp, refs, velocities):
+    return [comp.step(r, 0.0, w, 0.0) for r, w in zip(refs, velocities, strict=True)]
+
+
+def test_guard_cuts_a_reversal_while_the_reference_stands():
+    """Reference constant, rotor +5 then -5 rad/s: one unexplained reversal, level 1 -> 0.3."""
+    comp = make_compensator(PLAIN, DT_S)
+    out = _run(comp, [0.2] * 100, [5.0] * 50 + [-5.0] * 50)
+    full = 0.05 * smooth_sign(5.0 / 2.0)
+    assert out[49] == pytest.approx(full, rel=1e-12)  # level 1 before the reversal
+    assert comp.guard.cuts == 1
+    # cut to 0.3 in the reversal's sample, then 49 samples of recovery towards 1 with a
+    # backward-Euler first order of tau = 30 s: 1 - level shrinks by 1 / (1 + dt / tau) each
+    recovered = 1.0 - 0.7 * (1.0 / (1.0 + DT_S / 30.0)) ** 49
+    assert comp.guard.level == pytest.approx(recovered, rel=1e-9)
+    assert out[-1] == pytest.approx(-recovered * full, rel=1e-9)
+    comp.reset()
+    assert comp.guard.level == 1.0 and comp.guard.cuts == 0
+
+
+def test_guard_accepts_reversals_the_reference_explains():
+    """A 1 Hz reference sine, the rotor reversing 75 deg after each reference peak."""
+    t = np.arange(3000) * DT_S
+    refs = np.sin(2 * np.pi * t)
+    velocities = -5.0 * np.cos(2 * np.pi * t - np.radians(75.0))
+    comp = make_compensator(PLAIN, DT_S)
+    _run(comp, refs.tolist(), velocities.tolist())
+    assert comp.guard.cuts == 0 and comp.guard.level == 1.0
+
+
+@pytest.mark.parametrize(("window_s", "cuts"), [(0.1, 0), (0.0, 1)])
+def test_guard_window_for_a_rotor_that_turns_before_the_reference(window_s, cuts):
+    """Sine steering: the rotor reverses 60 ms before the reference. The first reversal waits
+    for the reference within the window (later ones find the reference's credit)."""
+    t = np.arange(4000) * DT_S
+    refs = np.sin(np.pi * t)  # 0.5 Hz
+    velocities = -20.0 * np.cos(np.pi * (t + 0.06))
+    comp = make_compensator({**PLAIN, "adaptation_window_s": window_s}, DT_S)
+    _run(comp, refs.tolist(), velocities.tolist())
+    assert comp.guard.cuts == cuts
+
+
+def test_guard_recovers_and_respects_its_floor():
+    comp = make_compensator({**PLAIN, "adaptation_floor": 0.2}, DT_S)
+    hunting = [5.0, 5.0, -5.0, -5.0] * 10  # 20 reversals, the reference standing
+    _run(comp, [0.0] * 40, hunting)
+    assert comp.guard.cuts == 19 and comp.guard.level == pytest.approx(0.2, rel=1e-3)
+    _run(comp, [0.0] * 30000, [0.0] * 30000)  # 30 s at rest: one time constant
+    assert comp.guard.level == pytest.approx(1.0 - 0.8 * math.exp(-1.0), rel=2e-3)
+
+
+def test_guard_off_by_default_and_spec_errors():
+    assert not make_compensator(COULOMB, DT_S).guard.enabled
+    for change, message in [({"adaptation_cut": 1.5}, "'adaptation_cut' must be <= 1"),
+                            ({"adaptation_recovery_s": 0.0}, "'adaptation_recovery_s' must be > 0"),
+                            ({"adaptation_credit_max": 1.5}, "must be an integer"),
+                            ({"adaptation_window_s": math.inf}, "must be a finite number"),
+                            ({"adaptation_gain": 1.0}, "unknown key 'adaptation_gain'")]:
+        with pytest.raises(ArtifactError, match=message):
+            make_compensator({**PLAIN, **change}, DT_S)
+
+
+def test_compensated_artifact_carries_the_guard_settings():
+    from eps_rt.artifact import load_artifact
+
+    spec = load_artifact("hinf_modified_fc").friction_compensation
+    table = load_settings()["coulomb_feedforward"]
+    for key in ("adaptation_cut", "adaptation_recovery_s", "adaptation_window_s"):
+        assert spec[key] == table[key]
+    assert make_compensator(spec, 1e-3).guard.enabled
