@@ -30,8 +30,12 @@ import numpy as np
 from bench_sim.params import EpsParams
 from eps_rt.artifact import Artifact, load_artifact, write_artifact
 from eps_rt.errors import DesignError, EpsRtError
-from eps_rt.friction import COULOMB_FEEDFORWARD, DISTURBANCE_OBSERVER, make_compensator
-from eps_rt.friction_adaptation import GUARD_PARAMETERS
+from eps_rt.friction import (
+    ADAPTATION_PARAMETERS,
+    COULOMB_FEEDFORWARD,
+    DISTURBANCE_OBSERVER,
+    make_compensator,
+)
 
 DEFAULT_SETTINGS_PATH = Path(__file__).with_name("data") / "friction.toml"
 
@@ -189,9 +193,18 @@ def design_friction_compensation(params: EpsParams, artifact: Artifact,
             "rate_limit_nm_per_s": s["rate_limit_nm_per_s"],
         }
         # the level adaptation (eps_rt.friction_adaptation): design choices, copied as they are
-        guard = {k: _setting(table, k, kind) for k in GUARD_PARAMETERS if k in table}
+        guard = {k: _setting(table, k, kind) for k in ADAPTATION_PARAMETERS if k in table}
         spec.update(guard)
         s.update(guard)
+        if guard.get("estimator_gain", 0.0) > 0.0:
+            # the level estimator's physics: the rigid-screw model at the rotor and the whole
+            # motor-side Coulomb torque (what its residual measures), from the parameter set
+            model = rigid_screw_model_at_rotor(params)
+            spec.update({"estimator_friction_nm": tc,
+                         "estimator_inertia_kgm2": model["inertia_kgm2"],
+                         "estimator_torque_gain": model["torque_gain"],
+                         "estimator_stiffness_nm_per_rad": model["stiffness_nm_per_rad"],
+                         "estimator_damping_nms_per_rad": model["damping_nms_per_rad"]})
         provenance.update(settings=s, elements=list(elements), coulomb_torque_fed_nm=tc_ff,
                           reference_rate_gain_model_rad_per_nm=k_ref,
                           error_rate_gain_model_rad_per_nm=k_e)

@@ -42,7 +42,17 @@ from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
 from eps_rt.errors import ArtifactError
-from eps_rt.friction_adaptation import GUARD_PARAMETERS, ReversalGuard
+from eps_rt.friction_adaptation import (
+    ESTIMATOR_PARAMETERS,
+    GUARD_PARAMETERS,
+    FrictionLevelEstimator,
+    ReversalGuard,
+)
+
+#: Every optional key of ``coulomb_feedforward``: the level adaptation's.
+ADAPTATION_PARAMETERS = {**GUARD_PARAMETERS, **ESTIMATOR_PARAMETERS}
+#: Of those, the ones that must be integers.
+_INTEGER_KEYS = ("adaptation_credit_max", "estimator_delay_samples")
 
 
 @runtime_checkable
@@ -207,9 +217,9 @@ def _parameter(spec: Mapping[str, Any], key: str, table: Mapping[str, tuple[floa
 
 
 def _optional_parameters(spec: Mapping[str, Any], kind: str) -> dict[str, float]:
-    """The guard's optional numbers (`GUARD_PARAMETERS`), their defaults where absent."""
+    """The adaptation's optional numbers (`ADAPTATION_PARAMETERS`), defaults where absent."""
     v = {}
-    for key, (default, low, inclusive, high, meaning) in GUARD_PARAMETERS.items():
+    for key, (default, low, inclusive, high, meaning) in ADAPTATION_PARAMETERS.items():
         if key not in spec:
             v[key] = default
             continue
@@ -217,10 +227,10 @@ def _optional_parameters(spec: Mapping[str, Any], kind: str) -> dict[str, float]
         if high is not None and v[key] > high:
             raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be <= {high:g},"
                                 f" got {spec[key]!r}")
-    credit = v["adaptation_credit_max"]
-    if credit != int(credit):
-        raise ArtifactError(f"friction_compensation ({kind}): 'adaptation_credit_max' must be"
-                            f" an integer, got {credit!r}")
+    for key in _INTEGER_KEYS:
+        if v[key] != int(v[key]):
+            raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be an integer,"
+                                f" got {v[key]!r}")
     return v
 
 
@@ -279,7 +289,7 @@ class CoulombFeedforward:
     def __init__(self, spec: Mapping[str, Any], dt_s: float) -> None:
         v = _parameters(spec, dt_s, COULOMB_FEEDFORWARD, COULOMB_PARAMETERS,
                         ("velocity_filter_hz", "reference_rate_filter_hz", "error_rate_filter_hz"),
-                        tuple(GUARD_PARAMETERS))
+                        tuple(ADAPTATION_PARAMETERS))
         v.update(_optional_parameters(spec, COULOMB_FEEDFORWARD))
         peak_nm = v["coulomb_torque_nm"] + v["stribeck_torque_nm"] + v["rotor_torque_nm"]
         if peak_nm > v["limit_nm"]:
@@ -306,11 +316,14 @@ class CoulombFeedforward:
         self._df = v["rate_limit_nm_per_s"] * dt_s
         self.guard = ReversalGuard(v, dt_s)
         """The level adaptation (`eps_rt.friction_adaptation`); off when adaptation_cut = 0."""
+        self.estimator = FrictionLevelEstimator(v, dt_s)
+        """The friction-level estimate; off when estimator_time_constant_s = 0."""
         self.reset()
 
     def reset(self) -> None:
         """Filters to rest, level 1; the next step takes its reference as the previous one."""
         self.guard.reset()
+        self.estimator.reset()
         self._w_f = 0.0
         self._rate_f = 0.0
         self._r_prev = math.nan
@@ -351,7 +364,12 @@ class CoulombFeedforward:
             f += self._t_rot * smooth_sign(w * self._inv_ws_rot)
         if self.guard.enabled:
             f *= self.guard.update(w_hat, rate_f)
+        estimator = self.estimator
+        if estimator.enabled:
+            f *= estimator.update(t, w)
         f = _bounded(f, self._out, self._df, self._limit)
+        if estimator.enabled:
+            estimator.record_command(u_lti_nm + f)
         self._out = f
         return f
 

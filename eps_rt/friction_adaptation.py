@@ -32,6 +32,7 @@ reset to level 1, no credit (the artifact's values) by `ReversalGuard.reset`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -144,3 +145,129 @@ class ReversalGuard:
                     level = self._floor
         self.level = level
         return level
+
+
+#: Optional parameters of the friction-level estimator: name -> (default, lower bound, lower
+#: bound inclusive, upper bound or None, meaning). ``estimator_gain = 0`` (the default) turns
+#: it off.
+ESTIMATOR_PARAMETERS: dict[str, tuple[float, float, bool, float | None, str]] = {
+    "estimator_gain": (0.0, 0.0, True, 1.0,
+                       "share of each reversal's sample taken into the estimate, 1 (0: off)"),
+    "estimator_friction_nm": (1.0, 0.0, False, None,
+                              "nominal motor-side Coulomb torque at the rotor (level 1), Nm"),
+    "estimator_inertia_kgm2": (1.0, 0.0, False, None,
+                               "rigid rack + nut + rotor inertia at the rotor, kgm2"),
+    "estimator_torque_gain": (0.0, -math.inf, False, None,
+                              "rotor torque per torsion-bar torque, 1"),
+    "estimator_stiffness_nm_per_rad": (0.0, 0.0, True, None,
+                                       "load stiffness at the rotor, Nm/rad"),
+    "estimator_damping_nms_per_rad": (0.0, 0.0, True, None,
+                                      "viscous damping at the rotor, Nms/rad"),
+    "estimator_angle_leak_hz": (0.01, 0.0, False, None,
+                                "corner of the leaky rotor-angle integrator, Hz"),
+    "estimator_filter_hz": (20.0, 0.0, False, 500.0, "low-pass of the torque residual, Hz"),
+    "estimator_delay_samples": (2.0, 1.0, True, 8.0,
+                                "samples from a command to its torque on the rotor, integer"),
+    "estimator_sliding_radps": (2.0, 0.0, False, None,
+                                "rotor speed above which the rotor slides, rad/s"),
+    "estimator_level_max": (1.0, 0.0, True, 1.0, "largest level the estimate may give, 1"),
+    "estimator_settle_s": (0.03, 0.0, True, 1.0,
+                           "sliding time in the new direction before the sample is taken, s"),
+}
+
+
+class FrictionLevelEstimator:
+    """Friction level (1 = the artifact's nominal) from the torque step at each reversal.
+
+    The rigid-screw model referred to the rotor, ``J w' = u(k - delay) + k_T T - c theta - b
+    w - F``, gives the torque ``F`` the model does not explain as the residual ``F_hat =
+    LP[u(k - delay) + k_T T - c theta - b w - J w']`` (``w'`` the backward difference of the
+    measured rotor velocity, ``theta`` its leaky integral, ``LP`` a first-order low-pass).
+    Besides the friction it holds every load the model lacks (the tyre's aligning force in the
+    sine steering is +-0.4 Nm at the rotor, four times the friction), but those are continuous
+    in time while the Coulomb friction steps by ``2 T_c`` when the rotor reverses. So at each
+    reversal (the rotor sliding faster than ``sliding_radps`` one way, later the other way) the
+    sample is ``(F_before - F_after) s / (2 T_nom)`` (``s`` the old direction, ``F_before`` the
+    residual of the last sliding sample, ``F_after`` after ``settle_s`` of uninterrupted
+    sliding in the new direction, so that the residual's filter has settled; a rotor that
+    stops or turns back earlier gives no sample), and
+    the estimate moves by ``gain`` of the difference. It starts at 1 (the artifact's friction)
+    and holds between reversals; the level is the estimate clamped to ``[0, level_max]``.
+    ``u`` is the command the compensator saw (``u_lti + f``; the executor's limits bind only
+    when the command saturates).
+    """
+
+    def __init__(self, values: Mapping[str, Any], dt_s: float) -> None:
+        self._g = values["estimator_gain"]
+        self.enabled = self._g > 0.0
+        self._inv_2tnom = 0.5 / values["estimator_friction_nm"]
+        self._j_dt = values["estimator_inertia_kgm2"] / dt_s
+        self._k_t = values["estimator_torque_gain"]
+        self._c = values["estimator_stiffness_nm_per_rad"]
+        self._b = values["estimator_damping_nms_per_rad"]
+        wdt = 2.0 * math.pi * values["estimator_angle_leak_hz"] * dt_s
+        self._leak = 1.0 / (1.0 + wdt)
+        wdt = 2.0 * math.pi * values["estimator_filter_hz"] * dt_s
+        self._a = wdt / (1.0 + wdt)
+        self._delay = int(values["estimator_delay_samples"])
+        self._w_slide = values["estimator_sliding_radps"]
+        self._level_max = values["estimator_level_max"]
+        self._settle = round(values["estimator_settle_s"] / dt_s)
+        self.dt_s = float(dt_s)
+        self.reset()
+
+    def reset(self) -> None:
+        """Level 1 (the artifact's friction), residual and history to zero, no direction."""
+        self._pending = -1  # samples of sliding since a reversal (-1: none pending)
+        self._f_pending = 0.0
+        self._s_pending = 0
+        self.estimate = 1.0
+        """Estimated friction level, 1 (unclamped)."""
+        self.samples = 0
+        """Reversals measured since the last reset."""
+        self.friction_nm = 0.0
+        """Last filtered residual ``F_hat``, Nm."""
+        self._f_before = 0.0
+        self._s = 0
+        self._w_prev = 0.0
+        self._theta = 0.0
+        self._u_hist = [0.0] * self._delay  # u(k - delay) ... u(k - 1)
+
+    @property
+    def level(self) -> float:
+        """The estimate clamped to ``[0, level_max]``."""
+        e = self.estimate
+        return 0.0 if e < 0.0 else self._level_max if e > self._level_max else e
+
+    def update(self, torque_nm: float, rotor_velocity_radps: float) -> float:
+        """This sample's level from the torsion-bar torque [Nm] and rotor velocity [rad/s]."""
+        w = rotor_velocity_radps
+        theta = self._leak * (self._theta + w * self.dt_s)
+        residual = (self._u_hist[0] + self._k_t * torque_nm - self._c * theta - self._b * w
+                    - self._j_dt * (w - self._w_prev))
+        f_hat = self.friction_nm + self._a * (residual - self.friction_nm)
+        if f_hat - f_hat == 0.0 and theta - theta == 0.0:
+            self._theta, self._w_prev, self.friction_nm = theta, w, f_hat
+            new = 1 if w > self._w_slide else -1 if w < -self._w_slide else 0
+            if new != 0 and new == -self._s:  # a reversal: wait for the new sliding to settle
+                self._pending, self._f_pending, self._s_pending = 0, self._f_before, self._s
+            if self._pending >= 0:
+                if new != -self._s_pending:  # the rotor left its new sliding: no sample
+                    self._pending = -1
+                elif self._pending >= self._settle:
+                    sample = (self._f_pending - f_hat) * self._s_pending * self._inv_2tnom
+                    self.estimate += self._g * (sample - self.estimate)
+                    self.samples += 1
+                    self._pending = -1
+                else:
+                    self._pending += 1
+            if new != 0:
+                self._s = new
+                self._f_before = f_hat
+        return self.level
+
+    def record_command(self, u_nm: float) -> None:
+        """The command of this sample (``u_lti + f``, Nm): it reaches the rotor ``delay`` later."""
+        hist = self._u_hist
+        del hist[0]
+        hist.append(u_nm if u_nm - u_nm == 0.0 else 0.0)

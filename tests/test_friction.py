@@ -40,6 +40,10 @@ GUARDED = {**COULOMB, "adaptation_cut": 0.7, "adaptation_recovery_s": 30.0,
            "adaptation_floor": 0.1, "adaptation_velocity_radps": 1.0,
            "adaptation_reference_rate_nm_per_s": 0.05, "adaptation_credit_max": 2,
            "adaptation_window_s": 0.1}
+ESTIMATED = {**GUARDED, "estimator_gain": 0.5, "estimator_friction_nm": 0.1,
+             "estimator_inertia_kgm2": 2.4e-4, "estimator_torque_gain": 0.051,
+             "estimator_stiffness_nm_per_rad": 0.013, "estimator_damping_nms_per_rad": 9.5e-4,
+             "estimator_delay_samples": 2, "estimator_settle_s": 0.05}
 #: Coulomb torque on the velocity estimate only: f = T_c level sgn_s(w / w_s) for a constant
 #: reference, so the guard's level can be read from the output.
 PLAIN = {**COULOMB, "stribeck_torque_nm": 0.0, "rotor_torque_nm": 0.0,
@@ -52,7 +56,7 @@ anything = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.sampled_from([COULOMB, GUARDED, OBSERVER]),
+@given(st.sampled_from([COULOMB, GUARDED, ESTIMATED, OBSERVER]),
        st.lists(st.tuples(anything, anything, anything, anything), min_size=1, max_size=40))
 def test_output_within_own_limits_for_any_input(spec, inputs):
     comp = make_compensator(spec, DT_S)
@@ -65,8 +69,9 @@ def test_output_within_own_limits_for_any_input(spec, inputs):
         assert -limit <= f <= limit
         assert abs(f - previous) <= step * (1 + 1e-12)
         previous = f
-        if spec is GUARDED:  # the level stays within [floor, 1]
+        if spec is not COULOMB and spec is not OBSERVER:  # the levels stay in their bounds
             assert spec["adaptation_floor"] <= comp.guard.level <= 1.0
+            assert 0.0 <= comp.estimator.level <= 1.0
 
 
 def test_coulomb_direction_and_amplitude():
@@ -108,7 +113,7 @@ def test_replay_is_bit_exact():
     rng = np.random.default_rng(3)
     data = rng.normal(size=(500, 4))
     data[:, 2] *= 5.0  # rotor velocity of +-5 rad/s: the guard reverses and cuts
-    for spec in (COULOMB, GUARDED, OBSERVER):
+    for spec in (COULOMB, GUARDED, ESTIMATED, OBSERVER):
         a, b = make_compensator(spec, DT_S), make_compensator(spec, DT_S)
         out_a = [a.step(*row) for row in data.tolist()]
         b.step(1.0, 2.0, 3.0, 4.0)
@@ -340,3 +345,48 @@ def test_compensated_artifact_carries_the_guard_settings():
     for key in ("adaptation_cut", "adaptation_recovery_s", "adaptation_window_s"):
         assert spec[key] == table[key]
     assert make_compensator(spec, 1e-3).guard.enabled
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.5, 1.5])
+def test_estimator_measures_the_friction_level_and_ignores_a_constant_load(rho):
+    """A rigid rotor (J w' = u(k-1) - F - load) with Coulomb friction rho T_nom (a tanh of
+    0.05 rad/s width) reversing at 2 Hz, under a constant load of 0.8 T_nom that the model
+    lacks (the command carries its balance): the torque step at each reversal is 2 rho T_nom,
+    so the estimate converges to rho; the level is it clamped to [0, 1]."""
+    from eps_rt.friction_adaptation import ESTIMATOR_PARAMETERS, FrictionLevelEstimator
+
+    values = {key: entry[0] for key, entry in ESTIMATOR_PARAMETERS.items()}
+    values.update(estimator_gain=0.5, estimator_friction_nm=0.1, estimator_inertia_kgm2=2.4e-4,
+                  estimator_delay_samples=1, estimator_settle_s=0.05)
+    est = FrictionLevelEstimator(values, DT_S)
+    j, load, w = 2.4e-4, 0.08, 0.0
+    for k in range(5000):
+        est.update(0.0, w)
+        u = load + 0.3 * math.cos(4 * math.pi * k * DT_S)
+        est.record_command(u)
+        w += DT_S * (u - rho * 0.1 * math.tanh(w / 0.05) - load) / j
+    assert est.samples >= 15
+    assert est.estimate == pytest.approx(rho, abs=0.02)
+    assert est.level == max(0.0, min(est.estimate, 1.0))
+
+
+def test_estimator_off_by_default_and_design_takes_its_physics_from_the_parameter_set():
+    from controllers.friction_design import rigid_screw_model_at_rotor
+
+    assert not make_compensator(COULOMB, DT_S).estimator.enabled
+    p = load_params()
+    doc = load_settings()
+    doc["coulomb_feedforward"]["estimator_gain"] = 0.5
+    artifact = parse_artifact(b'{"format": "eps-rt-controller/1", "name": "k", "dt": 0.001,'
+                              b' "inputs": ["torque_ref_nm", "torque_nm",'
+                              b' "rotor_velocity_radps"], "outputs": ["motor_torque_nm"],'
+                              b' "A": [], "B": [], "C": [[]], "D": [[0.0, 0.0, 0.0]],'
+                              b' "design": {}}')
+    spec = design_friction_compensation(p, artifact, doc)
+    model = rigid_screw_model_at_rotor(p)
+    assert spec["estimator_friction_nm"] == pytest.approx(coulomb_torque_at_rotor_nm(p))
+    assert spec["estimator_inertia_kgm2"] == pytest.approx(model["inertia_kgm2"])
+    assert spec["estimator_torque_gain"] == pytest.approx(125.66 / (897.60 * 2.75), rel=1e-4)
+    assert make_compensator(spec, 1e-3).estimator.enabled
+    with pytest.raises(ArtifactError, match="'estimator_delay_samples' must be >= 1"):
+        make_compensator({**ESTIMATED, "estimator_delay_samples": 0}, DT_S)
