@@ -97,6 +97,8 @@ class FaultSpec:
                               "is empty")
         if self.delay_s < 0.0 or not math.isfinite(self.delay_s):
             raise ConfigError(f"fault {self.kind}: delay_s = {self.delay_s!r} must be >= 0")
+        if self.value is not None and not math.isfinite(self.value):
+            raise ConfigError(f"fault {self.kind}: value = {self.value!r} must be finite")
         if self.dlc is not None and not 0 <= self.dlc <= 8:
             raise ConfigError(f"fault {self.kind}: dlc = {self.dlc!r} outside 0..8")
         if not self.messages:
@@ -155,6 +157,16 @@ def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> F
     unknown = [n for n in spec.messages if n not in {m.name for m in db.messages}]
     if unknown:
         raise ConfigError(f"{source}: unknown CAN message {unknown[0]!r} (not in the DBC)")
+    if spec.kind == "stuck_sensor" and spec.value is not None:
+        for name in spec.messages:  # a stuck sensor sends valid frames: the value must fit
+            signal = VALUE_SIGNALS.get(name)
+            if signal is None:
+                continue
+            limits = db.get_message_by_name(name).get_signal_by_name(signal)
+            if not limits.minimum <= spec.value <= limits.maximum:
+                raise ConfigError(f"{source}: stuck_sensor value = {spec.value:g} outside the "
+                                  f"DBC range [{limits.minimum:g}, {limits.maximum:g}] of "
+                                  f"{name}.{signal} (out_of_range sends such values)")
     return spec
 
 

@@ -188,6 +188,11 @@ def load_params(path: str | Path | None = None) -> EpsParams:
         raise ModelError(f"parameter file '{file}' not found") from error
     except tomllib.TOMLDecodeError as error:
         raise ModelError(f"parameter file '{file}': not valid TOML ({error})") from error
+    except UnicodeDecodeError as error:
+        raise ModelError(f"parameter file '{file}': not UTF-8 text, so not TOML (byte "
+                         f"{error.start}: {error.reason})") from None
+    except OSError as error:  # a directory, no permission, ...
+        raise ModelError(f"parameter file '{file}': {error.strerror}") from None
     flat: dict = {}
     for key, value in doc.items():
         items = value.items() if isinstance(value, dict) else [(key, value)]

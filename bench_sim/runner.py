@@ -19,6 +19,7 @@ true state goes to ``/sim/state`` through :class:`SimStateLog` when asked.
 from __future__ import annotations
 
 import multiprocessing
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -38,7 +39,12 @@ COMMAND_ID = 0x0A4
 def _writer_process(path: str, queue: Any) -> None:
     from eps_rt.mcaplog import TOPIC_EVENT, TOPIC_SIM_STATE, LogWriter
 
-    with LogWriter(path) as log:
+    try:
+        log_writer = LogWriter(path)
+    except LogError as error:  # one line from the child too; the parent reports the exit code
+        print(f"error: {error}", file=sys.stderr, flush=True)
+        raise SystemExit(1) from None
+    with log_writer as log:
         while True:
             batch = queue.get()
             if batch is None:

@@ -380,4 +380,7 @@ def load_scenario(name_or_path: str | Path, *, publish_reference: bool = False) 
         raise ConfigError(f"cannot read scenario {path}: {error.strerror}") from None
     except tomllib.TOMLDecodeError as error:
         raise ConfigError(f"scenario {path}: invalid TOML: {error}") from None
+    except UnicodeDecodeError as error:
+        raise ConfigError(f"scenario {path}: not UTF-8 text, so not TOML (byte {error.start}: "
+                          f"{error.reason})") from None
     return scenario_from_mapping(data, str(path))

@@ -185,6 +185,8 @@ def parse_artifact(
         raise ArtifactError(
             f"{source}: not JSON ({error.msg} at line {error.lineno} column {error.colno})"
         ) from None
+    except RecursionError:
+        raise ArtifactError(f"{source}: not an artifact (JSON nested too deeply)") from None
     if not isinstance(doc, dict):
         raise ArtifactError(f"{source}: top level must be a JSON object")
     if doc.get("format") != FORMAT:

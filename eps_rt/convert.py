@@ -71,6 +71,8 @@ def read_foreign_frames(source: str | Path) -> Iterator[Any]:
     import can
 
     path = Path(source)
+    if path.is_dir():
+        raise LogError(f"{path} is a directory, not a log file")
     if not path.is_file():
         raise LogError(f"no such log file: {path}")
     suffix = _suffix(path)
@@ -92,6 +94,9 @@ def read_foreign_frames(source: str | Path) -> Iterator[Any]:
     except Exception as error:  # a malformed line or block: name the file and where
         raise LogError(f"{path}: not a readable {suffix} log after {count} frames "
                        f"({type(error).__name__}: {error})") from error
+    if count == 0:  # python-can's text readers skip every line they do not understand
+        raise LogError(f"{path}: no CAN frames in it (empty, or no line the {suffix} reader "
+                       f"understands)")
 
 
 def convert_log(source: str | Path, output: str | Path, *, topic: str = "/can/rx",

@@ -103,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m eps_rt.peer``: the peer as a process (SIGINT/SIGTERM end it)."""
     import can.cli
 
+    from eps_rt.canbus import open_bus
+
     parser = argparse.ArgumentParser(prog="python -m eps_rt.peer", description=__doc__)
     parser.add_argument("--answer", action="store_true",
                         help="answer each EPS_MotorTorqueCmd (default: own clock)")
@@ -121,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     record = open(args.record, "w") if args.record else None  # closed below
-    bus = can.cli.create_bus_from_namespace(args)
+    bus = open_bus(args)  # refuses udp_multicast on the host's network
     ecu = ScriptedEcu(bus, dt_s=1.0 / args.rate)
     ecu.silent = args.silent
     if record is not None:

@@ -132,6 +132,8 @@ def load_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
             rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
     except OSError as error:
         raise ConfigError(f"reference file {path}: {error.strerror}") from error
+    except (UnicodeDecodeError, csv.Error) as error:
+        raise ConfigError(f"reference file {path}: not a CSV text file ({error})") from None
     if rows:
         try:
             float(rows[0][0])

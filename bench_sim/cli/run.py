@@ -6,6 +6,12 @@ import argparse
 import json
 import signal
 import sys
+from pathlib import Path
+
+MIN_RATE_HZ, MAX_RATE_HZ = 100.0, 10_000.0
+"""Accepted --rate: the DBC's sensor frames are 1 kHz; beyond 10 kHz no plant keeps real time
+here; below 100 Hz the sensor frames are further apart than the service's 10-cycle sensor
+timeout at its 1 kHz."""
 
 DESCRIPTION = """\
 Behave like the EPS hardware on a python-can bus: receive EPS_MotorTorqueCmd, run the plant
@@ -48,7 +54,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     sim.add_argument("--params", default=None, metavar="FILE.toml",
                      help="plant parameter set (default: the shipped eps_default.toml)")
     sim.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
-                     help="ECU rate: sensor frames and plant steps per second [Hz] (1000)")
+                     help="ECU rate: sensor frames and plant steps per second [Hz], "
+                          "100..10000 (1000)")
     sim.add_argument("--duration", type=float, default=None, metavar="S",
                      help="stop after this much simulation time [s] (default: until SIGINT, "
                           "or the scenario's end with --until-scenario-end)")
@@ -92,19 +99,31 @@ def _progress(text: str) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    import can
-    from can.cli import create_bus_from_namespace
+    import math
 
     from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
     from bench_sim.faults import parse_fault
     from bench_sim.runner import SimStateLog, percentile_text, run_lockstep, run_realtime
     from bench_sim.scenarios import load_scenario
-    from eps_rt.errors import BusError, ConfigError
+    from eps_rt.canbus import check_network_isolation, open_bus, resolved_bus_config
+    from eps_rt.errors import ConfigError
 
     if args.rate <= 0 or args.command_timeout_ms <= 0 or args.lockstep_timeout_ms <= 0:
         raise ConfigError("--rate, --command-timeout-ms and --lockstep-timeout-ms must be > 0")
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError(f"--duration {args.duration}: must be > 0 s")
+    if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
+        raise ConfigError(f"--rate {args.rate:g} Hz: must be within {MIN_RATE_HZ:g}.."
+                          f"{MAX_RATE_HZ:g} Hz (sensor frames and plant steps per second)")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ConfigError(f"--duration {args.duration}: must be > 0 s (and finite)")
+    for flag, value in (("--seed", args.seed), ("--fault-seed", args.fault_seed),
+                        ("--spin-us", args.spin_us)):
+        if value < 0:
+            raise ConfigError(f"{flag} {value}: must be >= 0")
+    if args.log_every < 1:
+        raise ConfigError(f"--log-every {args.log_every}: must be >= 1 (every N-th period)")
+    for flag, path in (("--log", args.log), ("--summary-json", args.summary_json)):
+        if path:
+            _check_output_file(path, flag)
     scenario = load_scenario(args.scenario, publish_reference=args.publish_reference)
     faults = tuple(parse_fault(text) for text in args.fault)
     config = EcuConfig(rate_hz=args.rate, command_timeout_s=args.command_timeout_ms / 1000.0,
@@ -124,11 +143,12 @@ def _run(args: argparse.Namespace) -> int:
     log = SimStateLog(args.log, every=args.log_every,
                       background=not args.lockstep) if args.log else None
     try:
-        bus = create_bus_from_namespace(args)
-    except (can.CanError, ValueError, OSError) as error:
+        check_network_isolation(resolved_bus_config(args).get("interface"))
+        bus = open_bus(args)
+    except BaseException:
         if log is not None:
             log.close()
-        raise BusError(f"cannot open the CAN bus: {error}") from None
+        raise
     rt = None
     try:
         if args.rt and not args.lockstep:
@@ -162,6 +182,20 @@ def _run(args: argparse.Namespace) -> int:
     if summary["faults_injected"]:
         _progress(f"faults injected: {summary['faults_injected']}")
     if args.summary_json:
-        with open(args.summary_json, "w") as handle:
-            json.dump(summary, handle, indent=2, default=float)
+        try:
+            with open(args.summary_json, "w") as handle:
+                json.dump(summary, handle, indent=2, default=float)
+        except OSError as error:
+            raise ConfigError(f"--summary-json {args.summary_json}: {error.strerror}") from None
     return 0
+
+
+def _check_output_file(path: str, flag: str) -> None:
+    """Refuse an output file that cannot be written, before the run rather than after it."""
+    from eps_rt.errors import ConfigError
+
+    file = Path(path)
+    if file.is_dir():
+        raise ConfigError(f"{flag} {path}: is a directory")
+    if not file.parent.is_dir():
+        raise ConfigError(f"{flag} {path}: folder {file.parent} does not exist")

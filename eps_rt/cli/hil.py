@@ -24,28 +24,33 @@ def _say(text: str) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    import math
     import time
     from pathlib import Path
 
-    import can
-    import can.cli
-
-    from eps_rt.errors import BusError, ConfigError, EpsRtError
+    from eps_rt.canbus import open_bus
+    from eps_rt.errors import ConfigError, EpsRtError
     from eps_rt.evaluation import GOALS, TABLE2, all_passed, format_table
     from eps_rt.hil import HilRunner, evaluate_log, open_hil_log
     from eps_rt.manoeuvres import get_manoeuvre
 
     m = get_manoeuvre(args.scenario)
-    if args.probe <= 0:
-        raise ConfigError(f"--probe {args.probe}: must be > 0 s")
+    if not (math.isfinite(args.probe) and args.probe > 0):
+        raise ConfigError(f"--probe {args.probe}: must be > 0 s (and finite)")
+    if not 100.0 <= args.reference_rate <= 10_000.0:
+        raise ConfigError(f"--reference-rate {args.reference_rate:g} Hz: must be within "
+                          f"100 Hz..10 kHz (a reference period of 0.1..10 ms)")
+    if args.spin_us < 0:
+        raise ConfigError(f"--spin-us {args.spin_us}: must be >= 0 us")
     log_path = Path(args.log or f"hil-{m.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     settings = {"manoeuvre": m.name, "reference_rate_hz": args.reference_rate,
                 "requirements": "goals" if args.goals else "table2"}
+    bus = open_bus(args)
     try:
-        bus = can.cli.create_bus_from_namespace(args)
-    except (can.CanError, ValueError, OSError) as error:
-        raise BusError(f"cannot open the CAN bus: {error}") from None
-    log = open_hil_log(log_path, m.name, settings)
+        log = open_hil_log(log_path, m.name, settings)
+    except BaseException:
+        bus.shutdown()
+        raise
     rt = None
     try:
         runner = HilRunner(bus, m.name, log=log, reference_period_s=1.0 / args.reference_rate,

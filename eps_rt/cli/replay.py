@@ -16,27 +16,22 @@ def _progress_play(played_s: float, total_s: float, sent: int) -> None:
 
 
 def _to_bus(args: argparse.Namespace) -> int:
-    import can
-    import can.cli
-
-    from eps_rt.errors import BusError, ConfigError
+    from eps_rt.canbus import check_network_isolation, open_bus, resolved_bus_config
+    from eps_rt.errors import ConfigError
     from eps_rt.playback import load_frames, parse_id_filter, play
 
+    if args.controller or args.out:
+        raise ConfigError("--controller and --out compare controllers offline; they do not go "
+                          "with --to-bus, which sends the logged frames as they are")
     filters = [parse_id_filter(text) for text in args.filter or []]
-    if not args.speed >= 0.0:
-        raise ConfigError(f"--speed must be >= 0, got {args.speed!r}")
-    frames = load_frames(args.log, args.frames)
+    speed = 1.0 if args.speed is None else args.speed
+    if not speed >= 0.0:
+        raise ConfigError(f"--speed must be >= 0, got {speed!r}")
+    check_network_isolation(resolved_bus_config(args).get("interface"))
+    frames = load_frames(args.log, args.frames or "rx")
     print(f"{len(frames)} frames from {args.log}", file=sys.stderr, flush=True)
-    try:
-        bus = can.cli.create_bus_from_namespace(args)
-    except (can.CanError, ValueError, OSError, ImportError, argparse.ArgumentError) as error:
-        # python-can wraps the real reason (and dumps the whole namespace) in ArgumentError
-        reason = error.__cause__ if isinstance(error, argparse.ArgumentError) else error
-        where = ", ".join(f"{k} {getattr(args, k)}" for k in ("interface", "channel")
-                          if getattr(args, k, None) is not None) or "python-can's defaults"
-        raise BusError(f"cannot open the CAN bus ({where}): {reason}") from error
-    with bus:
-        result = play(bus, frames, speed=args.speed, filters=filters, restamp=args.restamp,
+    with open_bus(args) as bus:
+        result = play(bus, frames, speed=speed, filters=filters, restamp=args.restamp,
                       progress=_progress_play, realtime=not args.no_rt)
     for setting, reason in result.rt_refused.items():
         print(f"warning: real-time setting {setting} refused: {reason}", file=sys.stderr)
@@ -46,14 +41,28 @@ def _to_bus(args: argparse.Namespace) -> int:
 
 def _reexecute(args: argparse.Namespace) -> int:
     from eps_rt.artifact import load_artifact
+    from eps_rt.errors import ConfigError
     from eps_rt.logread import read_log
-    from eps_rt.replay import REPLAY_FIELDS, reexecute, write_comparison
+    from eps_rt.replay import REPLAY_FIELDS, log_config, reexecute, write_comparison
 
+    bus_only = [flag for flag, given in (
+        ("--frames", args.frames is not None), ("--speed", args.speed is not None),
+        ("--filter", bool(args.filter)), ("--restamp", args.restamp), ("--no-rt", args.no_rt),
+        ("-i/--interface", getattr(args, "interface", None) is not None),
+        ("-c/--channel", getattr(args, "channel", None) is not None)) if given]
+    if bus_only:
+        raise ConfigError(f"{', '.join(bus_only)} only with --to-bus (without it, replay "
+                          f"re-executes the log offline)")
+    if args.out and not args.controller:
+        raise ConfigError("--out names the folder of a --controller comparison; without "
+                          "--controller replay writes nothing")
     print(f"  reading {args.log}", file=sys.stderr, flush=True)
     log = read_log(args.log, ["/eps/cycle", "/eps/event"], fields={"/eps/cycle": REPLAY_FIELDS})
     if not log.recovery.complete:
         print(f"warning: {log.recovery.describe()}", file=sys.stderr)
-    other = load_artifact(args.controller) if args.controller else None
+    # the other controller must run at the logged loop rate, as the service would refuse it
+    other = load_artifact(args.controller, expected_dt_s=log_config(log).dt_s) \
+        if args.controller else None
     result = reexecute(log, other, progress=_progress_cycles)
     if other is None:
         print(result.describe())
@@ -99,9 +108,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     bus = parser.add_argument_group("to a bus")
     bus.add_argument("--to-bus", action="store_true",
                      help="send the logged frames on a CAN bus with their original timing")
-    bus.add_argument("--frames", choices=("rx", "tx", "both"), default="rx",
+    bus.add_argument("--frames", choices=("rx", "tx", "both"),
                      help="which logged frames: /can/rx (default), /can/tx or both merged")
-    bus.add_argument("--speed", type=float, default=1.0, metavar="FACTOR",
+    bus.add_argument("--speed", type=float, metavar="FACTOR",
                      help="time scale: 2 plays twice as fast; 0 sends back to back "
                           "(default 1)")
     bus.add_argument("--filter", action="append", metavar="ID[:MASK]",

@@ -41,15 +41,14 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _run(args: argparse.Namespace) -> int:
+    import math
     import signal
     import time
 
-    import can
-    import can.cli
-
     from eps_rt.artifact import load_artifact
+    from eps_rt.canbus import check_network_isolation, open_bus, resolved_bus_config
     from eps_rt.config import load_config
-    from eps_rt.errors import BusError
+    from eps_rt.errors import ConfigError
     from eps_rt.references import parse_reference
     from eps_rt.rt import loop_cpu
     from eps_rt.service import Reporter, Service, open_log
@@ -60,8 +59,14 @@ def _run(args: argparse.Namespace) -> int:
     if args.print_config:
         print(json.dumps(config.as_dict(), indent=2, sort_keys=True))
         return 0
+    if not (math.isfinite(args.progress) and args.progress >= 0):
+        raise ConfigError(f"--progress {args.progress}: must be >= 0 s (0: never)")
+    if args.summary_json:
+        _check_output_file(args.summary_json, "--summary-json")
     artifact = load_artifact(config["service.controller"], expected_dt_s=config.dt_s)
     reference = parse_reference(config["service.reference"], config.dt_s)
+    # a bad interface name, or udp_multicast on the host's network: refused before the log
+    check_network_isolation(resolved_bus_config(args, **config.bus).get("interface"))
     reporter = Reporter(quiet=args.quiet)
     log = None
     log_path = config["service.log"].replace(
@@ -71,11 +76,7 @@ def _run(args: argparse.Namespace) -> int:
                        avoid_cpu=loop_cpu(config["rt.cpu"]) if config["rt.sched_fifo"] or
                        config["rt.cpu"] != -2 else None)
     try:
-        try:
-            bus = can.cli.create_bus_from_namespace(args, **config.bus)
-        except (argparse.ArgumentError, can.CanError, ValueError, OSError) as error:
-            cause = error.__cause__ or error
-            raise BusError(f"cannot open the CAN bus: {cause}") from error
+        bus = open_bus(args, **config.bus)
         with bus:
             service = Service(config, bus, artifact, reference, log=log, reporter=reporter,
                               progress_s=args.progress)
@@ -101,9 +102,25 @@ def _run(args: argparse.Namespace) -> int:
         summary["lateness_histogram_us"] = service.lateness.histogram()
         summary["compute_histogram_us"] = service.compute.histogram()
         summary["compute_cpu_histogram_us"] = service.compute_cpu.histogram()
-        with open(args.summary_json, "w") as f:
-            json.dump(summary, f, indent=1)
+        try:
+            with open(args.summary_json, "w") as f:
+                json.dump(summary, f, indent=1)
+        except OSError as error:
+            raise ConfigError(f"--summary-json {args.summary_json}: {error.strerror}") from None
     return 0
+
+
+def _check_output_file(path: str, flag: str) -> None:
+    """Refuse an output file that cannot be written, before the run rather than after it."""
+    from pathlib import Path
+
+    from eps_rt.errors import ConfigError
+
+    file = Path(path)
+    if file.is_dir():
+        raise ConfigError(f"{flag} {path}: is a directory")
+    if not file.parent.is_dir():
+        raise ConfigError(f"{flag} {path}: folder {file.parent} does not exist")
 
 
 def _print_summary(summary: dict[str, Any], log: Any) -> None:

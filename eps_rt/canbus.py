@@ -1,0 +1,107 @@
+"""Opening the CAN bus of a command line tool the python-can way, with one-line errors.
+
+Every command that talks to a bus (``eps-rt run``, ``hil``, ``replay --to-bus``, ``eps-sim
+run``, the scripted peer) opens it here: python-can's ``create_bus_from_namespace`` with its
+``-i/-c/-b/--fd`` options, CAN_INTERFACE/CAN_CHANNEL and its config file, but
+
+- every failure (python-can wraps the real reason in an ``argparse.ArgumentError`` that dumps
+  the whole namespace) becomes one :class:`~eps_rt.errors.BusError` line naming the interface,
+  the channel and the reason; SocketCAN on a kernel without CAN support says so;
+- ``udp_multicast`` is refused in a network namespace that has any interface besides ``lo``
+  (the host's network): its datagrams and multicast joins would leave the machine. Create a
+  namespace of its own for it (``ip netns add``, see DESIGN.md), or set
+  ``EPS_RT_ALLOW_UDP_MULTICAST=1`` to use it on a network on purpose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import os
+import socket
+from typing import Any
+
+from eps_rt.errors import BusError
+
+ALLOW_MULTICAST_ENV = "EPS_RT_ALLOW_UDP_MULTICAST"
+"""Environment variable that allows ``udp_multicast`` beside other network interfaces."""
+
+_BUS_KEYS = ("interface", "channel", "bitrate", "fd")
+
+
+def resolved_bus_config(args: argparse.Namespace, **defaults: Any) -> dict[str, Any]:
+    """The interface and channel python-can will use: flags, then ``defaults``, then its own
+    sources (CAN_INTERFACE/CAN_CHANNEL, config file)."""
+    import can.util
+
+    given = {k: v for k, v in defaults.items() if v is not None}
+    given.update({k: getattr(args, k) for k in _BUS_KEYS if getattr(args, k, None) is not None})
+    try:
+        return dict(can.util.load_config(config=given))
+    except Exception as error:  # an unknown interface name from the environment or a file
+        if "interface" not in given and not os.environ.get("CAN_INTERFACE"):
+            raise BusError("cannot open the CAN bus: no interface given (-i/--interface, "
+                           "CAN_INTERFACE or python-can's config file)") from None
+        raise BusError(f"cannot open the CAN bus: {error}") from None
+
+
+def _describe(config: dict[str, Any]) -> str:
+    where = ", ".join(f"{k} {config[k]}" for k in ("interface", "channel")
+                      if config.get(k) not in (None, ""))
+    return where or "python-can's defaults: no interface given (-i, CAN_INTERFACE)"
+
+
+def check_network_isolation(interface: Any) -> None:
+    """Refuse ``udp_multicast`` where it would talk on a real network.
+
+    Raises
+    ------
+    BusError
+        ``interface`` is ``udp_multicast``, this network namespace has an interface besides
+        ``lo`` and ``EPS_RT_ALLOW_UDP_MULTICAST`` is not ``1``.
+    """
+    if str(interface) != "udp_multicast" or os.environ.get(ALLOW_MULTICAST_ENV) == "1":
+        return
+    others = [name for _, name in socket.if_nameindex() if name != "lo"]
+    if others:
+        raise BusError(f"refusing udp_multicast: this network namespace has interfaces "
+                       f"besides lo ({', '.join(others)}), so its multicast would leave this "
+                       f"machine; run it in a namespace of its own (ip netns add ...; ip netns "
+                       f"exec ...) or set {ALLOW_MULTICAST_ENV}=1")
+
+
+def open_bus(args: argparse.Namespace, **defaults: Any) -> Any:
+    """``can.cli.create_bus_from_namespace(args, **defaults)`` with one-line errors.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed with ``can.cli.add_bus_arguments``.
+    **defaults
+        Bus keys used where no flag set them (e.g. an ``[bus]`` table of a config file).
+
+    Returns
+    -------
+    can.BusABC
+
+    Raises
+    ------
+    BusError
+        The bus cannot be opened, or ``udp_multicast`` outside a private network namespace.
+    """
+    import can
+    import can.cli
+
+    config = resolved_bus_config(args, **defaults)
+    check_network_isolation(config.get("interface"))
+    try:
+        return can.cli.create_bus_from_namespace(args, **defaults)
+    except (argparse.ArgumentError, can.CanError, ValueError, OSError, ImportError) as error:
+        cause = error.__cause__ if isinstance(error, argparse.ArgumentError) else error
+        cause = cause or error
+        reason = str(cause) or type(cause).__name__
+        if (isinstance(cause, OSError) and cause.errno == errno.EAFNOSUPPORT
+                and config.get("interface") == "socketcan"):
+            reason += " (this kernel has no SocketCAN: load the can/vcan modules or use a " \
+                      "machine that has them)"
+        raise BusError(f"cannot open the CAN bus ({_describe(config)}): {reason}") from error

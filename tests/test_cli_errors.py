@@ -1,0 +1,314 @@
+"""Hostile input to every console command: one ``error:`` line and a non-zero exit, no traceback.
+
+Each case runs the real command line (the CLI ``main`` with the argv a user would type, or the
+console module in a subprocess where the process's own stderr matters) on a real bad file or
+flag, and pins the message's words: which flag, file or key, and what is wrong with it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from eps_rt.cli import main as eps_rt_main
+
+PI_ARTIFACT = {
+    "format": "eps-rt-controller/1", "name": "qa_pi", "dt": 0.001,
+    "inputs": ["torque_ref_nm", "torque_nm", "rotor_velocity_radps"],
+    "outputs": ["motor_torque_nm"],
+    "A": [[1.0]], "B": [[0.001, -0.001, 0.0]], "C": [[10.0]], "D": [[0.5, -0.5, 0.0]],
+    "design": {"method": "test PI"},
+}
+
+
+def _error_line(capsys: pytest.CaptureFixture[str]) -> str:
+    """The single line the command printed on stderr (asserting it is the only one)."""
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    assert lines[0].startswith("error: "), err
+    return lines[0]
+
+
+def _artifact(tmp_path: Path, file_name: str = "qa_pi.json", **changes: object) -> Path:
+    path = tmp_path / file_name
+    path.write_text(json.dumps({**PI_ARTIFACT, **changes}))
+    return path
+
+
+@pytest.fixture
+def binary_file(tmp_path: Path) -> Path:
+    path = tmp_path / "garbage.toml"
+    path.write_bytes(b"\xff\xfe\x00\x81 not text")
+    return path
+
+
+def test_run_config_that_is_not_text(capsys, binary_file: Path) -> None:
+    assert eps_rt_main(["run", "--config", str(binary_file), "--print-config"]) == 1
+    assert _error_line(capsys) == (f"error: config file {binary_file}: not UTF-8 text, so not "
+                                   f"TOML (byte 0: invalid start byte)")
+
+
+def test_run_reference_file_that_is_not_text(capsys, tmp_path: Path) -> None:
+    csv = tmp_path / "reference.csv"
+    csv.write_bytes(b"\xff\xfe0,1\n")
+    code = eps_rt_main(["run", "--controller", str(_artifact(tmp_path)), "--reference",
+                        str(csv), "-i", "virtual", "-c", "qa-ref", "--no-rt"])
+    assert code == 1
+    assert _error_line(capsys).startswith(f"error: reference file {csv}: not a CSV text file")
+
+
+def test_run_artifact_nested_too_deeply(capsys, tmp_path: Path) -> None:
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000)
+    code = eps_rt_main(["run", "--controller", str(deep), "-i", "virtual", "-c", "qa-deep",
+                        "--no-rt"])
+    assert code == 1
+    assert _error_line(capsys) == f"error: {deep}: not an artifact (JSON nested too deeply)"
+
+
+@pytest.mark.parametrize("value", ["nan", "-1"])
+def test_run_progress_must_be_a_time(capsys, tmp_path: Path, value: str) -> None:
+    code = eps_rt_main(["run", "--controller", str(_artifact(tmp_path)), "-i", "virtual", "-c",
+                        "qa-progress", "--no-rt", "--duration", "0.05", "--progress", value])
+    assert code == 1
+    assert _error_line(capsys) == (f"error: --progress {float(value)}: must be >= 0 s "
+                                   f"(0: never)")
+
+
+def test_run_summary_json_that_cannot_be_written_is_refused_before_the_run(
+        capsys, tmp_path: Path) -> None:
+    args = ["run", "--controller", str(_artifact(tmp_path)), "-i", "virtual", "-c",
+            "qa-summary", "--no-rt", "--duration", "0.05"]
+    assert eps_rt_main([*args, "--summary-json", str(tmp_path)]) == 1
+    assert _error_line(capsys) == f"error: --summary-json {tmp_path}: is a directory"
+    missing = tmp_path / "no_such_folder" / "s.json"
+    assert eps_rt_main([*args, "--summary-json", str(missing)]) == 1
+    assert _error_line(capsys) == (f"error: --summary-json {missing}: folder {missing.parent} "
+                                   f"does not exist")
+
+
+def test_run_on_socketcan_that_cannot_open_names_interface_and_channel(
+        capsys, tmp_path: Path) -> None:
+    # no CAN in this kernel (EAFNOSUPPORT), or no such device on a CAN-capable one (ENODEV)
+    code = eps_rt_main(["run", "--controller", str(_artifact(tmp_path)), "-i", "socketcan",
+                        "-c", "epsqa9", "--no-rt", "--duration", "0.05"])
+    assert code == 1
+    line = _error_line(capsys)
+    assert line.startswith("error: cannot open the CAN bus (interface socketcan, channel "
+                           "epsqa9): ")
+    if "Address family not supported" in line:
+        assert line.endswith("(this kernel has no SocketCAN: load the can/vcan modules or use "
+                             "a machine that has them)")
+
+
+def test_run_without_any_interface_says_how_to_give_one(capsys, tmp_path: Path,
+                                                        monkeypatch) -> None:
+    if Path("/etc/can.conf").exists():
+        pytest.skip("/etc/can.conf gives python-can an interface")
+    monkeypatch.delenv("CAN_INTERFACE", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))      # no ~/.canrc
+    code = eps_rt_main(["run", "--controller", str(_artifact(tmp_path)), "--no-rt"])
+    assert code == 1
+    assert _error_line(capsys) == ("error: cannot open the CAN bus: no interface given "
+                                   "(-i/--interface, CAN_INTERFACE or python-can's config file)")
+
+
+@pytest.mark.parametrize(("args", "line"), [
+    (["--reference-rate", "0"],
+     "error: --reference-rate 0 Hz: must be within 100 Hz..10 kHz (a reference period of "
+     "0.1..10 ms)"),
+    (["--reference-rate", "1e9"],
+     "error: --reference-rate 1e+09 Hz: must be within 100 Hz..10 kHz (a reference period of "
+     "0.1..10 ms)"),
+    (["--probe", "inf"], "error: --probe inf: must be > 0 s (and finite)"),
+    (["--probe", "nan"], "error: --probe nan: must be > 0 s (and finite)"),
+    (["--spin-us", "-1"], "error: --spin-us -1: must be >= 0 us"),
+])
+def test_hil_numbers_out_of_range(capsys, tmp_path: Path, args: list[str], line: str) -> None:
+    code = eps_rt_main(["hil", "step_1nm", "-i", "virtual", "-c", "qa-hil", "--log",
+                        str(tmp_path / "h.mcap"), *args])
+    assert code == 1
+    assert _error_line(capsys) == line
+    assert not (tmp_path / "h.mcap").exists()
+
+
+def test_hil_bus_that_cannot_open_is_one_line(capsys, tmp_path: Path) -> None:
+    code = eps_rt_main(["hil", "step_1nm", "-i", "socketcan", "-c", "epsqa9", "--log",
+                        str(tmp_path / "h.mcap")])
+    assert code == 1
+    assert _error_line(capsys).startswith("error: cannot open the CAN bus (interface "
+                                          "socketcan, channel epsqa9): ")
+
+
+def test_hil_log_that_cannot_be_created_closes_the_bus(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "hil", "step_1nm", "-i",
+                          "virtual", "-c", "qa-hil-log", "--log", str(tmp_path)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1
+    # python-can warns "VirtualBus was not properly shut down" when a bus is left open
+    assert out.stderr.strip().splitlines() == [
+        f"error: log writer for {tmp_path} did not start: error: cannot create log file "
+        f"{tmp_path}: Is a directory"]
+
+
+@pytest.fixture(scope="module")
+def service_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real 0.1 s log of ``eps-rt run`` (nothing else on the bus: INIT cycles)."""
+    folder = tmp_path_factory.mktemp("service_log")
+    artifact = _artifact(folder)
+    log = folder / "run.mcap"
+    code = eps_rt_main(["run", "--controller", str(artifact), "-i", "virtual", "-c",
+                        "qa-service-log", "--no-rt", "--duration", "0.1", "--quiet", "--log",
+                        str(log)])
+    assert code == 0 and log.stat().st_size > 0
+    return log
+
+
+def test_replay_with_a_controller_of_another_dt_is_refused(capsys, service_log: Path,
+                                                           tmp_path: Path) -> None:
+    other = _artifact(tmp_path, "slow.json", name="slow", dt=0.002)
+    assert eps_rt_main(["replay", str(service_log), "--controller", str(other), "--out",
+                        str(tmp_path / "cmp")]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == (f"error: {other}: dt = 0.002 s does not match the "
+                                            f"loop period 0.001 s (1000 Hz)")
+    assert not (tmp_path / "cmp").exists()
+
+
+@pytest.mark.parametrize(("args", "line"), [
+    (["--filter", "0a0", "--speed", "2"],
+     "error: --speed, --filter only with --to-bus (without it, replay re-executes the log "
+     "offline)"),
+    (["-i", "virtual"],
+     "error: -i/--interface only with --to-bus (without it, replay re-executes the log "
+     "offline)"),
+    (["--out", "somewhere"],
+     "error: --out names the folder of a --controller comparison; without --controller "
+     "replay writes nothing"),
+    (["--to-bus", "-i", "virtual", "-c", "qa-replay", "--controller", "pid"],
+     "error: --controller and --out compare controllers offline; they do not go with "
+     "--to-bus, which sends the logged frames as they are"),
+])
+def test_replay_options_that_do_not_go_together(capsys, service_log: Path, args: list[str],
+                                                line: str) -> None:
+    assert eps_rt_main(["replay", str(service_log), *args]) == 1
+    assert _error_line(capsys) == line
+
+
+@pytest.mark.parametrize(("name", "text"), [
+    ("garbage.asc", "this is no asc line\nnor this\n"),
+    ("empty.csv", ""),
+    ("empty.log", ""),
+])
+def test_convert_log_without_frames_is_an_error(capsys, tmp_path: Path, name: str,
+                                                text: str) -> None:
+    source = tmp_path / name
+    source.write_text(text)
+    output = tmp_path / "out.mcap"
+    assert eps_rt_main(["convert", str(source), "-o", str(output)]) == 1
+    suffix = Path(name).suffix
+    assert _error_line(capsys) == (f"error: {source}: no CAN frames in it (empty, or no line "
+                                   f"the {suffix} reader understands)")
+    assert not output.exists()
+
+
+def test_convert_and_replay_of_a_directory(capsys, tmp_path: Path) -> None:
+    folder = tmp_path / "capture.asc"
+    folder.mkdir()
+    assert eps_rt_main(["convert", str(folder)]) == 1
+    assert _error_line(capsys) == f"error: {folder} is a directory, not a log file"
+    assert eps_rt_main(["replay", str(folder), "--to-bus", "-i", "virtual", "-c", "q"]) == 1
+    assert _error_line(capsys) == f"error: {folder} is a directory, not a log file"
+
+
+@pytest.mark.netns
+def test_udp_multicast_is_refused_where_other_interfaces_exist(netns, tmp_path: Path) -> None:
+    # A namespace of the test's own with one more interface (a bridge, down) stands in for a
+    # host network: the refusal is checked there, so nothing can reach a real network even
+    # if it failed.
+    netns.run(["ip", "link", "add", "epsqa_br", "type", "bridge"])
+    artifact = _artifact(tmp_path)
+    env = {k: v for k, v in os.environ.items() if k != "EPS_RT_ALLOW_UDP_MULTICAST"}
+    commands = [
+        ["eps_rt.cli", "run", "--controller", str(artifact), "--no-rt", "--duration", "0.1"],
+        ["eps_rt.cli", "hil", "step_1nm", "--probe", "0.1", "--log", str(tmp_path / "h.mcap")],
+        ["bench_sim.cli", "run", "--duration", "0.1"],
+    ]
+    for command in commands:
+        out = netns.run([sys.executable, "-m", *command, "-i", "udp_multicast", "-c",
+                         netns.udp_channel], capture_output=True, text=True, timeout=60,
+                        check=False, env=env)
+        assert out.returncode == 1, (command, out.stderr)
+        assert out.stderr.strip().splitlines()[-1] == (
+            "error: refusing udp_multicast: this network namespace has interfaces besides lo "
+            "(epsqa_br), so its multicast would leave this machine; run it in a namespace of "
+            "its own (ip netns add ...; ip netns exec ...) or set EPS_RT_ALLOW_UDP_MULTICAST=1")
+    assert not (tmp_path / "h.mcap").exists()
+
+
+# --- eps-sim -----------------------------------------------------------------------------
+
+def _sim(argv: list[str]) -> int:
+    from bench_sim.cli import main as eps_sim_main
+
+    return eps_sim_main(argv)
+
+
+@pytest.mark.parametrize(("args", "line"), [
+    (["--rate", "1e9"], "error: --rate 1e+09 Hz: must be within 100..10000 Hz (sensor frames "
+                        "and plant steps per second)"),
+    (["--duration", "nan"], "error: --duration nan: must be > 0 s (and finite)"),
+    (["--duration", "inf"], "error: --duration inf: must be > 0 s (and finite)"),
+    (["--seed", "-1"], "error: --seed -1: must be >= 0"),
+    (["--fault-seed", "-1"], "error: --fault-seed -1: must be >= 0"),
+    (["--log-every", "0"], "error: --log-every 0: must be >= 1 (every N-th period)"),
+    (["--spin-us", "-1"], "error: --spin-us -1: must be >= 0"),
+    (["--fault", "out_of_range:value=inf"],
+     "error: --fault 'out_of_range:value=inf': fault out_of_range: value = inf must be finite"),
+    (["--fault", "stuck_sensor:value=nan"],
+     "error: --fault 'stuck_sensor:value=nan': fault stuck_sensor: value = nan must be finite"),
+    (["--fault", "stuck_sensor:value=50"],
+     "error: --fault 'stuck_sensor:value=50': stuck_sensor value = 50 outside the DBC range "
+     "[-20, 20] of EPS_TorqueSensor.TorsionBarTorque (out_of_range sends such values)"),
+])
+def test_sim_run_numbers_out_of_range(capsys, args: list[str], line: str) -> None:
+    assert _sim(["run", "-i", "virtual", "-c", "qa-sim", "--duration", "0.05", *args]) == 1
+    assert _error_line(capsys) == line
+
+
+def test_sim_run_outputs_that_cannot_be_written(capsys, tmp_path: Path) -> None:
+    base = ["run", "-i", "virtual", "-c", "qa-sim-out", "--duration", "0.05"]
+    for flag in ("--log", "--summary-json"):
+        assert _sim([*base, flag, str(tmp_path)]) == 1
+        assert _error_line(capsys) == f"error: {flag} {tmp_path}: is a directory"
+        missing = tmp_path / "none" / "x"
+        assert _sim([*base, flag, str(missing)]) == 1
+        assert _error_line(capsys) == (f"error: {flag} {missing}: folder {missing.parent} "
+                                       f"does not exist")
+
+
+def test_sim_run_bus_that_cannot_open(capsys) -> None:
+    assert _sim(["run", "-i", "socketcan", "-c", "epsqa9", "--duration", "0.05"]) == 1
+    assert _error_line(capsys).startswith("error: cannot open the CAN bus (interface "
+                                          "socketcan, channel epsqa9): ")
+
+
+def test_sim_scenario_and_parameter_files_that_are_not_text(capsys, binary_file: Path,
+                                                            tmp_path: Path) -> None:
+    base = ["run", "-i", "virtual", "-c", "qa-sim-files", "--duration", "0.05"]
+    assert _sim([*base, "--scenario", str(binary_file)]) == 1
+    assert _error_line(capsys) == (f"error: scenario {binary_file}: not UTF-8 text, so not "
+                                   f"TOML (byte 0: invalid start byte)")
+    assert _sim([*base, "--params", str(binary_file)]) == 1
+    assert _error_line(capsys) == (f"error: parameter file '{binary_file}': not UTF-8 text, "
+                                   f"so not TOML (byte 0: invalid start byte)")
+    assert _sim(["modes", "--params", str(tmp_path)]) == 1
+    assert _error_line(capsys) == f"error: parameter file '{tmp_path}': Is a directory"
