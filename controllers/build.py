@@ -67,10 +67,18 @@ def load_design(path: str | Path | None = None) -> dict:
         raise DesignError(f"design file '{file}' not found") from None
     except tomllib.TOMLDecodeError as error:
         raise DesignError(f"design file '{file}': not valid TOML ({error})") from None
+    except UnicodeDecodeError as error:
+        raise DesignError(f"design file '{file}': not UTF-8 text, so not TOML (byte "
+                          f"{error.start}: {error.reason})") from None
+    except OSError as error:  # a directory, no permission, ...
+        raise DesignError(f"design file '{file}': {error.strerror}") from None
     for key in ("loop", "reduction"):
-        if key not in doc:
+        if not isinstance(doc.get(key), dict):
             raise DesignError(f"design file '{file}': missing table [{key}]")
     for name in CONTROLLERS:
+        if name in doc and not isinstance(doc[name], dict):
+            raise DesignError(f"design file '{file}': {name} must be a table [{name}], got "
+                              f"{doc[name]!r}")
         if name in doc and doc[name].get("method") not in _METHODS:
             raise DesignError(f"design file '{file}': [{name}] method must be one of "
                               f"{', '.join(_METHODS)}, got {doc[name].get('method')!r}")
@@ -330,7 +338,10 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
     doc = load_design(design_path)
     p = load_params(params_path or doc.get("plant", {}).get("params") or None)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise DesignError(f"cannot create the artifact folder {out}: {error.strerror}") from None
     plant = FourMassPlant(p, friction=True)
     results, errors = [], []
     for name in names:

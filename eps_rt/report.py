@@ -115,6 +115,10 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
     if scenario is not None:
         m = get_manoeuvre(scenario)
         t0 = _first_active_t(cycles) if t_start_s is None else float(t_start_s)
+        t_first_log = float(cycles["t"][0])
+        if t_start_s is not None and not t_first_log <= t0 < t_end_log:  # NaN too
+            raise ConfigError(f"{log.path}: manoeuvre start {t0:g} s (--t-start) outside the "
+                              f"logged cycles, {t_first_log:.3f}..{t_end_log:.3f} s")
         return [Segment(m.name, t0, end(t0, m.name), "--scenario")]
     names = sorted(MANOEUVRES, key=len, reverse=True)
     pattern = re.compile("|".join(re.escape(n) for n in names))

@@ -312,3 +312,93 @@ def test_sim_scenario_and_parameter_files_that_are_not_text(capsys, binary_file:
                                    f"so not TOML (byte 0: invalid start byte)")
     assert _sim(["modes", "--params", str(tmp_path)]) == 1
     assert _error_line(capsys) == f"error: parameter file '{tmp_path}': Is a directory"
+
+
+# --- eps-rt bench and report: refused before minutes of work ------------------------------
+
+@pytest.mark.parametrize(("args", "line"), [
+    (["--duration", "inf"], "error: --duration inf: must be > 0 s (and finite)"),
+    (["--phases", ","],
+     "error: --phases ',': no phase named (choose from service, service_nolog, sleep, c, c_rt)"),
+    (["--peer-priority", "200"], "error: --peer-priority 200: must be within 0..99"),
+])
+def test_bench_arguments_are_checked_before_the_first_phase(capsys, args: list[str],
+                                                            line: str) -> None:
+    assert eps_rt_main(["bench", *args]) == 1
+    assert _error_line(capsys) == line
+
+
+def test_bench_plot_and_artifact_are_checked_before_the_first_phase(capsys,
+                                                                    tmp_path: Path) -> None:
+    assert eps_rt_main(["bench", "--plot", str(tmp_path)]) == 1
+    assert _error_line(capsys) == f"error: --plot {tmp_path}: is a directory"
+    slow = _artifact(tmp_path, "slow.json", name="slow", dt=0.002)
+    assert eps_rt_main(["bench", "--controller", str(slow)]) == 1
+    assert _error_line(capsys) == (f"error: {slow}: dt = 0.002 s does not match the loop "
+                                   f"period 0.001 s (1000 Hz)")
+
+
+@pytest.mark.parametrize("t_start", ["nan", "-5", "1e9"])
+def test_report_start_outside_the_log(capsys, service_log: Path, tmp_path: Path,
+                                      t_start: str) -> None:
+    code = eps_rt_main(["report", str(service_log), "--scenario", "step_1nm", "--t-start",
+                        t_start, "--out", str(tmp_path / "rep")])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"error: {service_log}: manoeuvre start {float(t_start):g} s "
+                           f"(--t-start) outside the logged cycles, 0.000..")
+    assert not (tmp_path / "rep" / "report.md").exists()
+
+
+def test_report_start_without_scenario(capsys, service_log: Path, tmp_path: Path) -> None:
+    assert eps_rt_main(["report", str(service_log), "--t-start", "1", "--out",
+                        str(tmp_path / "rep")]) == 1
+    assert _error_line(capsys) == ("error: --t-start is the start of the --scenario manoeuvre; "
+                                   "give --scenario too (without it the manoeuvres are found "
+                                   "in the log)")
+
+
+# --- eps-design: bad files refused before any synthesis ----------------------------------
+
+def _design(argv: list[str]) -> int:
+    from controllers.cli import main as eps_design_main
+
+    return eps_design_main(argv)
+
+
+def test_design_build_files_that_cannot_be_read(capsys, binary_file: Path,
+                                                tmp_path: Path) -> None:
+    out = ["--out", str(tmp_path / "artifacts")]
+    assert _design(["build", "pid", *out, "--design", str(tmp_path)]) == 1
+    assert _error_line(capsys) == f"error: design file '{tmp_path}': Is a directory"
+    assert _design(["build", "pid", *out, "--design", str(binary_file)]) == 1
+    assert _error_line(capsys) == (f"error: design file '{binary_file}': not UTF-8 text, so "
+                                   f"not TOML (byte 0: invalid start byte)")
+    scalar = tmp_path / "scalar.toml"
+    scalar.write_text("pid = 3\n[loop]\n[reduction]\n")
+    assert _design(["build", "pid", *out, "--design", str(scalar)]) == 1
+    assert _error_line(capsys) == (f"error: design file '{scalar}': pid must be a table [pid], "
+                                   f"got 3")
+    assert _design(["build", "pid", *out, "--params", str(tmp_path)]) == 1
+    assert _error_line(capsys) == f"error: parameter file '{tmp_path}': Is a directory"
+    assert not (tmp_path / "artifacts").exists()
+
+
+def test_design_output_folders_that_cannot_be_created(capsys, binary_file: Path) -> None:
+    assert _design(["build", "pid", "--out", str(binary_file)]) == 1
+    assert _error_line(capsys) == (f"error: cannot create the artifact folder {binary_file}: "
+                                   f"File exists")
+    assert _design(["compare", "--out", str(binary_file)]) == 1
+    assert _error_line(capsys) == (f"error: cannot create the report folder {binary_file}: "
+                                   f"File exists")
+
+
+def test_design_compare_refuses_artifacts_of_two_sample_times(capsys, tmp_path: Path) -> None:
+    fast = _artifact(tmp_path, "fast.json", name="fast")
+    slow = _artifact(tmp_path, "slow.json", name="slow", dt=0.002)
+    assert _design(["compare", str(fast), str(slow), "--out", str(tmp_path / "cmp"),
+                    "--models", "linear", "--samples", "0", "--no-friction-sweep"]) == 1
+    assert _error_line(capsys) == (f"error: {slow}: dt = 0.002 s, but {fast} has 0.001 s; "
+                                   f"compare artifacts of one sample time")

@@ -33,7 +33,10 @@ def _run(args: argparse.Namespace) -> int:
     if bad:
         raise ConfigError(f"unknown model {bad[0]!r} (known: {', '.join(MODELS)})")
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"cannot create the report folder {out}: {error.strerror}") from None
     t0 = time.perf_counter()
 
     def progress(line: str) -> None:
@@ -42,6 +45,11 @@ def _run(args: argparse.Namespace) -> int:
     p = load_params(args.params)
     arts = {n: load_artifact(n) for n in names}
     dt = next(iter(arts.values())).dt_s
+    # one sample time for every plant and manoeuvre: another dt would run at the wrong rate
+    for name, art in arts.items():
+        if abs(art.dt_s - dt) > 1e-9 * dt:
+            raise ConfigError(f"{name}: dt = {art.dt_s:g} s, but {names[0]} has {dt:g} s; "
+                              f"compare artifacts of one sample time")
     comp = run_comparison(arts, p, dt, models, progress=progress)
     figures = {}
     if "nonlinear" in models:
@@ -95,8 +103,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "each committed artifact on the linear, nonlinear four-mass and detailed "
                     "models; print Table 3 with pass/fail per target; write a markdown report "
                     "with step responses (paper Fig. 10), the sine steering run (Fig. 12), "
-                    "Bode plots of S, T, KS and a seeded Monte Carlo over +-20 %% production "
-                    "tolerances, and a friction sweep (0-150 %% of nominal friction) with "
+                    "Bode plots of S, T, KS and a seeded Monte Carlo over +-20 % production "
+                    "tolerances, and a friction sweep (0-150 % of nominal friction) with "
                     "friction_sweep.png.")
     parser.add_argument("controllers", nargs="*", metavar="NAME",
                         help="artifact names or paths (default: the five controllers)")

@@ -25,6 +25,10 @@ def _controller(name: str, workdir_note: list[str]) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
+    import math
+    from pathlib import Path
+
+    from eps_rt.artifact import load_artifact, resolve_artifact_path
     from eps_rt.bench import PHASES, format_table, run_bench
     from eps_rt.errors import ConfigError
 
@@ -32,10 +36,24 @@ def _run(args: argparse.Namespace) -> int:
     bad = [p for p in phases if p not in PHASES]
     if bad:
         raise ConfigError(f"--phases: unknown phase {bad[0]!r} (choose from {', '.join(PHASES)})")
-    if not args.duration > 0:
-        raise ConfigError(f"--duration {args.duration}: must be > 0 s")
+    if not phases:
+        raise ConfigError(f"--phases {args.phases!r}: no phase named (choose from "
+                          f"{', '.join(PHASES)})")
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise ConfigError(f"--duration {args.duration}: must be > 0 s (and finite)")
     if not 500 <= args.rate <= 2000:
         raise ConfigError(f"--rate {args.rate}: must be within 500..2000 Hz")
+    if not 0 <= args.peer_priority <= 99:
+        raise ConfigError(f"--peer-priority {args.peer_priority}: must be within 0..99")
+    if args.plot:
+        plot = Path(args.plot)
+        if plot.is_dir() or not plot.parent.is_dir():
+            raise ConfigError(f"--plot {args.plot}: "
+                              + ("is a directory" if plot.is_dir()
+                                 else f"folder {plot.parent} does not exist"))
+    if resolve_artifact_path(args.controller).exists():
+        # a bad artifact: refused now, not by the service of the first phase minutes later
+        load_artifact(args.controller, expected_dt_s=1.0 / args.rate)
     notes: list[str] = []
     controller = _controller(args.controller, notes)
     if args.rate != 1000 and controller != args.controller:

@@ -8,8 +8,12 @@ from pathlib import Path
 
 
 def _report(args: argparse.Namespace) -> int:
+    from eps_rt.errors import ConfigError
     from eps_rt.report import print_progress, write_report
 
+    if args.t_start is not None and args.scenario is None:
+        raise ConfigError("--t-start is the start of the --scenario manoeuvre; give --scenario "
+                          "too (without it the manoeuvres are found in the log)")
     log = Path(args.log)
     out = Path(args.out) if args.out else log.with_name(log.stem + "_report")
     path = write_report(log, out, scenario=args.scenario, t_start_s=args.t_start,
