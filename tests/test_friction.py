@@ -344,7 +344,8 @@ def test_compensated_artifact_carries_the_guard_settings():
     table = load_settings()["coulomb_feedforward"]
     for key in ("adaptation_cut", "adaptation_recovery_s", "adaptation_window_s"):
         assert spec[key] == table[key]
-    assert make_compensator(spec, 1e-3).guard.enabled
+    comp = make_compensator(spec, 1e-3)
+    assert comp.guard.enabled and comp.estimator.enabled == (table["estimator_gain"] > 0)
 
 
 @pytest.mark.parametrize("rho", [0.0, 0.5, 1.5])
