@@ -60,6 +60,9 @@ from eps_rt.errors import ConfigError
 SCENARIO_DIR = Path(__file__).resolve().parent / "data" / "scenarios"
 SIGNAL_KINDS = ("constant", "step", "sine", "table", "road", "manoeuvre")
 START_MODES = ("immediate", "on_reference")
+REFERENCE_CHECK_S = 60.0
+"""A published reference is checked against the DBC range over its first minute at most [s]
+(sampled at its period; a longer one is clipped by the ECU beyond that, as before)."""
 _SIGNAL_OF = {"driver_angle": "driver_angle_rad", "rack_force": "rack_force_n",
               "reference": "reference_nm"}
 
@@ -334,9 +337,34 @@ def scenario_from_mapping(data: Mapping[str, object], source: str) -> Scenario:
     if not isinstance(faults_raw, list) or not all(isinstance(f, Mapping) for f in faults_raw):
         raise ConfigError(f"{source}: 'faults' must be an array of tables ([[faults]])")
     description = str(data.get("description", ""))
+    _check_dbc_ranges(source, signals["reference"], period, duration, speed)
     return Scenario(name, description, signals["driver_angle"], signals["rack_force"],
                     signals["reference"], period, duration, start, speed,
                     specs_from_list(faults_raw, source))
+
+
+def _check_dbc_ranges(source: str, reference: Signal | None, period_s: float,
+                      duration_s: float | None, speed_kph: float) -> None:
+    """Refuse a vehicle speed or published reference the DBC cannot carry (the ECU would
+    clip the reference silently, and fail on the speed mid-run)."""
+    from eps_rt.codec import load_dbc
+
+    db = load_dbc()
+    speed = db.get_message_by_name("EPS_VehicleSpeed").get_signal_by_name("VehicleSpeed")
+    if not speed.minimum <= speed_kph <= speed.maximum:
+        raise ConfigError(f"{source}: vehicle_speed_kph = {speed_kph:g} outside the DBC range "
+                          f"[{speed.minimum:g}, {speed.maximum:g}] km/h of EPS_VehicleSpeed")
+    if reference is None:
+        return
+    ref = db.get_message_by_name("EPS_TorqueReference").get_signal_by_name(
+        "SteeringTorqueReference")
+    end_s = min(duration_s if duration_s is not None else math.inf, REFERENCE_CHECK_S)
+    for k in range(int(end_s / period_s) + 1):
+        value = reference(k * period_s)
+        if not ref.minimum <= value <= ref.maximum:
+            raise ConfigError(f"{source} [reference]: {value:g} Nm at {k * period_s:g} s outside "
+                              f"the DBC range [{ref.minimum:g}, {ref.maximum:g}] Nm of "
+                              f"EPS_TorqueReference")
 
 
 def builtin_scenarios() -> dict[str, Path]:

@@ -402,3 +402,35 @@ def test_design_compare_refuses_artifacts_of_two_sample_times(capsys, tmp_path: 
                     "--models", "linear", "--samples", "0", "--no-friction-sweep"]) == 1
     assert _error_line(capsys) == (f"error: {slow}: dt = 0.002 s, but {fast} has 0.001 s; "
                                    f"compare artifacts of one sample time")
+
+
+def test_demo_negative_seed(capsys, tmp_path: Path) -> None:
+    assert eps_rt_main(["demo", "--seed", "-1", "--manoeuvre", "step_1nm", "--out",
+                        str(tmp_path / "demo")]) == 1
+    assert _error_line(capsys) == "error: --seed -1: must be >= 0"
+    assert not (tmp_path / "demo").exists()
+
+
+def test_discontinuities_frequency_beyond_the_sampling(capsys, tmp_path: Path) -> None:
+    assert _sim(["discontinuities", "--out", str(tmp_path / "d"), "--frequency-hz", "1e9",
+                 "--duration-s", "0.001"]) == 1
+    assert _error_line(capsys) == ("error: --frequency-hz 1e+09: must be below 500 Hz, the "
+                                   "Nyquist frequency of the study's 1 ms sampling")
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ('name = "fast"\nvehicle_speed_kph = 500\n',
+     ": vehicle_speed_kph = 500 outside the DBC range [0, 300] km/h of EPS_VehicleSpeed"),
+    # 3 + 8 sin(2 pi t) first passes 10 Nm after 0.17 s; the ECU clipped it to 10 Nm silently
+    ('name = "big"\nduration_s = 2\n[reference]\nkind = "sine"\namplitude = 8\noffset = 3\n'
+     'frequency_hz = 1\n',
+     " [reference]: 10.0105 Nm at 0.17 s outside the DBC range [-10, 10] Nm of "
+     "EPS_TorqueReference"),
+])
+def test_sim_scenario_values_the_dbc_cannot_carry(capsys, tmp_path: Path, text: str,
+                                                  message: str) -> None:
+    scenario = tmp_path / "scenario.toml"
+    scenario.write_text(text)
+    assert _sim(["run", "-i", "virtual", "-c", "qa-sim-scn", "--duration", "0.05",
+                 "--scenario", str(scenario)]) == 1
+    assert _error_line(capsys) == f"error: {scenario}{message}"

@@ -9,6 +9,9 @@ from pathlib import Path
 
 from eps_rt.errors import ConfigError
 
+SAMPLE_PERIOD_S = 1e-3
+"""Sampling of the study (``bench_sim.analysis.simulate_detailed``'s default period)."""
+
 
 def _positive(text: str) -> float:
     try:
@@ -25,6 +28,11 @@ def _run(args: argparse.Namespace) -> int:
     from bench_sim.params import load_params
 
     p = load_params(args.params)
+    nyquist_hz = 0.5 / SAMPLE_PERIOD_S
+    if not args.frequency_hz < nyquist_hz:
+        raise ConfigError(f"--frequency-hz {args.frequency_hz:g}: must be below {nyquist_hz:g} "
+                          f"Hz, the Nyquist frequency of the study's "
+                          f"{SAMPLE_PERIOD_S * 1e3:g} ms sampling")
     if args.duration_s * args.frequency_hz < 2.0:
         raise ConfigError(f"--duration-s {args.duration_s:g} at --frequency-hz "
                           f"{args.frequency_hz:g} is under two periods; the first is settling")

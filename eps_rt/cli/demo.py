@@ -22,8 +22,11 @@ def _run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from eps_rt.demo import run_demo
+    from eps_rt.errors import ConfigError
     from eps_rt.evaluation import all_passed, format_table
 
+    if args.seed < 0:
+        raise ConfigError(f"--seed {args.seed}: must be >= 0")
     result = run_demo(Path(args.out) if args.out else None, controller=args.controller,
                       manoeuvres=args.manoeuvre or None, model=args.model, seed=args.seed,
                       frames=args.frames, progress=_say)
