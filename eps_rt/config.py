@@ -54,7 +54,7 @@ KEYS: dict[str, tuple[Any, str]] = {
     "safety.bus_max_errors": (3, "bus errors within the window that stop"),
     "safety.max_consecutive_overruns": (0, "missed deadlines in a row that stop (0: off)"),
     "safety.degraded_recover_ticks": (10, "clean cycles from DEGRADED back to ACTIVE"),
-    "safety.ramp_time_s": (0.1, "stop ramp from the torque limit to 0 [s]"),
+    "safety.ramp_time_s": (0.1, "stop ramp from the torque limit to 0 [s], at most 10"),
     "safety.recovery": ("never", "never | auto: re-arm SAFE_STOP once faults cleared"),
     "safety.recovery_s": (1.0, "fault-free time before an automatic re-arm [s]"),
     "safety.latch": (["nan_value", "bus_off", "internal"], "faults that go to FAULT (latched)"),
@@ -78,6 +78,8 @@ KEYS: dict[str, tuple[Any, str]] = {
 BUS_KEYS = ("interface", "channel", "bitrate", "fd")
 BUS_ENV = {"interface": "CAN_INTERFACE", "channel": "CAN_CHANNEL", "bitrate": "CAN_BITRATE",
            "fd": "CAN_FD"}
+MAX_RAMP_TIME_S = 10.0
+"""Longest accepted ``safety.ramp_time_s`` [s]: a stop waits until the ramp reaches 0 Nm."""
 
 
 def env_name(key: str) -> str:
@@ -280,9 +282,21 @@ def load_config(given: Mapping[str, Any] | None = None, *, file: str | Path | No
     bus_given = {k: v for k, v in (bus_given or {}).items() if v not in (None, False)}
     bus = {k: file_values[f"bus.{k}"] for k in BUS_KEYS
            if f"bus.{k}" in file_values and k not in bus_given and BUS_ENV[k] not in env}
+    _validate_bus(bus, file)
     config = Config(values, sources, bus)
     _validate(config)
     return config
+
+
+def _validate_bus(bus: Mapping[str, Any], file: Any) -> None:
+    """Types of the ``[bus]`` keys of a config file (python-can would pass them on unchecked)."""
+    expected = {"interface": (str, "a string"), "channel": ((str, int), "a string or number"),
+                "bitrate": (int, "a positive integer [bit/s]"), "fd": (bool, "true or false")}
+    for key, value in bus.items():
+        kind, what = expected[key]
+        bad_type = (isinstance(value, bool) and kind is not bool) or not isinstance(value, kind)
+        if bad_type or (key == "bitrate" and value <= 0):
+            raise ConfigError(f"bus.{key} = {value!r} (from file {file}): must be {what}")
 
 
 def _validate(config: Config) -> None:
@@ -305,6 +319,9 @@ def _validate(config: Config) -> None:
                 "safety.reference_timeout_s", "safety.recovery_s", "log.flush_interval_s"):
         if not v[key] > 0:
             raise bad(key, "must be > 0")
+    if v["safety.ramp_time_s"] > MAX_RAMP_TIME_S:  # a stop waits for the ramp to reach 0 Nm
+        raise bad("safety.ramp_time_s", f"must be <= {MAX_RAMP_TIME_S:g} s (SIGTERM and "
+                                        f"SAFE_STOP wait for the ramp to reach 0 Nm)")
     if v["limits.torque_limit_nm"] > 10.0:
         raise bad("limits.torque_limit_nm", "beyond the +-10 Nm of MotorTorqueRequest")
     if v["log.flush_interval_s"] > 1.0:

@@ -434,3 +434,27 @@ def test_sim_scenario_values_the_dbc_cannot_carry(capsys, tmp_path: Path, text: 
     assert _sim(["run", "-i", "virtual", "-c", "qa-sim-scn", "--duration", "0.05",
                  "--scenario", str(scenario)]) == 1
     assert _error_line(capsys) == f"error: {scenario}{message}"
+
+
+@pytest.mark.parametrize(("table", "line"), [
+    ('bitrate = "fast"', "bus.bitrate = 'fast' (from file {f}): must be a positive integer "
+                         "[bit/s]"),
+    ("bitrate = -5", "bus.bitrate = -5 (from file {f}): must be a positive integer [bit/s]"),
+    ('fd = "yes"', "bus.fd = 'yes' (from file {f}): must be true or false"),
+    ("interface = 5", "bus.interface = 5 (from file {f}): must be a string"),
+])
+def test_run_config_bus_table_types(capsys, tmp_path: Path, monkeypatch, table: str,
+                                    line: str) -> None:
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_FD"):
+        monkeypatch.delenv(name, raising=False)
+    config = tmp_path / "bus.toml"
+    config.write_text(f"[bus]\n{table}\n")
+    assert eps_rt_main(["run", "--config", str(config), "--print-config"]) == 1
+    assert _error_line(capsys) == "error: " + line.format(f=config)
+
+
+def test_run_stop_ramp_that_would_never_end(capsys) -> None:
+    assert eps_rt_main(["run", "--ramp-time", "1e12", "--print-config"]) == 1
+    assert _error_line(capsys) == ("error: safety.ramp_time_s = 1000000000000.0 (from flag): "
+                                   "must be <= 10 s (SIGTERM and SAFE_STOP wait for the ramp "
+                                   "to reach 0 Nm)")
