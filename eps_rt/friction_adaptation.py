@@ -22,9 +22,9 @@ whole output by the level before its own bounds, so the level never raises the o
 what the artifact's own parameters allow.
 
 Cases the guard does not see (measured, section 10): over-compensation that does not hunt
-(the detailed model at 50 % friction tracks the 1 Hz sine 0.025 Nm worse than the LTI base
-with no extra reversal), and reversals the driver causes while the reference stands (read as
-hunting: the level drops, which leaves the LTI base's behaviour, never a larger output).
+(that is the estimator's part, `FrictionLevelEstimator`, at the next reversal), and
+reversals the driver or a rack force causes while the reference stands (read as hunting:
+the level drops, which leaves the LTI base's behaviour, never a larger output).
 
 Only ``+ - * /`` and comparisons on floats: deterministic, bit-exact on replay; the state is
 reset to level 1, no credit (the artifact's values) by `ReversalGuard.reset`.

@@ -138,6 +138,7 @@ def adaptation_study(p, base) -> None:
         "estimator gain 1.0": {"estimator_gain": 1.0},
         "estimator settle 0.03 s": {"estimator_settle_s": 0.03},
         "guard off (estimator only)": {"adaptation_cut": 0.0},
+        "share 0 (the base with the prefilter)": {"coulomb_fraction": 0.0},
         "oracle: share x 0.5 and the guard": "half guard",
         "oracle: share x 0.5, no adaptation": "half",
     }
