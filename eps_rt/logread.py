@@ -79,6 +79,21 @@ class Table:
         """Field names in the order first seen."""
         return tuple(self.columns)
 
+    def check_numeric(self, names: Iterable[str], source: str) -> None:
+        """Refuse a log whose ``names`` fields (those present) hold anything but numbers.
+
+        Raises
+        ------
+        LogError
+            Naming ``source``, the topic, the field and one offending value.
+        """
+        for name in names:
+            column = self.columns.get(name)
+            if column is None or column.dtype.kind in "biuf":
+                continue
+            bad = next((v for v in column.tolist() if not _is_number(v)), column[0])
+            raise LogError(f"{source}: {self.topic} field {name!r} holds {bad!r}, not a number")
+
 
 @dataclass
 class EpsLog:
@@ -140,6 +155,16 @@ class EpsLog:
 
 
 # ---------------------------------------------------------------------------- decoding
+
+
+def _is_number(value: Any) -> bool:
+    if value is None or isinstance(value, bool | int | float):
+        return True
+    try:  # a column that mixed numbers and strings was turned into strings by numpy
+        float(value)
+    except (TypeError, ValueError):
+        return False
+    return isinstance(value, str)
 
 
 def _column(values: list[Any]) -> np.ndarray:

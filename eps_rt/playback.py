@@ -12,6 +12,7 @@ CRCs, for a receiver that must accept the replayed stream after its own restart.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -82,6 +83,8 @@ def load_frames(path: str | Path, which: str = "rx") -> list[Any]:
         from eps_rt.convert import read_foreign_frames
 
         frames = list(read_foreign_frames(path))
+        for k, msg in enumerate(frames):
+            _check_frame(msg, f"{path}: frame {k}")
     else:
         from eps_rt.logread import read_log
         from eps_rt.mcaplog import TOPIC_CAN_RX, TOPIC_CAN_TX
@@ -99,18 +102,44 @@ def load_frames(path: str | Path, which: str = "rx") -> list[Any]:
             def col(name: str, default: Any, table: Any = table, n: int = n) -> list[Any]:
                 return table[name].tolist() if name in table else [default] * n
 
-            for ts, fid, ext, fd, brs, err, rtr, dlc, data in zip(
+            for name in ("timestamp", "id", "data"):  # a frame without them is no frame
+                table[name]
+            table.check_numeric(("timestamp", "id", "dlc"), str(path))
+            for k, (ts, fid, ext, fd, brs, err, rtr, dlc, data) in enumerate(zip(
                     col("timestamp", 0.0), col("id", 0), col("extended", False),
                     col("fd", False), col("brs", False), col("error_frame", False),
-                    col("remote_frame", False), col("dlc", 0), col("data", ""), strict=True):
-                frames.append(can.Message(
+                    col("remote_frame", False), col("dlc", 0), col("data", ""), strict=True)):
+                where = f"{path}: {topic} message {k}"
+                try:
+                    payload = bytes.fromhex(data)
+                except (TypeError, ValueError):
+                    raise LogError(f"{where}: data {data!r} is not hex bytes") from None
+                msg = can.Message(
                     timestamp=ts, arbitration_id=fid, is_extended_id=ext, is_fd=fd,
                     bitrate_switch=brs, is_error_frame=err, is_remote_frame=rtr, dlc=dlc,
-                    data=bytes.fromhex(data), check=False, is_rx=topic == TOPIC_CAN_RX))
+                    data=payload, check=False, is_rx=topic == TOPIC_CAN_RX)
+                _check_frame(msg, where)
+                frames.append(msg)
         if not frames:
             raise LogError(f"{path}: no frames on {' or '.join(topics)}")
     frames.sort(key=lambda m: m.timestamp)
     return frames
+
+
+def _check_frame(msg: Any, where: str) -> None:
+    """Refuse a logged frame no bus can carry (a forged or corrupted log), before sending."""
+    fid = msg.arbitration_id
+    if isinstance(fid, bool) or not isinstance(fid, int):
+        raise LogError(f"{where}: id {fid!r} is not an integer")
+    id_max = 0x1FFFFFFF if msg.is_extended_id else 0x7FF
+    if not 0 <= fid <= id_max:
+        raise LogError(f"{where}: id 0x{fid:x} outside the {'29' if msg.is_extended_id else '11'}"
+                       f"-bit range")
+    if not (isinstance(msg.timestamp, int | float) and math.isfinite(msg.timestamp)):
+        raise LogError(f"{where}: timestamp {msg.timestamp!r} is not a finite number")
+    if len(msg.data) > (64 if msg.is_fd else 8):
+        raise LogError(f"{where}: {len(msg.data)} data bytes, more than a "
+                       f"{'CAN FD' if msg.is_fd else 'classic CAN'} frame carries")
 
 
 @dataclass

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from eps_rt.errors import LogError
+from eps_rt.errors import ConfigError, LogError
 from eps_rt.logread import EpsLog, Table
 from eps_rt.mcaplog import ATTACHMENT_CONTROLLER, TOPIC_CYCLE
 
@@ -140,7 +140,11 @@ def log_config(log: EpsLog) -> Any:
             flat.update({f"{section}.{k}": v for k, v in values.items()})
         else:
             flat[section] = values
-    return load_config({k: v for k, v in flat.items() if k in KEYS}, env={})
+    try:
+        return load_config({k: v for k, v in flat.items() if k in KEYS}, env={})
+    except ConfigError as error:  # its messages say "(from flag)": these values are logged
+        raise LogError(f"{log.path}: the logged config is invalid: "
+                       f"{str(error).replace(' (from flag)', '')}") from None
 
 
 def build_core(config: Any, artifact: Any) -> Any:
@@ -206,8 +210,14 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
                if n not in cycles]
     if missing:
         raise LogError(f"{log.path}: /eps/cycle lacks {', '.join(missing)}, which replay needs")
-    artifact = attached_artifact(log) if artifact is None else artifact
+    cycles.check_numeric((*INPUT_FIELDS, "input_faults", "rx_rejected", "cycle", "t",
+                          "motor_torque_cmd_nm", "faults"), str(log.path))
     config = log_config(log) if config is None else config
+    if artifact is None:  # the service refused any other dt: a log with one is not its own
+        artifact = attached_artifact(log)
+        if abs(artifact.dt_s - config.dt_s) > 1e-9 * config.dt_s:
+            raise LogError(f"{log.path}: the attached controller has dt = {artifact.dt_s:g} s, "
+                           f"but the logged loop ran at {config.rate_hz:g} Hz")
     core = build_core(config, artifact)
     numbers = np.asarray(cycles["cycle"], dtype=np.int64)
     gap = _first_gap(numbers)

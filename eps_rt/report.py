@@ -218,13 +218,19 @@ def _e2e(log: EpsLog) -> tuple[dict[str, dict[str, int | None]], dict[str, int]]
     rtr = rx["remote_frame"].tolist() if "remote_frame" in rx else [False] * n
     feed = parser.feed_data
     error_frames = 0
-    for fid, ext, dlc, data, is_err, is_rtr, t_ns in zip(
+    rx.check_numeric(("id", "dlc"), str(log.path))
+    for k, (fid, ext, dlc, data, is_err, is_rtr, t_ns) in enumerate(zip(
             rx["id"].tolist(), rx["extended"].tolist(), rx["dlc"].tolist(),
-            rx["data"].tolist(), err, rtr, rx.log_time_ns.tolist(), strict=True):
+            rx["data"].tolist(), err, rtr, rx.log_time_ns.tolist(), strict=True)):
         if is_err:
             error_frames += 1
             continue
-        feed(fid, bytes.fromhex(data), t_ns, is_extended_id=ext, is_remote_frame=is_rtr, dlc=dlc)
+        try:
+            payload = bytes.fromhex(data)
+        except (TypeError, ValueError):
+            raise LogError(f"{log.path}: {TOPIC_CAN_RX} message {k}: data {data!r} is not hex "
+                           f"bytes") from None
+        feed(fid, payload, t_ns, is_extended_id=ext, is_remote_frame=is_rtr, dlc=dlc)
     health = {name: h.as_dict() for name, h in parser.health.items() if h.frames}
     bus = {"rx_frames": n, "error_frames": error_frames,
            "unknown_id_frames": parser.bus_health.unknown_frames,
@@ -274,6 +280,9 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
     if not log.has(TOPIC_CYCLE) and _hil_manoeuvres(log, scenario):
         return _analyse_hil(log, scenario)
     cycles = log.table(TOPIC_CYCLE)
+    cycles.check_numeric(("cycle", "t", "torque_ref_nm", "torque_nm", "rotor_velocity_radps",
+                          "motor_torque_cmd_nm", "lateness_us", "compute_us", "faults",
+                          "rx_rejected", "overruns", "log_drops"), str(log.path))
     data = ReportData(log, detect_manoeuvres(log, scenario, t_start_s))
     for seg in data.segments:
         _evaluate_into(data, seg.name, *segment_series(cycles, seg))

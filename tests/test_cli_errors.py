@@ -458,3 +458,110 @@ def test_run_stop_ramp_that_would_never_end(capsys) -> None:
     assert _error_line(capsys) == ("error: safety.ramp_time_s = 1000000000000.0 (from flag): "
                                    "must be <= 10 s (SIGTERM and SAFE_STOP wait for the ramp "
                                    "to reach 0 Nm)")
+
+
+# --- forged or corrupted logs: refused with the record named, nothing sent ---------------
+
+def _rewrite(source: Path, target: Path, *, message=None, attachment=None, metadata=None,
+             extra_rx: list[dict] | None = None) -> Path:
+    """Copy an MCAP log record by record through the mcap writer, changing what is asked."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with source.open("rb") as f_in, target.open("wb") as f_out:
+        reader = make_reader(f_in)
+        summary = reader.get_summary()
+        writer = Writer(f_out)
+        writer.start(profile="", library="eps-rt test")
+        schema_ids = {k: writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
+                      for k, s in summary.schemas.items()}
+        channel_ids = {c.topic: writer.register_channel(
+            topic=c.topic, message_encoding=c.message_encoding, schema_id=schema_ids[c.schema_id])
+            for c in summary.channels.values()}
+        for record in reader.iter_metadata():
+            values = dict(record.metadata)
+            writer.add_metadata(record.name, metadata(values) if metadata else values)
+        for a in reader.iter_attachments():
+            data = attachment(a.name, a.data) if attachment else a.data
+            writer.add_attachment(log_time=a.log_time, create_time=a.create_time, name=a.name,
+                                  media_type=a.media_type, data=data)
+        t_ns = 0
+        for _, channel, msg in reader.iter_messages():
+            data = message(channel.topic, msg.data) if message else msg.data
+            writer.add_message(channel_ids[channel.topic], log_time=msg.log_time,
+                               publish_time=msg.publish_time, data=data)
+            t_ns = msg.log_time
+        for k, record in enumerate(extra_rx or []):
+            writer.add_message(channel_ids["/can/rx"], log_time=t_ns + k, publish_time=t_ns + k,
+                               data=json.dumps(record).encode())
+        writer.finish()
+    return target
+
+
+def test_logged_cycle_field_that_is_not_a_number(capsys, service_log: Path,
+                                                 tmp_path: Path) -> None:
+    def text_torque(topic: str, data: bytes) -> bytes:
+        if topic != "/eps/cycle":
+            return data
+        record = json.loads(data)
+        record["torque_nm"] = "abc"
+        return json.dumps(record).encode()
+
+    forged = _rewrite(service_log, tmp_path / "forged.mcap", message=text_torque)
+    line = f"error: {forged}: /eps/cycle field 'torque_nm' holds 'abc', not a number"
+    assert eps_rt_main(["replay", str(forged)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == line
+    assert eps_rt_main(["report", str(forged), "--out", str(tmp_path / "rep")]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == line
+
+
+def test_logged_controller_or_config_the_service_would_have_refused(capsys, service_log: Path,
+                                                                   tmp_path: Path) -> None:
+    def slow(name: str, data: bytes) -> bytes:
+        if name != "controller.json":
+            return data
+        return json.dumps({**json.loads(data), "dt": 0.002}).encode()
+
+    forged = _rewrite(service_log, tmp_path / "slow.mcap", attachment=slow)
+    assert eps_rt_main(["replay", str(forged)]) == 1
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"error: {forged}: the attached controller has dt = 0.002 s, but the logged loop ran "
+        f"at 1000 Hz")
+
+    def rate_5_hz(values: dict[str, str]) -> dict[str, str]:
+        config = json.loads(values["config"])
+        config["service"]["rate_hz"] = 5.0
+        return {**values, "config": json.dumps(config)}
+
+    forged = _rewrite(service_log, tmp_path / "rate.mcap", metadata=rate_5_hz)
+    assert eps_rt_main(["replay", str(forged)]) == 1
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"error: {forged}: the logged config is invalid: service.rate_hz = 5.0: must be within "
+        f"500..2000 Hz")
+
+
+GOOD_RX = {"timestamp": 1.0, "id": 0xA0, "extended": False, "fd": False, "dlc": 4,
+           "data": "00112233"}
+
+
+@pytest.mark.parametrize(("bad", "why"), [
+    ({"id": "zz"}, "field 'id' holds 'zz', not a number"),
+    ({"id": 0x800}, "id 0x800 outside the 11-bit range"),
+    ({"data": "xyz"}, "data 'xyz' is not hex bytes"),
+    ({"data": "00" * 9, "dlc": 9}, "9 data bytes, more than a classic CAN frame carries"),
+])
+def test_forged_frames_are_not_put_on_a_bus(capsys, service_log: Path, tmp_path: Path,
+                                            bad: dict, why: str) -> None:
+    import can
+
+    forged = _rewrite(service_log, tmp_path / "frames.mcap",
+                      extra_rx=[GOOD_RX, {**GOOD_RX, **bad}])
+    with can.Bus(interface="virtual", channel="qa-forged") as listener:
+        code = eps_rt_main(["replay", str(forged), "--to-bus", "-i", "virtual", "-c",
+                            "qa-forged", "--speed", "0", "--no-rt"])
+        assert code == 1
+        where = "/can/rx " if why.startswith("field") else "/can/rx message 1: "
+        assert _error_line(capsys) == f"error: {forged}: {where}{why}"
+        assert listener.recv(timeout=0.05) is None      # not even the good frame before it
