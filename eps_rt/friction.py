@@ -348,7 +348,8 @@ class CoulombFeedforward:
         e_rate_f = self._e_rate_f + self._a_e * (e_rate - self._e_rate_f)
         w_f = self._w_f + self._a_w * (w - self._w_f)
         w_hat = self._g_w * w_f + self._k_ref * rate_f + self._k_e * e_rate_f
-        if w_hat - w_hat != 0.0:  # overflow of huge but finite inputs
+        if w_hat - w_hat != 0.0:  # overflow of huge but finite inputs: forget the previous
+            self._r_prev = self._t_prev = math.nan  # sample, the next rate starts afresh
             return math.nan
         self._r_prev, self._t_prev, self._rate_f, self._w_f = r, t, rate_f, w_f
         self._e_rate_f = e_rate_f

@@ -176,6 +176,10 @@ ESTIMATOR_PARAMETERS: dict[str, tuple[float, float, bool, float | None, str]] = 
 }
 
 
+#: Largest magnitude of one reversal's level sample (a residual step of 20 T_nom).
+SAMPLE_LIMIT = 10.0
+
+
 class FrictionLevelEstimator:
     """Friction level (1 = the artifact's nominal) from the torque step at each reversal.
 
@@ -256,6 +260,10 @@ class FrictionLevelEstimator:
                     self._pending = -1
                 elif self._pending >= self._settle:
                     sample = (self._f_pending - f_hat) * self._s_pending * self._inv_2tnom
+                    # a step of more than 20 T_nom is a glitch, not friction; the clip also
+                    # keeps the estimate finite whatever the (finite) inputs were
+                    sample = -SAMPLE_LIMIT if sample < -SAMPLE_LIMIT else (
+                        SAMPLE_LIMIT if sample > SAMPLE_LIMIT else sample)
                     self.estimate += self._g * (sample - self.estimate)
                     self.samples += 1
                     self._pending = -1

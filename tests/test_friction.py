@@ -72,6 +72,10 @@ def test_output_within_own_limits_for_any_input(spec, inputs):
         if spec is not COULOMB and spec is not OBSERVER:  # the levels stay in their bounds
             assert spec["adaptation_floor"] <= comp.guard.level <= 1.0
             assert 0.0 <= comp.estimator.level <= 1.0
+    # whatever came before, ordinary inputs give an ordinary output again (no state poisoned)
+    for _ in range(3):
+        f = comp.step(0.5, 0.4, 3.0, 0.1)
+    assert math.isfinite(f)
 
 
 def test_coulomb_direction_and_amplitude():
