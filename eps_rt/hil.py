@@ -45,6 +45,11 @@ from eps_rt.errors import BusError, LogError
 SENSOR_ID, STATUS_ID, REFERENCE_ID, ANGLE_ID = 0x0A0, 0x1A0, 0x0B0, 0x3A1
 RUNNING_STATES = (1, 2)
 """EPS_ControllerStatus.State values of a closed loop: ACTIVE, DEGRADED."""
+STALL_S = 0.010
+"""Longest silence of EPS_TorqueSensor in the log that still leaves a valid run [s]: the
+service's default sensor timeout (a silence that long on the bus stops it), and at least five
+reference periods. Frames are logged when the runner drains them, so a longer silence means
+the runner (or the bus) stalled and the frames after it carry late times."""
 
 
 @dataclass
@@ -332,8 +337,24 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
                        (np.asarray(state_t, dtype=np.int64) - t0) * 1e-9,
                        np.asarray(state_v, dtype=np.int64), np.asarray(angle_v, dtype=float),
                        rx_parser.health["EPS_TorqueSensor"].rejected)
+    _check_silence(series, tt, t0, end_ns, ref_t_arr)
     _check_run(series, m, arm_s)
     return series
+
+
+def _check_silence(series: HilSeries, torque_t_ns: np.ndarray, t0_ns: int, end_ns: int,
+                   ref_t_ns: np.ndarray) -> None:
+    """Note the longest EPS_TorqueSensor silence over the manoeuvre if it exceeds `STALL_S`."""
+    period_ns = float(np.median(np.diff(ref_t_ns))) if ref_t_ns.size > 1 else 1e6
+    limit_ns = max(STALL_S * 1e9, 5.0 * period_ns)
+    edges = np.concatenate(([t0_ns], torque_t_ns, [end_ns]))
+    gaps = np.diff(edges)
+    worst = int(np.argmax(gaps))
+    if gaps[worst] > limit_ns:
+        series.notes.append(
+            f"no EPS_TorqueSensor frame logged for {gaps[worst] * 1e-6:.0f} ms from t = "
+            f"{(edges[worst] - t0_ns) * 1e-9:.3f} s (limit {limit_ns * 1e-6:.0f} ms): the "
+            "runner or the bus stalled, so the frames after it carry late times")
 
 
 def _check_run(series: HilSeries, m: Any, arm_s: float) -> None:
@@ -362,11 +383,16 @@ def _check_run(series: HilSeries, m: Any, arm_s: float) -> None:
 def evaluate_log(path: str | Path, manoeuvre: str | None = None, *,
                  requirements: Sequence[Any] | None = None) -> tuple[list[Any], HilSeries]:
     """Figures of the HIL log (``eps_rt.evaluation.evaluate``) and the series they came from."""
-    from eps_rt.evaluation import TABLE2, evaluate
+    from eps_rt.evaluation import TABLE2, EvaluationError, evaluate
 
     series = series_from_log(path, manoeuvre)
-    figures = evaluate(series.manoeuvre, series.t_s, series.ref_nm, series.torque_nm,
-                       TABLE2 if requirements is None else requirements)
+    try:
+        figures = evaluate(series.manoeuvre, series.t_s, series.ref_nm, series.torque_nm,
+                           TABLE2 if requirements is None else requirements)
+    except EvaluationError:
+        if not series.notes:
+            raise
+        figures = []            # an invalid run (the notes say why) may not even evaluate
     return figures, series
 
 

@@ -19,10 +19,13 @@ T0_NS = 5_000_000_000
 
 
 def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
-                   angle=lambda t: 0.0, first_late_ns: int = 0) -> None:
+                   angle=lambda t: 0.0, first_late_ns: int = 0,
+                   stall_s: tuple[float, float] | None = None) -> None:
     """A log as ``eps-rt hil`` writes it: the reference sent every ms, the ECU's torque
     frames (``torque(t)``) 0.3 ms after each reference, service status every 10 ms; the
-    runner's first wake-up ``first_late_ns`` after its deadline (the manoeuvre_start event)."""
+    runner's first wake-up ``first_late_ns`` after its deadline (the manoeuvre_start event);
+    ``stall_s = (start, end)``: the runner stalled then, so it logged the frames that arrived
+    meanwhile when it drained them at ``end`` (and sent no reference)."""
     m = get_manoeuvre(manoeuvre)
     packer = Packer()
     with LogWriter(path) as log:
@@ -35,9 +38,13 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
             t = k * 0.001
             t_ns = T0_NS + k * 1_000_000
             ref_ns = t_ns + (first_late_ns if k == 0 else 0)
+            stalled = stall_s is not None and stall_s[0] <= t < stall_s[1]
+            rx_ns = round(T0_NS + stall_s[1] * 1e9) + k if stalled else t_ns + 300_000
             ref = packer.pack("EPS_TorqueReference", {
                 "SteeringTorqueReference": float(m.reference_nm(t)), "ReferenceValid": 1})
-            log.write("/can/tx", ref_ns, frame_record(t, ref.arbitration_id, bytes(ref.data)))
+            if not stalled:
+                log.write("/can/tx", ref_ns,
+                          frame_record(t, ref.arbitration_id, bytes(ref.data)))
             frames = [packer.pack("EPS_TorqueSensor", {
                 "TorsionBarTorque": round(torque(t), 3), "TorqueSensorStatus": 0})]
             if k % 10 == 0:
@@ -46,7 +53,7 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                 frames.append(packer.pack("EPS_SteeringAngle", {
                     "SteeringWheelAngle": angle(t), "SteeringWheelVelocity": 0.0}))
             for frame in frames:
-                log.write("/can/rx", t_ns + 300_000,
+                log.write("/can/rx", rx_ns,
                           frame_record(t, frame.arbitration_id, bytes(frame.data)))
 
 
@@ -84,6 +91,28 @@ def test_a_late_first_wake_up_keeps_the_manoeuvre_time_base(tmp_path: Path) -> N
     figures, series = evaluate_log(late)
     assert {f.name: f.value for f in figures} == expected
     assert series.t_s[0] == pytest.approx(0.0003)
+
+
+def test_a_stalled_runner_makes_the_run_invalid_instead_of_misreading_it(
+        tmp_path: Path) -> None:
+    """Frames are logged when the runner drains them: after a 40 ms stall the frames of the
+    stall carry its end time. That run is invalid (the note says where and how long), and a
+    stall from before the step to past the manoeuvre's end, which leaves no frame after the
+    step inside the manoeuvre, is an invalid run too, not an evaluation error."""
+    short, long_ = tmp_path / "short.mcap", tmp_path / "long.mcap"
+    _write_hil_log(short, "step_1nm", _first_order, stall_s=(0.2, 0.24))
+    figures, series = evaluate_log(short)
+    assert len(series.notes) == 1
+    assert "for 41 ms from t = 0.199 s (limit 10 ms)" in series.notes[0]   # last frame 0.1993 s
+    assert {f.name for f in figures} == {"overshoot_nm", "rise_time_s", "settling_time_s"}
+    duration_s = get_manoeuvre("step_1nm").duration_s
+    _write_hil_log(long_, "step_1nm", _first_order, stall_s=(0.05, duration_s + 0.1))
+    figures, series = evaluate_log(long_)
+    assert figures == []
+    assert len(series.notes) == 1 and "from t = 0.049 s" in series.notes[0]
+    on_time = tmp_path / "on_time.mcap"
+    _write_hil_log(on_time, "step_1nm", _first_order)
+    assert not series_from_log(on_time).notes      # 1 ms frames: no silence to report
 
 
 def test_sine_deviation_from_the_log(tmp_path: Path) -> None:
