@@ -41,7 +41,8 @@ KEYS: dict[str, tuple[Any, str]] = {
     "service.log": ("", "MCAP log file ('' for none; {time} becomes the UTC start time)"),
     "service.duration_s": (0.0, "stop after this time [s]; 0 runs until SIGINT/SIGTERM"),
     "service.sync": (False, "tick on EPS_TorqueSensor arrival, clock as fallback"),
-    "service.sync_timeout_us": (200.0, "--sync: wait this long past the clock deadline [us]"),
+    "service.sync_timeout_us": (200.0, "--sync: wait this long past the clock deadline [us], "
+                                       "at most 1e6"),
     "service.status_rate_hz": (100.0, "EPS_ControllerStatus rate [Hz]"),
     "service.dbc": ("", "DBC file ('' for the shipped eps.dbc)"),
     "limits.torque_limit_nm": (4.0, "largest |motor torque command| [Nm]"),
@@ -311,8 +312,9 @@ def _validate(config: Config) -> None:
         raise bad("service.duration_s", "must be >= 0 s")
     if not 1.0 <= v["service.status_rate_hz"] <= v["service.rate_hz"]:
         raise bad("service.status_rate_hz", "must be within 1 Hz..the loop rate")
-    if v["service.sync_timeout_us"] < 0:
-        raise bad("service.sync_timeout_us", "must be >= 0 us")
+    if not 0 <= v["service.sync_timeout_us"] <= 1e6:  # a cycle, and so a stop, waits for it
+        raise bad("service.sync_timeout_us", "must be within 0..1000000 us (a stop waits for "
+                                             "the cycle)")
     if not v["service.controller"]:
         raise bad("service.controller", "name an artifact or give a path")
     for key in ("limits.torque_limit_nm", "limits.rate_limit_nm_per_s", "safety.ramp_time_s",

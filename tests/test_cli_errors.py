@@ -565,3 +565,12 @@ def test_forged_frames_are_not_put_on_a_bus(capsys, service_log: Path, tmp_path:
         where = "/can/rx " if why.startswith("field") else "/can/rx message 1: "
         assert _error_line(capsys) == f"error: {forged}: {where}{why}"
         assert listener.recv(timeout=0.05) is None      # not even the good frame before it
+
+
+def test_run_sync_timeout_that_would_hold_a_stop_for_ever(capsys) -> None:
+    # with --sync a cycle waits up to this long for EPS_TorqueSensor; SIGTERM waited with it
+    assert eps_rt_main(["run", "--sync", "--set", "service.sync_timeout_us=1e12",
+                        "--print-config"]) == 1
+    assert _error_line(capsys) == ("error: service.sync_timeout_us = 1000000000000.0 (from "
+                                   "flag): must be within 0..1000000 us (a stop waits for the "
+                                   "cycle)")
