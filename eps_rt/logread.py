@@ -139,7 +139,9 @@ class EpsLog:
             value = json.loads(text)
         except json.JSONDecodeError as error:
             raise LogError(f"{self.path}: metadata 'config' is not JSON ({error})") from error
-        return value if isinstance(value, dict) else {}
+        if not isinstance(value, dict):  # a forged or foreign record: not the service's
+            raise LogError(f"{self.path}: metadata 'config' is not a JSON object of sections")
+        return value
 
     def has(self, topic: str) -> bool:
         """True if ``topic`` was read and holds at least one message."""

@@ -138,6 +138,9 @@ def log_config(log: EpsLog) -> Any:
     for section, values in nested.items():
         if isinstance(values, dict):
             flat.update({f"{section}.{k}": v for k, v in values.items()})
+        elif any(key.startswith(f"{section}.") for key in KEYS):
+            raise LogError(f"{log.path}: the logged config's {section!r} is {values!r}, not a "
+                           f"table of keys")
         else:
             flat[section] = values
     try:

@@ -574,3 +574,15 @@ def test_run_sync_timeout_that_would_hold_a_stop_for_ever(capsys) -> None:
     assert _error_line(capsys) == ("error: service.sync_timeout_us = 1000000000000.0 (from "
                                    "flag): must be within 0..1000000 us (a stop waits for the "
                                    "cycle)")
+
+
+@pytest.mark.parametrize(("config", "why"), [
+    ("[1, 2]", "metadata 'config' is not a JSON object of sections"),
+    ('{"service": 5}', "the logged config's 'service' is 5, not a table of keys"),
+])
+def test_logged_config_that_is_not_the_services(capsys, service_log: Path, tmp_path: Path,
+                                                config: str, why: str) -> None:
+    forged = _rewrite(service_log, tmp_path / "config.mcap",
+                      metadata=lambda values: {**values, "config": config})
+    assert eps_rt_main(["replay", str(forged)]) == 1    # was "reproduced exactly" on defaults
+    assert capsys.readouterr().err.strip().splitlines()[-1] == f"error: {forged}: {why}"
