@@ -180,12 +180,19 @@ def parse_fault(text: str) -> FaultSpec:
     """
     kind, _, rest = text.partition(":")
     values: dict[str, object] = {"kind": kind.strip()}
+    seen: set[str] = set()
     for item in filter(None, (part.strip() for part in rest.split(","))):
         key, sep, raw = item.partition("=")
         if not sep:
             raise ConfigError(f"--fault {text!r}: expected key=value, got {item!r}")
         key = key.strip()
         raw = raw.strip()
+        targets = {"window": ("t_start_s", "t_end_s"), "start": ("t_start_s",),
+                   "end": ("t_end_s",), "delay_ms": ("delay_s",)}.get(key, (key,))
+        twice = [t for t in targets if t in seen]
+        if twice:  # the last one would silently win
+            raise ConfigError(f"--fault {text!r}: {key} sets {twice[0]} a second time")
+        seen.update(targets)
         try:
             if key == "window":
                 start, _, end = raw.partition("-")

@@ -586,3 +586,19 @@ def test_logged_config_that_is_not_the_services(capsys, service_log: Path, tmp_p
                       metadata=lambda values: {**values, "config": config})
     assert eps_rt_main(["replay", str(forged)]) == 1    # was "reproduced exactly" on defaults
     assert capsys.readouterr().err.strip().splitlines()[-1] == f"error: {forged}: {why}"
+
+
+@pytest.mark.parametrize(("spec", "why"), [
+    ("drop:rate=0.5,rate=0.1", "rate sets rate a second time"),
+    ("drop:window=1-2,start=0.5", "start sets t_start_s a second time"),
+])
+def test_sim_fault_setting_given_twice(capsys, spec: str, why: str) -> None:
+    assert _sim(["run", "-i", "virtual", "-c", "qa-sim-twice", "--duration", "0.05",
+                 "--fault", spec]) == 1
+    assert _error_line(capsys) == f"error: --fault {spec!r}: {why}"
+
+
+def test_replay_to_bus_speed_that_would_never_send(capsys, service_log: Path) -> None:
+    assert eps_rt_main(["replay", str(service_log), "--to-bus", "-i", "virtual", "-c",
+                        "qa-speed", "--speed", "1e-300"]) == 1
+    assert _error_line(capsys) == "error: --speed 1e-300: must be 0 (back to back) or >= 0.001"

@@ -6,6 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+MIN_SPEED = 1e-3
+"""Slowest --to-bus time scale: a second of log takes at most 1000 s."""
+
 
 def _progress_cycles(done: int, total: int) -> None:
     print(f"  {done} of {total} cycles", file=sys.stderr, flush=True)
@@ -27,6 +30,8 @@ def _to_bus(args: argparse.Namespace) -> int:
     speed = 1.0 if args.speed is None else args.speed
     if not speed >= 0.0:
         raise ConfigError(f"--speed must be >= 0, got {speed!r}")
+    if 0.0 < speed < MIN_SPEED:  # 1e-300 would wait for ever between two frames
+        raise ConfigError(f"--speed {speed:g}: must be 0 (back to back) or >= {MIN_SPEED:g}")
     check_network_isolation(resolved_bus_config(args).get("interface"))
     frames = load_frames(args.log, args.frames or "rx")
     print(f"{len(frames)} frames from {args.log}", file=sys.stderr, flush=True)
@@ -111,8 +116,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     bus.add_argument("--frames", choices=("rx", "tx", "both"),
                      help="which logged frames: /can/rx (default), /can/tx or both merged")
     bus.add_argument("--speed", type=float, metavar="FACTOR",
-                     help="time scale: 2 plays twice as fast; 0 sends back to back "
-                          "(default 1)")
+                     help="time scale, 0.001 or more: 2 plays twice as fast; 0 sends back to "
+                          "back (default 1)")
     bus.add_argument("--filter", action="append", metavar="ID[:MASK]",
                      help="send only frames with (id & MASK) == (ID & MASK), hex; repeatable")
     bus.add_argument("--restamp", action="store_true",
