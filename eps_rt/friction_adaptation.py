@@ -17,7 +17,12 @@ within its hysteresis), or when the reference moves but does not reverse within 
 reference, which follows the lateral acceleration, reverses 60 ms after the rotor). Each
 unexplained reversal cuts the level by the fraction ``cut`` (``level <- (1 - cut) level``, not
 below ``floor``). Between cuts the level returns to 1 (the artifact's designed share) with
-the time constant ``recovery_s`` (backward-Euler first order). The compensator multiplies its
+the time constant ``recovery_s`` (backward-Euler first order), and each velocity reversal
+that spends a credit (the loop reversing as the reference asks) restores the share
+``restore`` of the way back to 1: a loop that tracks a moving reference again gets its
+compensation back within a few reversals, not after ``recovery_s`` (in one bench session a
+cut made when one manoeuvre stopped would otherwise weaken the next; docs/FRICTION.md
+section 10, "Session carry-over"). The compensator multiplies its
 whole output by the level before its own bounds, so the level never raises the output above
 what the artifact's own parameters allow.
 
@@ -52,6 +57,8 @@ GUARD_PARAMETERS: dict[str, tuple[float, float, bool, float | None, str]] = {
                               "reference reversals banked as credit, integer"),
     "adaptation_window_s": (0.0, 0.0, True, 1.0,
                             "time a velocity reversal may wait for its reference reversal, s"),
+    "adaptation_restore": (0.0, 0.0, True, 1.0,
+                           "share of the way back to 1 that a credited reversal restores, 1"),
 }
 
 
@@ -76,6 +83,7 @@ class ReversalGuard:
         self._h_r = values["adaptation_reference_rate_nm_per_s"]
         self._credit_max = int(values["adaptation_credit_max"])
         self._window = round(values["adaptation_window_s"] / dt_s)
+        self._restore = values["adaptation_restore"]
         self.reset()
 
     def reset(self) -> None:
@@ -121,8 +129,9 @@ class ReversalGuard:
         w, h_w = velocity_estimate_radps, self._h_w
         if (w > h_w and self._s_w <= 0) or (w < -h_w and self._s_w >= 0):
             if self._s_w != 0:
-                if self.credit > 0:
+                if self.credit > 0:  # the loop reversed as the reference asked
                     self.credit -= 1
+                    level += self._restore * (1.0 - level)
                 elif -h_r <= rate <= h_r:  # the reference stands: nothing can explain it
                     self.cuts += 1
                     level *= self._keep

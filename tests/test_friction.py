@@ -330,6 +330,24 @@ def test_guard_recovers_and_respects_its_floor():
     assert comp.guard.level == pytest.approx(1.0 - 0.8 * math.exp(-1.0), rel=2e-3)
 
 
+@pytest.mark.parametrize("restore", [0.0, 0.05, 0.5])
+def test_guard_reversals_the_reference_explains_restore_the_level(restore):
+    """One unexplained reversal while the reference stands cuts the level to 0.3; then a 1 Hz
+    reference sine with the rotor reversing 75 deg after each reference peak: in 3 s the
+    reference reverses 6 times (0.25, 0.75, ... 2.75 s) and the rotor 5 times (0.524, ...
+    2.524 s, each spending the credit the reference banked), and each of those 5 restores the
+    share ``restore`` of the way back to 1 (the 30 s recovery made negligible here)."""
+    comp = make_compensator({**PLAIN, "adaptation_restore": restore,
+                             "adaptation_recovery_s": 1e9}, DT_S)
+    _run(comp, [0.2] * 100, [5.0] * 50 + [-5.0] * 50)
+    assert comp.guard.cuts == 1 and comp.guard.level == pytest.approx(0.3, rel=1e-6)
+    t = np.arange(3000) * DT_S
+    _run(comp, np.sin(2 * np.pi * t).tolist(),
+         (-5.0 * np.cos(2 * np.pi * t - np.radians(75.0))).tolist())
+    assert comp.guard.cuts == 1
+    assert comp.guard.level == pytest.approx(1.0 - 0.7 * (1.0 - restore) ** 5, rel=1e-6)
+
+
 def test_guard_off_by_default_and_spec_errors():
     assert not make_compensator(COULOMB, DT_S).guard.enabled
     for change, message in [({"adaptation_cut": 1.5}, "'adaptation_cut' must be <= 1"),
@@ -346,7 +364,8 @@ def test_compensated_artifact_carries_the_guard_settings():
 
     spec = load_artifact("hinf_modified_fc").friction_compensation
     table = load_settings()["coulomb_feedforward"]
-    for key in ("adaptation_cut", "adaptation_recovery_s", "adaptation_window_s"):
+    for key in ("adaptation_cut", "adaptation_recovery_s", "adaptation_window_s",
+                "adaptation_restore"):
         assert spec[key] == table[key]
     comp = make_compensator(spec, 1e-3)
     assert comp.guard.enabled and comp.estimator.enabled == (table["estimator_gain"] > 0)
