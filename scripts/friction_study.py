@@ -96,6 +96,18 @@ def count_reversals(artifact, model: str, p, manoeuvre: str) -> tuple[int, int]:
     return reversals(w_hat, 2.0), reversals(rate, 0.05)
 
 
+def print_sweep(p, base, settings) -> None:
+    """The friction sweep of ``base`` and its compensated artifact, as a markdown table."""
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / f"{base.name}.json").write_bytes(base.raw)
+        comp = build_compensated(p, tmp, settings, base_name=base.name)
+        rows = friction_sweep([str(Path(tmp) / f"{base.name}.json"), str(comp)],
+                              progress=lambda s: print(s, file=sys.stderr, flush=True))
+    for r in rows:
+        r["artifact"] = Path(r["artifact"]).stem
+    print(markdown_table(rows))
+
+
 def adaptation_study(p, base) -> None:
     """The tables of docs/FRICTION.md section 10."""
     from bench_sim.params import scale_friction
@@ -170,14 +182,7 @@ def adaptation_study(p, base) -> None:
                   + " | ".join(f"{r[c]:.3f}" for c in cols) + f" | {misses} |", flush=True)
 
     print("\n## 10c. Friction sweep, base and compensated (friction.toml)\n")
-    with tempfile.TemporaryDirectory() as tmp:
-        (Path(tmp) / f"{base.name}.json").write_bytes(base.raw)
-        comp = build_compensated(p, tmp, settings, base_name=base.name)
-        rows = friction_sweep([str(Path(tmp) / f"{base.name}.json"), str(comp)],
-                              progress=lambda s: print(s, file=sys.stderr, flush=True))
-    for r in rows:
-        r["artifact"] = Path(r["artifact"]).stem
-    print(markdown_table(rows))
+    print_sweep(p, base, settings)
 
 
 def main() -> int:
@@ -251,14 +256,7 @@ def main() -> int:
                   flush=True)
 
     print("\n## 3. Friction sweep, base and compensated (friction.toml)\n")
-    with tempfile.TemporaryDirectory() as tmp:
-        (Path(tmp) / f"{base.name}.json").write_bytes(base.raw)
-        comp = build_compensated(p, tmp, settings, base_name=base.name)
-        rows = friction_sweep([str(Path(tmp) / f"{base.name}.json"), str(comp)],
-                              progress=lambda s: print(s, file=sys.stderr, flush=True))
-    for r in rows:
-        r["artifact"] = Path(r["artifact"]).stem
-    print(markdown_table(rows))
+    print_sweep(p, base, settings)
     return 0
 
 

@@ -6,7 +6,6 @@ import argparse
 import json
 import signal
 import sys
-from pathlib import Path
 
 MIN_RATE_HZ, MAX_RATE_HZ = 100.0, 10_000.0
 """Accepted --rate: the DBC's sensor frames are 1 kHz; beyond 10 kHz no plant keeps real time
@@ -106,6 +105,7 @@ def _run(args: argparse.Namespace) -> int:
     from bench_sim.runner import SimStateLog, percentile_text, run_lockstep, run_realtime
     from bench_sim.scenarios import load_scenario
     from eps_rt.canbus import check_network_isolation, open_bus, resolved_bus_config
+    from eps_rt.cli import check_output_file
     from eps_rt.errors import ConfigError
 
     if args.rate <= 0 or args.command_timeout_ms <= 0 or args.lockstep_timeout_ms <= 0:
@@ -123,7 +123,7 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--log-every {args.log_every}: must be >= 1 (every N-th period)")
     for flag, path in (("--log", args.log), ("--summary-json", args.summary_json)):
         if path:
-            _check_output_file(path, flag)
+            check_output_file(path, flag)
     scenario = load_scenario(args.scenario, publish_reference=args.publish_reference)
     faults = tuple(parse_fault(text) for text in args.fault)
     config = EcuConfig(rate_hz=args.rate, command_timeout_s=args.command_timeout_ms / 1000.0,
@@ -188,14 +188,3 @@ def _run(args: argparse.Namespace) -> int:
         except OSError as error:
             raise ConfigError(f"--summary-json {args.summary_json}: {error.strerror}") from None
     return 0
-
-
-def _check_output_file(path: str, flag: str) -> None:
-    """Refuse an output file that cannot be written, before the run rather than after it."""
-    from eps_rt.errors import ConfigError
-
-    file = Path(path)
-    if file.is_dir():
-        raise ConfigError(f"{flag} {path}: is a directory")
-    if not file.parent.is_dir():
-        raise ConfigError(f"{flag} {path}: folder {file.parent} does not exist")

@@ -17,6 +17,25 @@ from eps_rt.errors import EpsRtError
 SUBCOMMANDS = ("demo", "run", "hil", "replay", "report", "convert", "bench")
 
 
+def check_output_file(path: str, flag: str) -> None:
+    """Refuse an output file that cannot be written, before the run rather than after it.
+
+    Raises
+    ------
+    ConfigError
+        ``path`` is a directory, or its folder does not exist (``flag`` names the option).
+    """
+    from pathlib import Path
+
+    from eps_rt.errors import ConfigError
+
+    file = Path(path)
+    if file.is_dir():
+        raise ConfigError(f"{flag} {path}: is a directory")
+    if not file.parent.is_dir():
+        raise ConfigError(f"{flag} {path}: folder {file.parent} does not exist")
+
+
 def build_parser(prog: str, description: str, package: str,
                  subcommands: tuple[str, ...]) -> argparse.ArgumentParser:
     """Top-level parser with ``--debug``/``--version`` and one subparser per module."""

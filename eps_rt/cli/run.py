@@ -47,6 +47,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from eps_rt.artifact import load_artifact
     from eps_rt.canbus import check_network_isolation, open_bus, resolved_bus_config
+    from eps_rt.cli import check_output_file
     from eps_rt.config import load_config
     from eps_rt.errors import ConfigError
     from eps_rt.references import parse_reference
@@ -62,7 +63,7 @@ def _run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.progress) and args.progress >= 0):
         raise ConfigError(f"--progress {args.progress}: must be >= 0 s (0: never)")
     if args.summary_json:
-        _check_output_file(args.summary_json, "--summary-json")
+        check_output_file(args.summary_json, "--summary-json")
     artifact = load_artifact(config["service.controller"], expected_dt_s=config.dt_s)
     reference = parse_reference(config["service.reference"], config.dt_s)
     # a bad interface name, or udp_multicast on the host's network: refused before the log
@@ -108,19 +109,6 @@ def _run(args: argparse.Namespace) -> int:
         except OSError as error:
             raise ConfigError(f"--summary-json {args.summary_json}: {error.strerror}") from None
     return 0
-
-
-def _check_output_file(path: str, flag: str) -> None:
-    """Refuse an output file that cannot be written, before the run rather than after it."""
-    from pathlib import Path
-
-    from eps_rt.errors import ConfigError
-
-    file = Path(path)
-    if file.is_dir():
-        raise ConfigError(f"{flag} {path}: is a directory")
-    if not file.parent.is_dir():
-        raise ConfigError(f"{flag} {path}: folder {file.parent} does not exist")
 
 
 def _print_summary(summary: dict[str, Any], log: Any) -> None:
