@@ -70,6 +70,8 @@ def bus_args(netns) -> list[str]:
 
 @pytest.mark.parametrize(("args", "message"), [
     (["--set", "service.rat_hz=5"], "error: --set: unknown config key 'service.rat_hz'"),
+    (["--set", "bus.bitrate=500000"],
+     "error: --set bus.bitrate: the bus is python-can's: give -b/--bitrate"),
     (["--rate", "50"], "error: service.rate_hz = 50.0 (from flag): must be within 500..2000 Hz"),
     (["--controller", "/nonexistent/c.json"],
      "error: controller artifact /nonexistent/c.json does not exist"),

@@ -16,10 +16,13 @@ FLAGS: dict[str, str] = {
     "spin_us": "rt.spin_us",
 }
 """Flag dest -> config key (every other key: ``--set SECTION.KEY=VALUE``)."""
+BUS_FLAGS = {"interface": "-i/--interface", "channel": "-c/--channel",
+             "bitrate": "-b/--bitrate", "fd": "--fd"}
+"""The ``[bus]`` keys of the config file and python-can's flags that set them."""
 
 
 def _given(args: argparse.Namespace) -> dict[str, Any]:
-    from eps_rt.config import KEYS
+    from eps_rt.config import BUS_ENV, KEYS
     from eps_rt.errors import ConfigError
 
     given: dict[str, Any] = {key: getattr(args, dest) for dest, key in FLAGS.items()}
@@ -34,6 +37,10 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
         key, sep, value = item.partition("=")
         if not sep:
             raise ConfigError(f"--set {item!r}: write SECTION.KEY=VALUE")
+        if key.strip() in {f"bus.{k}" for k in BUS_FLAGS}:
+            raise ConfigError(f"--set {key.strip()}: the bus is python-can's: give "
+                              f"{BUS_FLAGS[key.strip()[4:]]} (or [bus] in the config file, "
+                              f"or {BUS_ENV[key.strip()[4:]]})")
         if key.strip() not in KEYS:
             raise ConfigError(f"--set: unknown config key {key.strip()!r}")
         given[key.strip()] = value
