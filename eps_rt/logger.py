@@ -139,6 +139,7 @@ class LogClient:
             self.process.wait()
             self._unlink()
             reason = err[-1] if err else line.strip() or "no answer"
+            reason = reason.removeprefix("error: ")      # the writer's own one-line error
             raise LogError(f"log writer for {self.path} did not start: {reason}")
         self._cycles = self.rings["cycles"]
         self._frames = self.rings["frames"]

@@ -154,7 +154,7 @@ def test_hil_log_that_cannot_be_created_closes_the_bus(tmp_path: Path) -> None:
     assert out.returncode == 1
     # python-can warns "VirtualBus was not properly shut down" when a bus is left open
     assert out.stderr.strip().splitlines() == [
-        f"error: log writer for {tmp_path} did not start: error: cannot create log file "
+        f"error: log writer for {tmp_path} did not start: cannot create log file "
         f"{tmp_path}: Is a directory"]
 
 
