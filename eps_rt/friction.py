@@ -317,7 +317,7 @@ class CoulombFeedforward:
         self.guard = ReversalGuard(v, dt_s)
         """The level adaptation (`eps_rt.friction_adaptation`); off when adaptation_cut = 0."""
         self.estimator = FrictionLevelEstimator(v, dt_s)
-        """The friction-level estimate; off when estimator_time_constant_s = 0."""
+        """The friction-level estimate; off when estimator_gain = 0."""
         self.reset()
 
     def reset(self) -> None:

@@ -104,7 +104,7 @@ def _run(args: argparse.Namespace) -> int:
     from bench_sim.faults import parse_fault
     from bench_sim.runner import SimStateLog, percentile_text, run_lockstep, run_realtime
     from bench_sim.scenarios import load_scenario
-    from eps_rt.canbus import check_network_isolation, open_bus, resolved_bus_config
+    from eps_rt.canbus import open_bus
     from eps_rt.cli import check_output_file
     from eps_rt.errors import ConfigError
 
@@ -143,8 +143,7 @@ def _run(args: argparse.Namespace) -> int:
     log = SimStateLog(args.log, every=args.log_every,
                       background=not args.lockstep) if args.log else None
     try:
-        check_network_isolation(resolved_bus_config(args).get("interface"))
-        bus = open_bus(args)
+        bus = open_bus(args)  # refuses udp_multicast on the host's network
     except BaseException:
         if log is not None:
             log.close()

@@ -26,10 +26,10 @@ def _controller(name: str, workdir_note: list[str]) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     import math
-    from pathlib import Path
 
     from eps_rt.artifact import load_artifact, resolve_artifact_path
     from eps_rt.bench import PHASES, format_table, run_bench
+    from eps_rt.cli import check_output_file
     from eps_rt.errors import ConfigError
 
     phases = tuple(p.strip() for p in args.phases.split(",") if p.strip())
@@ -46,11 +46,7 @@ def _run(args: argparse.Namespace) -> int:
     if not 0 <= args.peer_priority <= 99:
         raise ConfigError(f"--peer-priority {args.peer_priority}: must be within 0..99")
     if args.plot:
-        plot = Path(args.plot)
-        if plot.is_dir() or not plot.parent.is_dir():
-            raise ConfigError(f"--plot {args.plot}: "
-                              + ("is a directory" if plot.is_dir()
-                                 else f"folder {plot.parent} does not exist"))
+        check_output_file(args.plot, "--plot")
     if resolve_artifact_path(args.controller).exists():
         # a bad artifact: refused now, not by the service of the first phase minutes later
         load_artifact(args.controller, expected_dt_s=1.0 / args.rate)
