@@ -71,7 +71,7 @@ class CycleRecord:
     faults : int
         Fault bits.
     compute_us : float
-        Time spent in the cycle [µs].
+        Time spent in the cycle [µs], from the wake-up to the log hand-off of its record.
     """
 
     cycle: int
@@ -327,10 +327,11 @@ class Service:
             sent_faults |= self._send_status(now_ns)
             self._housekeeping(k, now_ns)
         self._pending_faults = sent_faults
-        compute_ns = time.perf_counter_ns() - t0
-        self.compute_cpu.add(_thread_time_ns() - c0)
         t_s = (deadline_ns - self.start_ns) * 1e-9
         lateness_ns = now_ns - deadline_ns
+        # the logged compute_us cannot contain its own record's hand-off; the statistics
+        # (summary, eps-rt bench) do: receive to log hand-off, as issue 4 defines the cycle
+        compute_ns = time.perf_counter_ns() - t0
         if self.log is not None:
             self.log.cycle(now_ns, k, t_s, lateness_ns * 1e-3, compute_ns * 1e-3, r,
                            inputs.torque_nm, inputs.rotor_velocity_radps,
@@ -338,6 +339,8 @@ class Service:
                            inputs.input_faults, rx_rejected, ref_valid, out.control_active,
                            int(out.state), 0, out.controller_torque_nm, u, out.faults,
                            self.overruns, self.log.drops)
+            compute_ns = time.perf_counter_ns() - t0
+        self.compute_cpu.add(_thread_time_ns() - c0)
         self.lateness.add(lateness_ns)
         self.compute.add(compute_ns)
         self.cycles += 1
