@@ -134,6 +134,12 @@ def make_compensator(spec: Mapping[str, Any] | None, dt_s: float) -> FrictionCom
     return factory(spec, dt_s)
 
 
+#: Largest accepted ``limit_nm`` [Nm]: the +-10 Nm DBC range of
+#: EPS_MotorTorqueCmd.MotorTorqueRequest (dbc/eps.dbc), the bound ``limits.torque_limit_nm``
+#: is held to as well. The executor's torque limit would clip a larger compensation, but such
+#: an artifact was designed for a command no frame can carry.
+MOTOR_TORQUE_REQUEST_MAX_NM = 10.0
+
 #: The output bounds every kind has: name -> (lower bound, inclusive, meaning).
 OUTPUT_BOUNDS: dict[str, tuple[float, bool, str]] = {
     "limit_nm": (0.0, False, "bound of the compensator output, Nm"),
@@ -242,7 +248,8 @@ def _parameters(spec: Mapping[str, Any], dt_s: float, kind: str,
 
     Refuses (ArtifactError) a key outside ``table`` and ``optional`` (besides ``kind``,
     ``note``, ``design``),
-    a ``dt_s`` that is not a positive finite number, any parameter `_parameter` refuses, and a
+    a ``dt_s`` that is not a positive finite number, any parameter `_parameter` refuses, a
+    ``limit_nm`` above `MOTOR_TORQUE_REQUEST_MAX_NM`, and a
     filter frequency among ``filter_keys`` [Hz] at or above the Nyquist frequency ``0.5 /
     dt_s``. Returns ``{key: value}`` in the order of ``table``.
     """
@@ -253,6 +260,10 @@ def _parameters(spec: Mapping[str, Any], dt_s: float, kind: str,
     if not (isinstance(dt_s, int | float) and math.isfinite(dt_s) and dt_s > 0.0):
         raise ArtifactError(f"friction_compensation: dt {dt_s!r} must be positive")
     v = {key: _parameter(spec, key, table, kind) for key in table}
+    if v["limit_nm"] > MOTOR_TORQUE_REQUEST_MAX_NM:
+        raise ArtifactError(f"friction_compensation ({kind}): 'limit_nm' = {v['limit_nm']:g} Nm"
+                            f" beyond the +-{MOTOR_TORQUE_REQUEST_MAX_NM:g} Nm of"
+                            f" MotorTorqueRequest (dbc/eps.dbc)")
     nyquist_hz = 0.5 / dt_s
     for key in filter_keys:
         if v[key] >= nyquist_hz:

@@ -114,6 +114,51 @@ def test_invalid_documents_are_refused_in_one_line(doc: object, message: str) ->
     assert text.startswith("ctl.json: ") and "\n" not in text
 
 
+#: A Coulomb feed-forward and a disturbance observer with every key (values of the shipped
+#: design's order of magnitude); the tests below change only ``limit_nm``.
+COULOMB = {"kind": "coulomb_feedforward", "coulomb_torque_nm": 0.05,
+           "stribeck_torque_nm": 0.02, "stribeck_velocity_radps": 2.0,
+           "rotor_torque_nm": 0.01, "rotor_velocity_scale_radps": 2.0,
+           "velocity_scale_radps": 30.0, "velocity_deadband_radps": 1.0,
+           "measured_velocity_gain": 1.0, "error_rate_gain_rad_per_nm": 0.13,
+           "error_rate_filter_hz": 50.0, "velocity_filter_hz": 0.0,
+           "reference_rate_gain_rad_per_nm": -1.24, "reference_rate_filter_hz": 20.0,
+           "limit_nm": 0.2, "rate_limit_nm_per_s": 500.0}
+OBSERVER = {"kind": "disturbance_observer", "inertia_kgm2": 2.4e-4, "torque_gain": 0.051,
+            "stiffness_nm_per_rad": 0.013, "damping_nms_per_rad": 9.5e-4,
+            "angle_leak_hz": 0.2, "filter_hz": 30.0, "delay_samples": 2, "limit_nm": 0.2,
+            "rate_limit_nm_per_s": 500.0}
+
+
+@pytest.mark.parametrize("spec", [COULOMB, OBSERVER], ids=["coulomb", "observer"])
+@pytest.mark.parametrize("limit_nm", [1e6, 10.001])
+def test_compensator_limit_beyond_the_motor_torque_request_is_refused(spec: dict,
+                                                                      limit_nm: float) -> None:
+    doc = _mutated(friction_compensation={**spec, "limit_nm": limit_nm})
+    with pytest.raises(ArtifactError) as info:
+        parse_artifact(_raw(doc), source="ctl.json")
+    assert str(info.value) == (f"ctl.json: friction_compensation ({spec['kind']}): 'limit_nm' "
+                               f"= {limit_nm:g} Nm beyond the +-10 Nm of MotorTorqueRequest "
+                               f"(dbc/eps.dbc)")
+
+
+@pytest.mark.parametrize("spec", [COULOMB, OBSERVER], ids=["coulomb", "observer"])
+def test_compensator_limit_at_the_motor_torque_request_range_loads(spec: dict) -> None:
+    doc = _mutated(friction_compensation={**spec, "limit_nm": 10.0})
+    artifact = parse_artifact(_raw(doc))
+    assert artifact.friction_compensation["limit_nm"] == 10.0
+
+
+def test_compensator_bound_is_the_range_of_the_shipped_dbc() -> None:
+    from eps_rt.dbc import load_dbc
+    from eps_rt.friction import MOTOR_TORQUE_REQUEST_MAX_NM
+
+    signal = load_dbc().get_message_by_name("EPS_MotorTorqueCmd").get_signal_by_name(
+        "MotorTorqueRequest")
+    assert (signal.minimum, signal.maximum) == (-MOTOR_TORQUE_REQUEST_MAX_NM,
+                                                MOTOR_TORQUE_REQUEST_MAX_NM)
+
+
 @pytest.mark.parametrize("a", [1.0, 1.0 + 5e-10, 1.0 - 5e-7, 0.999, -0.99, 0.0])
 def test_integrators_and_stable_poles_are_accepted(a: float) -> None:
     assert parse_artifact(_raw(_mutated(A=[[a]]))).A[0, 0] == a

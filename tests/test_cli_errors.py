@@ -602,3 +602,20 @@ def test_replay_to_bus_speed_that_would_never_send(capsys, service_log: Path) ->
     assert eps_rt_main(["replay", str(service_log), "--to-bus", "-i", "virtual", "-c",
                         "qa-speed", "--speed", "1e-300"]) == 1
     assert _error_line(capsys) == "error: --speed 1e-300: must be 0 (back to back) or >= 0.001"
+
+
+# --- values a bench engineer would not accept, refused before any frame -----------------
+
+def test_run_artifact_with_a_compensator_limit_beyond_the_dbc(capsys, tmp_path: Path) -> None:
+    # the executor's torque limit would clip it, but no MotorTorqueRequest frame carries 1 MNm
+    friction = {"kind": "disturbance_observer", "inertia_kgm2": 2.4e-4, "torque_gain": 0.051,
+                "stiffness_nm_per_rad": 0.013, "damping_nms_per_rad": 9.5e-4,
+                "angle_leak_hz": 0.2, "filter_hz": 30.0, "delay_samples": 2, "limit_nm": 1e6,
+                "rate_limit_nm_per_s": 500.0}
+    artifact = _artifact(tmp_path, friction_compensation=friction)
+    code = eps_rt_main(["run", "--controller", str(artifact), "-i", "virtual", "-c",
+                        "qa-friction-limit", "--no-rt", "--duration", "0.05"])
+    assert code == 1
+    assert _error_line(capsys) == (f"error: {artifact}: friction_compensation "
+                                   f"(disturbance_observer): 'limit_nm' = 1e+06 Nm beyond the "
+                                   f"+-10 Nm of MotorTorqueRequest (dbc/eps.dbc)")
