@@ -49,7 +49,8 @@ KEYS: dict[str, tuple[Any, str]] = {
     "limits.rate_limit_nm_per_s": (1000.0, "largest |d command/dt| [Nm/s]"),
     "safety.stale_ticks": (3, "sample older than this [cycles]: DEGRADED"),
     "safety.timeout_ticks": (10, "torque/velocity older than this [cycles]: SAFE_STOP"),
-    "safety.reference_timeout_s": (0.05, "CAN reference older than this [s]: SAFE_STOP"),
+    "safety.reference_timeout_s": (0.05, "CAN reference older than this [s]: SAFE_STOP; "
+                                         "at most 1"),
     "safety.window_ticks": (100, "window for counting E2E rejects and bus errors [cycles]"),
     "safety.e2e_max_rejects": (5, "E2E rejects within the window that stop"),
     "safety.bus_max_errors": (3, "bus errors within the window that stop"),
@@ -57,7 +58,7 @@ KEYS: dict[str, tuple[Any, str]] = {
     "safety.degraded_recover_ticks": (10, "clean cycles from DEGRADED back to ACTIVE"),
     "safety.ramp_time_s": (0.1, "stop ramp from the torque limit to 0 [s], at most 10"),
     "safety.recovery": ("never", "never | auto: re-arm SAFE_STOP once faults cleared"),
-    "safety.recovery_s": (1.0, "fault-free time before an automatic re-arm [s]"),
+    "safety.recovery_s": (1.0, "fault-free time before an automatic re-arm [s], at most 300"),
     "safety.latch": (["nan_value", "bus_off", "internal"], "faults that go to FAULT (latched)"),
     "rt.sched_fifo": (True, "SCHED_FIFO for the loop's thread"),
     "rt.priority": (49, "SCHED_FIFO priority 1..99"),
@@ -81,6 +82,17 @@ BUS_ENV = {"interface": "CAN_INTERFACE", "channel": "CAN_CHANNEL", "bitrate": "C
            "fd": "CAN_FD"}
 MAX_RAMP_TIME_S = 10.0
 """Longest accepted ``safety.ramp_time_s`` [s]: a stop waits until the ramp reaches 0 Nm."""
+# The two bounds below are safety policy, not physics: values a bench engineer would accept.
+MAX_REFERENCE_TIMEOUT_S = 1.0
+"""Longest accepted ``safety.reference_timeout_s`` [s]. EPS_TorqueReference comes at 100 Hz or
+faster (dbc/eps.dbc); 1 s is 100 missed frames at the slowest rate and 1000 cycles of the 1 kHz
+torque loop tracking a stale reference. Beyond that the reference is lost, not late, and a
+timeout that long (1e9 s) means the service never stops on a lost supervisor."""
+MAX_RECOVERY_S = 300.0
+"""Longest accepted ``safety.recovery_s`` [s]. The automatic re-arm of ``safety.recovery =
+"auto"`` is for faults that clear by themselves (a supervisor restarted, a burst of bus
+errors); a wait of more than a few minutes is no automatic recovery any more, and whoever wants
+none says ``safety.recovery = "never"``."""
 
 
 def env_name(key: str) -> str:
@@ -324,6 +336,15 @@ def _validate(config: Config) -> None:
     if v["safety.ramp_time_s"] > MAX_RAMP_TIME_S:  # a stop waits for the ramp to reach 0 Nm
         raise bad("safety.ramp_time_s", f"must be <= {MAX_RAMP_TIME_S:g} s (SIGTERM and "
                                         f"SAFE_STOP wait for the ramp to reach 0 Nm)")
+    if v["safety.reference_timeout_s"] > MAX_REFERENCE_TIMEOUT_S:
+        raise bad("safety.reference_timeout_s",
+                  f"must be <= {MAX_REFERENCE_TIMEOUT_S:g} s (safety policy: a CAN reference "
+                  f"older than that is lost, not late; EPS_TorqueReference comes at 100 Hz or "
+                  f"faster)")
+    if v["safety.recovery_s"] > MAX_RECOVERY_S:
+        raise bad("safety.recovery_s",
+                  f"must be <= {MAX_RECOVERY_S:g} s (safety policy: a longer fault-free wait is "
+                  f"no automatic re-arm; for none set safety.recovery = never)")
     if v["limits.torque_limit_nm"] > 10.0:
         raise bad("limits.torque_limit_nm", "beyond the +-10 Nm of MotorTorqueRequest")
     if v["log.flush_interval_s"] > 1.0:

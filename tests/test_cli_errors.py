@@ -619,3 +619,18 @@ def test_run_artifact_with_a_compensator_limit_beyond_the_dbc(capsys, tmp_path: 
     assert _error_line(capsys) == (f"error: {artifact}: friction_compensation "
                                    f"(disturbance_observer): 'limit_nm' = 1e+06 Nm beyond the "
                                    f"+-10 Nm of MotorTorqueRequest (dbc/eps.dbc)")
+
+
+@pytest.mark.parametrize(("setting", "line"), [
+    # 1e9 s: the safety would never trip on a lost CAN reference
+    ("safety.reference_timeout_s=1e9",
+     "error: safety.reference_timeout_s = 1000000000.0 (from flag): must be <= 1 s (safety "
+     "policy: a CAN reference older than that is lost, not late; EPS_TorqueReference comes at "
+     "100 Hz or faster)"),
+    ("safety.recovery_s=1e9",
+     "error: safety.recovery_s = 1000000000.0 (from flag): must be <= 300 s (safety policy: a "
+     "longer fault-free wait is no automatic re-arm; for none set safety.recovery = never)"),
+])
+def test_run_safety_times_beyond_policy(capsys, setting: str, line: str) -> None:
+    assert eps_rt_main(["run", "--set", setting, "--print-config"]) == 1
+    assert _error_line(capsys) == line

@@ -105,3 +105,21 @@ def test_example_config_lists_every_key_with_its_default() -> None:
         if key in KEYS:
             default = KEYS[key][0]
             assert value == default, key
+
+
+def test_reference_timeout_and_recovery_bounds_are_inclusive() -> None:
+    config = load_config({"safety.reference_timeout_s": 1.0, "safety.recovery_s": 300.0}, env={})
+    safety = config.safety()
+    assert (safety.reference_timeout_ticks, safety.recovery_ticks) == (1000, 300_000)
+
+
+@pytest.mark.parametrize(("key", "value", "bound"), [
+    ("safety.reference_timeout_s", "1.001", "must be <= 1 s (safety policy: a CAN reference"),
+    ("safety.recovery_s", "300.5", "must be <= 300 s (safety policy: a longer fault-free"),
+])
+def test_reference_timeout_and_recovery_beyond_their_bound(key: str, value: str,
+                                                           bound: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_config(env={env_name(key): value})
+    assert str(info.value).startswith(f"{key} = {float(value)!r} (from env {env_name(key)}): "
+                                      f"{bound}")
