@@ -63,10 +63,18 @@ def _suffix(path: Path) -> str:
 def read_foreign_frames(source: str | Path) -> Iterator[Any]:
     """``can.Message`` objects of a python-can readable log, in file order.
 
+    The timestamps must not decrease: none of these formats wraps its time (candump, .blf and
+    python-can's .csv hold absolute times, .asc and .trc times since the start), so a frame
+    earlier than the one before it is a merged or edited file, and sorting it silently would
+    put frames on the bus, or in the MCAP log, in an order that never happened. An ``.asc``
+    header ``timestamps relative`` (each time relative to the previous event) is refused too:
+    python-can reads those times as absolute.
+
     Raises
     ------
     LogError
-        Missing file, unknown suffix, or a file the reader cannot parse (one line naming it).
+        Missing file, unknown suffix, a file the reader cannot parse, a timestamp earlier than
+        the previous frame's (the message names both frames, counted from 0, and both times).
     """
     import can
 
@@ -84,9 +92,20 @@ def read_foreign_frames(source: str | Path) -> Iterator[Any]:
     except Exception as error:  # python-can raises ValueError, OSError, struct.error, ...
         raise LogError(f"{path}: cannot open as {suffix} log ({error})") from error
     count = 0
+    previous_s = -math.inf
     try:
         with reader:
             for msg in reader:
+                if count == 0 and getattr(reader, "timestamps_format", None) == "relative":
+                    raise LogError(f"{path}: 'timestamps relative' (each time relative to "
+                                   f"the previous event) is not supported: python-can reads "
+                                   f"the times as absolute; export with absolute timestamps")
+                if msg.timestamp < previous_s:
+                    raise LogError(f"{path}: timestamps go backwards: frame {count} at "
+                                   f"{msg.timestamp:.6f} s is earlier than frame {count - 1} "
+                                   f"at {previous_s:.6f} s (frames counted from 0; frames are "
+                                   f"not reordered)")
+                previous_s = msg.timestamp
                 count += 1
                 yield msg
     except LogError:

@@ -634,3 +634,22 @@ def test_run_artifact_with_a_compensator_limit_beyond_the_dbc(capsys, tmp_path: 
 def test_run_safety_times_beyond_policy(capsys, setting: str, line: str) -> None:
     assert eps_rt_main(["run", "--set", setting, "--print-config"]) == 1
     assert _error_line(capsys) == line
+
+
+def test_convert_and_replay_refuse_backward_timestamps(capsys, tmp_path: Path) -> None:
+    import can
+
+    source = tmp_path / "merged.log"
+    source.write_text("(1765620000.000100) vcan0 0A0#01\n(1765620000.002100) vcan0 0A1#02\n"
+                      "(1765620000.001100) vcan0 0A2#03\n")
+    line = (f"error: {source}: timestamps go backwards: frame 2 at 1765620000.001100 s is "
+            f"earlier than frame 1 at 1765620000.002100 s (frames counted from 0; frames are "
+            f"not reordered)")
+    assert eps_rt_main(["convert", str(source), "-o", str(tmp_path / "m.mcap")]) == 1
+    assert _error_line(capsys) == line
+    assert not (tmp_path / "m.mcap").exists()
+    with can.Bus(interface="virtual", channel="qa-backward") as listener:
+        assert eps_rt_main(["replay", str(source), "--to-bus", "-i", "virtual", "-c",
+                            "qa-backward", "--speed", "0", "--no-rt"]) == 1
+        assert _error_line(capsys) == line
+        assert listener.recv(timeout=0.05) is None      # sorted, 0A2 would have gone before 0A1

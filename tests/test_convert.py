@@ -78,3 +78,52 @@ def test_bad_inputs_are_one_line_errors(tmp_path: Path) -> None:
     assert out.returncode == 1 and "Traceback" not in out.stderr
     (line,) = out.stderr.strip().splitlines()
     assert line.startswith(f"error: {bad}: not a readable .log log after 0 frames (")
+
+
+def _backward_frames() -> list[can.Message]:
+    """Four frames; the third is 1 ms earlier than the second (a merged or edited file)."""
+    times_s = [1_765_620_000.0001, 1_765_620_000.0021, 1_765_620_000.0011, 1_765_620_000.0031]
+    return [can.Message(timestamp=t, arbitration_id=0xA0 + k, is_extended_id=False,
+                        data=bytes([k]), channel=0) for k, t in enumerate(times_s)]
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".csv", ".log"])
+def test_backward_timestamps_are_refused_not_reordered(tmp_path: Path, suffix: str) -> None:
+    source = tmp_path / f"merged{suffix}"
+    with can.Logger(str(source)) as writer:
+        for msg in _backward_frames():
+            writer.on_message_received(msg)
+    output = tmp_path / "out.mcap"
+    with pytest.raises(LogError) as info:
+        convert_log(source, output)
+    assert str(info.value) == (f"{source}: timestamps go backwards: frame 2 at "
+                               f"1765620000.001100 s is earlier than frame 1 at "
+                               f"1765620000.002100 s (frames counted from 0; frames are not "
+                               f"reordered)")
+    assert not output.exists()
+
+
+def test_asc_backward_times_and_relative_times(tmp_path: Path) -> None:
+    header = ("date Sun Dec 13 10:00:00.000 am 2026\nbase hex  timestamps {kind}\n"
+              "internal events logged\nBegin Triggerblock Sun Dec 13 10:00:00.000 am 2026\n")
+    lines = ("   0.010000 1  0A0             Rx   d 1 01\n"
+             "   0.005000 1  0A1             Rx   d 1 02\nEnd TriggerBlock\n")
+    source = tmp_path / "trace.asc"
+    source.write_text(header.format(kind="absolute") + lines)
+    with pytest.raises(LogError, match=r"frame 1 at 0.005000 s is earlier than frame 0 at "
+                                       r"0.010000 s"):
+        convert_log(source, tmp_path / "a.mcap")
+    # with 'relative' each time is relative to the previous event: 0.010 then 0.015 s, but
+    # python-can's reader would give 0.010 then 0.005 s
+    source.write_text(header.format(kind="relative") + lines)
+    with pytest.raises(LogError, match=r"'timestamps relative' .* is not supported"):
+        convert_log(source, tmp_path / "r.mcap")
+    assert not (tmp_path / "a.mcap").exists() and not (tmp_path / "r.mcap").exists()
+
+
+def test_equal_timestamps_are_kept_in_file_order(tmp_path: Path) -> None:
+    source = tmp_path / "burst.log"
+    source.write_text("(1765620000.000100) vcan0 0A1#01\n(1765620000.000100) vcan0 0A0#02\n"
+                      "(1765620000.000100) vcan0 0A2#03\n")
+    rx = read_log(convert_log(source, tmp_path / "burst.mcap").output).table("/can/rx")
+    assert rx["id"].tolist() == [0xA1, 0xA0, 0xA2]
