@@ -11,8 +11,9 @@ spec                        reference torque r(t) [Nm], t from the first ACTIVE 
 ``chirp[:F0:F1:T[:A]]``     linear sweep ``F0``..``F1`` Hz over ``T`` s (default 0.1..20 Hz,
                             20 s, 1 Nm), then 0
 a manoeuvre name            its ``reference_nm`` (``step_1nm``, ``frequency_response``, ...)
-``FILE.csv``                two columns ``t_s, torque_nm`` (header optional, t increasing),
-                            linear interpolation, last value held after the end
+``FILE.csv``                two columns ``t_s, torque_nm`` (header optional, t increasing,
+                            at least two rows), linear interpolation, last value held after
+                            the end
 =========================== ==================================================================
 
 Built-in profiles are evaluated on the loop's grid, ``t = k * dt``, vectorised one block of
@@ -126,7 +127,16 @@ def _floats(spec: str, parts: list[str], names: tuple[str, ...]) -> list[float]:
 
 
 def load_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Time [s] and torque [Nm] columns of a reference CSV (header line optional)."""
+    """Time [s] and torque [Nm] columns of a reference CSV (header line optional).
+
+    Returns two arrays of shape (n,), ``n >= 2``, the time strictly increasing.
+
+    Raises
+    ------
+    ConfigError
+        Unreadable or non-text file, a row without two numbers, fewer than two data rows,
+        NaN or inf, a time that does not increase (the message names the file).
+    """
     try:
         with open(path, newline="") as f:
             rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
@@ -152,6 +162,9 @@ def load_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
                               f"{','.join(row)}") from None
     if len(t) < 1:
         raise ConfigError(f"reference file {path}: no data rows")
+    if len(t) < 2:  # one row is a value, not a profile: np.interp would hold it for ever
+        raise ConfigError(f"reference file {path}: {len(t)} data row; a profile needs at least "
+                          f"2 (t_s, torque_nm) rows spanning a time")
     t_s, r_nm = np.array(t), np.array(r)
     if not (np.all(np.isfinite(t_s)) and np.all(np.isfinite(r_nm))):
         raise ConfigError(f"reference file {path}: NaN or inf in the data")

@@ -653,3 +653,14 @@ def test_convert_and_replay_refuse_backward_timestamps(capsys, tmp_path: Path) -
                             "qa-backward", "--speed", "0", "--no-rt"]) == 1
         assert _error_line(capsys) == line
         assert listener.recv(timeout=0.05) is None      # sorted, 0A2 would have gone before 0A1
+
+
+def test_run_reference_file_with_one_row(capsys, tmp_path: Path) -> None:
+    csv = tmp_path / "one.csv"
+    csv.write_text("t_s,torque_nm\n0.0,2.0\n")         # a value, no time span
+    code = eps_rt_main(["run", "--controller", str(_artifact(tmp_path)), "--reference",
+                        str(csv), "-i", "virtual", "-c", "qa-ref-one", "--no-rt",
+                        "--duration", "0.05"])
+    assert code == 1
+    assert _error_line(capsys) == (f"error: reference file {csv}: 1 data row; a profile needs "
+                                   f"at least 2 (t_s, torque_nm) rows spanning a time")

@@ -96,6 +96,8 @@ def test_bad_specs_are_one_line_errors(spec: str, message: str) -> None:
     ("0,0\n0.1,x\n", "row 2 is not numeric"),
     ("0,0\n0.1,nan\n", "NaN or inf"),
     ("t,r\n", "no data rows"),
+    ("t_s,torque_nm\n0.5,2.0\n", "1 data row; a profile needs at least 2"),
+    ("# one sample\n0,1\n", "1 data row; a profile needs at least 2"),
 ])
 def test_bad_csv_files(tmp_path: Path, text: str, message: str) -> None:
     path = tmp_path / "bad.csv"
