@@ -163,6 +163,12 @@ class Service:
         self.status_every = max(1, round(config.rate_hz / config["service.status_rate_hz"]))
         self.progress_every = self.status_every * max(0, round(
             progress_s * config.rate_hz / self.status_every))
+        self._next_status_k = 0
+        """First grid index of the next status slot: the status frame (and housekeeping) is
+        due at the first cycle at or after it, so a loop that skips grid indices (overruns,
+        ``--sync`` behind a slower ECU) still sends one per ``status_every`` indices."""
+        self._status_slots = 0
+        self._next_progress_k = self.progress_every
         self.log_frames = bool(config["log.frames"]) and log is not None
         self.lateness = LatencyStats()
         self.compute = LatencyStats()
@@ -323,7 +329,8 @@ class Service:
         cmd = self.packer.pack(COMMAND, {"MotorTorqueRequest": u,
                                          "ControlActive": 1 if out.control_active else 0})
         sent_faults = self._send(cmd, now_ns)
-        if k % self.status_every == 0:
+        if k >= self._next_status_k:
+            self._next_status_k = (k // self.status_every + 1) * self.status_every
             sent_faults |= self._send_status(now_ns)
             self._housekeeping(k, now_ns)
         self._pending_faults = sent_faults
@@ -359,7 +366,9 @@ class Service:
 
     def _housekeeping(self, k: int, now_ns: int) -> None:
         """Every status period: progress line, log drops and a dead writer (once)."""
-        if self.progress_every and k and k % self.progress_every == 0:
+        self._status_slots += 1
+        if self.progress_every and k >= self._next_progress_k:
+            self._next_progress_k = (k // self.progress_every + 1) * self.progress_every
             late = self.lateness
             self.reporter.say(
                 f"eps-rt: t {k * self.config.dt_s:.0f} s, {self.core.state.name}, "
@@ -373,7 +382,7 @@ class Service:
             self.event("log_drop", f"{drops - self._reported_drops} log records dropped "
                        f"(ring full), {drops} in all", k, now_ns, say=self._reported_drops == 0)
             self._reported_drops = drops
-        if not self._log_dead and k % (self.status_every * 100) == 0 and not log.alive():
+        if not self._log_dead and self._status_slots % 100 == 1 and not log.alive():
             self._log_dead = True
             self.event("log", f"log writer exited ({log.process.returncode}); the loop goes "
                        f"on, records are dropped and counted", k, now_ns)

@@ -95,6 +95,20 @@ def test_tracks_the_step_with_status_at_100_hz(rig: Rig) -> None:
     assert 0 < summary["compute_cpu"]["p50_us"] <= summary["compute"]["p50_us"] + 1
 
 
+def test_status_at_100_hz_when_cycles_skip_grid_indices(rig: Rig) -> None:
+    """A loop that overruns every other deadline (or --sync behind an ECU at half the rate)
+    runs only odd grid indices: the status frame is due once per 10-index slot, not only on
+    multiples of 10, which such a loop never reaches."""
+    for j in range(300):                                  # indices 1, 3, ..., 599
+        k = 2 * j + 1
+        rig.ecu.send()
+        rig.service.cycle(k * NS, k, k * NS, 1 if j else 0)
+        rig.ecu.receive()
+        rig.ecu.advance()
+    assert len(rig.ecu.status) == 60                      # one per 10 ms slot, 0..59
+    assert rig.ecu.status[-1]["LoopOverruns"] == 295     # sent at index 591: 295 skipped
+
+
 def test_sensor_timeout_ramps_to_zero_with_control_inactive(rig: Rig) -> None:
     rig.step(1000)
     u0 = rig.ecu.command_nm
