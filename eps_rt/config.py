@@ -68,7 +68,7 @@ KEYS: dict[str, tuple[Any, str]] = {
     "rt.gc_freeze": (True, "gc.freeze() + gc.disable() in the loop"),
     "rt.spin_us": (200, "busy-wait before each deadline [us]"),
     "rt.required": ([], "settings whose refusal is fatal: sched_fifo, affinity, mlockall, "
-                        "timer_slack, gc (or 'all')"),
+                        "timer_slack, gc (or 'all': those that are on); each must be on"),
     "log.frames": (True, "log every received and sent frame (/can/rx, /can/tx)"),
     "log.compression": ("zstd", "zstd | lz4 | none"),
     "log.flush_interval_s": (0.5, "close the open MCAP chunk at least this often [s]"),
@@ -362,3 +362,33 @@ def _validate(config: Config) -> None:
             f"{v['limits.rate_limit_nm_per_s']:g}")
     config.safety()
     config.rt()
+    _validate_rt_required(config)
+
+
+RT_SWITCHES = {"sched_fifo": "rt.sched_fifo", "affinity": "rt.cpu", "mlockall": "rt.mlockall",
+               "timer_slack": "rt.timer_slack_ns", "gc": "rt.gc_freeze"}
+"""The key that turns each real-time setting of ``rt.required`` on or off."""
+
+
+def _validate_rt_required(config: Config) -> None:
+    """Refuse requiring a real-time setting the config turns off (``--no-rt``, ``rt.cpu = -2``).
+
+    A setting that is off is never tried, so never refused: requiring it would pass silently
+    with the setting missing. ``["all"]`` requires the settings that are on, and at least one.
+    """
+    v, src = config.values, config.sources
+    on = {"sched_fifo": v["rt.sched_fifo"], "affinity": v["rt.cpu"] != -2,
+          "mlockall": v["rt.mlockall"], "timer_slack": v["rt.timer_slack_ns"] != 0,
+          "gc": v["rt.gc_freeze"]}
+    required = v["rt.required"]
+    where = f"rt.required = {required!r} (from {src['rt.required']})"
+    if required == ["all"]:
+        if not any(on.values()):
+            raise ConfigError(f"{where}: every real-time setting is off, so nothing could be "
+                              f"refused; turn one on or require none")
+        return
+    for name in required:
+        key = RT_SWITCHES[name]
+        if not on[name]:
+            raise ConfigError(f"{where}: requires {name}, but {key} = {v[key]!r} (from "
+                              f"{src[key]}) turns it off")

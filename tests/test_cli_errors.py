@@ -664,3 +664,20 @@ def test_run_reference_file_with_one_row(capsys, tmp_path: Path) -> None:
     assert code == 1
     assert _error_line(capsys) == (f"error: reference file {csv}: 1 data row; a profile needs "
                                    f"at least 2 (t_s, torque_nm) rows spanning a time")
+
+
+def test_run_rt_required_with_no_rt_sends_nothing(capsys, tmp_path: Path) -> None:
+    import can
+
+    args = ["run", "--controller", str(_artifact(tmp_path)), "-i", "virtual", "-c",
+            "qa-rt-required", "--duration", "0.05"]
+    with can.Bus(interface="virtual", channel="qa-rt-required") as listener:
+        assert eps_rt_main([*args, "--no-rt", "--rt-required"]) == 1
+        assert _error_line(capsys) == (
+            "error: --rt-required with --no-rt: --no-rt turns every real-time setting off, so "
+            "none could be refused and the run would have none of them; give one of the two")
+        assert eps_rt_main([*args, "--no-rt", "--set", "rt.required=sched_fifo"]) == 1
+        assert _error_line(capsys) == (
+            "error: rt.required = ['sched_fifo'] (from flag): requires sched_fifo, but "
+            "rt.sched_fifo = False (from flag) turns it off")
+        assert listener.recv(timeout=0.05) is None

@@ -123,3 +123,37 @@ def test_reference_timeout_and_recovery_beyond_their_bound(key: str, value: str,
         load_config(env={env_name(key): value})
     assert str(info.value).startswith(f"{key} = {float(value)!r} (from env {env_name(key)}): "
                                       f"{bound}")
+
+
+@pytest.mark.parametrize(("given", "message"), [
+    ({"rt.required": "mlockall", "rt.mlockall": False},
+     "rt.required = ['mlockall'] (from flag): requires mlockall, but rt.mlockall = False "
+     "(from flag) turns it off"),
+    ({"rt.required": "sched_fifo,affinity", "rt.cpu": -2},
+     "rt.required = ['sched_fifo', 'affinity'] (from flag): requires affinity, but rt.cpu = -2 "
+     "(from flag) turns it off"),
+    ({"rt.required": "timer_slack", "rt.timer_slack_ns": 0},
+     "rt.required = ['timer_slack'] (from flag): requires timer_slack, but rt.timer_slack_ns = "
+     "0 (from flag) turns it off"),
+    ({"rt.required": "all", "rt.sched_fifo": False, "rt.cpu": -2, "rt.mlockall": False,
+      "rt.timer_slack_ns": 0, "rt.gc_freeze": False},
+     "rt.required = ['all'] (from flag): every real-time setting is off, so nothing could be "
+     "refused; turn one on or require none"),
+])
+def test_required_real_time_setting_that_is_off(given: dict, message: str) -> None:
+    # a setting that is off is never tried, so never refused: the requirement passed silently
+    with pytest.raises(ConfigError) as info:
+        load_config(given, env={})
+    assert str(info.value) == message
+
+
+def test_required_all_means_the_settings_that_are_on(tmp_path: Path) -> None:
+    path = write(tmp_path, "[rt]\nrequired = ['all']\ncpu = -2\n")
+    rt = load_config(file=path, env={}).rt()
+    assert rt.cpu == -2 and rt.required == ("sched_fifo", "affinity", "mlockall",
+                                            "timer_slack", "gc")
+    with pytest.raises(ConfigError, match=r"^rt.required = \['gc'\] \(from file .*\): requires "
+                                          r"gc, but rt.gc_freeze = False \(from env "
+                                          r"EPS_RT_RT_GC_FREEZE\) turns it off$"):
+        load_config(file=write(tmp_path, "[rt]\nrequired = ['gc']\n"),
+                    env={"EPS_RT_RT_GC_FREEZE": "0"})

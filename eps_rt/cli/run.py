@@ -28,6 +28,10 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
     given: dict[str, Any] = {key: getattr(args, dest) for dest, key in FLAGS.items()}
     if not args.sync:
         given["service.sync"] = None
+    if args.no_rt and args.rt_required:  # nothing would be applied, so nothing refused
+        raise ConfigError("--rt-required with --no-rt: --no-rt turns every real-time setting "
+                          "off, so none could be refused and the run would have none of them; "
+                          "give one of the two")
     if args.no_rt:
         given.update({"rt.sched_fifo": False, "rt.cpu": -2, "rt.mlockall": False,
                       "rt.timer_slack_ns": 0, "rt.gc_freeze": False})
