@@ -13,7 +13,8 @@ Order within a cycle:
 2. :meth:`eps_rt.safety.SafetyMonitor.update`: the state transition of this cycle.
 3. On entering ACTIVE (from INIT), a bumpless ``executor.reset`` at the current command.
 4. ACTIVE or DEGRADED: ``executor.step`` (its own saturation, anti-windup and rate limit);
-   a non-finite output forces the stop (NAN_VALUE, latched by default).
+   a non-finite output, or a step the executor had to hold (an overflow inside it:
+   ``nonfinite_steps`` grew), forces the stop (NAN_VALUE, latched by default).
    INIT, SAFE_STOP, FAULT: the stop ramp :class:`eps_rt.safety.TorqueRamp` from the last
    command to 0 Nm; ``control_active`` is 0.
 5. A final clamp to ``+-torque_limit_nm`` and ``+-rate_limit_nm_per_s * dt_s`` around the last
@@ -42,6 +43,9 @@ class Executor(Protocol):
 
     def step(self, torque_ref_nm: float, torque_nm: float,
              rotor_velocity_radps: float) -> float: ...
+
+    nonfinite_steps: int
+    """Steps that were safe holds (a non-finite input, output or state inside the step)."""
 
 
 @dataclass(slots=True)
@@ -180,10 +184,15 @@ class ControlCore:
         if state in _RUNNING:
             if previous not in _RUNNING:
                 self.executor.reset(r, y, w, motor_torque_nm=last)
-            u_controller = self.executor.step(r, y, w)
-            if math.isfinite(u_controller):
+            executor = self.executor
+            held = executor.nonfinite_steps
+            u_controller = executor.step(r, y, w)
+            # the executor never returns a non-finite command: an overflow inside it (finite
+            # inputs, inf output or state) is a safe hold it counts, a NaN for the safety layer
+            if math.isfinite(u_controller) and executor.nonfinite_steps == held:
                 u = u_controller
             else:
+                u_controller = math.nan
                 stop |= _NAN_VALUE
                 state = self.monitor.force(_NAN_VALUE)
                 u = self.ramp.next(last)

@@ -101,6 +101,22 @@ def test_nan_controller_output_latches_fault(pi_artifact) -> None:
     assert all(core.step(k, ok()).state is State.FAULT for k in range(2, 2000))
 
 
+def test_overflow_inside_the_controller_stops_like_a_nan(pi_artifact) -> None:
+    """Finite inputs whose error overflows (1e308 - -1e308 = inf): the executor holds its
+    state and ramps, and the safety layer must hear of it: NaN fault, ControlActive = 0."""
+    core = make_core(pi_artifact)
+    for k in range(50):
+        core.step(k, ok(r=1.0, y=0.9))
+    last = core.command_nm
+    assert last > 0.0
+    out = core.step(50, ok(r=1e308, y=-1e308))
+    assert out.state is State.FAULT and out.stop == Fault.NAN_VALUE
+    assert not out.control_active and math.isnan(out.controller_torque_nm)
+    assert out.motor_torque_cmd_nm == pytest.approx(max(0.0, last - LIMIT / 0.1 * DT))
+    assert all(not core.step(k, ok()).control_active for k in range(51, 300))
+    assert core.command_nm == 0.0
+
+
 def test_same_inputs_give_bitwise_identical_commands(pi_artifact) -> None:
     """Replay's premise: the core is deterministic given the logged inputs."""
     stream = [ok(r=math.sin(k * 0.01), y=0.3 * math.sin(k * 0.013 + 1), w=0.1 * k % 3,
