@@ -29,12 +29,14 @@ _HEAD, _STOP, _TAIL, _WRITTEN = 0, 1, 8, 9   # u64 slots; producer line 0-7, con
 CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
     ("log_time_ns", "q"), ("cycle", "q"), ("t", "d"), ("lateness_us", "d"),
     ("compute_us", "d"), ("torque_ref_nm", "d"), ("torque_nm", "d"),
-    ("rotor_velocity_radps", "d"), ("torque_age_ticks", "i"), ("velocity_age_ticks", "i"),
-    ("reference_age_ticks", "i"), ("input_faults", "i"), ("rx_rejected", "i"),
+    ("rotor_velocity_radps", "d"), ("torque_age_ticks", "q"), ("velocity_age_ticks", "q"),
+    ("reference_age_ticks", "q"), ("input_faults", "i"), ("rx_rejected", "i"),
     ("reference_valid", "B"), ("control_active", "B"), ("state", "B"), ("_pad", "B"),
     ("controller_torque_nm", "d"), ("motor_torque_cmd_nm", "d"), ("faults", "i"),
     ("overruns", "q"), ("log_drops", "q"))
-"""``/eps/cycle`` record: (name, struct code); doubles keep the values bit-exact."""
+"""``/eps/cycle`` record: (name, struct code); doubles keep the values bit-exact. Ages are
+64-bit like the cycle counter: a sample lost for 2**31 cycles (24.9 days at 1 kHz) must not
+make ``struct.pack_into`` raise in the loop."""
 
 FRAME_FIELDS: tuple[tuple[str, str], ...] = (
     ("log_time_ns", "q"), ("timestamp", "d"), ("id", "I"), ("flags", "B"), ("dlc", "B"),

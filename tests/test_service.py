@@ -283,6 +283,30 @@ def test_log_has_every_topic_and_replays_bit_exact(artifact, tmp_path: Path) -> 
         assert out.state.name == c["state"]
 
 
+def test_sample_age_beyond_int32_cycles_is_logged_not_fatal(artifact, tmp_path: Path) -> None:
+    """A sensor lost for 2**31 cycles (24.9 days at 1 kHz in SAFE_STOP, waiting for SIGTERM):
+    its age no longer fits 32 bits; the cycle record must still be handed to the logger."""
+    cfg = config()
+    path = tmp_path / "age.mcap"
+    log = open_log(cfg, artifact, str(path))
+    rig = Rig(artifact, cfg, log=log)
+    try:
+        rig.step(50)                                     # last sensor sample at cycle 49
+        rig.ecu.silent = True
+        rig.step(20)
+        k = 2**31 + 100
+        record = rig.service.cycle(k * NS, k, k * NS, k - 70)
+        assert record.state is State.SAFE_STOP and record.motor_torque_cmd_nm == 0.0
+    finally:
+        rig.close()
+    assert log.close() == 0
+    with open(path, "rb") as f:
+        last = [json.loads(m.data) for _, _, m in
+                make_reader(f).iter_messages(topics=["/eps/cycle"])][-1]
+    assert last["cycle"] == k and last["torque_age_ticks"] == k - 49
+    assert last["velocity_age_ticks"] == k - 49 and last["overruns"] == k - 70
+
+
 def test_killed_log_writer_does_not_stop_the_loop(artifact, tmp_path: Path) -> None:
     cfg = config(**{"log.ring_cycles": 256, "log.ring_frames": 256})
     log = open_log(cfg, artifact, str(tmp_path / "k.mcap"))
