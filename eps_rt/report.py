@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import sys
 from collections.abc import Callable
@@ -376,6 +377,29 @@ def output_folder(path: str | Path, what: str) -> Path:
     return folder
 
 
+def check_output_folder(path: str | Path, what: str) -> None:
+    """Refuse a folder :func:`output_folder` could not create, creating nothing.
+
+    For checking the outputs before the work, so that a refused run leaves no empty folder.
+
+    Raises
+    ------
+    ConfigError
+        ``path`` is an existing file, lies under a file, or its nearest existing folder is not
+        writable; the message names ``what`` and reads as :func:`output_folder`'s.
+    """
+    folder = Path(path)
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if existing == folder and not folder.is_dir():
+        raise ConfigError(f"cannot create {what} {folder}: File exists")
+    if not existing.is_dir():
+        raise ConfigError(f"cannot create {what} {folder}: Not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigError(f"cannot create {what} {folder}: Permission denied")
+
+
 def export_csv(log: EpsLog, directory: str | Path) -> list[Path]:
     """Every topic that was read as ``DIR/<topic with / as _>.csv`` with a ``log_time_ns``
     column first; returns the files written."""
@@ -406,7 +430,8 @@ def write_report(log_path: str | Path, out_dir: str | Path, *, scenario: str | N
     log_path : str or Path
         An eps-rt MCAP log (complete or truncated).
     out_dir : str or Path
-        Folder for ``report.md`` and the ``*.png`` plots (created).
+        Folder for ``report.md`` and the ``*.png`` plots (created after the log was read and
+        analysed: nothing is created when either is refused).
     scenario, t_start_s
         See :func:`analyse`.
     csv_dir : str or Path, optional
@@ -424,12 +449,17 @@ def write_report(log_path: str | Path, out_dir: str | Path, *, scenario: str | N
     from eps_rt.reportmd import render
 
     say = progress or (lambda _text: None)
-    out = output_folder(out_dir, "report folder")
+    # the folders are checked first but created only once the log is read and analysed: a
+    # refused log or --t-start leaves nothing behind
+    check_output_folder(out_dir, "report folder")
+    if csv_dir is not None:
+        check_output_folder(csv_dir, "CSV folder")
     say(f"reading {log_path}")
     log = read_log(log_path)
     say(log.recovery.describe())
     say("analysing")
     data = analyse(log, scenario=scenario, t_start_s=t_start_s)
+    out = output_folder(out_dir, "report folder")
     if csv_dir is not None:
         say(f"writing CSV to {csv_dir}")
         export_csv(log, csv_dir)

@@ -349,7 +349,30 @@ def test_report_start_outside_the_log(capsys, service_log: Path, tmp_path: Path,
     last = err.strip().splitlines()[-1]
     assert last.startswith(f"error: {service_log}: manoeuvre start {float(t_start):g} s "
                            f"(--t-start) outside the logged cycles, 0.000..")
-    assert not (tmp_path / "rep" / "report.md").exists()
+    assert not (tmp_path / "rep").exists()             # not even an empty folder
+
+
+def test_report_creates_no_folder_for_a_log_it_refuses(capsys, tmp_path: Path) -> None:
+    log = tmp_path / "notes.mcap"
+    log.write_text("not an MCAP log\n")
+    out, csv = tmp_path / "deep" / "rep", tmp_path / "csv"
+    assert eps_rt_main(["report", str(log), "--out", str(out), "--csv", str(csv)]) == 1
+    err = capsys.readouterr().err                      # after the "reading ..." progress line
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith(f"error: {log} is not an MCAP file")
+    assert not (tmp_path / "deep").exists() and not csv.exists()
+
+
+def test_report_folders_that_cannot_be_created_are_refused_before_reading(
+        capsys, binary_file: Path, tmp_path: Path) -> None:
+    missing_log = tmp_path / "no_such.mcap"              # not read: the folder is refused first
+    assert eps_rt_main(["report", str(missing_log), "--out", str(binary_file)]) == 1
+    assert _error_line(capsys) == f"error: cannot create report folder {binary_file}: File exists"
+    under = binary_file / "csv"
+    assert eps_rt_main(["report", str(missing_log), "--out", str(tmp_path / "rep"), "--csv",
+                        str(under)]) == 1
+    assert _error_line(capsys) == f"error: cannot create CSV folder {under}: Not a directory"
+    assert not (tmp_path / "rep").exists()
 
 
 def test_report_start_without_scenario(capsys, service_log: Path, tmp_path: Path) -> None:
