@@ -5,9 +5,11 @@ Clock mode (default): absolute deadlines ``start + k * period`` with sleep-then-
 ones and counts them as overruns, so there is no drift.
 
 ``--sync`` mode: the loop blocks in ``bus.recv(timeout)`` until an EPS_TorqueSensor frame
-arrives and runs the cycle at once (lower latency when the ECU sends in step); when none has
-come by the clock deadline plus ``service.sync_timeout_us``, the cycle runs on the clock (a
-*sync fallback*, counted). Frames received while waiting are processed by that cycle.
+arrives and runs the cycle at once (lower latency when the ECU sends in step), but not before
+half a period ahead of its grid deadline (at most one cycle per period, whatever the ECU
+sends); when none has come by the clock deadline plus ``service.sync_timeout_us``, or the
+receive fails, the cycle runs on the clock (a *sync fallback*, counted). Frames received
+while waiting are processed by that cycle.
 
 Shutdown (:meth:`Service.stop`, from SIGINT/SIGTERM or at the end of ``duration_s``): the
 core ramps the command to 0 Nm with ControlActive = 0 (at most ``safety.ramp_time_s``), the
@@ -31,18 +33,30 @@ from eps_rt.timing import Tick, Ticker
 
 def _sync_wait(service: Any, ticker: Ticker, timeout_ns: int, sensor_id: int,
                counters: dict[str, int]) -> Tick:
-    """Wait for EPS_TorqueSensor (or the clock deadline + timeout); the tick to run."""
+    """Wait for EPS_TorqueSensor (or the clock deadline + timeout); the tick to run.
+
+    A sensor frame runs grid index ``k`` (its arrival rounded to the grid) at once, but
+    never before ``deadline(k) - period / 2``: a frame that comes earlier (an ECU sending
+    faster than the loop rate, frames bunched by its transmit queue) is kept for that cycle,
+    which runs when its slot opens. So the loop runs at most one cycle per period, as the
+    controller's dt and the per-cycle rate limit assume. A receive error (the interface
+    gone) falls back to the clock like a timeout: the cycle still waits for its deadline.
+    """
     clock = time.monotonic_ns
     index = ticker.next_index
     deadline = ticker.deadline_ns(index)
+    earliest = deadline - ticker.period_ns // 2
     limit = deadline + timeout_ns
     bus = service.bus
+    early = False                       # a sensor frame came before index's slot opened
     while True:
         now = clock()
+        if early and now >= earliest:
+            return _sensor_tick(ticker, index, now)
         if now >= limit:
             break
         try:
-            msg = bus.recv(timeout=(limit - now) * 1e-9)
+            msg = bus.recv(timeout=((earliest if early else limit) - now) * 1e-9)
         except can.CanError:
             break                               # the cycle's own drain reports the error
         if msg is None:
@@ -50,14 +64,18 @@ def _sync_wait(service: Any, ticker: Ticker, timeout_ns: int, sensor_id: int,
         service._pending_rx.append(msg)
         if msg.arbitration_id == sensor_id and not msg.is_error_frame:
             now = clock()
-            k = max(index, (now - ticker.start_ns + ticker.period_ns // 2) // ticker.period_ns)
-            ticker.skip_to(k + 1)
-            return Tick(k, now, now, k - index)
+            if now >= earliest:
+                return _sensor_tick(ticker, index, now)
+            early = True
     counters["sync_fallbacks"] += 1
-    now = clock()
-    missed = max(0, (now - deadline) // ticker.period_ns)
-    ticker.skip_to(index + missed + 1)
-    return Tick(index + missed, deadline + missed * ticker.period_ns, now, missed)
+    return ticker.wait()                        # on the clock: sleeps if before the deadline
+
+
+def _sensor_tick(ticker: Ticker, index: int, now: int) -> Tick:
+    """The tick of a sensor frame at ``now``: its grid index, ``index`` or later (missed)."""
+    k = max(index, (now - ticker.start_ns + ticker.period_ns // 2) // ticker.period_ns)
+    ticker.skip_to(k + 1)
+    return Tick(k, now, now, k - index)
 
 
 def run_loop(service: Any, *, duration_s: float | None = None,

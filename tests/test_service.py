@@ -360,3 +360,67 @@ def test_run_loop_ticks_on_sensor_frames_in_sync_mode_and_stops_with_the_ramp(ar
     assert summary["cycles"] > 50 and summary["sync_fallbacks"] < summary["cycles"]
     assert ecu.commands[-1] == (0.0, 0)
     assert any(active for _, active in ecu.commands)
+
+
+def _sync_config(**given):
+    return config(**{"service.sync": True, "service.sync_timeout_us": 5000.0,
+                     "rt.sched_fifo": False, "rt.cpu": -2, "rt.mlockall": False,
+                     "rt.timer_slack_ns": 0, "rt.gc_freeze": False, **given})
+
+
+def test_sync_mode_runs_no_cycle_before_its_slot_when_the_ecu_sends_faster(
+        tmp_path: Path) -> None:
+    """--sync at 500 Hz behind an ECU that sends sensor frames more often (misconfigured at a
+    higher rate, or frames bunched by its transmit queue): one cycle per grid slot at most.
+    Each frame used to run a cycle at once: the controller (dt = 2 ms) and the per-cycle
+    rate limit ran 2-3 times per period, the grid index running ahead of the clock (172
+    cycles, grid 342 ms, in 70 ms)."""
+    write_artifact(tmp_path / "pi2.json", name="pi_2ms", dt_s=2e-3, A=[[1.0]],
+                   B=[[2e-3, -2e-3, 0.0]], C=[[20.0]], D=[[2.0, -2.0, 0.0]],
+                   design={"method": "test PI"})
+    period_ns = 2 * NS
+    channel = f"sync-fast-{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    peer = can.Bus(interface="virtual", channel=channel)
+    ecu = ScriptedEcu(peer)
+    service = Service(_sync_config(**{"service.duration_s": 0.3, "service.rate_hz": 500.0}),
+                      bus, load_artifact(tmp_path / "pi2.json"))
+    done = threading.Event()
+
+    def peer_loop() -> None:                   # a sensor frame every 0.2-0.7 ms
+        while not done.is_set():
+            ecu.receive()
+            ecu.advance()
+            ecu.send()
+            time.sleep(0.0002)
+
+    thread = threading.Thread(target=peer_loop)
+    thread.start()
+    try:
+        summary = service.run()
+        end_ns = time.monotonic_ns()
+    finally:
+        done.set()
+        thread.join()
+        bus.shutdown()
+        peer.shutdown()
+    last = service.last
+    # a sync cycle k runs no earlier than half a period before its grid deadline
+    assert service.start_ns + last.cycle * period_ns <= end_ns + period_ns // 2
+    assert summary["cycles"] <= last.cycle + 1
+    assert ecu.commands[-1] == (0.0, 0)
+
+
+def test_sync_mode_with_a_failing_receive_falls_back_to_the_clock(artifact) -> None:
+    """recv raising (interface gone) in --sync: the fallback waits for the clock deadline;
+    it used to run the cycle at once, so the loop spun through its cycles (and the stop
+    ramp) as fast as the CPU went, every cycle ahead of its deadline."""
+    bus = can.Bus(interface="virtual", channel=f"sync-dead-{next(_channel)}")
+    service = Service(_sync_config(**{"service.duration_s": 0.05}), bus, artifact)
+    bus.shutdown()                                # recv and send raise CanOperationError
+    summary = service.run()
+    end_ns = time.monotonic_ns()
+    last = service.last
+    assert summary["state"] == "SAFE_STOP" and summary["first_fault"] == "BUS_ERROR"
+    assert service.start_ns + last.cycle * NS <= end_ns      # no cycle before its deadline
+    assert summary["sync_fallbacks"] == summary["cycles"] >= 50
