@@ -34,7 +34,7 @@ from eps_rt.errors import LogError
 from eps_rt.mcaplog import METADATA_NAME
 from eps_rt.mcapscan import Recovery, scan
 
-__all__ = ["EpsLog", "Recovery", "Table", "iter_messages", "read_log"]
+__all__ = ["EpsLog", "Recovery", "Table", "frame_payload", "iter_messages", "read_log"]
 
 _BLOCK_ROWS = 8192
 
@@ -93,6 +93,27 @@ class Table:
                 continue
             bad = next((v for v in column.tolist() if not _is_number(v)), column[0])
             raise LogError(f"{source}: {self.topic} field {name!r} holds {bad!r}, not a number")
+
+
+def frame_payload(data: Any, where: str) -> bytes:
+    """The payload of a logged frame from its ``data`` field (hex text, as the logger writes).
+
+    Parameters
+    ----------
+    data : Any
+        The field as read; a forged or corrupted log may hold anything there.
+    where : str
+        The record, for the message (e.g. ``"run.mcap: /can/rx message 7"``).
+
+    Raises
+    ------
+    LogError
+        ``data`` is not a string of hex bytes: ``"{where}: data '...' is not hex bytes"``.
+    """
+    try:
+        return bytes.fromhex(data)
+    except (TypeError, ValueError):
+        raise LogError(f"{where}: data {data!r} is not hex bytes") from None
 
 
 @dataclass

@@ -86,7 +86,7 @@ def load_frames(path: str | Path, which: str = "rx") -> list[Any]:
         for k, msg in enumerate(frames):
             _check_frame(msg, f"{path}: frame {k}")
     else:
-        from eps_rt.logread import read_log
+        from eps_rt.logread import frame_payload, read_log
         from eps_rt.mcaplog import TOPIC_CAN_RX, TOPIC_CAN_TX
 
         topics = {"rx": [TOPIC_CAN_RX], "tx": [TOPIC_CAN_TX],
@@ -110,10 +110,7 @@ def load_frames(path: str | Path, which: str = "rx") -> list[Any]:
                     col("fd", False), col("brs", False), col("error_frame", False),
                     col("remote_frame", False), col("dlc", 0), col("data", ""), strict=True)):
                 where = f"{path}: {topic} message {k}"
-                try:
-                    payload = bytes.fromhex(data)
-                except (TypeError, ValueError):
-                    raise LogError(f"{where}: data {data!r} is not hex bytes") from None
+                payload = frame_payload(data, where)
                 msg = can.Message(
                     timestamp=ts, arbitration_id=fid, is_extended_id=ext, is_fd=fd,
                     bitrate_switch=brs, is_error_frame=err, is_remote_frame=rtr, dlc=dlc,

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from eps_rt.errors import ConfigError, EpsRtError, LogError
-from eps_rt.logread import EpsLog, Table, read_log
+from eps_rt.logread import EpsLog, Table, frame_payload, read_log
 from eps_rt.mcaplog import TOPIC_CAN_RX, TOPIC_CAN_TX, TOPIC_CYCLE, TOPIC_EVENT
 
 #: Percentiles of the timing statistics.
@@ -226,11 +226,7 @@ def _e2e(log: EpsLog) -> tuple[dict[str, dict[str, int | None]], dict[str, int]]
         if is_err:
             error_frames += 1
             continue
-        try:
-            payload = bytes.fromhex(data)
-        except (TypeError, ValueError):
-            raise LogError(f"{log.path}: {TOPIC_CAN_RX} message {k}: data {data!r} is not hex "
-                           f"bytes") from None
+        payload = frame_payload(data, f"{log.path}: {TOPIC_CAN_RX} message {k}")
         feed(fid, payload, t_ns, is_extended_id=ext, is_remote_frame=is_rtr, dlc=dlc)
     health = {name: h.as_dict() for name, h in parser.health.items() if h.frames}
     bus = {"rx_frames": n, "error_frames": error_frames,

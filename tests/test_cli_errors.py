@@ -704,3 +704,20 @@ def test_run_rt_required_with_no_rt_sends_nothing(capsys, tmp_path: Path) -> Non
             "error: rt.required = ['sched_fifo'] (from flag): requires sched_fifo, but "
             "rt.sched_fifo = False (from flag) turns it off")
         assert listener.recv(timeout=0.05) is None
+
+
+@pytest.mark.parametrize("data", ["xyz", "123"])   # not hex; an odd number of digits
+def test_report_and_replay_name_a_logged_payload_that_is_not_hex(capsys, service_log: Path,
+                                                                 tmp_path: Path,
+                                                                 data: object) -> None:
+    # one function (eps_rt.logread.frame_payload) turns logged hex into bytes for both
+    forged = _rewrite(service_log, tmp_path / "payload.mcap",
+                      extra_rx=[GOOD_RX, {**GOOD_RX, "data": data}])
+    line = f"error: {forged}: /can/rx message 1: data {data!r} is not hex bytes"
+    assert eps_rt_main(["report", str(forged), "--out", str(tmp_path / "rep")]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == line
+    assert not (tmp_path / "rep").exists()
+    assert eps_rt_main(["replay", str(forged), "--to-bus", "-i", "virtual", "-c", "qa-hex",
+                        "--speed", "0", "--no-rt"]) == 1
+    assert _error_line(capsys) == line
