@@ -27,7 +27,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Convert a CAN log of another tool into an eps-rt MCAP log: every frame "
                     "goes onto /can/rx with its original timestamp [s]. Reads python-can's "
                     "formats by suffix: Vector .asc and .blf, python-can .csv, candump -l "
-                    ".log, PEAK .trc (also .gz compressed).")
+                    ".log, PEAK .trc (also .gz compressed). Timestamps that go backwards are "
+                    "refused, not reordered.")
     parser.add_argument("log", help="input log file")
     parser.add_argument("-o", "--output", metavar="FILE.mcap",
                         help="output MCAP file (default: the input name with .mcap)")

@@ -179,7 +179,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-rt", action="store_true",
                         help="no real-time settings (SCHED_FIFO, affinity, mlockall, ...)")
     parser.add_argument("--rt-required", action="store_true",
-                        help="refuse to start if any real-time setting is refused")
+                        help="refuse to start if any real-time setting is refused (not with "
+                             "--no-rt)")
     parser.add_argument("--priority", type=int, metavar="1-99", help="SCHED_FIFO priority (49)")
     parser.add_argument("--cpu", type=int, metavar="N",
                         help="pin the loop to CPU N (-1: last CPU, -2: no pinning)")
