@@ -116,8 +116,6 @@ def run_loop(service: Any, *, duration_s: float | None = None,
     sync_timeout_ns = int(cfg["service.sync_timeout_us"] * 1000)
     sensor_id = service.packer.frame_id("EPS_TorqueSensor")
     counters = {"sync_fallbacks": 0}
-    service._stop_requested = getattr(service, "_stop_requested", False)
-    service._abort = getattr(service, "_abort", False)
     stopping = False
     stop_index = -1          # the loop ends only after a cycle has seen the stop request
     service.event("start", f"{cfg.rate_hz:g} Hz, controller {service.artifact.name}, "
@@ -128,7 +126,6 @@ def run_loop(service: Any, *, duration_s: float | None = None,
             if not stopping and (service._stop_requested
                                  or (end_index is not None and ticker.next_index >= end_index)):
                 stopping = True
-                service._stop_requested = True
                 service.request_stop()
                 stop_index = service.last.cycle if service.last is not None else -1
             if stopping and service.stopped and (service.last is None

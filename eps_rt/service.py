@@ -196,6 +196,9 @@ class Service:
         self._log_dead = False
         self._pending_rx: list[can.Message] = []
         self.last: CycleRecord | None = None
+        self._stop_calls = 0                # stop() calls: the second one aborts the ramp
+        self._stop_requested = False
+        self._abort = False
 
     # -- helpers --------------------------------------------------------------------------
     def event(self, kind: str, detail: str, cycle: int = -1, now_ns: int | None = None,
@@ -432,7 +435,12 @@ class Service:
         return run_loop(self, duration_s=duration_s, realtime=realtime)
 
     def stop(self) -> None:
-        """Ask :meth:`run` to stop (signal handlers call this; a second call aborts)."""
-        if getattr(self, "_stop_requested", False):
-            self._abort = True
+        """Ask :meth:`run` to stop (signal handlers call this; a second call aborts).
+
+        Only calls count: a stop the loop began itself (``duration_s``) is not a first call,
+        so one SIGINT during that ramp does not cut it short.
+        """
+        self._stop_calls += 1
         self._stop_requested = True
+        if self._stop_calls > 1:
+            self._abort = True

@@ -424,3 +424,46 @@ def test_sync_mode_with_a_failing_receive_falls_back_to_the_clock(artifact) -> N
     assert summary["state"] == "SAFE_STOP" and summary["first_fault"] == "BUS_ERROR"
     assert service.start_ns + last.cycle * NS <= end_ns      # no cycle before its deadline
     assert summary["sync_fallbacks"] == summary["cycles"] >= 50
+
+
+def test_one_stop_request_during_the_duration_stop_ramp_keeps_the_ramp(artifact) -> None:
+    """SIGINT (Service.stop) once, while the --duration stop is still ramping: the first
+    request of the user, so it must not count as the second one that aborts the ramp (it
+    did: the command jumped from about 1 Nm to 0 in one cycle, 200 times the rate limit)."""
+    rate = 5.0                                           # Nm/s: 5 mNm per cycle
+    cfg = config(**{"service.duration_s": 0.3, "limits.rate_limit_nm_per_s": rate,
+                    "safety.ramp_time_s": 1.0, "rt.sched_fifo": False, "rt.cpu": -2,
+                    "rt.mlockall": False, "rt.timer_slack_ns": 0, "rt.gc_freeze": False})
+    channel = f"stop-{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    peer = can.Bus(interface="virtual", channel=channel)
+    ecu = ScriptedEcu(peer)
+    service = Service(cfg, bus, artifact)
+    done = threading.Event()
+
+    def peer_loop() -> None:
+        while not done.is_set():
+            ecu.receive()
+            ecu.advance()
+            ecu.send()
+            time.sleep(0.001)
+
+    thread = threading.Thread(target=peer_loop)
+    thread.start()
+    timer = threading.Timer(0.45, service.stop)          # the ramp from ~1.5 Nm lasts 0.4 s+
+    timer.start()
+    try:
+        summary = service.run()
+    finally:
+        timer.cancel()
+        done.set()
+        thread.join()
+        ecu.receive()
+        bus.shutdown()
+        peer.shutdown()
+    assert summary["state"] == "SAFE_STOP" and "SHUTDOWN" in summary["faults"]
+    commands = [u for u, _ in ecu.commands]
+    assert max(commands) > 0.5
+    steps = [abs(b - a) for a, b in itertools.pairwise([0.0, *commands])]
+    assert max(steps) <= rate * DT + 1.5e-3              # + the DBC's 1 mNm resolution
+    assert ecu.commands[-1] == (0.0, 0)
