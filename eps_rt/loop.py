@@ -138,8 +138,10 @@ def run_loop(service: Any, *, duration_s: float | None = None,
             service.cycle(tick.wake_ns, tick.index, tick.deadline_ns, tick.missed)
     finally:
         applied = list(rt.applied)
-        rt.restore()
-        service.send_zero()
+        try:
+            service.send_zero()         # first: the last command must go out whatever fails
+        finally:
+            rt.restore()
     summary = service.summary()
     summary["rt_applied"] = applied
     summary["rt_refused"] = dict(rt.refused)
