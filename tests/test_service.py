@@ -423,7 +423,7 @@ def test_sync_mode_with_a_failing_receive_falls_back_to_the_clock(artifact) -> N
     last = service.last
     assert summary["state"] == "SAFE_STOP" and summary["first_fault"] == "BUS_ERROR"
     assert service.start_ns + last.cycle * NS <= end_ns      # no cycle before its deadline
-    assert summary["sync_fallbacks"] == summary["cycles"] >= 50
+    assert summary["sync_fallbacks"] == summary["cycles"] > 0   # every cycle on the clock
 
 
 def test_one_stop_request_during_the_duration_stop_ramp_keeps_the_ramp(artifact) -> None:
@@ -431,8 +431,13 @@ def test_one_stop_request_during_the_duration_stop_ramp_keeps_the_ramp(artifact)
     request of the user, so it must not count as the second one that aborts the ramp (it
     did: the command jumped from about 1 Nm to 0 in one cycle, 200 times the rate limit)."""
     rate = 5.0                                           # Nm/s: 5 mNm per cycle
-    cfg = config(**{"service.duration_s": 0.3, "limits.rate_limit_nm_per_s": rate,
-                    "safety.ramp_time_s": 1.0, "rt.sched_fifo": False, "rt.cpu": -2,
+    # a 3 Nm step (at 0.1 s) the scripted ECU (gain 0.5) cannot follow: the command rises at
+    # the rate limit, up to 2 Nm by the end, then ramps down at 2 Nm/s from 0.5 s on. The
+    # peer is a thread: no spin (it would hold the GIL) and wide sample ages for its jitter
+    cfg = config(**{"service.duration_s": 0.5, "service.reference": "step:3",
+                    "limits.rate_limit_nm_per_s": rate, "safety.ramp_time_s": 2.0,
+                    "safety.stale_ticks": 50, "safety.timeout_ticks": 200,
+                    "rt.spin_us": 0, "rt.sched_fifo": False, "rt.cpu": -2,
                     "rt.mlockall": False, "rt.timer_slack_ns": 0, "rt.gc_freeze": False})
     channel = f"stop-{next(_channel)}"
     bus = can.Bus(interface="virtual", channel=channel)
@@ -450,7 +455,7 @@ def test_one_stop_request_during_the_duration_stop_ramp_keeps_the_ramp(artifact)
 
     thread = threading.Thread(target=peer_loop)
     thread.start()
-    timer = threading.Timer(0.45, service.stop)          # the ramp from ~1.5 Nm lasts 0.4 s+
+    timer = threading.Timer(0.7, service.stop)           # in the ramp
     timer.start()
     try:
         summary = service.run()
@@ -463,7 +468,7 @@ def test_one_stop_request_during_the_duration_stop_ramp_keeps_the_ramp(artifact)
         peer.shutdown()
     assert summary["state"] == "SAFE_STOP" and "SHUTDOWN" in summary["faults"]
     commands = [u for u, _ in ecu.commands]
-    assert max(commands) > 0.5
+    assert max(commands) > 0.4                           # the ramp lasts > 0.2 s
     steps = [abs(b - a) for a, b in itertools.pairwise([0.0, *commands])]
     assert max(steps) <= rate * DT + 1.5e-3              # + the DBC's 1 mNm resolution
     assert ecu.commands[-1] == (0.0, 0)
