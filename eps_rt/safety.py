@@ -128,7 +128,9 @@ class SafetyConfig:
     e2e_max_rejects, bus_max_errors : int
         Rejects / bus errors within the window that stop (fewer: DEGRADED).
     max_consecutive_overruns : int
-        Missed deadlines in a row that stop; 0 disables.
+        Missed deadlines in a row that stop; 0 disables. Summed over consecutive cycles
+        that overran, each counting the deadlines it skipped (the gap in the cycle index),
+        so one 100 ms stall at 1 kHz is 100.
     degraded_recover_ticks : int
         Anomaly-free cycles to go from DEGRADED back to ACTIVE.
     ramp_time_s : float
@@ -241,6 +243,8 @@ class SafetyMonitor:
         self._bus = _WindowCount(config.window_ticks)
         self._clean_ticks = 0
         self._overruns_in_row = 0
+        """Deadlines missed by the overrunning cycles in a row (each cycle's index gap)."""
+        self._last_cycle = -1
         self._shutdown = False
 
     def update(self, cycle: int, inputs: SafetyInputs,
@@ -357,12 +361,14 @@ class SafetyMonitor:
                 stop |= _E2E
             elif rejected:
                 soft |= _E2E
-        if io & _OVERRUN:
-            self._overruns_in_row += 1
+        if io & _OVERRUN:               # the deadlines this cycle skipped: its index's gap
+            last = self._last_cycle
+            self._overruns_in_row += cycle - last - 1 if 0 <= last < cycle - 1 else 1
             if 0 < cfg.max_consecutive_overruns <= self._overruns_in_row:
                 stop |= _OVERRUN
         else:
             self._overruns_in_row = 0
+        self._last_cycle = cycle
         if self.state is not _INIT:     # INIT waits for inputs: missing ones are no fault
             a_t, a_v = inputs.torque_age_ticks, inputs.velocity_age_ticks
             if a_t < 0 or a_v < 0 or a_t > cfg.timeout_ticks or a_v > cfg.timeout_ticks:

@@ -158,6 +158,26 @@ def test_overruns_stop_only_when_configured() -> None:
     assert run(on, 6, 1, fresh(input_faults=int(Fault.LOOP_OVERRUN))) is State.SAFE_STOP
 
 
+def test_one_stall_missing_many_deadlines_counts_them_all() -> None:
+    """max_consecutive_overruns counts missed deadlines (its documented meaning): one cycle
+    that wakes 100 deadlines late (a 100 ms stall) is 100 in a row, not 1."""
+    m = active(SafetyConfig(max_consecutive_overruns=5))
+    overrun = fresh(input_faults=int(Fault.LOOP_OVERRUN))
+    assert run(m, 1, 1, fresh()) is State.ACTIVE
+    previous, state, stop = m.update(102, overrun, True)      # deadlines 2..101 missed
+    assert (previous, state, stop) == (State.ACTIVE, State.SAFE_STOP, Fault.LOOP_OVERRUN)
+    short = active(SafetyConfig(max_consecutive_overruns=5))
+    short.update(1, fresh(), True)
+    short.update(4, overrun, True)                             # 2 missed
+    short.update(7, overrun, True)                             # 2 more: 4 in a row
+    assert short.state is State.ACTIVE
+    short.update(8, fresh(), True)                             # on time: the run restarts
+    short.update(11, overrun, True)
+    assert short.state is State.ACTIVE
+    short.update(15, overrun, True)                            # 2 + 3 = 5 in a row
+    assert short.state is State.SAFE_STOP
+
+
 def test_ramp_reaches_zero_within_the_ramp_time() -> None:
     ramp = TorqueRamp(torque_limit_nm=4.0, ramp_time_s=0.1, dt_s=1e-3)
     u, steps = 4.0, 0
