@@ -8,7 +8,8 @@ they see the same machine (a hypervisor's rare multi-ms stalls hit all of them a
     closed loop with the simulator in another process (``eps-sim run``; or the scripted peer
     ``python -m eps_rt.peer`` when ``bench_sim`` is not installed or ``--peer scripted``),
     over python-can's ``udp_multicast`` inside a network namespace the benchmark creates
-    (loopback only: never the host's network).
+    (loopback only: never the host's network), or on the bus given with ``-i/-c`` (a bench
+    PC's ``socketcan`` ``vcan0``, or the CAN adapter itself: the stack the service will run on).
 ``service_nolog``
     The same without ``--log``: the logger's cost on jitter as a ratio.
 ``sleep``
@@ -199,12 +200,50 @@ class NetNamespace:
         subprocess.run(["ip", "netns", "delete", self.name], capture_output=True)
 
 
+def check_bus(interface: str | None, channel: str | None) -> None:
+    """Refuse a bus the closed-loop phases cannot use (raises BenchError, one line)."""
+    if (interface is None) != (channel is None) or channel == "":
+        raise BenchError("give -i/--interface and -c/--channel together (e.g. -i socketcan "
+                         "-c vcan0), or neither for udp_multicast in a private namespace")
+    if interface == "udp_multicast":
+        raise BenchError("-i udp_multicast: the bench runs udp_multicast in its own network "
+                         "namespace; leave -i and -c out")
+    if interface == "virtual":
+        raise BenchError("-i virtual: python-can's virtual bus does not cross processes; use "
+                         "socketcan (vcan0 or the adapter), or leave -i and -c out")
+
+
+class DirectBus:
+    """A bus the processes open directly (``socketcan`` ``vcan0``, a CAN adapter): no namespace."""
+
+    def __init__(self, interface: str, channel: str) -> None:
+        check_bus(interface, channel)
+        self.interface, self.channel = interface, channel
+
+    @staticmethod
+    def command(argv: list[str]) -> list[str]:
+        return argv
+
+    def bus_args(self) -> list[str]:
+        return ["-i", self.interface, "-c", self.channel]
+
+    def close(self) -> None:
+        """Nothing to tear down: the bus belongs to the machine."""
+
+
+def _bus_args(place: NetNamespace | DirectBus) -> list[str]:
+    return place.bus_args() if isinstance(place, DirectBus) else \
+        ["-i", "udp_multicast", "-c", MULTICAST_GROUP]
+
+
 def _peer_command(peer: str, duration_s: float, priority: int,
-                  summary_path: Path) -> tuple[list[str], str]:
-    bus = ["-i", "udp_multicast", "-c", MULTICAST_GROUP]
-    chrt = ["chrt", "-f", str(priority)] if priority > 0 and shutil.which("chrt") else []
+                  summary_path: Path, bus: list[str]) -> tuple[list[str], str]:
+    # chrt as a normal user fails and the peer would never start: only where root
+    fifo = priority > 0 and shutil.which("chrt") is not None and os.geteuid() == 0
+    chrt = ["chrt", "-f", str(priority)] if fifo else []
     cmd, label = _peer_argv(peer, duration_s, bus, summary_path)
-    return [*chrt, *cmd], label + (f", SCHED_FIFO {priority}" if chrt else "")
+    return [*chrt, *cmd], label + (f", SCHED_FIFO {priority}" if chrt else
+                                   ", normal scheduling (not root)" if priority > 0 else "")
 
 
 def _peer_argv(peer: str, duration_s: float, bus: list[str],
@@ -222,18 +261,20 @@ def _peer_argv(peer: str, duration_s: float, bus: list[str],
             "scripted peer (eps_rt.peer)")
 
 
-def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_hz: float,
-                  log: bool, peer: str, workdir: Path, peer_priority: int = 40,
+def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: float,
+                  rate_hz: float, log: bool, peer: str, workdir: Path, peer_priority: int = 40,
                   progress: Callable[[float], None] | None = None) -> PhaseResult:
-    """``eps-rt run`` against the peer in the namespace; its ``--summary-json``."""
+    """``eps-rt run`` against the peer in the namespace or on the bus; its ``--summary-json``."""
     name = "service" if log else "service_nolog"
     summary_path = workdir / f"{name}.json"
     peer_summary_path = workdir / f"{name}_peer.json"
-    peer_cmd, peer_label = _peer_command(peer, duration_s, peer_priority, peer_summary_path)
+    bus = _bus_args(ns)
+    peer_cmd, peer_label = _peer_command(peer, duration_s, peer_priority, peer_summary_path,
+                                         bus)
     peer_proc = subprocess.Popen(ns.command(peer_cmd), stdout=subprocess.DEVNULL,
                                  stderr=subprocess.PIPE, text=True, start_new_session=True)
-    cmd = [sys.executable, "-m", "eps_rt.cli", "run", "-i", "udp_multicast", "-c",
-           MULTICAST_GROUP, "--controller", controller, "--rate", str(rate_hz),
+    cmd = [sys.executable, "-m", "eps_rt.cli", "run", *bus,
+           "--controller", controller, "--rate", str(rate_hz),
            "--reference", "sine:1:0.5", "--duration", str(duration_s), "--quiet",
            "--recovery", "auto",                # a stalled peer must not end the closed loop
            "--progress", "0", "--summary-json", str(summary_path)]
@@ -277,7 +318,8 @@ def service_phase(ns: NetNamespace, *, controller: str, duration_s: float, rate_
         result.notes.append(f"compute as CPU time (the thread's clock: time preempted left "
                             f"out) p50/p99/p99.9 {cpu['p50_us']:.0f}/"
                             f"{cpu['p99_us']:.0f}/{cpu['p999_us']:.0f} us")
-    result.notes.append(f"peer: {peer_label}; final state {data['state']}"
+    result.notes.append(f"bus: {' '.join(bus[1::2])}; peer: {peer_label}; final state "
+                        f"{data['state']}"
                         + (f" ({data['faults']})" if data["faults"] else ""))
     states = ", ".join(f"{k} {v}" for k, v in data.get("state_cycles", {}).items() if v)
     result.notes.append(f"cycles per state: {states}")
@@ -393,8 +435,13 @@ def plot_histograms(results: list[PhaseResult], path: str, title: str) -> None:
 
 def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], controller: str,
               peer: str, plot: str | None, say: Callable[[str], None],
-              peer_priority: int = 40) -> dict[str, Any]:
-    """Run the phases; the results dict (rows, ratios, targets, load)."""
+              peer_priority: int = 40, interface: str | None = None,
+              channel: str | None = None) -> dict[str, Any]:
+    """Run the phases; the results dict (rows, ratios, targets, load).
+
+    ``interface``/``channel``: the closed-loop phases run on that python-can bus directly
+    (e.g. ``socketcan``/``vcan0``); default udp_multicast in a private network namespace.
+    """
     period_ns = round(1e9 / rate_hz)
     load_start = load_average()
     results: list[PhaseResult] = []
@@ -413,7 +460,8 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
 
                 before = cpu_times()
                 if phase in ("service", "service_nolog"):
-                    ns = ns or NetNamespace()
+                    ns = ns or (DirectBus(interface, channel or "") if interface
+                                else NetNamespace())
                     result = service_phase(ns, controller=controller, duration_s=duration_s,
                                            rate_hz=rate_hz, log=phase == "service", peer=peer,
                                            workdir=workdir, peer_priority=peer_priority,
@@ -444,6 +492,8 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
     if "service" in by and "sleep" in by and by["sleep"]["p99_us"]:
         ratios["service_p99_over_sleep_p99"] = by["service"]["p99_us"] / by["sleep"]["p99_us"]
     out = {"rate_hz": rate_hz, "duration_s": duration_s, "controller": controller,
+           "bus": f"{interface} {channel}" if interface else
+           f"udp_multicast {MULTICAST_GROUP} (private network namespace)",
            "load_average_start": load_start, "load_average_end": load_end,
            "cpus": os.cpu_count(), "rows": rows, "ratios": ratios,
            "targets": {k: list(v) for k, v in targets_check(by["service"]).items()}

@@ -78,3 +78,28 @@ def test_the_simulators_send_lateness_is_a_row_with_its_own_target() -> None:
     assert targets_check(row, SIM_TARGETS) == {"p99_us": (57.0, 200.0, True)}
     assert "eps-sim run, send (peer)" in format_table([row])
     assert peer_result({"mode": "lockstep", "overruns": 0}) is None   # no wall clock: no row
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["-i", "virtual", "-c", "x"], "virtual bus does not cross processes"),
+    (["-i", "udp_multicast", "-c", "239.0.0.1"], "its own network namespace"),
+    (["-i", "socketcan"], "-i/--interface and -c/--channel together"),
+    (["-c", "vcan0"], "-i/--interface and -c/--channel together"),
+])
+def test_bench_refuses_a_bus_its_closed_loop_cannot_use(argv, needle, capsys) -> None:
+    from eps_rt.cli import main
+
+    assert main(["bench", *argv, "--duration", "1", "--plot", ""]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and needle in err[0]
+
+
+def test_direct_bus_passes_its_interface_to_both_processes(tmp_path: Path) -> None:
+    from eps_rt.bench import DirectBus, _bus_args, _peer_command
+
+    place = DirectBus("socketcan", "can1")
+    bus = _bus_args(place)
+    assert bus == ["-i", "socketcan", "-c", "can1"]
+    cmd, _ = _peer_command("scripted", 1.0, 0, tmp_path / "s.json", bus)
+    assert place.command(cmd) == cmd                  # no namespace around it
+    assert cmd[cmd.index("-i") + 1] == "socketcan" and cmd[cmd.index("-c") + 1] == "can1"

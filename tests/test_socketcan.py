@@ -12,6 +12,7 @@ vcan0 (the host of the VM).
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import re
 import shutil
@@ -311,3 +312,25 @@ def test_interface_down_brings_the_service_to_safe_stop(session: Session) -> Non
     assert "Traceback" not in session.sim_out
     # the simulator rode the interface out and stopped on SIGTERM
     assert "stopped after" in session.sim_out
+
+
+def test_bench_closes_the_loop_on_vcan0() -> None:
+    """`eps-rt bench -i socketcan -c vcan0`: the bench a bench-PC user runs before a session,
+    on the stack the service will use. The guest's timing means nothing (emulated); what is
+    checked is that the closed loop runs over vcan0 and every deadline is accounted for."""
+    duration_s, rate_hz = 20.0, 1000.0
+    run = subprocess.run(
+        [sys.executable, "-m", "eps_rt.cli", "bench", "-i", "socketcan", "-c", CHANNEL,
+         "--phases", "service_nolog", "--peer", "scripted", "--duration", str(duration_s),
+         "--plot", "", "--json"],
+        capture_output=True, text=True, timeout=STARTUP_S + 4 * duration_s)
+    assert run.returncode == 0, run.stderr[-2000:]
+    results = json.loads(run.stdout)
+    assert results["bus"] == f"socketcan {CHANNEL}"
+    (row,) = [r for r in results["rows"] if r["phase"] == "service_nolog"]
+    # every deadline of the run is either a cycle or a counted miss, however slow the guest
+    assert row["cycles"] + row["missed"] >= 0.99 * duration_s * rate_hz
+    notes = " ".join(row["notes"])
+    assert f"bus: socketcan {CHANNEL}" in notes
+    valid = int(re.search(r"sensor frames valid (\d+)", notes).group(1))
+    assert valid > 0, notes          # the scripted ECU's torque frames reached the service

@@ -140,7 +140,10 @@ def write_job(pytest_args: list[str], repo: Path, numba_cache: Path | None = Non
               shell: str | None = None) -> Path:
     """The shell script the guest runs (the guest reads it from the host over 9p); ``shell``
     replaces the pytest run by a command of one's own (diagnostics)."""
-    files = [] if any(not a.startswith("-") for a in pytest_args) else socketcan_test_files(repo)
+    # test paths given: pytest collects those; otherwise only the files that mark socketcan
+    # tests (the value of -k or -m is no path, so '-- -k bench' still collects only these)
+    given = any((repo / a.split("::")[0]).exists() for a in pytest_args if not a.startswith("-"))
+    files = [] if given else socketcan_test_files(repo)
     command = [guest_python(repo), "-m", "pytest", "-p", "no:cacheprovider", "-m", "socketcan",
                "-o", "addopts=--strict-markers", "-rA", "-q", "--color=no", *files,
                *pytest_args]

@@ -28,7 +28,7 @@ def _run(args: argparse.Namespace) -> int:
     import math
 
     from eps_rt.artifact import load_artifact, resolve_artifact_path
-    from eps_rt.bench import PHASES, format_table, run_bench
+    from eps_rt.bench import PHASES, check_bus, format_table, run_bench
     from eps_rt.cli import check_output_file
     from eps_rt.errors import ConfigError
 
@@ -47,6 +47,7 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--peer-priority {args.peer_priority}: must be within 0..99")
     if args.plot:
         check_output_file(args.plot, "--plot")
+    check_bus(args.interface, args.channel)
     if resolve_artifact_path(args.controller).exists():
         # a bad artifact: refused now, not by the service of the first phase minutes later
         load_artifact(args.controller, expected_dt_s=1.0 / args.rate)
@@ -62,14 +63,16 @@ def _run(args: argparse.Namespace) -> int:
         say(f"bench: {note}")
     results = run_bench(duration_s=args.duration, rate_hz=args.rate, phases=phases,
                         controller=controller, peer=args.peer, plot=args.plot or None,
-                        say=say, peer_priority=args.peer_priority)
+                        say=say, peer_priority=args.peer_priority,
+                        interface=args.interface, channel=args.channel)
     results["notes"] = notes
     if args.json:
         print(json.dumps(results, indent=1))
         return 0
     load0, load1 = results["load_average_start"][0], results["load_average_end"][0]
     print(f"eps-rt bench: {args.rate:g} Hz, {args.duration:g} s per phase, "
-          f"{results['cpus']} CPUs, load average {load0:.2f} -> {load1:.2f}")
+          f"{results['cpus']} CPUs, load average {load0:.2f} -> {load1:.2f}, bus "
+          f"{results['bus']}")
     print(format_table(results["rows"]))
     print("(lateness, compute in us; steal: CPU time taken by the hypervisor in the phase)")
     for row in results["rows"]:
@@ -93,10 +96,16 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "bench", help="can this PC hold the loop rate? timing and per-cycle cost",
         description="Measure wake-up lateness, missed deadlines, per-cycle compute and log "
                     "drops of `eps-rt run` in a closed loop with the simulator in another "
-                    "process (udp_multicast in a private network namespace; needs root), "
+                    "process (udp_multicast in a private network namespace, which needs "
+                    "root; or the bus of -i/-c, such as socketcan vcan0 on a bench PC), "
                     "with logging on and off, against a plain Python time.sleep loop and a C "
                     "clock_nanosleep loop compiled here with cc. Each phase runs for "
                     "--duration seconds, one after the other.")
+    parser.add_argument("-i", "--interface", default=None, metavar="IF",
+                        help="python-can interface of the closed-loop phases, e.g. socketcan "
+                             "(default: udp_multicast in a private network namespace)")
+    parser.add_argument("-c", "--channel", default=None, metavar="CH",
+                        help="its channel, e.g. vcan0 or can0 (with -i)")
     parser.add_argument("--duration", type=float, default=60.0, metavar="S",
                         help="seconds per phase (60)")
     parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
