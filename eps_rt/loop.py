@@ -7,7 +7,8 @@ ones and counts them as overruns, so there is no drift.
 ``--sync`` mode: the loop blocks in ``bus.recv(timeout)`` until an EPS_TorqueSensor frame
 arrives and runs the cycle at once (lower latency when the ECU sends in step), but not before
 half a period ahead of its grid deadline (at most one cycle per period, whatever the ECU
-sends); when none has come by the clock deadline plus ``service.sync_timeout_us``, or the
+sends); the grid follows the ECU's phase slowly (an ECU clock off by up to 0.1 % stays in
+step). When no frame has come by the clock deadline plus ``service.sync_timeout_us``, or the
 receive fails, the cycle runs on the clock (a *sync fallback*, counted). Frames received
 while waiting are processed by that cycle.
 
@@ -30,6 +31,9 @@ import can
 from eps_rt.rt import RealTime
 from eps_rt.timing import Tick, Ticker
 
+SYNC_SLEW = 1e-3
+"""--sync: largest grid shift per sensor-triggered cycle, as a fraction of the period."""
+
 
 def _sync_wait(service: Any, ticker: Ticker, timeout_ns: int, sensor_id: int,
                counters: dict[str, int]) -> Tick:
@@ -38,9 +42,12 @@ def _sync_wait(service: Any, ticker: Ticker, timeout_ns: int, sensor_id: int,
     A sensor frame runs grid index ``k`` (its arrival rounded to the grid) at once, but
     never before ``deadline(k) - period / 2``: a frame that comes earlier (an ECU sending
     faster than the loop rate, frames bunched by its transmit queue) is kept for that cycle,
-    which runs when its slot opens. So the loop runs at most one cycle per period, as the
-    controller's dt and the per-cycle rate limit assume. A receive error (the interface
-    gone) falls back to the clock like a timeout: the cycle still waits for its deadline.
+    which runs when its slot opens. The grid follows the ECU's phase (:func:`sensor_tick`),
+    by at most ``SYNC_SLEW`` of a period per cycle, so an ECU whose clock runs a little
+    fast or slow stays in step, while the loop still runs at most one cycle per
+    ``(1 - SYNC_SLEW)`` periods, as the controller's dt and the per-cycle rate limit
+    assume. A receive error (the interface gone) falls back to the clock like a timeout:
+    the cycle still waits for its deadline.
     """
     clock = time.monotonic_ns
     index = ticker.next_index
@@ -48,34 +55,51 @@ def _sync_wait(service: Any, ticker: Ticker, timeout_ns: int, sensor_id: int,
     earliest = deadline - ticker.period_ns // 2
     limit = deadline + timeout_ns
     bus = service.bus
-    early = False                       # a sensor frame came before index's slot opened
+    locked = counters.setdefault("sensor_ticks", 0) > 0
+    arrival = -1                        # a sensor frame came before index's slot opened
     while True:
         now = clock()
-        if early and now >= earliest:
-            return _sensor_tick(ticker, index, now)
-        if now >= limit:
+        if arrival >= 0 and now >= earliest:
             break
+        if now >= limit:
+            counters["sync_fallbacks"] += 1
+            return ticker.wait()
         try:
-            msg = bus.recv(timeout=((earliest if early else limit) - now) * 1e-9)
-        except can.CanError:
-            break                               # the cycle's own drain reports the error
+            msg = bus.recv(timeout=((earliest if arrival >= 0 else limit) - now) * 1e-9)
+        except can.CanError:            # the cycle's own drain reports the error
+            counters["sync_fallbacks"] += 1
+            return ticker.wait()        # on the clock: sleeps if before the deadline
         if msg is None:
             continue
         service._pending_rx.append(msg)
-        if msg.arbitration_id == sensor_id and not msg.is_error_frame:
-            now = clock()
-            if now >= earliest:
-                return _sensor_tick(ticker, index, now)
-            early = True
-    counters["sync_fallbacks"] += 1
-    return ticker.wait()                        # on the clock: sleeps if before the deadline
+        if msg.arbitration_id == sensor_id and not msg.is_error_frame and arrival < 0:
+            arrival = now = clock()
+            if now >= earliest or not locked:
+                break
+    counters["sensor_ticks"] += 1
+    return sensor_tick(ticker, index, arrival, now, locked)
 
 
-def _sensor_tick(ticker: Ticker, index: int, now: int) -> Tick:
-    """The tick of a sensor frame at ``now``: its grid index, ``index`` or later (missed)."""
-    k = max(index, (now - ticker.start_ns + ticker.period_ns // 2) // ticker.period_ns)
+def sensor_tick(ticker: Ticker, index: int, arrival_ns: int, now_ns: int,
+                locked: bool = True) -> Tick:
+    """The tick of a sensor frame that arrived at ``arrival_ns``, run at ``now_ns``.
+
+    Its grid index is ``now_ns`` rounded to the grid, ``index`` (the next one) at least;
+    indices skipped count as missed. Then the grid moves towards the frame's phase
+    (``arrival - deadline``): by all of it on the first sensor frame (``locked`` False),
+    later by at most ``SYNC_SLEW`` of a period, so jitter barely moves it and the ECU's
+    phase stays away from the half-period edges where rounding would flip between
+    indices (spurious overruns).
+    """
+    period = ticker.period_ns
+    k = max(index, (now_ns - ticker.start_ns + period // 2) // period)
+    error = arrival_ns - ticker.deadline_ns(k)
+    if locked:
+        slew = max(1, int(period * SYNC_SLEW))
+        error = -slew if error < -slew else slew if error > slew else error
+    ticker.shift(error)
     ticker.skip_to(k + 1)
-    return Tick(k, now, now, k - index)
+    return Tick(k, now_ns, now_ns, k - index)
 
 
 def run_loop(service: Any, *, duration_s: float | None = None,

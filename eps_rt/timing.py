@@ -1,7 +1,8 @@
 """Fixed-rate timing on absolute deadlines of the monotonic clock: sleep, then spin.
 
 Deadline ``k`` is ``start_ns + k * period_ns``, fixed at start: a late cycle never shifts the
-later ones (no drift). :meth:`Ticker.wait` sleeps until ``spin_ns`` before the deadline
+later ones (no drift); only ``--sync`` moves the grid (:meth:`Ticker.shift`), slowly, to follow
+the ECU's phase. :meth:`Ticker.wait` sleeps until ``spin_ns`` before the deadline
 (``time.sleep``, whose wake-up is late by the timer slack and the scheduler's latency) and
 busy-waits the last stretch on ``time.monotonic_ns``, so the wake-up lands within a
 microsecond of the deadline when the sleep was on time. When the loop wakes after the *next*
@@ -104,6 +105,10 @@ class Ticker:
                 now = clock()
         self.next_index = index + 1
         return Tick(index, deadline, now, missed)
+
+    def shift(self, delta_ns: int) -> None:
+        """Move the whole grid by ``delta_ns`` [ns] (``--sync`` following the ECU's phase)."""
+        self.start_ns += int(delta_ns)
 
     def skip_to(self, index: int) -> None:
         """Continue at grid index ``index`` (external triggers, ``--sync``)."""

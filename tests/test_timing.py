@@ -82,3 +82,52 @@ def test_histogram_overflow_reports_the_true_maximum() -> None:
         stats.add(v)
     assert stats.percentile_us(100) == pytest.approx(2500.0)
     assert stats.percentile_us(50) == 8.0
+
+
+def _sync_run(arrivals_ns: list[int]) -> tuple[list, list[int]]:
+    """The --sync rule of eps_rt.loop on given sensor-frame arrival times (no clock): a frame
+    runs its cycle at once, or when its slot opens if early; frames that come while a cycle
+    is pending or running are its own. Returns the ticks and each cycle's wait [ns]."""
+    from eps_rt.loop import sensor_tick
+
+    ticker = Ticker(PERIOD, start_ns=0, clock=lambda: 0)
+    ticks, waits, last_run, locked = [], [], -1, False
+    for arrival in arrivals_ns:
+        if arrival <= last_run:
+            continue
+        index = ticker.next_index
+        earliest = ticker.deadline_ns(index) - PERIOD // 2
+        now = arrival if arrival >= earliest or not locked else earliest
+        ticks.append(sensor_tick(ticker, index, arrival, now, locked))
+        waits.append(now - arrival)
+        last_run, locked = now, True
+    return ticks, waits
+
+
+@pytest.mark.parametrize("ppm", [-100.0, 100.0])
+def test_sync_grid_follows_an_ecu_clock_a_little_off(ppm: float) -> None:
+    """ECU crystals differ from the host's by tens of ppm: the grid follows the frames'
+    phase, so over 20 s no cycle waits and no deadline counts as missed (a fixed grid made
+    the wait grow by 0.1 us per cycle until it reached a period, or flipped indices at the
+    half-period edge: spurious overruns)."""
+    rng = np.random.default_rng(7)
+    n = 20_000
+    period_ecu = PERIOD * (1 - ppm * 1e-6)
+    jitter = rng.uniform(-0.05, 0.05, n) * PERIOD
+    arrivals = [int(0.45 * PERIOD + i * period_ecu + j) for i, j in enumerate(jitter)]
+    ticks, waits = _sync_run(arrivals)
+    assert len(ticks) == n
+    assert sum(t.missed for t in ticks) == 0
+    assert max(waits[100:]) == 0
+
+
+def test_sync_runs_at_most_one_cycle_per_period_behind_a_faster_ecu() -> None:
+    """An ECU at 2.5 times the loop rate: one cycle per period (SYNC_SLEW aside), not one
+    per frame."""
+    from eps_rt.loop import SYNC_SLEW
+
+    arrivals = [int(i * 0.4 * PERIOD) for i in range(10_000)]        # 4000 periods
+    ticks, _ = _sync_run(arrivals)
+    elapsed_periods = (ticks[-1].wake_ns - ticks[0].wake_ns) / PERIOD
+    assert len(ticks) <= elapsed_periods / (1 - SYNC_SLEW) + 2
+    assert len(ticks) >= 0.99 * elapsed_periods
