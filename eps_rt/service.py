@@ -212,11 +212,11 @@ class Service:
         if say:
             self.reporter.say(f"eps-rt: {kind}: {detail}")
 
-    def _send(self, msg: can.Message, now_ns: int) -> int:
-        """Send without waiting; the fault bits of a failure (for the next cycle)."""
+    def _send(self, msg: can.Message, now_ns: int, timeout_s: float = 0.0) -> int:
+        """Send (without waiting in the loop); the fault bits of a failure (next cycle)."""
         msg.timestamp = time.time()
         try:
-            self.bus.send(msg, timeout=0)
+            self.bus.send(msg, timeout=timeout_s)
         except can.CanOperationError as error:
             self.tx_errors += 1
             text = str(error).lower()
@@ -360,12 +360,12 @@ class Service:
         self.last = record
         return record
 
-    def _send_status(self, now_ns: int) -> int:
+    def _send_status(self, now_ns: int, timeout_s: float = 0.0) -> int:
         monitor = self.core.monitor
         msg = self.packer.pack(STATUS, {"State": int(monitor.state),
                                         "FaultCode": fault_code(monitor.first_fault),
                                         "LoopOverruns": min(self.overruns, 65535)})
-        return self._send(msg, now_ns)
+        return self._send(msg, now_ns, timeout_s)
 
     def _housekeeping(self, k: int, now_ns: int) -> None:
         """Every status period: progress line, log drops and a dead writer (once)."""
@@ -402,12 +402,16 @@ class Service:
         return (core.monitor.shutdown_requested and core.command_nm == 0.0
                 and core.state in (_SAFE_STOP, _FAULT))
 
-    def send_zero(self) -> None:
-        """A last zero-torque command with ControlActive = 0 (and a status frame)."""
+    def send_zero(self, timeout_s: float = 0.05) -> None:
+        """A last zero-torque command with ControlActive = 0 (and a status frame).
+
+        Called after the loop, so it may wait: each send waits up to ``timeout_s`` for room
+        in a full transmit queue (SocketCAN's holds 10 frames) instead of losing the frame.
+        """
         now_ns = time.monotonic_ns()
         self._send(self.packer.pack(COMMAND, {"MotorTorqueRequest": 0.0, "ControlActive": 0}),
-                   now_ns)
-        self._send_status(now_ns)
+                   now_ns, timeout_s)
+        self._send_status(now_ns, timeout_s)
 
     def summary(self) -> dict[str, Any]:
         """Counters of the run (printed by ``eps-rt run`` and written to the log's end)."""

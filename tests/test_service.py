@@ -186,6 +186,34 @@ def test_full_transmit_buffer_stops(artifact) -> None:
         rig.close()
 
 
+class CongestedTxBus(VirtualBus):
+    """A transmit queue that stays full for non-blocking sends, as SocketCAN's does on a busy
+    bus (10 frames of txqueuelen), while a blocking send finds room once the queue drains."""
+
+    full = False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.full and not timeout:
+            raise can.CanOperationError("Transmit buffer full")
+        super().send(msg, timeout)
+
+
+def test_last_zero_command_is_sent_even_when_the_tx_queue_is_full(artifact) -> None:
+    """send_zero runs after the loop, where waiting is allowed: with a congested queue it
+    waits for room instead of losing the one frame that says ControlActive = 0."""
+    rig = Rig(artifact, service_bus=lambda ch: CongestedTxBus(channel=ch))
+    try:
+        rig.step(300)
+        assert rig.ecu.commands[-1][1] == 1 and rig.ecu.command_nm > 0.5
+        rig.bus.full = True
+        rig.service.send_zero()                  # e.g. after a second SIGINT: no ramp ran
+        rig.ecu.receive()
+        assert rig.ecu.commands[-1] == (0.0, 0)
+        assert rig.ecu.status[-1]["State"] == 1
+    finally:
+        rig.close()
+
+
 frames = st.one_of(
     st.builds(lambda u, s: ("EPS_TorqueSensor", {"TorsionBarTorque": u,
                                                  "TorqueSensorStatus": s}),
