@@ -15,7 +15,8 @@ while waiting are processed by that cycle.
 Shutdown (:meth:`Service.stop`, from SIGINT/SIGTERM or at the end of ``duration_s``): the
 core ramps the command to 0 Nm with ControlActive = 0 (at most ``safety.ramp_time_s``), the
 loop then sends a last zero command and a status frame and returns the summary. A second
-stop request ends the loop at once (still sending the zero command).
+stop request ``safety.ramp_time_s`` or more after the first ends the loop at once (still
+sending the zero command); one sooner is the same request twice and keeps the ramp.
 
 Real-time settings (:mod:`eps_rt.rt`) are applied when the loop starts and restored when it
 returns; gc is frozen and disabled only while the loop runs.

@@ -196,7 +196,8 @@ class Service:
         self._log_dead = False
         self._pending_rx: list[can.Message] = []
         self.last: CycleRecord | None = None
-        self._stop_calls = 0                # stop() calls: the second one aborts the ramp
+        self._stop_calls = 0                # stop() calls: a later one may abort the ramp
+        self._first_stop_ns = 0
         self._stop_requested = False
         self._abort = False
 
@@ -439,12 +440,19 @@ class Service:
         return run_loop(self, duration_s=duration_s, realtime=realtime)
 
     def stop(self) -> None:
-        """Ask :meth:`run` to stop (signal handlers call this; a second call aborts).
+        """Ask :meth:`run` to stop (signal handlers call this; a later call aborts).
 
-        Only calls count: a stop the loop began itself (``duration_s``) is not a first call,
-        so one SIGINT during that ramp does not cut it short.
+        A second call aborts the ramp (the loop ends at once, still sending the zero
+        command) only when it comes ``safety.ramp_time_s`` or more after the first, i.e.
+        when the ramp should have ended but has not (a ``--sync`` loop waiting for a silent
+        ECU): one Ctrl-C often arrives twice, from the terminal to the process group and
+        forwarded by a wrapper, and must not cut the ramp short. Only calls count: a stop
+        the loop began itself (``duration_s``) is not a first call.
         """
+        now_ns = time.monotonic_ns()
         self._stop_calls += 1
         self._stop_requested = True
-        if self._stop_calls > 1:
+        if self._stop_calls == 1:
+            self._first_stop_ns = now_ns
+        elif now_ns - self._first_stop_ns >= self.config["safety.ramp_time_s"] * 1e9:
             self._abort = True

@@ -454,16 +454,13 @@ def test_sync_mode_with_a_failing_receive_falls_back_to_the_clock(artifact) -> N
     assert summary["sync_fallbacks"] == summary["cycles"] > 0   # every cycle on the clock
 
 
-def test_one_stop_request_during_the_duration_stop_ramp_keeps_the_ramp(artifact) -> None:
-    """SIGINT (Service.stop) once, while the --duration stop is still ramping: the first
-    request of the user, so it must not count as the second one that aborts the ramp (it
-    did: the command jumped from about 1 Nm to 0 in one cycle, 200 times the rate limit)."""
-    rate = 5.0                                           # Nm/s: 5 mNm per cycle
-    # a 3 Nm step (at 0.1 s) the scripted ECU (gain 0.5) cannot follow: the command rises at
-    # the rate limit, up to 2 Nm by the end, then ramps down at 2 Nm/s from 0.5 s on. The
-    # peer is a thread: no spin (it would hold the GIL) and wide sample ages for its jitter
-    cfg = config(**{"service.duration_s": 0.5, "service.reference": "step:3",
-                    "limits.rate_limit_nm_per_s": rate, "safety.ramp_time_s": 2.0,
+def _ramp_run(artifact, duration_s: float, stop_at_s: float, calls: int) -> list:
+    """Run the loop against a thread peer; ``calls`` stop requests at ``stop_at_s``; the
+    commands the peer received. A 3 Nm step (at 0.1 s) the scripted ECU (gain 0.5) cannot
+    follow: the command rises at the 5 Nm/s rate limit, then ramps down at 2 Nm/s. The peer
+    is a thread: no spin (it would hold the GIL), wide sample ages for its jitter."""
+    cfg = config(**{"service.duration_s": duration_s, "service.reference": "step:3",
+                    "limits.rate_limit_nm_per_s": 5.0, "safety.ramp_time_s": 2.0,
                     "safety.stale_ticks": 50, "safety.timeout_ticks": 200,
                     "rt.spin_us": 0, "rt.sched_fifo": False, "rt.cpu": -2,
                     "rt.mlockall": False, "rt.timer_slack_ns": 0, "rt.gc_freeze": False})
@@ -481,9 +478,13 @@ def test_one_stop_request_during_the_duration_stop_ramp_keeps_the_ramp(artifact)
             ecu.send()
             time.sleep(0.001)
 
+    def stop() -> None:
+        for _ in range(calls):
+            service.stop()
+
     thread = threading.Thread(target=peer_loop)
     thread.start()
-    timer = threading.Timer(0.7, service.stop)           # in the ramp
+    timer = threading.Timer(stop_at_s, stop)
     timer.start()
     try:
         summary = service.run()
@@ -495,8 +496,25 @@ def test_one_stop_request_during_the_duration_stop_ramp_keeps_the_ramp(artifact)
         bus.shutdown()
         peer.shutdown()
     assert summary["state"] == "SAFE_STOP" and "SHUTDOWN" in summary["faults"]
-    commands = [u for u, _ in ecu.commands]
+    assert ecu.commands[-1] == (0.0, 0)
+    return [u for u, _ in ecu.commands]
+
+
+def test_one_stop_request_during_the_duration_stop_ramp_keeps_the_ramp(artifact) -> None:
+    """SIGINT (Service.stop) once, while the --duration stop is still ramping: the first
+    request of the user, so it must not count as the second one that aborts the ramp (it
+    did: the command jumped from about 1 Nm to 0 in one cycle, 200 times the rate limit)."""
+    commands = _ramp_run(artifact, duration_s=0.5, stop_at_s=0.7, calls=1)
     assert max(commands) > 0.4                           # the ramp lasts > 0.2 s
     steps = [abs(b - a) for a, b in itertools.pairwise([0.0, *commands])]
-    assert max(steps) <= rate * DT + 1.5e-3              # + the DBC's 1 mNm resolution
-    assert ecu.commands[-1] == (0.0, 0)
+    assert max(steps) <= 5.0 * DT + 1.5e-3               # + the DBC's 1 mNm resolution
+
+
+def test_a_duplicated_signal_does_not_abort_the_stop_ramp(artifact) -> None:
+    """One Ctrl-C often arrives twice: from the terminal to the whole process group and
+    forwarded by a wrapper (a supervisor script, a runner). A second request within
+    safety.ramp_time_s of the first keeps the ramp; it aborted it (a step to 0 Nm)."""
+    commands = _ramp_run(artifact, duration_s=0.0, stop_at_s=0.5, calls=2)
+    assert max(commands) > 0.4
+    steps = [abs(b - a) for a, b in itertools.pairwise([0.0, *commands])]
+    assert max(steps) <= 5.0 * DT + 1.5e-3
