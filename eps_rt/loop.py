@@ -5,12 +5,12 @@ Clock mode (default): absolute deadlines ``start + k * period`` with sleep-then-
 ones and counts them as overruns, so there is no drift.
 
 ``--sync`` mode: the loop blocks in ``bus.recv(timeout)`` until an EPS_TorqueSensor frame
-arrives and runs the cycle at once (lower latency when the ECU sends in step), but not before
-half a period ahead of its grid deadline (at most one cycle per period, whatever the ECU
-sends); the grid follows the ECU's phase slowly (an ECU clock off by up to 0.1 % stays in
-step). When no frame has come by the clock deadline plus ``service.sync_timeout_us``, or the
-receive fails, the cycle runs on the clock (a *sync fallback*, counted). Frames received
-while waiting are processed by that cycle.
+arrives and runs the cycle at once (lower latency when the ECU sends in step); a frame that
+comes more than half a period before the cycle's deadline is kept for it but does not run it
+(at most one cycle per period, whatever the ECU sends); the grid follows the ECU's phase
+slowly (an ECU clock off by up to 0.1 % stays in step). When no frame has come by the clock
+deadline plus ``service.sync_timeout_us``, or the receive fails, the cycle runs on the clock
+(a *sync fallback*, counted). Frames received while waiting are processed by that cycle.
 
 Shutdown (:meth:`Service.stop`, from SIGINT/SIGTERM or at the end of ``duration_s``): the
 core ramps the command to 0 Nm with ControlActive = 0 (at most ``safety.ramp_time_s``), the
@@ -40,61 +40,61 @@ def _sync_wait(service: Any, ticker: Ticker, timeout_ns: int, sensor_id: int,
                counters: dict[str, int]) -> Tick:
     """Wait for EPS_TorqueSensor (or the clock deadline + timeout); the tick to run.
 
-    A sensor frame runs grid index ``k`` (its arrival rounded to the grid) at once, but
-    never before ``deadline(k) - period / 2``: a frame that comes earlier (an ECU sending
-    faster than the loop rate, frames bunched by its transmit queue) is kept for that cycle,
-    which runs when its slot opens. The grid follows the ECU's phase (:func:`sensor_tick`),
-    by at most ``SYNC_SLEW`` of a period per cycle, so an ECU whose clock runs a little
-    fast or slow stays in step, while the loop still runs at most one cycle per
-    ``(1 - SYNC_SLEW)`` periods, as the controller's dt and the per-cycle rate limit
-    assume. A receive error (the interface gone) falls back to the clock like a timeout:
-    the cycle still waits for its deadline.
+    A sensor frame that arrives in the next cycle's slot or later (:func:`sync_trigger`)
+    runs that cycle at once. One that arrives earlier (an ECU sending faster than the loop
+    rate, frames bunched by its transmit queue, a late frame whose cycle already ran on the
+    clock) triggers nothing: it is kept for the next cycle. So the loop runs at most one
+    cycle per slot, as the controller's dt and the per-cycle rate limit assume. The grid
+    follows the ECU's phase slowly (:func:`sensor_tick`). A receive error (the interface
+    gone) falls back to the clock like a timeout: the cycle still waits for its deadline.
     """
     clock = time.monotonic_ns
     index = ticker.next_index
-    deadline = ticker.deadline_ns(index)
-    earliest = deadline - ticker.period_ns // 2
-    limit = deadline + timeout_ns
+    limit = ticker.deadline_ns(index) + timeout_ns
     bus = service.bus
     locked = counters.setdefault("sensor_ticks", 0) > 0
-    arrival = -1                        # a sensor frame came before index's slot opened
     while True:
         now = clock()
-        if arrival >= 0 and now >= earliest:
-            break
         if now >= limit:
-            counters["sync_fallbacks"] += 1
-            return ticker.wait()
+            break
         try:
-            msg = bus.recv(timeout=((earliest if arrival >= 0 else limit) - now) * 1e-9)
+            msg = bus.recv(timeout=(limit - now) * 1e-9)
         except can.CanError:            # the cycle's own drain reports the error
-            counters["sync_fallbacks"] += 1
-            return ticker.wait()        # on the clock: sleeps if before the deadline
+            break
         if msg is None:
             continue
         service._pending_rx.append(msg)
-        if msg.arbitration_id == sensor_id and not msg.is_error_frame and arrival < 0:
-            arrival = now = clock()
-            if now >= earliest or not locked:
-                break
-    counters["sensor_ticks"] += 1
-    return sensor_tick(ticker, index, arrival, now, locked)
+        if msg.arbitration_id == sensor_id and not msg.is_error_frame:
+            now = clock()
+            if sync_trigger(ticker, index, now, locked):
+                counters["sensor_ticks"] += 1
+                return sensor_tick(ticker, index, now, locked)
+    counters["sync_fallbacks"] += 1
+    return ticker.wait()                # on the clock: sleeps if before the deadline
 
 
-def sensor_tick(ticker: Ticker, index: int, arrival_ns: int, now_ns: int,
-                locked: bool = True) -> Tick:
-    """The tick of a sensor frame that arrived at ``arrival_ns``, run at ``now_ns``.
+def sync_trigger(ticker: Ticker, index: int, arrival_ns: int, locked: bool = True) -> bool:
+    """Whether a sensor frame arriving at ``arrival_ns`` runs cycle ``index``.
+
+    Yes from half a period before its deadline on (the frame rounds to that slot or a later
+    one), and always for the first sensor frame (``locked`` False: the grid aligns to it).
+    """
+    return not locked or arrival_ns >= ticker.deadline_ns(index) - ticker.period_ns // 2
+
+
+def sensor_tick(ticker: Ticker, index: int, now_ns: int, locked: bool = True) -> Tick:
+    """The tick of a sensor frame that arrived at ``now_ns`` and runs at once.
 
     Its grid index is ``now_ns`` rounded to the grid, ``index`` (the next one) at least;
     indices skipped count as missed. Then the grid moves towards the frame's phase
-    (``arrival - deadline``): by all of it on the first sensor frame (``locked`` False),
-    later by at most ``SYNC_SLEW`` of a period, so jitter barely moves it and the ECU's
-    phase stays away from the half-period edges where rounding would flip between
-    indices (spurious overruns).
+    (``now - deadline``): by all of it on the first sensor frame (``locked`` False), later
+    by at most ``SYNC_SLEW`` of a period, so jitter barely moves it, an ECU clock a little
+    off stays in step, and the ECU's phase stays away from the half-period edges where
+    rounding flips between indices (spurious overruns, frames taken for the next slot).
     """
     period = ticker.period_ns
     k = max(index, (now_ns - ticker.start_ns + period // 2) // period)
-    error = arrival_ns - ticker.deadline_ns(k)
+    error = now_ns - ticker.deadline_ns(k)
     if locked:
         slew = max(1, int(period * SYNC_SLEW))
         error = -slew if error < -slew else slew if error > slew else error

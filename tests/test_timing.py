@@ -84,41 +84,57 @@ def test_histogram_overflow_reports_the_true_maximum() -> None:
     assert stats.percentile_us(50) == 8.0
 
 
-def _sync_run(arrivals_ns: list[int]) -> tuple[list, list[int]]:
-    """The --sync rule of eps_rt.loop on given sensor-frame arrival times (no clock): a frame
-    runs its cycle at once, or when its slot opens if early; frames that come while a cycle
-    is pending or running are its own. Returns the ticks and each cycle's wait [ns]."""
-    from eps_rt.loop import sensor_tick
+def _sync_run(arrivals_ns: list[int], timeout_ns: int = 10**12) -> tuple[list, int]:
+    """eps_rt.loop's --sync decisions on given sensor-frame arrival times (no clock): per
+    cycle, frames before its slot are kept for it, the first one in its slot runs it, none
+    by deadline + timeout runs it on the clock. Returns the sensor ticks and the number of
+    clock fallbacks."""
+    from eps_rt.loop import sensor_tick, sync_trigger
 
     ticker = Ticker(PERIOD, start_ns=0, clock=lambda: 0)
-    ticks, waits, last_run, locked = [], [], -1, False
-    for arrival in arrivals_ns:
-        if arrival <= last_run:
-            continue
+    ticks, fallbacks, locked, i, n = [], 0, False, 0, len(arrivals_ns)
+    while i < n:
         index = ticker.next_index
-        earliest = ticker.deadline_ns(index) - PERIOD // 2
-        now = arrival if arrival >= earliest or not locked else earliest
-        ticks.append(sensor_tick(ticker, index, arrival, now, locked))
-        waits.append(now - arrival)
-        last_run, locked = now, True
-    return ticks, waits
+        limit = ticker.deadline_ns(index) + timeout_ns
+        while i < n and arrivals_ns[i] < limit and not sync_trigger(
+                ticker, index, arrivals_ns[i], locked):
+            i += 1                                       # kept for this cycle
+        if i < n and arrivals_ns[i] < limit:
+            ticks.append(sensor_tick(ticker, index, arrivals_ns[i], locked))
+            locked = True
+            i += 1
+        else:
+            ticker.skip_to(index + 1)                    # the clock ran it (timeout < period)
+            fallbacks += 1
+    return ticks, fallbacks
 
 
 @pytest.mark.parametrize("ppm", [-100.0, 100.0])
 def test_sync_grid_follows_an_ecu_clock_a_little_off(ppm: float) -> None:
     """ECU crystals differ from the host's by tens of ppm: the grid follows the frames'
-    phase, so over 20 s no cycle waits and no deadline counts as missed (a fixed grid made
-    the wait grow by 0.1 us per cycle until it reached a period, or flipped indices at the
-    half-period edge: spurious overruns)."""
+    phase, so over 20 s every frame runs a cycle in its own slot and no deadline counts as
+    missed (a fixed grid let the frames drift through the slots: deadlines missed at one
+    half-period edge, frames taken for the next slot at the other)."""
     rng = np.random.default_rng(7)
     n = 20_000
     period_ecu = PERIOD * (1 - ppm * 1e-6)
     jitter = rng.uniform(-0.05, 0.05, n) * PERIOD
     arrivals = [int(0.45 * PERIOD + i * period_ecu + j) for i, j in enumerate(jitter)]
-    ticks, waits = _sync_run(arrivals)
-    assert len(ticks) == n
+    ticks, fallbacks = _sync_run(arrivals)
+    assert len(ticks) == n and fallbacks == 0
     assert sum(t.missed for t in ticks) == 0
-    assert max(waits[100:]) == 0
+
+
+def test_sync_frame_later_than_the_timeout_does_not_shift_the_next_cycles() -> None:
+    """A frame later than sync_timeout (its cycle already ran on the clock) is kept for the
+    next cycle but does not run it: the next frames still run their own slots at once."""
+    arrivals = [i * PERIOD for i in range(200)]
+    arrivals[100] += PERIOD // 4                         # 250 us late, timeout 200 us
+    ticks, fallbacks = _sync_run(arrivals, timeout_ns=PERIOD // 5)
+    assert fallbacks == 1 and len(ticks) == 199
+    assert [t.index for t in ticks] == [i for i in range(200) if i != 100]
+    assert all(t.wake_ns == arrivals[t.index] for t in ticks)     # none waited
+    assert sum(t.missed for t in ticks) == 0
 
 
 def test_sync_runs_at_most_one_cycle_per_period_behind_a_faster_ecu() -> None:
