@@ -13,13 +13,15 @@ delay          sent ``delay_s`` later (after newer frames)                  coun
 duplicate      sent twice                                                   counter repeat
 reorder        held back and sent after the next frame of its message      counter jump, repeat
 corrupt_crc    CRC byte inverted                                            CRC error
-freeze_counter AliveCounter stays at its value when the fault began         counter repeats
+freeze_counter AliveCounter stays at its value when the fault began; the    counter repeats
+               first frame after the window continues from it with +1
 stuck_sensor   value signal frozen at its value when the fault began (or    nothing: valid frames
                ``value``), with valid counter and CRC                       (plausibility only)
-out_of_range   value signal set to ``value`` (default 1.5 x the DBC         range error
-               maximum), encoded raw, valid counter and CRC
+out_of_range   value signal set to ``value`` (outside the DBC range,        range error
+               default 1.5 x the maximum), encoded raw, valid counter, CRC
 wrong_dlc      payload cut (or padded) to ``dlc`` bytes                     DLC error
-bus_silence    nothing at all is sent by the ECU                            timeouts
+bus_silence    nothing at all is sent by the ECU (delayed or reordered      timeouts
+               frames due inside the silence are lost)
 ============== ============================================================ ==================
 
 Random choices come from one seeded generator, so a run is reproducible. The injector counts
@@ -167,7 +169,57 @@ def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> F
                 raise ConfigError(f"{source}: stuck_sensor value = {spec.value:g} outside the "
                                   f"DBC range [{limits.minimum:g}, {limits.maximum:g}] of "
                                   f"{name}.{signal} (out_of_range sends such values)")
+    if spec.kind == "out_of_range" and spec.value is not None:
+        for name in spec.messages:  # a value inside the range would be a valid frame
+            signal = VALUE_SIGNALS.get(name)
+            if signal is None:
+                continue
+            limits = db.get_message_by_name(name).get_signal_by_name(signal)
+            if limits.minimum <= spec.value <= limits.maximum:
+                raise ConfigError(f"{source}: out_of_range value = {spec.value:g} is inside the "
+                                  f"DBC range [{limits.minimum:g}, {limits.maximum:g}] of "
+                                  f"{name}.{signal} (stuck_sensor sends such values)")
     return spec
+
+
+_SETTING = {"delay": "delay_s", "stuck_sensor": "value", "out_of_range": "value",
+            "wrong_dlc": "dlc", "freeze_counter": None}
+"""Kinds whose overlap with another fault of the kind on one message is ambiguous when this
+setting differs (freeze_counter: always, each freezes its own onset counter)."""
+
+
+def check_overlaps(specs: Iterable[FaultSpec], labels: Iterable[str], source: str) -> None:
+    """Refuse two faults of one kind on one message at one time whose settings differ.
+
+    Which of them would apply to a frame is an accident of the list order (the later stuck
+    value, the earlier delay), so the configuration is refused instead. Faults that act the
+    same either way (drop, duplicate, reorder, corrupt_crc, bus_silence, or equal settings) may
+    overlap: a background rate and a window of the same kind is a normal set-up.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``source``, both faults (``labels``), the message and the common window.
+    """
+    items = list(zip(specs, labels, strict=True))
+    for i, (a, label_a) in enumerate(items):
+        if a.kind not in _SETTING:
+            continue
+        setting = _SETTING[a.kind]
+        for b, label_b in items[:i]:
+            if b.kind != a.kind or (setting is not None
+                                    and getattr(a, setting) == getattr(b, setting)):
+                continue
+            common = [n for n in b.messages if n in a.messages]
+            lo, hi = max(a.t_start_s, b.t_start_s), min(a.t_end_s, b.t_end_s)
+            if not common or lo >= hi:
+                continue
+            why = ("each freezes its own onset counter" if setting is None else
+                   f"{setting} {getattr(b, setting)!r} and {getattr(a, setting)!r}")
+            raise ConfigError(f"{source}: {label_b} and {label_a}: two {a.kind} faults on "
+                              f"{common[0]} overlap in [{lo:g}, {hi:g}) s ({why}; which one "
+                              "applies would depend on their order): make the windows "
+                              "disjoint or merge them")
 
 
 def parse_fault(text: str) -> FaultSpec:
@@ -293,6 +345,7 @@ class FaultInjector:
         if "bus_silence" in kinds:
             self.counts["bus_silence"] += 1
             packer.pack(name, values)  # the sender's counter runs on while it is unheard
+            self._reorder.pop(name, None)   # it would have left with this frame: lost too
             return []
         values = dict(values)
         counter = None
@@ -312,7 +365,10 @@ class FaultInjector:
                 self.counts["out_of_range"] += 1
             elif spec.kind == "freeze_counter":
                 key = (index, name)
-                counter = self._frozen_counter.setdefault(key, packer.next_counter(name))
+                if key in self._frozen_counter:
+                    counter = self._frozen_counter[key]
+                else:   # the onset frame is sent as normal; its counter is then the frozen one
+                    self._frozen_counter[key] = packer.next_counter(name)
                 self.counts["freeze_counter"] += 1
         if raw_override is not None:
             msg = self._pack_raw(name, values, raw_override, packer, counter)
@@ -408,7 +464,14 @@ class FaultInjector:
                        key=lambda h: (h.release_t_s, h.order))
         if ready:
             self._held = [h for h in self._held if h.release_t_s > t_s + 1e-12]
-        return [h.msg for h in ready]
+        silences = [s for s in self.specs if s.kind == "bus_silence" and s.active(t_s)]
+        out = []
+        for held in ready:      # released into a bus silence: the ECU is off the bus, lost
+            if any(self._draw(s) for s in silences):
+                self.counts["bus_silence"] += 1
+            else:
+                out.append(held.msg)
+        return out
 
 
 def with_window(spec: FaultSpec, t_start_s: float, t_end_s: float) -> FaultSpec:
@@ -418,5 +481,7 @@ def with_window(spec: FaultSpec, t_start_s: float, t_end_s: float) -> FaultSpec:
 
 def specs_from_list(items: Iterable[Mapping[str, object]], source: str) -> tuple[FaultSpec, ...]:
     """Every ``[[faults]]`` table of a scenario file."""
-    return tuple(fault_from_mapping(item, f"{source} faults[{k}]")
-                 for k, item in enumerate(items))
+    specs = tuple(fault_from_mapping(item, f"{source} faults[{k}]")
+                  for k, item in enumerate(items))
+    check_overlaps(specs, [f"faults[{k}]" for k in range(len(specs))], source)
+    return specs

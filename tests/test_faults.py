@@ -354,3 +354,77 @@ def test_drops_above_the_e2e_threshold_stop(pi_artifact) -> None:
     stop_k = next(k for k, r in enumerate(records) if r.state.name == "SAFE_STOP")
     # the fifth reject within 100 cycles comes with the fifth drop: 0.1 + 4 x 0.015 s
     assert stop_k * 0.001 == pytest.approx(0.16, abs=0.003)
+
+
+# --------------------------------------------------------------------------------------
+# Window edges and combinations (review of issue 5)
+# --------------------------------------------------------------------------------------
+
+def test_freeze_counter_ends_at_its_window_edge() -> None:
+    """Frames 30..39 carry the onset counter (nine repeats); frame 40 continues from it with
+    +1, so the receiver sees no counter error outside the window."""
+    frames, injector = _stream([FaultSpec("freeze_counter", t_start_s=0.030, t_end_s=0.040)])
+    assert injector.counts["freeze_counter"] == 10
+    assert [_counter(m) for m in frames[28:43]] == [12, 13, *[14] * 10, 15, 0, 1]
+    parser, decoded = _parse(frames)
+    health = parser.health["EPS_TorqueSensor"]
+    assert health.counter_repeats == 9 and health.counter_jumps == 0
+    assert [k for k, d in enumerate(decoded) if d is None] == list(range(31, 40))
+
+
+def test_bus_silence_also_silences_frames_held_back_by_delay_and_reorder() -> None:
+    """A frame delayed into a silence, or held by reorder when the silence begins, would
+    leave while the ECU is off the bus: it is lost, not sent."""
+    frames, _ = _stream([FaultSpec("delay", delay_s=0.003, t_start_s=0.020, t_end_s=0.021),
+                         FaultSpec("bus_silence", t_start_s=0.022, t_end_s=0.030)])
+    # frames 0..19, 21 (before the silence), then 30 on: frame 20 fell into the silence
+    assert len(frames) == 200 - 1 - 8
+    assert [_counter(m) for m in frames[19:22]] == [19 % 16, 21 % 16, 30 % 16]
+    frames, _ = _stream([FaultSpec("reorder", t_start_s=0.0195, t_end_s=0.0205),
+                         FaultSpec("bus_silence", t_start_s=0.021, t_end_s=0.030)])
+    assert len(frames) == 200 - 1 - 9
+    assert [_counter(m) for m in frames[19:21]] == [19 % 16, 30 % 16]
+
+
+@pytest.mark.parametrize(("specs", "words"), [
+    ([{"kind": "stuck_sensor", "value": 1.0, "t_start_s": 1.0, "t_end_s": 2.0},
+      {"kind": "stuck_sensor", "value": -1.0, "t_start_s": 1.5, "t_end_s": 3.0}],
+     ["faults[0]", "faults[1]", "stuck_sensor", "overlap", "EPS_TorqueSensor"]),
+    ([{"kind": "delay", "delay_s": 0.002},
+      {"kind": "delay", "delay_s": 0.010, "t_start_s": 2.0, "t_end_s": 2.5,
+       "messages": ["EPS_RotorVelocity"]}],
+     ["faults[0]", "faults[1]", "delay", "EPS_RotorVelocity"]),
+    ([{"kind": "freeze_counter", "t_start_s": 1.0, "t_end_s": 2.0},
+      {"kind": "freeze_counter", "t_start_s": 1.9, "t_end_s": 2.5}], ["freeze_counter"]),
+])
+def test_ambiguous_overlapping_faults_are_refused(specs, words) -> None:
+    """Two faults of one kind with different settings on one message at one time: which
+    applies would be an accident of the list order."""
+    from bench_sim.faults import specs_from_list
+
+    with pytest.raises(ConfigError) as info:
+        specs_from_list(specs, "s.toml")
+    message = str(info.value)
+    assert "\n" not in message and message.startswith("s.toml")
+    for word in words:
+        assert word in message
+
+
+def test_overlaps_that_are_unambiguous_are_accepted() -> None:
+    from bench_sim.faults import specs_from_list
+
+    specs = specs_from_list([
+        {"kind": "drop", "rate": 0.01}, {"kind": "drop", "t_start_s": 2.0, "t_end_s": 2.5},
+        {"kind": "stuck_sensor", "value": 1.0, "t_start_s": 1.0, "t_end_s": 2.0,
+         "messages": ["EPS_TorqueSensor"]},
+        {"kind": "stuck_sensor", "value": -1.0, "t_start_s": 2.0, "t_end_s": 3.0,
+         "messages": ["EPS_TorqueSensor"]},
+        {"kind": "stuck_sensor", "value": 2.0, "messages": ["EPS_RotorVelocity"]},
+        {"kind": "corrupt_crc", "rate": 0.01}], "s.toml")
+    assert len(specs) == 6
+
+
+def test_out_of_range_with_a_value_inside_the_dbc_range_is_refused() -> None:
+    with pytest.raises(ConfigError, match=r"out_of_range value = 5 .*inside the DBC range"):
+        parse_fault("out_of_range:messages=EPS_TorqueSensor,value=5")
+    assert parse_fault("out_of_range:messages=EPS_TorqueSensor,value=-25").value == -25.0
