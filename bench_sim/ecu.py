@@ -41,7 +41,7 @@ from typing import Any
 import can
 import numpy as np
 
-from bench_sim.faults import FaultInjector, FaultSpec
+from bench_sim.faults import FaultInjector, FaultSpec, check_overlaps
 from bench_sim.scenarios import Scenario, hold_scenario
 from eps_rt.codec import Packer, Parser, load_dbc
 from eps_rt.errors import ConfigError, ModelError
@@ -171,6 +171,11 @@ class SimulatedEcu:
         self.config = config or EcuConfig()
         self._db = load_dbc()
         self._fault_specs = (*self.scenario.faults, *faults)
+        check_overlaps(self._fault_specs,
+                       [*(f"scenario {self.scenario.name} faults[{k}]"
+                          for k in range(len(self.scenario.faults))),
+                        *(f"extra fault {k} ({spec.kind})" for k, spec in enumerate(faults))],
+                       "faults")
         self._fault_seed = fault_seed
         self._limits = {
             (msg.name, sig.name): (float(sig.minimum), float(sig.maximum))
@@ -198,8 +203,12 @@ class SimulatedEcu:
         self._command_t_s: float | None = None
         self._rx_command: tuple[float, bool, float] | None = None   # newest received
         self._applied_nm = 0.0
-        self._scenario_start_s: float | None = (0.0 if self.scenario.start == "immediate"
-                                                else None)
+        # the period in which the scenario clock started: scenario time is counted in whole
+        # periods, (k - start) * period, so a fault window or a step lands on the same
+        # frame whenever the scenario starts (t_k - t_start would carry the float error of
+        # two large instants, moving edges by a frame)
+        self._scenario_start_index: int | None = (0 if self.scenario.start == "immediate"
+                                                  else None)
         self.stats = EcuStats()
 
     @property
@@ -215,14 +224,14 @@ class SimulatedEcu:
     @property
     def scenario_t_s(self) -> float | None:
         """Scenario time at ``t_k`` [s]; None while an ``on_reference`` start waits."""
-        if self._scenario_start_s is None:
+        if self._scenario_start_index is None:
             return None
-        return self.t_s - self._scenario_start_s
+        return (self.period_index - self._scenario_start_index) * self.config.period_s
 
     def start_scenario(self) -> None:
         """Start the scenario clock now (``on_reference`` scenarios, or a caller's trigger)."""
-        if self._scenario_start_s is None:
-            self._scenario_start_s = self.t_s
+        if self._scenario_start_index is None:
+            self._scenario_start_index = self.period_index
 
     # ---------------------------------------------------------------- receive
     def receive(self, msg: can.Message) -> None:

@@ -353,3 +353,99 @@ def test_linear_model_is_the_exact_zero_order_hold_of_the_four_mass_plant() -> N
         assert a[name] == pytest.approx(b[name], rel=1e-7, abs=1e-9), name
     exact.reset()
     assert exact.torque_nm == 0.0 and exact.t_s == 0.0
+
+
+# --------------------------------------------------------------------------------------
+# Review of issue 5: the scenario clock, fault lists, a duplicated command in lockstep
+# --------------------------------------------------------------------------------------
+
+def test_a_late_started_scenario_keeps_an_exact_time_base(bench) -> None:
+    """Started in period 5 (a supervisor's first reference), the scenario's 10 ms drop
+    window [0.1, 0.11) hits exactly periods 105..114: scenario time is counted in whole
+    periods, so no float difference of two instants moves a window edge by one frame."""
+    from bench_sim.faults import FaultSpec
+    from bench_sim.scenarios import Scenario, constant
+
+    scenario = Scenario("late", "drop window", constant(0.0), constant(0.0),
+                        start="on_reference",
+                        faults=(FaultSpec("drop", messages=("EPS_TorqueSensor",),
+                                          t_start_s=0.1, t_end_s=0.11),))
+    b = bench(SimulatedEcu(make_plant(), scenario, QUIET))
+    missing = []
+    for k in range(140):
+        if k == 5:
+            b.ecu.start_scenario()
+        before = sum(m.arbitration_id == 0x0A0 for m in b.received)
+        b.period(lambda k: None)
+        if sum(m.arbitration_id == 0x0A0 for m in b.received) == before:
+            missing.append(k)
+    assert missing == list(range(105, 115))
+    assert b.ecu.scenario_t_s == 0.135        # (140 - 5) periods, exactly as 135 * 1 ms
+
+
+def test_extra_faults_that_clash_with_the_scenarios_are_refused() -> None:
+    from bench_sim.faults import FaultSpec
+    from eps_rt.errors import ConfigError
+
+    scenario = load_scenario("hold")
+    scenario = type(scenario)(**{**scenario.__dict__, "faults": (
+        FaultSpec("stuck_sensor", value=1.0, t_start_s=1.0, t_end_s=2.0),)})
+    with pytest.raises(ConfigError, match="two stuck_sensor faults on EPS_TorqueSensor"):
+        SimulatedEcu(make_plant("linear"), scenario, QUIET,
+                     faults=(FaultSpec("stuck_sensor", value=2.0, t_start_s=1.5),))
+
+
+def test_lockstep_a_duplicated_command_does_not_step_the_plant_twice(tmp_path: Path) -> None:
+    """The peer answers sensor frame k with command k (k mNm). On sensor frame 21 it first
+    sends command 20 again (a late copy: a counter repeat, rejected) and command 21 only
+    20 ms later. The copy is not period 21's command: the ECU waits for command 21, so
+    period k applies command k - 1 throughout, as without the copy (counting the copy would
+    step the plant on and leave every later command one period late)."""
+    import time
+
+    from mcap.reader import make_reader
+
+    channel = "lockstep-duplicate"
+    stop = threading.Event()
+    ready = threading.Event()
+
+    def peer() -> None:
+        packer = Packer()
+        parser = Parser(messages=["EPS_TorqueSensor"])
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            ready.set()
+            k, last = 0, None
+            while not stop.is_set():
+                msg = bus.recv(timeout=0.05)
+                if msg is None or parser.feed(msg, 0) is None:
+                    continue
+                if k == 21:
+                    bus.send(last)
+                    time.sleep(0.02)
+                last = packer.pack("EPS_MotorTorqueCmd", {"MotorTorqueRequest": 0.001 * k,
+                                                          "ControlActive": 1})
+                bus.send(last)
+                k += 1
+
+    thread = threading.Thread(target=peer, daemon=True)
+    thread.start()
+    ready.wait(timeout=10)
+    ecu = SimulatedEcu(make_plant("linear"), config=QUIET)
+    log = SimStateLog(tmp_path / "sim.mcap")
+    try:
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            result = run_lockstep(ecu, bus, duration_s=0.04, wait_timeout_s=5.0, log=log)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        log.close()
+    assert result.lockstep_wait_timeouts == 0
+    assert ecu.parser.health["EPS_MotorTorqueCmd"].counter_repeats == 1
+    with open(tmp_path / "sim.mcap", "rb") as handle:
+        records = [json.loads(m.data) for _, _, m in make_reader(handle).iter_messages(
+            topics=["/sim/state"])]
+    # each record is logged before its period's step; the request it will apply is the
+    # latched command: none in period 0, command k - 1 in period k
+    assert len(records) == 40
+    assert records[0]["command_timed_out"]
+    assert [round(r["command_nm"] * 1000) for r in records[1:]] == list(range(39))
