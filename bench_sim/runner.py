@@ -7,9 +7,12 @@
   the plant by as many periods (the physics does not wait) and are counted.
 - :func:`run_lockstep`: the simulator advances one period each time it has received the
   command for that period (an ``EPS_MotorTorqueCmd`` frame, valid or not: a rejected command is
-  also the service's answer), so a closed loop is paced by the service and deterministic. If
+  also the service's answer; but a byte-for-byte copy of the previous period's command, a
+  duplicate, is not), so a closed loop is paced by the service and deterministic. If
   no command arrives within ``wait_timeout_s`` of wall time, it advances anyway (counted) so a
-  silent service shows up as the ECU's command timeout rather than a hang.
+  silent service shows up as the ECU's command timeout rather than a hang; a command that
+  arrives after that counts for the next period, so from then on the loop has one period
+  more of delay (the count says so: the run is no longer the deterministic one).
 
 Both stop after ``duration_s`` of simulation time, when the scenario has run through its
 duration (``until_scenario_end``), or when ``stop()`` returns True (SIGINT/SIGTERM). The plant's
@@ -139,6 +142,9 @@ class RunResult:
     wall_time_s: float = 0.0
     overruns: int = 0
     lockstep_wait_timeouts: int = 0
+    lockstep_duplicates: int = 0
+    """Command frames that repeated the previous period's bytes (not counted as a period's
+    command in lockstep)."""
     send_errors: int = 0
     recv_errors: int = 0
     wake_lateness: LatencyStats = field(default_factory=LatencyStats)
@@ -157,6 +163,7 @@ class RunResult:
                                "recv_errors": self.recv_errors}
         if self.mode == "lockstep":
             out["lockstep_wait_timeouts"] = self.lockstep_wait_timeouts
+            out["lockstep_duplicates"] = self.lockstep_duplicates
         if self.wake_lateness.n:
             out["wake_lateness_us"] = self.wake_lateness.summary()
             out["send_lateness_us"] = self.send_lateness.summary()
@@ -291,6 +298,7 @@ def run_lockstep(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
     """
     result = RunResult("lockstep")
     started = time.monotonic()
+    last_command: bytes | None = None
     next_progress = started + 5.0
     try:
         while not _should_stop(ecu, duration_s, until_scenario_end, stop):
@@ -308,8 +316,16 @@ def run_lockstep(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
                         break
                     continue
                 ecu.receive(msg)
-                got_command = (msg.arbitration_id == COMMAND_ID and not msg.is_extended_id
-                               and not msg.is_error_frame)
+                if (msg.arbitration_id == COMMAND_ID and not msg.is_extended_id
+                        and not msg.is_error_frame):
+                    payload = bytes(msg.data)
+                    # a copy of the previous period's command (same counter, same bytes) is
+                    # not this period's answer: counting it would step the plant twice
+                    got_command = payload != last_command
+                    if got_command:
+                        last_command = payload
+                    else:
+                        result.lockstep_duplicates += 1
             while (msg := _recv(bus, 0.0, result)) is not None:   # came with it
                 ecu.receive(msg)
             _log_period(ecu, log, time.monotonic_ns())
