@@ -15,7 +15,10 @@ Definitions (DESIGN.md, Requirements):
 - sine deviation: max |reference - torque| after the first period [Nm];
 - amplitude ratio: per stepped-sine segment, the fundamental's amplitude of the torque over
   that of the reference (least-squares fit of sin, cos and offset over whole periods); the band
-  edge is the frequency where the ratio first leaves 1 +- 0.2 (interpolated in log frequency);
+  edge is the frequency where the ratio first leaves 1 +- 0.2: the ratio interpolated
+  linearly in log frequency between the last measured frequency inside and the first outside
+  (an estimate between grid points, not a conservative bound: the true ratio between them
+  is not measured);
 - disturbances: peak |torque - reference| after the onset [Nm], and the recovery time from the
   onset until the error stays within 0.05 Nm [s].
 
@@ -116,19 +119,23 @@ GOALS: tuple[Requirement, ...] = (
 )
 
 
-def _check(t_s: np.ndarray, *signals: np.ndarray) -> tuple[np.ndarray, ...]:
+def _check(t_s: np.ndarray, *signals: np.ndarray,
+           names: Sequence[str] = ("ref_nm", "torque_nm")) -> tuple[np.ndarray, ...]:
     t = np.asarray(t_s, dtype=float)
     if t.ndim != 1 or t.size < 2:
         raise EvaluationError(f"t_s must be a 1-D array of >= 2 samples, got shape {t.shape}")
     if not np.all(np.diff(t) > 0):
         raise EvaluationError("t_s must be strictly increasing")
     out = [t]
-    for i, s in enumerate(signals):
+    for name, s in zip(names, signals, strict=True):
         a = np.asarray(s, dtype=float)
         if a.shape != t.shape:
-            raise EvaluationError(f"signal {i} has shape {a.shape}, t_s has {t.shape}")
-        if not np.all(np.isfinite(a)):
-            raise EvaluationError(f"signal {i} contains NaN or inf")
+            raise EvaluationError(f"{name} has shape {a.shape}, t_s has {t.shape}")
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            k = int(bad[0])
+            raise EvaluationError(f"{name} contains NaN or inf ({bad.size} samples, the first "
+                                  f"at t = {t[k]:.4f} s)")
         out.append(a)
     return tuple(out)
 
@@ -248,16 +255,18 @@ def band_edge_hz(frequency_hz: np.ndarray, ratio: np.ndarray,
     frequency inside and the first outside; if it never leaves, the highest frequency measured
     and ``reached = False`` (the true edge lies beyond it). 0 if the first one is outside.
     """
-    dev = np.abs(np.asarray(ratio, dtype=float) - 1.0)
+    r = np.asarray(ratio, dtype=float)
     f = np.asarray(frequency_hz, dtype=float)
-    out = np.flatnonzero(dev > tolerance)
+    out = np.flatnonzero(np.abs(r - 1.0) > tolerance)
     if out.size == 0:
         return float(f[-1]), False
     k = int(out[0])
     if k == 0:
         return 0.0, True
-    d0, d1 = dev[k - 1], dev[k]
-    frac = (tolerance - d0) / (d1 - d0)
+    # the ratio (not |ratio - 1|, which bends at 1) is interpolated: it leaves through the
+    # bound beyond which r[k] lies, crossed once on the line from r[k - 1] (inside)
+    bound = 1.0 + tolerance if r[k] > 1.0 else 1.0 - tolerance
+    frac = (bound - r[k - 1]) / (r[k] - r[k - 1])
     return float(math.exp(math.log(f[k - 1]) + frac * (math.log(f[k]) - math.log(f[k - 1])))), True
 
 
@@ -296,6 +305,9 @@ def _raw_figures(name: str, t: np.ndarray, r: np.ndarray, y: np.ndarray
         return disturbance_figures(t, r, y, m.t_step_s), notes
     if isinstance(m, SineSteering):
         keep = t >= 1.0 / m.frequency_hz
+        if not keep.any():
+            raise EvaluationError(f"record ends before the first {m.frequency_hz:g} Hz period "
+                                  "of the sine steering is over")
         e = r[keep] - y[keep]
         return {"max_deviation_nm": float(np.max(np.abs(e))),
                 "rms_deviation_nm": float(np.sqrt(np.mean(e**2)))}, notes

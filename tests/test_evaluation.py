@@ -192,3 +192,56 @@ def test_bad_arrays_are_refused_with_a_clear_message() -> None:
         evaluate("step_1nm", t, t, np.full_like(t, np.nan))
     with pytest.raises(EvaluationError, match="increasing"):
         evaluate("step_1nm", t[::-1], t, t)
+
+
+# --------------------------------------------------------------------------------------
+# Edge cases (review of issue 5)
+# --------------------------------------------------------------------------------------
+
+def test_a_step_that_never_reaches_90_percent_misses_rise_and_settling() -> None:
+    t, ref, _ = first_order_step(0.01)
+    figs = {f.name: f for f in evaluate("step_1nm", t, ref, 0.85 * ref)}
+    assert math.isinf(figs["rise_time_s"].value) and figs["rise_time_s"].passed is False
+    assert math.isinf(figs["settling_time_s"].value)
+    assert figs["overshoot_nm"].value == 0.0
+
+
+def test_settling_counts_from_the_last_exit_of_the_band() -> None:
+    """Inside the band from 46 ms after the step (tau ln 20 with tau = 15.4 ms), then a
+    0.1 Nm excursion from 0.30 to 0.35 s: settled only after the excursion, at 0.35 s minus
+    the half sample the interpolation gives the ramp back into the band."""
+    t, ref, y = first_order_step(0.0154)
+    y = y.copy()
+    y[(t >= 0.30) & (t < 0.35)] += 0.1
+    fig = step_figures(t, ref, y, 0.1)
+    # last sample outside: 0.3499 s (error 0.1); next 0.35 s (error ~0): band 0.05 halfway
+    assert fig["settling_time_s"] == pytest.approx(0.34995 - 0.1, abs=1e-6)
+    assert fig["overshoot_nm"] == pytest.approx(0.1, abs=1e-3)
+
+
+def test_band_edge_when_the_ratio_crosses_1_between_two_frequencies() -> None:
+    """From 1.19 at 2 Hz to 0.7 at 4 Hz the ratio leaves the band through 0.8, which the
+    line between the two points (log frequency) reaches at (1.19 - 0.8) / (1.19 - 0.7) of
+    the way, 3.47 Hz; the deviation |ratio - 1| is not linear across 1 and put it at 2.13."""
+    f = np.array([1.0, 2.0, 4.0])
+    edge, reached = band_edge_hz(f, np.array([1.0, 1.19, 0.7]))
+    frac = (1.19 - 0.8) / (1.19 - 0.7)
+    assert reached and edge == pytest.approx(2.0 * 2.0**frac)
+    # leaving through the top: 0.85 at 2 Hz to 1.4 at 4 Hz crosses 1.2 at 0.35 / 0.55
+    edge, _ = band_edge_hz(f, np.array([1.0, 0.85, 1.4]))
+    assert edge == pytest.approx(2.0 * 2.0 ** (0.35 / 0.55))
+
+
+def test_sine_steering_shorter_than_its_first_period_is_an_evaluation_error() -> None:
+    m = get_manoeuvre("sine_steering_0.5hz_80kph")
+    t = np.arange(0.0, 1.5, 1e-3)      # the first period lasts 2 s
+    with pytest.raises(EvaluationError, match=r"first 0\.5 Hz period"):
+        evaluate(m.name, t, m.reference_nm(t), m.reference_nm(t))
+
+
+def test_a_nan_names_the_series_and_where() -> None:
+    t = np.arange(0.0, 0.6, 1e-3)
+    y = (t >= 0.1).astype(float)
+    y[250] = np.nan
+    with pytest.raises(EvaluationError, match=r"torque_nm .*NaN.* t = 0\.25"):
+        evaluate("step_1nm", t, (t >= 0.1).astype(float), y)
