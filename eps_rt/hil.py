@@ -23,8 +23,9 @@ measured from the manoeuvre_start event: the deadline of the first reference fra
 monotonic ns). Frame k carries r(k T) and leaves at deadline k; a deadline the runner missed
 is skipped, never sent late with a stale sample, so the manoeuvre keeps its time base. The
 service's state over the manoeuvre comes from its EPS_ControllerStatus frames: a service that
-was not ACTIVE (or DEGRADED) for the whole manoeuvre after ``arm_s`` makes the run invalid,
-whatever the figures.
+was not ACTIVE (or DEGRADED) for the whole manoeuvre after ``arm_s``, or whose status frames
+stop for more than ``STATUS_SILENCE_S`` (it went away while the ECU ran on), makes the run
+invalid, whatever the figures.
 """
 
 from __future__ import annotations
@@ -43,6 +44,8 @@ from eps_rt.echo import EchoFilter, echoes_own_frames
 from eps_rt.errors import BusError, LogError
 
 SENSOR_ID, STATUS_ID, REFERENCE_ID, ANGLE_ID = 0x0A0, 0x1A0, 0x0B0, 0x3A1
+STATUS_SILENCE_S = 0.050
+"""Longest silence of EPS_ControllerStatus (100 Hz) in a valid run [s]: five status periods."""
 RUNNING_STATES = (1, 2)
 """EPS_ControllerStatus.State values of a closed loop: ACTIVE, DEGRADED."""
 STALL_S = 0.010
@@ -337,14 +340,15 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
                        (np.asarray(state_t, dtype=np.int64) - t0) * 1e-9,
                        np.asarray(state_v, dtype=np.int64), np.asarray(angle_v, dtype=float),
                        rx_parser.health["EPS_TorqueSensor"].rejected)
-    _check_silence(series, tt, t0, end_ns, ref_t_arr)
-    _check_run(series, m, arm_s)
+    stalled = _check_silence(series, tt, t0, end_ns, ref_t_arr)
+    _check_run(series, m, arm_s, status_gaps=not stalled)
     return series
 
 
 def _check_silence(series: HilSeries, torque_t_ns: np.ndarray, t0_ns: int, end_ns: int,
-                   ref_t_ns: np.ndarray) -> None:
-    """Note the longest EPS_TorqueSensor silence over the manoeuvre if it exceeds `STALL_S`."""
+                   ref_t_ns: np.ndarray) -> bool:
+    """Note the longest EPS_TorqueSensor silence over the manoeuvre if it exceeds `STALL_S`
+    (True if so)."""
     period_ns = float(np.median(np.diff(ref_t_ns))) if ref_t_ns.size > 1 else 1e6
     limit_ns = max(STALL_S * 1e9, 5.0 * period_ns)
     edges = np.concatenate(([t0_ns], torque_t_ns, [end_ns]))
@@ -355,9 +359,28 @@ def _check_silence(series: HilSeries, torque_t_ns: np.ndarray, t0_ns: int, end_n
             f"no EPS_TorqueSensor frame logged for {gaps[worst] * 1e-6:.0f} ms from t = "
             f"{(edges[worst] - t0_ns) * 1e-9:.3f} s (limit {limit_ns * 1e-6:.0f} ms): the "
             "runner or the bus stalled, so the frames after it carry late times")
+        return True
+    return False
 
 
-def _check_run(series: HilSeries, m: Any, arm_s: float) -> None:
+def _check_status_silence(series: HilSeries, duration_s: float) -> None:
+    """Note a silence of EPS_ControllerStatus longer than `STATUS_SILENCE_S` (or five of its
+    periods): the service went away while the ECU's frames went on, so the figures measure
+    the ECU's command timeout, not the controller."""
+    t = series.state_t_s
+    period_s = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    limit_s = max(STATUS_SILENCE_S, 5.0 * period_s)
+    edges = np.concatenate(([0.0], t, [duration_s]))
+    gaps = np.diff(edges)
+    worst = int(np.argmax(gaps))
+    if gaps[worst] > limit_s:
+        series.notes.append(
+            f"no EPS_ControllerStatus frame for {gaps[worst] * 1e3:.0f} ms from t = "
+            f"{edges[worst]:.3f} s (limit {limit_s * 1e3:.0f} ms): the service stopped "
+            "answering during the manoeuvre")
+
+
+def _check_run(series: HilSeries, m: Any, arm_s: float, status_gaps: bool = True) -> None:
     from eps_rt.manoeuvres import DriverAngleStep
 
     names = ("INIT", "ACTIVE", "DEGRADED", "SAFE_STOP", "FAULT")
@@ -365,6 +388,8 @@ def _check_run(series: HilSeries, m: Any, arm_s: float) -> None:
         series.notes.append("no EPS_ControllerStatus frame during the manoeuvre: is the "
                             "service (eps-rt run --reference can) on the bus?")
     else:
+        if status_gaps:     # (a stalled runner, already noted, silences every frame)
+            _check_status_silence(series, m.duration_s)
         late = series.state_t_s >= arm_s
         bad = late & ~np.isin(series.state, RUNNING_STATES)
         if np.any(bad):

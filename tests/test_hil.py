@@ -20,12 +20,14 @@ T0_NS = 5_000_000_000
 
 def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                    angle=lambda t: 0.0, first_late_ns: int = 0,
-                   stall_s: tuple[float, float] | None = None) -> None:
+                   stall_s: tuple[float, float] | None = None,
+                   status_until_s: float = math.inf) -> None:
     """A log as ``eps-rt hil`` writes it: the reference sent every ms, the ECU's torque
     frames (``torque(t)``) 0.3 ms after each reference, service status every 10 ms; the
     runner's first wake-up ``first_late_ns`` after its deadline (the manoeuvre_start event);
     ``stall_s = (start, end)``: the runner stalled then, so it logged the frames that arrived
-    meanwhile when it drained them at ``end`` (and sent no reference)."""
+    meanwhile when it drained them at ``end`` (and sent no reference); the service's status
+    frames stop at ``status_until_s`` (the service went away, the ECU runs on)."""
     m = get_manoeuvre(manoeuvre)
     packer = Packer()
     with LogWriter(path) as log:
@@ -47,9 +49,10 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                           frame_record(t, ref.arbitration_id, bytes(ref.data)))
             frames = [packer.pack("EPS_TorqueSensor", {
                 "TorsionBarTorque": round(torque(t), 3), "TorqueSensorStatus": 0})]
-            if k % 10 == 0:
+            if k % 10 == 0 and t < status_until_s:
                 frames.append(packer.pack("EPS_ControllerStatus", {
                     "State": state(t), "FaultCode": 0, "LoopOverruns": 0}))
+            if k % 10 == 0:
                 frames.append(packer.pack("EPS_SteeringAngle", {
                     "SteeringWheelAngle": angle(t), "SteeringWheelVelocity": 0.0}))
             for frame in frames:
@@ -182,3 +185,17 @@ def test_cli_bad_input(tmp_path: Path, args: list[str], words: list[str]) -> Non
     assert "Traceback" not in out.stderr
     for word in words:
         assert word in out.stderr
+
+
+def test_a_service_that_goes_silent_mid_run_makes_the_run_invalid(tmp_path: Path) -> None:
+    """The service process dies at 0.3 s: its status frames stop while the ECU's torque
+    frames go on (the ECU holds 0 Nm after its command timeout). The figures of such a run
+    measure no controller: invalid, not a miss."""
+    path = tmp_path / "hil.mcap"
+    _write_hil_log(path, "step_1nm", _first_order, status_until_s=0.3)
+    series = series_from_log(path)
+    assert len(series.notes) == 1
+    assert "no EPS_ControllerStatus frame for 310 ms from t = 0.290 s" in series.notes[0]
+    short = tmp_path / "short.mcap"      # the last status 10 ms before the end: fine
+    _write_hil_log(short, "step_1nm", _first_order, status_until_s=0.595)
+    assert not series_from_log(short).notes
