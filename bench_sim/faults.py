@@ -141,7 +141,7 @@ def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> F
                 raise ConfigError(f"{source}: 'messages' must be a list of DBC message names")
             kwargs["messages"] = tuple(names)
         elif key in _FLOAT_KEYS:
-            if isinstance(raw, bool) or not isinstance(raw, int | float):
+            if isinstance(raw, bool) or not isinstance(raw, int | float) or math.isnan(raw):
                 raise ConfigError(f"{source}: '{key}' must be a number, got {raw!r}")
             kwargs[key] = float(raw)
         elif key == "dlc":

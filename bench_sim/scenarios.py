@@ -37,8 +37,9 @@ Signal kinds (keys): ``constant`` (value), ``step`` (amplitude, t_step_s, rise_s
 raised-cosine rise, offset), ``sine`` (amplitude, frequency_hz, t_start_s, offset), ``table``
 (t_s, values: piecewise linear, held outside), ``road`` (rms, f_min_hz, f_max_hz, n, seed: a
 band-limited random road load, a sum of ``n`` sines of log-spaced frequencies with random
-phases, scaled to ``rms``), ``manoeuvre`` (manoeuvre: the signal of that name in
-:mod:`eps_rt.manoeuvres`, so the simulator and the design simulations drive the same thing).
+phases, scaled to ``rms``; ``n`` 1..1000, ``seed`` >= 0), ``manoeuvre`` (manoeuvre: the
+signal of that name in :mod:`eps_rt.manoeuvres`, so the simulator and the design simulations
+drive the same thing).
 
 A manoeuvre name is a scenario too (:func:`load_scenario`): its driver angle and rack force,
 and its reference when ``publish_reference`` is asked for.
@@ -63,6 +64,8 @@ START_MODES = ("immediate", "on_reference")
 REFERENCE_CHECK_S = 60.0
 """A published reference is checked against the DBC range over its first minute at most [s]
 (sampled at its period; a longer one is clipped by the ECU beyond that, as before)."""
+ROAD_MAX_SINES = 1000
+"""Most sines of a ``road`` signal: each is evaluated every period, in real time too."""
 _SIGNAL_OF = {"driver_angle": "driver_angle_rad", "rack_force": "rack_force_n",
               "reference": "reference_nm"}
 
@@ -100,6 +103,17 @@ def _number(table: Mapping[str, object], key: str, source: str,
     if isinstance(raw, bool) or not isinstance(raw, int | float) or not math.isfinite(raw):
         raise ConfigError(f"{source}: '{key}' must be a finite number, got {raw!r}")
     return float(raw)
+
+
+def _integer(table: Mapping[str, object], key: str, source: str, default: int,
+             minimum: int, maximum: int) -> int:
+    raw = table.get(key, default)
+    if isinstance(raw, bool) or not isinstance(raw, int):
+        raise ConfigError(f"{source}: '{key}' must be an integer, got {raw!r}")
+    if not minimum <= raw <= maximum:
+        raise ConfigError(f"{source}: '{key}' = {raw} outside [{minimum}, {maximum}]"
+                          + (f" (it must be >= {minimum})" if raw < minimum else ""))
+    return raw
 
 
 def _step(amplitude: float, t_step_s: float, rise_s: float, offset: float
@@ -188,8 +202,14 @@ def signal_from_mapping(table: Mapping[str, object], which: str, source: str) ->
         t = data.get("t_s")
         v = data.get("values")
         if (not isinstance(t, list) or not isinstance(v, list) or len(t) != len(v)
-                or len(t) < 1 or not all(isinstance(x, int | float) for x in [*t, *v])):
+                or len(t) < 1):
             raise ConfigError(f"{src}: 't_s' and 'values' must be number lists of one length")
+        for key, items in (("t_s", t), ("values", v)):
+            for x in items:     # a NaN would reach the plant mid-run; a bool is no number
+                if isinstance(x, bool) or not isinstance(x, int | float):
+                    raise ConfigError(f"{src}: '{key}' must hold numbers, got {x!r}")
+                if not math.isfinite(x):
+                    raise ConfigError(f"{src}: '{key}' must hold finite numbers, got {x!r}")
         ts = np.asarray(t, dtype=float)
         if np.any(np.diff(ts) <= 0.0):
             raise ConfigError(f"{src}: 't_s' must be strictly increasing")
@@ -200,10 +220,10 @@ def signal_from_mapping(table: Mapping[str, object], which: str, source: str) ->
         rms = _number(data, "rms", src) * scale
         f_min = _number(data, "f_min_hz", src, 0.5)
         f_max = _number(data, "f_max_hz", src, 20.0)
-        n = int(_number(data, "n", src, 24))
-        seed = int(_number(data, "seed", src, 0))
-        if not 0.0 < f_min < f_max or n < 1 or rms < 0.0:
-            raise ConfigError(f"{src}: need 0 < f_min_hz < f_max_hz, n >= 1, rms >= 0")
+        n = _integer(data, "n", src, 24, 1, ROAD_MAX_SINES)
+        seed = _integer(data, "seed", src, 0, 0, 2**63 - 1)
+        if not 0.0 < f_min < f_max or rms < 0.0:
+            raise ConfigError(f"{src}: need 0 < f_min_hz < f_max_hz, rms >= 0")
         return Signal(kind, f"road load {rms:g} {units} rms, {f_min:g}-{f_max:g} Hz",
                       _road(rms, f_min, f_max, n, seed))
     name = data.get("manoeuvre")

@@ -119,6 +119,14 @@ def test_faults_in_a_scenario_file() -> None:
     ('[[faults]]\nkind = "drop"\nrate = 7\n', ["rate", "outside"]),
     ('[rack_force]\nkind = "table"\nt_s = [1, 0]\nvalues = [0, 1]\n', ["increasing"]),
     ('[driver_angle\n', ["invalid TOML"]),
+    ('[driver_angle]\nkind = "table"\nt_s = [0, 1]\nvalues = [0, nan]\n',
+     ["'values'", "finite", "nan"]),
+    ('[rack_force]\nkind = "table"\nt_s = [0, inf]\nvalues = [0, 1]\n', ["'t_s'", "finite"]),
+    ('[rack_force]\nkind = "table"\nt_s = [true, 2]\nvalues = [0, 1]\n', ["'t_s'", "True"]),
+    ('[rack_force]\nkind = "road"\nrms = 100\nseed = -1\n', ["'seed'", ">= 0"]),
+    ('[rack_force]\nkind = "road"\nrms = 100\nn = 2.5\n', ["'n'", "integer"]),
+    ('[rack_force]\nkind = "road"\nrms = 100\nn = 100000000\n', ["'n'", "1000"]),
+    ('[[faults]]\nkind = "drop"\nt_start_s = nan\n', ["faults[0]", "'t_start_s'", "nan"]),
 ])
 def test_bad_scenario_files_name_file_and_key(tmp_path: Path, text: str,
                                               words: list[str]) -> None:
