@@ -24,6 +24,13 @@ bus_silence    nothing at all is sent by the ECU (delayed or reordered      time
                frames due inside the silence are lost)
 ============== ============================================================ ==================
 
+Several faults on one frame combine the same way whatever their order in the list: the
+content faults (stuck_sensor, out_of_range, freeze_counter, corrupt_crc, wrong_dlc) change the
+frame, each kind once; then its fate: ``drop`` wins over everything, else ``duplicate`` makes
+two copies that share the rest of the fate, ``delay`` (before ``reorder``) decides when they
+leave. ``bus_silence`` wins over all. Two faults of one kind on one message whose settings
+differ may not overlap in time (:func:`check_overlaps`).
+
 Random choices come from one seeded generator, so a run is reproducible. The injector counts
 every frame it hit, per kind (``counts``), for the simulator's log and the tests.
 
@@ -185,7 +192,8 @@ def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> F
 _SETTING = {"delay": "delay_s", "stuck_sensor": "value", "out_of_range": "value",
             "wrong_dlc": "dlc", "freeze_counter": None}
 """Kinds whose overlap with another fault of the kind on one message is ambiguous when this
-setting differs (freeze_counter: always, each freezes its own onset counter)."""
+setting differs (freeze_counter, and stuck_sensor at its onset value: always, each freezes
+its own onset)."""
 
 
 def check_overlaps(specs: Iterable[FaultSpec], labels: Iterable[str], source: str) -> None:
@@ -207,7 +215,8 @@ def check_overlaps(specs: Iterable[FaultSpec], labels: Iterable[str], source: st
             continue
         setting = _SETTING[a.kind]
         for b, label_b in items[:i]:
-            if b.kind != a.kind or (setting is not None
+            onset = a.kind == "stuck_sensor" and (a.value is None or b.value is None)
+            if b.kind != a.kind or (setting is not None and not onset
                                     and getattr(a, setting) == getattr(b, setting)):
                 continue
             common = [n for n in b.messages if n in a.messages]
@@ -215,6 +224,7 @@ def check_overlaps(specs: Iterable[FaultSpec], labels: Iterable[str], source: st
             if not common or lo >= hi:
                 continue
             why = ("each freezes its own onset counter" if setting is None else
+                   "each freezes its own onset value" if onset else
                    f"{setting} {getattr(b, setting)!r} and {getattr(a, setting)!r}")
             raise ConfigError(f"{source}: {label_b} and {label_a}: two {a.kind} faults on "
                               f"{common[0]} overlap in [{lo:g}, {hi:g}) s ({why}; which one "
@@ -299,7 +309,7 @@ class FaultInjector:
         self.db = self.db if self.db is not None else load_dbc()
         self._rng = np.random.default_rng(self.seed)
         self._held: list[_Held] = []
-        self._reorder: dict[str, can.Message] = {}
+        self._reorder: dict[str, list[can.Message]] = {}
         self._frozen_counter: dict[tuple[int, str], int] = {}
         self._stuck_value: dict[tuple[int, str], float] = {}
         self._order = 0
@@ -336,11 +346,8 @@ class FaultInjector:
         hits = [(k, s) for k, s in enumerate(self.specs) if s.hits(name, t_s) and self._draw(s)]
         if not hits:
             self._forget_onsets(name, t_s)
-            out = [packer.pack(name, values)]
-            held = self._reorder.pop(name, None)
-            if held is not None:
-                out.append(held)      # the held frame goes out after the newer one
-            return out
+            # a frame held by reorder goes out after the newer one
+            return [packer.pack(name, values), *self._reorder.pop(name, [])]
         kinds = {s.kind for _, s in hits}
         if "bus_silence" in kinds:
             self.counts["bus_silence"] += 1
@@ -350,7 +357,11 @@ class FaultInjector:
         values = dict(values)
         counter = None
         raw_override = None
+        applied: set[str] = set()
         for index, spec in hits:
+            if spec.kind in applied:    # overlapping faults of one kind act once (equal settings)
+                continue
+            applied.add(spec.kind)
             signal = VALUE_SIGNALS.get(name)
             if spec.kind == "stuck_sensor" and signal in values:
                 key = (index, name)
@@ -407,45 +418,41 @@ class FaultInjector:
 
     def _frame_faults(self, name: str, msg: can.Message, t_s: float,
                       hits: list[FaultSpec]) -> list[can.Message]:
-        out = [msg]
-        for spec in hits:
-            kind = spec.kind
-            if kind == "corrupt_crc":
-                crc_index = (self.db.get_message_by_name(name)
-                             .get_signal_by_name(CRC_SIGNAL).start // 8)
-                data = bytearray(msg.data)
-                data[crc_index] ^= 0xFF
-                msg.data = data
-                self.counts[kind] += 1
-            elif kind == "wrong_dlc":
-                length = len(msg.data) - 1 if spec.dlc is None else spec.dlc
-                data = bytes(msg.data[:length]).ljust(length, b"\x00")
-                msg.data = bytearray(data)
-                msg.dlc = length
-                self.counts[kind] += 1
-        for spec in hits:
-            kind = spec.kind
-            if kind == "drop":
-                self.counts[kind] += 1
-                return []
-            if kind == "delay":
-                self.counts[kind] += 1
-                self._hold(t_s + spec.delay_s, msg)
-                return []
-            if kind == "reorder":
-                self.counts[kind] += 1
-                previous = self._reorder.pop(name, None)
-                if previous is not None:    # two in a row: the newer first, then the older
-                    return [msg, previous]
-                self._reorder[name] = msg
-                return []
-            if kind == "duplicate":
-                self.counts[kind] += 1
-                out = [msg, self._copy(msg)]
-        held = self._reorder.pop(name, None)
-        if held is not None:
-            out.append(held)      # the held frame goes out after the newer one
-        return out
+        """The content faults on ``msg``, then its fate: order-independent (module docstring)."""
+        kinds = {spec.kind: spec for spec in reversed(hits)}    # the first spec of each kind
+        if "corrupt_crc" in kinds:         # once: a second inversion would restore the CRC
+            crc_index = (self.db.get_message_by_name(name)
+                         .get_signal_by_name(CRC_SIGNAL).start // 8)
+            data = bytearray(msg.data)
+            data[crc_index] ^= 0xFF
+            msg.data = data
+            self.counts["corrupt_crc"] += 1
+        if "wrong_dlc" in kinds:           # once: the default dlc is relative to the length
+            spec = kinds["wrong_dlc"]
+            length = len(msg.data) - 1 if spec.dlc is None else spec.dlc
+            msg.data = bytearray(bytes(msg.data[:length]).ljust(length, b"\x00"))
+            msg.dlc = length
+            self.counts["wrong_dlc"] += 1
+        if "drop" in kinds:                 # a lost frame is lost, whatever else hit it
+            self.counts["drop"] += 1
+            return []
+        frames = [msg]
+        if "duplicate" in kinds:            # both copies then share the frame's fate
+            self.counts["duplicate"] += 1
+            frames.append(self._copy(msg))
+        if "delay" in kinds:
+            self.counts["delay"] += 1
+            for frame in frames:
+                self._hold(t_s + kinds["delay"].delay_s, frame)
+            return []
+        if "reorder" in kinds:
+            self.counts["reorder"] += 1
+            previous = self._reorder.pop(name, None)
+            if previous is not None:    # two in a row: the newer first, then the older
+                return [*frames, *previous]
+            self._reorder[name] = frames
+            return []
+        return [*frames, *self._reorder.pop(name, [])]   # a held frame after the newer one
 
     @staticmethod
     def _copy(msg: can.Message) -> can.Message:

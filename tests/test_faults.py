@@ -396,6 +396,8 @@ def test_bus_silence_also_silences_frames_held_back_by_delay_and_reorder() -> No
      ["faults[0]", "faults[1]", "delay", "EPS_RotorVelocity"]),
     ([{"kind": "freeze_counter", "t_start_s": 1.0, "t_end_s": 2.0},
       {"kind": "freeze_counter", "t_start_s": 1.9, "t_end_s": 2.5}], ["freeze_counter"]),
+    ([{"kind": "stuck_sensor", "t_start_s": 1.0, "t_end_s": 2.0},
+      {"kind": "stuck_sensor", "t_start_s": 1.5, "t_end_s": 2.5}], ["onset value"]),
 ])
 def test_ambiguous_overlapping_faults_are_refused(specs, words) -> None:
     """Two faults of one kind with different settings on one message at one time: which
@@ -428,3 +430,49 @@ def test_out_of_range_with_a_value_inside_the_dbc_range_is_refused() -> None:
     with pytest.raises(ConfigError, match=r"out_of_range value = 5 .*inside the DBC range"):
         parse_fault("out_of_range:messages=EPS_TorqueSensor,value=5")
     assert parse_fault("out_of_range:messages=EPS_TorqueSensor,value=-25").value == -25.0
+
+
+FATES = ("drop", "delay", "duplicate", "reorder")
+CONTENT = ("corrupt_crc", "wrong_dlc", "stuck_sensor", "out_of_range", "freeze_counter")
+
+
+def _received(specs: list[FaultSpec]) -> list[tuple[int, bytes]]:
+    frames, _ = _stream(specs, n=40)
+    return [(m.dlc, bytes(m.data)) for m in frames]
+
+
+@pytest.mark.parametrize("pair", [(a, b) for i, a in enumerate(FATES + CONTENT)
+                                  for b in (FATES + CONTENT)[i + 1:]],
+                         ids=lambda pair: "+".join(pair))
+def test_two_faults_on_one_frame_act_the_same_in_either_order(pair) -> None:
+    a, b = (FaultSpec(kind, t_start_s=0.020, t_end_s=0.023) for kind in pair)
+    assert _received([a, b]) == _received([b, a])
+
+
+def test_a_duplicated_frame_shares_the_fate_of_the_original() -> None:
+    # delayed 3 ms: frame 20 (counter 4) and its copy both leave after frame 23
+    frames, _ = _stream([FaultSpec("duplicate", t_start_s=0.020, t_end_s=0.021),
+                         FaultSpec("delay", delay_s=0.003, t_start_s=0.020, t_end_s=0.021)])
+    assert [_counter(m) for m in frames[18:26]] == [2, 3, 5, 6, 7, 4, 4, 8]
+    # reordered: both copies after frame 21
+    frames, _ = _stream([FaultSpec("duplicate", t_start_s=0.020, t_end_s=0.021),
+                         FaultSpec("reorder", t_start_s=0.020, t_end_s=0.021)])
+    assert [_counter(m) for m in frames[18:23]] == [2, 3, 5, 4, 4]
+    # dropped: no copy either
+    frames, injector = _stream([FaultSpec("duplicate", t_start_s=0.020, t_end_s=0.021),
+                                FaultSpec("drop", t_start_s=0.020, t_end_s=0.021)])
+    assert len(frames) == 199 and injector.counts["duplicate"] == 0
+
+
+def test_overlapping_faults_of_one_kind_act_once() -> None:
+    """A background rate and a window of the same kind: a frame hit by both is hit once
+    (two CRC inversions gave a valid CRC back; two default cuts cut two bytes)."""
+    frames, injector = _stream([FaultSpec("corrupt_crc", rate=0.5),
+                                FaultSpec("corrupt_crc", t_start_s=0.05, t_end_s=0.06)],
+                               n=100, seed=1)
+    parser, decoded = _parse(frames)
+    assert all(d is None for d in decoded[50:60])
+    assert parser.health["EPS_TorqueSensor"].crc_errors == injector.counts["corrupt_crc"]
+    frames, _ = _stream([FaultSpec("wrong_dlc", rate=0.5),
+                         FaultSpec("wrong_dlc", t_start_s=0.05, t_end_s=0.06)], n=100, seed=1)
+    assert {m.dlc for m in frames[50:60]} == {3}
