@@ -155,3 +155,30 @@ def test_cli_demo_bad_manoeuvre_is_one_line(tmp_path: Path) -> None:
     assert out.returncode == 1
     assert out.stderr.strip().splitlines()[-1].startswith("error: unknown manoeuvre")
     assert "Traceback" not in out.stderr
+
+
+def test_demo_log_replays_with_zero_difference(demo) -> None:
+    """eps-rt replay of the demo's log: the real service's commands, with the real plant
+    and sensor noise in the loop, re-executed from the log alone, bit for bit."""
+    from eps_rt.replay import reexecute
+
+    result = reexecute(read_log(demo.log_path))
+    assert result.exact, result.describe()
+    assert result.cycles == demo.session.cycles and result.gap_at_cycle is None
+
+
+def test_two_identical_lockstep_sessions_log_identical_series(tmp_path: Path) -> None:
+    """Lockstep is deterministic: every logged series of two runs is the same bit for bit,
+    except the wall-clock measurements of the loop itself (compute_us; lateness_us is 0
+    in lockstep)."""
+    runs = [run_demo(tmp_path / name, controller=CONTROLLER, manoeuvres=["step_1nm"])
+            for name in ("a", "b")]
+    logs = [read_log(run.log_path) for run in runs]
+    for topic in ("/eps/cycle", "/sim/state"):
+        a, b = (log.table(topic) for log in logs)
+        assert len(a) == len(b) == runs[0].session.cycles
+        for name in a.fields:
+            if name == "compute_us":
+                continue
+            x, y = np.asarray(a[name]), np.asarray(b[name])
+            assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), (topic, name)
