@@ -222,7 +222,13 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
             raise LogError(f"{log.path}: the attached controller has dt = {artifact.dt_s:g} s, "
                            f"but the logged loop ran at {config.rate_hz:g} Hz")
     core = build_core(config, artifact)
-    numbers = np.asarray(cycles["cycle"], dtype=np.int64)
+    raw_numbers = np.asarray(cycles["cycle"], dtype=float)
+    odd = np.flatnonzero(~np.isfinite(raw_numbers) | (raw_numbers != np.round(raw_numbers)))
+    if odd.size:    # cast to int, 50.5 would pass as 50 and a null as a huge negative number
+        k = int(odd[0])
+        raise LogError(f"{log.path}: /eps/cycle record {k} has cycle = "
+                       f"{float(raw_numbers[k])!r}, not a cycle number")
+    numbers = raw_numbers.astype(np.int64)
     gap = _first_gap(numbers)
     n = len(cycles) if gap is None else gap
     notes = []

@@ -342,3 +342,52 @@ def test_python_can_logs_play_to_the_bus(tmp_path: Path) -> None:
     received, _ = _play_and_receive(loaded, speed=4.0)
     assert [(m.arbitration_id, bytes(m.data)) for m in received] == [
         (m.arbitration_id, bytes(m.data)) for m in frames]
+
+
+def _rewrite_cycles(src: Path, dst: Path, change) -> None:
+    """Copy an MCAP log record for record, passing each /eps/cycle record through
+    ``change(index, record)`` (a forged or corrupted log)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as handle, open(dst, "wb") as out:
+        reader = make_reader(handle)
+        writer = Writer(out)
+        writer.start()
+        summary = reader.get_summary()
+        schemas = {sid: writer.register_schema(s.name, s.encoding, s.data)
+                   for sid, s in summary.schemas.items()}
+        channels = {cid: writer.register_channel(c.topic, c.message_encoding,
+                                                 schemas[c.schema_id], c.metadata)
+                    for cid, c in summary.channels.items()}
+        k = 0
+        for _, channel, msg in reader.iter_messages(log_time_order=False):
+            data = msg.data
+            if channel.topic == "/eps/cycle":
+                data = json.dumps(change(k, json.loads(data))).encode()
+                k += 1
+            writer.add_message(channels[channel.id], msg.log_time, data, msg.publish_time)
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, record.metadata)
+        for record in reader.iter_attachments():
+            writer.add_attachment(record.create_time, record.log_time, record.name,
+                                  record.media_type, record.data)
+        writer.finish()
+
+
+def test_a_forged_cycle_number_is_refused_not_truncated(lockstep_log: tuple[Path, dict],
+                                                        tmp_path: Path) -> None:
+    """cycle = 50.5 read as 50 replayed 'exactly'; a null cycle became -2**63 (a gap)."""
+    from eps_rt.errors import LogError
+
+    path, _ = lockstep_log
+    for value in (50.5, None):
+        forged = tmp_path / "forged.mcap"
+        _rewrite_cycles(path, forged, lambda k, r, v=value: {**r, "cycle": v} if k == 50 else r)
+        with pytest.raises(LogError, match=rf"record 50 has cycle = {value or 'nan'}"):
+            reexecute(read_log(forged))
+    edited = tmp_path / "edited.mcap"       # an edited input: found at its cycle
+    _rewrite_cycles(path, edited, lambda k, r: {**r, "torque_nm": r["torque_nm"] + 1e-3}
+                    if k == 1500 else r)
+    result = reexecute(read_log(edited))
+    assert result.command_mismatch is not None and result.command_mismatch.cycle == 1500
