@@ -47,6 +47,9 @@ from eps_rt.codec import Packer, Parser, load_dbc
 from eps_rt.errors import ConfigError, ModelError
 
 MODELS = ("nonlinear", "detailed", "linear")
+SENT_MESSAGES = ("EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_RackForce", "EPS_SteeringAngle",
+                 "EPS_VehicleSpeed")
+"""What the ECU sends (and EPS_TorqueReference when its scenario publishes one)."""
 SENSOR_STATUS_OK = 0
 
 
@@ -171,6 +174,14 @@ class SimulatedEcu:
         self.config = config or EcuConfig()
         self._db = load_dbc()
         self._fault_specs = (*self.scenario.faults, *faults)
+        sent = {*SENT_MESSAGES, *(("EPS_TorqueReference",) if self.scenario.reference else ())}
+        for spec in self._fault_specs:      # a fault on a message never sent would never hit
+            unsent = [n for n in spec.messages if n not in sent]
+            if unsent and spec.kind != "bus_silence":
+                raise ConfigError(f"fault {spec.kind}: this ECU does not send {unsent[0]}"
+                                  + (" (its scenario publishes no reference)"
+                                     if unsent[0] == "EPS_TorqueReference" else "")
+                                  + f"; it sends {', '.join(sorted(sent))}")
         check_overlaps(self._fault_specs,
                        [*(f"scenario {self.scenario.name} faults[{k}]"
                           for k in range(len(self.scenario.faults))),

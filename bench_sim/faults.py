@@ -148,7 +148,8 @@ def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> F
                 raise ConfigError(f"{source}: 'messages' must be a list of DBC message names")
             kwargs["messages"] = tuple(names)
         elif key in _FLOAT_KEYS:
-            if isinstance(raw, bool) or not isinstance(raw, int | float) or math.isnan(raw):
+            if isinstance(raw, bool) or not isinstance(raw, int | float) or (
+                    key in ("t_start_s", "t_end_s") and math.isnan(raw)):
                 raise ConfigError(f"{source}: '{key}' must be a number, got {raw!r}")
             kwargs[key] = float(raw)
         elif key == "dlc":

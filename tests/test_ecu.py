@@ -321,6 +321,12 @@ def test_cli_lockstep_without_peer_times_out_each_period(tmp_path: Path) -> None
     (["--fault", "explode"], ["unknown fault kind"]),
     (["--duration", "-1"], ["--duration"]),
     (["--model", "detailed", "--params", "/nonexistent.toml"], ["nonexistent"]),
+    (["--lockstep", "--lockstep-timeout-ms", "nan"], ["--lockstep-timeout-ms", "nan"]),
+    (["--fault", "stuck_sensor:messages=EPS_MotorTorqueCmd"],
+     ["EPS_MotorTorqueCmd", "does not send"]),
+    (["--fault", "drop:messages=EPS_TorqueReference"],
+     ["EPS_TorqueReference", "does not send"]),
+    (["--publish-reference"], ["--publish-reference", "hold"]),
 ])
 def test_cli_bad_input_is_one_line(args: list[str], words: list[str]) -> None:
     out = subprocess.run([sys.executable, "-m", "bench_sim.cli", "run", "-i", "virtual",

@@ -108,8 +108,10 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.cli import check_output_file
     from eps_rt.errors import ConfigError
 
-    if args.rate <= 0 or args.command_timeout_ms <= 0 or args.lockstep_timeout_ms <= 0:
-        raise ConfigError("--rate, --command-timeout-ms and --lockstep-timeout-ms must be > 0")
+    for flag, value in (("--rate", args.rate), ("--command-timeout-ms", args.command_timeout_ms),
+                        ("--lockstep-timeout-ms", args.lockstep_timeout_ms)):
+        if not (math.isfinite(value) and value > 0):   # a NaN wait spun the lockstep loop
+            raise ConfigError(f"{flag} {value}: must be > 0 (and finite)")
     if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
         raise ConfigError(f"--rate {args.rate:g} Hz: must be within {MIN_RATE_HZ:g}.."
                           f"{MAX_RATE_HZ:g} Hz (sensor frames and plant steps per second)")
@@ -125,6 +127,9 @@ def _run(args: argparse.Namespace) -> int:
         if path:
             check_output_file(path, flag)
     scenario = load_scenario(args.scenario, publish_reference=args.publish_reference)
+    if args.publish_reference and scenario.reference is None:
+        raise ConfigError(f"--publish-reference: scenario {args.scenario!r} has no reference "
+                          "to publish (it is for manoeuvre names; a file gives [reference])")
     faults = tuple(parse_fault(text) for text in args.fault)
     config = EcuConfig(rate_hz=args.rate, command_timeout_s=args.command_timeout_ms / 1000.0,
                        torque_noise_nm=args.torque_noise,
