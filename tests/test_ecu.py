@@ -455,3 +455,17 @@ def test_lockstep_a_duplicated_command_does_not_step_the_plant_twice(tmp_path: P
     assert len(records) == 40
     assert records[0]["command_timed_out"]
     assert [round(r["command_nm"] * 1000) for r in records[1:]] == list(range(39))
+
+
+@pytest.mark.parametrize("flag", ["--duration-s", "--amplitude-nm", "--frequency-hz"])
+def test_sim_discontinuities_refuses_an_infinite_setting(capsys, tmp_path: Path,
+                                                         flag: str) -> None:
+    """inf passed '> 0': --duration-s inf ended in an OverflowError traceback, --amplitude-nm
+    inf in a report of NaNs."""
+    from bench_sim.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["discontinuities", "--out", str(tmp_path / "d"), flag, "inf"])
+    assert info.value.code == 2
+    assert "must be > 0 and finite, got inf" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
