@@ -352,6 +352,10 @@ def scenario_from_mapping(data: Mapping[str, object], source: str) -> Scenario:
     if start not in START_MODES:
         raise ConfigError(f"{source}: start = {start!r}, expected one of "
                           f"{', '.join(START_MODES)}")
+    if start == "on_reference" and signals["reference"] is not None:
+        raise ConfigError(f"{source}: start = 'on_reference' waits for a supervisor's "
+                          "EPS_TorqueReference, but [reference] makes the simulator publish "
+                          "its own (it would wait forever, or start on its own echo)")
     speed = _number(data, "vehicle_speed_kph", source, 0.0)
     faults_raw = data.get("faults", [])
     if not isinstance(faults_raw, list) or not all(isinstance(f, Mapping) for f in faults_raw):

@@ -127,6 +127,8 @@ def test_faults_in_a_scenario_file() -> None:
     ('[rack_force]\nkind = "road"\nrms = 100\nn = 2.5\n', ["'n'", "integer"]),
     ('[rack_force]\nkind = "road"\nrms = 100\nn = 100000000\n', ["'n'", "1000"]),
     ('[[faults]]\nkind = "drop"\nt_start_s = nan\n', ["faults[0]", "'t_start_s'", "nan"]),
+    ('start = "on_reference"\n[reference]\nkind = "constant"\nvalue = 1\n',
+     ["on_reference", "[reference]"]),
 ])
 def test_bad_scenario_files_name_file_and_key(tmp_path: Path, text: str,
                                               words: list[str]) -> None:
