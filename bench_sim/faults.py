@@ -177,6 +177,11 @@ def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> F
                 raise ConfigError(f"{source}: stuck_sensor value = {spec.value:g} outside the "
                                   f"DBC range [{limits.minimum:g}, {limits.maximum:g}] of "
                                   f"{name}.{signal} (out_of_range sends such values)")
+    if spec.kind == "wrong_dlc" and spec.dlc is not None:
+        for name in spec.messages:  # the right length would be a valid frame
+            if db.get_message_by_name(name).length == spec.dlc:
+                raise ConfigError(f"{source}: wrong_dlc dlc = {spec.dlc} is the length of "
+                                  f"{name}, so its frames would be valid")
     if spec.kind == "out_of_range" and spec.value is not None:
         for name in spec.messages:  # a value inside the range would be a valid frame
             signal = VALUE_SIGNALS.get(name)

@@ -432,6 +432,12 @@ def test_out_of_range_with_a_value_inside_the_dbc_range_is_refused() -> None:
     assert parse_fault("out_of_range:messages=EPS_TorqueSensor,value=-25").value == -25.0
 
 
+def test_wrong_dlc_of_the_right_length_is_refused() -> None:
+    with pytest.raises(ConfigError, match=r"dlc = 4 is the length of EPS_TorqueSensor"):
+        parse_fault("wrong_dlc:dlc=4")
+    assert parse_fault("wrong_dlc:dlc=4,messages=EPS_SteeringAngle").dlc == 4   # 6 bytes
+
+
 FATES = ("drop", "delay", "duplicate", "reorder")
 CONTENT = ("corrupt_crc", "wrong_dlc", "stuck_sensor", "out_of_range", "freeze_counter")
 
