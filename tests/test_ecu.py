@@ -469,3 +469,22 @@ def test_sim_discontinuities_refuses_an_infinite_setting(capsys, tmp_path: Path,
     assert info.value.code == 2
     assert "must be > 0 and finite, got inf" in capsys.readouterr().err
     assert not (tmp_path / "d").exists()
+
+
+def test_a_command_with_a_stale_counter_is_not_applied(bench) -> None:
+    """The ECU's E2E check: a command whose AliveCounter repeats the last one (valid CRC,
+    new torque) is a stale or replayed frame; the ECU keeps the last valid command, and the
+    next command in sequence is applied again."""
+    b = bench()
+    for _ in range(5):
+        b.period(lambda k: b.cmd(1.0))
+    stale = b.packer.next_counter("EPS_MotorTorqueCmd") - 1
+    for _ in range(3):
+        b.period(lambda k: b.packer.pack("EPS_MotorTorqueCmd", {
+            "MotorTorqueRequest": 3.0, "ControlActive": 1}, counter=stale))
+    assert b.ecu.plant.true_state()["motor_torque_req_nm"] == 1.0
+    assert b.ecu.parser.health["EPS_MotorTorqueCmd"].counter_repeats == 3
+    b.period(lambda k: b.cmd(2.0))       # counter stale + 1: in sequence again
+    b.period(lambda k: b.cmd(2.0))
+    assert b.ecu.plant.true_state()["motor_torque_req_nm"] == 2.0
+    assert b.ecu.stats.max_abs_motor_torque_req_nm == 2.0
