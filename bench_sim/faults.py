@@ -346,8 +346,8 @@ class FaultInjector:
         Returns
         -------
         list of can.Message
-            Frames to send now for this message (0, 1 or 2), plus none of the held ones
-            (those come from :meth:`due`).
+            Frames to send now for this message: none, the frame (twice if duplicated),
+            and after it the frames reorder held back; delayed frames come from :meth:`due`.
         """
         hits = [(k, s) for k, s in enumerate(self.specs) if s.hits(name, t_s) and self._draw(s)]
         if not hits:
