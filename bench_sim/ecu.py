@@ -24,7 +24,10 @@ One ECU period k, from ``t_k`` to ``t_{k+1}``:
 ECU behaviour (the fallback of a real EPS when its torque interface is lost): the motor torque
 request is 0 Nm when the newest valid command is older than ``command_timeout_s`` (or there was
 none), or when its ``ControlActive`` is 0. Frames that fail the E2E checks (CRC, counter, DLC,
-range) are not commands; the codec's parser counts them.
+range) are not commands; the codec's parser counts them. A command's age counts from the
+period it is received in: in lockstep the period it answers (it acts one period old), in real
+time the period it is drained in (it acts at age 0), so the same loss of commands times out
+one period earlier in lockstep; ``command_timeout_s`` must be at least one period.
 
 Sensors: torque and rotor velocity get Gaussian noise of ``*_noise_*`` (1 sigma) and are then
 quantised to ``*_resolution_*`` (an ADC step), then clipped to the DBC range (a sensor
@@ -91,6 +94,12 @@ class EcuConfig:
             value = getattr(self, name)
             if not (value > 0.0 and math.isfinite(value)):
                 raise ConfigError(f"ECU {name} = {value!r} must be a positive number")
+        if self.command_timeout_s < 1.0 / self.rate_hz - 1e-12:
+            # a command is one period old when it acts (lockstep stamps it with the period
+            # it answers): a shorter timeout would refuse every command
+            raise ConfigError(f"ECU command_timeout_s = {self.command_timeout_s!r} is shorter "
+                              f"than one period ({1.0 / self.rate_hz:g} s at {self.rate_hz:g} "
+                              "Hz): no command would ever act")
         for name in ("torque_noise_nm", "torque_resolution_nm", "velocity_noise_radps",
                      "velocity_resolution_radps"):
             value = getattr(self, name)

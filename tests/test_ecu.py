@@ -488,3 +488,14 @@ def test_a_command_with_a_stale_counter_is_not_applied(bench) -> None:
     b.period(lambda k: b.cmd(2.0))
     assert b.ecu.plant.true_state()["motor_torque_req_nm"] == 2.0
     assert b.ecu.stats.max_abs_motor_torque_req_nm == 2.0
+
+
+def test_a_command_timeout_shorter_than_a_period_is_refused() -> None:
+    """A command is one period old when it acts: at 1 kHz a 0.5 ms timeout forced every
+    request to 0 Nm (timeout_periods == periods), silently."""
+    from eps_rt.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"command_timeout_s = 0.0005 is shorter than one "
+                                          r"period \(0.001 s at 1000 Hz\)"):
+        EcuConfig(command_timeout_s=0.0005)
+    assert EcuConfig(rate_hz=500.0, command_timeout_s=0.002).command_timeout_s == 0.002
