@@ -18,7 +18,10 @@ Order within a cycle:
    INIT, SAFE_STOP, FAULT: the stop ramp :class:`eps_rt.safety.TorqueRamp` from the last
    command to 0 Nm; ``control_active`` is 0.
 5. A final clamp to ``+-torque_limit_nm`` and ``+-rate_limit_nm_per_s * dt_s`` around the last
-   command, whatever the executor did: the bound the property tests check.
+   command, whatever the executor did: the bound the property tests check. With
+   ``resolution_nm`` (the service passes MotorTorqueRequest's DBC scale, 1 mNm) the clamp works
+   on that grid: the value sent is the value clamped, so the bus's rounding cannot carry it past
+   a limit that is not a multiple of the resolution, nor a step past the rate limit.
 """
 
 from __future__ import annotations
@@ -110,6 +113,10 @@ class CoreOutput:
     stop: int
 
 
+COMMAND_MESSAGE, COMMAND_SIGNAL = "EPS_MotorTorqueCmd", "MotorTorqueRequest"
+"""The DBC signal that carries the command (its scale is the command's resolution)."""
+
+
 class ControlCore:
     """Safety state machine + controller executor + limits: the command of one cycle.
 
@@ -126,16 +133,20 @@ class ControlCore:
         Largest |d command / dt| [Nm/s].
     safety : SafetyConfig
         State machine thresholds and the stop ramp time.
+    resolution_nm : float, optional
+        Resolution of the command on the bus [Nm]: commands are multiples of it, inside the
+        limits (each limit rounded down onto the grid). None: no grid (pure computation).
 
     Raises
     ------
     ConfigError
         If the stop ramp (``torque_limit_nm / ramp_time_s``) would be steeper than the rate
-        limit, or a limit is not positive.
+        limit, a limit is not positive, or the per-cycle rate step is below the resolution.
     """
 
     def __init__(self, executor: Executor, *, dt_s: float, torque_limit_nm: float,
-                 rate_limit_nm_per_s: float, safety: SafetyConfig) -> None:
+                 rate_limit_nm_per_s: float, safety: SafetyConfig,
+                 resolution_nm: float | None = None) -> None:
         if not (torque_limit_nm > 0 and math.isfinite(torque_limit_nm)):
             raise ConfigError(f"limits.torque_limit_nm = {torque_limit_nm!r}: must be > 0")
         if not (rate_limit_nm_per_s > 0 and math.isfinite(rate_limit_nm_per_s)):
@@ -151,6 +162,16 @@ class ControlCore:
         self.torque_limit_nm = float(torque_limit_nm)
         self.rate_limit_nm_per_s = float(rate_limit_nm_per_s)
         self.max_step_nm = self.rate_limit_nm_per_s * dt_s
+        self.resolution_nm = resolution_nm
+        if resolution_nm is not None:
+            # the limits in whole resolution steps (the 1e-9 keeps 4.0 / 0.001 at 4000)
+            self._limit_steps = math.floor(self.torque_limit_nm / resolution_nm + 1e-9)
+            self._max_steps = math.floor(self.max_step_nm / resolution_nm + 1e-9)
+            if self._max_steps < 1:
+                raise ConfigError(
+                    f"limits.rate_limit_nm_per_s = {rate_limit_nm_per_s:g}: one cycle's step "
+                    f"({self.max_step_nm:g} Nm) is below the command resolution "
+                    f"{resolution_nm:g} Nm, so the command could never move")
         self.monitor = SafetyMonitor(safety)
         self.ramp = TorqueRamp(self.torque_limit_nm, safety.ramp_time_s, dt_s)
         self.command_nm = 0.0
@@ -199,10 +220,20 @@ class ControlCore:
         else:
             u = self.ramp.next(last)
         # Final clamp, whatever the executor returned: the guarantee of the service.
-        limit = self.torque_limit_nm
-        u = limit if u > limit else -limit if u < -limit else u
-        hi, lo = last + self.max_step_nm, last - self.max_step_nm
-        u = hi if u > hi else lo if u < lo else u
+        if not math.isfinite(u):                  # never: the executor and ramp are finite
+            u = last
+        if self.resolution_nm is None:
+            limit = self.torque_limit_nm
+            u = limit if u > limit else -limit if u < -limit else u
+            hi, lo = last + self.max_step_nm, last - self.max_step_nm
+            u = hi if u > hi else lo if u < lo else u
+        else:
+            q = self.resolution_nm
+            n, n_last = round(u / q), round(last / q)
+            n_lim, n_step = self._limit_steps, self._max_steps
+            n = n_lim if n > n_lim else -n_lim if n < -n_lim else n
+            hi, lo = n_last + n_step, n_last - n_step
+            u = (hi if n > hi else lo if n < lo else n) * q
         self.command_nm = u
         return CoreOutput(u, state in _RUNNING, u_controller, state, previous,
                           self.monitor.faults, stop)
@@ -218,11 +249,14 @@ def build_core(config: Any, artifact: Any) -> ControlCore:
     artifact : Artifact
         The controller.
     """
+    from eps_rt.dbc import load_dbc
     from eps_rt.executor import ControllerExecutor
 
     executor = ControllerExecutor(artifact, torque_limit_nm=config["limits.torque_limit_nm"],
                                   rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"])
+    request = load_dbc().get_message_by_name(COMMAND_MESSAGE).get_signal_by_name(
+        COMMAND_SIGNAL)
     return ControlCore(executor, dt_s=config.dt_s,
                        torque_limit_nm=config["limits.torque_limit_nm"],
                        rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"],
-                       safety=config.safety())
+                       safety=config.safety(), resolution_nm=float(request.scale))

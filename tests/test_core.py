@@ -133,3 +133,39 @@ def test_ramp_steeper_than_the_rate_limit_is_refused(pi_artifact, tmp_path: Path
     with pytest.raises(ConfigError, match=r"safety.ramp_time_s = 0.1 s needs a slope of 40"):
         ControlCore(executor, dt_s=DT, torque_limit_nm=4.0, rate_limit_nm_per_s=10.0,
                     safety=SafetyConfig(ramp_time_s=0.1))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-50.0, 50.0), min_size=1, max_size=200),
+       st.sampled_from([(3.9995, 333.3333), (2.0004, 1000.0), (4.0, 1000.0)]))
+def test_command_on_the_bus_stays_within_limits_that_are_off_its_grid(pi_artifact, refs,
+                                                                      limits) -> None:
+    """The value the ECU decodes, not only the core's float: MotorTorqueRequest has 1 mNm
+    resolution, so a limit of 3.9995 Nm clamped before the bus's rounding went out as
+    4.000 Nm, and a 0.3333 Nm step as 0.334 Nm."""
+    from eps_rt.codec import Packer, Parser
+    from eps_rt.config import load_config
+    from eps_rt.core import build_core
+
+    limit, rate = limits
+    cfg = load_config({"limits.torque_limit_nm": limit, "limits.rate_limit_nm_per_s": rate,
+                       "service.reference": "step"}, env={})
+    core = build_core(cfg, pi_artifact)
+    packer, parser = Packer(), Parser(messages=["EPS_MotorTorqueCmd"])
+    sent_before = 0.0
+    for k, r in enumerate([*refs, *([0.0] * 20)]):
+        out = core.step(k, ok(r=r))
+        frame = parser.feed(packer.pack("EPS_MotorTorqueCmd", {
+            "MotorTorqueRequest": out.motor_torque_cmd_nm, "ControlActive": 1}), k)
+        sent = frame.values["MotorTorqueRequest"]
+        assert sent == pytest.approx(out.motor_torque_cmd_nm, abs=1e-12)   # sent as computed
+        assert abs(sent) <= limit + 1e-12
+        assert abs(sent - sent_before) <= rate * DT + 1e-12
+        sent_before = sent
+
+
+def test_a_rate_step_below_the_command_resolution_is_refused(pi_artifact) -> None:
+    executor = ControllerExecutor(pi_artifact, torque_limit_nm=0.05, rate_limit_nm_per_s=0.5)
+    with pytest.raises(ConfigError, match="below the command resolution"):
+        ControlCore(executor, dt_s=DT, torque_limit_nm=0.05, rate_limit_nm_per_s=0.5,
+                    safety=SafetyConfig(ramp_time_s=0.5), resolution_nm=1e-3)

@@ -105,7 +105,7 @@ def test_changed_artifact_on_a_service_log_is_found_at_the_reference_step(
         service_log: Path) -> None:
     log = read_log(service_log)
     cycles = log.table("/eps/cycle")
-    delta = 1e-7
+    delta = 1e-2          # 10 mNm at the 1 Nm step: ten steps of the command's 1 mNm grid
     changed = parse_artifact(pi_artifact_bytes("pi_service", kp=0.6 + delta, ki_per_s=20.0,
                                                kd_w=0.0))
     result = reexecute(log, changed)
@@ -118,7 +118,7 @@ def test_changed_artifact_on_a_service_log_is_found_at_the_reference_step(
     m = result.command_mismatch
     assert m is not None and m.index == step
     error = ref[step] - cycles["torque_nm"][step]
-    assert m.replayed - m.logged == pytest.approx(delta * error, rel=1e-6)
+    assert m.replayed - m.logged == pytest.approx(delta * error, abs=0.5e-3)
 
 
 def test_service_frames_come_back_on_the_bus_as_the_ecu_sent_them(service_log: Path) -> None:
@@ -148,7 +148,7 @@ def test_logged_session_is_reproduced_bit_for_bit(lockstep_log: tuple[Path, dict
 def test_changed_artifact_is_detected_at_the_step_cycle(lockstep_log: tuple[Path, dict]
                                                         ) -> None:
     path, run = lockstep_log
-    delta = 1e-9
+    delta = 5e-3          # 5 mNm at the 1 Nm step: five steps of the command's 1 mNm grid
     changed = parse_artifact(pi_artifact_bytes(kp=0.6 + delta))
     result = reexecute(read_log(path), changed)
     assert not result.exact
@@ -158,7 +158,7 @@ def test_changed_artifact_is_detected_at_the_step_cycle(lockstep_log: tuple[Path
     # where the reference term of the command is kp * (1 Nm - 0 Nm)
     assert m.cycle == STEP_CYCLE
     assert m.logged == run["commands"][STEP_CYCLE]
-    assert m.replayed - m.logged == pytest.approx(delta * 1.0, rel=1e-6)
+    assert m.replayed - m.logged == pytest.approx(delta * 1.0, abs=0.5e-3)
     assert f"first differs at cycle {STEP_CYCLE}" in result.describe()
 
 
