@@ -172,24 +172,34 @@ class RealTime:
             self.applied.append("gc")
 
     def restore(self) -> None:
-        """Undo what was applied (idempotent)."""
+        """Undo what was applied (idempotent). A step the OS refuses (the cpuset shrank under
+        the saved affinity, say) is reported and the others still run: the service is
+        stopping, and a traceback here would hide its summary."""
         saved, self._saved = self._saved, {}
         if "gc" in saved:
             gc.unfreeze()
             if saved["gc"]:
                 gc.enable()
         libc = None
+        steps = []
         if "timer_slack" in saved:
             libc = libc or _libc()
-            libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(int(saved["timer_slack"])), 0, 0, 0)
+            steps.append(("timer_slack", lambda: libc.prctl(
+                PR_SET_TIMERSLACK, ctypes.c_ulong(int(saved["timer_slack"])), 0, 0, 0)))
         if "mlockall" in saved:
             libc = libc or _libc()
-            libc.munlockall()
+            steps.append(("mlockall", lambda: libc.munlockall()))
         if "affinity" in saved:
-            os.sched_setaffinity(0, saved["affinity"])  # type: ignore[arg-type]
+            steps.append(("affinity", lambda: os.sched_setaffinity(
+                0, saved["affinity"])))  # type: ignore[arg-type]
         if "sched" in saved:
             policy, param = saved["sched"]  # type: ignore[misc]
-            os.sched_setscheduler(0, policy, param)
+            steps.append(("sched_fifo", lambda: os.sched_setscheduler(0, policy, param)))
+        for setting, undo in steps:
+            try:
+                undo()
+            except OSError as error:
+                self._report(f"restoring {setting}", error.strerror or str(error))
         self.applied.clear()
 
     def __enter__(self) -> RealTime:

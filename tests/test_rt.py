@@ -69,3 +69,20 @@ def test_refused_setting_is_reported_once_and_fatal_only_when_required() -> None
     with pytest.raises(RtError, match=r"required real-time setting affinity refused"):
         strict.apply_process()
     assert current_settings() == before                     # what was applied is undone
+
+
+def test_a_restore_the_os_refuses_is_reported_and_the_rest_still_restored() -> None:
+    """The saved affinity names a CPU that no longer exists (a cpuset shrunk during the
+    run): the kernel refuses it; restore reports that and still undoes the scheduling."""
+    before = current_settings()
+    reports: list[tuple[str, str]] = []
+    rt = RealTime(RtConfig(priority=10, cpu=-1, timer_slack_ns=1),
+                  report=lambda s, r: reports.append((s, r)))
+    rt.apply_process()
+    rt.enter_loop()
+    assert current_settings()["policy"] == os.SCHED_FIFO
+    rt._saved["affinity"] = {4095}               # not a CPU of this machine
+    rt.restore()                                 # no exception
+    assert [s for s, _ in reports] == ["restoring affinity"]
+    assert current_settings()["policy"] == before["policy"]      # the step after it ran
+    os.sched_setaffinity(0, before["affinity"])
