@@ -151,11 +151,14 @@ class Service:
                                 f"loop runs at {config.rate_hz:g} Hz (dt = {config.dt_s:g} s)")
         db = load_dbc(config["service.dbc"] or None)
         self.packer = Packer(db)
-        self.parser = Parser(db, messages=[SENSOR, VELOCITY, REFERENCE])
         self.core = build_core(config, artifact)
         self.executor = self.core.executor
         self.reference = (reference if reference is not None
                           else parse_reference(config["service.reference"], config.dt_s))
+        # EPS_TorqueReference only where the reference comes from CAN: with a built-in
+        # profile another node's broken reference frames must not count toward the E2E stop
+        self.parser = Parser(db, messages=[SENSOR, VELOCITY]
+                             + ([REFERENCE] if self.reference.is_can else []))
         self.log = log
         self.reporter = reporter or Reporter(quiet=True)
         self.period_ns = config.period_ns

@@ -518,3 +518,32 @@ def test_a_duplicated_signal_does_not_abort_the_stop_ramp(artifact) -> None:
     assert max(commands) > 0.4
     steps = [abs(b - a) for a, b in itertools.pairwise([0.0, *commands])]
     assert max(steps) <= 5.0 * DT + 1.5e-3
+
+
+@pytest.mark.parametrize(("reference", "stopped"), [("step", False), ("can", True)])
+def test_broken_reference_frames_matter_only_with_the_can_reference(artifact, reference,
+                                                                    stopped) -> None:
+    """Another node's EPS_TorqueReference frames with broken CRCs: E2E rejects that stop the
+    service when it takes its reference from CAN, and frames it does not listen to when it
+    runs a built-in profile (they counted toward the E2E stop before)."""
+    rig = Rig(artifact, config(**{"service.reference": reference}))
+    try:
+        packer = Packer()
+        for _ in range(20):
+            good = packer.pack("EPS_TorqueReference", {"SteeringTorqueReference": 0.5,
+                                                       "ReferenceValid": 1})
+            rig.peer_bus.send(good)
+            rig.step(1)
+        for _ in range(10):
+            bad = packer.pack("EPS_TorqueReference", {"SteeringTorqueReference": 0.5,
+                                                      "ReferenceValid": 1})
+            bad.data[0] ^= 0xFF                          # CRC broken
+            rig.peer_bus.send(bad)
+            record = rig.step(1)
+        states = {rig.step(1).state for _ in range(5)}
+        assert (State.SAFE_STOP in states or record.state is State.SAFE_STOP) is stopped
+        if not stopped:
+            assert states == {State.ACTIVE}
+            assert rig.service.parser.bus_health.ignored >= 30
+    finally:
+        rig.close()
