@@ -78,6 +78,8 @@ class SimStateLog:
         self.path = Path(path)
         self.records = 0
         self._batch: list[tuple[str, int, bytes]] = []
+        self._started = False
+        self._faults_on: set[int] = set()
         if background:
             ctx = multiprocessing.get_context("spawn")
             self._queue = ctx.Queue()
@@ -89,6 +91,30 @@ class SimStateLog:
             self._queue = None
             self._proc = None
             self._writer = LogWriter(path)
+
+    def track(self, ecu: SimulatedEcu, t_ns: int) -> None:
+        """``/eps/event`` records of what changed at this period: ``scenario_start`` (an
+        ``on_reference`` scenario started), ``fault_on``/``fault_off`` (a fault's window
+        opened or closed; a rate applies inside it), so a log says when each fault was
+        injected."""
+        ts = ecu.scenario_t_s
+        if ts is not None and not self._started:
+            self._started = True
+            self.event(t_ns, "scenario_start", ecu.scenario.name, ecu.t_s)
+        fault_t = -1.0 if ts is None else ts
+        for index, spec in enumerate(ecu.faults.specs):
+            on = spec.active(fault_t)
+            if on == (index in self._faults_on):
+                continue
+            where = "every message" if spec.kind == "bus_silence" else "+".join(spec.messages)
+            if on:
+                self._faults_on.add(index)
+                self.event(t_ns, "fault_on", f"{spec.kind} on {where}, rate {spec.rate:g}",
+                           ecu.t_s)
+            else:
+                self._faults_on.discard(index)
+                self.event(t_ns, "fault_off", f"{spec.kind} on {where}: "
+                           f"{ecu.faults.counts[spec.kind]} {spec.kind} hits so far", ecu.t_s)
 
     def state(self, t_ns: int, record: dict[str, Any]) -> None:
         """Queue one ``/sim/state`` record."""
@@ -211,7 +237,10 @@ def _should_stop(ecu: SimulatedEcu, duration_s: float | None, until_scenario_end
 
 
 def _log_period(ecu: SimulatedEcu, log: SimStateLog | None, t_ns: int) -> None:
-    if log is not None and ecu.period_index % log.every == 0:
+    if log is None:
+        return
+    log.track(ecu, t_ns)
+    if ecu.period_index % log.every == 0:
         log.state(t_ns, ecu.state_record())
 
 

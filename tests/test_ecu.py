@@ -499,3 +499,44 @@ def test_a_command_timeout_shorter_than_a_period_is_refused() -> None:
                                           r"period \(0.001 s at 1000 Hz\)"):
         EcuConfig(command_timeout_s=0.0005)
     assert EcuConfig(rate_hz=500.0, command_timeout_s=0.002).command_timeout_s == 0.002
+
+
+def test_the_simulator_log_says_when_each_fault_window_opens_and_closes(tmp_path: Path
+                                                                        ) -> None:
+    """/eps/event of eps-sim's log: scenario_start when an on_reference scenario starts,
+    fault_on and fault_off at the edges of each fault's window (scenario time), with the
+    hits counted by then: a fault run can be read from the simulator's log alone."""
+    from mcap.reader import make_reader
+
+    from bench_sim.faults import FaultSpec
+    from bench_sim.scenarios import Scenario, constant
+
+    scenario = Scenario("faulty", "two windows", constant(0.0), constant(0.0),
+                        start="on_reference",
+                        faults=(FaultSpec("drop", messages=("EPS_TorqueSensor",),
+                                          t_start_s=0.010, t_end_s=0.015),
+                                FaultSpec("bus_silence", t_start_s=0.020, t_end_s=0.022)))
+    ecu = SimulatedEcu(make_plant("linear"), scenario, QUIET)
+    log = SimStateLog(tmp_path / "sim.mcap", every=10)
+    supervisor = Packer()
+    channel = "sim-events"
+    try:
+        with can.Bus(interface="virtual", channel=channel) as bus, \
+                can.Bus(interface="virtual", channel=channel) as peer:
+            for _ in range(5):              # 5 periods before the supervisor's reference
+                run_lockstep(ecu, bus, duration_s=ecu.t_s + 0.001, wait_timeout_s=0.001,
+                             log=log)
+            peer.send(supervisor.pack("EPS_TorqueReference", {
+                "SteeringTorqueReference": 0.0, "ReferenceValid": 1}))
+            run_lockstep(ecu, bus, duration_s=0.04, wait_timeout_s=0.001, log=log)
+    finally:
+        log.close()
+    with open(tmp_path / "sim.mcap", "rb") as handle:
+        events = [json.loads(m.data) for _, _, m in make_reader(handle).iter_messages(
+            topics=["/eps/event"])]
+    assert [(e["kind"], round(e["t"], 6)) for e in events] == [
+        ("scenario_start", 0.005), ("fault_on", 0.015), ("fault_off", 0.020),
+        ("fault_on", 0.025), ("fault_off", 0.027)]
+    assert events[1]["detail"] == "drop on EPS_TorqueSensor, rate 1"
+    assert events[2]["detail"] == "drop on EPS_TorqueSensor: 5 drop hits so far"
+    assert events[3]["detail"].startswith("bus_silence on every message")
