@@ -13,11 +13,11 @@ import hashlib
 import itertools
 import json
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from eps_rt.errors import ModelError
+from eps_rt.tomlfile import load_toml
 
 DEFAULT_PARAMS_PATH = Path(__file__).with_name("data") / "eps_default.toml"
 
@@ -181,18 +181,7 @@ def load_params(path: str | Path | None = None) -> EpsParams:
         sections or has a bad value (the message names the file and the key).
     """
     file = Path(path) if path is not None else DEFAULT_PARAMS_PATH
-    try:
-        with file.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError as error:
-        raise ModelError(f"parameter file '{file}' not found") from error
-    except tomllib.TOMLDecodeError as error:
-        raise ModelError(f"parameter file '{file}': not valid TOML ({error})") from error
-    except UnicodeDecodeError as error:
-        raise ModelError(f"parameter file '{file}': not UTF-8 text, so not TOML (byte "
-                         f"{error.start}: {error.reason})") from None
-    except OSError as error:  # a directory, no permission, ...
-        raise ModelError(f"parameter file '{file}': {error.strerror}") from None
+    doc = load_toml(file, "parameter file", ModelError)
     flat: dict = {}
     for key, value in doc.items():
         items = value.items() if isinstance(value, dict) else [(key, value)]

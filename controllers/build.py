@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 import time
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +42,7 @@ from controllers.checks import discrete_stability, requirement_figures
 from controllers.simulate import DiscreteController, LinearPlant
 from eps_rt.errors import DesignError, EpsRtError
 from eps_rt.evaluation import Figure
+from eps_rt.tomlfile import load_toml
 
 DEFAULT_DESIGN = Path(__file__).with_name("data") / "design.toml"
 CONTROLLERS = ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg")
@@ -60,18 +60,7 @@ def load_design(path: str | Path | None = None) -> dict:
         If the file is missing, not TOML, or lacks ``[loop]`` or a controller's ``method``.
     """
     file = Path(path) if path is not None else DEFAULT_DESIGN
-    try:
-        with file.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise DesignError(f"design file '{file}' not found") from None
-    except tomllib.TOMLDecodeError as error:
-        raise DesignError(f"design file '{file}': not valid TOML ({error})") from None
-    except UnicodeDecodeError as error:
-        raise DesignError(f"design file '{file}': not UTF-8 text, so not TOML (byte "
-                          f"{error.start}: {error.reason})") from None
-    except OSError as error:  # a directory, no permission, ...
-        raise DesignError(f"design file '{file}': {error.strerror}") from None
+    doc = load_toml(file, "design file", DesignError)
     for key in ("loop", "reduction"):
         if not isinstance(doc.get(key), dict):
             raise DesignError(f"design file '{file}': missing table [{key}]")

@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +30,7 @@ from typing import Any
 from eps_rt.errors import ConfigError
 from eps_rt.rt import RtConfig
 from eps_rt.safety import SafetyConfig, parse_faults
+from eps_rt.tomlfile import load_toml
 
 KEYS: dict[str, tuple[Any, str]] = {
     "service.controller": ("default", "artifact name (controllers/artifacts; 'default' is the "
@@ -145,16 +145,7 @@ def _coerce(key: str, value: Any, source: str) -> Any:
 
 def read_toml(path: str | Path) -> dict[str, Any]:
     """Flat ``section.key -> value`` of a TOML config file (``[bus]`` kept as ``bus.*``)."""
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except OSError as error:
-        raise ConfigError(f"config file {path}: {error.strerror}") from error
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"config file {path}: invalid TOML: {error}") from error
-    except UnicodeDecodeError as error:
-        raise ConfigError(f"config file {path}: not UTF-8 text, so not TOML "
-                          f"(byte {error.start}: {error.reason})") from None
+    data = load_toml(path, "config file", ConfigError)
     flat: dict[str, Any] = {}
     for section, table in data.items():
         if not isinstance(table, dict):

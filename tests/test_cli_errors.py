@@ -51,7 +51,7 @@ def binary_file(tmp_path: Path) -> Path:
 
 def test_run_config_that_is_not_text(capsys, binary_file: Path) -> None:
     assert eps_rt_main(["run", "--config", str(binary_file), "--print-config"]) == 1
-    assert _error_line(capsys) == (f"error: config file {binary_file}: not UTF-8 text, so not "
+    assert _error_line(capsys) == (f"error: config file '{binary_file}': not UTF-8 text, so not "
                                    f"TOML (byte 0: invalid start byte)")
 
 

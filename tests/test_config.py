@@ -68,7 +68,7 @@ def test_env_strings_are_parsed_by_the_key_type() -> None:
     ("[limits]\ntorque_limit_nm = 12\n", "beyond the \\+-10 Nm"),
     ("[bus]\nspeed = 1\n", "unknown key 'bus.speed'"),
     ("rate_hz = 1\n", "must be a \\[section\\] table"),
-    ("[service\n", "invalid TOML"),
+    ("[service\n", "not valid TOML"),
 ])
 def test_bad_files_are_one_line_errors(tmp_path: Path, text: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message) as info:

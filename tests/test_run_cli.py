@@ -76,7 +76,7 @@ def bus_args(netns) -> list[str]:
     (["--controller", "/nonexistent/c.json"],
      "error: controller artifact /nonexistent/c.json does not exist"),
     (["--reference", "sine:x"], "error: reference 'sine:x': frequency 'x' is not a number"),
-    (["--config", "/nonexistent.toml"], "error: config file /nonexistent.toml: No such file"),
+    (["--config", "/nonexistent.toml"], "error: config file '/nonexistent.toml' not found"),
 ])
 def test_bad_input_is_one_line_before_any_frame(netns, tmp_path: Path, pi_path: str,
                                                 args: list[str], message: str) -> None:

@@ -1,0 +1,39 @@
+"""One reader for every TOML file the tools take (config, parameter set, design, scenario).
+
+Each refusal is one line naming the kind of file, the path and the cause, raised as the
+caller's error class, so `eps-rt run`, `eps-sim` and `eps-design` word it alike.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from eps_rt.errors import EpsRtError
+
+
+def load_toml(path: str | Path, what: str, error: type[EpsRtError]) -> dict[str, Any]:
+    """The parsed TOML document of ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file.
+    what : str
+        What the file is, for the message: ``"config file"``, ``"parameter file"``, ...
+    error : type of EpsRtError
+        Raised (one line) when the file is missing, unreadable, not UTF-8 or not TOML.
+    """
+    try:
+        with open(path, "rb") as handle:
+            return tomllib.load(handle)
+    except FileNotFoundError:
+        raise error(f"{what} '{path}' not found") from None
+    except tomllib.TOMLDecodeError as cause:
+        raise error(f"{what} '{path}': not valid TOML ({cause})") from None
+    except UnicodeDecodeError as cause:
+        raise error(f"{what} '{path}': not UTF-8 text, so not TOML (byte {cause.start}: "
+                    f"{cause.reason})") from None
+    except OSError as cause:                       # a directory, no permission, ...
+        raise error(f"{what} '{path}': {cause.strerror}") from None
