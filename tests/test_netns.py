@@ -173,13 +173,13 @@ def test_simulator_service_and_hil_as_processes_in_real_time(netns, tmp_path) ->
     for attempt in range(3):
         hil, service_err, service_log, hil_log = _closed_loop_run(netns, tmp_path / str(attempt))
         report = hil.stdout + hil.stderr + service_err[-2000:]
-        if hil.returncode == 1 and "SAFE_STOP" in hil.stdout:
+        if hil.returncode == 4 and "SAFE_STOP" in hil.stdout:
             gap_s = _sensor_gap_s(service_log)
             assert gap_s > 0.010, f"stopped without a sensor silence ({gap_s:.4f} s): {report}"
             assert "SENSOR_TIMEOUT" in service_err, report
             stalls.append(gap_s)
             continue
-        if hil.returncode == 1 and "the runner or the bus stalled" in hil.stdout:
+        if hil.returncode == 4 and "the runner or the bus stalled" in hil.stdout:
             # the HIL runner itself was frozen (it logs frames when it drains them): its
             # measured silence, as the service's above
             stalls.append(int(re.search(r"logged for (\d+) ms", hil.stdout)[1]) / 1000)
@@ -223,3 +223,18 @@ def test_simulator_service_and_hil_as_processes_in_real_time(netns, tmp_path) ->
     # HIL runner heard)
     service_tail = y[keep][t_s[inside][keep] > 0.5]
     assert float(np.mean(service_tail)) == pytest.approx(float(np.mean(tail)), abs=0.05)
+
+
+def test_hil_without_a_service_is_an_invalid_run_not_an_error(netns, tmp_path) -> None:
+    """An ECU on the bus but no service: the run is made and logged, and it is invalid
+    (exit 4: retry once the service is up), not a set-up error (1) nor a miss (3)."""
+    bus = ["-i", "udp_multicast", "-c", netns.udp_channel]
+    sim = netns.popen([sys.executable, "-m", "bench_sim.cli", "run", *bus, "--duration", "60",
+                       "--model", "linear"], stderr=subprocess.PIPE, text=True)
+    _wait_for(sim, "real time at", 60)
+    hil = netns.run([sys.executable, "-m", "eps_rt.cli", "hil", "step_1nm", *bus, "--log",
+                     str(tmp_path / "hil.mcap")],
+                    capture_output=True, text=True, timeout=120, check=False)
+    assert hil.returncode == 4, hil.stdout + hil.stderr
+    assert "invalid run: no EPS_ControllerStatus frame" in hil.stdout
+    assert (tmp_path / "hil.mcap").stat().st_size > 0

@@ -7,6 +7,9 @@ import sys
 
 EXIT_MISSED = 3
 """Exit status when the run was valid but a target was missed (1: an error, 2: usage)."""
+EXIT_INVALID = 4
+"""Exit status when the run was made but is invalid (the service not active, a stall): a
+bench script retries it, where an error (1) needs the set-up fixed."""
 
 DESCRIPTION = """\
 Act as the bench supervisor: send the manoeuvre's steering-torque reference as
@@ -16,7 +19,8 @@ every frame on the bus to an MCAP log, and evaluate the requirements (the paper'
 ECU is whatever is on the bus: hardware, or the simulator (eps-sim run; for the disturbance
 manoeuvres start it with the matching scenario, e.g. --scenario steer_step_20deg, whose clock
 starts on the first reference frame). Exit status 0: every target met; 3: a target missed;
-1: the run could not be made or is invalid (nothing on the bus, service not active)."""
+4: the run is invalid (service not active, a stall of the bus or the runner); 1: the run
+could not be made (nothing on the bus, a bad argument)."""
 
 
 def _say(text: str) -> None:
@@ -86,7 +90,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"{series.rejected_torque_frames} EPS_TorqueSensor frames rejected by the codec")
     print(f"log: {log_path}")
     if series.notes:
-        return 1
+        return EXIT_INVALID
     return 0 if all_passed(figures) else EXIT_MISSED
 
 
