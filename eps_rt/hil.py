@@ -255,13 +255,16 @@ def _events(log: Any, kind: str) -> list[tuple[int, str]]:
             if str(k) == kind]
 
 
-def _payload(data_hex: str, dlc: int) -> bytes:
+def _payload(data_hex: str, dlc: int, where: str) -> bytes:
     """A logged frame's payload, padded with zero bytes to its DLC (classic CAN).
 
     The logger of this version drops trailing zero bytes of a payload (numpy's fixed-size
-    bytes strip them); the DLC field is intact, so padding restores the frame exactly.
+    bytes strip them); the DLC field is intact, so padding restores the frame exactly. A
+    payload that is not hex (a forged or corrupted log) is a one-line LogError.
     """
-    data = bytes.fromhex(data_hex)
+    from eps_rt.logread import frame_payload  # the log side only (mcap on import)
+
+    data = frame_payload(data_hex, where)
     return data.ljust(dlc, b"\0") if 0 <= dlc <= 8 else data
 
 
@@ -297,11 +300,13 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     tx = log.table("/can/tx")
     ref_t, ref_v = [], []
     parser = Parser(messages=["EPS_TorqueReference"])
-    for t_ns, fid, data, dlc in zip(tx.log_time_ns.tolist(), tx["id"].tolist(),
-                                    tx["data"].tolist(), tx["dlc"].tolist(), strict=True):
+    for i, (t_ns, fid, data, dlc) in enumerate(zip(
+            tx.log_time_ns.tolist(), tx["id"].tolist(), tx["data"].tolist(),
+            tx["dlc"].tolist(), strict=True)):
         if fid != REFERENCE_ID:
             continue
-        frame = parser.feed_data(fid, _payload(data, dlc), t_ns)
+        frame = parser.feed_data(fid, _payload(data, dlc, f"{path}: /can/tx message {i}"),
+                                 t_ns)
         if frame is not None and frame.values["ReferenceValid"] == 1:
             ref_t.append(t_ns)
             ref_v.append(frame.values["SteeringTorqueReference"])
@@ -315,11 +320,13 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
                                  "EPS_SteeringAngle"])
     torque_t, torque_v, state_t, state_v, angle_v = [], [], [], [], []
     end_ns = t0 + round(m.duration_s * 1e9)
-    for t_ns, fid, data, dlc in zip(rx.log_time_ns.tolist(), rx["id"].tolist(),
-                                    rx["data"].tolist(), rx["dlc"].tolist(), strict=True):
+    for i, (t_ns, fid, data, dlc) in enumerate(zip(
+            rx.log_time_ns.tolist(), rx["id"].tolist(), rx["data"].tolist(),
+            rx["dlc"].tolist(), strict=True)):
         if fid not in (SENSOR_ID, STATUS_ID, ANGLE_ID):
             continue
-        frame = rx_parser.feed_data(fid, _payload(data, dlc), t_ns)
+        frame = rx_parser.feed_data(fid, _payload(data, dlc, f"{path}: /can/rx message {i}"),
+                                    t_ns)
         if frame is None or not t0 <= t_ns <= end_ns:
             continue
         if fid == SENSOR_ID:

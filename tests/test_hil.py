@@ -199,3 +199,24 @@ def test_a_service_that_goes_silent_mid_run_makes_the_run_invalid(tmp_path: Path
     short = tmp_path / "short.mcap"      # the last status 10 ms before the end: fine
     _write_hil_log(short, "step_1nm", _first_order, status_until_s=0.595)
     assert not series_from_log(short).notes
+
+
+def test_a_logged_payload_that_is_not_hex_is_one_line_naming_the_record(tmp_path: Path
+                                                                         ) -> None:
+    from eps_rt.errors import LogError
+
+    path = tmp_path / "forged.mcap"
+    packer = Packer()
+    ref = packer.pack("EPS_TorqueReference", {"SteeringTorqueReference": 1.0,
+                                              "ReferenceValid": 1})
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="",
+                                                  controller_sha256=""))
+        log.write("/eps/event", T0_NS, {"t": 0.0, "kind": "manoeuvre_start",
+                                        "detail": "step_1nm"})
+        log.write("/can/tx", T0_NS, frame_record(0.0, ref.arbitration_id, bytes(ref.data)))
+        record = frame_record(0.0, ref.arbitration_id, bytes(ref.data))
+        record["data"] = "zz" * 8                     # forged: not hex
+        log.write("/can/tx", T0_NS + 1_000_000, record)
+    with pytest.raises(LogError, match=r"/can/tx message 1: data 'z+' is not hex bytes"):
+        series_from_log(path)
