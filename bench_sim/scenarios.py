@@ -48,7 +48,6 @@ and its reference when ``publish_reference`` is asked for.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,6 +56,7 @@ import numpy as np
 
 from bench_sim.faults import FaultSpec, specs_from_list
 from eps_rt.errors import ConfigError
+from eps_rt.tomlfile import load_toml
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "data" / "scenarios"
 SIGNAL_KINDS = ("constant", "step", "sine", "table", "road", "manoeuvre")
@@ -425,14 +425,4 @@ def load_scenario(name_or_path: str | Path, *, publish_reference: bool = False) 
         else:
             known = ", ".join([*shipped, *MANOEUVRES])
             raise ConfigError(f"unknown scenario {text!r} (a .toml file, or one of: {known})")
-    try:
-        with open(path, "rb") as handle:
-            data = tomllib.load(handle)
-    except OSError as error:
-        raise ConfigError(f"cannot read scenario {path}: {error.strerror}") from None
-    except tomllib.TOMLDecodeError as error:
-        raise ConfigError(f"scenario {path}: invalid TOML: {error}") from None
-    except UnicodeDecodeError as error:
-        raise ConfigError(f"scenario {path}: not UTF-8 text, so not TOML (byte {error.start}: "
-                          f"{error.reason})") from None
-    return scenario_from_mapping(data, str(path))
+    return scenario_from_mapping(load_toml(path, "scenario", ConfigError), str(path))

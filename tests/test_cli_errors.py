@@ -305,7 +305,7 @@ def test_sim_scenario_and_parameter_files_that_are_not_text(capsys, binary_file:
                                                             tmp_path: Path) -> None:
     base = ["run", "-i", "virtual", "-c", "qa-sim-files", "--duration", "0.05"]
     assert _sim([*base, "--scenario", str(binary_file)]) == 1
-    assert _error_line(capsys) == (f"error: scenario {binary_file}: not UTF-8 text, so not "
+    assert _error_line(capsys) == (f"error: scenario '{binary_file}': not UTF-8 text, so not "
                                    f"TOML (byte 0: invalid start byte)")
     assert _sim([*base, "--params", str(binary_file)]) == 1
     assert _error_line(capsys) == (f"error: parameter file '{binary_file}': not UTF-8 text, "

@@ -118,7 +118,7 @@ def test_faults_in_a_scenario_file() -> None:
     ('colour = 1\n', ["unknown key", "colour"]),
     ('[[faults]]\nkind = "drop"\nrate = 7\n', ["rate", "outside"]),
     ('[rack_force]\nkind = "table"\nt_s = [1, 0]\nvalues = [0, 1]\n', ["increasing"]),
-    ('[driver_angle\n', ["invalid TOML"]),
+    ('[driver_angle\n', ["not valid TOML"]),
     ('[driver_angle]\nkind = "table"\nt_s = [0, 1]\nvalues = [0, nan]\n',
      ["'values'", "finite", "nan"]),
     ('[rack_force]\nkind = "table"\nt_s = [0, inf]\nvalues = [0, 1]\n', ["'t_s'", "finite"]),
@@ -147,7 +147,7 @@ def test_unknown_scenario_name_lists_the_known_ones() -> None:
 
 
 def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="cannot read scenario"):
+    with pytest.raises(ConfigError, match=r"scenario '.*absent.toml' not found"):
         load_scenario(tmp_path / "absent.toml")
 
 
