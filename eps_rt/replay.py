@@ -77,6 +77,10 @@ class ReplayResult:
         Replayed states.
     command_mismatch, state_mismatch : Mismatch or None
         First difference of the command (bitwise) and of the state.
+    controller_mismatch : Mismatch or None
+        First difference of the controller's own output before the limits and the bus's
+        1 mNm grid (bitwise; NaN where it did not run): a change too small to move the
+        command still shows here.
     gap_at_cycle : int or None
         Where the logged cycle numbers jump (dropped records): re-execution stops there.
     elapsed_s : float
@@ -90,14 +94,16 @@ class ReplayResult:
     state: list[str]
     command_mismatch: Mismatch | None = None
     state_mismatch: Mismatch | None = None
+    controller_mismatch: Mismatch | None = None
     gap_at_cycle: int | None = None
     elapsed_s: float = 0.0
     notes: list[str] = field(default_factory=list)
 
     @property
     def exact(self) -> bool:
-        """Every command and state reproduced exactly."""
-        return self.command_mismatch is None and self.state_mismatch is None
+        """Every command, controller output and state reproduced exactly."""
+        return (self.command_mismatch is None and self.state_mismatch is None
+                and self.controller_mismatch is None)
 
     def describe(self) -> str:
         """One line (or a few) for the terminal."""
@@ -105,8 +111,9 @@ class ReplayResult:
             text = (f"reproduced exactly: {self.cycles} cycles of {self.controller}, commands "
                     f"bit for bit ({self.elapsed_s:.2f} s)")
         else:
-            text = "\n".join(m.describe() for m in (self.command_mismatch, self.state_mismatch)
-                             if m is not None)
+            text = "\n".join(m.describe() for m in (self.command_mismatch,
+                                                   self.controller_mismatch,
+                                                   self.state_mismatch) if m is not None)
             text = f"NOT reproduced ({self.cycles} cycles of {self.controller}):\n{text}"
         if self.gap_at_cycle is not None:
             text += (f"\nlogged cycles jump after cycle {self.gap_at_cycle} (dropped records): "
@@ -260,6 +267,7 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
             notes.append(f"shutdown requested before cycle {int(numbers[shutdown_at])} "
                          f"(SHUTDOWN in the logged faults): replayed there")
     out = np.empty(n)
+    out_controller = np.empty(n)
     raw_states: list[Any] = []
     keep_state = raw_states.append
     step = core.step
@@ -272,6 +280,7 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
             core.request_stop()
         result = step(cycle, CoreInputs(r, y, w, a_t, a_v, a_r, bool(ok), f_in, rej))
         out[k] = result.motor_torque_cmd_nm
+        out_controller[k] = result.controller_torque_nm
         keep_state(result.state)
         if progress is not None and (k + 1) % 100_000 == 0:
             progress(k + 1, n)
@@ -288,6 +297,16 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
         result.command_mismatch = Mismatch(k, int(numbers[k]), float(t[k]),
                                            "motor_torque_cmd_nm", float(logged[k]),
                                            float(out[k]))
+    if "controller_torque_nm" in cycles:
+        logged_u = np.asarray(cycles["controller_torque_nm"], dtype=float)[:n]
+        both_nan = np.isnan(logged_u) & np.isnan(out_controller)
+        differ = np.flatnonzero((out_controller.view(np.int64) != logged_u.view(np.int64))
+                                & ~both_nan)
+        if differ.size:
+            k = int(differ[0])
+            result.controller_mismatch = Mismatch(k, int(numbers[k]), float(t[k]),
+                                                  "controller_torque_nm", float(logged_u[k]),
+                                                  float(out_controller[k]))
     if "state" in cycles:
         logged_states = cycles["state"].astype(str)[:n]
         differ = np.flatnonzero(logged_states != np.asarray(states, dtype=str))

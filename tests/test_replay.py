@@ -162,6 +162,20 @@ def test_changed_artifact_is_detected_at_the_step_cycle(lockstep_log: tuple[Path
     assert f"first differs at cycle {STEP_CYCLE}" in result.describe()
 
 
+def test_a_change_below_the_bus_grid_shows_in_the_controller_output(
+        lockstep_log: tuple[Path, dict]) -> None:
+    """kp + 1e-9 moves the command by 1e-9 Nm, far below the 1 mNm the bus carries: the
+    commands are the same, the controller's own output is not, and replay says where."""
+    path, _ = lockstep_log
+    delta = 1e-9
+    result = reexecute(read_log(path), parse_artifact(pi_artifact_bytes(kp=0.6 + delta)))
+    assert not result.exact
+    m = result.controller_mismatch
+    assert m is not None and m.cycle == STEP_CYCLE
+    assert m.replayed - m.logged == pytest.approx(delta * 1.0, rel=1e-6)
+    assert "controller_torque_nm" in result.describe()
+
+
 def test_truncated_log_replays_exactly_as_far_as_it_goes(lockstep_log: tuple[Path, dict],
                                                          tmp_path: Path) -> None:
     path, run = lockstep_log
