@@ -358,16 +358,23 @@ def _check_silence(series: HilSeries, torque_t_ns: np.ndarray, t0_ns: int, end_n
     (True if so)."""
     period_ns = float(np.median(np.diff(ref_t_ns))) if ref_t_ns.size > 1 else 1e6
     limit_ns = max(STALL_S * 1e9, 5.0 * period_ns)
-    edges = np.concatenate(([t0_ns], torque_t_ns, [end_ns]))
-    gaps = np.diff(edges)
-    worst = int(np.argmax(gaps))
-    if gaps[worst] > limit_ns:
+    gap_ns, from_ns = _longest_gap(torque_t_ns, t0_ns, end_ns)
+    if gap_ns > limit_ns:
         series.notes.append(
-            f"no EPS_TorqueSensor frame logged for {gaps[worst] * 1e-6:.0f} ms from t = "
-            f"{(edges[worst] - t0_ns) * 1e-9:.3f} s (limit {limit_ns * 1e-6:.0f} ms): the "
+            f"no EPS_TorqueSensor frame logged for {gap_ns * 1e-6:.0f} ms from t = "
+            f"{(from_ns - t0_ns) * 1e-9:.3f} s (limit {limit_ns * 1e-6:.0f} ms): the "
             "runner or the bus stalled, so the frames after it carry late times")
         return True
     return False
+
+
+def _longest_gap(times: np.ndarray, start: float, end: float) -> tuple[float, float]:
+    """The longest interval without a sample in ``[start, end]``: (its length, its start),
+    in the units of ``times`` (shape (n,), sorted)."""
+    edges = np.concatenate(([start], times, [end]))
+    gaps = np.diff(edges)
+    worst = int(np.argmax(gaps))
+    return float(gaps[worst]), float(edges[worst])
 
 
 def _check_status_silence(series: HilSeries, duration_s: float) -> None:
@@ -377,13 +384,11 @@ def _check_status_silence(series: HilSeries, duration_s: float) -> None:
     t = series.state_t_s
     period_s = float(np.median(np.diff(t))) if t.size > 1 else 0.0
     limit_s = max(STATUS_SILENCE_S, 5.0 * period_s)
-    edges = np.concatenate(([0.0], t, [duration_s]))
-    gaps = np.diff(edges)
-    worst = int(np.argmax(gaps))
-    if gaps[worst] > limit_s:
+    gap_s, from_s = _longest_gap(t, 0.0, duration_s)
+    if gap_s > limit_s:
         series.notes.append(
-            f"no EPS_ControllerStatus frame for {gaps[worst] * 1e3:.0f} ms from t = "
-            f"{edges[worst]:.3f} s (limit {limit_s * 1e3:.0f} ms): the service stopped "
+            f"no EPS_ControllerStatus frame for {gap_s * 1e3:.0f} ms from t = "
+            f"{from_s:.3f} s (limit {limit_s * 1e3:.0f} ms): the service stopped "
             "answering during the manoeuvre")
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import math
@@ -78,6 +79,37 @@ def rig(artifact):
     r = Rig(artifact)
     yield r
     r.close()
+
+
+@contextlib.contextmanager
+def thread_peer(prefix: str, make_service, sleep_s: float):
+    """A service on a fresh virtual channel and a scripted ECU answering it from a thread
+    (receive, advance, send, sleep ``sleep_s``); yields ``(service, ecu)`` with the thread
+    running, and stops, joins and shuts both buses down afterwards."""
+    channel = f"{prefix}-{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    peer = can.Bus(interface="virtual", channel=channel)
+    ecu = ScriptedEcu(peer)
+    service = make_service(bus)
+    done = threading.Event()
+
+    def peer_loop() -> None:
+        while not done.is_set():
+            ecu.receive()
+            ecu.advance()
+            ecu.send()
+            time.sleep(sleep_s)
+
+    thread = threading.Thread(target=peer_loop)
+    thread.start()
+    try:
+        yield service, ecu
+    finally:
+        done.set()
+        thread.join()
+        ecu.receive()
+        bus.shutdown()
+        peer.shutdown()
 
 
 def test_tracks_the_step_with_status_at_100_hz(rig: Rig) -> None:
@@ -357,33 +389,13 @@ def test_run_loop_ticks_on_sensor_frames_in_sync_mode_and_stops_with_the_ramp(ar
     cfg = config(**{"service.sync": True, "service.sync_timeout_us": 5000.0,
                     "rt.sched_fifo": False, "rt.cpu": -2, "rt.mlockall": False,
                     "rt.timer_slack_ns": 0, "rt.gc_freeze": False})
-    channel = f"sync-{next(_channel)}"
-    bus = can.Bus(interface="virtual", channel=channel)
-    peer = can.Bus(interface="virtual", channel=channel)
-    ecu = ScriptedEcu(peer)
-    service = Service(cfg, bus, artifact)
-    done = threading.Event()
-
-    def peer_loop() -> None:
-        while not done.is_set():
-            ecu.receive()
-            ecu.advance()
-            ecu.send()
-            time.sleep(0.002)
-
-    thread = threading.Thread(target=peer_loop)
-    thread.start()
-    timer = threading.Timer(0.6, service.stop)
-    timer.start()
-    try:
-        summary = service.run()
-    finally:
-        done.set()
-        thread.join()
-        timer.cancel()
-        ecu.receive()
-        bus.shutdown()
-        peer.shutdown()
+    with thread_peer("sync", lambda bus: Service(cfg, bus, artifact), 0.002) as (service, ecu):
+        timer = threading.Timer(0.6, service.stop)
+        timer.start()
+        try:
+            summary = service.run()
+        finally:
+            timer.cancel()
     assert summary["state"] == "SAFE_STOP" and "SHUTDOWN" in summary["faults"]
     assert summary["cycles"] > 50 and summary["sync_fallbacks"] < summary["cycles"]
     assert ecu.commands[-1] == (0.0, 0)
@@ -407,31 +419,12 @@ def test_sync_mode_runs_no_cycle_before_its_slot_when_the_ecu_sends_faster(
                    B=[[2e-3, -2e-3, 0.0]], C=[[20.0]], D=[[2.0, -2.0, 0.0]],
                    design={"method": "test PI"})
     period_ns = 2 * NS
-    channel = f"sync-fast-{next(_channel)}"
-    bus = can.Bus(interface="virtual", channel=channel)
-    peer = can.Bus(interface="virtual", channel=channel)
-    ecu = ScriptedEcu(peer)
-    service = Service(_sync_config(**{"service.duration_s": 0.3, "service.rate_hz": 500.0}),
-                      bus, load_artifact(tmp_path / "pi2.json"))
-    done = threading.Event()
-
-    def peer_loop() -> None:                   # a sensor frame every 0.2-0.7 ms
-        while not done.is_set():
-            ecu.receive()
-            ecu.advance()
-            ecu.send()
-            time.sleep(0.0002)
-
-    thread = threading.Thread(target=peer_loop)
-    thread.start()
-    try:
+    cfg = _sync_config(**{"service.duration_s": 0.3, "service.rate_hz": 500.0})
+    pi = load_artifact(tmp_path / "pi2.json")
+    # a sensor frame every 0.2-0.7 ms
+    with thread_peer("sync-fast", lambda bus: Service(cfg, bus, pi), 0.0002) as (service, ecu):
         summary = service.run()
         end_ns = time.monotonic_ns()
-    finally:
-        done.set()
-        thread.join()
-        bus.shutdown()
-        peer.shutdown()
     last = service.last
     # a sync cycle k runs no earlier than half a period before its grid deadline
     assert service.start_ns + last.cycle * period_ns <= end_ns + period_ns // 2
@@ -464,37 +457,18 @@ def _ramp_run(artifact, duration_s: float, stop_at_s: float, calls: int) -> list
                     "safety.stale_ticks": 50, "safety.timeout_ticks": 200,
                     "rt.spin_us": 0, "rt.sched_fifo": False, "rt.cpu": -2,
                     "rt.mlockall": False, "rt.timer_slack_ns": 0, "rt.gc_freeze": False})
-    channel = f"stop-{next(_channel)}"
-    bus = can.Bus(interface="virtual", channel=channel)
-    peer = can.Bus(interface="virtual", channel=channel)
-    ecu = ScriptedEcu(peer)
-    service = Service(cfg, bus, artifact)
-    done = threading.Event()
+    with thread_peer("stop", lambda bus: Service(cfg, bus, artifact), 0.001) as (service, ecu):
 
-    def peer_loop() -> None:
-        while not done.is_set():
-            ecu.receive()
-            ecu.advance()
-            ecu.send()
-            time.sleep(0.001)
+        def stop() -> None:
+            for _ in range(calls):
+                service.stop()
 
-    def stop() -> None:
-        for _ in range(calls):
-            service.stop()
-
-    thread = threading.Thread(target=peer_loop)
-    thread.start()
-    timer = threading.Timer(stop_at_s, stop)
-    timer.start()
-    try:
-        summary = service.run()
-    finally:
-        timer.cancel()
-        done.set()
-        thread.join()
-        ecu.receive()
-        bus.shutdown()
-        peer.shutdown()
+        timer = threading.Timer(stop_at_s, stop)
+        timer.start()
+        try:
+            summary = service.run()
+        finally:
+            timer.cancel()
     assert summary["state"] == "SAFE_STOP" and "SHUTDOWN" in summary["faults"]
     assert ecu.commands[-1] == (0.0, 0)
     return [u for u, _ in ecu.commands]
