@@ -112,6 +112,16 @@ def thread_peer(prefix: str, make_service, sleep_s: float):
         peer.shutdown()
 
 
+def run_stopped_at(service: Service, at_s: float, stop) -> dict:
+    """``service.run()`` with ``stop()`` called from a timer ``at_s`` after the start."""
+    timer = threading.Timer(at_s, stop)
+    timer.start()
+    try:
+        return service.run()
+    finally:
+        timer.cancel()
+
+
 def test_tracks_the_step_with_status_at_100_hz(rig: Rig) -> None:
     record = rig.step(1500)
     assert record.state is State.ACTIVE and record.control_active
@@ -390,12 +400,7 @@ def test_run_loop_ticks_on_sensor_frames_in_sync_mode_and_stops_with_the_ramp(ar
                     "rt.sched_fifo": False, "rt.cpu": -2, "rt.mlockall": False,
                     "rt.timer_slack_ns": 0, "rt.gc_freeze": False})
     with thread_peer("sync", lambda bus: Service(cfg, bus, artifact), 0.002) as (service, ecu):
-        timer = threading.Timer(0.6, service.stop)
-        timer.start()
-        try:
-            summary = service.run()
-        finally:
-            timer.cancel()
+        summary = run_stopped_at(service, 0.6, service.stop)
     assert summary["state"] == "SAFE_STOP" and "SHUTDOWN" in summary["faults"]
     assert summary["cycles"] > 50 and summary["sync_fallbacks"] < summary["cycles"]
     assert ecu.commands[-1] == (0.0, 0)
@@ -463,12 +468,7 @@ def _ramp_run(artifact, duration_s: float, stop_at_s: float, calls: int) -> list
             for _ in range(calls):
                 service.stop()
 
-        timer = threading.Timer(stop_at_s, stop)
-        timer.start()
-        try:
-            summary = service.run()
-        finally:
-            timer.cancel()
+        summary = run_stopped_at(service, stop_at_s, stop)
     assert summary["state"] == "SAFE_STOP" and "SHUTDOWN" in summary["faults"]
     assert ecu.commands[-1] == (0.0, 0)
     return [u for u, _ in ecu.commands]
