@@ -141,6 +141,29 @@ def bumpless_state(
     return particular + null @ z
 
 
+def bumpless_map(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray] | None:
+    """`bumpless_state` as the linear map it is: ``x = G @ y + g * u``, G shape (n, 3), g (n,).
+
+    Computed once when an executor is built, so a (re)start inside the loop is a product of
+    a few numbers instead of an SVD and a least-squares solve (up to 3 ms on the first call,
+    a missed deadline at every recovery). None if the decomposition fails or is not finite.
+    """
+    n = A.shape[0]
+    columns = []
+    try:
+        with np.errstate(all="ignore"):
+            for y, u in ((np.eye(3)[0], 0.0), (np.eye(3)[1], 0.0), (np.eye(3)[2], 0.0),
+                         (np.zeros(3), 1.0)):
+                columns.append(bumpless_state(A, B, C, D, y, u) if n else np.zeros(0))
+    except np.linalg.LinAlgError:
+        return None
+    G, g = np.column_stack(columns[:3]) if n else np.zeros((0, 3)), columns[3]
+    if not (np.all(np.isfinite(G)) and np.all(np.isfinite(g))):
+        return None
+    return G, g
+
+
 def _affine(coefficients: np.ndarray, names: list[str]) -> str:
     terms = [f"{float(k)!r}*{v}" for k, v in zip(coefficients, names, strict=True) if k != 0.0]
     return " + ".join(terms) if terms else "0.0"
@@ -223,6 +246,7 @@ class ControllerExecutor:
             artifact.friction_compensation, artifact.dt_s
         )
         self._x: tuple[float, ...] = (0.0,) * artifact.order
+        self._bumpless = bumpless_map(artifact.A, artifact.B, artifact.C, artifact.D)
         self._u_prev = 0.0
         self.last_lti_nm = 0.0
         self.last_friction_nm = 0.0
@@ -292,12 +316,10 @@ class ControllerExecutor:
         y = np.array([torque_ref_nm, torque_nm, rotor_velocity_radps], dtype=np.float64)
         a = self.artifact
         x = None
-        if np.all(np.isfinite(y)):
-            try:
-                with np.errstate(all="ignore"):  # huge inputs: an overflow is caught below
-                    x = bumpless_state(a.A, a.B, a.C, a.D, y, u0)
-            except np.linalg.LinAlgError:
-                x = None
+        if self._bumpless is not None and np.all(np.isfinite(y)):
+            G, g = self._bumpless
+            with np.errstate(all="ignore"):      # huge inputs: an overflow is caught below
+                x = G @ y + g * u0
         if x is None or not np.all(np.isfinite(x)):
             x = np.zeros(a.order)
         self._x = tuple(float(v) for v in x)

@@ -115,6 +115,27 @@ def test_bumpless_first_command_equals_the_applied_torque(
     assert executor.step(0.8, 0.3, -12.0) == pytest.approx(-1.7, abs=1e-9)
 
 
+@pytest.mark.parametrize("name", ["hinf_modified", "hinf_modified_fc", "hinf_sksT", "lqg",
+                                  "pid", "cascade"])
+def test_the_precomputed_bumpless_map_is_the_bumpless_state(name: str) -> None:
+    """The executor restarts with a map computed when it is built (no SVD in the loop); for
+    each committed artifact it gives the least-squares bumpless state, which holds the
+    command it takes over."""
+    from eps_rt.artifact import load_artifact
+    from eps_rt.executor import bumpless_map, bumpless_state
+
+    a = load_artifact(name)
+    G, g = bumpless_map(a.A, a.B, a.C, a.D)
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        y = rng.normal(size=3) * [1.0, 1.0, 20.0]
+        u = float(rng.uniform(-3.0, 3.0))
+        direct = bumpless_state(a.A, a.B, a.C, a.D, y, u)
+        mapped = G @ y + g * u
+        assert np.allclose(mapped, direct, rtol=1e-9, atol=1e-9 * np.max(np.abs(direct)))
+        assert float(a.C[0] @ mapped + a.D[0] @ y) == pytest.approx(u, abs=1e-9)
+
+
 def test_nonfinite_input_holds_state_and_ramps_to_zero() -> None:
     executor = ControllerExecutor(_pi(), torque_limit_nm=3.0, rate_limit_nm_per_s=1000.0)
     executor.reset(1.0, 0.0, 0.0, motor_torque_nm=2.5)
