@@ -18,6 +18,10 @@ loop then sends a last zero command and a status frame and returns the summary. 
 stop request ``safety.ramp_time_s`` or more after the first ends the loop at once (still
 sending the zero command); one sooner is the same request twice and keeps the ramp.
 
+Start: frames queued before the loop (the ECU sends while the service starts up) are dropped
+unparsed (:meth:`Service.discard_backlog`, an ``rx`` event says how many), and the deadline
+grid starts after the real-time set-up, so the first cycle is neither late nor long.
+
 Real-time settings (:mod:`eps_rt.rt`) are applied when the loop starts and restored when it
 returns; gc is frozen and disabled only while the loop runs.
 """
@@ -133,9 +137,6 @@ def run_loop(service: Any, *, duration_s: float | None = None,
     if rt.applied:
         service.event("rt", "applied: " + ", ".join(rt.applied), say=False)
     period_ns = service.period_ns
-    ticker = Ticker(period_ns, rt_config.spin_us * 1000,
-                    start_ns=time.monotonic_ns() + 2 * period_ns)
-    service.start_ns = ticker.start_ns
     end_index = round(duration_s * cfg.rate_hz) if duration_s else None
     sync = bool(cfg["service.sync"])
     sync_timeout_ns = int(cfg["service.sync_timeout_us"] * 1000)
@@ -143,9 +144,18 @@ def run_loop(service: Any, *, duration_s: float | None = None,
     counters = {"sync_fallbacks": 0}
     stopping = False
     stop_index = -1          # the loop ends only after a cycle has seen the stop request
+    rt.enter_loop()
+    backlog = service.discard_backlog()
+    # the grid starts after the set-up: enter_loop's gc.collect takes milliseconds, which
+    # made the first deadlines missed before the loop had run a cycle
+    ticker = Ticker(period_ns, rt_config.spin_us * 1000,
+                    start_ns=time.monotonic_ns() + 2 * period_ns)
+    service.start_ns = ticker.start_ns
     service.event("start", f"{cfg.rate_hz:g} Hz, controller {service.artifact.name}, "
                   f"reference {service.reference.name}" + (", sync" if sync else ""), say=False)
-    rt.enter_loop()
+    if backlog:
+        service.event("rx", f"{backlog} frames queued before the loop started dropped "
+                      f"unparsed (stale)", say=False)
     try:
         while not service._abort:
             if not stopping and (service._stop_requested

@@ -181,6 +181,8 @@ class Service:
         where the guest kernel accounts it; on this VM both clocks read alike at 43 % steal
         (p50 231/232 us), i.e. its vCPU was slow rather than descheduled."""
         self.cycles = 0
+        self.backlog_discarded = 0
+        """Frames queued before the real-time loop started, dropped unparsed (`run`)."""
         self.state_cycles = [0] * len(State)
         """Cycles that ended in each state (index: State value)."""
         self.overruns = 0
@@ -431,10 +433,33 @@ class Service:
             "own_echoes": self.echo.echoes if self.echo is not None else 0,
             "rx": {name: h.as_dict() for name, h in self.parser.health.items()},
             "unknown_ids": dict(self.parser.bus_health.unknown_ids),
+            "rx_backlog_discarded": self.backlog_discarded,
         }
         if self.log is not None:
             out["log_drops"] = self.log.drops
         return out
+
+    def discard_backlog(self, max_frames: int = 100_000) -> int:
+        """Drop the frames queued before the loop starts; how many (at most ``max_frames``).
+
+        The ECU sends while the service imports, loads and starts its logger (seconds):
+        the first cycle would drain that whole queue (3 ms seen, a missed deadline) and
+        take samples from before the run for fresh ones. Dropping them before any frame is
+        parsed leaves no counter history, so the first frame of the run is not a jump.
+        """
+        self._pending_rx.clear()
+        recv = self.bus.recv
+        count = 0
+        while count < max_frames:
+            try:
+                msg = recv(timeout=0)
+            except can.CanError:
+                break                           # the first cycle's drain reports it
+            if msg is None:
+                break
+            count += 1
+        self.backlog_discarded = count
+        return count
 
     def run(self, *, duration_s: float | None = None, realtime: Any = None) -> dict[str, Any]:
         """The real-time loop until :meth:`stop` (or ``duration_s``); see :mod:`eps_rt.loop`."""

@@ -521,3 +521,25 @@ def test_broken_reference_frames_matter_only_with_the_can_reference(artifact, re
             assert rig.service.parser.bus_health.ignored >= 30
     finally:
         rig.close()
+
+
+def test_frames_queued_before_the_loop_are_dropped_not_taken_as_fresh(artifact) -> None:
+    """An ECU that sent while the service started up (here 300 torque frames, then fell
+    silent): the loop drops the queue unparsed, so no sample from before the run counts as
+    fresh (the service never goes ACTIVE on them) and the first cycle does not drain it."""
+    channel = f"backlog-{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    peer = can.Bus(interface="virtual", channel=channel)
+    ecu = ScriptedEcu(peer)
+    service = Service(_sync_config(**{"service.sync": False, "service.duration_s": 0.05}),
+                      bus, artifact)
+    try:
+        for _ in range(150):
+            ecu.send()                       # torque and rotor velocity: 2 frames each
+        summary = service.run()
+    finally:
+        bus.shutdown()
+        peer.shutdown()
+    assert summary["rx_backlog_discarded"] == 300
+    assert summary["rx"]["EPS_TorqueSensor"]["frames"] == 0
+    assert summary["state_cycles"]["ACTIVE"] == 0
