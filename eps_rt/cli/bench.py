@@ -103,7 +103,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "--duration seconds, one after the other.")
     parser.add_argument("-i", "--interface", default=None, metavar="IF",
                         help="python-can interface of the closed-loop phases, e.g. socketcan "
-                             "(default: udp_multicast in a private network namespace)")
+                             "(default: udp_multicast in a private network namespace); the "
+                             "bench brings its own simulated ECU, so use a bus with no ECU "
+                             "or service on it (vcan0), not the bench's live one")
     parser.add_argument("-c", "--channel", default=None, metavar="CH",
                         help="its channel, e.g. vcan0 or can0 (with -i)")
     parser.add_argument("--duration", type=float, default=60.0, metavar="S",
