@@ -167,31 +167,29 @@ def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> F
     unknown = [n for n in spec.messages if n not in {m.name for m in db.messages}]
     if unknown:
         raise ConfigError(f"{source}: unknown CAN message {unknown[0]!r} (not in the DBC)")
-    if spec.kind == "stuck_sensor" and spec.value is not None:
-        for name in spec.messages:  # a stuck sensor sends valid frames: the value must fit
+    if spec.kind in ("stuck_sensor", "out_of_range") and spec.value is not None:
+        # a stuck sensor sends valid frames, so its value must fit the DBC range; an
+        # out-of-range value must not (it would send valid frames)
+        must_fit = spec.kind == "stuck_sensor"
+        for name in spec.messages:
             signal = VALUE_SIGNALS.get(name)
             if signal is None:
                 continue
             limits = db.get_message_by_name(name).get_signal_by_name(signal)
-            if not limits.minimum <= spec.value <= limits.maximum:
-                raise ConfigError(f"{source}: stuck_sensor value = {spec.value:g} outside the "
-                                  f"DBC range [{limits.minimum:g}, {limits.maximum:g}] of "
-                                  f"{name}.{signal} (out_of_range sends such values)")
+            if (limits.minimum <= spec.value <= limits.maximum) == must_fit:
+                continue
+            where = (f"DBC range [{limits.minimum:g}, {limits.maximum:g}] of "
+                     f"{name}.{signal}")
+            raise ConfigError(
+                f"{source}: stuck_sensor value = {spec.value:g} outside the {where} "
+                f"(out_of_range sends such values)" if must_fit else
+                f"{source}: out_of_range value = {spec.value:g} is inside the {where} "
+                f"(stuck_sensor sends such values)")
     if spec.kind == "wrong_dlc" and spec.dlc is not None:
         for name in spec.messages:  # the right length would be a valid frame
             if db.get_message_by_name(name).length == spec.dlc:
                 raise ConfigError(f"{source}: wrong_dlc dlc = {spec.dlc} is the length of "
                                   f"{name}, so its frames would be valid")
-    if spec.kind == "out_of_range" and spec.value is not None:
-        for name in spec.messages:  # a value inside the range would be a valid frame
-            signal = VALUE_SIGNALS.get(name)
-            if signal is None:
-                continue
-            limits = db.get_message_by_name(name).get_signal_by_name(signal)
-            if limits.minimum <= spec.value <= limits.maximum:
-                raise ConfigError(f"{source}: out_of_range value = {spec.value:g} is inside the "
-                                  f"DBC range [{limits.minimum:g}, {limits.maximum:g}] of "
-                                  f"{name}.{signal} (stuck_sensor sends such values)")
     return spec
 
 
