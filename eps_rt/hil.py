@@ -255,16 +255,13 @@ def _events(log: Any, kind: str) -> list[tuple[int, str]]:
             if str(k) == kind]
 
 
-def _payload(data_hex: str, dlc: int, where: str) -> bytes:
-    """A logged frame's payload, padded with zero bytes to its DLC (classic CAN).
+def _padded(data: bytes, dlc: int) -> bytes:
+    """A logged frame's payload (``logread.frame_payload``), padded with zero bytes to its DLC
+    (classic CAN).
 
     The logger of this version drops trailing zero bytes of a payload (numpy's fixed-size
-    bytes strip them); the DLC field is intact, so padding restores the frame exactly. A
-    payload that is not hex (a forged or corrupted log) is a one-line LogError.
+    bytes strip them); the DLC field is intact, so padding restores the frame exactly.
     """
-    from eps_rt.logread import frame_payload  # the log side only (mcap on import)
-
-    data = frame_payload(data_hex, where)
     return data.ljust(dlc, b"\0") if 0 <= dlc <= 8 else data
 
 
@@ -287,7 +284,7 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
         Not a HIL log (no manoeuvre_start event, no reference or torque frames).
     """
     from eps_rt.codec import Parser
-    from eps_rt.logread import read_log
+    from eps_rt.logread import frame_payload, read_log
     from eps_rt.manoeuvres import get_manoeuvre
 
     log = read_log(path, topics=["/can/rx", "/can/tx", "/eps/event"])
@@ -305,8 +302,8 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
             tx["dlc"].tolist(), strict=True)):
         if fid != REFERENCE_ID:
             continue
-        frame = parser.feed_data(fid, _payload(data, dlc, f"{path}: /can/tx message {i}"),
-                                 t_ns)
+        payload = _padded(frame_payload(data, f"{path}: /can/tx message {i}"), dlc)
+        frame = parser.feed_data(fid, payload, t_ns)
         if frame is not None and frame.values["ReferenceValid"] == 1:
             ref_t.append(t_ns)
             ref_v.append(frame.values["SteeringTorqueReference"])
@@ -325,8 +322,8 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
             rx["dlc"].tolist(), strict=True)):
         if fid not in (SENSOR_ID, STATUS_ID, ANGLE_ID):
             continue
-        frame = rx_parser.feed_data(fid, _payload(data, dlc, f"{path}: /can/rx message {i}"),
-                                    t_ns)
+        payload = _padded(frame_payload(data, f"{path}: /can/rx message {i}"), dlc)
+        frame = rx_parser.feed_data(fid, payload, t_ns)
         if frame is None or not t0 <= t_ns <= end_ns:
             continue
         if fid == SENSOR_ID:
