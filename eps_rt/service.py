@@ -34,7 +34,13 @@ import can
 
 from eps_rt.codec import CAN_ERR_BUSOFF, Packer, Parser, load_dbc
 from eps_rt.config import Config
-from eps_rt.core import ControlCore, CoreInputs, build_core  # noqa: F401 (build_core: API)
+from eps_rt.core import (  # noqa: F401 (build_core: API)
+    COMMAND_MESSAGE,
+    COMMAND_SIGNAL,
+    ControlCore,
+    CoreInputs,
+    build_core,
+)
 from eps_rt.echo import EchoFilter, echoes_own_frames
 from eps_rt.logger import open_log  # noqa: F401 (re-exported: the service's API)
 from eps_rt.references import CanReference, Profile, parse_reference
@@ -44,7 +50,7 @@ from eps_rt.timing import LatencyStats
 _thread_time_ns = time.thread_time_ns
 
 SENSOR, VELOCITY, REFERENCE = "EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_TorqueReference"
-COMMAND, STATUS = "EPS_MotorTorqueCmd", "EPS_ControllerStatus"
+STATUS = "EPS_ControllerStatus"
 _NAN = math.nan
 _ACTIVE, _SAFE_STOP, _FAULT = State.ACTIVE, State.SAFE_STOP, State.FAULT
 ENOBUFS = 105
@@ -335,7 +341,7 @@ class Service:
             self.event("state", f"{out.previous_state.name} -> {out.state.name}"
                        + (f" ({why})" if why else ""), k, now_ns)
         u = out.motor_torque_cmd_nm
-        cmd = self.packer.pack(COMMAND, {"MotorTorqueRequest": u,
+        cmd = self.packer.pack(COMMAND_MESSAGE, {COMMAND_SIGNAL: u,
                                          "ControlActive": 1 if out.control_active else 0})
         sent_faults = self._send(cmd, now_ns)
         if k >= self._next_status_k:
@@ -415,7 +421,7 @@ class Service:
         in a full transmit queue (SocketCAN's holds 10 frames) instead of losing the frame.
         """
         now_ns = time.monotonic_ns()
-        self._send(self.packer.pack(COMMAND, {"MotorTorqueRequest": 0.0, "ControlActive": 0}),
+        self._send(self.packer.pack(COMMAND_MESSAGE, {COMMAND_SIGNAL: 0.0, "ControlActive": 0}),
                    now_ns, timeout_s)
         self._send_status(now_ns, timeout_s)
 
