@@ -254,8 +254,9 @@ def build_core(config: Any, artifact: Any) -> ControlCore:
 
     executor = ControllerExecutor(artifact, torque_limit_nm=config["limits.torque_limit_nm"],
                                   rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"])
-    request = load_dbc().get_message_by_name(COMMAND_MESSAGE).get_signal_by_name(
-        COMMAND_SIGNAL)
+    # the DBC the service sends with (service.dbc, default the shipped one)
+    request = load_dbc(config["service.dbc"] or None).get_message_by_name(
+        COMMAND_MESSAGE).get_signal_by_name(COMMAND_SIGNAL)
     return ControlCore(executor, dt_s=config.dt_s,
                        torque_limit_nm=config["limits.torque_limit_nm"],
                        rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"],
