@@ -141,17 +141,22 @@ def _rest(proc: subprocess.Popen, timeout_s: float) -> str:
     return data.decode("utf-8", "replace")
 
 
-def _wait_for_sim_time(proc: subprocess.Popen, t_s: float, timeout_s: float,
-                       seen: list[str]) -> None:
-    """Wait until the simulator's progress line reports simulation time >= ``t_s``."""
+def _wait_for_sim_commands(proc: subprocess.Popen, count: int, timeout_s: float,
+                           seen: list[str]) -> None:
+    """Wait until the simulator's progress line reports at least ``count`` commands received.
+
+    Counted in commands, not simulation time: while the service starts (its imports take
+    tens of seconds in the emulated guest) the lockstep simulator advances a period per
+    lockstep timeout without a command, so its clock says nothing about the closed loop.
+    """
     end = time.monotonic() + timeout_s
-    pattern = re.compile(r"t = ([0-9.]+) s")
+    pattern = re.compile(r"commands (\d+)")
     while time.monotonic() < end:
-        _wait_for_line(proc, "t = ", end - time.monotonic(), seen)
+        _wait_for_line(proc, "commands ", end - time.monotonic(), seen)
         match = pattern.search(seen[-1])
-        if match and float(match.group(1)) >= t_s:
+        if match and int(match.group(1)) >= count:
             return
-    raise AssertionError(f"simulation time {t_s} s not reached within {timeout_s} s")
+    raise AssertionError(f"{count} commands not reached within {timeout_s} s")
 
 
 def _service_settings() -> list[str]:
@@ -217,7 +222,9 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
                                    stderr=subprocess.PIPE, text=True)
         procs.append(service)
         _wait_for_line(service, "INIT -> ACTIVE", STARTUP_S, seen_svc)
-        _wait_for_sim_time(sim, 0.4, STARTUP_S, seen_sim)     # the step has settled
+        # the step (0.1 s after ACTIVE) has settled and the 200 samples the test looks at
+        # come after it: 450 closed-loop periods
+        _wait_for_sim_commands(sim, 450, STARTUP_S, seen_sim)
         injected_at = time.time()
         for spec in _bad_frames():
             subprocess.run(["cansend", CHANNEL, spec], check=True, timeout=60)
