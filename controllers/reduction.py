@@ -7,8 +7,12 @@ Reduction: the controller's inputs are scaled to their typical magnitudes first 
 torque and ``velocity_scale_radps`` of rotor velocity), since balanced truncation ranks states
 by their input-output energy and rad/s against Nm would otherwise decide which states survive.
 The poles right of ``-slow_radps`` (near-integrators of W_S and any unstable ones) are split
-off and kept whole (``balred``'s ``alpha``, SLICOT AB09MD); only the fast stable part is
+off and kept whole (SLICOT AB09MD with ``alpha = -slow_radps``); only the fast stable part is
 truncated. Without both, truncation below about 11 states destabilised most designs.
+AB09MD is called directly: ``control.balred`` passes ``alpha`` on only when the system has a
+pole with a non-negative real part, and reduces a stable controller (the H-infinity ones:
+their near-integrator sits at ``-w_b A``) with AB09AD, which ignores ``alpha``: the slow pole
+then moved (order 10: -0.078543 for -0.078540 rad/s) or, weakly coupled, was truncated away.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import math
 
 import control as ct
 import numpy as np
+import slycot
 
 from eps_rt.errors import DesignError
 
@@ -49,12 +54,16 @@ def reduce(K: ct.StateSpace, order: int, input_scale: np.ndarray, slow_radps: fl
     if order < n_slow:
         raise DesignError(f"order {order} is below the {n_slow} slow/unstable poles that are "
                           f"kept whole (slow_radps={slow_radps})")
+    n, m, p = K.nstates, K.ninputs, K.noutputs
     try:
-        Kr = ct.balred(Ks, order, method="truncate", alpha=-slow_radps)
-    except ValueError as error:
+        nr, Ar, Br, Cr, _, _ = slycot.ab09md("C", "B", "N", n, m, p, np.asarray(Ks.A),
+                                             np.asarray(Ks.B), np.asarray(Ks.C),
+                                             alpha=-slow_radps, nr=order, tol=0.0)
+    except (ValueError, ArithmeticError, slycot.exceptions.SlycotError) as error:
         raise DesignError(f"balanced truncation to order {order} failed: {error}") from error
     inv = np.linalg.inv(scale)
-    return ct.ss(Kr.A, Kr.B @ inv, Kr.C, Kr.D @ inv)
+    Ar, Br, Cr = Ar[:nr, :nr], Br[:nr, :], Cr[:, :nr]
+    return ct.ss(Ar, Br @ inv, Cr, np.asarray(Ks.D) @ inv)
 
 
 def crossover_hz(loop: ct.StateSpace, f_min_hz: float = 0.5, f_max_hz: float = 400.0) -> float:

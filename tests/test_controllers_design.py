@@ -115,6 +115,29 @@ def test_balanced_truncation_keeps_slow_poles_and_drops_weak_fast_states() -> No
                      np.zeros((1, 3))), 1, np.ones(3), slow_radps=1.0)
 
 
+def test_a_stable_controllers_weakly_coupled_slow_pole_is_kept_exactly() -> None:
+    # A stable controller (as the H-infinity ones: their near-integrator is at -w_b A < 0)
+    # with coupled states: a slow pole at -0.1 that the input barely reaches, and five fast
+    # ones. Plain balanced truncation drops the slow pole (small Hankel singular value) or
+    # moves it; the split at -slow_radps must keep it, exactly, at every order.
+    rng = np.random.default_rng(3)
+    T = rng.normal(size=(6, 6))
+    Ti = np.linalg.inv(T)
+    A = T @ np.diag([-0.1, -30.0, -80.0, -150.0, -400.0, -900.0]) @ Ti
+    B = T @ np.vstack([[1e-3, 0.0, 0.0], 10.0 * rng.normal(size=(5, 3))])
+    C = rng.normal(size=(1, 6)) @ Ti
+    K = ct.ss(A, B, C, np.zeros((1, 3)))
+    for order in (1, 2, 3, 4):
+        Kr = reduce(K, order, np.ones(3), slow_radps=1.0)
+        poles = np.linalg.eigvals(Kr.A)
+        assert Kr.nstates == order
+        assert np.min(np.abs(poles + 0.1)) < 1e-9, (order, poles)
+    # order 1 keeps just the slow part: its residue equals the original slow mode's
+    Kr1 = reduce(K, 1, np.ones(3), slow_radps=1.0)
+    residue = float((C @ T)[0, 0] * (Ti @ B)[0, 0])
+    assert float(Kr1.C[0, 0] * Kr1.B[0, 0]) == pytest.approx(residue, rel=1e-6)
+
+
 def test_tustin_prewarp_matches_the_continuous_response_at_the_prewarp_frequency() -> None:
     s = ct.tf("s")
     k = ct.ss(ct.tf(2 * math.pi * 80 / (s + 2 * math.pi * 80)))
