@@ -190,9 +190,14 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
 
     full = candidate(Kc)
     rho_n, rho_w, case = discrete_stability(p, _as_ss(full), dt, robust)
-    if rho_n >= 1.0 or not _controller_stable(full):
-        raise DesignError(f"{name}: the full-order discrete controller does not give a stable "
-                          f"controller and loop (loop |z|max = {rho_n:.4f}); retune {where}")
+    if not _controller_stable(full):
+        z_max = float(np.max(np.abs(np.linalg.eigvals(full.A))))
+        raise DesignError(f"{name}: the full-order discrete controller is unstable (controller "
+                          f"|z|max = {z_max:.4f}, only integrators at z = 1 are allowed); "
+                          f"retune {where}")
+    if rho_n >= 1.0:
+        raise DesignError(f"{name}: the full-order discrete controller does not stabilise the "
+                          f"sampled loop (loop |z|max = {rho_n:.4f}); retune {where}")
     orders = [n_full]
     if section["method"] in ("hinf_modified", "hinf_sksT", "lqg"):
         lo = int(section.get("min_order", 1))
@@ -218,8 +223,8 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
             continue
         rho_n, rho_w, case = discrete_stability(p, _as_ss(c), dt, robust)
         if rho_n >= 1.0 or rho_w >= 1.0:
-            last_reason = (f"order {order}: sampled loop unstable (nominal |z| {rho_n:.4f}, "
-                           f"{case} |z| {rho_w:.4f})")
+            worst = f", {case} |z| {rho_w:.4f}" if case != "nominal" else ""
+            last_reason = f"order {order}: sampled loop unstable (nominal |z| {rho_n:.4f}{worst})"
             continue
         lin_figs, _ = requirement_figures(c, lin, dt)
         progress(f"{name}: order {order}: stable (worst {case}, |z| {rho_w:.4f}); "

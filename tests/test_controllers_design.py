@@ -182,6 +182,21 @@ def test_infeasible_weights_give_one_line_and_no_artifact(tmp_path) -> None:
     assert not list((tmp_path / "art").glob("*.json"))
 
 
+def test_an_unstable_full_order_controller_is_named_as_such_not_as_an_unstable_loop() -> None:
+    # |S| <= 1/1.01 up to 2 kHz: SB10FD finds a loop-stabilising controller (gamma about
+    # 100) that is itself unstable (poles near +94 rad/s); the sampled loop is stable
+    doc = load_design()
+    doc["hinf_modified"] = dict(doc["hinf_modified"],
+                                w_s={"kind": "lowpass", "m": 1.01, "a": 1e-3, "f_hz": 2000.0})
+    with pytest.raises(DesignError) as info:
+        build_one("hinf_modified", doc, load_params(), nonlinear_plant=None)
+    text = str(info.value)
+    assert "\n" not in text
+    assert "full-order discrete controller is unstable" in text
+    z_max = float(text.split("controller |z|max = ")[1].split(",")[0])
+    assert z_max > 1.0
+
+
 def test_a_reduction_limit_that_nothing_passes_is_a_design_error() -> None:
     doc = load_design()
     doc["hinf_modified"] = dict(doc["hinf_modified"], min_order=1, max_order=2)
