@@ -17,8 +17,6 @@ settings of ``controllers/data/friction.toml``, each with its reason there.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import tomllib
 from collections.abc import Mapping
@@ -27,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from bench_sim.params import EpsParams
+from bench_sim.params import EpsParams, params_sha256
 from eps_rt.artifact import Artifact, load_artifact, write_artifact
 from eps_rt.errors import DesignError, EpsRtError
 from eps_rt.friction import (
@@ -121,9 +119,10 @@ def _setting(table: Mapping[str, Any], key: str, where: str) -> float:
 
 
 def params_hash(p: EpsParams) -> str:
-    """SHA-256 of the parameter set's fields (JSON, sorted keys), for provenance."""
-    fields = {k: v for k, v in vars(p).items()}
-    return hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()
+    """SHA-256 of the parameter set, for provenance: `bench_sim.params.params_sha256`, the
+    hash the artifact's ``design.plant_params_sha256`` records too (one parameter set, one
+    hash in one artifact)."""
+    return params_sha256(p)
 
 
 def design_friction_compensation(params: EpsParams, artifact: Artifact,

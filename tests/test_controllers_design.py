@@ -232,3 +232,13 @@ def test_build_rebuilds_the_compensated_twin_and_default_from_the_new_base(tmp_p
     default = (tmp_path / "DEFAULT").read_text().strip()
     assert default in ("hinf_modified", "hinf_modified_fc")
     assert any(f"DEFAULT = {default}" in line for line in lines)
+
+
+def test_the_friction_compensation_records_the_same_parameter_hash_as_the_artifact() -> None:
+    from bench_sim.params import params_sha256
+    from controllers.friction_design import design_friction_compensation, load_settings
+    from eps_rt.artifact import load_artifact
+
+    p = load_params()
+    spec = design_friction_compensation(p, load_artifact("hinf_modified"), load_settings())
+    assert spec["design"]["params_sha256"] == params_sha256(p)
