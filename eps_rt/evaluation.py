@@ -257,6 +257,16 @@ def band_edge_hz(frequency_hz: np.ndarray, ratio: np.ndarray,
     """
     r = np.asarray(ratio, dtype=float)
     f = np.asarray(frequency_hz, dtype=float)
+    if f.ndim != 1 or f.size == 0 or r.shape != f.shape:
+        raise EvaluationError(f"band edge needs equal 1-D arrays of >= 1 frequency and ratio, "
+                              f"got shapes {f.shape} and {r.shape}")
+    if not (np.all(np.isfinite(f)) and np.all(f > 0.0) and np.all(np.diff(f) > 0.0)):
+        raise EvaluationError("band edge: the frequencies must be finite, > 0 Hz and "
+                              "increasing")
+    if not np.all(np.isfinite(r)):
+        # a NaN compares as inside the band: it would pass a frequency that was not measured
+        k = int(np.flatnonzero(~np.isfinite(r))[0])
+        raise EvaluationError(f"band edge: the amplitude ratio at {f[k]:g} Hz is not finite")
     out = np.flatnonzero(np.abs(r - 1.0) > tolerance)
     if out.size == 0:
         return float(f[-1]), False

@@ -245,3 +245,16 @@ def test_a_nan_names_the_series_and_where() -> None:
     y[250] = np.nan
     with pytest.raises(EvaluationError, match=r"torque_nm .*NaN.* t = 0\.25"):
         evaluate("step_1nm", t, (t >= 0.1).astype(float), y)
+
+
+def test_band_edge_refuses_a_ratio_it_cannot_judge_and_is_zero_when_it_starts_outside() -> None:
+    f = np.array([1.0, 2.0, 4.0])
+    # a NaN at 2 Hz is no measurement: it must not count as inside the band (which would
+    # report "within 1 +- 0.2 up to 4 Hz")
+    with pytest.raises(EvaluationError, match=r"ratio at 2 Hz is not finite"):
+        band_edge_hz(f, np.array([1.0, np.nan, 1.0]))
+    with pytest.raises(EvaluationError, match="band edge needs"):
+        band_edge_hz(np.array([]), np.array([]))
+    with pytest.raises(EvaluationError, match="increasing"):
+        band_edge_hz(np.array([2.0, 1.0]), np.array([1.0, 1.0]))
+    assert band_edge_hz(f, np.array([0.7, 1.0, 1.0])) == (0.0, True)
