@@ -35,7 +35,8 @@ INPUT_FIELDS = ("torque_ref_nm", "torque_nm", "rotor_velocity_radps", "torque_ag
                 "velocity_age_ticks", "reference_age_ticks")
 #: Every /eps/cycle field re-execution uses: inputs, the outputs it compares, the clock.
 REPLAY_FIELDS = (*INPUT_FIELDS, "reference_valid", "input_faults", "rx_rejected", "cycle",
-                 "t", "motor_torque_cmd_nm", "state", "faults")
+                 "t", "motor_torque_cmd_nm", "controller_torque_nm", "control_active", "state",
+                 "faults", "overruns", "log_drops")
 
 
 @dataclass(frozen=True)
@@ -77,12 +78,20 @@ class ReplayResult:
         Replayed states.
     command_mismatch, state_mismatch : Mismatch or None
         First difference of the command (bitwise) and of the state.
+    active_mismatch, faults_mismatch : Mismatch or None
+        First difference of the ControlActive bit and of the latched fault bits.
     controller_mismatch : Mismatch or None
         First difference of the controller's own output before the limits and the bus's
         1 mNm grid (bitwise; NaN where it did not run): a change too small to move the
         command still shows here.
     gap_at_cycle : int or None
-        Where the logged cycle numbers jump (dropped records): re-execution stops there.
+        The last cycle before the first missing records (cycles the loop ran whose record
+        the logger dropped; a jump the logged overruns explain is no gap): re-execution
+        stops there, since the core's state after a lost cycle is unknown.
+    missing_records : int
+        Records missing at that gap.
+    artifact_mismatch : str or None
+        The attached controller is not the one the metadata names (its sha256 differs).
     elapsed_s : float
         Wall time of the re-execution [s].
     """
@@ -95,15 +104,31 @@ class ReplayResult:
     command_mismatch: Mismatch | None = None
     state_mismatch: Mismatch | None = None
     controller_mismatch: Mismatch | None = None
+    active_mismatch: Mismatch | None = None
+    faults_mismatch: Mismatch | None = None
     gap_at_cycle: int | None = None
+    missing_records: int = 0
+    artifact_mismatch: str | None = None
     elapsed_s: float = 0.0
     notes: list[str] = field(default_factory=list)
 
     @property
+    def mismatches(self) -> list[Mismatch]:
+        """The first difference of each compared output (empty when all match)."""
+        return [m for m in (self.command_mismatch, self.controller_mismatch,
+                            self.active_mismatch, self.state_mismatch, self.faults_mismatch)
+                if m is not None]
+
+    @property
     def exact(self) -> bool:
-        """Every command, controller output and state reproduced exactly."""
-        return (self.command_mismatch is None and self.state_mismatch is None
-                and self.controller_mismatch is None)
+        """Every command, controller output, ControlActive bit, state and fault word
+        reproduced exactly, by the controller the log names."""
+        return not self.mismatches and self.artifact_mismatch is None
+
+    @property
+    def complete(self) -> bool:
+        """Every logged cycle was re-executed (no records missing in the middle)."""
+        return self.gap_at_cycle is None
 
     def describe(self) -> str:
         """One line (or a few) for the terminal."""
@@ -111,13 +136,15 @@ class ReplayResult:
             text = (f"reproduced exactly: {self.cycles} cycles of {self.controller}, commands "
                     f"bit for bit ({self.elapsed_s:.2f} s)")
         else:
-            text = "\n".join(m.describe() for m in (self.command_mismatch,
-                                                   self.controller_mismatch,
-                                                   self.state_mismatch) if m is not None)
-            text = f"NOT reproduced ({self.cycles} cycles of {self.controller}):\n{text}"
+            lines = [m.describe() for m in self.mismatches]
+            if self.artifact_mismatch is not None:
+                lines.insert(0, self.artifact_mismatch)
+            text = f"NOT reproduced ({self.cycles} cycles of {self.controller}):\n" + "\n".join(
+                lines)
         if self.gap_at_cycle is not None:
-            text += (f"\nlogged cycles jump after cycle {self.gap_at_cycle} (dropped records): "
-                     f"replayed up to there only")
+            text += (f"\nINCOMPLETE: {self.missing_records} records missing after cycle "
+                     f"{self.gap_at_cycle} (dropped by the logger): re-executed up to there "
+                     f"only; the cycles after it were not checked")
         return "\n".join([text, *self.notes])
 
 
@@ -185,9 +212,25 @@ def _ages(table: Table, name: str) -> list[int]:
     return np.where(np.isfinite(values), values, -1).astype(np.int64).tolist()
 
 
-def _first_gap(cycles: np.ndarray) -> int | None:
-    jumps = np.flatnonzero(np.diff(cycles) != 1)
-    return int(jumps[0]) + 1 if jumps.size else None
+def _first_gap(cycles: np.ndarray, overruns: np.ndarray | None = None
+               ) -> tuple[int | None, int]:
+    """Index of the first record after missing records, and how many are missing there.
+
+    The loop skips the deadlines it missed (``eps_rt.timing.Ticker``: an overrun), so cycle
+    numbers jump by ``1 + missed`` without any record lost; the logged cumulative
+    ``overruns`` tells those jumps from dropped records. Without it every jump is a gap. A
+    number that does not increase is a gap too (a log out of order).
+    """
+    step = np.diff(cycles)
+    skipped = step - 1
+    if overruns is not None and overruns.size == cycles.size:
+        missed = np.diff(np.nan_to_num(overruns, nan=0.0).astype(np.int64))
+        skipped = skipped - np.clip(missed, 0, None)
+    bad = np.flatnonzero((step < 1) | (skipped > 0))
+    if not bad.size:
+        return None, 0
+    k = int(bad[0])
+    return k + 1, max(int(skipped[k]), 0)
 
 
 def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
@@ -223,8 +266,15 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
     cycles.check_numeric((*INPUT_FIELDS, "input_faults", "rx_rejected", "cycle", "t",
                           "motor_torque_cmd_nm", "faults"), str(log.path))
     config = log_config(log) if config is None else config
+    artifact_mismatch = None
     if artifact is None:  # the service refused any other dt: a log with one is not its own
         artifact = attached_artifact(log)
+        named = log.info.get("controller.sha256", "")
+        if named and named != artifact.sha256:
+            artifact_mismatch = (f"the attached {ATTACHMENT_CONTROLLER} (sha256 "
+                                 f"{artifact.sha256[:12]}...) is not the controller the log's "
+                                 f"metadata names ({log.info.get('controller.name', '?')}, "
+                                 f"sha256 {named[:12]}...)")
         if abs(artifact.dt_s - config.dt_s) > 1e-9 * config.dt_s:
             raise LogError(f"{log.path}: the attached controller has dt = {artifact.dt_s:g} s, "
                            f"but the logged loop ran at {config.rate_hz:g} Hz")
@@ -236,9 +286,14 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
         raise LogError(f"{log.path}: /eps/cycle record {k} has cycle = "
                        f"{float(raw_numbers[k])!r}, not a cycle number")
     numbers = raw_numbers.astype(np.int64)
-    gap = _first_gap(numbers)
+    overruns = (np.asarray(cycles["overruns"], dtype=float) if "overruns" in cycles else None)
+    gap, missing = _first_gap(numbers, overruns)
     n = len(cycles) if gap is None else gap
     notes = []
+    if gap is not None and "log_drops" in cycles:
+        drops = np.nan_to_num(np.asarray(cycles["log_drops"], dtype=float))
+        notes.append(f"the logger counted {int(drops[-1])} dropped records in all "
+                     f"(log_drops of the last cycle)")
     if n and numbers[0] != 0:
         notes.append(f"the log starts at cycle {numbers[0]}, not 0: the core starts fresh there")
     col = {name: np.asarray(cycles[name], dtype=float)[:n].tolist()
@@ -268,6 +323,8 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
                          f"(SHUTDOWN in the logged faults): replayed there")
     out = np.empty(n)
     out_controller = np.empty(n)
+    out_active = np.empty(n, dtype=bool)
+    out_faults = np.empty(n, dtype=np.int64)
     raw_states: list[Any] = []
     keep_state = raw_states.append
     step = core.step
@@ -281,6 +338,8 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
         result = step(cycle, CoreInputs(r, y, w, a_t, a_v, a_r, bool(ok), f_in, rej))
         out[k] = result.motor_torque_cmd_nm
         out_controller[k] = result.controller_torque_nm
+        out_active[k] = result.control_active
+        out_faults[k] = result.faults
         keep_state(result.state)
         if progress is not None and (k + 1) % 100_000 == 0:
             progress(k + 1, n)
@@ -289,7 +348,8 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
     states = [names[state] for state in raw_states]
     logged = np.asarray(cycles["motor_torque_cmd_nm"], dtype=float)[:n]
     result = ReplayResult(artifact.name, n, out, logged, states, gap_at_cycle=(
-        None if gap is None else int(numbers[gap - 1])), elapsed_s=elapsed, notes=notes)
+        None if gap is None else int(numbers[gap - 1])), missing_records=missing,
+        artifact_mismatch=artifact_mismatch, elapsed_s=elapsed, notes=notes)
     t = np.asarray(cycles["t"], dtype=float)
     differ = np.flatnonzero(out.view(np.int64) != logged.view(np.int64))
     if differ.size:
@@ -307,6 +367,21 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
             result.controller_mismatch = Mismatch(k, int(numbers[k]), float(t[k]),
                                                   "controller_torque_nm", float(logged_u[k]),
                                                   float(out_controller[k]))
+    if "control_active" in cycles:
+        logged_active = cycles["control_active"][:n].tolist()
+        k = next((i for i, (a, b) in enumerate(zip(logged_active, out_active.tolist(),
+                                                   strict=True)) if a is not b), None)
+        if k is not None:
+            result.active_mismatch = Mismatch(k, int(numbers[k]), float(t[k]), "control_active",
+                                              logged_active[k], bool(out_active[k]))
+    if "faults" in cycles:
+        logged_faults = np.nan_to_num(np.asarray(cycles["faults"], dtype=float),
+                                      nan=-1.0)[:n].astype(np.int64)
+        differ = np.flatnonzero(logged_faults != out_faults)
+        if differ.size:
+            k = int(differ[0])
+            result.faults_mismatch = Mismatch(k, int(numbers[k]), float(t[k]), "faults",
+                                              int(logged_faults[k]), int(out_faults[k]))
     if "state" in cycles:
         logged_states = cycles["state"].astype(str)[:n]
         differ = np.flatnonzero(logged_states != np.asarray(states, dtype=str))

@@ -4,6 +4,7 @@ frames back on a virtual bus with their original timing, counters re-stamped onl
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import uuid
@@ -52,7 +53,15 @@ def stopped_service_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return _service_session(tmp_path_factory.mktemp("stopped"), stop_at=450)
 
 
-def _service_session(tmp: Path, *, silent_from: int = 10**9, stop_at: int = 10**9) -> Path:
+def _service_session(tmp: Path, *, silent_from: int = 10**9, stop_at: int = 10**9,
+                     missed_before: dict[int, int] | None = None,
+                     writer_stopped: tuple[int, int] | None = None,
+                     ring_cycles: int = 8192) -> Path:
+    """``missed_before[k] = m``: the loop wakes m deadlines late before grid index k, as the
+    real loop does on an overrun (it skips them: the cycle numbers jump, nothing is lost).
+    ``writer_stopped = (a, b)``: the writer process is stopped (SIGSTOP) from loop pass a to
+    b, so the ring of ``ring_cycles`` fills and the loop drops records (each pass is one
+    cycle)."""
     from eps_rt.peer import ScriptedEcu
     from eps_rt.service import Service, open_log
 
@@ -62,24 +71,46 @@ def _service_session(tmp: Path, *, silent_from: int = 10**9, stop_at: int = 10**
 
     artifact = load_artifact(artifact_path)
     cfg = load_config({"service.reference": "step", "limits.torque_limit_nm": 4.0,
-                       "limits.rate_limit_nm_per_s": 1000.0}, env={})
+                       "limits.rate_limit_nm_per_s": 1000.0, "log.ring_cycles": ring_cycles},
+                      env={})
     path = tmp / "service.mcap"
     log = open_log(cfg, artifact, str(path))
     channel = f"svc-replay-{uuid.uuid4().hex}"
+    missed_before = missed_before or {}
+    index = 0
     with can.Bus(interface="virtual", channel=channel) as bus, \
             can.Bus(interface="virtual", channel=channel) as peer_bus:
         ecu = ScriptedEcu(peer_bus)
         service = Service(cfg, bus, artifact, log=log)
         for k in range(900):
+            if writer_stopped and k == writer_stopped[0]:
+                _wait_for_writer(log)        # the ring is empty when the writer stops
+                log.process.send_signal(signal.SIGSTOP)
+            if writer_stopped and k == writer_stopped[1]:
+                log.process.send_signal(signal.SIGCONT)
+                _wait_for_writer(log)        # and again before the loop goes on
             ecu.silent = k >= silent_from
             if k == stop_at:
                 service.request_stop()
+            missed = missed_before.get(k, 0)
+            index += missed
             ecu.send()
-            service.cycle(k * 1_000_000)
+            service.cycle(index * 1_000_000, index, index * 1_000_000, missed)
+            index += 1
             ecu.receive()
             ecu.advance()
     assert log.close() == 0
     return path
+
+
+def _wait_for_writer(log, timeout_s: float = 20.0) -> None:
+    """Until the writer process has taken every record out of the rings."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while any(r.written < r.pushed for r in log.rings.values()):
+        assert time.monotonic() < deadline, "the log writer did not drain its rings"
+        time.sleep(0.005)
 
 
 def test_service_log_is_reproduced_bit_for_bit(service_log: Path) -> None:
@@ -405,3 +436,130 @@ def test_a_forged_cycle_number_is_refused_not_truncated(lockstep_log: tuple[Path
                     if k == 1500 else r)
     result = reexecute(read_log(edited))
     assert result.command_mismatch is not None and result.command_mismatch.cycle == 1500
+
+
+def _replay_cli(path: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "eps_rt.cli", "replay", str(path)],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_overrun_skips_are_no_gap_and_replay_goes_on(tmp_path: Path) -> None:
+    """The real loop skips the deadlines it missed, so its cycle numbers jump by 1 + missed
+    without a record lost. Replay took the first such jump for dropped records and stopped
+    there: 100 of 900 cycles checked, exit 0, "dropped records" (a --no-rt run here had 365
+    overruns in 4.4 s, and its replay checked 50 of 2733 cycles)."""
+    path = _service_session(tmp_path, missed_before={100: 2, 350: 1, 620: 5}, silent_from=700)
+    log = read_log(path)
+    cycles = log.table("/eps/cycle")
+    numbers = cycles["cycle"].tolist()
+    assert len(numbers) == 900 and numbers[-1] == 899 + 8
+    assert numbers[99:101] == [99, 102] and cycles["overruns"].tolist()[-1] == 8
+    result = reexecute(log)
+    assert result.cycles == 900 and result.complete and result.gap_at_cycle is None
+    assert result.exact, result.describe()
+    assert "ACTIVE" in result.state and result.state[-1] == "SAFE_STOP"
+    out = _replay_cli(path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert out.stdout.startswith("reproduced exactly: 900 cycles")
+
+
+def test_dropped_records_end_the_replay_there_with_exit_4(tmp_path: Path) -> None:
+    """A writer stopped for 300 cycles with a 256-record ring: the loop drops 44 cycle
+    records (counted), and replay stops after the last record before them, says how many
+    are missing, and exits 4 (before: exit 0, "reproduced exactly")."""
+    path = _service_session(tmp_path, missed_before={100: 2}, writer_stopped=(300, 600),
+                            ring_cycles=256)
+    log = read_log(path)
+    numbers = log.table("/eps/cycle")["cycle"].tolist()
+    assert len(numbers) == 900 - 44                           # 300 passes, 256 fit
+    # passes 0-555 are logged, 556-599 lost; pass k runs cycle k + 2 from pass 100 on (the
+    # 2 deadlines missed before it)
+    first_lost = 556 + 2
+    assert numbers[555] == first_lost - 1 and numbers[556] == first_lost + 44
+    assert log.table("/eps/cycle")["log_drops"].tolist()[-1] == 44
+    result = reexecute(log)
+    assert result.exact and not result.complete
+    assert result.cycles == 556 and result.gap_at_cycle == first_lost - 1
+    assert result.missing_records == 44
+    out = _replay_cli(path)
+    assert out.returncode == 4, out.stdout + out.stderr
+    assert f"INCOMPLETE: 44 records missing after cycle {first_lost - 1}" in out.stdout
+    assert "the logger counted 44 dropped records in all" in out.stdout
+
+
+def test_the_replay_command_compares_the_controller_output(lockstep_log: tuple[Path, dict]
+                                                           ) -> None:
+    """The CLI reads only REPLAY_FIELDS of /eps/cycle; controller_torque_nm was not among
+    them, so the comparison below the 1 mNm bus grid never ran in `eps-rt replay`."""
+    from eps_rt.replay import REPLAY_FIELDS
+
+    path, _ = lockstep_log
+    as_the_cli_reads = read_log(path, ["/eps/cycle", "/eps/event"],
+                                fields={"/eps/cycle": REPLAY_FIELDS})
+    result = reexecute(as_the_cli_reads, parse_artifact(pi_artifact_bytes(kp=0.6 + 1e-9)))
+    assert result.command_mismatch is None           # the grid hides it from the command
+    assert result.controller_mismatch is not None and not result.exact
+    assert result.controller_mismatch.cycle == STEP_CYCLE
+
+
+def _rewrite_attachment(src: Path, dst: Path, raw: bytes) -> None:
+    """Copy a log, replacing its controller.json attachment by ``raw``."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as handle, open(dst, "wb") as out:
+        reader = make_reader(handle)
+        writer = Writer(out)
+        writer.start(library="eps-rt")
+        summary = reader.get_summary()
+        schemas = {sid: writer.register_schema(s.name, s.encoding, s.data)
+                   for sid, s in summary.schemas.items()}
+        channels = {cid: writer.register_channel(c.topic, c.message_encoding,
+                                                 schemas[c.schema_id], c.metadata)
+                    for cid, c in summary.channels.items()}
+        for _, channel, msg in reader.iter_messages(log_time_order=False):
+            writer.add_message(channels[channel.id], msg.log_time, msg.data, msg.publish_time)
+        for record in reader.iter_metadata():
+            writer.add_metadata(record.name, record.metadata)
+        for record in reader.iter_attachments():
+            data = raw if record.name == "controller.json" else record.data
+            writer.add_attachment(record.create_time, record.log_time, record.name,
+                                  record.media_type, data)
+        writer.finish()
+
+
+def test_an_attachment_that_is_not_the_logged_controller_is_found(
+        lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    """The metadata names the controller by sha256; an attachment with other bytes (here
+    the same numbers under another design note, so every command still matches) is not the
+    controller that ran, and replay must not call the log reproduced by it."""
+    path, _ = lockstep_log
+    doc = json.loads(pi_artifact_bytes())
+    doc["design"]["method"] = "edited after the run"
+    swapped = tmp_path / "swapped.mcap"
+    _rewrite_attachment(path, swapped, json.dumps(doc).encode())
+    log = read_log(swapped)
+    result = reexecute(log)
+    assert not result.mismatches                     # same numbers: same commands
+    assert not result.exact and result.artifact_mismatch is not None
+    named = log.info["controller.sha256"]
+    assert named[:12] in result.artifact_mismatch
+    out = _replay_cli(swapped)
+    assert out.returncode == 3
+    assert "is not the controller the log's metadata names" in out.stdout
+
+
+def test_control_active_and_faults_are_compared(service_log: Path, tmp_path: Path) -> None:
+    """Replay claims every output of the core; a logged ControlActive bit or fault word that
+    the core does not produce is a difference, at its cycle."""
+    edited = tmp_path / "edited.mcap"
+    _rewrite_cycles(service_log, edited, lambda k, r: {**r, "control_active": False}
+                    if k == 200 else r)
+    result = reexecute(read_log(edited))
+    assert result.active_mismatch is not None and result.active_mismatch.cycle == 200
+    assert result.active_mismatch.logged is False and result.active_mismatch.replayed is True
+    _rewrite_cycles(service_log, edited, lambda k, r: {**r, "faults": r["faults"] | 1 << 20}
+                    if k == 650 else r)
+    result = reexecute(read_log(edited))
+    assert result.faults_mismatch is not None and result.faults_mismatch.cycle == 650
+    assert not result.exact and "faults first differs at cycle 650" in result.describe()

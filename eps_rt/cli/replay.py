@@ -5,9 +5,23 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import Any
 
 MIN_SPEED = 1e-3
 """Slowest --to-bus time scale: a second of log takes at most 1000 s."""
+
+
+EXIT_EXACT, EXIT_DIFFERS, EXIT_INCOMPLETE = 0, 3, 4
+"""Exit status of a re-execution: every logged cycle reproduced; a difference (or a log whose
+attached controller is not the one it names); reproduced up to records the logger dropped,
+the cycles after them unchecked. 1 is an error (unreadable log, bad argument)."""
+
+
+def exit_code(result: Any) -> int:
+    """The exit status of a re-execution's :class:`~eps_rt.replay.ReplayResult`."""
+    if not result.exact:
+        return EXIT_DIFFERS
+    return EXIT_EXACT if result.complete else EXIT_INCOMPLETE
 
 
 def _progress_cycles(done: int, total: int) -> None:
@@ -71,7 +85,7 @@ def _reexecute(args: argparse.Namespace) -> int:
     result = reexecute(log, other, progress=_progress_cycles)
     if other is None:
         print(result.describe())
-        return 0 if result.exact else 3
+        return exit_code(result)
     log_path = Path(args.log)
     out = Path(args.out) if args.out else log_path.with_name(
         f"{log_path.stem}_vs_{other.name}")
@@ -100,7 +114,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Re-execute a log offline: the logged inputs of every cycle go through the "
                     "service's own control core with the controller attached to the log; the "
                     "commands must reproduce the logged ones bit for bit (exit 0), otherwise "
-                    "the first differing cycle is shown (exit 3). --controller OTHER computes "
+                    "the first differing cycle is shown (exit 3); records the logger dropped "
+                    "end the re-execution there (exit 4: reproduced as far as it went, the "
+                    "rest unchecked). --controller OTHER computes "
                     "what another controller would have commanded on the same inputs (open "
                     "loop) and writes a comparison. --to-bus sends the logged frames on a CAN "
                     "bus with their original timing instead (also .asc/.blf/.csv/.log files).")
