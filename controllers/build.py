@@ -137,6 +137,13 @@ def _discrete(name: str, Kc: ct.StateSpace, dt_s: float, prewarp_hz: float,
                               np.asarray(Kd.D, dtype=float).reshape(1, 3), design)
 
 
+def _order_key(section: Mapping, key: str, default: int, where: str) -> int:
+    value = section.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise DesignError(f"{where}: '{key}' must be an integer >= 1, got {value!r}")
+    return value
+
+
 def _controller_stable(c: DiscreteController) -> bool:
     if c.A.size == 0:
         return True
@@ -200,11 +207,14 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
                           f"sampled loop (loop |z|max = {rho_n:.4f}); retune {where}")
     orders = [n_full]
     if section["method"] in ("hinf_modified", "hinf_sksT", "lqg"):
-        lo = int(section.get("min_order", 1))
-        hi = min(int(section.get("max_order", n_full)), n_full)
-        orders = [*range(lo, hi + 1)]
-        if hi < n_full and not orders:
-            raise DesignError(f"{name}: min_order {lo} > max_order {hi}")
+        lo = _order_key(section, "min_order", 1, where)
+        hi = _order_key(section, "max_order", n_full, where)
+        if lo > hi:
+            raise DesignError(f"{where}: min_order {lo} > max_order {hi}")
+        if lo > n_full:
+            raise DesignError(f"{where}: min_order {lo} is above the order {n_full} of the "
+                              f"continuous controller; lower it to at most {n_full}")
+        orders = [*range(lo, min(hi, n_full) + 1)]
     full_nl: list[Figure] | None = None
     last_reason = "no order tried"
     scale = np.array([1.0, 1.0, float(red.get("velocity_scale_radps", 50.0))])

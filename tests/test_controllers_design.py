@@ -204,6 +204,21 @@ def test_a_reduction_limit_that_nothing_passes_is_a_design_error() -> None:
         build_one("hinf_modified", doc, load_params(), nonlinear_plant=None)
 
 
+def test_order_limits_beyond_the_full_order_or_not_integers_are_one_line_errors() -> None:
+    # lqg's continuous controller has 11 states: min_order 12 left no order to try, and the
+    # final message indexed the empty list (IndexError traceback from eps-design build)
+    doc = load_design()
+    p = load_params()
+    for changes, pattern in (({"min_order": 12, "max_order": 12},
+                              r"\[lqg\]: min_order 12 is above the order 11"),
+                             ({"min_order": 6, "max_order": 5}, r"min_order 6 > max_order 5"),
+                             ({"min_order": "4"}, r"'min_order' must be an integer >= 1"),
+                             ({"max_order": 4.5}, r"'max_order' must be an integer >= 1")):
+        doc["lqg"] = dict(load_design()["lqg"], **changes)
+        with pytest.raises(DesignError, match=pattern):
+            build_one("lqg", doc, p, nonlinear_plant=None)
+
+
 def test_unknown_controller_name_is_refused() -> None:
     out = subprocess.run([sys.executable, "-m", "controllers.cli", "build", "fuzzy"],
                          capture_output=True, text=True, timeout=60)
