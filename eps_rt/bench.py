@@ -263,8 +263,12 @@ def _peer_argv(peer: str, duration_s: float, bus: list[str],
 
 def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: float,
                   rate_hz: float, log: bool, peer: str, workdir: Path, peer_priority: int = 40,
-                  progress: Callable[[float], None] | None = None) -> PhaseResult:
-    """``eps-rt run`` against the peer in the namespace or on the bus; its ``--summary-json``."""
+                  progress: Callable[[float], None] | None = None,
+                  config: str | None = None) -> PhaseResult:
+    """``eps-rt run`` against the peer in the namespace or on the bus; its ``--summary-json``.
+
+    ``config``: a TOML run config passed on as ``--config`` (the flags above win over it).
+    """
     name = "service" if log else "service_nolog"
     summary_path = workdir / f"{name}.json"
     peer_summary_path = workdir / f"{name}_peer.json"
@@ -280,6 +284,8 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
            "--progress", "0", "--summary-json", str(summary_path)]
     if log:
         cmd += ["--log", str(workdir / "bench.mcap")]
+    if config:
+        cmd += ["--config", str(Path(config).resolve())]
     service = None
     try:
         time.sleep(1.0)                                      # the peer's imports
@@ -326,10 +332,11 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
     rx = data["rx"].get("EPS_TorqueSensor", {})
     result.notes.append(f"sensor frames valid {rx.get('valid', 0)}, rejected "
                         f"{rx.get('rejected', 0)}")
+    spin = f"; spin {data['spin_us']} us" if "spin_us" in data else ""
     if data["rt_refused"]:
-        result.notes.append("rt refused: " + ", ".join(data["rt_refused"]))
+        result.notes.append("rt refused: " + ", ".join(data["rt_refused"]) + spin)
     else:
-        result.notes.append("rt: " + ", ".join(data["rt_applied"]))
+        result.notes.append("rt: " + ", ".join(data["rt_applied"]) + spin)
     if peer_summary_path.exists():
         result.peer = peer_result(json.loads(peer_summary_path.read_text()))
     return result
@@ -436,8 +443,10 @@ def plot_histograms(results: list[PhaseResult], path: str, title: str) -> None:
 def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], controller: str,
               peer: str, plot: str | None, say: Callable[[str], None],
               peer_priority: int = 40, interface: str | None = None,
-              channel: str | None = None) -> dict[str, Any]:
+              channel: str | None = None, config: str | None = None) -> dict[str, Any]:
     """Run the phases; the results dict (rows, ratios, targets, load).
+
+    ``config``: TOML run config of the service phases (``eps-rt run --config``).
 
     ``interface``/``channel``: the closed-loop phases run on that python-can bus directly
     (e.g. ``socketcan``/``vcan0``); default udp_multicast in a private network namespace.
@@ -465,7 +474,7 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
                     result = service_phase(ns, controller=controller, duration_s=duration_s,
                                            rate_hz=rate_hz, log=phase == "service", peer=peer,
                                            workdir=workdir, peer_priority=peer_priority,
-                                           progress=progress)
+                                           progress=progress, config=config)
                 elif phase == "sleep":
                     result = sleep_loop(period_ns, duration_s, progress)
                 else:

@@ -180,6 +180,7 @@ def run_loop(service: Any, *, duration_s: float | None = None,
     summary = service.summary()
     summary["rt_applied"] = applied
     summary["rt_refused"] = dict(rt.refused)
+    summary["spin_us"] = rt_config.spin_us
     if sync:
         summary["sync_fallbacks"] = counters["sync_fallbacks"]
     service.event("stop", f"{summary['cycles']} cycles, {summary['overruns']} overruns, "

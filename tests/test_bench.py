@@ -103,3 +103,16 @@ def test_direct_bus_passes_its_interface_to_both_processes(tmp_path: Path) -> No
     cmd, _ = _peer_command("scripted", 1.0, 0, tmp_path / "s.json", bus)
     assert place.command(cmd) == cmd                  # no namespace around it
     assert cmd[cmd.index("-i") + 1] == "socketcan" and cmd[cmd.index("-c") + 1] == "can1"
+
+
+def test_bench_refuses_a_bad_run_config_before_any_phase(tmp_path: Path, capsys) -> None:
+    """A bench PC's config with a bad key is refused at once, not by the first phase's
+    service after the peer has started."""
+    from eps_rt.cli import main
+
+    bad = tmp_path / "pc.toml"
+    bad.write_text("[rt]\nspin_us = -5\n")
+    assert main(["bench", "--config", str(bad), "--duration", "1", "--plot", ""]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "spin_us" in err[0], err
+    assert not any(line.startswith("bench:") for line in err)      # no phase started

@@ -321,15 +321,18 @@ def test_interface_down_brings_the_service_to_safe_stop(session: Session) -> Non
     assert "stopped after" in session.sim_out
 
 
-def test_bench_closes_the_loop_on_vcan0() -> None:
+def test_bench_closes_the_loop_on_vcan0(tmp_path: Path) -> None:
     """`eps-rt bench -i socketcan -c vcan0`: the bench a bench-PC user runs before a session,
     on the stack the service will use. The guest's timing means nothing (emulated); what is
-    checked is that the closed loop runs over vcan0 and every deadline is accounted for."""
+    checked is that the closed loop runs over vcan0 and every deadline is accounted for, with
+    the bench PC's own run config (--config) in the service."""
     duration_s, rate_hz = 20.0, 1000.0
+    config = tmp_path / "bench-pc.toml"
+    config.write_text("[rt]\nspin_us = 300\n")
     run = subprocess.run(
         [sys.executable, "-m", "eps_rt.cli", "bench", "-i", "socketcan", "-c", CHANNEL,
          "--phases", "service_nolog", "--peer", "scripted", "--duration", str(duration_s),
-         "--plot", "", "--json"],
+         "--config", str(config), "--plot", "", "--json"],
         capture_output=True, text=True, timeout=STARTUP_S + 4 * duration_s)
     assert run.returncode == 0, run.stderr[-2000:]
     results = json.loads(run.stdout)
@@ -339,5 +342,6 @@ def test_bench_closes_the_loop_on_vcan0() -> None:
     assert row["cycles"] + row["missed"] >= 0.99 * duration_s * rate_hz
     notes = " ".join(row["notes"])
     assert f"bus: socketcan {CHANNEL}" in notes
+    assert "spin 300 us" in notes, notes       # the file's setting ran, not the default 200
     valid = int(re.search(r"sensor frames valid (\d+)", notes).group(1))
     assert valid > 0, notes          # the scripted ECU's torque frames reached the service

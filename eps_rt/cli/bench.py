@@ -48,6 +48,11 @@ def _run(args: argparse.Namespace) -> int:
     if args.plot:
         check_output_file(args.plot, "--plot")
     check_bus(args.interface, args.channel)
+    if args.config:
+        from eps_rt.config import load_config
+
+        # a bad file: refused now with its one-line reason, not by the first phase's service
+        load_config(file=args.config)
     if resolve_artifact_path(args.controller).exists():
         # a bad artifact: refused now, not by the service of the first phase minutes later
         load_artifact(args.controller, expected_dt_s=1.0 / args.rate)
@@ -64,7 +69,8 @@ def _run(args: argparse.Namespace) -> int:
     results = run_bench(duration_s=args.duration, rate_hz=args.rate, phases=phases,
                         controller=controller, peer=args.peer, plot=args.plot or None,
                         say=say, peer_priority=args.peer_priority,
-                        interface=args.interface, channel=args.channel)
+                        interface=args.interface, channel=args.channel,
+                        config=args.config)
     results["notes"] = notes
     if args.json:
         print(json.dumps(results, indent=1))
@@ -116,6 +122,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="comma-separated subset of service, service_nolog, sleep, c, c_rt")
     parser.add_argument("--controller", default="default", metavar="NAME|PATH",
                         help="controller artifact (a PI is used if it does not exist)")
+    parser.add_argument("--config", default=None, metavar="FILE.toml",
+                        help="run config of the service phases (`eps-rt run --config`), e.g. "
+                             "the bench PC's [rt] settings: spin_us, cpu, priority; the "
+                             "bench's own rate, reference, duration, controller and bus win "
+                             "over the file")
     parser.add_argument("--peer", choices=("auto", "sim", "scripted"), default="auto",
                         help="closed-loop peer: eps-sim run (auto when bench_sim is "
                              "installed) or the scripted eps_rt.peer")
