@@ -18,7 +18,11 @@ It ignores SIGINT and SIGTERM (which reach the whole process group on Ctrl-C or 
 stop) and stops when the producer sets the stop flag (drain, summary and index: a complete
 file) or when its parent dies (drain, complete file): a killed loop loses nothing that
 reached a ring. If the writer itself is killed, the loop carries on: its records are dropped
-and counted.
+and counted. Counted exactly: after each chunk it closes, the writer marks in each ring how
+many of its records are now in the file (``Ring.set_committed``), so once the writer is found dead
+(:meth:`LogClient.alive` returning False, or :meth:`LogClient.close`), every record pushed but
+not committed (still in the ring, or taken out but in the chunk that died with the writer)
+counts as dropped: records in the file + :attr:`LogClient.drops` = records pushed or refused.
 """
 
 from __future__ import annotations
@@ -146,6 +150,7 @@ class LogClient:
         self._events = self.rings["events"]
         self._floats = self.rings["floats"]
         self._closed = False
+        self._dead = False
 
     def _readline(self, timeout_s: float) -> str:
         import selectors
@@ -175,9 +180,10 @@ class LogClient:
                  | (FLAG_FD if msg.is_fd else 0) | (FLAG_BRS if msg.bitrate_switch else 0)
                  | (FLAG_ERR if msg.is_error_frame else 0)
                  | (FLAG_RTR if msg.is_remote_frame else 0))
-        data = bytes(msg.data)
-        return self._frames.push(log_time_ns, msg.timestamp or 0.0, msg.arbitration_id, flags,
-                                 msg.dlc & 0xFF, len(data), 0, data)
+        data = bytes(msg.data)[:64]     # a CAN FD frame's most; struct would raise past 255
+        return self._frames.push(log_time_ns, msg.timestamp or 0.0,
+                                 msg.arbitration_id & 0xFFFFFFFF, flags, msg.dlc & 0xFF,
+                                 len(data), 0, data)
 
     def event(self, log_time_ns: int, t_s: float, cycle: int, kind: str, detail: str,
               state: str = "") -> bool:
@@ -193,8 +199,17 @@ class LogClient:
 
     @property
     def drops(self) -> int:
-        """Records dropped because a ring was full (the writer is behind or dead)."""
-        return sum(r.drops for r in self.rings.values())
+        """Records dropped: refused by a full ring (the writer behind), and, once the writer
+        is known to be dead, every record it had not committed to a closed chunk."""
+        refused = sum(r.drops for r in self.rings.values())
+        if self._dead:
+            refused += sum(r.pushed - r.committed for r in self.rings.values())
+        return refused
+
+    @property
+    def committed(self) -> int:
+        """Records the writer has put in closed chunks of the file (what a SIGKILL keeps)."""
+        return sum(r.committed for r in self.rings.values())
 
     @property
     def written(self) -> int:
@@ -202,8 +217,12 @@ class LogClient:
         return sum(r.written for r in self.rings.values())
 
     def alive(self) -> bool:
-        """The writer process is running (one waitpid(WNOHANG))."""
-        return self.process.poll() is None
+        """The writer process is running (one waitpid(WNOHANG)); from its death on,
+        :attr:`drops` counts the records it never wrote."""
+        running = self.process.poll() is None
+        if not running and self.process.returncode != 0:
+            self._dead = True
+        return running
 
     def close(self, timeout_s: float = 30.0) -> int:
         """Stop the writer: it drains the rings and writes summary and index.
@@ -223,6 +242,8 @@ class LogClient:
         except subprocess.TimeoutExpired:
             self.process.kill()
             self.process.wait()
+        if self.process.returncode != 0:
+            self._dead = True
         self._unlink()
         for ring in self.rings.values():
             ring.close()
@@ -283,7 +304,7 @@ def _frame_records(rows: np.ndarray) -> list[tuple[int, str, dict]]:
             "timestamp": stamp, "id": frame_id, "extended": bool(flags & FLAG_EXT),
             "fd": bool(flags & FLAG_FD), "brs": bool(flags & FLAG_BRS),
             "error_frame": bool(flags & FLAG_ERR), "remote_frame": bool(flags & FLAG_RTR),
-            "dlc": dlc, "data": payload[start:start + n].hex()}))
+            "dlc": dlc, "data": payload[start:start + min(n, width)].hex()}))
     return out
 
 
@@ -367,8 +388,14 @@ def writer_main(spec: Mapping[str, Any]) -> int:
     topics = dict(mcaplog.TOPICS)
     for topic, _ in extra:
         topics.setdefault(topic, mcaplog.SIM_STATE_SCHEMA)
+    done = dict.fromkeys(RINGS, 0)      # records of each ring handed to the MCAP writer
+
+    def commit() -> None:               # a chunk was closed: those records are in the file
+        for name, ring in rings.items():
+            ring.set_committed(done[name])
+
     writer = mcaplog.LogWriter(spec["path"], topics, compression=spec["compression"],
-                               flush_interval_s=spec["flush_interval_s"])
+                               flush_interval_s=spec["flush_interval_s"], on_flush=commit)
     if spec["metadata"]:
         writer.add_metadata(mcaplog.METADATA_NAME, spec["metadata"])
     for item in spec["attachments"]:
@@ -380,6 +407,8 @@ def writer_main(spec: Mapping[str, Any]) -> int:
     print("ready", flush=True)
     parent = spec["parent_pid"]
     encode = mcaplog.encode_record
+    ring_of = {mcaplog.TOPIC_CAN_RX: "frames", mcaplog.TOPIC_CAN_TX: "frames",
+               mcaplog.TOPIC_CYCLE: "cycles", mcaplog.TOPIC_EVENT: "events"}
     while True:
         stop = rings["cycles"].stop_requested() or os.getppid() != parent
         batch = (_frame_records(rings["frames"].pop_all())
@@ -388,6 +417,7 @@ def writer_main(spec: Mapping[str, Any]) -> int:
                  + _float_records(rings["floats"].pop_all(), extra))
         batch.sort(key=lambda item: item[0])
         for t_ns, topic, record in batch:
+            done[ring_of.get(topic, "floats")] += 1   # before: the write may close the chunk
             writer.write_encoded(topic, t_ns, encode(record))
         writer.poll()
         if stop:
@@ -405,6 +435,10 @@ def main() -> int:
         return writer_main(spec)
     except LogError as error:
         print(f"error: {error}", file=sys.stderr, flush=True)
+        return 1
+    except OSError as error:    # the disk full or gone while writing: one line, not a trace
+        print(f"error: writing the log failed: {error.strerror or error}", file=sys.stderr,
+              flush=True)
         return 1
 
 

@@ -299,6 +299,9 @@ class LogWriter:
         Longest time an open chunk stays open [s]; :meth:`write` and :meth:`poll` close it.
     clock : callable returning int ns
         Monotonic clock for the time trigger (injectable for tests).
+    on_flush : callable, optional
+        Called after each chunk is closed and flushed to the OS: every message written
+        before it is then in the file (the logger process counts them as committed).
 
     Examples
     --------
@@ -311,7 +314,8 @@ class LogWriter:
                  topics: Mapping[str, Mapping[str, Any]] | None = None, *,
                  compression: str = "zstd", chunk_size: int = 4 * 1024 * 1024,
                  flush_interval_s: float = 0.5,
-                 clock: Callable[[], int] = time.monotonic_ns) -> None:
+                 clock: Callable[[], int] = time.monotonic_ns,
+                 on_flush: Callable[[], None] | None = None) -> None:
         from mcap.writer import CompressionType, Writer
 
         kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -328,8 +332,12 @@ class LogWriter:
         else:
             self._stream = output
             self._owns_stream = False
-        self._writer = Writer(self._stream, chunk_size=chunk_size,
-                              compression=kinds[compression])
+        # the size trigger is this class's (poll), not mcap's, so that every chunk is closed
+        # here and on_flush knows which messages are in the file
+        self._writer = Writer(self._stream, chunk_size=2**62, compression=kinds[compression])
+        self._chunk_size = int(chunk_size)
+        self._pending_bytes = 0
+        self.on_flush = on_flush
         self._writer.start(profile=PROFILE, library="eps-rt")
         self._clock = clock
         self._flush_interval_ns = int(flush_interval_s * 1e9)
@@ -392,12 +400,15 @@ class LogWriter:
             sequence=self.message_count & 0xFFFFFFFF)
         self.message_count += 1
         self._pending += 1
+        self._pending_bytes += len(data) + 31        # the message record: 9 + 22 bytes of head
         self.poll()
 
     def poll(self, now_ns: int | None = None) -> bool:
-        """Close the open chunk if it is older than the flush interval; True if it did."""
+        """Close the open chunk if it is older than the flush interval or larger than the
+        chunk size; True if it did."""
         now_ns = self._clock() if now_ns is None else now_ns
-        if now_ns - self._last_flush_ns < self._flush_interval_ns:
+        if (now_ns - self._last_flush_ns < self._flush_interval_ns
+                and self._pending_bytes <= self._chunk_size):
             return False
         self.flush(now_ns)
         return True
@@ -408,9 +419,12 @@ class LogWriter:
             self._writer.flush()
             self.chunks_closed += 1
             self._pending = 0
+            self._pending_bytes = 0
         else:
             self._stream.flush()
         self._last_flush_ns = self._clock() if now_ns is None else now_ns
+        if self.on_flush is not None:
+            self.on_flush()
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
         """Write a metadata record (str -> str), e.g. :func:`build_metadata` as ``eps_rt``."""
@@ -440,6 +454,8 @@ class LogWriter:
         self._stream.flush()
         if self._owns_stream:
             self._stream.close()
+        if self.on_flush is not None:
+            self.on_flush()
 
     def __enter__(self) -> LogWriter:
         return self

@@ -24,7 +24,7 @@ import numpy as np
 from eps_rt.errors import LogError
 
 HEADER_BYTES = 128
-_HEAD, _STOP, _TAIL, _WRITTEN = 0, 1, 8, 9   # u64 slots; producer line 0-7, consumer 8-15
+_HEAD, _STOP, _TAIL, _WRITTEN, _COMMITTED = 0, 1, 8, 9, 10  # u64 slots; producer 0-7, consumer 8-15
 
 CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
     ("log_time_ns", "q"), ("cycle", "q"), ("t", "d"), ("lateness_us", "d"),
@@ -140,6 +140,20 @@ class Ring:
 
     _written_final: int | None = None
 
+    @property
+    def pushed(self) -> int:
+        """Records the producer put in (dropped ones not counted)."""
+        return self._head
+
+    @property
+    def committed(self) -> int:
+        """Records the consumer says are safe in the file (:meth:`set_committed`)."""
+        if self._committed_final is not None:
+            return self._committed_final
+        return self._index[_COMMITTED]
+
+    _committed_final: int | None = None
+
     # consumer side ----------------------------------------------------------------------
     def stop_requested(self) -> bool:
         return self._index[_STOP] != 0
@@ -162,8 +176,14 @@ class Ring:
         self._index[_WRITTEN] = self._index[_WRITTEN] + n
         return out
 
+    def set_committed(self, records: int) -> None:
+        """Consumer: the first ``records`` records taken out are in the file (their chunk is
+        closed); the producer counts the others as lost if the consumer dies."""
+        self._index[_COMMITTED] = records
+
     def close(self) -> None:
         with contextlib.suppress(BufferError, ValueError):
             self._written_final = self._index[_WRITTEN]
+            self._committed_final = self._index[_COMMITTED]
             self._index.release()
             self.buf.close()

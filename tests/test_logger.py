@@ -96,7 +96,8 @@ def test_killed_writer_does_not_stop_the_producer(tmp_path: Path) -> None:
     log.process.wait(timeout=10)
     assert not log.alive()
     pushed = sum(log.cycle(*_cycle_values(k)) for k in range(1000))
-    assert pushed == 256 and log.drops == 744          # the ring fills, then drops, no wait
+    assert pushed == 256                               # the ring fills, then drops, no wait
+    assert log.drops == 1000          # the 256 in the ring too: the dead writer never takes them
     assert log.close() == -signal.SIGKILL
 
 
@@ -138,3 +139,102 @@ def test_frame_dtype_round_trips_fd_payloads(tmp_path: Path) -> None:
     (rx,) = _messages(tmp_path / "fd.mcap")["/can/rx"]
     assert rx["data"] == data.hex() and rx["fd"] and rx["brs"] and rx["extended"]
     assert rx["dlc"] == 64 and rx["id"] == 0x1ABCDE
+
+
+def _wait(condition, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.005)
+
+
+def test_killed_writer_counts_every_record_it_never_wrote(tmp_path: Path) -> None:
+    """Records in the file + drops = records handed to the log, exactly, when the writer is
+    SIGKILLed: the records still in the ring and those it had taken out but not yet closed in
+    a chunk are drops. Before, only a full ring counted: an `eps-rt run` whose writer was
+    killed 2 s into a 4.4 s run reported "0 records dropped" with 2273 cycles missing."""
+    from eps_rt.logread import read_log
+
+    path = tmp_path / "killed.mcap"
+    log = LogClient(path, ring_cycles=512, flush_interval_s=1.0)
+    for k in range(100):
+        log.cycle(*_cycle_values(k))
+    _wait(lambda: log.committed == 100)               # in a closed chunk: safe in the file
+    for k in range(100, 150):
+        log.cycle(*_cycle_values(k))
+    _wait(lambda: log.written == 150)                 # taken out, most likely in the open chunk
+    log.process.send_signal(signal.SIGSTOP)
+    committed = log.committed
+    pushed = sum(log.cycle(*_cycle_values(k)) for k in range(150, 1150))
+    assert pushed == 512                              # the ring's room, the rest refused
+    log.process.send_signal(signal.SIGKILL)
+    assert log.close() == -signal.SIGKILL
+    in_file = len(read_log(path, require_eps_rt=False).tables["/eps/cycle"])
+    assert in_file == committed >= 100
+    assert in_file + log.drops == 1150
+    assert log.drops == 488 + 512 + (150 - committed)
+
+
+def test_slow_writer_drops_are_counted_exactly(tmp_path: Path) -> None:
+    """A writer that falls behind (stopped): full rings drop and count, never wait; every
+    record is either in the file or counted, per topic."""
+    from eps_rt.logread import read_log
+
+    path = tmp_path / "slow.mcap"
+    log = LogClient(path, ring_cycles=256, ring_frames=256)
+    msg = can.Message(arbitration_id=0x10, data=b"\x01\x02")
+    _wait(lambda: log.committed == 0 and log.alive())
+    log.process.send_signal(signal.SIGSTOP)
+    for k in range(700):                               # 256 of each fit while it is stopped
+        log.cycle(*_cycle_values(k))
+        log.frame(1_000_000 * k, msg, tx=True)
+    log.process.send_signal(signal.SIGCONT)
+    _wait(lambda: log.written == 512)
+    for k in range(700, 1000):                         # a writer that keeps up: no drops
+        log.cycle(*_cycle_values(k))
+        log.frame(1_000_000 * k, msg, tx=True)
+        if k % 100 == 99:                              # its pace: 100 at a time
+            _wait(lambda k=k: log.written == 512 + 2 * (k - 699))
+    assert log.close() == 0
+    assert log.rings["cycles"].drops == 444 and log.rings["frames"].drops == 444
+    tables = read_log(path, require_eps_rt=False).tables
+    cycles = tables["/eps/cycle"]["cycle"].tolist()
+    assert cycles == list(range(256)) + list(range(700, 1000))
+    assert len(tables["/can/tx"]) == 256 + 300
+    assert len(cycles) + log.rings["cycles"].drops == 1000 and log.drops == 888
+
+
+def test_frames_longer_than_a_can_fd_payload_are_cut_not_raised(tmp_path: Path) -> None:
+    """python-can builds a Message of any length with check=False (a virtual-bus peer can send
+    one): 300 bytes made struct.pack_into raise in the loop's thread, 100 bytes logged the next
+    frame's bytes as this one's payload."""
+    path = tmp_path / "long.mcap"
+    log = LogClient(path)
+    for k, n in enumerate((100, 300, 3)):
+        data = bytes((k * 16 + i) & 0xFF for i in range(n))
+        log.frame(k, can.Message(arbitration_id=0x20 + k, data=data, is_fd=True, check=False),
+                  tx=False)
+    log.frame(4, can.Message(arbitration_id=2**33 + 5, data=b"\x07", check=False), tx=False)
+    assert log.close() == 0 and log.drops == 0
+    rx = _messages(path)["/can/rx"]
+    assert [len(bytes.fromhex(r["data"])) for r in rx] == [64, 64, 3, 1]
+    assert rx[0]["data"] == bytes(range(64)).hex()
+    assert rx[2]["data"] == "202122" and rx[3]["id"] == 5
+
+
+def test_a_write_error_in_the_writer_is_one_line(tmp_path: Path) -> None:
+    """A full disk (/dev/full answers ENOSPC) ends the writer with one line on stderr, which
+    `eps-rt run` prints as its warning; it was a Python traceback."""
+    from eps_rt.logger import _RING_FIELDS, RINGS
+
+    rings = {name: Ring(str(tmp_path / name), _RING_FIELDS[name], 256, create=True)
+             for name in RINGS}
+    spec = {"path": "/dev/full", "rings": {n: [r.path, 256] for n, r in rings.items()},
+            "metadata": {"config": "{}"}, "attachments": [], "extra_topics": {},
+            "compression": "zstd", "flush_interval_s": 0.5, "avoid_cpu": None,
+            "parent_pid": os.getpid()}
+    out = subprocess.run([sys.executable, "-m", "eps_rt.logger"], input=json.dumps(spec),
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1
+    assert out.stderr.strip().splitlines() == [
+        "error: writing the log failed: No space left on device"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -112,6 +113,31 @@ def test_chunk_closes_by_time_not_only_by_size(tmp_path: Path) -> None:
     log.close()
     assert path.stat().st_size > size_before_close
     assert [r[2]["cycle"] for r in _records(path)] == list(range(10))
+
+
+def test_every_chunk_close_is_reported_and_the_size_trigger_holds(tmp_path: Path) -> None:
+    """The logger process counts a record as safe in the file when on_flush says its chunk
+    is closed, so every chunk close, by size as well as by time, must pass through on_flush
+    (mcap's own size trigger closed chunks unseen, in the middle of a batch)."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    now = [0]
+    reported: list[int] = []
+    path = tmp_path / "s.mcap"
+    log = LogWriter(path, chunk_size=20_000, flush_interval_s=1.0, clock=lambda: now[0],
+                    on_flush=lambda: reported.append(log.message_count))
+    for i in range(1000):                    # about 450 bytes a pair, no time trigger
+        log.write(mcaplog.TOPIC_CYCLE, i, _cycle(i))
+        log.write_encoded(mcaplog.TOPIC_EVENT, i,
+                          b'{"t":0.0,"kind":"x","detail":"' + b"y" * 200 + b'"}')
+    log.close()
+    with open(path, "rb") as f:
+        sizes = [sum(isinstance(m, Message) for m in breakup_chunk(r))
+                 for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(sizes) >= 20 and sum(sizes) == 2000
+    assert len(reported) == len(sizes)      # one report per chunk, the last one by close()
+    assert reported == list(itertools.accumulate(sizes))
 
 
 def test_unknown_topic_and_compression_are_rejected(tmp_path: Path) -> None:
