@@ -236,7 +236,9 @@ class _TableBuilder:
             keys = {k: None for k in keys if k in self.fields}
         self.order.update(keys)
         try:
-            if len(keys) == 1:
+            if not keys:        # messages that are empty objects (or hold none of ``fields``)
+                values = []
+            elif len(keys) == 1:
                 values = [[r[k] for r in rows] for k in keys]
             else:   # C-level transpose: one tuple per row, then one tuple per field
                 values = list(zip(*map(operator.itemgetter(*keys), rows), strict=True))
@@ -301,6 +303,10 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *,
         builder.add(times, _decode_batch(path, topic, payloads))
 
     reader, recovery, metadata, attachments, library = scan(path, wanted, on_batch)
+    if require_eps_rt and METADATA_NAME not in metadata and not recovery.complete:
+        raise LogError(f"{path}: truncated after {recovery.recovered_bytes} bytes, before its "
+                       f"{METADATA_NAME!r} metadata record: the writer was killed as it started, "
+                       f"there is no log to read")
     if require_eps_rt and METADATA_NAME not in metadata:
         who = f" (written by {library!r})" if library else ""
         raise LogError(f"{path} is an MCAP file but not an eps-rt log: no {METADATA_NAME!r} "

@@ -69,10 +69,12 @@ class Recovery:
         if self.complete:
             return (f"complete: {self.messages} messages in {self.chunks} chunks, "
                     f"{self.duration_s:.3f} s")
-        share = 100.0 * self.recovered_bytes / self.file_bytes if self.file_bytes else 0.0
+        lost = self.file_bytes - self.recovered_bytes
+        where = (f"the last {lost} of {self.file_bytes} bytes, an incomplete record, were lost"
+                 if lost else "the file ends after its last complete chunk")
         return (f"truncated (no footer): recovered {self.messages} messages in {self.chunks} "
-                f"complete chunks, {self.duration_s:.3f} s, {self.recovered_bytes} of "
-                f"{self.file_bytes} bytes ({share:.1f} %); the rest was lost")
+                f"complete chunks, {self.duration_s:.3f} s; {where}, and what the writer had "
+                f"not yet closed in a chunk (at most its flush interval) is not in it")
 
 
 

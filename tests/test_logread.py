@@ -224,3 +224,58 @@ def test_console_script_prints_one_line_for_bad_logs(tmp_path: Path) -> None:
         lines = out.stderr.strip().splitlines()      # progress lines may come first
         assert lines[-1] == f"error: {png} is not an MCAP file (a PNG image)"
         assert sum(line.startswith("error:") for line in lines) == 1
+
+
+def test_messages_that_are_empty_objects_are_a_one_line_error(tmp_path: Path) -> None:
+    """``{}`` records (or none of the kept fields) made the column builder call
+    ``operator.itemgetter()`` with no key: a TypeError traceback from replay and report."""
+    path = tmp_path / "empty_objects.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="x",
+                                                  controller_sha256="00" * 32))
+        for k in range(5):
+            log.write("/eps/cycle", 10**9 + k, {})
+    table = read_log(path).table("/eps/cycle")
+    assert len(table) == 5 and table.fields == ()
+    with pytest.raises(LogError, match="has no field 'cycle'"):
+        table["cycle"]
+    assert len(read_log(path, fields={"/eps/cycle": ["t"]}).table("/eps/cycle")) == 5
+    for command in (["replay", str(path)], ["report", str(path), "--out",
+                                            str(tmp_path / "r")]):
+        out = subprocess.run([sys.executable, "-m", "eps_rt.cli", *command],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
+        assert out.stderr.strip().splitlines()[-1].startswith("error: ")
+
+
+def test_a_log_killed_before_its_metadata_says_so(complete_log: tuple[Path, list],
+                                                  tmp_path: Path) -> None:
+    """A writer killed as it started leaves the magic and part of the header: that file is
+    an eps-rt log cut short, not "an MCAP file but not an eps-rt log (written by 'eps-rt')"."""
+    data = complete_log[0].read_bytes()
+    header_end = 8 + 9 + int.from_bytes(data[9:17], "little")   # magic, then the header record
+    for n, readable in ((8, 8), (header_end + 20, header_end)):
+        cut = tmp_path / f"cut{n}.mcap"
+        cut.write_bytes(data[:n])
+        with pytest.raises(LogError, match=rf"truncated after {readable} bytes, before its "
+                                           rf"'eps_rt' metadata record"):
+            read_log(cut)
+
+
+def test_recovery_says_what_a_killed_writer_lost(complete_log: tuple[Path, list],
+                                                tmp_path: Path) -> None:
+    """A file cut after its last complete chunk read "N of N bytes (100.0 %); the rest was
+    lost": what was lost is the open chunk in the writer's memory, not bytes of the file."""
+    path, _ = complete_log
+    with open(path, "rb") as f:
+        ends = sorted(c.chunk_start_offset + c.chunk_length + c.message_index_length
+                      for c in make_reader(f).get_summary().chunk_indexes)
+    data = path.read_bytes()
+    at_boundary = tmp_path / "boundary.mcap"
+    at_boundary.write_bytes(data[:ends[3]])
+    text = read_log(at_boundary).recovery.describe()
+    assert "the file ends after its last complete chunk" in text and "100.0 %" not in text
+    mid = tmp_path / "mid.mcap"
+    mid.write_bytes(data[:ends[3] + 1000])
+    text = read_log(mid).recovery.describe()
+    assert "the last 1000 of" in text and "an incomplete record, were lost" in text
