@@ -37,7 +37,7 @@ import control as ct
 import numpy as np
 
 from bench_sim.params import EpsParams, load_params, params_sha256
-from controllers import classic, hinf, lqg, model_following, plants, reduction
+from controllers import classic, hinf, lqg, model_following, plants, reduction, settings
 from controllers.checks import discrete_stability, requirement_figures
 from controllers.simulate import DiscreteController, LinearPlant
 from eps_rt.errors import DesignError, EpsRtError
@@ -57,7 +57,8 @@ def load_design(path: str | Path | None = None) -> dict:
     Raises
     ------
     DesignError
-        If the file is missing, not TOML, or lacks ``[loop]`` or a controller's ``method``.
+        If the file is missing, not TOML, lacks ``[loop]`` or a controller's ``method``, or
+        has a key of the wrong type (:func:`controllers.settings.check_common`).
     """
     file = Path(path) if path is not None else DEFAULT_DESIGN
     doc = load_toml(file, "design file", DesignError)
@@ -71,6 +72,7 @@ def load_design(path: str | Path | None = None) -> dict:
         if name in doc and doc[name].get("method") not in _METHODS:
             raise DesignError(f"design file '{file}': [{name}] method must be one of "
                               f"{', '.join(_METHODS)}, got {doc[name].get('method')!r}")
+    settings.check_common(doc, f"design file '{file}'")
     doc["_source"] = str(file)
     return doc
 
@@ -171,6 +173,7 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
         raise DesignError(f"{doc.get('_source', 'design')}: no table [{name}]")
     section, loop, red = doc[name], doc["loop"], doc["reduction"]
     where = f"{doc.get('_source', 'design')} [{name}]"
+    settings.check_section(section, where)
     dt = float(loop["dt_s"])
     robust = bool(section.get("robust_stability",
                               doc.get("acceptance", {}).get("robust_stability", True)))

@@ -61,6 +61,9 @@ def weight(table: Mapping, where: str) -> ct.TransferFunction:
     DesignError
         For an unknown kind or a missing, non-numeric or non-positive key.
     """
+    if not isinstance(table, Mapping):
+        raise DesignError(f"{where}: must be a weight table ({{ kind = ..., ... }}), got "
+                          f"{table!r}")
     kind = table.get("kind")
     if kind not in _KINDS:
         raise DesignError(f"{where}: 'kind' must be one of {', '.join(_KINDS)}, got {kind!r}")

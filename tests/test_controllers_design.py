@@ -257,3 +257,46 @@ def test_the_friction_compensation_records_the_same_parameter_hash_as_the_artifa
     p = load_params()
     spec = design_friction_compensation(p, load_artifact("hinf_modified"), load_settings())
     assert spec["design"]["params_sha256"] == params_sha256(p)
+
+
+def _design_with(tmp_path, table: str, old: str, new: str):
+    """The shipped design file with one line of ``[table]`` changed, written to tmp_path."""
+    text = DEFAULT_DESIGN.read_text()
+    i = text.index(f"[{table}]")
+    j = text.find("\n[", i + 1)
+    j = len(text) if j < 0 else j
+    assert old in text[i:j]
+    path = tmp_path / "design.toml"
+    path.write_text(text[:i] + text[i:j].replace(old, new, 1) + text[j:])
+    return path
+
+
+@pytest.mark.parametrize(("table", "old", "new", "pattern"), [
+    ("loop", "dt_s = 0.001", "# dt_s", r"\[loop\]: missing key 'dt_s'"),
+    ("loop", "dt_s = 0.001", 'dt_s = "1ms"', r"\[loop\]: 'dt_s' must be a finite number"),
+    ("loop", "dt_s = 0.001", "dt_s = 0.0", r"\[loop\]: 'dt_s' must be > 0"),
+    ("reduction", "slow_hz = 0.5", 'slow_hz = "x"', r"\[reduction\]: 'slow_hz' must be a"),
+])
+def test_bad_loop_and_reduction_keys_are_one_line_errors(tmp_path, table, old, new,
+                                                         pattern) -> None:
+    # before: KeyError, ValueError or ZeroDivisionError tracebacks from build_one
+    with pytest.raises(DesignError, match=pattern):
+        load_design(_design_with(tmp_path, table, old, new))
+
+
+@pytest.mark.parametrize(("name", "old", "new", "pattern"), [
+    ("lqg", 'model = "four_mass"', "", r"\[lqg\]: 'model' must be 'four_mass'"),
+    ("lqg", "delay_s = 0.0015", 'delay_s = "x"', r"'delay_s' must be a finite number"),
+    ("lqg", "pade_order = 1", 'pade_order = "x"', r"'pade_order' must be an integer"),
+    ("hinf_sksT", "gamma_factor = 1.2", 'gamma_factor = "x"', r"'gamma_factor' must be a"),
+    ("hinf_sksT", "w_s = ", "# w_s = ", r"\[hinf_sksT\]: 'w_s' must be a weight table"),
+    ("hinf_sksT", "robust_stability = false", 'robust_stability = "no"',
+     r"'robust_stability' must be true or false"),
+    ("hinf_modified.w_d", "d_rac_n = {", "d_rac_n = 3 # {",
+     r"w_d\.d_rac_n: must be a weight table"),
+])
+def test_bad_controller_keys_are_one_line_errors_before_any_synthesis(tmp_path, name, old, new,
+                                                                      pattern) -> None:
+    doc = load_design(_design_with(tmp_path, name, old, new))
+    with pytest.raises(DesignError, match=pattern):
+        build_one(name.split(".")[0], doc, load_params(), nonlinear_plant=None)
