@@ -258,3 +258,20 @@ def test_band_edge_refuses_a_ratio_it_cannot_judge_and_is_zero_when_it_starts_ou
     with pytest.raises(EvaluationError, match="increasing"):
         band_edge_hz(np.array([2.0, 1.0]), np.array([1.0, 1.0]))
     assert band_edge_hz(f, np.array([0.7, 1.0, 1.0])) == (0.0, True)
+
+
+def test_the_last_stepped_sine_segment_counts_at_a_loop_rate_whose_grid_ends_before_it() -> None:
+    # at 500 Hz the manoeuvre's grid ends at 13.648 s, the 40 Hz segment at 13.64896 s: its
+    # window holds every sample it can have, so it is measured (the band reaches 40 Hz, not
+    # 35 Hz, for a torque that follows the reference exactly)
+    m = get_manoeuvre("frequency_response")
+    t = m.time_grid(2e-3)
+    assert t[-1] < m.segments()[-1][3]
+    r = m.reference_nm(t)
+    figs = {f.name: f for f in evaluate(m.name, t, r, r)}
+    assert figs["bandwidth_hz"].value == 40.0
+    assert figs["bandwidth_hz"].note  # not reached: ">= 40 Hz"
+    # a record that really stops inside the last segment still leaves it out
+    keep = t < m.segments()[-1][3] - 0.05
+    figs = {f.name: f for f in evaluate(m.name, t[keep], r[keep], r[keep])}
+    assert figs["bandwidth_hz"].value == 35.0
