@@ -81,7 +81,8 @@ class ReportData:
     counters: dict[str, int] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     kind: str = "service"
-    """``service`` (a log with /eps/cycle) or ``hil`` (frames and events of ``eps-rt hil``)."""
+    """``service`` (a log with /eps/cycle), ``hil`` (frames and events of ``eps-rt hil``) or
+    ``frames`` (bus frames only, e.g. converted by ``eps-rt convert``)."""
 
 
 def _first_active_t(cycles: Table) -> float:
@@ -276,6 +277,9 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
     """
     if not log.has(TOPIC_CYCLE) and _hil_manoeuvres(log, scenario):
         return _analyse_hil(log, scenario)
+    if not log.has(TOPIC_CYCLE) and scenario is None and (
+            log.has(TOPIC_CAN_RX) or log.has(TOPIC_CAN_TX)):
+        return _analyse_frames(log)
     cycles = log.table(TOPIC_CYCLE)
     cycles.check_numeric(("cycle", "t", "torque_ref_nm", "torque_nm", "rotor_velocity_radps",
                           "motor_torque_cmd_nm", "lateness_us", "compute_us", "faults",
@@ -354,6 +358,19 @@ def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
                       "compute times are in its own log (eps-rt run --log)")
     data.e2e, data.bus = _e2e(log)
     data.events = _events(log)
+    return data
+
+
+def _analyse_frames(log: EpsLog) -> ReportData:
+    """A log of bus frames only (``eps-rt convert`` of a candump, .asc or .blf recording):
+    the E2E and bus counts and the events; no requirement figures or timing without the
+    service's /eps/cycle."""
+    data = ReportData(log, [], kind="frames")
+    data.e2e, data.bus = _e2e(log)
+    data.events = _events(log)
+    data.notes.append("a log of bus frames only (no /eps/cycle): E2E and bus counts; the "
+                      "requirement figures need the service's log (eps-rt run --log) or an "
+                      "eps-rt hil log")
     return data
 
 

@@ -100,12 +100,13 @@ def render(data: ReportData, out: Path) -> str:
                   f"the recovered part only.", ""]
     lines += [_table(["item", "value"], [
         ["log", f"`{log.path}`"], ["read", rec.describe()],
-        ["controller", f"{info.get('controller.name', '-')} "
-                       f"(sha256 {info.get('controller.sha256', '-')[:16]})"],
+        ["controller", f"{info.get('controller.name') or '-'} "
+                       f"(sha256 {(info.get('controller.sha256') or '-')[:16]})"],
         ["eps-rt", info.get("version.eps-rt", "-")],
         ["started", info.get("start_wall_time", "-")],
         ["cycles", str(data.counters.get("cycles", "-")) if data.kind == "service"
-         else "- (a HIL log: bus frames and events)"],
+         else "- (a HIL log: bus frames and events)" if data.kind == "hil"
+         else "- (bus frames only)"],
     ]), ""]
     lines += ["## Requirements", ""]
     if data.figures:
@@ -116,10 +117,10 @@ def render(data: ReportData, out: Path) -> str:
     if data.notes:
         lines += [f"- {note}" for note in data.notes]
         lines.append("")
-    if not data.segments:
+    if not data.segments and data.kind != "frames":
         lines += ["No manoeuvres found in the log (no `manoeuvre` events, no `manoeuvres` "
                   "metadata). Use `eps-rt report --scenario NAME`.", ""]
-    else:
+    elif data.segments:
         lines += [_table(["manoeuvre", "from [s]", "to [s]", "found by"],
                          [[s.name, _fmt(s.t_start_s, 3), _fmt(s.t_end_s, 3), s.source]
                           for s in data.segments]), ""]

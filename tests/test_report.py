@@ -233,3 +233,35 @@ def test_hil_log_figures_equal_the_hil_evaluation(tmp_path: Path) -> None:
     assert data.states[0][2] == "ACTIVE"
     text = write_report(path, tmp_path / "out").read_text()
     assert "| step_1nm | rise_time_s |" in text and "No per-cycle timing" in text
+
+
+def test_a_converted_bus_recording_gets_its_e2e_report(tmp_path: Path) -> None:
+    """`eps-rt convert` says its logs open in `eps-rt report`; a log of frames only (no
+    /eps/cycle, not a HIL log) was "error: no /eps/cycle messages in the log"."""
+    import can
+
+    from eps_rt.convert import convert_log
+
+    packer = Packer()
+    source = tmp_path / "bench.asc"
+    with can.Logger(str(source)) as recorder:
+        for k in range(300):
+            msg = packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.5,
+                                                   "TorqueSensorStatus": 0})
+            msg.timestamp = 100.0 + k * 1e-3
+            if k == 50:
+                msg.data[-1] ^= 0xFF                       # one CRC error
+            if k not in (200, 201):                        # two frames lost on the bus
+                recorder(msg)
+    converted = tmp_path / "bench.mcap"
+    convert_log(source, converted)
+    report = write_report(converted, tmp_path / "rep")
+    data = analyse(read_log(converted))
+    assert data.kind == "frames" and not data.figures and not data.timing
+    health = data.e2e["EPS_TorqueSensor"]
+    assert health["frames"] == 298 and health["crc_errors"] == 1
+    # the frame after the bad CRC and the one after the gap arrive with a jumped counter
+    assert health["counter_jumps"] == 2 and health["rejected"] == 3
+    text = report.read_text()
+    assert "| EPS_TorqueSensor | 298 | 295 | 3 | 1 |" in text
+    assert "bus frames only" in text and "No manoeuvres found" not in text
