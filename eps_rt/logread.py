@@ -342,10 +342,11 @@ def _decode_batch(path: Path, topic: str, payloads: list[bytes]) -> list[dict[st
 
 def iter_messages(path: str | Path, topics: Iterable[str] | None = None
                   ) -> Iterator[tuple[str, int, dict[str, Any]]]:
-    """``(topic, log_time_ns, record)`` in file order, for streaming use (to-bus, CSV).
+    """``(topic, log_time_ns, record)`` of every message, in log-time order (stable: messages
+    of equal log time keep their order in the file).
 
-    Decoded chunk by chunk while the file is read; use :func:`read_log` for column-wise
-    access and the metadata.
+    The whole file is read and decoded first (the reader hands messages on topic by topic
+    within a chunk); use :func:`read_log` for column-wise access and the metadata.
     """
     path = Path(path)
     out: list[tuple[str, int, dict[str, Any]]] = []
@@ -355,4 +356,5 @@ def iter_messages(path: str | Path, topics: Iterable[str] | None = None
                        strict=True))
 
     scan(path, None if topics is None else set(topics), on_batch)
+    out.sort(key=operator.itemgetter(1))
     yield from out

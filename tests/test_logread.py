@@ -279,3 +279,15 @@ def test_recovery_says_what_a_killed_writer_lost(complete_log: tuple[Path, list]
     mid.write_bytes(data[:ends[3] + 1000])
     text = read_log(mid).recovery.describe()
     assert "the last 1000 of" in text and "an incomplete record, were lost" in text
+
+
+def test_iter_messages_interleaves_topics_in_log_time(complete_log: tuple[Path, list]) -> None:
+    """Each cycle's frame and record share a log time, frame first: the stream must hold them
+    as logged, not every /can/rx of a chunk before its /eps/cycle records."""
+    path, _ = complete_log
+    stream = list(iter_messages(path))
+    times = [t for _, t, _ in stream]
+    assert times == sorted(times) and len(stream) == 2 * N_CYCLES
+    assert [topic for topic, _, _ in stream[:6]] == ["/can/rx", "/eps/cycle"] * 3
+    assert [r["cycle"] for topic, _, r in stream if topic == "/eps/cycle"] == list(
+        range(N_CYCLES))
