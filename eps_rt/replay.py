@@ -264,7 +264,8 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
     if missing:
         raise LogError(f"{log.path}: /eps/cycle lacks {', '.join(missing)}, which replay needs")
     cycles.check_numeric((*INPUT_FIELDS, "input_faults", "rx_rejected", "cycle", "t",
-                          "motor_torque_cmd_nm", "faults"), str(log.path))
+                          "motor_torque_cmd_nm", "controller_torque_nm", "faults", "overruns",
+                          "log_drops"), str(log.path))
     config = log_config(log) if config is None else config
     artifact_mismatch = None
     if artifact is None:  # the service refused any other dt: a log with one is not its own

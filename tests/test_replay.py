@@ -563,3 +563,18 @@ def test_control_active_and_faults_are_compared(service_log: Path, tmp_path: Pat
     result = reexecute(read_log(edited))
     assert result.faults_mismatch is not None and result.faults_mismatch.cycle == 650
     assert not result.exact and "faults first differs at cycle 650" in result.describe()
+
+
+@pytest.mark.parametrize("name", ["overruns", "log_drops", "controller_torque_nm"])
+def test_a_forged_counter_or_output_is_a_one_line_error(service_log: Path, tmp_path: Path,
+                                                       name: str) -> None:
+    """Fields replay reads besides the inputs must be numbers too: a string there was a
+    ValueError traceback from numpy."""
+    from eps_rt.errors import LogError
+
+    forged = tmp_path / "forged.mcap"
+    _rewrite_cycles(service_log, forged, lambda k, r: {**r, name: "lots"} if k == 3 else r)
+    with pytest.raises(LogError, match=rf"/eps/cycle field '{name}' holds 'lots', not a number"):
+        reexecute(read_log(forged))
+    out = _replay_cli(forged)
+    assert out.returncode == 1 and "Traceback" not in out.stderr
