@@ -93,6 +93,8 @@ class LogClient:
         The loop's CPU, which the writer leaves.
     start_timeout_s : float
         How long to wait for the writer to create the file.
+    shm_dir : str, optional
+        Folder of the ring files (default /dev/shm, or the temporary folder without it).
 
     Raises
     ------
@@ -105,14 +107,16 @@ class LogClient:
                  extra_topics: Mapping[str, Sequence[str]] | None = None,
                  ring_cycles: int = 8192, ring_frames: int = 32768,
                  compression: str = "zstd", flush_interval_s: float = 0.5,
-                 avoid_cpu: int | None = None, start_timeout_s: float = 30.0) -> None:
+                 avoid_cpu: int | None = None, start_timeout_s: float = 30.0,
+                 shm_dir: str | None = None) -> None:
         self.path = str(path)
         self.extra_topics = {t: list(f) for t, f in (extra_topics or {}).items()}
         for topic, names in self.extra_topics.items():
             if len(names) > MAX_FLOATS:
                 raise LogError(f"extra topic {topic}: {len(names)} fields, at most {MAX_FLOATS}")
         self._topic_index = {t: i for i, t in enumerate(self.extra_topics)}
-        shm_dir = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
+        if shm_dir is None:
+            shm_dir = "/dev/shm" if os.path.isdir("/dev/shm") else tempfile.gettempdir()
         stem = f"eps-rt-log-{os.getpid()}-{time.monotonic_ns()}"
         caps = {"cycles": ring_cycles, "frames": ring_frames, "events": 1024,
                 "floats": ring_cycles}

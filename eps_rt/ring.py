@@ -13,6 +13,7 @@ as numpy structured arrays of the same layout: :data:`CYCLE_FIELDS`, :data:`FRAM
 from __future__ import annotations
 
 import contextlib
+import errno
 import mmap
 import os
 import struct
@@ -77,6 +78,19 @@ def _dtype(fields: Sequence[tuple[str, str]]) -> np.dtype:
     return np.dtype(out)
 
 
+def _allocate(fd: int, size: int) -> None:
+    """Size the file and reserve its blocks (ENOSPC now rather than SIGBUS later)."""
+    os.ftruncate(fd, size)
+    allocate = getattr(os, "posix_fallocate", None)       # not on macOS
+    if allocate is None:
+        return
+    try:
+        allocate(fd, 0, size)
+    except OSError as error:
+        if error.errno not in (errno.EOPNOTSUPP, errno.EINVAL):   # a file system without it
+            raise
+
+
 class Ring:
     """One single-producer single-consumer ring of fixed-size records in a mmap'd file.
 
@@ -106,10 +120,20 @@ class Ring:
         fd = os.open(path, flags, 0o600)
         try:
             if create:
-                os.ftruncate(fd, size)
+                # allocated, not only sized: a sparse file on a full tmpfs (/dev/shm) maps,
+                # then kills the producer with SIGBUS when a push first touches a page
+                # the file system cannot back; allocating fails here, before the loop
+                try:
+                    _allocate(fd, size)
+                except OSError:
+                    os.close(fd)
+                    fd = -1
+                    os.unlink(path)
+                    raise
             self.buf = mmap.mmap(fd, size)
         finally:
-            os.close(fd)
+            if fd >= 0:
+                os.close(fd)
         self._index = memoryview(self.buf)[:HEADER_BYTES].cast("Q")
         self._head = self._index[_HEAD]
         self.drops = 0

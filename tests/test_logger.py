@@ -238,3 +238,43 @@ def test_a_write_error_in_the_writer_is_one_line(tmp_path: Path) -> None:
     assert out.returncode == 1
     assert out.stderr.strip().splitlines() == [
         "error: writing the log failed: No space left on device"]
+
+
+@pytest.fixture
+def tiny_tmpfs(tmp_path: Path):
+    """A 64 KiB tmpfs: a full /dev/shm in miniature (needs root for mount)."""
+    folder = tmp_path / "shm"
+    folder.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(folder)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here (not root)")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", str(folder)], capture_output=True)
+
+
+def test_a_full_shm_refuses_the_log_before_the_loop(tiny_tmpfs: Path) -> None:
+    """A ring only sized (ftruncate) on a full tmpfs mapped fine, and the loop's process died
+    of SIGBUS when a push first touched a page the file system could not back: mid-run, with
+    no zero command sent. Reserved at creation, it is a one-line LogError before the loop."""
+    script = textwrap.dedent(f"""
+        from eps_rt.logger import CYCLE_FIELDS, Ring
+        try:
+            ring = Ring({str(tiny_tmpfs / "ring")!r}, CYCLE_FIELDS, 8192, create=True)
+        except OSError as error:
+            print("refused:", error.strerror)
+        else:
+            for k in range(8192):
+                ring.push(*([0] * 22))
+            print("pushed")
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, f"killed by signal {-out.returncode}"
+    assert out.stdout.strip() == "refused: No space left on device"
+    assert not list(tiny_tmpfs.iterdir())                     # nothing left behind
+    with pytest.raises(LogError, match=rf"cannot create the log ring in {tiny_tmpfs}: No "
+                                       rf"space left on device"):
+        LogClient(tiny_tmpfs.parent / "x.mcap", shm_dir=str(tiny_tmpfs))
+    assert not list(tiny_tmpfs.iterdir())
