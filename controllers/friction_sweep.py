@@ -92,8 +92,9 @@ def evaluate_point(artifact: Any, model: str, p: EpsParams,
     misses: list[str] = []
     targets = {(q.manoeuvre, q.figure) for q in TABLE2}
     for name in manoeuvres:
-        data = simulate(_executor(artifact), make_plant(model, p), name)
-        complete = data["t_s"].size == get_manoeuvre(name).time_grid(1e-3).size
+        ex = _executor(artifact)
+        data = simulate(ex, make_plant(model, p), name)  # at the artifact's own dt
+        complete = data["t_s"].size == get_manoeuvre(name).time_grid(ex.artifact.dt_s).size
         figures = evaluate(name, data["t_s"], data["torque_ref_nm"], data["torque_nm"]) \
             if complete else []
         for f in figures:

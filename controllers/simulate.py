@@ -25,6 +25,7 @@ import numpy as np
 
 from bench_sim.linear import four_mass_model, three_mass_model, zoh_discretise
 from bench_sim.params import EpsParams
+from eps_rt.errors import DesignError
 from eps_rt.manoeuvres import Manoeuvre, get_manoeuvre
 
 #: Executor limits used in design simulations; the service's defaults (eps_rt config) match.
@@ -133,7 +134,7 @@ def executor_for(controller: Any, *, torque_limit_nm: float = TORQUE_LIMIT_NM,
 
 
 def simulate(artifact_or_executor: Any, plant: Plant, manoeuvre: Manoeuvre | str,
-             dt_s: float = 1e-3, *, torque_limit_nm: float = TORQUE_LIMIT_NM,
+             dt_s: float | None = None, *, torque_limit_nm: float = TORQUE_LIMIT_NM,
              rate_limit_nm_per_s: float = RATE_LIMIT_NM_PER_S) -> dict[str, np.ndarray]:
     """Run one manoeuvre in closed loop.
 
@@ -144,8 +145,9 @@ def simulate(artifact_or_executor: Any, plant: Plant, manoeuvre: Manoeuvre | str
     plant : Plant
         Reset before the run.
     manoeuvre : Manoeuvre or str
-    dt_s : float
-        Loop period [s] (the controller's ``dt``).
+    dt_s : float, optional
+        Loop period [s]; default the controller's ``dt``. Another period is refused: the
+        discrete controller only means what it was designed for at its own sample time.
 
     Returns
     -------
@@ -155,10 +157,21 @@ def simulate(artifact_or_executor: Any, plant: Plant, manoeuvre: Manoeuvre | str
         ``driver_angle_rad``, ``rack_force_n``, and ``steering_angle_rad`` if the plant has it.
         A run whose torque leaves +-1e3 Nm or turns non-finite (unstable loop) stops early;
         the series then end there.
+
+    Raises
+    ------
+    DesignError
+        If ``dt_s`` is not the controller's ``dt``.
     """
     m = get_manoeuvre(manoeuvre) if isinstance(manoeuvre, str) else manoeuvre
     ex = executor_for(artifact_or_executor, torque_limit_nm=torque_limit_nm,
                       rate_limit_nm_per_s=rate_limit_nm_per_s)
+    own_dt_s = float(ex.artifact.dt_s)
+    if dt_s is None:
+        dt_s = own_dt_s
+    elif abs(dt_s - own_dt_s) > 1e-9 * own_dt_s:
+        raise DesignError(f"{ex.artifact.name}: discretised for dt = {own_dt_s:g} s, "
+                          f"cannot run at {dt_s:g} s")
     plant.reset()
     t = m.time_grid(dt_s)
     ref, drv, rack = m.reference_nm(t), m.driver_angle_rad(t), m.rack_force_n(t)

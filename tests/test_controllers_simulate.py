@@ -30,6 +30,22 @@ def test_the_command_acts_one_sample_after_it_is_computed(params) -> None:
     assert run["torque_nm"][k + 2] != 0.0
 
 
+def test_a_controller_runs_at_its_own_sample_time_and_refuses_another(params) -> None:
+    from eps_rt.errors import DesignError
+
+    slow = DiscreteController("ff2ms", 2e-3, np.zeros((0, 0)), np.zeros((0, 3)),
+                              np.zeros((1, 0)), np.array([[-0.05, 0.0, 0.0]]))
+    # default: the controller's 2 ms, so the one-sample delay is 2 ms and the grid 2 ms
+    run = simulate(slow, LinearPlant(params, 2e-3), "step_1nm")
+    assert np.allclose(np.diff(run["t_s"]), 2e-3)
+    k = int(np.flatnonzero(run["torque_ref_nm"] > 0.5)[0])
+    assert run["torque_nm"][k + 1] == 0.0 and run["torque_nm"][k + 2] != 0.0
+    # a 2 ms design run at 1 kHz would be another controller: refused, not run silently
+    with pytest.raises(DesignError, match=r"ff2ms: discretised for dt = 0\.002 s, cannot run "
+                                          r"at 0\.001 s"):
+        simulate(slow, LinearPlant(params, 1e-3), "step_1nm", 1e-3)
+
+
 def test_linear_plant_settles_at_the_model_static_gain(params) -> None:
     m = four_mass_model(params).select(["motor_torque_req_nm"], ["torque_nm"])
     dc = float((-m.C @ np.linalg.solve(m.A, m.B))[0, 0])

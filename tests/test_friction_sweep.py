@@ -76,3 +76,19 @@ def test_compare_adds_the_friction_sweep_to_its_report(tmp_path, pi_artifact, ca
     assert [line.split("|")[3].strip() for line in rows] == ["0", "100"]
     assert (out / "friction_sweep.png").stat().st_size > 10_000
     assert "friction sweep:" in capsys.readouterr().err
+
+
+def test_the_sweep_runs_an_artifact_at_its_own_sample_time(tmp_path):
+    # a 2 ms artifact: the sweep ran it at 1 kHz (another controller) before
+    from controllers.friction_sweep import evaluate_point
+
+    dt, kp, ki = 2e-3, 0.01, 1.0
+    art = write_artifact(tmp_path / "pi_2ms.json", name="pi_2ms", dt_s=dt, A=[[1.0]],
+                         B=[[dt, -dt, 0.0]], C=[[-ki]], D=[[-kp, kp, 0.0]],
+                         design={"method": "test PI"})
+    p = load_params()
+    row = evaluate_point(str(art), "nonlinear", p, ("step_1nm",))
+    data = simulate(str(art), FourMassPlant(p), "step_1nm")
+    assert abs(data["t_s"][1] - dt) < 1e-12
+    for f in evaluate("step_1nm", data["t_s"], data["torque_ref_nm"], data["torque_nm"]):
+        assert row[f"step_1nm:{f.name}"] == f.value
