@@ -137,13 +137,18 @@ def montecarlo_table(results: Sequence, style: str = "markdown") -> str:
 
 
 def write_report(comp: Comparison, mc: Sequence, out_dir: Path, figures: dict[str, str],
-                 params_text: str, commands: str, sections: Sequence[str] = ()) -> Path:
+                 params_text: str, commands: str, sections: Sequence[str] = (),
+                 dt_s: float = 1e-3) -> Path:
     """The markdown report ``compare.md`` beside the PNG figures; ``sections`` are markdown
-    blocks (e.g. the friction sweep's) appended after the Monte Carlo table."""
+    blocks (e.g. the friction sweep's) appended after the Monte Carlo table; ``dt_s`` is the
+    artifacts' sample time [s]."""
+    from controllers.simulate import RATE_LIMIT_NM_PER_S, TORQUE_LIMIT_NM
+
     lines = ["# Controller comparison (eps-design compare)", "",
-             f"Plant: {params_text}. Loop: 1 kHz, one sample of computation delay, motor "
-             "torque limit 4 Nm, rate limit 1000 Nm/s (the service defaults). Every run uses "
-             "the runtime's executor on the committed artifacts.", "",
+             f"Plant: {params_text}. Loop: {1.0 / dt_s:g} Hz, one sample of computation delay, "
+             f"motor torque limit {TORQUE_LIMIT_NM:g} Nm, rate limit {RATE_LIMIT_NM_PER_S:g} "
+             "Nm/s (the service defaults). Every run uses the runtime's executor on the "
+             "committed artifacts.", "",
              f"Command: `{commands}`", ""]
     titles = {"linear": "Linear four-mass model",
               "nonlinear": "Nonlinear four-mass model (tanh friction, driver arm)",

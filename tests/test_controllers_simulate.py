@@ -100,3 +100,12 @@ def test_unstable_runs_stop_and_are_reported_as_failures(params) -> None:
     figs = _evaluate_run("step_1nm", run, TABLE2, 1e-3)
     assert [f.passed for f in figs] == [False, False, False]
     assert all(np.isnan(f.value) and f.note == "diverged" for f in figs)
+
+
+def test_the_report_states_the_loop_rate_of_the_artifacts(tmp_path) -> None:
+    from controllers.compare import Comparison, write_report
+
+    text = write_report(Comparison(), [], tmp_path, {}, "eps_default", "eps-design compare",
+                        dt_s=2e-3).read_text()
+    assert "Loop: 500 Hz" in text and "1 kHz" not in text
+    assert "torque limit 4 Nm, rate limit 1000 Nm/s" in text

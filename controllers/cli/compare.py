@@ -82,7 +82,7 @@ def _run(args: argparse.Namespace) -> int:
         rows = friction_sweep(names, levels, sweep_models, params=p, progress=progress)
         sections.append(add_to_report(out, rows))
     command = "eps-design compare " + " ".join(sys.argv[2:]) if len(sys.argv) > 1 else ""
-    report = write_report(comp, mc, out, figures, f"{p.name}", command.strip(), sections)
+    report = write_report(comp, mc, out, figures, f"{p.name}", command.strip(), sections, dt)
     for model in models:
         print(f"\nTable 3, {model} model (Table 2 targets; ok/FAIL per figure)")
         print(table3(comp, model, style="plain"))
