@@ -24,6 +24,7 @@ from bench_sim.params import EpsParams
 from controllers.plants import discrete_loop_plant
 from controllers.reduction import discrete_closed_loop_poles
 from controllers.simulate import RATE_LIMIT_NM_PER_S, TORQUE_LIMIT_NM, executor_for
+from eps_rt.errors import DesignError
 from eps_rt.evaluation import TABLE2, Figure, evaluate
 from eps_rt.manoeuvres import TABLE2_MANOEUVRES, get_manoeuvre
 
@@ -67,7 +68,7 @@ class MonteCarloResult:
 
 
 def batch_simulate(controller: Any, samples: Sequence[EpsParams], manoeuvre: str,
-                   dt_s: float = 1e-3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   dt_s: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One manoeuvre on every sample at once (as :func:`controllers.simulate.simulate`).
 
     Returns
@@ -84,6 +85,7 @@ def batch_simulate(controller: Any, samples: Sequence[EpsParams], manoeuvre: str
     plant.reset()
     exs = [executor_for(controller, torque_limit_nm=TORQUE_LIMIT_NM,
                         rate_limit_nm_per_s=RATE_LIMIT_NM_PER_S) for _ in samples]
+    dt_s = _own_dt(exs[0].artifact, dt_s)
     t = m.time_grid(dt_s)
     ref, drv, rack = m.reference_nm(t), m.driver_angle_rad(t), m.rack_force_n(t)
     b = len(samples)
@@ -110,8 +112,17 @@ def batch_simulate(controller: Any, samples: Sequence[EpsParams], manoeuvre: str
     return t, ref, y
 
 
+def _own_dt(artifact: Any, dt_s: float | None) -> float:
+    """The artifact's sample time; ``dt_s`` if given must equal it (DesignError)."""
+    own = float(artifact.dt_s)
+    if dt_s is not None and abs(dt_s - own) > 1e-9 * own:
+        raise DesignError(f"{artifact.name}: discretised for dt = {own:g} s, cannot run at "
+                          f"{dt_s:g} s")
+    return own
+
+
 def run_montecarlo(controllers: dict[str, Any], p: EpsParams, n: int, seed: int = 1,
-                   spread: float = 0.2, dt_s: float = 1e-3,
+                   spread: float = 0.2, dt_s: float | None = None,
                    progress: Callable[[str], None] = lambda s: None
                    ) -> list[MonteCarloResult]:
     """Stability and Table 2 pass rates of each controller over ``n`` seeded samples.
@@ -120,19 +131,25 @@ def run_montecarlo(controllers: dict[str, Any], p: EpsParams, n: int, seed: int 
     ----------
     controllers : dict
         ``{name: artifact}`` (anything :func:`controllers.simulate.executor_for` accepts).
+    dt_s : float, optional
+        Loop period [s]; default each artifact's own ``dt`` (another one is refused).
     """
     import control as ct
 
     samples = sample_params(p, n, spread, seed)
-    loops = [discrete_loop_plant(s, dt_s) for s in samples]
+    loops: dict[float, list] = {}
     results = []
     for name, art in controllers.items():
-        Kd = ct.ss(art.A, art.B, art.C, art.D, dt_s)
+        art = executor_for(art).artifact
+        dt = _own_dt(art, dt_s)
+        if dt not in loops:
+            loops[dt] = [discrete_loop_plant(s, dt) for s in samples]
+        Kd = ct.ss(art.A, art.B, art.C, art.D, dt)
         stable = np.array([np.max(np.abs(discrete_closed_loop_poles(*lp, Kd))) < 1.0
-                           for lp in loops])
+                           for lp in loops[dt]])
         figs: list[list[Figure]] = [[] for _ in samples]
         for man in TABLE2_MANOEUVRES:
-            t, ref, y = batch_simulate(art, samples, man, dt_s)
+            t, ref, y = batch_simulate(art, samples, man, dt)
             for i in range(n):
                 if np.all(np.isfinite(y[i])):
                     figs[i] += evaluate(man, t, ref, y[i], TABLE2)

@@ -109,3 +109,45 @@ def test_the_report_states_the_loop_rate_of_the_artifacts(tmp_path) -> None:
                         dt_s=2e-3).read_text()
     assert "Loop: 500 Hz" in text and "1 kHz" not in text
     assert "torque limit 4 Nm, rate limit 1000 Nm/s" in text
+
+
+def _python_control_loop_radius(p, art) -> float:
+    """Spectral radius of the sampled loop built with python-control alone: ZOH plant,
+    a one-sample delay block and the artifact's controller, joined by signal names."""
+    import control as ct
+
+    dt = art.dt_s
+    sub = four_mass_model(p).select(["motor_torque_req_nm"], ["torque_nm", "rotor_velocity_radps"])
+    g = ct.c2d(ct.ss(sub.A, sub.B, sub.C, sub.D), dt, "zoh")
+    g = ct.ss(g.A, g.B, g.C, g.D, dt, inputs=["u_applied"], outputs=["y1", "y2"])
+    delay = ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], dt, inputs=["u"], outputs=["u_applied"])
+    k = ct.ss(art.A, art.B, art.C, art.D, dt, inputs=["r", "y1", "y2"], outputs=["u"])
+    loop = ct.interconnect([g, delay, k], inplist=["r"], outlist=["y1"])
+    return float(np.max(np.abs(loop.poles())))
+
+
+@pytest.mark.slow
+def test_monte_carlo_stability_is_that_of_each_samples_sampled_loop(params) -> None:
+    from controllers.montecarlo import run_montecarlo
+    from eps_rt.artifact import load_artifact
+
+    art = load_artifact("lqg")  # with seed 1: sample 0 unstable (|z| 1.017), 1 and 2 stable
+    (res,) = run_montecarlo({"lqg": art}, params, 3, seed=1)
+    expected = [_python_control_loop_radius(q, art) < 1.0 for q in sample_params(params, 3)]
+    assert res.stable.tolist() == expected
+    assert expected.count(False) >= 1 and expected.count(True) >= 1  # the check discriminates
+    assert res.stability_rate == pytest.approx(np.mean(expected))
+
+
+def test_monte_carlo_refuses_a_loop_period_that_is_not_the_artifacts(params, tmp_path) -> None:
+    # before: run_montecarlo's dt_s defaulted to 1 ms and was used for the plant and the
+    # controller whatever the artifact's dt: a 2 ms design was judged as a 1 kHz loop
+    from controllers.montecarlo import run_montecarlo
+    from eps_rt.artifact import load_artifact, write_artifact
+    from eps_rt.errors import DesignError
+
+    path = write_artifact(tmp_path / "g2ms.json", name="g2ms", dt_s=2e-3, A=np.zeros((0, 0)),
+                          B=np.zeros((0, 3)), C=np.zeros((1, 0)),
+                          D=np.array([[-0.05, 0.05, 0.0]]), design={"method": "test gain"})
+    with pytest.raises(DesignError, match=r"g2ms: discretised for dt = 0\.002 s"):
+        run_montecarlo({"g2ms": load_artifact(path)}, params, 1, dt_s=1e-3)
