@@ -151,3 +151,37 @@ def test_monte_carlo_refuses_a_loop_period_that_is_not_the_artifacts(params, tmp
                           D=np.array([[-0.05, 0.05, 0.0]]), design={"method": "test gain"})
     with pytest.raises(DesignError, match=r"g2ms: discretised for dt = 0\.002 s"):
         run_montecarlo({"g2ms": load_artifact(path)}, params, 1, dt_s=1e-3)
+
+
+def test_linear_rows_equal_python_controls_closed_loop_of_the_same_controller(params) -> None:
+    """simulate() on the linear plant against forced_response and the frequency response of
+    the loop python-control builds itself (ZOH plant, one-sample delay block, controller)."""
+    import control as ct
+
+    from eps_rt.artifact import load_artifact
+    from eps_rt.evaluation import amplitude_ratios
+    from eps_rt.manoeuvres import get_manoeuvre
+
+    art = load_artifact("hinf_modified")
+    dt = art.dt_s
+    sub = four_mass_model(params).select(["motor_torque_req_nm"],
+                                         ["torque_nm", "rotor_velocity_radps"])
+    g = ct.c2d(ct.ss(sub.A, sub.B, sub.C, sub.D), dt, "zoh")
+    g = ct.ss(g.A, g.B, g.C, g.D, dt, inputs=["u_applied"], outputs=["y1", "y2"])
+    delay = ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], dt, inputs=["u"], outputs=["u_applied"])
+    k = ct.ss(art.A, art.B, art.C, art.D, dt, inputs=["r", "y1", "y2"], outputs=["u"])
+    loop = ct.interconnect([g, delay, k], inplist=["r"], outlist=["y1"])
+    step = get_manoeuvre("step_1nm")
+    t = step.time_grid(dt)
+    want = ct.forced_response(loop, T=t, U=step.reference_nm(t)).outputs
+    run = simulate(art, LinearPlant(params, dt), step, torque_limit_nm=1e9,
+                   rate_limit_nm_per_s=1e12)
+    assert np.max(np.abs(run["torque_nm"] - want)) < 1e-9
+    sweep = get_manoeuvre("frequency_response")
+    run = simulate(art, LinearPlant(params, dt), sweep, torque_limit_nm=1e9,
+                   rate_limit_nm_per_s=1e12)
+    seg = [(f, t1, t2) for f, _, t1, t2 in sweep.segments()[::5]]
+    f, ratio, phase = amplitude_ratios(run["t_s"], run["torque_ref_nm"], run["torque_nm"], seg)
+    h = np.array([complex(np.squeeze(loop(np.exp(2j * np.pi * fi * dt)))) for fi in f])
+    assert np.allclose(ratio, np.abs(h), atol=2e-3)
+    assert np.allclose(phase, np.degrees(np.angle(h)), atol=0.2)
