@@ -190,7 +190,7 @@ class SineSteering(Manoeuvre):
 
     With the defaults (30 deg at 0.5 Hz and 80 km/h) ``a_y`` peaks near 3.8 m/s^2, the
     reference near 0.77 Nm (the paper's Figure 12 shows about 0.8 Nm) and the rack force
-    near 870 N.
+    near 880 N (1500 kg x 0.5 x 0.04 m / 0.13 m = 231 N per m/s^2 of a_y).
     """
 
     amplitude_rad: float = math.radians(30.0)

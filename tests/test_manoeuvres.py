@@ -88,4 +88,6 @@ def test_sine_steering_starts_at_rest_and_follows_the_vehicle_model() -> None:
     assert np.allclose(m.reference_nm(t), 0.2 * ay)
     # the rack force opposes steering (self-aligning): negative while a_y is positive
     assert np.all(m.rack_force_n(t)[ay > 0.1] < 0.0)
+    # its size: m l_r/L n/r = 1500 kg x 0.5 x 0.04 m / 0.13 m per m/s^2 (about 880 N peak)
+    assert np.allclose(m.rack_force_n(t), -1500.0 * 0.5 * 0.04 / 0.13 * ay)
     assert np.max(np.abs(m.driver_angle_rad(t))) == pytest.approx(math.radians(30.0), rel=1e-4)
