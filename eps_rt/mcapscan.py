@@ -101,13 +101,20 @@ def _decompress(path: Path, offset: int, chunk: Any) -> bytes:
     return data
 
 
-def _read_body(opcode: int, body: bytes) -> Any:
+def _read_body(opcode: int, body: bytes, path: Path | None = None, offset: int = -1) -> Any:
+    """The record object of a record body; LogError naming the file and offset if corrupt
+    (mcap's parsers raise anything from struct.error to UnicodeDecodeError and MemoryError
+    on damaged lengths)."""
     from mcap.data_stream import ReadDataStream
     from mcap.records import Attachment, Channel, Chunk, Metadata, Schema
 
     kind = {_OP_SCHEMA: Schema, _OP_CHANNEL: Channel, _OP_CHUNK: Chunk,
             _OP_ATTACHMENT: Attachment, _OP_METADATA: Metadata}[opcode]
-    return kind.read(ReadDataStream(io.BytesIO(body)))
+    try:
+        return kind.read(ReadDataStream(io.BytesIO(body)))
+    except Exception as error:  # any parser failure
+        raise LogError(f"{path}: corrupt {kind.__name__.lower()} record at byte {offset} "
+                       f"({type(error).__name__})") from error
 
 
 class ScanState:
@@ -170,7 +177,7 @@ class ScanState:
             opcode, length = head(data, pos)
             start = pos + 9
             pos = start + length
-            if pos > size:
+            if pos > size or (opcode == _OP_MESSAGE and length < 22):
                 raise LogError(f"{self.path}: corrupt chunk at byte {offset} (record length)")
             if opcode == _OP_MESSAGE:
                 channel_id, _seq, log_time, _pub = message_head(data, start)
@@ -186,10 +193,10 @@ class ScanState:
                 else:
                     counts[self.channel_topic[channel_id]] += 1
             elif opcode == _OP_CHANNEL:
-                self.channel(_read_body(opcode, data[start:pos]))
+                self.channel(_read_body(opcode, data[start:pos], self.path, offset))
                 wanted = self.wanted
             elif opcode == _OP_SCHEMA:
-                schema = _read_body(opcode, data[start:pos])
+                schema = _read_body(opcode, data[start:pos], self.path, offset)
                 self.schema_names[schema.id] = schema.name
         for channel_id, (times, payloads) in batches.items():
             topic = wanted[channel_id]
@@ -221,11 +228,13 @@ class ScanState:
             (channel, n_bytes) = struct.unpack_from("<HI", index_block, pos + 9)
             if channel != channel_id or pos + 15 + n_bytes > len(index_block):
                 return False
-            entries = np.frombuffer(index_block, dtype="<u8", count=n_bytes // 8,
+            entries = np.frombuffer(index_block, dtype="<u8", count=n_bytes // 16 * 2,
                                     offset=pos + 15).reshape(-1, 2)
-            offs = np.sort(entries[:, 1]).astype(np.int64)
-            if offs.size == 0:
+            if entries.size == 0:
                 continue
+            if int(entries[:, 1].max()) + 31 > size:      # before the cast to int64
+                return False
+            offs = np.sort(entries[:, 1]).astype(np.int64)
             if offs[-1] + 31 > size or not np.all(buf[offs] == _OP_MESSAGE):
                 return False
             lengths = buf[offs[:, None] + 1 + lanes].copy().view("<u8")[:, 0].astype(np.int64)
@@ -245,7 +254,6 @@ def scan(path: Path, topics: set[str] | None,
           on_batch: Callable[[str, list[int], list[bytes]], None]
           ) -> tuple[ScanState, Recovery, dict[str, dict[str, str]], dict[str, bytes], str]:
     """Read ``path``; return reader state, recovery, metadata, attachments, header library."""
-    from mcap.exceptions import McapError
     from mcap.reader import SeekingReader
 
     try:
@@ -272,7 +280,7 @@ def scan(path: Path, topics: set[str] | None,
             seeking = SeekingReader(stream)
             summary = seeking.get_summary()
             library = seeking.get_header().library
-        except (McapError, struct.error, ValueError, OSError):
+        except Exception:  # damaged summary: walk
             summary = None
         # Seek only with a full index: without a metadata index (an MCAP written with
         # fewer index types) the metadata records are found by walking the file.
@@ -280,8 +288,9 @@ def scan(path: Path, topics: set[str] | None,
             try:
                 metadata = {m.name: dict(m.metadata) for m in seeking.iter_metadata()}
                 attachments = {a.name: bytes(a.data) for a in seeking.iter_attachments()}
-            except (McapError, struct.error, ValueError) as error:
-                raise LogError(f"{path}: corrupt metadata or attachment ({error})") from error
+            except Exception as error:  # mcap raises many kinds
+                raise LogError(f"{path}: corrupt metadata or attachment "
+                               f"({type(error).__name__}: {str(error)[:80]})") from error
             for schema in summary.schemas.values():
                 reader.schema_names[schema.id] = schema.name
             for channel in summary.channels.values():
@@ -293,12 +302,18 @@ def scan(path: Path, topics: set[str] | None,
                     # none of the wanted channels in this chunk (its message indexes say so;
                     # a chunk without them is read); the counts come from the statistics
                     continue
+                if not (len(MCAP_MAGIC) <= index.chunk_start_offset and index.chunk_start_offset
+                        + index.chunk_length + index.message_index_length <= file_bytes):
+                    raise LogError(f"{path}: corrupt chunk index (a chunk at byte "
+                                   f"{index.chunk_start_offset} of {index.chunk_length} bytes, "
+                                   f"in a file of {file_bytes})")
                 stream.seek(index.chunk_start_offset)
                 raw = stream.read(index.chunk_length + index.message_index_length)
                 if len(raw) < index.chunk_length or raw[0] != _OP_CHUNK:
                     raise LogError(f"{path}: chunk index points at byte "
                                    f"{index.chunk_start_offset}, which is no chunk")
-                chunk = _read_body(_OP_CHUNK, raw[9:index.chunk_length])
+                chunk = _read_body(_OP_CHUNK, raw[9:index.chunk_length], path,
+                                   index.chunk_start_offset)
                 block_start = index.chunk_start_offset + index.chunk_length
                 if not (index.message_index_offsets and reader.chunk_indexed(
                         index.chunk_start_offset, chunk, raw[index.chunk_length:], block_start,
@@ -348,8 +363,10 @@ def _walk(path: Path, stream: Any, file_bytes: int, reader: ScanState,
                     library = Header.read(ReadDataStream(io.BytesIO(body))).library
                     record = None
                 else:
-                    record = _read_body(opcode, body)
-            except Exception as error:  # malformed record body
+                    record = _read_body(opcode, body, path, pos)
+            except LogError:
+                raise
+            except Exception as error:  # malformed header body
                 raise LogError(f"{path}: corrupt record (opcode 0x{opcode:02x}) at byte {pos} "
                                f"({error})") from error
             if opcode == _OP_CHUNK:

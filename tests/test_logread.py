@@ -291,3 +291,70 @@ def test_iter_messages_interleaves_topics_in_log_time(complete_log: tuple[Path, 
     assert [topic for topic, _, _ in stream[:6]] == ["/can/rx", "/eps/cycle"] * 3
     assert [r["cycle"] for topic, _, r in stream if topic == "/eps/cycle"] == list(
         range(N_CYCLES))
+
+
+def _records_at(data: bytes, opcode: int) -> list[int]:
+    """Offsets of every top-level record ``opcode`` (after the magic, until the footer)."""
+    out, pos = [], 8
+    while pos + 9 <= len(data):
+        op, length = data[pos], int.from_bytes(data[pos + 1:pos + 9], "little")
+        if op == opcode:
+            out.append(pos)
+        if op == 0x02:
+            break
+        pos += 9 + length
+    return out
+
+
+def _put_u64(data: bytearray, at: int, value: int) -> None:
+    data[at:at + 8] = value.to_bytes(8, "little")
+
+
+def test_damaged_indexes_and_records_are_one_line_errors(tmp_path: Path) -> None:
+    """Damaged length and offset fields came out of the mcap parser and numpy as
+    OverflowError, MemoryError, IndexError, OSError or UnicodeDecodeError tracebacks (23 of
+    500 random corruptions of a small log did; none does now)."""
+    import random
+
+    from eps_rt.errors import EpsRtError
+    from eps_rt.replay import reexecute
+    from eps_rt.synthlog import pi_artifact_bytes, write_lockstep_log
+
+    path = tmp_path / "small.mcap"
+    write_lockstep_log(path, pi_artifact_bytes(), lambda t: 1.0 if t >= 0.1 else 0.0, 400,
+                       chunk_size=8000, frames=True)
+    data = path.read_bytes()
+    index = _records_at(data, 0x08)[0]        # chunk index: times, start offset, chunk length
+    attachment_index = _records_at(data, 0x0A)[0]
+    chunk = _records_at(data, 0x06)[0]        # chunk: times, sizes, crc, compression string
+    message_index = _records_at(data, 0x07)[0]  # channel id, entries (time, offset)
+    damages = {
+        "chunk length": (index + 9 + 24, 2**62),
+        "chunk offset": (index + 9 + 16, 2**63 + 5),
+        "attachment offset": (attachment_index + 9, 2**63 + 7),
+        "message offset": (message_index + 9 + 2 + 4 + 8, 2**63 + 11),
+    }
+    for what, (at, value) in damages.items():
+        damaged = bytearray(data)
+        _put_u64(damaged, at, value)
+        bad = tmp_path / "damaged.mcap"
+        bad.write_bytes(bytes(damaged))
+        try:
+            reexecute(read_log(bad))
+        except EpsRtError as error:     # LogError, or ArtifactError for a damaged attachment
+            assert "\n" not in str(error), what
+    damaged = bytearray(data)
+    damaged[chunk + 9 + 28 + 4:chunk + 9 + 28 + 8] = b"\xff\xfe\xb5\x00"  # "zstd" not UTF-8
+    (tmp_path / "damaged.mcap").write_bytes(bytes(damaged))
+    with pytest.raises(LogError, match=r"corrupt chunk record at byte \d+"):
+        read_log(tmp_path / "damaged.mcap")
+    rng = random.Random(20261213)
+    for _ in range(300):
+        damaged = bytearray(data)
+        for _ in range(rng.randint(1, 4)):
+            damaged[rng.randrange(len(damaged))] = rng.randrange(256)
+        (tmp_path / "damaged.mcap").write_bytes(bytes(damaged))
+        try:
+            reexecute(read_log(tmp_path / "damaged.mcap"))
+        except EpsRtError:
+            pass
