@@ -112,16 +112,16 @@ def synthesize(P: ct.StateSpace, nmeas: int, ncon: int, *, gamma_factor: float =
     """
     if gamma_factor < 1.0:
         raise DesignError(f"{name}: gamma_factor must be >= 1, got {gamma_factor}")
-    hi = 1.0
+    if not gamma_max > 0.0:
+        raise DesignError(f"{name}: gamma_max must be > 0, got {gamma_max}")
+    # decades 1, 10, 100, ... and gamma_max itself as the last candidate (a gamma_max of 50
+    # must try 50, not stop after 10 because 100 is above it)
+    lo, hi = 0.0, min(1.0, gamma_max)
     while _try(P, nmeas, ncon, hi) is None:
-        hi *= 10.0
-        if hi > gamma_max:
+        if hi >= gamma_max:
             raise DesignError(f"{name}: infeasible weights: no stabilising H-infinity "
                               f"controller for gamma up to {gamma_max:g} (check w_s/w_t/w_ks)")
-    lo = hi / 10.0 if hi > 1.0 else 0.0
-    if lo > 0.0 and _try(P, nmeas, ncon, lo) is not None:  # pragma: no cover - monotone
-        hi = lo
-        lo = 0.0
+        lo, hi = hi, min(10.0 * hi, gamma_max)
     while hi - lo > rel_tol * hi:
         mid = math.sqrt(lo * hi) if lo > 0.0 else hi / 2.0
         if _try(P, nmeas, ncon, mid) is None:

@@ -98,6 +98,20 @@ def test_gamma_bisection_finds_the_boundary_and_a_stabilising_controller() -> No
     assert res.closed_loop_norm <= res.gamma * 1.001
 
 
+def test_gamma_search_tries_gamma_max_itself() -> None:
+    # the S/KS problem above with every z scaled by 20: gamma_min = 20 x 1.066 = 21.3. The
+    # search went 1, 10, 100 and, 100 being above gamma_max = 50, declared the weights
+    # infeasible without ever trying a gamma between 10 and 50
+    P = mixed_sensitivity_plant()
+    P20 = ct.ss(P.A, P.B, np.vstack([20.0 * P.C[:2], P.C[2:]]),
+                np.vstack([20.0 * P.D[:2], P.D[2:]]))
+    res = synthesize(P20, 1, 1, gamma_factor=1.2, gamma_max=50.0, rel_tol=1e-3)
+    assert res.gamma_min == pytest.approx(20.0 * synthesize(P, 1, 1, rel_tol=1e-3).gamma_min,
+                                          rel=3e-3)
+    with pytest.raises(DesignError, match=r"infeasible weights: .* up to 20 "):
+        synthesize(P20, 1, 1, gamma_max=20.0)
+
+
 def test_balanced_truncation_keeps_slow_poles_and_drops_weak_fast_states() -> None:
     # slow pole at -0.1, strong mode at -100, a barely visible mode at -2000
     A = np.diag([-0.1, -100.0, -2000.0])
