@@ -34,7 +34,8 @@ from eps_rt.errors import LogError
 from eps_rt.mcaplog import METADATA_NAME
 from eps_rt.mcapscan import Recovery, scan
 
-__all__ = ["EpsLog", "Recovery", "Table", "frame_payload", "iter_messages", "read_log"]
+__all__ = ["EpsLog", "Recovery", "Table", "frame_payload", "iter_messages", "read_log",
+           "records_missing"]
 
 _BLOCK_ROWS = 8192
 
@@ -338,6 +339,38 @@ def _decode_batch(path: Path, topic: str, payloads: list[bytes]) -> list[dict[st
         if not isinstance(row, dict):
             raise LogError(f"{path}: a {topic} message is not a JSON object")
     return rows
+
+
+def records_missing(cycles: np.ndarray, overruns: np.ndarray | None = None) -> np.ndarray:
+    """Cycle records missing before each ``/eps/cycle`` record (records the logger dropped).
+
+    The loop skips the deadlines it missed (an overrun), so cycle numbers jump by
+    ``1 + missed`` with no record lost; the logged cumulative ``overruns`` tells those jumps
+    from dropped records. Without it every jump counts as missing records.
+
+    Parameters
+    ----------
+    cycles : ndarray, shape (n,)
+        Logged cycle numbers, in file order.
+    overruns : ndarray, shape (n,), optional
+        Logged ``overruns`` (missed deadlines so far; NaN counts as 0).
+
+    Returns
+    -------
+    ndarray of int64, shape (n,)
+        0 for the first record; -1 where the number does not increase (a log out of order).
+    """
+    cycles = np.asarray(cycles, dtype=np.int64)
+    out = np.zeros(cycles.size, dtype=np.int64)
+    if cycles.size < 2:
+        return out
+    step = np.diff(cycles)
+    skipped = step - 1
+    if overruns is not None and np.shape(overruns) == cycles.shape:
+        missed = np.diff(np.nan_to_num(np.asarray(overruns, dtype=float)).astype(np.int64))
+        skipped = skipped - np.clip(missed, 0, None)
+    out[1:] = np.where(step < 1, -1, np.clip(skipped, 0, None))
+    return out
 
 
 def iter_messages(path: str | Path, topics: Iterable[str] | None = None

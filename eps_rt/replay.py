@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from eps_rt.errors import ConfigError, LogError
-from eps_rt.logread import EpsLog, Table
+from eps_rt.logread import EpsLog, Table, records_missing
 from eps_rt.mcaplog import ATTACHMENT_CONTROLLER, TOPIC_CYCLE
 
 #: Fields of /eps/cycle the core reads (beyond these the logged values are outputs).
@@ -214,23 +214,14 @@ def _ages(table: Table, name: str) -> list[int]:
 
 def _first_gap(cycles: np.ndarray, overruns: np.ndarray | None = None
                ) -> tuple[int | None, int]:
-    """Index of the first record after missing records, and how many are missing there.
-
-    The loop skips the deadlines it missed (``eps_rt.timing.Ticker``: an overrun), so cycle
-    numbers jump by ``1 + missed`` without any record lost; the logged cumulative
-    ``overruns`` tells those jumps from dropped records. Without it every jump is a gap. A
-    number that does not increase is a gap too (a log out of order).
-    """
-    step = np.diff(cycles)
-    skipped = step - 1
-    if overruns is not None and overruns.size == cycles.size:
-        missed = np.diff(np.nan_to_num(overruns, nan=0.0).astype(np.int64))
-        skipped = skipped - np.clip(missed, 0, None)
-    bad = np.flatnonzero((step < 1) | (skipped > 0))
+    """Index of the first record after missing records (:func:`records_missing`; a number
+    that does not increase is a gap too), and how many are missing there."""
+    missing = records_missing(cycles, overruns)
+    bad = np.flatnonzero(missing != 0)
     if not bad.size:
         return None, 0
     k = int(bad[0])
-    return k + 1, max(int(skipped[k]), 0)
+    return k, max(int(missing[k]), 0)
 
 
 def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,

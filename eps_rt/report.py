@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from eps_rt.errors import ConfigError, EpsRtError, LogError
-from eps_rt.logread import EpsLog, Table, frame_payload, read_log
+from eps_rt.logread import EpsLog, Table, frame_payload, read_log, records_missing
 from eps_rt.mcaplog import TOPIC_CAN_RX, TOPIC_CAN_TX, TOPIC_CYCLE, TOPIC_EVENT
 
 #: Percentiles of the timing statistics.
@@ -287,6 +287,7 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
     data = ReportData(log, detect_manoeuvres(log, scenario, t_start_s))
     for seg in data.segments:
         _evaluate_into(data, seg.name, *segment_series(cycles, seg))
+    data.notes += _missing_notes(cycles, data.segments)
     for name in ("lateness_us", "compute_us"):
         if name in cycles:
             data.timing.append(timing_stats(name, cycles[name]))
@@ -299,6 +300,27 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
             data.counters[name] = int(v.sum() if how == "sum" else v[-1])
     data.counters["cycles"] = len(cycles)
     return data
+
+
+def _missing_notes(cycles: Table, segments: list[Segment]) -> list[str]:
+    """Say where cycle records are missing (dropped by the logger), per manoeuvre: the
+    figures of such a manoeuvre come from the records that remain."""
+    if "cycle" not in cycles or len(cycles) < 2:
+        return []
+    overruns = np.asarray(cycles["overruns"], dtype=float) if "overruns" in cycles else None
+    missing = records_missing(np.asarray(cycles["cycle"], dtype=float), overruns)
+    gaps = np.flatnonzero(missing > 0)
+    if not gaps.size:
+        return []
+    t = np.asarray(cycles["t"], dtype=float)
+    notes = [f"{int(missing[gaps].sum())} cycle records missing in {gaps.size} gaps (dropped "
+             f"by the logger, first after t = {t[gaps[0] - 1]:.3f} s)"]
+    for seg in segments:
+        inside = gaps[(t[gaps] > seg.t_start_s) & (t[gaps - 1] < seg.t_end_s)]
+        if inside.size:
+            notes.append(f"{seg.name}: {int(missing[inside].sum())} cycle records missing "
+                         f"within it: its figures come from the records that remain")
+    return notes
 
 
 def _evaluate_into(data: ReportData, name: str, t: np.ndarray, r: np.ndarray,

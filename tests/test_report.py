@@ -51,7 +51,9 @@ def _segment_series(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _write_session(path: Path, *, events: bool = True, frames: list | None = None,
                    metadata_extra: dict | None = None,
-                   plan: list[tuple[str, float]] = PLAN) -> dict[str, tuple]:
+                   plan: list[tuple[str, float]] = PLAN,
+                   missing: range = range(0)) -> dict[str, tuple]:
+    """``missing``: cycles whose record is not written (dropped by the logger)."""
     series = {name: _segment_series(name) for name, _ in plan}
     rows = []      # (t since service start, ref, y)
     k0 = 0
@@ -70,6 +72,8 @@ def _write_session(path: Path, *, events: bool = True, frames: list | None = Non
                 if events and abs(t - t_start) < 1e-9:
                     log.write("/eps/event", t_ns, {"t": t, "cycle": k,
                                                    "kind": "manoeuvre_start", "detail": name})
+            if k in missing:
+                continue
             log.write("/eps/cycle", t_ns, {
                 "cycle": k, "t": t, "lateness_us": float((k * 37) % 101) / 3,
                 "compute_us": 40.0 + (k % 13), "torque_ref_nm": r, "torque_nm": y,
@@ -265,3 +269,19 @@ def test_a_converted_bus_recording_gets_its_e2e_report(tmp_path: Path) -> None:
     text = report.read_text()
     assert "| EPS_TorqueSensor | 298 | 295 | 3 | 1 |" in text
     assert "bus frames only" in text and "No manoeuvres found" not in text
+
+
+def test_records_missing_in_a_manoeuvre_are_said(session: tuple[Path, dict],
+                                                 tmp_path: Path) -> None:
+    """A log with dropped cycle records was evaluated over the hole without a word; the
+    report now says how many records are missing and in which manoeuvre."""
+    assert not [n for n in analyse(read_log(session[0])).notes if "missing" in n]
+    path = tmp_path / "holes.mcap"
+    _write_session(path, missing=range(2000, 2150))       # 2.0-2.149 s: within sine_3hz
+    data = analyse(read_log(path))
+    assert data.notes[0] == ("150 cycle records missing in 1 gaps (dropped by the logger, "
+                             "first after t = 1.999 s)")
+    assert data.notes[1:] == ["sine_3hz: 150 cycle records missing within it: its figures "
+                              "come from the records that remain"]
+    assert "sine_3hz: 150 cycle records missing" in write_report(
+        path, tmp_path / "rep").read_text()
