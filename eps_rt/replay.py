@@ -439,6 +439,10 @@ def write_comparison(log: EpsLog, result: ReplayResult, out_dir: str | Path) -> 
              "saw them. The table shows how the two controllers differ on the same data, not "
              "how the other one would have performed in closed loop.", "",
              f"Log: `{log.path}`; {log.recovery.describe()}.", "",
+             *([f"**Incomplete.** {result.missing_records} cycle records are missing after "
+                f"cycle {result.gap_at_cycle} (dropped by the logger): the comparison covers "
+                f"the {result.cycles} cycles before them only.", ""]
+               if not result.complete else []),
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += [f"| {r.span} | {r.cycles} | {r.max_abs_diff_nm:.4f} | {r.t_max_s:.3f} | "
               f"{r.rms_diff_nm:.4f} | {r.rms_logged_nm:.4f} | {r.rms_other_nm:.4f} |"

@@ -578,3 +578,18 @@ def test_a_forged_counter_or_output_is_a_one_line_error(service_log: Path, tmp_p
         reexecute(read_log(forged))
     out = _replay_cli(forged)
     assert out.returncode == 1 and "Traceback" not in out.stderr
+
+
+def test_an_open_loop_comparison_says_where_records_are_missing(tmp_path: Path) -> None:
+    """--controller on a log with dropped records compared the cycles before them only and
+    said nothing about it."""
+    path = _service_session(tmp_path, writer_stopped=(300, 600), ring_cycles=256)
+    other = tmp_path / "other_pi.json"
+    other.write_bytes(pi_artifact_bytes("pi_service", kp=0.3, ki_per_s=20.0, kd_w=0.0))
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "replay", str(path),
+                          "--controller", str(other), "--out", str(tmp_path / "cmp")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "warning: compared up to cycle 555 only: 44 cycle records missing" in out.stderr
+    assert "**Incomplete.** 44 cycle records are missing after cycle 555" in (
+        tmp_path / "cmp" / "comparison.md").read_text()

@@ -96,6 +96,10 @@ def _reexecute(args: argparse.Namespace) -> int:
           f"with {log.info.get('controller.name', '?')}, {result.cycles} cycles; "
           f"max |difference| {abs(d[k]) if d.size else 0.0:.4f} Nm at cycle {k}, "
           f"RMS {float((d**2).mean() ** 0.5) if d.size else 0.0:.4f} Nm")
+    if not result.complete:
+        print(f"warning: compared up to cycle {result.gap_at_cycle} only: "
+              f"{result.missing_records} cycle records missing after it (dropped by the "
+              f"logger)", file=sys.stderr)
     print(path)
     return 0
 
