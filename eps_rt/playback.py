@@ -157,7 +157,8 @@ class PlaybackResult:
         With ``restamp``: frames re-encoded by the Packer; frames sent unchanged (no DBC
         message, extended or error frames, or values the Packer refuses).
     send_error_s : ndarray, shape (sent,)
-        Actual minus scheduled send instant of each frame [s] (monotonic clock).
+        Actual minus scheduled send instant of each frame [s] (monotonic clock); empty for
+        speed 0 (back to back: no schedule).
     duration_s : float
         Wall time of the playback [s].
     """
@@ -318,6 +319,7 @@ def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
         if rt is not None:
             rt.restore()
     result.sent = len(chosen)
-    result.send_error_s = errors
+    # back to back (speed 0) there is no schedule: the "errors" would be the time since start
+    result.send_error_s = errors if speed > 0 else np.zeros(0)
     result.duration_s = clock() - t0
     return result

@@ -593,3 +593,15 @@ def test_an_open_loop_comparison_says_where_records_are_missing(tmp_path: Path) 
     assert "warning: compared up to cycle 555 only: 44 cycle records missing" in out.stderr
     assert "**Incomplete.** 44 cycle records are missing after cycle 555" in (
         tmp_path / "cmp" / "comparison.md").read_text()
+
+
+def test_back_to_back_playback_claims_no_schedule_error() -> None:
+    """--speed 0 has no schedule; the time since the start was reported as each frame's
+    "send vs schedule" error (a p50 of 1362 us for 2723 frames here)."""
+    frames = [can.Message(timestamp=k * 1e-3, arbitration_id=0x10, is_extended_id=False,
+                          data=bytes([k % 256])) for k in range(500)]
+    received, result = _play_and_receive(frames, speed=0.0)
+    assert len(received) == 500 and result.sent == 500
+    assert result.send_error_s.size == 0 and "send vs schedule" not in result.describe()
+    _, timed = _play_and_receive(frames[:20], speed=4.0)
+    assert timed.send_error_s.size == 20 and "send vs schedule" in timed.describe()
