@@ -130,7 +130,7 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
         events = log.table(TOPIC_EVENT)
         event_cycles = (np.nan_to_num(np.asarray(events["cycle"], dtype=float), nan=-1.0)
                         .astype(np.int64).tolist() if "cycle" in events else [-1] * len(events))
-        numbers = np.asarray(cycles["cycle"], dtype=np.int64) if "cycle" in cycles else None
+        numbers = np.asarray(cycles["cycle"], dtype=float) if "cycle" in cycles else None
         for t, kind, detail, cycle in zip(events["t"].tolist(), events["kind"].tolist(),
                                           events["detail"].tolist(), event_cycles, strict=True):
             kind, detail = str(kind), str(detail)
@@ -307,8 +307,11 @@ def _missing_notes(cycles: Table, segments: list[Segment]) -> list[str]:
     figures of such a manoeuvre come from the records that remain."""
     if "cycle" not in cycles or len(cycles) < 2:
         return []
+    numbers = np.asarray(cycles["cycle"], dtype=float)
+    if not np.all(np.isfinite(numbers)):       # a forged or damaged log: no cycle numbers
+        return ["some /eps/cycle records have no cycle number: missing records not counted"]
     overruns = np.asarray(cycles["overruns"], dtype=float) if "overruns" in cycles else None
-    missing = records_missing(np.asarray(cycles["cycle"], dtype=float), overruns)
+    missing = records_missing(numbers, overruns)
     gaps = np.flatnonzero(missing > 0)
     if not gaps.size:
         return []

@@ -285,3 +285,9 @@ def test_records_missing_in_a_manoeuvre_are_said(session: tuple[Path, dict],
                               "come from the records that remain"]
     assert "sine_3hz: 150 cycle records missing" in write_report(
         path, tmp_path / "rep").read_text()
+    from test_replay import _rewrite_cycles
+
+    forged = tmp_path / "forged.mcap"        # a null cycle number is no 2**63 missing records
+    _rewrite_cycles(session[0], forged, lambda k, r: {**r, "cycle": None} if k == 5 else r)
+    assert [n for n in analyse(read_log(forged)).notes if "missing" in n] == [
+        "some /eps/cycle records have no cycle number: missing records not counted"]
