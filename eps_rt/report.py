@@ -337,7 +337,11 @@ def _evaluate_into(data: ReportData, name: str, t: np.ndarray, r: np.ndarray,
         data.figures.extend(evaluate(name, t, r, y))
         m = get_manoeuvre(name)
         if isinstance(m, SteppedSine) and data.frequency_response is None:
-            windows = [(f, t1, t2) for f, _, t1, t2 in m.segments() if t2 <= t[-1] + 1e-9]
+            # complete windows by evaluation's rule: the record reaches the last sample
+            # before t2 (a manoeuvre's grid ends at the sample nearest to its duration, which
+            # may lie before the last window's end)
+            period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+            windows = [(f, t1, t2) for f, _, t1, t2 in m.segments() if t2 <= t[-1] + period]
             data.frequency_response = amplitude_ratios(t, r, y, windows)
     except EvaluationError as error:
         data.not_evaluated.append((name, str(error)))

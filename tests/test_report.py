@@ -22,7 +22,7 @@ from eps_rt.report import analyse, write_report
 
 DT_S = 1e-3
 PLAN = [("step_1nm", 0.5), ("sine_3hz", 1.5), ("frequency_response", 4.0),
-        ("rack_force_500n", 18.0)]
+        ("rack_force_500n", 4.0 + math.ceil(get_manoeuvre("frequency_response").duration_s))]
 """(manoeuvre, start [s since service start]) of the synthetic session."""
 
 
@@ -291,3 +291,34 @@ def test_records_missing_in_a_manoeuvre_are_said(session: tuple[Path, dict],
     _rewrite_cycles(session[0], forged, lambda k, r: {**r, "cycle": None} if k == 5 else r)
     assert [n for n in analyse(read_log(forged)).notes if "missing" in n] == [
         "some /eps/cycle records have no cycle number: missing records not counted"]
+
+
+def test_the_bode_data_has_every_window_the_figures_have_at_500_hz(tmp_path: Path) -> None:
+    """At 500 Hz the frequency response's grid ends at the sample nearest to its duration,
+    before its last window's end; evaluation counts that window as complete (the record
+    reaches its last sample), the report's Bode data dropped it (the 40 Hz point)."""
+    m = get_manoeuvre("frequency_response")
+    dt_s = 2e-3
+    t = m.time_grid(dt_s)
+    r = m.reference_nm(t)
+    a = math.exp(-2 * math.pi * 25.0 * dt_s)
+    y = np.zeros_like(r)
+    for k in range(1, r.size):
+        y[k] = a * y[k - 1] + (1 - a) * r[k - 1]
+    assert t[-1] < m.segments()[-1][3]           # the grid stops short of the last window
+    path = tmp_path / "fr500.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="test",
+                                                  controller_sha256="0" * 64))
+        log.write("/eps/event", 10**9, {"t": 0.0, "cycle": 0, "kind": "manoeuvre_start",
+                                       "detail": "frequency_response"})
+        for k in range(t.size):
+            log.write("/eps/cycle", 10**9 + k * 2 * 10**6, {
+                "cycle": k, "t": float(t[k]), "torque_ref_nm": float(r[k]),
+                "torque_nm": float(y[k]), "rotor_velocity_radps": 0.0,
+                "motor_torque_cmd_nm": 0.0, "state": "ACTIVE", "faults": 0})
+    data = analyse(read_log(path))
+    f_hz, _, _ = data.frequency_response
+    assert f_hz.tolist() == [f for f, _, _, _ in m.segments()]
+    _, ratio, _ = amplitude_ratios(t, r, y, [(f, t1, t2) for f, _, t1, t2 in m.segments()])
+    assert np.allclose(data.frequency_response[1], ratio, rtol=1e-12)
