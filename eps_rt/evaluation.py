@@ -303,8 +303,8 @@ def _raw_figures(name: str, t: np.ndarray, r: np.ndarray, y: np.ndarray
         return {"sine_max_deviation_nm": sine_max_deviation(t, r, y, m.frequency_hz)}, notes
     if isinstance(m, SteppedSine):
         # a window [t1, t2) is complete when the record reaches the last sample before t2:
-        # a manoeuvre's grid ends at the sample nearest to its duration (at 500 Hz, 13.648 s
-        # for the 13.64896 s stepped sine), which may lie before the last segment's end
+        # a manoeuvre's grid ends at the sample nearest to its duration (at 500 Hz, 19.744 s
+        # for the 19.74420 s stepped sine), which may lie before the last segment's end
         period = float(np.median(np.diff(t)))
         seg = [(f, t1, t2) for f, _, t1, t2 in m.segments() if t2 <= t[-1] + period]
         if not seg:

@@ -238,9 +238,12 @@ DISTURBANCE_FIGURES = ("peak_deviation_nm", "recovery_time_s")
 STEERING_FIGURES = ("max_deviation_nm", "rms_deviation_nm")
 
 #: Stepped-sine frequencies [Hz]: up to 40 Hz like the paper's 0.001-40 Hz sweep, dense around
-#: the 16 Hz target and the 20 Hz goal; the sines at 0.2, 1 and 3 Hz cover the low end.
-FREQUENCIES_HZ = (1.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 22.0,
-                  25.0, 30.0, 35.0, 40.0)
+#: the 16 Hz target and the 20 Hz goal, and from 2 to 6 Hz, where the hand wheel resonates on
+#: the driver's arm (3.56 Hz): with 1, 2, 4, 6 Hz alone the interpolated band edge missed that
+#: peak and overstated the linear band of PID (4.71 against 2.53 Hz), cascade (10.0 against
+#: 4.5) and S/KS/T (3.40 against 2.44). The sines at 0.2, 1 and 3 Hz cover the low end.
+FREQUENCIES_HZ = (1.0, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0,
+                  22.0, 25.0, 30.0, 35.0, 40.0)
 
 _STEPPED = SteppedSine(
     name="frequency_response", duration_s=0.0, figures=FREQUENCY_FIGURES,

@@ -133,7 +133,7 @@ def test_timeline_is_continuous_between_manoeuvres() -> None:
     assert np.max(np.abs(np.diff(angle))) < math.radians(20.0) / 10 * 1.6
     assert np.max(np.abs(np.diff(force))) <= 500.0    # only the 500 N step itself jumps
     slot = next(s for s in timeline.slots if s.name == "steer_step_20deg")
-    after = round((slot.t_end_s + 0.2) / 0.001)
+    after = math.ceil((slot.t_end_s + 0.2) / 0.001)      # the first sample 0.2 s after it
     assert angle[after] == pytest.approx(0.0)
 
 

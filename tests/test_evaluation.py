@@ -261,7 +261,7 @@ def test_band_edge_refuses_a_ratio_it_cannot_judge_and_is_zero_when_it_starts_ou
 
 
 def test_the_last_stepped_sine_segment_counts_at_a_loop_rate_whose_grid_ends_before_it() -> None:
-    # at 500 Hz the manoeuvre's grid ends at 13.648 s, the 40 Hz segment at 13.64896 s: its
+    # at 500 Hz the manoeuvre's grid ends at 19.744 s, the 40 Hz segment at 19.74420 s: its
     # window holds every sample it can have, so it is measured (the band reaches 40 Hz, not
     # 35 Hz, for a torque that follows the reference exactly)
     m = get_manoeuvre("frequency_response")
@@ -275,3 +275,27 @@ def test_the_last_stepped_sine_segment_counts_at_a_loop_rate_whose_grid_ends_bef
     keep = t < m.segments()[-1][3] - 0.05
     figs = {f.name: f for f in evaluate(m.name, t[keep], r[keep], r[keep])}
     assert figs["bandwidth_hz"].value == 35.0
+
+
+def test_the_stepped_sine_finds_a_resonance_between_2_and_4_hz() -> None:
+    # The hand wheel on the driver's arm resonates at 3.56 Hz, so a loop's amplitude ratio can
+    # peak there. A second-order response (3.5 Hz, damping 0.45: peak 1.24 at 2.7 Hz, 1.18 at
+    # 2 Hz, 0.93 at 4 Hz) leaves 1 +- 0.2 first near 2.2 Hz; a grid of 1, 2, 4, 6 Hz never
+    # sees the peak and would put the edge between 4 and 6 Hz, where the ratio falls below 0.8.
+    from scipy.optimize import brentq
+    from scipy.signal import lsim
+
+    wn, zeta = 2 * math.pi * 3.5, 0.45
+
+    def ratio(f_hz: float) -> float:
+        s = 2j * math.pi * f_hz
+        return abs(wn**2 / (s**2 + 2 * zeta * wn * s + wn**2))
+
+    true_edge_hz = brentq(lambda f: ratio(f) - 1.2, 1.0, 2.7)
+    m = get_manoeuvre("frequency_response")
+    t = m.time_grid(1e-3)
+    r = m.reference_nm(t)
+    _, y, _ = lsim(([wn**2], [1.0, 2 * zeta * wn, wn**2]), r, t)
+    figs = {f.name: f.value for f in evaluate(m.name, t, r, y)}
+    assert figs["amplitude_ratio_max"] > 1.2
+    assert figs["bandwidth_hz"] == pytest.approx(true_edge_hz, abs=0.1)
