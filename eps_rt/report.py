@@ -15,7 +15,10 @@ Where the manoeuvres are (in this order of precedence):
    ``{"kind": "manoeuvre_end", ...}``; ``end`` or ``stop`` in kind or detail ends it; without an
    end it lasts the manoeuvre's ``duration_s``);
 3. the ``eps_rt`` metadata key ``manoeuvres``: a JSON list of ``{"name", "t_start_s"}``, or
-   key ``scenario`` with one name (starting at the first ACTIVE cycle).
+   key ``scenario`` with one name (starting at the first ACTIVE cycle);
+4. the logged config's ``service.reference`` when it names a manoeuvre (``eps-rt run
+   --reference step_1nm``): that manoeuvre from the first ACTIVE cycle, where the service
+   starts playing it.
 """
 
 from __future__ import annotations
@@ -167,7 +170,23 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
                                f"{{name, t_start_s}} ({error})") from error
         elif log.info.get("scenario") in MANOEUVRES:
             return detect_manoeuvres(log, log.info["scenario"], t_start_s)
+        elif _logged_reference(log) in MANOEUVRES:
+            # eps-rt run --reference NAME: the service plays the manoeuvre's reference from
+            # its first ACTIVE cycle on, where --scenario starts too
+            name = _logged_reference(log)
+            return [Segment(s.name, s.t_start_s, s.t_end_s, "config service.reference")
+                    for s in detect_manoeuvres(log, name, t_start_s)]
     return sorted(segments, key=lambda s: s.t_start_s)
+
+
+def _logged_reference(log: EpsLog) -> str | None:
+    """The ``service.reference`` of the logged config (None if absent or unreadable)."""
+    try:
+        service = log.config.get("service")
+    except LogError:
+        return None
+    reference = service.get("reference") if isinstance(service, dict) else None
+    return reference if isinstance(reference, str) else None
 
 
 def segment_series(cycles: Table, segment: Segment

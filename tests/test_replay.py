@@ -56,7 +56,7 @@ def stopped_service_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _service_session(tmp: Path, *, silent_from: int = 10**9, stop_at: int = 10**9,
                      missed_before: dict[int, int] | None = None,
                      writer_stopped: tuple[int, int] | None = None,
-                     ring_cycles: int = 8192) -> Path:
+                     ring_cycles: int = 8192, reference: str = "step") -> Path:
     """``missed_before[k] = m``: the loop wakes m deadlines late before grid index k, as the
     real loop does on an overrun (it skips them: the cycle numbers jump, nothing is lost).
     ``writer_stopped = (a, b)``: the writer process is stopped (SIGSTOP) from loop pass a to
@@ -70,7 +70,7 @@ def _service_session(tmp: Path, *, silent_from: int = 10**9, stop_at: int = 10**
     from eps_rt.artifact import load_artifact
 
     artifact = load_artifact(artifact_path)
-    cfg = load_config({"service.reference": "step", "limits.torque_limit_nm": 4.0,
+    cfg = load_config({"service.reference": reference, "limits.torque_limit_nm": 4.0,
                        "limits.rate_limit_nm_per_s": 1000.0, "log.ring_cycles": ring_cycles},
                       env={})
     path = tmp / "service.mcap"

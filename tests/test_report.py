@@ -18,7 +18,7 @@ from eps_rt.evaluation import amplitude_ratios, evaluate
 from eps_rt.logread import read_log
 from eps_rt.manoeuvres import get_manoeuvre
 from eps_rt.mcaplog import LogWriter, build_metadata, frame_record
-from eps_rt.report import analyse, write_report
+from eps_rt.report import analyse, segment_series, write_report
 
 DT_S = 1e-3
 PLAN = [("step_1nm", 0.5), ("sine_3hz", 1.5), ("frequency_response", 4.0),
@@ -322,3 +322,24 @@ def test_the_bode_data_has_every_window_the_figures_have_at_500_hz(tmp_path: Pat
     assert f_hz.tolist() == [f for f, _, _, _ in m.segments()]
     _, ratio, _ = amplitude_ratios(t, r, y, [(f, t1, t2) for f, _, t1, t2 in m.segments()])
     assert np.allclose(data.frequency_response[1], ratio, rtol=1e-12)
+
+
+def test_a_run_with_a_manoeuvre_reference_is_evaluated_as_that_manoeuvre(tmp_path: Path
+                                                                        ) -> None:
+    """`eps-rt run --reference step_1nm --log run.mcap` writes no manoeuvre event; its report
+    said "No manoeuvres found". The logged config names the manoeuvre, which the service
+    plays from its first ACTIVE cycle on."""
+    from test_replay import _service_session
+
+    path = _service_session(tmp_path, reference="step_1nm")
+    log = read_log(path)
+    data = analyse(log)
+    cycles = log.table("/eps/cycle")
+    first_active = int(np.flatnonzero(cycles["state"] == "ACTIVE")[0])
+    t0 = float(cycles["t"][first_active])
+    assert [(s.name, s.t_start_s, s.source) for s in data.segments] == [
+        ("step_1nm", t0, "config service.reference")]
+    t, r, y = segment_series(cycles, data.segments[0])
+    assert r[0] == 0.0 and r.max() == 1.0                   # the step is in the segment
+    expected = evaluate("step_1nm", t, r, y)
+    assert [(f.name, f.value) for f in data.figures] == [(f.name, f.value) for f in expected]
