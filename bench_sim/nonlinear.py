@@ -86,13 +86,14 @@ class _LinearTanhPlant:
     """A linear model plus tanh friction at its velocity states, stepped by a fixed step."""
 
     def __init__(self, p: EpsParams, model: LinearModel, three_mass: bool, *, friction: bool,
-                 dt_s: float | None, integrator: str) -> None:
+                 dt_s: float | None, integrator: str, tyre: bool) -> None:
         if integrator not in _METHODS:
             raise ModelError(f"unknown integrator '{integrator}' (use one of {list(_METHODS)})")
         dt = integrators.plant_step_s(dt_s, DEFAULT_DT_S)
         self.params = p
         self.model = model
         self.friction = friction
+        self.tyre = tyre
         self.integrator = integrator
         self.dt_s = dt
         vel_names, d_names, amp, v96 = _friction_table(p, three_mass)
@@ -170,8 +171,14 @@ class _LinearTanhPlant:
 
     @property
     def rack_load_force_n(self) -> float:
-        """Total load on the rack [N]: ``c_tyre x + b_tyre v + rack_force_n`` (against +x)."""
+        """Total load on the rack [N]: ``c_tyre x + b_tyre v + rack_force_n`` (against +x).
+
+        The tyre terms only when the tyre model is on (``tyre=False``: ``rack_force_n`` alone,
+        the force that really acts).
+        """
         p = self.params
+        if not self.tyre:
+            return float(self._u[2])
         v = self.x[self._i["rack_velocity_mps"]]
         tyre = p.c_tyre_n_per_m * self.x[1] + p.b_tyre_ns_per_m * v
         return float(tyre + self._u[2])
@@ -226,7 +233,7 @@ class FourMassPlant(_LinearTanhPlant):
     def __init__(self, p: EpsParams, *, friction: bool = True, dt_s: float | None = None,
                  integrator: str = "rk4", driver: bool = True, tyre: bool = True) -> None:
         super().__init__(p, four_mass_model(p, driver=driver, tyre=tyre), False,
-                         friction=friction, dt_s=dt_s, integrator=integrator)
+                         friction=friction, dt_s=dt_s, integrator=integrator, tyre=tyre)
 
 
 class ThreeMassPlant(_LinearTanhPlant):
@@ -238,7 +245,7 @@ class ThreeMassPlant(_LinearTanhPlant):
     def __init__(self, p: EpsParams, *, friction: bool = True, dt_s: float | None = None,
                  integrator: str = "rk4", driver: bool = True, tyre: bool = True) -> None:
         super().__init__(p, three_mass_model(p, driver=driver, tyre=tyre), True,
-                         friction=friction, dt_s=dt_s, integrator=integrator)
+                         friction=friction, dt_s=dt_s, integrator=integrator, tyre=tyre)
 
 
 class FourMassBatch:

@@ -179,3 +179,69 @@ def test_every_plant_follows_the_plant_protocol(p) -> None:
         assert state["t_s"] == pytest.approx(2e-3)
         assert state["motor_torque_req_nm"] == 0.5 and state["rack_force_n"] == 100.0
         assert 0.0 < plant.motor_torque_nm < 0.5
+
+
+def test_rack_load_without_the_tyre_model_is_the_external_force_alone(p) -> None:
+    # tyre=False removes the tyre spring and damper from the rack equation, so the load on the
+    # rack is rack_force_n only; reporting c_tyre x + b_tyre v here (as before) was a force that
+    # does not act, sent on CAN as EPS_RackForce and logged in /sim/state.
+    rack_mass_kg = {FourMassPlant: p.m_rac_kg,  # the three-mass rack carries the ball nut
+                    ThreeMassPlant: p.m_rac_kg + p.j_bnu_kgm2 * p.i_bsd_rad_per_m**2}
+    for cls in (FourMassPlant, ThreeMassPlant):
+        plant = cls(p, tyre=False)
+        for _ in range(50):
+            plant.advance(1e-3, 1.0, 0.0, 300.0)
+        assert abs(plant.rack_position_m) > 1e-4  # the rack has moved: a tyre would load it
+        assert plant.rack_load_force_n == 300.0
+        assert plant.true_state()["rack_load_force_n"] == 300.0
+        # the rack equation really has no tyre: its acceleration row has no c_tyre term
+        m = plant.model
+        row = m.state_names.index("rack_velocity_mps")
+        col = m.state_names.index("rack_position_m")
+        with_tyre = cls(p, tyre=True).model
+        assert (m.A[row, col] - with_tyre.A[row, col]) * rack_mass_kg[cls] == pytest.approx(
+            p.c_tyre_n_per_m, rel=1e-12)
+
+
+def test_work_of_the_inputs_is_stored_or_dissipated_with_friction_on(p) -> None:
+    # Energy balance over 0.5 s of sine inputs, every friction on: motor work (actual torque
+    # after the PT1 times rotor speed) minus the external rack force's work equals the change
+    # of kinetic + spring energy plus what the dampers (v' D v, arm, tyre) and the four tanh
+    # frictions (F tanh(2 v / v96) v, each on its own coordinate) dissipated. Powers are
+    # written out here from the paper's elements, not taken from the model's matrices.
+    plant = FourMassPlant(p)
+    ip, ib, ie = p.i_pin_rad_per_m, p.i_bsd_rad_per_m, p.i_bel
+    fric = [(p.fric_swh_nm, p.v96_swh_radps), (p.fric_rac_n, p.v96_rac_mps),
+            (p.fric_bnu_nm, p.v96_bnu_radps), (p.fric_rot_nm, p.v96_rot_radps)]
+
+    def powers(x: np.ndarray, rack_force_n: float) -> tuple[float, float]:
+        ws, vr, wb, wm = x[4:8]
+        p_in = x[8] * wm - rack_force_n * vr
+        p_damp = (p.b_tse_nms_per_rad * (ws - ip * vr) ** 2
+                  + p.b_bsd_ns_per_m * (vr - wb / ib) ** 2
+                  + p.b_bel_nms_per_rad * (wb - wm / ie) ** 2
+                  + (p.b_swh_nms_per_rad + p.b_arm_nms_per_rad) * ws**2
+                  + (p.b_rac_ns_per_m + p.b_tyre_ns_per_m) * vr**2
+                  + p.b_bnu_nms_per_rad * wb**2 + p.b_rot_nms_per_rad * wm**2)
+        p_fric = sum(f * math.tanh(2.0 * v / v96) * v
+                     for (f, v96), v in zip(fric, (ws, vr, wb, wm), strict=True))
+        return p_in, p_damp + p_fric
+
+    dt, phi_drv = 1e-4, 0.05
+    e0 = mechanical_energy_j(p, plant.x, driver_angle_rad=phi_drv)
+    work = dissipated = friction_work = 0.0
+    for n in range(5000):
+        t = n * dt
+        tm = 1.0 * math.sin(2 * math.pi * 2.0 * t) + 0.3
+        fr = 300.0 * math.sin(2 * math.pi * 1.3 * t)
+        a = powers(plant.x, fr)
+        plant.advance(dt, tm, phi_drv, fr)
+        b = powers(plant.x, fr)
+        work += 0.5 * dt * (a[0] + b[0])
+        dissipated += 0.5 * dt * (a[1] + b[1])
+        friction_work += 0.5 * dt * sum(f * math.tanh(2 * v / v96) * v for (f, v96), v in
+                                        zip(fric, plant.x[4:8], strict=True))
+    delta_e = mechanical_energy_j(p, plant.x, driver_angle_rad=phi_drv) - e0
+    assert friction_work > 1.0  # friction does matter in this run (about 9 J of 53 J)
+    # trapezoid rule on 0.1 ms samples: 1e-5 relative is far above its error (about 1e-6)
+    assert work - delta_e - dissipated == pytest.approx(0.0, abs=1e-5 * work)
