@@ -14,8 +14,10 @@ Steps and their limits (documented here, tested in tests/test_integrators.py):
   negative real axis is about ``h |lambda| < 2.78``. The friction law acts near zero speed
   like a damper ``2 F / v96``; at the rack (200 N, v96 = 1 mm/s, 61 kg) that is
   ``|lambda| = 6.6e3 1/s``, so ``h = 0.1 ms`` gives ``h |lambda| = 0.66``: stable and accurate.
-  :func:`rk4_stiffness_ratio` computes ``h |lambda|_max`` so a plant can refuse an unstable
-  step instead of blowing up.
+  :func:`rk4_growth_factor` computes the largest RK4 amplification ``|R(h lambda)|`` over the
+  Jacobian's eigenvalues so a plant can refuse an unstable step instead of blowing up (a bound
+  on ``h |lambda|`` alone is not enough: RK4's stability region is not a half-disc, its
+  boundary comes in to ``|h lambda| = 2.62`` at about 123 degrees, inside 2.785).
 - ``sdirk2``: two-stage, stiffly accurate, L-stable SDIRK of order 2 (gamma = 1 - 1/sqrt 2),
   simplified Newton iterations with the analytic Jacobian ``A + G diag(d'(x)) S`` at the
   step start (one LU per step, shared by both stages). It stays stable for
@@ -289,11 +291,37 @@ def batch_lin_tanh(method, X, A, C, G, vel_idx, amp, kslope, h, n_steps):
             sdirk2_lin_tanh(x, A[r], C[r], G[r], vel_idx, amp[r], kslope[r], h, n_steps)
 
 
+def rk4_amplification(z: np.ndarray) -> np.ndarray:
+    """RK4's amplification factor ``|R(z)|``, ``R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24``.
+
+    One RK4 step of ``x' = lambda x`` multiplies ``x`` by ``R(h lambda)``; the step is stable
+    for that mode when ``|R| <= 1``.
+    """
+    z = np.asarray(z, dtype=complex)
+    return np.abs(1.0 + z * (1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0))))
+
+
+def rk4_growth_factor(A: np.ndarray, G: np.ndarray, vel_idx: np.ndarray, amp: np.ndarray,
+                      kslope: np.ndarray, h: float) -> float:
+    """Largest ``|R(h lambda)|`` over the Jacobian's eigenvalues at zero velocity.
+
+    The Jacobian is the one of :func:`rk4_stiffness_ratio` (the tanh friction at its steepest);
+    above 1 the RK4 step of ``h`` seconds amplifies that mode every step and the plant must
+    refuse it. Arguments as :func:`rk4_lin_tanh`.
+    """
+    J = A.copy()
+    for k in range(len(vel_idx)):
+        J[:, vel_idx[k]] += G[:, k] * (-amp[k] * kslope[k])
+    return float(rk4_amplification(h * np.linalg.eigvals(J)).max())
+
+
 def rk4_stiffness_ratio(A: np.ndarray, G: np.ndarray, vel_idx: np.ndarray, amp: np.ndarray,
                         kslope: np.ndarray, h: float) -> float:
     """``h |lambda|_max`` of the Jacobian at zero velocity (the stiffest point of tanh).
 
-    Compare with :data:`RK4_STABILITY_LIMIT`; above it explicit RK4 diverges.
+    Above :data:`RK4_STABILITY_LIMIT` explicit RK4 diverges whatever the eigenvalue's
+    direction; below it, it can still diverge for a complex eigenvalue (the stability region's
+    boundary comes in to 2.62), so the stability decision is :func:`rk4_growth_factor`'s.
     """
     J = A.copy()
     for k in range(len(vel_idx)):

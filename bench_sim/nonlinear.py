@@ -103,12 +103,15 @@ class _LinearTanhPlant:
         self._kslope = 2.0 / v96
         self._A = np.ascontiguousarray(model.A)
         self._Bu = np.ascontiguousarray(model.B[:, :3])
-        ratio = integrators.rk4_stiffness_ratio(self._A, self._G, self._vel_idx, self._amp,
-                                                self._kslope, dt)
-        if integrator == "rk4" and ratio > integrators.RK4_STABILITY_LIMIT:
+        growth = integrators.rk4_growth_factor(self._A, self._G, self._vel_idx, self._amp,
+                                               self._kslope, dt)
+        if integrator == "rk4" and growth > 1.0 + 1e-9:
+            ratio = integrators.rk4_stiffness_ratio(self._A, self._G, self._vel_idx, self._amp,
+                                                    self._kslope, dt)
             raise ModelError(
-                f"RK4 at dt_s={dt:g} is unstable for this friction (h|lambda| = {ratio:.2f} > "
-                f"{integrators.RK4_STABILITY_LIMIT}); use integrator='sdirk2' or a smaller step")
+                f"RK4 at dt_s={dt:g} is unstable for this plant and friction (growth "
+                f"{growth:.3f} per step > 1, h|lambda| = {ratio:.2f}); use "
+                f"integrator='sdirk2' or a smaller step")
         self._method = _METHODS[integrator]
         self._i = {n: k for k, n in enumerate(model.state_names)}
         self._y_torque = model.C[model.output_index("torque_nm")].copy()

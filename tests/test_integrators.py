@@ -125,3 +125,40 @@ def test_bad_step_and_integrator_are_refused(p) -> None:
         FourMassPlant(p, dt_s=0.0)
     with pytest.raises(ModelError, match="integrator"):
         FourMassPlant(p, integrator="euler")
+
+
+def test_rk4_growth_factor_is_the_true_per_step_growth_where_h_lambda_alone_misleads() -> None:
+    # RK4's stability region is not a half-disc: at 123 degrees its boundary is at
+    # |h lambda| = 2.62, inside the real-axis limit 2.785. A damped mode there with
+    # |h lambda| = 2.70 passes a |h lambda| bound yet grows 11 % per step; the guard must
+    # use |R(h lambda)|. (The other way round, a lightly damped mode at |h lambda| = 2.80,
+    # near the imaginary axis where the boundary is at 2 sqrt 2, was refused though stable.)
+    # Scaled-rotation A is normal, so one step scales |x| by exactly |R|.
+    h = 1e-4
+    G, idx, amp, k = _empty_friction(2)
+    for angle_deg, radius, grows in ((123.0, 2.70, True), (180.0, 2.70, False),
+                                     (91.0, 2.80, False)):
+        z = radius * complex(math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg)))
+        lam = z / h
+        A = np.array([[lam.real, lam.imag], [-lam.imag, lam.real]])
+        ratio = integrators.rk4_stiffness_ratio(A, G, idx, amp, k, h)
+        assert ratio == pytest.approx(radius, rel=1e-12)
+        growth = integrators.rk4_growth_factor(A, G, idx, amp, k, h)
+        x = np.array([1.0, 0.0])
+        integrators.rk4_lin_tanh(x, A, np.zeros(2), G, idx, amp, k, h, 1)
+        assert growth == pytest.approx(float(np.linalg.norm(x)), rel=1e-12)
+        assert (growth > 1.0) is grows
+    # the boundary radius along 123 degrees, found from R itself (bisection)
+    lo, hi = 1.0, 3.0
+    direction = complex(math.cos(math.radians(123.0)), math.sin(math.radians(123.0)))
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if integrators.rk4_amplification(mid * direction) <= 1.0 else (lo, mid)
+    assert lo == pytest.approx(2.616, abs=2e-3)
+
+
+def test_default_plants_pass_the_rk4_guard_with_margin(p) -> None:
+    plant = FourMassPlant(p)
+    growth = integrators.rk4_growth_factor(plant._A, plant._G, plant._vel_idx, plant._amp,
+                                           plant._kslope, plant.dt_s)
+    assert growth < 1.0
