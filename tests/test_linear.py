@@ -147,3 +147,109 @@ def test_modes_cli_prints_both_models_and_refuses_a_bad_file(p, tmp_path, capsys
     bad.write_text("[inertia]\nj_swh_kgm2 = 0.04\n")
     assert main(["modes", "--params", str(bad)]) == 1
     assert "missing parameter" in capsys.readouterr().err
+
+
+def _hessian(f, n: int) -> np.ndarray:
+    # exact for a quadratic form: H_ij = f(e_i + e_j) - f(e_i) - f(e_j) + f(0)
+    e = np.eye(n)
+    zero = f(np.zeros(n))
+    return np.array([[f(e[i] + e[j]) - f(e[i]) - f(e[j]) + zero for j in range(n)]
+                     for i in range(n)])
+
+
+def _chain_energies(p):
+    # the four-mass chain's potential and Rayleigh function, written from the elements and
+    # the transmissions of eq. (1): torsion bar on the twist phi_swh - i_pin x_rac, ball screw
+    # on the axial deflection x_rac - phi_bnu / i_bsd, belt on phi_bnu - phi_rot / i_bel
+    ip, ib, ie = p.i_pin_rad_per_m, p.i_bsd_rad_per_m, p.i_bel
+
+    def potential(q):
+        ps, xr, pb, pm = q
+        return 0.5 * (p.c_tse_nm_per_rad * (ps - ip * xr) ** 2
+                      + p.c_bsd_n_per_m * (xr - pb / ib) ** 2
+                      + p.c_bel_nm_per_rad * (pb - pm / ie) ** 2)
+
+    def rayleigh(v):
+        ws, vr, wb, wm = v
+        return 0.5 * (p.b_tse_nms_per_rad * (ws - ip * vr) ** 2
+                      + p.b_bsd_ns_per_m * (vr - wb / ib) ** 2
+                      + p.b_bel_nms_per_rad * (wb - wm / ie) ** 2
+                      + p.b_swh_nms_per_rad * ws**2 + p.b_rac_ns_per_m * vr**2
+                      + p.b_bnu_nms_per_rad * wb**2 + p.b_rot_nms_per_rad * wm**2)
+
+    return potential, rayleigh
+
+
+def test_k_and_d_are_the_hessians_of_the_chain_energies(p) -> None:
+    potential, rayleigh = _chain_energies(p)
+    K_own, D_own = _hessian(potential, 4), _hessian(rayleigh, 4)
+    M, D, K = four_mass_matrices(p)
+    assert np.abs(K - K_own).max() <= 1e-12 * np.abs(K).max()
+    assert np.abs(D - D_own).max() <= 1e-12 * np.abs(D).max()
+    assert np.allclose(M, np.diag([p.j_swh_kgm2, p.m_rac_kg, p.j_bnu_kgm2, p.j_rot_kgm2]))
+    # K positive semi-definite with exactly one zero eigenvalue; D positive definite
+    k_eig = np.linalg.eigvalsh(K_own / np.abs(K_own).max())
+    assert abs(k_eig[0]) < 1e-12 and k_eig[1] > 1e-8
+    assert np.linalg.eigvalsh(D_own).min() > 0.0
+
+
+def test_modes_from_the_chain_energies_match_the_readme(p) -> None:
+    # README: 7.9 / 53.8 / 81.0 Hz free (driver and tyre off), three-mass 8.3 / 54.5 Hz
+    potential, _ = _chain_energies(p)
+    K = _hessian(potential, 4)
+    M = np.diag([p.j_swh_kgm2, p.m_rac_kg, p.j_bnu_kgm2, p.j_rot_kgm2])
+    w2 = np.sort(np.linalg.eigvals(np.linalg.solve(M, K)).real)
+    f = np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi)
+    assert f[0] < 1e-3
+    assert np.round(f[1:], 1).tolist() == [7.9, 53.8, 81.0]
+    # rigid screw (phi_bnu = i_bsd x_rac): the merged rack has m_rac + J_bnu i_bsd^2
+    T = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, p.i_bsd_rad_per_m, 0], [0, 0, 1.0]])
+    w2 = np.sort(np.linalg.eigvals(np.linalg.solve(T.T @ M @ T, T.T @ K @ T)).real)
+    f3 = np.sqrt(np.clip(w2, 0.0, None)) / (2 * np.pi)
+    assert np.round(f3[1:], 1).tolist() == [8.3, 54.5]
+    # with the driver arm (20 Nm/rad on the wheel) and the tyre (80 kN/m on the rack) the
+    # rigid-body mode becomes the hand-wheel/tyre mode near 2.1 Hz; the others move little
+    K[0, 0] += p.c_arm_nm_per_rad
+    K[1, 1] += p.c_tyre_n_per_m
+    f_on = np.sqrt(np.sort(np.linalg.eigvals(np.linalg.solve(M, K)).real)) / (2 * np.pi)
+    assert np.round(f_on, 1).tolist() == [2.1, 8.5, 53.8, 81.1]
+
+
+def test_state_space_is_m_q_dd_plus_d_q_d_plus_k_q_equals_h(p) -> None:
+    # own realisation: x = (q, q', T_mot), driver arm c_arm (phi_drv - phi_swh) - b_arm
+    # phi_swh', tyre -c_tyre x - b_tyre x' and -rack_force_n on the rack, T_mot on the rotor,
+    # tau T_mot' = T_req - T_mot; outputs torque c_tse (phi_swh - i_pin x_rac) and phi_rot'
+    potential, rayleigh = _chain_energies(p)
+    K, D = _hessian(potential, 4), _hessian(rayleigh, 4)
+    K[0, 0] += p.c_arm_nm_per_rad
+    D[0, 0] += p.b_arm_nms_per_rad
+    K[1, 1] += p.c_tyre_n_per_m
+    D[1, 1] += p.b_tyre_ns_per_m
+    masses = np.array([p.j_swh_kgm2, p.m_rac_kg, p.j_bnu_kgm2, p.j_rot_kgm2])
+    A = np.zeros((9, 9))
+    A[:4, 4:8] = np.eye(4)
+    A[4:8, :4] = -K / masses[:, None]
+    A[4:8, 4:8] = -D / masses[:, None]
+    A[7, 8] = 1.0 / p.j_rot_kgm2
+    A[8, 8] = -1.0 / p.tau_motor_s
+    B = np.zeros((9, 3))
+    B[8, 0] = 1.0 / p.tau_motor_s
+    B[4, 1] = p.c_arm_nm_per_rad / p.j_swh_kgm2
+    B[5, 2] = -1.0 / p.m_rac_kg
+    m = four_mass_model(p)
+    cols = [m.input_index(n) for n in ("motor_torque_req_nm", "driver_angle_rad",
+                                       "rack_force_n")]
+    assert np.abs(m.A - A).max() <= 1e-13 * np.abs(A).max()
+    assert np.abs(m.B[:, cols] - B).max() <= 1e-13 * np.abs(B).max()
+    c_torque = np.zeros(9)
+    c_torque[0], c_torque[1] = p.c_tse_nm_per_rad, -p.c_tse_nm_per_rad * p.i_pin_rad_per_m
+    assert np.array_equal(m.C[m.output_index("torque_nm")], c_torque)
+    assert np.array_equal(m.C[m.output_index("rotor_velocity_radps")], np.eye(9)[7])
+    # static gain by hand, wheel held by the arm, tyre on, 1 Nm at the rotor: the rack sees
+    # 1 Nm * i_bel * i_bsd = 2468.4 N; solve the two-spring balance for (phi_swh, x_rac)
+    ip, c = p.i_pin_rad_per_m, p.c_tse_nm_per_rad
+    ks = np.array([[c + p.c_arm_nm_per_rad, -c * ip], [-c * ip, c * ip**2 + p.c_tyre_n_per_m]])
+    phi, x = np.linalg.solve(ks, [0.0, p.i_bel * p.i_bsd_rad_per_m])
+    gain = -np.linalg.solve(A, B[:, 0])
+    assert gain[0] == pytest.approx(phi, rel=1e-9) and gain[1] == pytest.approx(x, rel=1e-9)
+    assert c * (phi - ip * x) == pytest.approx(-14.88, abs=0.01)  # Nm per Nm: assist sign
