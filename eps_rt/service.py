@@ -204,6 +204,9 @@ class Service:
         self._active_k = -1
         self._rejected_total = 0
         self._reported_drops = 0
+        self._drops_seen = 0                # log.drops at the previous status slot
+        self._drop_episode_from = -1        # drops before the running episode (-1: none)
+        self._next_drop_report_k = 0
         self._log_dead = False
         self._pending_rx: list[can.Message] = []
         self.last: CycleRecord | None = None
@@ -392,15 +395,34 @@ class Service:
         log = self.log
         if log is None:
             return
-        drops = log.drops
-        if drops > self._reported_drops:
-            self.event("log_drop", f"{drops - self._reported_drops} log records dropped "
-                       f"(ring full), {drops} in all", k, now_ns, say=self._reported_drops == 0)
-            self._reported_drops = drops
+        self._report_drops(k, now_ns, log.drops)
         if not self._log_dead and self._status_slots % 100 == 1 and not log.alive():
             self._log_dead = True
             self.event("log", f"log writer exited ({log.process.returncode}); the loop goes "
                        f"on, records are dropped and counted", k, now_ns)
+
+    def _report_drops(self, k: int, now_ns: int, drops: int) -> None:
+        """/eps/event for log drops: when they start, once a second while they go on, and
+        when they end (a status slot without a new drop), so a writer that stays behind
+        for minutes writes a few events, not one per status period."""
+        new, self._drops_seen = drops > self._drops_seen, drops
+        if new and self._drop_episode_from < 0:
+            self._drop_episode_from = self._reported_drops
+            self.event("log_drop", f"log records dropped (ring full): "
+                       f"{drops - self._reported_drops}, {drops} in all", k, now_ns,
+                       say=self._reported_drops == 0)
+        elif new and k >= self._next_drop_report_k:
+            self.event("log_drop", f"log records still dropped: {drops - self._reported_drops} "
+                       f"more, {drops} in all", k, now_ns, say=False)
+        elif not new and self._drop_episode_from >= 0:
+            self.event("log_drop", f"log records no longer dropped: "
+                       f"{drops - self._drop_episode_from} in this episode, {drops} in all",
+                       k, now_ns, say=False)
+            self._drop_episode_from = -1
+        else:
+            return
+        self._reported_drops = drops
+        self._next_drop_report_k = k + round(self.config.rate_hz)
 
     # -- stopping ---------------------------------------------------------------------------
     def request_stop(self) -> None:

@@ -166,3 +166,30 @@ def test_sigkill_loses_at_most_the_last_second(netns, tmp_path: Path, pi_path: s
             pass
     assert len(times) > 1000
     assert (kill_ns - max(times)) / 1e9 <= 1.0
+
+
+def test_a_writer_killed_just_before_the_stop_counts_in_the_summarys_drops(
+        netns, tmp_path: Path, pi_path: str) -> None:
+    """The loop looks for a dead writer once a second; one that dies just before the stop is
+    found by the log's close, and `run` reports (and writes in --summary-json) the drops
+    counted after it: the records since the file's last closed chunk."""
+    record = tmp_path / "frames.jsonl"
+    summary_path = tmp_path / "summary.json"
+    start_peer(netns, record)
+    service = netns.popen([*EPS_RT, "--controller", pi_path, "--reference", "sine:1",
+                           "--log", str(tmp_path / "k.mcap"), *bus_args(netns), "--no-rt",
+                           "--quiet", "--summary-json", str(summary_path)],
+                          stderr=subprocess.PIPE, text=True)
+    children = Path(f"/proc/{service.pid}/task/{service.pid}/children")
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and len(commands(record)) < 1500:
+        time.sleep(0.05)
+    (writer,) = [int(pid) for pid in children.read_text().split()]
+    os.kill(writer, signal.SIGKILL)
+    os.kill(service.pid, signal.SIGTERM)             # before the loop's next look
+    _, stderr = service.communicate(timeout=30)
+    assert service.returncode == 0, stderr
+    summary = json.loads(summary_path.read_text())
+    assert "log writer exited with -9" in stderr
+    assert summary["log_drops"] > 0
+    assert f"{summary['log_drops']} records dropped" in stderr

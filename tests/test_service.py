@@ -394,6 +394,41 @@ def test_killed_log_writer_does_not_stop_the_loop(artifact, tmp_path: Path) -> N
         log.close()
 
 
+def test_log_drops_are_events_when_they_start_once_a_second_and_when_they_end(
+        artifact, tmp_path: Path) -> None:
+    """A writer stopped for 3 s of loop time (SIGSTOP) with small rings: the loop drops and
+    says so at the start, once a second while it goes on, and when it ends; not once per
+    status period (300 events)."""
+    cfg = config(**{"log.ring_cycles": 256, "log.ring_frames": 256})
+    path = tmp_path / "drops.mcap"
+    log = open_log(cfg, artifact, str(path))
+    rig = Rig(artifact, cfg, log=log)
+    try:
+        rig.step(100)
+        time.sleep(0.5)                                  # the writer has caught up
+        log.process.send_signal(signal.SIGSTOP)
+        rig.step(3000)
+        log.process.send_signal(signal.SIGCONT)
+        time.sleep(1.0)                                  # it drains the rings
+        rig.step(100)
+        drops = log.drops
+    finally:
+        log.process.send_signal(signal.SIGCONT)
+        rig.close()
+    assert log.close() == 0
+    assert drops > 2000
+    with open(path, "rb") as f:
+        events = [json.loads(m.data) for _, _, m in
+                  make_reader(f).iter_messages(topics=["/eps/event"])]
+    details = [e["detail"] for e in events if e["kind"] == "log_drop"]
+    assert details[0].startswith("log records dropped (ring full)")
+    assert details[-1].startswith("log records no longer dropped")
+    assert details[-1].endswith(f"{drops} in this episode, {drops} in all")
+    middle = details[1:-1]
+    assert len(middle) in (2, 3) and all(d.startswith("log records still dropped")
+                                         for d in middle), details
+
+
 def test_run_loop_ticks_on_sensor_frames_in_sync_mode_and_stops_with_the_ramp(artifact) -> None:
     """The real-time loop (rt settings off): --sync, then a stop request ends it at 0 Nm."""
     cfg = config(**{"service.sync": True, "service.sync_timeout_us": 5000.0,

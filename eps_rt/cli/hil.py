@@ -72,8 +72,8 @@ def _run(args: argparse.Namespace) -> int:
         if rt is not None:
             rt.restore()
         bus.shutdown()
-        drops = log.drops
         code = log.close()
+        drops = log.drops               # after close: a dead writer's lost records count
     if code != 0:
         raise EpsRtError(f"log writer exited with {code}: {log.error_output().strip()}")
     _say(f"sent {result.reference_frames} reference frames, received "

@@ -109,6 +109,9 @@ def _run(args: argparse.Namespace) -> int:
             if code != 0:
                 print(f"warning: log writer exited with {code}: {log.error_output().strip()}",
                       file=sys.stderr)
+    if log is not None:
+        # after close: a writer that died in the run's last second counts its lost records
+        summary["log_drops"] = log.drops
     _print_summary(summary, log)
     if args.summary_json:
         summary["lateness_histogram_us"] = service.lateness.histogram()
