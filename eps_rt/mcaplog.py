@@ -24,7 +24,9 @@ topic      one message per               fields
 Times: the MCAP ``log_time`` and ``publish_time`` of every message are the host's monotonic
 clock in integer nanoseconds (``time.monotonic_ns()``); ``t`` fields are seconds since the
 service started (the scheduled deadline for cycles); ``timestamp`` is the bus's own clock
-(python-can's ``Message.timestamp``; wall clock on SocketCAN).
+(python-can's ``Message.timestamp``; wall clock on SocketCAN). Attachments have the same
+monotonic ``log_time`` (when the writer added them), so they sit on the messages' timeline,
+and the wall clock as ``create_time``.
 
 Metadata record ``eps_rt`` (:func:`build_metadata`): versions, the service config as JSON,
 controller name and sha256 of the artifact file, DBC sha256. Attachments: the controller
@@ -432,8 +434,12 @@ class LogWriter:
 
     def add_attachment(self, name: str, media_type: str, data: bytes,
                        log_time_ns: int | None = None) -> None:
-        """Attach a file (``controller.json``, ``eps.dbc``) with its media type."""
-        t_ns = time.time_ns() if log_time_ns is None else int(log_time_ns)
+        """Attach a file (``controller.json``, ``eps.dbc``) with its media type.
+
+        ``log_time_ns`` [ns, monotonic like every message's log_time] defaults to now;
+        ``create_time`` is the wall clock.
+        """
+        t_ns = time.monotonic_ns() if log_time_ns is None else int(log_time_ns)
         self._writer.add_attachment(create_time=time.time_ns(), log_time=t_ns, name=name,
                                     media_type=media_type, data=bytes(data))
 

@@ -186,3 +186,23 @@ def test_sigkill_loses_at_most_the_open_chunk(tmp_path: Path) -> None:
     assert len(times) == n_nonseeking > 100
     assert times == sorted(times)
     assert (t_kill_ns - times[-1]) / 1e9 <= 1.0
+
+
+def test_attachments_are_on_the_messages_clock(tmp_path: Path) -> None:
+    """log_time of an attachment is the messages' monotonic clock, create_time the wall
+    clock: a viewer puts the controller and DBC at the start of the recording, not decades
+    away from it."""
+    import time
+
+    from mcap.reader import make_reader
+
+    path = tmp_path / "a.mcap"
+    t0_ns = time.monotonic_ns()
+    with LogWriter(path) as log:
+        log.write("/eps/event", t0_ns, {"t": 0.0, "kind": "start", "detail": "x"})
+        log.add_attachment("eps.dbc", "text/plain", b"VERSION \"\"\n")
+    wall_ns = time.time_ns()
+    with open(path, "rb") as f:
+        (att,) = list(make_reader(f).iter_attachments())
+    assert 0 <= att.log_time - t0_ns < 5e9
+    assert abs(att.create_time - wall_ns) < 60e9
