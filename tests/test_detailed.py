@@ -206,3 +206,128 @@ def test_bearing_and_belt_potentials_are_the_integrals_of_their_forces(p) -> Non
         work = np.trapezoid([belt_torque_nm(v, tw, ks) for v in grid], grid)
         assert belt_energy_j(twist, p.belt_twist_rad, p.belt_stiffness_nm_per_rad) == (
             pytest.approx(work, rel=1e-6))
+
+
+def _rhs_of(plant, x: np.ndarray, u=(0.0, 0.0, 0.0)) -> np.ndarray:
+    from bench_sim.detailed import _rhs
+
+    out = np.empty(len(x))
+    _rhs(np.asarray(x, dtype=float), plant._pv, plant._fl, plant._poly, plant._tw, plant._ks,
+         *u, out)
+    return out
+
+
+def test_linearisation_is_the_hessian_of_the_six_coordinate_energy(p) -> None:
+    # own K_det (eq. 19): torsion bar, ball screw 1/2 c_n g_n^2 with the normal stiffness
+    # c_n = c_bsd / cos^2(gamma) (so the held-nut, held-rack-rotation axial stiffness is the
+    # four-mass c_bsd), belt, arm, tyre, soft rack torsion, bearing 2 P'(1) / x_pre at centre
+    g = p.helix_angle_rad
+    c, s, rm = math.cos(g), math.sin(g), p.r_m_m
+    ip, ie = p.i_pin_rad_per_m, p.i_bel
+    dp1 = sum((k + 1) * a for k, a in enumerate(p.bearing_poly_n))
+
+    def potential(q):
+        ps, xr, pr, xb, pb, pm = q
+        gn = c * (xr - xb) + rm * s * (pr - pb)
+        return 0.5 * (p.c_tse_nm_per_rad * (ps - ip * xr) ** 2
+                      + p.c_bsd_n_per_m / c**2 * gn**2
+                      + p.c_bel_nm_per_rad * (pb - pm / ie) ** 2
+                      + p.c_arm_nm_per_rad * ps**2 + p.c_tyre_n_per_m * xr**2
+                      + p.torsion_soft_nm_per_rad * pr**2
+                      + 2.0 * dp1 / p.bearing_pretension_m * xb**2)
+
+    e = np.eye(6)
+    K_own = np.array([[potential(e[i] + e[j]) - potential(e[i]) - potential(e[j])
+                       for j in range(6)] for i in range(6)])
+    # the paper's (2,5) entry -c_bsd c s r_m (in its c_bsd) is -c_bsd / i_bsd here
+    assert K_own[1, 4] == pytest.approx(-p.c_bsd_n_per_m / p.i_bsd_rad_per_m, rel=1e-9)
+    plant = DetailedPlant(p, friction=False, backlash=False, belt=False)
+    masses = np.array([p.j_swh_kgm2, p.m_rac_kg, p.j_rac_kgm2, p.m_bnu_kg, p.j_bnu_kgm2,
+                       p.j_rot_kgm2])
+    K_num = np.zeros((6, 6))
+    steps = [1e-7, 1e-10, 1e-7, 1e-10, 1e-7, 1e-7]  # well inside the knee and x_pre
+    for j in range(6):
+        x = np.zeros(13)
+        x[j] = steps[j]
+        K_num[:, j] = -masses * (_rhs_of(plant, x) - _rhs_of(plant, -x))[6:12] / (2 * steps[j])
+    assert np.abs(K_num - K_own).max() <= 1e-9 * np.abs(K_own).max()
+
+
+def test_ball_contact_friction_is_tangential_and_sized_by_the_normal_force(p) -> None:
+    # Friction-only run (per-mass friction off): the friction generalised forces are the
+    # difference of the right-hand side with and without mu_bsd. Along the ideal screw motion
+    # (g_n' = 0) the balls slip at x_rac' / sin(gamma); along the normal direction they do
+    # not slip, so there is no friction (the printed eq. 12 with two plus signs would give
+    # friction there). The rack gets F_f (s, -r_m c) in (x, phi), the nut the opposite.
+    g = p.helix_angle_rad
+    c, s, rm = math.cos(g), math.sin(g), p.r_m_m
+    q = dataclasses.replace(p, fric_swh_nm=0.0, fric_rac_n=0.0, fric_bnu_nm=0.0, fric_rot_nm=0.0)
+    on = DetailedPlant(q, backlash=False, belt=False)
+    off = DetailedPlant(dataclasses.replace(q, mu_bsd=0.0), backlash=False, belt=False)
+    masses = np.array([q.m_rac_kg, q.j_rac_kgm2, q.m_bnu_kg, q.j_bnu_kgm2])
+    x = np.zeros(13)
+    x[1] = 2e-5  # normal deflection: F_bsd = c_n c x_rac
+    f_n = q.c_bsd_n_per_m / c**2 * c * x[1]
+    v = 2e-3
+    for direction, slip in (((v, 0.0, 0.0, v * c / (rm * s)), v / s),  # ideal screw
+                            ((v * c, v * s / rm, 0.0, 0.0), 0.0)):  # normal (c, s) in (x, r_m phi)
+        x[[7, 8, 9, 10]] = direction
+        gnd = c * (x[7] - x[9]) + rm * s * (x[8] - x[10])
+        force = (_rhs_of(on, x) - _rhs_of(off, x))[[7, 8, 9, 10]] * masses
+        f_f = -q.mu_bsd * math.tanh(2.0 * slip / q.v96_bsd_mps) * abs(
+            f_n + q.b_bsd_ns_per_m / c**2 * gnd)
+        assert force == pytest.approx([f_f * s, -f_f * rm * c, -f_f * s, f_f * rm * c],
+                                      rel=1e-9, abs=1e-12)
+        # power along the motion: the rack-equivalent friction of the ideal screw is
+        # mu F_n / sin(gamma), a loss mu / (sin g cos g) = 7.6 % of the axial force F_n cos g
+        # (efficiency 0.92 at mu 0.006, inside the data-sheet 0.90-0.95 of the TOML)
+        power = float(np.dot(force, direction))
+        assert power == pytest.approx(f_f * slip, rel=1e-9, abs=1e-15)
+
+
+def test_work_of_the_inputs_is_stored_or_dissipated_with_every_effect_on(p) -> None:
+    # 1 s of sine inputs, every effect on. Dissipation written out from the elements: every
+    # damper, the four tanh frictions, the ball-contact friction mu tanh(.)|F_bsd| g_t' and
+    # the contact damper's share of F_bsd g_n' (the ball-screw force minus its spring part).
+    g = p.helix_angle_rad
+    c, s, rm = math.cos(g), math.sin(g), p.r_m_m
+    ip, ie = p.i_pin_rad_per_m, p.i_bel
+    c_n, half = p.c_bsd_n_per_m / c**2, 0.5 * p.backlash_bsd_m
+    plant = DetailedPlant(p)
+    fric = ((p.fric_swh_nm, p.v96_swh_radps, 6), (p.fric_rac_n, p.v96_rac_mps, 7),
+            (p.fric_bnu_nm, p.v96_bnu_radps, 10), (p.fric_rot_nm, p.v96_rot_radps, 11))
+
+    def powers(rack_force_n: float) -> tuple[float, float]:
+        _, xr, pr, xb, pb, _, ws, vr, wr, vb, wb, wm, tm = plant.x
+        p_damp = (p.b_tse_nms_per_rad * (ws - ip * vr) ** 2
+                  + (p.b_swh_nms_per_rad + p.b_arm_nms_per_rad) * ws**2
+                  + (p.b_rac_ns_per_m + p.b_tyre_ns_per_m) * vr**2
+                  + p.b_bnu_nms_per_rad * wb**2 + p.b_rot_nms_per_rad * wm**2
+                  + p.b_bel_nms_per_rad * (wb - wm / ie) ** 2
+                  + p.b_rac_rot_nms_per_rad * wr**2 + p.b_bearing_ns_per_m * vb**2)
+        gn = c * (xr - xb) + rm * s * (pr - pb)
+        gnd = c * (vr - vb) + rm * s * (wr - wb)
+        f_bsd = plant.ball_screw_force_n()
+        spring = c_n * (gn - math.copysign(half, gn)) if abs(gn) > half else 0.0
+        p_damp += (f_bsd - spring) * gnd
+        p_fric = sum(f * math.tanh(2 * plant.x[i] / v96) * plant.x[i] for f, v96, i in fric)
+        gtd = s * (vr - vb) - rm * c * (wr - wb)
+        p_fric += p.mu_bsd * math.tanh(2 * gtd / p.v96_bsd_mps) * abs(f_bsd) * gtd
+        return tm * wm - rack_force_n * vr, p_damp + p_fric
+
+    dt, phi_drv = 5e-5, 0.03
+    e0 = detailed_energy_j(plant, driver_angle_rad=phi_drv)
+    work = dissipated = 0.0
+    for n in range(20000):
+        t = n * dt
+        u = (0.8 * math.sin(2 * math.pi * 1.5 * t) + 0.2, phi_drv,
+             200.0 * math.sin(2 * math.pi * 0.7 * t))
+        plant._u = u  # ball_screw_force_n() evaluates with the held inputs
+        a = powers(u[2])
+        plant.advance(dt, *u)
+        b = powers(u[2])
+        work += 0.5 * dt * (a[0] + b[0])
+        dissipated += 0.5 * dt * (a[1] + b[1])
+    delta_e = detailed_energy_j(plant, driver_angle_rad=phi_drv) - e0
+    assert work > 10.0 and dissipated > 10.0  # about 61 J in, 46 J dissipated
+    assert work - delta_e - dissipated == pytest.approx(0.0, abs=1e-5 * work)
