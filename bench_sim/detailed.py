@@ -22,6 +22,11 @@ Two typos of the print are corrected (PAPER.md notes):
   between rack and nut, so by action = reaction the rack gets ``F_f (s, -r_m c)`` and the nut
   ``-F_f (s, -r_m c)``; its power ``F_f g_t'`` is then never positive.
 
+A third sign of the print is read as physics demands, not as printed: eq. (20) puts
+``-F_displ`` on the nut's axial row, but eq. (15)'s ``P(x_pre - x) - P(x_pre + x)`` is already
+negative for ``x > 0`` (the restoring force), so ``-F_displ`` would push the nut away from
+centre. The nut gets ``+F_displ`` of eq. (15) (:func:`bearing_force_n`, restoring).
+
 Effects (each on its own switch; off gives the four-mass behaviour):
 
 - ``backlash``: elastic two-flank backlash (eq. 16 in its usual two-flank form): no force in
