@@ -43,11 +43,14 @@ Effects (each on its own switch; off gives the four-mass behaviour):
 Integrated with RK4 at ``dt_s``, default 50 us: the stiffest mode is the nut on its preloaded
 bearing (about 1.5e8-2.1e8 N/m on 0.6 kg, 2.5-3 kHz), ``h w`` = 0.8-0.93 there, a factor three
 inside RK4's stability limit 2.83; against a 2 us reference the steering torque differs by
-about 2e-5 Nm (tests/test_detailed.py).
+about 2e-5 Nm (tests/test_detailed.py). A step that RK4 cannot keep stable at the elements'
+stiffest point (:func:`rk4_growth_factor`; above about 0.16 ms with the default set) is
+refused with a ModelError instead of running into NaN.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -56,9 +59,11 @@ from bench_sim.integrators import (  # numba, cache directory set up there
     _flush_tiny,
     njit,
     plant_step_s,
+    rk4_amplification,
     substeps,
 )
 from bench_sim.params import EpsParams
+from eps_rt.errors import ModelError
 
 DEFAULT_DT_S = 5.0e-5
 STATE_NAMES = ("steering_angle_rad", "rack_position_m", "rack_angle_rad", "ball_nut_position_m",
@@ -224,6 +229,50 @@ def _rk4_detailed(x, pv, fl, poly, tw, ks, u0, u1, u2, h, n_steps):
         _flush_tiny(x)
 
 
+def _bearing_max_stiffness_n_per_m(p: EpsParams) -> float:
+    """Largest tangent stiffness -dF/dx [N/m] of the bearing law over 0..8 x_pre and beyond."""
+    a = np.array(p.bearing_poly_n)
+    x_pre = p.bearing_pretension_m
+    xs = np.linspace(0.0, (_FIT_RANGE + 1.0) * x_pre, 1801)
+    force = np.array([bearing_force_n(x, x_pre, a) for x in xs])
+    return float(max(0.0, -(np.diff(force) / np.diff(xs)).min()))
+
+
+def rk4_growth_factor(p: EpsParams, fl: np.ndarray, h: float) -> float:
+    """Largest RK4 amplification ``|R(h lambda)|`` of the detailed model at its stiffest.
+
+    The Jacobian at rest (numerical, from the right-hand side), with every nonlinear element
+    at its largest tangent stiffness: the ball screw in contact (backlash closed), the rack
+    torsion on its stiff branch, the belt at the table's largest stiffness, the nut bearing
+    at its stiffest point, the tanh frictions at zero speed (their steepest). Above 1, RK4 at
+    ``h`` seconds diverges once the state gets there.
+    """
+    stiff = dataclasses.replace(
+        p, torsion_soft_nm_per_rad=max(p.torsion_soft_nm_per_rad, p.torsion_stiff_nm_per_rad),
+        c_bel_nm_per_rad=max(p.c_bel_nm_per_rad, *p.belt_stiffness_nm_per_rad))
+    pv = _pack(stiff)
+    flags = fl.copy()
+    flags[FL_BACKLASH] = False
+    flags[FL_BELT] = False
+    poly = np.array(p.bearing_poly_n)
+    tw, ks = np.array(p.belt_twist_rad), np.array(p.belt_stiffness_nm_per_rad)
+    n = len(STATE_NAMES)
+    scale = np.array([1e-6, 1e-9, 1e-6, 1e-10, 1e-6, 1e-6] * 2 + [1e-6])
+    J = np.empty((n, n))
+    up, down = np.empty(n), np.empty(n)
+    for j in range(n):
+        x = np.zeros(n)
+        x[j] = scale[j]
+        _rhs(x, pv, flags, poly, tw, ks, 0.0, 0.0, 0.0, up)
+        _rhs(-x, pv, flags, poly, tw, ks, 0.0, 0.0, 0.0, down)
+        J[:, j] = (up - down) / (2.0 * scale[j])
+    if fl[FL_BEARING]:
+        k0 = 2.0 * sum((k + 1) * c for k, c in enumerate(p.bearing_poly_n)) / \
+            p.bearing_pretension_m
+        J[9, 3] -= (_bearing_max_stiffness_n_per_m(p) - k0) / p.m_bnu_kg
+    return float(rk4_amplification(h * np.linalg.eigvals(J)).max())
+
+
 def _pack(p: EpsParams) -> np.ndarray:
     g = p.helix_angle_rad
     cg, sg = math.cos(g), math.sin(g)
@@ -271,6 +320,12 @@ class DetailedPlant:
         self._pv = _pack(p)
         self._fl = np.array([friction, backlash, rack_torsion, bearing, belt, driver, tyre],
                             dtype=np.bool_)
+        growth = rk4_growth_factor(p, self._fl, dt)
+        if growth > 1.0 + 1e-9:
+            raise ModelError(
+                f"detailed model: RK4 at dt_s={dt:g} is unstable at the stiffest point of its "
+                f"elements (growth {growth:.3f} per step > 1); use a smaller step (default "
+                f"{DEFAULT_DT_S:g})")
         self._poly = np.array(p.bearing_poly_n)
         self._tw = np.array(p.belt_twist_rad)
         self._ks = np.array(p.belt_stiffness_nm_per_rad)

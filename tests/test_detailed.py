@@ -331,3 +331,27 @@ def test_work_of_the_inputs_is_stored_or_dissipated_with_every_effect_on(p) -> N
     delta_e = detailed_energy_j(plant, driver_angle_rad=phi_drv) - e0
     assert work > 10.0 and dissipated > 10.0  # about 61 J in, 46 J dissipated
     assert work - delta_e - dissipated == pytest.approx(0.0, abs=1e-5 * work)
+
+
+def test_a_step_rk4_cannot_keep_stable_is_refused_not_run_into_nan(p) -> None:
+    from bench_sim.detailed import _rk4_detailed
+    from eps_rt.errors import ModelError
+
+    # at 0.2 ms the nut on its preloaded bearing (1.47e8 N/m at rest on 0.6 kg, 2.5 kHz)
+    # has h w = 3.1 > 2 sqrt 2: the kernel itself diverges from a tiny disturbance ...
+    plant = DetailedPlant(p)
+    x = np.zeros(13)
+    x[3] = 1e-9
+    _rk4_detailed(x, plant._pv, plant._fl, plant._poly, plant._tw, plant._ks, 0.0, 0.0, 0.0,
+                  2e-4, 200)
+    assert not np.all(np.isfinite(x)) or np.abs(x).max() > 1.0
+    # ... so the plant refuses that step (it used to return NaN torques), names dt_s
+    with pytest.raises(ModelError, match=r"dt_s=0\.0002"):
+        DetailedPlant(p, dt_s=2e-4)
+    with pytest.raises(ModelError, match="unstable"):
+        DetailedPlant(p, dt_s=1e-3)
+    # 0.1 ms with everything on is accepted and stays finite
+    ok = DetailedPlant(p, dt_s=1e-4)
+    for k in range(200):
+        ok.advance(1e-3, 2.0 * math.sin(2 * math.pi * 2.0 * k * 1e-3), 0.0, 0.0)
+    assert math.isfinite(ok.torque_nm)
