@@ -162,3 +162,44 @@ def test_default_plants_pass_the_rk4_guard_with_margin(p) -> None:
     growth = integrators.rk4_growth_factor(plant._A, plant._G, plant._vel_idx, plant._amp,
                                            plant._kslope, plant.dt_s)
     assert growth < 1.0
+
+
+_PURE_PYTHON_RUN = """
+import json, math, sys
+from bench_sim.params import load_params
+from bench_sim.nonlinear import FourMassPlant
+from bench_sim.detailed import DetailedPlant
+p = load_params()
+out = {}
+for name, plant in (("rk4", FourMassPlant(p)), ("sdirk2", FourMassPlant(p, integrator="sdirk2")),
+                    ("detailed", DetailedPlant(p))):
+    for k in range(40):
+        plant.advance(1e-3, 2.0 * math.sin(2 * math.pi * 5.0 * k * 1e-3), 0.01, 100.0)
+    out[name] = [float(v) for v in plant.x]
+from bench_sim import detailed, integrators
+out["compiled"] = [hasattr(integrators.rk4_lin_tanh, "py_func"),
+                   hasattr(detailed._rk4_detailed, "py_func")]
+json.dump(out, sys.stdout)
+"""
+
+
+def test_numba_kernels_equal_the_pure_python_path() -> None:
+    # The same run with NUMBA_DISABLE_JIT=1 (every kernel as plain Python, float semantics
+    # of CPython) and compiled: a typing or fastmath-like difference of the compiled kernels
+    # would show here. 40 ms of a 5 Hz sine with friction on, every effect of the detailed one.
+    import json
+    import os
+    import subprocess
+    import sys
+
+    runs = {}
+    for jit in ("0", "1"):
+        env = {**os.environ, "NUMBA_DISABLE_JIT": jit}
+        done = subprocess.run([sys.executable, "-c", _PURE_PYTHON_RUN], env=env, check=True,
+                              capture_output=True, text=True, timeout=300)
+        runs[jit] = json.loads(done.stdout)
+    assert runs["0"]["compiled"] == [True, True] and runs["1"]["compiled"] == [False, False]
+    for name in ("rk4", "sdirk2", "detailed"):
+        compiled, pure = np.array(runs["0"][name]), np.array(runs["1"][name])
+        assert np.abs(compiled).max() > 0.0
+        assert np.abs(compiled - pure).max() <= 1e-12 * np.abs(pure).max(), name
