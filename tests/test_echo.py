@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import sys
+import textwrap
+
 import can
+import pytest
 
 from eps_rt.codec import Packer
 from eps_rt.echo import EchoFilter, echoes_own_frames
@@ -35,6 +39,53 @@ def test_only_the_last_depth_frames_are_remembered() -> None:
     assert [echo.is_echo(f) for f in frames] == [False, False, True, True, True, True]
 
 
-def test_which_interfaces_echo() -> None:
-    with can.Bus(interface="virtual", channel="echo-test", receive_own_messages=False) as bus:
-        assert not echoes_own_frames(bus)
+def _echo_arrives(bus: can.BusABC) -> bool:
+    """Send one frame on ``bus`` and say whether its own ``recv`` hands it back (measured on
+    the real interface, the behaviour echoes_own_frames must predict)."""
+    frame = can.Message(arbitration_id=0x7E1, data=b"\xe5\x01", is_extended_id=False)
+    bus.send(frame)
+    got = bus.recv(0.5)
+    return got is not None and got.arbitration_id == 0x7E1 and bytes(got.data) == b"\xe5\x01"
+
+
+def test_which_interfaces_echo_is_what_the_virtual_bus_does() -> None:
+    """The answer must be the bus's behaviour: a virtual bus without receive_own_messages
+    gives nothing back (before: only this False was asserted, so a function that always said
+    False passed)."""
+    with can.Bus(interface="virtual", channel="echo-test-off",
+                 receive_own_messages=False) as bus:
+        assert _echo_arrives(bus) is False
+        assert echoes_own_frames(bus) is False
+
+
+@pytest.mark.xfail(strict=True, reason="product defect: eps_rt.echo.echoes_own_frames looks only "
+                   "at the bus class (UdpMulticastBus), so a virtual (or socketcan) bus opened "
+                   "with receive_own_messages=True (python-can --bus-kwargs) returns every sent "
+                   "frame to its own recv, measured here, while echoes_own_frames says False; "
+                   "the service/hil would then take their own frames as another node's")
+def test_a_virtual_bus_with_receive_own_messages_is_said_to_echo() -> None:
+    with can.Bus(interface="virtual", channel="echo-test-on",
+                 receive_own_messages=True) as bus:
+        assert _echo_arrives(bus) is True
+        assert echoes_own_frames(bus) is True
+
+
+UDP_ECHO = textwrap.dedent("""
+    import can, sys
+    from eps_rt.echo import echoes_own_frames
+    with can.Bus(interface="udp_multicast", channel=sys.argv[1]) as bus:
+        bus.send(can.Message(arbitration_id=0x7E1, data=b"\\xe5\\x01", is_extended_id=False))
+        got = bus.recv(2.0)
+        echoed = (got is not None and got.arbitration_id == 0x7E1
+                  and bytes(got.data) == b"\\xe5\\x01")
+        print(type(bus).__name__, echoed, echoes_own_frames(bus))
+""")
+
+
+@pytest.mark.netns
+def test_udp_multicast_echoes_and_is_said_to(netns) -> None:
+    """On a real udp_multicast bus (one process, in a private namespace) the sent frame comes
+    back to the sender, and echoes_own_frames says so."""
+    out = netns.run([sys.executable, "-c", UDP_ECHO, netns.udp_channel], capture_output=True,
+                    text=True, timeout=60)
+    assert out.stdout.split() == ["UdpMulticastBus", "True", "True"], out.stderr
