@@ -26,7 +26,35 @@ def test_c_loop_counts_every_deadline(tmp_path: Path) -> None:
     binary = build_c_loop(tmp_path)
     result = c_loop(binary, period_ns=1_000_000, duration_s=0.3, rt=False, cpu=-1)
     assert result.cycles + result.missed == 300            # run or missed, never lost
-    assert result.lateness.summary()["p50_us"] >= 1.0      # upper bin edge
+    # (before: p50_us >= 1.0, which the 1 us bins' upper edge makes true of any run)
+    # a missed deadline means some cycle woke at least a period late
+    assert result.missed == 0 or result.lateness.summary()["max_us"] >= 1000.0
+    assert result.notes == []                               # nothing asked, nothing refused
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+def test_c_loop_misses_exactly_the_deadlines_its_lateness_covers(tmp_path: Path) -> None:
+    """The C loop's own JSON: every cycle is in the histogram, and a cycle that woke L late
+    skipped floor(L / period) deadlines, so the missed count follows from the histogram's
+    1 us bins (floor(L/1 ms) = floor(bin/1000)); only the run's last cycle may have its skip
+    cut at the end of the run, and the last bin (>= 20 ms) is bounded by max_ns."""
+    import json
+    import subprocess
+
+    binary = build_c_loop(tmp_path)
+    period_ns = 1_000_000
+    out = subprocess.run([str(binary), str(period_ns), "0.3", "0", "-1"], capture_output=True,
+                         text=True, timeout=60, check=True)
+    data = json.loads(out.stdout)
+    hist = {int(b): int(c) for b, c in data["hist"].items()}
+    assert sum(hist.values()) == data["cycles"]
+    assert data["cycles"] + data["missed"] == 300
+    last_bin = 20_000
+    max_skip = data["max_ns"] // period_ns
+    covered = sum(c * (b * 1000 // period_ns) for b, c in hist.items() if b < last_bin)
+    overflow = hist.get(last_bin, 0)
+    assert covered + overflow * 20 - max_skip <= data["missed"] <= covered + overflow * max_skip
+    assert max(hist) * 1000 <= data["max_ns"] < (max(hist) + 1) * 1000 or overflow
 
 
 def test_sleep_loop_counts_every_deadline() -> None:
