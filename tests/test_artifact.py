@@ -230,8 +230,23 @@ def test_artifact_to_dict_is_the_documented_format() -> None:
 
 @pytest.mark.parametrize("path", sorted(artifacts_dir().glob("*.json")), ids=lambda p: p.stem)
 def test_every_committed_artifact_loads(path: Path) -> None:
+    """Found by its bare name, named as its file, on the design's 1 kHz loop, its matrices
+    consistent with its order and its poles inside the unit circle by numpy's own eigenvalues
+    (before: only order >= 0 and dt > 0, true of any artifact the loader accepts)."""
+    import tomllib
+
+    from controllers.build import DEFAULT_DESIGN
+
     artifact = load_artifact(path.stem)
-    assert artifact.order >= 0 and artifact.dt_s > 0
+    assert artifact.name == path.stem
+    assert artifact.sha256 == hashlib.sha256(path.read_bytes()).hexdigest()
+    with open(DEFAULT_DESIGN, "rb") as fh:
+        assert artifact.dt_s == tomllib.load(fh)["loop"]["dt_s"] == 0.001
+    n = artifact.order
+    assert n >= 1 and artifact.A.shape == (n, n) and artifact.B.shape == (n, 3)
+    assert artifact.C.shape == (1, n) and artifact.D.shape == (1, 3)
+    assert np.max(np.abs(np.linalg.eigvals(artifact.A))) <= 1.0 + 1e-9
+    assert np.all(np.isfinite(artifact.A)) and np.all(np.isfinite(artifact.D))
 
 
 def test_default_names_the_artifact_in_the_default_file() -> None:
