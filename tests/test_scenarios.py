@@ -31,6 +31,26 @@ def test_every_shipped_scenario_loads() -> None:
         assert math.isfinite(scenario.rack_force_n(0.5))
 
 
+def test_hold_is_zero_everywhere_and_publishes_no_reference() -> None:
+    """What the shipped 'hold' file says (driver at 0 rad, no rack force, no reference); the
+    loads-test above asserted only finite values."""
+    scenario = load_scenario("hold")
+    for t in (0.0, 0.5, 7.3, 100.0):
+        assert scenario.driver_angle_rad(t) == 0.0 and scenario.rack_force_n(t) == 0.0
+    assert scenario.reference is None and scenario.reference_nm(0.5) is None
+    assert not scenario.faults
+
+
+def test_step_1nm_reference_publishes_the_step_manoeuvre_then_holds_1_nm() -> None:
+    scenario = load_scenario("step_1nm_reference")
+    m = MANOEUVRES["step_1nm"]
+    t = np.linspace(0.0, m.duration_s, 53)
+    assert [scenario.reference_nm(x) for x in t] == pytest.approx(list(m.reference_nm(t)))
+    assert scenario.reference_nm(0.05) == 0.0 and scenario.reference_nm(0.5) == 1.0
+    assert scenario.reference_nm(60.0) == 1.0                  # held after the manoeuvre
+    assert scenario.driver_angle_rad(0.5) == 0.0 and scenario.rack_force_n(0.5) == 0.0
+
+
 def test_step_in_degrees_with_raised_cosine_rise(tmp_path: Path) -> None:
     scenario = load_scenario(_write(tmp_path, """
         [driver_angle]
