@@ -105,24 +105,33 @@ def test_simulator_on_can_reproduces_the_design_toolchain(ideal_demo) -> None:
     assert compared >= 9
 
 
+class Table2MissError(AssertionError):
+    """Table 2 missed in exactly the figures recorded in KNOWN_LOCKSTEP_MISSES."""
+
+
+KNOWN_LOCKSTEP_MISSES = {"step_1nm.settling_time_s", "sine_3hz.sine_max_deviation_nm",
+                         "frequency_response.bandwidth_hz"}
+"""Measured in this session (hinf_modified, noisy sensors): settling 0.201 s (<= 0.2; 0.065 s
+in the noise-free design run), 3 Hz sine 0.670 Nm (<= 0.2), band 12.0 Hz (>= 16)."""
+
+
+@pytest.mark.xfail(strict=True, raises=Table2MissError,
+                   reason="controller miss, measured in lockstep: step settling 0.201 s "
+                   "(<= 0.200), 3 Hz sine 0.670 Nm (<= 0.200), band 12.0 Hz (>= 16.0); the "
+                   "design record of hinf_modified misses the last two (Coulomb friction)")
 def test_lockstep_closed_loop_meets_table2(demo) -> None:
+    """Any Table 2 miss other than the three measured ones fails the test outright (before,
+    any miss was an XFAIL as soon as the design record listed one, so a simulator that broke
+    the step response still showed XFAIL); the known ones are an XFAIL until a controller
+    meets them, and meeting them all turns into a strict XPASS failure to update this."""
     table = [f for f in demo.figures
              if any(q.manoeuvre == f.manoeuvre and q.figure == f.name for q in TABLE2)]
     assert len(table) == len(TABLE2)
-    missed = [f for f in table if not f.passed]
-    if not missed:
-        return
-    report = "Table 2 missed on the simulator:\n" + format_table(table, "plain")
-    design = json.loads((artifacts_dir() / f"{CONTROLLER}.json").read_text())["design"]
-    known = [key for key, item in design.get("requirements", {}).items()
-             if item.get("passed") is False]
-    if known:
-        # the artifact's own design simulation already records these misses (the dry
-        # friction, DESIGN.md): a miss of the controller, reported by eps-design build, not of
-        # the simulator, whose figures test_simulator_on_can_reproduces_the_design_toolchain
-        # checks; shown as XFAIL with the table until a controller meets Table 2
-        pytest.xfail(f"{report}\n(design record of {CONTROLLER} misses {', '.join(known)})")
-    pytest.fail(report)
+    missed = {f"{f.manoeuvre}.{f.name}" for f in table if not f.passed}
+    report = "Table 2 on the simulator:\n" + format_table(table, "plain")
+    assert missed <= KNOWN_LOCKSTEP_MISSES, f"new misses {missed - KNOWN_LOCKSTEP_MISSES}\n{report}"
+    if missed:
+        raise Table2MissError(report)
 
 
 def test_timeline_is_continuous_between_manoeuvres() -> None:
