@@ -199,9 +199,23 @@ def test_bad_fault_specs_are_one_line_config_errors(text: str, words: list[str])
         assert word in message
 
 
-def test_every_kind_is_documented_and_constructible() -> None:
+def test_every_kind_is_documented_and_changes_what_the_receiver_gets() -> None:
+    """Each kind is in the module's table and the README's fault list, parses from its bare
+    name, and, applied to every frame of the run, changes the frames received (before: only
+    FaultSpec(kind).kind == kind, which holds for any string, was asserted)."""
+    from pathlib import Path
+
+    import bench_sim.faults as faults_module
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    clean = [(m.dlc, bytes(m.data)) for m in _stream([], n=40)[0]]
     for kind in FAULT_KINDS:
-        assert FaultSpec(kind).kind == kind
+        assert f"\n{kind} " in faults_module.__doc__, kind
+        assert f"`{kind}`" in readme, kind
+        assert parse_fault(kind) == FaultSpec(kind)
+        frames, injector = _stream([FaultSpec(kind)], n=40)
+        assert injector.counts[kind] > 0, kind
+        assert [(m.dlc, bytes(m.data)) for m in frames] != clean, kind
 
 
 # --------------------------------------------------------------------------------------
