@@ -353,21 +353,6 @@ def test_random_frame_streams_never_yield_invalid_values(frames: list) -> None:
     assert total + parser.bus_health.unknown_frames == len(frames)
 
 
-def test_status_value_tables_match_the_safety_layer() -> None:
-    """The DBC's State and FaultCode tables are the contract for eps_rt.safety's enums."""
-    from eps_rt.safety import Fault, State, fault_code
-
-    status = load_dbc().get_message_by_name("EPS_ControllerStatus")
-    states = status.get_signal_by_name("State").choices
-    assert {int(k): str(v) for k, v in states.items()} == {s.value: s.name for s in State}
-    codes = {int(k): str(v) for k, v in status.get_signal_by_name("FaultCode").choices.items()}
-    assert codes[0] == "NONE"
-    for fault in Fault:
-        if fault:
-            assert codes[fault_code(fault)] == fault.name
-    assert len(codes) == 1 + sum(1 for f in Fault if f)
-
-
 _COPY_KINDS = {"crc": "crc_errors", "dlc": "dlc_errors", "remote": "remote_frames"}
 _SENDER_EVENTS = st.lists(
     st.tuples(

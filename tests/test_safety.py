@@ -51,7 +51,8 @@ def test_state_and_fault_codes_are_the_dbc_value_tables() -> None:
     for fault in Fault:
         if fault:
             assert codes[fault_code(fault)] == fault.name
-    assert fault_code(Fault.NONE) == 0
+    assert fault_code(Fault.NONE) == 0 and codes[0] == "NONE"
+    assert len(codes) == 1 + sum(1 for f in Fault if f)          # no code without a fault
     assert fault_code(Fault.E2E_ERRORS | Fault.BUS_OFF) == 3        # the lowest bit wins
 
 
