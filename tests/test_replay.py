@@ -13,6 +13,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from can.interfaces.virtual import VirtualBus
 
 from eps_rt.artifact import parse_artifact
 from eps_rt.codec import Packer, Parser
@@ -300,38 +301,57 @@ def _play_and_receive(frames: list[can.Message], **kwargs) -> tuple[list[can.Mes
     return received, result
 
 
-def _steal_ticks() -> int:
-    """CPU time the hypervisor gave to others (``steal`` of /proc/stat) [USER_HZ ticks]."""
-    fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
-    return int(fields[8]) if len(fields) > 8 else 0
+class _FakeClock:
+    """Monotonic clock [s] that advances ``step_s`` per read (the real sleeps of play() do
+    not move it), so the schedule is judged without any wall-clock timing."""
+
+    def __init__(self, step_s: float = 1e-5) -> None:
+        self.now_s = 50.0
+        self.step_s = step_s
+
+    def __call__(self) -> float:
+        self.now_s += self.step_s
+        return self.now_s
+
+
+class _StampingBus(VirtualBus):
+    """A real virtual bus that notes the fake clock's time of each send."""
+
+    def __init__(self, clock: _FakeClock, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.clock = clock
+        self.sent_at_s: list[float] = []
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent_at_s.append(self.clock.now_s)
+        super().send(msg, timeout)
 
 
 @pytest.mark.parametrize("speed", [1.0, 2.0])
-def test_to_bus_keeps_the_original_timing_within_1ms(tmp_path: Path, speed: float) -> None:
+def test_to_bus_keeps_the_original_schedule(tmp_path: Path, speed: float) -> None:
+    """Each frame leaves at its logged offset divided by the speed, to one clock read, in
+    order and unchanged (before: wall-clock errors of 1 ms were asserted, skipped when the
+    hypervisor stole time; the real-time figure is a benchmark's, not a test's)."""
     frames = _irregular_frames()
     path = tmp_path / "frames.mcap"
     _frames_log(path, frames)
     loaded = load_frames(path, "rx")
     assert [m.timestamp for m in loaded] == [m.timestamp for m in frames]
     original = (np.array([m.timestamp for m in frames]) - frames[0].timestamp) / speed
-    # The sender runs SCHED_FIFO, so nothing in the guest delays it; what remains is the
-    # hypervisor taking the vCPU (seen here as up to 40 % steal time). An attempt counts when
-    # every frame is within 1 ms; a missed attempt during which the host stole CPU time is
-    # the host's, one without steal is a failure of the playback.
-    attempts = []
-    for _ in range(5):
-        steal_before = _steal_ticks()
-        received, result = _play_and_receive(loaded, speed=speed, realtime=True)
-        stolen = _steal_ticks() - steal_before
-        assert [bytes(m.data) for m in received] == [bytes(m.data) for m in frames]
-        assert result.sent == len(frames)
-        got = np.array([m.timestamp for m in received]) - received[0].timestamp
-        attempts.append((float(np.max(np.abs(got - original))), stolen, result.describe()))
-        if attempts[-1][0] <= 1e-3:
-            return
-    assert all(stolen > 0 for _, stolen, _ in attempts), attempts
-    pytest.skip(f"the hypervisor stole CPU time during every attempt; max timing errors "
-                f"{[round(e * 1e3, 2) for e, _, _ in attempts]} ms")
+    clock = _FakeClock()
+    channel = f"replay-{uuid.uuid4().hex}"
+    with can.Bus(interface="virtual", channel=channel) as rx, \
+            _StampingBus(clock, channel=channel) as tx:
+        result = play(tx, loaded, speed=speed, realtime=True, clock=clock)
+        received = []
+        while (msg := rx.recv(0)) is not None:
+            received.append(msg)
+    assert [bytes(m.data) for m in received] == [bytes(m.data) for m in frames]
+    assert [m.arbitration_id for m in received] == [m.arbitration_id for m in frames]
+    assert result.sent == len(frames) and result.stalls == 0
+    sent = np.array(tx.sent_at_s) - tx.sent_at_s[0]
+    assert np.max(np.abs(sent - original)) <= 2 * clock.step_s
+    assert np.all(result.send_error_s >= 0.0) and np.all(result.send_error_s <= clock.step_s)
 
 
 def test_id_filter_and_restamping(tmp_path: Path) -> None:
