@@ -56,6 +56,14 @@ def test_chirp_sweeps_then_ends_at_zero() -> None:
     assert 1 <= crossings[0] <= 4
     assert 7 <= crossings[1] <= 11
     assert np.max(np.abs(r)) <= 1.0
+    # the documented linear sweep exactly: instantaneous frequency f(t) = 1 + (10 - 1) t / 2 Hz,
+    # so the phase is 2 pi (t + 9/4 t^2) (the counts above allow 1..4 and 7..11 crossings,
+    # which a sweep reaching 10 Hz at 1 s, or starting at 0 Hz, would also give)
+    t = np.arange(2000) * DT
+    np.testing.assert_allclose(r[:2000], np.sin(2 * math.pi * (t + 9.0 / 4.0 * t**2)),
+                               atol=1e-9)
+    amplitude = samples(parse_reference("chirp:1:10:2:0.3", DT), 2000)
+    np.testing.assert_allclose(amplitude, 0.3 * r[:2000], atol=1e-12)
 
 
 def test_manoeuvre_name_uses_the_manoeuvre() -> None:
