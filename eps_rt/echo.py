@@ -3,13 +3,14 @@
 python-can's ``udp_multicast`` interface loops every datagram back to its sender (the
 multicast loopback that lets processes on one host hear each other, and python-can does not
 implement ``receive_own_messages=False`` for it), so a node on it receives each of its own
-frames once more. On SocketCAN and the virtual bus with ``receive_own_messages=False`` no
-echo arrives. An echo is not traffic from another node: it must not be logged as ``/can/rx``
-(a replay to the bus would send the node's own commands again), nor parsed, nor counted as
-bus health. :class:`EchoFilter` remembers the last frames sent (ID and payload; the payload
-carries AliveCounter and CRC, so it is unique within 16 frames of one message) and consumes
-each echo once; a frame with one of the node's IDs but another payload is another node's
-and passes.
+frames once more. On SocketCAN and the virtual bus no echo arrives, unless the bus was
+opened with ``receive_own_messages=True``, and then each sent frame comes back. An echo is
+not traffic from another node: it must not be logged as ``/can/rx`` (a replay to the bus
+would send the node's own commands again), nor parsed, nor counted as bus health.
+:class:`EchoFilter` remembers the last frames sent (ID and payload; the payload carries
+AliveCounter and CRC, so it is unique within 16 frames of one message) and consumes each
+echo once; a frame with one of the node's IDs but another payload is another node's and
+passes.
 """
 
 from __future__ import annotations
@@ -23,8 +24,23 @@ ECHOING_INTERFACES = ("UdpMulticastBus",)
 
 
 def echoes_own_frames(bus: can.BusABC) -> bool:
-    """Whether ``bus`` returns the frames it sent to its own ``recv``."""
-    return type(bus).__name__ in ECHOING_INTERFACES
+    """Whether ``bus`` returns the frames it sent to its own ``recv``: always on
+    ``udp_multicast``; on the virtual bus and SocketCAN when it was opened with
+    ``receive_own_messages=True`` (python-can's ``--bus-kwargs``, or its config file)."""
+    kind = type(bus).__name__
+    if kind in ECHOING_INTERFACES:
+        return True
+    if kind == "VirtualBus":
+        return bool(getattr(bus, "receive_own_messages", False))
+    if kind == "SocketcanBus":
+        from can.interfaces.socketcan import constants
+
+        try:                            # the option python-can set on the socket
+            return bool(bus.socket.getsockopt(constants.SOL_CAN_RAW,
+                                              constants.CAN_RAW_RECV_OWN_MSGS))
+        except (AttributeError, OSError):
+            return False
+    return False
 
 
 class EchoFilter:

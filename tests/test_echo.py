@@ -58,11 +58,6 @@ def test_which_interfaces_echo_is_what_the_virtual_bus_does() -> None:
         assert echoes_own_frames(bus) is False
 
 
-@pytest.mark.xfail(strict=True, reason="product defect: eps_rt.echo.echoes_own_frames looks only "
-                   "at the bus class (UdpMulticastBus), so a virtual (or socketcan) bus opened "
-                   "with receive_own_messages=True (python-can --bus-kwargs) returns every sent "
-                   "frame to its own recv, measured here, while echoes_own_frames says False; "
-                   "the service/hil would then take their own frames as another node's")
 def test_a_virtual_bus_with_receive_own_messages_is_said_to_echo() -> None:
     with can.Bus(interface="virtual", channel="echo-test-on",
                  receive_own_messages=True) as bus:

@@ -90,6 +90,22 @@ def test_python_can_frames_reach_candump(tmp_path: Path) -> None:
     assert [f.data for f in read_candump(log) if f.frame_id == 0x123] == [m.data for m in sent]
 
 
+@pytest.mark.parametrize("own", [False, True])
+def test_echoes_own_frames_tells_what_vcan0_hands_back(own: bool) -> None:
+    """SocketCAN returns a node's own frames only with receive_own_messages=True; the service
+    must know which, or it takes its own commands for another node's frames."""
+    from eps_rt.echo import echoes_own_frames
+
+    with can.Bus(interface="socketcan", channel=CHANNEL, receive_own_messages=own) as bus:
+        while bus.recv(timeout=0.05) is not None:          # other tests' leftovers
+            pass
+        bus.send(can.Message(arbitration_id=0x7E1, data=b"echo", is_extended_id=False))
+        back = bus.recv(timeout=1.0)
+        echoed = back is not None and back.arbitration_id == 0x7E1 and back.data == b"echo"
+        assert echoed is own
+        assert echoes_own_frames(bus) is own
+
+
 def _wait_for_line(proc: subprocess.Popen, needle: str, timeout_s: float,
                    seen: list[str]) -> None:
     """Read ``proc``'s stderr until a line contains ``needle``, never blocking past the
