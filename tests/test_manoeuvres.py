@@ -42,6 +42,8 @@ def test_sines_are_one_nm_at_their_frequency_and_last_beyond_one_period(name, f_
     assert r[0] == 0.0
     # one period later the signal repeats
     assert np.allclose(m.reference_nm(t + 1.0 / f_hz), r, atol=1e-9)
+    # and it is the 1 Nm sine at f itself, from t = 0 (the checks above also hold at 2 f, 3 f)
+    np.testing.assert_allclose(r, np.sin(2 * math.pi * f_hz * t), atol=1e-12)
 
 
 def test_stepped_sine_reaches_40hz_is_continuous_and_short() -> None:
@@ -58,6 +60,12 @@ def test_stepped_sine_reaches_40hz_is_continuous_and_short() -> None:
     t = m.time_grid(1e-4)
     r = m.reference_nm(t)
     assert np.max(np.abs(np.diff(r))) < 2 * math.pi * 40.0 * 1e-4 * 1.01
+    # each segment is the 1 Nm sine at its own frequency from phase 0 (the bound above also
+    # holds for a segment played at a lower or a double frequency below 20 Hz)
+    for f, t0, _, t1 in seg:
+        inside = (t >= t0) & (t < t1)
+        np.testing.assert_allclose(r[inside], np.sin(2 * math.pi * f * (t[inside] - t0)),
+                                   atol=1e-12, err_msg=f"{f} Hz")
 
 
 def test_driver_step_rises_to_20_degrees_in_10_ms() -> None:
