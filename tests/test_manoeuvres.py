@@ -72,6 +72,9 @@ def test_driver_step_rises_to_20_degrees_in_10_ms() -> None:
     m = get_manoeuvre("steer_step_20deg")
     assert m.driver_angle_rad(0.0999) == 0.0
     assert m.driver_angle_rad(0.105) == pytest.approx(math.radians(10.0))
+    # a raised cosine, not a ramp (both are at half height half-way): (1 - cos(pi/4)) / 2
+    assert m.driver_angle_rad(0.1025) == pytest.approx(
+        math.radians(20.0) * (1 - math.cos(math.pi / 4)) / 2, rel=1e-9)
     assert m.driver_angle_rad(0.2) == pytest.approx(math.radians(20.0))
     assert m.reference_nm(0.5) == 0.0
 

@@ -62,6 +62,9 @@ def test_step_in_degrees_with_raised_cosine_rise(tmp_path: Path) -> None:
     """))
     assert scenario.driver_angle_rad(0.0999) == 0.0
     assert scenario.driver_angle_rad(0.11) == pytest.approx(math.radians(10.0))
+    # raised cosine, not a ramp: at a quarter of the rise (1 - cos(pi/4)) / 2 of the step
+    assert scenario.driver_angle_rad(0.105) == pytest.approx(
+        math.radians(20.0) * (1 - math.cos(math.pi / 4)) / 2, rel=1e-9)
     assert scenario.driver_angle_rad(0.5) == pytest.approx(math.radians(20.0))
     assert scenario.rack_force_n(0.5) == 0.0
     assert scenario.reference is None and scenario.reference_nm(0.5) is None
