@@ -203,3 +203,57 @@ def test_config_validation_names_the_key() -> None:
     with pytest.raises(ConfigError, match=r"unknown fault 'gremlins'"):
         parse_faults(["bus_off", "gremlins"], "safety.latch")
     assert parse_faults(["bus_off", "E2E_ERRORS"], "k") == Fault.BUS_OFF | Fault.E2E_ERRORS
+
+
+def test_the_e2e_window_holds_exactly_the_last_window_ticks_cycles() -> None:
+    """window_ticks = 100: at cycle 101 the window is cycles 2..101, so a reject at cycle 1
+    has left it (4 in the window: DEGRADED) while one at cycle 2 has not (5: SAFE_STOP)."""
+    for first, state in ((1, State.DEGRADED), (2, State.SAFE_STOP)):
+        m = active()
+        for k in (first, 3, 4, 5):
+            m.update(k, fresh(rx_rejected=1), True)
+        run(m, 6, 95, fresh())                         # clean cycles 6..100, no re-arm here
+        m.update(101, fresh(rx_rejected=1), True)
+        assert m.state is state, first
+
+
+def test_several_rejects_in_one_cycle_count_each() -> None:
+    """Five frames rejected within one cycle are five E2E rejects, not one."""
+    m = active()
+    previous, state, stop = m.update(1, fresh(rx_rejected=5), True)
+    assert (previous, state, stop) == (State.ACTIVE, State.SAFE_STOP, Fault.E2E_ERRORS)
+    m = active()
+    assert run(m, 1, 1, fresh(rx_rejected=4)) is State.DEGRADED
+
+
+@pytest.mark.parametrize(("inputs", "fault"), [
+    ({"torque_age_ticks": -1}, Fault.SENSOR_TIMEOUT),
+    ({"velocity_age_ticks": -1}, Fault.SENSOR_TIMEOUT),
+    ({"reference_age_ticks": -1}, Fault.REFERENCE_TIMEOUT),
+])
+def test_a_sample_that_is_gone_after_init_is_a_timeout(inputs: dict, fault: Fault) -> None:
+    """Age -1 means no valid sample (eps_rt.core); once ACTIVE that is a stop, as an age
+    beyond the timeout is (the parametrised stop test covers only positive ages)."""
+    m = active()
+    previous, state, stop = m.update(1, fresh(**inputs), True)
+    assert (previous, state, stop) == (State.ACTIVE, State.SAFE_STOP, fault)
+
+
+def test_a_sensor_status_other_than_ok_degrades_and_holds_init() -> None:
+    """The module's table: a sensor status not OK is a soft anomaly (DEGRADED, no stop), and
+    INIT does not arm on it."""
+    status = int(Fault.SENSOR_STATUS)
+    m = active()
+    previous, state, stop = m.update(1, fresh(input_faults=status), True)
+    assert (previous, state, stop) == (State.ACTIVE, State.DEGRADED, 0)
+    assert m.faults == Fault.SENSOR_STATUS
+    assert run(m, 2, 50, fresh(input_faults=status)) is State.DEGRADED
+    assert run(m, 52, 10, fresh()) is State.ACTIVE
+    waiting = SafetyMonitor(CFG)
+    assert run(waiting, 0, 20, fresh(input_faults=status)) is State.INIT
+
+
+def test_init_waits_for_a_fresh_reference_too() -> None:
+    m = SafetyMonitor(CFG)
+    assert run(m, 0, 20, fresh(reference_age_ticks=4)) is State.INIT     # older than stale 3
+    assert run(m, 20, 1, fresh(reference_age_ticks=3)) is State.ACTIVE
