@@ -237,6 +237,10 @@ def test_valid_hand_built_frame_decodes_to_physical_values() -> None:
     frame = parser.feed(_frame(_sensor_payload(7, -1234, status=2)), 42)
     assert frame.values == {"TorsionBarTorque": pytest.approx(-1.234), "TorqueSensorStatus": 2}
     assert (frame.counter, frame.t_ns, frame.lost_frames) == (7, 42, 0)
+    # the health record says when the last valid frame came, and a rejected one moves nothing
+    assert parser.health[SENSOR].last_valid_t_ns == 42
+    assert parser.feed(_frame(_sensor_payload(7, -1234, status=2)), 43) is None   # a repeat
+    assert parser.health[SENSOR].as_dict()["last_valid_t_ns"] == 42
 
 
 @pytest.mark.parametrize(
@@ -247,6 +251,9 @@ def test_valid_hand_built_frame_decodes_to_physical_values() -> None:
         ("crc_errors", _frame(_sensor_payload(1, 1000)[:3] + bytes([0x04]))),  # payload bit flip
         ("dlc_errors", _frame(_sensor_payload(1, 1000) + b"\x00")),
         ("dlc_errors", _frame(_sensor_payload(1, 1000)[:3])),
+        # the right 4 bytes, but a DLC field that says 5 (python-can builds it with check=False)
+        ("dlc_errors", can.Message(arbitration_id=0x0A0, is_extended_id=False,
+                                   data=_sensor_payload(1, 1000), dlc=5, check=False)),
         ("counter_repeats", _frame(_sensor_payload(0, 2000))),
         ("counter_jumps", _frame(_sensor_payload(3, 2000))),
         ("range_errors", _frame(_sensor_payload(1, 20001))),  # 20.001 Nm > 20 Nm
