@@ -169,3 +169,45 @@ def test_a_rate_step_below_the_command_resolution_is_refused(pi_artifact) -> Non
     with pytest.raises(ConfigError, match="below the command resolution"):
         ControlCore(executor, dt_s=DT, torque_limit_nm=0.05, rate_limit_nm_per_s=0.5,
                     safety=SafetyConfig(ramp_time_s=0.5), resolution_nm=1e-3)
+
+
+@pytest.mark.parametrize("field", ["y", "w", "r"])
+def test_a_nan_sample_latches_a_fault_even_before_the_controller_runs(pi_artifact,
+                                                                      field: str) -> None:
+    """In INIT (another sample has not arrived yet) the controller does not run, so only the
+    core's own input check can see a NaN sample: it is a NAN_VALUE fault, latched, as in
+    ACTIVE (where the executor's safe hold would also catch it)."""
+    core = make_core(pi_artifact)
+    missing = {"a_t": -1} if field == "w" else {"a_v": -1}
+    waiting = ok(**missing, **{field: math.nan})
+    out = core.step(0, waiting)
+    assert out.state is State.FAULT and out.stop & Fault.NAN_VALUE
+    assert not out.control_active and out.motor_torque_cmd_nm == 0.0
+    # a missing sample (age -1) whose placeholder is NaN is no fault
+    core = make_core(pi_artifact)
+    assert core.step(0, ok(w=math.nan, a_v=-1)).state is State.INIT
+
+
+def test_auto_recovery_waits_for_the_ramp_and_restarts_the_controller(pi_artifact) -> None:
+    """recovery = auto, recovery_ticks 5: after a sensor timeout from the 4 Nm limit the core
+    stays in SAFE_STOP until its ramp (0.1 s at 40 Nm/s) reached 0 Nm, however clean the
+    inputs are, and the controller re-armed then starts from its bumpless state: its first
+    command is the 0 Nm it takes over, not its wound-up integrator's."""
+    core = make_core(pi_artifact, recovery="auto", recovery_ticks=5, ramp_time_s=0.1)
+    k = 0
+    while core.command_nm < LIMIT:
+        core.step(k, ok(r=2.0))
+        k += 1
+    assert core.step(k, ok(r=2.0, a_t=11)).state is State.SAFE_STOP
+    states, commands = [], []
+    for j in range(1, 130):
+        out = core.step(k + j, ok(r=2.0))
+        states.append(out.state)
+        commands.append(out.motor_torque_cmd_nm)
+    first_zero = commands.index(0.0)
+    rearm = states.index(State.INIT)
+    assert all(s is State.SAFE_STOP for s in states[:rearm])
+    assert rearm > first_zero >= 98                     # 4 Nm at 0.04 Nm per cycle
+    assert states[rearm + 1] is State.ACTIVE
+    assert commands[rearm + 1] == pytest.approx(0.0, abs=1e-12)
+    assert commands[rearm + 2] == pytest.approx(2.0 * 200 * DT, abs=1e-3)  # the PI from 0
