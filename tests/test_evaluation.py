@@ -299,3 +299,37 @@ def test_the_stepped_sine_finds_a_resonance_between_2_and_4_hz() -> None:
     figs = {f.name: f.value for f in evaluate(m.name, t, r, y)}
     assert figs["amplitude_ratio_max"] > 1.2
     assert figs["bandwidth_hz"] == pytest.approx(true_edge_hz, abs=0.1)
+
+
+def test_a_step_between_two_nonzero_levels_is_measured_from_where_it_starts() -> None:
+    """A 0.5 -> 1.5 Nm step of a first-order lag that starts settled at 0.5 Nm: the same
+    figures as the 0 -> 1 Nm step (rise tau ln 10 from the starting torque, settling
+    tau ln 20); measured from 0 Nm, or against 90 % of the final 1.5 Nm, they differ."""
+    tau = 0.02
+    t, ref, y = first_order_step(tau)
+    fig = step_figures(t, 0.5 + ref, 0.5 + y, 0.1)
+    assert fig["rise_time_s"] == pytest.approx(tau * math.log(10), abs=2e-6)
+    assert fig["settling_time_s"] == pytest.approx(tau * math.log(20), abs=2e-6)
+    assert fig["overshoot_nm"] == 0.0
+
+
+def test_the_settling_band_scales_with_the_step_height() -> None:
+    """band_fraction is a fraction of the step height (its docstring): a 2 Nm step of a
+    first-order lag settles into +-0.1 Nm after tau ln 20, as the 1 Nm step into +-0.05 Nm."""
+    tau = 0.02
+    t, ref, y = first_order_step(tau)
+    fig = step_figures(t, 2.0 * ref, 2.0 * y, 0.1)
+    assert fig["settling_time_s"] == pytest.approx(tau * math.log(20), abs=2e-6)
+    assert fig["rise_time_s"] == pytest.approx(tau * math.log(10), abs=2e-6)
+
+
+def test_sine_deviation_skips_the_first_period_after_a_late_start() -> None:
+    """With t_start_s = 1 s (a manoeuvre later in a log) the first period is 1..2 s: a
+    transient there is ignored, one after it is not."""
+    t = np.arange(0.0, 4.0, DT)
+    ref = np.where(t >= 1.0, np.sin(2 * math.pi * (t - 1.0)), 0.0)
+    y = ref.copy()
+    y[(t >= 1.2) & (t < 1.3)] += 0.7                     # inside 1..2 s: ignored
+    assert sine_max_deviation(t, ref, y, 1.0, t_start_s=1.0) == 0.0
+    y[(t >= 2.5) & (t < 2.6)] += 0.3                     # after it: counted
+    assert sine_max_deviation(t, ref, y, 1.0, t_start_s=1.0) == pytest.approx(0.3)
