@@ -147,3 +147,40 @@ def test_sync_runs_at_most_one_cycle_per_period_behind_a_faster_ecu() -> None:
     elapsed_periods = (ticks[-1].wake_ns - ticks[0].wake_ns) / PERIOD
     assert len(ticks) <= elapsed_periods / (1 - SYNC_SLEW) + 2
     assert len(ticks) >= 0.99 * elapsed_periods
+
+
+def test_waking_exactly_one_period_late_misses_that_deadline() -> None:
+    """At deadline + period the next deadline has come: the late one is skipped and counted,
+    and the tick is the next one, on time (not the old one a whole period late)."""
+    ticker = Ticker(PERIOD, spin_ns=0, start_ns=PERIOD, clock=lambda: 2 * PERIOD,
+                    sleep=lambda s: None)
+    tick = ticker.wait()
+    assert (tick.index, tick.deadline_ns, tick.missed, tick.lateness_ns) == (1, 2 * PERIOD, 1, 0)
+    assert ticker.overruns == 1 and ticker.next_index == 2
+
+
+def test_skip_to_never_rewinds_the_grid() -> None:
+    ticker = Ticker(PERIOD, start_ns=0, clock=lambda: 0)
+    ticker.skip_to(5)
+    ticker.skip_to(3)                                   # a stale trigger: no index twice
+    assert ticker.next_index == 5
+
+
+@pytest.mark.parametrize("spin_ns", [-100_000, 5 * PERIOD])
+def test_a_spin_outside_0_to_one_period_is_clamped(spin_ns: int) -> None:
+    """A negative spin would sleep past the deadline (100 us late here); one longer than the
+    period is one period."""
+    clock = FakeClock()
+    ticker = Ticker(PERIOD, spin_ns=spin_ns, start_ns=PERIOD, clock=clock, sleep=clock.sleep)
+    assert ticker.spin_ns == (0 if spin_ns < 0 else PERIOD)
+    tick = ticker.wait()
+    assert 0 <= tick.lateness_ns <= clock.step_ns
+
+
+def test_negative_latencies_count_in_the_first_bin() -> None:
+    """LatencyStats.add: negative values count as 0 (a clock read before the deadline)."""
+    stats = LatencyStats(max_us=100)
+    stats.add(-5_000)
+    stats.add(-1)
+    assert stats.counts[0] == 2 and stats.counts[1:].sum() == 0
+    assert stats.percentile_us(100) == 1.0 and stats.histogram() == {"0": 2}
