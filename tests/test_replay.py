@@ -625,3 +625,22 @@ def test_back_to_back_playback_claims_no_schedule_error() -> None:
     assert result.send_error_s.size == 0 and "send vs schedule" not in result.describe()
     _, timed = _play_and_receive(frames[:20], speed=4.0)
     assert timed.send_error_s.size == 20 and "send vs schedule" in timed.describe()
+
+
+def test_id_filters_parse_as_candump_and_match_under_their_mask() -> None:
+    """``ID`` or ``ID:MASK`` in hex, 0x optional; a frame passes when its ID equals the
+    filter's under the mask (python-can's can_filters rule)."""
+    from eps_rt.errors import ConfigError
+
+    group = parse_id_filter("0a0:7f0")
+    assert group == IdFilter(0x0A0, 0x7F0)
+    assert [i for i in range(0x090, 0x0C0) if group.matches(i)] == list(range(0x0A0, 0x0B0))
+    exact = parse_id_filter("0x0A4")
+    assert exact == IdFilter(0x0A4, 0x1FFFFFFF)
+    assert exact.matches(0x0A4) and not exact.matches(0x0A5)
+    assert not exact.matches(0x0A4 | 1 << 20)             # a 29-bit ID with those low bits
+    for bad, message in (("zz", "bad ID filter 'zz'"), ("0a0:xyz", "bad ID filter"),
+                         ("20000000", "outside the 29-bit range"),
+                         ("0a0:20000000", "outside the 29-bit range")):
+        with pytest.raises(ConfigError, match=message):
+            parse_id_filter(bad)
