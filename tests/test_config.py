@@ -157,3 +157,32 @@ def test_required_all_means_the_settings_that_are_on(tmp_path: Path) -> None:
                                           r"EPS_RT_RT_GC_FREEZE\) turns it off$"):
         load_config(file=write(tmp_path, "[rt]\nrequired = ['gc']\n"),
                     env={"EPS_RT_RT_GC_FREEZE": "0"})
+
+
+@pytest.mark.parametrize(("text", "value"), [
+    ("1", True), ("true", True), ("Yes", True), (" on ", True),
+    ("0", False), ("FALSE", False), ("no", False), ("off", False)])
+def test_boolean_words_from_the_environment(text: str, value: bool) -> None:
+    assert load_config(env={env_name("rt.sched_fifo"): text})["rt.sched_fifo"] is value
+
+
+@pytest.mark.parametrize(("given", "message"), [
+    ({"env": {"EPS_RT_RT_SCHED_FIFO": "maybe"}},
+     "rt.sched_fifo = 'maybe' (from env EPS_RT_RT_SCHED_FIFO): not a boolean"),
+    ({"file": "[safety]\nstale_ticks = true\n"}, "safety.stale_ticks = True .*not an integer"),
+    ({"file": "[service]\nrate_hz = true\n"}, "service.rate_hz = True .*not a number"),
+    ({"env": {"EPS_RT_SERVICE_RATE_HZ": "inf"}},
+     "service.rate_hz = 'inf' (from env EPS_RT_SERVICE_RATE_HZ): not finite"),
+    ({"env": {"EPS_RT_SAFETY_STALE_TICKS": "2.5"}}, "safety.stale_ticks = '2.5' .*not an integer"),
+])
+def test_values_of_the_wrong_type_are_refused_naming_key_and_source(tmp_path: Path, given: dict,
+                                                                    message: str) -> None:
+    """A TOML boolean is no number (Python's bool is an int), inf is no rate."""
+    file = write(tmp_path, given["file"]) if "file" in given else None
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        load_config(file=file, env=given.get("env", {}))
+
+
+def test_list_entries_from_the_environment_skip_empty_items() -> None:
+    config = load_config(env={env_name("safety.latch"): "bus_off, ,internal,"})
+    assert config["safety.latch"] == ["bus_off", "internal"]
