@@ -644,3 +644,33 @@ def test_id_filters_parse_as_candump_and_match_under_their_mask() -> None:
                          ("0a0:20000000", "outside the 29-bit range")):
         with pytest.raises(ConfigError, match=message):
             parse_id_filter(bad)
+
+
+def test_a_one_ulp_command_a_lost_controller_output_and_a_state_are_differences(
+        service_log: Path, tmp_path: Path) -> None:
+    """Bit for bit means bit for bit: a logged command one ulp off is a command mismatch, a
+    controller output logged as null (NaN) where the core computes a number is a controller
+    mismatch, and a state the core did not reach is a state mismatch, each at its cycle."""
+    import math
+
+    k = 300
+    record = read_log(service_log).table("/eps/cycle")
+    assert record["state"][k] == "ACTIVE" and record["motor_torque_cmd_nm"][k] != 0.0
+    assert reexecute(read_log(service_log)).exact
+    edited = tmp_path / "edited.mcap"
+    for change, attribute, logged in (
+            (lambda r: {**r, "motor_torque_cmd_nm": math.nextafter(r["motor_torque_cmd_nm"],
+                                                                   math.inf)},
+             "command_mismatch", None),
+            (lambda r: {**r, "controller_torque_nm": None}, "controller_mismatch", "nan"),
+            (lambda r: {**r, "state": "DEGRADED"}, "state_mismatch", "DEGRADED")):
+        _rewrite_cycles(service_log, edited, lambda i, r, change=change: change(r) if i == k
+                        else r)
+        result = reexecute(read_log(edited))
+        mismatch = getattr(result, attribute)
+        assert mismatch is not None and mismatch.cycle == k, attribute
+        assert not result.exact
+        if logged == "nan":
+            assert math.isnan(mismatch.logged) and math.isfinite(mismatch.replayed)
+        elif logged is not None:
+            assert (mismatch.logged, mismatch.replayed) == (logged, "ACTIVE")
