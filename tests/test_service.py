@@ -578,3 +578,59 @@ def test_frames_queued_before_the_loop_are_dropped_not_taken_as_fresh(artifact) 
     assert summary["rx_backlog_discarded"] == 300
     assert summary["rx"]["EPS_TorqueSensor"]["frames"] == 0
     assert summary["state_cycles"]["ACTIVE"] == 0
+
+
+def test_with_the_can_reference_the_service_waits_for_a_reference_frame(artifact) -> None:
+    """--reference can: sensors alone never arm the loop (no reference yet is no reference
+    of age 0); the first EPS_TorqueReference frames do."""
+    rig = Rig(artifact, config(**{"service.reference": "can"}))
+    try:
+        for _ in range(100):
+            record = rig.step(1)
+            assert record.state is State.INIT and not record.control_active
+        assert all(c == (0.0, 0) for c in rig.ecu.commands)
+        packer = Packer()
+        for _ in range(5):
+            rig.peer_bus.send(packer.pack("EPS_TorqueReference", {
+                "SteeringTorqueReference": 0.5, "ReferenceValid": 1}))
+            record = rig.step(1)
+        assert record.state is State.ACTIVE and record.torque_ref_nm == 0.5
+    finally:
+        rig.close()
+
+
+def test_a_built_in_profile_starts_at_the_first_active_cycle(artifact) -> None:
+    """--reference step: the profile's time starts when the loop first becomes ACTIVE (here
+    after 50 cycles without sensor frames), so the 1 Nm step comes 0.1 s after that, not
+    0.1 s after the service started."""
+    rig = Rig(artifact)
+    try:
+        rig.ecu.silent = True
+        records = [rig.step(1) for _ in range(50)]
+        rig.ecu.silent = False
+        records += [rig.step(1) for _ in range(300)]
+        active_k = next(r.cycle for r in records if r.state is State.ACTIVE)
+        assert active_k >= 50
+        refs = {r.cycle: r.torque_ref_nm for r in records}
+        assert all(refs[k] == 0.0 for k in range(active_k, active_k + 100))
+        assert all(refs[k] == 1.0 for k in range(active_k + 100, 350))
+    finally:
+        rig.close()
+
+
+def test_missed_deadlines_are_loop_overruns_that_stop_when_configured(artifact) -> None:
+    """A cycle that wakes after skipping deadlines reports them as LOOP_OVERRUN to the
+    safety layer: with safety.max_consecutive_overruns = 3 one cycle 5 deadlines late stops;
+    they count into LoopOverruns either way."""
+    rig = Rig(artifact, config(**{"safety.max_consecutive_overruns": 3}))
+    try:
+        assert rig.step(50).state is State.ACTIVE
+        k = 56                                          # grid indices 50..55 skipped
+        rig.ecu.send()
+        record = rig.service.cycle(k * NS, k, k * NS, missed=6)
+        rig.ecu.receive()
+        assert record.state is State.SAFE_STOP
+        assert rig.service.core.monitor.first_fault == Fault.LOOP_OVERRUN
+        assert rig.service.overruns == 6
+    finally:
+        rig.close()
