@@ -31,6 +31,19 @@ def test_each_sent_frame_is_consumed_once_and_only_its_own_payload() -> None:
     assert echo.echoes == 2
 
 
+def test_identical_frames_sent_twice_have_two_echoes() -> None:
+    """A zero command repeats its payload every 16 frames (counter and CRC wrap): two such
+    frames in flight are two echoes, and a third copy is another node's frame."""
+    packer, echo = Packer(), EchoFilter()
+    frames = [_cmd(packer, 0.0) for _ in range(17)]
+    assert bytes(frames[0].data) == bytes(frames[16].data)
+    for frame in frames:
+        echo.sent(frame)
+    assert echo.is_echo(frames[0]) and echo.is_echo(frames[16])
+    assert not echo.is_echo(frames[0])
+    assert echo.echoes == 2
+
+
 def test_only_the_last_depth_frames_are_remembered() -> None:
     packer, echo = Packer(), EchoFilter(depth=4)
     frames = [_cmd(packer, 0.1 * i) for i in range(6)]
