@@ -21,13 +21,14 @@ T0_NS = 5_000_000_000
 def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                    angle=lambda t: 0.0, first_late_ns: int = 0,
                    stall_s: tuple[float, float] | None = None,
-                   status_until_s: float = math.inf) -> None:
+                   status_until_s: float = math.inf, period_ms: int = 1) -> None:
     """A log as ``eps-rt hil`` writes it: the reference sent every ms, the ECU's torque
     frames (``torque(t)``) 0.3 ms after each reference, service status every 10 ms; the
     runner's first wake-up ``first_late_ns`` after its deadline (the manoeuvre_start event);
     ``stall_s = (start, end)``: the runner stalled then, so it logged the frames that arrived
     meanwhile when it drained them at ``end`` (and sent no reference); the service's status
-    frames stop at ``status_until_s`` (the service went away, the ECU runs on)."""
+    frames stop at ``status_until_s`` (the service went away, the ECU runs on); ``period_ms``:
+    the reference (and the ECU's answer) every ``period_ms`` instead of every ms."""
     m = get_manoeuvre(manoeuvre)
     packer = Packer()
     with LogWriter(path) as log:
@@ -35,10 +36,11 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                                                   controller_sha256=""))
         log.write("/eps/event", T0_NS, {"t": 0.0, "kind": "manoeuvre_start",
                                         "detail": manoeuvre})
-        n = round(m.duration_s * 1000) + 1
+        n = round(m.duration_s * 1000 / period_ms) + 1
+        status_every = max(1, 10 // period_ms)
         for k in range(n):
-            t = k * 0.001
-            t_ns = T0_NS + k * 1_000_000
+            t = k * period_ms * 0.001
+            t_ns = T0_NS + k * period_ms * 1_000_000
             ref_ns = t_ns + (first_late_ns if k == 0 else 0)
             stalled = stall_s is not None and stall_s[0] <= t < stall_s[1]
             rx_ns = round(T0_NS + stall_s[1] * 1e9) + k if stalled else t_ns + 300_000
@@ -49,10 +51,10 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                           frame_record(t, ref.arbitration_id, bytes(ref.data)))
             frames = [packer.pack("EPS_TorqueSensor", {
                 "TorsionBarTorque": round(torque(t), 3), "TorqueSensorStatus": 0})]
-            if k % 10 == 0 and t < status_until_s:
+            if k % status_every == 0 and t < status_until_s:
                 frames.append(packer.pack("EPS_ControllerStatus", {
                     "State": state(t), "FaultCode": 0, "LoopOverruns": 0}))
-            if k % 10 == 0:
+            if k % status_every == 0:
                 frames.append(packer.pack("EPS_SteeringAngle", {
                     "SteeringWheelAngle": angle(t), "SteeringWheelVelocity": 0.0}))
             for frame in frames:
@@ -220,3 +222,18 @@ def test_a_logged_payload_that_is_not_hex_is_one_line_naming_the_record(tmp_path
         log.write("/can/tx", T0_NS + 1_000_000, record)
     with pytest.raises(LogError, match=r"/can/tx message 1: data 'z+' is not hex bytes"):
         series_from_log(path)
+
+
+def test_the_stall_limit_is_five_periods_of_a_slow_reference(tmp_path: Path) -> None:
+    """A 15 ms silence of the torque frames is a stall at the 1 ms reference period (limit
+    10 ms) but less than five periods of a 4 ms one (limit 20 ms): no note then, the frames
+    every 4 ms are the run's normal pace."""
+    fast, slow = tmp_path / "fast.mcap", tmp_path / "slow.mcap"
+    _write_hil_log(fast, "step_1nm", _first_order, stall_s=(0.3, 0.315))
+    _write_hil_log(slow, "step_1nm", _first_order, stall_s=(0.3, 0.312), period_ms=4)
+    notes = series_from_log(fast).notes
+    assert len(notes) == 1 and "(limit 10 ms)" in notes[0]
+    assert not series_from_log(slow).notes
+    _write_hil_log(slow, "step_1nm", _first_order, stall_s=(0.3, 0.324), period_ms=4)
+    notes = series_from_log(slow).notes
+    assert len(notes) == 1 and "(limit 20 ms)" in notes[0]
