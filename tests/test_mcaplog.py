@@ -206,3 +206,28 @@ def test_attachments_are_on_the_messages_clock(tmp_path: Path) -> None:
         (att,) = list(make_reader(f).iter_attachments())
     assert 0 <= att.log_time - t0_ns < 5e9
     assert abs(att.create_time - wall_ns) < 60e9
+
+
+def test_both_encoders_write_non_finite_floats_as_null_and_doubles_exactly(
+        monkeypatch) -> None:
+    """encode_record uses orjson when installed, else the json module: both must give null
+    for NaN and +-inf (nested too) and the same doubles (only orjson's path ran here)."""
+    import math
+
+    record = {"t": 0.1 + 0.2, "torque_nm": math.nan, "x": [math.inf, -math.inf, 1 / 3],
+              "nested": {"v": -math.inf, "w": 5e-324}, "n": 7, "s": "ACTIVE"}
+    expected = {"t": 0.1 + 0.2, "torque_nm": None, "x": [None, None, 1 / 3],
+                "nested": {"v": None, "w": 5e-324}, "n": 7, "s": "ACTIVE"}
+    fast = mcaplog.encode_record(record)
+    monkeypatch.setattr(mcaplog, "_orjson", None)      # a machine without orjson
+    plain = mcaplog.encode_record(record)
+    assert json.loads(fast) == expected and json.loads(plain) == expected
+
+
+def test_a_can_fd_message_keeps_its_flags_in_the_record() -> None:
+    msg = can.Message(timestamp=3.0, arbitration_id=0x1ABCDE0, is_extended_id=True,
+                      is_fd=True, bitrate_switch=True, data=bytes(range(12)))
+    record = mcaplog.message_to_record(msg)
+    assert record == {"timestamp": 3.0, "id": 0x1ABCDE0, "extended": True, "fd": True,
+                      "brs": True, "error_frame": False, "remote_frame": False, "dlc": 12,
+                      "data": bytes(range(12)).hex()}
