@@ -25,6 +25,12 @@ from eps_rt.errors import BusError, ConfigError, LogError
 
 #: How early the sleep wakes before a frame's instant; the rest is spun [s].
 SPIN_S = 0.002
+#: Under SCHED_FIFO (``realtime=True``) the spin is at most this share of the gap since the
+#: previous frame's instant: with frames closer than ``SPIN_S`` (a 1 kHz log has two every
+#: millisecond) the thread would never sleep, and the kernel throttles a real-time thread
+#: that does not (``sched_rt_runtime_us``: 950 ms of every second by default; 30-50 ms
+#: stalls once a second were measured here with a 2 ms spin).
+SPIN_RT_SHARE = 0.5
 #: SCHED_FIFO priority of the sender (``realtime=True``): below ``eps-rt run``'s default 49.
 PLAYBACK_PRIORITY = 40
 #: A gap between two clock reads of the spin loop longer than this, or a wake-up this long
@@ -241,7 +247,8 @@ def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
         Called about every 5 s of playback.
     realtime : bool
         Send from a real-time thread (:class:`eps_rt.rt.RealTime`: SCHED_FIFO at
-        :data:`PLAYBACK_PRIORITY`, not pinned, mlockall, 1 ns timer slack, gc frozen);
+        :data:`PLAYBACK_PRIORITY`, not pinned, mlockall, 1 ns timer slack, gc frozen; the
+        spin at most :data:`SPIN_RT_SHARE` of each gap between frames, so it sleeps);
         settings the OS refuses are skipped and listed in ``PlaybackResult.rt_refused``. On a
         loaded PC this is what keeps frames within a millisecond of their instants.
     clock : callable returning s
@@ -288,20 +295,24 @@ def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
         rt.apply_process()
         rt.enter_loop()
         result.rt_refused = dict(rt.refused)
+    fifo = rt is not None and "sched_fifo" in rt.applied
     t0 = clock() + 0.01
+    previous = 0.0
     next_report = 5.0
     k, msg = 0, chosen[0]
     try:
         for k, (msg, offset) in enumerate(zip(chosen, offsets, strict=True)):
             deadline = t0 + offset
+            spin_s = min(SPIN_S, SPIN_RT_SHARE * (offset - previous)) if fifo else SPIN_S
+            previous = offset
             remaining = deadline - clock()
-            if remaining > SPIN_S:
-                sleep(remaining - SPIN_S)
+            if remaining > spin_s:
+                sleep(remaining - spin_s)
                 now = clock()
                 if now - deadline > STALL_S:   # woke up after the instant: not scheduled
                     result.stalls += 1
                     result.longest_stall_s = max(result.longest_stall_s,
-                                                 now - (deadline - SPIN_S))
+                                                 now - (deadline - spin_s))
             now = clock()
             while now < deadline:
                 before, now = now, clock()

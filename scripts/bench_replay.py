@@ -4,8 +4,12 @@ Makes a log the shape of a service log (every cycle in /eps/cycle, two received 
 frame per cycle, metadata and attachments) with ``eps_rt.synthlog`` in lockstep, then times
 ``eps-rt replay``'s two phases, reading (``eps_rt.logread.read_log``) and re-execution
 (``eps_rt.replay.reexecute``), and checks that the commands are reproduced bit for bit.
+Then plays the log's first ``--to-bus`` seconds of received frames onto python-can's virtual
+bus at their original timing (``eps_rt.playback.play``, as ``eps-rt replay --to-bus``) and
+reports each frame's send instant minus its schedule (target: p99 within 1 ms).
 
     python scripts/bench_replay.py [--minutes 10] [--keep FILE.mcap] [--controller NAME]
+                                   [--to-bus 10] [--no-rt]
 
 The machine is shared: run it when it is quiet, or read the figures as upper bounds.
 """
@@ -28,6 +32,12 @@ def main() -> int:
     parser.add_argument("--controller", metavar="NAME|PATH",
                         help="controller artifact to run (default: a one-state toy PI; a "
                              "real H-infinity artifact costs more per cycle)")
+    parser.add_argument("--to-bus", type=float, default=10.0, metavar="S",
+                        help="seconds of frames to play onto a virtual bus at their original "
+                             "timing (0: skip)")
+    parser.add_argument("--no-rt", action="store_true",
+                        help="play from a normal thread (default: a real-time one, SCHED_FIFO "
+                             "and mlockall where permitted, as `eps-rt replay --to-bus`)")
     args = parser.parse_args()
 
     from eps_rt.logread import read_log
@@ -58,6 +68,7 @@ def main() -> int:
         t1 = time.perf_counter()
         result = reexecute(log)
         t2, c2 = time.perf_counter(), time.process_time()
+        timing = _to_bus(path, args.to_bus, not args.no_rt) if args.to_bus > 0 else None
     total = t2 - t0
     print(f"log: {log.recovery.describe()}")
     print(f"read {t1 - t0:.2f} s, re-execute {t2 - t1:.2f} s "
@@ -66,7 +77,32 @@ def main() -> int:
           f"CPU time of this process {c2 - c0:.2f} s (wall minus what the shared machine "
           f"took elsewhere)")
     print(result.describe())
+    if timing is not None:
+        print(timing)
     return 0 if result.exact and math.isfinite(total) else 1
+
+
+def _to_bus(path: Path, seconds: float, realtime: bool) -> str:
+    """Play the first ``seconds`` of received frames at speed 1; the send-timing line."""
+    import can
+    import numpy as np
+
+    from eps_rt.playback import load_frames, play
+
+    frames = load_frames(path, "rx")
+    t0 = frames[0].timestamp
+    frames = [m for m in frames if m.timestamp - t0 < seconds]
+    print(f"playing {len(frames)} frames ({seconds:g} s) onto a virtual bus ...",
+          file=sys.stderr, flush=True)
+    with can.Bus(interface="virtual", channel=f"bench-replay-{time.monotonic_ns()}") as bus:
+        played = play(bus, frames, speed=1.0, realtime=realtime)
+    err = np.abs(played.send_error_s) * 1e6
+    p99 = float(np.percentile(err, 99))
+    refused = f"; rt refused: {', '.join(played.rt_refused)}" if played.rt_refused else ""
+    return (f"to-bus{'' if realtime else ' --no-rt'}: {err.size} frames in "
+            f"{played.duration_s:.2f} s, send vs schedule p50 "
+            f"{np.percentile(err, 50):.0f} us, p99 {p99:.0f} us, max {err.max():.0f} us "
+            f"(target p99 <= 1000 us: {'met' if p99 <= 1000 else 'MISSED'}){refused}")
 
 
 if __name__ == "__main__":
