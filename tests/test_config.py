@@ -81,6 +81,18 @@ def test_ramp_steeper_than_rate_limit_is_rejected() -> None:
         load_config({"limits.rate_limit_nm_per_s": 10.0}, env={})
 
 
+@pytest.mark.skipif(open("/proc/sys/kernel/sched_rt_runtime_us").read().strip() == "-1",
+                    reason="real-time throttling is off on this kernel: no bound applies")
+def test_a_fifo_spin_past_half_the_period_is_refused_where_the_kernel_throttles() -> None:
+    # 1 kHz: 500 us is the bound, inclusive; at 500 Hz the period is 2 ms, so 900 us passes;
+    # a normal thread (sched_fifo off) is never throttled and may spin longer
+    assert load_config({"rt.spin_us": 500}, env={})["rt.spin_us"] == 500
+    with pytest.raises(ConfigError, match=r"rt.spin_us = 501 \(from flag\): must be <= 500 us"):
+        load_config({"rt.spin_us": 501}, env={})
+    assert load_config({"rt.spin_us": 900, "service.rate_hz": 500.0}, env={})["rt.spin_us"] == 900
+    assert load_config({"rt.spin_us": 900, "rt.sched_fifo": False}, env={})["rt.spin_us"] == 900
+
+
 def test_bus_table_fills_only_what_flags_and_environment_left(tmp_path: Path) -> None:
     path = write(tmp_path, "[bus]\ninterface = 'socketcan'\nchannel = 'can0'\nbitrate = 500000\n")
     assert load_config(file=path, env={}).bus == {"interface": "socketcan", "channel": "can0",
