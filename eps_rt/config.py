@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from eps_rt.errors import ConfigError
-from eps_rt.rt import RtConfig
+from eps_rt.rt import RtConfig, fifo_spin_limit_us
 from eps_rt.safety import SafetyConfig, parse_faults
 from eps_rt.tomlfile import load_toml
 
@@ -88,14 +88,6 @@ MAX_REFERENCE_TIMEOUT_S = 1.0
 faster (dbc/eps.dbc); 1 s is 100 missed frames at the slowest rate and 1000 cycles of the 1 kHz
 torque loop tracking a stale reference. Beyond that the reference is lost, not late, and a
 timeout that long (1e9 s) means the service never stops on a lost supervisor."""
-MAX_FIFO_SPIN_SHARE = 0.5
-"""Largest ``rt.spin_us`` under SCHED_FIFO, as a share of the loop period. A real-time thread
-that is busy for more than ``sched_rt_runtime_us`` of each ``sched_rt_period_us`` (950 ms of
-every second by default) is stopped by the kernel for the rest of that second; spin plus the
-cycle's compute must stay well below that (measured here: ``eps-rt replay --to-bus`` spinning
-through its frames stalled 30-50 ms once a second). Half a period leaves the cycle the other
-half. Where the throttling is off (``sched_rt_runtime_us = -1``) any spin up to the period is
-accepted."""
 MAX_RECOVERY_S = 300.0
 """Longest accepted ``safety.recovery_s`` [s]. The automatic re-arm of ``safety.recovery =
 "auto"`` is for faults that clear by themselves (a supervisor restarted, a burst of bus
@@ -353,8 +345,8 @@ def _validate(config: Config) -> None:
     for key in ("log.ring_cycles", "log.ring_frames"):
         if not 256 <= v[key] <= 1 << 22:
             raise bad(key, "must be within 256..4194304")
-    spin_max_us = MAX_FIFO_SPIN_SHARE * 1e6 / v["service.rate_hz"]
-    if v["rt.sched_fifo"] and v["rt.spin_us"] > spin_max_us and _rt_throttled():
+    spin_max_us = fifo_spin_limit_us(1.0 / v["service.rate_hz"])
+    if v["rt.sched_fifo"] and v["rt.spin_us"] > spin_max_us:
         raise bad("rt.spin_us", f"must be <= {spin_max_us:g} us (half the period) with "
                                 f"rt.sched_fifo: a real-time loop that hardly sleeps is "
                                 f"throttled by the kernel for 50 ms of each second "
@@ -369,15 +361,6 @@ def _validate(config: Config) -> None:
     config.safety()
     config.rt()
     _validate_rt_required(config)
-
-
-def _rt_throttled() -> bool:
-    """The kernel throttles real-time threads (``sched_rt_runtime_us`` is not -1)."""
-    try:
-        with open("/proc/sys/kernel/sched_rt_runtime_us") as f:
-            return int(f.read().strip()) >= 0
-    except (OSError, ValueError):
-        return True                     # not Linux, or unreadable: assume the default
 
 
 RT_SWITCHES = {"sched_fifo": "rt.sched_fifo", "affinity": "rt.cpu", "mlockall": "rt.mlockall",

@@ -30,6 +30,26 @@ PR_SET_TIMERSLACK = 29
 PR_GET_TIMERSLACK = 30
 SETTINGS = ("sched_fifo", "affinity", "mlockall", "timer_slack", "gc")
 
+FIFO_SPIN_SHARE = 0.5
+"""Largest spin before a deadline under SCHED_FIFO, as a share of the period. A real-time
+thread busy for more than ``sched_rt_runtime_us`` of each ``sched_rt_period_us`` (950 ms of
+every second by default) is stopped by the kernel for the rest of that second; spin plus the
+cycle's work must stay well below that (measured here: ``eps-rt replay --to-bus`` spinning
+through its frames stalled 30-50 ms once a second). Half a period leaves the work the other
+half."""
+
+
+def fifo_spin_limit_us(period_s: float) -> float:
+    """The longest spin [us] a SCHED_FIFO loop of ``period_s`` [s] may have: half the period
+    where the kernel throttles real-time threads, unbounded (inf) where it does not
+    (``/proc/sys/kernel/sched_rt_runtime_us = -1``)."""
+    try:
+        with open("/proc/sys/kernel/sched_rt_runtime_us") as f:
+            throttled = int(f.read().strip()) >= 0
+    except (OSError, ValueError):
+        throttled = True                # not Linux, or unreadable: assume the default
+    return FIFO_SPIN_SHARE * period_s * 1e6 if throttled else float("inf")
+
 
 class RtError(EpsRtError):
     """A real-time setting listed as required was refused by the OS."""

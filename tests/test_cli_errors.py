@@ -8,6 +8,7 @@ flag, and pins the message's words: which flag, file or key, and what is wrong w
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -16,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from eps_rt.cli import main as eps_rt_main
+from eps_rt.rt import fifo_spin_limit_us
 
 PI_ARTIFACT = {
     "format": "eps-rt-controller/1", "name": "qa_pi", "dt": 0.001,
@@ -24,6 +26,10 @@ PI_ARTIFACT = {
     "A": [[1.0]], "B": [[0.001, -0.001, 0.0]], "C": [[10.0]], "D": [[0.5, -0.5, 0.0]],
     "design": {"method": "test PI"},
 }
+
+NEEDS_RT_THROTTLING = pytest.mark.skipif(
+    math.isinf(fifo_spin_limit_us(1e-3)),
+    reason="real-time throttling is off on this kernel (sched_rt_runtime_us = -1): no bound")
 
 
 def _error_line(capsys: pytest.CaptureFixture[str]) -> str:
@@ -130,6 +136,11 @@ def test_run_without_any_interface_says_how_to_give_one(capsys, tmp_path: Path,
     (["--probe", "inf"], "error: --probe inf: must be > 0 s (and finite)"),
     (["--probe", "nan"], "error: --probe nan: must be > 0 s (and finite)"),
     (["--spin-us", "-1"], "error: --spin-us -1: must be >= 0 us"),
+    pytest.param(
+        ["--rt", "--spin-us", "501"],
+        "error: --spin-us 501: must be <= 500 us (half the reference period) with --rt: a "
+        "real-time thread that hardly sleeps is throttled by the kernel for 50 ms of each "
+        "second", marks=NEEDS_RT_THROTTLING),
 ])
 def test_hil_numbers_out_of_range(capsys, tmp_path: Path, args: list[str], line: str) -> None:
     code = eps_rt_main(["hil", "step_1nm", "-i", "virtual", "-c", "qa-hil", "--log",
@@ -271,6 +282,11 @@ def _sim(argv: list[str]) -> int:
     (["--fault-seed", "-1"], "error: --fault-seed -1: must be >= 0"),
     (["--log-every", "0"], "error: --log-every 0: must be >= 1 (every N-th period)"),
     (["--spin-us", "-1"], "error: --spin-us -1: must be >= 0"),
+    pytest.param(
+        ["--rt", "--spin-us", "501"],
+        "error: --spin-us 501: must be <= 500 us (half the period) with --rt: a real-time "
+        "thread that hardly sleeps is throttled by the kernel for 50 ms of each second",
+        marks=NEEDS_RT_THROTTLING),
     (["--fault", "out_of_range:value=inf"],
      "error: --fault 'out_of_range:value=inf': fault out_of_range: value = inf must be finite"),
     (["--fault", "stuck_sensor:value=nan"],

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
 
 from eps_rt.config import KEYS, env_name, load_config, read_toml
 from eps_rt.errors import ConfigError
+from eps_rt.rt import fifo_spin_limit_us
 from eps_rt.safety import Fault
 
 
@@ -81,7 +83,7 @@ def test_ramp_steeper_than_rate_limit_is_rejected() -> None:
         load_config({"limits.rate_limit_nm_per_s": 10.0}, env={})
 
 
-@pytest.mark.skipif(open("/proc/sys/kernel/sched_rt_runtime_us").read().strip() == "-1",
+@pytest.mark.skipif(math.isinf(fifo_spin_limit_us(1e-3)),
                     reason="real-time throttling is off on this kernel: no bound applies")
 def test_a_fifo_spin_past_half_the_period_is_refused_where_the_kernel_throttles() -> None:
     # 1 kHz: 500 us is the bound, inclusive; at 500 Hz the period is 2 ms, so 900 us passes;

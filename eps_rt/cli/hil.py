@@ -46,6 +46,14 @@ def _run(args: argparse.Namespace) -> int:
                           f"100 Hz..10 kHz (a reference period of 0.1..10 ms)")
     if args.spin_us < 0:
         raise ConfigError(f"--spin-us {args.spin_us}: must be >= 0 us")
+    if args.rt:
+        from eps_rt.rt import fifo_spin_limit_us
+
+        limit = fifo_spin_limit_us(1.0 / args.reference_rate)
+        if args.spin_us > limit:
+            raise ConfigError(f"--spin-us {args.spin_us}: must be <= {limit:g} us (half the "
+                              f"reference period) with --rt: a real-time thread that hardly "
+                              f"sleeps is throttled by the kernel for 50 ms of each second")
     log_path = Path(args.log or f"hil-{m.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     settings = {"manoeuvre": m.name, "reference_rate_hz": args.reference_rate,
                 "requirements": "goals" if args.goals else "table2"}
