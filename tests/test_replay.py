@@ -409,16 +409,19 @@ def test_python_can_logs_play_to_the_bus(tmp_path: Path) -> None:
         (m.arbitration_id, bytes(m.data)) for m in frames]
 
 
-def _rewrite_cycles(src: Path, dst: Path, change) -> None:
-    """Copy an MCAP log record for record, passing each /eps/cycle record through
-    ``change(index, record)`` (a forged or corrupted log)."""
+def _rewrite_log(src: Path, dst: Path, *, cycle=None,
+                 attachments: dict[str, bytes] | None = None) -> None:
+    """Copy an MCAP log record for record (a forged or corrupted log): each /eps/cycle record
+    through ``cycle(index, record)``, and the attachments named in ``attachments`` with the
+    bytes given there."""
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
+    attachments = attachments or {}
     with open(src, "rb") as handle, open(dst, "wb") as out:
         reader = make_reader(handle)
         writer = Writer(out)
-        writer.start()
+        writer.start(library="eps-rt")
         summary = reader.get_summary()
         schemas = {sid: writer.register_schema(s.name, s.encoding, s.data)
                    for sid, s in summary.schemas.items()}
@@ -428,16 +431,21 @@ def _rewrite_cycles(src: Path, dst: Path, change) -> None:
         k = 0
         for _, channel, msg in reader.iter_messages(log_time_order=False):
             data = msg.data
-            if channel.topic == "/eps/cycle":
-                data = json.dumps(change(k, json.loads(data))).encode()
+            if cycle is not None and channel.topic == "/eps/cycle":
+                data = json.dumps(cycle(k, json.loads(data))).encode()
                 k += 1
             writer.add_message(channels[channel.id], msg.log_time, data, msg.publish_time)
         for record in reader.iter_metadata():
             writer.add_metadata(record.name, record.metadata)
         for record in reader.iter_attachments():
             writer.add_attachment(record.create_time, record.log_time, record.name,
-                                  record.media_type, record.data)
+                                  record.media_type, attachments.get(record.name, record.data))
         writer.finish()
+
+
+def _rewrite_cycles(src: Path, dst: Path, change) -> None:
+    """Copy a log, passing each /eps/cycle record through ``change(index, record)``."""
+    _rewrite_log(src, dst, cycle=change)
 
 
 def test_a_forged_cycle_number_is_refused_not_truncated(lockstep_log: tuple[Path, dict],
@@ -522,32 +530,6 @@ def test_the_replay_command_compares_the_controller_output(lockstep_log: tuple[P
     assert result.controller_mismatch.cycle == STEP_CYCLE
 
 
-def _rewrite_attachment(src: Path, dst: Path, raw: bytes) -> None:
-    """Copy a log, replacing its controller.json attachment by ``raw``."""
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-
-    with open(src, "rb") as handle, open(dst, "wb") as out:
-        reader = make_reader(handle)
-        writer = Writer(out)
-        writer.start(library="eps-rt")
-        summary = reader.get_summary()
-        schemas = {sid: writer.register_schema(s.name, s.encoding, s.data)
-                   for sid, s in summary.schemas.items()}
-        channels = {cid: writer.register_channel(c.topic, c.message_encoding,
-                                                 schemas[c.schema_id], c.metadata)
-                    for cid, c in summary.channels.items()}
-        for _, channel, msg in reader.iter_messages(log_time_order=False):
-            writer.add_message(channels[channel.id], msg.log_time, msg.data, msg.publish_time)
-        for record in reader.iter_metadata():
-            writer.add_metadata(record.name, record.metadata)
-        for record in reader.iter_attachments():
-            data = raw if record.name == "controller.json" else record.data
-            writer.add_attachment(record.create_time, record.log_time, record.name,
-                                  record.media_type, data)
-        writer.finish()
-
-
 def test_an_attachment_that_is_not_the_logged_controller_is_found(
         lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
     """The metadata names the controller by sha256; an attachment with other bytes (here
@@ -557,7 +539,7 @@ def test_an_attachment_that_is_not_the_logged_controller_is_found(
     doc = json.loads(pi_artifact_bytes())
     doc["design"]["method"] = "edited after the run"
     swapped = tmp_path / "swapped.mcap"
-    _rewrite_attachment(path, swapped, json.dumps(doc).encode())
+    _rewrite_log(path, swapped, attachments={"controller.json": json.dumps(doc).encode()})
     log = read_log(swapped)
     result = reexecute(log)
     assert not result.mismatches                     # same numbers: same commands
