@@ -297,7 +297,7 @@ def play(bus: Any, frames: Sequence[Any], *, speed: float = 1.0,
         result.rt_refused = dict(rt.refused)
     fifo = rt is not None and "sched_fifo" in rt.applied
     t0 = clock() + 0.01
-    previous = 0.0
+    previous = -math.inf          # the first frame gets the whole SPIN_S
     next_report = 5.0
     k, msg = 0, chosen[0]
     try:
