@@ -224,6 +224,22 @@ def _first_gap(cycles: np.ndarray, overruns: np.ndarray | None = None
     return k, max(int(missing[k]), 0)
 
 
+def _first_mismatch(field: str, differ: np.ndarray, logged: Any, replayed: Any,
+                    numbers: Any, t: np.ndarray) -> Mismatch | None:
+    """The first cycle where ``differ`` (bool, shape (n,)) is set, with both values as plain
+    Python scalars; None when nothing differs."""
+    where = np.flatnonzero(differ)
+    if not where.size:
+        return None
+    k = int(where[0])
+
+    def plain(value: Any) -> Any:
+        return value.item() if isinstance(value, np.generic) else value
+
+    return Mismatch(k, int(numbers[k]), float(t[k]), field, plain(logged[k]),
+                    plain(replayed[k]))
+
+
 def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
               progress: Callable[[int, int], None] | None = None) -> ReplayResult:
     """Feed the logged inputs through a fresh core and compare with the logged outputs.
@@ -343,44 +359,34 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
         None if gap is None else int(numbers[gap - 1])), missing_records=missing,
         artifact_mismatch=artifact_mismatch, elapsed_s=elapsed, notes=notes)
     t = np.asarray(cycles["t"], dtype=float)
-    differ = np.flatnonzero(out.view(np.int64) != logged.view(np.int64))
-    if differ.size:
-        k = int(differ[0])
-        result.command_mismatch = Mismatch(k, int(numbers[k]), float(t[k]),
-                                           "motor_torque_cmd_nm", float(logged[k]),
-                                           float(out[k]))
+    def first(field: str, differ: np.ndarray, logged_values: Any, replayed: Any
+              ) -> Mismatch | None:
+        return _first_mismatch(field, differ, logged_values, replayed, numbers, t)
+
+    result.command_mismatch = first("motor_torque_cmd_nm",
+                                    out.view(np.int64) != logged.view(np.int64), logged, out)
     if "controller_torque_nm" in cycles:
         logged_u = np.asarray(cycles["controller_torque_nm"], dtype=float)[:n]
         both_nan = np.isnan(logged_u) & np.isnan(out_controller)
-        differ = np.flatnonzero((out_controller.view(np.int64) != logged_u.view(np.int64))
-                                & ~both_nan)
-        if differ.size:
-            k = int(differ[0])
-            result.controller_mismatch = Mismatch(k, int(numbers[k]), float(t[k]),
-                                                  "controller_torque_nm", float(logged_u[k]),
-                                                  float(out_controller[k]))
+        result.controller_mismatch = first(
+            "controller_torque_nm",
+            (out_controller.view(np.int64) != logged_u.view(np.int64)) & ~both_nan,
+            logged_u, out_controller)
     if "control_active" in cycles:
         logged_active = cycles["control_active"][:n].tolist()
-        k = next((i for i, (a, b) in enumerate(zip(logged_active, out_active.tolist(),
-                                                   strict=True)) if a is not b), None)
-        if k is not None:
-            result.active_mismatch = Mismatch(k, int(numbers[k]), float(t[k]), "control_active",
-                                              logged_active[k], bool(out_active[k]))
+        result.active_mismatch = first(
+            "control_active", np.array([a is not b for a, b in zip(
+                logged_active, out_active.tolist(), strict=True)], dtype=bool),
+            logged_active, out_active)
     if "faults" in cycles:
         logged_faults = np.nan_to_num(np.asarray(cycles["faults"], dtype=float),
                                       nan=-1.0)[:n].astype(np.int64)
-        differ = np.flatnonzero(logged_faults != out_faults)
-        if differ.size:
-            k = int(differ[0])
-            result.faults_mismatch = Mismatch(k, int(numbers[k]), float(t[k]), "faults",
-                                              int(logged_faults[k]), int(out_faults[k]))
+        result.faults_mismatch = first("faults", logged_faults != out_faults, logged_faults,
+                                       out_faults)
     if "state" in cycles:
         logged_states = cycles["state"].astype(str)[:n]
-        differ = np.flatnonzero(logged_states != np.asarray(states, dtype=str))
-        if differ.size:
-            k = int(differ[0])
-            result.state_mismatch = Mismatch(k, int(numbers[k]), float(t[k]), "state",
-                                             str(logged_states[k]), states[k])
+        result.state_mismatch = first("state", logged_states != np.asarray(states, dtype=str),
+                                      logged_states, states)
     return result
 
 
