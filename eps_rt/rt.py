@@ -51,6 +51,21 @@ def fifo_spin_limit_us(period_s: float) -> float:
     return FIFO_SPIN_SHARE * period_s * 1e6 if throttled else float("inf")
 
 
+def check_fifo_spin(spin_us: int, period_s: float, period_name: str = "period") -> None:
+    """Refuse ``--spin-us`` beyond :func:`fifo_spin_limit_us` for a tool run with ``--rt``.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the flag, the bound and why.
+    """
+    limit = fifo_spin_limit_us(period_s)
+    if spin_us > limit:
+        raise ConfigError(f"--spin-us {spin_us}: must be <= {limit:g} us (half the "
+                          f"{period_name}) with --rt: a real-time thread that hardly sleeps "
+                          f"is throttled by the kernel for 50 ms of each second")
+
+
 class RtError(EpsRtError):
     """A real-time setting listed as required was refused by the OS."""
 

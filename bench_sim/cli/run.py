@@ -122,13 +122,9 @@ def _run(args: argparse.Namespace) -> int:
         if value < 0:
             raise ConfigError(f"{flag} {value}: must be >= 0")
     if args.rt and not args.lockstep:
-        from eps_rt.rt import fifo_spin_limit_us
+        from eps_rt.rt import check_fifo_spin
 
-        limit = fifo_spin_limit_us(1.0 / args.rate)
-        if args.spin_us > limit:
-            raise ConfigError(f"--spin-us {args.spin_us}: must be <= {limit:g} us (half the "
-                              f"period) with --rt: a real-time thread that hardly sleeps is "
-                              f"throttled by the kernel for 50 ms of each second")
+        check_fifo_spin(args.spin_us, 1.0 / args.rate)
     if args.log_every < 1:
         raise ConfigError(f"--log-every {args.log_every}: must be >= 1 (every N-th period)")
     for flag, path in (("--log", args.log), ("--summary-json", args.summary_json)):

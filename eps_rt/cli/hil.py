@@ -47,13 +47,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.spin_us < 0:
         raise ConfigError(f"--spin-us {args.spin_us}: must be >= 0 us")
     if args.rt:
-        from eps_rt.rt import fifo_spin_limit_us
+        from eps_rt.rt import check_fifo_spin
 
-        limit = fifo_spin_limit_us(1.0 / args.reference_rate)
-        if args.spin_us > limit:
-            raise ConfigError(f"--spin-us {args.spin_us}: must be <= {limit:g} us (half the "
-                              f"reference period) with --rt: a real-time thread that hardly "
-                              f"sleeps is throttled by the kernel for 50 ms of each second")
+        check_fifo_spin(args.spin_us, 1.0 / args.reference_rate, "reference period")
     log_path = Path(args.log or f"hil-{m.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     settings = {"manoeuvre": m.name, "reference_rate_hz": args.reference_rate,
                 "requirements": "goals" if args.goals else "table2"}
