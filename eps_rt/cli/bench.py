@@ -52,7 +52,7 @@ def _run(args: argparse.Namespace) -> int:
         from eps_rt.config import load_config
 
         # a bad file: refused now with its one-line reason, not by the first phase's service
-        load_config(file=args.config)
+        load_config({"service.rate_hz": args.rate}, file=args.config)   # at the bench's rate
     if resolve_artifact_path(args.controller).exists():
         # a bad artifact: refused now, not by the service of the first phase minutes later
         load_artifact(args.controller, expected_dt_s=1.0 / args.rate)
