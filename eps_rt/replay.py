@@ -423,7 +423,8 @@ def compare_rows(t_s: np.ndarray, logged_nm: np.ndarray, other_nm: np.ndarray,
 def write_comparison(log: EpsLog, result: ReplayResult, out_dir: str | Path) -> Path:
     """``OUT/comparison.md`` and ``OUT/commands.png``: logged vs other controller, open loop."""
     from eps_rt import plots
-    from eps_rt.report import detect_manoeuvres, output_folder
+    from eps_rt.export import output_folder
+    from eps_rt.segments import detect_manoeuvres
 
     out = output_folder(out_dir, "comparison folder")
     cycles = log.table(TOPIC_CYCLE)

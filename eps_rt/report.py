@@ -6,27 +6,13 @@ as CSV). The requirement figures come from :func:`eps_rt.evaluation.evaluate`, t
 the design simulations and the HIL runner use, on the logged reference (as the service used it)
 and the logged measured torque of each manoeuvre, with time measured from the manoeuvre start.
 
-Where the manoeuvres are (in this order of precedence):
-
-1. ``scenario`` given by the caller (``eps-rt report --scenario NAME``): one manoeuvre starting
-   at ``t_start_s``, default the first ACTIVE cycle;
-2. ``/eps/event`` records whose ``kind`` starts with ``manoeuvre`` and whose ``detail`` names a
-   manoeuvre of :mod:`eps_rt.manoeuvres` (``{"kind": "manoeuvre_start", "detail": "step_1nm"}``,
-   ``{"kind": "manoeuvre_end", ...}``; ``end`` or ``stop`` in kind or detail ends it; without an
-   end it lasts the manoeuvre's ``duration_s``);
-3. the ``eps_rt`` metadata key ``manoeuvres``: a JSON list of ``{"name", "t_start_s"}``, or
-   key ``scenario`` with one name (starting at the first ACTIVE cycle);
-4. the logged config's ``service.reference`` when it names a manoeuvre (``eps-rt run
-   --reference step_1nm``): that manoeuvre from the first ACTIVE cycle, where the service
-   starts playing it.
+Where the manoeuvres are, and their series, is :mod:`eps_rt.segments`; the output folders
+and the CSV export are :mod:`eps_rt.export`.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import re
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,22 +21,14 @@ from typing import Any
 
 import numpy as np
 
-from eps_rt.errors import ConfigError, EpsRtError, LogError
+from eps_rt.errors import EpsRtError
+from eps_rt.export import check_output_folder, export_csv, output_folder
 from eps_rt.logread import EpsLog, Table, frame_payload, read_log, records_missing
 from eps_rt.mcaplog import TOPIC_CAN_RX, TOPIC_CAN_TX, TOPIC_CYCLE, TOPIC_EVENT
+from eps_rt.segments import Segment, detect_manoeuvres, segment_series
 
 #: Percentiles of the timing statistics.
 PERCENTILES = (50.0, 99.0, 99.9)
-
-
-@dataclass(frozen=True)
-class Segment:
-    """One manoeuvre in the log: ``name`` from ``t_start_s`` to ``t_end_s`` (cycle ``t``, s)."""
-
-    name: str
-    t_start_s: float
-    t_end_s: float
-    source: str
 
 
 @dataclass(frozen=True)
@@ -86,122 +64,6 @@ class ReportData:
     kind: str = "service"
     """``service`` (a log with /eps/cycle), ``hil`` (frames and events of ``eps-rt hil``) or
     ``frames`` (bus frames only, e.g. converted by ``eps-rt convert``)."""
-
-
-def _first_active_t(cycles: Table) -> float:
-    t = cycles["t"]
-    if "state" in cycles:
-        active = np.flatnonzero(cycles["state"].astype(str) == "ACTIVE")
-        if active.size:
-            return float(t[active[0]])
-    return float(t[0])
-
-
-def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
-                      t_start_s: float | None = None) -> list[Segment]:
-    """The manoeuvres in the log (see the module docstring for where they come from).
-
-    Raises
-    ------
-    ConfigError
-        For an unknown ``scenario`` name.
-    """
-    from eps_rt.manoeuvres import MANOEUVRES, get_manoeuvre
-
-    cycles = log.table(TOPIC_CYCLE)
-    t_end_log = float(cycles["t"][-1])
-    # A manoeuvre's time grid (``Manoeuvre.time_grid``) ends at the sample nearest to its
-    # duration, which may lie up to half a sample beyond it.
-    half_sample_s = 0.5 * float(np.median(np.diff(cycles["t"]))) if len(cycles) > 1 else 0.0
-
-    def end(t0: float, name: str) -> float:
-        return min(t0 + MANOEUVRES[name].duration_s + half_sample_s, t_end_log)
-
-    if scenario is not None:
-        m = get_manoeuvre(scenario)
-        t0 = _first_active_t(cycles) if t_start_s is None else float(t_start_s)
-        t_first_log = float(cycles["t"][0])
-        if t_start_s is not None and not t_first_log <= t0 < t_end_log:  # NaN too
-            raise ConfigError(f"{log.path}: manoeuvre start {t0:g} s (--t-start) outside the "
-                              f"logged cycles, {t_first_log:.3f}..{t_end_log:.3f} s")
-        return [Segment(m.name, t0, end(t0, m.name), "--scenario")]
-    names = sorted(MANOEUVRES, key=len, reverse=True)
-    pattern = re.compile("|".join(re.escape(n) for n in names))
-    segments: list[Segment] = []
-    open_: dict[str, float] = {}
-    if log.has(TOPIC_EVENT):
-        events = log.table(TOPIC_EVENT)
-        event_cycles = (np.nan_to_num(np.asarray(events["cycle"], dtype=float), nan=-1.0)
-                        .astype(np.int64).tolist() if "cycle" in events else [-1] * len(events))
-        numbers = np.asarray(cycles["cycle"], dtype=float) if "cycle" in cycles else None
-        for t, kind, detail, cycle in zip(events["t"].tolist(), events["kind"].tolist(),
-                                          events["detail"].tolist(), event_cycles, strict=True):
-            kind, detail = str(kind), str(detail)
-            if not kind.startswith("manoeuvre"):
-                continue
-            if cycle >= 0 and numbers is not None:
-                # the cycle's own scheduled time, so the segment starts exactly at that sample
-                at = int(np.searchsorted(numbers, cycle))
-                if at < numbers.size and numbers[at] == cycle:
-                    t = float(cycles["t"][at])
-            found = pattern.search(detail)
-            if found is None:
-                continue
-            name = found.group(0)
-            words = set(re.split(r"[\s_:]+", (kind + " " + detail.replace(name, "")).lower()))
-            if words & {"end", "stop", "done", "finished"}:
-                if name in open_:
-                    segments.append(Segment(name, open_.pop(name), float(t), "event"))
-            else:
-                open_[name] = float(t)
-    for name, t0 in open_.items():
-        segments.append(Segment(name, t0, end(t0, name), "event"))
-    if not segments:
-        text = log.info.get("manoeuvres")
-        if text:
-            try:
-                items = json.loads(text)
-                for item in items:
-                    m = get_manoeuvre(str(item["name"]))
-                    t0 = float(item["t_start_s"])
-                    segments.append(Segment(m.name, t0, end(t0, m.name), "metadata"))
-            except (ValueError, TypeError, KeyError) as error:
-                raise LogError(f"{log.path}: metadata 'manoeuvres' is not a list of "
-                               f"{{name, t_start_s}} ({error})") from error
-        elif log.info.get("scenario") in MANOEUVRES:
-            return detect_manoeuvres(log, log.info["scenario"], t_start_s)
-        elif _logged_reference(log) in MANOEUVRES:
-            # eps-rt run --reference NAME: the service plays the manoeuvre's reference from
-            # its first ACTIVE cycle on, where --scenario starts too
-            name = _logged_reference(log)
-            return [Segment(s.name, s.t_start_s, s.t_end_s, "config service.reference")
-                    for s in detect_manoeuvres(log, name, t_start_s)]
-    return sorted(segments, key=lambda s: s.t_start_s)
-
-
-def _logged_reference(log: EpsLog) -> str | None:
-    """The ``service.reference`` of the logged config (None if absent or unreadable)."""
-    try:
-        service = log.config.get("service")
-    except LogError:
-        return None
-    reference = service.get("reference") if isinstance(service, dict) else None
-    return reference if isinstance(reference, str) else None
-
-
-def segment_series(cycles: Table, segment: Segment
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(t_s, ref_nm, torque_nm)`` of a segment: time from its start, finite samples only.
-
-    The time since the start is rounded to whole nanoseconds (the resolution of the log's
-    clock), so that a sample logged at ``t0 + 0.1`` s is at 0.1 s of the manoeuvre and not
-    one rounding error before it (where a step would seem to happen a sample early).
-    """
-    t = cycles["t"]
-    r = np.asarray(cycles["torque_ref_nm"], dtype=float)
-    y = np.asarray(cycles["torque_nm"], dtype=float)
-    keep = (t >= segment.t_start_s) & (t <= segment.t_end_s) & np.isfinite(r) & np.isfinite(y)
-    return np.round((t[keep] - segment.t_start_s) * 1e9) / 1e9, r[keep], y[keep]
 
 
 def timing_stats(name: str, values_us: np.ndarray) -> TimingStats:
@@ -420,65 +282,6 @@ def _analyse_frames(log: EpsLog) -> ReportData:
                       "requirement figures need the service's log (eps-rt run --log) or an "
                       "eps-rt hil log")
     return data
-
-
-def output_folder(path: str | Path, what: str) -> Path:
-    """Create the folder ``path`` (and its parents) for written results; returns it.
-
-    Raises
-    ------
-    ConfigError
-        The folder cannot be created; the message names ``what`` (e.g. "report folder").
-    """
-    folder = Path(path)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise ConfigError(f"cannot create {what} {folder}: {error.strerror}") from error
-    return folder
-
-
-def check_output_folder(path: str | Path, what: str) -> None:
-    """Refuse a folder :func:`output_folder` could not create, creating nothing.
-
-    For checking the outputs before the work, so that a refused run leaves no empty folder.
-
-    Raises
-    ------
-    ConfigError
-        ``path`` is an existing file, lies under a file, or its nearest existing folder is not
-        writable; the message names ``what`` and reads as :func:`output_folder`'s.
-    """
-    folder = Path(path)
-    existing = folder
-    while not existing.exists() and existing != existing.parent:
-        existing = existing.parent
-    if existing == folder and not folder.is_dir():
-        raise ConfigError(f"cannot create {what} {folder}: File exists")
-    if not existing.is_dir():
-        raise ConfigError(f"cannot create {what} {folder}: Not a directory")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise ConfigError(f"cannot create {what} {folder}: Permission denied")
-
-
-def export_csv(log: EpsLog, directory: str | Path) -> list[Path]:
-    """Every topic that was read as ``DIR/<topic with / as _>.csv`` with a ``log_time_ns``
-    column first; returns the files written."""
-    import csv
-
-    directory = output_folder(directory, "CSV folder")
-    out = []
-    for topic, table in log.tables.items():
-        path = directory / (topic.strip("/").replace("/", "_") + ".csv")
-        columns = [table.log_time_ns.tolist()] + [
-            [repr(v) if isinstance(v, float) else v for v in table[f].tolist()]
-            for f in table.fields]
-        with open(path, "w", newline="") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(["log_time_ns", *table.fields])
-            writer.writerows(zip(*columns, strict=True))
-        out.append(path)
-    return out
 
 
 def write_report(log_path: str | Path, out_dir: str | Path, *, scenario: str | None = None,

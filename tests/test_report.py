@@ -18,7 +18,8 @@ from eps_rt.evaluation import amplitude_ratios, evaluate
 from eps_rt.logread import read_log
 from eps_rt.manoeuvres import get_manoeuvre
 from eps_rt.mcaplog import LogWriter, build_metadata, frame_record
-from eps_rt.report import analyse, segment_series, write_report
+from eps_rt.report import analyse, write_report
+from eps_rt.segments import segment_series
 
 DT_S = 1e-3
 PLAN = [("step_1nm", 0.5), ("sine_3hz", 1.5), ("frequency_response", 4.0),

@@ -1,0 +1,75 @@
+"""Where the results of a log go on disk: output folders, and the log's topics as CSV.
+
+Kept apart from the analysis (:mod:`eps_rt.report`) because it is file handling, shared:
+:func:`output_folder` creates the report's folder and ``eps-rt replay``'s comparison folder
+with one kind of error message; :func:`check_output_folder` refuses a folder before the work,
+creating nothing, so that a refused run leaves no empty folder; :func:`export_csv` writes
+every topic that was read.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from eps_rt.errors import ConfigError
+from eps_rt.logread import EpsLog
+
+
+def output_folder(path: str | Path, what: str) -> Path:
+    """Create the folder ``path`` (and its parents) for written results; returns it.
+
+    Raises
+    ------
+    ConfigError
+        The folder cannot be created; the message names ``what`` (e.g. "report folder").
+    """
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"cannot create {what} {folder}: {error.strerror}") from error
+    return folder
+
+
+def check_output_folder(path: str | Path, what: str) -> None:
+    """Refuse a folder :func:`output_folder` could not create, creating nothing.
+
+    For checking the outputs before the work, so that a refused run leaves no empty folder.
+
+    Raises
+    ------
+    ConfigError
+        ``path`` is an existing file, lies under a file, or its nearest existing folder is not
+        writable; the message names ``what`` and reads as :func:`output_folder`'s.
+    """
+    folder = Path(path)
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if existing == folder and not folder.is_dir():
+        raise ConfigError(f"cannot create {what} {folder}: File exists")
+    if not existing.is_dir():
+        raise ConfigError(f"cannot create {what} {folder}: Not a directory")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ConfigError(f"cannot create {what} {folder}: Permission denied")
+
+
+def export_csv(log: EpsLog, directory: str | Path) -> list[Path]:
+    """Every topic that was read as ``DIR/<topic with / as _>.csv`` with a ``log_time_ns``
+    column first; returns the files written."""
+    import csv
+
+    directory = output_folder(directory, "CSV folder")
+    out = []
+    for topic, table in log.tables.items():
+        path = directory / (topic.strip("/").replace("/", "_") + ".csv")
+        columns = [table.log_time_ns.tolist()] + [
+            [repr(v) if isinstance(v, float) else v for v in table[f].tolist()]
+            for f in table.fields]
+        with open(path, "w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(["log_time_ns", *table.fields])
+            writer.writerows(zip(*columns, strict=True))
+        out.append(path)
+    return out

@@ -1,0 +1,160 @@
+"""The manoeuvres of an eps-rt log: where each starts and ends, and its series.
+
+Kept apart from the report because replay (``eps-rt replay``, its comparison per manoeuvre)
+needs the same segments without the analysis, the E2E re-check and the plots of
+:mod:`eps_rt.report`. :func:`detect_manoeuvres` finds the :class:`Segment` s;
+:func:`segment_series` cuts the logged reference and measured torque of one from the
+``/eps/cycle`` table, with time measured from the manoeuvre start.
+
+Where the manoeuvres are (in this order of precedence):
+
+1. ``scenario`` given by the caller (``eps-rt report --scenario NAME``): one manoeuvre starting
+   at ``t_start_s``, default the first ACTIVE cycle;
+2. ``/eps/event`` records whose ``kind`` starts with ``manoeuvre`` and whose ``detail`` names a
+   manoeuvre of :mod:`eps_rt.manoeuvres` (``{"kind": "manoeuvre_start", "detail": "step_1nm"}``,
+   ``{"kind": "manoeuvre_end", ...}``; ``end`` or ``stop`` in kind or detail ends it; without an
+   end it lasts the manoeuvre's ``duration_s``);
+3. the ``eps_rt`` metadata key ``manoeuvres``: a JSON list of ``{"name", "t_start_s"}``, or
+   key ``scenario`` with one name (starting at the first ACTIVE cycle);
+4. the logged config's ``service.reference`` when it names a manoeuvre (``eps-rt run
+   --reference step_1nm``): that manoeuvre from the first ACTIVE cycle, where the service
+   starts playing it.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from eps_rt.errors import ConfigError, LogError
+from eps_rt.logread import EpsLog, Table
+from eps_rt.mcaplog import TOPIC_CYCLE, TOPIC_EVENT
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One manoeuvre in the log: ``name`` from ``t_start_s`` to ``t_end_s`` (cycle ``t``, s)."""
+
+    name: str
+    t_start_s: float
+    t_end_s: float
+    source: str
+
+
+def _first_active_t(cycles: Table) -> float:
+    t = cycles["t"]
+    if "state" in cycles:
+        active = np.flatnonzero(cycles["state"].astype(str) == "ACTIVE")
+        if active.size:
+            return float(t[active[0]])
+    return float(t[0])
+
+
+def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
+                      t_start_s: float | None = None) -> list[Segment]:
+    """The manoeuvres in the log (see the module docstring for where they come from).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown ``scenario`` name.
+    """
+    from eps_rt.manoeuvres import MANOEUVRES, get_manoeuvre
+
+    cycles = log.table(TOPIC_CYCLE)
+    t_end_log = float(cycles["t"][-1])
+    # A manoeuvre's time grid (``Manoeuvre.time_grid``) ends at the sample nearest to its
+    # duration, which may lie up to half a sample beyond it.
+    half_sample_s = 0.5 * float(np.median(np.diff(cycles["t"]))) if len(cycles) > 1 else 0.0
+
+    def end(t0: float, name: str) -> float:
+        return min(t0 + MANOEUVRES[name].duration_s + half_sample_s, t_end_log)
+
+    if scenario is not None:
+        m = get_manoeuvre(scenario)
+        t0 = _first_active_t(cycles) if t_start_s is None else float(t_start_s)
+        t_first_log = float(cycles["t"][0])
+        if t_start_s is not None and not t_first_log <= t0 < t_end_log:  # NaN too
+            raise ConfigError(f"{log.path}: manoeuvre start {t0:g} s (--t-start) outside the "
+                              f"logged cycles, {t_first_log:.3f}..{t_end_log:.3f} s")
+        return [Segment(m.name, t0, end(t0, m.name), "--scenario")]
+    names = sorted(MANOEUVRES, key=len, reverse=True)
+    pattern = re.compile("|".join(re.escape(n) for n in names))
+    segments: list[Segment] = []
+    open_: dict[str, float] = {}
+    if log.has(TOPIC_EVENT):
+        events = log.table(TOPIC_EVENT)
+        event_cycles = (np.nan_to_num(np.asarray(events["cycle"], dtype=float), nan=-1.0)
+                        .astype(np.int64).tolist() if "cycle" in events else [-1] * len(events))
+        numbers = np.asarray(cycles["cycle"], dtype=float) if "cycle" in cycles else None
+        for t, kind, detail, cycle in zip(events["t"].tolist(), events["kind"].tolist(),
+                                          events["detail"].tolist(), event_cycles, strict=True):
+            kind, detail = str(kind), str(detail)
+            if not kind.startswith("manoeuvre"):
+                continue
+            if cycle >= 0 and numbers is not None:
+                # the cycle's own scheduled time, so the segment starts exactly at that sample
+                at = int(np.searchsorted(numbers, cycle))
+                if at < numbers.size and numbers[at] == cycle:
+                    t = float(cycles["t"][at])
+            found = pattern.search(detail)
+            if found is None:
+                continue
+            name = found.group(0)
+            words = set(re.split(r"[\s_:]+", (kind + " " + detail.replace(name, "")).lower()))
+            if words & {"end", "stop", "done", "finished"}:
+                if name in open_:
+                    segments.append(Segment(name, open_.pop(name), float(t), "event"))
+            else:
+                open_[name] = float(t)
+    for name, t0 in open_.items():
+        segments.append(Segment(name, t0, end(t0, name), "event"))
+    if not segments:
+        text = log.info.get("manoeuvres")
+        if text:
+            try:
+                items = json.loads(text)
+                for item in items:
+                    m = get_manoeuvre(str(item["name"]))
+                    t0 = float(item["t_start_s"])
+                    segments.append(Segment(m.name, t0, end(t0, m.name), "metadata"))
+            except (ValueError, TypeError, KeyError) as error:
+                raise LogError(f"{log.path}: metadata 'manoeuvres' is not a list of "
+                               f"{{name, t_start_s}} ({error})") from error
+        elif log.info.get("scenario") in MANOEUVRES:
+            return detect_manoeuvres(log, log.info["scenario"], t_start_s)
+        elif _logged_reference(log) in MANOEUVRES:
+            # eps-rt run --reference NAME: the service plays the manoeuvre's reference from
+            # its first ACTIVE cycle on, where --scenario starts too
+            name = _logged_reference(log)
+            return [Segment(s.name, s.t_start_s, s.t_end_s, "config service.reference")
+                    for s in detect_manoeuvres(log, name, t_start_s)]
+    return sorted(segments, key=lambda s: s.t_start_s)
+
+
+def _logged_reference(log: EpsLog) -> str | None:
+    """The ``service.reference`` of the logged config (None if absent or unreadable)."""
+    try:
+        service = log.config.get("service")
+    except LogError:
+        return None
+    reference = service.get("reference") if isinstance(service, dict) else None
+    return reference if isinstance(reference, str) else None
+
+
+def segment_series(cycles: Table, segment: Segment
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t_s, ref_nm, torque_nm)`` of a segment: time from its start, finite samples only.
+
+    The time since the start is rounded to whole nanoseconds (the resolution of the log's
+    clock), so that a sample logged at ``t0 + 0.1`` s is at 0.1 s of the manoeuvre and not
+    one rounding error before it (where a step would seem to happen a sample early).
+    """
+    t = cycles["t"]
+    r = np.asarray(cycles["torque_ref_nm"], dtype=float)
+    y = np.asarray(cycles["torque_nm"], dtype=float)
+    keep = (t >= segment.t_start_s) & (t <= segment.t_end_s) & np.isfinite(r) & np.isfinite(y)
+    return np.round((t[keep] - segment.t_start_s) * 1e9) / 1e9, r[keep], y[keep]
