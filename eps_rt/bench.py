@@ -23,6 +23,11 @@ Targets (issue 4, 1 kHz): lateness p99 <= 50 us and p99.9 <= 500 us, missed <= 1
 compute p99 <= 100 us, no log record dropped. The simulator of the ``service`` phase reports
 its own send lateness (return of its EPS_TorqueSensor send minus the deadline) as the row
 ``sim``: target (issue 5) p99 <= 200 us.
+
+This module runs the phases and judges them (targets, the host's floor, the table and the
+plot). Where the closed-loop phases run is :mod:`eps_rt.benchbus`; the ``sleep`` and C loops
+and the host's load and steal probes are :mod:`eps_rt.benchhost`; the phase names, their
+result record and :class:`~eps_rt.benchphase.BenchError` are :mod:`eps_rt.benchphase`.
 """
 
 from __future__ import annotations
@@ -35,205 +40,25 @@ import subprocess
 import sys
 import tempfile
 import time
-import uuid
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from eps_rt.errors import EpsRtError
+from eps_rt.benchbus import MULTICAST_GROUP, DirectBus, NetNamespace, bus_args
+from eps_rt.benchhost import (
+    build_c_loop,
+    c_loop,
+    cpu_times,
+    load_average,
+    sleep_loop,
+    steal_fraction,
+)
+from eps_rt.benchphase import LABELS, BenchError, PhaseResult
 from eps_rt.timing import LatencyStats
 
-PHASES = ("service", "service_nolog", "sleep", "c", "c_rt")
-LABELS = {"service": "eps-rt run, logging on", "service_nolog": "eps-rt run, logging off",
-          "sim": "eps-sim run, send (peer)",
-          "sleep": "Python time.sleep loop", "c": "C clock_nanosleep loop",
-          "c_rt": "C loop + FIFO/mlock/slack"}
 TARGETS = {"p99_us": 50.0, "p999_us": 500.0, "missed_ratio": 1e-4, "compute_p99_us": 100.0,
            "log_drops": 0}
 SIM_TARGETS = {"p99_us": 200.0}
-MULTICAST_GROUP = "239.74.163.9"
-
-
-class BenchError(EpsRtError):
-    """The benchmark could not run a phase (no cc, no netns, a process failed)."""
-
-
-@dataclass
-class PhaseResult:
-    """Timing of one phase."""
-
-    name: str
-    lateness: LatencyStats
-    missed: int
-    compute: LatencyStats | None = None
-    log_drops: int | None = None
-    notes: list[str] = field(default_factory=list)
-    steal: float | None = None
-    """Share of CPU time stolen by the hypervisor during the phase."""
-    load: float | None = None
-    """1-minute load average at the end of the phase."""
-    peer: PhaseResult | None = None
-    """The simulator's own send timing in a service phase (row ``sim``)."""
-
-    @property
-    def cycles(self) -> int:
-        return self.lateness.n
-
-    def row(self) -> dict[str, Any]:
-        late = self.lateness.summary()
-        out = {"phase": self.name, "label": LABELS.get(self.name, self.name),
-               "cycles": self.cycles, "p50_us": late["p50_us"], "p99_us": late["p99_us"],
-               "p999_us": late["p999_us"], "max_us": late["max_us"], "missed": self.missed,
-               "missed_ratio": self.missed / max(1, self.cycles + self.missed),
-               "compute_p50_us": self.compute.percentile_us(50) if self.compute else None,
-               "compute_p99_us": self.compute.percentile_us(99) if self.compute else None,
-               "log_drops": self.log_drops, "steal": self.steal,
-               "load_average": self.load, "notes": self.notes}
-        return out
-
-
-def load_average() -> tuple[float, float, float]:
-    """The 1, 5 and 15 minute load averages."""
-    return os.getloadavg()
-
-
-def cpu_times() -> list[int]:
-    """The first line of /proc/stat: user nice system idle iowait irq softirq steal (jiffies)."""
-    try:
-        with open("/proc/stat") as f:
-            return [int(v) for v in f.readline().split()[1:9]]
-    except (OSError, ValueError):
-        return []
-
-
-def steal_fraction(before: list[int], after: list[int]) -> float | None:
-    """Share of CPU time the hypervisor took (steal) between two :func:`cpu_times`."""
-    if len(before) < 8 or len(after) < 8:
-        return None
-    delta = [b - a for a, b in zip(before, after, strict=True)]
-    total = sum(delta)
-    return delta[7] / total if total > 0 else None
-
-
-def sleep_loop(period_ns: int, duration_s: float,
-               progress: Callable[[float], None] | None = None) -> PhaseResult:
-    """A plain Python loop sleeping to absolute deadlines (no real-time settings)."""
-    stats = LatencyStats()
-    n = int(duration_s * 1e9 / period_ns)
-    deadline = time.monotonic_ns() + 10 * period_ns
-    missed = 0
-    k = 0
-    next_report = time.monotonic() + 5
-    while k < n:
-        delay = deadline - time.monotonic_ns()
-        if delay > 0:
-            time.sleep(delay * 1e-9)
-        late = time.monotonic_ns() - deadline
-        stats.add(late)
-        skip = min(max(0, late) // period_ns, n - 1 - k)
-        missed += skip
-        k += 1 + skip
-        deadline += (1 + skip) * period_ns
-        if progress is not None and time.monotonic() > next_report:
-            progress(k / n)
-            next_report += 5
-    return PhaseResult("sleep", stats, missed)
-
-
-def build_c_loop(workdir: Path) -> Path:
-    """Compile ``eps_rt/data/cloop.c`` with the machine's ``cc``."""
-    cc = shutil.which("cc") or shutil.which("gcc")
-    if cc is None:
-        raise BenchError("no C compiler (cc) found: install gcc or skip the c phases")
-    source = Path(__file__).resolve().parent / "data" / "cloop.c"
-    binary = workdir / "cloop"
-    run = subprocess.run([cc, "-O2", "-o", str(binary), str(source)], capture_output=True,
-                         text=True)
-    if run.returncode:
-        raise BenchError(f"cc failed on {source}: {run.stderr.strip().splitlines()[-1]}")
-    return binary
-
-
-def c_loop(binary: Path, period_ns: int, duration_s: float, rt: bool, cpu: int) -> PhaseResult:
-    """Run the C loop; parse its JSON."""
-    run = subprocess.run([str(binary), str(period_ns), str(duration_s), "1" if rt else "0",
-                          str(cpu)], capture_output=True, text=True,
-                         timeout=duration_s * 3 + 30)
-    if run.returncode:
-        raise BenchError(f"C loop failed: {run.stderr.strip()}")
-    data = json.loads(run.stdout)
-    stats = LatencyStats.from_histogram(data["hist"], data["max_ns"] / 1000.0)
-    result = PhaseResult("c_rt" if rt else "c", stats, int(data["missed"]))
-    if data["refused"].strip():
-        result.notes.append(f"refused: {data['refused'].strip()}")
-    return result
-
-
-class NetNamespace:
-    """A private network namespace with a multicast loopback (DESIGN.md's recipe)."""
-
-    def __init__(self) -> None:
-        if shutil.which("ip") is None:
-            raise BenchError("iproute2 ('ip') is needed for the closed-loop phases")
-        self.name = f"epsrt-bench-{uuid.uuid4().hex[:6]}"
-        self._run(["ip", "netns", "add", self.name])
-        try:
-            for cmd in (["ip", "link", "set", "lo", "up"],
-                        ["ip", "link", "set", "lo", "multicast", "on"],
-                        ["ip", "route", "add", "224.0.0.0/4", "dev", "lo"]):
-                self._run(self.command(cmd))
-        except BenchError:
-            self.close()
-            raise
-
-    @staticmethod
-    def _run(cmd: list[str]) -> None:
-        run = subprocess.run(cmd, capture_output=True, text=True)
-        if run.returncode:
-            raise BenchError(f"{' '.join(cmd)}: {run.stderr.strip()} (needs root)")
-
-    def command(self, argv: list[str]) -> list[str]:
-        return ["ip", "netns", "exec", self.name, *argv]
-
-    def close(self) -> None:
-        subprocess.run(["ip", "netns", "delete", self.name], capture_output=True)
-
-
-def check_bus(interface: str | None, channel: str | None) -> None:
-    """Refuse a bus the closed-loop phases cannot use (raises BenchError, one line)."""
-    if (interface is None) != (channel is None) or channel == "":
-        raise BenchError("give -i/--interface and -c/--channel together (e.g. -i socketcan "
-                         "-c vcan0), or neither for udp_multicast in a private namespace")
-    if interface == "udp_multicast":
-        raise BenchError("-i udp_multicast: the bench runs udp_multicast in its own network "
-                         "namespace; leave -i and -c out")
-    if interface == "virtual":
-        raise BenchError("-i virtual: python-can's virtual bus does not cross processes; use "
-                         "socketcan (vcan0 or the adapter), or leave -i and -c out")
-
-
-class DirectBus:
-    """A bus the processes open directly (``socketcan`` ``vcan0``, a CAN adapter): no namespace."""
-
-    def __init__(self, interface: str, channel: str) -> None:
-        check_bus(interface, channel)
-        self.interface, self.channel = interface, channel
-
-    @staticmethod
-    def command(argv: list[str]) -> list[str]:
-        return argv
-
-    def bus_args(self) -> list[str]:
-        return ["-i", self.interface, "-c", self.channel]
-
-    def close(self) -> None:
-        """Nothing to tear down: the bus belongs to the machine."""
-
-
-def _bus_args(place: NetNamespace | DirectBus) -> list[str]:
-    return place.bus_args() if isinstance(place, DirectBus) else \
-        ["-i", "udp_multicast", "-c", MULTICAST_GROUP]
 
 
 def _peer_command(peer: str, duration_s: float, priority: int,
@@ -272,7 +97,7 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
     name = "service" if log else "service_nolog"
     summary_path = workdir / f"{name}.json"
     peer_summary_path = workdir / f"{name}_peer.json"
-    bus = _bus_args(ns)
+    bus = bus_args(ns)
     peer_cmd, peer_label = _peer_command(peer, duration_s, peer_priority, peer_summary_path,
                                          bus)
     peer_proc = subprocess.Popen(ns.command(peer_cmd), stdout=subprocess.DEVNULL,

@@ -7,17 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from eps_rt.bench import (
-    SIM_TARGETS,
-    PhaseResult,
-    build_c_loop,
-    c_loop,
-    format_table,
-    host_floor,
-    peer_result,
-    sleep_loop,
-    targets_check,
-)
+from eps_rt.bench import SIM_TARGETS, format_table, host_floor, peer_result, targets_check
+from eps_rt.benchhost import build_c_loop, c_loop, sleep_loop
+from eps_rt.benchphase import PhaseResult
 from eps_rt.timing import LatencyStats
 
 
@@ -123,10 +115,11 @@ def test_bench_refuses_a_bus_its_closed_loop_cannot_use(argv, needle, capsys) ->
 
 
 def test_direct_bus_passes_its_interface_to_both_processes(tmp_path: Path) -> None:
-    from eps_rt.bench import DirectBus, _bus_args, _peer_command
+    from eps_rt.bench import _peer_command
+    from eps_rt.benchbus import DirectBus, bus_args
 
     place = DirectBus("socketcan", "can1")
-    bus = _bus_args(place)
+    bus = bus_args(place)
     assert bus == ["-i", "socketcan", "-c", "can1"]
     cmd, _ = _peer_command("scripted", 1.0, 0, tmp_path / "s.json", bus)
     assert place.command(cmd) == cmd                  # no namespace around it

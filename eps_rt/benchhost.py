@@ -1,0 +1,98 @@
+"""What the host can do on its own: the bench's baseline loops and its load and steal probes.
+
+The ``sleep`` phase (a plain Python ``time.sleep`` loop) and the ``c``/``c_rt`` phases (the C
+loop of ``eps_rt/data/cloop.c`` on absolute ``clock_nanosleep``, compiled here with ``cc``)
+measure the machine without the service; :func:`load_average`, :func:`cpu_times` and
+:func:`steal_fraction` say how busy it was. Kept apart from :mod:`eps_rt.bench` (the phases,
+table and targets) because none of it involves the service, the peer or a bus.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from eps_rt.benchphase import BenchError, PhaseResult
+from eps_rt.timing import LatencyStats
+
+
+def load_average() -> tuple[float, float, float]:
+    """The 1, 5 and 15 minute load averages."""
+    return os.getloadavg()
+
+
+def cpu_times() -> list[int]:
+    """The first line of /proc/stat: user nice system idle iowait irq softirq steal (jiffies)."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(v) for v in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return []
+
+
+def steal_fraction(before: list[int], after: list[int]) -> float | None:
+    """Share of CPU time the hypervisor took (steal) between two :func:`cpu_times`."""
+    if len(before) < 8 or len(after) < 8:
+        return None
+    delta = [b - a for a, b in zip(before, after, strict=True)]
+    total = sum(delta)
+    return delta[7] / total if total > 0 else None
+
+
+def sleep_loop(period_ns: int, duration_s: float,
+               progress: Callable[[float], None] | None = None) -> PhaseResult:
+    """A plain Python loop sleeping to absolute deadlines (no real-time settings)."""
+    stats = LatencyStats()
+    n = int(duration_s * 1e9 / period_ns)
+    deadline = time.monotonic_ns() + 10 * period_ns
+    missed = 0
+    k = 0
+    next_report = time.monotonic() + 5
+    while k < n:
+        delay = deadline - time.monotonic_ns()
+        if delay > 0:
+            time.sleep(delay * 1e-9)
+        late = time.monotonic_ns() - deadline
+        stats.add(late)
+        skip = min(max(0, late) // period_ns, n - 1 - k)
+        missed += skip
+        k += 1 + skip
+        deadline += (1 + skip) * period_ns
+        if progress is not None and time.monotonic() > next_report:
+            progress(k / n)
+            next_report += 5
+    return PhaseResult("sleep", stats, missed)
+
+
+def build_c_loop(workdir: Path) -> Path:
+    """Compile ``eps_rt/data/cloop.c`` with the machine's ``cc``."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise BenchError("no C compiler (cc) found: install gcc or skip the c phases")
+    source = Path(__file__).resolve().parent / "data" / "cloop.c"
+    binary = workdir / "cloop"
+    run = subprocess.run([cc, "-O2", "-o", str(binary), str(source)], capture_output=True,
+                         text=True)
+    if run.returncode:
+        raise BenchError(f"cc failed on {source}: {run.stderr.strip().splitlines()[-1]}")
+    return binary
+
+
+def c_loop(binary: Path, period_ns: int, duration_s: float, rt: bool, cpu: int) -> PhaseResult:
+    """Run the C loop; parse its JSON."""
+    run = subprocess.run([str(binary), str(period_ns), str(duration_s), "1" if rt else "0",
+                          str(cpu)], capture_output=True, text=True,
+                         timeout=duration_s * 3 + 30)
+    if run.returncode:
+        raise BenchError(f"C loop failed: {run.stderr.strip()}")
+    data = json.loads(run.stdout)
+    stats = LatencyStats.from_histogram(data["hist"], data["max_ns"] / 1000.0)
+    result = PhaseResult("c_rt" if rt else "c", stats, int(data["missed"]))
+    if data["refused"].strip():
+        result.notes.append(f"refused: {data['refused'].strip()}")
+    return result
