@@ -28,7 +28,9 @@ def _run(args: argparse.Namespace) -> int:
     import math
 
     from eps_rt.artifact import load_artifact, resolve_artifact_path
-    from eps_rt.bench import PHASES, check_bus, format_table, run_bench
+    from eps_rt.bench import format_table, run_bench
+    from eps_rt.benchbus import check_bus
+    from eps_rt.benchphase import PHASES
     from eps_rt.cli import check_output_file
     from eps_rt.errors import ConfigError
 
