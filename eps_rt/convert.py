@@ -5,12 +5,21 @@ writes), with the source's own timestamps as ``timestamp`` and as MCAP log time,
 recorded with Vector tools, candump or python-can's ``can.logger`` open in Foxglove and in
 ``eps-rt report``/``eps-rt replay --to-bus`` like the service's own logs. Reading is python-can's
 ``can.LogReader`` (the suffix picks the format; ``.gz`` compressed files too).
+
+python-can's readers pass over what they do not understand without a word (an ``.asc``
+statistics or chip-status line, a ``.trc`` error-frame or status line, a ``.blf`` object of
+another type, the first line of a ``.csv``, taken for its header), so a conversion counts the
+lines (``.blf``: objects) that stand for a frame (:func:`frame_lines`) and reports those that
+gave none as ``skipped``.
 """
 
 from __future__ import annotations
 
 import contextlib
+import gzip
+import locale
 import math
+import re
 import sys
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -31,11 +40,17 @@ class ConvertResult:
     ----------
     source, output : Path
     frames : int
-        Frames written to ``/can/rx``.
+        Frames written to ``topic``.
     error_frames : int
         Of those, error frames.
     first_timestamp_s, last_timestamp_s : float
         Timestamp span of the source [s] (NaN when empty).
+    skipped : int or None
+        Lines (``.blf``: objects) of the source that stand for a frame (:func:`frame_lines`)
+        but gave none: python-can's reader passed over them. None when not known (a ``.blf``
+        whose header counts no objects or fewer than were read, as a killed recording's).
+    topic : str
+        ``/can/rx`` or ``/can/tx``.
     """
 
     source: Path
@@ -44,6 +59,8 @@ class ConvertResult:
     error_frames: int
     first_timestamp_s: float
     last_timestamp_s: float
+    skipped: int | None = None
+    topic: str = "/can/rx"
 
     @property
     def duration_s(self) -> float:
@@ -52,12 +69,97 @@ class ConvertResult:
             return 0.0
         return self.last_timestamp_s - self.first_timestamp_s
 
+    def summary_line(self) -> str:
+        """The one-line summary of ``eps-rt convert``: frames, error frames, span, skipped."""
+        unit = "objects" if _suffix(self.source) == ".blf" else "lines"
+        reader = f"the {_suffix(self.source)} reader"
+        skipped = (f"{self.skipped} {unit} skipped by {reader}" if self.skipped is not None
+                   else f"skipped {unit} not known")
+        return (f"{self.output}: {self.frames} frames on {self.topic} ({self.error_frames} error "
+                f"frames), {self.duration_s:.3f} s; {skipped}")
+
 
 def _suffix(path: Path) -> str:
     suffixes = [s.lower() for s in path.suffixes]
     if suffixes and suffixes[-1] == ".gz":
         suffixes = suffixes[:-1]
     return suffixes[-1] if suffixes else ""
+
+
+#: The lines of an ``.asc`` file that are its structure, not events: comments, the header
+#: (date, base, internal events), the trigger block's begin and end, start of measurement.
+_ASC_STRUCTURE = re.compile(
+    r"//|date\s|base\s+(hex|dec)\b|(no\s+)?internal\s+events\s+logged|begin\s+triggerblock"
+    r"|end\s+triggerblock|\d+\.\d+\s+start\s+of\s+measurement", re.IGNORECASE)
+
+
+def _is_csv_row(line: str) -> bool:
+    """Whether a line is a python-can ``.csv`` data row (seven fields, a number first)."""
+    fields = line.split(",")
+    if len(fields) != 7:
+        return False
+    try:
+        float(fields[0])
+    except ValueError:
+        return False
+    return True
+
+
+def frame_lines(source: str | Path) -> int | None:
+    """The lines (``.blf``: objects) of a log that each stand for one frame.
+
+    What python-can's reader of each format passes over without a frame and without an error
+    (read from its sources, python-can 4.6), and so what this counts:
+
+    - ``.log`` (candump): the non-empty lines; the reader skips only empty ones, any other
+      line is a frame or an error.
+    - ``.csv``: the non-empty lines after the first, and the first when it is a data row: the
+      reader skips the first line unread as the header.
+    - ``.asc``: the non-empty lines but comments (``//``), the header (date, base, internal
+      events logged), ``Begin/End TriggerBlock`` and ``Start of measurement``. The reader
+      passes over every other line it does not understand: statistics, chip status, J1939,
+      garbage; and, in a header without ``internal events logged``, the line after it.
+    - ``.trc``: the non-empty lines that are not comments (``;``); the reader passes over
+      other types than data frames (error frames, status, events) and short lines.
+    - ``.blf``: the object count of the file header (python-can's and Vector's writers count
+      the objects inside the log containers); the reader passes over other object types.
+
+    Parameters
+    ----------
+    source : str or Path
+        The log (``.gz`` compressed too), already readable by :func:`read_foreign_frames`.
+
+    Returns
+    -------
+    int or None
+        None for a format not listed or a ``.blf`` shorter than its header. (A ``.blf``
+        header counts 0 objects when its writer was killed: fewer than the frames read.)
+    """
+    path = Path(source)
+    suffix = _suffix(path)
+    compressed = path.suffix.lower() == ".gz"
+    if suffix == ".blf":
+        from can.io.blf import FILE_HEADER_STRUCT
+
+        with (gzip.open(path, "rb") if compressed else path.open("rb")) as file:
+            header = file.read(FILE_HEADER_STRUCT.size)
+        if len(header) < FILE_HEADER_STRUCT.size:
+            return None
+        return int(FILE_HEADER_STRUCT.unpack(header)[12])
+    encoding = locale.getpreferredencoding(False)      # what python-can's text readers use
+    with (gzip.open(path, "rt", encoding=encoding, errors="replace") if compressed
+          else path.open(encoding=encoding, errors="replace")) as text:
+        lines = (line.strip() for line in text)
+        if suffix == ".log":
+            return sum(1 for line in lines if line)
+        if suffix == ".csv":
+            first = next(lines, "")
+            return int(_is_csv_row(first)) + sum(1 for line in lines if line)
+        if suffix == ".asc":
+            return sum(1 for line in lines if line and not _ASC_STRUCTURE.match(line))
+        if suffix == ".trc":
+            return sum(1 for line in lines if line and not line.startswith(";"))
+    return None
 
 
 def read_foreign_frames(source: str | Path) -> Iterator[Any]:
@@ -136,6 +238,8 @@ def convert_log(source: str | Path, output: str | Path, *, topic: str = "/can/rx
     Returns
     -------
     ConvertResult
+        With ``skipped``: the lines (``.blf``: objects) that stand for a frame but gave none
+        (:func:`frame_lines` minus the frames read); ``summary_line()`` says it in one line.
 
     Raises
     ------
@@ -180,7 +284,9 @@ def convert_log(source: str | Path, output: str | Path, *, topic: str = "/can/rx
         with contextlib.suppress(OSError):   # a half-written log is worse than none
             output.unlink(missing_ok=True)
         raise
-    return ConvertResult(source, output, n, errors, t_first, t_last)
+    expected = frame_lines(source)
+    skipped = expected - n if expected is not None and expected >= n else None
+    return ConvertResult(source, output, n, errors, t_first, t_last, skipped, topic)
 
 
 def print_progress(frames: int) -> None:

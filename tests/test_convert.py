@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import subprocess
 import sys
 from pathlib import Path
@@ -127,3 +128,148 @@ def test_equal_timestamps_are_kept_in_file_order(tmp_path: Path) -> None:
                       "(1765620000.000100) vcan0 0A2#03\n")
     rx = read_log(convert_log(source, tmp_path / "burst.mcap").output).table("/can/rx")
     assert rx["id"].tolist() == [0xA1, 0xA0, 0xA2]
+
+
+# -- lines python-can's readers pass over are counted as skipped ------------------------------
+
+_ASC_HEADER = ("date Sun Dec 13 10:00:00.000 am 2026\nbase hex  timestamps absolute\n"
+               "internal events logged\n// version 13.0.0\n"
+               "Begin Triggerblock Sun Dec 13 10:00:00.000 am 2026\n"
+               "   0.000000 Start of measurement\n")
+
+
+@pytest.mark.parametrize("name", ["vector.asc", "vector.asc.gz"])
+def test_asc_lines_the_reader_passes_over_are_counted(tmp_path: Path, name: str) -> None:
+    """Four frames (one an error frame); a statistics line, a chip status line, a J1939
+    line and two garbage lines are events the .asc reader passes over: 5 skipped. The
+    header, comments, trigger block and start of measurement are the file's structure."""
+    body = ("   0.001000 1  0A0             Rx   d 2 01 02\n"
+            "   0.001500 1  Statistic: D 1 R 0 XD 0 XR 0 E 0 O 0 B 0.10%\n"
+            "   0.002000 CAN 1 Status:chip status error active\n"
+            "   0.003000 1  0A1             Rx   d 1 03\n"
+            "this line is garbage\n"
+            "   0.004000 1  ErrorFrame\n"
+            "// a comment in the body\n"
+            "\n"
+            "   0.005000 1  1ABCDEF0x       Rx   d 1 04\n"
+            "   0.006000 1  J1939TP FEE3p 6 0 0 - Rx d 23 A0 0F A6 60 3B D1 B3\n"
+            "so is this one\n"
+            "End TriggerBlock\n")
+    source = tmp_path / name
+    text = _ASC_HEADER + body
+    if name.endswith(".gz"):
+        with gzip.open(source, "wt") as file:
+            file.write(text)
+    else:
+        source.write_text(text)
+    result = convert_log(source, tmp_path / "out.mcap")
+    assert (result.frames, result.error_frames, result.skipped) == (4, 1, 5)
+    rx = read_log(result.output).table("/can/rx")
+    assert rx["id"].tolist()[:2] == [0xA0, 0xA1] and rx["id"].tolist()[3] == 0x1ABCDEF0
+    assert result.summary_line() == (f"{result.output}: 4 frames on /can/rx (1 error "
+                                     f"frames), 0.004 s; 5 lines skipped by the .asc reader")
+
+
+def test_asc_frame_right_after_a_short_header_is_counted_as_skipped(tmp_path: Path) -> None:
+    """python-can reads the header up to its first line that is no header line, and drops
+    that line: without 'internal events logged' (or a trigger block) that is a frame."""
+    source = tmp_path / "short_header.asc"
+    source.write_text("date Sun Dec 13 10:00:00.000 am 2026\nbase hex  timestamps absolute\n"
+                      "   0.001000 1  0A0             Rx   d 1 01\n"
+                      "   0.002000 1  0A1             Rx   d 1 02\n"
+                      "   0.003000 1  0A2             Rx   d 1 03\n")
+    result = convert_log(source, tmp_path / "out.mcap")
+    assert read_log(result.output).table("/can/rx")["id"].tolist() == [0xA1, 0xA2]
+    assert result.skipped == 1
+
+
+def _write_python_can(path: Path, frames: list[can.Message]) -> None:
+    with can.Logger(str(path)) as writer:
+        for msg in frames:
+            writer.on_message_received(msg)
+
+
+def test_csv_first_line_is_skipped_only_when_it_is_a_row(tmp_path: Path) -> None:
+    """The .csv reader skips the first line unread as its header: with python-can's header
+    nothing is lost; a file without one loses its first frame, and that is 1 skipped."""
+    frames = _frames()[:10]
+    with_header = tmp_path / "python_can.csv"
+    _write_python_can(with_header, frames)
+    result = convert_log(with_header, tmp_path / "a.mcap")
+    assert (result.frames, result.skipped) == (10, 0)
+    rows = with_header.read_text().splitlines()
+    headerless = tmp_path / "headerless.csv"
+    headerless.write_text("\n".join(rows[1:]) + "\n")
+    result = convert_log(headerless, tmp_path / "b.mcap")
+    assert (result.frames, result.skipped) == (9, 1)
+    assert read_log(result.output).table("/can/rx")["id"].tolist() == [
+        m.arbitration_id for m in frames[1:]]
+    # any other line the .csv reader does not understand is an error, not a skip
+    garbage = tmp_path / "garbage.csv"
+    garbage.write_text("\n".join([*rows[:4], "not,a,row", *rows[4:]]) + "\n")
+    with pytest.raises(LogError, match=r"not a readable \.csv log after 3 frames"):
+        convert_log(garbage, tmp_path / "c.mcap")
+
+
+def test_candump_lines_are_frames_or_errors(tmp_path: Path) -> None:
+    """The candump reader skips only empty lines: empty lines are no skipped frames, and a
+    line it does not understand is an error naming how far it got."""
+    lines = ["(1765620000.000100) vcan0 0A0#01", "", "(1765620000.001100) vcan0 0A1#02",
+             "   ", "(1765620000.002100) vcan0 0A2#03"]
+    source = tmp_path / "candump.log"
+    source.write_text("\n".join(lines) + "\n\n")
+    result = convert_log(source, tmp_path / "a.mcap")
+    assert (result.frames, result.skipped) == (3, 0)
+    assert result.summary_line().endswith("; 0 lines skipped by the .log reader")
+    source.write_text("\n".join([*lines, "# recorded on bench 3", lines[0]]) + "\n")
+    with pytest.raises(LogError, match=r"not a readable \.log log after 3 frames"):
+        convert_log(source, tmp_path / "b.mcap")
+
+
+def test_trc_lines_the_reader_passes_over_are_counted(tmp_path: Path) -> None:
+    """A PEAK .trc 2.1 (python-can's writer) with an error-frame line, a status line and a
+    short line added: the reader passes over all three (types other than data frames, too
+    few columns); comment lines (';') are the file's structure."""
+    source = tmp_path / "peak.trc"
+    _write_python_can(source, _frames()[:6])
+    lines = source.read_text().splitlines()
+    lines[-3:-3] = ["      90        22.000 ER  1     00A0 Rx -  2    00 01",
+                    "; a comment",
+                    "      91        23.000 ST  1     00A0 Rx -  2    00 01",
+                    "garbage"]
+    source.write_text("\n".join(lines) + "\n")
+    result = convert_log(source, tmp_path / "out.mcap")
+    assert (result.frames, result.skipped) == (6, 3)
+    assert result.summary_line().endswith("; 3 lines skipped by the .trc reader")
+    only_garbage = tmp_path / "garbage.trc"
+    only_garbage.write_text(";$FILEVERSION=1.1\n;$STARTTIME=45244.9\nno frame here\n")
+    with pytest.raises(LogError, match=r"no CAN frames in it"):
+        convert_log(only_garbage, tmp_path / "g.mcap")
+
+
+def test_blf_objects_of_other_types_are_counted(tmp_path: Path) -> None:
+    """Two objects of types the .blf reader ignores (an application text, a global marker)
+    among 5 frames: 2 objects skipped, from the header's object count. A header that counts
+    no objects (a recording that was killed) leaves the number unknown, and says so."""
+    from can.io.blf import BLFWriter
+
+    source = tmp_path / "vector.blf"
+    writer = BLFWriter(str(source))
+    frames = _frames()[:5]
+    for k, msg in enumerate(frames):
+        writer.on_message_received(msg)
+        if k in (1, 3):
+            # APP_TEXT (65) and GLOBAL_MARKER (96): objects python-can does not read
+            writer._add_object(65 if k == 1 else 96, bytes(48), msg.timestamp)
+    writer.stop()
+    result = convert_log(source, tmp_path / "a.mcap")
+    assert (result.frames, result.skipped) == (5, 2)
+    assert result.summary_line().endswith("; 2 objects skipped by the .blf reader")
+    data = bytearray(source.read_bytes())
+    data[32:36] = bytes(4)     # the header's object count: after signature, size, 8 version
+    #                            bytes, file size and uncompressed size (4 + 4 + 8 + 8 + 8)
+    killed = tmp_path / "killed.blf"
+    killed.write_bytes(bytes(data))
+    result = convert_log(killed, tmp_path / "b.mcap")
+    assert (result.frames, result.skipped) == (5, None)
+    assert result.summary_line().endswith("; skipped objects not known")
