@@ -44,7 +44,8 @@ from typing import Any
 import can
 import numpy as np
 
-from bench_sim.faults import FaultInjector, FaultSpec, check_overlaps
+from bench_sim.faults import FaultInjector
+from bench_sim.faultspec import FaultSpec, check_overlaps
 from bench_sim.scenarios import Scenario, hold_scenario
 from eps_rt.codec import Packer, Parser, load_dbc
 from eps_rt.errors import ConfigError, ModelError

@@ -369,7 +369,7 @@ def test_a_late_started_scenario_keeps_an_exact_time_base(bench) -> None:
     """Started in period 5 (a supervisor's first reference), the scenario's 10 ms drop
     window [0.1, 0.11) hits exactly periods 105..114: scenario time is counted in whole
     periods, so no float difference of two instants moves a window edge by one frame."""
-    from bench_sim.faults import FaultSpec
+    from bench_sim.faultspec import FaultSpec
     from bench_sim.scenarios import Scenario, constant
 
     scenario = Scenario("late", "drop window", constant(0.0), constant(0.0),
@@ -390,7 +390,7 @@ def test_a_late_started_scenario_keeps_an_exact_time_base(bench) -> None:
 
 
 def test_extra_faults_that_clash_with_the_scenarios_are_refused() -> None:
-    from bench_sim.faults import FaultSpec
+    from bench_sim.faultspec import FaultSpec
     from eps_rt.errors import ConfigError
 
     scenario = load_scenario("hold")
@@ -508,7 +508,7 @@ def test_the_simulator_log_says_when_each_fault_window_opens_and_closes(tmp_path
     hits counted by then: a fault run can be read from the simulator's log alone."""
     from mcap.reader import make_reader
 
-    from bench_sim.faults import FaultSpec
+    from bench_sim.faultspec import FaultSpec
     from bench_sim.scenarios import Scenario, constant
 
     scenario = Scenario("faulty", "two windows", constant(0.0), constant(0.0),

@@ -7,7 +7,8 @@ import math
 import can
 import pytest
 
-from bench_sim.faults import FAULT_KINDS, FaultInjector, FaultSpec, parse_fault
+from bench_sim.faults import FaultInjector
+from bench_sim.faultspec import FAULT_KINDS, FaultSpec, parse_fault
 from eps_rt.codec import Packer, Parser
 from eps_rt.errors import ConfigError
 
@@ -416,7 +417,7 @@ def test_bus_silence_also_silences_frames_held_back_by_delay_and_reorder() -> No
 def test_ambiguous_overlapping_faults_are_refused(specs, words) -> None:
     """Two faults of one kind with different settings on one message at one time: which
     applies would be an accident of the list order."""
-    from bench_sim.faults import specs_from_list
+    from bench_sim.faultspec import specs_from_list
 
     with pytest.raises(ConfigError) as info:
         specs_from_list(specs, "s.toml")
@@ -427,7 +428,7 @@ def test_ambiguous_overlapping_faults_are_refused(specs, words) -> None:
 
 
 def test_overlaps_that_are_unambiguous_are_accepted() -> None:
-    from bench_sim.faults import specs_from_list
+    from bench_sim.faultspec import specs_from_list
 
     specs = specs_from_list([
         {"kind": "drop", "rate": 0.01}, {"kind": "drop", "t_start_s": 2.0, "t_end_s": 2.5},
