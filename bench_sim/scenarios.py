@@ -54,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench_sim.faults import FaultSpec, specs_from_list
+from bench_sim.faultspec import FaultSpec, specs_from_list
 from eps_rt.errors import ConfigError
 from eps_rt.tomlfile import load_toml
 
