@@ -101,7 +101,7 @@ def _run(args: argparse.Namespace) -> int:
     import math
 
     from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
-    from bench_sim.faults import parse_fault
+    from bench_sim.faultspec import parse_fault
     from bench_sim.runner import SimStateLog, percentile_text, run_lockstep, run_realtime
     from bench_sim.scenarios import load_scenario
     from eps_rt.canbus import open_bus
