@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from collections.abc import Collection
 from pathlib import Path
 
 import pytest
@@ -21,14 +22,17 @@ T0_NS = 5_000_000_000
 def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                    angle=lambda t: 0.0, first_late_ns: int = 0,
                    stall_s: tuple[float, float] | None = None,
-                   status_until_s: float = math.inf, period_ms: int = 1) -> None:
+                   status_until_s: float = math.inf, period_ms: int = 1,
+                   status_ms: Collection[int] | None = None) -> None:
     """A log as ``eps-rt hil`` writes it: the reference sent every ms, the ECU's torque
     frames (``torque(t)``) 0.3 ms after each reference, service status every 10 ms; the
     runner's first wake-up ``first_late_ns`` after its deadline (the manoeuvre_start event);
     ``stall_s = (start, end)``: the runner stalled then, so it logged the frames that arrived
     meanwhile when it drained them at ``end`` (and sent no reference); the service's status
     frames stop at ``status_until_s`` (the service went away, the ECU runs on); ``period_ms``:
-    the reference (and the ECU's answer) every ``period_ms`` instead of every ms."""
+    the reference (and the ECU's answer) every ``period_ms`` instead of every ms;
+    ``status_ms``: the service's status frames with the reference frames of these instants
+    [ms] instead of every 10 ms."""
     m = get_manoeuvre(manoeuvre)
     packer = Packer()
     with LogWriter(path) as log:
@@ -51,7 +55,9 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                           frame_record(t, ref.arbitration_id, bytes(ref.data)))
             frames = [packer.pack("EPS_TorqueSensor", {
                 "TorsionBarTorque": round(torque(t), 3), "TorqueSensorStatus": 0})]
-            if k % status_every == 0 and t < status_until_s:
+            status = (k % status_every == 0 if status_ms is None
+                      else k * period_ms in status_ms)
+            if status and t < status_until_s:
                 frames.append(packer.pack("EPS_ControllerStatus", {
                     "State": state(t), "FaultCode": 0, "LoopOverruns": 0}))
             if k % status_every == 0:
@@ -237,3 +243,38 @@ def test_the_stall_limit_is_five_periods_of_a_slow_reference(tmp_path: Path) -> 
     _write_hil_log(slow, "step_1nm", _first_order, stall_s=(0.3, 0.324), period_ms=4)
     notes = series_from_log(slow).notes
     assert len(notes) == 1 and "(limit 20 ms)" in notes[0]
+
+
+def _status_floor_ms() -> int:
+    """The status-silence floor from its documented rule: five periods of
+    EPS_ControllerStatus, whose period is the DBC's GenMsgCycleTime [ms]."""
+    from eps_rt.dbc import load_dbc
+
+    return 5 * load_dbc().get_message_by_name("EPS_ControllerStatus").cycle_time
+
+
+@pytest.mark.parametrize("status_period_ms", [10, 2])
+def test_the_status_silence_floor_is_five_status_periods(tmp_path: Path,
+                                                          status_period_ms: int) -> None:
+    """Status frames every ``status_period_ms`` until 0.3 s, then one silence, then on again:
+    a silence 1 ms longer than the floor (five 10 ms periods of the DBC: 50 ms) is noted, one
+    1 ms shorter is not. At the DBC's 10 ms the floor and five measured periods coincide; a
+    service sending every 2 ms (five periods: 10 ms) still gets the floor, not 10 ms."""
+    from eps_rt.hil import STATUS_SILENCE_S
+
+    floor_ms = _status_floor_ms()
+    assert STATUS_SILENCE_S == pytest.approx(floor_ms / 1000)
+    duration_ms = round(get_manoeuvre("step_1nm").duration_s * 1000)
+    for gap_ms, noted in ((floor_ms + 1, True), (floor_ms - 1, False)):
+        resume_ms = 300 + gap_ms
+        status = {*range(0, 301, status_period_ms),
+                  *range(resume_ms, duration_ms + 1, status_period_ms)}
+        path = tmp_path / f"gap_{gap_ms}_{status_period_ms}.mcap"
+        _write_hil_log(path, "step_1nm", _first_order, status_ms=status)
+        notes = series_from_log(path).notes
+        if noted:
+            assert notes == [f"no EPS_ControllerStatus frame for {gap_ms} ms from t = 0.300 s "
+                             f"(limit {floor_ms} ms): the service stopped answering during "
+                             f"the manoeuvre"]
+        else:
+            assert notes == []
