@@ -32,9 +32,13 @@ limit bounds the step.
 
 Non-finite values: a NaN or inf input, or a non-finite compensator output or state, makes the
 step a *safe hold*: the state is not updated (it stays finite), the command moves from the
-previous one towards 0 by at most the rate limit, ``last_unlimited_nm`` is NaN and
-``nonfinite_steps`` counts it. The safety layer treats the NaN as a fault; the executor only
-guarantees that the command stays finite and within both limits, whatever the inputs.
+previous one towards 0 by at most the rate limit, ``nonfinite_steps`` counts it, and
+``last_lti_nm``, ``last_friction_nm`` and so ``last_unlimited_nm`` are NaN: the held command
+has no LTI or friction part (0 would read as a compensator that gave nothing). Those three are
+diagnostics for tests and studies; the service's core reads none of them (it sees the hold in
+``nonfinite_steps`` and stops with NAN_VALUE), so no NaN of theirs reaches a command, a status
+frame, a log record or a replay. The executor only guarantees that the command stays finite
+and within both limits, whatever the inputs.
 
 Implementation: for orders up to `PYTHON_MAX_ORDER` the products are compiled once into
 straight-line Python float code (coefficients as literals, written with ``repr`` so they are the
@@ -204,6 +208,14 @@ class ControllerExecutor:
         Observer-form correction with the limited command (module docstring).
     implementation : {"auto", "python", "numpy"}, default "auto"
         Stepping code; "auto" is compiled Python floats up to `PYTHON_MAX_ORDER`, numpy above.
+
+    Attributes
+    ----------
+    last_lti_nm, last_friction_nm : float
+        The LTI output ``C x + D y`` and the friction compensator's torque (0 without one) of
+        the last step, Nm, before the limits; NaN after a safe hold (module docstring).
+    nonfinite_steps : int
+        Steps that were safe holds.
 
     Raises
     ------

@@ -380,3 +380,71 @@ def test_no_compensator_output_can_break_the_limits(outputs: list, inputs: list)
         assert math.isfinite(command) and abs(command) <= 2.0
         assert abs(command - previous) <= 0.3 + 1e-14
         previous = command
+
+
+def _fc_executor(rate_limit_nm_per_s: float = 100.0) -> ControllerExecutor:
+    """The committed friction-compensated H-infinity artifact, after 0.3 s of a 1 Nm 3 Hz
+    sine with the rotor moving (30 rad/s amplitude), so its compensator is at work."""
+    from eps_rt.artifact import load_artifact
+
+    executor = ControllerExecutor(load_artifact("hinf_modified_fc"), torque_limit_nm=4.0,
+                                  rate_limit_nm_per_s=rate_limit_nm_per_s)
+    executor.reset(0.0, 0.0, 0.0)
+    for k in range(300):
+        phase = 2.0 * math.pi * 3.0 * k * executor.dt_s
+        executor.step(math.sin(phase), 0.8 * math.sin(phase), 30.0 * math.cos(phase))
+    return executor
+
+
+def test_a_safe_hold_has_no_lti_or_friction_part() -> None:
+    """A held step commands neither C x + D y nor the compensator's torque: last_lti_nm,
+    last_friction_nm and so last_unlimited_nm are NaN then (not 0 Nm, which would read as
+    'the compensator gave nothing', nor the previous step's parts, which were not applied).
+    Both ways a step is held here: a NaN input (the compensator is not stepped) and a huge
+    finite torque (the compensator's torque-error rate, 1e308 Nm in 1 ms, overflows: NaN; a
+    1e308 rad/s rotor velocity is no hold, its command is only saturated). The command
+    goes 0.1 Nm (100 Nm/s * 1 ms) towards 0, the state stays, and the next finite step has
+    both parts again, adding up to the unlimited command."""
+    executor = _fc_executor()
+    assert math.isfinite(executor.last_friction_nm) and executor.last_friction_nm != 0.0
+    assert executor.last_unlimited_nm == executor.last_lti_nm + executor.last_friction_nm
+    for inputs in ((0.5, math.nan, 1.0), (0.5, 1e308, 1.0)):
+        before, state = executor.last_command_nm, executor.state
+        held = executor.nonfinite_steps
+        command = executor.step(*inputs)
+        assert abs(before) > 0.1 and command == math.copysign(abs(before) - 0.1, before)
+        assert executor.nonfinite_steps == held + 1
+        assert np.array_equal(executor.state, state)
+        assert math.isnan(executor.last_lti_nm) and math.isnan(executor.last_friction_nm)
+        assert math.isnan(executor.last_unlimited_nm)
+    executor.step(0.5, 0.4, 10.0)
+    assert math.isfinite(executor.last_lti_nm) and math.isfinite(executor.last_friction_nm)
+    assert executor.last_unlimited_nm == executor.last_lti_nm + executor.last_friction_nm
+
+
+def test_a_held_step_reaches_the_service_only_as_a_stop() -> None:
+    """What of a safe hold the service sends, logs and replays: ControlCore (built as the
+    service builds it) never reads the executor's NaN parts; it sees the hold counted and
+    stops with NAN_VALUE, logs the controller output as NaN (null in /eps/cycle) by its own
+    rule, and sends a finite command one rate step at most from the last one."""
+    from eps_rt.artifact import load_artifact
+    from eps_rt.config import load_config
+    from eps_rt.core import CoreInputs, build_core
+    from eps_rt.safety import Fault, State
+
+    config = load_config({"limits.rate_limit_nm_per_s": 100.0}, env={})
+    core = build_core(config, load_artifact("hinf_modified_fc"))
+    out = None
+    for k in range(300):
+        phase = 2.0 * math.pi * 3.0 * k * config.dt_s
+        out = core.step(k, CoreInputs(math.sin(phase), 0.8 * math.sin(phase),
+                                      30.0 * math.cos(phase), 0, 0, 0))
+    assert out.state == State.ACTIVE and math.isfinite(out.controller_torque_nm)
+    last = out.motor_torque_cmd_nm
+    out = core.step(300, CoreInputs(0.5, 1e308, 1.0, 0, 0, 0))   # finite: no input fault
+    assert math.isnan(core.executor.last_friction_nm)
+    assert out.stop & Fault.NAN_VALUE and out.faults & Fault.NAN_VALUE
+    assert out.state not in (State.ACTIVE, State.DEGRADED) and not out.control_active
+    assert math.isnan(out.controller_torque_nm)
+    assert math.isfinite(out.motor_torque_cmd_nm)
+    assert abs(out.motor_torque_cmd_nm - last) <= 100.0 * config.dt_s + 1e-12
