@@ -132,10 +132,11 @@ class LatencyStats:
         self.sum_us = 0.0
 
     def add(self, value_ns: int) -> None:
-        """Count one value [ns] (negative values count as 0)."""
+        """Count one value [ns] (negative values count as 0, in the mean too)."""
         us = value_ns / 1000.0
         b = int(us)
-        if b < 0:
+        if us < 0.0:
+            us = 0.0
             b = 0
         elif b > self.max_us:
             b = self.max_us
@@ -172,11 +173,37 @@ class LatencyStats:
     @classmethod
     def from_histogram(cls, histogram: dict[str, int], max_seen_us: float,
                        max_us: int = 20_000) -> LatencyStats:
-        """Rebuild from :meth:`histogram` (``eps-rt bench`` collecting other processes)."""
+        """Rebuild from :meth:`histogram` (``eps-rt bench`` collecting other processes).
+
+        Parameters
+        ----------
+        histogram : dict
+            ``{"bin_us": count}``; bins beyond ``max_us`` count in the last one.
+        max_seen_us : float
+            The largest value counted [µs].
+        max_us : int
+            Range of the fine bins [µs], as the histogram was made.
+
+        Notes
+        -----
+        The mean is estimated: a value is known only to lie in its bin, the largest one
+        exactly, so each counts at the middle of what is known of it. A value of fine bin b
+        at b + 0.5 µs (at most 0.5 µs off); the largest at ``max_seen_us``, the others of its
+        bin at the middle of [b, max_seen_us]: for the open last bin, whose values can be
+        anything from ``max_us`` up, that is the middle of [max_us, max_seen_us], not
+        max_us + 0.5 (a single 50 ms stall beyond a 20 ms histogram counts 50 ms).
+        """
         stats = cls(max_us)
         for b, count in histogram.items():
-            stats._counts[min(int(b), max_us)] += int(count)
-            stats.sum_us += (int(b) + 0.5) * int(count)
+            stats._counts[min(max(int(b), 0), max_us)] += int(count)
         stats.n = sum(stats._counts)
         stats.max_seen_us = float(max_seen_us)
+        counts = stats._counts
+        stats.sum_us = sum((b + 0.5) * c for b, c in enumerate(counts) if c)
+        top = max((b for b, c in enumerate(counts) if c), default=-1)
+        known = stats.max_seen_us >= top if top == max_us else top <= stats.max_seen_us < top + 1
+        if top >= 0 and known:      # the largest value is known: it and the rest of its bin
+            c = counts[top]
+            stats.sum_us += (stats.max_seen_us + (c - 1) * 0.5 * (top + stats.max_seen_us)
+                             - (top + 0.5) * c)
         return stats

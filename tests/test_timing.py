@@ -184,3 +184,37 @@ def test_negative_latencies_count_in_the_first_bin() -> None:
     stats.add(-1)
     assert stats.counts[0] == 2 and stats.counts[1:].sum() == 0
     assert stats.percentile_us(100) == 1.0 and stats.histogram() == {"0": 2}
+
+
+def test_mean_from_a_histogram_by_hand() -> None:
+    """from_histogram knows each value only to its bin, and the largest exactly: each value
+    counts at the middle of what is known of it. Bins of 1 us up to max_us = 10, the last one
+    open (10 us and beyond), max_seen_us = 25: the two values beyond 10 us are 25 us and one
+    somewhere in [10, 25] us (17.5); the fine bins count at their mid-points.
+    (2 * 0.5 + 3.5 + 3 * 7.5 + 25 + 17.5) / 8 = 69.5 / 8 = 8.6875 us."""
+    stats = LatencyStats.from_histogram({"0": 2, "3": 1, "7": 3, "10": 2}, 25.0, max_us=10)
+    s = stats.summary()
+    assert s["n"] == 8 and s["max_us"] == 25.0
+    assert s["mean_us"] == pytest.approx(69.5 / 8, abs=1e-12)
+    # one 2.5 ms stall beyond a 1 ms histogram is 2500 us, not the 1000.5 of an open bin's edge
+    stall = LatencyStats.from_histogram({"5": 99, "1000": 1}, 2500.0, max_us=1000)
+    assert stall.summary()["mean_us"] == pytest.approx((99 * 5.5 + 2500.0) / 100, abs=1e-12)
+    # the largest value in a fine bin: 5.75 us, and the other one of its bin in [5, 5.75] us
+    fine = LatencyStats.from_histogram({"2": 1, "5": 2}, 5.75, max_us=10)
+    assert fine.summary()["mean_us"] == pytest.approx((2.5 + 5.75 + 5.375) / 3, abs=1e-12)
+    assert fine.percentile_us(100) == 6.0 and stall.percentile_us(100) == 2500.0
+
+
+def test_mean_from_a_histogram_is_the_live_mean_to_half_a_bin() -> None:
+    """Values below max_us: the rebuilt mean is within 0.5 us of the exact one; a negative
+    value counts as 0 in the mean as in its bin (as the C loop of eps-rt bench clamps it)."""
+    rng = np.random.default_rng(7)
+    live = LatencyStats(max_us=500)
+    for v in rng.exponential(40_000.0, 2000).astype(np.int64).clip(0, 499_000):
+        live.add(int(v))
+    rebuilt = LatencyStats.from_histogram(live.histogram(), live.max_seen_us, max_us=500)
+    assert abs(rebuilt.summary()["mean_us"] - live.summary()["mean_us"]) <= 0.5
+    negative = LatencyStats(max_us=100)
+    negative.add(-5_000)
+    negative.add(3_000)
+    assert negative.summary()["mean_us"] == pytest.approx(1.5)
