@@ -23,6 +23,48 @@ WEIGHTS = {"hinf_modified": ("w_s", "w_t", "w_ks", "w_n1", "w_n2", "w_d"),
 #: Methods whose design plant needs ``model`` (``four_mass`` or ``three_mass``).
 _WITH_MODEL = ("hinf_modified", "hinf_sksT", "lqg")
 
+#: Keys of the shared tables of a design file, and the tables a design file may have.
+COMMON_KEYS = {"loop": ("dt_s", "torque_limit_nm", "rate_limit_nm_per_s"),
+               "plant": ("params",),
+               "acceptance": ("robust_stability",),
+               "reduction": ("velocity_scale_radps", "slow_hz", "prewarp_hz")}
+CONTROLLER_TABLES = ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg")
+_EVERY_METHOD = ("method", "delay_s", "robust_stability", "model_following")
+_SYNTHESIS = ("model", "pade_order", "min_order", "max_order")
+_GAMMA = ("gamma_factor", "gamma_max")
+#: Every key a controller table of each method may hold: what the build reads for it
+#: (:mod:`controllers.build`, :mod:`controllers.plants`, :mod:`controllers.classic`,
+#: :mod:`controllers.lqg`). Any other key is a typo that would silently give the default.
+SECTION_KEYS = {
+    "hinf_modified": (*_EVERY_METHOD, *_SYNTHESIS, *_GAMMA, *WEIGHTS["hinf_modified"],
+                      "w_r", "t_ideal"),
+    "hinf_sksT": (*_EVERY_METHOD, *_SYNTHESIS, *_GAMMA, *WEIGHTS["hinf_sksT"]),
+    "lqg": (*_EVERY_METHOD, *_SYNTHESIS, "q_torque", "q_integral", "r_u", "q_ltr",
+            "friction_sizes", "noise_torque_nm", "noise_velocity_radps"),
+    "pid": (*_EVERY_METHOD, "kp", "ki", "kd", "tf_s"),
+    "cascade": (*_EVERY_METHOD, "kp_torque", "ki_torque", "kp_velocity", "kd_velocity",
+                "tf_s"),
+}
+#: The disturbance weights of ``w_d`` (``controllers.plants.DISTURBANCES``).
+W_D_KEYS = ("d_swh_nm", "d_rac_n", "d_rot_nm")
+
+
+def check_known_keys(table: Mapping, known: tuple[str, ...], where: str,
+                     what: str = "key") -> None:
+    """Refuse a key of ``table`` that is not in ``known``: a misspelt key is otherwise never
+    read, and the build would quietly use its default (``torque_limit = 2`` for
+    ``torque_limit_nm`` left the design simulations at 4 Nm).
+
+    Raises
+    ------
+    DesignError
+        Naming the first unknown key and the known ones.
+    """
+    unknown = sorted(set(table) - set(known))
+    if unknown:
+        raise DesignError(f"{where}: unknown {what} '{unknown[0]}' (known: "
+                          f"{', '.join(known)})")
+
 
 def number(table: Mapping, key: str, where: str, *, minimum: float = 0.0,
            inclusive: bool = False, required: bool = False) -> float | None:
@@ -54,13 +96,23 @@ def flag(table: Mapping, key: str, where: str) -> bool | None:
 
 
 def check_common(doc: Mapping, where: str) -> None:
-    """``[loop]``, ``[reduction]`` and ``[acceptance]`` of a design file (``where``: its name).
+    """The tables of a design file and the keys of ``[loop]``, ``[plant]``, ``[reduction]``
+    and ``[acceptance]`` (``where``: the file's name).
 
     Raises
     ------
     DesignError
-        A missing ``dt_s``, or a key of the wrong type or sign.
+        An unknown table or key (a typo), a missing ``dt_s``, or a key of the wrong type or
+        sign.
     """
+    check_known_keys({k: v for k, v in doc.items() if not k.startswith("_")},
+                     (*COMMON_KEYS, *CONTROLLER_TABLES), where, "table")
+    for table, keys in COMMON_KEYS.items():
+        if table in doc:
+            if not isinstance(doc[table], Mapping):
+                raise DesignError(f"{where}: {table} must be a table [{table}], got "
+                                  f"{doc[table]!r}")
+            check_known_keys(doc[table], keys, f"{where} [{table}]")
     loop, red = doc["loop"], doc["reduction"]
     number(loop, "dt_s", f"{where} [loop]", required=True)
     for key in ("torque_limit_nm", "rate_limit_nm_per_s"):
@@ -68,11 +120,7 @@ def check_common(doc: Mapping, where: str) -> None:
     for key in ("velocity_scale_radps", "slow_hz"):
         number(red, key, f"{where} [reduction]")
     number(red, "prewarp_hz", f"{where} [reduction]", inclusive=True)
-    acceptance = doc.get("acceptance", {})
-    if not isinstance(acceptance, Mapping):
-        raise DesignError(f"{where}: acceptance must be a table [acceptance], got "
-                          f"{acceptance!r}")
-    flag(acceptance, "robust_stability", f"{where} [acceptance]")
+    flag(doc.get("acceptance", {}), "robust_stability", f"{where} [acceptance]")
 
 
 def check_section(section: Mapping, where: str) -> None:
@@ -81,9 +129,13 @@ def check_section(section: Mapping, where: str) -> None:
     Raises
     ------
     DesignError
-        A missing ``model`` or weight table, or a key of the wrong type or sign.
+        A key the method does not read (:data:`SECTION_KEYS`, a typo), a missing ``model``
+        or weight table, or a key of the wrong type or sign.
     """
     method = section["method"]
+    check_known_keys(section, SECTION_KEYS[method], f"{where} (method {method})")
+    if isinstance(section.get("w_d"), Mapping):
+        check_known_keys(section["w_d"], W_D_KEYS, f"{where}.w_d", "disturbance")
     if method in _WITH_MODEL and not isinstance(section.get("model"), str):
         raise DesignError(f"{where}: 'model' must be 'four_mass' or 'three_mass', got "
                           f"{section.get('model')!r}")
