@@ -443,6 +443,15 @@ def test_design_compare_refuses_artifacts_of_two_sample_times(capsys, tmp_path: 
                                    f"compare artifacts of one sample time")
 
 
+def test_design_compare_negative_seed_is_refused_before_the_comparison(capsys,
+                                                                      tmp_path: Path) -> None:
+    # before: the tables ran, then numpy's default_rng(-1) ended it in a ValueError traceback
+    assert _design(["compare", "pid", "--models", "linear", "--samples", "1", "--seed", "-1",
+                    "--no-friction-sweep", "--out", str(tmp_path / "cmp")]) == 1
+    assert _error_line(capsys) == "error: --seed must be >= 0, got -1"
+    assert not (tmp_path / "cmp").exists()
+
+
 def test_demo_negative_seed(capsys, tmp_path: Path) -> None:
     assert eps_rt_main(["demo", "--seed", "-1", "--manoeuvre", "step_1nm", "--out",
                         str(tmp_path / "demo")]) == 1

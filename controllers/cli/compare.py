@@ -28,6 +28,8 @@ def _run(args: argparse.Namespace) -> int:
     samples = args.samples if args.samples is not None else (20 if args.quick else 100)
     if samples < 0:
         raise ConfigError(f"--samples must be >= 0, got {samples}")
+    if args.seed < 0:  # numpy's generators take no negative seed (a traceback after the tables)
+        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
     models = args.models or list(MODELS)
     bad = [m for m in models if m not in MODELS]
     if bad:
@@ -114,7 +116,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="subset of: linear nonlinear detailed (default: all)")
     parser.add_argument("--samples", type=int, metavar="N",
                         help="Monte Carlo samples (default 100, 20 with --quick, 0: none)")
-    parser.add_argument("--seed", type=int, default=1, help="Monte Carlo seed (default 1)")
+    parser.add_argument("--seed", type=int, default=1,
+                        help="Monte Carlo seed, >= 0 (default 1)")
     parser.add_argument("--quick", action="store_true",
                         help="fewer Monte Carlo samples (20); friction sweep at 0 and 100 %% "
                              "on the first sweep model only")
