@@ -443,6 +443,18 @@ def test_design_compare_refuses_artifacts_of_two_sample_times(capsys, tmp_path: 
                                    f"compare artifacts of one sample time")
 
 
+def test_design_compare_refusing_a_name_or_parameter_file_leaves_no_report_folder(
+        capsys, tmp_path: Path) -> None:
+    out = tmp_path / "cmp"
+    assert _design(["compare", "pid", "nosuch", "--out", str(out), "--models", "linear",
+                    "--samples", "0", "--no-friction-sweep"]) == 1
+    assert _error_line(capsys).startswith("error: no controller artifact 'nosuch' in ")
+    assert _design(["compare", "pid", "--out", str(out), "--params", str(tmp_path / "no.toml"),
+                    "--models", "linear", "--samples", "0", "--no-friction-sweep"]) == 1
+    assert _error_line(capsys) == f"error: parameter file '{tmp_path / 'no.toml'}' not found"
+    assert not out.exists()
+
+
 def test_design_compare_negative_seed_is_refused_before_the_comparison(capsys,
                                                                       tmp_path: Path) -> None:
     # before: the tables ran, then numpy's default_rng(-1) ended it in a ValueError traceback

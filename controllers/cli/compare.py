@@ -35,10 +35,8 @@ def _run(args: argparse.Namespace) -> int:
     if bad:
         raise ConfigError(f"unknown model {bad[0]!r} (known: {', '.join(MODELS)})")
     out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise ConfigError(f"cannot create the report folder {out}: {error.strerror}") from None
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"cannot create the report folder {out}: File exists")
     t0 = time.perf_counter()
 
     def progress(line: str) -> None:
@@ -52,6 +50,10 @@ def _run(args: argparse.Namespace) -> int:
         if abs(art.dt_s - dt) > 1e-9 * dt:
             raise ConfigError(f"{name}: dt = {art.dt_s:g} s, but {names[0]} has {dt:g} s; "
                               f"compare artifacts of one sample time")
+    try:  # only now: a refused name or parameter file leaves no empty report folder
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise ConfigError(f"cannot create the report folder {out}: {error.strerror}") from None
     comp = run_comparison(arts, p, dt, models, progress=progress)
     figures = {}
     if "nonlinear" in models:
