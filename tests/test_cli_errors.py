@@ -311,6 +311,25 @@ def test_sim_run_outputs_that_cannot_be_written(capsys, tmp_path: Path) -> None:
                                        f"does not exist")
 
 
+def test_sim_run_until_the_end_of_a_scenario_that_has_none(tmp_path: Path) -> None:
+    # before: `hold` has no duration_s, so --until-scenario-end ran on for ever, without a word
+    # (a subprocess, so that the old behaviour is a timeout, not a hung test session)
+    out = subprocess.run([sys.executable, "-m", "bench_sim.cli", "run", "-i", "virtual", "-c",
+                          "qa-sim-end", "--until-scenario-end"], capture_output=True, text=True,
+                         timeout=60, cwd=tmp_path)
+    assert out.returncode == 1, out.stderr
+    assert out.stderr.strip() == (
+        "error: --until-scenario-end: scenario 'hold' has no duration_s, so it never ends and "
+        "the run would not stop; give --duration S (or a duration_s in the scenario file)")
+
+
+def test_sim_run_until_the_end_of_a_scenario_with_a_duration(capsys) -> None:
+    # step_1nm lasts 0.6 s: 600 periods of 1 ms, then the run stops by itself
+    assert _sim(["run", "-i", "virtual", "-c", "qa-sim-end2", "--scenario", "step_1nm",
+                 "--until-scenario-end"]) == 0
+    assert "stopped after 600 periods (0.600 s simulated" in capsys.readouterr().err
+
+
 def test_sim_run_bus_that_cannot_open(capsys) -> None:
     assert _sim(["run", "-i", "socketcan", "-c", "epsqa9", "--duration", "0.05"]) == 1
     assert _error_line(capsys).startswith("error: cannot open the CAN bus (interface "

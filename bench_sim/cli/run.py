@@ -134,6 +134,10 @@ def _run(args: argparse.Namespace) -> int:
     if args.publish_reference and scenario.reference is None:
         raise ConfigError(f"--publish-reference: scenario {args.scenario!r} has no reference "
                           "to publish (it is for manoeuvre names; a file gives [reference])")
+    if args.until_scenario_end and scenario.duration_s is None and args.duration is None:
+        raise ConfigError(f"--until-scenario-end: scenario {scenario.name!r} has no duration_s, "
+                          f"so it never ends and the run would not stop; give --duration S "
+                          f"(or a duration_s in the scenario file)")
     faults = tuple(parse_fault(text) for text in args.fault)
     config = EcuConfig(rate_hz=args.rate, command_timeout_s=args.command_timeout_ms / 1000.0,
                        torque_noise_nm=args.torque_noise,
