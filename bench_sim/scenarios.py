@@ -422,7 +422,7 @@ def load_scenario(name_or_path: str | Path, *, publish_reference: bool = False) 
             path = shipped[text]
         elif text in MANOEUVRES:
             return scenario_from_manoeuvre(text, publish_reference=publish_reference)
-        else:
-            known = ", ".join([*shipped, *MANOEUVRES])
+        else:  # the shipped disturbance scenarios share their manoeuvre's name: list it once
+            known = ", ".join(dict.fromkeys([*shipped, *MANOEUVRES]))
             raise ConfigError(f"unknown scenario {text!r} (a .toml file, or one of: {known})")
     return scenario_from_mapping(load_toml(path, "scenario", ConfigError), str(path))

@@ -169,6 +169,17 @@ def test_unknown_scenario_name_lists_the_known_ones() -> None:
         load_scenario("nowhere")
 
 
+def test_unknown_scenario_name_lists_each_known_name_once() -> None:
+    # steer_step_20deg is a shipped scenario and a manoeuvre: it was listed twice
+    from eps_rt.manoeuvres import MANOEUVRES
+
+    with pytest.raises(ConfigError) as info:
+        load_scenario("nowhere")
+    known = str(info.value).split("one of: ")[1].rstrip(")").split(", ")
+    assert sorted(known) == sorted(set(builtin_scenarios()) | set(MANOEUVRES))
+    assert len(known) == len(set(known))
+
+
 def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"scenario '.*absent.toml' not found"):
         load_scenario(tmp_path / "absent.toml")
