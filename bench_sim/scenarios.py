@@ -425,4 +425,9 @@ def load_scenario(name_or_path: str | Path, *, publish_reference: bool = False) 
         else:  # the shipped disturbance scenarios share their manoeuvre's name: list it once
             known = ", ".join(dict.fromkeys([*shipped, *MANOEUVRES]))
             raise ConfigError(f"unknown scenario {text!r} (a .toml file, or one of: {known})")
-    return scenario_from_mapping(load_toml(path, "scenario", ConfigError), str(path))
+    data = load_toml(path, "scenario", ConfigError)
+    if not data:  # every key has a default: a file with no key at all would run as `hold`
+        raise ConfigError(f"scenario '{path}' has no keys (empty): give at least its name and "
+                          f"the [driver_angle] / [rack_force] signals (see "
+                          f"bench_sim/data/scenarios/hold.toml), or --scenario hold")
+    return scenario_from_mapping(data, str(path))

@@ -180,6 +180,18 @@ def test_unknown_scenario_name_lists_each_known_name_once() -> None:
     assert len(known) == len(set(known))
 
 
+@pytest.mark.parametrize("text", ["", "\n# a comment, no key yet\n"])
+def test_a_scenario_file_without_any_key_is_refused(tmp_path: Path, text: str) -> None:
+    # before: every key has a default, so an empty file ran as `hold` under its file name
+    path = tmp_path / "steer_left.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    assert str(info.value) == (f"scenario '{path}' has no keys (empty): give at least its name "
+                               f"and the [driver_angle] / [rack_force] signals (see "
+                               f"bench_sim/data/scenarios/hold.toml), or --scenario hold")
+
+
 def test_missing_file_is_a_config_error(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"scenario '.*absent.toml' not found"):
         load_scenario(tmp_path / "absent.toml")
