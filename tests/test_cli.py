@@ -30,3 +30,34 @@ def test_unknown_subcommand_is_rejected(module: str) -> None:
     assert out.returncode == 2
     assert "invalid choice" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+# Ctrl-C while a console script is still starting: the subcommands' modules (and python-can,
+# numpy with them) are being imported for the parser. The real SIGINT is sent to the process
+# itself at the moment the last subcommand's module is imported, so the test is deterministic.
+CTRL_C_DURING_START = """
+import importlib, os, signal, sys
+import {package} as cli
+import eps_rt.cli as base
+real = importlib.import_module
+def import_module(name, *args):
+    if name.endswith(".{last}"):
+        os.kill(os.getpid(), signal.SIGINT)
+    return real(name, *args)
+base.importlib.import_module = import_module
+sys.exit(cli.main(["{last}", "--help"]))
+"""
+
+
+@pytest.mark.parametrize(("module", "commands"), [("eps_rt.cli", RT_COMMANDS),
+                                                  ("bench_sim.cli", SIM_COMMANDS),
+                                                  ("controllers.cli", DESIGN_COMMANDS)])
+def test_ctrl_c_while_the_command_starts_is_interrupted_not_a_traceback(
+        module: str, commands: tuple[str, ...]) -> None:
+    # before: the KeyboardInterrupt came out of build_parser as a traceback (exit 1)
+    code = CTRL_C_DURING_START.format(package=module, last=commands[-1])
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.stderr == "interrupted\n"
+    assert out.returncode == 130
+    assert out.stdout == ""

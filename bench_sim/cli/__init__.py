@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import sys
 
-from eps_rt.cli import build_parser, run_main
+from eps_rt.cli import cli_main
 
 SUBCOMMANDS = ("run", "modes", "discontinuities")
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser("eps-sim", "Simulated EPS ECU and plant-model analyses.",
-                          "bench_sim.cli", SUBCOMMANDS)
-    return run_main(parser, argv)
+    return cli_main("eps-sim", "Simulated EPS ECU and plant-model analyses.",
+                    "bench_sim.cli", SUBCOMMANDS, argv)
 
 
 if __name__ == "__main__":

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import sys
 
-from eps_rt.cli import build_parser, run_main
+from eps_rt.cli import cli_main
 
 SUBCOMMANDS = ("build", "compare")
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser("eps-design", "Synthesise, reduce, discretise and compare controllers.",
-                          "controllers.cli", SUBCOMMANDS)
-    return run_main(parser, argv)
+    return cli_main("eps-design", "Synthesise, reduce, discretise and compare controllers.",
+                    "controllers.cli", SUBCOMMANDS, argv)
 
 
 if __name__ == "__main__":

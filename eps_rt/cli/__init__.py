@@ -48,9 +48,21 @@ def build_parser(prog: str, description: str, package: str,
     return parser
 
 
+EXIT_INTERRUPTED = 130
+"""Exit status after Ctrl-C (SIGINT) outside a handler's own shutdown: 128 + 2, as a shell."""
+
+
+def _interrupted() -> int:
+    print("interrupted", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
 def run_main(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
     """Parse, dispatch, and turn the project's own errors into ``error: ...`` and exit 1."""
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt:
+        return _interrupted()
     try:
         return int(args.func(args) or 0)
     except EpsRtError as error:
@@ -59,14 +71,23 @@ def run_main(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+        return _interrupted()
+
+
+def cli_main(prog: str, description: str, package: str, subcommands: tuple[str, ...],
+             argv: list[str] | None) -> int:
+    """``build_parser`` then ``run_main``; a Ctrl-C while the subcommands' modules (and
+    python-can with them) are still being imported is ``interrupted`` too, not a traceback."""
+    try:
+        parser = build_parser(prog, description, package, subcommands)
+    except KeyboardInterrupt:
+        return _interrupted()
+    return run_main(parser, argv)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser("eps-rt", "Real-time EPS steering-torque controller service.",
-                          "eps_rt.cli", SUBCOMMANDS)
-    return run_main(parser, argv)
+    return cli_main("eps-rt", "Real-time EPS steering-torque controller service.",
+                    "eps_rt.cli", SUBCOMMANDS, argv)
 
 
 if __name__ == "__main__":
