@@ -356,6 +356,12 @@ def test_sim_scenario_and_parameter_files_that_are_not_text(capsys, binary_file:
     (["--phases", ","],
      "error: --phases ',': no phase named (choose from service, service_nolog, sleep, c, c_rt)"),
     (["--peer-priority", "200"], "error: --peer-priority 200: must be within 0..99"),
+    # before: accepted, the sleep phase ran, and a service phase later failed on it
+    (["-i", "socketcann", "-c", "vcan0", "--phases", "sleep", "--duration", "0.2", "--plot",
+      ""], "error: -i socketcann: not a python-can interface (choose from canalystii, "
+           "cantact, etas, gs_usb, iscan, ixxat, kvaser, neousys, neovi, nican, nixnet, pcan, "
+           "robotell, seeedstudio, serial, slcan, socketcan, socketcand, systec, "
+           "udp_multicast, usb2can, vector, virtual)"),
 ])
 def test_bench_arguments_are_checked_before_the_first_phase(capsys, args: list[str],
                                                             line: str) -> None:

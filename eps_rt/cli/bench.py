@@ -50,6 +50,12 @@ def _run(args: argparse.Namespace) -> int:
     if args.plot:
         check_output_file(args.plot, "--plot")
     check_bus(args.interface, args.channel)
+    if args.interface is not None:
+        from can.interfaces import VALID_INTERFACES
+
+        if args.interface not in VALID_INTERFACES:  # else refused by the first service phase
+            raise ConfigError(f"-i {args.interface}: not a python-can interface (choose from "
+                              f"{', '.join(sorted(VALID_INTERFACES))})")
     if args.config:
         from eps_rt.config import load_config
 
