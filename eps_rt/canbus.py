@@ -51,6 +51,25 @@ def _describe(config: dict[str, Any]) -> str:
     return where or "python-can's defaults: no interface given (-i, CAN_INTERFACE)"
 
 
+def describe_bus(bus: Any, args: argparse.Namespace, **defaults: Any) -> str:
+    """The open bus for a console line: python-can's ``channel_info`` where the interface sets
+    one (``Virtual bus channel x``, ``socketcan channel 'vcan0'``), else the interface and
+    channel it was opened with (``udp_multicast`` leaves ``channel_info`` at ``unknown``).
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        Opened by :func:`open_bus` with the same ``args`` and ``defaults``.
+    """
+    info = str(getattr(bus, "channel_info", "") or "")
+    if info and info != "unknown":
+        return info
+    try:
+        return _describe(resolved_bus_config(args, **defaults))
+    except BusError:
+        return info or "unknown"
+
+
 def check_network_isolation(interface: Any) -> None:
     """Refuse ``udp_multicast`` where it would talk on a real network.
 

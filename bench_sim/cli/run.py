@@ -104,7 +104,7 @@ def _run(args: argparse.Namespace) -> int:
     from bench_sim.faultspec import parse_fault
     from bench_sim.runner import SimStateLog, percentile_text, run_lockstep, run_realtime
     from bench_sim.scenarios import load_scenario
-    from eps_rt.canbus import open_bus
+    from eps_rt.canbus import describe_bus, open_bus
     from eps_rt.cli import check_output_file
     from eps_rt.errors import ConfigError
 
@@ -168,7 +168,7 @@ def _run(args: argparse.Namespace) -> int:
 
             rt = enter_realtime(args.spin_us, args.cpu, _progress)
         _progress(f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz on "
-                  f"{bus.channel_info}, scenario {scenario.name}, model {args.model}"
+                  f"{describe_bus(bus, args)}, scenario {scenario.name}, model {args.model}"
                   + (f", {len(faults) + len(scenario.faults)} fault(s)"
                      if faults or scenario.faults else ""))
         common = {"duration_s": args.duration, "until_scenario_end": args.until_scenario_end,

@@ -32,7 +32,7 @@ def _run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from eps_rt.canbus import open_bus
+    from eps_rt.canbus import describe_bus, open_bus
     from eps_rt.errors import ConfigError, EpsRtError
     from eps_rt.evaluation import GOALS, TABLE2, all_passed, format_table
     from eps_rt.hil import HilRunner, evaluate_log, open_hil_log
@@ -66,7 +66,8 @@ def _run(args: argparse.Namespace) -> int:
         counts = runner.probe(args.probe)
         if 0x1A0 not in counts:
             _say("warning: no EPS_ControllerStatus heard: is the service running?")
-        _say(f"{m.name}: {m.description} ({m.duration_s:g} s) on {bus.channel_info}")
+        _say(f"{m.name}: {m.description} ({m.duration_s:g} s) on "
+             f"{describe_bus(bus, args)}")
         if args.rt:
             from eps_rt.rt import enter_realtime
 

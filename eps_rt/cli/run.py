@@ -57,7 +57,12 @@ def _run(args: argparse.Namespace) -> int:
     import time
 
     from eps_rt.artifact import load_artifact
-    from eps_rt.canbus import check_network_isolation, open_bus, resolved_bus_config
+    from eps_rt.canbus import (
+        check_network_isolation,
+        describe_bus,
+        open_bus,
+        resolved_bus_config,
+    )
     from eps_rt.cli import check_output_file
     from eps_rt.config import load_config
     from eps_rt.errors import ConfigError
@@ -99,7 +104,7 @@ def _run(args: argparse.Namespace) -> int:
             signal.signal(signal.SIGINT, on_signal)
             signal.signal(signal.SIGTERM, on_signal)
             reporter.say(f"eps-rt: running {artifact.name} at {config.rate_hz:g} Hz on "
-                         f"{bus.channel_info}, reference {reference.name}"
+                         f"{describe_bus(bus, args, **config.bus)}, reference {reference.name}"
                          + (f", log {log_path}" if log else ""))
             summary = service.run()
     finally:
