@@ -768,6 +768,19 @@ def test_run_rt_required_with_no_rt_sends_nothing(capsys, tmp_path: Path) -> Non
         assert listener.recv(timeout=0.05) is None
 
 
+@pytest.mark.parametrize(("flags", "named"), [(["--cpu", "1"], "--cpu"),
+                                              (["--priority", "80"], "--priority"),
+                                              (["--cpu", "0", "--priority", "60"],
+                                               "--cpu and --priority")])
+def test_run_pinning_or_priority_with_no_rt_is_refused_not_dropped(capsys, flags: list[str],
+                                                                   named: str) -> None:
+    # before: --no-rt set rt.cpu = -2 over the flag, and --print-config showed cpu -2
+    assert eps_rt_main(["run", "--no-rt", *flags, "--print-config"]) == 1
+    assert _error_line(capsys) == (
+        f"error: {named} with --no-rt: --no-rt turns pinning and SCHED_FIFO off, so {named} "
+        f"would be ignored; give one of the two")
+
+
 @pytest.mark.parametrize("data", ["xyz", "123"])   # not hex; an odd number of digits
 def test_report_and_replay_name_a_logged_payload_that_is_not_hex(capsys, service_log: Path,
                                                                  tmp_path: Path,

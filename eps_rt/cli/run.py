@@ -32,6 +32,12 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError("--rt-required with --no-rt: --no-rt turns every real-time setting "
                           "off, so none could be refused and the run would have none of them; "
                           "give one of the two")
+    ignored = [flag for flag, value in (("--cpu", args.cpu), ("--priority", args.priority))
+               if value is not None]
+    if args.no_rt and ignored:  # --no-rt would drop them without a word
+        raise ConfigError(f"{' and '.join(ignored)} with --no-rt: --no-rt turns pinning and "
+                          f"SCHED_FIFO off, so {' and '.join(ignored)} would be ignored; give "
+                          f"one of the two")
     if args.no_rt:
         given.update({"rt.sched_fifo": False, "rt.cpu": -2, "rt.mlockall": False,
                       "rt.timer_slack_ns": 0, "rt.gc_freeze": False})
