@@ -13,7 +13,8 @@ CAN_CHANNEL, CAN_BITRATE, python-can's own config file); a ``[bus]`` table in th
 fills in only what neither a flag nor the environment gave, before python-can's config file.
 ``deploy/eps-rt.example.toml`` lists every key with its default and meaning.
 
-An unknown key, a wrong type or a value out of range is a :class:`~eps_rt.errors.ConfigError`
+An unknown key (in the file, or an ``EPS_RT_<SECTION>_...`` variable of a section that names
+no key), a wrong type or a value out of range is a :class:`~eps_rt.errors.ConfigError`
 naming the key, the value and where it came from.
 """
 
@@ -266,6 +267,7 @@ def load_config(given: Mapping[str, Any] | None = None, *, file: str | Path | No
     unknown = [k for k in given if k not in KEYS]
     if unknown:
         raise ConfigError(f"unknown config key {unknown[0]!r} (see deploy/eps-rt.example.toml)")
+    _refuse_unknown_env(env)
     if file is None and env.get("EPS_RT_CONFIG"):
         file = env["EPS_RT_CONFIG"]
     file_values = read_toml(file) if file else {}
@@ -290,6 +292,23 @@ def load_config(given: Mapping[str, Any] | None = None, *, file: str | Path | No
     config = Config(values, sources, bus)
     _validate(config)
     return config
+
+
+def _refuse_unknown_env(env: Mapping[str, str]) -> None:
+    """Refuse an ``EPS_RT_<SECTION>_...`` variable that is no key: a misspelt one
+    (``EPS_RT_SERVICE_RATEHZ``) would otherwise be ignored and the default run, as an unknown
+    key of the config file is refused. Other ``EPS_RT_*`` names (``EPS_RT_CONFIG``,
+    ``EPS_RT_ALLOW_UDP_MULTICAST``, the test suite's) are not config keys and pass."""
+    sections = sorted({key.split(".")[0] for key in KEYS})
+    prefixes = tuple(f"EPS_RT_{section.upper()}_" for section in sections)
+    known = {env_name(key) for key in KEYS}
+    for name in sorted(env):
+        if name.startswith(prefixes) and name not in known:
+            section = next(s for s, pre in zip(sections, prefixes, strict=True)
+                           if name.startswith(pre))
+            keys = ", ".join(env_name(k) for k in KEYS if k.startswith(f"{section}."))
+            raise ConfigError(f"environment variable {name}: no config key of that name "
+                              f"(section {section}: {keys})")
 
 
 def _validate_bus(bus: Mapping[str, Any], file: Any) -> None:

@@ -200,3 +200,24 @@ def test_values_of_the_wrong_type_are_refused_naming_key_and_source(tmp_path: Pa
 def test_list_entries_from_the_environment_skip_empty_items() -> None:
     config = load_config(env={env_name("safety.latch"): "bus_off, ,internal,"})
     assert config["safety.latch"] == ["bus_off", "internal"]
+
+
+@pytest.mark.parametrize(("name", "section"), [("EPS_RT_SERVICE_RATEHZ", "service"),
+                                               ("EPS_RT_LIMITS_TORQUE_LIMIT", "limits"),
+                                               ("EPS_RT_RT_SPIN", "rt")])
+def test_a_misspelt_environment_key_is_refused_like_a_misspelt_file_key(name: str,
+                                                                        section: str) -> None:
+    # before: ignored, and the service ran at the default (1000 Hz for RATEHZ=500)
+    with pytest.raises(ConfigError) as info:
+        load_config(env={name: "500"})
+    keys = ", ".join(env_name(k) for k in KEYS if k.startswith(f"{section}."))
+    assert str(info.value) == (f"environment variable {name}: no config key of that name "
+                               f"(section {section}: {keys})")
+
+
+def test_other_eps_rt_environment_variables_are_not_config_keys() -> None:
+    env = {"EPS_RT_REQUIRE_VM": "1", "EPS_RT_IN_VM": "1", "EPS_RT_VM_CACHE": "/tmp/x",
+           "EPS_RT_ALLOW_UDP_MULTICAST": "1", "EPS_RT_SERVICE_RATE_HZ": "500"}
+    config = load_config(env=env)
+    assert config["service.rate_hz"] == 500.0
+    assert config.sources["service.rate_hz"] == "env EPS_RT_SERVICE_RATE_HZ"
