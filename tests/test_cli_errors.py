@@ -393,6 +393,18 @@ def test_report_start_outside_the_log(capsys, service_log: Path, tmp_path: Path,
     assert not (tmp_path / "rep").exists()             # not even an empty folder
 
 
+def test_report_unknown_scenario_is_refused_before_the_log_is_read(capsys, service_log: Path,
+                                                                   tmp_path: Path) -> None:
+    # before: the whole log was read and analysed first ("reading ..." lines, minutes on a
+    # long bench log), then the name was refused
+    assert eps_rt_main(["report", str(service_log), "--scenario", "step_1Nm", "--out",
+                        str(tmp_path / "rep")]) == 1
+    assert _error_line(capsys) == (
+        "error: unknown manoeuvre 'step_1Nm' (known: step_1nm, sine_0.2hz, sine_1hz, sine_3hz, "
+        "frequency_response, steer_step_20deg, rack_force_500n, sine_steering_0.5hz_80kph)")
+    assert not (tmp_path / "rep").exists()
+
+
 def test_report_creates_no_folder_for_a_log_it_refuses(capsys, tmp_path: Path) -> None:
     log = tmp_path / "notes.mcap"
     log.write_text("not an MCAP log\n")

@@ -14,6 +14,10 @@ def _report(args: argparse.Namespace) -> int:
     if args.t_start is not None and args.scenario is None:
         raise ConfigError("--t-start is the start of the --scenario manoeuvre; give --scenario "
                           "too (without it the manoeuvres are found in the log)")
+    if args.scenario is not None:
+        from eps_rt.manoeuvres import get_manoeuvre
+
+        get_manoeuvre(args.scenario)  # a misspelt name: refused now, not after reading the log
     log = Path(args.log)
     out = Path(args.out) if args.out else log.with_name(log.stem + "_report")
     path = write_report(log, out, scenario=args.scenario, t_start_s=args.t_start,
