@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from eps_rt.codec import load_dbc
 from eps_rt.errors import ConfigError
@@ -247,11 +247,6 @@ def parse_fault(text: str) -> FaultSpec:
         except ValueError:
             raise ConfigError(f"--fault {text!r}: {key} = {raw!r} is not a number") from None
     return fault_from_mapping(values, f"--fault {text!r}")
-
-
-def with_window(spec: FaultSpec, t_start_s: float, t_end_s: float) -> FaultSpec:
-    """A copy of ``spec`` restricted to ``[t_start_s, t_end_s)``."""
-    return replace(spec, t_start_s=t_start_s, t_end_s=t_end_s)
 
 
 def specs_from_list(items: Iterable[Mapping[str, object]], source: str) -> tuple[FaultSpec, ...]:
