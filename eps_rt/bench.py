@@ -86,6 +86,33 @@ def _peer_argv(peer: str, duration_s: float, bus: list[str],
             "scripted peer (eps_rt.peer)")
 
 
+START_MARGIN_S = 120.0
+"""Wall time a service phase may take beyond its ``--duration`` [s]: imports, arming and the
+log's close on a slow host take seconds; a run still going after this has hung."""
+
+
+def wait_service(proc: subprocess.Popen, duration_s: float, limit_s: float,
+                 progress: Callable[[float], None] | None = None) -> None:
+    """Wait for the service process, reporting progress every 5 s against ``duration_s``.
+
+    Raises
+    ------
+    BenchError
+        It is still running ``limit_s`` seconds after the start (the caller stops it).
+    """
+    start = time.monotonic()
+    next_report = start + 5.0
+    while proc.poll() is None:
+        time.sleep(0.2)
+        now = time.monotonic()
+        if now - start > limit_s:
+            raise BenchError(f"eps-rt run did not end {limit_s:.0f} s after its start "
+                             f"(--duration {duration_s:g} s): it hangs; stopped")
+        if progress is not None and now >= next_report:
+            progress(min(1.0, (now - start) / (duration_s + 2)))
+            next_report += 5.0
+
+
 def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: float,
                   rate_hz: float, log: bool, peer: str, workdir: Path, peer_priority: int = 40,
                   progress: Callable[[float], None] | None = None,
@@ -100,8 +127,12 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
     bus = bus_args(ns)
     peer_cmd, peer_label = _peer_command(peer, duration_s, peer_priority, peer_summary_path,
                                          bus)
+    # stderr to files, not pipes: nobody reads a pipe while the phase runs, and the peer's
+    # progress line every 5 s would fill one (64 KiB) and block it in a long phase
+    peer_err = (workdir / f"{name}_peer.stderr").open("w")
     peer_proc = subprocess.Popen(ns.command(peer_cmd), stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
+                                 stderr=peer_err, text=True, start_new_session=True)
+    peer_err.close()
     cmd = [sys.executable, "-m", "eps_rt.cli", "run", *bus,
            "--controller", controller, "--rate", str(rate_hz),
            "--reference", "sine:1:0.5", "--duration", str(duration_s), "--quiet",
@@ -114,19 +145,15 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
     service = None
     try:
         time.sleep(1.0)                                      # the peer's imports
-        service = subprocess.Popen(ns.command(cmd), stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.PIPE, text=True, start_new_session=True)
-        start = time.monotonic()
-        next_report = start + 5.0
-        while service.poll() is None:
-            time.sleep(0.2)
-            if progress is not None and time.monotonic() >= next_report:
-                progress(min(1.0, (time.monotonic() - start) / (duration_s + 2)))
-                next_report += 5.0
-        stderr = service.stderr.read()
+        service_err_path = workdir / f"{name}.stderr"
+        with service_err_path.open("w") as service_err:
+            service = subprocess.Popen(ns.command(cmd), stdout=subprocess.DEVNULL,
+                                       stderr=service_err, text=True, start_new_session=True)
+        wait_service(service, duration_s, duration_s + START_MARGIN_S, progress)
         if service.returncode:
+            stderr = service_err_path.read_text(errors="replace").strip()
             raise BenchError(f"eps-rt run failed ({service.returncode}): "
-                             f"{stderr.strip().splitlines()[-1] if stderr.strip() else ''}")
+                             f"{stderr.splitlines()[-1] if stderr else ''}")
     finally:
         for proc in (service, peer_proc):                  # also on Ctrl-C: no orphans
             if proc is not None and proc.poll() is None:

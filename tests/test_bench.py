@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from eps_rt.bench import SIM_TARGETS, format_table, host_floor, peer_result, targets_check
+from eps_rt.bench import (
+    SIM_TARGETS,
+    format_table,
+    host_floor,
+    peer_result,
+    targets_check,
+    wait_service,
+)
 from eps_rt.benchhost import build_c_loop, c_loop, sleep_loop
-from eps_rt.benchphase import PhaseResult
+from eps_rt.benchphase import BenchError, PhaseResult
 from eps_rt.timing import LatencyStats
 
 
@@ -137,3 +146,22 @@ def test_bench_refuses_a_bad_run_config_before_any_phase(tmp_path: Path, capsys)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and "spin_us" in err[0], err
     assert not any(line.startswith("bench:") for line in err)      # no phase started
+
+
+def test_a_service_that_does_not_end_is_a_bench_error_not_a_hang() -> None:
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        with pytest.raises(BenchError, match="did not end 1 s after its start"):
+            wait_service(proc, duration_s=0.5, limit_s=1.0)
+        assert proc.poll() is None           # the caller stops it, as service_phase does
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_a_service_that_ends_returns_with_progress_reported() -> None:
+    seen: list[float] = []
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(5.6)"])
+    wait_service(proc, duration_s=5.0, limit_s=60.0, progress=seen.append)
+    assert proc.returncode == 0
+    assert len(seen) == 1 and 0.6 < seen[0] <= 1.0     # one report at 5 s of 5 + 2 s
