@@ -194,6 +194,15 @@ def test_replay_with_a_controller_of_another_dt_is_refused(capsys, service_log: 
     assert not (tmp_path / "cmp").exists()
 
 
+def test_replay_unknown_controller_is_refused_before_the_log_is_read(capsys, service_log: Path,
+                                                                     tmp_path: Path) -> None:
+    # before: the log was read first (a 10-minute bench log takes a while), then the name refused
+    assert eps_rt_main(["replay", str(service_log), "--controller", "pidd", "--out",
+                        str(tmp_path / "cmp")]) == 1
+    assert _error_line(capsys).startswith("error: no controller artifact 'pidd' in ")
+    assert not (tmp_path / "cmp").exists()
+
+
 @pytest.mark.parametrize(("args", "line"), [
     (["--filter", "0a0", "--speed", "2"],
      "error: --speed, --filter only with --to-bus (without it, replay re-executes the log "

@@ -75,6 +75,8 @@ def _reexecute(args: argparse.Namespace) -> int:
     if args.out and not args.controller:
         raise ConfigError("--out names the folder of a --controller comparison; without "
                           "--controller replay writes nothing")
+    if args.controller:  # a misspelt name or a broken file: refused before reading the log
+        load_artifact(args.controller)
     print(f"  reading {args.log}", file=sys.stderr, flush=True)
     log = read_log(args.log, ["/eps/cycle", "/eps/event"], fields={"/eps/cycle": REPLAY_FIELDS})
     if not log.recovery.complete:
