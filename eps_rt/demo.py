@@ -351,6 +351,7 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
     from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
     from eps_rt.artifact import load_artifact
     from eps_rt.config import load_config
+    from eps_rt.export import output_folder
     from eps_rt.logread import read_log
     from eps_rt.manoeuvres import MANOEUVRES
     from eps_rt.report import analyse, write_report
@@ -363,11 +364,7 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
     if unknown or not names:
         raise ConfigError(f"unknown manoeuvre {unknown[0]!r} (known: {', '.join(MANOEUVRES)})"
                           if unknown else "no manoeuvre to run")
-    folder = default_folder() if folder is None else Path(folder)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise ConfigError(f"cannot create demo folder {folder}: {error.strerror}") from None
+    folder = output_folder(default_folder() if folder is None else folder, "demo folder")
     log_path = folder / "demo.mcap"
     if log_path.exists():
         raise ConfigError(f"{log_path} exists already: choose another folder")

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from eps_rt.demo import SIM_STATE_FIELDS, Timeline, run_demo
+from eps_rt.errors import ConfigError
 from eps_rt.evaluation import TABLE2, format_table
 from eps_rt.logread import read_log
 from eps_rt.manoeuvres import MANOEUVRES
@@ -191,3 +192,12 @@ def test_two_identical_lockstep_sessions_log_identical_series(tmp_path: Path) ->
                 continue
             x, y = np.asarray(a[name]), np.asarray(b[name])
             assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), (topic, name)
+
+
+def test_demo_folder_that_cannot_be_made_is_a_one_line_error(tmp_path: Path) -> None:
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a folder")
+    with pytest.raises(ConfigError) as caught:
+        run_demo(a_file / "demo", manoeuvres=["step_1nm"])
+    assert str(caught.value) == f"cannot create demo folder {a_file / 'demo'}: Not a directory"
+    assert not (a_file.parent / "demo").exists()
