@@ -240,6 +240,27 @@ def test_convert_log_without_frames_is_an_error(capsys, tmp_path: Path, name: st
     assert not output.exists()
 
 
+def test_convert_does_not_replace_an_existing_log_under_its_default_name(
+        capsys, tmp_path: Path, service_log: Path) -> None:
+    # before: `eps-rt convert session.log` wrote session.mcap over the service's own log of the
+    # same session without a word; -o names the output, and replaces it, on purpose
+    import shutil
+
+    source = tmp_path / "session.log"
+    source.write_text("(1765620000.000100) vcan0 0A0#01\n(1765620000.001100) vcan0 0A1#02\n")
+    logged = tmp_path / "session.mcap"
+    shutil.copy(service_log, logged)
+    before = logged.read_bytes()
+    assert eps_rt_main(["convert", str(source)]) == 1
+    assert _error_line(capsys) == (f"error: {logged} exists already (the default output name "
+                                   f"for {source}): give -o FILE.mcap, or -o {logged} to "
+                                   f"replace it")
+    assert logged.read_bytes() == before
+    assert eps_rt_main(["convert", str(source), "-o", str(logged)]) == 0
+    assert capsys.readouterr().out.startswith(f"{logged}: 2 frames on /can/rx")
+    assert logged.read_bytes() != before
+
+
 def test_convert_and_replay_of_a_directory(capsys, tmp_path: Path) -> None:
     folder = tmp_path / "capture.asc"
     folder.mkdir()

@@ -9,11 +9,17 @@ from pathlib import Path
 
 def _convert(args: argparse.Namespace) -> int:
     from eps_rt.convert import convert_log, print_progress
+    from eps_rt.errors import ConfigError
 
     source = Path(args.log)
     output = Path(args.output) if args.output else source.with_suffix(".mcap")
     if output.resolve() == source.resolve():
         output = source.with_name(source.name + ".mcap")
+    if not args.output and output.exists() and source.is_file():
+        # session.blf beside the service's own session.mcap: the default name would replace
+        # the service log; an explicit -o is the user's choice
+        raise ConfigError(f"{output} exists already (the default output name for {source}): "
+                          f"give -o FILE.mcap, or -o {output} to replace it")
     topic = "/can/tx" if args.tx else "/can/rx"
     result = convert_log(source, output, topic=topic, progress=print_progress)
     print(f"{result.output}: {result.frames} frames on {topic} "
@@ -31,7 +37,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "refused, not reordered.")
     parser.add_argument("log", help="input log file")
     parser.add_argument("-o", "--output", metavar="FILE.mcap",
-                        help="output MCAP file (default: the input name with .mcap)")
+                        help="output MCAP file (default: the input name with .mcap, which "
+                             "must not exist yet; -o replaces an existing file)")
     parser.add_argument("--tx", action="store_true",
                         help="write the frames to /can/tx instead of /can/rx")
     parser.set_defaults(func=_convert)
