@@ -360,6 +360,23 @@ def test_sim_run_until_the_end_of_a_scenario_with_a_duration(capsys) -> None:
     assert "stopped after 600 periods (0.600 s simulated" in capsys.readouterr().err
 
 
+def test_sim_run_says_where_its_log_and_summary_are(capsys, tmp_path: Path) -> None:
+    # before: the last lines named neither file
+    from mcap.reader import make_reader
+
+    log, summary = tmp_path / "sim.mcap", tmp_path / "sim.json"
+    assert _sim(["run", "-i", "virtual", "-c", "qa-sim-out2", "--lockstep",
+                 "--lockstep-timeout-ms", "1", "--duration", "0.05", "--log", str(log),
+                 "--summary-json", str(summary)]) == 0
+    lines = capsys.readouterr().err.splitlines()
+    with log.open("rb") as handle:
+        stats = make_reader(handle).get_summary().statistics
+    assert stats.message_count == 51                # 50 periods of state + scenario_start
+    assert f"eps-sim: log: {log}, 51 records (/sim/state, /eps/event)" in lines
+    assert lines[-1] == f"eps-sim: summary: {summary}"
+    assert json.loads(summary.read_text())["periods"] == 50
+
+
 def test_sim_run_bus_that_cannot_open(capsys) -> None:
     assert _sim(["run", "-i", "socketcan", "-c", "epsqa9", "--duration", "0.05"]) == 1
     assert _error_line(capsys).startswith("error: cannot open the CAN bus (interface "

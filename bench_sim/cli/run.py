@@ -193,10 +193,13 @@ def _run(args: argparse.Namespace) -> int:
                   f"overruns {result.overruns}")
     if summary["faults_injected"]:
         _progress(f"faults injected: {summary['faults_injected']}")
+    if log is not None:
+        _progress(f"log: {args.log}, {log.records} records (/sim/state, /eps/event)")
     if args.summary_json:
         try:
             with open(args.summary_json, "w") as handle:
                 json.dump(summary, handle, indent=2, default=float)
         except OSError as error:
             raise ConfigError(f"--summary-json {args.summary_json}: {error.strerror}") from None
+        _progress(f"summary: {args.summary_json}")
     return 0
