@@ -100,6 +100,16 @@ def test_run_summary_json_that_cannot_be_written_is_refused_before_the_run(
                                    f"does not exist")
 
 
+def test_run_says_where_its_summary_is(capsys, tmp_path: Path) -> None:
+    # before: the summary's lines named the log but not the --summary-json file
+    summary = tmp_path / "run.json"
+    assert eps_rt_main(["run", "--controller", str(_artifact(tmp_path)), "-i", "virtual", "-c",
+                        "qa-run-summary", "--no-rt", "--duration", "0.05", "--summary-json",
+                        str(summary)]) == 0
+    assert capsys.readouterr().err.splitlines()[-1] == f"summary: {summary}"
+    assert json.loads(summary.read_text())["cycles"] > 0   # missed deadlines are skipped
+
+
 def test_run_on_socketcan_that_cannot_open_names_interface_and_channel(
         capsys, tmp_path: Path) -> None:
     # no CAN in this kernel (EAFNOSUPPORT), or no such device on a CAN-capable one (ENODEV)

@@ -133,6 +133,8 @@ def _run(args: argparse.Namespace) -> int:
                 json.dump(summary, f, indent=1)
         except OSError as error:
             raise ConfigError(f"--summary-json {args.summary_json}: {error.strerror}") from None
+        if not args.quiet:
+            print(f"summary: {args.summary_json}", file=sys.stderr)
     return 0
 
 
