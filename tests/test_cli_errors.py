@@ -110,6 +110,19 @@ def test_run_says_where_its_summary_is(capsys, tmp_path: Path) -> None:
     assert json.loads(summary.read_text())["cycles"] > 0   # missed deadlines are skipped
 
 
+def test_run_quiet_keeps_the_closing_summary_only(capsys, tmp_path: Path) -> None:
+    # --help said "no console messages", but the closing summary is printed all the same
+    with pytest.raises(SystemExit):
+        eps_rt_main(["run", "--help"])
+    assert ("--quiet no start, state and progress lines (the closing summary of cycles, "
+            "timing and frames is still printed)") in " ".join(capsys.readouterr().out.split())
+    assert eps_rt_main(["run", "--controller", str(_artifact(tmp_path)), "-i", "virtual", "-c",
+                        "qa-run-quiet", "--no-rt", "--duration", "0.05", "--quiet"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert not [line for line in err if line.startswith("eps-rt:")]
+    assert err[0].startswith("cycles ") and "final state SAFE_STOP (SHUTDOWN)" in err[0]
+
+
 def test_run_on_socketcan_that_cannot_open_names_interface_and_channel(
         capsys, tmp_path: Path) -> None:
     # no CAN in this kernel (EAFNOSUPPORT), or no such device on a CAN-capable one (ENODEV)

@@ -133,8 +133,7 @@ def _run(args: argparse.Namespace) -> int:
                 json.dump(summary, f, indent=1)
         except OSError as error:
             raise ConfigError(f"--summary-json {args.summary_json}: {error.strerror}") from None
-        if not args.quiet:
-            print(f"summary: {args.summary_json}", file=sys.stderr)
+        print(f"summary: {args.summary_json}", file=sys.stderr)
     return 0
 
 
@@ -206,7 +205,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="set any config key (repeatable)")
     parser.add_argument("--progress", type=float, default=10.0, metavar="S",
                         help="print a status line every S seconds (0: never)")
-    parser.add_argument("--quiet", action="store_true", help="no console messages")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no start, state and progress lines (the closing summary of "
+                             "cycles, timing and frames is still printed)")
     parser.add_argument("--summary-json", metavar="FILE",
                         help="write the run's counters and timing histograms as JSON")
     parser.add_argument("--print-config", action="store_true",
