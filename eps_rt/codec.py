@@ -29,6 +29,8 @@ these flat messages at about a third of the cost (see ``scripts/bench_codec.py``
 
 from __future__ import annotations
 
+import numbers
+import operator
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import NamedTuple
@@ -136,20 +138,31 @@ class Packer:
         data = dict(values)
         for signal, minimum, maximum in spec.value_signals:
             value = data[signal]
-            try:
-                # written so that NaN fails too (every comparison with NaN is false)
-                inside = minimum <= value <= maximum
-            except TypeError:
-                raise CodecError(f"{name}.{signal} = {value!r} is not a number") from None
-            if not inside:
+            if type(value) is not float and type(value) is not int:
+                # bool and numpy scalars (float32, int64, ...): cantools encodes only int and
+                # float (anything else ended in an AttributeError inside it); arrays, strings
+                # and complex numbers are not a signal value
+                if not isinstance(value, numbers.Real):
+                    raise CodecError(f"{name}.{signal} = {value!r} is not a number")
+                value = data[signal] = float(value)
+            # written so that NaN fails too (every comparison with NaN is false)
+            if not minimum <= value <= maximum:
                 raise CodecError(
                     f"{name}.{signal} = {value!r} outside its DBC range [{minimum:g}, {maximum:g}]"
                 )
         if counter is None:
             counter = self._counters[name]
             self._counters[name] = (counter + 1) % COUNTER_MODULO
-        elif not 0 <= counter < COUNTER_MODULO:
-            raise CodecError(f"{name}.{COUNTER_SIGNAL} = {counter!r} outside [0, 15]")
+        else:
+            # an integer, numpy's too; a float such as 1.5 was rounded by cantools to another
+            # counter than the one asked for, and a string escaped as a TypeError
+            try:
+                counter = operator.index(counter)
+            except TypeError:
+                raise CodecError(
+                    f"{name}.{COUNTER_SIGNAL} = {counter!r} is not an integer") from None
+            if not 0 <= counter < COUNTER_MODULO:
+                raise CodecError(f"{name}.{COUNTER_SIGNAL} = {counter!r} outside [0, 15]")
         data[COUNTER_SIGNAL] = counter
         data[CRC_SIGNAL] = 0
         payload = bytearray(spec.message.encode(data, strict=False))
