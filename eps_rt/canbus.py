@@ -39,10 +39,19 @@ def resolved_bus_config(args: argparse.Namespace, **defaults: Any) -> dict[str, 
     try:
         return dict(can.util.load_config(config=given))
     except Exception as error:  # an unknown interface name from the environment or a file
-        if "interface" not in given and not os.environ.get("CAN_INTERFACE"):
+        if getattr(args, "interface", None) is not None:
+            source = "-i/--interface"
+        elif defaults.get("interface") is not None:
+            source = "the [bus] table of the config file"
+        elif os.environ.get("CAN_INTERFACE"):
+            source = "CAN_INTERFACE"
+        elif can.util.load_file_config().get("interface"):
+            source = ("python-can's config file (" + ", ".join(can.util.CONFIG_FILES)
+                      + ")")
+        else:
             raise BusError("cannot open the CAN bus: no interface given (-i/--interface, "
                            "CAN_INTERFACE or python-can's config file)") from None
-        raise BusError(f"cannot open the CAN bus: {error}") from None
+        raise BusError(f"cannot open the CAN bus: {error}, from {source}") from None
 
 
 def _describe(config: dict[str, Any]) -> str:

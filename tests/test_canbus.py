@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import can
 import can.cli
@@ -42,3 +43,25 @@ def test_udp_multicast_is_named_by_interface_and_channel(netns, command: list[st
     start = next(line for line in out.stderr.splitlines() if " at 1000 Hz on " in line)
     assert f" on interface udp_multicast, channel {netns.udp_channel}, " in start
     assert "unknown" not in start
+
+
+@pytest.mark.parametrize("where", ["file", "env"])
+def test_an_unknown_interface_from_the_config_file_or_environment_is_named(
+        capsys, tmp_path, monkeypatch, where: str) -> None:
+    # before: one in ~/.canrc said "no interface given (-i/--interface, CAN_INTERFACE or
+    # python-can's config file)", pointing the user away from the file that had it wrong
+    from eps_rt.cli import main
+
+    if where == "file":
+        if Path("/etc/can.conf").exists():
+            pytest.skip("/etc/can.conf gives python-can an interface")
+        (tmp_path / ".canrc").write_text("[default]\ninterface = socketcann\n")
+        monkeypatch.delenv("CAN_INTERFACE", raising=False)
+        source = ("python-can's config file (~/can.conf, /etc/can.conf, ~/.can, ~/.canrc)")
+    else:
+        monkeypatch.setenv("CAN_INTERFACE", "socketcann")
+        source = "CAN_INTERFACE"
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert main(["run", "--controller", "pid", "--no-rt", "--duration", "0.05"]) == 1
+    assert capsys.readouterr().err == (f"error: cannot open the CAN bus: Unknown interface type "
+                                       f"\"socketcann\", from {source}\n")
