@@ -550,6 +550,16 @@ def test_design_compare_refuses_artifacts_of_two_sample_times(capsys, tmp_path: 
                                    f"compare artifacts of one sample time")
 
 
+def test_design_build_of_a_name_given_twice_builds_it_once(capsys, tmp_path: Path) -> None:
+    # before: `eps-design build pid pid` designed and wrote pid twice and listed it twice
+    out = tmp_path / "art"
+    assert _design(["build", "pid", "pid", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert [line.split()[0] for line in captured.out.splitlines()[1:]] == ["pid"]
+    assert f"wrote 1 artifact(s) to {out}" in captured.err
+    assert sorted(p.name for p in out.iterdir()) == ["pid.json"]
+
+
 def test_design_compare_refusing_a_name_or_parameter_file_leaves_no_report_folder(
         capsys, tmp_path: Path) -> None:
     out = tmp_path / "cmp"

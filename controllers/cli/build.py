@@ -14,7 +14,7 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.errors import DesignError
     from eps_rt.resources import artifacts_dir
 
-    names = args.controllers or list(NAMES)
+    names = list(dict.fromkeys(args.controllers)) or list(NAMES)  # each built once
     unknown = [n for n in names if n not in NAMES]
     if unknown:
         raise DesignError(f"unknown controller {unknown[0]!r} (known: {', '.join(NAMES)})")
