@@ -1,4 +1,4 @@
-"""eps_rt.canbus: the console names the bus a command runs on."""
+"""eps_rt.canbus: the console names the bus a command runs on, and a bad interface its source."""
 
 from __future__ import annotations
 
