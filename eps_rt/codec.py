@@ -136,7 +136,7 @@ class Packer:
         if len(values) != len(spec.value_signals) or not spec.signal_names.issuperset(values):
             self._raise_signal_set(spec, values)
         data = dict(values)
-        for signal, minimum, maximum in spec.value_signals:
+        for signal, minimum, maximum, lowest, highest in spec.value_signals:
             value = data[signal]
             if type(value) is not float and type(value) is not int:
                 # bool and numpy scalars (float32, int64, ...): cantools encodes only int and
@@ -150,6 +150,12 @@ class Packer:
                 raise CodecError(
                     f"{name}.{signal} = {value!r} outside its DBC range [{minimum:g}, {maximum:g}]"
                 )
+            # a limit between two LSBs: the nearest raw value inside it, not the one beyond
+            # that rounding gives (never true for the shipped DBC, whose limits are whole LSBs)
+            if value > highest:
+                data[signal] = highest
+            elif value < lowest:
+                data[signal] = lowest
         if counter is None:
             counter = self._counters[name]
             self._counters[name] = (counter + 1) % COUNTER_MODULO
@@ -411,9 +417,10 @@ class Parser:
                 return self._reject(health)
         decoded = spec.message.decode(data, decode_choices=False, scaling=True)
         values = {}
-        for signal, minimum, maximum in spec.value_signals:
+        for signal, _, _, lowest, highest in spec.value_signals:
             value = decoded[signal]
-            if not minimum <= value <= maximum:
+            # in raw units: the decoded values of the extreme raw values inside the DBC range
+            if not lowest <= value <= highest:
                 health.range_errors += 1
                 return self._reject(health)
             values[signal] = value

@@ -104,18 +104,62 @@ class MessageSpec:
         self.counter_byte: int = counter.start // 8
         self.counter_shift: int = counter.start % 8
         self.counter_mask: int = COUNTER_MODULO - 1
-        self.value_signals: tuple[tuple[str, float, float], ...] = tuple(
-            (
-                s.name,
-                -math.inf if s.minimum is None else float(s.minimum),
-                math.inf if s.maximum is None else float(s.maximum),
-            )
+        self.value_signals: tuple[tuple[str, float, float, float, float], ...] = tuple(
+            (s.name, minimum, maximum, *raw_limits(s, minimum, maximum))
             for s in message.signals
             if s.name not in (CRC_SIGNAL, COUNTER_SIGNAL)
+            for minimum, maximum in [(-math.inf if s.minimum is None else float(s.minimum),
+                                      math.inf if s.maximum is None else float(s.maximum))]
         )
-        self.signal_names = frozenset(name for name, _, _ in self.value_signals)
+        """Per value signal ``(name, minimum, maximum, lowest, highest)``: the DBC range, and
+        the decoded values of the smallest and the largest raw value inside it (`raw_limits`);
+        the packer refuses what is outside ``[minimum, maximum]`` and sends the rest inside
+        ``[lowest, highest]``, the parser accepts ``[lowest, highest]``."""
+        self.signal_names = frozenset(entry[0] for entry in self.value_signals)
         cycle_time_ms = message.cycle_time or 0
         self.cycle_time_ns: int = int(cycle_time_ms) * 1_000_000
+
+
+def raw_limits(signal: cantools.database.can.Signal, minimum: float,
+               maximum: float) -> tuple[float, float]:
+    """Decoded values of the smallest and the largest raw value inside a signal's DBC range.
+
+    A raw value is an integer, its physical value ``raw * factor + offset`` a float. Where a
+    limit is a whole number of LSBs, the limit's raw value can still decode to a float a hair
+    beyond it (factor 0.1, raw 73: ``7.300000000000001`` > 7.3), and where it is not (2.27 with
+    factor 0.1), rounding a value inside the range can land on a raw value outside it (2.27 ->
+    23 -> 2.3). Checking against these two decoded values instead of the stated limits makes
+    the receive check exact in raw units and lets the packer keep every frame inside it.
+
+    Parameters
+    ----------
+    signal : cantools.database.can.Signal
+        An integer or float signal.
+    minimum, maximum : float
+        Its DBC range in physical units (-inf/inf where the DBC gives none).
+
+    Returns
+    -------
+    lowest, highest : float
+        Physical values, as cantools decodes them; ``(minimum, maximum)`` for a float signal,
+        an unbounded side, or a range that holds no raw value.
+    """
+    conversion = signal.conversion
+    scale, offset = float(signal.scale), float(signal.offset)
+    if conversion.is_float or scale == 0.0:
+        return minimum, maximum
+    ends = sorted(((minimum - offset) / scale, (maximum - offset) / scale))
+    # a hair of tolerance, so 7.3 / 0.1 = 72.99999999999999 counts as raw 73
+    low = ends[0] if math.isinf(ends[0]) else math.ceil(ends[0] - max(1e-9, abs(ends[0]) * 1e-12))
+    high = ends[1] if math.isinf(ends[1]) else math.floor(ends[1] + max(1e-9, abs(ends[1]) * 1e-12))
+    if low > high:
+        return minimum, maximum
+    decoded = sorted(
+        bound if math.isinf(raw) else float(conversion.raw_to_scaled(raw, False))
+        for raw, bound in ((low, -math.inf if scale > 0 else math.inf),
+                           (high, math.inf if scale > 0 else -math.inf))
+    )
+    return decoded[0], decoded[1]
 
 
 def message_specs(db: cantools.database.Database) -> dict[str, MessageSpec]:

@@ -1,0 +1,89 @@
+"""A DBC other than the shipped one (``service.dbc``): range limits that are no exact float.
+
+The shipped DBC's limits are whole numbers of LSBs whose products come out exact in floats
+(tests/test_contract.py checks every one). A user's DBC for another ECU need not: with a factor
+of 0.1, the raw value 73 decodes to ``73 * 0.1 = 7.300000000000001``, beyond a stated maximum of
+7.3, and a limit of 2.27 is no multiple of 0.1 at all. Whatever the limits, a frame the packer
+emits must pass the parser of the same DBC, and a raw value at the stated limit must pass.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from eps_rt.codec import CodecError, Packer, Parser, load_dbc
+from eps_rt.crc import crc8_sae_j1850
+from eps_rt.resources import dbc_path
+
+SENSOR_LINE = ' SG_ TorsionBarTorque : 16|16@1- (0.001,0) [-20|20] "Nm" EPS_RT'
+REQUEST_LINE = ' SG_ MotorTorqueRequest : 16|16@1- (0.001,0) [-10|10] "Nm" EPS_ECU'
+
+
+@pytest.fixture(scope="module")
+def user_dbc(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    text = dbc_path().read_text()
+    assert SENSOR_LINE in text and REQUEST_LINE in text
+    text = text.replace(SENSOR_LINE, SENSOR_LINE.replace("(0.001,0) [-20|20]",
+                                                         "(0.1,0) [-7.3|7.3]"))
+    text = text.replace(REQUEST_LINE, REQUEST_LINE.replace("(0.001,0) [-10|10]",
+                                                           "(0.1,0) [-2.27|2.27]"))
+    path = tmp_path_factory.mktemp("dbc") / "user.dbc"
+    path.write_text(text)
+    return path
+
+
+def _sensor_frame(raw: int, counter: int = 0) -> can.Message:
+    body = bytes([counter]) + raw.to_bytes(2, "little", signed=True)
+    crc = crc8_sae_j1850(bytes([0xA0, 0x00]) + body)
+    return can.Message(arbitration_id=0x0A0, is_extended_id=False, data=bytes([crc]) + body)
+
+
+@pytest.mark.parametrize("raw", [73, -73])
+def test_a_raw_value_at_the_stated_limit_passes_the_parser(user_dbc: Path, raw: int) -> None:
+    parser = Parser(load_dbc(user_dbc), messages=["EPS_TorqueSensor"])
+    got = parser.feed(_sensor_frame(raw), 1)
+    assert parser.health["EPS_TorqueSensor"].range_errors == 0
+    assert got is not None and got.values["TorsionBarTorque"] == pytest.approx(raw * 0.1)
+
+
+@pytest.mark.parametrize("raw", [74, -74, 32767, -32768])
+def test_one_lsb_beyond_the_stated_limit_is_still_a_range_error(user_dbc: Path,
+                                                                raw: int) -> None:
+    parser = Parser(load_dbc(user_dbc), messages=["EPS_TorqueSensor"])
+    assert parser.feed(_sensor_frame(raw), 1) is None
+    assert parser.health["EPS_TorqueSensor"].range_errors == 1
+
+
+def test_every_value_the_packer_accepts_passes_the_parser_of_the_same_dbc(user_dbc: Path) -> None:
+    db = load_dbc(user_dbc)
+    packer, parser = Packer(db), Parser(db)
+    for value in [*np.linspace(-7.3, 7.3, 1461), -7.3, 7.3]:
+        msg = packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": float(value),
+                                               "TorqueSensorStatus": 0})
+        got = parser.feed(msg, 1)
+        assert got is not None, value
+        assert abs(got.values["TorsionBarTorque"] - value) <= 0.05 + 1e-9
+    for value in [*np.linspace(-2.27, 2.27, 455), -2.27, 2.27]:
+        msg = packer.pack("EPS_MotorTorqueCmd", {"MotorTorqueRequest": float(value),
+                                                 "ControlActive": 1})
+        got = parser.feed(msg, 1)
+        assert got is not None, value
+        # a limit between two LSBs: the command goes out as the nearest raw value inside it
+        assert -2.27 <= got.values["MotorTorqueRequest"] <= 2.27
+        assert abs(got.values["MotorTorqueRequest"] - value) < 0.1
+    assert sum(h.rejected for h in parser.health.values()) == 0
+
+
+def test_the_request_at_a_limit_between_two_lsbs_is_the_largest_raw_inside(
+        user_dbc: Path) -> None:
+    packer = Packer(load_dbc(user_dbc))
+    for value, raw in [(2.27, 22), (2.26, 22), (2.24, 22), (2.2, 22), (-2.27, -22), (0.0, 0)]:
+        data = packer.pack("EPS_MotorTorqueCmd", {"MotorTorqueRequest": value,
+                                                  "ControlActive": 1}).data
+        assert int.from_bytes(data[2:4], "little", signed=True) == raw, value
+    with pytest.raises(CodecError, match="outside its DBC range"):
+        packer.pack("EPS_MotorTorqueCmd", {"MotorTorqueRequest": 2.2700001, "ControlActive": 1})
