@@ -560,6 +560,16 @@ def test_design_build_of_a_name_given_twice_builds_it_once(capsys, tmp_path: Pat
     assert sorted(p.name for p in out.iterdir()) == ["pid.json"]
 
 
+def test_design_compare_of_a_model_or_name_given_twice_runs_it_once(capsys,
+                                                                   tmp_path: Path) -> None:
+    # before: `--models linear linear` simulated every manoeuvre and printed Table 3 twice
+    assert _design(["compare", "pid", "pid", "--models", "linear", "linear", "--samples", "0",
+                    "--no-friction-sweep", "--out", str(tmp_path / "cmp")]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.count("Table 3, linear model") == 1
+    assert captured.err.count("pid on linear:") == 1
+
+
 def test_design_compare_refusing_a_name_or_parameter_file_leaves_no_report_folder(
         capsys, tmp_path: Path) -> None:
     out = tmp_path / "cmp"

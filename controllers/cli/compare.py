@@ -24,13 +24,13 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.artifact import load_artifact
     from eps_rt.errors import ConfigError
 
-    names = args.controllers or list(NAMES)
+    names = list(dict.fromkeys(args.controllers)) or list(NAMES)  # each compared once
     samples = args.samples if args.samples is not None else (20 if args.quick else 100)
     if samples < 0:
         raise ConfigError(f"--samples must be >= 0, got {samples}")
     if args.seed < 0:  # numpy's generators take no negative seed (a traceback after the tables)
         raise ConfigError(f"--seed must be >= 0, got {args.seed}")
-    models = args.models or list(MODELS)
+    models = list(dict.fromkeys(args.models or MODELS))
     bad = [m for m in models if m not in MODELS]
     if bad:
         raise ConfigError(f"unknown model {bad[0]!r} (known: {', '.join(MODELS)})")
