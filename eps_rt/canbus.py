@@ -27,6 +27,9 @@ ALLOW_MULTICAST_ENV = "EPS_RT_ALLOW_UDP_MULTICAST"
 """Environment variable that allows ``udp_multicast`` beside other network interfaces."""
 
 _BUS_KEYS = ("interface", "channel", "bitrate", "fd")
+NO_INTERFACE = ("cannot open the CAN bus: no interface given (-i/--interface, CAN_INTERFACE "
+                "or python-can's config file)")
+"""The refusal when no source names an interface (``--print-config`` shows it as null)."""
 
 
 def resolved_bus_config(args: argparse.Namespace, **defaults: Any) -> dict[str, Any]:
@@ -49,8 +52,7 @@ def resolved_bus_config(args: argparse.Namespace, **defaults: Any) -> dict[str, 
             source = ("python-can's config file (" + ", ".join(can.util.CONFIG_FILES)
                       + ")")
         else:
-            raise BusError("cannot open the CAN bus: no interface given (-i/--interface, "
-                           "CAN_INTERFACE or python-can's config file)") from None
+            raise BusError(NO_INTERFACE) from None
         raise BusError(f"cannot open the CAN bus: {error}, from {source}") from None
 
 

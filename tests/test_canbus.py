@@ -65,3 +65,28 @@ def test_an_unknown_interface_from_the_config_file_or_environment_is_named(
     assert main(["run", "--controller", "pid", "--no-rt", "--duration", "0.05"]) == 1
     assert capsys.readouterr().err == (f"error: cannot open the CAN bus: Unknown interface type "
                                        f"\"socketcann\", from {source}\n")
+
+
+def test_print_config_shows_the_bus_python_can_will_open(capsys, tmp_path, monkeypatch) -> None:
+    # before: --print-config left the bus out, so a [bus] table, -c and CAN_* could not be
+    # checked together before a run
+    import json
+
+    from eps_rt.cli import main
+
+    if Path("/etc/can.conf").exists():
+        pytest.skip("/etc/can.conf gives python-can an interface")
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE"):
+        monkeypatch.delenv(name, raising=False)
+    config = tmp_path / "bench.toml"
+    config.write_text('[bus]\ninterface = "socketcan"\nchannel = "can0"\nbitrate = 500000\n')
+    assert main(["run", "--config", str(config), "-c", "vcan0", "--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out)["bus"] == {
+        "interface": "socketcan", "channel": "vcan0", "bitrate": 500000}
+    assert main(["run", "--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out)["bus"] == {"interface": None}
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    assert main(["run", "--config", str(config), "--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out)["bus"] == {
+        "interface": "virtual", "channel": "can0", "bitrate": 500000}

@@ -80,7 +80,8 @@ def _run(args: argparse.Namespace) -> int:
                  if hasattr(args, k)}
     config = load_config(_given(args), file=args.config, bus_given=bus_given)
     if args.print_config:
-        print(json.dumps(config.as_dict(), indent=2, sort_keys=True))
+        print(json.dumps({**config.as_dict(), "bus": _bus_to_print(args, config)}, indent=2,
+                         sort_keys=True))
         return 0
     if not (math.isfinite(args.progress) and args.progress >= 0):
         raise ConfigError(f"--progress {args.progress}: must be >= 0 s (0: never)")
@@ -135,6 +136,22 @@ def _run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--summary-json {args.summary_json}: {error.strerror}") from None
         print(f"summary: {args.summary_json}", file=sys.stderr)
     return 0
+
+
+def _bus_to_print(args: argparse.Namespace, config: Any) -> dict[str, Any]:
+    """The bus python-can will open: flags, then CAN_* variables, then ``[bus]`` of the config
+    file, then python-can's config file; ``interface`` null where none names one."""
+    from eps_rt.canbus import NO_INTERFACE, resolved_bus_config
+    from eps_rt.errors import BusError
+
+    try:
+        resolved = resolved_bus_config(args, **config.bus)
+    except BusError as error:
+        if str(error) != NO_INTERFACE:
+            raise
+        resolved = {"interface": None}
+    return {key: resolved.get(key) for key in ("interface", "channel", "bitrate", "fd")
+            if key == "interface" or resolved.get(key) is not None}
 
 
 def _print_summary(summary: dict[str, Any], log: Any) -> None:
