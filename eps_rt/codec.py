@@ -22,9 +22,14 @@ rejects every jump: after a loss, one frame in sequence is needed before values 
 which costs one sample of age and never a stream of rejections. The first frame of a message,
 and the first after `Parser.reset`, is accepted with any counter.
 
-Hot path: `Packer` validates the value signals itself (present, finite, inside the DBC range)
-and then encodes with cantools ``strict=False``; that is the same check as ``strict=True`` for
-these flat messages at about a third of the cost (see ``scripts/bench_codec.py``).
+Hot path: `Packer` validates the value signals itself (present, real numbers, finite, inside
+the DBC range) and then encodes with cantools ``strict=False``; that is the same check as
+``strict=True`` for these flat messages at about a third of the cost (see
+``scripts/bench_codec.py``). Values are rounded to the nearest raw value (cantools' ``round``),
+never truncated. Range checks are exact in raw units (`eps_rt.dbc.raw_limits`): the parser
+accepts exactly the raw values inside the DBC range, and the packer, which refuses a value
+beyond the range, sends one inside it as a raw value inside it even where a limit lies between
+two LSBs (for the shipped DBC, whose limits are whole LSBs, that is plain rounding).
 """
 
 from __future__ import annotations

@@ -514,3 +514,19 @@ def test_every_single_bit_flip_changes_the_crc_over_a_counter_and_value_sweep(db
             bad = bytearray(good)
             bad[bit // 8] ^= 1 << bit % 8
             assert e2e(0x0A4, bytes(bad)) != bad[0]
+
+
+def test_the_status_frame_speaks_the_dbc_value_tables(db) -> None:
+    """What the service puts into State and FaultCode means what the DBC's tables say."""
+    from eps_rt.safety import Fault, State, fault_code
+
+    status = db.get_message_by_name("EPS_ControllerStatus")
+    states = status.get_signal_by_name("State").choices
+    assert {int(s): s.name for s in State} == {k: str(v) for k, v in states.items()}
+    codes = status.get_signal_by_name("FaultCode").choices
+    for fault in Fault:
+        if fault:
+            assert str(codes[fault_code(fault)]) == fault.name
+    assert str(codes[fault_code(Fault.NONE)]) == "NONE"
+    # the first (lowest) fault of several is the one reported
+    assert fault_code(Fault.BUS_OFF | Fault.E2E_ERRORS) == 3
