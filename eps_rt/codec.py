@@ -17,10 +17,15 @@ Counter policy of the parser (AUTOSAR E2E's MaxDeltaCounter, ``max_counter_jump`
 ``delta = (counter - previous) mod 16``, ``delta == 0`` is a repeated frame (a stuck or replaying
 sender) and is rejected; ``1 <= delta <= max_counter_jump`` is accepted (``delta - 1`` frames are
 counted as lost); a larger jump is rejected as ``counter_jumps`` and the parser re-synchronises
-on it, so the next frame in sequence is accepted again. The default ``max_counter_jump = 1``
-rejects every jump: after a loss, one frame in sequence is needed before values flow again,
-which costs one sample of age and never a stream of rejections. The first frame of a message,
-and the first after `Parser.reset`, is accepted with any counter.
+on it, so the next frame in sequence is accepted again. ``lost_frames`` adds ``delta - 1`` for
+a rejected jump too (dropped frames are what a jump usually means); a 4-bit counter cannot tell
+14 lost frames from one late, reordered frame (delta 15), so a reordering counts 14. The default
+``max_counter_jump = 1`` rejects every jump: after a loss, one frame in sequence is needed
+before values flow again, which costs one sample of age and never a stream of rejections. Each
+repeated frame counts once in ``counter_repeats`` (a stuck counter: one per frame). The first
+frame of a message, and the first after `Parser.reset`, is accepted with any counter; the parser
+knows no clock, so the first frame after a silence is checked against the last one before it
+(a sender that restarted its counter costs one rejected frame).
 
 Hot path: `Packer` validates the value signals itself (present, real numbers, finite, inside
 the DBC range) and then encodes with cantools ``strict=False``; that is the same check as
