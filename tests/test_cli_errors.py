@@ -376,6 +376,17 @@ def test_sim_run_until_the_end_of_a_scenario_that_has_none(tmp_path: Path) -> No
         "the run would not stop; give --duration S (or a duration_s in the scenario file)")
 
 
+def test_sim_run_says_that_an_on_reference_scenario_waits_for_the_supervisor(capsys) -> None:
+    # before: nothing said why steer_step_20deg did not step (it waits for eps-rt hil)
+    assert _sim(["run", "-i", "virtual", "-c", "qa-sim-wait", "--scenario", "steer_step_20deg",
+                 "--duration", "0.05"]) == 0
+    assert ("eps-sim: scenario steer_step_20deg starts with the first valid EPS_TorqueReference "
+            "on the bus (eps-rt hil); until then its signals hold their values at t = 0"
+            in capsys.readouterr().err.splitlines())
+    assert _sim(["run", "-i", "virtual", "-c", "qa-sim-wait", "--duration", "0.05"]) == 0
+    assert "starts with the first valid" not in capsys.readouterr().err
+
+
 def test_sim_run_until_the_end_of_a_scenario_with_a_duration(capsys) -> None:
     # step_1nm lasts 0.6 s: 600 periods of 1 ms, then the run stops by itself
     assert _sim(["run", "-i", "virtual", "-c", "qa-sim-end2", "--scenario", "step_1nm",

@@ -171,6 +171,10 @@ def _run(args: argparse.Namespace) -> int:
                   f"{describe_bus(bus, args)}, scenario {scenario.name}, model {args.model}"
                   + (f", {len(faults) + len(scenario.faults)} fault(s)"
                      if faults or scenario.faults else ""))
+        if scenario.start == "on_reference":  # else a bench waits on a silent simulator
+            _progress(f"scenario {scenario.name} starts with the first valid "
+                      f"EPS_TorqueReference on the bus (eps-rt hil); until then its signals "
+                      f"hold their values at t = 0")
         common = {"duration_s": args.duration, "until_scenario_end": args.until_scenario_end,
                   "stop": lambda: stopping["flag"], "log": log, "progress": _progress}
         if args.lockstep:
