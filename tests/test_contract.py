@@ -530,3 +530,14 @@ def test_the_status_frame_speaks_the_dbc_value_tables(db) -> None:
     assert str(codes[fault_code(Fault.NONE)]) == "NONE"
     # the first (lowest) fault of several is the one reported
     assert fault_code(Fault.BUS_OFF | Fault.E2E_ERRORS) == 3
+
+
+def test_a_reordered_pair_costs_three_rejections_and_counts_as_16_lost(sensor) -> None:
+    """Counters 0, 2, 1, 3, 4 (frames 1 and 2 swapped): 2 is a jump of 2, 1 a jump of 15 and
+    3 a jump of 2; the 4-bit counter cannot tell late from lost, so 1 + 14 + 1 count as lost."""
+    parser = Parser(messages=[SENSOR])
+    accepted = [parser.feed(frame(0x0A0, hand_frame(sensor, c)), t) is not None
+                for t, c in enumerate([0, 2, 1, 3, 4])]
+    assert accepted == [True, False, False, False, True]
+    health = parser.health[SENSOR]
+    assert (health.counter_jumps, health.lost_frames, health.counter_repeats) == (3, 16, 0)
