@@ -110,6 +110,15 @@ def test_run_says_where_its_summary_is(capsys, tmp_path: Path) -> None:
     assert json.loads(summary.read_text())["cycles"] > 0   # missed deadlines are skipped
 
 
+def test_run_help_says_that_a_duration_of_0_runs_until_stopped(capsys) -> None:
+    # before: "stop after S seconds (default: run until stopped)"; --duration 0 is the
+    # default (service.duration_s = 0) and runs until SIGINT/SIGTERM, not zero seconds
+    with pytest.raises(SystemExit):
+        eps_rt_main(["run", "--help"])
+    assert ("--duration S stop after S seconds; 0, the default, runs until SIGINT/SIGTERM"
+            in " ".join(capsys.readouterr().out.split()))
+
+
 def test_run_quiet_keeps_the_closing_summary_only(capsys, tmp_path: Path) -> None:
     # --help said "no console messages", but the closing summary is printed all the same
     with pytest.raises(SystemExit):

@@ -197,7 +197,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--log", metavar="FILE.mcap",
                         help="write an MCAP log ({time} in the name: UTC start time)")
     parser.add_argument("--duration", type=float, metavar="S",
-                        help="stop after S seconds (default: run until stopped)")
+                        help="stop after S seconds; 0, the default, runs until SIGINT/SIGTERM")
     parser.add_argument("--sync", action="store_true",
                         help="tick on EPS_TorqueSensor arrival (clock as fallback)")
     parser.add_argument("--torque-limit", type=float, metavar="NM",
