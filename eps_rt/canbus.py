@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import logging
 import os
 import socket
 from typing import Any
@@ -124,14 +125,50 @@ def open_bus(args: argparse.Namespace, **defaults: Any) -> Any:
 
     config = resolved_bus_config(args, **defaults)
     check_network_isolation(config.get("interface"))
-    try:
-        return can.cli.create_bus_from_namespace(args, **defaults)
-    except (argparse.ArgumentError, can.CanError, ValueError, OSError, ImportError) as error:
-        cause = error.__cause__ if isinstance(error, argparse.ArgumentError) else error
-        cause = cause or error
-        reason = str(cause) or type(cause).__name__
-        if (isinstance(cause, OSError) and cause.errno == errno.EAFNOSUPPORT
-                and config.get("interface") == "socketcan"):
-            reason += " (this kernel has no SocketCAN: load the can/vcan modules or use a " \
-                      "machine that has them)"
-        raise BusError(f"cannot open the CAN bus ({_describe(config)}): {reason}") from error
+    with _CanWarnings() as said:
+        try:
+            return can.cli.create_bus_from_namespace(args, **defaults)
+        except (argparse.ArgumentError, can.CanError, ValueError, OSError,
+                ImportError) as error:
+            cause = error.__cause__ if isinstance(error, argparse.ArgumentError) else error
+            cause = cause or error
+            reason = str(cause) or type(cause).__name__
+            if (isinstance(cause, OSError) and cause.errno == errno.EAFNOSUPPORT
+                    and config.get("interface") == "socketcan"):
+                reason += " (this kernel has no SocketCAN: load the can/vcan modules or use " \
+                          "a machine that has them)"
+            if said.records:  # what python-can logged on the way, often the real reason
+                reason += " (python-can: " + "; ".join(
+                    dict.fromkeys(r.getMessage().strip() for r in said.records)) + ")"
+            said.records.clear()   # said in the error line: not repeated on stderr
+            raise BusError(f"cannot open the CAN bus ({_describe(config)}): {reason}") \
+                from error
+
+
+class _CanWarnings(logging.Handler):
+    """Collect what python-can logs (``can`` logger, warning and above) while a bus opens.
+
+    An interface module that cannot load logs its reason ("Kvaser canlib is unavailable.")
+    and then fails with a less telling exception; the refusal puts both on one line. When
+    the bus opens, the records are passed on to the ``can`` logger's usual handling.
+    """
+
+    def __init__(self) -> None:
+        super().__init__(level=logging.WARNING)
+        self.records: list[logging.LogRecord] = []
+        self._logger = logging.getLogger("can")
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+    def __enter__(self) -> _CanWarnings:
+        self._propagate = self._logger.propagate
+        self._logger.addHandler(self)
+        self._logger.propagate = False
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._logger.removeHandler(self)
+        self._logger.propagate = self._propagate
+        for record in self.records:       # the bus opened: python-can's warnings as ever
+            self._logger.handle(record)

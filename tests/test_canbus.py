@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 from pathlib import Path
 
@@ -90,3 +91,35 @@ def test_print_config_shows_the_bus_python_can_will_open(capsys, tmp_path, monke
     assert main(["run", "--config", str(config), "--print-config"]) == 0
     assert json.loads(capsys.readouterr().out)["bus"] == {
         "interface": "virtual", "channel": "can0", "bitrate": 500000}
+
+
+def test_what_python_can_logs_while_a_bus_fails_to_open_is_in_the_one_error_line() -> None:
+    # before: python-can's own "Kvaser canlib is unavailable." came as a second stderr line,
+    # and the error line gave only the NameError that follows from it
+    import ctypes.util
+
+    if ctypes.util.find_library("canlib"):
+        pytest.skip("Kvaser canlib is installed here")
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "run", "-i", "kvaser", "-c", "0",
+                          "--no-rt", "--controller", "pid", "--duration", "0.05"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1
+    lines = out.stderr.splitlines()
+    assert len(lines) == 1, out.stderr
+    assert lines[0].startswith("error: cannot open the CAN bus (interface kvaser, channel 0): ")
+    assert lines[0].endswith(" (python-can: Kvaser canlib is unavailable.)")
+
+
+def test_the_can_logger_is_left_as_it_was_after_a_failed_open(caplog) -> None:
+    import logging
+
+    from eps_rt.errors import BusError
+
+    with pytest.raises(BusError, match=r"interface kvaser, channel 0"):
+        open_bus(_args(["-i", "kvaser", "-c", "0"]))
+    logger = logging.getLogger("can")
+    assert logger.propagate
+    assert not [h for h in logger.handlers if type(h).__name__ == "_CanWarnings"]
+    with caplog.at_level(logging.WARNING, logger="can"):
+        logger.warning("bus-off on can0")
+    assert [r.getMessage() for r in caplog.records] == ["bus-off on can0"]
