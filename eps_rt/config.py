@@ -355,8 +355,7 @@ def _validate(config: Config) -> None:
         raise bad("safety.recovery_s",
                   f"must be <= {MAX_RECOVERY_S:g} s (safety policy: a longer fault-free wait is "
                   f"no automatic re-arm; for none set safety.recovery = never)")
-    if v["limits.torque_limit_nm"] > 10.0:
-        raise bad("limits.torque_limit_nm", "beyond the +-10 Nm of MotorTorqueRequest")
+    _check_torque_limit_in_dbc(v["limits.torque_limit_nm"], v["service.dbc"], bad)
     if v["log.flush_interval_s"] > 1.0:
         raise bad("log.flush_interval_s", "must be <= 1 s (a killed run loses at most 1 s)")
     if v["log.compression"] not in ("zstd", "lz4", "none"):
@@ -380,6 +379,34 @@ def _validate(config: Config) -> None:
     config.safety()
     config.rt()
     _validate_rt_required(config)
+
+
+def _check_torque_limit_in_dbc(limit_nm: float, dbc: str, bad: Any) -> None:
+    """Refuse a torque limit the DBC in use cannot carry (``service.dbc``, default the shipped).
+
+    The core clamps the command to whole resolution steps of the limit; a command beyond the
+    signal's DBC range would be refused by the packer mid-run (a stop without the ramp), so the
+    largest command must fit on both sides before any frame is sent.
+    """
+    from eps_rt.core import COMMAND_MESSAGE, COMMAND_SIGNAL
+    from eps_rt.dbc import load_dbc, raw_limits
+
+    try:
+        request = load_dbc(dbc or None).get_message_by_name(
+            COMMAND_MESSAGE).get_signal_by_name(COMMAND_SIGNAL)
+    except Exception as error:   # CodecError naming the file, or a DBC without the message
+        raise ConfigError(f"service.dbc = {dbc or '(shipped eps.dbc)'!r}: {error}") from None
+    minimum = -math.inf if request.minimum is None else float(request.minimum)
+    maximum = math.inf if request.maximum is None else float(request.maximum)
+    low, high = raw_limits(request, minimum, maximum)
+    scale = float(request.scale)
+    largest = math.floor(limit_nm / scale + 1e-9) * scale if scale > 0 else limit_nm
+    tolerance = abs(scale) * 1e-6
+    if largest > high + tolerance or -largest < low - tolerance:
+        where = dbc or "the shipped eps.dbc"
+        raise bad("limits.torque_limit_nm",
+                  f"beyond {COMMAND_MESSAGE}.{COMMAND_SIGNAL}'s DBC range "
+                  f"[{minimum:g}, {maximum:g}] Nm of {where}")
 
 
 RT_SWITCHES = {"sched_fifo": "rt.sched_fifo", "affinity": "rt.cpu", "mlockall": "rt.mlockall",

@@ -67,7 +67,8 @@ def test_env_strings_are_parsed_by_the_key_type() -> None:
     ("[safety]\nlatch = ['gremlins']\n", "unknown fault 'gremlins'"),
     ("[safety]\nrecovery = 'maybe'\n", "safety.recovery = 'maybe'"),
     ("[rt]\nrequired = ['turbo']\n", "rt.required: unknown setting 'turbo'"),
-    ("[limits]\ntorque_limit_nm = 12\n", "beyond the \\+-10 Nm"),
+    ("[limits]\ntorque_limit_nm = 12\n",
+     r"beyond EPS_MotorTorqueCmd.MotorTorqueRequest's DBC range \[-10, 10\] Nm of the shipped"),
     ("[bus]\nspeed = 1\n", "unknown key 'bus.speed'"),
     ("rate_hz = 1\n", "must be a \\[section\\] table"),
     ("[service\n", "not valid TOML"),
@@ -76,6 +77,46 @@ def test_bad_files_are_one_line_errors(tmp_path: Path, text: str, message: str) 
     with pytest.raises(ConfigError, match=message) as info:
         load_config(file=write(tmp_path, text), env={})
     assert "\n" not in str(info.value)
+
+
+def _dbc_with_request_range(tmp_path: Path, low: str, high: str) -> str:
+    from eps_rt.resources import dbc_path
+
+    text = dbc_path().read_text()
+    shipped = '(0.001,0) [-10|10] "Nm" EPS_ECU'
+    assert shipped in text
+    path = tmp_path / f"range_{low}_{high}.dbc"
+    path.write_text(text.replace(shipped, f'(0.001,0) [{low}|{high}] "Nm" EPS_ECU'))
+    return str(path)
+
+
+def test_the_torque_limit_must_fit_the_dbc_the_service_sends_with(tmp_path: Path) -> None:
+    # a narrower DBC: 4 Nm (the default limit) could not be sent, refused before any frame
+    narrow = _dbc_with_request_range(tmp_path, "-2", "2")
+    with pytest.raises(ConfigError) as info:
+        load_config({"service.dbc": narrow}, env={})
+    assert str(info.value) == (f"limits.torque_limit_nm = 4.0 (from default): beyond "
+                               f"EPS_MotorTorqueCmd.MotorTorqueRequest's DBC range [-2, 2] Nm "
+                               f"of {narrow}")
+    # up to the range's end is fine, also a hair beyond that the clamp's whole steps take back
+    assert load_config({"service.dbc": narrow, "limits.torque_limit_nm": 2.0,
+                        "safety.ramp_time_s": 0.2}, env={})["limits.torque_limit_nm"] == 2.0
+    load_config({"service.dbc": narrow, "limits.torque_limit_nm": 2.0004,
+                 "safety.ramp_time_s": 0.2}, env={})
+    # one step beyond on one side only (an asymmetric range) is refused too
+    lopsided = _dbc_with_request_range(tmp_path, "-1.5", "2")
+    with pytest.raises(ConfigError, match=r"DBC range \[-1.5, 2\] Nm"):
+        load_config({"service.dbc": lopsided, "limits.torque_limit_nm": 2.0,
+                     "safety.ramp_time_s": 0.2}, env={})
+    # a wider DBC carries 12 Nm, which the shipped one refuses
+    wide = _dbc_with_request_range(tmp_path, "-20", "20")
+    assert load_config({"service.dbc": wide, "limits.torque_limit_nm": 12.0,
+                        "safety.ramp_time_s": 0.2}, env={})["limits.torque_limit_nm"] == 12.0
+
+
+def test_an_unreadable_service_dbc_is_refused_naming_it(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"^service.dbc = '.*nope.dbc': "):
+        load_config({"service.dbc": str(tmp_path / "nope.dbc")}, env={})
 
 
 def test_ramp_steeper_than_rate_limit_is_rejected() -> None:
