@@ -289,7 +289,9 @@ def test_convert_does_not_replace_an_existing_log_under_its_default_name(
                                    f"replace it")
     assert logged.read_bytes() == before
     assert eps_rt_main(["convert", str(source), "-o", str(logged)]) == 0
-    assert capsys.readouterr().out.startswith(f"{logged}: 2 frames on /can/rx")
+    # candump -L lines are all frames: nothing skipped, and the summary says so
+    assert capsys.readouterr().out == (f"{logged}: 2 frames on /can/rx (0 error frames), "
+                                       f"0.001 s; 0 lines skipped by the .log reader\n")
     assert logged.read_bytes() != before
 
 

@@ -22,8 +22,7 @@ def _convert(args: argparse.Namespace) -> int:
                           f"give -o FILE.mcap, or -o {output} to replace it")
     topic = "/can/tx" if args.tx else "/can/rx"
     result = convert_log(source, output, topic=topic, progress=print_progress)
-    print(f"{result.output}: {result.frames} frames on {topic} "
-          f"({result.error_frames} error frames), {result.duration_s:.3f} s", file=sys.stdout)
+    print(result.summary_line(), file=sys.stdout)
     return 0
 
 
