@@ -351,7 +351,7 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
     from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
     from eps_rt.artifact import load_artifact
     from eps_rt.config import load_config
-    from eps_rt.export import output_folder
+    from eps_rt.export import check_output_folder, output_folder
     from eps_rt.logread import read_log
     from eps_rt.manoeuvres import MANOEUVRES
     from eps_rt.report import analyse, write_report
@@ -364,8 +364,10 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
     if unknown or not names:
         raise ConfigError(f"unknown manoeuvre {unknown[0]!r} (known: {', '.join(MANOEUVRES)})"
                           if unknown else "no manoeuvre to run")
-    folder = output_folder(default_folder() if folder is None else folder, "demo folder")
-    log_path = folder / "demo.mcap"
+    # everything that can be refused is, before the folder is made: a refused demo leaves none
+    target = default_folder() if folder is None else Path(folder)
+    check_output_folder(target, "demo folder")
+    log_path = target / "demo.mcap"
     if log_path.exists():
         raise ConfigError(f"{log_path} exists already: choose another folder")
     given = {"service.reference": "can", "log.frames": frames, "rt.sched_fifo": False, "rt.cpu": -2,
@@ -375,9 +377,11 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
     config = load_config(given)
     artifact = load_artifact(config["service.controller"], expected_dt_s=config.dt_s)
     timeline = Timeline(names)
+    plant = make_plant(model)
+    folder = output_folder(target, "demo folder")
     say(f"controller {artifact.name}, plant {model}, {len(names)} manoeuvres, "
         f"{timeline.duration_s:.1f} s simulated in lockstep")
-    ecu = SimulatedEcu(make_plant(model), timeline.scenario(config.dt_s),
+    ecu = SimulatedEcu(plant, timeline.scenario(config.dt_s),
                        EcuConfig(rate_hz=config.rate_hz, seed=seed,
                                  **(IDEAL_SENSORS if ideal_sensors else {})))
     client = open_log(config, artifact, str(log_path),

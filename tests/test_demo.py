@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from eps_rt.demo import SIM_STATE_FIELDS, Timeline, run_demo
-from eps_rt.errors import ConfigError
+from eps_rt.errors import ConfigError, EpsRtError
 from eps_rt.evaluation import TABLE2, format_table
 from eps_rt.logread import read_log
 from eps_rt.manoeuvres import MANOEUVRES
@@ -201,3 +201,11 @@ def test_demo_folder_that_cannot_be_made_is_a_one_line_error(tmp_path: Path) -> 
         run_demo(a_file / "demo", manoeuvres=["step_1nm"])
     assert str(caught.value) == f"cannot create demo folder {a_file / 'demo'}: Not a directory"
     assert not (a_file.parent / "demo").exists()
+
+
+@pytest.mark.parametrize("bad", [{"controller": "nosuch"}, {"model": "nosuch"}])
+def test_a_refused_demo_leaves_no_folder(tmp_path: Path, bad: dict) -> None:
+    folder = tmp_path / "d3"
+    with pytest.raises(EpsRtError):
+        run_demo(folder, manoeuvres=["step_1nm"], **bad)
+    assert not folder.exists()
