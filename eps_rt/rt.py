@@ -257,9 +257,25 @@ def add_rt_arguments(parser: Any, while_: str = "") -> None:
                         help="SCHED_FIFO, mlockall, timer slack 1 ns, gc frozen"
                              + (f" {while_}" if while_ else "")
                              + " (needs privileges; refusals are reported, not fatal)")
-    parser.add_argument("--cpu", type=int, default=-1, metavar="N",
+    parser.add_argument("--cpu", type=int, default=None, metavar="N",
                         help="with --rt: CPU to pin to; -1 the last allowed (where eps-rt run "
                              "pins by default: give another when both run here), -2 leave (-1)")
+
+
+def rt_cpu(args: Any) -> int:
+    """The CPU of :func:`add_rt_arguments`' ``--cpu`` (default -1); refuses it without ``--rt``.
+
+    The process is pinned only with ``--rt``, so a ``--cpu`` alone would be dropped without a
+    word; ``eps-rt run`` refuses ``--cpu`` with ``--no-rt`` likewise.
+
+    Raises
+    ------
+    ConfigError
+        ``--cpu`` given without ``--rt``.
+    """
+    if args.cpu is not None and not args.rt:
+        raise ConfigError(f"--cpu {args.cpu} without --rt: the process is pinned only with --rt")
+    return -1 if args.cpu is None else int(args.cpu)
 
 
 def enter_realtime(spin_us: int, cpu: int, say: Callable[[str], None]) -> RealTime:

@@ -168,6 +168,7 @@ def test_run_without_any_interface_says_how_to_give_one(capsys, tmp_path: Path,
     (["--probe", "inf"], "error: --probe inf: must be > 0 s (and finite)"),
     (["--probe", "nan"], "error: --probe nan: must be > 0 s (and finite)"),
     (["--spin-us", "-1"], "error: --spin-us -1: must be >= 0 us"),
+    (["--cpu", "1"], "error: --cpu 1 without --rt: the process is pinned only with --rt"),
     pytest.param(
         ["--rt", "--spin-us", "501"],
         "error: --spin-us 501: must be <= 500 us (half the reference period) with --rt: a "
@@ -346,6 +347,10 @@ def _sim(argv: list[str]) -> int:
     (["--fault-seed", "-1"], "error: --fault-seed -1: must be >= 0"),
     (["--log-every", "0"], "error: --log-every 0: must be >= 1 (every N-th period)"),
     (["--spin-us", "-1"], "error: --spin-us -1: must be >= 0"),
+    (["--cpu", "0"], "error: --cpu 0 without --rt: the process is pinned only with --rt"),
+    (["--rt", "--lockstep"],
+     "error: --rt with --lockstep: the lockstep simulator keeps no deadlines (it waits for each "
+     "command); real-time settings are for real time"),
     pytest.param(
         ["--rt", "--spin-us", "501"],
         "error: --spin-us 501: must be <= 500 us (half the period) with --rt: a real-time "

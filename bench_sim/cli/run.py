@@ -107,6 +107,7 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.canbus import describe_bus, open_bus
     from eps_rt.cli import check_output_file
     from eps_rt.errors import ConfigError
+    from eps_rt.rt import check_fifo_spin, rt_cpu
 
     for flag, value in (("--rate", args.rate), ("--command-timeout-ms", args.command_timeout_ms),
                         ("--lockstep-timeout-ms", args.lockstep_timeout_ms)):
@@ -121,9 +122,11 @@ def _run(args: argparse.Namespace) -> int:
                         ("--spin-us", args.spin_us)):
         if value < 0:
             raise ConfigError(f"{flag} {value}: must be >= 0")
-    if args.rt and not args.lockstep:
-        from eps_rt.rt import check_fifo_spin
-
+    cpu = rt_cpu(args)
+    if args.rt and args.lockstep:
+        raise ConfigError("--rt with --lockstep: the lockstep simulator keeps no deadlines (it "
+                          "waits for each command); real-time settings are for real time")
+    if args.rt:
         check_fifo_spin(args.spin_us, 1.0 / args.rate)
     if args.log_every < 1:
         raise ConfigError(f"--log-every {args.log_every}: must be >= 1 (every N-th period)")
@@ -163,10 +166,10 @@ def _run(args: argparse.Namespace) -> int:
         raise
     rt = None
     try:
-        if args.rt and not args.lockstep:
+        if args.rt:
             from eps_rt.rt import enter_realtime
 
-            rt = enter_realtime(args.spin_us, args.cpu, _progress)
+            rt = enter_realtime(args.spin_us, cpu, _progress)
         _progress(f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz on "
                   f"{describe_bus(bus, args)}, scenario {scenario.name}, model {args.model}"
                   + (f", {len(faults) + len(scenario.faults)} fault(s)"

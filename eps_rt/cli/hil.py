@@ -37,6 +37,7 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.evaluation import GOALS, TABLE2, all_passed, format_table
     from eps_rt.hil import HilRunner, evaluate_log, open_hil_log
     from eps_rt.manoeuvres import get_manoeuvre
+    from eps_rt.rt import check_fifo_spin, rt_cpu
 
     m = get_manoeuvre(args.scenario)
     if not (math.isfinite(args.probe) and args.probe > 0):
@@ -46,9 +47,8 @@ def _run(args: argparse.Namespace) -> int:
                           f"100 Hz..10 kHz (a reference period of 0.1..10 ms)")
     if args.spin_us < 0:
         raise ConfigError(f"--spin-us {args.spin_us}: must be >= 0 us")
+    cpu = rt_cpu(args)
     if args.rt:
-        from eps_rt.rt import check_fifo_spin
-
         check_fifo_spin(args.spin_us, 1.0 / args.reference_rate, "reference period")
     log_path = Path(args.log or f"hil-{m.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     settings = {"manoeuvre": m.name, "reference_rate_hz": args.reference_rate,
@@ -71,7 +71,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.rt:
             from eps_rt.rt import enter_realtime
 
-            rt = enter_realtime(args.spin_us, args.cpu, _say)
+            rt = enter_realtime(args.spin_us, cpu, _say)
         result = runner.run(progress=_say)
     finally:
         if rt is not None:
