@@ -52,6 +52,9 @@ class ReportData:
     segments: list[Segment]
     figures: list[Any] = field(default_factory=list)
     not_evaluated: list[tuple[str, str]] = field(default_factory=list)
+    incomplete: list[tuple[str, str, list[Any]]] = field(default_factory=list)
+    """``(manoeuvre, why, figures)`` of each manoeuvre cut short: its figures over the part
+    that ran, judged neither pass nor fail (they are not in ``figures``)."""
     series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     frequency_response: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     timing: list[TimingStats] = field(default_factory=list)
@@ -167,7 +170,10 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
                           "rx_rejected", "overruns", "log_drops"), str(log.path))
     data = ReportData(log, detect_manoeuvres(log, scenario, t_start_s))
     for seg in data.segments:
-        _evaluate_into(data, seg.name, *segment_series(cycles, seg))
+        if seg.complete:
+            _evaluate_into(data, seg.name, *segment_series(cycles, seg))
+        else:
+            _not_judged_into(data, seg.name, seg.incomplete, *segment_series(cycles, seg))
     data.notes += _missing_notes(cycles, data.segments)
     for name in ("lateness_us", "compute_us"):
         if name in cycles:
@@ -226,6 +232,20 @@ def _evaluate_into(data: ReportData, name: str, t: np.ndarray, r: np.ndarray,
             data.frequency_response = amplitude_ratios(t, r, y, windows)
     except EvaluationError as error:
         data.not_evaluated.append((name, str(error)))
+
+
+def _not_judged_into(data: ReportData, name: str, why: str, t: np.ndarray, r: np.ndarray,
+                     y: np.ndarray) -> None:
+    """A manoeuvre cut short into ``data.incomplete``: its figures over the part that ran
+    (none when that part is too short to evaluate), without pass or fail, and no Bode data."""
+    from eps_rt.evaluation import EvaluationError, evaluate
+
+    data.series[name] = (t, r, y)
+    try:
+        figures = evaluate(name, t, r, y)
+    except EvaluationError:
+        figures = []
+    data.incomplete.append((name, why, figures))
 
 
 def _hil_manoeuvres(log: EpsLog, scenario: str | None) -> list[str]:

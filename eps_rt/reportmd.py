@@ -29,6 +29,16 @@ def _table(head: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
+def _figures_text(figures: list) -> str:
+    """``name value unit, ...`` of figures that are not judged (no target, no result)."""
+    def value(f) -> str:
+        if math.isinf(f.value):
+            return "never"
+        return f"{f.value:.1f}" if f.name.endswith("_hz") else f"{f.value:.3f}"
+
+    return ", ".join(f"{f.name} {value(f)} {f.unit}" for f in figures)
+
+
 def _plots(data: ReportData, out: Path) -> dict[str, str]:
     """Draw every plot; returns name -> file name relative to ``out``."""
     from eps_rt import plots
@@ -114,6 +124,11 @@ def render(data: ReportData, out: Path) -> str:
     if data.not_evaluated:
         lines += [f"- **{name}** not evaluated: {why}" for name, why in data.not_evaluated]
         lines.append("")
+    if data.incomplete:
+        lines += [f"- **{name}** incomplete, not judged: {why}"
+                  + (f"; over the part that ran: {_figures_text(figures)}" if figures else "")
+                  for name, why, figures in data.incomplete]
+        lines.append("")
     if data.notes:
         lines += [f"- {note}" for note in data.notes]
         lines.append("")
@@ -121,8 +136,9 @@ def render(data: ReportData, out: Path) -> str:
         lines += ["No manoeuvres found in the log (no `manoeuvre` events, no `manoeuvres` "
                   "metadata). Use `eps-rt report --scenario NAME`.", ""]
     elif data.segments:
-        lines += [_table(["manoeuvre", "from [s]", "to [s]", "found by"],
-                         [[s.name, _fmt(s.t_start_s, 3), _fmt(s.t_end_s, 3), s.source]
+        lines += [_table(["manoeuvre", "from [s]", "to [s]", "found by", "complete"],
+                         [[s.name, _fmt(s.t_start_s, 3), _fmt(s.t_end_s, 3), s.source,
+                           "yes" if s.complete else f"no, {s.missing_s:.3f} s missing"]
                           for s in data.segments]), ""]
     if data.frequency_response is not None:
         f, ratio, phase = data.frequency_response

@@ -19,6 +19,10 @@ Where the manoeuvres are (in this order of precedence):
 4. the logged config's ``service.reference`` when it names a manoeuvre (``eps-rt run
    --reference step_1nm``): that manoeuvre from the first ACTIVE cycle, where the service
    starts playing it.
+
+A manoeuvre whose log ends before its nominal end (an interrupted session, a killed process),
+or whose end event comes early, is a segment with ``missing_s > 0`` and an ``incomplete``
+text: its figures would come from part of it, so the report judges none of them.
 """
 
 from __future__ import annotations
@@ -36,12 +40,24 @@ from eps_rt.mcaplog import TOPIC_CYCLE, TOPIC_EVENT
 
 @dataclass(frozen=True)
 class Segment:
-    """One manoeuvre in the log: ``name`` from ``t_start_s`` to ``t_end_s`` (cycle ``t``, s)."""
+    """One manoeuvre in the log: ``name`` from ``t_start_s`` to ``t_end_s`` (cycle ``t``, s).
+
+    ``missing_s`` is how much of the manoeuvre the segment lacks [s]: 0 when it runs to the
+    manoeuvre's nominal end (within half a sample), else the log ended (or an end event came)
+    that long before it; ``incomplete`` then says so in words ("" for a complete one).
+    """
 
     name: str
     t_start_s: float
     t_end_s: float
     source: str
+    missing_s: float = 0.0
+    incomplete: str = ""
+
+    @property
+    def complete(self) -> bool:
+        """True when the segment holds the whole manoeuvre."""
+        return self.missing_s == 0.0
 
 
 def _first_active_t(cycles: Table) -> float:
@@ -67,11 +83,27 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
     cycles = log.table(TOPIC_CYCLE)
     t_end_log = float(cycles["t"][-1])
     # A manoeuvre's time grid (``Manoeuvre.time_grid``) ends at the sample nearest to its
-    # duration, which may lie up to half a sample beyond it.
+    # duration, which may lie up to half a sample beyond it (or before it).
     half_sample_s = 0.5 * float(np.median(np.diff(cycles["t"]))) if len(cycles) > 1 else 0.0
 
-    def end(t0: float, name: str) -> float:
-        return min(t0 + MANOEUVRES[name].duration_s + half_sample_s, t_end_log)
+    def segment(name: str, t0: float, source: str, t_end: float | None = None) -> Segment:
+        """The segment from ``t0``: to ``t_end`` (an end event) or, without one, to the
+        manoeuvre's end or the log's, whichever comes first; incomplete when that is more
+        than half a sample before the manoeuvre's end."""
+        duration_s = MANOEUVRES[name].duration_s
+        nominal_end = t0 + duration_s
+        stop = min(nominal_end + half_sample_s, t_end_log) if t_end is None else t_end
+        missing_s = nominal_end - stop
+        if missing_s <= half_sample_s + 1e-9:
+            return Segment(name, t0, stop, source)
+        run = f"{stop - t0:.3f} of {duration_s:g} s"
+        if t_end is not None:
+            why = (f"its end event came {missing_s:.3f} s before the manoeuvre's end "
+                   f"({run} run)")
+        else:
+            why = (f"the log ends {missing_s:.3f} s before the manoeuvre's end ({run} logged"
+                   + (", no manoeuvre_end event)" if source == "event" else ")"))
+        return Segment(name, t0, stop, source, missing_s, why)
 
     if scenario is not None:
         m = get_manoeuvre(scenario)
@@ -80,7 +112,7 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
         if t_start_s is not None and not t_first_log <= t0 < t_end_log:  # NaN too
             raise ConfigError(f"{log.path}: manoeuvre start {t0:g} s (--t-start) outside the "
                               f"logged cycles, {t_first_log:.3f}..{t_end_log:.3f} s")
-        return [Segment(m.name, t0, end(t0, m.name), "--scenario")]
+        return [segment(m.name, t0, "--scenario")]
     names = sorted(MANOEUVRES, key=len, reverse=True)
     pattern = re.compile("|".join(re.escape(n) for n in names))
     segments: list[Segment] = []
@@ -107,11 +139,11 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
             words = set(re.split(r"[\s_:]+", (kind + " " + detail.replace(name, "")).lower()))
             if words & {"end", "stop", "done", "finished"}:
                 if name in open_:
-                    segments.append(Segment(name, open_.pop(name), float(t), "event"))
+                    segments.append(segment(name, open_.pop(name), "event", float(t)))
             else:
                 open_[name] = float(t)
     for name, t0 in open_.items():
-        segments.append(Segment(name, t0, end(t0, name), "event"))
+        segments.append(segment(name, t0, "event"))
     if not segments:
         text = log.info.get("manoeuvres")
         if text:
@@ -119,8 +151,7 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
                 items = json.loads(text)
                 for item in items:
                     m = get_manoeuvre(str(item["name"]))
-                    t0 = float(item["t_start_s"])
-                    segments.append(Segment(m.name, t0, end(t0, m.name), "metadata"))
+                    segments.append(segment(m.name, float(item["t_start_s"]), "metadata"))
             except (ValueError, TypeError, KeyError) as error:
                 raise LogError(f"{log.path}: metadata 'manoeuvres' is not a list of "
                                f"{{name, t_start_s}} ({error})") from error
@@ -130,7 +161,8 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
             # eps-rt run --reference NAME: the service plays the manoeuvre's reference from
             # its first ACTIVE cycle on, where --scenario starts too
             name = _logged_reference(log)
-            return [Segment(s.name, s.t_start_s, s.t_end_s, "config service.reference")
+            return [Segment(s.name, s.t_start_s, s.t_end_s, "config service.reference",
+                            s.missing_s, s.incomplete)
                     for s in detect_manoeuvres(log, name, t_start_s)]
     return sorted(segments, key=lambda s: s.t_start_s)
 

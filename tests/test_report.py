@@ -53,8 +53,9 @@ def _segment_series(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _write_session(path: Path, *, events: bool = True, frames: list | None = None,
                    metadata_extra: dict | None = None,
                    plan: list[tuple[str, float]] = PLAN,
-                   missing: range = range(0)) -> dict[str, tuple]:
-    """``missing``: cycles whose record is not written (dropped by the logger)."""
+                   missing: range = range(0), until_s: float = math.inf) -> dict[str, tuple]:
+    """``missing``: cycles whose record is not written (dropped by the logger); ``until_s``:
+    the session stops there [s] (interrupted), whatever the plan."""
     series = {name: _segment_series(name) for name, _ in plan}
     rows = []      # (t since service start, ref, y)
     k0 = 0
@@ -64,6 +65,7 @@ def _write_session(path: Path, *, events: bool = True, frames: list | None = Non
         rows += [((k0 + i) / 1000.0, 0.0, 0.0) for i in range(k_start - k0)]
         rows += [((k_start + i) / 1000.0, float(r[i]), float(y[i])) for i in range(t.size)]
         k0 = k_start + t.size
+    rows = [row for row in rows if row[0] <= until_s + 1e-9]
     with LogWriter(path, chunk_size=64_000) as log:
         log.add_metadata("eps_rt", build_metadata(
             {}, controller_name="test", controller_sha256="0" * 64, extra=metadata_extra))
@@ -344,3 +346,58 @@ def test_a_run_with_a_manoeuvre_reference_is_evaluated_as_that_manoeuvre(tmp_pat
     assert r[0] == 0.0 and r.max() == 1.0                   # the step is in the segment
     expected = evaluate("step_1nm", t, r, y)
     assert [(f.name, f.value) for f in data.figures] == [(f.name, f.value) for f in expected]
+
+
+def test_a_manoeuvre_cut_short_is_incomplete_not_a_pass(tmp_path: Path) -> None:
+    """The session stops (Ctrl-C) 2 s into the 3 s sine_1hz: no manoeuvre_end event, the log
+    ends at 3.5 s. Its figure over those 2 s was reported as a pass; it is now neither pass
+    nor fail: the manoeuvre is incomplete, by 1 s, and its figure is shown as not judged."""
+    path = tmp_path / "cut.mcap"
+    series = _write_session(path, plan=[("step_1nm", 0.5), ("sine_1hz", 1.5)], until_s=3.5)
+    data = analyse(read_log(path))
+    step, sine = data.segments
+    assert step.complete and (step.missing_s, step.incomplete) == (0.0, "")
+    assert not sine.complete and sine.missing_s == pytest.approx(1.0, abs=1e-9)
+    why = ("the log ends 1.000 s before the manoeuvre's end (2.000 of 3 s logged, no "
+           "manoeuvre_end event)")
+    assert sine.incomplete == why
+    assert {f.manoeuvre for f in data.figures} == {"step_1nm"}       # the judged ones
+    t, r, y = series["sine_1hz"]
+    ran = t <= 2.0 + 1e-9
+    (partial,) = evaluate("sine_1hz", t[ran], r[ran], y[ran])
+    ((name, text, (figure,)),) = data.incomplete
+    assert (name, text) == ("sine_1hz", why)
+    assert figure.value == pytest.approx(partial.value, rel=1e-12)
+    md = write_report(path, tmp_path / "rep").read_text()
+    assert "| sine_1hz | sine_max_deviation_nm |" not in md
+    assert (f"- **sine_1hz** incomplete, not judged: {why}; over the part that ran: "
+            f"sine_max_deviation_nm {partial.value:.3f} Nm") in md
+    assert "| sine_1hz | 1.500 | 3.500 | event | no, 1.000 s missing |" in md
+    # a segment without an end event reaches half a sample past the manoeuvre: 1.1005 s
+    assert "| step_1nm | 0.500 | 1.101 | event | yes |" in md
+
+
+def test_an_early_end_event_leaves_the_manoeuvre_incomplete(tmp_path: Path) -> None:
+    """A manoeuvre_end 1 s into the 3 s sine_1hz (a supervisor that stopped it): the
+    segment ends there and is incomplete by 2 s; the same log without the end event runs on
+    to the manoeuvre's end and is complete."""
+    from eps_rt.synthlog import pi_artifact_bytes, write_lockstep_log
+
+    m = get_manoeuvre("sine_1hz")
+
+    def reference(t_s: float) -> float:
+        return float(m.reference_nm(t_s - 0.2)) if t_s >= 0.2 else 0.0
+
+    start = [(0.2, "manoeuvre_start", "sine_1hz")]
+    early, full = tmp_path / "early.mcap", tmp_path / "full.mcap"
+    write_lockstep_log(early, pi_artifact_bytes(), reference, 3300,
+                       events=[*start, (1.2, "manoeuvre_end", "sine_1hz")])
+    write_lockstep_log(full, pi_artifact_bytes(), reference, 3300, events=start)
+    (segment,) = analyse(read_log(early)).segments
+    assert (segment.t_start_s, segment.t_end_s) == pytest.approx((0.2, 1.2), abs=1e-12)
+    assert segment.missing_s == pytest.approx(2.0, abs=1e-9)
+    assert segment.incomplete == ("its end event came 2.000 s before the manoeuvre's end "
+                                  "(1.000 of 3 s run)")
+    data = analyse(read_log(full))
+    assert data.segments[0].complete and not data.incomplete
+    assert [f.name for f in data.figures] == ["sine_max_deviation_nm"]
