@@ -204,6 +204,7 @@ class Session:
     down_at: float
     service_out: str
     sim_out: str
+    service_summary: dict
 
 
 @pytest.fixture(scope="module")
@@ -218,6 +219,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
         pytest.skip(f"no {CHANNEL} here")
     tmp = tmp_path_factory.mktemp("socketcan")
     dump_path = tmp / "candump.log"
+    summary_path = tmp / "service.json"
     bus = ["-i", "socketcan", "-c", CHANNEL]
     procs: list[subprocess.Popen] = []
     seen_sim: list[str] = []
@@ -234,6 +236,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
         service = subprocess.Popen([sys.executable, "-m", "eps_rt.cli", "run", *bus,
                                     "--reference", "step", "--no-rt",
                                     "--torque-limit", str(TORQUE_LIMIT_NM), "--progress", "0",
+                                    "--summary-json", str(summary_path),
                                     *_service_settings()],
                                    stderr=subprocess.PIPE, text=True)
         procs.append(service)
@@ -254,8 +257,11 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Session]:
         service_err = _rest(service, STARTUP_S)
         sim.send_signal(signal.SIGTERM)
         sim_err = _rest(sim, STARTUP_S)
+        procs[0].send_signal(signal.SIGTERM)        # candump flushes its file as it exits
+        procs[0].wait(timeout=30)
         yield Session(read_candump(dump_path), injected_at, down_at,
-                      "".join(seen_svc) + service_err, "".join(seen_sim) + sim_err)
+                      "".join(seen_svc) + service_err, "".join(seen_sim) + sim_err,
+                      json.loads(summary_path.read_text()))
     finally:
         subprocess.run(["ip", "link", "set", CHANNEL, "up"], check=False, timeout=30)
         for proc in procs:
@@ -273,33 +279,51 @@ def test_capture_has_valid_e2e_and_advancing_counters(session: Session) -> None:
     by_id = {m.frame_id: m for m in db.messages}
     frames = _before(session.dump, session.down_at)
     injected = {bytes.fromhex(spec.split("#")[1]) for spec in _bad_frames()}
-    counts: dict[str, int] = {}
-    for name in ("EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_MotorTorqueCmd",
-                 "EPS_ControllerStatus"):
+    assert set(by_id) >= {f.frame_id for f in frames if f.frame_id != 0x123}
+    seen = {by_id[f.frame_id].name for f in frames if f.frame_id in by_id}
+    # the control loop's four, and the simulator's own 100 Hz messages
+    assert seen >= {"EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_MotorTorqueCmd",
+                    "EPS_ControllerStatus", "EPS_RackForce", "EPS_SteeringAngle",
+                    "EPS_VehicleSpeed"}, seen
+    for name in sorted(seen):
         message = db.get_message_by_name(name)
+        crc_byte = message.get_signal_by_name("CRC").start // 8
         stream = [f for f in frames if f.frame_id == message.frame_id
                   and f.data not in injected]
-        # 1 kHz frames come by the hundred even in the guest; the 100 Hz status by the ten
-        assert len(stream) > (5 if name == "EPS_ControllerStatus" else 50), name
+        # 1 kHz frames come by the hundred even in the guest; 100 Hz ones by the ten
+        assert len(stream) > (50 if message.cycle_time == 1 else 5), name
         for f in stream:
             assert len(f.data) == message.length
-            assert f.data[0] == e2e_crc(f.frame_id, f.data, 0), (name, f.data.hex())
-        counters = [(f.data[1] & 0x0F) for f in stream]
+            assert f.data[crc_byte] == e2e_crc(f.frame_id, f.data, crc_byte), \
+                (name, f.data.hex())
+        counters = [int(message.decode(f.data, decode_choices=False)["AliveCounter"])
+                    for f in stream]
         steps = {(b - a) % 16 for a, b in itertools.pairwise(counters)}
         assert steps == {1}, (name, steps)
-        counts[name] = len(stream)
-    assert set(by_id) >= {f.frame_id for f in frames if f.frame_id != 0x123}
 
 
 def test_commands_stay_within_the_torque_limit_and_the_loop_closes(session: Session) -> None:
     db = load_dbc()
     cmd = db.get_message_by_name("EPS_MotorTorqueCmd")
     sensor = db.get_message_by_name("EPS_TorqueSensor")
-    frames = _before(session.dump, session.injected_at)
-    commands = [cmd.decode(f.data, decode_choices=False) for f in frames
+    resolution_nm = cmd.get_signal_by_name("MotorTorqueRequest").scale
+    # every command candump captured, not only those before the injection: settled, and
+    # under the bad frames (DEGRADED)
+    commands = [cmd.decode(f.data, decode_choices=False) for f in session.dump
                 if f.frame_id == cmd.frame_id]
     assert max(abs(c["MotorTorqueRequest"]) for c in commands) <= TORQUE_LIMIT_NM
     assert any(c["ControlActive"] == 1 for c in commands)
+    # the rate limit between commands of consecutive ticks (counter + 1; frames lost while
+    # vcan0 was down leave a gap): the default 1000 Nm/s at the 1 kHz default rate
+    max_step_nm = 1000.0 * 0.001 + resolution_nm
+    pairs = [(a, b) for a, b in itertools.pairwise(commands)
+             if (b["AliveCounter"] - a["AliveCounter"]) % 16 == 1]
+    assert len(pairs) > 100
+    for a, b in pairs:
+        if b is commands[-1] and b["ControlActive"] == 0 and b["MotorTorqueRequest"] == 0.0:
+            continue            # SIGTERM's zero with ControlActive = 0 (issue 4), if captured
+        assert abs(b["MotorTorqueRequest"] - a["MotorTorqueRequest"]) <= max_step_nm, (a, b)
+    frames = _before(session.dump, session.injected_at)
     torque = [sensor.decode(f.data, decode_choices=False)["TorsionBarTorque"] for f in frames
               if f.frame_id == sensor.frame_id]
     # the reference is the 1 Nm step (--reference step); the last 200 samples before the
@@ -317,6 +341,11 @@ def test_injected_bad_frames_are_rejected_and_counted_without_stopping(session) 
     match = re.search(r"rx EPS_TorqueSensor: (\d+) valid, (\d+) rejected", session.service_out)
     assert match is not None, session.service_out
     assert int(match.group(2)) >= 2
+    # ... each as its kind: the CRC and the length on EPS_TorqueSensor, the ID on the bus
+    rx = session.service_summary["rx"]["EPS_TorqueSensor"]
+    assert rx["crc_errors"] >= 1 and rx["dlc_errors"] >= 1, rx
+    assert session.service_summary["unknown_ids"].get(str(0x123), 0) == 1, \
+        session.service_summary["unknown_ids"]
     # ... and did not stop for them: its only stop is the interface going down
     lines = session.service_out.splitlines()
     stops = [line for line in lines if "-> SAFE_STOP" in line]

@@ -22,6 +22,17 @@ RUNNER = REPO / "deploy" / "vm" / "run_socketcan_tests.py"
 EXIT_VM_FAILED = 3
 VM_TIMEOUT_S = 900
 """The emulated guest is slow, and slower still on a loaded host: about 2-4 min here."""
+SOCKETCAN_TESTS = (
+    "test_python_can_frames_reach_candump",
+    "test_echoes_own_frames_tells_what_vcan0_hands_back[False]",
+    "test_echoes_own_frames_tells_what_vcan0_hands_back[True]",
+    "test_capture_has_valid_e2e_and_advancing_counters",
+    "test_commands_stay_within_the_torque_limit_and_the_loop_closes",
+    "test_injected_bad_frames_are_rejected_and_counted_without_stopping",
+    "test_interface_down_brings_the_service_to_safe_stop",
+    "test_bench_closes_the_loop_on_vcan0",
+)
+"""Every test of test_socketcan.py, by its pytest id: each must pass in the VM."""
 
 
 def _vm_missing() -> str | None:
@@ -57,4 +68,7 @@ def test_socketcan_suite_passes_inside_the_vm(tmp_path: Path) -> None:
     assert not re.search(r"\d+ (failed|error)", out.stdout), report
     # every socketcan test ran for real on vcan0, none skipped for a missing interface
     assert "SKIPPED" not in out.stdout, report
-    assert "PASSED tests/test_socketcan.py::test_python_can_frames_reach_candump" in out.stdout
+    # each test of the session on vcan0 ran and passed (a run that collected only some of
+    # them must not pass)
+    for name in SOCKETCAN_TESTS:
+        assert f"PASSED tests/test_socketcan.py::{name}" in out.stdout, (name, report)
