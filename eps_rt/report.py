@@ -25,7 +25,7 @@ from eps_rt.errors import EpsRtError
 from eps_rt.export import check_output_folder, export_csv, output_folder
 from eps_rt.logread import EpsLog, Table, frame_payload, read_log, records_missing
 from eps_rt.mcaplog import TOPIC_CAN_RX, TOPIC_CAN_TX, TOPIC_CYCLE, TOPIC_EVENT
-from eps_rt.segments import Segment, detect_manoeuvres, segment_series
+from eps_rt.segments import Segment, find_manoeuvres, segment_series
 
 #: Percentiles of the timing statistics.
 PERCENTILES = (50.0, 99.0, 99.9)
@@ -168,7 +168,8 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
     cycles.check_numeric(("cycle", "t", "torque_ref_nm", "torque_nm", "rotor_velocity_radps",
                           "motor_torque_cmd_nm", "lateness_us", "compute_us", "faults",
                           "rx_rejected", "overruns", "log_drops"), str(log.path))
-    data = ReportData(log, detect_manoeuvres(log, scenario, t_start_s))
+    segments, not_played = find_manoeuvres(log, scenario, t_start_s)
+    data = ReportData(log, segments, not_evaluated=not_played)
     for seg in data.segments:
         if seg.complete:
             _evaluate_into(data, seg.name, *segment_series(cycles, seg))
@@ -220,6 +221,11 @@ def _evaluate_into(data: ReportData, name: str, t: np.ndarray, r: np.ndarray,
     from eps_rt.manoeuvres import SteppedSine, get_manoeuvre
 
     data.series[name] = (t, r, y)
+    if t.size < 2:
+        # (evaluation's own message, about array shapes, means nothing to the reader here)
+        data.not_evaluated.append((name, f"{t.size} cycles in it with both a reference and a "
+                                         f"measured torque logged; it needs 2 or more"))
+        return
     try:
         data.figures.extend(evaluate(name, t, r, y))
         m = get_manoeuvre(name)

@@ -132,7 +132,7 @@ def render(data: ReportData, out: Path) -> str:
     if data.notes:
         lines += [f"- {note}" for note in data.notes]
         lines.append("")
-    if not data.segments and data.kind != "frames":
+    if not data.segments and not data.not_evaluated and data.kind != "frames":
         lines += ["No manoeuvres found in the log (no `manoeuvre` events, no `manoeuvres` "
                   "metadata). Use `eps-rt report --scenario NAME`.", ""]
     elif data.segments:

@@ -23,6 +23,10 @@ Where the manoeuvres are (in this order of precedence):
 A manoeuvre whose log ends before its nominal end (an interrupted session, a killed process),
 or whose end event comes early, is a segment with ``missing_s > 0`` and an ``incomplete``
 text: its figures would come from part of it, so the report judges none of them.
+
+A manoeuvre that starts at the first ACTIVE cycle (1, 3 and 4 without ``t_start_s``) in a log
+whose service never went ACTIVE never played: it is no segment, and :func:`find_manoeuvres`
+says why instead.
 """
 
 from __future__ import annotations
@@ -60,18 +64,45 @@ class Segment:
         return self.missing_s == 0.0
 
 
-def _first_active_t(cycles: Table) -> float:
+def _first_active_t(cycles: Table) -> float | None:
+    """The ``t`` of the first ACTIVE cycle [s]; the first cycle's for a log without states;
+    None when the log has states but none is ACTIVE."""
     t = cycles["t"]
     if "state" in cycles:
         active = np.flatnonzero(cycles["state"].astype(str) == "ACTIVE")
-        if active.size:
-            return float(t[active[0]])
+        return float(t[active[0]]) if active.size else None
     return float(t[0])
+
+
+def _states_text(cycles: Table) -> str:
+    """The states of the log in order of appearance: ``state INIT throughout`` or
+    ``states INIT, FAULT``."""
+    states = np.asarray(cycles["state"]).astype(str)
+    unique, first = np.unique(states, return_index=True)
+    seen = unique[np.argsort(first)].tolist()
+    return f"state {seen[0]} throughout" if len(seen) == 1 else "states " + ", ".join(seen)
 
 
 def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
                       t_start_s: float | None = None) -> list[Segment]:
-    """The manoeuvres in the log (see the module docstring for where they come from).
+    """The manoeuvres in the log (see the module docstring for where they come from); those
+    that never played are left out (:func:`find_manoeuvres` says why).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown ``scenario`` name.
+    """
+    return find_manoeuvres(log, scenario, t_start_s)[0]
+
+
+def find_manoeuvres(log: EpsLog, scenario: str | None = None, t_start_s: float | None = None
+                    ) -> tuple[list[Segment], list[tuple[str, str]]]:
+    """The manoeuvres in the log, and ``(name, why)`` of those it names that never played.
+
+    A manoeuvre that would start at the first ACTIVE cycle of a log whose service never went
+    ACTIVE never played: it is not a segment (no row claiming it started at the log's first
+    cycle), and ``why`` names the states the log has instead.
 
     Raises
     ------
@@ -105,14 +136,26 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
                    + (", no manoeuvre_end event)" if source == "event" else ")"))
         return Segment(name, t0, stop, source, missing_s, why)
 
+    def from_start(name: str, source: str, hint: str = ""
+                   ) -> tuple[list[Segment], list[tuple[str, str]]]:
+        """``name`` from ``t_start_s``, or from the first ACTIVE cycle (none: not played)."""
+        if t_start_s is not None:
+            t0 = float(t_start_s)
+            t_first_log = float(cycles["t"][0])
+            if not t_first_log <= t0 < t_end_log:  # NaN too
+                raise ConfigError(f"{log.path}: manoeuvre start {t0:g} s (--t-start) outside "
+                                  f"the logged cycles, {t_first_log:.3f}..{t_end_log:.3f} s")
+            return [segment(name, t0, source)], []
+        first_active = _first_active_t(cycles)
+        if first_active is None:
+            return [], [(name, f"the service was never ACTIVE in this log "
+                               f"({_states_text(cycles)}), so the manoeuvre never played"
+                         + hint)]
+        return [segment(name, first_active, source)], []
+
     if scenario is not None:
-        m = get_manoeuvre(scenario)
-        t0 = _first_active_t(cycles) if t_start_s is None else float(t_start_s)
-        t_first_log = float(cycles["t"][0])
-        if t_start_s is not None and not t_first_log <= t0 < t_end_log:  # NaN too
-            raise ConfigError(f"{log.path}: manoeuvre start {t0:g} s (--t-start) outside the "
-                              f"logged cycles, {t_first_log:.3f}..{t_end_log:.3f} s")
-        return [segment(m.name, t0, "--scenario")]
+        return from_start(get_manoeuvre(scenario).name, "--scenario",
+                          " (--t-start evaluates it from a time you give)")
     names = sorted(MANOEUVRES, key=len, reverse=True)
     pattern = re.compile("|".join(re.escape(n) for n in names))
     segments: list[Segment] = []
@@ -156,15 +199,12 @@ def detect_manoeuvres(log: EpsLog, scenario: str | None = None,
                 raise LogError(f"{log.path}: metadata 'manoeuvres' is not a list of "
                                f"{{name, t_start_s}} ({error})") from error
         elif log.info.get("scenario") in MANOEUVRES:
-            return detect_manoeuvres(log, log.info["scenario"], t_start_s)
+            return from_start(log.info["scenario"], "--scenario")
         elif _logged_reference(log) in MANOEUVRES:
             # eps-rt run --reference NAME: the service plays the manoeuvre's reference from
             # its first ACTIVE cycle on, where --scenario starts too
-            name = _logged_reference(log)
-            return [Segment(s.name, s.t_start_s, s.t_end_s, "config service.reference",
-                            s.missing_s, s.incomplete)
-                    for s in detect_manoeuvres(log, name, t_start_s)]
-    return sorted(segments, key=lambda s: s.t_start_s)
+            return from_start(str(_logged_reference(log)), "config service.reference")
+    return sorted(segments, key=lambda s: s.t_start_s), []
 
 
 def _logged_reference(log: EpsLog) -> str | None:

@@ -401,3 +401,29 @@ def test_an_early_end_event_leaves_the_manoeuvre_incomplete(tmp_path: Path) -> N
     data = analyse(read_log(full))
     assert data.segments[0].complete and not data.incomplete
     assert [f.name for f in data.figures] == ["sine_max_deviation_nm"]
+
+
+def test_a_service_never_active_says_the_manoeuvre_never_played(tmp_path: Path) -> None:
+    """`eps-rt run --reference step_1nm` with no ECU on the bus: the service stays INIT, so
+    it never plays the step. The report said "t_s must be a 1-D array of >= 2 samples, got
+    shape (0,)" and listed step_1nm from 0.000 s; it now says why, and lists no segment."""
+    from test_replay import _service_session
+
+    path = _service_session(tmp_path, reference="step_1nm", silent_from=0)
+    log = read_log(path)
+    assert set(log.table("/eps/cycle")["state"].tolist()) == {"INIT"}
+    data = analyse(log)
+    why = ("the service was never ACTIVE in this log (state INIT throughout), so the "
+           "manoeuvre never played")
+    assert data.segments == [] and data.figures == [] and data.series == {}
+    assert data.not_evaluated == [("step_1nm", why)]
+    md = write_report(path, tmp_path / "rep").read_text()
+    assert f"- **step_1nm** not evaluated: {why}" in md
+    assert "| step_1nm |" not in md and "No manoeuvres found" not in md
+    data = analyse(log, scenario="sine_1hz")          # asked for, from the first ACTIVE cycle
+    assert data.not_evaluated == [("sine_1hz", why + " (--t-start evaluates it from a time "
+                                               "you give)")]
+    data = analyse(log, scenario="step_1nm", t_start_s=0.1)   # from a given start: its rows
+    assert [(s.name, s.t_start_s) for s in data.segments] == [("step_1nm", 0.1)]
+    assert data.not_evaluated == [("step_1nm", "0 cycles in it with both a reference and a "
+                                               "measured torque logged; it needs 2 or more")]
