@@ -13,7 +13,10 @@ what to start) and the service's EPS_ControllerStatus; then t = 0 is the first r
 frame (``ReferenceValid = 1``): the service arms on it within a few cycles, and a simulator
 whose scenario starts ``on_reference`` (``eps-sim run --scenario steer_step_20deg``) starts
 its disturbance clock on it; after ``duration_s`` the runner withdraws the reference
-(``ReferenceValid = 0`` for ``tail_s``), so the service ramps down.
+(``ReferenceValid = 0`` for ``tail_s``), so the service ramps down. A run stopped by SIGINT
+(Ctrl-C) or SIGTERM withdraws the reference the same way, logs an ``/eps/event`` of kind
+``interrupted`` (detail: ``SIGINT during sine_1hz``) and then raises
+:class:`KeyboardInterrupt` (:class:`Terminated` for SIGTERM) to its caller.
 
 Evaluation (:func:`evaluate_log`) works on the log alone, with
 :func:`eps_rt.evaluation.evaluate`, the code of the design toolchain and ``eps-rt report``:
@@ -25,12 +28,17 @@ is skipped, never sent late with a stale sample, so the manoeuvre keeps its time
 service's state over the manoeuvre comes from its EPS_ControllerStatus frames: a service that
 was not ACTIVE (or DEGRADED) for the whole manoeuvre after ``arm_s``, or whose status frames
 stop for more than ``STATUS_SILENCE_S`` (it went away while the ECU ran on), makes the run
-invalid, whatever the figures.
+invalid, whatever the figures. A manoeuvre that did not run to its end (an ``interrupted``
+event before it, or a log that stops short of it) is incomplete: neither a pass nor a miss,
+its figures are not judged, and silences are measured only up to the interruption or the
+last logged record, not to the manoeuvre's nominal end.
 """
 
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -53,6 +61,15 @@ STALL_S = 0.010
 service's default sensor timeout (a silence that long on the bus stops it), and at least five
 reference periods. Frames are logged when the runner drains them, so a longer silence means
 the runner (or the bus) stalled and the frames after it carry late times."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM during a manoeuvre: raised like Ctrl-C's KeyboardInterrupt, so the run ends
+    through the same withdrawal and the same ``interrupted`` exit of the command line."""
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    raise Terminated()
 
 
 @dataclass
@@ -172,7 +189,47 @@ class HilRunner:
         self.result.reference_frames += 1
 
     def run(self, progress: Callable[[str], None] | None = None) -> HilRun:
-        """Send the manoeuvre in real time; drain and log everything received."""
+        """Send the manoeuvre in real time; drain and log everything received.
+
+        Raises
+        ------
+        KeyboardInterrupt
+            SIGINT during the manoeuvre (:class:`Terminated`: SIGTERM, handled while this
+            runs on the main thread), after the reference was withdrawn and the
+            ``interrupted`` event logged.
+        """
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, _raise_terminated) if main else None
+        try:
+            return self._run(progress)
+        except KeyboardInterrupt as stop:
+            self._interrupted("SIGTERM" if isinstance(stop, Terminated) else "SIGINT", main)
+            raise
+        finally:
+            if main:
+                signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+    def _interrupted(self, signal_name: str, main: bool) -> None:
+        """Log the interruption and withdraw the reference (``ReferenceValid = 0`` for
+        ``tail_s``, as after the manoeuvre), ignoring further SIGINT/SIGTERM meanwhile."""
+        if self.start_ns is None:              # nothing sent yet: nothing to withdraw
+            return
+        now_ns = _now()
+        m = self.manoeuvre
+        self._event(now_ns, "interrupted", f"{signal_name} during {m.name}")
+        held = ([(sig, signal.signal(sig, signal.SIG_IGN))
+                 for sig in (signal.SIGINT, signal.SIGTERM)] if main else [])
+        try:
+            period_s = self.period_ns * 1e-9
+            for _ in range(max(1, round(self.tail_s / period_s))):
+                self._send(0.0, 0)
+                self.result.frames_received += len(self._drain())
+                time.sleep(period_s)
+        finally:
+            for sig, handler in held:
+                signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+    def _run(self, progress: Callable[[str], None] | None) -> HilRun:
         from eps_rt.timing import Ticker
 
         m = self.manoeuvre
@@ -232,7 +289,12 @@ class HilSeries:
     rejected_torque_frames : int
         EPS_TorqueSensor frames the parser refused (CRC, counter, DLC, range).
     notes : list of str
-        Why the run may be invalid (service not active, no disturbance seen).
+        Why the run may be invalid (service not active, no disturbance seen, incomplete).
+    missing_s : float
+        How much of the manoeuvre did not run [s]: 0 for a complete run.
+    incomplete : str
+        Why the run is incomplete (interrupted, or the log stops short); "" if complete.
+        Also the first of ``notes`` then, as "incomplete, not judged: ...".
     """
 
     manoeuvre: str
@@ -244,6 +306,8 @@ class HilSeries:
     steering_angle_rad: np.ndarray
     rejected_torque_frames: int
     notes: list[str] = field(default_factory=list)
+    missing_s: float = 0.0
+    incomplete: str = ""
 
 
 def _events(log: Any, kind: str) -> list[tuple[int, str]]:
@@ -316,7 +380,8 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     rx_parser = Parser(messages=["EPS_TorqueSensor", "EPS_ControllerStatus",
                                  "EPS_SteeringAngle"])
     torque_t, torque_v, state_t, state_v, angle_v = [], [], [], [], []
-    end_ns = t0 + round(m.duration_s * 1e9)
+    period_ns = float(np.median(np.diff(ref_t_arr))) if ref_t_arr.size > 1 else 1e6
+    end_ns, missing_s, incomplete = _run_end(log, m, t0, period_ns)
     for i, (t_ns, fid, data, dlc) in enumerate(zip(
             rx.log_time_ns.tolist(), rx["id"].tolist(), rx["data"].tolist(),
             rx["dlc"].tolist(), strict=True)):
@@ -334,7 +399,7 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
             state_v.append(int(frame.values["State"]))
         else:
             angle_v.append(frame.values["SteeringWheelAngle"])
-    if len(torque_t) < 2:
+    if len(torque_t) < 2 and not incomplete:    # (an interrupted run may have none: said)
         raise LogError(f"{path}: fewer than 2 valid EPS_TorqueSensor frames during the "
                        "manoeuvre")
     tt = np.asarray(torque_t, dtype=np.int64)
@@ -343,17 +408,44 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     series = HilSeries(m.name, (tt - t0) * 1e-9, ref_at, np.asarray(torque_v, dtype=float),
                        (np.asarray(state_t, dtype=np.int64) - t0) * 1e-9,
                        np.asarray(state_v, dtype=np.int64), np.asarray(angle_v, dtype=float),
-                       rx_parser.health["EPS_TorqueSensor"].rejected)
-    stalled = _check_silence(series, tt, t0, end_ns, ref_t_arr)
-    _check_run(series, m, arm_s, status_gaps=not stalled)
+                       rx_parser.health["EPS_TorqueSensor"].rejected,
+                       missing_s=missing_s, incomplete=incomplete)
+    stalled = _check_silence(series, tt, t0, end_ns, period_ns)
+    _check_run(series, m, arm_s, status_gaps=not stalled, end_s=(end_ns - t0) * 1e-9)
+    if incomplete:
+        series.notes.insert(0, f"incomplete, not judged: {incomplete}")
     return series
 
 
+def _run_end(log: Any, m: Any, t0_ns: int, period_ns: float) -> tuple[int, float, str]:
+    """Where the run ends [ns, log time], how much of the manoeuvre is missing [s] and why
+    ("" if nothing): at the manoeuvre's end; at an ``interrupted`` event before it; or at
+    the last logged record when the log stops more than a reference period short of it
+    without a ``manoeuvre_end`` event (a killed runner)."""
+    end_ns = t0_ns + round(m.duration_s * 1e9)
+    for t_ns, detail in _events(log, "interrupted"):
+        if t0_ns <= t_ns < end_ns:
+            missing_s = (end_ns - t_ns) * 1e-9
+            return t_ns, missing_s, (
+                f"run interrupted at t = {(t_ns - t0_ns) * 1e-9:.3f} s ({detail}), "
+                f"{missing_s:.3f} s before the manoeuvre's end")
+    last_ns = max(int(log.table(topic).log_time_ns.max()) for topic in
+                  ("/can/rx", "/can/tx", "/eps/event")
+                  if log.has(topic) and len(log.table(topic)))
+    if _events(log, "manoeuvre_end") or last_ns >= end_ns - period_ns:
+        return end_ns, 0.0, ""
+    missing_s = (end_ns - last_ns) * 1e-9
+    return last_ns, missing_s, (
+        f"the log ends {missing_s:.3f} s before the manoeuvre's end "
+        f"({(last_ns - t0_ns) * 1e-9:.3f} of {m.duration_s:g} s logged, no manoeuvre_end "
+        "event)")
+
+
 def _check_silence(series: HilSeries, torque_t_ns: np.ndarray, t0_ns: int, end_ns: int,
-                   ref_t_ns: np.ndarray) -> bool:
-    """Note the longest EPS_TorqueSensor silence over the manoeuvre if it exceeds `STALL_S`
-    (True if so)."""
-    period_ns = float(np.median(np.diff(ref_t_ns))) if ref_t_ns.size > 1 else 1e6
+                   period_ns: float) -> bool:
+    """Note the longest EPS_TorqueSensor silence from ``t0_ns`` to ``end_ns`` (the
+    manoeuvre's end, or where the run ended before it) if it exceeds `STALL_S` or five
+    reference periods ``period_ns`` (True if so)."""
     limit_ns = max(STALL_S * 1e9, 5.0 * period_ns)
     gap_ns, from_ns = _longest_gap(torque_t_ns, t0_ns, end_ns)
     if gap_ns > limit_ns:
@@ -374,14 +466,15 @@ def _longest_gap(times: np.ndarray, start: float, end: float) -> tuple[float, fl
     return float(gaps[worst]), float(edges[worst])
 
 
-def _check_status_silence(series: HilSeries, duration_s: float) -> None:
+def _check_status_silence(series: HilSeries, end_s: float) -> None:
     """Note a silence of EPS_ControllerStatus longer than `STATUS_SILENCE_S` (or five of its
     periods): the service went away while the ECU's frames went on, so the figures measure
-    the ECU's command timeout, not the controller."""
+    the ECU's command timeout, not the controller. Measured from t = 0 to ``end_s`` [s]:
+    the manoeuvre's end, or where the run ended before it."""
     t = series.state_t_s
     period_s = float(np.median(np.diff(t))) if t.size > 1 else 0.0
     limit_s = max(STATUS_SILENCE_S, 5.0 * period_s)
-    gap_s, from_s = _longest_gap(t, 0.0, duration_s)
+    gap_s, from_s = _longest_gap(t, 0.0, end_s)
     if gap_s > limit_s:
         series.notes.append(
             f"no EPS_ControllerStatus frame for {gap_s * 1e3:.0f} ms from t = "
@@ -389,7 +482,10 @@ def _check_status_silence(series: HilSeries, duration_s: float) -> None:
             "answering during the manoeuvre")
 
 
-def _check_run(series: HilSeries, m: Any, arm_s: float, status_gaps: bool = True) -> None:
+def _check_run(series: HilSeries, m: Any, arm_s: float, status_gaps: bool = True,
+               end_s: float | None = None) -> None:
+    """Note a service that was not running; ``end_s``: where the run ended [s] (default
+    the manoeuvre's end)."""
     from eps_rt.manoeuvres import DriverAngleStep
 
     names = ("INIT", "ACTIVE", "DEGRADED", "SAFE_STOP", "FAULT")
@@ -398,7 +494,7 @@ def _check_run(series: HilSeries, m: Any, arm_s: float, status_gaps: bool = True
                             "service (eps-rt run --reference can) on the bus?")
     else:
         if status_gaps:     # (a stalled runner, already noted, silences every frame)
-            _check_status_silence(series, m.duration_s)
+            _check_status_silence(series, m.duration_s if end_s is None else end_s)
         late = series.state_t_s >= arm_s
         bad = late & ~np.isin(series.state, RUNNING_STATES)
         if np.any(bad):
@@ -416,10 +512,16 @@ def _check_run(series: HilSeries, m: Any, arm_s: float, status_gaps: bool = True
 
 def evaluate_log(path: str | Path, manoeuvre: str | None = None, *,
                  requirements: Sequence[Any] | None = None) -> tuple[list[Any], HilSeries]:
-    """Figures of the HIL log (``eps_rt.evaluation.evaluate``) and the series they came from."""
+    """Figures of the HIL log (``eps_rt.evaluation.evaluate``) and the series they came from.
+
+    An incomplete run (``series.incomplete``, also a note) has no figures: they would judge
+    part of the manoeuvre as if it were all of it.
+    """
     from eps_rt.evaluation import TABLE2, EvaluationError, evaluate
 
     series = series_from_log(path, manoeuvre)
+    if series.incomplete:
+        return [], series
     try:
         figures = evaluate(series.manoeuvre, series.t_s, series.ref_nm, series.torque_nm,
                            TABLE2 if requirements is None else requirements)

@@ -276,13 +276,20 @@ def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
     from eps_rt.manoeuvres import get_manoeuvre
 
     names = _hil_manoeuvres(log, scenario)
-    data = ReportData(log, [Segment(n, 0.0, get_manoeuvre(n).duration_s, "hil log")
-                            for n in names], kind="hil")
+    data = ReportData(log, [], kind="hil")
     states = ("INIT", "ACTIVE", "DEGRADED", "SAFE_STOP", "FAULT")
     for name in names:
         series = series_from_log(log.path, name)
-        _evaluate_into(data, name, series.t_s, series.ref_nm, series.torque_nm)
-        data.notes += [f"{name}: {note}" for note in series.notes]
+        duration_s = get_manoeuvre(name).duration_s
+        data.segments.append(Segment(name, 0.0, duration_s - series.missing_s, "hil log",
+                                     series.missing_s, series.incomplete))
+        if series.incomplete:        # interrupted or cut short: shown, not judged
+            _not_judged_into(data, name, series.incomplete, series.t_s, series.ref_nm,
+                             series.torque_nm)
+        else:
+            _evaluate_into(data, name, series.t_s, series.ref_nm, series.torque_nm)
+        data.notes += [f"{name}: {note}" for note in series.notes       # (said above)
+                       if not (series.incomplete and series.incomplete in note)]
         if series.state.size and not data.states:
             change = np.flatnonzero(np.diff(series.state) != 0) + 1
             starts, ends = np.r_[0, change], np.r_[change, series.state.size]

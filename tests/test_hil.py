@@ -23,7 +23,8 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                    angle=lambda t: 0.0, first_late_ns: int = 0,
                    stall_s: tuple[float, float] | None = None,
                    status_until_s: float = math.inf, period_ms: int = 1,
-                   status_ms: Collection[int] | None = None) -> None:
+                   status_ms: Collection[int] | None = None,
+                   interrupted_s: float | None = None, killed_s: float | None = None) -> None:
     """A log as ``eps-rt hil`` writes it: the reference sent every ms, the ECU's torque
     frames (``torque(t)``) 0.3 ms after each reference, service status every 10 ms; the
     runner's first wake-up ``first_late_ns`` after its deadline (the manoeuvre_start event);
@@ -32,7 +33,9 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
     frames stop at ``status_until_s`` (the service went away, the ECU runs on); ``period_ms``:
     the reference (and the ECU's answer) every ``period_ms`` instead of every ms;
     ``status_ms``: the service's status frames with the reference frames of these instants
-    [ms] instead of every 10 ms."""
+    [ms] instead of every 10 ms; ``interrupted_s``: Ctrl-C then, as the runner handles it
+    (an ``interrupted`` event, then ReferenceValid = 0 for 100 ms while the ECU's frames go
+    on, then nothing); ``killed_s``: the runner is killed then (the log just stops)."""
     m = get_manoeuvre(manoeuvre)
     packer = Packer()
     with LogWriter(path) as log:
@@ -42,14 +45,26 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                                         "detail": manoeuvre})
         n = round(m.duration_s * 1000 / period_ms) + 1
         status_every = max(1, 10 // period_ms)
-        for k in range(n):
+        withdrawn_until_s = math.inf
+        for k in range(n + (100 if interrupted_s is not None else 0)):
             t = k * period_ms * 0.001
             t_ns = T0_NS + k * period_ms * 1_000_000
+            killed = killed_s is not None and t >= killed_s - 1e-9
+            if killed or t >= withdrawn_until_s - 1e-9:
+                break
+            valid = 1
+            if interrupted_s is not None and t >= interrupted_s - 1e-9:     # withdraw
+                if withdrawn_until_s == math.inf:
+                    withdrawn_until_s = t + 0.1
+                    log.write("/eps/event", t_ns, {"t": t, "kind": "interrupted",
+                                                   "detail": f"SIGINT during {manoeuvre}"})
+                valid = 0
             ref_ns = t_ns + (first_late_ns if k == 0 else 0)
             stalled = stall_s is not None and stall_s[0] <= t < stall_s[1]
             rx_ns = round(T0_NS + stall_s[1] * 1e9) + k if stalled else t_ns + 300_000
             ref = packer.pack("EPS_TorqueReference", {
-                "SteeringTorqueReference": float(m.reference_nm(t)), "ReferenceValid": 1})
+                "SteeringTorqueReference": float(m.reference_nm(t)) if valid else 0.0,
+                "ReferenceValid": valid})
             if not stalled:
                 log.write("/can/tx", ref_ns,
                           frame_record(t, ref.arbitration_id, bytes(ref.data)))
@@ -278,3 +293,120 @@ def test_the_status_silence_floor_is_five_status_periods(tmp_path: Path,
                              f"the manoeuvre"]
         else:
             assert notes == []
+
+
+def test_an_interrupted_run_is_incomplete_not_a_stall(tmp_path: Path) -> None:
+    """Ctrl-C 0.25 s into the 0.6 s step: the runner logs an ``interrupted`` event and
+    withdraws the reference for 100 ms. The evaluation said "no EPS_TorqueSensor frame logged
+    for 250 ms ...: the runner or the bus stalled" (the silence after the stop, measured to
+    the manoeuvre's nominal end); the run is now incomplete, with no figures to judge, and
+    silences count only up to where it ended."""
+    path = tmp_path / "interrupted.mcap"
+    _write_hil_log(path, "step_1nm", _first_order, interrupted_s=0.25)
+    figures, series = evaluate_log(path)
+    why = ("run interrupted at t = 0.250 s (SIGINT during step_1nm), 0.350 s before the "
+           "manoeuvre's end")
+    assert figures == []
+    assert series.incomplete == why
+    assert series.missing_s == pytest.approx(0.35, abs=1e-9)
+    assert series.notes == [f"incomplete, not judged: {why}"]
+    assert series.t_s[-1] == pytest.approx(0.2493)     # no frame after the interruption
+    killed = tmp_path / "killed.mcap"      # no event: the log just stops, its last record
+    _write_hil_log(killed, "step_1nm", _first_order, killed_s=0.25)       # at 0.2493 s
+    assert series_from_log(killed).notes == [
+        "incomplete, not judged: the log ends 0.351 s before the manoeuvre's end (0.249 of "
+        "0.6 s logged, no manoeuvre_end event)"]
+
+
+def test_the_report_of_an_interrupted_hil_log_judges_nothing(tmp_path: Path) -> None:
+    from eps_rt.logread import read_log
+    from eps_rt.report import analyse, write_report
+
+    path = tmp_path / "interrupted.mcap"
+    _write_hil_log(path, "step_1nm", _first_order, interrupted_s=0.25)
+    data = analyse(read_log(path))
+    why = ("run interrupted at t = 0.250 s (SIGINT during step_1nm), 0.350 s before the "
+           "manoeuvre's end")
+    assert data.figures == [] and [i[:2] for i in data.incomplete] == [("step_1nm", why)]
+    (segment,) = data.segments
+    assert (segment.t_end_s, segment.missing_s) == pytest.approx((0.25, 0.35), abs=1e-9)
+    assert [n for n in data.notes if n.startswith("step_1nm")] == []
+    text = write_report(path, tmp_path / "rep").read_text()
+    assert f"- **step_1nm** incomplete, not judged: {why}" in text
+    assert "| step_1nm | 0.000 | 0.250 | hil log | no, 0.350 s missing |" in text
+    assert "| 0.250 | interrupted | SIGINT during step_1nm |" in text
+
+
+@pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
+def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path,
+                                                             signal_name: str) -> None:
+    """The real runner and logger on a virtual bus with an ECU stand-in; the signal comes
+    0.4 s into sine_1hz (3 s). The runner logs ``interrupted``, sends ReferenceValid = 0 for
+    its tail (100 frames at 1 ms) and raises KeyboardInterrupt (Terminated for SIGTERM); its
+    SIGTERM handler is gone afterwards."""
+    import os
+    import signal
+    import threading
+    import time
+    import uuid
+
+    import can
+
+    from eps_rt.codec import Parser
+    from eps_rt.hil import HilRunner, Terminated, open_hil_log
+    from eps_rt.logread import frame_payload, read_log
+
+    path = tmp_path / "hil.mcap"
+    channel = f"hil-int-{uuid.uuid4().hex}"
+    done = threading.Event()
+    before = signal.getsignal(signal.SIGTERM)
+    with can.Bus(interface="virtual", channel=channel) as bus, \
+            can.Bus(interface="virtual", channel=channel) as ecu_bus:
+        def ecu() -> None:
+            packer = Packer()
+            while not done.is_set():
+                ecu_bus.send(packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.0,
+                                                              "TorqueSensorStatus": 0}))
+                ecu_bus.send(packer.pack("EPS_ControllerStatus", {
+                    "State": 1, "FaultCode": 0, "LoopOverruns": 0}))
+                time.sleep(0.001)
+
+        thread = threading.Thread(target=ecu, daemon=True)
+        thread.start()
+        log = open_hil_log(path, "sine_1hz", {})
+        try:
+            runner = HilRunner(bus, "sine_1hz", log=log, spin_us=0)
+            runner.probe(0.1)
+            timer = threading.Timer(0.4, os.kill, (os.getpid(), getattr(signal, signal_name)))
+            timer.start()
+            with pytest.raises(KeyboardInterrupt) as raised:
+                runner.run()
+            timer.join()
+        finally:
+            done.set()
+            thread.join()
+            assert log.close() == 0
+    assert isinstance(raised.value, Terminated) == (signal_name == "SIGTERM")
+    assert signal.getsignal(signal.SIGTERM) is before
+    read = read_log(path)
+    events = read.table("/eps/event")
+    assert events["kind"].tolist() == ["manoeuvre_start", "interrupted"]
+    assert events["detail"].tolist()[1] == f"{signal_name} during sine_1hz"
+    stop_ns = int(events.log_time_ns[1])
+    tx = read.table("/can/tx")
+    parser = Parser(messages=["EPS_TorqueReference"])
+    after = []
+    for i, (t_ns, fid, data, dlc) in enumerate(zip(tx.log_time_ns.tolist(), tx["id"].tolist(),
+                                                   tx["data"].tolist(), tx["dlc"].tolist(),
+                                                   strict=True)):
+        payload = frame_payload(data, f"tx {i}").ljust(dlc, b"\0")
+        frame = parser.feed_data(fid, payload, t_ns)
+        assert frame is not None
+        if t_ns >= stop_ns:
+            after.append(frame.values["ReferenceValid"])
+    assert after == [0] * 100
+    series = series_from_log(path)
+    t_stop_s = float(events["t"][1])
+    assert series.incomplete == (f"run interrupted at t = {t_stop_s:.3f} s ({signal_name} "
+                                 f"during sine_1hz), {3.0 - t_stop_s:.3f} s before the "
+                                 "manoeuvre's end")
