@@ -18,20 +18,8 @@ its disturbance clock on it; after ``duration_s`` the runner withdraws the refer
 ``interrupted`` (detail: ``SIGINT during sine_1hz``) and then raises
 :class:`KeyboardInterrupt` (:class:`Terminated` for SIGTERM) to its caller.
 
-Evaluation (:func:`evaluate_log`) works on the log alone, with
-:func:`eps_rt.evaluation.evaluate`, the code of the design toolchain and ``eps-rt report``:
-the torque is every valid EPS_TorqueSensor frame received (decoded and checked with the
-codec's parser), the reference is the last one sent before each torque frame arrived, time is
-measured from the manoeuvre_start event: the deadline of the first reference frame (log time,
-monotonic ns). Frame k carries r(k T) and leaves at deadline k; a deadline the runner missed
-is skipped, never sent late with a stale sample, so the manoeuvre keeps its time base. The
-service's state over the manoeuvre comes from its EPS_ControllerStatus frames: a service that
-was not ACTIVE (or DEGRADED) for the whole manoeuvre after ``arm_s``, or whose status frames
-stop for more than ``STATUS_SILENCE_S`` (it went away while the ECU ran on), makes the run
-invalid, whatever the figures. A manoeuvre that did not run to its end (an ``interrupted``
-event before it, or a log that stops short of it) is incomplete: neither a pass nor a miss,
-its figures are not judged, and silences are measured only up to the interruption or the
-last logged record, not to the manoeuvre's nominal end.
+The log is evaluated by :mod:`eps_rt.hileval` (the same code serves ``eps-rt report`` on
+a HIL log).
 """
 
 from __future__ import annotations
@@ -40,8 +28,8 @@ import math
 import signal
 import threading
 import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -49,18 +37,9 @@ import can
 import numpy as np
 
 from eps_rt.echo import EchoFilter, echoes_own_frames
-from eps_rt.errors import BusError, LogError
+from eps_rt.errors import BusError
 
 SENSOR_ID, STATUS_ID, REFERENCE_ID, ANGLE_ID = 0x0A0, 0x1A0, 0x0B0, 0x3A1
-STATUS_SILENCE_S = 0.050
-"""Longest silence of EPS_ControllerStatus (100 Hz) in a valid run [s]: five status periods."""
-RUNNING_STATES = (1, 2)
-"""EPS_ControllerStatus.State values of a closed loop: ACTIVE, DEGRADED."""
-STALL_S = 0.010
-"""Longest silence of EPS_TorqueSensor in the log that still leaves a valid run [s]: the
-service's default sensor timeout (a silence that long on the bus stops it), and at least five
-reference periods. Frames are logged when the runner drains them, so a longer silence means
-the runner (or the bus) stalled and the frames after it carry late times."""
 
 
 class Terminated(KeyboardInterrupt):
@@ -273,263 +252,6 @@ class HilRunner:
 
 
 # ------------------------------------------------------------------ evaluation from the log
-@dataclass
-class HilSeries:
-    """The manoeuvre's time series as recovered from a HIL log.
-
-    Attributes
-    ----------
-    manoeuvre : str
-    t_s, ref_nm, torque_nm : ndarray, shape (n,)
-        Time since the first reference frame [s], reference in effect [Nm], torque [Nm].
-    state_t_s, state : ndarray, shape (m,)
-        EPS_ControllerStatus frames: time [s] and State.
-    steering_angle_rad : ndarray, shape (p,)
-        EPS_SteeringAngle values during the manoeuvre (the bench's driver), may be empty.
-    rejected_torque_frames : int
-        EPS_TorqueSensor frames the parser refused (CRC, counter, DLC, range).
-    notes : list of str
-        Why the run may be invalid (service not active, no disturbance seen, incomplete).
-    missing_s : float
-        How much of the manoeuvre did not run [s]: 0 for a complete run.
-    incomplete : str
-        Why the run is incomplete (interrupted, or the log stops short); "" if complete.
-        Also the first of ``notes`` then, as "incomplete, not judged: ...".
-    """
-
-    manoeuvre: str
-    t_s: np.ndarray
-    ref_nm: np.ndarray
-    torque_nm: np.ndarray
-    state_t_s: np.ndarray
-    state: np.ndarray
-    steering_angle_rad: np.ndarray
-    rejected_torque_frames: int
-    notes: list[str] = field(default_factory=list)
-    missing_s: float = 0.0
-    incomplete: str = ""
-
-
-def _events(log: Any, kind: str) -> list[tuple[int, str]]:
-    if not log.has("/eps/event"):
-        return []
-    ev = log.table("/eps/event")
-    return [(int(t), str(d)) for t, k, d in zip(ev.log_time_ns.tolist(), ev["kind"].tolist(),
-                                                ev["detail"].tolist(), strict=True)
-            if str(k) == kind]
-
-
-def _padded(data: bytes, dlc: int) -> bytes:
-    """A logged frame's payload (``logread.frame_payload``), padded with zero bytes to its DLC
-    (classic CAN).
-
-    The logger of this version drops trailing zero bytes of a payload (numpy's fixed-size
-    bytes strip them); the DLC field is intact, so padding restores the frame exactly.
-    """
-    return data.ljust(dlc, b"\0") if 0 <= dlc <= 8 else data
-
-
-def series_from_log(path: str | Path, manoeuvre: str | None = None,
-                    arm_s: float = 0.05) -> HilSeries:
-    """Recover the manoeuvre's series from a HIL log (module docstring).
-
-    Parameters
-    ----------
-    path : str or Path
-        The log ``eps-rt hil`` wrote.
-    manoeuvre : str, optional
-        Which manoeuvre (default: the log's ``manoeuvre_start`` event).
-    arm_s : float
-        Time the service may take to become ACTIVE after t = 0 [s].
-
-    Raises
-    ------
-    LogError
-        Not a HIL log (no manoeuvre_start event, no reference or torque frames).
-    """
-    from eps_rt.codec import Parser
-    from eps_rt.logread import frame_payload, read_log
-    from eps_rt.manoeuvres import get_manoeuvre
-
-    log = read_log(path, topics=["/can/rx", "/can/tx", "/eps/event"])
-    starts = _events(log, "manoeuvre_start")
-    if manoeuvre is None:
-        if not starts:
-            raise LogError(f"{path}: no manoeuvre_start event: not an eps-rt hil log")
-        manoeuvre = starts[0][1]
-    m = get_manoeuvre(manoeuvre)
-    tx = log.table("/can/tx")
-    ref_t, ref_v = [], []
-    parser = Parser(messages=["EPS_TorqueReference"])
-    for i, (t_ns, fid, data, dlc) in enumerate(zip(
-            tx.log_time_ns.tolist(), tx["id"].tolist(), tx["data"].tolist(),
-            tx["dlc"].tolist(), strict=True)):
-        if fid != REFERENCE_ID:
-            continue
-        payload = _padded(frame_payload(data, f"{path}: /can/tx message {i}"), dlc)
-        frame = parser.feed_data(fid, payload, t_ns)
-        if frame is not None and frame.values["ReferenceValid"] == 1:
-            ref_t.append(t_ns)
-            ref_v.append(frame.values["SteeringTorqueReference"])
-    if not ref_t:
-        raise LogError(f"{path}: no valid EPS_TorqueReference sent: not an eps-rt hil log")
-    t0 = starts[0][0] if starts else ref_t[0]     # the first frame's deadline
-    ref_t_arr = np.asarray(ref_t, dtype=np.int64)
-    ref_v_arr = np.asarray(ref_v, dtype=float)
-    rx = log.table("/can/rx")
-    rx_parser = Parser(messages=["EPS_TorqueSensor", "EPS_ControllerStatus",
-                                 "EPS_SteeringAngle"])
-    torque_t, torque_v, state_t, state_v, angle_v = [], [], [], [], []
-    period_ns = float(np.median(np.diff(ref_t_arr))) if ref_t_arr.size > 1 else 1e6
-    end_ns, missing_s, incomplete = _run_end(log, m, t0, period_ns)
-    for i, (t_ns, fid, data, dlc) in enumerate(zip(
-            rx.log_time_ns.tolist(), rx["id"].tolist(), rx["data"].tolist(),
-            rx["dlc"].tolist(), strict=True)):
-        if fid not in (SENSOR_ID, STATUS_ID, ANGLE_ID):
-            continue
-        payload = _padded(frame_payload(data, f"{path}: /can/rx message {i}"), dlc)
-        frame = rx_parser.feed_data(fid, payload, t_ns)
-        if frame is None or not t0 <= t_ns <= end_ns:
-            continue
-        if fid == SENSOR_ID:
-            torque_t.append(t_ns)
-            torque_v.append(frame.values["TorsionBarTorque"])
-        elif fid == STATUS_ID:
-            state_t.append(t_ns)
-            state_v.append(int(frame.values["State"]))
-        else:
-            angle_v.append(frame.values["SteeringWheelAngle"])
-    if len(torque_t) < 2 and not incomplete:    # (an interrupted run may have none: said)
-        raise LogError(f"{path}: fewer than 2 valid EPS_TorqueSensor frames during the "
-                       "manoeuvre")
-    tt = np.asarray(torque_t, dtype=np.int64)
-    index = np.searchsorted(ref_t_arr, tt, side="right") - 1
-    ref_at = ref_v_arr[np.clip(index, 0, None)]
-    series = HilSeries(m.name, (tt - t0) * 1e-9, ref_at, np.asarray(torque_v, dtype=float),
-                       (np.asarray(state_t, dtype=np.int64) - t0) * 1e-9,
-                       np.asarray(state_v, dtype=np.int64), np.asarray(angle_v, dtype=float),
-                       rx_parser.health["EPS_TorqueSensor"].rejected,
-                       missing_s=missing_s, incomplete=incomplete)
-    stalled = _check_silence(series, tt, t0, end_ns, period_ns)
-    _check_run(series, m, arm_s, status_gaps=not stalled, end_s=(end_ns - t0) * 1e-9)
-    if incomplete:
-        series.notes.insert(0, f"incomplete, not judged: {incomplete}")
-    return series
-
-
-def _run_end(log: Any, m: Any, t0_ns: int, period_ns: float) -> tuple[int, float, str]:
-    """Where the run ends [ns, log time], how much of the manoeuvre is missing [s] and why
-    ("" if nothing): at the manoeuvre's end; at an ``interrupted`` event before it; or at
-    the last logged record when the log stops more than a reference period short of it
-    without a ``manoeuvre_end`` event (a killed runner)."""
-    end_ns = t0_ns + round(m.duration_s * 1e9)
-    for t_ns, detail in _events(log, "interrupted"):
-        if t0_ns <= t_ns < end_ns:
-            missing_s = (end_ns - t_ns) * 1e-9
-            return t_ns, missing_s, (
-                f"run interrupted at t = {(t_ns - t0_ns) * 1e-9:.3f} s ({detail}), "
-                f"{missing_s:.3f} s before the manoeuvre's end")
-    last_ns = max(int(log.table(topic).log_time_ns.max()) for topic in
-                  ("/can/rx", "/can/tx", "/eps/event")
-                  if log.has(topic) and len(log.table(topic)))
-    if _events(log, "manoeuvre_end") or last_ns >= end_ns - period_ns:
-        return end_ns, 0.0, ""
-    missing_s = (end_ns - last_ns) * 1e-9
-    return last_ns, missing_s, (
-        f"the log ends {missing_s:.3f} s before the manoeuvre's end "
-        f"({(last_ns - t0_ns) * 1e-9:.3f} of {m.duration_s:g} s logged, no manoeuvre_end "
-        "event)")
-
-
-def _check_silence(series: HilSeries, torque_t_ns: np.ndarray, t0_ns: int, end_ns: int,
-                   period_ns: float) -> bool:
-    """Note the longest EPS_TorqueSensor silence from ``t0_ns`` to ``end_ns`` (the
-    manoeuvre's end, or where the run ended before it) if it exceeds `STALL_S` or five
-    reference periods ``period_ns`` (True if so)."""
-    limit_ns = max(STALL_S * 1e9, 5.0 * period_ns)
-    gap_ns, from_ns = _longest_gap(torque_t_ns, t0_ns, end_ns)
-    if gap_ns > limit_ns:
-        series.notes.append(
-            f"no EPS_TorqueSensor frame logged for {gap_ns * 1e-6:.0f} ms from t = "
-            f"{(from_ns - t0_ns) * 1e-9:.3f} s (limit {limit_ns * 1e-6:.0f} ms): the "
-            "runner or the bus stalled, so the frames after it carry late times")
-        return True
-    return False
-
-
-def _longest_gap(times: np.ndarray, start: float, end: float) -> tuple[float, float]:
-    """The longest interval without a sample in ``[start, end]``: (its length, its start),
-    in the units of ``times`` (shape (n,), sorted)."""
-    edges = np.concatenate(([start], times, [end]))
-    gaps = np.diff(edges)
-    worst = int(np.argmax(gaps))
-    return float(gaps[worst]), float(edges[worst])
-
-
-def _check_status_silence(series: HilSeries, end_s: float) -> None:
-    """Note a silence of EPS_ControllerStatus longer than `STATUS_SILENCE_S` (or five of its
-    periods): the service went away while the ECU's frames went on, so the figures measure
-    the ECU's command timeout, not the controller. Measured from t = 0 to ``end_s`` [s]:
-    the manoeuvre's end, or where the run ended before it."""
-    t = series.state_t_s
-    period_s = float(np.median(np.diff(t))) if t.size > 1 else 0.0
-    limit_s = max(STATUS_SILENCE_S, 5.0 * period_s)
-    gap_s, from_s = _longest_gap(t, 0.0, end_s)
-    if gap_s > limit_s:
-        series.notes.append(
-            f"no EPS_ControllerStatus frame for {gap_s * 1e3:.0f} ms from t = "
-            f"{from_s:.3f} s (limit {limit_s * 1e3:.0f} ms): the service stopped "
-            "answering during the manoeuvre")
-
-
-def _check_run(series: HilSeries, m: Any, arm_s: float, status_gaps: bool = True,
-               end_s: float | None = None) -> None:
-    """Note a service that was not running; ``end_s``: where the run ended [s] (default
-    the manoeuvre's end)."""
-    from eps_rt.manoeuvres import DriverAngleStep
-
-    names = ("INIT", "ACTIVE", "DEGRADED", "SAFE_STOP", "FAULT")
-    if series.state.size == 0:
-        series.notes.append("no EPS_ControllerStatus frame during the manoeuvre: is the "
-                            "service (eps-rt run --reference can) on the bus?")
-    else:
-        if status_gaps:     # (a stalled runner, already noted, silences every frame)
-            _check_status_silence(series, m.duration_s if end_s is None else end_s)
-        late = series.state_t_s >= arm_s
-        bad = late & ~np.isin(series.state, RUNNING_STATES)
-        if np.any(bad):
-            first = int(np.flatnonzero(bad)[0])
-            series.notes.append(f"service not running at t = {series.state_t_s[first]:.3f} s "
-                                f"(State {names[series.state[first]]})")
-    if isinstance(m, DriverAngleStep) and series.steering_angle_rad.size:
-        seen = float(np.max(np.abs(series.steering_angle_rad)))
-        if seen < 0.5 * abs(m.amplitude_rad):
-            series.notes.append(
-                f"the steering angle reached only {math.degrees(seen):.1f} deg of the "
-                f"{math.degrees(m.amplitude_rad):.0f} deg step: did the bench perform it? "
-                f"(eps-sim run --scenario {m.name})")
-
-
-def evaluate_log(path: str | Path, manoeuvre: str | None = None, *,
-                 requirements: Sequence[Any] | None = None) -> tuple[list[Any], HilSeries]:
-    """Figures of the HIL log (``eps_rt.evaluation.evaluate``) and the series they came from.
-
-    An incomplete run (``series.incomplete``, also a note) has no figures: they would judge
-    part of the manoeuvre as if it were all of it.
-    """
-    from eps_rt.evaluation import TABLE2, EvaluationError, evaluate
-
-    series = series_from_log(path, manoeuvre)
-    if series.incomplete:
-        return [], series
-    try:
-        figures = evaluate(series.manoeuvre, series.t_s, series.ref_nm, series.torque_nm,
-                           TABLE2 if requirements is None else requirements)
-    except EvaluationError:
-        if not series.notes:
-            raise
-        figures = []            # an invalid run (the notes say why) may not even evaluate
-    return figures, series
 
 
 def open_hil_log(path: str | Path, manoeuvre: str, settings: dict[str, Any]) -> Any:

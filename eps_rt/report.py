@@ -271,8 +271,8 @@ def _hil_manoeuvres(log: EpsLog, scenario: str | None) -> list[str]:
 
 def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
     """A log of ``eps-rt hil`` (frames and events, no /eps/cycle): the series of each
-    manoeuvre as :func:`eps_rt.hil.series_from_log` recovers it from the frames."""
-    from eps_rt.hil import series_from_log
+    manoeuvre as :func:`eps_rt.hileval.series_from_log` recovers it from the frames."""
+    from eps_rt.hileval import series_from_log
     from eps_rt.manoeuvres import get_manoeuvre
 
     names = _hil_manoeuvres(log, scenario)

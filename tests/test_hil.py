@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from eps_rt.codec import Packer
-from eps_rt.hil import evaluate_log, series_from_log
+from eps_rt.hileval import evaluate_log, series_from_log
 from eps_rt.manoeuvres import get_manoeuvre
 from eps_rt.mcaplog import LogWriter, build_metadata, frame_record
 
@@ -275,7 +275,7 @@ def test_the_status_silence_floor_is_five_status_periods(tmp_path: Path,
     a silence 1 ms longer than the floor (five 10 ms periods of the DBC: 50 ms) is noted, one
     1 ms shorter is not. At the DBC's 10 ms the floor and five measured periods coincide; a
     service sending every 2 ms (five periods: 10 ms) still gets the floor, not 10 ms."""
-    from eps_rt.hil import STATUS_SILENCE_S
+    from eps_rt.hileval import STATUS_SILENCE_S
 
     floor_ms = _status_floor_ms()
     assert STATUS_SILENCE_S == pytest.approx(floor_ms / 1000)

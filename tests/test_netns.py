@@ -166,7 +166,7 @@ def test_simulator_service_and_hil_as_processes_in_real_time(netns, tmp_path) ->
     import numpy as np
 
     from eps_rt.evaluation import evaluate
-    from eps_rt.hil import series_from_log
+    from eps_rt.hileval import series_from_log
     from eps_rt.logread import read_log
 
     stalls = []

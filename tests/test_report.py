@@ -228,7 +228,7 @@ def _hil_log(path: Path) -> None:
 
 
 def test_hil_log_figures_equal_the_hil_evaluation(tmp_path: Path) -> None:
-    from eps_rt.hil import evaluate_log
+    from eps_rt.hileval import evaluate_log
 
     path = tmp_path / "hil.mcap"
     _hil_log(path)

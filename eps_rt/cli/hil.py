@@ -35,7 +35,8 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.canbus import describe_bus, open_bus
     from eps_rt.errors import ConfigError, EpsRtError
     from eps_rt.evaluation import GOALS, TABLE2, all_passed, format_table
-    from eps_rt.hil import HilRunner, evaluate_log, open_hil_log
+    from eps_rt.hil import HilRunner, open_hil_log
+    from eps_rt.hileval import evaluate_log
     from eps_rt.manoeuvres import get_manoeuvre
     from eps_rt.rt import check_fifo_spin, rt_cpu
 
