@@ -410,3 +410,49 @@ def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path,
     assert series.incomplete == (f"run interrupted at t = {t_stop_s:.3f} s ({signal_name} "
                                  f"during sine_1hz), {3.0 - t_stop_s:.3f} s before the "
                                  "manoeuvre's end")
+
+
+def test_eps_rt_hil_interrupted_names_its_log_and_exits_130(tmp_path: Path, capsys) -> None:
+    """``eps-rt hil`` Ctrl-C'd mid-manoeuvre: exit 130, and the user learns where the log of
+    the run so far is and how to look at it (the log is closed, readable, with the event)."""
+    import os
+    import signal
+    import threading
+    import time
+    import uuid
+
+    import can
+
+    from eps_rt.cli import main as eps_rt_main
+    from eps_rt.logread import read_log
+
+    path = tmp_path / "hil.mcap"
+    channel = f"hil-cli-int-{uuid.uuid4().hex}"
+    done = threading.Event()
+    with can.Bus(interface="virtual", channel=channel) as ecu_bus:
+        def ecu() -> None:
+            packer = Packer()
+            while not done.is_set():
+                ecu_bus.send(packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.0,
+                                                              "TorqueSensorStatus": 0}))
+                ecu_bus.send(packer.pack("EPS_ControllerStatus", {
+                    "State": 1, "FaultCode": 0, "LoopOverruns": 0}))
+                time.sleep(0.001)
+
+        thread = threading.Thread(target=ecu, daemon=True)
+        thread.start()
+        timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT))
+        try:
+            timer.start()
+            code = eps_rt_main(["hil", "sine_1hz", "-i", "virtual", "-c", channel, "--probe",
+                                "0.3", "--spin-us", "0", "--log", str(path)])
+        finally:
+            timer.join()
+            done.set()
+            thread.join()
+    assert code == 130
+    err = capsys.readouterr().err.splitlines()
+    assert err[-2:] == [f"eps-rt hil: interrupted: the log {path} holds the run up to here "
+                        f"(`eps-rt report {path}`)", "interrupted"]
+    assert read_log(path).table("/eps/event")["kind"].tolist() == ["manoeuvre_start",
+                                                                   "interrupted"]

@@ -73,7 +73,12 @@ def _run(args: argparse.Namespace) -> int:
             from eps_rt.rt import enter_realtime
 
             rt = enter_realtime(args.spin_us, cpu, _say)
-        result = runner.run(progress=_say)
+        try:
+            result = runner.run(progress=_say)
+        except KeyboardInterrupt:       # SIGINT or SIGTERM: the log is closed below, complete
+            _say(f"interrupted: the log {log_path} holds the run up to here "
+                 f"(`eps-rt report {log_path}`)")
+            raise
     finally:
         if rt is not None:
             rt.restore()
