@@ -337,9 +337,21 @@ def test_the_report_of_an_interrupted_hil_log_judges_nothing(tmp_path: Path) -> 
     assert "| 0.250 | interrupted | SIGINT during step_1nm |" in text
 
 
+@pytest.fixture
+def sigint_raises():
+    """SIGINT raises KeyboardInterrupt in this test, as in a terminal: a test run started in
+    the background of a shell (``.ci/run &``) inherits SIGINT ignored, and Python then never
+    installs its handler."""
+    import signal
+
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
 @pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
-def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path,
-                                                             signal_name: str) -> None:
+def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path, signal_name: str,
+                                                             sigint_raises) -> None:
     """The real runner and logger on a virtual bus with an ECU stand-in; the signal comes
     0.4 s into sine_1hz (3 s). The runner logs ``interrupted``, sends ReferenceValid = 0 for
     its tail (100 frames at 1 ms) and raises KeyboardInterrupt (Terminated for SIGTERM); its
@@ -412,7 +424,8 @@ def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path,
                                  "manoeuvre's end")
 
 
-def test_eps_rt_hil_interrupted_names_its_log_and_exits_130(tmp_path: Path, capsys) -> None:
+def test_eps_rt_hil_interrupted_names_its_log_and_exits_130(tmp_path: Path, capsys,
+                                                            sigint_raises) -> None:
     """``eps-rt hil`` Ctrl-C'd mid-manoeuvre: exit 130, and the user learns where the log of
     the run so far is and how to look at it (the log is closed, readable, with the event)."""
     import os
