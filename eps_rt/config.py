@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from eps_rt.errors import ConfigError
-from eps_rt.rt import RtConfig, fifo_spin_limit_us
+from eps_rt.rt import RtConfig, default_spin_us, fifo_spin_limit_us
 from eps_rt.safety import SafetyConfig, parse_faults
 from eps_rt.tomlfile import load_toml
 
@@ -67,7 +67,8 @@ KEYS: dict[str, tuple[Any, str]] = {
     "rt.mlockall": (True, "mlockall(MCL_CURRENT | MCL_FUTURE)"),
     "rt.timer_slack_ns": (1, "prctl(PR_SET_TIMERSLACK) [ns]; 0 leaves it"),
     "rt.gc_freeze": (True, "gc.freeze() + gc.disable() in the loop"),
-    "rt.spin_us": (200, "busy-wait before each deadline [us]"),
+    "rt.spin_us": (-1, "busy-wait before each deadline [us]; -1: 45 % of the period, at "
+                       "most 450 us (eps_rt.rt.default_spin_us)"),
     "rt.required": ([], "settings whose refusal is fatal: sched_fifo, affinity, mlockall, "
                         "timer_slack, gc (or 'all': those that are on); each must be on"),
     "log.frames": (True, "log every received and sent frame (/can/rx, /can/tx)"),
@@ -363,6 +364,8 @@ def _validate(config: Config) -> None:
     for key in ("log.ring_cycles", "log.ring_frames"):
         if not 256 <= v[key] <= 1 << 22:
             raise bad(key, "must be within 256..4194304")
+    if v["rt.spin_us"] == -1:           # the default: as long as this host's wake-up latency
+        v["rt.spin_us"] = default_spin_us(1.0 / v["service.rate_hz"])
     spin_max_us = fifo_spin_limit_us(1.0 / v["service.rate_hz"])
     if v["rt.sched_fifo"] and v["rt.spin_us"] > spin_max_us:
         raise bad("rt.spin_us", f"must be <= {spin_max_us:g} us (half the period) with "

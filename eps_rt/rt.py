@@ -16,6 +16,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gc
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -37,6 +38,27 @@ every second by default) is stopped by the kernel for the rest of that second; s
 cycle's work must stay well below that (measured here: ``eps-rt replay --to-bus`` spinning
 through its frames stalled 30-50 ms once a second). Half a period leaves the work the other
 half."""
+
+
+DEFAULT_SPIN_SHARE = 0.45
+DEFAULT_SPIN_MAX_US = 450
+"""The default spin: 45 % of the period, at most 450 µs (see :func:`default_spin_us`)."""
+
+
+def default_spin_us(period_s: float) -> int:
+    """The default busy-wait before each deadline [µs] of a loop of ``period_s`` [s].
+
+    A loop meets its deadline by spinning only if it wakes from its sleep before the spin
+    begins; the spin must cover the host's wake-up latency. On this project's 2-core VM the C
+    ``clock_nanosleep`` loop with SCHED_FIFO, mlockall and 1 ns slack wakes p99 336-384 /
+    p99.9 488-536 µs late (``eps-rt bench``), and the service at 1 kHz, 60 s, logging on,
+    measured lateness p99 130 / p99.9 256 µs with a 200 µs spin, p99 1 / p99.9 8 µs with
+    450 µs. 45 % of the period stays below the half period a SCHED_FIFO loop may spin
+    (:data:`FIFO_SPIN_SHARE`); 450 µs bounds it at slower rates, where the latency to cover
+    is the same. The cost is a core's time: on a bench PC with a PREEMPT_RT kernel (wake-up
+    latency of tens of µs) a shorter ``rt.spin_us`` serves as well.
+    """
+    return int(min(DEFAULT_SPIN_MAX_US, math.floor(DEFAULT_SPIN_SHARE * period_s * 1e6)))
 
 
 def fifo_spin_limit_us(period_s: float) -> float:
@@ -101,7 +123,7 @@ class RtConfig:
     mlockall: bool = True
     timer_slack_ns: int = 1
     gc_freeze: bool = True
-    spin_us: int = 200
+    spin_us: int = DEFAULT_SPIN_MAX_US
     required: tuple[str, ...] = field(default_factory=tuple)
 
     def __post_init__(self) -> None:

@@ -262,3 +262,18 @@ def test_other_eps_rt_environment_variables_are_not_config_keys() -> None:
     config = load_config(env=env)
     assert config["service.rate_hz"] == 500.0
     assert config.sources["service.rate_hz"] == "env EPS_RT_SERVICE_RATE_HZ"
+
+
+def test_the_default_spin_covers_the_wake_up_latency_within_the_fifo_bound() -> None:
+    # 45 % of the period, at most 450 us (eps_rt.rt.default_spin_us): 450 at 1 kHz and at
+    # 500 Hz, 225 at 2 kHz, always below the half period a SCHED_FIFO loop may spin
+    for rate_hz, spin_us in ((1000.0, 450), (2000.0, 225), (500.0, 450), (1500.0, 300)):
+        config = load_config({"service.rate_hz": rate_hz}, env={})
+        assert config["rt.spin_us"] == spin_us, rate_hz
+        assert config.rt().spin_us == spin_us
+        assert spin_us <= 0.5 * 1e6 / rate_hz
+    # -1 given is the default; any other value wins over it
+    assert load_config({"rt.spin_us": -1}, env={})["rt.spin_us"] == 450
+    assert load_config({"rt.spin_us": 200}, env={})["rt.spin_us"] == 200
+    with pytest.raises(ConfigError, match=r"rt.spin_us = -2: must be >= 0"):
+        load_config({"rt.spin_us": -2}, env={})

@@ -387,6 +387,6 @@ def test_bench_closes_the_loop_on_vcan0(tmp_path: Path) -> None:
     assert row["cycles"] + row["missed"] >= 0.99 * duration_s * rate_hz
     notes = " ".join(row["notes"])
     assert f"bus: socketcan {CHANNEL}" in notes
-    assert "spin 300 us" in notes, notes       # the file's setting ran, not the default 200
+    assert "spin 300 us" in notes, notes       # the file's setting ran, not the default
     valid = int(re.search(r"sensor frames valid (\d+)", notes).group(1))
     assert valid > 0, notes          # the scripted ECU's torque frames reached the service

@@ -88,8 +88,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     out.add_argument("--summary-json", default=None, metavar="FILE",
                      help="write the run's summary (timing, counters) as JSON")
     add_rt_arguments(out)
-    out.add_argument("--spin-us", type=int, default=200, metavar="US",
-                     help="busy-wait before each deadline [us] (200)")
+    out.add_argument("--spin-us", type=int, default=None, metavar="US",
+                     help="busy-wait before each deadline [us] (45 %% of the period, at most "
+                          "450: eps_rt.rt.default_spin_us)")
     parser.set_defaults(func=_run)
 
 
@@ -107,7 +108,7 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.canbus import describe_bus, open_bus
     from eps_rt.cli import check_output_file
     from eps_rt.errors import ConfigError
-    from eps_rt.rt import check_fifo_spin, rt_cpu
+    from eps_rt.rt import check_fifo_spin, default_spin_us, rt_cpu
 
     for flag, value in (("--rate", args.rate), ("--command-timeout-ms", args.command_timeout_ms),
                         ("--lockstep-timeout-ms", args.lockstep_timeout_ms)):
@@ -118,6 +119,8 @@ def _run(args: argparse.Namespace) -> int:
                           f"{MAX_RATE_HZ:g} Hz (sensor frames and plant steps per second)")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration {args.duration}: must be > 0 s (and finite)")
+    if args.spin_us is None:
+        args.spin_us = default_spin_us(1.0 / args.rate)
     for flag, value in (("--seed", args.seed), ("--fault-seed", args.fault_seed),
                         ("--spin-us", args.spin_us)):
         if value < 0:

@@ -38,7 +38,7 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.hil import HilRunner, open_hil_log
     from eps_rt.hileval import evaluate_log
     from eps_rt.manoeuvres import get_manoeuvre
-    from eps_rt.rt import check_fifo_spin, rt_cpu
+    from eps_rt.rt import check_fifo_spin, default_spin_us, rt_cpu
 
     m = get_manoeuvre(args.scenario)
     if not (math.isfinite(args.probe) and args.probe > 0):
@@ -46,6 +46,8 @@ def _run(args: argparse.Namespace) -> int:
     if not 100.0 <= args.reference_rate <= 10_000.0:
         raise ConfigError(f"--reference-rate {args.reference_rate:g} Hz: must be within "
                           f"100 Hz..10 kHz (a reference period of 0.1..10 ms)")
+    if args.spin_us is None:
+        args.spin_us = default_spin_us(1.0 / args.reference_rate)
     if args.spin_us < 0:
         raise ConfigError(f"--spin-us {args.spin_us}: must be >= 0 us")
     cpu = rt_cpu(args)
@@ -124,8 +126,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="evaluate against the tighter goals instead of Table 2")
     parser.add_argument("--probe", type=float, default=0.5, metavar="S",
                         help="listen this long for the ECU before starting [s] (0.5)")
-    parser.add_argument("--spin-us", type=int, default=200, metavar="US",
-                        help="busy-wait before each reference deadline [us] (200)")
+    parser.add_argument("--spin-us", type=int, default=None, metavar="US",
+                        help="busy-wait before each reference deadline [us] (45 %% of the "
+                             "reference period, at most 450: eps_rt.rt.default_spin_us)")
     add_rt_arguments(parser, "while the manoeuvre runs")
     can.cli.add_bus_arguments(parser)
     parser.set_defaults(func=_run)

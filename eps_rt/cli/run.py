@@ -217,7 +217,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--cpu", type=int, metavar="N",
                         help="pin the loop to CPU N (-1: last CPU, -2: no pinning)")
     parser.add_argument("--spin-us", type=int, metavar="US",
-                        help="busy-wait before each deadline [us] (200)")
+                        help="busy-wait before each deadline [us] (-1, the default: 45 %% of "
+                             "the period, at most 450: eps_rt.rt.default_spin_us)")
     parser.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                         help="set any config key (repeatable)")
     parser.add_argument("--progress", type=float, default=10.0, metavar="S",
