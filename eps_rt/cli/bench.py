@@ -93,7 +93,7 @@ def _run(args: argparse.Namespace) -> int:
         for note in row["notes"]:
             print(f"  {row['phase']}: {note}")
     for name, value in results["ratios"].items():
-        print(f"ratio {name}: {value:.2f}")
+        print(f"ratio {name}: {value:.3g}")   # 1 us over 406 us is 0.00246, not 0.00
     for key, (value, target, met) in results["targets"].items():
         print(f"target {key}: {value:.4g} <= {target:g}: {'met' if met else 'MISSED'}")
     for key, (value, target, met) in results.get("sim_targets", {}).items():
