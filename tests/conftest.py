@@ -15,6 +15,7 @@ import subprocess
 import uuid
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pytest
 
@@ -105,3 +106,22 @@ def netns() -> Iterator[NetNamespace]:
     finally:
         ns.stop_all()
         subprocess.run(["ip", "netns", "delete", name], check=False)
+
+
+@pytest.fixture
+def design_with(tmp_path: Path):
+    """``design_with(table, old, new)``: the shipped design file with ``old`` replaced by
+    ``new`` once inside ``[table]``, written to tmp_path (for design-file error tests)."""
+    from controllers.build import DEFAULT_DESIGN
+
+    def make(table: str, old: str, new: str) -> Path:
+        text = DEFAULT_DESIGN.read_text()
+        i = text.index(f"[{table}]")
+        j = text.find("\n[", i + 1)
+        j = len(text) if j < 0 else j
+        assert old in text[i:j]
+        path = tmp_path / "design.toml"
+        path.write_text(text[:i] + text[i:j].replace(old, new, 1) + text[j:])
+        return path
+
+    return make

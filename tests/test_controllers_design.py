@@ -273,18 +273,6 @@ def test_the_friction_compensation_records_the_same_parameter_hash_as_the_artifa
     assert spec["design"]["params_sha256"] == params_sha256(p)
 
 
-def _design_with(tmp_path, table: str, old: str, new: str):
-    """The shipped design file with one line of ``[table]`` changed, written to tmp_path."""
-    text = DEFAULT_DESIGN.read_text()
-    i = text.index(f"[{table}]")
-    j = text.find("\n[", i + 1)
-    j = len(text) if j < 0 else j
-    assert old in text[i:j]
-    path = tmp_path / "design.toml"
-    path.write_text(text[:i] + text[i:j].replace(old, new, 1) + text[j:])
-    return path
-
-
 @pytest.mark.parametrize(("table", "old", "new", "pattern"), [
     ("loop", "dt_s = 0.001", "# dt_s", r"\[loop\]: missing key 'dt_s'"),
     ("loop", "dt_s = 0.001", 'dt_s = "1ms"', r"\[loop\]: 'dt_s' must be a finite number"),
@@ -292,10 +280,10 @@ def _design_with(tmp_path, table: str, old: str, new: str):
     ("reduction", "slow_hz = 0.5", 'slow_hz = "x"', r"\[reduction\]: 'slow_hz' must be a"),
 ])
 def test_bad_loop_and_reduction_keys_are_one_line_errors(tmp_path, table, old, new,
-                                                         pattern) -> None:
+                                                         pattern, design_with) -> None:
     # before: KeyError, ValueError or ZeroDivisionError tracebacks from build_one
     with pytest.raises(DesignError, match=pattern):
-        load_design(_design_with(tmp_path, table, old, new))
+        load_design(design_with(table, old, new))
 
 
 @pytest.mark.parametrize(("name", "old", "new", "pattern"), [
@@ -310,7 +298,7 @@ def test_bad_loop_and_reduction_keys_are_one_line_errors(tmp_path, table, old, n
      r"w_d\.d_rac_n: must be a weight table"),
 ])
 def test_bad_controller_keys_are_one_line_errors_before_any_synthesis(tmp_path, name, old, new,
-                                                                      pattern) -> None:
-    doc = load_design(_design_with(tmp_path, name, old, new))
+                                                                      pattern, design_with) -> None:
+    doc = load_design(design_with(name, old, new))
     with pytest.raises(DesignError, match=pattern):
         build_one(name.split(".")[0], doc, load_params(), nonlinear_plant=None)

@@ -13,21 +13,9 @@ import pytest
 
 from bench_sim.params import load_params
 from controllers import settings
-from controllers.build import DEFAULT_DESIGN, build_one, load_design
+from controllers.build import build_one, load_design
 from controllers.cli import main as design_main
 from eps_rt.errors import DesignError
-
-
-def _design_with(tmp_path: Path, table: str, old: str, new: str) -> Path:
-    """The shipped design file with ``old`` replaced by ``new`` once inside ``[table]``."""
-    text = DEFAULT_DESIGN.read_text()
-    i = text.index(f"[{table}]")
-    j = text.find("\n[", i + 1)
-    j = len(text) if j < 0 else j
-    assert old in text[i:j]
-    path = tmp_path / "design.toml"
-    path.write_text(text[:i] + text[i:j].replace(old, new, 1) + text[j:])
-    return path
 
 
 def test_every_key_of_the_shipped_design_file_is_one_the_build_reads() -> None:
@@ -38,8 +26,8 @@ def test_every_key_of_the_shipped_design_file_is_one_the_build_reads() -> None:
 
 
 def test_a_misspelt_loop_key_stops_the_build_before_anything_is_written(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    design = _design_with(tmp_path, "loop", "torque_limit_nm = 4.0", "torque_limit = 2.0")
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], design_with) -> None:
+    design = design_with("loop", "torque_limit_nm = 4.0", "torque_limit = 2.0")
     assert tomllib.loads(design.read_text())["loop"]["torque_limit"] == 2.0
     out = tmp_path / "art"
     assert design_main(["build", "pid", "--design", str(design), "--out", str(out)]) == 1
@@ -61,8 +49,8 @@ def test_a_misspelt_loop_key_stops_the_build_before_anything_is_written(
 ])
 def test_misspelt_shared_tables_and_keys_are_refused_on_loading(tmp_path: Path, table: str,
                                                                 old: str, new: str,
-                                                                line: str) -> None:
-    design = _design_with(tmp_path, table, old, new)
+                                                                line: str, design_with) -> None:
+    design = design_with(table, old, new)
     with pytest.raises(DesignError) as info:
         load_design(design)
     assert str(info.value) == f"design file '{design}'{line}"
@@ -87,8 +75,8 @@ def test_misspelt_shared_tables_and_keys_are_refused_on_loading(tmp_path: Path, 
 ])
 def test_a_misspelt_controller_key_is_refused_before_any_synthesis(tmp_path: Path, name: str,
                                                                   old: str, new: str,
-                                                                  line: str) -> None:
-    design = _design_with(tmp_path, name, old, new)
+                                                                  line: str, design_with) -> None:
+    design = design_with(name, old, new)
     doc = load_design(design)
     with pytest.raises(DesignError) as info:
         build_one(name.split(".")[0], doc, load_params(), nonlinear_plant=None)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import subprocess
 import sys
@@ -337,6 +338,36 @@ def test_the_report_of_an_interrupted_hil_log_judges_nothing(tmp_path: Path) -> 
     assert "| 0.250 | interrupted | SIGINT during step_1nm |" in text
 
 
+
+@contextlib.contextmanager
+def _ecu_stand_in(channel: str):
+    """A thread on the virtual bus ``channel`` that sends what a live bench has every 1 ms:
+    EPS_TorqueSensor (0 Nm, valid) and EPS_ControllerStatus (ACTIVE), until the block ends."""
+    import threading
+    import time
+
+    import can
+
+    done = threading.Event()
+    with can.Bus(interface="virtual", channel=channel) as ecu_bus:
+        def ecu() -> None:
+            packer = Packer()
+            while not done.is_set():
+                ecu_bus.send(packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.0,
+                                                              "TorqueSensorStatus": 0}))
+                ecu_bus.send(packer.pack("EPS_ControllerStatus", {
+                    "State": 1, "FaultCode": 0, "LoopOverruns": 0}))
+                time.sleep(0.001)
+
+        thread = threading.Thread(target=ecu, daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            done.set()
+            thread.join()
+
+
 @pytest.fixture
 def sigint_raises():
     """SIGINT raises KeyboardInterrupt in this test, as in a terminal: a test run started in
@@ -359,7 +390,6 @@ def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path, sig
     import os
     import signal
     import threading
-    import time
     import uuid
 
     import can
@@ -370,21 +400,8 @@ def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path, sig
 
     path = tmp_path / "hil.mcap"
     channel = f"hil-int-{uuid.uuid4().hex}"
-    done = threading.Event()
     before = signal.getsignal(signal.SIGTERM)
-    with can.Bus(interface="virtual", channel=channel) as bus, \
-            can.Bus(interface="virtual", channel=channel) as ecu_bus:
-        def ecu() -> None:
-            packer = Packer()
-            while not done.is_set():
-                ecu_bus.send(packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.0,
-                                                              "TorqueSensorStatus": 0}))
-                ecu_bus.send(packer.pack("EPS_ControllerStatus", {
-                    "State": 1, "FaultCode": 0, "LoopOverruns": 0}))
-                time.sleep(0.001)
-
-        thread = threading.Thread(target=ecu, daemon=True)
-        thread.start()
+    with can.Bus(interface="virtual", channel=channel) as bus, _ecu_stand_in(channel):
         log = open_hil_log(path, "sine_1hz", {})
         try:
             runner = HilRunner(bus, "sine_1hz", log=log, spin_us=0)
@@ -395,8 +412,6 @@ def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path, sig
                 runner.run()
             timer.join()
         finally:
-            done.set()
-            thread.join()
             assert log.close() == 0
     assert isinstance(raised.value, Terminated) == (signal_name == "SIGTERM")
     assert signal.getsignal(signal.SIGTERM) is before
@@ -431,29 +446,14 @@ def test_eps_rt_hil_interrupted_names_its_log_and_exits_130(tmp_path: Path, caps
     import os
     import signal
     import threading
-    import time
     import uuid
-
-    import can
 
     from eps_rt.cli import main as eps_rt_main
     from eps_rt.logread import read_log
 
     path = tmp_path / "hil.mcap"
     channel = f"hil-cli-int-{uuid.uuid4().hex}"
-    done = threading.Event()
-    with can.Bus(interface="virtual", channel=channel) as ecu_bus:
-        def ecu() -> None:
-            packer = Packer()
-            while not done.is_set():
-                ecu_bus.send(packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.0,
-                                                              "TorqueSensorStatus": 0}))
-                ecu_bus.send(packer.pack("EPS_ControllerStatus", {
-                    "State": 1, "FaultCode": 0, "LoopOverruns": 0}))
-                time.sleep(0.001)
-
-        thread = threading.Thread(target=ecu, daemon=True)
-        thread.start()
+    with _ecu_stand_in(channel):
         timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT))
         try:
             timer.start()
@@ -461,8 +461,6 @@ def test_eps_rt_hil_interrupted_names_its_log_and_exits_130(tmp_path: Path, caps
                                 "0.3", "--spin-us", "0", "--log", str(path)])
         finally:
             timer.join()
-            done.set()
-            thread.join()
     assert code == 130
     err = capsys.readouterr().err.splitlines()
     assert err[-2:] == [f"eps-rt hil: interrupted: the log {path} holds the run up to here "
