@@ -402,14 +402,24 @@ def _check_torque_limit_in_dbc(limit_nm: float, dbc: str, bad: Any) -> None:
     minimum = -math.inf if request.minimum is None else float(request.minimum)
     maximum = math.inf if request.maximum is None else float(request.maximum)
     low, high = raw_limits(request, minimum, maximum)
-    scale = float(request.scale)
-    largest = math.floor(limit_nm / scale + 1e-9) * scale if scale > 0 else limit_nm
-    tolerance = abs(scale) * 1e-6
+    scale, offset = float(request.scale), float(request.offset)
+    where = dbc or "the shipped eps.dbc"
+    if scale <= 0 or not math.isclose(offset / scale, round(offset / scale), abs_tol=1e-6):
+        # the core clamps to whole multiples of the resolution: an offset off that grid (or a
+        # reversed scale) would put a clamped command between two raw values, beyond the limit
+        raise ConfigError(f"service.dbc = {where!r}: {COMMAND_MESSAGE}.{COMMAND_SIGNAL} needs a "
+                          f"positive factor and an offset that is a whole number of it (factor "
+                          f"{scale:g}, offset {offset:g})")
+    tolerance = scale * 1e-6
+    # a limit a whole step beyond the range is refused as it is: a huge one would overflow
+    # the step count (1e306 / 0.001); nearer, the clamp's whole steps decide
+    largest = limit_nm if limit_nm > max(abs(low), abs(high)) + scale else \
+        math.floor(limit_nm / scale + 1e-9) * scale
     if largest > high + tolerance or -largest < low - tolerance:
-        where = dbc or "the shipped eps.dbc"
+        bits = f", {request.length}-bit" if (low, high) != (minimum, maximum) else ""
         raise bad("limits.torque_limit_nm",
                   f"beyond {COMMAND_MESSAGE}.{COMMAND_SIGNAL}'s DBC range "
-                  f"[{minimum:g}, {maximum:g}] Nm of {where}")
+                  f"[{minimum:g}, {maximum:g}] Nm{bits} of {where}")
 
 
 RT_SWITCHES = {"sched_fifo": "rt.sched_fifo", "affinity": "rt.cpu", "mlockall": "rt.mlockall",

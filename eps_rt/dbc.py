@@ -141,8 +141,9 @@ def raw_limits(signal: cantools.database.can.Signal, minimum: float,
     Returns
     -------
     lowest, highest : float
-        Physical values, as cantools decodes them; ``(minimum, maximum)`` for a float signal,
-        an unbounded side, or a range that holds no raw value.
+        Physical values, as cantools decodes them, of raw values the signal's bits can carry
+        (an unbounded side ends where the bits do); ``(minimum, maximum)`` for a float signal
+        or a range that holds no raw value.
     """
     conversion = signal.conversion
     scale, offset = float(signal.scale), float(signal.offset)
@@ -152,13 +153,14 @@ def raw_limits(signal: cantools.database.can.Signal, minimum: float,
     # a hair of tolerance, so 7.3 / 0.1 = 72.99999999999999 counts as raw 73
     low = ends[0] if math.isinf(ends[0]) else math.ceil(ends[0] - max(1e-9, abs(ends[0]) * 1e-12))
     high = ends[1] if math.isinf(ends[1]) else math.floor(ends[1] + max(1e-9, abs(ends[1]) * 1e-12))
+    # and no wider than the bits carry (a 12-bit signed signal holds -2048..2047, whatever
+    # range the DBC states): beyond them cantools refuses the value with an OverflowError
+    bits_low, bits_high = ((-(1 << (signal.length - 1)), (1 << (signal.length - 1)) - 1)
+                           if signal.is_signed else (0, (1 << signal.length) - 1))
+    low, high = max(low, bits_low), min(high, bits_high)
     if low > high:
         return minimum, maximum
-    decoded = sorted(
-        bound if math.isinf(raw) else float(conversion.raw_to_scaled(raw, False))
-        for raw, bound in ((low, -math.inf if scale > 0 else math.inf),
-                           (high, math.inf if scale > 0 else -math.inf))
-    )
+    decoded = sorted(float(conversion.raw_to_scaled(raw, False)) for raw in (low, high))
     return decoded[0], decoded[1]
 
 

@@ -277,3 +277,29 @@ def test_the_default_spin_covers_the_wake_up_latency_within_the_fifo_bound() -> 
     assert load_config({"rt.spin_us": 200}, env={})["rt.spin_us"] == 200
     with pytest.raises(ConfigError, match=r"rt.spin_us = -2: must be >= 0"):
         load_config({"rt.spin_us": -2}, env={})
+
+
+def test_torque_limits_the_dbc_cannot_carry_are_one_line_errors(tmp_path: Path) -> None:
+    from eps_rt.resources import dbc_path
+
+    # a huge limit: refused, not an OverflowError of the step count
+    with pytest.raises(ConfigError, match=r"limits.torque_limit_nm = 1e\+306 \(from flag\): "
+                                          r"beyond .*DBC range \[-10, 10\] Nm"):
+        load_config({"limits.torque_limit_nm": 1e306, "safety.ramp_time_s": 1.0,
+                     "limits.rate_limit_nm_per_s": 1e307}, env={})
+    shipped = '16|16@1- (0.001,0) [-10|10] "Nm" EPS_ECU'
+    text = dbc_path().read_text()
+    assert shipped in text
+    # 12 signed bits carry -2.048..2.047 Nm whatever range the DBC states: 4 Nm cannot be sent
+    narrow_bits = tmp_path / "bits12.dbc"
+    narrow_bits.write_text(text.replace(shipped, '16|12@1- (0.001,0) [-10|10] "Nm" EPS_ECU'))
+    with pytest.raises(ConfigError, match=r"beyond .*DBC range \[-10, 10\] Nm, 12-bit of "):
+        load_config({"service.dbc": str(narrow_bits)}, env={})
+    assert load_config({"service.dbc": str(narrow_bits), "limits.torque_limit_nm": 2.0,
+                        "safety.ramp_time_s": 0.2}, env={})["limits.torque_limit_nm"] == 2.0
+    # an offset of half a step: the core's clamped 5.000 would go out as 5.0005
+    offset = tmp_path / "offset.dbc"
+    offset.write_text(text.replace(shipped, '16|16@1- (0.001,0.0005) [-10|10] "Nm" EPS_ECU'))
+    with pytest.raises(ConfigError, match=r"needs a positive factor and an offset that is a "
+                                          r"whole number of it \(factor 0.001, offset 0.0005\)"):
+        load_config({"service.dbc": str(offset)}, env={})
