@@ -202,6 +202,9 @@ def read_foreign_frames(source: str | Path) -> Iterator[Any]:
                     raise LogError(f"{path}: 'timestamps relative' (each time relative to "
                                    f"the previous event) is not supported: python-can reads "
                                    f"the times as absolute; export with absolute timestamps")
+                if not math.isfinite(msg.timestamp):
+                    raise LogError(f"{path}: frame {count}: timestamp {msg.timestamp!r} is "
+                                   f"not a finite time")
                 if msg.timestamp < previous_s:
                     raise LogError(f"{path}: timestamps go backwards: frame {count} at "
                                    f"{msg.timestamp:.6f} s is earlier than frame {count - 1} "
@@ -280,7 +283,7 @@ def convert_log(source: str | Path, output: str | Path, *, topic: str = "/can/rx
                 if progress is not None and n % 100_000 == 0:
                     progress(n)
                 msg = next(frames, None)
-    except LogError:
+    except BaseException:                    # a LogError, Ctrl-C or anything unforeseen:
         with contextlib.suppress(OSError):   # a half-written log is worse than none
             output.unlink(missing_ok=True)
         raise

@@ -273,3 +273,16 @@ def test_blf_objects_of_other_types_are_counted(tmp_path: Path) -> None:
     result = convert_log(killed, tmp_path / "b.mcap")
     assert (result.frames, result.skipped) == (5, None)
     assert result.summary_line().endswith("; skipped objects not known")
+
+
+@pytest.mark.parametrize("stamp", ["nan", "1e400"])
+def test_a_timestamp_that_is_no_time_is_refused_and_leaves_no_output(tmp_path: Path,
+                                                                     stamp: str) -> None:
+    source = tmp_path / "bad.log"
+    source.write_text(f"(1765620000.000100) vcan0 0A0#01\n({stamp}) vcan0 0A1#02\n")
+    output = tmp_path / "bad.mcap"
+    with pytest.raises(LogError) as info:
+        convert_log(source, output)
+    value = float(stamp)
+    assert str(info.value) == f"{source}: frame 1: timestamp {value!r} is not a finite time"
+    assert not output.exists()
