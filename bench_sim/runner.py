@@ -260,7 +260,7 @@ def _finish(ecu: SimulatedEcu, result: RunResult, started: float) -> RunResult:
 
 
 def run_realtime(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None = None,
-                 until_scenario_end: bool = False, spin_us: int = 200,
+                 until_scenario_end: bool = False, spin_us: int | None = None,
                  stop: Callable[[], bool] | None = None, log: SimStateLog | None = None,
                  progress: Callable[[str], None] | None = None) -> RunResult:
     """Run the ECU on ``bus`` against the wall clock (see the module docstring).
@@ -272,13 +272,18 @@ def run_realtime(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
         Any python-can bus; the caller owns it (and its real-time settings).
     duration_s : float, optional
         Simulation time to run [s]; None: until ``stop`` or the scenario end.
-    spin_us : int
-        Busy-wait before each deadline [us].
+    spin_us : int, optional
+        Busy-wait before each deadline [us]; default
+        :func:`eps_rt.rt.default_spin_us` of the period.
     progress : callable, optional
         Receives a one-line status about every 5 s.
     """
     result = RunResult("realtime")
     period_ns = round(ecu.period_s * 1e9)
+    if spin_us is None:
+        from eps_rt.rt import default_spin_us
+
+        spin_us = default_spin_us(ecu.period_s)
     ticker = Ticker(period_ns, spin_ns=spin_us * 1000)
     pending = ecu.frames()
     started = time.monotonic()

@@ -364,6 +364,9 @@ def _validate(config: Config) -> None:
     for key in ("log.ring_cycles", "log.ring_frames"):
         if not 256 <= v[key] <= 1 << 22:
             raise bad(key, "must be within 256..4194304")
+    if v["rt.spin_us"] < -1:
+        raise bad("rt.spin_us", "must be >= 0 us, or -1 for the default (45 % of the period, "
+                                "at most 450 us)")
     if v["rt.spin_us"] == -1:           # the default: as long as this host's wake-up latency
         v["rt.spin_us"] = default_spin_us(1.0 / v["service.rate_hz"])
     spin_max_us = fifo_spin_limit_us(1.0 / v["service.rate_hz"])

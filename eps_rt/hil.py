@@ -81,14 +81,15 @@ class HilRunner:
     reference_period_s : float
         Reference frame period [s] (default 1 ms: a 10 ms hold would alone cost 0.19 Nm of
         the 3 Hz sine's 0.2 Nm budget).
-    spin_us : int
-        Busy-wait before each deadline [us].
+    spin_us : int, optional
+        Busy-wait before each deadline [us]; default
+        :func:`eps_rt.rt.default_spin_us` of the period.
     tail_s : float
         How long ReferenceValid = 0 is sent after the manoeuvre [s].
     """
 
     def __init__(self, bus: can.BusABC, manoeuvre: str, *, log: Any = None,
-                 reference_period_s: float = 0.001, spin_us: int = 200,
+                 reference_period_s: float = 0.001, spin_us: int | None = None,
                  tail_s: float = 0.1) -> None:
         from eps_rt.codec import Packer
         from eps_rt.manoeuvres import get_manoeuvre
@@ -103,7 +104,9 @@ class HilRunner:
         self.manoeuvre = get_manoeuvre(manoeuvre)
         self.log = log
         self.period_ns = round(reference_period_s * 1e9)
-        self.spin_us = spin_us
+        from eps_rt.rt import default_spin_us
+
+        self.spin_us = default_spin_us(reference_period_s) if spin_us is None else spin_us
         self.tail_s = tail_s
         self.packer = Packer()
         self.start_ns: int | None = None

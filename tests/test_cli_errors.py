@@ -167,7 +167,7 @@ def test_run_without_any_interface_says_how_to_give_one(capsys, tmp_path: Path,
      "0.1..10 ms)"),
     (["--probe", "inf"], "error: --probe inf: must be > 0 s (and finite)"),
     (["--probe", "nan"], "error: --probe nan: must be > 0 s (and finite)"),
-    (["--spin-us", "-1"], "error: --spin-us -1: must be >= 0 us"),
+    (["--spin-us", "-2"], "error: --spin-us -2: must be >= 0 us, or -1 for the default"),
     (["--cpu", "1"], "error: --cpu 1 without --rt: the process is pinned only with --rt"),
     pytest.param(
         ["--rt", "--spin-us", "501"],
@@ -346,7 +346,7 @@ def _sim(argv: list[str]) -> int:
     (["--seed", "-1"], "error: --seed -1: must be >= 0"),
     (["--fault-seed", "-1"], "error: --fault-seed -1: must be >= 0"),
     (["--log-every", "0"], "error: --log-every 0: must be >= 1 (every N-th period)"),
-    (["--spin-us", "-1"], "error: --spin-us -1: must be >= 0"),
+    (["--spin-us", "-2"], "error: --spin-us -2: must be >= 0 us, or -1 for the default"),
     (["--cpu", "0"], "error: --cpu 0 without --rt: the process is pinned only with --rt"),
     (["--rt", "--lockstep"],
      "error: --rt with --lockstep: the lockstep simulator keeps no deadlines (it waits for each "
@@ -925,3 +925,10 @@ def test_report_and_replay_name_a_logged_payload_that_is_not_hex(capsys, service
     assert eps_rt_main(["replay", str(forged), "--to-bus", "-i", "virtual", "-c", "qa-hex",
                         "--speed", "0", "--no-rt"]) == 1
     assert _error_line(capsys) == line
+
+
+def test_sim_run_takes_spin_minus_one_as_the_default_like_eps_rt_run(capsys) -> None:
+    # eps-rt run's rt.spin_us = -1 is the default spin; eps-sim run's --spin-us -1 likewise
+    assert _sim(["run", "-i", "virtual", "-c", "qa-sim-spin", "--duration", "0.05",
+                 "--spin-us", "-1"]) == 0
+    assert "error" not in capsys.readouterr().err

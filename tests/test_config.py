@@ -275,8 +275,10 @@ def test_the_default_spin_covers_the_wake_up_latency_within_the_fifo_bound() -> 
     # -1 given is the default; any other value wins over it
     assert load_config({"rt.spin_us": -1}, env={})["rt.spin_us"] == 450
     assert load_config({"rt.spin_us": 200}, env={})["rt.spin_us"] == 200
-    with pytest.raises(ConfigError, match=r"rt.spin_us = -2: must be >= 0"):
+    with pytest.raises(ConfigError) as info:
         load_config({"rt.spin_us": -2}, env={})
+    assert str(info.value) == ("rt.spin_us = -2 (from flag): must be >= 0 us, or -1 for the "
+                               "default (45 % of the period, at most 450 us)")
 
 
 def test_torque_limits_the_dbc_cannot_carry_are_one_line_errors(tmp_path: Path) -> None:

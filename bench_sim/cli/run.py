@@ -89,8 +89,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                      help="write the run's summary (timing, counters) as JSON")
     add_rt_arguments(out)
     out.add_argument("--spin-us", type=int, default=None, metavar="US",
-                     help="busy-wait before each deadline [us] (45 %% of the period, at most "
-                          "450: eps_rt.rt.default_spin_us)")
+                     help="busy-wait before each deadline [us] (-1, the default: 45 %% of the "
+                          "period, at most 450: eps_rt.rt.default_spin_us)")
     parser.set_defaults(func=_run)
 
 
@@ -119,10 +119,11 @@ def _run(args: argparse.Namespace) -> int:
                           f"{MAX_RATE_HZ:g} Hz (sensor frames and plant steps per second)")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration {args.duration}: must be > 0 s (and finite)")
-    if args.spin_us is None:
+    if args.spin_us in (None, -1):      # -1 as in eps-rt run's rt.spin_us: the default
         args.spin_us = default_spin_us(1.0 / args.rate)
-    for flag, value in (("--seed", args.seed), ("--fault-seed", args.fault_seed),
-                        ("--spin-us", args.spin_us)):
+    if args.spin_us < 0:
+        raise ConfigError(f"--spin-us {args.spin_us}: must be >= 0 us, or -1 for the default")
+    for flag, value in (("--seed", args.seed), ("--fault-seed", args.fault_seed)):
         if value < 0:
             raise ConfigError(f"{flag} {value}: must be >= 0")
     cpu = rt_cpu(args)

@@ -46,10 +46,10 @@ def _run(args: argparse.Namespace) -> int:
     if not 100.0 <= args.reference_rate <= 10_000.0:
         raise ConfigError(f"--reference-rate {args.reference_rate:g} Hz: must be within "
                           f"100 Hz..10 kHz (a reference period of 0.1..10 ms)")
-    if args.spin_us is None:
+    if args.spin_us in (None, -1):      # -1 as in eps-rt run's rt.spin_us: the default
         args.spin_us = default_spin_us(1.0 / args.reference_rate)
     if args.spin_us < 0:
-        raise ConfigError(f"--spin-us {args.spin_us}: must be >= 0 us")
+        raise ConfigError(f"--spin-us {args.spin_us}: must be >= 0 us, or -1 for the default")
     cpu = rt_cpu(args)
     if args.rt:
         check_fifo_spin(args.spin_us, 1.0 / args.reference_rate, "reference period")
@@ -127,8 +127,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--probe", type=float, default=0.5, metavar="S",
                         help="listen this long for the ECU before starting [s] (0.5)")
     parser.add_argument("--spin-us", type=int, default=None, metavar="US",
-                        help="busy-wait before each reference deadline [us] (45 %% of the "
-                             "reference period, at most 450: eps_rt.rt.default_spin_us)")
+                        help="busy-wait before each reference deadline [us] (-1, the default: "
+                             "45 %% of the reference period, at most 450: "
+                             "eps_rt.rt.default_spin_us)")
     add_rt_arguments(parser, "while the manoeuvre runs")
     can.cli.add_bus_arguments(parser)
     parser.set_defaults(func=_run)
