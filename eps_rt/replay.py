@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,7 +29,7 @@ import numpy as np
 
 from eps_rt.errors import ConfigError, LogError
 from eps_rt.logread import EpsLog, Table, records_missing
-from eps_rt.mcaplog import ATTACHMENT_CONTROLLER, TOPIC_CYCLE
+from eps_rt.mcaplog import ATTACHMENT_CONTROLLER, ATTACHMENT_DBC, TOPIC_CYCLE
 
 #: Fields of /eps/cycle the core reads (beyond these the logged values are outputs).
 INPUT_FIELDS = ("torque_ref_nm", "torque_nm", "rotor_velocity_radps", "torque_age_ticks",
@@ -159,6 +160,23 @@ def attached_artifact(log: EpsLog) -> Any:
     return parse_artifact(raw, source=f"{log.path}:{ATTACHMENT_CONTROLLER}")
 
 
+def _attached_dbc_file(raw: bytes) -> Path:
+    """The log's attached DBC as a file, named by its sha256 (the same bytes, the same file).
+
+    A log recorded with a user's ``service.dbc`` carries that DBC; replayed on a machine
+    without the file, the attachment is the contract the service sent with.
+    """
+    import hashlib
+    import tempfile
+
+    path = Path(tempfile.gettempdir()) / f"eps-rt-dbc-{hashlib.sha256(raw).hexdigest()[:16]}.dbc"
+    if not path.is_file() or path.read_bytes() != raw:
+        partial = path.with_suffix(f".{os.getpid()}.part")
+        partial.write_bytes(raw)
+        partial.replace(path)
+    return path
+
+
 def log_config(log: EpsLog) -> Any:
     """The service config of the log (metadata ``config``) as an ``eps_rt.config.Config``.
 
@@ -177,6 +195,9 @@ def log_config(log: EpsLog) -> Any:
                            f"table of keys")
         else:
             flat[section] = values
+    dbc = flat.get("service.dbc")
+    if dbc and not Path(dbc).is_file() and ATTACHMENT_DBC in log.attachments:
+        flat["service.dbc"] = str(_attached_dbc_file(log.attachments[ATTACHMENT_DBC]))
     try:
         return load_config({k: v for k, v in flat.items() if k in KEYS}, env={})
     except ConfigError as error:  # its messages say "(from flag)": these values are logged

@@ -97,7 +97,8 @@ def write_lockstep_log(path: str | Path, artifact_raw: bytes, reference: Callabl
             config.as_dict(), controller_name=artifact.name, controller_sha256=artifact.sha256,
             extra={"source": "eps_rt.synthlog (toy plant, lockstep)"}))
         log.add_attachment(ATTACHMENT_CONTROLLER, "application/json", artifact_raw)
-        log.add_attachment(ATTACHMENT_DBC, "text/plain", dbc_path().read_bytes())
+        log.add_attachment(ATTACHMENT_DBC, "text/plain",  # the DBC the config sends with
+                           Path(config["service.dbc"] or dbc_path()).read_bytes())
         pending = sorted(events)
         for k in range(n_cycles):
             t = k * dt_s

@@ -656,3 +656,27 @@ def test_a_one_ulp_command_a_lost_controller_output_and_a_state_are_differences(
             assert math.isnan(mismatch.logged) and math.isfinite(mismatch.replayed)
         elif logged is not None:
             assert (mismatch.logged, mismatch.replayed) == (logged, "ACTIVE")
+
+
+def test_a_log_made_with_a_users_dbc_replays_from_its_attachment(tmp_path: Path) -> None:
+    """Recorded with ``service.dbc`` = a user's DBC (the command at 0.002 Nm resolution), then
+    replayed where that file is gone: the log's attached DBC is the contract it sent with."""
+    from eps_rt.resources import dbc_path
+
+    shipped = '16|16@1- (0.001,0) [-10|10] "Nm" EPS_ECU'
+    text = dbc_path().read_text()
+    assert shipped in text
+    user_dbc = tmp_path / "bench.dbc"
+    user_dbc.write_text(text.replace(shipped, '16|16@1- (0.002,0) [-10|10] "Nm" EPS_ECU'))
+    path = tmp_path / "custom.mcap"
+    run = write_lockstep_log(path, pi_artifact_bytes(), _reference, 600,
+                             config_given={"service.dbc": str(user_dbc)})
+    # the coarser resolution reached the commands (whole 2 mNm steps)
+    steps = np.asarray(run["commands"]) / 0.002
+    assert np.allclose(steps, np.round(steps)) and np.max(np.abs(run["commands"])) > 0.1
+    user_dbc.unlink()
+    # in a fresh process: this one has the file's DBC cached from the recording
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "replay", str(path)],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "reproduced exactly: 600 cycles of toy_pi" in out.stdout, out.stdout
