@@ -61,6 +61,22 @@ def default_spin_us(period_s: float) -> int:
     return int(min(DEFAULT_SPIN_MAX_US, math.floor(DEFAULT_SPIN_SHARE * period_s * 1e6)))
 
 
+def spin_us_argument(spin_us: int | None, period_s: float) -> int:
+    """``--spin-us`` of ``eps-sim run`` and ``eps-rt hil`` [µs]: None or -1 is the default
+    (:func:`default_spin_us` of ``period_s``), as ``rt.spin_us = -1`` is in ``eps-rt run``.
+
+    Raises
+    ------
+    ConfigError
+        Below -1.
+    """
+    if spin_us is None or spin_us == -1:
+        return default_spin_us(period_s)
+    if spin_us < 0:
+        raise ConfigError(f"--spin-us {spin_us}: must be >= 0 us, or -1 for the default")
+    return int(spin_us)
+
+
 def fifo_spin_limit_us(period_s: float) -> float:
     """The longest spin [us] a SCHED_FIFO loop of ``period_s`` [s] may have: half the period
     where the kernel throttles real-time threads, unbounded (inf) where it does not

@@ -108,7 +108,7 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.canbus import describe_bus, open_bus
     from eps_rt.cli import check_output_file
     from eps_rt.errors import ConfigError
-    from eps_rt.rt import check_fifo_spin, default_spin_us, rt_cpu
+    from eps_rt.rt import check_fifo_spin, enter_realtime, rt_cpu, spin_us_argument
 
     for flag, value in (("--rate", args.rate), ("--command-timeout-ms", args.command_timeout_ms),
                         ("--lockstep-timeout-ms", args.lockstep_timeout_ms)):
@@ -119,10 +119,7 @@ def _run(args: argparse.Namespace) -> int:
                           f"{MAX_RATE_HZ:g} Hz (sensor frames and plant steps per second)")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration {args.duration}: must be > 0 s (and finite)")
-    if args.spin_us in (None, -1):      # -1 as in eps-rt run's rt.spin_us: the default
-        args.spin_us = default_spin_us(1.0 / args.rate)
-    if args.spin_us < 0:
-        raise ConfigError(f"--spin-us {args.spin_us}: must be >= 0 us, or -1 for the default")
+    args.spin_us = spin_us_argument(args.spin_us, 1.0 / args.rate)
     for flag, value in (("--seed", args.seed), ("--fault-seed", args.fault_seed)):
         if value < 0:
             raise ConfigError(f"{flag} {value}: must be >= 0")
@@ -171,8 +168,6 @@ def _run(args: argparse.Namespace) -> int:
     rt = None
     try:
         if args.rt:
-            from eps_rt.rt import enter_realtime
-
             rt = enter_realtime(args.spin_us, cpu, _progress)
         _progress(f"{'lockstep' if args.lockstep else 'real time'} at {args.rate:g} Hz on "
                   f"{describe_bus(bus, args)}, scenario {scenario.name}, model {args.model}"

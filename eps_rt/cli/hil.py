@@ -38,7 +38,7 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.hil import HilRunner, open_hil_log
     from eps_rt.hileval import evaluate_log
     from eps_rt.manoeuvres import get_manoeuvre
-    from eps_rt.rt import check_fifo_spin, default_spin_us, rt_cpu
+    from eps_rt.rt import check_fifo_spin, enter_realtime, rt_cpu, spin_us_argument
 
     m = get_manoeuvre(args.scenario)
     if not (math.isfinite(args.probe) and args.probe > 0):
@@ -46,10 +46,7 @@ def _run(args: argparse.Namespace) -> int:
     if not 100.0 <= args.reference_rate <= 10_000.0:
         raise ConfigError(f"--reference-rate {args.reference_rate:g} Hz: must be within "
                           f"100 Hz..10 kHz (a reference period of 0.1..10 ms)")
-    if args.spin_us in (None, -1):      # -1 as in eps-rt run's rt.spin_us: the default
-        args.spin_us = default_spin_us(1.0 / args.reference_rate)
-    if args.spin_us < 0:
-        raise ConfigError(f"--spin-us {args.spin_us}: must be >= 0 us, or -1 for the default")
+    args.spin_us = spin_us_argument(args.spin_us, 1.0 / args.reference_rate)
     cpu = rt_cpu(args)
     if args.rt:
         check_fifo_spin(args.spin_us, 1.0 / args.reference_rate, "reference period")
@@ -72,8 +69,6 @@ def _run(args: argparse.Namespace) -> int:
         _say(f"{m.name}: {m.description} ({m.duration_s:g} s) on "
              f"{describe_bus(bus, args)}")
         if args.rt:
-            from eps_rt.rt import enter_realtime
-
             rt = enter_realtime(args.spin_us, cpu, _say)
         try:
             result = runner.run(progress=_say)
