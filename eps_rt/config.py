@@ -394,12 +394,11 @@ def _check_torque_limit_in_dbc(limit_nm: float, dbc: str, bad: Any) -> None:
     signal's DBC range would be refused by the packer mid-run (a stop without the ramp), so the
     largest command must fit on both sides before any frame is sent.
     """
-    from eps_rt.core import COMMAND_MESSAGE, COMMAND_SIGNAL
-    from eps_rt.dbc import load_dbc, raw_limits
+    from eps_rt.core import COMMAND_MESSAGE, COMMAND_SIGNAL, command_signal
+    from eps_rt.dbc import raw_limits
 
     try:
-        request = load_dbc(dbc or None).get_message_by_name(
-            COMMAND_MESSAGE).get_signal_by_name(COMMAND_SIGNAL)
+        request = command_signal(dbc)
     except Exception as error:   # CodecError naming the file, or a DBC without the message
         raise ConfigError(f"service.dbc = {dbc or '(shipped eps.dbc)'!r}: {error}") from None
     minimum = -math.inf if request.minimum is None else float(request.minimum)

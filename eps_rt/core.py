@@ -239,6 +239,18 @@ class ControlCore:
                           self.monitor.faults, stop)
 
 
+def command_signal(dbc: str | None = None) -> Any:
+    """The ``MotorTorqueRequest`` signal (cantools) of the DBC the service sends with.
+
+    ``dbc``: ``service.dbc`` (None or '' for the shipped one). Its resolution is the core's
+    clamp grid, its range the limit a config may ask for.
+    """
+    from eps_rt.dbc import load_dbc
+
+    return load_dbc(dbc or None).get_message_by_name(COMMAND_MESSAGE).get_signal_by_name(
+        COMMAND_SIGNAL)
+
+
 def build_core(config: Any, artifact: Any) -> ControlCore:
     """The core exactly as the service builds it (replay re-creates it from a log's config).
 
@@ -249,14 +261,11 @@ def build_core(config: Any, artifact: Any) -> ControlCore:
     artifact : Artifact
         The controller.
     """
-    from eps_rt.dbc import load_dbc
     from eps_rt.executor import ControllerExecutor
 
     executor = ControllerExecutor(artifact, torque_limit_nm=config["limits.torque_limit_nm"],
                                   rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"])
-    # the DBC the service sends with (service.dbc, default the shipped one)
-    request = load_dbc(config["service.dbc"] or None).get_message_by_name(
-        COMMAND_MESSAGE).get_signal_by_name(COMMAND_SIGNAL)
+    request = command_signal(config["service.dbc"])
     return ControlCore(executor, dt_s=config.dt_s,
                        torque_limit_nm=config["limits.torque_limit_nm"],
                        rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"],

@@ -254,8 +254,6 @@ class HilRunner:
         return self.result
 
 
-# ------------------------------------------------------------------ evaluation from the log
-
 
 def open_hil_log(path: str | Path, manoeuvre: str, settings: dict[str, Any]) -> Any:
     """The logger process for a HIL run: frames and events, ``eps_rt`` metadata."""
