@@ -140,7 +140,8 @@ class Packer:
         Raises
         ------
         CodecError
-            Unknown message, a missing, extra, non-finite or out-of-range signal value.
+            Unknown message, a missing, extra, non-finite or out-of-range signal value, or a
+            value more than one LSB beyond what the signal's bits carry.
         """
         spec = self._spec(name)
         if len(values) != len(spec.value_signals) or not spec.signal_names.issuperset(values):
@@ -161,11 +162,18 @@ class Packer:
                     f"{name}.{signal} = {value!r} outside its DBC range [{minimum:g}, {maximum:g}]"
                 )
             # a limit between two LSBs: the nearest raw value inside it, not the one beyond
-            # that rounding gives (never true for the shipped DBC, whose limits are whole LSBs)
-            if value > highest:
-                data[signal] = highest
-            elif value < lowest:
-                data[signal] = lowest
+            # that rounding gives (never true for the shipped DBC, whose limits are whole LSBs);
+            # more than one LSB beyond is a value the signal's bits cannot carry (a user DBC
+            # whose stated range is wider than its bits): refused, not sent as another value
+            if value > highest or value < lowest:
+                bound = highest if value > highest else lowest
+                # (a hair of tolerance: 2.048 - 2.047 is 0.000999... in floats)
+                if abs(value - bound) >= spec.lsb[signal] * (1.0 - 1e-9):
+                    raise CodecError(
+                        f"{name}.{signal} = {value!r} beyond what its bits carry "
+                        f"[{lowest:g}, {highest:g}] (its DBC range [{minimum:g}, {maximum:g}] "
+                        f"is wider than the signal's length)")
+                data[signal] = bound
         if counter is None:
             counter = self._counters[name]
             self._counters[name] = (counter + 1) % COUNTER_MODULO
@@ -253,6 +261,8 @@ class MessageHealth:
     lost_frames: int = 0
     range_errors: int = 0
     remote_frames: int = 0
+    format_errors: int = 0
+    """CAN FD frames of a message the DBC defines as classic CAN (or classic of an FD one)."""
     last_valid_t_ns: int | None = None
 
     def as_dict(self) -> dict[str, int | None]:
@@ -374,6 +384,7 @@ class Parser:
             is_extended_id=msg.is_extended_id,
             is_remote_frame=msg.is_remote_frame,
             dlc=msg.dlc,
+            is_fd=msg.is_fd,
         )
 
     def feed_data(
@@ -385,11 +396,13 @@ class Parser:
         is_extended_id: bool = False,
         is_remote_frame: bool = False,
         dlc: int | None = None,
+        is_fd: bool = False,
     ) -> DecodedFrame | None:
         """`feed` for a frame given as ID and payload (replay of logged frames).
 
         ``dlc`` defaults to ``len(data)``; a frame whose ``dlc`` and payload length disagree
-        is a DLC error.
+        is a DLC error; ``is_fd`` other than the DBC's frame format is a format error (on an
+        FD bus a classic message sent as an FD frame is not the sender the contract names).
         """
         spec = None if is_extended_id else self._by_id.get(frame_id)
         if spec is None:
@@ -403,6 +416,9 @@ class Parser:
         health.frames += 1
         if is_remote_frame:
             health.remote_frames += 1
+            return self._reject(health)
+        if is_fd != spec.is_fd:
+            health.format_errors += 1
             return self._reject(health)
         length = len(data)
         if length != spec.length or (dlc is not None and dlc != length):

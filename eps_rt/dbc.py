@@ -73,7 +73,9 @@ class MessageSpec:
         "crc_index",
         "cycle_time_ns",
         "frame_id",
+        "is_fd",
         "length",
+        "lsb",
         "message",
         "name",
         "signal_names",
@@ -85,6 +87,8 @@ class MessageSpec:
         self.name: str = message.name
         self.frame_id: int = message.frame_id
         self.length: int = message.length
+        self.is_fd: bool = bool(message.is_fd)
+        """The DBC's frame format (VFrameFormat): a frame in the other format is refused."""
         if message.is_extended_frame or message.is_container or message.is_multiplexed():
             raise CodecError(f"DBC message {message.name}: must be a plain standard-ID frame")
         try:
@@ -116,6 +120,11 @@ class MessageSpec:
         the packer refuses what is outside ``[minimum, maximum]`` and sends the rest inside
         ``[lowest, highest]``, the parser accepts ``[lowest, highest]``."""
         self.signal_names = frozenset(entry[0] for entry in self.value_signals)
+        self.lsb: dict[str, float] = {
+            s.name: 0.0 if s.conversion.is_float else abs(float(s.scale))
+            for s in message.signals if s.name in self.signal_names}
+        """Per value signal, its resolution in physical units (0 for a float signal): how far
+        beyond ``[lowest, highest]`` the packer still rounds onto the grid."""
         cycle_time_ms = message.cycle_time or 0
         self.cycle_time_ns: int = int(cycle_time_ms) * 1_000_000
 

@@ -259,6 +259,8 @@ def test_valid_hand_built_frame_decodes_to_physical_values() -> None:
         ("range_errors", _frame(_sensor_payload(1, 20001))),  # 20.001 Nm > 20 Nm
         ("range_errors", _frame(_sensor_payload(1, 1000, status=4))),  # status code not in table
         ("remote_frames", _frame(b"", is_remote_frame=True, dlc=4)),
+        # the right ID, length, counter and CRC, but a CAN FD frame of a classic message
+        ("format_errors", _frame(_sensor_payload(1, 1000), is_fd=True)),
     ],
 )
 def test_bad_frame_is_rejected_counted_and_never_surfaces(kind: str, msg: can.Message) -> None:

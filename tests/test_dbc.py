@@ -87,3 +87,20 @@ def test_the_request_at_a_limit_between_two_lsbs_is_the_largest_raw_inside(
         assert int.from_bytes(data[2:4], "little", signed=True) == raw, value
     with pytest.raises(CodecError, match="outside its DBC range"):
         packer.pack("EPS_MotorTorqueCmd", {"MotorTorqueRequest": 2.2700001, "ControlActive": 1})
+
+
+def test_a_value_beyond_what_the_bits_carry_is_refused_not_clamped(tmp_path: Path) -> None:
+    """A user DBC stating +-10 Nm on 12 signed bits (raw -2048..2047, so +-2.048 Nm at 1 mNm):
+    3 Nm is inside the stated range but not sendable; the packer refuses it rather than send
+    2.047 Nm as if it were 3. Within one LSB of the bits' end it still rounds onto the grid."""
+    text = dbc_path().read_text()
+    path = tmp_path / "narrow.dbc"
+    path.write_text(text.replace(REQUEST_LINE, REQUEST_LINE.replace("16|16@1-", "16|12@1-")))
+    packer, parser = Packer(load_dbc(path)), Parser(load_dbc(path))
+    for value in (3.0, -3.0, 2.048, -2.0495, 9.999):
+        with pytest.raises(CodecError, match=r"beyond what its bits carry \[-2.048, 2.047\]"):
+            packer.pack("EPS_MotorTorqueCmd", {"MotorTorqueRequest": value, "ControlActive": 1})
+    for value, sent in ((2.047, 2.047), (2.0475, 2.047), (-2.048, -2.048), (-2.0484, -2.048)):
+        got = parser.feed(packer.pack("EPS_MotorTorqueCmd", {"MotorTorqueRequest": value,
+                                                             "ControlActive": 1}), 1)
+        assert got is not None and got.values["MotorTorqueRequest"] == pytest.approx(sent)
