@@ -55,6 +55,10 @@ class ReportData:
     incomplete: list[tuple[str, str, list[Any]]] = field(default_factory=list)
     """``(manoeuvre, why, figures)`` of each manoeuvre cut short: its figures over the part
     that ran, judged neither pass nor fail (they are not in ``figures``)."""
+    invalid: list[tuple[str, str]] = field(default_factory=list)
+    """``(manoeuvre, why)`` of each manoeuvre of a HIL log whose run was invalid (the service
+    not active throughout, a stall: :mod:`eps_rt.hileval`): its figures are shown, but
+    ``eps-rt hil`` and ``eps-rt report --check`` judge none of them."""
     series: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     frequency_response: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     timing: list[TimingStats] = field(default_factory=list)
@@ -288,6 +292,8 @@ def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
                              series.torque_nm)
         else:
             _evaluate_into(data, name, series.t_s, series.ref_nm, series.torque_nm)
+            if series.notes:
+                data.invalid.append((name, series.notes[0]))
         data.notes += [f"{name}: {note}" for note in series.notes       # (said above)
                        if not (series.incomplete and series.incomplete in note)]
         if series.state.size and not data.states:
@@ -321,6 +327,20 @@ def write_report(log_path: str | Path, out_dir: str | Path, *, scenario: str | N
                  t_start_s: float | None = None, csv_dir: str | Path | None = None,
                  progress: Callable[[str], None] | None = None) -> Path:
     """Read a log and write ``OUT/report.md`` with its PNG plots; returns the markdown path.
+
+    :func:`report_log` with the same arguments, for a caller that wants the numbers too.
+    """
+    return report_log(log_path, out_dir, scenario=scenario, t_start_s=t_start_s,
+                      csv_dir=csv_dir, progress=progress)[0]
+
+
+def report_log(log_path: str | Path, out_dir: str | Path, *, scenario: str | None = None,
+               t_start_s: float | None = None, csv_dir: str | Path | None = None,
+               progress: Callable[[str], None] | None = None) -> tuple[Path, ReportData]:
+    """Read a log and write ``OUT/report.md`` with its PNG plots.
+
+    Returns the markdown path and the :class:`ReportData` it shows (``eps-rt report
+    --check`` judges that, :mod:`eps_rt.reportcheck`).
 
     Parameters
     ----------
@@ -363,7 +383,7 @@ def write_report(log_path: str | Path, out_dir: str | Path, *, scenario: str | N
     say("plotting")
     path = out / "report.md"
     path.write_text(render(data, out))
-    return path
+    return path, data
 
 
 def print_progress(text: str) -> None:

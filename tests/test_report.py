@@ -36,8 +36,10 @@ def _lowpass(r: np.ndarray, cutoff_hz: float, delay: int = 2) -> np.ndarray:
     return y
 
 
-def _segment_series(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(t_s since manoeuvre start, reference, 'measured') of one manoeuvre."""
+def _segment_series(name: str, cutoff_hz: float = 25.0
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_s since manoeuvre start, reference, 'measured') of one manoeuvre; the 'measured'
+    torque is the reference through :func:`_lowpass` at ``cutoff_hz``."""
     m = get_manoeuvre(name)
     n = round(m.duration_s / DT_S)
     t = np.arange(n + 1) / 1000.0
@@ -46,17 +48,19 @@ def _segment_series(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         tau = 0.05
         y = np.where(t >= 0.1, 0.4 * np.exp(-(t - 0.1) / tau) * np.sin(40 * (t - 0.1)), 0.0)
     else:
-        y = _lowpass(r, 25.0)
+        y = _lowpass(r, cutoff_hz)
     return t, r, y
 
 
 def _write_session(path: Path, *, events: bool = True, frames: list | None = None,
                    metadata_extra: dict | None = None,
                    plan: list[tuple[str, float]] = PLAN,
-                   missing: range = range(0), until_s: float = math.inf) -> dict[str, tuple]:
+                   missing: range = range(0), until_s: float = math.inf,
+                   cutoff_hz: float = 25.0) -> dict[str, tuple]:
     """``missing``: cycles whose record is not written (dropped by the logger); ``until_s``:
-    the session stops there [s] (interrupted), whatever the plan."""
-    series = {name: _segment_series(name) for name, _ in plan}
+    the session stops there [s] (interrupted), whatever the plan; ``cutoff_hz``: of the
+    low-pass that stands for the closed loop."""
+    series = {name: _segment_series(name, cutoff_hz) for name, _ in plan}
     rows = []      # (t since service start, ref, y)
     k0 = 0
     for name, t_start in plan:
@@ -202,9 +206,10 @@ def test_scenario_option_and_metadata_detection(tmp_path: Path) -> None:
     assert "unknown manoeuvre 'no_such'" in out.stderr.strip().splitlines()[-1]
 
 
-def _hil_log(path: Path) -> None:
+def _hil_log(path: Path, state: int = 1) -> None:
     """Frames and events as ``eps-rt hil`` logs them: the reference it sent (/can/tx), the
-    ECU's torque and the service's status (/can/rx), and the manoeuvre_start event."""
+    ECU's torque and the service's status (/can/rx, its State ``state``: 1 ACTIVE), and the
+    manoeuvre_start event."""
     packer = Packer()
     t, r, y = _segment_series("step_1nm")
     t0_ns = 5 * 10**9
@@ -223,7 +228,7 @@ def _hil_log(path: Path) -> None:
             log.write("/can/rx", t_ns + 400_000, frame_record(t_ns * 1e-9, fid, data))
             if k % 10 == 0:
                 fid, data = packer.pack_data("EPS_ControllerStatus", {
-                    "State": 1, "FaultCode": 0, "LoopOverruns": 0})
+                    "State": state, "FaultCode": 0, "LoopOverruns": 0})
                 log.write("/can/rx", t_ns + 500_000, frame_record(t_ns * 1e-9, fid, data))
 
 
@@ -427,3 +432,99 @@ def test_a_service_never_active_says_the_manoeuvre_never_played(tmp_path: Path) 
     assert [(s.name, s.t_start_s) for s in data.segments] == [("step_1nm", 0.1)]
     assert data.not_evaluated == [("step_1nm", "0 cycles in it with both a reference and a "
                                                "measured torque logged; it needs 2 or more")]
+
+
+def _report_check(capsys: pytest.CaptureFixture, log: Path, out: Path, *extra: str
+                  ) -> tuple[int, list[str]]:
+    """``eps-rt report LOG --out OUT [extra]`` in this process: exit status, stdout lines."""
+    from eps_rt.cli import main
+
+    status = main(["report", str(log), "--out", str(out), *extra])
+    return status, capsys.readouterr().out.splitlines()
+
+
+def test_check_passes_a_log_that_meets_every_judged_target(session: tuple[Path, dict],
+                                                           tmp_path: Path, capsys) -> None:
+    """The 25 Hz low-pass session meets Table 2 (rise 2 ms + ln 10 / (2 pi 25 Hz) = 17 ms,
+    3 Hz deviation about 0.16 Nm, band where 1 / |1 + j f / 25 Hz| = 0.8: 18.75 Hz); its
+    disturbance manoeuvre has no target. A CI gate gets 0 and the line; without --check the
+    report is unchanged: exit 0, only the path."""
+    from eps_rt.evaluation import TABLE2
+
+    targets = [q for q in TABLE2 if q.manoeuvre in {name for name, _ in PLAN}]
+    assert len(targets) == 5                 # step 3, sine_3hz 1, frequency_response 1
+    status, out = _report_check(capsys, session[0], tmp_path / "r", "--check")
+    assert status == 0
+    assert out == [str(tmp_path / "r" / "report.md"),
+                   "check: pass, all 5 judged Table 2 targets met (step_1nm, sine_3hz, "
+                   "frequency_response); not judged: rack_force_500n (no Table 2 target)"]
+    status, out = _report_check(capsys, session[0], tmp_path / "plain")
+    assert (status, out) == (0, [str(tmp_path / "plain" / "report.md")])
+
+
+def test_check_fails_a_known_miss_with_status_3(tmp_path: Path) -> None:
+    """A loop as slow as a 2 Hz first-order low-pass (2 ms delay) misses the step's rise
+    time, 2 ms + ln 10 / (2 pi 2 Hz) = 0.185 s against 0.1, and settling time, 2 ms +
+    ln 20 / (2 pi 2 Hz) = 0.240 s against 0.2, and has no overshoot. Through the console
+    command: exit 3 with --check (1 stays the error of an unreadable log), 0 without."""
+    import re
+
+    path = tmp_path / "slow.mcap"
+    _write_session(path, plan=[("step_1nm", 0.5)], cutoff_hz=2.0)
+    command = [sys.executable, "-m", "eps_rt.cli", "report"]
+    out = subprocess.run([*command, str(path), "--out", str(tmp_path / "r"), "--check"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 3, out.stderr
+    line = out.stdout.splitlines()[-1]
+    found = re.fullmatch(r"check: MISS, 2 of 3 judged Table 2 targets missed: "
+                         r"step_1nm rise_time_s (\S+) s \(target <= 0\.100\), "
+                         r"step_1nm settling_time_s (\S+) s \(target <= 0\.200\)", line)
+    assert found, line
+    rise_s = 2e-3 + math.log(10) / (2 * math.pi * 2.0)
+    settle_s = 2e-3 + math.log(20) / (2 * math.pi * 2.0)
+    assert float(found[1]) == pytest.approx(rise_s, abs=2e-3)       # one sample of 1 ms
+    assert float(found[2]) == pytest.approx(settle_s, abs=2e-3)
+    plain = subprocess.run([*command, str(path), "--out", str(tmp_path / "plain")],
+                           capture_output=True, text=True, timeout=120)
+    assert plain.returncode == 0 and "check:" not in plain.stdout
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(b"not a log")
+    bad = subprocess.run([*command, str(broken), "--out", str(tmp_path / "b"), "--check"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 1 and bad.stderr.splitlines()[-1].startswith("error: ")
+
+
+def test_check_with_nothing_judged_has_its_own_status(tmp_path: Path, capsys) -> None:
+    """Only a manoeuvre cut short (the session stops 2 s into the 3 s sine_1hz): nothing is
+    judged, so --check exits 4 with a line that says why, not 0 (a gate would pass a run that
+    proved nothing) nor 3 (nothing was missed). Beside a complete step the same cut sine is
+    listed as not judged and the step decides."""
+    path = tmp_path / "cut.mcap"
+    _write_session(path, plan=[("sine_1hz", 1.5)], until_s=3.5)
+    status, out = _report_check(capsys, path, tmp_path / "r", "--check")
+    assert status == 4
+    assert out[1:] == ["check: nothing judged: no complete manoeuvre with a Table 2 target: "
+                       "sine_1hz (incomplete: the log ends 1.000 s before the manoeuvre's end "
+                       "(2.000 of 3 s logged, no manoeuvre_end event))"]
+    both = tmp_path / "both.mcap"
+    _write_session(both, plan=[("step_1nm", 0.5), ("sine_1hz", 1.5)], until_s=3.5)
+    status, out = _report_check(capsys, both, tmp_path / "r2", "--check")
+    assert (status, out[1:]) == (0, ["check: pass, all 3 judged Table 2 targets met "
+                                     "(step_1nm); not judged: sine_1hz (incomplete)"])
+
+
+def test_check_of_a_hil_log_judges_as_hil_does(tmp_path: Path, capsys) -> None:
+    """A HIL log is judged like `eps-rt hil` judges it: a valid run by its figures (0), a run
+    whose service was never ACTIVE (State INIT in every status frame) not at all (4), although
+    the torque frames alone would pass."""
+    good, idle = tmp_path / "good.mcap", tmp_path / "idle.mcap"
+    _hil_log(good)
+    _hil_log(idle, state=0)
+    status, out = _report_check(capsys, good, tmp_path / "g", "--check")
+    assert (status, out[1:]) == (0, ["check: pass, all 3 judged Table 2 targets met "
+                                     "(step_1nm)"])
+    status, out = _report_check(capsys, idle, tmp_path / "i", "--check")
+    assert status == 4
+    assert out[1].startswith("check: nothing judged: no complete manoeuvre with a Table 2 "
+                             "target: step_1nm (invalid run: service not running at t = ")
+    assert out[1].endswith(" s (State INIT))")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 def _report(args: argparse.Namespace) -> int:
     from eps_rt.errors import ConfigError
-    from eps_rt.report import print_progress, write_report
+    from eps_rt.report import print_progress, report_log
 
     if args.t_start is not None and args.scenario is None:
         raise ConfigError("--t-start is the start of the --scenario manoeuvre; give --scenario "
@@ -20,10 +20,16 @@ def _report(args: argparse.Namespace) -> int:
         get_manoeuvre(args.scenario)  # a misspelt name: refused now, not after reading the log
     log = Path(args.log)
     out = Path(args.out) if args.out else log.with_name(log.stem + "_report")
-    path = write_report(log, out, scenario=args.scenario, t_start_s=args.t_start,
-                        csv_dir=args.csv, progress=print_progress)
+    path, data = report_log(log, out, scenario=args.scenario, t_start_s=args.t_start,
+                            csv_dir=args.csv, progress=print_progress)
     print(path, file=sys.stdout)
-    return 0
+    if not args.check:
+        return 0
+    from eps_rt.reportcheck import check
+
+    verdict = check(data)
+    print(verdict.line, file=sys.stdout)
+    return verdict.exit_status
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -34,7 +40,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "the log (from its manoeuvre events or metadata, or --scenario), lateness "
                     "and compute time p50/p99/p99.9/max [us], E2E error counts, the state and "
                     "fault timeline. A truncated log is read up to its last complete chunk "
-                    "and the report says how much was recovered.")
+                    "and the report says how much was recovered. Exit status 0 (with --check: "
+                    "every judged Table 2 target met), 1 an error (unreadable log, bad "
+                    "argument); with --check also 3 a judged target missed, 4 nothing "
+                    "judged (no complete manoeuvre with a Table 2 target).")
     parser.add_argument("log", help="eps-rt MCAP log (.mcap)")
     parser.add_argument("--out", metavar="DIR",
                         help="folder for report.md and the plots (default: LOG_report/)")
@@ -46,4 +55,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                              "(default: the first ACTIVE cycle)")
     parser.add_argument("--csv", metavar="DIR",
                         help="also export every topic as CSV into DIR")
+    parser.add_argument("--check", action="store_true",
+                        help="gate on the requirements: after the report print one 'check:' "
+                             "line and exit 3 when a judged Table 2 target is missed, 4 when "
+                             "nothing could be judged (a manoeuvre cut short, not evaluated "
+                             "or, in a HIL log, an invalid run is not judged), 0 when every "
+                             "judged target is met")
     parser.set_defaults(func=_report)
