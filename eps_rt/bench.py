@@ -176,6 +176,10 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
         result.notes.append(f"compute as CPU time (the thread's clock: time preempted left "
                             f"out) p50/p99/p99.9 {cpu['p50_us']:.0f}/"
                             f"{cpu['p99_us']:.0f}/{cpu['p999_us']:.0f} us")
+    if data.get("compute_phases_us"):
+        from eps_rt.cli.run import phases_line
+
+        result.notes.append(phases_line(data["compute_phases_us"]))
     result.notes.append(f"bus: {' '.join(bus[1::2])}; peer: {peer_label}; final state "
                         f"{data['state']}"
                         + (f" ({data['faults']})" if data["faults"] else ""))

@@ -52,6 +52,13 @@ _thread_time_ns = time.thread_time_ns
 SENSOR, VELOCITY, REFERENCE = "EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_TorqueReference"
 STATUS = "EPS_ControllerStatus"
 _NAN = math.nan
+_pc = time.perf_counter_ns
+PHASES = ("receive", "decode", "control", "encode", "send", "log")
+"""The parts of a cycle's compute that `Service.summary` reports (``compute_phases_us``):
+python-can's recv, the codec's checks and decoding, the core (safety, controller, limits),
+the packer, python-can's send, and the hand-off of frames and the cycle record to the log;
+what is left ("other") is the loop's own bookkeeping."""
+_RECEIVE, _DECODE, _CONTROL, _ENCODE, _SEND, _LOG = range(len(PHASES))
 _ACTIVE, _SAFE_STOP, _FAULT = State.ACTIVE, State.SAFE_STOP, State.FAULT
 ENOBUFS = 105
 
@@ -186,6 +193,9 @@ class Service:
         not scheduled (preempted by another task). A hypervisor's stolen time is left out only
         where the guest kernel accounts it; on this VM both clocks read alike at 43 % steal
         (p50 231/232 us), i.e. its vCPU was slow rather than descheduled."""
+        self.phase_ns = [0] * len(PHASES)
+        """Total time [ns] spent in each of `PHASES` over the run (one clock read at each
+        boundary, about 0.1 us each): where the compute goes, not only how much."""
         self.cycles = 0
         self.backlog_discarded = 0
         """Frames queued before the real-time loop started, dropped unparsed (`run`)."""
@@ -230,6 +240,8 @@ class Service:
     def _send(self, msg: can.Message, now_ns: int, timeout_s: float = 0.0) -> int:
         """Send (without waiting in the loop); the fault bits of a failure (next cycle)."""
         msg.timestamp = time.time()
+        phase_ns = self.phase_ns
+        t_ns = _pc()
         try:
             self.bus.send(msg, timeout=timeout_s)
         except can.CanOperationError as error:
@@ -242,8 +254,11 @@ class Service:
             return int(Fault.BUS_ERROR)
         if self.echo is not None:
             self.echo.sent(msg)
+        t1_ns = _pc()
+        phase_ns[_SEND] += t1_ns - t_ns
         if self.log_frames:
             self.log.frame(now_ns, msg, True)
+            phase_ns[_LOG] += _pc() - t1_ns
         return 0
 
     def _drain(self, k: int, now_ns: int) -> int:
@@ -253,6 +268,9 @@ class Service:
         parser = self.parser
         echo = self.echo
         pending, self._pending_rx = self._pending_rx, []
+        phase_ns = self.phase_ns
+        # one clock read per boundary: each stretch goes to the phase it ends
+        t_ns = _pc()
         while True:
             if pending:
                 msg = pending.pop(0)
@@ -263,12 +281,19 @@ class Service:
                     self.rx_errors += 1
                     faults |= Fault.BUS_ERROR
                     break
+                finally:
+                    t1_ns = _pc()
+                    phase_ns[_RECEIVE] += t1_ns - t_ns
+                    t_ns = t1_ns
                 if msg is None:
                     break
             if echo is not None and echo.is_echo(msg):
                 continue
             if self.log_frames:
                 self.log.frame(now_ns, msg, False)
+                t1_ns = _pc()
+                phase_ns[_LOG] += t1_ns - t_ns
+                t_ns = t1_ns
             if msg.is_error_frame:
                 self.error_frames += 1
                 if msg.arbitration_id & CAN_ERR_BUSOFF:
@@ -277,6 +302,9 @@ class Service:
                 continue
             frame = parser.feed(msg, now_ns)
             if frame is None:
+                t1_ns = _pc()
+                phase_ns[_DECODE] += t1_ns - t_ns
+                t_ns = t1_ns
                 continue
             name, values = frame.name, frame.values
             if name == SENSOR:
@@ -292,6 +320,9 @@ class Service:
             elif name == REFERENCE:
                 self._ref, self._ref_k = values["SteeringTorqueReference"], k
                 self._ref_valid = values["ReferenceValid"] == 1
+            t1_ns = _pc()
+            phase_ns[_DECODE] += t1_ns - t_ns
+            t_ns = t1_ns
         return faults
 
     # -- one cycle --------------------------------------------------------------------------
@@ -322,6 +353,8 @@ class Service:
         self.overruns += missed
         faults = self._pending_faults | (Fault.LOOP_OVERRUN if missed else 0)
         faults |= self._drain(k, now_ns)
+        phase_ns = self.phase_ns
+        t1_ns = _pc()
         rejected = sum(h.rejected for h in self.parser.health.values())
         rx_rejected, self._rejected_total = rejected - self._rejected_total, rejected
         ref = self.reference
@@ -337,6 +370,8 @@ class Service:
             k - self._velocity_k if self._velocity_k >= 0 else -1,
             ref_age, ref_valid, int(faults), rx_rejected)
         out = self.core.step(k, inputs)
+        t2_ns = _pc()
+        phase_ns[_CONTROL] += t2_ns - t1_ns
         if out.state is not out.previous_state:
             if out.state is _ACTIVE and self._active_k < 0:
                 self._active_k = k
@@ -344,8 +379,10 @@ class Service:
             self.event("state", f"{out.previous_state.name} -> {out.state.name}"
                        + (f" ({why})" if why else ""), k, now_ns)
         u = out.motor_torque_cmd_nm
+        t2_ns = _pc()
         cmd = self.packer.pack(COMMAND_MESSAGE, {COMMAND_SIGNAL: u,
                                          "ControlActive": 1 if out.control_active else 0})
+        phase_ns[_ENCODE] += _pc() - t2_ns
         sent_faults = self._send(cmd, now_ns)
         if k >= self._next_status_k:
             self._next_status_k = (k // self.status_every + 1) * self.status_every
@@ -356,7 +393,8 @@ class Service:
         lateness_ns = now_ns - deadline_ns
         # the logged compute_us cannot contain its own record's hand-off; the statistics
         # (summary, eps-rt bench) do: receive to log hand-off, as issue 4 defines the cycle
-        compute_ns = time.perf_counter_ns() - t0
+        t3_ns = time.perf_counter_ns()
+        compute_ns = t3_ns - t0
         if self.log is not None:
             self.log.cycle(now_ns, k, t_s, lateness_ns * 1e-3, compute_ns * 1e-3, r,
                            inputs.torque_nm, inputs.rotor_velocity_radps,
@@ -364,7 +402,9 @@ class Service:
                            inputs.input_faults, rx_rejected, ref_valid, out.control_active,
                            int(out.state), 0, out.controller_torque_nm, u, out.faults,
                            self.overruns, self.log.drops)
-            compute_ns = time.perf_counter_ns() - t0
+            t4_ns = time.perf_counter_ns()
+            phase_ns[_LOG] += t4_ns - t3_ns
+            compute_ns = t4_ns - t0
         self.compute_cpu.add(_thread_time_ns() - c0)
         self.lateness.add(lateness_ns)
         self.compute.add(compute_ns)
@@ -377,9 +417,11 @@ class Service:
 
     def _send_status(self, now_ns: int, timeout_s: float = 0.0) -> int:
         monitor = self.core.monitor
+        t_ns = _pc()
         msg = self.packer.pack(STATUS, {"State": int(monitor.state),
                                         "FaultCode": fault_code(monitor.first_fault),
                                         "LoopOverruns": min(self.overruns, 65535)})
+        self.phase_ns[_ENCODE] += _pc() - t_ns
         return self._send(msg, now_ns, timeout_s)
 
     def _housekeeping(self, k: int, now_ns: int) -> None:
@@ -453,6 +495,7 @@ class Service:
             "cycles": self.cycles, "overruns": self.overruns,
             "lateness": self.lateness.summary(), "compute": self.compute.summary(),
             "compute_cpu": self.compute_cpu.summary(),
+            "compute_phases_us": self.phase_means_us(),
             "state": self.core.state.name, "faults": fault_names(self.core.monitor.faults),
             "state_cycles": {s.name: self.state_cycles[s] for s in State},
             "first_fault": fault_names(self.core.monitor.first_fault),
@@ -465,6 +508,16 @@ class Service:
         }
         if self.log is not None:
             out["log_drops"] = self.log.drops
+        return out
+
+    def phase_means_us(self) -> dict[str, float]:
+        """Mean time per cycle [us] in each of `PHASES`, and ``other`` (the rest of
+        ``compute``); all 0 before the first cycle."""
+        n = self.compute.n
+        if not n:
+            return dict.fromkeys((*PHASES, "other"), 0.0)
+        out = {name: total / n * 1e-3 for name, total in zip(PHASES, self.phase_ns, strict=True)}
+        out["other"] = max(0.0, self.compute.sum_us / n - sum(out.values()))
         return out
 
     def discard_backlog(self, max_frames: int = 100_000) -> int:

@@ -137,6 +137,28 @@ def test_tracks_the_step_with_status_at_100_hz(rig: Rig) -> None:
     assert 0 < summary["compute_cpu"]["p50_us"] <= summary["compute"]["p50_us"] + 1
 
 
+def test_compute_is_split_into_its_phases_and_they_add_up(artifact, tmp_path: Path) -> None:
+    """Where each cycle's time goes: every phase of PHASES ran, the log's only with a log, and
+    the phases plus the loop's own rest are the measured compute, cycle for cycle."""
+    from eps_rt.service import PHASES
+
+    for log in (None, open_log(config(), artifact, str(tmp_path / "phases.mcap"))):
+        rig = Rig(artifact, log=log)
+        try:
+            rig.step(400)
+        finally:
+            rig.close()
+        if log is not None:
+            assert log.close() == 0
+        summary = rig.service.summary()
+        phases = summary["compute_phases_us"]
+        assert list(phases) == [*PHASES, "other"]
+        for name in ("receive", "decode", "control", "encode", "send"):
+            assert phases[name] > 0.0, name
+        assert (phases["log"] > 0.0) is (log is not None)
+        assert sum(phases.values()) == pytest.approx(summary["compute"]["mean_us"], rel=1e-9)
+
+
 def test_status_at_100_hz_when_cycles_skip_grid_indices(rig: Rig) -> None:
     """A loop that overruns every other deadline (or --sync behind an ECU at half the rate)
     runs only odd grid indices: the status frame is due once per 10-index slot, not only on

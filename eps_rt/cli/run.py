@@ -154,6 +154,14 @@ def _bus_to_print(args: argparse.Namespace, config: Any) -> dict[str, Any]:
             if key == "interface" or resolved.get(key) is not None}
 
 
+def phases_line(phases: dict[str, float] | None) -> str:
+    """``compute mean per cycle: receive 45.1, ... us`` (`eps_rt.service.PHASES`)."""
+    if not phases:
+        return "compute mean per cycle: no cycles"
+    return "compute mean per cycle: " + ", ".join(
+        f"{name} {value:.1f}" for name, value in phases.items()) + " us"
+
+
 def _print_summary(summary: dict[str, Any], log: Any) -> None:
     late, comp = summary["lateness"], summary["compute"]
     lines = [
@@ -162,6 +170,7 @@ def _print_summary(summary: dict[str, Any], log: Any) -> None:
         f"lateness p50 {late['p50_us']:.0f} us, p99 {late['p99_us']:.0f} us, max "
         f"{late['max_us']:.0f} us; compute p99 {comp['p99_us']:.0f} us (CPU time "
         f"{summary['compute_cpu']['p99_us']:.0f} us)",
+        phases_line(summary.get("compute_phases_us")),
         "real-time: " + (", ".join(summary["rt_applied"]) or "none")
         + "".join(f"; {k} refused" for k in summary["rt_refused"]),
     ]
