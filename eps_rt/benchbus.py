@@ -5,48 +5,145 @@ namespace the bench creates (:class:`NetNamespace`: loopback only, never the hos
 network); with ``-i/-c`` they open that bus directly (:class:`DirectBus`: a bench PC's
 ``socketcan`` ``vcan0`` or the CAN adapter), refused by :func:`check_bus` where the processes
 could not meet on it. Kept apart from :mod:`eps_rt.bench` (what the phases measure) because
-it is process and network set-up, the same for every closed-loop phase.
+it is process and network set-up, the same for every closed-loop phase. The test suite's
+``netns`` fixture (tests/conftest.py) uses the same :class:`NetNamespace`.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
+import signal
 import subprocess
 import uuid
+from collections.abc import Sequence
+from types import TracebackType
+from typing import Any
 
 from eps_rt.benchphase import BenchError
 
 MULTICAST_GROUP = "239.74.163.9"
+"""The udp_multicast group of the bench's namespace (administratively scoped IPv4)."""
+
+
+def netns_unavailable() -> str | None:
+    """Why this process cannot create a network namespace (no iproute2, not root), or None.
+
+    The test suite skips its namespace tests on this; :class:`NetNamespace` itself only
+    needs ``ip`` and lets ``ip netns add`` decide about the privileges.
+    """
+    if shutil.which("ip") is None:
+        return "iproute2 ('ip') not installed"
+    if os.geteuid() != 0:
+        return "creating a network namespace needs root"
+    return None
+
+
+def _one_line(text: str) -> str:
+    return "; ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
 class NetNamespace:
-    """A private network namespace with a multicast loopback (DESIGN.md's recipe)."""
+    """A private network namespace with a multicast loopback (DESIGN.md's recipe), and the
+    processes started in it.
 
-    def __init__(self) -> None:
+    ``ip netns add``, then inside it ``lo`` up, multicast on and 224.0.0.0/4 routed to ``lo``:
+    udp_multicast between processes there never reaches the host's network. Used by the
+    bench's closed-loop phases and by the test suite's ``netns`` fixture; :meth:`close` (or
+    leaving the ``with`` block) ends every process :meth:`popen` started and deletes the
+    namespace.
+
+    Parameters
+    ----------
+    prefix : str
+        Start of the namespace's name (a random suffix follows; ``ip netns list`` shows it).
+    udp_channel : str
+        The multicast group to pass as python-can's ``channel`` for ``udp_multicast``.
+
+    Raises
+    ------
+    BenchError
+        No iproute2, or a step of the recipe failed (one line with ``ip``'s own message;
+        usually not root). A namespace half made is deleted first.
+    """
+
+    def __init__(self, prefix: str = "epsrt-bench", udp_channel: str = MULTICAST_GROUP
+                 ) -> None:
         if shutil.which("ip") is None:
-            raise BenchError("iproute2 ('ip') is needed for the closed-loop phases")
-        self.name = f"epsrt-bench-{uuid.uuid4().hex[:6]}"
-        self._run(["ip", "netns", "add", self.name])
+            raise BenchError("iproute2 ('ip') is needed for a network namespace "
+                             "(udp_multicast between processes)")
+        self.name = f"{prefix}-{uuid.uuid4().hex[:8]}"
+        self.udp_channel = udp_channel
+        self.processes: list[subprocess.Popen] = []
+        self._setup(["ip", "netns", "add", self.name], " (needs root)")
         try:
             for cmd in (["ip", "link", "set", "lo", "up"],
                         ["ip", "link", "set", "lo", "multicast", "on"],
                         ["ip", "route", "add", "224.0.0.0/4", "dev", "lo"]):
-                self._run(self.command(cmd))
+                self._setup(self.command(cmd))
         except BenchError:
             self.close()
             raise
 
+    def __repr__(self) -> str:
+        return (f"NetNamespace(name={self.name!r}, udp_channel={self.udp_channel!r}, "
+                f"processes={self.processes!r})")
+
     @staticmethod
-    def _run(cmd: list[str]) -> None:
+    def _setup(cmd: list[str], hint: str = "") -> None:
         run = subprocess.run(cmd, capture_output=True, text=True)
         if run.returncode:
-            raise BenchError(f"{' '.join(cmd)}: {run.stderr.strip()} (needs root)")
+            raise BenchError(f"{' '.join(cmd)}: {_one_line(run.stderr) or 'failed'}{hint}")
 
-    def command(self, argv: list[str]) -> list[str]:
+    def command(self, argv: Sequence[str]) -> list[str]:
+        """``argv`` prefixed so it runs inside the namespace."""
         return ["ip", "netns", "exec", self.name, *argv]
 
+    def run(self, argv: Sequence[str], **kwargs: Any) -> subprocess.CompletedProcess:
+        """Run a command inside the namespace to completion (``subprocess.run`` arguments;
+        ``check`` defaults to True)."""
+        kwargs.setdefault("check", True)
+        return subprocess.run(self.command(argv), **kwargs)
+
+    def popen(self, argv: Sequence[str], **kwargs: Any) -> subprocess.Popen:
+        """Start a command inside the namespace, in its own process group
+        (``subprocess.Popen`` arguments); :meth:`stop_all` ends it."""
+        kwargs.setdefault("start_new_session", True)
+        proc = subprocess.Popen(self.command(argv), **kwargs)
+        self.processes.append(proc)
+        return proc
+
+    def stop_all(self, timeout_s: float = 5.0) -> None:
+        """SIGINT, then after ``timeout_s`` [s] SIGKILL, every process group still alive that
+        :meth:`popen` started."""
+        for proc in self.processes:
+            if proc.poll() is None:
+                _signal_group(proc, signal.SIGINT)
+        for proc in self.processes:
+            try:
+                proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                _signal_group(proc, signal.SIGKILL)
+                proc.wait(timeout=timeout_s)
+
     def close(self) -> None:
-        subprocess.run(["ip", "netns", "delete", self.name], capture_output=True)
+        """Stop the processes started here and delete the namespace."""
+        self.stop_all()
+        subprocess.run(["ip", "netns", "delete", self.name], capture_output=True, check=False)
+
+    def __enter__(self) -> NetNamespace:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None,
+                 traceback: TracebackType | None) -> None:
+        self.close()
+
+
+def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)
+    except ProcessLookupError:
+        pass
 
 
 def check_bus(interface: str | None, channel: str | None) -> None:
@@ -83,4 +180,4 @@ class DirectBus:
 def bus_args(place: NetNamespace | DirectBus) -> list[str]:
     """The ``-i``/``-c`` arguments both processes get for ``place``."""
     return place.bus_args() if isinstance(place, DirectBus) else \
-        ["-i", "udp_multicast", "-c", MULTICAST_GROUP]
+        ["-i", "udp_multicast", "-c", place.udp_channel]
