@@ -61,7 +61,9 @@ def _not_judged(data: ReportData, invalid: dict[str, str], judged_names: set[str
 
     out = [item(name, "incomplete", reason) for name, reason, _ in data.incomplete]
     out += [item(name, "not evaluated", reason) for name, reason in data.not_evaluated]
-    out += [item(name, "invalid run", reason) for name, reason in invalid.items()]
+    listed = {name for name, _ in data.not_evaluated}     # (an invalid run may not evaluate)
+    out += [item(name, "invalid run", reason) for name, reason in invalid.items()
+            if name not in listed]
     targetless = dict.fromkeys(f.manoeuvre for f in data.figures
                                if f.manoeuvre not in judged_names and f.manoeuvre not in invalid)
     out += [f"{name} (no Table 2 target)" for name in targetless]
