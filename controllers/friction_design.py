@@ -355,23 +355,49 @@ def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",
     rows = {(n, model, lv): evaluate_point(artifacts[n], model, scale_friction(p, lv))
             for n in names for model, lv in points}
     choice = base_name
-    if len(names) == 2:
-        def misses(n: str, model: str, lv: float) -> set[str]:
-            return set(rows[(n, model, lv)]["misses"])
-
-        base, comp = rows[(base_name, "nonlinear", 1.0)], rows[(compensated_name, "nonlinear",
-                                                                 1.0)]
-        keeps = misses(compensated_name, "nonlinear", 1.0) <= set(base["misses"])
-        gains = len(comp["misses"]) < len(base["misses"]) or not comp["misses"]
-        bump_ok = comp["discontinuity_nm"] <= base["discontinuity_nm"]
-        robust = all(len(misses(compensated_name, "nonlinear", lv))
-                     <= len(misses(base_name, "nonlinear", lv)) for lv in other_levels)
-        detailed_ok = all(misses(compensated_name, "detailed", lv)
-                          <= misses(base_name, "detailed", lv) for lv in (1.0, *other_levels))
-        if keeps and gains and bump_ok and robust and detailed_ok:
-            choice = compensated_name
+    if len(names) == 2 and all(default_rule(rows, base_name, compensated_name,
+                                            other_levels).values()):
+        choice = compensated_name
     (folder / "DEFAULT").write_text(choice + "\n")
     return choice, rows
+
+
+def default_rule(rows: Mapping[tuple[str, str, float], Mapping[str, Any]], base: str,
+                 candidate: str, other_levels: tuple[float, ...] = (0.5, 1.5)
+                 ) -> dict[str, bool]:
+    """The checks of `choose_default` (docs/FRICTION.md section 6), each by name.
+
+    Parameters
+    ----------
+    rows : mapping
+        ``{(name, model, level): row}`` with the keys of
+        `controllers.friction_sweep.evaluate_point` (``misses``, ``discontinuity_nm``), for
+        ``base`` and ``candidate`` on ``nonlinear`` at 1.0 and ``other_levels`` and on
+        ``detailed`` at the same levels.
+    base, candidate : str
+        The names the rows are keyed by.
+
+    Returns
+    -------
+    dict of str to bool
+        ``keeps`` (nominal: no target missed that the base meets), ``gains`` (nominal: fewer
+        misses, or none), ``bump`` (nominal sine-steering bump not larger), ``robust`` (no
+        more misses at ``other_levels``), ``detailed`` (detailed model: no target missed that
+        the base meets, at 1.0 and ``other_levels``). The candidate is better when all hold.
+    """
+    def misses(n: str, model: str, lv: float) -> set[str]:
+        return set(rows[(n, model, lv)]["misses"])
+
+    b, c = rows[(base, "nonlinear", 1.0)], rows[(candidate, "nonlinear", 1.0)]
+    return {
+        "keeps": misses(candidate, "nonlinear", 1.0) <= set(b["misses"]),
+        "gains": len(c["misses"]) < len(b["misses"]) or not c["misses"],
+        "bump": c["discontinuity_nm"] <= b["discontinuity_nm"],
+        "robust": all(len(misses(candidate, "nonlinear", lv))
+                      <= len(misses(base, "nonlinear", lv)) for lv in other_levels),
+        "detailed": all(misses(candidate, "detailed", lv) <= misses(base, "detailed", lv)
+                        for lv in (1.0, *other_levels)),
+    }
 
 
 def update_compensated(params: EpsParams, artifacts_dir: str | Path,

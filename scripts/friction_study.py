@@ -18,6 +18,11 @@ A full run takes about two minutes on this machine.
 ``--adaptation`` prints instead the tables of docs/FRICTION.md section 10 (about four minutes):
 the reversals of the velocity estimate against the reference's without adaptation, the level
 adaptation's settings one at a time, and the friction sweep of both artifacts.
+
+``--dither`` prints the tables of docs/FRICTION.md section 11 (about ten minutes): a periodic
+torque added to the motor command (`Dither`, a study prototype, not a runtime kind) beside both
+artifacts, every Table 2 figure, the torque ripple it leaves, the rack's velocity at the dither
+frequency, at 0-150 % friction and on the detailed model, and `choose_default`'s rule for each.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from pathlib import Path
 from bench_sim.params import load_params
 from controllers.friction_design import (
     build_compensated,
+    default_rule,
     design_friction_compensation,
     load_settings,
 )
@@ -185,14 +191,215 @@ def adaptation_study(p, base) -> None:
     print_sweep(p, base, settings)
 
 
+# --- section 11: dither on the motor torque command ------------------------------------------
+
+class Dither:
+    """A periodic torque added after the friction compensator (or alone), before the limits.
+
+    The pattern is a function of the sample count only (``+A`` for ``n // 2`` samples, ``0``
+    once if ``n`` is odd, ``-A`` for ``n // 2``: zero mean, peak ``A``, period ``n`` samples),
+    so a replay would reproduce it bit for bit; the executor's torque and rate limits apply
+    after it. Prototype of docs/FRICTION.md section 11, installed as the executor's
+    compensator (the study reaches into ``_friction``); not adopted as a runtime kind.
+    """
+
+    def __init__(self, inner, period_samples: int, amplitude_nm: float) -> None:
+        h = period_samples // 2
+        self.inner = inner
+        self.pattern = [amplitude_nm] * h + [0.0] * (period_samples % 2) + [-amplitude_nm] * h
+        self.reset()
+
+    def reset(self) -> None:
+        self.k = 0
+        if self.inner is not None:
+            self.inner.reset()
+
+    def step(self, r: float, t: float, w: float, u_lti: float) -> float:
+        f = self.inner.step(r, t, w, u_lti) if self.inner is not None else 0.0
+        d = self.pattern[self.k]
+        self.k = self.k + 1 if self.k + 1 < len(self.pattern) else 0
+        return f + d
+
+
+class DitheredArtifact:
+    """What `evaluate_point` needs of an artifact: a fresh dithered executor per run."""
+
+    def __init__(self, artifact, period_samples: int, amplitude_nm: float) -> None:
+        self.artifact, self.n, self.amplitude_nm = artifact, period_samples, amplitude_nm
+
+    def executor(self):
+        from controllers.simulate import executor_for
+        ex = executor_for(self.artifact)
+        if self.amplitude_nm > 0.0:
+            ex._friction = Dither(ex._friction, self.n, self.amplitude_nm)
+        return ex
+
+
+def folded_ripple(x, n: int) -> float:
+    """Peak-to-peak of the mean waveform of ``x`` folded with period ``n`` samples, after a
+    quadratic detrend: the part of ``x`` at the dither frequency and its harmonics."""
+    import numpy as np
+
+    m = (x.size // n) * n
+    if n < 2 or m == 0:
+        return 0.0
+    x = x[-m:]
+    k = np.arange(m)
+    x = x - np.polyval(np.polyfit(k, x, 2), k)
+    wave = x.reshape(-1, n).mean(axis=0)
+    return float(wave.max() - wave.min())
+
+
+def hold_ripple(dithered: DitheredArtifact, model: str, p) -> dict:
+    """Hold at 0 Nm (driver holds the wheel, 1 s, last 0.5 s measured), the loop of
+    `controllers.simulate.simulate` (one sample of delay): torque ripple [Nm] and the rack's
+    velocity at the dither frequency [m/s], both peak-to-peak of the folded waveform."""
+    import numpy as np
+
+    from controllers.friction_sweep import make_plant
+
+    plant, ex = make_plant(model, p), dithered.executor()
+    plant.reset()
+    ex.reset(0.0, plant.torque_nm, plant.rotor_velocity_radps, 0.0)
+    torque, rack_v, applied = np.zeros(1000), np.zeros(1000), 0.0
+    for k in range(1000):
+        torque[k], rack_v[k] = plant.torque_nm, plant.true_state()["rack_velocity_mps"]
+        u = ex.step(0.0, plant.torque_nm, plant.rotor_velocity_radps)
+        plant.advance(1e-3, applied, 0.0, 0.0)
+        applied = u
+    n = dithered.n
+    return {"ripple_nm": folded_ripple(torque[500:], n), "hold_pp_nm": float(np.ptp(torque[500:])),
+            "rack_velocity_pp_mps": folded_ripple(rack_v[500:], n)}
+
+
+def dither_point(dithered: DitheredArtifact, model: str, p) -> dict:
+    """`evaluate_point` with the dither plus `hold_ripple`. One dithered executor serves every
+    run (`simulate` resets it, and with it the compensator and the dither's count); the bump
+    is measured against the undithered LTI part on the friction-free plant, as for every
+    compensator."""
+    row = evaluate_point(dithered.executor(), model, p)
+    row.update(hold_ripple(dithered, model, p))
+    return row
+
+
+DITHER_COLS = (("step_1nm:overshoot_nm", "Omax"), ("step_1nm:rise_time_s", "tris"),
+               ("step_1nm:settling_time_s", "tset"), ("sine_0.2hz:sine_max_deviation_nm",
+                                                      "0.2Hz"),
+               ("sine_1hz:sine_max_deviation_nm", "1Hz"), ("sine_3hz:sine_max_deviation_nm",
+                                                           "3Hz"),
+               ("frequency_response:bandwidth_hz", "band"), ("discontinuity_nm", "bump"),
+               ("ripple_nm", "ripple mNm"), ("rack_velocity_pp_mps", "rack v pp mm/s"))
+
+
+def _dither_line(label: str, row: dict) -> str:
+    from controllers.friction_sweep import _fmt
+
+    cells = [f"{1e3 * row[k]:.2f}" if k in ("ripple_nm", "rack_velocity_pp_mps") else
+             _fmt(row[k]) for k, _ in DITHER_COLS]
+    short = dict(DITHER_COLS)
+    misses = ", ".join(short.get(m, m.split(":")[0]) for m in row["misses"]) or "none"
+    return f"| {label} | " + " | ".join(cells) + f" | {misses} |"
+
+
+def dither_transmission(p) -> None:
+    """Linear four-mass model (PT1 motor included): what a dither pattern of period n samples
+    and amplitude 1 Nm does at its fundamental, with the rack free and with the rack held by
+    its friction's slope at standstill (a damper 2 F_rac / v96, the tanh law below v96)."""
+    import dataclasses
+
+    import numpy as np
+
+    from bench_sim.linear import four_mass_model
+
+    stuck = dataclasses.replace(p, b_rac_ns_per_m=p.b_rac_ns_per_m
+                                + 2.0 * p.fric_rac_n / p.v96_rac_mps)
+    print("\n## 11d. Transmission of a 1 Nm dither pattern (linear four-mass model, PT1 "
+          "included)\n\n| period samples | Hz | fundamental Nm | rack velocity free mm/s | "
+          "rack velocity stuck mm/s | rotor velocity rad/s | torque free mNm | torque stuck mNm"
+          " | A for a stuck-rack velocity of v96 Nm |\n|" + "---|" * 9)
+    for n in (2, 3, 4, 5, 8, 10, 12, 16, 20):
+        h = n // 2
+        pattern = np.array([1.0] * h + [0.0] * (n % 2) + [-1.0] * h)
+        # fundamental of the zero-order-held pattern (the motor sees a staircase): twice the
+        # DFT bin 1 times the hold's sinc; 4/pi for a square wave
+        c1 = abs(np.sum(pattern * np.exp(-2j * np.pi * np.arange(n) / n))) / n
+        c1 *= 2.0 * abs(np.sinc(1.0 / n))
+        s = 2j * np.pi * 1e3 / n
+        out = []
+        for q in (p, stuck):
+            m = four_mass_model(q)
+            iu = list(m.input_names).index("motor_torque_req_nm")
+            y = m.C @ np.linalg.solve(s * np.eye(m.A.shape[0]) - m.A, m.B[:, iu]) + m.D[:, iu]
+            out.append({k: c1 * abs(y[i]) for i, k in enumerate(m.output_names)})
+        free, held = out
+        need = p.v96_rac_mps / held["rack_velocity_mps"]
+        print(f"| {n} | {1e3 / n:.0f} | {c1:.3f} | {1e3 * free['rack_velocity_mps']:.4f} | "
+              f"{1e3 * held['rack_velocity_mps']:.4f} | {held['rotor_velocity_radps']:.2f} | "
+              f"{1e3 * free['torque_nm']:.3f} | {1e3 * held['torque_nm']:.4f} | {need:.3g} |")
+
+
+def dither_study(p) -> None:
+    """The tables of docs/FRICTION.md section 11."""
+    from bench_sim.params import scale_friction
+
+    arts = {n: load_artifact(f"controllers/artifacts/{n}.json")
+            for n in ("hinf_modified", "hinf_modified_fc")}
+    head = ("| controller | Hz | A Nm | " + " | ".join(c for _, c in DITHER_COLS)
+            + " | misses |\n|" + "---|" * (len(DITHER_COLS) + 4))
+
+    def grid(title, periods, amplitudes, model="nonlinear", level=1.0):
+        print(f"\n## {title}\n\n{head}")
+        for name, a in arts.items():
+            print(_dither_line(f"{name} | - | 0", dither_point(
+                DitheredArtifact(a, 2, 0.0), model, scale_friction(p, level))), flush=True)
+            for n in periods:
+                for amp in amplitudes:
+                    row = dither_point(DitheredArtifact(a, n, amp), model, scale_friction(p, level))
+                    print(_dither_line(f"{name} | {1e3 / n:.0f} | {amp:g}", row), flush=True)
+
+    dither_transmission(p)
+    grid("11a. Nonlinear four-mass model, nominal friction", (2, 3, 4, 5),
+         (0.02, 0.05, 0.1, 0.2, 0.3))
+    grid("11b. Below the brief's range (at the belt and ball-screw modes)", (8, 10, 12, 16, 20),
+         (0.05, 0.1, 0.3))
+    print("\n## 11c. Friction levels and the detailed model; choose_default's rule against "
+          "hinf_modified\n\n| controller | Hz | A Nm | model | friction % | "
+          + " | ".join(c for _, c in DITHER_COLS) + " | misses |\n|"
+          + "---|" * (len(DITHER_COLS) + 6))
+    points = [(m, lv) for m in ("nonlinear", "detailed") for lv in (0.0, 0.5, 1.0, 1.5)]
+    rows, verdicts = {}, []
+    settings_ = [(2, 0.0)] + [(n, amp) for n in (2, 3, 4, 5) for amp in (0.1, 0.3)]
+    for name, a in arts.items():
+        for n, amp in settings_:
+            key = f"{name} | {1e3 / n:.0f} | {amp:g}" if amp else f"{name} | - | 0"
+            for model, lv in points:
+                rows[(key, model, lv)] = r = dither_point(DitheredArtifact(a, n, amp), model,
+                                                          scale_friction(p, lv))
+                print(_dither_line(f"{key} | {model} | {100 * lv:.0f}", r), flush=True)
+            verdicts.append(key)
+    base = "hinf_modified | - | 0"
+    print("\n| candidate (controller, Hz, A Nm) | keeps | gains | bump | robust | detailed |"
+          " better |\n|---|---|---|---|---|---|---|")
+    for key in verdicts:
+        if key != base:
+            v = default_rule(rows, base, key)
+            print(f"| {key} | " + " | ".join("yes" if v[c] else "no" for c in v)
+                  + f" | {'yes' if all(v.values()) else 'no'} |", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", default="controllers/artifacts/hinf_modified.json",
                     help="LTI artifact to study (path)")
     ap.add_argument("--adaptation", action="store_true",
                     help="only the level adaptation's tables (docs/FRICTION.md section 10)")
+    ap.add_argument("--dither", action="store_true",
+                    help="only the dither tables (docs/FRICTION.md section 11)")
     args = ap.parse_args()
     p = load_params()
+    if args.dither:
+        dither_study(p)
+        return 0
     base = load_artifact(args.base)
     if args.adaptation:
         adaptation_study(p, base)

@@ -246,6 +246,39 @@ def test_choose_default_refuses_a_stale_compensated_artifact(tmp_path):
     assert not (tmp_path / "DEFAULT").exists()
 
 
+
+def _rule_rows(candidate_misses):
+    """Sweep rows of a base that misses 3 Hz and the band everywhere, and of a candidate."""
+    base = {"misses": ["sine_3hz:sine_max_deviation_nm", "frequency_response:bandwidth_hz"],
+            "discontinuity_nm": 0.067}
+    rows = {}
+    for model in ("nonlinear", "detailed"):
+        for lv in (0.5, 1.0, 1.5):
+            rows[("base", model, lv)] = base
+            rows[("cand", model, lv)] = {"misses": candidate_misses.get((model, lv), [
+                "sine_3hz:sine_max_deviation_nm"]), "discontinuity_nm": 0.033}
+    return rows
+
+
+@pytest.mark.parametrize(("change", "failed"), [
+    ({}, set()),
+    ({("nonlinear", 1.0): ["sine_3hz:sine_max_deviation_nm",
+                           "frequency_response:bandwidth_hz"]}, {"gains"}),
+    ({("nonlinear", 1.0): ["step_1nm:overshoot_nm"]}, {"keeps"}),
+    ({("nonlinear", 0.5): ["a", "b", "c"]}, {"robust"}),
+    ({("detailed", 1.5): ["sine_1hz:sine_max_deviation_nm"]}, {"detailed"}),
+])
+def test_default_rule_names_each_failed_check(change, failed):
+    """The rule of choose_default: better only when every check holds; each check by name."""
+    from controllers.friction_design import default_rule
+
+    checks = default_rule(_rule_rows(change), "base", "cand")
+    assert {name for name, ok in checks.items() if not ok} == failed
+    rows = _rule_rows({})
+    rows[("cand", "nonlinear", 1.0)] = {**rows[("cand", "nonlinear", 1.0)],
+                                        "discontinuity_nm": 0.068}
+    assert not default_rule(rows, "base", "cand")["bump"]
+
 def test_reference_prefilter_leaves_the_feedback_and_its_poles_alone():
     """The prefilter of build_compensated acts on torque_ref_nm only: the folded controller's
     response to (torque, rotor velocity) is the base's, its steady state to a constant
