@@ -196,10 +196,13 @@ class Packer:
     def pack(
         self, name: str, values: Mapping[str, float], *, counter: int | None = None
     ) -> can.Message:
-        """Encode message ``name`` as a `can.Message` (standard ID); see `pack_data`."""
+        """Encode message ``name`` as a `can.Message` (standard ID, in the DBC's frame format:
+        CAN FD for a message whose VFrameFormat is FD, as the `Parser` requires); see
+        `pack_data`."""
         frame_id, data = self.pack_data(name, values, counter=counter)
         return can.Message(
-            arbitration_id=frame_id, is_extended_id=False, data=data, check=False
+            arbitration_id=frame_id, is_extended_id=False, is_fd=self._specs[name].is_fd,
+            data=data, check=False
         )
 
     @staticmethod

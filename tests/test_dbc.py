@@ -104,3 +104,45 @@ def test_a_value_beyond_what_the_bits_carry_is_refused_not_clamped(tmp_path: Pat
         got = parser.feed(packer.pack("EPS_MotorTorqueCmd", {"MotorTorqueRequest": value,
                                                              "ControlActive": 1}), 1)
         assert got is not None and got.values["MotorTorqueRequest"] == pytest.approx(sent)
+
+
+def _fd_dbc(tmp_path: Path) -> Path:
+    """The shipped DBC with every message a CAN FD frame (VFrameFormat StandardCAN_FD)."""
+    text = dbc_path().read_text()
+    cycle_def = 'BA_DEF_ BO_  "GenMsgCycleTime" INT 0 65535;'
+    cycle_default = 'BA_DEF_DEF_  "GenMsgCycleTime" 0;'
+    assert cycle_def in text and cycle_default in text
+    formats = ",".join(['"StandardCAN"', '"ExtendedCAN"', '"reserved"', '"J1939PG"',
+                        *['"reserved"'] * 10, '"StandardCAN_FD"', '"ExtendedCAN_FD"'])
+    text = text.replace(cycle_def, f'{cycle_def}\nBA_DEF_ BO_  "VFrameFormat" ENUM  {formats};')
+    text = text.replace(cycle_default, f'{cycle_default}\nBA_DEF_DEF_  "VFrameFormat" '
+                                       f'"StandardCAN_FD";')
+    path = tmp_path / "fd.dbc"
+    path.write_text(text)
+    return path
+
+
+def test_a_can_fd_dbc_packs_fd_frames_its_parser_accepts(tmp_path: Path) -> None:
+    """A DBC whose messages are CAN FD: the packer sends them as FD frames, so the parser of
+    the same DBC (the service's, the simulator's) accepts every one; the same payload as a
+    classic frame is still a format error. The shipped DBC's frames stay classic."""
+    db = load_dbc(_fd_dbc(tmp_path))
+    assert all(message.is_fd for message in db.messages)
+    packer, parser = Packer(db), Parser(db)
+    values = {"EPS_TorqueSensor": {"TorsionBarTorque": 1.25, "TorqueSensorStatus": 0},
+              "EPS_RotorVelocity": {"RotorVelocity": -3.5, "RotorVelocityStatus": 0},
+              "EPS_MotorTorqueCmd": {"MotorTorqueRequest": 0.5, "ControlActive": 1},
+              "EPS_TorqueReference": {"SteeringTorqueReference": 1.0, "ReferenceValid": 1},
+              "EPS_ControllerStatus": {"State": 1, "FaultCode": 0, "LoopOverruns": 7}}
+    for name, signals in values.items():
+        msg = packer.pack(name, signals)
+        assert msg.is_fd, name
+        got = parser.feed(msg, 1)
+        assert got is not None and got.name == name, parser.health[name].as_dict()
+        for signal, value in signals.items():
+            assert got.values[signal] == pytest.approx(value), (name, signal)
+    classic = packer.pack("EPS_TorqueSensor", values["EPS_TorqueSensor"])
+    classic.is_fd = False
+    assert parser.feed(classic, 2) is None
+    assert parser.health["EPS_TorqueSensor"].format_errors == 1
+    assert not Packer().pack("EPS_TorqueSensor", values["EPS_TorqueSensor"]).is_fd
