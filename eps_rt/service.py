@@ -41,6 +41,7 @@ from eps_rt.core import (  # noqa: F401 (build_core: API)
     CoreInputs,
     build_core,
 )
+from eps_rt.dbc import MessageSpec
 from eps_rt.echo import EchoFilter, echoes_own_frames
 from eps_rt.logger import open_log  # noqa: F401 (re-exported: the service's API)
 from eps_rt.references import CanReference, Profile, parse_reference
@@ -164,6 +165,11 @@ class Service:
                                 f"loop runs at {config.rate_hz:g} Hz (dt = {config.dt_s:g} s)")
         db = load_dbc(config["service.dbc"] or None)
         self.packer = Packer(db)
+        highest = next(entry[4] for entry in MessageSpec(db.get_message_by_name(STATUS))
+                       .value_signals if entry[0] == "LoopOverruns")
+        self._overruns_max = int(min(highest, 65535.0))
+        """Where the status frame's LoopOverruns saturates: 65535, or below where the DBC's
+        signal ends (a user DBC with fewer bits), since the packer refuses a larger value."""
         self.core = build_core(config, artifact)
         self.executor = self.core.executor
         self.reference = (reference if reference is not None
@@ -420,7 +426,7 @@ class Service:
         t_ns = _pc()
         msg = self.packer.pack(STATUS, {"State": int(monitor.state),
                                         "FaultCode": fault_code(monitor.first_fault),
-                                        "LoopOverruns": min(self.overruns, 65535)})
+                                        "LoopOverruns": min(self.overruns, self._overruns_max)})
         self.phase_ns[_ENCODE] += _pc() - t_ns
         return self._send(msg, now_ns, timeout_s)
 

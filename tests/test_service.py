@@ -159,6 +159,32 @@ def test_compute_is_split_into_its_phases_and_they_add_up(artifact, tmp_path: Pa
         assert sum(phases.values()) == pytest.approx(summary["compute"]["mean_us"], rel=1e-9)
 
 
+def test_loop_overruns_saturate_where_a_narrow_dbc_signal_ends(artifact, tmp_path: Path
+                                                                ) -> None:
+    """A user DBC whose LoopOverruns has 8 bits but keeps the stated range 0..65535: the
+    status frame saturates at 255 (the packer refuses 300 rather than clamp it), so 300
+    missed deadlines do not stop the service with a CodecError in the middle of a run."""
+    from eps_rt.codec import Parser, load_dbc
+    from eps_rt.resources import dbc_path
+
+    line = ' SG_ LoopOverruns : 24|16@1+ (1,0) [0|65535] "" SUPERVISOR,EPS_ECU'
+    text = dbc_path().read_text()
+    assert line in text
+    path = tmp_path / "narrow_status.dbc"
+    path.write_text(text.replace(line, line.replace("24|16@1+", "24|8@1+")))
+    rig = Rig(artifact, cfg=config(**{"service.dbc": str(path)}))
+    try:
+        rig.ecu.send()
+        rig.service.cycle(0, missed=300)
+        parser = Parser(load_dbc(path), messages=["EPS_ControllerStatus"])
+        frames = [parser.feed(msg, 0) for msg in iter(lambda: rig.peer_bus.recv(0), None)]
+    finally:
+        rig.close()
+    status = [f.values for f in frames if f is not None]
+    assert rig.service.overruns == 300
+    assert [v["LoopOverruns"] for v in status] == [255]
+
+
 def test_status_at_100_hz_when_cycles_skip_grid_indices(rig: Rig) -> None:
     """A loop that overruns every other deadline (or --sync behind an ECU at half the rate)
     runs only odd grid indices: the status frame is due once per 10-index slot, not only on
