@@ -156,8 +156,11 @@ class Packer:
                 if not isinstance(value, numbers.Real):
                     raise CodecError(f"{name}.{signal} = {value!r} is not a number")
                 value = data[signal] = float(value)
-            # written so that NaN fails too (every comparison with NaN is false)
-            if not minimum <= value <= maximum:
+            # written so that NaN fails too (every comparison with NaN is false); a hair
+            # beyond a limit that is a whole LSB is the decoded value of the limit's own raw
+            # value (factor 0.1: 73 * 0.1 = 7.300000000000001 > 7.3), as the core's clamp
+            # computes it: sendable, and inside what the parser accepts
+            if not minimum <= value <= maximum and not lowest <= value <= highest:
                 raise CodecError(
                     f"{name}.{signal} = {value!r} outside its DBC range [{minimum:g}, {maximum:g}]"
                 )

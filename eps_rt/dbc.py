@@ -117,8 +117,9 @@ class MessageSpec:
         )
         """Per value signal ``(name, minimum, maximum, lowest, highest)``: the DBC range, and
         the decoded values of the smallest and the largest raw value inside it (`raw_limits`);
-        the packer refuses what is outside ``[minimum, maximum]`` and sends the rest inside
-        ``[lowest, highest]``, the parser accepts ``[lowest, highest]``."""
+        the packer refuses what is outside both ``[minimum, maximum]`` and ``[lowest,
+        highest]`` and sends the rest inside ``[lowest, highest]``, the parser accepts
+        ``[lowest, highest]``."""
         self.signal_names = frozenset(entry[0] for entry in self.value_signals)
         self.lsb: dict[str, float] = {
             s.name: 0.0 if s.conversion.is_float else abs(float(s.scale))

@@ -146,3 +146,35 @@ def test_a_can_fd_dbc_packs_fd_frames_its_parser_accepts(tmp_path: Path) -> None
     assert parser.feed(classic, 2) is None
     assert parser.health["EPS_TorqueSensor"].format_errors == 1
     assert not Packer().pack("EPS_TorqueSensor", values["EPS_TorqueSensor"]).is_fd
+
+
+def test_the_core_clamped_to_a_whole_lsb_limit_sends_without_an_error(tmp_path: Path) -> None:
+    """A user DBC with the request at 0.1 Nm in [-7.3, 7.3] and a torque limit of 7.3 Nm
+    (accepted by the config check): the core clamps a saturated command to 73 steps of 0.1,
+    7.300000000000001 in floats, a hair beyond the stated 7.3. It is raw 73, inside the range:
+    the packer sends it and the parser reads 7.3, rather than the service stopping on a
+    CodecError in the middle of a run."""
+    from eps_rt.artifact import load_artifact, write_artifact
+    from eps_rt.config import load_config
+    from eps_rt.core import CoreInputs, build_core
+
+    path = tmp_path / "coarse.dbc"
+    path.write_text(dbc_path().read_text().replace(
+        REQUEST_LINE, REQUEST_LINE.replace("(0.001,0) [-10|10]", "(0.1,0) [-7.3|7.3]")))
+    config = load_config({"service.reference": "step", "service.dbc": str(path),
+                          "limits.torque_limit_nm": 7.3, "limits.rate_limit_nm_per_s": 1000.0},
+                         env={})
+    artifact_path = tmp_path / "p.json"
+    write_artifact(artifact_path, name="p_test", dt_s=1e-3, A=[[0.0]], B=[[0.0, 0.0, 0.0]],
+                   C=[[0.0]], D=[[100.0, -100.0, 0.0]], design={"method": "test P"})
+    core = build_core(config, load_artifact(artifact_path))
+    packer, parser = Packer(load_dbc(path)), Parser(load_dbc(path))
+    sent = []
+    for k in range(40):
+        r = 1.0 if k < 20 else -1.0
+        out = core.step(k, CoreInputs(r, 0.0, 0.0, 0, 0, 0))
+        frame = parser.feed(packer.pack("EPS_MotorTorqueCmd", {
+            "MotorTorqueRequest": out.motor_torque_cmd_nm, "ControlActive": 1}), k)
+        assert frame is not None, parser.health["EPS_MotorTorqueCmd"].as_dict()
+        sent.append(frame.values["MotorTorqueRequest"])
+    assert max(sent) == pytest.approx(7.3) and min(sent) == pytest.approx(-7.3)
