@@ -491,9 +491,16 @@ class Service:
         in a full transmit queue (SocketCAN's holds 10 frames) instead of losing the frame.
         """
         now_ns = time.monotonic_ns()
-        self._send(self.packer.pack(COMMAND_MESSAGE, {COMMAND_SIGNAL: 0.0, "ControlActive": 0}),
-                   now_ns, timeout_s)
-        self._send_status(now_ns, timeout_s)
+        # after the loop: its encode and send (up to 2 timeout_s waiting for a full queue) are
+        # no cycle's compute, so they stay out of the phases `summary` divides by the cycles
+        phases = list(self.phase_ns)
+        try:
+            self._send(self.packer.pack(COMMAND_MESSAGE, {COMMAND_SIGNAL: 0.0,
+                                                          "ControlActive": 0}),
+                       now_ns, timeout_s)
+            self._send_status(now_ns, timeout_s)
+        finally:
+            self.phase_ns[:] = phases
 
     def summary(self) -> dict[str, Any]:
         """Counters of the run (printed by ``eps-rt run`` and written to the log's end)."""

@@ -159,6 +159,23 @@ def test_compute_is_split_into_its_phases_and_they_add_up(artifact, tmp_path: Pa
         assert sum(phases.values()) == pytest.approx(summary["compute"]["mean_us"], rel=1e-9)
 
 
+def test_the_zero_command_after_the_loop_is_not_in_the_cycle_phases(artifact) -> None:
+    """run_loop sends the last zero command and status (send_zero, which may wait for a full
+    queue) after the last cycle and before the summary: that is no cycle's compute, so the
+    phases, means per cycle, stay as the cycles left them."""
+    rig = Rig(artifact)
+    try:
+        rig.step(50)
+        before = rig.service.summary()["compute_phases_us"]
+        rig.service.send_zero()
+        after = rig.service.summary()["compute_phases_us"]
+        sent = list(iter(lambda: rig.peer_bus.recv(0), None))
+    finally:
+        rig.close()
+    assert after == before
+    assert sent[-2].arbitration_id == rig.service.packer.frame_id("EPS_MotorTorqueCmd")
+
+
 def test_loop_overruns_saturate_where_a_narrow_dbc_signal_ends(artifact, tmp_path: Path
                                                                 ) -> None:
     """A user DBC whose LoopOverruns has 8 bits but keeps the stated range 0..65535: the
