@@ -106,17 +106,20 @@ def _e2e(log: EpsLog) -> tuple[dict[str, dict[str, int | None]], dict[str, int]]
     n = len(rx)
     err = rx["error_frame"].tolist() if "error_frame" in rx else [False] * n
     rtr = rx["remote_frame"].tolist() if "remote_frame" in rx else [False] * n
+    # the frame format as the service's parser saw it (a CAN FD DBC's frames are FD)
+    fd = rx["fd"].tolist() if "fd" in rx else [False] * n
     feed = parser.feed_data
     error_frames = 0
     rx.check_numeric(("id", "dlc"), str(log.path))
-    for k, (fid, ext, dlc, data, is_err, is_rtr, t_ns) in enumerate(zip(
+    for k, (fid, ext, dlc, data, is_err, is_rtr, is_fd, t_ns) in enumerate(zip(
             rx["id"].tolist(), rx["extended"].tolist(), rx["dlc"].tolist(),
-            rx["data"].tolist(), err, rtr, rx.log_time_ns.tolist(), strict=True)):
+            rx["data"].tolist(), err, rtr, fd, rx.log_time_ns.tolist(), strict=True)):
         if is_err:
             error_frames += 1
             continue
         payload = frame_payload(data, f"{log.path}: {TOPIC_CAN_RX} message {k}")
-        feed(fid, payload, t_ns, is_extended_id=ext, is_remote_frame=is_rtr, dlc=dlc)
+        feed(fid, payload, t_ns, is_extended_id=ext, is_remote_frame=is_rtr, dlc=dlc,
+             is_fd=bool(is_fd))
     health = {name: h.as_dict() for name, h in parser.health.items() if h.frames}
     bus = {"rx_frames": n, "error_frames": error_frames,
            "unknown_id_frames": parser.bus_health.unknown_frames,

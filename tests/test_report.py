@@ -247,6 +247,39 @@ def test_hil_log_figures_equal_the_hil_evaluation(tmp_path: Path) -> None:
     assert "| step_1nm | rise_time_s |" in text and "No per-cycle timing" in text
 
 
+def test_e2e_counts_use_the_logged_frame_format(tmp_path: Path) -> None:
+    """A session with a CAN FD DBC (attached to the log, as the service does): its FD frames
+    count as the service's parser counted them, valid, and the one classic frame of the same
+    message is a format error; each frame is judged in the format it was logged in (the
+    report took every frame for classic: 20 format errors)."""
+    from eps_rt.codec import load_dbc
+    from eps_rt.resources import dbc_path
+
+    cycle_def = 'BA_DEF_DEF_  "GenMsgCycleTime" 0;'
+    formats = ",".join(['"StandardCAN"', '"ExtendedCAN"', *['"reserved"'] * 12,
+                        '"StandardCAN_FD"', '"ExtendedCAN_FD"'])
+    text = dbc_path().read_text().replace(cycle_def, f'{cycle_def}\nBA_DEF_ BO_  "VFrameFormat" '
+                                          f'ENUM  {formats};\nBA_DEF_DEF_  "VFrameFormat" '
+                                          f'"StandardCAN_FD";')
+    dbc = tmp_path / "fd.dbc"
+    dbc.write_text(text)
+    packer = Packer(load_dbc(dbc))
+    assert load_dbc(dbc).get_message_by_name("EPS_TorqueSensor").is_fd
+    path = tmp_path / "fd.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="", controller_sha256=""))
+        log.add_attachment("eps.dbc", "text/plain", text.encode())
+        for k in range(20):
+            fid, data = packer.pack_data("EPS_TorqueSensor", {"TorsionBarTorque": 0.1 * k,
+                                                              "TorqueSensorStatus": 0})
+            log.write("/can/rx", 10**9 + k * 10**6,
+                      frame_record(k * 1e-3, fid, data, fd=k != 7))
+    health = analyse(read_log(path)).e2e["EPS_TorqueSensor"]
+    # the refused frame leaves a gap in the counters: the next one is a jump (max jump 1)
+    assert (health["frames"], health["format_errors"], health["counter_jumps"],
+            health["valid"]) == (20, 1, 1, 18)
+
+
 def test_a_converted_bus_recording_gets_its_e2e_report(tmp_path: Path) -> None:
     """`eps-rt convert` says its logs open in `eps-rt report`; a log of frames only (no
     /eps/cycle, not a HIL log) was "error: no /eps/cycle messages in the log"."""
