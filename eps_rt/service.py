@@ -251,11 +251,13 @@ class Service:
         try:
             self.bus.send(msg, timeout=timeout_s)
         except can.CanOperationError as error:
+            phase_ns[_SEND] += _pc() - t_ns      # a failed send is still time in send
             self.tx_errors += 1
             text = str(error).lower()
             full = "buffer full" in text or getattr(error, "error_code", None) == ENOBUFS
             return int(Fault.TX_BUFFER_FULL if full else Fault.BUS_ERROR)
         except can.CanError:
+            phase_ns[_SEND] += _pc() - t_ns
             self.tx_errors += 1
             return int(Fault.BUS_ERROR)
         if self.echo is not None:

@@ -293,6 +293,19 @@ def test_full_transmit_buffer_stops(artifact) -> None:
         rig.close()
 
 
+def test_a_failing_send_is_counted_in_the_send_phase(artifact) -> None:
+    """Every send raises (the queue full from the start): the time python-can's send took
+    to fail is the send phase's, not the loop's 'other'."""
+    rig = Rig(artifact, service_bus=lambda ch: type("NoRoomBus", (FullTxBus,),
+                                                    {"fill": 0})(channel=ch))
+    try:
+        rig.step(50)
+    finally:
+        rig.close()
+    assert rig.service.tx_errors >= 50
+    assert rig.service.summary()["compute_phases_us"]["send"] > 0.0
+
+
 class CongestedTxBus(VirtualBus):
     """A transmit queue that stays full for non-blocking sends, as SocketCAN's does on a busy
     bus (10 frames of txqueuelen), while a blocking send finds room once the queue drains."""
