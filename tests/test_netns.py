@@ -165,7 +165,6 @@ def test_simulator_service_and_hil_as_processes_in_real_time(netns, tmp_path) ->
     skip the test with the gaps measured."""
     import numpy as np
 
-    from eps_rt.evaluation import evaluate
     from eps_rt.hileval import series_from_log
     from eps_rt.logread import read_log
 
@@ -212,13 +211,21 @@ def test_simulator_service_and_hil_as_processes_in_real_time(netns, tmp_path) ->
     r = np.asarray(cycles["torque_ref_nm"], dtype=float)[inside]
     y = np.asarray(cycles["torque_nm"], dtype=float)[inside]
     keep = np.isfinite(r) & np.isfinite(y)
-    service_figures = {f.name: f.value for f in evaluate("step_1nm", t_s[inside][keep],
-                                                         r[keep], y[keep])}
-    hil_figures = {f.name: f.value for f in evaluate("step_1nm", series.t_s, series.ref_nm,
-                                                     series.torque_nm)}
-    # both ends see the same step response, the service a frame latency earlier
-    assert service_figures["rise_time_s"] == pytest.approx(hil_figures["rise_time_s"],
-                                                           abs=0.03)
+    # both ends see the same step, the service a frame latency later: the reference and the
+    # torque the service used, cycle by cycle, are what the HIL runner sent and heard then.
+    # Compared as traces, not as figures: on a loaded host the loop may not have settled from
+    # its activation when the step comes (a run with 131 overruns met the step at 0.255 Nm;
+    # the HIL's 90 % crossing of the step's height, 1.155 Nm, never came while the service's
+    # own did: rise "inf" against 0.061 s for the same frames).
+    t_cycle = t_s[inside][keep]
+    during = (t_cycle >= 0.01) & (t_cycle <= 0.59)
+    assert r[keep][during].min() == 0.0 and r[keep][during].max() == 1.0
+    sent = np.interp(t_cycle, series.t_s, series.ref_nm)
+    # (the reference differs only in the frame latency around the step: a few cycles)
+    assert np.count_nonzero(np.abs(r[keep][during] - sent[during]) > 0.5) <= 5
+    heard = np.interp(t_cycle, series.t_s, series.torque_nm)
+    # (median 1.6-1.8 mNm measured; the same traces 20 ms apart: 16-21 mNm)
+    assert float(np.median(np.abs(y[keep][during] - heard[during]))) < 0.01
     # and the same settled torque (the sensor samples the service used are the frames the
     # HIL runner heard)
     service_tail = y[keep][t_s[inside][keep] > 0.5]
