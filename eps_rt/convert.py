@@ -162,6 +162,48 @@ def frame_lines(source: str | Path) -> int | None:
     return None
 
 
+ASC_FLAG_EDL = 0x1000
+"""Bit 12 (EDL) of the Flags field of an ``.asc`` ``CANFD`` line: set for a CAN FD frame, clear
+for a classic frame that a Vector tool logged on a CAN FD channel (python-can's ASCWriter sets
+it the same way)."""
+
+
+def asc_fd_line_edl(line: str) -> bool | None:
+    """The EDL flag of a ``CANFD`` line of an ``.asc`` (from the channel on, as python-can's
+    ASCReader splits it: ``channel dir id [name] brs esi dlc length data... duration
+    bit-count flags ...``); None where the line has no Flags field."""
+    try:
+        _, _, rest = line.split(None, 2)
+        _, name_or_brs, rest = rest.split(None, 2)
+        fields = rest.split()
+        if not name_or_brs.isdigit():       # a symbolic name, then BRS
+            fields = fields[1:]
+        index = 3 + int(fields[2]) + 2      # esi, dlc, length, data, duration, bit count
+        return bool(int(fields[index], 16) & ASC_FLAG_EDL)
+    except (ValueError, IndexError):
+        return None
+
+
+def _classic_frames_on_fd_channels(reader: Any) -> None:
+    """python-can's ASCReader makes every ``CANFD`` line a CAN FD frame, also a classic frame
+    on a CAN FD channel (EDL clear); such a frame is classic here, as on the bus, so the
+    parser does not refuse it as a frame-format error (report, replay --to-bus)."""
+    process = getattr(reader, "_process_fd_can_frame", None)
+    if process is None:
+        return
+
+    def process_edl(line: str, msg_kwargs: dict[str, Any]) -> Any:
+        msg = process(line, msg_kwargs)
+        if (msg.is_fd and not msg.is_error_frame and len(msg.data) <= 8
+                and asc_fd_line_edl(line) is False):
+            msg.is_fd = False
+            msg.bitrate_switch = False
+            msg.error_state_indicator = False
+        return msg
+
+    reader._process_fd_can_frame = process_edl
+
+
 def read_foreign_frames(source: str | Path) -> Iterator[Any]:
     """``can.Message`` objects of a python-can readable log, in file order.
 
@@ -193,6 +235,8 @@ def read_foreign_frames(source: str | Path) -> Iterator[Any]:
         reader = can.LogReader(str(path))
     except Exception as error:  # python-can raises ValueError, OSError, struct.error, ...
         raise LogError(f"{path}: cannot open as {suffix} log ({error})") from error
+    if isinstance(reader, can.ASCReader):
+        _classic_frames_on_fd_channels(reader)
     count = 0
     previous_s = -math.inf
     try:

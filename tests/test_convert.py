@@ -286,3 +286,38 @@ def test_a_timestamp_that_is_no_time_is_refused_and_leaves_no_output(tmp_path: P
     value = float(stamp)
     assert str(info.value) == f"{source}: frame 1: timestamp {value!r} is not a finite time"
     assert not output.exists()
+
+
+def test_asc_classic_frames_on_a_can_fd_channel_stay_classic(tmp_path: Path) -> None:
+    """A Vector tool logs every frame of a CAN FD channel as a ``CANFD`` line; EDL (bit 12 of
+    its Flags) tells a CAN FD frame from a classic one. python-can's reader makes them all FD,
+    and the parser refuses a CAN FD frame of a classic DBC message: the sensor frames below
+    (classic, EDL clear, with and without a symbolic name) must stay classic and be valid in
+    the report, the one FD frame (EDL set) stays FD."""
+    from eps_rt.codec import Packer
+    from eps_rt.convert import read_foreign_frames
+    from eps_rt.report import analyse
+
+    packer = Packer()
+    lines = ["date Mon Dec 14 01:00:00.000 am 2026", "base hex  timestamps absolute",
+             "internal events logged", "// version 13.0.0",
+             "Begin TriggerBlock Mon Dec 14 01:00:00.000 am 2026",
+             "   0.000000 Start of measurement"]
+    for k in range(20):
+        fid, data = packer.pack_data("EPS_TorqueSensor", {"TorsionBarTorque": 0.01 * k,
+                                                          "TorqueSensorStatus": 0})
+        name = "EPS_TorqueSensor  " if k % 2 else ""
+        lines.append(f"   {0.001 * (k + 1):.6f} CANFD   1 Rx        {fid:x}  {name}0 0 4  4 "
+                     f"{data.hex(' ')}   102000  68   0 0 0 0 0 0")
+    lines.append("   0.030000 CANFD   1 Rx        123  Other  1 0 8  8 01 02 03 04 05 06 07 08"
+                 "   52000  70   3000 0 0 0 0 0")
+    lines.append("End TriggerBlock")
+    source = tmp_path / "fd_channel.asc"
+    source.write_text("\n".join(lines) + "\n")
+    frames = list(read_foreign_frames(source))
+    assert [m.is_fd for m in frames] == [False] * 20 + [True]
+    assert frames[-1].bitrate_switch and not frames[0].bitrate_switch
+    out = tmp_path / "fd_channel.mcap"
+    convert_log(source, out)
+    health = analyse(read_log(out)).e2e["EPS_TorqueSensor"]
+    assert (health["frames"], health["valid"], health["format_errors"]) == (20, 20, 0)
