@@ -164,7 +164,7 @@ def render(data: ReportData, out: Path) -> str:
     lines += ["## E2E and bus", ""]
     if data.e2e:
         keys = ["frames", "valid", "rejected", "crc_errors", "counter_repeats", "counter_jumps",
-                "lost_frames", "dlc_errors", "range_errors"]
+                "lost_frames", "dlc_errors", "range_errors", "format_errors", "remote_frames"]
         lines += [_table(["message", *keys],
                          [[name, *(str(h.get(k, 0)) for k in keys)]
                           for name, h in data.e2e.items()]), ""]

@@ -278,6 +278,14 @@ def test_e2e_counts_use_the_logged_frame_format(tmp_path: Path) -> None:
     # the refused frame leaves a gap in the counters: the next one is a jump (max jump 1)
     assert (health["frames"], health["format_errors"], health["counter_jumps"],
             health["valid"]) == (20, 1, 1, 18)
+    # and report.md says why the frame was rejected: a column for every cause
+    table = [line for line in write_report(path, tmp_path / "r").read_text().splitlines()
+             if line.startswith("| message |") or line.startswith("| EPS_TorqueSensor |")]
+    row = dict(zip(table[0].split("|"), table[1].split("|"), strict=True))
+    assert {k.strip(): v.strip() for k, v in row.items() if k.strip()} == {
+        "message": "EPS_TorqueSensor", "frames": "20", "valid": "18", "rejected": "2",
+        "crc_errors": "0", "counter_repeats": "0", "counter_jumps": "1", "lost_frames": "1",
+        "dlc_errors": "0", "range_errors": "0", "format_errors": "1", "remote_frames": "0"}
 
 
 def test_a_converted_bus_recording_gets_its_e2e_report(tmp_path: Path) -> None:
