@@ -9,10 +9,16 @@ with an ECU, the simulator (``eps-sim run``) or hardware. It needs nothing but t
 service and the ECU may run anywhere.
 
 Sequence: listen ``probe_s`` for the ECU's EPS_TorqueSensor (none: a one-line error naming
-what to start) and the service's EPS_ControllerStatus; then t = 0 is the first reference
-frame (``ReferenceValid = 1``): the service arms on it within a few cycles, and a simulator
-whose scenario starts ``on_reference`` (``eps-sim run --scenario steer_step_20deg``) starts
-its disturbance clock on it; after ``duration_s`` the runner withdraws the reference
+what to start) and the service's EPS_ControllerStatus; then, for the reference manoeuvres
+of Table 2, a settle time (``settle_s``, default :data:`SETTLE_S`, event ``settle_start``) at
+the manoeuvre's initial reference, ``ReferenceValid = 1``: the service arms on its first frame
+and the loop settles from that activation before the manoeuvre begins (armed at rest with
+friction, the loop measured here bumps the torque by up to 0.5 Nm for about 0.5 s, which
+without the settle time landed in the step's first 0.1 s and its figures). Then t = 0
+(event ``manoeuvre_start``) is the manoeuvre's first reference frame. The disturbance
+manoeuvres have no settle time: a simulator whose scenario starts ``on_reference``
+(``eps-sim run --scenario steer_step_20deg``) starts its disturbance clock on the first valid
+reference frame, which is their t = 0. After ``duration_s`` the runner withdraws the reference
 (``ReferenceValid = 0`` for ``tail_s``), so the service ramps down. A run stopped by SIGINT
 (Ctrl-C) or SIGTERM withdraws the reference the same way, logs an ``/eps/event`` of kind
 ``interrupted`` (detail: ``SIGINT during sine_1hz``) and then raises
@@ -40,6 +46,10 @@ from eps_rt.echo import EchoFilter, echoes_own_frames
 from eps_rt.errors import BusError
 
 SENSOR_ID, STATUS_ID, REFERENCE_ID, ANGLE_ID = 0x0A0, 0x1A0, 0x0B0, 0x3A1
+SETTLE_S = 1.0
+"""Default settle time of the reference manoeuvres [s]: twice the activation bump measured
+on the real-time bench (0.27-0.51 Nm, down to 15-25 mNm within about 0.5 s)."""
+MAX_SETTLE_S = 60.0
 
 
 class Terminated(KeyboardInterrupt):
@@ -86,11 +96,21 @@ class HilRunner:
         :func:`eps_rt.rt.default_spin_us` of the period.
     tail_s : float
         How long ReferenceValid = 0 is sent after the manoeuvre [s].
+    settle_s : float, optional
+        Settle time before t = 0 at the initial reference [s]: default :data:`SETTLE_S` for
+        the reference manoeuvres of Table 2 and 0 for the disturbance ones, which refuse any
+        other (their disturbance clock starts at the first valid reference frame).
+
+    Raises
+    ------
+    ConfigError
+        A reference period outside (0, 10] ms, or a settle time outside [0, 60] s or given
+        to a disturbance manoeuvre.
     """
 
     def __init__(self, bus: can.BusABC, manoeuvre: str, *, log: Any = None,
                  reference_period_s: float = 0.001, spin_us: int | None = None,
-                 tail_s: float = 0.1) -> None:
+                 tail_s: float = 0.1, settle_s: float | None = None) -> None:
         from eps_rt.codec import Packer
         from eps_rt.manoeuvres import get_manoeuvre
 
@@ -99,9 +119,10 @@ class HilRunner:
 
             raise ConfigError(f"reference period {reference_period_s * 1e3:g} ms outside "
                               "(0, 10] ms (the contract asks for >= 100 Hz)")
+        self.manoeuvre = get_manoeuvre(manoeuvre)
+        self.settle_s = settle_time(self.manoeuvre.name, settle_s)
         self.bus = bus
         self.echo = EchoFilter() if echoes_own_frames(bus) else None
-        self.manoeuvre = get_manoeuvre(manoeuvre)
         self.log = log
         self.period_ns = round(reference_period_s * 1e9)
         from eps_rt.rt import default_spin_us
@@ -218,23 +239,31 @@ class HilRunner:
         dt_s = self.period_ns * 1e-9
         n_ref = math.floor(m.duration_s / dt_s + 1e-9) + 1
         n_tail = max(1, round(self.tail_s / dt_s))
+        n_settle = round(self.settle_s / dt_s)
         reference = np.clip(m.reference_nm(np.arange(n_ref) * dt_s), -10.0, 10.0)
         ticker = Ticker(self.period_ns, spin_ns=self.spin_us * 1000)
         wall0 = time.monotonic()
         next_progress = wall0 + 5.0
-        first, ended = None, False
+        first, started, ended = None, False, False
         while True:
             tick = ticker.wait()
-            if first is None:          # t = 0 is this deadline, however late the wake-up
-                first = tick.index
-                self.start_ns = tick.deadline_ns
-                self._event(tick.deadline_ns, "manoeuvre_start", m.name)
+            if first is None:          # the settle time starts at this deadline, t = 0
+                first = tick.index + n_settle   # n_settle deadlines later, however late
+                self.start_ns = tick.deadline_ns + n_settle * self.period_ns  # the wake-up
+                if n_settle:
+                    self._event(tick.deadline_ns, "settle_start",
+                                f"{m.name}: {self.settle_s:g} s at {reference[0]:g} Nm")
             else:
                 self.result.overruns += tick.missed
             k = tick.index - first     # grid index: a missed deadline skips its sample
             if k >= n_ref + n_tail:
                 break
-            if k < n_ref:
+            if k >= 0 and not started:
+                started = True
+                self._event(self.start_ns, "manoeuvre_start", m.name)
+            if k < 0:
+                self._send(float(reference[0]), 1)
+            elif k < n_ref:
                 self._send(float(reference[k]), 1)
             else:
                 if not ended:
@@ -245,7 +274,8 @@ class HilRunner:
             self.result.frames_received += len(self._drain())
             if progress is not None and time.monotonic() >= next_progress:
                 next_progress += 5.0
-                progress(f"{m.name}: {k * dt_s:.1f} of {m.duration_s:g} s")
+                progress(f"{m.name}: settling, {-k * dt_s:.1f} s to t = 0" if k < 0 else
+                         f"{m.name}: {k * dt_s:.1f} of {m.duration_s:g} s")
         end = time.monotonic() + 0.05
         while time.monotonic() < end:          # the last answers
             self.result.frames_received += len(self._drain())
@@ -253,6 +283,25 @@ class HilRunner:
         self.result.wall_time_s = time.monotonic() - wall0
         return self.result
 
+
+
+def settle_time(manoeuvre: str, settle_s: float | None) -> float:
+    """The settle time of ``manoeuvre`` [s] (`HilRunner`'s ``settle_s``), checked."""
+    from eps_rt.errors import ConfigError
+    from eps_rt.manoeuvres import TABLE2_MANOEUVRES
+
+    tracking = manoeuvre in TABLE2_MANOEUVRES
+    if settle_s is None:
+        return SETTLE_S if tracking else 0.0
+    if not (math.isfinite(settle_s) and 0.0 <= settle_s <= MAX_SETTLE_S):
+        raise ConfigError(f"--settle {settle_s:g}: must be within 0..{MAX_SETTLE_S:g} s")
+    if settle_s and not tracking:
+        raise ConfigError(f"--settle with {manoeuvre}: its disturbance comes from the ECU's "
+                          "scenario, whose clock starts at the first valid reference frame "
+                          "(on_reference), so a settle time would put the disturbance before "
+                          "t = 0; the reference manoeuvres take it: "
+                          + ", ".join(TABLE2_MANOEUVRES))
+    return float(settle_s)
 
 
 def open_hil_log(path: str | Path, manoeuvre: str, settings: dict[str, Any]) -> Any:

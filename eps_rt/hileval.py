@@ -32,6 +32,8 @@ import numpy as np
 from eps_rt.errors import LogError
 from eps_rt.hil import ANGLE_ID, REFERENCE_ID, SENSOR_ID, STATUS_ID
 
+SETTLE_END_S = 0.1
+"""The end of the settle time whose deviation says whether the loop had settled [s]."""
 STATUS_SILENCE_S = 0.050
 """Longest silence of EPS_ControllerStatus (100 Hz) in a valid run [s]: five status periods."""
 RUNNING_STATES = (1, 2)
@@ -65,6 +67,12 @@ class HilSeries:
     incomplete : str
         Why the run is incomplete (interrupted, or the log stops short); "" if complete.
         Also the first of ``notes`` then, as "incomplete, not judged: ...".
+    settle_s : float
+        The settle time before t = 0 (`eps_rt.hil.SETTLE_S`) [s]; 0 if none.
+    settle_peak_nm, settle_end_nm : float
+        Largest |torque - reference| during the settle time, and during its last
+        `SETTLE_END_S` [Nm] (the activation bump, and whether the loop had settled when the
+        manoeuvre began); NaN without a settle time. Reported, not judged.
     """
 
     manoeuvre: str
@@ -78,6 +86,9 @@ class HilSeries:
     notes: list[str] = field(default_factory=list)
     missing_s: float = 0.0
     incomplete: str = ""
+    settle_s: float = 0.0
+    settle_peak_nm: float = math.nan
+    settle_end_nm: float = math.nan
 
 
 def _events(log: Any, kind: str) -> list[tuple[int, str]]:
@@ -123,6 +134,10 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
 
     log = read_log(path, topics=["/can/rx", "/can/tx", "/eps/event"])
     starts = _events(log, "manoeuvre_start")
+    settles = _events(log, "settle_start")
+    if settles and not starts:
+        raise LogError(f"{path}: the run stopped during the settle time before the manoeuvre "
+                       f"({settles[0][1]}): none of the manoeuvre ran")
     if manoeuvre is None:
         if not starts:
             raise LogError(f"{path}: no manoeuvre_start event: not an eps-rt hil log")
@@ -150,6 +165,8 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     rx_parser = Parser(messages=["EPS_TorqueSensor", "EPS_ControllerStatus",
                                  "EPS_SteeringAngle"])
     torque_t, torque_v, state_t, state_v, angle_v = [], [], [], [], []
+    settle_t0 = settles[0][0] if settles and settles[0][0] < t0 else t0
+    settle_t, settle_v = [], []
     period_ns = float(np.median(np.diff(ref_t_arr))) if ref_t_arr.size > 1 else 1e6
     end_ns, missing_s, incomplete = _run_end(log, m, t0, period_ns)
     for i, (t_ns, fid, data, dlc) in enumerate(zip(
@@ -159,6 +176,9 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
             continue
         payload = _padded(frame_payload(data, f"{path}: /can/rx message {i}"), dlc)
         frame = rx_parser.feed_data(fid, payload, t_ns)
+        if frame is not None and fid == SENSOR_ID and settle_t0 <= t_ns < t0:
+            settle_t.append(t_ns)
+            settle_v.append(frame.values["TorsionBarTorque"])
         if frame is None or not t0 <= t_ns <= end_ns:
             continue
         if fid == SENSOR_ID:
@@ -180,6 +200,14 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
                        np.asarray(state_v, dtype=np.int64), np.asarray(angle_v, dtype=float),
                        rx_parser.health["EPS_TorqueSensor"].rejected,
                        missing_s=missing_s, incomplete=incomplete)
+    if settle_t:
+        st = np.asarray(settle_t, dtype=np.int64)
+        deviation = np.abs(np.asarray(settle_v) - ref_v_arr[
+            np.clip(np.searchsorted(ref_t_arr, st, side="right") - 1, 0, None)])
+        series.settle_s = (t0 - settle_t0) * 1e-9
+        series.settle_peak_nm = float(deviation.max())
+        end = st >= t0 - SETTLE_END_S * 1e9
+        series.settle_end_nm = float(deviation[end].max()) if end.any() else math.nan
     stalled = _check_silence(series, tt, t0, end_ns, period_ns)
     _check_run(series, m, arm_s, status_gaps=not stalled, end_s=(end_ns - t0) * 1e-9)
     if incomplete:

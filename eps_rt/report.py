@@ -299,6 +299,11 @@ def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
                 data.invalid.append((name, series.notes[0]))
         data.notes += [f"{name}: {note}" for note in series.notes       # (said above)
                        if not (series.incomplete and series.incomplete in note)]
+        if series.settle_s:         # the activation bump before t = 0: reported, not judged
+            data.notes.append(
+                f"{name}: settle time {series.settle_s:.3f} s before t = 0 (not judged): "
+                f"peak |torque - reference| {series.settle_peak_nm:.3f} Nm, "
+                f"{series.settle_end_nm:.3f} Nm in its last 0.1 s")
         if series.state.size and not data.states:
             change = np.flatnonzero(np.diff(series.state) != 0) + 1
             starts, ends = np.r_[0, change], np.r_[change, series.state.size]

@@ -25,7 +25,8 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                    stall_s: tuple[float, float] | None = None,
                    status_until_s: float = math.inf, period_ms: int = 1,
                    status_ms: Collection[int] | None = None,
-                   interrupted_s: float | None = None, killed_s: float | None = None) -> None:
+                   interrupted_s: float | None = None, killed_s: float | None = None,
+                   settle_s: float = 0.0) -> None:
     """A log as ``eps-rt hil`` writes it: the reference sent every ms, the ECU's torque
     frames (``torque(t)``) 0.3 ms after each reference, service status every 10 ms; the
     runner's first wake-up ``first_late_ns`` after its deadline (the manoeuvre_start event);
@@ -36,12 +37,29 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
     ``status_ms``: the service's status frames with the reference frames of these instants
     [ms] instead of every 10 ms; ``interrupted_s``: Ctrl-C then, as the runner handles it
     (an ``interrupted`` event, then ReferenceValid = 0 for 100 ms while the ECU's frames go
-    on, then nothing); ``killed_s``: the runner is killed then (the log just stops)."""
+    on, then nothing); ``killed_s``: the runner is killed then (the log just stops);
+    ``settle_s``: a settle time before t = 0 (a ``settle_start`` event, the reference r(0)
+    valid every ms and the ECU's ``torque(t)`` for negative t)."""
     m = get_manoeuvre(manoeuvre)
     packer = Packer()
     with LogWriter(path) as log:
         log.add_metadata("eps_rt", build_metadata({}, controller_name="",
                                                   controller_sha256=""))
+        n_settle = round(settle_s * 1000)
+        if n_settle:
+            log.write("/eps/event", T0_NS - n_settle * 1_000_000,
+                      {"t": -settle_s, "kind": "settle_start", "detail": manoeuvre})
+        for k in range(-n_settle, 0):
+            t, t_ns = k * 0.001, T0_NS + k * 1_000_000
+            ref = packer.pack("EPS_TorqueReference", {
+                "SteeringTorqueReference": float(m.reference_nm(0.0)), "ReferenceValid": 1})
+            log.write("/can/tx", t_ns, frame_record(t, ref.arbitration_id, bytes(ref.data)))
+            for frame in (packer.pack("EPS_TorqueSensor", {
+                    "TorsionBarTorque": round(torque(t), 3), "TorqueSensorStatus": 0}),
+                    packer.pack("EPS_ControllerStatus", {
+                        "State": 1, "FaultCode": 0, "LoopOverruns": 0})):
+                log.write("/can/rx", t_ns + 300_000,
+                          frame_record(t, frame.arbitration_id, bytes(frame.data)))
         log.write("/eps/event", T0_NS, {"t": 0.0, "kind": "manoeuvre_start",
                                         "detail": manoeuvre})
         n = round(m.duration_s * 1000 / period_ms) + 1
@@ -198,6 +216,9 @@ def test_cli_with_nothing_on_the_bus_says_what_to_start(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("args", "words"), [
+    (["steer_step_20deg", "--settle", "0.5"], ["--settle with steer_step_20deg",
+                                               "on_reference"]),
+    (["step_1nm", "--settle", "-1"], ["--settle -1", "0..60 s"]),
     (["no_such_manoeuvre"], ["invalid choice"]),
     (["step_1nm", "--reference-rate", "50"], ["reference period", "100 Hz"]),
 ])
@@ -404,7 +425,7 @@ def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path, sig
     with can.Bus(interface="virtual", channel=channel) as bus, _ecu_stand_in(channel):
         log = open_hil_log(path, "sine_1hz", {})
         try:
-            runner = HilRunner(bus, "sine_1hz", log=log, spin_us=0)
+            runner = HilRunner(bus, "sine_1hz", log=log, spin_us=0, settle_s=0.0)
             runner.probe(0.1)
             timer = threading.Timer(0.4, os.kill, (os.getpid(), getattr(signal, signal_name)))
             timer.start()
@@ -458,7 +479,8 @@ def test_eps_rt_hil_interrupted_names_its_log_and_exits_130(tmp_path: Path, caps
         try:
             timer.start()
             code = eps_rt_main(["hil", "sine_1hz", "-i", "virtual", "-c", channel, "--probe",
-                                "0.3", "--spin-us", "0", "--log", str(path)])
+                                "0.3", "--spin-us", "0", "--settle", "0", "--log",
+                                str(path)])
         finally:
             timer.join()
     assert code == 130
@@ -467,3 +489,95 @@ def test_eps_rt_hil_interrupted_names_its_log_and_exits_130(tmp_path: Path, caps
                         f"(`eps-rt report {path}`)", "interrupted"]
     assert read_log(path).table("/eps/event")["kind"].tolist() == ["manoeuvre_start",
                                                                    "interrupted"]
+
+
+def test_the_settle_time_is_reported_and_the_manoeuvre_counts_from_its_end(
+        tmp_path: Path) -> None:
+    """A 0.5 s settle time in which the loop's activation bump (0.3 Nm, decaying with 50 ms)
+    dies out before t = 0: the step's figures are those of a run without it, time counts from
+    the manoeuvre_start event, and the bump is reported: its peak, and its largest value in
+    the last 0.1 s (0.3 e^-8 at t = -0.1 s)."""
+    def bump_then_step(t: float) -> float:
+        return 0.3 * math.exp(-(t + 0.5) / 0.05) if t < 0.0 else _first_order(t)
+
+    plain, settled = tmp_path / "plain.mcap", tmp_path / "settled.mcap"
+    _write_hil_log(plain, "step_1nm", _first_order)
+    _write_hil_log(settled, "step_1nm", bump_then_step, settle_s=0.5)
+    figures, series = evaluate_log(settled)
+    assert {f.name: f.value for f in figures} == {f.name: f.value
+                                                 for f in evaluate_log(plain)[0]}
+    assert series.t_s[0] == pytest.approx(0.0003) and not series.notes
+    assert series.settle_s == pytest.approx(0.5)
+    assert series.settle_peak_nm == pytest.approx(0.3, abs=0.001)
+    assert series.settle_end_nm == pytest.approx(0.3 * math.exp(-0.4 / 0.05), abs=0.0006)
+    # without a settle time there is nothing to report
+    assert math.isnan(series_from_log(plain).settle_peak_nm)
+    # and eps-rt report of the HIL log says the same
+    from eps_rt.logread import read_log
+    from eps_rt.report import analyse
+
+    notes = analyse(read_log(settled)).notes
+    assert ("step_1nm: settle time 0.500 s before t = 0 (not judged): peak |torque - "
+            "reference| 0.300 Nm, 0.000 Nm in its last 0.1 s") in notes
+    assert not [n for n in analyse(read_log(plain)).notes if "settle" in n]
+
+
+def test_the_settle_time_of_each_kind_of_manoeuvre() -> None:
+    from eps_rt.errors import ConfigError
+    from eps_rt.hil import SETTLE_S, settle_time
+
+    assert settle_time("step_1nm", None) == settle_time("sine_3hz", None) == SETTLE_S == 1.0
+    assert settle_time("steer_step_20deg", None) == settle_time("rack_force_500n", None) == 0.0
+    assert settle_time("frequency_response", 0.0) == 0.0
+    assert settle_time("steer_step_20deg", 0.0) == 0.0
+    with pytest.raises(ConfigError, match="steer_step_20deg: its disturbance comes from the "
+                                          "ECU's scenario, whose clock starts at the first"):
+        settle_time("steer_step_20deg", 0.5)
+    for bad in (-0.1, math.nan, math.inf, 61.0):
+        with pytest.raises(ConfigError, match="--settle"):
+            settle_time("step_1nm", bad)
+
+
+def test_the_runner_holds_the_initial_reference_for_the_settle_time(tmp_path: Path) -> None:
+    """The real runner and logger on a virtual bus with an ECU stand-in: 0.2 s of settling,
+    every reference frame of it valid at r(0) = 0 Nm, then the step from its own t = 0: the
+    settle_start event 0.2 s (200 deadlines) before manoeuvre_start, and the series counts
+    from the latter."""
+    import uuid
+
+    import can
+
+    from eps_rt.codec import Parser
+    from eps_rt.hil import HilRunner, open_hil_log
+    from eps_rt.logread import frame_payload, read_log
+
+    path = tmp_path / "hil.mcap"
+    channel = f"hil-settle-{uuid.uuid4().hex}"
+    with can.Bus(interface="virtual", channel=channel) as bus, _ecu_stand_in(channel):
+        log = open_hil_log(path, "step_1nm", {})
+        try:
+            runner = HilRunner(bus, "step_1nm", log=log, spin_us=0, settle_s=0.2)
+            runner.probe(0.1)
+            runner.run()
+        finally:
+            assert log.close() == 0
+    read = read_log(path)
+    events = read.table("/eps/event")
+    assert events["kind"].tolist() == ["settle_start", "manoeuvre_start", "manoeuvre_end"]
+    start_ns, t0_ns = (int(t) for t in events.log_time_ns[:2])
+    assert t0_ns - start_ns == 200 * 1_000_000
+    tx = read.table("/can/tx")
+    parser = Parser(messages=["EPS_TorqueReference"])
+    before = []
+    for i, (t_ns, fid, data, dlc) in enumerate(zip(tx.log_time_ns.tolist(), tx["id"].tolist(),
+                                                   tx["data"].tolist(), tx["dlc"].tolist(),
+                                                   strict=True)):
+        frame = parser.feed_data(fid, frame_payload(data, f"tx {i}").ljust(dlc, b"\0"), t_ns)
+        if t_ns < t0_ns:
+            before.append((frame.values["SteeringTorqueReference"],
+                           frame.values["ReferenceValid"]))
+    # one frame per deadline of the settle time (a missed one is skipped, never sent late)
+    assert 150 <= len(before) <= 200 and set(before) == {(0.0, 1)}
+    series = series_from_log(path)
+    assert series.settle_s == pytest.approx(0.2) and series.settle_peak_nm == 0.0
+    assert 0.0 <= series.t_s[0] < 0.005

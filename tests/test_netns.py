@@ -204,7 +204,9 @@ def test_simulator_service_and_hil_as_processes_in_real_time(netns, tmp_path) ->
     # the service's own log over the same interval (same monotonic clock in both logs)
     log = read_log(service_log)
     cycles = log.table("/eps/cycle")
-    t0_ns = int(read_log(hil_log).table("/eps/event").log_time_ns[0])
+    events = read_log(hil_log).table("/eps/event")
+    assert events["kind"].tolist()[:2] == ["settle_start", "manoeuvre_start"]
+    t0_ns = int(events.log_time_ns[1])          # t = 0: after the settle time
     t_s = (cycles.log_time_ns - t0_ns) * 1e-9
     inside = (t_s >= 0.0) & (t_s <= 0.6)
     assert set(np.asarray(cycles["state"])[inside][50:].tolist()) <= {"ACTIVE", "DEGRADED"}

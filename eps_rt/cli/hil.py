@@ -18,7 +18,9 @@ every frame on the bus to an MCAP log, and evaluate the requirements (the paper'
 --goals) from that log with the same code as the design toolchain and 'eps-rt report'. The
 ECU is whatever is on the bus: hardware, or the simulator (eps-sim run; for the disturbance
 manoeuvres start it with the matching scenario, e.g. --scenario steer_step_20deg, whose clock
-starts on the first reference frame). Exit status 0: every target met; 3: a target missed;
+starts on the first reference frame). Before the reference manoeuvres the runner holds
+their initial reference for --settle s, so the loop settles from the service's activation
+before t = 0. Exit status 0: every target met; 3: a target missed;
 4: the run is invalid (service not active, a stall of the bus or the runner); 1: the run
 could not be made (nothing on the bus, a bad argument)."""
 
@@ -35,8 +37,8 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.canbus import describe_bus, open_bus
     from eps_rt.errors import ConfigError, EpsRtError
     from eps_rt.evaluation import GOALS, TABLE2, all_passed, format_table
-    from eps_rt.hil import HilRunner, open_hil_log
-    from eps_rt.hileval import evaluate_log
+    from eps_rt.hil import HilRunner, open_hil_log, settle_time
+    from eps_rt.hileval import SETTLE_END_S, evaluate_log
     from eps_rt.manoeuvres import get_manoeuvre
     from eps_rt.rt import check_fifo_spin, enter_realtime, rt_cpu, spin_us_argument
 
@@ -46,12 +48,14 @@ def _run(args: argparse.Namespace) -> int:
     if not 100.0 <= args.reference_rate <= 10_000.0:
         raise ConfigError(f"--reference-rate {args.reference_rate:g} Hz: must be within "
                           f"100 Hz..10 kHz (a reference period of 0.1..10 ms)")
+    settle_s = settle_time(m.name, args.settle)          # refused before the bus opens
     args.spin_us = spin_us_argument(args.spin_us, 1.0 / args.reference_rate)
     cpu = rt_cpu(args)
     if args.rt:
         check_fifo_spin(args.spin_us, 1.0 / args.reference_rate, "reference period")
     log_path = Path(args.log or f"hil-{m.name}-{time.strftime('%Y%m%d-%H%M%S')}.mcap")
     settings = {"manoeuvre": m.name, "reference_rate_hz": args.reference_rate,
+                "settle_s": settle_s,
                 "requirements": "goals" if args.goals else "table2"}
     bus = open_bus(args)
     try:
@@ -62,12 +66,13 @@ def _run(args: argparse.Namespace) -> int:
     rt = None
     try:
         runner = HilRunner(bus, m.name, log=log, reference_period_s=1.0 / args.reference_rate,
-                           spin_us=args.spin_us)
+                           spin_us=args.spin_us, settle_s=settle_s)
         counts = runner.probe(args.probe)
         if 0x1A0 not in counts:
             _say("warning: no EPS_ControllerStatus heard: is the service running?")
-        _say(f"{m.name}: {m.description} ({m.duration_s:g} s) on "
-             f"{describe_bus(bus, args)}")
+        _say(f"{m.name}: {m.description} ({m.duration_s:g} s"
+             + (f", after {settle_s:g} s of settling at its initial reference" if settle_s
+                else "") + f") on {describe_bus(bus, args)}")
         if args.rt:
             rt = enter_realtime(args.spin_us, cpu, _say)
         try:
@@ -89,6 +94,10 @@ def _run(args: argparse.Namespace) -> int:
     figures, series = evaluate_log(log_path, m.name, requirements=GOALS if args.goals
                                    else TABLE2)
     print(format_table(figures, style="plain"))
+    if series.settle_s:
+        print(f"settle ({series.settle_s:.3f} s before t = 0, not judged): peak |torque - "
+              f"reference| {series.settle_peak_nm:.3f} Nm, {series.settle_end_nm:.3f} Nm in "
+              f"its last {SETTLE_END_S:g} s")
     if drops:
         series.notes.append(f"{drops} log records dropped (the log writer fell behind): the "
                             "figures come from an incomplete log")
@@ -119,6 +128,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="EPS_TorqueReference rate [Hz], 100..10000 (1000)")
     parser.add_argument("--goals", action="store_true",
                         help="evaluate against the tighter goals instead of Table 2")
+    parser.add_argument("--settle", type=float, default=None, metavar="S",
+                        help="reference manoeuvres: hold the initial reference this long "
+                             "before t = 0 so the loop settles from the service's activation "
+                             "[s] (default 1.0 for step_1nm, the sines and frequency_response; "
+                             "the disturbance manoeuvres take none: the ECU's scenario clock "
+                             "starts at the first valid reference)")
     parser.add_argument("--probe", type=float, default=0.5, metavar="S",
                         help="listen this long for the ECU before starting [s] (0.5)")
     parser.add_argument("--spin-us", type=int, default=None, metavar="US",
