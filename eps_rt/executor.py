@@ -121,10 +121,18 @@ def observer_gain(A: np.ndarray, C: np.ndarray) -> np.ndarray:
 def bumpless_state(
     A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, y: np.ndarray, u: float
 ) -> np.ndarray:
-    """State x, shape (n,), with ``C x + D y = u`` nearest to the steady state for ``y``.
+    """State x, shape (n,), with ``C x + D y = u`` nearest to the steady state at zero error.
 
-    Minimises ``|(I - A) x - B y|`` over the affine set ``C x = u - D y`` (exact; least
-    squares in the null space of C); with ``C = 0`` it is the least-squares steady state.
+    Minimises ``|(I - A) x - B y_s|`` over the affine set ``C x = u - D y`` (exact; least
+    squares in the null space of C), ``y_s = (r, r, 0)`` for ``y = (r, T, w)``: the inputs of a
+    loop at rest on its reference. With ``C = 0`` it is the least-squares steady state.
+
+    Not the steady state for ``y`` itself: ``y`` is one noisy sample, and the steady state of
+    a near-integrator for the error it shows is a torque the loop then drives towards. For
+    hinf_modified (DC gain 384 Nm/Nm) a reset at rest on a 5 mNm, 0.03 rad/s sample
+    (sensor noise) set the state of a 1.9 Nm command; with zero-error inputs after it the
+    output wandered to 0.71 Nm within 0.3 s, and on the simulated bench every activation at
+    rest bumped the torque by 0.27-0.50 Nm.
     """
     n = A.shape[0]
     if n == 0:
@@ -132,7 +140,7 @@ def bumpless_state(
     c = C.reshape(n)
     target = u - float(D.reshape(-1) @ y)
     m = np.eye(n) - A
-    b = B @ y
+    b = B @ np.array([y[0], y[0], 0.0])
     norm_c2 = float(c @ c)
     if norm_c2 == 0.0:
         return np.linalg.lstsq(m, b, rcond=None)[0]
