@@ -12,9 +12,10 @@ Sequence: listen ``probe_s`` for the ECU's EPS_TorqueSensor (none: a one-line er
 what to start) and the service's EPS_ControllerStatus; then, for the reference manoeuvres
 of Table 2, a settle time (``settle_s``, default :data:`SETTLE_S`, event ``settle_start``) at
 the manoeuvre's initial reference, ``ReferenceValid = 1``: the service arms on its first frame
-and the loop settles from that activation before the manoeuvre begins (armed at rest with
-friction, the loop measured here bumps the torque by up to 0.5 Nm for about 0.5 s, which
-without the settle time landed in the step's first 0.1 s and its figures). Then t = 0
+and the loop settles from that activation before the manoeuvre begins, so the manoeuvre
+starts from a loop that has run, not from the instant it armed (where the executor's
+bumpless start once bumped the torque by up to 0.5 Nm for about 0.5 s, in the step's first
+0.1 s and its figures; 15-20 mNm since it was fixed). Then t = 0
 (event ``manoeuvre_start``) is the manoeuvre's first reference frame. The disturbance
 manoeuvres have no settle time: a simulator whose scenario starts ``on_reference``
 (``eps-sim run --scenario steer_step_20deg``) starts its disturbance clock on the first valid
@@ -47,8 +48,9 @@ from eps_rt.errors import BusError
 
 SENSOR_ID, STATUS_ID, REFERENCE_ID, ANGLE_ID = 0x0A0, 0x1A0, 0x0B0, 0x3A1
 SETTLE_S = 1.0
-"""Default settle time of the reference manoeuvres [s]: twice the activation bump measured
-on the real-time bench (0.27-0.51 Nm, down to 15-25 mNm within about 0.5 s)."""
+"""Default settle time of the reference manoeuvres [s]: twice the activation transient once
+measured on the real-time bench (0.27-0.51 Nm, down to 15-25 mNm within about 0.5 s, from the
+executor's bumpless start before 5cabd8b; 15-20 mNm throughout since)."""
 MAX_SETTLE_S = 60.0
 
 
