@@ -7,7 +7,7 @@ stays "not judged", :attr:`eps_rt.segments.Segment.incomplete`), it evaluated, i
 target, and, for a log of ``eps-rt hil``, the run was valid (:mod:`eps_rt.hileval`: the
 service active throughout, no stall), as ``eps-rt hil`` itself decides. The exit statuses are
 those of ``eps-rt hil``: 1 stays the error of every command (an unreadable log, a bad
-argument), so a gate can tell a missed target from a broken pipeline.
+value; 2 argparse's usage error), so a gate can tell a missed target from a broken pipeline.
 """
 
 from __future__ import annotations

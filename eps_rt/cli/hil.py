@@ -22,7 +22,7 @@ starts on the first reference frame). Before the reference manoeuvres the runner
 their initial reference for --settle s, so the loop settles from the service's activation
 before t = 0. Exit status 0: every target met; 3: a target missed;
 4: the run is invalid (service not active, a stall of the bus or the runner); 1: the run
-could not be made (nothing on the bus, a bad argument)."""
+could not be made (nothing on the bus, a bad value); 2: a malformed command line."""
 
 
 def _say(text: str) -> None:

@@ -14,7 +14,8 @@ MIN_SPEED = 1e-3
 EXIT_EXACT, EXIT_DIFFERS, EXIT_INCOMPLETE = 0, 3, 4
 """Exit status of a re-execution: every logged cycle reproduced; a difference (or a log whose
 attached controller is not the one it names); reproduced up to records the logger dropped,
-the cycles after them unchecked. 1 is an error (unreadable log, bad argument)."""
+the cycles after them unchecked. 1 is an error (unreadable log, bad value); 2 a malformed
+command line."""
 
 
 def exit_code(result: Any) -> int:

@@ -42,8 +42,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "fault timeline. A truncated log is read up to its last complete chunk "
                     "and the report says how much was recovered. Exit status 0 (with --check: "
                     "every judged Table 2 target met), 1 an error (unreadable log, bad "
-                    "argument); with --check also 3 a judged target missed, 4 nothing "
-                    "judged (no complete manoeuvre with a Table 2 target).")
+                    "value), 2 a malformed command line; with --check also 3 a judged "
+                    "target missed, 4 nothing judged (no complete manoeuvre with a Table 2 "
+                    "target).")
     parser.add_argument("log", help="eps-rt MCAP log (.mcap)")
     parser.add_argument("--out", metavar="DIR",
                         help="folder for report.md and the plots (default: LOG_report/)")
