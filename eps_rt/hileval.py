@@ -169,13 +169,16 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     settle_t, settle_v = [], []
     period_ns = float(np.median(np.diff(ref_t_arr))) if ref_t_arr.size > 1 else 1e6
     end_ns, missing_s, incomplete = _run_end(log, m, t0, period_ns)
-    for i, (t_ns, fid, data, dlc) in enumerate(zip(
+    # each frame in the format it was logged in, as the service's parser saw it (a CAN FD
+    # frame of a classic message is refused there, so it is no torque sample here either)
+    fd = rx["fd"].tolist() if "fd" in rx else [False] * len(rx)
+    for i, (t_ns, fid, data, dlc, is_fd) in enumerate(zip(
             rx.log_time_ns.tolist(), rx["id"].tolist(), rx["data"].tolist(),
-            rx["dlc"].tolist(), strict=True)):
+            rx["dlc"].tolist(), fd, strict=True)):
         if fid not in (SENSOR_ID, STATUS_ID, ANGLE_ID):
             continue
         payload = _padded(frame_payload(data, f"{path}: /can/rx message {i}"), dlc)
-        frame = rx_parser.feed_data(fid, payload, t_ns)
+        frame = rx_parser.feed_data(fid, payload, t_ns, is_fd=bool(is_fd))
         if frame is not None and fid == SENSOR_ID and settle_t0 <= t_ns < t0:
             settle_t.append(t_ns)
             settle_v.append(frame.values["TorsionBarTorque"])

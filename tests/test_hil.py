@@ -26,7 +26,7 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                    status_until_s: float = math.inf, period_ms: int = 1,
                    status_ms: Collection[int] | None = None,
                    interrupted_s: float | None = None, killed_s: float | None = None,
-                   settle_s: float = 0.0) -> None:
+                   settle_s: float = 0.0, fd_torque_at_ms: Collection[int] = ()) -> None:
     """A log as ``eps-rt hil`` writes it: the reference sent every ms, the ECU's torque
     frames (``torque(t)``) 0.3 ms after each reference, service status every 10 ms; the
     runner's first wake-up ``first_late_ns`` after its deadline (the manoeuvre_start event);
@@ -39,7 +39,8 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
     (an ``interrupted`` event, then ReferenceValid = 0 for 100 ms while the ECU's frames go
     on, then nothing); ``killed_s``: the runner is killed then (the log just stops);
     ``settle_s``: a settle time before t = 0 (a ``settle_start`` event, the reference r(0)
-    valid every ms and the ECU's ``torque(t)`` for negative t)."""
+    valid every ms and the ECU's ``torque(t)`` for negative t); ``fd_torque_at_ms``: at these
+    instants [ms] an extra EPS_TorqueSensor of 5 Nm, well formed, but as a CAN FD frame."""
     m = get_manoeuvre(manoeuvre)
     packer = Packer()
     with LogWriter(path) as log:
@@ -100,6 +101,11 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
             for frame in frames:
                 log.write("/can/rx", rx_ns,
                           frame_record(t, frame.arbitration_id, bytes(frame.data)))
+            if k * period_ms in fd_torque_at_ms:
+                odd = Packer().pack("EPS_TorqueSensor", {"TorsionBarTorque": 5.0,
+                                                         "TorqueSensorStatus": 0})
+                log.write("/can/rx", rx_ns + 1,
+                          frame_record(t, odd.arbitration_id, bytes(odd.data), fd=True))
 
 
 def _first_order(t: float) -> float:
@@ -581,3 +587,15 @@ def test_the_runner_holds_the_initial_reference_for_the_settle_time(tmp_path: Pa
     series = series_from_log(path)
     assert series.settle_s == pytest.approx(0.2) and series.settle_peak_nm == 0.0
     assert 0.0 <= series.t_s[0] < 0.005
+
+
+def test_a_can_fd_torque_frame_is_no_torque_sample(tmp_path: Path) -> None:
+    """The service's parser refuses a CAN FD frame of the classic EPS_TorqueSensor (format
+    error), so the HIL evaluation must not take it for the torque: a 5 Nm FD frame after the
+    step would be a 4 Nm overshoot."""
+    path = tmp_path / "fd.mcap"
+    _write_hil_log(path, "step_1nm", _first_order, fd_torque_at_ms=(300,))
+    figures, series = evaluate_log(path)
+    assert series.torque_nm.max() < 1.01
+    assert series.rejected_torque_frames == 1
+    assert {f.name: f.value for f in figures}["overshoot_nm"] == pytest.approx(0.0, abs=0.001)
