@@ -127,9 +127,13 @@ class NetNamespace:
                 proc.wait(timeout=timeout_s)
 
     def close(self) -> None:
-        """Stop the processes started here and delete the namespace."""
-        self.stop_all()
-        subprocess.run(["ip", "netns", "delete", self.name], capture_output=True, check=False)
+        """Stop the processes started here and delete the namespace (also when stopping
+        fails: a namespace left behind would outlive the run)."""
+        try:
+            self.stop_all()
+        finally:
+            subprocess.run(["ip", "netns", "delete", self.name], capture_output=True,
+                           check=False)
 
     def __enter__(self) -> NetNamespace:
         return self

@@ -5,7 +5,8 @@ the gate a CI pipeline reads: one exit status and one line, from the figures the
 already judged. A figure is judged when its manoeuvre ran to its end (a manoeuvre cut short
 stays "not judged", :attr:`eps_rt.segments.Segment.incomplete`), it evaluated, it has a Table 2
 target, and, for a log of ``eps-rt hil``, the run was valid (:mod:`eps_rt.hileval`: the
-service active throughout, no stall), as ``eps-rt hil`` itself decides. The exit statuses are
+service active throughout, no stall), as ``eps-rt hil`` itself decides (but for log records
+its writer dropped, which ``eps-rt hil`` counts and the log cannot show). The exit statuses are
 those of ``eps-rt hil``: 1 stays the error of every command (an unreadable log, a bad
 value; 2 argparse's usage error), so a gate can tell a missed target from a broken pipeline.
 """
