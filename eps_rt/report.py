@@ -168,6 +168,8 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
     """
     if not log.has(TOPIC_CYCLE) and _hil_manoeuvres(log, scenario):
         return _analyse_hil(log, scenario)
+    if not log.has(TOPIC_CYCLE) and scenario is None and (settled := _settle_only(log)):
+        return _analyse_settle_only(log, settled)
     if not log.has(TOPIC_CYCLE) and scenario is None and (
             log.has(TOPIC_CAN_RX) or log.has(TOPIC_CAN_TX)):
         return _analyse_frames(log)
@@ -315,6 +317,35 @@ def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
                       "compute times are in its own log (eps-rt run --log)")
     data.e2e, data.bus = _e2e(log)
     data.events = _events(log)
+    return data
+
+
+def _settle_only(log: EpsLog) -> str | None:
+    """The manoeuvre of an ``eps-rt hil`` log that stopped in its settle time (a
+    ``settle_start`` event, no ``manoeuvre_start``), or None."""
+    from eps_rt.manoeuvres import MANOEUVRES
+
+    events = _events(log)
+    if not (log.has(TOPIC_CAN_RX) and log.has(TOPIC_CAN_TX)) or any(
+            kind == "manoeuvre_start" for _, kind, _ in events):
+        return None
+    names = [detail.split(":")[0] for _, kind, detail in events if kind == "settle_start"]
+    return names[0] if names and names[0] in MANOEUVRES else None
+
+
+def _analyse_settle_only(log: EpsLog, name: str) -> ReportData:
+    """An ``eps-rt hil`` log that stopped during the settle time before ``name``'s t = 0:
+    the manoeuvre is incomplete with nothing of it run, not a log of bus frames only."""
+    data = ReportData(log, [], kind="hil")
+    data.e2e, data.bus = _e2e(log)
+    data.events = _events(log)
+    stop = [f"{kind} ({detail})" for _, kind, detail in data.events
+            if kind == "interrupted"]
+    data.incomplete.append((name, "the run stopped during the settle time before t = 0"
+                            + (f", {stop[0]}" if stop else "") + ": none of the manoeuvre ran",
+                            []))
+    data.notes.append("a HIL log holds the bus frames only: the service's lateness and "
+                      "compute times are in its own log (eps-rt run --log)")
     return data
 
 

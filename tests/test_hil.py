@@ -599,3 +599,46 @@ def test_a_can_fd_torque_frame_is_no_torque_sample(tmp_path: Path) -> None:
     assert series.torque_nm.max() < 1.01
     assert series.rejected_torque_frames == 1
     assert {f.name: f.value for f in figures}["overshoot_nm"] == pytest.approx(0.0, abs=0.001)
+
+
+def test_report_of_a_run_interrupted_in_its_settle_time_says_so(tmp_path: Path,
+                                                                sigint_raises) -> None:
+    """SIGINT 0.2 s into a 0.5 s settle time: the log has settle_start and interrupted but no
+    manoeuvre_start. eps-rt report calls it the HIL run of step_1nm that stopped before
+    t = 0, incomplete and not judged, not 'a log of bus frames only' whose figures 'need an
+    eps-rt hil log' (what it said of this eps-rt hil log before)."""
+    import os
+    import signal
+    import threading
+    import uuid
+
+    import can
+
+    from eps_rt.hil import HilRunner, open_hil_log
+    from eps_rt.logread import read_log
+    from eps_rt.report import analyse
+    from eps_rt.reportcheck import EXIT_NOT_JUDGED, check
+
+    path = tmp_path / "hil.mcap"
+    channel = f"hil-settle-int-{uuid.uuid4().hex}"
+    with can.Bus(interface="virtual", channel=channel) as bus, _ecu_stand_in(channel):
+        log = open_hil_log(path, "step_1nm", {})
+        try:
+            runner = HilRunner(bus, "step_1nm", log=log, spin_us=0, settle_s=0.5)
+            runner.probe(0.1)
+            timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))
+            timer.start()
+            with pytest.raises(KeyboardInterrupt):
+                runner.run()
+            timer.join()
+        finally:
+            assert log.close() == 0
+    data = analyse(read_log(path))
+    assert data.kind == "hil" and not data.figures
+    assert [(name, figures) for name, _, figures in data.incomplete] == [("step_1nm", [])]
+    assert "settle time before t = 0" in data.incomplete[0][1]
+    assert "interrupted (SIGINT during step_1nm)" in data.incomplete[0][1]
+    assert not [note for note in data.notes if "bus frames only (no /eps/cycle)" in note]
+    verdict = check(data)
+    assert verdict.exit_status == EXIT_NOT_JUDGED
+    assert "step_1nm (incomplete: the run stopped during the settle time" in verdict.line
