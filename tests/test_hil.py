@@ -102,8 +102,8 @@ def _write_hil_log(path: Path, manoeuvre: str, torque, *, state=lambda t: 1,
                 log.write("/can/rx", rx_ns,
                           frame_record(t, frame.arbitration_id, bytes(frame.data)))
             if k * period_ms in fd_torque_at_ms:
-                odd = Packer().pack("EPS_TorqueSensor", {"TorsionBarTorque": 5.0,
-                                                         "TorqueSensorStatus": 0})
+                odd = packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 5.0,
+                                                       "TorqueSensorStatus": 0})
                 log.write("/can/rx", rx_ns + 1,
                           frame_record(t, odd.arbitration_id, bytes(odd.data), fd=True))
 
@@ -592,12 +592,15 @@ def test_the_runner_holds_the_initial_reference_for_the_settle_time(tmp_path: Pa
 def test_a_can_fd_torque_frame_is_no_torque_sample(tmp_path: Path) -> None:
     """The service's parser refuses a CAN FD frame of the classic EPS_TorqueSensor (format
     error), so the HIL evaluation must not take it for the torque: a 5 Nm FD frame after the
-    step would be a 4 Nm overshoot."""
+    step would be a 4 Nm overshoot. The FD frame is in the ECU's counter sequence (only its
+    format is wrong), so the evaluation before 710f57f took it (torque 5 Nm); refused, it is
+    the one lost frame of the sequence, and the frame after it is refused for the counter
+    jump, as the service refuses it (README: a lost frame costs one rejected frame)."""
     path = tmp_path / "fd.mcap"
     _write_hil_log(path, "step_1nm", _first_order, fd_torque_at_ms=(300,))
     figures, series = evaluate_log(path)
     assert series.torque_nm.max() < 1.01
-    assert series.rejected_torque_frames == 1
+    assert series.rejected_torque_frames == 2
     assert {f.name: f.value for f in figures}["overshoot_nm"] == pytest.approx(0.0, abs=0.001)
 
 
