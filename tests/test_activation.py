@@ -62,11 +62,13 @@ def _activation_at_rest(rest_s: float, seed: int, after_s: float = 0.5) -> np.nd
     return np.asarray(torque)
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0, 3])
 def test_arming_at_rest_does_not_bump_the_torque(seed: int) -> None:
     """Armed after 2 s at rest: the torque stays at the noise level (5 mNm quantisation,
     5 mNm noise); it rose to 0.275 Nm within 0.1 s with the steady state of the first
-    sample, and the same loop armed at t = 0 stays within 15 mNm."""
+    sample, and the same loop armed at t = 0 stays within 15 mNm. Seeds 0 and 3 arm on a
+    torque sample of +5 and -5 mNm; seeds 1 and 2 on one quantised to exactly 0, where the
+    old bumpless start gave no bump either (0.020 Nm), so they would test nothing."""
     torque = _activation_at_rest(2.0, seed)
     assert np.max(np.abs(torque)) <= 0.03
 
