@@ -118,21 +118,32 @@ def observer_gain(A: np.ndarray, C: np.ndarray) -> np.ndarray:
     return gain
 
 
+BUMPLESS_RCOND = 1e-3
+"""Relative gain below which `bumpless_state` leaves a mode of ``I - A`` unset (a mode slower
+than about a thousand samples: the integrators)."""
+
+
 def bumpless_state(
     A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, y: np.ndarray, u: float
 ) -> np.ndarray:
-    """State x, shape (n,), with ``C x + D y = u`` nearest to the steady state at zero error.
+    """State x, shape (n,), with ``C x + D y = u`` nearest to the steady state for ``y``,
+    leaving the near-integrator modes alone.
 
-    Minimises ``|(I - A) x - B y_s|`` over the affine set ``C x = u - D y`` (exact; least
-    squares in the null space of C), ``y_s = (r, r, 0)`` for ``y = (r, T, w)``: the inputs of a
-    loop at rest on its reference. With ``C = 0`` it is the least-squares steady state.
+    Minimises ``|(I - A) x - B y|`` over the affine set ``C x = u - D y`` (exact; least
+    squares in the null space of C, truncated at `BUMPLESS_RCOND`); with ``C = 0`` it is the
+    least-squares steady state, truncated the same way.
 
-    Not the steady state for ``y`` itself: ``y`` is one noisy sample, and the steady state of
-    a near-integrator for the error it shows is a torque the loop then drives towards. For
-    hinf_modified (DC gain 384 Nm/Nm) a reset at rest on a 5 mNm, 0.03 rad/s sample
-    (sensor noise) set the state of a 1.9 Nm command; with zero-error inputs after it the
-    output wandered to 0.71 Nm within 0.3 s, and on the simulated bench every activation at
-    rest bumped the torque by 0.27-0.50 Nm.
+    Why both parts. The fast modes (derivative filters, observers) must sit at their steady
+    state for the inputs given, or the first steps kick: with every mode set as if the error
+    were zero, re-arming pid and cascade inside a 1 Nm step at 0.67 Nm swung the torque to
+    -0.85 and -0.89 Nm. The near-integrator modes must not: ``y`` is one noisy sample, and
+    the steady state of hinf_modified's near-integrator (pole 0.99992, DC gain 384 Nm/Nm) for
+    the error it shows is a torque the loop then drives towards. Untruncated, a reset at rest
+    on a 5 mNm, 0.03 rad/s noise sample set the state of a 1.9 Nm command (every activation
+    at rest bumped the torque by 0.27-0.50 Nm on the simulated bench), and re-arming in that
+    step drove the torque to 15.4 Nm. The truncation drops the directions of ``(I - A)`` on
+    the null space of C whose gain is below `BUMPLESS_RCOND` of the largest, i.e. modes that
+    take more than about a thousand samples to settle, and leaves them at their least norm.
     """
     n = A.shape[0]
     if n == 0:
@@ -140,16 +151,16 @@ def bumpless_state(
     c = C.reshape(n)
     target = u - float(D.reshape(-1) @ y)
     m = np.eye(n) - A
-    b = B @ np.array([y[0], y[0], 0.0])
+    b = B @ y
     norm_c2 = float(c @ c)
     if norm_c2 == 0.0:
-        return np.linalg.lstsq(m, b, rcond=None)[0]
+        return np.linalg.lstsq(m, b, rcond=BUMPLESS_RCOND)[0]
     particular = c * (target / norm_c2)
     _, _, vt = np.linalg.svd(c.reshape(1, n))
     null = vt[1:].T  # shape (n, n-1), orthonormal basis of {x : c x = 0}
     if null.shape[1] == 0:
         return particular
-    z = np.linalg.lstsq(m @ null, b - m @ particular, rcond=None)[0]
+    z = np.linalg.lstsq(m @ null, b - m @ particular, rcond=BUMPLESS_RCOND)[0]
     return particular + null @ z
 
 
