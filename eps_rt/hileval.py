@@ -91,6 +91,17 @@ class HilSeries:
     settle_end_nm: float = math.nan
 
 
+def settle_text(series: HilSeries) -> str:
+    """One line on the settle time before ``series``'s t = 0, "" without one: the
+    activation as the bench saw it, reported, not judged (``eps-rt hil`` and ``eps-rt
+    report`` of its log)."""
+    if not series.settle_s:
+        return ""
+    return (f"settle time {series.settle_s:.3f} s before t = 0 (not judged): peak |torque - "
+            f"reference| {series.settle_peak_nm:.3f} Nm, {series.settle_end_nm:.3f} Nm in its "
+            f"last {SETTLE_END_S:g} s")
+
+
 def _events(log: Any, kind: str) -> list[tuple[int, str]]:
     if not log.has("/eps/event"):
         return []

@@ -281,7 +281,7 @@ def _hil_manoeuvres(log: EpsLog, scenario: str | None) -> list[str]:
 def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
     """A log of ``eps-rt hil`` (frames and events, no /eps/cycle): the series of each
     manoeuvre as :func:`eps_rt.hileval.series_from_log` recovers it from the frames."""
-    from eps_rt.hileval import series_from_log
+    from eps_rt.hileval import series_from_log, settle_text
     from eps_rt.manoeuvres import get_manoeuvre
 
     names = _hil_manoeuvres(log, scenario)
@@ -301,11 +301,8 @@ def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
                 data.invalid.append((name, series.notes[0]))
         data.notes += [f"{name}: {note}" for note in series.notes       # (said above)
                        if not (series.incomplete and series.incomplete in note)]
-        if series.settle_s:         # the activation bump before t = 0: reported, not judged
-            data.notes.append(
-                f"{name}: settle time {series.settle_s:.3f} s before t = 0 (not judged): "
-                f"peak |torque - reference| {series.settle_peak_nm:.3f} Nm, "
-                f"{series.settle_end_nm:.3f} Nm in its last 0.1 s")
+        if settled := settle_text(series):   # the activation before t = 0: not judged
+            data.notes.append(f"{name}: {settled}")
         if series.state.size and not data.states:
             change = np.flatnonzero(np.diff(series.state) != 0) + 1
             starts, ends = np.r_[0, change], np.r_[change, series.state.size]

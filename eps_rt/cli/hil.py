@@ -38,7 +38,7 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.errors import ConfigError, EpsRtError
     from eps_rt.evaluation import GOALS, TABLE2, all_passed, format_table
     from eps_rt.hil import HilRunner, open_hil_log, settle_time
-    from eps_rt.hileval import SETTLE_END_S, evaluate_log
+    from eps_rt.hileval import evaluate_log, settle_text
     from eps_rt.manoeuvres import get_manoeuvre
     from eps_rt.rt import check_fifo_spin, enter_realtime, rt_cpu, spin_us_argument
 
@@ -94,10 +94,8 @@ def _run(args: argparse.Namespace) -> int:
     figures, series = evaluate_log(log_path, m.name, requirements=GOALS if args.goals
                                    else TABLE2)
     print(format_table(figures, style="plain"))
-    if series.settle_s:
-        print(f"settle ({series.settle_s:.3f} s before t = 0, not judged): peak |torque - "
-              f"reference| {series.settle_peak_nm:.3f} Nm, {series.settle_end_nm:.3f} Nm in "
-              f"its last {SETTLE_END_S:g} s")
+    if settled := settle_text(series):
+        print(settled)
     if drops:
         series.notes.append(f"{drops} log records dropped (the log writer fell behind): the "
                             "figures come from an incomplete log")
