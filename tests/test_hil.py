@@ -407,6 +407,46 @@ def sigint_raises():
     signal.signal(signal.SIGINT, before)
 
 
+@contextlib.contextmanager
+def _live_runner(path: Path, manoeuvre: str, **kwargs):
+    """The real runner and logger on a fresh virtual bus beside an ECU stand-in, probed:
+    yields the runner (``kwargs`` to it; no spin); the log is closed, complete, after it."""
+    import uuid
+
+    import can
+
+    from eps_rt.hil import HilRunner, open_hil_log
+
+    channel = f"hil-live-{uuid.uuid4().hex}"
+    with can.Bus(interface="virtual", channel=channel) as bus, _ecu_stand_in(channel):
+        log = open_hil_log(path, manoeuvre, {})
+        try:
+            runner = HilRunner(bus, manoeuvre, log=log, spin_us=0, **kwargs)
+            runner.probe(0.1)
+            yield runner
+        finally:
+            assert log.close() == 0
+
+
+def _sent_references(log) -> list[tuple[int, float, int]]:
+    """Every EPS_TorqueReference the runner logged in /can/tx, decoded (each must be valid
+    E2E): (log time [ns], SteeringTorqueReference [Nm], ReferenceValid)."""
+    from eps_rt.codec import Parser
+    from eps_rt.logread import frame_payload
+
+    tx = log.table("/can/tx")
+    parser = Parser(messages=["EPS_TorqueReference"])
+    sent = []
+    for i, (t_ns, fid, data, dlc) in enumerate(zip(tx.log_time_ns.tolist(), tx["id"].tolist(),
+                                                   tx["data"].tolist(), tx["dlc"].tolist(),
+                                                   strict=True)):
+        frame = parser.feed_data(fid, frame_payload(data, f"tx {i}").ljust(dlc, b"\0"), t_ns)
+        assert frame is not None
+        sent.append((t_ns, frame.values["SteeringTorqueReference"],
+                     frame.values["ReferenceValid"]))
+    return sent
+
+
 @pytest.mark.parametrize("signal_name", ["SIGINT", "SIGTERM"])
 def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path, signal_name: str,
                                                              sigint_raises) -> None:
@@ -417,29 +457,18 @@ def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path, sig
     import os
     import signal
     import threading
-    import uuid
 
-    import can
-
-    from eps_rt.codec import Parser
-    from eps_rt.hil import HilRunner, Terminated, open_hil_log
-    from eps_rt.logread import frame_payload, read_log
+    from eps_rt.hil import Terminated
+    from eps_rt.logread import read_log
 
     path = tmp_path / "hil.mcap"
-    channel = f"hil-int-{uuid.uuid4().hex}"
     before = signal.getsignal(signal.SIGTERM)
-    with can.Bus(interface="virtual", channel=channel) as bus, _ecu_stand_in(channel):
-        log = open_hil_log(path, "sine_1hz", {})
-        try:
-            runner = HilRunner(bus, "sine_1hz", log=log, spin_us=0, settle_s=0.0)
-            runner.probe(0.1)
-            timer = threading.Timer(0.4, os.kill, (os.getpid(), getattr(signal, signal_name)))
-            timer.start()
-            with pytest.raises(KeyboardInterrupt) as raised:
-                runner.run()
-            timer.join()
-        finally:
-            assert log.close() == 0
+    with _live_runner(path, "sine_1hz", settle_s=0.0) as runner:
+        timer = threading.Timer(0.4, os.kill, (os.getpid(), getattr(signal, signal_name)))
+        timer.start()
+        with pytest.raises(KeyboardInterrupt) as raised:
+            runner.run()
+        timer.join()
     assert isinstance(raised.value, Terminated) == (signal_name == "SIGTERM")
     assert signal.getsignal(signal.SIGTERM) is before
     read = read_log(path)
@@ -447,17 +476,7 @@ def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path, sig
     assert events["kind"].tolist() == ["manoeuvre_start", "interrupted"]
     assert events["detail"].tolist()[1] == f"{signal_name} during sine_1hz"
     stop_ns = int(events.log_time_ns[1])
-    tx = read.table("/can/tx")
-    parser = Parser(messages=["EPS_TorqueReference"])
-    after = []
-    for i, (t_ns, fid, data, dlc) in enumerate(zip(tx.log_time_ns.tolist(), tx["id"].tolist(),
-                                                   tx["data"].tolist(), tx["dlc"].tolist(),
-                                                   strict=True)):
-        payload = frame_payload(data, f"tx {i}").ljust(dlc, b"\0")
-        frame = parser.feed_data(fid, payload, t_ns)
-        assert frame is not None
-        if t_ns >= stop_ns:
-            after.append(frame.values["ReferenceValid"])
+    after = [valid for t_ns, _, valid in _sent_references(read) if t_ns >= stop_ns]
     assert after == [0] * 100
     series = series_from_log(path)
     t_stop_s = float(events["t"][1])
@@ -549,39 +568,17 @@ def test_the_runner_holds_the_initial_reference_for_the_settle_time(tmp_path: Pa
     every reference frame of it valid at r(0) = 0 Nm, then the step from its own t = 0: the
     settle_start event 0.2 s (200 deadlines) before manoeuvre_start, and the series counts
     from the latter."""
-    import uuid
-
-    import can
-
-    from eps_rt.codec import Parser
-    from eps_rt.hil import HilRunner, open_hil_log
-    from eps_rt.logread import frame_payload, read_log
+    from eps_rt.logread import read_log
 
     path = tmp_path / "hil.mcap"
-    channel = f"hil-settle-{uuid.uuid4().hex}"
-    with can.Bus(interface="virtual", channel=channel) as bus, _ecu_stand_in(channel):
-        log = open_hil_log(path, "step_1nm", {})
-        try:
-            runner = HilRunner(bus, "step_1nm", log=log, spin_us=0, settle_s=0.2)
-            runner.probe(0.1)
-            runner.run()
-        finally:
-            assert log.close() == 0
+    with _live_runner(path, "step_1nm", settle_s=0.2) as runner:
+        runner.run()
     read = read_log(path)
     events = read.table("/eps/event")
     assert events["kind"].tolist() == ["settle_start", "manoeuvre_start", "manoeuvre_end"]
     start_ns, t0_ns = (int(t) for t in events.log_time_ns[:2])
     assert t0_ns - start_ns == 200 * 1_000_000
-    tx = read.table("/can/tx")
-    parser = Parser(messages=["EPS_TorqueReference"])
-    before = []
-    for i, (t_ns, fid, data, dlc) in enumerate(zip(tx.log_time_ns.tolist(), tx["id"].tolist(),
-                                                   tx["data"].tolist(), tx["dlc"].tolist(),
-                                                   strict=True)):
-        frame = parser.feed_data(fid, frame_payload(data, f"tx {i}").ljust(dlc, b"\0"), t_ns)
-        if t_ns < t0_ns:
-            before.append((frame.values["SteeringTorqueReference"],
-                           frame.values["ReferenceValid"]))
+    before = [(value, valid) for t_ns, value, valid in _sent_references(read) if t_ns < t0_ns]
     # one frame per deadline of the settle time (a missed one is skipped, never sent late)
     assert 150 <= len(before) <= 200 and set(before) == {(0.0, 1)}
     series = series_from_log(path)
@@ -613,29 +610,18 @@ def test_report_of_a_run_interrupted_in_its_settle_time_says_so(tmp_path: Path,
     import os
     import signal
     import threading
-    import uuid
 
-    import can
-
-    from eps_rt.hil import HilRunner, open_hil_log
     from eps_rt.logread import read_log
     from eps_rt.report import analyse
     from eps_rt.reportcheck import EXIT_NOT_JUDGED, check
 
     path = tmp_path / "hil.mcap"
-    channel = f"hil-settle-int-{uuid.uuid4().hex}"
-    with can.Bus(interface="virtual", channel=channel) as bus, _ecu_stand_in(channel):
-        log = open_hil_log(path, "step_1nm", {})
-        try:
-            runner = HilRunner(bus, "step_1nm", log=log, spin_us=0, settle_s=0.5)
-            runner.probe(0.1)
-            timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))
-            timer.start()
-            with pytest.raises(KeyboardInterrupt):
-                runner.run()
-            timer.join()
-        finally:
-            assert log.close() == 0
+    with _live_runner(path, "step_1nm", settle_s=0.5) as runner:
+        timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            runner.run()
+        timer.join()
     data = analyse(read_log(path))
     assert data.kind == "hil" and not data.figures
     assert [(name, figures) for name, _, figures in data.incomplete] == [("step_1nm", [])]
