@@ -98,6 +98,15 @@ class Packer:
         """Frame ID of message ``name`` (raises CodecError for an unknown name)."""
         return self._spec(name).frame_id
 
+    def sendable_range(self, name: str, signal: str) -> tuple[float, float]:
+        """The physical values [lowest, highest] that value signal ``signal`` of message
+        ``name`` is sent within: the decoded extreme raw values inside its DBC range, no wider
+        than its bits carry (`eps_rt.dbc.raw_limits`). CodecError for an unknown name."""
+        for entry in self._spec(name).value_signals:
+            if entry[0] == signal:
+                return entry[3], entry[4]
+        raise CodecError(f"{name}: no value signal {signal!r}")
+
     def next_counter(self, name: str) -> int:
         """The AliveCounter the next `pack` of ``name`` will use, 0..15."""
         self._spec(name)

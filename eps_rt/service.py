@@ -41,7 +41,6 @@ from eps_rt.core import (  # noqa: F401 (build_core: API)
     CoreInputs,
     build_core,
 )
-from eps_rt.dbc import MessageSpec
 from eps_rt.echo import EchoFilter, echoes_own_frames
 from eps_rt.logger import open_log  # noqa: F401 (re-exported: the service's API)
 from eps_rt.references import CanReference, Profile, parse_reference
@@ -165,9 +164,8 @@ class Service:
                                 f"loop runs at {config.rate_hz:g} Hz (dt = {config.dt_s:g} s)")
         db = load_dbc(config["service.dbc"] or None)
         self.packer = Packer(db)
-        highest = next(entry[4] for entry in MessageSpec(db.get_message_by_name(STATUS))
-                       .value_signals if entry[0] == "LoopOverruns")
-        self._overruns_max = int(min(highest, 65535.0))
+        self._overruns_max = int(min(self.packer.sendable_range(STATUS, "LoopOverruns")[1],
+                                     65535.0))
         """Where the status frame's LoopOverruns saturates: 65535, or below where the DBC's
         signal ends (a user DBC with fewer bits), since the packer refuses a larger value."""
         self.core = build_core(config, artifact)
@@ -386,8 +384,8 @@ class Service:
             why = fault_names(out.stop or out.faults)
             self.event("state", f"{out.previous_state.name} -> {out.state.name}"
                        + (f" ({why})" if why else ""), k, now_ns)
+            t2_ns = _pc()                         # (the rare event is no cycle's encode)
         u = out.motor_torque_cmd_nm
-        t2_ns = _pc()
         cmd = self.packer.pack(COMMAND_MESSAGE, {COMMAND_SIGNAL: u,
                                          "ControlActive": 1 if out.control_active else 0})
         phase_ns[_ENCODE] += _pc() - t2_ns
