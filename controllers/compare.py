@@ -18,7 +18,7 @@ import numpy as np
 
 from bench_sim.params import EpsParams
 from controllers.checks import requirement_figures
-from eps_rt.evaluation import GOALS, TABLE2, Figure, _format_value
+from eps_rt.evaluation import GOALS, TABLE2, Figure, format_value
 from eps_rt.manoeuvres import TABLE2_MANOEUVRES
 
 MODELS = ("linear", "nonlinear", "detailed")
@@ -85,7 +85,7 @@ def run_comparison(artifacts: dict[str, Any], p: EpsParams, dt_s: float = 1e-3,
 def _cell(figs: Sequence[Figure], manoeuvre: str, figure: str, mark: bool = True) -> str:
     for f in figs:
         if f.manoeuvre == manoeuvre and f.name == figure:
-            text = _format_value(f.name, f.value, f.note)
+            text = format_value(f.name, f.value, f.note)
             if not mark or f.passed is None:
                 return text
             return f"{text} {'ok' if f.passed else 'FAIL'}"

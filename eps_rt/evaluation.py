@@ -73,7 +73,7 @@ class Requirement:
     @property
     def text(self) -> str:
         """The target as written in a table, e.g. ``<= 0.100``."""
-        return ("<= " if self.at_most else ">= ") + _format_value(self.figure, self.bound)
+        return ("<= " if self.at_most else ">= ") + format_value(self.figure, self.bound)
 
 
 @dataclass(frozen=True)
@@ -373,7 +373,9 @@ def all_passed(figures: Sequence[Figure]) -> bool:
     return all(f.passed is not False for f in figures)
 
 
-def _format_value(name: str, value: float, note: str = "") -> str:
+def format_value(name: str, value: float, note: str = "") -> str:
+    """A figure's value as the tables print it: ``never`` for inf, 1 decimal for a frequency
+    (``*_hz``), 3 otherwise; ``>= `` in front where ``note`` says the true value is higher."""
     if math.isinf(value):
         return "never"
     if math.isnan(value):
@@ -389,7 +391,7 @@ def format_table(figures: Sequence[Figure], style: str = "markdown") -> str:
     a terminal).
     """
     head = ("manoeuvre", "figure", "value", "unit", "target", "result")
-    rows = [(f.manoeuvre, f.name, _format_value(f.name, f.value, f.note), f.unit,
+    rows = [(f.manoeuvre, f.name, format_value(f.name, f.value, f.note), f.unit,
              f.target.text if f.target else "-",
              "-" if f.passed is None else ("pass" if f.passed else "FAIL")) for f in figures]
     if style == "markdown":

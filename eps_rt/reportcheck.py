@@ -13,9 +13,9 @@ value; 2 argparse's usage error), so a gate can tell a missed target from a brok
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from eps_rt.evaluation import format_value
 from eps_rt.report import ReportData
 
 EXIT_MET = 0
@@ -45,12 +45,6 @@ class Verdict:
     line: str
     judged: int
     missed: int
-
-
-def _value(name: str, value: float) -> str:
-    if math.isinf(value):
-        return "never"
-    return f"{value:.1f}" if name.endswith("_hz") else f"{value:.3f}"
 
 
 def _not_judged(data: ReportData, invalid: dict[str, str], judged_names: set[str], *,
@@ -101,7 +95,7 @@ def check(data: ReportData) -> Verdict:
                                         f"Table 2 target: {why}", 0, 0)
     missed = [f for f in judged if not f.passed]
     if missed:
-        what = ", ".join(f"{f.manoeuvre} {f.name} {_value(f.name, f.value)} {f.unit} "
+        what = ", ".join(f"{f.manoeuvre} {f.name} {format_value(f.name, f.value)} {f.unit} "
                          f"(target {f.target.text})" for f in missed)
         return Verdict(EXIT_MISSED, f"check: MISS, {len(missed)} of {len(judged)} judged "
                                     f"Table 2 targets missed: {what}{tail}",

@@ -31,12 +31,9 @@ def _table(head: list[str], rows: list[list[str]]) -> str:
 
 def _figures_text(figures: list) -> str:
     """``name value unit, ...`` of figures that are not judged (no target, no result)."""
-    def value(f) -> str:
-        if math.isinf(f.value):
-            return "never"
-        return f"{f.value:.1f}" if f.name.endswith("_hz") else f"{f.value:.3f}"
+    from eps_rt.evaluation import format_value
 
-    return ", ".join(f"{f.name} {value(f)} {f.unit}" for f in figures)
+    return ", ".join(f"{f.name} {format_value(f.name, f.value)} {f.unit}" for f in figures)
 
 
 def _plots(data: ReportData, out: Path) -> dict[str, str]:
