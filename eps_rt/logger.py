@@ -128,6 +128,9 @@ class LogClient:
         except OSError as error:
             self._unlink()
             raise LogError(f"cannot create the log ring in {shm_dir}: {error.strerror}") from error
+        except LogError:                      # a fenced ring without libatomic (eps_rt.ring)
+            self._unlink()
+            raise
         rings = {n: [r.path, r.capacity] for n, r in self.rings.items()}
         spec = {"path": self.path, "rings": rings,
                 "metadata": dict(metadata or {}),

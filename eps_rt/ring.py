@@ -2,20 +2,27 @@
 
 Single producer (the loop's thread), single consumer (the writer process of
 :mod:`eps_rt.logger`), one file in /dev/shm per ring, mapped by both. A 128-byte header holds
-the producer's ``head`` and the consumer's ``tail`` (8-byte counters on separate cache lines;
-x86 stores are seen in program order, so a record is complete before its ``head`` is), then
-``capacity`` records. When a ring is full the producer drops the record and counts it; it
-never waits. Records are packed with ``struct.pack_into`` (about a microsecond) and read back
-as numpy structured arrays of the same layout: :data:`CYCLE_FIELDS`, :data:`FRAME_FIELDS`,
+the producer's ``head`` and the consumer's ``tail`` (8-byte counters on separate cache lines),
+then ``capacity`` records. A record must be complete before the consumer sees its ``head``,
+and read before the producer sees the ``tail`` that frees its slot. x86 (total store order)
+keeps both in program order, so plain stores do; on a weakly ordered CPU (ARM, POWER, RISC-V)
+the counters go through libatomic's acquire loads and release stores (``ldar``/``stlr`` on
+aarch64, about 2 us more per push), see :func:`fenced_default`. When a ring is full the
+producer drops the record and counts it; it never waits. Records are packed with
+``struct.pack_into`` (about a microsecond) and read back as numpy structured arrays of the same
+layout: :data:`CYCLE_FIELDS`, :data:`FRAME_FIELDS`,
 :data:`EVENT_FIELDS`, :data:`FLOATS_FIELDS`.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import errno
 import mmap
 import os
+import platform
 import struct
 from collections.abc import Sequence
 from typing import Any
@@ -78,6 +85,50 @@ def _dtype(fields: Sequence[tuple[str, str]]) -> np.dtype:
     return np.dtype(out)
 
 
+_TSO_MACHINES = frozenset({"x86_64", "amd64", "i386", "i486", "i586", "i686", "x86"})
+"""``platform.machine()`` names of CPUs whose stores are seen in program order (x86-TSO)."""
+
+_ACQUIRE, _RELEASE = 2, 3          # __ATOMIC_ACQUIRE, __ATOMIC_RELEASE (GCC's memory orders)
+
+
+def fenced_default(machine: str | None = None) -> bool:
+    """Whether a ring on this CPU needs ordered loads and stores of its counters: True except
+    on x86, whose total store order makes the plain stores correct (and cheapest)."""
+    return (machine if machine is not None else platform.machine()).lower() not in _TSO_MACHINES
+
+
+class _Atomics:
+    """libatomic's 8-byte ``__atomic_load_8`` / ``__atomic_store_8`` through ctypes: what a
+    C ring would write as ``atomic_load_explicit(p, memory_order_acquire)`` and a release
+    store. Python has no memory fence of its own; the opaque call also keeps the interpreter's
+    copy of the record (``struct.pack_into``) before the store that publishes it."""
+
+    def __init__(self, library: str = "atomic") -> None:
+        found = ctypes.util.find_library(library)
+        try:
+            lib = ctypes.CDLL(found or f"lib{library}.so.1")
+            # (getattr: a double-underscore name in a class body would be name-mangled)
+            load, store = getattr(lib, "__atomic_load_8"), getattr(lib, "__atomic_store_8")
+        except (OSError, AttributeError) as error:
+            raise LogError(
+                f"the log ring needs lib{library} (ordered loads and stores on this "
+                f"{platform.machine() or 'unknown'} CPU): {error}; install it "
+                f"(Debian: apt-get install libatomic1) or run with logging off") from None
+        load.argtypes, load.restype = [ctypes.c_void_p, ctypes.c_int], ctypes.c_uint64
+        store.argtypes, store.restype = [ctypes.c_void_p, ctypes.c_uint64, ctypes.c_int], None
+        self.load, self.store = load, store
+
+
+_atomics: _Atomics | None = None
+
+
+def _get_atomics() -> _Atomics:
+    global _atomics
+    if _atomics is None:
+        _atomics = _Atomics()
+    return _atomics
+
+
 def _allocate(fd: int, size: int) -> None:
     """Size the file and reserve its blocks (ENOSPC now rather than SIGBUS later)."""
     os.ftruncate(fd, size)
@@ -104,10 +155,22 @@ class Ring:
         Records; created when ``create``.
     create : bool
         Producer side: create and size the file.
+    fenced : bool, optional
+        Counters through acquire loads and release stores (libatomic); default
+        :func:`fenced_default` (off on x86 only). Both sides of one ring must agree on a
+        weakly ordered CPU; on x86 either works, which is how the fenced path is tested.
+
+    Raises
+    ------
+    LogError
+        ``fenced`` and libatomic is missing (before the loop starts).
     """
 
+    _base: Any = None
+    """ctypes view of the mapping (fenced rings only), released before the mapping closes."""
+
     def __init__(self, path: str, fields: Sequence[tuple[str, str]], capacity: int,
-                 create: bool) -> None:
+                 create: bool, fenced: bool | None = None) -> None:
         self.path = path
         self.codec = _struct(fields)
         self.dtype = _dtype(fields)
@@ -135,6 +198,20 @@ class Ring:
             if fd >= 0:
                 os.close(fd)
         self._index = memoryview(self.buf)[:HEADER_BYTES].cast("Q")
+        self.fenced = fenced_default() if fenced is None else bool(fenced)
+        if self.fenced:
+            try:
+                atomics = _get_atomics()
+            except LogError:
+                self._index.release()
+                self.buf.close()
+                raise
+            self._base = ctypes.c_char.from_buffer(self.buf)
+            address = ctypes.addressof(self._base)
+            self._load, self._store = atomics.load, atomics.store
+            self._head_address = address + 8 * _HEAD
+            self._tail_address = address + 8 * _TAIL
+            self.push = self._push_fenced            # type: ignore[method-assign]
         self._head = self._index[_HEAD]
         self.drops = 0
         self._pack_into = self.codec.pack_into
@@ -150,6 +227,18 @@ class Ring:
         self._pack_into(self.buf, HEADER_BYTES + (head % self.capacity) * self._size, *values)
         self._head = head + 1
         self._index[_HEAD] = head + 1
+        return True
+
+    def _push_fenced(self, *values: Any) -> bool:
+        """`push` on a weakly ordered CPU: the tail read before the slot is written (acquire),
+        the record written before its head is seen (release)."""
+        head = self._head
+        if head - self._load(self._tail_address, _ACQUIRE) >= self.capacity:
+            self.drops += 1
+            return False
+        self._pack_into(self.buf, HEADER_BYTES + (head % self.capacity) * self._size, *values)
+        self._head = head + 1
+        self._store(self._head_address, head + 1, _RELEASE)
         return True
 
     def request_stop(self) -> None:
@@ -184,7 +273,8 @@ class Ring:
 
     def pop_all(self) -> np.ndarray:
         """Every record pushed since the last call, oldest first (a copy)."""
-        head = self._index[_HEAD]
+        fenced = self.fenced
+        head = self._load(self._head_address, _ACQUIRE) if fenced else self._index[_HEAD]
         tail = self._index[_TAIL]
         n = head - tail
         if n <= 0:
@@ -196,7 +286,11 @@ class Ring:
         out = arr[start:start + first].copy()
         if first < n:
             out = np.concatenate([out, arr[:n - first]])
-        self._index[_TAIL] = head
+        del arr                                  # (an export of the mapping: close() needs none)
+        if fenced:                               # the copies are made before the slots are freed
+            self._store(self._tail_address, head, _RELEASE)
+        else:
+            self._index[_TAIL] = head
         self._index[_WRITTEN] = self._index[_WRITTEN] + n
         return out
 
@@ -210,4 +304,5 @@ class Ring:
             self._written_final = self._index[_WRITTEN]
             self._committed_final = self._index[_COMMITTED]
             self._index.release()
+            self._base = None
             self.buf.close()

@@ -19,6 +19,7 @@ from mcap.reader import make_reader
 
 from eps_rt.errors import LogError
 from eps_rt.logger import CYCLE_FIELDS, LogClient, Ring
+from eps_rt.ring import _Atomics, fenced_default
 
 
 def _messages(path: Path) -> dict[str, list[dict]]:
@@ -36,10 +37,12 @@ def _cycle_values(k: int) -> tuple:
             0, 1, -1, 0, 0, 1, 1, 1, 0, 0.7 / 3, 1 / 3, 0, 0, 0)
 
 
-def test_ring_wraps_and_drops_when_full(tmp_path: Path) -> None:
+@pytest.mark.parametrize("fenced", [False, True], ids=["plain", "fenced"])
+def test_ring_wraps_and_drops_when_full(tmp_path: Path, fenced: bool) -> None:
     path = str(tmp_path / "ring")
-    producer = Ring(path, CYCLE_FIELDS, 8, create=True)
-    consumer = Ring(path, CYCLE_FIELDS, 8, create=False)
+    producer = Ring(path, CYCLE_FIELDS, 8, create=True, fenced=fenced)
+    consumer = Ring(path, CYCLE_FIELDS, 8, create=False, fenced=fenced)
+    assert producer.fenced is fenced and consumer.fenced is fenced
     for k in range(6):
         assert producer.push(*_cycle_values(k))
     assert list(consumer.pop_all()["cycle"]) == list(range(6))
@@ -50,6 +53,65 @@ def test_ring_wraps_and_drops_when_full(tmp_path: Path) -> None:
     assert list(rows["cycle"]) == list(range(6, 14))     # wrapped around the end
     assert rows["torque_ref_nm"][0] == math.sin(6) / 3    # doubles stay bit-exact
     assert consumer.pop_all().size == 0 and producer.written == 14
+
+
+def test_fenced_ring_between_processes_keeps_every_record_whole(tmp_path: Path) -> None:
+    """The fenced ring (the default on ARM) across two processes: a consumer process pops
+    while this one pushes 20,000 records into 64 slots; every record it got is whole and in
+    order, and taken plus dropped is what was pushed. (x86 cannot show a reordering; this
+    checks the fenced path's counters and slot reuse under a live consumer.)"""
+    path = str(tmp_path / "ring")
+    producer = Ring(path, CYCLE_FIELDS, 64, create=True, fenced=True)
+    consumer = textwrap.dedent(f"""
+        import sys, time
+        import numpy as np
+        from eps_rt.ring import Ring, CYCLE_FIELDS
+        ring = Ring({path!r}, CYCLE_FIELDS, 64, create=False, fenced=True)
+        print("ready", flush=True)
+        cycles = []
+        bad = 0
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            rows = ring.pop_all()
+            bad += int(np.count_nonzero(rows["log_time_ns"] != 1000 * rows["cycle"]))
+            bad += int(np.count_nonzero(rows["t"] != rows["cycle"] * 0.5))
+            cycles += rows["cycle"].tolist()
+            if cycles and cycles[-1] == 19999:
+                break
+        ordered = all(b > a for a, b in zip(cycles, cycles[1:]))
+        print(len(cycles), bad, ordered, flush=True)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", consumer], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        pushed = 0
+        for k in range(20_000):
+            values = list(_cycle_values(k))
+            values[0], values[2] = 1000 * k, k * 0.5
+            while not producer.push(*values):     # keep the last record: the consumer's end
+                if k < 19_999:
+                    break
+                time.sleep(0.001)
+            else:
+                pushed += 1
+        count, bad, ordered = proc.communicate(timeout=90)[0].split()
+    finally:
+        proc.kill()
+        proc.wait()
+    assert int(bad) == 0 and ordered == "True"
+    assert int(count) == pushed and pushed + producer.drops >= 20_000
+    assert producer.written == pushed
+    producer.close()
+
+
+def test_ring_ordering_by_cpu() -> None:
+    assert not fenced_default("x86_64") and not fenced_default("AMD64")
+    assert fenced_default("aarch64") and fenced_default("armv7l") and fenced_default("riscv64")
+
+
+def test_fenced_ring_without_libatomic_is_a_one_line_error() -> None:
+    with pytest.raises(LogError, match=r"needs libno-such-atomic-lib .* apt-get install"):
+        _Atomics("no-such-atomic-lib")
 
 
 def test_writer_process_logs_every_topic_exactly(tmp_path: Path) -> None:
