@@ -18,21 +18,25 @@ Each :meth:`Service.cycle`:
 in lockstep on python-can's virtual bus (``eps-rt demo``); :meth:`Service.run` is the
 real-time loop (:mod:`eps_rt.loop`). Console messages (state changes, refused real-time
 settings) go through a reporter thread, never written from the loop itself.
+
+This module holds the cycle itself, the send side and stopping. The other parts of
+:class:`Service` are base classes in their own modules, so the cycle reads their state as its
+own attributes (no lookup or call added to the 1 kHz path): the receive side (step 1: drain,
+echo filter, samples, backlog) is :mod:`eps_rt.servicerx`; the run's statistics (lateness,
+compute, phase accounting, state counts, `Service.summary`) are :mod:`eps_rt.servicestats`;
+events, the console reporter and the once-per-status-period housekeeping (progress line,
+log-drop events, a dead log writer) are :mod:`eps_rt.serviceevents`.
 """
 
 from __future__ import annotations
 
-import math
-import queue
-import sys
-import threading
 import time
 from dataclasses import dataclass
 from typing import Any
 
 import can
 
-from eps_rt.codec import CAN_ERR_BUSOFF, Packer, Parser, load_dbc
+from eps_rt.codec import Packer, Parser, load_dbc
 from eps_rt.config import Config
 from eps_rt.core import (  # noqa: F401 (build_core: API)
     COMMAND_MESSAGE,
@@ -41,24 +45,24 @@ from eps_rt.core import (  # noqa: F401 (build_core: API)
     CoreInputs,
     build_core,
 )
-from eps_rt.echo import EchoFilter, echoes_own_frames
 from eps_rt.logger import open_log  # noqa: F401 (re-exported: the service's API)
 from eps_rt.references import CanReference, Profile, parse_reference
 from eps_rt.safety import Fault, State, fault_code, fault_names
-from eps_rt.timing import LatencyStats
+from eps_rt.serviceevents import Housekeeping, Reporter
+from eps_rt.servicerx import REFERENCE, SENSOR, VELOCITY, ReceiveSide
+from eps_rt.servicestats import (  # noqa: F401 (PHASES re-exported: the summary's phases)
+    CONTROL,
+    ENCODE,
+    LOG,
+    PHASES,
+    SEND,
+    RunStatistics,
+)
 
 _thread_time_ns = time.thread_time_ns
 
-SENSOR, VELOCITY, REFERENCE = "EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_TorqueReference"
 STATUS = "EPS_ControllerStatus"
-_NAN = math.nan
 _pc = time.perf_counter_ns
-PHASES = ("receive", "decode", "control", "encode", "send", "log")
-"""The parts of a cycle's compute that `Service.summary` reports (``compute_phases_us``):
-python-can's recv, the codec's checks and decoding, the core (safety, controller, limits),
-the packer, python-can's send, and the hand-off of frames and the cycle record to the log;
-what is left ("other") is the loop's own bookkeeping."""
-_RECEIVE, _DECODE, _CONTROL, _ENCODE, _SEND, _LOG = range(len(PHASES))
 _ACTIVE, _SAFE_STOP, _FAULT = State.ACTIVE, State.SAFE_STOP, State.FAULT
 ENOBUFS = 105
 
@@ -99,30 +103,7 @@ class CycleRecord:
     compute_us: float
 
 
-class Reporter:
-    """Prints one-line console messages from a thread, so the loop never writes to stderr."""
-
-    def __init__(self, stream: Any = None, quiet: bool = False) -> None:
-        self._queue: queue.SimpleQueue[str | None] = queue.SimpleQueue()
-        self._stream = stream
-        self._quiet = quiet
-        self._thread = threading.Thread(target=self._run, name="eps-rt-reporter", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while (line := self._queue.get()) is not None:
-            if not self._quiet:
-                print(line, file=self._stream or sys.stderr, flush=True)
-
-    def say(self, line: str) -> None:
-        self._queue.put(line)
-
-    def close(self) -> None:
-        self._queue.put(None)
-        self._thread.join(timeout=5)
-
-
-class Service:
+class Service(ReceiveSide, RunStatistics, Housekeeping):
     """The EPS torque-control service on one CAN bus.
 
     Parameters
@@ -174,73 +155,31 @@ class Service:
                           else parse_reference(config["service.reference"], config.dt_s))
         # EPS_TorqueReference only where the reference comes from CAN: with a built-in
         # profile another node's broken reference frames must not count toward the E2E stop
-        self.parser = Parser(db, messages=[SENSOR, VELOCITY]
-                             + ([REFERENCE] if self.reference.is_can else []))
+        parser = Parser(db, messages=[SENSOR, VELOCITY]
+                        + ([REFERENCE] if self.reference.is_can else []))
         self.log = log
-        self.reporter = reporter or Reporter(quiet=True)
         self.period_ns = config.period_ns
         self.start_ns = start_ns
         self.status_every = max(1, round(config.rate_hz / config["service.status_rate_hz"]))
-        self.progress_every = self.status_every * max(0, round(
-            progress_s * config.rate_hz / self.status_every))
         self._next_status_k = 0
         """First grid index of the next status slot: the status frame (and housekeeping) is
         due at the first cycle at or after it, so a loop that skips grid indices (overruns,
         ``--sync`` behind a slower ECU) still sends one per ``status_every`` indices."""
-        self._status_slots = 0
-        self._next_progress_k = self.progress_every
+        self._init_housekeeping(reporter, progress_s)
         self.log_frames = bool(config["log.frames"]) and log is not None
-        self.lateness = LatencyStats()
-        self.compute = LatencyStats()
-        self.compute_cpu = LatencyStats()
-        """The cycle's CPU time (thread clock): ``compute`` without the time the thread was
-        not scheduled (preempted by another task). A hypervisor's stolen time is left out only
-        where the guest kernel accounts it; on this VM both clocks read alike at 43 % steal
-        (p50 231/232 us), i.e. its vCPU was slow rather than descheduled."""
-        self.phase_ns = [0] * len(PHASES)
-        """Total time [ns] spent in each of `PHASES` over the run (one clock read at each
-        boundary, about 0.1 us each): where the compute goes, not only how much."""
-        self.cycles = 0
-        self.backlog_discarded = 0
-        """Frames queued before the real-time loop started, dropped unparsed (`run`)."""
-        self.state_cycles = [0] * len(State)
-        """Cycles that ended in each state (index: State value)."""
-        self.overruns = 0
+        self._init_statistics()
         self.tx_errors = 0
-        self.rx_errors = 0
-        self.error_frames = 0
-        self.echo = EchoFilter() if echoes_own_frames(bus) else None
-        """Consumes this node's own frames handed back by the bus (udp_multicast)."""
-        self._torque = self._velocity = self._ref = _NAN
-        self._torque_k = self._velocity_k = self._ref_k = -1
-        self._ref_valid = False
+        self._init_receive(parser)
         self._pending_faults = 0          # from last cycle's sends, for this cycle's core
         self._active_k = -1
         self._rejected_total = 0
-        self._reported_drops = 0
-        self._drops_seen = 0                # log.drops at the previous status slot
-        self._drop_episode_from = -1        # drops before the running episode (-1: none)
-        self._next_drop_report_k = 0
-        self._log_dead = False
-        self._pending_rx: list[can.Message] = []
         self.last: CycleRecord | None = None
         self._stop_calls = 0                # stop() calls: a later one may abort the ramp
         self._first_stop_ns = 0
         self._stop_requested = False
         self._abort = False
 
-    # -- helpers --------------------------------------------------------------------------
-    def event(self, kind: str, detail: str, cycle: int = -1, now_ns: int | None = None,
-              say: bool = True) -> None:
-        """Log (and print) an event; cheap enough for the loop (rare)."""
-        now_ns = time.monotonic_ns() if now_ns is None else now_ns
-        t_s = (now_ns - self.start_ns) * 1e-9 if self.start_ns is not None else 0.0
-        state = self.core.state.name
-        if self.log is not None:
-            self.log.event(now_ns, t_s, cycle, kind, detail, state)
-        if say:
-            self.reporter.say(f"eps-rt: {kind}: {detail}")
-
+    # -- send side ------------------------------------------------------------------------
     def _send(self, msg: can.Message, now_ns: int, timeout_s: float = 0.0) -> int:
         """Send (without waiting in the loop); the fault bits of a failure (next cycle)."""
         msg.timestamp = time.time()
@@ -249,87 +188,23 @@ class Service:
         try:
             self.bus.send(msg, timeout=timeout_s)
         except can.CanOperationError as error:
-            phase_ns[_SEND] += _pc() - t_ns      # a failed send is still time in send
+            phase_ns[SEND] += _pc() - t_ns      # a failed send is still time in send
             self.tx_errors += 1
             text = str(error).lower()
             full = "buffer full" in text or getattr(error, "error_code", None) == ENOBUFS
             return int(Fault.TX_BUFFER_FULL if full else Fault.BUS_ERROR)
         except can.CanError:
-            phase_ns[_SEND] += _pc() - t_ns
+            phase_ns[SEND] += _pc() - t_ns
             self.tx_errors += 1
             return int(Fault.BUS_ERROR)
         if self.echo is not None:
             self.echo.sent(msg)
         t1_ns = _pc()
-        phase_ns[_SEND] += t1_ns - t_ns
+        phase_ns[SEND] += t1_ns - t_ns
         if self.log_frames:
             self.log.frame(now_ns, msg, True)
-            phase_ns[_LOG] += _pc() - t1_ns
+            phase_ns[LOG] += _pc() - t1_ns
         return 0
-
-    def _drain(self, k: int, now_ns: int) -> int:
-        """Receive everything queued; update samples; the fault bits seen."""
-        faults = 0
-        recv = self.bus.recv
-        parser = self.parser
-        echo = self.echo
-        pending, self._pending_rx = self._pending_rx, []
-        phase_ns = self.phase_ns
-        # one clock read per boundary: each stretch goes to the phase it ends
-        t_ns = _pc()
-        while True:
-            if pending:
-                msg = pending.pop(0)
-            else:
-                try:
-                    msg = recv(timeout=0)
-                except can.CanError:
-                    self.rx_errors += 1
-                    faults |= Fault.BUS_ERROR
-                    break
-                finally:
-                    t1_ns = _pc()
-                    phase_ns[_RECEIVE] += t1_ns - t_ns
-                    t_ns = t1_ns
-                if msg is None:
-                    break
-            if echo is not None and echo.is_echo(msg):
-                continue
-            if self.log_frames:
-                self.log.frame(now_ns, msg, False)
-                t1_ns = _pc()
-                phase_ns[_LOG] += t1_ns - t_ns
-                t_ns = t1_ns
-            if msg.is_error_frame:
-                self.error_frames += 1
-                if msg.arbitration_id & CAN_ERR_BUSOFF:
-                    faults |= Fault.BUS_OFF
-                parser.feed(msg, now_ns)
-                continue
-            frame = parser.feed(msg, now_ns)
-            if frame is None:
-                t1_ns = _pc()
-                phase_ns[_DECODE] += t1_ns - t_ns
-                t_ns = t1_ns
-                continue
-            name, values = frame.name, frame.values
-            if name == SENSOR:
-                if values["TorqueSensorStatus"] == 0:
-                    self._torque, self._torque_k = values["TorsionBarTorque"], k
-                else:
-                    faults |= Fault.SENSOR_STATUS
-            elif name == VELOCITY:
-                if values["RotorVelocityStatus"] == 0:
-                    self._velocity, self._velocity_k = values["RotorVelocity"], k
-                else:
-                    faults |= Fault.SENSOR_STATUS
-            elif name == REFERENCE:
-                self._ref, self._ref_k = values["SteeringTorqueReference"], k
-                self._ref_valid = values["ReferenceValid"] == 1
-            t1_ns = _pc()
-            phase_ns[_DECODE] += t1_ns - t_ns
-            t_ns = t1_ns
-        return faults
 
     # -- one cycle --------------------------------------------------------------------------
     def cycle(self, now_ns: int, index: int | None = None, deadline_ns: int | None = None,
@@ -377,7 +252,7 @@ class Service:
             ref_age, ref_valid, int(faults), rx_rejected)
         out = self.core.step(k, inputs)
         t2_ns = _pc()
-        phase_ns[_CONTROL] += t2_ns - t1_ns
+        phase_ns[CONTROL] += t2_ns - t1_ns
         if out.state is not out.previous_state:
             if out.state is _ACTIVE and self._active_k < 0:
                 self._active_k = k
@@ -388,7 +263,7 @@ class Service:
         u = out.motor_torque_cmd_nm
         cmd = self.packer.pack(COMMAND_MESSAGE, {COMMAND_SIGNAL: u,
                                          "ControlActive": 1 if out.control_active else 0})
-        phase_ns[_ENCODE] += _pc() - t2_ns
+        phase_ns[ENCODE] += _pc() - t2_ns
         sent_faults = self._send(cmd, now_ns)
         if k >= self._next_status_k:
             self._next_status_k = (k // self.status_every + 1) * self.status_every
@@ -409,7 +284,7 @@ class Service:
                            int(out.state), 0, out.controller_torque_nm, u, out.faults,
                            self.overruns, self.log.drops)
             t4_ns = time.perf_counter_ns()
-            phase_ns[_LOG] += t4_ns - t3_ns
+            phase_ns[LOG] += t4_ns - t3_ns
             compute_ns = t4_ns - t0
         self.compute_cpu.add(_thread_time_ns() - c0)
         self.lateness.add(lateness_ns)
@@ -427,50 +302,8 @@ class Service:
         msg = self.packer.pack(STATUS, {"State": int(monitor.state),
                                         "FaultCode": fault_code(monitor.first_fault),
                                         "LoopOverruns": min(self.overruns, self._overruns_max)})
-        self.phase_ns[_ENCODE] += _pc() - t_ns
+        self.phase_ns[ENCODE] += _pc() - t_ns
         return self._send(msg, now_ns, timeout_s)
-
-    def _housekeeping(self, k: int, now_ns: int) -> None:
-        """Every status period: progress line, log drops and a dead writer (once)."""
-        self._status_slots += 1
-        if self.progress_every and k >= self._next_progress_k:
-            self._next_progress_k = (k // self.progress_every + 1) * self.progress_every
-            late = self.lateness
-            self.reporter.say(
-                f"eps-rt: t {k * self.config.dt_s:.0f} s, {self.core.state.name}, "
-                f"{self.overruns} overruns, lateness max {late.max_seen_us:.0f} us"
-                + (f", {self.log.drops} log drops" if self.log is not None else ""))
-        log = self.log
-        if log is None:
-            return
-        self._report_drops(k, now_ns, log.drops)
-        if not self._log_dead and self._status_slots % 100 == 1 and not log.alive():
-            self._log_dead = True
-            self.event("log", f"log writer exited ({log.process.returncode}); the loop goes "
-                       f"on, records are dropped and counted", k, now_ns)
-
-    def _report_drops(self, k: int, now_ns: int, drops: int) -> None:
-        """/eps/event for log drops: when they start, once a second while they go on, and
-        when they end (a status slot without a new drop), so a writer that stays behind
-        for minutes writes a few events, not one per status period."""
-        new, self._drops_seen = drops > self._drops_seen, drops
-        if new and self._drop_episode_from < 0:
-            self._drop_episode_from = self._reported_drops
-            self.event("log_drop", f"log records dropped (ring full): "
-                       f"{drops - self._reported_drops}, {drops} in all", k, now_ns,
-                       say=self._reported_drops == 0)
-        elif new and k >= self._next_drop_report_k:
-            self.event("log_drop", f"log records still dropped: {drops - self._reported_drops} "
-                       f"more, {drops} in all", k, now_ns, say=False)
-        elif not new and self._drop_episode_from >= 0:
-            self.event("log_drop", f"log records no longer dropped: "
-                       f"{drops - self._drop_episode_from} in this episode, {drops} in all",
-                       k, now_ns, say=False)
-            self._drop_episode_from = -1
-        else:
-            return
-        self._reported_drops = drops
-        self._next_drop_report_k = k + round(self.config.rate_hz)
 
     # -- stopping ---------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -501,59 +334,6 @@ class Service:
             self._send_status(now_ns, timeout_s)
         finally:
             self.phase_ns[:] = phases
-
-    def summary(self) -> dict[str, Any]:
-        """Counters of the run (printed by ``eps-rt run`` and written to the log's end)."""
-        out: dict[str, Any] = {
-            "cycles": self.cycles, "overruns": self.overruns,
-            "lateness": self.lateness.summary(), "compute": self.compute.summary(),
-            "compute_cpu": self.compute_cpu.summary(),
-            "compute_phases_us": self.phase_means_us(),
-            "state": self.core.state.name, "faults": fault_names(self.core.monitor.faults),
-            "state_cycles": {s.name: self.state_cycles[s] for s in State},
-            "first_fault": fault_names(self.core.monitor.first_fault),
-            "tx_errors": self.tx_errors, "rx_errors": self.rx_errors,
-            "error_frames": self.error_frames,
-            "own_echoes": self.echo.echoes if self.echo is not None else 0,
-            "rx": {name: h.as_dict() for name, h in self.parser.health.items()},
-            "unknown_ids": dict(self.parser.bus_health.unknown_ids),
-            "rx_backlog_discarded": self.backlog_discarded,
-        }
-        if self.log is not None:
-            out["log_drops"] = self.log.drops
-        return out
-
-    def phase_means_us(self) -> dict[str, float]:
-        """Mean time per cycle [us] in each of `PHASES`, and ``other`` (the rest of
-        ``compute``); all 0 before the first cycle."""
-        n = self.compute.n
-        if not n:
-            return dict.fromkeys((*PHASES, "other"), 0.0)
-        out = {name: total / n * 1e-3 for name, total in zip(PHASES, self.phase_ns, strict=True)}
-        out["other"] = max(0.0, self.compute.sum_us / n - sum(out.values()))
-        return out
-
-    def discard_backlog(self, max_frames: int = 100_000) -> int:
-        """Drop the frames queued before the loop starts; how many (at most ``max_frames``).
-
-        The ECU sends while the service imports, loads and starts its logger (seconds):
-        the first cycle would drain that whole queue (3 ms seen, a missed deadline) and
-        take samples from before the run for fresh ones. Dropping them before any frame is
-        parsed leaves no counter history, so the first frame of the run is not a jump.
-        """
-        self._pending_rx.clear()
-        recv = self.bus.recv
-        count = 0
-        while count < max_frames:
-            try:
-                msg = recv(timeout=0)
-            except can.CanError:
-                break                           # the first cycle's drain reports it
-            if msg is None:
-                break
-            count += 1
-        self.backlog_discarded = count
-        return count
 
     def run(self, *, duration_s: float | None = None, realtime: Any = None) -> dict[str, Any]:
         """The real-time loop until :meth:`stop` (or ``duration_s``); see :mod:`eps_rt.loop`."""
