@@ -23,8 +23,9 @@ import numpy as np
 
 from eps_rt.errors import EpsRtError
 from eps_rt.export import check_output_folder, export_csv, output_folder
-from eps_rt.logread import EpsLog, Table, frame_payload, read_log, records_missing
+from eps_rt.logread import EpsLog, Table, frame_payload, read_log
 from eps_rt.mcaplog import TOPIC_CAN_RX, TOPIC_CAN_TX, TOPIC_CYCLE, TOPIC_EVENT
+from eps_rt.reportdrops import LogDrops, drop_notes, log_drops
 from eps_rt.segments import Segment, find_manoeuvres, segment_series
 
 #: Percentiles of the timing statistics.
@@ -53,8 +54,12 @@ class ReportData:
     figures: list[Any] = field(default_factory=list)
     not_evaluated: list[tuple[str, str]] = field(default_factory=list)
     incomplete: list[tuple[str, str, list[Any]]] = field(default_factory=list)
-    """``(manoeuvre, why, figures)`` of each manoeuvre cut short: its figures over the part
-    that ran, judged neither pass nor fail (they are not in ``figures``)."""
+    """``(manoeuvre, why, figures)`` of each manoeuvre cut short or with cycle records the
+    logger dropped in its window (``drops``): its figures over the records logged, judged
+    neither pass nor fail (they are not in ``figures``)."""
+    drops: LogDrops = field(default_factory=LogDrops)
+    """Records the logger dropped (:mod:`eps_rt.reportdrops`), of a service log; none counted
+    in other logs (a HIL log cannot show its drops: ``eps-rt hil`` counts them)."""
     invalid: list[tuple[str, str]] = field(default_factory=list)
     """``(manoeuvre, why)`` of each manoeuvre of a HIL log whose run was invalid (the service
     not active throughout, a stall: :mod:`eps_rt.hileval`): its figures are shown, but
@@ -178,13 +183,17 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
                           "motor_torque_cmd_nm", "lateness_us", "compute_us", "faults",
                           "rx_rejected", "overruns", "log_drops"), str(log.path))
     segments, not_played = find_manoeuvres(log, scenario, t_start_s)
-    data = ReportData(log, segments, not_evaluated=not_played)
-    for seg in data.segments:
-        if seg.complete:
+    data = ReportData(log, segments, not_evaluated=not_played,
+                      drops=log_drops(cycles, segments))
+    for i, seg in enumerate(data.segments):
+        # a window with records the logger dropped is not judged: the peak may be in the hole
+        dropped = data.drops.window_text(i)
+        if seg.complete and not dropped:
             _evaluate_into(data, seg.name, *segment_series(cycles, seg))
         else:
-            _not_judged_into(data, seg.name, seg.incomplete, *segment_series(cycles, seg))
-    data.notes += _missing_notes(cycles, data.segments)
+            why = "; ".join(text for text in (seg.incomplete, dropped) if text)
+            _not_judged_into(data, seg.name, why, *segment_series(cycles, seg))
+    data.notes += drop_notes(data.drops)
     for name in ("lateness_us", "compute_us"):
         if name in cycles:
             data.timing.append(timing_stats(name, cycles[name]))
@@ -197,30 +206,6 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
             data.counters[name] = int(v.sum() if how == "sum" else v[-1])
     data.counters["cycles"] = len(cycles)
     return data
-
-
-def _missing_notes(cycles: Table, segments: list[Segment]) -> list[str]:
-    """Say where cycle records are missing (dropped by the logger), per manoeuvre: the
-    figures of such a manoeuvre come from the records that remain."""
-    if "cycle" not in cycles or len(cycles) < 2:
-        return []
-    numbers = np.asarray(cycles["cycle"], dtype=float)
-    if not np.all(np.isfinite(numbers)):       # a forged or damaged log: no cycle numbers
-        return ["some /eps/cycle records have no cycle number: missing records not counted"]
-    overruns = np.asarray(cycles["overruns"], dtype=float) if "overruns" in cycles else None
-    missing = records_missing(numbers, overruns)
-    gaps = np.flatnonzero(missing > 0)
-    if not gaps.size:
-        return []
-    t = np.asarray(cycles["t"], dtype=float)
-    notes = [f"{int(missing[gaps].sum())} cycle records missing in {gaps.size} gaps (dropped "
-             f"by the logger, first after t = {t[gaps[0] - 1]:.3f} s)"]
-    for seg in segments:
-        inside = gaps[(t[gaps] > seg.t_start_s) & (t[gaps - 1] < seg.t_end_s)]
-        if inside.size:
-            notes.append(f"{seg.name}: {int(missing[inside].sum())} cycle records missing "
-                         f"within it: its figures come from the records that remain")
-    return notes
 
 
 def _evaluate_into(data: ReportData, name: str, t: np.ndarray, r: np.ndarray,

@@ -6,9 +6,15 @@ already judged. A figure is judged when its manoeuvre ran to its end (a manoeuvr
 stays "not judged", :attr:`eps_rt.segments.Segment.incomplete`), it evaluated, it has a Table 2
 target, and, for a log of ``eps-rt hil``, the run was valid (:mod:`eps_rt.hileval`: the
 service active throughout, no stall), as ``eps-rt hil`` itself decides (but for log records
-its writer dropped, which ``eps-rt hil`` counts and the log cannot show). The exit statuses are
-those of ``eps-rt hil``: 1 stays the error of every command (an unreadable log, a bad
-value; 2 argparse's usage error), so a gate can tell a missed target from a broken pipeline.
+its writer dropped, which ``eps-rt hil`` counts and the log cannot show). In a service log
+the figures of a manoeuvre whose window lost cycle records to the logger (a full ring:
+:mod:`eps_rt.reportdrops`) are not judged either, and the gate does not pass such a log: exit
+:data:`EXIT_INCOMPLETE`, unless a judged target was missed. The exit statuses 3 and 4 are
+those of ``eps-rt hil`` (which counts its own writer's drops as an invalid run, 4; a service
+log shows which manoeuvre lost records, and 5 tells a gate that the log, not the controller,
+failed: run again with the logger keeping up); 1 stays the error of every command (an
+unreadable log, a bad value; 2 argparse's usage error), so a gate can tell a missed target
+from a broken pipeline.
 """
 
 from __future__ import annotations
@@ -17,6 +23,7 @@ from dataclasses import dataclass
 
 from eps_rt.evaluation import format_value
 from eps_rt.report import ReportData
+from eps_rt.reportdrops import drops_text
 
 EXIT_MET = 0
 """Every judged Table 2 target met (and at least one judged)."""
@@ -24,7 +31,12 @@ EXIT_MISSED = 3
 """A judged Table 2 target missed (``eps-rt hil``'s status for a miss)."""
 EXIT_NOT_JUDGED = 4
 """Nothing could be judged: no complete, valid manoeuvre with a Table 2 target in the log
-(``eps-rt hil``'s status for a run that cannot be judged)."""
+(``eps-rt hil``'s status for a run that cannot be judged); but see :data:`EXIT_INCOMPLETE`."""
+EXIT_INCOMPLETE = 5
+"""An incomplete log: the logger dropped cycle records in the window of a manoeuvre with
+Table 2 targets, so those are not judged (its peak may be in the hole), and no judged target
+was missed (a miss is 3 whatever else). Also when that leaves nothing judged: the log, not
+the run, is what failed. Drops outside every such window only count in the line."""
 
 
 @dataclass(frozen=True)
@@ -34,7 +46,8 @@ class Verdict:
     Attributes
     ----------
     exit_status : int
-        :data:`EXIT_MET`, :data:`EXIT_MISSED` or :data:`EXIT_NOT_JUDGED`.
+        :data:`EXIT_MET`, :data:`EXIT_MISSED`, :data:`EXIT_NOT_JUDGED` or
+        :data:`EXIT_INCOMPLETE`.
     line : str
         One line for the user, starting with ``check:``.
     judged, missed : int
@@ -47,14 +60,33 @@ class Verdict:
     missed: int
 
 
+def _holed(data: ReportData) -> list[tuple[str, str]]:
+    """``(manoeuvre, why)`` of each manoeuvre with Table 2 targets left unjudged because the
+    logger dropped cycle records in its window (:mod:`eps_rt.reportdrops`)."""
+    from eps_rt.evaluation import TABLE2
+
+    targeted = {q.manoeuvre for q in TABLE2}
+    return [(name, why) for name, why, _ in data.incomplete
+            if name in targeted and data.drops.in_window(name)]
+
+
 def _not_judged(data: ReportData, invalid: dict[str, str], judged_names: set[str], *,
-                why: bool) -> list[str]:
-    """Every manoeuvre of the log whose targets were not judged, with the kind of reason
-    (``why``: and the reason itself)."""
+                why: bool, skip: frozenset[str] = frozenset()) -> list[str]:
+    """Every manoeuvre of the log whose targets were not judged, but those in ``skip``, with
+    the kind of reason (``why``: and the reason itself; always for a window with dropped
+    records, whose count the gate's reader needs)."""
+    from eps_rt.evaluation import TABLE2
+
+    targeted = {q.manoeuvre for q in TABLE2}
+
     def item(name: str, kind: str, reason: str) -> str:
+        if data.drops.in_window(name):
+            return (f"{name} ({kind}: {reason})" if name in targeted
+                    else f"{name} (no Table 2 target; {kind}: {reason})")
         return f"{name} ({kind}: {reason})" if why else f"{name} ({kind})"
 
-    out = [item(name, "incomplete", reason) for name, reason, _ in data.incomplete]
+    out = [item(name, "incomplete", reason) for name, reason, _ in data.incomplete
+           if name not in skip]
     out += [item(name, "not evaluated", reason) for name, reason in data.not_evaluated]
     listed = {name for name, _ in data.not_evaluated}     # (an invalid run may not evaluate)
     out += [item(name, "invalid run", reason) for name, reason in invalid.items()
@@ -76,14 +108,33 @@ def check(data: ReportData) -> Verdict:
     Returns
     -------
     Verdict
-        Missed when any judged target is missed; met when all judged ones are met; not judged
-        when there is none (the line says why, per manoeuvre).
+        Missed when any judged target is missed; else incomplete when a manoeuvre with
+        targets lost cycle records in its window; else met when all judged ones are met, not
+        judged when there is none (the line says why, per manoeuvre). Records the logger
+        dropped anywhere are counted at the line's end.
     """
     invalid = dict(data.invalid)
     judged = [f for f in data.figures if f.passed is not None and f.manoeuvre not in invalid]
     names = list(dict.fromkeys(f.manoeuvre for f in judged))
+    holed = _holed(data)
+    dropped = drops_text(data.drops)
+    end = f"; {dropped}" if dropped else ""
+    missed = [f for f in judged if not f.passed]
+    if holed and not missed:
+        rest = _not_judged(data, invalid, set(names), why=not judged,
+                           skip=frozenset(name for name, _ in holed))
+        met = (f"all {len(judged)} judged Table 2 targets met ({', '.join(names)})" if judged
+               else "no other Table 2 target judged")
+        return Verdict(EXIT_INCOMPLETE, f"check: INCOMPLETE, {len(holed)} "
+                                        f"manoeuvre{'s' if len(holed) > 1 else ''} with Table 2 "
+                                        f"targets not judged: "
+                                        + ", ".join(f"{name} (incomplete: {why})"
+                                                    for name, why in holed)
+                                        + f"; {met}"
+                                        + (f"; not judged: {', '.join(rest)}" if rest else "")
+                                        + end, len(judged), 0)
     rest = _not_judged(data, invalid, set(names), why=not judged)
-    tail = f"; not judged: {', '.join(rest)}" if rest and judged else ""
+    tail = (f"; not judged: {', '.join(rest)}" if rest and judged else "") + end
     if not judged:
         if rest:
             why = "; ".join(rest)
@@ -92,8 +143,7 @@ def check(data: ReportData) -> Verdict:
         else:
             why = "no manoeuvre found in the log (try --scenario NAME)"
         return Verdict(EXIT_NOT_JUDGED, f"check: nothing judged: no complete manoeuvre with a "
-                                        f"Table 2 target: {why}", 0, 0)
-    missed = [f for f in judged if not f.passed]
+                                        f"Table 2 target: {why}{end}", 0, 0)
     if missed:
         what = ", ".join(f"{f.manoeuvre} {f.name} {format_value(f.name, f.value)} {f.unit} "
                          f"(target {f.target.text})" for f in missed)

@@ -36,6 +36,18 @@ def _figures_text(figures: list) -> str:
     return ", ".join(f"{f.name} {format_value(f.name, f.value)} {f.unit}" for f in figures)
 
 
+def _what_remains(data: ReportData, name: str) -> str:
+    """What an incomplete manoeuvre's figures come from: the records the logger kept (holes
+    in its window), or the part that ran (cut short)."""
+    return "records logged" if data.drops.in_window(name) else "part that ran"
+
+
+def _dropped_cell(data: ReportData, index: int) -> str:
+    """The segment table's note on records the logger dropped in segment ``index``."""
+    n = data.drops.by_manoeuvre[index][1] if index < len(data.drops.by_manoeuvre) else 0
+    return f"; {n} cycle records dropped" if n else ""
+
+
 def _plots(data: ReportData, out: Path) -> dict[str, str]:
     """Draw every plot; returns name -> file name relative to ``out``."""
     from eps_rt import plots
@@ -123,7 +135,8 @@ def render(data: ReportData, out: Path) -> str:
         lines.append("")
     if data.incomplete:
         lines += [f"- **{name}** incomplete, not judged: {why}"
-                  + (f"; over the part that ran: {_figures_text(figures)}" if figures else "")
+                  + (f"; over the {_what_remains(data, name)}: {_figures_text(figures)}"
+                     if figures else "")
                   for name, why, figures in data.incomplete]
         lines.append("")
     if data.notes:
@@ -135,8 +148,9 @@ def render(data: ReportData, out: Path) -> str:
     elif data.segments:
         lines += [_table(["manoeuvre", "from [s]", "to [s]", "found by", "complete"],
                          [[s.name, _fmt(s.t_start_s, 3), _fmt(s.t_end_s, 3), s.source,
-                           "yes" if s.complete else f"no, {s.missing_s:.3f} s missing"]
-                          for s in data.segments]), ""]
+                           ("yes" if s.complete else f"no, {s.missing_s:.3f} s missing")
+                           + _dropped_cell(data, i)]
+                          for i, s in enumerate(data.segments)]), ""]
     if data.frequency_response is not None:
         f, ratio, phase = data.frequency_response
         lines += ["### Frequency response", "", f"![Bode magnitude]({files['bode']})", "",

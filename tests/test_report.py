@@ -323,17 +323,22 @@ def test_a_converted_bus_recording_gets_its_e2e_report(tmp_path: Path) -> None:
 def test_records_missing_in_a_manoeuvre_are_said(session: tuple[Path, dict],
                                                  tmp_path: Path) -> None:
     """A log with dropped cycle records was evaluated over the hole without a word; the
-    report now says how many records are missing and in which manoeuvre."""
+    report now says how many records are missing, and the manoeuvre they are missing from
+    is incomplete: its figures are shown, not judged (the peak may be in the hole)."""
     assert not [n for n in analyse(read_log(session[0])).notes if "missing" in n]
     path = tmp_path / "holes.mcap"
     _write_session(path, missing=range(2000, 2150))       # 2.0-2.149 s: within sine_3hz
     data = analyse(read_log(path))
-    assert data.notes[0] == ("150 cycle records missing in 1 gaps (dropped by the logger, "
-                             "first after t = 1.999 s)")
-    assert data.notes[1:] == ["sine_3hz: 150 cycle records missing within it: its figures "
-                              "come from the records that remain"]
-    assert "sine_3hz: 150 cycle records missing" in write_report(
-        path, tmp_path / "rep").read_text()
+    assert data.notes == ["150 cycle records missing in 1 gaps (dropped by the logger, "
+                          "first after t = 1.999 s)"]
+    why = "150 cycle records dropped by the logger in its window"
+    assert [(name, text) for name, text, _ in data.incomplete] == [("sine_3hz", why)]
+    assert "sine_3hz" not in {f.manoeuvre for f in data.figures}
+    assert {f.manoeuvre for f in data.figures} == {"step_1nm", "frequency_response",
+                                                   "rack_force_500n"}
+    text = write_report(path, tmp_path / "rep").read_text()
+    assert f"- **sine_3hz** incomplete, not judged: {why}; over the records logged: " in text
+    assert "| sine_3hz | 1.500 | 3.501 | event | yes; 150 cycle records dropped |" in text
     from test_replay import _rewrite_cycles
 
     forged = tmp_path / "forged.mcap"        # a null cycle number is no 2**63 missing records
