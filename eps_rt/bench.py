@@ -35,7 +35,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -91,6 +90,11 @@ START_MARGIN_S = 120.0
 log's close on a slow host take seconds; a run still going after this has hung."""
 
 
+STOP_TIMEOUT_S = 10.0
+"""How long a phase's processes get after SIGINT before SIGKILL [s] (the service's stop
+ramp, its zero command and the log's close)."""
+
+
 def wait_service(proc: subprocess.Popen, duration_s: float, limit_s: float,
                  progress: Callable[[float], None] | None = None) -> None:
     """Wait for the service process, reporting progress every 5 s against ``duration_s``.
@@ -129,10 +133,8 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
                                          bus)
     # stderr to files, not pipes: nobody reads a pipe while the phase runs, and the peer's
     # progress line every 5 s would fill one (64 KiB) and block it in a long phase
-    peer_err = (workdir / f"{name}_peer.stderr").open("w")
-    peer_proc = subprocess.Popen(ns.command(peer_cmd), stdout=subprocess.DEVNULL,
-                                 stderr=peer_err, text=True, start_new_session=True)
-    peer_err.close()
+    with (workdir / f"{name}_peer.stderr").open("w") as peer_err:
+        ns.popen(peer_cmd, stdout=subprocess.DEVNULL, stderr=peer_err, text=True)
     cmd = [sys.executable, "-m", "eps_rt.cli", "run", *bus,
            "--controller", controller, "--rate", str(rate_hz),
            "--reference", "sine:1:0.5", "--duration", str(duration_s), "--quiet",
@@ -142,27 +144,18 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
         cmd += ["--log", str(workdir / "bench.mcap")]
     if config:
         cmd += ["--config", str(Path(config).resolve())]
-    service = None
     try:
         time.sleep(1.0)                                      # the peer's imports
         service_err_path = workdir / f"{name}.stderr"
         with service_err_path.open("w") as service_err:
-            service = subprocess.Popen(ns.command(cmd), stdout=subprocess.DEVNULL,
-                                       stderr=service_err, text=True, start_new_session=True)
+            service = ns.popen(cmd, stdout=subprocess.DEVNULL, stderr=service_err, text=True)
         wait_service(service, duration_s, duration_s + START_MARGIN_S, progress)
         if service.returncode:
             stderr = service_err_path.read_text(errors="replace").strip()
             raise BenchError(f"eps-rt run failed ({service.returncode}): "
                              f"{stderr.splitlines()[-1] if stderr else ''}")
     finally:
-        for proc in (service, peer_proc):                  # also on Ctrl-C: no orphans
-            if proc is not None and proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGINT)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait()
+        ns.stop_all(STOP_TIMEOUT_S)                          # also on Ctrl-C: no orphans
     data = json.loads(summary_path.read_text())
     result = PhaseResult(
         name, LatencyStats.from_histogram(data["lateness_histogram_us"],

@@ -5,8 +5,9 @@ namespace the bench creates (:class:`NetNamespace`: loopback only, never the hos
 network); with ``-i/-c`` they open that bus directly (:class:`DirectBus`: a bench PC's
 ``socketcan`` ``vcan0`` or the CAN adapter), refused by :func:`check_bus` where the processes
 could not meet on it. Kept apart from :mod:`eps_rt.bench` (what the phases measure) because
-it is process and network set-up, the same for every closed-loop phase. The test suite's
-``netns`` fixture (tests/conftest.py) uses the same :class:`NetNamespace`.
+it is process and network set-up, the same for every closed-loop phase. Both places start
+the phase's processes (``popen``) and stop them (``stop_all``, ``close``) the same one way.
+The test suite's ``netns`` fixture (tests/conftest.py) uses the same :class:`NetNamespace`.
 """
 
 from __future__ import annotations
@@ -43,7 +44,43 @@ def _one_line(text: str) -> str:
     return "; ".join(line.strip() for line in text.splitlines() if line.strip())
 
 
-class NetNamespace:
+class _Place:
+    """Where a phase's processes run, and the one way to stop them.
+
+    Every process of a closed-loop phase (the peer, ``eps-rt run``) and of a ``netns`` test
+    starts through :meth:`popen`, in its own process group, and ends through
+    :meth:`stop_all` (also from ``close``): none is left behind, on any exit path.
+    """
+
+    processes: list[subprocess.Popen]
+
+    def command(self, argv: Sequence[str]) -> list[str]:
+        """``argv`` as it runs here."""
+        raise NotImplementedError
+
+    def popen(self, argv: Sequence[str], **kwargs: Any) -> subprocess.Popen:
+        """Start a command here, in its own process group (``subprocess.Popen``
+        arguments); :meth:`stop_all` ends it."""
+        kwargs.setdefault("start_new_session", True)
+        proc = subprocess.Popen(self.command(argv), **kwargs)
+        self.processes.append(proc)
+        return proc
+
+    def stop_all(self, timeout_s: float = 5.0) -> None:
+        """SIGINT, then after ``timeout_s`` [s] SIGKILL, every process group still alive that
+        :meth:`popen` started."""
+        for proc in self.processes:
+            if proc.poll() is None:
+                _signal_group(proc, signal.SIGINT)
+        for proc in self.processes:
+            try:
+                proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                _signal_group(proc, signal.SIGKILL)
+                proc.wait(timeout=timeout_s)
+
+
+class NetNamespace(_Place):
     """A private network namespace with a multicast loopback (DESIGN.md's recipe), and the
     processes started in it.
 
@@ -105,27 +142,6 @@ class NetNamespace:
         kwargs.setdefault("check", True)
         return subprocess.run(self.command(argv), **kwargs)
 
-    def popen(self, argv: Sequence[str], **kwargs: Any) -> subprocess.Popen:
-        """Start a command inside the namespace, in its own process group
-        (``subprocess.Popen`` arguments); :meth:`stop_all` ends it."""
-        kwargs.setdefault("start_new_session", True)
-        proc = subprocess.Popen(self.command(argv), **kwargs)
-        self.processes.append(proc)
-        return proc
-
-    def stop_all(self, timeout_s: float = 5.0) -> None:
-        """SIGINT, then after ``timeout_s`` [s] SIGKILL, every process group still alive that
-        :meth:`popen` started."""
-        for proc in self.processes:
-            if proc.poll() is None:
-                _signal_group(proc, signal.SIGINT)
-        for proc in self.processes:
-            try:
-                proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                _signal_group(proc, signal.SIGKILL)
-                proc.wait(timeout=timeout_s)
-
     def close(self) -> None:
         """Stop the processes started here and delete the namespace (also when stopping
         fails: a namespace left behind would outlive the run)."""
@@ -163,22 +179,38 @@ def check_bus(interface: str | None, channel: str | None) -> None:
                          "socketcan (vcan0 or the adapter), or leave -i and -c out")
 
 
-class DirectBus:
-    """A bus the processes open directly (``socketcan`` ``vcan0``, a CAN adapter): no namespace."""
+class DirectBus(_Place):
+    """A bus the processes open directly (``socketcan`` ``vcan0``, a CAN adapter): no namespace.
+
+    :meth:`close` (or leaving the ``with`` block) ends every process :meth:`popen` started.
+    """
 
     def __init__(self, interface: str, channel: str) -> None:
         check_bus(interface, channel)
         self.interface, self.channel = interface, channel
+        self.processes: list[subprocess.Popen] = []
 
-    @staticmethod
-    def command(argv: list[str]) -> list[str]:
-        return argv
+    def __repr__(self) -> str:
+        return (f"DirectBus(interface={self.interface!r}, channel={self.channel!r}, "
+                f"processes={self.processes!r})")
+
+    def command(self, argv: Sequence[str]) -> list[str]:
+        """``argv`` unchanged: the processes open the bus themselves."""
+        return list(argv)
 
     def bus_args(self) -> list[str]:
         return ["-i", self.interface, "-c", self.channel]
 
     def close(self) -> None:
-        """Nothing to tear down: the bus belongs to the machine."""
+        """Stop the processes started here (the bus itself belongs to the machine)."""
+        self.stop_all()
+
+    def __enter__(self) -> DirectBus:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, error: BaseException | None,
+                 traceback: TracebackType | None) -> None:
+        self.close()
 
 
 def bus_args(place: NetNamespace | DirectBus) -> list[str]:
