@@ -59,7 +59,8 @@ class HilSeries:
     steering_angle_rad : ndarray, shape (p,)
         EPS_SteeringAngle values during the manoeuvre (the bench's driver), may be empty.
     rejected_torque_frames : int
-        EPS_TorqueSensor frames the parser refused (CRC, counter, DLC, range).
+        EPS_TorqueSensor frames the parser refused (CRC, counter, DLC, range), from the
+        manoeuvre's settle time (or t = 0) on, up to the next run's in a shared log.
     notes : list of str
         Why the run may be invalid (service not active, no disturbance seen, incomplete).
     missing_s : float
@@ -102,13 +103,27 @@ def settle_text(series: HilSeries) -> str:
             f"last {SETTLE_END_S:g} s")
 
 
-def _events(log: Any, kind: str) -> list[tuple[int, str]]:
+def _events(log: Any, kind: str, manoeuvre: str | None = None) -> list[tuple[int, str]]:
+    """(log time [ns], detail) of the ``kind`` events, of ``manoeuvre`` only if given."""
     if not log.has("/eps/event"):
         return []
     ev = log.table("/eps/event")
     return [(int(t), str(d)) for t, k, d in zip(ev.log_time_ns.tolist(), ev["kind"].tolist(),
                                                 ev["detail"].tolist(), strict=True)
-            if str(k) == kind]
+            if str(k) == kind
+            and (manoeuvre is None or _of_manoeuvre(str(k), str(d), manoeuvre))]
+
+
+def _of_manoeuvre(kind: str, detail: str, manoeuvre: str) -> bool:
+    """Whether a runner's event is of ``manoeuvre``: the runner (:mod:`eps_rt.hil`) names it
+    as the whole detail of ``manoeuvre_start`` and ``manoeuvre_end``, as ``"NAME: ..."`` in
+    ``settle_start`` and ``"SIGNAL during NAME"`` in ``interrupted``. One logger shared by
+    several runners holds the events of each."""
+    if kind == "settle_start":
+        return detail == manoeuvre or detail.startswith(f"{manoeuvre}:")
+    if kind == "interrupted":
+        return detail.endswith(f" during {manoeuvre}")
+    return detail == manoeuvre
 
 
 def _padded(data: bytes, dlc: int) -> bytes:
@@ -130,37 +145,58 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     path : str or Path
         The log ``eps-rt hil`` wrote.
     manoeuvre : str, optional
-        Which manoeuvre (default: the log's ``manoeuvre_start`` event).
+        Which manoeuvre (default: the log's first ``manoeuvre_start`` event). t = 0 is that
+        manoeuvre's own ``manoeuvre_start`` event (and its settle time, interruption and end
+        its own events), also in a log that one logger shared between several runners.
     arm_s : float
         Time the service may take to become ACTIVE after t = 0 [s].
 
     Raises
     ------
     LogError
-        Not a HIL log (no manoeuvre_start event, no reference or torque frames).
+        Not a HIL log (no manoeuvre_start event, no reference or torque frames), or one
+        whose events start other manoeuvres but not ``manoeuvre``.
     """
     from eps_rt.codec import Parser
     from eps_rt.logread import frame_payload, read_log
     from eps_rt.manoeuvres import get_manoeuvre
 
     log = read_log(path, topics=["/can/rx", "/can/tx", "/eps/event"])
-    starts = _events(log, "manoeuvre_start")
-    settles = _events(log, "settle_start")
+    any_start = _events(log, "manoeuvre_start")
+    if manoeuvre is None:
+        any_settle = _events(log, "settle_start")
+        if any_settle and not any_start:
+            raise LogError(f"{path}: the run stopped during the settle time before the "
+                           f"manoeuvre ({any_settle[0][1]}): none of the manoeuvre ran")
+        if not any_start:
+            raise LogError(f"{path}: no manoeuvre_start event: not an eps-rt hil log")
+        manoeuvre = any_start[0][1]
+    m = get_manoeuvre(manoeuvre)
+    # t = 0 of this manoeuvre, not of the first one in a log that several runners shared
+    starts = _events(log, "manoeuvre_start", m.name)
+    settles = _events(log, "settle_start", m.name)
     if settles and not starts:
         raise LogError(f"{path}: the run stopped during the settle time before the manoeuvre "
                        f"({settles[0][1]}): none of the manoeuvre ran")
-    if manoeuvre is None:
-        if not starts:
-            raise LogError(f"{path}: no manoeuvre_start event: not an eps-rt hil log")
-        manoeuvre = starts[0][1]
-    m = get_manoeuvre(manoeuvre)
+    if any_start and not starts:
+        raise LogError(f"{path}: no manoeuvre_start event of {m.name} (the log's manoeuvres: "
+                       f"{', '.join(dict.fromkeys(d for _, d in any_start))})")
+    t0: int | None = starts[0][0] if starts else None
+    before = [t_ns for t_ns, _ in settles if t0 is not None and t_ns < t0]
+    settle_t0 = before[-1] if before else t0       # this manoeuvre's own settle time
+    # this run's frames only: from its settle time to the next run's (a runner's E2E
+    # counters are its own, and another run's rejected frames are not this one's)
+    run_from_ns = -math.inf if settle_t0 is None else settle_t0
+    later = [t_ns for kind in ("settle_start", "manoeuvre_start")
+             for t_ns, _ in _events(log, kind) if t0 is not None and t_ns > t0]
+    run_until_ns = min(later, default=math.inf)
     tx = log.table("/can/tx")
     ref_t, ref_v = [], []
     parser = Parser(messages=["EPS_TorqueReference"])
     for i, (t_ns, fid, data, dlc) in enumerate(zip(
             tx.log_time_ns.tolist(), tx["id"].tolist(), tx["data"].tolist(),
             tx["dlc"].tolist(), strict=True)):
-        if fid != REFERENCE_ID:
+        if fid != REFERENCE_ID or not run_from_ns <= t_ns < run_until_ns:
             continue
         payload = _padded(frame_payload(data, f"{path}: /can/tx message {i}"), dlc)
         frame = parser.feed_data(fid, payload, t_ns)
@@ -169,14 +205,14 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
             ref_v.append(frame.values["SteeringTorqueReference"])
     if not ref_t:
         raise LogError(f"{path}: no valid EPS_TorqueReference sent: not an eps-rt hil log")
-    t0 = starts[0][0] if starts else ref_t[0]     # the first frame's deadline
+    if t0 is None:                # no events: t = 0 is the first frame's deadline
+        t0 = settle_t0 = ref_t[0]
     ref_t_arr = np.asarray(ref_t, dtype=np.int64)
     ref_v_arr = np.asarray(ref_v, dtype=float)
     rx = log.table("/can/rx")
     rx_parser = Parser(messages=["EPS_TorqueSensor", "EPS_ControllerStatus",
                                  "EPS_SteeringAngle"])
     torque_t, torque_v, state_t, state_v, angle_v = [], [], [], [], []
-    settle_t0 = settles[0][0] if settles and settles[0][0] < t0 else t0
     settle_t, settle_v = [], []
     period_ns = float(np.median(np.diff(ref_t_arr))) if ref_t_arr.size > 1 else 1e6
     end_ns, missing_s, incomplete = _run_end(log, m, t0, period_ns)
@@ -186,7 +222,8 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     for i, (t_ns, fid, data, dlc, is_fd) in enumerate(zip(
             rx.log_time_ns.tolist(), rx["id"].tolist(), rx["data"].tolist(),
             rx["dlc"].tolist(), fd, strict=True)):
-        if fid not in (SENSOR_ID, STATUS_ID, ANGLE_ID):
+        if (fid not in (SENSOR_ID, STATUS_ID, ANGLE_ID)
+                or not run_from_ns <= t_ns < run_until_ns):
             continue
         payload = _padded(frame_payload(data, f"{path}: /can/rx message {i}"), dlc)
         frame = rx_parser.feed_data(fid, payload, t_ns, is_fd=bool(is_fd))
@@ -235,7 +272,7 @@ def _run_end(log: Any, m: Any, t0_ns: int, period_ns: float) -> tuple[int, float
     the last logged record when the log stops more than a reference period short of it
     without a ``manoeuvre_end`` event (a killed runner)."""
     end_ns = t0_ns + round(m.duration_s * 1e9)
-    for t_ns, detail in _events(log, "interrupted"):
+    for t_ns, detail in _events(log, "interrupted", m.name):
         if t0_ns <= t_ns < end_ns:
             missing_s = (end_ns - t_ns) * 1e-9
             return t_ns, missing_s, (
@@ -244,7 +281,8 @@ def _run_end(log: Any, m: Any, t0_ns: int, period_ns: float) -> tuple[int, float
     last_ns = max(int(log.table(topic).log_time_ns.max()) for topic in
                   ("/can/rx", "/can/tx", "/eps/event")
                   if log.has(topic) and len(log.table(topic)))
-    if _events(log, "manoeuvre_end") or last_ns >= end_ns - period_ns:
+    if (any(t_ns >= t0_ns for t_ns, _ in _events(log, "manoeuvre_end", m.name))
+            or last_ns >= end_ns - period_ns):
         return end_ns, 0.0, ""
     missing_s = (end_ns - last_ns) * 1e-9
     return last_ns, missing_s, (

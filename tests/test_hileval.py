@@ -1,0 +1,227 @@
+"""HIL evaluation of a log that holds several manoeuvres (one logger shared by several
+runners): each manoeuvre is measured from its own manoeuvre_start event, with its own settle
+time, interruption and end."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eps_rt.codec import Packer
+from eps_rt.errors import LogError
+from eps_rt.hileval import evaluate_log, series_from_log
+from eps_rt.manoeuvres import get_manoeuvre
+from eps_rt.mcaplog import LogWriter, build_metadata, frame_record
+
+STEP_START_NS = 5_000_000_000
+SINE_START_NS = 6_000_000_000
+"""t = 0 of the two runs: the step (0.6 s and a 0.1 s tail) is over before the sine's 0.2 s
+settle time begins."""
+SETTLE_S = 0.2
+ANSWER_NS = 300_000
+"""The ECU's torque frame follows each reference frame by 0.3 ms."""
+
+
+def _step_response(t_s: float) -> float:
+    return 0.0 if t_s < 0.1 else 1.0 - math.exp(-(t_s - 0.1) / 0.02)
+
+
+def _sine_response(t_s: float) -> float:
+    return 0.9 * math.sin(2.0 * math.pi * 3.0 * (t_s - 0.01)) if t_s >= 0.01 else 0.0
+
+
+def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
+               killed_s: float | None = None) -> None:
+    """One runner's run as eps-rt hil logs it: a settle time at r(0), the reference every
+    1 ms (its own Packer, as each runner has), the ECU's torque 0.3 ms after each and its
+    status every 10 ms, the events with the runner's details, a 0.1 s tail of
+    ReferenceValid = 0; ``killed_s``: the log of this run stops there."""
+    m = get_manoeuvre(name)
+    runner = Packer()
+    n_settle = round(SETTLE_S * 1000)
+    n_ref = math.floor(m.duration_s / 0.001 + 1e-9) + 1
+    r0 = float(m.reference_nm(0.0))
+    log.write("/eps/event", start_ns - n_settle * 1_000_000,
+              {"t": -SETTLE_S, "kind": "settle_start",
+               "detail": f"{name}: {SETTLE_S:g} s at {r0:g} Nm"})
+    for k in range(-n_settle, n_ref + 100):
+        t = k * 0.001
+        t_ns = start_ns + k * 1_000_000
+        if killed_s is not None and t >= killed_s - 1e-9:
+            return
+        if k == 0:
+            log.write("/eps/event", t_ns, {"t": 0.0, "kind": "manoeuvre_start", "detail": name})
+        if k == n_ref:
+            log.write("/eps/event", t_ns, {"t": t, "kind": "manoeuvre_end", "detail": name})
+        valid = int(k < n_ref)
+        ref = runner.pack("EPS_TorqueReference", {
+            "SteeringTorqueReference": float(m.reference_nm(max(t, 0.0))) if valid else 0.0,
+            "ReferenceValid": valid})
+        log.write("/can/tx", t_ns, frame_record(t, ref.arbitration_id, bytes(ref.data)))
+        frames = [ecu.pack("EPS_TorqueSensor", {"TorsionBarTorque": round(torque(t), 3),
+                                                "TorqueSensorStatus": 0})]
+        if k % 10 == 0:
+            frames.append(ecu.pack("EPS_ControllerStatus", {"State": 1, "FaultCode": 0,
+                                                            "LoopOverruns": 0}))
+        for frame in frames:
+            log.write("/can/rx", t_ns + ANSWER_NS,
+                      frame_record(t, frame.arbitration_id, bytes(frame.data)))
+
+
+def _write_log(path: Path, runs: list[tuple]) -> Path:
+    """``runs``: (manoeuvre, t = 0 [ns], torque(t), killed_s) in order, one ECU, one log."""
+    ecu = Packer()
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="",
+                                                  controller_sha256=""))
+        for name, start_ns, torque, killed_s in runs:
+            _write_run(log, ecu, name, start_ns, torque, killed_s=killed_s)
+    return path
+
+
+STEP = ("step_1nm", STEP_START_NS, _step_response, None)
+SINE = ("sine_3hz", SINE_START_NS, _sine_response, None)
+
+
+def test_the_second_manoeuvre_is_measured_from_its_own_start(tmp_path: Path) -> None:
+    """Before, t = 0 of every manoeuvre was the log's first manoeuvre_start: the sine of a
+    shared log was 'measured' on the step's frames (reference 0 and 1 Nm), and its settle
+    time ran from the step's settle_start (1.2 s)."""
+    shared = _write_log(tmp_path / "shared.mcap", [STEP, SINE])
+    alone = _write_log(tmp_path / "alone.mcap", [SINE])
+    m = get_manoeuvre("sine_3hz")
+    series = series_from_log(shared, "sine_3hz")
+    assert series.manoeuvre == "sine_3hz" and not series.notes and not series.incomplete
+    # the first torque frame of the sine answers its first reference, 0.3 ms after t = 0
+    assert series.t_s[0] == pytest.approx(ANSWER_NS * 1e-9, abs=1e-12)
+    # the last one before the manoeuvre's end (the frame at 2.0003 s is after it)
+    assert series.t_s[-1] == pytest.approx(m.duration_s - 0.001 + ANSWER_NS * 1e-9, abs=1e-9)
+    # the reference in effect at each torque frame is the sine's of that deadline (1 mNm
+    # grid of SteeringTorqueReference)
+    expected = m.reference_nm(series.t_s - ANSWER_NS * 1e-9)
+    assert np.max(np.abs(series.ref_nm - expected)) <= 0.5e-3 + 1e-12
+    assert series.settle_s == pytest.approx(SETTLE_S, abs=1e-12)
+    # the same run logged by itself gives the same series and the same figures
+    by_itself = series_from_log(alone, "sine_3hz")
+    assert np.array_equal(series.t_s, by_itself.t_s)
+    assert np.array_equal(series.ref_nm, by_itself.ref_nm)
+    assert np.array_equal(series.torque_nm, by_itself.torque_nm)
+    assert series.settle_peak_nm == by_itself.settle_peak_nm
+    figures = {f.name: f.value for f in evaluate_log(shared, "sine_3hz")[0]}
+    assert figures == {f.name: f.value for f in evaluate_log(alone, "sine_3hz")[0]}
+    # 0.9 sin(w (t - 10 ms)) against sin(w t): |1 - 0.9 e^{-j w 10 ms}| = 0.2044 Nm at most
+    w = 2.0 * math.pi * 3.0
+    assert figures["sine_max_deviation_nm"] == pytest.approx(
+        abs(1.0 - 0.9 * complex(math.cos(w * 0.01), -math.sin(w * 0.01))), abs=2e-3)
+    # and the first manoeuvre still from its own start
+    step = series_from_log(shared, "step_1nm")
+    assert step.t_s[0] == pytest.approx(ANSWER_NS * 1e-9, abs=1e-12)
+    assert step.t_s[-1] < 0.6 + 1e-3 and not step.notes
+    assert series_from_log(shared).manoeuvre == "step_1nm"          # default: the first
+
+
+def test_a_later_manoeuvre_cut_short_is_incomplete_despite_the_first_ones_end(
+        tmp_path: Path) -> None:
+    """The log stops 1.0 s into the sine; the step's manoeuvre_end made it complete before."""
+    path = _write_log(tmp_path / "killed.mcap", [STEP, (*SINE[:3], 1.0)])
+    series = series_from_log(path, "sine_3hz")
+    assert series.incomplete == ("the log ends 1.001 s before the manoeuvre's end (0.999 of 2 s "
+                                  "logged, no manoeuvre_end event)")
+    assert series.missing_s == pytest.approx(2.0 - 0.999 - ANSWER_NS * 1e-9, abs=1e-9)
+    figures, _ = evaluate_log(path, "sine_3hz")
+    assert figures == []                                      # not judged
+    assert not series_from_log(path, "step_1nm").incomplete
+
+
+def test_a_later_manoeuvre_stopped_in_its_settle_time_ran_none_of_it(tmp_path: Path) -> None:
+    """Killed 0.1 s into the sine's settle time: before, the step's manoeuvre_start was its
+    t = 0 and the step's frames its figures."""
+    path = _write_log(tmp_path / "settle.mcap", [STEP, (*SINE[:3], -0.1)])
+    with pytest.raises(LogError, match=r"the run stopped during the settle time before the "
+                                       r"manoeuvre \(sine_3hz: 0.2 s at 0 Nm\)"):
+        series_from_log(path, "sine_3hz")
+
+
+def test_a_manoeuvre_the_log_did_not_start_is_a_one_line_error(tmp_path: Path) -> None:
+    path = _write_log(tmp_path / "two.mcap", [STEP, SINE])
+    with pytest.raises(LogError) as raised:
+        series_from_log(path, "sine_1hz")
+    message = str(raised.value)
+    assert "\n" not in message
+    assert message == (f"{path}: no manoeuvre_start event of sine_1hz (the log's manoeuvres: "
+                       f"step_1nm, sine_3hz)")
+
+
+@contextlib.contextmanager
+def _ecu_stand_in(channel: str):
+    """A thread on the virtual bus ``channel`` sending every 1 ms what a live bench does:
+    EPS_TorqueSensor (0 Nm, valid) and EPS_ControllerStatus (ACTIVE)."""
+    import threading
+    import time
+
+    import can
+
+    done = threading.Event()
+    with can.Bus(interface="virtual", channel=channel) as bus:
+        def ecu() -> None:
+            packer = Packer()
+            while not done.is_set():
+                bus.send(packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.0,
+                                                          "TorqueSensorStatus": 0}))
+                bus.send(packer.pack("EPS_ControllerStatus", {"State": 1, "FaultCode": 0,
+                                                              "LoopOverruns": 0}))
+                time.sleep(0.001)
+
+        thread = threading.Thread(target=ecu, daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            done.set()
+            thread.join()
+
+
+@pytest.mark.slow
+def test_two_real_runners_sharing_one_logger(tmp_path: Path) -> None:
+    """The real runner, twice (step_1nm, then sine_3hz), into one logger process on a virtual
+    bus, in real time (about 3.2 s): the sine's series starts at its own manoeuvre_start
+    and carries its own references and settle time."""
+    import can
+
+    from eps_rt.hil import SENSOR_ID, HilRunner, open_hil_log
+    from eps_rt.logread import read_log
+
+    path = tmp_path / "shared_hil.mcap"
+    channel = f"hileval-{uuid.uuid4().hex}"
+    with can.Bus(interface="virtual", channel=channel) as bus, _ecu_stand_in(channel):
+        log = open_hil_log(path, "step_1nm", {})
+        try:
+            for name in ("step_1nm", "sine_3hz"):
+                runner = HilRunner(bus, name, log=log, spin_us=0, settle_s=0.1)
+                runner.probe(0.05)
+                runner.run()
+        finally:
+            assert log.close() == 0
+    read = read_log(path)
+    events = read.table("/eps/event")
+    kinds = events["kind"].tolist()
+    assert kinds == ["settle_start", "manoeuvre_start", "manoeuvre_end"] * 2
+    sine_start_ns = int(events.log_time_ns[4])
+    rx = read.table("/can/rx")
+    series = series_from_log(path, "sine_3hz")
+    m = get_manoeuvre("sine_3hz")
+    times = np.asarray(rx.log_time_ns, dtype=np.int64)
+    torque_times = times[(np.asarray(rx["id"]) == SENSOR_ID) & (times >= sine_start_ns)]
+    assert series.t_s[0] == pytest.approx((torque_times.min() - sine_start_ns) * 1e-9,
+                                          abs=1e-12)
+    assert series.t_s[-1] == pytest.approx(m.duration_s, abs=0.01)
+    # the reference in effect is the sine's: within one 1 ms reference step (18.8 mNm at
+    # most) for most frames, whatever the scheduling jitter of a loaded machine
+    deviation = np.abs(series.ref_nm - m.reference_nm(series.t_s))
+    assert np.median(deviation) < 0.02
+    assert series.settle_s == pytest.approx(0.1, abs=1e-9)
