@@ -40,11 +40,15 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "the log (from its manoeuvre events or metadata, or --scenario), lateness "
                     "and compute time p50/p99/p99.9/max [us], E2E error counts, the state and "
                     "fault timeline. A truncated log is read up to its last complete chunk "
-                    "and the report says how much was recovered. Exit status 0 (with --check: "
-                    "every judged Table 2 target met), 1 an error (unreadable log, bad "
-                    "value), 2 a malformed command line; with --check also 3 a judged "
-                    "target missed, 4 nothing judged (no complete manoeuvre with a Table 2 "
-                    "target).")
+                    "and the report says how much was recovered. A manoeuvre whose window "
+                    "lost cycle records to the logger (gaps in the cycle numbers: a full "
+                    "ring) is incomplete: its figures are shown, not judged. Exit status 0 "
+                    "(with --check: every judged Table 2 target met), 1 an error "
+                    "(unreadable log, bad value), 2 a malformed command line; with --check "
+                    "also 3 a judged target missed, 4 nothing judged (no complete manoeuvre "
+                    "with a Table 2 target), 5 an incomplete log (cycle records dropped in "
+                    "the window of a manoeuvre with Table 2 targets, and no judged target "
+                    "missed).")
     parser.add_argument("log", help="eps-rt MCAP log (.mcap)")
     parser.add_argument("--out", metavar="DIR",
                         help="folder for report.md and the plots (default: LOG_report/)")
@@ -58,8 +62,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="also export every topic as CSV into DIR")
     parser.add_argument("--check", action="store_true",
                         help="gate on the requirements: after the report print one 'check:' "
-                             "line and exit 3 when a judged Table 2 target is missed, 4 when "
+                             "line and exit 3 when a judged Table 2 target is missed; else 5 "
+                             "when the logger dropped cycle records in the window of a "
+                             "manoeuvre with Table 2 targets (not judged: its peak may be in "
+                             "the hole; also when that leaves nothing judged); else 4 when "
                              "nothing could be judged (a manoeuvre cut short, not evaluated "
                              "or, in a HIL log, an invalid run is not judged), 0 when every "
-                             "judged target is met")
+                             "judged target is met. Records dropped outside those windows are "
+                             "counted at the end of the line and do not change the status")
     parser.set_defaults(func=_report)
