@@ -64,6 +64,30 @@ from eps_rt.friction import FrictionCompensator, make_compensator
 PYTHON_MAX_ORDER = 14
 """Largest order stepped with compiled Python floats under ``implementation="auto"``."""
 
+BEHAVIOUR_VERSION = 4
+"""The executor's numeric behaviour: raised by every change that alters a command's bits.
+
+Logs record it (metadata ``executor.behaviour``, :func:`eps_rt.mcaplog.build_metadata`) and
+``eps-rt replay`` says so when a log's value is not this one, since the same artifact on the
+same inputs then need not give the same commands. Every change so far is in the bumpless
+start (`ControllerExecutor.reset`), so commands differ from the first activation on:
+
+1. be80008: the least-squares steady state of the one input sample given, solved at each
+   reset (an SVD and lstsq, untruncated).
+2. 675c87a: the same solution as a map computed when the executor is built (``G y + g u``);
+   its state differs from 1's in the last bits (up to 6e-8 relative for hinf_modified_fc),
+   so the controller output does (1e-15 to 2e-11 Nm in the next steps), rarely the command
+   on its 1 mNm grid.
+3. 5cabd8b: the steady state of a loop at rest on its reference (inputs ``r, r, 0``), not of
+   the sample given: no activation bump at rest, but derivative filters kick at a re-arm.
+4. d72072a: the least-squares steady state of the sample given again, truncated at
+   `BUMPLESS_RCOND` so the near-integrator modes are left out of the fit.
+
+Not counted: 8319887 moved orders 15 and 16 from compiled floats to numpy stepping (their
+rounding may differ), a minute after the first service commit and for orders no committed
+artifact has. Logs written before this constant was logged carry no value (any of 1-4).
+"""
+
 Implementation = Literal["auto", "python", "numpy"]
 
 

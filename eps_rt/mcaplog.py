@@ -264,9 +264,18 @@ def build_metadata(config: Mapping[str, Any], *, controller_name: str,
         sha256 of the DBC used.
     extra : mapping, optional
         More str -> str entries (e.g. ``source`` for converted logs).
+
+    Notes
+    -----
+    ``executor.behaviour`` is :data:`eps_rt.executor.BEHAVIOUR_VERSION` of the eps-rt that
+    wrote the log (as a decimal string): replay compares it with its own to say why an older
+    log's commands differ; the package version does not change with the executor's numbers.
     """
+    from eps_rt.executor import BEHAVIOUR_VERSION
+
     data = {f"version.{k}": v for k, v in versions().items()}
     data.update({
+        "executor.behaviour": str(BEHAVIOUR_VERSION),
         "config": json.dumps(_clean(dict(config)), sort_keys=True),
         "controller.name": controller_name,
         "controller.sha256": controller_sha256,

@@ -410,10 +410,10 @@ def test_python_can_logs_play_to_the_bus(tmp_path: Path) -> None:
 
 
 def _rewrite_log(src: Path, dst: Path, *, cycle=None,
-                 attachments: dict[str, bytes] | None = None) -> None:
+                 attachments: dict[str, bytes] | None = None, info=None) -> None:
     """Copy an MCAP log record for record (a forged or corrupted log): each /eps/cycle record
-    through ``cycle(index, record)``, and the attachments named in ``attachments`` with the
-    bytes given there."""
+    through ``cycle(index, record)``, the attachments named in ``attachments`` with the
+    bytes given there, and the ``eps_rt`` metadata through ``info(dict) -> dict``."""
     from mcap.reader import make_reader
     from mcap.writer import Writer
 
@@ -436,7 +436,9 @@ def _rewrite_log(src: Path, dst: Path, *, cycle=None,
                 k += 1
             writer.add_message(channels[channel.id], msg.log_time, data, msg.publish_time)
         for record in reader.iter_metadata():
-            writer.add_metadata(record.name, record.metadata)
+            writer.add_metadata(record.name, info(dict(record.metadata))
+                                if info is not None and record.name == "eps_rt"
+                                else record.metadata)
         for record in reader.iter_attachments():
             writer.add_attachment(record.create_time, record.log_time, record.name,
                                   record.media_type, attachments.get(record.name, record.data))
@@ -680,3 +682,143 @@ def test_a_log_made_with_a_users_dbc_replays_from_its_attachment(tmp_path: Path)
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "reproduced exactly: 600 cycles of toy_pi" in out.stdout, out.stdout
+
+
+def _with_behaviour(value: str | None):
+    """An ``info`` rewrite: ``executor.behaviour`` set to ``value`` (None: removed, as in a
+    log written before eps-rt logged it)."""
+    from eps_rt.replay import BEHAVIOUR_KEY
+
+    def rewrite(info: dict) -> dict:
+        info.pop(BEHAVIOUR_KEY)
+        return info if value is None else {**info, BEHAVIOUR_KEY: value}
+    return rewrite
+
+
+def _command_edit(at: int, by_nm: float = 1e-3):
+    """A ``cycle`` rewrite: the logged command of record ``at`` moved by ``by_nm`` (the
+    difference a log of another executor shows there)."""
+    return lambda k, r: {**r, "motor_torque_cmd_nm": r["motor_torque_cmd_nm"] + by_nm} \
+        if k == at else r
+
+
+def test_a_log_names_the_executor_behaviour_that_recorded_it(
+        lockstep_log: tuple[Path, dict], service_log: Path) -> None:
+    """The real logger's and the lockstep writer's logs carry the executor's behaviour, and
+    replay with the same one says nothing of it."""
+    from eps_rt.executor import BEHAVIOUR_VERSION
+    from eps_rt.replay import BEHAVIOUR_KEY
+
+    for path in (lockstep_log[0], service_log):
+        log = read_log(path)
+        assert log.info[BEHAVIOUR_KEY] == str(BEHAVIOUR_VERSION)
+        result = reexecute(log)
+        assert result.exact and result.log_behaviour == BEHAVIOUR_VERSION
+        assert result.behaviour_note is None and "behaviour" not in result.describe()
+
+
+def test_every_executor_behaviour_has_its_words() -> None:
+    from eps_rt.executor import BEHAVIOUR_VERSION
+    from eps_rt.replay import BEHAVIOURS, UNLOGGED_UP_TO
+
+    assert sorted(BEHAVIOURS) == list(range(1, BEHAVIOUR_VERSION + 1))
+    assert 1 <= UNLOGGED_UP_TO <= BEHAVIOUR_VERSION
+
+
+def test_another_executor_behaviour_explains_a_difference_which_is_still_one(
+        lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    """A log recorded by behaviour 3 (5cabd8b's bumpless start) whose command differs after
+    the first activation (cycle 1): the difference is shown, one line beside it says the
+    executor changed, and the exit status is still 3."""
+    from eps_rt.executor import BEHAVIOUR_VERSION
+
+    path, _ = lockstep_log
+    older = tmp_path / "behaviour3.mcap"
+    _rewrite_log(path, older, cycle=_command_edit(500), info=_with_behaviour("3"))
+    result = reexecute(read_log(older))
+    assert not result.exact and result.log_behaviour == 3
+    assert result.command_mismatch is not None and result.command_mismatch.cycle == 500
+    line = (f"the log was recorded by executor behaviour 3 (5cabd8b's at-rest bumpless "
+            f"start), this replay runs {BEHAVIOUR_VERSION} (d72072a's least-squares bumpless "
+            f"start): commands are expected to differ from the first activation (cycle 1) on")
+    assert result.behaviour_note == line
+    out = _replay_cli(older)
+    assert out.returncode == 3, out.stdout + out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0] == "NOT reproduced (2000 cycles of toy_pi):"
+    assert lines[1].startswith("motor_torque_cmd_nm first differs at cycle 500")
+    assert line in lines
+
+
+def test_another_executor_behaviour_that_gave_the_same_commands_is_said(
+        lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    """The toy log arms on exactly zero inputs, where every bumpless start so far gives the
+    zero state: recorded by behaviour 1, it still replays exactly (exit 0), and says so."""
+    path, _ = lockstep_log
+    older = tmp_path / "behaviour1.mcap"
+    _rewrite_log(path, older, info=_with_behaviour("1"))
+    result = reexecute(read_log(older))
+    assert result.exact and result.log_behaviour == 1
+    out = _replay_cli(older)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert out.stdout.splitlines()[1] == (
+        "the log was recorded by executor behaviour 1 (be80008's bumpless start, solved at "
+        "each reset), this replay runs 4 (d72072a's least-squares bumpless start): on this log "
+        "both gave the same commands")
+
+
+def test_a_log_without_the_behaviour_gets_the_before_line(lockstep_log: tuple[Path, dict],
+                                                          tmp_path: Path) -> None:
+    """A log written before eps-rt logged the behaviour (any of 1 to 4): a difference after
+    the first activation may be the executor's, if the log predates d72072a; no line when it
+    replays exactly."""
+    path, _ = lockstep_log
+    unnamed = tmp_path / "unnamed.mcap"
+    _rewrite_log(path, unnamed, info=_with_behaviour(None))
+    result = reexecute(read_log(unnamed))
+    assert result.exact and result.log_behaviour is None and result.behaviour_note is None
+    differing = tmp_path / "unnamed_differing.mcap"
+    _rewrite_log(path, differing, cycle=_command_edit(500), info=_with_behaviour(None))
+    out = _replay_cli(differing)
+    assert out.returncode == 3, out.stdout + out.stderr
+    assert ("the log names no executor behaviour (written before eps-rt logged it, by one of "
+            "1-4); this replay runs 4 (d72072a's least-squares bumpless start): if it was "
+            "recorded before d72072a, commands are expected to differ from the first "
+            "activation (cycle 1) on") in out.stdout.splitlines()
+
+
+def test_a_difference_the_executor_behaviour_does_not_explain(lockstep_log: tuple[Path, dict],
+                                                              tmp_path: Path) -> None:
+    """Behaviour 3 in the log, but the command differs at cycle 0, before the executor ever
+    ran; and the same behaviour as this replay's: neither is called the executor's."""
+    path, _ = lockstep_log
+    early = tmp_path / "early.mcap"
+    _rewrite_log(path, early, cycle=_command_edit(0), info=_with_behaviour("3"))
+    result = reexecute(read_log(early))
+    assert result.command_mismatch is not None and result.command_mismatch.cycle == 0
+    assert result.behaviour_note.endswith(
+        ", but the first difference (cycle 0) comes before the first activation (cycle 1), "
+        "so that does not explain it")
+    same = tmp_path / "same.mcap"
+    _rewrite_log(path, same, cycle=_command_edit(500))
+    result = reexecute(read_log(same))
+    assert not result.exact
+    assert result.behaviour_note == ("the log was recorded by executor behaviour 4, the one "
+                                     "this replay runs: the executor's numbers do not explain "
+                                     "the difference")
+    assert result.behaviour_note in result.describe().splitlines()
+
+
+@pytest.mark.parametrize("value", ["x", "0", "-2", "2.5"])
+def test_a_malformed_executor_behaviour_is_a_one_line_error(
+        lockstep_log: tuple[Path, dict], tmp_path: Path, value: str) -> None:
+    from eps_rt.errors import LogError
+
+    path, _ = lockstep_log
+    forged = tmp_path / "forged.mcap"
+    _rewrite_log(path, forged, info=_with_behaviour(value))
+    with pytest.raises(LogError, match=rf"metadata 'executor.behaviour' is '{value}', not an "
+                                       r"executor behaviour \(a positive integer\)$"):
+        reexecute(read_log(forged))
+    out = _replay_cli(forged)
+    assert out.returncode == 1 and "Traceback" not in out.stderr

@@ -13,9 +13,10 @@ MIN_SPEED = 1e-3
 
 EXIT_EXACT, EXIT_DIFFERS, EXIT_INCOMPLETE = 0, 3, 4
 """Exit status of a re-execution: every logged cycle reproduced; a difference (or a log whose
-attached controller is not the one it names); reproduced up to records the logger dropped,
-the cycles after them unchecked. 1 is an error (unreadable log, bad value); 2 a malformed
-command line."""
+attached controller is not the one it names), also one that the log's other executor
+behaviour explains (the commands still differ; the output says why in one line);
+reproduced up to records the logger dropped, the cycles after them unchecked. 1 is an error
+(unreadable log, bad value); 2 a malformed command line."""
 
 
 def exit_code(result: Any) -> int:
@@ -123,7 +124,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "commands must reproduce the logged ones bit for bit (exit 0), otherwise "
                     "the first differing cycle is shown (exit 3); records the logger dropped "
                     "end the re-execution there (exit 4: reproduced as far as it went, the "
-                    "rest unchecked). --controller OTHER computes "
+                    "rest unchecked). A log recorded by another executor behaviour (metadata "
+                    "executor.behaviour; absent in logs from before it was logged) gets one "
+                    "line saying so beside the difference, and whether that explains it (a "
+                    "difference from the first activation on); it still exits 3, since the "
+                    "commands differ. --controller OTHER computes "
                     "what another controller would have commanded on the same inputs (open "
                     "loop) and writes a comparison. --to-bus sends the logged frames on a CAN "
                     "bus with their original timing instead (also .asc/.blf/.csv/.log files).")
