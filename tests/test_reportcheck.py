@@ -279,3 +279,41 @@ def test_a_hole_across_a_manoeuvre_start_is_split_at_it(logs) -> None:
         f"200 cycle records dropped by the logger in its window); all {N_TARGETS['sine_1hz']} "
         "judged Table 2 targets met (sine_1hz); logger dropped 236 cycle records (200 in "
         "step_1nm, 36 outside the manoeuvres), 236 log records in all (log_drops)")
+
+
+def test_without_cycle_numbers_a_rise_of_log_drops_is_not_judged(logs, tmp_path) -> None:
+    """A damaged record without a cycle number leaves the gaps uncountable; the window in
+    which log_drops rose (by the 236 records lost in sine_1hz) is then not judged, and the
+    step, where it did not rise, is."""
+    from test_replay import _rewrite_cycles
+
+    forged = tmp_path / "forged.mcap"
+    _rewrite_cycles(logs["hole_over_peak"][0], forged,
+                    lambda k, r: {**r, "cycle": None} if k == 5 else r)
+    data = analyse(read_log(forged))
+    assert not data.drops.countable and data.drops.by_manoeuvre == (("step_1nm", 0),
+                                                                    ("sine_1hz", 236))
+    verdict = check(data)
+    assert verdict.exit_status == EXIT_INCOMPLETE
+    assert verdict.line == (
+        "check: INCOMPLETE, 1 manoeuvre with Table 2 targets not judged: sine_1hz (incomplete: "
+        "236 log records dropped by the logger in its window (log_drops; without cycle "
+        "numbers the cycle records among them cannot be counted)); all 3 judged Table 2 "
+        "targets met (step_1nm); cycle records without cycle numbers: dropped ones not "
+        "counted, 236 log records in all (log_drops)")
+
+
+def test_a_hole_in_a_manoeuvre_without_targets_is_listed_not_gated(tmp_path) -> None:
+    """rack_force_500n has no Table 2 target: the 50 cycle records missing within it (a log
+    written with them left out, without log_drops) make it incomplete, listed with the
+    count, and the gate decides on the step alone."""
+    from test_report import _write_session
+
+    path = tmp_path / "rack.mcap"
+    _write_session(path, plan=[("step_1nm", 0.5), ("rack_force_500n", 1.5)],
+                   missing=range(1700, 1750))
+    verdict = check(analyse(read_log(path)))
+    assert (verdict.exit_status, verdict.line) == (EXIT_MET, (
+        f"check: pass, all {N_TARGETS['step_1nm']} judged Table 2 targets met (step_1nm); not "
+        "judged: rack_force_500n (no Table 2 target; incomplete: 50 cycle records dropped by "
+        "the logger in its window); logger dropped 50 cycle records (50 in rack_force_500n)"))
