@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from eps_rt.evaluation import format_value
+from eps_rt.evaluation import TABLE2, format_value
 from eps_rt.report import ReportData
 from eps_rt.reportdrops import drops_text
 
@@ -37,6 +37,10 @@ EXIT_INCOMPLETE = 5
 Table 2 targets, so those are not judged (its peak may be in the hole), and no judged target
 was missed (a miss is 3 whatever else). Also when that leaves nothing judged: the log, not
 the run, is what failed. Drops outside every such window only count in the line."""
+
+
+_TARGETED = frozenset(q.manoeuvre for q in TABLE2)
+"""The manoeuvres with a Table 2 target: a hole in another's window gates nothing."""
 
 
 @dataclass(frozen=True)
@@ -63,11 +67,8 @@ class Verdict:
 def _holed(data: ReportData) -> list[tuple[str, str]]:
     """``(manoeuvre, why)`` of each manoeuvre with Table 2 targets left unjudged because the
     logger dropped cycle records in its window (:mod:`eps_rt.reportdrops`)."""
-    from eps_rt.evaluation import TABLE2
-
-    targeted = {q.manoeuvre for q in TABLE2}
     return [(name, why) for name, why, _ in data.incomplete
-            if name in targeted and data.drops.in_window(name)]
+            if name in _TARGETED and data.drops.in_window(name)]
 
 
 def _not_judged(data: ReportData, invalid: dict[str, str], judged_names: set[str], *,
@@ -75,13 +76,9 @@ def _not_judged(data: ReportData, invalid: dict[str, str], judged_names: set[str
     """Every manoeuvre of the log whose targets were not judged, but those in ``skip``, with
     the kind of reason (``why``: and the reason itself; always for a window with dropped
     records, whose count the gate's reader needs)."""
-    from eps_rt.evaluation import TABLE2
-
-    targeted = {q.manoeuvre for q in TABLE2}
-
     def item(name: str, kind: str, reason: str) -> str:
         if data.drops.in_window(name):
-            return (f"{name} ({kind}: {reason})" if name in targeted
+            return (f"{name} ({kind}: {reason})" if name in _TARGETED
                     else f"{name} (no Table 2 target; {kind}: {reason})")
         return f"{name} ({kind}: {reason})" if why else f"{name} ({kind})"
 
@@ -123,16 +120,14 @@ def check(data: ReportData) -> Verdict:
     if holed and not missed:
         rest = _not_judged(data, invalid, set(names), why=not judged,
                            skip=frozenset(name for name, _ in holed))
+        what = ", ".join(f"{name} (incomplete: {why})" for name, why in holed)
         met = (f"all {len(judged)} judged Table 2 targets met ({', '.join(names)})" if judged
                else "no other Table 2 target judged")
-        return Verdict(EXIT_INCOMPLETE, f"check: INCOMPLETE, {len(holed)} "
-                                        f"manoeuvre{'s' if len(holed) > 1 else ''} with Table 2 "
-                                        f"targets not judged: "
-                                        + ", ".join(f"{name} (incomplete: {why})"
-                                                    for name, why in holed)
-                                        + f"; {met}"
-                                        + (f"; not judged: {', '.join(rest)}" if rest else "")
-                                        + end, len(judged), 0)
+        others = f"; not judged: {', '.join(rest)}" if rest else ""
+        plural = "s" if len(holed) > 1 else ""
+        return Verdict(EXIT_INCOMPLETE, f"check: INCOMPLETE, {len(holed)} manoeuvre{plural} "
+                                        f"with Table 2 targets not judged: {what}; {met}"
+                                        f"{others}{end}", len(judged), 0)
     rest = _not_judged(data, invalid, set(names), why=not judged)
     tail = (f"; not judged: {', '.join(rest)}" if rest and judged else "") + end
     if not judged:

@@ -77,7 +77,7 @@ class LogDrops:
                 f"cycle numbers the cycle records among them cannot be counted)")
 
     @property
-    def any(self) -> bool:
+    def seen(self) -> bool:
         """The log shows dropped records of any kind (or cannot count them)."""
         return bool(self.cycle_records or self.log_records or not self.countable)
 
@@ -180,7 +180,7 @@ def drop_notes(drops: LogDrops) -> list[str]:
 def drops_text(drops: LogDrops) -> str:
     """One clause for the check line: what the logger dropped and where, or "" for a log
     without drops."""
-    if not drops.any:
+    if not drops.seen:
         return ""
     if drops.countable:
         where = [f"{n} in {name}" for name, n in drops.by_manoeuvre if n]
