@@ -30,6 +30,7 @@ import numpy as np
 from eps_rt.errors import ConfigError, LogError
 from eps_rt.logread import EpsLog, Table, records_missing
 from eps_rt.mcaplog import ATTACHMENT_CONTROLLER, ATTACHMENT_DBC, TOPIC_CYCLE
+from eps_rt.provenance import behaviour_note, log_behaviour
 
 #: Fields of /eps/cycle the core reads (beyond these the logged values are outputs).
 INPUT_FIELDS = ("torque_ref_nm", "torque_nm", "rotor_velocity_radps", "torque_age_ticks",
@@ -38,94 +39,6 @@ INPUT_FIELDS = ("torque_ref_nm", "torque_nm", "rotor_velocity_radps", "torque_ag
 REPLAY_FIELDS = (*INPUT_FIELDS, "reference_valid", "input_faults", "rx_rejected", "cycle",
                  "t", "motor_torque_cmd_nm", "controller_torque_nm", "control_active", "state",
                  "faults", "overruns", "log_drops")
-
-
-BEHAVIOUR_KEY = "executor.behaviour"
-"""Metadata key of the executor behaviour that recorded a log (`eps_rt.mcaplog.build_metadata`)."""
-
-BEHAVIOURS: dict[int, tuple[str, str]] = {
-    1: ("be80008", "be80008's bumpless start, solved at each reset"),
-    2: ("675c87a", "675c87a's bumpless start, a map computed when built"),
-    3: ("5cabd8b", "5cabd8b's at-rest bumpless start"),
-    4: ("d72072a", "d72072a's least-squares bumpless start"),
-}
-"""Each value of :data:`eps_rt.executor.BEHAVIOUR_VERSION`: the commit that introduced it and
-a few words (the constant's docstring says more)."""
-
-
-UNLOGGED_UP_TO = 4
-"""The behaviour when logs began to name it: a log without the key was recorded by 1 to this."""
-
-
-def log_behaviour(log: EpsLog) -> int | None:
-    """The executor behaviour the log names (metadata ``executor.behaviour``); None if absent.
-
-    Raises
-    ------
-    LogError
-        The value is not a positive integer.
-    """
-    text = log.info.get(BEHAVIOUR_KEY)
-    if text is None:
-        return None
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise LogError(f"{log.path}: metadata {BEHAVIOUR_KEY!r} is {text!r}, not an executor "
-                       f"behaviour (a positive integer)")
-    return value
-
-
-def _behaviour_name(value: int) -> str:
-    return BEHAVIOURS[value][1] if value in BEHAVIOURS else "unknown here: a newer executor"
-
-
-def behaviour_note(logged: int | None, running: int, *, first_difference: int | None,
-                   first_activation: int | None) -> str | None:
-    """One line on what the log's executor behaviour says of a re-execution; None if nothing.
-
-    Parameters
-    ----------
-    logged : int or None
-        The log's behaviour (:func:`log_behaviour`); None for a log from before it was logged.
-    running : int
-        The running executor's (:data:`eps_rt.executor.BEHAVIOUR_VERSION`).
-    first_difference : int or None
-        Cycle of the first differing output; None when every output was reproduced.
-    first_activation : int or None
-        Cycle at which the replayed core first armed the executor (its bumpless start, where
-        every behaviour change so far acts); None if it never did.
-    """
-    if logged == running:
-        if first_difference is None:
-            return None
-        return (f"the log was recorded by executor behaviour {running}, the one this replay "
-                f"runs: the executor's numbers do not explain the difference")
-    running_text = f"this replay runs {running} ({_behaviour_name(running)})"
-    if logged is None:
-        if first_difference is None:
-            return None
-        recorded = (f"the log names no executor behaviour (written before eps-rt logged it, "
-                    f"by one of 1-{UNLOGGED_UP_TO}); {running_text}")
-        expected = ("commands are expected to differ" if running > UNLOGGED_UP_TO else
-                    f"if it was recorded before {BEHAVIOURS[running][0]}, commands are "
-                    f"expected to differ")
-    else:
-        recorded = (f"the log was recorded by executor behaviour {logged} "
-                    f"({_behaviour_name(logged)}), {running_text}")
-        expected = "commands are expected to differ"
-    if first_difference is None:
-        return f"{recorded}: on this log both gave the same commands"
-    if first_activation is None:
-        return (f"{recorded}, but the executor never ran on this log (no activation), so "
-                f"that does not explain the difference")
-    if first_difference < first_activation:
-        return (f"{recorded}, but the first difference (cycle {first_difference}) comes "
-                f"before the first activation (cycle {first_activation}), so that does not "
-                f"explain it")
-    return f"{recorded}: {expected} from the first activation (cycle {first_activation}) on"
 
 
 @dataclass(frozen=True)
@@ -184,7 +97,8 @@ class ReplayResult:
     log_behaviour : int or None
         The executor behaviour that recorded the log (None: not logged, an older log).
     behaviour_note : str or None
-        :func:`behaviour_note`: whether another executor behaviour explains a difference.
+        :func:`eps_rt.provenance.behaviour_note`: whether another executor behaviour explains
+        a difference.
     elapsed_s : float
         Wall time of the re-execution [s].
     """
@@ -395,6 +309,7 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
     config = log_config(log) if config is None else config
     artifact_mismatch = None
     own_controller = artifact is None
+    logged_behaviour = log_behaviour(log) if own_controller else None   # a bad one: refused now
     if artifact is None:  # the service refused any other dt: a log with one is not its own
         artifact = attached_artifact(log)
         named = log.info.get("controller.sha256", "")
@@ -508,16 +423,17 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
         result.state_mismatch = first("state", logged_states != np.asarray(states, dtype=str),
                                       logged_states, states)
     if own_controller:
-        _explain_by_behaviour(result, log, numbers)
+        _explain_by_behaviour(result, logged_behaviour, numbers)
     return result
 
 
-def _explain_by_behaviour(result: ReplayResult, log: EpsLog, numbers: np.ndarray) -> None:
+def _explain_by_behaviour(result: ReplayResult, logged: int | None, numbers: np.ndarray
+                          ) -> None:
     """Set the result's log_behaviour and behaviour_note (a re-execution of the log's own
     controller: with another one the commands differ anyway)."""
     from eps_rt.executor import BEHAVIOUR_VERSION
 
-    result.log_behaviour = log_behaviour(log)
+    result.log_behaviour = logged
     running = [k for k, state in enumerate(result.state) if state in ("ACTIVE", "DEGRADED")]
     first = min((m.index for m in result.mismatches), default=None)
     result.behaviour_note = behaviour_note(

@@ -687,7 +687,7 @@ def test_a_log_made_with_a_users_dbc_replays_from_its_attachment(tmp_path: Path)
 def _with_behaviour(value: str | None):
     """An ``info`` rewrite: ``executor.behaviour`` set to ``value`` (None: removed, as in a
     log written before eps-rt logged it)."""
-    from eps_rt.replay import BEHAVIOUR_KEY
+    from eps_rt.provenance import BEHAVIOUR_KEY
 
     def rewrite(info: dict) -> dict:
         info.pop(BEHAVIOUR_KEY)
@@ -707,7 +707,7 @@ def test_a_log_names_the_executor_behaviour_that_recorded_it(
     """The real logger's and the lockstep writer's logs carry the executor's behaviour, and
     replay with the same one says nothing of it."""
     from eps_rt.executor import BEHAVIOUR_VERSION
-    from eps_rt.replay import BEHAVIOUR_KEY
+    from eps_rt.provenance import BEHAVIOUR_KEY
 
     for path in (lockstep_log[0], service_log):
         log = read_log(path)
@@ -719,7 +719,7 @@ def test_a_log_names_the_executor_behaviour_that_recorded_it(
 
 def test_every_executor_behaviour_has_its_words() -> None:
     from eps_rt.executor import BEHAVIOUR_VERSION
-    from eps_rt.replay import BEHAVIOURS, UNLOGGED_UP_TO
+    from eps_rt.provenance import BEHAVIOURS, UNLOGGED_UP_TO
 
     assert sorted(BEHAVIOURS) == list(range(1, BEHAVIOUR_VERSION + 1))
     assert 1 <= UNLOGGED_UP_TO <= BEHAVIOUR_VERSION
