@@ -8,7 +8,8 @@ target, and, for a log of ``eps-rt hil``, the run was valid (:mod:`eps_rt.hileva
 service active throughout, no stall), as ``eps-rt hil`` itself decides (but for log records
 its writer dropped, which ``eps-rt hil`` counts and the log cannot show). In a service log
 the figures of a manoeuvre whose window lost cycle records to the logger (a full ring:
-:mod:`eps_rt.reportdrops`) are not judged either, and the gate does not pass such a log: exit
+:mod:`eps_rt.reportdrops`) are not judged either. The gate does not pass a log with a
+manoeuvre with targets left unjudged for either reason (cut short, or holes): exit
 :data:`EXIT_INCOMPLETE`, unless a judged target was missed. The exit statuses 3 and 4 are
 those of ``eps-rt hil`` (which counts its own writer's drops as an invalid run, 4; a service
 log shows which manoeuvre lost records, and 5 tells a gate that the log, not the controller,
@@ -33,10 +34,13 @@ EXIT_NOT_JUDGED = 4
 """Nothing could be judged: no complete, valid manoeuvre with a Table 2 target in the log
 (``eps-rt hil``'s status for a run that cannot be judged); but see :data:`EXIT_INCOMPLETE`."""
 EXIT_INCOMPLETE = 5
-"""An incomplete log: the logger dropped cycle records in the window of a manoeuvre with
-Table 2 targets, so those are not judged (its peak may be in the hole), and no judged target
-was missed (a miss is 3 whatever else). Also when that leaves nothing judged: the log, not
-the run, is what failed. Drops outside every such window only count in the line."""
+"""An incomplete log: a manoeuvre with Table 2 targets is not judged because its record is
+incomplete, and no judged target was missed (a miss is 3 whatever else). Incomplete: the
+logger dropped cycle records in its window (its peak may be in the hole), or the log or the
+run ended before the manoeuvre did (a Ctrl-C, a killed session, a HIL run interrupted in
+its settle time). Also when that leaves nothing judged: the gate was asked about a manoeuvre
+it could not see whole, so it does not pass the log. Drops outside every such window only
+count in the line."""
 
 
 _TARGETED = frozenset(q.manoeuvre for q in TABLE2)
@@ -65,10 +69,10 @@ class Verdict:
 
 
 def _holed(data: ReportData) -> list[tuple[str, str]]:
-    """``(manoeuvre, why)`` of each manoeuvre with Table 2 targets left unjudged because the
-    logger dropped cycle records in its window (:mod:`eps_rt.reportdrops`)."""
-    return [(name, why) for name, why, _ in data.incomplete
-            if name in _TARGETED and data.drops.in_window(name)]
+    """``(manoeuvre, why)`` of each manoeuvre with Table 2 targets left unjudged because its
+    record is incomplete: the logger dropped cycle records in its window
+    (:mod:`eps_rt.reportdrops`), or the log or the run ended before the manoeuvre did."""
+    return [(name, why) for name, why, _ in data.incomplete if name in _TARGETED]
 
 
 def _not_judged(data: ReportData, invalid: dict[str, str], judged_names: set[str], *,
@@ -106,9 +110,9 @@ def check(data: ReportData) -> Verdict:
     -------
     Verdict
         Missed when any judged target is missed; else incomplete when a manoeuvre with
-        targets lost cycle records in its window; else met when all judged ones are met, not
-        judged when there is none (the line says why, per manoeuvre). Records the logger
-        dropped anywhere are counted at the line's end.
+        targets is cut short or lost cycle records in its window; else met when all judged
+        ones are met, not judged when there is none (the line says why, per manoeuvre).
+        Records the logger dropped anywhere are counted at the line's end.
     """
     invalid = dict(data.invalid)
     judged = [f for f in data.figures if f.passed is not None and f.manoeuvre not in invalid]

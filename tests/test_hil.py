@@ -606,14 +606,14 @@ def test_report_of_a_run_interrupted_in_its_settle_time_says_so(tmp_path: Path,
     """SIGINT 0.2 s into a 0.5 s settle time: the log has settle_start and interrupted but no
     manoeuvre_start. eps-rt report calls it the HIL run of step_1nm that stopped before
     t = 0, incomplete and not judged, not 'a log of bus frames only' whose figures 'need an
-    eps-rt hil log' (what it said of this eps-rt hil log before)."""
+    eps-rt hil log' (what it said of this eps-rt hil log before); report --check exits 5."""
     import os
     import signal
     import threading
 
     from eps_rt.logread import read_log
     from eps_rt.report import analyse
-    from eps_rt.reportcheck import EXIT_NOT_JUDGED, check
+    from eps_rt.reportcheck import EXIT_INCOMPLETE, check
 
     path = tmp_path / "hil.mcap"
     with _live_runner(path, "step_1nm", settle_s=0.5) as runner:
@@ -628,6 +628,8 @@ def test_report_of_a_run_interrupted_in_its_settle_time_says_so(tmp_path: Path,
     assert "settle time before t = 0" in data.incomplete[0][1]
     assert "interrupted (SIGINT during step_1nm)" in data.incomplete[0][1]
     assert not [note for note in data.notes if "bus frames only (no /eps/cycle)" in note]
-    verdict = check(data)
-    assert verdict.exit_status == EXIT_NOT_JUDGED
-    assert "step_1nm (incomplete: the run stopped during the settle time" in verdict.line
+    verdict = check(data)        # the gate was asked about a manoeuvre that never ran: 5
+    assert verdict.exit_status == EXIT_INCOMPLETE
+    assert verdict.line.startswith("check: INCOMPLETE, 1 manoeuvre with Table 2 targets not "
+                                   "judged: step_1nm (incomplete: the run stopped during the "
+                                   "settle time")

@@ -540,23 +540,25 @@ def test_check_fails_a_known_miss_with_status_3(tmp_path: Path) -> None:
     assert bad.returncode == 1 and bad.stderr.splitlines()[-1].startswith("error: ")
 
 
-def test_check_with_nothing_judged_has_its_own_status(tmp_path: Path, capsys) -> None:
-    """Only a manoeuvre cut short (the session stops 2 s into the 3 s sine_1hz): nothing is
-    judged, so --check exits 4 with a line that says why, not 0 (a gate would pass a run that
-    proved nothing) nor 3 (nothing was missed). Beside a complete step the same cut sine is
-    listed as not judged and the step decides."""
+def test_check_of_a_manoeuvre_cut_short_is_incomplete(tmp_path: Path, capsys) -> None:
+    """A manoeuvre cut short (the session stops 2 s into the 3 s sine_1hz) is not judged, and
+    the gate does not pass the log: exit 5 (incomplete), as for a manoeuvre with dropped
+    records, whether it is alone in the log or beside a complete step that meets its targets
+    (a gate would otherwise pass a session that never ran its sine to the end); not 4, since
+    the log's manoeuvres are known, and not 3, since nothing was missed."""
+    cut = ("sine_1hz (incomplete: the log ends 1.000 s before the manoeuvre's end (2.000 of "
+           "3 s logged, no manoeuvre_end event))")
     path = tmp_path / "cut.mcap"
     _write_session(path, plan=[("sine_1hz", 1.5)], until_s=3.5)
     status, out = _report_check(capsys, path, tmp_path / "r", "--check")
-    assert status == 4
-    assert out[1:] == ["check: nothing judged: no complete manoeuvre with a Table 2 target: "
-                       "sine_1hz (incomplete: the log ends 1.000 s before the manoeuvre's end "
-                       "(2.000 of 3 s logged, no manoeuvre_end event))"]
+    assert (status, out[1:]) == (5, ["check: INCOMPLETE, 1 manoeuvre with Table 2 targets not "
+                                     f"judged: {cut}; no other Table 2 target judged"])
     both = tmp_path / "both.mcap"
     _write_session(both, plan=[("step_1nm", 0.5), ("sine_1hz", 1.5)], until_s=3.5)
     status, out = _report_check(capsys, both, tmp_path / "r2", "--check")
-    assert (status, out[1:]) == (0, ["check: pass, all 3 judged Table 2 targets met "
-                                     "(step_1nm); not judged: sine_1hz (incomplete)"])
+    assert (status, out[1:]) == (5, ["check: INCOMPLETE, 1 manoeuvre with Table 2 targets not "
+                                     f"judged: {cut}; all 3 judged Table 2 targets met "
+                                     "(step_1nm)"])
 
 
 def test_check_of_a_hil_log_judges_as_hil_does(tmp_path: Path, capsys) -> None:

@@ -46,9 +46,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "(with --check: every judged Table 2 target met), 1 an error "
                     "(unreadable log, bad value), 2 a malformed command line; with --check "
                     "also 3 a judged target missed, 4 nothing judged (no complete manoeuvre "
-                    "with a Table 2 target), 5 an incomplete log (cycle records dropped in "
-                    "the window of a manoeuvre with Table 2 targets, and no judged target "
-                    "missed).")
+                    "with a Table 2 target), 5 an incomplete log (a manoeuvre with Table 2 "
+                    "targets cut short, interrupted, or with cycle records dropped in its "
+                    "window, and no judged target missed).")
     parser.add_argument("log", help="eps-rt MCAP log (.mcap)")
     parser.add_argument("--out", metavar="DIR",
                         help="folder for report.md and the plots (default: LOG_report/)")
