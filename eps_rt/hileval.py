@@ -74,6 +74,10 @@ class HilSeries:
         Largest |torque - reference| during the settle time, and during its last
         `SETTLE_END_S` [Nm] (the activation bump, and whether the loop had settled when the
         manoeuvre began); NaN without a settle time. Reported, not judged.
+    log_drops : int or None
+        Records the runner's logger dropped before its writer got them (the writer's
+        closing metadata, `eps_rt.logread.EpsLog.writer_drops`); a count above 0 is a note
+        (`drops_note`). None when the log does not say (its writer was killed, or older).
     """
 
     manoeuvre: str
@@ -90,6 +94,14 @@ class HilSeries:
     settle_s: float = 0.0
     settle_peak_nm: float = math.nan
     settle_end_nm: float = math.nan
+    log_drops: int | None = None
+
+
+def drops_note(count: int) -> str:
+    """The invalid-run note of a HIL log whose logger dropped ``count`` records: frames may
+    be missing anywhere in it, the peak among them (``eps-rt hil`` and ``eps-rt report``)."""
+    return (f"{count} log records dropped (the log writer fell behind): the figures come "
+            "from an incomplete log")
 
 
 def settle_text(series: HilSeries) -> str:
@@ -261,6 +273,11 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
         series.settle_end_nm = float(deviation[end].max()) if end.any() else math.nan
     stalled = _check_silence(series, tt, t0, end_ns, period_ns)
     _check_run(series, m, arm_s, status_gaps=not stalled, end_s=(end_ns - t0) * 1e-9)
+    drops = log.writer_drops
+    if drops is not None:
+        series.log_drops = sum(drops.values())
+        if series.log_drops:
+            series.notes.append(drops_note(series.log_drops))
     if incomplete:
         series.notes.insert(0, f"incomplete, not judged: {incomplete}")
     return series

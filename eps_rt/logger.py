@@ -431,6 +431,10 @@ def writer_main(spec: Mapping[str, Any]) -> int:
             break
         if not batch:
             time.sleep(0.005)
+    # the loop's drop counts, final now that it asked to stop: a log of frames and events
+    # only (eps-rt hil) has no per-cycle log_drops field to show them
+    writer.add_metadata(mcaplog.DROPS_METADATA_NAME,
+                        {name: str(ring.producer_drops) for name, ring in rings.items()})
     writer.close()
     return 0
 

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from eps_rt.errors import LogError
-from eps_rt.mcaplog import METADATA_NAME
+from eps_rt.mcaplog import DROPS_METADATA_NAME, METADATA_NAME
 from eps_rt.mcapscan import Recovery, scan
 
 __all__ = ["EpsLog", "Recovery", "Table", "frame_payload", "iter_messages", "read_log",
@@ -164,6 +164,24 @@ class EpsLog:
         if not isinstance(value, dict):  # a forged or foreign record: not the service's
             raise LogError(f"{self.path}: metadata 'config' is not a JSON object of sections")
         return value
+
+    @property
+    def writer_drops(self) -> dict[str, int] | None:
+        """Records the loop dropped before the writer got them, per ring (``cycles``,
+        ``frames``, ``events``, ``floats``), from the writer's closing metadata record; None
+        when the log has none (its writer was killed, or it is older than the record)."""
+        record = self.metadata.get(DROPS_METADATA_NAME)
+        if record is None:
+            return None
+        try:
+            counts = {name: int(value) for name, value in record.items()}
+        except ValueError:
+            raise LogError(f"{self.path}: metadata {DROPS_METADATA_NAME!r} holds a count that "
+                           f"is not an integer: {dict(record)}") from None
+        if any(n < 0 for n in counts.values()):
+            raise LogError(f"{self.path}: metadata {DROPS_METADATA_NAME!r} holds a negative "
+                           f"count: {dict(record)}")
+        return counts
 
     def has(self, topic: str) -> bool:
         """True if ``topic`` was read and holds at least one message."""

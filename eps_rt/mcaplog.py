@@ -59,6 +59,10 @@ PROFILE = ""
 MESSAGE_ENCODING = "json"
 SCHEMA_ENCODING = "jsonschema"
 METADATA_NAME = "eps_rt"
+DROPS_METADATA_NAME = "eps_rt.log_drops"
+"""Metadata record the writer process adds as it finishes: records the loop could not hand
+it (its ring full), per ring (``cycles``, ``frames``, ``events``, ``floats``), as decimal
+strings. Absent in a log whose writer was killed, and in logs written before it existed."""
 ATTACHMENT_CONTROLLER = "controller.json"
 ATTACHMENT_DBC = "eps.dbc"
 

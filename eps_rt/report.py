@@ -59,7 +59,8 @@ class ReportData:
     neither pass nor fail (they are not in ``figures``)."""
     drops: LogDrops = field(default_factory=LogDrops)
     """Records the logger dropped (:mod:`eps_rt.reportdrops`), of a service log; none counted
-    in other logs (a HIL log cannot show its drops: ``eps-rt hil`` counts them)."""
+    in other logs (a HIL log's writer count makes its run invalid instead:
+    :func:`eps_rt.hileval.drops_note`)."""
     invalid: list[tuple[str, str]] = field(default_factory=list)
     """``(manoeuvre, why)`` of each manoeuvre of a HIL log whose run was invalid (the service
     not active throughout, a stall: :mod:`eps_rt.hileval`): its figures are shown, but

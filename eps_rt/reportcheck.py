@@ -5,8 +5,8 @@ the gate a CI pipeline reads: one exit status and one line, from the figures the
 already judged. A figure is judged when its manoeuvre ran to its end (a manoeuvre cut short
 stays "not judged", :attr:`eps_rt.segments.Segment.incomplete`), it evaluated, it has a Table 2
 target, and, for a log of ``eps-rt hil``, the run was valid (:mod:`eps_rt.hileval`: the
-service active throughout, no stall), as ``eps-rt hil`` itself decides (but for log records
-its writer dropped, which ``eps-rt hil`` counts and the log cannot show). In a service log
+service active throughout, no stall, no record dropped by its writer), as ``eps-rt hil``
+itself decides. In a service log
 the figures of a manoeuvre whose window lost cycle records to the logger (a full ring:
 :mod:`eps_rt.reportdrops`) are not judged either. The gate does not pass a log with a
 manoeuvre with targets left unjudged for either reason (cut short, or holes): exit

@@ -32,7 +32,8 @@ import numpy as np
 from eps_rt.errors import LogError
 
 HEADER_BYTES = 128
-_HEAD, _STOP, _TAIL, _WRITTEN, _COMMITTED = 0, 1, 8, 9, 10  # u64 slots; producer 0-7, consumer 8-15
+# u64 slots of the header: the producer's 0-7 (head, stop flag, drops), the consumer's 8-15
+_HEAD, _STOP, _DROPS, _TAIL, _WRITTEN, _COMMITTED = 0, 1, 2, 8, 9, 10
 
 CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
     ("log_time_ns", "q"), ("cycle", "q"), ("t", "d"), ("lateness_us", "d"),
@@ -209,6 +210,7 @@ class Ring:
             self._base = ctypes.c_char.from_buffer(self.buf)
             address = ctypes.addressof(self._base)
             self._load, self._store = atomics.load, atomics.store
+            self._base_address = address
             self._head_address = address + 8 * _HEAD
             self._tail_address = address + 8 * _TAIL
             self.push = self._push_fenced            # type: ignore[method-assign]
@@ -223,6 +225,7 @@ class Ring:
         head = self._head
         if head - self._index[_TAIL] >= self.capacity:
             self.drops += 1
+            self._index[_DROPS] = self.drops
             return False
         self._pack_into(self.buf, HEADER_BYTES + (head % self.capacity) * self._size, *values)
         self._head = head + 1
@@ -235,6 +238,7 @@ class Ring:
         head = self._head
         if head - self._load(self._tail_address, _ACQUIRE) >= self.capacity:
             self.drops += 1
+            self._index[_DROPS] = self.drops     # (read after the stop flag, below)
             return False
         self._pack_into(self.buf, HEADER_BYTES + (head % self.capacity) * self._size, *values)
         self._head = head + 1
@@ -242,7 +246,16 @@ class Ring:
         return True
 
     def request_stop(self) -> None:
-        self._index[_STOP] = 1
+        if self.fenced:     # the last records and the drop count before the flag is seen
+            self._store(self._base_address + 8 * _STOP, 1, _RELEASE)
+        else:
+            self._index[_STOP] = 1
+
+    @property
+    def producer_drops(self) -> int:
+        """Records the producer dropped (the ring full), as it published them: the consumer's
+        view of :attr:`drops`, final once :meth:`stop_requested` is true."""
+        return self._index[_DROPS]
 
     @property
     def written(self) -> int:
@@ -269,6 +282,8 @@ class Ring:
 
     # consumer side ----------------------------------------------------------------------
     def stop_requested(self) -> bool:
+        if self.fenced:
+            return self._load(self._base_address + 8 * _STOP, _ACQUIRE) != 0
         return self._index[_STOP] != 0
 
     def pop_all(self) -> np.ndarray:

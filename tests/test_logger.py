@@ -146,6 +146,10 @@ def test_writer_process_logs_every_topic_exactly(tmp_path: Path) -> None:
                                   "dlc": 4, "data": "12340000"}]
     assert topics["/eps/event"][0]["detail"] == "ACTIVE -> SAFE_STOP (SENSOR_TIMEOUT)"
     assert topics["/sim/state"] == [{"t": 0.6, "torque_nm": -0.25}]
+    from eps_rt.logread import read_log
+
+    assert read_log(path, require_eps_rt=False).writer_drops == dict.fromkeys(
+        ("cycles", "frames", "events", "floats"), 0)
     with open(path, "rb") as f:
         reader = make_reader(f)
         assert [a.data for a in reader.iter_attachments()] == [b'{"name": "x"}']
@@ -185,6 +189,9 @@ def test_orphaned_writer_completes_the_file(tmp_path: Path) -> None:
         time.sleep(0.05)
     cycles = _messages(path)["/eps/cycle"]                # make_reader: summary written
     assert [c["cycle"] for c in cycles] == list(range(2000))
+    from eps_rt.logread import read_log
+
+    assert read_log(path, require_eps_rt=False).writer_drops["cycles"] == 0
 
 
 def test_writer_that_cannot_create_the_file_fails_before_the_loop(tmp_path: Path) -> None:
@@ -231,8 +238,10 @@ def test_killed_writer_counts_every_record_it_never_wrote(tmp_path: Path) -> Non
     assert pushed == 512                              # the ring's room, the rest refused
     log.process.send_signal(signal.SIGKILL)
     assert log.close() == -signal.SIGKILL
-    in_file = len(read_log(path, require_eps_rt=False).tables["/eps/cycle"])
+    read = read_log(path, require_eps_rt=False)
+    in_file = len(read.tables["/eps/cycle"])
     assert in_file == committed >= 100
+    assert read.writer_drops is None                  # a killed writer wrote no count
     assert in_file + log.drops == 1150
     assert log.drops == 488 + 512 + (150 - committed)
 
@@ -259,11 +268,14 @@ def test_slow_writer_drops_are_counted_exactly(tmp_path: Path) -> None:
             _wait(lambda k=k: log.written == 512 + 2 * (k - 699))
     assert log.close() == 0
     assert log.rings["cycles"].drops == 444 and log.rings["frames"].drops == 444
-    tables = read_log(path, require_eps_rt=False).tables
+    read = read_log(path, require_eps_rt=False)
+    tables = read.tables
     cycles = tables["/eps/cycle"]["cycle"].tolist()
     assert cycles == list(range(256)) + list(range(700, 1000))
     assert len(tables["/can/tx"]) == 256 + 300
     assert len(cycles) + log.rings["cycles"].drops == 1000 and log.drops == 888
+    # the log itself says so (a log of frames only has no log_drops field to show it)
+    assert read.writer_drops == {"cycles": 444, "frames": 444, "events": 0, "floats": 0}
 
 
 def test_frames_longer_than_a_can_fd_payload_are_cut_not_raised(tmp_path: Path) -> None:

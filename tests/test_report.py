@@ -17,7 +17,7 @@ from eps_rt.codec import Packer
 from eps_rt.evaluation import amplitude_ratios, evaluate
 from eps_rt.logread import read_log
 from eps_rt.manoeuvres import get_manoeuvre
-from eps_rt.mcaplog import LogWriter, build_metadata, frame_record
+from eps_rt.mcaplog import DROPS_METADATA_NAME, LogWriter, build_metadata, frame_record
 from eps_rt.report import analyse, write_report
 from eps_rt.segments import segment_series
 
@@ -206,16 +206,19 @@ def test_scenario_option_and_metadata_detection(tmp_path: Path) -> None:
     assert "unknown manoeuvre 'no_such'" in out.stderr.strip().splitlines()[-1]
 
 
-def _hil_log(path: Path, state: int = 1) -> None:
+def _hil_log(path: Path, state: int = 1, drops: dict[str, str] | None = None) -> None:
     """Frames and events as ``eps-rt hil`` logs them: the reference it sent (/can/tx), the
     ECU's torque and the service's status (/can/rx, its State ``state``: 1 ACTIVE), and the
-    manoeuvre_start event."""
+    manoeuvre_start event; ``drops``: the writer's closing drop counts (its metadata record,
+    as `eps_rt.logger` writes it; tests/test_logger.py checks the writer's side)."""
     packer = Packer()
     t, r, y = _segment_series("step_1nm")
     t0_ns = 5 * 10**9
     with LogWriter(path) as log:
         log.add_metadata("eps_rt", build_metadata({}, controller_name="", controller_sha256="",
                                                   extra={"source": "eps-rt hil"}))
+        if drops is not None:
+            log.add_metadata(DROPS_METADATA_NAME, drops)
         log.write("/eps/event", t0_ns, {"t": 0.0, "cycle": -1, "kind": "manoeuvre_start",
                                         "detail": "step_1nm"})
         for k in range(t.size):
@@ -559,6 +562,35 @@ def test_check_of_a_manoeuvre_cut_short_is_incomplete(tmp_path: Path, capsys) ->
     assert (status, out[1:]) == (5, ["check: INCOMPLETE, 1 manoeuvre with Table 2 targets not "
                                      f"judged: {cut}; all 3 judged Table 2 targets met "
                                      "(step_1nm)"])
+
+
+def test_check_of_a_hil_log_whose_writer_dropped_records_is_an_invalid_run(
+        tmp_path: Path, capsys) -> None:
+    """A HIL log has frames, no per-cycle log_drops field: the writer's closing count is
+    what shows that its logger dropped records (frames anywhere, the peak among them). The
+    run is then invalid as `eps-rt hil` calls it (4), although its frames alone pass; a count
+    of 0 leaves the verdict 0, and a count that is no integer is a one-line error (1)."""
+    zero = dict.fromkeys(("cycles", "frames", "events", "floats"), "0")
+    lost, clean, bad = tmp_path / "lost.mcap", tmp_path / "clean.mcap", tmp_path / "bad.mcap"
+    _hil_log(lost, drops={**zero, "frames": "37", "events": "2"})
+    _hil_log(clean, drops=zero)
+    _hil_log(bad, drops={**zero, "frames": "many"})
+    status, out = _report_check(capsys, lost, tmp_path / "l", "--check")
+    assert status == 4
+    assert out[1] == ("check: nothing judged: no complete manoeuvre with a Table 2 target: "
+                      "step_1nm (invalid run: 39 log records dropped (the log writer fell "
+                      "behind): the figures come from an incomplete log)")
+    status, out = _report_check(capsys, clean, tmp_path / "c", "--check")
+    assert (status, out[1:]) == (0, ["check: pass, all 3 judged Table 2 targets met "
+                                     "(step_1nm)"])
+    from eps_rt.cli import main
+
+    assert main(["report", str(bad), "--out", str(tmp_path / "b"), "--check"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]       # after the progress lines: one error line
+    assert last.startswith("error: ") and "'eps_rt.log_drops' holds a count that is not an " \
+        "integer" in last
 
 
 def test_check_of_a_hil_log_judges_as_hil_does(tmp_path: Path, capsys) -> None:

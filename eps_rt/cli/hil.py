@@ -38,7 +38,7 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.errors import ConfigError, EpsRtError
     from eps_rt.evaluation import GOALS, TABLE2, all_passed, format_table
     from eps_rt.hil import HilRunner, open_hil_log, settle_time
-    from eps_rt.hileval import evaluate_log, settle_text
+    from eps_rt.hileval import drops_note, evaluate_log, settle_text
     from eps_rt.manoeuvres import get_manoeuvre
     from eps_rt.rt import check_fifo_spin, enter_realtime, rt_cpu, spin_us_argument
 
@@ -96,9 +96,8 @@ def _run(args: argparse.Namespace) -> int:
     print(format_table(figures, style="plain"))
     if settled := settle_text(series):
         print(settled)
-    if drops:
-        series.notes.append(f"{drops} log records dropped (the log writer fell behind): the "
-                            "figures come from an incomplete log")
+    if drops and not series.log_drops:   # the log's own count is missing: a dead writer's
+        series.notes.append(drops_note(drops))
     for note in series.notes:
         print(f"invalid run: {note}")
     if series.rejected_torque_frames:
