@@ -4,13 +4,13 @@ time, interruption and end."""
 
 from __future__ import annotations
 
-import contextlib
 import math
 import uuid
 from pathlib import Path
 
 import numpy as np
 import pytest
+from test_hil import _ecu_stand_in
 
 from eps_rt.codec import Packer
 from eps_rt.errors import LogError
@@ -155,35 +155,6 @@ def test_a_manoeuvre_the_log_did_not_start_is_a_one_line_error(tmp_path: Path) -
     assert "\n" not in message
     assert message == (f"{path}: no manoeuvre_start event of sine_1hz (the log's manoeuvres: "
                        f"step_1nm, sine_3hz)")
-
-
-@contextlib.contextmanager
-def _ecu_stand_in(channel: str):
-    """A thread on the virtual bus ``channel`` sending every 1 ms what a live bench does:
-    EPS_TorqueSensor (0 Nm, valid) and EPS_ControllerStatus (ACTIVE)."""
-    import threading
-    import time
-
-    import can
-
-    done = threading.Event()
-    with can.Bus(interface="virtual", channel=channel) as bus:
-        def ecu() -> None:
-            packer = Packer()
-            while not done.is_set():
-                bus.send(packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.0,
-                                                          "TorqueSensorStatus": 0}))
-                bus.send(packer.pack("EPS_ControllerStatus", {"State": 1, "FaultCode": 0,
-                                                              "LoopOverruns": 0}))
-                time.sleep(0.001)
-
-        thread = threading.Thread(target=ecu, daemon=True)
-        thread.start()
-        try:
-            yield
-        finally:
-            done.set()
-            thread.join()
 
 
 @pytest.mark.slow
