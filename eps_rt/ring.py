@@ -179,6 +179,9 @@ class Ring:
             raise LogError(f"ring layout mismatch: struct {self.codec.size} B, "
                            f"numpy {self.dtype.itemsize} B")
         self.capacity = capacity
+        self.fenced = fenced_default() if fenced is None else bool(fenced)
+        # libatomic before the file: a missing one leaves no ring file behind in /dev/shm
+        atomics = _get_atomics() if self.fenced else None
         size = HEADER_BYTES + capacity * self.codec.size
         flags = os.O_RDWR | (os.O_CREAT | os.O_EXCL if create else 0)
         fd = os.open(path, flags, 0o600)
@@ -199,14 +202,7 @@ class Ring:
             if fd >= 0:
                 os.close(fd)
         self._index = memoryview(self.buf)[:HEADER_BYTES].cast("Q")
-        self.fenced = fenced_default() if fenced is None else bool(fenced)
-        if self.fenced:
-            try:
-                atomics = _get_atomics()
-            except LogError:
-                self._index.release()
-                self.buf.close()
-                raise
+        if atomics is not None:
             self._base = ctypes.c_char.from_buffer(self.buf)
             address = ctypes.addressof(self._base)
             self._load, self._store = atomics.load, atomics.store

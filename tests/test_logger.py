@@ -114,6 +114,25 @@ def test_fenced_ring_without_libatomic_is_a_one_line_error() -> None:
         _Atomics("no-such-atomic-lib")
 
 
+def test_a_log_client_without_libatomic_leaves_no_ring_file(tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch
+                                                            ) -> None:
+    """An ARM host without libatomic (simulated: its lookup is the real _Atomics with a name
+    no system has): the one-line error, and no ring file left in the shm folder; before,
+    each refused start left the cycle ring's file (1.1 MB at the default size) behind."""
+    import eps_rt.ring
+
+    monkeypatch.setattr(eps_rt.ring, "fenced_default", lambda machine=None: True)
+    monkeypatch.setattr(eps_rt.ring, "_atomics", None)
+    monkeypatch.setattr(eps_rt.ring, "_get_atomics", lambda: _Atomics("no-such-atomic-lib"))
+    shm = tmp_path / "shm"
+    shm.mkdir()
+    with pytest.raises(LogError, match=r"needs libno-such-atomic-lib"):
+        LogClient(tmp_path / "log.mcap", shm_dir=str(shm))
+    assert list(shm.iterdir()) == []
+    assert not (tmp_path / "log.mcap").exists()
+
+
 def test_writer_process_logs_every_topic_exactly(tmp_path: Path) -> None:
     path = tmp_path / "log.mcap"
     artifact = tmp_path / "controller.json"
