@@ -564,6 +564,19 @@ def test_check_of_a_manoeuvre_cut_short_is_incomplete(tmp_path: Path, capsys) ->
                                      "(step_1nm)"])
 
 
+def test_check_help_gives_a_cut_short_manoeuvre_the_status_it_gets() -> None:
+    """--check's help lists a manoeuvre cut short under the status the gate gives it (5, as
+    above), not under 4, where it stood after 5 had come to mean cut short too."""
+    help_text = " ".join(subprocess.run(
+        [sys.executable, "-m", "eps_rt.cli", "report", "--help"], capture_output=True,
+        text=True, timeout=60, check=True).stdout.split())
+    option = help_text.split("--check gate on the requirements")[1]
+    five = option.split("else 5")[1].split("else 4")[0]
+    four = option.split("else 4")[1].split(", 0 when")[0]
+    assert "cut short" in five and "dropped in its window" in five
+    assert "cut short" not in four
+
+
 def test_check_of_a_hil_log_whose_writer_dropped_records_is_an_invalid_run(
         tmp_path: Path, capsys) -> None:
     """A HIL log has frames, no per-cycle log_drops field: the writer's closing count is

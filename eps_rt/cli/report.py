@@ -63,11 +63,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--check", action="store_true",
                         help="gate on the requirements: after the report print one 'check:' "
                              "line and exit 3 when a judged Table 2 target is missed; else 5 "
-                             "when the logger dropped cycle records in the window of a "
-                             "manoeuvre with Table 2 targets (not judged: its peak may be in "
-                             "the hole; also when that leaves nothing judged); else 4 when "
-                             "nothing could be judged (a manoeuvre cut short, not evaluated "
-                             "or, in a HIL log, an invalid run is not judged), 0 when every "
-                             "judged target is met. Records dropped outside those windows are "
-                             "counted at the end of the line and do not change the status")
+                             "(incomplete log) when a manoeuvre with Table 2 targets is not "
+                             "judged because its record is incomplete: cut short or "
+                             "interrupted, or cycle records the logger dropped in its window "
+                             "(its peak may be in the hole), also when that leaves nothing "
+                             "judged; else 4 when nothing could be judged (no manoeuvre with "
+                             "a Table 2 target found, one not evaluated or, in a HIL log, an "
+                             "invalid run), 0 when every judged target is met. Records "
+                             "dropped outside those windows are counted at the end of the "
+                             "line and do not change the status")
     parser.set_defaults(func=_report)
