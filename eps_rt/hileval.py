@@ -175,8 +175,8 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
 
     log = read_log(path, topics=["/can/rx", "/can/tx", "/eps/event"])
     any_start = _events(log, "manoeuvre_start")
+    any_settle = _events(log, "settle_start")
     if manoeuvre is None:
-        any_settle = _events(log, "settle_start")
         if any_settle and not any_start:
             raise LogError(f"{path}: the run stopped during the settle time before the "
                            f"manoeuvre ({any_settle[0][1]}): none of the manoeuvre ran")
@@ -190,9 +190,10 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     if settles and not starts:
         raise LogError(f"{path}: the run stopped during the settle time before the manoeuvre "
                        f"({settles[0][1]}): none of the manoeuvre ran")
-    if any_start and not starts:
+    if (any_start or any_settle) and not starts:    # the log's runs are of other manoeuvres
+        named = [d for _, d in any_start] + [d.split(":")[0] for _, d in any_settle]
         raise LogError(f"{path}: no manoeuvre_start event of {m.name} (the log's manoeuvres: "
-                       f"{', '.join(dict.fromkeys(d for _, d in any_start))})")
+                       f"{', '.join(dict.fromkeys(named))})")
     t0: int | None = starts[0][0] if starts else None
     before = [t_ns for t_ns, _ in settles if t0 is not None and t_ns < t0]
     settle_t0 = before[-1] if before else t0       # this manoeuvre's own settle time

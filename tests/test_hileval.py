@@ -157,6 +157,21 @@ def test_a_manoeuvre_the_log_did_not_start_is_a_one_line_error(tmp_path: Path) -
                        f"step_1nm, sine_3hz)")
 
 
+def test_another_manoeuvre_of_a_log_stopped_in_its_settle_time_is_an_error(
+        tmp_path: Path) -> None:
+    """The step's run stopped 0.1 s into its settle time; asked for sine_3hz (eps-rt report
+    --scenario sine_3hz), the log's events name another manoeuvre: before, the step's settle
+    frames (reference 0) were measured as a sine 'cut short after 0.099 s'."""
+    path = _write_log(tmp_path / "settle.mcap", [(*STEP[:3], -0.1)])
+    with pytest.raises(LogError) as raised:
+        series_from_log(path, "sine_3hz")
+    assert str(raised.value) == (f"{path}: no manoeuvre_start event of sine_3hz (the log's "
+                                 f"manoeuvres: step_1nm)")
+    with pytest.raises(LogError, match=r"stopped during the settle time before the manoeuvre "
+                                       r"\(step_1nm: 0.2 s at 0 Nm\)"):
+        series_from_log(path, "step_1nm")
+
+
 @pytest.mark.slow
 def test_two_real_runners_sharing_one_logger(tmp_path: Path) -> None:
     """The real runner, twice (step_1nm, then sine_3hz), into one logger process on a virtual
