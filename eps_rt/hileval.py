@@ -228,7 +228,7 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     torque_t, torque_v, state_t, state_v, angle_v = [], [], [], [], []
     settle_t, settle_v = [], []
     period_ns = float(np.median(np.diff(ref_t_arr))) if ref_t_arr.size > 1 else 1e6
-    end_ns, missing_s, incomplete = _run_end(log, m, t0, period_ns)
+    end_ns, missing_s, incomplete = _run_end(log, m, t0, period_ns, run_until_ns)
     # each frame in the format it was logged in, as the service's parser saw it (a CAN FD
     # frame of a classic message is refused there, so it is no torque sample here either)
     fd = rx["fd"].tolist() if "fd" in rx else [False] * len(rx)
@@ -284,11 +284,13 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     return series
 
 
-def _run_end(log: Any, m: Any, t0_ns: int, period_ns: float) -> tuple[int, float, str]:
+def _run_end(log: Any, m: Any, t0_ns: int, period_ns: float,
+             until_ns: float = math.inf) -> tuple[int, float, str]:
     """Where the run ends [ns, log time], how much of the manoeuvre is missing [s] and why
     ("" if nothing): at the manoeuvre's end; at an ``interrupted`` event before it; or at
     the last logged record when the log stops more than a reference period short of it
-    without a ``manoeuvre_end`` event (a killed runner)."""
+    without a ``manoeuvre_end`` event (a killed runner). ``until_ns``: where the next run of
+    a shared log begins; its records and events are not this run's."""
     end_ns = t0_ns + round(m.duration_s * 1e9)
     for t_ns, detail in _events(log, "interrupted", m.name):
         if t0_ns <= t_ns < end_ns:
@@ -296,15 +298,16 @@ def _run_end(log: Any, m: Any, t0_ns: int, period_ns: float) -> tuple[int, float
             return t_ns, missing_s, (
                 f"run interrupted at t = {(t_ns - t0_ns) * 1e-9:.3f} s ({detail}), "
                 f"{missing_s:.3f} s before the manoeuvre's end")
-    last_ns = max(int(log.table(topic).log_time_ns.max()) for topic in
-                  ("/can/rx", "/can/tx", "/eps/event")
-                  if log.has(topic) and len(log.table(topic)))
-    if (any(t_ns >= t0_ns for t_ns, _ in _events(log, "manoeuvre_end", m.name))
+    times = [np.asarray(log.table(topic).log_time_ns, dtype=np.int64) for topic in
+             ("/can/rx", "/can/tx", "/eps/event") if log.has(topic)]
+    last_ns = max(int(t[t < until_ns].max()) for t in times if np.any(t < until_ns))
+    if (any(t0_ns <= t_ns < until_ns for t_ns, _ in _events(log, "manoeuvre_end", m.name))
             or last_ns >= end_ns - period_ns):
         return end_ns, 0.0, ""
     missing_s = (end_ns - last_ns) * 1e-9
+    where = "the log ends" if math.isinf(until_ns) else "its records end (a later run follows)"
     return last_ns, missing_s, (
-        f"the log ends {missing_s:.3f} s before the manoeuvre's end "
+        f"{where} {missing_s:.3f} s before the manoeuvre's end "
         f"({(last_ns - t0_ns) * 1e-9:.3f} of {m.duration_s:g} s logged, no manoeuvre_end "
         "event)")
 

@@ -138,6 +138,23 @@ def test_a_later_manoeuvre_cut_short_is_incomplete_despite_the_first_ones_end(
     assert not series_from_log(path, "step_1nm").incomplete
 
 
+def test_an_earlier_manoeuvre_cut_short_is_incomplete_despite_the_later_runs_records(
+        tmp_path: Path) -> None:
+    """The step's runner stopped 0.3 s into its 0.6 s (no interrupted or manoeuvre_end
+    event), then the sine ran into the same logger: before, the sine's records made the log
+    reach past the step's end, so the step's first 0.3 s were judged as the whole step."""
+    path = _write_log(tmp_path / "first_cut.mcap", [(*STEP[:3], 0.3), SINE])
+    step = series_from_log(path, "step_1nm")
+    last_s = 0.299 + ANSWER_NS * 1e-9            # its last torque frame answers t = 0.299 s
+    assert step.missing_s == pytest.approx(0.6 - last_s, abs=1e-9)
+    assert step.incomplete == ("its records end (a later run follows) 0.301 s before the "
+                               "manoeuvre's end (0.299 of 0.6 s logged, no manoeuvre_end "
+                               "event)")
+    assert evaluate_log(path, "step_1nm")[0] == []                  # not judged
+    sine = series_from_log(path, "sine_3hz")
+    assert not sine.incomplete and not sine.notes
+
+
 def test_a_later_manoeuvre_stopped_in_its_settle_time_ran_none_of_it(tmp_path: Path) -> None:
     """Killed 0.1 s into the sine's settle time: before, the step's manoeuvre_start was its
     t = 0 and the step's frames its figures."""
