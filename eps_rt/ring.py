@@ -168,7 +168,8 @@ class Ring:
     """
 
     _base: Any = None
-    """ctypes view of the mapping (fenced rings only), released before the mapping closes."""
+    """ctypes view of the mapping (fenced rings only, until :meth:`close`), released before the
+    mapping closes."""
 
     def __init__(self, path: str, fields: Sequence[tuple[str, str]], capacity: int,
                  create: bool, fenced: bool | None = None) -> None:
@@ -242,7 +243,7 @@ class Ring:
         return True
 
     def request_stop(self) -> None:
-        if self.fenced:     # the last records and the drop count before the flag is seen
+        if self._base is not None:  # fenced: the last records and drop count before the flag
             self._store(self._base_address + 8 * _STOP, 1, _RELEASE)
         else:
             self._index[_STOP] = 1
@@ -278,13 +279,13 @@ class Ring:
 
     # consumer side ----------------------------------------------------------------------
     def stop_requested(self) -> bool:
-        if self.fenced:
+        if self._base is not None:
             return self._load(self._base_address + 8 * _STOP, _ACQUIRE) != 0
         return self._index[_STOP] != 0
 
     def pop_all(self) -> np.ndarray:
         """Every record pushed since the last call, oldest first (a copy)."""
-        fenced = self.fenced
+        fenced = self._base is not None
         head = self._load(self._head_address, _ACQUIRE) if fenced else self._index[_HEAD]
         tail = self._index[_TAIL]
         n = head - tail
@@ -315,5 +316,8 @@ class Ring:
             self._written_final = self._index[_WRITTEN]
             self._committed_final = self._index[_COMMITTED]
             self._index.release()
+            # after close the fenced calls would store to an unmapped address (a segfault of
+            # the loop's process); the plain paths raise ValueError on the released view
             self._base = None
+            self.__dict__.pop("push", None)
             self.buf.close()

@@ -104,6 +104,29 @@ def test_fenced_ring_between_processes_keeps_every_record_whole(tmp_path: Path) 
     producer.close()
 
 
+def test_a_closed_fenced_ring_refuses_calls_as_the_plain_one_does(tmp_path: Path) -> None:
+    """After close, every call on a ring is a ValueError (the released mapping), fenced or
+    not; before, the fenced ring's libatomic calls went to the unmapped address and killed
+    the interpreter with SIGSEGV (hence a child process here)."""
+    script = textwrap.dedent(f"""
+        from eps_rt.ring import CYCLE_FIELDS, Ring
+        for fenced in (False, True):
+            ring = Ring({str(tmp_path)!r} + f"/ring{{fenced}}", CYCLE_FIELDS, 8, create=True,
+                        fenced=fenced)
+            ring.close()
+            for call in (lambda: ring.push(*[0] * len(CYCLE_FIELDS)), ring.pop_all,
+                         ring.stop_requested, ring.request_stop):
+                try:
+                    call()
+                except ValueError:
+                    print(fenced, "ValueError", flush=True)
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, (out.returncode, out.stderr)
+    assert out.stdout.splitlines() == ["False ValueError"] * 4 + ["True ValueError"] * 4
+
+
 def test_ring_ordering_by_cpu() -> None:
     assert not fenced_default("x86_64") and not fenced_default("AMD64")
     assert fenced_default("aarch64") and fenced_default("armv7l") and fenced_default("riscv64")
