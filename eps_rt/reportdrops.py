@@ -43,10 +43,13 @@ class LogDrops:
     by_manoeuvre : tuple of (str, int)
         Missing cycle records within each manoeuvre's window ``[t_start_s, t_end_s]``, one
         per segment in segment order (0 for a window that lost none; when not ``countable``:
-        the rise of ``log_drops`` over the window instead).
+        the rise of ``log_drops`` over the window instead). Where the loop also skipped
+        deadlines within a gap, each window counts the most of it that can be its own, so
+        the counts may add up to more than ``cycle_records``.
     outside : int
         Missing cycle records outside every manoeuvre window (the settle time, between or
-        after the manoeuvres): no figure uses them.
+        after the manoeuvres): no figure uses them (at least these many, where the loop also
+        skipped deadlines within a gap).
     log_records : int or None
         ``log_drops`` of the last cycle record: records of every topic refused so far; None
         when the log has no such field.
@@ -105,8 +108,8 @@ def log_drops(cycles: Table, segments: list[Segment]) -> LogDrops:
     A gap's missing records lie between its two records; one that straddles a window's bound
     is split by the times of its cycles. That split is exact unless the loop also skipped
     deadlines within the same gap (then which of its cycles were dropped and which never ran
-    is unknown, and the window gets the most that can be in it, so a manoeuvre is never
-    judged from a hole it may have).
+    is unknown, and each window gets the most that can be in it, so a manoeuvre is never
+    judged from a hole it may have, also where one gap spans two windows).
 
     Parameters
     ----------
@@ -135,13 +138,13 @@ def log_drops(cycles: Table, segments: list[Segment]) -> LogDrops:
     for g in gaps.tolist():
         m = int(missing[g])
         step = int(numbers[g] - numbers[g - 1])
-        left = m
-        for i, seg in enumerate(segments):
-            inside = min(left, _slots_within(float(t[g - 1]), float(t[g]), step,
-                                             seg.t_start_s, seg.t_end_s))
-            per_window[i] += inside
-            left -= inside
-        outside += left
+        slots = [_slots_within(float(t[g - 1]), float(t[g]), step, seg.t_start_s,
+                               seg.t_end_s) for seg in segments]
+        # each window the most of the gap's records that can be in it (not what an earlier
+        # window left: with skipped deadlines in the gap, either window may hold the hole)
+        for i, n in enumerate(slots):
+            per_window[i] += min(m, n)
+        outside += max(0, m - sum(slots))       # those that cannot be in any window
     by = tuple((seg.name, n) for seg, n in zip(segments, per_window, strict=True))
     return LogDrops(int(missing[gaps].sum()), int(gaps.size), float(t[gaps[0] - 1]), by,
                     outside, total_ld)

@@ -317,3 +317,25 @@ def test_a_hole_in_a_manoeuvre_without_targets_is_listed_not_gated(tmp_path) -> 
         f"check: pass, all {N_TARGETS['step_1nm']} judged Table 2 targets met (step_1nm); not "
         "judged: rack_force_500n (no Table 2 target; incomplete: 50 cycle records dropped by "
         "the logger in its window); logger dropped 50 cycle records (50 in rack_force_500n)"))
+
+
+def test_a_gap_across_two_windows_with_skipped_deadlines_holes_both(tmp_path) -> None:
+    """One gap, cycles 1064-1299 (the writer stalled), of which the loop skipped 1150-1199
+    (overruns) and the logger dropped the other 186, among them 1281-1299. With two windows
+    meeting in it, 1064-1280 and 1281-1299, the 186 may all lie in the first, but the second
+    lost its 19 for certain: before, the first window took all 186 and the second got 0, so
+    it would have been judged from a hole."""
+    from eps_rt.reportdrops import log_drops
+    from eps_rt.segments import Segment
+
+    path = tmp_path / "two_windows.mcap"
+    drops = _logged_session(path, stalls=((1000, 300),), missed=frozenset(range(1150, 1200)))
+    assert drops["cycles"] == 300 - 50 - RING == 186
+    cycles = read_log(path).table("/eps/cycle")
+    segments = [Segment("step_1nm", 0.5, 1.2805, "test"), Segment("sine_1hz", 1.2805, 4.5,
+                                                                   "test")]
+    counted = log_drops(cycles, segments)
+    assert counted.cycle_records == 186 and counted.gaps == 1
+    assert counted.by_manoeuvre == (("step_1nm", 186), ("sine_1hz", 19))
+    assert counted.outside == 0
+    assert counted.window_text(1) == "19 cycle records dropped by the logger in its window"
