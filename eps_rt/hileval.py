@@ -149,7 +149,7 @@ def _padded(data: bytes, dlc: int) -> bytes:
 
 
 def series_from_log(path: str | Path, manoeuvre: str | None = None,
-                    arm_s: float = 0.05) -> HilSeries:
+                    arm_s: float = 0.05, *, run: int = 0) -> HilSeries:
     """Recover the manoeuvre's series from a HIL log (module docstring).
 
     Parameters
@@ -162,6 +162,9 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
         its own events), also in a log that one logger shared between several runners.
     arm_s : float
         Time the service may take to become ACTIVE after t = 0 [s].
+    run : int
+        Which run of ``manoeuvre`` in a shared log that holds it more than once (0: the
+        first, in the order of its ``manoeuvre_start`` events).
 
     Raises
     ------
@@ -194,7 +197,10 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
         named = [d for _, d in any_start] + [d.split(":")[0] for _, d in any_settle]
         raise LogError(f"{path}: no manoeuvre_start event of {m.name} (the log's manoeuvres: "
                        f"{', '.join(dict.fromkeys(named))})")
-    t0: int | None = starts[0][0] if starts else None
+    if starts and not 0 <= run < len(starts):
+        raise LogError(f"{path}: run {run} of {m.name} asked for; the log's events start it "
+                       f"{len(starts)} time(s)")
+    t0: int | None = starts[run][0] if starts else None
     before = [t_ns for t_ns, _ in settles if t0 is not None and t_ns < t0]
     settle_t0 = before[-1] if before else t0       # this manoeuvre's own settle time
     # this run's frames only: from its settle time to the next run's (a runner's E2E
@@ -293,7 +299,7 @@ def _run_end(log: Any, m: Any, t0_ns: int, period_ns: float,
     a shared log begins; its records and events are not this run's."""
     end_ns = t0_ns + round(m.duration_s * 1e9)
     for t_ns, detail in _events(log, "interrupted", m.name):
-        if t0_ns <= t_ns < end_ns:
+        if t0_ns <= t_ns < min(end_ns, until_ns):
             missing_s = (end_ns - t_ns) * 1e-9
             return t_ns, missing_s, (
                 f"run interrupted at t = {(t_ns - t0_ns) * 1e-9:.3f} s ({detail}), "
@@ -382,15 +388,17 @@ def _check_run(series: HilSeries, m: Any, arm_s: float, status_gaps: bool = True
 
 
 def evaluate_log(path: str | Path, manoeuvre: str | None = None, *,
-                 requirements: Sequence[Any] | None = None) -> tuple[list[Any], HilSeries]:
-    """Figures of the HIL log (``eps_rt.evaluation.evaluate``) and the series they came from.
+                 requirements: Sequence[Any] | None = None, run: int = 0
+                 ) -> tuple[list[Any], HilSeries]:
+    """Figures of the HIL log (``eps_rt.evaluation.evaluate``) and the series they came from
+    (``run``: as in :func:`series_from_log`).
 
     An incomplete run (``series.incomplete``, also a note) has no figures: they would judge
     part of the manoeuvre as if it were all of it.
     """
     from eps_rt.evaluation import TABLE2, EvaluationError, evaluate
 
-    series = series_from_log(path, manoeuvre)
+    series = series_from_log(path, manoeuvre, run=run)
     if series.incomplete:
         return [], series
     try:

@@ -273,8 +273,10 @@ def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
     names = _hil_manoeuvres(log, scenario)
     data = ReportData(log, [], kind="hil")
     states = ("INIT", "ACTIVE", "DEGRADED", "SAFE_STOP", "FAULT")
-    for name in names:
-        series = series_from_log(log.path, name)
+    runs: dict[str, int] = {}
+    for name in names:      # a shared log may hold a manoeuvre twice: each run on its own
+        runs[name] = runs.get(name, -1) + 1
+        series = series_from_log(log.path, name, run=runs[name])
         duration_s = get_manoeuvre(name).duration_s
         data.segments.append(Segment(name, 0.0, duration_s - series.missing_s, "hil log",
                                      series.missing_s, series.incomplete))

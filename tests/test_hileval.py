@@ -189,6 +189,34 @@ def test_another_manoeuvre_of_a_log_stopped_in_its_settle_time_is_an_error(
         series_from_log(path, "step_1nm")
 
 
+def test_a_manoeuvre_run_twice_in_one_log_is_judged_run_by_run(tmp_path: Path) -> None:
+    """The step twice into one logger: the first run's loop is fast (tau 20 ms), the second's
+    slow (tau 80 ms: rise time, the step to 90 %, tau ln 10 = 0.184 s, past the 0.1 s
+    target). Before, every
+    step_1nm of the log was measured from its first manoeuvre_start, so the report judged the
+    fast run twice and report --check passed the log (0) whose second run missed."""
+    from eps_rt.logread import read_log
+    from eps_rt.report import analyse
+    from eps_rt.reportcheck import EXIT_MISSED, check
+
+    def slow(t_s: float) -> float:
+        return 0.0 if t_s < 0.1 else 1.0 - math.exp(-(t_s - 0.1) / 0.08)
+
+    path = _write_log(tmp_path / "twice.mcap", [STEP, ("step_1nm", SINE_START_NS, slow, None)])
+    first = {f.name: f.value for f in evaluate_log(path, "step_1nm")[0]}
+    second = {f.name: f.value for f in evaluate_log(path, "step_1nm", run=1)[0]}
+    assert first["rise_time_s"] == pytest.approx(0.02 * math.log(10), abs=2e-3)
+    assert second["rise_time_s"] == pytest.approx(0.08 * math.log(10), abs=2e-3)
+    assert series_from_log(path, "step_1nm", run=1).t_s[0] == pytest.approx(
+        ANSWER_NS * 1e-9, abs=1e-12)
+    verdict = check(analyse(read_log(path)))
+    assert verdict.exit_status == EXIT_MISSED
+    assert "step_1nm rise_time_s 0.184 s (target <= 0.100)" in verdict.line
+    with pytest.raises(LogError, match=r"run 2 of step_1nm asked for; the log's events start "
+                                       r"it 2 time\(s\)"):
+        series_from_log(path, "step_1nm", run=2)
+
+
 @pytest.mark.slow
 def test_two_real_runners_sharing_one_logger(tmp_path: Path) -> None:
     """The real runner, twice (step_1nm, then sine_3hz), into one logger process on a virtual
