@@ -85,7 +85,11 @@ start (`ControllerExecutor.reset`), so commands differ from the first activation
 
 Not counted: 8319887 moved orders 15 and 16 from compiled floats to numpy stepping (their
 rounding may differ), a minute after the first service commit and for orders no committed
-artifact has. Logs written before this constant was logged carry no value (any of 1-4).
+artifact has. Nor the friction compensator's changes before d72072a (eps_rt/friction.py:
+ff763c6, 1993e6c, 18871d1, 303df7f, f57a2d9, c32c710), whose effect on the commands of an
+artifact with a ``friction_compensation`` object was not measured: a log of such an artifact
+from before them may differ for that reason too. Logs written before this constant was logged
+carry no value (any of 1-4).
 """
 
 Implementation = Literal["auto", "python", "numpy"]

@@ -282,9 +282,11 @@ def open_log(config: Any, artifact: Any, path: str, *,
     from eps_rt.resources import dbc_path
 
     dbc = config["service.dbc"] or str(dbc_path())
+    from eps_rt.executor import BEHAVIOUR_VERSION
+
     metadata = mcaplog.build_metadata(
         config.as_dict(), controller_name=artifact.name, controller_sha256=artifact.sha256,
-        dbc_sha256=mcaplog.sha256_file(dbc),
+        dbc_sha256=mcaplog.sha256_file(dbc), executor_behaviour=BEHAVIOUR_VERSION,
         extra={"controller.source": artifact.source, **(extra_metadata or {})})
     return LogClient(path, metadata, attachments=[
         (mcaplog.ATTACHMENT_CONTROLLER, "application/json", artifact.raw),

@@ -254,6 +254,7 @@ def versions() -> dict[str, str]:
 
 def build_metadata(config: Mapping[str, Any], *, controller_name: str,
                    controller_sha256: str, dbc_sha256: str = "",
+                   executor_behaviour: int | None = None,
                    extra: Mapping[str, str] | None = None) -> dict[str, str]:
     """The ``eps_rt`` metadata record (MCAP metadata is str -> str).
 
@@ -266,20 +267,23 @@ def build_metadata(config: Mapping[str, Any], *, controller_name: str,
         Artifact name and sha256 of its file bytes.
     dbc_sha256 : str
         sha256 of the DBC used.
+    executor_behaviour : int, optional
+        :data:`eps_rt.executor.BEHAVIOUR_VERSION` of the executor that computed the log's
+        commands, stored as ``executor.behaviour``; None (left out) when no executor ran in
+        the process that writes the log (``eps-rt hil``, ``eps-rt convert``).
     extra : mapping, optional
         More str -> str entries (e.g. ``source`` for converted logs).
 
     Notes
     -----
-    ``executor.behaviour`` is :data:`eps_rt.executor.BEHAVIOUR_VERSION` of the eps-rt that
-    wrote the log (as a decimal string): replay compares it with its own to say why an older
-    log's commands differ; the package version does not change with the executor's numbers.
+    ``executor.behaviour`` (a decimal string): replay compares it with its own to say why an
+    older log's commands differ; the package version does not change with the executor's
+    numbers.
     """
-    from eps_rt.executor import BEHAVIOUR_VERSION
-
     data = {f"version.{k}": v for k, v in versions().items()}
+    if executor_behaviour is not None:
+        data["executor.behaviour"] = str(int(executor_behaviour))
     data.update({
-        "executor.behaviour": str(BEHAVIOUR_VERSION),
         "config": json.dumps(_clean(dict(config)), sort_keys=True),
         "controller.name": controller_name,
         "controller.sha256": controller_sha256,

@@ -81,6 +81,7 @@ def write_lockstep_log(path: str | Path, artifact_raw: bytes, reference: Callabl
     from eps_rt.artifact import parse_artifact
     from eps_rt.config import load_config
     from eps_rt.core import CoreInputs
+    from eps_rt.executor import BEHAVIOUR_VERSION
     from eps_rt.replay import build_core
     from eps_rt.resources import dbc_path
 
@@ -95,6 +96,7 @@ def write_lockstep_log(path: str | Path, artifact_raw: bytes, reference: Callabl
     with LogWriter(path, chunk_size=chunk_size) as log:
         log.add_metadata(METADATA_NAME, build_metadata(
             config.as_dict(), controller_name=artifact.name, controller_sha256=artifact.sha256,
+            executor_behaviour=BEHAVIOUR_VERSION,
             extra={"source": "eps_rt.synthlog (toy plant, lockstep)"}))
         log.add_attachment(ATTACHMENT_CONTROLLER, "application/json", artifact_raw)
         log.add_attachment(ATTACHMENT_DBC, "text/plain",  # the DBC the config sends with

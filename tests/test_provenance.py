@@ -31,3 +31,29 @@ def test_a_log_without_the_key_predates_every_later_behaviour() -> None:
     assert note.endswith("): commands are expected to differ from the first activation "
                          "(cycle 0) on")
     assert behaviour_note(None, running, first_difference=None, first_activation=0) is None
+
+
+def test_only_logs_whose_commands_an_executor_computed_name_a_behaviour(tmp_path) -> None:
+    """The service's log names the executor behaviour that computed its commands; a log of
+    `eps-rt hil` (the reference and the frames another process answered) and one converted
+    from a candump file name none: no executor ran in the process that wrote them."""
+    from eps_rt.artifact import load_artifact
+    from eps_rt.config import load_config
+    from eps_rt.convert import convert_log
+    from eps_rt.executor import BEHAVIOUR_VERSION
+    from eps_rt.hil import open_hil_log
+    from eps_rt.logger import open_log
+    from eps_rt.logread import read_log
+    from eps_rt.provenance import BEHAVIOUR_KEY
+
+    service, hil = tmp_path / "service.mcap", tmp_path / "hil.mcap"
+    for path, client in ((service, open_log(load_config({}, env={}),
+                                            load_artifact("hinf_modified"), str(service))),
+                         (hil, open_hil_log(hil, "step_1nm", {}))):
+        assert client.close() == 0, path
+    dump = tmp_path / "bus.log"
+    dump.write_text("(1.000000) vcan0 0A0#00112233\n")
+    convert_log(dump, tmp_path / "converted.mcap")
+    assert read_log(service).info[BEHAVIOUR_KEY] == str(BEHAVIOUR_VERSION)
+    for path in (hil, tmp_path / "converted.mcap"):
+        assert BEHAVIOUR_KEY not in read_log(path, require_eps_rt=False).info, path

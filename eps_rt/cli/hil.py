@@ -8,7 +8,8 @@ import sys
 EXIT_MISSED = 3
 """Exit status when the run was valid but a target was missed (1: an error, 2: usage)."""
 EXIT_INVALID = 4
-"""Exit status when the run was made but is invalid (the service not active, a stall): a
+"""Exit status when the run was made but is invalid (every note of
+`eps_rt.hileval.HilSeries`: the service not active, a stall, log records dropped, ...): a
 bench script retries it, where an error (1) needs the set-up fixed."""
 
 DESCRIPTION = """\
@@ -21,8 +22,10 @@ manoeuvres start it with the matching scenario, e.g. --scenario steer_step_20deg
 starts on the first reference frame). Before the reference manoeuvres the runner holds
 their initial reference for --settle s, so the loop settles from the service's activation
 before t = 0. Exit status 0: every target met; 3: a target missed;
-4: the run is invalid (service not active, a stall of the bus or the runner); 1: the run
-could not be made (nothing on the bus, a bad value); 2: a malformed command line."""
+4: the run is invalid (service not active or silent, a stall of the bus or the runner,
+records the log writer dropped, a disturbance manoeuvre whose steering-angle step the bench
+did not perform); 1: the run could not be made (nothing on the bus, a bad value); 2: a
+malformed command line; 130: interrupted (SIGINT/SIGTERM, the log holds the run so far)."""
 
 
 def _say(text: str) -> None:
