@@ -692,9 +692,10 @@ def _rewrite(source: Path, target: Path, *, message=None, attachment=None, metad
         channel_ids = {c.topic: writer.register_channel(
             topic=c.topic, message_encoding=c.message_encoding, schema_id=schema_ids[c.schema_id])
             for c in summary.channels.values()}
-        for record in reader.iter_metadata():
+        for record in reader.iter_metadata():     # ``metadata`` edits the eps_rt record
             values = dict(record.metadata)
-            writer.add_metadata(record.name, metadata(values) if metadata else values)
+            edit = metadata is not None and record.name == "eps_rt"
+            writer.add_metadata(record.name, metadata(values) if edit else values)
         for a in reader.iter_attachments():
             data = attachment(a.name, a.data) if attachment else a.data
             writer.add_attachment(log_time=a.log_time, create_time=a.create_time, name=a.name,
