@@ -35,7 +35,8 @@ EXIT_NOT_JUDGED = 4
 (``eps-rt hil``'s status for a run that cannot be judged); but see :data:`EXIT_INCOMPLETE`."""
 EXIT_INCOMPLETE = 5
 """An incomplete log: a manoeuvre with Table 2 targets is not judged because its record is
-incomplete, and no judged target was missed (a miss is 3 whatever else). Incomplete: the
+incomplete, or the file is truncated (no footer), and no judged target was missed (a miss
+is 3 whatever else). Incomplete: the
 logger dropped cycle records in its window (its peak may be in the hole), or the log or the
 run ended before the manoeuvre did (a Ctrl-C, a killed session, a HIL run interrupted in
 its settle time). Also when that leaves nothing judged: the gate was asked about a manoeuvre
@@ -110,7 +111,9 @@ def check(data: ReportData) -> Verdict:
     -------
     Verdict
         Missed when any judged target is missed; else incomplete when a manoeuvre with
-        targets is cut short or lost cycle records in its window; else met when all judged
+        targets is cut short or lost cycle records in its window, or the log is truncated
+        (its writer did not finish: what it would have held after the end is unknown); else
+        met when all judged
         ones are met, not judged when there is none (the line says why, per manoeuvre).
         Records the logger dropped anywhere are counted at the line's end.
     """
@@ -119,19 +122,26 @@ def check(data: ReportData) -> Verdict:
     names = list(dict.fromkeys(f.manoeuvre for f in judged))
     holed = _holed(data)
     dropped = drops_text(data.drops)
-    end = f"; {dropped}" if dropped else ""
+    recovery = data.log.recovery
+    truncated = (f"the log is truncated (no footer: its writer did not finish; "
+                 f"{recovery.duration_s:.3f} s recovered), so the session may have run more "
+                 f"than it shows" if not recovery.complete else "")
+    end = "".join(f"; {text}" for text in (dropped, truncated) if text)
     missed = [f for f in judged if not f.passed]
-    if holed and not missed:
+    if (holed or truncated) and not missed:
         rest = _not_judged(data, invalid, set(names), why=not judged,
                            skip=frozenset(name for name, _ in holed))
-        what = ", ".join(f"{name} (incomplete: {why})" for name, why in holed)
         met = (f"all {len(judged)} judged Table 2 targets met ({', '.join(names)})" if judged
-               else "no other Table 2 target judged")
+               else "no other Table 2 target judged" if holed else "no Table 2 target judged")
         others = f"; not judged: {', '.join(rest)}" if rest else ""
-        plural = "s" if len(holed) > 1 else ""
-        return Verdict(EXIT_INCOMPLETE, f"check: INCOMPLETE, {len(holed)} manoeuvre{plural} "
-                                        f"with Table 2 targets not judged: {what}; {met}"
-                                        f"{others}{end}", len(judged), 0)
+        if holed:
+            what = ", ".join(f"{name} (incomplete: {why})" for name, why in holed)
+            plural = "s" if len(holed) > 1 else ""
+            head = f"{len(holed)} manoeuvre{plural} with Table 2 targets not judged: {what}; "
+        else:
+            head, end = f"{truncated}; ", "".join(f"; {text}" for text in (dropped,) if text)
+        return Verdict(EXIT_INCOMPLETE, f"check: INCOMPLETE, {head}{met}{others}{end}",
+                       len(judged), 0)
     rest = _not_judged(data, invalid, set(names), why=not judged)
     tail = (f"; not judged: {', '.join(rest)}" if rest and judged else "") + end
     if not judged:

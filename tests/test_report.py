@@ -577,6 +577,46 @@ def test_check_help_gives_a_cut_short_manoeuvre_the_status_it_gets() -> None:
     assert "cut short" not in four
 
 
+def test_check_of_a_truncated_log_is_incomplete(tmp_path: Path, capsys) -> None:
+    """A log whose writer did not finish (no summary, no footer; here cut where its summary
+    began, so every chunk is still there) may have held more manoeuvres than it shows: the
+    gate says
+    INCOMPLETE (5), not pass, although the step in it meets every target; a judged miss in
+    such a log is still a miss (3), with the truncation said at the line's end."""
+    import re
+    import struct
+
+    good, slow = tmp_path / "good.mcap", tmp_path / "slow.mcap"
+    _write_session(good, plan=[("step_1nm", 0.5)])
+    _write_session(slow, plan=[("step_1nm", 0.5)], cutoff_hz=2.0)     # too slow: misses
+    status, out = _report_check(capsys, good, tmp_path / "g", "--check")
+    assert (status, out[1:]) == (0, ["check: pass, all 3 judged Table 2 targets met "
+                                     "(step_1nm)"])
+    for path in (good, slow):
+        cut = path.with_name(f"cut_{path.name}")
+        raw = path.read_bytes()
+        # the footer record (opcode, length, summary_start, ...) before the closing magic
+        (summary_start,) = struct.unpack_from("<Q", raw, len(raw) - 8 - 29 + 9)
+        cut.write_bytes(raw[:summary_start])
+        status, out = _report_check(capsys, cut, tmp_path / f"r_{path.stem}", "--check")
+        found = re.fullmatch(r"check: (INCOMPLETE|MISS), (.*)the log is truncated \(no footer: "
+                             r"its writer did not finish; (\d+\.\d{3}) s recovered\), so the "
+                             r"session may have run more than it shows(.*)", out[1])
+        assert found, out[1]
+        recovered_s = float(found.group(3))
+        assert 1.0 < recovered_s < 1.2          # the whole step: 0.5 s before it, 0.6 s of it
+        if path is good:
+            assert status == 5 and found.group(1) == "INCOMPLETE" and found.group(2) == ""
+            assert found.group(4) == "; all 3 judged Table 2 targets met (step_1nm)"
+        else:
+            assert status == 3 and found.group(1) == "MISS" and found.group(4) == ""
+            # a 2 Hz first-order lag: rise tau ln 9 = 0.175 s and 5 % settling tau ln 20 =
+            # 0.238 s (tau = 79.6 ms) both miss, its overshoot (none) does not
+            assert found.group(2).startswith("2 of 3 judged Table 2 targets missed: step_1nm "
+                                             "rise_time_s ")
+            assert "step_1nm settling_time_s 0.2" in found.group(2)
+
+
 def test_check_of_a_hil_log_whose_writer_dropped_records_is_an_invalid_run(
         tmp_path: Path, capsys) -> None:
     """A HIL log has frames, no per-cycle log_drops field: the writer's closing count is

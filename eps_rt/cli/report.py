@@ -48,7 +48,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "also 3 a judged target missed, 4 nothing judged (no complete manoeuvre "
                     "with a Table 2 target), 5 an incomplete log (a manoeuvre with Table 2 "
                     "targets cut short, interrupted, or with cycle records dropped in its "
-                    "window, and no judged target missed).")
+                    "window, or a truncated file, and no judged target missed).")
     parser.add_argument("log", help="eps-rt MCAP log (.mcap)")
     parser.add_argument("--out", metavar="DIR",
                         help="folder for report.md and the plots (default: LOG_report/)")
