@@ -125,7 +125,7 @@ def check(data: ReportData) -> Verdict:
     recovery = data.log.recovery
     truncated = (f"the log is truncated (no footer: its writer did not finish; "
                  f"{recovery.duration_s:.3f} s recovered), so the session may have run more "
-                 f"than it shows" if not recovery.complete else "")
+                 f"than it shows" if not recovery.complete and data.kind != "frames" else "")
     end = "".join(f"; {text}" for text in (dropped, truncated) if text)
     missed = [f for f in judged if not f.passed]
     if (holed or truncated) and not missed:

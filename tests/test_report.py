@@ -617,6 +617,28 @@ def test_check_of_a_truncated_log_is_incomplete(tmp_path: Path, capsys) -> None:
             assert "step_1nm settling_time_s 0.2" in found.group(2)
 
 
+def test_check_of_a_log_of_bus_frames_only_judges_nothing(tmp_path: Path, capsys) -> None:
+    """A candump converted to MCAP has frames, no requirement figures: --check says so (4),
+    and a truncated copy of it is no different (there is nothing it could have judged)."""
+    import struct
+
+    from eps_rt.convert import convert_log
+
+    dump, log = tmp_path / "bus.log", tmp_path / "bus.mcap"
+    dump.write_text("".join(f"({1 + k * 0.001:.6f}) vcan0 0A0#0011223{k % 10}\n"
+                            for k in range(200)))
+    convert_log(dump, log)
+    raw = log.read_bytes()
+    (summary_start,) = struct.unpack_from("<Q", raw, len(raw) - 8 - 29 + 9)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(raw[:summary_start])
+    for path in (log, cut):
+        status, out = _report_check(capsys, path, tmp_path / f"r_{path.stem}", "--check")
+        assert (status, out[1:]) == (4, ["check: nothing judged: no complete manoeuvre with a "
+                                         "Table 2 target: a log of bus frames only has no "
+                                         "requirement figures"])
+
+
 def test_check_of_a_hil_log_whose_writer_dropped_records_is_an_invalid_run(
         tmp_path: Path, capsys) -> None:
     """A HIL log has frames, no per-cycle log_drops field: the writer's closing count is
