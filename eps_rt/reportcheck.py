@@ -44,6 +44,9 @@ it could not see whole, so it does not pass the log. Drops outside every such wi
 count in the line."""
 
 
+HIL_SOURCE = "eps-rt hil"
+"""Metadata ``source`` of a log of ``eps-rt hil`` (:func:`eps_rt.hil.open_hil_log`)."""
+
 _TARGETED = frozenset(q.manoeuvre for q in TABLE2)
 """The manoeuvres with a Table 2 target: a hole in another's window gates nothing."""
 
@@ -123,9 +126,14 @@ def check(data: ReportData) -> Verdict:
     holed = _holed(data)
     dropped = drops_text(data.drops)
     recovery = data.log.recovery
+    # a truncated recording of bus frames (a converted one) could hold nothing to judge;
+    # a truncated eps-rt hil log recovered as frames only (cut before its first
+    # manoeuvre_start or settle_start event) may have lost the run itself
+    hil = data.log.info.get("source") == HIL_SOURCE
     truncated = (f"the log is truncated (no footer: its writer did not finish; "
                  f"{recovery.duration_s:.3f} s recovered), so the session may have run more "
-                 f"than it shows" if not recovery.complete and data.kind != "frames" else "")
+                 f"than it shows" if not recovery.complete and (data.kind != "frames" or hil)
+                 else "")
     end = "".join(f"; {text}" for text in (dropped, truncated) if text)
     missed = [f for f in judged if not f.passed]
     if (holed or truncated) and not missed:
@@ -147,6 +155,9 @@ def check(data: ReportData) -> Verdict:
     if not judged:
         if rest:
             why = "; ".join(rest)
+        elif data.kind == "frames" and hil:
+            why = ("an eps-rt hil log with no run of a manoeuvre in it (no manoeuvre_start "
+                   "or settle_start event)")
         elif data.kind == "frames":
             why = "a log of bus frames only has no requirement figures"
         else:

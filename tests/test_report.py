@@ -639,6 +639,46 @@ def test_check_of_a_log_of_bus_frames_only_judges_nothing(tmp_path: Path, capsys
                                          "requirement figures"])
 
 
+def test_check_of_a_truncated_hil_log_cut_before_its_run_is_incomplete(
+        tmp_path: Path, capsys) -> None:
+    """An eps-rt hil log cut before its first event (the probe's frames from the ECU only,
+    received; the writer killed with the runner) lost the run it was made for: the gate
+    says INCOMPLETE (5), as for every other truncated log of a session, not "a log of bus
+    frames only" (4, a converted recording's verdict). The whole log, the runner stopped
+    in its probe, judges nothing (4) and says it holds no run."""
+    import struct
+
+    packer = Packer()
+    log = tmp_path / "probe.mcap"
+    with LogWriter(log) as writer:
+        writer.add_metadata("eps_rt", build_metadata(
+            {}, controller_name="", controller_sha256="",
+            extra={"source": "eps-rt hil", "hil.manoeuvre": "step_1nm"}))
+        for k in range(500):                    # 0.5 s of probe: torque and status frames
+            t_ns = 5 * 10**9 + k * 10**6
+            fid, data = packer.pack_data("EPS_TorqueSensor", {
+                "TorsionBarTorque": 0.0, "TorqueSensorStatus": 0})
+            writer.write("/can/rx", t_ns, frame_record(t_ns * 1e-9, fid, data))
+            if k % 10 == 0:
+                fid, data = packer.pack_data("EPS_ControllerStatus", {
+                    "State": 1, "FaultCode": 0, "LoopOverruns": 0})
+                writer.write("/can/rx", t_ns + 100_000, frame_record(t_ns * 1e-9, fid, data))
+    raw = log.read_bytes()
+    (summary_start,) = struct.unpack_from("<Q", raw, len(raw) - 8 - 29 + 9)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(raw[:summary_start])
+    status, out = _report_check(capsys, log, tmp_path / "w", "--check")
+    assert (status, out[1:]) == (4, ["check: nothing judged: no complete manoeuvre with a "
+                                     "Table 2 target: an eps-rt hil log with no run of a "
+                                     "manoeuvre in it (no manoeuvre_start or settle_start "
+                                     "event)"])
+    status, out = _report_check(capsys, cut, tmp_path / "c", "--check")
+    assert status == 5, out
+    assert out[1].startswith("check: INCOMPLETE, the log is truncated (no footer: its writer "
+                             "did not finish; 0.499 s recovered)"), out[1]
+    assert out[1].endswith("; no Table 2 target judged")
+
+
 def test_check_of_a_hil_log_whose_writer_dropped_records_is_an_invalid_run(
         tmp_path: Path, capsys) -> None:
     """A HIL log has frames, no per-cycle log_drops field: the writer's closing count is
