@@ -575,6 +575,7 @@ def test_check_help_gives_a_cut_short_manoeuvre_the_status_it_gets() -> None:
     four = option.split("else 4")[1].split(", 0 when")[0]
     assert "cut short" in five and "dropped in its window" in five
     assert "cut short" not in four
+    assert "truncated" in five      # a truncated log is 5 (c8dcdc0), not "0 when every met"
 
 
 def test_check_of_a_truncated_log_is_incomplete(tmp_path: Path, capsys) -> None:

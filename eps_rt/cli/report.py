@@ -48,7 +48,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "also 3 a judged target missed, 4 nothing judged (no complete manoeuvre "
                     "with a Table 2 target), 5 an incomplete log (a manoeuvre with Table 2 "
                     "targets cut short, interrupted, or with cycle records dropped in its "
-                    "window, or a truncated file, and no judged target missed).")
+                    "window, or a truncated file but a converted recording of bus frames "
+                    "only, and no judged target missed).")
     parser.add_argument("log", help="eps-rt MCAP log (.mcap)")
     parser.add_argument("--out", metavar="DIR",
                         help="folder for report.md and the plots (default: LOG_report/)")
@@ -67,7 +68,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                              "judged because its record is incomplete: cut short or "
                              "interrupted, or cycle records the logger dropped in its window "
                              "(its peak may be in the hole), also when that leaves nothing "
-                             "judged; else 4 when nothing could be judged (no manoeuvre with "
+                             "judged, or when the file is truncated (its writer did not "
+                             "finish: the session may have run more than it holds; not a "
+                             "converted recording of bus frames only, 4); else 4 when nothing "
+                             "could be judged (no manoeuvre with "
                              "a Table 2 target found, one not evaluated or, in a HIL log, an "
                              "invalid run), 0 when every judged target is met. Records "
                              "dropped outside those windows are counted at the end of the "
