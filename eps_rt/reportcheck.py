@@ -35,8 +35,9 @@ EXIT_NOT_JUDGED = 4
 (``eps-rt hil``'s status for a run that cannot be judged); but see :data:`EXIT_INCOMPLETE`."""
 EXIT_INCOMPLETE = 5
 """An incomplete log: a manoeuvre with Table 2 targets is not judged because its record is
-incomplete, or the file is truncated (no footer), and no judged target was missed (a miss
-is 3 whatever else). Incomplete: the
+incomplete, or the file is truncated (no footer; but a truncated converted recording of
+bus frames only, which could hold nothing to judge, stays :data:`EXIT_NOT_JUDGED`), and no
+judged target was missed (a miss is 3 whatever else). Incomplete: the
 logger dropped cycle records in its window (its peak may be in the hole), or the log or the
 run ended before the manoeuvre did (a Ctrl-C, a killed session, a HIL run interrupted in
 its settle time). Also when that leaves nothing judged: the gate was asked about a manoeuvre
