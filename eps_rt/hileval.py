@@ -123,19 +123,19 @@ def _events(log: Any, kind: str, manoeuvre: str | None = None) -> list[tuple[int
     return [(int(t), str(d)) for t, k, d in zip(ev.log_time_ns.tolist(), ev["kind"].tolist(),
                                                 ev["detail"].tolist(), strict=True)
             if str(k) == kind
-            and (manoeuvre is None or _of_manoeuvre(str(k), str(d), manoeuvre))]
+            and (manoeuvre is None or event_manoeuvre(str(k), str(d)) == manoeuvre)]
 
 
-def _of_manoeuvre(kind: str, detail: str, manoeuvre: str) -> bool:
-    """Whether a runner's event is of ``manoeuvre``: the runner (:mod:`eps_rt.hil`) names it
-    as the whole detail of ``manoeuvre_start`` and ``manoeuvre_end``, as ``"NAME: ..."`` in
-    ``settle_start`` and ``"SIGNAL during NAME"`` in ``interrupted``. One logger shared by
-    several runners holds the events of each."""
+def event_manoeuvre(kind: str, detail: str) -> str:
+    """The manoeuvre a runner's event names: the runner (:mod:`eps_rt.hil`) writes it as the
+    whole detail of ``manoeuvre_start`` and ``manoeuvre_end``, as ``"NAME: ..."`` in
+    ``settle_start`` and ``"SIGNAL during NAME"`` in ``interrupted`` ("" if that names
+    none). One logger shared by several runners holds the events of each."""
     if kind == "settle_start":
-        return detail == manoeuvre or detail.startswith(f"{manoeuvre}:")
+        return detail.split(":")[0]
     if kind == "interrupted":
-        return detail.endswith(f" during {manoeuvre}")
-    return detail == manoeuvre
+        return detail.rsplit(" during ", 1)[1] if " during " in detail else ""
+    return detail
 
 
 def _padded(data: bytes, dlc: int) -> bytes:
@@ -194,7 +194,8 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
         raise LogError(f"{path}: the run stopped during the settle time before the manoeuvre "
                        f"({settles[0][1]}): none of the manoeuvre ran")
     if (any_start or any_settle) and not starts:    # the log's runs are of other manoeuvres
-        named = [d for _, d in any_start] + [d.split(":")[0] for _, d in any_settle]
+        named = ([d for _, d in any_start]
+                 + [event_manoeuvre("settle_start", d) for _, d in any_settle])
         raise LogError(f"{path}: no manoeuvre_start event of {m.name} (the log's manoeuvres: "
                        f"{', '.join(dict.fromkeys(named))})")
     if starts and not 0 <= run < len(starts):

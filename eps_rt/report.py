@@ -308,13 +308,15 @@ def _analyse_hil(log: EpsLog, scenario: str | None) -> ReportData:
 def _settle_only(log: EpsLog) -> str | None:
     """The manoeuvre of an ``eps-rt hil`` log that stopped in its settle time (a
     ``settle_start`` event, no ``manoeuvre_start``), or None."""
+    from eps_rt.hileval import event_manoeuvre
     from eps_rt.manoeuvres import MANOEUVRES
 
     events = _events(log)
     if not (log.has(TOPIC_CAN_RX) and log.has(TOPIC_CAN_TX)) or any(
             kind == "manoeuvre_start" for _, kind, _ in events):
         return None
-    names = [detail.split(":")[0] for _, kind, detail in events if kind == "settle_start"]
+    names = [event_manoeuvre(kind, detail) for _, kind, detail in events
+             if kind == "settle_start"]
     return names[0] if names and names[0] in MANOEUVRES else None
 
 
