@@ -1,21 +1,21 @@
 """The verdict of ``eps-rt report --check``: did the log meet the Table 2 targets it can judge?
 
-Kept apart from :mod:`eps_rt.report`, which computes and renders the figures, because this is
-the gate a CI pipeline reads: one exit status and one line, from the figures the report
+Kept apart from :mod:`eps_rt.report`, which computes and renders the figures, because this
+is the gate a CI pipeline reads: one exit status and one line, from the figures the report
 already judged. A figure is judged when its manoeuvre ran to its end (a manoeuvre cut short
-stays "not judged", :attr:`eps_rt.segments.Segment.incomplete`), it evaluated, it has a Table 2
-target, and, for a log of ``eps-rt hil``, the run was valid (:mod:`eps_rt.hileval`: the
-service active throughout, no stall, no record dropped by its writer), as ``eps-rt hil``
-itself decides. In a service log
-the figures of a manoeuvre whose window lost cycle records to the logger (a full ring:
-:mod:`eps_rt.reportdrops`) are not judged either. The gate does not pass a log with a
-manoeuvre with targets left unjudged for either reason (cut short, or holes): exit
-:data:`EXIT_INCOMPLETE`, unless a judged target was missed. The exit statuses 3 and 4 are
-those of ``eps-rt hil`` (which counts its own writer's drops as an invalid run, 4; a service
-log shows which manoeuvre lost records, and 5 tells a gate that the log, not the controller,
-failed: run again with the logger keeping up); 1 stays the error of every command (an
-unreadable log, a bad value; 2 argparse's usage error), so a gate can tell a missed target
-from a broken pipeline.
+stays "not judged", :attr:`eps_rt.segments.Segment.incomplete`), it evaluated, it has a
+Table 2 target, and, for a log of ``eps-rt hil``, the run was valid (:mod:`eps_rt.hileval`:
+the service active throughout, no stall, no record dropped by its writer), as ``eps-rt hil``
+itself decides. In a service log the figures of a manoeuvre whose window lost cycle records
+to the logger (a full ring: :mod:`eps_rt.reportdrops`) are not judged either. The gate does
+not pass a log with a manoeuvre with targets left unjudged for either reason (cut short, or
+holes), nor a truncated file: exit :data:`EXIT_INCOMPLETE`, unless a judged target was
+missed. The exit statuses 3
+and 4 are those of ``eps-rt hil`` (which counts its own writer's drops as an invalid run, 4;
+a service log shows which manoeuvre lost records, and 5 tells a gate that the log, not the
+controller, failed: run again with the logger keeping up); 1 stays the error of every
+command (an unreadable log, a bad value; 2 argparse's usage error), so a gate can tell a
+missed target from a broken pipeline.
 """
 
 from __future__ import annotations
@@ -35,14 +35,13 @@ EXIT_NOT_JUDGED = 4
 (``eps-rt hil``'s status for a run that cannot be judged); but see :data:`EXIT_INCOMPLETE`."""
 EXIT_INCOMPLETE = 5
 """An incomplete log: a manoeuvre with Table 2 targets is not judged because its record is
-incomplete, or the file is truncated (no footer; but a truncated converted recording of
-bus frames only, which could hold nothing to judge, stays :data:`EXIT_NOT_JUDGED`), and no
-judged target was missed (a miss is 3 whatever else). Incomplete: the
-logger dropped cycle records in its window (its peak may be in the hole), or the log or the
-run ended before the manoeuvre did (a Ctrl-C, a killed session, a HIL run interrupted in
-its settle time). Also when that leaves nothing judged: the gate was asked about a manoeuvre
-it could not see whole, so it does not pass the log. Drops outside every such window only
-count in the line."""
+incomplete, or the file is truncated (no footer; but a truncated converted recording of bus
+frames only, which could hold nothing to judge, stays :data:`EXIT_NOT_JUDGED`), and no
+judged target was missed (a miss is 3 whatever else). Incomplete: the logger dropped cycle
+records in its window (its peak may be in the hole), or the log or the run ended before the
+manoeuvre did (a Ctrl-C, a killed session, a HIL run interrupted in its settle time). Also
+when that leaves nothing judged: the gate was asked about a manoeuvre it could not see
+whole, so it does not pass the log. Drops outside every such window only count in the line."""
 
 
 HIL_SOURCE = "eps-rt hil"
@@ -117,8 +116,8 @@ def check(data: ReportData) -> Verdict:
         Missed when any judged target is missed; else incomplete when a manoeuvre with
         targets is cut short or lost cycle records in its window, or the log is truncated
         (its writer did not finish: what it would have held after the end is unknown); else
-        met when all judged
-        ones are met, not judged when there is none (the line says why, per manoeuvre).
+        met when all judged ones are met, not judged when there is none (the line says why,
+        per manoeuvre).
         Records the logger dropped anywhere are counted at the line's end.
     """
     invalid = dict(data.invalid)
@@ -135,7 +134,8 @@ def check(data: ReportData) -> Verdict:
                  f"{recovery.duration_s:.3f} s recovered), so the session may have run more "
                  f"than it shows" if not recovery.complete and (data.kind != "frames" or hil)
                  else "")
-    end = "".join(f"; {text}" for text in (dropped, truncated) if text)
+    dropped_end = f"; {dropped}" if dropped else ""
+    end = dropped_end + (f"; {truncated}" if truncated else "")
     missed = [f for f in judged if not f.passed]
     if (holed or truncated) and not missed:
         rest = _not_judged(data, invalid, set(names), why=not judged,
@@ -147,8 +147,8 @@ def check(data: ReportData) -> Verdict:
             what = ", ".join(f"{name} (incomplete: {why})" for name, why in holed)
             plural = "s" if len(holed) > 1 else ""
             head = f"{len(holed)} manoeuvre{plural} with Table 2 targets not judged: {what}; "
-        else:
-            head, end = f"{truncated}; ", "".join(f"; {text}" for text in (dropped,) if text)
+        else:               # the truncation is the reason, said first rather than at the end
+            head, end = f"{truncated}; ", dropped_end
         return Verdict(EXIT_INCOMPLETE, f"check: INCOMPLETE, {head}{met}{others}{end}",
                        len(judged), 0)
     rest = _not_judged(data, invalid, set(names), why=not judged)
