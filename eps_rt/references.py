@@ -217,8 +217,15 @@ def parse_reference(spec: str, dt_s: float) -> Profile | CanReference:
     if text in manoeuvres.MANOEUVRES and not parts:
         return Profile(manoeuvres.MANOEUVRES[text].reference_nm, dt_s, text)
     path = Path(text)
-    if path.suffix.lower() == ".csv" or path.exists():
+    if text and (path.suffix.lower() == ".csv" or path.exists()):
         t_s, r_nm = load_csv(path)
+        # the whole file, not only the 60 s that Profile samples: a row past a minute
+        # beyond the DBC's range would otherwise reach the controller as it is
+        # (interpolation stays within the rows' extremes, so the rows decide)
+        i = int(np.argmax(np.abs(r_nm)))
+        if abs(r_nm[i]) > REFERENCE_LIMIT_NM:
+            raise ConfigError(f"reference {text}: {r_nm[i]:g} Nm at t = {t_s[i]:g} s beyond "
+                              f"the +-{REFERENCE_LIMIT_NM:g} Nm of SteeringTorqueReference")
         return Profile(lambda t: np.interp(t, t_s, r_nm), dt_s, text)
     known = ", ".join(["can", "step[:A]", "sine:F[:A]", "chirp[:F0:F1:T[:A]]", "FILE.csv",
                        *manoeuvres.MANOEUVRES])

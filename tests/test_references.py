@@ -91,6 +91,8 @@ def test_csv_interpolates_and_holds(tmp_path: Path) -> None:
     ("chirp:1:2", "needs F0, F1 and T"),
     ("wobble", "unknown reference 'wobble'"),
     ("missing.csv", "reference file missing.csv"),
+    ("", "unknown reference ''"),         # was 'reference file .: Is a directory'
+    ("  ", "unknown reference '  '"),
 ])
 def test_bad_specs_are_one_line_errors(spec: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message) as info:
@@ -106,6 +108,10 @@ def test_bad_specs_are_one_line_errors(spec: str, message: str) -> None:
     ("t,r\n", "no data rows"),
     ("t_s,torque_nm\n0.5,2.0\n", "1 data row; a profile needs at least 2"),
     ("# one sample\n0,1\n", "1 data row; a profile needs at least 2"),
+    # beyond the DBC's range only after the minute that Profile samples: refused all the
+    # same (it was accepted and its 50 Nm reached the controller from t = 120 s)
+    ("0,0\n100,0\n120,50\n", "50 Nm at t = 120 s beyond the"),
+    ("0,0\n90,-10.5\n", "-10.5 Nm at t = 90 s beyond the"),
 ])
 def test_bad_csv_files(tmp_path: Path, text: str, message: str) -> None:
     path = tmp_path / "bad.csv"
