@@ -328,7 +328,8 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
                     result = sleep_loop(period_ns, duration_s, progress)
                 else:
                     binary = build_c_loop(workdir)
-                    result = c_loop(binary, period_ns, duration_s, phase == "c_rt", cpu)
+                    result = c_loop(binary, period_ns, duration_s, phase == "c_rt", cpu,
+                                    progress)
                 result.steal = steal_fraction(before, cpu_times())
                 result.load = load_average()[0]
                 results.append(result)

@@ -83,14 +83,38 @@ def build_c_loop(workdir: Path) -> Path:
     return binary
 
 
-def c_loop(binary: Path, period_ns: int, duration_s: float, rt: bool, cpu: int) -> PhaseResult:
-    """Run the C loop; parse its JSON."""
-    run = subprocess.run([str(binary), str(period_ns), str(duration_s), "1" if rt else "0",
-                          str(cpu)], capture_output=True, text=True,
-                         timeout=duration_s * 3 + 30)
-    if run.returncode:
-        raise BenchError(f"C loop failed: {run.stderr.strip()}")
-    data = json.loads(run.stdout)
+def c_loop(binary: Path, period_ns: int, duration_s: float, rt: bool, cpu: int,
+           progress: Callable[[float], None] | None = None,
+           report_every_s: float = 5.0) -> PhaseResult:
+    """Run the C loop; parse its JSON.
+
+    ``progress`` is told the share of ``duration_s`` done every ``report_every_s`` [s] while
+    the loop runs (a 60 s phase is not silent for a minute).
+    """
+    proc = subprocess.Popen([str(binary), str(period_ns), str(duration_s), "1" if rt else "0",
+                             str(cpu)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    start = time.monotonic()
+    limit_s = duration_s * 3 + 30
+    try:
+        while True:
+            try:
+                stdout, stderr = proc.communicate(timeout=report_every_s)
+                break
+            except subprocess.TimeoutExpired:     # retrying communicate loses no output
+                elapsed = time.monotonic() - start
+                if elapsed > limit_s:
+                    raise BenchError(f"C loop did not end {limit_s:.0f} s after its start "
+                                     f"({duration_s:g} s asked): stopped") from None
+                if progress is not None:
+                    progress(min(1.0, elapsed / duration_s))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    if proc.returncode:
+        raise BenchError(f"C loop failed ({proc.returncode}): {stderr.strip()}")
+    data = json.loads(stdout)
     stats = LatencyStats.from_histogram(data["hist"], data["max_ns"] / 1000.0)
     result = PhaseResult("c_rt" if rt else "c", stats, int(data["missed"]))
     if data["refused"].strip():

@@ -165,3 +165,14 @@ def test_a_service_that_ends_returns_with_progress_reported() -> None:
     wait_service(proc, duration_s=5.0, limit_s=60.0, progress=seen.append)
     assert proc.returncode == 0
     assert len(seen) == 1 and 0.6 < seen[0] <= 1.0     # one report at 5 s of 5 + 2 s
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+def test_c_loop_reports_progress_while_it_runs(tmp_path: Path) -> None:
+    binary = build_c_loop(tmp_path)
+    seen: list[float] = []
+    result = c_loop(binary, period_ns=1_000_000, duration_s=1.0, rt=False, cpu=-1,
+                    progress=seen.append, report_every_s=0.3)
+    assert result.cycles + result.missed == 1000
+    assert len(seen) >= 2 and all(0.0 < f <= 1.0 for f in seen)
+    assert seen == sorted(seen)
