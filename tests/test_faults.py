@@ -242,12 +242,13 @@ def pi_artifact(tmp_path_factory: pytest.TempPathFactory):
 
 
 def _lockstep(artifact, faults: tuple[FaultSpec, ...], duration_s: float = 0.6,
-              channel: str = "faults-service"):
-    """Service and simulated ECU in lockstep; the ECU publishes a 0.5 Nm reference."""
+              channel: str = "faults-service", log_path=None):
+    """Service and simulated ECU in lockstep; the ECU publishes a 0.5 Nm reference. With
+    ``log_path`` the service logs through its real writer process (closed on return)."""
     from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
     from bench_sim.scenarios import Scenario, constant
     from eps_rt.config import load_config
-    from eps_rt.service import Service
+    from eps_rt.service import Service, open_log
 
     config = load_config({"service.reference": "can", "rt.sched_fifo": False, "rt.cpu": -2,
                           "rt.mlockall": False, "rt.timer_slack_ns": 0, "rt.gc_freeze": False,
@@ -257,17 +258,22 @@ def _lockstep(artifact, faults: tuple[FaultSpec, ...], duration_s: float = 0.6,
     ecu = SimulatedEcu(make_plant(), scenario, EcuConfig(), faults=faults)
     with can.Bus(interface="virtual", channel=channel) as service_bus, \
             can.Bus(interface="virtual", channel=channel) as ecu_bus:
-        service = Service(config, service_bus, artifact)
-        records = []
-        for k in range(round(duration_s / 0.001)):
-            for frame in ecu.frames():
-                ecu_bus.send(frame)
-            now_ns = k * 1_000_000
-            records.append(service.cycle(now_ns, k, now_ns))
-            while (msg := ecu_bus.recv(timeout=0.0)) is not None:
-                ecu.receive(msg)
-            ecu.advance()
-            ecu.latch()
+        log = open_log(config, artifact, str(log_path)) if log_path is not None else None
+        try:
+            service = Service(config, service_bus, artifact, log=log)
+            records = []
+            for k in range(round(duration_s / 0.001)):
+                for frame in ecu.frames():
+                    ecu_bus.send(frame)
+                now_ns = k * 1_000_000
+                records.append(service.cycle(now_ns, k, now_ns))
+                while (msg := ecu_bus.recv(timeout=0.0)) is not None:
+                    ecu.receive(msg)
+                ecu.advance()
+                ecu.latch()
+        finally:
+            if log is not None:
+                assert log.close() == 0
     return records, service.summary(), ecu
 
 
@@ -306,9 +312,10 @@ REACTIONS = [
 @pytest.mark.parametrize(("kind", "extra", "counter", "first_fault", "final"), REACTIONS,
                          ids=[r[0] for r in REACTIONS])
 def test_each_fault_gets_the_documented_reaction(pi_artifact, kind, extra, counter,
-                                                 first_fault, final) -> None:
+                                                 first_fault, final, tmp_path) -> None:
+    log_path = tmp_path / f"{kind}.mcap"
     records, summary, ecu = _lockstep(pi_artifact, _window(kind, **extra),
-                                      channel=f"faults-{kind}")
+                                      channel=f"faults-{kind}", log_path=log_path)
     assert ecu.faults.counts[kind] > 0
     if counter is not None:
         assert summary["rx"]["EPS_TorqueSensor"][counter] > 0
@@ -325,6 +332,56 @@ def test_each_fault_gets_the_documented_reaction(pi_artifact, kind, extra, count
     assert all(r.motor_torque_cmd_nm == 0.0 for r in records[ramp_end:])
     assert max(abs(r.motor_torque_cmd_nm) for r in records) <= TORQUE_LIMIT_NM
     assert ecu.stats.max_abs_motor_torque_req_nm <= TORQUE_LIMIT_NM
+    # the event (issue 5: state, event, counter): the log's /eps/event says each state change
+    # at its cycle, the stop naming the fault; /eps/cycle holds the same states
+    _assert_logged_reaction(log_path, records, first_fault, final)
+
+
+OTHER_INPUTS = [(message, kind, extra, counter,
+                 ("REFERENCE_TIMEOUT" if message == "EPS_TorqueReference" else first_fault)
+                 if kind == "drop" else first_fault)
+                for message in ("EPS_RotorVelocity", "EPS_TorqueReference")
+                for kind, extra, counter, first_fault, _ in REACTIONS if kind != "bus_silence"]
+"""The same reactions when only the rotor-velocity or the (CAN) reference frames are hit;
+bus_silence hits every message whatever it names. A lost reference is REFERENCE_TIMEOUT."""
+
+
+@pytest.mark.parametrize(("message", "kind", "extra", "counter", "first_fault"), OTHER_INPUTS,
+                         ids=[f"{r[0][4:]}-{r[1]}" for r in OTHER_INPUTS])
+def test_each_fault_on_the_other_inputs_gets_its_reaction(pi_artifact, message, kind, extra,
+                                                          counter, first_fault) -> None:
+    """Before, only faults on both sensor messages were run and only EPS_TorqueSensor's
+    counters asserted: a fault on one other input counted in its own message's health."""
+    records, summary, ecu = _lockstep(
+        pi_artifact, _window(kind, messages=(message,), **extra),
+        channel=f"faults-{message}-{kind}")
+    assert ecu.faults.counts[kind] > 0
+    assert summary["rx"][message][counter] > 0
+    assert summary["rx"]["EPS_TorqueSensor"]["rejected"] == 0
+    assert summary["first_fault"] == first_fault and summary["state"] == "SAFE_STOP"
+    stop_k = next(k for k, r in enumerate(records) if r.state.name == "SAFE_STOP")
+    assert WINDOW_S[0] <= stop_k * 0.001 <= WINDOW_S[1] + 0.015
+    assert all(not r.control_active for r in records[stop_k:])
+    assert all(r.motor_torque_cmd_nm == 0.0 for r in records[stop_k + 100:])
+    assert max(abs(r.motor_torque_cmd_nm) for r in records) <= TORQUE_LIMIT_NM
+
+
+def _assert_logged_reaction(log_path, records, first_fault: str, final: str) -> None:
+    from eps_rt.logread import read_log
+
+    log = read_log(log_path)
+    events = log.table("/eps/event")
+    changes = [(int(c), str(d)) for k, c, d in zip(events["kind"], events["cycle"],
+                                                   events["detail"], strict=True)
+               if k == "state"]
+    states = ["INIT"] + [r.state.name for r in records]     # the service starts in INIT
+    expected = [k for k in range(len(records)) if states[k + 1] != states[k]]
+    assert [c for c, _ in changes] == expected
+    stop_cycle, stop_detail = changes[-1]
+    assert stop_detail.endswith(f" -> {final} ({first_fault})"), stop_detail
+    assert records[stop_cycle].state.name == final
+    logged = log.table("/eps/cycle")
+    assert [str(x) for x in logged["state"]] == [r.state.name for r in records]
 
 
 def test_stuck_sensor_is_not_detectable_and_the_limit_holds(pi_artifact) -> None:
