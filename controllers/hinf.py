@@ -65,18 +65,47 @@ def lower_lft(P: ct.StateSpace, K: ct.StateSpace, nmeas: int, ncon: int
     return Acl, Bcl, Ccl, Dcl
 
 
-def _try(P: ct.StateSpace, nmeas: int, ncon: int, gamma: float
-         ) -> ct.StateSpace | None:
+#: SB10FD's INFO codes that no gamma changes: the generalized plant breaks a rank condition
+#: of the solver (1-4) or an SVD of its matrices failed (5). 6-9 are "gamma too small".
+STRUCTURAL_INFO = (1, 2, 3, 4, 5)
+
+
+def _try(P: ct.StateSpace, nmeas: int, ncon: int, gamma: float,
+         reasons: list[tuple[int | None, str]] | None = None) -> ct.StateSpace | None:
+    """SB10FD's central controller at ``gamma``, or None if the solver refuses it or the
+    closed loop is unstable; each refusal is appended to ``reasons`` as ``(INFO or None,
+    one-line text)``."""
     n, m, p = P.nstates, P.ninputs, P.noutputs
     try:
         Ak, Bk, Ck, Dk, _ = slycot.sb10fd(n, m, p, ncon, nmeas, gamma, P.A, P.B, P.C, P.D)
-    except (slycot.exceptions.SlycotError, ValueError, ArithmeticError):
+    except (slycot.exceptions.SlycotError, ValueError, ArithmeticError) as error:
+        if reasons is not None:
+            text = " ".join(str(error).split()) or type(error).__name__
+            reasons.append((getattr(error, "info", None), f"SB10FD: {text}"))
         return None
     K = ct.ss(Ak, Bk, Ck, Dk)
     Acl = lower_lft(P, K, nmeas, ncon)[0]
     if not np.all(np.isfinite(Acl)) or np.max(np.linalg.eigvals(Acl).real) >= 0.0:
+        if reasons is not None:
+            reasons.append((None, "the central controller does not stabilise the closed loop"))
         return None
     return K
+
+
+def _no_gamma_error(name: str, gamma_max: float,
+                    reasons: list[tuple[int | None, str]]) -> DesignError:
+    """The one-line error when no gamma up to ``gamma_max`` gave a stabilising controller:
+    a solver failure that no gamma changes is named as such, not as infeasible weights."""
+    structural = [text for info, text in reasons if info in STRUCTURAL_INFO]
+    if reasons and len(structural) == len(reasons):
+        return DesignError(f"{name}: H-infinity synthesis failed at every gamma up to "
+                           f"{gamma_max:g} ({structural[-1]}): the generalized plant breaks "
+                           f"a rank condition of the solver, whatever gamma (every "
+                           f"measurement needs its own noise weight, w_n1/w_n2; the "
+                           f"control its w_ks)")
+    last = f"; last: {reasons[-1][1]}" if reasons else ""
+    return DesignError(f"{name}: infeasible weights: no stabilising H-infinity controller for "
+                       f"gamma up to {gamma_max:g} (check w_s/w_t/w_ks{last})")
 
 
 def hinf_norm_grid(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
@@ -108,7 +137,9 @@ def synthesize(P: ct.StateSpace, nmeas: int, ncon: int, *, gamma_factor: float =
     ------
     DesignError
         If no stabilising controller exists up to ``gamma_max`` (the weights ask for the
-        impossible, or the plant is not stabilisable/detectable through them).
+        impossible, or the plant is not stabilisable/detectable through them), or SB10FD
+        fails at every gamma for a reason no gamma changes (a rank condition: named as a
+        synthesis failure, with the solver's reason).
     """
     if gamma_factor < 1.0:
         raise DesignError(f"{name}: gamma_factor must be >= 1, got {gamma_factor}")
@@ -117,10 +148,10 @@ def synthesize(P: ct.StateSpace, nmeas: int, ncon: int, *, gamma_factor: float =
     # decades 1, 10, 100, ... and gamma_max itself as the last candidate (a gamma_max of 50
     # must try 50, not stop after 10 because 100 is above it)
     lo, hi = 0.0, min(1.0, gamma_max)
-    while _try(P, nmeas, ncon, hi) is None:
+    reasons: list[tuple[int | None, str]] = []
+    while _try(P, nmeas, ncon, hi, reasons) is None:
         if hi >= gamma_max:
-            raise DesignError(f"{name}: infeasible weights: no stabilising H-infinity "
-                              f"controller for gamma up to {gamma_max:g} (check w_s/w_t/w_ks)")
+            raise _no_gamma_error(name, gamma_max, reasons)
         lo, hi = hi, min(10.0 * hi, gamma_max)
     while hi - lo > rel_tol * hi:
         mid = math.sqrt(lo * hi) if lo > 0.0 else hi / 2.0
