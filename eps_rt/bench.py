@@ -58,6 +58,21 @@ from eps_rt.timing import LatencyStats
 TARGETS = {"p99_us": 50.0, "p999_us": 500.0, "missed_ratio": 1e-4, "compute_p99_us": 100.0,
            "log_drops": 0}
 SIM_TARGETS = {"p99_us": 200.0}
+TARGET_NAMES = {"p99_us": ("wake-up lateness p99", " us"),
+                "p999_us": ("wake-up lateness p99.9", " us"),
+                "missed_ratio": ("missed deadlines", ""),
+                "compute_p99_us": ("per-cycle compute p99", " us"),
+                "log_drops": ("log records dropped", "")}
+"""What each target key measures, and its unit as printed after the number."""
+
+EXIT_MET = 0
+"""Exit status of ``eps-rt bench``: every target of the ``service`` phase met, or no
+``service`` phase run (nothing judged; the verdict line says so)."""
+EXIT_MISSED = 3
+"""Exit status of ``eps-rt bench``: a target of the ``service`` phase missed (as
+``eps-rt report --check`` and ``eps-rt hil`` say 3 for a missed target). The simulator's own
+send target does not count: the peer stands in for the ECU hardware, not for this PC's
+service."""
 
 
 def _peer_command(peer: str, duration_s: float, priority: int,
@@ -220,6 +235,44 @@ def targets_check(row: dict[str, Any],
     return out
 
 
+def target_line(key: str, value: float, target: float, met: bool, row: dict[str, Any],
+                name: str | None = None) -> str:
+    """One verdict line of a target: what it measures, the value with its unit, the bound.
+
+    ``row`` (from :meth:`PhaseResult.row`) gives the missed-deadline counts behind the ratio;
+    ``name`` replaces the measure's name of :data:`TARGET_NAMES` (the peer's send lateness).
+    """
+    measure, unit = TARGET_NAMES.get(key, (key, ""))
+    name = measure if name is None else name
+    if key == "missed_ratio":
+        shown = (f"{row['missed']} of {row['cycles'] + row['missed']} deadlines "
+                 f"({value:.2g})")
+    elif key == "log_drops":
+        shown = f"{int(value)}"
+    else:
+        shown = f"{value:.0f}{unit}"
+    return (f"target {name}: {shown} (target <= {target:g}{unit}): "
+            f"{'met' if met else 'MISSED'}")
+
+
+def verdict(results: dict[str, Any]) -> tuple[int, str]:
+    """The exit status (:data:`EXIT_MET`, :data:`EXIT_MISSED`) and the closing verdict line.
+
+    Only the ``service`` phase (``eps-rt run`` with logging on, the configuration issue 4's
+    targets are for) is judged.
+    """
+    targets = results.get("targets") or {}
+    rate = f"{results['rate_hz']:g} Hz"
+    if not targets:
+        return EXIT_MET, ("verdict: nothing judged (the targets are the service phase's, "
+                          "which did not run)")
+    missed = [TARGET_NAMES.get(k, (k, ""))[0] for k, (_, _, met) in targets.items() if not met]
+    if not missed:
+        return EXIT_MET, f"verdict: this PC holds {rate}: every target met"
+    return EXIT_MISSED, (f"verdict: this PC does not hold {rate}: {len(missed)} of "
+                         f"{len(targets)} targets missed ({', '.join(missed)})")
+
+
 def host_floor(by_phase: dict[str, dict[str, Any]]) -> str | None:
     """A line saying the machine misses the lateness targets on its own, or None.
 
@@ -231,7 +284,8 @@ def host_floor(by_phase: dict[str, dict[str, Any]]) -> str | None:
     c = by_phase.get("c_rt")
     if c is None:
         return None
-    missed = [f"{key} {c[key]:.4g} > {TARGETS[key]:g}"
+    missed = [f"{TARGET_NAMES[key][0]} {c[key]:.4g}{TARGET_NAMES[key][1]} > "
+              f"{TARGETS[key]:g}{TARGET_NAMES[key][1]}"
               for key in ("p99_us", "p999_us", "missed_ratio") if c[key] > TARGETS[key]]
     if not missed:
         return None

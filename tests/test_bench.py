@@ -89,8 +89,9 @@ def test_host_floor_names_what_the_c_loop_itself_misses() -> None:
     assert host_floor({}) is None                          # no C phase run: nothing to say
     busy = phase("c_rt", [2.0] * 980 + [1200.0] * 20, 3)   # p99 1.2 ms, 3 of 1003 missed
     line = host_floor({"c_rt": busy})
-    assert line is not None and "p99_us 1201 > 50" in line and "24 % steal" in line
-    assert "missed_ratio" in line and "p999_us" in line
+    assert line is not None and "wake-up lateness p99 1201 us > 50 us" in line
+    assert "24 % steal" in line
+    assert "missed deadlines 0.002991 > 0.0001" in line and "p99.9 1201 us > 500 us" in line
 
 
 def test_the_simulators_send_lateness_is_a_row_with_its_own_target() -> None:
@@ -176,3 +177,60 @@ def test_c_loop_reports_progress_while_it_runs(tmp_path: Path) -> None:
     assert result.cycles + result.missed == 1000
     assert len(seen) >= 2 and all(0.0 < f <= 1.0 for f in seen)
     assert seen == sorted(seen)
+
+
+def _row(name: str, late_us: list[float], missed: int = 0, log_drops: int | None = None,
+         compute_us: list[float] | None = None) -> dict:
+    def stats(values: list[float]) -> LatencyStats:
+        out = LatencyStats()
+        for v in values:
+            out.add(round(v * 1000))
+        return out
+
+    return PhaseResult(name, stats(late_us), missed=missed, log_drops=log_drops,
+                       compute=None if compute_us is None else stats(compute_us)).row()
+
+
+def test_each_target_line_names_what_it_measures_with_value_and_unit() -> None:
+    from eps_rt.bench import target_line
+
+    # 5000 cycles: 1 % woke 642.5 us late (p99 643 us), 32 deadlines missed
+    row = _row("service", [0.5] * 4949 + [642.5] * 51, missed=32, log_drops=0,
+               compute_us=[80.2] * 5000)
+    checks = targets_check(row)
+    lines = [target_line(k, *v, row) for k, v in checks.items()]
+    assert lines == [
+        "target wake-up lateness p99: 643 us (target <= 50 us): MISSED",
+        "target wake-up lateness p99.9: 643 us (target <= 500 us): MISSED",
+        "target missed deadlines: 32 of 5032 deadlines (0.0064) (target <= 0.0001): MISSED",
+        "target per-cycle compute p99: 81 us (target <= 100 us): met",
+        "target log records dropped: 0 (target <= 0): met",
+    ]
+
+
+def test_the_verdict_is_the_exit_status_a_ci_job_reads() -> None:
+    from eps_rt.bench import EXIT_MET, EXIT_MISSED, verdict
+
+    good = _row("service", [1.0] * 10_000, log_drops=0, compute_us=[40.0] * 10_000)
+    late = _row("service", [1.0] * 9_800 + [60.0] * 200, log_drops=0,
+                compute_us=[40.0] * 10_000)
+    for row, status, line in [
+        (good, EXIT_MET, "verdict: this PC holds 1000 Hz: every target met"),
+        (late, EXIT_MISSED, "verdict: this PC does not hold 1000 Hz: 1 of 5 targets missed "
+                            "(wake-up lateness p99)"),
+    ]:
+        results = {"rate_hz": 1000.0, "targets": targets_check(row)}
+        assert verdict(results) == (status, line)
+    assert EXIT_MISSED == 3                 # as report --check and hil say for a missed target
+    # no service phase (the C loops alone): nothing judged, and the line says so
+    assert verdict({"rate_hz": 1000.0, "targets": {}}) == (
+        EXIT_MET, "verdict: nothing judged (the targets are the service phase's, which did "
+                  "not run)")
+
+
+def test_bench_prints_its_verdict_last_and_exits_with_it(capsys, tmp_path: Path) -> None:
+    from eps_rt.cli import main
+
+    status = main(["bench", "--phases", "sleep", "--duration", "0.1", "--plot", ""])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert status == 0 and out[-1].startswith("verdict: nothing judged")

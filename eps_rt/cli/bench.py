@@ -28,7 +28,7 @@ def _run(args: argparse.Namespace) -> int:
     import math
 
     from eps_rt.artifact import load_artifact, resolve_artifact_path
-    from eps_rt.bench import format_table, run_bench
+    from eps_rt.bench import format_table, run_bench, target_line, verdict
     from eps_rt.benchbus import check_bus
     from eps_rt.benchphase import PHASES
     from eps_rt.cli import check_output_file
@@ -80,9 +80,12 @@ def _run(args: argparse.Namespace) -> int:
                         interface=args.interface, channel=args.channel,
                         config=args.config)
     results["notes"] = notes
+    status, verdict_line = verdict(results)
+    results["verdict"] = verdict_line
+    results["exit_status"] = status
     if args.json:
         print(json.dumps(results, indent=1))
-        return 0
+        return status
     load0, load1 = results["load_average_start"][0], results["load_average_end"][0]
     print(f"eps-rt bench: {args.rate:g} Hz, {args.duration:g} s per phase, "
           f"{results['cpus']} CPUs, load average {load0:.2f} -> {load1:.2f}, bus "
@@ -94,15 +97,18 @@ def _run(args: argparse.Namespace) -> int:
             print(f"  {row['phase']}: {note}")
     for name, value in results["ratios"].items():
         print(f"ratio {name}: {value:.3g}")   # 1 us over 406 us is 0.00246, not 0.00
+    by_phase = {row["phase"]: row for row in results["rows"]}
     for key, (value, target, met) in results["targets"].items():
-        print(f"target {key}: {value:.4g} <= {target:g}: {'met' if met else 'MISSED'}")
+        print(target_line(key, value, target, met, by_phase["service"]))
     for key, (value, target, met) in results.get("sim_targets", {}).items():
-        print(f"target sim send {key}: {value:.4g} <= {target:g}: {'met' if met else 'MISSED'}")
+        print(target_line(key, value, target, met, by_phase["sim"],
+                          name="simulator's send lateness p99") + " (the peer's, not judged)")
     if results.get("host_floor"):
         print(results["host_floor"])
     if "plot" in results:
         print(f"histogram: {results['plot']}")
-    return 0
+    print(verdict_line)
+    return status
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -114,7 +120,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "root; or the bus of -i/-c, such as socketcan vcan0 on a bench PC), "
                     "with logging on and off, against a plain Python time.sleep loop and a C "
                     "clock_nanosleep loop compiled here with cc. Each phase runs for "
-                    "--duration seconds, one after the other.")
+                    "--duration seconds, one after the other (five phases of 60 s: about "
+                    "6 minutes). Prints a table, one line per target (service phase: "
+                    "wake-up lateness p99 <= 50 us and p99.9 <= 500 us, missed deadlines <= "
+                    "1e-4, per-cycle compute p99 <= 100 us, no log record dropped) and a "
+                    "verdict. Exit status: 0 every target met (or no service phase run), 3 a "
+                    "target missed, 1 bad input or a phase that could not run, 130 Ctrl-C.")
     parser.add_argument("-i", "--interface", default=None, metavar="IF",
                         help="python-can interface of the closed-loop phases, e.g. socketcan "
                              "(default: udp_multicast in a private network namespace); the "
@@ -123,7 +134,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("-c", "--channel", default=None, metavar="CH",
                         help="its channel, e.g. vcan0 or can0 (with -i)")
     parser.add_argument("--duration", type=float, default=60.0, metavar="S",
-                        help="seconds per phase (60)")
+                        help="seconds per phase [s] (60)")
     parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
                         help="loop rate [Hz] (1000)")
     parser.add_argument("--phases", default="service,service_nolog,sleep,c,c_rt",
@@ -143,5 +154,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                              "hardware (0: normal scheduling) (40)")
     parser.add_argument("--plot", default="eps-rt-bench.png", metavar="FILE.png",
                         help="lateness histogram PNG ('' for none)")
-    parser.add_argument("--json", action="store_true", help="print the results as JSON")
+    parser.add_argument("--json", action="store_true",
+                        help="print the results as JSON (with the verdict and the exit status; "
+                             "the exit status is the same)")
     parser.set_defaults(func=_run)
