@@ -234,3 +234,20 @@ def test_bench_prints_its_verdict_last_and_exits_with_it(capsys, tmp_path: Path)
     status = main(["bench", "--phases", "sleep", "--duration", "0.1", "--plot", ""])
     out = capsys.readouterr().out.strip().splitlines()
     assert status == 0 and out[-1].startswith("verdict: nothing judged")
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    # before: the phases ran, then matplotlib's ValueError reached the user as a traceback
+    (["--plot", "bench.txt"], "--plot {tmp}/bench.txt: must end in .png"),
+])
+def test_bench_refuses_before_any_phase(argv, needle, capsys, tmp_path: Path,
+                                        monkeypatch) -> None:
+    from eps_rt.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    argv = [a.replace("bench.txt", str(tmp_path / "bench.txt")) for a in argv]
+    assert main(["bench", "--phases", "sleep", "--duration", "0.1", *argv]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: "), err
+    assert needle.format(tmp=tmp_path) in err[0]
+    assert list(tmp_path.iterdir()) == []                  # no plot, nothing else written

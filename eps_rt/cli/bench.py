@@ -26,6 +26,7 @@ def _controller(name: str, workdir_note: list[str]) -> str:
 
 def _run(args: argparse.Namespace) -> int:
     import math
+    from pathlib import Path
 
     from eps_rt.artifact import load_artifact, resolve_artifact_path
     from eps_rt.bench import format_table, run_bench, target_line, verdict
@@ -49,6 +50,8 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--peer-priority {args.peer_priority}: must be within 0..99")
     if args.plot:
         check_output_file(args.plot, "--plot")
+        if Path(args.plot).suffix.lower() != ".png":    # else matplotlib refuses it at the end
+            raise ConfigError(f"--plot {args.plot}: must end in .png (the picture is a PNG)")
     check_bus(args.interface, args.channel)
     if args.interface is not None:
         from can.interfaces import VALID_INTERFACES
