@@ -239,6 +239,8 @@ def test_bench_prints_its_verdict_last_and_exits_with_it(capsys, tmp_path: Path)
 @pytest.mark.parametrize(("argv", "needle"), [
     # before: the phases ran, then matplotlib's ValueError reached the user as a traceback
     (["--plot", "bench.txt"], "--plot {tmp}/bench.txt: must end in .png"),
+    # before: a PI stood in for the misspelt controller and the bench exited 0
+    (["--controller", "hinf_modifed"], "no controller artifact 'hinf_modifed'"),
 ])
 def test_bench_refuses_before_any_phase(argv, needle, capsys, tmp_path: Path,
                                         monkeypatch) -> None:

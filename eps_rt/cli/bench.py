@@ -7,28 +7,11 @@ import json
 import sys
 
 
-def _controller(name: str, workdir_note: list[str]) -> str:
-    """The artifact to bench; a PI written for the bench if the named one does not exist."""
-    import tempfile
-
-    from eps_rt.artifact import resolve_artifact_path, write_artifact
-
-    if resolve_artifact_path(name).exists():
-        return name
-    dt = 1e-3
-    path = tempfile.NamedTemporaryFile(prefix="eps-rt-bench-pi-", suffix=".json",
-                                       delete=False).name
-    write_artifact(path, name="bench_pi", dt_s=dt, A=[[1.0]], B=[[dt, -dt, 0.0]],
-                   C=[[20.0]], D=[[2.0, -2.0, 0.0]], design={"method": "eps-rt bench PI"})
-    workdir_note.append(f"controller {name!r} not found: a PI artifact ({path}) was used")
-    return path
-
-
 def _run(args: argparse.Namespace) -> int:
     import math
     from pathlib import Path
 
-    from eps_rt.artifact import load_artifact, resolve_artifact_path
+    from eps_rt.artifact import load_artifact
     from eps_rt.bench import format_table, run_bench, target_line, verdict
     from eps_rt.benchbus import check_bus
     from eps_rt.benchphase import PHASES
@@ -64,25 +47,18 @@ def _run(args: argparse.Namespace) -> int:
 
         # a bad file: refused now with its one-line reason, not by the first phase's service
         load_config({"service.rate_hz": args.rate}, file=args.config)   # at the bench's rate
-    if resolve_artifact_path(args.controller).exists():
-        # a bad artifact: refused now, not by the service of the first phase minutes later
-        load_artifact(args.controller, expected_dt_s=1.0 / args.rate)
-    notes: list[str] = []
-    controller = _controller(args.controller, notes)
-    if args.rate != 1000 and controller != args.controller:
-        raise ConfigError("the bench PI is for 1000 Hz; give --controller for another rate")
+    # a missing or bad artifact: refused now, not by the service of the first phase minutes
+    # later (a misspelt name once benched a stand-in PI instead, with a note on stderr)
+    load_artifact(args.controller, expected_dt_s=1.0 / args.rate)
 
     def say(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
-    for note in notes:
-        say(f"bench: {note}")
     results = run_bench(duration_s=args.duration, rate_hz=args.rate, phases=phases,
-                        controller=controller, peer=args.peer, plot=args.plot or None,
+                        controller=args.controller, peer=args.peer, plot=args.plot or None,
                         say=say, peer_priority=args.peer_priority,
                         interface=args.interface, channel=args.channel,
                         config=args.config)
-    results["notes"] = notes
     status, verdict_line = verdict(results)
     results["verdict"] = verdict_line
     results["exit_status"] = status
@@ -143,7 +119,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--phases", default="service,service_nolog,sleep,c,c_rt",
                         help="comma-separated subset of service, service_nolog, sleep, c, c_rt")
     parser.add_argument("--controller", default="default", metavar="NAME|PATH",
-                        help="controller artifact (a PI is used if it does not exist)")
+                        help="controller artifact of the service phases (default: the one "
+                             "controllers/artifacts/DEFAULT names); its dt must be 1/--rate")
     parser.add_argument("--config", default=None, metavar="FILE.toml",
                         help="run config of the service phases (`eps-rt run --config`), e.g. "
                              "the bench PC's [rt] settings: spin_us, cpu, priority; the "
