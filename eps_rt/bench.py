@@ -312,35 +312,34 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def plot_histograms(results: list[PhaseResult], path: str, title: str) -> None:
-    """Lateness histograms of every phase, log-log, one PNG."""
-    import matplotlib
+def plot_distributions(results: list[PhaseResult], path: str, title: str) -> str:
+    """The phases' lateness and the service's compute as exceedance curves, one PNG.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
+    Each curve is the share of cycles at least x late (or x long) over x, log-log, from the
+    1 us histograms; a target "p99 <= 50 us" is the point (50 us, 1 %) that its curve must
+    pass on or below, so the verdict is seen, not read. Missed deadlines (no cycle, no
+    lateness) are counted in each phase's legend entry.
+    """
+    from eps_rt.plots import plot_exceedance
 
-    fig, ax = plt.subplots(figsize=(9, 5))
-    for result in results:
-        counts = result.lateness.counts
-        nz = np.flatnonzero(counts)
-        if nz.size == 0:
-            continue
-        top = int(nz[-1]) + 1
-        shown = np.where(counts[:top] > 0, counts[:top], np.nan)   # gaps stay gaps
-        ax.step(np.arange(1, top + 1), shown, where="pre", marker=".", markersize=2,
-                label=LABELS.get(result.name, result.name))
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("wake-up lateness [us] (1 us bins, upper edge; last bin: >= 20 ms)")
-    ax.set_ylabel("cycles")
-    ax.axvline(TARGETS["p99_us"], color="grey", linestyle=":", label="p99 target 50 us")
-    ax.set_title(title)
-    ax.legend(fontsize=8)
-    ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    def label(result: PhaseResult) -> str:
+        name = LABELS.get(result.name, result.name)
+        return name + (f" ({result.missed} missed)" if result.missed else "")
+
+    lateness = [(label(r), r.lateness.counts) for r in results]
+    compute = [(LABELS.get(r.name, r.name), r.compute.counts) for r in results
+               if r.compute is not None]
+    panels = [("wake-up lateness" + (" (sim: send lateness)" if any(r.name == "sim"
+                                                                    for r in results) else ""),
+               "lateness [us]", lateness,
+               [(f"target p99 <= {TARGETS['p99_us']:g} us", TARGETS["p99_us"], 1e-2),
+                (f"target p99.9 <= {TARGETS['p999_us']:g} us", TARGETS["p999_us"], 1e-3)])]
+    if compute:
+        panels.append(("per-cycle compute (eps-rt run)", "compute [us]", compute,
+                       [(f"target p99 <= {TARGETS['compute_p99_us']:g} us",
+                         TARGETS["compute_p99_us"], 1e-2)]))
+    plot_exceedance(path, panels, title=title)
+    return path
 
 
 def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], controller: str,
@@ -414,7 +413,8 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
            "sim_targets": {k: list(v) for k, v in targets_check(by["sim"], SIM_TARGETS).items()}
            if "sim" in by else {}, "host_floor": host_floor(by)}
     if plot:
-        plot_histograms(results, plot, f"eps-rt bench, {rate_hz:g} Hz, {duration_s:g} s per "
-                                       f"phase, load {load_start[0]:.1f}")
+        plot_distributions(results, plot, f"eps-rt bench, {rate_hz:g} Hz, {duration_s:g} s "
+                                          f"per phase, load average {load_start[0]:.1f} at "
+                                          f"the start")
         out["plot"] = plot
     return out

@@ -132,3 +132,83 @@ def plot_bode_magnitude(path: str | Path, frequency_hz: np.ndarray, ratio: np.nd
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, Path(path))
+
+
+def exceedance(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Share of values at least x, at each bin's lower edge x, from a 1 µs histogram.
+
+    Parameters
+    ----------
+    counts : ndarray, shape (m,)
+        Counts per bin; bin b holds [b, b + 1) µs (the last one everything beyond), as
+        :class:`eps_rt.timing.LatencyStats` keeps them.
+
+    Returns
+    -------
+    x_us : ndarray, shape (k,)
+        Lower bin edges 1, 2, ... up to the highest non-empty bin [µs] (k = 0 for an empty
+        histogram, or one whose values are all below 1 µs).
+    share : ndarray, shape (k,)
+        Share of the values that lie at or beyond ``x_us`` [1]; the same bins as
+        ``LatencyStats.percentile_us``, so a percentile q is at most x exactly where
+        ``share(x) <= 1 - q / 100``.
+    """
+    counts = np.asarray(counts, dtype=np.int64)
+    n = int(counts.sum())
+    nz = np.flatnonzero(counts)
+    if n == 0 or nz[-1] == 0:
+        return np.zeros(0), np.zeros(0)
+    at_least = np.cumsum(counts[::-1])[::-1]          # at_least[b]: values in bins >= b
+    top = int(nz[-1])
+    return np.arange(1, top + 1, dtype=float), at_least[1:top + 1] / n
+
+
+def plot_exceedance(path: str | Path,
+                    panels: Sequence[tuple[str, str, Sequence[tuple[str, np.ndarray]],
+                                           Sequence[tuple[str, float, float]]]], *,
+                    title: str) -> Path:
+    """Exceedance curves (share of cycles at least x) of 1 µs histograms, log-log, side by side.
+
+    A target "pq <= X" is the mark (X, 1 - q/100): the curve must pass on or below it. That
+    reads at a glance where a histogram of counts hides the percentile in its tail.
+
+    Parameters
+    ----------
+    path : str or Path
+        PNG to write.
+    panels : sequence of (title, xlabel, series, marks)
+        One axes each: ``series`` are (label, counts shape (m,)) as :func:`exceedance` takes
+        them; ``marks`` are (label, x_us, share) target points.
+    title : str
+        The figure's title.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.6), squeeze=False)
+    for ax, (name, xlabel, series, marks) in zip(axes[0], panels, strict=True):
+        floor = 1.0
+        for k, (label, counts) in enumerate(series):
+            x_us, share = exceedance(counts)
+            if x_us.size == 0:
+                continue
+            floor = min(floor, float(share[-1]))
+            ax.step(x_us, share, where="post", color=f"C{k % 10}", linewidth=1.1, label=label)
+        for k, (label, x_us, share) in enumerate(marks):
+            ax.plot([x_us], [share], marker="v", markersize=9, linestyle="none",
+                    color="black" if k == 0 else "dimgrey", label=label)
+            ax.axvline(x_us, color="grey", linestyle=":", linewidth=0.8)
+            floor = min(floor, share)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_ylim(floor / 3, 1.5)
+        ax.set_title(name, fontsize=10)
+        ax.set_xlabel(xlabel + " (1 us bins)")
+        ax.set_ylabel("share of cycles at least x")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7, loc="lower left")
+    fig.suptitle(title, fontsize=11)
+    fig.subplots_adjust(left=0.07, right=0.99, bottom=0.12, top=0.86, wspace=0.22)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=_DPI)
+    plt.close(fig)
+    return path

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from eps_rt.bench import (
@@ -253,3 +254,43 @@ def test_bench_refuses_before_any_phase(argv, needle, capsys, tmp_path: Path,
     assert len(err) == 1 and err[0].startswith("error: "), err
     assert needle.format(tmp=tmp_path) in err[0]
     assert list(tmp_path.iterdir()) == []                  # no plot, nothing else written
+
+
+def test_exceedance_agrees_with_the_tables_percentiles() -> None:
+    """The plot's curve and the table's percentiles come from the same bins: pq <= x exactly
+    where the share of cycles at least x is <= 1 - q/100, so a target mark (x, 1 - q/100)
+    above the curve is a met target."""
+    from eps_rt.plots import exceedance
+
+    counts = np.zeros(101, dtype=np.int64)
+    counts[0], counts[3], counts[80] = 985, 5, 10         # 1000 values: 0.x, 3.x, 80.x us
+    x_us, share = exceedance(counts)
+    assert x_us[0] == 1.0 and x_us[-1] == 80.0
+    assert share[x_us == 1.0] == 0.015 and share[x_us == 4.0] == 0.010
+    assert share[x_us == 80.0] == 0.010
+    rng = np.random.default_rng(7)
+    stats = LatencyStats(max_us=2000)
+    for v in rng.lognormal(3.0, 1.2, 20_000):
+        stats.add(round(v * 1000))
+    x_us, share = exceedance(stats.counts)
+    for q in (50.0, 99.0, 99.9):
+        p = stats.percentile_us(q)
+        assert share[x_us == p][0] <= 1 - q / 100 < share[x_us == p - 1][0]
+    assert [a.size for a in exceedance(np.array([7, 0, 0]))] == [0, 0]  # all < 1 us
+
+
+def test_the_picture_has_a_compute_panel_where_a_phase_measured_compute(tmp_path: Path) -> None:
+    import matplotlib.image
+
+    from eps_rt.bench import plot_distributions
+
+    stats = LatencyStats()
+    for v in (1_000, 2_000, 70_000):
+        stats.add(v)
+    service = PhaseResult("service", stats, missed=1, compute=stats, log_drops=0)
+    c = PhaseResult("c", stats, missed=0)
+    widths = []
+    for phases, name in (([service, c], "both.png"), ([c], "c.png")):
+        image = matplotlib.image.imread(plot_distributions(phases, str(tmp_path / name), "t"))
+        widths.append(image.shape[1])
+    assert widths[0] == 2 * widths[1]                       # two panels, then one

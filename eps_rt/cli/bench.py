@@ -85,7 +85,7 @@ def _run(args: argparse.Namespace) -> int:
     if results.get("host_floor"):
         print(results["host_floor"])
     if "plot" in results:
-        print(f"histogram: {results['plot']}")
+        print(f"distributions: {results['plot']}")
     print(verdict_line)
     return status
 
@@ -133,7 +133,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="SCHED_FIFO priority of the peer, which stands in for the ECU "
                              "hardware (0: normal scheduling) (40)")
     parser.add_argument("--plot", default="eps-rt-bench.png", metavar="FILE.png",
-                        help="lateness histogram PNG ('' for none)")
+                        help="PNG of the lateness and compute distributions: share of cycles "
+                             "at least x us late (or long), with the targets marked "
+                             "(eps-rt-bench.png; '' for none)")
     parser.add_argument("--json", action="store_true",
                         help="print the results as JSON (with the verdict and the exit status; "
                              "the exit status is the same)")
