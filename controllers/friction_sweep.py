@@ -36,7 +36,8 @@ STEERING = "sine_steering_0.5hz_80kph"
 #: Manoeuvres of the sweep: Table 2, the two disturbances, and the sine steering of Figure 12.
 MANOEUVRES = ("step_1nm", "sine_0.2hz", "sine_1hz", "sine_3hz", "frequency_response",
               "steer_step_20deg", "rack_force_500n", STEERING)
-#: Columns of the markdown table and the plot (figure key, short label).
+#: Columns of the markdown table and the plot (figure key, short label): Table 2, both figures
+#: of each disturbance (DESIGN.md: peak deviation and recovery time), the sine steering.
 COLUMNS = (("step_1nm:overshoot_nm", "Omax Nm"), ("step_1nm:rise_time_s", "tris s"),
            ("step_1nm:settling_time_s", "tset s"),
            ("sine_0.2hz:sine_max_deviation_nm", "0.2 Hz Nm"),
@@ -44,7 +45,9 @@ COLUMNS = (("step_1nm:overshoot_nm", "Omax Nm"), ("step_1nm:rise_time_s", "tris 
            ("sine_3hz:sine_max_deviation_nm", "3 Hz Nm"),
            ("frequency_response:bandwidth_hz", "band Hz"),
            ("steer_step_20deg:peak_deviation_nm", "20deg peak Nm"),
+           ("steer_step_20deg:recovery_time_s", "20deg recovery s"),
            ("rack_force_500n:peak_deviation_nm", "500N peak Nm"),
+           ("rack_force_500n:recovery_time_s", "500N recovery s"),
            (f"{STEERING}:max_deviation_nm", "steer max Nm"),
            ("discontinuity_nm", "bump Nm"))
 
