@@ -80,6 +80,8 @@ class SimStateLog:
         self._batch: list[tuple[str, int, bytes]] = []
         self._started = False
         self._faults_on: set[int] = set()
+        self._next_state_index = 0
+        """First period index of the next ``every``-period slot without a state record."""
         if background:
             ctx = multiprocessing.get_context("spawn")
             self._queue = ctx.Queue()
@@ -119,6 +121,17 @@ class SimStateLog:
     def state(self, t_ns: int, record: dict[str, Any]) -> None:
         """Queue one ``/sim/state`` record."""
         self._add("s", t_ns, record)
+
+    def period(self, ecu: SimulatedEcu, t_ns: int) -> None:
+        """The records of the period the ECU is at: its events (:meth:`track`) and, once per
+        slot of ``every`` periods, its state. A slot counts, not an index divisible by
+        ``every``: in real time a missed deadline advances the plant by several periods at
+        once, and an index test lost every slot whose multiple was skipped (41 of 50 records
+        of a loaded 0.5 s run at ``--log-every 10``)."""
+        self.track(ecu, t_ns)
+        if ecu.period_index >= self._next_state_index:
+            self._next_state_index = (ecu.period_index // self.every + 1) * self.every
+            self.state(t_ns, ecu.state_record())
 
     def event(self, t_ns: int, kind: str, detail: str, t_s: float) -> None:
         """Queue one ``/eps/event`` record of the simulator (faults injected, start, stop)."""
@@ -237,11 +250,8 @@ def _should_stop(ecu: SimulatedEcu, duration_s: float | None, until_scenario_end
 
 
 def _log_period(ecu: SimulatedEcu, log: SimStateLog | None, t_ns: int) -> None:
-    if log is None:
-        return
-    log.track(ecu, t_ns)
-    if ecu.period_index % log.every == 0:
-        log.state(t_ns, ecu.state_record())
+    if log is not None:
+        log.period(ecu, t_ns)
 
 
 def _finish(ecu: SimulatedEcu, result: RunResult, started: float) -> RunResult:
@@ -289,6 +299,7 @@ def run_realtime(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
     started = time.monotonic()
     next_progress = started + 5.0
     monotonic_ns = time.monotonic_ns
+    next_flush_index = 50       # hand the batch over every 50 periods, skipped ones included
     try:
         while not _should_stop(ecu, duration_s, until_scenario_end, stop):
             tick = ticker.wait()
@@ -308,7 +319,8 @@ def run_realtime(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
             ecu.advance(periods)
             result.overruns += tick.missed
             pending = ecu.frames()
-            if log is not None and ecu.period_index % 50 == 0:
+            if log is not None and ecu.period_index >= next_flush_index:
+                next_flush_index = (ecu.period_index // 50 + 1) * 50
                 log.flush()
             if progress is not None and tick.wake_ns * 1e-9 >= next_progress:
                 next_progress += 5.0

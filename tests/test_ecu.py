@@ -301,6 +301,28 @@ def test_realtime_run_counts_periods_in_simulation_time(tmp_path: Path) -> None:
     assert 0 < n <= 20
 
 
+def test_log_every_n_keeps_one_state_per_slot_when_periods_are_skipped(tmp_path: Path
+                                                                     ) -> None:
+    """Real time advances the plant by several periods after a missed deadline; --log-every
+    10 must still log one state in each 10-period slot. Before, only an index divisible by
+    10 was logged: advancing 3 periods at a time hit one every 30 periods (10 of 30)."""
+    ecu = SimulatedEcu(make_plant(), config=QUIET)
+    log = SimStateLog(tmp_path / "skip.mcap", every=10)
+    while ecu.period_index < 300:
+        log.period(ecu, ecu.period_index * 1_000_000)
+        ecu.advance(3)
+    log.close()
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "skip.mcap", "rb") as handle:
+        t_s = [json.loads(m.data)["t"] for _, _, m in make_reader(handle).iter_messages(
+            topics=["/sim/state"])]
+    # the first wake of each slot: 0, 12, 21, 30, ... (indices 0, 3, 6, ... ms)
+    slots = [round(t / 0.001) // 10 for t in t_s]
+    assert slots == list(range(30))
+    assert [round(t / 0.001) for t in t_s[:4]] == [0, 12, 21, 30]
+
+
 def test_cli_lockstep_without_peer_times_out_each_period(tmp_path: Path) -> None:
     summary_path = tmp_path / "summary.json"
     out = subprocess.run(
