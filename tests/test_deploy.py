@@ -11,7 +11,13 @@ runs against a stand-in ``ip`` that records its arguments and plays a CAN adapte
 
 from __future__ import annotations
 
+import os
+import re
+import stat
+import subprocess
 from pathlib import Path
+
+import pytest
 
 from eps_rt.config import BUS_KEYS, KEYS, load_config, read_toml
 
@@ -51,3 +57,133 @@ def test_every_example_config_in_deploy_loads_with_known_keys_only() -> None:
                 assert config.bus[key[4:]] == value, (path, key)
             else:
                 assert config.sources[key] == f"file {path}", (path, key)
+
+
+def _setup(*args: str, env: dict[str, str] | None = None,
+           prefix: list[str] | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([*(prefix or []), "sh", str(CAN_SETUP), *args], capture_output=True,
+                          text=True, timeout=30, env={**os.environ, **(env or {})})
+
+
+@pytest.mark.parametrize(("args", "env", "status", "line"), [
+    ((), {}, 2, "can-setup.sh: usage: can-setup.sh IFACE [BITRATE [DBITRATE]]"),
+    (("--bitrate", "500000"), {}, 2, "can-setup.sh: unknown option --bitrate; usage:"),
+    (("can0", "500000", "2000000", "x"), {}, 2, "can-setup.sh: 4 arguments, at most 3;"),
+    (("can0", "500k"), {}, 2, "can-setup.sh: BITRATE '500k': a whole number of bit/s"),
+    (("can0", "500000", "2M"), {}, 2, "can-setup.sh: DBITRATE '2M': a whole number of bit/s"),
+    (("can0", "500000"), {"TXQUEUELEN": "many"}, 2,
+     "can-setup.sh: TXQUEUELEN 'many': a whole number of frames"),
+    (("can0", "500000"), {"RESTART_MS": "-1"}, 2,
+     "can-setup.sh: RESTART_MS '-1': a whole number of ms (0: off)"),
+    # before: the bit rate was dropped without a word and a vcan made
+    (("vcan7", "500000"), {}, 2,
+     "can-setup.sh: vcan7 is a virtual CAN interface: it has no bit rate (give none)"),
+    # before: ip's own 'Cannot find device "can9"' after an 'ip link set can9 down'
+    (("can9", "500000"), {}, 1, "can-setup.sh: no interface can9 (adapter unplugged or its "
+                                "driver not loaded? 'ip link show' lists them)"),
+])
+def test_can_setup_refuses_bad_input_in_one_line(args, env, status, line) -> None:
+    run = _setup(*args, env=env)
+    assert run.returncode == status
+    assert len(run.stderr.splitlines()) == 1 and run.stderr.startswith(line), run.stderr
+    assert run.stdout == ""
+
+
+def test_can_setup_help_names_every_setting() -> None:
+    run = _setup("--help")
+    assert run.returncode == 0 and run.stderr == ""
+    for word in ("vcan0", "can0 500000", "TXQUEUELEN", "RESTART_MS", "Exit status"):
+        assert word in run.stdout
+
+
+@pytest.mark.netns
+def test_can_setup_leaves_an_interface_that_is_not_can_alone(netns) -> None:
+    """A typo for the bench PC's Ethernet port must not take it down: before, the script ran
+    'ip link set IFACE down' on whatever it was given and only then failed on 'type can'
+    (here lo of a private namespace stayed DOWN)."""
+    run = _setup("lo", "500000", prefix=netns.command([]))
+    assert run.returncode == 1
+    assert run.stderr.splitlines() == [
+        "can-setup.sh: lo is not a CAN interface (link/loopback): left as it is"]
+    flags = netns.run(["ip", "-o", "link", "show", "lo"], capture_output=True,
+                      text=True).stdout
+    assert re.search(r"<[^>]*\bUP\b", flags), flags
+
+
+FAKE_IP = r"""#!/bin/sh
+# plays the kernel's ip for a CAN adapter can0, a failing adapter can1 and vcan interfaces
+echo "ip $*" >> "$FAKE_LOG"
+case "$*" in
+"-details link show dev can0"|"-details link show dev can1")
+    printf '3: %s: <NOARP,ECHO> mtu 16 qdisc pfifo_fast state DOWN qlen 10\n' "${5}"
+    printf '    link/can  promiscuity 0 minmtu 0 maxmtu 0\n'
+    printf '    can state STOPPED restart-ms 0\n' ;;
+"-details link show dev vcan"*)
+    [ -f "$FAKE_STATE/$5" ] || { echo "Device \"$5\" does not exist." >&2; exit 1; }
+    printf '4: %s: <NOARP,UP,LOWER_UP> mtu 72 qdisc noqueue state UNKNOWN\n' "$5"
+    printf '    link/can  promiscuity 0 minmtu 0 maxmtu 0\n'
+    printf '    vcan numtxqueues 1 numrxqueues 1\n' ;;
+"link add dev "*" type vcan") touch "$FAKE_STATE/$4" ;;
+"link set dev can1 type can"*)
+    echo "RTNETLINK answers: Operation not supported" >&2
+    echo "(bit timing not supported)" >&2
+    exit 2 ;;
+esac
+"""
+
+
+@pytest.fixture
+def fake_ip(tmp_path: Path) -> tuple[dict[str, str], Path]:
+    bin_dir, state = tmp_path / "bin", tmp_path / "state"
+    bin_dir.mkdir()
+    state.mkdir()
+    for name, text in (("ip", FAKE_IP), ("modprobe", '#!/bin/sh\necho "modprobe $*" >> '
+                                                     '"$FAKE_LOG"\n')):
+        path = bin_dir / name
+        path.write_text(text)
+        path.chmod(path.stat().st_mode | stat.S_IXUSR)
+    log = tmp_path / "calls.log"
+    env = {"PATH": f"{bin_dir}:{os.environ['PATH']}", "FAKE_LOG": str(log),
+           "FAKE_STATE": str(state)}
+    return env, log
+
+
+@pytest.mark.parametrize(("args", "env", "configure"), [
+    (("can0", "500000"), {}, "type can bitrate 500000 restart-ms 0"),
+    (("can0", "500000", "2000000"), {"RESTART_MS": "100", "TXQUEUELEN": "1000"},
+     "type can bitrate 500000 dbitrate 2000000 fd on restart-ms 100"),
+])
+def test_can_setup_gives_an_adapter_bit_rate_restart_and_queue(fake_ip, args, env,
+                                                               configure) -> None:
+    fake_env, log = fake_ip
+    run = _setup(*args, env={**fake_env, **env})
+    assert run.returncode == 0, run.stderr
+    queue = env.get("TXQUEUELEN", "100")
+    assert log.read_text().splitlines() == [
+        "ip -details link show dev can0",
+        "ip link set dev can0 down",               # bit timing can only change while down
+        f"ip link set dev can0 {configure}",
+        f"ip link set dev can0 txqueuelen {queue}",
+        "ip link set dev can0 up",
+        "ip -details link show dev can0",          # what the kernel now says, for the journal
+    ]
+
+
+def test_can_setup_makes_a_vcan_without_bit_rate_or_queue(fake_ip) -> None:
+    fake_env, log = fake_ip
+    for _ in range(2):                     # created once; brought up again the second time
+        assert _setup("vcan7", env=fake_env).returncode == 0
+    assert log.read_text().splitlines() == [
+        "ip -details link show dev vcan7", "modprobe vcan", "ip link add dev vcan7 type vcan",
+        "ip link set dev vcan7 up", "ip -details link show dev vcan7",
+        "ip -details link show dev vcan7", "ip link set dev vcan7 up",
+        "ip -details link show dev vcan7"]
+
+
+def test_a_step_the_kernel_refuses_is_one_line_naming_it(fake_ip) -> None:
+    fake_env, _ = fake_ip
+    run = _setup("can1", "500000", env=fake_env)
+    assert run.returncode == 1
+    assert run.stderr.splitlines() == [
+        "can-setup.sh: ip link set dev can1 type can bitrate 500000 restart-ms 0: RTNETLINK "
+        "answers: Operation not supported (bit timing not supported)"]
