@@ -11,8 +11,11 @@ runs against a stand-in ``ip`` that records its arguments and plays a CAN adapte
 
 from __future__ import annotations
 
+import json
 import os
 import re
+import shlex
+import shutil
 import stat
 import subprocess
 from pathlib import Path
@@ -57,6 +60,75 @@ def test_every_example_config_in_deploy_loads_with_known_keys_only() -> None:
                 assert config.bus[key[4:]] == value, (path, key)
             else:
                 assert config.sources[key] == f"file {path}", (path, key)
+
+
+def test_the_units_service_command_runs_with_the_example_config(tmp_path: Path,
+                                                                capsys) -> None:
+    from eps_rt.cli import main
+
+    unit = _unit_entries(UNIT.read_text())
+    (exec_start,) = unit["Service.ExecStart"]
+    argv = shlex.split(exec_start)
+    assert Path(argv[0]).name == "eps-rt" and argv[1] == "run"
+    config_path = argv[argv.index("--config") + 1]
+    # the environment names the same file as the flag (else the two would disagree on edit)
+    assert f"EPS_RT_CONFIG={config_path}" in unit["Service.Environment"]
+    assert Path(argv[argv.index("--log") + 1]).parent == Path(unit["Service.ReadWritePaths"][0])
+    args = argv[1:]
+    args[args.index("--config") + 1] = str(EXAMPLE)
+    args[args.index("--log") + 1] = str(tmp_path / "eps-rt-{time}.mcap")
+    assert main([*args, "--print-config"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["rt"]["required"] == ["all"]                 # --rt-required took effect
+    assert printed["bus"] == {"interface": "socketcan", "channel": "can0", "bitrate": 500000}
+
+
+def test_the_unit_brings_up_and_waits_for_the_interface_the_config_names() -> None:
+    unit = _unit_entries(UNIT.read_text())
+    bus = {k[4:]: v for k, v in read_toml(EXAMPLE).items() if k.startswith("bus.")}
+    (pre,) = unit["Service.ExecStartPre"]
+    program, *setup_args = shlex.split(pre.lstrip("+"))
+    assert pre.startswith("+")                        # as root; the service itself is not
+    assert setup_args == [bus["channel"], str(bus["bitrate"])]
+    # a USB or PCIe adapter's interface appears when its driver probed it: wait for it
+    device = f"sys-subsystem-net-devices-{bus['channel']}.device"
+    assert device in " ".join(unit["Unit.Requires"]).split()
+    assert device in " ".join(unit["Unit.After"]).split()
+    # the install comment puts the script and the config where the unit runs them
+    comment = UNIT.read_text()
+    assert f"deploy/can-setup.sh {program}" in comment
+    argv = shlex.split(unit["Service.ExecStart"][0])
+    config_path = argv[argv.index("--config") + 1]
+    assert f"deploy/eps-rt.example.toml {config_path}" in comment
+
+
+def test_the_unit_stops_the_service_the_way_it_stops_cleanly() -> None:
+    """SIGTERM to the service alone (it ramps to 0 Nm, sends ControlActive=0, closes the log;
+    the log writer ignores SIGTERM and is waited for), not restarted on its own, and the
+    privileges its real-time settings need without root."""
+    unit = _unit_entries(UNIT.read_text())
+    assert unit["Service.KillSignal"] == ["SIGTERM"] and unit["Service.KillMode"] == ["mixed"]
+    assert unit["Service.Restart"] == ["no"]
+    assert unit["Service.User"] != ["root"]
+    ambient = unit["Service.AmbientCapabilities"][0].split()
+    assert {"CAP_SYS_NICE", "CAP_IPC_LOCK"} <= set(ambient)      # SCHED_FIFO, mlockall
+    assert int(unit["Service.LimitRTPRIO"][0]) >= int(KEYS["rt.priority"][0])
+    assert unit["Service.LimitMEMLOCK"] == ["infinity"]
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")
+def test_systemd_accepts_every_line_of_the_unit(tmp_path: Path) -> None:
+    eps_rt = shutil.which("eps-rt") or "/bin/true"
+    text = (UNIT.read_text().replace("/usr/local/sbin/eps-rt-can-setup", str(CAN_SETUP))
+            .replace("/opt/eps-rt/.venv/bin/eps-rt", eps_rt))
+    copy = tmp_path / "eps-rt.service"
+    copy.write_text(text)
+    out = subprocess.run(["systemd-analyze", "verify", "--man=no", str(copy)],
+                         capture_output=True, text=True, timeout=60)
+    # an unknown or misspelt key is only a warning (exit 0): any output is a defect
+    complaints = [line for line in (out.stdout + out.stderr).splitlines()
+                  if "sys-subsystem-net-devices" not in line]   # no can0 on this machine
+    assert complaints == [] and out.returncode == 0, out.stderr
 
 
 def _setup(*args: str, env: dict[str, str] | None = None,
