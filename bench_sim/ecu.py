@@ -219,6 +219,8 @@ class SimulatedEcu:
         self._rng = np.random.default_rng(cfg.seed)
         self._aux_every = max(1, round(cfg.aux_period_s * cfg.rate_hz))
         self._ref_every = max(1, round(self.scenario.reference_period_s * cfg.rate_hz))
+        self._next_aux_k = 0            # first period index of the next slot without them
+        self._next_ref_k = 0
         self._command_nm = 0.0          # latched: applied by advance()
         self._command_active = False
         self._command_t_s: float | None = None
@@ -330,8 +332,12 @@ class SimulatedEcu:
         out += send("EPS_RotorVelocity",
                     {"RotorVelocity": velocity, "RotorVelocityStatus": SENSOR_STATUS_OK},
                     fault_t, self.packer)
+        # the slower messages go out once per slot of their period, at its first period
+        # the ECU runs: in real time a missed deadline advances several periods at once,
+        # and an index divisible by the period was then skipped with its frames
         k = self.period_index
-        if k % self._aux_every == 0:
+        if k >= self._next_aux_k:
+            self._next_aux_k = (k // self._aux_every + 1) * self._aux_every
             plant = self.plant
             out += send("EPS_RackForce", {"RackForce": self._clip(
                 ("EPS_RackForce", "RackForce"), round(plant.rack_load_force_n))},
@@ -345,7 +351,8 @@ class SimulatedEcu:
                     float(state.get("steering_velocity_radps", 0.0)))}, fault_t, self.packer)
             out += send("EPS_VehicleSpeed", {"VehicleSpeed": self.scenario.vehicle_speed_kph},
                         fault_t, self.packer)
-        if self.scenario.reference is not None and k % self._ref_every == 0:
+        if self.scenario.reference is not None and k >= self._next_ref_k:
+            self._next_ref_k = (k // self._ref_every + 1) * self._ref_every
             ref = self.scenario.reference_nm(0.0 if ts is None else ts)
             out += send("EPS_TorqueReference",
                         {"SteeringTorqueReference": self._clip(

@@ -90,6 +90,32 @@ def test_sensor_frames_every_period_with_valid_e2e_and_aux_every_10ms(bench) -> 
     assert health["EPS_RotorVelocity"].lost_frames == 0
 
 
+def test_aux_and_reference_frames_once_per_slot_when_periods_are_skipped() -> None:
+    """Real time after missed deadlines: the plant advances 3 periods per wake. The 10 ms
+    messages and a 10 ms published reference still go out once per 10 ms slot (30 in 300
+    periods), each with its counter advancing by one; before, only indices divisible by 10
+    sent them (10 of 30 slots: 30 ms gaps)."""
+    from bench_sim.scenarios import Scenario, constant
+
+    scenario = Scenario("ref10", "hold, 0.3 Nm reference every 10 ms", constant(0.0),
+                        constant(0.0), constant(0.3), reference_period_s=0.01)
+    ecu = SimulatedEcu(make_plant(), scenario, QUIET)
+    parser = Parser(messages=["EPS_RackForce", "EPS_TorqueReference"])
+    counts = {"EPS_RackForce": 0, "EPS_SteeringAngle": 0, "EPS_VehicleSpeed": 0,
+              "EPS_TorqueReference": 0}
+    ids = {0x3A0: "EPS_RackForce", 0x3A1: "EPS_SteeringAngle", 0x3A2: "EPS_VehicleSpeed",
+           0x0B0: "EPS_TorqueReference"}
+    while ecu.period_index < 300:
+        for msg in ecu.frames():
+            if msg.arbitration_id in ids:
+                counts[ids[msg.arbitration_id]] += 1
+                parser.feed(msg, ecu.period_index)
+        ecu.advance(3)
+    assert counts == dict.fromkeys(counts, 30)
+    for name in ("EPS_RackForce", "EPS_TorqueReference"):
+        assert parser.health[name].valid == 30 and parser.health[name].rejected == 0
+
+
 def test_no_command_means_no_motor_torque(bench) -> None:
     b = bench()
     for _ in range(200):
