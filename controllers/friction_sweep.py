@@ -190,15 +190,21 @@ def _fmt(value: Any) -> str:
 
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
     """The sweep as a markdown table: one line per row, the `COLUMNS` and Table 2 pass/miss."""
+    return sweep_table(rows, "markdown")
+
+
+def sweep_table(rows: Sequence[dict[str, Any]], style: str = "plain") -> str:
+    """The sweep as a table (``"markdown"`` or ``"plain"``, the console's aligned columns)."""
+    from controllers.compare import _table
+
     head = ["controller", "model", "friction %", *(label for _, label in COLUMNS), "Table 2"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    body = []
     for r in rows:
         verdict = "met" if r["passed"] else "miss: " + ", ".join(
             m.split(":")[0] + " " + m.split(":")[1] for m in r["misses"])
-        cells = [r["artifact"], r["model"], f"{100 * r['level']:.0f}",
-                 *(_fmt(r.get(key, math.nan)) for key, _ in COLUMNS), verdict]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+        body.append([r["artifact"], r["model"], f"{100 * r['level']:.0f}",
+                     *(_fmt(r.get(key, math.nan)) for key, _ in COLUMNS), verdict])
+    return _table(head, body, style)
 
 
 def plot(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:

@@ -14,6 +14,7 @@ uniformly within ``+-spread`` of its nominal value. For every sample and control
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -68,8 +69,12 @@ class MonteCarloResult:
 
 
 def batch_simulate(controller: Any, samples: Sequence[EpsParams], manoeuvre: str,
-                   dt_s: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   dt_s: float | None = None, progress: Callable[[str], None] | None = None,
+                   every_s: float = 10.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One manoeuvre on every sample at once (as :func:`controllers.simulate.simulate`).
+
+    ``progress`` gets a line every ``every_s`` of wall time [s] (the stepped sine of 100
+    samples takes about a minute on this machine).
 
     Returns
     -------
@@ -96,7 +101,12 @@ def batch_simulate(controller: Any, samples: Sequence[EpsParams], manoeuvre: str
     command = np.zeros(b)
     alive = np.ones(b, dtype=bool)
     steps = [ex.step for ex in exs]
+    next_s = time.monotonic() + every_s
     for k in range(t.size):
+        if progress is not None and time.monotonic() >= next_s:
+            next_s += every_s
+            progress(f"monte carlo {exs[0].artifact.name}: {manoeuvre} {t[k]:.1f} of "
+                     f"{t[-1]:.1f} s simulated ({b} samples)")
         y1, y2 = plant.torque_nm, plant.rotor_velocity_radps
         bad = ~(np.abs(y1) < 1e3) | ~np.isfinite(y2)
         if bad.any():
@@ -149,7 +159,7 @@ def run_montecarlo(controllers: dict[str, Any], p: EpsParams, n: int, seed: int 
                            for lp in loops[dt]])
         figs: list[list[Figure]] = [[] for _ in samples]
         for man in TABLE2_MANOEUVRES:
-            t, ref, y = batch_simulate(art, samples, man, dt)
+            t, ref, y = batch_simulate(art, samples, man, dt, progress)
             for i in range(n):
                 if np.all(np.isfinite(y[i])):
                     figs[i] += evaluate(man, t, ref, y[i], TABLE2)

@@ -7,7 +7,9 @@ import sys
 import time
 from pathlib import Path
 
-NAMES = ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg")
+#: The five controllers of issue 3 and the friction-compensated one of issue 7 (its sweep and
+#: Table 3 beside the base it compensates).
+NAMES = ("hinf_modified", "hinf_modified_fc", "hinf_sksT", "pid", "cascade", "lqg")
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -74,6 +76,7 @@ def _run(args: argparse.Namespace) -> int:
         progress(f"monte carlo: {samples} samples, seed {args.seed}")
         mc = run_montecarlo(arts, p, samples, seed=args.seed, dt_s=dt, progress=progress)
     sections = []
+    rows: list = []
     sweep_models = [m for m in models if m in ("nonlinear", "detailed")]
     if sweep_models and not args.no_friction_sweep:
         from controllers.friction_sweep import LEVELS, add_to_report, friction_sweep
@@ -95,6 +98,11 @@ def _run(args: argparse.Namespace) -> int:
     if mc:
         print(f"\nMonte Carlo ({samples} samples, +-20 %, seed {args.seed})")
         print(montecarlo_table(mc, style="plain"))
+    if rows:
+        from controllers.friction_sweep import sweep_table
+
+        print("\nFriction sweep (Table 2 and disturbance figures against the friction level)")
+        print(sweep_table(rows, style="plain"))
     print(f"\nreport: {report}", file=sys.stderr)
     return 0
 
@@ -111,7 +119,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "tolerances, and a friction sweep (0-150 % of nominal friction) with "
                     "friction_sweep.png.")
     parser.add_argument("controllers", nargs="*", metavar="NAME",
-                        help="artifact names or paths (default: the five controllers)")
+                        help="artifact names or paths (default: the five controllers and "
+                             "hinf_modified_fc, the friction-compensated one)")
     parser.add_argument("--out", metavar="DIR", default="compare_out",
                         help="folder for compare.md and the PNG figures (default: compare_out)")
     parser.add_argument("--models", nargs="+", metavar="MODEL",

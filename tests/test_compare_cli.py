@@ -1,0 +1,56 @@
+"""``eps-design compare``: which controllers it compares by default, what it prints.
+
+Before, the default was the five controllers of issue 3 without ``hinf_modified_fc``, so the
+friction sweep and Table 3 of ``eps-design compare`` never showed the friction-compensated
+artifact issue 7 asks to compare at every friction level; and the sweep's table was written
+to compare.md only, not printed beside Table 3 and the Monte Carlo.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bench_sim.params import load_params
+from controllers.cli import main
+from controllers.montecarlo import batch_simulate, sample_params
+from eps_rt.manoeuvres import get_manoeuvre
+
+
+def test_the_default_comparison_includes_the_compensated_artifact(tmp_path: Path,
+                                                                   capsys) -> None:
+    assert main(["compare", "--models", "linear", "--samples", "0", "--no-friction-sweep",
+                 "--out", str(tmp_path / "cmp")]) == 0
+    out = capsys.readouterr().out
+    table = out[out.index("Table 3, linear model"):out.index("Disturbances, linear model")]
+    names = [line.split()[0] for line in table.splitlines()[4:] if line.strip()]
+    assert names == ["hinf_modified", "hinf_modified_fc", "hinf_sksT", "pid", "cascade", "lqg"]
+    # the compensated artifact's row is its own loop (12 states: the base's 10 + prefilter)
+    fc = next(line for line in table.splitlines() if line.startswith("hinf_modified_fc"))
+    assert fc.split()[1] == "12"
+
+
+@pytest.mark.slow
+def test_the_friction_sweep_table_is_printed(tmp_path: Path, capsys) -> None:
+    assert main(["compare", "pid", "--models", "nonlinear", "--quick", "--samples", "0",
+                 "--out", str(tmp_path / "cmp")]) == 0
+    out = capsys.readouterr().out
+    section = out[out.index("Friction sweep"):]
+    lines = section.splitlines()
+    assert lines[1].split()[:3] == ["controller", "model", "friction"]
+    assert "20deg recovery s" in lines[1] and "500N recovery s" in lines[1]
+    rows = [line.split() for line in lines[2:] if line.startswith("pid ")]
+    assert [(r[1], r[2]) for r in rows] == [("nonlinear", "0"), ("nonlinear", "100")]
+    md = (tmp_path / "cmp" / "compare.md").read_text()
+    assert "| pid | nonlinear | 100 |" in md
+
+
+def test_the_monte_carlo_reports_progress_inside_a_long_manoeuvre() -> None:
+    lines: list[str] = []
+    samples = sample_params(load_params(), 2, seed=3)
+    t, _, y = batch_simulate("pid", samples, "step_1nm", progress=lines.append, every_s=0.0)
+    assert y.shape == (2, t.size) == (2, get_manoeuvre("step_1nm").time_grid(1e-3).size)
+    assert len(lines) == t.size  # every_s = 0: a line per step
+    assert lines[-1] == f"monte carlo pid: step_1nm {t[-1]:.1f} of {t[-1]:.1f} s simulated " \
+                        "(2 samples)"
