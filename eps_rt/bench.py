@@ -342,6 +342,22 @@ def plot_distributions(results: list[PhaseResult], path: str, title: str) -> str
     return path
 
 
+def c_loop_cpu(config: str | None = None) -> int:
+    """The CPU the C loops are pinned to: the service phases' loop CPU, so that the rows
+    compare loops on the same CPU; -1 (not pinned) where the service does not pin.
+
+    The service takes ``rt.cpu`` from ``config`` and the environment (``EPS_RT_RT_CPU``), as
+    ``eps-rt run --config`` does; -1 is the last allowed CPU (:func:`eps_rt.rt.loop_cpu`). A
+    bench PC's config naming an isolated CPU (``rt.cpu = 3`` with ``isolcpus=3``) puts the C
+    loops there too, not on the last allowed one.
+    """
+    from eps_rt.config import load_config
+    from eps_rt.rt import loop_cpu
+
+    cpu = loop_cpu(load_config(file=config)["rt.cpu"] if config else -1)
+    return -1 if cpu is None else cpu
+
+
 def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], controller: str,
               peer: str, plot: str | None, say: Callable[[str], None],
               peer_priority: int = 40, interface: str | None = None,
@@ -356,9 +372,7 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
     period_ns = round(1e9 / rate_hz)
     load_start = load_average()
     results: list[PhaseResult] = []
-    from eps_rt.rt import loop_cpu
-
-    cpu = loop_cpu(-1) or 0
+    cpu = c_loop_cpu(config)
     with tempfile.TemporaryDirectory(prefix="eps-rt-bench-") as tmp:
         workdir = Path(tmp)
         ns = None

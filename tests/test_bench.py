@@ -294,3 +294,24 @@ def test_the_picture_has_a_compute_panel_where_a_phase_measured_compute(tmp_path
         image = matplotlib.image.imread(plot_distributions(phases, str(tmp_path / name), "t"))
         widths.append(image.shape[1])
     assert widths[0] == 2 * widths[1]                       # two panels, then one
+
+
+def test_the_c_loops_run_on_the_cpu_the_service_phases_pin_to(tmp_path: Path,
+                                                              monkeypatch) -> None:
+    """A bench PC's config that names the loop's CPU (an isolated one, say) moves the C loops
+    there too; before, they ran on the last allowed CPU whatever the service used."""
+    import os
+
+    from eps_rt.bench import c_loop_cpu
+
+    monkeypatch.delenv("EPS_RT_RT_CPU", raising=False)
+    allowed = sorted(os.sched_getaffinity(0))
+    assert c_loop_cpu(None) == allowed[-1]                    # the service's default, -1
+    pinned = tmp_path / "pc.toml"
+    pinned.write_text(f"[rt]\ncpu = {allowed[0]}\n")
+    assert c_loop_cpu(str(pinned)) == allowed[0]
+    free = tmp_path / "free.toml"
+    free.write_text("[rt]\ncpu = -2\n")
+    assert c_loop_cpu(str(free)) == -1                        # the service does not pin
+    monkeypatch.setenv("EPS_RT_RT_CPU", "-2")                 # the service sees it too
+    assert c_loop_cpu(str(pinned)) == -1
