@@ -10,16 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eps_rt.bench import (
-    SIM_TARGETS,
-    format_table,
-    host_floor,
-    peer_result,
-    targets_check,
-    wait_service,
-)
+from eps_rt.bench import peer_result, wait_service
 from eps_rt.benchhost import build_c_loop, c_loop, sleep_loop
 from eps_rt.benchphase import BenchError, PhaseResult
+from eps_rt.benchreport import SIM_TARGETS, format_table, host_floor, targets_check
 from eps_rt.timing import LatencyStats
 
 
@@ -193,7 +187,7 @@ def _row(name: str, late_us: list[float], missed: int = 0, log_drops: int | None
 
 
 def test_each_target_line_names_what_it_measures_with_value_and_unit() -> None:
-    from eps_rt.bench import target_line
+    from eps_rt.benchreport import target_line
 
     # 5000 cycles: 1 % woke 642.5 us late (p99 643 us), 32 deadlines missed
     row = _row("service", [0.5] * 4949 + [642.5] * 51, missed=32, log_drops=0,
@@ -210,7 +204,7 @@ def test_each_target_line_names_what_it_measures_with_value_and_unit() -> None:
 
 
 def test_the_verdict_is_the_exit_status_a_ci_job_reads() -> None:
-    from eps_rt.bench import EXIT_MET, EXIT_MISSED, verdict
+    from eps_rt.benchreport import EXIT_MET, EXIT_MISSED, verdict
 
     good = _row("service", [1.0] * 10_000, log_drops=0, compute_us=[40.0] * 10_000)
     late = _row("service", [1.0] * 9_800 + [60.0] * 200, log_drops=0,
@@ -282,7 +276,7 @@ def test_exceedance_agrees_with_the_tables_percentiles() -> None:
 def test_the_picture_has_a_compute_panel_where_a_phase_measured_compute(tmp_path: Path) -> None:
     import matplotlib.image
 
-    from eps_rt.bench import plot_distributions
+    from eps_rt.benchreport import plot_distributions
 
     stats = LatencyStats()
     for v in (1_000, 2_000, 70_000):

@@ -12,9 +12,10 @@ def _run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from eps_rt.artifact import load_artifact
-    from eps_rt.bench import format_table, run_bench, target_line, verdict
+    from eps_rt.bench import run_bench
     from eps_rt.benchbus import check_bus
     from eps_rt.benchphase import PHASES
+    from eps_rt.benchreport import format_table, target_line, verdict
     from eps_rt.cli import check_output_file
     from eps_rt.errors import ConfigError
 
