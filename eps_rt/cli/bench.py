@@ -101,7 +101,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "with logging on and off, against a plain Python time.sleep loop and a C "
                     "clock_nanosleep loop compiled here with cc. Each phase runs for "
                     "--duration seconds, one after the other (five phases of 60 s: about "
-                    "6 minutes). Prints a table, one line per target (service phase: "
+                    "5 minutes). Prints a table, one line per target (service phase: "
                     "wake-up lateness p99 <= 50 us and p99.9 <= 500 us, missed deadlines <= "
                     "1e-4, per-cycle compute p99 <= 100 us, no log record dropped) and a "
                     "verdict. Exit status: 0 every target met (or no service phase run), 3 a "
@@ -124,9 +124,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                              "controllers/artifacts/DEFAULT names); its dt must be 1/--rate")
     parser.add_argument("--config", default=None, metavar="FILE.toml",
                         help="run config of the service phases (`eps-rt run --config`), e.g. "
-                             "the bench PC's [rt] settings: spin_us, cpu, priority; the "
-                             "bench's own rate, reference, duration, controller and bus win "
-                             "over the file")
+                             "the bench PC's [rt] settings: spin_us, cpu, priority (its cpu "
+                             "pins the C loops too); the bench's own rate, reference, "
+                             "duration, controller and bus win over the file")
     parser.add_argument("--peer", choices=("auto", "sim", "scripted"), default="auto",
                         help="closed-loop peer: eps-sim run (auto when bench_sim is "
                              "installed) or the scripted eps_rt.peer")
