@@ -11,7 +11,8 @@ Each :meth:`Service.cycle`:
 2. takes the reference (CAN, or a built-in profile started at the first ACTIVE cycle);
 3. runs the core (safety state, controller, limits, stop ramp);
 4. sends EPS_MotorTorqueCmd with ``send(timeout=0)`` (a full transmit queue is a fault, never
-   a wait) and EPS_ControllerStatus every ``rate / status_rate_hz`` cycles;
+   a wait) and EPS_ControllerStatus once per ``rate / status_rate_hz`` cycles (a fraction:
+   the first cycle of each slot, so 100 Hz at any loop rate);
 5. pushes the cycle record and any events into the logger's shared-memory rings.
 
 :meth:`Service.cycle` takes the time from its caller, so the simulator can drive the service
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from fractions import Fraction
 from typing import Any
 
 import can
@@ -160,11 +162,17 @@ class Service(ReceiveSide, RunStatistics, Housekeeping):
         self.log = log
         self.period_ns = config.period_ns
         self.start_ns = start_ns
-        self.status_every = max(1, round(config.rate_hz / config["service.status_rate_hz"]))
+        status_period = Fraction(config.rate_hz) / Fraction(config["service.status_rate_hz"])
+        self._status_period_k = (status_period.numerator, status_period.denominator)
+        """Cycles per status slot as an exact fraction (numerator, denominator): 12.5 at
+        1250 Hz, so the status frame keeps its rate (100 Hz) at a loop rate that is no
+        multiple of it; a whole number of cycles (rounded) sent 104.2 Hz there."""
+        self.status_every = max(1, round(status_period))
+        """Cycles per status slot, rounded (the progress line's period is a whole number)."""
         self._next_status_k = 0
         """First grid index of the next status slot: the status frame (and housekeeping) is
         due at the first cycle at or after it, so a loop that skips grid indices (overruns,
-        ``--sync`` behind a slower ECU) still sends one per ``status_every`` indices."""
+        ``--sync`` behind a slower ECU) still sends one per slot."""
         self._init_housekeeping(reporter, progress_s)
         self.log_frames = bool(config["log.frames"]) and log is not None
         self._init_statistics()
@@ -266,7 +274,8 @@ class Service(ReceiveSide, RunStatistics, Housekeeping):
         phase_ns[ENCODE] += _pc() - t2_ns
         sent_faults = self._send(cmd, now_ns)
         if k >= self._next_status_k:
-            self._next_status_k = (k // self.status_every + 1) * self.status_every
+            num, den = self._status_period_k      # slot n starts at ceil(n num / den)
+            self._next_status_k = -(-((k * den) // num + 1) * num // den)
             sent_faults |= self._send_status(now_ns)
             self._housekeeping(k, now_ns)
         self._pending_faults = sent_faults

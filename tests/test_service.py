@@ -216,6 +216,39 @@ def test_status_at_100_hz_when_cycles_skip_grid_indices(rig: Rig) -> None:
     assert rig.ecu.status[-1]["LoopOverruns"] == 295     # sent at index 591: 295 skipped
 
 
+@pytest.mark.parametrize(("rate_hz", "status_cycles"), [
+    (1250.0, [0, 13, 25, 38, 50]), (1100.0, [0, 11, 22, 33, 44]),
+    (550.0, [0, 6, 11, 17, 22])])
+def test_status_at_100_hz_at_a_loop_rate_that_is_no_multiple_of_it(tmp_path: Path,
+                                                                    rate_hz: float,
+                                                                    status_cycles) -> None:
+    """One status frame per 10 ms slot at any loop rate: at 1250 Hz a slot is 12.5 cycles,
+    so the frames go at cycles ceil(12.5 n) and a second of cycles holds exactly 100 of
+    them. Before, the slot was rounded to whole cycles: 105 frames a second at 1250 Hz
+    (12 cycles, 104.2 Hz), 92 at 550 Hz (6 cycles, 91.7 Hz)."""
+    dt = 1.0 / rate_hz
+    path = tmp_path / "pi_rate.json"
+    write_artifact(path, name="pi_rate", dt_s=dt, A=[[1.0]], B=[[dt, -dt, 0.0]], C=[[20.0]],
+                   D=[[2.0, -2.0, 0.0]], design={"method": "test PI"})
+    cfg = config(**{"service.rate_hz": rate_hz})
+    rig = Rig(load_artifact(path), cfg)
+    period_ns = cfg.period_ns
+    sent = []
+    try:
+        for k in range(round(rate_hz)):                    # one second of cycles
+            rig.ecu.send()
+            before = len(rig.ecu.status)
+            rig.service.cycle(k * period_ns, k, k * period_ns)
+            rig.ecu.receive()
+            rig.ecu.advance()
+            if len(rig.ecu.status) > before:
+                sent.append(k)
+    finally:
+        rig.close()
+    assert len(sent) == 100
+    assert sent[:5] == status_cycles
+
+
 def test_sensor_timeout_ramps_to_zero_with_control_inactive(rig: Rig) -> None:
     rig.step(1000)
     u0 = rig.ecu.command_nm
