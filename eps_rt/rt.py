@@ -175,6 +175,17 @@ def loop_cpu(cpu: int) -> int | None:
     return allowed[-1] if cpu == -1 else cpu
 
 
+def _cpu_list(cpus: set[int]) -> str:
+    """``{0, 1, 2, 5}`` as ``0-2,5`` (the kernel's cpulist format)."""
+    runs: list[list[int]] = []
+    for cpu in sorted(cpus):
+        if runs and cpu == runs[-1][1] + 1:
+            runs[-1][1] = cpu
+        else:
+            runs.append([cpu, cpu])
+    return ",".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
+
+
 class RealTime:
     """Apply :class:`RtConfig` to the calling thread; restore on :meth:`restore`.
 
@@ -218,7 +229,9 @@ class RealTime:
                 os.sched_setaffinity(0, {cpu})
                 self.applied.append("affinity")
             except OSError as error:
-                self._refuse("affinity", f"sched_setaffinity({{{cpu}}}): {error.strerror}")
+                self._refuse("affinity", f"sched_setaffinity({{{cpu}}}): {error.strerror} "
+                                         f"(this process may run on CPUs "
+                                         f"{_cpu_list(os.sched_getaffinity(0))})")
         libc = _libc()
         if cfg.mlockall:
             if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:

@@ -63,6 +63,12 @@ def test_refused_setting_is_reported_once_and_fatal_only_when_required() -> None
         assert rt.applied == [] and list(rt.refused) == ["affinity"]
     assert len(reports) == 1 and reports[0][0] == "affinity"
     assert f"sched_setaffinity({{{cpu}}})" in reports[0][1]
+    allowed = sorted(os.sched_getaffinity(0))
+    cpus = f"{allowed[0]}-{allowed[-1]}" if len(allowed) > 1 else f"{allowed[0]}"
+    if allowed == list(range(allowed[0], allowed[-1] + 1)):   # contiguous, as here
+        # the reason names the CPUs that exist for it, not only EINVAL (a typo'd rt.cpu)
+        assert reports[0][1] == (f"sched_setaffinity({{{cpu}}}): Invalid argument (this "
+                                 f"process may run on CPUs {cpus})")
     before = current_settings()
     strict = RealTime(RtConfig(sched_fifo=True, priority=5, cpu=cpu, mlockall=False,
                                timer_slack_ns=0, gc_freeze=False, required=("affinity",)))
@@ -86,3 +92,11 @@ def test_a_restore_the_os_refuses_is_reported_and_the_rest_still_restored() -> N
     assert [s for s, _ in reports] == ["restoring affinity"]
     assert current_settings()["policy"] == before["policy"]      # the step after it ran
     os.sched_setaffinity(0, before["affinity"])
+
+
+def test_cpu_lists_read_as_the_kernel_writes_them() -> None:
+    from eps_rt.rt import _cpu_list
+
+    assert _cpu_list({0}) == "0"
+    assert _cpu_list({0, 1, 2, 5}) == "0-2,5"
+    assert _cpu_list({3, 1, 7, 8, 9}) == "1,3,7-9"
