@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import Any
 
 import can
@@ -217,8 +218,8 @@ class SimulatedEcu:
         self.parser = Parser(self._db, ["EPS_MotorTorqueCmd", "EPS_TorqueReference"])
         self.faults = FaultInjector(self._fault_specs, seed=self._fault_seed, db=self._db)
         self._rng = np.random.default_rng(cfg.seed)
-        self._aux_every = max(1, round(cfg.aux_period_s * cfg.rate_hz))
-        self._ref_every = max(1, round(self.scenario.reference_period_s * cfg.rate_hz))
+        self._aux_every = _periods_per_slot(cfg.aux_period_s, cfg.rate_hz)
+        self._ref_every = _periods_per_slot(self.scenario.reference_period_s, cfg.rate_hz)
         self._next_aux_k = 0            # first period index of the next slot without them
         self._next_ref_k = 0
         self._command_nm = 0.0          # latched: applied by advance()
@@ -337,7 +338,7 @@ class SimulatedEcu:
         # and an index divisible by the period was then skipped with its frames
         k = self.period_index
         if k >= self._next_aux_k:
-            self._next_aux_k = (k // self._aux_every + 1) * self._aux_every
+            self._next_aux_k = _next_slot(k, self._aux_every)
             plant = self.plant
             out += send("EPS_RackForce", {"RackForce": self._clip(
                 ("EPS_RackForce", "RackForce"), round(plant.rack_load_force_n))},
@@ -352,7 +353,7 @@ class SimulatedEcu:
             out += send("EPS_VehicleSpeed", {"VehicleSpeed": self.scenario.vehicle_speed_kph},
                         fault_t, self.packer)
         if self.scenario.reference is not None and k >= self._next_ref_k:
-            self._next_ref_k = (k // self._ref_every + 1) * self._ref_every
+            self._next_ref_k = _next_slot(k, self._ref_every)
             ref = self.scenario.reference_nm(0.0 if ts is None else ts)
             out += send("EPS_TorqueReference",
                         {"SteeringTorqueReference": self._clip(
@@ -408,3 +409,19 @@ class SimulatedEcu:
             "rack_force_cmd_n": self.scenario.rack_force_n(0.0 if ts is None else ts),
         })
         return record
+
+
+def _periods_per_slot(slot_s: float, rate_hz: float) -> tuple[int, int]:
+    """ECU periods per slot of a slower message, an exact fraction (numerator, denominator),
+    at least 1: 12.5 for 10 ms at 1250 Hz, so the message keeps its period at an ECU rate
+    that is no multiple of it (rounded to whole periods it went out every 12: 104 Hz)."""
+    periods = (Fraction(slot_s).limit_denominator(1_000_000)
+               * Fraction(rate_hz).limit_denominator(1_000_000))
+    periods = max(periods, Fraction(1))
+    return periods.numerator, periods.denominator
+
+
+def _next_slot(k: int, slot: tuple[int, int]) -> int:
+    """First period index of the slot after the one period ``k`` is in: ceil(n num / den)."""
+    num, den = slot
+    return -(-((k * den) // num + 1) * num // den)

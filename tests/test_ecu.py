@@ -116,6 +116,18 @@ def test_aux_and_reference_frames_once_per_slot_when_periods_are_skipped() -> No
         assert parser.health[name].valid == 30 and parser.health[name].rejected == 0
 
 
+def test_aux_frames_keep_10_ms_at_an_ecu_rate_that_is_no_multiple_of_100_hz() -> None:
+    """eps-sim run --rate 1250: a 10 ms slot is 12.5 periods; the 10 ms messages go at
+    periods ceil(12.5 n), 100 in a second (105 before: every 12th period, 104.2 Hz)."""
+    ecu = SimulatedEcu(make_plant(), config=EcuConfig(rate_hz=1250.0))
+    sent = []
+    while ecu.period_index < 1250:
+        if any(m.arbitration_id == 0x3A0 for m in ecu.frames()):
+            sent.append(ecu.period_index)
+        ecu.advance()
+    assert len(sent) == 100 and sent[:5] == [0, 13, 25, 38, 50]
+
+
 def test_no_command_means_no_motor_torque(bench) -> None:
     b = bench()
     for _ in range(200):
