@@ -18,8 +18,11 @@ Per controller (settings in ``controllers/data/design.toml``):
    derive from the committed base.
 
 A Table 2 target that even the full-order controller misses on the nonlinear model (the dry
-friction: DESIGN.md facts) is a miss of the design, not of the reduction: it is printed and
-recorded in the artifact's ``design.requirements``; ``--strict`` refuses to write it.
+friction: DESIGN.md facts) is a miss of the design, not of the reduction: no order meets it, and
+the build says so (the accepted order's progress line and the summary: "NO order meets every
+Table 2 target"), prints it as MISS and records it (``design.requirements``, the full order's
+figures in ``design.requirements_full_order``, and ``design.order_selection``: the rule, the
+orders refused and why, ``meets_table2_nonlinear``); ``--strict`` refuses to write it.
 Infeasible weights, a solver failure or no order that passes give a one-line ``DesignError``
 and no artifact for that controller.
 """
@@ -38,7 +41,12 @@ import numpy as np
 
 from bench_sim.params import EpsParams, load_params, params_sha256
 from controllers import classic, hinf, lqg, model_following, plants, reduction, settings
-from controllers.checks import discrete_stability, requirement_figures
+from controllers.checks import (
+    discrete_stability,
+    figures_record,
+    requirement_figures,
+    write_round_trip,
+)
 from controllers.simulate import DiscreteController, LinearPlant
 from eps_rt.errors import DesignError, EpsRtError
 from eps_rt.evaluation import Figure
@@ -220,6 +228,7 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
         orders = [*range(lo, min(hi, n_full) + 1)]
     full_nl: list[Figure] | None = None
     last_reason = "no order tried"
+    tried: dict[str, str] = {}  # order -> why it was refused (the artifact records it)
     scale = np.array([1.0, 1.0, float(red.get("velocity_scale_radps", 50.0))])
     slow = 2.0 * math.pi * float(red.get("slow_hz", 0.5))
     for order in orders:
@@ -228,16 +237,19 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
         try:
             Kr = reduction.reduce(Kc, order, scale, slow)
         except DesignError as error:
+            tried[str(order)] = str(error)
             last_reason = f"order {order}: {error}"
             continue
         c = candidate(Kr)
         if not _controller_stable(c):
-            last_reason = f"order {order}: the discrete controller has a pole outside |z| <= 1"
+            tried[str(order)] = "the discrete controller has a pole outside |z| <= 1"
+            last_reason = f"order {order}: {tried[str(order)]}"
             continue
         rho_n, rho_w, case = discrete_stability(p, _as_ss(c), dt, robust)
         if rho_n >= 1.0 or rho_w >= 1.0:
             worst = f", {case} |z| {rho_w:.4f}" if case != "nominal" else ""
-            last_reason = f"order {order}: sampled loop unstable (nominal |z| {rho_n:.4f}{worst})"
+            tried[str(order)] = f"sampled loop unstable (nominal |z| {rho_n:.4f}{worst})"
+            last_reason = f"order {order}: {tried[str(order)]}"
             continue
         lin_figs, _ = requirement_figures(c, lin, dt)
         progress(f"{name}: order {order}: stable (worst {case}, |z| {rho_w:.4f}); "
@@ -247,24 +259,63 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
                        if order < n_full else None)
         nl_figs, _ = requirement_figures(c, nonlinear_plant, dt)
         if full_nl is not None and not _passes(full_nl) <= _passes(nl_figs):
-            lost = sorted(_passes(full_nl) - _passes(nl_figs))
-            last_reason = f"order {order}: misses on the nonlinear model {lost}"
+            lost = _lost_targets(full_nl, nl_figs, n_full)
+            tried[str(order)] = f"misses on the nonlinear model {lost}"
+            last_reason = f"order {order}: {tried[str(order)]}"
             continue
+        reference = full_nl if full_nl is not None else nl_figs
+        full_misses = [f"{f.manoeuvre}.{f.name}" for f in reference if f.passed is False]
         c.design.update(order=c.A.shape[0], discrete_loop_rho=rho_n, worst_linearisation=case,
                         worst_linearisation_rho=rho_w,
-                        requirements=_figures_record(nl_figs),
-                        requirements_linear=_figures_record(lin_figs))
-        progress(f"{name}: order {order} accepted ({time.perf_counter() - t0:.1f} s)")
+                        requirements=figures_record(nl_figs),
+                        requirements_linear=figures_record(lin_figs),
+                        order_selection={
+                            "rule": ORDER_RULE, "orders": [orders[0], orders[-1]],
+                            "refused": dict(tried),
+                            "meets_table2_nonlinear": not any(f.passed is False
+                                                              for f in nl_figs),
+                            "full_order_misses_nonlinear": full_misses})
+        if full_nl is not None:
+            c.design["requirements_full_order"] = figures_record(full_nl)
+        progress(f"{name}: order {order} accepted ({time.perf_counter() - t0:.1f} s)"
+                 + _miss_note(nl_figs, reference, order, n_full))
         return BuildResult(c, nl_figs, lin_figs, {"full_nonlinear": full_nl})
     raise DesignError(f"{name}: no order in {orders[0]}..{orders[-1]} passes the checks "
                       f"(last: {last_reason})")
 
 
-def _figures_record(figures: Sequence[Figure]) -> dict:
-    return {f"{f.manoeuvre}.{f.name}": {"value": None if not math.isfinite(f.value)
-                                         else f.value, "unit": f.unit,
-                                         "target": f.target.text if f.target else None,
-                                         "passed": f.passed} for f in figures}
+#: How `build_one` chooses the order (recorded in every artifact's ``design.order_selection``).
+ORDER_RULE = ("smallest order from min_order whose discrete controller is stable (integrators "
+              "allowed), whose sampled loop is stable with the linear plant and every friction "
+              "linearisation, and which meets on the nonlinear four-mass model with friction "
+              "and the driver arm every Table 2 target the full-order controller meets there")
+
+
+def _lost_targets(full: Sequence[Figure], reduced: Sequence[Figure], n_full: int) -> str:
+    """The targets the full order meets and a reduced one misses, with both values."""
+    by = {(f.manoeuvre, f.name): f for f in full}
+    lost = sorted(_passes(full) - _passes(reduced))
+    return "; ".join(
+        f"{f.manoeuvre} {f.name} {f.value:.3g} ({f.target.text if f.target else '-'}; order "
+        f"{n_full}: {by[(f.manoeuvre, f.name)].value:.3g})"
+        for f in reduced if (f.manoeuvre, f.name) in lost)
+
+
+def _miss_note(figures: Sequence[Figure], reference: Sequence[Figure], order: int,
+               n_full: int) -> str:
+    """What the accepted order's progress line says when it misses Table 2 targets: no
+    order meets them, since the full-order controller (or the only order) misses them too."""
+    missed = [f for f in figures if f.passed is False]
+    if not missed:
+        return "; meets every Table 2 target on the nonlinear model"
+    text = ", ".join(f"{f.manoeuvre} {f.name} {f.value:.3g} ({f.target.text})"
+                     for f in missed if f.target is not None)
+    who = (f"the full-order controller (order {n_full}) misses"
+           if order < n_full else f"the only order, {n_full}, misses")
+    n_ref = sum(1 for f in reference if f.passed is False)
+    return (f"; NO order meets every Table 2 target on the nonlinear model: {who} {n_ref} "
+            f"target(s); "
+            f"this order misses {text} (written with MISS; --strict refuses it)")
 
 
 def _plain(value: Any) -> Any:
@@ -289,39 +340,18 @@ def provenance(p: EpsParams) -> dict:
 
 
 def write_checked(result: BuildResult, out_dir: Path, p: EpsParams, doc: Mapping) -> Path:
-    """Write the artifact and check the round trip through the runtime's executor.
+    """Write the artifact and check the round trip through the runtime's executor
+    (`controllers.checks.write_round_trip`).
 
     Raises
     ------
     DesignError
         If the executor loaded from the file does not reproduce the design's commands.
     """
-    from eps_rt.artifact import load_artifact, write_artifact
-    from eps_rt.executor import ControllerExecutor
-
     c = result.controller
     c.design.update(provenance(p))
-    path = out_dir / f"{c.name}.json"
-    tmp = out_dir / f".{c.name}.check.json"
-    write_artifact(tmp, name=c.name, dt_s=c.dt_s, A=c.A, B=c.B, C=c.C, D=c.D, design=c.design)
-    try:
-        art = load_artifact(tmp, expected_dt_s=c.dt_s)
-        ex = ControllerExecutor(art, torque_limit_nm=1e6, rate_limit_nm_per_s=1e9)
-        ex.reset(0.0, 0.0, 0.0, 0.0)
-        rng = np.random.default_rng(0)
-        x = np.zeros(c.A.shape[0])
-        for _ in range(200):
-            y = rng.normal(size=3) * np.array([0.01, 0.01, 0.5])
-            want = float((c.C @ x + c.D @ y)[0])
-            got = ex.step(*y)
-            x = c.A @ x + c.B @ y
-            if not math.isclose(got, want, rel_tol=1e-9, abs_tol=1e-12):
-                raise DesignError(f"{c.name}: the executor loaded from the artifact commands "
-                                  f"{got!r} Nm where the design gives {want!r} Nm")
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return write_round_trip(out_dir / f"{c.name}.json", name=c.name, dt_s=c.dt_s, A=c.A,
+                            B=c.B, C=c.C, D=c.D, design=c.design)
 
 
 def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | Path,

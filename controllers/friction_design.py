@@ -26,7 +26,8 @@ from typing import Any
 import numpy as np
 
 from bench_sim.params import EpsParams, params_sha256
-from eps_rt.artifact import Artifact, load_artifact, write_artifact
+from controllers.checks import write_round_trip
+from eps_rt.artifact import Artifact, load_artifact
 from eps_rt.errors import DesignError, EpsRtError
 from eps_rt.friction import (
     ADAPTATION_PARAMETERS,
@@ -244,13 +245,18 @@ def build_compensated(params: EpsParams, artifacts_dir: str | Path,
     Returns
     -------
     Path
-        The written artifact (same A, B, C, D, dt and design as the base, plus
-        ``friction_compensation``; ``design.friction_compensation_of`` names the base).
+        The written artifact: the base's A, B, C, D with the reference prefilter folded in,
+        its dt, ``friction_compensation``, and the base's ``design`` provenance with this
+        artifact's own ``order`` (``order_base``: the base's), sampled-loop radii and
+        Table 2 figures (``requirements``, ``requirements_linear``: compensation running);
+        ``design.friction_compensation_of`` names the base. Written only after the checks of
+        ``eps-design build`` (sampled loop stable, executor round trip).
 
     Raises
     ------
     DesignError, ArtifactError
-        Bad settings, or a missing or invalid base artifact.
+        Bad settings, a missing or invalid base artifact, an unstable sampled loop or an
+        executor that does not reproduce the design's commands.
     """
     doc = load_settings() if settings is None else settings
     comp = doc["compensation"]
@@ -261,7 +267,12 @@ def build_compensated(params: EpsParams, artifacts_dir: str | Path,
     if base.friction_compensation is not None:
         raise DesignError(f"{base_name}: already has a friction_compensation; use the LTI one")
     spec = design_friction_compensation(params, base, doc)
-    design = dict(base.design)
+    # the base's provenance, but not its claims: the order, the sampled-loop radii and the
+    # requirement figures below are this artifact's own (its A has the prefilter's states,
+    # its commands the compensation)
+    design = {k: v for k, v in base.design.items() if k not in _BASE_ONLY}
+    if "order_selection" in base.design:
+        design["base_order_selection"] = base.design["order_selection"]
     design["friction_compensation_of"] = {"artifact": base_name, "sha256": base.sha256}
     A, B, C, D = base.A, base.B, base.C, base.D
     prefilter = comp.get("reference_prefilter")
@@ -269,9 +280,51 @@ def build_compensated(params: EpsParams, artifacts_dir: str | Path,
         A, B, C, D = fold_reference_prefilter(A, B, C, D, prefilter, base.dt_s,
                                               "friction settings [compensation]"
                                               ".reference_prefilter")
-        design["reference_prefilter"] = dict(prefilter)
-    return write_artifact(folder / f"{name}.json", name=name, dt_s=base.dt_s, A=A, B=B, C=C,
-                          D=D, design=design, friction_compensation=spec)
+        design["reference_prefilter"] = {**prefilter, "order": A.shape[0] - base.A.shape[0]}
+    design.update(order=A.shape[0], order_base=base.A.shape[0])
+    design.update(_checked_figures(name, params, A, B, C, D, base.dt_s, spec, design))
+    return write_round_trip(folder / f"{name}.json", name=name, dt_s=base.dt_s, A=A, B=B,
+                            C=C, D=D, design=design, friction_compensation=spec)
+
+
+#: Keys of the base's ``design`` that describe the base alone (its order choice, its figures).
+_BASE_ONLY = ("order_selection", "requirements", "requirements_linear",
+              "requirements_full_order", "discrete_loop_rho", "worst_linearisation",
+              "worst_linearisation_rho")
+
+
+def _checked_figures(name: str, params: EpsParams, A: np.ndarray, B: np.ndarray,
+                     C: np.ndarray, D: np.ndarray, dt_s: float, spec: Mapping[str, Any],
+                     design: Mapping[str, Any]) -> dict[str, Any]:
+    """The pre-write checks of ``eps-design build`` for the compensated artifact: its LTI
+    part's sampled loop stable with the linear plant and every friction linearisation, and
+    its own Table 2 figures (compensation running) on the nonlinear and the linear model.
+
+    Raises
+    ------
+    DesignError
+        If a sampled loop is unstable (nothing is written).
+    """
+    import control as ct
+
+    from bench_sim.nonlinear import FourMassPlant
+    from controllers.checks import discrete_stability, figures_record, requirement_figures
+    from controllers.simulate import LinearPlant
+
+    rho_n, rho_w, case = discrete_stability(params, ct.ss(A, B, C, D, dt_s), dt_s)
+    if rho_n >= 1.0 or rho_w >= 1.0:
+        raise DesignError(f"{name}: the sampled loop of its LTI part is unstable (nominal "
+                          f"|z| {rho_n:.4f}, {case} |z| {rho_w:.4f}); not written")
+    from eps_rt.artifact import artifact_to_dict, dumps_artifact, parse_artifact
+
+    doc = artifact_to_dict(name=name, dt_s=dt_s, A=A, B=B, C=C, D=D, design=dict(design),
+                           friction_compensation=dict(spec))
+    candidate = parse_artifact(dumps_artifact(doc), source=f"{name} (before writing)")
+    nl, _ = requirement_figures(candidate, FourMassPlant(params, friction=True), dt_s)
+    lin, _ = requirement_figures(candidate, LinearPlant(params, dt_s), dt_s)
+    return {"discrete_loop_rho": rho_n, "worst_linearisation": case,
+            "worst_linearisation_rho": rho_w, "requirements": figures_record(nl),
+            "requirements_linear": figures_record(lin)}
 
 
 def fold_reference_prefilter(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,

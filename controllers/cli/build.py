@@ -36,6 +36,12 @@ def _run(args: argparse.Namespace) -> int:
                            for f in r.misses)
         print(f"{r.controller.name:<14} {d['order_full']:>4} -> {d['order']:<2} {gamma:>7}  "
               f"{passed}/{total} met" + (f"; MISS {misses}" if misses else ""))
+    missing = [r.controller.name for r in results if r.misses]
+    if missing:
+        # the order rule keeps what the full-order controller meets; say that no order met all
+        print(f"no order meets every Table 2 target on the nonlinear model for "
+              f"{', '.join(missing)} (the full-order controller misses each of them too): "
+              f"written with their MISS recorded in design.requirements; --strict refuses them")
     print(f"wrote {len(results)} artifact(s) to {out} in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr)
     for line in errors:
