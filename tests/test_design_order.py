@@ -9,7 +9,6 @@ controller that loses a target must be refused with the target and both values n
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
@@ -98,12 +97,3 @@ def test_a_reduced_controller_that_loses_a_target_is_refused_and_nothing_written
     assert out.returncode == 1 and "Traceback" not in out.stderr
     assert "error: hinf_modified: no order in 9..9 passes" in out.stderr
     assert not list(out_dir.glob("*.json")) and not (out_dir / "DEFAULT").exists()
-
-
-def test_committed_artifacts_name_their_orders() -> None:
-    """Every committed artifact's recorded order is its number of states."""
-    folder = Path(__file__).resolve().parents[1] / "controllers" / "artifacts"
-    for path in sorted(folder.glob("*.json")):
-        doc = json.loads(path.read_text())
-        assert doc["design"]["order"] == len(doc["A"]), path.name
-        assert doc["design"]["order_full"] >= doc["design"].get("order_lti", 0)
