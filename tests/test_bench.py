@@ -309,3 +309,21 @@ def test_the_c_loops_run_on_the_cpu_the_service_phases_pin_to(tmp_path: Path,
     assert c_loop_cpu(str(free)) == -1                        # the service does not pin
     monkeypatch.setenv("EPS_RT_RT_CPU", "-2")                 # the service sees it too
     assert c_loop_cpu(str(pinned)) == -1
+
+
+def test_the_help_states_the_targets_the_verdict_judges(capsys) -> None:
+    from eps_rt.benchreport import EXIT_MISSED, TARGETS
+    from eps_rt.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["bench", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"wake-up lateness p99 <= {TARGETS['p99_us']:g} us" in text
+    assert f"p99.9 <= {TARGETS['p999_us']:g} us" in text
+    import re
+
+    ratio = re.search(r"missed deadlines <= ([0-9.e-]+),", text)
+    assert ratio is not None and float(ratio.group(1)) == TARGETS["missed_ratio"]
+    assert f"per-cycle compute p99 <= {TARGETS['compute_p99_us']:g} us" in text
+    assert "no log record dropped" in text and TARGETS["log_drops"] == 0
+    assert f"{EXIT_MISSED} a target missed" in text

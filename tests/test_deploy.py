@@ -259,3 +259,23 @@ def test_a_step_the_kernel_refuses_is_one_line_naming_it(fake_ip) -> None:
     assert run.stderr.splitlines() == [
         "can-setup.sh: ip link set dev can1 type can bitrate 500000 restart-ms 0: RTNETLINK "
         "answers: Operation not supported (bit timing not supported)"]
+
+
+def test_the_tuning_notes_state_the_services_real_time_defaults() -> None:
+    """deploy/REALTIME.md's table of what the service sets up, against the config defaults
+    and eps_rt.rt's default spin."""
+    from eps_rt.rt import DEFAULT_SPIN_MAX_US, DEFAULT_SPIN_SHARE
+
+    rows = {}
+    for line in (DEPLOY / "REALTIME.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.startswith("| `") and len(cells) >= 2:
+            rows[cells[0]] = cells[1]
+    assert rows["`sched_fifo`, `priority`"] == ("on" if KEYS["rt.sched_fifo"][0] else "off") \
+        + f", {KEYS['rt.priority'][0]}"
+    assert rows["`timer_slack_ns`"] == str(KEYS["rt.timer_slack_ns"][0])
+    assert rows["`mlockall`"] == rows["`gc_freeze`"] == "on"
+    assert KEYS["rt.mlockall"][0] is True and KEYS["rt.gc_freeze"][0] is True
+    assert KEYS["rt.cpu"][0] == -1 and rows["`cpu`"] == "last CPU"
+    assert rows["`spin_us`"] == (f"{KEYS['rt.spin_us'][0]}: {100 * DEFAULT_SPIN_SHARE:g} % of "
+                                 f"the period, at most {DEFAULT_SPIN_MAX_US} µs")
