@@ -361,6 +361,33 @@ def test_log_every_n_keeps_one_state_per_slot_when_periods_are_skipped(tmp_path:
     assert [round(t / 0.001) for t in t_s[:4]] == [0, 12, 21, 30]
 
 
+def test_cli_faults_from_the_command_line_and_the_scenario_file_are_injected(
+        tmp_path: Path) -> None:
+    """eps-sim run --fault (twice) beside a scenario's [[faults]]: each acts on its messages
+    in its window of scenario time, as many frames as the window holds (only --fault's
+    refusals were run through the command line before). Windows end half a period off the
+    grid, so the counts do not hang on a rounding."""
+    scenario = tmp_path / "dlc_window.toml"
+    scenario.write_text('name = "dlc_window"\ndescription = "hold; wrong DLC 60-80 ms"\n'
+                        '[driver_angle]\nkind = "constant"\nvalue = 0.0\n'
+                        '[rack_force]\nkind = "constant"\nvalue = 0.0\n'
+                        '[[faults]]\nkind = "wrong_dlc"\nt_start_s = 0.0595\n'
+                        't_end_s = 0.0795\n')
+    summary_path = tmp_path / "summary.json"
+    out = subprocess.run(
+        [sys.executable, "-m", "bench_sim.cli", "run", "-i", "virtual", "-c", "cli-faults",
+         "--lockstep", "--lockstep-timeout-ms", "1", "--duration", "0.1",
+         "--scenario", str(scenario), "--fault", "corrupt_crc:window=0.0195-0.0495",
+         "--fault", "drop:messages=EPS_RackForce,window=0-0.0995",
+         "--summary-json", str(summary_path)],
+        capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    injected = json.loads(summary_path.read_text())["faults_injected"]
+    # both sensor messages in 30 and 20 periods; EPS_RackForce every 10 ms in 100 ms
+    assert injected == {"corrupt_crc": 60, "wrong_dlc": 40, "drop": 10}
+    assert "faults injected: {" in out.stderr
+
+
 def test_cli_lockstep_without_peer_times_out_each_period(tmp_path: Path) -> None:
     summary_path = tmp_path / "summary.json"
     out = subprocess.run(
