@@ -97,3 +97,15 @@ def test_a_reduced_controller_that_loses_a_target_is_refused_and_nothing_written
     assert out.returncode == 1 and "Traceback" not in out.stderr
     assert "error: hinf_modified: no order in 9..9 passes" in out.stderr
     assert not list(out_dir.glob("*.json")) and not (out_dir / "DEFAULT").exists()
+
+
+def test_strict_refuses_a_controller_that_misses_table2(tmp_path: Path) -> None:
+    out_dir = tmp_path / "art"
+    out = subprocess.run([sys.executable, "-m", "controllers.cli", "build", "pid", "--strict",
+                          "--out", str(out_dir)], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    line = next(x for x in out.stderr.splitlines() if x.startswith("error: "))
+    assert line.startswith("error: pid: misses Table 2 on the nonlinear model (")
+    assert line.endswith("); not written (--strict)")
+    assert "sine_3hz sine_max_deviation_nm" in line  # the dry-friction miss (README)
+    assert not list(out_dir.glob("*.json"))
