@@ -348,6 +348,10 @@ def run_lockstep(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
     next_progress = started + 5.0
     try:
         while not _should_stop(ecu, duration_s, until_scenario_end, stop):
+            # the period's records carry the time its frames went out (as in real time, the
+            # wake), not the time its command came back: a fault_on logged after the service
+            # had reacted to the frames it describes misled whoever lined the logs up
+            period_ns = time.monotonic_ns()
             _send_all(bus, ecu.frames(), result)
             deadline = time.monotonic() + wait_timeout_s
             got_command = False
@@ -374,7 +378,7 @@ def run_lockstep(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
                         result.lockstep_duplicates += 1
             while (msg := _recv(bus, 0.0, result)) is not None:   # came with it
                 ecu.receive(msg)
-            _log_period(ecu, log, time.monotonic_ns())
+            _log_period(ecu, log, period_ns)
             ecu.advance()
             ecu.latch()
             if progress is not None and time.monotonic() >= next_progress:

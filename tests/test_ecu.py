@@ -7,6 +7,7 @@ import math
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
+from bench_sim.faultspec import FaultSpec
 from bench_sim.runner import SimStateLog, run_lockstep, run_realtime
 from bench_sim.scenarios import load_scenario
 from eps_rt.codec import Packer, Parser
@@ -286,6 +288,54 @@ def _lockstep_run(channel: str, log_path: Path | None = None) -> tuple[list, dic
         frames.append((msg.arbitration_id, bytes(msg.data)))
     sniffer.shutdown()
     return frames, result.summary()
+
+
+def test_lockstep_log_times_are_when_the_periods_frames_went_out(tmp_path: Path) -> None:
+    """In lockstep a period's /sim/state record (and a fault_on event) is stamped before
+    its frames reach the service, as in real time, not after the service's command came
+    back: the peer notes when it received each period's torque frame, and every record is
+    older. Before, each was stamped after the answer (younger than every receipt)."""
+    channel = "lockstep-stamps"
+    received_ns: list[int] = []
+    stop = threading.Event()
+    ready = threading.Event()
+
+    def peer() -> None:
+        packer = Packer()
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            ready.set()
+            while not stop.is_set():
+                msg = bus.recv(timeout=0.05)
+                if msg is not None and msg.arbitration_id == 0x0A0:
+                    received_ns.append(time.monotonic_ns())
+                    bus.send(packer.pack("EPS_MotorTorqueCmd",
+                                         {"MotorTorqueRequest": 0.0, "ControlActive": 1}))
+
+    thread = threading.Thread(target=peer, daemon=True)
+    thread.start()
+    ready.wait(timeout=10)
+    ecu = SimulatedEcu(make_plant(), config=QUIET,
+                       faults=(FaultSpec("corrupt_crc", messages=("EPS_RackForce",),
+                                         t_start_s=0.0195, t_end_s=0.0295),))
+    log = SimStateLog(tmp_path / "stamps.mcap")
+    try:
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            result = run_lockstep(ecu, bus, duration_s=0.04, wait_timeout_s=5.0, log=log)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        log.close()
+    assert result.lockstep_wait_timeouts == 0 and len(received_ns) == 40
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "stamps.mcap", "rb") as handle:
+        messages = [(channel_.topic, json.loads(m.data), m.log_time) for _, channel_, m in
+                    make_reader(handle).iter_messages(log_time_order=False)]
+    states = [log_ns for topic, _, log_ns in messages if topic == "/sim/state"]
+    assert len(states) == 40
+    assert all(stamp < got for stamp, got in zip(states, received_ns, strict=True))
+    (fault_on,) = [log_ns for topic, r, log_ns in messages if r.get("kind") == "fault_on"]
+    assert fault_on < received_ns[20]          # period 20: the window's first
 
 
 def test_lockstep_advances_once_per_command_and_is_deterministic(tmp_path: Path) -> None:
