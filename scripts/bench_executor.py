@@ -1,6 +1,7 @@
 """Per-step cost of the controller executor at orders 2..12: compiled floats vs numpy vs loops.
 
 Usage: python scripts/bench_executor.py [--orders 2-12] [--number N] [--repeat R]
+       python scripts/bench_executor.py --artifacts   # every committed artifact as shipped
 
 For each order a random stable controller with an integrator is stepped with varying inputs.
 Columns (us per step, min of R repeats of N steps):
@@ -9,6 +10,10 @@ Columns (us per step, min of R repeats of N steps):
   kern/compil  the compiled u = Cx + Dy and x = Ax + By + Le calls alone
   kern/loops   the same products as plain Python for-loops over rows
   kern/numpy   the same with numpy arrays (C @ x + D @ y, A @ x + B @ y)
+With ``--artifacts``: ``ControllerExecutor.step`` of each committed artifact (its friction
+compensation included: ``hinf_modified_fc`` runs the Coulomb feed-forward, reversal guard and
+level estimator) on a 1 Nm 3 Hz sine reference with plausible torque and rotor velocity, at
+the service's limits (4 Nm, 1000 Nm/s), against the 1 ms loop period.
 Timing on a shared machine is noisy: compare columns of one run.
 """
 
@@ -88,8 +93,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--orders", default="2-12", help="range of orders, e.g. 2-12")
     parser.add_argument("--number", type=int, default=5000, help="steps per repeat")
     parser.add_argument("--repeat", type=int, default=5, help="repeats (min shown)")
+    parser.add_argument("--artifacts", action="store_true",
+                        help="time each committed artifact (compensation included) instead")
     args = parser.parse_args(argv)
     number = args.number
+    if args.artifacts:
+        return _bench_artifacts(number, args.repeat)
     inputs = np.random.default_rng(1).normal(scale=0.5, size=(number, 3)).tolist()
 
     print(f"executor per-step cost, us (min of {args.repeat} x {number} steps)")
@@ -124,6 +133,36 @@ def main(argv: list[str] | None = None) -> int:
         figures.append(_best_us(kern_numpy, number, args.repeat))
         print(f"{n:>5} {figures[0]:>12.2f} {figures[1]:>11.2f} {figures[2]:>12.2f}"
               f" {figures[3]:>11.2f} {figures[4]:>11.2f}", flush=True)
+    return 0
+
+
+def _bench_artifacts(number: int, repeat: int) -> int:
+    """us per ``step`` of every committed artifact, as the service runs it."""
+    import math
+
+    from eps_rt.artifact import load_artifact
+    from eps_rt.resources import artifacts_dir
+
+    t = np.arange(number) * DT_S
+    ref = np.sin(2 * math.pi * 3.0 * t)
+    inputs = np.column_stack([ref, 0.8 * np.sin(2 * math.pi * 3.0 * t - 0.4),
+                              25.0 * np.cos(2 * math.pi * 3.0 * t - 0.4)]).tolist()
+    print(f"executor step per committed artifact, us (min of {repeat} x {number} steps; "
+          f"budget 1000 us per cycle)")
+    print(f"{'artifact':<18} {'order':>5} {'compensation':<22} {'us/step':>8}")
+    for path in sorted(artifacts_dir().glob("*.json")):
+        art = load_artifact(path)
+        executor = ControllerExecutor(art, torque_limit_nm=4.0, rate_limit_nm_per_s=1000.0)
+        step = executor.step
+
+        def run(step=step, executor=executor) -> None:
+            executor.reset(0.0, 0.0, 0.0, 0.0)
+            for r, y, w in inputs:
+                step(r, y, w)
+
+        kind = (art.friction_compensation or {}).get("kind", "-")
+        print(f"{art.name:<18} {art.order:>5} {kind:<22} {_best_us(run, number, repeat):>8.2f}",
+              flush=True)
     return 0
 
 
