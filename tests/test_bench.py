@@ -234,6 +234,9 @@ def test_bench_prints_its_verdict_last_and_exits_with_it(capsys, tmp_path: Path)
 @pytest.mark.parametrize(("argv", "needle"), [
     # before: the phases ran, then matplotlib's ValueError reached the user as a traceback
     (["--plot", "bench.txt"], "--plot {tmp}/bench.txt: must end in .png"),
+    # before: every phase ran 0 cycles and the table and the targets read nan
+    (["--duration", "0.05"], "--duration 0.05: a phase needs at least 100 cycles for a p99 "
+                             "(0.1 s at 1000 Hz)"),
     # before: a PI stood in for the misspelt controller and the bench exited 0
     (["--controller", "hinf_modifed"], "no controller artifact 'hinf_modifed'"),
 ])

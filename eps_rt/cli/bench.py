@@ -6,6 +6,9 @@ import argparse
 import json
 import sys
 
+MIN_CYCLES = 100
+"""Fewest deadlines a phase may have: a p99 of fewer is no percentile."""
+
 
 def _run(args: argparse.Namespace) -> int:
     import math
@@ -30,6 +33,10 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--duration {args.duration}: must be > 0 s (and finite)")
     if not 500 <= args.rate <= 2000:
         raise ConfigError(f"--rate {args.rate}: must be within 500..2000 Hz")
+    if args.duration * args.rate < MIN_CYCLES:     # else a table of nan and a nan verdict
+        raise ConfigError(f"--duration {args.duration:g}: a phase needs at least {MIN_CYCLES} "
+                          f"cycles for a p99 ({MIN_CYCLES / args.rate:g} s at "
+                          f"{args.rate:g} Hz)")
     if not 0 <= args.peer_priority <= 99:
         raise ConfigError(f"--peer-priority {args.peer_priority}: must be within 0..99")
     if args.plot:
