@@ -56,8 +56,10 @@ class Ticker:
     ----------
     period_ns : int
         Loop period [ns] (1_000_000 for 1 kHz).
-    spin_ns : int
-        Busy-wait stretch before each deadline [ns]; 0 sleeps all the way.
+    spin_ns : int, optional
+        Busy-wait stretch before each deadline [ns]; 0 sleeps all the way. Default: the
+        service's (``rt.spin_us = -1``, :func:`eps_rt.rt.default_spin_us`: 45 % of the
+        period, at most 450 µs).
     start_ns : int, optional
         Deadline 0 [ns, monotonic]; default one period after construction.
     clock : callable returning int ns
@@ -66,12 +68,16 @@ class Ticker:
         Sleep function.
     """
 
-    def __init__(self, period_ns: int, spin_ns: int = 200_000, start_ns: int | None = None,
+    def __init__(self, period_ns: int, spin_ns: int | None = None, start_ns: int | None = None,
                  clock: Callable[[], int] = time.monotonic_ns,
                  sleep: Callable[[float], None] = time.sleep) -> None:
         if period_ns <= 0:
             raise ValueError(f"period_ns = {period_ns}: must be > 0")
         self.period_ns = int(period_ns)
+        if spin_ns is None:
+            from eps_rt.rt import default_spin_us
+
+            spin_ns = default_spin_us(self.period_ns * 1e-9) * 1000
         self.spin_ns = max(0, min(int(spin_ns), self.period_ns))
         self._clock = clock
         self._sleep = sleep

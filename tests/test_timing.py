@@ -218,3 +218,12 @@ def test_mean_from_a_histogram_is_the_live_mean_to_half_a_bin() -> None:
     negative.add(-5_000)
     negative.add(3_000)
     assert negative.summary()["mean_us"] == pytest.approx(1.5)
+
+
+@pytest.mark.parametrize(("period_ns", "spin_ns"), [
+    (1_000_000, 450_000), (2_000_000, 450_000), (500_000, 225_000)])
+def test_the_default_spin_is_the_services(period_ns: int, spin_ns: int) -> None:
+    """A Ticker made without a spin spins as eps-rt run does by default (rt.spin_us = -1);
+    before, 200 us, the old default that missed this VM's wake-up latency (p99 130 us late
+    against 1 us at 450 us, deploy/REALTIME.md)."""
+    assert Ticker(period_ns, start_ns=0, clock=lambda: 0).spin_ns == spin_ns
