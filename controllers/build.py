@@ -401,7 +401,7 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
         progress("hinf_modified_fc: friction compensation on the new base; choosing DEFAULT "
                  "(nonlinear and detailed model, 50/100/150 % friction) ...")
         try:
-            path, choice = update_compensated(p, out)
+            path, choice = update_compensated(p, out, progress=progress)
             progress(f"wrote {path.name}; DEFAULT = {choice}")
         except EpsRtError as error:
             errors.append(f"hinf_modified_fc: {error}")

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -366,7 +366,8 @@ def fold_reference_prefilter(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.
 def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",
                    compensated_name: str = "hinf_modified_fc",
                    params: EpsParams | None = None,
-                   other_levels: tuple[float, ...] = (0.5, 1.5)) -> tuple[str, dict]:
+                   other_levels: tuple[float, ...] = (0.5, 1.5),
+                   progress: Callable[[str], None] = lambda s: None) -> tuple[str, dict]:
     """Measure both artifacts; write ``DEFAULT`` (one line: the product's default artifact).
 
     The compensated artifact becomes the default only when it is better on the measured
@@ -405,8 +406,12 @@ def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",
                               f"(sha256 {str(of.get('sha256'))[:12]}...); run "
                               f"build_compensated first")
     points = [(model, lv) for model in ("nonlinear", "detailed") for lv in (1.0, *other_levels)]
-    rows = {(n, model, lv): evaluate_point(artifacts[n], model, scale_friction(p, lv))
-            for n in names for model, lv in points}
+    rows = {}
+    for n in names:
+        for model, lv in points:  # about 1.5 s each on the four-mass model, 3 s on the detailed
+            progress(f"DEFAULT: measuring {n} on the {model} model at {100 * lv:.0f} % "
+                     f"friction")
+            rows[(n, model, lv)] = evaluate_point(artifacts[n], model, scale_friction(p, lv))
     choice = base_name
     if len(names) == 2 and all(default_rule(rows, base_name, compensated_name,
                                             other_levels).values()):
@@ -454,12 +459,16 @@ def default_rule(rows: Mapping[tuple[str, str, float], Mapping[str, Any]], base:
 
 
 def update_compensated(params: EpsParams, artifacts_dir: str | Path,
-                       settings: Mapping[str, Any] | None = None) -> tuple[Path, str]:
+                       settings: Mapping[str, Any] | None = None,
+                       progress: Callable[[str], None] = lambda s: None) -> tuple[Path, str]:
     """`build_compensated` then `choose_default`: what ``eps-design build`` runs after it has
-    written the LTI artifacts. Returns the compensated artifact's path and the default's name."""
+    written the LTI artifacts. Returns the compensated artifact's path and the default's name;
+    ``progress`` gets a line before each of the 12 measurements (about 30 s in all)."""
     path = build_compensated(params, artifacts_dir, settings)
     doc = load_settings() if settings is None else settings
     comp = doc["compensation"]
     base = comp.get("base_artifact", "hinf_modified")
-    choice, _ = choose_default(artifacts_dir, base, comp.get("name", f"{base}_fc"), params)
+    progress(f"wrote {path.name} (its checks passed); choosing DEFAULT")
+    choice, _ = choose_default(artifacts_dir, base, comp.get("name", f"{base}_fc"), params,
+                               progress=progress)
     return path, choice

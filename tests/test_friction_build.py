@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from bench_sim.params import load_params, scale_friction
-from controllers.friction_design import build_compensated
+from controllers.friction_design import update_compensated
 from controllers.friction_sweep import evaluate_point
 from eps_rt.artifact import load_artifact
 
@@ -24,12 +24,31 @@ ARTIFACTS = Path(__file__).resolve().parents[1] / "controllers" / "artifacts"
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory) -> tuple[Path, dict, dict]:
+def updated(tmp_path_factory) -> tuple[Path, list[str]]:
+    """`update_compensated` (what eps-design build runs) on a copy of the committed base."""
     folder = tmp_path_factory.mktemp("fc")
     shutil.copy(ARTIFACTS / "hinf_modified.json", folder / "hinf_modified.json")
-    path = build_compensated(load_params(), folder)
-    base = json.loads((folder / "hinf_modified.json").read_text())
+    lines: list[str] = []
+    path, _ = update_compensated(load_params(), folder, progress=lines.append)
+    return path, lines
+
+
+@pytest.fixture(scope="module")
+def built(updated) -> tuple[Path, dict, dict]:
+    path, _ = updated
+    base = json.loads((path.parent / "hinf_modified.json").read_text())
     return path, json.loads(path.read_text()), base
+
+
+@pytest.mark.slow
+def test_choosing_the_default_shows_progress_per_measurement(updated) -> None:
+    path, lines = updated
+    assert lines[0] == "wrote hinf_modified_fc.json (its checks passed); choosing DEFAULT"
+    measured = [x for x in lines if x.startswith("DEFAULT: measuring ")]
+    # 2 artifacts x 2 models x 3 friction levels, each announced before it runs
+    assert len(measured) == 12 == len(set(measured))
+    assert "DEFAULT: measuring hinf_modified_fc on the detailed model at 50 % friction" in measured
+    assert (path.parent / "DEFAULT").read_text().strip() in ("hinf_modified", "hinf_modified_fc")
 
 
 @pytest.mark.slow
