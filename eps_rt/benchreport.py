@@ -53,14 +53,16 @@ def target_line(key: str, value: float, target: float, met: bool, row: dict[str,
     """
     measure, unit = TARGET_NAMES.get(key, (key, ""))
     name = measure if name is None else name
-    if key == "missed_ratio":
-        shown = (f"{row['missed']} of {row['cycles'] + row['missed']} deadlines "
-                 f"({value:.2g})")
+    bound = f"{target:g}{unit}"
+    if key == "missed_ratio":       # '1 in 10003' against '1 in 10000', not 0.0001 twice
+        shown = (f"{row['missed']} of {row['cycles'] + row['missed']} deadlines"
+                 + (f" (1 in {1 / value:.0f})" if value > 0 else ""))
+        bound = f"1 in {1 / target:.0f}" if target > 0 else "0"
     elif key == "log_drops":
         shown = f"{int(value)}"
     else:
         shown = f"{value:.0f}{unit}"
-    return (f"target {name}: {shown} (target <= {target:g}{unit}): "
+    return (f"target {name}: {shown} (target <= {bound}): "
             f"{'met' if met else 'MISSED'}")
 
 

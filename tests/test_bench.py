@@ -197,10 +197,29 @@ def test_each_target_line_names_what_it_measures_with_value_and_unit() -> None:
     assert lines == [
         "target wake-up lateness p99: 643 us (target <= 50 us): MISSED",
         "target wake-up lateness p99.9: 643 us (target <= 500 us): MISSED",
-        "target missed deadlines: 32 of 5032 deadlines (0.0064) (target <= 0.0001): MISSED",
+        "target missed deadlines: 32 of 5032 deadlines (1 in 157) (target <= 1 in 10000): "
+        "MISSED",
         "target per-cycle compute p99: 81 us (target <= 100 us): met",
         "target log records dropped: 0 (target <= 0): met",
     ]
+
+
+def test_a_missed_ratio_at_its_bound_reads_which_side_it_is_on() -> None:
+    """1 missed of 10003 is met and 1 of 9999 is not; as decimals both printed 0.0001 beside
+    the target's 0.0001 (seen in a bench run)."""
+    from eps_rt.benchreport import target_line
+
+    lines = []
+    for cycles in (10_002, 9_998):
+        row = _row("service", [1.0] * cycles, missed=1, log_drops=0)
+        lines.append(target_line("missed_ratio", *targets_check(row)["missed_ratio"], row))
+    assert lines == [
+        "target missed deadlines: 1 of 10003 deadlines (1 in 10003) (target <= 1 in 10000): met",
+        "target missed deadlines: 1 of 9999 deadlines (1 in 9999) (target <= 1 in 10000): "
+        "MISSED"]
+    row = _row("service", [1.0] * 500, log_drops=0)
+    assert target_line("missed_ratio", *targets_check(row)["missed_ratio"], row) == (
+        "target missed deadlines: 0 of 500 deadlines (target <= 1 in 10000): met")
 
 
 def test_the_verdict_is_the_exit_status_a_ci_job_reads() -> None:
