@@ -183,7 +183,7 @@ def plot_exceedance(path: str | Path,
         The figure's title.
     """
     plt = _pyplot()
-    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 4.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 5.6), squeeze=False)
     for ax, (name, xlabel, series, marks) in zip(axes[0], panels, strict=True):
         floor = 1.0
         for k, (label, counts) in enumerate(series):
@@ -204,9 +204,10 @@ def plot_exceedance(path: str | Path,
         ax.set_xlabel(xlabel + " (1 us bins)")
         ax.set_ylabel("share of cycles at least x")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7, loc="lower left")
+        # below the axes: inside, it covered the curves of a good loop (low, at the left)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2)
     fig.suptitle(title, fontsize=11)
-    fig.subplots_adjust(left=0.07, right=0.99, bottom=0.12, top=0.86, wspace=0.22)
+    fig.subplots_adjust(left=0.07, right=0.99, bottom=0.3, top=0.9, wspace=0.22)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=_DPI)
