@@ -9,7 +9,8 @@ they see the same machine (a hypervisor's rare multi-ms stalls hit all of them a
     ``python -m eps_rt.peer`` when ``bench_sim`` is not installed or ``--peer scripted``),
     over python-can's ``udp_multicast`` inside a network namespace the benchmark creates
     (loopback only: never the host's network), or on the bus given with ``-i/-c`` (a bench
-    PC's ``socketcan`` ``vcan0``, or the CAN adapter itself: the stack the service will run on).
+    PC's ``socketcan`` ``vcan0``, or the CAN adapter itself: the stack the service will run on;
+    a bus that may be real needs ``--real-bus``, :func:`eps_rt.benchbus.check_real_bus`).
 ``service_nolog``
     The same without ``--log``: the logger's cost on jitter as a ratio.
 ``sleep``

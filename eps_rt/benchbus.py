@@ -179,6 +179,28 @@ def check_bus(interface: str | None, channel: str | None) -> None:
                          "socketcan (vcan0 or the adapter), or leave -i and -c out")
 
 
+VIRTUAL_CHANNEL_PREFIXES = ("vcan", "vxcan")
+"""SocketCAN channels that are virtual by name: no ECU can be on them."""
+
+
+def check_real_bus(interface: str | None, channel: str | None, real_bus: bool) -> None:
+    """Refuse a bus that may have a real ECU on it unless the user said it has none.
+
+    The closed-loop phases send motor-torque commands with ControlActive = 1 and simulated
+    sensor frames for minutes: on a bus with the EPS ECU (a CAN adapter wired to the bench)
+    the ECU would act on them. Only socketcan's virtual channels (vcan*, vxcan*) and the
+    default private namespace pass without ``real_bus``; raises BenchError (one line).
+    """
+    if interface is None or real_bus:
+        return
+    if interface == "socketcan" and str(channel).startswith(VIRTUAL_CHANNEL_PREFIXES):
+        return
+    raise BenchError(f"-i {interface} -c {channel}: may be a real CAN bus, and the bench sends "
+                     f"motor-torque commands (ControlActive=1) and simulated sensor frames "
+                     f"on it; with no ECU connected (a second adapter or a terminated stub), "
+                     f"add --real-bus")
+
+
 class DirectBus(_Place):
     """A bus the processes open directly (``socketcan`` ``vcan0``, a CAN adapter): no namespace.
 

@@ -349,3 +349,25 @@ def test_the_help_states_the_targets_the_verdict_judges(capsys) -> None:
     assert f"per-cycle compute p99 <= {TARGETS['compute_p99_us']:g} us" in text
     assert "no log record dropped" in text and TARGETS["log_drops"] == 0
     assert f"{EXIT_MISSED} a target missed" in text
+
+
+@pytest.mark.parametrize(("argv", "refused"), [
+    (["-i", "socketcan", "-c", "can0"], True),
+    (["-i", "pcan", "-c", "PCAN_USBBUS1"], True),
+    (["-i", "socketcan", "-c", "can0", "--real-bus"], False),
+    (["-i", "socketcan", "-c", "vcan0"], False),
+    ([], False),
+])
+def test_a_bus_that_may_hold_the_ecu_needs_real_bus(argv, refused, capsys) -> None:
+    """Before, 'eps-rt bench -i socketcan -c can0' on an adapter wired to the EPS ECU sent it
+    minutes of motor-torque commands with ControlActive=1 (the help only advised against it)."""
+    from eps_rt.cli import main
+
+    status = main(["bench", *argv, "--phases", "sleep", "--duration", "0.1", "--plot", ""])
+    err = capsys.readouterr().err.strip().splitlines()
+    if refused:
+        assert status == 1 and len(err) == 1, err
+        assert err[0].startswith(f"error: -i {argv[1]} -c {argv[3]}: may be a real CAN bus")
+        assert err[0].endswith("add --real-bus")
+    else:
+        assert status == 0, err

@@ -16,7 +16,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from eps_rt.artifact import load_artifact
     from eps_rt.bench import run_bench
-    from eps_rt.benchbus import check_bus
+    from eps_rt.benchbus import check_bus, check_real_bus
     from eps_rt.benchphase import PHASES
     from eps_rt.benchreport import format_table, target_line, verdict
     from eps_rt.cli import check_output_file
@@ -50,6 +50,7 @@ def _run(args: argparse.Namespace) -> int:
         if args.interface not in VALID_INTERFACES:  # else refused by the first service phase
             raise ConfigError(f"-i {args.interface}: not a python-can interface (choose from "
                               f"{', '.join(sorted(VALID_INTERFACES))})")
+    check_real_bus(args.interface, args.channel, args.real_bus)
     if args.config:
         from eps_rt.config import load_config
 
@@ -120,6 +121,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                              "or service on it (vcan0), not the bench's live one")
     parser.add_argument("-c", "--channel", default=None, metavar="CH",
                         help="its channel, e.g. vcan0 or can0 (with -i)")
+    parser.add_argument("--real-bus", action="store_true",
+                        help="-i/-c is a real CAN bus (can0, a pcan or kvaser channel) with no "
+                             "ECU on it: the bench sends motor-torque commands there; without "
+                             "this only socketcan vcan*/vxcan* are accepted")
     parser.add_argument("--duration", type=float, default=60.0, metavar="S",
                         help="seconds per phase [s] (60)")
     parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
