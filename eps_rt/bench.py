@@ -132,8 +132,9 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
                                          bus)
     # stderr to files, not pipes: nobody reads a pipe while the phase runs, and the peer's
     # progress line every 5 s would fill one (64 KiB) and block it in a long phase
-    with (workdir / f"{name}_peer.stderr").open("w") as peer_err:
-        ns.popen(peer_cmd, stdout=subprocess.DEVNULL, stderr=peer_err, text=True)
+    peer_err_path = workdir / f"{name}_peer.stderr"
+    with peer_err_path.open("w") as peer_err:
+        peer_proc = ns.popen(peer_cmd, stdout=subprocess.DEVNULL, stderr=peer_err, text=True)
     cmd = [sys.executable, "-m", "eps_rt.cli", "run", *bus,
            "--controller", controller, "--rate", str(rate_hz),
            "--reference", "sine:1:0.5", "--duration", str(duration_s), "--quiet",
@@ -145,6 +146,7 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
         cmd += ["--config", str(Path(config).resolve())]
     try:
         time.sleep(1.0)                                      # the peer's imports
+        check_peer_alive(peer_proc, peer_label, peer_err_path)
         service_err_path = workdir / f"{name}.stderr"
         with service_err_path.open("w") as service_err:
             service = ns.popen(cmd, stdout=subprocess.DEVNULL, stderr=service_err, text=True)
@@ -156,6 +158,7 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
     finally:
         ns.stop_all(STOP_TIMEOUT_S)                          # also on Ctrl-C: no orphans
     data = json.loads(summary_path.read_text())
+    check_loop_closed(name, data, peer_label, peer_err_path)
     result = PhaseResult(
         name, LatencyStats.from_histogram(data["lateness_histogram_us"],
                                           data["lateness"]["max_us"]),
@@ -188,6 +191,36 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
     if peer_summary_path.exists():
         result.peer = peer_result(json.loads(peer_summary_path.read_text()))
     return result
+
+
+def _last_line(path: Path) -> str:
+    try:
+        lines = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return lines[-1].strip() if lines else ""
+
+
+def check_peer_alive(proc: subprocess.Popen, label: str, stderr_path: Path) -> None:
+    """Refuse to start the service against a peer that has already exited (BenchError naming
+    the peer, its status and the last line it wrote)."""
+    if proc.poll() is not None:
+        raise BenchError(f"the peer ({label}) exited ({proc.returncode}) before eps-rt run "
+                         f"started: {_last_line(stderr_path) or 'no error output'}")
+
+
+def check_loop_closed(name: str, summary: dict[str, Any], label: str,
+                      stderr_path: Path) -> None:
+    """Refuse a phase whose closed loop never closed: no valid EPS_TorqueSensor frame reached
+    the service (the peer died, or never reached the bus). Its lateness and compute are those
+    of an idle service, which a fast PC meets, so judging them would pass a bench that
+    measured nothing (BenchError naming the peer and the last line it wrote)."""
+    rx = summary.get("rx", {}).get("EPS_TorqueSensor", {})
+    if rx.get("valid", 0) > 0:
+        return
+    raise BenchError(f"{name}: no valid EPS_TorqueSensor frame reached eps-rt run, so the loop "
+                     f"never closed and its figures are an idle service's (peer {label}: "
+                     f"{_last_line(stderr_path) or 'no error output'})")
 
 
 def peer_result(summary: dict[str, Any]) -> PhaseResult | None:

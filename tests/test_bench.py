@@ -371,3 +371,39 @@ def test_a_bus_that_may_hold_the_ecu_needs_real_bus(argv, refused, capsys) -> No
         assert err[0].endswith("add --real-bus")
     else:
         assert status == 0, err
+
+
+def test_a_peer_that_died_stops_the_phase_with_its_last_words(tmp_path: Path) -> None:
+    from eps_rt.bench import check_peer_alive
+
+    err = tmp_path / "peer.stderr"
+    with err.open("w") as out:
+        proc = subprocess.Popen([sys.executable, "-c", "import sys; sys.stderr.write("
+                                 "'starting\\nerror: cannot open the CAN bus\\n'); sys.exit(1)"],
+                                stderr=out)
+    proc.wait()
+    with pytest.raises(BenchError) as info:
+        check_peer_alive(proc, "eps-sim run (nonlinear plant)", err)
+    assert str(info.value) == ("the peer (eps-sim run (nonlinear plant)) exited (1) before "
+                               "eps-rt run started: error: cannot open the CAN bus")
+    alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        check_peer_alive(alive, "scripted peer", err)            # running: no error
+    finally:
+        alive.kill()
+        alive.wait()
+
+
+def test_a_loop_that_never_closed_is_no_result(tmp_path: Path) -> None:
+    """Without a single valid sensor frame the service idled in INIT: its lateness and
+    compute are an idle loop's, and on a fast PC every target would read met (exit 0)."""
+    from eps_rt.bench import check_loop_closed
+
+    err = tmp_path / "peer.stderr"
+    err.write_text("eps-sim: step 1 ...\nModuleNotFoundError: No module named 'numba'\n")
+    idle = {"rx": {"EPS_TorqueSensor": {"valid": 0, "rejected": 0}}}
+    with pytest.raises(BenchError, match=r"^service: no valid EPS_TorqueSensor frame reached "
+                                         r"eps-rt run, so the loop never closed .*No module "
+                                         r"named 'numba'\)$"):
+        check_loop_closed("service", idle, "eps-sim run", err)
+    check_loop_closed("service", {"rx": {"EPS_TorqueSensor": {"valid": 9983}}}, "x", err)
