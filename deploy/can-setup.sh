@@ -22,7 +22,7 @@
 # failed. Every error is one line on stderr.
 set -eu
 
-prog=can-setup.sh
+prog=${0##*/}    # as installed: eps-rt-can-setup (deploy/eps-rt.service)
 usage="usage: $prog IFACE [BITRATE [DBITRATE]] (vcan*: no bit rate; an adapter: bit/s)"
 
 die() {  # die STATUS MESSAGE

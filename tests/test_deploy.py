@@ -279,3 +279,13 @@ def test_the_tuning_notes_state_the_services_real_time_defaults() -> None:
     assert KEYS["rt.cpu"][0] == -1 and rows["`cpu`"] == "last CPU"
     assert rows["`spin_us`"] == (f"{KEYS['rt.spin_us'][0]}: {100 * DEFAULT_SPIN_SHARE:g} % of "
                                  f"the period, at most {DEFAULT_SPIN_MAX_US} µs")
+
+
+def test_can_setup_speaks_under_the_name_the_unit_installs_it_as(tmp_path: Path) -> None:
+    """The unit runs it as /usr/local/sbin/eps-rt-can-setup: the journal line names that."""
+    installed = tmp_path / "eps-rt-can-setup"
+    installed.write_text(CAN_SETUP.read_text())
+    run = subprocess.run(["sh", str(installed), "can9", "500000"], capture_output=True,
+                         text=True, timeout=30)
+    assert run.returncode == 1
+    assert run.stderr.startswith("eps-rt-can-setup: no interface can9 ")
