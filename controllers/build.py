@@ -4,13 +4,15 @@ Per controller (settings in ``controllers/data/design.toml``):
 
 1. the continuous controller: H-infinity (S/KS/T or modified), PID, cascade or LQG/LTR;
 2. its full-order Tustin discretisation, prewarped at the loop's crossover, as the reference;
-3. order selection (H-infinity and LQG): for orders ``min_order ... max_order`` ascending,
-   balanced truncation (:mod:`controllers.reduction`) then Tustin; the first order whose
+3. order selection (H-infinity and LQG; `ORDER_RULE`): for orders ``min_order ... max_order``
+   ascending, balanced truncation (:mod:`controllers.reduction`) then Tustin; an order whose
    controller is stable (integrators allowed) and whose sampled loop is stable with the linear
    plant *and* with every friction linearisation is run on the nonlinear four-mass model with
-   friction and the driver arm (the acceptance model); it is taken if it meets there every
-   Table 2 target the full-order controller meets there too, else the next order is tried
-   (the linear figures are recorded, not required);
+   friction and the driver arm (the acceptance model). The first that meets there every
+   Table 2 target the full-order controller meets is acceptable; if it misses targets, the
+   orders above it are checked for one that meets every Table 2 target, which is taken
+   instead; if none does, the first acceptable is taken and the build says that no order of
+   the range meets Table 2 (the linear figures are recorded, not required);
 4. the artifact: written through ``eps_rt.artifact.write_artifact`` and loaded back into the
    runtime's executor, whose commands must equal the design's state space on a test signal;
 5. after a new ``hinf_modified``: its friction-compensated twin ``hinf_modified_fc`` and the
@@ -19,10 +21,11 @@ Per controller (settings in ``controllers/data/design.toml``):
 
 A Table 2 target that even the full-order controller misses on the nonlinear model (the dry
 friction: DESIGN.md facts) is a miss of the design, not of the reduction: no order meets it, and
-the build says so (the accepted order's progress line and the summary: "NO order meets every
-Table 2 target"), prints it as MISS and records it (``design.requirements``, the full order's
-figures in ``design.requirements_full_order``, and ``design.order_selection``: the rule, the
-orders refused and why, ``meets_table2_nonlinear``); ``--strict`` refuses to write it.
+the build says so (the accepted order's progress line and the summary: "NO order in 4..12
+meets every Table 2 target"), prints it as MISS and records it (``design.requirements``, the
+full order's figures in ``design.requirements_full_order``, and ``design.order_selection``:
+the rule, the orders refused and why, the first acceptable, what each order above it missed,
+``meets_table2_nonlinear``); ``--strict`` refuses to write it.
 Infeasible weights, a solver failure or no order that passes give a one-line ``DesignError``
 and no artifact for that controller.
 """
@@ -231,64 +234,103 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     tried: dict[str, str] = {}  # order -> why it was refused (the artifact records it)
     scale = np.array([1.0, 1.0, float(red.get("velocity_scale_radps", 50.0))])
     slow = 2.0 * math.pi * float(red.get("slow_hz", 0.5))
+    first: tuple | None = None  # the smallest order meeting what the full order meets
+    scanned: dict[str, str] = {}  # orders above it, looked at for one meeting all of Table 2
+    chosen: tuple | None = None
     for order in orders:
-        if last_reason.startswith("order "):
+        if first is None and last_reason.startswith("order "):
             progress(f"{name}: {last_reason}")
-        try:
-            Kr = reduction.reduce(Kc, order, scale, slow)
-        except DesignError as error:
-            tried[str(order)] = str(error)
-            last_reason = f"order {order}: {error}"
+        reason, c, stab = _stable_candidate(Kc, order, scale, slow, candidate, p, dt, robust)
+        if c is None:
+            if first is None:
+                tried[str(order)] = reason
+                last_reason = f"order {order}: {reason}"
+            else:
+                scanned[str(order)] = reason
             continue
-        c = candidate(Kr)
-        if not _controller_stable(c):
-            tried[str(order)] = "the discrete controller has a pole outside |z| <= 1"
-            last_reason = f"order {order}: {tried[str(order)]}"
-            continue
-        rho_n, rho_w, case = discrete_stability(p, _as_ss(c), dt, robust)
-        if rho_n >= 1.0 or rho_w >= 1.0:
-            worst = f", {case} |z| {rho_w:.4f}" if case != "nominal" else ""
-            tried[str(order)] = f"sampled loop unstable (nominal |z| {rho_n:.4f}{worst})"
-            last_reason = f"order {order}: {tried[str(order)]}"
-            continue
-        lin_figs, _ = requirement_figures(c, lin, dt)
+        rho_w, case = stab[1], stab[2]
         progress(f"{name}: order {order}: stable (worst {case}, |z| {rho_w:.4f}); "
                  f"nonlinear check ...")
         if full_nl is None:
             full_nl = (requirement_figures(full, nonlinear_plant, dt)[0]
                        if order < n_full else None)
         nl_figs, _ = requirement_figures(c, nonlinear_plant, dt)
+        missed = [f for f in nl_figs if f.passed is False]
+        if first is not None:
+            scanned[str(order)] = ("meets every Table 2 target" if not missed else
+                                   "misses " + ", ".join(f"{f.manoeuvre} {f.name} "
+                                                         f"{f.value:.3g}" for f in missed))
+            if not missed:
+                chosen = (order, c, nl_figs, stab)
+                break
+            continue
         if full_nl is not None and not _passes(full_nl) <= _passes(nl_figs):
             lost = _lost_targets(full_nl, nl_figs, n_full)
             tried[str(order)] = f"misses on the nonlinear model {lost}"
             last_reason = f"order {order}: {tried[str(order)]}"
             continue
-        reference = full_nl if full_nl is not None else nl_figs
-        full_misses = [f"{f.manoeuvre}.{f.name}" for f in reference if f.passed is False]
-        c.design.update(order=c.A.shape[0], discrete_loop_rho=rho_n, worst_linearisation=case,
-                        worst_linearisation_rho=rho_w,
-                        requirements=figures_record(nl_figs),
-                        requirements_linear=figures_record(lin_figs),
-                        order_selection={
-                            "rule": ORDER_RULE, "orders": [orders[0], orders[-1]],
-                            "refused": dict(tried),
-                            "meets_table2_nonlinear": not any(f.passed is False
-                                                              for f in nl_figs),
-                            "full_order_misses_nonlinear": full_misses})
-        if full_nl is not None:
-            c.design["requirements_full_order"] = figures_record(full_nl)
-        progress(f"{name}: order {order} accepted ({time.perf_counter() - t0:.1f} s)"
-                 + _miss_note(nl_figs, reference, order, n_full))
-        return BuildResult(c, nl_figs, lin_figs, {"full_nonlinear": full_nl})
-    raise DesignError(f"{name}: no order in {orders[0]}..{orders[-1]} passes the checks "
-                      f"(last: {last_reason})")
+        first = (order, c, nl_figs, stab)
+        if not missed:
+            chosen = first
+            break
+        if order < orders[-1]:
+            progress(f"{name}: order {order} meets what the full order meets but misses "
+                     f"{len(missed)} Table 2 target(s); checking orders {order + 1}.."
+                     f"{orders[-1]} for one that meets them all ...")
+    if first is None:
+        raise DesignError(f"{name}: no order in {orders[0]}..{orders[-1]} passes the checks "
+                          f"(last: {last_reason})")
+    order, c, nl_figs, (rho_n, rho_w, case) = chosen or first
+    lin_figs, _ = requirement_figures(c, lin, dt)
+    reference = full_nl if full_nl is not None else nl_figs
+    full_misses = [f"{f.manoeuvre}.{f.name}" for f in reference if f.passed is False]
+    c.design.update(order=c.A.shape[0], discrete_loop_rho=rho_n, worst_linearisation=case,
+                    worst_linearisation_rho=rho_w,
+                    requirements=figures_record(nl_figs),
+                    requirements_linear=figures_record(lin_figs),
+                    order_selection={
+                        "rule": ORDER_RULE, "orders": [orders[0], orders[-1]],
+                        "refused": dict(tried), "first_acceptable": first[0],
+                        "scanned_above": dict(scanned),
+                        "meets_table2_nonlinear": chosen is not None,
+                        "full_order_misses_nonlinear": full_misses})
+    if full_nl is not None:
+        c.design["requirements_full_order"] = figures_record(full_nl)
+    progress(f"{name}: order {order} accepted ({time.perf_counter() - t0:.1f} s)"
+             + _miss_note(nl_figs, reference, order, n_full, orders, first[0]))
+    return BuildResult(c, nl_figs, lin_figs, {"full_nonlinear": full_nl})
+
+
+def _stable_candidate(Kc: ct.StateSpace, order: int, scale: np.ndarray, slow: float,
+                      candidate: Callable[[ct.StateSpace], DiscreteController], p: EpsParams,
+                      dt: float, robust: bool
+                      ) -> tuple[str, DiscreteController | None, tuple[float, float, str]]:
+    """The discrete controller of one order, or why it is refused (reduction, an unstable
+    controller, an unstable sampled loop): ``(reason, controller or None, (rho_nominal,
+    rho_worst, worst_case))``."""
+    try:
+        Kr = reduction.reduce(Kc, order, scale, slow)
+    except DesignError as error:
+        return str(error), None, (math.nan, math.nan, "")
+    c = candidate(Kr)
+    if not _controller_stable(c):
+        return "the discrete controller has a pole outside |z| <= 1", None, (math.nan,
+                                                                           math.nan, "")
+    rho_n, rho_w, case = discrete_stability(p, _as_ss(c), dt, robust)
+    if rho_n >= 1.0 or rho_w >= 1.0:
+        worst = f", {case} |z| {rho_w:.4f}" if case != "nominal" else ""
+        return (f"sampled loop unstable (nominal |z| {rho_n:.4f}{worst})", None,
+                (rho_n, rho_w, case))
+    return "", c, (rho_n, rho_w, case)
 
 
 #: How `build_one` chooses the order (recorded in every artifact's ``design.order_selection``).
-ORDER_RULE = ("smallest order from min_order whose discrete controller is stable (integrators "
-              "allowed), whose sampled loop is stable with the linear plant and every friction "
-              "linearisation, and which meets on the nonlinear four-mass model with friction "
-              "and the driver arm every Table 2 target the full-order controller meets there")
+ORDER_RULE = ("smallest order from min_order to max_order whose discrete controller is stable "
+              "(integrators allowed), whose sampled loop is stable with the linear plant and "
+              "every friction linearisation, and which meets every Table 2 target on the "
+              "nonlinear four-mass model with friction and the driver arm; if no order does, "
+              "the smallest such order that meets there every target the full-order "
+              "controller meets (the build says so)")
 
 
 def _lost_targets(full: Sequence[Figure], reduced: Sequence[Figure], n_full: int) -> str:
@@ -302,20 +344,21 @@ def _lost_targets(full: Sequence[Figure], reduced: Sequence[Figure], n_full: int
 
 
 def _miss_note(figures: Sequence[Figure], reference: Sequence[Figure], order: int,
-               n_full: int) -> str:
-    """What the accepted order's progress line says when it misses Table 2 targets: no
-    order meets them, since the full-order controller (or the only order) misses them too."""
+               n_full: int, orders: Sequence[int], first: int) -> str:
+    """The end of the accepted order's progress line: whether it meets Table 2, and when it
+    does not, that no order of the searched range does (each was checked)."""
     missed = [f for f in figures if f.passed is False]
     if not missed:
-        return "; meets every Table 2 target on the nonlinear model"
+        above = f" (order {first} meets only what the full order meets)" if order != first else ""
+        return f"; the smallest order that meets every Table 2 target on the nonlinear model{above}"
     text = ", ".join(f"{f.manoeuvre} {f.name} {f.value:.3g} ({f.target.text})"
                      for f in missed if f.target is not None)
-    who = (f"the full-order controller (order {n_full}) misses"
-           if order < n_full else f"the only order, {n_full}, misses")
     n_ref = sum(1 for f in reference if f.passed is False)
-    return (f"; NO order meets every Table 2 target on the nonlinear model: {who} {n_ref} "
-            f"target(s); "
-            f"this order misses {text} (written with MISS; --strict refuses it)")
+    who = (f"the full-order controller (order {n_full}) misses {n_ref} target(s)"
+           if order < n_full else f"{n_full} is the only order")
+    return (f"; NO order in {orders[0]}..{orders[-1]} meets every Table 2 target on the "
+            f"nonlinear model ({who}); this order keeps what the full order meets and misses "
+            f"{text} (written with MISS; --strict refuses it)")
 
 
 def _plain(value: Any) -> Any:

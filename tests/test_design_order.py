@@ -43,8 +43,11 @@ def test_the_accepted_order_says_that_no_order_meets_table2(built) -> None:
     d = res.controller.design
     accepted = next(x for x in lines if " accepted " in x)
     assert accepted.startswith(f"hinf_modified: order {d['order']} accepted")
-    assert "NO order meets every Table 2 target on the nonlinear model" in accepted
+    assert "NO order in 8..12 meets every Table 2 target on the nonlinear model" in accepted
     assert f"the full-order controller (order {d['order_full']}) misses" in accepted
+    # the orders above the accepted one were each checked before saying so
+    for order in range(d["order"] + 1, 13):
+        assert any(x.startswith(f"hinf_modified: order {order}: stable") for x in lines)
     missed = [f for f in res.figures if f.passed is False]
     assert missed  # the dry-friction misses (docs/FRICTION.md): 3 Hz sine, band
     for f in missed:
@@ -59,7 +62,12 @@ def test_the_artifact_records_the_rule_the_refused_orders_and_the_full_order(bui
     assert sel["rule"] == ORDER_RULE
     assert sel["orders"] == [8, 12]
     assert sel["meets_table2_nonlinear"] is False
+    assert sel["first_acceptable"] == d["order"]
     assert sorted(int(k) for k in sel["refused"]) == list(range(8, d["order"]))
+    # every order above it checked and found missing a target (or unstable)
+    assert sorted(int(k) for k in sel["scanned_above"]) == list(range(d["order"] + 1, 13))
+    assert all(v.startswith(("misses ", "sampled loop unstable"))
+               for v in sel["scanned_above"].values())
     assert sel["refused"]["8"].startswith("sampled loop unstable (nominal |z| 1.")
     full = d["requirements_full_order"]
     assert sel["full_order_misses_nonlinear"] == [k for k, v in full.items()

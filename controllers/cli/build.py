@@ -40,8 +40,9 @@ def _run(args: argparse.Namespace) -> int:
     if missing:
         # the order rule keeps what the full-order controller meets; say that no order met all
         print(f"no order meets every Table 2 target on the nonlinear model for "
-              f"{', '.join(missing)} (the full-order controller misses each of them too): "
-              f"written with their MISS recorded in design.requirements; --strict refuses them")
+              f"{', '.join(missing)} (every order from min_order to max_order checked; the "
+              f"full-order controller misses them too): written with their MISS recorded in "
+              f"design.requirements and design.order_selection; --strict refuses them")
     print(f"wrote {len(results)} artifact(s) to {out} in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr)
     for line in errors:
