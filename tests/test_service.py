@@ -729,6 +729,42 @@ def test_a_built_in_profile_starts_at_the_first_active_cycle(artifact) -> None:
         rig.close()
 
 
+@pytest.mark.parametrize("spec", ["sine:2:0.5", "chirp:1:9:0.2:0.8", "CSV"])
+def test_every_built_in_profile_is_the_commanded_reference_from_activation(
+        artifact, tmp_path: Path, spec: str) -> None:
+    """sine:F:A, chirp:F0:F1:T:A and a CSV file through the service: each cycle's reference
+    is the profile's value at its time since the first ACTIVE cycle (only the step was run
+    through the service before): A sin(2 pi F t); A sin(2 pi (F0 t + (F1 - F0) t^2 / 2T))
+    for t < T, then 0; the CSV's straight lines, its last value held."""
+    if spec == "CSV":
+        path = tmp_path / "ref.csv"
+        path.write_text("t_s,torque_nm\n0,0\n0.1,1.0\n0.2,-0.5\n")
+        spec = str(path)
+
+        def expected(t: float) -> float:
+            return 10.0 * t if t <= 0.1 else 1.0 - 15.0 * (t - 0.1) if t <= 0.2 else -0.5
+    elif spec.startswith("sine"):
+        def expected(t: float) -> float:
+            return 0.5 * math.sin(2 * math.pi * 2.0 * t)
+    else:
+        def expected(t: float) -> float:
+            phase = 2 * math.pi * (1.0 * t + 0.5 * (9.0 - 1.0) / 0.2 * t * t)
+            return 0.8 * math.sin(phase) if t < 0.2 else 0.0
+    rig = Rig(artifact, config(**{"service.reference": spec}))
+    try:
+        rig.ecu.silent = True
+        records = [rig.step(1) for _ in range(20)]
+        rig.ecu.silent = False
+        records += [rig.step(1) for _ in range(330)]
+    finally:
+        rig.close()
+    active_k = next(r.cycle for r in records if r.state is State.ACTIVE)
+    assert active_k >= 20
+    for r in records:
+        t = max(0, r.cycle - active_k) * DT
+        assert r.torque_ref_nm == pytest.approx(expected(t), abs=1e-9), (spec, r.cycle)
+
+
 def test_missed_deadlines_are_loop_overruns_that_stop_when_configured(artifact) -> None:
     """A cycle that wakes after skipping deadlines reports them as LOOP_OVERRUN to the
     safety layer: with safety.max_consecutive_overruns = 3 one cycle 5 deadlines late stops;
