@@ -413,9 +413,13 @@ def choose_default(artifacts_dir: str | Path, base_name: str = "hinf_modified",
                      f"friction")
             rows[(n, model, lv)] = evaluate_point(artifacts[n], model, scale_friction(p, lv))
     choice = base_name
-    if len(names) == 2 and all(default_rule(rows, base_name, compensated_name,
-                                            other_levels).values()):
-        choice = compensated_name
+    if len(names) == 2:
+        checks = default_rule(rows, base_name, compensated_name, other_levels)
+        if all(checks.values()):
+            choice = compensated_name
+        progress(f"DEFAULT rule for {compensated_name} against {base_name}: "
+                 + ", ".join(f"{k} {'ok' if v else 'FAILED'}" for k, v in checks.items())
+                 + f" -> DEFAULT = {choice}")
     (folder / "DEFAULT").write_text(choice + "\n")
     return choice, rows
 

@@ -48,7 +48,15 @@ def test_choosing_the_default_shows_progress_per_measurement(updated) -> None:
     # 2 artifacts x 2 models x 3 friction levels, each announced before it runs
     assert len(measured) == 12 == len(set(measured))
     assert "DEFAULT: measuring hinf_modified_fc on the detailed model at 50 % friction" in measured
-    assert (path.parent / "DEFAULT").read_text().strip() in ("hinf_modified", "hinf_modified_fc")
+    # the rule's verdict is said, check by check (docs/FRICTION.md section 6)
+    rule = next(x for x in lines if x.startswith("DEFAULT rule for hinf_modified_fc against "
+                                                 "hinf_modified: "))
+    verdicts = dict(part.rsplit(" ", 1) for part in
+                    rule.split(": ", 1)[1].split(" -> ")[0].split(", "))
+    assert set(verdicts) == {"keeps", "gains", "bump", "robust", "detailed"}
+    default = (path.parent / "DEFAULT").read_text().strip()
+    assert rule.endswith(f"-> DEFAULT = {default}")
+    assert (default == "hinf_modified_fc") == all(v == "ok" for v in verdicts.values())
 
 
 @pytest.mark.slow
