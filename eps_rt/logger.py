@@ -141,9 +141,18 @@ class LogClient:
         self.process = subprocess.Popen(
             [sys.executable, "-m", "eps_rt.logger"], stdin=subprocess.PIPE,
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, close_fds=True)
-        self.process.stdin.write(json.dumps(spec))
-        self.process.stdin.close()
-        line = self._readline(start_timeout_s)
+        try:
+            self.process.stdin.write(json.dumps(spec))
+            self.process.stdin.close()
+            line = self._readline(start_timeout_s)
+        except BaseException:
+            # interrupted while the writer starts (SIGINT, or SIGTERM in eps-rt run's
+            # start-up): no writer outlives the start that was given up (one blocked on
+            # opening its file stayed behind, reparented to init), no ring file either
+            self.process.kill()
+            self.process.wait()
+            self._unlink()
+            raise
         if line.strip() != "ready":
             self.process.kill()
             err = self.process.stderr.read().strip().splitlines()

@@ -76,6 +76,14 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.rt import loop_cpu
     from eps_rt.service import Reporter, Service, open_log
 
+    def terminated(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    # SIGTERM before the loop's own handlers (a stop during the start-up: systemctl stop, a
+    # bench script's timeout) ends the start as SIGINT does: 'interrupted' (130), the log
+    # writer stopped and its file finished; before, the process died of the signal (-15)
+    # and left a log without a footer
+    signal.signal(signal.SIGTERM, terminated)
     bus_given = {k: getattr(args, k) for k in ("interface", "channel", "bitrate", "fd")
                  if hasattr(args, k)}
     config = load_config(_given(args), file=args.config, bus_given=bus_given)
