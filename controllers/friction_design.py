@@ -18,7 +18,6 @@ settings of ``controllers/data/friction.toml``, each with its reason there.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,13 @@ import numpy as np
 
 from bench_sim.params import EpsParams, params_sha256
 from controllers.checks import write_round_trip
+from controllers.friction_settings import (  # noqa: F401 (the settings' API, re-exported)
+    COULOMB_SETTINGS,
+    DEFAULT_SETTINGS_PATH,
+    OBSERVER_SETTINGS,
+    check_settings,
+    load_settings,
+)
 from eps_rt.artifact import Artifact, load_artifact
 from eps_rt.errors import DesignError, EpsRtError
 from eps_rt.friction import (
@@ -35,30 +41,6 @@ from eps_rt.friction import (
     DISTURBANCE_OBSERVER,
     make_compensator,
 )
-
-DEFAULT_SETTINGS_PATH = Path(__file__).with_name("data") / "friction.toml"
-
-
-def load_settings(path: str | Path | None = None) -> dict:
-    """The friction-compensation settings (TOML), as a dict.
-
-    Raises
-    ------
-    DesignError
-        The file is missing or not TOML, or has no ``[compensation]`` table.
-    """
-    file = Path(path) if path is not None else DEFAULT_SETTINGS_PATH
-    try:
-        with file.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise DesignError(f"friction settings '{file}' not found") from None
-    except tomllib.TOMLDecodeError as error:
-        raise DesignError(f"friction settings '{file}': not valid TOML ({error})") from None
-    if not isinstance(doc.get("compensation"), dict):
-        raise DesignError(f"friction settings '{file}': missing table [compensation]")
-    return doc
-
 
 ELEMENTS = ("rotor", "ball_nut", "rack")
 
@@ -150,6 +132,7 @@ def design_friction_compensation(params: EpsParams, artifact: Artifact,
     DesignError
         Unknown kind, a missing or non-numeric setting, or a spec the runtime would refuse.
     """
+    check_settings(settings)
     kind = settings.get("compensation", {}).get("kind")
     table = settings.get(kind) if isinstance(kind, str) else None
     if not isinstance(table, Mapping):
@@ -159,12 +142,7 @@ def design_friction_compensation(params: EpsParams, artifact: Artifact,
                   "coulomb_torque_at_rotor_nm": tc, "base_artifact": artifact.name,
                   "base_sha256": artifact.sha256}
     if kind == COULOMB_FEEDFORWARD:
-        s = {k: _setting(table, k, kind) for k in (
-            "coulomb_fraction", "stribeck_torque_nm", "stribeck_velocity_radps",
-            "velocity_scale_radps", "velocity_deadband_radps", "measured_velocity_gain",
-            "velocity_filter_hz", "reference_rate_weight", "reference_rate_filter_hz",
-            "error_rate_weight", "error_rate_filter_hz", "rotor_fraction",
-            "rotor_velocity_scale_radps", "limit_factor", "rate_limit_nm_per_s")}
+        s = {k: _setting(table, k, kind) for k in COULOMB_SETTINGS}
         elements = table.get("elements", ["rack"])
         if not isinstance(elements, list) or not all(isinstance(e, str) for e in elements):
             raise DesignError(f"friction settings [{kind}]: 'elements' must be a list of "
@@ -209,8 +187,7 @@ def design_friction_compensation(params: EpsParams, artifact: Artifact,
                           reference_rate_gain_model_rad_per_nm=k_ref,
                           error_rate_gain_model_rad_per_nm=k_e)
     elif kind == DISTURBANCE_OBSERVER:
-        s = {k: _setting(table, k, kind) for k in (
-            "filter_hz", "delay_samples", "angle_leak_hz", "limit_factor", "rate_limit_nm_per_s")}
+        s = {k: _setting(table, k, kind) for k in OBSERVER_SETTINGS}
         spec = {"kind": kind, **rigid_screw_model_at_rotor(params),
                 "angle_leak_hz": s["angle_leak_hz"], "filter_hz": s["filter_hz"],
                 "delay_samples": s["delay_samples"], "limit_nm": s["limit_factor"] * tc,
