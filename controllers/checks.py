@@ -113,16 +113,17 @@ def write_round_trip(path: Path, *, name: str, dt_s: float, A: np.ndarray, B: np
                      n_steps: int = 200) -> Path:
     """Write an artifact through a temporary file checked in the runtime's executor.
 
-    The file is loaded back (``eps_rt.artifact.load_artifact``) into a
-    ``ControllerExecutor`` with limits out of reach, which must command, on a seeded test
-    signal, what the design's ``A, B, C, D`` give (``x[k+1] = A x + B y``, ``u = C x + D y``)
-    plus, with ``friction_compensation``, a compensator made from the in-memory spec (rel.
-    1e-9). Only then is it renamed to ``path``.
+    The file is loaded back (``eps_rt.artifact.load_artifact``): its A, B, C, D must equal the
+    design's bit for bit, and a ``ControllerExecutor`` with limits out of reach must command,
+    on a seeded test signal, what the design's ``A, B, C, D`` give (``x[k+1] = A x + B y``,
+    ``u = C x + D y``) plus, with ``friction_compensation``, a compensator made from the
+    in-memory spec (rel. 1e-9). Only then is it renamed to ``path``.
 
     Raises
     ------
     DesignError
-        If the executor's commands differ (the temporary file is removed, ``path`` untouched).
+        If the matrices read back or the executor's commands differ (the temporary file is
+        removed, ``path`` untouched).
     """
     from eps_rt.artifact import load_artifact, write_artifact
     from eps_rt.executor import ControllerExecutor
@@ -140,6 +141,10 @@ def write_round_trip(path: Path, *, name: str, dt_s: float, A: np.ndarray, B: np
         comp = (None if friction_compensation is None
                 else make_compensator(dict(friction_compensation), dt_s))
         A, B, C, D = (np.asarray(M, dtype=float) for M in (A, B, C, D))
+        for key, want in (("A", A), ("B", B), ("C", C), ("D", D)):
+            if not np.array_equal(getattr(art, key), want):  # JSON floats round-trip exactly
+                raise DesignError(f"{name}: the artifact's {key} read back differs from the "
+                                  f"design's")
         rng = np.random.default_rng(0)
         x = np.zeros(A.shape[0])
         for k in range(n_steps):
