@@ -327,6 +327,11 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *,
                        f"{METADATA_NAME!r} metadata record: the writer was killed as it started, "
                        f"there is no log to read")
     if require_eps_rt and METADATA_NAME not in metadata:
+        if "/sim/state" in reader.channel_topic.values():
+            # eps-sim run --log writes through eps_rt.mcaplog too, so its library is eps-rt
+            raise LogError(f"{path} is a simulator log (eps-sim run --log: /sim/state and "
+                           f"/eps/event only), not a service log: give the log of eps-rt run, "
+                           f"hil or demo")
         who = f" (written by {library!r})" if library else ""
         raise LogError(f"{path} is an MCAP file but not an eps-rt log: no {METADATA_NAME!r} "
                        f"metadata record{who}")

@@ -202,6 +202,17 @@ def test_foreign_and_corrupt_files_are_one_line_errors(tmp_path: Path,
         writer.finish()
     with pytest.raises(LogError, match=r"not an eps-rt log.*someone-else 1\.0"):
         read_log(other)
+    # the simulator's own log (eps-sim run --log), given to report or replay by mistake: it
+    # said 'not an eps-rt log ... (written by 'eps-rt')', which contradicts itself
+    from bench_sim.ecu import SimulatedEcu, make_plant
+    from bench_sim.runner import SimStateLog
+
+    sim_path = tmp_path / "sim.mcap"
+    sim_log, ecu = SimStateLog(sim_path), SimulatedEcu(make_plant())
+    sim_log.period(ecu, 1)
+    sim_log.close()
+    with pytest.raises(LogError, match=r"sim\.mcap is a simulator log \(eps-sim run --log"):
+        read_log(sim_path)
     # a complete eps-rt log with damaged bytes inside a chunk
     data = bytearray(complete_log[0].read_bytes())
     middle = len(data) // 3
