@@ -176,6 +176,8 @@ class ControlCore:
         self.ramp = TorqueRamp(self.torque_limit_nm, safety.ramp_time_s, dt_s)
         self.command_nm = 0.0
         """Last command [Nm]."""
+        self._last_cycle: int | None = None
+        """Grid index of the last step (the stop ramp counts the periods since)."""
 
     @property
     def state(self) -> State:
@@ -201,6 +203,9 @@ class ControlCore:
                          inputs.rx_rejected),
             ramp_done=self.command_nm == 0.0)
         last = self.command_nm
+        # periods since the last cycle: > 1 after missed deadlines (the stop ramp is wall time)
+        periods = 1 if self._last_cycle is None else max(1, cycle - self._last_cycle)
+        self._last_cycle = cycle
         u_controller = math.nan
         if state in _RUNNING:
             if previous not in _RUNNING:
@@ -216,9 +221,9 @@ class ControlCore:
                 u_controller = math.nan
                 stop |= _NAN_VALUE
                 state = self.monitor.force(_NAN_VALUE)
-                u = self.ramp.next(last)
+                u = self.ramp.next(last, periods)
         else:
-            u = self.ramp.next(last)
+            u = self.ramp.next(last, periods)
         # Final clamp, whatever the executor returned: the guarantee of the service.
         if not math.isfinite(u):                  # never: the executor and ramp are finite
             u = last

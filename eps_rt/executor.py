@@ -64,13 +64,15 @@ from eps_rt.friction import FrictionCompensator, make_compensator
 PYTHON_MAX_ORDER = 14
 """Largest order stepped with compiled Python floats under ``implementation="auto"``."""
 
-BEHAVIOUR_VERSION = 4
+BEHAVIOUR_VERSION = 5
 """The executor's numeric behaviour: raised by every change that alters a command's bits.
 
 Logs record it (metadata ``executor.behaviour``, :func:`eps_rt.mcaplog.build_metadata`) and
 ``eps-rt replay`` says so when a log's value is not this one, since the same artifact on the
-same inputs then need not give the same commands. Every change so far is in the bumpless
-start (`ControllerExecutor.reset`), so commands differ from the first activation on:
+same inputs then need not give the same commands. Changes 1-4 are in the bumpless start
+(`ControllerExecutor.reset`), so commands differ from the first activation on; 5 is in the
+core that runs the executor (`eps_rt.core.ControlCore`), counted here because a log's
+commands change with it all the same:
 
 1. be80008: the least-squares steady state of the one input sample given, solved at each
    reset (an SVD and lstsq, untruncated).
@@ -82,6 +84,10 @@ start (`ControllerExecutor.reset`), so commands differ from the first activation
    the sample given: no activation bump at rest, but derivative filters kick at a re-arm.
 4. d72072a: the least-squares steady state of the sample given again, truncated at
    `BUMPLESS_RCOND` so the near-integrator modes are left out of the fit.
+5. The stop ramp counts the loop periods since the last cycle, not the cycles run, so it
+   keeps its wall time after missed deadlines (`eps_rt.safety.TorqueRamp.next`). Commands
+   differ only in a stop ramp whose cycles ran late; a log without a missed deadline there
+   (every lockstep log) gives the same commands as with 4.
 
 Not counted: 8319887 moved orders 15 and 16 from compiled floats to numpy stepping (their
 rounding may differ), a minute after the first service commit and for orders no committed

@@ -11,17 +11,24 @@ from __future__ import annotations
 from eps_rt.errors import LogError
 from eps_rt.logread import EpsLog
 
+ACTIVATION = "from the first activation"
+"""A behaviour change in the bumpless start: commands differ from the first activation on."""
+LATE_RAMP = "only in a stop ramp whose cycles ran late (missed deadlines)"
+"""A behaviour change in the stop ramp after missed deadlines: nowhere else."""
+
 BEHAVIOUR_KEY = "executor.behaviour"
 """Metadata key of the executor behaviour that recorded a log (`eps_rt.mcaplog.build_metadata`)."""
 
-BEHAVIOURS: dict[int, tuple[str, str]] = {
-    1: ("be80008", "be80008's bumpless start, solved at each reset"),
-    2: ("675c87a", "675c87a's bumpless start, a map computed when built"),
-    3: ("5cabd8b", "5cabd8b's at-rest bumpless start"),
-    4: ("d72072a", "d72072a's least-squares bumpless start"),
+BEHAVIOURS: dict[int, tuple[str, str, str]] = {
+    1: ("be80008", "be80008's bumpless start, solved at each reset", ACTIVATION),
+    2: ("675c87a", "675c87a's bumpless start, a map computed when built", ACTIVATION),
+    3: ("5cabd8b", "5cabd8b's at-rest bumpless start", ACTIVATION),
+    4: ("d72072a", "d72072a's least-squares bumpless start", ACTIVATION),
+    5: ("the wall-time stop ramp", "the stop ramp counted in loop periods", LATE_RAMP),
 }
-"""Each value of :data:`eps_rt.executor.BEHAVIOUR_VERSION`: the commit that introduced it and
-a few words (the constant's docstring says more)."""
+"""Each value of :data:`eps_rt.executor.BEHAVIOUR_VERSION`: the commit that introduced it, a
+few words (the constant's docstring says more) and where its commands differ from the one
+before (:data:`ACTIVATION` or :data:`LATE_RAMP`)."""
 
 
 UNLOGGED_UP_TO = 4
@@ -53,6 +60,17 @@ def _behaviour_name(value: int) -> str:
     return BEHAVIOURS[value][1] if value in BEHAVIOURS else "unknown here: a newer executor"
 
 
+def _where_differs(older: int, newer: int, first_activation: int) -> str:
+    """Where commands of behaviour ``older`` and ``newer`` differ (an unknown one: anywhere
+    from the first activation)."""
+    low, high = min(older, newer), max(older, newer)
+    scopes = {BEHAVIOURS[v][2] if v in BEHAVIOURS else ACTIVATION
+              for v in range(low + 1, high + 1)}
+    if scopes == {LATE_RAMP}:
+        return LATE_RAMP
+    return f"from the first activation (cycle {first_activation}) on"
+
+
 def behaviour_note(logged: int | None, running: int, *, first_difference: int | None,
                    first_activation: int | None) -> str | None:
     """One line on what the log's executor behaviour says of a re-execution; None if nothing.
@@ -75,20 +93,18 @@ def behaviour_note(logged: int | None, running: int, *, first_difference: int | 
         return (f"the log was recorded by executor behaviour {running}, the one this replay "
                 f"runs: the executor's numbers do not explain the difference")
     running_text = f"this replay runs {running} ({_behaviour_name(running)})"
-    if logged is None:
-        if first_difference is None:
+    if first_difference is None:
+        if logged is None:
             return None
+        return (f"the log was recorded by executor behaviour {logged} "
+                f"({_behaviour_name(logged)}), {running_text}: on this log both gave the "
+                f"same commands")
+    if logged is None:
         recorded = (f"the log names no executor behaviour (written before eps-rt logged it, "
                     f"by one of 1-{UNLOGGED_UP_TO}); {running_text}")
-        expected = ("commands are expected to differ" if running > UNLOGGED_UP_TO else
-                    f"if it was recorded before {BEHAVIOURS[running][0]}, commands are "
-                    f"expected to differ")
     else:
         recorded = (f"the log was recorded by executor behaviour {logged} "
                     f"({_behaviour_name(logged)}), {running_text}")
-        expected = "commands are expected to differ"
-    if first_difference is None:
-        return f"{recorded}: on this log both gave the same commands"
     if first_activation is None:
         return (f"{recorded}, but the executor never ran on this log (no activation), so "
                 f"that does not explain the difference")
@@ -96,4 +112,17 @@ def behaviour_note(logged: int | None, running: int, *, first_difference: int | 
         return (f"{recorded}, but the first difference (cycle {first_difference}) comes "
                 f"before the first activation (cycle {first_activation}), so that does not "
                 f"explain it")
-    return f"{recorded}: {expected} from the first activation (cycle {first_activation}) on"
+    if logged is not None:
+        return (f"{recorded}: commands are expected to differ "
+                f"{_where_differs(logged, running, first_activation)}")
+    # a log from before the key: by any of 1..UNLOGGED_UP_TO
+    newest = _where_differs(UNLOGGED_UP_TO, running, first_activation)
+    oldest = _where_differs(1, running, first_activation)
+    if newest == oldest:
+        return f"{recorded}: commands are expected to differ {newest}"
+    before = BEHAVIOURS[UNLOGGED_UP_TO][0] if UNLOGGED_UP_TO in BEHAVIOURS else UNLOGGED_UP_TO
+    if running <= UNLOGGED_UP_TO:
+        return (f"{recorded}: if it was recorded before {BEHAVIOURS[running][0]}, commands are "
+                f"expected to differ {oldest}")
+    return (f"{recorded}: if it was recorded before {before}, commands are expected to "
+            f"differ {oldest}; if by {UNLOGGED_UP_TO}, {newest}")

@@ -403,10 +403,17 @@ class TorqueRamp:
         self.step_nm = torque_limit_nm / ramp_time_s * dt_s
         """Largest change per cycle [Nm]."""
 
-    def next(self, previous_nm: float) -> float:
-        """The next command of the ramp after ``previous_nm`` [Nm]."""
-        if previous_nm > self.step_nm:
-            return previous_nm - self.step_nm
-        if previous_nm < -self.step_nm:
-            return previous_nm + self.step_nm
+    def next(self, previous_nm: float, periods: int = 1) -> float:
+        """The command of the ramp ``periods`` loop periods after ``previous_nm`` [Nm].
+
+        A cycle that runs late (deadlines missed since the last one) ramps by the periods
+        elapsed, so the ramp's time is wall time: the command reaches 0 within
+        ``ramp_time_s`` however many cycles ran (the caller's rate clamp still bounds the
+        change per cycle).
+        """
+        step = self.step_nm * periods if periods > 1 else self.step_nm
+        if previous_nm > step:
+            return previous_nm - step
+        if previous_nm < -step:
+            return previous_nm + step
         return 0.0

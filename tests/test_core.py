@@ -85,6 +85,27 @@ def test_timeout_ramps_to_zero_within_ramp_time_with_control_inactive(pi_artifac
     assert all(b <= a for a, b in itertools.pairwise(cmds))
 
 
+def test_stop_ramp_keeps_its_wall_time_when_cycles_run_late(pi_artifact) -> None:
+    """Deadlines missed during a stop: the ramp counts periods, not cycles run, so the
+    command is 0 within ramp_time_s of wall time (at a third of the cycles, 4 Nm took 3x
+    the 0.1 s before); the change per cycle stays within the rate limit."""
+    core = make_core(pi_artifact, ramp_time_s=0.1)
+    k = 0
+    while core.command_nm < LIMIT:
+        core.step(k, ok(r=2.0))
+        k += 1
+    stop_k = k
+    cmds, ks = [], []
+    for k in range(stop_k, stop_k + 300, 3):             # every third deadline runs
+        out = core.step(k, ok(r=2.0, a_t=k - stop_k + 11, a_v=k - stop_k + 11))
+        assert out.state is State.SAFE_STOP
+        cmds.append(out.motor_torque_cmd_nm)
+        ks.append(k)
+    zero = ks[cmds.index(0.0)] - stop_k                  # periods from the stop to 0 Nm
+    assert 97 <= zero <= 100                             # 0.1 s at 1 kHz (step of 3 periods)
+    assert all(abs(b - a) <= RATE * DT for a, b in itertools.pairwise([LIMIT, *cmds]))
+
+
 def test_bumpless_start_first_command_is_the_current_one(pi_artifact) -> None:
     core = make_core(pi_artifact)
     out = core.step(0, ok(r=0.5, y=0.2))                 # INIT -> ACTIVE with an error of 0.3

@@ -27,9 +27,11 @@ def test_a_log_without_the_key_predates_every_later_behaviour() -> None:
     note = behaviour_note(None, running, first_difference=10, first_activation=0)
     assert note.startswith(f"the log names no executor behaviour (written before eps-rt "
                            f"logged it, by one of 1-{UNLOGGED_UP_TO}); this replay runs "
-                           f"{running} (unknown here")
-    assert note.endswith("): commands are expected to differ from the first activation "
-                         "(cycle 0) on")
+                           f"{running} (the stop ramp counted in loop periods)")
+    assert note.endswith(f": if it was recorded before d72072a, commands are expected to "
+                         f"differ from the first activation (cycle 0) on; if by "
+                         f"{UNLOGGED_UP_TO}, only in a stop ramp whose cycles ran late "
+                         f"(missed deadlines)")
     assert behaviour_note(None, running, first_difference=None, first_activation=0) is None
 
 

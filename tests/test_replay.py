@@ -739,8 +739,9 @@ def test_another_executor_behaviour_explains_a_difference_which_is_still_one(
     assert not result.exact and result.log_behaviour == 3
     assert result.command_mismatch is not None and result.command_mismatch.cycle == 500
     line = (f"the log was recorded by executor behaviour 3 (5cabd8b's at-rest bumpless "
-            f"start), this replay runs {BEHAVIOUR_VERSION} (d72072a's least-squares bumpless "
-            f"start): commands are expected to differ from the first activation (cycle 1) on")
+            f"start), this replay runs {BEHAVIOUR_VERSION} (the stop ramp counted in loop "
+            f"periods): commands are expected to differ from the first activation (cycle 1) "
+            f"on")
     assert result.behaviour_note == line
     out = _replay_cli(older)
     assert out.returncode == 3, out.stdout + out.stderr
@@ -763,7 +764,7 @@ def test_another_executor_behaviour_that_gave_the_same_commands_is_said(
     assert out.returncode == 0, out.stdout + out.stderr
     assert out.stdout.splitlines()[1] == (
         "the log was recorded by executor behaviour 1 (be80008's bumpless start, solved at "
-        "each reset), this replay runs 4 (d72072a's least-squares bumpless start): on this log "
+        "each reset), this replay runs 5 (the stop ramp counted in loop periods): on this log "
         "both gave the same commands")
 
 
@@ -782,9 +783,25 @@ def test_a_log_without_the_behaviour_gets_the_before_line(lockstep_log: tuple[Pa
     out = _replay_cli(differing)
     assert out.returncode == 3, out.stdout + out.stderr
     assert ("the log names no executor behaviour (written before eps-rt logged it, by one of "
-            "1-4); this replay runs 4 (d72072a's least-squares bumpless start): if it was "
+            "1-4); this replay runs 5 (the stop ramp counted in loop periods): if it was "
             "recorded before d72072a, commands are expected to differ from the first "
-            "activation (cycle 1) on") in out.stdout.splitlines()
+            "activation (cycle 1) on; if by 4, only in a stop ramp whose cycles ran late "
+            "(missed deadlines)") in out.stdout.splitlines()
+
+
+def test_a_log_of_behaviour_4_may_differ_only_in_a_late_stop_ramp(
+        lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    """Behaviour 5 changed only the stop ramp after missed deadlines: a behaviour-4 log whose
+    command differs is told where the executor change could show, not 'from the first
+    activation on'."""
+    path, _ = lockstep_log
+    older = tmp_path / "behaviour4.mcap"
+    _rewrite_log(path, older, cycle=_command_edit(500), info=_with_behaviour("4"))
+    note = reexecute(read_log(older)).behaviour_note
+    assert note == ("the log was recorded by executor behaviour 4 (d72072a's least-squares "
+                    "bumpless start), this replay runs 5 (the stop ramp counted in loop "
+                    "periods): commands are expected to differ only in a stop ramp whose "
+                    "cycles ran late (missed deadlines)")
 
 
 def test_a_difference_the_executor_behaviour_does_not_explain(lockstep_log: tuple[Path, dict],
@@ -803,7 +820,7 @@ def test_a_difference_the_executor_behaviour_does_not_explain(lockstep_log: tupl
     _rewrite_log(path, same, cycle=_command_edit(500))
     result = reexecute(read_log(same))
     assert not result.exact
-    assert result.behaviour_note == ("the log was recorded by executor behaviour 4, the one "
+    assert result.behaviour_note == ("the log was recorded by executor behaviour 5, the one "
                                      "this replay runs: the executor's numbers do not explain "
                                      "the difference")
     assert result.behaviour_note in result.describe().splitlines()
