@@ -24,7 +24,7 @@ BEHAVIOURS: dict[int, tuple[str, str, str]] = {
     2: ("675c87a", "675c87a's bumpless start, a map computed when built", ACTIVATION),
     3: ("5cabd8b", "5cabd8b's at-rest bumpless start", ACTIVATION),
     4: ("d72072a", "d72072a's least-squares bumpless start", ACTIVATION),
-    5: ("the wall-time stop ramp", "the stop ramp counted in loop periods", LATE_RAMP),
+    5: ("0a7489a", "the stop ramp counted in loop periods", LATE_RAMP),
 }
 """Each value of :data:`eps_rt.executor.BEHAVIOUR_VERSION`: the commit that introduced it, a
 few words (the constant's docstring says more) and where its commands differ from the one
