@@ -73,16 +73,18 @@ def test_a_fault_injected_by_eps_sim_stops_eps_rt_run(netns, tmp_path: Path, kin
     (fault_on_ns,) = [t for t, kind_ in sim_events if kind_ == "fault_on"]
     assert stop_ns >= fault_on_ns
     # the torque limit held on every cycle; from the stop on ControlActive 0, and 0 Nm
-    # once the ramp's cycles ran (ramp_time_s / dt of them: the ramp steps per cycle run,
-    # so on a loop that misses deadlines it takes longer in wall time, see the README)
+    # from ramp_time_s after the stop on, in loop periods (the grid index): the ramp keeps its
+    # wall time on a loop that misses deadlines
     cycles = log.table("/eps/cycle")
     command = np.asarray(cycles["motor_torque_cmd_nm"], dtype=float)
     assert np.max(np.abs(command)) <= TORQUE_LIMIT_NM
     first = int(np.argmax(np.asarray(cycles.log_time_ns) >= stop_ns))
     assert str(cycles["state"][first]) == "SAFE_STOP"
     assert not np.any(np.asarray(cycles["control_active"], dtype=bool)[first:])
-    ramp_cycles = round(RAMP_S * 1000)
-    assert len(command) > first + ramp_cycles and np.all(command[first + ramp_cycles:] == 0.0)
+    ramp_periods = round(RAMP_S * 1000)
+    grid = np.asarray(cycles["cycle"], dtype=np.int64)
+    after = grid >= grid[first] + ramp_periods
+    assert np.any(after) and np.all(command[after] == 0.0)
     # and the last command on the bus: 0 Nm with ControlActive 0
     parser = Parser(messages=["EPS_MotorTorqueCmd"])
     tx = log.table("/can/tx")
