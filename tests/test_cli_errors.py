@@ -582,7 +582,8 @@ def test_design_build_of_a_name_given_twice_builds_it_once(capsys, tmp_path: Pat
     out = tmp_path / "art"
     assert _design(["build", "pid", "pid", "--out", str(out)]) == 0
     captured = capsys.readouterr()
-    assert [line.split()[0] for line in captured.out.splitlines()[1:]] == ["pid"]
+    rows = [line for line in captured.out.splitlines()[1:] if not line.startswith("no order")]
+    assert [line.split()[0] for line in rows] == ["pid"]
     assert f"wrote 1 artifact(s) to {out}" in captured.err
     assert sorted(p.name for p in out.iterdir()) == ["pid.json"]
 
