@@ -138,9 +138,14 @@ class LogClient:
                 "extra_topics": self.extra_topics, "compression": compression,
                 "flush_interval_s": flush_interval_s, "avoid_cpu": avoid_cpu,
                 "parent_pid": os.getpid()}
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "eps_rt.logger"], stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, close_fds=True)
+        try:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "eps_rt.logger"], stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, close_fds=True)
+        except OSError as error:          # e.g. a venv under /root run as another user
+            self._unlink()
+            raise LogError(f"cannot start the log writer ({sys.executable} -m eps_rt.logger): "
+                           f"{error.strerror or error}") from None
         try:
             self.process.stdin.write(json.dumps(spec))
             self.process.stdin.close()

@@ -156,6 +156,27 @@ def test_a_log_client_without_libatomic_leaves_no_ring_file(tmp_path: Path,
     assert not (tmp_path / "log.mcap").exists()
 
 
+def test_a_writer_that_cannot_start_is_a_one_line_error(tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch
+                                                         ) -> None:
+    """The writer's interpreter cannot be run (seen: a venv under /root, the service run as
+    another user): one LogError naming it and the reason, and no ring file left behind;
+    before, Popen's PermissionError reached the user as a traceback."""
+    import sys
+
+    python = tmp_path / "python3"
+    python.write_text("")
+    python.chmod(0o644)                             # not executable, for root too
+    monkeypatch.setattr(sys, "executable", str(python))
+    shm = tmp_path / "shm"
+    shm.mkdir()
+    with pytest.raises(LogError) as info:
+        LogClient(tmp_path / "log.mcap", shm_dir=str(shm))
+    assert str(info.value) == (f"cannot start the log writer ({python} -m eps_rt.logger): "
+                               f"Permission denied")
+    assert list(shm.iterdir()) == []
+
+
 def test_writer_process_logs_every_topic_exactly(tmp_path: Path) -> None:
     path = tmp_path / "log.mcap"
     artifact = tmp_path / "controller.json"
