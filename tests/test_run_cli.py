@@ -193,3 +193,23 @@ def test_a_writer_killed_just_before_the_stop_counts_in_the_summarys_drops(
     assert "log writer exited with -9" in stderr
     assert summary["log_drops"] > 0
     assert f"{summary['log_drops']} records dropped" in stderr
+
+
+def test_the_summary_names_the_cpu_priority_and_spin_it_applied(netns, tmp_path: Path,
+                                                                  pi_path: str) -> None:
+    """The real-time line says which CPU the loop was pinned to, at which SCHED_FIFO
+    priority and with which spin, so a bench engineer tuning rt.cpu sees its effect (it said
+    only 'sched_fifo, affinity, ...'); a refused setting is still named as refused."""
+    cpu = min(os.sched_getaffinity(0))
+    start_peer(netns, tmp_path / "frames.jsonl")
+    done = netns.run([*EPS_RT, "--controller", pi_path, "--reference", "step",
+                      *bus_args(netns), "--duration", "0.3", "--progress", "0",
+                      "--cpu", str(cpu), "--priority", "7", "--spin-us", "300"],
+                     capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    (line,) = [x for x in done.stderr.splitlines() if x.startswith("real-time: ")]
+    if "sched_fifo refused" not in line:
+        assert "sched_fifo (priority 7)" in line, line
+    if "affinity refused" not in line:
+        assert f"affinity (CPU {cpu})" in line, line
+    assert "; spin 300 us" in line, line

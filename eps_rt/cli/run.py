@@ -170,6 +170,19 @@ def phases_line(phases: dict[str, float] | None) -> str:
         f"{name} {value:.1f}" for name, value in phases.items()) + " us"
 
 
+def rt_line(summary: dict[str, Any]) -> str:
+    """``real-time: sched_fifo (priority 49), affinity (CPU 1), ...; spin 450 us``: what was
+    applied, with the priority and CPU it took, the spin, and what the OS refused."""
+    detail = {"sched_fifo": summary.get("rt_priority"), "affinity": summary.get("rt_cpu")}
+    label = {"sched_fifo": "priority", "affinity": "CPU"}
+    applied = [f"{name} ({label[name]} {detail[name]})" if detail.get(name) is not None
+               else name for name in summary["rt_applied"]]
+    spin = summary.get("spin_us")
+    return ("real-time: " + (", ".join(applied) or "none")
+            + (f"; spin {spin} us" if spin is not None else "")
+            + "".join(f"; {k} refused" for k in summary["rt_refused"]))
+
+
 def _print_summary(summary: dict[str, Any], log: Any) -> None:
     late, comp = summary["lateness"], summary["compute"]
     lines = [
@@ -179,8 +192,7 @@ def _print_summary(summary: dict[str, Any], log: Any) -> None:
         f"{late['max_us']:.0f} us; compute p99 {comp['p99_us']:.0f} us (CPU time "
         f"{summary['compute_cpu']['p99_us']:.0f} us)",
         phases_line(summary.get("compute_phases_us")),
-        "real-time: " + (", ".join(summary["rt_applied"]) or "none")
-        + "".join(f"; {k} refused" for k in summary["rt_refused"]),
+        rt_line(summary),
     ]
     for name, health in summary["rx"].items():
         lines.append(f"rx {name}: {health['valid']} valid, {health['rejected']} rejected")
