@@ -72,7 +72,8 @@ def _where_differs(older: int, newer: int, first_activation: int) -> str:
 
 
 def behaviour_note(logged: int | None, running: int, *, first_difference: int | None,
-                   first_activation: int | None) -> str | None:
+                   first_activation: int | None,
+                   late_ramp: bool | None = None) -> str | None:
     """One line on what the log's executor behaviour says of a re-execution; None if nothing.
 
     Parameters
@@ -86,6 +87,10 @@ def behaviour_note(logged: int | None, running: int, *, first_difference: int | 
     first_activation : int or None
         Cycle at which the replayed core first armed the executor (its bumpless start, where
         every behaviour change so far acts); None if it never did.
+    late_ramp : bool or None
+        Whether the first difference is at a stop-ramp cycle that ran after missed deadlines
+        (where behaviour 5 acts, :data:`LATE_RAMP`); None if not known. A change that acts
+        only there does not explain a difference anywhere else (a lockstep log, say).
     """
     if logged == running:
         if first_difference is None:
@@ -112,12 +117,19 @@ def behaviour_note(logged: int | None, running: int, *, first_difference: int | 
         return (f"{recorded}, but the first difference (cycle {first_difference}) comes "
                 f"before the first activation (cycle {first_activation}), so that does not "
                 f"explain it")
+    not_late = (f"the first difference (cycle {first_difference}) is not in a stop ramp "
+                f"whose cycles ran late")
     if logged is not None:
-        return (f"{recorded}: commands are expected to differ "
-                f"{_where_differs(logged, running, first_activation)}")
+        where = _where_differs(logged, running, first_activation)
+        if where == LATE_RAMP and late_ramp is False:
+            return (f"{recorded}, but those differ {LATE_RAMP} and {not_late}, so that does "
+                    f"not explain it")
+        return f"{recorded}: commands are expected to differ {where}"
     # a log from before the key: by any of 1..UNLOGGED_UP_TO
     newest = _where_differs(UNLOGGED_UP_TO, running, first_activation)
     oldest = _where_differs(1, running, first_activation)
+    if newest == LATE_RAMP and late_ramp is False:
+        newest = f"that does not explain it ({not_late})"
     if newest == oldest:
         return f"{recorded}: commands are expected to differ {newest}"
     before = BEHAVIOURS[UNLOGGED_UP_TO][0] if UNLOGGED_UP_TO in BEHAVIOURS else UNLOGGED_UP_TO

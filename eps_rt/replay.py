@@ -436,10 +436,15 @@ def _explain_by_behaviour(result: ReplayResult, logged: int | None, numbers: np.
     result.log_behaviour = logged
     running = [k for k, state in enumerate(result.state) if state in ("ACTIVE", "DEGRADED")]
     first = min((m.index for m in result.mismatches), default=None)
+    # where behaviour 5 acts: a stop-ramp cycle (not ACTIVE/DEGRADED) that ran after missed
+    # deadlines (its grid index more than one past the record before)
+    late_ramp = (first is not None and first > 0 and int(numbers[first]) - int(
+        numbers[first - 1]) > 1 and result.state[first] not in ("ACTIVE", "DEGRADED"))
     result.behaviour_note = behaviour_note(
         result.log_behaviour, BEHAVIOUR_VERSION,
         first_difference=None if first is None else int(numbers[first]),
-        first_activation=int(numbers[running[0]]) if running else None)
+        first_activation=int(numbers[running[0]]) if running else None,
+        late_ramp=late_ramp)
 
 
 @dataclass(frozen=True)

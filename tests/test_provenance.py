@@ -35,6 +35,33 @@ def test_a_log_without_the_key_predates_every_later_behaviour() -> None:
     assert behaviour_note(None, running, first_difference=None, first_activation=0) is None
 
 
+def test_a_late_ramp_change_explains_only_a_difference_in_a_late_stop_ramp() -> None:
+    """Behaviour 5 changed commands only in a stop ramp whose cycles ran after missed
+    deadlines: a behaviour-4 log differing at an ACTIVE cycle (or in a lockstep log) is not
+    explained by it, one differing at such a ramp cycle is."""
+    expected = ("the log was recorded by executor behaviour 4 (d72072a's least-squares "
+                "bumpless start), this replay runs 5 (the stop ramp counted in loop periods)")
+    late = behaviour_note(4, 5, first_difference=900, first_activation=1, late_ramp=True)
+    assert late == (f"{expected}: commands are expected to differ only in a stop ramp whose "
+                    f"cycles ran late (missed deadlines)")
+    elsewhere = behaviour_note(4, 5, first_difference=500, first_activation=1,
+                               late_ramp=False)
+    assert elsewhere == (f"{expected}, but those differ only in a stop ramp whose cycles ran "
+                         f"late (missed deadlines) and the first difference (cycle 500) is "
+                         f"not in a stop ramp whose cycles ran late, so that does not "
+                         f"explain it")
+    # a change in the bumpless start explains a difference anywhere after the activation
+    assert behaviour_note(3, 5, first_difference=500, first_activation=1,
+                          late_ramp=False).endswith(
+        ": commands are expected to differ from the first activation (cycle 1) on")
+    unlogged = behaviour_note(None, 5, first_difference=500, first_activation=1,
+                              late_ramp=False)
+    assert unlogged.endswith(": if it was recorded before d72072a, commands are expected to "
+                             "differ from the first activation (cycle 1) on; if by 4, that "
+                             "does not explain it (the first difference (cycle 500) is not "
+                             "in a stop ramp whose cycles ran late)")
+
+
 def test_only_logs_whose_commands_an_executor_computed_name_a_behaviour(tmp_path) -> None:
     """The service's log names the executor behaviour that computed its commands; a log of
     `eps-rt hil` (the reference and the frames another process answered) and one converted

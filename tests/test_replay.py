@@ -785,23 +785,25 @@ def test_a_log_without_the_behaviour_gets_the_before_line(lockstep_log: tuple[Pa
     assert ("the log names no executor behaviour (written before eps-rt logged it, by one of "
             "1-4); this replay runs 5 (the stop ramp counted in loop periods): if it was "
             "recorded before d72072a, commands are expected to differ from the first "
-            "activation (cycle 1) on; if by 4, only in a stop ramp whose cycles ran late "
-            "(missed deadlines)") in out.stdout.splitlines()
+            "activation (cycle 1) on; if by 4, that does not explain it (the first "
+            "difference (cycle 500) is not in a stop ramp whose cycles ran late)"
+            ) in out.stdout.splitlines()
 
 
 def test_a_log_of_behaviour_4_may_differ_only_in_a_late_stop_ramp(
         lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
-    """Behaviour 5 changed only the stop ramp after missed deadlines: a behaviour-4 log whose
-    command differs is told where the executor change could show, not 'from the first
-    activation on'."""
+    """Behaviour 5 changed only the stop ramp after missed deadlines: a behaviour-4 lockstep
+    log (no deadline missed) whose command differs at an ACTIVE cycle is told that the
+    executor change does not explain it, not that the difference was expected."""
     path, _ = lockstep_log
     older = tmp_path / "behaviour4.mcap"
     _rewrite_log(path, older, cycle=_command_edit(500), info=_with_behaviour("4"))
     note = reexecute(read_log(older)).behaviour_note
     assert note == ("the log was recorded by executor behaviour 4 (d72072a's least-squares "
                     "bumpless start), this replay runs 5 (the stop ramp counted in loop "
-                    "periods): commands are expected to differ only in a stop ramp whose "
-                    "cycles ran late (missed deadlines)")
+                    "periods), but those differ only in a stop ramp whose cycles ran late "
+                    "(missed deadlines) and the first difference (cycle 500) is not in a "
+                    "stop ramp whose cycles ran late, so that does not explain it")
 
 
 def test_a_difference_the_executor_behaviour_does_not_explain(lockstep_log: tuple[Path, dict],
