@@ -244,15 +244,17 @@ def c_loop_cpu(config: str | None = None) -> int:
     """The CPU the C loops are pinned to: the service phases' loop CPU, so that the rows
     compare loops on the same CPU; -1 (not pinned) where the service does not pin.
 
-    The service takes ``rt.cpu`` from ``config`` and the environment (``EPS_RT_RT_CPU``), as
-    ``eps-rt run --config`` does; -1 is the last allowed CPU (:func:`eps_rt.rt.loop_cpu`). A
+    The service takes ``rt.cpu`` from ``config`` (else ``$EPS_RT_CONFIG``) and the
+    environment (``EPS_RT_RT_CPU``), as ``eps-rt run --config`` does, with or without a
+    ``config`` (the service phases inherit the environment); -1 is the last allowed CPU
+    (:func:`eps_rt.rt.loop_cpu`). A
     bench PC's config naming an isolated CPU (``rt.cpu = 3`` with ``isolcpus=3``) puts the C
     loops there too, not on the last allowed one.
     """
     from eps_rt.config import load_config
     from eps_rt.rt import loop_cpu
 
-    cpu = loop_cpu(load_config(file=config)["rt.cpu"] if config else -1)
+    cpu = loop_cpu(load_config(file=config)["rt.cpu"])
     return -1 if cpu is None else cpu
 
 

@@ -333,6 +333,28 @@ def test_the_c_loops_run_on_the_cpu_the_service_phases_pin_to(tmp_path: Path,
     assert c_loop_cpu(str(pinned)) == -1
 
 
+def test_the_c_loops_follow_the_environment_without_a_config(tmp_path: Path,
+                                                             monkeypatch) -> None:
+    """Without --config the service phases still read EPS_RT_RT_CPU and $EPS_RT_CONFIG (they
+    inherit the bench's environment): the C loops must follow them. Before, no --config gave
+    the last allowed CPU whatever the environment said (allowed[-1], not allowed[0])."""
+    import os
+
+    from eps_rt.bench import c_loop_cpu
+
+    allowed = sorted(os.sched_getaffinity(0))
+    monkeypatch.delenv("EPS_RT_CONFIG", raising=False)
+    monkeypatch.setenv("EPS_RT_RT_CPU", str(allowed[0]))
+    assert c_loop_cpu(None) == allowed[0]
+    monkeypatch.setenv("EPS_RT_RT_CPU", "-2")
+    assert c_loop_cpu(None) == -1
+    monkeypatch.delenv("EPS_RT_RT_CPU")
+    pinned = tmp_path / "pc.toml"
+    pinned.write_text(f"[rt]\ncpu = {allowed[0]}\n")
+    monkeypatch.setenv("EPS_RT_CONFIG", str(pinned))
+    assert c_loop_cpu(None) == allowed[0]
+
+
 def test_the_help_states_the_targets_the_verdict_judges(capsys) -> None:
     from eps_rt.benchreport import EXIT_MISSED, TARGETS
     from eps_rt.cli import main
