@@ -240,7 +240,7 @@ def peer_result(summary: dict[str, Any]) -> PhaseResult | None:
     return result
 
 
-def c_loop_cpu(config: str | None = None) -> int:
+def c_loop_cpu(config: str | None = None, rate_hz: float | None = None) -> int:
     """The CPU the C loops are pinned to: the service phases' loop CPU, so that the rows
     compare loops on the same CPU; -1 (not pinned) where the service does not pin.
 
@@ -249,12 +249,15 @@ def c_loop_cpu(config: str | None = None) -> int:
     ``config`` (the service phases inherit the environment); -1 is the last allowed CPU
     (:func:`eps_rt.rt.loop_cpu`). A
     bench PC's config naming an isolated CPU (``rt.cpu = 3`` with ``isolcpus=3``) puts the C
-    loops there too, not on the last allowed one.
+    loops there too, not on the last allowed one. ``rate_hz``: the bench's loop rate, which
+    the service phases are given as ``--rate`` (the config is checked at it: a spin valid at
+    500 Hz is refused at the default 1000).
     """
     from eps_rt.config import load_config
     from eps_rt.rt import loop_cpu
 
-    cpu = loop_cpu(load_config(file=config)["rt.cpu"])
+    given = None if rate_hz is None else {"service.rate_hz": rate_hz}
+    cpu = loop_cpu(load_config(given, file=config)["rt.cpu"])
     return -1 if cpu is None else cpu
 
 
@@ -272,7 +275,7 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
     period_ns = round(1e9 / rate_hz)
     load_start = load_average()
     results: list[PhaseResult] = []
-    cpu = c_loop_cpu(config)
+    cpu = c_loop_cpu(config, rate_hz)
     with tempfile.TemporaryDirectory(prefix="eps-rt-bench-") as tmp:
         workdir = Path(tmp)
         ns = None

@@ -355,6 +355,24 @@ def test_the_c_loops_follow_the_environment_without_a_config(tmp_path: Path,
     assert c_loop_cpu(None) == allowed[0]
 
 
+def test_the_c_loop_cpu_reads_the_config_at_the_benchs_rate(tmp_path: Path,
+                                                           monkeypatch) -> None:
+    """The service phases run at --rate and check the config there: a 600 us spin is valid
+    at 500 Hz (half the period is 1000 us), so the C loops' CPU must be read at that rate
+    too. Before, the config was checked at the default 1000 Hz and refused (ConfigError)
+    after eps-rt bench had accepted it at its rate."""
+    import os
+
+    from eps_rt.bench import c_loop_cpu
+
+    monkeypatch.delenv("EPS_RT_RT_CPU", raising=False)
+    monkeypatch.delenv("EPS_RT_CONFIG", raising=False)
+    allowed = sorted(os.sched_getaffinity(0))
+    pc = tmp_path / "pc.toml"
+    pc.write_text(f"[rt]\ncpu = {allowed[0]}\nspin_us = 600\n")
+    assert c_loop_cpu(str(pc), 500.0) == allowed[0]
+
+
 def test_the_help_states_the_targets_the_verdict_judges(capsys) -> None:
     from eps_rt.benchreport import EXIT_MISSED, TARGETS
     from eps_rt.cli import main
