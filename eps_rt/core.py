@@ -18,11 +18,7 @@ Order within a cycle:
    INIT, SAFE_STOP, FAULT: the stop ramp :class:`eps_rt.safety.TorqueRamp` from the last
    command to 0 Nm; ``control_active`` is 0.
 5. A final clamp to ``+-torque_limit_nm`` and ``+-rate_limit_nm_per_s * dt_s`` around the last
-   command, whatever the executor did: the bound the property tests check. In the stop ramp
-   the step is ``rate_limit_nm_per_s`` times the periods since the last cycle (after missed
-   deadlines: the rate limit in wall time, towards 0 only, since the ramp never moves away
-   from it), so the ramp keeps ``ramp_time_s``; the controller's cycles keep one period's
-   step, so a late cycle never moves the command further than a punctual one. With
+   command, whatever the executor did: the bound the property tests check. With
    ``resolution_nm`` (the service passes MotorTorqueRequest's DBC scale, 1 mNm) the clamp works
    on that grid: the value sent is the value clamped, so the bus's rounding cannot carry it past
    a limit that is not a multiple of the resolution, nor a step past the rate limit.
@@ -211,7 +207,6 @@ class ControlCore:
         periods = 1 if self._last_cycle is None else max(1, cycle - self._last_cycle)
         self._last_cycle = cycle
         u_controller = math.nan
-        steps = 1               # rate-limit steps this cycle may take: the periods, in a ramp
         if state in _RUNNING:
             if previous not in _RUNNING:
                 self.executor.reset(r, y, w, motor_torque_nm=last)
@@ -226,22 +221,21 @@ class ControlCore:
                 u_controller = math.nan
                 stop |= _NAN_VALUE
                 state = self.monitor.force(_NAN_VALUE)
-                u, steps = self.ramp.next(last, periods), periods
+                u = self.ramp.next(last, periods)
         else:
-            u, steps = self.ramp.next(last, periods), periods
+            u = self.ramp.next(last, periods)
         # Final clamp, whatever the executor returned: the guarantee of the service.
         if not math.isfinite(u):                  # never: the executor and ramp are finite
             u = last
         if self.resolution_nm is None:
             limit = self.torque_limit_nm
             u = limit if u > limit else -limit if u < -limit else u
-            step = self.max_step_nm * steps if steps > 1 else self.max_step_nm
-            hi, lo = last + step, last - step
+            hi, lo = last + self.max_step_nm, last - self.max_step_nm
             u = hi if u > hi else lo if u < lo else u
         else:
             q = self.resolution_nm
             n, n_last = round(u / q), round(last / q)
-            n_lim, n_step = self._limit_steps, self._max_steps * steps
+            n_lim, n_step = self._limit_steps, self._max_steps
             n = n_lim if n > n_lim else -n_lim if n < -n_lim else n
             hi, lo = n_last + n_step, n_last - n_step
             u = (hi if n > hi else lo if n < lo else n) * q

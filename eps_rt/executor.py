@@ -85,8 +85,7 @@ commands change with it all the same:
 4. d72072a: the least-squares steady state of the sample given again, truncated at
    `BUMPLESS_RCOND` so the near-integrator modes are left out of the fit.
 5. 0a7489a: the stop ramp counts the loop periods since the last cycle, not the cycles run, so it
-   keeps its wall time after missed deadlines (`eps_rt.safety.TorqueRamp.next`; the core's
-   rate clamp of a ramp cycle widened by the same periods, added before 5 landed). Commands
+   keeps its wall time after missed deadlines (`eps_rt.safety.TorqueRamp.next`). Commands
    differ only in a stop ramp whose cycles ran late; a log without a missed deadline there
    (every lockstep log) gives the same commands as with 4.
 

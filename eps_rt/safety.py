@@ -408,8 +408,10 @@ class TorqueRamp:
 
         A cycle that runs late (deadlines missed since the last one) ramps by the periods
         elapsed, so the ramp's time is wall time: the command reaches 0 within
-        ``ramp_time_s`` however many cycles ran (`eps_rt.core.ControlCore` widens its rate
-        clamp by the same periods during the ramp, so the clamp lets the step through).
+        ``ramp_time_s`` however many cycles ran, as long as the caller's rate clamp (one
+        cycle's ``rate_limit_nm_per_s * dt``, whatever the periods) lets the step through,
+        i.e. ``periods <= rate_limit_nm_per_s * ramp_time_s / torque_limit_nm`` (25 at the
+        defaults); a longer gap, or a rate limit at the ramp's own slope, ramps slower.
         """
         step = self.step_nm * periods if periods > 1 else self.step_nm
         if previous_nm > step:
