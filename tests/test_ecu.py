@@ -290,6 +290,23 @@ def _lockstep_run(channel: str, log_path: Path | None = None) -> tuple[list, dic
     return frames, result.summary()
 
 
+def _lockstep_against(peer, ready: threading.Event, stop: threading.Event,
+                      ecu: SimulatedEcu, channel: str, log_path: Path):
+    """40 lockstep periods of ``ecu`` against the thread ``peer`` on a virtual bus, logged
+    to ``log_path``; the peer is stopped and the log closed whatever happens."""
+    thread = threading.Thread(target=peer, daemon=True)
+    thread.start()
+    ready.wait(timeout=10)
+    log = SimStateLog(log_path)
+    try:
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            return run_lockstep(ecu, bus, duration_s=0.04, wait_timeout_s=5.0, log=log)
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+        log.close()
+
+
 def test_lockstep_log_times_are_when_the_periods_frames_went_out(tmp_path: Path) -> None:
     """In lockstep a period's /sim/state record (and a fault_on event) is stamped before
     its frames reach the service, as in real time, not after the service's command came
@@ -311,20 +328,10 @@ def test_lockstep_log_times_are_when_the_periods_frames_went_out(tmp_path: Path)
                     bus.send(packer.pack("EPS_MotorTorqueCmd",
                                          {"MotorTorqueRequest": 0.0, "ControlActive": 1}))
 
-    thread = threading.Thread(target=peer, daemon=True)
-    thread.start()
-    ready.wait(timeout=10)
     ecu = SimulatedEcu(make_plant(), config=QUIET,
                        faults=(FaultSpec("corrupt_crc", messages=("EPS_RackForce",),
                                          t_start_s=0.0195, t_end_s=0.0295),))
-    log = SimStateLog(tmp_path / "stamps.mcap")
-    try:
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            result = run_lockstep(ecu, bus, duration_s=0.04, wait_timeout_s=5.0, log=log)
-    finally:
-        stop.set()
-        thread.join(timeout=5)
-        log.close()
+    result = _lockstep_against(peer, ready, stop, ecu, channel, tmp_path / "stamps.mcap")
     assert result.lockstep_wait_timeouts == 0 and len(received_ns) == 40
     from mcap.reader import make_reader
 
@@ -570,18 +577,8 @@ def test_lockstep_a_duplicated_command_does_not_step_the_plant_twice(tmp_path: P
                 bus.send(last)
                 k += 1
 
-    thread = threading.Thread(target=peer, daemon=True)
-    thread.start()
-    ready.wait(timeout=10)
     ecu = SimulatedEcu(make_plant("linear"), config=QUIET)
-    log = SimStateLog(tmp_path / "sim.mcap")
-    try:
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            result = run_lockstep(ecu, bus, duration_s=0.04, wait_timeout_s=5.0, log=log)
-    finally:
-        stop.set()
-        thread.join(timeout=5)
-        log.close()
+    result = _lockstep_against(peer, ready, stop, ecu, channel, tmp_path / "sim.mcap")
     assert result.lockstep_wait_timeouts == 0
     assert ecu.parser.health["EPS_MotorTorqueCmd"].counter_repeats == 1
     with open(tmp_path / "sim.mcap", "rb") as handle:
