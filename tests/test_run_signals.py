@@ -36,7 +36,9 @@ def _held_writer(proc: subprocess.Popen, timeout_s: float = 60.0) -> int:
 def test_a_signal_during_the_start_up_is_interrupted_and_leaves_no_writer(
         tmp_path: Path, sig: int) -> None:
     """Before: SIGTERM here killed the service (-15) and left its writer behind, blocked,
-    reparented to init; SIGINT ended it (130) and left the writer behind too."""
+    reparented to init; SIGINT ended it (130) and left the writer behind too. Now SIGTERM,
+    a stop asked for (systemctl stop), exits 0 (130 would mark the unit failed), SIGINT
+    130, and neither leaves a writer."""
     fifo = tmp_path / "held.mcap"
     os.mkfifo(fifo)
     proc = subprocess.Popen([sys.executable, "-m", "eps_rt.cli", "run", "-i", "virtual",
@@ -47,8 +49,13 @@ def test_a_signal_during_the_start_up_is_interrupted_and_leaves_no_writer(
         writer = _held_writer(proc)
         proc.send_signal(sig)
         _, stderr = proc.communicate(timeout=60)
-        assert proc.returncode == 130, stderr
-        assert stderr.strip().splitlines()[-1] == "interrupted"
+        if sig == signal.SIGTERM:                        # a stop asked for: clean, exit 0
+            assert proc.returncode == 0, stderr
+            assert stderr.strip().splitlines()[-1] == ("stopped by SIGTERM during the "
+                                                       "start-up: nothing was sent")
+        else:
+            assert proc.returncode == 130, stderr
+            assert stderr.strip().splitlines()[-1] == "interrupted"
         assert "Traceback" not in stderr
         assert not Path(f"/proc/{writer}").exists()      # killed and reaped by the service
     finally:

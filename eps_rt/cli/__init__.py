@@ -52,6 +52,12 @@ EXIT_INTERRUPTED = 130
 """Exit status after Ctrl-C (SIGINT) outside a handler's own shutdown: 128 + 2, as a shell."""
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM before a command's own handlers are up (`eps-rt run`'s start-up): a stop that
+    was asked for (``systemctl stop``, a script's timeout), so it ends the start cleanly,
+    exit 0, as issue 4 has SIGTERM end the running service; SIGINT stays ``interrupted``."""
+
+
 def _interrupted() -> int:
     print("interrupted", file=sys.stderr)
     return EXIT_INTERRUPTED
@@ -70,6 +76,9 @@ def run_main(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
             raise
         print(f"error: {error}", file=sys.stderr)
         return 1
+    except Terminated:
+        print("stopped by SIGTERM during the start-up: nothing was sent", file=sys.stderr)
+        return 0
     except KeyboardInterrupt:
         return _interrupted()
 
