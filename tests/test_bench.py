@@ -250,6 +250,19 @@ def test_bench_prints_its_verdict_last_and_exits_with_it(capsys, tmp_path: Path)
     assert status == 0 and out[-1].startswith("verdict: nothing judged")
 
 
+def test_baseline_phases_at_another_rate_need_no_controller(capsys) -> None:
+    """The time.sleep and C phases run no controller: at 1250 Hz the 1 ms DEFAULT artifact
+    does not stop them (it was refused on its dt before any phase ran)."""
+    from eps_rt.cli import main
+
+    status = main(["bench", "--phases", "sleep", "--rate", "1250", "--duration", "0.1",
+                   "--plot", ""])
+    captured = capsys.readouterr()
+    assert status == 0, captured.err
+    assert "1250 Hz" in captured.out.splitlines()[0]
+    assert captured.out.strip().splitlines()[-1].startswith("verdict: nothing judged")
+
+
 @pytest.mark.parametrize(("argv", "needle"), [
     # before: the phases ran, then matplotlib's ValueError reached the user as a traceback
     (["--plot", "bench.txt"], "--plot {tmp}/bench.txt: must end in .png"),

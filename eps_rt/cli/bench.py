@@ -57,8 +57,11 @@ def _run(args: argparse.Namespace) -> int:
         # a bad file: refused now with its one-line reason, not by the first phase's service
         load_config({"service.rate_hz": args.rate}, file=args.config)   # at the bench's rate
     # a missing or bad artifact: refused now, not by the service of the first phase minutes
-    # later (a misspelt name once benched a stand-in PI instead, with a note on stderr)
-    load_artifact(args.controller, expected_dt_s=1.0 / args.rate)
+    # later (a misspelt name once benched a stand-in PI instead, with a note on stderr);
+    # only the service phases run one: without them the default is not checked ('--phases
+    # sleep,c --rate 1250' was refused on the 1 ms DEFAULT), a controller named still is
+    if args.controller != "default" or any(p in ("service", "service_nolog") for p in phases):
+        load_artifact(args.controller, expected_dt_s=1.0 / args.rate)
 
     def say(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
