@@ -155,6 +155,10 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
             stderr = service_err_path.read_text(errors="replace").strip()
             raise BenchError(f"eps-rt run failed ({service.returncode}): "
                              f"{stderr.splitlines()[-1] if stderr else ''}")
+        # a peer that died mid-phase left the loop open for the rest of it: the figures
+        # would be partly an idle service's, which check_loop_closed cannot see
+        check_peer_alive(peer_proc, peer_label, peer_err_path,
+                         when=f"during the {name} phase, so the loop was open for part of it")
     finally:
         ns.stop_all(STOP_TIMEOUT_S)                          # also on Ctrl-C: no orphans
     data = json.loads(summary_path.read_text())
@@ -201,12 +205,14 @@ def _last_line(path: Path) -> str:
     return lines[-1].strip() if lines else ""
 
 
-def check_peer_alive(proc: subprocess.Popen, label: str, stderr_path: Path) -> None:
-    """Refuse to start the service against a peer that has already exited (BenchError naming
-    the peer, its status and the last line it wrote)."""
+def check_peer_alive(proc: subprocess.Popen, label: str, stderr_path: Path,
+                     when: str = "before eps-rt run started") -> None:
+    """Refuse a phase whose peer has exited (BenchError naming the peer, its status and the
+    last line it wrote): before the service starts, or ``when`` it should still run (the
+    peer is given 30 s beyond the phase, so any exit before its end is a failure)."""
     if proc.poll() is not None:
-        raise BenchError(f"the peer ({label}) exited ({proc.returncode}) before eps-rt run "
-                         f"started: {_last_line(stderr_path) or 'no error output'}")
+        raise BenchError(f"the peer ({label}) exited ({proc.returncode}) {when}: "
+                         f"{_last_line(stderr_path) or 'no error output'}")
 
 
 def check_loop_closed(name: str, summary: dict[str, Any], label: str,

@@ -445,6 +445,11 @@ def test_a_peer_that_died_stops_the_phase_with_its_last_words(tmp_path: Path) ->
     finally:
         alive.kill()
         alive.wait()
+    # killed mid-phase (the state the phase checks after eps-rt run ends)
+    with pytest.raises(BenchError) as info:
+        check_peer_alive(alive, "scripted peer", err, when="during the service phase")
+    assert str(info.value) == ("the peer (scripted peer) exited (-9) during the service "
+                               "phase: error: cannot open the CAN bus")
 
 
 def test_a_loop_that_never_closed_is_no_result(tmp_path: Path) -> None:
