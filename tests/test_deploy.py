@@ -18,6 +18,7 @@ import shlex
 import shutil
 import stat
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -289,3 +290,15 @@ def test_can_setup_speaks_under_the_name_the_unit_installs_it_as(tmp_path: Path)
                          text=True, timeout=30)
     assert run.returncode == 1
     assert run.stderr.startswith("eps-rt-can-setup: no interface can9 ")
+
+
+def test_the_vm_runner_that_cannot_start_exits_75_not_a_pytest_status(tmp_path: Path) -> None:
+    """No qemu on the PATH: one error line and 75 (EX_TEMPFAIL), which test_vm.py skips on
+    outside CI. It was 3, pytest's own internal-error status, so an internal error of the
+    pytest inside the VM was skipped as a VM that could not run."""
+    runner = Path(__file__).resolve().parent.parent / "deploy" / "vm" / "run_socketcan_tests.py"
+    done = subprocess.run([sys.executable, str(runner)], capture_output=True, text=True,
+                          env={**os.environ, "PATH": str(tmp_path)}, timeout=60)
+    assert done.returncode == 75, done.stderr
+    assert done.stderr.strip() == ("error: qemu-system-x86_64 not found: apt-get install "
+                                   "qemu-system-x86")

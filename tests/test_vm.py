@@ -19,7 +19,7 @@ pytestmark = [pytest.mark.vm, pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parent.parent
 RUNNER = REPO / "deploy" / "vm" / "run_socketcan_tests.py"
-EXIT_VM_FAILED = 3
+EXIT_VM_FAILED = 75            # the runner's: the VM could not run (never a pytest status)
 VM_TIMEOUT_S = 900
 """The emulated guest is slow, and slower still on a loaded host: about 2-4 min here."""
 SOCKETCAN_TESTS = (

@@ -13,7 +13,7 @@ Usage::
     python deploy/vm/run_socketcan_tests.py                 # all socketcan tests
     python deploy/vm/run_socketcan_tests.py -- -k candump   # extra pytest arguments
 
-Exit status: the in-VM pytest's exit status; 3 when the VM could not run (missing qemu or
+Exit status: the in-VM pytest's exit status (0-5); 75 when the VM could not run (missing qemu or
 kernel, boot failure, timeout); the reason is printed on stderr. Needs, on Debian:
 ``apt-get install qemu-system-x86 linux-image-amd64 initramfs-tools can-utils``.
 
@@ -40,7 +40,9 @@ GUEST_INIT = HERE / "guest_init.sh"
 INITRD_MODULES = ("9p", "9pnet", "9pnet_virtio", "virtio_pci", "netfs")
 BEGIN_MARKER = "=== EPS-VM-BEGIN ==="
 END_PATTERN = re.compile(r"=== EPS-VM-END rc=(\d+)")
-EXIT_VM_FAILED = 3
+EXIT_VM_FAILED = 75
+"""The VM could not run (sysexits' EX_TEMPFAIL): not one of pytest's own statuses 0-5, so an
+internal error of the pytest in the VM (3) is never taken for a VM that could not start."""
 
 
 class VmError(RuntimeError):
