@@ -67,6 +67,30 @@ def test_command_never_exceeds_limit_or_rate_whatever_the_inputs(pi_artifact, st
         previous = u
 
 
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.one_of(cycle_inputs, st.just(None)), st.integers(1, 40)),
+                min_size=1, max_size=200),
+       st.sampled_from(["never", "auto"]))
+def test_limits_hold_per_cycle_run_whatever_the_deadlines_missed(pi_artifact, stream,
+                                                                 recovery) -> None:
+    """Cycles that run after missed deadlines (grid gaps of 1-40 periods, as a stalled loop
+    gives): the limit and one period's rate step per cycle run still hold (the stop ramp
+    counts the periods, 0a7489a, but never past the rate clamp), and outside ACTIVE and
+    DEGRADED the command only moves towards 0."""
+    core = make_core(pi_artifact, recovery=recovery, recovery_ticks=5)
+    previous, k = 0.0, 0
+    for inputs, gap in stream:
+        out = core.step(k, inputs if inputs is not None else ok())
+        u = out.motor_torque_cmd_nm
+        assert math.isfinite(u) and abs(u) <= LIMIT
+        assert abs(u - previous) <= RATE * DT * (1 + 1e-12)
+        if out.state not in (State.ACTIVE, State.DEGRADED):
+            assert not out.control_active
+            assert abs(u) <= abs(previous) and u * previous >= 0.0
+        previous = u
+        k += gap
+
+
 def test_timeout_ramps_to_zero_within_ramp_time_with_control_inactive(pi_artifact) -> None:
     core = make_core(pi_artifact, ramp_time_s=0.1)
     k = 0
