@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from eps_rt.artifact import load_artifact, write_artifact
@@ -67,10 +67,17 @@ def test_command_never_exceeds_limit_or_rate_whatever_the_inputs(pi_artifact, st
         previous = u
 
 
+_SATURATE_THEN_STALL = [(CoreInputs(2.0, 0.0, 0.0, 0, 0, 0), 1)] * 6 + [
+    (CoreInputs(2.0, 0.0, 0.0, 50, 50, 0), 30)] * 3
+"""4 Nm, then a sensor timeout whose ramp cycles come 30 periods apart (a ramp step of 1.2 Nm
+that only a clamp widened by the gap would send)."""
+
+
 @settings(max_examples=100, deadline=None)
 @given(st.lists(st.tuples(st.one_of(cycle_inputs, st.just(None)), st.integers(1, 40)),
                 min_size=1, max_size=200),
        st.sampled_from(["never", "auto"]))
+@example(_SATURATE_THEN_STALL, "never")
 def test_limits_hold_per_cycle_run_whatever_the_deadlines_missed(pi_artifact, stream,
                                                                  recovery) -> None:
     """Cycles that run after missed deadlines (grid gaps of 1-40 periods, as a stalled loop
