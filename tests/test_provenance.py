@@ -86,3 +86,24 @@ def test_only_logs_whose_commands_an_executor_computed_name_a_behaviour(tmp_path
     assert read_log(service).info[BEHAVIOUR_KEY] == str(BEHAVIOUR_VERSION)
     for path in (hil, tmp_path / "converted.mcap"):
         assert BEHAVIOUR_KEY not in read_log(path, require_eps_rt=False).info, path
+
+
+def test_the_readme_quotes_the_lines_replay_prints() -> None:
+    """README's replay section quotes the provenance lines of the running behaviour; after
+    behaviour 5 (0a7489a) it still said 'this replay runs 4 (d72072a's ...)' and 'every
+    change so far is in the bumpless start'."""
+    from pathlib import Path
+
+    from eps_rt.executor import BEHAVIOUR_VERSION
+
+    readme = Path(__file__).resolve().parent.parent / "README.md"
+    text = " ".join(readme.read_text().split())          # a quote wraps over lines
+    v = BEHAVIOUR_VERSION
+    assert behaviour_note(3, v, first_difference=9, first_activation=0) in text
+    late = behaviour_note(4, v, first_difference=900, first_activation=0, late_ramp=True)
+    assert late.split("): ", 1)[1] in text               # after the 'runs 5 (...)' part
+    elsewhere = behaviour_note(4, v, first_difference=9, first_activation=0,
+                               late_ramp=False).replace("(cycle 9)", "(cycle N)")
+    assert elsewhere.split("periods), ", 1)[1] in text
+    unlogged = behaviour_note(None, v, first_difference=9, first_activation=0, late_ramp=True)
+    assert unlogged.split("; if by", 1)[0] in text
