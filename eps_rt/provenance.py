@@ -86,7 +86,7 @@ def behaviour_note(logged: int | None, running: int, *, first_difference: int | 
         Cycle of the first differing output; None when every output was reproduced.
     first_activation : int or None
         Cycle at which the replayed core first armed the executor (its bumpless start, where
-        every behaviour change so far acts); None if it never did.
+        behaviours 1-4 act); None if it never did.
     late_ramp : bool or None
         Whether the first difference is at a stop-ramp cycle that ran after missed deadlines
         (where behaviour 5 acts, :data:`LATE_RAMP`); None if not known. A change that acts

@@ -127,8 +127,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "rest unchecked). A log recorded by another executor behaviour (metadata "
                     "executor.behaviour; absent in logs from before it was logged) gets one "
                     "line saying so beside the difference, and whether that explains it (a "
-                    "difference from the first activation on); it still exits 3, since the "
-                    "commands differ. --controller OTHER computes "
+                    "difference from the first activation on for behaviours 1-4, the bumpless "
+                    "start; only in a stop ramp whose cycles ran after missed deadlines for "
+                    "5); it still exits 3, since the commands differ. --controller OTHER "
+                    "computes "
                     "what another controller would have commanded on the same inputs (open "
                     "loop) and writes a comparison. --to-bus sends the logged frames on a CAN "
                     "bus with their original timing instead (also .asc/.blf/.csv/.log files).")
