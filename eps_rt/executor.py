@@ -84,8 +84,9 @@ commands change with it all the same:
    the sample given: no activation bump at rest, but derivative filters kick at a re-arm.
 4. d72072a: the least-squares steady state of the sample given again, truncated at
    `BUMPLESS_RCOND` so the near-integrator modes are left out of the fit.
-5. 0a7489a: the stop ramp counts the loop periods since the last cycle, not the cycles run, so it
-   keeps its wall time after missed deadlines (`eps_rt.safety.TorqueRamp.next`). Commands
+5. 0a7489a: the stop ramp counts the loop periods since the last cycle, not the cycles run,
+   so it keeps its wall time after missed deadlines while the core's one-period rate clamp
+   lets the step through (`eps_rt.safety.TorqueRamp.next`). Commands
    differ only in a stop ramp whose cycles ran late; a log without a missed deadline there
    (every lockstep log) gives the same commands as with 4.
 
