@@ -7,13 +7,13 @@ A key nothing reads is a typo that would leave the runtime's default in force: a
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from eps_rt.errors import DesignError
 from eps_rt.friction import ADAPTATION_PARAMETERS, COULOMB_FEEDFORWARD, DISTURBANCE_OBSERVER
+from eps_rt.tomlfile import load_toml
 
 DEFAULT_SETTINGS_PATH = Path(__file__).with_name("data") / "friction.toml"
 
@@ -27,13 +27,7 @@ def load_settings(path: str | Path | None = None) -> dict:
         The file is missing or not TOML, or has no ``[compensation]`` table.
     """
     file = Path(path) if path is not None else DEFAULT_SETTINGS_PATH
-    try:
-        with file.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise DesignError(f"friction settings '{file}' not found") from None
-    except tomllib.TOMLDecodeError as error:
-        raise DesignError(f"friction settings '{file}': not valid TOML ({error})") from None
+    doc = load_toml(file, "friction settings", DesignError)
     if not isinstance(doc.get("compensation"), dict):
         raise DesignError(f"friction settings '{file}': missing table [compensation]")
     check_settings(doc, f"friction settings '{file}'")
