@@ -33,7 +33,7 @@ from typing import Any
 
 import can
 
-from eps_rt.rt import RealTime, loop_cpu
+from eps_rt.rt import RealTime
 from eps_rt.timing import Tick, Ticker
 
 SYNC_SLEW = 1e-3
@@ -182,7 +182,7 @@ def run_loop(service: Any, *, duration_s: float | None = None,
     summary["rt_refused"] = dict(rt.refused)
     summary["spin_us"] = rt_config.spin_us
     summary["rt_priority"] = rt_config.priority if "sched_fifo" in applied else None
-    summary["rt_cpu"] = loop_cpu(rt_config.cpu) if "affinity" in applied else None
+    summary["rt_cpu"] = rt.cpu
     if sync:
         summary["sync_fallbacks"] = counters["sync_fallbacks"]
     service.event("stop", f"{summary['cycles']} cycles, {summary['overruns']} overruns, "

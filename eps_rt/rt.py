@@ -201,6 +201,8 @@ class RealTime:
         self.config = config
         self.applied: list[str] = []
         self.refused: dict[str, str] = {}
+        self.cpu: int | None = None
+        """The CPU the process was pinned to (None: not pinned)."""
         self._report = report or (lambda setting, reason: None)
         self._saved: dict[str, object] = {}
 
@@ -228,6 +230,7 @@ class RealTime:
                 self._saved["affinity"] = os.sched_getaffinity(0)
                 os.sched_setaffinity(0, {cpu})
                 self.applied.append("affinity")
+                self.cpu = cpu
             except OSError as error:
                 self._refuse("affinity", f"sched_setaffinity({{{cpu}}}): {error.strerror} "
                                          f"(this process may run on CPUs "
