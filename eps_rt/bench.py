@@ -175,9 +175,9 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
         result.notes.append(f"compute as CPU time (the thread's clock: time preempted left "
                             f"out) p50/p99/p99.9 {cpu['p50_us']:.0f}/"
                             f"{cpu['p99_us']:.0f}/{cpu['p999_us']:.0f} us")
-    if data.get("compute_phases_us"):
-        from eps_rt.cli.run import phases_line
+    from eps_rt.cli.run import phases_line, rt_line  # the lines eps-rt run prints
 
+    if data.get("compute_phases_us"):
         result.notes.append(phases_line(data["compute_phases_us"]))
     result.notes.append(f"bus: {' '.join(bus[1::2])}; peer: {peer_label}; final state "
                         f"{data['state']}"
@@ -187,11 +187,7 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
     rx = data["rx"].get("EPS_TorqueSensor", {})
     result.notes.append(f"sensor frames valid {rx.get('valid', 0)}, rejected "
                         f"{rx.get('rejected', 0)}")
-    spin = f"; spin {data['spin_us']} us" if "spin_us" in data else ""
-    if data["rt_refused"]:
-        result.notes.append("rt refused: " + ", ".join(data["rt_refused"]) + spin)
-    else:
-        result.notes.append("rt: " + ", ".join(data["rt_applied"]) + spin)
+    result.notes.append(rt_line(data))
     if peer_summary_path.exists():
         result.peer = peer_result(json.loads(peer_summary_path.read_text()))
     return result
