@@ -132,9 +132,8 @@ def behaviour_note(logged: int | None, running: int, *, first_difference: int | 
         newest = f"that does not explain it ({not_late})"
     if newest == oldest:
         return f"{recorded}: commands are expected to differ {newest}"
-    before = BEHAVIOURS[UNLOGGED_UP_TO][0] if UNLOGGED_UP_TO in BEHAVIOURS else UNLOGGED_UP_TO
     if running <= UNLOGGED_UP_TO:
         return (f"{recorded}: if it was recorded before {BEHAVIOURS[running][0]}, commands are "
                 f"expected to differ {oldest}")
-    return (f"{recorded}: if it was recorded before {before}, commands are expected to "
-            f"differ {oldest}; if by {UNLOGGED_UP_TO}, {newest}")
+    return (f"{recorded}: if it was recorded before {BEHAVIOURS[UNLOGGED_UP_TO][0]}, commands "
+            f"are expected to differ {oldest}; if by {UNLOGGED_UP_TO}, {newest}")
