@@ -50,6 +50,7 @@ from bench_sim.faultspec import FaultSpec, check_overlaps
 from bench_sim.scenarios import Scenario, hold_scenario
 from eps_rt.codec import Packer, Parser, load_dbc
 from eps_rt.errors import ConfigError, ModelError
+from eps_rt.timing import next_slot_start
 
 MODELS = ("nonlinear", "detailed", "linear")
 SENT_MESSAGES = ("EPS_TorqueSensor", "EPS_RotorVelocity", "EPS_RackForce", "EPS_SteeringAngle",
@@ -338,7 +339,7 @@ class SimulatedEcu:
         # and an index divisible by the period was then skipped with its frames
         k = self.period_index
         if k >= self._next_aux_k:
-            self._next_aux_k = _next_slot(k, self._aux_every)
+            self._next_aux_k = next_slot_start(k, self._aux_every)
             plant = self.plant
             out += send("EPS_RackForce", {"RackForce": self._clip(
                 ("EPS_RackForce", "RackForce"), round(plant.rack_load_force_n))},
@@ -353,7 +354,7 @@ class SimulatedEcu:
             out += send("EPS_VehicleSpeed", {"VehicleSpeed": self.scenario.vehicle_speed_kph},
                         fault_t, self.packer)
         if self.scenario.reference is not None and k >= self._next_ref_k:
-            self._next_ref_k = _next_slot(k, self._ref_every)
+            self._next_ref_k = next_slot_start(k, self._ref_every)
             ref = self.scenario.reference_nm(0.0 if ts is None else ts)
             out += send("EPS_TorqueReference",
                         {"SteeringTorqueReference": self._clip(
@@ -411,17 +412,11 @@ class SimulatedEcu:
         return record
 
 
-def _periods_per_slot(slot_s: float, rate_hz: float) -> tuple[int, int]:
-    """ECU periods per slot of a slower message, an exact fraction (numerator, denominator),
-    at least 1: 12.5 for 10 ms at 1250 Hz, so the message keeps its period at an ECU rate
-    that is no multiple of it (rounded to whole periods it went out every 12: 104 Hz)."""
+def _periods_per_slot(slot_s: float, rate_hz: float) -> Fraction:
+    """ECU periods per slot of a slower message, an exact fraction at least 1: 12.5 for
+    10 ms at 1250 Hz, so the message keeps its period at an ECU rate that is no multiple of
+    it (rounded to whole periods it went out every 12: 104 Hz); the slots are
+    :func:`eps_rt.timing.next_slot_start`'s."""
     periods = (Fraction(slot_s).limit_denominator(1_000_000)
                * Fraction(rate_hz).limit_denominator(1_000_000))
-    periods = max(periods, Fraction(1))
-    return periods.numerator, periods.denominator
-
-
-def _next_slot(k: int, slot: tuple[int, int]) -> int:
-    """First period index of the slot after the one period ``k`` is in: ceil(n num / den)."""
-    num, den = slot
-    return -(-((k * den) // num + 1) * num // den)
+    return max(periods, Fraction(1))

@@ -60,6 +60,7 @@ from eps_rt.servicestats import (  # noqa: F401 (PHASES re-exported: the summary
     SEND,
     RunStatistics,
 )
+from eps_rt.timing import next_slot_start
 
 _thread_time_ns = time.thread_time_ns
 
@@ -163,9 +164,9 @@ class Service(ReceiveSide, RunStatistics, Housekeeping):
         self.period_ns = config.period_ns
         self.start_ns = start_ns
         status_period = Fraction(config.rate_hz) / Fraction(config["service.status_rate_hz"])
-        self._status_period_k = (status_period.numerator, status_period.denominator)
-        """Cycles per status slot as an exact fraction (numerator, denominator): 12.5 at
-        1250 Hz, so the status frame keeps its rate (100 Hz) at a loop rate that is no
+        self._status_period_k = status_period
+        """Cycles per status slot as an exact fraction (`eps_rt.timing.next_slot_start`):
+        12.5 at 1250 Hz, so the status frame keeps its rate (100 Hz) at a loop rate that is no
         multiple of it; a whole number of cycles (rounded) sent 104.2 Hz there."""
         self.status_every = max(1, round(status_period))
         """Cycles per status slot, rounded (the progress line's period is a whole number)."""
@@ -274,8 +275,7 @@ class Service(ReceiveSide, RunStatistics, Housekeeping):
         phase_ns[ENCODE] += _pc() - t2_ns
         sent_faults = self._send(cmd, now_ns)
         if k >= self._next_status_k:
-            num, den = self._status_period_k      # slot n starts at ceil(n num / den)
-            self._next_status_k = -(-((k * den) // num + 1) * num // den)
+            self._next_status_k = next_slot_start(k, self._status_period_k)
             sent_faults |= self._send_status(now_ns)
             self._housekeeping(k, now_ns)
         self._pending_faults = sent_faults

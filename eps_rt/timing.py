@@ -18,6 +18,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 
@@ -213,3 +214,16 @@ class LatencyStats:
             stats.sum_us += (stats.max_seen_us + (c - 1) * 0.5 * (top + stats.max_seen_us)
                              - (top + 0.5) * c)
         return stats
+
+
+def next_slot_start(k: int, periods_per_slot: Fraction) -> int:
+    """First period index of the slot after the one period ``k`` is in.
+
+    Slots of a slower periodic frame, ``periods_per_slot`` periods each (an exact fraction,
+    at least 1: 12.5 for a 10 ms frame at 1250 Hz), slot n starting at ceil(n p): the frame
+    goes out at the first period a loop runs at or after that index, so it keeps its rate
+    at any loop rate, and a loop that skips indices (missed deadlines) skips no slot. Used
+    by the service's status frame and the simulated ECU's 10 ms messages.
+    """
+    num, den = periods_per_slot.numerator, periods_per_slot.denominator
+    return -(-((k * den) // num + 1) * num // den)
