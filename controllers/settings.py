@@ -103,7 +103,7 @@ def check_common(doc: Mapping, where: str) -> None:
     ------
     DesignError
         An unknown table or key (a typo), a missing ``dt_s``, or a key of the wrong type or
-        sign.
+        sign (``[plant] params`` not a string).
     """
     check_known_keys({k: v for k, v in doc.items() if not k.startswith("_")},
                      (*COMMON_KEYS, *CONTROLLER_TABLES), where, "table")
@@ -121,6 +121,10 @@ def check_common(doc: Mapping, where: str) -> None:
         number(red, key, f"{where} [reduction]")
     number(red, "prewarp_hz", f"{where} [reduction]", inclusive=True)
     flag(doc.get("acceptance", {}), "robust_stability", f"{where} [acceptance]")
+    params = doc.get("plant", {}).get("params", "")
+    if not isinstance(params, str):   # a number reached Path() deep in the build: a traceback
+        raise DesignError(f"{where} [plant]: 'params' must be a path string (\"\": the shipped "
+                          f"bench_sim/data/eps_default.toml), got {params!r}")
 
 
 def check_section(section: Mapping, where: str) -> None:

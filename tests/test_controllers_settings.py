@@ -82,3 +82,17 @@ def test_a_misspelt_controller_key_is_refused_before_any_synthesis(tmp_path: Pat
         build_one(name.split(".")[0], doc, load_params(), nonlinear_plant=None)
     assert str(info.value).startswith(f"{design} {line}")
     assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("value", ["5", "true", '["a.toml"]'])
+def test_a_plant_params_that_is_no_path_is_one_line(tmp_path: Path, value: str, design_with,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    # a number here went to Path() inside the build: TypeError traceback, exit 1
+    design = design_with("plant", 'params = ""', f"params = {value}")
+    out = tmp_path / "art"
+    assert design_main(["build", "pid", "--design", str(design), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.strip() == (f"error: design file '{design}' [plant]: 'params' must be a path "
+                           f"string (\"\": the shipped bench_sim/data/eps_default.toml), got "
+                           f"{tomllib.loads(f'x = {value}')['x']!r}")
+    assert "Traceback" not in err and not out.exists()
