@@ -68,6 +68,7 @@ ROAD_MAX_SINES = 1000
 """Most sines of a ``road`` signal: each is evaluated every period, in real time too."""
 _SIGNAL_OF = {"driver_angle": "driver_angle_rad", "rack_force": "rack_force_n",
               "reference": "reference_nm"}
+_UNIT_OF = {"driver_angle": "rad", "rack_force": "N", "reference": "Nm"}
 
 
 @dataclass(frozen=True)
@@ -155,8 +156,12 @@ def signal_from_mapping(table: Mapping[str, object], which: str, source: str) ->
     kind = data.pop("kind", None)
     if kind not in SIGNAL_KINDS:
         raise ConfigError(f"{src}: kind = {kind!r}, expected one of {', '.join(SIGNAL_KINDS)}")
+    if which == "reference":    # the publishing period (read by scenario_from_mapping)
+        data.pop("period_s", None)
+    if kind == "manoeuvre" and "unit" in data:  # its signal has its own unit: deg was ignored
+        raise ConfigError(f"{src}: 'unit' is not for kind manoeuvre (the manoeuvre's "
+                          f"{which} signal is in {_UNIT_OF[which]} already)")
     unit = data.pop("unit", "rad" if which == "driver_angle" else "")
-    data.pop("period_s", None)
     if which == "driver_angle":
         if unit not in ("rad", "deg"):
             raise ConfigError(f"{src}: unit = {unit!r}, expected 'rad' or 'deg'")
@@ -166,15 +171,17 @@ def signal_from_mapping(table: Mapping[str, object], which: str, source: str) ->
                           "reference Nm)")
     else:
         scale = 1.0
-    units = {"driver_angle": "rad", "rack_force": "N", "reference": "Nm"}[which]
+    units = _UNIT_OF[which]
     allowed = {"constant": {"value"}, "step": {"amplitude", "t_step_s", "rise_s", "offset"},
                "sine": {"amplitude", "frequency_hz", "t_start_s", "offset"},
                "table": {"t_s", "values"}, "road": {"rms", "f_min_hz", "f_max_hz", "n", "seed"},
                "manoeuvre": {"manoeuvre"}}[kind]
     extra = sorted(set(data) - allowed)
-    if extra:
+    if extra:   # period_s too outside [reference]: nothing reads it there
         raise ConfigError(f"{src}: unknown key '{extra[0]}' for kind {kind} "
-                          f"(known: {', '.join(sorted(allowed))})")
+                          f"(known: {', '.join(sorted(allowed))}"
+                          + ("; period_s is a key of [reference] only" if extra[0] == "period_s"
+                             else "") + ")")
     if kind == "constant":
         value = _number(data, "value", src) * scale
         return Signal(kind, f"constant {value:g} {units}", lambda t_s: value)
@@ -229,7 +236,10 @@ def signal_from_mapping(table: Mapping[str, object], which: str, source: str) ->
     name = data.get("manoeuvre")
     if not isinstance(name, str):
         raise ConfigError(f"{src}: 'manoeuvre' must name a manoeuvre")
-    return manoeuvre_signal(name, which)
+    try:
+        return manoeuvre_signal(name, which)
+    except ConfigError as error:    # say which file and table named it
+        raise ConfigError(f"{src}: {error}") from None
 
 
 def manoeuvre_signal(name: str, which: str) -> Signal:
@@ -360,7 +370,9 @@ def scenario_from_mapping(data: Mapping[str, object], source: str) -> Scenario:
     faults_raw = data.get("faults", [])
     if not isinstance(faults_raw, list) or not all(isinstance(f, Mapping) for f in faults_raw):
         raise ConfigError(f"{source}: 'faults' must be an array of tables ([[faults]])")
-    description = str(data.get("description", ""))
+    description = data.get("description", "")
+    if not isinstance(description, str):   # was str()-ed silently
+        raise ConfigError(f"{source}: 'description' must be a string, got {description!r}")
     _check_dbc_ranges(source, signals["reference"], period, duration, speed)
     return Scenario(name, description, signals["driver_angle"], signals["rack_force"],
                     signals["reference"], period, duration, start, speed,

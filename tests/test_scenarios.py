@@ -201,3 +201,32 @@ def test_defaults_when_a_signal_table_is_absent() -> None:
     scenario = scenario_from_mapping({"name": "x"}, "inline")
     assert scenario.driver_angle_rad(1.0) == 0.0 and scenario.rack_force_n(1.0) == 0.0
     assert scenario.start == "immediate" and scenario.duration_s is None
+
+
+@pytest.mark.parametrize(("text", "line"), [
+    # each was read and ignored: the run went on without what the file said
+    ('[driver_angle]\nkind = "constant"\nvalue = 0.1\nperiod_s = 0.5\n',
+     "[driver_angle]: unknown key 'period_s' for kind constant (known: value; period_s is a "
+     "key of [reference] only)"),
+    ('[rack_force]\nkind = "step"\namplitude = 500\nperiod_s = 0.002\n',
+     "[rack_force]: unknown key 'period_s' for kind step (known: amplitude, offset, rise_s, "
+     "t_step_s; period_s is a key of [reference] only)"),
+    ('[driver_angle]\nkind = "manoeuvre"\nmanoeuvre = "steer_step_20deg"\nunit = "deg"\n',
+     "[driver_angle]: 'unit' is not for kind manoeuvre (the manoeuvre's driver_angle signal "
+     "is in rad already)"),
+    ('description = 5\n[driver_angle]\nkind = "constant"\nvalue = 0\n',
+     ": 'description' must be a string, got 5"),
+    ('[rack_force]\nkind = "manoeuvre"\nmanoeuvre = "nope"\n',
+     "[rack_force]: unknown manoeuvre 'nope' (known: "),
+])
+def test_scenario_keys_nothing_reads_are_refused(tmp_path: Path, text: str, line: str) -> None:
+    path = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_scenario(path)
+    assert str(info.value).startswith(f"{path} {line}".replace(f"{path} :", f"{path}:"))
+
+
+def test_a_reference_keeps_its_publishing_period(tmp_path: Path) -> None:
+    path = _write(tmp_path, '[reference]\nkind = "constant"\nvalue = 1.0\nperiod_s = 0.005\n')
+    scenario = load_scenario(path)
+    assert scenario.reference_period_s == 0.005 and scenario.reference_nm(3.0) == 1.0
