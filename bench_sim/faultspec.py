@@ -94,13 +94,18 @@ class FaultSpec:
 
 
 _FLOAT_KEYS = ("rate", "t_start_s", "t_end_s", "delay_s", "value")
+_SETTING_OF = {"delay_s": ("delay",), "value": ("stuck_sensor", "out_of_range"),
+               "dlc": ("wrong_dlc",)}
+"""The kinds each setting acts on: on any other kind it would be read and never used."""
 
 
 def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> FaultSpec:
     """A :class:`FaultSpec` from a scenario file's ``[[faults]]`` table.
 
-    Keys: ``kind`` (required), ``messages`` (list of names), ``rate``, ``t_start_s``,
-    ``t_end_s``, ``delay_s``, ``value``, ``dlc``.
+    Keys: ``kind`` (required), ``messages`` (list of names; not for ``bus_silence``, which
+    silences every message), ``rate``, ``t_start_s``, ``t_end_s``, and the settings of their
+    own kinds only: ``delay_s`` (delay), ``value`` (stuck_sensor, out_of_range), ``dlc``
+    (wrong_dlc).
 
     Raises
     ------
@@ -112,6 +117,14 @@ def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> F
     if not isinstance(kind, str):
         raise ConfigError(f"{source}: 'kind' must be one of {', '.join(FAULT_KINDS)}")
     kwargs: dict[str, object] = {}
+    for key in data:    # a setting of another kind, or messages on bus_silence, did nothing
+        if key in _SETTING_OF and kind in FAULT_KINDS and kind not in _SETTING_OF[key]:
+            name = "delay_s (delay_ms)" if key == "delay_s" else key
+            raise ConfigError(f"{source}: '{name}' is a setting of "
+                              f"{' and '.join(_SETTING_OF[key])}, not of {kind}")
+        if key == "messages" and kind == "bus_silence":
+            raise ConfigError(f"{source}: 'messages' does not apply to bus_silence, which "
+                              "silences every message the ECU sends (drop hits chosen ones)")
     for key, raw in data.items():
         if key == "messages":
             names = [raw] if isinstance(raw, str) else raw

@@ -8,7 +8,7 @@ import can
 import pytest
 
 from bench_sim.faults import FaultInjector
-from bench_sim.faultspec import FAULT_KINDS, FaultSpec, parse_fault
+from bench_sim.faultspec import FAULT_KINDS, FaultSpec, parse_fault, specs_from_list
 from eps_rt.codec import Packer, Parser
 from eps_rt.errors import ConfigError
 
@@ -554,3 +554,26 @@ def test_overlapping_faults_of_one_kind_act_once() -> None:
     frames, _ = _stream([FaultSpec("wrong_dlc", rate=0.5),
                          FaultSpec("wrong_dlc", t_start_s=0.05, t_end_s=0.06)], n=100, seed=1)
     assert {m.dlc for m in frames[50:60]} == {3}
+
+
+@pytest.mark.parametrize(("text", "line"), [
+    # each setting was accepted and never used: the run had a fault other than the one asked
+    ("drop:rate=0.5,value=3", "'value' is a setting of stuck_sensor and out_of_range, not of "
+                              "drop"),
+    ("corrupt_crc:delay_ms=4", "'delay_s (delay_ms)' is a setting of delay, not of corrupt_crc"),
+    ("stuck_sensor:dlc=2", "'dlc' is a setting of wrong_dlc, not of stuck_sensor"),
+    ("bus_silence:window=1-2,messages=EPS_TorqueSensor",
+     "'messages' does not apply to bus_silence, which silences every message the ECU sends "
+     "(drop hits chosen ones)"),
+])
+def test_a_setting_of_another_kind_is_refused(text: str, line: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_fault(text)
+    assert str(info.value) == f"--fault {text!r}: {line}"
+
+
+def test_a_scenario_fault_with_a_setting_of_another_kind_names_the_table() -> None:
+    with pytest.raises(ConfigError) as info:
+        specs_from_list([{"kind": "drop"}, {"kind": "duplicate", "delay_s": 0.004}], "s.toml")
+    assert str(info.value) == ("s.toml faults[1]: 'delay_s (delay_ms)' is a setting of delay, "
+                               "not of duplicate")
