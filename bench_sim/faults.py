@@ -43,7 +43,7 @@ import can
 import cantools
 import numpy as np
 
-from bench_sim.faultspec import FAULT_KINDS, VALUE_SIGNALS, FaultSpec
+from bench_sim.faultspec import FAULT_KINDS, VALUE_SIGNALS, FaultSpec, raw_value
 from eps_rt.codec import COUNTER_SIGNAL, CRC_SIGNAL, Packer, load_dbc
 from eps_rt.crc import e2e_crc
 
@@ -179,11 +179,7 @@ class FaultInjector:
         crc_index = message.get_signal_by_name(CRC_SIGNAL).start // 8
         decoded = message.decode(bytes(good.data), decode_choices=False, scaling=False)
         raw = dict(decoded)
-        scale = message.get_signal_by_name(signal)
-        raw[signal] = round((value - scale.offset) / scale.scale)
-        bits = scale.length
-        limit = (1 << (bits - 1)) - 1 if scale.is_signed else (1 << bits) - 1
-        raw[signal] = max(-limit - 1 if scale.is_signed else 0, min(limit, raw[signal]))
+        raw[signal] = raw_value(message.get_signal_by_name(signal), value)
         raw[COUNTER_SIGNAL] = decoded[COUNTER_SIGNAL]
         data = bytearray(message.encode(raw, scaling=False, strict=False))
         data[crc_index] = e2e_crc(message.frame_id, data, crc_index)

@@ -161,7 +161,17 @@ def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> F
                 continue
             limits = db.get_message_by_name(name).get_signal_by_name(signal)
             if (limits.minimum <= spec.value <= limits.maximum) == must_fit:
-                continue
+                sent = raw_value(limits, spec.value) * limits.scale + limits.offset
+                if must_fit or not limits.minimum <= sent <= limits.maximum:
+                    continue
+                # the raw field rounds or saturates it back into the range: a valid frame
+                raise ConfigError(
+                    f"{source}: out_of_range value = {spec.value:g} is sent as {sent:g} in "
+                    f"{name}.{signal} (its raw field holds "
+                    f"{raw_value(limits, -math.inf) * limits.scale + limits.offset:g} to "
+                    f"{raw_value(limits, math.inf) * limits.scale + limits.offset:g} in steps "
+                    f"of {limits.scale:g}), inside the DBC range [{limits.minimum:g}, "
+                    f"{limits.maximum:g}]: the frames would be valid")
             where = (f"DBC range [{limits.minimum:g}, {limits.maximum:g}] of "
                      f"{name}.{signal}")
             raise ConfigError(
@@ -175,6 +185,17 @@ def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> F
                 raise ConfigError(f"{source}: wrong_dlc dlc = {spec.dlc} is the length of "
                                   f"{name}, so its frames would be valid")
     return spec
+
+
+def raw_value(signal: object, value: float) -> int:
+    """The raw integer that carries physical ``value`` in ``signal`` (a cantools signal):
+    rounded to its scale and saturated to its bit field, as ``out_of_range`` encodes it."""
+    bits = signal.length
+    top = (1 << (bits - 1)) - 1 if signal.is_signed else (1 << bits) - 1
+    bottom = -top - 1 if signal.is_signed else 0
+    if math.isinf(value):
+        return top if value > 0 else bottom
+    return max(bottom, min(top, round((value - signal.offset) / signal.scale)))
 
 
 _SETTING = {"delay": "delay_s", "stuck_sensor": "value", "out_of_range": "value",

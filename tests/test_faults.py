@@ -577,3 +577,35 @@ def test_a_scenario_fault_with_a_setting_of_another_kind_names_the_table() -> No
         specs_from_list([{"kind": "drop"}, {"kind": "duplicate", "delay_s": 0.004}], "s.toml")
     assert str(info.value) == ("s.toml faults[1]: 'delay_s (delay_ms)' is a setting of delay, "
                                "not of duplicate")
+
+
+def _vehicle_speed_health(spec: FaultSpec):
+    """Five EPS_VehicleSpeed frames at 50 km/h through ``spec``, fed to a parser."""
+    injector, packer = FaultInjector((spec,)), Packer()
+    parser = Parser(messages=["EPS_VehicleSpeed"])
+    for k in range(5):
+        for frame in injector.transmit("EPS_VehicleSpeed", {"VehicleSpeed": 50.0}, k * 0.01,
+                                       packer):
+            parser.feed(frame, k)
+    return parser.health["EPS_VehicleSpeed"]
+
+
+@pytest.mark.parametrize(("value", "sent"), [(-5.0, 0.0), (300.004, 300.0)])
+def test_out_of_range_that_the_raw_field_brings_back_into_range_is_refused(
+        value: float, sent: float) -> None:
+    # VehicleSpeed's raw field is unsigned, 0.01 km/h: -5 saturated to 0 km/h and 300.004
+    # rounded to 300 km/h, both valid frames, so the 'out_of_range' fault sent none
+    text = f"out_of_range:messages=EPS_VehicleSpeed,value={value:g}"
+    with pytest.raises(ConfigError) as info:
+        parse_fault(text)
+    assert str(info.value) == (
+        f"--fault {text!r}: out_of_range value = {value:g} is sent as {sent:g} in "
+        "EPS_VehicleSpeed.VehicleSpeed (its raw field holds 0 to 655.35 in steps of 0.01), "
+        "inside the DBC range [0, 300]: the frames would be valid")
+    assert _vehicle_speed_health(FaultSpec("out_of_range", ("EPS_VehicleSpeed",),
+                                           value=value)).range_errors == 0
+
+
+def test_out_of_range_beyond_the_raw_field_still_sends_an_invalid_value() -> None:
+    spec = parse_fault("out_of_range:messages=EPS_VehicleSpeed,value=1000")   # sent as 655.35
+    assert _vehicle_speed_health(spec).range_errors == 5
