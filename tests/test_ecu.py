@@ -483,6 +483,20 @@ def test_cli_bad_input_is_one_line(args: list[str], words: list[str]) -> None:
         assert word in lines[0]
 
 
+def test_publish_reference_on_a_shipped_name_that_is_also_a_manoeuvre_says_why() -> None:
+    # it said "it is for manoeuvre names" of steer_step_20deg, which is one: the shipped file
+    # of that name runs instead
+    out = subprocess.run([sys.executable, "-m", "bench_sim.cli", "run", "-i", "virtual",
+                          "--scenario", "steer_step_20deg", "--publish-reference"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 1
+    assert out.stderr.strip() == (
+        "error: --publish-reference: 'steer_step_20deg' runs the shipped scenario file "
+        "steer_step_20deg.toml (it takes the name before the manoeuvre), which has no "
+        "[reference] to publish; give a file with a [reference] table, or a manoeuvre without "
+        "a shipped file (step_1nm, sine_0.2hz, sine_1hz, sine_3hz, frequency_response)")
+
+
 def test_linear_model_is_the_exact_zero_order_hold_of_the_four_mass_plant() -> None:
     """--model linear (ZohLinearPlant, one matrix step per period) equals the frictionless
     four-mass plant integrated with RK4 at 10 us with the inputs held over each period."""

@@ -136,6 +136,19 @@ def _run(args: argparse.Namespace) -> int:
             check_output_file(path, flag)
     scenario = load_scenario(args.scenario, publish_reference=args.publish_reference)
     if args.publish_reference and scenario.reference is None:
+        from bench_sim.scenarios import builtin_scenarios
+        from eps_rt.manoeuvres import MANOEUVRES
+
+        shipped = builtin_scenarios().get(args.scenario)
+        if shipped is not None and args.scenario in MANOEUVRES:
+            # 'it is for manoeuvre names' misled here: the name is one, but the shipped file
+            # of that name is what runs
+            raise ConfigError(
+                f"--publish-reference: {args.scenario!r} runs the shipped scenario file "
+                f"{shipped.name} (it takes the name before the manoeuvre), which has no "
+                f"[reference] to publish; give a file with a [reference] table, or a manoeuvre "
+                f"without a shipped file ("
+                f"{', '.join(m for m in MANOEUVRES if m not in builtin_scenarios())})")
         raise ConfigError(f"--publish-reference: scenario {args.scenario!r} has no reference "
                           "to publish (it is for manoeuvre names; a file gives [reference])")
     if args.until_scenario_end and scenario.duration_s is None and args.duration is None:
