@@ -257,3 +257,112 @@ def test_init_waits_for_a_fresh_reference_too() -> None:
     m = SafetyMonitor(CFG)
     assert run(m, 0, 20, fresh(reference_age_ticks=4)) is State.INIT     # older than stale 3
     assert run(m, 20, 1, fresh(reference_age_ticks=3)) is State.ACTIVE
+
+
+def test_a_shutdown_seen_once_by_the_io_layer_is_never_recovered() -> None:
+    """The table: SAFE_STOP re-arms only when it is "not a shutdown". A SHUTDOWN bit the I/O
+    layer reported in one cycle (not request_stop, which raises it every cycle) stays in the
+    faults, and no number of clean cycles re-arms on it."""
+    m = active(SafetyConfig(recovery="auto", recovery_ticks=2))
+    m.update(1, fresh(input_faults=int(Fault.SHUTDOWN)), True)
+    assert m.state is State.SAFE_STOP
+    assert run(m, 2, 100, fresh()) is State.SAFE_STOP
+    assert m.faults == Fault.SHUTDOWN
+    # the same clean cycles after a timeout do re-arm: the shutdown is what holds it
+    timeout = active(SafetyConfig(recovery="auto", recovery_ticks=2))
+    timeout.update(1, fresh(torque_age_ticks=11), True)
+    assert run(timeout, 2, 2, fresh()) is State.INIT
+
+
+def test_first_fault_is_one_bit_the_lowest_of_a_simultaneous_stop() -> None:
+    """A torque timeout and a withdrawn reference in one cycle: both are the stop's faults,
+    first_fault (FaultCode on CAN) is one of them, SENSOR_TIMEOUT (code 1), the lowest bit,
+    as fault_code picks; later faults while stopped join faults, not first_fault."""
+    m = active()
+    _, state, stop = m.update(1, fresh(torque_age_ticks=11, reference_valid=False), True)
+    assert state is State.SAFE_STOP
+    assert stop == Fault.SENSOR_TIMEOUT | Fault.REFERENCE_TIMEOUT
+    assert m.first_fault == Fault.SENSOR_TIMEOUT
+    m.update(2, fresh(input_faults=int(Fault.TX_BUFFER_FULL), rx_rejected=5), True)  # 1 soft
+    assert m.faults == Fault.SENSOR_TIMEOUT | Fault.REFERENCE_TIMEOUT | Fault.E2E_ERRORS
+    assert m.first_fault == Fault.SENSOR_TIMEOUT
+
+
+def test_faults_of_a_latched_fault_gather_what_came_after() -> None:
+    """In FAULT the monitor keeps its state but records later stop faults (a report names
+    what else went wrong); first_fault stays the latching one."""
+    m = active()
+    m.update(1, fresh(input_faults=int(Fault.BUS_OFF)), True)
+    assert m.state is State.FAULT and m.faults == Fault.BUS_OFF
+    m.update(2, fresh(torque_age_ticks=11), True)
+    assert m.state is State.FAULT
+    assert m.faults == Fault.BUS_OFF | Fault.SENSOR_TIMEOUT
+    assert m.first_fault == Fault.BUS_OFF
+
+
+def test_a_stop_from_degraded_reports_the_stop_not_the_soft_anomaly() -> None:
+    """faults is what caused the stop (the attribute's docstring): DEGRADED on a sensor status,
+    then a withdrawn reference stops: faults is REFERENCE_TIMEOUT alone. A latch from
+    SAFE_STOP keeps the stop's faults beside it."""
+    m = active()
+    m.update(1, fresh(input_faults=int(Fault.SENSOR_STATUS)), True)
+    assert m.state is State.DEGRADED and m.faults == Fault.SENSOR_STATUS
+    m.update(2, fresh(reference_valid=False), True)
+    assert m.state is State.SAFE_STOP and m.faults == Fault.REFERENCE_TIMEOUT
+    m.update(3, fresh(input_faults=int(Fault.BUS_OFF)), True)
+    assert m.state is State.FAULT
+    assert m.faults == Fault.REFERENCE_TIMEOUT | Fault.BUS_OFF
+
+
+def test_degraded_names_only_the_current_anomaly() -> None:
+    """faults in DEGRADED is the current anomalies: a stale torque, then (still degraded) a
+    sensor status without the stale torque: SENSOR_STATUS alone."""
+    m = active()
+    m.update(1, fresh(torque_age_ticks=4), True)
+    assert m.faults == Fault.SENSOR_TIMEOUT
+    m.update(2, fresh(input_faults=int(Fault.SENSOR_STATUS)), True)
+    assert m.state is State.DEGRADED and m.faults == Fault.SENSOR_STATUS
+
+
+def test_a_stale_rotor_velocity_degrades_as_a_stale_torque_does() -> None:
+    m = active()
+    previous, state, stop = m.update(1, fresh(velocity_age_ticks=4), True)
+    assert (previous, state, stop) == (State.ACTIVE, State.DEGRADED, 0)
+    assert m.faults == Fault.SENSOR_TIMEOUT
+    assert run(m, 2, 1, fresh(velocity_age_ticks=10)) is State.DEGRADED   # at the timeout
+
+
+def test_a_reference_at_its_timeout_still_runs_one_beyond_stops() -> None:
+    """reference_timeout_ticks = 50: age 50 is no fault (an old reference is not stale in the
+    DEGRADED sense, only the sensors are), 51 stops."""
+    m = active()
+    assert run(m, 1, 1, fresh(reference_age_ticks=50)) is State.ACTIVE and m.faults == 0
+    _, state, stop = m.update(2, fresh(reference_age_ticks=51), True)
+    assert (state, stop) == (State.SAFE_STOP, Fault.REFERENCE_TIMEOUT)
+
+def test_a_rearm_forgets_the_rejects_and_bus_errors_of_the_stop() -> None:
+    """After an automatic re-arm the windows restart. window_ticks = 100, recovery_ticks = 1:
+    5 rejects at cycles 1-5 stop; at cycle 101 the first has left the window (4 < 5), the
+    cycle is clean and re-arms, and at 103 cycles 4 and 5 are still inside. Three rejects at
+    103 are then 3 in the new window (DEGRADED), not 2 + 3 = 5 (SAFE_STOP). Likewise bus
+    errors at cycles 1, 50 and 51 (3: a stop), re-armed at 101: an error at 103 is 1
+    (DEGRADED), not 3."""
+    m = active(SafetyConfig(recovery="auto", recovery_ticks=1))
+    for k in range(1, 6):
+        m.update(k, fresh(rx_rejected=1), True)
+    assert m.state is State.SAFE_STOP
+    assert run(m, 6, 95, fresh()) is State.SAFE_STOP              # 2..5 still in the window
+    assert run(m, 101, 1, fresh()) is State.INIT
+    assert run(m, 102, 1, fresh()) is State.ACTIVE
+    _, state, stop = m.update(103, fresh(rx_rejected=3), True)
+    assert (state, stop) == (State.DEGRADED, 0)
+    bus = active(SafetyConfig(recovery="auto", recovery_ticks=1))
+    error = fresh(input_faults=int(Fault.BUS_ERROR))
+    for k in (1, 50, 51):
+        bus.update(k, error, True)
+    assert bus.state is State.SAFE_STOP
+    assert run(bus, 52, 49, fresh()) is State.SAFE_STOP
+    assert run(bus, 101, 1, fresh()) is State.INIT                # 50, 51 still in the window
+    assert run(bus, 102, 1, fresh()) is State.ACTIVE
+    _, state, stop = bus.update(103, error, True)
+    assert (state, stop) == (State.DEGRADED, 0)
