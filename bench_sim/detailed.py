@@ -323,9 +323,10 @@ class DetailedPlant:
         growth = rk4_growth_factor(p, self._fl, dt)
         if growth > 1.0 + 1e-9:
             raise ModelError(
-                f"detailed model: RK4 at dt_s={dt:g} is unstable at the stiffest point of its "
-                f"elements (growth {growth:.3f} per step > 1); use a smaller step (default "
-                f"{DEFAULT_DT_S:g})")
+                f"parameter set '{p.name}': detailed model: RK4 at dt_s={dt:g} is unstable at "
+                f"the stiffest point of its elements (growth {growth:.3f} per step > 1): a "
+                f"stiffness too high for the step the command-line tools use (default "
+                f"{DEFAULT_DT_S:g} s); in Python, a smaller dt_s")
         self._poly = np.array(p.bearing_poly_n)
         self._tw = np.array(p.belt_twist_rad)
         self._ks = np.array(p.belt_stiffness_nm_per_rad)

@@ -108,10 +108,13 @@ class _LinearTanhPlant:
         if integrator == "rk4" and growth > 1.0 + 1e-9:
             ratio = integrators.rk4_stiffness_ratio(self._A, self._G, self._vel_idx, self._amp,
                                                     self._kslope, dt)
+            # the command-line tools have no integrator or step option: name the set and
+            # what in it is too steep, then the Python remedy
             raise ModelError(
-                f"RK4 at dt_s={dt:g} is unstable for this plant and friction (growth "
-                f"{growth:.3f} per step > 1, h|lambda| = {ratio:.2f}); use "
-                f"integrator='sdirk2' or a smaller step")
+                f"parameter set '{p.name}': RK4 at dt_s={dt:g} is unstable for this plant and "
+                f"friction (growth {growth:.3f} per step > 1, h|lambda| = {ratio:.2f}): a "
+                f"stiffness or friction slope (fric_* / v96_*) too steep for the step the "
+                f"command-line tools use; in Python, integrator='sdirk2' or a smaller dt_s")
         self._method = _METHODS[integrator]
         self._i = {n: k for k, n in enumerate(model.state_names)}
         self._y_torque = model.C[model.output_index("torque_nm")].copy()

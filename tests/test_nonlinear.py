@@ -245,3 +245,29 @@ def test_work_of_the_inputs_is_stored_or_dissipated_with_friction_on(p) -> None:
     assert friction_work > 1.0  # friction does matter in this run (about 9 J of 53 J)
     # trapezoid rule on 0.1 ms samples: 1e-5 relative is far above its error (about 1e-6)
     assert work - delta_e - dissipated == pytest.approx(0.0, abs=1e-5 * work)
+
+
+@pytest.mark.parametrize(("model", "key", "value", "words"), [
+    ("nonlinear", "v96_rac_mps", 1e-7, "a stiffness or friction slope (fric_* / v96_*) too "
+                                       "steep for the step the command-line tools use"),
+    ("detailed", "c_bsd_n_per_m", 1.3e11, "a stiffness too high for the step the command-line "
+                                          "tools use (default 5e-05 s)"),
+])
+def test_a_parameter_set_too_stiff_for_the_step_is_named_in_a_cli_line(
+        tmp_path, capsys, model: str, key: str, value: float, words: str) -> None:
+    # eps-sim run has no integrator or step option, and the line told its user to pass
+    # integrator='sdirk2' without naming the parameter set
+    from bench_sim.cli import main as sim_main
+    from bench_sim.params import DEFAULT_PARAMS_PATH
+
+    lines = DEFAULT_PARAMS_PATH.read_text().splitlines()
+    text = "\n".join(f"{key} = {value!r}" if line.startswith(f"{key} ") else
+                     'name = "too_sharp"' if line.startswith("name =") else line
+                     for line in lines)
+    path = tmp_path / "sharp.toml"
+    path.write_text(text + "\n")
+    assert sim_main(["run", "-i", "virtual", "-c", "h43-stiff", "--lockstep", "--model", model,
+                     "--duration", "0.01", "--params", str(path)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: parameter set 'too_sharp': ") and words in err
+    assert "\n" not in err
