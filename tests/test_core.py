@@ -185,16 +185,27 @@ def test_ramp_steeper_than_the_rate_limit_is_refused(pi_artifact, tmp_path: Path
     with pytest.raises(ConfigError, match=r"safety.ramp_time_s = 0.1 s needs a slope of 40"):
         ControlCore(executor, dt_s=DT, torque_limit_nm=4.0, rate_limit_nm_per_s=10.0,
                     safety=SafetyConfig(ramp_time_s=0.1))
+    # the boundary: a rate limit of the ramp's own 40 Nm/s is accepted, one a hair below not
+    at_slope = ControllerExecutor(pi_artifact, torque_limit_nm=4.0, rate_limit_nm_per_s=40.0)
+    ControlCore(at_slope, dt_s=DT, torque_limit_nm=4.0, rate_limit_nm_per_s=40.0,
+                safety=SafetyConfig(ramp_time_s=0.1))
+    below = ControllerExecutor(pi_artifact, torque_limit_nm=4.0, rate_limit_nm_per_s=39.9)
+    with pytest.raises(ConfigError, match=r"needs a slope of 40 Nm/s, above .* = 39.9"):
+        ControlCore(below, dt_s=DT, torque_limit_nm=4.0, rate_limit_nm_per_s=39.9,
+                    safety=SafetyConfig(ramp_time_s=0.1))
 
 
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.floats(-50.0, 50.0), min_size=1, max_size=200),
-       st.sampled_from([(3.9995, 333.3333), (2.0004, 1000.0), (4.0, 1000.0)]))
+       st.sampled_from([(3.9995, 333.3333), (2.0004, 1000.0), (2.0006, 1000.0),
+                        (4.0, 1000.0)]))
+@example([50.0] * 100, (2.0006, 1000.0))
 def test_command_on_the_bus_stays_within_limits_that_are_off_its_grid(pi_artifact, refs,
                                                                       limits) -> None:
     """The value the ECU decodes, not only the core's float: MotorTorqueRequest has 1 mNm
     resolution, so a limit of 3.9995 Nm clamped before the bus's rounding went out as
-    4.000 Nm, and a 0.3333 Nm step as 0.334 Nm."""
+    4.000 Nm, and a 0.3333 Nm step as 0.334 Nm. 2.0006 Nm is rounded down to 2.000 Nm, not
+    to the nearer 2.001 Nm beyond it."""
     from eps_rt.codec import Packer, Parser
     from eps_rt.config import load_config
     from eps_rt.core import build_core
