@@ -328,11 +328,23 @@ def _check_silence(series: HilSeries, torque_t_ns: np.ndarray, t0_ns: int, end_n
     gap_ns, from_ns = _longest_gap(torque_t_ns, t0_ns, end_ns)
     if gap_ns > limit_ns:
         series.notes.append(
-            f"no EPS_TorqueSensor frame logged for {gap_ns * 1e-6:.0f} ms from t = "
-            f"{(from_ns - t0_ns) * 1e-9:.3f} s (limit {limit_ns * 1e-6:.0f} ms): the "
+            f"no EPS_TorqueSensor frame logged for {_over(gap_ns * 1e-6, limit_ns * 1e-6)} ms "
+            f"from t = {(from_ns - t0_ns) * 1e-9:.3f} s (limit {limit_ns * 1e-6:.0f} ms): the "
             "runner or the bus stalled, so the frames after it carry late times")
         return True
     return False
+
+
+def _over(value: float, limit: float) -> str:
+    """``value`` (above ``limit``) in whole units where that shows it above the whole-unit
+    ``limit``, else with the decimals that do: a 10.4 ms silence against a 10 ms limit is
+    '10.4', not '10', which read as within it."""
+    shown = f"{limit:.0f}"
+    for decimals in range(7):
+        text = f"{value:.{decimals}f}"
+        if float(text) > float(shown):
+            return text
+    return f"{value:.6f}"
 
 
 def _longest_gap(times: np.ndarray, start: float, end: float) -> tuple[float, float]:
@@ -355,7 +367,7 @@ def _check_status_silence(series: HilSeries, end_s: float) -> None:
     gap_s, from_s = _longest_gap(t, 0.0, end_s)
     if gap_s > limit_s:
         series.notes.append(
-            f"no EPS_ControllerStatus frame for {gap_s * 1e3:.0f} ms from t = "
+            f"no EPS_ControllerStatus frame for {_over(gap_s * 1e3, limit_s * 1e3)} ms from t = "
             f"{from_s:.3f} s (limit {limit_s * 1e3:.0f} ms): the service stopped "
             "answering during the manoeuvre")
 

@@ -633,3 +633,14 @@ def test_report_of_a_run_interrupted_in_its_settle_time_says_so(tmp_path: Path,
     assert verdict.line.startswith("check: INCOMPLETE, 1 manoeuvre with Table 2 targets not "
                                    "judged: step_1nm (incomplete: the run stopped during the "
                                    "settle time")
+
+
+def test_a_stall_just_over_the_limit_is_not_printed_as_the_limit(tmp_path: Path) -> None:
+    """A 10.2 ms silence against the 10 ms limit is invalid, and its note says 10.2 ms: in
+    whole ms it read 'logged for 10 ms ... (limit 10 ms)', a stall that seemed within it."""
+    path = tmp_path / "edge.mcap"
+    # last frame before the stall at 0.2993 s, the stalled ones drained at 0.3095 s
+    _write_hil_log(path, "step_1nm", _first_order, stall_s=(0.3, 0.3095))
+    notes = series_from_log(path).notes
+    assert len(notes) == 1
+    assert "logged for 10.2 ms from t = 0.299 s (limit 10 ms)" in notes[0]
