@@ -424,3 +424,29 @@ def test_health_counts_match_an_independent_model_of_the_stream(
     assert {key: getattr(health, key) for key in expected} == expected
     assert health.rejected == health.frames - health.valid
     assert health.counter_repeats == 0
+
+
+def test_reset_counters_restarts_every_rolling_counter_at_0() -> None:
+    """A sender restart: every message's next frame carries AliveCounter 0 again."""
+    packer = Packer()
+    for _ in range(5):
+        packer.pack(CMD, {"MotorTorqueRequest": 0.0, "ControlActive": 0})
+    packer.pack(SENSOR, {"TorsionBarTorque": 0.0, "TorqueSensorStatus": 0})
+    assert (packer.next_counter(CMD), packer.next_counter(SENSOR)) == (5, 1)
+    packer.reset_counters()
+    assert (packer.next_counter(CMD), packer.next_counter(SENSOR)) == (0, 0)
+    assert packer.pack(CMD, {"MotorTorqueRequest": 0.0, "ControlActive": 0}).data[1] & 0xF == 0
+
+
+def test_a_message_without_a_cycle_time_times_out_after_100_ms(tmp_path: Path) -> None:
+    """Parser's default timeout: 10 x GenMsgCycleTime, 100 ms where the DBC gives none
+    (the reference's 10 ms cycle line taken out of a copy of the shipped DBC)."""
+    line = 'BA_ "GenMsgCycleTime" BO_ 176 10;\n'
+    text = dbc_path().read_text()
+    assert line in text
+    path = tmp_path / "no_cycle.dbc"
+    path.write_text(text.replace(line, ""))
+    parser = Parser(load_dbc(path), messages=["EPS_TorqueReference", SENSOR])
+    assert parser.timeouts_ns == {"EPS_TorqueReference": 100_000_000, SENSOR: 10_000_000}
+    assert Parser(messages=["EPS_TorqueReference"]).timeouts_ns == {
+        "EPS_TorqueReference": 100_000_000}                       # 10 x its 10 ms
