@@ -139,26 +139,30 @@ def load_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """
     try:
         with open(path, newline="") as f:
-            rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
+            reader = csv.reader(f)
+            # each row with its line in the file (an error names the line the user opens,
+            # not the row's index after the header, comments and blank lines)
+            rows = [(reader.line_num, r) for r in reader
+                    if r and not r[0].lstrip().startswith("#")]
     except OSError as error:
         raise ConfigError(f"reference file {path}: {error.strerror}") from error
     except (UnicodeDecodeError, csv.Error) as error:
         raise ConfigError(f"reference file {path}: not a CSV text file ({error})") from None
-    if rows:
+    if rows and rows[0][1][0].strip():
         try:
-            float(rows[0][0])
+            float(rows[0][1][0])
         except ValueError:
-            rows = rows[1:]                      # header
+            rows = rows[1:]                      # header (a named first column)
     t, r = [], []
-    for line, row in enumerate(rows, start=1):
+    for line, row in rows:
         if len(row) < 2:
-            raise ConfigError(f"reference file {path}: row {line} needs two columns t_s, "
+            raise ConfigError(f"reference file {path}: line {line} needs two columns t_s, "
                               f"torque_nm")
         try:
             t.append(float(row[0]))
             r.append(float(row[1]))
         except ValueError:
-            raise ConfigError(f"reference file {path}: row {line} is not numeric: "
+            raise ConfigError(f"reference file {path}: line {line} is not numeric: "
                               f"{','.join(row)}") from None
     if len(t) < 1:
         raise ConfigError(f"reference file {path}: no data rows")

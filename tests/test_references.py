@@ -102,8 +102,15 @@ def test_bad_specs_are_one_line_errors(spec: str, message: str) -> None:
 
 @pytest.mark.parametrize(("text", "message"), [
     ("t,r\n0,0\n0,1\n", "must increase strictly"),
-    ("0,0\n0.1\n", "row 2 needs two columns"),
-    ("0,0\n0.1,x\n", "row 2 is not numeric"),
+    ("0,0\n0.1\n", "line 2 needs two columns"),
+    ("0,0\n0.1,x\n", "line 2 is not numeric"),
+    # the line in the file, counting the header, comments and blank lines (it said row 3
+    # here, the third data row: the user looked at line 3 and found "0,0")
+    ("t_s,torque_nm\n# bench profile\n\n0,0\n1,1\n2,x\n", "line 6 is not numeric: 2,x"),
+    ("t_s,torque_nm\n0,0\n1\n", "line 3 needs two columns"),
+    # an empty first field is a broken data row, not a header dropped without a word (the
+    # profile started at the second row, whose torque was the first one used)
+    (",1\n0,0\n1,1\n", "line 1 is not numeric: ,1"),
     ("0,0\n0.1,nan\n", "NaN or inf"),
     ("t,r\n", "no data rows"),
     ("t_s,torque_nm\n0.5,2.0\n", "1 data row; a profile needs at least 2"),
