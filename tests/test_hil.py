@@ -219,6 +219,9 @@ def test_cli_with_nothing_on_the_bus_says_what_to_start(tmp_path: Path) -> None:
     last = out.stderr.strip().splitlines()[-1]
     assert last.startswith("error: no EPS_TorqueSensor on the bus")
     assert "eps-sim run" in last
+    # no run was made, so no log either: each attempt left an empty hil-*.mcap (0 messages)
+    # beside the bench script, which 'eps-rt report' then refused
+    assert not (tmp_path / "h.mcap").exists()
 
 
 @pytest.mark.parametrize(("args", "words"), [

@@ -67,10 +67,12 @@ def _run(args: argparse.Namespace) -> int:
         bus.shutdown()
         raise
     rt = None
+    ran = False         # a probe that finds no ECU leaves no log: no run was made
     try:
         runner = HilRunner(bus, m.name, log=log, reference_period_s=1.0 / args.reference_rate,
                            spin_us=args.spin_us, settle_s=settle_s)
         counts = runner.probe(args.probe)
+        ran = True
         if 0x1A0 not in counts:
             _say("warning: no EPS_ControllerStatus heard: is the service running?")
         _say(f"{m.name}: {m.description} ({m.duration_s:g} s"
@@ -90,6 +92,8 @@ def _run(args: argparse.Namespace) -> int:
         bus.shutdown()
         code = log.close()
         drops = log.drops               # after close: a dead writer's lost records count
+        if not ran:
+            log_path.unlink(missing_ok=True)
     if code != 0:
         raise EpsRtError(f"log writer exited with {code}: {log.error_output().strip()}")
     _say(f"sent {result.reference_frames} reference frames, received "
