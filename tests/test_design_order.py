@@ -117,3 +117,19 @@ def test_strict_refuses_a_controller_that_misses_table2(tmp_path: Path) -> None:
     assert line.endswith("); not written (--strict)")
     assert "sine_3hz sine_max_deviation_nm" in line  # the dry-friction miss (README)
     assert not list(out_dir.glob("*.json"))
+
+
+def test_a_fixed_order_controller_with_misses_is_not_said_to_have_had_its_orders_searched(
+        tmp_path: Path) -> None:
+    # pid and cascade have no min_order/max_order: the closing line said "every order from
+    # min_order to max_order checked" of them
+    out = subprocess.run([sys.executable, "-m", "controllers.cli", "build", "pid", "cascade",
+                          "--out", str(tmp_path / "art")], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0 and "Traceback" not in out.stderr
+    closing = out.stdout.strip().splitlines()[-1]
+    assert closing == ("pid, cascade miss Table 2 targets on the nonlinear model at their fixed "
+                       "order (no order search for cascade and pid: retune their gains): "
+                       "written with their MISS recorded in design.requirements; --strict "
+                       "refuses them")
+    assert "min_order" not in out.stdout

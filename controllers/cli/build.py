@@ -7,6 +7,8 @@ import sys
 import time
 
 NAMES = ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg")
+FIXED_ORDER = ("pid", "cascade")
+"""Methods whose order is fixed by their structure (no min_order/max_order search)."""
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -36,13 +38,21 @@ def _run(args: argparse.Namespace) -> int:
                            for f in r.misses)
         print(f"{r.controller.name:<14} {d['order_full']:>4} -> {d['order']:<2} {gamma:>7}  "
               f"{passed}/{total} met" + (f"; MISS {misses}" if misses else ""))
-    missing = [r.controller.name for r in results if r.misses]
-    if missing:
+    missing = [r for r in results if r.misses]
+    searched = [r.controller.name for r in missing
+                if r.controller.design["method"] not in FIXED_ORDER]
+    fixed = [r.controller.name for r in missing if r.controller.design["method"] in FIXED_ORDER]
+    if searched:
         # the order rule keeps what the full-order controller meets; say that no order met all
         print(f"no order meets every Table 2 target on the nonlinear model for "
-              f"{', '.join(missing)} (every order from min_order to max_order checked; the "
+              f"{', '.join(searched)} (every order from min_order to max_order checked; the "
               f"full-order controller misses them too): written with their MISS recorded in "
               f"design.requirements and design.order_selection; --strict refuses them")
+    if fixed:   # no order search: "every order from min_order to max_order" was untrue here
+        print(f"{', '.join(fixed)} miss Table 2 targets on the nonlinear model at their fixed "
+              f"order (no order search for {' and '.join(sorted(FIXED_ORDER))}: retune their "
+              f"gains): written with their MISS recorded in design.requirements; --strict "
+              f"refuses them")
     print(f"wrote {len(results)} artifact(s) to {out} in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr)
     for line in errors:
