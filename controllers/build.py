@@ -416,7 +416,16 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
     from bench_sim.nonlinear import FourMassPlant
 
     doc = load_design(design_path)
-    p = load_params(params_path or doc.get("plant", {}).get("params") or None)
+    from_design = doc.get("plant", {}).get("params") or None
+    try:
+        p = load_params(params_path or from_design)
+    except EpsRtError as error:
+        if params_path or not from_design:
+            raise
+        # the user typed no such path: say where it came from and how it is resolved
+        raise DesignError(f"design file '{doc['_source']}' [plant] params: {error} (a "
+                          f"relative path is taken from the current directory, {Path.cwd()})"
+                          ) from None
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)

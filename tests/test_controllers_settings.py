@@ -96,3 +96,18 @@ def test_a_plant_params_that_is_no_path_is_one_line(tmp_path: Path, value: str, 
                            f"string (\"\": the shipped bench_sim/data/eps_default.toml), got "
                            f"{tomllib.loads(f'x = {value}')['x']!r}")
     assert "Traceback" not in err and not out.exists()
+
+
+def test_a_plant_params_path_that_is_not_found_says_it_came_from_the_design_file(
+        tmp_path: Path, design_with, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # a retuned copy elsewhere: the line named a file the user never typed, and not how a
+    # relative path is resolved
+    design = design_with("plant", 'params = ""', 'params = "bench_sim/data/eps_default.toml"')
+    monkeypatch.chdir(tmp_path)
+    assert design_main(["build", "pid", "--design", str(design), "--out", "art"]) == 1
+    assert capsys.readouterr().err.strip() == (
+        f"error: design file '{design}' [plant] params: parameter file "
+        f"'bench_sim/data/eps_default.toml' not found (a relative path is taken from the "
+        f"current directory, {tmp_path})")
+    assert not (tmp_path / "art").exists()
