@@ -51,6 +51,10 @@ class ConvertResult:
         whose header counts no objects or fewer than were read, as a killed recording's).
     topic : str
         ``/can/rx`` or ``/can/tx``.
+    truncated : tuple of int, optional
+        ``(bytes, header_bytes)`` of a ``.blf`` shorter than the file size its header gives
+        (:func:`blf_truncation`): the objects after ``bytes`` are lost, and the header's
+        object count, which includes them, says nothing about skipped ones.
     """
 
     source: Path
@@ -61,6 +65,7 @@ class ConvertResult:
     last_timestamp_s: float
     skipped: int | None = None
     topic: str = "/can/rx"
+    truncated: tuple[int, int] | None = None
 
     @property
     def duration_s(self) -> float:
@@ -75,6 +80,10 @@ class ConvertResult:
         reader = f"the {_suffix(self.source)} reader"
         skipped = (f"{self.skipped} {unit} skipped by {reader}" if self.skipped is not None
                    else f"skipped {unit} not known")
+        if self.truncated is not None:
+            have, header = self.truncated
+            skipped = (f"the file is truncated ({have} of the {header} bytes its header "
+                       f"gives): the {unit} after byte {have} are lost")
         return (f"{self.output}: {self.frames} frames on {self.topic} ({self.error_frames} error "
                 f"frames), {self.duration_s:.3f} s; {skipped}")
 
@@ -160,6 +169,29 @@ def frame_lines(source: str | Path) -> int | None:
         if suffix == ".trc":
             return sum(1 for line in lines if line and not line.startswith(";"))
     return None
+
+
+def blf_truncation(source: str | Path) -> tuple[int, int] | None:
+    """``(bytes, header_bytes)`` when a ``.blf`` (``.gz`` compressed too) is shorter than the
+    file size its header gives, else None.
+
+    A finished recording's header holds the file's size; python-can's reader stops without a
+    word where a cut file ends (a copy or download that broke off, a full disk), so without
+    this the header's object count made every lost object look skipped by the reader. A
+    killed recording's header still has the size of the header alone (the writer updates it
+    when it stops): shorter than the file, not a truncation.
+    """
+    from can.io.blf import FILE_HEADER_STRUCT
+
+    path = Path(source)
+    compressed = path.suffix.lower() == ".gz"
+    with (gzip.open(path, "rb") if compressed else path.open("rb")) as file:
+        header = file.read(FILE_HEADER_STRUCT.size)
+        if len(header) < FILE_HEADER_STRUCT.size:
+            return None
+        have = file.seek(0, 2) if compressed else path.stat().st_size
+    size = int(FILE_HEADER_STRUCT.unpack(header)[10])
+    return (int(have), size) if size > have else None
 
 
 ASC_FLAG_EDL = 0x1000
@@ -333,7 +365,11 @@ def convert_log(source: str | Path, output: str | Path, *, topic: str = "/can/rx
         raise
     expected = frame_lines(source)
     skipped = expected - n if expected is not None and expected >= n else None
-    return ConvertResult(source, output, n, errors, t_first, t_last, skipped, topic)
+    truncated = blf_truncation(source) if _suffix(source) == ".blf" else None
+    if truncated is not None:
+        skipped = None            # the header's count includes the objects cut off
+    return ConvertResult(source, output, n, errors, t_first, t_last, skipped, topic,
+                         truncated)
 
 
 def print_progress(frames: int) -> None:

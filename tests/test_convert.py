@@ -321,3 +321,32 @@ def test_asc_classic_frames_on_a_can_fd_channel_stay_classic(tmp_path: Path) -> 
     convert_log(source, out)
     health = analyse(read_log(out)).e2e["EPS_TorqueSensor"]
     assert (health["frames"], health["valid"], health["format_errors"]) == (20, 20, 0)
+
+
+def test_a_cut_blf_says_it_is_truncated_not_that_objects_were_skipped(tmp_path: Path) -> None:
+    """A finished .blf cut in half (a copy that broke off): python-can's reader stops where
+    the file ends without a word, and the header's object count (all 400) made the lost
+    frames read '... objects skipped by the .blf reader'. The header's file size tells: the
+    summary says the file is truncated and where; the whole file still counts 0 skipped."""
+    from can.io.blf import BLFWriter
+
+    source = tmp_path / "session.blf"
+    writer = BLFWriter(str(source), max_container_size=1024)
+    for k in range(400):
+        writer.on_message_received(can.Message(timestamp=1_700_000_000.0 + k * 0.001,
+                                               arbitration_id=0xA0, is_extended_id=False,
+                                               data=bytes([k % 256, 0, 0, 0]), channel=0))
+    writer.stop()
+    whole = convert_log(source, tmp_path / "whole.mcap")
+    assert (whole.frames, whole.skipped) == (400, 0)
+    size = source.stat().st_size
+    cut = tmp_path / "cut.blf"
+    cut.write_bytes(source.read_bytes()[:size // 2])
+    result = convert_log(cut, tmp_path / "cut.mcap")
+    assert 0 < result.frames < 400
+    assert result.summary_line().endswith(
+        f"; the file is truncated ({size // 2} of the {size} bytes its header gives): the "
+        f"objects after byte {size // 2} are lost")
+    assert "skipped by" not in result.summary_line()
+    assert (result.skipped, result.truncated) == (None, (size // 2, size))
+    assert whole.truncated is None
