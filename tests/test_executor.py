@@ -448,3 +448,48 @@ def test_a_held_step_reaches_the_service_only_as_a_stop() -> None:
     assert math.isnan(out.controller_torque_nm)
     assert math.isfinite(out.motor_torque_cmd_nm)
     assert abs(out.motor_torque_cmd_nm - last) <= 100.0 * config.dt_s + 1e-12
+
+
+def test_numpy_stepping_equals_python_stepping_under_both_limits() -> None:
+    """The numpy path (orders above PYTHON_MAX_ORDER) is the same controller as the compiled
+    one: with the limits biting (so anti-windup's L (u_cmd - u) is not 0) both give the same
+    commands and states to rounding. The unlimited test cannot tell a numpy path that left
+    out the observer term."""
+    A, B, C, D = _random_matrices(4, 6, True)
+    artifact = _artifact(A, B, C, D)
+    inputs = np.random.default_rng(8).normal(scale=5.0, size=(400, 3))
+    runs = {}
+    for implementation in ("python", "numpy"):
+        executor = ControllerExecutor(artifact, torque_limit_nm=0.5, rate_limit_nm_per_s=200.0,
+                                      implementation=implementation)
+        commands = [executor.step(*y) for y in inputs]
+        runs[implementation] = (np.array(commands), executor.state)
+    (u_py, x_py), (u_np, x_np) = runs["python"], runs["numpy"]
+    assert np.count_nonzero(np.abs(u_py) == 0.5) > 50          # the limit bites
+    assert np.max(np.abs(u_np - u_py)) <= 1e-12
+    assert np.allclose(x_np, x_py, rtol=1e-10, atol=1e-12)
+
+
+def test_auto_compiles_up_to_order_14_and_steps_numpy_above() -> None:
+    for n, expected in ((14, "python"), (15, "numpy")):
+        A, B, C, D = _random_matrices(n, n, False)
+        executor = ControllerExecutor(_artifact(A, B, C, D), torque_limit_nm=1.0,
+                                      rate_limit_nm_per_s=1.0)
+        assert executor.implementation == expected, n
+
+
+def test_reset_takes_over_at_most_the_torque_limit() -> None:
+    """motor_torque_nm beyond the limit is clamped to it (reset's docstring): the restart
+    holds 3 Nm, not the 10 Nm given (which the rate clamp around it would then keep sending
+    beyond the limit); a non-finite torque counts as 0."""
+    executor = ControllerExecutor(_pi(), torque_limit_nm=3.0, rate_limit_nm_per_s=100.0)
+    executor.reset(1.2, 1.2, 0.0, motor_torque_nm=10.0)
+    assert executor.last_command_nm == 3.0 and executor.last_lti_nm == 3.0
+    commands = [executor.step(1.2, 1.2, 0.0) for _ in range(20)]
+    assert commands == pytest.approx([3.0] * 20, abs=1e-12)
+    executor.reset(1.2, 1.2, 0.0, motor_torque_nm=-10.0)
+    assert executor.last_command_nm == -3.0
+    assert executor.step(1.2, 1.2, 0.0) == pytest.approx(-3.0, abs=1e-12)
+    executor.reset(1.2, 1.2, 0.0, motor_torque_nm=math.nan)
+    assert executor.last_command_nm == 0.0
+    assert executor.step(1.2, 1.2, 0.0) == pytest.approx(0.0, abs=1e-12)
