@@ -102,3 +102,19 @@ def test_sine_steering_starts_at_rest_and_follows_the_vehicle_model() -> None:
     # its size: m l_r/L n/r = 1500 kg x 0.5 x 0.04 m / 0.13 m per m/s^2 (about 880 N peak)
     assert np.allclose(m.rack_force_n(t), -1500.0 * 0.5 * 0.04 / 0.13 * ay)
     assert np.max(np.abs(m.driver_angle_rad(t))) == pytest.approx(math.radians(30.0), rel=1e-4)
+
+
+def test_sine_steering_lateral_acceleration_solves_its_lag_from_rest() -> None:
+    """The closed form against the lag it solves, x' = (a0 sin(w t) - x) / tau, x(0) = 0,
+    integrated numerically: equal over the whole transient, not only at t = 0 and in the
+    steady state (where a wrong decay rate of the start-up term would still pass)."""
+    from scipy.integrate import solve_ivp
+
+    m = get_manoeuvre("sine_steering_0.5hz_80kph")
+    v = 80 / 3.6
+    a0 = v**2 / (2.8 + 0.0025 * v**2) * math.radians(30.0) / 16.0
+    w, tau = 2 * math.pi * 0.5, 0.1
+    t = np.linspace(0.0, 1.0, 201)
+    sol = solve_ivp(lambda s, x: (a0 * math.sin(w * s) - x) / tau, (0.0, 1.0), [0.0],
+                    t_eval=t, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(m.lateral_acceleration_mps2(t), sol.y[0], atol=1e-8)
