@@ -128,8 +128,8 @@ def test_a_fixed_order_controller_with_misses_is_not_said_to_have_had_its_orders
                          timeout=300)
     assert out.returncode == 0 and "Traceback" not in out.stderr
     closing = out.stdout.strip().splitlines()[-1]
-    assert closing == ("pid, cascade miss Table 2 targets on the nonlinear model at their fixed "
-                       "order (no order search for cascade and pid: retune their gains): "
+    assert closing == ("no order search for pid, cascade (fixed order by structure), which "
+                       "miss Table 2 targets on the nonlinear model: retune their gains; "
                        "written with their MISS recorded in design.requirements; --strict "
                        "refuses them")
     assert "min_order" not in out.stdout

@@ -49,10 +49,9 @@ def _run(args: argparse.Namespace) -> int:
               f"full-order controller misses them too): written with their MISS recorded in "
               f"design.requirements and design.order_selection; --strict refuses them")
     if fixed:   # no order search: "every order from min_order to max_order" was untrue here
-        print(f"{', '.join(fixed)} miss Table 2 targets on the nonlinear model at their fixed "
-              f"order (no order search for {' and '.join(sorted(FIXED_ORDER))}: retune their "
-              f"gains): written with their MISS recorded in design.requirements; --strict "
-              f"refuses them")
+        print(f"no order search for {', '.join(fixed)} (fixed order by structure), which miss "
+              f"Table 2 targets on the nonlinear model: retune their gains; written with "
+              f"their MISS recorded in design.requirements; --strict refuses them")
     print(f"wrote {len(results)} artifact(s) to {out} in {time.perf_counter() - t0:.1f} s",
           file=sys.stderr)
     for line in errors:
