@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import can.interfaces.virtual
 import numpy as np
 
 from eps_rt.errors import ConfigError
@@ -179,6 +180,27 @@ class Timeline:
                         reference_period_s=dt_s, duration_s=self.duration_s)
 
 
+class SessionClockBus(can.interfaces.virtual.VirtualBus):
+    """A handle on the demo's virtual channel whose frames carry the session's clock.
+
+    python-can's virtual bus stamps every frame with the wall clock when it is sent, and a
+    lockstep session runs as fast as the CPU allows (45.6 s in about 13 s), so the logged
+    ``timestamp`` of every frame was the lockstep's pace: ``eps-rt replay demo.mcap --to-bus``
+    sent the 1 kHz sensor frames at about 3.4 kHz, in bursts. Every send here stamps the
+    frame with :attr:`now_s` (``run_session`` sets it to ``epoch + t_k`` each period, the
+    time of the frame in the simulated session, as on a real bus) and the receivers keep it
+    (``preserve_timestamps``).
+    """
+
+    def __init__(self, channel: str) -> None:
+        super().__init__(channel=channel, receive_own_messages=False, preserve_timestamps=True)
+        self.now_s = time.time()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        msg.timestamp = self.now_s
+        super().send(msg, timeout)
+
+
 class PacedLog:
     """The service's :class:`~eps_rt.logger.LogClient`, counting what is pushed into it.
 
@@ -251,11 +273,16 @@ def run_session(service: Any, ecu: Any, timeline: Timeline, ecu_bus: can.BusABC,
         topic of SIM_STATE_FIELDS); the session waits for its writer when it falls behind.
     start_ns : int, optional
         Log time of period 0 [ns]; default now (monotonic).
+
+    Frames sent through a :class:`SessionClockBus` (``ecu_bus``, ``service.bus``) carry the
+    session's time, now (wall clock) + ``t_k``, as their timestamp.
     """
     period_ns = service.period_ns
     dt_s = period_ns * 1e-9
     n_cycles = math.ceil(timeline.duration_s / dt_s - 1e-9)
     start_ns = time.monotonic_ns() if start_ns is None else start_ns
+    clocks = [bus for bus in (ecu_bus, service.bus) if isinstance(bus, SessionClockBus)]
+    epoch_s = time.time()
     starts = {round(s.t_start_s / dt_s): s for s in timeline.slots}
     ends = {round(s.t_end_s / dt_s): s for s in timeline.slots}
     recv = ecu_bus.recv
@@ -263,6 +290,8 @@ def run_session(service: Any, ecu: Any, timeline: Timeline, ecu_bus: can.BusABC,
     for k in range(n_cycles):
         t_s = k * dt_s
         now_ns = start_ns + k * period_ns
+        for bus in clocks:
+            bus.now_s = epoch_s + t_s
         if k in starts:
             service.event("manoeuvre_start", starts[k].name, k, now_ns, say=False)
             if progress is not None:
@@ -390,8 +419,7 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
                                    "demo.manoeuvres": ",".join(names)})
     log = PacedLog(client)
     channel = f"eps-rt-demo-{os.getpid()}-{time.monotonic_ns()}"
-    buses = [can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-             for _ in range(2)]
+    buses = [SessionClockBus(channel) for _ in range(2)]
     try:
         service = Service(config, buses[0], artifact, log=log)
         session = run_session(service, ecu, timeline, buses[1], log=log,

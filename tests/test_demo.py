@@ -209,3 +209,20 @@ def test_a_refused_demo_leaves_no_folder(tmp_path: Path, bad: dict) -> None:
     with pytest.raises(EpsRtError):
         run_demo(folder, manoeuvres=["step_1nm"], **bad)
     assert not folder.exists()
+
+
+def test_logged_frames_carry_the_session_time(tmp_path: Path) -> None:
+    """The frames of a demo log (--frames) are stamped with the simulated session's time:
+    the sensor frames and the commands exactly one period apart, spanning the session. The
+    virtual bus stamped them with the wall clock of the lockstep run (faster than real time,
+    irregular), so 'eps-rt replay demo.mcap --to-bus' played a 1 kHz stream in bursts at the
+    lockstep's pace instead of the session's timing."""
+    run = run_demo(tmp_path / "d", controller=CONTROLLER, manoeuvres=["step_1nm"], frames=True)
+    log = read_log(run.log_path, ["/can/rx", "/can/tx"])
+    span_s = (run.session.cycles - 1) * 0.001
+    for topic, frame_id in (("/can/rx", 0x0A0), ("/can/rx", 0x0A1), ("/can/tx", 0x0A4)):
+        table = log.table(topic)
+        stamps = np.asarray(table["timestamp"])[np.asarray(table["id"]) == frame_id]
+        assert stamps.size == run.session.cycles, (topic, frame_id)
+        assert np.allclose(np.diff(stamps), 0.001, rtol=0, atol=1e-6), (topic, frame_id)
+        assert stamps[-1] - stamps[0] == pytest.approx(span_s, abs=1e-6)
