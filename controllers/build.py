@@ -399,8 +399,8 @@ def write_checked(result: BuildResult, out_dir: Path, p: EpsParams, doc: Mapping
 
 def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | Path,
           progress: Progress = lambda s: None, strict: bool = False,
-          params_path: str | Path | None = None, compensate: bool = True
-          ) -> tuple[list[BuildResult], list[str]]:
+          params_path: str | Path | None = None, compensate: bool = True,
+          written: list[Path] | None = None) -> tuple[list[BuildResult], list[str]]:
     """Build the named controllers into ``out_dir``.
 
     With ``compensate`` (default) a newly written ``hinf_modified`` is followed by its
@@ -412,7 +412,11 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
         The controllers written.
     errors : list of str
         One line per controller that was not written (the others are still built).
+
+    ``written``, when given, receives the path of every file written, in order: the
+    artifacts, then ``hinf_modified_fc.json`` and ``DEFAULT`` when they were rebuilt.
     """
+    written = [] if written is None else written
     from bench_sim.nonlinear import FourMassPlant
 
     doc = load_design(design_path)
@@ -440,7 +444,7 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
                 miss = ", ".join(f"{f.manoeuvre} {f.name} {f.value:.3g}" for f in res.misses)
                 raise DesignError(f"{name}: misses Table 2 on the nonlinear model ({miss}); "
                                   f"not written (--strict)")
-            write_checked(res, out, p, doc)
+            written.append(write_checked(res, out, p, doc))
             results.append(res)
         except EpsRtError as error:
             errors.append(str(error))
@@ -454,6 +458,7 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
                  "(nonlinear and detailed model, 50/100/150 % friction) ...")
         try:
             path, choice = update_compensated(p, out, progress=progress)
+            written += [path, out / "DEFAULT"]
             progress(f"wrote {path.name}; DEFAULT = {choice}")
         except EpsRtError as error:
             errors.append(f"hinf_modified_fc: {error}")

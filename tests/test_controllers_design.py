@@ -233,6 +233,15 @@ def test_order_limits_beyond_the_full_order_or_not_integers_are_one_line_errors(
             build_one("lqg", doc, p, nonlinear_plant=None)
 
 
+def test_the_closing_line_names_the_files_written(tmp_path) -> None:
+    out = subprocess.run([sys.executable, "-m", "controllers.cli", "build", "pid", "--out",
+                          str(tmp_path / "art")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0
+    last = out.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"wrote 1 artifact(s) to {tmp_path / 'art'} in ")
+    assert last.endswith(" s (pid.json)")
+
+
 def test_unknown_controller_name_is_refused() -> None:
     out = subprocess.run([sys.executable, "-m", "controllers.cli", "build", "fuzzy"],
                          capture_output=True, text=True, timeout=60)
@@ -245,8 +254,12 @@ def test_build_rebuilds_the_compensated_twin_and_default_from_the_new_base(tmp_p
     from eps_rt.artifact import load_artifact
 
     lines: list[str] = []
-    results, errors = build(["hinf_modified"], None, tmp_path, lines.append)
+    written: list = []
+    results, errors = build(["hinf_modified"], None, tmp_path, lines.append, written=written)
     assert not errors and [r.controller.name for r in results] == ["hinf_modified"]
+    # every file written, for eps-design build's closing line (it said "wrote 1 artifact(s)")
+    assert written == [tmp_path / "hinf_modified.json", tmp_path / "hinf_modified_fc.json",
+                       tmp_path / "DEFAULT"]
     base = load_artifact(tmp_path / "hinf_modified.json")
     twin = load_artifact(tmp_path / "hinf_modified_fc.json")
     assert twin.design["friction_compensation_of"]["sha256"] == base.sha256

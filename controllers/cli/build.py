@@ -26,8 +26,9 @@ def _run(args: argparse.Namespace) -> int:
     def progress(line: str) -> None:
         print(f"[{time.perf_counter() - t0:5.1f} s] {line}", file=sys.stderr, flush=True)
 
+    written: list = []
     results, errors = build(names, args.design, out, progress, strict=args.strict,
-                            params_path=args.params)
+                            params_path=args.params, written=written)
     print(f"{'controller':<14} {'order':>9} {'gamma':>7}  Table 2 on the nonlinear model")
     for r in results:
         d = r.controller.design
@@ -52,8 +53,14 @@ def _run(args: argparse.Namespace) -> int:
         print(f"no order search for {', '.join(fixed)} (fixed order by structure), which miss "
               f"Table 2 targets on the nonlinear model: retune their gains; written with "
               f"their MISS recorded in design.requirements; --strict refuses them")
-    print(f"wrote {len(results)} artifact(s) to {out} in {time.perf_counter() - t0:.1f} s",
-          file=sys.stderr)
+    # every file: after hinf_modified the compensated twin and DEFAULT are rewritten too,
+    # which "wrote 1 artifact(s)" left out
+    arts = [path.name for path in written if path.suffix == ".json"]
+    default = [path for path in written if path.name == "DEFAULT"]
+    print(f"wrote {len(arts)} artifact(s) to {out} in {time.perf_counter() - t0:.1f} s"
+          + (f" ({', '.join(arts)}" if arts else "")
+          + (f"; DEFAULT = {default[0].read_text().strip()}" if default else "")
+          + (")" if arts else ""), file=sys.stderr)
     for line in errors:
         print(f"error: {line}", file=sys.stderr)
     return 1 if errors else 0
@@ -65,8 +72,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description="Design every controller from controllers/data/design.toml, reduce it to "
                     "the smallest order that keeps the checks, discretise it (Tustin, "
                     "prewarped at the crossover) and write controllers/artifacts/NAME.json. "
-                    "Targets of Table 2 missed on the nonlinear model with friction are "
-                    "reported as MISS.")
+                    "After hinf_modified, its friction-compensated twin hinf_modified_fc.json "
+                    "and DEFAULT (the service's default artifact) are rebuilt in the same "
+                    "folder. Targets of Table 2 missed on the nonlinear model with friction "
+                    "are reported as MISS.")
     parser.add_argument("controllers", nargs="*", metavar="NAME",
                         help=f"controllers to build (default: all of {', '.join(NAMES)})")
     parser.add_argument("--design", metavar="FILE.toml",
