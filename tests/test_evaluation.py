@@ -333,3 +333,83 @@ def test_sine_deviation_skips_the_first_period_after_a_late_start() -> None:
     assert sine_max_deviation(t, ref, y, 1.0, t_start_s=1.0) == 0.0
     y[(t >= 2.5) & (t < 2.6)] += 0.3                     # after it: counted
     assert sine_max_deviation(t, ref, y, 1.0, t_start_s=1.0) == pytest.approx(0.3)
+
+
+def test_a_torque_at_90_percent_at_the_step_instant_has_zero_rise_time() -> None:
+    """The torque follows the ideal step exactly: it reaches 90 % at the step's own sample,
+    so the rise time is 0 (not the next sample's 0.1 ms) and it settles at once."""
+    t, ref, _ = first_order_step(0.01)
+    fig = step_figures(t, ref, ref.copy(), 0.1)
+    assert fig["rise_time_s"] == 0.0
+    assert fig["settling_time_s"] == 0.0 and fig["overshoot_nm"] == 0.0
+
+
+def test_rise_counts_from_the_torque_before_the_step_not_the_reference() -> None:
+    """A torque settled 0.1 Nm below the reference's 0 Nm before a 1 Nm step, then a
+    first-order lag to 1 Nm (y = 1 - 1.1 exp(-s / tau)): it has covered 90 % of the step from
+    where it started (0.9 Nm) at tau ln(1.1 / 0.2), not when it reaches 0.9 Nm (tau ln 11);
+    it settles into 1 +- 0.05 Nm at tau ln 22."""
+    tau = 0.02
+    t, ref, _ = first_order_step(tau)
+    y = np.where(t >= 0.1, 1.0 - 1.1 * np.exp(-(t - 0.1) / tau), -0.1)
+    fig = step_figures(t, ref, y, 0.1)
+    assert fig["rise_time_s"] == pytest.approx(tau * math.log(1.1 / 0.2), abs=2e-6)
+    assert fig["settling_time_s"] == pytest.approx(tau * math.log(22.0), abs=2e-6)
+
+
+def test_disturbance_and_steering_deviations_count_both_signs() -> None:
+    """Peak and maximum deviations are of |torque - reference|: a torque pushed below the
+    reference (a rack force's usual sign) counts as much as above it. The RMS is of the error
+    itself, so a constant 0.1 Nm offset is 0.1 Nm (its standard deviation would be 0)."""
+    tau = 0.05
+    t = np.arange(0.0, 1.0, DT)
+    y = np.where(t >= 0.1, -0.5 * np.exp(-(t - 0.1) / tau), 0.0)
+    fig = disturbance_figures(t, np.zeros_like(t), y, 0.1)
+    assert fig["peak_deviation_nm"] == pytest.approx(0.5)
+    assert fig["recovery_time_s"] == pytest.approx(tau * math.log(10), abs=2e-6)
+    m = get_manoeuvre("sine_steering_0.5hz_80kph")
+    t = m.time_grid(1e-3)
+    r = m.reference_nm(t)
+    for offset in (0.1, -0.1):                                   # too high, too low
+        figs = {f.name: f.value for f in evaluate(m.name, t, r, r + offset)}
+        assert figs["max_deviation_nm"] == pytest.approx(0.1), offset
+        assert figs["rms_deviation_nm"] == pytest.approx(0.1), offset
+
+
+def test_a_figure_on_its_bound_meets_it_and_nan_meets_nothing() -> None:
+    from eps_rt.evaluation import Requirement
+
+    at_most = Requirement("step_1nm", "overshoot_nm", 0.1)
+    at_least = Requirement("frequency_response", "bandwidth_hz", 16.0, at_most=False)
+    assert at_most.met_by(0.1) and not at_most.met_by(0.1000001)
+    assert at_least.met_by(16.0) and not at_least.met_by(15.9999)
+    assert not at_most.met_by(math.nan) and not at_least.met_by(math.nan)
+    assert (at_most.text, at_least.text) == ("<= 0.100", ">= 16.0")
+
+
+def test_a_band_beyond_the_highest_frequency_is_printed_as_at_least() -> None:
+    m = get_manoeuvre("frequency_response")
+    t = m.time_grid(2e-4)
+    r = m.reference_nm(t)
+    md = format_table(evaluate(m.name, t, r, r))
+    assert "| frequency_response | bandwidth_hz | >= 40.0 | Hz | >= 16.0 | pass |" in md
+
+
+def test_a_stepped_sine_record_one_sample_short_leaves_the_last_segment_out() -> None:
+    """At 500 Hz the 40 Hz window ends at 19.7442 s and its last sample is 19.744 s: a record
+    that stops one sample earlier (19.742 s) lacks it, so the segment is not measured."""
+    m = get_manoeuvre("frequency_response")
+    t = m.time_grid(2e-3)[:-1]
+    assert t[-1] == pytest.approx(19.742)
+    r = m.reference_nm(t)
+    figs = {f.name: f for f in evaluate(m.name, t, r, r)}
+    assert figs["bandwidth_hz"].value == 35.0
+
+
+def test_an_amplitude_window_of_fewer_than_8_samples_is_refused() -> None:
+    t = np.arange(0.0, 1.0, 0.01)
+    r = np.sin(2 * math.pi * 10.0 * t)
+    with pytest.raises(EvaluationError, match=r"fewer than 8 samples in the 10.0 Hz window"):
+        amplitude_ratios(t, r, r, [(10.0, 0.5, 0.57)])                 # 7 samples
+    _, ratio, _ = amplitude_ratios(t, r, r, [(10.0, 0.5, 0.58)])       # 8 samples
+    assert ratio[0] == pytest.approx(1.0)
