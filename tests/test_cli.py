@@ -1,5 +1,6 @@
 """Every console script answers --help and turns bad input into a one-line error."""
 
+import os
 import subprocess
 import sys
 
@@ -61,3 +62,25 @@ def test_ctrl_c_while_the_command_starts_is_interrupted_not_a_traceback(
     assert out.stderr == "interrupted\n"
     assert out.returncode == 130
     assert out.stdout == ""
+
+
+@pytest.mark.parametrize(("command", "words"), [
+    ("run", ["Exit status 0 when the loop ran and stopped", "1 an error before the loop",
+             "130 SIGINT during the start-up"]),
+    ("demo", ["Exit status 0 whenever the session ran", "report --check demo.mcap",
+              "1 an error"]),
+    ("convert", ["Exit status 0 converted", "1 an error", "2 a malformed command line"]),
+    ("report", ["a truncated file that is not a converted recording of bus frames only, "
+                "which is 4"]),
+])
+def test_help_states_the_exit_status(command: str, words: list[str]) -> None:
+    """A CI pipeline reads the exit status from --help: run, demo and convert said none
+    (README had them), and report's --help said an incomplete log (5) was 'a truncated file
+    but a converted recording of bus frames only', the opposite of what it does (4)."""
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", command, "--help"],
+                         capture_output=True, text=True, timeout=60,
+                         env={**os.environ, "COLUMNS": "2000"})
+    assert out.returncode == 0, out.stderr
+    text = " ".join(out.stdout.split())
+    for word in words:
+        assert word in text, (command, word)

@@ -33,7 +33,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "goes onto /can/rx with its original timestamp [s]. Reads python-can's "
                     "formats by suffix: Vector .asc and .blf, python-can .csv, candump -l "
                     ".log, PEAK .trc (also .gz compressed). Timestamps that go backwards are "
-                    "refused, not reordered.")
+                    "refused, not reordered. Exit status 0 converted (the summary line says "
+                    "what the reader passed over, or that a .blf is truncated); 1 an error (a "
+                    "missing, unreadable or frameless log, backwards timestamps, a default "
+                    "output that exists, an output that cannot be written: no output is "
+                    "left); 2 a malformed "
+                    "command line.")
     parser.add_argument("log", help="input log file")
     parser.add_argument("-o", "--output", metavar="FILE.mcap",
                         help="output MCAP file (default: the input name with .mcap, which "

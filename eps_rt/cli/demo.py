@@ -11,7 +11,10 @@ torque-control service on an in-process python-can virtual bus, in lockstep, thr
 requirement manoeuvre (step_1nm, sine_0.2hz, sine_1hz, sine_3hz, frequency_response,
 steer_step_20deg, rack_force_500n, sine_steering_0.5hz_80kph). Writes one MCAP log
 (demo.mcap, Foxglove opens it) and a report (report.md with PNG plots, the same as
-'eps-rt report demo.mcap') into a new folder, and prints the requirement table."""
+'eps-rt report demo.mcap') into a new folder, and prints the requirement table. Exit status
+0 whenever the session ran, whatever its figures (to gate on them: 'eps-rt report --check
+demo.mcap', 3 for a miss); 1 an error (a bad name, controller or folder: nothing is left
+behind); 2 a malformed command line; 130 interrupted (Ctrl-C)."""
 
 
 def _say(text: str) -> None:

@@ -48,8 +48,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "also 3 a judged target missed, 4 nothing judged (no complete manoeuvre "
                     "with a Table 2 target), 5 an incomplete log (a manoeuvre with Table 2 "
                     "targets cut short, interrupted, or with cycle records dropped in its "
-                    "window, or a truncated file but a converted recording of bus frames "
-                    "only, and no judged target missed).")
+                    "window, or a truncated file that is not a converted recording of bus "
+                    "frames only, which is 4; and no judged target missed).")
     parser.add_argument("log", help="eps-rt MCAP log (.mcap)")
     parser.add_argument("--out", metavar="DIR",
                         help="folder for report.md and the plots (default: LOG_report/)")

@@ -214,7 +214,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "python-can's config file work too) until SIGINT/SIGTERM, which ramp the "
                     "command to 0 Nm with ControlActive=0. Config keys: flags, then "
                     "EPS_RT_<SECTION>_<KEY>, then --config FILE.toml, then defaults "
-                    "(deploy/eps-rt.example.toml lists them all).")
+                    "(deploy/eps-rt.example.toml lists them all). Exit status 0 when the "
+                    "loop ran and stopped (SIGINT, SIGTERM or --duration, whatever its final "
+                    "state: the closing summary names it), also for SIGTERM during the "
+                    "start-up (nothing sent); 1 an error before the loop (bad config, "
+                    "reference, artifact or bus: nothing sent); 2 a malformed command line; "
+                    "130 SIGINT during the start-up.")
     parser.add_argument("--config", metavar="FILE.toml", help="TOML config file")
     parser.add_argument("--controller", metavar="NAME|PATH",
                         help="controller artifact (default: the one controllers/artifacts/DEFAULT "
