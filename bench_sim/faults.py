@@ -8,7 +8,8 @@ fault would happen:
 kind           what happens to a hit frame                                  receiver sees
 ============== ============================================================ ==================
 drop           not sent                                                     lost frames (counter)
-delay          sent ``delay_s`` later (after newer frames)                  counter jumps/repeats
+delay          sent ``delay_s`` later, rounded up to whole ECU periods      counter jumps/repeats
+               (after the newer frames of that period)
 duplicate      sent twice                                                   counter repeat
 reorder        held back and sent after the next frame of its message      counter jump, repeat
 corrupt_crc    CRC byte inverted                                            CRC error

@@ -50,7 +50,9 @@ class FaultSpec:
         Window of simulation time [s] (seconds since the scenario started); default the whole
         run. ``t_end_s`` is exclusive.
     delay_s : float
-        ``delay``: how long a hit frame is held [s] (default 5 ms).
+        ``delay``: how long a hit frame is held [s] (default 5 ms), > 0. The ECU sends only at
+        the start of its periods, so a held frame leaves with the first period at or after
+        it: the delay is rounded up to whole periods (0.5 ms at 1 kHz is 1 ms).
     value : float or None
         ``stuck_sensor``: the stuck value (default: the value when the fault began);
         ``out_of_range``: the value sent (default 1.5 x the signal's DBC maximum).
@@ -77,6 +79,9 @@ class FaultSpec:
                               "is empty")
         if self.delay_s < 0.0 or not math.isfinite(self.delay_s):
             raise ConfigError(f"fault {self.kind}: delay_s = {self.delay_s!r} must be >= 0")
+        if self.kind == "delay" and self.delay_s == 0.0:   # counted as hits, changed nothing
+            raise ConfigError("fault delay: delay_s = 0 delays nothing (a delay is held for "
+                              "whole ECU periods, at least one: give delay_ms > 0)")
         if self.value is not None and not math.isfinite(self.value):
             raise ConfigError(f"fault {self.kind}: value = {self.value!r} must be finite")
         if self.dlc is not None and not 0 <= self.dlc <= 8:

@@ -609,3 +609,35 @@ def test_out_of_range_that_the_raw_field_brings_back_into_range_is_refused(
 def test_out_of_range_beyond_the_raw_field_still_sends_an_invalid_value() -> None:
     spec = parse_fault("out_of_range:messages=EPS_VehicleSpeed,value=1000")   # sent as 655.35
     assert _vehicle_speed_health(spec).range_errors == 5
+
+
+def _delayed_counters(delay_s: float) -> list[list[int]]:
+    """AliveCounters sent per 1 ms period when frame 2 is delayed by ``delay_s``."""
+    injector, packer, out = FaultInjector((FaultSpec("delay", ("EPS_TorqueSensor",),
+                                                     t_start_s=0.002, t_end_s=0.003,
+                                                     delay_s=delay_s),)), Packer(), []
+    for k in range(6):
+        t_s = k * PERIOD_S
+        frames = injector.transmit("EPS_TorqueSensor", {"TorsionBarTorque": 0.0,
+                                                        "TorqueSensorStatus": 0}, t_s, packer)
+        out.append([_counter(m) for m in frames + injector.due(t_s)])
+    return out
+
+
+def test_a_delay_is_rounded_up_to_whole_periods_as_the_help_says() -> None:
+    # the ECU sends at the start of its periods: 0.5 ms is 1 ms, 1.5 ms is 2 ms
+    assert _delayed_counters(0.0005) == [[0], [1], [], [3, 2], [4], [5]]
+    assert _delayed_counters(0.001) == [[0], [1], [], [3, 2], [4], [5]]
+    assert _delayed_counters(0.0015) == [[0], [1], [], [3], [4, 2], [5]]
+    from bench_sim.cli.run import EPILOG
+
+    assert "delay_ms (delay; rounded up to whole periods" in " ".join(EPILOG.split())
+
+
+def test_a_delay_of_zero_is_refused() -> None:
+    # it counted every frame as a 'delay' hit and sent each at once, in order
+    with pytest.raises(ConfigError) as info:
+        parse_fault("delay:delay_ms=0,window=1-2")
+    assert str(info.value) == ("--fault 'delay:delay_ms=0,window=1-2': fault delay: delay_s = 0 "
+                               "delays nothing (a delay is held for whole ECU periods, at least "
+                               "one: give delay_ms > 0)")
