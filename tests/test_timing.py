@@ -227,3 +227,30 @@ def test_the_default_spin_is_the_services(period_ns: int, spin_ns: int) -> None:
     before, 200 us, the old default that missed this VM's wake-up latency (p99 130 us late
     against 1 us at 450 us, deploy/REALTIME.md)."""
     assert Ticker(period_ns, start_ns=0, clock=lambda: 0).spin_ns == spin_ns
+
+
+def test_next_slot_start_by_hand_for_12_5_periods_per_slot() -> None:
+    """A 10 ms frame at 1250 Hz: slots of 12.5 periods, slot n starting at ceil(12.5 n):
+    0, 13, 25, 38, 50. The next slot after period k starts at the first of those beyond k's
+    slot; at a whole number of periods (10) it is plain multiples."""
+    from fractions import Fraction
+
+    from eps_rt.timing import next_slot_start
+
+    p = Fraction(25, 2)
+    assert [next_slot_start(k, p) for k in (0, 12, 13, 24, 25, 37, 38, 49)] == [
+        13, 13, 25, 25, 38, 38, 50, 50]
+    assert [next_slot_start(k, Fraction(10)) for k in (0, 9, 10, 19, 20)] == [10, 10, 20, 20, 30]
+
+
+def test_the_first_deadline_is_one_period_after_construction_by_default() -> None:
+    ticker = Ticker(PERIOD, spin_ns=0, clock=lambda: 5_000_000)
+    assert ticker.start_ns == 5_000_000 + PERIOD and ticker.deadline_ns(3) == 5_000_000 + 4 * PERIOD
+
+
+def test_the_0th_percentile_is_the_smallest_values_bin() -> None:
+    stats = LatencyStats(max_us=100)
+    for value_ns in (5_200, 7_900, 7_100):
+        stats.add(value_ns)
+    assert stats.percentile_us(0) == 6.0 and stats.percentile_us(100) == 8.0
+    assert stats.percentile_us(50) == 8.0                # rank 1.5: the second value's bin
