@@ -269,6 +269,9 @@ def parse_fault(text: str) -> FaultSpec:
         if twice:  # the last one would silently win
             raise ConfigError(f"--fault {text!r}: {key} sets {twice[0]} a second time")
         seen.update(targets)
+        if key == "window" and "-" not in raw:    # "'1' is not a number" said not the form
+            raise ConfigError(f"--fault {text!r}: window = {raw!r} must be START-END in s of "
+                              f"scenario time, e.g. window=2.0-2.5")
         try:
             if key == "window":
                 start, _, end = raw.partition("-")
@@ -284,7 +287,8 @@ def parse_fault(text: str) -> FaultSpec:
             else:
                 values[key] = float(raw)
         except ValueError:
-            raise ConfigError(f"--fault {text!r}: {key} = {raw!r} is not a number") from None
+            what = "an integer" if key == "dlc" else "a number"     # 3.5 is a number
+            raise ConfigError(f"--fault {text!r}: {key} = {raw!r} is not {what}") from None
     return fault_from_mapping(values, f"--fault {text!r}")
 
 

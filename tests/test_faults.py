@@ -641,3 +641,14 @@ def test_a_delay_of_zero_is_refused() -> None:
     assert str(info.value) == ("--fault 'delay:delay_ms=0,window=1-2': fault delay: delay_s = 0 "
                                "delays nothing (a delay is held for whole ECU periods, at least "
                                "one: give delay_ms > 0)")
+
+
+@pytest.mark.parametrize(("text", "line"), [
+    ("wrong_dlc:dlc=3.5", "dlc = '3.5' is not an integer"),   # said "is not a number"
+    ("drop:window=1", "window = '1' must be START-END in s of scenario time, e.g. "
+                      "window=2.0-2.5"),                      # said "'1' is not a number"
+])
+def test_a_malformed_setting_is_named_for_what_it_lacks(text: str, line: str) -> None:
+    with pytest.raises(ConfigError) as info:
+        parse_fault(text)
+    assert str(info.value) == f"--fault {text!r}: {line}"
