@@ -649,6 +649,23 @@ def test_a_command_timeout_shorter_than_a_period_is_refused() -> None:
     assert EcuConfig(rate_hz=500.0, command_timeout_s=0.002).command_timeout_s == 0.002
 
 
+@pytest.mark.parametrize(("args", "line"), [
+    # the lines named EcuConfig's fields (torque_noise_nm, command_timeout_s), not the flags
+    (["--torque-noise", "-1"], "--torque-noise -1.0: must be >= 0 (and finite)"),
+    (["--velocity-resolution", "nan"], "--velocity-resolution nan: must be >= 0 (and finite)"),
+    (["--rate", "500", "--command-timeout-ms", "1.5"],
+     "--command-timeout-ms 1.5: shorter than one period (2 ms at --rate 500): no command "
+     "would ever act"),
+])
+def test_cli_ecu_settings_are_refused_by_their_flag_names(capsys, args: list[str],
+                                                          line: str) -> None:
+    from bench_sim.cli import main as sim_main
+
+    assert sim_main(["run", "-i", "virtual", "-c", "h43-flags", "--duration", "0.01",
+                     *args]) == 1
+    assert capsys.readouterr().err.strip() == f"error: {line}"
+
+
 def test_the_simulator_log_says_when_each_fault_window_opens_and_closes(tmp_path: Path
                                                                         ) -> None:
     """/eps/event of eps-sim's log: scenario_start when an on_reference scenario starts,

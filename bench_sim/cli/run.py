@@ -119,6 +119,16 @@ def _run(args: argparse.Namespace) -> int:
     if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
         raise ConfigError(f"--rate {args.rate:g} Hz: must be within {MIN_RATE_HZ:g}.."
                           f"{MAX_RATE_HZ:g} Hz (sensor frames and plant steps per second)")
+    for flag, value in (("--torque-noise", args.torque_noise),
+                        ("--torque-resolution", args.torque_resolution),
+                        ("--velocity-noise", args.velocity_noise),
+                        ("--velocity-resolution", args.velocity_resolution)):
+        if not (math.isfinite(value) and value >= 0):  # EcuConfig named its field, not the flag
+            raise ConfigError(f"{flag} {value}: must be >= 0 (and finite)")
+    if args.command_timeout_ms < 1000.0 / args.rate - 1e-9:
+        raise ConfigError(f"--command-timeout-ms {args.command_timeout_ms:g}: shorter than one "
+                          f"period ({1000.0 / args.rate:g} ms at --rate {args.rate:g}): no "
+                          f"command would ever act")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration {args.duration}: must be > 0 s (and finite)")
     args.spin_us = spin_us_argument(args.spin_us, 1.0 / args.rate)
