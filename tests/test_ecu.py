@@ -653,6 +653,11 @@ def test_a_command_timeout_shorter_than_a_period_is_refused() -> None:
     # the lines named EcuConfig's fields (torque_noise_nm, command_timeout_s), not the flags
     (["--torque-noise", "-1"], "--torque-noise -1.0: must be >= 0 (and finite)"),
     (["--velocity-resolution", "nan"], "--velocity-resolution nan: must be >= 0 (and finite)"),
+    # flags of the other mode, taken and never used
+    (["--lockstep", "--spin-us", "300"], "--spin-us 300 with --lockstep: the lockstep "
+     "simulator keeps no deadlines (it waits for each command), so it spins before none"),
+    (["--lockstep-timeout-ms", "5"], "--lockstep-timeout-ms 5 without --lockstep: the "
+     "real-time simulator waits for no command"),
     (["--rate", "500", "--command-timeout-ms", "1.5"],
      "--command-timeout-ms 1.5: shorter than one period (2 ms at --rate 500): no command "
      "would ever act"),

@@ -65,8 +65,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     sim.add_argument("--lockstep", action="store_true",
                      help="advance one period per received EPS_MotorTorqueCmd instead of the "
                           "wall clock (deterministic closed loops, faster than real time)")
-    sim.add_argument("--lockstep-timeout-ms", type=float, default=1000.0, metavar="MS",
-                     help="--lockstep: advance without a command after this wall time [ms]")
+    sim.add_argument("--lockstep-timeout-ms", type=float, default=None, metavar="MS",
+                     help="--lockstep: advance without a command after this wall time [ms] "
+                          "(1000)")
     ecu = parser.add_argument_group("ECU behaviour and sensors")
     ecu.add_argument("--command-timeout-ms", type=float, default=20.0, metavar="MS",
                      help="no valid command for this long: motor torque 0 [ms] (20)")
@@ -112,6 +113,17 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.errors import ConfigError
     from eps_rt.rt import check_fifo_spin, enter_realtime, rt_cpu, spin_us_argument
 
+    # flags of the other mode were taken and never used (the real-time spin in lockstep, the
+    # lockstep wait in real time), as --rt with --lockstep is refused
+    if args.lockstep and args.spin_us is not None:
+        raise ConfigError(f"--spin-us {args.spin_us} with --lockstep: the lockstep simulator "
+                          "keeps no deadlines (it waits for each command), so it spins before "
+                          "none")
+    if not args.lockstep and args.lockstep_timeout_ms is not None:
+        raise ConfigError(f"--lockstep-timeout-ms {args.lockstep_timeout_ms:g} without "
+                          "--lockstep: the real-time simulator waits for no command")
+    if args.lockstep_timeout_ms is None:
+        args.lockstep_timeout_ms = 1000.0
     for flag, value in (("--rate", args.rate), ("--command-timeout-ms", args.command_timeout_ms),
                         ("--lockstep-timeout-ms", args.lockstep_timeout_ms)):
         if not (math.isfinite(value) and value > 0):   # a NaN wait spun the lockstep loop
