@@ -447,3 +447,58 @@ def test_estimator_off_by_default_and_design_takes_its_physics_from_the_paramete
     assert make_compensator(spec, 1e-3).estimator.enabled
     with pytest.raises(ArtifactError, match="'estimator_delay_samples' must be >= 1"):
         make_compensator({**ESTIMATED, "estimator_delay_samples": 0}, DT_S)
+
+
+def test_lowpass_gain_is_the_backward_euler_pole() -> None:
+    """a = w dt / (1 + w dt): at w dt = 1 (f = 1 / (2 pi dt)) a half, at 0 Hz no filter; a
+    constant input after n steps leaves (1 - a)^n of the step, the backward-Euler pole
+    1 / (1 + w dt)."""
+    from eps_rt.friction import lowpass_gain
+
+    assert lowpass_gain(1.0 / (2 * math.pi * DT_S), DT_S) == pytest.approx(0.5, rel=1e-15)
+    assert lowpass_gain(0.0, DT_S) == 1.0
+    wdt = 2 * math.pi * 20.0 * DT_S
+    a, y = lowpass_gain(20.0, DT_S), 0.0
+    for _ in range(10):
+        y += a * (1.0 - y)
+    assert 1.0 - y == pytest.approx((1.0 / (1.0 + wdt)) ** 10, rel=1e-12)
+
+
+def test_observer_two_steps_by_hand_with_stiffness_damping_and_leak() -> None:
+    """The class docstring's estimate, two samples worked by hand (delay 0: the command of
+    the previous sample acts): d_hat = Q[J w' - u + c theta + b w_mid - k_T T], theta the
+    leaky trapezoid integral of w. The other observer test has c = b = 0 and no angle, so
+    these three terms are held here only."""
+    spec = dict(OBSERVER, delay_samples=0, limit_nm=0.5, rate_limit_nm_per_s=1e4)
+    comp = DisturbanceObserver(spec, DT_S)
+    j, k_t, c, b = 2.4e-4, 0.051, 0.013, 9.5e-4
+    leak = 1.0 / (1.0 + 2 * math.pi * 0.2 * DT_S)             # 1 - a of the 0.2 Hz leak
+    wq = 2 * math.pi * 30.0 * DT_S
+    a = wq / (1.0 + wq)                                       # Q at 30 Hz
+    # sample 1: w = 2 rad/s (no previous sample: w' = 0, w_mid = 2), T = 1 Nm, no command yet
+    theta1 = 2.0 * DT_S
+    d1 = a * (0.0 - 0.0 - k_t * 1.0 + c * theta1 + b * 2.0)
+    f1 = comp.step(0.0, 1.0, 2.0, 0.1)                        # u_lti = 0.1 Nm
+    assert f1 == pytest.approx(-d1, rel=1e-12)
+    # sample 2: w = 3 rad/s: w' = 1000 rad/s^2, w_mid = 2.5; the command was 0.1 + f1
+    theta2 = leak * theta1 + 2.5 * DT_S
+    raw2 = j * 1.0 / DT_S - (0.1 + f1) - k_t * 1.0 + c * theta2 + b * 2.5
+    d2 = d1 + a * (raw2 - d1)
+    assert comp.step(0.0, 1.0, 3.0, 0.0) == pytest.approx(-d2, rel=1e-12)
+
+
+@pytest.mark.parametrize(("spec", "change", "message"), [
+    (COULOMB, {"limit_nm": 10.5}, r"'limit_nm' = 10.5 Nm beyond the \+-10 Nm"),
+    (OBSERVER, {"delay_samples": 9}, r"'delay_samples' must be an integer 0-8, got 9"),
+    (COULOMB, {"reference_rate_filter_hz": 500.0}, r"= 500 Hz must be below Nyquist, 500 Hz"),
+    (OBSERVER, {"filter_hz": 500.0}, r"'filter_hz' = 500 Hz must be below Nyquist"),
+])
+def test_spec_bounds_at_their_edges(spec, change, message) -> None:
+    """Each bound refused just beyond (or at) its edge; the edge itself accepted: 10 Nm,
+    8 samples of delay, a filter just below 500 Hz."""
+    with pytest.raises(ArtifactError, match=message):
+        make_compensator({**spec, **change}, DT_S)
+    edge = {"limit_nm": 10.0, "delay_samples": 8, "reference_rate_filter_hz": 499.9,
+            "filter_hz": 499.9}
+    key = next(iter(change))
+    assert make_compensator({**spec, key: edge[key]}, DT_S).parameters[key] == edge[key]
