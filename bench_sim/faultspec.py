@@ -74,6 +74,11 @@ class FaultSpec:
             raise ConfigError(f"unknown fault kind {self.kind!r} (known: {', '.join(FAULT_KINDS)})")
         if not 0.0 <= self.rate <= 1.0:
             raise ConfigError(f"fault {self.kind}: rate = {self.rate!r} outside [0, 1]")
+        if self.t_start_s < 0.0:
+            # scenario time starts at 0; before an on_reference start the ECU tests faults at
+            # t = -1, so start <= -1 acted before the scenario began and -1 < start < 0 not
+            raise ConfigError(f"fault {self.kind}: window start {self.t_start_s:g} s is before "
+                              "the scenario's start (scenario time counts from 0)")
         if not self.t_start_s < self.t_end_s:
             raise ConfigError(f"fault {self.kind}: window [{self.t_start_s}, {self.t_end_s}) "
                               "is empty")

@@ -652,3 +652,12 @@ def test_a_malformed_setting_is_named_for_what_it_lacks(text: str, line: str) ->
     with pytest.raises(ConfigError) as info:
         parse_fault(text)
     assert str(info.value) == f"--fault {text!r}: {line}"
+
+
+def test_a_window_that_starts_before_the_scenario_is_refused() -> None:
+    # before an on_reference scenario starts, the ECU looks faults up at t = -1: a window from
+    # -2 s acted on the frames before the start, one from -0.5 s did not
+    with pytest.raises(ConfigError) as info:
+        parse_fault("drop:start=-2,end=1")
+    assert str(info.value) == ("--fault 'drop:start=-2,end=1': fault drop: window start -2 s is "
+                               "before the scenario's start (scenario time counts from 0)")
