@@ -502,3 +502,39 @@ def test_spec_bounds_at_their_edges(spec, change, message) -> None:
             "filter_hz": 499.9}
     key = next(iter(change))
     assert make_compensator({**spec, key: edge[key]}, DT_S).parameters[key] == edge[key]
+
+
+def _guard(**values):
+    """A ReversalGuard at its defaults, cut 0.5, no recovery to speak of, 0.1 s window."""
+    from eps_rt.friction_adaptation import GUARD_PARAMETERS, ReversalGuard
+
+    v = {key: entry[0] for key, entry in GUARD_PARAMETERS.items()}
+    v.update({"adaptation_cut": 0.5, "adaptation_recovery_s": 1e6,
+              "adaptation_window_s": 0.1, **values})
+    return ReversalGuard(v, DT_S)
+
+
+def test_guard_banks_at_most_credit_max_reference_reversals() -> None:
+    """credit_max = 2: four reference reversals bank 2 credits, not 4, so of three velocity
+    reversals against a standing reference afterwards two are explained and the third cut."""
+    guard = _guard(adaptation_credit_max=2)
+    for rate in (1.0, -1.0, 1.0, -1.0, 1.0):              # the first sets the direction
+        guard.update(0.0, rate)
+    assert guard.credit == 2
+    for w in (3.0, -3.0, 3.0, -3.0):
+        guard.update(w, 0.0)
+    assert (guard.credit, guard.cuts) == (0, 1)
+    assert guard.level == pytest.approx(0.5, rel=1e-5)
+
+
+def test_guard_window_runs_from_the_first_unexplained_reversal() -> None:
+    """A velocity reversal while the reference moves waits at most window_s (100 samples) for
+    a reference reversal; a second one inside that window does not restart it: both are cut
+    100 samples after the first (sample 110), not 100 after the second (160)."""
+    guard = _guard()
+    cuts = []
+    for w in [3.0] * 10 + [-3.0] * 50 + [3.0] * 100:     # reversals at samples 10 and 60
+        guard.update(w, 1.0)                              # the reference rises throughout
+        cuts.append(guard.cuts)
+    assert cuts[109] == 0 and cuts[110] == 2
+    assert guard.level == pytest.approx(0.25, rel=1e-5)
