@@ -14,7 +14,9 @@ duplicate      sent twice                                                   coun
 reorder        held back and sent after the next frame of its message      counter jump, repeat
 corrupt_crc    CRC byte inverted                                            CRC error
 freeze_counter AliveCounter stays at its value when the fault began; the    counter repeats
-               first frame after the window continues from it with +1
+               first frame after the window continues from it with +1;
+               at a rate below 1 each hit frame repeats the counter of the
+               frame before it (the counter does not advance on it)
 stuck_sensor   value signal frozen at its value when the fault began (or    nothing: valid frames
                ``value``), with valid counter and CRC                       (plausibility only)
 out_of_range   value signal set to ``value`` (outside the DBC range,        range error
@@ -151,7 +153,12 @@ class FaultInjector:
                 self.counts["out_of_range"] += 1
             elif spec.kind == "freeze_counter":
                 key = (index, name)
-                if key in self._frozen_counter:
+                if spec.rate < 1.0:
+                    # a random hit: the counter does not advance on this frame (a repeat of
+                    # the one before). The onset counter of a window, carried by scattered
+                    # hits after the counter had run on, was a jump back, not a repeat
+                    counter = (packer.next_counter(name) - 1) % 16
+                elif key in self._frozen_counter:
                     counter = self._frozen_counter[key]
                 else:   # the onset frame is sent as normal; its counter is then the frozen one
                     self._frozen_counter[key] = packer.next_counter(name)

@@ -661,3 +661,16 @@ def test_a_window_that_starts_before_the_scenario_is_refused() -> None:
         parse_fault("drop:start=-2,end=1")
     assert str(info.value) == ("--fault 'drop:start=-2,end=1': fault drop: window start -2 s is "
                                "before the scenario's start (scenario time counts from 0)")
+
+
+def test_freeze_counter_at_a_rate_repeats_the_counter_of_the_frame_before() -> None:
+    # the hits at a rate carried the window's onset counter after the counter had run on:
+    # the receiver saw jumps back (lost frames), not the documented counter repeats
+    frames, injector = _stream([FaultSpec("freeze_counter", rate=0.3, t_start_s=0.010,
+                                          t_end_s=0.150)])
+    hits = injector.counts["freeze_counter"]
+    assert 20 < hits < 70
+    health = _parse(frames)[0].health["EPS_TorqueSensor"]
+    assert health.counter_jumps == 0 and health.lost_frames == 0
+    # a hit right after a hit repeats a counter that was itself a repeat: still no jump
+    assert health.counter_repeats == hits and health.valid == len(frames) - hits
