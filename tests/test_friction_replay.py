@@ -50,5 +50,9 @@ def test_a_compensator_changed_in_its_last_digits_is_found(fc_log: Path) -> None
     doc["friction_compensation"]["coulomb_torque_nm"] *= 1.0 + 1e-9
     changed = parse_artifact(dumps_artifact(doc), source="fc with 1e-9 more Coulomb torque")
     result = reexecute(read_log(fc_log), changed)
-    # the LTI part is the same: only the compensator's output differs, and it is found
-    assert result.controller_mismatch is not None
+    # the LTI part is the same: only the compensator's output differs, and it is found, in
+    # the controller's output before the limits, by at most 1e-9 Nm (1e-9 of T_c < 0.2 Nm)
+    mismatch = result.controller_mismatch
+    assert mismatch is not None and mismatch.field == "controller_torque_nm"
+    assert 0.0 < abs(mismatch.replayed - mismatch.logged) <= 1e-9
+    assert result.state_mismatch is None and result.gap_at_cycle is None
