@@ -23,7 +23,8 @@ out_of_range   value signal set to ``value`` (outside the DBC range,        rang
                default 1.5 x the maximum), encoded raw, valid counter, CRC
 wrong_dlc      payload cut (or padded) to ``dlc`` bytes                     DLC error
 bus_silence    nothing at all is sent by the ECU (delayed or reordered      timeouts
-               frames due inside the silence are lost)
+               frames due inside the silence are lost); at a rate, one
+               draw per period silences all of that period's frames
 ============== ============================================================ ==================
 
 Several faults on one frame combine the same way whatever their order in the list: the
@@ -89,6 +90,7 @@ class FaultInjector:
         self._reorder: dict[str, list[can.Message]] = {}
         self._frozen_counter: dict[tuple[int, str], int] = {}
         self._stuck_value: dict[tuple[int, str], float] = {}
+        self._silence_draws: dict[int, tuple[float, bool]] = {}
         self._order = 0
 
     @property
@@ -98,6 +100,17 @@ class FaultInjector:
 
     def _draw(self, spec: FaultSpec) -> bool:
         return spec.rate >= 1.0 or (spec.rate > 0.0 and self._rng.random() < spec.rate)
+
+    def _hit(self, index: int, spec: FaultSpec, t_s: float) -> bool:
+        """The rate draw of ``spec`` for a frame at ``t_s``: one per frame, but one per
+        instant for ``bus_silence`` (the ECU is off the bus for every frame of that period;
+        a draw per frame silenced the torque frame and sent the velocity frame beside it)."""
+        if spec.kind != "bus_silence" or spec.rate >= 1.0:
+            return self._draw(spec)
+        last = self._silence_draws.get(index)
+        if last is None or last[0] != t_s:
+            last = self._silence_draws[index] = (t_s, self._draw(spec))
+        return last[1]
 
     def transmit(self, name: str, values: Mapping[str, float], t_s: float,
                  packer: Packer) -> list[can.Message]:
@@ -120,7 +133,8 @@ class FaultInjector:
             Frames to send now for this message: none, the frame (twice if duplicated),
             and after it the frames reorder held back; delayed frames come from :meth:`due`.
         """
-        hits = [(k, s) for k, s in enumerate(self.specs) if s.hits(name, t_s) and self._draw(s)]
+        hits = [(k, s) for k, s in enumerate(self.specs)
+                if s.hits(name, t_s) and self._hit(k, s, t_s)]
         if not hits:
             self._forget_onsets(name, t_s)
             # a frame held by reorder goes out after the newer one
@@ -249,10 +263,11 @@ class FaultInjector:
                        key=lambda h: (h.release_t_s, h.order))
         if ready:
             self._held = [h for h in self._held if h.release_t_s > t_s + 1e-12]
-        silences = [s for s in self.specs if s.kind == "bus_silence" and s.active(t_s)]
+        silences = [(k, s) for k, s in enumerate(self.specs)
+                    if s.kind == "bus_silence" and s.active(t_s)]
         out = []
         for held in ready:      # released into a bus silence: the ECU is off the bus, lost
-            if any(self._draw(s) for s in silences):
+            if any(self._hit(k, s, t_s) for k, s in silences):
                 self.counts["bus_silence"] += 1
             else:
                 out.append(held.msg)

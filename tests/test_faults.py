@@ -674,3 +674,20 @@ def test_freeze_counter_at_a_rate_repeats_the_counter_of_the_frame_before() -> N
     assert health.counter_jumps == 0 and health.lost_frames == 0
     # a hit right after a hit repeats a counter that was itself a repeat: still no jump
     assert health.counter_repeats == hits and health.valid == len(frames) - hits
+
+
+def test_bus_silence_at_a_rate_silences_whole_periods() -> None:
+    # the draw was per frame: a 'silent' period sent the velocity frame beside a lost torque
+    # frame, a drop on every message rather than an ECU off the bus
+    injector, packer = FaultInjector((FaultSpec("bus_silence", rate=0.3),), seed=3), Packer()
+    sent = []
+    for k in range(300):
+        t_s = k * PERIOD_S
+        frames = injector.transmit("EPS_TorqueSensor", {"TorsionBarTorque": 0.0,
+                                                        "TorqueSensorStatus": 0}, t_s, packer)
+        frames += injector.transmit("EPS_RotorVelocity", {"RotorVelocity": 0.0,
+                                                          "RotorVelocityStatus": 0}, t_s, packer)
+        sent.append(len(frames + injector.due(t_s)))
+    assert set(sent) == {0, 2}
+    silent = sent.count(0)
+    assert 60 < silent < 120 and injector.counts["bus_silence"] == 2 * silent
