@@ -171,6 +171,15 @@ def test_not_json_and_loop_period_mismatch() -> None:
         parse_artifact(_raw(_pi_doc()), expected_dt_s=0.0005)
 
 
+def test_loop_period_must_match_to_a_billionth() -> None:
+    """DT_RELATIVE_TOLERANCE = 1e-9: a 1 ms design in a loop of 1.0000001 ms (1e-7 off, whose
+    discretisation is not the design's) are refused; a period off by float rounding only
+    (1e-12) is the same period."""
+    with pytest.raises(ArtifactError, match=r"does not match the loop period 0.001 s"):
+        parse_artifact(_raw(_pi_doc()), expected_dt_s=0.001 * (1 + 1e-7))
+    assert parse_artifact(_raw(_pi_doc()), expected_dt_s=0.001 * (1 + 1e-12)).dt_s == DT_S
+
+
 def test_write_then_load_is_bit_exact(tmp_path: Path) -> None:
     rng = np.random.default_rng(7)
     n = 9
