@@ -257,6 +257,9 @@ def read_foreign_frames(source: str | Path) -> Iterator[Any]:
     path = Path(source)
     if path.is_dir():
         raise LogError(f"{path} is a directory, not a log file")
+    if path.exists() and not path.is_file():     # /dev/null, a FIFO (would block), a socket
+        raise LogError(f"{path} is not a log file: a device, FIFO or socket, not a regular "
+                       f"file")
     if not path.is_file():
         raise LogError(f"no such log file: {path}")
     suffix = _suffix(path)

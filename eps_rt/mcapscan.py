@@ -256,6 +256,10 @@ def scan(path: Path, topics: set[str] | None,
     """Read ``path``; return reader state, recovery, metadata, attachments, header library."""
     from mcap.reader import SeekingReader
 
+    where = Path(path)
+    if where.exists() and not where.is_dir() and not where.is_file():
+        # a FIFO would block the open (and the read) until something wrote to it
+        raise LogError(f"cannot open log {path}: a device, FIFO or socket, not a regular file")
     try:
         stream = open(path, "rb")
     except OSError as error:

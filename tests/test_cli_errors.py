@@ -934,3 +934,32 @@ def test_sim_run_takes_spin_minus_one_as_the_default_like_eps_rt_run(capsys) -> 
     assert _sim(["run", "-i", "virtual", "-c", "qa-sim-spin", "--duration", "0.05",
                  "--spin-us", "-1"]) == 0
     assert "error" not in capsys.readouterr().err
+
+
+def test_convert_of_a_device_or_fifo_says_what_it_is(capsys, tmp_path: Path) -> None:
+    """/dev/null and a FIFO exist: 'no such log file: /dev/null' sent the user looking for a
+    missing file. They are refused for what they are, before python-can opens them (a FIFO
+    would block the reader until something wrote to it)."""
+    fifo = tmp_path / "capture.log"
+    os.mkfifo(fifo)
+    for path in ("/dev/null", str(fifo)):
+        assert eps_rt_main(["convert", path, "-o", str(tmp_path / "out.mcap")]) == 1
+        assert _error_line(capsys) == (f"error: {path} is not a log file: a device, FIFO or "
+                                       f"socket, not a regular file")
+        assert eps_rt_main(["replay", path, "--to-bus", "-i", "virtual", "-c", "q"]) == 1
+        assert _error_line(capsys).startswith(f"error: {path} is not a log file")
+    assert not (tmp_path / "out.mcap").exists()
+
+
+@pytest.mark.parametrize("command", [["report"], ["replay"], ["replay", "--to-bus", "-i",
+                                                               "virtual", "-c", "q"]])
+def test_report_and_replay_of_a_fifo_do_not_hang(tmp_path: Path, command: list[str]) -> None:
+    """A FIFO named like a log (a capture pipe left behind): the open blocked until something
+    wrote to it, so report and replay hung without a word. Refused at once instead."""
+    fifo = tmp_path / "session.mcap"
+    os.mkfifo(fifo)
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", *command, str(fifo)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1
+    assert out.stderr.strip().splitlines()[-1] == (
+        f"error: cannot open log {fifo}: a device, FIFO or socket, not a regular file")
