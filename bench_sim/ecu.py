@@ -199,6 +199,15 @@ class SimulatedEcu:
                           for k in range(len(self.scenario.faults))),
                         *(f"extra fault {k} ({spec.kind})" for k, spec in enumerate(faults))],
                        "faults")
+        if (self.scenario.reference is not None
+                and self.scenario.reference_period_s < self.config.period_s - 1e-12):
+            # it went out once per period, silently slower than asked
+            raise ConfigError(
+                f"scenario {self.scenario.name}: [reference] period_s = "
+                f"{self.scenario.reference_period_s:g} s is shorter than the ECU period "
+                f"({self.config.period_s:g} s at {self.config.rate_hz:g} Hz), which sends "
+                f"at most one reference frame per period: give a longer period_s or a rate "
+                f"of at least {1.0 / self.scenario.reference_period_s:g} Hz")
         self._fault_seed = fault_seed
         self._limits = {
             (msg.name, sig.name): (float(sig.minimum), float(sig.maximum))

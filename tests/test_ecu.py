@@ -671,6 +671,30 @@ def test_cli_ecu_settings_are_refused_by_their_flag_names(capsys, args: list[str
     assert capsys.readouterr().err.strip() == f"error: {line}"
 
 
+def test_a_reference_period_shorter_than_the_ecu_period_is_refused() -> None:
+    # period_s = 0.5 ms at 1 kHz went out once per period: 1 kHz, not the 2 kHz asked for
+    from dataclasses import replace
+
+    from bench_sim.ecu import make_plant
+    from bench_sim.scenarios import Scenario, constant
+    from eps_rt.errors import ConfigError
+
+    scenario = Scenario("ref2k", "", constant(0.0), constant(0.0), constant(1.0),
+                        reference_period_s=0.0005)
+    with pytest.raises(ConfigError) as info:
+        SimulatedEcu(make_plant("linear"), scenario, QUIET)
+    assert str(info.value) == (
+        "scenario ref2k: [reference] period_s = 0.0005 s is shorter than the ECU period (0.001 "
+        "s at 1000 Hz), which sends at most one reference frame per period: give a longer "
+        "period_s or a rate of at least 2000 Hz")
+    ecu = SimulatedEcu(make_plant("linear"), scenario, replace(QUIET, rate_hz=2000.0))
+    sent = []
+    for _ in range(10):
+        sent += [m.arbitration_id for m in ecu.frames()]
+        ecu.advance()
+    assert sent.count(0x0B0) == 10     # every 0.5 ms
+
+
 def test_the_simulator_log_says_when_each_fault_window_opens_and_closes(tmp_path: Path
                                                                         ) -> None:
     """/eps/event of eps-sim's log: scenario_start when an on_reference scenario starts,
