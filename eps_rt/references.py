@@ -137,6 +137,10 @@ def load_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
         Unreadable or non-text file, a row without two numbers, fewer than two data rows,
         NaN or inf, a time that does not increase (the message names the file).
     """
+    if path.exists() and not path.is_dir() and not path.is_file():
+        # a FIFO would block the start-up in open() until something wrote to it
+        raise ConfigError(f"reference file {path}: a device, FIFO or socket, not a regular "
+                          f"file")
     try:
         with open(path, newline="") as f:
             reader = csv.reader(f)

@@ -125,3 +125,20 @@ def test_bad_csv_files(tmp_path: Path, text: str, message: str) -> None:
     path.write_text(text)
     with pytest.raises(ConfigError, match=message):
         parse_reference(str(path), DT)
+
+
+def test_a_fifo_is_refused_not_waited_for(tmp_path: Path) -> None:
+    """A FIFO named profile.csv blocked eps-rt run's start-up in open() until something
+    wrote to it (SIGTERM was the only way out); now it is a one-line refusal."""
+    import os
+    import subprocess
+    import sys
+
+    fifo = tmp_path / "profile.csv"
+    os.mkfifo(fifo)
+    out = subprocess.run([sys.executable, "-c", "import sys; from eps_rt.references import "
+                          "parse_reference; parse_reference(sys.argv[1], 0.001)", str(fifo)],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1
+    assert out.stderr.strip().splitlines()[-1].endswith(
+        f"ConfigError: reference file {fifo}: a device, FIFO or socket, not a regular file")
