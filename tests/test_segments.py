@@ -1,0 +1,52 @@
+"""Where a log's manoeuvres are (eps_rt.segments): end events and the half-sample rule.
+
+tests/test_report.py covers the segments through the report; these are the rules of
+``find_manoeuvres`` that no report test reaches (hand mutations survived it): the words that
+end a manoeuvre besides ``end``, and the half sample a complete segment may lack.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from eps_rt.logread import read_log
+from eps_rt.segments import detect_manoeuvres
+from eps_rt.synthlog import pi_artifact_bytes, write_lockstep_log
+
+
+def _log(path: Path, n_cycles: int, events: list[tuple[float, str, str]]) -> Path:
+    def reference(t_s: float) -> float:
+        return 1.0 if t_s >= 0.3 else 0.0
+
+    write_lockstep_log(path, pi_artifact_bytes(), reference, n_cycles, events=events)
+    return path
+
+
+@pytest.mark.parametrize(("kind", "detail"), [
+    ("manoeuvre_stop", "step_1nm"), ("manoeuvre", "step_1nm done"),
+    ("manoeuvre", "step_1nm finished"), ("manoeuvre_end", "step_1nm")])
+def test_stop_done_and_finished_end_a_manoeuvre_as_end_does(tmp_path: Path, kind: str,
+                                                             detail: str) -> None:
+    """The module docstring: ``end`` or ``stop`` in kind or detail ends it (and ``done``,
+    ``finished``). Ended 0.4 s into the 0.6 s step: the segment stops there, 0.2 s short."""
+    log = _log(tmp_path / "ended.mcap", 1200,
+               [(0.2, "manoeuvre_start", "step_1nm"), (0.6, kind, detail)])
+    (segment,) = detect_manoeuvres(read_log(log))
+    assert (segment.t_start_s, segment.t_end_s) == pytest.approx((0.2, 0.6), abs=1e-12)
+    assert segment.missing_s == pytest.approx(0.2, abs=1e-9) and not segment.complete
+
+
+@pytest.mark.parametrize(("n_cycles", "missing_s"), [(801, 0.0), (800, 0.001)])
+def test_a_log_one_sample_short_of_the_manoeuvre_is_incomplete(tmp_path: Path,
+                                                               n_cycles: int,
+                                                               missing_s: float) -> None:
+    """step_1nm from 0.2 s ends at 0.8 s. A 1 kHz log whose last cycle is at 0.800 s holds
+    it; one whose last cycle is at 0.799 s lacks a whole sample (more than the half sample a
+    grid may end early), so that segment is incomplete by 1 ms."""
+    log = _log(tmp_path / "short.mcap", n_cycles, [(0.2, "manoeuvre_start", "step_1nm")])
+    (segment,) = detect_manoeuvres(read_log(log))
+    assert segment.t_start_s == pytest.approx(0.2, abs=1e-12)
+    assert segment.missing_s == pytest.approx(missing_s, abs=1e-9)
+    assert segment.complete is (missing_s == 0.0)
