@@ -231,3 +231,14 @@ def test_a_can_fd_message_keeps_its_flags_in_the_record() -> None:
     assert record == {"timestamp": 3.0, "id": 0x1ABCDE0, "extended": True, "fd": True,
                       "brs": True, "error_frame": False, "remote_frame": False, "dlc": 12,
                       "data": bytes(range(12)).hex()}
+
+
+def test_a_remote_frame_keeps_its_flag_and_its_dlc_without_data() -> None:
+    """A remote frame carries a DLC and no payload: the record says remote_frame and keeps the
+    DLC of 4 the frame asked for, not the 0 bytes of its data."""
+    msg = can.Message(timestamp=1.5, arbitration_id=0x0A0, is_extended_id=False,
+                      is_remote_frame=True, dlc=4)
+    record = mcaplog.message_to_record(msg)
+    assert record == {"timestamp": 1.5, "id": 0x0A0, "extended": False, "fd": False,
+                      "brs": False, "error_frame": False, "remote_frame": True, "dlc": 4,
+                      "data": ""}
