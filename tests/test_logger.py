@@ -382,9 +382,10 @@ def tiny_tmpfs(tmp_path: Path):
     """A 64 KiB tmpfs: a full /dev/shm in miniature (needs root for mount)."""
     folder = tmp_path / "shm"
     folder.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(folder)],
-                      capture_output=True).returncode != 0:
-        pytest.skip("cannot mount a tmpfs here (not root)")
+    mount = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(folder)],
+                           capture_output=True, text=True)
+    if mount.returncode != 0:        # not root, or root without CAP_SYS_ADMIN (a container)
+        pytest.skip(f"cannot mount a tmpfs here: {mount.stderr.strip() or mount.returncode}")
     try:
         yield folder
     finally:
