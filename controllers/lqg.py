@@ -60,7 +60,14 @@ def lqg_ltr(p: EpsParams, settings: Mapping, where: str = "lqg") -> ct.StateSpac
     Q[:n, :n] = _positive(settings, "q_torque", where) * (C1.T @ C1)
     Q[n, n] = _positive(settings, "q_integral", where)
     R = np.array([[_positive(settings, "r_u", where)]])
-    sizes = np.asarray(settings.get("friction_sizes", ()), dtype=float)
+    raw = settings.get("friction_sizes", ())
+    # np.asarray("big", dtype=float) was a ValueError traceback, and true a silent 1.0
+    if not isinstance(raw, list | tuple) or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+            for v in raw):
+        raise DesignError(f"{where}: 'friction_sizes' needs {len(DISTURBANCES)} numbers > 0 "
+                          f"(swh Nm, rack N, rotor Nm), got {raw!r}")
+    sizes = np.asarray(raw, dtype=float)
     if sizes.shape != (len(DISTURBANCES),) or np.any(sizes <= 0.0):
         raise DesignError(f"{where}: 'friction_sizes' needs {len(DISTURBANCES)} numbers > 0")
     W = Bd @ np.diag(sizes**2) @ Bd.T + _positive(settings, "q_ltr", where) ** 2 * (Bu @ Bu.T)

@@ -12,6 +12,7 @@ which warns and cannot express eq. 26).
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Mapping
 
@@ -140,11 +141,20 @@ def reference_model(table: Mapping, where: str, inp: str, out: str) -> ct.StateS
     second order at ``f_hz``) and optionally ``delay_s`` with ``pade_order`` (default 1), the
     latency the real loop cannot avoid (one sample of computation delay and the hold).
     """
+    if not isinstance(table, Mapping):
+        raise DesignError(f"{where}: must be a table ({{ kind = ..., ... }}), got {table!r}")
     shape = ct.ss(weight({k: v for k, v in table.items() if k not in ("delay_s", "pade_order")},
                          where))
-    delay_s = float(table.get("delay_s", 0.0))
+    # float()/int() of a string gave a ValueError traceback, and int(1.5) a silent 1
+    delay_s = table.get("delay_s", 0.0)
+    if isinstance(delay_s, bool) or not isinstance(delay_s, int | float) or not (
+            math.isfinite(delay_s) and delay_s >= 0.0):
+        raise DesignError(f"{where}: 'delay_s' must be a number >= 0, got {delay_s!r}")
+    pade = table.get("pade_order", 1)
+    if isinstance(pade, bool) or not isinstance(pade, int) or not 1 <= pade <= 10:
+        raise DesignError(f"{where}: 'pade_order' must be an integer 1 to 10, got {pade!r}")
     if delay_s > 0.0:
-        num, den = ct.pade(delay_s, int(table.get("pade_order", 1)))
+        num, den = ct.pade(float(delay_s), pade)
         shape = ct.series(ct.ss(ct.tf(num, den)), shape)
     return ct.ss(shape.A, shape.B, shape.C, shape.D, inputs=[inp], outputs=[out],
                  name="Tideal")

@@ -119,7 +119,11 @@ def check_common(doc: Mapping, where: str) -> None:
         number(loop, key, f"{where} [loop]")
     for key in ("velocity_scale_radps", "slow_hz"):
         number(red, key, f"{where} [reduction]")
-    number(red, "prewarp_hz", f"{where} [reduction]", inclusive=True)
+    prewarp = number(red, "prewarp_hz", f"{where} [reduction]", inclusive=True)
+    nyquist = 0.5 / float(loop["dt_s"])
+    if prewarp is not None and prewarp >= nyquist:  # refused only after the synthesis before
+        raise DesignError(f"{where} [reduction]: 'prewarp_hz' must be below the Nyquist "
+                          f"frequency {nyquist:g} Hz of dt_s = {loop['dt_s']:g} s, got {prewarp:g}")
     flag(doc.get("acceptance", {}), "robust_stability", f"{where} [acceptance]")
     params = doc.get("plant", {}).get("params", "")
     if not isinstance(params, str):   # a number reached Path() deep in the build: a traceback
@@ -140,7 +144,8 @@ def check_section(section: Mapping, where: str) -> None:
     check_known_keys(section, SECTION_KEYS[method], f"{where} (method {method})")
     if isinstance(section.get("w_d"), Mapping):
         check_known_keys(section["w_d"], W_D_KEYS, f"{where}.w_d", "disturbance")
-    if method in _WITH_MODEL and not isinstance(section.get("model"), str):
+    if method in _WITH_MODEL and section.get("model") not in ("four_mass", "three_mass"):
+        # any string passed here, and the plant's own line named neither file nor table
         raise DesignError(f"{where}: 'model' must be 'four_mass' or 'three_mass', got "
                           f"{section.get('model')!r}")
     if method in _WITH_MODEL:
@@ -153,8 +158,37 @@ def check_section(section: Mapping, where: str) -> None:
     number(section, "gamma_factor", where, minimum=1.0, inclusive=True)
     number(section, "gamma_max", where)
     flag(section, "robust_stability", where)
+    if "model_following" in section:
+        check_model_following(section["model_following"], f"{where}.model_following")
     for key in WEIGHTS[method]:
         table = section.get(key)
         if not isinstance(table, Mapping):
             raise DesignError(f"{where}: '{key}' must be a weight table "
                               f"({key} = {{ kind = ..., ... }}), got {table!r}")
+
+
+#: Keys of a ``model_following`` table (:mod:`controllers.model_following`).
+MODEL_FOLLOWING_KEYS = ("model_hz", "drop_zeros_above_hz", "keep_poles_below_hz",
+                        "extra_order", "prewarp_hz")
+
+
+def check_model_following(table: object, where: str) -> None:
+    """A controller's ``model_following`` table: known keys, ``model_hz`` required, every
+    frequency a positive number, ``extra_order`` an integer >= 0 (a negative ``model_hz`` or a
+    number instead of the table ended in a scipy ValueError or AttributeError traceback).
+
+    Raises
+    ------
+    DesignError
+        Naming ``where`` and the key.
+    """
+    if not isinstance(table, Mapping):
+        raise DesignError(f"{where}: must be a table ({{ model_hz = ..., ... }}), got "
+                          f"{table!r}")
+    check_known_keys(table, MODEL_FOLLOWING_KEYS, where)
+    number(table, "model_hz", where, required=True)
+    for key in ("drop_zeros_above_hz", "keep_poles_below_hz", "prewarp_hz"):
+        number(table, key, where)
+    extra = table.get("extra_order", 0)
+    if isinstance(extra, bool) or not isinstance(extra, int) or extra < 0:
+        raise DesignError(f"{where}: 'extra_order' must be an integer >= 0, got {extra!r}")

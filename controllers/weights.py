@@ -33,6 +33,9 @@ import control as ct
 from eps_rt.errors import DesignError
 
 _KINDS = ("lowpass", "highpass", "constant", "pt1", "pt2")
+_KEYS = {"constant": ("gain",), "pt1": ("gain", "f_hz"), "pt2": ("f_hz", "zeta", "gain"),
+         "lowpass": ("m", "a", "f_hz", "order"), "highpass": ("m", "a", "f_hz")}
+"""The keys each kind reads (besides ``kind``): any other is a typo that changed nothing."""
 
 
 def _number(table: Mapping, key: str, where: str, positive: bool = True) -> float:
@@ -59,7 +62,8 @@ def weight(table: Mapping, where: str) -> ct.TransferFunction:
     Raises
     ------
     DesignError
-        For an unknown kind or a missing, non-numeric or non-positive key.
+        For an unknown kind, a key the kind does not read, or a missing, non-numeric or
+        non-positive key.
     """
     if not isinstance(table, Mapping):
         raise DesignError(f"{where}: must be a weight table ({{ kind = ..., ... }}), got "
@@ -67,6 +71,10 @@ def weight(table: Mapping, where: str) -> ct.TransferFunction:
     kind = table.get("kind")
     if kind not in _KINDS:
         raise DesignError(f"{where}: 'kind' must be one of {', '.join(_KINDS)}, got {kind!r}")
+    unknown = sorted(set(table) - {"kind", *_KEYS[kind]})
+    if unknown:
+        raise DesignError(f"{where}: unknown key '{unknown[0]}' for kind {kind} (known: kind, "
+                          f"{', '.join(_KEYS[kind])})")
     s = ct.tf("s")
     if kind == "constant":
         return ct.tf([_number(table, "gain", where)], [1.0])
@@ -83,9 +91,10 @@ def weight(table: Mapping, where: str) -> ct.TransferFunction:
         if A >= 1.0 / M:
             raise DesignError(f"{where}: a lowpass needs a < 1/m (DC gain 1/a above the high-"
                               f"frequency gain 1/m), got a={A}, m={M}")
-        n = int(table.get("order", 1))
-        if n < 1 or n > 4:
-            raise DesignError(f"{where}: 'order' must be 1 to 4, got {table.get('order')!r}")
+        n = table.get("order", 1)
+        # int() made 2.5 a 2 and "2" a 2 silently, and "x" a ValueError traceback
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1 or n > 4:
+            raise DesignError(f"{where}: 'order' must be an integer 1 to 4, got {n!r}")
         m_n, a_n = M ** (1.0 / n), A ** (1.0 / n)
         return ((s / m_n + wb) / (s + wb * a_n)) ** n
     if A >= M:

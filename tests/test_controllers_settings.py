@@ -111,3 +111,54 @@ def test_a_plant_params_path_that_is_not_found_says_it_came_from_the_design_file
         f"'bench_sim/data/eps_default.toml' not found (a relative path is taken from the "
         f"current directory, {tmp_path})")
     assert not (tmp_path / "art").exists()
+
+
+@pytest.mark.parametrize(("name", "table", "old", "new", "line"), [
+    # tracebacks before: scipy ValueError, AttributeError, numpy ValueError
+    ("hinf_modified", "hinf_modified", "max_order = 12",
+     "max_order = 12\nmodel_following = { model_hz = -20.0 }",
+     "[hinf_modified].model_following: 'model_hz' must be > 0, got -20.0"),
+    ("hinf_modified", "hinf_modified", "max_order = 12", "max_order = 12\nmodel_following = 3",
+     "[hinf_modified].model_following: must be a table ({ model_hz = ..., ... }), got 3"),
+    ("hinf_modified", "hinf_modified", "max_order = 12",
+     "max_order = 12\nmodel_following = { model_hz = 20.0, model_hzz = 30.0 }",
+     "[hinf_modified].model_following: unknown key 'model_hzz' (known: model_hz, "
+     "drop_zeros_above_hz, keep_poles_below_hz, extra_order, prewarp_hz)"),
+    ("hinf_modified", "hinf_modified", "max_order = 12",
+     'max_order = 12\nt_ideal = { kind = "pt2", f_hz = 40.0, delay_s = "x" }',
+     "[hinf_modified].t_ideal: 'delay_s' must be a number >= 0, got 'x'"),
+    ("lqg", "lqg", "friction_sizes = [0.3, 200.0, 0.024]", 'friction_sizes = "big"',
+     "[lqg]: 'friction_sizes' needs 3 numbers > 0 (swh Nm, rack N, rotor Nm), got 'big'"),
+    # accepted silently before: int(2.5) = 2, a key nothing reads, true as 1.0
+    ("hinf_modified", "hinf_modified", "f_hz = 12.5 }", "f_hz = 12.5, order = 2.5 }",
+     "[hinf_modified].w_s: 'order' must be an integer 1 to 4, got 2.5"),
+    ("hinf_modified", "hinf_modified", "f_hz = 12.5 }", "f_hz = 12.5, q = 3 }",
+     "[hinf_modified].w_s: unknown key 'q' for kind lowpass (known: kind, m, a, f_hz, order)"),
+    ("lqg", "lqg", "friction_sizes = [0.3, 200.0, 0.024]", "friction_sizes = [0.3, true, 0.024]",
+     "[lqg]: 'friction_sizes' needs 3 numbers > 0 (swh Nm, rack N, rotor Nm), got "
+     "[0.3, True, 0.024]"),
+    # no file or table named before
+    ("hinf_modified", "hinf_modified", 'model = "four_mass"', 'model = "five_mass"',
+     "[hinf_modified]: 'model' must be 'four_mass' or 'three_mass', got 'five_mass'"),
+])
+def test_bad_controller_settings_are_one_line_naming_the_table(
+        tmp_path: Path, design_with, capsys: pytest.CaptureFixture[str], name: str,
+        table: str, old: str, new: str, line: str) -> None:
+    design = design_with(table, old, new)
+    out = tmp_path / "art"
+    assert design_main(["build", name, "--design", str(design), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == f"error: {design} {line}"
+    assert not list(out.glob("*.json"))
+
+
+def test_a_prewarp_beyond_nyquist_is_refused_before_any_synthesis(
+        design_with, capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    # refused only after the synthesis, without file or table
+    design = design_with("reduction", "prewarp_hz = 0.0", "prewarp_hz = 900.0")
+    assert design_main(["build", "pid", "--design", str(design), "--out",
+                        str(tmp_path / "art")]) == 1
+    assert capsys.readouterr().err.strip() == (
+        f"error: design file '{design}' [reduction]: 'prewarp_hz' must be below the Nyquist "
+        f"frequency 500 Hz of dt_s = 0.001 s, got 900")
