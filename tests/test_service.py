@@ -326,6 +326,46 @@ def test_full_transmit_buffer_stops(artifact) -> None:
         rig.close()
 
 
+class EnobufsTxBus(VirtualBus):
+    """A virtual bus that fails as python-can's SocketCAN send does when the kernel's queue
+    is full: CanOperationError("Failed to transmit: No buffer space available", ENOBUFS),
+    whose text says no 'buffer full'."""
+
+    fill = 300
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.fill -= 1
+        if self.fill < 0:
+            raise can.CanOperationError("Failed to transmit: No buffer space available", 105)
+        super().send(msg, timeout)
+
+
+def test_a_full_socketcan_queue_is_a_full_tx_buffer_not_a_bus_error(artifact) -> None:
+    """ENOBUFS is told by its error code (the only sign SocketCAN gives): TX_BUFFER_FULL,
+    as the 'Transmit buffer full' of a send that timed out."""
+    rig = Rig(artifact, service_bus=lambda ch: EnobufsTxBus(channel=ch))
+    try:
+        rig.step(400)
+        assert rig.service.core.state is State.SAFE_STOP
+        assert rig.service.core.monitor.first_fault == Fault.TX_BUFFER_FULL
+    finally:
+        rig.close()
+
+
+def test_fault_code_stays_the_first_fault_when_later_ones_join(rig: Rig) -> None:
+    """FaultCode is the first fault latched (eps_rt.safety), not the lowest bit of every
+    fault since: bus-off (code 7) latches, then the sensors go silent (SENSOR_TIMEOUT, code 1,
+    joins the faults): the status frame still says 7."""
+    rig.step(200)
+    rig.peer_bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, dlc=8,
+                                  data=bytes(8)))
+    rig.step(20)
+    rig.ecu.silent = True
+    rig.step(100)
+    assert rig.service.core.monitor.faults & Fault.SENSOR_TIMEOUT
+    assert rig.ecu.status[-1] == {"State": 4, "FaultCode": 7, "LoopOverruns": 0}
+
+
 def test_a_failing_send_is_counted_in_the_send_phase(artifact) -> None:
     """Every send raises (the queue full from the start): the time python-can's send took
     to fail is the send phase's, not the loop's 'other'."""
