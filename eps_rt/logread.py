@@ -183,6 +183,18 @@ class EpsLog:
                            f"count: {dict(record)}")
         return counts
 
+    def empty_reason(self) -> str | None:
+        """Why the log holds no message at all (None when it holds some): what a truncated
+        file recovered (its writer killed before it closed a chunk), or that the complete
+        file is empty (a run that never started). ``replay`` and ``report`` say this instead
+        of the topic they looked for first, which such a log lacks like every other."""
+        if any(self.message_counts.values()) or self.recovery.messages:
+            return None
+        if not self.recovery.complete:
+            return f"no messages in it: {self.recovery.describe()}"
+        source = self.info.get("source") or self.library or "an unknown writer"
+        return f"no messages in it: the file is complete but empty (written by {source})"
+
     def has(self, topic: str) -> bool:
         """True if ``topic`` was read and holds at least one message."""
         return topic in self.tables and len(self.tables[topic]) > 0

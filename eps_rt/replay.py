@@ -294,10 +294,13 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
     """
     from eps_rt.core import CoreInputs
 
+    if (empty := log.empty_reason()) is not None:
+        raise LogError(f"{log.path}: {empty}")
     if not log.has(TOPIC_CYCLE):
         present = ", ".join(t for t, n in log.message_counts.items() if n) or "none"
+        frames = any(log.message_counts.get(t) for t in ("/can/rx", "/can/tx"))
         raise LogError(f"{log.path}: no {TOPIC_CYCLE} messages (topics: {present}), nothing to "
-                       f"re-execute; --to-bus plays its frames")
+                       f"re-execute" + ("; --to-bus plays its frames" if frames else ""))
     cycles = log.table(TOPIC_CYCLE)
     missing = [n for n in (*INPUT_FIELDS, "motor_torque_cmd_nm", "cycle", "t")
                if n not in cycles]

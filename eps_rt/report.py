@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from eps_rt.errors import EpsRtError
+from eps_rt.errors import EpsRtError, LogError
 from eps_rt.export import check_output_folder, export_csv, output_folder
 from eps_rt.logread import EpsLog, Table, frame_payload, read_log
 from eps_rt.mcaplog import TOPIC_CAN_RX, TOPIC_CAN_TX, TOPIC_CYCLE, TOPIC_EVENT
@@ -172,6 +172,8 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
     t_start_s : float, optional
         Start of ``scenario`` [s, cycle time]; default the first ACTIVE cycle.
     """
+    if (empty := log.empty_reason()) is not None:
+        raise LogError(f"{log.path}: {empty}")
     if not log.has(TOPIC_CYCLE) and _hil_manoeuvres(log, scenario):
         return _analyse_hil(log, scenario)
     if not log.has(TOPIC_CYCLE) and scenario is None and (settled := _settle_only(log)):

@@ -724,3 +724,35 @@ def test_check_of_a_hil_log_judges_as_hil_does(tmp_path: Path, capsys) -> None:
     assert out[1].startswith("check: nothing judged: no complete manoeuvre with a Table 2 "
                              "target: step_1nm (invalid run: service not running at t = ")
     assert out[1].endswith(" s (State INIT))")
+
+
+def test_a_log_without_any_message_says_so_not_which_topic_it_lacks(
+        session: tuple[Path, dict], tmp_path: Path, capsys) -> None:
+    """A log whose writer was killed before it closed a chunk, and a complete but empty one
+    (an eps-rt hil run that never started): report and replay said 'no /eps/cycle messages
+    in the log (topics: none)', a service topic a HIL or converted log never has, and
+    replay added '--to-bus plays its frames' to a log without a frame. Now each says the
+    log holds no message and why."""
+    from mcap.reader import make_reader
+
+    from eps_rt.cli import main
+
+    path, _ = session
+    with path.open("rb") as f:
+        first_chunk = min(c.chunk_start_offset
+                          for c in make_reader(f).get_summary().chunk_indexes)
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(path.read_bytes()[:first_chunk + 100])      # inside the first chunk
+    empty = tmp_path / "empty.mcap"
+    with LogWriter(empty) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="", controller_sha256="",
+                                                  extra={"source": "eps-rt hil"}))
+    for log_path, why in ((cut, "no messages in it: truncated (no footer): recovered 0 "
+                                "messages in 0 complete chunks"),
+                          (empty, "no messages in it: the file is complete but empty "
+                                  "(written by eps-rt hil)")):
+        for command in (["report", str(log_path), "--out", str(tmp_path / "r"), "--check"],
+                        ["replay", str(log_path)]):
+            assert main(command) == 1
+            line = capsys.readouterr().err.strip().splitlines()[-1]
+            assert line.startswith(f"error: {log_path}: {why}"), (command, line)
