@@ -820,6 +820,16 @@ def test_replay_to_bus_speed_that_would_never_send(capsys, service_log: Path) ->
     assert _error_line(capsys) == "error: --speed 1e-300: must be 0 (back to back) or >= 0.001"
 
 
+@pytest.mark.parametrize("speed", ["inf", "nan", "-1"])
+def test_replay_to_bus_speed_that_is_no_factor(capsys, service_log: Path, speed: str) -> None:
+    """--speed inf was refused only by the playback, after the log was read and the bus
+    opened, with 'speed factor must be >= 0, got inf', which it is."""
+    assert eps_rt_main(["replay", str(service_log), "--to-bus", "-i", "virtual", "-c",
+                        "qa-speed", "--speed", speed]) == 1
+    assert _error_line(capsys) == (f"error: --speed {float(speed):g}: must be a finite "
+                                   f"number >= 0 (0: back to back)")
+
+
 # --- values a bench engineer would not accept, refused before any frame -----------------
 
 def test_run_artifact_with_a_compensator_limit_beyond_the_dbc(capsys, tmp_path: Path) -> None:

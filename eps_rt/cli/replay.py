@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -44,8 +45,8 @@ def _to_bus(args: argparse.Namespace) -> int:
                           "with --to-bus, which sends the logged frames as they are")
     filters = [parse_id_filter(text) for text in args.filter or []]
     speed = 1.0 if args.speed is None else args.speed
-    if not speed >= 0.0:
-        raise ConfigError(f"--speed must be >= 0, got {speed!r}")
+    if not (speed >= 0.0 and math.isfinite(speed)):   # inf: "must be >= 0" said nothing
+        raise ConfigError(f"--speed {speed:g}: must be a finite number >= 0 (0: back to back)")
     if 0.0 < speed < MIN_SPEED:  # 1e-300 would wait for ever between two frames
         raise ConfigError(f"--speed {speed:g}: must be 0 (back to back) or >= {MIN_SPEED:g}")
     check_network_isolation(resolved_bus_config(args).get("interface"))
