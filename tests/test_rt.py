@@ -3,15 +3,27 @@
 from __future__ import annotations
 
 import gc
+import math
 import os
 
 import pytest
 
-from eps_rt.rt import RealTime, RtConfig, RtError, current_settings, enter_realtime
+from eps_rt.errors import ConfigError
+from eps_rt.rt import (
+    RealTime,
+    RtConfig,
+    RtError,
+    check_fifo_spin,
+    current_settings,
+    enter_realtime,
+    fifo_spin_limit_us,
+    spin_us_argument,
+)
 
-pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO and mlockall need root")
+needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO and mlockall need root")
 
 
+@needs_root
 def test_settings_apply_and_restore() -> None:
     before = current_settings()
     reports: list[tuple[str, str]] = []
@@ -30,6 +42,7 @@ def test_settings_apply_and_restore() -> None:
     assert gc.get_freeze_count() == 0
 
 
+@needs_root
 def test_enter_realtime_pins_to_the_cpu_asked_and_restores() -> None:
     """What ``eps-sim run --rt --cpu N`` and ``eps-rt hil --rt --cpu N`` apply."""
     before = current_settings()
@@ -45,6 +58,7 @@ def test_enter_realtime_pins_to_the_cpu_asked_and_restores() -> None:
     assert current_settings() == before and said == []
 
 
+@needs_root
 def test_timer_slack_of_a_normal_thread() -> None:
     before = current_settings()["timer_slack_ns"]
     with RealTime(RtConfig(sched_fifo=False, cpu=-2, mlockall=False, timer_slack_ns=1,
@@ -54,6 +68,7 @@ def test_timer_slack_of_a_normal_thread() -> None:
     assert current_settings()["timer_slack_ns"] == before
 
 
+@needs_root
 def test_refused_setting_is_reported_once_and_fatal_only_when_required() -> None:
     reports: list[tuple[str, str]] = []
     cpu = os.cpu_count() + 7                                   # no such CPU: EINVAL
@@ -77,6 +92,7 @@ def test_refused_setting_is_reported_once_and_fatal_only_when_required() -> None
     assert current_settings() == before                     # what was applied is undone
 
 
+@needs_root
 def test_a_restore_the_os_refuses_is_reported_and_the_rest_still_restored() -> None:
     """The saved affinity names a CPU that no longer exists (a cpuset shrunk during the
     run): the kernel refuses it; restore reports that and still undoes the scheduling."""
@@ -100,3 +116,32 @@ def test_cpu_lists_read_as_the_kernel_writes_them() -> None:
     assert _cpu_list({0}) == "0"
     assert _cpu_list({0, 1, 2, 5}) == "0-2,5"
     assert _cpu_list({3, 1, 7, 8, 9}) == "1,3,7-9"
+
+
+def test_spin_argument_minus_one_is_the_default_spin() -> None:
+    """--spin-us -1 (or none) is default_spin_us of the period, as rt.spin_us = -1 is: 450 us
+    at 1 and 2 ms, 45 % of 0.5 ms; 0 is no spin; below -1 is refused in one line."""
+    assert [spin_us_argument(v, 1e-3) for v in (None, -1, 0, 120)] == [450, 450, 0, 120]
+    assert spin_us_argument(-1, 5e-4) == 225 and spin_us_argument(-1, 2e-3) == 450
+    with pytest.raises(ConfigError, match=r"--spin-us -2: must be >= 0 us, or -1"):
+        spin_us_argument(-2, 1e-3)
+
+
+def test_a_fifo_spin_beyond_half_the_period_is_refused_where_the_kernel_throttles() -> None:
+    """Half the period (500 us at 1 kHz) where sched_rt_runtime_us >= 0 (the default), no
+    bound where it is -1; the bound itself is allowed."""
+    limit = fifo_spin_limit_us(1e-3)
+    if math.isinf(limit):
+        check_fifo_spin(10**6, 1e-3)
+        return
+    assert limit == 500.0
+    check_fifo_spin(500, 1e-3)
+    with pytest.raises(ConfigError, match=r"--spin-us 501: must be <= 500 us \(half the "):
+        check_fifo_spin(501, 1e-3)
+
+
+def test_rt_priority_is_1_to_99() -> None:
+    assert RtConfig(priority=1).priority == 1 and RtConfig(priority=99).priority == 99
+    for bad in (0, 100):
+        with pytest.raises(ConfigError, match=rf"rt.priority = {bad}: must be within 1..99"):
+            RtConfig(priority=bad)
