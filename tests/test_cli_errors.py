@@ -243,6 +243,10 @@ def test_replay_unknown_controller_is_refused_before_the_log_is_read(capsys, ser
     (["-i", "virtual"],
      "error: -i/--interface only with --to-bus (without it, replay re-executes the log "
      "offline)"),
+    # the other python-can bus options were ignored without a word (-i and -c were refused)
+    (["-b", "500000", "--fd", "--bus-kwargs", "receive_own_messages=True"],
+     "error: -b/--bitrate, --fd, --bus-kwargs only with --to-bus (without it, replay "
+     "re-executes the log offline)"),
     (["--out", "somewhere"],
      "error: --out names the folder of a --controller comparison; without --controller "
      "replay writes nothing"),

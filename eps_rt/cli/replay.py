@@ -70,8 +70,10 @@ def _reexecute(args: argparse.Namespace) -> int:
     bus_only = [flag for flag, given in (
         ("--frames", args.frames is not None), ("--speed", args.speed is not None),
         ("--filter", bool(args.filter)), ("--restamp", args.restamp), ("--no-rt", args.no_rt),
-        ("-i/--interface", getattr(args, "interface", None) is not None),
-        ("-c/--channel", getattr(args, "channel", None) is not None)) if given]
+        *((flag, getattr(args, dest, None) not in (None, False)) for dest, flag in (
+            ("interface", "-i/--interface"), ("channel", "-c/--channel"),
+            ("bitrate", "-b/--bitrate"), ("fd", "--fd"), ("data_bitrate", "--data-bitrate"),
+            ("timing", "--timing"), ("bus_kwargs", "--bus-kwargs")))) if given]
     if bus_only:
         raise ConfigError(f"{', '.join(bus_only)} only with --to-bus (without it, replay "
                           f"re-executes the log offline)")
