@@ -186,6 +186,10 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     where = f"{doc.get('_source', 'design')} [{name}]"
     settings.check_section(section, where)
     dt = float(loop["dt_s"])
+    # [loop]'s executor limits: checked by settings but never passed on, so the design
+    # simulations ran at 4 Nm / 1000 Nm/s whatever the file said
+    limits = {key: float(loop[key]) for key in ("torque_limit_nm", "rate_limit_nm_per_s")
+              if key in loop}
     robust = bool(section.get("robust_stability",
                               doc.get("acceptance", {}).get("robust_stability", True)))
     t0 = time.perf_counter()
@@ -252,9 +256,9 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
         progress(f"{name}: order {order}: stable (worst {case}, |z| {rho_w:.4f}); "
                  f"nonlinear check ...")
         if full_nl is None:
-            full_nl = (requirement_figures(full, nonlinear_plant, dt)[0]
+            full_nl = (requirement_figures(full, nonlinear_plant, dt, limits=limits)[0]
                        if order < n_full else None)
-        nl_figs, _ = requirement_figures(c, nonlinear_plant, dt)
+        nl_figs, _ = requirement_figures(c, nonlinear_plant, dt, limits=limits)
         missed = [f for f in nl_figs if f.passed is False]
         if first is not None:
             scanned[str(order)] = ("meets every Table 2 target" if not missed else
@@ -281,7 +285,7 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
         raise DesignError(f"{name}: no order in {orders[0]}..{orders[-1]} passes the checks "
                           f"(last: {last_reason})")
     order, c, nl_figs, (rho_n, rho_w, case) = chosen or first
-    lin_figs, _ = requirement_figures(c, lin, dt)
+    lin_figs, _ = requirement_figures(c, lin, dt, limits=limits)
     reference = full_nl if full_nl is not None else nl_figs
     full_misses = [f"{f.manoeuvre}.{f.name}" for f in reference if f.passed is False]
     c.design.update(order=c.A.shape[0], discrete_loop_rho=rho_n, worst_linearisation=case,

@@ -62,9 +62,13 @@ def requirement_figures(controller: Any, plant: Any, dt_s: float,
                         manoeuvres: Sequence[str] = TABLE2_MANOEUVRES,
                         requirements: Sequence[Requirement] = TABLE2,
                         keep_series: bool = False,
-                        on_done: Callable[[str], None] | None = None
+                        on_done: Callable[[str], None] | None = None,
+                        limits: Mapping[str, float] | None = None
                         ) -> tuple[list[Figure], dict[str, dict[str, np.ndarray]]]:
     """Simulate and evaluate each manoeuvre.
+
+    ``limits``: the executor's ``torque_limit_nm`` and ``rate_limit_nm_per_s`` (default
+    :mod:`controllers.simulate`'s, the service's defaults).
 
     Returns
     -------
@@ -76,7 +80,7 @@ def requirement_figures(controller: Any, plant: Any, dt_s: float,
     figures: list[Figure] = []
     series: dict[str, dict[str, np.ndarray]] = {}
     for name in manoeuvres:
-        run = simulate(controller, plant, name, dt_s)
+        run = simulate(controller, plant, name, dt_s, **dict(limits or {}))
         if keep_series:
             series[name] = run
         figures += _evaluate_run(name, run, requirements, dt_s)

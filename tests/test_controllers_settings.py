@@ -6,6 +6,7 @@ Before, a key that nothing reads was ignored and the build used its default: ``t
 
 from __future__ import annotations
 
+import math
 import tomllib
 from pathlib import Path
 
@@ -162,3 +163,27 @@ def test_a_prewarp_beyond_nyquist_is_refused_before_any_synthesis(
     assert capsys.readouterr().err.strip() == (
         f"error: design file '{design}' [reduction]: 'prewarp_hz' must be below the Nyquist "
         f"frequency 500 Hz of dt_s = 0.001 s, got 900")
+
+
+def test_the_loop_limits_of_the_design_file_act_in_the_design_simulations() -> None:
+    # [loop] torque_limit_nm and rate_limit_nm_per_s were checked and never passed on: the
+    # figures of every build were those of 4 Nm / 1000 Nm/s whatever the file said
+    from bench_sim.nonlinear import FourMassPlant
+
+    p = load_params()
+    plant = FourMassPlant(p, friction=True)
+
+    def figures(loop_changes: dict) -> dict[str, float]:
+        doc = load_design()
+        doc["loop"] = dict(doc["loop"], **loop_changes)
+        res = build_one("pid", doc, p, plant)
+        return {f"{f.manoeuvre}.{f.name}": f.value for f in res.figures}
+
+    shipped = figures({})
+    assert shipped["sine_3hz.sine_max_deviation_nm"] == pytest.approx(0.777, abs=0.002)
+    assert shipped["step_1nm.rise_time_s"] == pytest.approx(0.106, abs=0.002)
+    assert figures({"torque_limit_nm": 4.0, "rate_limit_nm_per_s": 1000.0}) == shipped
+    # 0.02 Nm of motor torque cannot move 1 Nm at the torsion bar (plant gain ~15)
+    assert figures({"torque_limit_nm": 0.02})["step_1nm.rise_time_s"] == math.inf
+    # 1 Nm/s: the step's command ramps, the rise takes more than twice as long
+    assert figures({"rate_limit_nm_per_s": 1.0})["step_1nm.rise_time_s"] > 0.2
