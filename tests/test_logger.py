@@ -192,18 +192,25 @@ def test_writer_process_logs_every_topic_exactly(tmp_path: Path) -> None:
         log.cycle(*_cycle_values(k))
     log.frame(400_000_000, err, tx=False)
     log.frame(400_000_001, msg, tx=True)
+    remote = can.Message(arbitration_id=0xA1, is_extended_id=False, is_remote_frame=True, dlc=4)
+    log.frame(400_000_002, remote, tx=False)
     log.event(500_000_000, 0.5, 500, "state", "ACTIVE -> SAFE_STOP (SENSOR_TIMEOUT)", "SAFE_STOP")
     log.floats("/sim/state", 600_000_000, [0.6, -0.25])
     assert log.close() == 0
-    assert log.drops == 0 and log.written == 300 + 300 + 2 + 1 + 1
+    assert log.drops == 0 and log.written == 300 + 300 + 3 + 1 + 1
     topics = _messages(path)
-    assert len(topics["/eps/cycle"]) == 300 and len(topics["/can/rx"]) == 301
+    assert len(topics["/eps/cycle"]) == 300 and len(topics["/can/rx"]) == 302
     c = topics["/eps/cycle"][7]
     assert c["torque_ref_nm"] == math.sin(7) / 3 and c["motor_torque_cmd_nm"] == 1 / 3
     assert c["rotor_velocity_radps"] is None and c["reference_age_ticks"] is None
+    # an age of 0 (a sample of this cycle) is 0, not "none yet"
+    assert (c["torque_age_ticks"], c["velocity_age_ticks"]) == (0, 1)
+    assert topics["/can/rx"][-1] == {"timestamp": 0.0, "id": 0xA1, "extended": False,
+                                     "fd": False, "brs": False, "error_frame": False,
+                                     "remote_frame": True, "dlc": 4, "data": ""}
     assert c["state"] == "ACTIVE" and c["control_active"] is True
     assert topics["/can/rx"][0]["data"] == "12340000"
-    assert topics["/can/rx"][-1]["error_frame"] is True and topics["/can/rx"][-1]["id"] == 0x40
+    assert topics["/can/rx"][-2]["error_frame"] is True and topics["/can/rx"][-2]["id"] == 0x40
     assert topics["/can/tx"] == [{"timestamp": 5.25, "id": 0xA0, "extended": False, "fd": False,
                                   "brs": False, "error_frame": False, "remote_frame": False,
                                   "dlc": 4, "data": "12340000"}]
