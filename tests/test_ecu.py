@@ -658,6 +658,8 @@ def test_a_command_timeout_shorter_than_a_period_is_refused() -> None:
      "simulator keeps no deadlines (it waits for each command), so it spins before none"),
     (["--lockstep-timeout-ms", "5"], "--lockstep-timeout-ms 5 without --lockstep: the "
      "real-time simulator waits for no command"),
+    (["--log-every", "10"], "--log-every 10 without --log: there is no log to thin (give "
+     "--log FILE.mcap)"),
     (["--rate", "500", "--command-timeout-ms", "1.5"],
      "--command-timeout-ms 1.5: shorter than one period (2 ms at --rate 500): no command "
      "would ever act"),

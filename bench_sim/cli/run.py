@@ -86,8 +86,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     out = parser.add_argument_group("output and real time")
     out.add_argument("--log", default=None, metavar="FILE.mcap",
                      help="log the plant's true state to /sim/state")
-    out.add_argument("--log-every", type=int, default=1, metavar="N",
-                     help="log every N-th period (1)")
+    out.add_argument("--log-every", type=int, default=None, metavar="N",
+                     help="with --log: log every N-th period (1)")
     out.add_argument("--summary-json", default=None, metavar="FILE",
                      help="write the run's summary (timing, counters) as JSON")
     add_rt_arguments(out)
@@ -153,8 +153,12 @@ def _run(args: argparse.Namespace) -> int:
                           "waits for each command); real-time settings are for real time")
     if args.rt:
         check_fifo_spin(args.spin_us, 1.0 / args.rate)
-    if args.log_every < 1:
+    if args.log_every is not None and args.log_every < 1:
         raise ConfigError(f"--log-every {args.log_every}: must be >= 1 (every N-th period)")
+    if args.log_every is not None and not args.log:   # taken and never used
+        raise ConfigError(f"--log-every {args.log_every} without --log: there is no log to "
+                          "thin (give --log FILE.mcap)")
+    args.log_every = 1 if args.log_every is None else args.log_every
     for flag, path in (("--log", args.log), ("--summary-json", args.summary_json)):
         if path:
             check_output_file(path, flag)
