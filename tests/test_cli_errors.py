@@ -977,3 +977,24 @@ def test_report_and_replay_of_a_fifo_do_not_hang(tmp_path: Path, command: list[s
     assert out.returncode == 1
     assert out.stderr.strip().splitlines()[-1] == (
         f"error: cannot open log {fifo}: a device, FIFO or socket, not a regular file")
+
+
+@pytest.mark.parametrize(("args", "line"), [
+    (["--rate", "500", "--set", "service.rate_hz=2000"],
+     "error: --set service.rate_hz: --rate sets it too; give one of the two"),
+    (["--no-rt", "--set", "rt.sched_fifo=true"],
+     "error: --set rt.sched_fifo: --no-rt sets it too; give one of the two"),
+    (["--sync", "--set", "service.sync=false"],
+     "error: --set service.sync: --sync sets it too; give one of the two"),
+    (["--rt-required", "--set", "rt.required=mlockall"],
+     "error: --set rt.required: --rt-required sets it too; give one of the two"),
+    (["--set", "rt.cpu=0", "--set", "rt.cpu=1"],
+     "error: --set rt.cpu: an earlier --set rt.cpu sets it too; give one of the two"),
+])
+def test_run_flag_and_set_of_one_key_conflict(capsys, args: list[str], line: str) -> None:
+    """Two flags for one key: the --set won without a word ('--rate 500 --set
+    service.rate_hz=2000' ran at 2000 Hz, '--no-rt --set rt.sched_fifo=true' under
+    SCHED_FIFO, the later of two --set the same key)."""
+    assert eps_rt_main(["run", "-i", "virtual", "-c", "qa-conflict", *args,
+                        "--print-config"]) == 1
+    assert _error_line(capsys) == line

@@ -28,6 +28,11 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
     given: dict[str, Any] = {key: getattr(args, dest) for dest, key in FLAGS.items()}
     if not args.sync:
         given["service.sync"] = None
+    # the flag that set each key, so a --set of the same key is a conflict, not a silent
+    # override ('--rate 500 --set service.rate_hz=2000' ran at 2000 Hz; '--no-rt --set
+    # rt.sched_fifo=true' under SCHED_FIFO)
+    set_by = {key: "--" + dest.replace("_", "-") for dest, key in FLAGS.items()
+              if given[key] is not None}
     if args.no_rt and args.rt_required:  # nothing would be applied, so nothing refused
         raise ConfigError("--rt-required with --no-rt: --no-rt turns every real-time setting "
                           "off, so none could be refused and the run would have none of them; "
@@ -39,14 +44,20 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
                           f"SCHED_FIFO off, so {' and '.join(ignored)} would be ignored; give "
                           f"one of the two")
     if args.no_rt:
-        given.update({"rt.sched_fifo": False, "rt.cpu": -2, "rt.mlockall": False,
-                      "rt.timer_slack_ns": 0, "rt.gc_freeze": False})
+        off = {"rt.sched_fifo": False, "rt.cpu": -2, "rt.mlockall": False,
+               "rt.timer_slack_ns": 0, "rt.gc_freeze": False}
+        given.update(off)
+        set_by.update(dict.fromkeys(off, "--no-rt"))
     if args.rt_required:
         given["rt.required"] = ["all"]
+        set_by["rt.required"] = "--rt-required"
     for item in args.set or []:
         key, sep, value = item.partition("=")
         if not sep:
             raise ConfigError(f"--set {item!r}: write SECTION.KEY=VALUE")
+        if key.strip() in set_by:
+            raise ConfigError(f"--set {key.strip()}: {set_by[key.strip()]} sets it too; give "
+                              f"one of the two")
         if key.strip() in {f"bus.{k}" for k in BUS_FLAGS}:
             raise ConfigError(f"--set {key.strip()}: the bus is python-can's: give "
                               f"{BUS_FLAGS[key.strip()[4:]]} (or [bus] in the config file, "
@@ -54,6 +65,7 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
         if key.strip() not in KEYS:
             raise ConfigError(f"--set: unknown config key {key.strip()!r}")
         given[key.strip()] = value
+        set_by[key.strip()] = f"an earlier --set {key.strip()}"
     return given
 
 
