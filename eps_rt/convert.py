@@ -289,6 +289,11 @@ def read_foreign_frames(source: str | Path) -> Iterator[Any]:
                                    f"{msg.timestamp:.6f} s is earlier than frame {count - 1} "
                                    f"at {previous_s:.6f} s (frames counted from 0; frames are "
                                    f"not reordered)")
+                if not msg.is_fd and len(msg.data) > 8:
+                    # python-can's .csv has no FD column: a frame of more than 8 data bytes
+                    # was CAN FD (no classic frame carries them), and as classic it was
+                    # written by convert and then refused by replay --to-bus
+                    msg.is_fd = True
                 previous_s = msg.timestamp
                 count += 1
                 yield msg

@@ -350,3 +350,29 @@ def test_a_cut_blf_says_it_is_truncated_not_that_objects_were_skipped(tmp_path: 
     assert "skipped by" not in result.summary_line()
     assert (result.skipped, result.truncated) == (None, (size // 2, size))
     assert whole.truncated is None
+
+
+def test_a_csv_frame_of_more_than_8_bytes_is_can_fd(tmp_path: Path) -> None:
+    """python-can's .csv has no FD column, so its reader returns a CAN FD frame of 12 bytes
+    as a classic one: convert wrote it so, and 'replay --to-bus' of the .csv or of the
+    converted log refused it ('12 data bytes, more than a classic CAN frame carries'). No
+    classic frame carries more than 8 bytes: it is read as CAN FD; 8 bytes stay classic."""
+    from eps_rt.cli import main
+    from eps_rt.playback import load_frames
+
+    source = tmp_path / "fd.csv"
+    with can.Logger(str(source)) as writer:
+        for k, size in enumerate((8, 12, 64)):
+            writer.on_message_received(can.Message(
+                timestamp=1_700_000_000.0 + k * 0.001, arbitration_id=0x124,
+                is_extended_id=False, is_fd=size > 8, data=bytes(range(size))))
+    output = tmp_path / "fd.mcap"
+    result = convert_log(source, output)
+    assert result.frames == 3
+    table = read_log(output, ["/can/rx"]).table("/can/rx")
+    assert list(table["fd"]) == [False, True, True]
+    assert list(table["dlc"]) == [8, 12, 64]
+    for path in (source, output):
+        assert [m.is_fd for m in load_frames(path)] == [False, True, True]
+        assert main(["replay", str(path), "--to-bus", "-i", "virtual", "-c", "qa-fd-csv",
+                     "--speed", "0", "--no-rt"]) == 0
