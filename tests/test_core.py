@@ -274,3 +274,20 @@ def test_auto_recovery_waits_for_the_ramp_and_restarts_the_controller(pi_artifac
     assert states[rearm + 1] is State.ACTIVE
     assert commands[rearm + 1] == pytest.approx(0.0, abs=1e-12)
     assert commands[rearm + 2] == pytest.approx(2.0 * 200 * DT, abs=1e-3)  # the PI from 0
+
+
+def test_degraded_and_back_run_the_controller_on_without_a_restart(pi_artifact) -> None:
+    """The bumpless reset is for entering the closed loop (INIT -> ACTIVE, a re-arm), not
+    for ACTIVE <-> DEGRADED, where the same controller runs on: the PI's command keeps rising
+    by 200 x 0.3 Nm x 1 ms = 0.06 Nm per cycle through a stale sample (DEGRADED) and the
+    recovery 10 clean cycles later. A reset there would hold the command for a cycle."""
+    core = make_core(pi_artifact)
+    states, commands = [], []
+    for k in range(25):
+        out = core.step(k, ok(r=0.5, y=0.2, a_t=4 if k == 6 else 0))
+        states.append(out.state)
+        commands.append(out.motor_torque_cmd_nm)
+    assert states[6] is State.DEGRADED and states[16] is State.ACTIVE
+    assert states[7:16] == [State.DEGRADED] * 9
+    steps = [b - a for a, b in itertools.pairwise(commands[1:])]
+    assert steps == pytest.approx([0.3 * 200 * DT] * len(steps), abs=1e-12)
