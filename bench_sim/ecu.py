@@ -47,7 +47,7 @@ import numpy as np
 
 from bench_sim.faults import FaultInjector
 from bench_sim.faultspec import FaultSpec, check_overlaps
-from bench_sim.scenarios import Scenario, hold_scenario
+from bench_sim.scenarios import DEFAULT_REFERENCE_PERIOD_S, Scenario, hold_scenario
 from eps_rt.codec import Packer, Parser, load_dbc
 from eps_rt.errors import ConfigError, ModelError
 from eps_rt.timing import next_slot_start
@@ -199,8 +199,12 @@ class SimulatedEcu:
                           for k in range(len(self.scenario.faults))),
                         *(f"extra fault {k} ({spec.kind})" for k, spec in enumerate(faults))],
                        "faults")
-        if (self.scenario.reference is not None
-                and self.scenario.reference_period_s < self.config.period_s - 1e-12):
+        given = self.scenario.reference_period_s
+        # no period given: 1 ms, or every period of a slower ECU (as it always was)
+        self._reference_period_s = (max(DEFAULT_REFERENCE_PERIOD_S, self.config.period_s)
+                                    if given is None else given)
+        if (self.scenario.reference is not None and given is not None
+                and given < self.config.period_s - 1e-12):
             # it went out once per period, silently slower than asked
             raise ConfigError(
                 f"scenario {self.scenario.name}: [reference] period_s = "
@@ -229,7 +233,7 @@ class SimulatedEcu:
         self.faults = FaultInjector(self._fault_specs, seed=self._fault_seed, db=self._db)
         self._rng = np.random.default_rng(cfg.seed)
         self._aux_every = _periods_per_slot(cfg.aux_period_s, cfg.rate_hz)
-        self._ref_every = _periods_per_slot(self.scenario.reference_period_s, cfg.rate_hz)
+        self._ref_every = _periods_per_slot(self._reference_period_s, cfg.rate_hz)
         self._next_aux_k = 0            # first period index of the next slot without them
         self._next_ref_k = 0
         self._command_nm = 0.0          # latched: applied by advance()

@@ -64,6 +64,9 @@ START_MODES = ("immediate", "on_reference")
 REFERENCE_CHECK_S = 60.0
 """A published reference is checked against the DBC range over its first minute at most [s]
 (sampled at its period; a longer one is clipped by the ECU beyond that, as before)."""
+DEFAULT_REFERENCE_PERIOD_S = 0.001
+"""A published reference's period when the scenario gives none [s] (an ECU slower than 1 kHz
+publishes it every period instead)."""
 ROAD_MAX_SINES = 1000
 """Most sines of a ``road`` signal: each is evaluated every period, in real time too."""
 _SIGNAL_OF = {"driver_angle": "driver_angle_rad", "rack_force": "rack_force_n",
@@ -265,8 +268,9 @@ class Scenario:
         External rack force [N].
     reference : Signal or None
         Steering-torque reference to publish [Nm]; None: publish none.
-    reference_period_s : float
-        Publishing period of the reference [s].
+    reference_period_s : float or None
+        Publishing period of the reference [s]; None (a file without ``period_s``, a
+        manoeuvre name): 1 ms, or one ECU period when the ECU runs slower.
     duration_s : float or None
         After it, the signals hold their values at ``duration_s``; None: no end.
     start : str
@@ -282,7 +286,7 @@ class Scenario:
     driver_angle: Signal
     rack_force: Signal
     reference: Signal | None = None
-    reference_period_s: float = 0.001
+    reference_period_s: float | None = None
     duration_s: float | None = None
     start: str = "immediate"
     vehicle_speed_kph: float = 0.0
@@ -347,9 +351,9 @@ def scenario_from_mapping(data: Mapping[str, object], source: str) -> Scenario:
             signals[which] = signal_from_mapping(table, which, source)
         else:
             raise ConfigError(f"{source}: [{which}] must be a table")
-    period = 0.001
-    if isinstance(data.get("reference"), Mapping):
-        period = _number(data["reference"], "period_s", f"{source} [reference]", 0.001)
+    period = None   # not given: the ECU's default (1 ms, or its period when slower)
+    if isinstance(data.get("reference"), Mapping) and "period_s" in data["reference"]:
+        period = _number(data["reference"], "period_s", f"{source} [reference]")
         if not 0.0 < period <= 0.01:
             raise ConfigError(f"{source} [reference]: period_s = {period} outside (0, 0.01] "
                               "(the contract asks for >= 100 Hz)")
@@ -379,7 +383,7 @@ def scenario_from_mapping(data: Mapping[str, object], source: str) -> Scenario:
                     specs_from_list(faults_raw, source))
 
 
-def _check_dbc_ranges(source: str, reference: Signal | None, period_s: float,
+def _check_dbc_ranges(source: str, reference: Signal | None, period_s: float | None,
                       duration_s: float | None, speed_kph: float) -> None:
     """Refuse a vehicle speed or published reference the DBC cannot carry (the ECU would
     clip the reference silently, and fail on the speed mid-run)."""
@@ -395,6 +399,7 @@ def _check_dbc_ranges(source: str, reference: Signal | None, period_s: float,
     ref = db.get_message_by_name("EPS_TorqueReference").get_signal_by_name(
         "SteeringTorqueReference")
     end_s = min(duration_s if duration_s is not None else math.inf, REFERENCE_CHECK_S)
+    period_s = DEFAULT_REFERENCE_PERIOD_S if period_s is None else period_s
     for k in range(int(end_s / period_s) + 1):
         value = reference(k * period_s)
         if not ref.minimum <= value <= ref.maximum:

@@ -695,6 +695,16 @@ def test_a_reference_period_shorter_than_the_ecu_period_is_refused() -> None:
         sent += [m.arbitration_id for m in ecu.frames()]
         ecu.advance()
     assert sent.count(0x0B0) == 10     # every 0.5 ms
+    # without a period_s (a manoeuvre name, a file without one) a 500 Hz ECU publishes every
+    # period, as before, and a 2 kHz one every 1 ms
+    for rate_hz, frames in ((500.0, 10), (2000.0, 5)):
+        ecu = SimulatedEcu(make_plant("linear"), replace(scenario, reference_period_s=None),
+                           replace(QUIET, rate_hz=rate_hz))
+        sent = []
+        for _ in range(10):
+            sent += [m.arbitration_id for m in ecu.frames()]
+            ecu.advance()
+        assert sent.count(0x0B0) == frames
 
 
 def test_the_simulator_log_says_when_each_fault_window_opens_and_closes(tmp_path: Path
