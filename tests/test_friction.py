@@ -538,3 +538,53 @@ def test_guard_window_runs_from_the_first_unexplained_reversal() -> None:
         cuts.append(guard.cuts)
     assert cuts[109] == 0 and cuts[110] == 2
     assert guard.level == pytest.approx(0.25, rel=1e-5)
+
+
+def _estimator(**values):
+    from eps_rt.friction_adaptation import ESTIMATOR_PARAMETERS, FrictionLevelEstimator
+
+    v = {key: entry[0] for key, entry in ESTIMATOR_PARAMETERS.items()}
+    v.update({"estimator_gain": 1.0, "estimator_friction_nm": 0.1,
+              "estimator_inertia_kgm2": 1e-9, "estimator_torque_gain": 1.0,
+              "estimator_delay_samples": 1, **values})
+    return FrictionLevelEstimator(v, DT_S)
+
+
+def test_estimator_clips_a_glitch_to_the_sample_limit() -> None:
+    """A residual step of 100 Nm at a reversal (a torque spike, not friction): the sample,
+    (F_before - F_after) / (2 T_nom) = about -490, is clipped to -SAMPLE_LIMIT, so with gain 1
+    the estimate is -10 (level 0), not -490."""
+    from eps_rt.friction_adaptation import SAMPLE_LIMIT
+
+    est = _estimator()
+    for _ in range(100):
+        est.update(0.0, 5.0)                   # sliding one way, no residual
+    for _ in range(100):
+        est.update(100.0, -5.0)                # the other way, a 100 Nm residual
+    assert est.samples == 1
+    assert est.estimate == -SAMPLE_LIMIT and est.level == 0.0
+
+
+def test_estimator_takes_no_sample_when_the_rotor_stops_before_it_settled() -> None:
+    """Reversed, but back below the sliding speed after 10 ms (settle_s is 30 ms): no
+    sample, the estimate stays 1; the same reversal sliding on gives one."""
+    est = _estimator(estimator_gain=0.5)
+    for w, n in ((5.0, 100), (-5.0, 10), (0.0, 100)):
+        for _ in range(n):
+            est.update(0.0, w)
+    assert (est.samples, est.estimate) == (0, 1.0)
+    for _ in range(100):
+        est.update(0.0, 5.0)                   # reversed again from the -5 rad/s side
+    assert est.samples == 1
+
+
+def test_estimator_takes_a_non_finite_command_as_0() -> None:
+    """record_command(NaN) (the executor's safe hold): the command that reaches the rotor one
+    sample later counts as 0 Nm, so the residual is the torque term alone, filtered once:
+    k_T T a with a the 20 Hz low-pass gain; a NaN there would leave the residual unset."""
+    from eps_rt.friction import lowpass_gain
+
+    est = _estimator()
+    est.record_command(math.nan)
+    est.update(1.0, 0.0)
+    assert est.friction_nm == pytest.approx(lowpass_gain(20.0, DT_S), rel=1e-12)
