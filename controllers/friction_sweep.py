@@ -248,9 +248,16 @@ def plot(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
 def add_to_report(out_dir: str | Path, rows: Sequence[dict[str, Any]]) -> str:
     """Write ``friction_sweep.png`` into ``out_dir`` and return the report's markdown section."""
     png = plot(rows, Path(out_dir) / "friction_sweep.png")
+    # the levels and models that ran (compare --quick: 0 and 100 % on one model; the text
+    # said "0, 50, 100 and 150 %" whatever ran)
+    levels = sorted({float(r["level"]) for r in rows})
+    models = list(dict.fromkeys(r["model"] for r in rows))
+    said = ", ".join(f"{100 * lv:g}" for lv in levels[:-1])
+    said = f"{said} and {100 * levels[-1]:g}" if said else f"{100 * levels[-1]:g}"
     return ("## Friction sweep\n\n"
-            "Every friction amplitude of the parameter set scaled to 0, 50, 100 and 150 % of "
-            "nominal; figures from `eps_rt.evaluation` (Table 2 and the disturbances). "
+            f"Every friction amplitude of the parameter set scaled to {said} % of nominal, on "
+            f"the {' and '.join(models)} model{'s' if len(models) > 1 else ''}; figures from "
+            "`eps_rt.evaluation` (Table 2 and the disturbances). "
             "`bump` is the torque the friction adds in the sine steering of the paper's "
             "Figure 12 (difference to the same loop without friction, after the first period)."
             f"\n\n{markdown_table(rows)}\n\n![friction sweep]({png.name})\n")

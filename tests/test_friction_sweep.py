@@ -76,6 +76,17 @@ def test_compare_adds_the_friction_sweep_to_its_report(tmp_path, pi_artifact, ca
     assert [line.split("|")[3].strip() for line in rows] == ["0", "100"]
     assert (out / "friction_sweep.png").stat().st_size > 10_000
     assert "friction sweep:" in capsys.readouterr().err
+    # the text said "0, 50, 100 and 150 %" whatever levels ran
+    assert ("Every friction amplitude of the parameter set scaled to 0 and 100 % of nominal, "
+            "on the nonlinear model; figures from") in section
+
+
+def test_the_report_text_names_the_levels_and_models_that_ran(tmp_path, rows) -> None:
+    full = [dict(rows[1], model=model, level=level)
+            for model in ("nonlinear", "detailed") for level in (0.0, 0.5, 1.0, 1.5)]
+    text = add_to_report(tmp_path, full)
+    assert ("scaled to 0, 50, 100 and 150 % of nominal, on the nonlinear and detailed models;"
+            in text)
 
 
 def test_the_sweep_runs_an_artifact_at_its_own_sample_time(tmp_path):
