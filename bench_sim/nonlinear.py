@@ -113,8 +113,9 @@ class _LinearTanhPlant:
             raise ModelError(
                 f"parameter set '{p.name}': RK4 at dt_s={dt:g} is unstable for this plant and "
                 f"friction (growth {growth:.3f} per step > 1, h|lambda| = {ratio:.2f}): a "
-                f"stiffness or friction slope (fric_* / v96_*) too steep for the step the "
-                f"command-line tools use; in Python, integrator='sdirk2' or a smaller dt_s")
+                f"mode too fast for the step the command-line tools use (a stiffness, a "
+                f"friction slope fric_* / v96_*, or tau_motor_s); in Python, "
+                f"integrator='sdirk2' or a smaller dt_s")
         self._method = _METHODS[integrator]
         self._i = {n: k for k, n in enumerate(model.state_names)}
         self._y_torque = model.C[model.output_index("torque_nm")].copy()

@@ -248,8 +248,12 @@ def test_work_of_the_inputs_is_stored_or_dissipated_with_friction_on(p) -> None:
 
 
 @pytest.mark.parametrize(("model", "key", "value", "words"), [
-    ("nonlinear", "v96_rac_mps", 1e-7, "a stiffness or friction slope (fric_* / v96_*) too "
-                                       "steep for the step the command-line tools use"),
+    ("nonlinear", "v96_rac_mps", 1e-7, "a mode too fast for the step the command-line tools "
+                                       "use (a stiffness, a friction slope fric_* / v96_*, or "
+                                       "tau_motor_s)"),
+    ("nonlinear", "tau_motor_s", 1e-7, "a mode too fast for the step the command-line tools "
+                                       "use (a stiffness, a friction slope fric_* / v96_*, or "
+                                       "tau_motor_s)"),
     ("detailed", "c_bsd_n_per_m", 1.3e11, "a stiffness too high for the step the command-line "
                                           "tools use (default 5e-05 s)"),
 ])
