@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 import operator
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -298,7 +298,9 @@ class _TableBuilder:
 
 def read_log(path: str | Path, topics: Iterable[str] | None = None, *,
              fields: Mapping[str, Iterable[str]] | None = None,
-             require_eps_rt: bool = True) -> EpsLog:
+             require_eps_rt: bool = True,
+             progress: Callable[[int, int], None] | None = None,
+             progress_every_s: float = 5.0) -> EpsLog:
     """Read an eps-rt MCAP log, complete or truncated.
 
     Parameters
@@ -312,6 +314,8 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *,
         of the time on a long log when replay needs 14 of the 21 cycle fields.
     require_eps_rt : bool
         Refuse a log without the ``eps_rt`` metadata record (a foreign MCAP).
+    progress : callable(bytes_read, file_bytes), optional
+        Called after a chunk at most every ``progress_every_s`` seconds of wall time.
 
     Returns
     -------
@@ -333,7 +337,8 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, *,
             builder = builders[topic] = _TableBuilder(topic, keep.get(topic))
         builder.add(times, _decode_batch(path, topic, payloads))
 
-    reader, recovery, metadata, attachments, library = scan(path, wanted, on_batch)
+    reader, recovery, metadata, attachments, library = scan(path, wanted, on_batch, progress,
+                                                            progress_every_s)
     if require_eps_rt and METADATA_NAME not in metadata and not recovery.complete:
         raise LogError(f"{path}: truncated after {recovery.recovered_bytes} bytes, before its "
                        f"{METADATA_NAME!r} metadata record: the writer was killed as it started, "

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import io
 import struct
+import time
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -251,9 +252,14 @@ class ScanState:
 
 
 def scan(path: Path, topics: set[str] | None,
-          on_batch: Callable[[str, list[int], list[bytes]], None]
+          on_batch: Callable[[str, list[int], list[bytes]], None],
+          progress: Callable[[int, int], None] | None = None, progress_every_s: float = 5.0
           ) -> tuple[ScanState, Recovery, dict[str, dict[str, str]], dict[str, bytes], str]:
-    """Read ``path``; return reader state, recovery, metadata, attachments, header library."""
+    """Read ``path``; return reader state, recovery, metadata, attachments, header library.
+
+    ``progress(bytes_read, file_bytes)`` is called after a chunk at most every
+    ``progress_every_s`` of wall time (a log of an hour takes a minute to read).
+    """
     from mcap.reader import SeekingReader
 
     where = Path(path)
@@ -275,6 +281,14 @@ def scan(path: Path, topics: set[str] | None,
                 what = "empty" if not head else f"it starts with {head[:8].hex(' ')}"
             raise LogError(f"{path} is not an MCAP file ({what})")
         reader = ScanState(path, topics, on_batch)
+        next_report = time.monotonic() + progress_every_s
+
+        def tick(done: int) -> None:
+            nonlocal next_report
+            if progress is not None and time.monotonic() >= next_report:
+                next_report = time.monotonic() + progress_every_s
+                progress(done, file_bytes)
+
         metadata: dict[str, dict[str, str]] = {}
         attachments: dict[str, bytes] = {}
         library = ""
@@ -323,6 +337,7 @@ def scan(path: Path, topics: set[str] | None,
                         index.chunk_start_offset, chunk, raw[index.chunk_length:], block_start,
                         index.message_index_offsets)):
                     reader.chunk(index.chunk_start_offset, chunk)
+                tick(block_start)
             stats = summary.statistics
             if stats is not None:
                 for cid, n in stats.channel_message_counts.items():
@@ -334,15 +349,15 @@ def scan(path: Path, topics: set[str] | None,
                                 stats.message_end_time if stats else reader.last_ns)
             return reader, recovery, metadata, attachments, library
         recovered, complete, library = _walk(path, stream, file_bytes, reader, metadata,
-                                             attachments)
+                                             attachments, tick)
     recovery = Recovery(complete, file_bytes, recovered, reader.chunks, reader.messages,
                         reader.first_ns, reader.last_ns)
     return reader, recovery, metadata, attachments, library
 
 
 def _walk(path: Path, stream: Any, file_bytes: int, reader: ScanState,
-          metadata: dict[str, dict[str, str]], attachments: dict[str, bytes]
-          ) -> tuple[int, bool, str]:
+          metadata: dict[str, dict[str, str]], attachments: dict[str, bytes],
+          tick: Callable[[int], None]) -> tuple[int, bool, str]:
     """Sequential read from the start up to the last complete record (no footer needed)."""
     from mcap.data_stream import ReadDataStream
     from mcap.records import Header
@@ -375,6 +390,7 @@ def _walk(path: Path, stream: Any, file_bytes: int, reader: ScanState,
                                f"({error})") from error
             if opcode == _OP_CHUNK:
                 reader.chunk(pos, record)
+                tick(end)
             elif opcode == _OP_CHANNEL:
                 reader.channel(record)
             elif opcode == _OP_SCHEMA:

@@ -64,7 +64,8 @@ def parse_id_filter(text: str) -> IdFilter:
     return IdFilter(can_id, mask)
 
 
-def load_frames(path: str | Path, which: str = "rx") -> list[Any]:
+def load_frames(path: str | Path, which: str = "rx",
+                progress: Callable[[int, int], None] | None = None) -> list[Any]:
     """The frames to play, as ``can.Message`` sorted by timestamp (stable).
 
     Parameters
@@ -74,6 +75,8 @@ def load_frames(path: str | Path, which: str = "rx") -> list[Any]:
     which : {"rx", "tx", "both"}
         For MCAP logs: the topics to play (``/can/rx``, ``/can/tx``, both merged).
         Ignored for other formats (they hold one stream).
+    progress : callable(bytes_read, file_bytes), optional
+        For MCAP logs: told every few seconds while the log is read.
 
     Raises
     ------
@@ -97,7 +100,7 @@ def load_frames(path: str | Path, which: str = "rx") -> list[Any]:
 
         topics = {"rx": [TOPIC_CAN_RX], "tx": [TOPIC_CAN_TX],
                   "both": [TOPIC_CAN_RX, TOPIC_CAN_TX]}[which]
-        log = read_log(path, topics)
+        log = read_log(path, topics, progress=progress)
         frames = []
         for topic in topics:
             if not log.has(topic):

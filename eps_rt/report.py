@@ -400,7 +400,8 @@ def report_log(log_path: str | Path, out_dir: str | Path, *, scenario: str | Non
     if csv_dir is not None:
         check_output_folder(csv_dir, "CSV folder")
     say(f"reading {log_path}")
-    log = read_log(log_path)
+    log = read_log(log_path, progress=lambda done, total: say(
+        f"read {done / 1e6:.0f} of {total / 1e6:.0f} MB"))
     say(log.recovery.describe())
     say("analysing")
     data = analyse(log, scenario=scenario, t_start_s=t_start_s)

@@ -369,3 +369,33 @@ def test_damaged_indexes_and_records_are_one_line_errors(tmp_path: Path) -> None
             reexecute(read_log(tmp_path / "damaged.mcap"))
         except EpsRtError:
             pass
+
+
+def test_reading_reports_progress_in_bytes(complete_log: tuple[Path, list[dict]],
+                                           tmp_path: Path) -> None:
+    """read_log told nothing while it read: an hour of 1 kHz log (some 460 MB) took about a
+    minute of 'reading X' and nothing else in eps-rt report and replay. Now a progress call
+    after the chunks (every 5 s of wall time; here after every chunk), in bytes, rising to
+    the end of the last chunk, for a complete file (indexed) and a truncated one (walked)."""
+    path, _ = complete_log
+    with path.open("rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes,
+                        key=lambda c: c.chunk_start_offset)
+    assert len(chunks) > 3
+    size = path.stat().st_size
+    calls: list[tuple[int, int]] = []
+    read_log(path, progress=lambda done, total: calls.append((done, total)),
+             progress_every_s=0.0)
+    assert [done for done, _ in calls] == [c.chunk_start_offset + c.chunk_length
+                                           for c in chunks]
+    assert {total for _, total in calls} == {size}
+    cut = tmp_path / "cut.mcap"
+    end = chunks[2].chunk_start_offset + chunks[2].chunk_length
+    cut.write_bytes(path.read_bytes()[:end + 10])
+    calls.clear()
+    log = read_log(cut, progress=lambda done, total: calls.append((done, total)),
+                   progress_every_s=0.0)
+    assert not log.recovery.complete and log.recovery.chunks == 3
+    assert [done for done, _ in calls] == [c.chunk_start_offset + c.chunk_length
+                                           for c in chunks[:3]]
+    assert {total for _, total in calls} == {end + 10}

@@ -31,6 +31,10 @@ def _progress_cycles(done: int, total: int) -> None:
     print(f"  {done} of {total} cycles", file=sys.stderr, flush=True)
 
 
+def _progress_read(done: int, total: int) -> None:
+    print(f"  read {done / 1e6:.0f} of {total / 1e6:.0f} MB", file=sys.stderr, flush=True)
+
+
 def _progress_play(played_s: float, total_s: float, sent: int) -> None:
     print(f"  {played_s:.0f} of {total_s:.0f} s, {sent} frames", file=sys.stderr, flush=True)
 
@@ -50,7 +54,7 @@ def _to_bus(args: argparse.Namespace) -> int:
     if 0.0 < speed < MIN_SPEED:  # 1e-300 would wait for ever between two frames
         raise ConfigError(f"--speed {speed:g}: must be 0 (back to back) or >= {MIN_SPEED:g}")
     check_network_isolation(resolved_bus_config(args).get("interface"))
-    frames = load_frames(args.log, args.frames or "rx")
+    frames = load_frames(args.log, args.frames or "rx", progress=_progress_read)
     print(f"{len(frames)} frames from {args.log}", file=sys.stderr, flush=True)
     with open_bus(args) as bus:
         result = play(bus, frames, speed=speed, filters=filters, restamp=args.restamp,
@@ -83,7 +87,8 @@ def _reexecute(args: argparse.Namespace) -> int:
     if args.controller:  # a misspelt name or a broken file: refused before reading the log
         load_artifact(args.controller)
     print(f"  reading {args.log}", file=sys.stderr, flush=True)
-    log = read_log(args.log, ["/eps/cycle", "/eps/event"], fields={"/eps/cycle": REPLAY_FIELDS})
+    log = read_log(args.log, ["/eps/cycle", "/eps/event"], fields={"/eps/cycle": REPLAY_FIELDS},
+                   progress=_progress_read)
     if not log.recovery.complete:
         print(f"warning: {log.recovery.describe()}", file=sys.stderr)
     # the other controller must run at the logged loop rate, as the service would refuse it
