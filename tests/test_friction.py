@@ -588,3 +588,55 @@ def test_estimator_takes_a_non_finite_command_as_0() -> None:
     est.record_command(math.nan)
     est.update(1.0, 0.0)
     assert est.friction_nm == pytest.approx(lowpass_gain(20.0, DT_S), rel=1e-12)
+
+
+def test_velocity_and_reference_rate_filters_are_first_order_lowpasses() -> None:
+    """w_hat = g_w LP(w) + k_ref LP(dr/dt) + k_e LP(d(T - r)/dt), each LP the backward-Euler
+    a = w dt / (1 + w dt): a 10 rad/s rotor step through a 10 Hz filter reads a 10, then
+    a 10 + a (10 - a 10); a 0.01 Nm reference step (10 Nm/s for one sample) through the 20 Hz
+    filter reads k_ref a_r 10, then k_ref (1 - a_r) a_r 10 (the rate is 0 again); a 0.01 Nm
+    torque step the same through the error rate's 50 Hz filter, k_e a_e 10."""
+    from eps_rt.friction import lowpass_gain
+
+    spec = {**PLAIN, "velocity_filter_hz": 10.0, "adaptation_cut": 0.0}
+    comp = make_compensator(spec, DT_S)
+    a = lowpass_gain(10.0, DT_S)
+    comp.step(0.0, 0.0, 10.0, 0.0)
+    assert comp.velocity_estimate_radps == pytest.approx(a * 10.0, rel=1e-12)
+    comp.step(0.0, 0.0, 10.0, 0.0)
+    assert comp.velocity_estimate_radps == pytest.approx(a * 10 + a * (10 - a * 10), rel=1e-12)
+    spec = {**PLAIN, "measured_velocity_gain": 0.0, "reference_rate_gain_rad_per_nm": -1.24,
+            "adaptation_cut": 0.0}
+    comp = make_compensator(spec, DT_S)
+    a_r = lowpass_gain(20.0, DT_S)
+    comp.step(0.0, 0.0, 0.0, 0.0)                     # the first sample: no rate yet
+    comp.step(0.01, 0.0, 0.0, 0.0)
+    assert comp.velocity_estimate_radps == pytest.approx(-1.24 * a_r * 10.0, rel=1e-9)
+    comp.step(0.01, 0.0, 0.0, 0.0)
+    assert comp.velocity_estimate_radps == pytest.approx(-1.24 * (1 - a_r) * a_r * 10.0,
+                                                         rel=1e-9)
+    # and the torque error's rate through its 50 Hz filter: T steps by 0.01 Nm, r stands
+    spec = {**PLAIN, "measured_velocity_gain": 0.0, "error_rate_gain_rad_per_nm": 0.13,
+            "adaptation_cut": 0.0}
+    comp = make_compensator(spec, DT_S)
+    a_e = lowpass_gain(50.0, DT_S)
+    comp.step(0.0, 0.0, 0.0, 0.0)
+    comp.step(0.0, 0.01, 0.0, 0.0)
+    assert comp.velocity_estimate_radps == pytest.approx(0.13 * a_e * 10.0, rel=1e-9)
+
+
+def test_the_estimator_sees_the_command_with_the_compensation_in_it() -> None:
+    """The estimator's model takes u = u_lti + f (its class docstring): with one sample of
+    delay, the second residual is (0.1 Nm + f1) - J w' (w steady, no other terms), so its
+    filtered residual is F1 + a (0.1 + f1 - F1), F1 the first sample's a (-J 300 / dt)."""
+    spec = {**COULOMB, "estimator_gain": 0.5, "estimator_friction_nm": 0.1,
+            "estimator_inertia_kgm2": 2.4e-4, "estimator_delay_samples": 1}
+    comp = make_compensator(spec, DT_S)
+    a = 2 * math.pi * 20.0 * DT_S / (1 + 2 * math.pi * 20.0 * DT_S)   # estimator_filter_hz
+    f1 = comp.step(0.0, 0.0, 300.0, 0.1)
+    first = a * (-2.4e-4 * 300.0 / DT_S)
+    assert comp.estimator.friction_nm == pytest.approx(first, rel=1e-12)
+    assert f1 != 0.0
+    comp.step(0.0, 0.0, 300.0, 0.1)
+    assert comp.estimator.friction_nm == pytest.approx(first + a * (0.1 + f1 - first),
+                                                       rel=1e-12)
