@@ -325,8 +325,9 @@ class DetailedPlant:
             raise ModelError(
                 f"parameter set '{p.name}': detailed model: RK4 at dt_s={dt:g} is unstable at "
                 f"the stiffest point of its elements (growth {growth:.3f} per step > 1): a "
-                f"stiffness too high for the step the command-line tools use (default "
-                f"{DEFAULT_DT_S:g} s); in Python, a smaller dt_s")
+                f"mode too fast for the step the command-line tools use (default "
+                f"{DEFAULT_DT_S:g} s: a stiffness, or tau_motor_s); in Python, a smaller "
+                f"dt_s")
         self._poly = np.array(p.bearing_poly_n)
         self._tw = np.array(p.belt_twist_rad)
         self._ks = np.array(p.belt_stiffness_nm_per_rad)

@@ -254,8 +254,11 @@ def test_work_of_the_inputs_is_stored_or_dissipated_with_friction_on(p) -> None:
     ("nonlinear", "tau_motor_s", 1e-7, "a mode too fast for the step the command-line tools "
                                        "use (a stiffness, a friction slope fric_* / v96_*, or "
                                        "tau_motor_s)"),
-    ("detailed", "c_bsd_n_per_m", 1.3e11, "a stiffness too high for the step the command-line "
-                                          "tools use (default 5e-05 s)"),
+    ("detailed", "c_bsd_n_per_m", 1.3e11, "a mode too fast for the step the command-line "
+                                          "tools use (default 5e-05 s: a stiffness, or "
+                                          "tau_motor_s)"),
+    ("detailed", "tau_motor_s", 1e-7, "a mode too fast for the step the command-line tools use "
+                                      "(default 5e-05 s: a stiffness, or tau_motor_s)"),
 ])
 def test_a_parameter_set_too_stiff_for_the_step_is_named_in_a_cli_line(
         tmp_path, capsys, model: str, key: str, value: float, words: str) -> None:
