@@ -148,7 +148,8 @@ def write_report(comp: Comparison, mc: Sequence, out_dir: Path, figures: dict[st
              f"Plant: {params_text}. Loop: {1.0 / dt_s:g} Hz, one sample of computation delay, "
              f"motor torque limit {TORQUE_LIMIT_NM:g} Nm, rate limit {RATE_LIMIT_NM_PER_S:g} "
              "Nm/s (the service defaults). Every run uses the runtime's executor on the "
-             "committed artifacts.", "",
+             "artifacts compared (a name is the committed one in controllers/artifacts, a "
+             "path the file given).", "",
              f"Command: `{commands}`", ""]
     titles = {"linear": "Linear four-mass model",
               "nonlinear": "Nonlinear four-mass model (tanh friction, driver arm)",

@@ -109,6 +109,9 @@ def test_the_report_states_the_loop_rate_of_the_artifacts(tmp_path) -> None:
                         dt_s=2e-3).read_text()
     assert "Loop: 500 Hz" in text and "1 kHz" not in text
     assert "torque limit 4 Nm, rate limit 1000 Nm/s" in text
+    # compare also takes artifact paths: "on the committed artifacts" was not always true
+    assert ("executor on the artifacts compared (a name is the committed one in "
+            "controllers/artifacts, a path the file given)") in text
 
 
 def _python_control_loop_radius(p, art) -> float:
