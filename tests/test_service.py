@@ -769,6 +769,31 @@ def test_a_built_in_profile_starts_at_the_first_active_cycle(artifact) -> None:
         rig.close()
 
 
+def test_a_built_in_profile_runs_on_through_degraded_and_back(artifact) -> None:
+    """The profile's time runs from the first ACTIVE cycle only: a spell in DEGRADED (three
+    corrupted sensor frames) and the return to ACTIVE do not restart it, so the 1 Nm step
+    still comes 100 cycles after the first activation."""
+    rig = Rig(artifact)
+    try:
+        records = [rig.step(1) for _ in range(30)]
+        active_k = next(r.cycle for r in records if r.state is State.ACTIVE)
+        bad = Packer().pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.0,
+                                                 "TorqueSensorStatus": 0})
+        bad.data[0] ^= 0xFF                                  # CRC broken
+        for _ in range(3):
+            rig.peer_bus.send(bad)
+            records.append(rig.step(1))
+        assert records[-1].state is State.DEGRADED
+        records += [rig.step(1) for _ in range(150)]
+        back = next(r.cycle for r in records[33:] if r.state is State.ACTIVE)
+        assert back < active_k + 100                         # ACTIVE again before the step
+        refs = {r.cycle: r.torque_ref_nm for r in records}
+        assert all(refs[k] == 0.0 for k in range(active_k, active_k + 100))
+        assert all(refs[k] == 1.0 for k in range(active_k + 100, 183))
+    finally:
+        rig.close()
+
+
 @pytest.mark.parametrize("spec", ["sine:2:0.5", "chirp:1:9:0.2:0.8", "CSV"])
 def test_every_built_in_profile_is_the_commanded_reference_from_activation(
         artifact, tmp_path: Path, spec: str) -> None:
