@@ -54,3 +54,15 @@ def test_the_monte_carlo_reports_progress_inside_a_long_manoeuvre() -> None:
     assert len(lines) == t.size  # every_s = 0: a line per step
     assert lines[-1] == f"monte carlo pid: step_1nm {t[-1]:.1f} of {t[-1]:.1f} s simulated " \
                         "(2 samples)"
+
+
+def test_a_comparison_without_a_sweep_model_says_the_sweep_was_skipped(tmp_path: Path,
+                                                                        capsys) -> None:
+    # the sweep runs on the nonlinear and detailed models: with --models linear it was left
+    # out without a word, though the sweep is on by default
+    assert main(["compare", "pid", "--models", "linear", "--samples", "0", "--out",
+                 str(tmp_path / "cmp")]) == 0
+    err = capsys.readouterr().err
+    assert ("friction sweep skipped: it runs on the nonlinear and detailed models, and --models "
+            "gave linear") in err
+    assert "## Friction sweep" not in (tmp_path / "cmp" / "compare.md").read_text()

@@ -78,6 +78,9 @@ def _run(args: argparse.Namespace) -> int:
     sections = []
     rows: list = []
     sweep_models = [m for m in models if m in ("nonlinear", "detailed")]
+    if not sweep_models and not args.no_friction_sweep:   # it was left out without a word
+        progress(f"friction sweep skipped: it runs on the nonlinear and detailed models, and "
+                 f"--models gave {', '.join(models)}")
     if sweep_models and not args.no_friction_sweep:
         from controllers.friction_sweep import LEVELS, add_to_report, friction_sweep
 
