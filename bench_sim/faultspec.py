@@ -238,6 +238,8 @@ def check_overlaps(specs: Iterable[FaultSpec], labels: Iterable[str], source: st
             if b.kind != a.kind or (setting is not None and not onset
                                     and getattr(a, setting) == getattr(b, setting)):
                 continue
+            if a.kind == "freeze_counter" and a.rate < 1.0 and b.rate < 1.0:
+                continue    # at a rate each hit repeats the frame before: the same either way
             common = [n for n in b.messages if n in a.messages]
             lo, hi = max(a.t_start_s, b.t_start_s), min(a.t_end_s, b.t_end_s)
             if not common or lo >= hi:

@@ -691,3 +691,16 @@ def test_bus_silence_at_a_rate_silences_whole_periods() -> None:
     assert set(sent) == {0, 2}
     silent = sent.count(0)
     assert 60 < silent < 120 and injector.counts["bus_silence"] == 2 * silent
+
+
+def test_two_freeze_counters_at_a_rate_may_overlap() -> None:
+    # refused as 'each freezes its own onset counter', which c4b8807's rate semantics made
+    # untrue: at a rate every hit repeats the frame before, whichever fault drew it
+    specs = specs_from_list([{"kind": "freeze_counter", "rate": 0.01},
+                             {"kind": "freeze_counter", "rate": 0.2, "t_start_s": 1.0,
+                              "t_end_s": 2.0}], "s.toml")
+    assert len(specs) == 2
+    with pytest.raises(ConfigError, match="each freezes its own onset counter"):
+        specs_from_list([{"kind": "freeze_counter", "rate": 0.01},
+                         {"kind": "freeze_counter", "t_start_s": 1.0, "t_end_s": 2.0}],
+                        "s.toml")
