@@ -380,6 +380,7 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
     from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
     from eps_rt.artifact import load_artifact
     from eps_rt.config import load_config
+    from eps_rt.errors import ArtifactError
     from eps_rt.export import check_output_folder, output_folder
     from eps_rt.logread import read_log
     from eps_rt.manoeuvres import MANOEUVRES
@@ -404,7 +405,16 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
     if controller is not None:
         given["service.controller"] = controller
     config = load_config(given)
-    artifact = load_artifact(config["service.controller"], expected_dt_s=config.dt_s)
+    try:
+        artifact = load_artifact(config["service.controller"], expected_dt_s=config.dt_s)
+    except ArtifactError as error:
+        # the demo has no --rate: a rate from EPS_RT_CONFIG or the environment (a bench
+        # PC's service settings) is named, or the refusal reads as the demo's own mistake
+        source = config.sources["service.rate_hz"]
+        if source == "default" or "loop period" not in str(error):
+            raise
+        raise ArtifactError(f"{error}; service.rate_hz = {config.rate_hz:g} comes from "
+                            f"{source}, which the demo takes as eps-rt run does") from None
     timeline = Timeline(names)
     plant = make_plant(model)
     folder = output_folder(target, "demo folder")

@@ -226,3 +226,18 @@ def test_logged_frames_carry_the_session_time(tmp_path: Path) -> None:
         assert stamps.size == run.session.cycles, (topic, frame_id)
         assert np.allclose(np.diff(stamps), 0.001, rtol=0, atol=1e-6), (topic, frame_id)
         assert stamps[-1] - stamps[0] == pytest.approx(span_s, abs=1e-6)
+
+
+def test_a_rate_from_the_environment_is_named_when_the_controller_refuses_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The demo takes the service's settings from EPS_RT_CONFIG and EPS_RT_* as eps-rt run
+    does, but has no --rate: a bench PC's 500 Hz got 'dt = 0.001 s does not match the loop
+    period 0.002 s (500 Hz)', a refusal with no hint where 500 Hz came from."""
+    monkeypatch.setenv("EPS_RT_SERVICE_RATE_HZ", "500")
+    folder = tmp_path / "d"
+    with pytest.raises(EpsRtError) as caught:
+        run_demo(folder, controller=CONTROLLER, manoeuvres=["step_1nm"])
+    assert str(caught.value).endswith(
+        "dt = 0.001 s does not match the loop period 0.002 s (500 Hz); service.rate_hz = 500 "
+        "comes from env EPS_RT_SERVICE_RATE_HZ, which the demo takes as eps-rt run does")
+    assert not folder.exists()

@@ -14,7 +14,9 @@ steer_step_20deg, rack_force_500n, sine_steering_0.5hz_80kph). Writes one MCAP l
 'eps-rt report demo.mcap') into a new folder, and prints the requirement table. Exit status
 0 whenever the session ran, whatever its figures (to gate on them: 'eps-rt report --check
 demo.mcap', 3 for a miss); 1 an error (a bad name, controller or folder: nothing is left
-behind); 2 a malformed command line; 130 interrupted (Ctrl-C)."""
+behind); 2 a malformed command line; 130 interrupted (Ctrl-C). The service's settings come
+from EPS_RT_CONFIG and EPS_RT_<SECTION>_<KEY> as for 'eps-rt run' (rate, limits, safety,
+controller); the reference, logging and real-time settings are the demo's own."""
 
 
 def _say(text: str) -> None:
@@ -49,7 +51,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", metavar="DIR",
                         help="output folder (default: a new eps-rt-demo-DATE-TIME here)")
     parser.add_argument("--controller", metavar="NAME|PATH",
-                        help="controller artifact (default: the service's configured one)")
+                        help="controller artifact (default: service.controller of the "
+                             "config, as for eps-rt run: the one controllers/artifacts/DEFAULT "
+                             "names unless EPS_RT_CONFIG or the environment says otherwise)")
     parser.add_argument("--manoeuvre", action="append", metavar="NAME",
                         help="run only this manoeuvre (repeatable; default: all)")
     parser.add_argument("--model", choices=("nonlinear", "detailed", "linear"),
