@@ -9,7 +9,7 @@ import can
 import cantools
 import pytest
 from crccheck.crc import Crc8SaeJ1850
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from eps_rt.codec import (
@@ -340,18 +340,32 @@ def test_parser_refuses_unknown_subscriptions() -> None:
         Parser(messages=[SENSOR]).latest(CMD)
 
 
+_LENGTHS = {m.frame_id: m.length for m in load_dbc().messages}
+
+
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(st.sampled_from([0x0A0, 0x0A1, 0x0A4, 0x0B0, 0x7FF]),
-                          st.binary(min_size=0, max_size=8), st.booleans()), max_size=40))
+                          st.binary(min_size=0, max_size=8),
+                          st.sampled_from(["raw", "sealed", "fitted"])), max_size=40))
+@example([(0x0A0, bytes([0, 0x00, 0x10, 0x27]), "fitted"),        # 10 Nm: valid
+          (0x0A0, bytes([0, 0x01, 0x30, 0x75]), "fitted"),        # 30 Nm: out of range
+          (0x0A1, bytes([0, 0x05, 0x00, 0x01]), "fitted")])       # 2.56 rad/s: valid
 def test_random_frame_streams_never_yield_invalid_values(frames: list) -> None:
+    """Whatever arrives, a decoded frame has the DBC's length, the design CRC and values
+    inside the DBC ranges. A third of the frames carry a correct CRC, a third also the
+    message's length ("fitted"): random bytes of a random length almost never pass the DLC
+    check, so without those the checks below would hardly ever run (about 1 % of frames)."""
     db = load_dbc()
     parser = Parser()
-    for t_ns, (frame_id, raw, seal) in enumerate(frames):
-        # half the frames carry a correct CRC, so counters, DLC and ranges get exercised
-        data = _sealed(frame_id, raw) if seal and raw else raw
+    decoded_frames = 0
+    for t_ns, (frame_id, raw, kind) in enumerate(frames):
+        if kind == "fitted" and frame_id in _LENGTHS:
+            raw = (raw + bytes(8))[:_LENGTHS[frame_id]]
+        data = _sealed(frame_id, raw) if kind != "raw" and raw else raw
         decoded = parser.feed(_frame(data, frame_id=frame_id), t_ns)
         if decoded is None:
             continue
+        decoded_frames += 1
         message = db.get_message_by_frame_id(frame_id)
         assert len(data) == message.length
         assert data[0] == Crc8SaeJ1850.calc(bytes([frame_id & 0xFF, frame_id >> 8]) + data[1:])
@@ -360,6 +374,7 @@ def test_random_frame_streams_never_yield_invalid_values(frames: list) -> None:
                 assert signal.minimum <= decoded.values[signal.name] <= signal.maximum
     total = sum(h.valid + h.rejected for h in parser.health.values())
     assert total + parser.bus_health.unknown_frames == len(frames)
+    assert decoded_frames == sum(h.valid for h in parser.health.values())
 
 
 _COPY_KINDS = {"crc": "crc_errors", "dlc": "dlc_errors", "remote": "remote_frames"}
