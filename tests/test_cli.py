@@ -66,7 +66,9 @@ def test_ctrl_c_while_the_command_starts_is_interrupted_not_a_traceback(
 
 @pytest.mark.parametrize(("command", "words"), [
     ("run", ["Exit status 0 when the loop ran and stopped", "1 an error before the loop",
-             "130 SIGINT during the start-up"]),
+             "130 SIGINT during the start-up",
+             # every other default was in its help; --progress's 10 s was not
+             "print a status line every S seconds (10; 0: never)"]),
     ("demo", ["Exit status 0 whenever the session ran", "report --check demo.mcap",
               "1 an error"]),
     ("convert", ["Exit status 0 converted", "1 an error", "2 a malformed command line"]),

@@ -268,7 +268,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                         help="set any config key (repeatable)")
     parser.add_argument("--progress", type=float, default=10.0, metavar="S",
-                        help="print a status line every S seconds (0: never)")
+                        help="print a status line every S seconds (10; 0: never)")
     parser.add_argument("--quiet", action="store_true",
                         help="no start, state and progress lines (the closing summary of "
                              "cycles, timing and frames is still printed)")
