@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 import math
 import os
+from pathlib import Path
 
 import pytest
 
@@ -145,3 +146,30 @@ def test_rt_priority_is_1_to_99() -> None:
     for bad in (0, 100):
         with pytest.raises(ConfigError, match=rf"rt.priority = {bad}: must be within 1..99"):
             RtConfig(priority=bad)
+
+
+def _locked_kib() -> int:
+    """VmLck of this process [kB] (pages mlockall holds)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmLck:"):
+            return int(line.split()[1])
+    raise AssertionError("no VmLck in /proc/self/status")
+
+
+@needs_root
+def test_restore_unlocks_memory_and_leaves_a_disabled_collector_disabled() -> None:
+    """restore undoes exactly what was applied: the pages mlockall locked are unlocked
+    (VmLck back to its value before), and a collector that was off before the loop stays
+    off (gc.enable only if it was enabled)."""
+    before = _locked_kib()
+    rt = RealTime(RtConfig(sched_fifo=False, cpu=-2, timer_slack_ns=0))
+    gc.disable()
+    try:
+        rt.apply_process()
+        rt.enter_loop()
+        assert rt.applied == ["mlockall", "gc"] and _locked_kib() > before
+        rt.restore()
+        assert _locked_kib() == before
+        assert gc.isenabled() is False and gc.get_freeze_count() == 0
+    finally:
+        gc.enable()
