@@ -178,3 +178,15 @@ def test_the_core_clamped_to_a_whole_lsb_limit_sends_without_an_error(tmp_path: 
         assert frame is not None, parser.health["EPS_MotorTorqueCmd"].as_dict()
         sent.append(frame.values["MotorTorqueRequest"])
     assert max(sent) == pytest.approx(7.3) and min(sent) == pytest.approx(-7.3)
+
+
+def test_sendable_range_is_the_raw_values_inside_the_stated_one(user_dbc: Path) -> None:
+    """MotorTorqueRequest of the user DBC: factor 0.1, stated [-2.27, 2.27]: the values a frame
+    can carry inside it are the raw -22..22, so +-2.2 Nm,
+    not the stated +-2.27 that no raw value has."""
+    packer = Packer(load_dbc(user_dbc))
+    low, high = packer.sendable_range("EPS_MotorTorqueCmd", "MotorTorqueRequest")
+    assert (low, high) == pytest.approx((-2.2, 2.2), abs=1e-12)
+    assert Packer().sendable_range("EPS_MotorTorqueCmd", "MotorTorqueRequest") == (-10.0, 10.0)
+    with pytest.raises(CodecError, match="EPS_MotorTorqueCmd: no value signal 'CRC'"):
+        packer.sendable_range("EPS_MotorTorqueCmd", "CRC")

@@ -254,3 +254,11 @@ def test_the_0th_percentile_is_the_smallest_values_bin() -> None:
         stats.add(value_ns)
     assert stats.percentile_us(0) == 6.0 and stats.percentile_us(100) == 8.0
     assert stats.percentile_us(50) == 8.0                # rank 1.5: the second value's bin
+
+
+def test_a_negative_bin_of_a_histogram_counts_in_the_first() -> None:
+    """from_histogram clamps bins as add does values: a bin "-3" (a C loop's clamp missed)
+    is the 0 us bin, not the third from the end."""
+    stats = LatencyStats.from_histogram({"-3": 2, "4": 1}, 4.5, max_us=10)
+    assert stats.counts[0] == 2 and stats.counts[4] == 1 and stats.counts[-3] == 0
+    assert stats.n == 3 and stats.percentile_us(50) == 1.0
