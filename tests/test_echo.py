@@ -23,9 +23,7 @@ def test_each_sent_frame_is_consumed_once_and_only_its_own_payload() -> None:
     echo.sent(first)
     echo.sent(second)
     # another node sending the same ID with another payload is traffic, not an echo
-    foreign = Packer()
-    foreign.next_counter("EPS_MotorTorqueCmd")
-    assert not echo.is_echo(_cmd(foreign, -1.0))
+    assert not echo.is_echo(_cmd(Packer(), -1.0))
     assert echo.is_echo(first) and echo.is_echo(second)
     assert not echo.is_echo(first)          # its echo was already consumed
     assert echo.echoes == 2
