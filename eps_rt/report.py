@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from eps_rt.errors import EpsRtError, LogError
+from eps_rt.errors import ConfigError, EpsRtError, LogError
 from eps_rt.export import check_output_folder, export_csv, output_folder
 from eps_rt.logread import EpsLog, Table, frame_payload, read_log
 from eps_rt.mcaplog import TOPIC_CAN_RX, TOPIC_CAN_TX, TOPIC_CYCLE, TOPIC_EVENT
@@ -175,6 +175,10 @@ def analyse(log: EpsLog, *, scenario: str | None = None,
     if (empty := log.empty_reason()) is not None:
         raise LogError(f"{log.path}: {empty}")
     if not log.has(TOPIC_CYCLE) and _hil_manoeuvres(log, scenario):
+        if t_start_s is not None:   # was ignored without a word
+            raise ConfigError(f"{log.path}: --t-start is for a service log's cycles; an "
+                              f"eps-rt hil log's manoeuvres start at their own "
+                              f"manoeuvre_start events (give --scenario alone)")
         return _analyse_hil(log, scenario)
     if not log.has(TOPIC_CYCLE) and scenario is None and (settled := _settle_only(log)):
         return _analyse_settle_only(log, settled)

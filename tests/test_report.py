@@ -756,3 +756,19 @@ def test_a_log_without_any_message_says_so_not_which_topic_it_lacks(
             assert main(command) == 1
             line = capsys.readouterr().err.strip().splitlines()[-1]
             assert line.startswith(f"error: {log_path}: {why}"), (command, line)
+
+
+def test_t_start_with_a_hil_log_is_refused_not_ignored(tmp_path: Path) -> None:
+    """--scenario with --t-start on an eps-rt hil log: the manoeuvre was taken from its
+    manoeuvre_start event and --t-start dropped without a word (the same figures for any
+    --t-start), where a service log's manoeuvre starts there."""
+    from eps_rt.errors import ConfigError
+
+    path = tmp_path / "hil.mcap"
+    _hil_log(path)
+    log = read_log(path)
+    assert analyse(log, scenario="step_1nm").kind == "hil"
+    with pytest.raises(ConfigError, match=r"--t-start is for a service log's cycles; an "
+                                          r"eps-rt hil log's manoeuvres start at their own "
+                                          r"manoeuvre_start events"):
+        analyse(log, scenario="step_1nm", t_start_s=1.0)
