@@ -50,3 +50,18 @@ def test_a_log_one_sample_short_of_the_manoeuvre_is_incomplete(tmp_path: Path,
     assert segment.t_start_s == pytest.approx(0.2, abs=1e-12)
     assert segment.missing_s == pytest.approx(missing_s, abs=1e-9)
     assert segment.complete is (missing_s == 0.0)
+
+
+@pytest.mark.parametrize("t_start_s", [-0.5, 0.999, float("nan")])
+def test_a_t_start_outside_the_logged_cycles_is_refused(tmp_path: Path,
+                                                        t_start_s: float) -> None:
+    """--t-start must lie in [first cycle, last cycle): before the log (-0.5 s), at its last
+    cycle (0.999 s of a 1000-cycle log) or NaN is a one-line ConfigError naming the span."""
+    from eps_rt.errors import ConfigError
+
+    log = read_log(_log(tmp_path / "span.mcap", 1000, []))
+    with pytest.raises(ConfigError, match=r"\(--t-start\) outside the logged cycles, "
+                                          r"0\.000\.\.0\.999 s"):
+        detect_manoeuvres(log, "step_1nm", t_start_s)
+    (segment,) = detect_manoeuvres(log, "step_1nm", 0.0)
+    assert (segment.t_start_s, segment.source) == (0.0, "--scenario")
