@@ -998,3 +998,26 @@ def test_run_flag_and_set_of_one_key_conflict(capsys, args: list[str], line: str
     assert eps_rt_main(["run", "-i", "virtual", "-c", "qa-conflict", *args,
                         "--print-config"]) == 1
     assert _error_line(capsys) == line
+
+
+@pytest.mark.parametrize(("args", "argument"), [
+    (["report", ""], "log"),
+    (["convert", ""], "log"),
+    (["replay", ""], "log"),
+    (["replay", "run.mcap", "--controller", ""], "--controller"),
+    (["report", "run.mcap", "--out", ""], "--out"),
+    (["convert", "trace.asc", "-o", ""], "-o/--output"),
+    (["hil", "step_1nm", "--log", ""], "--log"),
+    (["demo", "--out", ""], "--out"),
+])
+def test_an_empty_path_is_a_usage_error(args: list[str], argument: str) -> None:
+    """A script's unset variable (eps-rt report "$LOG"): report and convert died with a
+    ValueError traceback ('PosixPath('.') has an empty name'), replay read the current
+    folder, and an empty --controller re-executed the log instead of comparing (exit 0)."""
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", *args], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 2
+    assert "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1] == (
+        f"eps-rt {args[0]}: error: argument {argument}: empty path (an unset variable in a "
+        f"script?)")

@@ -36,6 +36,16 @@ def check_output_file(path: str, flag: str) -> None:
         raise ConfigError(f"{flag} {path}: folder {file.parent} does not exist")
 
 
+def path_arg(text: str) -> str:
+    """An argparse ``type`` for a file or folder argument: refuses an empty one (a script's
+    unset variable, ``eps-rt report "$LOG"``), which was a traceback (report, convert), the
+    current folder (replay), or the option's default without a word (``--controller ""``:
+    re-execution instead of a comparison)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path (an unset variable in a script?)")
+    return text
+
+
 def build_parser(prog: str, description: str, package: str,
                  subcommands: tuple[str, ...]) -> argparse.ArgumentParser:
     """Top-level parser with ``--debug``/``--version`` and one subparser per module."""

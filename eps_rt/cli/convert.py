@@ -27,6 +27,8 @@ def _convert(args: argparse.Namespace) -> int:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    from eps_rt.cli import path_arg
+
     parser = subparsers.add_parser(
         "convert", help="convert a foreign CAN log (.asc .blf .csv .log .trc) into MCAP",
         description="Convert a CAN log of another tool into an eps-rt MCAP log: every frame "
@@ -39,8 +41,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "output that exists, an output that cannot be written: no output is "
                     "left); 2 a malformed "
                     "command line.")
-    parser.add_argument("log", help="input log file")
-    parser.add_argument("-o", "--output", metavar="FILE.mcap",
+    parser.add_argument("log", type=path_arg, help="input log file")
+    parser.add_argument("-o", "--output", metavar="FILE.mcap", type=path_arg,
                         help="output MCAP file (default: the input name with .mcap, which "
                              "must not exist yet; -o replaces an existing file)")
     parser.add_argument("--tx", action="store_true",

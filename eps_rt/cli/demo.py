@@ -45,10 +45,12 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    from eps_rt.cli import path_arg
+
     parser = subparsers.add_parser(
         "demo", help="simulator + service in one process through every manoeuvre",
         description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", metavar="DIR",
+    parser.add_argument("--out", metavar="DIR", type=path_arg,
                         help="output folder (default: a new eps-rt-demo-DATE-TIME here)")
     parser.add_argument("--controller", metavar="NAME|PATH",
                         help="controller artifact (default: service.controller of the "

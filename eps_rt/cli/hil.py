@@ -118,6 +118,7 @@ def _run(args: argparse.Namespace) -> int:
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     import can.cli
 
+    from eps_rt.cli import path_arg
     from eps_rt.manoeuvres import MANOEUVRES
     from eps_rt.rt import add_rt_arguments
 
@@ -126,7 +127,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("scenario", metavar="SCENARIO", choices=list(MANOEUVRES),
                         help="manoeuvre: " + ", ".join(MANOEUVRES))
-    parser.add_argument("--log", metavar="FILE.mcap",
+    parser.add_argument("--log", metavar="FILE.mcap", type=path_arg,
                         help="MCAP log (default hil-SCENARIO-DATE-TIME.mcap here)")
     parser.add_argument("--reference-rate", type=float, default=1000.0, metavar="HZ",
                         help="EPS_TorqueReference rate [Hz], 100..10000 (1000)")

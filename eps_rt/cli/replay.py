@@ -125,6 +125,8 @@ def _replay(args: argparse.Namespace) -> int:
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     import can.cli
 
+    from eps_rt.cli import path_arg
+
     parser = subparsers.add_parser(
         "replay", help="re-execute a logged session offline, or put its frames on a bus",
         description="Re-execute a log offline: the logged inputs of every cycle go through the "
@@ -142,10 +144,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "what another controller would have commanded on the same inputs (open "
                     "loop) and writes a comparison. --to-bus sends the logged frames on a CAN "
                     "bus with their original timing instead (also .asc/.blf/.csv/.log files).")
-    parser.add_argument("log", help="eps-rt MCAP log (or, with --to-bus, a python-can log)")
-    parser.add_argument("--controller", metavar="NAME|PATH",
+    parser.add_argument("log", type=path_arg,
+                        help="eps-rt MCAP log (or, with --to-bus, a python-can log)")
+    parser.add_argument("--controller", metavar="NAME|PATH", type=path_arg,
                         help="open-loop comparison with this artifact instead of re-execution")
-    parser.add_argument("--out", metavar="DIR",
+    parser.add_argument("--out", metavar="DIR", type=path_arg,
                         help="with --controller: folder of the comparison "
                              "(default: LOG_vs_NAME/)")
     bus = parser.add_argument_group("to a bus")

@@ -33,6 +33,8 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    from eps_rt.cli import path_arg
+
     parser = subparsers.add_parser(
         "report", help="requirement metrics, timing statistics and plots of a log",
         description="Write a markdown report with PNG plots of an eps-rt MCAP log: the "
@@ -50,8 +52,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "targets cut short, interrupted, or with cycle records dropped in its "
                     "window, or a truncated file that is not a converted recording of bus "
                     "frames only, which is 4; and no judged target missed).")
-    parser.add_argument("log", help="eps-rt MCAP log (.mcap)")
-    parser.add_argument("--out", metavar="DIR",
+    parser.add_argument("log", type=path_arg, help="eps-rt MCAP log (.mcap)")
+    parser.add_argument("--out", metavar="DIR", type=path_arg,
                         help="folder for report.md and the plots (default: LOG_report/)")
     parser.add_argument("--scenario", metavar="NAME",
                         help="evaluate the log as this manoeuvre (e.g. step_1nm, sine_1hz, "
@@ -59,7 +61,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--t-start", type=float, metavar="S",
                         help="with --scenario: manoeuvre start [s since service start] "
                              "(default: the first ACTIVE cycle)")
-    parser.add_argument("--csv", metavar="DIR",
+    parser.add_argument("--csv", metavar="DIR", type=path_arg,
                         help="also export every topic as CSV into DIR")
     parser.add_argument("--check", action="store_true",
                         help="gate on the requirements: after the report print one 'check:' "
