@@ -80,6 +80,9 @@ def load_design(path: str | Path | None = None) -> dict:
         if name in doc and not isinstance(doc[name], dict):
             raise DesignError(f"design file '{file}': {name} must be a table [{name}], got "
                               f"{doc[name]!r}")
+        if name in doc and "method" not in doc[name]:  # said "got None"
+            raise DesignError(f"design file '{file}': [{name}] has no 'method' (one of "
+                              f"{', '.join(_METHODS)})")
         if name in doc and doc[name].get("method") not in _METHODS:
             raise DesignError(f"design file '{file}': [{name}] method must be one of "
                               f"{', '.join(_METHODS)}, got {doc[name].get('method')!r}")

@@ -187,3 +187,12 @@ def test_the_loop_limits_of_the_design_file_act_in_the_design_simulations() -> N
     assert figures({"torque_limit_nm": 0.02})["step_1nm.rise_time_s"] == math.inf
     # 1 Nm/s: the step's command ramps, the rise takes more than twice as long
     assert figures({"rate_limit_nm_per_s": 1.0})["step_1nm.rise_time_s"] > 0.2
+
+
+def test_a_controller_table_without_a_method_says_so(design_with) -> None:
+    # it said "[hinf_sksT] method must be one of ..., got None"
+    design = design_with("hinf_sksT", 'method = "hinf_sksT"\n', "")
+    with pytest.raises(DesignError) as info:
+        load_design(design)
+    assert str(info.value) == (f"design file '{design}': [hinf_sksT] has no 'method' (one of "
+                               f"hinf_modified, hinf_sksT, pid, cascade, lqg)")
