@@ -1009,6 +1009,9 @@ def test_run_flag_and_set_of_one_key_conflict(capsys, args: list[str], line: str
     (["convert", "trace.asc", "-o", ""], "-o/--output"),
     (["hil", "step_1nm", "--log", ""], "--log"),
     (["demo", "--out", ""], "--out"),
+    # the service ran on the defaults, $EPS_RT_CONFIG unread: a bench's limits not applied
+    (["run", "--config", ""], "--config"),
+    (["run", "--summary-json", ""], "--summary-json"),     # no summary, without a word
 ])
 def test_an_empty_path_is_a_usage_error(args: list[str], argument: str) -> None:
     """A script's unset variable (eps-rt report "$LOG"): report and convert died with a

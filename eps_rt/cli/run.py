@@ -219,6 +219,8 @@ def _print_summary(summary: dict[str, Any], log: Any) -> None:
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     import can.cli
 
+    from eps_rt.cli import path_arg
+
     parser = subparsers.add_parser(
         "run", help="run the torque-control service on a CAN bus",
         description="Run the EPS steering-torque control service: a fixed-rate loop on the "
@@ -232,7 +234,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "start-up (nothing sent); 1 an error before the loop (bad config, "
                     "reference, artifact or bus: nothing sent); 2 a malformed command line; "
                     "130 SIGINT during the start-up.")
-    parser.add_argument("--config", metavar="FILE.toml", help="TOML config file")
+    parser.add_argument("--config", metavar="FILE.toml", type=path_arg,
+                        help="TOML config file")
     parser.add_argument("--controller", metavar="NAME|PATH",
                         help="controller artifact (default: the one controllers/artifacts/DEFAULT "
                              "names)")
@@ -272,7 +275,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--quiet", action="store_true",
                         help="no start, state and progress lines (the closing summary of "
                              "cycles, timing and frames is still printed)")
-    parser.add_argument("--summary-json", metavar="FILE",
+    parser.add_argument("--summary-json", metavar="FILE", type=path_arg,
                         help="write the run's counters and timing histograms as JSON")
     parser.add_argument("--print-config", action="store_true",
                         help="print the effective config as JSON and exit")
