@@ -45,7 +45,7 @@ class FaultSpec:
         DBC messages hit; default the two sensor messages. ``bus_silence`` silences every
         message whatever this says.
     rate : float
-        Probability per frame inside the window, 0..1 (default 1: every frame).
+        Probability per frame inside the window, in (0, 1] (default 1: every frame).
     t_start_s, t_end_s : float
         Window of simulation time [s] (seconds since the scenario started); default the whole
         run. ``t_end_s`` is exclusive.
@@ -74,6 +74,9 @@ class FaultSpec:
             raise ConfigError(f"unknown fault kind {self.kind!r} (known: {', '.join(FAULT_KINDS)})")
         if not 0.0 <= self.rate <= 1.0:
             raise ConfigError(f"fault {self.kind}: rate = {self.rate!r} outside [0, 1]")
+        if self.rate == 0.0:    # accepted, logged as a fault window, and never hit a frame
+            raise ConfigError(f"fault {self.kind}: rate = 0 hits no frame (give a rate in "
+                              "(0, 1], or leave the fault out)")
         if self.t_start_s < 0.0:
             # scenario time starts at 0; before an on_reference start the ECU tests faults at
             # t = -1, so start <= -1 acted before the scenario began and -1 < start < 0 not

@@ -704,3 +704,12 @@ def test_two_freeze_counters_at_a_rate_may_overlap() -> None:
         specs_from_list([{"kind": "freeze_counter", "rate": 0.01},
                          {"kind": "freeze_counter", "t_start_s": 1.0, "t_end_s": 2.0}],
                         "s.toml")
+
+
+def test_a_rate_of_zero_is_refused() -> None:
+    # it was accepted, its window logged as fault_on/fault_off, and it never hit a frame
+    with pytest.raises(ConfigError) as info:
+        parse_fault("corrupt_crc:rate=0,window=1-2")
+    assert str(info.value) == ("--fault 'corrupt_crc:rate=0,window=1-2': fault corrupt_crc: "
+                               "rate = 0 hits no frame (give a rate in (0, 1], or leave the fault "
+                               "out)")

@@ -25,7 +25,7 @@ scenarios: a .toml file, a shipped name (hold, steer_step_20deg, rack_force_500n
 sine_steering_0.5hz_80kph, road_profile, step_1nm_reference, sensor_faults) or a manoeuvre
 name of eps_rt.manoeuvres (step_1nm, sine_1hz, ...).
 faults: KIND[:key=value,...] with KIND one of drop, delay, duplicate, reorder, corrupt_crc,
-freeze_counter, stuck_sensor, out_of_range, wrong_dlc, bus_silence; keys rate (0..1),
+freeze_counter, stuck_sensor, out_of_range, wrong_dlc, bus_silence; keys rate (> 0, <= 1),
 window=START-END or start/end (s of scenario time), messages=A+B (not for bus_silence: it
 silences all), delay_ms (delay; rounded up to whole periods: the ECU sends at its period),
 value (stuck_sensor, out_of_range), dlc (wrong_dlc).
