@@ -11,7 +11,8 @@ One ECU period k, from ``t_k`` to ``t_{k+1}``:
 1. at ``t_k`` the sensor frames sampled from the plant state ``x(t_k)`` go out
    (``EPS_TorqueSensor``, ``EPS_RotorVelocity``; every ``aux_period_s`` also
    ``EPS_RackForce``, ``EPS_SteeringAngle``, ``EPS_VehicleSpeed``; the scenario's
-   ``EPS_TorqueReference`` every ``reference_period_s``), through the fault injector;
+   ``EPS_TorqueReference`` every ``reference_period_s``, 1 ms when the scenario gives none
+   or one period of an ECU slower than 1 kHz), through the fault injector;
 2. during the period the service's command for those samples arrives (:meth:`receive`);
 3. :meth:`advance` integrates ``[t_k, t_{k+1}]`` with the *latched* command (a zero-order hold)
    through the plant's PT1 motor, and the scenario's driver angle and rack force at ``t_k``;
