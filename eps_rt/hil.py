@@ -173,6 +173,10 @@ class HilRunner:
             time.sleep(0.001)
         self.result.frames_received += sum(counts.values())
         if SENSOR_ID not in counts:
+            if STATUS_ID in counts:     # the service is there: only the ECU is missing
+                raise BusError(f"no EPS_TorqueSensor on the bus within {listen_s:g} s, though "
+                               f"the service's EPS_ControllerStatus is: start the ECU or the "
+                               f"simulator (eps-sim run)")
             raise BusError(f"no EPS_TorqueSensor on the bus within {listen_s:g} s: start the "
                            "ECU or the simulator (eps-sim run) and the service "
                            "(eps-rt run --reference can)")

@@ -647,3 +647,32 @@ def test_a_stall_just_over_the_limit_is_not_printed_as_the_limit(tmp_path: Path)
     notes = series_from_log(path).notes
     assert len(notes) == 1
     assert "logged for 10.2 ms from t = 0.299 s (limit 10 ms)" in notes[0]
+
+
+def test_a_probe_that_hears_the_service_but_no_ecu_asks_only_for_the_ecu(
+        tmp_path: Path) -> None:
+    """With the service on the bus (its EPS_ControllerStatus every 10 ms) and no ECU, the
+    probe said to start the ECU 'and the service (eps-rt run --reference can)', which was
+    running: the bench engineer restarted the wrong process."""
+    import uuid
+
+    import can
+
+    from eps_rt.codec import Packer
+    from eps_rt.errors import BusError
+    from eps_rt.hil import HilRunner
+
+    channel = f"hil-noecu-{uuid.uuid4().hex}"
+    status = Packer().pack("EPS_ControllerStatus", {"State": 0, "FaultCode": 0,
+                                                    "LoopOverruns": 0})
+    with can.Bus(interface="virtual", channel=channel) as bus, \
+            can.Bus(interface="virtual", channel=channel) as service:
+        task = service.send_periodic(status, 0.01)
+        try:
+            with pytest.raises(BusError) as caught:
+                HilRunner(bus, "step_1nm", spin_us=0).probe(0.2)
+        finally:
+            task.stop()
+    assert str(caught.value) == (
+        "no EPS_TorqueSensor on the bus within 0.2 s, though the service's "
+        "EPS_ControllerStatus is: start the ECU or the simulator (eps-sim run)")
