@@ -748,3 +748,21 @@ def test_the_simulator_log_says_when_each_fault_window_opens_and_closes(tmp_path
     assert events[1]["detail"] == "drop on EPS_TorqueSensor, rate 1"
     assert events[2]["detail"] == "drop on EPS_TorqueSensor: 5 drop hits so far"
     assert events[3]["detail"].startswith("bus_silence on every message")
+
+
+@pytest.mark.parametrize("rate_hz", [500.0, 1000.0, 2000.0])
+def test_every_shipped_scenario_runs_across_the_supported_loop_rates(rate_hz: float) -> None:
+    """The service runs at 500 Hz - 2 kHz, so every shipped scenario must too: the reference
+    scenario once said period_s = 0.001, which a 500 Hz ECU refuses (shorter than its period)."""
+    from dataclasses import replace
+
+    from bench_sim.scenarios import builtin_scenarios
+
+    for name in builtin_scenarios():
+        ecu = SimulatedEcu(make_plant("linear"), load_scenario(name), replace(QUIET,
+                                                                              rate_hz=rate_hz))
+        sent = []
+        for _ in range(10):
+            sent += [m.arbitration_id for m in ecu.frames()]
+            ecu.advance()
+        assert sent.count(0x0A0) == 10, name       # a torque frame every period
