@@ -94,15 +94,31 @@ def test_hinf_modified_meets_the_step_and_slow_sine_targets_with_friction(hinf_n
     assert all(math.isfinite(x.value) for x in f.values())
 
 
+class Table2MissError(AssertionError):
+    """Table 2 missed in exactly the figures a test records as its known misses."""
+
+
+def check_known_misses(figures: dict, known: set) -> None:
+    """Fail outright on any miss other than ``known`` or on a known one now met (the record is
+    then out of date); raise Table2MissError (the strict xfail) when exactly ``known`` miss.
+
+    A bare xfail would turn any failure (a worse 1 Hz sine, an exception) into XFAIL too."""
+    missed = {f"{m}.{name}": f.value for (m, name), f in figures.items() if f.passed is False}
+    assert set(missed) == known, (f"misses {sorted(missed)}, recorded {sorted(known)}: "
+                                  "update the record or fix the regression")
+    raise Table2MissError(f"known misses {missed}")
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="measured miss of the LTI design with Coulomb friction "
+@pytest.mark.xfail(strict=True, raises=Table2MissError,
+                   reason="measured miss of the LTI design with Coulomb friction "
                    "(design record of the committed artifact): 3 Hz sine 0.664 Nm (target <= "
                    "0.2), band 12.0 Hz (target >= 16); friction adds about 0.33 Nm at 3 Hz "
                    "through the feedback, which no reference path removes (README, Controller "
                    "design)")
 def test_hinf_modified_meets_every_table2_target_on_the_nonlinear_model(hinf_nonlinear):
-    missed = {k: f.value for k, f in hinf_nonlinear.items() if f.passed is False}
-    assert not missed
+    check_known_misses(hinf_nonlinear, {"sine_3hz.sine_max_deviation_nm",
+                                        "frequency_response.bandwidth_hz"})
 
 
 @pytest.fixture(scope="module")
@@ -129,9 +145,11 @@ def test_default_artifact_meets_the_step_and_slow_sine_targets_in_lockstep(defau
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 7 goal not reached; measured in lockstep with "
+@pytest.mark.xfail(strict=True, raises=Table2MissError,
+                   reason="issue 7 goal not reached; measured in lockstep with "
                    "DEFAULT = hinf_modified: 3 Hz sine 0.670 Nm (<= 0.2), band 12.0 Hz "
                    "(>= 16), settling 0.201 s (<= 0.2; 0.065 s in the noise-free design run)")
 def test_default_artifact_meets_table2_at_nominal_friction_in_lockstep(default_lockstep):
-    missed = {k: f.value for k, f in default_lockstep.items() if f.passed is False}
-    assert not missed
+    check_known_misses(default_lockstep, {"step_1nm.settling_time_s",
+                                          "sine_3hz.sine_max_deviation_nm",
+                                          "frequency_response.bandwidth_hz"})
