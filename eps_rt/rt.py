@@ -68,12 +68,16 @@ def spin_us_argument(spin_us: int | None, period_s: float) -> int:
     Raises
     ------
     ConfigError
-        Below -1.
+        Below -1, or a whole period or more (the loop would never sleep and spin a core flat
+        out; with SCHED_FIFO :func:`check_fifo_spin` bounds it lower).
     """
     if spin_us is None or spin_us == -1:
         return default_spin_us(period_s)
     if spin_us < 0:
         raise ConfigError(f"--spin-us {spin_us}: must be >= 0 us, or -1 for the default")
+    if spin_us >= period_s * 1e6:
+        raise ConfigError(f"--spin-us {spin_us}: must be below the period ({period_s * 1e6:g} "
+                          f"us): a spin of a whole period never sleeps")
     return int(spin_us)
 
 

@@ -660,8 +660,10 @@ def test_a_command_timeout_shorter_than_a_period_is_refused() -> None:
      "real-time simulator waits for no command"),
     (["--log-every", "10"], "--log-every 10 without --log: there is no log to thin (give "
      "--log FILE.mcap)"),
-    (["--spin-us", "5000"], "--spin-us 5000: must be below the period (1000 us at --rate "
-     "1000): a spin of a whole period never sleeps"),
+    (["--spin-us", "5000"], "--spin-us 5000: must be below the period (1000 us): a spin of a "
+     "whole period never sleeps"),
+    (["--rate", "2000", "--spin-us", "500"], "--spin-us 500: must be below the period (500 "
+     "us): a spin of a whole period never sleeps"),
     (["--rate", "500", "--command-timeout-ms", "1.5"],
      "--command-timeout-ms 1.5: shorter than one period (2 ms at --rate 500): no command "
      "would ever act"),

@@ -124,6 +124,9 @@ def test_spin_argument_minus_one_is_the_default_spin() -> None:
     at 1 and 2 ms, 45 % of 0.5 ms; 0 is no spin; below -1 is refused in one line."""
     assert [spin_us_argument(v, 1e-3) for v in (None, -1, 0, 120)] == [450, 450, 0, 120]
     assert spin_us_argument(-1, 5e-4) == 225 and spin_us_argument(-1, 2e-3) == 450
+    assert spin_us_argument(999, 1e-3) == 999
+    with pytest.raises(ConfigError, match="--spin-us 1000: must be below the period"):
+        spin_us_argument(1000, 1e-3)      # never sleeps: a core spun flat out
     with pytest.raises(ConfigError, match=r"--spin-us -2: must be >= 0 us, or -1"):
         spin_us_argument(-2, 1e-3)
 

@@ -144,10 +144,6 @@ def _run(args: argparse.Namespace) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration {args.duration}: must be > 0 s (and finite)")
     args.spin_us = spin_us_argument(args.spin_us, 1.0 / args.rate)
-    if args.spin_us >= 1e6 / args.rate:   # taken: the loop never slept, a core spun flat out
-        raise ConfigError(f"--spin-us {args.spin_us}: must be below the period "
-                          f"({1e6 / args.rate:g} us at --rate {args.rate:g}): a spin of a "
-                          f"whole period never sleeps")
     for flag, value in (("--seed", args.seed), ("--fault-seed", args.fault_seed)):
         if value < 0:
             raise ConfigError(f"{flag} {value}: must be >= 0")
