@@ -841,3 +841,23 @@ def test_a_malformed_executor_behaviour_is_a_one_line_error(
         reexecute(read_log(forged))
     out = _replay_cli(forged)
     assert out.returncode == 1 and "Traceback" not in out.stderr
+
+
+def test_a_comparison_controller_of_another_rate_is_refused_naming_the_logs_rate(
+        tmp_path: Path, capsys) -> None:
+    """replay --controller OTHER on a 500 Hz log with a 1 kHz artifact: the refusal said
+    'does not match the loop period 0.002 s (500 Hz)', with no word that the period was the
+    log's (this machine runs no loop); now it says the log was recorded at 500 Hz."""
+    from eps_rt.cli import main
+
+    log = tmp_path / "slow.mcap"
+    write_lockstep_log(log, pi_artifact_bytes(dt_s=0.002), _reference, 100,
+                       config_given={"service.rate_hz": 500.0})
+    other = tmp_path / "fast_pi.json"
+    other.write_bytes(pi_artifact_bytes("fast_pi"))
+    assert main(["replay", str(log), "--controller", str(other), "--out",
+                 str(tmp_path / "cmp")]) == 1
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"error: {other}: dt = 0.001 s does not match the loop period 0.002 s (500 Hz): "
+        f"{log} was recorded at 500 Hz, and the comparison runs on its logged cycles")
+    assert not (tmp_path / "cmp").exists()

@@ -67,7 +67,7 @@ def _to_bus(args: argparse.Namespace) -> int:
 
 def _reexecute(args: argparse.Namespace) -> int:
     from eps_rt.artifact import load_artifact
-    from eps_rt.errors import ConfigError
+    from eps_rt.errors import ArtifactError, ConfigError
     from eps_rt.logread import read_log
     from eps_rt.replay import REPLAY_FIELDS, log_config, reexecute, write_comparison
 
@@ -92,8 +92,17 @@ def _reexecute(args: argparse.Namespace) -> int:
     if not log.recovery.complete:
         print(f"warning: {log.recovery.describe()}", file=sys.stderr)
     # the other controller must run at the logged loop rate, as the service would refuse it
-    other = load_artifact(args.controller, expected_dt_s=log_config(log).dt_s) \
-        if args.controller else None
+    other = None
+    if args.controller:
+        rate_hz = log_config(log).rate_hz
+        try:
+            other = load_artifact(args.controller, expected_dt_s=1.0 / rate_hz)
+        except ArtifactError as error:
+            if "loop period" not in str(error):
+                raise
+            # 'the loop period' alone read as this machine's or the artifact's own
+            raise ArtifactError(f"{error}: {args.log} was recorded at {rate_hz:g} Hz, and "
+                                f"the comparison runs on its logged cycles") from None
     result = reexecute(log, other, progress=_progress_cycles)
     if other is None:
         print(result.describe())
