@@ -223,7 +223,9 @@ def test_replay_with_a_controller_of_another_dt_is_refused(capsys, service_log: 
     err = capsys.readouterr().err
     assert "Traceback" not in err
     assert err.strip().splitlines()[-1] == (f"error: {other}: dt = 0.002 s does not match the "
-                                            f"loop period 0.001 s (1000 Hz)")
+                                            f"loop period 0.001 s (1000 Hz): {service_log} was "
+                                            f"recorded at 1000 Hz, and the comparison runs on "
+                                            f"its logged cycles")
     assert not (tmp_path / "cmp").exists()
 
 
