@@ -291,6 +291,13 @@ def _refuse_unknown_env(env: Mapping[str, str]) -> None:
     prefixes = tuple(f"EPS_RT_{section.upper()}_" for section in sections)
     known = {env_name(key) for key in KEYS}
     for name in sorted(env):
+        if name.startswith("EPS_RT_BUS_"):
+            # [bus] of the config file has no EPS_RT_ variables: this one would be ignored
+            key = name[len("EPS_RT_BUS_"):].lower()
+            where = (f"set {BUS_ENV[key]}" if key in BUS_ENV
+                     else f"bus keys: {', '.join(BUS_KEYS)}")
+            raise ConfigError(f"environment variable {name}: the bus is python-can's, not an "
+                              f"EPS_RT_ key ({where})")
         if name.startswith(prefixes) and name not in known:
             section = next(s for s, pre in zip(sections, prefixes, strict=True)
                            if name.startswith(pre))

@@ -256,6 +256,19 @@ def test_a_misspelt_environment_key_is_refused_like_a_misspelt_file_key(name: st
                                f"(section {section}: {keys})")
 
 
+@pytest.mark.parametrize(("name", "hint"), [
+    ("EPS_RT_BUS_INTERFACE", "set CAN_INTERFACE"), ("EPS_RT_BUS_CHANNEL", "set CAN_CHANNEL"),
+    ("EPS_RT_BUS_SPEED", "bus keys: interface, channel, bitrate, fd")])
+def test_an_eps_rt_bus_variable_is_refused_with_python_cans_name(name: str, hint: str) -> None:
+    """The config file has a [bus] table, so EPS_RT_BUS_INTERFACE looks like its variable by
+    the EPS_RT_<SECTION>_<KEY> rule; but bus is no section of the keys, and the variable was
+    ignored without a word (the service opened python-can's own choice of bus)."""
+    with pytest.raises(ConfigError) as info:
+        load_config(env={name: "socketcan"})
+    assert str(info.value) == (f"environment variable {name}: the bus is python-can's, not "
+                               f"an EPS_RT_ key ({hint})")
+
+
 def test_other_eps_rt_environment_variables_are_not_config_keys() -> None:
     env = {"EPS_RT_REQUIRE_VM": "1", "EPS_RT_IN_VM": "1", "EPS_RT_VM_CACHE": "/tmp/x",
            "EPS_RT_ALLOW_UDP_MULTICAST": "1", "EPS_RT_SERVICE_RATE_HZ": "500"}
