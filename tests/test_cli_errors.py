@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -1026,3 +1027,22 @@ def test_an_empty_path_is_a_usage_error(args: list[str], argument: str) -> None:
     assert out.stderr.strip().splitlines()[-1] == (
         f"eps-rt {args[0]}: error: argument {argument}: empty path (an unset variable in a "
         f"script?)")
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("setpriv"),
+                    reason="needs root and setpriv to drop the file-permission override")
+def test_run_summary_json_in_a_read_only_folder_is_refused_before_the_run(
+        tmp_path: Path) -> None:
+    """--summary-json into a folder the user cannot write: the service ran (an hour, on a
+    bench) and only then failed to write it, exit 1. The file is tried before the loop."""
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    out = subprocess.run(
+        ["setpriv", "--bounding-set=-dac_override,-dac_read_search",
+         "--inh-caps=-dac_override,-dac_read_search", sys.executable, "-m", "eps_rt.cli",
+         "run", "-i", "virtual", "-c", "qa-ro-summary", "--no-rt", "--duration", "0.5",
+         "--summary-json", str(folder / "s.json")], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1
+    assert out.stderr.strip().splitlines() == [
+        f"error: --summary-json {folder / 's.json'}: Permission denied"]

@@ -23,7 +23,9 @@ def check_output_file(path: str, flag: str) -> None:
     Raises
     ------
     ConfigError
-        ``path`` is a directory, or its folder does not exist (``flag`` names the option).
+        ``path`` is a directory, its folder does not exist, or it cannot be written (a
+        read-only folder or file: found by opening it, which a run's end found only after
+        the run; ``flag`` names the option).
     """
     from pathlib import Path
 
@@ -34,6 +36,16 @@ def check_output_file(path: str, flag: str) -> None:
         raise ConfigError(f"{flag} {path}: is a directory")
     if not file.parent.is_dir():
         raise ConfigError(f"{flag} {path}: folder {file.parent} does not exist")
+    import os
+
+    existed = file.exists()
+    try:                                # appends nothing: an existing file stays as it is
+        os.close(os.open(file, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NONBLOCK,
+                         0o666))        # (non-blocking: a FIFO would wait for a reader)
+    except OSError as error:
+        raise ConfigError(f"{flag} {path}: {error.strerror}") from None
+    if not existed:
+        file.unlink(missing_ok=True)    # made only to try: written at the end
 
 
 def path_arg(text: str) -> str:
