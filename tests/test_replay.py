@@ -861,3 +861,20 @@ def test_a_comparison_controller_of_another_rate_is_refused_naming_the_logs_rate
         f"error: {other}: dt = 0.001 s does not match the loop period 0.002 s (500 Hz): "
         f"{log} was recorded at 500 Hz, and the comparison runs on its logged cycles")
     assert not (tmp_path / "cmp").exists()
+
+
+def test_a_comparison_folder_that_cannot_be_made_is_refused_before_the_log_is_read(
+        lockstep_log: tuple[Path, dict], tmp_path: Path, capsys) -> None:
+    """--controller with --out naming a file: the log was read and re-executed (a 10-minute
+    log takes a while) and only then 'cannot create comparison folder'. Refused first now."""
+    from eps_rt.cli import main
+
+    path, _ = lockstep_log
+    other = tmp_path / "other_pi.json"
+    other.write_bytes(pi_artifact_bytes("other_pi", kp=0.7))
+    taken = tmp_path / "taken"
+    taken.write_text("a file")
+    assert main(["replay", str(path), "--controller", str(other), "--out", str(taken)]) == 1
+    err = capsys.readouterr().err
+    assert err.strip().splitlines() == [f"error: cannot create comparison folder {taken}: "
+                                        f"File exists"]

@@ -68,6 +68,7 @@ def _to_bus(args: argparse.Namespace) -> int:
 def _reexecute(args: argparse.Namespace) -> int:
     from eps_rt.artifact import load_artifact
     from eps_rt.errors import ArtifactError, ConfigError
+    from eps_rt.export import check_output_folder
     from eps_rt.logread import read_log
     from eps_rt.replay import REPLAY_FIELDS, log_config, reexecute, write_comparison
 
@@ -84,8 +85,14 @@ def _reexecute(args: argparse.Namespace) -> int:
     if args.out and not args.controller:
         raise ConfigError("--out names the folder of a --controller comparison; without "
                           "--controller replay writes nothing")
+    out = None
     if args.controller:  # a misspelt name or a broken file: refused before reading the log
-        load_artifact(args.controller)
+        named = load_artifact(args.controller)
+        log_path = Path(args.log)
+        out = Path(args.out) if args.out else log_path.with_name(
+            f"{log_path.stem}_vs_{named.name}")
+        # and a folder that cannot be made: refused before the re-execution, not after it
+        check_output_folder(out, "comparison folder")
     print(f"  reading {args.log}", file=sys.stderr, flush=True)
     log = read_log(args.log, ["/eps/cycle", "/eps/event"], fields={"/eps/cycle": REPLAY_FIELDS},
                    progress=_progress_read)
@@ -107,9 +114,7 @@ def _reexecute(args: argparse.Namespace) -> int:
     if other is None:
         print(result.describe())
         return exit_code(result)
-    log_path = Path(args.log)
-    out = Path(args.out) if args.out else log_path.with_name(
-        f"{log_path.stem}_vs_{other.name}")
+    assert out is not None
     path = write_comparison(log, result, out)
     d = result.command_nm - result.logged_command_nm
     k = int(abs(d).argmax()) if d.size else 0
