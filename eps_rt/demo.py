@@ -257,7 +257,8 @@ class SessionResult:
 
 def run_session(service: Any, ecu: Any, timeline: Timeline, ecu_bus: can.BusABC, *,
                 log: Any = None, start_ns: int | None = None,
-                progress: Callable[[str], None] | None = None) -> SessionResult:
+                progress: Callable[[str], None] | None = None,
+                progress_every_s: float = 5.0) -> SessionResult:
     """Drive supervisor, service and ECU in lockstep through ``timeline`` (module docstring).
 
     Parameters
@@ -273,6 +274,9 @@ def run_session(service: Any, ecu: Any, timeline: Timeline, ecu_bus: can.BusABC,
         topic of SIM_STATE_FIELDS); the session waits for its writer when it falls behind.
     start_ns : int, optional
         Log time of period 0 [ns]; default now (monotonic).
+    progress : callable(str), optional
+        Told each manoeuvre's start, and within one every ``progress_every_s`` of wall time
+        how far it is (``frequency_response: 8.0 of 19.7442 s``).
 
     Frames sent through a :class:`SessionClockBus` (``ecu_bus``, ``service.bus``) carry the
     session's time, now (wall clock) + ``t_k``, as their timestamp.
@@ -287,15 +291,24 @@ def run_session(service: Any, ecu: Any, timeline: Timeline, ecu_bus: can.BusABC,
     ends = {round(s.t_end_s / dt_s): s for s in timeline.slots}
     recv = ecu_bus.recv
     wall0 = time.monotonic()
+    next_report = wall0 + progress_every_s
+    running: Slot | None = None
     for k in range(n_cycles):
         t_s = k * dt_s
         now_ns = start_ns + k * period_ns
         for bus in clocks:
             bus.now_s = epoch_s + t_s
         if k in starts:
+            running = starts[k]
             service.event("manoeuvre_start", starts[k].name, k, now_ns, say=False)
             if progress is not None:
                 progress(f"{starts[k].name} ({starts[k].duration_s:g} s)")
+                next_report = time.monotonic() + progress_every_s
+        elif (progress is not None and running is not None and k % 64 == 0
+              and time.monotonic() >= next_report):   # a long manoeuvre (19.7 s) said nothing
+            next_report = time.monotonic() + progress_every_s
+            progress(f"{running.name}: {t_s - running.t_start_s:.1f} of "
+                     f"{running.duration_s:g} s")
         for frame in ecu.frames():
             ecu_bus.send(frame)
         service.cycle(now_ns, k, now_ns)
@@ -310,6 +323,7 @@ def run_session(service: Any, ecu: Any, timeline: Timeline, ecu_bus: can.BusABC,
         if log is not None and k % 256 == 255:
             log.wait_for_writer()
         if k in ends:
+            running = None
             service.event("manoeuvre_end", ends[k].name, k, now_ns, say=False)
     return SessionResult(n_cycles, n_cycles * dt_s, time.monotonic() - wall0,
                          service.summary(), ecu.stats)
@@ -346,7 +360,8 @@ IDEAL_SENSORS = {"torque_noise_nm": 0.0, "velocity_noise_radps": 0.0,
 def run_demo(folder: Path | None = None, *, controller: str | None = None,
              manoeuvres: Sequence[str] | None = None, model: str = "nonlinear",
              seed: int = 0, frames: bool = False, ideal_sensors: bool = False,
-             progress: Callable[[str], None] | None = None) -> DemoResult:
+             progress: Callable[[str], None] | None = None,
+             progress_every_s: float = 5.0) -> DemoResult:
     """Run the demo session and write ``demo.mcap`` and the report into ``folder``.
 
     Parameters
@@ -370,7 +385,8 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
         Also log every CAN frame (``/can/rx``, ``/can/tx``): about 3 times the records,
         which the logger process needs time for.
     progress : callable(str), optional
-        One line per phase and manoeuvre.
+        One line per phase and manoeuvre, and within a manoeuvre every
+        ``progress_every_s`` of wall time.
 
     Raises
     ------
@@ -433,7 +449,8 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
     try:
         service = Service(config, buses[0], artifact, log=log)
         session = run_session(service, ecu, timeline, buses[1], log=log,
-                              progress=lambda text: say(f"  {text}"))
+                              progress=lambda text: say(f"  {text}"),
+                              progress_every_s=progress_every_s)
     finally:
         for bus in buses:
             bus.shutdown()

@@ -241,3 +241,19 @@ def test_a_rate_from_the_environment_is_named_when_the_controller_refuses_it(
         "dt = 0.001 s does not match the loop period 0.002 s (500 Hz); service.rate_hz = 500 "
         "comes from env EPS_RT_SERVICE_RATE_HZ, which the demo takes as eps-rt run does")
     assert not folder.exists()
+
+
+def test_a_long_manoeuvre_reports_how_far_it_is(tmp_path: Path) -> None:
+    """The demo said a manoeuvre's name at its start and nothing until the session ended:
+    frequency_response (19.7 s simulated) was 8-20 s of silence with --frames or the
+    detailed plant. Now a line every few seconds of wall time (here: at every 64th cycle),
+    its time in the manoeuvre rising within it."""
+    import re
+
+    lines: list[str] = []
+    run_demo(tmp_path / "d", controller=CONTROLLER, manoeuvres=["step_1nm"],
+             progress=lines.append, progress_every_s=0.0)
+    within = [float(m[1]) for line in lines
+              if (m := re.fullmatch(r"  step_1nm: (\d+\.\d) of 0\.6 s", line))]
+    assert len(within) >= 5
+    assert within == sorted(within) and 0.0 <= within[0] and within[-1] <= 0.6
