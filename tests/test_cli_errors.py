@@ -1046,3 +1046,20 @@ def test_run_summary_json_in_a_read_only_folder_is_refused_before_the_run(
     assert out.returncode == 1
     assert out.stderr.strip().splitlines() == [
         f"error: --summary-json {folder / 's.json'}: Permission denied"]
+
+
+def test_replay_to_bus_filter_that_matches_no_frame(capsys, tmp_path: Path) -> None:
+    """A mistyped --filter sent nothing and exited 0 ('sent 0 frames in 0.000 s (3 filtered
+    out)'): a bench script took it for a playback. Now an error naming the log's IDs, before
+    the bus opens."""
+    source = tmp_path / "trace.log"
+    source.write_text("(1765620000.000100) vcan0 0A0#01\n(1765620000.001100) vcan0 0A1#02\n"
+                      "(1765620000.002100) vcan0 1A0#03\n")
+    assert eps_rt_main(["replay", str(source), "--to-bus", "-i", "virtual", "-c",
+                        "qa-filter-none", "--speed", "0", "--no-rt", "--filter", "0a00",
+                        "--filter", "7ff"]) == 1
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "error: --filter 0a00 7ff matches none of the 3 frames (their IDs: 0a0, 0a1, 1a0)")
+    assert eps_rt_main(["replay", str(source), "--to-bus", "-i", "virtual", "-c",
+                        "qa-filter-none", "--speed", "0", "--no-rt", "--filter", "0a0"]) == 0
+    assert capsys.readouterr().out.startswith("sent 1 frames")

@@ -56,6 +56,12 @@ def _to_bus(args: argparse.Namespace) -> int:
     check_network_isolation(resolved_bus_config(args).get("interface"))
     frames = load_frames(args.log, args.frames or "rx", progress=_progress_read)
     print(f"{len(frames)} frames from {args.log}", file=sys.stderr, flush=True)
+    if filters and not any(f.matches(m.arbitration_id) for m in frames for f in filters):
+        # a mistyped ID sent nothing and exited 0 ('sent 0 frames ... (2004 filtered out)')
+        ids = sorted({m.arbitration_id for m in frames})
+        shown = ", ".join(f"{i:03x}" for i in ids[:12]) + (", ..." if len(ids) > 12 else "")
+        raise ConfigError(f"--filter {' '.join(args.filter)} matches none of the "
+                          f"{len(frames)} frames (their IDs: {shown})")
     with open_bus(args) as bus:
         result = play(bus, frames, speed=speed, filters=filters, restamp=args.restamp,
                       progress=_progress_play, realtime=not args.no_rt)
