@@ -1063,3 +1063,15 @@ def test_replay_to_bus_filter_that_matches_no_frame(capsys, tmp_path: Path) -> N
     assert eps_rt_main(["replay", str(source), "--to-bus", "-i", "virtual", "-c",
                         "qa-filter-none", "--speed", "0", "--no-rt", "--filter", "0a0"]) == 0
     assert capsys.readouterr().out.startswith("sent 1 frames")
+
+
+def test_replay_to_bus_frames_of_a_python_can_log_is_refused(capsys, tmp_path: Path) -> None:
+    """--frames tx with a candump .log: the option chooses /can/rx or /can/tx of an MCAP
+    log and was ignored without a word, the file's one stream played as it is."""
+    source = tmp_path / "trace.log"
+    source.write_text("(1765620000.000100) vcan0 0A0#01\n")
+    assert eps_rt_main(["replay", str(source), "--to-bus", "-i", "virtual", "-c",
+                        "qa-frames-log", "--speed", "0", "--no-rt", "--frames", "tx"]) == 1
+    assert _error_line(capsys) == (f"error: --frames chooses the topics of an MCAP log; "
+                                   f"{source} is a python-can log, one stream of frames, "
+                                   f"played as it is")

@@ -53,6 +53,10 @@ def _to_bus(args: argparse.Namespace) -> int:
         raise ConfigError(f"--speed {speed:g}: must be a finite number >= 0 (0: back to back)")
     if 0.0 < speed < MIN_SPEED:  # 1e-300 would wait for ever between two frames
         raise ConfigError(f"--speed {speed:g}: must be 0 (back to back) or >= {MIN_SPEED:g}")
+    if args.frames is not None and Path(args.log).suffix.lower() != ".mcap":
+        # load_frames ignores it there: '--frames tx' of a .asc played its one stream as is
+        raise ConfigError(f"--frames chooses the topics of an MCAP log; {args.log} is a "
+                          f"python-can log, one stream of frames, played as it is")
     check_network_isolation(resolved_bus_config(args).get("interface"))
     frames = load_frames(args.log, args.frames or "rx", progress=_progress_read)
     print(f"{len(frames)} frames from {args.log}", file=sys.stderr, flush=True)
