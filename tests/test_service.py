@@ -846,3 +846,89 @@ def test_missed_deadlines_are_loop_overruns_that_stop_when_configured(artifact) 
         assert rig.service.overruns == 6
     finally:
         rig.close()
+
+
+def test_a_sensor_frame_with_a_status_other_than_ok_is_not_used(rig: Rig) -> None:
+    """TorqueSensorStatus 2 (DEGRADED) on a frame whose counter and CRC are right: its
+    15 Nm is no sample (the cycle keeps the last OK one) and the fault is SENSOR_STATUS; a
+    RotorVelocityStatus 3 likewise. Both were taken as valid samples by a drain that did not
+    read the status."""
+    rig.step(200)
+    ecu = rig.ecu
+    before = rig.step(1).torque_nm
+    rig.peer_bus.send(ecu.packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 15.0,
+                                                           "TorqueSensorStatus": 2}))
+    rig.peer_bus.send(ecu.packer.pack("EPS_RotorVelocity", {"RotorVelocity": 250.0,
+                                                            "RotorVelocityStatus": 3}))
+    record = rig.service.cycle(rig.k * NS)
+    assert record.torque_nm == before and record.rotor_velocity_radps != 250.0
+    assert rig.service._torque_k == rig.k - 1 and rig.service._velocity_k == rig.k - 1
+    assert Fault.SENSOR_STATUS in Fault(rig.service.core.monitor.faults)
+
+
+def test_a_can_reference_marked_invalid_never_arms_the_loop(artifact) -> None:
+    """--reference can with EPS_TorqueReference frames of ReferenceValid 0 (the reference
+    node says its value is not to be used): 100 cycles with fresh sensors stay INIT at 0 Nm;
+    the same frames with ReferenceValid 1 arm it."""
+    rig = Rig(artifact, config(**{"service.reference": "can"}))
+    try:
+        packer = Packer()
+        for _ in range(100):
+            rig.peer_bus.send(packer.pack("EPS_TorqueReference", {
+                "SteeringTorqueReference": 0.5, "ReferenceValid": 0}))
+            record = rig.step(1)
+            assert record.state is State.INIT and not record.control_active
+        for _ in range(5):
+            rig.peer_bus.send(packer.pack("EPS_TorqueReference", {
+                "SteeringTorqueReference": 0.5, "ReferenceValid": 1}))
+            record = rig.step(1)
+        assert record.state is State.ACTIVE
+    finally:
+        rig.close()
+
+
+def test_frames_the_sync_wait_kept_are_drained_in_arrival_order(rig: Rig) -> None:
+    """Two sensor frames the --sync wait received (eps_rt.loop puts them in _pending_rx):
+    the drain takes them oldest first, so the sample kept is the newest (0.2 Nm) and the
+    counters run forwards (taken newest first, the older frame was a counter going back)."""
+    rig.step(200)
+    ecu = rig.ecu
+    pack = ecu.packer.pack
+    rig.service._pending_rx = [
+        pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.1, "TorqueSensorStatus": 0}),
+        pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.2, "TorqueSensorStatus": 0})]
+    record = rig.service.cycle(rig.k * NS)
+    assert record.torque_nm == pytest.approx(0.2)
+    assert rig.service.parser.health["EPS_TorqueSensor"].rejected == 0
+
+
+def test_discarding_the_backlog_drops_the_kept_frames_too(rig: Rig) -> None:
+    """discard_backlog before the loop: the frames queued on the bus (2 per ECU send) and
+    any kept in _pending_rx are gone, so the first cycle sees none of them."""
+    for _ in range(3):
+        rig.ecu.send()
+    rig.service._pending_rx = [rig.ecu.packer.pack(
+        "EPS_TorqueSensor", {"TorsionBarTorque": 0.1, "TorqueSensorStatus": 0})]
+    assert rig.service.discard_backlog() == 6
+    assert rig.service._pending_rx == []
+    assert rig.service.discard_backlog(max_frames=5) == 0
+    for _ in range(4):
+        rig.ecu.send()
+    assert rig.service.discard_backlog(max_frames=5) == 5          # at most max_frames
+    assert rig.service.backlog_discarded == 5
+
+
+def test_error_frames_are_counted_and_only_bus_off_is_a_fault(rig: Rig) -> None:
+    """Two error frames that are not bus-off (a controller-problem class) and one bus-off:
+    the summary counts 3 error frames, and only the third latches BUS_OFF."""
+    rig.step(200)
+    for _ in range(2):
+        rig.peer_bus.send(can.Message(arbitration_id=0x004, is_error_frame=True, dlc=8,
+                                      data=bytes(8)))
+    assert rig.step(1).state is State.ACTIVE
+    assert rig.service.summary()["error_frames"] == 2
+    rig.peer_bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, dlc=8,
+                                  data=bytes(8)))
+    assert rig.step(1).state is State.FAULT
+    summary = rig.service.summary()
+    assert summary["error_frames"] == 3 and summary["first_fault"] == "BUS_OFF"
