@@ -295,7 +295,8 @@ def test_can_setup_speaks_under_the_name_the_unit_installs_it_as(tmp_path: Path)
 def test_the_vm_runner_that_cannot_start_exits_75_not_a_pytest_status(tmp_path: Path) -> None:
     """No qemu on the PATH: one error line and 75 (EX_TEMPFAIL), which test_vm.py skips on
     outside CI. It was 3, pytest's own internal-error status, so an internal error of the
-    pytest inside the VM was skipped as a VM that could not run."""
+    pytest inside the VM was skipped as a VM that could not run. qemu is looked for first, so
+    the line is the same on a host without a Debian kernel (it said 'no /boot/vmlinuz-*')."""
     runner = Path(__file__).resolve().parent.parent / "deploy" / "vm" / "run_socketcan_tests.py"
     done = subprocess.run([sys.executable, str(runner)], capture_output=True, text=True,
                           env={**os.environ, "PATH": str(tmp_path)}, timeout=60)

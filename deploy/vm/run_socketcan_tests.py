@@ -163,6 +163,14 @@ def write_job(pytest_args: list[str], repo: Path, numba_cache: Path | None = Non
     return Path(name)
 
 
+def find_qemu() -> str:
+    """Path of qemu-system-x86_64 (VmError naming the Debian package if it is not on PATH)."""
+    qemu = shutil.which("qemu-system-x86_64")
+    if qemu is None:
+        raise VmError("qemu-system-x86_64 not found: apt-get install qemu-system-x86")
+    return qemu
+
+
 def qemu_command(kernel: Path, initrd: Path, job: Path, guest_timeout_s: float,
                  memory_mb: int = 2048, cpus: int = 2, repo: Path = REPO) -> list[str]:
     """The qemu invocation of DESIGN.md's recipe (TCG: KVM hangs on this host).
@@ -170,9 +178,7 @@ def qemu_command(kernel: Path, initrd: Path, job: Path, guest_timeout_s: float,
     ``eps_repo`` tells the guest's init where the checkout is, so that one under /tmp (a CI
     clone) stays visible when the guest mounts its tmpfs over /tmp.
     """
-    qemu = shutil.which("qemu-system-x86_64")
-    if qemu is None:
-        raise VmError("qemu-system-x86_64 not found: apt-get install qemu-system-x86")
+    qemu = find_qemu()
     append = " ".join([
         "root=hostroot", "rootfstype=9p",
         "rootflags=trans=virtio,version=9p2000.L,msize=262144,cache=loose", "ro",
@@ -197,6 +203,7 @@ def run_vm(pytest_args: list[str], timeout_s: float, console_log: Path | None = 
         When qemu, the kernel or the initrd is missing, the VM dies before the end marker, or
         the host-side timeout (``timeout_s``, seconds) expires.
     """
+    find_qemu()         # first: without it nothing else is worth finding or building
     kernel, version = find_kernel()
     initrd = build_initrd(version)
     job = write_job(pytest_args, repo, prepare_numba_cache(repo), shell)
