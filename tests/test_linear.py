@@ -253,3 +253,35 @@ def test_state_space_is_m_q_dd_plus_d_q_d_plus_k_q_equals_h(p) -> None:
     gain = -np.linalg.solve(A, B[:, 0])
     assert gain[0] == pytest.approx(phi, rel=1e-9) and gain[1] == pytest.approx(x, rel=1e-9)
     assert c * (phi - ip * x) == pytest.approx(-14.88, abs=0.01)  # Nm per Nm: assist sign
+
+
+def test_without_the_pt1_the_motor_torque_is_the_request_and_with_it_a_first_order_lag(p
+                                                                                        ) -> None:
+    """Motor torque per request: 1 at every frequency without the PT1 (a direct feedthrough),
+    1 / (1 + j w tau) with it (paper eq. 8)."""
+    f = np.array([1.0, 20.0, 300.0])
+    direct = frequency_response(four_mass_model(p, motor_pt1=False), "motor_torque_req_nm",
+                                "motor_torque_nm", f)
+    assert np.allclose(direct, 1.0, rtol=0, atol=1e-12)
+    lag = frequency_response(four_mass_model(p), "motor_torque_req_nm", "motor_torque_nm", f)
+    assert np.allclose(lag, 1.0 / (1.0 + 2j * np.pi * f * p.tau_motor_s), rtol=1e-9)
+
+
+def test_without_the_driver_arm_the_driver_angle_moves_nothing(p) -> None:
+    model = four_mass_model(p, driver=False)
+    assert not model.B[:, model.input_index("driver_angle_rad")].any()
+    # with the arm: the wheel is pulled by c_arm per radian, over J_swh
+    arm = four_mass_model(p)
+    accel_row = arm.state_names.index("steering_velocity_radps")
+    assert arm.B[accel_row, arm.input_index("driver_angle_rad")] == pytest.approx(
+        p.c_arm_nm_per_rad / p.j_swh_kgm2)
+
+
+def test_zoh_discretisation_of_a_first_order_lag_is_exact() -> None:
+    """x' = -a x + b u held over T: Ad = exp(-a T), Bd = b (1 - exp(-a T)) / a."""
+    from bench_sim.linear import zoh_discretise
+
+    a, b, period = 50.0, 3.0, 0.01
+    Ad, Bd = zoh_discretise(np.array([[-a]]), np.array([[b]]), period)
+    assert Ad[0, 0] == pytest.approx(np.exp(-a * period), rel=1e-12)
+    assert Bd[0, 0] == pytest.approx(b * (1.0 - np.exp(-a * period)) / a, rel=1e-12)

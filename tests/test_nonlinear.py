@@ -278,3 +278,32 @@ def test_a_parameter_set_too_stiff_for_the_step_is_named_in_a_cli_line(
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: parameter set 'too_sharp': ") and words in err
     assert "\n" not in err
+
+
+def test_the_three_mass_rack_slides_against_rack_and_ball_nut_friction(p) -> None:
+    """Merged rack sliding at many v96: its friction is -(F_rac + i_bsd F_bnu) (ball-nut
+    torque on a rigid screw acts on the rack as i_bsd newtons per Nm), against the motion."""
+    plant = ThreeMassPlant(p, driver=False, tyre=False)
+    for _ in range(50):
+        plant.advance(1e-3, 0.0, 0.0, -3000.0)    # pushes the rack towards +x
+    v = plant.true_state()["rack_velocity_mps"]
+    assert v > 20.0 * p.v96_rac_mps
+    expected = -(p.fric_rac_n + p.i_bsd_rad_per_m * p.fric_bnu_nm)
+    assert plant.friction_forces()["rack_friction_n"] == pytest.approx(expected, rel=1e-6)
+
+
+def test_rk4_is_refused_when_the_motor_lag_gives_growth_just_above_one(p) -> None:
+    """h / tau = 3 on the negative real axis: |R(-3)| = 1 - 3 + 4.5 - 4.5 + 3.375 = 1.375."""
+    from eps_rt.errors import ModelError
+
+    with pytest.raises(ModelError, match=r"growth 1\.375 per step"):
+        FourMassPlant(dataclasses.replace(p, tau_motor_s=1e-4 / 3.0))
+
+
+def test_advancing_by_no_time_or_negative_time_changes_nothing(p) -> None:
+    plant = FourMassPlant(p)
+    plant.advance(1e-3, 1.0, 0.0, 0.0)
+    before = plant.true_state()
+    plant.advance(-1e-3, 5.0, 0.3, 100.0)
+    plant.advance(0.0, 5.0, 0.3, 100.0)
+    assert plant.true_state() == before
