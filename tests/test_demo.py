@@ -123,16 +123,18 @@ in the noise-free design run), 3 Hz sine 0.670 Nm (<= 0.2), band 12.0 Hz (>= 16)
 def test_lockstep_closed_loop_meets_table2(demo) -> None:
     """Any Table 2 miss other than the three measured ones fails the test outright (before,
     any miss was an XFAIL as soon as the design record listed one, so a simulator that broke
-    the step response still showed XFAIL); the known ones are an XFAIL until a controller
-    meets them, and meeting them all turns into a strict XPASS failure to update this."""
+    the step response still showed XFAIL); so does a known one now met (the record is out of
+    date: it would have stayed XFAIL while the others missed); exactly the known ones are the
+    XFAIL."""
     table = [f for f in demo.figures
              if any(q.manoeuvre == f.manoeuvre and q.figure == f.name for q in TABLE2)]
     assert len(table) == len(TABLE2)
     missed = {f"{f.manoeuvre}.{f.name}" for f in table if not f.passed}
     report = "Table 2 on the simulator:\n" + format_table(table, "plain")
     assert missed <= KNOWN_LOCKSTEP_MISSES, f"new misses {missed - KNOWN_LOCKSTEP_MISSES}\n{report}"
-    if missed:
-        raise Table2MissError(report)
+    assert missed == KNOWN_LOCKSTEP_MISSES, (f"now met: {KNOWN_LOCKSTEP_MISSES - missed}: update "
+                                             f"KNOWN_LOCKSTEP_MISSES\n{report}")
+    raise Table2MissError(report)
 
 
 def test_timeline_is_continuous_between_manoeuvres() -> None:
