@@ -10,6 +10,8 @@ every topic that was read.
 from __future__ import annotations
 
 import os
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from eps_rt.errors import ConfigError
@@ -55,21 +57,38 @@ def check_output_folder(path: str | Path, what: str) -> None:
         raise ConfigError(f"cannot create {what} {folder}: Permission denied")
 
 
-def export_csv(log: EpsLog, directory: str | Path) -> list[Path]:
+CSV_BATCH_ROWS = 100_000
+"""Rows written between two looks at the clock for a progress line."""
+
+
+def export_csv(log: EpsLog, directory: str | Path,
+               progress: Callable[[str], None] | None = None,
+               every_s: float = 5.0) -> list[Path]:
     """Every topic that was read as ``DIR/<topic with / as _>.csv`` with a ``log_time_ns``
-    column first; returns the files written."""
+    column first; returns the files written.
+
+    ``progress`` gets a line at most every ``every_s`` [s] while rows are written (an hour
+    of frames is minutes of CSV), naming the topic and the rows done of its total.
+    """
     import csv
 
     directory = output_folder(directory, "CSV folder")
     out = []
+    last = time.monotonic()
     for topic, table in log.tables.items():
         path = directory / (topic.strip("/").replace("/", "_") + ".csv")
         columns = [table.log_time_ns.tolist()] + [
             [repr(v) if isinstance(v, float) else v for v in table[f].tolist()]
             for f in table.fields]
+        rows = len(columns[0])
         with open(path, "w", newline="") as handle:
             writer = csv.writer(handle)
             writer.writerow(["log_time_ns", *table.fields])
-            writer.writerows(zip(*columns, strict=True))
+            for start in range(0, rows, CSV_BATCH_ROWS):
+                stop = min(start + CSV_BATCH_ROWS, rows)
+                writer.writerows(zip(*(c[start:stop] for c in columns), strict=True))
+                if progress is not None and time.monotonic() - last >= every_s:
+                    progress(f"CSV {topic}: {stop} of {rows} rows")
+                    last = time.monotonic()
         out.append(path)
     return out

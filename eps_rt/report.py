@@ -412,7 +412,7 @@ def report_log(log_path: str | Path, out_dir: str | Path, *, scenario: str | Non
     out = output_folder(out_dir, "report folder")
     if csv_dir is not None:
         say(f"writing CSV to {csv_dir}")
-        export_csv(log, csv_dir)
+        export_csv(log, csv_dir, progress=say)
     say("plotting")
     path = out / "report.md"
     path.write_text(render(data, out))

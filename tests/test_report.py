@@ -772,3 +772,27 @@ def test_t_start_with_a_hil_log_is_refused_not_ignored(tmp_path: Path) -> None:
                                           r"eps-rt hil log's manoeuvres start at their own "
                                           r"manoeuvre_start events"):
         analyse(log, scenario="step_1nm", t_start_s=1.0)
+
+
+def test_csv_export_says_how_far_it_is_and_writes_the_same_rows_in_batches(
+        session: tuple[Path, dict], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An hour of frames is minutes of CSV: progress names topic and rows, and the batches
+    write exactly what one pass does."""
+    import eps_rt.export as export
+
+    path, _ = session
+    log = read_log(path)
+    whole = export.export_csv(log, tmp_path / "whole")
+    monkeypatch.setattr(export, "CSV_BATCH_ROWS", 1000)
+    lines: list[str] = []
+    batched = export.export_csv(log, tmp_path / "batched", progress=lines.append, every_s=0.0)
+    assert [p.read_bytes() for p in batched] == [p.read_bytes() for p in whole]
+    n = len(log.table("/eps/cycle"))
+    assert n > 2000
+    cycle = [line for line in lines if line.startswith("CSV /eps/cycle: ")]
+    assert cycle[0] == f"CSV /eps/cycle: 1000 of {n} rows"
+    assert cycle[-1] == f"CSV /eps/cycle: {n} of {n} rows"
+    assert len(cycle) == -(-n // 1000)
+    quiet: list[str] = []             # within every_s of the start: no line
+    export.export_csv(log, tmp_path / "quiet", progress=quiet.append, every_s=3600.0)
+    assert quiet == []
