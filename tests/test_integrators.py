@@ -203,3 +203,49 @@ def test_numba_kernels_equal_the_pure_python_path() -> None:
         compiled, pure = np.array(runs["0"][name]), np.array(runs["1"][name])
         assert np.abs(compiled).max() > 0.0
         assert np.abs(compiled - pure).max() <= 1e-12 * np.abs(pure).max(), name
+
+
+def test_substeps_forgives_rounding_but_not_a_longer_period() -> None:
+    """ceil(period / dt) less a relative 1e-9: 1 ms a hair long (rounding) is 10 steps of
+    0.1 ms, 1 ms and a millionth is 11, and no period gets fewer than one step."""
+    assert integrators.substeps(1e-3 * (1.0 + 1e-12), 1e-4) == 10
+    assert integrators.substeps(1e-3 * (1.0 + 1e-6), 1e-4) == 11
+    assert integrators.substeps(1e-3, 1e-4) == 10
+    assert integrators.substeps(1e-6, 1e-4) == 1
+
+
+@pytest.mark.parametrize("dt_s", [math.inf, math.nan, 0.0, -1e-4])
+def test_a_plant_step_that_is_not_positive_and_finite_is_refused(dt_s: float) -> None:
+    with pytest.raises(ModelError, match="plant step dt_s must be positive"):
+        integrators.plant_step_s(dt_s, 1e-4)
+
+
+def test_only_states_below_1e_200_are_flushed_to_zero() -> None:
+    """x' = -x from 1e-150 (tiny, but a number) and from 1e-250 (subnormal territory)."""
+    A, c = np.array([[-1.0]]), np.zeros(1)
+    G, vel_idx, amp, kslope = _empty_friction(1)
+    for x0, expected in ((1e-150, 1e-150 * math.exp(-1e-4)), (1e-250, 0.0)):
+        x = np.array([x0])
+        integrators.rk4_lin_tanh(x, A, c, G, vel_idx, amp, kslope, 1e-4, 1)
+        assert x[0] == pytest.approx(expected, rel=1e-12, abs=0.0)
+
+
+def test_an_sdirk2_step_through_stiff_friction_solves_its_stage_equations() -> None:
+    """A mass under 0.3 N against F = 1 N of friction with a steep slope (F k h g = 5.9):
+    the step must equal the stage equations solved independently (brentq to 1e-15), which
+    simplified Newton only reaches with the friction term in its Jacobian."""
+    import scipy.optimize
+
+    F, k, h, c0 = 1.0, 2e5, 1e-4, 0.3
+    g = integrators.SDIRK2_GAMMA
+
+    def f(v: float) -> float:
+        return c0 - F * math.tanh(k * v)
+    x1 = scipy.optimize.brentq(lambda v: v - h * g * f(v), -1.0, 1.0, xtol=1e-18)
+    base = h * (1.0 - g) * f(x1)
+    x2 = scipy.optimize.brentq(lambda v: v - base - h * g * f(v), -1.0, 1.0, xtol=1e-18)
+    x = np.zeros(1)
+    integrators.sdirk2_lin_tanh(x, np.zeros((1, 1)), np.array([c0]), np.ones((1, 1)),
+                                np.zeros(1, dtype=np.int64), np.array([F]), np.array([k]), h, 1)
+    assert x2 > 0.0
+    assert x[0] == pytest.approx(x2, rel=1e-8)
