@@ -355,3 +355,26 @@ def test_a_step_rk4_cannot_keep_stable_is_refused_not_run_into_nan(p) -> None:
     for k in range(200):
         ok.advance(1e-3, 2.0 * math.sin(2 * math.pi * 2.0 * k * 1e-3), 0.0, 0.0)
     assert math.isfinite(ok.torque_nm)
+
+
+def test_the_ball_screw_backlash_has_no_force_in_its_gap_and_a_spring_beyond_either_flank(
+        p) -> None:
+    """Rack displaced alone (no velocities): the normal gap is g_n = cos(helix) x_rac. Inside
+    half the backlash no force; beyond it c_bsd / cos^2(helix) times the overlap, negative
+    on the negative flank (eq. 16, two-flank form)."""
+    plant = DetailedPlant(p)
+    cg = math.cos(p.helix_angle_rad)
+    half, c_det = 0.5 * p.backlash_bsd_m, p.c_bsd_n_per_m / cg**2
+    overlap = 0.25 * half
+    for gn, expected in ((0.9 * half, 0.0), (-0.9 * half, 0.0),
+                         (half + overlap, c_det * overlap), (-half - overlap, -c_det * overlap)):
+        plant.reset()
+        plant.x[1] = gn / cg
+        assert plant.ball_screw_force_n() == pytest.approx(expected, rel=1e-9, abs=1e-9)
+
+
+def test_the_detailed_rack_load_has_the_tyre_damper(p) -> None:
+    """At x_rac = 0 moving at 0.01 m/s, no external force: the load is b_tyre 0.01 N."""
+    plant = DetailedPlant(p)
+    plant.x[7] = 0.01
+    assert plant.rack_load_force_n == pytest.approx(p.b_tyre_ns_per_m * 0.01, rel=1e-12)
