@@ -1,0 +1,118 @@
+"""controllers.checks.discrete_stability against a sampled loop built here from scratch (ZOH
+by the matrix exponential, one sample of computation delay), over every friction
+linearisation: the worst radius is the largest of the 16, and a loop that is unstable is
+reported as such (a check that passes an unstable loop is the worst defect there is)."""
+
+from __future__ import annotations
+
+import itertools
+
+import control as ct
+import numpy as np
+import pytest
+import scipy.linalg
+
+from bench_sim.linear import four_mass_model
+from bench_sim.params import load_params
+from controllers.checks import discrete_stability
+from controllers.plants import stuck_params
+from eps_rt.artifact import load_artifact
+from eps_rt.resources import artifacts_dir
+
+DT_S = 1e-3
+FRICTION = ("swh", "rac", "bnu", "rot")
+
+
+def _rho(p, A, B, C, D) -> float:
+    """Spectral radius of the sampled loop: x+ = Ad x + Bd u_prev, u_prev+ = Ck xk + Dk y,
+    xk+ = Ak xk + Bk y, y = Cy x (the controller's torque and velocity inputs)."""
+    m = four_mass_model(p).select(["motor_torque_req_nm"], ["torque_nm", "rotor_velocity_radps"])
+    n = m.A.shape[0]
+    big = np.zeros((n + 1, n + 1))
+    big[:n, :n], big[:n, n:] = m.A * DT_S, m.B * DT_S
+    e = scipy.linalg.expm(big)
+    Ad, Bd = e[:n, :n], e[:n, n:]
+    Bk, Dk = B[:, 1:], D[:, 1:]
+    nk = A.shape[0]
+    loop = np.vstack([np.hstack([Ad, Bd, np.zeros((n, nk))]),
+                      np.hstack([Dk @ m.C, np.zeros((1, 1)), C]),
+                      np.hstack([Bk @ m.C, np.zeros((nk, 1)), A])])
+    return float(np.max(np.abs(np.linalg.eigvals(loop))))
+
+
+@pytest.fixture(scope="module")
+def pid():
+    return load_artifact(artifacts_dir() / "pid.json", expected_dt_s=DT_S)
+
+
+def test_the_worst_linearisation_is_the_largest_radius_of_all_sixteen(pid) -> None:
+    p = load_params()
+    radii = {combo: _rho(stuck_params(p, combo), pid.A, pid.B, pid.C, pid.D)
+             for k in range(5) for combo in itertools.combinations(FRICTION, k)}
+    worst_combo = max(radii, key=radii.get)
+    assert worst_combo != ()             # the case this checks: a stuck mass is the worst
+    Kd = ct.ss(pid.A, pid.B, pid.C, pid.D, DT_S)
+    nominal, worst, case = discrete_stability(p, Kd, DT_S)
+    assert nominal == pytest.approx(radii[()], abs=1e-9)
+    assert worst == pytest.approx(radii[worst_combo], abs=1e-9)
+    assert case == "stuck: " + "+".join(worst_combo)
+    assert discrete_stability(p, Kd, DT_S, robust=False) == (nominal, nominal, "nominal")
+
+
+def test_a_loop_unstable_only_when_a_mass_sticks_is_reported_unstable(pid) -> None:
+    """The PID's gain raised until the scratch-built loop is unstable in some stuck
+    linearisation: discrete_stability's worst radius says > 1 where the scratch one does,
+    and a gain that destabilises the nominal loop too gives nominal > 1."""
+    p = load_params()
+    for scale in (1.0, 1.5, 2.0, 3.0, 5.0, 8.0, 13.0, 20.0):
+        C, D = scale * pid.C, scale * pid.D
+        radii = [_rho(stuck_params(p, combo), pid.A, pid.B, C, D)
+                 for k in range(5) for combo in itertools.combinations(FRICTION, k)]
+        nominal, worst, _ = discrete_stability(p, ct.ss(pid.A, pid.B, C, D, DT_S), DT_S)
+        assert (nominal >= 1.0) == (radii[0] >= 1.0), scale
+        assert (worst >= 1.0) == (max(radii) >= 1.0), scale
+        assert worst == pytest.approx(max(radii), abs=1e-9)
+    assert max(radii) > 1.0                   # the scan reached an unstable loop
+
+
+def test_the_round_trip_check_counts_the_friction_compensation(tmp_path) -> None:
+    """write_round_trip with the shipped compensated artifact's compensator: the executor
+    loaded from the file commands the LTI part plus the compensator, and the check expects
+    exactly that (a check that left the compensator out refused every compensated
+    artifact), and nothing but the artifact is left in the folder."""
+    import json
+
+    from controllers.checks import write_round_trip
+    spec = json.loads((artifacts_dir() / "hinf_modified_fc.json").read_text())[
+        "friction_compensation"]
+    A, B, C, D = [[0.99]], [[1e-3, -1e-3, 0.0]], [[-0.5]], [[-0.05, 0.05, 0.0]]
+    path = write_round_trip(tmp_path / "pi_fc.json", name="pi_fc", dt_s=DT_S, A=A, B=B, C=C,
+                            D=D, design={"method": "test PI"}, friction_compensation=spec)
+    art = load_artifact(path, expected_dt_s=DT_S)
+    assert art.friction_compensation is not None
+    assert [p.name for p in tmp_path.iterdir()] == ["pi_fc.json"]
+    # the compensator acts in the seeded test signal: without it the commands differ
+    from eps_rt.executor import ControllerExecutor
+
+    with_fc = ControllerExecutor(art, torque_limit_nm=1e6, rate_limit_nm_per_s=1e9)
+    with_fc.reset(0.0, 0.0, 0.0, 0.0)
+    rng = np.random.default_rng(0)
+    x, differs = np.zeros(1), 0
+    for _ in range(200):
+        y = rng.normal(size=3) * np.array([0.01, 0.01, 0.5])
+        u_lti = float((np.array(C) @ x + np.array(D) @ y)[0])
+        x = np.array(A) @ x + np.array(B) @ y
+        differs += abs(with_fc.step(*y) - u_lti) > 1e-6
+    assert differs > 100
+
+
+@pytest.mark.parametrize("k", [-0.05, -2.0, 3.0])
+def test_a_static_gain_controller_is_judged_with_its_feedback(k) -> None:
+    """A controller without states (u = k y on the torque): the sampled loop's poles are
+    the plant's with that feedback, not the open plant's (which are all inside the unit
+    circle, so an unstable static loop was passed)."""
+    p = load_params()
+    A, B, C, D = np.zeros((0, 0)), np.zeros((0, 3)), np.zeros((1, 0)), np.array([[0.0, k, 0.0]])
+    want = _rho(p, A, B, C, D)
+    nominal, _, _ = discrete_stability(p, ct.ss([], [], [], D, DT_S), DT_S, robust=False)
+    assert nominal == pytest.approx(want, abs=1e-9)
