@@ -103,3 +103,17 @@ def test_the_sweep_runs_an_artifact_at_its_own_sample_time(tmp_path):
     assert abs(data["t_s"][1] - dt) < 1e-12
     for f in evaluate("step_1nm", data["t_s"], data["torque_ref_nm"], data["torque_nm"]):
         assert row[f"step_1nm:{f.name}"] == f.value
+
+
+def test_the_default_sweep_is_0_50_100_and_150_percent_on_both_models() -> None:
+    """README and docs/FRICTION.md section 4: the sweep of eps-design compare (without
+    --quick) runs 0, 50, 100 and 150 % of nominal friction on the nonlinear and the
+    detailed model; friction_sweep's defaults are those."""
+    import inspect
+
+    from controllers.friction_sweep import LEVELS, MODELS
+
+    assert LEVELS == (0.0, 0.5, 1.0, 1.5)
+    assert MODELS == ("nonlinear", "detailed")
+    defaults = inspect.signature(friction_sweep).parameters
+    assert defaults["levels"].default == LEVELS and defaults["models"].default == MODELS
