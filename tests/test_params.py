@@ -106,3 +106,24 @@ def test_scale_friction_scales_every_amplitude_and_keeps_v96() -> None:
     assert zero.fric_rac_n == 0.0
     with pytest.raises(ModelError, match="factor"):
         scale_friction(p, -1.0)
+
+
+@pytest.mark.parametrize(("old", "new", "line"), [
+    # a zero mass would divide by zero in the models
+    ("j_rot_kgm2 = ", "j_rot_kgm2 = 0.0 #", "'j_rot_kgm2' must be positive, got 0.0"),
+    ("fric_rot_nm = ", "fric_rot_nm = -0.01 #", "'fric_rot_nm' must be >= 0, got -0.01"),
+    ("belt_twist_rad = [0.0, 0.02,", "belt_twist_rad = [0.0, 0.0,",
+     "'belt_twist_rad' must start at 0 and increase"),
+])
+def test_out_of_range_values_are_refused_by_name(tmp_path, old: str, new: str,
+                                                 line: str) -> None:
+    text = DEFAULT_PARAMS_PATH.read_text()
+    assert text.count(old) == 1
+    with pytest.raises(ModelError, match=re.escape(line)):
+        load_params(_write(tmp_path, text.replace(old, new)))
+
+
+def test_a_key_given_in_two_sections_is_refused(tmp_path) -> None:
+    text = DEFAULT_PARAMS_PATH.read_text() + "\n[again]\nm_rac_kg = 5.0\n"
+    with pytest.raises(ModelError, match="parameter 'm_rac_kg' given twice"):
+        load_params(_write(tmp_path, text))

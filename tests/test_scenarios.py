@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -230,3 +231,81 @@ def test_a_reference_keeps_its_publishing_period(tmp_path: Path) -> None:
     path = _write(tmp_path, '[reference]\nkind = "constant"\nvalue = 1.0\nperiod_s = 0.005\n')
     scenario = load_scenario(path)
     assert scenario.reference_period_s == 0.005 and scenario.reference_nm(3.0) == 1.0
+
+
+def test_a_sharp_step_with_an_offset_is_at_its_full_value_from_its_own_instant(
+        tmp_path: Path) -> None:
+    scenario = load_scenario(_write(tmp_path, """
+        [rack_force]
+        kind = "step"
+        amplitude = 3.0
+        offset = 2.0
+        t_step_s = 0.25
+    """))
+    assert [scenario.rack_force_n(t) for t in (0.0, 0.2499, 0.25, 1.0)] == [2.0, 2.0, 5.0, 5.0]
+
+
+def test_a_sine_starts_at_its_offset_at_t_start_with_its_frequency(tmp_path: Path) -> None:
+    """2 N at 5 Hz from 0.1 s about 1 N: 1 N before, 3 N a quarter period in, 1 N at half."""
+    scenario = load_scenario(_write(tmp_path, """
+        [rack_force]
+        kind = "sine"
+        amplitude = 2.0
+        frequency_hz = 5.0
+        t_start_s = 0.1
+        offset = 1.0
+    """))
+    values = [scenario.rack_force_n(t) for t in (0.0, 0.05, 0.1, 0.15, 0.2, 0.25)]
+    assert values == pytest.approx([1.0, 1.0, 1.0, 3.0, 1.0, -1.0], abs=1e-12)
+
+
+def test_a_table_in_degrees_is_converted_and_a_duration_holds_it(tmp_path: Path) -> None:
+    """A 10 deg/s ramp cut at duration 1 s: 10 deg from then on."""
+    scenario = load_scenario(_write(tmp_path, """
+        duration_s = 1.0
+        [driver_angle]
+        kind = "table"
+        unit = "deg"
+        t_s = [0.0, 10.0]
+        values = [0.0, 100.0]
+    """))
+    assert scenario.driver_angle_rad(0.5) == pytest.approx(math.radians(5.0), rel=1e-12)
+    assert scenario.driver_angle_rad(5.0) == pytest.approx(math.radians(10.0), rel=1e-12)
+
+
+def test_a_road_load_has_a_one_over_f_amplitude_spectrum(tmp_path: Path) -> None:
+    """Two sines at 1 and 4 Hz: amplitudes 4 : 1, scaled so the rms is 100 N."""
+    scenario = load_scenario(_write(tmp_path, """
+        [rack_force]
+        kind = "road"
+        rms = 100.0
+        f_min_hz = 1.0
+        f_max_hz = 4.0
+        n = 2
+    """))
+    t = np.arange(1000) / 1000.0
+    spectrum = np.abs(np.fft.rfft([scenario.rack_force_n(x) for x in t])) * 2 / len(t)
+    a1 = 100.0 / math.sqrt(0.5 * (1.0 + 1.0 / 16.0))
+    assert spectrum[1] == pytest.approx(a1, rel=1e-9)
+    assert spectrum[4] == pytest.approx(a1 / 4.0, rel=1e-9)
+
+
+def test_a_manoeuvres_speed_is_published_in_km_per_h() -> None:
+    from bench_sim.scenarios import scenario_from_manoeuvre
+
+    assert scenario_from_manoeuvre("sine_steering_0.5hz_80kph").vehicle_speed_kph == \
+        pytest.approx(80.0, rel=1e-12)
+
+
+@pytest.mark.parametrize(("text", "line"), [
+    ('[reference]\nkind = "constant"\nvalue = 1\nperiod_s = 0.015\n',
+     "period_s = 0.015 outside (0, 0.01]"),
+    ("duration_s = 0\n", "duration_s = 0.0 must be > 0"),
+    ('[rack_force]\nkind = "step"\namplitude = 1\nrise_s = -0.1\n', "rise_s = -0.1 must be >= 0"),
+    ('[rack_force]\nkind = "table"\nt_s = [0, 0, 1]\nvalues = [0, 1, 2]\n',
+     "'t_s' must be strictly increasing"),
+])
+def test_out_of_range_scenario_settings_are_refused(tmp_path: Path, text: str,
+                                                    line: str) -> None:
+    with pytest.raises(ConfigError, match=re.escape(line)):
+        load_scenario(_write(tmp_path, text))
