@@ -95,3 +95,24 @@ def test_delayed_frames_due_together_leave_in_the_order_they_were_sent() -> None
         released.append([m.arbitration_id for m in injector.due(t_s)])
     assert released[7] == [ids["EPS_TorqueSensor"], ids["EPS_RotorVelocity"]]
     assert [k for k, r in enumerate(released) if r] == [7]
+
+
+def test_a_command_line_fault_names_several_messages_with_plus() -> None:
+    from bench_sim.faultspec import parse_fault
+
+    spec = parse_fault("drop:messages=EPS_TorqueSensor+EPS_RackForce,rate=0.5")
+    assert spec.messages == ("EPS_TorqueSensor", "EPS_RackForce")
+    frames, injector = _send([spec], 10)
+    assert injector.counts["drop"] + len(frames) == 10
+
+
+def test_a_stuck_sensor_at_its_onset_overlapping_one_at_a_value_says_why() -> None:
+    from bench_sim.faultspec import specs_from_list
+    from eps_rt.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"faults\[0\] and faults\[1\]: two stuck_sensor "
+                                          r"faults on EPS_TorqueSensor overlap in \[1, 2\) s "
+                                          r"\(each freezes its own onset value;"):
+        specs_from_list([{"kind": "stuck_sensor", "value": 2.5, "t_start_s": 0.0,
+                          "t_end_s": 2.0},
+                         {"kind": "stuck_sensor", "t_start_s": 1.0, "t_end_s": 3.0}], "s.toml")
