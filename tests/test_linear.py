@@ -285,3 +285,17 @@ def test_zoh_discretisation_of_a_first_order_lag_is_exact() -> None:
     Ad, Bd = zoh_discretise(np.array([[-a]]), np.array([[b]]), period)
     assert Ad[0, 0] == pytest.approx(np.exp(-a * period), rel=1e-12)
     assert Bd[0, 0] == pytest.approx(b * (1.0 - np.exp(-a * period)) / a, rel=1e-12)
+
+
+def test_the_exact_linear_plant_counts_time_and_ignores_a_period_that_is_not_positive(p
+                                                                                       ) -> None:
+    from bench_sim.zohplant import ZohLinearPlant
+
+    plant = ZohLinearPlant(p)
+    for _ in range(3):
+        plant.advance(1e-3, 1.0, 0.0, 0.0)
+    before = plant.true_state()
+    assert before["t_s"] == pytest.approx(0.003, rel=1e-12)
+    plant.advance(-1e-3, 5.0, 0.3, 100.0)
+    plant.advance(0.0, 5.0, 0.3, 100.0)
+    assert plant.true_state() == before
