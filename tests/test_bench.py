@@ -465,3 +465,70 @@ def test_a_loop_that_never_closed_is_no_result(tmp_path: Path) -> None:
                                          r"named 'numba'\)$"):
         check_loop_closed("service", idle, "eps-sim run", err)
     check_loop_closed("service", {"rx": {"EPS_TorqueSensor": {"valid": 9983}}}, "x", err)
+
+
+def test_a_measure_a_phase_did_not_take_is_not_judged() -> None:
+    """A row without compute or log figures (None: not measured) has only its lateness
+    targets judged; counting the missing ones as 0, i.e. met, made an unmeasured compute
+    or log a 'met' line and a passing verdict."""
+    from eps_rt.benchreport import verdict
+
+    row = _row("service", [1.0] * 10_000)
+    checks = targets_check(row)
+    assert set(checks) == {"p99_us", "p999_us", "missed_ratio"}
+    status, line = verdict({"rate_hz": 1000.0, "targets": checks})
+    assert (status, line) == (0, "verdict: this PC holds 1000 Hz: every target met")
+    late = _row("service", [1.0] * 9_000 + [600.0] * 1_000, log_drops=3)
+    assert {k: v[2] for k, v in targets_check(late).items()} == {
+        "p99_us": False, "p999_us": False, "missed_ratio": True, "log_drops": False}
+
+
+def test_the_compute_target_is_judged_on_the_99th_percentile() -> None:
+    """95 % of cycles compute in 10 us, 5 % in 200 us: p99 is 201 us (the 1 us bin's top),
+    over the 100 us target; p90 (10 us) would have met it."""
+    row = _row("service", [1.0] * 1000, log_drops=0, compute_us=[10.0] * 950 + [200.0] * 50)
+    assert row["compute_p50_us"] == 11.0 and row["compute_p99_us"] == 201.0
+    assert targets_check(row)["compute_p99_us"] == (201.0, 100.0, False)
+
+
+def test_a_peer_summary_with_half_the_send_figures_gives_no_row() -> None:
+    """A simulator summary with send_lateness_us but no histogram (or the other way round)
+    cannot make a row: None, as for a lockstep run, not a KeyError mid-bench."""
+    base = {"overruns": 0, "wake_lateness_us": {"p99_us": 3.0}}
+    assert peer_result({**base, "send_lateness_us": {"p99_us": 5.0, "max_us": 9.0}}) is None
+    assert peer_result({**base, "send_lateness_histogram_us": {"5": 10}}) is None
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+def test_the_c_loops_maximum_is_in_microseconds_inside_its_top_bin(tmp_path: Path) -> None:
+    """The C loop reports max_ns; the row's max [us] lies in the highest 1 us bin the loop
+    filled (it read 1000 times too large when taken as us)."""
+    binary = build_c_loop(tmp_path)
+    result = c_loop(binary, period_ns=1_000_000, duration_s=0.2, rt=False, cpu=-1)
+    top = max(b for b, c in enumerate(result.lateness.counts) if c)
+    row = result.row()
+    assert top <= row["max_us"] < top + 1 or top == len(result.lateness.counts) - 1
+    assert row["max_us"] <= 0.2e6 + 1e3                     # no wake-up later than the run
+
+
+def test_steal_is_the_eighth_field_of_proc_stat() -> None:
+    """/proc/stat's cpu line: user nice system idle iowait irq softirq steal. 10 jiffies of
+    steal in 105 (softirq, the seventh field, is 5 here and must not be read)."""
+    from eps_rt.benchhost import steal_fraction
+
+    before = [100, 0, 50, 1000, 0, 0, 0, 0]
+    after = [130, 0, 60, 1050, 0, 0, 5, 10]
+    assert steal_fraction(before, after) == pytest.approx(10 / 105)
+    assert steal_fraction(before, before) is None and steal_fraction([], after) is None
+
+
+def test_cpu_times_reads_the_eight_counters_of_proc_stat() -> None:
+    """This machine's /proc/stat: the first line's 8 counters after the 'cpu' label
+    (reading the label too made every cpu_times() empty and every phase's steal unknown)."""
+    from eps_rt.benchhost import cpu_times
+
+    with open("/proc/stat") as f:
+        first = f.readline().split()
+    assert first[0] == "cpu"
+    times = cpu_times()
+    assert len(times) == 8 and all(v >= 0 for v in times) and times[3] > 0     # idle
