@@ -932,3 +932,22 @@ def test_error_frames_are_counted_and_only_bus_off_is_a_fault(rig: Rig) -> None:
     assert rig.step(1).state is State.FAULT
     summary = rig.service.summary()
     assert summary["error_frames"] == 3 and summary["first_fault"] == "BUS_OFF"
+
+
+def test_phase_means_are_the_totals_per_cycle_in_microseconds(rig: Rig) -> None:
+    """phase_means_us by hand: 400 cycles with 400 000 ns of receive and 1.2 ms of decode in
+    all are 1 us and 3 us a cycle; 'other' is the compute's mean less those (never below 0:
+    phases that add up to more than the compute leave 0, not a negative rest)."""
+    from eps_rt.servicestats import DECODE, PHASES, RECEIVE
+
+    rig.step(400)
+    service = rig.service
+    assert service.compute.n == 400
+    service.phase_ns = [0] * len(PHASES)
+    service.phase_ns[RECEIVE], service.phase_ns[DECODE] = 400_000, 1_200_000
+    means = service.phase_means_us()
+    assert means["receive"] == pytest.approx(1.0) and means["decode"] == pytest.approx(3.0)
+    assert means["control"] == 0.0
+    assert means["other"] == pytest.approx(service.compute.sum_us / 400 - 4.0)
+    service.phase_ns[RECEIVE] = int(400 * (service.compute.sum_us / 400 + 50.0) * 1000)
+    assert service.phase_means_us()["other"] == 0.0
