@@ -123,3 +123,26 @@ def test_the_can_logger_is_left_as_it_was_after_a_failed_open(caplog) -> None:
     with caplog.at_level(logging.WARNING, logger="can"):
         logger.warning("bus-off on can0")
     assert [r.getMessage() for r in caplog.records] == ["bus-off on can0"]
+
+
+@pytest.mark.parametrize("value", ["0", "", "yes", "true"])
+def test_only_allow_udp_multicast_1_lifts_the_isolation_check(monkeypatch, value) -> None:
+    """EPS_RT_ALLOW_UDP_MULTICAST must be exactly 1: '0' (a user turning it off), an empty
+    value or another word keeps the refusal in a namespace with interfaces besides lo.
+    This process's own namespace decides which outcome is right; nothing is opened."""
+    import socket
+
+    from eps_rt.canbus import check_network_isolation
+    from eps_rt.errors import BusError
+
+    others = [name for _, name in socket.if_nameindex() if name != "lo"]
+    monkeypatch.setenv("EPS_RT_ALLOW_UDP_MULTICAST", value)
+    if others:
+        with pytest.raises(BusError, match=f"besides lo \\({', '.join(others)}\\)"):
+            check_network_isolation("udp_multicast")
+    else:
+        check_network_isolation("udp_multicast")
+    monkeypatch.setenv("EPS_RT_ALLOW_UDP_MULTICAST", "1")
+    check_network_isolation("udp_multicast")                 # allowed on purpose
+    monkeypatch.delenv("EPS_RT_ALLOW_UDP_MULTICAST")
+    check_network_isolation("virtual")                       # only udp_multicast is checked
