@@ -951,3 +951,31 @@ def test_phase_means_are_the_totals_per_cycle_in_microseconds(rig: Rig) -> None:
     assert means["other"] == pytest.approx(service.compute.sum_us / 400 - 4.0)
     service.phase_ns[RECEIVE] = int(400 * (service.compute.sum_us / 400 + 50.0) * 1000)
     assert service.phase_means_us()["other"] == 0.0
+
+
+def test_progress_lines_come_every_progress_s_at_the_loop_rate(artifact, tmp_path) -> None:
+    """progress_s = 0.1 at 500 Hz: a line at cycles 50, 100 and 150 of 200 (every 0.1 s of
+    grid, counted in this loop's cycles, not 1 kHz ones), each naming its state."""
+    import io
+
+    from eps_rt.serviceevents import Reporter
+
+    write_artifact(tmp_path / "pi2.json", name="pi_2ms", dt_s=2e-3, A=[[1.0]],
+                   B=[[2e-3, -2e-3, 0.0]], C=[[20.0]], D=[[2.0, -2.0, 0.0]],
+                   design={"method": "test PI"})
+    stream = io.StringIO()
+    reporter = Reporter(stream=stream)
+    channel = f"progress-{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        service = Service(config(**{"service.rate_hz": 500.0}), bus,
+                          load_artifact(tmp_path / "pi2.json"), reporter=reporter,
+                          progress_s=0.1)
+        for k in range(200):
+            service.cycle(k * 2 * NS)
+    finally:
+        bus.shutdown()
+        reporter.close()
+    lines = [line for line in stream.getvalue().splitlines() if line.startswith("eps-rt: t ")]
+    assert len(lines) == 3, lines
+    assert all(", INIT, 0 overruns" in line for line in lines)
