@@ -107,3 +107,15 @@ def test_the_readme_quotes_the_lines_replay_prints() -> None:
     assert elsewhere.split("periods), ", 1)[1] in text
     unlogged = behaviour_note(None, v, first_difference=9, first_activation=0, late_ramp=True)
     assert unlogged.split("; if by", 1)[0] in text
+
+
+def test_a_difference_at_the_activation_cycle_itself_is_explained() -> None:
+    """The bumpless start acts at the first activation: a first difference at that very
+    cycle is where behaviours 3 and 4 differ, not 'before the first activation'; one cycle
+    earlier is."""
+    note = behaviour_note(3, 4, first_difference=7, first_activation=7)
+    assert note.endswith(": commands are expected to differ from the first activation "
+                         "(cycle 7) on")
+    note = behaviour_note(3, 4, first_difference=6, first_activation=7)
+    assert note.endswith("but the first difference (cycle 6) comes before the first "
+                         "activation (cycle 7), so that does not explain it")
