@@ -182,3 +182,58 @@ def test_make_plant_gives_friction_only_to_the_nonlinear_model() -> None:
             plant.advance(1e-3, 0.05, 0.0, 0.0)
     assert nonlinear.friction_forces()["rotor_friction_nm"] < 0.0
     assert nonlinear.rotor_velocity_radps < 0.5 * linear.rotor_velocity_radps
+
+
+def test_the_default_sensors_have_the_documented_noise_and_steps() -> None:
+    """README: 5 mNm and 0.05 rad/s of noise (1 sigma), quantised to 5 mNm and 0.01 rad/s;
+    quantisation adds step^2 / 12 to the variance. Plant at rest: the truth is 0."""
+    import numpy as np
+
+    ecu = SimulatedEcu(make_plant())
+    samples = np.array([ecu.sensor_values() for _ in range(4000)])
+    torque, velocity = samples[:, 0], samples[:, 1]
+    assert np.allclose(torque / 0.005, np.round(torque / 0.005))
+    assert np.allclose(velocity / 0.01, np.round(velocity / 0.01))
+    # the step is 0.01, not a multiple of it: odd multiples occur
+    assert np.any(np.round(velocity / 0.01).astype(int) % 2 == 1)
+    assert np.std(torque) == pytest.approx(math.sqrt(0.005**2 + 0.005**2 / 12), rel=0.06)
+    assert np.std(velocity) == pytest.approx(math.sqrt(0.05**2 + 0.01**2 / 12), rel=0.06)
+
+
+def test_the_default_command_timeout_is_20_ms() -> None:
+    """The last command in period 9 acts while its age is <= 20 ms: through period 29."""
+    ecu = SimulatedEcu(make_plant())
+    packer = Packer()
+    applied = []
+    for k in range(40):
+        ecu.frames()
+        if k < 10:
+            ecu.receive(_cmd(packer, 0.5))
+        ecu.advance()
+        ecu.latch()
+        applied.append(ecu.state_record()["motor_torque_req_nm"])
+    assert applied[1:30] == [0.5] * 29
+    assert applied[30:] == [0.0] * 10
+
+
+def test_the_vehicle_speed_frame_carries_the_scenarios_speed() -> None:
+    ecu = SimulatedEcu(make_plant(), _scenario(vehicle_speed_kph=80.0), QUIET)
+    parser = Parser(messages=AUX)
+    _run(ecu, 1, parser=parser)
+    assert parser.latest("EPS_VehicleSpeed").values["VehicleSpeed"] == pytest.approx(80.0)
+
+
+def test_a_fault_window_from_t0_waits_for_an_on_reference_start() -> None:
+    """A drop in [0, 5 ms) of scenario time: nothing is dropped while the scenario waits,
+    then exactly the 5 periods from the start."""
+    ecu = SimulatedEcu(make_plant(), _scenario(start="on_reference", faults=[
+        {"kind": "drop", "messages": ["EPS_TorqueSensor"], "t_start_s": 0.0,
+         "t_end_s": 0.005}]), QUIET)
+    sent = []
+    for k in range(20):
+        if k == 10:
+            ecu.start_scenario()
+        sent.append(sum(m.arbitration_id == Packer().frame_id("EPS_TorqueSensor")
+                        for m in ecu.frames()))
+        ecu.advance()
+    assert sent == [1] * 10 + [0] * 5 + [1] * 5
