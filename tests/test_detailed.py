@@ -378,3 +378,26 @@ def test_the_detailed_rack_load_has_the_tyre_damper(p) -> None:
     plant = DetailedPlant(p)
     plant.x[7] = 0.01
     assert plant.rack_load_force_n == pytest.approx(p.b_tyre_ns_per_m * 0.01, rel=1e-12)
+
+
+def test_the_detailed_rk4_is_refused_when_the_motor_lag_gives_growth_just_above_one(p) -> None:
+    """h / tau = 3 at the default 5e-5 s: |R(-3)| = 1 - 3 + 4.5 - 4.5 + 3.375 = 1.375."""
+    from eps_rt.errors import ModelError
+
+    with pytest.raises(ModelError, match=r"growth 1\.375 per step"):
+        DetailedPlant(dataclasses.replace(p, tau_motor_s=5e-5 / 3.0))
+
+
+def test_the_detailed_plant_counts_time_resets_and_ignores_a_period_that_is_not_positive(
+        p) -> None:
+    plant = DetailedPlant(p)
+    for _ in range(3):
+        plant.advance(1e-3, 1.0, 0.1, 100.0)
+    before = plant.true_state()
+    assert before["t_s"] == pytest.approx(0.003, rel=1e-12)
+    assert before["rotor_velocity_radps"] != 0.0
+    plant.advance(-1e-3, 5.0, 0.3, 100.0)
+    plant.advance(0.0, 5.0, 0.3, 100.0)
+    assert plant.true_state() == before
+    plant.reset()
+    assert not plant.x.any() and plant.t_s == 0.0

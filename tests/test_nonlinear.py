@@ -307,3 +307,19 @@ def test_advancing_by_no_time_or_negative_time_changes_nothing(p) -> None:
     plant.advance(-1e-3, 5.0, 0.3, 100.0)
     plant.advance(0.0, 5.0, 0.3, 100.0)
     assert plant.true_state() == before
+
+
+def test_batch_rows_take_their_driver_angle_and_rack_force(p) -> None:
+    """As test_batch_rows_equal_single_plants, with each row's own driver angle and rack
+    force (that test drove the motor only)."""
+    sets = [p, scale_friction(p, 0.5)]
+    batch = FourMassBatch(sets)
+    singles = [FourMassPlant(q) for q in sets]
+    angle, force = np.array([0.1, -0.2]), np.array([300.0, -150.0])
+    for _ in range(100):
+        batch.advance(1e-3, np.zeros(2), angle, force)
+        for plant, a, f in zip(singles, angle, force, strict=True):
+            plant.advance(1e-3, 0.0, a, f)
+    for r, plant in enumerate(singles):
+        assert abs(plant.steering_angle_rad) > 1e-3
+        assert np.abs(batch.x[r] - plant.x).max() <= 1e-12 * np.abs(plant.x).max()
