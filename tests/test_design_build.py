@@ -1,0 +1,91 @@
+"""controllers.build's check that a discrete controller is itself stable, by hand-placed
+poles: inside the unit circle, or an exact integrator at z = 1, and nothing else."""
+
+from __future__ import annotations
+
+import cmath
+
+import numpy as np
+import pytest
+
+from controllers.build import _controller_stable
+from controllers.simulate import DiscreteController
+
+
+def _with_poles(*poles: complex) -> DiscreteController:
+    blocks = []
+    for z in poles:
+        if abs(z.imag) > 0:
+            r, phi = abs(z), cmath.phase(z)
+            blocks.append(r * np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]]))
+        else:
+            blocks.append(np.array([[z.real]]))
+    n = sum(b.shape[0] for b in blocks)
+    A = np.zeros((n, n))
+    i = 0
+    for b in blocks:
+        A[i:i + b.shape[0], i:i + b.shape[0]] = b
+        i += b.shape[0]
+    return DiscreteController("k", 1e-3, A, np.ones((n, 3)), np.ones((1, n)), np.zeros((1, 3)))
+
+
+@pytest.mark.parametrize(("poles", "stable"), [
+    ((0.5, 0.99), True),
+    ((1.0, 0.9), True),                          # the integrator of a PI: allowed
+    ((1.0 + 5e-10, 0.9), True),                  # an integrator within rounding
+    ((1.0 + 5e-7, 0.9), False),                  # near 1 but outside: grows
+    ((1.001, 0.9), False),                       # 0.1 % outside: grows
+    ((1.05,), False),
+    ((-1.0,), False),                            # on the circle at z = -1: oscillates
+    ((0.99999999,), True),                       # just inside
+    ((cmath.exp(0.25j * cmath.pi),), False),     # on the circle, not at 1
+    ((0.999 * cmath.exp(0.25j * cmath.pi),), True),
+])
+def test_only_poles_inside_the_circle_or_an_integrator_at_1_pass(poles, stable) -> None:
+    assert _controller_stable(_with_poles(*poles)) is stable
+
+
+def test_a_controller_without_states_is_stable() -> None:
+    c = DiscreteController("k", 1e-3, np.zeros((0, 0)), np.zeros((0, 3)), np.zeros((1, 0)),
+                           np.zeros((1, 3)))
+    assert _controller_stable(c) is True
+
+
+def test_a_full_order_loop_that_is_unstable_stops_the_build_with_its_radius() -> None:
+    """The shipped PID with kp = 1 (five times its 0.2): the sampled loop's largest pole is
+    just outside the unit circle (1.016); the build stops there, naming the loop and its
+    radius, before any order search (which would only say that no order passes)."""
+    from bench_sim.params import load_params
+    from controllers.build import build_one, load_design
+    from eps_rt.errors import DesignError
+
+    doc = load_design()
+    doc["pid"] = dict(doc["pid"], kp=1.0)
+    p = load_params()
+    with pytest.raises(DesignError) as info:
+        build_one("pid", doc, p, nonlinear_plant=None)
+    text = str(info.value)
+    assert text.startswith("pid: the full-order discrete controller does not stabilise the "
+                           "sampled loop (loop |z|max = ")
+    rho = float(text.split("|z|max = ")[1].split(")")[0])
+    assert 1.0 < rho < 1.05
+
+
+def test_a_controller_whose_loop_is_unstable_only_when_a_mass_sticks_is_refused() -> None:
+    """The shipped PID with kp = 0.5: the nominal sampled loop is stable (|z| 0.996) but the
+    one with the rack stuck is not (1.003): every friction linearisation must be stable
+    (robust_stability, the default), so the build refuses the only order there is and names
+    the stuck case; no nonlinear run is needed to see it."""
+    from bench_sim.params import load_params
+    from controllers.build import build_one, load_design
+    from eps_rt.errors import DesignError
+
+    doc = load_design()
+    doc["pid"] = dict(doc["pid"], kp=0.5)
+    with pytest.raises(DesignError) as info:
+        build_one("pid", doc, load_params(), nonlinear_plant=None)
+    text = str(info.value)
+    assert text.startswith("pid: no order in 2..2 passes the checks (last: order 2: sampled "
+                           "loop unstable (nominal |z| 0.99"), text
+    worst = float(text.split("stuck: rac |z| ")[1].split(")")[0])
+    assert worst > 1.0
