@@ -34,3 +34,36 @@ def test_the_default_spread_is_20_percent_on_every_steering_parameter() -> None:
     assert np.max(np.abs(corr - np.eye(len(STEERING)))) < 0.3
     assert sample_params(p, 5, seed=3) == samples[:5]          # seeded: a prefix of the same
     assert sample_params(p, 5, seed=4) != samples[:5]
+
+
+def test_the_batch_run_of_a_sample_is_the_single_run_of_it() -> None:
+    """batch_simulate (all samples side by side, each with its own executor) gives for each
+    sample the torque that controllers.simulate.simulate gives on that sample's own
+    FourMassPlant: same one-sample command delay, same limits. Applying the command in the
+    cycle it was computed (the batch's command array aliased as the applied one) changed
+    the step response."""
+    from bench_sim.nonlinear import FourMassPlant
+    from controllers.montecarlo import batch_simulate
+    from controllers.simulate import simulate
+    from eps_rt.artifact import load_artifact
+
+    p = load_params()
+    art = load_artifact("pid")
+    samples = sample_params(p, 2, seed=5)
+    t, _, y = batch_simulate(art, samples, "step_1nm")
+    for i, q in enumerate(samples):
+        one = simulate(art, FourMassPlant(q), "step_1nm")
+        assert one["t_s"].size == t.size
+        assert np.max(np.abs(y[i] - one["torque_nm"])) < 1e-6 * max(1.0, np.max(np.abs(y[i])))
+
+
+def test_a_sample_passes_only_if_it_meets_every_target() -> None:
+    """run_montecarlo's pass rate can be no higher than the rate of its hardest target (a
+    sample passes when it meets all of them); the shipped LQG on 3 samples of seed 1 misses
+    some targets on the nonlinear model, so 'any target met' would count passes it has not."""
+    from controllers.montecarlo import run_montecarlo
+    from eps_rt.artifact import load_artifact
+
+    (res,) = run_montecarlo({"lqg": load_artifact("lqg")}, load_params(), 3, seed=1)
+    assert res.pass_rate <= min(res.target_pass.values()) + 1e-12
+    assert min(res.target_pass.values()) < 1.0        # the case this checks
