@@ -237,3 +237,18 @@ def test_a_fault_window_from_t0_waits_for_an_on_reference_start() -> None:
                         for m in ecu.frames()))
         ecu.advance()
     assert sent == [1] * 10 + [0] * 5 + [1] * 5
+
+
+def test_an_infinite_ecu_rate_is_refused() -> None:
+    with pytest.raises(ConfigError, match=r"ECU rate_hz = inf must be a positive number"):
+        EcuConfig(rate_hz=math.inf)
+
+
+def test_a_rack_load_beyond_the_dbc_range_is_sent_saturated() -> None:
+    """1 MN on the rack: EPS_RackForce saturates at the DBC's 30000 N, a valid frame."""
+    ecu = SimulatedEcu(make_plant(), _scenario(rack_force={"kind": "constant",
+                                                           "value": 1.0e6}), QUIET)
+    parser = Parser(messages=AUX)
+    _run(ecu, 11, parser=parser)
+    assert parser.latest("EPS_RackForce").values["RackForce"] == 30000
+    assert parser.health["EPS_RackForce"].rejected == 0
