@@ -16,6 +16,7 @@ run``, the scripted peer) opens it here: python-can's ``create_bus_from_namespac
 from __future__ import annotations
 
 import argparse
+import configparser
 import errno
 import logging
 import os
@@ -42,6 +43,8 @@ def resolved_bus_config(args: argparse.Namespace, **defaults: Any) -> dict[str, 
     given.update({k: getattr(args, k) for k in _BUS_KEYS if getattr(args, k, None) is not None})
     try:
         return dict(can.util.load_config(config=given))
+    except configparser.Error as error:   # python-can's config file is no INI file
+        raise BusError(_config_file_error(error)) from None
     except Exception as error:  # an unknown interface name from the environment or a file
         if getattr(args, "interface", None) is not None:
             source = "-i/--interface"
@@ -55,6 +58,13 @@ def resolved_bus_config(args: argparse.Namespace, **defaults: Any) -> dict[str, 
         else:
             raise BusError(NO_INTERFACE) from None
         raise BusError(f"cannot open the CAN bus: {error}, from {source}") from None
+
+
+def _config_file_error(error: configparser.Error) -> str:
+    """One line for a python-can config file that configparser cannot read (its message
+    spans lines: what, file and line, the offending text)."""
+    text = "; ".join(line.strip() for line in str(error).splitlines() if line.strip())
+    return f"cannot read python-can's config file: {text}"
 
 
 def _describe(config: dict[str, Any]) -> str:

@@ -146,3 +146,21 @@ def test_only_allow_udp_multicast_1_lifts_the_isolation_check(monkeypatch, value
     check_network_isolation("udp_multicast")                 # allowed on purpose
     monkeypatch.delenv("EPS_RT_ALLOW_UDP_MULTICAST")
     check_network_isolation("virtual")                       # only udp_multicast is checked
+
+
+@pytest.mark.parametrize("flags", [[], ["-i", "virtual", "-c", "x"]])
+def test_a_config_file_that_is_no_ini_file_is_one_line_naming_it(tmp_path: Path,
+                                                                  flags: list[str]) -> None:
+    """python-can reads ~/can.conf whatever the flags; one that configparser cannot read was a
+    MissingSectionHeaderError traceback from every bus command."""
+    import os
+
+    (tmp_path / "can.conf").write_text("not ini\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "run", "--print-config", *flags],
+                         capture_output=True, text=True, timeout=60, env={**env,
+                                                                          "HOME": str(tmp_path)})
+    assert out.returncode == 1
+    assert out.stderr.strip() == (
+        f"error: cannot read python-can's config file: File contains no section headers.; "
+        f"file: '{tmp_path / 'can.conf'}', line: 1; 'not ini\\n'")
