@@ -30,6 +30,10 @@ def load_toml(path: str | Path, what: str, error: type[EpsRtError]) -> dict[str,
         A leading UTF-8 byte-order mark is skipped.
     """
     skipped = 0
+    where = Path(path)
+    if where.exists() and not where.is_dir() and not where.is_file():
+        # a FIFO would block the open until something wrote to it (the start-up hung)
+        raise error(f"{what} '{path}': a device, FIFO or socket, not a regular file")
     try:
         with open(path, "rb") as handle:
             data = handle.read()

@@ -36,3 +36,16 @@ def test_a_mark_inside_the_document_is_still_refused(tmp_path: Path) -> None:
     path.write_bytes(b"[service]\n\xef\xbb\xbfrate_hz = 500\n")
     with pytest.raises(ConfigError, match=r"not valid TOML \(Invalid statement \(at line 2"):
         load_toml(path, "config file", ConfigError)
+
+
+def test_a_fifo_or_device_is_refused_not_opened(tmp_path: Path) -> None:
+    """'eps-rt run --config c.toml' with c.toml a FIFO hung in open() until killed."""
+    import os
+
+    fifo = tmp_path / "c.toml"
+    os.mkfifo(fifo)
+    for path in (fifo, Path("/dev/null")):
+        with pytest.raises(ConfigError) as info:
+            load_toml(path, "config file", ConfigError)
+        assert str(info.value) == (f"config file '{path}': a device, FIFO or socket, not a "
+                                   f"regular file")
