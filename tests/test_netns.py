@@ -181,7 +181,9 @@ def test_simulator_service_and_hil_as_processes_in_real_time(netns, tmp_path) ->
         if hil.returncode == 4 and "the runner or the bus stalled" in hil.stdout:
             # the HIL runner itself was frozen (it logs frames when it drains them): its
             # measured silence, as the service's above
-            stalls.append(int(re.search(r"logged for (\d+) ms", hil.stdout)[1]) / 1000)
+            # whole ms, or tenths just over the limit (10.4 ms): c9b92af
+            stalls.append(float(re.search(r"logged for (\d+(?:\.\d+)?) ms", hil.stdout)[1])
+                          / 1000)
             continue
         break
     else:
