@@ -105,6 +105,11 @@ def validate_config(config: Config) -> None:
                                 "at most 450 us)")
     if v["rt.spin_us"] == -1:           # the default: as long as this host's wake-up latency
         v["rt.spin_us"] = default_spin_us(1.0 / v["service.rate_hz"])
+    period_us = 1e6 / v["service.rate_hz"]
+    if v["rt.spin_us"] >= period_us:    # as eps-sim run and eps-rt hil (spin_us_argument)
+        raise bad("rt.spin_us", f"must be below the period ({period_us:g} us at "
+                                f"{v['service.rate_hz']:g} Hz): a spin of a whole period never "
+                                f"sleeps and keeps a core busy")
     spin_max_us = fifo_spin_limit_us(1.0 / v["service.rate_hz"])
     if v["rt.sched_fifo"] and v["rt.spin_us"] > spin_max_us:
         raise bad("rt.spin_us", f"must be <= {spin_max_us:g} us (half the period) with "

@@ -342,3 +342,20 @@ def test_torque_limits_the_dbc_cannot_carry_are_one_line_errors(tmp_path: Path) 
     with pytest.raises(ConfigError, match=r"needs a positive factor and an offset that is a "
                                           r"whole number of it \(factor 0.001, offset 0.0005\)"):
         load_config({"service.dbc": str(offset)}, env={})
+
+
+def test_a_spin_of_a_whole_period_is_refused_without_sched_fifo_too() -> None:
+    # eps-sim run and eps-rt hil refuse --spin-us >= the period (rt.spin_us_argument); the
+    # service took rt.spin_us = 5000 at 1 kHz with sched_fifo off and its loop never slept
+    off = {"rt.sched_fifo": False}
+    assert load_config({"rt.spin_us": 999, **off}, env={})["rt.spin_us"] == 999
+    for spin_us, rate_hz, period in ((1000, 1000.0, "1000 us at 1000 Hz"),
+                                     (5000, 1000.0, "1000 us at 1000 Hz"),
+                                     (2000, 500.0, "2000 us at 500 Hz")):
+        with pytest.raises(ConfigError) as info:
+            load_config({"rt.spin_us": spin_us, "service.rate_hz": rate_hz, **off}, env={})
+        assert str(info.value) == (f"rt.spin_us = {spin_us} (from flag): must be below the "
+                                   f"period ({period}): a spin of a whole period never sleeps "
+                                   f"and keeps a core busy")
+    assert load_config({"rt.spin_us": 1999, "service.rate_hz": 500.0, **off},
+                       env={})["rt.spin_us"] == 1999
