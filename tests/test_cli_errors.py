@@ -1075,3 +1075,37 @@ def test_replay_to_bus_frames_of_a_python_can_log_is_refused(capsys, tmp_path: P
     assert _error_line(capsys) == (f"error: --frames chooses the topics of an MCAP log; "
                                    f"{source} is a python-can log, one stream of frames, "
                                    f"played as it is")
+
+
+@pytest.mark.parametrize(("tool", "args", "argument"), [
+    ("eps-sim", ["run", "--log", ""], "--log"),
+    ("eps-sim", ["run", "--summary-json", ""], "--summary-json"),
+    ("eps-sim", ["run", "--params", ""], "--params"),
+    ("eps-sim", ["run", "--scenario", ""], "--scenario"),
+    ("eps-design", ["build", "pid", "--out", ""], "--out"),
+    ("eps-design", ["build", "pid", "--design", ""], "--design"),
+    ("eps-design", ["build", "pid", "--params", ""], "--params"),
+    ("eps-design", ["compare", "--out", ""], "--out"),
+    ("eps-design", ["compare", "--params", ""], "--params"),
+    ("eps-rt", ["bench", "--config", ""], "--config"),
+])
+def test_an_empty_path_is_a_usage_error_in_the_other_tools_too(capsys, tool: str,
+                                                                args: list[str],
+                                                                argument: str) -> None:
+    """The twins of eps-rt run/report/replay's path_arg (a421214, b729f30): 'eps-sim run
+    --log "" --summary-json ""' ran and exited 0 with neither file, 'eps-design build --out
+    ""' fell back to controllers/artifacts (the committed artifacts and DEFAULT rewritten),
+    'eps-rt bench --config ""' ran on the defaults, and --params/--scenario "" read the
+    current folder. Only the parser is run: before the fix these parsed, and nothing ran."""
+    from eps_rt.cli import build_parser
+
+    package, subcommands = {"eps-sim": ("bench_sim.cli", ("run",)),
+                            "eps-design": ("controllers.cli", ("build", "compare")),
+                            "eps-rt": ("eps_rt.cli", ("bench",))}[tool]
+    parser = build_parser(tool, "", package, subcommands)
+    with pytest.raises(SystemExit) as info:
+        parser.parse_args(args)
+    assert info.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"{tool} {args[0]}: error: argument {argument}: empty path (an unset variable in a "
+        f"script?)")

@@ -36,6 +36,7 @@ example: eps-sim run -i socketcan -c vcan0 --scenario steer_step_20deg --fault d
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     from can.cli import add_bus_arguments
 
+    from eps_rt.cli import path_arg
     from eps_rt.rt import add_rt_arguments
 
     parser = subparsers.add_parser(
@@ -44,7 +45,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(parser)
     sim = parser.add_argument_group("simulation")
-    sim.add_argument("--scenario", default="hold", metavar="NAME|FILE",
+    sim.add_argument("--scenario", default="hold", metavar="NAME|FILE", type=path_arg,
                      help="driver, road and reference scenario (default: hold)")
     sim.add_argument("--publish-reference", action="store_true",
                      help="for a manoeuvre scenario: also publish its reference as "
@@ -52,7 +53,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     sim.add_argument("--model", choices=("nonlinear", "detailed", "linear"), default="nonlinear",
                      help="plant: nonlinear four-mass with friction (default), detailed "
                           "six-coordinate, or linear four-mass")
-    sim.add_argument("--params", default=None, metavar="FILE.toml",
+    sim.add_argument("--params", default=None, metavar="FILE.toml", type=path_arg,
                      help="plant parameter set (default: the shipped eps_default.toml)")
     sim.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
                      help="ECU rate: sensor frames and plant steps per second [Hz], "
@@ -84,11 +85,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                      help="inject a fault (repeatable), see below")
     ecu.add_argument("--fault-seed", type=int, default=0, help="seed of the fault draws (0)")
     out = parser.add_argument_group("output and real time")
-    out.add_argument("--log", default=None, metavar="FILE.mcap",
+    out.add_argument("--log", default=None, metavar="FILE.mcap", type=path_arg,
                      help="log the plant's true state to /sim/state")
     out.add_argument("--log-every", type=int, default=None, metavar="N",
                      help="with --log: log every N-th period (1)")
-    out.add_argument("--summary-json", default=None, metavar="FILE",
+    out.add_argument("--summary-json", default=None, metavar="FILE", type=path_arg,
                      help="write the run's summary (timing, counters) as JSON")
     add_rt_arguments(out)
     out.add_argument("--spin-us", type=int, default=None, metavar="US",

@@ -67,6 +67,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    from eps_rt.cli import path_arg
+
     parser = subparsers.add_parser(
         "build", help="synthesise, reduce and discretise the controllers into artifacts",
         description="Design every controller from controllers/data/design.toml, reduce it to "
@@ -78,12 +80,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "are reported as MISS.")
     parser.add_argument("controllers", nargs="*", metavar="NAME",
                         help=f"controllers to build (default: all of {', '.join(NAMES)})")
-    parser.add_argument("--design", metavar="FILE.toml",
+    parser.add_argument("--design", metavar="FILE.toml", type=path_arg,
                         help="design settings (default: controllers/data/design.toml)")
-    parser.add_argument("--params", metavar="FILE.toml",
+    parser.add_argument("--params", metavar="FILE.toml", type=path_arg,
                         help="plant parameter set (default: the design file's, else "
                              "bench_sim/data/eps_default.toml)")
-    parser.add_argument("--out", metavar="DIR",
+    parser.add_argument("--out", metavar="DIR", type=path_arg,
                         help="where to write the artifacts (default: controllers/artifacts)")
     parser.add_argument("--strict", action="store_true",
                         help="refuse to write a controller that misses a Table 2 target on "

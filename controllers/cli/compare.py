@@ -111,6 +111,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    from eps_rt.cli import path_arg
+
     parser = subparsers.add_parser(
         "compare", help="Table 3 of every controller on three models, figures, Monte Carlo",
         description="Run every Table 2 manoeuvre, the disturbance steps (20 deg driver angle, "
@@ -124,7 +126,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("controllers", nargs="*", metavar="NAME",
                         help="artifact names or paths (default: the five controllers and "
                              "hinf_modified_fc, the friction-compensated one)")
-    parser.add_argument("--out", metavar="DIR", default="compare_out",
+    parser.add_argument("--out", metavar="DIR", default="compare_out", type=path_arg,
                         help="folder for compare.md and the PNG figures (default: compare_out)")
     parser.add_argument("--models", nargs="+", metavar="MODEL",
                         help="subset of: linear nonlinear detailed (default: all)")
@@ -138,6 +140,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-friction-sweep", action="store_true",
                         help="skip the friction sweep (0, 50, 100, 150 %% of nominal friction "
                              "on the nonlinear and detailed models, issue 7)")
-    parser.add_argument("--params", metavar="FILE.toml",
+    parser.add_argument("--params", metavar="FILE.toml", type=path_arg,
                         help="plant parameter set (default: bench_sim/data/eps_default.toml)")
     parser.set_defaults(func=_run)

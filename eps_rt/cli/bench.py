@@ -103,6 +103,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    from eps_rt.cli import path_arg
+
     parser = subparsers.add_parser(
         "bench", help="can this PC hold the loop rate? timing and per-cycle cost",
         description="Measure wake-up lateness, missed deadlines, per-cycle compute and log "
@@ -137,7 +139,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--controller", default="default", metavar="NAME|PATH",
                         help="controller artifact of the service phases (default: the one "
                              "controllers/artifacts/DEFAULT names); its dt must be 1/--rate")
-    parser.add_argument("--config", default=None, metavar="FILE.toml",
+    parser.add_argument("--config", default=None, metavar="FILE.toml", type=path_arg,
                         help="run config of the service phases (`eps-rt run --config`), e.g. "
                              "the bench PC's [rt] settings: spin_us, cpu, priority (its cpu "
                              "pins the C loops too); the bench's own rate, reference, "
