@@ -51,8 +51,7 @@ KEYS: dict[str, tuple[Any, str]] = {
     "limits.torque_limit_nm": (4.0, "largest |motor torque command| [Nm]"),
     "limits.rate_limit_nm_per_s": (1000.0, "largest |d command/dt| [Nm/s]"),
     "safety.stale_ticks": (3, "sample older than this [cycles]: DEGRADED"),
-    "safety.timeout_ticks": (10, "torque/velocity older than this [cycles]: SAFE_STOP; "
-                                 "at most 1 s of cycles"),
+    "safety.timeout_ticks": (10, "torque/velocity older than this [cycles]: SAFE_STOP"),
     "safety.reference_timeout_s": (0.05, "CAN reference older than this [s]: SAFE_STOP; "
                                          "at most 1"),
     "safety.window_ticks": (100, "window for counting E2E rejects and bus errors [cycles]"),

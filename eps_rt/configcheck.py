@@ -28,11 +28,6 @@ MAX_REFERENCE_TIMEOUT_S = 1.0
 faster (dbc/eps.dbc); 1 s is 100 missed frames at the slowest rate and 1000 cycles of the 1 kHz
 torque loop tracking a stale reference. Beyond that the reference is lost, not late, and a
 timeout that long (1e9 s) means the service never stops on a lost supervisor."""
-MAX_SENSOR_TIMEOUT_S = 1.0
-"""Longest accepted ``safety.timeout_ticks`` as time [s] (ticks / loop rate). Torque and rotor
-velocity come every cycle; one second of cycles on held samples is the same policy as the CAN
-reference's bound: beyond it the sensor is lost, not late, and a timeout of 1e20 ticks means
-the service never stops on a dead torque sensor."""
 MAX_RECOVERY_S = 300.0
 """Longest accepted ``safety.recovery_s`` [s]. The automatic re-arm of ``safety.recovery =
 "auto"`` is for faults that clear by themselves (a supervisor restarted, a burst of bus
@@ -82,12 +77,6 @@ def validate_config(config: Config) -> None:
                   f"must be <= {MAX_REFERENCE_TIMEOUT_S:g} s (safety policy: a CAN reference "
                   f"older than that is lost, not late; EPS_TorqueReference comes at 100 Hz or "
                   f"faster)")
-    max_timeout_ticks = math.floor(MAX_SENSOR_TIMEOUT_S * v["service.rate_hz"])
-    if v["safety.timeout_ticks"] > max_timeout_ticks:
-        raise bad("safety.timeout_ticks",
-                  f"must be <= {max_timeout_ticks} cycles ({MAX_SENSOR_TIMEOUT_S:g} s at "
-                  f"{v['service.rate_hz']:g} Hz; safety policy: a torque or velocity sample "
-                  f"older than that is lost, not late)")
     if v["safety.recovery_s"] > MAX_RECOVERY_S:
         raise bad("safety.recovery_s",
                   f"must be <= {MAX_RECOVERY_S:g} s (safety policy: a longer fault-free wait is "

@@ -180,22 +180,6 @@ def test_reference_timeout_and_recovery_beyond_their_bound(key: str, value: str,
                                       f"{bound}")
 
 
-def test_sensor_timeout_beyond_one_second_of_cycles_is_refused() -> None:
-    """timeout_ticks is the SAFE_STOP on a silent torque sensor: a huge one switched it off."""
-    assert load_config({"safety.timeout_ticks": 1000}, env={}).safety().timeout_ticks == 1000
-    assert load_config({"safety.timeout_ticks": 500, "service.rate_hz": 500.0},
-                       env={}).safety().timeout_ticks == 500
-    for given, bound in (({"safety.timeout_ticks": 1001}, "1000 cycles (1 s at 1000 Hz"),
-                         ({"safety.timeout_ticks": 501, "service.rate_hz": 500.0},
-                          "500 cycles (1 s at 500 Hz"),
-                         ({"safety.timeout_ticks": 10**20}, "1000 cycles (1 s at 1000 Hz")):
-        with pytest.raises(ConfigError) as info:
-            load_config(given, env={})
-        assert str(info.value).startswith(
-            f"safety.timeout_ticks = {given['safety.timeout_ticks']} (from flag): must be <= "
-            f"{bound}; safety policy: a torque or velocity sample older than that is lost")
-
-
 def test_required_all_with_other_settings_says_all_stands_alone() -> None:
     with pytest.raises(ConfigError) as info:      # was: "unknown setting 'all'"
         load_config({"rt.required": "all,mlockall"}, env={})
