@@ -148,6 +148,10 @@ def load_artifact(name_or_path: str | Path, *, expected_dt_s: float | None = Non
         Missing file, or any validation failure (module docstring), in one line.
     """
     path = resolve_artifact_path(name_or_path)
+    if path.exists() and not path.is_dir() and not path.is_file():
+        # a FIFO blocked eps-rt run's (and demo's, replay's) start-up in open() until killed
+        raise ArtifactError(f"controller artifact {path}: a device, FIFO or socket, not a "
+                            f"regular file")
     try:
         raw = path.read_bytes()
     except FileNotFoundError:

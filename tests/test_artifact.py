@@ -265,3 +265,21 @@ def test_default_names_the_artifact_in_the_default_file() -> None:
     default = load_artifact("default")
     assert default.name == named
     assert default.sha256 == load_artifact(named).sha256
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_a_fifo_or_device_is_refused_not_opened(tmp_path: Path, kind: str) -> None:
+    """'eps-rt run --controller c.json' (demo, replay --controller likewise) with c.json a FIFO
+    hung in open() until killed, as the run config and the reference CSV did (a39e45a,
+    f28ea06); /dev/null was read as an empty file ('not valid JSON')."""
+    import os
+
+    if kind == "fifo":
+        path = tmp_path / "c.json"
+        os.mkfifo(path)
+    else:
+        path = Path("/dev/null")
+    with pytest.raises(ArtifactError) as info:
+        load_artifact(path)
+    assert str(info.value) == (f"controller artifact {path}: a device, FIFO or socket, not a "
+                               f"regular file")
