@@ -193,7 +193,7 @@ def log_config(log: EpsLog) -> Any:
     """The service config of the log (metadata ``config``) as an ``eps_rt.config.Config``.
 
     Keys the log does not give (older logs) take their defaults; keys this version does not
-    know are ignored.
+    know are ignored, and so are the real-time ``rt.*`` keys (no live loop is re-run).
     """
     from eps_rt.config import KEYS, load_config
 
@@ -210,8 +210,12 @@ def log_config(log: EpsLog) -> Any:
     dbc = flat.get("service.dbc")
     if dbc and not Path(dbc).is_file() and ATTACHMENT_DBC in log.attachments:
         flat["service.dbc"] = str(_attached_dbc_file(log.attachments[ATTACHMENT_DBC]))
+    # rt.* is the live loop's thread (priority, CPU, spin): re-execution runs no such loop,
+    # and a logged value a later version refuses (rt.spin_us >= one period) must not make
+    # the log unreplayable; the defaults stand in
     try:
-        return load_config({k: v for k, v in flat.items() if k in KEYS}, env={})
+        return load_config({k: v for k, v in flat.items()
+                            if k in KEYS and not k.startswith("rt.")}, env={})
     except ConfigError as error:  # its messages say "(from flag)": these values are logged
         raise LogError(f"{log.path}: the logged config is invalid: "
                        f"{str(error).replace(' (from flag)', '')}") from None

@@ -878,3 +878,24 @@ def test_a_comparison_folder_that_cannot_be_made_is_refused_before_the_log_is_re
     err = capsys.readouterr().err
     assert err.strip().splitlines() == [f"error: cannot create comparison folder {taken}: "
                                         f"File exists"]
+
+
+def test_a_logged_real_time_setting_the_config_now_refuses_still_replays(
+        lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    """Replay re-validates the logged config, and rt.spin_us >= one period is refused since
+    ec4576b: a log of 'eps-rt run --no-rt --spin-us 5000' made before then ended in 'the
+    logged config is invalid: rt.spin_us = 5000 ...', exit 1, though the re-execution uses
+    no real-time setting (the loop's thread is not re-run)."""
+    src, _ = lockstep_log
+
+    def slow_spin(info: dict) -> dict:
+        config = json.loads(info["config"])
+        config.setdefault("rt", {}).update(spin_us=5000, sched_fifo=False)
+        return {**info, "config": json.dumps(config)}
+
+    path = tmp_path / "spin.mcap"
+    _rewrite_log(src, path, info=slow_spin)
+    assert read_log(path).config["rt"]["spin_us"] == 5000
+    out = _replay_cli(path)
+    assert out.returncode == 0, out.stderr
+    assert "reproduced exactly" in out.stdout
