@@ -1109,3 +1109,23 @@ def test_an_empty_path_is_a_usage_error_in_the_other_tools_too(capsys, tool: str
     assert capsys.readouterr().err.strip().splitlines()[-1] == (
         f"{tool} {args[0]}: error: argument {argument}: empty path (an unset variable in a "
         f"script?)")
+
+
+def test_the_output_file_probe_leaves_a_symlink_and_its_missing_target_as_they_were(
+        tmp_path: Path) -> None:
+    """check_output_file opens --summary-json (eps-rt run, eps-sim run) or --plot to see that
+    it can be written, and removes what it made: with a symlink to a file not yet there it
+    removed the link and left an empty target ('eps-sim run --summary-json link.json
+    --scenario nosuch' refused, link gone, target.json of 0 bytes)."""
+    from eps_rt.cli import check_output_file
+
+    link, target = tmp_path / "link.json", tmp_path / "target.json"
+    link.symlink_to(target)
+    check_output_file(str(link), "--summary-json")
+    assert link.is_symlink() and not target.exists()
+    plain = tmp_path / "s.json"
+    check_output_file(str(plain), "--summary-json")
+    assert not plain.exists()
+    plain.write_text("kept")
+    check_output_file(str(plain), "--summary-json")
+    assert plain.read_text() == "kept"

@@ -44,8 +44,10 @@ def check_output_file(path: str, flag: str) -> None:
                          0o666))        # (non-blocking: a FIFO would wait for a reader)
     except OSError as error:
         raise ConfigError(f"{flag} {path}: {error.strerror}") from None
-    if not existed:
-        file.unlink(missing_ok=True)    # made only to try: written at the end
+    if not existed:     # made only to try: written at the end. The file made, not the
+        # name given: for a symlink to a missing file the link was removed and an empty
+        # target left behind
+        Path(os.path.realpath(file)).unlink(missing_ok=True)
 
 
 def path_arg(text: str) -> str:
