@@ -66,6 +66,7 @@ def test_ctrl_c_while_the_command_starts_is_interrupted_not_a_traceback(
 
 @pytest.mark.parametrize(("command", "words"), [
     ("run", ["Exit status 0 when the loop ran and stopped", "1 an error before the loop",
+             "or a --summary-json the stopped run could not write",
              "130 SIGINT during the start-up",
              # every other default was in its help; --progress's 10 s was not
              "print a status line every S seconds (10; 0: never)"]),

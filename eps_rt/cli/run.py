@@ -232,7 +232,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "loop ran and stopped (SIGINT, SIGTERM or --duration, whatever its final "
                     "state: the closing summary names it), also for SIGTERM during the "
                     "start-up (nothing sent); 1 an error before the loop (bad config, "
-                    "reference, artifact or bus: nothing sent); 2 a malformed command line; "
+                    "reference, artifact or bus: nothing sent), or a --summary-json the "
+                    "stopped run could not write; 2 a malformed command line; "
                     "130 SIGINT during the start-up.")
     parser.add_argument("--config", metavar="FILE.toml", type=path_arg,
                         help="TOML config file")
