@@ -42,7 +42,7 @@ def resolved_bus_config(args: argparse.Namespace, **defaults: Any) -> dict[str, 
     given = {k: v for k, v in defaults.items() if v is not None}
     given.update({k: getattr(args, k) for k in _BUS_KEYS if getattr(args, k, None) is not None})
     try:
-        return dict(can.util.load_config(config=given))
+        config = dict(can.util.load_config(config=given))
     except configparser.Error as error:   # python-can's config file is no INI file
         raise BusError(_config_file_error(error)) from None
     except Exception as error:  # an unknown interface name from the environment or a file
@@ -58,6 +58,21 @@ def resolved_bus_config(args: argparse.Namespace, **defaults: Any) -> dict[str, 
         else:
             raise BusError(NO_INTERFACE) from None
         raise BusError(f"cannot open the CAN bus: {error}, from {source}") from None
+    bitrate = config.get("bitrate")
+    if bitrate is not None and (isinstance(bitrate, bool) or not isinstance(bitrate, int)
+                                or bitrate <= 0):
+        # python-can makes a number of a numeric CAN_BITRATE and passes anything else on
+        if getattr(args, "bitrate", None) is not None:
+            source = "-b/--bitrate"
+        elif defaults.get("bitrate") is not None:
+            source = "the [bus] table of the config file"
+        elif os.environ.get("CAN_BITRATE"):
+            source = "CAN_BITRATE"
+        else:
+            source = "python-can's config file"
+        raise BusError(f"cannot open the CAN bus: bitrate {bitrate!r} from {source}: not a "
+                       f"positive whole number of bit/s")
+    return config
 
 
 def _config_file_error(error: configparser.Error) -> str:

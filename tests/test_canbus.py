@@ -164,3 +164,22 @@ def test_a_config_file_that_is_no_ini_file_is_one_line_naming_it(tmp_path: Path,
     assert out.stderr.strip() == (
         f"error: cannot read python-can's config file: File contains no section headers.; "
         f"file: '{tmp_path / 'can.conf'}', line: 1; 'not ini\\n'")
+
+
+@pytest.mark.parametrize(("env", "flags", "line"), [
+    ({"CAN_BITRATE": "abc"}, [], "bitrate 'abc' from CAN_BITRATE"),
+    ({}, ["-b", "-5"], "bitrate -5 from -b/--bitrate"),
+])
+def test_a_bitrate_that_is_no_positive_integer_is_refused_naming_its_source(
+        env: dict, flags: list[str], line: str) -> None:
+    """python-can makes a number of a numeric CAN_BITRATE and passes 'abc' on as it is:
+    --print-config showed "bitrate": "abc" and the run went on."""
+    import os
+
+    base = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "run", "--print-config", "-i",
+                          "virtual", "-c", "x", *flags], capture_output=True, text=True,
+                         timeout=60, env={**base, **env})
+    assert out.returncode == 1
+    assert out.stderr.strip() == (f"error: cannot open the CAN bus: {line}: not a positive "
+                                  f"whole number of bit/s")
