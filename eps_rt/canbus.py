@@ -46,33 +46,37 @@ def resolved_bus_config(args: argparse.Namespace, **defaults: Any) -> dict[str, 
     except configparser.Error as error:   # python-can's config file is no INI file
         raise BusError(_config_file_error(error)) from None
     except Exception as error:  # an unknown interface name from the environment or a file
-        if getattr(args, "interface", None) is not None:
-            source = "-i/--interface"
-        elif defaults.get("interface") is not None:
-            source = "the [bus] table of the config file"
-        elif os.environ.get("CAN_INTERFACE"):
-            source = "CAN_INTERFACE"
-        elif can.util.load_file_config().get("interface"):
-            source = ("python-can's config file (" + ", ".join(can.util.CONFIG_FILES)
-                      + ")")
-        else:
+        source = _source("interface", args, defaults)
+        if source is None:
             raise BusError(NO_INTERFACE) from None
         raise BusError(f"cannot open the CAN bus: {error}, from {source}") from None
     bitrate = config.get("bitrate")
     if bitrate is not None and (isinstance(bitrate, bool) or not isinstance(bitrate, int)
                                 or bitrate <= 0):
         # python-can makes a number of a numeric CAN_BITRATE and passes anything else on
-        if getattr(args, "bitrate", None) is not None:
-            source = "-b/--bitrate"
-        elif defaults.get("bitrate") is not None:
-            source = "the [bus] table of the config file"
-        elif os.environ.get("CAN_BITRATE"):
-            source = "CAN_BITRATE"
-        else:
-            source = "python-can's config file"
-        raise BusError(f"cannot open the CAN bus: bitrate {bitrate!r} from {source}: not a "
-                       f"positive whole number of bit/s")
+        raise BusError(f"cannot open the CAN bus: bitrate {bitrate!r} from "
+                       f"{_source('bitrate', args, defaults)}: not a positive whole number "
+                       f"of bit/s")
     return config
+
+
+_FLAGS = {"interface": "-i/--interface", "bitrate": "-b/--bitrate"}
+
+
+def _source(key: str, args: argparse.Namespace, defaults: dict[str, Any]) -> str | None:
+    """Where python-can took ``key`` (interface or bitrate) from, for a refusal: the flag, the
+    ``[bus]`` table, the environment, its config file; None when none of them gives it."""
+    import can.util
+
+    if getattr(args, key, None) is not None:
+        return _FLAGS[key]
+    if defaults.get(key) is not None:
+        return "the [bus] table of the config file"
+    if os.environ.get(f"CAN_{key.upper()}"):
+        return f"CAN_{key.upper()}"
+    if can.util.load_file_config().get(key):
+        return "python-can's config file (" + ", ".join(can.util.CONFIG_FILES) + ")"
+    return None
 
 
 def _config_file_error(error: configparser.Error) -> str:
