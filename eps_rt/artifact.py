@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from eps_rt.errors import ArtifactError
+from eps_rt.errors import SPECIAL_FILE, ArtifactError, is_special_file
 from eps_rt.friction import make_compensator
 from eps_rt.resources import DEFAULT_CONTROLLER, artifacts_dir, default_controller_name
 
@@ -148,10 +148,8 @@ def load_artifact(name_or_path: str | Path, *, expected_dt_s: float | None = Non
         Missing file, or any validation failure (module docstring), in one line.
     """
     path = resolve_artifact_path(name_or_path)
-    if path.exists() and not path.is_dir() and not path.is_file():
-        # a FIFO blocked eps-rt run's (and demo's, replay's) start-up in open() until killed
-        raise ArtifactError(f"controller artifact {path}: a device, FIFO or socket, not a "
-                            f"regular file")
+    if is_special_file(path):    # a FIFO blocked eps-rt run's start-up in open()
+        raise ArtifactError(f"controller artifact {path}: {SPECIAL_FILE}")
     try:
         raw = path.read_bytes()
     except FileNotFoundError:

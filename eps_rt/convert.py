@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from eps_rt.errors import LogError
+from eps_rt.errors import SPECIAL_FILE, LogError, is_special_file
 
 #: Input suffixes ``can.LogReader`` reads without optional packages.
 SUFFIXES = (".asc", ".blf", ".csv", ".log", ".trc")
@@ -257,9 +257,8 @@ def read_foreign_frames(source: str | Path) -> Iterator[Any]:
     path = Path(source)
     if path.is_dir():
         raise LogError(f"{path} is a directory, not a log file")
-    if path.exists() and not path.is_file():     # /dev/null, a FIFO (would block), a socket
-        raise LogError(f"{path} is not a log file: a device, FIFO or socket, not a regular "
-                       f"file")
+    if is_special_file(path):        # /dev/null, a FIFO (would block), a socket
+        raise LogError(f"{path} is not a log file: {SPECIAL_FILE}")
     if not path.is_file():
         raise LogError(f"no such log file: {path}")
     suffix = _suffix(path)

@@ -4,6 +4,21 @@ Every error a user can cause (bad config, bad artifact, bad log, bad frame strea
 these; the CLI prints ``error: <message>`` and exits non-zero, ``--debug`` shows the traceback.
 """
 
+from pathlib import Path
+
+SPECIAL_FILE = "a device, FIFO or socket, not a regular file"
+"""The end of each reader's refusal of a path :func:`is_special_file` holds for."""
+
+
+def is_special_file(path: str | Path) -> bool:
+    """``path`` exists but is neither a regular file nor a folder (a FIFO, a device, a socket).
+
+    Every reader of a user's file (config, artifact, reference CSV, log) refuses one before
+    ``open()``: a FIFO would block it until something wrote to it.
+    """
+    where = Path(path)
+    return where.exists() and not where.is_dir() and not where.is_file()
+
 
 class EpsRtError(Exception):
     """Root of every error raised on purpose by eps_rt, bench_sim and controllers."""

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from eps_rt.errors import LogError
+from eps_rt.errors import SPECIAL_FILE, LogError, is_special_file
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x03, 0x04, 0x05, 0x06
@@ -262,10 +262,8 @@ def scan(path: Path, topics: set[str] | None,
     """
     from mcap.reader import SeekingReader
 
-    where = Path(path)
-    if where.exists() and not where.is_dir() and not where.is_file():
-        # a FIFO would block the open (and the read) until something wrote to it
-        raise LogError(f"cannot open log {path}: a device, FIFO or socket, not a regular file")
+    if is_special_file(path):
+        raise LogError(f"cannot open log {path}: {SPECIAL_FILE}")
     try:
         stream = open(path, "rb")
     except OSError as error:

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from eps_rt import manoeuvres
-from eps_rt.errors import ConfigError
+from eps_rt.errors import SPECIAL_FILE, ConfigError, is_special_file
 
 REFERENCE_LIMIT_NM = 10.0
 """Range of SteeringTorqueReference in the DBC [Nm]: a profile beyond it is refused."""
@@ -137,10 +137,8 @@ def load_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
         Unreadable or non-text file, a row without two numbers, fewer than two data rows,
         NaN or inf, a time that does not increase (the message names the file).
     """
-    if path.exists() and not path.is_dir() and not path.is_file():
-        # a FIFO would block the start-up in open() until something wrote to it
-        raise ConfigError(f"reference file {path}: a device, FIFO or socket, not a regular "
-                          f"file")
+    if is_special_file(path):
+        raise ConfigError(f"reference file {path}: {SPECIAL_FILE}")
     try:
         with open(path, newline="") as f:
             reader = csv.reader(f)

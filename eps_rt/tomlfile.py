@@ -10,7 +10,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from eps_rt.errors import EpsRtError
+from eps_rt.errors import SPECIAL_FILE, EpsRtError, is_special_file
 
 UTF8_BOM = b"\xef\xbb\xbf"
 """Byte-order mark some editors put in front of UTF-8 text; skipped before parsing."""
@@ -30,10 +30,8 @@ def load_toml(path: str | Path, what: str, error: type[EpsRtError]) -> dict[str,
         A leading UTF-8 byte-order mark is skipped.
     """
     skipped = 0
-    where = Path(path)
-    if where.exists() and not where.is_dir() and not where.is_file():
-        # a FIFO would block the open until something wrote to it (the start-up hung)
-        raise error(f"{what} '{path}': a device, FIFO or socket, not a regular file")
+    if is_special_file(path):
+        raise error(f"{what} '{path}': {SPECIAL_FILE}")
     try:
         with open(path, "rb") as handle:
             data = handle.read()
