@@ -50,7 +50,7 @@ from controllers.checks import (
     requirement_figures,
     write_round_trip,
 )
-from controllers.simulate import DiscreteController, LinearPlant
+from controllers.simulate import DiscreteController, LinearPlant, loop_limits
 from eps_rt.errors import DesignError, EpsRtError
 from eps_rt.evaluation import Figure
 from eps_rt.tomlfile import load_toml
@@ -189,10 +189,12 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     where = f"{doc.get('_source', 'design')} [{name}]"
     settings.check_section(section, where)
     dt = float(loop["dt_s"])
-    # [loop]'s executor limits: checked by settings but never passed on, so the design
-    # simulations ran at 4 Nm / 1000 Nm/s whatever the file said
-    limits = {key: float(loop[key]) for key in ("torque_limit_nm", "rate_limit_nm_per_s")
-              if key in loop}
+    # [loop]'s executor limits, recorded in the artifact (design.loop_limits) so that every
+    # later simulation of it (compare, friction sweep, Monte Carlo, the compensated twin)
+    # runs at the limits it was chosen at
+    limits = loop_limits({"loop_limits": {key: float(loop[key]) for key in
+                                          ("torque_limit_nm", "rate_limit_nm_per_s")
+                                          if key in loop}})
     robust = bool(section.get("robust_stability",
                               doc.get("acceptance", {}).get("robust_stability", True)))
     t0 = time.perf_counter()
@@ -207,7 +209,7 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     lin = LinearPlant(p, dt)
     design_base = {"method": section["method"], "settings": _plain(section),
                    "order_full": n_full, "crossover_hz": fc, "prewarp_hz": prewarp,
-                   "dt_s": dt, **info}
+                   "dt_s": dt, "loop_limits": dict(limits), **info}
 
     mf = section.get("model_following")
 

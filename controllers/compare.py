@@ -18,6 +18,7 @@ import numpy as np
 
 from bench_sim.params import EpsParams
 from controllers.checks import requirement_figures
+from controllers.simulate import loop_limits
 from eps_rt.evaluation import GOALS, TABLE2, Figure, format_value
 from eps_rt.manoeuvres import TABLE2_MANOEUVRES
 
@@ -61,6 +62,22 @@ class Comparison:
     series: dict[tuple[str, str], dict[str, dict[str, np.ndarray]]] = field(
         default_factory=dict)
     orders: dict[str, int] = field(default_factory=dict)
+    limits: dict[str, dict[str, float]] = field(default_factory=dict)
+    """``{name: controllers.simulate.loop_limits(design)}``: the executor limits each ran at."""
+
+
+def limits_text(limits: dict[str, dict[str, float]]) -> str:
+    """The executor limits of a comparison in words: one pair when all artifacts share it."""
+    def pair(lim: dict[str, float]) -> str:
+        return (f"motor torque limit {lim['torque_limit_nm']:g} Nm, rate limit "
+                f"{lim['rate_limit_nm_per_s']:g} Nm/s")
+
+    distinct = {tuple(sorted(lim.items())) for lim in limits.values()}
+    if len(distinct) <= 1:
+        lim = next(iter(limits.values()), loop_limits(None))
+        return f"{pair(lim)} (as each artifact's design records; the service defaults if none)"
+    return "; ".join(f"{name}: {pair(lim)}" for name, lim in limits.items()) + \
+        " (as each artifact's design records)"
 
 
 def run_comparison(artifacts: dict[str, Any], p: EpsParams, dt_s: float = 1e-3,
@@ -70,6 +87,7 @@ def run_comparison(artifacts: dict[str, Any], p: EpsParams, dt_s: float = 1e-3,
     out = Comparison()
     for name, art in artifacts.items():
         out.orders[name] = int(art.A.shape[0])
+        out.limits[name] = loop_limits(getattr(art, "design", None))
         for model in models:
             plant = make_plant(model, p, dt_s)
             figs, series = requirement_figures(art, plant, dt_s, manoeuvres, TABLE2,
@@ -142,12 +160,9 @@ def write_report(comp: Comparison, mc: Sequence, out_dir: Path, figures: dict[st
     """The markdown report ``compare.md`` beside the PNG figures; ``sections`` are markdown
     blocks (e.g. the friction sweep's) appended after the Monte Carlo table; ``dt_s`` is the
     artifacts' sample time [s]."""
-    from controllers.simulate import RATE_LIMIT_NM_PER_S, TORQUE_LIMIT_NM
-
     lines = ["# Controller comparison (eps-design compare)", "",
              f"Plant: {params_text}. Loop: {1.0 / dt_s:g} Hz, one sample of computation delay, "
-             f"motor torque limit {TORQUE_LIMIT_NM:g} Nm, rate limit {RATE_LIMIT_NM_PER_S:g} "
-             "Nm/s (the service defaults). Every run uses the runtime's executor on the "
+             f"{limits_text(comp.limits)}. Every run uses the runtime's executor on the "
              "artifacts compared (a name is the committed one in controllers/artifacts, a "
              "path the file given).", "",
              f"Command: `{commands}`", ""]

@@ -24,7 +24,7 @@ import numpy as np
 from bench_sim.params import EpsParams
 from controllers.plants import discrete_loop_plant
 from controllers.reduction import discrete_closed_loop_poles
-from controllers.simulate import RATE_LIMIT_NM_PER_S, TORQUE_LIMIT_NM, executor_for
+from controllers.simulate import executor_for
 from eps_rt.errors import DesignError
 from eps_rt.evaluation import TABLE2, Figure, evaluate
 from eps_rt.manoeuvres import TABLE2_MANOEUVRES, get_manoeuvre
@@ -88,8 +88,7 @@ def batch_simulate(controller: Any, samples: Sequence[EpsParams], manoeuvre: str
     m = get_manoeuvre(manoeuvre)
     plant = FourMassBatch(list(samples), friction=True)
     plant.reset()
-    exs = [executor_for(controller, torque_limit_nm=TORQUE_LIMIT_NM,
-                        rate_limit_nm_per_s=RATE_LIMIT_NM_PER_S) for _ in samples]
+    exs = [executor_for(controller) for _ in samples]  # at the design's own loop limits
     dt_s = _own_dt(exs[0].artifact, dt_s)
     t = m.time_grid(dt_s)
     ref, drv, rack = m.reference_nm(t), m.driver_angle_rad(t), m.rack_force_n(t)

@@ -17,6 +17,7 @@ rack_force_n)`` and the properties ``torque_nm`` and ``rotor_velocity_radps`` (o
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -28,7 +29,8 @@ from bench_sim.params import EpsParams
 from eps_rt.errors import DesignError
 from eps_rt.manoeuvres import Manoeuvre, get_manoeuvre
 
-#: Executor limits used in design simulations; the service's defaults (eps_rt config) match.
+#: Executor limits of design simulations for an artifact that records none (``design.loop_limits``);
+#: the service's defaults (eps_rt config) match.
 TORQUE_LIMIT_NM = 4.0
 RATE_LIMIT_NM_PER_S = 1000.0
 
@@ -107,13 +109,24 @@ class LinearPlant:
         return float(self._y[2])
 
 
-def executor_for(controller: Any, *, torque_limit_nm: float = TORQUE_LIMIT_NM,
-                 rate_limit_nm_per_s: float = RATE_LIMIT_NM_PER_S) -> Any:
+def loop_limits(design: Mapping[str, Any] | None) -> dict[str, float]:
+    """The executor limits a design was made for: ``torque_limit_nm`` [Nm] and
+    ``rate_limit_nm_per_s`` [Nm/s] of its ``design["loop_limits"]`` (the ``[loop]`` table of
+    the design file it was built from), each missing one the service default."""
+    rec = (design or {}).get("loop_limits") or {}
+    return {"torque_limit_nm": float(rec.get("torque_limit_nm", TORQUE_LIMIT_NM)),
+            "rate_limit_nm_per_s": float(rec.get("rate_limit_nm_per_s", RATE_LIMIT_NM_PER_S))}
+
+
+def executor_for(controller: Any, *, torque_limit_nm: float | None = None,
+                 rate_limit_nm_per_s: float | None = None) -> Any:
     """The runtime executor for a :class:`DiscreteController`, an artifact, a name or path of
     an artifact, or an executor (returned as it is).
 
     A :class:`DiscreteController` goes through ``write_artifact``/``load_artifact`` in a
-    temporary directory, so a design candidate runs exactly as its artifact will.
+    temporary directory, so a design candidate runs exactly as its artifact will. A limit not
+    given is the one the design records (:func:`loop_limits`), so a design file's ``[loop]``
+    limits hold in every simulation of what it built: compare, sweep, Monte Carlo.
     """
     from eps_rt.artifact import load_artifact, write_artifact
     from eps_rt.executor import ControllerExecutor
@@ -129,13 +142,17 @@ def executor_for(controller: Any, *, torque_limit_nm: float = TORQUE_LIMIT_NM,
             controller = load_artifact(path)
     elif isinstance(controller, str | Path):
         controller = load_artifact(controller)
-    return ControllerExecutor(controller, torque_limit_nm=torque_limit_nm,
-                              rate_limit_nm_per_s=rate_limit_nm_per_s)
+    limits = loop_limits(getattr(controller, "design", None))
+    if torque_limit_nm is not None:
+        limits["torque_limit_nm"] = torque_limit_nm
+    if rate_limit_nm_per_s is not None:
+        limits["rate_limit_nm_per_s"] = rate_limit_nm_per_s
+    return ControllerExecutor(controller, **limits)
 
 
 def simulate(artifact_or_executor: Any, plant: Plant, manoeuvre: Manoeuvre | str,
-             dt_s: float | None = None, *, torque_limit_nm: float = TORQUE_LIMIT_NM,
-             rate_limit_nm_per_s: float = RATE_LIMIT_NM_PER_S) -> dict[str, np.ndarray]:
+             dt_s: float | None = None, *, torque_limit_nm: float | None = None,
+             rate_limit_nm_per_s: float | None = None) -> dict[str, np.ndarray]:
     """Run one manoeuvre in closed loop.
 
     Parameters
