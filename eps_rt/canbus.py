@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import configparser
 import errno
+import json
 import logging
 import os
 import socket
@@ -41,6 +42,7 @@ def resolved_bus_config(args: argparse.Namespace, **defaults: Any) -> dict[str, 
 
     given = {k: v for k, v in defaults.items() if v is not None}
     given.update({k: getattr(args, k) for k in _BUS_KEYS if getattr(args, k, None) is not None})
+    _can_config_env()  # python-can's own parse would be blamed on the interface
     try:
         config = dict(can.util.load_config(config=given))
     except configparser.Error as error:   # python-can's config file is no INI file
@@ -74,9 +76,31 @@ def _source(key: str, args: argparse.Namespace, defaults: dict[str, Any]) -> str
         return "the [bus] table of the config file"
     if os.environ.get(f"CAN_{key.upper()}"):
         return f"CAN_{key.upper()}"
+    if key in _can_config_env():
+        return "CAN_CONFIG"
     if can.util.load_file_config().get(key):
         return "python-can's config file (" + ", ".join(can.util.CONFIG_FILES) + ")"
     return None
+
+
+def _can_config_env() -> dict[str, Any]:
+    """python-can's ``CAN_CONFIG`` variable: a JSON object of bus settings ({} when unset).
+
+    Raises
+    ------
+    BusError
+        If it is set and not a JSON object.
+    """
+    text = os.environ.get("CAN_CONFIG")
+    if text is None:
+        return {}
+    try:
+        value = json.loads(text)
+    except ValueError as error:
+        raise BusError(f"cannot open the CAN bus: CAN_CONFIG is not JSON ({error})") from None
+    if not isinstance(value, dict):
+        raise BusError(f"cannot open the CAN bus: CAN_CONFIG is not a JSON object: {text!r}")
+    return value
 
 
 def _config_file_error(error: configparser.Error) -> str:
