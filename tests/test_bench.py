@@ -532,3 +532,55 @@ def test_cpu_times_reads_the_eight_counters_of_proc_stat() -> None:
     assert first[0] == "cpu"
     times = cpu_times()
     assert len(times) == 8 and all(v >= 0 for v in times) and times[3] > 0     # idle
+
+
+def _c_loops_in(folder: Path) -> list[int]:
+    """Pids of the C loops running from a bench temp folder under ``folder``."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        try:
+            program = (entry / "cmdline").read_bytes().split(b"\0")[0].decode()
+        except (OSError, UnicodeDecodeError):
+            continue
+        if entry.name.isdigit() and program.startswith(f"{folder}/") and \
+                program.endswith("/cloop"):
+            pids.append(int(entry.name))
+    return pids
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+def test_a_bench_stopped_by_sigterm_stops_its_phase_and_removes_its_files(tmp_path: Path
+                                                                          ) -> None:
+    """`timeout 600 eps-rt bench`, a CI job cancelled, `kill PID`: SIGTERM. Before, Python's
+    default action ended the bench at once, with no clean-up: the C loop (and in a service
+    phase the peer, eps-rt run sending torque commands, and the network namespace) ran on
+    without it, and its temp folder stayed. Now the phase is stopped as on Ctrl-C, the
+    folder removed, one line said and 143 (128 + SIGTERM) returned."""
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "eps_rt.cli", "bench", "--phases", "c",
+                             "--duration", "600", "--plot", ""],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "TMPDIR": str(tmp_path)})
+    try:
+        give_up = time.monotonic() + 120
+        while not _c_loops_in(tmp_path):      # the C loop runs from the temp folder
+            assert proc.poll() is None and time.monotonic() < give_up, proc.communicate()
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 143, err
+        assert err.strip().splitlines()[-1] == (
+            "error: stopped by SIGTERM before the bench ended: no result (the phase's "
+            "processes were stopped and its files removed)")
+        assert out == ""
+        assert _c_loops_in(tmp_path) == []
+        assert list(tmp_path.iterdir()) == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        for pid in _c_loops_in(tmp_path):     # before the fix: the orphaned C loop
+            os.kill(pid, signal.SIGKILL)

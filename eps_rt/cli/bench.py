@@ -9,6 +9,23 @@ import sys
 MIN_CYCLES = 100
 """Fewest deadlines a phase may have: a p99 of fewer is no percentile."""
 
+EXIT_TERMINATED = 143
+"""Exit status after SIGTERM (128 + 15, what a shell reports for a process it ended)."""
+
+
+class _Terminated(BaseException):
+    """SIGTERM during the phases (``timeout``, a cancelled CI job, ``kill``): raised in the
+    main thread so that every phase's ``finally`` runs, as on Ctrl-C. Python's default action
+    ended the bench at once and left the peer, ``eps-rt run`` (sending torque commands), the
+    C loop, the network namespace and the temp folder behind."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)   # a second one must not cut the clean-up
+    raise _Terminated
+
 
 def _run(args: argparse.Namespace) -> int:
     import math
@@ -66,11 +83,21 @@ def _run(args: argparse.Namespace) -> int:
     def say(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
-    results = run_bench(duration_s=args.duration, rate_hz=args.rate, phases=phases,
-                        controller=args.controller, peer=args.peer, plot=args.plot or None,
-                        say=say, peer_priority=args.peer_priority,
-                        interface=args.interface, channel=args.channel,
-                        config=args.config)
+    import signal
+
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        results = run_bench(duration_s=args.duration, rate_hz=args.rate, phases=phases,
+                            controller=args.controller, peer=args.peer,
+                            plot=args.plot or None, say=say,
+                            peer_priority=args.peer_priority, interface=args.interface,
+                            channel=args.channel, config=args.config)
+    except _Terminated:
+        print("error: stopped by SIGTERM before the bench ended: no result (the phase's "
+              "processes were stopped and its files removed)", file=sys.stderr)
+        return EXIT_TERMINATED
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     status, verdict_line = verdict(results)
     results["verdict"] = verdict_line
     results["exit_status"] = status
@@ -118,7 +145,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "wake-up lateness p99 <= 50 us and p99.9 <= 500 us, missed deadlines <= "
                     "1e-4, per-cycle compute p99 <= 100 us, no log record dropped) and a "
                     "verdict. Exit status: 0 every target met (or no service phase run), 3 a "
-                    "target missed, 1 bad input or a phase that could not run, 130 Ctrl-C.")
+                    "target missed, 1 bad input or a phase that could not run, 130 Ctrl-C, "
+                    "143 SIGTERM (each phase's processes stopped either way).")
     parser.add_argument("-i", "--interface", default=None, metavar="IF",
                         help="python-can interface of the closed-loop phases, e.g. socketcan "
                              "(default: udp_multicast in a private network namespace); the "
