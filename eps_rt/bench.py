@@ -142,6 +142,8 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
            "--progress", "0", "--summary-json", str(summary_path)]
     if log:
         cmd += ["--log", str(workdir / "bench.mcap")]
+    else:       # not the service.log of --config or EPS_RT_SERVICE_LOG: no log at all
+        cmd += ["--set", "service.log="]
     if config:
         cmd += ["--config", str(Path(config).resolve())]
     try:

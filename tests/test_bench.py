@@ -584,3 +584,27 @@ def test_a_bench_stopped_by_sigterm_stops_its_phase_and_removes_its_files(tmp_pa
             proc.communicate()
         for pid in _c_loops_in(tmp_path):     # before the fix: the orphaned C loop
             os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.netns
+def test_the_logging_off_phase_logs_nothing_whatever_the_config_says(netns, tmp_path: Path,
+                                                                      monkeypatch) -> None:
+    """A bench PC's run config (or EPS_RT_SERVICE_LOG) that names a log file: before, the
+    'logging off' phase passed no --log, so the file's service.log won and that phase logged
+    too (its compute line showed the log hand-off, and an MCAP file appeared where the config
+    said): the ratio logging on over off compared two logging runs."""
+    from eps_rt.bench import service_phase
+
+    config = tmp_path / "pc.toml"
+    config.write_text(f'[service]\nlog = "{tmp_path}/from-file-{{time}}.mcap"\n')
+    monkeypatch.setenv("EPS_RT_SERVICE_LOG", str(tmp_path / "from-env.mcap"))
+    workdir = tmp_path / "work"
+    workdir.mkdir()
+    result = service_phase(netns, controller="default", duration_s=0.5, rate_hz=1000.0,
+                           log=False, peer="scripted", workdir=workdir, peer_priority=0,
+                           config=str(config))
+    assert result.log_drops is None and result.cycles >= 500
+    assert sorted(p.name for p in tmp_path.glob("*.mcap")) == []
+    assert not list(workdir.glob("*.mcap"))
+    phases = next(n for n in result.notes if n.startswith("compute mean per cycle"))
+    assert ", log 0.0, " in phases, phases

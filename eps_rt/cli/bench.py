@@ -171,7 +171,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                         help="run config of the service phases (`eps-rt run --config`), e.g. "
                              "the bench PC's [rt] settings: spin_us, cpu, priority (its cpu "
                              "pins the C loops too); the bench's own rate, reference, "
-                             "duration, controller and bus win over the file")
+                             "duration, controller, log (--log or none) and bus win over the "
+                             "file")
     parser.add_argument("--peer", choices=("auto", "sim", "scripted"), default="auto",
                         help="closed-loop peer: eps-sim run (auto when bench_sim is "
                              "installed) or the scripted eps_rt.peer")
