@@ -6,14 +6,13 @@ import json
 import math
 import subprocess
 import sys
-import threading
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import can
 import numpy as np
 import pytest
+from peers import ServicePeer, constant, counting, damper, lockstep_against
 
 from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
 from bench_sim.faultspec import FaultSpec
@@ -242,69 +241,25 @@ def test_scenario_reference_is_published(bench) -> None:
     assert values[:100] == [0.0] * 100 and values[100:] == [1.0] * 100
 
 
-def _peer_thread(channel: str, stop: threading.Event, gain: float) -> threading.Thread:
-    """A scripted service: answers each torque frame with ``-gain * torque`` (a damper)."""
-    ready = threading.Event()
-
-    def run() -> None:
-        packer = Packer()
-        parser = Parser(messages=["EPS_TorqueSensor"])
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            ready.set()
-            while not stop.is_set():
-                msg = bus.recv(timeout=0.05)
-                if msg is None:
-                    continue
-                frame = parser.feed(msg, 0)
-                if frame is not None:
-                    torque = frame.values["TorsionBarTorque"]
-                    bus.send(packer.pack("EPS_MotorTorqueCmd", {
-                        "MotorTorqueRequest": max(-4.0, min(4.0, -gain * torque)),
-                        "ControlActive": 1}))
-    thread = threading.Thread(target=run, daemon=True)
-    thread.start()
-    ready.wait(timeout=10)
-    return thread
-
-
-def _lockstep_run(channel: str, log_path: Path | None = None) -> tuple[list, dict]:
-    stop = threading.Event()
-    peer = _peer_thread(channel, stop, gain=0.5)
+def _lockstep_run(log_path: Path | None = None) -> tuple[list, dict]:
+    """0.3 s of rack_force_500n in lockstep against a damper (0.5 Nm/Nm): every frame on
+    the bus, and the run's summary."""
     ecu = SimulatedEcu(make_plant(), load_scenario("rack_force_500n"),
                        EcuConfig(seed=1))
     ecu.start_scenario()
-    sniffer = can.Bus(interface="virtual", channel=channel)
     log = SimStateLog(log_path) if log_path else None
+    frames = []
     try:
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            result = run_lockstep(ecu, bus, duration_s=0.3, log=log)
+        peer = ServicePeer(damper(0.5))
+        with can.Bus(interface="virtual", channel=peer.channel) as sniffer:
+            with peer, can.Bus(interface="virtual", channel=peer.channel) as bus:
+                result = run_lockstep(ecu, bus, duration_s=0.3, log=log)
+            while (msg := sniffer.recv(timeout=0.0)) is not None:
+                frames.append((msg.arbitration_id, bytes(msg.data)))
     finally:
-        stop.set()
-        peer.join(timeout=5)
         if log:
             log.close()
-    frames = []
-    while (msg := sniffer.recv(timeout=0.0)) is not None:
-        frames.append((msg.arbitration_id, bytes(msg.data)))
-    sniffer.shutdown()
     return frames, result.summary()
-
-
-def _lockstep_against(peer, ready: threading.Event, stop: threading.Event,
-                      ecu: SimulatedEcu, channel: str, log_path: Path):
-    """40 lockstep periods of ``ecu`` against the thread ``peer`` on a virtual bus, logged
-    to ``log_path``; the peer is stopped and the log closed whatever happens."""
-    thread = threading.Thread(target=peer, daemon=True)
-    thread.start()
-    ready.wait(timeout=10)
-    log = SimStateLog(log_path)
-    try:
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            return run_lockstep(ecu, bus, duration_s=0.04, wait_timeout_s=5.0, log=log)
-    finally:
-        stop.set()
-        thread.join(timeout=5)
-        log.close()
 
 
 def test_lockstep_log_times_are_when_the_periods_frames_went_out(tmp_path: Path) -> None:
@@ -312,26 +267,11 @@ def test_lockstep_log_times_are_when_the_periods_frames_went_out(tmp_path: Path)
     its frames reach the service, as in real time, not after the service's command came
     back: the peer notes when it received each period's torque frame, and every record is
     older. Before, each was stamped after the answer (younger than every receipt)."""
-    channel = "lockstep-stamps"
-    received_ns: list[int] = []
-    stop = threading.Event()
-    ready = threading.Event()
-
-    def peer() -> None:
-        packer = Packer()
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            ready.set()
-            while not stop.is_set():
-                msg = bus.recv(timeout=0.05)
-                if msg is not None and msg.arbitration_id == 0x0A0:
-                    received_ns.append(time.monotonic_ns())
-                    bus.send(packer.pack("EPS_MotorTorqueCmd",
-                                         {"MotorTorqueRequest": 0.0, "ControlActive": 1}))
-
     ecu = SimulatedEcu(make_plant(), config=QUIET,
                        faults=(FaultSpec("corrupt_crc", messages=("EPS_RackForce",),
                                          t_start_s=0.0195, t_end_s=0.0295),))
-    result = _lockstep_against(peer, ready, stop, ecu, channel, tmp_path / "stamps.mcap")
+    result, peer = lockstep_against(constant(0.0), ecu, tmp_path / "stamps.mcap")
+    received_ns = peer.received_ns
     assert result.lockstep_wait_timeouts == 0 and len(received_ns) == 40
     from mcap.reader import make_reader
 
@@ -346,8 +286,8 @@ def test_lockstep_log_times_are_when_the_periods_frames_went_out(tmp_path: Path)
 
 
 def test_lockstep_advances_once_per_command_and_is_deterministic(tmp_path: Path) -> None:
-    frames_a, summary = _lockstep_run("lockstep-a", tmp_path / "sim.mcap")
-    frames_b, _ = _lockstep_run("lockstep-b")
+    frames_a, summary = _lockstep_run(tmp_path / "sim.mcap")
+    frames_b, _ = _lockstep_run()
     assert summary["periods"] == 300
     assert summary["commands_valid"] == 300
     assert summary["lockstep_wait_timeouts"] == 0
@@ -371,16 +311,13 @@ def test_lockstep_advances_once_per_command_and_is_deterministic(tmp_path: Path)
 
 
 def test_realtime_run_counts_periods_in_simulation_time(tmp_path: Path) -> None:
-    stop = threading.Event()
-    peer = _peer_thread("rt", stop, gain=0.5)
     ecu = SimulatedEcu(make_plant(), config=QUIET)
     log = SimStateLog(tmp_path / "rt.mcap", every=10, background=True)
     try:
-        with can.Bus(interface="virtual", channel="rt") as bus:
+        with ServicePeer(damper(0.5)) as peer, \
+                can.Bus(interface="virtual", channel=peer.channel) as bus:
             result = run_realtime(ecu, bus, duration_s=0.2, log=log)
     finally:
-        stop.set()
-        peer.join(timeout=5)
         log.close()
     # simulation time is exact whatever the wall clock did (missed deadlines advance the
     # plant by as many periods); how many frames went out depends on the machine's load
@@ -565,34 +502,10 @@ def test_lockstep_a_duplicated_command_does_not_step_the_plant_twice(tmp_path: P
     20 ms later. The copy is not period 21's command: the ECU waits for command 21, so
     period k applies command k - 1 throughout, as without the copy (counting the copy would
     step the plant on and leave every later command one period late)."""
-    import time
-
     from mcap.reader import make_reader
 
-    channel = "lockstep-duplicate"
-    stop = threading.Event()
-    ready = threading.Event()
-
-    def peer() -> None:
-        packer = Packer()
-        parser = Parser(messages=["EPS_TorqueSensor"])
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            ready.set()
-            k, last = 0, None
-            while not stop.is_set():
-                msg = bus.recv(timeout=0.05)
-                if msg is None or parser.feed(msg, 0) is None:
-                    continue
-                if k == 21:
-                    bus.send(last)
-                    time.sleep(0.02)
-                last = packer.pack("EPS_MotorTorqueCmd", {"MotorTorqueRequest": 0.001 * k,
-                                                          "ControlActive": 1})
-                bus.send(last)
-                k += 1
-
     ecu = SimulatedEcu(make_plant("linear"), config=QUIET)
-    result = _lockstep_against(peer, ready, stop, ecu, channel, tmp_path / "sim.mcap")
+    result, _ = lockstep_against(counting(late_at=21), ecu, tmp_path / "sim.mcap")
     assert result.lockstep_wait_timeouts == 0
     assert ecu.parser.health["EPS_MotorTorqueCmd"].counter_repeats == 1
     with open(tmp_path / "sim.mcap", "rb") as handle:

@@ -8,17 +8,15 @@ command ever latched."""
 from __future__ import annotations
 
 import json
-import threading
-import time
 from pathlib import Path
 
 import can
 import pytest
 from mcap.reader import make_reader
+from peers import ServicePeer, constant, counting, lockstep_against
 
 from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
-from bench_sim.runner import SimStateLog, run_lockstep, run_realtime
-from eps_rt.codec import Packer, Parser
+from bench_sim.runner import run_realtime
 
 QUIET = EcuConfig(torque_noise_nm=0.0, torque_resolution_nm=0.0, velocity_noise_radps=0.0,
                   velocity_resolution_radps=0.0)
@@ -30,41 +28,10 @@ def test_lockstep_applies_command_k_in_period_k_plus_1_and_waits_past_other_fram
     copy of command 20 and a reference frame (neither is period 21's answer), and command
     21 only 20 ms later. Period k applies command k - 1 throughout: the records, logged
     before each step, hold the request applied in the period before (command k - 2)."""
-    channel = "runner-lockstep"
-    stop, ready = threading.Event(), threading.Event()
-
-    def peer() -> None:
-        packer = Packer()
-        parser = Parser(messages=["EPS_TorqueSensor"])
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            ready.set()
-            k, last = 0, None
-            while not stop.is_set():
-                msg = bus.recv(timeout=0.05)
-                if msg is None or parser.feed(msg, 0) is None:
-                    continue
-                if k == 21:
-                    bus.send(last)
-                    bus.send(packer.pack("EPS_TorqueReference", {
-                        "SteeringTorqueReference": 0.0, "ReferenceValid": 0}))
-                    time.sleep(0.02)
-                last = packer.pack("EPS_MotorTorqueCmd", {"MotorTorqueRequest": 0.001 * k,
-                                                          "ControlActive": 1})
-                bus.send(last)
-                k += 1
-
+    reference = ("EPS_TorqueReference", {"SteeringTorqueReference": 0.0, "ReferenceValid": 0})
     ecu = SimulatedEcu(make_plant("linear"), config=QUIET)
-    thread = threading.Thread(target=peer, daemon=True)
-    thread.start()
-    assert ready.wait(timeout=10)
-    log = SimStateLog(tmp_path / "sim.mcap")
-    try:
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            result = run_lockstep(ecu, bus, duration_s=0.04, wait_timeout_s=5.0, log=log)
-    finally:
-        stop.set()
-        thread.join(timeout=5)
-        log.close()
+    result, _ = lockstep_against(counting(late_at=21, before_late=[reference]), ecu,
+                                 tmp_path / "sim.mcap")
     assert result.lockstep_wait_timeouts == 0
     assert result.lockstep_duplicates == 1
     with open(tmp_path / "sim.mcap", "rb") as handle:
@@ -76,33 +43,13 @@ def test_lockstep_applies_command_k_in_period_k_plus_1_and_waits_past_other_fram
     assert applied == [0, 0, *range(38)]
 
 
-def test_realtime_commands_reach_the_motor(tmp_path: Path) -> None:
+def test_realtime_commands_reach_the_motor() -> None:
     """A peer answering every torque frame with 1 Nm: after 0.2 s the PT1 motor (tau of a
     few ms) gives 1 Nm. Without the latch of the commands drained each period it gave 0."""
-    channel = "runner-rt"
-    stop, ready = threading.Event(), threading.Event()
-
-    def peer() -> None:
-        packer = Packer()
-        parser = Parser(messages=["EPS_TorqueSensor"])
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            ready.set()
-            while not stop.is_set():
-                msg = bus.recv(timeout=0.05)
-                if msg is not None and parser.feed(msg, 0) is not None:
-                    bus.send(packer.pack("EPS_MotorTorqueCmd", {"MotorTorqueRequest": 1.0,
-                                                                "ControlActive": 1}))
-
     ecu = SimulatedEcu(make_plant("linear"), config=QUIET)
-    thread = threading.Thread(target=peer, daemon=True)
-    thread.start()
-    assert ready.wait(timeout=10)
-    try:
-        with can.Bus(interface="virtual", channel=channel) as bus:
-            result = run_realtime(ecu, bus, duration_s=0.2)
-    finally:
-        stop.set()
-        thread.join(timeout=5)
+    with ServicePeer(constant(1.0)) as peer, \
+            can.Bus(interface="virtual", channel=peer.channel) as bus:
+        result = run_realtime(ecu, bus, duration_s=0.2)
     assert result.periods == 200
     assert ecu.stats.commands_valid > 0
     assert ecu.state_record()["command_nm"] == 1.0
