@@ -3,7 +3,7 @@
 #
 #   can-setup.sh vcan0                  a virtual SocketCAN interface (modprobe vcan; created
 #                                       if missing); it has no bit rate and no transmit queue
-#   can-setup.sh can0 500000            a real adapter at 500 kbit/s
+#   can-setup.sh can0 500000            a real adapter at 500 kbit/s (1..1000000 bit/s)
 #   can-setup.sh can0 500000 2000000    CAN FD: nominal and data bit rates [bit/s]
 #
 # Only an interface the kernel lists as CAN (link/can) is touched: anything else (a typo for
@@ -42,6 +42,11 @@ is_count() {
     esac
 }
 
+within() {  # within VALUE MIN [MAX]: a whole number from MIN (to MAX); 10 digits at most
+    is_count "$1" && [ ${#1} -le 10 ] && [ "$1" -ge "$2" ] &&
+        { [ -z "${3:-}" ] || [ "$1" -le "$3" ]; }
+}
+
 case "${1:-}" in
 -h | --help)
     sed -n '2,/^set -eu/p' "$0" | sed '$d' | sed 's/^# \{0,1\}//'
@@ -62,13 +67,15 @@ DBITRATE=${3:-}
 TXQUEUELEN=${TXQUEUELEN:-100}
 RESTART_MS=${RESTART_MS:-0}
 
-if [ -n "$BITRATE" ] && ! is_count "$BITRATE"; then
-    die 2 "BITRATE '$BITRATE': a whole number of bit/s, e.g. 500000"
+# Checked before the first 'ip': the kernel refuses a bit rate of 0 only after the adapter
+# was taken down, and a queue of 0 frames makes every send "Transmit buffer full".
+if [ -n "$BITRATE" ] && ! within "$BITRATE" 1 1000000; then
+    die 2 "BITRATE '$BITRATE': a whole number of bit/s, 1..1000000 (CAN's nominal bit rate is at most 1 Mbit/s), e.g. 500000"
 fi
-if [ -n "$DBITRATE" ] && ! is_count "$DBITRATE"; then
-    die 2 "DBITRATE '$DBITRATE': a whole number of bit/s, e.g. 2000000"
+if [ -n "$DBITRATE" ] && ! within "$DBITRATE" 1; then
+    die 2 "DBITRATE '$DBITRATE': a whole number of bit/s, at least 1, e.g. 2000000"
 fi
-is_count "$TXQUEUELEN" || die 2 "TXQUEUELEN '$TXQUEUELEN': a whole number of frames"
+within "$TXQUEUELEN" 1 || die 2 "TXQUEUELEN '$TXQUEUELEN': a whole number of frames, at least 1"
 is_count "$RESTART_MS" || die 2 "RESTART_MS '$RESTART_MS': a whole number of ms (0: off)"
 
 # What the kernel says the interface is: line 2 holds the link type, line 3 the kind.

@@ -148,6 +148,15 @@ def _setup(*args: str, env: dict[str, str] | None = None,
      "can-setup.sh: TXQUEUELEN 'many': a whole number of frames"),
     (("can0", "500000"), {"RESTART_MS": "-1"}, 2,
      "can-setup.sh: RESTART_MS '-1': a whole number of ms (0: off)"),
+    # before: these passed, and the adapter was taken down before the kernel refused the
+    # bit rate (or a queue of 0 frames made every send "Transmit buffer full")
+    (("can0", "0"), {}, 2, "can-setup.sh: BITRATE '0': a whole number of bit/s, 1..1000000"),
+    (("can0", "5000000"), {}, 2, "can-setup.sh: BITRATE '5000000': a whole number of bit/s, "
+                                 "1..1000000 (CAN's nominal bit rate is at most 1 Mbit/s)"),
+    (("can0", "500000", "0"), {}, 2, "can-setup.sh: DBITRATE '0': a whole number of bit/s, "
+                                     "at least 1"),
+    (("can0", "500000"), {"TXQUEUELEN": "0"}, 2,
+     "can-setup.sh: TXQUEUELEN '0': a whole number of frames, at least 1"),
     # before: the bit rate was dropped without a word and a vcan made
     (("vcan7", "500000"), {}, 2,
      "can-setup.sh: vcan7 is a virtual CAN interface: it has no bit rate (give none)"),
@@ -240,6 +249,19 @@ def test_can_setup_gives_an_adapter_bit_rate_restart_and_queue(fake_ip, args, en
         "ip link set dev can0 up",
         "ip -details link show dev can0",          # what the kernel now says, for the journal
     ]
+
+
+@pytest.mark.parametrize(("args", "env"), [
+    (("can0", "0"), {}), (("can0", "5000000"), {}), (("can0", "500000", "0"), {}),
+    (("can0", "500000"), {"TXQUEUELEN": "0"}),
+])
+def test_a_bad_setting_leaves_the_adapter_untouched(fake_ip, args, env) -> None:
+    """Refused before the first 'ip': before, the adapter was taken down (and left down by
+    the kernel's refusal of bit rate 0), or brought up with a queue of no frames."""
+    fake_env, log = fake_ip
+    run = _setup(*args, env={**fake_env, **env})
+    assert run.returncode == 2 and len(run.stderr.splitlines()) == 1, run.stderr
+    assert not log.exists()                       # no ip command at all
 
 
 def test_can_setup_makes_a_vcan_without_bit_rate_or_queue(fake_ip) -> None:
