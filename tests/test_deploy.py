@@ -63,6 +63,20 @@ def test_every_example_config_in_deploy_loads_with_known_keys_only() -> None:
                 assert config.sources[key] == f"file {path}", (path, key)
 
 
+def test_the_example_config_names_every_key_of_the_bus_table() -> None:
+    """It 'lists every key' (README, `eps-rt run --help`): before, [bus] had no `fd`, so the
+    one key for CAN FD was nowhere in the file a bench engineer edits. A key python-can
+    decides by default (`fd`) is a commented line: set, it would override python-can's own
+    config file."""
+    text = EXAMPLE.read_text()
+    bus = text[text.index("\n[bus]\n"):]
+    named = set(re.findall(r"^#? ?(\w+) = ", bus, flags=re.MULTILINE))
+    assert named >= set(BUS_KEYS), sorted(set(BUS_KEYS) - named)
+    set_here = {k[4:] for k in read_toml(EXAMPLE) if k.startswith("bus.")}
+    assert set_here == {"interface", "channel", "bitrate"}       # what the unit's ExecStartPre
+    assert re.search(r"^# fd = true +# .*--fd", bus, flags=re.MULTILINE), bus
+
+
 def test_the_units_service_command_runs_with_the_example_config(tmp_path: Path,
                                                                 capsys) -> None:
     from eps_rt.cli import main
