@@ -608,3 +608,18 @@ def test_the_logging_off_phase_logs_nothing_whatever_the_config_says(netns, tmp_
     assert not list(workdir.glob("*.mcap"))
     phases = next(n for n in result.notes if n.startswith("compute mean per cycle"))
     assert ", log 0.0, " in phases, phases
+
+
+def test_the_help_states_the_status_of_a_malformed_command_line(capsys) -> None:
+    """argparse refuses '--duration abc' with 2, which the help did not list (only 0, 3, 1,
+    130): a CI job gating on 'exit 1 = bad input' took it for something else."""
+    from eps_rt.cli import main
+
+    with pytest.raises(SystemExit) as refused:
+        main(["bench", "--duration", "abc"])
+    assert refused.value.code == 2
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["bench", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "2 a malformed command line" in text

@@ -145,8 +145,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "wake-up lateness p99 <= 50 us and p99.9 <= 500 us, missed deadlines <= "
                     "1e-4, per-cycle compute p99 <= 100 us, no log record dropped) and a "
                     "verdict. Exit status: 0 every target met (or no service phase run), 3 a "
-                    "target missed, 1 bad input or a phase that could not run, 130 Ctrl-C, "
-                    "143 SIGTERM (each phase's processes stopped either way).")
+                    "target missed, 1 bad input or a phase that could not run, 2 a malformed "
+                    "command line, 130 Ctrl-C, 143 SIGTERM (each phase's processes stopped "
+                    "either way).")
     parser.add_argument("-i", "--interface", default=None, metavar="IF",
                         help="python-can interface of the closed-loop phases, e.g. socketcan "
                              "(default: udp_multicast in a private network namespace); the "
