@@ -339,3 +339,19 @@ def test_the_vm_runner_that_cannot_start_exits_75_not_a_pytest_status(tmp_path: 
     assert done.returncode == 75, done.stderr
     assert done.stderr.strip() == ("error: qemu-system-x86_64 not found: apt-get install "
                                    "qemu-system-x86")
+
+
+def test_the_tuning_notes_quote_the_lines_that_name_a_refused_setting() -> None:
+    """REALTIME.md tells a bench engineer without root where the bench says which real-time
+    setting was refused. It named an 'rt refused:' line that nothing prints; the service's
+    line is eps_rt.cli.run.rt_line's and the C loop's note is benchhost.c_loop's."""
+    from eps_rt.cli.run import rt_line
+
+    text = " ".join((DEPLOY / "REALTIME.md").read_text().split())
+    line = rt_line({"rt_applied": ["affinity", "timer_slack", "gc"], "rt_cpu": 1,
+                    "rt_refused": ["sched_fifo"], "spin_us": 450})
+    assert line == ("real-time: affinity (CPU 1), timer_slack, gc; spin 450 us; "
+                    "sched_fifo refused")
+    assert "`rt refused:`" not in text
+    assert "`; sched_fifo refused` at the end of each service phase's `real-time:` line" in text
+    assert "`c_rt: refused: sched_fifo`" in text
