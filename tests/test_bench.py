@@ -549,13 +549,15 @@ def _c_loops_in(folder: Path) -> list[int]:
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
-def test_a_bench_stopped_by_sigterm_stops_its_phase_and_removes_its_files(tmp_path: Path
-                                                                          ) -> None:
-    """`timeout 600 eps-rt bench`, a CI job cancelled, `kill PID`: SIGTERM. Before, Python's
-    default action ended the bench at once, with no clean-up: the C loop (and in a service
-    phase the peer, eps-rt run sending torque commands, and the network namespace) ran on
-    without it, and its temp folder stayed. Now the phase is stopped as on Ctrl-C, the
-    folder removed, one line said and 143 (128 + SIGTERM) returned."""
+@pytest.mark.parametrize(("name", "status"), [("SIGTERM", 143), ("SIGHUP", 129)])
+def test_a_bench_stopped_by_sigterm_stops_its_phase_and_removes_its_files(
+        tmp_path: Path, name: str, status: int) -> None:
+    """`timeout 600 eps-rt bench`, a CI job cancelled, `kill PID`: SIGTERM; the ssh session
+    of the bench PC dropped: SIGHUP. Before, Python's default action ended the bench at once,
+    with no clean-up: the C loop (and in a service phase the peer, eps-rt run sending torque
+    commands, and the network namespace) ran on without it, and its temp folder stayed. Now
+    the phase is stopped as on Ctrl-C, the folder removed, one line said and 128 + the
+    signal's number returned."""
     import os
     import signal
     import time
@@ -569,12 +571,12 @@ def test_a_bench_stopped_by_sigterm_stops_its_phase_and_removes_its_files(tmp_pa
         while not _c_loops_in(tmp_path):      # the C loop runs from the temp folder
             assert proc.poll() is None and time.monotonic() < give_up, proc.communicate()
             time.sleep(0.1)
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(getattr(signal, name))
         out, err = proc.communicate(timeout=60)
-        assert proc.returncode == 143, err
+        assert proc.returncode == status, err
         assert err.strip().splitlines()[-1] == (
-            "error: stopped by SIGTERM before the bench ended: no result (the phase's "
-            "processes were stopped and its files removed)")
+            f"error: stopped by {name} before the bench ended: no result (the phase's "
+            f"processes were stopped and its files removed)")
         assert out == ""
         assert _c_loops_in(tmp_path) == []
         assert list(tmp_path.iterdir()) == []
@@ -623,3 +625,31 @@ def test_the_help_states_the_status_of_a_malformed_command_line(capsys) -> None:
         main(["bench", "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "2 a malformed command line" in text
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+def test_a_bench_started_with_sighup_ignored_runs_through_a_hang_up(tmp_path: Path) -> None:
+    """`nohup eps-rt bench ...` over ssh: SIGHUP was ignored on purpose, and the bench's
+    own SIGHUP handler must not undo that; the phase runs to its end and the verdict comes."""
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "eps_rt.cli", "bench", "--phases", "c",
+                             "--duration", "2", "--plot", ""],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "TMPDIR": str(tmp_path)},
+                            preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    try:
+        give_up = time.monotonic() + 120
+        while not _c_loops_in(tmp_path):
+            assert proc.poll() is None and time.monotonic() < give_up, proc.communicate()
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGHUP)
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err
+        assert out.strip().splitlines()[-1].startswith("verdict: nothing judged")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()

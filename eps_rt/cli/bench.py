@@ -9,22 +9,29 @@ import sys
 MIN_CYCLES = 100
 """Fewest deadlines a phase may have: a p99 of fewer is no percentile."""
 
-EXIT_TERMINATED = 143
-"""Exit status after SIGTERM (128 + 15, what a shell reports for a process it ended)."""
+STOP_SIGNALS = ("SIGTERM", "SIGHUP")
+"""Signals that stop the bench as Ctrl-C does; it exits 128 + the signal's number (143, 129:
+what a shell reports for a process the signal ended)."""
 
 
 class _Terminated(BaseException):
-    """SIGTERM during the phases (``timeout``, a cancelled CI job, ``kill``): raised in the
-    main thread so that every phase's ``finally`` runs, as on Ctrl-C. Python's default action
-    ended the bench at once and left the peer, ``eps-rt run`` (sending torque commands), the
-    C loop, the network namespace and the temp folder behind."""
+    """A stop signal during the phases (SIGTERM: ``timeout``, a cancelled CI job, ``kill``;
+    SIGHUP: the bench PC's ssh session dropped), raised in the main thread so that every
+    phase's ``finally`` runs, as on Ctrl-C. Python's default action ended the bench at once
+    and left the peer, ``eps-rt run`` (sending torque commands), the C loop, the network
+    namespace and the temp folder behind."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
 
 
-def _on_sigterm(signum: int, frame: object) -> None:
+def _on_stop_signal(signum: int, frame: object) -> None:
     import signal
 
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)   # a second one must not cut the clean-up
-    raise _Terminated
+    for name in STOP_SIGNALS:       # a second one must not cut the clean-up short
+        signal.signal(getattr(signal, name), signal.SIG_IGN)
+    raise _Terminated(signum)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -85,19 +92,23 @@ def _run(args: argparse.Namespace) -> int:
 
     import signal
 
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    previous = {name: signal.signal(getattr(signal, name), _on_stop_signal)
+                for name in STOP_SIGNALS        # one ignored stays so: `nohup eps-rt bench`
+                if signal.getsignal(getattr(signal, name)) is not signal.SIG_IGN}
     try:
         results = run_bench(duration_s=args.duration, rate_hz=args.rate, phases=phases,
                             controller=args.controller, peer=args.peer,
                             plot=args.plot or None, say=say,
                             peer_priority=args.peer_priority, interface=args.interface,
                             channel=args.channel, config=args.config)
-    except _Terminated:
-        print("error: stopped by SIGTERM before the bench ended: no result (the phase's "
-              "processes were stopped and its files removed)", file=sys.stderr)
-        return EXIT_TERMINATED
+    except _Terminated as stop:
+        print(f"error: stopped by {signal.Signals(stop.signum).name} before the bench ended: "
+              f"no result (the phase's processes were stopped and its files removed)",
+              file=sys.stderr)
+        return 128 + stop.signum
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for name, handler in previous.items():
+            signal.signal(getattr(signal, name), handler)
     status, verdict_line = verdict(results)
     results["verdict"] = verdict_line
     results["exit_status"] = status
@@ -146,8 +157,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "1e-4, per-cycle compute p99 <= 100 us, no log record dropped) and a "
                     "verdict. Exit status: 0 every target met (or no service phase run), 3 a "
                     "target missed, 1 bad input or a phase that could not run, 2 a malformed "
-                    "command line, 130 Ctrl-C, 143 SIGTERM (each phase's processes stopped "
-                    "either way).")
+                    "command line, 130 Ctrl-C, 143 SIGTERM, 129 SIGHUP (each phase's processes "
+                    "stopped either way).")
     parser.add_argument("-i", "--interface", default=None, metavar="IF",
                         help="python-can interface of the closed-loop phases, e.g. socketcan "
                              "(default: udp_multicast in a private network namespace); the "
