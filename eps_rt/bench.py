@@ -283,6 +283,8 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
     with tempfile.TemporaryDirectory(prefix="eps-rt-bench-") as tmp:
         workdir = Path(tmp)
         ns = None
+        # built first: no cc (or a cc that fails) is said before the service phases' minutes
+        binary = build_c_loop(workdir) if {"c", "c_rt"} & set(phases) else None
         try:
             for phase in phases:
                 say(f"bench: {LABELS[phase]} for {duration_s:g} s ...")
@@ -301,7 +303,7 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
                 elif phase == "sleep":
                     result = sleep_loop(period_ns, duration_s, progress)
                 else:
-                    binary = build_c_loop(workdir)
+                    assert binary is not None
                     result = c_loop(binary, period_ns, duration_s, phase == "c_rt", cpu,
                                     progress)
                 result.steal = steal_fraction(before, cpu_times())

@@ -653,3 +653,18 @@ def test_a_bench_started_with_sighup_ignored_runs_through_a_hang_up(tmp_path: Pa
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+
+
+def test_a_missing_c_compiler_is_refused_before_the_first_phase(tmp_path: Path) -> None:
+    """A bench PC without gcc: before, the service and sleep phases ran first (minutes at
+    the default 60 s each) and only the first C phase said 'no C compiler', exit 1, with
+    every figure measured so far thrown away. The C loop is now built before any phase."""
+    import os
+
+    done = subprocess.run([sys.executable, "-m", "eps_rt.cli", "bench", "--phases", "sleep,c",
+                           "--duration", "0.2", "--plot", ""], capture_output=True, text=True,
+                          env={**os.environ, "PATH": str(tmp_path)}, timeout=120)
+    assert done.returncode == 1
+    assert done.stderr.strip().splitlines() == [
+        "error: no C compiler (cc) found: install gcc or skip the c phases"]
+    assert done.stdout == ""
