@@ -76,8 +76,10 @@ def build_c_loop(workdir: Path) -> Path:
         raise BenchError("no C compiler (cc) found: install gcc or skip the c phases")
     source = Path(__file__).resolve().parent / "data" / "cloop.c"
     binary = workdir / "cloop"
+    # its temp files in workdir, which the bench removes: a cc killed by a stopped bench
+    # (subprocess.run's SIGKILL) leaves its ccXXXXXX.s and .o in $TMPDIR
     run = subprocess.run([cc, "-O2", "-o", str(binary), str(source)], capture_output=True,
-                         text=True)
+                         text=True, env={**os.environ, "TMPDIR": str(workdir)})
     if run.returncode:
         raise BenchError(f"cc failed on {source}: {run.stderr.strip().splitlines()[-1]}")
     return binary

@@ -668,3 +668,25 @@ def test_a_missing_c_compiler_is_refused_before_the_first_phase(tmp_path: Path) 
     assert done.stderr.strip().splitlines() == [
         "error: no C compiler (cc) found: install gcc or skip the c phases"]
     assert done.stdout == ""
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+def test_the_compilers_temp_files_go_into_the_benchs_folder(tmp_path: Path,
+                                                            monkeypatch) -> None:
+    """A bench stopped while cc runs kills cc (subprocess.run's SIGKILL), and a gcc killed
+    so leaves its ccXXXXXX.s/.o in $TMPDIR: /tmp, before. cc now gets the bench's own temp
+    folder as TMPDIR, which the bench removes whatever happens. The cc on PATH here records
+    the TMPDIR it was given and runs the real compiler."""
+    real_cc = shutil.which("cc")
+    bin_dir, record = tmp_path / "bin", tmp_path / "tmpdir.txt"
+    bin_dir.mkdir()
+    wrapper = bin_dir / "cc"
+    wrapper.write_text(f'#!/bin/sh\nprintf %s "$TMPDIR" > {record}\nexec {real_cc} "$@"\n')
+    wrapper.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_dir}:{Path(real_cc).parent}")
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "elsewhere"))
+    workdir = tmp_path / "work"
+    workdir.mkdir()
+    binary = build_c_loop(workdir)
+    assert binary == workdir / "cloop" and binary.exists()
+    assert record.read_text() == str(workdir)
