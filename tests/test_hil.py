@@ -372,13 +372,17 @@ def test_the_report_of_an_interrupted_hil_log_judges_nothing(tmp_path: Path) -> 
 @contextlib.contextmanager
 def _ecu_stand_in(channel: str):
     """A thread on the virtual bus ``channel`` that sends what a live bench has every 1 ms:
-    EPS_TorqueSensor (0 Nm, valid) and EPS_ControllerStatus (ACTIVE), until the block ends."""
+    EPS_TorqueSensor (0 Nm, valid) and EPS_ControllerStatus (ACTIVE), until the block ends.
+    Yields an event set when the first EPS_TorqueReference reaches it: the runner's run
+    (settle time or manoeuvre) has begun."""
     import threading
     import time
 
     import can
 
-    done = threading.Event()
+    from eps_rt.hil import REFERENCE_ID
+
+    done, referenced = threading.Event(), threading.Event()
     with can.Bus(interface="virtual", channel=channel) as ecu_bus:
         def ecu() -> None:
             packer = Packer()
@@ -387,15 +391,47 @@ def _ecu_stand_in(channel: str):
                                                               "TorqueSensorStatus": 0}))
                 ecu_bus.send(packer.pack("EPS_ControllerStatus", {
                     "State": 1, "FaultCode": 0, "LoopOverruns": 0}))
+                while (msg := ecu_bus.recv(timeout=0.0)) is not None:
+                    if msg.arbitration_id == REFERENCE_ID:
+                        referenced.set()
                 time.sleep(0.001)
 
         thread = threading.Thread(target=ecu, daemon=True)
         thread.start()
         try:
-            yield
+            yield referenced
         finally:
             done.set()
             thread.join()
+
+
+@contextlib.contextmanager
+def _signal_in_the_run(referenced, signum: int, delay_s: float):
+    """Send this process ``signum`` ``delay_s`` after the runner's first reference frame
+    (``referenced``, from :func:`_ecu_stand_in`), from a thread, while the block runs.
+
+    The delay counts from the run's first frame, not from when the test armed it: a fixed
+    timer from the start let a slow start (the probe, the logger process starting on a
+    loaded machine) move the signal before the run, where ``eps-rt hil`` exits 130 with a
+    log of /can/rx only, or SIGTERM, before the runner's handler, kills the test session.
+    No signal is sent once the block has ended, nor if no reference frame came in 60 s
+    (the test then fails on what it asserts, instead of taking a stray Ctrl-C)."""
+    import os
+    import threading
+
+    over = threading.Event()
+
+    def fire() -> None:
+        if referenced.wait(timeout=60) and not over.wait(timeout=delay_s):
+            os.kill(os.getpid(), signum)
+
+    thread = threading.Thread(target=fire, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        over.set()
+        thread.join()
 
 
 @pytest.fixture
@@ -413,7 +449,8 @@ def sigint_raises():
 @contextlib.contextmanager
 def _live_runner(path: Path, manoeuvre: str, **kwargs):
     """The real runner and logger on a fresh virtual bus beside an ECU stand-in, probed:
-    yields the runner (``kwargs`` to it; no spin); the log is closed, complete, after it."""
+    yields the runner (``kwargs`` to it; no spin) and the stand-in's event of the first
+    reference frame; the log is closed, complete, after it."""
     import uuid
 
     import can
@@ -421,12 +458,13 @@ def _live_runner(path: Path, manoeuvre: str, **kwargs):
     from eps_rt.hil import HilRunner, open_hil_log
 
     channel = f"hil-live-{uuid.uuid4().hex}"
-    with can.Bus(interface="virtual", channel=channel) as bus, _ecu_stand_in(channel):
+    with can.Bus(interface="virtual", channel=channel) as bus, \
+            _ecu_stand_in(channel) as referenced:
         log = open_hil_log(path, manoeuvre, {})
         try:
             runner = HilRunner(bus, manoeuvre, log=log, spin_us=0, **kwargs)
             runner.probe(0.1)
-            yield runner
+            yield runner, referenced
         finally:
             assert log.close() == 0
 
@@ -457,21 +495,17 @@ def test_the_runner_withdraws_the_reference_when_interrupted(tmp_path: Path, sig
     0.4 s into sine_1hz (3 s). The runner logs ``interrupted``, sends ReferenceValid = 0 for
     its tail (100 frames at 1 ms) and raises KeyboardInterrupt (Terminated for SIGTERM); its
     SIGTERM handler is gone afterwards."""
-    import os
     import signal
-    import threading
 
     from eps_rt.hil import Terminated
     from eps_rt.logread import read_log
 
     path = tmp_path / "hil.mcap"
     before = signal.getsignal(signal.SIGTERM)
-    with _live_runner(path, "sine_1hz", settle_s=0.0) as runner:
-        timer = threading.Timer(0.4, os.kill, (os.getpid(), getattr(signal, signal_name)))
-        timer.start()
-        with pytest.raises(KeyboardInterrupt) as raised:
+    with _live_runner(path, "sine_1hz", settle_s=0.0) as (runner, referenced):
+        with _signal_in_the_run(referenced, getattr(signal, signal_name), 0.4), \
+                pytest.raises(KeyboardInterrupt) as raised:
             runner.run()
-        timer.join()
     assert isinstance(raised.value, Terminated) == (signal_name == "SIGTERM")
     assert signal.getsignal(signal.SIGTERM) is before
     read = read_log(path)
@@ -492,9 +526,7 @@ def test_eps_rt_hil_interrupted_names_its_log_and_exits_130(tmp_path: Path, caps
                                                             sigint_raises) -> None:
     """``eps-rt hil`` Ctrl-C'd mid-manoeuvre: exit 130, and the user learns where the log of
     the run so far is and how to look at it (the log is closed, readable, with the event)."""
-    import os
     import signal
-    import threading
     import uuid
 
     from eps_rt.cli import main as eps_rt_main
@@ -502,15 +534,10 @@ def test_eps_rt_hil_interrupted_names_its_log_and_exits_130(tmp_path: Path, caps
 
     path = tmp_path / "hil.mcap"
     channel = f"hil-cli-int-{uuid.uuid4().hex}"
-    with _ecu_stand_in(channel):
-        timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGINT))
-        try:
-            timer.start()
-            code = eps_rt_main(["hil", "sine_1hz", "-i", "virtual", "-c", channel, "--probe",
-                                "0.3", "--spin-us", "0", "--settle", "0", "--log",
-                                str(path)])
-        finally:
-            timer.join()
+    with _ecu_stand_in(channel) as referenced, \
+            _signal_in_the_run(referenced, signal.SIGINT, 0.4):
+        code = eps_rt_main(["hil", "sine_1hz", "-i", "virtual", "-c", channel, "--probe",
+                            "0.3", "--spin-us", "0", "--settle", "0", "--log", str(path)])
     assert code == 130
     err = capsys.readouterr().err.splitlines()
     assert err[-2:] == [f"eps-rt hil: interrupted: the log {path} holds the run up to here "
@@ -571,22 +598,37 @@ def test_the_runner_holds_the_initial_reference_for_the_settle_time(tmp_path: Pa
     every reference frame of it valid at r(0) = 0 Nm, then the step from its own t = 0: the
     settle_start event 0.2 s (200 deadlines) before manoeuvre_start, and the series counts
     from the latter."""
+    import numpy as np
+
+    from eps_rt.hil import SENSOR_ID
     from eps_rt.logread import read_log
 
     path = tmp_path / "hil.mcap"
-    with _live_runner(path, "step_1nm", settle_s=0.2) as runner:
-        runner.run()
+    with _live_runner(path, "step_1nm", settle_s=0.2) as (runner, _):
+        result = runner.run()
     read = read_log(path)
     events = read.table("/eps/event")
     assert events["kind"].tolist() == ["settle_start", "manoeuvre_start", "manoeuvre_end"]
     start_ns, t0_ns = (int(t) for t in events.log_time_ns[:2])
     assert t0_ns - start_ns == 200 * 1_000_000
-    before = [(value, valid) for t_ns, value, valid in _sent_references(read) if t_ns < t0_ns]
-    # one frame per deadline of the settle time (a missed one is skipped, never sent late)
-    assert 150 <= len(before) <= 200 and set(before) == {(0.0, 1)}
+    sent = _sent_references(read)
+    before = [(value, valid) for t_ns, value, valid in sent if t_ns < t0_ns]
+    # one frame per deadline (a missed one is skipped, never sent late): at most 200 in the
+    # settle time and 601 + 100 after it (step_1nm's 0.6 s and the 0.1 s tail, both ends
+    # included), and one for every deadline of the 901 the runner did not count as missed
+    # (its last wake-up may count a few past the end). How many a machine misses is its
+    # load's: a loaded one missed 184 of the settle time's 200 deadlines
+    assert len(before) <= 200 and set(before) == {(0.0, 1)}
+    assert len(sent) - len(before) <= 601 + 100
+    assert len(sent) == result.reference_frames
+    assert result.reference_frames + result.overruns >= 200 + 601 + 100
     series = series_from_log(path)
     assert series.settle_s == pytest.approx(0.2) and series.settle_peak_nm == 0.0
-    assert 0.0 <= series.t_s[0] < 0.005
+    # t = 0 is manoeuvre_start: the first torque frame from then on, however late it came
+    rx = read.table("/can/rx")
+    times = np.asarray(rx.log_time_ns, dtype=np.int64)
+    first_ns = times[(np.asarray(rx["id"]) == SENSOR_ID) & (times >= t0_ns)].min()
+    assert series.t_s[0] == pytest.approx((first_ns - t0_ns) * 1e-9, abs=1e-12)
 
 
 def test_a_can_fd_torque_frame_is_no_torque_sample(tmp_path: Path) -> None:
@@ -606,25 +648,23 @@ def test_a_can_fd_torque_frame_is_no_torque_sample(tmp_path: Path) -> None:
 
 def test_report_of_a_run_interrupted_in_its_settle_time_says_so(tmp_path: Path,
                                                                 sigint_raises) -> None:
-    """SIGINT 0.2 s into a 0.5 s settle time: the log has settle_start and interrupted but no
+    """SIGINT 0.2 s into a 5 s settle time: the log has settle_start and interrupted but no
     manoeuvre_start. eps-rt report calls it the HIL run of step_1nm that stopped before
     t = 0, incomplete and not judged, not 'a log of bus frames only' whose figures 'need an
     eps-rt hil log' (what it said of this eps-rt hil log before); report --check exits 5."""
-    import os
     import signal
-    import threading
 
     from eps_rt.logread import read_log
     from eps_rt.report import analyse
     from eps_rt.reportcheck import EXIT_INCOMPLETE, check
 
     path = tmp_path / "hil.mcap"
-    with _live_runner(path, "step_1nm", settle_s=0.5) as runner:
-        timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT))
-        timer.start()
-        with pytest.raises(KeyboardInterrupt):
+    # 5 s, not 0.5 s: the signal must land in the settle time on a loaded machine too (the
+    # run ends at the signal, so the test does not take longer)
+    with _live_runner(path, "step_1nm", settle_s=5.0) as (runner, referenced):
+        with _signal_in_the_run(referenced, signal.SIGINT, 0.2), \
+                pytest.raises(KeyboardInterrupt):
             runner.run()
-        timer.join()
     data = analyse(read_log(path))
     assert data.kind == "hil" and not data.figures
     assert [(name, figures) for name, _, figures in data.incomplete] == [("step_1nm", [])]
