@@ -355,3 +355,27 @@ def test_the_tuning_notes_quote_the_lines_that_name_a_refused_setting() -> None:
     assert "`rt refused:`" not in text
     assert "`; sched_fifo refused` at the end of each service phase's `real-time:` line" in text
     assert "`c_rt: refused: sched_fifo`" in text
+
+
+VM_RUNNER = DEPLOY / "vm" / "run_socketcan_tests.py"
+
+
+@pytest.mark.parametrize(("args", "line"), [
+    # before: the VM booted and the runner said 'VM did not finish within 0 s', exit 75,
+    # which test_vm.py skips as a VM that could not run
+    (["--timeout", "0"], "--timeout 0: must be more than 0 s"),
+    (["--timeout", "nan"], "--timeout nan: must be more than 0 s"),
+    # before: qemu started, then open() raised: a traceback, and the VM ran on, orphaned
+    (["--console-log", "/nonexistent/console.log"],
+     "--console-log /nonexistent/console.log: No such file or directory"),
+])
+def test_the_vm_runner_refuses_a_bad_argument_before_it_starts_anything(
+        tmp_path: Path, args: list[str], line: str) -> None:
+    cache = tmp_path / "cache"
+    done = subprocess.run([sys.executable, str(VM_RUNNER), *args, "--shell", "true"],
+                          capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PATH": str(tmp_path),
+                               "EPS_RT_VM_CACHE": str(cache)})
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().splitlines()[-1] == f"run_socketcan_tests.py: error: {line}"
+    assert not cache.exists()                     # no job file, no initrd: nothing started

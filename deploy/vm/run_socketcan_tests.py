@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import math
 import os
 import re
 import shlex
@@ -206,10 +207,13 @@ def run_vm(pytest_args: list[str], timeout_s: float, console_log: Path | None = 
     find_qemu()         # first: without it nothing else is worth finding or building
     kernel, version = find_kernel()
     initrd = build_initrd(version)
+    # before the job and qemu: a log that cannot be opened once raised with the VM running
+    log = open(console_log, "wb") if console_log else None
     job = write_job(pytest_args, repo, prepare_numba_cache(repo), shell)
     command = qemu_command(kernel, initrd, job, guest_timeout_s=max(timeout_s - 20, 30),
                            repo=repo)
     lines: list[str] = []
+    proc: subprocess.Popen | None = None
     try:
         proc = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT)
@@ -217,29 +221,27 @@ def run_vm(pytest_args: list[str], timeout_s: float, console_log: Path | None = 
         assert proc.stdout is not None
         os.set_blocking(proc.stdout.fileno(), False)
         buffer = b""
-        log = open(console_log, "wb") if console_log else None
-        try:
-            while True:
-                chunk = proc.stdout.read()
-                if chunk:
-                    buffer += chunk
-                    if log:
-                        log.write(chunk)
-                        log.flush()
-                elif proc.poll() is not None:
-                    break
-                else:
-                    time.sleep(0.05)
-                if time.monotonic() > deadline:
-                    proc.kill()
-                    proc.wait()
-                    raise VmError(f"VM did not finish within {timeout_s:.0f} s "
-                                  f"(last console: {_tail(buffer)!r})")
-        finally:
-            if log:
-                log.close()
+        while True:
+            chunk = proc.stdout.read()
+            if chunk:
+                buffer += chunk
+                if log:
+                    log.write(chunk)
+                    log.flush()
+            elif proc.poll() is not None:
+                break
+            else:
+                time.sleep(0.05)
+            if time.monotonic() > deadline:
+                raise VmError(f"VM did not finish within {timeout_s:.0f} s "
+                              f"(last console: {_tail(buffer)!r})")
         text = buffer.decode("utf-8", "replace").replace("\r\n", "\n")
     finally:
+        if proc is not None and proc.poll() is None:    # the timeout, an error, Ctrl-C:
+            proc.kill()                                 # no VM left running on its own
+            proc.wait()
+        if log:
+            log.close()
         job.unlink(missing_ok=True)
     inside = False
     for line in text.splitlines():
@@ -269,6 +271,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="run this shell command in the guest instead of pytest")
     parser.add_argument("pytest_args", nargs="*", help="extra pytest arguments (after --)")
     args = parser.parse_args(argv)
+    if not (args.timeout > 0 and math.isfinite(args.timeout)):  # else the VM boots and times out
+        parser.error(f"--timeout {args.timeout:g}: must be more than 0 s")
+    if args.console_log is not None:    # refused before the VM boots, not with it running
+        try:
+            open(args.console_log, "ab").close()
+        except OSError as error:
+            parser.error(f"--console-log {args.console_log}: {error.strerror}")
     started = time.monotonic()
     try:
         status, output = run_vm(args.pytest_args, args.timeout, args.console_log,
