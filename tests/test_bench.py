@@ -690,3 +690,28 @@ def test_the_compilers_temp_files_go_into_the_benchs_folder(tmp_path: Path,
     binary = build_c_loop(workdir)
     assert binary == workdir / "cloop" and binary.exists()
     assert record.read_text() == str(workdir)
+
+
+def test_the_json_help_names_every_key_the_json_has(capsys, tmp_path: Path) -> None:
+    """A CI job reads --json: the help named only 'the verdict and the exit status', so the
+    keys of the phases' rows and of the targets had to be guessed from one run's output."""
+    import json
+    import re
+
+    from eps_rt.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["bench", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    described = text[text.index("--json print the results as JSON"):]
+    before, _, after = described.partition("rows (")
+    inside, _, after = after.partition(")")
+    top = set(re.findall(r"\b([a-z][a-z0-9_]+)\b", before + " rows " + after))
+    row = set(re.findall(r"\b([a-z][a-z0-9_]+)\b", inside))
+    status = main(["bench", "--phases", "sleep", "--duration", "0.1", "--json",
+                   "--plot", str(tmp_path / "b.png")])
+    results = json.loads(capsys.readouterr().out)
+    assert status == results["exit_status"] == 0
+    assert set(results) <= top, sorted(set(results) - top)
+    assert set(results["rows"][0]) <= row, sorted(set(results["rows"][0]) - row)
+    assert "[value, target, met]" in described

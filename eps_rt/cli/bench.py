@@ -196,6 +196,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                              "at least x us late (or long), with the targets marked "
                              "(eps-rt-bench.png; '' for none)")
     parser.add_argument("--json", action="store_true",
-                        help="print the results as JSON (with the verdict and the exit status; "
-                             "the exit status is the same)")
+                        help="print the results as JSON (the exit status is the same): "
+                             "rate_hz, duration_s, controller, bus, cpus, load_average_start, "
+                             "load_average_end, rows (one per phase: phase, label, cycles, "
+                             "p50_us, p99_us, p999_us, max_us, missed, missed_ratio, "
+                             "compute_p50_us, compute_p99_us, log_drops, steal, "
+                             "load_average, notes; lateness and compute in us), ratios, "
+                             "targets and sim_targets (each key: [value, target, met]), "
+                             "host_floor, plot, verdict, exit_status")
     parser.set_defaults(func=_run)
