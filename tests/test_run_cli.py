@@ -50,8 +50,22 @@ def start_peer(netns, record: Path, *extra: str) -> subprocess.Popen:
 
 
 def recorded(record: Path) -> list[dict]:
+    """The frames the running peer has recorded so far: its complete lines only (the peer
+    writes while this reads, so the last line may be half written)."""
     text = record.read_text() if record.exists() else ""
+    text = text[:text.rfind("\n") + 1]
     return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+def settled_commands(record: Path, last: tuple[float, int], timeout_s: float = 10.0
+                     ) -> list[tuple[float, int]]:
+    """:func:`commands` once the peer has recorded ``last`` as the newest command (or
+    ``timeout_s`` passed): the service's final frames may still be on their way to the
+    peer, and from it to the file, when the service has exited."""
+    deadline = time.monotonic() + timeout_s
+    while (cmds := commands(record))[-1:] != [last] and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return cmds
 
 
 def commands(record: Path) -> list[tuple[float, int]]:
@@ -125,8 +139,8 @@ def test_sigterm_ramps_to_zero_inactive_and_finalises_the_log(netns, tmp_path: P
     os.killpg(service.pid, sig)                      # the group: the log writer sees it too
     _, stderr = service.communicate(timeout=30)
     assert service.returncode == 0, stderr
-    cmds = commands(record)
-    assert any(active for _, active in cmds), "the service never became ACTIVE"
+    cmds = settled_commands(record, (0.0, 0))
+    assert any(active for _, active in cmds), f"the service never became ACTIVE:\n{stderr}"
     assert cmds[-1] == (0.0, 0)
     with open(log, "rb") as f:                       # summary and index written
         reader = make_reader(f)
