@@ -35,6 +35,10 @@ def check_output_file(path: str, flag: str) -> None:
     if file.is_dir():
         raise ConfigError(f"{flag} {path}: is a directory")
     if not file.parent.is_dir():
+        # the nearest part of the path that exists: a file there is no missing folder
+        part = next((q for q in file.parents if q.exists()), None)
+        if part is not None and not part.is_dir():
+            raise ConfigError(f"{flag} {path}: {part} is a file, not a folder")
         raise ConfigError(f"{flag} {path}: folder {file.parent} does not exist")
     import os
 
