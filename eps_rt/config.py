@@ -132,22 +132,23 @@ def _coerce(key: str, value: Any, source: str) -> Any:
     return value
 
 
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """Flat ``section.key -> value`` of a TOML config file (``[bus]`` kept as ``bus.*``)."""
-    data = load_toml(path, "config file", ConfigError)
+def read_toml(path: str | Path, what: str = "config file") -> dict[str, Any]:
+    """Flat ``section.key -> value`` of a TOML config file (``[bus]`` kept as ``bus.*``);
+    ``what`` names the file in a refusal (``"config file (EPS_RT_CONFIG)"``)."""
+    data = load_toml(path, what, ConfigError)
     flat: dict[str, Any] = {}
     for section, table in data.items():
         if not isinstance(table, dict):
-            raise ConfigError(f"config file {path}: top-level key {section!r} must be a "
+            raise ConfigError(f"{what} '{path}': top-level key {section!r} must be a "
                               f"[section] table")
         for key, value in table.items():
             name = f"{section}.{key}"
             if section == "bus":
                 if key not in BUS_KEYS:
-                    raise ConfigError(f"config file {path}: unknown key {name!r} "
+                    raise ConfigError(f"{what} '{path}': unknown key {name!r} "
                                       f"(bus keys: {', '.join(BUS_KEYS)})")
             elif name not in KEYS:
-                raise ConfigError(f"config file {path}: unknown key {name!r}")
+                raise ConfigError(f"{what} '{path}': unknown key {name!r}")
             flat[name] = value
     return flat
 
@@ -256,9 +257,10 @@ def load_config(given: Mapping[str, Any] | None = None, *, file: str | Path | No
     if unknown:
         raise ConfigError(f"unknown config key {unknown[0]!r} (see deploy/eps-rt.example.toml)")
     _refuse_unknown_env(env)
+    what = "config file"
     if file is None and env.get("EPS_RT_CONFIG"):
-        file = env["EPS_RT_CONFIG"]
-    file_values = read_toml(file) if file else {}
+        file, what = env["EPS_RT_CONFIG"], "config file (EPS_RT_CONFIG)"
+    file_values = read_toml(file, what) if file else {}
     values: dict[str, Any] = {}
     sources: dict[str, str] = {}
     for key, (default, _) in KEYS.items():
