@@ -16,8 +16,10 @@ they see the same machine (a hypervisor's rare multi-ms stalls hit all of them a
 ``sleep``
     A plain Python loop of ``time.sleep`` to absolute deadlines (no real-time settings).
 ``c``, ``c_rt``
-    A C loop on absolute ``clock_nanosleep`` compiled here with ``cc``: plain, and with
-    SCHED_FIFO, mlockall and a 1 ns timer slack (what cyclictest would show).
+    A C loop on absolute ``clock_nanosleep`` compiled here with ``cc``: plain, and with the
+    service phases' real-time settings (by default SCHED_FIFO 49, mlockall and a 1 ns timer
+    slack; a ``--config``'s ``[rt]`` priority, CPU, mlockall and timer slack): what
+    cyclictest would show.
 
 Lateness is wake-up time minus deadline; a deadline missed entirely counts as missed.
 Targets (issue 4, 1 kHz): lateness p99 <= 50 us and p99.9 <= 500 us, missed <= 1e-4,
@@ -49,6 +51,7 @@ from eps_rt.benchbus import MULTICAST_GROUP, DirectBus, NetNamespace, bus_args
 from eps_rt.benchhost import (
     build_c_loop,
     c_loop,
+    c_loop_settings,
     cpu_times,
     load_average,
     sleep_loop,
@@ -56,6 +59,7 @@ from eps_rt.benchhost import (
 )
 from eps_rt.benchphase import LABELS, BenchError, PhaseResult
 from eps_rt.benchreport import SIM_TARGETS, host_floor, plot_distributions, targets_check
+from eps_rt.config import Config
 from eps_rt.timing import LatencyStats
 
 
@@ -244,25 +248,43 @@ def peer_result(summary: dict[str, Any]) -> PhaseResult | None:
     return result
 
 
+def service_config(config: str | None = None, rate_hz: float | None = None) -> Config:
+    """The run config the service phases take: ``config`` (else ``$EPS_RT_CONFIG``) and the
+    environment (``EPS_RT_*``, which the phases inherit), as ``eps-rt run --config`` resolves
+    them, at ``rate_hz`` (the bench's loop rate, which the phases are given as ``--rate``: the
+    config is checked at it, a spin valid at 500 Hz is refused at the default 1000)."""
+    from eps_rt.config import load_config
+
+    return load_config(None if rate_hz is None else {"service.rate_hz": rate_hz}, file=config)
+
+
 def c_loop_cpu(config: str | None = None, rate_hz: float | None = None) -> int:
     """The CPU the C loops are pinned to: the service phases' loop CPU, so that the rows
     compare loops on the same CPU; -1 (not pinned) where the service does not pin.
 
-    The service takes ``rt.cpu`` from ``config`` (else ``$EPS_RT_CONFIG``) and the
-    environment (``EPS_RT_RT_CPU``), as ``eps-rt run --config`` does, with or without a
-    ``config`` (the service phases inherit the environment); -1 is the last allowed CPU
-    (:func:`eps_rt.rt.loop_cpu`). A
-    bench PC's config naming an isolated CPU (``rt.cpu = 3`` with ``isolcpus=3``) puts the C
-    loops there too, not on the last allowed one. ``rate_hz``: the bench's loop rate, which
-    the service phases are given as ``--rate`` (the config is checked at it: a spin valid at
-    500 Hz is refused at the default 1000).
+    The service takes ``rt.cpu`` from :func:`service_config` (``config``, else
+    ``$EPS_RT_CONFIG``, and ``EPS_RT_RT_CPU``), with or without a ``config``; -1 is the last
+    allowed CPU (:func:`eps_rt.rt.loop_cpu`). A bench PC's config naming an isolated CPU
+    (``rt.cpu = 3`` with ``isolcpus=3``) puts the C loops there too, not on the last allowed
+    one.
     """
-    from eps_rt.config import load_config
     from eps_rt.rt import loop_cpu
 
-    given = None if rate_hz is None else {"service.rate_hz": rate_hz}
-    cpu = loop_cpu(load_config(given, file=config)["rt.cpu"])
+    cpu = loop_cpu(service_config(config, rate_hz)["rt.cpu"])
     return -1 if cpu is None else cpu
+
+
+def c_rt_settings(settings: Config, cpu: int, refused: str = "") -> str:
+    """What the ``c_rt`` loop ran with, for the ``host:`` line: the service's real-time
+    settings it was given (SCHED_FIFO priority, CPU, mlockall, timer slack), those the OS
+    refused it (``refused``: the C loop's own list), and the one it does not take, the spin
+    (the C loop only sleeps: its lateness is the wake-up the service's spin must cover)."""
+    text = c_loop_settings(settings.rt(), cpu)
+    if refused:
+        text += f"; refused: {refused}"
+    spin = settings["rt.spin_us"]
+    return text + (f"; it does not spin, the service spins {spin} us before each deadline"
+                   if spin else "")
 
 
 def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], controller: str,
@@ -279,7 +301,9 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
     period_ns = round(1e9 / rate_hz)
     load_start = load_average()
     results: list[PhaseResult] = []
+    settings = service_config(config, rate_hz)       # what the service phases run with
     cpu = c_loop_cpu(config, rate_hz)
+    floor_settings = ""
     with tempfile.TemporaryDirectory(prefix="eps-rt-bench-") as tmp:
         workdir = Path(tmp)
         ns = None
@@ -304,8 +328,13 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
                     result = sleep_loop(period_ns, duration_s, progress)
                 else:
                     assert binary is not None
-                    result = c_loop(binary, period_ns, duration_s, phase == "c_rt", cpu,
-                                    progress)
+                    # c_rt: the service's effective real-time settings, so that the
+                    # host line's 'the same settings' holds for a config's [rt] too
+                    result = c_loop(binary, period_ns, duration_s,
+                                    settings.rt() if phase == "c_rt" else None, cpu, progress)
+                    if phase == "c_rt" and result.settings is not None:
+                        floor_settings = c_rt_settings(settings, cpu,
+                                                       ", ".join(result.settings["refused"]))
                 result.steal = steal_fraction(before, cpu_times())
                 result.load = load_average()[0]
                 results.append(result)
@@ -334,7 +363,8 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
            "targets": {k: list(v) for k, v in targets_check(by["service"]).items()}
            if "service" in by else {},
            "sim_targets": {k: list(v) for k, v in targets_check(by["sim"], SIM_TARGETS).items()}
-           if "sim" in by else {}, "host_floor": host_floor(by)}
+           if "sim" in by else {},
+           "host_floor": host_floor(by, floor_settings)}
     if plot:
         plot_distributions(results, plot, f"eps-rt bench, {rate_hz:g} Hz, {duration_s:g} s "
                                           f"per phase, load average {load_start[0]:.1f} at "

@@ -18,6 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from eps_rt.benchphase import BenchError, PhaseResult
+from eps_rt.rt import RtConfig
 from eps_rt.timing import LatencyStats
 
 
@@ -85,17 +86,49 @@ def build_c_loop(workdir: Path) -> Path:
     return binary
 
 
-def c_loop(binary: Path, period_ns: int, duration_s: float, rt: bool, cpu: int,
+def c_loop_args(rt: RtConfig | None, cpu: int) -> list[str]:
+    """The C loop's PRIORITY CPU MLOCKALL SLACK_NS arguments (``eps_rt/data/cloop.c``).
+
+    ``rt``: the service's effective real-time settings (the ``c_rt`` phase: SCHED_FIFO at
+    ``rt.priority`` where ``rt.sched_fifo``, mlockall where ``rt.mlockall``, the timer slack
+    ``rt.timer_slack_ns``, 0 leaving the default); None: none of them (the plain ``c`` phase).
+    ``cpu``: the CPU both phases pin to (-1: not pinned). ``rt.gc_freeze`` and ``rt.spin_us``
+    have no C counterpart: the C loop has no collector, and it only sleeps (it measures the
+    wake-up a spin must cover).
+    """
+    if rt is None:
+        return ["0", str(cpu), "0", "0"]
+    return [str(rt.priority if rt.sched_fifo else 0), str(cpu), "1" if rt.mlockall else "0",
+            str(rt.timer_slack_ns)]
+
+
+def c_loop_settings(rt: RtConfig | None, cpu: int) -> str:
+    """What :func:`c_loop_args` asks of the kernel, in words: ``SCHED_FIFO 49, CPU 1,
+    mlockall, timer slack 1 ns``."""
+    if rt is None:
+        rt = RtConfig.off()
+    return ", ".join([f"SCHED_FIFO {rt.priority}" if rt.sched_fifo else "SCHED_OTHER",
+                      f"CPU {cpu}" if cpu >= 0 else "not pinned",
+                      "mlockall" if rt.mlockall else "no mlockall",
+                      f"timer slack {rt.timer_slack_ns} ns" if rt.timer_slack_ns
+                      else "default timer slack"])
+
+
+def c_loop(binary: Path, period_ns: int, duration_s: float, rt: RtConfig | None, cpu: int,
            progress: Callable[[float], None] | None = None,
            report_every_s: float = 5.0) -> PhaseResult:
     """Run the C loop; parse its JSON.
 
-    ``progress`` is told the share of ``duration_s`` done every ``report_every_s`` [s] while
-    the loop runs (a 60 s phase is not silent for a minute).
+    ``rt``: the real-time settings to run with (phase ``c_rt``; the service's effective ones
+    in ``eps-rt bench``), None for the plain loop (phase ``c``); ``cpu``: the CPU to pin to
+    (-1: none); see :func:`c_loop_args`. The result's ``settings`` is what the kernel said the
+    loop ran with, and the settings it refused (``refused``, a list). ``progress`` is told
+    the share of ``duration_s`` done every ``report_every_s`` [s] while the loop runs (a 60 s
+    phase is not silent for a minute).
     """
-    proc = subprocess.Popen([str(binary), str(period_ns), str(duration_s), "1" if rt else "0",
-                             str(cpu)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen([str(binary), str(period_ns), str(duration_s),
+                             *c_loop_args(rt, cpu)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
     start = time.monotonic()
     limit_s = duration_s * 3 + 30
     try:
@@ -118,7 +151,10 @@ def c_loop(binary: Path, period_ns: int, duration_s: float, rt: bool, cpu: int,
         raise BenchError(f"C loop failed ({proc.returncode}): {stderr.strip()}")
     data = json.loads(stdout)
     stats = LatencyStats.from_histogram(data["hist"], data["max_ns"] / 1000.0)
-    result = PhaseResult("c_rt" if rt else "c", stats, int(data["missed"]))
+    result = PhaseResult("c" if rt is None else "c_rt", stats, int(data["missed"]))
+    result.settings = {**data["in_effect"], "refused": data["refused"].split()}
+    if rt is not None:
+        result.notes.append(f"settings: {c_loop_settings(rt, cpu)}")
     if data["refused"].strip():
         result.notes.append(f"refused: {data['refused'].strip()}")
     return result

@@ -40,6 +40,10 @@ class PhaseResult:
     """1-minute load average at the end of the phase."""
     peer: PhaseResult | None = None
     """The simulator's own send timing in a service phase (row ``sim``)."""
+    settings: dict[str, Any] | None = None
+    """A C loop's settings as the kernel reported them (policy, priority, cpu, mlocked,
+    timer_slack_ns: ``eps_rt/data/cloop.c``'s ``in_effect``) and those it refused
+    (``refused``, a list of names)."""
 
     @property
     def cycles(self) -> int:

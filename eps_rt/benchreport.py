@@ -84,13 +84,15 @@ def verdict(results: dict[str, Any]) -> tuple[int, str]:
                          f"{len(targets)} targets missed ({', '.join(missed)})")
 
 
-def host_floor(by_phase: dict[str, dict[str, Any]]) -> str | None:
+def host_floor(by_phase: dict[str, dict[str, Any]], settings: str = "") -> str | None:
     """A line saying the machine misses the lateness targets on its own, or None.
 
     The C loop with the service's real-time settings (phase ``c_rt``) is the best any loop
     can do here: when it misses a lateness target (p99, p99.9, missed ratio), so must the
     service, and its figures measure the host, not the code (a busy hypervisor, as on this
-    project's 2-core VM).
+    project's 2-core VM). ``settings``: what that loop ran with, in words
+    (:func:`eps_rt.bench.c_rt_settings`: the priority, CPU, mlockall and timer slack it was
+    given, what was refused, the spin it does not take), named in the line.
     """
     c = by_phase.get("c_rt")
     if c is None:
@@ -101,7 +103,9 @@ def host_floor(by_phase: dict[str, dict[str, Any]]) -> str | None:
     if not missed:
         return None
     steal = "" if c.get("steal") is None else f", {100 * c['steal']:.0f} % steal"
-    return ("host: the C loop with the same real-time settings misses too (" + ", ".join(missed)
+    given = f" ({settings})" if settings else ""
+    return (f"host: the C loop with the service's real-time settings{given} misses too ("
+            + ", ".join(missed)
             + f"{steal}): this machine sets the floor; judge the service on a quieter one")
 
 

@@ -20,7 +20,7 @@ from eps_rt.timing import LatencyStats
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
 def test_c_loop_counts_every_deadline(tmp_path: Path) -> None:
     binary = build_c_loop(tmp_path)
-    result = c_loop(binary, period_ns=1_000_000, duration_s=0.3, rt=False, cpu=-1)
+    result = c_loop(binary, period_ns=1_000_000, duration_s=0.3, rt=None, cpu=-1)
     assert result.cycles + result.missed == 300            # run or missed, never lost
     # (before: p50_us >= 1.0, which the 1 us bins' upper edge makes true of any run)
     # a missed deadline means some cycle woke at least a period late
@@ -39,8 +39,8 @@ def test_c_loop_misses_exactly_the_deadlines_its_lateness_covers(tmp_path: Path)
 
     binary = build_c_loop(tmp_path)
     period_ns = 1_000_000
-    out = subprocess.run([str(binary), str(period_ns), "0.3", "0", "-1"], capture_output=True,
-                         text=True, timeout=60, check=True)
+    out = subprocess.run([str(binary), str(period_ns), "0.3", "0", "-1", "0", "0"],
+                         capture_output=True, text=True, timeout=60, check=True)
     data = json.loads(out.stdout)
     hist = {int(b): int(c) for b, c in data["hist"].items()}
     assert sum(hist.values()) == data["cycles"]
@@ -167,7 +167,7 @@ def test_a_service_that_ends_returns_with_progress_reported() -> None:
 def test_c_loop_reports_progress_while_it_runs(tmp_path: Path) -> None:
     binary = build_c_loop(tmp_path)
     seen: list[float] = []
-    result = c_loop(binary, period_ns=1_000_000, duration_s=1.0, rt=False, cpu=-1,
+    result = c_loop(binary, period_ns=1_000_000, duration_s=1.0, rt=None, cpu=-1,
                     progress=seen.append, report_every_s=0.3)
     assert result.cycles + result.missed == 1000
     assert len(seen) >= 2 and all(0.0 < f <= 1.0 for f in seen)
@@ -504,7 +504,7 @@ def test_the_c_loops_maximum_is_in_microseconds_inside_its_top_bin(tmp_path: Pat
     """The C loop reports max_ns; the row's max [us] lies in the highest 1 us bin the loop
     filled (it read 1000 times too large when taken as us)."""
     binary = build_c_loop(tmp_path)
-    result = c_loop(binary, period_ns=1_000_000, duration_s=0.2, rt=False, cpu=-1)
+    result = c_loop(binary, period_ns=1_000_000, duration_s=0.2, rt=None, cpu=-1)
     top = max(b for b, c in enumerate(result.lateness.counts) if c)
     row = result.row()
     assert top <= row["max_us"] < top + 1 or top == len(result.lateness.counts) - 1
@@ -715,3 +715,78 @@ def test_the_json_help_names_every_key_the_json_has(capsys, tmp_path: Path) -> N
     assert set(results) <= top, sorted(set(results) - top)
     assert set(results["rows"][0]) <= row, sorted(set(results["rows"][0]) - row)
     assert "[value, target, met]" in described
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+def test_the_c_loop_runs_with_the_real_time_settings_it_is_given(tmp_path: Path) -> None:
+    """The C loop reads back from the kernel what it ran with (sched_getscheduler/-param,
+    its affinity, VmLck of /proc/self/status, PR_GET_TIMERSLACK). Before, it knew only 'RT
+    or not', and with RT always took SCHED_FIFO 49, mlockall and a 1 ns slack, whatever the
+    service's [rt] said."""
+    import os
+
+    from eps_rt.rt import RtConfig
+
+    binary = build_c_loop(tmp_path)
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    plain = c_loop(binary, 1_000_000, 0.2, None, -1).settings
+    assert plain is not None
+    assert (plain["policy"], plain["priority"], plain["mlocked"], plain["refused"]) == (
+        "other", 0, 0, [])
+    # no SCHED_FIFO (the kernel gives a real-time thread no timer slack at all since 6.7, so
+    # the slack shows only under SCHED_OTHER), mlockall on, a 5 us slack, pinned
+    other = c_loop(binary, 1_000_000, 0.2,
+                   RtConfig(sched_fifo=False, mlockall=True, timer_slack_ns=5000), cpu)
+    assert {k: other.settings[k] for k in ("policy", "cpu", "mlocked", "timer_slack_ns")} == {
+        "policy": "other", "cpu": cpu, "mlocked": 1, "timer_slack_ns": 5000}
+    assert other.notes[0] == f"settings: SCHED_OTHER, CPU {cpu}, mlockall, timer slack 5000 ns"
+    if os.geteuid() != 0:
+        pytest.skip("SCHED_FIFO needs root (or CAP_SYS_NICE)")
+    fifo = c_loop(binary, 1_000_000, 0.2, RtConfig(priority=30, mlockall=False), cpu)
+    assert {k: fifo.settings[k] for k in ("policy", "priority", "cpu", "mlocked", "refused")} == {
+        "policy": "fifo", "priority": 30, "cpu": cpu, "mlocked": 0, "refused": []}
+    assert fifo.notes == [f"settings: SCHED_FIFO 30, CPU {cpu}, no mlockall, timer slack 1 ns"]
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+def test_the_benchs_c_rt_loop_takes_the_configs_real_time_settings(tmp_path: Path,
+                                                                   monkeypatch) -> None:
+    """`eps-rt bench --config pc.toml` with [rt] priority = 30, no mlockall, a 20 us slack:
+    the c_rt loop gets exactly those (before: SCHED_FIFO 49, mlockall, 1 ns, while the host
+    line said 'the same real-time settings'), and the host line names them, what the OS
+    refused and the spin the C loop does not take."""
+    import os
+
+    from eps_rt.bench import run_bench
+
+    for name in ("EPS_RT_CONFIG", "EPS_RT_RT_CPU", "EPS_RT_RT_PRIORITY", "EPS_RT_RT_MLOCKALL",
+                 "EPS_RT_RT_TIMER_SLACK_NS", "EPS_RT_RT_SPIN_US", "EPS_RT_RT_SCHED_FIFO"):
+        monkeypatch.delenv(name, raising=False)
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    pc = tmp_path / "pc.toml"
+    pc.write_text(f"[rt]\npriority = 30\ncpu = {cpu}\nmlockall = false\n"
+                  f"timer_slack_ns = 20000\nspin_us = 300\n")
+    results = run_bench(duration_s=0.2, rate_hz=1000.0, phases=("c_rt",), controller="default",
+                        peer="auto", plot=None, say=lambda line: None, config=str(pc))
+    row = results["rows"][0]
+    assert row["phase"] == "c_rt" and row["cycles"] + row["missed"] == 200
+    refused = "" if os.geteuid() == 0 else "sched_fifo"
+    assert row["notes"] == [f"settings: SCHED_FIFO 30, CPU {cpu}, no mlockall, timer slack "
+                            f"20000 ns", *([f"refused: {refused}"] if refused else [])]
+    from eps_rt.bench import c_rt_settings, service_config
+
+    settings = c_rt_settings(service_config(str(pc), 1000.0), cpu, refused)
+    assert settings == (f"SCHED_FIFO 30, CPU {cpu}, no mlockall, timer slack 20000 ns"
+                        + (f"; refused: {refused}" if refused else "")
+                        + "; it does not spin, the service spins 300 us before each deadline")
+    busy = _row("c_rt", [2.0] * 980 + [1200.0] * 20, missed=3)
+    assert host_floor({"c_rt": busy}, settings) == (
+        f"host: the C loop with the service's real-time settings ({settings}) misses too "
+        f"(wake-up lateness p99 1201 us > 50 us, wake-up lateness p99.9 1201 us > 500 us, "
+        f"missed deadlines 0.002991 > 0.0001): this machine sets the floor; judge the "
+        f"service on a quieter one")
+    # the defaults: what the service runs with when no [rt] is given
+    monkeypatch.setenv("EPS_RT_RT_CPU", "-2")
+    assert c_rt_settings(service_config(None, 1000.0), -1) == (
+        "SCHED_FIFO 49, not pinned, mlockall, timer slack 1 ns; it does not spin, the service "
+        "spins 450 us before each deadline")

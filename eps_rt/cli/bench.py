@@ -182,7 +182,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--config", default=None, metavar="FILE.toml", type=path_arg,
                         help="run config of the service phases (`eps-rt run --config`), e.g. "
                              "the bench PC's [rt] settings: spin_us, cpu, priority (its cpu "
-                             "pins the C loops too); the bench's own rate, reference, "
+                             "pins the C loops too, and the C loop with real-time settings "
+                             "takes its sched_fifo, priority, mlockall and timer_slack_ns, as "
+                             "the environment's EPS_RT_RT_* give them); the bench's own rate, "
+                             "reference, "
                              "duration, controller, log (--log or none) and bus win over the "
                              "file")
     parser.add_argument("--peer", choices=("auto", "sim", "scripted"), default="auto",

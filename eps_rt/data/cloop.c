@@ -1,14 +1,20 @@
 /* eps-rt bench: the C reference loop on absolute clock_nanosleep deadlines.
  *
- * usage: cloop PERIOD_NS DURATION_S RT CPU
- *   RT = 1: SCHED_FIFO priority 49, mlockall, timer slack 1 ns (each refusal noted);
- *   RT = 0: the plain loop (SCHED_OTHER, default 50 us timer slack).
- *   CPU >= 0 pins the thread to that CPU.
+ * usage: cloop PERIOD_NS DURATION_S PRIORITY CPU MLOCKALL SLACK_NS
+ *   PRIORITY 1..99: SCHED_FIFO at that priority; 0: SCHED_OTHER.
+ *   CPU >= 0 pins the thread to that CPU; -1 leaves the affinity alone.
+ *   MLOCKALL 1: mlockall(MCL_CURRENT | MCL_FUTURE); 0: none.
+ *   SLACK_NS > 0: prctl(PR_SET_TIMERSLACK) to that [ns]; 0: the default 50 us slack.
+ *   (the bench passes the service's effective [rt] settings for the c_rt phase, zeros for
+ *   the plain c phase; each setting the OS refuses is named in "refused")
  * Lateness = wake-up time - deadline (CLOCK_MONOTONIC). A wake-up after the next deadline
  * skips the missed deadlines and counts them (as eps_rt.timing.Ticker does).
- * Prints one JSON object: cycles, missed, max_ns, refused, and a sparse 1 us histogram.
+ * Prints one JSON object: cycles, missed, max_ns, refused, in_effect (the settings as the
+ * kernel reports them at the end: policy "fifo" or "other", priority, cpu (-1: not pinned
+ * to one), mlocked (VmLck > 0), timer_slack_ns), and a sparse 1 us histogram.
  */
 #define _GNU_SOURCE
+#include <errno.h>
 #include <sched.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -31,15 +37,43 @@ static void add_ns(struct timespec *t, long long ns) {
 
 static long long hist[NBINS];
 
+/* VmLck of /proc/self/status [kB] (-1: unreadable) */
+static long long locked_kb(void) {
+    FILE *f = fopen("/proc/self/status", "r");
+    char line[256];
+    long long kb = -1;
+    if (!f) return -1;
+    while (fgets(line, sizeof line, f))
+        if (sscanf(line, "VmLck: %lld", &kb) == 1) break;
+    fclose(f);
+    return kb;
+}
+
+/* argv[i] as an integer within lo..hi, else the usage line and exit 2 */
+static long long arg(char **argv, int i, long long lo, long long hi, const char *name) {
+    char *end;
+    errno = 0;
+    long long v = strtoll(argv[i], &end, 10);
+    if (errno || end == argv[i] || *end || v < lo || v > hi) {
+        fprintf(stderr, "cloop: %s %s: must be an integer within %lld..%lld\n", name,
+                argv[i], lo, hi);
+        exit(2);
+    }
+    return v;
+}
+
 int main(int argc, char **argv) {
-    if (argc != 5) {
-        fprintf(stderr, "usage: %s PERIOD_NS DURATION_S RT CPU\n", argv[0]);
+    if (argc != 7) {
+        fprintf(stderr, "usage: %s PERIOD_NS DURATION_S PRIORITY CPU MLOCKALL SLACK_NS\n",
+                argv[0]);
         return 2;
     }
-    long long period = atoll(argv[1]);
+    long long period = arg(argv, 1, 1000, 1000000000LL, "PERIOD_NS");
     double duration = atof(argv[2]);
-    int rt = atoi(argv[3]);
-    int cpu = atoi(argv[4]);
+    int priority = (int)arg(argv, 3, 0, 99, "PRIORITY");
+    int cpu = (int)arg(argv, 4, -1, CPU_SETSIZE - 1, "CPU");
+    int lock = (int)arg(argv, 5, 0, 1, "MLOCKALL");
+    unsigned long slack = (unsigned long)arg(argv, 6, 0, 1000000000LL, "SLACK_NS");
     char refused[256] = "";
     if (cpu >= 0) {
         cpu_set_t set;
@@ -47,14 +81,14 @@ int main(int argc, char **argv) {
         CPU_SET(cpu, &set);
         if (sched_setaffinity(0, sizeof set, &set)) strcat(refused, "affinity ");
     }
-    if (rt) {
+    if (priority > 0) {
         struct sched_param p;
         memset(&p, 0, sizeof p);
-        p.sched_priority = 49;
+        p.sched_priority = priority;
         if (sched_setscheduler(0, SCHED_FIFO, &p)) strcat(refused, "sched_fifo ");
-        if (mlockall(MCL_CURRENT | MCL_FUTURE)) strcat(refused, "mlockall ");
-        if (prctl(PR_SET_TIMERSLACK, 1UL, 0, 0, 0)) strcat(refused, "timer_slack ");
     }
+    if (lock && mlockall(MCL_CURRENT | MCL_FUTURE)) strcat(refused, "mlockall ");
+    if (slack && prctl(PR_SET_TIMERSLACK, slack, 0, 0, 0)) strcat(refused, "timer_slack ");
     long long n = (long long)(duration * 1e9 / (double)period);
     long long cycles = 0, missed = 0, max_ns = 0;
     struct timespec deadline, now;
@@ -75,8 +109,19 @@ int main(int argc, char **argv) {
         k += skip;
         add_ns(&deadline, (skip + 1) * period);
     }
+    struct sched_param param;
+    int policy = sched_getscheduler(0);
+    if (sched_getparam(0, &param)) param.sched_priority = -1;
+    cpu_set_t mask;
+    int pinned = -1;
+    if (sched_getaffinity(0, sizeof mask, &mask) == 0 && CPU_COUNT(&mask) == 1)
+        for (int c = 0; c < CPU_SETSIZE; ++c)
+            if (CPU_ISSET(c, &mask)) pinned = c;
     printf("{\"cycles\": %lld, \"missed\": %lld, \"max_ns\": %lld, \"refused\": \"%s\", "
-           "\"hist\": {", cycles, missed, max_ns, refused);
+           "\"in_effect\": {\"policy\": \"%s\", \"priority\": %d, \"cpu\": %d, "
+           "\"mlocked\": %d, \"timer_slack_ns\": %d}, \"hist\": {", cycles, missed, max_ns,
+           refused, policy == SCHED_FIFO ? "fifo" : "other", param.sched_priority, pinned,
+           locked_kb() > 0, prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0));
     int first = 1;
     for (int b = 0; b < NBINS; ++b) {
         if (hist[b]) {
