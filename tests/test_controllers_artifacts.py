@@ -5,9 +5,8 @@ import math
 
 import numpy as np
 import pytest
-import scipy.linalg
+from sampledloop import sampled_loop_poles
 
-from bench_sim.linear import four_mass_model
 from bench_sim.nonlinear import FourMassPlant
 from bench_sim.params import load_params, params_sha256
 from controllers.checks import requirement_figures
@@ -49,29 +48,10 @@ def test_hinf_artifacts_record_gamma_and_a_reduced_order() -> None:
     assert load_artifact("hinf_modified").design["order"] <= 10
 
 
-def sampled_loop_poles(p, art) -> np.ndarray:
-    """Poles of the sampled loop built here from scratch: ZOH of the linear four-mass model
-    (motor PT1, driver arm, tyre) by the matrix exponential, one sample of computation delay,
-    the artifact's state space on (torque, rotor velocity)."""
-    m = four_mass_model(p).select(["motor_torque_req_nm"], ["torque_nm", "rotor_velocity_radps"])
-    n = m.A.shape[0]
-    big = np.zeros((n + 1, n + 1))
-    big[:n, :n], big[:n, n:] = m.A * DT, m.B * DT
-    e = scipy.linalg.expm(big)
-    Ad, Bd = e[:n, :n], e[:n, n:]
-    C = m.C
-    A, B, Ck, Dk = art.A, art.B[:, 1:], art.C, art.D[:, 1:]
-    nk = A.shape[0]
-    # states: plant x, held command u_prev, controller xk
-    top = np.hstack([Ad, Bd, np.zeros((n, nk))])
-    mid = np.hstack([Dk @ C, np.zeros((1, 1)), Ck])
-    bot = np.hstack([B @ C, np.zeros((nk, 1)), A])
-    return np.linalg.eigvals(np.vstack([top, mid, bot]))
-
-
 @pytest.mark.parametrize("name", NAMES)
 def test_discrete_closed_loop_is_stable_with_the_linear_plant(name, params) -> None:
-    poles = sampled_loop_poles(params, load_artifact(name))
+    art = load_artifact(name)
+    poles = sampled_loop_poles(params, art.A, art.B, art.C, art.D, DT)
     assert np.max(np.abs(poles)) < 1.0
 
 

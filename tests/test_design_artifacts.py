@@ -10,11 +10,9 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
-import scipy.linalg
+from sampledloop import sampled_loop_rho
 
-from bench_sim.linear import four_mass_model
 from bench_sim.params import load_params
 from eps_rt.artifact import INPUTS, OUTPUTS, load_artifact
 from eps_rt.resources import artifacts_dir
@@ -50,29 +48,10 @@ def test_shapes_names_and_recorded_orders(path) -> None:
         assert n <= d["order_full"]
 
 
-def _sampled_loop_poles(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray
-                        ) -> np.ndarray:
-    """ZOH of the linear four-mass model by the matrix exponential, one sample of
-    computation delay, the controller on (torque, rotor velocity)."""
-    m = four_mass_model(load_params()).select(["motor_torque_req_nm"],
-                                              ["torque_nm", "rotor_velocity_radps"])
-    n = m.A.shape[0]
-    big = np.zeros((n + 1, n + 1))
-    big[:n, :n], big[:n, n:] = m.A * DT_S, m.B * DT_S
-    e = scipy.linalg.expm(big)
-    Ad, Bd = e[:n, :n], e[:n, n:]
-    Bk, Dk = B[:, 1:], D[:, 1:]
-    nk = A.shape[0]
-    top = np.hstack([Ad, Bd, np.zeros((n, nk))])
-    mid = np.hstack([Dk @ m.C, np.zeros((1, 1)), C])
-    bot = np.hstack([Bk @ m.C, np.zeros((nk, 1)), A])
-    return np.linalg.eigvals(np.vstack([top, mid, bot]))
-
-
 @pytest.mark.parametrize("path", FILES, ids=[f.stem for f in FILES])
 def test_the_sampled_loop_with_the_linear_plant_is_stable(path) -> None:
     art = load_artifact(path)
-    rho = float(np.max(np.abs(_sampled_loop_poles(art.A, art.B, art.C, art.D))))
+    rho = sampled_loop_rho(load_params(), art.A, art.B, art.C, art.D, DT_S)
     assert rho < 1.0
     # the radius the build recorded is this loop's (its ZOH plant, its delay model)
     assert art.design["discrete_loop_rho"] == pytest.approx(rho, abs=1e-6)

@@ -10,9 +10,8 @@ import itertools
 import control as ct
 import numpy as np
 import pytest
-import scipy.linalg
+from sampledloop import sampled_loop_rho
 
-from bench_sim.linear import four_mass_model
 from bench_sim.params import load_params
 from controllers.checks import discrete_stability
 from controllers.plants import stuck_params
@@ -23,23 +22,6 @@ DT_S = 1e-3
 FRICTION = ("swh", "rac", "bnu", "rot")
 
 
-def _rho(p, A, B, C, D) -> float:
-    """Spectral radius of the sampled loop: x+ = Ad x + Bd u_prev, u_prev+ = Ck xk + Dk y,
-    xk+ = Ak xk + Bk y, y = Cy x (the controller's torque and velocity inputs)."""
-    m = four_mass_model(p).select(["motor_torque_req_nm"], ["torque_nm", "rotor_velocity_radps"])
-    n = m.A.shape[0]
-    big = np.zeros((n + 1, n + 1))
-    big[:n, :n], big[:n, n:] = m.A * DT_S, m.B * DT_S
-    e = scipy.linalg.expm(big)
-    Ad, Bd = e[:n, :n], e[:n, n:]
-    Bk, Dk = B[:, 1:], D[:, 1:]
-    nk = A.shape[0]
-    loop = np.vstack([np.hstack([Ad, Bd, np.zeros((n, nk))]),
-                      np.hstack([Dk @ m.C, np.zeros((1, 1)), C]),
-                      np.hstack([Bk @ m.C, np.zeros((nk, 1)), A])])
-    return float(np.max(np.abs(np.linalg.eigvals(loop))))
-
-
 @pytest.fixture(scope="module")
 def pid():
     return load_artifact(artifacts_dir() / "pid.json", expected_dt_s=DT_S)
@@ -47,7 +29,7 @@ def pid():
 
 def test_the_worst_linearisation_is_the_largest_radius_of_all_sixteen(pid) -> None:
     p = load_params()
-    radii = {combo: _rho(stuck_params(p, combo), pid.A, pid.B, pid.C, pid.D)
+    radii = {combo: sampled_loop_rho(stuck_params(p, combo), pid.A, pid.B, pid.C, pid.D)
              for k in range(5) for combo in itertools.combinations(FRICTION, k)}
     worst_combo = max(radii, key=radii.get)
     assert worst_combo != ()             # the case this checks: a stuck mass is the worst
@@ -66,7 +48,7 @@ def test_a_loop_unstable_only_when_a_mass_sticks_is_reported_unstable(pid) -> No
     p = load_params()
     for scale in (1.0, 1.5, 2.0, 3.0, 5.0, 8.0, 13.0, 20.0):
         C, D = scale * pid.C, scale * pid.D
-        radii = [_rho(stuck_params(p, combo), pid.A, pid.B, C, D)
+        radii = [sampled_loop_rho(stuck_params(p, combo), pid.A, pid.B, C, D)
                  for k in range(5) for combo in itertools.combinations(FRICTION, k)]
         nominal, worst, _ = discrete_stability(p, ct.ss(pid.A, pid.B, C, D, DT_S), DT_S)
         assert (nominal >= 1.0) == (radii[0] >= 1.0), scale
@@ -113,6 +95,6 @@ def test_a_static_gain_controller_is_judged_with_its_feedback(k) -> None:
     circle, so an unstable static loop was passed)."""
     p = load_params()
     A, B, C, D = np.zeros((0, 0)), np.zeros((0, 3)), np.zeros((1, 0)), np.array([[0.0, k, 0.0]])
-    want = _rho(p, A, B, C, D)
+    want = sampled_loop_rho(p, A, B, C, D)
     nominal, _, _ = discrete_stability(p, ct.ss([], [], [], D, DT_S), DT_S, robust=False)
     assert nominal == pytest.approx(want, abs=1e-9)
