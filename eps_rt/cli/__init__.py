@@ -91,10 +91,29 @@ def _interrupted() -> int:
     return EXIT_INTERRUPTED
 
 
+def _stopped_in_start_up() -> int:
+    print("stopped by SIGTERM during the start-up: nothing was sent", file=sys.stderr)
+    return 0
+
+
+def stop_start_on_sigterm() -> None:
+    """SIGTERM raises :class:`Terminated` from here on, until a command installs its own
+    handler: ``eps-rt run`` calls it before its parser's imports (numpy, python-can: about
+    0.3 s here), which a SIGTERM would otherwise end as a kill (-15, a failed unit)."""
+    import signal
+
+    def terminated(signum: int, frame: object) -> None:
+        raise Terminated
+
+    signal.signal(signal.SIGTERM, terminated)
+
+
 def run_main(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
     """Parse, dispatch, and turn the project's own errors into ``error: ...`` and exit 1."""
     try:
         args = parser.parse_args(argv)
+    except Terminated:
+        return _stopped_in_start_up()
     except KeyboardInterrupt:
         return _interrupted()
     try:
@@ -105,8 +124,7 @@ def run_main(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 1
     except Terminated:
-        print("stopped by SIGTERM during the start-up: nothing was sent", file=sys.stderr)
-        return 0
+        return _stopped_in_start_up()
     except KeyboardInterrupt:
         return _interrupted()
 
@@ -117,12 +135,17 @@ def cli_main(prog: str, description: str, package: str, subcommands: tuple[str, 
     python-can with them) are still being imported is ``interrupted`` too, not a traceback."""
     try:
         parser = build_parser(prog, description, package, subcommands)
+    except Terminated:
+        return _stopped_in_start_up()
     except KeyboardInterrupt:
         return _interrupted()
     return run_main(parser, argv)
 
 
 def main(argv: list[str] | None = None) -> int:
+    words = sys.argv[1:] if argv is None else argv
+    if next((w for w in words if not w.startswith("-")), None) == "run":
+        stop_start_on_sigterm()
     return cli_main("eps-rt", "Real-time EPS steering-torque controller service.",
                     "eps_rt.cli", SUBCOMMANDS, argv)
 
