@@ -97,6 +97,10 @@ def _run(args: argparse.Namespace) -> int:
     bus_given = {k: getattr(args, k) for k in ("interface", "channel", "bitrate", "fd")
                  if hasattr(args, k)}
     config = load_config(_given(args), file=args.config, bus_given=bus_given)
+    # the controller and the reference are checked before --print-config too, so that a
+    # dry run says what the run would refuse (both read files only, no bus)
+    artifact = load_artifact(config["service.controller"], expected_dt_s=config.dt_s)
+    reference = parse_reference(config["service.reference"], config.dt_s)
     if args.print_config:
         print(json.dumps({**config.as_dict(), "bus": _bus_to_print(args, config)}, indent=2,
                          sort_keys=True))
@@ -105,8 +109,6 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--progress {args.progress}: must be >= 0 s (0: never)")
     if args.summary_json:
         check_output_file(args.summary_json, "--summary-json")
-    artifact = load_artifact(config["service.controller"], expected_dt_s=config.dt_s)
-    reference = parse_reference(config["service.reference"], config.dt_s)
     # a bad interface name, or udp_multicast on the host's network: refused before the log
     check_network_isolation(resolved_bus_config(args, **config.bus).get("interface"))
     reporter = Reporter(quiet=args.quiet)
@@ -277,6 +279,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--summary-json", metavar="FILE", type=path_arg,
                         help="write the run's counters and timing histograms as JSON")
     parser.add_argument("--print-config", action="store_true",
-                        help="print the effective config as JSON and exit")
+                        help="print the effective config as JSON and exit (0; 1 if the "
+                             "run would refuse it: a bad setting, controller or reference)")
     can.cli.add_bus_arguments(parser)
     parser.set_defaults(func=_run)
