@@ -248,14 +248,18 @@ def peer_result(summary: dict[str, Any]) -> PhaseResult | None:
     return result
 
 
-def service_config(config: str | None = None, rate_hz: float | None = None) -> Config:
+def service_config(config: str | None = None, rate_hz: float | None = None,
+                   controller: str | None = None) -> Config:
     """The run config the service phases take: ``config`` (else ``$EPS_RT_CONFIG``) and the
     environment (``EPS_RT_*``, which the phases inherit), as ``eps-rt run --config`` resolves
-    them, at ``rate_hz`` (the bench's loop rate, which the phases are given as ``--rate``: the
-    config is checked at it, a spin valid at 500 Hz is refused at the default 1000)."""
+    them. ``rate_hz`` and ``controller``, where not None, are the bench's ``--rate`` and
+    ``--controller``, which the phases are given as flags and so win; the config is checked
+    at that rate (a spin valid at 500 Hz is refused at 1000). Unset, the file's (or the
+    environment's) ``service.rate_hz`` and ``service.controller`` are those benched."""
     from eps_rt.config import load_config
 
-    return load_config(None if rate_hz is None else {"service.rate_hz": rate_hz}, file=config)
+    return load_config({"service.rate_hz": rate_hz, "service.controller": controller},
+                       file=config)
 
 
 def c_loop_cpu(config: str | None = None, rate_hz: float | None = None) -> int:
@@ -290,8 +294,12 @@ def c_rt_settings(settings: Config, cpu: int, refused: str = "") -> str:
 def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], controller: str,
               peer: str, plot: str | None, say: Callable[[str], None],
               peer_priority: int = 40, interface: str | None = None,
-              channel: str | None = None, config: str | None = None) -> dict[str, Any]:
+              channel: str | None = None, config: str | None = None,
+              intro: str = "") -> dict[str, Any]:
     """Run the phases; the results dict (rows, ratios, targets, load).
+
+    ``intro``: a line said before the first phase (``eps-rt bench``: the rate and controller
+    and where they came from), once everything that can be refused before it was.
 
     ``config``: TOML run config of the service phases (``eps-rt run --config``).
 
@@ -309,6 +317,8 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
         ns = None
         # built first: no cc (or a cc that fails) is said before the service phases' minutes
         binary = build_c_loop(workdir) if {"c", "c_rt"} & set(phases) else None
+        if intro:
+            say(intro)
         try:
             for phase in phases:
                 say(f"bench: {LABELS[phase]} for {duration_s:g} s ...")

@@ -790,3 +790,87 @@ def test_the_benchs_c_rt_loop_takes_the_configs_real_time_settings(tmp_path: Pat
     assert c_rt_settings(service_config(None, 1000.0), -1) == (
         "SCHED_FIFO 49, not pinned, mlockall, timer slack 1 ns; it does not spin, the service "
         "spins 450 us before each deadline")
+
+
+def _two_ms_controller(folder: Path) -> Path:
+    """The shipped pid artifact with its dt set to 2 ms: a controller a 500 Hz service may
+    load (every shipped artifact is for 1 kHz). Its figures do not matter to a timing bench."""
+    import json
+
+    from eps_rt.resources import artifacts_dir
+
+    data = json.loads((artifacts_dir() / "pid.json").read_text())
+    data["dt"] = 0.002
+    path = folder / "pid_2ms.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def _bench_pc_at_500_hz(folder: Path, monkeypatch) -> Path:
+    for name in ("EPS_RT_CONFIG", "EPS_RT_SERVICE_RATE_HZ", "EPS_RT_SERVICE_CONTROLLER"):
+        monkeypatch.delenv(name, raising=False)
+    pc = folder / "eps-rt.toml"
+    pc.write_text(f'[service]\nrate_hz = 500.0\ncontroller = "{_two_ms_controller(folder)}"\n')
+    return pc
+
+
+def test_an_unset_rate_and_controller_come_from_the_config(tmp_path: Path, capsys,
+                                                          monkeypatch) -> None:
+    """`eps-rt bench --config /etc/eps-rt/eps-rt.toml` (deploy/REALTIME.md) of a 500 Hz
+    service: before, the bench's own --rate 1000 and --controller default won over the file
+    without a word, so it benched another rate and controller than the service runs. Unset,
+    they now come from the file and are printed with their source; given, the flags win."""
+    import json
+
+    from eps_rt.cli import main
+
+    pc = _bench_pc_at_500_hz(tmp_path, monkeypatch)
+    controller = str(tmp_path / "pid_2ms.json")
+    base = ["bench", "--phases", "sleep", "--duration", "0.4", "--plot", "", "--config", str(pc)]
+    assert main([*base, "--json"]) == 0
+    results = json.loads(capsys.readouterr().out)
+    assert (results["rate_hz"], results["controller"]) == (500.0, controller)
+    assert results["rate_hz_from"] == f"service.rate_hz of {pc}"
+    assert results["controller_from"] == f"service.controller of {pc}"
+    row = results["rows"][0]
+    assert row["cycles"] + row["missed"] == 200                 # 0.4 s at 500 Hz, not 400
+    assert main([*base, "--rate", "1000", "--controller", "pid", "--json"]) == 0
+    results = json.loads(capsys.readouterr().out)
+    assert (results["rate_hz"], results["controller"]) == (1000.0, "pid")
+    assert (results["rate_hz_from"], results["controller_from"]) == ("--rate", "--controller")
+    assert results["rows"][0]["cycles"] + results["rows"][0]["missed"] == 400
+    assert main(base) == 0
+    captured = capsys.readouterr()
+    assert captured.out.startswith(f"eps-rt bench: 500 Hz (service.rate_hz of {pc}), 0.4 s "
+                                   f"per phase, ")
+    assert captured.err.splitlines()[0] == f"bench: 500 Hz (service.rate_hz of {pc})"
+    # the file's controller is checked at the file's rate: the 2 ms one at --rate 1000 is not
+    # the controller the service runs, and is refused before any phase
+    assert main([*base, "--rate", "1000"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not match the loop period 0.001 s" in err[0], err
+
+
+@pytest.mark.netns
+def test_the_service_phase_runs_at_the_rate_and_controller_of_the_config(
+        tmp_path: Path, capsys, monkeypatch) -> None:
+    """The service phase of a bench of a 500 Hz config: eps-rt run at 500 Hz with the file's
+    2 ms controller (before: at 1000 Hz with the 1 ms default), and the first line says so."""
+    import json
+
+    from eps_rt.benchbus import netns_unavailable
+    from eps_rt.cli import main
+
+    if netns_unavailable():
+        pytest.skip(netns_unavailable())
+    pc = _bench_pc_at_500_hz(tmp_path, monkeypatch)
+    status = main(["bench", "--phases", "service_nolog", "--peer", "scripted", "--duration",
+                   "1", "--plot", "", "--config", str(pc), "--json"])
+    captured = capsys.readouterr()
+    assert status in (0, 3), captured.err
+    (row,) = json.loads(captured.out)["rows"]
+    # 1 s at 500 Hz, and the stop ramp's cycles after it (0.1 s: 50); 1000 Hz gave >= 1000
+    assert 500 <= row["cycles"] + row["missed"] <= 560, row
+    assert captured.err.splitlines()[0] == (
+        f"bench: 500 Hz (service.rate_hz of {pc}), controller {tmp_path / 'pid_2ms.json'} "
+        f"(service.controller of {pc})")

@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from eps_rt.config import Config
 
 MIN_CYCLES = 100
 """Fewest deadlines a phase may have: a p99 of fewer is no percentile."""
@@ -34,12 +38,32 @@ def _on_stop_signal(signum: int, frame: object) -> None:
     raise _Terminated(signum)
 
 
+def _source(settings: Config, key: str, flag: str) -> str:
+    """Where the bench's ``key`` came from, in words: the flag, ``service.rate_hz of FILE``,
+    the environment variable, or ``default``."""
+    source = settings.sources[key]
+    if source == "flag":
+        return flag
+    if source.startswith("file "):
+        return f"{key} of {source.removeprefix('file ')}"
+    return source.removeprefix("env ")
+
+
+def _controller_name(controller: str) -> str:
+    """``default (hinf_modified)`` for the default, else the name or path as given."""
+    if controller != "default":
+        return controller
+    from eps_rt.resources import default_controller_name
+
+    return f"default ({default_controller_name()})"
+
+
 def _run(args: argparse.Namespace) -> int:
     import math
     from pathlib import Path
 
     from eps_rt.artifact import load_artifact
-    from eps_rt.bench import run_bench
+    from eps_rt.bench import run_bench, service_config
     from eps_rt.benchbus import check_bus, check_real_bus
     from eps_rt.benchphase import PHASES
     from eps_rt.benchreport import format_table, target_line, verdict
@@ -55,12 +79,18 @@ def _run(args: argparse.Namespace) -> int:
                           f"{', '.join(PHASES)})")
     if not (args.duration > 0 and math.isfinite(args.duration)):
         raise ConfigError(f"--duration {args.duration}: must be > 0 s (and finite)")
-    if not 500 <= args.rate <= 2000:
+    if args.rate is not None and not 500 <= args.rate <= 2000:
         raise ConfigError(f"--rate {args.rate}: must be within 500..2000 Hz")
-    if args.duration * args.rate < MIN_CYCLES:     # else a table of nan and a nan verdict
+    if args.controller is not None and not args.controller.strip():
+        raise ConfigError(f"--controller {args.controller!r}: name an artifact or give a path")
+    # the rate and controller the service phases run: the flags where given, else what
+    # `eps-rt run --config FILE` takes (the file, EPS_RT_SERVICE_*, $EPS_RT_CONFIG); a bad
+    # file is refused now with its one-line reason, not by the first phase's service
+    settings = service_config(args.config, args.rate, args.controller)
+    rate, controller = settings.rate_hz, settings["service.controller"]
+    if args.duration * rate < MIN_CYCLES:     # else a table of nan and a nan verdict
         raise ConfigError(f"--duration {args.duration:g}: a phase needs at least {MIN_CYCLES} "
-                          f"cycles for a p99 ({MIN_CYCLES / args.rate:g} s at "
-                          f"{args.rate:g} Hz)")
+                          f"cycles for a p99 ({MIN_CYCLES / rate:g} s at {rate:g} Hz)")
     if not 0 <= args.peer_priority <= 99:
         raise ConfigError(f"--peer-priority {args.peer_priority}: must be within 0..99")
     if args.plot:
@@ -75,17 +105,17 @@ def _run(args: argparse.Namespace) -> int:
             raise ConfigError(f"-i {args.interface}: not a python-can interface (choose from "
                               f"{', '.join(sorted(VALID_INTERFACES))})")
     check_real_bus(args.interface, args.channel, args.real_bus)
-    if args.config:
-        from eps_rt.config import load_config
-
-        # a bad file: refused now with its one-line reason, not by the first phase's service
-        load_config({"service.rate_hz": args.rate}, file=args.config)   # at the bench's rate
     # a missing or bad artifact: refused now, not by the service of the first phase minutes
     # later (a misspelt name once benched a stand-in PI instead, with a note on stderr);
     # only the service phases run one: without them the default is not checked ('--phases
     # sleep,c --rate 1250' was refused on the 1 ms DEFAULT), a controller named still is
-    if args.controller != "default" or any(p in ("service", "service_nolog") for p in phases):
-        load_artifact(args.controller, expected_dt_s=1.0 / args.rate)
+    service = any(p in ("service", "service_nolog") for p in phases)
+    if controller != "default" or service:
+        load_artifact(controller, expected_dt_s=1.0 / rate)
+    used = (f"{rate:g} Hz ({_source(settings, 'service.rate_hz', '--rate')})"
+            + (f", controller {_controller_name(controller)} "
+               f"({_source(settings, 'service.controller', '--controller')})"
+               if service else ""))
 
     def say(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
@@ -96,11 +126,12 @@ def _run(args: argparse.Namespace) -> int:
                 for name in STOP_SIGNALS        # one ignored stays so: `nohup eps-rt bench`
                 if signal.getsignal(getattr(signal, name)) is not signal.SIG_IGN}
     try:
-        results = run_bench(duration_s=args.duration, rate_hz=args.rate, phases=phases,
-                            controller=args.controller, peer=args.peer,
+        results = run_bench(duration_s=args.duration, rate_hz=rate, phases=phases,
+                            controller=controller, peer=args.peer,
                             plot=args.plot or None, say=say,
                             peer_priority=args.peer_priority, interface=args.interface,
-                            channel=args.channel, config=args.config)
+                            channel=args.channel, config=args.config,
+                            intro=f"bench: {used}")
     except _Terminated as stop:
         print(f"error: stopped by {signal.Signals(stop.signum).name} before the bench ended: "
               f"no result (the phase's processes were stopped and its files removed)",
@@ -112,11 +143,13 @@ def _run(args: argparse.Namespace) -> int:
     status, verdict_line = verdict(results)
     results["verdict"] = verdict_line
     results["exit_status"] = status
+    results["rate_hz_from"] = _source(settings, "service.rate_hz", "--rate")
+    results["controller_from"] = _source(settings, "service.controller", "--controller")
     if args.json:
         print(json.dumps(results, indent=1))
         return status
     load0, load1 = results["load_average_start"][0], results["load_average_end"][0]
-    print(f"eps-rt bench: {args.rate:g} Hz, {args.duration:g} s per phase, "
+    print(f"eps-rt bench: {used}, {args.duration:g} s per phase, "
           f"{results['cpus']} CPUs, load average {load0:.2f} -> {load1:.2f}, bus "
           f"{results['bus']}")
     print(format_table(results["rows"]))
@@ -172,22 +205,27 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                              "this only socketcan vcan*/vxcan* are accepted")
     parser.add_argument("--duration", type=float, default=60.0, metavar="S",
                         help="seconds per phase [s] (60)")
-    parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
-                        help="loop rate [Hz] (1000)")
+    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help="loop rate [Hz] (default: the service.rate_hz eps-rt run would "
+                             "take: of --config, EPS_RT_SERVICE_RATE_HZ or $EPS_RT_CONFIG, "
+                             "else 1000); the rate used and where it came from are printed")
     parser.add_argument("--phases", default="service,service_nolog,sleep,c,c_rt",
                         help="comma-separated subset of service, service_nolog, sleep, c, c_rt")
-    parser.add_argument("--controller", default="default", metavar="NAME|PATH",
-                        help="controller artifact of the service phases (default: the one "
-                             "controllers/artifacts/DEFAULT names); its dt must be 1/--rate")
+    parser.add_argument("--controller", default=None, metavar="NAME|PATH",
+                        help="controller artifact of the service phases (default: the "
+                             "service.controller eps-rt run would take: of --config, "
+                             "EPS_RT_SERVICE_CONTROLLER or $EPS_RT_CONFIG, else the one "
+                             "controllers/artifacts/DEFAULT names); its dt must be 1/--rate; "
+                             "printed with the rate")
     parser.add_argument("--config", default=None, metavar="FILE.toml", type=path_arg,
                         help="run config of the service phases (`eps-rt run --config`), e.g. "
                              "the bench PC's [rt] settings: spin_us, cpu, priority (its cpu "
                              "pins the C loops too, and the C loop with real-time settings "
                              "takes its sched_fifo, priority, mlockall and timer_slack_ns, as "
-                             "the environment's EPS_RT_RT_* give them); the bench's own rate, "
-                             "reference, "
-                             "duration, controller, log (--log or none) and bus win over the "
-                             "file")
+                             "the environment's EPS_RT_RT_* give them), and its "
+                             "service.rate_hz and service.controller where --rate and "
+                             "--controller are not given; the bench's own reference, "
+                             "duration, log (--log or none) and bus win over the file")
     parser.add_argument("--peer", choices=("auto", "sim", "scripted"), default="auto",
                         help="closed-loop peer: eps-sim run (auto when bench_sim is "
                              "installed) or the scripted eps_rt.peer")
@@ -206,5 +244,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                              "compute_p50_us, compute_p99_us, log_drops, steal, "
                              "load_average, notes; lateness and compute in us), ratios, "
                              "targets and sim_targets (each key: [value, target, met]), "
-                             "host_floor, plot, verdict, exit_status")
+                             "host_floor, plot, verdict, exit_status, rate_hz_from and "
+                             "controller_from (where the rate and controller came from: "
+                             "--rate, service.rate_hz of FILE, EPS_RT_SERVICE_RATE_HZ, "
+                             "default)")
     parser.set_defaults(func=_run)
