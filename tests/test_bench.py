@@ -874,3 +874,67 @@ def test_the_service_phase_runs_at_the_rate_and_controller_of_the_config(
     assert captured.err.splitlines()[0] == (
         f"bench: 500 Hz (service.rate_hz of {pc}), controller {tmp_path / 'pid_2ms.json'} "
         f"(service.controller of {pc})")
+
+
+def test_a_bench_that_cannot_run_prints_its_json_too(capsys, tmp_path: Path) -> None:
+    """The README: --json carries the verdict and status, for CI. A bench that could not run
+    (exit 1) printed nothing on stdout, so a CI job's json.loads failed on an empty string
+    instead of reading the status and the reason. Bad input and a phase that cannot run now
+    print {exit_status, error} on stdout, and the one error line on stderr as before."""
+    import json
+    import os
+
+    from eps_rt.cli import main
+
+    assert main(["bench", "--phases", "sleep", "--duration", "0.05", "--json"]) == 1
+    captured = capsys.readouterr()
+    error = "--duration 0.05: a phase needs at least 100 cycles for a p99 (0.1 s at 1000 Hz)"
+    assert json.loads(captured.out) == {"exit_status": 1, "error": error}
+    assert captured.err.strip().splitlines() == [f"error: {error}"]
+    done = subprocess.run([sys.executable, "-m", "eps_rt.cli", "bench", "--phases", "c",
+                           "--duration", "0.2", "--plot", "", "--json"], capture_output=True,
+                          text=True, env={**os.environ, "PATH": str(tmp_path)}, timeout=120)
+    assert done.returncode == 1
+    assert json.loads(done.stdout) == {
+        "exit_status": 1, "error": "no C compiler (cc) found: install gcc or skip the c phases"}
+    assert done.stderr.strip().splitlines() == [
+        "error: no C compiler (cc) found: install gcc or skip the c phases"]
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
+@pytest.mark.parametrize(("name", "status", "message"), [
+    ("SIGTERM", 143, "stopped by SIGTERM before the bench ended: no result (the phase's "
+                     "processes were stopped and its files removed)"),
+    ("SIGINT", 130, "interrupted"),
+])
+def test_a_json_bench_stopped_prints_its_status_as_json(tmp_path: Path, name: str,
+                                                       status: int, message: str) -> None:
+    """`timeout 600 eps-rt bench --json` in CI, or Ctrl-C: the stopped bench's status and
+    reason on stdout, as JSON (before: nothing)."""
+    import json
+    import os
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "eps_rt.cli", "bench", "--phases", "c",
+                             "--duration", "600", "--plot", "", "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "TMPDIR": str(tmp_path)})
+    try:
+        give_up = time.monotonic() + 120
+        while not _c_loops_in(tmp_path):
+            assert proc.poll() is None and time.monotonic() < give_up, proc.communicate()
+            time.sleep(0.1)
+        proc.send_signal(getattr(signal, name))
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == status, err
+        assert json.loads(out) == {"exit_status": status, "error": message}
+        assert err.strip().splitlines()[-1] == (message if status == 130 else
+                                                f"error: {message}")
+        assert _c_loops_in(tmp_path) == [] and list(tmp_path.iterdir()) == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        for pid in _c_loops_in(tmp_path):
+            os.kill(pid, signal.SIGKILL)

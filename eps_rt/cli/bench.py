@@ -58,7 +58,31 @@ def _controller_name(controller: str) -> str:
     return f"default ({default_controller_name()})"
 
 
+def _no_result(status: int, error: str) -> None:
+    """``--json``'s object for a bench with no result (bad input or a phase that could not
+    run: 1; stopped: 129, 130, 143): the status and the one-line error, so that a CI job
+    reading stdout gets JSON on every way out, not an empty stdout."""
+    print(json.dumps({"exit_status": status, "error": error}, indent=1), flush=True)
+
+
 def _run(args: argparse.Namespace) -> int:
+    """The bench; with ``--json`` a run that ends with no result prints :func:`_no_result`
+    too (the error line goes to stderr as without ``--json``)."""
+    if not args.json:
+        return _bench(args)
+    from eps_rt.errors import EpsRtError
+
+    try:
+        return _bench(args)
+    except EpsRtError as error:         # the CLI's handler prints 'error: ...' and exits 1
+        _no_result(1, str(error))
+        raise
+    except KeyboardInterrupt:           # the CLI's handler prints 'interrupted', exits 130
+        _no_result(130, "interrupted")
+        raise
+
+
+def _bench(args: argparse.Namespace) -> int:
     import math
     from pathlib import Path
 
@@ -133,9 +157,11 @@ def _run(args: argparse.Namespace) -> int:
                             channel=args.channel, config=args.config,
                             intro=f"bench: {used}")
     except _Terminated as stop:
-        print(f"error: stopped by {signal.Signals(stop.signum).name} before the bench ended: "
-              f"no result (the phase's processes were stopped and its files removed)",
-              file=sys.stderr)
+        message = (f"stopped by {signal.Signals(stop.signum).name} before the bench ended: no "
+                   f"result (the phase's processes were stopped and its files removed)")
+        print(f"error: {message}", file=sys.stderr)
+        if args.json:
+            _no_result(128 + stop.signum, message)
         return 128 + stop.signum
     finally:
         for name, handler in previous.items():
@@ -247,5 +273,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                              "host_floor, plot, verdict, exit_status, rate_hz_from and "
                              "controller_from (where the rate and controller came from: "
                              "--rate, service.rate_hz of FILE, EPS_RT_SERVICE_RATE_HZ, "
-                             "default)")
+                             "default); a bench with no result (status 1, 129, 130, 143) "
+                             "prints only exit_status and error, the one-line error")
     parser.set_defaults(func=_run)
