@@ -440,6 +440,7 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
                           f"relative path is taken from the current directory, {Path.cwd()})"
                           ) from None
     out = Path(out_dir)
+    created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as error:
@@ -472,4 +473,6 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
         except EpsRtError as error:
             errors.append(f"hinf_modified_fc: {error}")
             progress(f"error: hinf_modified_fc: {error}")
+    if created and not any(out.iterdir()):
+        out.rmdir()     # nothing written: no empty folder left behind for a refused build
     return results, errors

@@ -116,7 +116,9 @@ def test_strict_refuses_a_controller_that_misses_table2(tmp_path: Path) -> None:
     assert line.startswith("error: pid: misses Table 2 on the nonlinear model (")
     assert line.endswith("); not written (--strict)")
     assert "sine_3hz sine_max_deviation_nm" in line  # the dry-friction miss (README)
-    assert not list(out_dir.glob("*.json"))
+    # nothing written: no folder made for it, and no table head without a row
+    assert not out_dir.exists()
+    assert out.stdout == ""
 
 
 def test_a_fixed_order_controller_with_misses_is_not_said_to_have_had_its_orders_searched(

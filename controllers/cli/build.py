@@ -29,7 +29,8 @@ def _run(args: argparse.Namespace) -> int:
     written: list = []
     results, errors = build(names, args.design, out, progress, strict=args.strict,
                             params_path=args.params, written=written)
-    print(f"{'controller':<14} {'order':>9} {'gamma':>7}  Table 2 on the nonlinear model")
+    if results:
+        print(f"{'controller':<14} {'order':>9} {'gamma':>7}  Table 2 on the nonlinear model")
     for r in results:
         d = r.controller.design
         gamma = f"{d['gamma']:.3g}" if "gamma" in d else "-"
