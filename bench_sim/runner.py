@@ -40,10 +40,10 @@ COMMAND_ID = 0x0A4
 
 
 def _writer_process(path: str, queue: Any) -> None:
-    from eps_rt.mcaplog import TOPIC_EVENT, TOPIC_SIM_STATE, LogWriter
+    from eps_rt.mcaplog import SIMULATOR_TOPICS, TOPIC_EVENT, TOPIC_SIM_STATE, LogWriter, topics_of
 
     try:
-        log_writer = LogWriter(path)
+        log_writer = LogWriter(path, topics_of(SIMULATOR_TOPICS))
     except LogError as error:  # one line from the child too; the parent reports the exit code
         print(f"error: {error}", file=sys.stderr, flush=True)
         raise SystemExit(1) from None
@@ -71,7 +71,7 @@ class SimStateLog:
     """
 
     def __init__(self, path: str | Path, every: int = 1, background: bool = False) -> None:
-        from eps_rt.mcaplog import LogWriter, encode_record
+        from eps_rt.mcaplog import SIMULATOR_TOPICS, LogWriter, encode_record, topics_of
 
         self._encode = encode_record
         self.every = max(1, int(every))
@@ -92,7 +92,7 @@ class SimStateLog:
         else:
             self._queue = None
             self._proc = None
-            self._writer = LogWriter(path)
+            self._writer = LogWriter(path, topics_of(SIMULATOR_TOPICS))
 
     def track(self, ecu: SimulatedEcu, t_ns: int) -> None:
         """``/eps/event`` records of what changed at this period: ``scenario_start`` (an

@@ -408,7 +408,9 @@ def writer_main(spec: Mapping[str, Any]) -> int:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(ring.path)
     extra = list(spec["extra_topics"].items())
-    topics = dict(mcaplog.TOPICS)
+    # the service's channels, and the extra ones it writes (the demo's /sim/state); an
+    # empty /sim/state channel in every run's log showed up as a topic in Foxglove
+    topics = mcaplog.topics_of(mcaplog.SERVICE_TOPICS)
     for topic, _ in extra:
         topics.setdefault(topic, mcaplog.SIM_STATE_SCHEMA)
     done = dict.fromkeys(RINGS, 0)      # records of each ring handed to the MCAP writer

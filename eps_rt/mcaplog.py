@@ -166,6 +166,16 @@ TOPICS: dict[str, dict[str, Any]] = {
     TOPIC_SIM_STATE: SIM_STATE_SCHEMA,
 }
 """Topic name -> JSON Schema of every topic of the contract."""
+SERVICE_TOPICS = (TOPIC_CAN_RX, TOPIC_CAN_TX, TOPIC_CYCLE, TOPIC_EVENT)
+"""The channels of a service log (eps-rt run, hil, demo; the demo adds ``/sim/state``)."""
+SIMULATOR_TOPICS = (TOPIC_EVENT, TOPIC_SIM_STATE)
+"""The channels of a simulator log (``eps-sim run --log``)."""
+
+
+def topics_of(names: tuple[str, ...]) -> dict[str, dict[str, Any]]:
+    """``{topic: JSON Schema}`` of ``names`` (each one of :data:`TOPICS`), for
+    :class:`LogWriter`: a log declares the channels it writes, not every topic there is."""
+    return {name: TOPICS[name] for name in names}
 
 
 def frame_record(timestamp_s: float, arbitration_id: int, data: bytes, *,
