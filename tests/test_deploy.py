@@ -379,3 +379,68 @@ def test_the_vm_runner_refuses_a_bad_argument_before_it_starts_anything(
     assert done.returncode == 2, done.stderr
     assert done.stderr.strip().splitlines()[-1] == f"run_socketcan_tests.py: error: {line}"
     assert not cache.exists()                     # no job file, no initrd: nothing started
+
+
+_RUNNER_WITH_A_STAND_IN = """
+import sys
+sys.path.insert(0, {vm_dir!r})
+import run_socketcan_tests as runner
+# the VM's launch and console loop as run_vm runs them, on a harmless command in qemu's
+# place (booting the emulated guest takes minutes); the runner's main as it is
+stand_in = ["sh", "-c", "echo $$ > {pid_file}; exec sleep 600"]
+runner.run_vm = lambda *args, **kwargs: (runner.run_console(stand_in, 600.0), (0, ""))[1]
+sys.exit(runner.main(["--shell", "true"]))
+"""
+
+
+def _gone(pid: int) -> bool:
+    """The process has ended (no /proc entry, or a zombie its new parent has not reaped)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except (OSError, IndexError):
+        return True
+
+
+@pytest.mark.parametrize(("name", "status", "line"), [
+    ("SIGTERM", 143, "eps-vm: stopped by SIGTERM: the VM was stopped"),
+    ("SIGINT", 130, "eps-vm: interrupted: the VM was stopped"),
+    # tests/test_vm.py's subprocess.run timeout: no handler, no finally runs in the runner
+    ("SIGKILL", -9, None),
+])
+def test_qemu_does_not_outlive_a_stopped_vm_runner(tmp_path: Path, name: str, status: int,
+                                                   line: str | None) -> None:
+    """Before, a runner ended by SIGTERM (Python's default action) or SIGKILL left qemu
+    running on its own, 2 TCG CPUs busy until the guest's watchdog. Now SIGTERM is handled as
+    Ctrl-C (qemu killed in the finally, one line, 128 + the signal), and qemu is started
+    with PR_SET_PDEATHSIG, so the kernel kills it when the runner dies, whatever killed it."""
+    import signal
+    import time
+
+    pid_file = tmp_path / "qemu.pid"
+    script = _RUNNER_WITH_A_STAND_IN.format(vm_dir=str(VM_RUNNER.parent), pid_file=pid_file)
+    runner = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    qemu = None
+    try:
+        give_up = time.monotonic() + 60
+        while not (pid_file.exists() and pid_file.read_text().strip()):
+            assert runner.poll() is None and time.monotonic() < give_up, runner.communicate()
+            time.sleep(0.05)
+        qemu = int(pid_file.read_text())
+        assert not _gone(qemu)
+        runner.send_signal(getattr(signal, name))
+        out, err = runner.communicate(timeout=60)
+        assert runner.returncode == status, err
+        assert out == ""                        # no pytest output: the run did not end
+        if line is not None:
+            assert err.strip().splitlines() == [line]
+        give_up = time.monotonic() + 60         # the kernel's SIGKILL of the orphan
+        while not _gone(qemu) and time.monotonic() < give_up:
+            time.sleep(0.05)
+        assert _gone(qemu), f"the stand-in for qemu (pid {qemu}) outlived the runner"
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+            runner.communicate()
+        if qemu is not None and not _gone(qemu):
+            os.kill(qemu, signal.SIGKILL)

@@ -14,8 +14,9 @@ Usage::
     python deploy/vm/run_socketcan_tests.py -- -k candump   # extra pytest arguments
 
 Exit status: the in-VM pytest's exit status (0-5); 75 when the VM could not run (missing qemu or
-kernel, boot failure, timeout); the reason is printed on stderr. Needs, on Debian:
-``apt-get install qemu-system-x86 linux-image-amd64 initramfs-tools can-utils``.
+kernel, boot failure, timeout); the reason is printed on stderr; 130 Ctrl-C, 143 SIGTERM,
+129 SIGHUP (qemu stopped). qemu dies with the runner, also when the runner is SIGKILLed.
+Needs, on Debian: ``apt-get install qemu-system-x86 linux-image-amd64 initramfs-tools can-utils``.
 
 On a bench PC with a real vcan0 none of this is needed: ``pytest -m socketcan``.
 """
@@ -23,17 +24,21 @@ On a bench PC with a real vcan0 none of this is needed: ``pytest -m socketcan``.
 from __future__ import annotations
 
 import argparse
+import ctypes
+import functools
 import hashlib
 import math
 import os
 import re
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import BinaryIO
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent.parent
@@ -194,6 +199,65 @@ def qemu_command(kernel: Path, initrd: Path, job: Path, guest_timeout_s: float,
             "-kernel", str(kernel), "-initrd", str(initrd), "-append", append]
 
 
+PR_SET_PDEATHSIG = 1
+"""prctl(2) option: the signal the kernel sends this process when its parent dies."""
+
+
+def _die_with(parent: int) -> None:
+    """``preexec_fn`` of qemu: SIGKILL it when the runner dies, however it dies (SIGKILL from
+    tests/test_vm.py's subprocess.run timeout included, where no ``finally`` runs). Were the
+    runner gone already between the fork and the prctl, qemu ends at once."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0 or os.getppid() != parent:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def launch(command: list[str]) -> subprocess.Popen:
+    """Start qemu (``command``) with its serial console on a pipe; it dies with the runner."""
+    return subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT,
+                            preexec_fn=functools.partial(_die_with, os.getpid()))
+
+
+def run_console(command: list[str], timeout_s: float,
+                log: BinaryIO | None = None) -> tuple[bytes, int]:
+    """:func:`launch` ``command``, collect its console until it exits; (console, status).
+
+    Raises
+    ------
+    VmError
+        Still running ``timeout_s`` seconds after the start. On that, any other error, Ctrl-C
+        or a stop signal (:func:`_on_stop_signal`) qemu is killed before this returns: no VM
+        is left running on its own.
+    """
+    proc: subprocess.Popen | None = None
+    try:
+        proc = launch(command)
+        deadline = time.monotonic() + timeout_s
+        assert proc.stdout is not None
+        os.set_blocking(proc.stdout.fileno(), False)
+        buffer = b""
+        while True:
+            chunk = proc.stdout.read()
+            if chunk:
+                buffer += chunk
+                if log:
+                    log.write(chunk)
+                    log.flush()
+            elif proc.poll() is not None:
+                break
+            else:
+                time.sleep(0.05)
+            if time.monotonic() > deadline:
+                raise VmError(f"VM did not finish within {timeout_s:.0f} s "
+                              f"(last console: {_tail(buffer)!r})")
+        return buffer, proc.returncode
+    finally:
+        if proc is not None and proc.poll() is None:    # the timeout, an error, Ctrl-C:
+            proc.kill()                                 # no VM left running on its own
+            proc.wait()
+
+
 def run_vm(pytest_args: list[str], timeout_s: float, console_log: Path | None = None,
            repo: Path = REPO, shell: str | None = None) -> tuple[int, str]:
     """Boot the VM, run the socketcan tests, return (in-VM pytest status, output between markers).
@@ -213,33 +277,10 @@ def run_vm(pytest_args: list[str], timeout_s: float, console_log: Path | None = 
     command = qemu_command(kernel, initrd, job, guest_timeout_s=max(timeout_s - 20, 30),
                            repo=repo)
     lines: list[str] = []
-    proc: subprocess.Popen | None = None
     try:
-        proc = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + timeout_s
-        assert proc.stdout is not None
-        os.set_blocking(proc.stdout.fileno(), False)
-        buffer = b""
-        while True:
-            chunk = proc.stdout.read()
-            if chunk:
-                buffer += chunk
-                if log:
-                    log.write(chunk)
-                    log.flush()
-            elif proc.poll() is not None:
-                break
-            else:
-                time.sleep(0.05)
-            if time.monotonic() > deadline:
-                raise VmError(f"VM did not finish within {timeout_s:.0f} s "
-                              f"(last console: {_tail(buffer)!r})")
+        buffer, qemu_status = run_console(command, timeout_s, log)
         text = buffer.decode("utf-8", "replace").replace("\r\n", "\n")
     finally:
-        if proc is not None and proc.poll() is None:    # the timeout, an error, Ctrl-C:
-            proc.kill()                                 # no VM left running on its own
-            proc.wait()
         if log:
             log.close()
         job.unlink(missing_ok=True)
@@ -253,12 +294,33 @@ def run_vm(pytest_args: list[str], timeout_s: float, console_log: Path | None = 
             return int(match.group(1)), "\n".join(lines)
         if inside:
             lines.append(line)
-    raise VmError(f"VM exited (qemu status {proc.returncode}) without the end marker "
+    raise VmError(f"VM exited (qemu status {qemu_status}) without the end marker "
                   f"(last console: {_tail(buffer)!r})")
 
 
 def _tail(buffer: bytes, n_chars: int = 600) -> str:
     return buffer[-n_chars:].decode("utf-8", "replace")
+
+
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+"""Signals that stop the runner as Ctrl-C does (``kill``, ``timeout``, a cancelled CI job;
+the ssh session dropped): qemu killed, the job file removed, 128 + the signal's number."""
+
+
+class _Stopped(BaseException):
+    """A stop signal, raised in the main thread so that every ``finally`` runs (as Ctrl-C's
+    KeyboardInterrupt); Python's default action ended the runner at once and qemu ran on
+    until the guest's own watchdog."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _on_stop_signal(signum: int, frame: object) -> None:
+    for stop in (*STOP_SIGNALS, signal.SIGINT):     # a second one must not cut the clean-up
+        signal.signal(stop, signal.SIG_IGN)
+    raise _Stopped(signum)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -279,12 +341,22 @@ def main(argv: list[str] | None = None) -> int:
         except OSError as error:
             parser.error(f"--console-log {args.console_log}: {error.strerror}")
     started = time.monotonic()
+    for stop in STOP_SIGNALS:           # one ignored stays so: `nohup run_socketcan_tests.py`
+        if signal.getsignal(stop) is not signal.SIG_IGN:
+            signal.signal(stop, _on_stop_signal)
     try:
         status, output = run_vm(args.pytest_args, args.timeout, args.console_log,
                                 shell=args.shell)
     except VmError as error:
         print(f"error: {error}", file=sys.stderr)
         return EXIT_VM_FAILED
+    except KeyboardInterrupt:
+        print("eps-vm: interrupted: the VM was stopped", file=sys.stderr)
+        return 128 + signal.SIGINT
+    except _Stopped as stop:
+        print(f"eps-vm: stopped by {signal.Signals(stop.signum).name}: the VM was stopped",
+              file=sys.stderr)
+        return 128 + stop.signum
     print(output)
     print(f"eps-vm: in-VM pytest exit status {status}, VM run {time.monotonic() - started:.0f} s",
           file=sys.stderr)
