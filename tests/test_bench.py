@@ -849,6 +849,15 @@ def test_an_unset_rate_and_controller_come_from_the_config(tmp_path: Path, capsy
     assert main([*base, "--rate", "1000"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "does not match the loop period 0.001 s" in err[0], err
+    # the default controller is named by the artifact DEFAULT names
+    from eps_rt.bench import service_config
+    from eps_rt.cli.bench import _controller_used
+    from eps_rt.resources import default_controller_name
+
+    assert _controller_used(service_config(), "default") == (
+        f"{default_controller_name()} (the default: controllers/artifacts/DEFAULT)")
+    assert _controller_used(service_config(str(pc), 1000.0, "default"), "default") == (
+        f"{default_controller_name()} (default, from --controller)")
 
 
 @pytest.mark.netns

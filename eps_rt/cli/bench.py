@@ -49,13 +49,19 @@ def _source(settings: Config, key: str, flag: str) -> str:
     return source.removeprefix("env ")
 
 
-def _controller_name(controller: str) -> str:
-    """``default (hinf_modified)`` for the default, else the name or path as given."""
+def _controller_used(settings: Config, controller: str) -> str:
+    """The controller benched and where it came from: ``pid (--controller)``, and for the
+    default the artifact it names, ``hinf_modified (the default: controllers/artifacts/
+    DEFAULT)``."""
+    source = _source(settings, "service.controller", "--controller")
     if controller != "default":
-        return controller
+        return f"{controller} ({source})"
     from eps_rt.resources import default_controller_name
 
-    return f"default ({default_controller_name()})"
+    name = default_controller_name()
+    if source == "default":
+        return f"{name} (the default: controllers/artifacts/DEFAULT)"
+    return f"{name} (default, from {source})"
 
 
 def _no_result(status: int, error: str) -> None:
@@ -137,9 +143,7 @@ def _bench(args: argparse.Namespace) -> int:
     if controller != "default" or service:
         load_artifact(controller, expected_dt_s=1.0 / rate)
     used = (f"{rate:g} Hz ({_source(settings, 'service.rate_hz', '--rate')})"
-            + (f", controller {_controller_name(controller)} "
-               f"({_source(settings, 'service.controller', '--controller')})"
-               if service else ""))
+            + (f", controller {_controller_used(settings, controller)}" if service else ""))
 
     def say(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
