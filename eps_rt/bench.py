@@ -64,27 +64,33 @@ from eps_rt.timing import LatencyStats
 
 
 def _peer_command(peer: str, duration_s: float, priority: int,
-                  summary_path: Path, bus: list[str]) -> tuple[list[str], str]:
+                  summary_path: Path, bus: list[str], rate_hz: float = 1000.0
+                  ) -> tuple[list[str], str]:
     # chrt as a normal user fails and the peer would never start: only where root
     fifo = priority > 0 and shutil.which("chrt") is not None and os.geteuid() == 0
     chrt = ["chrt", "-f", str(priority)] if fifo else []
-    cmd, label = _peer_argv(peer, duration_s, bus, summary_path)
+    cmd, label = _peer_argv(peer, duration_s, bus, summary_path, rate_hz)
     return [*chrt, *cmd], label + (f", SCHED_FIFO {priority}" if chrt else
                                    ", normal scheduling (not root)" if priority > 0 else "")
 
 
 def _peer_argv(peer: str, duration_s: float, bus: list[str],
-               summary_path: Path) -> tuple[list[str], str]:
+               summary_path: Path, rate_hz: float = 1000.0) -> tuple[list[str], str]:
+    """The peer's command line: it sends its sensor frames at the service's rate (a 500 Hz
+    bench with a 1 kHz peer handed the service two frames of each kind per cycle)."""
+    rate = ["--rate", f"{rate_hz:g}"]
     if peer in ("auto", "sim"):
         import importlib.util
 
         if importlib.util.find_spec("bench_sim.cli.run") is not None:
-            return ([sys.executable, "-m", "bench_sim.cli", "run", *bus, "--scenario", "hold",
-                     "--duration", str(duration_s + 30), "--summary-json", str(summary_path)],
+            return ([sys.executable, "-m", "bench_sim.cli", "run", *bus, *rate, "--scenario",
+                     "hold", "--duration", str(duration_s + 30), "--summary-json",
+                     str(summary_path)],
                     "eps-sim run (nonlinear plant)")
         if peer == "sim":
             raise BenchError("--peer sim: bench_sim is not installed")
-    return ([sys.executable, "-m", "eps_rt.peer", *bus, "--duration", str(duration_s + 30)],
+    return ([sys.executable, "-m", "eps_rt.peer", *bus, *rate, "--duration",
+             str(duration_s + 30)],
             "scripted peer (eps_rt.peer)")
 
 
@@ -133,7 +139,7 @@ def service_phase(ns: NetNamespace | DirectBus, *, controller: str, duration_s: 
     peer_summary_path = workdir / f"{name}_peer.json"
     bus = bus_args(ns)
     peer_cmd, peer_label = _peer_command(peer, duration_s, peer_priority, peer_summary_path,
-                                         bus)
+                                         bus, rate_hz)
     # stderr to files, not pipes: nobody reads a pipe while the phase runs, and the peer's
     # progress line every 5 s would fill one (64 KiB) and block it in a long phase
     peer_err_path = workdir / f"{name}_peer.stderr"

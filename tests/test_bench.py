@@ -947,3 +947,14 @@ def test_a_json_bench_stopped_prints_its_status_as_json(tmp_path: Path, name: st
             proc.communicate()
         for pid in _c_loops_in(tmp_path):
             os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("peer", ["sim", "scripted"])
+def test_the_peer_sends_at_the_rate_the_service_is_benched_at(tmp_path: Path, peer: str) -> None:
+    """A 500 Hz bench started its peer at the peer's own 1 kHz: the service got 2084 sensor
+    frames in 2 s (helper-50), two of each kind per cycle to receive and drop."""
+    from eps_rt.bench import _peer_command
+
+    for rate_hz in (500.0, 2000.0):
+        cmd, _ = _peer_command(peer, 1.0, 0, tmp_path / "s.json", ["-i", "virtual"], rate_hz)
+        assert cmd[cmd.index("--rate") + 1] == f"{rate_hz:g}"
