@@ -159,13 +159,15 @@ class LatencyStats:
         return np.array(self._counts, dtype=np.int64)
 
     def percentile_us(self, q: float) -> float:
-        """Upper edge of the bin holding quantile ``q`` (0..100) [µs]; NaN when empty."""
+        """Upper bound of quantile ``q`` (0..100) [µs]: the upper edge of the bin holding it,
+        or the largest value seen where that is lower (the top bin's edge lies above every
+        value: a p99 of 3 µs beside a max of 2.4 µs); NaN when empty."""
         if self.n == 0:
             return float("nan")
         rank = q / 100.0 * self.n
         cum = np.cumsum(self._counts)
         b = int(np.searchsorted(cum, max(rank, 1), side="left"))
-        return float(b + 1) if b < self.max_us else self.max_seen_us
+        return min(float(b + 1), self.max_seen_us) if b < self.max_us else self.max_seen_us
 
     def summary(self) -> dict[str, float]:
         """n, mean, p50, p99, p99.9, max [µs]."""

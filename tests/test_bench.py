@@ -63,7 +63,8 @@ def test_table_and_targets() -> None:
     for v in [1_000] * 990 + [80_000] * 10:                 # 1 us, and 1 % at 80 us
         stats.add(v)
     row = PhaseResult("service", stats, missed=1, compute=stats, log_drops=0).row()
-    assert row["p99_us"] == 2.0 and row["p999_us"] == 81.0 and row["missed_ratio"] == 1 / 1001
+    # p99.9 in the top bin: its upper edge 81 us lies above every value, the max 80 us bounds it
+    assert row["p99_us"] == 2.0 and row["p999_us"] == 80.0 and row["missed_ratio"] == 1 / 1001
     checks = targets_check(row)
     assert checks["p99_us"] == (2.0, 50.0, True)
     assert checks["missed_ratio"][2] is False              # 1e-3 > 1e-4
@@ -84,9 +85,10 @@ def test_host_floor_names_what_the_c_loop_itself_misses() -> None:
     assert host_floor({}) is None                          # no C phase run: nothing to say
     busy = phase("c_rt", [2.0] * 980 + [1200.0] * 20, 3)   # p99 1.2 ms, 3 of 1003 missed
     line = host_floor({"c_rt": busy})
-    assert line is not None and "wake-up lateness p99 1201 us > 50 us" in line
+    # p99 in the top bin: bounded by the largest value, 1200 us
+    assert line is not None and "wake-up lateness p99 1200 us > 50 us" in line
     assert "24 % steal" in line
-    assert "missed deadlines 0.002991 > 0.0001" in line and "p99.9 1201 us > 500 us" in line
+    assert "missed deadlines 0.002991 > 0.0001" in line and "p99.9 1200 us > 500 us" in line
 
 
 def test_the_simulators_send_lateness_is_a_row_with_its_own_target() -> None:
@@ -99,7 +101,8 @@ def test_the_simulators_send_lateness_is_a_row_with_its_own_target() -> None:
     assert result is not None and result.name == "sim"
     row = result.row()
     assert (row["cycles"], row["missed"]) == (1000, 2)
-    assert (row["p99_us"], row["p999_us"], row["max_us"]) == (57.0, 301.0, 300.4)
+    # p99.9 in the top bin (300 us): no higher than the largest send, 300.4 us
+    assert (row["p99_us"], row["p999_us"], row["max_us"]) == (57.0, 300.4, 300.4)
     assert targets_check(row, SIM_TARGETS) == {"p99_us": (57.0, 200.0, True)}
     assert "eps-sim run, send (peer)" in format_table([row])
     assert peer_result({"mode": "lockstep", "overruns": 0}) is None   # no wall clock: no row
@@ -189,17 +192,18 @@ def _row(name: str, late_us: list[float], missed: int = 0, log_drops: int | None
 def test_each_target_line_names_what_it_measures_with_value_and_unit() -> None:
     from eps_rt.benchreport import target_line
 
-    # 5000 cycles: 1 % woke 642.5 us late (p99 643 us), 32 deadlines missed
+    # 5000 cycles: 1 % woke 642.5 us late (p99 642.5 us, the largest value, printed 642), 32
+    # deadlines missed; every compute 80.2 us (p99 80.2, printed 80)
     row = _row("service", [0.5] * 4949 + [642.5] * 51, missed=32, log_drops=0,
                compute_us=[80.2] * 5000)
     checks = targets_check(row)
     lines = [target_line(k, *v, row) for k, v in checks.items()]
     assert lines == [
-        "target wake-up lateness p99: 643 us (target <= 50 us): MISSED",
-        "target wake-up lateness p99.9: 643 us (target <= 500 us): MISSED",
+        "target wake-up lateness p99: 642 us (target <= 50 us): MISSED",
+        "target wake-up lateness p99.9: 642 us (target <= 500 us): MISSED",
         "target missed deadlines: 32 of 5032 deadlines (1 in 157) (target <= 1 in 10000): "
         "MISSED",
-        "target per-cycle compute p99: 81 us (target <= 100 us): met",
+        "target per-cycle compute p99: 80 us (target <= 100 us): met",
         "target log records dropped: 0 (target <= 0): met",
     ]
 
@@ -484,11 +488,11 @@ def test_a_measure_a_phase_did_not_take_is_not_judged() -> None:
 
 
 def test_the_compute_target_is_judged_on_the_99th_percentile() -> None:
-    """95 % of cycles compute in 10 us, 5 % in 200 us: p99 is 201 us (the 1 us bin's top),
-    over the 100 us target; p90 (10 us) would have met it."""
+    """95 % of cycles compute in 10 us, 5 % in 200 us: p99 is 200 us (its bin's top 201 us,
+    bounded by the largest value), over the 100 us target; p90 (10 us) would have met it."""
     row = _row("service", [1.0] * 1000, log_drops=0, compute_us=[10.0] * 950 + [200.0] * 50)
-    assert row["compute_p50_us"] == 11.0 and row["compute_p99_us"] == 201.0
-    assert targets_check(row)["compute_p99_us"] == (201.0, 100.0, False)
+    assert row["compute_p50_us"] == 11.0 and row["compute_p99_us"] == 200.0
+    assert targets_check(row)["compute_p99_us"] == (200.0, 100.0, False)
 
 
 def test_a_peer_summary_with_half_the_send_figures_gives_no_row() -> None:
@@ -782,7 +786,7 @@ def test_the_benchs_c_rt_loop_takes_the_configs_real_time_settings(tmp_path: Pat
     busy = _row("c_rt", [2.0] * 980 + [1200.0] * 20, missed=3)
     assert host_floor({"c_rt": busy}, settings) == (
         f"host: the C loop with the service's real-time settings ({settings}) misses too "
-        f"(wake-up lateness p99 1201 us > 50 us, wake-up lateness p99.9 1201 us > 500 us, "
+        f"(wake-up lateness p99 1200 us > 50 us, wake-up lateness p99.9 1200 us > 500 us, "
         f"missed deadlines 0.002991 > 0.0001): this machine sets the floor; judge the "
         f"service on a quieter one")
     # the defaults: what the service runs with when no [rt] is given

@@ -183,7 +183,7 @@ def test_negative_latencies_count_in_the_first_bin() -> None:
     stats.add(-5_000)
     stats.add(-1)
     assert stats.counts[0] == 2 and stats.counts[1:].sum() == 0
-    assert stats.percentile_us(100) == 1.0 and stats.histogram() == {"0": 2}
+    assert stats.percentile_us(100) == 0.0 and stats.histogram() == {"0": 2}
 
 
 def test_mean_from_a_histogram_by_hand() -> None:
@@ -202,7 +202,7 @@ def test_mean_from_a_histogram_by_hand() -> None:
     # the largest value in a fine bin: 5.75 us, and the other one of its bin in [5, 5.75] us
     fine = LatencyStats.from_histogram({"2": 1, "5": 2}, 5.75, max_us=10)
     assert fine.summary()["mean_us"] == pytest.approx((2.5 + 5.75 + 5.375) / 3, abs=1e-12)
-    assert fine.percentile_us(100) == 6.0 and stall.percentile_us(100) == 2500.0
+    assert fine.percentile_us(100) == 5.75 and stall.percentile_us(100) == 2500.0
 
 
 def test_mean_from_a_histogram_is_the_live_mean_to_half_a_bin() -> None:
@@ -252,8 +252,9 @@ def test_the_0th_percentile_is_the_smallest_values_bin() -> None:
     stats = LatencyStats(max_us=100)
     for value_ns in (5_200, 7_900, 7_100):
         stats.add(value_ns)
-    assert stats.percentile_us(0) == 6.0 and stats.percentile_us(100) == 8.0
-    assert stats.percentile_us(50) == 8.0                # rank 1.5: the second value's bin
+    assert stats.percentile_us(0) == 6.0 and stats.percentile_us(100) == 7.9
+    # rank 1.5: the second value's bin, 7 us, whose top 8 us lies above the largest value
+    assert stats.percentile_us(50) == 7.9
 
 
 def test_a_negative_bin_of_a_histogram_counts_in_the_first() -> None:
@@ -262,3 +263,23 @@ def test_a_negative_bin_of_a_histogram_counts_in_the_first() -> None:
     stats = LatencyStats.from_histogram({"-3": 2, "4": 1}, 4.5, max_us=10)
     assert stats.counts[0] == 2 and stats.counts[4] == 1 and stats.counts[-3] == 0
     assert stats.n == 3 and stats.percentile_us(50) == 1.0
+
+
+def test_a_percentile_is_an_upper_bound_no_higher_than_the_largest_value() -> None:
+    """The top of the bin holding the quantile, but never above the maximum: a short run
+    printed "lateness p50 1 us, p99 3 us, max 2 us" (the 2 us bin's top beside a 2.4 us max)."""
+    rng = np.random.default_rng(11)
+    for n in (3, 50, 2_000):
+        values_ns = np.round(rng.lognormal(1.0, 1.0, n) * 1000).astype(int)
+        stats = LatencyStats(max_us=100)
+        for v in values_ns:
+            stats.add(int(v))
+        top = float(values_ns.max()) / 1000.0
+        for q in (0.0, 50.0, 99.0, 99.9, 100.0):
+            p = stats.percentile_us(q)
+            exact = float(np.quantile(values_ns / 1000.0, q / 100.0, method="inverted_cdf"))
+            assert exact <= p <= top
+    short = LatencyStats()
+    for v in (1_200, 2_400, 2_100):
+        short.add(v)
+    assert short.summary()["p99_us"] == 2.4 == short.summary()["max_us"]
