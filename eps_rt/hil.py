@@ -59,8 +59,6 @@ class Terminated(KeyboardInterrupt):
     through the same withdrawal and the same ``interrupted`` exit of the command line."""
 
 
-def _raise_terminated(signum: int, frame: Any) -> None:
-    raise Terminated()
 
 
 @dataclass
@@ -208,15 +206,32 @@ class HilRunner:
             ``interrupted`` event logged.
         """
         main = threading.current_thread() is threading.main_thread()
-        previous = signal.signal(signal.SIGTERM, _raise_terminated) if main else None
+        self._stop_signal: int | None = None
+
+        def note(signum: int, frame: Any) -> None:
+            # only noted: raised at the next tick (_check_stop). Raised here, the exception
+            # could leave python-can's virtual-bus queue with its lock held, and the withdraw
+            # of _interrupted (and every other user of that bus) waited for it for ever
+            self._stop_signal = signum
+
+        previous = ({sig: signal.signal(sig, note) for sig in (signal.SIGINT, signal.SIGTERM)}
+                    if main else {})
         try:
             return self._run(progress)
         except KeyboardInterrupt as stop:
             self._interrupted("SIGTERM" if isinstance(stop, Terminated) else "SIGINT", main)
             raise
         finally:
-            if main:
-                signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, signal.SIG_DFL if handler is None else handler)
+
+    def _check_stop(self) -> None:
+        """Raise the signal noted since the last tick: SIGINT as KeyboardInterrupt, SIGTERM as
+        :class:`Terminated`."""
+        signum = getattr(self, "_stop_signal", None)
+        if signum is not None:
+            self._stop_signal = None
+            raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
 
     def _interrupted(self, signal_name: str, main: bool) -> None:
         """Log the interruption and withdraw the reference (``ReferenceValid = 0`` for
@@ -253,6 +268,7 @@ class HilRunner:
         first, started, ended = None, False, False
         while True:
             tick = ticker.wait()
+            self._check_stop()
             if first is None:          # the settle time starts at this deadline, t = 0
                 first = tick.index + n_settle   # n_settle deadlines later, however late
                 self.start_ns = tick.deadline_ns + n_settle * self.period_ns  # the wake-up
@@ -284,6 +300,7 @@ class HilRunner:
                          f"{m.name}: {k * dt_s:.1f} of {m.duration_s:g} s")
         end = time.monotonic() + 0.05
         while time.monotonic() < end:          # the last answers
+            self._check_stop()
             self.result.frames_received += len(self._drain())
             time.sleep(0.001)
         self.result.wall_time_s = time.monotonic() - wall0
