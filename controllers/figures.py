@@ -83,28 +83,59 @@ def loop_responses(p: EpsParams, art: Any, f_hz: np.ndarray, dt_s: float
     return {k: np.array(v) for k, v in out.items()}
 
 
-def plot_bode(p: EpsParams, artifacts: dict[str, Any], path: Path, dt_s: float) -> Path:
-    """|S|, |T| and |KS| of every controller over 0.1-500 Hz."""
+#: Lowest level drawn [dB] of each Bode panel: T down to -40 dB (the Table 2 band is 1 +- 0.2),
+#: S and KS down to -80 dB (a Tustin zero at z = -1 takes |KS| to -240 dB at Nyquist, which
+#: squashed every curve into the top fifth of the panel).
+DB_FLOOR = {"S": -80.0, "T": -40.0, "KS": -80.0}
+
+
+def bode_figure(p: EpsParams, artifacts: dict[str, Any], dt_s: float) -> Any:
+    """The figure of :func:`plot_bode` (matplotlib ``Figure``; axes S, T, KS top down).
+
+    Each panel spans its curves' peaks (3 dB above the highest, so a resonance is never cut
+    off) down to :data:`DB_FLOOR`. An artifact with a friction compensation is drawn as its
+    LTI part (the compensator is nonlinear), and its legend entry says so.
+    """
     plt = _plt()
     f = np.logspace(-1, math.log10(0.5 / dt_s * 0.999), 400)
     fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
+    keys = ("S", "T", "KS")
+    drawn: dict[str, list[np.ndarray]] = {k: [] for k in keys}
     for name, art in artifacts.items():
         r = loop_responses(p, art, f, dt_s)
-        for ax, key in zip(axes, ("S", "T", "KS"), strict=True):
-            ax.semilogx(f, 20 * np.log10(np.abs(r[key]) + 1e-300), label=name, lw=1.1)
+        label = name + (" (LTI part)" if getattr(art, "friction_compensation", None) else "")
+        for ax, key in zip(axes, keys, strict=True):
+            db = 20 * np.log10(np.abs(r[key]) + 1e-300)
+            drawn[key].append(db)
+            ax.semilogx(f, db, label=label, lw=1.1)
     labels = ("S = 1/(1 - L) [dB]", "T: reference -> torque [dB]",
               "KS: reference -> motor torque [dB]")
-    for ax, lab in zip(axes, labels, strict=True):
+    for ax, lab, key in zip(axes, labels, keys, strict=True):
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3, which="both")
-    axes[1].axhline(20 * math.log10(1.2), color="k", lw=0.6, ls=":")
+        if drawn[key]:
+            db = np.concatenate(drawn[key])
+            top = float(np.max(db)) + 3.0
+            if key == "T":
+                ax.set_ylim(DB_FLOOR[key], max(15.0, top))
+            else:
+                ax.set_ylim(max(float(np.min(db)), DB_FLOOR[key]) - 3.0, top)
+    axes[1].axhline(20 * math.log10(1.2), color="k", lw=0.6, ls=":",
+                    label="Table 2: 1 +- 0.2")
     axes[1].axhline(20 * math.log10(0.8), color="k", lw=0.6, ls=":")
-    axes[1].set_ylim(-40, 15)
     axes[0].legend(fontsize=8, ncol=2)
+    axes[1].legend(handles=axes[1].get_lines()[-2:-1], fontsize=8, loc="lower left")
     axes[-1].set_xlabel("frequency [Hz]")
     fig.suptitle(f"Sampled loops with the linear four-mass model ({1.0 / dt_s:g} Hz, one "
                  "sample delay)")
     fig.tight_layout()
+    return fig
+
+
+def plot_bode(p: EpsParams, artifacts: dict[str, Any], path: Path, dt_s: float) -> Path:
+    """|S|, |T| and |KS| of every controller over 0.1 Hz to Nyquist (:func:`bode_figure`)."""
+    plt = _plt()
+    fig = bode_figure(p, artifacts, dt_s)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
