@@ -23,9 +23,26 @@ def _plt() -> Any:
     return plt
 
 
-def plot_manoeuvre(comp: Comparison, model: str, manoeuvre: str, path: Path,
-                   t_window: tuple[float, float] | None = None, title: str = "") -> Path:
-    """Torque of every controller and the reference over one manoeuvre on one model."""
+def step_window(manoeuvre: str) -> tuple[float, float]:
+    """Time axis [s] of a step plot: 50 ms before the step to the record's end, so every
+    settling time the table reports (up to the record's end) lies inside the plot."""
+    from eps_rt.manoeuvres import get_manoeuvre
+
+    m = get_manoeuvre(manoeuvre)
+    return (max(0.0, m.t_step_s - 0.05), float(m.duration_s))
+
+
+def manoeuvre_figure(comp: Comparison, model: str, manoeuvre: str,
+                     t_window: tuple[float, float] | None = None, title: str = "") -> Any:
+    """The figure of :func:`plot_manoeuvre` (matplotlib ``Figure``: torque axes, command axes).
+
+    A reference step gets the Table 2 lines its figures are measured against (the overshoot
+    limit and the settling band around the final reference); a sine steering run gets its first
+    period shaded (its max deviation is taken after it).
+    """
+    from eps_rt.evaluation import BAND_NM, TABLE2
+    from eps_rt.manoeuvres import ReferenceStep, SineSteering, get_manoeuvre
+
     plt = _plt()
     fig, (ax, au) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True,
                                  gridspec_kw={"height_ratios": [3, 1.4]})
@@ -39,6 +56,21 @@ def plot_manoeuvre(comp: Comparison, model: str, manoeuvre: str, path: Path,
             ref_done = True
         ax.plot(s["t_s"], s["torque_nm"], lw=1.1, label=name)
         au.plot(s["t_s"], s["motor_torque_cmd_nm"], lw=0.9, label=name)
+    man = get_manoeuvre(manoeuvre)
+    if isinstance(man, ReferenceStep):
+        final = float(man.reference_nm(man.duration_s))
+        height = abs(final - float(man.reference_nm(0.0)))
+        limit = next((q.bound for q in TABLE2
+                      if (q.manoeuvre, q.figure) == (manoeuvre, "overshoot_nm")), None)
+        if limit is not None:
+            ax.axhline(final + limit, color="r", lw=0.8, ls=":",
+                       label=f"Table 2: overshoot <= {limit:g} Nm")
+        band = BAND_NM * height
+        ax.axhspan(final - band, final + band, color="0.85", alpha=0.5, lw=0,
+                   label=f"Table 2: settling band +-{band:g} Nm")
+    if isinstance(man, SineSteering):
+        ax.axvspan(0.0, 1.0 / man.frequency_hz, color="0.9", alpha=0.6, lw=0,
+                   label="first period (max deviation taken after it)")
     ax.set_ylabel("steering torque [Nm]")
     au.set_ylabel("motor torque cmd [Nm]")
     au.set_xlabel("time [s]")
@@ -49,6 +81,15 @@ def plot_manoeuvre(comp: Comparison, model: str, manoeuvre: str, path: Path,
     ax.legend(fontsize=8, ncol=2)
     ax.set_title(title or f"{manoeuvre} on the {model} model")
     fig.tight_layout()
+    return fig
+
+
+def plot_manoeuvre(comp: Comparison, model: str, manoeuvre: str, path: Path,
+                   t_window: tuple[float, float] | None = None, title: str = "") -> Path:
+    """Torque of every controller and the reference over one manoeuvre on one model, and
+    the motor-torque commands below (:func:`manoeuvre_figure`)."""
+    plt = _plt()
+    fig = manoeuvre_figure(comp, model, manoeuvre, t_window, title)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path

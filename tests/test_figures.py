@@ -77,3 +77,58 @@ def test_the_bode_panels_show_every_peak_and_a_readable_range() -> None:
     import matplotlib.pyplot as plt
 
     plt.close(fig)
+
+
+def _data_coords(ax, patch) -> np.ndarray:
+    """A patch's corners in the axes' data coordinates."""
+    return ax.transData.inverted().transform(
+        patch.get_transform().transform(patch.get_path().vertices))
+
+
+@pytest.fixture(scope="module")
+def linear_runs():
+    from controllers.compare import run_comparison
+
+    arts = {n: load_artifact(n) for n in ("hinf_modified", "pid")}
+    return run_comparison(arts, load_params(), DT, models=("linear",),
+                          manoeuvres=("step_1nm", "sine_steering_0.5hz_80kph"))
+
+
+def test_the_step_plot_spans_every_settling_time_and_draws_the_targets(linear_runs) -> None:
+    # Before: compare drew its step plots over 0.05-0.45 s; pid settles (linear model, tset
+    # 0.459 s after the 0.1 s step) at 0.559 s, outside the plot, so its miss could not be seen.
+    from controllers.figures import manoeuvre_figure, step_window
+
+    s = linear_runs.series[("pid", "linear")]["step_1nm"]
+    t, y = s["t_s"], s["torque_nm"]
+    outside = np.flatnonzero(np.abs(y - 1.0) > 0.05)    # by hand: the last sample off the band
+    settled_at = t[outside[-1] + 1]
+    assert 0.55 < settled_at < 0.57
+    assert step_window("step_1nm") == (0.05, 0.6)       # 0.6 s: the record's end
+    fig = manoeuvre_figure(linear_runs, "linear", "step_1nm", step_window("step_1nm"))
+    ax = fig.axes[0]
+    assert ax.get_xlim() == (0.05, 0.6) and ax.get_xlim()[1] >= settled_at
+    legend = [x.get_text() for x in ax.get_legend().get_texts()]
+    assert legend == ["reference", "hinf_modified", "pid", "Table 2: overshoot <= 0.1 Nm",
+                      "Table 2: settling band +-0.05 Nm"]
+    limit = next(line for line in ax.get_lines() if line.get_label().startswith("Table 2"))
+    assert list(limit.get_ydata()) == [1.1, 1.1]
+    band = next(p for p in ax.patches if p.get_label().startswith("Table 2"))
+    np.testing.assert_allclose(sorted({round(v, 9) for v in _data_coords(ax, band)[:, 1]}),
+                               [0.95, 1.05])
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def test_the_sine_steering_plot_shades_the_period_its_figure_leaves_out(linear_runs) -> None:
+    from controllers.figures import manoeuvre_figure
+
+    fig = manoeuvre_figure(linear_runs, "linear", "sine_steering_0.5hz_80kph")
+    ax = fig.axes[0]
+    span = next(p for p in ax.patches if p.get_label().startswith("first period"))
+    x = _data_coords(ax, span)[:, 0]
+    np.testing.assert_allclose([x.min(), x.max()], [0.0, 2.0], atol=1e-9)  # 1 / 0.5 Hz
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)

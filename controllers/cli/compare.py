@@ -21,7 +21,7 @@ def _run(args: argparse.Namespace) -> int:
         table3,
         write_report,
     )
-    from controllers.figures import plot_bode, plot_manoeuvre
+    from controllers.figures import plot_bode, plot_manoeuvre, step_window
     from controllers.montecarlo import run_montecarlo
     from eps_rt.artifact import load_artifact
     from eps_rt.errors import ConfigError
@@ -58,9 +58,10 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(f"cannot create the report folder {out}: {error.strerror}") from None
     comp = run_comparison(arts, p, dt, models, progress=progress)
     figures = {}
+    window = step_window("step_1nm")  # to the record's end: every tset the table gives
     if "nonlinear" in models:
         figures["Step responses, nonlinear model (paper Fig. 10)"] = plot_manoeuvre(
-            comp, "nonlinear", "step_1nm", out / "fig10_step_nonlinear.png", (0.05, 0.45),
+            comp, "nonlinear", "step_1nm", out / "fig10_step_nonlinear.png", window,
             "1 Nm reference step, nonlinear four-mass model with friction").name
         figures["Sine steering 0.5 Hz at 80 km/h, nonlinear model (paper Fig. 12)"] = \
             plot_manoeuvre(comp, "nonlinear", "sine_steering_0.5hz_80kph",
@@ -69,7 +70,8 @@ def _run(args: argparse.Namespace) -> int:
     for model in models:
         if model != "nonlinear":
             figures[f"Step responses, {model} model"] = plot_manoeuvre(
-                comp, model, "step_1nm", out / f"fig10_step_{model}.png", (0.05, 0.45)).name
+                comp, model, "step_1nm", out / f"fig10_step_{model}.png", window,
+                f"1 Nm reference step, {model} model").name
     figures["Bode plots of S, T and KS"] = plot_bode(p, arts, out / "bode_s_t_ks.png", dt).name
     mc = []
     if samples > 0:
