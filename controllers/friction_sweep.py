@@ -203,15 +203,22 @@ def sweep_table(rows: Sequence[dict[str, Any]], style: str = "plain") -> str:
         verdict = "met" if r["passed"] else "miss: " + ", ".join(
             m.split(":")[0] + " " + m.split(":")[1] for m in r["misses"])
         body.append([r["artifact"], r["model"], f"{100 * r['level']:.0f}",
-                     *(_fmt(r.get(key, math.nan)) for key, _ in COLUMNS), verdict])
+                     *(_fmt(r[key]) if key in r else "-" for key, _ in COLUMNS), verdict])
     return _table(head, body, style)
 
 
-def plot(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
-    """Each figure of `COLUMNS` against the friction level, a line per controller and model."""
+def sweep_figure(rows: Sequence[dict[str, Any]]) -> Any:
+    """The figure of `plot` (matplotlib ``Figure``; an axes per `COLUMNS` entry, in order).
+
+    A figure the table prints as ``never`` (inf: e.g. a recovery that never comes) is drawn as
+    a triangle on its panel's top edge, one it prints as ``unstable`` (NaN) as a cross on the
+    bottom edge, each in its series' colour: a line would have no point there, so the worst
+    cases of the table would be the ones the plot leaves out.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     keys = [(k, label) for k, label in COLUMNS]
     ncol = 4
@@ -221,23 +228,56 @@ def plot(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
     for r in rows:
         series.setdefault((r["artifact"], r["model"]), []).append(r)
     bounds = {f"{q.manoeuvre}:{q.figure}": q.bound for q in TABLE2}
+    edge_marks = False
     for ax, (key, label) in zip(axes.flat, keys, strict=False):
+        edges = []   # (x, colour, top?) of the figures a line cannot show
         for (name, model), rs in series.items():
             rs = sorted(rs, key=lambda r: r["level"])
-            values = [r.get(key, math.nan) for r in rs]
-            values = [v if math.isfinite(v) else math.nan for v in values]
-            ax.plot([100 * r["level"] for r in rs], values, "o-" if model == "nonlinear" else
-                    "s--", label=f"{name} ({model})")
+            xs = [100 * r["level"] for r in rs]
+            raw = [r.get(key, math.nan) for r in rs]
+            values = [v if math.isfinite(v) else math.nan for v in raw]
+            line, = ax.plot(xs, values, "o-" if model == "nonlinear" else "s--",
+                            label=f"{name} ({model})")
+            edges += [(x, line.get_color(), math.isinf(v))   # a key not there: not run
+                      for x, v, r in zip(xs, raw, rs, strict=True)
+                      if key in r and not math.isfinite(v)]
         if key in bounds:
             ax.axhline(bounds[key], color="k", lw=0.8, ls=":", label="Table 2")
+        if edges:
+            edge_marks = True
+            low, high = ax.get_ylim()
+            if not any(math.isfinite(r.get(key, math.nan)) for r in rows) and key not in bounds:
+                low, high = 0.0, 1.0
+            seen: dict[tuple[float, bool], int] = {}
+            for x, colour, top in edges:  # several at one point: nested, the first largest
+                k = seen[(x, top)] = seen.get((x, top), -1) + 1
+                ax.plot([x], [high if top else low], "^" if top else "x", color=colour,
+                        ms=max(11.0 - 3.0 * k, 3.0), clip_on=False, zorder=5 + k)
+            ax.set_ylim(low, high)
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("friction [% of nominal]", fontsize=8)
         ax.grid(True, alpha=0.3)
     for ax in list(axes.flat)[len(keys):]:
         ax.axis("off")
     handles, labels = axes.flat[0].get_legend_handles_labels()
+    if edge_marks:
+        handles += [Line2D([], [], marker="^", ls="", color="0.3", ms=8),
+                    Line2D([], [], marker="x", ls="", color="0.3", ms=8)]
+        labels += ["never (table: never), on the top edge",
+                   "unstable (table: unstable), on the bottom edge"]
     fig.legend(handles, labels, loc="lower right", fontsize=8)
     fig.tight_layout()
+    return fig
+
+
+def plot(rows: Sequence[dict[str, Any]], path: str | Path) -> Path:
+    """Each figure of `COLUMNS` against the friction level, a line per controller and model
+    (`sweep_figure`), written to ``path``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = sweep_figure(rows)
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=90)

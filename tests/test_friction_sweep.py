@@ -117,3 +117,43 @@ def test_the_default_sweep_is_0_50_100_and_150_percent_on_both_models() -> None:
     assert MODELS == ("nonlinear", "detailed")
     defaults = inspect.signature(friction_sweep).parameters
     assert defaults["levels"].default == LEVELS and defaults["models"].default == MODELS
+
+
+def test_the_plot_marks_the_never_and_unstable_figures_the_table_prints() -> None:
+    # Before: the plot turned inf ('never' in the table) and NaN ('unstable') into gaps, so
+    # compare --quick's pid at 0 % (20deg recovery 'never') and lqg at 100 % (tset 'never')
+    # had no point in the plot while the table named them, the worst figures of the sweep.
+    import math
+
+    import matplotlib.pyplot as plt
+
+    from controllers.friction_sweep import COLUMNS, sweep_figure, sweep_table
+
+    key = "step_1nm:settling_time_s"
+    rec = "steer_step_20deg:recovery_time_s"
+    rows = [{"artifact": "a", "model": "nonlinear", "level": lv, "passed": False, "misses": [],
+             key: v, rec: w}
+            for lv, v, w in ((0.0, 0.05, math.inf), (0.5, 0.10, 0.3), (1.0, math.inf, math.nan))]
+    table = sweep_table(rows).splitlines()
+    assert "never" in table[1] and "never" in table[3] and "unstable" in table[3]
+    fig = sweep_figure(rows)
+    labels = [label for _, label in COLUMNS]
+    ax = fig.axes[labels.index("tset s")]
+    low, high = ax.get_ylim()
+    marks = [(list(line.get_xdata()), list(line.get_ydata()), line.get_marker())
+             for line in ax.get_lines() if line.get_marker() in ("^", "x")]
+    assert marks == [([100.0], [high], "^")]           # the 100 % 'never' on the top edge
+    assert high > 0.10 > 0.05 > low                    # the finite points stay in view
+    ax = fig.axes[labels.index("20deg recovery s")]
+    low, high = ax.get_ylim()
+    marks = sorted((line.get_xdata()[0], line.get_ydata()[0] == high, line.get_marker())
+                   for line in ax.get_lines() if line.get_marker() in ("^", "x"))
+    assert marks == [(0.0, True, "^"), (100.0, False, "x")]
+    # a figure not in the row (its manoeuvre was not run) is neither: '-', and no mark
+    assert all(line.split()[3 + labels.index("3 Hz Nm")] == "-" for line in table[1:])
+    ax = fig.axes[labels.index("3 Hz Nm")]
+    assert not [line for line in ax.get_lines() if line.get_marker() in ("^", "x")]
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert legend[-2:] == ["never (table: never), on the top edge",
+                           "unstable (table: unstable), on the bottom edge"]
+    plt.close(fig)
