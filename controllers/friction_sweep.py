@@ -102,6 +102,8 @@ def evaluate_point(artifact: Any, model: str, p: EpsParams,
             if complete else []
         for f in figures:
             row[f"{name}:{f.name}"] = f.value
+            if f.note:  # e.g. a band that reaches the grid's top: the true value is higher
+                row.setdefault("notes", {})[f"{name}:{f.name}"] = f.note
             if f.passed is False:
                 misses.append(f"{name}:{f.name}")
         if not complete:
@@ -178,13 +180,20 @@ def friction_sweep(artifact_names: Sequence[str], levels: Sequence[float] = LEVE
     return rows
 
 
-def _fmt(value: Any) -> str:
+def _fmt(value: Any, key: str = "", note: str = "") -> str:
+    """A sweep cell: ``unstable`` for NaN, ``never`` for inf; a figure ``key`` of Table 3
+    (``manoeuvre:figure``) as Table 3 prints it (`eps_rt.evaluation.format_value`: 1 decimal
+    for a frequency, ``>= `` where ``note`` says the true value is higher)."""
     if not isinstance(value, float):
         return str(value)
     if math.isnan(value):
         return "unstable"
     if math.isinf(value):
         return "never"
+    if key.endswith("_hz") or note:
+        from eps_rt.evaluation import format_value
+
+        return format_value(key.rsplit(":", 1)[-1], value, note)
     return f"{value:.3f}" if abs(value) < 10 else f"{value:.1f}"
 
 
@@ -203,7 +212,8 @@ def sweep_table(rows: Sequence[dict[str, Any]], style: str = "plain") -> str:
         verdict = "met" if r["passed"] else "miss: " + ", ".join(
             m.split(":")[0] + " " + m.split(":")[1] for m in r["misses"])
         body.append([r["artifact"], r["model"], f"{100 * r['level']:.0f}",
-                     *(_fmt(r[key]) if key in r else "-" for key, _ in COLUMNS), verdict])
+                     *(_fmt(r[key], key, r.get("notes", {}).get(key, "")) if key in r else "-"
+                       for key, _ in COLUMNS), verdict])
     return _table(head, body, style)
 
 

@@ -157,3 +157,21 @@ def test_the_plot_marks_the_never_and_unstable_figures_the_table_prints() -> Non
     assert legend[-2:] == ["never (table: never), on the top edge",
                            "unstable (table: unstable), on the bottom edge"]
     plt.close(fig)
+
+
+def test_the_table_prints_the_band_as_table_3_does() -> None:
+    # Before: compare --quick printed pid's nonlinear band at 100 % friction as 3.187 in the
+    # sweep and 3.2 in Table 3 (one run, one figure), and a band that reached the top of the
+    # stepped sine's grid lost the '>= ' Table 3 puts in front (the true band is higher).
+    from controllers.friction_sweep import COLUMNS, sweep_table
+
+    key = "frequency_response:bandwidth_hz"
+    rows = [{"artifact": "a", "model": "nonlinear", "level": 1.0, "passed": True, "misses": [],
+             key: 3.187, "step_1nm:overshoot_nm": 0.0834},
+            {"artifact": "b", "model": "nonlinear", "level": 0.0, "passed": True, "misses": [],
+             key: 40.0, "notes": {key: "within 1 +- 0.2 up to the highest frequency"}}]
+    lines = sweep_table(rows, "markdown").splitlines()[2:]
+    at = [label for _, label in COLUMNS].index("band Hz")
+    cells = [[c.strip() for c in line.strip("|").split("|")][3:] for line in lines]
+    assert [c[at] for c in cells] == ["3.2", ">= 40.0"]
+    assert cells[0][0] == "0.083"            # the other figures as before: 3 decimals
