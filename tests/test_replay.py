@@ -899,3 +899,112 @@ def test_a_logged_real_time_setting_the_config_now_refuses_still_replays(
     out = _replay_cli(path)
     assert out.returncode == 0, out.stderr
     assert "reproduced exactly" in out.stdout
+
+
+def test_a_null_fault_word_is_a_difference_not_a_fault_free_cycle(
+        lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    """A logged fault word of null (a damaged record) is not the 0 the core gives: read as
+    0 it would let the replay call the log reproduced exactly."""
+    path, _ = lockstep_log
+    edited = tmp_path / "null_faults.mcap"
+    _rewrite_cycles(path, edited, lambda k, r: {**r, "faults": None} if k == 700 else r)
+    result = reexecute(read_log(edited))
+    assert result.faults_mismatch is not None and result.faults_mismatch.cycle == 700
+    assert result.faults_mismatch.replayed == 0
+    assert not result.exact
+
+
+def test_a_controller_of_another_rate_than_the_log_is_refused(
+        lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    """The lockstep log's pi controller has dt = 1 ms; the same log claiming a 500 Hz loop
+    (dt 2 ms, 1 ms off) is not one the service could have run, and must not be replayed as
+    if it were (a tolerance in absolute seconds let it through)."""
+    from eps_rt.errors import LogError
+
+    path, _ = lockstep_log
+
+    def at_500_hz(info: dict) -> dict:
+        config = json.loads(info["config"])
+        config.setdefault("service", {})["rate_hz"] = 500.0
+        return {**info, "config": json.dumps(config)}
+
+    edited = tmp_path / "500hz.mcap"
+    _rewrite_log(path, edited, info=at_500_hz)
+    with pytest.raises(LogError, match=r"dt = 0\.001 s, but the logged loop ran at 500 Hz"):
+        reexecute(read_log(edited))
+
+
+def test_a_cycle_number_that_repeats_stops_the_replay_with_no_negative_count(
+        lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    """Record 500 carrying cycle 499 again (a log out of order): re-execution stops after
+    record 499, and no count of -1 'missing records' is printed."""
+    path, _ = lockstep_log
+    edited = tmp_path / "repeat.mcap"
+    _rewrite_cycles(path, edited, lambda k, r: {**r, "cycle": 499} if k == 500 else r)
+    result = reexecute(read_log(edited))
+    assert result.cycles == 500 and not result.complete and result.gap_at_cycle == 499
+    assert result.missing_records == 0
+    assert "-1 records" not in result.describe()
+
+
+def test_a_log_without_reference_valid_replays_as_valid_throughout(
+        lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    """An older log has no reference_valid field; its reference was valid (this run's is,
+    every cycle), so replay takes it so and reproduces every command."""
+    path, _ = lockstep_log
+    assert all(read_log(path).table("/eps/cycle")["reference_valid"].tolist())
+    edited = tmp_path / "no_valid.mcap"
+    _rewrite_cycles(path, edited, lambda k, r: {f: v for f, v in r.items()
+                                                if f != "reference_valid"})
+    result = reexecute(read_log(edited))
+    assert result.exact, result.describe()
+    assert "the log has no reference_valid field: taken as valid" in result.notes
+
+
+def test_comparison_rows_by_hand() -> None:
+    """Differences 3 and 4 Nm at t = 1 and 2 s of four samples: max 4 at 2 s, RMS
+    sqrt(25 / 4) = 2.5 (not the mean absolute difference, 1.75); the span [1, 2] s holds
+    both ends (RMS sqrt(25 / 2))."""
+    from eps_rt.replay import compare_rows
+
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    logged = np.array([1.0, 1.0, 1.0, 1.0])
+    other = np.array([1.0, 4.0, 5.0, 1.0])
+    whole, span = compare_rows(t, logged, other, [("mid", 1.0, 2.0)])
+    assert (whole.span, whole.cycles, whole.max_abs_diff_nm, whole.t_max_s) == (
+        "whole log", 4, 4.0, 2.0)
+    assert whole.rms_diff_nm == 2.5 and whole.rms_logged_nm == 1.0
+    assert whole.rms_other_nm == pytest.approx(np.sqrt((1 + 16 + 25 + 1) / 4))
+    assert (span.span, span.cycles, span.max_abs_diff_nm) == ("mid", 2, 4.0)
+    assert span.rms_diff_nm == pytest.approx(np.sqrt(12.5))
+
+
+def test_a_mismatch_line_gives_replayed_minus_logged() -> None:
+    from eps_rt.replay import Mismatch
+
+    line = Mismatch(3, 1203, 1.203, "motor_torque_cmd_nm", 1.0, 1.25).describe()
+    assert line == ("motor_torque_cmd_nm first differs at cycle 1203 (t = 1.2030 s): logged "
+                    "1.0, replayed 1.25, difference +2.500e-01")
+
+
+def test_a_difference_in_an_on_time_stop_ramp_is_not_put_down_to_behaviour_5(
+        service_log: Path, tmp_path: Path) -> None:
+    """Behaviour 5 changed the stop ramp of cycles that ran late only. A log of behaviour 4
+    whose first difference is in a stop ramp whose cycles all ran on time (consecutive
+    cycle numbers) is not explained by it (taking a step of one cycle for a late one said
+    'commands are expected to differ')."""
+    log = read_log(service_log)
+    cycles = log.table("/eps/cycle")
+    k = 650
+    assert cycles["state"][k] not in ("ACTIVE", "DEGRADED")
+    assert cycles["cycle"][k] - cycles["cycle"][k - 1] == 1
+    edited = tmp_path / "b4.mcap"
+    _rewrite_log(service_log, edited,
+                 cycle=lambda i, r: {**r, "motor_torque_cmd_nm": r["motor_torque_cmd_nm"] + 1e-3}
+                 if i == k else r,
+                 info=lambda info: {**info, "executor.behaviour": "4"})
+    result = reexecute(read_log(edited))
+    assert result.command_mismatch is not None and result.command_mismatch.index == k
+    assert result.log_behaviour == 4
+    assert result.behaviour_note is not None
+    assert "not explain it" in result.behaviour_note, result.behaviour_note
