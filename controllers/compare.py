@@ -9,6 +9,7 @@ figures come from ``eps_rt.evaluation``, so they are the ones a HIL log would gi
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -148,10 +149,18 @@ def montecarlo_table(results: Sequence, style: str = "markdown") -> str:
     keys = list(results[0].target_pass)
     head = ["controller", "samples", "stable", "all Table 2", *[k.replace("frequency_response",
                                                                           "freq") for k in keys]]
-    rows = [[r.controller, str(r.n_samples), f"{100 * r.stability_rate:.0f} %",
-             f"{100 * r.pass_rate:.0f} %", *[f"{100 * r.target_pass[k]:.0f} %" for k in keys]]
-            for r in results]
+    rows = [[r.controller, str(r.n_samples), _rate(r.stability_rate, r.n_samples),
+             _rate(r.pass_rate, r.n_samples),
+             *[_rate(r.target_pass[k], r.n_samples) for k in keys]] for r in results]
     return _table(head, rows, style)
+
+
+def _rate(fraction: float, n: int) -> str:
+    """A fraction of ``n`` samples in per cent, with the decimals ``n`` needs so that only 0
+    of ``n`` reads ``0 %`` and only ``n`` of ``n`` reads ``100 %`` (none up to 100 samples,
+    one up to 1000: 199 of 200 is ``99.5 %``, not ``100 %``)."""
+    digits = max(0, math.ceil(math.log10(n)) - 2) if n > 0 else 0
+    return f"{100 * fraction:.{digits}f} %"
 
 
 def write_report(comp: Comparison, mc: Sequence, out_dir: Path, figures: dict[str, str],

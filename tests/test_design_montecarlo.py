@@ -67,3 +67,27 @@ def test_a_sample_passes_only_if_it_meets_every_target() -> None:
     (res,) = run_montecarlo({"lqg": load_artifact("lqg")}, load_params(), 3, seed=1)
     assert res.pass_rate <= min(res.target_pass.values()) + 1e-12
     assert min(res.target_pass.values()) < 1.0        # the case this checks
+
+
+def test_the_table_never_rounds_a_miss_to_100_percent() -> None:
+    """With 200 samples, one unstable sample is 199/200 = 99.5 % stable and one passing sample
+    0.5 %: before, '.0f' printed them as '100 %' and '0 %', the figures a reader takes for
+    'every sample' and 'none'. Up to 100 samples the rates stay whole per cent as before."""
+    from controllers.compare import montecarlo_table
+    from controllers.montecarlo import MonteCarloResult
+
+    def result(n: int, unstable: int, passing: int) -> MonteCarloResult:
+        stable = np.arange(n) >= unstable
+        passed = np.arange(n) < passing
+        return MonteCarloResult("k", n, stable, passed,
+                                {"step_1nm.overshoot_nm": float(np.mean(stable)),
+                                 "sine_3hz.sine_max_deviation_nm": float(np.mean(passed))})
+
+    def cells(res: MonteCarloResult) -> list[str]:
+        line = montecarlo_table([res]).splitlines()[2]
+        return [c.strip() for c in line.strip("|").split("|")][2:]
+
+    assert cells(result(200, 1, 1)) == ["99.5 %", "0.5 %", "99.5 %", "0.5 %"]
+    assert cells(result(20, 1, 1)) == ["95 %", "5 %", "95 %", "5 %"]
+    assert cells(result(100, 0, 100)) == ["100 %", "100 %", "100 %", "100 %"]
+    assert cells(result(1000, 999, 0)) == ["0.1 %", "0.0 %", "0.1 %", "0.0 %"]
