@@ -66,3 +66,16 @@ def test_a_comparison_without_a_sweep_model_says_the_sweep_was_skipped(tmp_path:
     assert ("friction sweep skipped: it runs on the nonlinear and detailed models, and --models "
             "gave linear") in err
     assert "## Friction sweep" not in (tmp_path / "cmp" / "compare.md").read_text()
+
+
+def test_the_report_names_the_command_that_made_it(tmp_path: Path) -> None:
+    # compare.md's 'Command:' line was 'eps-design compare ' + sys.argv[2:]: run through
+    # main(argv) (a script, this test) it named the calling program's arguments (here
+    # pytest's) instead of the comparison's
+    out = tmp_path / "my cmp"
+    assert main(["compare", "pid", "--models", "linear", "--samples", "0",
+                 "--no-friction-sweep", "--seed", "4", "--out", str(out)]) == 0
+    md = (out / "compare.md").read_text()
+    line = next(x for x in md.splitlines() if x.startswith("Command: "))
+    assert line == (f"Command: `eps-design compare pid --models linear --samples 0 --seed 4 "
+                    f"--no-friction-sweep --out '{out}'`")

@@ -93,8 +93,7 @@ def _run(args: argparse.Namespace) -> int:
                  f"{', '.join(f'{100 * lv:.0f} %' for lv in levels)}")
         rows = friction_sweep(names, levels, sweep_models, params=p, progress=progress)
         sections.append(add_to_report(out, rows))
-    command = "eps-design compare " + " ".join(sys.argv[2:]) if len(sys.argv) > 1 else ""
-    report = write_report(comp, mc, out, figures, f"{p.name}", command.strip(), sections, dt)
+    report = write_report(comp, mc, out, figures, f"{p.name}", _command(args), sections, dt)
     for model in models:
         print(f"\nTable 3, {model} model (Table 2 targets; ok/FAIL per figure)")
         print(table3(comp, model, style="plain"))
@@ -110,6 +109,25 @@ def _run(args: argparse.Namespace) -> int:
         print(sweep_table(rows, style="plain"))
     print(f"\nreport: {report}", file=sys.stderr)
     return 0
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The command that makes this report again, from the parsed arguments (not sys.argv,
+    which is another program's when compare runs through ``main(argv)``)."""
+    import shlex
+
+    words = ["eps-design", "compare", *args.controllers]
+    if args.models:
+        words += ["--models", *args.models]
+    if args.samples is not None:
+        words += ["--samples", str(args.samples)]
+    if args.seed != 1:
+        words += ["--seed", str(args.seed)]
+    words += ["--quick"] * bool(args.quick) + ["--no-friction-sweep"] * bool(
+        args.no_friction_sweep)
+    if args.params:
+        words += ["--params", str(args.params)]
+    return shlex.join([*words, "--out", str(args.out)])
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
