@@ -104,11 +104,23 @@ def run_comparison(artifacts: dict[str, Any], p: EpsParams, dt_s: float = 1e-3,
 def _cell(figs: Sequence[Figure], manoeuvre: str, figure: str, mark: bool = True) -> str:
     for f in figs:
         if f.manoeuvre == manoeuvre and f.name == figure:
-            text = format_value(f.name, f.value, f.note)
             if not mark or f.passed is None:
-                return text
-            return f"{text} {'ok' if f.passed else 'FAIL'}"
+                return format_value(f.name, f.value, f.note)
+            return f"{_marked_value(f)} {'ok' if f.passed else 'FAIL'}"
     return "-"
+
+
+def _marked_value(f: Figure) -> str:
+    """``format_value``'s text, with more decimals where its rounding would contradict the
+    mark (0.2004 against <= 0.2 is '0.200' there: here '0.2004 FAIL', not '0.200 FAIL')."""
+    text = format_value(f.name, f.value, f.note)
+    q = f.target
+    if q is None or f.note or not math.isfinite(f.value):
+        return text
+    digits = 1 if f.name.endswith("_hz") else 3
+    while digits < 9 and q.met_by(round(f.value, digits)) != f.passed:
+        digits += 1
+    return f"{f.value:.{digits}f}"
 
 
 def _targets_row(requirements: Sequence = TABLE2) -> list[str]:

@@ -79,3 +79,27 @@ def test_the_report_names_the_command_that_made_it(tmp_path: Path) -> None:
     line = next(x for x in md.splitlines() if x.startswith("Command: "))
     assert line == (f"Command: `eps-design compare pid --models linear --samples 0 --seed 4 "
                     f"--no-friction-sweep --out '{out}'`")
+
+
+def test_a_table_3_value_never_reads_as_meeting_a_target_it_fails() -> None:
+    # 3 decimals (1 for a band) printed 0.2004 Nm against '<= 0.200' as '0.200 FAIL' and a
+    # 15.96 Hz band against '>= 16.0' as '16.0 FAIL': the printed number met the printed
+    # target beside its FAIL mark. The value now gets the decimals that show the miss.
+    from controllers.compare import Comparison, table3
+    from eps_rt.evaluation import TABLE2, Figure
+
+    def fig(manoeuvre: str, name: str, value: float) -> Figure:
+        q = next(q for q in TABLE2 if (q.manoeuvre, q.figure) == (manoeuvre, name))
+        return Figure(manoeuvre, name, value, "", q, q.met_by(value))
+
+    comp = Comparison()
+    comp.orders["k"] = 4
+    comp.figures[("k", "linear")] = [fig("step_1nm", "overshoot_nm", 0.0996),
+                                     fig("step_1nm", "rise_time_s", 0.1000004),
+                                     fig("step_1nm", "settling_time_s", 0.0504),
+                                     fig("sine_1hz", "sine_max_deviation_nm", 0.2004),
+                                     fig("frequency_response", "bandwidth_hz", 15.96)]
+    row = table3(comp, "linear").splitlines()[-1]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells == ["k", "4", "0.100 ok", "0.1000004 FAIL", "0.050 ok", "-", "0.2004 FAIL",
+                     "-", "15.96 FAIL"]
