@@ -413,3 +413,113 @@ def test_an_amplitude_window_of_fewer_than_8_samples_is_refused() -> None:
         amplitude_ratios(t, r, r, [(10.0, 0.5, 0.57)])                 # 7 samples
     _, ratio, _ = amplitude_ratios(t, r, r, [(10.0, 0.5, 0.58)])       # 8 samples
     assert ratio[0] == pytest.approx(1.0)
+
+
+def test_table2_holds_the_papers_targets() -> None:
+    """DESIGN.md, Requirements (the paper's Table 2): overshoot <= 0.1 Nm, rise <= 0.1 s,
+    settling <= 0.2 s, each of the three sines <= 0.2 Nm, band >= 16 Hz. A wrong bound (or a
+    sine left out) would pass a bench that misses, so every entry is checked, not a subset."""
+    got = {(q.manoeuvre, q.figure): (q.bound, q.at_most) for q in TABLE2}
+    assert got == {
+        ("step_1nm", "overshoot_nm"): (0.1, True),
+        ("step_1nm", "rise_time_s"): (0.1, True),
+        ("step_1nm", "settling_time_s"): (0.2, True),
+        ("sine_0.2hz", "sine_max_deviation_nm"): (0.2, True),
+        ("sine_1hz", "sine_max_deviation_nm"): (0.2, True),
+        ("sine_3hz", "sine_max_deviation_nm"): (0.2, True),
+        ("frequency_response", "bandwidth_hz"): (16.0, False),
+    }
+    # and the verdict follows them: a first-order step with tau = 0.045 s rises in
+    # tau ln 10 = 0.1036 s (> 0.1 s: FAIL) and settles in tau ln 20 = 0.135 s (pass)
+    t, ref, y = first_order_step(0.045)
+    assert [f.passed for f in evaluate("step_1nm", t, ref, y)] == [True, False, True]
+
+
+def test_rise_counts_from_the_last_torque_before_the_step_not_the_first() -> None:
+    """A torque that sat at 0.2 Nm (a disturbance) and was back at 0 Nm before the step,
+    then a first-order lag to 1 Nm: it starts the step from 0 Nm, so it has covered 90 % at
+    tau ln 10. Measured from the record's first sample (0.2 Nm) it would need 1.1 Nm."""
+    tau = 0.02
+    t, ref, _ = first_order_step(tau)
+    y = np.where(t >= 0.1, 1.0 - np.exp(-(t - 0.1) / tau), np.where(t < 0.05, 0.2, 0.0))
+    fig = step_figures(t, ref, y, 0.1)
+    assert fig["rise_time_s"] == pytest.approx(tau * math.log(10), abs=2e-6)
+
+
+def test_a_torque_that_reaches_90_percent_and_holds_there_has_risen() -> None:
+    """Rise is to the first instant the torque *reaches* 90 % (DESIGN.md): a torque ramping
+    to exactly 0.9 Nm at 0.15 s and holding there until 0.3 s rose in 0.05 s, not when it
+    first exceeds 0.9 Nm (0.3 s)."""
+    t = np.arange(0, 3001) * DT
+    ref = (t >= 0.1).astype(float)
+    ramp = np.clip((t - 0.1) / 0.05, 0.0, 1.0) * 0.9
+    y = np.where(t < 0.15 - DT / 2, ramp, np.where(t < 0.3, 0.9, 1.0))
+    fig = step_figures(t, ref, y, 0.1)
+    assert fig["rise_time_s"] == pytest.approx(0.05, abs=1e-9)
+
+
+def test_an_error_on_the_band_edge_is_within_it() -> None:
+    """'Stays within +-band' includes the edge: a torque that stops at exactly 0.75 Nm of a
+    1 Nm step is settled in a 25 % band (exact in binary) from when it gets there, tau ln 4
+    (to the next sample), not 'never'."""
+    tau = 0.02
+    t, ref, _ = first_order_step(tau)
+    y = np.minimum(np.where(t >= 0.1, 1.0 - np.exp(-(t - 0.1) / tau), 0.0), 0.75)
+    fig = step_figures(t, ref, y, 0.1, band_fraction=0.25)
+    assert fig["settling_time_s"] == pytest.approx(tau * math.log(4), abs=DT)
+
+
+def test_sine_steering_rms_is_of_the_error_after_the_first_period() -> None:
+    """An error of 0.2 sin(2 pi 0.5 t) on the sine steering: after the first period (2 s) to
+    the end (4 s) a whole period remains, max 0.2 Nm and RMS 0.2 / sqrt(2) (the mean of |e|
+    would be 0.4 / pi = 0.127)."""
+    m = get_manoeuvre("sine_steering_0.5hz_80kph")
+    t = m.time_grid(1e-3)
+    r = m.reference_nm(t)
+    e = 0.2 * np.sin(2 * math.pi * 0.5 * t)
+    figs = {f.name: f.value for f in evaluate(m.name, t, r, r - e)}
+    assert figs["max_deviation_nm"] == pytest.approx(0.2, abs=1e-9)
+    assert figs["rms_deviation_nm"] == pytest.approx(0.2 / math.sqrt(2), rel=1e-3)
+
+
+def test_all_passed_ignores_figures_without_a_target_but_not_a_miss() -> None:
+    """Disturbance figures have no target (passed None): they pass nothing and fail nothing;
+    a step with tau = 0.045 s misses the 0.1 s rise time (tau ln 10 = 0.104 s)."""
+    m = get_manoeuvre("rack_force_500n")
+    t = m.time_grid(1e-3)
+    y = np.where(t >= 0.1, 0.3 * np.exp(-(t - 0.1) / 0.02), 0.0)
+    disturbance = evaluate(m.name, t, m.reference_nm(t), y)
+    assert all_passed(disturbance)
+    good = evaluate("step_1nm", *first_order_step(0.02))
+    assert all_passed(disturbance + good)
+    assert not all_passed(disturbance + evaluate("step_1nm", *first_order_step(0.045)))
+
+
+@pytest.mark.parametrize(("name", "f_hz"), [("sine_0.2hz", 0.2), ("sine_3hz", 3.0)])
+def test_each_sine_skips_its_own_first_period(name: str, f_hz: float) -> None:
+    """The first period is 1/f of the manoeuvre's own frequency: 5 s at 0.2 Hz, 0.333 s at
+    3 Hz. A 0.5 Nm start-up error that ends just before the first period is over is not
+    counted; a 0.15 Nm error just after it is; 0.03 Nm elsewhere."""
+    m = get_manoeuvre(name)
+    t = m.time_grid(1e-3)
+    r = m.reference_nm(t)
+    period = 1.0 / f_hz
+    e = np.where(t < 0.9 * period, 0.5,
+                 np.where((t >= 1.1 * period) & (t < 1.2 * period), 0.15, 0.03))
+    (fig,) = evaluate(name, t, r, r + e)
+    assert fig.value == pytest.approx(0.15)
+    assert fig.passed
+
+
+@pytest.mark.parametrize("name", ["rack_force_500n", "steer_step_20deg"])
+def test_disturbance_recovery_counts_from_the_onset_at_0_1_s(name: str) -> None:
+    """Both disturbances start at 0.1 s: a 0.3 Nm deviation decaying with tau = 20 ms
+    recovers into 0.05 Nm at tau ln 6 = 35.8 ms after the onset (not 135.8 ms from t = 0);
+    a 0.4 Nm offset before the onset is not the disturbance's peak."""
+    tau = 0.02
+    m = get_manoeuvre(name)
+    t = m.time_grid(1e-3)
+    y = np.where(t >= 0.1, 0.3 * np.exp(-(t - 0.1) / tau), 0.4)
+    figs = {f.name: f.value for f in evaluate(name, t, m.reference_nm(t), y)}
+    assert figs["peak_deviation_nm"] == pytest.approx(0.3)
+    assert figs["recovery_time_s"] == pytest.approx(tau * math.log(6), abs=2e-5)
