@@ -118,3 +118,14 @@ def test_sine_steering_lateral_acceleration_solves_its_lag_from_rest() -> None:
     sol = solve_ivp(lambda s, x: (a0 * math.sin(w * s) - x) / tau, (0.0, 1.0), [0.0],
                     t_eval=t, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(m.lateral_acceleration_mps2(t), sol.y[0], atol=1e-8)
+
+
+def test_the_step_lasts_0_6_s_and_its_grid_includes_the_end() -> None:
+    """step_1nm: the step at 0.1 s and 0.5 s after it, so a settling time near its 0.2 s
+    bound is measured well inside the record; the grid is 0..duration inclusive (601
+    samples at 1 ms, the last at 0.6 s), the last sample being the one that says whether
+    the torque is still in the band at the end."""
+    m = get_manoeuvre("step_1nm")
+    assert m.duration_s == 0.6
+    t = m.time_grid(1e-3)
+    assert t.size == 601 and t[0] == 0.0 and t[-1] == pytest.approx(0.6, abs=1e-12)

@@ -142,3 +142,21 @@ def test_a_fifo_is_refused_not_waited_for(tmp_path: Path) -> None:
     assert out.returncode == 1
     assert out.stderr.strip().splitlines()[-1].endswith(
         f"ConfigError: reference file {fifo}: a device, FIFO or socket, not a regular file")
+
+
+def test_a_sine_at_the_loops_nyquist_frequency_is_refused() -> None:
+    """At 1 kHz, sine:500 samples sin(pi k) = 0 at every tick: a zero reference that looks
+    like a sine spec. The bound is open, (0, 500) Hz; 499 Hz is still a sine."""
+    with pytest.raises(ConfigError, match=r"frequency 500 Hz outside \(0, 500\) Hz"):
+        parse_reference("sine:500", DT)
+    assert samples(parse_reference("sine:499", DT), 2)[1] == pytest.approx(
+        math.sin(2 * math.pi * 499 * DT))
+
+
+def test_before_t_0_a_profile_holds_its_value_at_t_0() -> None:
+    """The module docstring: before the service is ACTIVE the profile holds r(0). For
+    sine:1, r(0) = 0, while the sine itself at -0.25 s (or tick -250) is -1."""
+    ref = parse_reference("sine:1", DT)
+    assert ref.at(-0.25) == 0.0
+    assert ref.at_tick(-250) == 0.0
+    assert ref.at_tick(250) == pytest.approx(1.0)
