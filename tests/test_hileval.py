@@ -36,11 +36,12 @@ def _sine_response(t_s: float) -> float:
 
 
 def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
-               killed_s: float | None = None) -> None:
+               killed_s: float | None = None, state=lambda t_s: 1) -> None:
     """One runner's run as eps-rt hil logs it: a settle time at r(0), the reference every
     1 ms (its own Packer, as each runner has), the ECU's torque 0.3 ms after each and its
     status every 10 ms, the events with the runner's details, a 0.1 s tail of
-    ReferenceValid = 0; ``killed_s``: the log of this run stops there."""
+    ReferenceValid = 0; ``killed_s``: the log of this run stops there; ``state(t)``: the
+    service's EPS_ControllerStatus.State (ACTIVE throughout by default)."""
     m = get_manoeuvre(name)
     runner = Packer()
     n_settle = round(SETTLE_S * 1000)
@@ -66,7 +67,7 @@ def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
         frames = [ecu.pack("EPS_TorqueSensor", {"TorsionBarTorque": round(torque(t), 3),
                                                 "TorqueSensorStatus": 0})]
         if k % 10 == 0:
-            frames.append(ecu.pack("EPS_ControllerStatus", {"State": 1, "FaultCode": 0,
+            frames.append(ecu.pack("EPS_ControllerStatus", {"State": state(t), "FaultCode": 0,
                                                             "LoopOverruns": 0}))
         for frame in frames:
             log.write("/can/rx", t_ns + ANSWER_NS,
@@ -256,3 +257,40 @@ def test_two_real_runners_sharing_one_logger(tmp_path: Path) -> None:
     deviation = np.abs(series.ref_nm - m.reference_nm(series.t_s))
     assert np.median(deviation) < 0.02
     assert series.settle_s == pytest.approx(0.1, abs=1e-9)
+
+
+def _write_one(path: Path, state=lambda t_s: 1, killed_s: float | None = None) -> Path:
+    """The step alone, with the service's State ``state(t)``; ``killed_s`` as in _write_run."""
+    ecu = Packer()
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="",
+                                                  controller_sha256=""))
+        _write_run(log, ecu, "step_1nm", STEP_START_NS, _step_response, killed_s=killed_s,
+                   state=state)
+    return path
+
+
+def test_a_log_that_stops_less_than_a_reference_period_short_is_complete(
+        tmp_path: Path) -> None:
+    """_run_end: incomplete only when the log stops more than one reference period (1 ms)
+    short of the manoeuvre's end. Killed at 0.6 s (its last frames answer t = 0.599 s, 0.7 ms
+    short) the step is whole and judged: the 20 ms lag rises in tau ln 10 plus the ECU's
+    0.3 ms; killed at 0.599 s (1.7 ms short) it is not."""
+    whole = _write_one(tmp_path / "whole.mcap", killed_s=0.6)
+    figures, series = evaluate_log(whole)
+    assert not series.incomplete and not series.notes
+    rise = {f.name: f.value for f in figures}["rise_time_s"]
+    assert rise == pytest.approx(0.02 * math.log(10) + ANSWER_NS * 1e-9, abs=2e-4)
+    short = series_from_log(_write_one(tmp_path / "short.mcap", killed_s=0.599))
+    assert short.incomplete.startswith("the log ends 0.002 s before the manoeuvre's end")
+
+
+def test_the_service_may_arm_within_arm_s_and_run_degraded(tmp_path: Path) -> None:
+    """DEGRADED (2) is a running state like ACTIVE (1); INIT (0) is allowed only for the
+    first arm_s = 0.05 s after t = 0 (the status frames at 0, 10, ..., 40 ms); INIT at
+    50 ms makes the run invalid."""
+    arming = _write_one(tmp_path / "arming.mcap",
+                        state=lambda t: 0 if t < 0.045 else (2 if t >= 0.3 else 1))
+    assert series_from_log(arming).notes == []
+    late = _write_one(tmp_path / "late.mcap", state=lambda t: 0 if t < 0.055 else 1)
+    assert series_from_log(late).notes == ["service not running at t = 0.050 s (State INIT)"]
