@@ -36,12 +36,15 @@ def _sine_response(t_s: float) -> float:
 
 
 def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
-               killed_s: float | None = None, state=lambda t_s: 1) -> None:
+               killed_s: float | None = None, state=lambda t_s: 1, status_every: int = 10,
+               angle=None) -> None:
     """One runner's run as eps-rt hil logs it: a settle time at r(0), the reference every
     1 ms (its own Packer, as each runner has), the ECU's torque 0.3 ms after each and its
     status every 10 ms, the events with the runner's details, a 0.1 s tail of
     ReferenceValid = 0; ``killed_s``: the log of this run stops there; ``state(t)``: the
-    service's EPS_ControllerStatus.State (ACTIVE throughout by default)."""
+    service's EPS_ControllerStatus.State (ACTIVE throughout by default; None: no status
+    frame then), sent every ``status_every`` ms; ``angle(t)``: the bench's EPS_SteeringAngle
+    [rad] with each torque frame (none by default)."""
     m = get_manoeuvre(name)
     runner = Packer()
     n_settle = round(SETTLE_S * 1000)
@@ -66,7 +69,10 @@ def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
         log.write("/can/tx", t_ns, frame_record(t, ref.arbitration_id, bytes(ref.data)))
         frames = [ecu.pack("EPS_TorqueSensor", {"TorsionBarTorque": round(torque(t), 3),
                                                 "TorqueSensorStatus": 0})]
-        if k % 10 == 0:
+        if angle is not None:
+            frames.append(ecu.pack("EPS_SteeringAngle", {"SteeringWheelAngle": angle(t),
+                                                         "SteeringWheelVelocity": 0.0}))
+        if k % status_every == 0 and state(t) is not None:
             frames.append(ecu.pack("EPS_ControllerStatus", {"State": state(t), "FaultCode": 0,
                                                             "LoopOverruns": 0}))
         for frame in frames:
@@ -259,14 +265,16 @@ def test_two_real_runners_sharing_one_logger(tmp_path: Path) -> None:
     assert series.settle_s == pytest.approx(0.1, abs=1e-9)
 
 
-def _write_one(path: Path, state=lambda t_s: 1, killed_s: float | None = None) -> Path:
-    """The step alone, with the service's State ``state(t)``; ``killed_s`` as in _write_run."""
+def _write_one(path: Path, state=lambda t_s: 1, killed_s: float | None = None, *,
+               name: str = "step_1nm", torque=_step_response, **options) -> Path:
+    """One run alone (the step by default), with the service's State ``state(t)``;
+    ``killed_s`` and ``options`` as in _write_run."""
     ecu = Packer()
     with LogWriter(path) as log:
         log.add_metadata("eps_rt", build_metadata({}, controller_name="",
                                                   controller_sha256=""))
-        _write_run(log, ecu, "step_1nm", STEP_START_NS, _step_response, killed_s=killed_s,
-                   state=state)
+        _write_run(log, ecu, name, STEP_START_NS, torque, killed_s=killed_s, state=state,
+                   **options)
     return path
 
 
@@ -294,3 +302,45 @@ def test_the_service_may_arm_within_arm_s_and_run_degraded(tmp_path: Path) -> No
     assert series_from_log(arming).notes == []
     late = _write_one(tmp_path / "late.mcap", state=lambda t: 0 if t < 0.055 else 1)
     assert series_from_log(late).notes == ["service not running at t = 0.050 s (State INIT)"]
+
+
+def test_the_status_silence_limit_is_five_periods_of_a_slow_status(tmp_path: Path) -> None:
+    """A service sending its status every 20 ms may be silent for 5 x 20 = 100 ms (more than
+    STATUS_SILENCE_S = 50 ms) in a valid run: an 80 ms gap is within it, a 120 ms gap not."""
+    within = _write_one(tmp_path / "within.mcap", status_every=20,
+                        state=lambda t: None if 0.2 < t < 0.28 else 1)
+    assert series_from_log(within).notes == []
+    beyond = _write_one(tmp_path / "beyond.mcap", status_every=20,
+                        state=lambda t: None if 0.2 < t < 0.32 else 1)
+    assert series_from_log(beyond).notes == [
+        "no EPS_ControllerStatus frame for 120 ms from t = 0.200 s (limit 100 ms): the service "
+        "stopped answering during the manoeuvre"]
+
+
+def test_a_steer_step_the_bench_did_not_perform_is_noted(tmp_path: Path) -> None:
+    """steer_step_20deg: a steering angle that never reaches half the 20 deg step (6 deg
+    seen) makes the run invalid; the whole 20 deg does not."""
+    def decay(t_s: float) -> float:
+        return 0.0 if t_s < 0.1 else 0.3 * math.exp(-(t_s - 0.1) / 0.02)
+
+    def angle(peak_deg: float):
+        return lambda t: math.radians(peak_deg) if t >= 0.11 else 0.0
+
+    small = _write_one(tmp_path / "small.mcap", name="steer_step_20deg", torque=decay,
+                       angle=angle(6.0))
+    assert series_from_log(small).notes == [
+        "the steering angle reached only 6.0 deg of the 20 deg step: did the bench perform "
+        "it? (eps-sim run --scenario steer_step_20deg)"]
+    whole = _write_one(tmp_path / "whole.mcap", name="steer_step_20deg", torque=decay,
+                       angle=angle(20.0))
+    assert series_from_log(whole).notes == []
+
+
+def test_the_second_run_of_a_manoeuvre_has_its_own_settle_time(tmp_path: Path) -> None:
+    """The step twice in one log: the second run's settle time is its own 0.2 s before its
+    t = 0 (from 5.8 s), not 1.2 s from the first run's settle_start at 4.8 s."""
+    path = _write_log(tmp_path / "twice.mcap", [STEP, ("step_1nm", SINE_START_NS,
+                                                       _step_response, None)])
+    for run in (0, 1):
+        series = series_from_log(path, "step_1nm", run=run)
+        assert series.settle_s == pytest.approx(SETTLE_S, abs=1e-12), run
