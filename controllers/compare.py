@@ -200,7 +200,8 @@ def write_report(comp: Comparison, mc: Sequence, out_dir: Path, figures: dict[st
         lines += ["## Monte Carlo over production tolerances", "",
                   f"{mc[0].n_samples} samples, every mass, stiffness, damping and friction "
                   "parameter of the steering system uniform within +-20 % (seeded); stability "
-                  "of the sampled linear loop, Table 2 on the nonlinear model with friction.",
+                  "of the sampled linear loop, Table 2 on the nonlinear model with friction "
+                  "(a sample with an unstable sampled loop meets no target).",
                   "", montecarlo_table(mc), ""]
     for block in sections:
         lines += [block.rstrip("\n"), ""]

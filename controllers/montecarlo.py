@@ -56,8 +56,9 @@ class MonteCarloResult:
     controller: str
     n_samples: int
     stable: np.ndarray            # shape (n,), bool
-    passed: np.ndarray            # shape (n,), bool: every Table 2 target met
+    passed: np.ndarray            # shape (n,), bool: stable, and every Table 2 target met
     target_pass: dict[str, float] = field(default_factory=dict)  # per target: pass fraction
+    # (of the stable samples that meet it, over all samples)
 
     @property
     def stability_rate(self) -> float:
@@ -166,10 +167,13 @@ def run_montecarlo(controllers: dict[str, Any], p: EpsParams, n: int, seed: int 
                     figs[i] += [Figure(man, q.figure, float("nan"), "", q, False)
                                 for q in TABLE2 if q.manoeuvre == man]
             progress(f"monte carlo {name}: {man} done ({n} samples)")
-        passed = np.array([all(f.passed is not False for f in fs) for fs in figs])
+        # a unit whose sampled loop is unstable meets no target, whatever its nonlinear run
+        # gave: the 4 Nm limit and the friction can keep a run bounded that the next unit
+        # moving faster (less friction) does not (lqg: 45 % stable, rise time met by 100 %)
+        passed = stable & np.array([all(f.passed is not False for f in fs) for fs in figs])
         keys = [(q.manoeuvre, q.figure) for q in TABLE2]
-        target_pass = {f"{m}.{f}": float(np.mean([any(g.passed for g in fs
-                                                      if (g.manoeuvre, g.name) == (m, f))
-                                                  for fs in figs])) for m, f in keys}
+        target_pass = {f"{m}.{f}": float(np.mean([bool(ok) and any(
+            g.passed for g in fs if (g.manoeuvre, g.name) == (m, f))
+            for ok, fs in zip(stable, figs, strict=True)])) for m, f in keys}
         results.append(MonteCarloResult(name, n, stable, passed, target_pass))
     return results

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from bench_sim.params import load_params
 from controllers.montecarlo import sample_params
@@ -67,6 +68,34 @@ def test_a_sample_passes_only_if_it_meets_every_target() -> None:
     (res,) = run_montecarlo({"lqg": load_artifact("lqg")}, load_params(), 3, seed=1)
     assert res.pass_rate <= min(res.target_pass.values()) + 1e-12
     assert min(res.target_pass.values()) < 1.0        # the case this checks
+
+
+def test_a_sample_with_an_unstable_loop_meets_no_target() -> None:
+    """Sample 0 of seed 1 has an unstable sampled loop with the shipped LQG; its nonlinear
+    run stays bounded (the 4 Nm limit, the friction) and its rise time and 0.2 / 1 Hz sines
+    meet their targets, which counted it as meeting them: rates above the stability rate
+    (helper-53: lqg 45 % stable, rise time met by 100 %). A unit that goes unstable meets no
+    requirement, so no rate may exceed the stability rate."""
+    from bench_sim.nonlinear import FourMassPlant
+    from controllers.montecarlo import run_montecarlo
+    from controllers.simulate import simulate
+    from eps_rt.artifact import load_artifact
+    from eps_rt.evaluation import TABLE2, evaluate
+
+    p = load_params()
+    art = load_artifact("lqg")
+    (res,) = run_montecarlo({"lqg": art}, p, 3, seed=1)
+    assert all(rate <= res.stability_rate + 1e-12 for rate in res.target_pass.values())
+    assert not res.passed[~res.stable].any()
+    # the rise time by hand: each sample's own run, counted only where its loop is stable
+    rise_met = []
+    for q in sample_params(p, 3, seed=1):
+        run = simulate(art, FourMassPlant(q, friction=True), "step_1nm")
+        figs = evaluate("step_1nm", run["t_s"], run["torque_ref_nm"], run["torque_nm"], TABLE2)
+        rise_met.append(next(f.passed for f in figs if f.name == "rise_time_s"))
+    assert not res.stable[0] and rise_met[0]                 # the case this checks
+    assert res.target_pass["step_1nm.rise_time_s"] == pytest.approx(
+        np.mean(res.stable & np.array(rise_met)))
 
 
 def test_the_table_never_rounds_a_miss_to_100_percent() -> None:
