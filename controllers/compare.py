@@ -40,6 +40,24 @@ DISTURBANCE_COLUMNS = (("steer_step_20deg", "peak_deviation_nm", "20 deg: peak [
                        ("sine_steering_0.5hz_80kph", "max_deviation_nm", "Fig. 12: max [Nm]"))
 
 
+#: The paper's Table 3 step figures (Dannöhl et al. 2012: its plant, its controllers), for
+#: reading beside ours: ``{controller: (Omax [Nm], tris [s], tset [s])}``, None where it has
+#: no value; keyed by the artifact that implements the paper's controller.
+PAPER_TABLE3 = {"hinf_modified": (0.032, 0.033, 0.050), "lqg": (None, 0.044, 0.072),
+                "pid": (0.039, 0.016, 0.164), "cascade": (0.058, 0.202, 0.255),
+                "hinf_sksT": (0.094, 0.093, 0.236)}
+PAPER_NAMES = {"hinf_modified": "modified robust", "lqg": "state controller", "pid": "PID",
+               "cascade": "cascade", "hinf_sksT": "S/KS/T"}
+
+
+def paper_table3() -> str:
+    """The paper's Table 3 step figures as a markdown table (its plant, not ours)."""
+    rows = [[f"{name} ({PAPER_NAMES[name]})",
+             *("-" if v is None else f"{v:.3f}" for v in values)]
+            for name, values in PAPER_TABLE3.items()]
+    return _table(["paper's controller", "Omax [Nm]", "tris [s]", "tset [s]"], rows, "markdown")
+
+
 def make_plant(model: str, p: EpsParams, dt_s: float) -> Any:
     """A fresh plant of one of :data:`MODELS`."""
     if model == "linear":
@@ -196,6 +214,11 @@ def write_report(comp: Comparison, mc: Sequence, out_dir: Path, figures: dict[st
         lines += [f"## Table 3: {titles[model]}", "", table3(comp, model), "",
                   "Disturbances and the sine steering manoeuvre (reported, no targets):", "",
                   table3(comp, model, disturbances=True), ""]
+    lines += ["## The paper's Table 3, for comparison", "",
+              "Dannöhl, Müller and Ulbrich (2012), Table 3: the step of Table 2 on the "
+              "paper's own plant and test bench with its own controllers; the rows are named "
+              "by the artifact that implements each here. Not a target.", "",
+              paper_table3(), ""]
     if mc:
         lines += ["## Monte Carlo over production tolerances", "",
                   f"{mc[0].n_samples} samples, every mass, stiffness, damping and friction "

@@ -103,3 +103,20 @@ def test_a_table_3_value_never_reads_as_meeting_a_target_it_fails() -> None:
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells == ["k", "4", "0.100 ok", "0.1000004 FAIL", "0.050 ok", "-", "0.2004 FAIL",
                      "-", "15.96 FAIL"]
+
+
+def test_the_report_shows_the_papers_table3_beside_ours(tmp_path: Path) -> None:
+    """A control engineer reads our Table 3 against the paper's; compare.md had only ours.
+    The paper's step figures as DESIGN.md quotes them: modified robust 0.032 / 0.033 / 0.050,
+    state controller - / 0.044 / 0.072, PID 0.039 / 0.016 / 0.164, cascade 0.058 / 0.202 /
+    0.255, S/KS/T 0.094 / 0.093 / 0.236."""
+    from controllers.compare import Comparison, write_report
+
+    text = write_report(Comparison(), [], tmp_path, {}, "eps_default", "x").read_text()
+    section = text[text.index("## The paper's Table 3, for comparison"):]
+    rows = [line for line in section.splitlines() if line.startswith("| ")][1:]
+    assert rows == ["| hinf_modified (modified robust) | 0.032 | 0.033 | 0.050 |",
+                    "| lqg (state controller) | - | 0.044 | 0.072 |",
+                    "| pid (PID) | 0.039 | 0.016 | 0.164 |",
+                    "| cascade (cascade) | 0.058 | 0.202 | 0.255 |",
+                    "| hinf_sksT (S/KS/T) | 0.094 | 0.093 | 0.236 |"]
