@@ -65,3 +65,20 @@ def test_a_t_start_outside_the_logged_cycles_is_refused(tmp_path: Path,
         detect_manoeuvres(log, "step_1nm", t_start_s)
     (segment,) = detect_manoeuvres(log, "step_1nm", 0.0)
     assert (segment.t_start_s, segment.source) == (0.0, "--scenario")
+
+
+def test_a_segment_starts_at_its_events_cycle_and_holds_that_sample(tmp_path: Path) -> None:
+    """An event written at 0.2005 s is logged with the first cycle at or after it (0.201 s
+    at 1 kHz) and that cycle number: the segment starts at the cycle's own time, so its
+    series begins with that sample at exactly t = 0 (not 0.5 ms before it, which would move
+    every instant of the manoeuvre, the step's sample to the wrong side of t_step)."""
+    from eps_rt.mcaplog import TOPIC_CYCLE
+    from eps_rt.segments import segment_series
+
+    log = read_log(_log(tmp_path / "between.mcap", 1200,
+                        [(0.2005, "manoeuvre_start", "step_1nm")]))
+    (segment,) = detect_manoeuvres(log)
+    assert segment.t_start_s == pytest.approx(0.201, abs=1e-12)
+    t_s, _, _ = segment_series(log.table(TOPIC_CYCLE), segment)
+    assert t_s[0] == 0.0 and t_s[1] == 0.001
+    assert t_s.size == 601 and t_s[-1] == 0.6                  # 0..0.6 s inclusive
