@@ -523,3 +523,34 @@ def test_disturbance_recovery_counts_from_the_onset_at_0_1_s(name: str) -> None:
     figs = {f.name: f.value for f in evaluate(name, t, m.reference_nm(t), y)}
     assert figs["peak_deviation_nm"] == pytest.approx(0.3)
     assert figs["recovery_time_s"] == pytest.approx(tau * math.log(6), abs=2e-5)
+
+
+def test_a_repeated_instant_and_a_flat_reference_are_refused() -> None:
+    """Two samples at one instant (a time base that stalled) are not 'strictly increasing';
+    a reference that never steps has no step to rise to: without the check a flat record
+    would rise in 0 s and settle at once, a pass for a run whose step never came."""
+    t = np.arange(0.0, 0.6, 1e-3)
+    ref = (t >= 0.1).astype(float)
+    stalled = t.copy()
+    stalled[300] = stalled[299]
+    with pytest.raises(EvaluationError, match="strictly increasing"):
+        step_figures(stalled, ref, ref, 0.1)
+    with pytest.raises(EvaluationError, match="does not step"):
+        step_figures(t, np.zeros_like(t), np.zeros_like(t), 0.1)
+
+
+def test_the_amplitude_ratio_extremes_are_over_all_frequencies() -> None:
+    """A torque of amplitude 1 / (1 + 0.004 f) at each stepped-sine frequency f (in phase):
+    every ratio is inside 1 +- 0.2 (band beyond 40 Hz), the largest 1/1.004 at 1 Hz, the
+    smallest 1/1.16 at 40 Hz, the last frequency (not the first)."""
+    m = get_manoeuvre("frequency_response")
+    t = m.time_grid(2e-4)
+    r = m.reference_nm(t)
+    y = np.zeros_like(t)
+    for f, t0, _, t1 in m.segments():
+        inside = (t >= t0) & (t < t1)
+        y[inside] = r[inside] / (1.0 + 0.004 * f)
+    figs = {f.name: f.value for f in evaluate(m.name, t, r, y)}
+    assert figs["amplitude_ratio_max"] == pytest.approx(1 / 1.004, rel=1e-6)
+    assert figs["amplitude_ratio_min"] == pytest.approx(1 / 1.16, rel=1e-6)
+    assert figs["bandwidth_hz"] == 40.0
