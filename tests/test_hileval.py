@@ -37,14 +37,15 @@ def _sine_response(t_s: float) -> float:
 
 def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
                killed_s: float | None = None, state=lambda t_s: 1, status_every: int = 10,
-               angle=None) -> None:
+               angle=None, reference=None) -> None:
     """One runner's run as eps-rt hil logs it: a settle time at r(0), the reference every
     1 ms (its own Packer, as each runner has), the ECU's torque 0.3 ms after each and its
     status every 10 ms, the events with the runner's details, a 0.1 s tail of
     ReferenceValid = 0; ``killed_s``: the log of this run stops there; ``state(t)``: the
     service's EPS_ControllerStatus.State (ACTIVE throughout by default; None: no status
     frame then), sent every ``status_every`` ms; ``angle(t)``: the bench's EPS_SteeringAngle
-    [rad] with each torque frame (none by default)."""
+    [rad] with each torque frame (none by default); ``torque(t)`` None: no torque frame
+    then; ``reference(t)``: sent instead of the manoeuvre's (the runner's bug, for tests)."""
     m = get_manoeuvre(name)
     runner = Packer()
     n_settle = round(SETTLE_S * 1000)
@@ -64,11 +65,13 @@ def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
             log.write("/eps/event", t_ns, {"t": t, "kind": "manoeuvre_end", "detail": name})
         valid = int(k < n_ref)
         ref = runner.pack("EPS_TorqueReference", {
-            "SteeringTorqueReference": float(m.reference_nm(max(t, 0.0))) if valid else 0.0,
+            "SteeringTorqueReference": (float((reference or m.reference_nm)(max(t, 0.0)))
+                                        if valid else 0.0),
             "ReferenceValid": valid})
         log.write("/can/tx", t_ns, frame_record(t, ref.arbitration_id, bytes(ref.data)))
-        frames = [ecu.pack("EPS_TorqueSensor", {"TorsionBarTorque": round(torque(t), 3),
-                                                "TorqueSensorStatus": 0})]
+        frames = [] if torque(t) is None else [
+            ecu.pack("EPS_TorqueSensor", {"TorsionBarTorque": round(torque(t), 3),
+                                          "TorqueSensorStatus": 0})]
         if angle is not None:
             frames.append(ecu.pack("EPS_SteeringAngle", {"SteeringWheelAngle": angle(t),
                                                          "SteeringWheelVelocity": 0.0}))
@@ -344,3 +347,65 @@ def test_the_second_run_of_a_manoeuvre_has_its_own_settle_time(tmp_path: Path) -
     for run in (0, 1):
         series = series_from_log(path, "step_1nm", run=run)
         assert series.settle_s == pytest.approx(SETTLE_S, abs=1e-12), run
+
+
+def test_a_valid_run_that_cannot_be_evaluated_is_an_error_not_an_empty_pass(
+        tmp_path: Path) -> None:
+    """A step_1nm log whose reference frames never step (all 0 Nm), its run otherwise valid:
+    evaluate_log raises the EvaluationError. Swallowed, it returned no figures, and
+    ``eps-rt hil`` judges an empty figure list as passed (exit 0)."""
+    from eps_rt.evaluation import EvaluationError
+
+    flat = _write_one(tmp_path / "flat.mcap", reference=lambda t: 0.0 * t)
+    assert series_from_log(flat).notes == []
+    with pytest.raises(EvaluationError, match="does not step"):
+        evaluate_log(flat)
+
+
+def test_the_settle_end_deviation_is_the_largest_of_the_last_0_1_s(tmp_path: Path) -> None:
+    """Torque during the 0.2 s settle at 0 Nm: 0.2 Nm for its first 50 ms, 0.03 Nm for
+    10 ms inside its last 0.1 s, 0.01 Nm otherwise: peak 0.2, end 0.03 (the end's largest,
+    not its smallest 0.01)."""
+    def torque(t: float) -> float:
+        if t < -0.15:
+            return 0.2
+        if -0.05 <= t < -0.04:
+            return 0.03
+        return 0.01 if t < 0.0 else _step_response(t)
+
+    series = series_from_log(_write_one(tmp_path / "settle.mcap", torque=torque))
+    assert series.settle_s == pytest.approx(SETTLE_S, abs=1e-12)
+    assert (series.settle_peak_nm, series.settle_end_nm) == pytest.approx((0.2, 0.03),
+                                                                          abs=1e-9)
+
+
+def test_another_manoeuvres_interruption_does_not_cut_this_run(tmp_path: Path) -> None:
+    """One logger, two runners at once: the sine's runner's 'SIGINT during sine_3hz' at
+    0.3 s into the step is not the step's interruption; the step is complete and judged."""
+    ecu = Packer()
+    path = tmp_path / "overlap.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="",
+                                                  controller_sha256=""))
+        _write_run(log, ecu, "step_1nm", STEP_START_NS, _step_response)
+        log.write("/eps/event", STEP_START_NS + 300_000_000,
+                  {"t": 0.3, "kind": "interrupted", "detail": "SIGINT during sine_3hz"})
+    figures, series = evaluate_log(path, "step_1nm")
+    assert not series.incomplete and series.missing_s == 0.0
+    assert [f.name for f in figures] == ["overshoot_nm", "rise_time_s", "settling_time_s"]
+
+
+def test_silences_at_the_start_of_the_manoeuvre_count(tmp_path: Path) -> None:
+    """Silences are measured from t = 0, not from the first frame: torque frames that begin
+    20 ms into the manoeuvre (the first at 20.3 ms) are a stall (limit 10 ms); status frames
+    that begin at 80 ms (0.0803 s) a 80 ms status silence (limit 50 ms)."""
+    late_torque = _write_one(tmp_path / "late_torque.mcap",
+                             torque=lambda t: None if 0.0 <= t < 0.02 else _step_response(t))
+    assert series_from_log(late_torque).notes == [
+        "no EPS_TorqueSensor frame logged for 20 ms from t = 0.000 s (limit 10 ms): the "
+        "runner or the bus stalled, so the frames after it carry late times"]
+    late_status = _write_one(tmp_path / "late_status.mcap",
+                             state=lambda t: None if 0.0 <= t < 0.08 else 1)
+    assert series_from_log(late_status).notes == [
+        "no EPS_ControllerStatus frame for 80 ms from t = 0.000 s (limit 50 ms): the service "
+        "stopped answering during the manoeuvre"]
