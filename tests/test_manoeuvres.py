@@ -129,3 +129,7 @@ def test_the_step_lasts_0_6_s_and_its_grid_includes_the_end() -> None:
     assert m.duration_s == 0.6
     t = m.time_grid(1e-3)
     assert t.size == 601 and t[0] == 0.0 and t[-1] == pytest.approx(0.6, abs=1e-12)
+    # the sample count is the nearest whole number of periods: 0.6 / 1e-4 is 5999.999...
+    # in floating point, and the grid still has 6001 samples, the last at 0.6 s
+    fine = m.time_grid(1e-4)
+    assert fine.size == 6001 and fine[-1] == pytest.approx(0.6, abs=1e-12)

@@ -160,3 +160,22 @@ def test_before_t_0_a_profile_holds_its_value_at_t_0() -> None:
     assert ref.at(-0.25) == 0.0
     assert ref.at_tick(-250) == 0.0
     assert ref.at_tick(250) == pytest.approx(1.0)
+
+
+def test_the_default_chirp_sweeps_0_1_to_20_hz_over_20_s() -> None:
+    """'chirp' alone (the module docstring): 0.1..20 Hz over 20 s, 1 Nm, then 0. Its phase
+    is 2 pi (0.1 t + 0.5 (19.9 / 20) t^2): still sweeping at 15 s, 0 from 20 s."""
+    ref = parse_reference("chirp", DT)
+    for k in (500, 7_000, 15_000, 19_999):
+        t = k * DT
+        expected = math.sin(2 * math.pi * (0.1 * t + 0.5 * (19.9 / 20.0) * t * t))
+        assert ref.at_tick(k) == pytest.approx(expected, abs=1e-6), k
+    assert ref.at_tick(20_000) == 0.0 and ref.at_tick(25_000) == 0.0
+
+
+@pytest.mark.parametrize("spec", ["chirp:0:500:1", "chirp:600:1:1", "chirp:1:10:0"])
+def test_a_chirp_beyond_the_loops_nyquist_frequency_is_refused(spec: str) -> None:
+    """Both ends of the sweep must lie below 500 Hz at 1 kHz (above, the loop's samples
+    alias), and the sweep must last."""
+    with pytest.raises(ConfigError, match=r"need 0 <= F0, F1 < 500 Hz and T > 0 s"):
+        parse_reference(spec, DT)
