@@ -399,3 +399,100 @@ def test_reading_reports_progress_in_bytes(complete_log: tuple[Path, list[dict]]
     assert [done for done, _ in calls] == [c.chunk_start_offset + c.chunk_length
                                            for c in chunks[:3]]
     assert {total for _, total in calls} == {end + 10}
+
+
+def test_records_missing_by_hand() -> None:
+    """Cycle numbers 0 1 2 5 6 7 7 8: 2 records missing before cycle 5, and the repeated 7
+    is out of order (-1). With overruns that rose by 2 at cycle 5 (deadlines the loop
+    skipped), 0 are missing there; an overrun count that falls (a forged or reset counter)
+    explains no jump, so the 1 missing record before cycle 9 stays."""
+    from eps_rt.logread import records_missing
+
+    cycles = np.array([0, 1, 2, 5, 6, 7, 7, 8])
+    assert records_missing(cycles).tolist() == [0, 0, 0, 2, 0, 0, -1, 0]
+    overruns = np.array([0, 0, 0, 2, 2, 2, 2, 2])
+    assert records_missing(cycles, overruns).tolist() == [0, 0, 0, 0, 0, 0, -1, 0]
+    assert records_missing(np.array([0, 1, 3]), np.array([0, 5, 0])).tolist() == [0, 0, 1]
+    assert records_missing(np.array([4, 7])).tolist() == [0, 2]
+    assert records_missing(np.array([4])).tolist() == [0]
+
+
+def test_a_topic_in_another_encoding_is_refused(tmp_path: Path) -> None:
+    """A channel in cbor (not the json eps-rt writes) is a one-line error naming it, not a
+    topic left out of the tables without a word."""
+    path = tmp_path / "cbor.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start(library="someone")
+        writer.add_metadata("eps_rt", {"config": "{}"})
+        schema = writer.register_schema("c", "jsonschema", b"{}")
+        cycle = writer.register_channel("/eps/cycle", "json", schema)
+        other = writer.register_channel("/eps/extra", "cbor", schema)
+        writer.add_message(cycle, 1, json.dumps({"cycle": 0}).encode(), 1)
+        writer.add_message(other, 1, b"\xa0", 1)
+        writer.finish()
+    with pytest.raises(LogError, match=r"topic /eps/extra is encoded as 'cbor'"):
+        read_log(path)
+
+
+def test_a_field_absent_from_a_whole_block_is_nan_there(tmp_path: Path) -> None:
+    """A field that only the last 100 of 12000 records carry (past the first 8192-row block
+    of the column builder: small chunks, so it is not one batch) is NaN in the records
+    without it, not 0."""
+    path = tmp_path / "late_field.mcap"
+    n = 12000
+    with LogWriter(path, chunk_size=20_000, flush_interval_s=3600.0) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="x",
+                                                  controller_sha256="00" * 32))
+        for k in range(n):
+            row = {"cycle": k} if k < n - 100 else {"cycle": k, "x": k + 0.5}
+            log.write("/eps/cycle", 10**9 + k * 10**6, row)
+    table = read_log(path).table("/eps/cycle")
+    assert table["cycle"].tolist() == list(range(n))
+    x = table["x"]
+    assert x.dtype.kind == "f" and np.isnan(x[:n - 100]).all()
+    assert x[n - 100:].tolist() == [k + 0.5 for k in range(n - 100, n)]
+
+
+def test_check_numeric_refuses_a_string_among_numbers_and_nulls(tmp_path: Path) -> None:
+    """numbers, nulls and a string in one field make an object column: still not numbers."""
+    path = tmp_path / "mixed.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="x",
+                                                  controller_sha256="00" * 32))
+        for k, value in enumerate([1.5, None, "lots", 2.0]):
+            log.write("/eps/cycle", 10**9 + k, {"cycle": k, "t": value})
+    table = read_log(path).table("/eps/cycle")
+    assert table["t"].dtype == object
+    with pytest.raises(LogError, match=r"/eps/cycle field 't' holds 'lots', not a number"):
+        table.check_numeric(("cycle", "t"), "mixed.mcap")
+
+
+def test_two_objects_in_one_message_are_refused(tmp_path: Path) -> None:
+    """A payload holding two JSON objects (parsed as one array with the others, three
+    rows against two log times) is refused: that message is no JSON object."""
+    path = tmp_path / "two.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start(library="someone")
+        writer.add_metadata("eps_rt", {"config": "{}"})
+        schema = writer.register_schema("c", "jsonschema", b"{}")
+        cycle = writer.register_channel("/eps/cycle", "json", schema)
+        writer.add_message(cycle, 1, b'{"cycle": 0}', 1)
+        writer.add_message(cycle, 2, b'{"cycle": 1},{"cycle": 2}', 2)
+        writer.finish()
+    with pytest.raises(LogError, match="/eps/cycle message 1 of a chunk is not JSON"):
+        read_log(path)
+
+
+def test_a_negative_writer_drop_count_is_refused(tmp_path: Path) -> None:
+    from eps_rt.mcaplog import DROPS_METADATA_NAME
+
+    path = tmp_path / "drops.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="x",
+                                                  controller_sha256="00" * 32))
+        log.write("/eps/cycle", 10**9, {"cycle": 0})
+        log.add_metadata(DROPS_METADATA_NAME, {"cycles": "-1", "frames": "0"})
+    with pytest.raises(LogError, match="holds a negative count"):
+        _ = read_log(path).writer_drops
