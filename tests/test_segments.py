@@ -82,3 +82,14 @@ def test_a_segment_starts_at_its_events_cycle_and_holds_that_sample(tmp_path: Pa
     t_s, _, _ = segment_series(log.table(TOPIC_CYCLE), segment)
     assert t_s[0] == 0.0 and t_s[1] == 0.001
     assert t_s.size == 601 and t_s[-1] == 0.6                  # 0..0.6 s inclusive
+
+
+def test_segments_come_in_the_order_they_started(tmp_path: Path) -> None:
+    """A step from 0.2 s without an end event (it lasts its 0.6 s) and a 1 Hz sine from
+    1.0 s ended at 4.0 s: the ended one is found first, the list is still by start time."""
+    log = _log(tmp_path / "order.mcap", 4500,
+               [(0.2, "manoeuvre_start", "step_1nm"), (1.0, "manoeuvre_start", "sine_1hz"),
+                (4.0, "manoeuvre_end", "sine_1hz")])
+    segments = detect_manoeuvres(read_log(log))
+    assert [(s.name, round(s.t_start_s, 9)) for s in segments] == [("step_1nm", 0.2),
+                                                                    ("sine_1hz", 1.0)]
