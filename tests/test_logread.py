@@ -496,3 +496,65 @@ def test_a_negative_writer_drop_count_is_refused(tmp_path: Path) -> None:
         log.add_metadata(DROPS_METADATA_NAME, {"cycles": "-1", "frames": "0"})
     with pytest.raises(LogError, match="holds a negative count"):
         _ = read_log(path).writer_drops
+
+
+def test_recovery_gives_the_log_time_span_in_seconds(complete_log: tuple[Path, list],
+                                                     tmp_path: Path) -> None:
+    """The log's messages are 1 ms apart from t = 1 s: the complete file spans
+    (N_CYCLES - 1) ms; a prefix cut after its first chunks spans its own cycles."""
+    path, _ = complete_log
+    log = read_log(path)
+    assert log.recovery.duration_s == pytest.approx((N_CYCLES - 1) * 1e-3)
+    assert f"{(N_CYCLES - 1) * 1e-3:.3f} s" in log.recovery.describe()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:path.stat().st_size // 2])
+    part = read_log(cut)
+    n = len(part.table("/eps/cycle"))
+    assert not part.recovery.complete and 0 < n < N_CYCLES
+    assert part.recovery.duration_s == pytest.approx((n - 1) * 1e-3)
+
+
+@pytest.mark.parametrize("truncate", [False, True])
+def test_an_uncompressed_chunk_with_a_changed_byte_fails_its_crc(tmp_path: Path,
+                                                                 truncate: bool) -> None:
+    """Without compression only the chunk's CRC tells a changed digit (1.25 -> 1.75) from
+    the logged value: read by the index and walked (no footer) alike."""
+    path = tmp_path / "plain.mcap"
+    with LogWriter(path, compression="none", chunk_size=2000, flush_interval_s=3600.0) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="x",
+                                                  controller_sha256="00" * 32))
+        for k in range(400):
+            log.write("/eps/cycle", 10**9 + k * 10**6,
+                      {"cycle": k, "v": 1.25 if k == 50 else float(k)})
+    data = path.read_bytes()
+    assert data.count(b"1.25") == 1
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(data.replace(b"1.25", b"1.75")[:len(data) - (200 if truncate else 0)])
+    assert read_log(path).table("/eps/cycle")["v"][50] == 1.25
+    with pytest.raises(LogError, match=r"corrupt chunk at byte \d+ \(CRC mismatch\)"):
+        read_log(damaged)
+
+
+@pytest.mark.parametrize("truncate", [False, True])
+def test_log_time_is_the_messages_log_time_not_its_publish_time(tmp_path: Path,
+                                                                 truncate: bool) -> None:
+    """Another writer's publish times (here 5 ms before each log time) are not the log
+    times, read by the index and walked alike."""
+    path = tmp_path / "times.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f, chunk_size=300)
+        writer.start(library="someone")
+        writer.add_metadata("eps_rt", {"config": "{}"})
+        schema = writer.register_schema("c", "jsonschema", b"{}")
+        cycle = writer.register_channel("/eps/cycle", "json", schema)
+        for k in range(100):
+            log_ns = 10**9 + k * 10**6
+            writer.add_message(cycle, log_ns, json.dumps({"cycle": k}).encode(),
+                               log_ns - 5 * 10**6)
+        writer.finish()
+    if truncate:
+        path.write_bytes(path.read_bytes()[:path.stat().st_size * 3 // 4])
+    table = read_log(path).table("/eps/cycle")
+    n = len(table)
+    assert n > 10 and table["cycle"].tolist() == list(range(n))
+    assert table.log_time_ns.tolist() == [10**9 + k * 10**6 for k in range(n)]
