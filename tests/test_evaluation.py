@@ -554,3 +554,31 @@ def test_the_amplitude_ratio_extremes_are_over_all_frequencies() -> None:
     assert figs["amplitude_ratio_max"] == pytest.approx(1 / 1.004, rel=1e-6)
     assert figs["amplitude_ratio_min"] == pytest.approx(1 / 1.16, rel=1e-6)
     assert figs["bandwidth_hz"] == 40.0
+
+
+def test_times_count_from_the_step_instant_not_the_first_sample_after_it() -> None:
+    """A 1 kHz record whose samples lie 0.4 ms after each millisecond (a HIL log's torque
+    frames arrive after the reference's deadline): the step at 0.1 s is first seen at
+    0.1004 s, yet a 20 ms lag's rise is tau ln 10, its settling tau ln 20 and a disturbance's
+    recovery tau ln 10, all from 0.1 s (up to the linear interpolation between samples, a
+    few us). A 1.5 Nm spike before the step is not its overshoot (0: the lag never passes
+    1 Nm)."""
+    tau = 0.02
+    t = np.arange(600) * 1e-3 + 4e-4
+    ref = (t >= 0.1).astype(float)
+    y = np.where(t >= 0.1, 1.0 - np.exp(-(t - 0.1) / tau), 0.0)
+    y[50] = 1.5
+    fig = step_figures(t, ref, y, 0.1)
+    assert fig["rise_time_s"] == pytest.approx(tau * math.log(10), abs=2e-5)
+    assert fig["settling_time_s"] == pytest.approx(tau * math.log(20), abs=2e-5)
+    assert fig["overshoot_nm"] == 0.0
+    d = np.where(t >= 0.1, 0.5 * np.exp(-(t - 0.1) / tau), 0.0)
+    fig = disturbance_figures(t, np.zeros_like(t), d, 0.1)
+    assert fig["recovery_time_s"] == pytest.approx(tau * math.log(10), abs=2e-5)
+
+
+def test_a_nan_figure_prints_as_nan_and_an_infinite_one_as_never() -> None:
+    from eps_rt.evaluation import format_value
+
+    assert format_value("rise_time_s", math.nan) == "nan"
+    assert format_value("settling_time_s", math.inf) == "never"
