@@ -37,7 +37,7 @@ def _sine_response(t_s: float) -> float:
 
 def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
                killed_s: float | None = None, state=lambda t_s: 1, status_every: int = 10,
-               angle=None, reference=None) -> None:
+               angle=None, reference=None, strip: bool = False) -> None:
     """One runner's run as eps-rt hil logs it: a settle time at r(0), the reference every
     1 ms (its own Packer, as each runner has), the ECU's torque 0.3 ms after each and its
     status every 10 ms, the events with the runner's details, a 0.1 s tail of
@@ -45,7 +45,9 @@ def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
     service's EPS_ControllerStatus.State (ACTIVE throughout by default; None: no status
     frame then), sent every ``status_every`` ms; ``angle(t)``: the bench's EPS_SteeringAngle
     [rad] with each torque frame (none by default); ``torque(t)`` None: no torque frame
-    then; ``reference(t)``: sent instead of the manoeuvre's (the runner's bug, for tests)."""
+    then; ``reference(t)``: sent instead of the manoeuvre's (the runner's bug, for tests);
+    ``strip``: log the ECU's payloads without their trailing zero bytes (DLC intact), as
+    this version's logger did."""
     m = get_manoeuvre(name)
     runner = Packer()
     n_settle = round(SETTLE_S * 1000)
@@ -79,8 +81,10 @@ def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
             frames.append(ecu.pack("EPS_ControllerStatus", {"State": state(t), "FaultCode": 0,
                                                             "LoopOverruns": 0}))
         for frame in frames:
+            data = bytes(frame.data)
             log.write("/can/rx", t_ns + ANSWER_NS,
-                      frame_record(t, frame.arbitration_id, bytes(frame.data)))
+                      frame_record(t, frame.arbitration_id,
+                                   data.rstrip(b"\0") if strip else data, dlc=len(data)))
 
 
 def _write_log(path: Path, runs: list[tuple]) -> Path:
@@ -337,6 +341,9 @@ def test_a_steer_step_the_bench_did_not_perform_is_noted(tmp_path: Path) -> None
     whole = _write_one(tmp_path / "whole.mcap", name="steer_step_20deg", torque=decay,
                        angle=angle(20.0))
     assert series_from_log(whole).notes == []
+    left = _write_one(tmp_path / "left.mcap", name="steer_step_20deg", torque=decay,
+                      angle=angle(-20.0))                   # the bench's sign: the size counts
+    assert series_from_log(left).notes == []
 
 
 def test_the_second_run_of_a_manoeuvre_has_its_own_settle_time(tmp_path: Path) -> None:
@@ -409,3 +416,15 @@ def test_silences_at_the_start_of_the_manoeuvre_count(tmp_path: Path) -> None:
     assert series_from_log(late_status).notes == [
         "no EPS_ControllerStatus frame for 80 ms from t = 0.000 s (limit 50 ms): the service "
         "stopped answering during the manoeuvre"]
+
+
+def test_payloads_logged_without_their_trailing_zero_bytes_are_padded_to_their_dlc(
+        tmp_path: Path) -> None:
+    """The logger dropped trailing zero bytes of a payload and kept the DLC: a torque frame
+    of 0 Nm with status 0 ends in zeros. Padded back to the DLC every frame parses, and the
+    series is the one of the log with whole payloads (none rejected)."""
+    whole = series_from_log(_write_one(tmp_path / "whole.mcap"))
+    stripped = series_from_log(_write_one(tmp_path / "stripped.mcap", strip=True))
+    assert stripped.rejected_torque_frames == 0 and stripped.notes == []
+    assert np.array_equal(stripped.t_s, whole.t_s)
+    assert np.array_equal(stripped.torque_nm, whole.torque_nm)
