@@ -417,21 +417,22 @@ def test_records_missing_by_hand() -> None:
     assert records_missing(np.array([4])).tolist() == [0]
 
 
-def test_a_topic_in_another_encoding_is_refused(tmp_path: Path) -> None:
-    """A channel in cbor (not the json eps-rt writes) is a one-line error naming it, not a
-    topic left out of the tables without a word."""
-    path = tmp_path / "cbor.mcap"
+@pytest.mark.parametrize("encoding", ["cbor", "protobuf"])
+def test_a_topic_in_another_encoding_is_refused(tmp_path: Path, encoding: str) -> None:
+    """A channel in another encoding than the json eps-rt writes is a one-line error naming
+    it, not a topic left out of the tables without a word."""
+    path = tmp_path / "other.mcap"
     with open(path, "wb") as f:
         writer = Writer(f)
         writer.start(library="someone")
         writer.add_metadata("eps_rt", {"config": "{}"})
         schema = writer.register_schema("c", "jsonschema", b"{}")
         cycle = writer.register_channel("/eps/cycle", "json", schema)
-        other = writer.register_channel("/eps/extra", "cbor", schema)
+        other = writer.register_channel("/eps/extra", encoding, schema)
         writer.add_message(cycle, 1, json.dumps({"cycle": 0}).encode(), 1)
         writer.add_message(other, 1, b"\xa0", 1)
         writer.finish()
-    with pytest.raises(LogError, match=r"topic /eps/extra is encoded as 'cbor'"):
+    with pytest.raises(LogError, match=rf"topic /eps/extra is encoded as '{encoding}'"):
         read_log(path)
 
 

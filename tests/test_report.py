@@ -796,3 +796,41 @@ def test_csv_export_says_how_far_it_is_and_writes_the_same_rows_in_batches(
     quiet: list[str] = []             # within every_s of the start: no line
     export.export_csv(log, tmp_path / "quiet", progress=quiet.append, every_s=3600.0)
     assert quiet == []
+
+
+def test_timing_stats_by_hand() -> None:
+    """Nulls (NaN) and infinities in a timing column are left out, not made the figures."""
+    from eps_rt.report import timing_stats
+
+    stats = timing_stats("lateness_us", np.array([1.0, np.nan, 3.0, np.inf, 2.0]))
+    assert (stats.n, stats.p50_us, stats.max_us, stats.mean_us) == (3, 2.0, 3.0, 2.0)
+    assert stats.p99_us == pytest.approx(2.98) and stats.p999_us == pytest.approx(2.998)
+    empty = timing_stats("compute_us", np.array([np.nan]))
+    assert empty.n == 0 and math.isnan(empty.max_us)
+
+
+def test_bus_counts_of_a_frames_log(tmp_path: Path) -> None:
+    """10 sensor frames, 2 error frames and 1 frame of an ID the DBC lacks on /can/rx, 3
+    frames on /can/tx: the bus counts say so, each from its own topic."""
+    packer = Packer()
+    path = tmp_path / "frames.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="", controller_sha256=""))
+        t_ns = 10**9
+        for k in range(10):
+            msg = packer.pack("EPS_TorqueSensor", {"TorsionBarTorque": 0.5,
+                                                   "TorqueSensorStatus": 0})
+            t_ns += 10**6
+            log.write("/can/rx", t_ns, frame_record(t_ns * 1e-9, msg.arbitration_id,
+                                                    bytes(msg.data)))
+            if k in (3, 6):
+                log.write("/can/rx", t_ns + 1, frame_record(t_ns * 1e-9, 0, b"",
+                                                            error_frame=True))
+            if k < 3:
+                log.write("/can/tx", t_ns + 2, frame_record(t_ns * 1e-9, 0x100, b"\0" * 8))
+        log.write("/can/rx", t_ns + 3, frame_record(t_ns * 1e-9, 0x7F0, b"\1\2"))
+    data = analyse(read_log(path))
+    assert data.kind == "frames"
+    assert data.bus == {"rx_frames": 13, "error_frames": 2, "unknown_id_frames": 1,
+                        "tx_frames": 3}
+    assert data.e2e["EPS_TorqueSensor"]["frames"] == 10
