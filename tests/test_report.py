@@ -834,3 +834,28 @@ def test_bus_counts_of_a_frames_log(tmp_path: Path) -> None:
     assert data.bus == {"rx_frames": 13, "error_frames": 2, "unknown_id_frames": 1,
                         "tx_frames": 3}
     assert data.e2e["EPS_TorqueSensor"]["frames"] == 10
+
+
+def test_state_timeline_and_counters_by_hand(tmp_path: Path) -> None:
+    """30 records: INIT, ACTIVE, ACTIVE with fault bit 4 latched, SAFE_STOP; the loop
+    missed 2 deadlines before record 15 (its cycle numbers jump by 3, overruns 0 -> 2);
+    rx_rejected 1 in records 3 and 12. Runs of (state, faults) from the first to the last
+    record's t; rx_rejected summed (2), overruns and log_drops the last record's."""
+    path = tmp_path / "states.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("eps_rt", build_metadata({}, controller_name="test",
+                                                  controller_sha256="0" * 64))
+        for k in range(30):
+            cycle = k if k < 15 else k + 2
+            state = ("INIT" if k < 10 else "ACTIVE" if k < 25 else "SAFE_STOP")
+            log.write("/eps/cycle", 10**9 + cycle * 10**6, {
+                "cycle": cycle, "t": cycle / 1000, "lateness_us": 1.0, "compute_us": 2.0,
+                "torque_ref_nm": 0.0, "torque_nm": 0.0, "rotor_velocity_radps": 0.0,
+                "motor_torque_cmd_nm": 0.0, "state": state, "faults": 4 if k >= 20 else 0,
+                "rx_rejected": 1 if k in (3, 12) else 0, "overruns": 0 if k < 15 else 2,
+                "log_drops": 0})
+    data = analyse(read_log(path))
+    assert data.states == [(0.0, 0.009, "INIT", 0), (0.010, 0.021, "ACTIVE", 0),
+                           (0.022, 0.026, "ACTIVE", 4), (0.027, 0.031, "SAFE_STOP", 4)]
+    assert data.counters == {"rx_rejected": 2, "overruns": 2, "log_drops": 0, "cycles": 30}
+    assert not data.drops.cycle_records         # the jump is the skipped deadlines
