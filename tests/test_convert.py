@@ -376,3 +376,20 @@ def test_a_csv_frame_of_more_than_8_bytes_is_can_fd(tmp_path: Path) -> None:
         assert [m.is_fd for m in load_frames(path)] == [False, True, True]
         assert main(["replay", str(path), "--to-bus", "-i", "virtual", "-c", "qa-fd-csv",
                      "--speed", "0", "--no-rt"]) == 0
+
+
+def test_candump_times_are_the_mcap_log_times_in_ns(tmp_path: Path) -> None:
+    """Each frame's MCAP log time is its candump timestamp in ns (to the 1 us of the
+    line), read back with mcap's own reader."""
+    from mcap.reader import make_reader
+
+    source = tmp_path / "candump.log"
+    source.write_text("(1765620000.000100) vcan0 0A0#01\n"
+                      "(1765620000.001100) vcan0 0A1#02\n"
+                      "(1765620002.500000) vcan0 0A2#03\n")
+    convert_log(source, tmp_path / "dump.mcap")
+    with open(tmp_path / "dump.mcap", "rb") as f:
+        times = [m.log_time for _, _, m in make_reader(f).iter_messages()]
+    expected = [1_765_620_000_000_100_000, 1_765_620_000_001_100_000, 1_765_620_002_500_000_000]
+    assert len(times) == 3
+    assert all(abs(t - e) < 1000 for t, e in zip(times, expected, strict=True)), times
