@@ -1008,3 +1008,32 @@ def test_a_difference_in_an_on_time_stop_ramp_is_not_put_down_to_behaviour_5(
     assert result.log_behaviour == 4
     assert result.behaviour_note is not None
     assert "not explain it" in result.behaviour_note, result.behaviour_note
+
+
+def test_an_id_filter_masks_its_own_id_too() -> None:
+    """As python-can's can_filters: 0a4:7f0 passes 0a0-0aF (the ID's low bits are masked
+    off like the frame's), nothing else."""
+    f = parse_id_filter("0a4:7f0")
+    assert [i for i in range(0x800) if f.matches(i)] == list(range(0xA0, 0xB0))
+
+
+def test_a_standard_frame_with_a_29_bit_id_is_refused(tmp_path: Path) -> None:
+    """id 0x800 on a standard (11-bit) frame is no frame a bus carries: refused before
+    playing, naming the message; the same id extended is played."""
+    from eps_rt.errors import LogError
+    from eps_rt.mcaplog import frame_record
+
+    for extended in (False, True):
+        path = tmp_path / f"ids_{extended}.mcap"
+        with LogWriter(path) as log:
+            log.add_metadata("eps_rt", build_metadata({}, controller_name="",
+                                                      controller_sha256=""))
+            log.write("/can/rx", 10**9, frame_record(1.0, 0x123, b"\1"))
+            log.write("/can/rx", 10**9 + 1, frame_record(1.001, 0x800, b"\2",
+                                                         extended=extended))
+        if extended:
+            assert [m.arbitration_id for m in load_frames(path)] == [0x123, 0x800]
+        else:
+            with pytest.raises(LogError, match=r"/can/rx message 1: id 0x800 outside the "
+                                               r"11-bit range"):
+                load_frames(path)
