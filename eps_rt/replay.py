@@ -152,10 +152,15 @@ class ReplayResult:
                 lines.append(self.behaviour_note)
             text = f"NOT reproduced ({self.cycles} cycles of {self.controller}):\n" + "\n".join(
                 lines)
-        if self.gap_at_cycle is not None:
+        if self.gap_at_cycle is not None and self.missing_records:
             text += (f"\nINCOMPLETE: {self.missing_records} records missing after cycle "
                      f"{self.gap_at_cycle} (dropped by the logger): re-executed up to there "
                      f"only; the cycles after it were not checked")
+        elif self.gap_at_cycle is not None:     # no record missing: a number that repeats
+            text += (f"\nINCOMPLETE: the record after cycle {self.gap_at_cycle} has a cycle "
+                     f"number that does not increase (a log out of order or edited, no record "
+                     f"dropped): re-executed up to there only; the cycles after it were not "
+                     f"checked")
         if self.behaviour_note is not None and not self.mismatches:
             text += f"\n{self.behaviour_note}"
         return "\n".join([text, *self.notes])

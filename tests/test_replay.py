@@ -937,14 +937,18 @@ def test_a_controller_of_another_rate_than_the_log_is_refused(
 def test_a_cycle_number_that_repeats_stops_the_replay_with_no_negative_count(
         lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
     """Record 500 carrying cycle 499 again (a log out of order): re-execution stops after
-    record 499, and no count of -1 'missing records' is printed."""
+    record 499, and says why: it printed '0 records missing after cycle 499 (dropped by the
+    logger)', where none was missing or dropped (and a count of -1 with a mutation)."""
     path, _ = lockstep_log
     edited = tmp_path / "repeat.mcap"
     _rewrite_cycles(path, edited, lambda k, r: {**r, "cycle": 499} if k == 500 else r)
     result = reexecute(read_log(edited))
     assert result.cycles == 500 and not result.complete and result.gap_at_cycle == 499
     assert result.missing_records == 0
-    assert "-1 records" not in result.describe()
+    text = result.describe()
+    assert "-1 records" not in text and "dropped by the logger" not in text
+    assert ("INCOMPLETE: the record after cycle 499 has a cycle number that does not "
+            "increase") in text
 
 
 def test_a_log_without_reference_valid_replays_as_valid_throughout(
