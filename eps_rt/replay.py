@@ -518,7 +518,11 @@ def write_comparison(log: EpsLog, result: ReplayResult, out_dir: str | Path) -> 
              *([f"**Incomplete.** {result.missing_records} cycle records are missing after "
                 f"cycle {result.gap_at_cycle} (dropped by the logger): the comparison covers "
                 f"the {result.cycles} cycles before them only.", ""]
-               if not result.complete else []),
+               if not result.complete and result.missing_records else []),
+             *([f"**Incomplete.** The record after cycle {result.gap_at_cycle} has a cycle "
+                f"number that does not increase (a log out of order or edited, no record "
+                f"dropped): the comparison covers the {result.cycles} cycles before it only.",
+                ""] if not result.complete and not result.missing_records else []),
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     lines += [f"| {r.span} | {r.cycles} | {r.max_abs_diff_nm:.4f} | {r.t_max_s:.3f} | "
               f"{r.rms_diff_nm:.4f} | {r.rms_logged_nm:.4f} | {r.rms_other_nm:.4f} |"

@@ -1041,3 +1041,19 @@ def test_a_standard_frame_with_a_29_bit_id_is_refused(tmp_path: Path) -> None:
             with pytest.raises(LogError, match=r"/can/rx message 1: id 0x800 outside the "
                                                r"11-bit range"):
                 load_frames(path)
+
+
+def test_an_open_loop_comparison_says_where_a_cycle_number_repeats(
+        lockstep_log: tuple[Path, dict], tmp_path: Path) -> None:
+    """comparison.md said '0 cycle records are missing after cycle 499 (dropped by the
+    logger)' for a log whose record 500 repeats cycle 499."""
+    path, _ = lockstep_log
+    edited = tmp_path / "repeat.mcap"
+    _rewrite_cycles(path, edited, lambda k, r: {**r, "cycle": 499} if k == 500 else r)
+    log = read_log(edited)
+    result = reexecute(log, parse_artifact(pi_artifact_bytes("other_pi", kp=0.3,
+                                                             ki_per_s=10.0)))
+    text = write_comparison(log, result, tmp_path / "cmp").read_text()
+    assert ("**Incomplete.** The record after cycle 499 has a cycle number that does not "
+            "increase") in text and "covers the 500 cycles before it only" in text
+    assert "dropped by the logger" not in text
