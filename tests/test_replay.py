@@ -1057,3 +1057,21 @@ def test_an_open_loop_comparison_says_where_a_cycle_number_repeats(
     assert ("**Incomplete.** The record after cycle 499 has a cycle number that does not "
             "increase") in text and "covers the 500 cycles before it only" in text
     assert "dropped by the logger" not in text
+
+
+def test_the_open_loop_warning_says_a_cycle_number_repeats(lockstep_log: tuple[Path, dict],
+                                                          tmp_path: Path) -> None:
+    """``--controller OTHER`` on a log whose record 500 repeats cycle 499: the warning said
+    'compared up to cycle 499 only: 0 cycle records missing after it (dropped by the logger)',
+    a count of none and a cause that was not it (helper-52; 147f8e8 fixed the re-execution's
+    text, not this line of the command)."""
+    path, _ = lockstep_log
+    edited = tmp_path / "repeat.mcap"
+    _rewrite_cycles(path, edited, lambda k, r: {**r, "cycle": 499} if k == 500 else r)
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "replay", str(edited),
+                          "--controller", "pid", "--out", str(tmp_path / "cmp")],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    warning = [line for line in out.stderr.splitlines() if line.startswith("warning: ")]
+    assert warning == ["warning: compared up to cycle 499 only: the next record's cycle number "
+                       "does not increase (a log out of order or edited, no record dropped)"]

@@ -133,9 +133,12 @@ def _reexecute(args: argparse.Namespace) -> int:
           f"max |difference| {abs(d[k]) if d.size else 0.0:.4f} Nm at cycle {k}, "
           f"RMS {float((d**2).mean() ** 0.5) if d.size else 0.0:.4f} Nm")
     if not result.complete:
-        print(f"warning: compared up to cycle {result.gap_at_cycle} only: "
-              f"{result.missing_records} cycle records missing after it (dropped by the "
-              f"logger)", file=sys.stderr)
+        why = (f"{result.missing_records} cycle records missing after it (dropped by the "
+               f"logger)" if result.missing_records else
+               "the next record's cycle number does not increase (a log out of order or "
+               "edited, no record dropped)")
+        print(f"warning: compared up to cycle {result.gap_at_cycle} only: {why}",
+              file=sys.stderr)
     print(path)
     return 0
 
