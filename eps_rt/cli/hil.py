@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
+from typing import Any
 
 EXIT_MISSED = 3
 """Exit status when the run was valid but a target was missed (1: an error, 2: usage)."""
@@ -37,13 +40,10 @@ def _run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from eps_rt.canbus import describe_bus, open_bus
-    from eps_rt.errors import ConfigError, EpsRtError
-    from eps_rt.evaluation import GOALS, TABLE2, all_passed, format_table
-    from eps_rt.hil import HilRunner, open_hil_log, settle_time
-    from eps_rt.hileval import drops_note, evaluate_log, settle_text
+    from eps_rt.errors import ConfigError
+    from eps_rt.hil import settle_time
     from eps_rt.manoeuvres import get_manoeuvre
-    from eps_rt.rt import check_fifo_spin, enter_realtime, rt_cpu, spin_us_argument
+    from eps_rt.rt import check_fifo_spin, rt_cpu, spin_us_argument
 
     m = get_manoeuvre(args.scenario)
     if not (math.isfinite(args.probe) and args.probe > 0):
@@ -60,6 +60,34 @@ def _run(args: argparse.Namespace) -> int:
     settings = {"manoeuvre": m.name, "reference_rate_hz": args.reference_rate,
                 "settle_s": settle_s,
                 "requirements": "goals" if args.goals else "table2"}
+    # SIGTERM before the runner's own handlers are up (the log writer's start, the probe)
+    # stops the command as Ctrl-C does there: the bus shut, the log closed and, with no run
+    # made, removed, exit 130 as the help says; its default action ended the process (-15)
+    # and left the probe's log behind
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminated) if main else None
+    try:
+        return _run_on_bus(args, m, log_path, settings, settle_s, cpu)
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
+def _terminated(signum: int, frame: object) -> None:
+    from eps_rt.hil import Terminated
+
+    raise Terminated
+
+
+def _run_on_bus(args: argparse.Namespace, m: Any, log_path: Any, settings: dict[str, Any],
+                settle_s: float, cpu: Any) -> int:
+    from eps_rt.canbus import describe_bus, open_bus
+    from eps_rt.errors import EpsRtError
+    from eps_rt.evaluation import GOALS, TABLE2, all_passed, format_table
+    from eps_rt.hil import HilRunner, open_hil_log
+    from eps_rt.hileval import drops_note, evaluate_log, settle_text
+    from eps_rt.rt import enter_realtime
+
     bus = open_bus(args)
     try:
         log = open_hil_log(log_path, m.name, settings)
