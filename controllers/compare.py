@@ -106,7 +106,7 @@ def run_comparison(artifacts: dict[str, Any], p: EpsParams, dt_s: float = 1e-3,
     out = Comparison()
     for name, art in artifacts.items():
         out.orders[name] = int(art.A.shape[0])
-        out.limits[name] = loop_limits(getattr(art, "design", None))
+        out.limits[name] = loop_limits(getattr(art, "design", None), name)
         for model in models:
             plant = make_plant(model, p, dt_s)
             figs, series = requirement_figures(art, plant, dt_s, manoeuvres, TABLE2,

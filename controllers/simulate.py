@@ -109,13 +109,34 @@ class LinearPlant:
         return float(self._y[2])
 
 
-def loop_limits(design: Mapping[str, Any] | None) -> dict[str, float]:
+def loop_limits(design: Mapping[str, Any] | None, of: str = "") -> dict[str, float]:
     """The executor limits a design was made for: ``torque_limit_nm`` [Nm] and
     ``rate_limit_nm_per_s`` [Nm/s] of its ``design["loop_limits"]`` (the ``[loop]`` table of
-    the design file it was built from), each missing one the service default."""
+    the design file it was built from), each missing one the service default.
+
+    Raises
+    ------
+    DesignError
+        A recorded limit that is no positive, finite number (a hand-edited artifact), named
+        with ``of`` (the artifact's name).
+    """
+    import math
+
     rec = (design or {}).get("loop_limits") or {}
-    return {"torque_limit_nm": float(rec.get("torque_limit_nm", TORQUE_LIMIT_NM)),
-            "rate_limit_nm_per_s": float(rec.get("rate_limit_nm_per_s", RATE_LIMIT_NM_PER_S))}
+    where = f"artifact {of}: " if of else ""
+    if not isinstance(rec, Mapping):
+        raise DesignError(f"{where}design.loop_limits {rec!r}: must be a table of "
+                          f"torque_limit_nm and rate_limit_nm_per_s")
+    limits = {}
+    for key, default in (("torque_limit_nm", TORQUE_LIMIT_NM),
+                         ("rate_limit_nm_per_s", RATE_LIMIT_NM_PER_S)):
+        value = rec.get(key, default)
+        if (isinstance(value, bool) or not isinstance(value, int | float)
+                or not (math.isfinite(value) and value > 0)):
+            raise DesignError(f"{where}design.loop_limits.{key} = {value!r}: must be a "
+                              f"positive, finite number")
+        limits[key] = float(value)
+    return limits
 
 
 def executor_for(controller: Any, *, torque_limit_nm: float | None = None,
@@ -142,7 +163,7 @@ def executor_for(controller: Any, *, torque_limit_nm: float | None = None,
             controller = load_artifact(path)
     elif isinstance(controller, str | Path):
         controller = load_artifact(controller)
-    limits = loop_limits(getattr(controller, "design", None))
+    limits = loop_limits(getattr(controller, "design", None), getattr(controller, "name", ""))
     if torque_limit_nm is not None:
         limits["torque_limit_nm"] = torque_limit_nm
     if rate_limit_nm_per_s is not None:

@@ -27,6 +27,7 @@ from controllers.simulate import (
     simulate,
 )
 from eps_rt.artifact import load_artifact
+from eps_rt.errors import DesignError
 
 ARTIFACTS = Path(__file__).resolve().parents[1] / "controllers" / "artifacts"
 
@@ -126,3 +127,29 @@ def test_the_compensated_twin_keeps_its_bases_limits(tmp_path: Path) -> None:
     assert twin.design["loop_limits"] == {"torque_limit_nm": 3.0, "rate_limit_nm_per_s": 800.0}
     ex = executor_for(twin)
     assert (ex.torque_limit_nm, ex.rate_limit_nm_per_s) == (3.0, 800.0)
+
+
+@pytest.mark.parametrize(("limits", "shown"), [
+    ({"torque_limit_nm": "abc"}, "design.loop_limits.torque_limit_nm = 'abc'"),
+    ({"rate_limit_nm_per_s": None}, "design.loop_limits.rate_limit_nm_per_s = None"),
+    ({"torque_limit_nm": True}, "design.loop_limits.torque_limit_nm = True"),
+    ({"rate_limit_nm_per_s": 0}, "design.loop_limits.rate_limit_nm_per_s = 0"),
+])
+def test_a_recorded_limit_that_is_no_positive_number_is_one_line_naming_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], limits: dict, shown: str) -> None:
+    # a hand-edited artifact: before, 'abc' and None were a ValueError / TypeError traceback
+    # from float(), True ran at 1 Nm, and 0 was refused without saying where it came from
+    from controllers.cli import main
+
+    path = _with_limits(tmp_path, "pid", **limits)
+    code = main(["compare", str(path), "--quick", "--samples", "0",
+                 "--out", str(tmp_path / "cmp")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1
+    assert err[-1] == (f"error: artifact {path}: {shown}: must be a positive, finite number")
+    with pytest.raises(DesignError, match=r"^artifact pid: design\.loop_limits\."
+                       r"torque_limit_nm = inf: must be a positive, finite number$"):
+        loop_limits({"loop_limits": {"torque_limit_nm": math.inf}}, "pid")
+    with pytest.raises(DesignError, match=r"^artifact pid: design\.loop_limits \[2\.0\]: "
+                       r"must be a table"):
+        loop_limits({"loop_limits": [2.0]}, "pid")
