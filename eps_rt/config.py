@@ -258,8 +258,10 @@ def load_config(given: Mapping[str, Any] | None = None, *, file: str | Path | No
         raise ConfigError(f"unknown config key {unknown[0]!r} (see deploy/eps-rt.example.toml)")
     _refuse_unknown_env(env)
     what = "config file"
+    named = file                # the file as a value's refusal and source name it
     if file is None and env.get("EPS_RT_CONFIG"):
         file, what = env["EPS_RT_CONFIG"], "config file (EPS_RT_CONFIG)"
+        named = f"{file} (EPS_RT_CONFIG)"   # nobody gave a --config: say where it came from
     file_values = read_toml(file, what) if file else {}
     values: dict[str, Any] = {}
     sources: dict[str, str] = {}
@@ -270,7 +272,7 @@ def load_config(given: Mapping[str, Any] | None = None, *, file: str | Path | No
             src = f"env {env_name(key)}"
             values[key], sources[key] = _coerce(key, env[env_name(key)], src), src
         elif key in file_values:
-            src = f"file {file}"
+            src = f"file {named}"
             values[key], sources[key] = _coerce(key, file_values[key], src), src
         else:
             values[key] = list(default) if isinstance(default, list) else default
@@ -278,7 +280,7 @@ def load_config(given: Mapping[str, Any] | None = None, *, file: str | Path | No
     bus_given = {k: v for k, v in (bus_given or {}).items() if v not in (None, False)}
     bus = {k: file_values[f"bus.{k}"] for k in BUS_KEYS
            if f"bus.{k}" in file_values and k not in bus_given and BUS_ENV[k] not in env}
-    validate_bus(bus, file)
+    validate_bus(bus, named)
     config = Config(values, sources, bus)
     validate_config(config)
     return config

@@ -46,3 +46,25 @@ def test_every_refusal_of_a_config_file_quotes_its_path(tmp_path: Path, text: st
     path.write_text(text)
     assert _refusal(file=str(path), env={}) == f"config file '{path}': {tail}"
     assert _refusal(file=str(tmp_path), env={}) == f"config file '{tmp_path}': Is a directory"
+
+
+def test_a_bad_value_of_a_file_from_eps_rt_config_names_the_variable(tmp_path: Path) -> None:
+    """The value checks named the file bare, '(from file /x.toml)', for a file nobody gave
+    as --config: the variable is named there too (and in the value's source, which eps-rt
+    bench and demo print); with --config the refusal is as before."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[service]\nrate_hz = 'abc'\n")
+    assert _refusal(env={"EPS_RT_CONFIG": str(bad)}) == (
+        f"service.rate_hz = 'abc' (from file {bad} (EPS_RT_CONFIG)): not a number")
+    assert _refusal(file=str(bad), env={}) == (
+        f"service.rate_hz = 'abc' (from file {bad}): not a number")
+    bus = tmp_path / "bus.toml"
+    bus.write_text("[bus]\nbitrate = 'x'\n")
+    assert _refusal(env={"EPS_RT_CONFIG": str(bus)}) == (
+        f"bus.bitrate = 'x' (from file {bus} (EPS_RT_CONFIG)): must be a positive integer "
+        f"[bit/s]")
+    good = tmp_path / "good.toml"
+    good.write_text("[service]\nrate_hz = 500.0\n")
+    assert load_config(env={"EPS_RT_CONFIG": str(good)}).sources["service.rate_hz"] == (
+        f"file {good} (EPS_RT_CONFIG)")
+    assert load_config(file=str(good), env={}).sources["service.rate_hz"] == f"file {good}"
