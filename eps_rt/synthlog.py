@@ -22,9 +22,11 @@ from eps_rt.mcaplog import (
     ATTACHMENT_CONTROLLER,
     ATTACHMENT_DBC,
     METADATA_NAME,
+    SERVICE_TOPICS,
     LogWriter,
     build_metadata,
     frame_record,
+    topics_of,
 )
 
 
@@ -93,7 +95,8 @@ def write_lockstep_log(path: str | Path, artifact_raw: bytes, reference: Callabl
     y = w = 0.0
     commands: list[float] = []
     states: list[str] = []
-    with LogWriter(path, chunk_size=chunk_size) as log:
+    # the service's channels, as its logger declares them (no empty /sim/state: 51dc647)
+    with LogWriter(path, topics_of(SERVICE_TOPICS), chunk_size=chunk_size) as log:
         log.add_metadata(METADATA_NAME, build_metadata(
             config.as_dict(), controller_name=artifact.name, controller_sha256=artifact.sha256,
             executor_behaviour=BEHAVIOUR_VERSION,

@@ -55,3 +55,16 @@ def test_a_simulator_log_has_its_own_two_channels(tmp_path: Path) -> None:
     log.event(2_000_000, "scenario_start", "hold", 0.002)
     log.close()
     assert _channels(path) == {"/eps/event": 1, "/sim/state": 1}
+
+
+def test_a_synthetic_service_log_has_the_service_channels_only(tmp_path: Path) -> None:
+    """eps_rt.synthlog writes lockstep logs 'as the service does' for the replay and report
+    tests and scripts/bench_replay.py; it kept declaring every topic, an empty /sim/state
+    among them, after the service's own logger stopped (51dc647)."""
+    from eps_rt.synthlog import pi_artifact_bytes, write_lockstep_log
+
+    path = tmp_path / "synth.mcap"
+    write_lockstep_log(path, pi_artifact_bytes(), lambda t: 1.0, 200, frames=True)
+    channels = _channels(path)
+    assert set(channels) == {"/can/rx", "/can/tx", "/eps/cycle", "/eps/event"}
+    assert channels["/eps/cycle"] == 200 and channels["/can/tx"] == 200
