@@ -169,7 +169,8 @@ def run_montecarlo(controllers: dict[str, Any], p: EpsParams, n: int, seed: int 
             progress(f"monte carlo {name}: {man} done ({n} samples)")
         # a unit whose sampled loop is unstable meets no target, whatever its nonlinear run
         # gave: the 4 Nm limit and the friction can keep a run bounded that the next unit
-        # moving faster (less friction) does not (lqg: 45 % stable, rise time met by 100 %)
+        # moving faster (less friction) does not (lqg: 52 % of 100 samples stable, rise time
+        # met by 100 %)
         passed = stable & np.array([all(f.passed is not False for f in fs) for fs in figs])
         keys = [(q.manoeuvre, q.figure) for q in TABLE2]
         target_pass = {f"{m}.{f}": float(np.mean([bool(ok) and any(
