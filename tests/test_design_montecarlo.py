@@ -75,8 +75,7 @@ def test_a_sample_with_an_unstable_loop_meets_no_target() -> None:
     run stays bounded (the 4 Nm limit, the friction) and its rise time and 0.2 / 1 Hz sines
     meet their targets, which counted it as meeting them: rates above the stability rate
     (helper-53: lqg 52 % stable over 100 samples, rise time met by 100 %). A unit that goes
-    unstable meets no
-    requirement, so no rate may exceed the stability rate."""
+    unstable meets no requirement, so no rate may exceed the stability rate."""
     from bench_sim.nonlinear import FourMassPlant
     from controllers.montecarlo import run_montecarlo
     from controllers.simulate import simulate
