@@ -417,17 +417,23 @@ def test_records_missing_by_hand() -> None:
     assert records_missing(np.array([4])).tolist() == [0]
 
 
+def _raw_log(f) -> tuple[Writer, int, int]:
+    """mcap's own writer started on ``f`` with the ``eps_rt`` metadata and a json
+    ``/eps/cycle`` channel: (writer, schema id, channel id), for logs eps-rt would not write."""
+    writer = Writer(f)
+    writer.start(library="someone")
+    writer.add_metadata("eps_rt", {"config": "{}"})
+    schema = writer.register_schema("c", "jsonschema", b"{}")
+    return writer, schema, writer.register_channel("/eps/cycle", "json", schema)
+
+
 @pytest.mark.parametrize("encoding", ["cbor", "protobuf"])
 def test_a_topic_in_another_encoding_is_refused(tmp_path: Path, encoding: str) -> None:
     """A channel in another encoding than the json eps-rt writes is a one-line error naming
     it, not a topic left out of the tables without a word."""
     path = tmp_path / "other.mcap"
     with open(path, "wb") as f:
-        writer = Writer(f)
-        writer.start(library="someone")
-        writer.add_metadata("eps_rt", {"config": "{}"})
-        schema = writer.register_schema("c", "jsonschema", b"{}")
-        cycle = writer.register_channel("/eps/cycle", "json", schema)
+        writer, schema, cycle = _raw_log(f)
         other = writer.register_channel("/eps/extra", encoding, schema)
         writer.add_message(cycle, 1, json.dumps({"cycle": 0}).encode(), 1)
         writer.add_message(other, 1, b"\xa0", 1)
@@ -474,11 +480,7 @@ def test_two_objects_in_one_message_are_refused(tmp_path: Path) -> None:
     rows against two log times) is refused: that message is no JSON object."""
     path = tmp_path / "two.mcap"
     with open(path, "wb") as f:
-        writer = Writer(f)
-        writer.start(library="someone")
-        writer.add_metadata("eps_rt", {"config": "{}"})
-        schema = writer.register_schema("c", "jsonschema", b"{}")
-        cycle = writer.register_channel("/eps/cycle", "json", schema)
+        writer, _, cycle = _raw_log(f)
         writer.add_message(cycle, 1, b'{"cycle": 0}', 1)
         writer.add_message(cycle, 2, b'{"cycle": 1},{"cycle": 2}', 2)
         writer.finish()
