@@ -15,21 +15,23 @@ import sys
 import pytest
 
 _SELF_TERM = """
-import os, signal, sys
+import importlib, os, signal, sys
 import eps_rt.cli as cli
 build = cli.build_parser
 def build_after_sigterm(*args):
     os.kill(os.getpid(), signal.SIGTERM)
     return build(*args)
 cli.build_parser = build_after_sigterm
-sys.argv = ["eps-rt", *sys.argv[1:]]
-sys.exit(cli.main())
+prog, module = sys.argv[1:3]
+sys.argv = [prog, *sys.argv[3:]]
+sys.exit(importlib.import_module(module).main())
 """
 
 
-def _run(*words: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", _SELF_TERM, *words], capture_output=True,
-                          text=True, timeout=60)
+def _run(*words: str, prog: str = "eps-rt") -> subprocess.CompletedProcess:
+    module = {"eps-rt": "eps_rt.cli", "eps-sim": "bench_sim.cli"}[prog]
+    return subprocess.run([sys.executable, "-c", _SELF_TERM, prog, module, *words],
+                          capture_output=True, text=True, timeout=60)
 
 
 @pytest.mark.parametrize("words", [("run", "-i", "virtual", "-c", "qa-term", "--no-rt"),
@@ -45,3 +47,11 @@ def test_other_commands_keep_the_default_action_of_sigterm() -> None:
     # only run has a start-up to unwind; a report killed while starting stays killed
     out = _run("report", "x.mcap")
     assert out.returncode == -15
+
+
+def test_eps_sim_run_too() -> None:
+    """eps-sim run, the ECU of a bench PC's unit, had the same window (-15 before 0.3 s)."""
+    out = _run("run", "-i", "virtual", "-c", "qa-term-sim", "--duration", "1", prog="eps-sim")
+    assert out.returncode == 0, out
+    assert out.stderr.strip() == "stopped by SIGTERM during the start-up: nothing was sent"
+    assert _run("modes", prog="eps-sim").returncode == -15

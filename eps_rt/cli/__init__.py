@@ -142,10 +142,17 @@ def cli_main(prog: str, description: str, package: str, subcommands: tuple[str, 
     return run_main(parser, argv)
 
 
-def main(argv: list[str] | None = None) -> int:
+def stop_start_of(command: str, argv: list[str] | None) -> None:
+    """:func:`stop_start_on_sigterm` when ``argv`` (default ``sys.argv[1:]``) names
+    ``command``: the long-running ``run`` of eps-rt and eps-sim, whose start-up a
+    ``systemctl stop`` may interrupt."""
     words = sys.argv[1:] if argv is None else argv
-    if next((w for w in words if not w.startswith("-")), None) == "run":
+    if next((w for w in words if not w.startswith("-")), None) == command:
         stop_start_on_sigterm()
+
+
+def main(argv: list[str] | None = None) -> int:
+    stop_start_of("run", argv)
     return cli_main("eps-rt", "Real-time EPS steering-torque controller service.",
                     "eps_rt.cli", SUBCOMMANDS, argv)
 
