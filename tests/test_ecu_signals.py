@@ -7,6 +7,7 @@ ReferenceValid = 0 frame starting the scenario, counters that did not count)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 
 import can
 import pytest
@@ -119,17 +120,24 @@ def test_a_scenario_is_finished_after_exactly_its_duration() -> None:
     assert periods == 50
 
 
+def _commanded_periods(ecu: SimulatedEcu, periods: int, commanded: int) -> Iterator[int]:
+    """Step ``ecu`` through ``periods`` periods (send, 0.5 Nm command received in the first
+    ``commanded`` of them, advance, latch), yielding each period's index after its latch."""
+    packer = Packer()
+    for k in range(periods):
+        ecu.frames()
+        if k < commanded:
+            ecu.receive(_cmd(packer, 0.5))
+        ecu.advance()
+        ecu.latch()
+        yield k
+
+
 def test_the_timeout_counter_counts_the_periods_without_a_young_command() -> None:
     """Commands in periods 0..9, 5 ms timeout: period 0 has none yet, periods 15..29 time out
     (test_ecu checks the applied request; this the counter the simulator's summary reports)."""
     ecu = SimulatedEcu(make_plant(), config=EcuConfig(command_timeout_s=0.005))
-    packer = Packer()
-    for k in range(30):
-        ecu.frames()
-        if k < 10:
-            ecu.receive(_cmd(packer, 0.5))
-        ecu.advance()
-        ecu.latch()
+    for k in _commanded_periods(ecu, 30, commanded=10):
         assert ecu.command_timed_out == (k >= 14)
     assert ecu.stats.timeout_periods == 1 + 15
 
@@ -203,15 +211,8 @@ def test_the_default_sensors_have_the_documented_noise_and_steps() -> None:
 def test_the_default_command_timeout_is_20_ms() -> None:
     """The last command in period 9 acts while its age is <= 20 ms: through period 29."""
     ecu = SimulatedEcu(make_plant())
-    packer = Packer()
-    applied = []
-    for k in range(40):
-        ecu.frames()
-        if k < 10:
-            ecu.receive(_cmd(packer, 0.5))
-        ecu.advance()
-        ecu.latch()
-        applied.append(ecu.state_record()["motor_torque_req_nm"])
+    applied = [ecu.state_record()["motor_torque_req_nm"]
+               for _ in _commanded_periods(ecu, 40, commanded=10)]
     assert applied[1:30] == [0.5] * 29
     assert applied[30:] == [0.0] * 10
 
