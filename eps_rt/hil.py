@@ -59,8 +59,6 @@ class Terminated(KeyboardInterrupt):
     through the same withdrawal and the same ``interrupted`` exit of the command line."""
 
 
-
-
 @dataclass
 class HilRun:
     """What the real-time part did."""
@@ -131,6 +129,8 @@ class HilRunner:
         self.tail_s = tail_s
         self.packer = Packer()
         self.start_ns: int | None = None
+        self._stop_signal: int | None = None
+        """SIGINT or SIGTERM noted by :meth:`run`'s handlers, raised at the next tick."""
         self.result = HilRun(manoeuvre)
 
     def _event(self, now_ns: int, kind: str, detail: str) -> None:
@@ -206,7 +206,7 @@ class HilRunner:
             ``interrupted`` event logged.
         """
         main = threading.current_thread() is threading.main_thread()
-        self._stop_signal: int | None = None
+        self._stop_signal = None
 
         def note(signum: int, frame: Any) -> None:
             # only noted: raised at the next tick (_check_stop). Raised here, the exception
@@ -228,7 +228,7 @@ class HilRunner:
     def _check_stop(self) -> None:
         """Raise the signal noted since the last tick: SIGINT as KeyboardInterrupt, SIGTERM as
         :class:`Terminated`."""
-        signum = getattr(self, "_stop_signal", None)
+        signum = self._stop_signal
         if signum is not None:
             self._stop_signal = None
             raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()

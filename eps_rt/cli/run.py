@@ -81,7 +81,7 @@ def _run(args: argparse.Namespace) -> int:
         open_bus,
         resolved_bus_config,
     )
-    from eps_rt.cli import check_output_file, stop_start_on_sigterm
+    from eps_rt.cli import check_output_file
     from eps_rt.config import load_config
     from eps_rt.errors import ConfigError
     from eps_rt.references import parse_reference
@@ -90,10 +90,8 @@ def _run(args: argparse.Namespace) -> int:
 
     # SIGTERM before the loop's own handlers (a stop during the start-up: systemctl stop, a
     # bench script's timeout) unwinds the start as SIGINT does, the log writer stopped and
-    # its file finished, and exits 0 (a stop asked for; systemd counts 130 as a failure);
-    # before, the process died of the signal (-15) and left a log without a footer.
-    # eps_rt.cli.main set it before the parser's imports already; here for main(argv) callers
-    stop_start_on_sigterm()
+    # its file finished, and exits 0 (a stop asked for; systemd counts 130 as a failure):
+    # eps_rt.cli.main set that handler (stop_start_of) before the parser's imports
     bus_given = {k: getattr(args, k) for k in ("interface", "channel", "bitrate", "fd")
                  if hasattr(args, k)}
     config = load_config(_given(args), file=args.config, bus_given=bus_given)
