@@ -278,9 +278,14 @@ def c_loop_cpu(config: str | None = None, rate_hz: float | None = None) -> int:
     (``rt.cpu = 3`` with ``isolcpus=3``) puts the C loops there too, not on the last allowed
     one.
     """
+    return _settings_cpu(service_config(config, rate_hz))
+
+
+def _settings_cpu(settings: Config) -> int:
+    """:func:`c_loop_cpu` of an already resolved service config."""
     from eps_rt.rt import loop_cpu
 
-    cpu = loop_cpu(service_config(config, rate_hz)["rt.cpu"])
+    cpu = loop_cpu(settings["rt.cpu"])
     return -1 if cpu is None else cpu
 
 
@@ -316,7 +321,7 @@ def run_bench(*, duration_s: float, rate_hz: float, phases: tuple[str, ...], con
     load_start = load_average()
     results: list[PhaseResult] = []
     settings = service_config(config, rate_hz)       # what the service phases run with
-    cpu = c_loop_cpu(config, rate_hz)
+    cpu = _settings_cpu(settings)                      # (the config read once, not twice)
     floor_settings = ""
     with tempfile.TemporaryDirectory(prefix="eps-rt-bench-") as tmp:
         workdir = Path(tmp)
