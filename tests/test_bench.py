@@ -631,6 +631,39 @@ def test_the_help_states_the_status_of_a_malformed_command_line(capsys) -> None:
     assert "2 a malformed command line" in text
 
 
+@pytest.mark.parametrize(("words", "error"), [
+    (["--duration", "abc", "--json"], "argument --duration: invalid float value: 'abc'"),
+    (["--js", "--peer", "ecu"],
+     "argument --peer: invalid choice: 'ecu' (choose from 'auto', 'sim', 'scripted')"),
+    (["--json", "--phases"], "argument --phases: expected one argument"),
+    (["--json", "--durations", "5"], "unrecognized arguments: --durations 5"),
+])
+def test_a_json_bench_with_a_malformed_command_line_prints_its_json_too(
+        capsys, words: list[str], error: str) -> None:
+    """`eps-rt bench --json` in CI with a malformed command line: argparse exited 2 before
+    the bench ran and stdout was empty, so the job's json.loads failed on '' (the gap the
+    last closing note named). Now stdout carries {exit_status: 2, error: argparse's line},
+    and stderr argparse's usage and 'eps-rt bench: error: ...' as without --json."""
+    import json
+
+    from eps_rt.cli import main
+
+    with pytest.raises(SystemExit) as refused:
+        main(["bench", *words])
+    assert refused.value.code == 2
+    captured = capsys.readouterr()
+    assert json.loads(captured.out) == {"exit_status": 2, "error": error}
+    lines = captured.err.strip().splitlines()
+    assert lines[0].startswith("usage: eps-rt bench ")
+    assert lines[-1] == f"eps-rt bench: error: {error}"
+    with pytest.raises(SystemExit) as refused:           # without --json: stdout stays empty
+        main(["bench", *(w for w in words if w not in ("--json", "--js"))])
+    assert refused.value.code == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err.strip().splitlines()[-1] == f"eps-rt bench: error: {error}"
+
+
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler")
 def test_a_bench_started_with_sighup_ignored_runs_through_a_hang_up(tmp_path: Path) -> None:
     """`nohup eps-rt bench ...` over ssh: SIGHUP was ignored on purpose, and the bench's

@@ -71,6 +71,42 @@ def _no_result(status: int, error: str) -> None:
     print(json.dumps({"exit_status": status, "error": error}, indent=1), flush=True)
 
 
+def _asks_json(words: list[str]) -> bool:
+    """``--json`` (or an abbreviation argparse takes for it, ``--js``; ``--json=x`` too) is
+    among the bench's words, before any ``--``."""
+    for word in words:
+        if word == "--":
+            return False
+        flag = word.split("=", 1)[0]
+        if len(flag) >= 3 and "--json".startswith(flag):
+            return True
+    return False
+
+
+class _BenchParser(argparse.ArgumentParser):
+    """bench's parser: with ``--json`` anywhere on its command line, a malformed one prints
+    :func:`_no_result` (status 2, argparse's one-line message) on stdout too; argparse's
+    usage and error stay on stderr and it exits 2. Before, argparse exited before the bench
+    ran and a CI job reading stdout as JSON got an empty string. Words it does not know
+    (``--foo``) it refuses itself, as bench's (they were left to the top-level parser,
+    which refused them after bench's parse, as ``eps-rt: error: unrecognized arguments``)."""
+
+    _json = False
+
+    def parse_known_args(self, args=None, namespace=None):
+        words = sys.argv[1:] if args is None else list(args)
+        self._json = _asks_json(words)
+        namespace, extras = super().parse_known_args(words, namespace)
+        if extras:
+            self.error(f"unrecognized arguments: {' '.join(extras)}")
+        return namespace, extras
+
+    def error(self, message: str):
+        if self._json:
+            _no_result(2, message)
+        super().error(message)
+
+
 def _run(args: argparse.Namespace) -> int:
     """The bench; with ``--json`` a run that ends with no result prints :func:`_no_result`
     too (the error line goes to stderr as without ``--json``)."""
@@ -222,6 +258,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                     "target missed, 1 bad input or a phase that could not run, 2 a malformed "
                     "command line, 130 Ctrl-C, 143 SIGTERM, 129 SIGHUP (each phase's processes "
                     "stopped either way).")
+    parser.__class__ = _BenchParser     # add_parser makes the top-level's class
     parser.add_argument("-i", "--interface", default=None, metavar="IF",
                         help="python-can interface of the closed-loop phases, e.g. socketcan "
                              "(default: udp_multicast in a private network namespace); the "
@@ -277,6 +314,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                              "host_floor, plot, verdict, exit_status, rate_hz_from and "
                              "controller_from (where the rate and controller came from: "
                              "--rate, service.rate_hz of FILE, EPS_RT_SERVICE_RATE_HZ, "
-                             "default); a bench with no result (status 1, 129, 130, 143) "
-                             "prints only exit_status and error, the one-line error")
+                             "default); a bench with no result (status 1, 129, 130, 143; 2 a "
+                             "malformed command line) prints only exit_status and error, "
+                             "the one-line error")
     parser.set_defaults(func=_run)
