@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -177,20 +177,20 @@ def attached_artifact(log: EpsLog) -> Any:
     return parse_artifact(raw, source=f"{log.path}:{ATTACHMENT_CONTROLLER}")
 
 
-def _attached_dbc_file(raw: bytes) -> Path:
-    """The log's attached DBC as a file, named by its sha256 (the same bytes, the same file).
+def _attached_dbc_file(raw: bytes, stack: ExitStack) -> Path:
+    """The log's attached DBC as a file, for as long as ``stack`` is open: a temporary folder
+    it then removes.
 
     A log recorded with a user's ``service.dbc`` carries that DBC; replayed on a machine
-    without the file, the attachment is the contract the service sent with.
+    without the file, the attachment is the contract the service sent with. It was written
+    once per content to the temp folder (``eps-rt-dbc-<sha>.dbc``) and never removed: every
+    replayed DBC stayed there.
     """
-    import hashlib
     import tempfile
 
-    path = Path(tempfile.gettempdir()) / f"eps-rt-dbc-{hashlib.sha256(raw).hexdigest()[:16]}.dbc"
-    if not path.is_file() or path.read_bytes() != raw:
-        partial = path.with_suffix(f".{os.getpid()}.part")
-        partial.write_bytes(raw)
-        partial.replace(path)
+    folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="eps-rt-replay-")))
+    path = folder / ATTACHMENT_DBC
+    path.write_bytes(raw)
     return path
 
 
@@ -199,7 +199,17 @@ def log_config(log: EpsLog) -> Any:
 
     Keys the log does not give (older logs) take their defaults; keys this version does not
     know are ignored, and so are the real-time ``rt.*`` keys (no live loop is re-run).
+    A logged ``service.dbc`` that is gone is the log's attached DBC, written to a temporary
+    file for the config's checks and removed on return (the config names it;
+    ``eps_rt.dbc.load_dbc`` has it cached; :func:`reexecute` keeps the file while it builds
+    the core).
     """
+    with ExitStack() as stack:
+        return _log_config(log, stack)
+
+
+def _log_config(log: EpsLog, stack: ExitStack) -> Any:
+    """:func:`log_config`; an attached DBC it needs stays on disk until ``stack`` closes."""
     from eps_rt.config import KEYS, load_config
 
     nested = log.config
@@ -214,7 +224,7 @@ def log_config(log: EpsLog) -> Any:
             flat[section] = values
     dbc = flat.get("service.dbc")
     if dbc and not Path(dbc).is_file() and ATTACHMENT_DBC in log.attachments:
-        flat["service.dbc"] = str(_attached_dbc_file(log.attachments[ATTACHMENT_DBC]))
+        flat["service.dbc"] = str(_attached_dbc_file(log.attachments[ATTACHMENT_DBC], stack))
     # rt.* is the live loop's thread (priority, CPU, spin): re-execution runs no such loop,
     # and a logged value a later version refuses (rt.spin_us >= one period) must not make
     # the log unreplayable; the defaults stand in
@@ -318,22 +328,25 @@ def reexecute(log: EpsLog, artifact: Any = None, *, config: Any = None,
     cycles.check_numeric((*INPUT_FIELDS, "input_faults", "rx_rejected", "cycle", "t",
                           "motor_torque_cmd_nm", "controller_torque_nm", "faults", "overruns",
                           "log_drops"), str(log.path))
-    config = log_config(log) if config is None else config
-    artifact_mismatch = None
-    own_controller = artifact is None
-    logged_behaviour = log_behaviour(log) if own_controller else None   # a bad one: refused now
-    if artifact is None:  # the service refused any other dt: a log with one is not its own
-        artifact = attached_artifact(log)
-        named = log.info.get("controller.sha256", "")
-        if named and named != artifact.sha256:
-            artifact_mismatch = (f"the attached {ATTACHMENT_CONTROLLER} (sha256 "
-                                 f"{artifact.sha256[:12]}...) is not the controller the log's "
-                                 f"metadata names ({log.info.get('controller.name', '?')}, "
-                                 f"sha256 {named[:12]}...)")
-        if abs(artifact.dt_s - config.dt_s) > 1e-9 * config.dt_s:
-            raise LogError(f"{log.path}: the attached controller has dt = {artifact.dt_s:g} s, "
-                           f"but the logged loop ran at {config.rate_hz:g} Hz")
-    core = build_core(config, artifact)
+    with ExitStack() as stack:      # the log's attached DBC, if used, until the core is built
+        config = _log_config(log, stack) if config is None else config
+        artifact_mismatch = None
+        own_controller = artifact is None
+        logged_behaviour = log_behaviour(log) if own_controller else None  # bad: refused now
+        if artifact is None:  # the service refused any other dt: a log with one is not its own
+            artifact = attached_artifact(log)
+            named = log.info.get("controller.sha256", "")
+            if named and named != artifact.sha256:
+                artifact_mismatch = (f"the attached {ATTACHMENT_CONTROLLER} (sha256 "
+                                     f"{artifact.sha256[:12]}...) is not the controller the "
+                                     f"log's metadata names "
+                                     f"({log.info.get('controller.name', '?')}, "
+                                     f"sha256 {named[:12]}...)")
+            if abs(artifact.dt_s - config.dt_s) > 1e-9 * config.dt_s:
+                raise LogError(f"{log.path}: the attached controller has dt = "
+                               f"{artifact.dt_s:g} s, but the logged loop ran at "
+                               f"{config.rate_hz:g} Hz")
+        core = build_core(config, artifact)
     raw_numbers = np.asarray(cycles["cycle"], dtype=float)
     odd = np.flatnonzero(~np.isfinite(raw_numbers) | (raw_numbers != np.round(raw_numbers)))
     if odd.size:    # cast to int, 50.5 would pass as 50 and a null as a huge negative number

@@ -660,9 +660,16 @@ def test_a_one_ulp_command_a_lost_controller_output_and_a_state_are_differences(
             assert (mismatch.logged, mismatch.replayed) == (logged, "ACTIVE")
 
 
-def test_a_log_made_with_a_users_dbc_replays_from_its_attachment(tmp_path: Path) -> None:
+def test_a_log_made_with_a_users_dbc_replays_from_its_attachment(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """Recorded with ``service.dbc`` = a user's DBC (the command at 0.002 Nm resolution), then
-    replayed where that file is gone: the log's attached DBC is the contract it sent with."""
+    replayed where that file is gone: the log's attached DBC is the contract it sent with.
+    The replay leaves nothing in the temp folder: it wrote the attachment there as
+    eps-rt-dbc-<sha>.dbc and never removed it."""
+    import os
+    import tempfile
+
+    from eps_rt.replay import log_config
     from eps_rt.resources import dbc_path
 
     shipped = '16|16@1- (0.001,0) [-10|10] "Nm" EPS_ECU'
@@ -677,11 +684,21 @@ def test_a_log_made_with_a_users_dbc_replays_from_its_attachment(tmp_path: Path)
     steps = np.asarray(run["commands"]) / 0.002
     assert np.allclose(steps, np.round(steps)) and np.max(np.abs(run["commands"])) > 0.1
     user_dbc.unlink()
+    temp = tmp_path / "temp"
+    temp.mkdir()
     # in a fresh process: this one has the file's DBC cached from the recording
     out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "replay", str(path)],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "TMPDIR": str(temp)})
     assert out.returncode == 0, out.stderr
     assert "reproduced exactly: 600 cycles of toy_pi" in out.stdout, out.stdout
+    assert list(temp.iterdir()) == []
+    # and in this one, the config and the re-execution read from the attachment
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    assert log_config(read_log(path))["service.dbc"].startswith(f"{temp}{os.sep}")
+    result = reexecute(read_log(path))
+    assert result.exact and result.cycles == 600, result.describe()
+    assert list(temp.iterdir()) == []
 
 
 def _with_behaviour(value: str | None):
