@@ -32,6 +32,7 @@ and no artifact for that controller.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -88,7 +89,21 @@ def load_design(path: str | Path | None = None) -> dict:
                               f"{', '.join(_METHODS)}, got {doc[name].get('method')!r}")
     settings.check_common(doc, f"design file '{file}'")
     doc["_source"] = str(file)
+    doc["_sha256"] = hashlib.sha256(file.read_bytes()).hexdigest()
     return doc
+
+
+def design_file_record(doc: Mapping) -> dict | None:
+    """Which design file an artifact was built from (``design.design_file``): its path
+    (relative to the repository when inside it) and the SHA-256 of its bytes, so that
+    ``sha256sum FILE`` tells whether a copy is the one; None for a design that was not read
+    from a file as it is (``_sha256`` absent: a test's edited dict)."""
+    if "_sha256" not in doc:
+        return None
+    path = Path(doc["_source"]).resolve()
+    root = DEFAULT_DESIGN.resolve().parents[2]
+    shown = path.relative_to(root) if path.is_relative_to(root) else path
+    return {"path": str(shown), "sha256": doc["_sha256"]}
 
 
 @dataclass
@@ -207,7 +222,11 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     progress(f"{name}: continuous controller of order {n_full}{gamma_text}, crossover "
              f"{fc:.1f} Hz ({time.perf_counter() - t0:.1f} s)")
     lin = LinearPlant(p, dt)
+    # what else the result depends on besides the section: the shared [reduction] and the
+    # effective robust-stability flag (the section's own or [acceptance]'s), so that the
+    # artifact alone says how to build it again
     design_base = {"method": section["method"], "settings": _plain(section),
+                   "reduction": _plain(red), "robust_stability": robust,
                    "order_full": n_full, "crossover_hz": fc, "prewarp_hz": prewarp,
                    "dt_s": dt, "loop_limits": dict(limits), **info}
 
@@ -402,6 +421,9 @@ def write_checked(result: BuildResult, out_dir: Path, p: EpsParams, doc: Mapping
     """
     c = result.controller
     c.design.update(provenance(p))
+    source = design_file_record(doc)
+    if source is not None:
+        c.design["design_file"] = source
     return write_round_trip(out_dir / f"{c.name}.json", name=c.name, dt_s=c.dt_s, A=c.A,
                             B=c.B, C=c.C, D=c.D, design=c.design)
 

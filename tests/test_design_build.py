@@ -89,3 +89,26 @@ def test_a_controller_whose_loop_is_unstable_only_when_a_mass_sticks_is_refused(
                            "loop unstable (nominal |z| 0.99"), text
     worst = float(text.split("stuck: rac |z| ")[1].split(")")[0])
     assert worst > 1.0
+
+
+def test_the_artifact_records_the_design_file_and_the_shared_settings_it_was_built_from(
+        tmp_path) -> None:
+    """An engineer's copy of the design file: the artifact names that file and the SHA-256
+    of its bytes (what `sha256sum` prints), and records [reduction] and the effective
+    robust-stability flag, which are not in the controller's own table: without them the
+    artifact did not say how to build it again."""
+    import hashlib
+    import json
+
+    from controllers.build import DEFAULT_DESIGN, build
+
+    design = tmp_path / "mine.toml"
+    design.write_bytes(DEFAULT_DESIGN.read_bytes() + b"# my copy\n")
+    results, errors = build(["pid"], design, tmp_path / "art")
+    assert errors == [] and len(results) == 1
+    d = json.loads((tmp_path / "art" / "pid.json").read_text())["design"]
+    assert d["design_file"] == {"path": str(design.resolve()),
+                                "sha256": hashlib.sha256(design.read_bytes()).hexdigest()}
+    assert d["reduction"] == {"velocity_scale_radps": 15.0, "slow_hz": 0.5, "prewarp_hz": 0.0}
+    assert d["robust_stability"] is True   # [acceptance]'s, pid's table has none
+    assert d["settings"]["kp"] == 0.2
