@@ -444,3 +444,51 @@ def test_qemu_does_not_outlive_a_stopped_vm_runner(tmp_path: Path, name: str, st
             runner.communicate()
         if qemu is not None and not _gone(qemu):
             os.kill(qemu, signal.SIGKILL)
+
+
+@pytest.fixture
+def vm_cache(monkeypatch: pytest.MonkeyPatch):
+    """An empty VM cache of its own ($EPS_RT_VM_CACHE), removed after the test: in /var/tmp,
+    as the runner refuses one under /tmp (the guest cannot see it)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="eps-rt-vm-cache-", dir="/var/tmp") as folder:
+        monkeypatch.setenv("EPS_RT_VM_CACHE", folder)
+        yield Path(folder)
+
+
+def test_a_later_vm_run_removes_the_job_file_a_killed_runner_left(
+        vm_cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A SIGKILLed runner (tests/test_vm.py's subprocess.run timeout: no finally runs) left
+    its job script in the VM cache for good. Job files are now named after their runner (pid
+    and start time) and the next write_job removes those of runners no longer alive; a live
+    runner's file, and files not named so, stay."""
+    import signal
+
+    monkeypatch.syspath_prepend(str(VM_RUNNER.parent))
+    import run_socketcan_tests as runner
+
+    cache = vm_cache                # the runner's cache_dir()
+    killed = subprocess.run(
+        [sys.executable, "-c", f"import os, signal, sys; sys.path.insert(0, "
+         f"{str(VM_RUNNER.parent)!r}); import run_socketcan_tests as r; "
+         f"print(r.write_job(['-k', 'x'], r.REPO), flush=True); "
+         f"os.kill(os.getpid(), signal.SIGKILL)"],
+        capture_output=True, text=True, timeout=60)
+    assert killed.returncode == -signal.SIGKILL, killed.stderr
+    left = Path(killed.stdout.strip())
+    assert left.parent == cache and left.is_file()
+    pid = os.getpid()
+    start = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    live = cache / f"job-{pid}-{start}-abc123.sh"           # a runner still running: this one
+    reused = cache / f"job-{pid}-{int(start) + 1}-abc123.sh"  # its pid, another process's start
+    other = cache / "job-notes.sh"                          # not a runner's name: not touched
+    for path in (live, reused, other):
+        path.write_text("#!/bin/sh\n")
+    job = runner.write_job(["-k", "x"], runner.REPO)      # the next run's
+    assert not left.exists(), f"{left.name}, of a runner SIGKILLed, is still there"
+    assert not reused.exists()
+    assert sorted(p.name for p in cache.iterdir()) == sorted([job.name, live.name, other.name])
+    assert job.name.startswith(f"job-{pid}-{start}-")
+    assert job.read_text().startswith("#!/bin/sh\n")
+    assert runner.remove_stale_jobs(cache) == []                # all of them live now

@@ -144,10 +144,44 @@ def prepare_numba_cache(repo: Path) -> Path:
     return path
 
 
+JOB_NAME = re.compile(r"job-(\d+)-(\d+)-[^-]+\.sh")
+"""A job file's name: ``job-PID-START-XXXXXXXX.sh``, the runner that wrote it (its pid and
+start time: a pid alone is reused) and mkstemp's random part."""
+
+
+def _process_start(pid: int) -> str | None:
+    """Start time of process ``pid`` (clock ticks after boot: field 22 of /proc/PID/stat), or
+    None when it has ended (no such process, or a zombie not yet reaped)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return None if fields[0] == "Z" else fields[19]
+
+
+def remove_stale_jobs(folder: Path) -> list[Path]:
+    """Remove the job files in ``folder`` of runners no longer alive; returns those removed.
+
+    A runner removes its own job file when it ends, except when it is SIGKILLed (nothing of
+    it runs then: tests/test_vm.py's subprocess.run timeout, the OOM killer), and the file
+    stayed in the cache for good. Files of a live runner (the pid runs, with the start time
+    the name gives) and files not named as :data:`JOB_NAME` are left alone.
+    """
+    removed = []
+    for path in folder.glob("job-*.sh"):
+        named = JOB_NAME.fullmatch(path.name)
+        if named and _process_start(int(named.group(1))) != named.group(2):
+            path.unlink(missing_ok=True)
+            removed.append(path)
+    return removed
+
+
 def write_job(pytest_args: list[str], repo: Path, numba_cache: Path | None = None,
               shell: str | None = None) -> Path:
     """The shell script the guest runs (the guest reads it from the host over 9p); ``shell``
-    replaces the pytest run by a command of one's own (diagnostics)."""
+    replaces the pytest run by a command of one's own (diagnostics). Named after this
+    runner (:data:`JOB_NAME`); the job files of runners that died without removing theirs
+    are removed first (:func:`remove_stale_jobs`)."""
     # test paths given: pytest collects those; otherwise only the files that mark socketcan
     # tests (the value of -k or -m is no path, so '-- -k bench' still collects only these)
     given = any((repo / a.split("::")[0]).exists() for a in pytest_args if not a.startswith("-"))
@@ -162,7 +196,11 @@ def write_job(pytest_args: list[str], repo: Path, numba_cache: Path | None = Non
                   "export NUMBA_CACHE_DIR=/tmp/numba",
                   *(f"export {k}={v}" for k, v in NUMBA_ENV.items())]
     lines.append(shell if shell is not None else shlex.join(command))
-    fd, name = tempfile.mkstemp(prefix="job-", suffix=".sh", dir=cache_dir())
+    folder = cache_dir()
+    remove_stale_jobs(folder)
+    pid = os.getpid()
+    fd, name = tempfile.mkstemp(prefix=f"job-{pid}-{_process_start(pid)}-", suffix=".sh",
+                                dir=folder)
     with os.fdopen(fd, "w") as job:
         job.write("\n".join(lines) + "\n")
     os.chmod(name, 0o644)
