@@ -213,7 +213,12 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     robust = bool(section.get("robust_stability",
                               doc.get("acceptance", {}).get("robust_stability", True)))
     t0 = time.perf_counter()
-    Kc, info = continuous_controller(name, section, p, where)
+    try:
+        Kc, info = continuous_controller(name, section, p, where)
+    except DesignError as error:
+        # the synthesis' own lines (infeasible weights, SB10FD failures) named neither the
+        # design file nor the table, nor that "gamma up to X" is the table's gamma_max
+        raise DesignError(_with_source(str(error), section, where)) from None
     n_full = Kc.nstates
     delay_s = float(section.get("delay_s", 1.5 * dt))
     fc = reduction.crossover_hz(_loop_gain(p, Kc, delay_s))
@@ -327,6 +332,17 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     progress(f"{name}: order {order} accepted ({time.perf_counter() - t0:.1f} s)"
              + _miss_note(nl_figs, reference, order, n_full, orders, first[0]))
     return BuildResult(c, nl_figs, lin_figs, {"full_nonlinear": full_nl})
+
+
+def _with_source(text: str, section: Mapping, where: str) -> str:
+    """A synthesis error with the design file and table it came from (and, for the
+    H-infinity ones, which key "gamma up to X" is), unless it names them already."""
+    if where in text:
+        return text
+    extra = ""
+    if section["method"] in ("hinf_modified", "hinf_sksT") and "gamma up to" in text:
+        extra = f", gamma_max = {float(section.get('gamma_max', 100.0)):g}"
+    return f"{text}; in {where}{extra}"
 
 
 def _stable_candidate(Kc: ct.StateSpace, order: int, scale: np.ndarray, slow: float,

@@ -78,3 +78,31 @@ def test_build_names_the_missing_noise_weight_and_writes_nothing(tmp_path: Path)
     assert "D21" in line and "w_n1/w_n2" in line
     assert "Traceback" not in out.stderr
     assert not list(out_dir.glob("*.json")) and not (out_dir / "DEFAULT").exists()
+
+
+@pytest.mark.parametrize(("old", "new", "start"), [
+    # gamma_min is about 1.4: a gamma_max below it is infeasible weights
+    ("gamma_max = 100.0", "gamma_max = 1.1",
+     "hinf_modified: infeasible weights: no stabilising H-infinity controller for gamma up "
+     "to 1.1 (check w_s/w_t/w_ks; last: "),
+    # a W_T bound of 1000 from 0.01 Hz: solvable at 0.95, SB10FD refuses 1.2 x that
+    ('w_t = { kind = "highpass", m = 1.4, a = 0.12, f_hz = 28.0 }',
+     'w_t = { kind = "highpass", m = 1000.0, a = 0.12, f_hz = 0.01 }',
+     "hinf_modified: SB10FD failed at gamma="),
+])
+def test_a_synthesis_failure_names_the_design_file_and_table(tmp_path: Path, old: str,
+                                                             new: str, start: str) -> None:
+    """The synthesis' own line named neither file nor table (every other design-file error
+    does), nor that 'gamma up to 1.1' is the table's gamma_max."""
+    from controllers.build import build_one
+
+    text = DEFAULT_DESIGN.read_text()
+    assert text.count(old) == 1
+    design = tmp_path / "mine.toml"
+    design.write_text(text.replace(old, new))
+    with pytest.raises(DesignError) as info:
+        build_one("hinf_modified", load_design(design), load_params(), nonlinear_plant=None)
+    line = str(info.value)
+    assert "\n" not in line and line.startswith(start), line
+    where = f"; in {design} [hinf_modified]"
+    assert line.endswith(where + ", gamma_max = 1.1" if "up to 1.1" in line else where), line
