@@ -280,6 +280,7 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
                 last_reason = f"order {order}: {reason}"
             else:
                 scanned[str(order)] = reason
+                progress(f"{name}: order {order}: {reason}")
             continue
         rho_w, case = stab[1], stab[2]
         progress(f"{name}: order {order}: stable (worst {case}, |z| {rho_w:.4f}); "
@@ -293,6 +294,8 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
             scanned[str(order)] = ("meets every Table 2 target" if not missed else
                                    "misses " + ", ".join(f"{f.manoeuvre} {f.name} "
                                                          f"{f.value:.3g}" for f in missed))
+            # what it missed: the line before only said "nonlinear check ..."
+            progress(f"{name}: order {order}: {scanned[str(order)]}")
             if not missed:
                 chosen = (order, c, nl_figs, stab)
                 break

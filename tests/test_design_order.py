@@ -48,6 +48,11 @@ def test_the_accepted_order_says_that_no_order_meets_table2(built) -> None:
     # the orders above the accepted one were each checked before saying so
     for order in range(d["order"] + 1, 13):
         assert any(x.startswith(f"hinf_modified: order {order}: stable") for x in lines)
+        # and what each missed is said, not only recorded: the last line of an order above
+        # was "nonlinear check ..." with no result
+        said = f"hinf_modified: order {order}: {d['order_selection']['scanned_above'][str(order)]}"
+        assert said in lines, (said, lines)
+        assert said.split(": ", 2)[2].startswith("misses ") and "sine_3hz" in said
     missed = [f for f in res.figures if f.passed is False]
     assert missed  # the dry-friction misses (docs/FRICTION.md): 3 Hz sine, band
     for f in missed:
