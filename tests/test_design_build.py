@@ -112,3 +112,31 @@ def test_the_artifact_records_the_design_file_and_the_shared_settings_it_was_bui
     assert d["reduction"] == {"velocity_scale_radps": 15.0, "slow_hz": 0.5, "prewarp_hz": 0.0}
     assert d["robust_stability"] is True   # [acceptance]'s, pid's table has none
     assert d["settings"]["kp"] == 0.2
+
+
+def test_the_build_summary_prints_every_table2_figure_not_only_the_misses(capsys,
+                                                                         tmp_path) -> None:
+    """The summary row gave '5/7 met' and the misses' values: the met figures (the step,
+    the slow sines), which a retune moves too, were only in the artifact's JSON."""
+    import json
+
+    from controllers.cli import main
+
+    assert main(["build", "pid", "--out", str(tmp_path)]) == 0
+    row = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("pid "))
+    req = json.loads((tmp_path / "pid.json").read_text())["design"]["requirements"]
+    labels = {"step_1nm.overshoot_nm": "Omax", "step_1nm.rise_time_s": "tris",
+              "step_1nm.settling_time_s": "tset",
+              "sine_0.2hz.sine_max_deviation_nm": "sine 0.2 Hz",
+              "sine_1hz.sine_max_deviation_nm": "sine 1 Hz",
+              "sine_3hz.sine_max_deviation_nm": "sine 3 Hz",
+              "frequency_response.bandwidth_hz": "band"}
+    met, _, missed = row.partition("; MISS ")
+    for key, label in labels.items():
+        value = req[key]["value"]
+        text = f"{label} {value:.1f}" if key.endswith("_hz") else f"{label} {value:.3f}"
+        if req[key]["passed"]:
+            assert text in met, (text, row)
+        else:
+            assert f"{text} ({req[key]['target']})" in missed, (text, row)
+    assert f"{sum(v['passed'] is True for v in req.values())}/7 met: Omax " in met

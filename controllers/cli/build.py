@@ -36,10 +36,12 @@ def _run(args: argparse.Namespace) -> int:
         gamma = f"{d['gamma']:.3g}" if "gamma" in d else "-"
         passed = sum(1 for f in r.figures if f.passed)
         total = sum(1 for f in r.figures if f.passed is not None)
-        misses = "; ".join(f"{f.manoeuvre} {f.name} {f.value:.3g} ({f.target.text})"
-                           for f in r.misses)
+        # every figure, not only the misses: a retune is judged by how the met ones moved too
+        met = ", ".join(_figure_text(f) for f in r.figures if f.passed)
+        misses = ", ".join(f"{_figure_text(f)} ({f.target.text})" for f in r.misses)
         print(f"{r.controller.name:<14} {d['order_full']:>4} -> {d['order']:<2} {gamma:>7}  "
-              f"{passed}/{total} met" + (f"; MISS {misses}" if misses else ""))
+              f"{passed}/{total} met" + (f": {met}" if met else "")
+              + (f"; MISS {misses}" if misses else ""))
     missing = [r for r in results if r.misses]
     searched = [r.controller.name for r in missing
                 if r.controller.design["method"] not in FIXED_ORDER]
@@ -65,6 +67,17 @@ def _run(args: argparse.Namespace) -> int:
     for line in errors:
         print(f"error: {line}", file=sys.stderr)
     return 1 if errors else 0
+
+
+def _figure_text(f) -> str:
+    """A Table 2 figure as Table 3 of ``eps-design compare`` labels and rounds it
+    (``Omax 0.084``, ``band 12.2``)."""
+    from controllers.compare import COLUMNS
+    from eps_rt.evaluation import format_value
+
+    labels = {(m, name): head.split(" [")[0] for m, name, head in COLUMNS}
+    label = labels.get((f.manoeuvre, f.name), f"{f.manoeuvre} {f.name}")
+    return f"{label} {format_value(f.name, f.value, f.note)}"
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
