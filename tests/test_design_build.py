@@ -140,3 +140,22 @@ def test_the_build_summary_prints_every_table2_figure_not_only_the_misses(capsys
         else:
             assert f"{text} ({req[key]['target']})" in missed, (text, row)
     assert f"{sum(v['passed'] is True for v in req.values())}/7 met: Omax " in met
+
+
+def test_build_help_says_that_without_out_the_committed_artifacts_are_overwritten(
+        capsys) -> None:
+    """The help said only 'write controllers/artifacts/NAME.json': an engineer with a copy
+    of the design file (--design COPY) was not told that the committed artifacts and DEFAULT
+    are overwritten unless --out is given, nor what the exit status means."""
+    import pytest
+
+    from controllers.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["build", "--help"])
+    assert info.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "Without --out, DIR is controllers/artifacts: the committed artifacts are " \
+           "overwritten, also with --design; try a retune with --design COPY --out DIR." in text
+    assert "Exit status 0 when every named controller was written (also with a MISS), 1 " \
+           "when one was not" in text

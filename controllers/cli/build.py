@@ -85,13 +85,20 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
     parser = subparsers.add_parser(
         "build", help="synthesise, reduce and discretise the controllers into artifacts",
-        description="Design every controller from controllers/data/design.toml, reduce it to "
-                    "the smallest order that keeps the checks, discretise it (Tustin, "
-                    "prewarped at the crossover) and write controllers/artifacts/NAME.json. "
-                    "After hinf_modified, its friction-compensated twin hinf_modified_fc.json "
-                    "and DEFAULT (the service's default artifact) are rebuilt in the same "
-                    "folder. Targets of Table 2 missed on the nonlinear model with friction "
-                    "are reported as MISS.")
+        description="Design every controller of the design file (default "
+                    "controllers/data/design.toml), reduce it to the smallest order that "
+                    "keeps the checks, discretise it (Tustin, prewarped at the crossover) and "
+                    "write DIR/NAME.json. Without --out, DIR is controllers/artifacts: the "
+                    "committed artifacts are overwritten, also with --design; try a retune "
+                    "with --design COPY --out DIR. After hinf_modified, its "
+                    "friction-compensated twin hinf_modified_fc.json and DEFAULT (the "
+                    "service's default artifact) are rebuilt in the same folder. Prints a row "
+                    "per controller: full and reduced order, gamma and every Table 2 figure "
+                    "on the nonlinear model with friction, a missed one as MISS. Exit status "
+                    "0 when every named controller was written (also with a MISS), 1 when "
+                    "one was not (its one-line error last: a bad design file, infeasible "
+                    "weights, no passing order, a MISS with --strict), 2 a malformed command "
+                    "line.")
     parser.add_argument("controllers", nargs="*", metavar="NAME",
                         help=f"controllers to build (default: all of {', '.join(NAMES)})")
     parser.add_argument("--design", metavar="FILE.toml", type=path_arg,
