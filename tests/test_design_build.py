@@ -159,3 +159,27 @@ def test_build_help_says_that_without_out_the_committed_artifacts_are_overwritte
            "overwritten, also with --design; try a retune with --design COPY --out DIR." in text
     assert "Exit status 0 when every named controller was written (also with a MISS), 1 " \
            "when one was not" in text
+
+
+def test_a_refused_build_says_it_wrote_nothing_and_names_no_folder_it_did_not_make(
+        capsys, tmp_path) -> None:
+    """A negative W_S corner: the build refused it (exit 1, one error line) but closed with
+    'wrote 0 artifact(s) to DIR', a folder it had not created."""
+    from controllers.build import DEFAULT_DESIGN
+    from controllers.cli import main
+
+    old = 'w_s = { kind = "lowpass", m = 2.2, a = 1.0e-3, f_hz = 12.5 }'
+    text = DEFAULT_DESIGN.read_text()
+    assert text.count(old) == 1
+    design = tmp_path / "mine.toml"
+    design.write_text(text.replace(old, old.replace("12.5", "-12.5")))
+    out = tmp_path / "art"
+    assert main(["build", "hinf_modified", "--design", str(design), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (f"error: {design} [hinf_modified].w_s: 'f_hz' must be > 0, got -12.5")
+    assert err[-2].startswith("wrote nothing in ") and err[-2].endswith(f" s ({out} not created)")
+    assert not out.exists()
+    out.mkdir()
+    assert main(["build", "hinf_modified", "--design", str(design), "--out", str(out)]) == 1
+    assert capsys.readouterr().err.strip().splitlines()[-2].endswith(f"({out} left as it was)")
+    assert list(out.iterdir()) == []

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from pathlib import Path
 
 NAMES = ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg")
 FIXED_ORDER = ("pid", "cascade")
@@ -60,10 +61,15 @@ def _run(args: argparse.Namespace) -> int:
     # which "wrote 1 artifact(s)" left out
     arts = [path.name for path in written if path.suffix == ".json"]
     default = [path for path in written if path.name == "DEFAULT"]
-    print(f"wrote {len(arts)} artifact(s) to {out} in {time.perf_counter() - t0:.1f} s"
-          + (f" ({', '.join(arts)}" if arts else "")
-          + (f"; DEFAULT = {default[0].read_text().strip()}" if default else "")
-          + (")" if arts else ""), file=sys.stderr)
+    if written:
+        print(f"wrote {len(arts)} artifact(s) to {out} in {time.perf_counter() - t0:.1f} s"
+              + (f" ({', '.join(arts)}" if arts else "")
+              + (f"; DEFAULT = {default[0].read_text().strip()}" if default else "")
+              + (")" if arts else ""), file=sys.stderr)
+    else:   # "wrote 0 artifact(s) to DIR" named a folder the refused build never created
+        state = "left as it was" if Path(out).is_dir() else "not created"
+        print(f"wrote nothing in {time.perf_counter() - t0:.1f} s ({out} {state})",
+              file=sys.stderr)
     for line in errors:
         print(f"error: {line}", file=sys.stderr)
     return 1 if errors else 0
