@@ -1,0 +1,87 @@
+"""eps_rt.benchreport from hand-made rows: each figure in its column, each bound on its side.
+
+Rows are built from given samples (LatencyStats of 1 us bins, PhaseResult.row), as the bench
+makes them, so no phase runs here.
+"""
+
+from __future__ import annotations
+
+from eps_rt.benchphase import PhaseResult
+from eps_rt.benchreport import SIM_TARGETS, format_table, host_floor, target_line, targets_check
+from eps_rt.timing import LatencyStats
+
+
+def _stats(values_us: list[float]) -> LatencyStats:
+    out = LatencyStats()
+    for v in values_us:
+        out.add(round(v * 1000))
+    return out
+
+
+def _cells(line: str) -> list[str]:
+    """A table line's figures: the fields after the 28-character configuration column."""
+    return line[28:].split()
+
+
+def test_each_figure_of_the_table_is_in_its_own_column() -> None:
+    """2000 cycles: p50 4 us, p99 41 us, p99.9 701 us (a bin's top edge) and max 900 us are
+    four different figures, so a column showing another's figure is seen (before this test,
+    p99 and p99.9, p50 and max, compute p50/p99, missed and cycles could swap unnoticed);
+    steal is a percentage (0.24 is '24 %') and 0 log drops is '0', not the blank of 'not
+    measured'."""
+    late = _stats([3.2] * 1800 + [40.5] * 190 + [700.0] * 9 + [900.0])
+    compute = _stats([20.3] * 1800 + [60.4] * 190 + [95.0] * 10)
+    result = PhaseResult("service", late, missed=7, compute=compute, log_drops=0)
+    result.steal, result.load = 0.24, 1.5
+    row = result.row()
+    assert (row["p50_us"], row["p99_us"], row["p999_us"], row["max_us"]) == (4.0, 41.0, 701.0,
+                                                                             900.0)
+    assert (row["compute_p50_us"], row["compute_p99_us"]) == (21.0, 61.0)
+    lines = format_table([row]).splitlines()
+    assert lines[0].split() == ["configuration", "cycles", "p50", "p99", "p99.9", "max",
+                                "missed", "compute", "p50/p99", "log", "drops", "steal",
+                                "load"]
+    assert lines[2].startswith("eps-rt run, logging on ")
+    assert _cells(lines[2]) == ["2000", "4", "41", "701", "900", "7", "21/61", "0", "24", "%",
+                                "1.5"]
+    # each figure's right edge under its heading's right edge
+    for heading, cell in (("cycles", "2000"), ("p99.9", "701"), ("max", "900"),
+                          ("missed", "7"), ("drops", "0"), ("steal", "%"), ("load", "1.5")):
+        assert lines[0].index(heading) + len(heading) == lines[2].rindex(cell) + len(cell)
+
+
+def test_a_figure_a_phase_did_not_measure_is_blank_in_the_table() -> None:
+    """A C loop's row: no compute, no log, no steal or load read: those columns are blank,
+    where a service row's 0 log drops reads 0."""
+    row = PhaseResult("c", _stats([2.2] * 980 + [30.0] * 15 + [80.0] * 5), missed=0).row()
+    line = format_table([row]).splitlines()[2]
+    assert line.startswith("C clock_nanosleep loop ")
+    assert _cells(line) == ["1000", "3", "31", "80", "80", "0"]
+    drops = PhaseResult("service", _stats([2.2] * 1000), missed=0, log_drops=0).row()
+    assert _cells(format_table([drops]).splitlines()[2]) == ["1000", "2", "2", "2", "2", "0",
+                                                           "0"]
+
+
+def test_a_c_loop_exactly_at_every_lateness_bound_sets_no_floor() -> None:
+    """The targets are '<=': a C loop at p99 50 us, p99.9 500 us and 1 missed of 10000
+    deadlines meets all three (as targets_check says), so the host is not said to miss
+    them; one deadline more is over the ratio, and only that is named."""
+    at = PhaseResult("c_rt", _stats([1.0] * 9890 + [49.5] * 99 + [500.0] * 10), missed=1).row()
+    assert (at["p99_us"], at["p999_us"], at["missed_ratio"]) == (50.0, 500.0, 1e-4)
+    assert all(met for _, _, met in targets_check(at).values())
+    assert host_floor({"c_rt": at}) is None
+    over = PhaseResult("c_rt", _stats([1.0] * 9890 + [49.5] * 99 + [500.0] * 10),
+                       missed=2).row()
+    line = host_floor({"c_rt": over})
+    assert line is not None and "(missed deadlines 0.0002 > 0.0001):" in line
+    assert "lateness" not in line.split(" misses too ")[1]
+
+
+def test_the_simulators_line_names_the_send_lateness_not_the_services_wake_up() -> None:
+    """The bench prints the peer's p99 with name='simulator's send lateness p99': the line
+    must say that, not 'wake-up lateness p99' (the service's own measure)."""
+    row = PhaseResult("sim", _stats([20.0] * 980 + [56.5] * 15 + [300.0] * 5), missed=0).row()
+    (key, check), = targets_check(row, SIM_TARGETS).items()
+    assert (key, check) == ("p99_us", (57.0, 200.0, True))
+    assert target_line(key, *check, row, name="simulator's send lateness p99") == (
+        "target simulator's send lateness p99: 57 us (target <= 200 us): met")
