@@ -105,6 +105,23 @@ def _mutated(**changes: object) -> dict:
         (_mutated(friction_compensation={"kind": "no-such-kind"}),
          "unsupported friction_compensation kind 'no-such-kind'"),
         ([1, 2], "top level must be a JSON object"),
+        # the cases below each kill a mutant of the loader that accepted them or raised a
+        # traceback (AttributeError, TypeError) instead of the one-line refusal
+        (_mutated(name="   "), "name must be a non-empty string"),      # blank, not empty
+        (_mutated(name=5), "name must be a non-empty string"),          # .strip() of an int
+        (_mutated(dt=True), "dt must be a number in s, got True"),      # bool is an int
+        (_mutated(dt=math.nan), "dt = nan s must be positive and finite"),
+        (_mutated(dt=math.inf), "dt = inf s must be positive and finite"),
+        (_mutated(inputs=dict.fromkeys(INPUTS, 0)), "inputs are .*expected"),  # keys match
+        (_mutated(A=1.0), "A must be a list of rows$"),
+        (_mutated(A=[1.0]), r"A must be a list of rows \(lists of numbers\)"),
+        (_mutated(D=[[2.0, -2.0]]), r"D is 1x2, expected 1x3"),
+        (_mutated(A=[], B=[], C=[[], []], D=[[1.0, -1.0, 0.0]]), r"C is 2x0, expected 1x0"),
+        # e^(+-j 1e-4): on the unit circle, 1e-4 from z = 1, so no integrator (1e-6)
+        (_mutated(A=[[math.cos(1e-4), -math.sin(1e-4)], [math.sin(1e-4), math.cos(1e-4)]],
+                  B=[[0, 0, 0], [1, 0, 0]], C=[[1.0, 0.0]]), "marginal eigenvalue"),
+        # |z| = 1 - 5e-7 is on the unit circle to INTEGRATOR_TOLERANCE, far from z = 1
+        (_mutated(A=[[-(1.0 - 5e-7)]]), "marginal eigenvalue"),
     ],
 )
 def test_invalid_documents_are_refused_in_one_line(doc: object, message: str) -> None:
@@ -162,6 +179,26 @@ def test_compensator_bound_is_the_range_of_the_shipped_dbc() -> None:
 @pytest.mark.parametrize("a", [1.0, 1.0 + 5e-10, 1.0 - 5e-7, 0.999, -0.99, 0.0])
 def test_integrators_and_stable_poles_are_accepted(a: float) -> None:
     assert parse_artifact(_raw(_mutated(A=[[a]]))).A[0, 0] == a
+
+
+def test_bytes_that_are_no_json_text_are_one_line_errors() -> None:
+    """Deeply nested JSON raises RecursionError and bad UTF-8 UnicodeDecodeError from
+    json.loads, neither a JSONDecodeError: each is its own refusal, not a traceback."""
+    for raw, message in ((b"[" * 100_000, "ctl.json: not an artifact (JSON nested too deeply)"),
+                         (b'{"name": "\xe9"}', "ctl.json: not UTF-8 text (invalid continuation "
+                                               "byte)")):
+        with pytest.raises(ArtifactError) as info:
+            parse_artifact(raw, source="ctl.json")
+        assert str(info.value) == message
+
+
+def test_a_folder_given_as_the_artifact_is_refused_naming_it(tmp_path: Path) -> None:
+    folder = tmp_path / "ctl.json"
+    folder.mkdir()
+    with pytest.raises(ArtifactError) as info:
+        load_artifact(folder)
+    assert str(info.value) == (f"cannot read controller artifact {folder}: [Errno 21] Is a "
+                               f"directory: '{folder}'")
 
 
 def test_not_json_and_loop_period_mismatch() -> None:
