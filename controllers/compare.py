@@ -83,6 +83,9 @@ class Comparison:
     orders: dict[str, int] = field(default_factory=dict)
     limits: dict[str, dict[str, float]] = field(default_factory=dict)
     """``{name: controllers.simulate.loop_limits(design)}``: the executor limits each ran at."""
+    files: dict[str, dict[str, str]] = field(default_factory=dict)
+    """``{name: {file, sha256, design_file}}`` of each artifact loaded from a file: which
+    one a row is (a scratch build and the committed artifact share a name)."""
 
 
 def limits_text(limits: dict[str, dict[str, float]]) -> str:
@@ -107,6 +110,12 @@ def run_comparison(artifacts: dict[str, Any], p: EpsParams, dt_s: float = 1e-3,
     for name, art in artifacts.items():
         out.orders[name] = int(art.A.shape[0])
         out.limits[name] = loop_limits(getattr(art, "design", None), name)
+        if getattr(art, "sha256", None):
+            made = (getattr(art, "design", None) or {}).get("design_file") or {}
+            out.files[name] = {
+                "file": str(Path(art.source).resolve()), "sha256": art.sha256,
+                "design_file": (f"{made.get('path')} (sha256 {str(made.get('sha256'))[:16]})"
+                                if made else "not recorded")}
         for model in models:
             plant = make_plant(model, p, dt_s)
             figs, series = requirement_figures(art, plant, dt_s, manoeuvres, TABLE2,
@@ -205,6 +214,11 @@ def write_report(comp: Comparison, mc: Sequence, out_dir: Path, figures: dict[st
              "artifacts compared (a name is the committed one in controllers/artifacts, a "
              "path the file given).", "",
              f"Command: `{commands}`", ""]
+    if comp.files:   # a row's name did not say which file it was, nor which build
+        lines += ["Artifacts compared:", "",
+                  _table(["controller", "file", "sha256", "built from design file"],
+                         [[name, f["file"], f["sha256"], f["design_file"]]
+                          for name, f in comp.files.items()], "markdown"), ""]
     titles = {"linear": "Linear four-mass model",
               "nonlinear": "Nonlinear four-mass model (tanh friction, driver arm)",
               "detailed": "Detailed model (friction and backlash on)"}

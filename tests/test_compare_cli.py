@@ -120,3 +120,33 @@ def test_the_report_shows_the_papers_table3_beside_ours(tmp_path: Path) -> None:
                     "| pid (PID) | 0.039 | 0.016 | 0.164 |",
                     "| cascade (cascade) | 0.058 | 0.202 | 0.255 |",
                     "| hinf_sksT (S/KS/T) | 0.094 | 0.093 | 0.236 |"]
+
+
+def test_the_report_names_the_file_and_digest_of_each_artifact(tmp_path: Path) -> None:
+    """An engineer's scratch build and the committed artifact have the same name inside;
+    compare.md named a row by the word given ('pid', 'DIR/pid.json') and nothing else, so a
+    report could not say which build of DIR/pid.json it measured."""
+    import hashlib
+
+    from eps_rt.resources import artifacts_dir
+
+    mine = tmp_path / "scratch" / "pid.json"
+    mine.parent.mkdir()
+    mine.write_bytes((Path(artifacts_dir()) / "pid.json").read_bytes())
+    from controllers.build import DEFAULT_DESIGN, build
+
+    design = tmp_path / "mine.toml"
+    design.write_bytes(DEFAULT_DESIGN.read_bytes() + b"# mine\n")
+    assert build(["pid"], design, tmp_path / "built")[1] == []
+    built = tmp_path / "built" / "pid.json"
+    out = tmp_path / "cmp"
+    assert main(["compare", "pid", str(mine), str(built), "--models", "linear", "--samples",
+                 "0", "--no-friction-sweep", "--out", str(out)]) == 0
+    md = (out / "compare.md").read_text()
+    committed = (Path(artifacts_dir()) / "pid.json").resolve()
+    sha = hashlib.sha256(committed.read_bytes()).hexdigest()
+    assert f"| pid | {committed} | {sha} | not recorded |" in md
+    assert f"| {mine} | {mine.resolve()} | {sha} | not recorded |" in md
+    made = hashlib.sha256(design.read_bytes()).hexdigest()[:16]
+    assert (f"| {built} | {built.resolve()} | {hashlib.sha256(built.read_bytes()).hexdigest()} "
+            f"| {design.resolve()} (sha256 {made}) |") in md
