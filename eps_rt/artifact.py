@@ -16,8 +16,9 @@ above and ``u`` the motor torque in Nm. Order 0 (a static gain) is written ``A =
 Validation refuses, with a one-line `ArtifactError` naming the file and the problem: invalid
 JSON, a wrong format tag, missing or unknown keys, input/output names other than the above,
 ``dt`` not positive or not the loop period when one is given (relative tolerance 1e-9),
-matrices that are not numeric, not rectangular or whose shapes disagree, NaN/inf anywhere, and
-an ``A`` that is unstable beyond integrators. The eigenvalue rule, with ``z`` each eigenvalue:
+matrices that are not numeric, not rectangular or whose shapes disagree, NaN/inf anywhere (an
+integer beyond the float64 range too), and an ``A`` that is unstable beyond integrators. The
+eigenvalue rule, with ``z`` each eigenvalue:
 
 - ``|z| > 1 + 1e-9`` is unstable: refused (the 1e-9 absorbs the rounding of an exact integrator);
 - ``|z| >= 1 - 1e-6`` (on the unit circle, to that tolerance) is allowed only as an integrator,
@@ -58,6 +59,7 @@ INTEGRATOR_TOLERANCE = 1e-6
 DT_RELATIVE_TOLERANCE = 1e-9
 _REQUIRED = ("format", "name", "dt", "inputs", "outputs", "A", "B", "C", "D", "design")
 _OPTIONAL = ("friction_compensation",)
+_FLOAT_MAX_INT = int(np.finfo(np.float64).max)
 
 
 @dataclass(frozen=True, eq=False)
@@ -189,6 +191,8 @@ def parse_artifact(
         ) from None
     except RecursionError:
         raise ArtifactError(f"{source}: not an artifact (JSON nested too deeply)") from None
+    except ValueError as error:     # an integer of more than 4300 digits (int_max_str_digits)
+        raise ArtifactError(f"{source}: not an artifact ({str(error).split(';')[0]})") from None
     if not isinstance(doc, dict):
         raise ArtifactError(f"{source}: top level must be a JSON object")
     if doc.get("format") != FORMAT:
@@ -230,6 +234,8 @@ def parse_artifact(
 def _dt(value: Any, source: str, expected_dt_s: float | None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ArtifactError(f"{source}: dt must be a number in s, got {value!r}")
+    if _beyond_float(value):
+        raise ArtifactError(f"{source}: dt = {_beyond_float(value)}")
     dt_s = float(value)
     if not math.isfinite(dt_s) or dt_s <= 0.0:
         raise ArtifactError(f"{source}: dt = {dt_s!r} s must be positive and finite")
@@ -241,6 +247,14 @@ def _dt(value: Any, source: str, expected_dt_s: float | None) -> float:
             f" ({1.0 / expected_dt_s:g} Hz)"
         )
     return dt_s
+
+
+def _beyond_float(number: int | float) -> str:
+    """What is wrong with a JSON integer too large for a float (json.loads keeps any size;
+    math.isfinite and float() raise OverflowError on it); '' for any other number."""
+    if isinstance(number, int) and abs(number) > _FLOAT_MAX_INT:
+        return f"an integer of {len(str(abs(number)))} digits, beyond the float64 range"
+    return ""
 
 
 def _matrix(value: Any, key: str, source: str) -> np.ndarray:
@@ -257,6 +271,8 @@ def _matrix(value: Any, key: str, source: str) -> np.ndarray:
         for j, number in enumerate(row):
             if isinstance(number, bool) or not isinstance(number, (int, float)):
                 raise ArtifactError(f"{source}: {key}[{i}][{j}] = {number!r} is not a number")
+            if _beyond_float(number):
+                raise ArtifactError(f"{source}: {key}[{i}][{j}] = {_beyond_float(number)}")
             if not math.isfinite(number):
                 raise ArtifactError(f"{source}: {key}[{i}][{j}] = {number!r} is not finite")
     return np.array(value, dtype=np.float64).reshape(len(value), width)

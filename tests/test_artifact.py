@@ -320,3 +320,27 @@ def test_a_fifo_or_device_is_refused_not_opened(tmp_path: Path, kind: str) -> No
         load_artifact(path)
     assert str(info.value) == (f"controller artifact {path}: a device, FIFO or socket, not a "
                                f"regular file")
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda text: text.replace('[[1.0]]', '[[1' + '0' * 400 + ']]', 1),
+     "A[0][0] = an integer of 401 digits, beyond the float64 range"),
+    (lambda text: text.replace('"dt": 0.001', '"dt": 1' + '0' * 400),
+     "dt = an integer of 401 digits, beyond the float64 range"),
+    (lambda text: text.replace('"dt": 0.001', '"dt": 1' + '0' * 5000),
+     "not an artifact (Exceeds the limit (4300 digits) for integer string conversion: value "
+     "has 5001 digits)"),
+])
+def test_an_integer_beyond_the_float_range_is_refused_in_one_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], edit: object, message: str) -> None:
+    """JSON integers are Python ints of any size: 1e400 written as digits was an OverflowError
+    of math.isfinite/float (a traceback of 'eps-rt run --controller'), beyond 4300 digits a
+    ValueError of json.loads itself; each is one line, exit 1, nothing sent."""
+    from eps_rt.cli import main
+
+    path = tmp_path / "big.json"
+    path.write_text(edit(json.dumps(_pi_doc())))
+    assert main(["run", "--controller", str(path), "--print-config"]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == f"error: {path}: {message}\n"
