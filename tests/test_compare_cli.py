@@ -150,3 +150,29 @@ def test_the_report_names_the_file_and_digest_of_each_artifact(tmp_path: Path) -
     made = hashlib.sha256(design.read_bytes()).hexdigest()[:16]
     assert (f"| {built} | {built.resolve()} | {hashlib.sha256(built.read_bytes()).hexdigest()} "
             f"| {design.resolve()} (sha256 {made}) |") in md
+
+
+def test_a_folder_compares_every_artifact_in_it(tmp_path: Path, capsys) -> None:
+    """A scratch build folder (eps-design build --out DIR) against a committed artifact:
+    'eps-design compare DIR pid' was 'cannot read controller artifact DIR: [Errno 21] Is a
+    directory'. A folder is its *.json, the known controllers in their order."""
+    from eps_rt.resources import artifacts_dir
+
+    folder = tmp_path / "scratch"
+    folder.mkdir()
+    for name in ("cascade", "pid"):
+        (folder / f"{name}.json").write_bytes((Path(artifacts_dir()) / f"{name}.json")
+                                              .read_bytes())
+    (folder / "DEFAULT").write_text("pid\n")   # not an artifact: left out
+    assert main(["compare", str(folder), "pid", "--models", "linear", "--samples", "0",
+                 "--no-friction-sweep", "--out", str(tmp_path / "cmp")]) == 0
+    out = capsys.readouterr().out
+    table = out[out.index("Table 3, linear model"):out.index("Disturbances, linear model")]
+    names = [line.split()[0] for line in table.splitlines()[4:] if line.strip()]
+    assert names == [str(folder / "pid.json"), str(folder / "cascade.json"), "pid"]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["compare", str(empty), "--out", str(tmp_path / "cmp2")]) == 1
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"error: {empty}: a folder without a controller artifact (*.json)")
+    assert not (tmp_path / "cmp2").exists()

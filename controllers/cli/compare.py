@@ -26,7 +26,8 @@ def _run(args: argparse.Namespace) -> int:
     from eps_rt.artifact import load_artifact
     from eps_rt.errors import ConfigError
 
-    names = list(dict.fromkeys(args.controllers)) or list(NAMES)  # each compared once
+    # each compared once; a folder is the artifacts in it
+    names = list(dict.fromkeys(_expand_folders(args.controllers))) or list(NAMES)
     samples = args.samples if args.samples is not None else (20 if args.quick else 100)
     if samples < 0:
         raise ConfigError(f"--samples must be >= 0, got {samples}")
@@ -111,6 +112,36 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _expand_folders(words: list[str]) -> list[str]:
+    """Each word that is a folder (a scratch ``eps-design build --out DIR``) becomes the
+    artifacts in it, the known controllers first in their order, then any other ``*.json``;
+    a committed artifact's bare name stays that name (`eps_rt.artifact.load_artifact`).
+    Before, a folder was 'cannot read controller artifact DIR: [Errno 21] Is a directory'.
+
+    Raises
+    ------
+    ConfigError
+        For a folder without a ``.json`` file.
+    """
+    from eps_rt.errors import ConfigError
+    from eps_rt.resources import artifacts_dir
+
+    out: list[str] = []
+    order = {name: i for i, name in enumerate(NAMES)}
+    for word in words:
+        folder = Path(word)
+        bare_name = "/" not in word and (Path(artifacts_dir()) / f"{word}.json").is_file()
+        if bare_name or not folder.is_dir():
+            out.append(word)
+            continue
+        files = sorted(folder.glob("*.json"),
+                       key=lambda f: (order.get(f.stem, len(NAMES)), f.name))
+        if not files:
+            raise ConfigError(f"{word}: a folder without a controller artifact (*.json)")
+        out += [str(f) for f in files]
+    return out
+
+
 def _command(args: argparse.Namespace) -> str:
     """The command that makes this report again, from the parsed arguments (not sys.argv,
     which is another program's when compare runs through ``main(argv)``)."""
@@ -137,15 +168,18 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "compare", help="Table 3 of every controller on three models, figures, Monte Carlo",
         description="Run every Table 2 manoeuvre, the disturbance steps (20 deg driver angle, "
                     "500 N rack force) and the 0.5 Hz / 80 km/h sine steering manoeuvre with "
-                    "each committed artifact on the linear, nonlinear four-mass and detailed "
+                    "each artifact named (default: the committed ones) on the linear, "
+                    "nonlinear four-mass and detailed "
                     "models; print Table 3 with pass/fail per target; write a markdown report "
                     "with step responses (paper Fig. 10), the sine steering run (Fig. 12), "
                     "Bode plots of S, T, KS and a seeded Monte Carlo over +-20 % production "
                     "tolerances, and a friction sweep (0-150 % of nominal friction) with "
                     "friction_sweep.png.")
     parser.add_argument("controllers", nargs="*", metavar="NAME",
-                        help="artifact names or paths (default: the five controllers and "
-                             "hinf_modified_fc, the friction-compensated one)")
+                        help="artifact names (committed, in controllers/artifacts), paths "
+                             "of artifact files, or folders (every *.json in it, e.g. an "
+                             "'eps-design build --out DIR'; default: the five controllers "
+                             "and hinf_modified_fc, the friction-compensated one)")
     parser.add_argument("--out", metavar="DIR", default="compare_out", type=path_arg,
                         help="folder for compare.md and the PNG figures (default: compare_out)")
     parser.add_argument("--models", nargs="+", metavar="MODEL",
