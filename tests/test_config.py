@@ -72,6 +72,13 @@ def test_env_strings_are_parsed_by_the_key_type() -> None:
     ("[bus]\nspeed = 1\n", "unknown key 'bus.speed'"),
     ("rate_hz = 1\n", "must be a \\[section\\] table"),
     ("[service\n", "not valid TOML"),
+    # a float for a cycle count is refused, not truncated (2.5 -> 2)
+    ("[safety]\nstale_ticks = 2.5\n",
+     r"safety.stale_ticks = 2.5 \(from file .*\): not an integer$"),
+    # TOML has nan: refused as such (service.duration_s has no range check that a NaN fails)
+    ("[service]\nduration_s = nan\n", r"service.duration_s = nan \(from file .*\): not finite$"),
+    ("[safety]\nlatch = [1]\n", r"safety.latch = \[1\] \(from file .*\): not a list of names$"),
+    ("[service]\nreference = 5\n", r"service.reference = 5 \(from file .*\): not a string$"),
 ])
 def test_bad_files_are_one_line_errors(tmp_path: Path, text: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message) as info:
@@ -343,3 +350,42 @@ def test_a_spin_of_a_whole_period_is_refused_without_sched_fifo_too() -> None:
                                    f"and keeps a core busy")
     assert load_config({"rt.spin_us": 1999, "service.rate_hz": 500.0, **off},
                        env={})["rt.spin_us"] == 1999
+
+
+def test_every_safety_key_reaches_its_own_threshold() -> None:
+    """Each key with a value of its own, so a threshold fed from another key shows; a time
+    shorter than a cycle is one cycle, not 0 (0.0001 s at 1 kHz)."""
+    config = load_config({"safety.stale_ticks": 2, "safety.timeout_ticks": 7,
+                          "safety.reference_timeout_s": 0.0001, "safety.window_ticks": 50,
+                          "safety.e2e_max_rejects": 4, "safety.bus_max_errors": 6,
+                          "safety.max_consecutive_overruns": 8,
+                          "safety.degraded_recover_ticks": 9, "safety.ramp_time_s": 0.2,
+                          "safety.recovery": "auto", "safety.recovery_s": 2.5,
+                          "safety.latch": "bus_off"}, env={})
+    safety = config.safety()
+    assert (safety.stale_ticks, safety.timeout_ticks, safety.reference_timeout_ticks,
+            safety.window_ticks, safety.e2e_max_rejects, safety.bus_max_errors,
+            safety.max_consecutive_overruns, safety.degraded_recover_ticks) == (
+        2, 7, 1, 50, 4, 6, 8, 9)
+    assert (safety.ramp_time_s, safety.recovery, safety.recovery_ticks) == (0.2, "auto", 2500)
+    assert safety.latch == Fault.BUS_OFF
+
+
+def test_a_bus_flag_not_given_leaves_the_files_bus_value(tmp_path: Path) -> None:
+    """eps-rt run passes --fd as False when it is not given (store_true): the file's
+    ``fd = true`` applies then, as its interface does when -i is None."""
+    path = write(tmp_path, "[bus]\ninterface = 'virtual'\nfd = true\n")
+    given = {"interface": None, "channel": None, "bitrate": None, "fd": False}
+    assert load_config(file=path, env={}, bus_given=given).bus == {"interface": "virtual",
+                                                                   "fd": True}
+
+
+def test_a_configs_list_values_are_its_own() -> None:
+    """A list default is copied into each config: changing one config's list changes
+    neither the next config nor KEYS."""
+    config = load_config(env={})
+    config.values["safety.latch"].append("shutdown")
+    config.values["rt.required"].append("gc")
+    again = load_config(env={})
+    assert again["safety.latch"] == ["nan_value", "bus_off", "internal"]
+    assert again["rt.required"] == [] and KEYS["rt.required"][0] == []
