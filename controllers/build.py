@@ -450,11 +450,14 @@ def write_checked(result: BuildResult, out_dir: Path, p: EpsParams, doc: Mapping
 def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | Path,
           progress: Progress = lambda s: None, strict: bool = False,
           params_path: str | Path | None = None, compensate: bool = True,
-          written: list[Path] | None = None) -> tuple[list[BuildResult], list[str]]:
+          written: list[Path] | None = None, friction_path: str | Path | None = None
+          ) -> tuple[list[BuildResult], list[str]]:
     """Build the named controllers into ``out_dir``.
 
     With ``compensate`` (default) a newly written ``hinf_modified`` is followed by its
-    friction-compensated twin and the ``DEFAULT`` choice (step 5 of the module docstring).
+    friction-compensated twin and the ``DEFAULT`` choice (step 5 of the module docstring),
+    with the friction settings of ``friction_path`` (default
+    ``controllers/data/friction.toml``), read and checked before any synthesis.
 
     Returns
     -------
@@ -470,6 +473,16 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
     from bench_sim.nonlinear import FourMassPlant
 
     doc = load_design(design_path)
+    friction = None
+    if compensate and "hinf_modified" in names:
+        # read now: a bad copy of friction.toml refused after hinf_modified was written
+        # would leave a base without its twin and a stale DEFAULT
+        from controllers.friction_settings import load_settings
+
+        friction = load_settings(friction_path)
+    elif friction_path is not None:
+        raise DesignError(f"friction settings '{friction_path}' are used only when "
+                          f"hinf_modified is built (for its twin hinf_modified_fc)")
     from_design = doc.get("plant", {}).get("params") or None
     try:
         p = load_params(params_path or from_design)
@@ -508,7 +521,7 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
         progress("hinf_modified_fc: friction compensation on the new base; choosing DEFAULT "
                  "(nonlinear and detailed model, 50/100/150 % friction) ...")
         try:
-            path, choice = update_compensated(p, out, progress=progress)
+            path, choice = update_compensated(p, out, friction, progress=progress)
             written += [path, out / "DEFAULT"]
             progress(f"wrote {path.name}; DEFAULT = {choice}")
         except EpsRtError as error:

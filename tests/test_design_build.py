@@ -183,3 +183,50 @@ def test_a_refused_build_says_it_wrote_nothing_and_names_no_folder_it_did_not_ma
     assert main(["build", "hinf_modified", "--design", str(design), "--out", str(out)]) == 1
     assert capsys.readouterr().err.strip().splitlines()[-2].endswith(f"({out} left as it was)")
     assert list(out.iterdir()) == []
+
+
+def _friction_copy(tmp_path, old: str, new: str):
+    from controllers.friction_settings import DEFAULT_SETTINGS_PATH
+
+    text = DEFAULT_SETTINGS_PATH.read_text()
+    assert text.count(old) == 1
+    path = tmp_path / "my_friction.toml"
+    path.write_text(text.replace(old, new))
+    return path
+
+
+def test_build_reads_a_copy_of_the_friction_settings_before_any_synthesis(capsys,
+                                                                         tmp_path) -> None:
+    """The twin hinf_modified_fc was always built from controllers/data/friction.toml: no
+    option took a copy (eps-design build --friction: 'unrecognized arguments', exit 2). A
+    misspelt key in the copy is refused before hinf_modified is designed or written."""
+    from controllers.cli import main
+
+    friction = _friction_copy(tmp_path, "coulomb_fraction = 0.53", "coulomb_fractio = 0.53")
+    out = tmp_path / "art"
+    assert main(["build", "hinf_modified", "--friction", str(friction), "--out",
+                 str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"error: friction settings '{friction}' [coulomb_feedforward]: "
+                              f"unknown key 'coulomb_fractio'"), err[-1]
+    assert not any("continuous controller" in line for line in err)   # nothing designed
+    assert not out.exists()
+    # the settings belong to hinf_modified's twin: with pid alone they would do nothing
+    assert main(["build", "pid", "--friction", str(friction), "--out", str(out)]) == 1
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"error: friction settings '{friction}' are used only when hinf_modified is built "
+        f"(for its twin hinf_modified_fc)")
+
+
+@pytest.mark.slow
+def test_the_twin_is_built_with_the_friction_settings_given(tmp_path) -> None:
+    import json
+
+    from controllers.build import build
+
+    friction = _friction_copy(tmp_path, "coulomb_fraction = 0.53", "coulomb_fraction = 0.4")
+    results, errors = build(["hinf_modified"], None, tmp_path / "art",
+                            friction_path=friction)
+    assert errors == [] and len(results) == 1
+    twin = json.loads((tmp_path / "art" / "hinf_modified_fc.json").read_text())
+    assert twin["friction_compensation"]["design"]["settings"]["coulomb_fraction"] == 0.4

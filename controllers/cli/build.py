@@ -29,7 +29,8 @@ def _run(args: argparse.Namespace) -> int:
 
     written: list = []
     results, errors = build(names, args.design, out, progress, strict=args.strict,
-                            params_path=args.params, written=written)
+                            params_path=args.params, written=written,
+                            friction_path=args.friction)
     if results:
         print(f"{'controller':<14} {'order':>9} {'gamma':>7}  Table 2 on the nonlinear model")
     for r in results:
@@ -112,6 +113,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--params", metavar="FILE.toml", type=path_arg,
                         help="plant parameter set (default: the design file's, else "
                              "bench_sim/data/eps_default.toml)")
+    parser.add_argument("--friction", metavar="FILE.toml", type=path_arg,
+                        help="friction-compensation settings of the twin hinf_modified_fc "
+                             "(default: controllers/data/friction.toml); only when "
+                             "hinf_modified is built")
     parser.add_argument("--out", metavar="DIR", type=path_arg,
                         help="where to write the artifacts (default: controllers/artifacts)")
     parser.add_argument("--strict", action="store_true",
