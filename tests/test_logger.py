@@ -55,6 +55,61 @@ def test_ring_wraps_and_drops_when_full(tmp_path: Path, fenced: bool) -> None:
     assert consumer.pop_all().size == 0 and producer.written == 14
 
 
+
+@pytest.mark.parametrize("fenced", [False, True], ids=["plain", "fenced"])
+def test_a_wrap_that_leaves_one_record_at_the_start_keeps_it(tmp_path: Path,
+                                                             fenced: bool) -> None:
+    """Tail at slot 3 of 8 and six records pushed: five up to the end, one at slot 0. The
+    read must join both parts; leaving out a wrapped part of one record lost it while the
+    written count still said six."""
+    path = str(tmp_path / "ring")
+    producer = Ring(path, CYCLE_FIELDS, 8, create=True, fenced=fenced)
+    consumer = Ring(path, CYCLE_FIELDS, 8, create=False, fenced=fenced)
+    for k in range(3):
+        producer.push(*_cycle_values(k))
+    assert list(consumer.pop_all()["cycle"]) == [0, 1, 2]
+    for k in range(3, 9):
+        assert producer.push(*_cycle_values(k))
+    rows = consumer.pop_all()
+    assert list(rows["cycle"]) == [3, 4, 5, 6, 7, 8]
+    assert list(rows["log_time_ns"]) == [1_000_000 * k for k in range(3, 9)]
+    assert producer.written == 9 and producer.drops == 0
+
+
+@pytest.mark.parametrize("fenced", [False, True], ids=["plain", "fenced"])
+def test_the_consumer_sees_the_drops_and_the_stop_flag_apart(tmp_path: Path,
+                                                               fenced: bool) -> None:
+    """The writer process reads the loop's drops (producer_drops, the log's
+    eps_rt.log_drops metadata) and its stop flag from the shared header, fenced (ARM's
+    default) as plain: every dropped record published, and the stop flag in its own slot,
+    not mistaken for a drop count."""
+    path = str(tmp_path / "ring")
+    producer = Ring(path, CYCLE_FIELDS, 4, create=True, fenced=fenced)
+    consumer = Ring(path, CYCLE_FIELDS, 4, create=False, fenced=fenced)
+    assert [producer.push(*_cycle_values(k)) for k in range(7)] == [True] * 4 + [False] * 3
+    assert producer.drops == 3 and consumer.producer_drops == 3
+    assert not consumer.stop_requested()
+    producer.request_stop()
+    assert consumer.stop_requested() and consumer.producer_drops == 3
+    assert list(consumer.pop_all()["cycle"]) == [0, 1, 2, 3]
+
+
+def test_committed_is_the_count_the_consumer_set_not_what_it_took(tmp_path: Path) -> None:
+    """set_committed(records): records in a closed chunk, fewer than those taken out while a
+    chunk is open; the producer counts the difference as lost if the writer dies, so the
+    count must be the one given, before and after close."""
+    path = str(tmp_path / "ring")
+    producer = Ring(path, CYCLE_FIELDS, 8, create=True)
+    consumer = Ring(path, CYCLE_FIELDS, 8, create=False)
+    for k in range(5):
+        producer.push(*_cycle_values(k))
+    assert consumer.pop_all().size == 5
+    consumer.set_committed(2)
+    assert (producer.written, producer.committed) == (5, 2)
+    producer.close()
+    assert (producer.written, producer.committed) == (5, 2)
+    consumer.close()
+
 def test_fenced_ring_between_processes_keeps_every_record_whole(tmp_path: Path) -> None:
     """The fenced ring (the default on ARM) across two processes: a consumer process pops
     while this one pushes 20,000 records into 64 slots; every record it got is whole and in
@@ -214,7 +269,11 @@ def test_writer_process_logs_every_topic_exactly(tmp_path: Path) -> None:
     assert topics["/can/tx"] == [{"timestamp": 5.25, "id": 0xA0, "extended": False, "fd": False,
                                   "brs": False, "error_frame": False, "remote_frame": False,
                                   "dlc": 4, "data": "12340000"}]
-    assert topics["/eps/event"][0]["detail"] == "ACTIVE -> SAFE_STOP (SENSOR_TIMEOUT)"
+    # the whole record: kind and state are both 16-byte texts, so swapped names in the
+    # ring layout would only show here
+    assert topics["/eps/event"] == [{"t": 0.5, "cycle": 500, "kind": "state",
+                                     "detail": "ACTIVE -> SAFE_STOP (SENSOR_TIMEOUT)",
+                                     "state": "SAFE_STOP"}]
     assert topics["/sim/state"] == [{"t": 0.6, "torque_nm": -0.25}]
     from eps_rt.logread import read_log
 
