@@ -283,3 +283,49 @@ def test_a_percentile_is_an_upper_bound_no_higher_than_the_largest_value() -> No
     for v in (1_200, 2_400, 2_100):
         short.add(v)
     assert short.summary()["p99_us"] == 2.4 == short.summary()["max_us"]
+
+
+def test_a_wait_shorter_than_the_spin_window_still_sleeps_to_its_start() -> None:
+    """Woken 300 us before the deadline with a 200 us spin: it sleeps the 100 us to the
+    spin window and spins only the last 200 us (busy-waiting the whole 300 us takes that CPU
+    time from the ECU simulator and the log writer on a 2-CPU bench PC)."""
+    clock = FakeClock(start_ns=PERIOD - 300_000 - 1_000)
+    ticker = Ticker(PERIOD, spin_ns=200_000, start_ns=PERIOD, clock=clock, sleep=clock.sleep)
+    tick = ticker.wait()
+    assert clock.sleeps == [pytest.approx(100_000 * 1e-9)]
+    assert (tick.index, tick.missed) == (0, 0) and 0 <= tick.lateness_ns <= clock.step_ns
+
+
+def test_the_overflow_bin_survives_the_round_trip_to_eps_rt_bench() -> None:
+    """eps-rt run's summary carries histogram() and eps-rt bench rebuilds it with
+    from_histogram: values beyond max_us are in the last bin's key, so the rebuilt n, the
+    percentiles and the mean count them (a 50 ms stall is not left out of the bench's table).
+    Mean: 3.5 for the 3 us value; 12 us somewhere in [10, 50] (30); 50 exactly: 83.5 / 3."""
+    live = LatencyStats(max_us=10)
+    for value_ns in (3_000, 12_000, 50_000):
+        live.add(value_ns)
+    assert live.histogram() == {"3": 1, "10": 2}
+    rebuilt = LatencyStats.from_histogram(live.histogram(), live.max_seen_us, max_us=10)
+    s = rebuilt.summary()
+    assert s["n"] == 3 and s["max_us"] == 50.0 and s["p50_us"] == 50.0
+    assert rebuilt.percentile_us(33) == 4.0
+    assert s["mean_us"] == pytest.approx(83.5 / 3, abs=1e-12)
+
+
+def test_histogram_keys_that_clamp_to_one_bin_add_up() -> None:
+    """A C loop's histogram may hold bins below 0 or beyond max_us; each clamps into the first
+    or the last bin, which then holds all of them, not the last key read."""
+    stats = LatencyStats.from_histogram({"-1": 2, "0": 1, "10": 1, "12": 3, "4": 1}, 20.0,
+                                        max_us=10)
+    assert stats.counts[0] == 3 and stats.counts[10] == 4 and stats.counts[4] == 1
+    assert stats.n == 8 and stats.percentile_us(25) == 1.0 and stats.percentile_us(50) == 5.0
+    assert stats.percentile_us(75) == 20.0
+
+
+def test_the_mean_of_a_histogram_whose_values_are_all_below_1_us() -> None:
+    """Two values in the 0 us bin, the largest 0.4 us: it counts at 0.4 and the other at the
+    middle of [0, 0.4]: mean (0.4 + 0.2) / 2 = 0.3 us, not the bin's middle 0.5 us, which
+    lies above the largest value."""
+    stats = LatencyStats.from_histogram({"0": 2}, 0.4, max_us=10)
+    assert stats.summary()["mean_us"] == pytest.approx(0.3, abs=1e-12)
+    assert stats.percentile_us(100) == 0.4
