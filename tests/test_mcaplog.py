@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 import signal
 import subprocess
@@ -242,3 +243,131 @@ def test_a_remote_frame_keeps_its_flag_and_its_dlc_without_data() -> None:
     assert record == {"timestamp": 1.5, "id": 0x0A0, "extended": False, "fd": False,
                       "brs": False, "error_frame": False, "remote_frame": True, "dlc": 4,
                       "data": ""}
+
+
+def test_each_frame_flag_lands_in_its_own_field() -> None:
+    """extended and fd, error and remote each set alone: a record that swapped two flags
+    passed the tests whose frames set both or neither."""
+    record = mcaplog.frame_record(1.0, 0x1234567, b"\x01", extended=True)
+    assert (record["extended"], record["fd"], record["brs"]) == (True, False, False)
+    record = mcaplog.frame_record(1.0, 0x123, b"\x01", fd=True)
+    assert (record["extended"], record["fd"], record["brs"]) == (False, True, False)
+    msg = can.Message(timestamp=2.0, arbitration_id=0x1ABCDE0, is_extended_id=True,
+                      is_fd=False, data=b"\x05\x06")
+    assert mcaplog.message_to_record(msg) == {
+        "timestamp": 2.0, "id": 0x1ABCDE0, "extended": True, "fd": False, "brs": False,
+        "error_frame": False, "remote_frame": False, "dlc": 2, "data": "0506"}
+    record = mcaplog.frame_record(1.0, 0x40, bytes(8), error_frame=True)
+    assert (record["error_frame"], record["remote_frame"]) == (True, False)
+
+
+def test_the_file_names_each_topics_schema_once_by_its_title(tmp_path: Path) -> None:
+    """The schemas as a reader sees them in the file (not compared with mcaplog.TOPICS, which
+    a wrong mapping would change too): /can/rx and /can/tx share one eps_rt.CanFrame schema,
+    each topic is one channel, even when registered twice."""
+    path = tmp_path / "s.mcap"
+    with LogWriter(path) as log:
+        rx = log.topics.index(mcaplog.TOPIC_CAN_RX)
+        assert log.add_topic(mcaplog.TOPIC_CAN_RX, mcaplog.FRAME_SCHEMA) == log.add_topic(
+            mcaplog.TOPIC_CAN_RX, mcaplog.FRAME_SCHEMA)
+        assert log.topics.index(mcaplog.TOPIC_CAN_RX) == rx and len(log.topics) == 5
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    channels = {ch.topic: ch for ch in summary.channels.values()}
+    assert len(summary.channels) == 5 and len(summary.schemas) == 4
+    names = {topic: summary.schemas[ch.schema_id].name for topic, ch in channels.items()}
+    assert names == {"/can/rx": "eps_rt.CanFrame", "/can/tx": "eps_rt.CanFrame",
+                     "/eps/cycle": "eps_rt.Cycle", "/eps/event": "eps_rt.Event",
+                     "/sim/state": "eps_rt.SimState"}
+    assert channels["/can/rx"].schema_id == channels["/can/tx"].schema_id
+    tx = json.loads(summary.schemas[channels["/can/tx"].schema_id].data)
+    assert tx["title"] == "eps_rt.CanFrame" and set(tx["required"]) == {
+        "timestamp", "id", "extended", "fd", "dlc", "data"}
+
+
+def test_publish_time_sequence_and_attachment_time_are_written_as_given(
+        tmp_path: Path) -> None:
+    path = tmp_path / "p.mcap"
+    with LogWriter(path) as log:
+        log.write(mcaplog.TOPIC_EVENT, 10, {"t": 0.0, "kind": "a", "detail": ""})
+        log.write(mcaplog.TOPIC_EVENT, 20, {"t": 0.0, "kind": "b", "detail": ""},
+                  publish_time_ns=99)
+        log.write_encoded(mcaplog.TOPIC_EVENT, 30, b'{"t":0.0,"kind":"c","detail":""}')
+        log.add_attachment("eps.dbc", "text/plain", b"VERSION \"\"\n", log_time_ns=123)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        messages = [(m.log_time, m.publish_time, m.sequence)
+                    for _, _, m in reader.iter_messages(log_time_order=False)]
+        (attachment,) = list(reader.iter_attachments())
+    assert messages == [(10, 10, 0), (20, 99, 1), (30, 30, 2)]
+    assert attachment.log_time == 123
+
+
+def test_a_flush_of_a_single_message_puts_it_in_the_file(tmp_path: Path) -> None:
+    """on_flush tells the logger process that every record written is in the file: so a
+    flush with one message pending must close its chunk, readable before close."""
+    path = tmp_path / "one.mcap"
+    reported: list[int] = []
+    log = LogWriter(path, flush_interval_s=3600.0, clock=lambda: 0,
+                    on_flush=lambda: reported.append(log.message_count))
+    log.write(mcaplog.TOPIC_CYCLE, 5, _cycle(0))
+    assert log.chunks_closed == 0 and _stream_messages(path) == []
+    log.flush()
+    assert log.chunks_closed == 1 and reported == [1]
+    assert [json.loads(m.data)["cycle"] for m in _stream_messages(path)] == [0]
+    log.close()
+
+
+def test_a_second_close_changes_nothing(tmp_path: Path) -> None:
+    """close() inside ``with LogWriter(...)`` is closed again by the with: no error, no
+    second summary appended to a stream the writer does not own, on_flush not told twice."""
+    import io
+
+    calls: list[int] = []
+    stream = io.BytesIO()
+    log = LogWriter(stream, on_flush=lambda: calls.append(1))
+    log.write(mcaplog.TOPIC_EVENT, 1, {"t": 0.0, "kind": "a", "detail": ""})
+    log.close()
+    size, count = len(stream.getvalue()), len(calls)
+    log.close()
+    assert len(stream.getvalue()) == size and len(calls) == count and not stream.closed
+    path = tmp_path / "twice.mcap"
+    with LogWriter(path) as log:
+        log.write(mcaplog.TOPIC_EVENT, 1, {"t": 0.0, "kind": "a", "detail": ""})
+        log.close()
+    assert [r[2]["kind"] for r in _records(path)] == ["a"]
+
+
+def test_metadata_is_strict_json_in_utc_with_every_library_version(tmp_path: Path) -> None:
+    """The config is JSON that any reader parses (no NaN or Infinity tokens: null), the
+    versions name every library the log's content depends on, start_wall_time is UTC as
+    its Z says, in any local time zone; the drops record is found under its name on disk."""
+    def strict(token: str) -> None:
+        raise ValueError(f"not JSON: {token}")
+
+    meta = mcaplog.build_metadata({"limits": {"torque_nm": math.inf, "x": math.nan}},
+                                  controller_name="pid", controller_sha256="ab" * 32)
+    assert json.loads(meta["config"], parse_constant=strict) == {
+        "limits": {"torque_nm": None, "x": None}}
+    assert {k for k in meta if k.startswith("version.")} == {
+        "version.python", "version.eps-rt", "version.python-can", "version.cantools",
+        "version.mcap", "version.numpy"}
+    script = ("import datetime, time\n"
+              "from eps_rt import mcaplog\n"
+              "stamp = mcaplog.build_metadata({}, controller_name='', controller_sha256='')"
+              "['start_wall_time']\n"
+              "when = datetime.datetime.strptime(stamp, '%Y-%m-%dT%H:%M:%SZ').replace("
+              "tzinfo=datetime.timezone.utc)\n"
+              "print(abs((datetime.datetime.now(datetime.timezone.utc) - when)"
+              ".total_seconds()) < 3600)\n")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=60, env={**os.environ, "TZ": "JST-9"})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "True"                  # 9 h off when local time is written
+    from eps_rt.logread import read_log
+
+    path = tmp_path / "d.mcap"
+    with LogWriter(path) as log:
+        log.write(mcaplog.TOPIC_EVENT, 1, {"t": 0.0, "kind": "a", "detail": ""})
+        log.add_metadata("eps_rt.log_drops", {"cycles": "3", "frames": "0"})
+    assert read_log(path, require_eps_rt=False).writer_drops == {"cycles": 3, "frames": 0}
