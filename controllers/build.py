@@ -223,7 +223,10 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     delay_s = float(section.get("delay_s", 1.5 * dt))
     fc = reduction.crossover_hz(_loop_gain(p, Kc, delay_s))
     prewarp = float(red.get("prewarp_hz", 0.0)) or min(fc, 0.4 / dt)
-    gamma_text = f", gamma {info['gamma']:.3g}" if "gamma" in info else ""
+    # gamma_min too: how far the weights are from infeasible, which gamma alone hid
+    gamma_text = (f", gamma {info['gamma']:.3g} (gamma_min {info['gamma_min']:.3g} x "
+                  f"gamma_factor {float(section.get('gamma_factor', 1.2)):g})"
+                  if "gamma" in info else "")
     progress(f"{name}: continuous controller of order {n_full}{gamma_text}, crossover "
              f"{fc:.1f} Hz ({time.perf_counter() - t0:.1f} s)")
     lin = LinearPlant(p, dt)

@@ -41,6 +41,12 @@ def built():
 def test_the_accepted_order_says_that_no_order_meets_table2(built) -> None:
     res, lines = built
     d = res.controller.design
+    # the continuous controller's line gives gamma_min beside gamma: how far the weights
+    # are from infeasible (it gave gamma alone)
+    assert lines[0].startswith(f"hinf_modified: continuous controller of order "
+                               f"{d['order_full']}, gamma {d['gamma']:.3g} (gamma_min "
+                               f"{d['gamma_min']:.3g} x gamma_factor 1.2), crossover "), lines[0]
+    assert d["gamma"] == pytest.approx(1.2 * d["gamma_min"])
     accepted = next(x for x in lines if " accepted " in x)
     assert accepted.startswith(f"hinf_modified: order {d['order']} accepted")
     assert "NO order in 8..12 meets every Table 2 target on the nonlinear model" in accepted
