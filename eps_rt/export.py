@@ -42,13 +42,16 @@ def check_output_folder(path: str | Path, what: str) -> None:
     Raises
     ------
     ConfigError
-        ``path`` is an existing file, lies under a file, or its nearest existing folder is not
-        writable; the message names ``what`` and reads as :func:`output_folder`'s.
+        ``path`` is an existing file, is or lies under a file or a symlink to nothing, or its
+        nearest existing folder is not writable; the message names ``what`` and reads as
+        :func:`output_folder`'s.
     """
     folder = Path(path)
     existing = folder
-    while not existing.exists() and existing != existing.parent:
+    while not os.path.lexists(existing) and existing != existing.parent:
         existing = existing.parent
+    if existing.is_symlink() and not existing.exists():   # to nothing: mkdir will not follow it
+        raise ConfigError(f"cannot create {what} {folder}: File exists")
     if existing == folder and not folder.is_dir():
         raise ConfigError(f"cannot create {what} {folder}: File exists")
     if not existing.is_dir():

@@ -60,18 +60,23 @@ def test_an_output_folder_is_made_with_its_parents(tmp_path: Path) -> None:
     assert output_folder(folder, "report folder") == folder        # an existing one is fine
 
 
-@pytest.mark.parametrize("kind", ["file", "fifo", "under a file"])
+@pytest.mark.parametrize("kind", ["file", "fifo", "under a file", "dangling symlink",
+                                  "under a dangling symlink"])
 def test_the_check_refuses_what_the_creation_would_with_the_same_line(tmp_path: Path,
                                                                       kind: str) -> None:
     """check_output_folder (before the work) and output_folder (after it) say the same one
     line, the OS's reason without Python's '[Errno 17] ...' wrapping; a FIFO or other
-    non-folder in the way is 'File exists' as mkdir says, not 'Not a directory'."""
+    non-folder in the way is 'File exists' as mkdir says, not 'Not a directory'. A symlink
+    to nothing is in the way too (mkdir will not make its target): the check passed it, and
+    'eps-rt report --out' read the whole log before refusing the folder."""
     taken = tmp_path / "taken"
     if kind == "fifo":
         os.mkfifo(taken)
+    elif "dangling" in kind:
+        taken.symlink_to(tmp_path / "nowhere")
     else:
         taken.write_text("a file")
-    folder = taken / "csv" if kind == "under a file" else taken
+    folder = taken / "csv" if kind.startswith("under") else taken
     reason = "Not a directory" if kind == "under a file" else "File exists"
     expected = f"cannot create CSV folder {folder}: {reason}"
     with pytest.raises(ConfigError) as checked:
@@ -79,6 +84,7 @@ def test_the_check_refuses_what_the_creation_would_with_the_same_line(tmp_path: 
     with pytest.raises(ConfigError) as created:
         output_folder(folder, "CSV folder")
     assert str(checked.value) == str(created.value) == expected
+    assert not (tmp_path / "nowhere").exists()
 
 
 def test_the_check_refuses_a_folder_it_cannot_write(tmp_path: Path) -> None:
