@@ -95,3 +95,57 @@ def test_udp_multicast_echoes_and_is_said_to(netns) -> None:
     out = netns.run([sys.executable, "-c", UDP_ECHO, netns.udp_channel], capture_output=True,
                     text=True, timeout=60)
     assert out.stdout.split() == ["UdpMulticastBus", "True", "True"], out.stderr
+
+
+def test_a_service_on_an_echoing_bus_logs_and_counts_its_echoes_apart(tmp_path) -> None:
+    """A service on a virtual bus opened with receive_own_messages=True (each frame it sends
+    comes back to its recv, as on udp_multicast), in lockstep with a scripted ECU for 320
+    cycles, and a stranger sending five frames with the command's ID and its own payload: the
+    MCAP log's /can/rx holds the ECU's and the stranger's frames and none of the service's
+    352 (320 commands, 32 status frames at 100 Hz); 351 echoes are counted (the last
+    command's is still queued), and the stranger's frames are not echoes."""
+    import numpy as np
+
+    from eps_rt.artifact import load_artifact, write_artifact
+    from eps_rt.config import load_config
+    from eps_rt.logger import open_log
+    from eps_rt.logread import read_log
+    from eps_rt.peer import ScriptedEcu
+    from eps_rt.service import Service
+
+    write_artifact(tmp_path / "pi.json", name="pi_test", dt_s=1e-3, A=[[1.0]],
+                   B=[[1e-3, -1e-3, 0.0]], C=[[20.0]], D=[[2.0, -2.0, 0.0]],
+                   design={"method": "test PI"})
+    artifact = load_artifact(tmp_path / "pi.json")
+    cfg = load_config({"service.reference": "step"}, env={})
+    path = tmp_path / "echo.mcap"
+    log = open_log(cfg, artifact, str(path))
+    bus = can.Bus(interface="virtual", channel="echo-service", receive_own_messages=True)
+    peer = can.Bus(interface="virtual", channel="echo-service")
+    try:
+        ecu = ScriptedEcu(peer)
+        service = Service(cfg, bus, artifact, log=log)
+        assert service.echo is not None
+        for k in range(320):
+            ecu.send()
+            if 100 <= k < 105:
+                peer.send(can.Message(arbitration_id=0x0A4, data=bytes([0xEE, k - 100, 0, 0]),
+                                      is_extended_id=False))
+            service.cycle(k * 1_000_000)
+            ecu.receive()
+            ecu.advance()
+        summary = service.summary()
+    finally:
+        bus.shutdown()
+        peer.shutdown()
+        status = log.close()
+    assert status == 0
+    assert summary["own_echoes"] == 351
+    table = read_log(path, topics=["/can/rx", "/can/tx"])
+    rx_ids = np.asarray(table.table("/can/rx")["id"])
+    tx_ids = np.asarray(table.table("/can/tx")["id"])
+    assert (np.count_nonzero(tx_ids == 0x0A4), np.count_nonzero(tx_ids == 0x1A0)) == (320, 32)
+    assert np.count_nonzero(rx_ids == 0x1A0) == 0                # no status came back
+    assert sorted(table.table("/can/rx")["data"][rx_ids == 0x0A4].tolist()) == [
+        f"ee{i:02x}0000" for i in range(5)]                       # the stranger's five only
+    assert len(rx_ids) == 2 * 320 + 5                             # the ECU's two a cycle
