@@ -162,6 +162,12 @@ def check_section(section: Mapping, where: str) -> None:
         check_model_following(section["model_following"], f"{where}.model_following")
     for key in WEIGHTS[method]:
         table = section.get(key)
+        if key == "w_d" and not isinstance(table, Mapping):
+            # not one weight but one per disturbance: the weight-table hint was wrong here
+            raise DesignError(f"{where}: 'w_d' must be a table of the disturbance weights "
+                              f"([{where.rsplit('[', 1)[-1].rstrip(']')}.w_d] with "
+                              f"{', '.join(f'{d} = {{ kind = ..., ... }}' for d in W_D_KEYS)}"
+                              f"), got {table!r}")
         if not isinstance(table, Mapping):
             raise DesignError(f"{where}: '{key}' must be a weight table "
                               f"({key} = {{ kind = ..., ... }}), got {table!r}")

@@ -196,3 +196,25 @@ def test_a_controller_table_without_a_method_says_so(design_with) -> None:
         load_design(design)
     assert str(info.value) == (f"design file '{design}': [hinf_sksT] has no 'method' (one of "
                                f"hinf_modified, hinf_sksT, pid, cascade, lqg)")
+
+
+def test_a_missing_disturbance_weight_table_is_named_as_a_table_of_three(
+        tmp_path: Path) -> None:
+    """[hinf_modified.w_d] left out: the error said "'w_d' must be a weight table (w_d =
+    { kind = ..., ... })", but w_d is one weight per disturbance, and a w_d written that way
+    is refused as an unknown disturbance 'kind'."""
+    from controllers.build import DEFAULT_DESIGN
+
+    lines = DEFAULT_DESIGN.read_text().splitlines(keepends=True)
+    start = lines.index("[hinf_modified.w_d]\n")
+    end = next(i for i in range(start, len(lines)) if lines[i].startswith("d_rot_nm = "))
+    design = tmp_path / "design.toml"
+    design.write_text("".join(lines[:start] + lines[end + 1:]))
+    doc = load_design(design)
+    assert "w_d" not in doc["hinf_modified"]
+    with pytest.raises(DesignError) as info:
+        build_one("hinf_modified", doc, load_params(), nonlinear_plant=None)
+    assert str(info.value) == (
+        f"{design} [hinf_modified]: 'w_d' must be a table of the disturbance weights "
+        f"([hinf_modified.w_d] with d_swh_nm = {{ kind = ..., ... }}, d_rac_n = {{ kind = "
+        f"..., ... }}, d_rot_nm = {{ kind = ..., ... }}), got None")
