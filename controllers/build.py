@@ -318,7 +318,7 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
                      f"{orders[-1]} for one that meets them all ...")
     if first is None:
         raise DesignError(f"{name}: no order in {orders[0]}..{orders[-1]} passes the checks "
-                          f"(last: {last_reason})")
+                          f"(last: {last_reason}); in {where}")  # which file: it said none
     order, c, nl_figs, (rho_n, rho_w, case) = chosen or first
     lin_figs, _ = requirement_figures(c, lin, dt, limits=limits)
     reference = full_nl if full_nl is not None else nl_figs

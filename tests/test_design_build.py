@@ -89,6 +89,9 @@ def test_a_controller_whose_loop_is_unstable_only_when_a_mass_sticks_is_refused(
                            "loop unstable (nominal |z| 0.99"), text
     worst = float(text.split("stuck: rac |z| ")[1].split(")")[0])
     assert worst > 1.0
+    # and which design file and table: the line named neither
+    from controllers.build import DEFAULT_DESIGN
+    assert text.endswith(f")); in {DEFAULT_DESIGN} [pid]"), text
 
 
 def test_the_artifact_records_the_design_file_and_the_shared_settings_it_was_built_from(
