@@ -515,7 +515,9 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
             results.append(res)
         except EpsRtError as error:
             errors.append(str(error))
-            progress(f"error: {error}")
+            # where in the sequence; the line itself closes the output (eps-design build
+            # printed it twice, here and there)
+            progress(f"{name}: not written (the error is at the end)")
     if compensate and any(r.controller.name == "hinf_modified" for r in results):
         # the compensated artifact and DEFAULT are derived from hinf_modified: rebuild them
         # with it, or choose_default refuses the stale pair (sha of another base)
@@ -529,7 +531,7 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
             progress(f"wrote {path.name}; DEFAULT = {choice}")
         except EpsRtError as error:
             errors.append(f"hinf_modified_fc: {error}")
-            progress(f"error: hinf_modified_fc: {error}")
+            progress("hinf_modified_fc: not written (the error is at the end)")
     if created and not any(out.iterdir()):
         out.rmdir()     # nothing written: no empty folder left behind for a refused build
     return results, errors

@@ -181,6 +181,9 @@ def test_a_refused_build_says_it_wrote_nothing_and_names_no_folder_it_did_not_ma
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == (f"error: {design} [hinf_modified].w_s: 'f_hz' must be > 0, got -12.5")
     assert err[-2].startswith("wrote nothing in ") and err[-2].endswith(f" s ({out} not created)")
+    # the error once, not also as a progress line
+    assert sum("'f_hz' must be > 0" in line for line in err) == 1, err
+    assert err[-3].endswith("] hinf_modified: not written (the error is at the end)"), err
     assert not out.exists()
     out.mkdir()
     assert main(["build", "hinf_modified", "--design", str(design), "--out", str(out)]) == 1
