@@ -1,0 +1,132 @@
+"""eps_rt.configcheck: every range of the run config at both its ends, each refusal naming its key.
+
+Each bound here was found unpinned by a mutation round: moving it (an off-by-one, ``<`` for
+``<=``, a check dropped, a message naming another key) passed every other config test.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from eps_rt.config import load_config
+from eps_rt.errors import ConfigError
+
+
+def _refusal(given: dict, **kwargs) -> str:
+    with pytest.raises(ConfigError) as info:
+        load_config(given, env={}, **kwargs)
+    return str(info.value)
+
+
+@pytest.mark.parametrize(("given", "message"), [
+    ({"service.duration_s": -0.5}, "service.duration_s = -0.5 (from flag): must be >= 0 s"),
+    ({"service.status_rate_hz": 0.5},
+     "service.status_rate_hz = 0.5 (from flag): must be within 1 Hz..the loop rate"),
+    ({"service.status_rate_hz": 1000.5},
+     "service.status_rate_hz = 1000.5 (from flag): must be within 1 Hz..the loop rate"),
+    ({"service.sync_timeout_us": 1e6 + 1},
+     "service.sync_timeout_us = 1000001.0 (from flag): must be within 0..1000000 us (a stop "
+     "waits for the cycle)"),
+    ({"service.sync_timeout_us": -1.0},
+     "service.sync_timeout_us = -1.0 (from flag): must be within 0..1000000 us (a stop waits "
+     "for the cycle)"),
+    ({"service.controller": ""},
+     "service.controller = '' (from flag): name an artifact or give a path"),
+    ({"safety.ramp_time_s": 10.5},
+     "safety.ramp_time_s = 10.5 (from flag): must be <= 10 s (SIGTERM and SAFE_STOP wait for "
+     "the ramp to reach 0 Nm)"),
+    ({"log.flush_interval_s": 1.5},
+     "log.flush_interval_s = 1.5 (from flag): must be <= 1 s (a killed run loses at most 1 s)"),
+    ({"log.compression": "gzip"}, "log.compression = 'gzip' (from flag): choose zstd, lz4 or none"),
+    ({"log.ring_cycles": 255}, "log.ring_cycles = 255 (from flag): must be within 256..4194304"),
+    ({"log.ring_cycles": 4194305},
+     "log.ring_cycles = 4194305 (from flag): must be within 256..4194304"),
+    ({"log.ring_frames": 255}, "log.ring_frames = 255 (from flag): must be within 256..4194304"),
+    ({"log.ring_frames": 4194305},
+     "log.ring_frames = 4194305 (from flag): must be within 256..4194304"),
+    ({"limits.torque_limit_nm": -1.0}, "limits.torque_limit_nm = -1.0 (from flag): must be > 0"),
+])
+def test_a_value_out_of_range_is_refused_naming_its_key(given: dict, message: str) -> None:
+    assert _refusal(given) == message
+
+
+@pytest.mark.parametrize("key", ["limits.torque_limit_nm", "limits.rate_limit_nm_per_s",
+                                 "safety.ramp_time_s", "safety.reference_timeout_s",
+                                 "safety.recovery_s", "log.flush_interval_s"])
+def test_zero_is_refused_where_a_value_must_be_positive(key: str) -> None:
+    # a 0 s ramp divided the torque limit by zero; a 0 s flush interval closed a chunk per
+    # message; a 0 Nm torque limit is a service that commands nothing
+    assert _refusal({key: 0.0}) == f"{key} = 0.0 (from flag): must be > 0"
+
+
+@pytest.mark.parametrize("given", [
+    {"service.status_rate_hz": 1.0},
+    {"service.status_rate_hz": 1000.0},                     # the loop rate itself
+    {"service.sync_timeout_us": 0.0},
+    {"service.sync_timeout_us": 1e6},
+    {"service.duration_s": 0.0},
+    {"safety.ramp_time_s": 10.0},
+    {"log.flush_interval_s": 1.0},
+    {"log.ring_cycles": 256, "log.ring_frames": 256},
+    {"log.ring_cycles": 1 << 22, "log.ring_frames": 1 << 22},
+    {"limits.rate_limit_nm_per_s": 40.0},                   # 4 Nm over 0.1 s: exactly 40 Nm/s
+    {"rt.required": "affinity"},                            # rt.cpu = -1 pins: affinity is on
+])
+def test_the_ends_of_each_range_are_accepted(given: dict) -> None:
+    config = load_config(given, env={})
+    for key, value in given.items():
+        if key != "rt.required":
+            assert config[key] == value, key
+
+
+def _bus_file(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "bus.toml"
+    path.write_text(f"[bus]\n{text}\n")
+    return path
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("bitrate = 0", "bus.bitrate = 0 (from file {path}): must be a positive integer [bit/s]"),
+    ("bitrate = -500000",
+     "bus.bitrate = -500000 (from file {path}): must be a positive integer [bit/s]"),
+    ("bitrate = true", "bus.bitrate = True (from file {path}): must be a positive integer [bit/s]"),
+    ("channel = true", "bus.channel = True (from file {path}): must be a string or number"),
+])
+def test_a_bad_bus_value_of_the_file_is_refused(tmp_path: Path, text: str, message: str) -> None:
+    path = _bus_file(tmp_path, text)
+    assert _refusal({}, file=path) == message.format(path=path)
+
+
+def test_a_channel_number_of_the_file_is_passed_on(tmp_path: Path) -> None:
+    # python-can's pcan/kvaser/ixxat channels are numbers
+    assert load_config(file=_bus_file(tmp_path, "channel = 0"), env={}).bus == {"channel": 0}
+
+
+def test_a_dbc_with_a_negative_factor_for_the_command_is_refused(tmp_path: Path) -> None:
+    from eps_rt.resources import dbc_path
+
+    shipped = '(0.001,0) [-10|10] "Nm" EPS_ECU'
+    text = dbc_path().read_text()
+    assert shipped in text
+    reversed_dbc = tmp_path / "reversed.dbc"
+    reversed_dbc.write_text(text.replace(shipped, '(-0.001,0) [-10|10] "Nm" EPS_ECU'))
+    assert _refusal({"service.dbc": str(reversed_dbc)}) == (
+        f"service.dbc = '{reversed_dbc}': EPS_MotorTorqueCmd.MotorTorqueRequest needs a positive "
+        f"factor and an offset that is a whole number of it (factor -0.001, offset 0)")
+
+
+def test_every_real_time_key_reaches_its_own_setting() -> None:
+    """Each key with a value other than its default and other than its neighbours', so a
+    setting fed from another key (or a constant) shows."""
+    rt = load_config({"rt.sched_fifo": False, "rt.priority": 10, "rt.cpu": 0,
+                      "rt.mlockall": True, "rt.timer_slack_ns": 50, "rt.gc_freeze": False,
+                      "rt.spin_us": 120, "rt.required": "mlockall"}, env={}).rt()
+    assert (rt.sched_fifo, rt.priority, rt.cpu, rt.mlockall, rt.timer_slack_ns, rt.gc_freeze,
+            rt.spin_us, rt.required) == (False, 10, 0, True, 50, False, 120, ("mlockall",))
+
+
+def test_the_loop_period_is_rounded_to_the_nearest_nanosecond() -> None:
+    # 1500 Hz: 666666.67 ns, so 666667 (truncated, the loop would run 1 ns a cycle fast)
+    assert load_config({"service.rate_hz": 1500.0}, env={}).period_ns == 666_667
