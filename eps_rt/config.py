@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -81,6 +82,9 @@ KEYS: dict[str, tuple[Any, str]] = {
 }
 """Every key: ``section.key -> (default, help)``; the default's type is the key's type."""
 
+_FLOAT_MAX_INT = int(sys.float_info.max)
+"""Largest integer a float holds; a TOML integer beyond it (any size loads) is no number."""
+
 BUS_KEYS = ("interface", "channel", "bitrate", "fd")
 BUS_ENV = {"interface": "CAN_INTERFACE", "channel": "CAN_CHANNEL", "bitrate": "CAN_BITRATE",
            "fd": "CAN_FD"}
@@ -118,6 +122,9 @@ def _coerce(key: str, value: Any, source: str) -> Any:
                 raise ConfigError(f"{where}: not a number") from None
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where}: not a number")
+        if isinstance(value, int) and abs(value) > _FLOAT_MAX_INT:  # isfinite would overflow
+            raise ConfigError(f"{where}: an integer of {len(str(abs(value)))} digits, beyond "
+                              f"the float64 range")
         if not math.isfinite(value):
             raise ConfigError(f"{where}: not finite")
         return float(value)
