@@ -104,6 +104,9 @@ def _mutated(**changes: object) -> dict:
         (_mutated(friction_compensation="coulomb"), "friction_compensation must be an object"),
         (_mutated(friction_compensation={"kind": "no-such-kind"}),
          "unsupported friction_compensation kind 'no-such-kind'"),
+        # a list is no string (and unhashable: a lookup of it among the kinds is a TypeError)
+        (_mutated(friction_compensation={"kind": ["coulomb_feedforward"]}),
+         "friction_compensation has no string 'kind'$"),
         ([1, 2], "top level must be a JSON object"),
         # the cases below each kill a mutant of the loader that accepted them or raised a
         # traceback (AttributeError, TypeError) instead of the one-line refusal
