@@ -115,6 +115,48 @@ class Artifact:
         )
 
 
+LIMIT_KEYS = ("torque_limit_nm", "rate_limit_nm_per_s")
+"""Keys of ``design.loop_limits``: the command limits [Nm], [Nm/s] a controller was designed
+and checked at (``eps-design build`` records its design file's ``[loop]`` table there)."""
+
+
+def designed_limits(design: Any, source: str = "<bytes>") -> dict[str, float]:
+    """The limits of ``design["loop_limits"]`` that the artifact records, by `LIMIT_KEYS`
+    name (``{}`` without the record: an artifact built before it, or by hand).
+
+    The service takes them where its config leaves a limit at the default
+    (`eps_rt.config.take_designed_limits`), as the design toolchain's simulations do.
+
+    Raises
+    ------
+    ArtifactError
+        A record that is no object, an unknown key, or a limit that is no positive, finite
+        number.
+    """
+    record = design.get("loop_limits") if isinstance(design, dict) else None
+    if record is None:
+        return {}
+    if not isinstance(record, dict):
+        raise ArtifactError(f"{source}: design.loop_limits must be an object of "
+                            f"{' and '.join(LIMIT_KEYS)}")
+    unknown = sorted(set(record) - set(LIMIT_KEYS))
+    if unknown:
+        raise ArtifactError(f"{source}: design.loop_limits: unknown key(s) {', '.join(unknown)}"
+                            f" (known: {', '.join(LIMIT_KEYS)})")
+    limits = {}
+    for key in LIMIT_KEYS:
+        if key not in record:
+            continue
+        value = record[key]
+        if (isinstance(value, bool) or not isinstance(value, int | float)
+                or (isinstance(value, int) and abs(value) > _FLOAT_MAX_INT)
+                or not (math.isfinite(value) and value > 0)):
+            raise ArtifactError(f"{source}: design.loop_limits.{key} = {value!r}: must be a "
+                                f"positive, finite number")
+        limits[key] = float(value)
+    return limits
+
+
 def resolve_artifact_path(name_or_path: str | Path) -> Path:
     """File of a bare controller NAME (in `artifacts_dir`), or the given path.
 
@@ -215,6 +257,7 @@ def parse_artifact(
     _check_stable(A, source)
     if not isinstance(doc["design"], dict):
         raise ArtifactError(f"{source}: design must be an object")
+    designed_limits(doc["design"], source)
     friction = doc.get("friction_compensation")
     if friction is not None and not isinstance(friction, dict):
         raise ArtifactError(f"{source}: friction_compensation must be an object or null")
@@ -242,8 +285,11 @@ def _dt(value: Any, source: str, expected_dt_s: float | None) -> float:
     if expected_dt_s is not None and not (
         abs(dt_s - expected_dt_s) <= DT_RELATIVE_TOLERANCE * expected_dt_s
     ):
+        shown, loop = f"{dt_s:g}", f"{expected_dt_s:g}"
+        if shown == loop:       # apart beyond six digits: the refusal must show them apart
+            shown, loop = repr(dt_s), repr(expected_dt_s)
         raise ArtifactError(
-            f"{source}: dt = {dt_s:g} s does not match the loop period {expected_dt_s:g} s"
+            f"{source}: dt = {shown} s does not match the loop period {loop} s"
             f" ({1.0 / expected_dt_s:g} Hz)"
         )
     return dt_s

@@ -215,7 +215,8 @@ def test_loop_period_must_match_to_a_billionth() -> None:
     """DT_RELATIVE_TOLERANCE = 1e-9: a 1 ms design in a loop of 1.0000001 ms (1e-7 off, whose
     discretisation is not the design's) are refused; a period off by float rounding only
     (1e-12) is the same period."""
-    with pytest.raises(ArtifactError, match=r"does not match the loop period 0.001 s"):
+    with pytest.raises(ArtifactError, match=r"dt = 0.001 s does not match the loop period "
+                                            r"0.0010000001 s \(1000 Hz\)$"):
         parse_artifact(_raw(_pi_doc()), expected_dt_s=0.001 * (1 + 1e-7))
     assert parse_artifact(_raw(_pi_doc()), expected_dt_s=0.001 * (1 + 1e-12)).dt_s == DT_S
 
@@ -347,3 +348,21 @@ def test_an_integer_beyond_the_float_range_is_refused_in_one_line(
     captured = capsys.readouterr()
     assert captured.out == ""
     assert captured.err == f"error: {path}: {message}\n"
+
+
+def test_a_dt_off_in_the_seventh_digit_shows_both_periods_apart(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """dt = 0.0010000001 at 1 kHz was refused as 'dt = 0.001 s does not match the loop period
+    0.001 s': both at six digits (:g), a refusal that contradicts itself. Where the short
+    forms agree the numbers are shown in full."""
+    from eps_rt.cli import main
+
+    path = tmp_path / "ctl.json"
+    path.write_text(json.dumps(_mutated(dt=0.0010000001)))
+    assert main(["run", "--controller", str(path), "--print-config"]) == 1
+    assert capsys.readouterr().err == (f"error: {path}: dt = 0.0010000001 s does not match the "
+                                       f"loop period 0.001 s (1000 Hz)\n")
+    path.write_text(json.dumps(_mutated(dt=0.002)))        # apart at :g: as before
+    assert main(["run", "--controller", str(path), "--print-config"]) == 1
+    assert capsys.readouterr().err == (f"error: {path}: dt = 0.002 s does not match the loop "
+                                       f"period 0.001 s (1000 Hz)\n")
