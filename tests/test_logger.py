@@ -110,6 +110,21 @@ def test_committed_is_the_count_the_consumer_set_not_what_it_took(tmp_path: Path
     assert (producer.written, producer.committed) == (5, 2)
     consumer.close()
 
+
+def test_a_ring_is_never_created_over_an_existing_file(tmp_path: Path) -> None:
+    """/dev/shm is shared by every user: a file already at a ring's path (a stale ring of a
+    dead process whose pid came back, or one planted there) is refused, not reused with its
+    old head, tail and stop flag, and left as it was."""
+    path = tmp_path / "ring"
+    stale = Ring(str(path), CYCLE_FIELDS, 8, create=True)
+    stale.push(*_cycle_values(0))
+    stale.request_stop()
+    stale.close()
+    before = path.read_bytes()
+    with pytest.raises(FileExistsError):
+        Ring(str(path), CYCLE_FIELDS, 8, create=True)
+    assert path.read_bytes() == before
+
 def test_fenced_ring_between_processes_keeps_every_record_whole(tmp_path: Path) -> None:
     """The fenced ring (the default on ARM) across two processes: a consumer process pops
     while this one pushes 20,000 records into 64 slots; every record it got is whole and in
