@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -329,3 +331,12 @@ def test_the_mean_of_a_histogram_whose_values_are_all_below_1_us() -> None:
     stats = LatencyStats.from_histogram({"0": 2}, 0.4, max_us=10)
     assert stats.summary()["mean_us"] == pytest.approx(0.3, abs=1e-12)
     assert stats.percentile_us(100) == 0.4
+
+
+def test_an_empty_histogram_has_no_figures_not_zeros() -> None:
+    """No value counted (a phase that ran no cycle): mean and percentiles are NaN, 'nan' in
+    eps-rt bench's table; a p99 of 0 us would read as a phase meeting every target."""
+    for stats in (LatencyStats(), LatencyStats.from_histogram({}, 0.0)):
+        s = stats.summary()
+        assert s["n"] == 0 and s["max_us"] == 0.0
+        assert all(math.isnan(s[key]) for key in ("mean_us", "p50_us", "p99_us", "p999_us"))
