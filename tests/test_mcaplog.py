@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import math
 import os
+import platform
 import signal
 import subprocess
 import sys
@@ -349,6 +351,8 @@ def test_metadata_is_strict_json_in_utc_with_every_library_version(tmp_path: Pat
                                   controller_name="pid", controller_sha256="ab" * 32)
     assert json.loads(meta["config"], parse_constant=strict) == {
         "limits": {"torque_nm": None, "x": None}}
+    assert meta["host"] == platform.node()
+    assert meta["clock"] == "log_time = time.monotonic_ns()"
     assert {k for k in meta if k.startswith("version.")} == {
         "version.python", "version.eps-rt", "version.python-can", "version.cantools",
         "version.mcap", "version.numpy"}
@@ -371,3 +375,92 @@ def test_metadata_is_strict_json_in_utc_with_every_library_version(tmp_path: Pat
         log.write(mcaplog.TOPIC_EVENT, 1, {"t": 0.0, "kind": "a", "detail": ""})
         log.add_metadata("eps_rt.log_drops", {"cycles": "3", "frames": "0"})
     assert read_log(path, require_eps_rt=False).writer_drops == {"cycles": 3, "frames": 0}
+
+
+def test_values_orjson_refuses_are_written_by_the_json_module() -> None:
+    """numpy doubles (a simulator's state), int keys and integers beyond 64 bits make orjson
+    raise TypeError; the record is then the json module's, NaN as null as always."""
+    import numpy as np
+
+    record = {"t": np.float64(1 / 3), "x": np.float64("nan"), 1: "a", "big": 2**70}
+    assert json.loads(mcaplog.encode_record(record)) == {"t": 1 / 3, "x": None, "1": "a",
+                                                         "big": 2**70}
+
+
+@pytest.mark.parametrize(("compression", "in_file"), [("zstd", "zstd"), ("lz4", "lz4"),
+                                                       ("none", "")])
+def test_chunks_are_compressed_as_asked(tmp_path: Path, compression: str,
+                                        in_file: str) -> None:
+    """log.compression of the service config reaches every chunk of the file."""
+    from mcap.records import Chunk
+
+    path = tmp_path / f"{compression}.mcap"
+    with LogWriter(path, compression=compression) as log:
+        for i in range(3):
+            log.write(mcaplog.TOPIC_CYCLE, i, _cycle(i))
+            log.flush()
+    with open(path, "rb") as f:
+        chunks = [r.compression for r in StreamReader(f, emit_chunks=True).records
+                  if isinstance(r, Chunk)]
+    assert chunks == [in_file] * 3
+    assert [r[2]["cycle"] for r in _records(path)] == [0, 1, 2]
+
+
+def test_metadata_values_are_written_as_text_and_the_file_is_let_go(tmp_path: Path) -> None:
+    """MCAP metadata is str -> str: a count given as an int is its decimal text. After close
+    the process holds no descriptor of the file (eps-rt convert of many logs in one
+    process; a writer that kept them open leaked one per log)."""
+    path = tmp_path / "m.mcap"
+    with LogWriter(path) as log:
+        log.add_metadata("counts", {"cycles": 3, 7: 1.5})
+    with open(path, "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta == {"counts": {"cycles": "3", "7": "1.5"}}
+    fds = Path("/proc/self/fd")
+    if fds.is_dir():
+        open_files = []
+        for fd in fds.iterdir():
+            with contextlib.suppress(OSError):
+                open_files.append(os.readlink(fd))
+        assert str(path) not in open_files
+
+
+def test_every_record_the_writer_process_logs_fits_its_schema_in_the_file(
+        tmp_path: Path) -> None:
+    """The logger's records against the schemas its file carries (types, required fields):
+    a cycle whose ages are "none yet" (null), NaN values (null), an event and frames. A
+    schema that said integer where the writer logs null did not match its own records."""
+    from eps_rt.logger import LogClient
+
+    kinds = {"number": (int, float), "integer": (int,), "boolean": (bool,), "string": (str,),
+             "null": (type(None),), "array": (list,), "object": (dict,)}
+
+    def fits(value: object, schema: dict) -> bool:
+        types = schema["type"] if isinstance(schema["type"], list) else [schema["type"]]
+        return any(isinstance(value, kinds[t]) and not (isinstance(value, bool)
+                                                        and t in ("number", "integer"))
+                   for t in types)
+
+    path = tmp_path / "w.mcap"
+    log = LogClient(path, {"config": "{}"})
+    log.cycle(1_000_000, 0, 0.0, 1.5, 20.25, math.nan, math.nan, math.nan, -1, -1, -1, 0, 0,
+              0, 0, 0, 0, math.nan, 0.0, 0, 0, 0)
+    log.cycle(2_000_000, 1, 1e-3, 1.0, 19.5, 0.5, 0.25, 2.0, 0, 1, 0, 0, 0, 1, 1, 1, 0, 0.2,
+              0.2, 0, 0, 0)
+    log.frame(3_000_000, can.Message(arbitration_id=0x10, data=b"\x01"), tx=False)
+    log.frame(3_000_001, can.Message(arbitration_id=0x11, data=b"\x02"), tx=True)
+    log.event(4_000_000, 0.004, 1, "state", "INIT -> ACTIVE", "ACTIVE")
+    assert log.close() == 0
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        seen = {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            record, spec = json.loads(message.data), json.loads(schema.data)
+            assert set(spec["required"]) <= set(record), (channel.topic, record)
+            for name, value in record.items():
+                if name in spec["properties"]:
+                    assert fits(value, spec["properties"][name]), (channel.topic, name, value)
+            seen[channel.topic] = seen.get(channel.topic, 0) + 1
+    assert seen == {"/eps/cycle": 2, "/can/rx": 1, "/can/tx": 1, "/eps/event": 1}
+    assert {ch.topic for ch in summary.channels.values()} == set(mcaplog.SERVICE_TOPICS)
