@@ -108,10 +108,12 @@ def validate_config(config: Config) -> None:
                                 f"longer")
     slope = v["limits.torque_limit_nm"] / v["safety.ramp_time_s"]
     if slope > v["limits.rate_limit_nm_per_s"]:
+        needs, limit = f"{slope:g}", f"{v['limits.rate_limit_nm_per_s']:g}"
+        if needs == limit:      # apart beyond six digits: the refusal must show them apart
+            needs, limit = repr(slope), repr(v["limits.rate_limit_nm_per_s"])
         raise ConfigError(
             f"safety.ramp_time_s = {v['safety.ramp_time_s']} s (from {src['safety.ramp_time_s']})"
-            f" needs {slope:g} Nm/s, above limits.rate_limit_nm_per_s = "
-            f"{v['limits.rate_limit_nm_per_s']:g}")
+            f" needs {needs} Nm/s, above limits.rate_limit_nm_per_s = {limit}")
     required = v["rt.required"]
     if "all" in required and len(required) > 1:     # rt.py would call 'all' unknown
         raise bad("rt.required", "'all' stands alone: it requires every real-time setting "

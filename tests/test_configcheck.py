@@ -130,3 +130,14 @@ def test_every_real_time_key_reaches_its_own_setting() -> None:
 def test_the_loop_period_is_rounded_to_the_nearest_nanosecond() -> None:
     # 1500 Hz: 666666.67 ns, so 666667 (truncated, the loop would run 1 ns a cycle fast)
     assert load_config({"service.rate_hz": 1500.0}, env={}).period_ns == 666_667
+
+
+def test_a_ramp_a_hair_too_steep_shows_both_slopes_apart() -> None:
+    """4 Nm over 0.1 s needs 40 Nm/s; a rate limit of 39.9999999 was refused as 'needs 40
+    Nm/s, above limits.rate_limit_nm_per_s = 40' (both at six digits): now shown in full."""
+    assert _refusal({"limits.rate_limit_nm_per_s": 39.9999999}) == (
+        "safety.ramp_time_s = 0.1 s (from default) needs 40.0 Nm/s, above "
+        "limits.rate_limit_nm_per_s = 39.9999999")
+    assert _refusal({"limits.rate_limit_nm_per_s": 10.0}) == (     # apart at :g: as before
+        "safety.ramp_time_s = 0.1 s (from default) needs 40 Nm/s, above "
+        "limits.rate_limit_nm_per_s = 10")
