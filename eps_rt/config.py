@@ -293,6 +293,39 @@ def load_config(given: Mapping[str, Any] | None = None, *, file: str | Path | No
     return config
 
 
+_LIMIT_UNITS = {"torque_limit_nm": "Nm", "rate_limit_nm_per_s": "Nm/s"}
+
+
+def take_designed_limits(config: Config, limits: Mapping[str, float], of: str
+                         ) -> tuple[Config, list[str]]:
+    """The run config with the command limits the controller was designed at.
+
+    A limit the config leaves at its default (no flag, environment or file sets it) becomes
+    the designed one, ``limits`` (`eps_rt.artifact.designed_limits`: ``torque_limit_nm``
+    [Nm], ``rate_limit_nm_per_s`` [Nm/s]), with the source ``artifact OF, design.loop_limits``,
+    and the config is checked again (a designed limit beyond the DBC's command range is
+    refused as a configured one is). A limit set explicitly wins: the bench's own setting,
+    whatever the artifact says; one above the designed value comes back as a warning line,
+    since the controller was never checked there. Returns the config and the warnings.
+    """
+    values, sources = dict(config.values), dict(config.sources)
+    warnings: list[str] = []
+    for name, designed in limits.items():
+        key = f"limits.{name}"
+        unit = _LIMIT_UNITS[name]
+        if sources[key] == "default":
+            values[key], sources[key] = designed, f"artifact {of}, design.loop_limits"
+        elif values[key] > designed:
+            warnings.append(f"{key} = {values[key]:g} {unit} (from {sources[key]}) is above "
+                            f"the {designed:g} {unit} that {of} was designed and checked at "
+                            f"(its design.loop_limits)")
+    if values == config.values:
+        return Config(values, sources, config.bus), warnings
+    taken = Config(values, sources, config.bus)
+    validate_config(taken)
+    return taken, warnings
+
+
 def _refuse_unknown_env(env: Mapping[str, str]) -> None:
     """Refuse an ``EPS_RT_<SECTION>_...`` variable that is no key: a misspelt one
     (``EPS_RT_SERVICE_RATEHZ``) would otherwise be ignored and the default run, as an unknown

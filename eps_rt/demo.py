@@ -394,8 +394,8 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
         Bad names, an unusable controller, a log that cannot be written.
     """
     from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
-    from eps_rt.artifact import load_artifact
-    from eps_rt.config import load_config
+    from eps_rt.artifact import designed_limits, load_artifact
+    from eps_rt.config import load_config, take_designed_limits
     from eps_rt.errors import ArtifactError
     from eps_rt.export import check_output_folder, output_folder
     from eps_rt.logread import read_log
@@ -431,6 +431,11 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
             raise
         raise ArtifactError(f"{error}; service.rate_hz = {config.rate_hz:g} comes from "
                             f"{source}, which the demo takes as eps-rt run does") from None
+    config, warnings = take_designed_limits(
+        config, designed_limits(artifact.design, artifact.source),
+        f"{artifact.name} ({artifact.source})")
+    for warning in warnings:
+        say(f"warning: {warning}")
     timeline = Timeline(names)
     plant = make_plant(model)
     folder = output_folder(target, "demo folder")

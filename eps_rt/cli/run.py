@@ -74,7 +74,7 @@ def _run(args: argparse.Namespace) -> int:
     import signal
     import time
 
-    from eps_rt.artifact import load_artifact
+    from eps_rt.artifact import designed_limits, load_artifact
     from eps_rt.canbus import (
         check_network_isolation,
         describe_bus,
@@ -82,7 +82,7 @@ def _run(args: argparse.Namespace) -> int:
         resolved_bus_config,
     )
     from eps_rt.cli import check_output_file
-    from eps_rt.config import load_config
+    from eps_rt.config import load_config, take_designed_limits
     from eps_rt.errors import ConfigError
     from eps_rt.references import parse_reference
     from eps_rt.rt import loop_cpu
@@ -98,6 +98,12 @@ def _run(args: argparse.Namespace) -> int:
     # the controller and the reference are checked before --print-config too, so that a
     # dry run says what the run would refuse (both read files only, no bus)
     artifact = load_artifact(config["service.controller"], expected_dt_s=config.dt_s)
+    # the limits it was designed at, where the config leaves them at the defaults
+    config, warnings = take_designed_limits(
+        config, designed_limits(artifact.design, artifact.source),
+        f"{artifact.name} ({artifact.source})")
+    for warning in warnings:
+        print(f"warning: {warning}", file=sys.stderr)
     reference = parse_reference(config["service.reference"], config.dt_s)
     if args.print_config:
         print(json.dumps({**config.as_dict(), "bus": _bus_to_print(args, config)}, indent=2,
@@ -128,8 +134,11 @@ def _run(args: argparse.Namespace) -> int:
 
             signal.signal(signal.SIGINT, on_signal)
             signal.signal(signal.SIGTERM, on_signal)
-            reporter.say(f"eps-rt: running {artifact.name} at {config.rate_hz:g} Hz on "
+            reporter.say(f"eps-rt: running {artifact.name} ({artifact.source}, sha256 "
+                         f"{artifact.sha256[:16]}) at {config.rate_hz:g} Hz on "
                          f"{describe_bus(bus, args, **config.bus)}, reference {reference.name}"
+                         f", limits {config['limits.torque_limit_nm']:g} Nm and "
+                         f"{config['limits.rate_limit_nm_per_s']:g} Nm/s"
                          + (f", log {log_path}" if log else ""))
             summary = service.run()
     finally:
