@@ -112,31 +112,23 @@ class LinearPlant:
 def loop_limits(design: Mapping[str, Any] | None, of: str = "") -> dict[str, float]:
     """The executor limits a design was made for: ``torque_limit_nm`` [Nm] and
     ``rate_limit_nm_per_s`` [Nm/s] of its ``design["loop_limits"]`` (the ``[loop]`` table of
-    the design file it was built from), each missing one the service default.
+    the design file it was built from; read by `eps_rt.artifact.designed_limits`, as the
+    service reads it), each missing one the service default.
 
     Raises
     ------
     DesignError
-        A recorded limit that is no positive, finite number (a hand-edited artifact), named
-        with ``of`` (the artifact's name).
+        A malformed record (a hand-edited design), named with ``of`` (the artifact's name).
     """
-    import math
+    from eps_rt.artifact import designed_limits
+    from eps_rt.errors import ArtifactError
 
-    rec = (design or {}).get("loop_limits") or {}
-    where = f"artifact {of}: " if of else ""
-    if not isinstance(rec, Mapping):
-        raise DesignError(f"{where}design.loop_limits {rec!r}: must be a table of "
-                          f"torque_limit_nm and rate_limit_nm_per_s")
-    limits = {}
-    for key, default in (("torque_limit_nm", TORQUE_LIMIT_NM),
-                         ("rate_limit_nm_per_s", RATE_LIMIT_NM_PER_S)):
-        value = rec.get(key, default)
-        if (isinstance(value, bool) or not isinstance(value, int | float)
-                or not (math.isfinite(value) and value > 0)):
-            raise DesignError(f"{where}design.loop_limits.{key} = {value!r}: must be a "
-                              f"positive, finite number")
-        limits[key] = float(value)
-    return limits
+    try:
+        recorded = designed_limits(dict(design or {}), f"artifact {of}" if of else "design")
+    except ArtifactError as error:
+        raise DesignError(str(error)) from None
+    return {"torque_limit_nm": recorded.get("torque_limit_nm", TORQUE_LIMIT_NM),
+            "rate_limit_nm_per_s": recorded.get("rate_limit_nm_per_s", RATE_LIMIT_NM_PER_S)}
 
 
 def executor_for(controller: Any, *, torque_limit_nm: float | None = None,

@@ -138,7 +138,8 @@ def test_the_compensated_twin_keeps_its_bases_limits(tmp_path: Path) -> None:
 def test_a_recorded_limit_that_is_no_positive_number_is_one_line_naming_it(
         tmp_path: Path, capsys: pytest.CaptureFixture[str], limits: dict, shown: str) -> None:
     # a hand-edited artifact: before, 'abc' and None were a ValueError / TypeError traceback
-    # from float(), True ran at 1 Nm, and 0 was refused without saying where it came from
+    # from float(), True ran at 1 Nm, and 0 was refused without saying where it came from;
+    # the loader refuses it now, as it refuses every other malformed key of an artifact
     from controllers.cli import main
 
     path = _with_limits(tmp_path, "pid", **limits)
@@ -146,10 +147,10 @@ def test_a_recorded_limit_that_is_no_positive_number_is_one_line_naming_it(
                  "--out", str(tmp_path / "cmp")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1
-    assert err[-1] == (f"error: artifact {path}: {shown}: must be a positive, finite number")
+    assert err[-1] == (f"error: {path}: {shown}: must be a positive, finite number")
     with pytest.raises(DesignError, match=r"^artifact pid: design\.loop_limits\."
                        r"torque_limit_nm = inf: must be a positive, finite number$"):
         loop_limits({"loop_limits": {"torque_limit_nm": math.inf}}, "pid")
-    with pytest.raises(DesignError, match=r"^artifact pid: design\.loop_limits \[2\.0\]: "
-                       r"must be a table"):
+    with pytest.raises(DesignError, match=r"^artifact pid: design\.loop_limits must be an "
+                       r"object of torque_limit_nm and rate_limit_nm_per_s$"):
         loop_limits({"loop_limits": [2.0]}, "pid")
