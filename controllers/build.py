@@ -128,7 +128,9 @@ def continuous_controller(name: str, section: Mapping, p: EpsParams, where: str
     if method == "hinf_modified":
         P = plants.modified_plant(p, section, where)
         res = hinf.synthesize(P, 3, 1, gamma_factor=section.get("gamma_factor", 1.2),
-                              gamma_max=section.get("gamma_max", 100.0), name=name)
+                              gamma_max=section.get("gamma_max", 100.0), name=name,
+                              weights="w_s/w_t/w_ks, the disturbance weights w_d and the "
+                                      "noise weights w_n1/w_n2")
         return res.K, {"gamma": res.gamma, "gamma_min": res.gamma_min,
                        "closed_loop_hinf_norm": res.closed_loop_norm}
     if method == "hinf_sksT":

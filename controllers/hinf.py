@@ -92,8 +92,8 @@ def _try(P: ct.StateSpace, nmeas: int, ncon: int, gamma: float,
     return K
 
 
-def _no_gamma_error(name: str, gamma_max: float,
-                    reasons: list[tuple[int | None, str]]) -> DesignError:
+def _no_gamma_error(name: str, gamma_max: float, reasons: list[tuple[int | None, str]],
+                    weights: str = "w_s/w_t/w_ks") -> DesignError:
     """The one-line error when no gamma up to ``gamma_max`` gave a stabilising controller:
     a solver failure that no gamma changes is named as such, not as infeasible weights."""
     structural = [text for info, text in reasons if info in STRUCTURAL_INFO]
@@ -105,7 +105,7 @@ def _no_gamma_error(name: str, gamma_max: float,
                            f"control its w_ks)")
     last = f"; last: {reasons[-1][1]}" if reasons else ""
     return DesignError(f"{name}: infeasible weights: no stabilising H-infinity controller for "
-                       f"gamma up to {gamma_max:g} (check w_s/w_t/w_ks{last})")
+                       f"gamma up to {gamma_max:g} (check {weights}{last})")
 
 
 def hinf_norm_grid(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
@@ -117,8 +117,8 @@ def hinf_norm_grid(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray,
 
 
 def synthesize(P: ct.StateSpace, nmeas: int, ncon: int, *, gamma_factor: float = 1.15,
-               gamma_max: float = 1e6, rel_tol: float = 0.01, name: str = "controller"
-               ) -> HinfResult:
+               gamma_max: float = 1e6, rel_tol: float = 0.01, name: str = "controller",
+               weights: str = "w_s/w_t/w_ks") -> HinfResult:
     """Suboptimal H-infinity controller of the generalized plant ``P``.
 
     Parameters
@@ -132,6 +132,8 @@ def synthesize(P: ct.StateSpace, nmeas: int, ncon: int, *, gamma_factor: float =
         Give up (infeasible weights) if no gamma up to this is accepted.
     rel_tol : float
         Relative width at which the bisection stops.
+    weights : str
+        The weights that shape ``P``, named in the infeasible-weights error.
 
     Raises
     ------
@@ -151,7 +153,7 @@ def synthesize(P: ct.StateSpace, nmeas: int, ncon: int, *, gamma_factor: float =
     reasons: list[tuple[int | None, str]] = []
     while _try(P, nmeas, ncon, hi, reasons) is None:
         if hi >= gamma_max:
-            raise _no_gamma_error(name, gamma_max, reasons)
+            raise _no_gamma_error(name, gamma_max, reasons, weights)
         lo, hi = hi, min(10.0 * hi, gamma_max)
     while hi - lo > rel_tol * hi:
         mid = math.sqrt(lo * hi) if lo > 0.0 else hi / 2.0

@@ -84,7 +84,8 @@ def test_build_names_the_missing_noise_weight_and_writes_nothing(tmp_path: Path)
     # gamma_min is about 1.4: a gamma_max below it is infeasible weights
     ("gamma_max = 100.0", "gamma_max = 1.1",
      "hinf_modified: infeasible weights: no stabilising H-infinity controller for gamma up "
-     "to 1.1 (check w_s/w_t/w_ks; last: "),
+     "to 1.1 (check w_s/w_t/w_ks, the disturbance weights w_d and the noise weights "
+     "w_n1/w_n2; last: "),
     # a W_T bound of 1000 from 0.01 Hz: solvable at 0.95, SB10FD refuses 1.2 x that
     ('w_t = { kind = "highpass", m = 1.4, a = 0.12, f_hz = 28.0 }',
      'w_t = { kind = "highpass", m = 1000.0, a = 0.12, f_hz = 0.01 }',
