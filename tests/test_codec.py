@@ -151,6 +151,12 @@ def test_pack_counter_rolls_per_message_and_wraps() -> None:
         ({"MotorTorqueRequest": 1.0, "ControlActive": 1, "AliveCounter": 3},
          "AliveCounter is filled by the packer"),
         ({"MotorTorqueRequest": 1.0, "ControlActive": 1, "Torque": 3}, "unknown signal.*Torque"),
+        # as many values as signals, one under a wrong name: was a KeyError 'ControlActive'
+        ({"MotorTorqueRequest": 1.0, "Torque": 1},
+         r"EPS_MotorTorqueCmd: missing signal value\(s\) ControlActive$"),
+        # the CRC is the packer's as the counter is, not a signal the DBC lacks
+        ({"MotorTorqueRequest": 1.0, "ControlActive": 1, "CRC": 0x5A},
+         r"EPS_MotorTorqueCmd: CRC is filled by the packer$"),
     ],
 )
 def test_pack_refuses_bad_values_naming_them(values: dict, message: str) -> None:
@@ -163,6 +169,9 @@ def test_pack_refuses_bad_values_naming_them(values: dict, message: str) -> None
 def test_pack_unknown_message() -> None:
     with pytest.raises(CodecError, match="unknown CAN message 'EPS_Nope'"):
         Packer().pack("EPS_Nope", {})
+    # the counter of a message the DBC lacks: the same CodecError, not a KeyError
+    with pytest.raises(CodecError, match=r"^unknown CAN message 'EPS_Nope' \(not in the DBC\)$"):
+        Packer().next_counter("EPS_Nope")
 
 
 # --- round trip over a real python-can virtual bus --------------------------------------------
@@ -336,6 +345,14 @@ def test_parser_refuses_unknown_subscriptions() -> None:
         Parser(messages=["EPS_Nope"])
     with pytest.raises(CodecError, match="max_counter_jump"):
         Parser(max_counter_jump=16)
+    # 0 would reject every frame after the first as a counter jump: refused, not a dead parser
+    with pytest.raises(CodecError, match=r"^max_counter_jump = 0 outside \[1, 15\]$"):
+        Parser(max_counter_jump=0)
+    # a timeout for a message the parser does not receive (a typo, a missing subscription)
+    # would be silently without effect
+    with pytest.raises(CodecError, match=r"^timeout given for unsubscribed message\(s\) "
+                                         r"EPS_MotorTorqueCmd$"):
+        Parser(messages=[SENSOR], timeouts_ns={CMD: 5_000_000})
     with pytest.raises(CodecError, match="not subscribed"):
         Parser(messages=[SENSOR]).latest(CMD)
 
@@ -465,3 +482,30 @@ def test_a_message_without_a_cycle_time_times_out_after_100_ms(tmp_path: Path) -
     assert parser.timeouts_ns == {"EPS_TorqueReference": 100_000_000, SENSOR: 10_000_000}
     assert Parser(messages=["EPS_TorqueReference"]).timeouts_ns == {
         "EPS_TorqueReference": 100_000_000}                       # 10 x its 10 ms
+
+
+def test_a_counter_in_the_high_nibble_of_its_byte_is_read_there(tmp_path: Path) -> None:
+    """A user DBC may put the AliveCounter in bits 12-15 (status in 8-11): the parser reads it
+    there. Reading the low nibble instead took the constant status for the counter, and every
+    frame after the first was a repeat."""
+    text = dbc_path().read_text()
+    lines = (' SG_ AliveCounter : 8|4@1+ (1,0) [0|15] "" EPS_RT\n'
+             ' SG_ TorqueSensorStatus : 12|4@1+ (1,0) [0|3] "" EPS_RT\n')
+    assert lines in text
+    path = tmp_path / "high_counter.dbc"
+    path.write_text(text.replace(lines, ' SG_ AliveCounter : 12|4@1+ (1,0) [0|15] "" EPS_RT\n'
+                                        ' SG_ TorqueSensorStatus : 8|4@1+ (1,0) [0|3] "" EPS_RT\n'))
+    db = load_dbc(path)
+    packer, parser = Packer(db), Parser(db, messages=[SENSOR])
+    frames = [packer.pack(SENSOR, {"TorsionBarTorque": 0.5, "TorqueSensorStatus": 2})
+              for _ in range(18)]
+    assert [f.data[1] for f in frames] == [c << 4 | 2 for c in [*range(16), 0, 1]]
+    decoded = [parser.feed(f, t) for t, f in enumerate(frames)]
+    assert [d.counter for d in decoded] == [*range(16), 0, 1]
+    health = parser.health[SENSOR]
+    assert (health.valid, health.rejected, health.counter_repeats) == (18, 0, 0)
+    # a repeated counter there is still a repeat, and a jump a jump
+    assert parser.feed(frames[17], 18) is None
+    assert parser.feed(packer.pack(SENSOR, {"TorsionBarTorque": 0.5, "TorqueSensorStatus": 2},
+                                   counter=5), 19) is None
+    assert (health.counter_repeats, health.counter_jumps, health.lost_frames) == (1, 1, 3)
