@@ -86,7 +86,7 @@ def _mutated(**changes: object) -> dict:
         (_mutated(inputs=["torque_nm", "torque_ref_nm", "rotor_velocity_radps"]),
          "inputs are .*expected"),
         (_mutated(outputs=["motor_current_a"]), "outputs are .*expected"),
-        (_mutated(A=[[1.0, 0.0]]), r"A is 1x2, expected"),
+        (_mutated(A=[[1.0, 0.0]]), r"A is 1x2, expected 1x1 \(n = 1 states, 3 inputs, 1 output\)$"),
         (_mutated(B=[[0.05, -0.05]]), r"B is 1x2, expected 1x3"),
         (_mutated(C=[[1.0, 0.0]]), r"C is 1x2, expected 1x1"),
         (_mutated(D=[[2.0, -2.0, 0.0], [0.0, 0.0, 0.0]]), r"D is 2x3, expected 1x3"),
@@ -205,8 +205,10 @@ def test_a_folder_given_as_the_artifact_is_refused_naming_it(tmp_path: Path) -> 
 
 
 def test_not_json_and_loop_period_mismatch() -> None:
-    with pytest.raises(ArtifactError, match=r"x.json: not JSON \(Expecting"):
+    with pytest.raises(ArtifactError) as info:
         parse_artifact(b"{", source="x.json")
+    assert str(info.value) == ("x.json: not JSON (Expecting property name enclosed in double "
+                               "quotes at line 1 column 2)")
     with pytest.raises(ArtifactError, match=r"dt = 0.001 s does not match .* 0.0005 s \(2000 Hz\)"):
         parse_artifact(_raw(_pi_doc()), expected_dt_s=0.0005)
 
@@ -268,8 +270,9 @@ def test_bare_names_are_looked_up_in_the_artifacts_dir(tmp_path: Path) -> None:
     assert resolve_artifact_path("dir/x") == Path("dir/x")
     with pytest.raises(ArtifactError, match=r"no controller artifact 'no_such_ctl' in .*available"):
         load_artifact("no_such_ctl")
-    with pytest.raises(ArtifactError, match="does not exist"):
+    with pytest.raises(ArtifactError) as info:
         load_artifact(tmp_path / "none.json")
+    assert str(info.value) == f"controller artifact {tmp_path / 'none.json'} does not exist"
 
 
 def test_artifact_to_dict_is_the_documented_format() -> None:
@@ -329,6 +332,8 @@ def test_a_fifo_or_device_is_refused_not_opened(tmp_path: Path, kind: str) -> No
 @pytest.mark.parametrize(("edit", "message"), [
     (lambda text: text.replace('[[1.0]]', '[[1' + '0' * 400 + ']]', 1),
      "A[0][0] = an integer of 401 digits, beyond the float64 range"),
+    (lambda text: text.replace('[[1.0]]', '[[-1' + '0' * 400 + ']]', 1),
+     "A[0][0] = an integer of 401 digits, beyond the float64 range"),
     (lambda text: text.replace('"dt": 0.001', '"dt": 1' + '0' * 400),
      "dt = an integer of 401 digits, beyond the float64 range"),
     (lambda text: text.replace('"dt": 0.001', '"dt": 1' + '0' * 5000),
@@ -366,3 +371,21 @@ def test_a_dt_off_in_the_seventh_digit_shows_both_periods_apart(
     assert main(["run", "--controller", str(path), "--print-config"]) == 1
     assert capsys.readouterr().err == (f"error: {path}: dt = 0.002 s does not match the loop "
                                        f"period 0.001 s (1000 Hz)\n")
+
+
+def test_the_compensator_is_checked_at_the_artifacts_own_dt() -> None:
+    """A 2 ms artifact's Nyquist frequency is 250 Hz: a 300 Hz filter of its compensator is
+    refused, though it would pass at 1 ms."""
+    doc = _mutated(dt=0.002, friction_compensation={**COULOMB, "error_rate_filter_hz": 300.0})
+    with pytest.raises(ArtifactError) as info:
+        parse_artifact(_raw(doc), source="ctl.json")
+    assert str(info.value) == ("ctl.json: friction_compensation (coulomb_feedforward): "
+                               "'error_rate_filter_hz' = 300 Hz must be below Nyquist, 250 Hz")
+
+
+def test_write_then_load_keeps_the_friction_compensation(tmp_path: Path) -> None:
+    doc = _pi_doc()
+    path = write_artifact(tmp_path / "fc.json", name="fc", dt_s=DT_S, A=doc["A"], B=doc["B"],
+                          C=doc["C"], D=doc["D"], design=doc["design"],
+                          friction_compensation=COULOMB)
+    assert load_artifact(path).friction_compensation == COULOMB

@@ -391,15 +391,16 @@ def test_a_configs_list_values_are_its_own() -> None:
     assert again["rt.required"] == [] and KEYS["rt.required"][0] == []
 
 
-@pytest.mark.parametrize("key", ["service.rate_hz", "service.duration_s"])
+@pytest.mark.parametrize(("key", "digits"), [("service.rate_hz", "1" + "0" * 400),
+                                             ("service.duration_s", "1" + "0" * 400),
+                                             ("service.duration_s", "-1" + "0" * 400)])
 def test_a_toml_integer_beyond_the_float_range_is_a_one_line_refusal(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str], key: str) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], key: str, digits: str) -> None:
     """TOML integers load as Python ints of any size: rate_hz = 1000...0 (401 digits) made
     math.isfinite raise OverflowError, a traceback of 'eps-rt run --config'."""
     from eps_rt.cli import main
 
     section, name = key.split(".")
-    digits = "1" + "0" * 400
     path = write(tmp_path, f"[{section}]\n{name} = {digits}\n")
     assert main(["run", "--config", str(path), "--print-config"]) == 1
     captured = capsys.readouterr()

@@ -47,6 +47,10 @@ def _refusal(given: dict, **kwargs) -> str:
     ({"log.ring_frames": 4194305},
      "log.ring_frames = 4194305 (from flag): must be within 256..4194304"),
     ({"limits.torque_limit_nm": -1.0}, "limits.torque_limit_nm = -1.0 (from flag): must be > 0"),
+    # one resolution step (0.001 Nm) beyond the shipped DBC's +-10 Nm
+    ({"limits.torque_limit_nm": 10.001},
+     "limits.torque_limit_nm = 10.001 (from flag): beyond EPS_MotorTorqueCmd.MotorTorqueRequest's "
+     "DBC range [-10, 10] Nm of the shipped eps.dbc"),
 ])
 def test_a_value_out_of_range_is_refused_naming_its_key(given: dict, message: str) -> None:
     assert _refusal(given) == message
