@@ -164,7 +164,10 @@ class LatencyStats:
         value: a p99 of 3 µs beside a max of 2.4 µs); NaN when empty."""
         if self.n == 0:
             return float("nan")
-        rank = q / 100.0 * self.n
+        # the rank of q's decimal value, exactly: in doubles 99.9 / 100 * 60000 (a minute at
+        # 1 kHz) is 59940.00000000001, which made p99.9 the next value, one rank too high
+        share = Fraction(repr(float(q)))
+        rank = -(-share.numerator * self.n // (share.denominator * 100))
         cum = np.cumsum(self._counts)
         b = int(np.searchsorted(cum, max(rank, 1), side="left"))
         return min(float(b + 1), self.max_seen_us) if b < self.max_us else self.max_seen_us

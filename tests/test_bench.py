@@ -293,6 +293,8 @@ def test_exceedance_agrees_with_the_tables_percentiles() -> None:
     """The plot's curve and the table's percentiles come from the same bins: pq <= x exactly
     where the share of cycles at least x is <= 1 - q/100, so a target mark (x, 1 - q/100)
     above the curve is a met target."""
+    from fractions import Fraction
+
     from eps_rt.plots import exceedance
 
     counts = np.zeros(101, dtype=np.int64)
@@ -306,9 +308,13 @@ def test_exceedance_agrees_with_the_tables_percentiles() -> None:
     for v in rng.lognormal(3.0, 1.2, 20_000):
         stats.add(round(v * 1000))
     x_us, share = exceedance(stats.counts)
+    n = stats.n
     for q in (50.0, 99.0, 99.9):
         p = stats.percentile_us(q)
-        assert share[x_us == p][0] <= 1 - q / 100 < share[x_us == p - 1][0]
+        # values at least x, against n (1 - q/100) exactly: 1 - 99.9/100 in doubles is
+        # 0.00099999999999989, below the 20 of 20,000 values that p99.9 leaves above it
+        beyond = n * (1 - Fraction(str(q)) / 100)
+        assert round(share[x_us == p][0] * n) <= beyond < round(share[x_us == p - 1][0] * n)
     assert [a.size for a in exceedance(np.array([7, 0, 0]))] == [0, 0]  # all < 1 us
 
 

@@ -64,6 +64,16 @@ def test_a_late_sleep_is_lateness_not_drift() -> None:
     assert ticker.overruns == 0
 
 
+def _quantile(values: np.ndarray, q: float) -> float:
+    """The inverted-CDF quantile (the smallest value with at least q % of the values at or
+    below it) of q's decimal value: numpy's method="inverted_cdf" takes q / 100 * n in
+    doubles, one rank high where that is 1998.0000000000002 for 99.9 % of 2000."""
+    from fractions import Fraction
+
+    rank = -(-Fraction(str(q)) * len(values) // 100)
+    return float(np.sort(values)[max(int(rank), 1) - 1])
+
+
 def test_histogram_percentiles_match_numpy_to_the_bin() -> None:
     rng = np.random.default_rng(1)
     values_ns = rng.exponential(20_000.0, 20_000).astype(np.int64)   # mean 20 us
@@ -72,7 +82,7 @@ def test_histogram_percentiles_match_numpy_to_the_bin() -> None:
         stats.add(int(v))
     s = stats.summary()
     for key, q in (("p50_us", 50), ("p99_us", 99), ("p999_us", 99.9)):
-        exact = np.percentile(values_ns / 1000.0, q, method="inverted_cdf")
+        exact = _quantile(values_ns / 1000.0, q)
         assert exact <= s[key] <= exact + 1.0 + 1e-9          # upper edge of a 1 us bin
     assert s["max_us"] == pytest.approx(values_ns.max() / 1000.0)
     assert s["n"] == 20_000
@@ -279,7 +289,7 @@ def test_a_percentile_is_an_upper_bound_no_higher_than_the_largest_value() -> No
         top = float(values_ns.max()) / 1000.0
         for q in (0.0, 50.0, 99.0, 99.9, 100.0):
             p = stats.percentile_us(q)
-            exact = float(np.quantile(values_ns / 1000.0, q / 100.0, method="inverted_cdf"))
+            exact = _quantile(values_ns / 1000.0, q)
             assert exact <= p <= top
     short = LatencyStats()
     for v in (1_200, 2_400, 2_100):
@@ -340,3 +350,19 @@ def test_an_empty_histogram_has_no_figures_not_zeros() -> None:
         s = stats.summary()
         assert s["n"] == 0 and s["max_us"] == 0.0
         assert all(math.isnan(s[key]) for key in ("mean_us", "p50_us", "p99_us", "p999_us"))
+
+
+def test_p99_9_of_a_round_number_of_cycles_is_not_one_rank_too_high() -> None:
+    """p99.9 of 60,000 cycles (a minute at 1 kHz) is the 59,940th value: 99.9 / 100 * 60000
+    in doubles is 59940.00000000001, which made it the 59,941st, here a tail value 35 us
+    higher. The rank is q's decimal value times n, exactly."""
+    stats = LatencyStats()
+    for value_ns in [5_000] * 59_940 + [40_000] + [80_000] * 59:
+        stats.add(value_ns)
+    assert stats.n == 60_000 and stats.percentile_us(99.9) == 6.0
+    assert stats.percentile_us(99.95) == 80.0 and stats.percentile_us(99.91) == 80.0
+    short = LatencyStats()                      # 2,000: the 1,998th value, 40 us
+    for value_ns in [5_000] * 1997 + [40_000, 80_000, 120_000]:
+        short.add(value_ns)
+    assert short.summary()["p999_us"] == 41.0 and short.percentile_us(99.95) == 81.0
+    assert short.percentile_us(99.9001) == 81.0   # above 1998 by a hair: the next value
