@@ -106,3 +106,16 @@ def test_the_check_refuses_a_folder_it_cannot_write(tmp_path: Path) -> None:
         assert not (tmp_path / "fine").exists()
     finally:
         subprocess.run(["umount", str(mount_point)], capture_output=True)
+
+
+def test_a_symlink_to_a_folder_is_a_folder(tmp_path: Path) -> None:
+    """A results folder reached through a link (a bench PC's /data on another disk): the
+    check passes it, and a folder under it, as the creation does."""
+    target = tmp_path / "disk"
+    target.mkdir()
+    link = tmp_path / "data"
+    link.symlink_to(target)
+    for folder in (link, link / "reports" / "run1"):
+        check_output_folder(folder, "report folder")
+        assert output_folder(folder, "report folder").is_dir()
+    assert (target / "reports" / "run1").is_dir()
