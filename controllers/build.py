@@ -100,10 +100,19 @@ def design_file_record(doc: Mapping) -> dict | None:
     from a file as it is (``_sha256`` absent: a test's edited dict)."""
     if "_sha256" not in doc:
         return None
-    path = Path(doc["_source"]).resolve()
+    return file_record(doc["_source"], doc["_sha256"])
+
+
+def file_record(path: str | Path, sha256: str | None = None) -> dict:
+    """``{"path", "sha256"}`` of a settings file an artifact was built from: the path
+    relative to the repository when inside it, the SHA-256 of its bytes (``sha256``, or
+    read now)."""
+    file = Path(path).resolve()
     root = DEFAULT_DESIGN.resolve().parents[2]
-    shown = path.relative_to(root) if path.is_relative_to(root) else path
-    return {"path": str(shown), "sha256": doc["_sha256"]}
+    shown = file.relative_to(root) if file.is_relative_to(root) else file
+    if sha256 is None:
+        sha256 = hashlib.sha256(file.read_bytes()).hexdigest()
+    return {"path": str(shown), "sha256": sha256}
 
 
 @dataclass
@@ -482,9 +491,10 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
     if compensate and "hinf_modified" in names:
         # read now: a bad copy of friction.toml refused after hinf_modified was written
         # would leave a base without its twin and a stale DEFAULT
-        from controllers.friction_settings import load_settings
+        from controllers.friction_settings import DEFAULT_SETTINGS_PATH, load_settings
 
         friction = load_settings(friction_path)
+        friction_file = file_record(friction_path or DEFAULT_SETTINGS_PATH)
     elif friction_path is not None:
         raise DesignError(f"friction settings '{friction_path}' are used only when "
                           f"hinf_modified is built (for its twin hinf_modified_fc)")
@@ -528,7 +538,8 @@ def build(names: Sequence[str], design_path: str | Path | None, out_dir: str | P
         progress("hinf_modified_fc: friction compensation on the new base; choosing DEFAULT "
                  "(nonlinear and detailed model, 50/100/150 % friction) ...")
         try:
-            path, choice = update_compensated(p, out, friction, progress=progress)
+            path, choice = update_compensated(p, out, friction, progress=progress,
+                                              settings_file=friction_file)
             written += [path, out / "DEFAULT"]
             progress(f"wrote {path.name}; DEFAULT = {choice}")
         except EpsRtError as error:

@@ -206,7 +206,8 @@ def design_friction_compensation(params: EpsParams, artifact: Artifact,
 
 def build_compensated(params: EpsParams, artifacts_dir: str | Path,
                       settings: Mapping[str, Any] | None = None,
-                      base_name: str | None = None, name: str | None = None) -> Path:
+                      base_name: str | None = None, name: str | None = None,
+                      settings_file: Mapping[str, str] | None = None) -> Path:
     """Write ``NAME.json``: the LTI ``base_name`` artifact plus its friction compensation.
 
     Parameters
@@ -218,6 +219,10 @@ def build_compensated(params: EpsParams, artifacts_dir: str | Path,
         `load_settings` document; default ``controllers/data/friction.toml``.
     base_name, name : str, optional
         Default ``[compensation] base_artifact`` and ``name`` of the settings.
+    settings_file : mapping, optional
+        ``{"path", "sha256"}`` of the file ``settings`` came from, recorded as
+        ``design.friction_settings_file`` (the base's ``design.design_file`` names the design
+        file; this one the friction settings, so the twin alone can be built again).
 
     Returns
     -------
@@ -251,6 +256,8 @@ def build_compensated(params: EpsParams, artifacts_dir: str | Path,
     if "order_selection" in base.design:
         design["base_order_selection"] = base.design["order_selection"]
     design["friction_compensation_of"] = {"artifact": base_name, "sha256": base.sha256}
+    if settings_file is not None:
+        design["friction_settings_file"] = dict(settings_file)
     A, B, C, D = base.A, base.B, base.C, base.D
     prefilter = comp.get("reference_prefilter")
     if prefilter is not None:
@@ -441,11 +448,13 @@ def default_rule(rows: Mapping[tuple[str, str, float], Mapping[str, Any]], base:
 
 def update_compensated(params: EpsParams, artifacts_dir: str | Path,
                        settings: Mapping[str, Any] | None = None,
-                       progress: Callable[[str], None] = lambda s: None) -> tuple[Path, str]:
+                       progress: Callable[[str], None] = lambda s: None,
+                       settings_file: Mapping[str, str] | None = None) -> tuple[Path, str]:
     """`build_compensated` then `choose_default`: what ``eps-design build`` runs after it has
     written the LTI artifacts. Returns the compensated artifact's path and the default's name;
-    ``progress`` gets a line before each of the 12 measurements (about 30 s in all)."""
-    path = build_compensated(params, artifacts_dir, settings)
+    ``progress`` gets a line before each of the 12 measurements (about 30 s in all);
+    ``settings_file`` as `build_compensated`'s."""
+    path = build_compensated(params, artifacts_dir, settings, settings_file=settings_file)
     doc = load_settings() if settings is None else settings
     comp = doc["compensation"]
     base = comp.get("base_artifact", "hinf_modified")

@@ -236,3 +236,10 @@ def test_the_twin_is_built_with_the_friction_settings_given(tmp_path) -> None:
     assert errors == [] and len(results) == 1
     twin = json.loads((tmp_path / "art" / "hinf_modified_fc.json").read_text())
     assert twin["friction_compensation"]["design"]["settings"]["coulomb_fraction"] == 0.4
+    # and says which file they came from, as the base names its design file
+    import hashlib
+
+    assert twin["design"]["friction_settings_file"] == {
+        "path": str(friction.resolve()),
+        "sha256": hashlib.sha256(friction.read_bytes()).hexdigest()}
+    assert twin["design"]["design_file"]["path"] == "controllers/data/design.toml"
