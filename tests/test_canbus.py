@@ -169,6 +169,7 @@ def test_a_config_file_that_is_no_ini_file_is_one_line_naming_it(tmp_path: Path,
 @pytest.mark.parametrize(("env", "flags", "line"), [
     ({"CAN_BITRATE": "abc"}, [], "bitrate 'abc' from CAN_BITRATE"),
     ({}, ["-b", "-5"], "bitrate -5 from -b/--bitrate"),
+    ({}, ["-b", "0"], "bitrate 0 from -b/--bitrate"),       # 0 bit/s is not a bitrate either
 ])
 def test_a_bitrate_that_is_no_positive_integer_is_refused_naming_its_source(
         env: dict, flags: list[str], line: str) -> None:
@@ -183,3 +184,75 @@ def test_a_bitrate_that_is_no_positive_integer_is_refused_naming_its_source(
     assert out.returncode == 1
     assert out.stderr.strip() == (f"error: cannot open the CAN bus: {line}: not a positive "
                                   f"whole number of bit/s")
+
+
+def test_an_unknown_interface_from_the_bus_table_names_the_table(tmp_path: Path) -> None:
+    """The [bus] table of eps-rt's config file is a source of its own in the refusal."""
+    import os
+
+    config = tmp_path / "bench.toml"
+    config.write_text('[bus]\ninterface = "nosuch"\n')
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "run", "--config", str(config),
+                          "--print-config"], capture_output=True, text=True, timeout=60,
+                         env={**env, "HOME": str(tmp_path)})
+    assert out.returncode == 1
+    assert out.stderr.strip() == ('error: cannot open the CAN bus: Unknown interface type '
+                                  '"nosuch", from the [bus] table of the config file')
+
+
+@pytest.mark.parametrize(("argv", "where"), [
+    (["-i", "kvaser", "-c", "0"], "interface kvaser, channel 0"),
+    (["-i", "kvaser", "-c", ""], "interface kvaser"),           # an empty channel is none
+])
+def test_the_error_line_gives_python_cans_reason_not_its_namespace_dump(
+        argv: list[str], where: str) -> None:
+    """python-can raises an ArgumentError 'Unable to instantiate bus from arguments {...}'
+    around the real reason; the one line gives the reason."""
+    import ctypes.util
+
+    from eps_rt.errors import BusError
+
+    if ctypes.util.find_library("canlib"):
+        pytest.skip("Kvaser canlib is installed here")
+    with pytest.raises(BusError) as caught:
+        open_bus(_args(argv))
+    wrapped = caught.value.__cause__
+    assert isinstance(wrapped, argparse.ArgumentError) and wrapped.__cause__ is not None
+    text = str(caught.value)
+    assert text.startswith(f"cannot open the CAN bus ({where}): {wrapped.__cause__}")
+    assert "Unable to instantiate" not in text and "{'interface'" not in text
+
+
+def test_what_python_can_logs_while_a_bus_opens_is_handed_on_once_it_opened(caplog) -> None:
+    """_CanWarnings holds the can logger's warnings while a bus opens (for the error line of
+    a failed open); once the bus is open they reach the can logger's handling as ever."""
+    import logging
+
+    from eps_rt.canbus import _CanWarnings
+
+    logger = logging.getLogger("can")
+    with caplog.at_level(logging.WARNING, logger="can"):
+        with _CanWarnings() as said:
+            logger.warning("bitrate ignored by this interface")
+            logger.info("not collected")
+            assert caplog.records == []           # held back while the bus opens
+        assert [r.getMessage() for r in said.records] == ["bitrate ignored by this interface"]
+        assert [r.getMessage() for r in caplog.records] == ["bitrate ignored by this interface"]
+
+
+def test_flags_win_over_defaults_and_a_none_default_is_no_default(monkeypatch) -> None:
+    """resolved_bus_config: -i/-c first, then the keyword defaults (a [bus] table), then
+    python-can's own sources; a default of None leaves the key to those sources."""
+    from eps_rt.canbus import resolved_bus_config
+
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(name, raising=False)
+    config = resolved_bus_config(_args(["-i", "virtual", "-c", "flag"]), interface="socketcan",
+                                 channel="table", bitrate=500000)
+    assert (config["interface"], config["channel"], config["bitrate"]) == ("virtual", "flag",
+                                                                            500000)
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "env")
+    config = resolved_bus_config(_args([]), interface=None, channel=None)
+    assert (config["interface"], config["channel"]) == ("virtual", "env")

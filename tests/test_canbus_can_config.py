@@ -40,6 +40,11 @@ def test_a_bad_setting_from_can_config_names_can_config() -> None:
     assert out.returncode == 1
     assert out.stderr.strip() == ("error: cannot open the CAN bus: bitrate 'abc' from "
                                   "CAN_CONFIG: not a positive whole number of bit/s")
+    # JSON's true is no bitrate either (Python's bool is an int: 'True' bit/s got through)
+    out = _print_config('{"bitrate": true}', "-i", "virtual", "-c", "x")
+    assert out.returncode == 1
+    assert out.stderr.strip() == ("error: cannot open the CAN bus: bitrate True from "
+                                  "CAN_CONFIG: not a positive whole number of bit/s")
     out = _print_config('{"interface": "nosuch"}')
     assert out.returncode == 1
     assert out.stderr.strip() == ('error: cannot open the CAN bus: Unknown interface type '
