@@ -389,3 +389,22 @@ def test_write_then_load_keeps_the_friction_compensation(tmp_path: Path) -> None
                           C=doc["C"], D=doc["D"], design=doc["design"],
                           friction_compensation=COULOMB)
     assert load_artifact(path).friction_compensation == COULOMB
+
+
+@pytest.mark.parametrize("value", [math.inf, 0.0, 0])
+def test_a_designed_limit_of_zero_or_infinity_refuses_the_artifact(value: float) -> None:
+    """design.loop_limits is taken as the service's limit: 0 Nm commands nothing, inf no
+    bound at all (a mutant checking only > 0 took inf, one checking >= 0 took 0)."""
+    doc = _mutated(design={"method": "PI", "loop_limits": {"torque_limit_nm": value}})
+    with pytest.raises(ArtifactError) as info:
+        parse_artifact(_raw(doc), source="ctl.json")
+    assert str(info.value) == (f"ctl.json: design.loop_limits.torque_limit_nm = {value!r}: "
+                               f"must be a positive, finite number")
+
+
+def test_designed_limits_are_floats_like_the_config_keys() -> None:
+    from eps_rt.artifact import designed_limits
+
+    limits = designed_limits({"loop_limits": {"torque_limit_nm": 3, "rate_limit_nm_per_s": 800}})
+    assert limits == {"torque_limit_nm": 3.0, "rate_limit_nm_per_s": 800.0}
+    assert all(type(value) is float for value in limits.values())

@@ -407,3 +407,12 @@ def test_a_toml_integer_beyond_the_float_range_is_a_one_line_refusal(
     assert captured.out == ""
     assert captured.err == (f"error: {key} = {digits} (from file {path}): an integer of 401 "
                             f"digits, beyond the float64 range\n")
+
+
+def test_an_explicit_limit_equal_to_the_designed_one_is_no_warning() -> None:
+    from eps_rt.config import take_designed_limits
+
+    config = load_config({"limits.torque_limit_nm": 3.0}, env={})
+    taken, warnings = take_designed_limits(config, {"torque_limit_nm": 3.0}, "pid (F)")
+    assert warnings == [] and taken["limits.torque_limit_nm"] == 3.0
+    assert taken.sources["limits.torque_limit_nm"] == "flag"
