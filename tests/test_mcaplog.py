@@ -464,3 +464,37 @@ def test_every_record_the_writer_process_logs_fits_its_schema_in_the_file(
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
     assert seen == {"/eps/cycle": 2, "/can/rx": 1, "/can/tx": 1, "/eps/event": 1}
     assert {ch.topic for ch in summary.channels.values()} == set(mcaplog.SERVICE_TOPICS)
+
+
+def test_tuples_are_cleaned_of_non_finite_floats_too() -> None:
+    """The config of the metadata always goes through _clean (NaN and inf to null): a tuple
+    in it, as a list, is JSON any reader parses."""
+    def strict(token: str) -> None:
+        raise ValueError(f"not JSON: {token}")
+
+    meta = mcaplog.build_metadata({"bounds": (math.inf, -1.0, math.nan)},
+                                  controller_name="pid", controller_sha256="")
+    assert json.loads(meta["config"], parse_constant=strict) == {"bounds": [None, -1.0, None]}
+
+
+def test_a_missing_attachment_is_a_one_line_error(tmp_path: Path) -> None:
+    missing = tmp_path / "controller.json"
+    with LogWriter(tmp_path / "a.mcap") as log, pytest.raises(LogError) as caught:
+        log.attach_file("controller.json", missing, "application/json")
+    assert str(caught.value) == f"cannot attach {missing}: No such file or directory"
+
+
+def test_the_controller_hash_is_sha256_of_the_file_bytes(tmp_path: Path) -> None:
+    """'controller.sha256' of the metadata is what sha256sum prints for the artifact."""
+    path = tmp_path / "abc"
+    path.write_bytes(b"abc")
+    assert mcaplog.sha256_file(path) == (
+        "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad")
+
+
+def test_poll_uses_the_time_it_is_given(tmp_path: Path) -> None:
+    log = LogWriter(tmp_path / "p.mcap", flush_interval_s=1.0, clock=lambda: 0)
+    log.write(mcaplog.TOPIC_CYCLE, 0, _cycle(0))
+    assert not log.poll(now_ns=999_999_999) and log.chunks_closed == 0
+    assert log.poll(now_ns=1_000_000_000) and log.chunks_closed == 1
+    log.close()
