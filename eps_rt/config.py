@@ -316,8 +316,11 @@ def take_designed_limits(config: Config, limits: Mapping[str, float], of: str
         if sources[key] == "default":
             values[key], sources[key] = designed, f"artifact {of}, design.loop_limits"
         elif values[key] > designed:
-            warnings.append(f"{key} = {values[key]:g} {unit} (from {sources[key]}) is above "
-                            f"the {designed:g} {unit} that {of} was designed and checked at "
+            given, limit = f"{values[key]:g}", f"{designed:g}"
+            if given == limit:      # apart beyond six digits: the warning must show them apart
+                given, limit = repr(values[key]), repr(designed)
+            warnings.append(f"{key} = {given} {unit} (from {sources[key]}) is above "
+                            f"the {limit} {unit} that {of} was designed and checked at "
                             f"(its design.loop_limits)")
     if values == config.values:
         return Config(values, sources, config.bus), warnings

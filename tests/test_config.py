@@ -416,3 +416,14 @@ def test_an_explicit_limit_equal_to_the_designed_one_is_no_warning() -> None:
     taken, warnings = take_designed_limits(config, {"torque_limit_nm": 3.0}, "pid (F)")
     assert warnings == [] and taken["limits.torque_limit_nm"] == 3.0
     assert taken.sources["limits.torque_limit_nm"] == "flag"
+
+
+def test_a_limit_a_hair_above_the_designed_one_shows_both_apart() -> None:
+    """3.0000001 Nm against a 3 Nm design was warned as '= 3 Nm ... is above the 3 Nm' (both
+    at six digits, :g); where the short forms agree both are shown in full."""
+    from eps_rt.config import take_designed_limits
+
+    config = load_config({"limits.torque_limit_nm": 3.0000001}, env={})
+    _, warnings = take_designed_limits(config, {"torque_limit_nm": 3.0}, "pid (F)")
+    assert warnings == ["limits.torque_limit_nm = 3.0000001 Nm (from flag) is above the 3.0 Nm "
+                        "that pid (F) was designed and checked at (its design.loop_limits)"]
