@@ -85,3 +85,22 @@ def test_the_simulators_line_names_the_send_lateness_not_the_services_wake_up() 
     assert (key, check) == ("p99_us", (57.0, 200.0, True))
     assert target_line(key, *check, row, name="simulator's send lateness p99") == (
         "target simulator's send lateness p99: 57 us (target <= 200 us): met")
+
+
+def test_the_host_floor_line_names_the_loops_settings_and_a_measured_zero_steal() -> None:
+    """The line names the settings the C loop ran with when given, and no empty '()' when
+    not; a steal measured at 0 reads '0 % steal' (the hypervisor took nothing: the floor is
+    this host's own), only an unmeasured one is left out."""
+    result = PhaseResult("c_rt", _stats([2.0] * 980 + [80.0] * 20), missed=0)
+    result.steal = 0.0
+    row = result.row()
+    assert host_floor({"c_rt": row}) == (
+        "host: the C loop with the service's real-time settings misses too (wake-up "
+        "lateness p99 80 us > 50 us, 0 % steal): this machine sets the floor; judge the "
+        "service on a quieter one")
+    line = host_floor({"c_rt": row}, "SCHED_FIFO 80, CPU 1")
+    assert line is not None and line.startswith(
+        "host: the C loop with the service's real-time settings (SCHED_FIFO 80, CPU 1) "
+        "misses too (")
+    row["steal"] = None
+    assert ", 0 % steal" not in (host_floor({"c_rt": row}) or "")
