@@ -207,3 +207,16 @@ def test_a_dead_log_writer_is_one_event_at_the_first_status_period(
             "counted")
     assert first[-1] == dead
     assert dead not in stream.getvalue()
+
+
+def test_the_progress_period_is_rounded_to_whole_status_periods(artifact) -> None:
+    """progress_s = 0.016 at 1000 Hz is 1.6 status periods, rounded to 2: in 100 cycles a
+    line at cycles 20, 40, 60 and 80 (truncated to 1 period it was every 10)."""
+    rig = Lockstep(artifact, progress_s=0.016)
+    try:
+        rig.step(100)
+        lines = rig.lines()
+    finally:
+        rig.close()
+    assert rig.service.progress_every == 20
+    assert len([line for line in lines if line.startswith("eps-rt: t 0 s, ACTIVE")]) == 4
