@@ -76,6 +76,7 @@ def test_zero_is_refused_where_a_value_must_be_positive(key: str) -> None:
     {"log.ring_cycles": 256, "log.ring_frames": 256},
     {"log.ring_cycles": 1 << 22, "log.ring_frames": 1 << 22},
     {"limits.rate_limit_nm_per_s": 40.0},                   # 4 Nm over 0.1 s: exactly 40 Nm/s
+    {"limits.torque_limit_nm": 10.0006},    # the clamp's whole 0.001 Nm steps: 10.000 is sent
     {"rt.required": "affinity"},                            # rt.cpu = -1 pins: affinity is on
 ])
 def test_the_ends_of_each_range_are_accepted(given: dict) -> None:
@@ -145,3 +146,22 @@ def test_a_ramp_a_hair_too_steep_shows_both_slopes_apart() -> None:
     assert _refusal({"limits.rate_limit_nm_per_s": 10.0}) == (     # apart at :g: as before
         "safety.ramp_time_s = 0.1 s (from default) needs 40 Nm/s, above "
         "limits.rate_limit_nm_per_s = 10")
+
+
+def test_a_dbc_without_a_stated_range_is_bounded_by_its_bits(tmp_path: Path) -> None:
+    """[0|0] states no range (cantools: None): the 16 signed bits of 0.001 Nm carry
+    +-32.767 Nm, so the 4 Nm default passes and 40 Nm is refused naming the bits (a missing
+    minimum taken as 0 refused every negative command)."""
+    from eps_rt.resources import dbc_path
+
+    shipped = '(0.001,0) [-10|10] "Nm" EPS_ECU'
+    text = dbc_path().read_text()
+    assert shipped in text
+    open_range = tmp_path / "norange.dbc"
+    open_range.write_text(text.replace(shipped, '(0.001,0) [0|0] "Nm" EPS_ECU'))
+    assert load_config({"service.dbc": str(open_range)}, env={})["limits.torque_limit_nm"] == 4.0
+    assert _refusal({"service.dbc": str(open_range), "limits.torque_limit_nm": 40.0,
+                     "safety.ramp_time_s": 1.0}) == (
+        f"limits.torque_limit_nm = 40.0 (from flag): beyond "
+        f"EPS_MotorTorqueCmd.MotorTorqueRequest's DBC range [-inf, inf] Nm, 16-bit of "
+        f"{open_range}")
