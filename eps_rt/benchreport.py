@@ -56,7 +56,7 @@ def target_line(key: str, value: float, target: float, met: bool, row: dict[str,
     bound = f"{target:g}{unit}"
     if key == "missed_ratio":       # '1 in 10003' against '1 in 10000', not 0.0001 twice
         shown = (f"{row['missed']} of {row['cycles'] + row['missed']} deadlines"
-                 + (f" (1 in {1 / value:.0f})" if value > 0 else ""))
+                 + (f" (1 in {_one_in(value, target)})" if value > 0 else ""))
         bound = f"1 in {1 / target:.0f}" if target > 0 else "0"
     elif key == "log_drops":
         shown = f"{int(value)}"
@@ -64,6 +64,17 @@ def target_line(key: str, value: float, target: float, met: bool, row: dict[str,
         shown = f"{value:.0f}{unit}"
     return (f"target {name}: {shown} (target <= {bound}): "
             f"{'met' if met else 'MISSED'}")
+
+
+def _one_in(value: float, target: float) -> str:
+    """N of '1 in N' for a ratio ``value`` > 0: whole, unless that reads as the bound's own
+    (3 of 29999 and 3 of 30001 are both '1 in 10000', over and under 1 in 10000): then with
+    the decimals (up to 3) that tell which side it is on ('1 in 9999.7')."""
+    digits = 0
+    if target > 0 and value != target:
+        while digits < 3 and f"{1 / value:.{digits}f}" == f"{1 / target:.{digits}f}":
+            digits += 1
+    return f"{1 / value:.{digits}f}"
 
 
 def verdict(results: dict[str, Any]) -> tuple[int, str]:

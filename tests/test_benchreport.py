@@ -104,3 +104,26 @@ def test_the_host_floor_line_names_the_loops_settings_and_a_measured_zero_steal(
         "misses too (")
     row["steal"] = None
     assert ", 0 % steal" not in (host_floor({"c_rt": row}) or "")
+
+
+def test_a_missed_ratio_near_its_bound_never_reads_as_the_bound_itself() -> None:
+    """3 missed of 29999 deadlines is over 1 in 10000 and 3 of 30001 is under; both were
+    printed '(1 in 10000)' beside the bound's '1 in 10000', one MISSED and one met (a 60 s
+    bench holds 60000 deadlines, so 6 of 59999 read so too). Where the whole number is the
+    bound's, the line shows the decimals that tell which side it is on."""
+    def line(missed: int, deadlines: int) -> str:
+        row = PhaseResult("service", _stats([1.0] * (deadlines - missed)), missed=missed,
+                          log_drops=0).row()
+        return target_line("missed_ratio", *targets_check(row)["missed_ratio"], row)
+
+    assert line(3, 29_999) == ("target missed deadlines: 3 of 29999 deadlines (1 in 9999.7) "
+                               "(target <= 1 in 10000): MISSED")
+    assert line(3, 30_001) == ("target missed deadlines: 3 of 30001 deadlines (1 in 10000.3) "
+                               "(target <= 1 in 10000): met")
+    assert line(2, 20_001) == ("target missed deadlines: 2 of 20001 deadlines (1 in 10000.5) "
+                               "(target <= 1 in 10000): met")
+    assert line(6, 59_999).endswith("(1 in 9999.8) (target <= 1 in 10000): MISSED")
+    # exactly at the bound, and away from it, the whole number as before
+    assert line(3, 30_000).endswith("(1 in 10000) (target <= 1 in 10000): met")
+    assert line(1, 10_003).endswith("(1 in 10003) (target <= 1 in 10000): met")
+    assert line(32, 5_032).endswith("(1 in 157) (target <= 1 in 10000): MISSED")
