@@ -95,6 +95,16 @@ def verdict(results: dict[str, Any]) -> tuple[int, str]:
                          f"{len(targets)} targets missed ({', '.join(missed)})")
 
 
+def _over(value: float, target: float) -> str:
+    """``value`` (> ``target``) in 4 significant digits, or in as many more (up to 9) as it
+    takes not to read as the target's own ``:g`` (3 of 29999 missed is 0.000100003, not the
+    '0.0001 > 0.0001' of 4 digits)."""
+    digits = 4
+    while digits < 9 and f"{value:.{digits}g}" == f"{target:g}":
+        digits += 1
+    return f"{value:.{digits}g}"
+
+
 def host_floor(by_phase: dict[str, dict[str, Any]], settings: str = "") -> str | None:
     """A line saying the machine misses the lateness targets on its own, or None.
 
@@ -108,7 +118,7 @@ def host_floor(by_phase: dict[str, dict[str, Any]], settings: str = "") -> str |
     c = by_phase.get("c_rt")
     if c is None:
         return None
-    missed = [f"{TARGET_NAMES[key][0]} {c[key]:.4g}{TARGET_NAMES[key][1]} > "
+    missed = [f"{TARGET_NAMES[key][0]} {_over(c[key], TARGETS[key])}{TARGET_NAMES[key][1]} > "
               f"{TARGETS[key]:g}{TARGET_NAMES[key][1]}"
               for key in ("p99_us", "p999_us", "missed_ratio") if c[key] > TARGETS[key]]
     if not missed:

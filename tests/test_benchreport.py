@@ -127,3 +127,17 @@ def test_a_missed_ratio_near_its_bound_never_reads_as_the_bound_itself() -> None
     assert line(3, 30_000).endswith("(1 in 10000) (target <= 1 in 10000): met")
     assert line(1, 10_003).endswith("(1 in 10003) (target <= 1 in 10000): met")
     assert line(32, 5_032).endswith("(1 in 157) (target <= 1 in 10000): MISSED")
+
+
+def test_a_c_loop_just_over_a_bound_does_not_read_as_the_bound() -> None:
+    """host_floor printed 4 significant digits: a C loop at 3 missed of 29999 deadlines and
+    a p99 of 50.001 us (its largest value, capping its bin) read 'p99 50 us > 50 us' and
+    'missed deadlines 0.0001 > 0.0001'. It shows the digits that make the '>' true; 4 where
+    they do (1200 us, 0.002991 in the test of the busy host)."""
+    row = PhaseResult("c_rt", _stats([1.0] * 29_000 + [50.001] * 996), missed=3).row()
+    assert (row["p99_us"], row["p999_us"], row["missed_ratio"]) == (50.001, 50.001,
+                                                                    3 / 29_999)
+    assert host_floor({"c_rt": row}) == (
+        "host: the C loop with the service's real-time settings misses too (wake-up "
+        "lateness p99 50.001 us > 50 us, missed deadlines 0.000100003 > 0.0001): this "
+        "machine sets the floor; judge the service on a quieter one")
