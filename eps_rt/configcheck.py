@@ -118,9 +118,31 @@ def validate_config(config: Config) -> None:
     if "all" in required and len(required) > 1:     # rt.py would call 'all' unknown
         raise bad("rt.required", "'all' stands alone: it requires every real-time setting "
                                  "that is on; or name the settings without it")
-    config.safety()
-    config.rt()
+    for check in (config.safety, config.rt):   # their own ranges, named with the source
+        try:
+            check()
+        except ConfigError as error:
+            raise _with_source(error, v, src) from None
     _validate_rt_required(config)
+
+
+def _with_source(error: ConfigError, v: Mapping[str, Any], src: Mapping[str, str]
+                 ) -> ConfigError:
+    """A refusal of `SafetyConfig`, `RtConfig` or `parse_faults` ("safety.stale_ticks = 0:
+    ...", "rt.required: unknown setting ...") with the value's source after it, as the
+    other refusals of the config say it."""
+    text = str(error)
+    for key in sorted(src, key=len, reverse=True):
+        value = f" = {v[key]!r}"
+        rest = text[len(key):]
+        if not text.startswith(key):
+            continue
+        if rest.startswith(value):
+            rest = rest[len(value):]
+        elif not rest.startswith(":"):
+            continue
+        return ConfigError(f"{key}{value} (from {src[key]}){rest}")
+    return error
 
 
 def _check_torque_limit_in_dbc(limit_nm: float, dbc: str, bad: Any) -> None:

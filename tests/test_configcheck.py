@@ -165,3 +165,36 @@ def test_a_dbc_without_a_stated_range_is_bounded_by_its_bits(tmp_path: Path) -> 
         f"limits.torque_limit_nm = 40.0 (from flag): beyond "
         f"EPS_MotorTorqueCmd.MotorTorqueRequest's DBC range [-inf, inf] Nm, 16-bit of "
         f"{open_range}")
+
+
+@pytest.mark.parametrize(("env", "message"), [
+    ({"EPS_RT_SAFETY_STALE_TICKS": "0"},
+     "safety.stale_ticks = 0 (from env EPS_RT_SAFETY_STALE_TICKS): must be an integer >= 1"),
+    ({"EPS_RT_SAFETY_STALE_TICKS": "20"},
+     "safety.stale_ticks = 20 (from env EPS_RT_SAFETY_STALE_TICKS) exceeds "
+     "safety.timeout_ticks = 10"),
+    ({"EPS_RT_SAFETY_MAX_CONSECUTIVE_OVERRUNS": "-1"},
+     "safety.max_consecutive_overruns = -1 (from env EPS_RT_SAFETY_MAX_CONSECUTIVE_OVERRUNS): "
+     "must be an integer >= 0"),
+    ({"EPS_RT_SAFETY_RECOVERY": "sometimes"},
+     "safety.recovery = 'sometimes' (from env EPS_RT_SAFETY_RECOVERY): choose never or auto"),
+    ({"EPS_RT_SAFETY_LATCH": "bus_off,gremlins"},
+     "safety.latch = ['bus_off', 'gremlins'] (from env EPS_RT_SAFETY_LATCH): unknown fault "
+     "'gremlins' (known: "),
+    ({"EPS_RT_RT_PRIORITY": "100"},
+     "rt.priority = 100 (from env EPS_RT_RT_PRIORITY): must be within 1..99"),
+    ({"EPS_RT_RT_CPU": "-3"},
+     "rt.cpu = -3 (from env EPS_RT_RT_CPU): a CPU number, -1 (auto) or -2 (leave)"),
+    ({"EPS_RT_RT_TIMER_SLACK_NS": "-1"},
+     "rt.timer_slack_ns = -1 (from env EPS_RT_RT_TIMER_SLACK_NS): must be >= 0"),
+    ({"EPS_RT_RT_REQUIRED": "turbo"},
+     "rt.required = ['turbo'] (from env EPS_RT_RT_REQUIRED): unknown setting 'turbo' (known: "),
+])
+def test_the_safety_and_real_time_checks_name_the_source_too(env: dict, message: str) -> None:
+    """The state machine's and the real-time settings' own checks (SafetyConfig, RtConfig,
+    parse_faults) named key and value but not where the value came from, as every other
+    refusal of the run config does: a unit file's Environment= and a config file looked
+    alike ('safety.stale_ticks = 0: must be an integer >= 1')."""
+    with pytest.raises(ConfigError) as info:
+        load_config(env=env)
+    assert str(info.value).startswith(message)
