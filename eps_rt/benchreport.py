@@ -56,25 +56,27 @@ def target_line(key: str, value: float, target: float, met: bool, row: dict[str,
     bound = f"{target:g}{unit}"
     if key == "missed_ratio":       # '1 in 10003' against '1 in 10000', not 0.0001 twice
         shown = (f"{row['missed']} of {row['cycles'] + row['missed']} deadlines"
-                 + (f" (1 in {_one_in(value, target)})" if value > 0 else ""))
+                 + (f" (1 in {_apart(1 / value, 1 / target)})" if value > 0 and target > 0
+                    else f" (1 in {1 / value:.0f})" if value > 0 else ""))
         bound = f"1 in {1 / target:.0f}" if target > 0 else "0"
     elif key == "log_drops":
         shown = f"{int(value)}"
     else:
-        shown = f"{value:.0f}{unit}"
+        shown = f"{_apart(value, target)}{unit}"
     return (f"target {name}: {shown} (target <= {bound}): "
             f"{'met' if met else 'MISSED'}")
 
 
-def _one_in(value: float, target: float) -> str:
-    """N of '1 in N' for a ratio ``value`` > 0: whole, unless that reads as the bound's own
-    (3 of 29999 and 3 of 30001 are both '1 in 10000', over and under 1 in 10000): then with
-    the decimals (up to 3) that tell which side it is on ('1 in 9999.7')."""
+def _apart(x: float, bound: float) -> str:
+    """``x`` whole, unless that reads as ``bound`` whole while the two differ (3 of 29999
+    deadlines and 3 of 30001 are both '1 in 10000', over and under 1 in 10000; a p99 of
+    50.3 us reads '50 us' against 'target <= 50 us'): then with the decimals (up to 3) that
+    tell which side of it ``x`` is on ('1 in 9999.7', '50.3 us')."""
     digits = 0
-    if target > 0 and value != target:
-        while digits < 3 and f"{1 / value:.{digits}f}" == f"{1 / target:.{digits}f}":
+    if x != bound:
+        while digits < 3 and f"{x:.{digits}f}" == f"{bound:.{digits}f}":
             digits += 1
-    return f"{1 / value:.{digits}f}"
+    return f"{x:.{digits}f}"
 
 
 def verdict(results: dict[str, Any]) -> tuple[int, str]:

@@ -141,3 +141,23 @@ def test_a_c_loop_just_over_a_bound_does_not_read_as_the_bound() -> None:
         "host: the C loop with the service's real-time settings misses too (wake-up "
         "lateness p99 50.001 us > 50 us, missed deadlines 0.000100003 > 0.0001): this "
         "machine sets the floor; judge the service on a quieter one")
+
+
+def test_a_figure_just_over_its_target_does_not_read_as_the_target() -> None:
+    """The service's p99 of 50.3 us (the largest value, capping its bin) was printed '50 us
+    (target <= 50 us): MISSED', and a compute p99 of 100.2 us '100 us (target <= 100 us):
+    MISSED'. Where the whole number is the target's, the line shows the decimals that tell
+    which side it is on; whole elsewhere, as before."""
+    row = PhaseResult("service", _stats([5.0] * 9_850 + [50.3] * 150), missed=0, log_drops=0,
+                      compute=_stats([20.0] * 9_850 + [100.2] * 150)).row()
+    assert (row["p99_us"], row["p999_us"], row["compute_p99_us"]) == (50.3, 50.3, 100.2)
+    checks = targets_check(row)
+    assert target_line("p99_us", *checks["p99_us"], row) == (
+        "target wake-up lateness p99: 50.3 us (target <= 50 us): MISSED")
+    assert target_line("compute_p99_us", *checks["compute_p99_us"], row) == (
+        "target per-cycle compute p99: 100.2 us (target <= 100 us): MISSED")
+    assert target_line("p999_us", *checks["p999_us"], row) == (
+        "target wake-up lateness p99.9: 50 us (target <= 500 us): met")
+    at = PhaseResult("service", _stats([5.0] * 9_850 + [50.0] * 150), missed=0).row()
+    assert target_line("p99_us", *targets_check(at)["p99_us"], at) == (
+        "target wake-up lateness p99: 50 us (target <= 50 us): met")
