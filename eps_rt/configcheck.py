@@ -175,6 +175,12 @@ def _check_torque_limit_in_dbc(limit_nm: float, dbc: str, bad: Any) -> None:
     # the step count (1e306 / 0.001); nearer, the clamp's whole steps decide
     largest = limit_nm if limit_nm > max(abs(low), abs(high)) + scale else \
         math.floor(limit_nm / scale + 1e-9) * scale
+    if largest < scale:
+        # clamped to whole steps, a limit below one step is 0 Nm: a service that never
+        # commands any torque, without a word
+        raise bad("limits.torque_limit_nm",
+                  f"below one step of {COMMAND_MESSAGE}.{COMMAND_SIGNAL} ({scale:g} Nm in "
+                  f"{where}): every command would be 0 Nm")
     if largest > high + tolerance or -largest < low - tolerance:
         bits = f", {request.length}-bit" if (low, high) != (minimum, maximum) else ""
         raise bad("limits.torque_limit_nm",

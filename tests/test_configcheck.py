@@ -198,3 +198,15 @@ def test_the_safety_and_real_time_checks_name_the_source_too(env: dict, message:
     with pytest.raises(ConfigError) as info:
         load_config(env=env)
     assert str(info.value).startswith(message)
+
+
+@pytest.mark.parametrize("limit", [1e-300, 0.0009])
+def test_a_torque_limit_below_one_command_step_is_refused(limit: float) -> None:
+    # the core clamps to whole 1 mNm steps of MotorTorqueRequest: such a limit was accepted
+    # and the service commanded 0 Nm for ever, without a word
+    assert _refusal({"limits.torque_limit_nm": limit}) == (
+        f"limits.torque_limit_nm = {limit!r} (from flag): below one step of "
+        f"EPS_MotorTorqueCmd.MotorTorqueRequest (0.001 Nm in the shipped eps.dbc): every "
+        f"command would be 0 Nm")
+    assert load_config({"limits.torque_limit_nm": 0.001}, env={})[
+        "limits.torque_limit_nm"] == 0.001
