@@ -224,7 +224,8 @@ def parse_artifact(
         See `load_artifact`.
     """
     try:
-        doc = json.loads(raw)
+        # decoded here: json.loads would take UTF-16 and UTF-32 bytes too (RFC 8259: UTF-8)
+        doc = json.loads(bytes(raw).decode("utf-8"))
     except UnicodeDecodeError as error:
         raise ArtifactError(f"{source}: not UTF-8 text ({error.reason})") from None
     except json.JSONDecodeError as error:
@@ -248,6 +249,9 @@ def parse_artifact(
     name = doc["name"]
     if not isinstance(name, str) or not name.strip():
         raise ArtifactError(f"{source}: name must be a non-empty string")
+    if not name.isprintable():
+        # it goes into the start-up line, /eps/event texts and file names of reports
+        raise ArtifactError(f"{source}: name {name!r} holds a control character")
     dt_s = _dt(doc["dt"], source, expected_dt_s)
     for key, expected in (("inputs", INPUTS), ("outputs", OUTPUTS)):
         if not isinstance(doc[key], list) or tuple(doc[key]) != expected:

@@ -408,3 +408,19 @@ def test_designed_limits_are_floats_like_the_config_keys() -> None:
     limits = designed_limits({"loop_limits": {"torque_limit_nm": 3, "rate_limit_nm_per_s": 800}})
     assert limits == {"torque_limit_nm": 3.0, "rate_limit_nm_per_s": 800.0}
     assert all(type(value) is float for value in limits.values())
+
+
+@pytest.mark.parametrize("name", ["pi\nX", "pi\x1b[2J", "pi\tpi"])
+def test_a_name_with_a_control_character_is_refused(name: str) -> None:
+    # the name goes into the start-up line and /eps/event texts: a newline split them
+    with pytest.raises(ArtifactError) as caught:
+        parse_artifact(_raw(_mutated(name=name)), source="F")
+    assert str(caught.value) == f"F: name {name!r} holds a control character"
+
+
+def test_an_artifact_in_utf16_is_refused_as_not_utf8() -> None:
+    # json.loads takes UTF-16 and UTF-32 bytes as well; an artifact is UTF-8 JSON
+    raw = json.dumps(_pi_doc()).encode("utf-16")
+    with pytest.raises(ArtifactError, match=r"^F: not UTF-8 text \("):
+        parse_artifact(raw, source="F")
+    assert parse_artifact(_raw(_pi_doc()), source="F").name == "pi"
