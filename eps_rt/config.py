@@ -21,7 +21,6 @@ naming the key, the value and where it came from; the ranges and the checks betw
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
@@ -231,9 +230,6 @@ class Config:
             section, name = key.split(".", 1)
             out.setdefault(section, {})[name] = value
         return out
-
-    def to_json(self) -> str:
-        return json.dumps(self.as_dict(), sort_keys=True)
 
 
 def load_config(given: Mapping[str, Any] | None = None, *, file: str | Path | None = None,
