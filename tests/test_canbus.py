@@ -256,3 +256,26 @@ def test_flags_win_over_defaults_and_a_none_default_is_no_default(monkeypatch) -
     monkeypatch.setenv("CAN_CHANNEL", "env")
     config = resolved_bus_config(_args([]), interface=None, channel=None)
     assert (config["interface"], config["channel"]) == ("virtual", "env")
+
+
+@pytest.mark.netns
+def test_udp_multicast_from_can_interface_is_refused_like_the_flag(netns, tmp_path) -> None:
+    """open_bus checks the interface python-can will open, wherever it comes from: with
+    CAN_INTERFACE=udp_multicast and no -i, a check of the -i flag alone let eps-sim run open
+    udp_multicast beside other interfaces. A namespace of the test's own with one more
+    interface (a bridge, down) stands in for a host's network: nothing leaves even if the
+    refusal failed."""
+    import os
+
+    netns.run(["ip", "link", "add", "epsqa_br", "type", "bridge"])
+    env = {k: v for k, v in os.environ.items()
+           if k != "EPS_RT_ALLOW_UDP_MULTICAST" and not k.startswith("CAN_")}
+    env |= {"CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": netns.udp_channel,
+            "HOME": str(tmp_path)}
+    out = netns.run([sys.executable, "-m", "bench_sim.cli", "run", "--duration", "0.1"],
+                    capture_output=True, text=True, timeout=60, check=False, env=env)
+    assert out.returncode == 1, out.stderr
+    assert out.stderr.strip().splitlines()[-1] == (
+        "error: refusing udp_multicast: this network namespace has interfaces besides lo "
+        "(epsqa_br), so its multicast would leave this machine; run it in a namespace of "
+        "its own (ip netns add ...; ip netns exec ...) or set EPS_RT_ALLOW_UDP_MULTICAST=1")
