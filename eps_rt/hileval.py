@@ -260,9 +260,8 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
             state_v.append(int(frame.values["State"]))
         else:
             angle_v.append(frame.values["SteeringWheelAngle"])
-    if len(torque_t) < 2 and not incomplete:    # (an interrupted run may have none: said)
-        raise LogError(f"{path}: fewer than 2 valid EPS_TorqueSensor frames during the "
-                       "manoeuvre")
+    # fewer than 2 torque frames (an ECU that went silent before t = 0, killed in the settle
+    # time) is the silence _check_silence notes: an invalid run, not an unreadable log
     tt = np.asarray(torque_t, dtype=np.int64)
     index = np.searchsorted(ref_t_arr, tt, side="right") - 1
     ref_at = ref_v_arr[np.clip(index, 0, None)]
@@ -326,6 +325,13 @@ def _check_silence(series: HilSeries, torque_t_ns: np.ndarray, t0_ns: int, end_n
     reference periods ``period_ns`` (True if so)."""
     limit_ns = max(STALL_S * 1e9, 5.0 * period_ns)
     gap_ns, from_ns = _longest_gap(torque_t_ns, t0_ns, end_ns)
+    if gap_ns > limit_ns and from_ns + gap_ns >= end_ns:     # no frame after it
+        series.notes.append(
+            f"no EPS_TorqueSensor frame logged for {_over(gap_ns * 1e-6, limit_ns * 1e-6)} ms "
+            f"from t = {(from_ns - t0_ns) * 1e-9:.3f} s to the manoeuvre's end (limit "
+            f"{limit_ns * 1e-6:.0f} ms): the ECU (or the simulator) stopped sending, or the "
+            "runner or the bus stalled")
+        return True
     if gap_ns > limit_ns:
         series.notes.append(
             f"no EPS_TorqueSensor frame logged for {_over(gap_ns * 1e-6, limit_ns * 1e-6)} ms "

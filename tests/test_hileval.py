@@ -428,3 +428,33 @@ def test_payloads_logged_without_their_trailing_zero_bytes_are_padded_to_their_d
     assert stripped.rejected_torque_frames == 0 and stripped.notes == []
     assert np.array_equal(stripped.t_s, whole.t_s)
     assert np.array_equal(stripped.torque_nm, whole.torque_nm)
+
+
+def test_an_ecu_that_went_silent_makes_the_run_invalid_not_an_error(tmp_path: Path) -> None:
+    """The simulator killed during the settle time (its last torque frame at -0.05 s) or
+    0.3 s into the step (its last frame answers t = 0.299 s, at 0.2993 s): the service's
+    status goes on (SAFE_STOP on SENSOR_TIMEOUT 10 ms later). The run was made and the ECU
+    went silent in it: an invalid run (eps-rt hil exits 4, a bench script retries), with no
+    figures, not the LogError 'fewer than 2 valid EPS_TorqueSensor frames' (exit 1, 'the
+    set-up needs fixing', and `eps-rt report` refused the log). No frame follows the
+    silence, so the note says so rather than 'the frames after it carry late times'."""
+    def died(at_s: float):
+        return lambda t: None if t >= at_s else _step_response(t)
+
+    def state(at_s: float):
+        return lambda t: 3 if t >= at_s + 0.01 else 1
+
+    before = _write_one(tmp_path / "before.mcap", torque=died(-0.05), state=state(-0.05))
+    figures, series = evaluate_log(before)
+    assert figures == [] and series.torque_nm.size == 0
+    assert series.notes == [
+        "no EPS_TorqueSensor frame logged for 600 ms from t = 0.000 s to the manoeuvre's end "
+        "(limit 10 ms): the ECU (or the simulator) stopped sending, or the runner "
+        "or the bus stalled",
+        "service not running at t = 0.050 s (State SAFE_STOP)"]
+    during = _write_one(tmp_path / "during.mcap", torque=died(0.3), state=state(0.3))
+    assert series_from_log(during).notes == [
+        "no EPS_TorqueSensor frame logged for 301 ms from t = 0.299 s to the manoeuvre's end "
+        "(limit 10 ms): the ECU (or the simulator) stopped sending, or the runner "
+        "or the bus stalled",
+        "service not running at t = 0.310 s (State SAFE_STOP)"]
