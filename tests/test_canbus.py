@@ -46,18 +46,22 @@ def test_udp_multicast_is_named_by_interface_and_channel(netns, command: list[st
     assert "unknown" not in start
 
 
-@pytest.mark.parametrize("where", ["file", "env"])
+@pytest.mark.parametrize("where", ["file", "env", "file, empty CAN_INTERFACE"])
 def test_an_unknown_interface_from_the_config_file_or_environment_is_named(
         capsys, tmp_path, monkeypatch, where: str) -> None:
     # before: one in ~/.canrc said "no interface given (-i/--interface, CAN_INTERFACE or
-    # python-can's config file)", pointing the user away from the file that had it wrong
+    # python-can's config file)", pointing the user away from the file that had it wrong.
+    # An empty CAN_INTERFACE (CAN_INTERFACE= cmd) gives python-can no interface: the file's
+    # is the one named
     from eps_rt.cli import main
 
-    if where == "file":
+    if where.startswith("file"):
         if Path("/etc/can.conf").exists():
             pytest.skip("/etc/can.conf gives python-can an interface")
         (tmp_path / ".canrc").write_text("[default]\ninterface = socketcann\n")
         monkeypatch.delenv("CAN_INTERFACE", raising=False)
+        if where != "file":
+            monkeypatch.setenv("CAN_INTERFACE", "")
         source = ("python-can's config file (~/can.conf, /etc/can.conf, ~/.can, ~/.canrc)")
     else:
         monkeypatch.setenv("CAN_INTERFACE", "socketcann")
@@ -279,3 +283,19 @@ def test_udp_multicast_from_can_interface_is_refused_like_the_flag(netns, tmp_pa
         "error: refusing udp_multicast: this network namespace has interfaces besides lo "
         "(epsqa_br), so its multicast would leave this machine; run it in a namespace of "
         "its own (ip netns add ...; ip netns exec ...) or set EPS_RT_ALLOW_UDP_MULTICAST=1")
+
+
+def test_a_config_file_with_a_repeated_section_is_one_line_naming_it(tmp_path: Path) -> None:
+    """Every configparser error of python-can's config file is the one line, not only a
+    missing section header: a [default] given twice was a DuplicateSectionError."""
+    import os
+
+    conf = tmp_path / "can.conf"
+    conf.write_text("[default]\ninterface = virtual\n[default]\nchannel = x\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    out = subprocess.run([sys.executable, "-m", "eps_rt.cli", "run", "--print-config", "-i",
+                          "virtual", "-c", "x"], capture_output=True, text=True, timeout=60,
+                         env={**env, "HOME": str(tmp_path)})
+    assert out.returncode == 1
+    assert out.stderr.strip() == (f"error: cannot read python-can's config file: While reading "
+                                  f"from '{conf}' [line  3]: section 'default' already exists")

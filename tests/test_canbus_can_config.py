@@ -45,6 +45,11 @@ def test_a_bad_setting_from_can_config_names_can_config() -> None:
     assert out.returncode == 1
     assert out.stderr.strip() == ("error: cannot open the CAN bus: bitrate True from "
                                   "CAN_CONFIG: not a positive whole number of bit/s")
+    # nor is a fraction of a bit/s (python-can would pass the float on to the interface)
+    out = _print_config('{"bitrate": 500000.5}', "-i", "virtual", "-c", "x")
+    assert out.returncode == 1
+    assert out.stderr.strip() == ("error: cannot open the CAN bus: bitrate 500000.5 from "
+                                  "CAN_CONFIG: not a positive whole number of bit/s")
     out = _print_config('{"interface": "nosuch"}')
     assert out.returncode == 1
     assert out.stderr.strip() == ('error: cannot open the CAN bus: Unknown interface type '
