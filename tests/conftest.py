@@ -1,4 +1,5 @@
-"""Shared fixtures: a private network namespace for udp_multicast across processes.
+"""Shared fixtures: a private network namespace for udp_multicast across processes, and the
+tests' PI controller artifact.
 
 python-can's ``udp_multicast`` interface serves several processes, but it must never talk on
 the host's network: ``netns`` creates a namespace of its own with only a multicast-capable
@@ -16,8 +17,30 @@ import pytest
 
 from eps_rt.benchbus import NetNamespace, netns_unavailable
 
+PI_TEST = {"name": "pi_test", "dt_s": 1e-3, "A": [[1.0]], "B": [[1e-3, -1e-3, 0.0]],
+           "C": [[20.0]], "D": [[2.0, -2.0, 0.0]], "design": {"method": "test PI"}}
+"""The service tests' controller: a PI on e = r - y at 1 ms, u = 2 e + 20 sum(e dt) [Nm]."""
+
 UDP_MULTICAST_CHANNEL = "239.74.163.2"
 """An IPv4 multicast group of the administratively scoped range (python-can's default too)."""
+
+
+@pytest.fixture(scope="session")
+def pi_test_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The :data:`PI_TEST` artifact, written once per session (do not modify the file)."""
+    from eps_rt.artifact import write_artifact
+
+    path = tmp_path_factory.mktemp("pi_test") / "pi.json"
+    write_artifact(path, **PI_TEST)
+    return path
+
+
+@pytest.fixture(scope="session")
+def pi_test_artifact(pi_test_path: Path):
+    """:data:`PI_TEST` loaded (an immutable :class:`eps_rt.artifact.Artifact`)."""
+    from eps_rt.artifact import load_artifact
+
+    return load_artifact(pi_test_path)
 
 
 @pytest.fixture

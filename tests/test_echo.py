@@ -97,7 +97,8 @@ def test_udp_multicast_echoes_and_is_said_to(netns) -> None:
     assert out.stdout.split() == ["UdpMulticastBus", "True", "True"], out.stderr
 
 
-def test_a_service_on_an_echoing_bus_logs_and_counts_its_echoes_apart(tmp_path) -> None:
+def test_a_service_on_an_echoing_bus_logs_and_counts_its_echoes_apart(tmp_path,
+                                                                     pi_test_artifact) -> None:
     """A service on a virtual bus opened with receive_own_messages=True (each frame it sends
     comes back to its recv, as on udp_multicast), in lockstep with a scripted ECU for 320
     cycles, and a stranger sending five frames with the command's ID and its own payload: the
@@ -106,17 +107,13 @@ def test_a_service_on_an_echoing_bus_logs_and_counts_its_echoes_apart(tmp_path) 
     command's is still queued), and the stranger's frames are not echoes."""
     import numpy as np
 
-    from eps_rt.artifact import load_artifact, write_artifact
     from eps_rt.config import load_config
     from eps_rt.logger import open_log
     from eps_rt.logread import read_log
     from eps_rt.peer import ScriptedEcu
     from eps_rt.service import Service
 
-    write_artifact(tmp_path / "pi.json", name="pi_test", dt_s=1e-3, A=[[1.0]],
-                   B=[[1e-3, -1e-3, 0.0]], C=[[20.0]], D=[[2.0, -2.0, 0.0]],
-                   design={"method": "test PI"})
-    artifact = load_artifact(tmp_path / "pi.json")
+    artifact = pi_test_artifact
     cfg = load_config({"service.reference": "step"}, env={})
     path = tmp_path / "echo.mcap"
     log = open_log(cfg, artifact, str(path))

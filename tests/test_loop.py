@@ -132,13 +132,8 @@ def test_sync_trigger_edge_is_half_a_period_before_the_deadline() -> None:
 
 
 @pytest.fixture(scope="module")
-def pi_artifact(tmp_path_factory: pytest.TempPathFactory):
-    from eps_rt.artifact import load_artifact, write_artifact
-
-    path = tmp_path_factory.mktemp("art") / "pi.json"
-    write_artifact(path, name="pi_test", dt_s=1e-3, A=[[1.0]], B=[[1e-3, -1e-3, 0.0]],
-                   C=[[20.0]], D=[[2.0, -2.0, 0.0]], design={"method": "test PI"})
-    return load_artifact(path)
+def pi_artifact(pi_test_artifact):
+    return pi_test_artifact
 
 
 def _service(artifact, bus, cls=None, **given):

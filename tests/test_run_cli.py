@@ -21,7 +21,6 @@ from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
-from eps_rt.artifact import write_artifact
 from eps_rt.codec import Parser
 from eps_rt.safety import Fault
 
@@ -31,11 +30,8 @@ EPS_RT = [sys.executable, "-m", "eps_rt.cli", "run"]
 
 
 @pytest.fixture(scope="module")
-def pi_path(tmp_path_factory: pytest.TempPathFactory) -> str:
-    path = tmp_path_factory.mktemp("art") / "pi.json"
-    write_artifact(path, name="pi_test", dt_s=DT, A=[[1.0]], B=[[DT, -DT, 0.0]], C=[[20.0]],
-                   D=[[2.0, -2.0, 0.0]], design={"method": "test PI"})
-    return str(path)
+def pi_path(pi_test_path) -> str:
+    return str(pi_test_path)
 
 
 def start_peer(netns, record: Path, *extra: str) -> subprocess.Popen:

@@ -33,11 +33,8 @@ _channel = iter(range(1_000_000))
 
 
 @pytest.fixture(scope="module")
-def artifact(tmp_path_factory: pytest.TempPathFactory):
-    path = tmp_path_factory.mktemp("art") / "pi.json"
-    write_artifact(path, name="pi_test", dt_s=DT, A=[[1.0]], B=[[DT, -DT, 0.0]], C=[[20.0]],
-                   D=[[2.0, -2.0, 0.0]], design={"method": "test PI"})
-    return load_artifact(path)
+def artifact(pi_test_artifact):
+    return pi_test_artifact
 
 
 def config(**given):

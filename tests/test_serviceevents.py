@@ -17,7 +17,6 @@ import can
 import pytest
 from mcap.reader import make_reader
 
-from eps_rt.artifact import load_artifact, write_artifact
 from eps_rt.config import load_config
 from eps_rt.logger import open_log
 from eps_rt.peer import ScriptedEcu
@@ -30,11 +29,8 @@ _channel = itertools.count()
 
 
 @pytest.fixture(scope="module")
-def artifact(tmp_path_factory: pytest.TempPathFactory):
-    path = tmp_path_factory.mktemp("art") / "pi.json"
-    write_artifact(path, name="pi_test", dt_s=1e-3, A=[[1.0]], B=[[1e-3, -1e-3, 0.0]],
-                   C=[[20.0]], D=[[2.0, -2.0, 0.0]], design={"method": "test PI"})
-    return load_artifact(path)
+def artifact(pi_test_artifact):
+    return pi_test_artifact
 
 
 class Lockstep:
