@@ -22,6 +22,7 @@ true state goes to ``/sim/state`` through :class:`SimStateLog` when asked.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -39,7 +40,17 @@ COMMAND_ID = 0x0A4
 """Frame ID of EPS_MotorTorqueCmd (dbc/eps.dbc); checked against the DBC at import of the CLI."""
 
 
-def _writer_process(path: str, queue: Any) -> None:
+PARENT_POLL_S = 0.2
+"""How often the simulator's log writer looks whether the simulator still runs [s]."""
+
+
+def _writer_process(path: str, queue: Any, parent_pid: int) -> None:
+    """Write the batches of ``queue`` until None; or, once ``parent_pid`` is gone (the
+    simulator SIGKILLed), what is left in the queue, and finish the file. A plain
+    ``queue.get()`` waited for ever then: this process's own copy of the queue's pipe keeps
+    it open, so the parent's death never ends the wait."""
+    import queue as queues
+
     from eps_rt.mcaplog import SIMULATOR_TOPICS, TOPIC_EVENT, TOPIC_SIM_STATE, LogWriter, topics_of
 
     try:
@@ -47,9 +58,16 @@ def _writer_process(path: str, queue: Any) -> None:
     except LogError as error:  # one line from the child too; the parent reports the exit code
         print(f"error: {error}", file=sys.stderr, flush=True)
         raise SystemExit(1) from None
+    orphaned = False
     with log_writer as log:
         while True:
-            batch = queue.get()
+            try:
+                batch = queue.get(timeout=0.0 if orphaned else PARENT_POLL_S)
+            except queues.Empty:
+                if orphaned:
+                    break           # the parent's last batches are written
+                orphaned = os.getppid() != parent_pid
+                continue
             if batch is None:
                 break
             for topic, t_ns, data in batch:
@@ -85,8 +103,8 @@ class SimStateLog:
         if background:
             ctx = multiprocessing.get_context("spawn")
             self._queue = ctx.Queue()
-            self._proc = ctx.Process(target=_writer_process, args=(str(path), self._queue),
-                                     daemon=True)
+            self._proc = ctx.Process(target=_writer_process,
+                                     args=(str(path), self._queue, os.getpid()), daemon=True)
             self._proc.start()
             self._writer = None
         else:

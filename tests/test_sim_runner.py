@@ -54,3 +54,53 @@ def test_realtime_commands_reach_the_motor() -> None:
     assert ecu.stats.commands_valid > 0
     assert ecu.state_record()["command_nm"] == 1.0
     assert ecu.plant.motor_torque_nm == pytest.approx(1.0, abs=0.05)
+
+
+def test_the_log_writer_of_a_killed_simulator_finishes_the_file_and_exits(
+        tmp_path: Path) -> None:
+    """eps-sim run --log, SIGKILLed (a bench engineer's kill -9, the OOM killer): its writer
+    process must not outlive it. It blocked in queue.get() for ever (its own copy of the
+    queue's pipe kept it open), reparented to init with the MCAP file unfinished, and so did
+    multiprocessing's resource tracker (seen 7 min after such a kill over udp_multicast).
+    Now it notices its parent gone, writes what reached it and closes the file: all 120
+    records handed over before the kill are in it, with its summary (make_reader reads it
+    whole)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import textwrap
+    import time
+
+    path = tmp_path / "killed.mcap"
+    script = textwrap.dedent(f"""
+        import os, signal
+        from bench_sim.runner import SimStateLog
+        log = SimStateLog({str(path)!r}, background=True)
+        for k in range(120):
+            log.state(k * 1_000_000, {{"t": k * 1e-3, "k": k}})
+        log.flush()
+        log._queue.close()
+        log._queue.join_thread()          # every batch is in the pipe to the writer
+        print(log._proc.pid, flush=True)
+        os.kill(os.getpid(), signal.SIGKILL)
+    """)
+    out = tmp_path / "out.txt"          # a file, not a pipe: an orphaned writer holds it
+    with open(out, "w") as handle:
+        proc = subprocess.run([sys.executable, "-c", script], stdout=handle,
+                              stderr=subprocess.STDOUT, timeout=60)
+    assert proc.returncode == -signal.SIGKILL, out.read_text()
+    writer_pid = int(out.read_text().split()[0])
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline and os.path.exists(f"/proc/{writer_pid}"):
+        time.sleep(0.05)
+    alive = os.path.exists(f"/proc/{writer_pid}")
+    if alive:                                   # the old writer: do not leave it behind
+        os.kill(writer_pid, signal.SIGKILL)
+    assert not alive, "the simulator's log writer outlived the simulator"
+    with open(path, "rb") as handle:
+        reader = make_reader(handle)
+        assert reader.get_summary() is not None
+        records = [json.loads(m.data) for _, _, m in reader.iter_messages(
+            topics=["/sim/state"])]
+    assert [r["k"] for r in records] == list(range(120))
