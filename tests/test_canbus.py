@@ -299,3 +299,17 @@ def test_a_config_file_with_a_repeated_section_is_one_line_naming_it(tmp_path: P
     assert out.returncode == 1
     assert out.stderr.strip() == (f"error: cannot read python-can's config file: While reading "
                                   f"from '{conf}' [line  3]: section 'default' already exists")
+
+
+def test_print_config_shows_the_fd_flag(capsys, tmp_path, monkeypatch) -> None:
+    """--fd is one of the bus keys python-can is given: --print-config shows it with the rest."""
+    import json
+
+    from eps_rt.cli import main
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(name, raising=False)
+    assert main(["run", "-i", "virtual", "-c", "x", "--fd", "--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out)["bus"] == {"interface": "virtual", "channel": "x",
+                                                          "fd": True}
