@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import numbers
 import operator
+import sys
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import NamedTuple
@@ -159,10 +160,10 @@ class Packer:
         for signal, minimum, maximum, lowest, highest in spec.value_signals:
             value = data[signal]
             if type(value) is not float and type(value) is not int:
-                # bool and numpy scalars (float32, int64, ...): cantools encodes only int and
-                # float (anything else ended in an AttributeError inside it); arrays, strings
-                # and complex numbers are not a signal value
-                if not isinstance(value, numbers.Real):
+                # bool and numpy scalars (float32, int64, bool, ...): cantools encodes only
+                # int and float (anything else ended in an AttributeError inside it); arrays,
+                # strings and complex numbers are not a signal value
+                if not isinstance(value, numbers.Real) and not _is_numpy_bool(value):
                     raise CodecError(f"{name}.{signal} = {value!r} is not a number")
                 value = data[signal] = float(value)
             # written so that NaN fails too (every comparison with NaN is false); a hair
@@ -227,6 +228,14 @@ class Packer:
         if filled:
             raise CodecError(f"{spec.name}: {', '.join(filled)} is filled by the packer")
         raise CodecError(f"{spec.name}: unknown signal(s) {', '.join(extra)}")
+
+
+def _is_numpy_bool(value: object) -> bool:
+    """numpy's bool scalar (``x > 0`` of numpy values): not a `numbers.Real` as Python's bool
+    is, but the same 0/1. numpy is loaded whenever such a value exists, so it is not imported
+    here."""
+    numpy = sys.modules.get("numpy")
+    return numpy is not None and isinstance(value, numpy.bool_)
 
 
 class DecodedFrame(NamedTuple):

@@ -166,6 +166,23 @@ def test_pack_refuses_bad_values_naming_them(values: dict, message: str) -> None
     assert packer.next_counter(CMD) == 0  # a refused frame does not use up a counter
 
 
+def test_a_numpy_bool_packs_like_a_python_bool() -> None:
+    """A flag computed with numpy (``np.bool_``, e.g. ``active = speed > 0``) is a 0/1 as
+    Python's bool is; it was refused as 'ControlActive = np.True_ is not a number'."""
+    import numpy as np
+
+    packer = Packer()
+    for flag in (True, False):
+        expected = packer.pack(CMD, {"MotorTorqueRequest": 0.5, "ControlActive": flag},
+                               counter=3).data
+        got = packer.pack(CMD, {"MotorTorqueRequest": 0.5, "ControlActive": np.bool_(flag)},
+                          counter=3).data
+        assert bytes(got) == bytes(expected)
+        assert got[1] == 3 | flag << 4                    # ControlActive is bit 12
+    assert packer.pack(CMD, {"MotorTorqueRequest": np.bool_(True), "ControlActive": 0},
+                       counter=0).data[2:4] == (1000).to_bytes(2, "little")   # 1.0 Nm
+
+
 def test_pack_unknown_message() -> None:
     with pytest.raises(CodecError, match="unknown CAN message 'EPS_Nope'"):
         Packer().pack("EPS_Nope", {})
