@@ -104,3 +104,35 @@ def test_the_log_writer_of_a_killed_simulator_finishes_the_file_and_exits(
         records = [json.loads(m.data) for _, _, m in reader.iter_messages(
             topics=["/sim/state"])]
     assert [r["k"] for r in records] == list(range(120))
+
+
+def test_eps_sim_run_documents_its_exit_status_and_keeps_it_on_ctrl_c(tmp_path: Path) -> None:
+    """The help names the exit statuses (it named none; README neither), and Ctrl-C in the
+    middle of a run is the documented 0 with the summary written (no period of it had a
+    command: no service is on the bus)."""
+    import signal
+    import subprocess
+    import sys
+
+    from bench_sim.cli.run import EPILOG
+
+    assert "exit status: 0 when the run ended" in EPILOG
+    assert "SIGINT exits 130 ('interrupted')" in EPILOG
+    summary = tmp_path / "summary.json"
+    proc = subprocess.Popen([sys.executable, "-m", "bench_sim.cli", "run", "-i", "virtual",
+                             "-c", f"sim-{tmp_path.name}", "--summary-json", str(summary)],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stderr:                # the period loop has begun
+            if line.startswith("eps-sim: real time at 1000 Hz"):
+                break
+        proc.send_signal(signal.SIGINT)
+        rest = proc.stderr.read()
+        assert proc.wait(timeout=60) == 0, rest
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert "Traceback" not in rest
+    data = json.loads(summary.read_text())
+    assert data["command_timeout_periods"] == data["periods"]      # no service on the bus

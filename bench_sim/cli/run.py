@@ -30,6 +30,10 @@ window=START-END or start/end (s of scenario time), messages=A+B (not for bus_si
 silences all), delay_ms (delay; rounded up to whole periods: the ECU sends at its period),
 value (stuck_sensor, out_of_range), dlc (wrong_dlc).
 example: eps-sim run -i socketcan -c vcan0 --scenario steer_step_20deg --fault drop:rate=0.01
+exit status: 0 when the run ended (--duration, the scenario's end, or Ctrl-C/SIGINT or
+SIGTERM: the summary printed, the log closed); 1: an error (a bad value, a bus that cannot be
+opened), one line; 2: a malformed command line; during the start-up, before the first period,
+SIGINT exits 130 ('interrupted') and SIGTERM 0 ('stopped by SIGTERM during the start-up').
 """
 
 
