@@ -189,6 +189,9 @@ def test_pack_unknown_message() -> None:
     # the counter of a message the DBC lacks: the same CodecError, not a KeyError
     with pytest.raises(CodecError, match=r"^unknown CAN message 'EPS_Nope' \(not in the DBC\)$"):
         Packer().next_counter("EPS_Nope")
+    with pytest.raises(CodecError, match=r"^unknown CAN message 'EPS_Nope' \(not in the DBC\)$"):
+        Packer().frame_id("EPS_Nope")
+    assert Packer().frame_id(CMD) == 0x0A4
 
 
 # --- round trip over a real python-can virtual bus --------------------------------------------

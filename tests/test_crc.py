@@ -86,3 +86,12 @@ def test_e2e_crc_depends_on_the_frame_id() -> None:
     data = bytes([0, 0x10, 0xDC, 0x05])
     assert e2e_crc(0x0A4, data, 0) != e2e_crc(0x0A5, data, 0)
     assert e2e_crc(0x0A4, data, 0) != e2e_crc(0x1A4, data, 0)  # the high ID byte counts too
+
+
+@given(st.binary(max_size=32), st.binary(max_size=32))
+def test_a_computation_continues_from_an_intermediate_register(head: bytes, tail: bytes) -> None:
+    """``crc`` is the register before the final xor: the CRC of ``head`` xor 0xFF continues
+    into ``tail`` as if both had been one run."""
+    register = crc8_sae_j1850(head) ^ 0xFF
+    assert crc8_sae_j1850(tail, crc=register) == crc8_sae_j1850(head + tail)
+    assert crc8_sae_j1850(tail, crc=register) == Crc8SaeJ1850.calc(head + tail)
