@@ -9,7 +9,8 @@ with an ECU, the simulator (``eps-sim run``) or hardware. It needs nothing but t
 service and the ECU may run anywhere.
 
 Sequence: listen ``probe_s`` for the ECU's EPS_TorqueSensor (none: a one-line error naming
-what to start) and the service's EPS_ControllerStatus; then, for the reference manoeuvres
+what to start) and the service's EPS_ControllerStatus (another node's EPS_TorqueReference:
+refused, the service would stop on two streams' counters); then, for the reference manoeuvres
 of Table 2, a settle time (``settle_s``, default :data:`SETTLE_S`, event ``settle_start``) at
 the manoeuvre's initial reference, ``ReferenceValid = 1``: the service arms on its first frame
 and the loop settles from that activation before the manoeuvre begins, so the manoeuvre
@@ -161,7 +162,9 @@ class HilRunner:
         Raises
         ------
         BusError
-            No EPS_TorqueSensor frame within ``listen_s``.
+            No EPS_TorqueSensor frame within ``listen_s``; or EPS_TorqueReference frames
+            from another node (a second supervisor: the service would take both streams
+            and stop on their mixed AliveCounters).
         """
         counts: dict[int, int] = {}
         end = time.monotonic() + listen_s
@@ -178,6 +181,13 @@ class HilRunner:
             raise BusError(f"no EPS_TorqueSensor on the bus within {listen_s:g} s: start the "
                            "ECU or the simulator (eps-sim run) and the service "
                            "(eps-rt run --reference can)")
+        if REFERENCE_ID in counts:   # this runner has sent none yet (its echoes are skipped)
+            raise BusError(f"another node sends EPS_TorqueReference on the bus "
+                           f"({counts[REFERENCE_ID]} frames within {listen_s:g} s, before this "
+                           f"runner sent any): the service would take two references and stop "
+                           f"on their mixed counters (E2E_ERRORS); stop the other supervisor "
+                           f"(eps-sim run --scenario step_1nm_reference publishes its own: give "
+                           f"the simulator another scenario)")
         return counts
 
     def _send(self, value_nm: float, valid: int) -> None:

@@ -716,3 +716,39 @@ def test_a_probe_that_hears_the_service_but_no_ecu_asks_only_for_the_ecu(
     assert str(caught.value) == (
         "no EPS_TorqueSensor on the bus within 0.2 s, though the service's "
         "EPS_ControllerStatus is: start the ECU or the simulator (eps-sim run)")
+
+
+def test_a_probe_that_hears_another_supervisor_refuses_to_start() -> None:
+    """An ECU and the service on the bus, and another node sending EPS_TorqueReference (the
+    simulator with --scenario step_1nm_reference publishes its own step): the runner went
+    ahead, the service took both streams, rejected their mixed AliveCounters (3368 rejects
+    of 6193 over udp_multicast) and stopped on E2E_ERRORS, and the run was 'invalid:
+    service not running' (exit 4, which a bench script retries, to the same end). The probe
+    refuses it as a set-up error naming the other sender; the probe sends nothing."""
+    import uuid
+
+    import can
+
+    from eps_rt.errors import BusError
+    from eps_rt.hil import HilRunner
+
+    channel = f"hil-tworefs-{uuid.uuid4().hex}"
+    other = Packer().pack("EPS_TorqueReference", {"SteeringTorqueReference": 0.0,
+                                                  "ReferenceValid": 1})
+    with can.Bus(interface="virtual", channel=channel) as bus, _ecu_stand_in(channel), \
+            can.Bus(interface="virtual", channel=channel) as supervisor:
+        task = supervisor.send_periodic(other, 0.01)
+        try:
+            runner = HilRunner(bus, "step_1nm", spin_us=0)
+            with pytest.raises(BusError) as caught:
+                runner.probe(0.2)
+        finally:
+            task.stop()
+    assert str(caught.value).startswith(
+        "another node sends EPS_TorqueReference on the bus (")
+    assert str(caught.value).endswith(
+        " frames within 0.2 s, before this runner sent any): the service would take two "
+        "references and stop on their mixed counters (E2E_ERRORS); stop the other "
+        "supervisor (eps-sim run --scenario step_1nm_reference publishes its own: give the "
+        "simulator another scenario)")
+    assert runner.result.reference_frames == 0
