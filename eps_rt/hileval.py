@@ -38,6 +38,12 @@ STATUS_SILENCE_S = 0.050
 """Longest silence of EPS_ControllerStatus (100 Hz) in a valid run [s]: five status periods."""
 RUNNING_STATES = (1, 2)
 """EPS_ControllerStatus.State values of a closed loop: ACTIVE, DEGRADED."""
+RACK_FORCE_ID = 0x3A0
+"""EPS_RackForce (dbc/eps.dbc): the bench's load on the rack, for the rack force step."""
+PERFORMED_SHARE = 0.5
+"""A disturbance manoeuvre's run is invalid when the bench's frames show less than this share
+of its disturbance (the steering angle's step or sine amplitude, the rack force step): the
+simulator was started without the manoeuvre's scenario."""
 STALL_S = 0.010
 """Longest silence of EPS_TorqueSensor in the log that still leaves a valid run [s]: the
 service's default sensor timeout (a silence that long on the bus stops it), and at least five
@@ -58,6 +64,8 @@ class HilSeries:
         EPS_ControllerStatus frames: time [s] and State.
     steering_angle_rad : ndarray, shape (p,)
         EPS_SteeringAngle values during the manoeuvre (the bench's driver), may be empty.
+    rack_force_n : ndarray, shape (q,)
+        EPS_RackForce values during the manoeuvre (the bench's load), may be empty.
     rejected_torque_frames : int
         EPS_TorqueSensor frames the parser refused (CRC, counter, DLC, range), from the
         manoeuvre's settle time (or t = 0) on, up to the next run's in a shared log.
@@ -95,6 +103,7 @@ class HilSeries:
     settle_peak_nm: float = math.nan
     settle_end_nm: float = math.nan
     log_drops: int | None = None
+    rack_force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def drops_note(count: int) -> str:
@@ -231,8 +240,8 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     ref_v_arr = np.asarray(ref_v, dtype=float)
     rx = log.table("/can/rx")
     rx_parser = Parser(messages=["EPS_TorqueSensor", "EPS_ControllerStatus",
-                                 "EPS_SteeringAngle"])
-    torque_t, torque_v, state_t, state_v, angle_v = [], [], [], [], []
+                                 "EPS_SteeringAngle", "EPS_RackForce"])
+    torque_t, torque_v, state_t, state_v, angle_v, force_v = [], [], [], [], [], []
     settle_t, settle_v = [], []
     period_ns = float(np.median(np.diff(ref_t_arr))) if ref_t_arr.size > 1 else 1e6
     end_ns, missing_s, incomplete = _run_end(log, m, t0, period_ns, run_until_ns)
@@ -242,7 +251,7 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
     for i, (t_ns, fid, data, dlc, is_fd) in enumerate(zip(
             rx.log_time_ns.tolist(), rx["id"].tolist(), rx["data"].tolist(),
             rx["dlc"].tolist(), fd, strict=True)):
-        if (fid not in (SENSOR_ID, STATUS_ID, ANGLE_ID)
+        if (fid not in (SENSOR_ID, STATUS_ID, ANGLE_ID, RACK_FORCE_ID)
                 or not run_from_ns <= t_ns < run_until_ns):
             continue
         payload = _padded(frame_payload(data, f"{path}: /can/rx message {i}"), dlc)
@@ -258,8 +267,10 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
         elif fid == STATUS_ID:
             state_t.append(t_ns)
             state_v.append(int(frame.values["State"]))
-        else:
+        elif fid == ANGLE_ID:
             angle_v.append(frame.values["SteeringWheelAngle"])
+        else:
+            force_v.append(frame.values["RackForce"])
     # fewer than 2 torque frames (an ECU that went silent before t = 0, killed in the settle
     # time) is the silence _check_silence notes: an invalid run, not an unreadable log
     tt = np.asarray(torque_t, dtype=np.int64)
@@ -269,7 +280,8 @@ def series_from_log(path: str | Path, manoeuvre: str | None = None,
                        (np.asarray(state_t, dtype=np.int64) - t0) * 1e-9,
                        np.asarray(state_v, dtype=np.int64), np.asarray(angle_v, dtype=float),
                        rx_parser.health["EPS_TorqueSensor"].rejected,
-                       missing_s=missing_s, incomplete=incomplete)
+                       missing_s=missing_s, incomplete=incomplete,
+                       rack_force_n=np.asarray(force_v, dtype=float))
     if settle_t:
         st = np.asarray(settle_t, dtype=np.int64)
         deviation = np.abs(np.asarray(settle_v) - ref_v_arr[
@@ -382,7 +394,7 @@ def _check_run(series: HilSeries, m: Any, arm_s: float, status_gaps: bool = True
                end_s: float | None = None) -> None:
     """Note a service that was not running; ``end_s``: where the run ended [s] (default
     the manoeuvre's end)."""
-    from eps_rt.manoeuvres import DriverAngleStep
+    from eps_rt.manoeuvres import DriverAngleStep, RackForceStep, SineSteering
 
     names = ("INIT", "ACTIVE", "DEGRADED", "SAFE_STOP", "FAULT")
     if series.state.size == 0:
@@ -397,13 +409,21 @@ def _check_run(series: HilSeries, m: Any, arm_s: float, status_gaps: bool = True
             first = int(np.flatnonzero(bad)[0])
             series.notes.append(f"service not running at t = {series.state_t_s[first]:.3f} s "
                                 f"(State {names[series.state[first]]})")
-    if isinstance(m, DriverAngleStep) and series.steering_angle_rad.size:
+    # the disturbance as the bench's frames show it (none logged: a bench without them)
+    if isinstance(m, DriverAngleStep | SineSteering) and series.steering_angle_rad.size:
         seen = float(np.max(np.abs(series.steering_angle_rad)))
-        if seen < 0.5 * abs(m.amplitude_rad):
+        if seen < PERFORMED_SHARE * abs(m.amplitude_rad):
+            what = "step" if isinstance(m, DriverAngleStep) else "sine"
             series.notes.append(
                 f"the steering angle reached only {math.degrees(seen):.1f} deg of the "
-                f"{math.degrees(m.amplitude_rad):.0f} deg step: did the bench perform it? "
+                f"{math.degrees(m.amplitude_rad):.0f} deg {what}: did the bench perform it? "
                 f"(eps-sim run --scenario {m.name})")
+    if isinstance(m, RackForceStep) and series.rack_force_n.size:
+        seen = float(np.max(np.abs(series.rack_force_n)))
+        if seen < PERFORMED_SHARE * abs(m.amplitude_n):
+            series.notes.append(
+                f"the rack force reached only {seen:.0f} N of the {m.amplitude_n:.0f} N step: "
+                f"did the bench perform it? (eps-sim run --scenario {m.name})")
 
 
 def evaluate_log(path: str | Path, manoeuvre: str | None = None, *,

@@ -37,14 +37,15 @@ def _sine_response(t_s: float) -> float:
 
 def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
                killed_s: float | None = None, state=lambda t_s: 1, status_every: int = 10,
-               angle=None, reference=None, strip: bool = False) -> None:
+               angle=None, reference=None, strip: bool = False, force=None) -> None:
     """One runner's run as eps-rt hil logs it: a settle time at r(0), the reference every
     1 ms (its own Packer, as each runner has), the ECU's torque 0.3 ms after each and its
     status every 10 ms, the events with the runner's details, a 0.1 s tail of
     ReferenceValid = 0; ``killed_s``: the log of this run stops there; ``state(t)``: the
     service's EPS_ControllerStatus.State (ACTIVE throughout by default; None: no status
     frame then), sent every ``status_every`` ms; ``angle(t)``: the bench's EPS_SteeringAngle
-    [rad] with each torque frame (none by default); ``torque(t)`` None: no torque frame
+    [rad] with each torque frame (none by default), ``force(t)`` its EPS_RackForce [N]
+    likewise; ``torque(t)`` None: no torque frame
     then; ``reference(t)``: sent instead of the manoeuvre's (the runner's bug, for tests);
     ``strip``: log the ECU's payloads without their trailing zero bytes (DLC intact), as
     this version's logger did."""
@@ -77,6 +78,8 @@ def _write_run(log: LogWriter, ecu: Packer, name: str, start_ns: int, torque, *,
         if angle is not None:
             frames.append(ecu.pack("EPS_SteeringAngle", {"SteeringWheelAngle": angle(t),
                                                          "SteeringWheelVelocity": 0.0}))
+        if force is not None:
+            frames.append(ecu.pack("EPS_RackForce", {"RackForce": force(t)}))
         if k % status_every == 0 and state(t) is not None:
             frames.append(ecu.pack("EPS_ControllerStatus", {"State": state(t), "FaultCode": 0,
                                                             "LoopOverruns": 0}))
@@ -458,3 +461,40 @@ def test_an_ecu_that_went_silent_makes_the_run_invalid_not_an_error(tmp_path: Pa
         "(limit 10 ms): the ECU (or the simulator) stopped sending, or the runner "
         "or the bus stalled",
         "service not running at t = 0.310 s (State SAFE_STOP)"]
+
+
+def test_a_rack_force_step_or_steering_sine_the_bench_did_not_perform_is_noted(
+        tmp_path: Path) -> None:
+    """As for the steering step: eps-rt hil rack_force_500n or sine_steering_0.5hz_80kph
+    against a simulator started without the manoeuvre's scenario (the default hold: 0 N, 0
+    deg) was a valid run, exit 0, its figures those of an undisturbed loop. Less than half
+    the disturbance in the bench's frames makes it invalid (here 200 N of the 500 N step, 12
+    deg of the 30 deg sine); the whole of it, of either sign, does not."""
+    def quiet(t_s: float) -> float:
+        return 0.0
+
+    def step(size_n: float):
+        return lambda t: size_n if t >= 0.1 else 0.0
+
+    def sine(peak_deg: float):
+        return lambda t: math.radians(peak_deg) * math.sin(2.0 * math.pi * 0.5 * t)
+
+    small = _write_one(tmp_path / "small.mcap", name="rack_force_500n", torque=quiet,
+                       force=step(200.0))
+    assert series_from_log(small).notes == [
+        "the rack force reached only 200 N of the 500 N step: did the bench perform it? "
+        "(eps-sim run --scenario rack_force_500n)"]
+    for size_n in (500.0, -500.0):
+        whole = _write_one(tmp_path / f"whole{size_n:+.0f}.mcap", name="rack_force_500n",
+                           torque=quiet, force=step(size_n))
+        assert series_from_log(whole).notes == []
+    name = "sine_steering_0.5hz_80kph"
+    m = get_manoeuvre(name)
+    held = _write_one(tmp_path / "held.mcap", name=name, torque=m.reference_nm,
+                      angle=sine(12.0))
+    assert series_from_log(held).notes == [
+        "the steering angle reached only 12.0 deg of the 30 deg sine: did the bench perform "
+        "it? (eps-sim run --scenario sine_steering_0.5hz_80kph)"]
+    steered = _write_one(tmp_path / "steered.mcap", name=name, torque=m.reference_nm,
+                         angle=sine(-28.0))
+    assert series_from_log(steered).notes == []
