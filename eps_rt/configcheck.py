@@ -113,7 +113,8 @@ def validate_config(config: Config) -> None:
             needs, limit = repr(slope), repr(v["limits.rate_limit_nm_per_s"])
         raise ConfigError(
             f"safety.ramp_time_s = {v['safety.ramp_time_s']} s (from {src['safety.ramp_time_s']})"
-            f" needs {needs} Nm/s, above limits.rate_limit_nm_per_s = {limit}")
+            f" needs {needs} Nm/s, above limits.rate_limit_nm_per_s = {limit}"
+            f" (from {src['limits.rate_limit_nm_per_s']})")
     required = v["rt.required"]
     if "all" in required and len(required) > 1:     # rt.py would call 'all' unknown
         raise bad("rt.required", "'all' stands alone: it requires every real-time setting "

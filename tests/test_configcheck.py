@@ -142,10 +142,10 @@ def test_a_ramp_a_hair_too_steep_shows_both_slopes_apart() -> None:
     Nm/s, above limits.rate_limit_nm_per_s = 40' (both at six digits): now shown in full."""
     assert _refusal({"limits.rate_limit_nm_per_s": 39.9999999}) == (
         "safety.ramp_time_s = 0.1 s (from default) needs 40.0 Nm/s, above "
-        "limits.rate_limit_nm_per_s = 39.9999999")
+        "limits.rate_limit_nm_per_s = 39.9999999 (from flag)")
     assert _refusal({"limits.rate_limit_nm_per_s": 10.0}) == (     # apart at :g: as before
         "safety.ramp_time_s = 0.1 s (from default) needs 40 Nm/s, above "
-        "limits.rate_limit_nm_per_s = 10")
+        "limits.rate_limit_nm_per_s = 10 (from flag)")
 
 
 def test_a_dbc_without_a_stated_range_is_bounded_by_its_bits(tmp_path: Path) -> None:

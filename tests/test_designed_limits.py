@@ -126,3 +126,24 @@ def test_the_demo_runs_at_the_designed_limits(tmp_path) -> None:
     log = read_log(result.log_path)
     assert log.config["limits"] == {"torque_limit_nm": 3.5, "rate_limit_nm_per_s": 700.0}
     assert not [line for line in said if line.startswith("warning")]
+
+
+def test_a_designed_rate_limit_too_low_for_the_ramp_is_refused_naming_the_artifact(
+        tmp_path, capsys, monkeypatch) -> None:
+    # 4 Nm (default) over the 0.1 s default ramp needs 40 Nm/s; a design at 20 Nm/s made the
+    # refusal 'safety.ramp_time_s = 0.1 s (from default) needs 40 Nm/s, above
+    # limits.rate_limit_nm_per_s = 20': neither value set by the user, and nothing said the
+    # 20 came from the artifact
+    monkeypatch.delenv("EPS_RT_CONFIG", raising=False)
+    path = _artifact(tmp_path, {"rate_limit_nm_per_s": 20.0})
+    assert main(["run", "--controller", str(path), "--print-config"]) == 1
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err.splitlines() == [
+        f"error: safety.ramp_time_s = 0.1 s (from default) needs 40 Nm/s, above "
+        f"limits.rate_limit_nm_per_s = 20 (from artifact pid ({path}), design.loop_limits)"]
+    # a rate limit from a flag says so too
+    assert main(["run", "--rate-limit", "10", "--print-config"]) == 1
+    assert capsys.readouterr().err.splitlines() == [
+        "error: safety.ramp_time_s = 0.1 s (from default) needs 40 Nm/s, above "
+        "limits.rate_limit_nm_per_s = 10 (from flag)"]
