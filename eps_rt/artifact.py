@@ -148,8 +148,9 @@ def designed_limits(design: Any, source: str = "<bytes>") -> dict[str, float]:
         if key not in record:
             continue
         value = record[key]
+        if not isinstance(value, bool) and _beyond_float(value):   # not a line of its digits
+            raise ArtifactError(f"{source}: design.loop_limits.{key} = {_beyond_float(value)}")
         if (isinstance(value, bool) or not isinstance(value, int | float)
-                or (isinstance(value, int) and abs(value) > _FLOAT_MAX_INT)
                 or not (math.isfinite(value) and value > 0)):
             raise ArtifactError(f"{source}: design.loop_limits.{key} = {value!r}: must be a "
                                 f"positive, finite number")

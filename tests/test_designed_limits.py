@@ -101,7 +101,9 @@ def test_a_designed_limit_is_checked_as_a_configured_one(tmp_path) -> None:
                                 "positive, finite number"),
     ({"torque_limit_nm": True}, "design.loop_limits.torque_limit_nm = True: must be"),
     ({"rate_limit_nm_per_s": "800"}, "design.loop_limits.rate_limit_nm_per_s = '800': must"),
-    ({"rate_limit_nm_per_s": 10 ** 400}, "design.loop_limits.rate_limit_nm_per_s = 1000"),
+    # as A[0][0] or dt of 401 digits are refused (e04a89a): not a line of 401 digits
+    ({"rate_limit_nm_per_s": 10 ** 400}, "design.loop_limits.rate_limit_nm_per_s = an integer "
+                                         "of 401 digits, beyond the float64 range"),
 ])
 def test_a_bad_limits_record_refuses_the_artifact(tmp_path, capsys, monkeypatch, record,
                                                   why) -> None:
@@ -113,6 +115,7 @@ def test_a_bad_limits_record_refuses_the_artifact(tmp_path, capsys, monkeypatch,
     assert main(["run", "--controller", str(path), "--print-config"]) == 1
     out, err = capsys.readouterr()
     assert out == "" and len(err.strip().splitlines()) == 1 and why in err
+    assert len(err) < 300
 
 
 def test_the_demo_runs_at_the_designed_limits(tmp_path) -> None:
