@@ -225,8 +225,9 @@ def parse_artifact(
         See `load_artifact`.
     """
     try:
-        # decoded here: json.loads would take UTF-16 and UTF-32 bytes too (RFC 8259: UTF-8)
-        doc = json.loads(bytes(raw).decode("utf-8"))
+        # decoded here: json.loads would take UTF-16 and UTF-32 bytes too (RFC 8259: UTF-8);
+        # a leading UTF-8 BOM it took, and so does this (RFC 8259 allows a parser to)
+        doc = json.loads(bytes(raw).decode("utf-8-sig"))
     except UnicodeDecodeError as error:
         raise ArtifactError(f"{source}: not UTF-8 text ({error.reason})") from None
     except json.JSONDecodeError as error:

@@ -424,3 +424,16 @@ def test_an_artifact_in_utf16_is_refused_as_not_utf8() -> None:
     with pytest.raises(ArtifactError, match=r"^F: not UTF-8 text \("):
         parse_artifact(raw, source="F")
     assert parse_artifact(_raw(_pi_doc()), source="F").name == "pi"
+
+
+def test_an_artifact_in_utf8_with_a_byte_order_mark_still_loads() -> None:
+    # json.loads took UTF-8 bytes with a BOM (an editor's 'UTF-8 with BOM'), as RFC 8259
+    # allows; decoding as plain UTF-8 (fe906dc) made that file, and the controller.json a
+    # log attaches byte for byte from it, 'not JSON (Unexpected UTF-8 BOM ...)': a run's log
+    # that replayed before no longer did
+    raw = _raw(_pi_doc())
+    with_bom = parse_artifact(b"\xef\xbb\xbf" + raw, source="F")
+    plain = parse_artifact(raw, source="F")
+    assert with_bom.name == plain.name == "pi"
+    assert np.array_equal(with_bom.A, plain.A) and np.array_equal(with_bom.D, plain.D)
+    assert with_bom.dt_s == plain.dt_s
