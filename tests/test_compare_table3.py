@@ -129,3 +129,17 @@ def test_the_progress_counts_the_targets_met() -> None:
         ("overshoot_nm", 0.1309, False), ("rise_time_s", 0.0925, True),
         ("settling_time_s", 0.4591, False)]
     assert lines == ["pid on linear: 1/3 Table 2 targets met"]
+
+
+def test_a_bound_and_a_never_keep_their_words_beside_the_mark() -> None:
+    # a band that reaches the frequency grid's top is a lower bound ('>= 40.0'), a step that
+    # never settles 'never': with the mark beside them they read as such, not as '40.0 ok'
+    q_band = next(q for q in TABLE2 if q.figure == "bandwidth_hz")
+    comp = Comparison()
+    comp.orders["j"] = 2
+    comp.figures[("j", "linear")] = [
+        _fig("step_1nm", "settling_time_s", float("inf")),
+        Figure("frequency_response", "bandwidth_hz", 40.0, "Hz", q_band, True,
+               note="reaches the top of the frequency grid")]
+    cells = _cells(table3(comp, "linear").splitlines()[-1])
+    assert cells == ["j", "2", "-", "-", "never FAIL", "-", "-", "-", ">= 40.0 ok"]
