@@ -437,3 +437,23 @@ def test_an_artifact_in_utf8_with_a_byte_order_mark_still_loads() -> None:
     assert with_bom.name == plain.name == "pi"
     assert np.array_equal(with_bom.A, plain.A) and np.array_equal(with_bom.D, plain.D)
     assert with_bom.dt_s == plain.dt_s
+
+
+def test_a_friction_parameter_too_large_for_a_float_is_one_line_not_a_traceback(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # e04a89a refused such integers in A, B, C, D and dt; one in friction_compensation made
+    # math.isfinite raise OverflowError: eps-rt run --controller F ended in a traceback
+    from eps_rt.cli import main
+
+    doc = json.loads(resolve_artifact_path("hinf_modified_fc").read_text())
+    doc["friction_compensation"]["coulomb_torque_nm"] = 10 ** 400
+    path = tmp_path / "fc.json"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ArtifactError) as caught:
+        load_artifact(path)
+    assert str(caught.value).endswith(
+        "friction_compensation (coulomb_feedforward): 'coulomb_torque_nm' = an integer of "
+        "401 digits, beyond the float64 range")
+    assert main(["run", "--controller", str(path), "--print-config"]) == 1
+    out, err = capsys.readouterr()
+    assert out == "" and len(err.splitlines()) == 1 and "401 digits" in err
