@@ -22,9 +22,9 @@ manoeuvres have no settle time: a simulator whose scenario starts ``on_reference
 (``eps-sim run --scenario steer_step_20deg``) starts its disturbance clock on the first valid
 reference frame, which is their t = 0. After ``duration_s`` the runner withdraws the reference
 (``ReferenceValid = 0`` for ``tail_s``), so the service ramps down. A run stopped by SIGINT
-(Ctrl-C) or SIGTERM withdraws the reference the same way, logs an ``/eps/event`` of kind
+(Ctrl-C), SIGTERM or SIGHUP withdraws the reference the same way, logs an ``/eps/event`` of kind
 ``interrupted`` (detail: ``SIGINT during sine_1hz``) and then raises
-:class:`KeyboardInterrupt` (:class:`Terminated` for SIGTERM) to its caller.
+:class:`KeyboardInterrupt` (:class:`Terminated` for SIGTERM and SIGHUP) to its caller.
 
 The log is evaluated by :mod:`eps_rt.hileval` (the same code serves ``eps-rt report`` on
 a HIL log).
@@ -56,8 +56,19 @@ MAX_SETTLE_S = 60.0
 
 
 class Terminated(KeyboardInterrupt):
-    """SIGTERM during a manoeuvre: raised like Ctrl-C's KeyboardInterrupt, so the run ends
-    through the same withdrawal and the same ``interrupted`` exit of the command line."""
+    """SIGTERM (or SIGHUP: the terminal or ssh session of the run closed) during a manoeuvre:
+    raised like Ctrl-C's KeyboardInterrupt, so the run ends through the same withdrawal and
+    the same ``interrupted`` exit of the command line."""
+
+    def __init__(self, signal_name: str = "SIGTERM") -> None:
+        super().__init__(signal_name)
+        self.signal_name = signal_name
+
+
+#: The signals a run withdraws its reference for; SIGHUP's default action would end the
+#: runner with the reference still valid on the bus (the service tracking it until its
+#: timeout) and the log unfinished.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 @dataclass
@@ -224,24 +235,26 @@ class HilRunner:
             # of _interrupted (and every other user of that bus) waited for it for ever
             self._stop_signal = signum
 
-        previous = ({sig: signal.signal(sig, note) for sig in (signal.SIGINT, signal.SIGTERM)}
-                    if main else {})
+        previous = {sig: signal.signal(sig, note) for sig in STOP_SIGNALS} if main else {}
         try:
             return self._run(progress)
         except KeyboardInterrupt as stop:
-            self._interrupted("SIGTERM" if isinstance(stop, Terminated) else "SIGINT", main)
+            self._interrupted(stop.signal_name if isinstance(stop, Terminated) else "SIGINT",
+                              main)
             raise
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, signal.SIG_DFL if handler is None else handler)
 
     def _check_stop(self) -> None:
-        """Raise the signal noted since the last tick: SIGINT as KeyboardInterrupt, SIGTERM as
-        :class:`Terminated`."""
+        """Raise the signal noted since the last tick: SIGINT as KeyboardInterrupt, SIGTERM and
+        SIGHUP as :class:`Terminated`."""
         signum = self._stop_signal
         if signum is not None:
             self._stop_signal = None
-            raise Terminated() if signum == signal.SIGTERM else KeyboardInterrupt()
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt()
+            raise Terminated(signal.Signals(signum).name)
 
     def _interrupted(self, signal_name: str, main: bool) -> None:
         """Log the interruption and withdraw the reference (``ReferenceValid = 0`` for
@@ -251,8 +264,7 @@ class HilRunner:
         now_ns = _now()
         m = self.manoeuvre
         self._event(now_ns, "interrupted", f"{signal_name} during {m.name}")
-        held = ([(sig, signal.signal(sig, signal.SIG_IGN))
-                 for sig in (signal.SIGINT, signal.SIGTERM)] if main else [])
+        held = [(sig, signal.signal(sig, signal.SIG_IGN)) for sig in STOP_SIGNALS] if main else []
         try:
             period_s = self.period_ns * 1e-9
             for _ in range(max(1, round(self.tail_s / period_s))):

@@ -46,17 +46,23 @@ def sigint_raises():
 
 
 @pytest.mark.parametrize(("signum", "raised"), [(signal.SIGINT, KeyboardInterrupt),
-                                                (signal.SIGTERM, Terminated)])
+                                                (signal.SIGTERM, Terminated),
+                                                (signal.SIGHUP, Terminated)])
 def test_the_send_in_progress_completes_and_the_stop_comes_at_the_next_tick(
         sigint_raises, signum: int, raised: type) -> None:
     channel = f"hil-safepoint-{uuid.uuid4().hex}"
-    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # SIGHUP (the terminal or ssh session closed) killed the runner with the reference still
+    # valid on the bus and the log unfinished: it withdraws the reference as SIGTERM does
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM,
+                                                     signal.SIGHUP)}
     with can.Bus(interface="virtual", channel=channel) as ecu, \
             _SignalInSend(channel, signum, at=50) as bus:
         runner = HilRunner(bus, "sine_1hz", spin_us=0, tail_s=0.02, settle_s=0.0)
         with pytest.raises(raised) as stop:
             runner.run()
         assert type(stop.value) is raised
+        if raised is Terminated:
+            assert stop.value.signal_name == signal.Signals(signum).name
         parser = Parser(messages=["EPS_TorqueReference"])
         valid = []
         while (msg := ecu.recv(timeout=0.0)) is not None:

@@ -7,11 +7,14 @@ probe had started stayed behind, though a run that never started leaves no log.
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
 import uuid
 from pathlib import Path
+
+import pytest
 
 from eps_rt.cli import main as eps_rt_main
 
@@ -24,7 +27,7 @@ from eps_rt.cli import main
 probe = eps_rt.hil.HilRunner.probe
 
 def probe_terminated(self, listen_s=0.5):
-    os.kill(os.getpid(), signal.SIGTERM)
+    os.kill(os.getpid(), getattr(signal, os.environ["HIL_TEST_SIGNAL"]))
     return probe(self, listen_s)
 
 eps_rt.hil.HilRunner.probe = probe_terminated
@@ -32,11 +35,15 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-def test_sigterm_in_the_probe_is_the_interruption_and_leaves_no_log(tmp_path: Path) -> None:
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
+def test_sigterm_in_the_probe_is_the_interruption_and_leaves_no_log(tmp_path: Path,
+                                                                    name: str) -> None:
+    # SIGHUP (a closed terminal or ssh session) too: its default action left the log behind
     log = tmp_path / "hil.mcap"
     out = subprocess.run([sys.executable, "-c", _SCRIPT, "hil", "step_1nm", "-i", "virtual",
                           "-c", f"hil-term-{uuid.uuid4().hex}", "--probe", "0.2",
-                          "--log", str(log)], capture_output=True, text=True, timeout=120)
+                          "--log", str(log)], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "HIL_TEST_SIGNAL": name})
     assert out.returncode == 130, (out.returncode, out.stderr)
     assert out.stderr.strip().splitlines()[-1] == "interrupted"
     assert "Traceback" not in out.stderr
@@ -44,9 +51,9 @@ def test_sigterm_in_the_probe_is_the_interruption_and_leaves_no_log(tmp_path: Pa
 
 
 def test_the_sigterm_handler_is_restored_after_the_command(tmp_path: Path) -> None:
-    before = signal.getsignal(signal.SIGTERM)
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGHUP)}
     code = eps_rt_main(["hil", "step_1nm", "-i", "virtual", "-c",
                         f"hil-term-{uuid.uuid4().hex}", "--probe", "0.05",
                         "--log", str(tmp_path / "hil.mcap")])
     assert code == 1                       # nothing on the bus
-    assert signal.getsignal(signal.SIGTERM) is before
+    assert {sig: signal.getsignal(sig) for sig in before} == before

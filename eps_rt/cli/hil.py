@@ -28,11 +28,15 @@ before t = 0. Exit status 0: every target met; 3: a target missed;
 4: the run is invalid (service not active or silent, a stall of the bus or the runner,
 records the log writer dropped, a disturbance manoeuvre whose steering-angle step the bench
 did not perform); 1: the run could not be made (nothing on the bus, a bad value); 2: a
-malformed command line; 130: interrupted (SIGINT/SIGTERM, the log holds the run so far)."""
+malformed command line; 130: interrupted (SIGINT, SIGTERM or SIGHUP: the reference withdrawn,
+the log holds the run so far)."""
 
 
 def _say(text: str) -> None:
-    print(f"eps-rt hil: {text}", file=sys.stderr, flush=True)
+    try:
+        print(f"eps-rt hil: {text}", file=sys.stderr, flush=True)
+    except OSError:     # the terminal is gone (SIGHUP): the run and its log go on regardless
+        pass
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -64,19 +68,21 @@ def _run(args: argparse.Namespace) -> int:
     # stops the command as Ctrl-C does there: the bus shut, the log closed and, with no run
     # made, removed, exit 130 as the help says; its default action ended the process (-15)
     # and left the probe's log behind
+    # (SIGHUP, a closed terminal or ssh session, likewise)
     main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _terminated) if main else None
+    previous = ({sig: signal.signal(sig, _terminated) for sig in (signal.SIGTERM, signal.SIGHUP)}
+                if main else {})
     try:
         return _run_on_bus(args, m, log_path, settings, settle_s, cpu)
     finally:
-        if main:
-            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, signal.SIG_DFL if handler is None else handler)
 
 
 def _terminated(signum: int, frame: object) -> None:
     from eps_rt.hil import Terminated
 
-    raise Terminated
+    raise Terminated(signal.Signals(signum).name)
 
 
 def _run_on_bus(args: argparse.Namespace, m: Any, log_path: Any, settings: dict[str, Any],
