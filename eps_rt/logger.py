@@ -397,10 +397,11 @@ def writer_main(spec: Mapping[str, Any]) -> int:
     """The writer process: rings -> JSON -> MCAP until stopped or orphaned."""
     from eps_rt import mcaplog
 
-    # SIGINT/SIGTERM reach the whole process group (Ctrl-C, systemd stop, kill -TERM -PGID):
-    # the writer outlives them and finishes the file when the loop says so or dies.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # SIGINT/SIGTERM reach the whole process group (Ctrl-C, systemd stop, kill -TERM -PGID),
+    # SIGHUP too (the terminal or ssh session closed): the writer outlives them and finishes
+    # the file when the loop says so or dies.
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, signal.SIG_IGN)
     _lower_priority(spec.get("avoid_cpu"))
     rings = {name: Ring(path, _RING_FIELDS[name], capacity, create=False)
              for name, (path, capacity) in spec["rings"].items()}

@@ -30,7 +30,10 @@ class Reporter:
     def _run(self) -> None:
         while (line := self._queue.get()) is not None:
             if not self._quiet:
-                print(line, file=self._stream or sys.stderr, flush=True)
+                try:
+                    print(line, file=self._stream or sys.stderr, flush=True)
+                except OSError:     # a closed terminal (SIGHUP): the run goes on without it
+                    pass
 
     def say(self, line: str) -> None:
         self._queue.put(line)

@@ -119,7 +119,7 @@ def test_invalid_artifact_is_refused_before_any_frame(netns, tmp_path: Path) -> 
     assert recorded(record) == []
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 def test_sigterm_ramps_to_zero_inactive_and_finalises_the_log(netns, tmp_path: Path,
                                                               pi_path: str, sig: int) -> None:
     record = tmp_path / "frames.jsonl"
@@ -132,7 +132,9 @@ def test_sigterm_ramps_to_zero_inactive_and_finalises_the_log(netns, tmp_path: P
     while time.monotonic() < deadline and not any(a for _, a in commands(record)[-50:]):
         time.sleep(0.1)
     time.sleep(0.5)
-    os.killpg(service.pid, sig)                      # the group: the log writer sees it too
+    # the group: the log writer sees it too (SIGHUP, a closed terminal, reaches the
+    # foreground group so; its default action ended both with no zero command, no footer)
+    os.killpg(service.pid, sig)
     _, stderr = service.communicate(timeout=30)
     assert service.returncode == 0, stderr
     cmds = settled_commands(record, (0.0, 0))
@@ -152,6 +154,33 @@ def test_sigterm_ramps_to_zero_inactive_and_finalises_the_log(netns, tmp_path: P
     assert last["faults"] & Fault.SHUTDOWN and last["motor_torque_cmd_nm"] == 0.0
     assert last["state"] in ("SAFE_STOP", "FAULT") and last["control_active"] is False
     assert "SAFE_STOP" in stderr
+
+
+def test_sighup_with_the_terminal_gone_still_stops_cleanly(netns, tmp_path: Path,
+                                                          pi_path: str) -> None:
+    """SIGHUP because the terminal closed: the console writes then fail (EIO on a tty; here
+    EPIPE, the read ends of stdout and stderr closed first). The service still ramps to zero,
+    sends ControlActive = 0 and finishes its log, exit 0, instead of a traceback on the way."""
+    record = tmp_path / "frames.jsonl"
+    log = tmp_path / "hup.mcap"
+    start_peer(netns, record)
+    service = netns.popen([*EPS_RT, "--controller", pi_path, "--reference", "step",
+                           "--log", str(log), *bus_args(netns), "--no-rt", "--progress", "0.2"],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not any(a for _, a in commands(record)[-50:]):
+        time.sleep(0.1)
+    service.stdout.close()
+    service.stderr.close()
+    time.sleep(0.5)                                  # progress lines now fail to be written
+    os.killpg(service.pid, signal.SIGHUP)
+    assert service.wait(timeout=30) == 0
+    assert settled_commands(record, (0.0, 0))[-1] == (0.0, 0)
+    with open(log, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None
+        events = [json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/eps/event"])]
+    assert events[-1]["kind"] == "stop"
 
 
 def test_sigkill_loses_at_most_the_last_second(netns, tmp_path: Path, pi_path: str) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 from typing import Any
 
 FLAGS: dict[str, str] = {
@@ -116,6 +117,7 @@ def _run(args: argparse.Namespace) -> int:
     # a bad interface name, or udp_multicast on the host's network: refused before the log
     check_network_isolation(resolved_bus_config(args, **config.bus).get("interface"))
     reporter = Reporter(quiet=args.quiet)
+    stopped_by: list[int] = []
     log = None
     log_path = config["service.log"].replace(
         "{time}", time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()))
@@ -130,10 +132,13 @@ def _run(args: argparse.Namespace) -> int:
                               progress_s=args.progress)
 
             def on_signal(signum: int, frame: Any) -> None:
+                stopped_by.append(signum)
                 service.stop()
 
-            signal.signal(signal.SIGINT, on_signal)
-            signal.signal(signal.SIGTERM, on_signal)
+            # SIGHUP (the terminal or ssh session of a bench run closed) too: its default
+            # action ended the service mid-command, no zero command, the log unfinished
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                signal.signal(sig, on_signal)
             reporter.say(f"eps-rt: running {artifact.name} ({artifact.source}, sha256 "
                          f"{artifact.sha256[:16]}) at {config.rate_hz:g} Hz on "
                          f"{describe_bus(bus, args, **config.bus)}, reference {reference.name}"
@@ -151,7 +156,17 @@ def _run(args: argparse.Namespace) -> int:
     if log is not None:
         # after close: a writer that died in the run's last second counts its lost records
         summary["log_drops"] = log.drops
-    _print_summary(summary, log)
+
+    def console(write: Callable[[], None]) -> None:
+        """After SIGHUP the terminal is gone: the summary has nowhere to go (--summary-json
+        still has it), which is no error of the run."""
+        try:
+            write()
+        except OSError:
+            if signal.SIGHUP not in stopped_by:
+                raise
+
+    console(lambda: _print_summary(summary, log))
     if args.summary_json:
         summary["lateness_histogram_us"] = service.lateness.histogram()
         summary["compute_histogram_us"] = service.compute.histogram()
@@ -161,7 +176,7 @@ def _run(args: argparse.Namespace) -> int:
                 json.dump(summary, f, indent=1)
         except OSError as error:
             raise ConfigError(f"--summary-json {args.summary_json}: {error.strerror}") from None
-        print(f"summary: {args.summary_json}", file=sys.stderr)
+        console(lambda: print(f"summary: {args.summary_json}", file=sys.stderr))
     return 0
 
 
