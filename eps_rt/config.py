@@ -299,10 +299,12 @@ def take_designed_limits(config: Config, limits: Mapping[str, float], of: str
     A limit the config leaves at its default (no flag, environment or file sets it) becomes
     the designed one, ``limits`` (`eps_rt.artifact.designed_limits`: ``torque_limit_nm``
     [Nm], ``rate_limit_nm_per_s`` [Nm/s]), with the source ``artifact OF, design.loop_limits``,
-    and the config is checked again (a designed limit beyond the DBC's command range is
-    refused as a configured one is). A limit set explicitly wins: the bench's own setting,
-    whatever the artifact says; one above the designed value comes back as a warning line,
-    since the controller was never checked there. Returns the config and the warnings.
+    and the config is checked again (as a configured one is), when it is tighter than the
+    default. An artifact never raises a limit above the service's default by itself: the
+    default stands and a warning says how to run the design's (set the limit). A limit set
+    explicitly wins: the bench's own setting, whatever the artifact says; one above the
+    designed value comes back as a warning line, since the controller was never checked
+    there. Returns the config and the warnings.
     """
     values, sources = dict(config.values), dict(config.sources)
     warnings: list[str] = []
@@ -310,7 +312,15 @@ def take_designed_limits(config: Config, limits: Mapping[str, float], of: str
         key = f"limits.{name}"
         unit = _LIMIT_UNITS[name]
         if sources[key] == "default":
-            values[key], sources[key] = designed, f"artifact {of}, design.loop_limits"
+            if designed <= values[key]:
+                values[key], sources[key] = designed, f"artifact {of}, design.loop_limits"
+            else:
+                # a limit is the bench's protection (motor, rack, people): only a setting
+                # raises it, not the file of a controller
+                warnings.append(f"{of} was designed at {key} = {designed:g} {unit} "
+                                f"(its design.loop_limits), above the service's default "
+                                f"{values[key]:g} {unit}, which holds: set {key} to run it "
+                                f"as designed")
         elif values[key] > designed:
             given, limit = f"{values[key]:g}", f"{designed:g}"
             if given == limit:      # apart beyond six digits: the warning must show them apart

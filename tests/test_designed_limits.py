@@ -84,10 +84,11 @@ def test_an_explicit_limit_wins_and_one_above_the_design_is_warned(tmp_path, cap
 
 
 def test_a_designed_limit_is_checked_as_a_configured_one(tmp_path) -> None:
-    # the DBC's MotorTorqueRequest spans +-10 Nm: a design for 12 Nm cannot be sent
-    artifact = load_artifact(_artifact(tmp_path, {"torque_limit_nm": 12.0}))
-    with pytest.raises(ConfigError, match=r"limits.torque_limit_nm = 12\.0 \(from artifact "
-                                          r"pid \(F\), design.loop_limits\)"):
+    # a designed limit is checked as a configured one: a design for 0.0005 Nm (below one
+    # 1 mNm step of MotorTorqueRequest) cannot be sent
+    artifact = load_artifact(_artifact(tmp_path, {"torque_limit_nm": 0.0005}))
+    with pytest.raises(ConfigError, match=r"limits.torque_limit_nm = 0\.0005 \(from artifact "
+                                          r"pid \(F\), design.loop_limits\): below one step"):
         take_designed_limits(load_config({}, env={}), designed_limits(artifact.design),
                              "pid (F)")
 
@@ -150,3 +151,20 @@ def test_a_designed_rate_limit_too_low_for_the_ramp_is_refused_naming_the_artifa
     assert capsys.readouterr().err.splitlines() == [
         "error: safety.ramp_time_s = 0.1 s (from default) needs 40 Nm/s, above "
         "limits.rate_limit_nm_per_s = 10 (from flag)"]
+
+
+def test_an_artifact_never_raises_a_limit_above_the_default_by_itself(tmp_path, capsys,
+                                                                     monkeypatch) -> None:
+    # helper-63's review: a design for 10 Nm and 5000 Nm/s ran at them with no word, where
+    # the service had capped every controller at its 4 Nm and 1000 Nm/s defaults
+    monkeypatch.delenv("EPS_RT_CONFIG", raising=False)
+    path = _artifact(tmp_path, {"torque_limit_nm": 10.0, "rate_limit_nm_per_s": 500.0})
+    printed, err = _print_config(capsys, "--controller", str(path))
+    assert printed["limits"] == {"torque_limit_nm": 4.0, "rate_limit_nm_per_s": 500.0}
+    assert err.splitlines() == [
+        f"warning: pid ({path}) was designed at limits.torque_limit_nm = 10 Nm (its "
+        f"design.loop_limits), above the service's default 4 Nm, which holds: set "
+        f"limits.torque_limit_nm to run it as designed"]
+    # set, it runs as designed, with no warning
+    printed, err = _print_config(capsys, "--controller", str(path), "--torque-limit", "10")
+    assert printed["limits"]["torque_limit_nm"] == 10.0 and err == ""
