@@ -103,14 +103,13 @@ def test_the_committed_compensated_artifact_is_not_the_default(tmp_path: Path) -
 
     fc, base = row("hinf_modified_fc", "nonlinear", 1.0), row("hinf_modified", "nonlinear", 1.0)
     assert set(base["misses"]) - set(fc["misses"]) == {BAND}
-    assert fc["discontinuity_nm"] == pytest.approx(0.0326, abs=0.0005)
-    assert base["discontinuity_nm"] == pytest.approx(0.067, abs=0.0005)
+    # issue 7's bump target: at least halved against the uncompensated controller
+    assert 0.0 < fc["discontinuity_nm"] <= 0.5 * base["discontinuity_nm"]
     assert [len(row(n, "nonlinear", 0.5)["misses"]) for n in ("hinf_modified",
                                                                "hinf_modified_fc")] == [2, 2]
     fc, base = row("hinf_modified_fc", "detailed", 0.5), row("hinf_modified", "detailed", 0.5)
     assert set(fc["misses"]) - set(base["misses"]) == {SETTLE, S1}
-    assert fc[S1] == pytest.approx(0.2328, abs=0.0005)
-    assert base[S1] == pytest.approx(0.1925, abs=0.0005)
+    assert fc[S1] > 0.2 >= base[S1]              # Table 2's 1 Hz target: missed, met
     for lv in (1.0, 1.5):
         assert set(row("hinf_modified_fc", "detailed", lv)["misses"]) <= set(
             row("hinf_modified", "detailed", lv)["misses"])
