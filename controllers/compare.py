@@ -102,6 +102,18 @@ def limits_text(limits: dict[str, dict[str, float]]) -> str:
         " (as each artifact's design records)"
 
 
+def _design_file_text(design: Any) -> str:
+    """``PATH (sha256 0123...)`` of the artifact's ``design.design_file``; a record that is no
+    such object (a hand-edited artifact: it is provenance, nothing runs on it) is shown as
+    it is."""
+    made = design.get("design_file") if isinstance(design, dict) else None
+    if not made:
+        return "not recorded"
+    if not isinstance(made, dict):
+        return f"{made!r} (not a {{path, sha256}} record)"
+    return f"{made.get('path')} (sha256 {str(made.get('sha256'))[:16]})"
+
+
 def run_comparison(artifacts: dict[str, Any], p: EpsParams, dt_s: float = 1e-3,
                    models: Sequence[str] = MODELS, manoeuvres: Sequence[str] = MANOEUVRES,
                    progress: Callable[[str], None] = lambda s: None) -> Comparison:
@@ -111,11 +123,8 @@ def run_comparison(artifacts: dict[str, Any], p: EpsParams, dt_s: float = 1e-3,
         out.orders[name] = int(art.A.shape[0])
         out.limits[name] = loop_limits(getattr(art, "design", None), name)
         if getattr(art, "sha256", None):
-            made = (getattr(art, "design", None) or {}).get("design_file") or {}
-            out.files[name] = {
-                "file": str(Path(art.source).resolve()), "sha256": art.sha256,
-                "design_file": (f"{made.get('path')} (sha256 {str(made.get('sha256'))[:16]})"
-                                if made else "not recorded")}
+            out.files[name] = {"file": str(Path(art.source).resolve()), "sha256": art.sha256,
+                               "design_file": _design_file_text(art.design)}
         for model in models:
             plant = make_plant(model, p, dt_s)
             figs, series = requirement_figures(art, plant, dt_s, manoeuvres, TABLE2,

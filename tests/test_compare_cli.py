@@ -176,3 +176,21 @@ def test_a_folder_compares_every_artifact_in_it(tmp_path: Path, capsys) -> None:
     assert capsys.readouterr().err.strip().splitlines()[-1] == (
         f"error: {empty}: a folder without a controller artifact (*.json)")
     assert not (tmp_path / "cmp2").exists()
+
+
+def test_a_hand_edited_design_file_record_is_shown_not_a_traceback(tmp_path: Path) -> None:
+    # helper-63's review: design.design_file as a string (a hand-edited artifact) made
+    # compare end in AttributeError ('str' object has no attribute 'get')
+    import json
+
+    from eps_rt.resources import artifacts_dir
+
+    doc = json.loads((Path(artifacts_dir()) / "pid.json").read_text())
+    doc["design"]["design_file"] = "my_design.toml"
+    edited = tmp_path / "pid.json"
+    edited.write_text(json.dumps(doc))
+    out = tmp_path / "cmp"
+    assert main(["compare", str(edited), "--models", "linear", "--samples", "0",
+                 "--no-friction-sweep", "--out", str(out)]) == 0
+    md = (out / "compare.md").read_text()
+    assert "| 'my_design.toml' (not a {path, sha256} record) |" in md
