@@ -73,7 +73,7 @@ class FaultSpec:
         if self.kind not in FAULT_KINDS:
             raise ConfigError(f"unknown fault kind {self.kind!r} (known: {', '.join(FAULT_KINDS)})")
         if not 0.0 <= self.rate <= 1.0:
-            raise ConfigError(f"fault {self.kind}: rate = {self.rate!r} outside [0, 1]")
+            raise ConfigError(f"fault {self.kind}: rate = {self.rate!r} outside (0, 1]")
         if self.rate == 0.0:    # accepted, logged as a fault window, and never hit a frame
             raise ConfigError(f"fault {self.kind}: rate = 0 hits no frame (give a rate in "
                               "(0, 1], or leave the fault out)")

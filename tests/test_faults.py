@@ -184,7 +184,7 @@ def test_parse_fault_command_line_forms(text: str, expected: FaultSpec) -> None:
 
 @pytest.mark.parametrize(("text", "words"), [
     ("explode", ["unknown fault kind", "explode"]),
-    ("drop:rate=2", ["rate", "outside"]),
+    ("drop:rate=2", ["rate = 2.0 outside (0, 1]"]),      # 0 is refused too: not [0, 1]
     ("drop:rate=abc", ["rate", "abc"]),
     ("drop:often", ["key=value"]),
     ("drop:colour=1", ["unknown key", "colour"]),
