@@ -186,6 +186,14 @@ def open_bus(args: argparse.Namespace, **defaults: Any) -> Any:
             cause = error.__cause__ if isinstance(error, argparse.ArgumentError) else error
             cause = cause or error
             reason = str(cause) or type(cause).__name__
+            below = cause.__cause__
+            if isinstance(cause, can.CanError) and isinstance(below, OSError):
+                # 'could not create or configure socket' (udp_multicast): the OS's reason
+                reason += f" ({below.strerror or below})"
+            _free_half_made_bus(error)
+            said.records[:] = [r for r in said.records      # its __del__: the bus never was
+                               if not r.getMessage().endswith("was not properly shut down")]
+            reason += _multicast_hint(config)
             if (isinstance(cause, OSError) and cause.errno == errno.EAFNOSUPPORT
                     and config.get("interface") == "socketcan"):
                 reason += " (this kernel has no SocketCAN: load the can/vcan modules or use " \
@@ -196,6 +204,38 @@ def open_bus(args: argparse.Namespace, **defaults: Any) -> Any:
             said.records.clear()   # said in the error line: not repeated on stderr
             raise BusError(f"cannot open the CAN bus ({_describe(config)}): {reason}") \
                 from error
+
+
+def _multicast_hint(config: dict[str, Any]) -> str:
+    """For udp_multicast on a channel that is an IP address but no multicast group: say so."""
+    import ipaddress
+
+    if config.get("interface") != "udp_multicast":
+        return ""
+    try:
+        address = ipaddress.ip_address(str(config.get("channel")))
+    except ValueError:
+        return ""
+    return "" if address.is_multicast else (f": {address} is no multicast group (IPv4 "
+                                            f"224.0.0.0/4 or IPv6 ff00::/8, e.g. 239.74.163.2)")
+
+
+def _free_half_made_bus(error: BaseException) -> None:
+    """Drop the tracebacks of ``error``'s chain, so that a bus whose ``__init__`` raised is
+    freed now, while python-can's log is still collected: freed later, its ``__del__`` logs
+    '... was not properly shut down' as a second line after the refusal."""
+    import gc
+
+    seen: set[int] = set()
+    todo: list[BaseException | None] = [error]
+    while todo:
+        e = todo.pop()
+        if e is None or id(e) in seen:
+            continue
+        seen.add(id(e))
+        e.__traceback__ = None
+        todo += [e.__cause__, e.__context__]
+    gc.collect()
 
 
 class _CanWarnings(logging.Handler):

@@ -46,6 +46,26 @@ def test_udp_multicast_is_named_by_interface_and_channel(netns, command: list[st
     assert "unknown" not in start
 
 
+@pytest.mark.netns
+@pytest.mark.parametrize(("channel", "reason"), [
+    ("10.0.0.1", "could not create or configure socket (Invalid argument): 10.0.0.1 is no "
+                 "multicast group (IPv4 224.0.0.0/4 or IPv6 ff00::/8, e.g. 239.74.163.2)"),
+    ("ff02::1", "could not create or configure socket (No such device)"),
+])
+def test_a_udp_multicast_channel_that_is_no_group_is_one_line_with_its_reason(
+        netns, channel: str, reason: str) -> None:
+    # helper-62's audit: the refusal said only 'could not create or configure socket', and
+    # python-can's 'UdpMulticastBus was not properly shut down' followed as a second line
+    for module, argv in (("eps_rt.cli", ["run", "--no-rt"]), ("bench_sim.cli", ["run"])):
+        out = netns.run([sys.executable, "-m", module, *argv, "--duration", "0.05", "-i",
+                         "udp_multicast", "-c", channel], capture_output=True, text=True,
+                        timeout=60, check=False)
+        assert out.returncode == 1
+        assert out.stderr.splitlines() == [
+            f"error: cannot open the CAN bus (interface udp_multicast, channel {channel}): "
+            f"{reason}"], module
+
+
 @pytest.mark.parametrize("where", ["file", "env", "file, empty CAN_INTERFACE"])
 def test_an_unknown_interface_from_the_config_file_or_environment_is_named(
         capsys, tmp_path, monkeypatch, where: str) -> None:
