@@ -384,16 +384,25 @@ def format_value(name: str, value: float, note: str = "") -> str:
     return (">= " + text) if note else text
 
 
-def format_table(figures: Sequence[Figure], style: str = "markdown") -> str:
+def format_table(figures: Sequence[Figure], style: str = "markdown", judged: bool = True
+                 ) -> str:
     """The figures as a table: manoeuvre, figure, value, unit, target, result.
 
     ``style`` is ``"markdown"`` (a pipe table for reports) or ``"plain"`` (aligned columns for
-    a terminal).
+    a terminal). ``judged=False`` (the figures of an invalid run) puts ``not judged`` in the
+    result column of every figure with a target, instead of pass or FAIL.
     """
     head = ("manoeuvre", "figure", "value", "unit", "target", "result")
+
+    def result(f: Figure) -> str:
+        if f.passed is None:
+            return "-"
+        if not judged:
+            return "not judged"
+        return "pass" if f.passed else "FAIL"
+
     rows = [(f.manoeuvre, f.name, format_value(f.name, f.value, f.note), f.unit,
-             f.target.text if f.target else "-",
-             "-" if f.passed is None else ("pass" if f.passed else "FAIL")) for f in figures]
+             f.target.text if f.target else "-", result(f)) for f in figures]
     if style == "markdown":
         lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         lines += ["| " + " | ".join(row) + " |" for row in rows]

@@ -248,4 +248,10 @@ def test_hil_without_a_service_is_an_invalid_run_not_an_error(netns, tmp_path) -
                     capture_output=True, text=True, timeout=120, check=False)
     assert hil.returncode == 4, hil.stdout + hil.stderr
     assert "invalid run: no EPS_ControllerStatus frame" in hil.stdout
+    # its figures are shown but not judged: a pass or FAIL beside 'invalid run' read as one
+    table = hil.stdout.split("invalid run:")[0].splitlines()
+    assert table[0].split() == ["manoeuvre", "figure", "value", "unit", "target", "result"]
+    assert len(table) == 5 and all(row.endswith("not judged") for row in table[1:4])
+    assert table[4].startswith("settle time 1.000 s before t = 0 (not judged)")
+    assert "pass" not in hil.stdout and "FAIL" not in hil.stdout
     assert (tmp_path / "hil.mcap").stat().st_size > 0

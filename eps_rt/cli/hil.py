@@ -134,11 +134,12 @@ def _run_on_bus(args: argparse.Namespace, m: Any, log_path: Any, settings: dict[
          f"{result.frames_received} frames, {result.overruns} missed periods; log {log_path}")
     figures, series = evaluate_log(log_path, m.name, requirements=GOALS if args.goals
                                    else TABLE2)
-    print(format_table(figures, style="plain"))
-    if settled := settle_text(series):
-        print(settled)
     if drops and not series.log_drops:   # the log's own count is missing: a dead writer's
         series.notes.append(drops_note(drops))
+    # an invalid run's figures are shown, but a pass beside 'invalid run:' read as a result
+    print(format_table(figures, style="plain", judged=not series.notes))
+    if settled := settle_text(series):
+        print(settled)
     for note in series.notes:
         print(f"invalid run: {note}")
     if series.rejected_torque_frames:
