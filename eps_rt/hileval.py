@@ -407,8 +407,17 @@ def _check_run(series: HilSeries, m: Any, arm_s: float, status_gaps: bool = True
         bad = late & ~np.isin(series.state, RUNNING_STATES)
         if np.any(bad):
             first = int(np.flatnonzero(bad)[0])
+            stopped = np.isin(series.state, (3, 4))
+            hint = ""
+            if stopped.all():
+                # a service stopped before this run (the last run's withdrawn reference):
+                # with recovery = "never", the default, it waits for a restart
+                hint = ("; stopped through the whole manoeuvre: a service that stopped "
+                        "before it (a reference withdrawn by the last run, an ECU lost in "
+                        "the settle time) waits for a restart with recovery = never, the "
+                        "default: restart it, or run it with --recovery auto")
             series.notes.append(f"service not running at t = {series.state_t_s[first]:.3f} s "
-                                f"(State {names[series.state[first]]})")
+                                f"(State {names[series.state[first]]}){hint}")
     # the disturbance as the bench's frames show it (none logged: a bench without them)
     if isinstance(m, DriverAngleStep | SineSteering) and series.steering_angle_rad.size:
         seen = float(np.max(np.abs(series.steering_angle_rad)))

@@ -433,6 +433,12 @@ def test_payloads_logged_without_their_trailing_zero_bytes_are_padded_to_their_d
     assert np.array_equal(stripped.torque_nm, whole.torque_nm)
 
 
+STOPPED_HINT = ("; stopped through the whole manoeuvre: a service that stopped before it (a "
+                "reference withdrawn by the last run, an ECU lost in the settle time) waits "
+                "for a restart with recovery = never, the default: restart it, or run it "
+                "with --recovery auto")
+
+
 def test_an_ecu_that_went_silent_makes_the_run_invalid_not_an_error(tmp_path: Path) -> None:
     """The simulator killed during the settle time (its last torque frame at -0.05 s) or
     0.3 s into the step (its last frame answers t = 0.299 s, at 0.2993 s): the service's
@@ -454,7 +460,7 @@ def test_an_ecu_that_went_silent_makes_the_run_invalid_not_an_error(tmp_path: Pa
         "no EPS_TorqueSensor frame logged for 600 ms from t = 0.000 s to the manoeuvre's end "
         "(limit 10 ms): the ECU (or the simulator) stopped sending, or the runner "
         "or the bus stalled",
-        "service not running at t = 0.050 s (State SAFE_STOP)"]
+        "service not running at t = 0.050 s (State SAFE_STOP)" + STOPPED_HINT]
     during = _write_one(tmp_path / "during.mcap", torque=died(0.3), state=state(0.3))
     assert series_from_log(during).notes == [
         "no EPS_TorqueSensor frame logged for 301 ms from t = 0.299 s to the manoeuvre's end "
@@ -498,3 +504,17 @@ def test_a_rack_force_step_or_steering_sine_the_bench_did_not_perform_is_noted(
     steered = _write_one(tmp_path / "steered.mcap", name=name, torque=m.reference_nm,
                          angle=sine(-28.0))
     assert series_from_log(steered).notes == []
+
+
+def test_a_service_stopped_before_the_run_is_told_how_to_recover(tmp_path: Path) -> None:
+    """A second eps-rt hil against the same service: the first run withdrew its reference,
+    the service stopped (SAFE_STOP, REFERENCE_TIMEOUT) and, with recovery = "never" (the
+    default), waits for a restart. Every later run was 'service not running' (exit 4, which
+    a bench script retries, to the same end) without a word of why (helper-62's audit)."""
+    stopped = _write_one(tmp_path / "stopped.mcap", state=lambda t: 3)
+    assert series_from_log(stopped).notes == [
+        "service not running at t = 0.050 s (State SAFE_STOP)" + STOPPED_HINT]
+    # a service that stops during the run is told as before: it was running
+    during = _write_one(tmp_path / "during.mcap", state=lambda t: 3 if t >= 0.3 else 1)
+    assert series_from_log(during).notes == ["service not running at t = 0.300 s (State "
+                                             "SAFE_STOP)"]
