@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from eps_rt.errors import SPECIAL_FILE, ArtifactError, is_special_file
+from eps_rt.errors import SPECIAL_FILE, ArtifactError, beyond_float, is_special_file, shown_apart
 from eps_rt.friction import make_compensator
 from eps_rt.resources import DEFAULT_CONTROLLER, artifacts_dir, default_controller_name
 
@@ -59,7 +59,6 @@ INTEGRATOR_TOLERANCE = 1e-6
 DT_RELATIVE_TOLERANCE = 1e-9
 _REQUIRED = ("format", "name", "dt", "inputs", "outputs", "A", "B", "C", "D", "design")
 _OPTIONAL = ("friction_compensation",)
-_FLOAT_MAX_INT = int(np.finfo(np.float64).max)
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,8 +147,8 @@ def designed_limits(design: Any, source: str = "<bytes>") -> dict[str, float]:
         if key not in record:
             continue
         value = record[key]
-        if not isinstance(value, bool) and _beyond_float(value):   # not a line of its digits
-            raise ArtifactError(f"{source}: design.loop_limits.{key} = {_beyond_float(value)}")
+        if beyond_float(value):                                 # not a line of its digits
+            raise ArtifactError(f"{source}: design.loop_limits.{key} = {beyond_float(value)}")
         if (isinstance(value, bool) or not isinstance(value, int | float)
                 or not (math.isfinite(value) and value > 0)):
             raise ArtifactError(f"{source}: design.loop_limits.{key} = {value!r}: must be a "
@@ -283,30 +282,20 @@ def parse_artifact(
 def _dt(value: Any, source: str, expected_dt_s: float | None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ArtifactError(f"{source}: dt must be a number in s, got {value!r}")
-    if _beyond_float(value):
-        raise ArtifactError(f"{source}: dt = {_beyond_float(value)}")
+    if beyond_float(value):
+        raise ArtifactError(f"{source}: dt = {beyond_float(value)}")
     dt_s = float(value)
     if not math.isfinite(dt_s) or dt_s <= 0.0:
         raise ArtifactError(f"{source}: dt = {dt_s!r} s must be positive and finite")
     if expected_dt_s is not None and not (
         abs(dt_s - expected_dt_s) <= DT_RELATIVE_TOLERANCE * expected_dt_s
     ):
-        shown, loop = f"{dt_s:g}", f"{expected_dt_s:g}"
-        if shown == loop:       # apart beyond six digits: the refusal must show them apart
-            shown, loop = repr(dt_s), repr(expected_dt_s)
+        shown, loop = shown_apart(dt_s, expected_dt_s)
         raise ArtifactError(
             f"{source}: dt = {shown} s does not match the loop period {loop} s"
             f" ({1.0 / expected_dt_s:g} Hz)"
         )
     return dt_s
-
-
-def _beyond_float(number: int | float) -> str:
-    """What is wrong with a JSON integer too large for a float (json.loads keeps any size;
-    math.isfinite and float() raise OverflowError on it); '' for any other number."""
-    if isinstance(number, int) and abs(number) > _FLOAT_MAX_INT:
-        return f"an integer of {len(str(abs(number)))} digits, beyond the float64 range"
-    return ""
 
 
 def _matrix(value: Any, key: str, source: str) -> np.ndarray:
@@ -323,8 +312,8 @@ def _matrix(value: Any, key: str, source: str) -> np.ndarray:
         for j, number in enumerate(row):
             if isinstance(number, bool) or not isinstance(number, (int, float)):
                 raise ArtifactError(f"{source}: {key}[{i}][{j}] = {number!r} is not a number")
-            if _beyond_float(number):
-                raise ArtifactError(f"{source}: {key}[{i}][{j}] = {_beyond_float(number)}")
+            if beyond_float(number):
+                raise ArtifactError(f"{source}: {key}[{i}][{j}] = {beyond_float(number)}")
             if not math.isfinite(number):
                 raise ArtifactError(f"{source}: {key}[{i}][{j}] = {number!r} is not finite")
     return np.array(value, dtype=np.float64).reshape(len(value), width)

@@ -23,14 +23,13 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from eps_rt.configcheck import validate_bus, validate_config
-from eps_rt.errors import ConfigError
+from eps_rt.errors import ConfigError, beyond_float, shown_apart
 from eps_rt.rt import RtConfig
 from eps_rt.safety import SafetyConfig, parse_faults
 from eps_rt.tomlfile import load_toml
@@ -81,9 +80,6 @@ KEYS: dict[str, tuple[Any, str]] = {
 }
 """Every key: ``section.key -> (default, help)``; the default's type is the key's type."""
 
-_FLOAT_MAX_INT = int(sys.float_info.max)
-"""Largest integer a float holds; a TOML integer beyond it (any size loads) is no number."""
-
 BUS_KEYS = ("interface", "channel", "bitrate", "fd")
 BUS_ENV = {"interface": "CAN_INTERFACE", "channel": "CAN_CHANNEL", "bitrate": "CAN_BITRATE",
            "fd": "CAN_FD"}
@@ -121,9 +117,8 @@ def _coerce(key: str, value: Any, source: str) -> Any:
                 raise ConfigError(f"{where}: not a number") from None
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where}: not a number")
-        if isinstance(value, int) and abs(value) > _FLOAT_MAX_INT:  # isfinite would overflow
-            raise ConfigError(f"{where}: an integer of {len(str(abs(value)))} digits, beyond "
-                              f"the float64 range")
+        if beyond_float(value):                 # math.isfinite would overflow
+            raise ConfigError(f"{where}: {beyond_float(value)}")
         if not math.isfinite(value):
             raise ConfigError(f"{where}: not finite")
         return float(value)
@@ -322,9 +317,7 @@ def take_designed_limits(config: Config, limits: Mapping[str, float], of: str
                                 f"{values[key]:g} {unit}, which holds: set {key} to run it "
                                 f"as designed")
         elif values[key] > designed:
-            given, limit = f"{values[key]:g}", f"{designed:g}"
-            if given == limit:      # apart beyond six digits: the warning must show them apart
-                given, limit = repr(values[key]), repr(designed)
+            given, limit = shown_apart(values[key], designed)
             warnings.append(f"{key} = {given} {unit} (from {sources[key]}) is above "
                             f"the {limit} {unit} that {of} was designed and checked at "
                             f"(its design.loop_limits)")

@@ -14,7 +14,7 @@ import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
-from eps_rt.errors import ConfigError
+from eps_rt.errors import ConfigError, shown_apart
 from eps_rt.rt import default_spin_us, fifo_spin_limit_us
 
 if TYPE_CHECKING:
@@ -108,9 +108,7 @@ def validate_config(config: Config) -> None:
                                 f"longer")
     slope = v["limits.torque_limit_nm"] / v["safety.ramp_time_s"]
     if slope > v["limits.rate_limit_nm_per_s"]:
-        needs, limit = f"{slope:g}", f"{v['limits.rate_limit_nm_per_s']:g}"
-        if needs == limit:      # apart beyond six digits: the refusal must show them apart
-            needs, limit = repr(slope), repr(v["limits.rate_limit_nm_per_s"])
+        needs, limit = shown_apart(slope, v["limits.rate_limit_nm_per_s"])
         raise ConfigError(
             f"safety.ramp_time_s = {v['safety.ramp_time_s']} s (from {src['safety.ramp_time_s']})"
             f" needs {needs} Nm/s, above limits.rate_limit_nm_per_s = {limit}"

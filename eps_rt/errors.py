@@ -4,6 +4,7 @@ Every error a user can cause (bad config, bad artifact, bad log, bad frame strea
 these; the CLI prints ``error: <message>`` and exits non-zero, ``--debug`` shows the traceback.
 """
 
+import sys
 from pathlib import Path
 
 SPECIAL_FILE = "a device, FIFO or socket, not a regular file"
@@ -18,6 +19,26 @@ def is_special_file(path: str | Path) -> bool:
     """
     where = Path(path)
     return where.exists() and not where.is_dir() and not where.is_file()
+
+
+_FLOAT_MAX_INT = int(sys.float_info.max)
+
+
+def beyond_float(number: object) -> str:
+    """What is wrong with an integer too large for a float64 (JSON and TOML load integers of
+    any size; ``math.isfinite`` and ``float()`` raise OverflowError on one), in the words of a
+    refusal: ``"an integer of 401 digits, beyond the float64 range"``; ``""`` for any other
+    value, so a check reads ``if beyond_float(x): raise ...``."""
+    if isinstance(number, int) and abs(number) > _FLOAT_MAX_INT:
+        return f"an integer of {len(str(abs(number)))} digits, beyond the float64 range"
+    return ""
+
+
+def shown_apart(a: float, b: float) -> tuple[str, str]:
+    """``a`` and ``b`` as ``:g``, or in full (``repr``) where ``:g`` shows them equal: a
+    refusal that reads "needs 40 Nm/s, above ... = 40" contradicts itself."""
+    shown = f"{a:g}", f"{b:g}"
+    return (repr(a), repr(b)) if shown[0] == shown[1] else shown
 
 
 class EpsRtError(Exception):

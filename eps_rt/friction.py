@@ -38,11 +38,10 @@ transcendental, so a replay reproduces every output bit for bit on any machine.
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
-from eps_rt.errors import ArtifactError
+from eps_rt.errors import ArtifactError, beyond_float
 from eps_rt.friction_adaptation import (
     ESTIMATOR_PARAMETERS,
     GUARD_PARAMETERS,
@@ -206,10 +205,6 @@ def lowpass_gain(f_hz: float, dt_s: float) -> float:
     return wdt / (1.0 + wdt)
 
 
-_FLOAT_MAX_INT = int(sys.float_info.max)
-"""Largest integer a float holds; a JSON integer beyond it (any size loads) is no number."""
-
-
 def _parameter(spec: Mapping[str, Any], key: str, table: Mapping[str, tuple[float, bool, str]],
                kind: str) -> float:
     """One validated number of a kind's spec (ArtifactError naming the kind and key)."""
@@ -217,9 +212,8 @@ def _parameter(spec: Mapping[str, Any], key: str, table: Mapping[str, tuple[floa
     if key not in spec:
         raise ArtifactError(f"friction_compensation ({kind}): missing '{key}' ({meaning})")
     value = spec[key]
-    if type(value) is int and abs(value) > _FLOAT_MAX_INT:   # math.isfinite would overflow
-        raise ArtifactError(f"friction_compensation ({kind}): '{key}' = an integer of "
-                            f"{len(str(abs(value)))} digits, beyond the float64 range")
+    if beyond_float(value):                                   # math.isfinite would overflow
+        raise ArtifactError(f"friction_compensation ({kind}): '{key}' = {beyond_float(value)}")
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be a finite number,"
                             f" got {value!r}")
