@@ -63,6 +63,12 @@ _METHODS = ("hinf_modified", "hinf_sksT", "pid", "cascade", "lqg")
 Progress = Callable[[str], None]
 
 
+GAMMA_FACTOR = 1.2
+"""Default ``gamma_factor`` of an H-infinity table: the controller at this multiple of gamma_min."""
+GAMMA_MAX = 100.0
+"""Default ``gamma_max`` of an H-infinity table: infeasible weights above it."""
+
+
 def load_design(path: str | Path | None = None) -> dict:
     """The design settings (TOML) as a dict.
 
@@ -136,16 +142,16 @@ def continuous_controller(name: str, section: Mapping, p: EpsParams, where: str
     method = section["method"]
     if method == "hinf_modified":
         P = plants.modified_plant(p, section, where)
-        res = hinf.synthesize(P, 3, 1, gamma_factor=section.get("gamma_factor", 1.2),
-                              gamma_max=section.get("gamma_max", 100.0), name=name,
+        res = hinf.synthesize(P, 3, 1, gamma_factor=section.get("gamma_factor", GAMMA_FACTOR),
+                              gamma_max=section.get("gamma_max", GAMMA_MAX), name=name,
                               weights="w_s/w_t/w_ks, the disturbance weights w_d and the "
                                       "noise weights w_n1/w_n2")
         return res.K, {"gamma": res.gamma, "gamma_min": res.gamma_min,
                        "closed_loop_hinf_norm": res.closed_loop_norm}
     if method == "hinf_sksT":
         P = plants.sks_t_plant(p, section, where)
-        res = hinf.synthesize(P, 1, 1, gamma_factor=section.get("gamma_factor", 1.2),
-                              gamma_max=section.get("gamma_max", 100.0), name=name)
+        res = hinf.synthesize(P, 1, 1, gamma_factor=section.get("gamma_factor", GAMMA_FACTOR),
+                              gamma_max=section.get("gamma_max", GAMMA_MAX), name=name)
         k = res.K  # input e = r - y  ->  (r, y, w) = (k, -k, 0)
         K = ct.ss(k.A, np.hstack([k.B, -k.B, np.zeros_like(k.B)]), k.C,
                   np.hstack([k.D, -k.D, np.zeros_like(k.D)]))
@@ -236,7 +242,7 @@ def build_one(name: str, doc: Mapping, p: EpsParams, nonlinear_plant: Any,
     prewarp = float(red.get("prewarp_hz", 0.0)) or min(fc, 0.4 / dt)
     # gamma_min too: how far the weights are from infeasible, which gamma alone hid
     gamma_text = (f", gamma {info['gamma']:.3g} (gamma_min {info['gamma_min']:.3g} x "
-                  f"gamma_factor {float(section.get('gamma_factor', 1.2)):g})"
+                  f"gamma_factor {float(section.get('gamma_factor', GAMMA_FACTOR)):g})"
                   if "gamma" in info else "")
     progress(f"{name}: continuous controller of order {n_full}{gamma_text}, crossover "
              f"{fc:.1f} Hz ({time.perf_counter() - t0:.1f} s)")
@@ -358,7 +364,7 @@ def _with_source(text: str, section: Mapping, where: str) -> str:
         return text
     extra = ""
     if section["method"] in ("hinf_modified", "hinf_sksT") and "gamma up to" in text:
-        extra = f", gamma_max = {float(section.get('gamma_max', 100.0)):g}"
+        extra = f", gamma_max = {float(section.get('gamma_max', GAMMA_MAX)):g}"
     return f"{text}; in {where}{extra}"
 
 
