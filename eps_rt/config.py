@@ -321,10 +321,9 @@ def take_designed_limits(config: Config, limits: Mapping[str, float], of: str
             warnings.append(f"{key} = {given} {unit} (from {sources[key]}) is above "
                             f"the {limit} {unit} that {of} was designed and checked at "
                             f"(its design.loop_limits)")
-    if values == config.values:
-        return Config(values, sources, config.bus), warnings
     taken = Config(values, sources, config.bus)
-    validate_config(taken)
+    if values != config.values:         # a designed limit taken: checked as a configured one
+        validate_config(taken)
     return taken, warnings
 
 

@@ -142,7 +142,8 @@ class HilRunner:
         self.packer = Packer()
         self.start_ns: int | None = None
         self._stop_signal: int | None = None
-        """SIGINT or SIGTERM noted by :meth:`run`'s handlers, raised at the next tick."""
+        """A signal of `STOP_SIGNALS` noted by :meth:`run`'s handlers, raised at the next
+        tick."""
         self.result = HilRun(manoeuvre)
 
     def _event(self, now_ns: int, kind: str, detail: str) -> None:

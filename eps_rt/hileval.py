@@ -38,6 +38,8 @@ STATUS_SILENCE_S = 0.050
 """Longest silence of EPS_ControllerStatus (100 Hz) in a valid run [s]: five status periods."""
 RUNNING_STATES = (1, 2)
 """EPS_ControllerStatus.State values of a closed loop: ACTIVE, DEGRADED."""
+STOPPED_STATES = (3, 4)
+"""EPS_ControllerStatus.State values of a stopped service: SAFE_STOP, FAULT."""
 RACK_FORCE_ID = 0x3A0
 """EPS_RackForce (dbc/eps.dbc): the bench's load on the rack, for the rack force step."""
 PERFORMED_SHARE = 0.5
@@ -407,9 +409,8 @@ def _check_run(series: HilSeries, m: Any, arm_s: float, status_gaps: bool = True
         bad = late & ~np.isin(series.state, RUNNING_STATES)
         if np.any(bad):
             first = int(np.flatnonzero(bad)[0])
-            stopped = np.isin(series.state, (3, 4))
             hint = ""
-            if stopped.all():
+            if np.isin(series.state, STOPPED_STATES).all():
                 # a service stopped before this run (the last run's withdrawn reference):
                 # with recovery = "never", the default, it waits for a restart
                 hint = ("; stopped through the whole manoeuvre: a service that stopped "
