@@ -614,8 +614,16 @@ def test_sync_mode_runs_no_cycle_before_its_slot_when_the_ecu_sends_faster(
         summary = service.run()
         end_ns = time.monotonic_ns()
     last = service.last
-    # a sync cycle k runs no earlier than half a period before its grid deadline
-    assert service.start_ns + last.cycle * period_ns <= end_ns + period_ns // 2
+    # a sync cycle k runs no earlier than half a period before its grid deadline. --sync
+    # moves the grid: onto the first sensor frame, which comes at most the two periods of
+    # the loop's set-up margin before service.start_ns (its first deadline), then by at most
+    # SYNC_SLEW of a period per sensor-triggered cycle. Taken as start_ns + k * period, the
+    # deadline failed the test in a CI run whose first frame came 4 ms early (cycle 170, run
+    # 338.7 ms after start_ns)
+    from eps_rt.loop import SYNC_SLEW
+
+    moved_ns = 2 * period_ns + summary["cycles"] * max(1, int(period_ns * SYNC_SLEW))
+    assert service.start_ns + last.cycle * period_ns - moved_ns <= end_ns + period_ns // 2
     assert summary["cycles"] <= last.cycle + 1
     assert ecu.commands[-1] == (0.0, 0)
 
