@@ -11,6 +11,11 @@ comes more than half a period before the cycle's deadline is kept for it but doe
 slowly (an ECU clock off by up to 0.1 % stays in step). When no frame has come by the clock
 deadline plus ``service.sync_timeout_us``, or the receive fails, the cycle runs on the clock
 (a *sync fallback*, counted). Frames received while waiting are processed by that cycle.
+A logged cycle's ``t_s`` is then its wake time, and its grid deadline is ``start_ns + k *
+period`` plus the grid's move: a ``sync`` event at the first sensor-triggered cycle says how
+far the grid moved onto the ECU's phase (up to the two periods of the set-up margin), and the
+summary's ``sync_grid_moved_us`` how far in all (the slews after it add at most
+``SYNC_SLEW`` of a period per cycle).
 
 Shutdown (:meth:`Service.stop`, from SIGINT/SIGTERM or at the end of ``duration_s``): the
 core ramps the command to 0 Nm with ControlActive = 0 (at most ``safety.ramp_time_s``), the
@@ -151,6 +156,8 @@ def run_loop(service: Any, *, duration_s: float | None = None,
     ticker = Ticker(period_ns, rt_config.spin_us * 1000,
                     start_ns=time.monotonic_ns() + 2 * period_ns)
     service.start_ns = ticker.start_ns
+    grid0_ns = ticker.start_ns
+    lock_logged = False
     service.event("start", f"{cfg.rate_hz:g} Hz, controller {service.artifact.name}, "
                   f"reference {service.reference.name}" + (", sync" if sync else ""), say=False)
     if backlog:
@@ -168,6 +175,12 @@ def run_loop(service: Any, *, duration_s: float | None = None,
                 break
             if sync:
                 tick = _sync_wait(service, ticker, sync_timeout_ns, sensor_id, counters)
+                if not lock_logged and counters.get("sensor_ticks", 0):
+                    lock_logged = True
+                    service.event("sync", "grid locked to EPS_TorqueSensor, moved "
+                                  f"{(ticker.start_ns - grid0_ns) * 1e-3:+.1f} us from "
+                                  "the clock's", cycle=tick.index, now_ns=tick.wake_ns,
+                                  say=False)
             else:
                 tick = ticker.wait()
             service.cycle(tick.wake_ns, tick.index, tick.deadline_ns, tick.missed)
@@ -185,6 +198,7 @@ def run_loop(service: Any, *, duration_s: float | None = None,
     summary["rt_cpu"] = rt.cpu
     if sync:
         summary["sync_fallbacks"] = counters["sync_fallbacks"]
+        summary["sync_grid_moved_us"] = round((ticker.start_ns - grid0_ns) * 1e-3, 1)
     service.event("stop", f"{summary['cycles']} cycles, {summary['overruns']} overruns, "
                   f"state {summary['state']}", say=False)
     return summary

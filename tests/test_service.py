@@ -628,6 +628,36 @@ def test_sync_mode_runs_no_cycle_before_its_slot_when_the_ecu_sends_faster(
     assert ecu.commands[-1] == (0.0, 0)
 
 
+def test_sync_mode_logs_how_far_the_grid_moved_onto_the_ecu(artifact, tmp_path: Path) -> None:
+    """--sync moves the deadline grid onto the first sensor frame, so a cycle's t_s is not
+    cycle * dt; the log used to say nothing of the move. The ``sync`` event at the first
+    sensor-triggered cycle k says it: that cycle's wake is its new deadline, so the move is
+    t_s - k * dt exactly (from the event's own fields), and the first frame comes at most the
+    set-up's two periods early or half a period late. The summary's total differs from it
+    by the slews only (at most SYNC_SLEW of a period per cycle)."""
+    from eps_rt.loop import SYNC_SLEW
+
+    path = tmp_path / "sync.mcap"
+    cfg = _sync_config(**{"service.duration_s": 0.3})
+    log = open_log(cfg, artifact, str(path))
+    with thread_peer("sync-move", lambda bus: Service(cfg, bus, artifact, log=log),
+                     0.001) as (service, _):
+        summary = service.run()
+    assert log.close() == 0
+    with open(path, "rb") as f:
+        events = [json.loads(m.data) for _, _, m in
+                  make_reader(f).iter_messages(topics=["/eps/event"])]
+    sync = [e for e in events if e["kind"] == "sync"]
+    assert len(sync) == 1, sync
+    detail = sync[0]["detail"]
+    assert detail.startswith("grid locked to EPS_TorqueSensor, moved ")
+    moved_us = float(detail.split("moved ")[1].split(" us")[0])
+    assert moved_us == pytest.approx(sync[0]["t"] * 1e6 - sync[0]["cycle"] * 1e3, abs=0.2)
+    assert -2000.0 - 0.1 <= moved_us <= 500.0 + 0.1
+    slews_us = summary["cycles"] * max(1, int(NS * SYNC_SLEW)) * 1e-3
+    assert abs(summary["sync_grid_moved_us"] - moved_us) <= slews_us + 0.1
+
+
 def test_sync_mode_with_a_failing_receive_falls_back_to_the_clock(artifact) -> None:
     """recv raising (interface gone) in --sync: the fallback waits for the clock deadline;
     it used to run the cycle at once, so the loop spun through its cycles (and the stop
