@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -252,3 +253,31 @@ def test_the_summary_names_the_cpu_priority_and_spin_it_applied(netns, tmp_path:
     if "affinity refused" not in line:
         assert f"affinity (CPU {cpu})" in line, line
     assert "; spin 300 us" in line, line
+
+
+def test_the_summary_of_a_sync_run_says_how_it_ticked(netns, tmp_path: Path,
+                                                     pi_path: str) -> None:
+    """--sync's closing summary counts the cycles the clock ran (no sensor frame in time)
+    and says how far the deadline grid moved onto the ECU's phase; it said nothing of
+    either, so a bench engineer could not tell a --sync run that ticked on the clock
+    throughout from one that followed the ECU. The peer sends every 1 ms, so most cycles
+    run on its frames (a slot whose frame rounds to the next one runs no cycle: fewer
+    than 500 cycles on a loaded machine), and the first frame moves the grid by at most the
+    two periods the loop waits before its first deadline (early) or half a period (late),
+    plus the slews (1 us per cycle at most). A run without --sync has no such line."""
+    start_peer(netns, tmp_path / "frames.jsonl")
+    args = [*EPS_RT, "--controller", pi_path, "--reference", "step", *bus_args(netns),
+            "--duration", "0.5", "--progress", "0", "--no-rt"]
+    done = netns.run([*args, "--sync"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    (line,) = [x for x in done.stderr.splitlines() if x.startswith("sync: ")]
+    match = re.fullmatch(r"sync: (\d+) of (\d+) cycles on the clock \(no EPS_TorqueSensor in "
+                         r"time\), deadline grid moved ([+-]\d+\.\d) us onto the ECU's phase",
+                         line)
+    assert match, line
+    fallbacks, cycles, moved_us = int(match[1]), int(match[2]), float(match[3])
+    assert 100 <= cycles <= 501 and fallbacks < cycles // 2, line
+    assert -2000.0 - cycles <= moved_us <= 500.0 + cycles, line
+    plain = netns.run(args, capture_output=True, text=True, timeout=60)
+    assert plain.returncode == 0, plain.stderr
+    assert not [x for x in plain.stderr.splitlines() if x.startswith("sync")], plain.stderr

@@ -230,6 +230,10 @@ def _print_summary(summary: dict[str, Any], log: Any) -> None:
     ]
     for name, health in summary["rx"].items():
         lines.append(f"rx {name}: {health['valid']} valid, {health['rejected']} rejected")
+    if "sync_fallbacks" in summary:
+        lines.append(f"sync: {summary['sync_fallbacks']} of {summary['cycles']} cycles on the "
+                     f"clock (no EPS_TorqueSensor in time), deadline grid moved "
+                     f"{summary['sync_grid_moved_us']:+.1f} us onto the ECU's phase")
     if summary.get("own_echoes"):
         lines.append(f"own frames the bus handed back (not logged as rx): "
                      f"{summary['own_echoes']}")
