@@ -45,7 +45,14 @@ from typing import Any
 
 import numpy as np
 
-from eps_rt.errors import SPECIAL_FILE, ArtifactError, beyond_float, is_special_file, shown_apart
+from eps_rt.errors import (
+    SPECIAL_FILE,
+    ArtifactError,
+    beyond_float,
+    is_special_file,
+    shown,
+    shown_apart,
+)
 from eps_rt.friction import make_compensator
 from eps_rt.resources import DEFAULT_CONTROLLER, artifacts_dir, default_controller_name
 
@@ -151,7 +158,7 @@ def designed_limits(design: Any, source: str = "<bytes>") -> dict[str, float]:
             raise ArtifactError(f"{source}: design.loop_limits.{key} = {beyond_float(value)}")
         if (isinstance(value, bool) or not isinstance(value, int | float)
                 or not (math.isfinite(value) and value > 0)):
-            raise ArtifactError(f"{source}: design.loop_limits.{key} = {value!r}: must be a "
+            raise ArtifactError(f"{source}: design.loop_limits.{key} = {shown(value)}: must be a "
                                 f"positive, finite number")
         limits[key] = float(value)
     return limits
@@ -240,7 +247,7 @@ def parse_artifact(
     if not isinstance(doc, dict):
         raise ArtifactError(f"{source}: top level must be a JSON object")
     if doc.get("format") != FORMAT:
-        raise ArtifactError(f"{source}: format is {doc.get('format')!r}, expected {FORMAT!r}")
+        raise ArtifactError(f"{source}: format is {shown(doc.get('format'))}, expected {FORMAT!r}")
     missing = [key for key in _REQUIRED if key not in doc]
     if missing:
         raise ArtifactError(f"{source}: missing key(s) {', '.join(missing)}")
@@ -256,7 +263,8 @@ def parse_artifact(
     dt_s = _dt(doc["dt"], source, expected_dt_s)
     for key, expected in (("inputs", INPUTS), ("outputs", OUTPUTS)):
         if not isinstance(doc[key], list) or tuple(doc[key]) != expected:
-            raise ArtifactError(f"{source}: {key} are {doc[key]!r}, expected {list(expected)!r}")
+            raise ArtifactError(f"{source}: {key} are {shown(doc[key])}, "
+                                f"expected {list(expected)!r}")
     A, B, C, D = (_matrix(doc[key], key, source) for key in ("A", "B", "C", "D"))
     A, B, C, D = _check_shapes(A, B, C, D, source)
     _check_stable(A, source)
@@ -281,7 +289,7 @@ def parse_artifact(
 
 def _dt(value: Any, source: str, expected_dt_s: float | None) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ArtifactError(f"{source}: dt must be a number in s, got {value!r}")
+        raise ArtifactError(f"{source}: dt must be a number in s, got {shown(value)}")
     if beyond_float(value):
         raise ArtifactError(f"{source}: dt = {beyond_float(value)}")
     dt_s = float(value)
@@ -290,9 +298,9 @@ def _dt(value: Any, source: str, expected_dt_s: float | None) -> float:
     if expected_dt_s is not None and not (
         abs(dt_s - expected_dt_s) <= DT_RELATIVE_TOLERANCE * expected_dt_s
     ):
-        shown, loop = shown_apart(dt_s, expected_dt_s)
+        given, loop = shown_apart(dt_s, expected_dt_s)
         raise ArtifactError(
-            f"{source}: dt = {shown} s does not match the loop period {loop} s"
+            f"{source}: dt = {given} s does not match the loop period {loop} s"
             f" ({1.0 / expected_dt_s:g} Hz)"
         )
     return dt_s
@@ -311,7 +319,7 @@ def _matrix(value: Any, key: str, source: str) -> np.ndarray:
             raise ArtifactError(f"{source}: {key} row {i} has {len(row)} entries, row 0 {width}")
         for j, number in enumerate(row):
             if isinstance(number, bool) or not isinstance(number, (int, float)):
-                raise ArtifactError(f"{source}: {key}[{i}][{j}] = {number!r} is not a number")
+                raise ArtifactError(f"{source}: {key}[{i}][{j}] = {shown(number)} is not a number")
             if beyond_float(number):
                 raise ArtifactError(f"{source}: {key}[{i}][{j}] = {beyond_float(number)}")
             if not math.isfinite(number):

@@ -23,13 +23,14 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from eps_rt.configcheck import validate_bus, validate_config
-from eps_rt.errors import ConfigError, beyond_float, shown_apart
+from eps_rt.errors import ConfigError, beyond_float, shown, shown_apart
 from eps_rt.rt import RtConfig
 from eps_rt.safety import SafetyConfig, parse_faults
 from eps_rt.tomlfile import load_toml
@@ -91,7 +92,7 @@ def env_name(key: str) -> str:
 def _coerce(key: str, value: Any, source: str) -> Any:
     """Value of ``key`` in the default's type; strings (env, --set) are parsed."""
     default = KEYS[key][0]
-    where = f"{key} = {value!r} (from {source})"
+    where = f"{key} = {shown(value)} (from {source})"       # 400 digits: by their length
     if isinstance(default, bool):
         if isinstance(value, bool):
             return value
@@ -104,21 +105,26 @@ def _coerce(key: str, value: Any, source: str) -> Any:
         if isinstance(value, str):
             try:
                 value = int(value.strip())
-            except ValueError:
-                raise ConfigError(f"{where}: not an integer") from None
+            except ValueError as error:
+                # the digits of an integer longer than int_max_str_digits are not "not one"
+                why = (f"more digits than the {sys.get_int_max_str_digits()} Python reads"
+                       if "digits" in str(error) else "not an integer")
+                raise ConfigError(f"{where}: {why}") from None
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where}: not an integer")
         return value
     if isinstance(default, float):
         if isinstance(value, str):
             try:
-                value = float(value.strip())
+                text, value = value, float(value.strip())
             except ValueError:
                 raise ConfigError(f"{where}: not a number") from None
+            if math.isinf(value) and "inf" not in text.lower():     # 400 digits, not "inf"
+                raise ConfigError(f"{where}: beyond the float64 range")
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"{where}: not a number")
         if beyond_float(value):                 # math.isfinite would overflow
-            raise ConfigError(f"{where}: {beyond_float(value)}")
+            raise ConfigError(f"{where}: beyond the float64 range")   # `where` says its digits
         if not math.isfinite(value):
             raise ConfigError(f"{where}: not finite")
         return float(value)

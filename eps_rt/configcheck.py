@@ -14,7 +14,7 @@ import math
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
-from eps_rt.errors import ConfigError, shown_apart
+from eps_rt.errors import ConfigError, shown, shown_apart
 from eps_rt.rt import default_spin_us, fifo_spin_limit_us
 
 if TYPE_CHECKING:
@@ -43,7 +43,7 @@ def validate_bus(bus: Mapping[str, Any], file: Any) -> None:
         kind, what = expected[key]
         bad_type = (isinstance(value, bool) and kind is not bool) or not isinstance(value, kind)
         if bad_type or (key == "bitrate" and value <= 0):
-            raise ConfigError(f"bus.{key} = {value!r} (from file {file}): must be {what}")
+            raise ConfigError(f"bus.{key} = {shown(value)} (from file {file}): must be {what}")
 
 
 def validate_config(config: Config) -> None:
@@ -52,7 +52,7 @@ def validate_config(config: Config) -> None:
     v, src = config.values, config.sources
 
     def bad(key: str, why: str) -> ConfigError:
-        return ConfigError(f"{key} = {v[key]!r} (from {src[key]}): {why}")
+        return ConfigError(f"{key} = {shown(v[key])} (from {src[key]}): {why}")
 
     if not 500.0 <= v["service.rate_hz"] <= 2000.0:
         raise bad("service.rate_hz", "must be within 500..2000 Hz")
@@ -129,18 +129,24 @@ def _with_source(error: ConfigError, v: Mapping[str, Any], src: Mapping[str, str
                  ) -> ConfigError:
     """A refusal of `SafetyConfig`, `RtConfig` or `parse_faults` ("safety.stale_ticks = 0:
     ...", "rt.required: unknown setting ...") with the value's source after it, as the
-    other refusals of the config say it."""
+    other refusals of the config say it, and every value it names shown as `shown` shows it
+    (those classes write ``{value}``: a long integer in all its digits)."""
     text = str(error)
     for key in sorted(src, key=len, reverse=True):
-        value = f" = {v[key]!r}"
         rest = text[len(key):]
         if not text.startswith(key):
             continue
-        if rest.startswith(value):
-            rest = rest[len(value):]
-        elif not rest.startswith(":"):
-            continue
-        return ConfigError(f"{key}{value} (from {src[key]}){rest}")
+        for value in (f" = {v[key]!r}", f" = {v[key]}"):
+            if rest.startswith(value):
+                rest = rest[len(value):]
+                break
+        else:
+            if not rest.startswith(":"):
+                continue
+        for other in sorted(src, key=len, reverse=True):    # "exceeds safety.timeout_ticks = N"
+            if isinstance(v[other], int) and shown(v[other]) != repr(v[other]):
+                rest = rest.replace(f"{other} = {v[other]}", f"{other} = {shown(v[other])}")
+        return ConfigError(f"{key} = {shown(v[key])} (from {src[key]}){rest}")
     return error
 
 
@@ -203,7 +209,7 @@ def _validate_rt_required(config: Config) -> None:
           "mlockall": v["rt.mlockall"], "timer_slack": v["rt.timer_slack_ns"] != 0,
           "gc": v["rt.gc_freeze"]}
     required = v["rt.required"]
-    where = f"rt.required = {required!r} (from {src['rt.required']})"
+    where = f"rt.required = {shown(required)} (from {src['rt.required']})"
     if required == ["all"]:
         if not any(on.values()):
             raise ConfigError(f"{where}: every real-time setting is off, so nothing could be "
@@ -212,5 +218,5 @@ def _validate_rt_required(config: Config) -> None:
     for name in required:
         key = RT_SWITCHES[name]
         if not on[name]:
-            raise ConfigError(f"{where}: requires {name}, but {key} = {v[key]!r} (from "
+            raise ConfigError(f"{where}: requires {name}, but {key} = {shown(v[key])} (from "
                               f"{src[key]}) turns it off")

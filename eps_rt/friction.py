@@ -41,7 +41,7 @@ import math
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
-from eps_rt.errors import ArtifactError, beyond_float
+from eps_rt.errors import ArtifactError, beyond_float, shown
 from eps_rt.friction_adaptation import (
     ESTIMATOR_PARAMETERS,
     GUARD_PARAMETERS,
@@ -130,7 +130,8 @@ def make_compensator(spec: Mapping[str, Any] | None, dt_s: float) -> FrictionCom
     factory = KINDS.get(kind)
     if factory is None:
         known = ", ".join(sorted(KINDS)) or "none yet"
-        raise ArtifactError(f"unsupported friction_compensation kind {kind!r} (supported: {known})")
+        raise ArtifactError(f"unsupported friction_compensation kind {shown(kind)} "
+                            f"(supported: {known})")
     return factory(spec, dt_s)
 
 
@@ -216,11 +217,11 @@ def _parameter(spec: Mapping[str, Any], key: str, table: Mapping[str, tuple[floa
         raise ArtifactError(f"friction_compensation ({kind}): '{key}' = {beyond_float(value)}")
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be a finite number,"
-                            f" got {value!r}")
+                            f" got {shown(value)}")
     if value < low or (value == low and not inclusive):
         relation = ">=" if inclusive else ">"
         raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be {relation}"
-                            f" {low:g}, got {value!r}")
+                            f" {low:g}, got {shown(value)}")
     return float(value)
 
 
@@ -234,7 +235,7 @@ def _optional_parameters(spec: Mapping[str, Any], kind: str) -> dict[str, float]
         v[key] = _parameter(spec, key, {key: (low, inclusive, meaning)}, kind)
         if high is not None and v[key] > high:
             raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be <= {high:g},"
-                                f" got {spec[key]!r}")
+                                f" got {shown(spec[key])}")
     for key in _INTEGER_KEYS:
         if v[key] != int(v[key]):
             raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be an integer,"

@@ -457,3 +457,45 @@ def test_a_friction_parameter_too_large_for_a_float_is_one_line_not_a_traceback(
     assert main(["run", "--controller", str(path), "--print-config"]) == 1
     out, err = capsys.readouterr()
     assert out == "" and len(err.splitlines()) == 1 and "401 digits" in err
+
+
+_LONG = 10 ** 100           # 101 digits: within the float range, so no beyond_float refusal
+
+
+def _with_friction(key: str, value: object) -> dict:
+    doc = json.loads(resolve_artifact_path("hinf_modified_fc").read_text())
+    doc["friction_compensation"][key] = value
+    return doc
+
+
+@pytest.mark.parametrize(("doc", "message"), [
+    (_mutated(design={"method": "PI", "loop_limits": {"torque_limit_nm": -_LONG}}),
+     "design.loop_limits.torque_limit_nm = a negative integer of 101 digits: must be a "
+     "positive, finite number"),
+    (_mutated(inputs=[10 ** 400, "torque_nm", "rotor_velocity_radps"]),
+     "inputs are [an integer of 401 digits, 'torque_nm', 'rotor_velocity_radps'], expected "
+     "['torque_ref_nm', 'torque_nm', 'rotor_velocity_radps']"),
+    (_mutated(format=10 ** 400),
+     "format is an integer of 401 digits, expected 'eps-rt-controller/1'"),
+    (_mutated(dt="1" + "0" * 400), "dt must be a number in s, got a text of 401 digits"),
+    (_mutated(A=[["1" + "0" * 400]]), "A[0][0] = a text of 401 digits is not a number"),
+    (_with_friction("coulomb_torque_nm", -_LONG),
+     "friction_compensation (coulomb_feedforward): 'coulomb_torque_nm' must be >= 0, got a "
+     "negative integer of 101 digits"),
+    (_with_friction("kind", "1" + "0" * 400),
+     "unsupported friction_compensation kind a text of 401 digits (supported: "
+     "coulomb_feedforward, disturbance_observer)"),
+])
+def test_a_long_integer_in_a_refusal_is_shown_by_its_length(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], doc: dict, message: str) -> None:
+    """An artifact's refusal that echoed a long number printed all its digits (a 101-digit
+    negative torque limit, a 401-digit input name): a line hundreds of columns wide that hid
+    the key and the reason. The number is now said by its length, through 'eps-rt run'."""
+    from eps_rt.cli import main
+
+    path = tmp_path / "long.json"
+    path.write_text(json.dumps(doc))
+    assert main(["run", "--controller", str(path), "--print-config"]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == f"error: {path}: {message}\n"

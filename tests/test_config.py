@@ -406,8 +406,64 @@ def test_a_toml_integer_beyond_the_float_range_is_a_one_line_refusal(
     assert main(["run", "--config", str(path), "--print-config"]) == 1
     captured = capsys.readouterr()
     assert captured.out == ""
-    assert captured.err == (f"error: {key} = {digits} (from file {path}): an integer of 401 "
-                            f"digits, beyond the float64 range\n")
+    negative = "a negative" if digits.startswith("-") else "an"
+    assert captured.err == (f"error: {key} = {negative} integer of 401 digits (from file "
+                            f"{path}): beyond the float64 range\n")
+
+
+LONG = "1" + "0" * 400          # 401 digits
+
+
+@pytest.mark.parametrize(("args", "env", "message"), [
+    # a cross-key refusal of SafetyConfig (which writes the value in all its digits)
+    (["--set", f"safety.stale_ticks={LONG}"], {},
+     "safety.stale_ticks = an integer of 401 digits (from flag) exceeds safety.timeout_ticks "
+     "= 10"),
+    (["--set", f"safety.stale_ticks={LONG}0", "--set", f"safety.timeout_ticks={LONG}"], {},
+     "safety.stale_ticks = an integer of 402 digits (from flag) exceeds safety.timeout_ticks "
+     "= an integer of 401 digits"),
+    (["--set", f"rt.priority={LONG}"], {},            # a refusal of RtConfig
+     "rt.priority = an integer of 401 digits (from flag): must be within 1..99"),
+    (["--set", f"log.ring_cycles=-{LONG}"], {},       # a range of configcheck
+     "log.ring_cycles = a negative integer of 401 digits (from flag): must be within "
+     "256..4194304"),
+    (["--set", f"service.sync={LONG}"], {},           # a text that is no boolean
+     "service.sync = a text of 401 digits (from flag): not a boolean (true/false)"),
+    (["--set", f"service.rate_hz={LONG}"], {},        # float('1000...0') is inf, no 'inf'
+     "service.rate_hz = a text of 401 digits (from flag): beyond the float64 range"),
+    ([], {"EPS_RT_SAFETY_STALE_TICKS": "1" + "0" * 5000},
+     "safety.stale_ticks = a text of 5001 digits (from env EPS_RT_SAFETY_STALE_TICKS): more "
+     "digits than the 4300 Python reads"),
+    # 20 digits (2**64 has 20) are still shown as they are
+    (["--set", f"log.ring_frames={2 ** 64}"], {},
+     f"log.ring_frames = {2 ** 64} (from flag): must be within 256..4194304"),
+])
+def test_a_long_integer_in_a_refusal_is_shown_by_its_length(
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, args: list[str],
+        env: dict[str, str], message: str) -> None:
+    """A refusal of a 400-digit value printed all its digits, on one line hundreds of columns
+    wide ('safety.stale_ticks = 1000...0 (from file F) exceeds safety.timeout_ticks = 10'):
+    the key and the reason lost in a terminal. The value is now said by its length."""
+    from eps_rt.cli import main
+
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    assert main(["run", "--print-config", *args]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == f"error: {message}\n"
+
+
+def test_a_long_integer_of_a_config_file_is_shown_by_its_length(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from eps_rt.cli import main
+
+    path = write(tmp_path, f"[safety]\nstale_ticks = {LONG}\n")
+    assert main(["run", "--config", str(path), "--print-config"]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == (f"error: safety.stale_ticks = an integer of 401 digits (from file "
+                            f"{path}) exceeds safety.timeout_ticks = 10\n")
 
 
 def test_an_explicit_limit_equal_to_the_designed_one_is_no_warning() -> None:
