@@ -34,6 +34,11 @@ MAX_RECOVERY_S = 300.0
 errors); a wait of more than a few minutes is no automatic recovery any more, and whoever wants
 none says ``safety.recovery = "never"``."""
 
+MAX_CPU = 2 ** 31 - 2
+"""Largest ``rt.cpu`` os.sched_setaffinity takes (it raises OverflowError above INT_MAX - 1)."""
+MAX_TIMER_SLACK_NS = 2 ** 64 - 1
+"""Largest ``rt.timer_slack_ns`` prctl(PR_SET_TIMERSLACK) takes (an unsigned long)."""
+
 
 def validate_bus(bus: Mapping[str, Any], file: Any) -> None:
     """Types of the ``[bus]`` keys of a config file (python-can would pass them on unchecked)."""
@@ -89,6 +94,11 @@ def validate_config(config: Config) -> None:
     for key in ("log.ring_cycles", "log.ring_frames"):
         if not 256 <= v[key] <= 1 << 22:
             raise bad(key, "must be within 256..4194304")
+    if v["rt.cpu"] > MAX_CPU:           # os.sched_setaffinity: OverflowError, a traceback
+        raise bad("rt.cpu", f"no CPU number (sched_setaffinity takes up to {MAX_CPU})")
+    if v["rt.timer_slack_ns"] > MAX_TIMER_SLACK_NS:  # ctypes.c_ulong would wrap it, 2**64 to 0
+        raise bad("rt.timer_slack_ns", f"must be <= {MAX_TIMER_SLACK_NS} ns (prctl's unsigned "
+                                       f"long)")
     if v["rt.spin_us"] < -1:
         raise bad("rt.spin_us", "must be >= 0 us, or -1 for the default (45 % of the period, "
                                 "at most 450 us)")

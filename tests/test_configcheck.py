@@ -210,3 +210,23 @@ def test_a_torque_limit_below_one_command_step_is_refused(limit: float) -> None:
         f"command would be 0 Nm")
     assert load_config({"limits.torque_limit_nm": 0.001}, env={})[
         "limits.torque_limit_nm"] == 0.001
+
+
+@pytest.mark.parametrize(("key", "largest", "message"), [
+    ("rt.cpu", 2 ** 31 - 2, "no CPU number (sched_setaffinity takes up to 2147483646)"),
+    ("rt.timer_slack_ns", 2 ** 64 - 1,
+     "must be <= 18446744073709551615 ns (prctl's unsigned long)"),
+])
+def test_a_cpu_or_timer_slack_the_os_call_cannot_take_is_refused(
+        capsys: pytest.CaptureFixture[str], key: str, largest: int, message: str) -> None:
+    """rt.cpu = 2**31 passed the config and ended 'eps-rt run' in a traceback (OverflowError
+    'CPU number too large' of os.sched_setaffinity); rt.timer_slack_ns = 2**64 passed too and
+    ctypes.c_ulong wrapped it to 0, which prctl takes as 'the default slack', reported as
+    applied. Both are refused before the run now; the largest value the call takes passes."""
+    from eps_rt.cli import main
+
+    assert load_config({key: largest}, env={})[key] == largest
+    assert main(["run", "--print-config", "--set", f"{key}={largest + 1}"]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == f"error: {key} = {largest + 1} (from flag): {message}\n"
