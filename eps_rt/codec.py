@@ -320,8 +320,9 @@ class Parser:
     db : cantools.database.Database, optional
         The contract; default `load_dbc()`.
     messages : iterable of str, optional
-        Messages this receiver subscribes to; default every message of the DBC. Frames of other
-        DBC messages are counted in ``bus_health.ignored`` and return None.
+        Messages this receiver subscribes to, at least one (CodecError, a ValueError, if none:
+        `can_valid` would be True with nothing received); default every message of the DBC.
+        Frames of other DBC messages are counted in ``bus_health.ignored`` and return None.
     timeouts_ns : mapping of str to int, optional
         Maximum sample age per message for `is_fresh`/`can_valid`; default 10 x the DBC's
         ``GenMsgCycleTime`` (10 ms for the 1 ms frames), 100 ms where the DBC gives none.
@@ -350,6 +351,12 @@ class Parser:
         unknown = [n for n in names if n not in all_specs]
         if unknown:
             raise CodecError(f"unknown CAN message(s) {', '.join(unknown)} (not in the DBC)")
+        if not names:
+            # can_valid() is all() of nothing, True for ever: a receiver that never heard a
+            # frame would call its inputs valid
+            raise CodecError("a Parser needs at least one message to subscribe to ("
+                             + ("messages is empty" if messages is not None else
+                                "the DBC has none") + "): with none, can_valid() is always True")
         if not 1 <= max_counter_jump < COUNTER_MODULO:
             raise CodecError(f"max_counter_jump = {max_counter_jump!r} outside [1, 15]")
         self.max_counter_jump = max_counter_jump

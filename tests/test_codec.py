@@ -529,3 +529,23 @@ def test_a_counter_in_the_high_nibble_of_its_byte_is_read_there(tmp_path: Path) 
     assert parser.feed(packer.pack(SENSOR, {"TorsionBarTorque": 0.5, "TorqueSensorStatus": 2},
                                    counter=5), 19) is None
     assert (health.counter_repeats, health.counter_jumps, health.lost_frames) == (1, 1, 3)
+
+
+def test_a_parser_that_subscribes_to_nothing_is_refused(tmp_path: Path) -> None:
+    """Parser(messages=[]) subscribed to nothing, and its can_valid() (all() of no message) was
+    True for ever: a receiver that had never heard a frame called its inputs valid. A DBC
+    without messages made the same parser by default. Both are refused, as a ValueError."""
+    with pytest.raises(ValueError, match=r"^a Parser needs at least one message to subscribe "
+                                         r"to \(messages is empty\): with none, can_valid\(\) "
+                                         r"is always True$"):
+        Parser(messages=[])
+    with pytest.raises(CodecError, match=r"\(messages is empty\)"):
+        Parser(messages=iter(()))
+    empty = tmp_path / "empty.dbc"
+    empty.write_text('VERSION ""\n\nBU_: ECU\n')
+    with pytest.raises(CodecError, match=r"^a Parser needs at least one message to subscribe "
+                                         r"to \(the DBC has none\)"):
+        Parser(load_dbc(empty))
+    # one message is enough, and it is not valid before its first frame
+    parser = Parser(messages=[SENSOR])
+    assert parser.messages == (SENSOR,) and not parser.can_valid(0)
