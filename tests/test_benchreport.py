@@ -161,3 +161,125 @@ def test_a_figure_just_over_its_target_does_not_read_as_the_target() -> None:
     at = PhaseResult("service", _stats([5.0] * 9_850 + [50.0] * 150), missed=0).row()
     assert target_line("p99_us", *targets_check(at)["p99_us"], at) == (
         "target wake-up lateness p99: 50 us (target <= 50 us): met")
+
+
+# --------------------------------------------------------------------------------------
+# The picture (plot_distributions): what each panel draws, read back from the Figure
+# --------------------------------------------------------------------------------------
+
+_FIGURES: list = []
+
+
+def _keep(figure) -> None:
+    """matplotlib's ``figure.hooks`` callable: each figure pyplot makes, kept to be read."""
+    _FIGURES.append(figure)
+
+
+def _drawn(results: list[PhaseResult], tmp_path, title: str = "bench t"):
+    """The Figure plot_distributions drew (and wrote: the PNG exists)."""
+    import matplotlib
+
+    from eps_rt.benchreport import plot_distributions
+
+    _FIGURES.clear()
+    with matplotlib.rc_context({"figure.hooks": [f"{__name__}:_keep"]}):
+        path = plot_distributions(results, str(tmp_path / "bench.png"), title)
+    assert (tmp_path / "bench.png").stat().st_size > 0 and path == str(tmp_path / "bench.png")
+    assert len(_FIGURES) == 1
+    return _FIGURES[0]
+
+
+def _curves(ax) -> list[tuple[str, list[float], list[float], str]]:
+    """(label, x, y, colour) of each exceedance curve (a post step) of an axes."""
+    from matplotlib.colors import to_hex
+
+    return [(line.get_label(), list(line.get_xdata()), list(line.get_ydata()),
+             to_hex(line.get_color())) for line in ax.get_lines()
+            if line.get_drawstyle() == "steps-post"]
+
+
+def _marks(ax) -> list[tuple[str, float, float]]:
+    """(label, x, share) of each target mark (a triangle) of an axes."""
+    return [(line.get_label(), float(line.get_xdata()[0]), float(line.get_ydata()[0]))
+            for line in ax.get_lines() if line.get_marker() == "v"]
+
+
+def _share(x_us: range, runs: list[tuple[int, float]]) -> list[float]:
+    """The exceedance by hand: ``runs`` of (last bin x, share up to it)."""
+    out = []
+    for x in x_us:
+        out.append(next(share for last, share in runs if x <= last))
+    return out
+
+
+def _bench_phases() -> list[PhaseResult]:
+    # service: 90 cycles at 3 us, 9 at 40 us, one at 700 us late; compute 80 at 20, 20 at 60 us
+    service = PhaseResult("service", _stats([3.2] * 90 + [40.5] * 9 + [700.0]), missed=3,
+                          compute=_stats([20.3] * 80 + [60.4] * 20), log_drops=0)
+    c = PhaseResult("c", _stats([1.5] * 50 + [10.2] * 50), missed=0)
+    quiet = PhaseResult("sleep", _stats([0.4] * 10), missed=0)   # all below 1 us: no curve
+    return [service, c, quiet]
+
+
+def test_the_lateness_panel_draws_each_phases_exceedance_and_the_two_targets(tmp_path) -> None:
+    """The picture's curves and marks against the phases given: a panel that drew another
+    phase's histogram, the compute instead of the lateness, a target at the wrong share
+    (p99.9 at 1 % was a surviving mutant) or lost a phase's missed count passed before."""
+    figure = _drawn(_bench_phases(), tmp_path, "eps-rt bench, 1000 Hz")
+    assert figure.get_suptitle() == "eps-rt bench, 1000 Hz"
+    late = figure.axes[0]
+    assert late.get_title() == "wake-up lateness"
+    assert late.get_xlabel() == "lateness [us] (1 us bins)"
+    assert late.get_ylabel() == "share of cycles at least x"
+    assert (late.get_xscale(), late.get_yscale()) == ("log", "log")
+    curves = _curves(late)
+    assert [label for label, *_ in curves] == ["eps-rt run, logging on (3 missed)",
+                                               "C clock_nanosleep loop"]
+    (_, x0, y0, colour0), (_, x1, y1, colour1) = curves
+    assert x0 == list(range(1, 701))
+    assert y0 == _share(range(1, 701), [(3, 1.0), (40, 0.1), (700, 0.01)])
+    assert x1 == list(range(1, 11)) and y1 == _share(range(1, 11), [(1, 1.0), (10, 0.5)])
+    assert (colour0, colour1) == ("#1f77b4", "#ff7f0e")          # C0, C1: one per phase
+    assert _marks(late) == [("target p99 <= 50 us", 50.0, 0.01),
+                            ("target p99.9 <= 500 us", 500.0, 0.001)]
+    dotted = sorted(float(line.get_xdata()[0]) for line in late.get_lines()
+                    if line.get_linestyle() == ":")
+    assert dotted == [50.0, 500.0]
+    # the lowest share shown (a target's, 0.1 %) stays inside the axes, a third above the floor
+    assert late.get_ylim() == (0.001 / 3, 1.5)
+    legend = [text.get_text() for text in late.get_legend().get_texts()]
+    assert legend == ["eps-rt run, logging on (3 missed)", "C clock_nanosleep loop",
+                      "target p99 <= 50 us", "target p99.9 <= 500 us"]
+
+
+def test_the_compute_panel_draws_only_the_phases_that_measured_compute(tmp_path) -> None:
+    figure = _drawn(_bench_phases(), tmp_path)
+    assert len(figure.axes) == 2
+    compute = figure.axes[1]
+    assert compute.get_title() == "per-cycle compute (eps-rt run)"
+    assert compute.get_xlabel() == "compute [us] (1 us bins)"
+    assert (compute.get_xscale(), compute.get_yscale()) == ("log", "log")
+    # the service's compute histogram, labelled without the missed count (a lateness figure)
+    ((label, x, y, _),) = _curves(compute)
+    assert label == "eps-rt run, logging on"
+    assert x == list(range(1, 61)) and y == _share(range(1, 61), [(20, 1.0), (60, 0.2)])
+    assert _marks(compute) == [("target p99 <= 100 us", 100.0, 0.01)]
+    assert compute.get_ylim() == (0.01 / 3, 1.5)
+
+
+def test_without_compute_there_is_one_panel_and_the_sim_phase_names_its_lateness(
+        tmp_path) -> None:
+    sim = PhaseResult("sim", _stats([5.0] * 20 + [100.0] * 2), missed=0)
+    c = PhaseResult("c", _stats([2.0] * 1000 + [3000.0]), missed=1)
+    figure = _drawn([c, sim], tmp_path)
+    assert len(figure.axes) == 1
+    (late,) = figure.axes
+    assert late.get_title() == "wake-up lateness (sim: send lateness)"
+    curves = _curves(late)
+    assert [label for label, *_ in curves] == ["C clock_nanosleep loop (1 missed)",
+                                               "eps-sim run, send (peer)"]
+    assert curves[0][1][-1] == 3000 and curves[0][2][-1] == 1 / 1001
+    assert curves[1][1] == list(range(1, 101))
+    assert curves[1][2] == _share(range(1, 101), [(5, 1.0), (100, 2 / 22)])
+    # the floor follows the lowest curve where it lies below every target
+    assert late.get_ylim() == ((1 / 1001) / 3, 1.5)
