@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from eps_rt.errors import ModelError
+from eps_rt.errors import ModelError, beyond_float, shown
 from eps_rt.tomlfile import load_toml
 
 DEFAULT_PARAMS_PATH = Path(__file__).with_name("data") / "eps_default.toml"
@@ -145,16 +145,22 @@ def params_from_mapping(values: dict, source: str = "parameters") -> EpsParams:
     for name, value in values.items():
         if name in ("name", "description"):
             if not isinstance(value, str):
-                raise ModelError(f"{source}: '{name}' must be a string, got {value!r}")
+                raise ModelError(f"{source}: '{name}' must be a string, got {shown(value)}")
             clean[name] = value
         elif name in _TUPLE_FIELDS:
             if not isinstance(value, list | tuple) or not all(
                     isinstance(v, int | float) and not isinstance(v, bool) for v in value):
-                raise ModelError(f"{source}: '{name}' must be a list of numbers, got {value!r}")
+                raise ModelError(f"{source}: '{name}' must be a list of numbers, got "
+                                 f"{shown(value)}")
+            huge = next((beyond_float(v) for v in value if beyond_float(v)), "")
+            if huge:
+                raise ModelError(f"{source}: '{name}' must be finite, got {huge}")
             clean[name] = tuple(float(v) for v in value)
         else:
             if not isinstance(value, int | float) or isinstance(value, bool):
-                raise ModelError(f"{source}: '{name}' must be a number, got {value!r}")
+                raise ModelError(f"{source}: '{name}' must be a number, got {shown(value)}")
+            if beyond_float(value):
+                raise ModelError(f"{source}: '{name}' must be finite, got {beyond_float(value)}")
             clean[name] = float(value)
     p = EpsParams(**clean)
     _validate(p, source)

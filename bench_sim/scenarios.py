@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from bench_sim.faultspec import FaultSpec, specs_from_list
-from eps_rt.errors import ConfigError
+from eps_rt.errors import ConfigError, beyond_float, shown
 from eps_rt.tomlfile import load_toml
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "data" / "scenarios"
@@ -104,8 +104,10 @@ def _number(table: Mapping[str, object], key: str, source: str,
     raw = table.get(key, default)
     if raw is None:
         raise ConfigError(f"{source}: missing key '{key}'")
-    if isinstance(raw, bool) or not isinstance(raw, int | float) or not math.isfinite(raw):
-        raise ConfigError(f"{source}: '{key}' must be a finite number, got {raw!r}")
+    if isinstance(raw, bool) or not isinstance(raw, int | float) or beyond_float(raw) \
+            or not math.isfinite(raw):
+        raise ConfigError(f"{source}: '{key}' must be a finite number, got "
+                          f"{beyond_float(raw) or shown(raw)}")
     return float(raw)
 
 
@@ -113,9 +115,9 @@ def _integer(table: Mapping[str, object], key: str, source: str, default: int,
              minimum: int, maximum: int) -> int:
     raw = table.get(key, default)
     if isinstance(raw, bool) or not isinstance(raw, int):
-        raise ConfigError(f"{source}: '{key}' must be an integer, got {raw!r}")
+        raise ConfigError(f"{source}: '{key}' must be an integer, got {shown(raw)}")
     if not minimum <= raw <= maximum:
-        raise ConfigError(f"{source}: '{key}' = {raw} outside [{minimum}, {maximum}]"
+        raise ConfigError(f"{source}: '{key}' = {shown(raw)} outside [{minimum}, {maximum}]"
                           + (f" (it must be >= {minimum})" if raw < minimum else ""))
     return raw
 
@@ -217,9 +219,10 @@ def signal_from_mapping(table: Mapping[str, object], which: str, source: str) ->
         for key, items in (("t_s", t), ("values", v)):
             for x in items:     # a NaN would reach the plant mid-run; a bool is no number
                 if isinstance(x, bool) or not isinstance(x, int | float):
-                    raise ConfigError(f"{src}: '{key}' must hold numbers, got {x!r}")
-                if not math.isfinite(x):
-                    raise ConfigError(f"{src}: '{key}' must hold finite numbers, got {x!r}")
+                    raise ConfigError(f"{src}: '{key}' must hold numbers, got {shown(x)}")
+                if beyond_float(x) or not math.isfinite(x):
+                    raise ConfigError(f"{src}: '{key}' must hold finite numbers, got "
+                                      f"{beyond_float(x) or shown(x)}")
         ts = np.asarray(t, dtype=float)
         if np.any(np.diff(ts) <= 0.0):
             raise ConfigError(f"{src}: 't_s' must be strictly increasing")
@@ -376,7 +379,8 @@ def scenario_from_mapping(data: Mapping[str, object], source: str) -> Scenario:
         raise ConfigError(f"{source}: 'faults' must be an array of tables ([[faults]])")
     description = data.get("description", "")
     if not isinstance(description, str):   # was str()-ed silently
-        raise ConfigError(f"{source}: 'description' must be a string, got {description!r}")
+        raise ConfigError(f"{source}: 'description' must be a string, got "
+                          f"{shown(description)}")
     _check_dbc_ranges(source, signals["reference"], period, duration, speed)
     return Scenario(name, description, signals["driver_angle"], signals["rack_force"],
                     signals["reference"], period, duration, start, speed,

@@ -1129,3 +1129,52 @@ def test_the_output_file_probe_leaves_a_symlink_and_its_missing_target_as_they_w
     plain.write_text("kept")
     check_output_file(str(plain), "--summary-json")
     assert plain.read_text() == "kept"
+
+
+HUGE = "1" + "0" * 400          # TOML loads an integer of any length
+
+
+@pytest.mark.parametrize(("text", "line"), [
+    (f'[driver_angle]\nkind = "constant"\nvalue = {HUGE}\n',
+     "[driver_angle]: 'value' must be a finite number, got an integer of 401 digits, beyond "
+     "the float64 range"),
+    (f'[rack_force]\nkind = "table"\nt_s = [0.0, 1.0]\nvalues = [0.0, -{HUGE}]\n',
+     "[rack_force]: 'values' must hold finite numbers, got an integer of 401 digits, beyond "
+     "the float64 range"),
+    (f'[rack_force]\nkind = "road"\nrms = 1.0\nn = {HUGE}\n',
+     "[rack_force]: 'n' = an integer of 401 digits outside [1, "),
+    (f'description = {HUGE}\n',
+     ": 'description' must be a string, got an integer of 401 digits"),
+])
+def test_sim_run_scenario_with_a_huge_integer_is_one_line(capsys, tmp_path: Path, text: str,
+                                                          line: str) -> None:
+    """A 400-digit integer in a scenario file ended in a traceback (OverflowError from
+    math.isfinite) or a refusal of 400 digits in one line; it is now refused, in one
+    readable line, by its length."""
+    scenario = tmp_path / "huge.toml"
+    scenario.write_text('name = "huge"\n' + text)
+    assert _sim(["run", "-i", "virtual", "-c", "qa-sim-huge", "--duration", "0.05",
+                 "--scenario", str(scenario)]) == 1
+    error = _error_line(capsys)
+    assert line in error and len(error) < 250, error
+
+
+@pytest.mark.parametrize(("old", "new", "line"), [
+    ("m_rac_kg = 61.0", f"m_rac_kg = {HUGE}",
+     "'m_rac_kg' must be finite, got an integer of 401 digits, beyond the float64 range"),
+    ('name = "eps_default"', f"name = {HUGE}",
+     "'name' must be a string, got an integer of 401 digits"),
+])
+def test_sim_modes_params_with_a_huge_integer_is_one_line(capsys, tmp_path: Path, old: str,
+                                                          new: str, line: str) -> None:
+    """The same for a parameter set: a 400-digit mass ended in an OverflowError traceback
+    from float(), a 400-digit name in a refusal that printed all its digits."""
+    from bench_sim.params import DEFAULT_PARAMS_PATH
+
+    text = Path(DEFAULT_PARAMS_PATH).read_text()
+    assert text.count(old) == 1
+    params = tmp_path / "huge_params.toml"
+    params.write_text(text.replace(old, new))
+    assert _sim(["modes", "--params", str(params)]) == 1
+    error = _error_line(capsys)
+    assert line in error and len(error) < 250, error
