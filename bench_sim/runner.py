@@ -4,7 +4,8 @@
   sleep then spin). At each deadline the frames sampled at the end of the previous period go
   out first (so the send instant is the deadline plus the send cost only), then the commands
   received meanwhile are fed in and the plant advances one period. Missed deadlines advance
-  the plant by as many periods (the physics does not wait) and are counted.
+  the plant by as many periods (the physics does not wait) and are counted, but never past
+  ``duration_s`` or, with ``until_scenario_end``, the scenario's end.
 - :func:`run_lockstep`: the simulator advances one period each time it has received the
   command for that period (an ``EPS_MotorTorqueCmd`` frame, valid or not: a rejected command is
   also the service's answer; but a byte-for-byte copy of the previous period's command, a
@@ -267,6 +268,20 @@ def _should_stop(ecu: SimulatedEcu, duration_s: float | None, until_scenario_end
     return stop is not None and stop()
 
 
+def _periods_left(ecu: SimulatedEcu, duration_s: float | None,
+                  until_scenario_end: bool) -> int:
+    """How many periods a late wake-up may advance the plant by without running past the
+    requested duration or the scenario's end (at least 1; a large number when neither
+    bounds it)."""
+    left = 1 << 62
+    if duration_s is not None:
+        left = round((duration_s - ecu.t_s) / ecu.period_s)
+    ts, end = ecu.scenario_t_s, ecu.scenario.duration_s
+    if until_scenario_end and ts is not None and end is not None:
+        left = min(left, round((end - ts) / ecu.period_s))
+    return max(1, left)
+
+
 def _log_period(ecu: SimulatedEcu, log: SimStateLog | None, t_ns: int) -> None:
     if log is not None:
         log.period(ecu, t_ns)
@@ -330,10 +345,7 @@ def run_realtime(ecu: SimulatedEcu, bus: can.BusABC, *, duration_s: float | None
                 ecu.receive(msg)
             ecu.latch()
             _log_period(ecu, log, tick.wake_ns)
-            periods = 1 + tick.missed
-            if duration_s is not None:      # never run past the requested duration
-                left = round((duration_s - ecu.t_s) / ecu.period_s)
-                periods = max(1, min(periods, left))
+            periods = min(1 + tick.missed, _periods_left(ecu, duration_s, until_scenario_end))
             ecu.advance(periods)
             result.overruns += tick.missed
             pending = ecu.frames()
