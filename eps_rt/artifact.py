@@ -25,8 +25,18 @@ eigenvalue rule, with ``z`` each eigenvalue:
   ``|z - 1| <= 1e-6``; any other pole on the unit circle, e.g. ``z = -1`` from the Tustin map of
   a continuous pole far beyond Nyquist, is refused as a marginal pole.
 
-A double integrator (a Jordan block at z = 1) splits numerically by about sqrt(eps) and is
-refused; the toolchain does not produce one.
+A double integrator (a Jordan block at z = 1, such as the zero-order-hold image of 1/s^2: more
+eigenvalues at z = 1, to ``1e-6``, than independent directions of ``A - I``) is refused in any
+coordinates: written exactly, as ``[[1, dt], [0, 1]]``, its eigenvalues are 1 and 1, and in other
+coordinates they split by about sqrt(eps), to either side of the unit circle; the toolchain does
+not produce one. A ``C`` whose sum of squares overflows a float64 is refused too: the
+executor's anti-windup observer (`eps_rt.executor.observer_gain`) divides by it. (An integrator
+that ``C`` does not see loads; that observer refuses it, and ``anti_windup=False`` runs it.)
+
+A matrix is a list of rows: ``[[1.0]]``, not ``1.0``; one row ``[[d1, d2, d3]]``, not
+``[d1, d2, d3]`` (MATLAB's ``jsonencode`` writes a 1x1 matrix as a number and a vector flat, and
+NaN and Inf as ``null``: each is refused saying so). A number beyond the float64 range (``1e400``,
+which Python's JSON reader makes inf) is refused as such.
 
 Floats are written with ``repr`` (shortest round-trip form), so loading a written artifact gives
 the same float64 numbers bit for bit; ``sha256`` is the hash of the file's bytes (logged with
@@ -216,6 +226,26 @@ def load_artifact(name_or_path: str | Path, *, expected_dt_s: float | None = Non
     return parse_artifact(raw, source=str(path), expected_dt_s=expected_dt_s)
 
 
+class _BeyondFloat(float):
+    """A JSON number such as ``1e400`` that float() makes inf, with its text for the refusal."""
+
+    text: str
+
+
+def _parse_float(text: str) -> float:
+    value = float(text)
+    if math.isinf(value):
+        beyond = _BeyondFloat(value)
+        beyond.text = text
+        return beyond
+    return value
+
+
+def _beyond_text(value: _BeyondFloat) -> str:
+    text = value.text if len(value.text) <= 24 else f"a number of {len(value.text)} characters"
+    return f"{text}, beyond the float64 range"
+
+
 def parse_artifact(
     raw: bytes, *, source: str = "<bytes>", expected_dt_s: float | None = None
 ) -> Artifact:
@@ -233,7 +263,7 @@ def parse_artifact(
     try:
         # decoded here: json.loads would take UTF-16 and UTF-32 bytes too (RFC 8259: UTF-8);
         # a leading UTF-8 BOM it took, and so does this (RFC 8259 allows a parser to)
-        doc = json.loads(bytes(raw).decode("utf-8-sig"))
+        doc = json.loads(bytes(raw).decode("utf-8-sig"), parse_float=_parse_float)
     except UnicodeDecodeError as error:
         raise ArtifactError(f"{source}: not UTF-8 text ({error.reason})") from None
     except json.JSONDecodeError as error:
@@ -253,7 +283,10 @@ def parse_artifact(
         raise ArtifactError(f"{source}: missing key(s) {', '.join(missing)}")
     unknown = sorted(set(doc) - set(_REQUIRED) - set(_OPTIONAL))
     if unknown:
-        raise ArtifactError(f"{source}: unknown key(s) {', '.join(unknown)}")
+        raise ArtifactError(
+            f"{source}: unknown key(s) {', '.join(shown(key) for key in unknown)} (an artifact"
+            f" has {', '.join(_REQUIRED)} and optionally {', '.join(_OPTIONAL)}; notes and"
+            f" provenance go into design)")
     name = doc["name"]
     if not isinstance(name, str) or not name.strip():
         raise ArtifactError(f"{source}: name must be a non-empty string")
@@ -268,6 +301,7 @@ def parse_artifact(
     A, B, C, D = (_matrix(doc[key], key, source) for key in ("A", "B", "C", "D"))
     A, B, C, D = _check_shapes(A, B, C, D, source)
     _check_stable(A, source)
+    _check_output_scale(C, source)
     if not isinstance(doc["design"], dict):
         raise ArtifactError(f"{source}: design must be an object")
     designed_limits(doc["design"], source)
@@ -292,6 +326,8 @@ def _dt(value: Any, source: str, expected_dt_s: float | None) -> float:
         raise ArtifactError(f"{source}: dt must be a number in s, got {shown(value)}")
     if beyond_float(value):
         raise ArtifactError(f"{source}: dt = {beyond_float(value)}")
+    if isinstance(value, _BeyondFloat):
+        raise ArtifactError(f"{source}: dt = {_beyond_text(value)}")
     dt_s = float(value)
     if not math.isfinite(dt_s) or dt_s <= 0.0:
         raise ArtifactError(f"{source}: dt = {dt_s!r} s must be positive and finite")
@@ -307,10 +343,17 @@ def _dt(value: Any, source: str, expected_dt_s: float | None) -> float:
 
 
 def _matrix(value: Any, key: str, source: str) -> np.ndarray:
+    if _is_number(value):       # MATLAB's jsonencode writes a 1x1 matrix as a bare number
+        raise ArtifactError(f"{source}: {key} must be a list of rows, got the number"
+                            f" {shown(value)}: a 1x1 matrix is [[{shown(value)}]]")
     if not isinstance(value, list):
         raise ArtifactError(f"{source}: {key} must be a list of rows")
     if not value:
         return np.zeros((0, 0))
+    if all(_is_number(number) or number is None for number in value):
+        # MATLAB's jsonencode writes a vector (one row) flat
+        raise ArtifactError(f"{source}: {key} must be a list of rows (lists of numbers), got a"
+                            f" flat list ({len(value)} numbers): one row is written [[...]]")
     if not all(isinstance(row, list) for row in value):
         raise ArtifactError(f"{source}: {key} must be a list of rows (lists of numbers)")
     width = len(value[0])
@@ -318,13 +361,22 @@ def _matrix(value: Any, key: str, source: str) -> np.ndarray:
         if len(row) != width:
             raise ArtifactError(f"{source}: {key} row {i} has {len(row)} entries, row 0 {width}")
         for j, number in enumerate(row):
+            if number is None:
+                raise ArtifactError(f"{source}: {key}[{i}][{j}] = null is not a number"
+                                    f" (MATLAB's jsonencode writes NaN and Inf as null)")
             if isinstance(number, bool) or not isinstance(number, (int, float)):
                 raise ArtifactError(f"{source}: {key}[{i}][{j}] = {shown(number)} is not a number")
             if beyond_float(number):
                 raise ArtifactError(f"{source}: {key}[{i}][{j}] = {beyond_float(number)}")
+            if isinstance(number, _BeyondFloat):
+                raise ArtifactError(f"{source}: {key}[{i}][{j}] = {_beyond_text(number)}")
             if not math.isfinite(number):
                 raise ArtifactError(f"{source}: {key}[{i}][{j}] = {number!r} is not finite")
     return np.array(value, dtype=np.float64).reshape(len(value), width)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 def _check_shapes(
@@ -345,20 +397,56 @@ def _check_shapes(
     return A, B, C, D
 
 
+def _eigenvalue(z: complex, digits: int) -> str:
+    """``z`` for a refusal: real when it is, to ``digits`` significant digits."""
+    z = complex(z)
+    return f"{z.real:.{digits}g}" if z.imag == 0.0 else f"{z:.{digits}g}"
+
+
 def _check_stable(A: np.ndarray, source: str) -> None:
-    if A.shape[0] == 0:
+    n = A.shape[0]
+    if n == 0:
         return
-    for z in np.linalg.eigvals(A):
+    eigenvalues = np.linalg.eigvals(A)
+    # a Jordan block at z = 1 first: in general coordinates its eigenvalues split by about
+    # sqrt(eps), and one of them would be called unstable (|z| = 1 + 1e-8) or marginal
+    at_one = int(np.sum(np.abs(eigenvalues - 1.0) <= INTEGRATOR_TOLERANCE))
+    if at_one > 1:
+        gains = np.linalg.svd(A - np.eye(n), compute_uv=False)
+        independent = int(np.sum(gains <= INTEGRATOR_TOLERANCE * max(1.0, float(gains[0]))))
+        if independent < at_one:
+            raise ArtifactError(
+                f"{source}: A has a double integrator at z = 1 ({at_one} eigenvalues there,"
+                f" {independent} independent: a Jordan block, whose state ramps even with zero"
+                " input); integrators must be simple"
+            )
+    for z in eigenvalues:
         magnitude = abs(z)
         if magnitude > 1.0 + UNSTABLE_TOLERANCE:
+            # |z| to 9 digits: 1.0000005 is unstable, and '1' would not say why
             raise ArtifactError(
-                f"{source}: A has an unstable eigenvalue z = {z:.6g} (|z| = {magnitude:.9g} > 1)"
+                f"{source}: A has an unstable eigenvalue z = {_eigenvalue(z, 9)}"
+                f" (|z| = {magnitude:.9g} > 1)"
             )
         if magnitude >= 1.0 - INTEGRATOR_TOLERANCE and abs(z - 1.0) > INTEGRATOR_TOLERANCE:
             raise ArtifactError(
-                f"{source}: A has a marginal eigenvalue z = {z:.6g} on the unit circle that is"
-                " not an integrator (z = 1)"
+                f"{source}: A has a marginal eigenvalue z = {_eigenvalue(z, 6)} on the unit"
+                " circle that is not an integrator (z = 1)"
             )
+
+
+def _check_output_scale(C: np.ndarray, source: str) -> None:
+    """``C C^T`` is a finite float: the executor's anti-windup observer
+    (`eps_rt.executor.observer_gain`) divides by it, and an overflow there was numpy's
+    RuntimeWarnings and a refusal that blamed an invisible mode."""
+    with np.errstate(over="ignore"):
+        squares = float(C[0] @ C[0]) if C.size else 0.0
+    if not math.isfinite(squares):
+        raise ArtifactError(
+            f"{source}: C is too large: the sum of its squares overflows a float64 (largest"
+            f" |entry| {float(np.max(np.abs(C))):.6g}), and the executor's anti-windup divides"
+            " by it"
+        )
 
 
 def artifact_to_dict(

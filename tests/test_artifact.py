@@ -116,7 +116,7 @@ def _mutated(**changes: object) -> dict:
         (_mutated(dt=math.nan), "dt = nan s must be positive and finite"),
         (_mutated(dt=math.inf), "dt = inf s must be positive and finite"),
         (_mutated(inputs=dict.fromkeys(INPUTS, 0)), "inputs are .*expected"),  # keys match
-        (_mutated(A=1.0), "A must be a list of rows$"),
+        (_mutated(A="1.0"), "A must be a list of rows$"),
         (_mutated(A=[1.0]), r"A must be a list of rows \(lists of numbers\)"),
         (_mutated(D=[[2.0, -2.0]]), r"D is 1x2, expected 1x3"),
         (_mutated(A=[], B=[], C=[[], []], D=[[1.0, -1.0, 0.0]]), r"C is 2x0, expected 1x0"),
