@@ -164,7 +164,8 @@ class PlaybackResult:
         Frames sent; frames the ID filter dropped.
     restamped, kept_as_logged : int
         With ``restamp``: frames re-encoded by the Packer; frames sent unchanged (no DBC
-        message, extended or error frames, or values the Packer refuses).
+        message, extended or error frames, a payload not of the DBC message's length, or
+        values the Packer refuses).
     send_error_s : ndarray, shape (sent,)
         Actual minus scheduled send instant of each frame [s] (monotonic clock); empty for
         speed 0 (back to back: no schedule).
@@ -215,7 +216,9 @@ class _Restamper:
 
         spec = None if msg.is_extended_id or msg.is_error_frame else self._by_id.get(
             msg.arbitration_id)
-        if spec is None:
+        if spec is None or len(msg.data) != spec.length:
+            # not the DBC's message, or not its length (a wrong-DLC fault or a remote frame,
+            # as logged): cantools refuses a short payload and cuts a long one to the DBC's
             return None
         try:
             decoded = spec.decode(bytes(msg.data), decode_choices=False, scaling=True)
