@@ -1,19 +1,120 @@
-"""A controller from another tool: what the loader refuses it refuses in one line, through the
-real command (eps-rt run --print-config), before a bus opens; what it takes, the run builds."""
+"""A controller from another tool: the README's python-control example runs in the demo with the
+commands a hand computation gives, and what the loader refuses it refuses in one line, through
+the real commands (eps-rt run --print-config, eps-rt replay --controller), before a bus opens."""
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from eps_rt.artifact import INPUTS, OUTPUTS, parse_artifact
+from eps_rt.artifact import INPUTS, OUTPUTS, load_artifact, parse_artifact
 from eps_rt.cli import main
 from eps_rt.errors import ArtifactError
 from eps_rt.executor import ControllerExecutor, observer_gain
+from eps_rt.logread import read_log
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+BIN = Path(sys.executable).parent
+
+
+def _readme_section() -> str:
+    text = README.read_text()
+    start = text.index("**Bring your own controller.**")
+    return text[start:text.index("**Friction compensation interface**", start)]
+
+
+def _readme_script() -> str:
+    blocks = re.findall(r"```python\n(.*?)```", _readme_section(), flags=re.S)
+    assert len(blocks) == 1, "the README's bring-your-own-controller example"
+    return blocks[0]
+
+
+def _clean_env() -> dict[str, str]:
+    return {k: v for k, v in os.environ.items() if not k.startswith(("EPS_RT_", "CAN_"))}
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The README's script run in a fresh folder, then its demo command: the folder."""
+    folder = tmp_path_factory.mktemp("byo")
+    env = _clean_env()
+    subprocess.run([sys.executable, "-c", _readme_script()], cwd=folder, env=env, check=True,
+                   timeout=120)
+    demo = re.search(r"^eps-rt demo (.*?)\s*$", _readme_section(), flags=re.M)
+    assert demo is not None
+    out = subprocess.run([str(BIN / "eps-rt"), "demo", *demo[1].split()], cwd=folder, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    (folder / "demo.out").write_text(out.stdout)
+    return folder
+
+
+def test_the_readme_script_writes_the_tustin_pi_it_describes(example: Path) -> None:
+    doc = json.loads((example / "my_pi.json").read_text())
+    assert (doc["inputs"], doc["outputs"]) == (list(INPUTS), list(OUTPUTS))
+    artifact = load_artifact(example / "my_pi.json", expected_dt_s=0.001)
+    kp, ki, dt = 0.05, 2.0, 0.001                   # the script's numbers
+    g = kp + ki * dt / 2
+    # realisation-independent: the Tustin PI's direct feedthrough and first Markov parameter
+    assert artifact.A.tolist() == [[1.0]]
+    np.testing.assert_allclose(artifact.D, [[-g, g, 0.0]], rtol=1e-15)
+    np.testing.assert_allclose(artifact.C @ artifact.B, [[-ki * dt, ki * dt, 0.0]], rtol=1e-15)
+    # the README's own description of the file: A = 1, B = dt [-1, 1, 0], C = ki
+    np.testing.assert_allclose(artifact.B, [[-dt, dt, 0.0]], rtol=1e-15)
+    assert artifact.C.tolist() == [[ki]]
+
+
+def test_the_demo_commands_are_the_hand_computed_pi(example: Path) -> None:
+    cycles = read_log(example / "my_pi_demo" / "demo.mcap",
+                      topics=["/eps/cycle"]).tables["/eps/cycle"].columns
+    assert set(cycles["state"].astype(str)) == {"ACTIVE"}      # one activation, never stopped
+    r, T = cycles["torque_ref_nm"], cycles["torque_nm"]
+    assert float(np.max(r)) == 1.0 and len(r) == 1400           # the step ran
+    kp, ki, dt = 0.05, 2.0, 0.001
+    g = kp + ki * dt / 2
+    e = T - r
+    x = -g * e[0] / ki                                          # bumpless: u0 = 0
+    for k in range(len(e)):
+        u = ki * x + g * e[k]
+        assert cycles["controller_torque_nm"][k] == pytest.approx(u, abs=1e-12), k
+        x += dt * e[k]
+    assert cycles["controller_torque_nm"][0] == 0.0
+    # no limit bit (4 Nm, 1 Nm per cycle), so the command is that value on the 1 mNm grid
+    assert np.max(np.abs(cycles["controller_torque_nm"])) < 4.0
+    np.testing.assert_allclose(cycles["motor_torque_cmd_nm"],
+                               np.round(cycles["controller_torque_nm"], 3), atol=1e-12)
+
+
+def test_the_figures_the_readme_quotes_are_the_demos(example: Path) -> None:
+    quoted = re.search(r"overshoots ([\d.]+) Nm, rises in ([\d.]+) s\s+and does not settle",
+                       _readme_section())
+    assert quoted is not None
+    table = (example / "demo.out").read_text()
+    assert re.search(rf"step_1nm\s+overshoot_nm\s+{re.escape(quoted[1])}\s", table), table
+    assert re.search(rf"step_1nm\s+rise_time_s\s+{re.escape(quoted[2])}\s", table), table
+    assert re.search(r"step_1nm\s+settling_time_s\s+never\s", table), table
+
+
+def test_the_readme_dry_run_accepts_the_example_and_replay_runs_it(
+        example: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    for key in [k for k in os.environ if k.startswith("EPS_RT_")]:
+        monkeypatch.delenv(key)
+    monkeypatch.chdir(example)
+    assert main(["run", "--controller", "my_pi.json", "--print-config"]) == 0
+    assert json.loads(capsys.readouterr().out)["service"]["controller"] == "my_pi.json"
+    assert main(["replay", "my_pi_demo/demo.mcap"]) == 0
+    assert "reproduced exactly: 1400 cycles of my_pi" in capsys.readouterr().out
+
 
 # --- refusals, through the real command line ------------------------------------------------
 
