@@ -208,6 +208,9 @@ def load_artifact(name_or_path: str | Path, *, expected_dt_s: float | None = Non
     ArtifactError
         Missing file, or any validation failure (module docstring), in one line.
     """
+    if "\x00" in str(name_or_path):   # from a TOML "\u0000": open() raised ValueError
+        raise ArtifactError(f"controller artifact {str(name_or_path)!r}: a file name cannot"
+                            " hold a NUL character")
     path = resolve_artifact_path(name_or_path)
     if is_special_file(path):    # a FIFO blocked eps-rt run's start-up in open()
         raise ArtifactError(f"controller artifact {path}: {SPECIAL_FILE}")
@@ -216,9 +219,13 @@ def load_artifact(name_or_path: str | Path, *, expected_dt_s: float | None = Non
     except FileNotFoundError:
         if path.parent == artifacts_dir() and path.suffix == ".json":
             known = sorted(p.stem for p in path.parent.glob("*.json"))
+            # a bare name is looked up among the committed artifacts only: 'my_pi' for the
+            # ./my_pi.json just written was refused with no word of that file
+            here = [f for f in (Path(f"{path.stem}.json"), Path(path.stem)) if f.is_file()]
             raise ArtifactError(
                 f"no controller artifact {path.stem!r} in {path.parent}"
                 f" (available: {', '.join(known) or 'none'})"
+                + (f"; a file here is named by its path: ./{here[0]}" if here else "")
             ) from None
         raise ArtifactError(f"controller artifact {path} does not exist") from None
     except OSError as error:

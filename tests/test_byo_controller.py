@@ -266,3 +266,34 @@ def test_a_c_the_loader_refuses_for_its_size_is_one_the_executor_cannot_build() 
         observer_gain(np.array([[1.0]]), np.array([[1e300]]))
     observer_gain(np.array([[1.0]]), np.array([[1e150]]))     # 1e300 squared: loads, builds
     parse_artifact(json.dumps(_pi(C=[[1e150]])).encode(), source="f")
+
+
+# --- naming the file ------------------------------------------------------------------------
+
+def test_a_bare_name_of_a_file_here_says_to_give_its_path(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """'--controller my_pi' beside the my_pi.json just written looked among the committed
+    artifacts only and said so, with no word of the file here."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "my_pi.json").write_text(json.dumps(_pi()))
+    assert main(["run", "--controller", "my_pi", "--print-config"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: no controller artifact 'my_pi' in ")
+    assert err[0].endswith("; a file here is named by its path: ./my_pi.json"), err
+    assert main(["run", "--controller", "my_pi.json", "--print-config"]) == 0
+    capsys.readouterr()
+    assert main(["run", "--controller", "nosuch", "--print-config"]) == 1
+    assert capsys.readouterr().err.strip().endswith("lqg, pid)")      # no file here: no hint
+
+
+def test_a_controller_name_with_a_nul_is_a_one_line_refusal(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """service.controller = "a\\u0000b" in a TOML file ended eps-rt run (and --print-config,
+    demo, bench) in a ValueError traceback ('embedded null byte') from open()."""
+    config = tmp_path / "run.toml"
+    config.write_text('[service]\ncontroller = "a\\u0000b"\n')
+    assert main(["run", "--config", str(config), "--print-config"]) == 1
+    captured = capsys.readouterr()
+    assert captured.err == ("error: controller artifact 'a\\x00b': a file name cannot hold a"
+                            " NUL character\n")
