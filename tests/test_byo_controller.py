@@ -297,3 +297,42 @@ def test_a_controller_name_with_a_nul_is_a_one_line_refusal(
     captured = capsys.readouterr()
     assert captured.err == ("error: controller artifact 'a\\x00b': a file name cannot hold a"
                             " NUL character\n")
+
+
+# --- a friction_compensation written by hand ------------------------------------------------
+
+HAND_FRICTION = {
+    "kind": "coulomb_feedforward", "coulomb_torque_nm": 0.02, "stribeck_torque_nm": 0.01,
+    "stribeck_velocity_radps": 1.5, "velocity_scale_radps": 0.5,
+    "velocity_deadband_radps": 0.3, "measured_velocity_gain": 1.0, "velocity_filter_hz": 0.0,
+    "reference_rate_gain_rad_per_nm": 0.0, "reference_rate_filter_hz": 20.0,
+    "error_rate_gain_rad_per_nm": 0.0, "error_rate_filter_hz": 20.0, "rotor_torque_nm": 0.0,
+    "rotor_velocity_scale_radps": 1.0, "limit_nm": 0.5, "rate_limit_nm_per_s": 1000.0,
+    "note": "written by hand",
+}
+
+
+def test_a_hand_written_coulomb_feedforward_is_the_readmes_formula() -> None:
+    """With the filters and rate gains off, w_hat = w and f = (T_c + T_s / (1 + (w/w_st)^2))
+    sgn_s(dz(w) / w_s), dz the shifted dead band the README writes out."""
+    artifact = parse_artifact(json.dumps(_pi(friction_compensation=HAND_FRICTION)).encode(),
+                              source="f", expected_dt_s=0.001)
+    executor = ControllerExecutor(artifact, torque_limit_nm=4.0, rate_limit_nm_per_s=1000.0)
+    executor.reset(0.0, 0.0, 0.0)
+    p = HAND_FRICTION
+
+    def smooth_sign(x: float) -> float:
+        return x / math.sqrt(1.0 + x * x)
+
+    checked = 0
+    for k in range(600):
+        w = 3.0 * math.sin(k / 40)
+        executor.step(0.0, 0.0, w)
+        d = p["velocity_deadband_radps"]
+        dz = w - math.copysign(d, w) if abs(w) > d else 0.0
+        amplitude = p["coulomb_torque_nm"] + p["stribeck_torque_nm"] / (
+            1.0 + (w / p["stribeck_velocity_radps"]) ** 2)
+        expected = amplitude * smooth_sign(dz / p["velocity_scale_radps"])
+        assert executor.last_friction_nm == pytest.approx(expected, abs=1e-15), k
+        checked += expected != 0.0
+    assert checked > 400                    # most samples outside the dead band
