@@ -300,6 +300,10 @@ def parse_artifact(
     if not name.isprintable():
         # it goes into the start-up line, /eps/event texts and file names of reports
         raise ArtifactError(f"{source}: name {name!r} holds a control character")
+    if "/" in name:
+        # it names files too: replay --controller's NAME_vs_OTHER folder was a ValueError
+        raise ArtifactError(f"{source}: name {name!r} holds a '/' (it names files, e.g. replay's"
+                            " comparison folder): write it without one")
     dt_s = _dt(doc["dt"], source, expected_dt_s)
     for key, expected in (("inputs", INPUTS), ("outputs", OUTPUTS)):
         if not isinstance(doc[key], list) or tuple(doc[key]) != expected:

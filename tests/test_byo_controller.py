@@ -336,3 +336,20 @@ def test_a_hand_written_coulomb_feedforward_is_the_readmes_formula() -> None:
         assert executor.last_friction_nm == pytest.approx(expected, abs=1e-15), k
         checked += expected != 0.0
     assert checked > 400                    # most samples outside the dead band
+
+
+def test_a_name_with_a_slash_is_refused_before_it_names_a_folder(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """name = 'my/pi' loaded, and 'eps-rt replay LOG --controller F' then ended in a ValueError
+    traceback (pathlib's 'Invalid name' for the LOG_vs_my/pi folder)."""
+    from eps_rt.synthlog import pi_artifact_bytes, write_lockstep_log
+
+    log = tmp_path / "run.mcap"
+    write_lockstep_log(log, pi_artifact_bytes(), lambda t: 1.0, 50)
+    other = tmp_path / "slash.json"
+    other.write_text(json.dumps(_pi(name="PI/lead")))
+    assert main(["replay", str(log), "--controller", str(other)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: {other}: name 'PI/lead' holds a '/' (it names files, e.g. replay's"
+                   " comparison folder): write it without one"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap", "slash.json"]
