@@ -307,8 +307,15 @@ def parse_artifact(
     dt_s = _dt(doc["dt"], source, expected_dt_s)
     for key, expected in (("inputs", INPUTS), ("outputs", OUTPUTS)):
         if not isinstance(doc[key], list) or tuple(doc[key]) != expected:
-            raise ArtifactError(f"{source}: {key} are {shown(doc[key])}, "
-                                f"expected {list(expected)!r}")
+            given = doc[key]
+            # the same names in another order: a controller from another tool, whose matrices
+            # are in its own order; the loader does not reorder them
+            reordered = (isinstance(given, list) and all(isinstance(g, str) for g in given)
+                         and sorted(given) == sorted(expected))
+            raise ArtifactError(f"{source}: {key} are {shown(given)}, "
+                                f"expected {list(expected)!r}"
+                                + ("; the loader does not reorder: permute the columns of B and"
+                                   " D to this order" if reordered else ""))
     A, B, C, D = (_matrix(doc[key], key, source) for key in ("A", "B", "C", "D"))
     A, B, C, D = _check_shapes(A, B, C, D, source)
     _check_stable(A, source)

@@ -353,3 +353,21 @@ def test_a_name_with_a_slash_is_refused_before_it_names_a_folder(
     assert err == [f"error: {other}: name 'PI/lead' holds a '/' (it names files, e.g. replay's"
                    " comparison folder): write it without one"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap", "slash.json"]
+
+
+def test_inputs_in_another_order_are_refused_saying_what_to_permute(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A controller exported with its own input order (torque first) was refused as 'inputs
+    are [...], expected [...]' with no word that B and D are what must change."""
+    path = tmp_path / "reordered.json"
+    path.write_text(json.dumps(_pi(inputs=["torque_nm", "torque_ref_nm",
+                                           "rotor_velocity_radps"])))
+    assert main(["run", "--controller", str(path), "--print-config"]) == 1
+    assert capsys.readouterr().err == (
+        f"error: {path}: inputs are ['torque_nm', 'torque_ref_nm', 'rotor_velocity_radps'],"
+        " expected ['torque_ref_nm', 'torque_nm', 'rotor_velocity_radps']; the loader does not"
+        " reorder: permute the columns of B and D to this order\n")
+    # other names are not a permutation: no such advice
+    path.write_text(json.dumps(_pi(inputs=["r", "T", "w"])))
+    assert main(["run", "--controller", str(path), "--print-config"]) == 1
+    assert capsys.readouterr().err.endswith("'rotor_velocity_radps']\n")
