@@ -501,7 +501,7 @@ def artifact_to_dict(
         "outputs": list(OUTPUTS),
     }
     for key, matrix in zip("ABCD", (A, B, C, D), strict=True):
-        array = np.asarray(matrix, dtype=np.float64)
+        array = _real_matrix(matrix, key, name)
         doc[key] = [[float(v) for v in row] for row in np.atleast_2d(array)] if array.size else (
             [[]] if key == "C" else []
         )
@@ -509,6 +509,27 @@ def artifact_to_dict(
     if friction_compensation is not None:
         doc["friction_compensation"] = _plain(friction_compensation)
     return doc
+
+
+def _real_matrix(matrix: Any, key: str, name: str) -> np.ndarray:
+    """``matrix`` as float64; a complex one (a modal realisation) is refused: casting it
+    dropped the imaginary parts, with only numpy's ComplexWarning, and wrote another
+    controller."""
+    try:
+        array = np.asarray(matrix)
+        if not np.iscomplexobj(array):
+            return np.asarray(array, dtype=np.float64)
+    except (TypeError, ValueError) as error:    # text, None, rows of different lengths
+        reason = str(error).splitlines()[0].split(". ")[0]
+        raise ArtifactError(f"artifact {name!r}: {key} is no matrix of numbers ({reason})"
+                            ) from None
+    if np.any(array.imag != 0):
+        i, j = np.argwhere(np.atleast_2d(array.imag) != 0)[0]
+        raise ArtifactError(
+            f"artifact {name!r}: {key} is complex ({key}[{i}][{j}] ="
+            f" {complex(np.atleast_2d(array)[i, j])!r}): the file holds a real realisation"
+            " (a modal form with complex pairs is not one)")
+    return np.asarray(array.real, dtype=np.float64)
 
 
 def _plain(value: Any) -> Any:
@@ -543,7 +564,11 @@ def dumps_artifact(doc: dict[str, Any]) -> bytes:
             rows = ",\n".join(f"    {dump(row, allow_nan=True)}" for row in value)
             lines.append(f'  "{key}": [\n{rows}\n  ]{comma}')
         elif isinstance(value, dict) and value:
-            body = json.dumps(value, indent=2, allow_nan=False, ensure_ascii=False)
+            try:
+                body = json.dumps(value, indent=2, allow_nan=False, ensure_ascii=False)
+            except (TypeError, ValueError) as error:   # a complex number in design, a NaN
+                raise ArtifactError(f"artifact {doc.get('name')!r}: cannot write JSON:"
+                                    f" {key}: {error}") from None
             lines.append(f"  {dump(key)}: {body.replace(chr(10), chr(10) + '  ')}{comma}")
         else:
             lines.append(f"  {dump(key)}: {dump(value)}{comma}")

@@ -371,3 +371,49 @@ def test_inputs_in_another_order_are_refused_saying_what_to_permute(
     path.write_text(json.dumps(_pi(inputs=["r", "T", "w"])))
     assert main(["run", "--controller", str(path), "--print-config"]) == 1
     assert capsys.readouterr().err.endswith("'rotor_velocity_radps']\n")
+
+
+# --- write_artifact from a script -----------------------------------------------------------
+
+def _write(path: Path, **changes: object) -> Path:
+    from eps_rt.artifact import write_artifact
+
+    given: dict = {"name": "my_pi", "dt_s": 0.001, "A": [[1.0]], "B": [[-0.001, 0.001, 0.0]],
+                   "C": [[2.0]], "D": [[-0.051, 0.051, 0.0]], "design": {}}
+    given.update(changes)
+    return write_artifact(path, **given)
+
+
+def test_write_artifact_refuses_a_complex_realisation_instead_of_dropping_its_imaginary_parts(
+        tmp_path: Path) -> None:
+    """A modal realisation (complex pair 0.5 +- 0.1j) was written with its imaginary parts
+    dropped, with only numpy's ComplexWarning: another controller (0.5, 0.5) in the file."""
+    path = tmp_path / "modal.json"
+    A = np.diag([0.5 + 0.1j, 0.5 - 0.1j])
+    with pytest.raises(ArtifactError, match=r"^artifact 'my_pi': A is complex \(A\[0\]\[0\] = "
+                       r"\(0\.5\+0\.1j\)\): the file holds a real realisation"):
+        _write(path, A=A, B=np.ones((2, 3)) * 1e-3, C=np.ones((1, 2)))
+    assert not path.exists()
+    # complex dtype with zero imaginary parts is the real matrix
+    _write(path, A=np.array([[0.5 + 0j]]))
+    assert load_artifact(path).A.tolist() == [[0.5]]
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    ({"A": [[0.5, 0.1], [0.2]]},
+     "artifact 'my_pi': A is no matrix of numbers (setting an array element with a sequence)"),
+    ({"C": [["two"]]}, "artifact 'my_pi': C is no matrix of numbers (could not convert string"
+                       " to float"),
+    ({"design": {"gamma": 1 + 2j}},
+     "artifact 'my_pi': cannot write JSON: design: Object of type complex is not JSON"
+     " serializable"),
+])
+def test_write_artifact_refuses_what_it_cannot_write_in_one_line(
+        tmp_path: Path, changes: dict, message: str) -> None:
+    """Each was a ValueError or TypeError of numpy or json (write_artifact documents
+    ArtifactError)."""
+    path = tmp_path / "bad.json"
+    with pytest.raises(ArtifactError) as caught:
+        _write(path, **changes)
+    assert message in str(caught.value) and "\n" not in str(caught.value)
+    assert not path.exists()
