@@ -248,6 +248,19 @@ def _parse_float(text: str) -> float:
     return value
 
 
+class _DuplicateKeyError(Exception):
+    """A JSON object that names a key twice (json.loads keeps the last, without a word)."""
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    doc: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in doc:
+            raise _DuplicateKeyError(key)
+        doc[key] = value
+    return doc
+
+
 def _beyond_text(value: _BeyondFloat) -> str:
     text = value.text if len(value.text) <= 24 else f"a number of {len(value.text)} characters"
     return f"{text}, beyond the float64 range"
@@ -270,7 +283,13 @@ def parse_artifact(
     try:
         # decoded here: json.loads would take UTF-16 and UTF-32 bytes too (RFC 8259: UTF-8);
         # a leading UTF-8 BOM it took, and so does this (RFC 8259 allows a parser to)
-        doc = json.loads(bytes(raw).decode("utf-8-sig"), parse_float=_parse_float)
+        doc = json.loads(bytes(raw).decode("utf-8-sig"), parse_float=_parse_float,
+                         object_pairs_hook=_unique_keys)
+    except _DuplicateKeyError as error:
+        # an edited copy with the old "A" left above the new one ran the new one; a
+        # MATLAB struct cannot hold two, so this is a hand edit
+        raise ArtifactError(f"{source}: key {shown(error.args[0])} appears twice in one object"
+                            " (JSON readers differ on which one counts)") from None
     except UnicodeDecodeError as error:
         raise ArtifactError(f"{source}: not UTF-8 text ({error.reason})") from None
     except json.JSONDecodeError as error:

@@ -417,3 +417,19 @@ def test_write_artifact_refuses_what_it_cannot_write_in_one_line(
         _write(path, **changes)
     assert message in str(caught.value) and "\n" not in str(caught.value)
     assert not path.exists()
+
+
+def test_a_key_given_twice_is_refused_not_the_last_one_taken(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """An edited copy with its old "A": [[0.5]] left above the new "A": [[1.0]] loaded the
+    last one without a word (json.loads keeps it; other JSON readers keep the first)."""
+    text = json.dumps(_pi(), indent=1).replace('"A": [', '"A": [[0.5]],\n "A": [', 1)
+    path = tmp_path / "edited.json"
+    path.write_text(text)
+    assert text.count('"A"') == 2
+    assert main(["run", "--controller", str(path), "--print-config"]) == 1
+    assert capsys.readouterr().err == (f"error: {path}: key 'A' appears twice in one object"
+                                       " (JSON readers differ on which one counts)\n")
+    nested = json.dumps(_pi()).replace('"design": {}', '"design": {"kp": 1, "kp": 2}')
+    with pytest.raises(ArtifactError, match=r"^f: key 'kp' appears twice in one object"):
+        parse_artifact(nested.encode(), source="f")
