@@ -14,7 +14,9 @@ above and ``u`` the motor torque in Nm. Order 0 (a static gain) is written ``A =
 ``B = []``, ``C = [[]]``.
 
 Validation refuses, with a one-line `ArtifactError` naming the file and the problem: invalid
-JSON, a wrong format tag, missing or unknown keys, input/output names other than the above,
+JSON, a wrong format tag, missing or unknown keys, a key given twice in one object (json.loads
+would keep the last), a name with a control character or a ``/`` (it names files), input/output
+names other than the above (in another order too: the loader does not reorder),
 ``dt`` not positive or not the loop period when one is given (relative tolerance 1e-9),
 matrices that are not numeric, not rectangular or whose shapes disagree, NaN/inf anywhere (an
 integer beyond the float64 range too), and an ``A`` that is unstable beyond integrators. The
