@@ -304,8 +304,11 @@ def parse_artifact(
         raise ArtifactError(f"{source}: not an artifact ({str(error).split(';')[0]})") from None
     if not isinstance(doc, dict):
         raise ArtifactError(f"{source}: top level must be a JSON object")
-    if doc.get("format") != FORMAT:
-        raise ArtifactError(f"{source}: format is {shown(doc.get('format'))}, expected {FORMAT!r}")
+    if "format" not in doc:     # was 'format is None', a value the file does not hold
+        raise ArtifactError(f"{source}: no format key: an artifact says"
+                            f" \"format\": \"{FORMAT}\"")
+    if doc["format"] != FORMAT:
+        raise ArtifactError(f"{source}: format is {shown(doc['format'])}, expected {FORMAT!r}")
     missing = [key for key in _REQUIRED if key not in doc]
     if missing:
         raise ArtifactError(f"{source}: missing key(s) {', '.join(missing)}")

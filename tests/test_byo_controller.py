@@ -433,3 +433,16 @@ def test_a_key_given_twice_is_refused_not_the_last_one_taken(
     nested = json.dumps(_pi()).replace('"design": {}', '"design": {"kp": 1, "kp": 2}')
     with pytest.raises(ArtifactError, match=r"^f: key 'kp' appears twice in one object"):
         parse_artifact(nested.encode(), source="f")
+
+
+def test_an_artifact_without_its_format_key_is_told_to_add_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A hand-written file without "format" was 'format is None, expected ...', a value the
+    file does not hold."""
+    doc = _pi()
+    del doc["format"]
+    path = tmp_path / "no_format.json"
+    path.write_text(json.dumps(doc))
+    assert main(["run", "--controller", str(path), "--print-config"]) == 1
+    assert capsys.readouterr().err == (f"error: {path}: no format key: an artifact says"
+                                       ' "format": "eps-rt-controller/1"\n')
