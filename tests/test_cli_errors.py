@@ -1178,3 +1178,19 @@ def test_sim_modes_params_with_a_huge_integer_is_one_line(capsys, tmp_path: Path
     assert _sim(["modes", "--params", str(params)]) == 1
     error = _error_line(capsys)
     assert line in error and len(error) < 250, error
+
+
+@pytest.mark.parametrize("argv", [
+    ["eps_rt.cli", "run", "--controller", "pid", "--print-config"],
+    ["bench_sim.cli", "modes"],
+])
+def test_output_into_a_closed_pipe_stops_quietly(argv: list[str]) -> None:
+    """'eps-rt run --print-config | head' (the reader gone before the output is written)
+    ended in a BrokenPipeError traceback, and a second one from the interpreter's flush at
+    exit. It stops quietly with 141 (128 + SIGPIPE, as a shell shows for a C tool)."""
+    proc = subprocess.Popen([sys.executable, "-m", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()                            # the reader is gone before any output
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141, err
+    assert err == ""

@@ -108,6 +108,26 @@ def stop_start_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, terminated)
 
 
+EXIT_BROKEN_PIPE = 141
+"""Exit status when the reader of the output went away (``eps-rt report LOG | head``): 128 +
+SIGPIPE, what a shell shows for a C tool killed by it."""
+
+
+def _broken_pipe() -> int:
+    """The reader of stdout (or stderr) closed it: stop quietly, as ``cat | head`` does.
+    Both streams go to /dev/null first, so neither the interpreter's flush at exit nor a
+    message raises (and prints a traceback) again."""
+    import os
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            os.dup2(devnull, stream.fileno())
+        except (OSError, ValueError):   # a closed or replaced stream: nothing to silence
+            pass
+    return EXIT_BROKEN_PIPE
+
+
 def run_main(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
     """Parse, dispatch, and turn the project's own errors into ``error: ...`` and exit 1."""
     try:
@@ -116,8 +136,12 @@ def run_main(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
         return _stopped_in_start_up()
     except KeyboardInterrupt:
         return _interrupted()
+    except BrokenPipeError:             # --help into a closed pipe
+        return _broken_pipe()
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:
+        return _broken_pipe()
     except EpsRtError as error:
         if args.debug:
             raise
