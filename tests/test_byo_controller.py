@@ -218,16 +218,22 @@ def test_an_integrator_c_does_not_see_loads_and_only_anti_windup_refuses_it(
                        anti_windup=False)
 
 
-@pytest.mark.xfail(strict=True, reason="defect for the lead (eps_rt/cli/run.py): "
-                   "--print-config loads the artifact but builds no executor, so it passes an "
-                   "integrator C does not see, which the run then refuses ('anti-windup: ... "
-                   "use anti_windup=False', an API argument, without the file's name)")
-def test_print_config_refuses_an_integrator_c_does_not_see(
+def test_print_config_and_run_refuse_an_integrator_c_does_not_see(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--print-config loaded the artifact but built no executor, so it passed an integrator C
+    does not see, which the run then refused when the service started: after creating the
+    --log file, and without the file's name. Both now refuse it first, naming the file."""
     path = tmp_path / "hidden.json"
     path.write_text(json.dumps(_pi(**_HIDDEN)))
     assert main(["run", "--controller", str(path), "--print-config"]) == 1
-    assert capsys.readouterr().err.startswith(f"error: {path}: ")
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {path}: anti-windup: no stabilising observer gain"), err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    log = tmp_path / "hidden.mcap"
+    assert main(["run", "--controller", str(path), "-i", "virtual", "-c", "byo-hidden",
+                 "--log", str(log), "--duration", "0.1", "--no-rt"]) == 1
+    assert capsys.readouterr().err == err
+    assert not log.exists()
 
 
 # --- what the loader takes, the executor builds ---------------------------------------------
