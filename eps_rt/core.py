@@ -265,11 +265,24 @@ def build_core(config: Any, artifact: Any) -> ControlCore:
         Limits, loop rate and safety thresholds.
     artifact : Artifact
         The controller.
+
+    Raises
+    ------
+    ArtifactError
+        The executor cannot run ``artifact`` (its anti-windup observer: an integrator the
+        output does not see); the message names the artifact's file. ``eps-rt run`` and
+        ``eps-rt demo`` build the core once before their output exists, so they refuse such
+        an artifact before a log or a folder is made.
     """
+    from eps_rt.errors import ArtifactError
     from eps_rt.executor import ControllerExecutor
 
-    executor = ControllerExecutor(artifact, torque_limit_nm=config["limits.torque_limit_nm"],
-                                  rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"])
+    try:
+        executor = ControllerExecutor(artifact,
+                                      torque_limit_nm=config["limits.torque_limit_nm"],
+                                      rate_limit_nm_per_s=config["limits.rate_limit_nm_per_s"])
+    except ArtifactError as error:
+        raise ArtifactError(f"{artifact.source}: {error}") from None
     request = command_signal(config["service.dbc"])
     return ControlCore(executor, dt_s=config.dt_s,
                        torque_limit_nm=config["limits.torque_limit_nm"],

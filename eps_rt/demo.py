@@ -396,6 +396,7 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
     from bench_sim.ecu import EcuConfig, SimulatedEcu, make_plant
     from eps_rt.artifact import designed_limits, load_artifact
     from eps_rt.config import load_config, take_designed_limits
+    from eps_rt.core import build_core
     from eps_rt.errors import ArtifactError
     from eps_rt.export import check_output_folder, output_folder
     from eps_rt.logread import read_log
@@ -436,6 +437,7 @@ def run_demo(folder: Path | None = None, *, controller: str | None = None,
         f"{artifact.name} ({artifact.source})")
     for warning in warnings:
         say(f"warning: {warning}")
+    build_core(config, artifact)        # the executor's own checks, before the folder exists
     timeline = Timeline(names)
     plant = make_plant(model)
     folder = output_folder(target, "demo folder")

@@ -234,6 +234,13 @@ def test_print_config_and_run_refuse_an_integrator_c_does_not_see(
                  "--log", str(log), "--duration", "0.1", "--no-rt"]) == 1
     assert capsys.readouterr().err == err
     assert not log.exists()
+    # the demo too: it refused it only once the folder and its log existed ('a refused demo
+    # leaves none'), without the file's name
+    folder = tmp_path / "demo"
+    assert main(["demo", "--controller", str(path), "--manoeuvre", "step_1nm",
+                 "--out", str(folder)]) == 1
+    assert capsys.readouterr().err.splitlines()[-1] == err.strip()
+    assert not folder.exists()
 
 
 # --- what the loader takes, the executor builds ---------------------------------------------

@@ -70,26 +70,6 @@ def _given(args: argparse.Namespace) -> dict[str, Any]:
     return given
 
 
-def check_core(config: Any, artifact: Any) -> None:
-    """Build the control core once, so its own checks of the artifact (the executor's
-    anti-windup observer: an integrator the output does not see) refuse it before
-    ``--print-config`` and before the log is created, naming the file, not only when the
-    service starts.
-
-    Raises
-    ------
-    ArtifactError
-        The executor cannot run ``artifact`` at ``config``'s settings.
-    """
-    from eps_rt.core import build_core
-    from eps_rt.errors import ArtifactError
-
-    try:
-        build_core(config, artifact)
-    except ArtifactError as error:
-        raise ArtifactError(f"{artifact.source}: {error}") from None
-
-
 def _run(args: argparse.Namespace) -> int:
     import math
     import signal
@@ -104,6 +84,7 @@ def _run(args: argparse.Namespace) -> int:
     )
     from eps_rt.cli import check_output_file
     from eps_rt.config import load_config, take_designed_limits
+    from eps_rt.core import build_core
     from eps_rt.errors import ConfigError
     from eps_rt.references import parse_reference
     from eps_rt.rt import loop_cpu
@@ -126,7 +107,9 @@ def _run(args: argparse.Namespace) -> int:
     for warning in warnings:
         print(f"warning: {warning}", file=sys.stderr)
     reference = parse_reference(config["service.reference"], config.dt_s)
-    check_core(config, artifact)
+    # the executor's own checks (an integrator the output does not see), before the dry run's
+    # answer and before the log file exists
+    build_core(config, artifact)
     if args.print_config:
         print(json.dumps({**config.as_dict(), "bus": _bus_to_print(args, config)}, indent=2,
                          sort_keys=True))
