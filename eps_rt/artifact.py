@@ -221,6 +221,10 @@ def load_artifact(name_or_path: str | Path, *, expected_dt_s: float | None = Non
     except FileNotFoundError:
         if path.parent == artifacts_dir() and path.suffix == ".json":
             known = sorted(p.stem for p in path.parent.glob("*.json"))
+            try:                # 'default' is a name too, whichever artifact DEFAULT names
+                known.insert(0, f"{DEFAULT_CONTROLLER} (= {default_controller_name()})")
+            except ArtifactError:
+                pass
             # a bare name is looked up among the committed artifacts only: 'my_pi' for the
             # ./my_pi.json just written was refused with no word of that file
             here = [f for f in (Path(f"{path.stem}.json"), Path(path.stem)) if f.is_file()]

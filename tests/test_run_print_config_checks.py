@@ -17,8 +17,13 @@ from eps_rt.cli import main
 
 @pytest.mark.parametrize(("flags", "line"), [
     (["--controller", "nosuch"],
-     "error: no controller artifact 'nosuch' in {artifacts} (available: cascade, hinf_modified, "
-     "hinf_modified_fc, hinf_sksT, lqg, pid)"),
+     "error: no controller artifact 'nosuch' in {artifacts} (available: default (= "
+     "hinf_modified), cascade, hinf_modified, hinf_modified_fc, hinf_sksT, lqg, pid)"),
+    # the name of the file that says which is the default is no controller name: the list
+    # offers 'default', which it never did
+    (["--controller", "DEFAULT"],
+     "error: no controller artifact 'DEFAULT' in {artifacts} (available: default (= "
+     "hinf_modified), cascade, hinf_modified, hinf_modified_fc, hinf_sksT, lqg, pid)"),
     (["--reference", "sine:0"],
      "error: reference 'sine:0': frequency 0 Hz outside (0, 500) Hz (Nyquist of the loop)"),
     (["--rate", "500", "--controller", "pid"],
