@@ -640,3 +640,260 @@ def test_the_estimator_sees_the_command_with_the_compensation_in_it() -> None:
     comp.step(0.0, 0.0, 300.0, 0.1)
     assert comp.estimator.friction_nm == pytest.approx(first + a * (0.1 + f1 - first),
                                                        rel=1e-12)
+
+
+# --- cases a hand mutation round (helper-65) found unheld; expected values by hand ----------
+
+#: COULOMB with a rate bound that binds: 10 Nm/s is 0.01 Nm per 1 ms sample (500 Nm/s, the
+#: specs' value, is 0.5 Nm per sample, more than the whole +-0.2 Nm range).
+SLOW = {**COULOMB, "rate_limit_nm_per_s": 10.0}
+
+
+def _coulomb_f(w: float) -> float:
+    """COULOMB's f for a steady rotor at w (no rates, w_hat = w), README's formula."""
+    dz = w - 1.0 if w > 1.0 else w + 1.0 if w < -1.0 else 0.0
+    return ((0.05 + 0.02 / (1.0 + (w / 2.0) ** 2)) * (dz / 30.0) / math.sqrt(1.0 + (dz / 30.0) ** 2)
+            + 0.01 * (w / 2.0) / math.sqrt(1.0 + (w / 2.0) ** 2))
+
+
+def test_the_output_moves_by_at_most_the_rate_bound_per_sample() -> None:
+    """Rotor at +300 rad/s: f rises 0.01 Nm per sample from 0 to its value (0.0598 Nm) in 6
+    samples; at -300 it falls 0.01 per sample to the negative value (12 samples); after reset
+    it starts from 0 again."""
+    target = _coulomb_f(300.0)
+    assert 0.05 < target < 0.06
+    comp = make_compensator(SLOW, DT_S)
+    up = [comp.step(0.0, 0.0, 300.0, 0.0) for _ in range(8)]
+    assert up == pytest.approx([0.01, 0.02, 0.03, 0.04, 0.05, target, target, target],
+                               rel=1e-12)
+    down = [comp.step(0.0, 0.0, -300.0, 0.0) for _ in range(13)]
+    assert down == pytest.approx([target - 0.01 * k for k in range(1, 12)] + [-target] * 2,
+                                 rel=1e-9)
+    comp.reset()
+    assert comp.step(0.0, 0.0, 300.0, 0.0) == pytest.approx(0.01, rel=1e-12)
+
+
+def test_the_bounds_apply_after_the_level() -> None:
+    """The guard's cut (level 1 -> 0.3) is taken before the rate bound: f steps down by 0.01
+    Nm per sample from T_c sgn_s(2.5) towards -0.3 of it, never by more."""
+    comp = make_compensator({**PLAIN, "rate_limit_nm_per_s": 10.0}, DT_S)
+    out = _run(comp, [0.2] * 70, [5.0] * 50 + [-5.0] * 20)
+    full = 0.05 * smooth_sign(5.0 / 2.0)
+    assert out[49] == pytest.approx(full, rel=1e-12) and comp.guard.cuts == 1
+    # the target -0.3 full (-0.0139 Nm, the level recovering by ~1e-6) is reached at sample 56
+    assert out[50:56] == pytest.approx([full - 0.01 * k for k in range(1, 7)], rel=1e-9)
+    # level 0.3 at sample 50, then 6 samples of the 30 s backward-Euler recovery
+    level = 1.0 - 0.7 * (1.0 / (1.0 + DT_S / 30.0)) ** 6
+    assert out[56] == pytest.approx(-level * full, rel=1e-9)
+    assert all(abs(b - a) <= 0.01 * (1 + 1e-12) for a, b in itertools.pairwise(out))
+
+
+def test_the_estimator_records_the_bounded_compensation() -> None:
+    """As test_the_estimator_sees_the_command_with_the_compensation_in_it, with the rate bound
+    binding: the first output is 0.01 Nm (not the unbounded 0.06), and that is what the
+    estimator's model was commanded: F2 = F1 + a (0.1 + 0.01 - F1)."""
+    spec = {**SLOW, "estimator_gain": 0.5, "estimator_friction_nm": 0.1,
+            "estimator_inertia_kgm2": 2.4e-4, "estimator_delay_samples": 1}
+    comp = make_compensator(spec, DT_S)
+    a = 2 * math.pi * 20.0 * DT_S / (1 + 2 * math.pi * 20.0 * DT_S)
+    assert comp.step(0.0, 0.0, 300.0, 0.1) == pytest.approx(0.01, rel=1e-12)
+    first = a * (-2.4e-4 * 300.0 / DT_S)
+    comp.step(0.0, 0.0, 300.0, 0.1)
+    assert comp.estimator.friction_nm == pytest.approx(first + a * (0.1 + 0.01 - first),
+                                                       rel=1e-12)
+
+
+def test_no_compensation_inside_the_dead_band() -> None:
+    """|w_hat| <= 1 rad/s (the dead band): the rack part is 0; outside it the band is taken
+    off: (3 - 1) / 30 at 3 rad/s."""
+    comp = make_compensator({**COULOMB, "rotor_torque_nm": 0.0}, DT_S)
+    for w in (0.5, 1.0, -0.9, -1.0, 0.0):
+        comp.reset()
+        assert [comp.step(0.0, 0.0, w, 0.0) for _ in range(3)] == [0.0] * 3
+    comp.reset()
+    assert comp.step(0.0, 0.0, 3.0, 0.0) == pytest.approx(
+        (0.05 + 0.02 / (1 + 1.5 ** 2)) * smooth_sign(2.0 / 30.0), rel=1e-12)
+
+
+def test_the_measured_velocity_is_weighted_by_its_gain() -> None:
+    """w_hat = g_w LP(w) + ...: g_w = 0.5, no filter, 10 rad/s, a constant reference: 5."""
+    comp = make_compensator({**COULOMB, "measured_velocity_gain": 0.5}, DT_S)
+    comp.step(0.3, 0.2, 10.0, 0.0)
+    assert comp.velocity_estimate_radps == 5.0
+
+
+def test_the_filters_and_rates_use_the_artifacts_sample_time() -> None:
+    """At dt = 2 ms: a 10 Hz velocity filter's gain is 2 pi 10 0.002 / (1 + 2 pi 10 0.002),
+    and a 0.01 Nm reference step is a 5 Nm/s rate (through the 20 Hz filter of that dt)."""
+    spec = {**COULOMB, "velocity_filter_hz": 10.0, "error_rate_gain_rad_per_nm": 0.0}
+    comp = make_compensator(spec, 2e-3)
+    assert comp.dt_s == 2e-3
+    comp.step(0.0, 0.0, 10.0, 0.0)
+    wdt = 2 * math.pi * 10.0 * 2e-3
+    a_w = wdt / (1 + wdt)
+    assert comp.velocity_estimate_radps == pytest.approx(a_w * 10.0, rel=1e-12)
+    comp.reset()
+    comp.step(0.0, 0.0, 0.0, 0.0)
+    comp.step(0.01, 0.0, 0.0, 0.0)
+    rdt = 2 * math.pi * 20.0 * 2e-3
+    assert comp.velocity_estimate_radps == pytest.approx(-1.24 * rdt / (1 + rdt) * 5.0,
+                                                         rel=1e-9)
+
+
+@pytest.mark.parametrize("where", [0, 1, 2])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_input_leaves_the_state_untouched(where, bad) -> None:
+    """The class notes: a non-finite input gives NaN and leaves the state as it was, so the
+    run goes on as if that sample had not come (here the sample between two reference and
+    torque ramp steps: the rates after it span both)."""
+    rows = [(0.002 * k, 0.001 * k * k, 5.0 * math.sin(0.05 * k), 0.1) for k in range(120)]
+    clean = make_compensator(ESTIMATED, DT_S)
+    expected = [clean.step(*row) for row in rows[:60] + rows[61:]]
+    comp = make_compensator(ESTIMATED, DT_S)
+    out = []
+    for k, row in enumerate(rows):
+        if k == 60:
+            broken = list(row)
+            broken[where] = bad
+            assert math.isnan(comp.step(*broken))
+            continue
+        out.append(comp.step(*row))
+    assert out == expected
+
+
+def test_after_an_overflow_the_next_rate_starts_afresh() -> None:
+    """A finite reference of 1e308 Nm overflows the rate (NaN, the safe hold) and the
+    previous sample is forgotten: the next sample's rates are 0, so w_hat is 0 (rotor at
+    rest), not k_ref LP(0.5 / dt) from the sample before the overflow."""
+    comp = make_compensator(COULOMB, DT_S)
+    for _ in range(5):
+        comp.step(0.0, 0.0, 0.0, 0.0)
+    assert math.isnan(comp.step(1e308, 0.0, 0.0, 0.0))
+    comp.step(0.5, 0.0, 0.0, 0.0)
+    assert comp.velocity_estimate_radps == 0.0
+
+
+def test_the_guard_sees_the_filtered_reference_rate() -> None:
+    """README: each reversal of the 20 Hz-filtered reference rate banks a credit. A dither of
+    +-0.1 Nm/s (reference up and down 1e-4 Nm each sample) stays within +-0.012 Nm/s after
+    that filter, inside the 0.05 Nm/s hysteresis: no credit, so the rotor's reversal while
+    the reference (filtered) stands is cut."""
+    comp = make_compensator(PLAIN, DT_S)
+    _run(comp, [1e-4 * (k % 2) for k in range(100)], [5.0] * 50 + [-5.0] * 50)
+    assert comp.guard.credit == 0 and comp.guard.cuts == 1
+
+
+def test_the_guard_sees_the_velocity_estimate_not_the_raw_velocity() -> None:
+    """The rotor at rest, the torque ramping up 5 Nm/s then down: with k_e = 1 rad/s per
+    Nm/s the estimate w_hat reverses from +5 to -5 rad/s while the reference stands: cut."""
+    comp = make_compensator({**PLAIN, "error_rate_gain_rad_per_nm": 1.0}, DT_S)
+    torques = [0.005 * k for k in range(100)] + [0.5 - 0.005 * k for k in range(100)]
+    for t in torques:
+        comp.step(0.2, t, 0.0, 0.0)
+    assert comp.velocity_estimate_radps == pytest.approx(-5.0, rel=1e-3)
+    assert comp.guard.cuts == 1
+
+
+def test_the_estimator_takes_the_measured_torque_and_velocity() -> None:
+    """The residual u(k - 1) + k_T T - c theta - b w - J w' (theta = leak (theta + w dt),
+    leak = 1 / (1 + 2 pi f_leak dt)) of two samples by hand, with the measured T = 0.3 Nm
+    (not the reference 0.7) and the measured w = 2, 3 rad/s (not w_hat, which a 10 Hz filter
+    holds at a fraction of it)."""
+    from eps_rt.friction import lowpass_gain
+
+    j, k_t, c, b = 2.4e-4, 0.051, 1.0, 0.01
+    spec = {**COULOMB, "velocity_filter_hz": 10.0, "estimator_gain": 0.5,
+            "estimator_friction_nm": 0.1, "estimator_inertia_kgm2": j,
+            "estimator_torque_gain": k_t, "estimator_stiffness_nm_per_rad": c,
+            "estimator_damping_nms_per_rad": b, "estimator_angle_leak_hz": 5.0,
+            "estimator_delay_samples": 1}
+    comp = make_compensator(spec, DT_S)
+    leak = 1.0 / (1.0 + 2 * math.pi * 5.0 * DT_S)
+    a = lowpass_gain(20.0, DT_S)
+    f1 = comp.step(0.7, 0.3, 2.0, 0.1)
+    theta1 = leak * 2.0 * DT_S
+    first = a * (k_t * 0.3 - c * theta1 - b * 2.0 - j * 2.0 / DT_S)
+    assert comp.estimator.friction_nm == pytest.approx(first, rel=1e-12)
+    comp.step(0.7, 0.3, 3.0, 0.0)
+    theta2 = leak * (theta1 + 3.0 * DT_S)
+    residual = (0.1 + f1) + k_t * 0.3 - c * theta2 - b * 3.0 - j * 1.0 / DT_S
+    assert comp.estimator.friction_nm == pytest.approx(first + a * (residual - first),
+                                                       rel=1e-12)
+
+
+def test_the_estimated_level_scales_the_output_in_the_sample_it_changes() -> None:
+    """f = level x (the formula's f) in every sample, the level being this sample's (the
+    estimator's update docstring): also in the samples where a reversal's sample moves it."""
+    spec = {**COULOMB, "estimator_gain": 0.5, "estimator_friction_nm": 0.05,
+            "estimator_inertia_kgm2": 1e-9, "estimator_delay_samples": 1}
+    comp = make_compensator(spec, DT_S)
+    levels = set()
+    for w in [5.0] * 100 + [-5.0] * 100 + [5.0] * 100:
+        f = comp.step(0.0, 0.0, w, 0.0)
+        assert f == pytest.approx(comp.estimator.level * _coulomb_f(w), rel=1e-12)
+        levels.add(comp.estimator.level)
+    assert comp.estimator.samples == 2 and len(levels) == 3
+
+
+def test_the_peak_check_counts_every_part_and_accepts_the_limit_itself() -> None:
+    """T_c + T_s + T_rot may equal limit_nm (0.125 + 0.0625 + 0.0625 = 0.25 exactly) but not
+    exceed it; the Stribeck part counts (0.05 + 0.15 + 0.01 = 0.21 > 0.2)."""
+    edge = {**COULOMB, "coulomb_torque_nm": 0.125, "stribeck_torque_nm": 0.0625,
+            "rotor_torque_nm": 0.0625, "limit_nm": 0.25}
+    assert make_compensator(edge, DT_S).parameters["limit_nm"] == 0.25
+    with pytest.raises(ArtifactError, match=r"= 0.21 exceeds limit_nm = 0.2$"):
+        make_compensator({**COULOMB, "stribeck_torque_nm": 0.15}, DT_S)
+
+
+def test_the_observer_output_moves_by_at_most_its_rate_bound() -> None:
+    """A 10 Nm torsion-bar torque (k_T T = 0.51 Nm) against a resting rotor: -d_hat rises far
+    faster than 0.01 Nm per sample (10 Nm/s), so the output is 0.01 k up to the 0.2 Nm limit."""
+    spec = dict(OBSERVER, delay_samples=0, rate_limit_nm_per_s=10.0)
+    comp = DisturbanceObserver(spec, DT_S)
+    out = [comp.step(0.0, 10.0, 0.0, 0.0) for _ in range(25)]
+    assert out == pytest.approx([0.01 * k for k in range(1, 21)] + [0.2] * 5, rel=1e-9)
+
+
+def test_each_sample_of_observer_delay_delays_the_command_one_sample_more() -> None:
+    """A 1 Nm command pulse (u_lti at the first step only) against a resting rotor with no
+    other input: the observer's output leaves 0 first in the sample the pulse reaches its
+    model, one sample later for each sample of delay_samples."""
+    def first_response(delay: int) -> int:
+        spec = dict(OBSERVER, delay_samples=delay, stiffness_nm_per_rad=0.0,
+                    damping_nms_per_rad=0.0, torque_gain=0.0)
+        comp = DisturbanceObserver(spec, DT_S)
+        out = [comp.step(0.0, 0.0, 0.0, 1.0 if k == 0 else 0.0) for k in range(12)]
+        return next(k for k, f in enumerate(out) if f != 0.0)
+
+    lags = [first_response(d) for d in range(5)]
+    assert lags == [lags[0] + d for d in range(5)]
+
+
+def test_reset_gives_the_compensator_the_artifact_would_start_with() -> None:
+    """reset: filters to rest, level 1 (guard and estimator), no previous sample, output 0.
+    After a history that leaves every part of the state away from its start (the guard cut
+    and owing, the estimator sampled, the filters moving, the reference and torque ramping),
+    a reset compensator gives what a new one gives, output by output; its first sample has
+    no rate (w_hat = a_w w, the 10 Hz filter's first step) and starts its rate bound from 0."""
+    from eps_rt.friction import lowpass_gain
+
+    spec = {**ESTIMATED, "velocity_filter_hz": 10.0, "rate_limit_nm_per_s": 10.0}
+    history = ([(0.9, 0.4, 5.0, 0.1)] * 100 + [(0.9, 0.4, -5.0, 0.1)] * 100
+               + [(0.9 - 0.001 * k, 0.4 + 0.002 * k, -5.0 if k < 20 else 5.0, 0.1)
+                  for k in range(50)])
+    later = [(0.2 + 0.003 * k, -0.1, 300.0 * math.cos(0.1 * k), 0.0) for k in range(150)]
+    used = make_compensator(spec, DT_S)
+    for row in history:
+        used.step(*row)
+    assert used.guard.cuts >= 1 and used.guard.debt >= 1 and used.estimator.samples >= 1
+    used.reset()
+    assert (used.guard.level, used.guard.credit, used.guard.debt, used.guard.cuts) == (1.0, 0, 0, 0)
+    assert (used.estimator.estimate, used.estimator.samples) == (1.0, 0)
+    fresh = make_compensator(spec, DT_S)
+    first = used.step(*later[0])
+    assert used.velocity_estimate_radps == pytest.approx(lowpass_gain(10.0, DT_S) * 300.0,
+                                                         rel=1e-12)
+    assert first == pytest.approx(0.01, rel=1e-12)
+    assert fresh.step(*later[0]) == first
+    assert [used.step(*row) for row in later[1:]] == [fresh.step(*row) for row in later[1:]]
+    assert used.estimator.friction_nm == fresh.estimator.friction_nm
