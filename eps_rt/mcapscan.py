@@ -45,7 +45,8 @@ class Recovery:
     file_bytes, recovered_bytes : int
         Size of the file and offset of the end of the last complete record read [bytes].
     chunks, messages : int
-        Chunks read and messages in them (all topics).
+        Chunks and messages (all topics) of the file as its statistics give them, for a
+        complete file that has them; else those of the chunks read.
     first_log_time_ns, last_log_time_ns : int or None
         Log-time span of the recovered messages [ns, monotonic].
     """
@@ -341,7 +342,10 @@ def scan(path: Path, topics: set[str] | None,
                 for cid, n in stats.channel_message_counts.items():
                     if cid in reader.channel_topic:
                         reader.counts[reader.channel_topic[cid]] = n
-            recovery = Recovery(True, file_bytes, file_bytes, reader.chunks,
+            # with statistics, the file's chunks and messages (as the counts per topic), not
+            # the chunks of the topics read beside every message of the file
+            recovery = Recovery(True, file_bytes, file_bytes,
+                                stats.chunk_count if stats else reader.chunks,
                                 stats.message_count if stats else reader.messages,
                                 stats.message_start_time if stats else reader.first_ns,
                                 stats.message_end_time if stats else reader.last_ns)
