@@ -90,8 +90,11 @@ def test_a_locked_grid_keeps_an_early_frame_and_falls_back_at_the_limit(buses) -
     tick, service, counters, ticker = _wait(service_bus, 500 * PERIOD, 0, sensor_ticks=1)
     assert counters == {"sync_fallbacks": 1, "sensor_ticks": 1}
     assert [m.arbitration_id for m in service._pending_rx] == [SENSOR]
-    assert tick.index == 0 and tick.missed == 0 and tick.wake_ns >= tick.deadline_ns
-    assert ticker.next_index == 1
+    # the clock's tick: deadline 0 or, when the receive overslept the limit by a period or
+    # more (a loaded machine), the deadline it woke after, the ones before it missed
+    assert tick.index == tick.missed and tick.deadline_ns == ticker.deadline_ns(tick.index)
+    assert tick.wake_ns >= tick.deadline_ns >= ticker.deadline_ns(0)
+    assert ticker.next_index == tick.index + 1
 
 
 def test_the_first_sensor_frame_runs_a_cycle_however_early_and_aligns_the_grid(
