@@ -163,13 +163,17 @@ def run_loop(service: Any, *, duration_s: float | None = None,
     if backlog:
         service.event("rx", f"{backlog} frames queued before the loop started dropped "
                       f"unparsed (stale)", say=False)
+
+    def begin_stop() -> None:
+        nonlocal stopping, stop_index
+        stopping = True
+        service.request_stop()
+        stop_index = service.last.cycle if service.last is not None else -1
+
     try:
         while not service._abort:
-            if not stopping and (service._stop_requested
-                                 or (end_index is not None and ticker.next_index >= end_index)):
-                stopping = True
-                service.request_stop()
-                stop_index = service.last.cycle if service.last is not None else -1
+            if not stopping and service._stop_requested:
+                begin_stop()
             if stopping and service.stopped and (service.last is None
                                                  or service.last.cycle > stop_index):
                 break
@@ -183,6 +187,10 @@ def run_loop(service: Any, *, duration_s: float | None = None,
                                   say=False)
             else:
                 tick = ticker.wait()
+            if not stopping and end_index is not None and tick.index >= end_index:
+                # the duration's end: decided on the tick, so a wake-up late past the end
+                # index runs no cycle that has not seen the stop
+                begin_stop()
             service.cycle(tick.wake_ns, tick.index, tick.deadline_ns, tick.missed)
     finally:
         applied = list(rt.applied)

@@ -14,6 +14,7 @@ from types import SimpleNamespace
 
 import can
 import pytest
+from can.interfaces.virtual import VirtualBus
 
 from eps_rt.loop import _sync_wait, sensor_tick, sync_trigger
 from eps_rt.timing import Ticker
@@ -170,9 +171,10 @@ def test_sync_timeout_is_in_microseconds_each_fallback_waits_it_past_the_deadlin
 
 
 def test_the_duration_ends_the_loop_at_its_grid_index(pi_artifact) -> None:
-    """service.duration_s = 0.05 at 1 kHz: the stop is requested once grid index 50 is next,
-    and the loop ends after the one cycle that sees it: every cycle but the last ran at an
-    index below 50, the last at 50 or (deadlines missed just then) later."""
+    """service.duration_s = 0.05 at 1 kHz: the stop is requested for the first cycle whose
+    index is 50 or more, and the loop ends after that one cycle, which sees it: every cycle
+    but the last ran at an index below 50, the last at 50 or (deadlines missed just then)
+    later."""
     from eps_rt.service import Service
 
     indices: list[int] = []
@@ -192,3 +194,246 @@ def test_the_duration_ends_the_loop_at_its_grid_index(pi_artifact) -> None:
         bus.shutdown()
     assert indices[-2] < 50 <= indices[-1] == service.last.cycle
     assert len(indices) == summary["cycles"]
+
+
+# ---- helper-70's mutants of loop.py (each test says which defect it catches)
+
+class _DeadBus(can.BusABC):
+    """A bus whose receive fails (the interface gone); counts the calls."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="dead")
+        self.calls = 0
+
+    def _recv_internal(self, timeout):
+        self.calls += 1
+        raise can.CanOperationError("interface gone")
+
+    def send(self, msg, timeout=None) -> None:
+        raise can.CanOperationError("interface gone")
+
+
+def test_a_receive_error_ends_the_wait_at_once_for_the_clock() -> None:
+    """recv raising: one call, then the clock's cycle (the drain reports the error). Retried
+    instead, the wait called recv in a busy loop until deadline + timeout (here 2 s)."""
+    bus = _DeadBus()
+    ticker = Ticker(PERIOD, spin_ns=0, start_ns=time.monotonic_ns() - PERIOD)
+    service = SimpleNamespace(bus=bus, _pending_rx=[])
+    counters = {"sync_fallbacks": 0, "sensor_ticks": 1}
+    tick = _sync_wait(service, ticker, 2 * 10**9, SENSOR, counters)
+    assert bus.calls == 1
+    assert counters == {"sync_fallbacks": 1, "sensor_ticks": 1}
+    assert tick.index == tick.missed >= 1 and service._pending_rx == []
+
+
+class _HandshakeBus(VirtualBus):
+    """A virtual bus that tells a sender thread when the wait has begun to receive."""
+
+    receiving = None
+
+    def _recv_internal(self, timeout):
+        self.receiving.set()
+        return super()._recv_internal(timeout)
+
+
+def test_the_frame_time_is_read_after_it_arrived(buses) -> None:
+    """The first sensor frame runs the cycle at its arrival: the tick's wake (and the grid's
+    new deadline) is the clock read after recv returned it, so it is no earlier than the
+    moment the ECU sent it. The clock read before the wait began blocking (stale by the whole
+    wait) put the grid before the frame."""
+    import threading
+
+    channel = f"loop-arrival-{next(_channel)}"
+    ecu = can.Bus(interface="virtual", channel=channel)
+    bus = type("Hs", (_HandshakeBus,), {"receiving": threading.Event()})(channel=channel)
+    sent_ns = []
+
+    def send_when_waiting() -> None:
+        bus.receiving.wait(10)
+        sent_ns.append(time.monotonic_ns())
+        ecu.send(can.Message(arbitration_id=SENSOR, data=bytes(8), is_extended_id=False))
+
+    thread = threading.Thread(target=send_when_waiting)
+    thread.start()
+    try:
+        ticker = Ticker(PERIOD, spin_ns=0, start_ns=time.monotonic_ns() + 500 * PERIOD)
+        service = SimpleNamespace(bus=bus, _pending_rx=[])
+        counters = {"sync_fallbacks": 0, "sensor_ticks": 0}
+        tick = _sync_wait(service, ticker, 10 * 10**9, SENSOR, counters)
+    finally:
+        thread.join()
+        ecu.shutdown()
+        bus.shutdown()
+    assert counters == {"sync_fallbacks": 0, "sensor_ticks": 1}
+    assert tick.wake_ns >= sent_ns[0] and ticker.deadline_ns(0) == tick.wake_ns
+
+
+def test_a_locked_sensor_ticks_deadline_is_its_wake_time() -> None:
+    """The loop's docstring: a sensor-triggered cycle's deadline is its wake time (a logged
+    t_s is when the frame came), also when the slew bound leaves the grid's deadline off
+    it: a frame 0.3 period after deadline 5 moves the grid 1 us only, the tick's deadline
+    is the frame's time, not deadline 5 + 1 us."""
+    ticker = Ticker(PERIOD, spin_ns=0, start_ns=0, clock=lambda: 0)
+    ticker.skip_to(5)
+    tick = sensor_tick(ticker, 5, 5 * PERIOD + 300_000, locked=True)
+    assert (tick.index, tick.missed) == (5, 0)
+    assert tick.deadline_ns == tick.wake_ns == 5 * PERIOD + 300_000
+    assert ticker.deadline_ns(5) == 5 * PERIOD + 1_000
+
+
+def test_the_clock_runs_the_cycle_at_its_own_deadline_plus_timeout() -> None:
+    """No frame: the fallback ends at the waited cycle's deadline + sync_timeout. A period of
+    1 s, deadline 0 20 ms ahead, timeout 0: the clock runs cycle 0 (not missed). A wait to
+    the next deadline + timeout ran cycle 1 a second later, cycle 0 counted missed."""
+    channel = f"loop-own-{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        ticker = Ticker(10**9, spin_ns=0, start_ns=time.monotonic_ns() + 20 * PERIOD)
+        service = SimpleNamespace(bus=bus, _pending_rx=[])
+        counters = {"sync_fallbacks": 0, "sensor_ticks": 1}
+        tick = _sync_wait(service, ticker, 0, SENSOR, counters)
+    finally:
+        bus.shutdown()
+    assert counters == {"sync_fallbacks": 1, "sensor_ticks": 1}
+    assert (tick.index, tick.missed) == (0, 0) and ticker.next_index == 1
+
+
+def _recorded(artifact, bus, stop_at: int | None = None, late_at: int | None = None,
+              **given):
+    """A service that records each cycle's (index, record, shutdown requested) and its
+    events, calls stop() itself once a cycle of index ``stop_at`` or later has run, and
+    overruns after the first cycle of index ``late_at`` or later (it sleeps 12 periods: the
+    next wake is 11 or more deadlines later, whatever this machine's speed)."""
+    from eps_rt.service import Service
+
+    class Recorded(Service):
+        def __init__(self, *args, **kwargs) -> None:
+            self.ran: list = []
+            self.seen_stop: list = []
+            self.overran = False
+            self.events: list = []
+            super().__init__(*args, **kwargs)
+
+        def cycle(self, now_ns, index=None, deadline_ns=None, missed=0):
+            record = super().cycle(now_ns, index, deadline_ns, missed)
+            self.ran.append((index, record))
+            self.seen_stop.append(self.core.monitor.shutdown_requested)
+            if late_at is not None and index >= late_at and not self.overran:
+                self.overran = True
+                time.sleep(12 * self.period_ns * 1e-9)
+            if stop_at is not None and index >= stop_at and not self._stop_calls:
+                self.stopped_at = index
+                self.stop()
+            return record
+
+        def event(self, kind, detail, *args, **kwargs):
+            self.events.append((kind, detail))
+            return super().event(kind, detail, *args, **kwargs)
+
+    return _service(artifact, bus, Recorded, **given)
+
+
+def test_a_clock_cycles_t_s_is_its_grid_deadline(pi_artifact) -> None:
+    """Clock mode: cycle k's t_s is its deadline since the grid's start, k * 1 ms exactly,
+    whenever the cycle woke. With the service's start taken from its first cycle's wake, or
+    the wake passed as the deadline, every t_s was off by a lateness."""
+    bus = can.Bus(interface="virtual", channel=f"loop-ts-{next(_channel)}")
+    try:
+        service = _recorded(pi_artifact, bus, **{"service.duration_s": 0.03, "rt.spin_us": 0})
+        service.run()
+    finally:
+        bus.shutdown()
+    assert len(service.ran) >= 2
+    for index, record in service.ran:
+        assert record.cycle == index
+        assert record.t_s == pytest.approx(index * 1e-3, abs=1e-12)
+
+
+def test_duration_0_runs_until_stopped(pi_artifact) -> None:
+    """service.duration_s = 0 is 'until stopped' (README): the loop runs on until stop(),
+    called here once cycle 30 has run, then ends after the stop cycles. Taken as a duration
+    of 0 s, the loop stopped at its first cycle."""
+    bus = can.Bus(interface="virtual", channel=f"loop-d0-{next(_channel)}")
+    try:
+        service = _recorded(pi_artifact, bus, stop_at=30, **{"service.duration_s": 0.0,
+                                                              "rt.spin_us": 0})
+        service.run()
+    finally:
+        bus.shutdown()
+    indices = [i for i, _ in service.ran]
+    assert indices[-1] > 30 and max(indices[:-1]) >= 30
+
+
+def test_a_stop_in_safe_stop_at_0_nm_still_runs_a_cycle_that_sees_it(pi_artifact) -> None:
+    """The interface gone (receive and send fail): BUS_ERROR, SAFE_STOP at 0 Nm from the
+    first cycle on. stop() after cycle 20 (or the first after it the machine ran): the core
+    is already 'stopped' once the request is made, yet the loop ends only after a cycle has
+    seen the request (run_loop's stop_index): exactly one more cycle."""
+    bus = can.Bus(interface="virtual", channel=f"loop-stopidx-{next(_channel)}")
+    service = _recorded(pi_artifact, bus, stop_at=20, **{"service.duration_s": 0.0,
+                                                          "rt.spin_us": 0})
+    bus.shutdown()
+    summary = service.run()
+    indices = [i for i, _ in service.ran]
+    assert summary["state"] == "SAFE_STOP" and summary["first_fault"] == "BUS_ERROR"
+    assert indices[-2] == service.stopped_at < indices[-1] and service.stopped_at >= 20
+
+
+def test_one_stale_frame_before_the_loop_is_an_rx_event(pi_artifact) -> None:
+    """A single frame queued before the loop started is dropped unparsed and said (an 'rx'
+    event with its count), as any number of them."""
+    channel = f"loop-backlog-{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    peer = can.Bus(interface="virtual", channel=channel)
+    try:
+        service = _recorded(pi_artifact, bus, **{"service.duration_s": 0.01, "rt.spin_us": 0})
+        peer.send(can.Message(arbitration_id=SENSOR, data=bytes(8), is_extended_id=False))
+        service.run()
+    finally:
+        bus.shutdown()
+        peer.shutdown()
+    assert ("rx", "1 frames queued before the loop started dropped unparsed (stale)") in \
+        service.events
+
+
+def test_the_duration_rounds_to_the_nearest_cycle(tmp_path) -> None:
+    """service.duration_s = 0.0464 at 1250 Hz is 58 cycles (0.0464 x 1250 is
+    57.99999999999999 in doubles): the stop is requested for the first cycle at index 58 or
+    more, the last one (as 0.05 s at 1 kHz ends at 50); truncated, it came at 57."""
+    from eps_rt.artifact import load_artifact, write_artifact
+
+    dt = 0.0008
+    write_artifact(tmp_path / "pi.json", name="pi_1250", dt_s=dt, A=[[1.0]],
+                   B=[[dt, -dt, 0.0]], C=[[20.0]], D=[[2.0, -2.0, 0.0]],
+                   design={"method": "test PI"})
+    bus = can.Bus(interface="virtual", channel=f"loop-round-{next(_channel)}")
+    try:
+        service = _recorded(load_artifact(tmp_path / "pi.json"), bus,
+                            **{"service.duration_s": 0.0464, "service.rate_hz": 1250.0,
+                               "rt.spin_us": 0})
+        service.run()
+    finally:
+        bus.shutdown()
+    indices = [i for i, _ in service.ran]
+    assert indices[-2] < 58 <= indices[-1]
+
+
+def test_a_late_wake_past_the_duration_runs_no_cycle_without_the_stop(pi_artifact) -> None:
+    """service.duration_s = 0.05 at 1 kHz, and a cycle at index 40 or later (40 unless the
+    machine made it skip some) overruns by 12 periods: the next wake lands 12 or more indices
+    later, past the end index 50. That cycle must see the stop request (every cycle at index
+    50 or later ran stopping; the loop ends after it). The stop was decided before the wait,
+    on the index the loop expected next, so the late cycle ran on as if the duration had not
+    ended and the stop came one cycle later."""
+    bus = can.Bus(interface="virtual", channel=f"loop-late-{next(_channel)}")
+    try:
+        service = _recorded(pi_artifact, bus, late_at=40,
+                            **{"service.duration_s": 0.05, "rt.spin_us": 0})
+        service.run()
+    finally:
+        bus.shutdown()
+    indices = [i for i, _ in service.ran]
+    late = next(j for j, i in enumerate(indices) if i >= 40)
+    assert indices[late + 1] >= 50
+    after_end = [seen for i, seen in zip(indices, service.seen_stop, strict=True) if i >= 50]
+    assert after_end == [True]
