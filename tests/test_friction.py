@@ -897,3 +897,25 @@ def test_reset_gives_the_compensator_the_artifact_would_start_with() -> None:
     assert fresh.step(*later[0]) == first
     assert [used.step(*row) for row in later[1:]] == [fresh.step(*row) for row in later[1:]]
     assert used.estimator.friction_nm == fresh.estimator.friction_nm
+
+
+@pytest.mark.parametrize("where", [1, 2, 3])
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_non_finite_observer_input_leaves_its_state_untouched(where, bad) -> None:
+    """The observer as the feed-forward: a non-finite torque, velocity or LTI command gives
+    NaN and the run goes on as if that sample had not come (a NaN command recorded in the
+    history would reach the model delay_samples + 1 samples later and hold every output)."""
+    rows = [(0.0, 0.5 * math.sin(0.07 * k), 4.0 * math.cos(0.05 * k), 0.2 * math.sin(0.1 * k))
+            for k in range(80)]
+    clean = DisturbanceObserver(OBSERVER, DT_S)
+    expected = [clean.step(*row) for row in rows[:40] + rows[41:]]
+    comp = DisturbanceObserver(OBSERVER, DT_S)
+    out = []
+    for k, row in enumerate(rows):
+        if k == 40:
+            broken = list(row)
+            broken[where] = bad
+            assert math.isnan(comp.step(*broken))
+            continue
+        out.append(comp.step(*row))
+    assert out == expected
