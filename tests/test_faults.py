@@ -713,3 +713,164 @@ def test_a_rate_of_zero_is_refused() -> None:
     assert str(info.value) == ("--fault 'corrupt_crc:rate=0,window=1-2': fault corrupt_crc: "
                                "rate = 0 hits no frame (give a rate in (0, 1], or leave the fault "
                                "out)")
+
+
+# --------------------------------------------------------------------------------------
+# Hand mutations of bench_sim/faults.py that the tests above let through (helper-68)
+# --------------------------------------------------------------------------------------
+
+def test_the_fault_seed_chooses_the_draws() -> None:
+    """A rate's hits are drawn from the seeded generator: one seed gives one run, another
+    seed another (a seed that was ignored gave every seed the same frames)."""
+    def lost(seed: int) -> list[int]:
+        frames, injector = _stream([FaultSpec("drop", rate=0.5)], n=200, seed=seed)
+        sent = {(m.data[1] & 0x0F, bytes(m.data)) for m in frames}
+        assert len(frames) + injector.counts["drop"] == 200
+        return sorted(sent)
+
+    runs = {seed: lost(seed) for seed in (0, 1, 7)}
+    assert runs[0] == lost(0)
+    assert runs[0] != runs[1] and runs[0] != runs[7] and runs[1] != runs[7]
+
+
+def test_two_bus_silences_at_a_rate_draw_each_for_itself() -> None:
+    """Two bus_silence faults at rates 0.2 and 0.5: a period is silent when either draws it,
+    1 - 0.8 x 0.5 = 0.6 of 2000 periods (sd 21.9, 4 sd bounds 1112..1288). With one draw
+    shared, the silent share was the first fault's 0.2."""
+    injector, packer = FaultInjector((FaultSpec("bus_silence", rate=0.2),
+                                      FaultSpec("bus_silence", rate=0.5)), seed=5), Packer()
+    sent = []
+    for k in range(2000):
+        t_s = k * PERIOD_S
+        frames = injector.transmit("EPS_TorqueSensor", {"TorsionBarTorque": 0.0,
+                                                        "TorqueSensorStatus": 0}, t_s, packer)
+        frames += injector.transmit("EPS_RotorVelocity", {"RotorVelocity": 0.0,
+                                                          "RotorVelocityStatus": 0}, t_s, packer)
+        sent.append(len(frames))
+    assert set(sent) == {0, 2}
+    assert 1112 <= sent.count(0) <= 1288
+
+
+def test_stuck_sensor_at_a_rate_repeats_the_value_of_its_onset() -> None:
+    """stuck_sensor at rate 0.5 in [10, 100) ms: a hit frame carries the value of the first
+    hit (the fault's onset), also after frames between hits went out with their own value;
+    90 frames, 4 sd bounds of the hits 26..64. Forgetting the onset at a frame without a hit
+    froze a new value after each gap."""
+    frames, injector = _stream([FaultSpec("stuck_sensor", rate=0.5, t_start_s=0.010,
+                                          t_end_s=0.100)], n=120, seed=4)
+    _, decoded = _parse(frames)
+    values = [round(d.values["TorsionBarTorque"], 6) for d in decoded]
+    hits = injector.counts["stuck_sensor"]
+    assert 26 <= hits <= 64
+    off = [(k, v) for k, v in enumerate(values) if v != round(0.001 * k, 6)]
+    assert all(10 < k < 100 for k, _ in off)
+    onset = {v for _, v in off}
+    assert len(onset) == 1 and 0.010 <= onset.pop() < 0.100
+    assert len(off) == hits - 1         # the onset frame itself carries its own value
+
+
+def test_adjacent_windows_of_one_kind_each_freeze_their_own_onset() -> None:
+    """stuck_sensor [10, 20) and [20, 30) ms, both at their onset: frames 10..19 carry 10 mNm,
+    20..29 carry 20 mNm. freeze_counter likewise: frames 10..19 carry counter 10, frame 20
+    (the second window's onset) continues with 11, which 21..29 repeat; frame 30 goes on
+    with 12. Keyed by message only, the second window kept the first one's onset."""
+    frames, _ = _stream([FaultSpec("stuck_sensor", t_start_s=0.010, t_end_s=0.020),
+                         FaultSpec("stuck_sensor", t_start_s=0.020, t_end_s=0.030)], n=40)
+    _, decoded = _parse(frames)
+    values = [round(d.values["TorsionBarTorque"], 6) for d in decoded]
+    assert values[8:32] == [0.008, 0.009, *[0.010] * 10, *[0.020] * 10, 0.030, 0.031]
+    frames, _ = _stream([FaultSpec("freeze_counter", t_start_s=0.010, t_end_s=0.020),
+                         FaultSpec("freeze_counter", t_start_s=0.020, t_end_s=0.030)], n=40)
+    assert [_counter(m) for m in frames[8:32]] == [8, 9, *[10] * 10, *[11] * 10, 12, 13]
+
+
+def test_a_frozen_counter_holds_in_an_out_of_range_frame_too() -> None:
+    """freeze_counter and out_of_range on frames 30..39: each carries 30 Nm (raw 30000, 1.5 x
+    the 20 Nm maximum) and the onset counter 14 (30 mod 16), with a valid CRC; frame 40 goes
+    on with 15. The out-of-range encoder ignored the frozen counter (15, 0, 1, ...)."""
+    frames, _ = _stream([FaultSpec("freeze_counter", t_start_s=0.030, t_end_s=0.040),
+                         FaultSpec("out_of_range", t_start_s=0.030, t_end_s=0.040)], n=45)
+    assert [_counter(m) for m in frames[28:42]] == [12, 13, *[14] * 10, 15, 0]
+    assert {int.from_bytes(m.data[2:4], "little", signed=True) for m in frames[30:40]} == {30000}
+    parser, _ = _parse(frames)
+    health = parser.health["EPS_TorqueSensor"]
+    assert health.crc_errors == 0 and health.range_errors >= 1
+
+
+def test_corrupt_crc_inverts_the_crc_byte_and_nothing_else() -> None:
+    clean, _ = _stream([], n=30)
+    frames, _ = _stream([FaultSpec("corrupt_crc", t_start_s=0.010, t_end_s=0.020)], n=30)
+    for k, (good, bad) in enumerate(zip(clean, frames, strict=True)):
+        flip = 0xFF if 10 <= k < 20 else 0x00
+        assert bad.data[0] == good.data[0] ^ flip, k
+        assert bytes(bad.data[1:]) == bytes(good.data[1:]), k
+
+
+@pytest.mark.parametrize(("dlc", "payload"), [(8, lambda data: data + bytes(4)),
+                                              (0, lambda data: b""),
+                                              (2, lambda data: data[:2])])
+def test_wrong_dlc_cuts_or_pads_the_payload_with_zeros(dlc: int, payload) -> None:
+    clean, _ = _stream([], n=15)
+    frames, _ = _stream([FaultSpec("wrong_dlc", dlc=dlc, t_start_s=0.010, t_end_s=0.012)], n=15)
+    for k in (10, 11):
+        assert frames[k].dlc == dlc and len(frames[k].data) == dlc
+        assert bytes(frames[k].data) == payload(bytes(clean[k].data))
+    assert frames[12].dlc == 4 and bytes(frames[12].data) == bytes(clean[12].data)
+    parser, _ = _parse(frames)
+    assert parser.health["EPS_TorqueSensor"].dlc_errors == 2
+
+
+def test_a_delayed_frame_released_before_a_later_silence_is_sent() -> None:
+    """Frame 20 delayed 3 ms leaves at 23 ms, before the silence of [40, 50) ms: 190 frames
+    (the ten of the silence lost), the delayed one among them after frame 23. Released
+    into a silence it is lost and counted with the silence's hits: [22, 30) loses frames
+    22..29 and the delayed one, 9 bus_silence hits."""
+    frames, injector = _stream([FaultSpec("delay", delay_s=0.003, t_start_s=0.020,
+                                          t_end_s=0.021),
+                                FaultSpec("bus_silence", t_start_s=0.040, t_end_s=0.050)])
+    assert len(frames) == 190
+    assert [_counter(m) for m in frames[19:25]] == [3, 5, 6, 7, 4, 8]
+    assert injector.counts["bus_silence"] == 10 and injector.counts["delay"] == 1
+    _, injector = _stream([FaultSpec("delay", delay_s=0.003, t_start_s=0.020, t_end_s=0.021),
+                           FaultSpec("bus_silence", t_start_s=0.022, t_end_s=0.030)])
+    assert injector.counts["bus_silence"] == 9
+
+
+def test_a_delayed_frame_is_lost_only_in_a_silent_period_at_a_rate() -> None:
+    """bus_silence at rate 0.3 everywhere; every torque frame delayed one period, velocity
+    frames not. A period's velocity frame shows whether that period was silent; torque
+    frame k is received exactly when period k was not silent (it was held, not silenced)
+    and period k + 1 was not either (it left then). A silence at a rate lost every frame
+    released while its window was open."""
+    injector, packer = FaultInjector((FaultSpec("bus_silence", rate=0.3),
+                                      FaultSpec("delay", ("EPS_TorqueSensor",), delay_s=0.001)),
+                                     seed=11), Packer()
+    silent, torque_received = [], []
+    for k in range(300):
+        t_s = k * PERIOD_S
+        sent = injector.transmit("EPS_TorqueSensor", {"TorsionBarTorque": 0.001 * k,
+                                                      "TorqueSensorStatus": 0}, t_s, packer)
+        velocity = injector.transmit("EPS_RotorVelocity", {"RotorVelocity": 0.0,
+                                                           "RotorVelocityStatus": 0}, t_s, packer)
+        assert sent == []
+        silent.append(velocity == [])
+        for frame in injector.due(t_s):
+            torque_received.append(round(Parser(messages=["EPS_TorqueSensor"]).feed(
+                frame, 0).values["TorsionBarTorque"] / 0.001))
+    expected = [k for k in range(299) if not silent[k] and not silent[k + 1]]
+    assert 60 < sum(silent) < 120
+    assert torque_received == expected
+
+
+@pytest.mark.parametrize("delay_ms", [1, 3, 5])
+def test_every_delayed_frame_leaves_its_delay_later_none_lost_to_rounding(delay_ms: int) -> None:
+    """Every frame of 200 delayed by whole periods: frame k leaves in period k + delay, so
+    the receiver gets frames 0 .. 199 - delay in order (the last ones are still held). The
+    release time t_k + delay is a float sum that lies a hair above t_(k+delay) for some k
+    (frames 34, 35, 36, ... at 3 ms); without the release check's tolerance such a frame was
+    neither due nor held any more: lost."""
+    frames, injector = _stream([FaultSpec("delay", delay_s=delay_ms / 1000)], n=200)
+    assert injector.counts["delay"] == 200
+    _, decoded = _parse(frames)
+    assert [round(d.values["TorsionBarTorque"] / 0.001) for d in decoded] == list(
+        range(200 - delay_ms))
