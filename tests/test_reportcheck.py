@@ -339,3 +339,98 @@ def test_a_gap_across_two_windows_with_skipped_deadlines_holes_both(tmp_path) ->
     assert counted.by_manoeuvre == (("step_1nm", 186), ("sine_1hz", 19))
     assert counted.outside == 0
     assert counted.window_text(1) == "19 cycle records dropped by the logger in its window"
+
+
+# --------------------------------------------------------------------- check() by hand
+# ReportData put together by hand (figures with known pass/fail, a log's metadata and
+# recovery as given): the verdict and line follow from the rules of the module docstring.
+
+
+def _hand(figures=(), *, kind: str = "service", complete: bool = True,
+          source: str = "eps-rt run", incomplete=(), invalid=(), not_evaluated=(),
+          drops=None):
+    from eps_rt.logread import EpsLog
+    from eps_rt.mcapscan import Recovery
+    from eps_rt.report import ReportData
+    from eps_rt.reportdrops import LogDrops
+
+    recovery = Recovery(complete, 1000, 1000 if complete else 900, 3, 100, 10**9,
+                        10**9 + 2_500_000_000)
+    log = EpsLog(Path("hand.mcap"), {"eps_rt": {"source": source}}, {}, {}, {}, recovery)
+    return ReportData(log, [], list(figures), list(not_evaluated), list(incomplete),
+                      drops if drops is not None else LogDrops(), list(invalid), kind=kind)
+
+
+def _fig(manoeuvre: str, name: str, value: float, passed):
+    from eps_rt.evaluation import UNITS, Figure
+
+    target = next((q for q in TABLE2 if (q.manoeuvre, q.figure) == (manoeuvre, name)), None)
+    return Figure(manoeuvre, name, value, UNITS[name], target, passed)
+
+
+TRUNCATED = ("the log is truncated (no footer: its writer did not finish; 2.500 s recovered), "
+             "so the session may have run more than it shows")
+
+
+def test_a_miss_in_a_truncated_log_is_a_miss_that_says_the_truncation() -> None:
+    """A miss is 3 whatever else; the line still says the log is cut."""
+    verdict = check(_hand([_fig("step_1nm", "overshoot_nm", 0.15, False),
+                           _fig("step_1nm", "rise_time_s", 0.05, True)], complete=False))
+    assert (verdict.exit_status, verdict.judged, verdict.missed) == (EXIT_MISSED, 2, 1)
+    assert verdict.line.startswith("check: MISS, 1 of 2 judged Table 2 targets missed: "
+                                   "step_1nm overshoot_nm ")
+    assert verdict.line.endswith(f"; {TRUNCATED}")
+
+
+def test_a_pass_counts_targets_and_lists_the_manoeuvres_without_targets() -> None:
+    """A manoeuvre whose figures have no target (first in the report) is listed as such,
+    and not among the manoeuvres whose targets were met."""
+    verdict = check(_hand([_fig("load_pulse", "peak_deviation_nm", 0.3, None),
+                           _fig("step_1nm", "overshoot_nm", 0.05, True),
+                           _fig("step_1nm", "rise_time_s", 0.05, True),
+                           _fig("step_1nm", "settling_time_s", 0.1, True)]))
+    assert (verdict.exit_status, verdict.judged, verdict.missed) == (EXIT_MET, 3, 0)
+    assert verdict.line == ("check: pass, all 3 judged Table 2 targets met (step_1nm); not "
+                            "judged: load_pulse (no Table 2 target)")
+
+
+def test_a_truncated_log_whose_judged_targets_are_met_is_incomplete_saying_so_once() -> None:
+    verdict = check(_hand([_fig("step_1nm", "overshoot_nm", 0.05, True),
+                           _fig("step_1nm", "rise_time_s", 0.05, True)], complete=False,
+                          not_evaluated=[("sine_1hz", "record too short")]))
+    assert (verdict.exit_status, verdict.judged, verdict.missed) == (EXIT_INCOMPLETE, 2, 0)
+    assert verdict.line == (f"check: INCOMPLETE, {TRUNCATED}; all 2 judged Table 2 targets "
+                            f"met (step_1nm); not judged: sine_1hz (not evaluated)")
+
+
+def test_one_manoeuvre_cut_short_and_nothing_else_judged() -> None:
+    verdict = check(_hand(incomplete=[("step_1nm", "the log ends 0.300 s before it does", [])]))
+    assert (verdict.exit_status, verdict.judged) == (EXIT_INCOMPLETE, 0)
+    assert verdict.line == ("check: INCOMPLETE, 1 manoeuvre with Table 2 targets not judged: "
+                            "step_1nm (incomplete: the log ends 0.300 s before it does); no "
+                            "other Table 2 target judged")
+
+
+def test_a_truncated_recording_of_bus_frames_only_judges_nothing_with_status_4() -> None:
+    """A converted recording (frames, not eps-rt hil) holds nothing to judge, cut or not."""
+    verdict = check(_hand(kind="frames", complete=False, source="eps-rt convert"))
+    assert verdict.exit_status == EXIT_NOT_JUDGED
+    assert verdict.line == ("check: nothing judged: no complete manoeuvre with a Table 2 "
+                            "target: a log of bus frames only has no requirement figures")
+
+
+def test_nothing_judged_gives_every_manoeuvres_reason() -> None:
+    verdict = check(_hand(not_evaluated=[("step_1nm", "record too short"),
+                                         ("sine_1hz", "service never active")]))
+    assert verdict.exit_status == EXIT_NOT_JUDGED
+    assert verdict.line == ("check: nothing judged: no complete manoeuvre with a Table 2 "
+                            "target: step_1nm (not evaluated: record too short); sine_1hz (not "
+                            "evaluated: service never active)")
+
+
+def test_an_invalid_hil_run_is_not_judged_and_not_called_targetless() -> None:
+    verdict = check(_hand([_fig("step_1nm", "overshoot_nm", 0.5, False)], kind="hil",
+                          source="eps-rt hil", invalid=[("step_1nm", "a stall of 40 ms")]))
+    assert (verdict.exit_status, verdict.judged) == (EXIT_NOT_JUDGED, 0)
+    assert verdict.line == ("check: nothing judged: no complete manoeuvre with a Table 2 "
+                            "target: step_1nm (invalid run: a stall of 40 ms)")
