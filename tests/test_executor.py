@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -493,3 +494,149 @@ def test_reset_takes_over_at_most_the_torque_limit() -> None:
     executor.reset(1.2, 1.2, 0.0, motor_torque_nm=math.nan)
     assert executor.last_command_nm == 0.0
     assert executor.step(1.2, 1.2, 0.0) == pytest.approx(0.0, abs=1e-12)
+
+
+# ---- rules that hand mutations of the executor showed no test held (helper-66) -------------
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"torque_limit_nm": math.inf, "rate_limit_nm_per_s": 1.0},
+         "torque_limit_nm = inf must be positive, finite"),
+        ({"torque_limit_nm": 1.0, "rate_limit_nm_per_s": math.nan},
+         "rate_limit_nm_per_s = nan must be positive"),
+        ({"torque_limit_nm": 1.0, "rate_limit_nm_per_s": 0.0},
+         "rate_limit_nm_per_s = 0.0 must be positive"),
+    ],
+)
+def test_a_limit_that_clamps_nothing_or_freezes_the_command_is_refused(
+    kwargs: dict, message: str
+) -> None:
+    """An infinite torque limit saturates nothing; a NaN rate limit makes both clamp bounds
+    NaN, so every comparison with them is false and the unlimited command goes out; a rate
+    limit of 0 freezes the command. The class refuses all three (a limit is > 0, the torque
+    limit finite), as it does 0 Nm and a negative rate."""
+    with pytest.raises(ConfigError, match=message):
+        ControllerExecutor(_pi(), **kwargs)
+
+
+def _pi_at(dt_s: float) -> Artifact:
+    doc = artifact_to_dict(name="pi", dt_s=dt_s, A=[[1.0]],
+                           B=[[dt_s * KI_PER_S, -dt_s * KI_PER_S, 0.0]], C=[[1.0]],
+                           D=[[KP, -KP, -KW]], design={})
+    return parse_artifact(dumps_artifact(doc))
+
+
+def test_the_rate_step_is_the_rate_limit_times_the_artifacts_sample_time() -> None:
+    """rate_limit_nm_per_s * artifact.dt_s per sample (the class docstring): a 2 ms artifact
+    at 100 Nm/s moves at most 0.2 Nm a sample (0.1 Nm is a 1 ms sample's step), towards a
+    10 Nm demand (KP * 5 Nm of error) and, in a safe hold, back towards 0."""
+    executor = ControllerExecutor(_pi_at(0.002), torque_limit_nm=3.0, rate_limit_nm_per_s=100.0)
+    up = [executor.step(5.0, 0.0, 0.0) for _ in range(3)]
+    assert up == pytest.approx([0.2, 0.4, 0.6], abs=1e-12)
+    assert executor.step(5.0, math.nan, 0.0) == pytest.approx(0.4, abs=1e-12)
+
+
+def test_a_controller_whose_output_ignores_its_state_gets_a_zero_observer_gain() -> None:
+    """observer_gain's docstring: zeros when C = 0 (the state cannot wind the command up), so
+    anti-windup (the default) accepts such an artifact. Its command is D y alone: KP * 0.2 Nm
+    of error. The bumpless start of C = 0 is the least-squares steady state for the inputs
+    (bumpless_state): (1 - 0.5) x = 1 * 2 Nm gives x = 4; no state can hold the 1 Nm taken
+    over, so the rate limit bounds the step from it (1 + 100 Nm/s * 1 ms)."""
+    A = np.diag([0.5, 0.9])
+    C = np.zeros((1, 2))
+    assert np.array_equal(observer_gain(A, C), np.zeros(2))
+    artifact = _artifact(A, [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]], C, [[KP, -KP, 0.0]])
+    executor = ControllerExecutor(artifact, torque_limit_nm=3.0, rate_limit_nm_per_s=100.0)
+    executor.reset(2.0, 0.0, 0.0, motor_torque_nm=1.0)
+    assert executor.state == pytest.approx([4.0, 0.0], abs=1e-12)
+    assert executor.step(2.0, 0.0, 0.0) == pytest.approx(1.1, abs=1e-12)
+    free = ControllerExecutor(artifact, torque_limit_nm=3.0, rate_limit_nm_per_s=math.inf)
+    assert free.step(0.3, 0.1, 0.0) == pytest.approx(KP * 0.2, abs=1e-12)
+
+
+def test_a_restart_beyond_the_limit_sets_the_state_of_the_clamped_torque() -> None:
+    """reset clamps motor_torque_nm to the limit, and the state is the one of the clamped
+    torque: the first step's unlimited output (C x + D y) is 3 Nm, not the 10 Nm given. With
+    the state of 10 Nm the command would stay saturated at 3 Nm for as long as the
+    controller takes to unwind 7 Nm."""
+    executor = ControllerExecutor(_pi(), torque_limit_nm=3.0, rate_limit_nm_per_s=100.0)
+    executor.reset(1.2, 1.2, 0.0, motor_torque_nm=10.0)
+    executor.step(1.2, 1.2, 0.0)
+    assert executor.last_unlimited_nm == pytest.approx(3.0, abs=1e-12)
+
+
+def test_a_restart_on_inputs_that_overflow_the_state_starts_from_zero() -> None:
+    """Finite inputs near the float64 limit make the bumpless state overflow to inf; reset
+    sets the state to 0 then (its comment: an overflow is caught), so the next ordinary step
+    is a normal one (KP * 0.5 Nm from a zero state), not a safe hold on an infinite state
+    that would hold for ever."""
+    executor = ControllerExecutor(_pi(), torque_limit_nm=3.0, rate_limit_nm_per_s=math.inf)
+    executor.reset(1e308, -1e308, 1e308, motor_torque_nm=0.0)
+    assert np.array_equal(executor.state, [0.0])
+    assert executor.step(0.5, 0.0, 0.0) == pytest.approx(KP * 0.5, abs=1e-12)
+    assert executor.nonfinite_steps == 0
+
+
+@pytest.mark.parametrize("index", [0, 1, 2])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_nonfinite_input_holds_even_where_the_controller_has_no_coefficient(
+    index: int, bad: float
+) -> None:
+    """The module docstring: a NaN or inf input makes the step a safe hold. An artifact whose
+    coefficients on that input are all zero (the compiled code skips zero terms, so the bad
+    value would never reach the output) must hold all the same: the command goes 0.1 Nm
+    (100 Nm/s * 1 ms) towards 0 from 0.5 Nm, the state stays, the hold is counted."""
+    B = np.array([[0.01, -0.01, 0.001]])
+    D = np.array([[0.5, -0.5, -0.01]])
+    B[0, index] = D[0, index] = 0.0
+    executor = ControllerExecutor(_artifact([[0.9]], B, [[1.0]], D), torque_limit_nm=3.0,
+                                  rate_limit_nm_per_s=100.0)
+    executor.reset(0.0, 0.0, 0.0, motor_torque_nm=0.5)
+    state = executor.state
+    inputs = [0.0, 0.0, 0.0]
+    inputs[index] = bad
+    assert executor.step(*inputs) == pytest.approx(0.4, abs=1e-12)
+    assert executor.nonfinite_steps == 1
+    assert np.array_equal(executor.state, state)
+
+
+def test_an_output_that_overflows_is_a_safe_hold_without_anti_windup_too() -> None:
+    """A torque of 1e308 Nm is finite, but KP times it overflows the output to -inf: a safe
+    hold (module docstring: a non-finite output), so from -0.5 Nm the command goes 0.1 Nm
+    towards 0. Without anti-windup no infinite correction reaches the state to show it, and
+    taking the -inf to the clamp would command the rate-limited -0.6 Nm, away from 0."""
+    executor = ControllerExecutor(_pi(), torque_limit_nm=3.0, rate_limit_nm_per_s=100.0,
+                                  anti_windup=False)
+    executor.reset(0.0, 0.0, 0.0, motor_torque_nm=-0.5)
+    assert executor.step(0.0, 1e308, 0.0) == pytest.approx(-0.4, abs=1e-12)
+    assert executor.nonfinite_steps == 1
+
+
+class _Recording:
+    """A compensator kind that records the u_lti_nm it is given and adds 0.1 Nm."""
+
+    seen: ClassVar[list[float]] = []
+
+    def __init__(self, spec, dt_s: float) -> None:
+        pass
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, torque_ref_nm, torque_nm, rotor_velocity_radps, u_lti_nm) -> float:
+        self.seen.append(u_lti_nm)
+        return 0.1
+
+
+def test_the_compensator_is_given_this_samples_lti_output(monkeypatch) -> None:
+    """FrictionCompensator.step's u_lti_nm is this sample's output of the LTI part (before
+    limits), C x + D y: for the PI at 0.1 Nm of error KP * 0.1 = 0.2 Nm from the zero state,
+    then 0.2 + dt * KI * 0.1 = 0.205 Nm; not the command applied last (0, then 0.3 Nm)."""
+    monkeypatch.setitem(friction.KINDS, "test_recording", _Recording)
+    monkeypatch.setattr(_Recording, "seen", [])
+    executor = ControllerExecutor(_pi(friction_compensation={"kind": "test_recording"}),
+                                  torque_limit_nm=3.0, rate_limit_nm_per_s=math.inf)
+    commands = [executor.step(0.1, 0.0, 0.0) for _ in range(2)]
+    assert _Recording.seen == pytest.approx([0.2, 0.205], abs=1e-12)
+    assert commands == pytest.approx([0.3, 0.305], abs=1e-12)
