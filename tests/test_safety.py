@@ -366,3 +366,143 @@ def test_a_rearm_forgets_the_rejects_and_bus_errors_of_the_stop() -> None:
     assert run(bus, 102, 1, fresh()) is State.ACTIVE
     _, state, stop = bus.update(103, error, True)
     assert (state, stop) == (State.DEGRADED, 0)
+
+
+# ---- rules that hand mutations of eps_rt/safety.py showed no test held (helper-66) ---------
+
+def test_degraded_recovers_only_after_the_clean_cycles_in_a_row() -> None:
+    """DEGRADED -> ACTIVE takes degraded_recover_ticks (10) anomaly-free cycles: an anomaly
+    after 9 of them starts the count again, so 9 + 9 clean cycles around it are still
+    DEGRADED and the 10th after it recovers."""
+    m = active()
+    stale = fresh(torque_age_ticks=4)
+    m.update(1, stale, True)
+    assert run(m, 2, 9, fresh()) is State.DEGRADED
+    m.update(11, stale, True)
+    assert run(m, 12, 9, fresh()) is State.DEGRADED
+    assert run(m, 21, 1, fresh()) is State.ACTIVE
+
+
+def _stopped(recovery_ticks: int = 20) -> SafetyMonitor:
+    m = active(SafetyConfig(recovery="auto", recovery_ticks=recovery_ticks))
+    m.update(1, fresh(torque_age_ticks=11), True)
+    assert m.state is State.SAFE_STOP
+    return m
+
+
+def test_a_rearm_needs_the_recovery_ticks_without_a_fault_in_a_row() -> None:
+    """SAFE_STOP re-arms after recovery_ticks (20) fault-free cycles: a timeout after 15 of
+    them starts the count again (19 clean after it: still stopped, the 20th re-arms), not
+    15 + 5."""
+    m = _stopped()
+    assert run(m, 2, 15, fresh()) is State.SAFE_STOP
+    m.update(17, fresh(torque_age_ticks=11), True)
+    assert run(m, 18, 19, fresh()) is State.SAFE_STOP
+    assert run(m, 37, 1, fresh()) is State.INIT
+
+
+@pytest.mark.parametrize("anomaly", [{"torque_age_ticks": 5}, {"velocity_age_ticks": 4},
+                                     {"input_faults": int(Fault.SENSOR_STATUS)}])
+def test_a_soft_anomaly_while_stopped_holds_the_rearm(anomaly: dict) -> None:
+    """A cycle is clean for the re-arm only with no anomaly at all: a stale torque or rotor
+    velocity, or a sensor status other than OK (each DEGRADED when running, no stop) keeps a
+    SAFE_STOP from re-arming however long it lasts (50 cycles > recovery_ticks 20); the
+    count starts when it ends."""
+    m = _stopped()
+    assert run(m, 2, 50, fresh(**anomaly)) is State.SAFE_STOP
+    assert run(m, 52, 19, fresh()) is State.SAFE_STOP
+    assert run(m, 71, 1, fresh()) is State.INIT
+
+
+def test_a_latch_while_stopped_keeps_the_first_fault_of_the_stop() -> None:
+    """first_fault is the first stop fault since the start or the last re-arm: a withdrawn
+    reference stops, then a bus-off latches FAULT; FaultCode stays REFERENCE_TIMEOUT."""
+    m = active()
+    m.update(1, fresh(reference_valid=False), True)
+    m.update(2, fresh(input_faults=int(Fault.BUS_OFF)), True)
+    assert m.state is State.FAULT
+    assert m.first_fault == Fault.REFERENCE_TIMEOUT
+
+
+def test_the_rearm_count_starts_at_the_stop_not_in_degraded() -> None:
+    """Clean cycles counted in DEGRADED (8 here, towards degraded_recover_ticks) are no part
+    of the re-arm's recovery_ticks (20): after the stop 19 clean cycles are still stopped, the
+    20th re-arms."""
+    m = active(SafetyConfig(recovery="auto", recovery_ticks=20))
+    m.update(1, fresh(torque_age_ticks=4), True)
+    assert run(m, 2, 8, fresh()) is State.DEGRADED
+    m.update(10, fresh(torque_age_ticks=11), True)
+    assert m.state is State.SAFE_STOP
+    assert run(m, 11, 19, fresh()) is State.SAFE_STOP
+    assert run(m, 30, 1, fresh()) is State.INIT
+
+
+def test_a_forced_stop_never_leaves_a_latched_fault() -> None:
+    """FAULT is left only by a restart: force with a fault that is no latch (a stop fault)
+    keeps FAULT, and the fault joins the others."""
+    m = active()
+    m.update(1, fresh(input_faults=int(Fault.BUS_OFF)), True)
+    assert m.force(int(Fault.SENSOR_TIMEOUT)) is State.FAULT
+    assert m.faults == Fault.BUS_OFF | Fault.SENSOR_TIMEOUT
+    assert m.first_fault == Fault.BUS_OFF
+
+
+@pytest.mark.parametrize("missing", ["torque_age_ticks", "velocity_age_ticks",
+                                     "reference_age_ticks"])
+def test_init_does_not_arm_on_an_input_it_never_had(missing: str) -> None:
+    """Age -1 is no sample yet: INIT waits for it (the table: every input fresh, age <=
+    stale_ticks), whichever input it is; with a CAN reference that has not come yet the
+    controller would otherwise run on a NaN reference."""
+    m = SafetyMonitor(CFG)
+    assert run(m, 0, 50, fresh(**{missing: -1})) is State.INIT
+    assert m.faults == Fault.NONE
+
+
+@pytest.mark.parametrize("age", ["torque_age_ticks", "velocity_age_ticks"])
+def test_a_sample_at_stale_ticks_is_still_fresh(age: str) -> None:
+    """Stale is older than stale_ticks (3): a 3-cycle-old torque or velocity keeps ACTIVE
+    with no anomaly; 4 degrades."""
+    m = active()
+    assert run(m, 1, 20, fresh(**{age: 3})) is State.ACTIVE and m.faults == Fault.NONE
+    assert run(m, 21, 1, fresh(**{age: 4})) is State.DEGRADED
+
+
+def test_a_late_cycle_ramps_by_every_period_since_the_last_one() -> None:
+    """TorqueRamp.next(previous, periods): the ramp is wall time, 4 Nm / 0.1 s = 0.04 Nm a
+    1 ms period, so 2 periods after 1 Nm it is at 0.92 Nm, 3 after -1 Nm at -0.88 Nm, and a
+    command within the periods' steps of 0 reaches 0."""
+    ramp = TorqueRamp(torque_limit_nm=4.0, ramp_time_s=0.1, dt_s=1e-3)
+    assert ramp.next(1.0, 2) == pytest.approx(0.92, abs=1e-12)
+    assert ramp.next(-1.0, 3) == pytest.approx(-0.88, abs=1e-12)
+    assert ramp.next(1.0, 1) == pytest.approx(0.96, abs=1e-12)
+    assert ramp.next(0.07, 2) == 0.0
+
+
+@pytest.mark.parametrize("gone", [{"torque_age_ticks": 40}, {"velocity_age_ticks": -1},
+                                  {"reference_valid": False}, {"reference_age_ticks": 60}])
+def test_a_stop_cause_that_persists_is_no_clean_cycle_for_the_rearm(gone: dict) -> None:
+    """While stopped, a sensor still timed out or gone, or the reference still withdrawn or
+    timed out, is a fault of the cycle: 50 such cycles (> recovery_ticks 20) do not re-arm
+    (which would go to INIT and clear the FaultCode while the cause is still there)."""
+    m = _stopped()
+    assert run(m, 2, 50, fresh(**gone)) is State.SAFE_STOP
+    assert m.first_fault == Fault.SENSOR_TIMEOUT
+
+
+def test_config_bounds_of_the_ramp_and_the_stale_age() -> None:
+    """ramp_time_s must be > 0 (0 would divide the ramp's slope by zero, NaN would make the
+    stop a jump); stale_ticks may equal timeout_ticks (the check refuses only 'exceeds')."""
+    for bad in (0.0, float("nan")):
+        with pytest.raises(ConfigError, match=r"safety.ramp_time_s = .*must be > 0 s"):
+            SafetyConfig(ramp_time_s=bad)
+    assert SafetyConfig(stale_ticks=10, timeout_ticks=10).stale_ticks == 10
+
+
+def test_a_shutdown_before_the_loop_armed_stops_at_the_next_update() -> None:
+    """request_stop: the next update stops, whatever the inputs, in INIT too (a service
+    stopped while waiting for its inputs goes to SAFE_STOP, and so ends)."""
+    m = SafetyMonitor(CFG)
+    assert run(m, 0, 5, fresh(velocity_age_ticks=-1)) is State.INIT
+    m.request_stop()
+    _, state, stop = m.update(5, fresh(velocity_age_ticks=-1), True)
+    assert (state, stop) == (State.SAFE_STOP, Fault.SHUTDOWN)
