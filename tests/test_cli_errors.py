@@ -1194,3 +1194,29 @@ def test_output_into_a_closed_pipe_stops_quietly(argv: list[str]) -> None:
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == 141, err
     assert err == ""
+
+
+def test_a_broken_pipe_to_a_child_process_is_not_taken_for_closed_output() -> None:
+    """run_main took every BrokenPipeError for the reader of its own output gone: one from
+    writing to a child process that had exited (eps-rt run writes the log writer's spec into
+    its stdin) sent stdout and stderr to /dev/null and ended with 141 and no word, as if
+    '| head' had closed the output. Only a closed stdout or stderr is that quiet stop; any
+    other broken pipe is the program's failure and shows (the traceback)."""
+    script = (
+        "import argparse, subprocess, sys\n"
+        "from eps_rt.cli import run_main\n"
+        "def func(args):\n"
+        "    child = subprocess.Popen(['true'], stdin=subprocess.PIPE)\n"
+        "    child.wait()                      # its reader is gone: EPIPE, deterministically\n"
+        "    print('before the write')\n"
+        "    child.stdin.write(b'spec')\n"
+        "    child.stdin.flush()\n"
+        "parser = argparse.ArgumentParser()\n"
+        "parser.add_argument('--debug', action='store_true')\n"
+        "parser.set_defaults(func=func)\n"
+        "sys.exit(run_main(parser, []))\n")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 1, (proc.returncode, proc.stderr)
+    assert proc.stdout == "before the write\n"
+    assert proc.stderr.splitlines()[-1] == "BrokenPipeError: [Errno 32] Broken pipe"

@@ -113,6 +113,24 @@ EXIT_BROKEN_PIPE = 141
 SIGPIPE, what a shell shows for a C tool killed by it."""
 
 
+def _output_closed() -> bool:
+    """Whether the reader of stdout or stderr went away: the write end of a pipe whose reader
+    closed it polls POLLERR (a socket whose peer did, POLLHUP). A BrokenPipeError from any
+    other pipe (a child process's stdin, such as the log writer's) is not the output's."""
+    import select
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            fd = stream.fileno()
+        except (AttributeError, OSError, ValueError):   # closed, or not a file (captured)
+            continue
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        if any(events & (select.POLLERR | select.POLLHUP) for _, events in poller.poll(0)):
+            return True
+    return False
+
+
 def _broken_pipe() -> int:
     """The reader of stdout (or stderr) closed it: stop quietly, as ``cat | head`` does.
     Both streams go to /dev/null first, so neither the interpreter's flush at exit nor a
@@ -137,10 +155,14 @@ def run_main(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
     except KeyboardInterrupt:
         return _interrupted()
     except BrokenPipeError:             # --help into a closed pipe
+        if not _output_closed():
+            raise
         return _broken_pipe()
     try:
         return int(args.func(args) or 0)
     except BrokenPipeError:
+        if not _output_closed():        # another pipe's: the program's failure, shown
+            raise
         return _broken_pipe()
     except EpsRtError as error:
         if args.debug:
