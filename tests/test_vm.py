@@ -47,6 +47,7 @@ def _vm_missing() -> str | None:
     return None
 
 
+@pytest.mark.timeout(VM_TIMEOUT_S + 120)     # the runner's own limit, then its subprocess's
 def test_socketcan_suite_passes_inside_the_vm(tmp_path: Path) -> None:
     reason = _vm_missing()
     if reason and os.environ.get("EPS_RT_IN_VM"):
