@@ -33,3 +33,85 @@ def test_the_reduced_controller_takes_its_inputs_in_physical_units() -> None:
             assert _gain(Kr, column, f) == pytest.approx(_gain(K, column, f), rel=1e-3), (
                 column, f)
     assert np.asarray(Kr.D) == pytest.approx(D)
+
+
+# ---- helper-71's mutation round ----------------------------------------------------------
+
+
+def _poles(K) -> list[float]:
+    return sorted(np.linalg.eigvals(np.asarray(K.A)).real)
+
+
+def test_a_weakly_coupled_slow_pole_is_kept_exactly_and_the_strong_mode_chosen() -> None:
+    """Poles -0.1 (slow, barely coupled), -5 (weak), -100 (strong), -2000 (weak): order 2
+    keeps the slow pole where it is (a truncation of everything would drop or move it) and
+    the strong mode -100 (a split at 10 x slow_radps would keep -5 whole instead)."""
+    A = np.diag([-0.1, -5.0, -100.0, -2000.0])
+    B = np.array([[1e-4, 0.0, 0.0], [1e-3, 0.0, 0.0], [100.0, 10.0, 1.0], [1.0, 0.0, 0.0]])
+    C = np.array([[1e-4, 1e-3, 1.0, 1e-3]])
+    K = ct.ss(A, B, C, np.zeros((1, 3)))
+    Kr = reduce(K, 2, np.ones(3), slow_radps=1.0)
+    assert Kr.nstates == 2
+    slow, fast = _poles(Kr)[::-1]
+    assert slow == pytest.approx(-0.1, rel=1e-9)
+    assert fast == pytest.approx(-100.0, rel=1e-2)
+    assert _gain(Kr, 0, 10.0) == pytest.approx(_gain(K, 0, 10.0), rel=1e-2)
+
+
+def test_the_order_may_equal_the_slow_part_but_not_go_below_it() -> None:
+    from eps_rt.errors import DesignError
+
+    A = np.diag([0.5, -0.1, -100.0, -2000.0])      # one unstable, one slow, two fast
+    B = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [100.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    C = np.array([[1.0, 1.0, 1.0, 1e-3]])
+    K = ct.ss(A, B, C, np.zeros((1, 3)))
+    Kr = reduce(K, 2, np.ones(3), slow_radps=1.0)
+    assert _poles(Kr) == pytest.approx([-0.1, 0.5], rel=1e-9)
+    with pytest.raises(DesignError, match="order 1 is below the 2 slow/unstable poles"):
+        reduce(K, 1, np.ones(3), slow_radps=1.0)
+    assert reduce(K, 4, np.ones(3), slow_radps=1.0) is K
+
+
+def test_crossover_of_an_integrator_loop_is_its_gain_frequency() -> None:
+    """L = w_c / s falls through 1 at w_c: 20 Hz; the answer is the grid's last point with
+    |L| >= 1 (at or below 20 Hz, within one step of the 800-point grid), and a loop below 1
+    over the whole range gives the range's bottom."""
+    from controllers.reduction import crossover_hz
+
+    wc = 2 * math.pi * 20.0
+    f = crossover_hz(ct.tf([wc], [1.0, 0.0]))
+    step = (400.0 / 0.5) ** (1 / 799)
+    assert f <= 20.0 < f * step
+    assert crossover_hz(ct.tf([0.1], [1.0, 0.0])) == 0.5
+
+
+def test_tustin_prewarped_at_f0_is_exact_at_f0_and_nyquist_is_refused() -> None:
+    from controllers.reduction import discretise
+    from eps_rt.errors import DesignError
+
+    dt, f0 = 1e-3, 100.0
+    K = ct.ss([[-300.0]], [[300.0, 0.0, 0.0]], [[1.0]], [[0.0, 0.0, 0.0]])
+    Kd = discretise(K, dt, f0)
+    z = np.exp(2j * math.pi * f0 * dt)
+    assert complex(np.asarray(Kd(z))[0, 0]) == pytest.approx(_gain(K, 0, f0), rel=1e-9)
+    with pytest.raises(DesignError, match=r"prewarp frequency 500\.0 Hz must lie in"):
+        discretise(K, dt, 500.0)
+
+
+def test_an_order_above_the_minimal_one_gives_the_minimal_realisation() -> None:
+    """Two of four modes (-300, -500) are not fed by any input: the controller's minimal order
+    is 2. Asked for 3, AB09MD returns nr = 2 (a warning says so); the result is those two
+    states and the same transfer (a result cut to 3 would carry a state AB09MD never set)."""
+    import warnings
+
+    A = np.diag([-0.1, -100.0, -300.0, -500.0])
+    B = np.array([[1.0, 0.0, 0.0], [100.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    K = ct.ss(A, B, np.ones((1, 4)), np.zeros((1, 3)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        Kr = reduce(K, 3, np.ones(3), slow_radps=1.0)
+    assert _poles(Kr) == pytest.approx([-100.0, -0.1], rel=1e-9)
+    for column in (0, 1):
+        for f in (0.01, 3.0, 50.0):
+            assert _gain(Kr, column, f) == pytest.approx(_gain(K, column, f), rel=1e-9)
+

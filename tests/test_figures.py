@@ -132,3 +132,94 @@ def test_the_sine_steering_plot_shades_the_period_its_figure_leaves_out(linear_r
     import matplotlib.pyplot as plt
 
     plt.close(fig)
+
+
+# ---- helper-71's mutation round: lines, labels and axes of the pictures -------------------
+
+
+def _hand_comparison():
+    """Hand-made series of one controller on two models (distinct numbers per model)."""
+    from controllers.compare import Comparison
+
+    t = np.arange(0.0, 0.6, 1e-3)
+    ref = np.where(t >= 0.1, 1.0, 0.0)
+    series = {}
+    for model, gain in (("linear", 1.0), ("detailed", 0.5)):
+        series[("a", model)] = {"step_1nm": {
+            "t_s": t, "torque_ref_nm": ref, "torque_nm": gain * ref * (1 - np.exp(-t / 0.02)),
+            "motor_torque_cmd_nm": 3.0 * gain * ref}}
+    return Comparison(series=series)
+
+
+def test_the_step_plot_draws_each_controllers_torque_and_command_on_its_model() -> None:
+    import matplotlib.pyplot as plt
+
+    from controllers.figures import manoeuvre_figure
+
+    comp = _hand_comparison()
+    s = comp.series[("a", "detailed")]["step_1nm"]
+    fig = manoeuvre_figure(comp, "detailed", "step_1nm")
+    ax, au = fig.axes[:2]
+    drawn = {line.get_label(): line for line in ax.get_lines()}
+    np.testing.assert_array_equal(drawn["a"].get_ydata(), s["torque_nm"])
+    np.testing.assert_array_equal(drawn["reference"].get_ydata(), s["torque_ref_nm"])
+    assert [line.get_label() for line in au.get_lines()] == ["a"]   # one model only
+    np.testing.assert_array_equal(au.get_lines()[0].get_ydata(), s["motor_torque_cmd_nm"])
+    assert [line.get_label() for line in ax.get_lines()].count("a") == 1
+    assert ax.get_ylabel() == "steering torque [Nm]"
+    assert au.get_ylabel() == "motor torque cmd [Nm]"
+    assert au.get_xlabel() == "time [s]"
+    assert ax.get_title() == "step_1nm on the detailed model"
+    plt.close(fig)
+
+
+def test_a_static_controller_has_the_loop_of_its_gains() -> None:
+    """u = kr r + ky torque (no states): S = 1/(1 - ky G z^-1), T = kr G z^-1 S, KS = kr S,
+    with G the ZOH torque response evaluated by python-control."""
+    from controllers.figures import loop_responses
+    from eps_rt.artifact import write_artifact
+
+    kr, ky = 0.4, -0.3
+    p = load_params()
+    lin = four_mass_model(p).select(["motor_torque_req_nm"], ["torque_nm"])
+    g = ct.c2d(ct.ss(lin.A, lin.B, lin.C, lin.D), DT, method="zoh")
+    f = np.array([0.5, 5.0, 50.0])
+    z = np.exp(2j * math.pi * f * DT)
+    gz = np.array([complex(np.squeeze(g(zi))) for zi in z]) / z
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        art = load_artifact(write_artifact(Path(d) / "k.json", name="k", dt_s=DT, A=[], B=[],
+                                           C=[], D=[[kr, ky, 0.0]], design={"method": "t"}))
+    r = loop_responses(p, art, f, DT)
+    s = 1.0 / (1.0 - ky * gz)
+    np.testing.assert_allclose(r["S"], s, rtol=1e-6)
+    np.testing.assert_allclose(r["KS"], kr * s, rtol=1e-6)
+    np.testing.assert_allclose(r["T"], kr * gz * s, rtol=1e-6)
+
+
+def test_the_bode_axes_are_hz_up_to_nyquist_with_the_table_2_band() -> None:
+    import matplotlib.pyplot as plt
+
+    from controllers.figures import bode_figure
+
+    fig = bode_figure(load_params(), {"pid": load_artifact("pid")}, DT)
+    ax_s, ax_t, ax_ks = fig.axes[:3]
+    x = ax_s.get_lines()[0].get_xdata()
+    assert x[0] == pytest.approx(0.1) and x[-1] == pytest.approx(0.999 * 500.0)  # in Hz
+    assert ax_ks.get_xlabel() == "frequency [Hz]"
+    assert "(1000 Hz, one sample delay)" in fig._suptitle.get_text()
+    # pid's T at the drawn frequencies: the loop closed with python-control
+    resp = closed_loop("pid")(np.exp(2j * math.pi * x * DT))
+    np.testing.assert_allclose(10 ** (ax_t.get_lines()[0].get_ydata() / 20),
+                               np.abs(resp[0, 0]), rtol=1e-3, atol=1e-6)
+    band = sorted(float(line.get_ydata()[0]) for line in ax_t.get_lines()[1:])
+    assert band == pytest.approx([20 * math.log10(0.8), 20 * math.log10(1.2)])  # -1.94, 1.58
+    assert len(ax_s.get_lines()) == 1 and len(ax_ks.get_lines()) == 1
+    # the T panel: -40 dB to 3 dB above its peak, at least 15 dB
+    t_peak = float(np.max(ax_t.get_lines()[0].get_ydata()))
+    assert ax_t.get_ylim() == pytest.approx((-40.0, max(15.0, t_peak + 3.0)))
+    s_db = ax_s.get_lines()[0].get_ydata()
+    assert ax_s.get_ylim() == pytest.approx((max(float(np.min(s_db)), -80.0) - 3.0,
+                                             float(np.max(s_db)) + 3.0))
+    plt.close(fig)

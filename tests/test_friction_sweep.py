@@ -175,3 +175,232 @@ def test_the_table_prints_the_band_as_table_3_does() -> None:
     cells = [[c.strip() for c in line.strip("|").split("|")][3:] for line in lines]
     assert [c[at] for c in cells] == ["3.2", ">= 40.0"]
     assert cells[0][0] == "0.083"            # the other figures as before: 3 decimals
+
+
+# ---- helper-71's mutation round: what the sweep's rows, table and plot must say ----------
+
+#: The sweep's columns as DESIGN.md names them (Table 2, both figures of each disturbance, the
+#: sine steering of Figure 12 and its bump), written out here, not read from COLUMNS.
+LABEL_KEYS = {"Omax Nm": "step_1nm:overshoot_nm", "tris s": "step_1nm:rise_time_s",
+              "tset s": "step_1nm:settling_time_s",
+              "0.2 Hz Nm": "sine_0.2hz:sine_max_deviation_nm",
+              "1 Hz Nm": "sine_1hz:sine_max_deviation_nm",
+              "3 Hz Nm": "sine_3hz:sine_max_deviation_nm",
+              "band Hz": "frequency_response:bandwidth_hz",
+              "20deg peak Nm": "steer_step_20deg:peak_deviation_nm",
+              "20deg recovery s": "steer_step_20deg:recovery_time_s",
+              "500N peak Nm": "rack_force_500n:peak_deviation_nm",
+              "500N recovery s": "rack_force_500n:recovery_time_s",
+              "steer max Nm": "sine_steering_0.5hz_80kph:max_deviation_nm",
+              "bump Nm": "discontinuity_nm"}
+
+
+def test_make_plant_gives_each_model_its_plant_with_friction_switched() -> None:
+    from bench_sim.detailed import DetailedPlant
+    from controllers.friction_sweep import make_plant
+    from eps_rt.errors import DesignError
+
+    p = load_params()
+    assert type(make_plant("nonlinear", p)) is FourMassPlant
+    assert type(make_plant("detailed", p)) is DetailedPlant
+    assert make_plant("nonlinear", p, friction=False).friction is False
+    assert make_plant("nonlinear", p).friction is True
+    assert make_plant("detailed", p, friction=False).effects["friction"] is False
+    assert make_plant("detailed", p).effects["friction"] is True
+    with pytest.raises(DesignError, match="unknown model 'linear'"):
+        make_plant("linear", p)
+
+
+def test_the_default_manoeuvres_are_table_2_the_disturbances_and_the_steering() -> None:
+    from controllers.friction_sweep import MANOEUVRES, STEERING
+
+    assert STEERING == "sine_steering_0.5hz_80kph"
+    assert sorted(MANOEUVRES) == sorted(
+        ["step_1nm", "sine_0.2hz", "sine_1hz", "sine_3hz", "frequency_response",
+         "steer_step_20deg", "rack_force_500n", "sine_steering_0.5hz_80kph"])
+
+
+def test_the_misses_are_the_table_2_figures_beyond_their_bounds(rows) -> None:
+    # Table 2 written out (DESIGN.md), not taken from eps_rt.evaluation
+    bounds = {"step_1nm:overshoot_nm": 0.1, "step_1nm:rise_time_s": 0.1,
+              "step_1nm:settling_time_s": 0.2, "sine_3hz:sine_max_deviation_nm": 0.2}
+    for row in rows:
+        want = sorted(k for k, b in bounds.items() if not row[k] <= b)
+        assert sorted(row["misses"]) == want
+        assert row["passed"] is (not want)
+    # the disturbance and steering figures have no target: never a miss
+    assert all(m.split(":")[0] in ("step_1nm", "sine_3hz") for r in rows for m in r["misses"])
+
+
+def test_the_bump_is_the_largest_difference_to_the_friction_free_loop_after_one_period(
+        pi_artifact, rows) -> None:
+    import numpy as np
+
+    nominal = next(r for r in rows if r["level"] == 1.0)
+    p = load_params()
+    name = "sine_steering_0.5hz_80kph"
+    rough = simulate(str(pi_artifact), FourMassPlant(p), name)
+    free = simulate(str(pi_artifact), FourMassPlant(p, friction=False), name)
+    keep = rough["t_s"] >= 2.0             # the first period of 0.5 Hz is 2 s
+    want = float(np.max(np.abs(rough["torque_nm"][keep] - free["torque_nm"][keep])))
+    assert nominal["discontinuity_nm"] == pytest.approx(want, rel=1e-12)
+    # the first period is left out: there the difference is larger (the start-up)
+    assert float(np.max(np.abs(rough["torque_nm"] - free["torque_nm"]))) >= want
+
+
+def test_the_bump_of_a_compensated_artifact_is_against_its_lti_part() -> None:
+    """hinf_modified_fc at 0 % friction: the loop with the compensator against its LTI part
+    (the same A, B, C, D, no compensator) on the friction-free plant. The compensator acts
+    without friction too, so the bump is what it adds, not 0 (the compensated loop against
+    itself)."""
+    import numpy as np
+
+    from controllers.friction_sweep import _lti_part, evaluate_point
+    from eps_rt.artifact import load_artifact
+
+    name = "sine_steering_0.5hz_80kph"
+    fc = load_artifact("hinf_modified_fc")
+    lti = _lti_part(fc)
+    assert lti.friction_compensation is None
+    for key in "ABCD":
+        assert np.array_equal(getattr(lti, key), getattr(fc, key))
+    p = scale_friction(load_params(), 0.0)
+    row = evaluate_point(fc, "nonlinear", p, (name,))
+    with_fc = simulate(fc, FourMassPlant(p), name)
+    plain = simulate(lti, FourMassPlant(p, friction=False), name)
+    keep = with_fc["t_s"] >= 2.0
+    want = float(np.max(np.abs(with_fc["torque_nm"][keep] - plain["torque_nm"][keep])))
+    assert want > 1e-3
+    assert row["discontinuity_nm"] == pytest.approx(want, rel=1e-12)
+
+
+@pytest.fixture(scope="module")
+def unstable_artifact(tmp_path_factory) -> Path:
+    """u = -0.05 r - 5 y: positive feedback (the plant's static gain is negative), with
+    limits out of reach recorded, so the loop runs away."""
+    return write_artifact(tmp_path_factory.mktemp("art") / "unstable.json", name="unstable",
+                          dt_s=1e-3, A=[], B=[], C=[], D=[[-0.05, -5.0, 0.0]],
+                          design={"method": "test: unstable", "loop_limits": {
+                              "torque_limit_nm": 1e9, "rate_limit_nm_per_s": 1e12}})
+
+
+def test_a_diverged_run_is_unstable_in_every_figure_and_misses_its_targets(
+        unstable_artifact) -> None:
+    import math
+
+    from controllers.friction_sweep import evaluate_point, sweep_table
+
+    p = load_params()
+    data = simulate(str(unstable_artifact), FourMassPlant(p), "step_1nm")
+    assert data["t_s"].size < 601         # by hand: the run stopped early (diverged)
+    man = ("step_1nm", "steer_step_20deg", "sine_steering_0.5hz_80kph")
+    row = evaluate_point(str(unstable_artifact), "nonlinear", p, man)
+    for key in ("step_1nm:overshoot_nm", "step_1nm:rise_time_s", "step_1nm:settling_time_s",
+                "steer_step_20deg:peak_deviation_nm", "steer_step_20deg:recovery_time_s",
+                "sine_steering_0.5hz_80kph:max_deviation_nm", "discontinuity_nm"):
+        assert math.isnan(row[key]), key
+    # the Table 2 figures are missed; the disturbance and steering ones have no target
+    assert sorted(row["misses"]) == ["step_1nm:overshoot_nm", "step_1nm:rise_time_s",
+                                     "step_1nm:settling_time_s"]
+    assert row["passed"] is False
+    line = sweep_table([dict(row, artifact="u", model="nonlinear", level=1.0)]).splitlines()[1]
+    assert line.split()[3:6] == ["unstable"] * 3
+
+
+@pytest.mark.slow
+def test_each_row_is_the_model_and_the_parameter_set_it_names(pi_artifact) -> None:
+    """Two models, one level, the given parameter set (half the nominal friction at 100 %):
+    each row's figures are those of a run on the plant it names, made here directly."""
+    from bench_sim.detailed import DetailedPlant
+
+    p = scale_friction(load_params(), 0.5)
+    got = friction_sweep([str(pi_artifact)], levels=(1.0,), models=("detailed", "nonlinear"),
+                         params=p, manoeuvres=("step_1nm",))
+    assert [(r["model"], r["level"]) for r in got] == [("detailed", 1.0), ("nonlinear", 1.0)]
+    for row, plant in zip(got, (DetailedPlant(p), FourMassPlant(p)), strict=True):
+        data = simulate(str(pi_artifact), plant, "step_1nm")
+        for f in evaluate("step_1nm", data["t_s"], data["torque_ref_nm"], data["torque_nm"]):
+            assert row[f"step_1nm:{f.name}"] == f.value, (row["model"], f.name)
+    assert got[0]["step_1nm:overshoot_nm"] != got[1]["step_1nm:overshoot_nm"]
+
+
+def _hand_rows() -> list[dict]:
+    """Two models, the levels out of order, a distinct value in every column."""
+    rows = []
+    for model, base in (("detailed", 2.0), ("nonlinear", 1.0)):
+        for level in (1.0, 0.0, 0.5):
+            row = {"artifact": "a", "model": model, "level": level, "passed": level == 0.0,
+                   "misses": [] if level == 0.0 else
+                   ["step_1nm:settling_time_s", "sine_3hz:sine_max_deviation_nm"]}
+            for i, key in enumerate(LABEL_KEYS.values()):
+                row[key] = base + 0.01 * i + 0.1 * level
+            rows.append(row)
+    return rows
+
+
+def test_every_cell_of_the_table_is_the_figure_its_column_names() -> None:
+    from controllers.friction_sweep import sweep_table
+
+    rows = _hand_rows()
+    lines = sweep_table(rows, "markdown").splitlines()
+    head = [c.strip() for c in lines[0].strip("|").split("|")]
+    assert head == ["controller", "model", "friction %", *LABEL_KEYS, "Table 2"]
+    for row, line in zip(rows, lines[2:], strict=True):
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        assert cells[:3] == ["a", row["model"], f"{100 * row['level']:.0f}"]
+        for label, key in LABEL_KEYS.items():
+            want = f"{row[key]:.1f}" if key.endswith("_hz") else f"{row[key]:.3f}"
+            assert cells[head.index(label)] == want, label
+        assert cells[-1] == ("met" if row["level"] == 0.0 else
+                             "miss: step_1nm settling_time_s, sine_3hz sine_max_deviation_nm")
+
+
+def test_the_plot_draws_each_column_against_the_sorted_levels_per_model() -> None:
+    import matplotlib.pyplot as plt
+
+    from controllers.friction_sweep import sweep_figure
+
+    rows = _hand_rows()
+    fig = sweep_figure(rows)
+    panels = fig.axes[:len(LABEL_KEYS)]
+    assert [ax.get_title() for ax in panels] == list(LABEL_KEYS)
+    assert all(ax.get_xlabel() == "friction [% of nominal]" for ax in panels)
+    assert [ax.axison for ax in fig.axes[len(LABEL_KEYS):]] == [False] * 3  # 13 of 16 used
+    # Table 2's targets (DESIGN.md) as dotted lines on their panels, none elsewhere
+    targets = {"Omax Nm": 0.1, "tris s": 0.1, "tset s": 0.2, "0.2 Hz Nm": 0.2,
+               "1 Hz Nm": 0.2, "3 Hz Nm": 0.2, "band Hz": 16.0}
+    for ax, label in zip(panels, LABEL_KEYS, strict=True):
+        lines = {line.get_label(): line for line in ax.get_lines()}
+        for model, style, base in (("nonlinear", ("o", "-"), 1.0),
+                                   ("detailed", ("s", "--"), 2.0)):
+            line = lines[f"a ({model})"]
+            assert (line.get_marker(), line.get_linestyle()) == style
+            assert list(line.get_xdata()) == [0.0, 50.0, 100.0]
+            i = list(LABEL_KEYS).index(label)
+            assert list(line.get_ydata()) == pytest.approx(
+                [base + 0.01 * i + 0.1 * lv for lv in (0.0, 0.5, 1.0)])
+        if label in targets:
+            assert list(lines["Table 2"].get_ydata()) == [targets[label]] * 2
+        else:
+            assert "Table 2" not in lines, label
+    plt.close(fig)
+
+
+def test_marks_at_one_point_are_nested_first_largest() -> None:
+    import math
+
+    import matplotlib.pyplot as plt
+
+    from controllers.friction_sweep import sweep_figure
+
+    key = "step_1nm:settling_time_s"
+    rows = [{"artifact": name, "model": "nonlinear", "level": 1.0, "passed": False,
+             "misses": [], key: math.inf} for name in ("a", "b", "c", "d", "e")]
+    fig = sweep_figure(rows)
+    ax = fig.axes[list(LABEL_KEYS).index("tset s")]
+    marks = [line for line in ax.get_lines() if line.get_marker() == "^"]
+    assert [m.get_markersize() for m in marks] == [11.0, 8.0, 5.0, 3.0, 3.0]
+    colours = [line.get_color() for line in ax.get_lines()
+               if line.get_label().endswith("(nonlinear)")]
+    assert [m.get_color() for m in marks] == colours   # each in its series' colour
+    plt.close(fig)
