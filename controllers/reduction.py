@@ -39,7 +39,8 @@ def reduce(K: ct.StateSpace, order: int, input_scale: np.ndarray, slow_radps: fl
     input_scale : ndarray, shape (n_inputs,)
         Typical magnitude of each input (e.g. ``[1, 1, 50]`` for Nm, Nm, rad/s).
     slow_radps : float
-        Poles with real part ``>= -slow_radps`` are kept unreduced [rad/s].
+        Poles with real part ``> -slow_radps`` are kept unreduced [rad/s] (AB09MD's split:
+        a pole on the boundary itself goes with the truncated part).
 
     Raises
     ------
@@ -50,7 +51,7 @@ def reduce(K: ct.StateSpace, order: int, input_scale: np.ndarray, slow_radps: fl
         return K
     scale = np.diag(np.asarray(input_scale, dtype=float))
     Ks = ct.ss(K.A, K.B @ scale, K.C, K.D @ scale)
-    n_slow = int(np.sum(np.linalg.eigvals(K.A).real >= -slow_radps))
+    n_slow = int(np.sum(np.linalg.eigvals(K.A).real > -slow_radps))
     if order < n_slow:
         raise DesignError(f"order {order} is below the {n_slow} slow/unstable poles that are "
                           f"kept whole (slow_radps={slow_radps})")

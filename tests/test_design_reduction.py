@@ -115,3 +115,21 @@ def test_an_order_above_the_minimal_one_gives_the_minimal_realisation() -> None:
         for f in (0.01, 3.0, 50.0):
             assert _gain(Kr, column, f) == pytest.approx(_gain(K, column, f), rel=1e-9)
 
+
+def test_a_pole_exactly_at_minus_slow_radps_goes_with_the_truncated_part() -> None:
+    """Poles -1, -0.1, -100 with slow_radps 1: AB09MD keeps whole only the poles strictly
+    right of -1 (order 2 gives -0.1 and one state for -1 and -100, near -50.5, the -1 pole
+    is not kept). Before, reduce counted -1 as kept (real part >= -slow_radps) and refused
+    order 1 as 'below the 2 slow/unstable poles', a count of poles it would not have kept.
+    Order 1 is now the slow pole alone; a pole just right of the boundary is kept."""
+    from eps_rt.errors import DesignError
+
+    B = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [100.0, 0.0, 0.0]])
+    K = ct.ss(np.diag([-1.0, -0.1, -100.0]), B, np.ones((1, 3)), np.zeros((1, 3)))
+    assert _poles(reduce(K, 1, np.ones(3), slow_radps=1.0)) == pytest.approx([-0.1],
+                                                                          rel=1e-9)
+    K = ct.ss(np.diag([-0.999, -0.1, -100.0]), B, np.ones((1, 3)), np.zeros((1, 3)))
+    with pytest.raises(DesignError, match="order 1 is below the 2 slow/unstable poles"):
+        reduce(K, 1, np.ones(3), slow_radps=1.0)
+    assert _poles(reduce(K, 2, np.ones(3), slow_radps=1.0)) == pytest.approx([-0.999, -0.1],
+                                                                          rel=1e-9)
