@@ -919,3 +919,18 @@ def test_a_non_finite_observer_input_leaves_its_state_untouched(where, bad) -> N
             continue
         out.append(comp.step(*row))
     assert out == expected
+
+
+def test_huge_finite_rotor_speeds_do_not_poison_the_estimator() -> None:
+    """+1e308 then -1e308 rad/s (finite; the 10 Hz velocity filter keeps w_hat finite) make
+    the estimator's J w' overflow to inf; that sample is not taken into its state, so the run
+    goes on: every later output is finite, the
+    next reversal gives a sample (clipped, since the residual is still huge) and the level
+    stays in [0, 1] (a stored inf residual would turn into NaN and hold every output)."""
+    comp = make_compensator({**ESTIMATED, "velocity_filter_hz": 10.0}, DT_S)
+    assert math.isfinite(comp.step(0.0, 0.0, 1e308, 0.0))
+    assert math.isfinite(comp.step(0.0, 0.0, -1e308, 0.0))
+    out = [comp.step(0.0, 0.0, w, 0.0) for w in [5.0] * 100 + [-5.0] * 100 + [5.0] * 100]
+    assert all(math.isfinite(f) for f in out)
+    assert comp.estimator.samples >= 1 and math.isfinite(comp.estimator.friction_nm)
+    assert 0.0 <= comp.estimator.level <= 1.0
