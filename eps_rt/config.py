@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -81,6 +82,9 @@ KEYS: dict[str, tuple[Any, str]] = {
 }
 """Every key: ``section.key -> (default, help)``; the default's type is the key's type."""
 
+_INTEGER_TEXT = re.compile(r"\s*[+-]?\d+(?:_\d+)*\s*")
+"""What int() reads as a decimal integer; a ValueError on such a text is its digit limit."""
+
 BUS_KEYS = ("interface", "channel", "bitrate", "fd")
 BUS_ENV = {"interface": "CAN_INTERFACE", "channel": "CAN_CHANNEL", "bitrate": "CAN_BITRATE",
            "fd": "CAN_FD"}
@@ -105,10 +109,12 @@ def _coerce(key: str, value: Any, source: str) -> Any:
         if isinstance(value, str):
             try:
                 value = int(value.strip())
-            except ValueError as error:
-                # the digits of an integer longer than int_max_str_digits are not "not one"
+            except ValueError:
+                # the digits of an integer longer than int_max_str_digits are not "not one";
+                # told by the text's form (int()'s message quotes the text, which may hold
+                # the word 'digits')
                 why = (f"more digits than the {sys.get_int_max_str_digits()} Python reads"
-                       if "digits" in str(error) else "not an integer")
+                       if _INTEGER_TEXT.fullmatch(value) else "not an integer")
                 raise ConfigError(f"{where}: {why}") from None
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where}: not an integer")

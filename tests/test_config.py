@@ -484,3 +484,23 @@ def test_a_limit_a_hair_above_the_designed_one_shows_both_apart() -> None:
     _, warnings = take_designed_limits(config, {"torque_limit_nm": 3.0}, "pid (F)")
     assert warnings == ["limits.torque_limit_nm = 3.0000001 Nm (from flag) is above the 3.0 Nm "
                         "that pid (F) was designed and checked at (its design.loop_limits)"]
+
+
+@pytest.mark.parametrize("text", ["digits", "10digits", "1e3 digits", "twelve"])
+def test_a_text_that_is_no_integer_is_not_called_too_many_digits(
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, text: str) -> None:
+    """The digit-limit refusal was chosen by 'digits' appearing in int()'s ValueError, whose
+    message quotes the text: --set safety.stale_ticks=digits (or an env value '10digits') was
+    refused as 'more digits than the 4300 Python reads', a text of no digits or two. Only a
+    text of an integer's form is that; any other is 'not an integer', from a flag or the
+    environment alike."""
+    from eps_rt.cli import main
+
+    assert main(["run", "--print-config", "--set", f"safety.stale_ticks={text}"]) == 1
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == f"error: safety.stale_ticks = {text!r} (from flag): not an integer\n"
+    monkeypatch.setenv("EPS_RT_SAFETY_STALE_TICKS", text)
+    assert main(["run", "--print-config"]) == 1
+    assert capsys.readouterr().err == (f"error: safety.stale_ticks = {text!r} (from env "
+                                       f"EPS_RT_SAFETY_STALE_TICKS): not an integer\n")
