@@ -404,7 +404,8 @@ OBSERVER_PARAMETERS: dict[str, tuple[float, bool, str]] = {
     "damping_nms_per_rad": (0.0, True, "viscous damping referred to the rotor, Nms/rad"),
     "angle_leak_hz": (0.0, False, "corner of the leaky rotor-angle integrator, Hz"),
     "filter_hz": (0.0, False, "bandwidth of the observer's low-pass Q, Hz"),
-    "delay_samples": (0.0, True, "samples from a command to its torque on the rotor, integer"),
+    "delay_samples": (0.0, True, "samples from a command to its torque on the rotor beyond "
+                                 "the backward difference's one (u(k - 1 - delay)), integer"),
     **OUTPUT_BOUNDS,
 }
 
@@ -415,11 +416,15 @@ class DisturbanceObserver:
     Model (the rigid-screw, three-mass reduction referred to the rotor, driver side replaced by
     the measured torsion-bar torque ``T``)::
 
-        J w' = u(k - delay) + k_T T - c theta - b w + d
+        J w' = u(k - 1 - delay) + k_T T - c theta - b w + d
 
-    The estimate ``d_hat = Q [J w' - u(k - delay) - k_T T + c theta + b w]`` with ``w'`` the
-    backward difference of the measured rotor velocity, ``theta`` a leaky integral of it and
-    ``Q`` a first-order low-pass at ``filter_hz``; the output is ``-d_hat``, clamped to
+    The estimate ``d_hat = Q [J w' - u(k - 1 - delay) - k_T T + c theta + b w]`` with ``w'``
+    the backward difference ``(w_k - w_(k-1)) / dt`` of the measured rotor velocity (the mean
+    acceleration over the last sample, which the command of that sample's start drives:
+    hence the 1; ``delay`` = ``delay_samples`` counts the samples beyond it, so the shipped
+    2 pairs it with ``u(k - 3)``, unlike ``estimator_delay_samples`` of the friction-level
+    estimator, which counts from ``k``), ``theta`` a leaky integral of it and ``Q`` a
+    first-order low-pass at ``filter_hz``; the output is ``-d_hat``, clamped to
     ``+-limit_nm`` and rate-limited. ``u`` is this compensator's record of ``u_lti + f`` (the
     executor's limits are not seen here; they bind only when the command saturates).
 
