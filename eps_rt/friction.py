@@ -239,7 +239,7 @@ def _optional_parameters(spec: Mapping[str, Any], kind: str) -> dict[str, float]
     for key in _INTEGER_KEYS:
         if v[key] != int(v[key]):
             raise ArtifactError(f"friction_compensation ({kind}): '{key}' must be an integer,"
-                                f" got {v[key]!r}")
+                                f" got {shown(spec[key])}")
     return v
 
 
@@ -437,7 +437,8 @@ class DisturbanceObserver:
         delay = v["delay_samples"]
         if delay != int(delay) or delay > 8:
             raise ArtifactError(f"friction_compensation ({DISTURBANCE_OBSERVER}): "
-                                f"'delay_samples' must be an integer 0-8, got {delay!r}")
+                                f"'delay_samples' must be an integer 0-8, got "
+                                f"{shown(spec['delay_samples'])}")
         self.dt_s = float(dt_s)
         self.parameters = v
         self._j_dt = v["inertia_kgm2"] / dt_s

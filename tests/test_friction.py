@@ -489,7 +489,7 @@ def test_observer_two_steps_by_hand_with_stiffness_damping_and_leak() -> None:
 
 @pytest.mark.parametrize(("spec", "change", "message"), [
     (COULOMB, {"limit_nm": 10.5}, r"'limit_nm' = 10.5 Nm beyond the \+-10 Nm"),
-    (OBSERVER, {"delay_samples": 9}, r"'delay_samples' must be an integer 0-8, got 9"),
+    (OBSERVER, {"delay_samples": 9}, r"'delay_samples' must be an integer 0-8, got 9$"),  # not 9.0
     (COULOMB, {"reference_rate_filter_hz": 500.0}, r"= 500 Hz must be below Nyquist, 500 Hz"),
     (OBSERVER, {"filter_hz": 500.0}, r"'filter_hz' = 500 Hz must be below Nyquist"),
 ])
