@@ -148,7 +148,9 @@ def observer_gain(A: np.ndarray, C: np.ndarray) -> np.ndarray:
     if not radius < 1.0:
         raise ArtifactError(
             "anti-windup: no stabilising observer gain (a mode on the unit circle is not"
-            " visible in the controller output); use anti_windup=False"
+            " visible in the controller output): every integrator must be seen by C; remove"
+            " the hidden one or make it visible (ControllerExecutor(..., anti_windup=False)"
+            " runs it without anti-windup, in Python only)"
         )
     return gain
 

@@ -228,6 +228,8 @@ def test_print_config_and_run_refuse_an_integrator_c_does_not_see(
     assert main(["run", "--controller", str(path), "--print-config"]) == 1
     err = capsys.readouterr().err
     assert err.startswith(f"error: {path}: anti-windup: no stabilising observer gain"), err
+    # what to do, for a user of the command line (it named only the API's anti_windup=False)
+    assert "every integrator must be seen by C; remove the hidden one or make it" in err
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     log = tmp_path / "hidden.mcap"
     assert main(["run", "--controller", str(path), "-i", "virtual", "-c", "byo-hidden",
