@@ -256,3 +256,17 @@ def test_log_every_10_keeps_one_state_in_ten_periods(tmp_path: Path) -> None:
         log.close()
     t_ms = [round(r["t"] * 1000) for r in _log_records(tmp_path / "every.mcap", "/sim/state")]
     assert t_ms == list(range(0, 100, 10))
+
+
+def test_a_background_log_writes_every_record_handed_to_it(tmp_path: Path) -> None:
+    """eps-sim run --log in real time writes in a child process fed in batches of 50; the
+    last batch, shorter, is handed over at close. 30 records: all 30 in the file, in order
+    (closing without handing it over lost them all)."""
+    log = SimStateLog(tmp_path / "background.mcap", background=True)
+    try:
+        for k in range(30):
+            log.state(k * 1_000_000, {"t": k * 1e-3, "k": k})
+    finally:
+        log.close()
+    assert [r["k"] for r in _log_records(tmp_path / "background.mcap", "/sim/state")] == list(
+        range(30))
