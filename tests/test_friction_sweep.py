@@ -404,3 +404,21 @@ def test_marks_at_one_point_are_nested_first_largest() -> None:
                if line.get_label().endswith("(nonlinear)")]
     assert [m.get_color() for m in marks] == colours   # each in its series' colour
     plt.close(fig)
+
+
+def test_the_bump_counts_a_negative_extreme() -> None:
+    """lqg at nominal friction: the friction pulls the torque further below the friction-free
+    loop's than above it (by hand: -min 0.16005 > max 0.15997 Nm), so the bump is -min."""
+    import numpy as np
+
+    from controllers.friction_sweep import evaluate_point
+
+    name = "sine_steering_0.5hz_80kph"
+    p = load_params()
+    rough = simulate("lqg", FourMassPlant(p), name)
+    free = simulate("lqg", FourMassPlant(p, friction=False), name)
+    keep = rough["t_s"] >= 2.0
+    d = rough["torque_nm"][keep] - free["torque_nm"][keep]
+    assert -float(np.min(d)) > float(np.max(d)) * (1 + 1e-4)
+    row = evaluate_point("lqg", "nonlinear", p, (name,))
+    assert row["discontinuity_nm"] == pytest.approx(-float(np.min(d)), rel=1e-12)
