@@ -291,3 +291,111 @@ def test_degraded_and_back_run_the_controller_on_without_a_restart(pi_artifact) 
     assert states[7:16] == [State.DEGRADED] * 9
     steps = [b - a for a, b in itertools.pairwise(commands[1:])]
     assert steps == pytest.approx([0.3 * 200 * DT] * len(steps), abs=1e-12)
+
+
+# ---- helper-70's mutants of core.py (each test names what it pins down)
+
+def _stiff_pi(tmp_path: Path, dt: float):
+    """u = 2 e + 1e5 sum(e dt): its integrator alone moves the command by far more than any
+    rate step, so the clamps decide every command."""
+    path = tmp_path / f"pi_{round(1 / dt)}.json"
+    write_artifact(path, name="pi_rate", dt_s=dt, A=[[1.0]], B=[[dt, -dt, 0.0]], C=[[1e5]],
+                   D=[[2.0, -2.0, 0.0]], design={"method": "test PI"})
+    return load_artifact(path)
+
+
+@pytest.mark.parametrize(("torque", "rate", "name"), [
+    (0.0, RATE, "limits.torque_limit_nm = 0.0"), (-1.0, RATE, "limits.torque_limit_nm = -1.0"),
+    (math.inf, RATE, "limits.torque_limit_nm = inf"),
+    (LIMIT, 0.0, "limits.rate_limit_nm_per_s = 0.0"),
+    (LIMIT, math.inf, "limits.rate_limit_nm_per_s = inf"),
+    (LIMIT, math.nan, "limits.rate_limit_nm_per_s = nan")])
+def test_a_limit_that_is_not_a_positive_number_is_refused(pi_artifact, torque, rate,
+                                                          name) -> None:
+    """The docstring: a limit that is not positive (or not finite) is a ConfigError naming
+    it, whoever builds the core (the config check is not the only caller)."""
+    executor = ControllerExecutor(pi_artifact, torque_limit_nm=LIMIT, rate_limit_nm_per_s=RATE)
+    with pytest.raises(ConfigError, match=name.replace(".", r"\.")):
+        ControlCore(executor, dt_s=DT, torque_limit_nm=torque, rate_limit_nm_per_s=rate,
+                    safety=SafetyConfig(ramp_time_s=0.1))
+
+
+def test_at_1250_hz_the_rate_step_and_the_stop_ramp_are_per_0_8_ms(tmp_path: Path) -> None:
+    """dt = 0.8 ms: the core's own rate clamp allows 1000 Nm/s x 0.8 ms = 0.8 Nm per cycle
+    (not the 1 Nm of a 1 ms cycle), and the stop ramp goes down by 4 Nm / 0.1 s x 0.8 ms =
+    0.032 Nm per cycle, so 4 Nm takes 125 cycles (0.1 s), not 100. The executor is given a
+    much larger rate limit, so only the core's clamp can hold the step."""
+    dt = 0.0008
+    executor = ControllerExecutor(_stiff_pi(tmp_path, dt), torque_limit_nm=LIMIT,
+                                  rate_limit_nm_per_s=1e6)
+    core = ControlCore(executor, dt_s=dt, torque_limit_nm=LIMIT, rate_limit_nm_per_s=RATE,
+                       safety=SafetyConfig(ramp_time_s=0.1), resolution_nm=1e-3)
+    cmds = [core.step(k, ok(r=2.0)).motor_torque_cmd_nm for k in range(7)]
+    assert cmds == pytest.approx([0.0, 0.8, 1.6, 2.4, 3.2, 4.0, 4.0], abs=1e-12)
+    ramp = [core.step(7 + j, ok(r=2.0, a_t=11 + j, a_v=11 + j)).motor_torque_cmd_nm
+            for j in range(130)]
+    assert ramp[0] == pytest.approx(4.0 - 0.032, abs=1e-12)
+    assert ramp.index(0.0) == 124 and ramp[123] == pytest.approx(0.032, abs=1e-12)
+
+
+@pytest.mark.parametrize("resolution", [None, 1e-3])
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_the_final_clamp_holds_whatever_the_executor_returns(tmp_path: Path, resolution,
+                                                             sign) -> None:
+    """An executor built with wider limits than the core's (100 Nm, 1e6 Nm/s) driven hard
+    either way: the core's own clamp alone keeps the command within 4 Nm and 1000 Nm/s x
+    1 ms = 1 Nm per cycle: 0, 1, 2, 3, 4, 4 Nm (or their negatives), with or without the
+    bus's 1 mNm grid."""
+    executor = ControllerExecutor(_stiff_pi(tmp_path, DT), torque_limit_nm=100.0,
+                                  rate_limit_nm_per_s=1e6)
+    core = ControlCore(executor, dt_s=DT, torque_limit_nm=LIMIT, rate_limit_nm_per_s=RATE,
+                       safety=SafetyConfig(ramp_time_s=0.1), resolution_nm=resolution)
+    cmds = [core.step(k, ok(r=50.0 * sign)).motor_torque_cmd_nm for k in range(6)]
+    assert cmds == pytest.approx([sign * c for c in (0.0, 1.0, 2.0, 3.0, 4.0, 4.0)],
+                                 abs=1e-12)
+
+
+def test_limits_are_rounded_down_onto_the_grid_and_one_on_it_stays(tmp_path: Path) -> None:
+    """The 1 mNm grid: a torque limit of 1.001 Nm is on it (1001 steps, though 1.001 / 0.001
+    is 1000.9999999999999 in doubles): the command saturates at 1.001, not 1.000. A rate
+    limit of 1000.7 Nm/s is 1.0007 Nm per cycle, off the grid: rounded down to 1.000, never
+    up to 1.001 (past the limit)."""
+    executor = ControllerExecutor(_stiff_pi(tmp_path, DT), torque_limit_nm=100.0,
+                                  rate_limit_nm_per_s=1e6)
+    core = ControlCore(executor, dt_s=DT, torque_limit_nm=1.001, rate_limit_nm_per_s=RATE,
+                       safety=SafetyConfig(ramp_time_s=0.1), resolution_nm=1e-3)
+    cmds = [core.step(k, ok(r=50.0)).motor_torque_cmd_nm for k in range(4)]
+    assert cmds == pytest.approx([0.0, 1.0, 1.001, 1.001], abs=1e-12)
+    executor = ControllerExecutor(_stiff_pi(tmp_path, DT), torque_limit_nm=100.0,
+                                  rate_limit_nm_per_s=1e6)
+    core = ControlCore(executor, dt_s=DT, torque_limit_nm=LIMIT, rate_limit_nm_per_s=1000.7,
+                       safety=SafetyConfig(ramp_time_s=0.1), resolution_nm=1e-3)
+    cmds = [core.step(k, ok(r=-50.0)).motor_torque_cmd_nm for k in range(6)]
+    assert cmds == pytest.approx([0.0, -1.0, -2.0, -3.0, -4.0, -4.0], abs=1e-12)
+
+
+def test_the_output_faults_are_the_latched_ones(pi_artifact) -> None:
+    """CoreOutput.faults is 'latched or current': bus-off in cycle 1 (latched: FAULT), then
+    clean inputs: every later output still carries BUS_OFF, not just cycle 1's."""
+    core = make_core(pi_artifact)
+    core.step(0, ok())
+    out = core.step(1, ok(input_faults=int(Fault.BUS_OFF)))
+    assert out.state is State.FAULT and out.faults & Fault.BUS_OFF
+    later = [core.step(k, ok()) for k in range(2, 20)]
+    assert all(o.state is State.FAULT and o.faults & Fault.BUS_OFF for o in later)
+
+
+def test_build_core_gives_the_executor_the_configs_limits(tmp_path: Path) -> None:
+    """build_core constructs the executor with the same torque and rate limits as the core
+    (ControlCore's contract): the controller's own output (controller_torque_nm, before the
+    core's clamp) moves by at most 1000 Nm/s x 1 ms = 1 Nm per cycle and stays within 4 Nm
+    when driven hard: 1, 2, 3, 4, 4 Nm after the bumpless start."""
+    from eps_rt.config import load_config
+    from eps_rt.core import build_core
+
+    cfg = load_config({"limits.torque_limit_nm": LIMIT, "limits.rate_limit_nm_per_s": RATE,
+                       "service.reference": "step"}, env={})
+    core = build_core(cfg, _stiff_pi(tmp_path, DT))
+    outs = [core.step(k, ok(r=50.0)) for k in range(6)]
+    assert [o.controller_torque_nm for o in outs[1:]] == pytest.approx([1, 2, 3, 4, 4],
+                                                                      abs=1e-9)
