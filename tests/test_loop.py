@@ -299,11 +299,12 @@ def test_the_clock_runs_the_cycle_at_its_own_deadline_plus_timeout() -> None:
 
 
 def _recorded(artifact, bus, stop_at: int | None = None, late_at: int | None = None,
-              **given):
+              abort: bool = False, **given):
     """A service that records each cycle's (index, record, shutdown requested) and its
-    events, calls stop() itself once a cycle of index ``stop_at`` or later has run, and
-    overruns after the first cycle of index ``late_at`` or later (it sleeps 12 periods: the
-    next wake is 11 or more deadlines later, whatever this machine's speed)."""
+    events; it calls stop() itself once a cycle of index ``stop_at`` or later has run (with
+    ``abort`` a second time, ``safety.ramp_time_s`` later: the abort), and overruns after
+    the first cycle of index ``late_at`` or later (it sleeps 12 periods: the next wake is
+    11 or more deadlines later, whatever this machine's speed)."""
     from eps_rt.service import Service
 
     class Recorded(Service):
@@ -324,6 +325,9 @@ def _recorded(artifact, bus, stop_at: int | None = None, late_at: int | None = N
             if stop_at is not None and index >= stop_at and not self._stop_calls:
                 self.stopped_at = index
                 self.stop()
+                if abort:                       # a second request a ramp time later
+                    time.sleep(self.config["safety.ramp_time_s"] + 0.01)
+                    self.stop()
             return record
 
         def event(self, kind, detail, *args, **kwargs):
@@ -437,3 +441,49 @@ def test_a_late_wake_past_the_duration_runs_no_cycle_without_the_stop(pi_artifac
     assert indices[late + 1] >= 50
     after_end = [seen for i, seen in zip(indices, service.seen_stop, strict=True) if i >= 50]
     assert after_end == [True]
+
+
+def test_an_aborting_second_stop_ends_the_loop_at_once_with_the_zero_command(
+        pi_artifact) -> None:
+    """stop() after cycle 20, and again safety.ramp_time_s (0.05 s) later: the abort. The
+    loop runs no further cycle, and still sends the last zero command (ControlActive 0) and
+    a status frame after it: one command frame more than the cycles run."""
+    from eps_rt.codec import Parser
+
+    channel = f"loop-abort-{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    peer = can.Bus(interface="virtual", channel=channel)
+    try:
+        service = _recorded(pi_artifact, bus, stop_at=20, abort=True,
+                            **{"service.duration_s": 0.0, "safety.ramp_time_s": 0.05,
+                               "rt.spin_us": 0})
+        service.run()
+        parser = Parser(messages=["EPS_MotorTorqueCmd", "EPS_ControllerStatus"])
+        frames = [f for m in iter(lambda: peer.recv(0), None)
+                  if (f := parser.feed(m, 0)) is not None]
+    finally:
+        bus.shutdown()
+        peer.shutdown()
+    indices = [i for i, _ in service.ran]
+    assert service._abort and indices[-1] == service.stopped_at >= 20
+    commands = [f.values for f in frames if f.name == "EPS_MotorTorqueCmd"]
+    assert len(commands) == len(indices) + 1
+    assert commands[-1] == {"MotorTorqueRequest": 0.0, "ControlActive": 0}
+    assert frames[-1].name == "EPS_ControllerStatus"
+
+
+def test_a_sync_loop_that_never_heard_the_ecu_says_no_sync(pi_artifact) -> None:
+    """--sync with no ECU on the bus: every cycle is a clock fallback, the grid never locks
+    onto a sensor frame, so there is no 'sync' event (it was said at the first fallback,
+    claiming a lock of +0.0 us)."""
+    bus = can.Bus(interface="virtual", channel=f"loop-nosync-{next(_channel)}")
+    try:
+        service = _recorded(pi_artifact, bus, **{"service.sync": True,
+                                                 "service.sync_timeout_us": 100.0,
+                                                 "service.duration_s": 0.02})
+        summary = service.run()
+    finally:
+        bus.shutdown()
+    assert summary["sync_fallbacks"] == summary["cycles"] > 0
+    assert [kind for kind, _ in service.events if kind == "sync"] == []
+    assert summary["sync_grid_moved_us"] == 0.0
