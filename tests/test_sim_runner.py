@@ -140,10 +140,12 @@ def test_eps_sim_run_documents_its_exit_status_and_keeps_it_on_ctrl_c(tmp_path: 
 
 def test_a_late_wake_up_does_not_run_past_the_scenario_end() -> None:
     """--until-scenario-end in real time: a wake-up several periods late near the end (a
-    loaded bench PC; here the stop callback stalls the loop 6 ms when 597 periods have run)
-    advanced the plant by every missed period, so a 0.6 s scenario stopped after 601-603
-    periods ('0.601 s simulated'; CI-like load made test_cli_errors' scenario-end test fail).
-    The advance is capped at the periods the scenario has left, as it is for duration_s."""
+    loaded bench PC; here the stop callback stalls the loop 15 ms, more than the periods
+    left, once 590 have run) advanced the plant by every missed period, so a 0.6 s scenario
+    stopped after 601-605 periods ('0.601 s simulated'; CI-like load made test_cli_errors'
+    scenario-end test fail). The advance is capped at the periods the scenario has left, as
+    it is for duration_s. (A load stall may jump past 590 to the end before the callback's:
+    the cap is what holds that one at 600 too.)"""
     import time
 
     from bench_sim.scenarios import load_scenario
@@ -153,14 +155,13 @@ def test_a_late_wake_up_does_not_run_past_the_scenario_end() -> None:
     stalled = []
 
     def stop() -> bool:
-        if ecu.period_index >= 597 and not stalled:
+        if ecu.period_index >= 590 and not stalled:
             stalled.append(ecu.period_index)
-            time.sleep(0.006)
+            time.sleep(0.015)
         return False
 
     with can.Bus(interface="virtual", channel="runner-scenario-end") as bus:
         result = run_realtime(ecu, bus, until_scenario_end=True, stop=stop)
-    assert len(stalled) == 1 and 597 <= stalled[0] < 600   # (load may skip a period or two)
-    assert result.overruns >= 3                    # the stall was a late wake-up
+    assert result.overruns >= 1                    # a late wake-up came
     assert result.periods == 600 and ecu.finished
     assert result.sim_time_s == pytest.approx(0.6)
