@@ -399,3 +399,24 @@ def test_build_core_gives_the_executor_the_configs_limits(tmp_path: Path) -> Non
     outs = [core.step(k, ok(r=50.0)) for k in range(6)]
     assert [o.controller_torque_nm for o in outs[1:]] == pytest.approx([1, 2, 3, 4, 4],
                                                                       abs=1e-9)
+
+
+def test_build_core_takes_the_command_grid_from_the_configs_dbc(tmp_path: Path) -> None:
+    """service.dbc with MotorTorqueRequest at 10 mNm (scale 0.01): the core's clamp works on
+    that grid, so a rate step of 1005 Nm/s x 1 ms = 1.005 Nm goes out as 1.00 Nm (rounded
+    down onto 0.01), not the 1.005 of the shipped DBC's 1 mNm grid."""
+    from eps_rt.config import load_config
+    from eps_rt.core import build_core
+    from eps_rt.resources import dbc_path
+
+    line = ' SG_ MotorTorqueRequest : 16|16@1- (0.001,0) [-10|10] "Nm" EPS_ECU'
+    text = dbc_path().read_text()
+    assert line in text
+    path = tmp_path / "coarse.dbc"
+    path.write_text(text.replace(line, line.replace("(0.001,0)", "(0.01,0)")))
+    cfg = load_config({"limits.torque_limit_nm": LIMIT, "limits.rate_limit_nm_per_s": 1005.0,
+                       "service.reference": "step", "service.dbc": str(path)}, env={})
+    executor_art = _stiff_pi(tmp_path, DT)
+    core = build_core(cfg, executor_art)
+    cmds = [core.step(k, ok(r=50.0)).motor_torque_cmd_nm for k in range(3)]
+    assert cmds == pytest.approx([0.0, 1.0, 2.0], abs=1e-12)
