@@ -21,7 +21,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
 from eps_rt.codec import load_dbc
-from eps_rt.errors import ConfigError
+from eps_rt.errors import ConfigError, beyond_float, shown
 
 FAULT_KINDS = ("drop", "delay", "duplicate", "reorder", "corrupt_crc", "freeze_counter",
                "stuck_sensor", "out_of_range", "wrong_dlc", "bus_silence")
@@ -93,7 +93,7 @@ class FaultSpec:
         if self.value is not None and not math.isfinite(self.value):
             raise ConfigError(f"fault {self.kind}: value = {self.value!r} must be finite")
         if self.dlc is not None and not 0 <= self.dlc <= 8:
-            raise ConfigError(f"fault {self.kind}: dlc = {self.dlc!r} outside 0..8")
+            raise ConfigError(f"fault {self.kind}: dlc = {shown(self.dlc)} outside 0..8")
         if not self.messages:
             raise ConfigError(f"fault {self.kind}: no message named")
 
@@ -145,13 +145,16 @@ def fault_from_mapping(values: Mapping[str, object], source: str = "fault") -> F
                 raise ConfigError(f"{source}: 'messages' must be a list of DBC message names")
             kwargs["messages"] = tuple(names)
         elif key in _FLOAT_KEYS:
-            if isinstance(raw, bool) or not isinstance(raw, int | float) or (
-                    key in ("t_start_s", "t_end_s") and math.isnan(raw)):
+            if isinstance(raw, bool) or not isinstance(raw, int | float):
+                raise ConfigError(f"{source}: '{key}' must be a number, got {shown(raw)}")
+            if beyond_float(raw):       # math.isnan and float() raised OverflowError
+                raise ConfigError(f"{source}: '{key}' = {beyond_float(raw)}")
+            if key in ("t_start_s", "t_end_s") and math.isnan(raw):
                 raise ConfigError(f"{source}: '{key}' must be a number, got {raw!r}")
             kwargs[key] = float(raw)
         elif key == "dlc":
             if isinstance(raw, bool) or not isinstance(raw, int):
-                raise ConfigError(f"{source}: 'dlc' must be an integer, got {raw!r}")
+                raise ConfigError(f"{source}: 'dlc' must be an integer, got {shown(raw)}")
             kwargs["dlc"] = raw
         else:
             raise ConfigError(f"{source}: unknown key '{key}' (known: kind, messages, "
@@ -284,7 +287,10 @@ def parse_fault(text: str) -> FaultSpec:
                               f"scenario time, e.g. window=2.0-2.5")
         try:
             if key == "window":
-                start, _, end = raw.partition("-")
+                # at the first '-' that is no sign: of the start, or of an exponent (1e-3)
+                cut = next((i for i in range(1, len(raw))
+                            if raw[i] == "-" and raw[i - 1] not in "eE"), 0)
+                start, end = (raw[:cut], raw[cut + 1:]) if cut else (raw, "")
                 values["t_start_s"], values["t_end_s"] = float(start), float(end)
             elif key in ("start", "end"):
                 values["t_start_s" if key == "start" else "t_end_s"] = float(raw)

@@ -253,3 +253,33 @@ def test_bus_silence_on_a_virtual_bus_receives_nothing_in_its_window() -> None:
             got.append(msg.arbitration_id)
     assert len(got) == 4 * 6
     assert sorted(set(got)) == [0x0A0, 0x0A1, 0x0B0, 0x3A0, 0x3A1, 0x3A2]
+
+
+HUGE = 10 ** 400                # TOML loads an integer of any length
+
+
+@pytest.mark.parametrize(("key", "line"), [
+    ("rate", "'rate' = an integer of 401 digits, beyond the float64 range"),
+    ("t_end_s", "'t_end_s' = an integer of 401 digits, beyond the float64 range"),
+])
+def test_a_huge_integer_in_a_fault_table_is_refused_in_one_line(key: str, line: str) -> None:
+    """A 400-digit rate or window end in a scenario's [[faults]] ended eps-sim run in an
+    OverflowError traceback (math.isnan, float()); a 400-digit dlc was echoed in full."""
+    with pytest.raises(ConfigError) as caught:
+        fault_from_mapping({"kind": "drop", key: HUGE}, "s.toml faults[0]")
+    assert str(caught.value) == f"s.toml faults[0]: {line}"
+    with pytest.raises(ConfigError) as caught:
+        fault_from_mapping({"kind": "wrong_dlc", "dlc": HUGE}, "s.toml faults[0]")
+    assert str(caught.value) == ("s.toml faults[0]: fault wrong_dlc: dlc = an integer of 401 "
+                                 "digits outside 0..8")
+
+
+@pytest.mark.parametrize(("window", "start", "end"), [
+    ("1e-3-2e-3", 1e-3, 2e-3), ("0.5-1", 0.5, 1.0), ("1E-1-2", 0.1, 2.0), ("2-3e+0", 2.0, 3.0),
+])
+def test_a_window_splits_at_the_dash_between_its_numbers(window: str, start: float,
+                                                         end: float) -> None:
+    """window=START-END was split at its first '-', so an exponent's sign (1e-3-2e-3)
+    was taken for the dash between the numbers: "'1e-3-2e-3' is not a number"."""
+    spec = parse_fault(f"drop:window={window}")
+    assert (spec.t_start_s, spec.t_end_s) == (start, end)
