@@ -62,8 +62,11 @@ class Housekeeping:
         """Set the reporter (default a quiet one), the progress period (``progress_s`` [s],
         0 never, rounded to whole status periods) and the drop-episode state (none yet)."""
         self.reporter = reporter or Reporter(quiet=True)
-        self.progress_every = self.status_every * max(0, round(
-            progress_s * self.config.rate_hz / self.status_every))
+        # whole status periods of the exact slot length: at 550 Hz a slot is 5.5 cycles, so
+        # 1 s is 100 slots, 550 cycles (6 x 92 = 552 with the rounded one: the lines drifted)
+        period = self._status_period_k
+        self.progress_every = round(max(0, round(progress_s * self.config.rate_hz / period))
+                                    * period)
         self._status_slots = 0
         self._next_progress_k = self.progress_every
         self._reported_drops = 0

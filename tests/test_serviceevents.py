@@ -216,3 +216,29 @@ def test_the_progress_period_is_rounded_to_whole_status_periods(artifact) -> Non
         rig.close()
     assert rig.service.progress_every == 20
     assert len([line for line in lines if line.startswith("eps-rt: t 0 s, ACTIVE")]) == 4
+
+
+@pytest.mark.parametrize(("rate_hz", "progress_s", "every"), [
+    (550.0, 1.0, 550), (550.0, 5.0, 2750), (1250.0, 1.0, 1250), (1000.0, 0.016, 20),
+    (1000.0, 0.0, 0),
+])
+def test_the_progress_period_is_whole_exact_status_periods(tmp_path, rate_hz: float,
+                                                           progress_s: float,
+                                                           every: int) -> None:
+    """At a rate that is no multiple of the 100 Hz status rate the status slot is a fraction
+    of cycles (5.5 at 550 Hz); the progress period was a whole number of the rounded slot
+    (6 x 92 = 552 cycles for 1 s at 550 Hz), so its 't N s' lines drifted 3.6 ms a second.
+    It is now whole slots of the exact length: 1 s is 550 cycles at 550 Hz."""
+    from eps_rt.artifact import load_artifact, write_artifact
+
+    cfg = load_config({"service.reference": "step", "service.rate_hz": rate_hz}, env={})
+    dt = 1.0 / rate_hz
+    write_artifact(tmp_path / "pi.json", name="pi_rate", dt_s=dt, A=[[1.0]],
+                   B=[[-dt, dt, 0.0]], C=[[2.0]], D=[[-0.05, 0.05, 0.0]],
+                   design={"method": "test PI"})
+    bus = can.Bus(interface="virtual", channel=f"events-rate-{next(_channel)}")
+    try:
+        service = Service(cfg, bus, load_artifact(tmp_path / "pi.json"), progress_s=progress_s)
+    finally:
+        bus.shutdown()
+    assert service.progress_every == every
