@@ -126,33 +126,59 @@ def observer_gain(A: np.ndarray, C: np.ndarray) -> np.ndarray:
     r = float(c @ c)
     if n == 0 or r == 0.0:
         return np.zeros(n)
+    refusal = ArtifactError(
+        "anti-windup: no stabilising observer gain (a mode on the unit circle is not"
+        " visible in the controller output): every integrator must be seen by C; remove"
+        " the hidden one or make it visible (ControllerExecutor(..., anti_windup=False)"
+        " runs it without anti-windup, in Python only)")
+    if _hidden_unit_circle_mode(A, c):
+        raise refusal
     eye = np.eye(n)
     # SDA for P = A P A' - A P c (c'P c + r)^-1 c'P A' + I (dual of the control DARE)
     a_k, g_k, h_k = A.T.copy(), np.outer(c, c) / r, eye.copy()
-    for _ in range(100):
-        w = eye + g_k @ h_k
-        v1 = np.linalg.solve(w, a_k)
-        v2 = np.linalg.solve(w, g_k)
-        h_next = h_k + a_k.T @ h_k @ v1
-        g_k = g_k + a_k @ v2 @ a_k.T
-        a_k = a_k @ v1
-        done = np.linalg.norm(h_next - h_k) <= 1e-13 * np.linalg.norm(h_next)
-        h_k = h_next
-        if done or not np.all(np.isfinite(h_k)):
-            break
+    try:
+        for _ in range(100):
+            w = eye + g_k @ h_k
+            v1 = np.linalg.solve(w, a_k)
+            v2 = np.linalg.solve(w, g_k)
+            h_next = h_k + a_k.T @ h_k @ v1
+            g_k = g_k + a_k @ v2 @ a_k.T
+            a_k = a_k @ v1
+            done = np.linalg.norm(h_next - h_k) <= 1e-13 * np.linalg.norm(h_next)
+            h_k = h_next
+            if done or not np.all(np.isfinite(h_k)):
+                break
+    except np.linalg.LinAlgError:       # a singular step: no gain (a traceback before)
+        raise refusal from None
     gain = A @ h_k @ c / (c @ h_k @ c + r)
     if not np.all(np.isfinite(gain)):
         radius = math.inf
     else:
         radius = float(np.max(np.abs(np.linalg.eigvals(A - np.outer(gain, c)))))
     if not radius < 1.0:
-        raise ArtifactError(
-            "anti-windup: no stabilising observer gain (a mode on the unit circle is not"
-            " visible in the controller output): every integrator must be seen by C; remove"
-            " the hidden one or make it visible (ControllerExecutor(..., anti_windup=False)"
-            " runs it without anti-windup, in Python only)"
-        )
+        raise refusal
     return gain
+
+
+UNIT_CIRCLE_TOL = 1e-6
+"""A mode with ``|z| >= 1 - UNIT_CIRCLE_TOL`` (slower than a million samples) counts as an
+integrator for the observer's visibility test."""
+
+
+def _hidden_unit_circle_mode(A: np.ndarray, c: np.ndarray) -> bool:
+    """Whether a mode of ``A`` on (or, to rounding, at) the unit circle is unobservable from
+    ``c`` (the PBH test: ``[z I - A; c]`` loses rank). The observer's spectral radius alone
+    decided it before, and rounding took a hidden integrator as 0.9999999999999993 < 1 in one
+    set of coordinates and refused it in another."""
+    n = A.shape[0]
+    scale = max(1.0, float(np.linalg.norm(A, 2)), float(np.linalg.norm(c)))
+    for z in np.linalg.eigvals(A):
+        if abs(z) < 1.0 - UNIT_CIRCLE_TOL:
+            continue
+        pbh = np.vstack([z * np.eye(n) - A, c.reshape(1, n)])
+        if np.linalg.svd(pbh, compute_uv=False)[-1] <= 1e-9 * scale:
+            return True
+    return False
 
 
 BUMPLESS_RCOND = 1e-3

@@ -297,6 +297,39 @@ def test_anti_windup_refused_when_an_integrator_is_invisible() -> None:
     ControllerExecutor(artifact, torque_limit_nm=1.0, rate_limit_nm_per_s=1.0, anti_windup=False)
 
 
+@pytest.mark.parametrize(("A", "C"), [
+    # two integrators and a 0.5 pole: C sees x1 - x2 and x3, not x1 + x2; the observer's
+    # Riccati step went singular (a numpy LinAlgError traceback from eps-rt run)
+    (np.diag([1.0, 1.0, 0.5]), [[2.0, -2.0, 0.5]]),
+    # the same hidden x1 + x2 beside an e^-0.1 pole: rounding put the observer's radius at
+    # 0.9999999999999993 < 1, so it was taken (and refused in other coordinates)
+    (np.diag([1.0, 1.0, math.exp(-0.1)]), [[2.0, -2.0, 1.0]]),
+    (np.diag([1.0, 1.0, 0.5]), [[2.0, -2.0, 1.0]]),
+])
+def test_a_hidden_integrator_is_refused_whatever_the_rounding(A, C) -> None:
+    """helper-72's review: an integrator C does not see got a traceback, an acceptance or
+    the refusal depending on the other modes' rounding. The PBH test ([z I - A; c] losing
+    rank at a unit-circle z) refuses each; a similarity transform changes nothing."""
+    T = np.array([[1.0, 0.3, -0.2], [0.1, 1.0, 0.4], [0.0, -0.5, 1.0]])
+    Ti = np.linalg.inv(T)
+    for a, c in ((A, np.asarray(C)), (T @ A @ Ti, np.asarray(C) @ Ti)):
+        artifact = _artifact(a, np.ones((3, 3)), c, np.zeros((1, 3)))
+        with pytest.raises(ArtifactError, match="anti-windup: no stabilising observer gain"):
+            ControllerExecutor(artifact, torque_limit_nm=1.0, rate_limit_nm_per_s=1.0)
+
+
+def test_visible_integrators_still_get_a_stabilising_gain() -> None:
+    """Two integrators that C sees through a 2x2 Jordan-free coupling (A = [[1, 1e-3], [0,
+    0.9]]: one integrator and a lag feeding it), and a PI: a gain whose loop A - L C is
+    Schur stable, by eigenvalues computed here."""
+    from eps_rt.executor import observer_gain
+
+    for A, C in ((np.array([[1.0, 1e-3], [0.0, 0.9]]), np.array([[1.0, 0.0]])),
+                 (np.array([[1.0]]), np.array([[2.0]]))):
+        gain = observer_gain(A, C)
+        assert max(abs(np.linalg.eigvals(A - np.outer(gain, C.ravel())))) < 1.0
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
