@@ -398,8 +398,9 @@ def _matrix(value: Any, key: str, source: str) -> np.ndarray:
         return np.zeros((0, 0))
     if all(_is_number(number) or number is None for number in value):
         # MATLAB's jsonencode writes a vector (one row) flat
+        count = f"{len(value)} number{'s' if len(value) != 1 else ''}"
         raise ArtifactError(f"{source}: {key} must be a list of rows (lists of numbers), got a"
-                            f" flat list ({len(value)} numbers): one row is written [[...]]")
+                            f" flat list ({count}): one row is written [[...]]")
     if not all(isinstance(row, list) for row in value):
         raise ArtifactError(f"{source}: {key} must be a list of rows (lists of numbers)")
     width = len(value[0])

@@ -170,6 +170,10 @@ REFUSED = [
     ("matlab_flat_row", _pi(D=[-0.051, 0.051, 0.0]),
      "D must be a list of rows (lists of numbers), got a flat list (3 numbers): one row is"
      " written [[...]]"),
+    # a 1x1 matrix written flat: one number, said in the singular ('(1 numbers)' before)
+    ("matlab_flat_1x1", _pi(A=[1.0]),
+     "A must be a list of rows (lists of numbers), got a flat list (1 number): one row is"
+     " written [[...]]"),
     ("matlab_null", _pi(C=[[None]]),
      "C[0][0] = null is not a number (MATLAB's jsonencode writes NaN and Inf as null)"),
     ("extra_key", _pi(comment="exported from MATLAB R2024b"),
