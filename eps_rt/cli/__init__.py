@@ -154,11 +154,7 @@ def run_main(parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
         return _stopped_in_start_up()
     except KeyboardInterrupt:
         return _interrupted()
-    except BrokenPipeError:             # --help into a closed pipe
-        if not _output_closed():
-            raise
-        return _broken_pipe()
-    try:
+    try:            # (argparse's --help and usage errors ignore a write that fails)
         return int(args.func(args) or 0)
     except BrokenPipeError:
         if not _output_closed():        # another pipe's: the program's failure, shown
