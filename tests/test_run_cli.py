@@ -276,7 +276,9 @@ def test_the_summary_of_a_sync_run_says_how_it_ticked(netns, tmp_path: Path,
                          line)
     assert match, line
     fallbacks, cycles, moved_us = int(match[1]), int(match[2]), float(match[3])
-    assert 100 <= cycles <= 501 and fallbacks < cycles // 2, line
+    # 500 slots of the duration, then the stop ramp's (at most safety.ramp_time_s = 0.1 s:
+    # 100 more) and the cycle that ends it
+    assert 100 <= cycles <= 602 and fallbacks < cycles // 2, line
     assert -2000.0 - cycles <= moved_us <= 500.0 + cycles, line
     plain = netns.run(args, capture_output=True, text=True, timeout=60)
     assert plain.returncode == 0, plain.stderr
