@@ -747,12 +747,19 @@ def test_a_non_finite_input_leaves_the_state_untouched(where, bad) -> None:
     run goes on as if that sample had not come (here the sample between two reference and
     torque ramp steps: the rates after it span both)."""
     rows = [(0.002 * k, 0.001 * k * k, 5.0 * math.sin(0.05 * k), 0.1) for k in range(120)]
-    clean = make_compensator(ESTIMATED, DT_S)
-    expected = [clean.step(*row) for row in rows[:60] + rows[61:]]
-    comp = make_compensator(ESTIMATED, DT_S)
+    _assert_sample_skipped(lambda: make_compensator(ESTIMATED, DT_S), rows, 60, where, bad)
+
+
+def _assert_sample_skipped(make, rows: list[tuple], k_bad: int, where: int, bad: float) -> None:
+    """A compensator from ``make()`` fed ``rows`` with input ``where`` of row ``k_bad`` set to
+    ``bad`` returns NaN there and then exactly what a fresh one fed the rows without that
+    sample returns."""
+    clean = make()
+    expected = [clean.step(*row) for row in rows[:k_bad] + rows[k_bad + 1:]]
+    comp = make()
     out = []
     for k, row in enumerate(rows):
-        if k == 60:
+        if k == k_bad:
             broken = list(row)
             broken[where] = bad
             assert math.isnan(comp.step(*broken))
@@ -907,18 +914,7 @@ def test_a_non_finite_observer_input_leaves_its_state_untouched(where, bad) -> N
     history would reach the model delay_samples + 1 samples later and hold every output)."""
     rows = [(0.0, 0.5 * math.sin(0.07 * k), 4.0 * math.cos(0.05 * k), 0.2 * math.sin(0.1 * k))
             for k in range(80)]
-    clean = DisturbanceObserver(OBSERVER, DT_S)
-    expected = [clean.step(*row) for row in rows[:40] + rows[41:]]
-    comp = DisturbanceObserver(OBSERVER, DT_S)
-    out = []
-    for k, row in enumerate(rows):
-        if k == 40:
-            broken = list(row)
-            broken[where] = bad
-            assert math.isnan(comp.step(*broken))
-            continue
-        out.append(comp.step(*row))
-    assert out == expected
+    _assert_sample_skipped(lambda: DisturbanceObserver(OBSERVER, DT_S), rows, 40, where, bad)
 
 
 def test_huge_finite_rotor_speeds_do_not_poison_the_estimator() -> None:
