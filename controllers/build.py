@@ -52,7 +52,7 @@ from controllers.checks import (
     write_round_trip,
 )
 from controllers.simulate import DiscreteController, LinearPlant, loop_limits
-from eps_rt.errors import DesignError, EpsRtError
+from eps_rt.errors import DesignError, EpsRtError, shown
 from eps_rt.evaluation import Figure
 from eps_rt.tomlfile import load_toml
 
@@ -188,7 +188,7 @@ def _discrete(name: str, Kc: ct.StateSpace, dt_s: float, prewarp_hz: float,
 def _order_key(section: Mapping, key: str, default: int, where: str) -> int:
     value = section.get(key, default)
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise DesignError(f"{where}: '{key}' must be an integer >= 1, got {value!r}")
+        raise DesignError(f"{where}: '{key}' must be an integer >= 1, got {shown(value)}")
     return value
 
 

@@ -26,13 +26,15 @@ import numpy as np
 
 from bench_sim.params import EpsParams
 from controllers.plants import DISTURBANCES, design_plant
-from eps_rt.errors import DesignError
+from eps_rt.errors import DesignError, beyond_float, shown
 
 
 def _positive(settings: Mapping, key: str, where: str) -> float:
     value = settings.get(key)
+    if beyond_float(value):     # TOML integers have any length: float() raised OverflowError
+        raise DesignError(f"{where}: '{key}' = {beyond_float(value)}")
     if not isinstance(value, int | float) or isinstance(value, bool) or value <= 0.0:
-        raise DesignError(f"{where}: '{key}' must be a number > 0, got {value!r}")
+        raise DesignError(f"{where}: '{key}' must be a number > 0, got {shown(value)}")
     return float(value)
 
 
@@ -63,10 +65,10 @@ def lqg_ltr(p: EpsParams, settings: Mapping, where: str = "lqg") -> ct.StateSpac
     raw = settings.get("friction_sizes", ())
     # np.asarray("big", dtype=float) was a ValueError traceback, and true a silent 1.0
     if not isinstance(raw, list | tuple) or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
-            for v in raw):
+            isinstance(v, int | float) and not isinstance(v, bool) and not beyond_float(v)
+            and np.isfinite(v) for v in raw):
         raise DesignError(f"{where}: 'friction_sizes' needs {len(DISTURBANCES)} numbers > 0 "
-                          f"(swh Nm, rack N, rotor Nm), got {raw!r}")
+                          f"(swh Nm, rack N, rotor Nm), got {shown(raw)}")
     sizes = np.asarray(raw, dtype=float)
     if sizes.shape != (len(DISTURBANCES),) or np.any(sizes <= 0.0):
         raise DesignError(f"{where}: 'friction_sizes' needs {len(DISTURBANCES)} numbers > 0")

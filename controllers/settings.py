@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-from eps_rt.errors import DesignError
+from eps_rt.errors import DesignError, beyond_float, shown
 
 #: Weight tables each method's generalized plant reads (``w_d``: a table of three tables).
 WEIGHTS = {"hinf_modified": ("w_s", "w_t", "w_ks", "w_n1", "w_n2", "w_d"),
@@ -77,11 +77,13 @@ def number(table: Mapping, key: str, where: str, *, minimum: float = 0.0,
             raise DesignError(f"{where}: missing key '{key}'")
         return None
     value = table[key]
+    if beyond_float(value):     # TOML integers have any length: isfinite raised OverflowError
+        raise DesignError(f"{where}: '{key}' = {beyond_float(value)}")
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise DesignError(f"{where}: '{key}' must be a finite number, got {value!r}")
+        raise DesignError(f"{where}: '{key}' must be a finite number, got {shown(value)}")
     if value < minimum or (value == minimum and not inclusive):
         raise DesignError(f"{where}: '{key}' must be {'>=' if inclusive else '>'} {minimum:g}, "
-                          f"got {value}")
+                          f"got {shown(value)}")
     return float(value)
 
 
@@ -154,7 +156,8 @@ def check_section(section: Mapping, where: str) -> None:
         number(section, "delay_s", where, inclusive=True)
     pade = section.get("pade_order", 1)
     if isinstance(pade, bool) or not isinstance(pade, int) or not 1 <= pade <= 10:
-        raise DesignError(f"{where}: 'pade_order' must be an integer 1 to 10, got {pade!r}")
+        raise DesignError(f"{where}: 'pade_order' must be an integer 1 to 10, got "
+                          f"{shown(pade)}")
     number(section, "gamma_factor", where, minimum=1.0, inclusive=True)
     number(section, "gamma_max", where)
     flag(section, "robust_stability", where)
@@ -197,4 +200,5 @@ def check_model_following(table: object, where: str) -> None:
         number(table, key, where)
     extra = table.get("extra_order", 0)
     if isinstance(extra, bool) or not isinstance(extra, int) or extra < 0:
-        raise DesignError(f"{where}: 'extra_order' must be an integer >= 0, got {extra!r}")
+        raise DesignError(f"{where}: 'extra_order' must be an integer >= 0, got "
+                          f"{shown(extra)}")

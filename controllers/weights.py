@@ -30,7 +30,7 @@ from collections.abc import Mapping
 
 import control as ct
 
-from eps_rt.errors import DesignError
+from eps_rt.errors import DesignError, beyond_float, shown
 
 _KINDS = ("lowpass", "highpass", "constant", "pt1", "pt2")
 _KEYS = {"constant": ("gain",), "pt1": ("gain", "f_hz"), "pt2": ("f_hz", "zeta", "gain"),
@@ -42,10 +42,12 @@ def _number(table: Mapping, key: str, where: str, positive: bool = True) -> floa
     if key not in table:
         raise DesignError(f"{where}: missing key '{key}'")
     value = table[key]
+    if beyond_float(value):     # TOML integers have any length: isfinite raised OverflowError
+        raise DesignError(f"{where}: '{key}' = {beyond_float(value)}")
     if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
-        raise DesignError(f"{where}: '{key}' must be a finite number, got {value!r}")
+        raise DesignError(f"{where}: '{key}' must be a finite number, got {shown(value)}")
     if positive and value <= 0.0:
-        raise DesignError(f"{where}: '{key}' must be > 0, got {value}")
+        raise DesignError(f"{where}: '{key}' must be > 0, got {shown(value)}")
     return float(value)
 
 

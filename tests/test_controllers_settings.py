@@ -218,3 +218,38 @@ def test_a_missing_disturbance_weight_table_is_named_as_a_table_of_three(
         f"{design} [hinf_modified]: 'w_d' must be a table of the disturbance weights "
         f"([hinf_modified.w_d] with d_swh_nm = {{ kind = ..., ... }}, d_rac_n = {{ kind = "
         f"..., ... }}, d_rot_nm = {{ kind = ..., ... }}), got None")
+
+
+HUGE = "1" + "0" * 400          # TOML loads an integer of any length
+
+
+@pytest.mark.parametrize(("table", "old", "name", "line"), [
+    ("loop", "torque_limit_nm = 4.0", "pid",
+     " [loop]: 'torque_limit_nm' = an integer of 401 digits, beyond the float64 range"),
+    ("reduction", "slow_hz = 0.5", "pid",
+     " [reduction]: 'slow_hz' = an integer of 401 digits, beyond the float64 range"),
+    ("hinf_modified", "w_s = { kind = \"lowpass\", m = 2.2,", "hinf_modified",
+     "'m' = an integer of 401 digits, beyond the float64 range"),
+    ("lqg", "q_torque = 1.0", "lqg",
+     " [lqg]: 'q_torque' = an integer of 401 digits, beyond the float64 range"),
+    ("lqg", "friction_sizes = [0.3, 200.0, 0.024]", "lqg",
+     " [lqg]: 'friction_sizes' needs 3 numbers > 0 (swh Nm, rack N, rotor Nm), got [0.3, an "
+     "integer of 401 digits, 0.024]"),
+])
+def test_a_huge_integer_in_the_design_file_is_one_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], design_with, table: str, old: str,
+        name: str, line: str) -> None:
+    """A 400-digit number in the design file ended eps-design build in an OverflowError
+    traceback (math.isfinite, float()); it is now one line naming the key, and nothing is
+    written."""
+    key = old.split(" = ")[0]
+    value = f"[0.3, {HUGE}, 0.024]" if key == "friction_sizes" else HUGE
+    design = design_with(table, old, old.replace("m = 2.2", f"m = {HUGE}") if key == "w_s"
+                         else f"{key} = {value}")
+    out = tmp_path / "art"
+    assert design_main(["build", name, "--design", str(design), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]      # after the build's progress lines, if any
+    assert "Traceback" not in err and last.startswith("error: "), err
+    assert line in last and len(last) < 300, err
+    assert not out.exists()
