@@ -34,7 +34,7 @@ from controllers.friction_settings import (  # noqa: F401 (the settings' API, re
     load_settings,
 )
 from eps_rt.artifact import Artifact, load_artifact
-from eps_rt.errors import DesignError, EpsRtError
+from eps_rt.errors import DesignError, EpsRtError, beyond_float, shown
 from eps_rt.friction import (
     ADAPTATION_PARAMETERS,
     COULOMB_FEEDFORWARD,
@@ -97,7 +97,10 @@ def rigid_screw_model_at_rotor(p: EpsParams) -> dict[str, float]:
 def _setting(table: Mapping[str, Any], key: str, where: str) -> float:
     value = table.get(key)
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise DesignError(f"friction settings [{where}]: '{key}' must be a number, got {value!r}")
+        raise DesignError(f"friction settings [{where}]: '{key}' must be a number, got "
+                          f"{shown(value)}")
+    if beyond_float(value):     # TOML integers have any length: float() raised OverflowError
+        raise DesignError(f"friction settings [{where}]: '{key}' = {beyond_float(value)}")
     return float(value)
 
 

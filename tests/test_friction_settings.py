@@ -62,3 +62,16 @@ def test_a_settings_document_built_in_code_is_checked_too() -> None:
     with pytest.raises(DesignError, match=r"^friction settings \[coulomb_feedforward\]: "
                                           r"unknown key 'coulomb_fractoin'"):
         design_friction_compensation(load_params(), load_artifact("hinf_modified"), doc)
+
+
+def test_a_huge_integer_in_the_friction_settings_is_one_line() -> None:
+    """A 400-digit coulomb_fraction (TOML loads integers of any length) ended the
+    compensated build in an OverflowError traceback from float(); it is refused naming the
+    table and the key."""
+    settings = load_settings()
+    kind = settings["compensation"]["kind"]
+    settings[kind]["coulomb_fraction"] = 10 ** 400
+    with pytest.raises(DesignError) as caught:
+        design_friction_compensation(load_params(), load_artifact("hinf_modified"), settings)
+    assert str(caught.value) == (f"friction settings [{kind}]: 'coulomb_fraction' = an integer "
+                                 "of 401 digits, beyond the float64 range")
