@@ -30,7 +30,8 @@ from collections.abc import Mapping
 
 import control as ct
 
-from eps_rt.errors import DesignError, beyond_float, shown
+from controllers.settings import number
+from eps_rt.errors import DesignError
 
 _KINDS = ("lowpass", "highpass", "constant", "pt1", "pt2")
 _KEYS = {"constant": ("gain",), "pt1": ("gain", "f_hz"), "pt2": ("f_hz", "zeta", "gain"),
@@ -38,17 +39,11 @@ _KEYS = {"constant": ("gain",), "pt1": ("gain", "f_hz"), "pt2": ("f_hz", "zeta",
 """The keys each kind reads (besides ``kind``): any other is a typo that changed nothing."""
 
 
-def _number(table: Mapping, key: str, where: str, positive: bool = True) -> float:
-    if key not in table:
-        raise DesignError(f"{where}: missing key '{key}'")
-    value = table[key]
-    if beyond_float(value):     # TOML integers have any length: isfinite raised OverflowError
-        raise DesignError(f"{where}: '{key}' = {beyond_float(value)}")
-    if not isinstance(value, int | float) or isinstance(value, bool) or not math.isfinite(value):
-        raise DesignError(f"{where}: '{key}' must be a finite number, got {shown(value)}")
-    if positive and value <= 0.0:
-        raise DesignError(f"{where}: '{key}' must be > 0, got {shown(value)}")
-    return float(value)
+def _number(table: Mapping, key: str, where: str) -> float:
+    """A weight's required positive, finite number (the design file's rule for numbers)."""
+    value = number(table, key, where, required=True)
+    assert value is not None                # required: absent is refused
+    return value
 
 
 def weight(table: Mapping, where: str) -> ct.TransferFunction:
