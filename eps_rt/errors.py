@@ -88,8 +88,8 @@ def shown(value: object) -> str:
 def shown_apart(a: float, b: float) -> tuple[str, str]:
     """``a`` and ``b`` as ``:g``, or in full (``repr``) where ``:g`` shows them equal: a
     refusal that reads "needs 40 Nm/s, above ... = 40" contradicts itself."""
-    shown = f"{a:g}", f"{b:g}"
-    return (repr(a), repr(b)) if shown[0] == shown[1] else shown
+    short = f"{a:g}", f"{b:g}"
+    return (repr(a), repr(b)) if short[0] == short[1] else short
 
 
 class EpsRtError(Exception):
