@@ -115,10 +115,10 @@ def file_record(path: str | Path, sha256: str | None = None) -> dict:
     read now)."""
     file = Path(path).resolve()
     root = DEFAULT_DESIGN.resolve().parents[2]
-    shown = file.relative_to(root) if file.is_relative_to(root) else file
+    relative = file.relative_to(root) if file.is_relative_to(root) else file
     if sha256 is None:
         sha256 = hashlib.sha256(file.read_bytes()).hexdigest()
-    return {"path": str(shown), "sha256": sha256}
+    return {"path": str(relative), "sha256": sha256}
 
 
 @dataclass
